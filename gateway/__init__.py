@@ -1,0 +1,1 @@
+"""altguard gateway: routes MAVLink between ground stations and one vehicle, filtering vertical setpoints."""
