@@ -1,0 +1,19 @@
+# altguard gateway defaults. Heights are metres above home, positive up (the code converts to NED once).
+# Defaults fit the bundled simulator (hover thrust 0.4) and the paper (ceiling 10 m, margin 1 m).
+
+safety:
+  enabled: true
+  ceiling_height_m: 10.0      # the obstacle / legal limit
+  margin_m: 1.0               # D: the vehicle stays at least this far below the ceiling
+  floor_height_m: null        # optional floor barrier (active only when airborne and not landing)
+  floor_margin_m: 0.5
+  barrier: quadratic          # quadratic (paper eq. 23) | linear
+  alpha: 30.0                 # HOCBF gains: beta^2 >= 4 alpha (paper: 30 and 11)
+  beta: 11.0
+  thrust_min: 0.0             # normalised thrust limits of the vehicle
+  thrust_max: 1.0
+  braking_aware: false        # subtract the stopping distance vz^2 / (2 brake_accel) from the barrier
+  brake_accel_mps2: 5.0
+  robust_delta_mps2: 0.0      # bound on unmodelled vertical acceleration (wind, mass error)
+  position_margin_m: 0.5      # position targets are clamped this far inside the safe band
+  velocity_gamma: 1.0         # first-order barrier gain for vertical velocity setpoints, 1/s
