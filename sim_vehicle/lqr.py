@@ -1,0 +1,154 @@
+"""LQR designs for the bicopter from its model linearised around hover (numerical Jacobian).
+
+* `PositionLQR`: the paper's full-state LQR (authors' Q and R) on all 12 states and 4 virtual inputs,
+  u = u_hover + (-K (x - x_ref)).
+* `AttitudeController`: an LQR on the rotational subsystem (roll, pitch, yaw and body rates; inputs
+  u_phi, u_theta, u_psi), with u_z = thrust_norm * u_z_max, for offboard attitude + thrust.
+
+Units: state as in `sim_vehicle.model` (NED, m, m/s, rad, rad/s); inputs rad^2/s^2.
+Both `control` methods compute on floats (they run at the simulator rate) and return numpy arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+import scipy.linalg
+
+from sim_vehicle.model import BicopterParams, state_derivative
+
+PAPER_Q = np.diag([100.0, 100.0, 10000.0, 100.0, 100.0, 100.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+PAPER_R = np.diag([1e-6, 1e-3, 1e-4, 1e-4])
+
+ATTITUDE_BANDWIDTH_RAD_S = 12.0   # natural frequency of each attitude axis, rad/s (10 deg step settles in ~0.45 s)
+ATTITUDE_DAMPING = 0.9
+
+
+def hover_input(params: BicopterParams) -> np.ndarray:
+    """The hover input [u_hover, 0, 0, 0], rad^2/s^2."""
+    return np.array([params.u_hover, 0.0, 0.0, 0.0])
+
+
+def linearise(params: BicopterParams, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """A (12x12), B (12x4) of x' = f(x, u) about hover (x = 0, u = [u_hover, 0, 0, 0]).
+
+    Central differences: state perturbation `eps` (SI units), input perturbation `eps * u_hover`
+    (rad^2/s^2; the dynamics are affine in u, so the input columns are exact up to rounding).
+    """
+    x0 = np.zeros(12)
+    u0 = hover_input(params)
+    A = np.zeros((12, 12))
+    B = np.zeros((12, 4))
+    for i in range(12):
+        dx = np.zeros(12)
+        dx[i] = eps
+        A[:, i] = (state_derivative(params, x0 + dx, u0) - state_derivative(params, x0 - dx, u0)) / (2 * eps)
+    du_size = eps * params.u_hover
+    for j in range(4):
+        du = np.zeros(4)
+        du[j] = du_size
+        B[:, j] = (state_derivative(params, x0, u0 + du) - state_derivative(params, x0, u0 - du)) / (2 * du_size)
+    return A, B
+
+
+def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Continuous-time LQR gain K (m x n) minimising the integral of x'Qx + u'Ru, u = -K x.
+
+    The inputs are rescaled to unit weight (u = R^-1/2 v) before solving the Riccati equation, which
+    keeps it well conditioned when the input magnitudes differ by orders (here 1e6 rad^2/s^2).
+    """
+    scale = np.diag(1.0 / np.sqrt(np.diag(R))) if np.allclose(R, np.diag(np.diag(R))) else \
+        np.linalg.inv(np.linalg.cholesky(R)).T
+    Bs = B @ scale
+    Rs = scale.T @ R @ scale
+    P = scipy.linalg.solve_continuous_are(A, Bs, Q, Rs)
+    return scale @ np.linalg.solve(Rs, Bs.T @ P)
+
+
+def _wrap_pi(angle: float) -> float:
+    """Angle wrapped into [-pi, pi), rad."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class PositionLQR:
+    """The paper's full-state LQR: u = u_hover + (-K (x - x_ref)), x_ref = (pos_ref, vel_ref, 0, 0, yaw_ref, 0, 0, 0).
+
+    The position and velocity errors are expressed in the heading frame (NED rotated by the current
+    yaw), so the gains designed at yaw 0 hold at any heading; at yaw 0 this is exactly -K (x - x_ref).
+    """
+
+    def __init__(self, params: BicopterParams, Q: np.ndarray = PAPER_Q, R: np.ndarray = PAPER_R) -> None:
+        self.params = params
+        self.A, self.B = linearise(params)
+        self.K = lqr_gain(self.A, self.B, Q, R)
+        self.u_hover = params.u_hover
+        self._rows = tuple(tuple(float(v) for v in row) for row in self.K)
+
+    def control(self, state: np.ndarray | Sequence[float], pos_ref_ned: Sequence[float], yaw_ref: float = 0.0,
+                vel_ref_ned: Sequence[float] = (0.0, 0.0, 0.0)) -> np.ndarray:
+        """Virtual inputs [u_z, u_phi, u_theta, u_psi] (rad^2/s^2, unsaturated) toward the reference.
+
+        `pos_ref_ned` m, `vel_ref_ned` m/s (feed-forward for moving references), `yaw_ref` rad.
+        """
+        return np.array(self.control_floats(state, pos_ref_ned, yaw_ref, vel_ref_ned))
+
+    def control_floats(self, state: Sequence[float], pos_ref_ned: Sequence[float], yaw_ref: float = 0.0,
+                       vel_ref_ned: Sequence[float] = (0.0, 0.0, 0.0)) -> tuple[float, float, float, float]:
+        """`control` on floats, returning a 4-tuple."""
+        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = (float(v) for v in state)
+        ex = x - float(pos_ref_ned[0])
+        ey = y - float(pos_ref_ned[1])
+        evx = vx - float(vel_ref_ned[0])
+        evy = vy - float(vel_ref_ned[1])
+        c = math.cos(psi)
+        s = math.sin(psi)
+        e = (c * ex + s * ey, -s * ex + c * ey, z - float(pos_ref_ned[2]),
+             c * evx + s * evy, -s * evx + c * evy, vz - float(vel_ref_ned[2]),
+             phi, th, _wrap_pi(psi - float(yaw_ref)), p, q, r)
+        k0, k1, k2, k3 = self._rows
+        return (self.u_hover - sum(k * v for k, v in zip(k0, e)), -sum(k * v for k, v in zip(k1, e)),
+                -sum(k * v for k, v in zip(k2, e)), -sum(k * v for k, v in zip(k3, e)))
+
+
+class AttitudeController:
+    """Attitude LQR on the rotational subsystem plus direct thrust: u_z = thrust_norm * u_z_max.
+
+    Design model: rows/columns 6..11 of the hover linearisation (phi, theta, psi, p, q, r) with inputs
+    u_phi, u_theta, u_psi. The weights are chosen per axis so that each behaves like a double integrator
+    with natural frequency `bandwidth_rad_s` and damping `damping`: with the input scaled by that axis's
+    control effectiveness B_i (rad/s^2 per rad^2/s^2), Q = diag(1, 1, 1, qr, qr, qr) and
+    R = rho diag(B_i^2), where rho = bandwidth^-4 and qr = (4 damping^2 - 2) bandwidth^2 rho.
+    """
+
+    def __init__(self, params: BicopterParams, bandwidth_rad_s: float = ATTITUDE_BANDWIDTH_RAD_S,
+                 damping: float = ATTITUDE_DAMPING) -> None:
+        if not (bandwidth_rad_s > 0.0 and damping >= math.sqrt(0.5)):
+            raise ValueError("AttitudeController: bandwidth must be > 0 and damping >= 0.707")
+        self.params = params
+        A, B = linearise(params)
+        self.A = A[6:12, 6:12]
+        self.B = B[6:12, 1:4]
+        effectiveness = np.array([self.B[3, 0], self.B[4, 1], self.B[5, 2]])
+        rho = bandwidth_rad_s ** -4
+        q_rate = (4.0 * damping ** 2 - 2.0) * bandwidth_rad_s ** 2 * rho
+        self.Q = np.diag([1.0, 1.0, 1.0, q_rate, q_rate, q_rate])
+        self.R = np.diag(rho * effectiveness ** 2)
+        self.K = lqr_gain(self.A, self.B, self.Q, self.R)
+        self.u_z_max = params.u_z_max
+        self._rows = tuple(tuple(float(v) for v in row) for row in self.K)
+
+    def control(self, state: np.ndarray | Sequence[float], roll_ref: float, pitch_ref: float, yaw_ref: float,
+                thrust_norm: float) -> np.ndarray:
+        """Virtual inputs (rad^2/s^2) holding roll/pitch/yaw references (rad) at normalised thrust 0..1."""
+        return np.array(self.control_floats(state, roll_ref, pitch_ref, yaw_ref, thrust_norm))
+
+    def control_floats(self, state: Sequence[float], roll_ref: float, pitch_ref: float, yaw_ref: float,
+                       thrust_norm: float) -> tuple[float, float, float, float]:
+        """`control` on floats, returning a 4-tuple."""
+        phi, th, psi, p, q, r = (float(v) for v in state[6:12])
+        e = (phi - roll_ref, th - pitch_ref, _wrap_pi(psi - yaw_ref), p, q, r)
+        k0, k1, k2 = self._rows
+        return (float(thrust_norm) * self.u_z_max, -sum(k * v for k, v in zip(k0, e)),
+                -sum(k * v for k, v in zip(k1, e)), -sum(k * v for k, v in zip(k2, e)))
