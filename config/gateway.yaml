@@ -17,3 +17,20 @@ safety:
   robust_delta_mps2: 0.0      # bound on unmodelled vertical acceleration (wind, mass error)
   position_margin_m: 0.5      # position targets are clamped this far inside the safe band
   velocity_gamma: 1.0         # first-order barrier gain for vertical velocity setpoints, 1/s
+
+gateway:
+  state_timeout: 0.2          # s: the vehicle state is fresh only while z, vz, roll, pitch are younger than this
+  command_timeout: 0.5        # s: a held setpoint is re-filtered and re-sent until it is this old
+  filter_rate_hz: 100         # Hz: re-emitter rate
+  fallback: hover             # hover (hover thrust, barrier-limited when the state allows) | hold (also switch to HOLD)
+  monitor_only: false         # true: change nothing, log and count what the filter would have done
+  statustext_min_interval: 1.0  # s: at most one STATUSTEXT of each kind per interval
+  release_delay: 1.0          # s: inactive this long before "stopped limiting" is reported
+  hover_thrust: 0.4           # normalised thrust that holds a level vehicle (bundled simulator: MPC_THR_HOVER 0.4)
+  thrust_semantics: thrust    # meaning of SET_ATTITUDE_TARGET.thrust: thrust (PX4)
+  message_rates_hz:           # requested from the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL once it is seen
+    LOCAL_POSITION_NED: 50
+    ATTITUDE: 50
+    HOME_POSITION: 1
+    EXTENDED_SYS_STATE: 5
+    GLOBAL_POSITION_INT: 10

@@ -1,0 +1,205 @@
+"""The whole gateway's configuration: `config/gateway.yaml` loaded, validated and made immutable.
+
+Two sections: `safety:` (the altitude filter, validated by `gateway.safety.SafetyConfig.from_dict`) and
+`gateway:` (timeouts, rates, fallback, monitor-only, hover thrust; validated here). Every error is a
+`ConfigError` whose message names the offending key and the reason (`"gateway.fallback: must be one of
+hover, hold"`); unknown keys are rejected, so a misspelt key never silently keeps its default.
+
+Units: seconds (`*_timeout`, `statustext_min_interval`, `release_delay`), hertz (`*_hz`), normalised
+thrust 0..1 (`hover_thrust`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping
+
+import yaml
+
+from gateway.safety.config import ConfigError, SafetyConfig
+
+DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "gateway.yaml"
+
+FALLBACKS = ("hover", "hold")
+THRUST_SEMANTICS = ("thrust",)   # "climb_rate" (ArduPilot GUIDED without GUID_OPTIONS bit 3) comes later
+
+#: Telemetry the gateway needs, by MAVLink message name, and the rate (Hz) it asks the vehicle for.
+DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = MappingProxyType({
+    "LOCAL_POSITION_NED": 50.0,
+    "ATTITUDE": 50.0,
+    "HOME_POSITION": 1.0,
+    "EXTENDED_SYS_STATE": 5.0,
+    "GLOBAL_POSITION_INT": 10.0,
+})
+
+#: Message ids of the names accepted in `gateway.message_rates_hz` (standard MAVLink common set).
+MESSAGE_IDS: Mapping[str, int] = MappingProxyType({
+    "HEARTBEAT": 0,
+    "SYS_STATUS": 1,
+    "GPS_RAW_INT": 24,
+    "ATTITUDE": 30,
+    "ATTITUDE_QUATERNION": 31,
+    "LOCAL_POSITION_NED": 32,
+    "GLOBAL_POSITION_INT": 33,
+    "ATTITUDE_TARGET": 83,
+    "POSITION_TARGET_LOCAL_NED": 85,
+    "HOME_POSITION": 242,
+    "EXTENDED_SYS_STATE": 245,
+})
+
+
+@dataclass(frozen=True)
+class GatewaySettings:
+    """The `gateway:` section.
+
+    state_timeout: s; the vehicle state is fresh only while every value the filter needs is younger.
+    command_timeout: s; the re-emitter stops repeating a held command older than this.
+    filter_rate_hz: Hz; rate at which the held command is re-filtered and re-sent.
+    fallback: "hover" (hover thrust, limited by the barrier when the state allows) or "hold" (also ask the
+        vehicle to switch to its position-hold mode).
+    monitor_only: forward every command unchanged; log and count what the filter would have done.
+    statustext_min_interval: s; at most one STATUSTEXT of each kind per interval.
+    release_delay: s; the filter must have been inactive this long before "stopped intervening" is said.
+    hover_thrust: normalised thrust (0..1) that holds a level vehicle (PX4 MPC_THR_HOVER).
+    thrust_semantics: meaning of SET_ATTITUDE_TARGET.thrust: "thrust" (PX4, ArduPilot with GUID_OPTIONS bit 3).
+    message_rates_hz: telemetry requested from the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL, name -> Hz.
+    """
+
+    state_timeout: float = 0.2
+    command_timeout: float = 0.5
+    filter_rate_hz: float = 100.0
+    fallback: str = "hover"
+    monitor_only: bool = False
+    statustext_min_interval: float = 1.0
+    release_delay: float = 1.0
+    hover_thrust: float = 0.4
+    thrust_semantics: str = "thrust"
+    message_rates_hz: Mapping[str, float] = field(default_factory=lambda: DEFAULT_MESSAGE_RATES_HZ)
+
+    def __post_init__(self) -> None:
+        _validate_gateway(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "GatewaySettings":
+        """Build from a mapping (the YAML section); unknown keys and bad values raise ConfigError."""
+        if not isinstance(data, Mapping):
+            raise ConfigError("gateway", "must be a mapping")
+        known = {f.name for f in fields(cls)}
+        for key in data:
+            if key not in known:
+                raise ConfigError(f"gateway.{key}", f"unknown key (known: {', '.join(sorted(known))})")
+        return cls(**data)
+
+    def replace(self, **changes: Any) -> "GatewaySettings":
+        """A copy with `changes` applied, validated."""
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class GatewayConfig:
+    """Everything the gateway process is configured with."""
+
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    gateway: GatewaySettings = field(default_factory=GatewaySettings)
+    source: str = "<defaults>"   # where it was loaded from, for messages
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None, source: str = "<dict>") -> "GatewayConfig":
+        """Build from the whole document (top-level keys `safety`, `gateway`); unknown keys rejected."""
+        data = {} if data is None else data
+        if not isinstance(data, Mapping):
+            raise ConfigError(source, "the document must be a mapping of sections")
+        sections = ("safety", "gateway")
+        for key in data:
+            if key not in sections:
+                raise ConfigError(str(key), f"unknown section (known: {', '.join(sections)})")
+        safety_data = data.get("safety") or {}
+        gateway_data = data.get("gateway") or {}
+        if not isinstance(safety_data, Mapping):
+            raise ConfigError("safety", "must be a mapping")
+        return cls(safety=SafetyConfig.from_dict(safety_data, prefix="safety"),
+                   gateway=GatewaySettings.from_dict(gateway_data),
+                   source=source)
+
+    def with_monitor_only(self, monitor_only: bool) -> "GatewayConfig":
+        """A copy with `gateway.monitor_only` set (the CLI's `--monitor-only`)."""
+        return replace(self, gateway=self.gateway.replace(monitor_only=monitor_only))
+
+
+def load_config(path: str | Path | None = None) -> GatewayConfig:
+    """Load and validate a gateway YAML file (default: the repository's `config/gateway.yaml`).
+
+    Raises ConfigError naming the key (or the file, if it cannot be read or parsed) and the reason.
+    """
+    p = Path(path) if path is not None else DEFAULT_CONFIG_PATH
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise ConfigError(str(p), f"cannot read the file: {e.strerror or e}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ConfigError(str(p), f"not valid YAML{where}: {getattr(e, 'problem', None) or e}") from None
+    return GatewayConfig.from_dict(data, source=str(p))
+
+
+# ----------------------------------------------------------------------------------------------- helpers
+
+def _number(value: Any, key: str, *, positive: bool = False, lo: float | None = None,
+            hi: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(key, f"must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ConfigError(key, f"must be finite, got {value!r}")
+    if positive and v <= 0.0:
+        raise ConfigError(key, f"must be > 0, got {value!r}")
+    if lo is not None and v < lo:
+        raise ConfigError(key, f"must be >= {lo:g}, got {value!r}")
+    if hi is not None and v > hi:
+        raise ConfigError(key, f"must be <= {hi:g}, got {value!r}")
+    return v
+
+
+def _message_rates(value: Any, key: str) -> Mapping[str, float]:
+    if not isinstance(value, Mapping):
+        raise ConfigError(key, "must be a mapping of MAVLink message names to rates in Hz")
+    rates: dict[str, float] = {}
+    for name, rate in value.items():
+        if name not in MESSAGE_IDS:
+            raise ConfigError(f"{key}.{name}", f"unknown message (known: {', '.join(sorted(MESSAGE_IDS))})")
+        rates[name] = _number(rate, f"{key}.{name}", lo=0.0, hi=1000.0)
+    return MappingProxyType(rates)
+
+
+def _validate_gateway(s: GatewaySettings, prefix: str = "gateway") -> None:
+    """Check (and normalise: ints to floats, rates to a read-only mapping) every field of `s`."""
+    def set_(name: str, v: Any) -> None:
+        object.__setattr__(s, name, v)
+
+    set_("state_timeout", _number(s.state_timeout, f"{prefix}.state_timeout", positive=True, hi=10.0))
+    set_("command_timeout", _number(s.command_timeout, f"{prefix}.command_timeout", positive=True, hi=10.0))
+    set_("filter_rate_hz", _number(s.filter_rate_hz, f"{prefix}.filter_rate_hz", lo=1.0, hi=1000.0))
+    set_("statustext_min_interval", _number(s.statustext_min_interval, f"{prefix}.statustext_min_interval",
+                                            lo=0.0, hi=60.0))
+    set_("release_delay", _number(s.release_delay, f"{prefix}.release_delay", lo=0.0, hi=60.0))
+    hover = s.hover_thrust
+    if isinstance(hover, str):
+        raise ConfigError(f"{prefix}.hover_thrust", f"must be a number in (0, 1), got {hover!r}")
+    hover = _number(hover, f"{prefix}.hover_thrust", positive=True)
+    if hover >= 1.0:
+        raise ConfigError(f"{prefix}.hover_thrust", f"must be < 1 (normalised thrust), got {hover!r}")
+    set_("hover_thrust", hover)
+    if s.fallback not in FALLBACKS:
+        raise ConfigError(f"{prefix}.fallback", f"must be one of {', '.join(FALLBACKS)}, got {s.fallback!r}")
+    if s.thrust_semantics not in THRUST_SEMANTICS:
+        raise ConfigError(f"{prefix}.thrust_semantics",
+                          f"must be one of {', '.join(THRUST_SEMANTICS)}, got {s.thrust_semantics!r}")
+    if not isinstance(s.monitor_only, bool):
+        raise ConfigError(f"{prefix}.monitor_only", f"must be true or false, got {s.monitor_only!r}")
+    set_("message_rates_hz", _message_rates(s.message_rates_hz, f"{prefix}.message_rates_hz"))

@@ -1,0 +1,84 @@
+"""Flight log: one CSV row per filter decision, written in batches off the I/O thread.
+
+`record()` only appends a tuple to a deque (the hot path; deque append/popleft are thread-safe); a writer
+thread drains and writes it every `flush_interval` s, and `close()` writes the rest. Columns:
+
+    t          s, Unix time (wall clock, so the log lines up with other logs of the same flight)
+    z, vz      m, m/s: NED, relative to home (height = -z), as the filter saw them (last known if stale)
+    h          barrier value at that state (nan when it could not be evaluated)
+    nominal    commanded normalised thrust (nan when the command was unusable)
+    filtered   thrust sent (or that would have been sent, in monitor-only mode)
+    active     1 if the sent thrust differs from the nominal
+    infeasible 1 if the constraints could not all hold
+    fallback   1 if the fail-safe replaced the command
+    reemitted  1 for a re-emitter decision, 0 for an arriving command
+    reason     why ('' for plain filtering)
+"""
+
+from __future__ import annotations
+
+import csv
+from collections import deque
+import threading
+import time
+from pathlib import Path
+
+from gateway.guard import Decision
+
+COLUMNS = ("t", "z", "vz", "h", "nominal", "filtered", "active", "infeasible", "fallback", "reemitted", "reason")
+
+
+class FlightLog:
+    """CSV flight log at `path`; `record` is cheap and thread-safe, `close` flushes and stops the writer.
+
+    Decision times are monotonic seconds; `clock_offset` (s) turns them into Unix time.
+    """
+
+    def __init__(self, path: str | Path, flush_interval: float = 0.5) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "w", newline="")
+        self._writer = csv.writer(self._file)
+        self._writer.writerow(COLUMNS)
+        self._file.flush()
+        self._rows: deque[tuple[object, ...]] = deque()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.clock_offset = time.time() - time.monotonic()
+        self.flush_interval = flush_interval
+        self.rows_written = 0
+        self._thread = threading.Thread(target=self._run, name="flightlog", daemon=True)
+        self._thread.start()
+
+    def record(self, d: Decision) -> None:
+        """Queue one decision (called on the I/O thread)."""
+        self._rows.append((d.t, d.z, d.vz, d.h, d.nominal, d.filtered, d.active, d.infeasible, d.fallback,
+                           d.reemitted, d.reason))
+
+    def flush(self) -> None:
+        """Write every queued row now."""
+        with self._lock:
+            if self._file.closed:
+                return
+            rows = [self._rows.popleft() for _ in range(len(self._rows))]
+            if not rows:
+                return
+            off = self.clock_offset
+            self._writer.writerows(
+                (f"{t + off:.6f}", f"{z:.4f}", f"{vz:.4f}", f"{h:.4f}", f"{nom:.5f}", f"{filt:.5f}",
+                 int(act), int(inf), int(fb), int(re), reason)
+                for t, z, vz, h, nom, filt, act, inf, fb, re, reason in rows)
+            self._file.flush()
+            self.rows_written += len(rows)
+
+    def close(self) -> None:
+        """Stop the writer thread, write what is left, close the file."""
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.flush()
+        with self._lock:
+            self._file.close()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.flush_interval):
+            self.flush()

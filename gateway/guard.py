@@ -1,0 +1,235 @@
+"""Setpoint recognition and rewriting: SET_ATTITUDE_TARGET (82) thrust through the altitude filter.
+
+Wire layout of the payload (MAVLink 2, fields ordered by size; pymavlink 2.4.50 knows only the first 39
+bytes):
+
+    time_boot_ms u32 @0 | q float[4] @4 (w, x, y, z) | body_roll_rate @20 | body_pitch_rate @24 |
+    body_yaw_rate @28 | thrust float @32 | target_system u8 @36 | target_component u8 @37 |
+    type_mask u8 @38 | thrust_body float[3] @39..51 (extension, body NED, normalised -1..1)
+
+type_mask bits: 1/2/4 body rates ignored, 32 thrust_body used instead of thrust, 64 thrust ignored,
+128 attitude ignored. With bit 32 the vertical content is `thrust_body[2]`, body NED, so the upward
+normalised thrust is `-thrust_body[2]` (PX4 itself writes `thrust_body[2] = -thrust` for multicopters).
+
+Rewriting changes one float in place in the zero-extended payload and keeps every other byte, including
+extension bytes the gateway does not know; `gateway.frames.repack` recomputes the CRC and re-truncates
+trailing zeros. A command that cannot be judged (NaN/inf, thrust outside 0..1, a non-unit quaternion
+while the attitude is used) is never forwarded as is: it is replaced by the fallback setpoint.
+
+Thrust values are normalised 0..1 (upward); heights in the log are metres above home.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+from gateway.safety.altitude_filter import AltitudeFilter, FilterResult, VerticalState
+from gateway.state import VehicleState
+
+MSG_SET_ATTITUDE_TARGET = 82
+BASE_LEN = 39            # payload bytes pymavlink 2.4.50 knows (and the only ones in MAVLink 1)
+FULL_LEN = 51            # with the thrust_body extension
+
+MASK_BODY_RATES_IGNORED = 1 | 2 | 4
+MASK_THRUST_BODY = 32
+MASK_THRUST_IGNORED = 64
+MASK_ATTITUDE_IGNORED = 128
+
+THRUST_OFFSET = 32
+THRUST_BODY_Z_OFFSET = 47
+QUATERNION_TOLERANCE = 1e-2      # | |q| - 1 | above this is a malformed attitude
+THRUST_TOLERANCE = 1e-6          # thrust may exceed 0..1 by float rounding only
+
+_BASE = struct.Struct("<I4f3ffBBB")
+_THRUST_BODY = struct.Struct("<3f")
+_FLOAT = struct.Struct("<f")
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeTarget:
+    """A decoded SET_ATTITUDE_TARGET. `payload` is the original payload zero-extended to FULL_LEN (MAVLink
+    2) or BASE_LEN (MAVLink 1); bytes beyond FULL_LEN (unknown future extensions) are kept."""
+
+    payload: bytes
+    time_boot_ms: int
+    q: tuple[float, float, float, float]
+    body_rates: tuple[float, float, float]
+    thrust_field: float
+    target_system: int
+    target_component: int
+    type_mask: int
+    thrust_body: tuple[float, float, float]
+
+    @property
+    def thrust_ignored(self) -> bool:
+        return bool(self.type_mask & MASK_THRUST_IGNORED)
+
+    @property
+    def attitude_ignored(self) -> bool:
+        return bool(self.type_mask & MASK_ATTITUDE_IGNORED)
+
+    @property
+    def uses_thrust_body(self) -> bool:
+        return bool(self.type_mask & MASK_THRUST_BODY)
+
+    @property
+    def thrust(self) -> float:
+        """Commanded upward normalised thrust: `thrust`, or `-thrust_body[2]` with type_mask bit 32."""
+        return -self.thrust_body[2] if self.uses_thrust_body else self.thrust_field
+
+    def problem(self) -> str:
+        """Why this command cannot be judged ('' if it can): non-finite values, thrust outside 0..1,
+        a non-unit quaternion while the attitude is used."""
+        if not self.attitude_ignored and not is_unit_quaternion(self.q):
+            return f"quaternion {'NaN/inf' if not all(map(math.isfinite, self.q)) else 'not unit'}"
+        for bit, rate in zip((1, 2, 4), self.body_rates):
+            if not self.type_mask & bit and not math.isfinite(rate):
+                return "body rate NaN/inf"
+        if self.thrust_ignored:
+            return ""
+        if self.uses_thrust_body and not all(math.isfinite(c) for c in self.thrust_body):
+            return "thrust_body NaN/inf"
+        t = self.thrust
+        if not math.isfinite(t):
+            return "thrust NaN/inf"
+        if t < -THRUST_TOLERANCE or t > 1.0 + THRUST_TOLERANCE:
+            return f"thrust {t:.3g} outside 0..1"
+        return ""
+
+    def with_thrust(self, thrust: float) -> bytes:
+        """The payload with the vertical thrust replaced by `thrust` (upward, 0..1), every other byte kept."""
+        buf = bytearray(self.payload)
+        if self.uses_thrust_body and len(buf) >= FULL_LEN:
+            _FLOAT.pack_into(buf, THRUST_BODY_Z_OFFSET, -thrust)
+        else:
+            _FLOAT.pack_into(buf, THRUST_OFFSET, thrust)
+        return bytes(buf)
+
+    def replaced(self, q: tuple[float, float, float, float], thrust: float) -> bytes:
+        """A clean payload for the fallback: attitude `q`, body rates ignored, scalar `thrust`, same time and
+        target; extension bytes dropped (they belong to the command that is being replaced)."""
+        mask = (self.type_mask | MASK_BODY_RATES_IGNORED) & ~(MASK_THRUST_BODY | MASK_THRUST_IGNORED
+                                                               | MASK_ATTITUDE_IGNORED)
+        return _BASE.pack(self.time_boot_ms, *q, 0.0, 0.0, 0.0, thrust, self.target_system,
+                          self.target_component, mask)
+
+
+def decode_attitude_target(payload: bytes, version: int = 2) -> AttitudeTarget:
+    """Decode a SET_ATTITUDE_TARGET payload as it arrived (MAVLink 2 zero-truncation allowed)."""
+    size = FULL_LEN if version == 2 else BASE_LEN
+    full = payload + bytes(size - len(payload)) if len(payload) < size else bytes(payload)
+    boot, qw, qx, qy, qz, rr, pr, yr, thrust, tsys, tcomp, mask = _BASE.unpack_from(full)
+    tb = _THRUST_BODY.unpack_from(full, BASE_LEN) if len(full) >= FULL_LEN else (0.0, 0.0, 0.0)
+    return AttitudeTarget(full, boot, (qw, qx, qy, qz), (rr, pr, yr), thrust, tsys, tcomp, mask, tb)
+
+
+def is_unit_quaternion(q: tuple[float, float, float, float]) -> bool:
+    """All components finite and the norm within QUATERNION_TOLERANCE of 1."""
+    return all(math.isfinite(c) for c in q) and abs(math.sqrt(sum(c * c for c in q)) - 1.0) <= QUATERNION_TOLERANCE
+
+
+def level_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """Quaternion (w, x, y, z) of a level attitude with heading `yaw` (rad)."""
+    return (math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0))
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """One judgement of a thrust command. Heights/z in metres (z NED relative to home), thrust 0..1.
+
+    filtered: the thrust sent (or, in monitor-only mode, that would have been sent).
+    active: the filter changed the command; fallback: the fail-safe replaced it; reason: why (or '').
+    reemitted: made by the re-emitter rather than for an arriving command.
+    """
+
+    t: float
+    z: float
+    vz: float
+    h: float
+    nominal: float
+    filtered: float
+    active: bool
+    infeasible: bool
+    fallback: bool
+    reason: str
+    reemitted: bool = False
+
+
+class ThrustGuard:
+    """Judges attitude/thrust commands against the vehicle state and rewrites them.
+
+    Fallback (no fresh state, or a command that cannot be judged), in both `hover` and `hold` modes:
+    * fresh state, invalid command: hover thrust limited by the barrier (`filter(state, T_hover)`), attitude
+      of the command if it is valid, else of the last valid command, else level at the current heading;
+    * no fresh state: the barrier cannot be evaluated, so `min(nominal, T_hover)` (T_hover if the nominal is
+      unusable): never more vertical energy than hover, attitude kept as above.
+    (`hold` additionally asks the vehicle for its hold mode; that is the app's job, on `fallback`.)
+    """
+
+    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, hover_thrust: float) -> None:
+        self.filter = altitude_filter
+        self.state = state
+        self.hover_thrust = hover_thrust
+        self._last_valid_q: tuple[float, float, float, float] | None = None
+
+    def judge(self, sp: AttitudeTarget, now: float,
+              reemitted: bool = False) -> tuple[bytes | None, Decision | None]:
+        """Return (payload to send, or None to send the original unchanged; the decision).
+
+        Commands with thrust ignored (type_mask bit 64) and a valid attitude pass unchanged, with no decision
+        (there is nothing vertical to judge); with an invalid attitude they are replaced like any other
+        invalid command.
+        """
+        problem = sp.problem()
+        vs = self.state.vertical_state(now)
+        if not problem and not sp.attitude_ignored:
+            self._last_valid_q = sp.q
+        if not problem and sp.thrust_ignored:
+            return None, None
+        if problem:
+            nominal = math.nan
+            value, result = self._fallback_thrust(vs, None)
+            payload = sp.replaced(self._fallback_q(sp), value)
+            return payload, self._decision(now, vs, nominal, value, result, True, f"invalid: {problem}", reemitted)
+        nominal = sp.thrust
+        if vs is None:
+            value, result = self._fallback_thrust(None, nominal)
+            reason = self.state.stale_reason(now) or "stale state"
+            payload = None if value == nominal else sp.with_thrust(value)
+            return payload, self._decision(now, vs, nominal, value, result, True, reason, reemitted)
+        result = self.filter.filter(vs, nominal)
+        payload = sp.with_thrust(result.value) if result.value != nominal else None
+        return payload, self._decision(now, vs, nominal, result.value, result, False, "", reemitted)
+
+    def _fallback_thrust(self, vs: VerticalState | None, nominal: float | None) -> tuple[float, FilterResult | None]:
+        if vs is not None:
+            result = self.filter.filter(vs, self.hover_thrust)
+            return result.value, result
+        return (self.hover_thrust if nominal is None else min(nominal, self.hover_thrust)), None
+
+    def _fallback_q(self, sp: AttitudeTarget) -> tuple[float, float, float, float]:
+        if not sp.attitude_ignored and is_unit_quaternion(sp.q):
+            return sp.q
+        if self._last_valid_q is not None:
+            return self._last_valid_q
+        yaw = self.state.attitude.yaw if self.state.attitude is not None else 0.0
+        return level_quaternion(yaw)
+
+    def _decision(self, now: float, vs: VerticalState | None, nominal: float, value: float,
+                  result: FilterResult | None, fallback: bool, reason: str, reemitted: bool) -> Decision:
+        last = vs if vs is not None else self.state.last_vertical_state(now)
+        z = last.z_m if last is not None else math.nan
+        vz = last.vz_mps if last is not None else math.nan
+        h = result.h_ceiling if result is not None else math.nan
+        if fallback:
+            active = math.isnan(nominal) or value != nominal      # an invalid command is always replaced
+        else:
+            active = result is not None and result.active
+        infeasible = result is not None and result.infeasible
+        if not reason and infeasible:
+            reason = "infeasible"
+        elif not reason and active:
+            reason = "ceiling" if value < nominal else "floor"
+        return Decision(now, z, vz, h, nominal, value, active, infeasible, fallback, reason, reemitted)

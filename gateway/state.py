@@ -1,0 +1,261 @@
+"""The vehicle's state as seen in its telemetry, each value stamped with the time it was received.
+
+Decodes only the few messages the filter needs, straight from the (zero-extended) payload bytes, and
+only from the vehicle's autopilot component (the first component of the vehicle link whose HEARTBEAT
+names a real autopilot, i.e. not MAV_AUTOPILOT_INVALID):
+
+* LOCAL_POSITION_NED (32): x, y, z (NED, m, local origin), vx, vy, vz (m/s)
+* ATTITUDE (30) / ATTITUDE_QUATERNION (31): roll, pitch, yaw (rad), whichever arrived last
+* HEARTBEAT (0): armed, base and custom mode, autopilot, vehicle type
+* HOME_POSITION (242): home in the local frame (z, m) and AMSL (m); heights are relative to home
+* GLOBAL_POSITION_INT (33): AMSL and relative altitude (m)
+* EXTENDED_SYS_STATE (245): landed state (on ground, in air, taking off, landing)
+
+Times are the receiver's monotonic clock (s). `fresh(now)` holds only while position/velocity and
+attitude are both younger than `state_timeout`; `vertical_state(now)` is then the filter's input.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+from gateway.safety.altitude_filter import VerticalState
+
+MSG_HEARTBEAT = 0
+MSG_ATTITUDE = 30
+MSG_ATTITUDE_QUATERNION = 31
+MSG_LOCAL_POSITION_NED = 32
+MSG_GLOBAL_POSITION_INT = 33
+MSG_HOME_POSITION = 242
+MSG_EXTENDED_SYS_STATE = 245
+
+#: Message ids this module decodes (the app observes these on the vehicle link).
+OBSERVED_MSGIDS = (MSG_HEARTBEAT, MSG_ATTITUDE, MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED,
+                   MSG_GLOBAL_POSITION_INT, MSG_HOME_POSITION, MSG_EXTENDED_SYS_STATE)
+
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_INVALID = 8
+MAV_AUTOPILOT_PX4 = 12
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+PX4_MAIN_MODE_OFFBOARD = 6
+ARDUPILOT_COPTER_GUIDED = 4
+MAV_LANDED_STATE_ON_GROUND = 1
+MAV_LANDED_STATE_LANDING = 4
+#: HEARTBEAT types that are not vehicles (GCS 6, gimbal 26, ADSB 27, camera 30, onboard controller 18, ...).
+NON_VEHICLE_TYPES = frozenset({6, 18, 26, 27, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42})
+
+_HEARTBEAT = struct.Struct("<IBBBBB")          # custom_mode, type, autopilot, base_mode, system_status, version
+_ATTITUDE = struct.Struct("<Ifff")             # time_boot_ms, roll, pitch, yaw
+_ATTITUDE_Q = struct.Struct("<Iffff")          # time_boot_ms, q1 (w), q2 (x), q3 (y), q4 (z)
+_LOCAL_POSITION = struct.Struct("<Iffffff")    # time_boot_ms, x, y, z, vx, vy, vz
+_GLOBAL_POSITION = struct.Struct("<Iiiii")     # time_boot_ms, lat, lon, alt (mm AMSL), relative_alt (mm)
+_HOME_POSITION = struct.Struct("<iiifff")      # lat, lon, altitude (mm AMSL), x, y, z (local NED, m)
+_EXTENDED_SYS_STATE = struct.Struct("<BB")     # vtol_state, landed_state
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    """The vehicle autopilot's last HEARTBEAT."""
+
+    custom_mode: int
+    mav_type: int
+    autopilot: int
+    base_mode: int
+    system_status: int
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def external_control(self) -> bool:
+        """True in the mode where external setpoints are obeyed: PX4 OFFBOARD, ArduPilot GUIDED."""
+        if not self.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return False
+        if self.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+            return self.custom_mode == ARDUPILOT_COPTER_GUIDED
+        return (self.custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD
+
+
+@dataclass(frozen=True, slots=True)
+class LocalPosition:
+    """LOCAL_POSITION_NED: metres and m/s, NED, relative to the vehicle's local origin."""
+
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    vz: float
+
+
+@dataclass(frozen=True, slots=True)
+class Attitude:
+    """Euler angles, rad."""
+
+    roll: float
+    pitch: float
+    yaw: float
+
+
+class VehicleState:
+    """What the gateway knows of the vehicle, fed by `observe(...)` with every frame from the vehicle link.
+
+    state_timeout: s, freshness limit of position/velocity and attitude.
+    landed_timeout: s; a landed state older than this is treated as unknown (then `airborne` is False, so
+        an optional floor barrier never pushes a vehicle whose landed state is unknown upward).
+    reappear_gap: s; a vehicle HEARTBEAT after a silence this long counts as the vehicle reappearing.
+    """
+
+    def __init__(self, state_timeout: float = 0.2, landed_timeout: float = 1.0, reappear_gap: float = 3.0) -> None:
+        self.state_timeout = state_timeout
+        self.landed_timeout = landed_timeout
+        self.reappear_gap = reappear_gap
+        self.sysid: int | None = None
+        self.compid: int | None = None
+        self.heartbeat: Heartbeat | None = None
+        self.heartbeat_t = -math.inf
+        self.position: LocalPosition | None = None
+        self.position_t = -math.inf
+        self.attitude: Attitude | None = None
+        self.attitude_t = -math.inf
+        self.home_z: float | None = None          # home in the local frame, NED z (m)
+        self.home_amsl_m: float | None = None
+        self.home_t = -math.inf
+        self.amsl_m: float | None = None          # GLOBAL_POSITION_INT alt, m AMSL
+        self.relative_alt_m: float | None = None  # GLOBAL_POSITION_INT relative_alt, m above home
+        self.global_t = -math.inf
+        self.landed_state: int | None = None
+        self.landed_t = -math.inf
+        self.last_telemetry_t = -math.inf         # any decoded frame from the autopilot
+        self._boot_ms: int | None = None
+        self.appearances = 0                      # times the vehicle appeared (first sight, reboot, change)
+
+    # ------------------------------------------------------------------ input
+
+    def observe(self, msgid: int, sysid: int, compid: int, payload: bytes, now: float) -> bool:
+        """Take one frame's zero-extended payload. Return True when the vehicle (re)appeared (first
+        HEARTBEAT, a HEARTBEAT after `reappear_gap` of silence, a new system id, or a reboot seen as
+        time_boot_ms going backwards): the caller then (re)requests its telemetry rates."""
+        if msgid == MSG_HEARTBEAT:
+            return self._heartbeat(sysid, compid, payload, now)
+        if sysid != self.sysid or compid != self.compid:
+            return False
+        self.last_telemetry_t = now
+        if msgid == MSG_LOCAL_POSITION_NED:
+            boot_ms, x, y, z, vx, vy, vz = _LOCAL_POSITION.unpack_from(payload)
+            self.position = LocalPosition(x, y, z, vx, vy, vz)
+            self.position_t = now
+            return self._boot_time(boot_ms)
+        if msgid == MSG_ATTITUDE:
+            boot_ms, roll, pitch, yaw = _ATTITUDE.unpack_from(payload)
+            self.attitude = Attitude(roll, pitch, yaw)
+            self.attitude_t = now
+            return self._boot_time(boot_ms)
+        if msgid == MSG_ATTITUDE_QUATERNION:
+            boot_ms, w, x, y, z = _ATTITUDE_Q.unpack_from(payload)
+            self.attitude = Attitude(*quaternion_to_euler(w, x, y, z))
+            self.attitude_t = now
+            return self._boot_time(boot_ms)
+        if msgid == MSG_HOME_POSITION:
+            _lat, _lon, alt_mm, _x, _y, z = _HOME_POSITION.unpack_from(payload)
+            self.home_z = z
+            self.home_amsl_m = alt_mm / 1000.0
+            self.home_t = now
+        elif msgid == MSG_GLOBAL_POSITION_INT:
+            _boot, _lat, _lon, alt_mm, rel_mm = _GLOBAL_POSITION.unpack_from(payload)
+            self.amsl_m = alt_mm / 1000.0
+            self.relative_alt_m = rel_mm / 1000.0
+            self.global_t = now
+        elif msgid == MSG_EXTENDED_SYS_STATE:
+            self.landed_state = _EXTENDED_SYS_STATE.unpack_from(payload)[1]
+            self.landed_t = now
+        return False
+
+    def _heartbeat(self, sysid: int, compid: int, payload: bytes, now: float) -> bool:
+        custom_mode, mav_type, autopilot, base_mode, status, _ver = _HEARTBEAT.unpack_from(payload)
+        if autopilot == MAV_AUTOPILOT_INVALID or mav_type in NON_VEHICLE_TYPES:
+            return False
+        if self.sysid is not None and (sysid, compid) != (self.sysid, self.compid):
+            if now - self.heartbeat_t < self.reappear_gap:
+                return False   # a second autopilot while ours is alive: ignore it
+        appeared = (sysid, compid) != (self.sysid, self.compid) or now - self.heartbeat_t > self.reappear_gap
+        if (sysid, compid) != (self.sysid, self.compid):
+            self._forget()
+        self.sysid, self.compid = sysid, compid
+        self.heartbeat = Heartbeat(custom_mode, mav_type, autopilot, base_mode, status)
+        self.heartbeat_t = now
+        if appeared:
+            self.appearances += 1
+        return appeared
+
+    def _boot_time(self, boot_ms: int) -> bool:
+        rebooted = self._boot_ms is not None and boot_ms + 1000 < self._boot_ms
+        self._boot_ms = boot_ms
+        if rebooted:
+            self.appearances += 1
+        return rebooted
+
+    def _forget(self) -> None:
+        self.position = self.attitude = self.home_z = self.home_amsl_m = None
+        self.position_t = self.attitude_t = self.home_t = self.global_t = self.landed_t = -math.inf
+        self.amsl_m = self.relative_alt_m = self.landed_state = self._boot_ms = None
+
+    # ------------------------------------------------------------------ output
+
+    def fresh(self, now: float) -> bool:
+        """True while position/velocity and attitude are both younger than `state_timeout`."""
+        return now - self.position_t < self.state_timeout and now - self.attitude_t < self.state_timeout
+
+    def stale_reason(self, now: float) -> str:
+        """Why the state is not fresh (for STATUSTEXT and the flight log); '' when it is."""
+        if self.sysid is None:
+            return "no vehicle"
+        missing = [name for name, t in (("position", self.position_t), ("attitude", self.attitude_t))
+                   if now - t >= self.state_timeout]
+        return f"stale {'+'.join(missing)}" if missing else ""
+
+    @property
+    def z_home(self) -> float | None:
+        """NED z (m) relative to home (local origin if home is not known yet); None before any position."""
+        if self.position is None:
+            return None
+        return self.position.z - (self.home_z or 0.0)
+
+    def vertical_state(self, now: float) -> VerticalState | None:
+        """The filter's input if the state is fresh, else None."""
+        return self.last_vertical_state(now) if self.fresh(now) else None
+
+    def last_vertical_state(self, now: float) -> VerticalState | None:
+        """The filter's input from the last values of any age; None before position and attitude arrived."""
+        if self.position is None or self.attitude is None:
+            return None
+        landed = self.landed_state if now - self.landed_t < self.landed_timeout else None
+        return VerticalState(
+            z_m=self.position.z - (self.home_z or 0.0),
+            vz_mps=self.position.vz,
+            roll_rad=self.attitude.roll,
+            pitch_rad=self.attitude.pitch,
+            airborne=landed is not None and landed != MAV_LANDED_STATE_ON_GROUND,
+            landing=landed == MAV_LANDED_STATE_LANDING,
+        )
+
+    @property
+    def armed(self) -> bool:
+        return self.heartbeat is not None and self.heartbeat.armed
+
+    @property
+    def external_control(self) -> bool:
+        """The vehicle's last HEARTBEAT says OFFBOARD (PX4) or GUIDED (ArduPilot)."""
+        return self.heartbeat is not None and self.heartbeat.external_control
+
+
+def quaternion_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Hamilton quaternion (body to NED) to roll, pitch, yaw (rad, ZYX)."""
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw

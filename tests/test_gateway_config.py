@@ -1,0 +1,77 @@
+"""gateway.config: the repository's gateway.yaml loads; bad files name the key and the reason."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from gateway.config import DEFAULT_CONFIG_PATH, GatewayConfig, GatewaySettings, load_config
+from gateway.safety.config import ConfigError, SafetyConfig
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "gw.yaml"
+    p.write_text(text)
+    return p
+
+
+def test_repository_config_loads_with_documented_defaults() -> None:
+    cfg = load_config(DEFAULT_CONFIG_PATH)
+    assert isinstance(cfg.safety, SafetyConfig)
+    assert cfg.safety.ceiling_height_m == 10.0 and cfg.safety.margin_m == 1.0
+    g = cfg.gateway
+    assert (g.state_timeout, g.command_timeout, g.filter_rate_hz) == (0.2, 0.5, 100.0)
+    assert g.fallback == "hover" and g.monitor_only is False and g.hover_thrust == 0.4
+    assert g.message_rates_hz["LOCAL_POSITION_NED"] == 50.0 and g.message_rates_hz["ATTITUDE"] == 50.0
+    assert load_config() == cfg
+
+
+def test_empty_sections_take_defaults(tmp_path: Path) -> None:
+    cfg = load_config(write(tmp_path, "gateway:\n  fallback: hold\n"))
+    assert cfg.gateway.fallback == "hold" and cfg.safety == SafetyConfig()
+    assert GatewayConfig.from_dict(None).gateway == GatewaySettings()
+
+
+@pytest.mark.parametrize("text, key, words", [
+    ("gateway:\n  state_timeot: 0.2\n", "gateway.state_timeot", "unknown key"),
+    ("gateway:\n  state_timeout: -1\n", "gateway.state_timeout", "> 0"),
+    ("gateway:\n  state_timeout: fast\n", "gateway.state_timeout", "number"),
+    ("gateway:\n  command_timeout: .nan\n", "gateway.command_timeout", "finite"),
+    ("gateway:\n  filter_rate_hz: 0\n", "gateway.filter_rate_hz", ">= 1"),
+    ("gateway:\n  fallback: land\n", "gateway.fallback", "hover, hold"),
+    ("gateway:\n  monitor_only: 1\n", "gateway.monitor_only", "true or false"),
+    ("gateway:\n  hover_thrust: 1.2\n", "gateway.hover_thrust", "< 1"),
+    ("gateway:\n  hover_thrust: auto\n", "gateway.hover_thrust", "number"),
+    ("gateway:\n  thrust_semantics: rate\n", "gateway.thrust_semantics", "thrust"),
+    ("gateway:\n  message_rates_hz: {LOCAL_POSITION: 50}\n", "gateway.message_rates_hz.LOCAL_POSITION", "unknown message"),
+    ("gateway:\n  message_rates_hz: {ATTITUDE: -5}\n", "gateway.message_rates_hz.ATTITUDE", ">= 0"),
+    ("gateway: 3\n", "gateway", "mapping"),
+    ("safty:\n  alpha: 3\n", "safty", "unknown section"),
+    ("safety:\n  ceiling: 3\n", "safety.ceiling", ""),
+])
+def test_bad_values_name_the_key_and_the_reason(tmp_path: Path, text: str, key: str, words: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        load_config(write(tmp_path, text))
+    assert e.value.key == key
+    assert str(e.value).startswith(f"{key}: ")
+    assert words in e.value.reason
+
+
+def test_unreadable_and_unparsable_files_name_the_file(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.yaml"
+    with pytest.raises(ConfigError) as e:
+        load_config(missing)
+    assert e.value.key == str(missing) and "cannot read" in e.value.reason
+    with pytest.raises(ConfigError) as e:
+        load_config(write(tmp_path, "gateway: [1, 2\n"))
+    assert "YAML" in e.value.reason and "line" in e.value.reason
+
+
+def test_replace_validates_and_monitor_only_override() -> None:
+    cfg = GatewayConfig()
+    assert cfg.with_monitor_only(True).gateway.monitor_only is True
+    with pytest.raises(ConfigError) as e:
+        cfg.gateway.replace(filter_rate_hz=-3)
+    assert e.value.key == "gateway.filter_rate_hz"
+    assert cfg.gateway.replace(filter_rate_hz=50).filter_rate_hz == 50.0
