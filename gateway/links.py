@@ -1,0 +1,647 @@
+"""MAVLink links: UDP (in/out), TCP (client/server) and serial, non-blocking, with per-link counters.
+
+URLs as MAVProxy and pymavlink write them (see parse_url); open one with ``open_link(url, name)``.
+
+A link has *peers*: the remote ends it talks to. ``udpin`` remembers every address a valid frame came
+from, ``tcpin`` has one peer per accepted client, ``udpout``/``tcp``/serial have exactly one. Each peer
+records the system ids it has sent (CRC-checked frames only), which the router uses for targeted
+frames; ``Link.sysids`` is the union over the link's peers.
+
+Every link presents one file descriptor (``fileno()``) to the router's selector: the socket itself
+for UDP, an internal epoll set (listening socket, clients, pending connect, pending output) for TCP
+and serial. When it is readable the router calls ``read_raw()``, which drains the link (up to a batch
+limit) and returns the frames found. ``tick(now)`` does the slow work (reconnects) and is called by
+the router about ten times a second.
+
+Sending never blocks: UDP datagrams that the kernel refuses (EAGAIN, no route) are counted as
+``dropped``; stream links queue up to 1 MiB of output and drop whole frames beyond that, or while
+disconnected. Linux only (epoll, termios).
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import re
+import select
+import socket
+import termios
+import time
+import tty
+from dataclasses import dataclass, fields
+
+from gateway.frames import FrameHeader, FrameSplitter, MsgInfo, parse_header
+
+log = logging.getLogger("gateway.links")
+
+SOCKET_BUFFER_BYTES = 4 * 1024 * 1024
+STREAM_TX_LIMIT_BYTES = 1024 * 1024
+READ_BATCH = 64            # datagrams / reads per read_raw() call, so one busy link cannot starve others
+RECONNECT_MIN_S = 0.25
+RECONNECT_MAX_S = 5.0
+DEFAULT_BAUD = 57600
+
+RawBatch = tuple["Peer", list[tuple[bytes, int, int, "MsgInfo | None"]]]
+"""(peer the data came from, [(frame, msgid, sysid, MsgInfo or None)]): what read_raw() returns."""
+
+
+class LinkError(Exception):
+    """A link cannot be made: bad URL, port in use, missing device. str(e) is one clear line."""
+
+
+@dataclass(frozen=True, slots=True)
+class LinkSpec:
+    """A parsed link URL. kind: 'udpin' | 'udpout' | 'tcp' | 'tcpin' | 'serial'."""
+
+    kind: str
+    url: str
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 0
+
+
+_URL_FORMS = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or DEVICE[,BAUD]"
+_SCHEMES = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpin": "tcpin"}
+
+
+def parse_url(url: str) -> LinkSpec:
+    """Parse a link URL. Raises LinkError with the reason.
+
+    ``udpin:HOST:PORT`` listen (``udp:`` is an alias, as in pymavlink); ``udpout:HOST:PORT`` send to
+    HOST:PORT and receive its replies; ``tcp:HOST:PORT`` connect (and reconnect); ``tcpin:HOST:PORT``
+    listen for TCP clients; ``/dev/ttyXXX[,BAUD]`` serial device (default 57600 baud). ``scheme://``
+    is accepted too. PORT 0 (an ephemeral port) is allowed for the listening kinds.
+    """
+    text = url.strip()
+    m = re.fullmatch(r"([A-Za-z]+):(?://)?(.*)", text)
+    if m and m.group(1).lower() in _SCHEMES:
+        kind = _SCHEMES[m.group(1).lower()]
+        rest = m.group(2)
+        host, sep, port_text = rest.rpartition(":")
+        host = host.strip("[]")
+        if not sep or not host or not port_text.isdigit():
+            raise LinkError(f"bad link URL {url!r}: expected {kind}:HOST:PORT")
+        port = int(port_text)
+        if not (0 <= port <= 65535) or (port == 0 and kind in ("udpout", "tcp")):
+            raise LinkError(f"bad link URL {url!r}: port {port} out of range")
+        return LinkSpec(kind=kind, url=text, host=host, port=port)
+    if text.startswith("/") and ":" not in text:
+        device, _, baud_text = text.partition(",")
+        baud = DEFAULT_BAUD
+        if baud_text:
+            if not baud_text.isdigit():
+                raise LinkError(f"bad link URL {url!r}: baud rate {baud_text!r} is not a number")
+            baud = int(baud_text)
+        if not hasattr(termios, f"B{baud}"):
+            raise LinkError(f"bad link URL {url!r}: unsupported baud rate {baud}")
+        return LinkSpec(kind="serial", url=text, device=device, baud=baud)
+    raise LinkError(f"bad link URL {url!r}: expected {_URL_FORMS}")
+
+
+def open_link(url: str | LinkSpec, name: str | None = None) -> "Link":
+    """Create and open the link for a URL or spec (sockets bound, device opened). Raises LinkError."""
+    spec = url if isinstance(url, LinkSpec) else parse_url(url)
+    name = name or spec.url
+    if spec.kind in ("udpin", "udpout"):
+        return UdpLink(spec, name)
+    if spec.kind == "tcp":
+        return TcpClientLink(spec, name)
+    if spec.kind == "tcpin":
+        return TcpServerLink(spec, name)
+    return SerialLink(spec, name)
+
+
+@dataclass(slots=True)
+class LinkCounters:
+    """Per-link counters. frames_out/bytes_out count every copy written (one per peer)."""
+
+    frames_in: int = 0
+    frames_out: int = 0
+    bytes_in: int = 0
+    bytes_out: int = 0
+    malformed: int = 0       # malformed stretches (bad CRC, truncated, garbage), see FrameSplitter
+    dropped: int = 0         # frames not written: send failed, EAGAIN, queue full, no peer/connection
+    unknown_msgid: int = 0   # frames forwarded without CRC check (msgid not in the dialect)
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def __getitem__(self, key: str) -> int:
+        return getattr(self, key)
+
+
+class Peer:
+    """One remote end of a link: a UDP address or a stream connection, with the system ids seen."""
+
+    __slots__ = ("link", "address", "sysids", "conn")
+
+    def __init__(self, link: "Link", address: object, conn: "_Conn | None" = None) -> None:
+        self.link = link
+        self.address = address
+        self.sysids: set[int] = set()
+        self.conn = conn
+
+    def __repr__(self) -> str:
+        return f"Peer({self.link.name}, {self.address})"
+
+
+def _resolve(host: str, port: int, socktype: int, spec: LinkSpec) -> tuple[int, tuple]:
+    try:
+        infos = socket.getaddrinfo(host, port, socket.AF_UNSPEC, socktype)
+    except socket.gaierror as e:
+        raise LinkError(f"{spec.url}: cannot resolve host {host!r}: {e.strerror}") from None
+    family, _, _, _, addr = infos[0]
+    return family, addr
+
+
+def _set_buffers(sock: socket.socket) -> None:
+    for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER_BYTES)
+        except OSError:
+            pass     # the kernel caps it at net.core.{r,w}mem_max; whatever we got will do
+
+
+class Link:
+    """Base of all links. Subclasses implement fileno, read_raw, send and the peer bookkeeping."""
+
+    multi_peer = False   # True for links that can have several peers (udpin, tcpin)
+
+    def __init__(self, spec: LinkSpec, name: str) -> None:
+        self.spec = spec
+        self.name = name
+        self.counters = LinkCounters()
+        self.sysids: set[int] = set()
+        self._peer_list: list[Peer] = []
+
+    @property
+    def peers(self) -> list[Peer]:
+        """Current peers (a copy)."""
+        return list(self._peer_list)
+
+    def fileno(self) -> int:
+        raise NotImplementedError
+
+    def read_raw(self) -> list[RawBatch]:
+        """Drain available input: [(peer, [(frame, msgid, sysid, MsgInfo|None)])]. Never blocks."""
+        raise NotImplementedError
+
+    def read(self) -> list[tuple[FrameHeader, bytes]]:
+        """Drain available input as (header, frame) pairs. Never blocks."""
+        return [(parse_header(f), f) for _peer, raws in self.read_raw() for f, _m, _s, _i in raws]
+
+    def send(self, frame: bytes) -> None:
+        """Send `frame` to every peer (dropped and counted when there is none)."""
+        raise NotImplementedError
+
+    def send_except(self, frame: bytes, exclude: Peer) -> None:
+        """Send `frame` to every peer but `exclude`."""
+        for p in self._peer_list:
+            if p is not exclude:
+                self._send_peer(frame, p)
+
+    def send_to_system(self, frame: bytes, sysid: int, exclude: Peer | None = None) -> bool:
+        """Send `frame` to the peers that have shown system `sysid`; return whether there was one."""
+        sent = False
+        for p in self._peer_list:
+            if sysid in p.sysids and p is not exclude:
+                self._send_peer(frame, p)
+                sent = True
+        return sent
+
+    def _send_peer(self, frame: bytes, peer: Peer) -> None:
+        raise NotImplementedError
+
+    def tick(self, now: float) -> None:
+        """Periodic housekeeping (reconnects); `now` is time.monotonic()."""
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def _note_sysids(self, peer: Peer, raws: list) -> None:
+        seen = peer.sysids
+        for _f, _m, sysid, info in raws:
+            if info is not None and sysid not in seen:
+                seen.add(sysid)
+                self.sysids.add(sysid)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.name!r})"
+
+
+# ------------------------------------------------------------------------------------------------ UDP
+class UdpLink(Link):
+    """udpin (listen, answer every peer seen) or udpout (send to one address, read its replies)."""
+
+    def __init__(self, spec: LinkSpec, name: str) -> None:
+        super().__init__(spec, name)
+        family, addr = _resolve(spec.host, spec.port, socket.SOCK_DGRAM, spec)
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            _set_buffers(sock)
+            if spec.kind == "udpin":
+                sock.bind(addr)
+            else:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+                sock.bind(("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0))
+        except OSError as e:
+            sock.close()
+            what = "cannot listen" if spec.kind == "udpin" else "cannot open socket"
+            raise LinkError(f"{spec.url}: {what}: {e.strerror or e}") from None
+        sock.setblocking(False)
+        self.sock = sock
+        self._splitter = FrameSplitter(stream=False)
+        self._peers: dict[object, Peer] = {}
+        self._fixed: Peer | None = None
+        if spec.kind == "udpin":
+            self.multi_peer = True
+        else:
+            self._fixed = Peer(self, addr)
+            self._peer_list.append(self._fixed)
+
+    @property
+    def local_address(self) -> tuple:
+        """The bound (host, port) of the socket (useful with port 0)."""
+        return self.sock.getsockname()
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def read_raw(self) -> list[RawBatch]:
+        out: list[RawBatch] = []
+        sock = self.sock
+        sp = self._splitter
+        c = self.counters
+        peers = self._peers
+        fixed = self._fixed
+        bad0 = sp.malformed
+        unk0 = sp.unknown_msgid
+        for _ in range(READ_BATCH):
+            try:
+                data, addr = sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:      # e.g. ICMP port unreachable reported on the socket: nothing to read
+                continue
+            c.bytes_in += len(data)
+            raws = sp.feed_raw(data)
+            if not raws:
+                continue
+            c.frames_in += len(raws)
+            peer = fixed
+            if peer is None:
+                peer = peers.get(addr)
+                if peer is None:
+                    peer = peers[addr] = Peer(self, addr)
+                    self._peer_list.append(peer)
+                    log.info("%s: new peer %s", self.name, addr)
+            self._note_sysids(peer, raws)
+            out.append((peer, raws))
+        c.malformed += sp.malformed - bad0
+        c.unknown_msgid += sp.unknown_msgid - unk0
+        return out
+
+    def send(self, frame: bytes) -> None:
+        plist = self._peer_list
+        if not plist:
+            self.counters.dropped += 1
+            return
+        for p in plist:
+            self._send_peer(frame, p)
+
+    def _send_peer(self, frame: bytes, peer: Peer) -> None:
+        c = self.counters
+        try:
+            self.sock.sendto(frame, peer.address)
+        except OSError:      # EAGAIN (buffer full), unreachable, ...: a datagram link may lose frames
+            c.dropped += 1
+            return
+        c.frames_out += 1
+        c.bytes_out += len(frame)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+# --------------------------------------------------------------------------------------------- streams
+class _Conn:
+    """A non-blocking byte stream (TCP socket or tty fd) with its splitter and output queue."""
+
+    __slots__ = ("fd", "closer", "splitter", "txbuf", "peer", "want_write")
+
+    def __init__(self, fd: int, closer, peer: Peer) -> None:
+        self.fd = fd
+        self.closer = closer
+        self.splitter = FrameSplitter(stream=True)
+        self.txbuf = bytearray()
+        self.peer = peer
+        self.want_write = False
+
+
+class _StreamLink(Link):
+    """Common machinery of TCP and serial links: an internal epoll over connections."""
+
+    def __init__(self, spec: LinkSpec, name: str) -> None:
+        super().__init__(spec, name)
+        self._ep = select.epoll()
+        self._conns: dict[int, _Conn] = {}
+
+    def fileno(self) -> int:
+        return self._ep.fileno()
+
+    # -- connections
+    def _add_conn(self, fd: int, closer, address: object) -> _Conn:
+        peer = Peer(self, address)
+        conn = _Conn(fd, closer, peer)
+        peer.conn = conn
+        self._conns[fd] = conn
+        self._peer_list.append(peer)
+        self._ep.register(fd, select.EPOLLIN)
+        return conn
+
+    def _drop_conn(self, conn: _Conn, reason: str) -> None:
+        if self._conns.pop(conn.fd, None) is None:
+            return
+        log.info("%s: %s closed (%s)", self.name, conn.peer.address, reason)
+        try:
+            self._ep.unregister(conn.fd)
+        except (OSError, ValueError):
+            pass
+        try:
+            self._peer_list.remove(conn.peer)
+        except ValueError:
+            pass
+        if conn.txbuf:
+            self.counters.dropped += 1
+        conn.closer()
+        self._on_closed(conn)
+
+    def _on_closed(self, conn: _Conn) -> None:
+        """Hook for subclasses (schedule a reconnect)."""
+
+    def _on_event(self, fd: int, events: int, out: list[RawBatch]) -> None:
+        conn = self._conns.get(fd)
+        if conn is None:
+            return
+        if events & select.EPOLLOUT:
+            self._flush(conn)
+        if events & (select.EPOLLIN | select.EPOLLHUP | select.EPOLLERR):
+            self._read_conn(conn, out)
+
+    def read_raw(self) -> list[RawBatch]:
+        out: list[RawBatch] = []
+        for fd, events in self._ep.poll(0):
+            self._on_event(fd, events, out)
+        return out
+
+    def _read_conn(self, conn: _Conn, out: list[RawBatch]) -> None:
+        c = self.counters
+        sp = conn.splitter
+        bad0 = sp.malformed
+        unk0 = sp.unknown_msgid
+        reason = None
+        for _ in range(READ_BATCH):
+            try:
+                data = os.read(conn.fd, 65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as e:
+                reason = e.strerror or str(e)
+                break
+            if not data:
+                reason = "end of stream"
+                break
+            c.bytes_in += len(data)
+            raws = sp.feed_raw(data)
+            if raws:
+                c.frames_in += len(raws)
+                self._note_sysids(conn.peer, raws)
+                out.append((conn.peer, raws))
+        c.malformed += sp.malformed - bad0
+        c.unknown_msgid += sp.unknown_msgid - unk0
+        if reason is not None:
+            self._drop_conn(conn, reason)
+
+    # -- output
+    def send(self, frame: bytes) -> None:
+        plist = self._peer_list
+        if not plist:
+            self.counters.dropped += 1
+            return
+        for p in plist:
+            self._send_peer(frame, p)
+
+    def _send_peer(self, frame: bytes, peer: Peer) -> None:
+        conn = peer.conn
+        c = self.counters
+        if conn is None or conn.fd not in self._conns:
+            c.dropped += 1
+            return
+        if conn.txbuf:
+            if len(conn.txbuf) + len(frame) > STREAM_TX_LIMIT_BYTES:
+                c.dropped += 1
+                return
+            conn.txbuf += frame
+        else:
+            try:
+                n = os.write(conn.fd, frame)
+            except (BlockingIOError, InterruptedError):
+                n = 0
+            except OSError as e:
+                c.dropped += 1
+                self._drop_conn(conn, e.strerror or str(e))
+                return
+            if n < len(frame):
+                conn.txbuf += frame[n:]
+        c.frames_out += 1
+        c.bytes_out += len(frame)
+        if conn.txbuf and not conn.want_write:
+            conn.want_write = True
+            self._ep.modify(conn.fd, select.EPOLLIN | select.EPOLLOUT)
+
+    def _flush(self, conn: _Conn) -> None:
+        if conn.txbuf:
+            try:
+                n = os.write(conn.fd, conn.txbuf)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as e:
+                self._drop_conn(conn, e.strerror or str(e))
+                return
+            del conn.txbuf[:n]
+        if not conn.txbuf and conn.want_write:
+            conn.want_write = False
+            self._ep.modify(conn.fd, select.EPOLLIN)
+
+    def close(self) -> None:
+        for conn in list(self._conns.values()):
+            self._drop_conn(conn, "link closed")
+        self._ep.close()
+
+
+def _tcp_tune(sock: socket.socket) -> None:
+    sock.setblocking(False)
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    _set_buffers(sock)
+
+
+class TcpServerLink(_StreamLink):
+    """tcpin:HOST:PORT: listens, accepts any number of clients; each client is a peer."""
+
+    multi_peer = True
+
+    def __init__(self, spec: LinkSpec, name: str) -> None:
+        super().__init__(spec, name)
+        family, addr = _resolve(spec.host, spec.port, socket.SOCK_STREAM, spec)
+        lsock = socket.socket(family, socket.SOCK_STREAM)
+        try:
+            lsock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            lsock.bind(addr)
+            lsock.listen(16)
+        except OSError as e:
+            lsock.close()
+            self._ep.close()
+            raise LinkError(f"{spec.url}: cannot listen: {e.strerror or e}") from None
+        lsock.setblocking(False)
+        self.listen_sock = lsock
+        self._ep.register(lsock.fileno(), select.EPOLLIN)
+
+    @property
+    def local_address(self) -> tuple:
+        return self.listen_sock.getsockname()
+
+    def _on_event(self, fd: int, events: int, out: list[RawBatch]) -> None:
+        if fd == self.listen_sock.fileno():
+            self._accept()
+        else:
+            super()._on_event(fd, events, out)
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                sock, addr = self.listen_sock.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as e:
+                log.warning("%s: accept failed: %s", self.name, e)
+                return
+            _tcp_tune(sock)
+            self._add_conn(sock.fileno(), sock.close, addr)   # the bound close keeps the socket alive
+            log.info("%s: client %s connected", self.name, addr)
+
+    def close(self) -> None:
+        super().close()
+        self.listen_sock.close()
+
+
+class TcpClientLink(_StreamLink):
+    """tcp:HOST:PORT: connects, and reconnects with backoff (0.25 s doubling to 5 s) when it drops."""
+
+    def __init__(self, spec: LinkSpec, name: str) -> None:
+        super().__init__(spec, name)
+        self._family, self._addr = _resolve(spec.host, spec.port, socket.SOCK_STREAM, spec)
+        self._pending: socket.socket | None = None     # a connect in progress
+        self._backoff = RECONNECT_MIN_S
+        self._next_attempt = 0.0
+        self._connect()
+
+    @property
+    def connected(self) -> bool:
+        return bool(self._conns)
+
+    def _connect(self) -> None:
+        sock = socket.socket(self._family, socket.SOCK_STREAM)
+        _tcp_tune(sock)
+        err = sock.connect_ex(self._addr)
+        if err in (0, errno.EINPROGRESS):
+            self._pending = sock
+            self._ep.register(sock.fileno(), select.EPOLLOUT)
+        else:
+            sock.close()
+            self._schedule_retry(os.strerror(err))
+
+    def _schedule_retry(self, reason: str) -> None:
+        self._next_attempt = time.monotonic() + self._backoff
+        log.info("%s: not connected (%s), retrying in %.2f s", self.name, reason, self._backoff)
+        self._backoff = min(self._backoff * 2, RECONNECT_MAX_S)
+
+    def _on_event(self, fd: int, events: int, out: list[RawBatch]) -> None:
+        sock = self._pending
+        if sock is not None and fd == sock.fileno():
+            self._ep.unregister(fd)
+            self._pending = None
+            err = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+            if err:
+                sock.close()
+                self._schedule_retry(os.strerror(err))
+                return
+            self._add_conn(sock.fileno(), sock.close, self._addr)
+            self._backoff = RECONNECT_MIN_S
+            log.info("%s: connected", self.name)
+        else:
+            super()._on_event(fd, events, out)
+
+    def _on_closed(self, conn: _Conn) -> None:
+        self._schedule_retry("connection closed")
+
+    def tick(self, now: float) -> None:
+        if not self._conns and self._pending is None and now >= self._next_attempt:
+            self._connect()
+
+    def close(self) -> None:
+        if self._pending is not None:
+            self._pending.close()
+            self._pending = None
+        super().close()
+
+
+# --------------------------------------------------------------------------------------------- serial
+class SerialLink(_StreamLink):
+    """DEVICE[,BAUD]: a serial device in raw mode (8N1, no flow control), reopened if it goes away."""
+
+    def __init__(self, spec: LinkSpec, name: str) -> None:
+        super().__init__(spec, name)
+        self._next_attempt = 0.0
+        self._backoff = RECONNECT_MIN_S
+        try:
+            self._open()
+        except OSError as e:
+            self._ep.close()
+            raise LinkError(f"{spec.device}: cannot open serial device: {e.strerror or e}") from None
+
+    def _open(self) -> None:
+        fd = os.open(self.spec.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK | os.O_CLOEXEC)
+        try:
+            tty.setraw(fd, termios.TCSANOW)
+            attrs = termios.tcgetattr(fd)
+            speed = getattr(termios, f"B{self.spec.baud}")
+            attrs[2] = (attrs[2] & ~(termios.CRTSCTS | termios.PARENB | termios.CSTOPB | termios.CSIZE)
+                        | termios.CS8 | termios.CLOCAL | termios.CREAD)
+            attrs[4] = attrs[5] = speed
+            attrs[6][termios.VMIN] = 0
+            attrs[6][termios.VTIME] = 0
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except (OSError, termios.error) as e:
+            os.close(fd)
+            err = e.args[0] if isinstance(e, termios.error) else e.errno
+            raise OSError(err, os.strerror(err) if isinstance(err, int) else str(e)) from None
+        self._add_conn(fd, lambda: os.close(fd), self.spec.device)
+        self._backoff = RECONNECT_MIN_S
+
+    def _on_closed(self, conn: _Conn) -> None:
+        self._schedule_reopen()
+
+    def _schedule_reopen(self) -> None:
+        self._next_attempt = time.monotonic() + self._backoff
+        self._backoff = min(self._backoff * 2, RECONNECT_MAX_S)
+
+    def tick(self, now: float) -> None:
+        if not self._conns and now >= self._next_attempt:
+            try:
+                self._open()
+                log.info("%s: reopened", self.name)
+            except OSError as e:
+                self._schedule_reopen()
+                log.debug("%s: reopen failed: %s", self.name, e)

@@ -1,0 +1,322 @@
+"""The router: one thread, one selector, every frame forwarded as the bytes that arrived.
+
+Routing (mavlink-router's rules, with one vehicle link and any number of GCS links):
+
+* A frame from the vehicle goes to every GCS link (every peer of each) and to the vehicle link's other
+  peers, if it has several.
+* A frame from a GCS goes to the vehicle, to the other GCS links, and to the other peers of its own
+  link (two GCSs on one ``udpin`` port see each other), never back to the peer that sent it.
+* A frame whose message has a target_system field that is non-zero goes only to the peers where that
+  system has been seen (CRC-checked frames from it). Broadcast (0) and messages without the field go
+  everywhere as above. A target seen nowhere is dropped and counted in ``unroutable`` (mavlink-router
+  does the same: every endpoint rejects it).
+* mavlink-router also refuses to send a frame to an endpoint that has itself shown the frame's
+  source sysid/compid (loop protection). We do not: two GCS clients with the same ids (pymavlink's
+  default 255/0, say) must still see each other, and the gateway has no loops (it never sends a frame
+  back to the peer it came from).
+
+Hooks, looked up by msgid (one dict lookup per frame; frames of other ids pay nothing more):
+
+* observers ``fn(link, header, frame)``, per direction, see a frame before it is forwarded;
+* guards ``fn(link, header, frame) -> bytes | None`` (GCS -> vehicle) may replace the frame or drop it
+  (None). The guarded bytes are what the vehicle gets *and* what the other GCSs get, so every GCS sees
+  what the vehicle actually received. Several guards of one msgid run in the order added, each on the
+  previous one's output.
+
+An exception in an observer is counted and logged (at most once per second); in a guard it also DROPS
+the frame: a command that cannot be judged is not forwarded (fail safe). Timers (call_every) run in
+the same thread, scheduled on time.monotonic() without drift.
+
+send_to_vehicle / send_to_gcs must be called from the router thread (observers, guards, timers) or
+through call_soon, which is thread-safe; stop() is safe from any thread and from a signal handler.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import selectors
+import threading
+import time
+from collections import deque
+from typing import Callable
+
+from gateway.frames import STX_V2, FrameHeader, MESSAGES, parse_header
+from gateway.links import Link, Peer
+
+log = logging.getLogger("gateway.router")
+
+Observer = Callable[[Link, FrameHeader, bytes], None]
+Guard = Callable[[Link, FrameHeader, bytes], "bytes | None"]
+
+TICK_PERIOD_S = 0.1          # link housekeeping (reconnects)
+MAX_SELECT_TIMEOUT_S = 0.1   # also bounds how late a stop Event set without stop() is noticed
+
+
+class _Timer:
+    __slots__ = ("period", "fn", "due")
+
+    def __init__(self, period: float, fn: Callable[[], None], due: float) -> None:
+        self.period = period
+        self.fn = fn
+        self.due = due
+
+
+class _RateLimitedLog:
+    """Logs an error at most once per `interval` s, with the number of occurrences suppressed."""
+
+    def __init__(self, interval: float = 1.0) -> None:
+        self.interval = interval
+        self._last = -1e9
+        self._suppressed = 0
+
+    def __call__(self, msg: str, *args: object) -> None:
+        now = time.monotonic()
+        if now - self._last >= self.interval:
+            extra = f" ({self._suppressed} similar errors suppressed)" if self._suppressed else ""
+            log.error(msg + extra, *args, exc_info=True)
+            self._last = now
+            self._suppressed = 0
+        else:
+            self._suppressed += 1
+
+
+class Router:
+    """Routes frames between one vehicle link and GCS links; see the module docstring.
+
+    Counters: observer_errors, guard_errors, timer_errors, guard_drops (guard returned None or
+    raised), unroutable (targeted to a system never seen).
+    """
+
+    def __init__(self, vehicle: Link, gcs_links: list[Link]) -> None:
+        self.vehicle = vehicle
+        self.gcs_links = list(gcs_links)
+        self.links = [vehicle, *self.gcs_links]
+        self._observers_up: dict[int, list[Observer]] = {}     # from the vehicle
+        self._observers_down: dict[int, list[Observer]] = {}   # from a GCS
+        self._guards: dict[int, list[Guard]] = {}
+        self._hooks_up: dict[int, tuple] = {}
+        self._hooks_down: dict[int, tuple] = {}
+        self._timers: list[_Timer] = []
+        self._soon: deque[Callable[[], None]] = deque()
+        self._stopping = False
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+        self.observer_errors = 0
+        self.guard_errors = 0
+        self.timer_errors = 0
+        self.guard_drops = 0
+        self.unroutable = 0
+        self._err_log = _RateLimitedLog()
+        # destinations other than the source link itself
+        self._dests: dict[int, tuple[Link, ...]] = {id(vehicle): tuple(self.gcs_links)}
+        for g in self.gcs_links:
+            self._dests[id(g)] = (vehicle, *(o for o in self.gcs_links if o is not g))
+
+    # ------------------------------------------------------------------------------------- hooks
+    def add_observer(self, msgid: int, fn: Observer, from_vehicle: bool) -> None:
+        """Call fn(link, header, frame) for every frame of `msgid` from the vehicle (or from a GCS)."""
+        table = self._observers_up if from_vehicle else self._observers_down
+        table.setdefault(msgid, []).append(fn)
+        self._rebuild_hooks()
+
+    def add_guard(self, msgid: int, fn: Guard) -> None:
+        """Judge every GCS frame of `msgid` before it goes on: return the bytes to forward, or None."""
+        self._guards.setdefault(msgid, []).append(fn)
+        self._rebuild_hooks()
+
+    def _rebuild_hooks(self) -> None:
+        self._hooks_up = {m: (tuple(fns), ()) for m, fns in self._observers_up.items()}
+        down = set(self._observers_down) | set(self._guards)
+        self._hooks_down = {m: (tuple(self._observers_down.get(m, ())), tuple(self._guards.get(m, ())))
+                            for m in down}
+
+    # -------------------------------------------------------------------------------------- sends
+    def send_to_vehicle(self, frame: bytes) -> None:
+        """Send a frame of the gateway's own to the vehicle link (router thread only)."""
+        self.vehicle.send(frame)
+
+    def send_to_gcs(self, frame: bytes) -> None:
+        """Send a frame of the gateway's own to every GCS link, every peer (router thread only)."""
+        for g in self.gcs_links:
+            g.send(frame)
+
+    # ------------------------------------------------------------------------------------ timing
+    def call_every(self, period_s: float, fn: Callable[[], None]) -> None:
+        """Run fn() every `period_s` seconds in the router thread, first after one period.
+
+        Deadlines advance by exactly one period (no drift); periods missed while the thread was busy
+        are skipped, not run in a burst.
+        """
+        if period_s <= 0:
+            raise ValueError("period_s must be > 0")
+        self._timers.append(_Timer(period_s, fn, time.monotonic() + period_s))
+
+    def call_soon(self, fn: Callable[[], None]) -> None:
+        """Run fn() in the router thread as soon as possible. Safe from any thread."""
+        self._soon.append(fn)
+        self._wake()
+
+    def stop(self) -> None:
+        """Make run() return. Safe from any thread and from a signal handler."""
+        self._stopping = True
+        self._wake()
+
+    def _wake(self) -> None:
+        try:
+            os.write(self._wake_w, b"x")
+        except (BlockingIOError, OSError):
+            pass         # the pipe is full (a wake-up is pending already) or closed (router gone)
+
+    # -------------------------------------------------------------------------------------- loop
+    def run(self, stop: threading.Event | None = None) -> None:
+        """Route until stop() is called or `stop` is set. Closes nothing: the links stay open."""
+        sel = selectors.DefaultSelector()
+        for link in self.links:
+            from_vehicle = link is self.vehicle
+            sel.register(link.fileno(), selectors.EVENT_READ,
+                         self._make_pump(link, from_vehicle))
+        sel.register(self._wake_r, selectors.EVENT_READ, self._drain_wake)
+        tick_due = time.monotonic() + TICK_PERIOD_S
+        self._stopping = False
+        try:
+            while not self._stopping and not (stop is not None and stop.is_set()):
+                now = time.monotonic()
+                due = tick_due
+                for t in self._timers:
+                    if t.due < due:
+                        due = t.due
+                timeout = due - now
+                if timeout > MAX_SELECT_TIMEOUT_S:
+                    timeout = MAX_SELECT_TIMEOUT_S
+                elif timeout < 0:
+                    timeout = 0
+                for key, _mask in sel.select(timeout):
+                    key.data()
+                if self._soon:
+                    self._run_soon()
+                now = time.monotonic()
+                if now >= tick_due:
+                    tick_due = self._advance(tick_due, TICK_PERIOD_S, now)
+                    for link in self.links:
+                        link.tick(now)
+                for t in self._timers:
+                    if now >= t.due:
+                        t.due = self._advance(t.due, t.period, now)
+                        try:
+                            t.fn()
+                        except Exception:
+                            self.timer_errors += 1
+                            self._err_log("router: timer %r raised", t.fn)
+        finally:
+            sel.close()
+
+    @staticmethod
+    def _advance(due: float, period: float, now: float) -> float:
+        due += period
+        if due <= now:                          # fell behind: skip the missed periods
+            due += period * ((now - due) // period + 1)
+        return due
+
+    def _drain_wake(self) -> None:
+        try:
+            while os.read(self._wake_r, 4096):
+                pass
+        except BlockingIOError:
+            pass
+
+    def _run_soon(self) -> None:
+        while self._soon:
+            fn = self._soon.popleft()
+            try:
+                fn()
+            except Exception:
+                self.timer_errors += 1
+                self._err_log("router: call_soon function %r raised", fn)
+
+    def close(self) -> None:
+        """Release the wake-up pipe (links are closed by their owner)."""
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    # ----------------------------------------------------------------------------------- hot path
+    def _make_pump(self, link: Link, from_vehicle: bool) -> Callable[[], None]:
+        """The readable-event handler of one link: read, hook, route. Everything hot is a local."""
+        dests = self._dests[id(link)]
+        multi = link.multi_peer
+        read_raw = link.read_raw
+        send_except = link.send_except
+        dest_sends = tuple(d.send for d in dests)
+        router = self
+
+        def pump() -> None:
+            hooks = router._hooks_up if from_vehicle else router._hooks_down
+            for peer, raws in read_raw():
+                for frame, msgid, _sysid, info in raws:
+                    if hooks:
+                        h = hooks.get(msgid)
+                        if h is not None:
+                            frame = router._run_hooks(link, frame, h)
+                            if frame is None:
+                                continue
+                            if frame[0] == STX_V2:
+                                msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+                            else:
+                                msgid = frame[5]
+                            info = MESSAGES.get(msgid)
+                    if info is not None:
+                        ofs = info.target_system_ofs
+                        if ofs >= 0:
+                            if frame[0] == STX_V2:
+                                target = frame[10 + ofs] if ofs < frame[1] else 0
+                            else:
+                                target = frame[6 + ofs] if ofs < frame[1] else 0
+                            if target:
+                                router._route_targeted(link, peer, dests, frame, target)
+                                continue
+                    for send in dest_sends:
+                        send(frame)
+                    if multi:
+                        send_except(frame, peer)
+
+        return pump
+
+    def _route_targeted(self, link: Link, peer: Peer, dests: tuple[Link, ...], frame: bytes,
+                        target: int) -> None:
+        sent = False
+        for d in dests:
+            if target in d.sysids and d.send_to_system(frame, target):
+                sent = True
+        if link.multi_peer and target in link.sysids and link.send_to_system(frame, target, exclude=peer):
+            sent = True
+        if not sent:
+            self.unroutable += 1
+
+    def _run_hooks(self, link: Link, frame: bytes, hooks: tuple) -> bytes | None:
+        observers, guards = hooks
+        header = parse_header(frame)
+        for fn in observers:
+            try:
+                fn(link, header, frame)
+            except Exception:
+                self.observer_errors += 1
+                self._err_log("router: observer %r raised on msgid %d", fn, header.msgid)
+        for fn in guards:
+            try:
+                out = fn(link, header, frame)
+            except Exception:
+                self.guard_errors += 1
+                self.guard_drops += 1
+                self._err_log("router: guard %r raised on msgid %d; frame dropped", fn, header.msgid)
+                return None
+            if out is None:
+                self.guard_drops += 1
+                return None
+            if out is not frame:
+                frame = bytes(out)
+                header = parse_header(frame)
+        return frame
