@@ -77,14 +77,25 @@ class PositionLQR:
 
     The position and velocity errors are expressed in the heading frame (NED rotated by the current
     yaw), so the gains designed at yaw 0 hold at any heading; at yaw 0 this is exactly -K (x - x_ref).
+
+    With a velocity reference the LQR alone would trail the moving reference (it tilts only in
+    response to an error: about 1.7 m at 1 m/s against drag). With `drag_feedforward` the reference
+    also carries the trim for that velocity in still air: the roll and pitch that point the thrust
+    against drag plus gravity, and the u_z of that thrust. For vel_ref = 0 the trim is hover, so
+    the law is exactly the paper's.
     """
 
-    def __init__(self, params: BicopterParams, Q: np.ndarray = PAPER_Q, R: np.ndarray = PAPER_R) -> None:
+    def __init__(self, params: BicopterParams, Q: np.ndarray = PAPER_Q, R: np.ndarray = PAPER_R,
+                 drag_feedforward: bool = True) -> None:
         self.params = params
         self.A, self.B = linearise(params)
         self.K = lqr_gain(self.A, self.B, Q, R)
         self.u_hover = params.u_hover
+        self.drag_feedforward = drag_feedforward
         self._rows = tuple(tuple(float(v) for v in row) for row in self.K)
+        self._g = params.gravity_mps2
+        self._kdrag = 0.5 * params.air_density_kgpm3 * params.ref_area_m2 * params.drag_coefficient / params.mass_kg
+        self._m_over_b = params.mass_kg / params.thrust_factor
 
     def control(self, state: np.ndarray | Sequence[float], pos_ref_ned: Sequence[float], yaw_ref: float = 0.0,
                 vel_ref_ned: Sequence[float] = (0.0, 0.0, 0.0)) -> np.ndarray:
@@ -98,18 +109,30 @@ class PositionLQR:
                        vel_ref_ned: Sequence[float] = (0.0, 0.0, 0.0)) -> tuple[float, float, float, float]:
         """`control` on floats, returning a 4-tuple."""
         x, y, z, vx, vy, vz, phi, th, psi, p, q, r = (float(v) for v in state)
+        rvx, rvy, rvz = float(vel_ref_ned[0]), float(vel_ref_ned[1]), float(vel_ref_ned[2])
         ex = x - float(pos_ref_ned[0])
         ey = y - float(pos_ref_ned[1])
-        evx = vx - float(vel_ref_ned[0])
-        evy = vy - float(vel_ref_ned[1])
+        evx = vx - rvx
+        evy = vy - rvy
         c = math.cos(psi)
         s = math.sin(psi)
+        u_trim, phi_trim, th_trim = self.u_hover, 0.0, 0.0
+        if self.drag_feedforward and (rvx != 0.0 or rvy != 0.0 or rvz != 0.0):
+            u_trim, phi_trim, th_trim = self._trim(c * rvx + s * rvy, -s * rvx + c * rvy, rvz)
         e = (c * ex + s * ey, -s * ex + c * ey, z - float(pos_ref_ned[2]),
-             c * evx + s * evy, -s * evx + c * evy, vz - float(vel_ref_ned[2]),
-             phi, th, _wrap_pi(psi - float(yaw_ref)), p, q, r)
+             c * evx + s * evy, -s * evx + c * evy, vz - rvz,
+             phi - phi_trim, th - th_trim, _wrap_pi(psi - float(yaw_ref)), p, q, r)
         k0, k1, k2, k3 = self._rows
-        return (self.u_hover - sum(k * v for k, v in zip(k0, e)), -sum(k * v for k, v in zip(k1, e)),
+        return (u_trim - sum(k * v for k, v in zip(k0, e)), -sum(k * v for k, v in zip(k1, e)),
                 -sum(k * v for k, v in zip(k2, e)), -sum(k * v for k, v in zip(k3, e)))
+
+    def _trim(self, vx: float, vy: float, vz: float) -> tuple[float, float, float]:
+        """(u_z, roll, pitch) that hold velocity (vx, vy, vz) (heading frame, m/s) in still air."""
+        kv = self._kdrag * math.sqrt(vx * vx + vy * vy + vz * vz)
+        ax, ay, az = kv * vx, kv * vy, kv * vz - self._g   # thrust acceleration needed, heading frame
+        norm = math.sqrt(ax * ax + ay * ay + az * az)
+        # Body z axis (heading frame, yaw 0) = (cos phi sin theta, -sin phi, cos phi cos theta) = -a / |a|.
+        return norm * self._m_over_b, math.asin(ay / norm), math.atan2(-ax, -az)
 
 
 class AttitudeController:
