@@ -235,7 +235,7 @@ class BicopterModel:
     """
 
     def __init__(self, params: BicopterParams, state: np.ndarray | None = None) -> None:
-        self.params = params
+        self._params = params
         self.time_s = 0.0
         self._f = make_derivative(params)
         self._w2_min = params.omega_min_rad_s ** 2
@@ -254,6 +254,11 @@ class BicopterModel:
         self._s: list[float] = [0.0] * 12
         self._on_ground = True
         self.state = np.zeros(12) if state is None else state
+
+    @property
+    def params(self) -> BicopterParams:
+        """The parameters the model was built with (fixed: build a new model to change them)."""
+        return self._params
 
     # ---- state -------------------------------------------------------------------------------------
     @property
@@ -376,7 +381,7 @@ class BicopterModel:
     def _actuate(self, w1: float, d1: float, w2: float, d2: float,
                  dt: float) -> tuple[float, float, float, float]:
         """Apply first-order motor (on rotor speed) and servo (on tilt) lag, exact for a held command."""
-        p = self.params
+        p = self._params
         if dt != self._lag_dt:
             self._lag_dt = dt
             tm, ts = p.motor_time_constant_s, p.servo_time_constant_s

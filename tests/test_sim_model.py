@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from sim_vehicle.model import (DEFAULT_CONFIG_PATH, BicopterModel, BicopterParams, load_sim_config,
+from sim_vehicle.model import (DEFAULT_CONFIG_PATH, STATE_NAMES, BicopterModel, BicopterParams, load_sim_config,
                                state_derivative)
 
 CONFIG = load_sim_config()
@@ -21,9 +21,8 @@ KDRAG = 0.5 * PARAMS.air_density_kgpm3 * PARAMS.ref_area_m2 * PARAMS.drag_coeffi
 def airborne(z: float = -20.0, **fields: float) -> np.ndarray:
     s = np.zeros(12)
     s[2] = z
-    names = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
     for name, value in fields.items():
-        s[names.index(name)] = value
+        s[STATE_NAMES.index(name)] = value
     return s
 
 
@@ -175,6 +174,23 @@ def test_rk4_matches_a_known_solution() -> None:
         model.step_floats(1.5 * params.u_hover, 0.0, 0.0, 0.0)
     assert model.state[2] == pytest.approx(-10.0 + 0.5 * params.gravity_mps2 * (1 - 1.5), rel=1e-12)
     assert model.state[8] == pytest.approx(0.5, rel=1e-12)
+
+
+def test_float_hot_path_matches_rk4_on_the_reference_derivative() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        state = airborne(-30.0) + rng.normal(size=12) * [1, 1, 1, 2, 2, 2, 0.3, 0.3, 1, 1, 1, 1]
+        u = np.array([PARAMS.u_hover, 0, 0, 0]) + rng.normal(size=4) * [1e5, 5e4, 5e4, 5e4]
+        wind = rng.normal(size=3)
+        dt = 0.001
+        k1 = state_derivative(PARAMS, state, u, wind)
+        k2 = state_derivative(PARAMS, state + dt / 2 * k1, u, wind)
+        k3 = state_derivative(PARAMS, state + dt / 2 * k2, u, wind)
+        k4 = state_derivative(PARAMS, state + dt * k3, u, wind)
+        model = BicopterModel(PARAMS, state)
+        model.step(u, dt, wind)
+        np.testing.assert_allclose(model.applied_u_virtual, u, rtol=1e-12)        # unsaturated
+        np.testing.assert_allclose(model.state, state + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), rtol=1e-12, atol=1e-12)
 
 
 def test_saturation_reaches_the_rotors() -> None:
