@@ -388,7 +388,7 @@ class _StreamLink(Link):
         if events & select.EPOLLOUT:
             self._flush(conn)
         if events & (select.EPOLLIN | select.EPOLLHUP | select.EPOLLERR):
-            self._read_conn(conn, out)
+            self._read_conn(conn, out, hangup=bool(events & (select.EPOLLHUP | select.EPOLLERR)))
 
     def read_raw(self) -> list[RawBatch]:
         out: list[RawBatch] = []
@@ -396,7 +396,9 @@ class _StreamLink(Link):
             self._on_event(fd, events, out)
         return out
 
-    def _read_conn(self, conn: _Conn, out: list[RawBatch]) -> None:
+    empty_read_is_eof = True   # sockets: b"" is the end; ttys (VMIN=0) return b"" when idle
+
+    def _read_conn(self, conn: _Conn, out: list[RawBatch], hangup: bool = False) -> None:
         c = self.counters
         sp = conn.splitter
         bad0 = sp.malformed
@@ -411,7 +413,8 @@ class _StreamLink(Link):
                 reason = e.strerror or str(e)
                 break
             if not data:
-                reason = "end of stream"
+                if self.empty_read_is_eof or hangup:
+                    reason = "end of stream"
                 break
             c.bytes_in += len(data)
             raws = sp.feed_raw(data)
@@ -600,6 +603,8 @@ class TcpClientLink(_StreamLink):
 # --------------------------------------------------------------------------------------------- serial
 class SerialLink(_StreamLink):
     """DEVICE[,BAUD]: a serial device in raw mode (8N1, no flow control), reopened if it goes away."""
+
+    empty_read_is_eof = False
 
     def __init__(self, spec: LinkSpec, name: str) -> None:
         super().__init__(spec, name)
