@@ -1,0 +1,392 @@
+"""gateway.router in-process, with real sockets on free loopback ports: routing, hooks, timers, stop."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import struct
+import threading
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from gateway import frames as F
+from gateway.links import Link, open_link
+from gateway.router import Router
+from tests.support import wait_until
+
+VEHICLE, GCS_A, GCS_B = 1, 255, 254
+
+
+def enc(sysid: int, compid: int = 1, key: bytes | None = None) -> mavlink.MAVLink:
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    if key:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+    return mav
+
+
+def hb(sysid: int, seq: int = 0) -> bytes:
+    mav = enc(sysid)
+    mav.seq = seq & 0xFF
+    return mav.heartbeat_encode(6 if sysid > 200 else 2, 8 if sysid > 200 else 12, 0, 0, 4).pack(mav)
+
+
+def system_time(sysid: int, n: int) -> bytes:
+    mav = enc(sysid)
+    mav.seq = n & 0xFF
+    return mav.system_time_encode(n * 1000, n).pack(mav)
+
+
+def command_long(src: int, target: int, n: int = 0) -> bytes:
+    mav = enc(src, 190)
+    return mav.command_long_encode(target, 1, 400, 0, 1, n, 0, 0, 0, 0, 0).pack(mav)
+
+
+def command_ack(src: int, target: int) -> bytes:
+    mav = enc(src)
+    return mav.command_ack_encode(400, 0, 0, 0, target, 0).pack(mav)
+
+
+class Client:
+    """A UDP endpoint talking to one of the router's udpin links."""
+
+    def __init__(self, link: Link) -> None:
+        self.addr = ("127.0.0.1", link.local_address[1])
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(5)
+        self.received: list[bytes] = []
+
+    def send(self, *frames: bytes) -> None:
+        for f in frames:
+            self.sock.sendto(f, self.addr)
+
+    def recv_until(self, frame: bytes, timeout: float = 5.0) -> list[bytes]:
+        """Receive until `frame` arrives; return everything received before it (it excluded)."""
+        deadline = time.monotonic() + timeout
+        before: list[bytes] = []
+        while True:
+            self.sock.settimeout(max(0.01, deadline - time.monotonic()))
+            try:
+                data = self.sock.recv(65536)
+            except socket.timeout:
+                raise AssertionError(f"timed out waiting for {frame!r}; got {before!r}") from None
+            if data == frame:
+                return before
+            before.append(data)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class Harness:
+    """A Router in a thread, a udpin vehicle link and udpin GCS links, each with registered clients."""
+
+    def __init__(self, n_gcs: int = 2) -> None:
+        self.vehicle_link = open_link("udpin:127.0.0.1:0", "vehicle")
+        self.gcs_links = [open_link("udpin:127.0.0.1:0", f"gcs{i}") for i in range(n_gcs)]
+        self.router = Router(self.vehicle_link, self.gcs_links)
+        self.thread = threading.Thread(target=self.router.run, daemon=True)
+        self.clients: list[Client] = []
+
+    def start(self) -> "Harness":
+        self.thread.start()
+        return self
+
+    def client(self, link: Link, sysid: int) -> Client:
+        """A client on `link` that has announced itself with a heartbeat from `sysid`."""
+        c = Client(link)
+        self.clients.append(c)
+        n = len(link.peers)
+        c.send(hb(sysid))
+        wait_until(lambda: len(link.peers) > n and sysid in link.sysids, 5, what=f"peer {sysid} on {link.name}")
+        return c
+
+    def close(self) -> None:
+        self.router.stop()
+        self.thread.join(5)
+        assert not self.thread.is_alive()
+        for c in self.clients:
+            c.close()
+        for link in [self.vehicle_link, *self.gcs_links]:
+            link.close()
+        self.router.close()
+
+
+@pytest.fixture
+def h():
+    harness = Harness().start()
+    yield harness
+    harness.close()
+
+
+def setup_three(h: Harness) -> tuple[Client, Client, Client]:
+    v = h.client(h.vehicle_link, VEHICLE)
+    a = h.client(h.gcs_links[0], GCS_A)
+    b = h.client(h.gcs_links[1], GCS_B)
+    # drain the announcement heartbeats that were forwarded
+    v.recv_until(hb(GCS_B))
+    a.recv_until(hb(GCS_B))
+    return v, a, b
+
+
+# -------------------------------------------------------------------------------------------- routing
+def test_byte_identity_both_ways(h: Harness) -> None:
+    v, a, b = setup_three(h)
+    key = bytes(range(32))
+    signed = enc(VEHICLE, key=key)
+    up = [system_time(VEHICLE, i) for i in range(5)]
+    up += [signed.heartbeat_encode(2, 12, 0, 0, 4).pack(signed)]                       # signed
+    up += [enc(VEHICLE).heartbeat_encode(2, 12, 0, 0, 4).pack(enc(VEHICLE), force_mavlink1=True)]  # v1
+    up += [bytes([0xFD, 2, 0, 0, 0, VEHICLE, 1, 0x39, 0x30, 0x00, 7, 7, 1, 2])]      # unknown msgid
+    v.send(*up)
+    marker = hb(VEHICLE, 99)
+    v.send(marker)
+    assert a.recv_until(marker) == up and b.recv_until(marker) == up
+    down = [system_time(GCS_A, i) for i in range(5)] + [command_long(GCS_A, VEHICLE)]
+    a.send(*down)
+    a.send(hb(GCS_A, 7))
+    assert v.recv_until(hb(GCS_A, 7)) == down
+    assert b.recv_until(hb(GCS_A, 7)) == down[:-1]  # the other GCS too, except what targets the vehicle
+    assert h.vehicle_link.counters.unknown_msgid == 1
+
+
+def test_two_gcs_get_telemetry_and_see_each_other(h: Harness) -> None:
+    v, a, b = setup_three(h)
+    a.send(hb(GCS_A, 1))
+    b.recv_until(hb(GCS_A, 1))
+    b.send(hb(GCS_B, 1))
+    assert hb(GCS_A, 1) not in a.recv_until(hb(GCS_B, 1))   # never echoed to the sender
+    v.send(system_time(VEHICLE, 1))
+    a.recv_until(system_time(VEHICLE, 1))
+    b.recv_until(system_time(VEHICLE, 1))
+
+
+def test_two_peers_on_one_udpin_link_see_each_other_not_themselves(h: Harness) -> None:
+    v = h.client(h.vehicle_link, VEHICLE)
+    a1 = h.client(h.gcs_links[0], GCS_A)
+    a2 = h.client(h.gcs_links[0], GCS_B)
+    a1.send(hb(GCS_A, 5))
+    a2.recv_until(hb(GCS_A, 5))
+    v.recv_until(hb(GCS_A, 5))
+    a2.send(hb(GCS_B, 5))
+    assert hb(GCS_A, 5) not in a1.recv_until(hb(GCS_B, 5))
+
+
+def test_targeted_frames_go_only_where_the_target_was_seen(h: Harness) -> None:
+    v, a, b = setup_three(h)
+    # vehicle answers GCS A only
+    v.send(command_ack(VEHICLE, GCS_A))
+    v.send(hb(VEHICLE, 1))
+    assert a.recv_until(hb(VEHICLE, 1)) == [command_ack(VEHICLE, GCS_A)]
+    assert b.recv_until(hb(VEHICLE, 1)) == []
+    # a command from A to the vehicle does not go to B
+    a.send(command_long(GCS_A, VEHICLE))
+    a.send(hb(GCS_A, 2))
+    assert v.recv_until(hb(GCS_A, 2)) == [command_long(GCS_A, VEHICLE)]
+    assert b.recv_until(hb(GCS_A, 2)) == []
+    # A can target B (GCS to GCS), the vehicle does not get it
+    a.send(command_long(GCS_A, GCS_B))
+    a.send(hb(GCS_A, 3))
+    assert b.recv_until(hb(GCS_A, 3)) == [command_long(GCS_A, GCS_B)]
+    assert v.recv_until(hb(GCS_A, 3)) == []
+    # broadcast (0) goes everywhere; a target seen nowhere goes nowhere and is counted
+    a.send(command_long(GCS_A, 0), command_long(GCS_A, 77))
+    a.send(hb(GCS_A, 4))
+    assert v.recv_until(hb(GCS_A, 4)) == [command_long(GCS_A, 0)]
+    assert b.recv_until(hb(GCS_A, 4)) == [command_long(GCS_A, 0)]
+    assert h.router.unroutable == 1
+    # truncated target (COMMAND_ACK with target 0 has its target bytes cut): broadcast
+    v.send(command_ack(VEHICLE, 0))
+    v.send(hb(VEHICLE, 5))
+    assert a.recv_until(hb(VEHICLE, 5)) == [command_ack(VEHICLE, 0)]
+    assert b.recv_until(hb(VEHICLE, 5)) == [command_ack(VEHICLE, 0)]
+
+
+def test_malformed_frames_at_both_sides_are_counted_and_traffic_goes_on(h: Harness) -> None:
+    v, a, b = setup_three(h)
+    bad = bytearray(system_time(VEHICLE, 3))
+    bad[12] ^= 0xFF
+    v.send(b"noise", bytes(bad), system_time(VEHICLE, 1)[:-4], b"\x00" + system_time(VEHICLE, 2))
+    v.send(hb(VEHICLE, 1))
+    assert a.recv_until(hb(VEHICLE, 1)) == [system_time(VEHICLE, 2)]
+    a.send(b"\xfd\xff\x00garbage", b"x" * 300, system_time(GCS_A, 9))
+    v.recv_until(system_time(GCS_A, 9))
+    wait_until(lambda: h.vehicle_link.counters.malformed == 4 and h.gcs_links[0].counters.malformed == 2, 5,
+               what="malformed counters")
+
+
+# ---------------------------------------------------------------------------------------------- hooks
+def test_guard_exception_drops_the_frame_and_the_router_goes_on(h: Harness) -> None:
+    calls = []
+
+    def guard(link: Link, header: F.FrameHeader, frame: bytes) -> bytes | None:
+        calls.append(header.msgid)
+        if struct.unpack_from("<f", F.full_payload(frame, header), 4)[0] == 13.0:   # param2
+            raise RuntimeError("cannot judge")
+        return frame
+
+    h.router.add_guard(76, guard)
+    v, a, b = setup_three(h)
+    boom = command_long(GCS_A, VEHICLE, 13)
+    ok = command_long(GCS_A, VEHICLE, 1)
+    a.send(boom, boom, boom, ok, hb(GCS_A, 1))
+    assert v.recv_until(hb(GCS_A, 1)) == [ok]
+    assert b.recv_until(hb(GCS_A, 1)) == []          # targeted at the vehicle: not to the other GCS
+    assert h.router.guard_errors == 3 and h.router.guard_drops == 3 and calls == [76] * 4
+
+
+def test_guard_rewrites_and_drops(h: Harness) -> None:
+    seen_by_observer: list[bytes] = []
+
+    def guard(link: Link, header: F.FrameHeader, frame: bytes) -> bytes | None:
+        p = bytearray(F.full_payload(frame, header))
+        if p[16] == 99:          # SET_ATTITUDE_TARGET body_roll_rate first byte used as a drop marker
+            return None
+        p[32:36] = bytes(4)      # thrust -> 0
+        return F.repack(frame, header, bytes(p))
+
+    h.router.add_observer(82, lambda link, hd, f: seen_by_observer.append(f), from_vehicle=False)
+    h.router.add_guard(82, guard)
+    v, a, b = setup_three(h)
+    mav = enc(GCS_A, 190)
+    original = mav.set_attitude_target_encode(0, 0, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.9).pack(mav)
+    hd = F.parse_header(original)
+    expected = guard(h.gcs_links[0], hd, original)
+    a.send(original, hb(GCS_A, 1))
+    assert v.recv_until(hb(GCS_A, 1)) == [expected]
+    assert b.recv_until(hb(GCS_A, 1)) == [expected]    # other GCSs see what the vehicle got
+    assert mavlink.MAVLink(None).decode(bytearray(expected)).thrust == 0.0
+    drop = bytearray(F.full_payload(original, hd))
+    drop[16] = 99
+    a.send(F.repack(original, hd, bytes(drop)), hb(GCS_A, 2))
+    assert v.recv_until(hb(GCS_A, 2)) == []
+    assert seen_by_observer[0] == original and len(seen_by_observer) == 2
+    assert h.router.guard_drops == 1
+
+
+def test_observers_both_directions_and_their_exceptions(h: Harness) -> None:
+    up, down = [], []
+    h.router.add_observer(2, lambda link, hd, f: up.append((link.name, hd.sysid, f)), from_vehicle=True)
+    h.router.add_observer(2, lambda link, hd, f: 1 / 0, from_vehicle=True)
+    h.router.add_observer(2, lambda link, hd, f: down.append((link.name, hd.sysid)), from_vehicle=False)
+    v, a, b = setup_three(h)
+    v.send(system_time(VEHICLE, 1))
+    a.recv_until(system_time(VEHICLE, 1))            # forwarded despite the raising observer
+    a.send(system_time(GCS_A, 2))
+    v.recv_until(system_time(GCS_A, 2))
+    assert up == [("vehicle", VEHICLE, system_time(VEHICLE, 1))] and down == [("gcs0", GCS_A)]
+    assert h.router.observer_errors == 1
+
+
+# ------------------------------------------------------------------------------ timers, sends, stop
+def test_call_every_without_drift_and_own_sends() -> None:
+    h = Harness(n_gcs=1)
+    ticks: list[float] = []
+    h.router.call_every(0.02, lambda: ticks.append(time.monotonic()))
+    h.router.call_every(0.05, lambda: h.router.send_to_gcs(hb(VEHICLE, 42)))
+    h.router.call_every(0.05, lambda: h.router.send_to_vehicle(hb(200, 43)))
+    h.router.call_every(0.05, lambda: 1 / 0)
+    h.start()
+    try:
+        v = h.client(h.vehicle_link, VEHICLE)
+        g = h.client(h.gcs_links[0], GCS_A)
+        g.recv_until(hb(VEHICLE, 42))
+        v.recv_until(hb(200, 43))
+        t0 = time.monotonic()
+        n0 = len(ticks)
+        wait_until(lambda: time.monotonic() - t0 > 1.0, 5)
+        n = len(ticks) - n0
+        assert 35 <= n <= 52                            # ~50 at 50 Hz; a loaded machine may skip some
+        phases = [((t - ticks[0]) / 0.02) % 1 for t in ticks[-10:]]
+        assert max(min(p, 1 - p) for p in phases) < 0.45   # on the grid of the first deadline
+        assert h.router.timer_errors >= 1
+    finally:
+        h.close()
+
+
+def test_stop_from_another_thread_event_and_call_soon() -> None:
+    v = open_link("udpin:127.0.0.1:0")
+    g = open_link("udpin:127.0.0.1:0")
+    r = Router(v, [g])
+    ev = threading.Event()
+    t = threading.Thread(target=r.run, args=(ev,))
+    t.start()
+    ran = threading.Event()
+    r.call_soon(ran.set)
+    assert ran.wait(5)
+    ev.set()
+    t.join(5)
+    assert not t.is_alive()
+    t = threading.Thread(target=r.run)
+    t.start()
+    time.sleep(0.05)
+    r.stop()
+    t.join(5)
+    assert not t.is_alive()
+    r.close()
+    v.close()
+    g.close()
+
+
+def test_stop_from_a_signal_handler_in_the_main_thread() -> None:
+    v = open_link("udpin:127.0.0.1:0")
+    g = open_link("udpin:127.0.0.1:0")
+    r = Router(v, [g])
+    old = signal.signal(signal.SIGUSR1, lambda *_: r.stop())
+    timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGUSR1))
+    timer.start()
+    t0 = time.monotonic()
+    try:
+        r.run()
+    finally:
+        signal.signal(signal.SIGUSR1, old)
+        timer.cancel()
+        r.close()
+        v.close()
+        g.close()
+    assert time.monotonic() - t0 < 3
+
+
+def test_tcp_gcs_and_serial_vehicle() -> None:
+    master, slave = os.openpty()
+    vehicle = open_link(os.ttyname(slave) + ",921600", "radio")
+    gcs = open_link("tcpin:127.0.0.1:0", "tcp-gcs")
+    r = Router(vehicle, [gcs])
+    t = threading.Thread(target=r.run)
+    t.start()
+    c = socket.create_connection(gcs.local_address, timeout=5)
+    try:
+        wait_until(lambda: gcs.peers, 5, what="tcp client accepted")
+        frames = [system_time(VEHICLE, i) for i in range(50)]
+        os.write(master, b"".join(frames))
+        data = b""
+        while len(data) < sum(map(len, frames)):
+            data += c.recv(65536)
+        assert data == b"".join(frames)
+        c.sendall(command_long(GCS_A, 0))
+        os.set_blocking(master, False)
+        got = wait_until(lambda: _read_some(master), 5, what="command on the serial side")
+        assert got == command_long(GCS_A, 0)
+    finally:
+        r.stop()
+        t.join(5)
+        c.close()
+        r.close()
+        vehicle.close()
+        gcs.close()
+        os.close(master)
+        os.close(slave)
+
+
+def _read_some(fd: int) -> bytes:
+    try:
+        return os.read(fd, 1000)
+    except BlockingIOError:
+        return b""
