@@ -1,0 +1,799 @@
+"""PX4-like autopilot of the simulated bicopter: mode machine, setpoint handling, controller wiring.
+
+No sockets and no MAVLink encoding here: `mavlink_io` decodes messages and calls the methods below; this
+module decides what the vehicle does. Everything is in SI units and NED: positions in metres relative to
+home (z down, so height = -z), velocities in m/s, accelerations in m/s^2, angles in radians, normalised
+thrust 0..1 (as in SET_ATTITUDE_TARGET: u_z = T * u_z_max).
+
+Time is the simulation clock (`model.time_s`), which the real-time loop keeps in step with the wall clock.
+
+Modes (PX4 names and custom_mode numbers, `custom_mode = main << 16 | sub << 24`):
+  POSCTL (3) holds position (no stick input exists), OFFBOARD (6), AUTO (4) with sub 2 TAKEOFF,
+  3 LOITER (HOLD), 5 RTL, 6 LAND. AUTO.MISSION and the manual modes are refused.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from enum import Enum
+from .lqr import AttitudeController, PositionLQR
+from .model import BicopterModel, SimConfig
+
+EARTH_RADIUS_M = 6_378_137.0
+FORCE_ARM_MAGIC = 21196                # MAV_CMD_COMPONENT_ARM_DISARM param2 that overrides checks
+STREAM_LIVE_S = 0.5                    # OFFBOARD entry needs a setpoint received within this window
+LANDED_DWELL_S = 0.3                   # on the ground this long before the land detector says "landed"
+VELOCITY_REF_WINDOW_M = 2.0            # velocity control: integrated reference stays this close to the vehicle
+
+# Plausibility limits: setpoints outside are counted and ignored (never integrated).
+MAX_POSITION_M = 10_000.0
+MAX_SPEED_MPS = 50.0
+MAX_ACCEL_MPS2 = 50.0
+MAX_RATE_RAD_S = 20.0
+QUAT_NORM_TOLERANCE = 0.1
+
+# SET_POSITION_TARGET_* type_mask bits (POSITION_TARGET_TYPEMASK)
+PT_X, PT_Y, PT_Z = 1, 2, 4
+PT_VX, PT_VY, PT_VZ = 8, 16, 32
+PT_AX, PT_AY, PT_AZ = 64, 128, 256
+PT_FORCE, PT_YAW, PT_YAW_RATE = 512, 1024, 2048
+# SET_ATTITUDE_TARGET type_mask bits (ATTITUDE_TARGET_TYPEMASK)
+AT_ROLL_RATE, AT_PITCH_RATE, AT_YAW_RATE = 1, 2, 4
+AT_THRUST_BODY, AT_THRUST, AT_ATTITUDE = 32, 64, 128
+# MAV_FRAME
+FRAME_GLOBAL, FRAME_LOCAL_NED, FRAME_GLOBAL_RELATIVE_ALT = 0, 1, 3
+FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT = 5, 6
+FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED = 7, 8, 9
+# MAV_LANDED_STATE
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+ZERO_U = (0.0, 0.0, 0.0, 0.0)
+
+
+class Mode(Enum):
+    """Flight modes, valued by their PX4 (main, sub) custom mode."""
+
+    POSCTL = (3, 0)
+    OFFBOARD = (6, 0)
+    TAKEOFF = (4, 2)
+    HOLD = (4, 3)
+    RTL = (4, 5)
+    LAND = (4, 6)
+
+    @property
+    def custom_mode(self) -> int:
+        """PX4 custom_mode as sent in HEARTBEAT: main << 16 | sub << 24."""
+        main, sub = self.value
+        return (main << 16) | (sub << 24)
+
+    @classmethod
+    def from_px4(cls, main: int, sub: int) -> "Mode | None":
+        """The mode for a PX4 (main, sub) pair, or None if the simulator does not fly it."""
+        for mode in cls:
+            if mode.value == (main, sub):
+                return mode
+        return None
+
+
+class SetpointRejected(ValueError):
+    """A setpoint that is malformed, non-finite or out of range; it is counted and ignored."""
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """Outcome of a vehicle command: accepted, or refused with a human-readable reason."""
+
+    accepted: bool
+    reason: str = ""
+
+
+ACCEPTED = CommandResult(True)
+
+
+def _denied(reason: str) -> CommandResult:
+    return CommandResult(False, reason)
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Angle wrapped into [-pi, pi)."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def euler_from_quaternion(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """ZYX Euler angles (roll, pitch, yaw, rad) of a unit quaternion (w, x, y, z), body to NED."""
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z) of ZYX Euler angles (rad), body to NED."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+@dataclass(frozen=True)
+class Home:
+    """Home position: the local NED origin. Flat-earth conversion, good to centimetres over kilometres."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+
+    def to_global(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        """Local NED (m) to (lat deg, lon deg, altitude AMSL m)."""
+        lat = self.lat_deg + math.degrees(x / EARTH_RADIUS_M)
+        lon = self.lon_deg + math.degrees(y / (EARTH_RADIUS_M * math.cos(math.radians(self.lat_deg))))
+        return lat, lon, self.alt_amsl_m - z
+
+    def to_local_xy(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """(lat, lon) in degrees to local north, east (m)."""
+        x = math.radians(lat_deg - self.lat_deg) * EARTH_RADIUS_M
+        y = math.radians(lon_deg - self.lon_deg) * EARTH_RADIUS_M * math.cos(math.radians(self.lat_deg))
+        return x, y
+
+
+# ----------------------------------------------------------------------------------------------- params
+
+@dataclass
+class Param:
+    """One PX4 parameter. `is_int` params are MAV_PARAM_TYPE_INT32, encoded bytewise in the float field."""
+
+    name: str
+    value: float | int
+    is_int: bool
+    minimum: float
+    maximum: float
+    read_only: bool = False
+    description: str = ""
+
+
+class ParamStore:
+    """The autopilot's parameters, in a fixed order (PARAM_VALUE param_index).
+
+    Parameters that change the simulator's behaviour: MIS_TAKEOFF_ALT, COM_OF_LOSS_T, COM_DISARM_LAND,
+    MPC_TKO_SPEED, MPC_LAND_SPEED, MPC_XY_CRUISE. MPC_THR_HOVER is read-only: it reports the model's true
+    hover thrust (u_hover / u_z_max). MAV_SYS_ID takes effect at the next start (as in PX4: reboot).
+    The remaining INT32 ones exist because ground stations read them; they describe the simulator.
+    """
+
+    def __init__(self, hover_thrust: float, sysid: int) -> None:
+        specs = [
+            Param("MPC_THR_HOVER", hover_thrust, False, 0.0, 1.0, True, "hover thrust, normalised"),
+            Param("MIS_TAKEOFF_ALT", 2.5, False, 0.0, 1000.0, False, "takeoff height above home, m"),
+            Param("COM_OF_LOSS_T", 0.5, False, 0.0, 60.0, False, "offboard setpoint loss timeout, s"),
+            Param("COM_DISARM_LAND", 2.0, False, 0.0, 20.0, False, "auto-disarm delay after landing, s"),
+            Param("MPC_TKO_SPEED", 1.5, False, 0.1, 5.0, False, "takeoff climb speed, m/s"),
+            Param("MPC_LAND_SPEED", 0.7, False, 0.1, 5.0, False, "landing descent speed, m/s"),
+            Param("MPC_XY_CRUISE", 5.0, False, 0.1, 20.0, False, "RTL horizontal speed, m/s"),
+            Param("MAV_SYS_ID", sysid, True, 1, 250, False, "MAVLink system id (applies at restart)"),
+            Param("MAV_COMP_ID", 1, True, 1, 1, True, "MAVLink component id of the autopilot"),
+            Param("MAV_TYPE", 2, True, 2, 2, True, "MAV_TYPE_QUADROTOR, as announced"),
+            Param("COM_RC_IN_MODE", 4, True, 0, 4, False, "4: no stick input (the simulator has no RC)"),
+            Param("NAV_DLL_ACT", 0, True, 0, 6, False, "data link loss action (0: disabled)"),
+            Param("NAV_RCL_ACT", 0, True, 0, 6, False, "RC loss action (no RC: disabled)"),
+            Param("COM_OBL_RC_ACT", 5, True, 0, 7, True, "offboard loss action: 5 Hold (what the sim does)"),
+        ]
+        self._params: dict[str, Param] = {p.name: p for p in specs}
+        self._order: list[str] = [p.name for p in specs]
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def names(self) -> list[str]:
+        """Parameter names in index order."""
+        return list(self._order)
+
+    def index_of(self, name: str) -> int:
+        """param_index of `name` (KeyError if unknown)."""
+        return self._order.index(name)
+
+    def by_index(self, index: int) -> Param:
+        """The parameter at param_index `index` (IndexError if out of range)."""
+        if not 0 <= index < len(self._order):
+            raise IndexError(index)
+        return self._params[self._order[index]]
+
+    def get(self, name: str) -> Param | None:
+        """The parameter called `name`, or None."""
+        return self._params.get(name)
+
+    def value(self, name: str) -> float:
+        """Current value of a known parameter."""
+        return self._params[name].value
+
+    def set_from_wire(self, name: str, raw: bytes) -> tuple[Param | None, str]:
+        """Set `name` from the 4 raw bytes of PARAM_SET.param_value (INT32 bytewise, as PX4 decodes it).
+
+        Returns (param, error); param is None if unknown; error is "" when the value was stored, else why
+        it was not (the value is then unchanged).
+        """
+        p = self._params.get(name)
+        if p is None:
+            return None, f"unknown parameter {name}"
+        if p.is_int:
+            value: float | int = struct.unpack("<i", raw)[0]
+        else:
+            value = struct.unpack("<f", raw)[0]
+            if not math.isfinite(value):
+                return p, f"{name}: value not finite"
+        if p.read_only:
+            return p, f"{name} is read-only"
+        if not p.minimum <= value <= p.maximum:
+            return p, f"{name}: {value} outside [{p.minimum:g}, {p.maximum:g}]"
+        p.value = value
+        return p, ""
+
+    def wire_bytes(self, p: Param) -> bytes:
+        """The 4 bytes of PARAM_VALUE.param_value for `p` (INT32 bytewise)."""
+        return struct.pack("<i", int(p.value)) if p.is_int else struct.pack("<f", float(p.value))
+
+
+# -------------------------------------------------------------------------------------------- setpoints
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """Resolved offboard attitude setpoint: absolute references, rates to integrate, thrust 0..1."""
+
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    rates_rad_s: tuple[float, float, float] | None   # body rates integrated into the references, if given
+    thrust: float
+
+
+@dataclass(frozen=True)
+class TrajectorySetpoint:
+    """Resolved offboard trajectory setpoint in local NED; NaN in an axis means "not controlled"."""
+
+    position_m: tuple[float, float, float]
+    velocity_mps: tuple[float, float, float]
+    accel_mps2: tuple[float, float, float]
+    yaw_rad: float | None
+    yaw_rate_rad_s: float | None
+
+
+def _check(value: float, limit: float, what: str) -> float:
+    if not math.isfinite(value):
+        raise SetpointRejected(f"{what} not finite")
+    if abs(value) > limit:
+        raise SetpointRejected(f"{what} out of range ({value:g})")
+    return float(value)
+
+
+def _rot_yaw(yaw: float, v: tuple[float, float, float]) -> tuple[float, float, float]:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+
+
+# --------------------------------------------------------------------------------------------- autopilot
+
+class Autopilot:
+    """The simulated vehicle: model, controllers and PX4-like mode machine. Call `step()` every dt.
+
+    Messages for the ground station (STATUSTEXT) are queued in `statustexts` as (severity, text);
+    severity is MAV_SEVERITY (3 error, 4 warning, 6 info).
+    """
+
+    def __init__(self, config: SimConfig, sysid: int = 1, dt: float = 0.001) -> None:
+        self.config = config
+        self.params_model = config.params
+        self.dt = dt
+        self.model = BicopterModel(config.params)
+        self.position_controller = PositionLQR(config.params)
+        self.attitude_controller = AttitudeController(config.params)
+        self.home = Home(config.home_lat_deg, config.home_lon_deg, config.home_alt_amsl_m)
+        self.hover_thrust = config.params.u_hover / config.params.u_z_max
+        self._m_over_b = config.params.mass_kg / config.params.thrust_factor
+        self.params = ParamStore(self.hover_thrust, sysid)
+        self.mode = Mode.HOLD
+        self.armed = False
+        self.statustexts: list[tuple[int, str]] = []
+        self.setpoints_accepted = 0
+        self.setpoints_rejected = 0
+        self.last_reject_reason = ""
+        self._airborne_since_arm = False
+        self._ground_since: float | None = 0.0
+        self._last_setpoint_time = -math.inf
+        self._attitude_sp: AttitudeSetpoint | None = None
+        self._trajectory_sp: TrajectorySetpoint | None = None
+        self._offboard_kind: str | None = None   # "attitude" | "trajectory": the last received kind
+        self._pos_ref = [0.0, 0.0, 0.0]
+        self._vel_ref = [0.0, 0.0, 0.0]
+        self._yaw_ref = 0.0
+        self._att_ref = [0.0, 0.0, 0.0]
+        self._takeoff_target_z = 0.0
+        self._u: tuple[float, float, float, float] = ZERO_U
+
+    # ------------------------------------------------------------------ state views
+    @property
+    def time_s(self) -> float:
+        """Simulation time, s."""
+        return self.model.time_s
+
+    @property
+    def state(self) -> tuple[float, ...]:
+        """Model state as 12 floats: x y z vx vy vz roll pitch yaw p q r (NED, SI)."""
+        return self.model.state_tuple
+
+    @property
+    def height_m(self) -> float:
+        """Height above home, m (positive up)."""
+        return -self.model.state_tuple[2]
+
+    @property
+    def landed(self) -> bool:
+        """Land detector: on the ground for at least LANDED_DWELL_S."""
+        return self._ground_since is not None and self.time_s - self._ground_since >= LANDED_DWELL_S
+
+    @property
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE for EXTENDED_SYS_STATE."""
+        if self.model.on_ground:
+            return LANDED_ON_GROUND
+        if self.armed and self.mode is Mode.TAKEOFF:
+            return LANDED_TAKEOFF
+        if self.armed and self.mode is Mode.LAND:
+            return LANDED_LANDING
+        return LANDED_IN_AIR
+
+    def offboard_stream_live(self) -> bool:
+        """True if a valid offboard setpoint arrived within the last STREAM_LIVE_S."""
+        return self.time_s - self._last_setpoint_time <= STREAM_LIVE_S
+
+    def _say(self, severity: int, text: str) -> None:
+        self.statustexts.append((severity, text))
+
+    # ------------------------------------------------------------------ commands
+    def arm(self, force: bool = False) -> CommandResult:
+        """Arm (MAV_CMD_COMPONENT_ARM_DISARM param1 = 1). Refused unless landed, or with `force`."""
+        if self.armed:
+            return ACCEPTED
+        if not force and not self.model.on_ground:
+            return self._refuse("Arming denied: vehicle not landed")
+        self.armed = True
+        self._airborne_since_arm = not self.model.on_ground
+        if self.mode in (Mode.HOLD, Mode.POSCTL):
+            self._enter_hold_reference()
+        self._say(6, "Armed")
+        return ACCEPTED
+
+    def disarm(self, force: bool = False) -> CommandResult:
+        """Disarm (param1 = 0). Refused in the air unless `force` (then the motors stop: it falls)."""
+        if not self.armed:
+            return ACCEPTED
+        if not force and not self.model.on_ground:
+            return self._refuse("Disarming denied: vehicle not landed")
+        self._do_disarm("Disarmed")
+        return ACCEPTED
+
+    def set_mode(self, main: int, sub: int) -> CommandResult:
+        """MAV_CMD_DO_SET_MODE with a PX4 custom mode (param2 main, param3 sub)."""
+        mode = Mode.from_px4(main, sub)
+        if mode is None:
+            return self._refuse(f"Mode change denied: mode {main}/{sub} not supported")
+        if mode is self.mode:
+            return ACCEPTED
+        if mode is Mode.OFFBOARD:
+            if not self.offboard_stream_live():
+                return self._refuse("Offboard denied: no setpoint stream")
+            self._enter_offboard()
+            return ACCEPTED
+        if mode is Mode.TAKEOFF:
+            return self.takeoff(float("nan"))
+        if mode is Mode.LAND:
+            return self.land()
+        if mode is Mode.RTL:
+            return self.return_to_launch()
+        self._switch(mode)
+        self._enter_hold_reference()
+        return ACCEPTED
+
+    def takeoff(self, alt_amsl_m: float) -> CommandResult:
+        """MAV_CMD_NAV_TAKEOFF: climb to `alt_amsl_m` (NaN: MIS_TAKEOFF_ALT above home), then HOLD."""
+        if not self.armed:
+            return self._refuse("Takeoff denied: disarmed")
+        if math.isnan(alt_amsl_m):
+            height = float(self.params.value("MIS_TAKEOFF_ALT"))
+        elif not math.isfinite(alt_amsl_m):
+            return self._refuse("Takeoff denied: altitude not finite")
+        else:
+            height = alt_amsl_m - self.home.alt_amsl_m
+        if not 0.0 < height <= 1000.0:
+            return self._refuse(f"Takeoff denied: height {height:.1f} m above home out of range")
+        s = self.model.state_tuple
+        self._pos_ref = [s[0], s[1], min(s[2], 0.0)]
+        self._vel_ref = [0.0, 0.0, 0.0]
+        self._yaw_ref = s[8]
+        self._takeoff_target_z = -height
+        self._switch(Mode.TAKEOFF)
+        self._say(6, f"Takeoff to {height:.1f} m")
+        return ACCEPTED
+
+    def land(self) -> CommandResult:
+        """MAV_CMD_NAV_LAND / AUTO.LAND: descend at MPC_LAND_SPEED here, disarm on touchdown."""
+        self._enter_hold_reference()
+        self._switch(Mode.LAND)
+        return ACCEPTED
+
+    def return_to_launch(self) -> CommandResult:
+        """AUTO.RTL: fly home at the current height (MPC_XY_CRUISE), then land."""
+        if not self.armed:
+            return self._refuse("RTL denied: disarmed")
+        self._enter_hold_reference()
+        self._switch(Mode.RTL)
+        return ACCEPTED
+
+    def hold(self) -> CommandResult:
+        """AUTO.LOITER at the current position (MAV_CMD_NAV_LOITER_UNLIM, DO_SET_MODE HOLD)."""
+        self._switch(Mode.HOLD)
+        self._enter_hold_reference()
+        return ACCEPTED
+
+    def reposition(self, lat_deg: float, lon_deg: float, alt_amsl_m: float, yaw_rad: float) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION: HOLD at a new point; NaN fields keep the current value."""
+        if not self.armed or self.model.on_ground:
+            return self._refuse("Reposition denied: not flying")
+        values = (lat_deg, lon_deg, alt_amsl_m, yaw_rad)
+        if any(math.isinf(v) for v in values):
+            return self._refuse("Reposition denied: value not finite")
+        s = self.model.state_tuple
+        target = [s[0], s[1], s[2]]
+        if not (math.isnan(lat_deg) or math.isnan(lon_deg)):
+            target[0], target[1] = self.home.to_local_xy(lat_deg, lon_deg)
+        if not math.isnan(alt_amsl_m):
+            target[2] = self.home.alt_amsl_m - alt_amsl_m
+        if any(abs(v) > MAX_POSITION_M for v in target):
+            return self._refuse("Reposition denied: target too far")
+        self._switch(Mode.HOLD)
+        self._pos_ref = target
+        self._vel_ref = [0.0, 0.0, 0.0]
+        self._yaw_ref = s[8] if math.isnan(yaw_rad) else float(yaw_rad)
+        return ACCEPTED
+
+    def change_altitude(self, altitude_m: float, frame: int) -> CommandResult:
+        """MAV_CMD_DO_CHANGE_ALTITUDE (frame 0/5 AMSL, 1/3/6 relative to home) while holding."""
+        if self.mode not in (Mode.HOLD, Mode.POSCTL) or not self.armed or self.model.on_ground:
+            return self._refuse("Change altitude denied: not holding in flight")
+        if not math.isfinite(altitude_m):
+            return self._refuse("Change altitude denied: value not finite")
+        if frame in (FRAME_GLOBAL, FRAME_GLOBAL_INT):
+            z = self.home.alt_amsl_m - altitude_m
+        elif frame in (FRAME_LOCAL_NED, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT):
+            z = -altitude_m
+        else:
+            return self._refuse(f"Change altitude denied: frame {frame} not supported")
+        if abs(z) > MAX_POSITION_M:
+            return self._refuse("Change altitude denied: out of range")
+        self._pos_ref[2] = z
+        return ACCEPTED
+
+    def _refuse(self, reason: str) -> CommandResult:
+        self._say(4, reason)
+        return _denied(reason)
+
+    # ------------------------------------------------------------------ setpoints
+    def set_attitude_target(self, type_mask: int, q: tuple[float, float, float, float],
+                            body_rates: tuple[float, float, float], thrust: float,
+                            thrust_body_z: float | None = None) -> AttitudeSetpoint:
+        """SET_ATTITUDE_TARGET. `q` is (w, x, y, z); `thrust_body_z` (normalised, NED, up is negative) is
+        used instead of `thrust` when type_mask bit 32 is set and the field was present.
+
+        Raises SetpointRejected (counted) for NaN/inf or out-of-range values; never integrated then.
+        """
+        try:
+            sp = self._resolve_attitude(type_mask, q, body_rates, thrust, thrust_body_z)
+        except SetpointRejected as exc:
+            self._reject(exc)
+            raise
+        self._attitude_sp = sp
+        if not self._accept("attitude") and self.mode is Mode.OFFBOARD and sp.rates_rad_s is None:
+            self._att_ref = [sp.roll_rad, sp.pitch_rad, sp.yaw_rad]
+        return sp
+
+    def _resolve_attitude(self, type_mask: int, q: tuple[float, float, float, float],
+                          body_rates: tuple[float, float, float], thrust: float,
+                          thrust_body_z: float | None) -> AttitudeSetpoint:
+        previous = self._attitude_sp
+        if type_mask & AT_THRUST and not (type_mask & AT_THRUST_BODY and thrust_body_z is not None):
+            thrust_value = previous.thrust if previous else self.hover_thrust
+        elif type_mask & AT_THRUST_BODY and thrust_body_z is not None:
+            thrust_value = -_check(thrust_body_z, 1.0, "thrust_body[2]")
+        else:
+            thrust_value = _check(thrust, 1.0, "thrust")
+        if not 0.0 <= thrust_value <= 1.0:
+            raise SetpointRejected(f"thrust {thrust_value:g} outside 0..1")
+        if type_mask & AT_ATTITUDE:
+            s = self.model.state_tuple
+            roll, pitch, yaw = ((previous.roll_rad, previous.pitch_rad, previous.yaw_rad) if previous
+                                else (s[6], s[7], s[8]))
+        else:
+            w, x, y, z = (_check(c, 1.0 + QUAT_NORM_TOLERANCE, "quaternion") for c in q)
+            norm = math.sqrt(w * w + x * x + y * y + z * z)
+            if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
+                raise SetpointRejected(f"quaternion norm {norm:.3f} is not 1")
+            roll, pitch, yaw = euler_from_quaternion(w / norm, x / norm, y / norm, z / norm)
+        rates: tuple[float, float, float] | None = None
+        if type_mask & AT_ATTITUDE:
+            bits = (AT_ROLL_RATE, AT_PITCH_RATE, AT_YAW_RATE)
+            given = [0.0 if type_mask & b else _check(r, MAX_RATE_RAD_S, "body rate")
+                     for b, r in zip(bits, body_rates)]
+            if any(not type_mask & b for b in bits):
+                rates = (given[0], given[1], given[2])
+        return AttitudeSetpoint(roll, pitch, yaw, rates, thrust_value)
+
+    def set_position_target_local(self, frame: int, type_mask: int, position: tuple[float, float, float],
+                                  velocity: tuple[float, float, float], accel: tuple[float, float, float],
+                                  yaw: float, yaw_rate: float) -> TrajectorySetpoint:
+        """SET_POSITION_TARGET_LOCAL_NED. Frames: 1 LOCAL_NED; 7 LOCAL_OFFSET_NED (position relative to
+        the vehicle); 8 BODY_NED (position absolute, velocity/acceleration rotated by the heading);
+        9 BODY_OFFSET_NED (position offset, velocity and acceleration rotated by the heading).
+        Raises SetpointRejected (counted)."""
+        try:
+            sp = self._resolve_local(frame, type_mask, position, velocity, accel, yaw, yaw_rate)
+        except SetpointRejected as exc:
+            self._reject(exc)
+            raise
+        self._accept_trajectory(sp)
+        return sp
+
+    def set_position_target_global(self, frame: int, type_mask: int, lat_int: int, lon_int: int, alt_m: float,
+                                   velocity: tuple[float, float, float], accel: tuple[float, float, float],
+                                   yaw: float, yaw_rate: float) -> TrajectorySetpoint:
+        """SET_POSITION_TARGET_GLOBAL_INT. lat/lon in degE7; alt AMSL (frames 0, 5) or relative to home
+        (3, 6); terrain frames are refused. Velocity and acceleration are NED. Raises SetpointRejected."""
+        try:
+            if frame in (FRAME_GLOBAL, FRAME_GLOBAL_INT):
+                z = self.home.alt_amsl_m - alt_m
+            elif frame in (FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT):
+                z = -alt_m
+            else:
+                raise SetpointRejected(f"frame {frame} not supported for global setpoints")
+            if abs(lat_int) > 90e7 or abs(lon_int) > 180e7:
+                raise SetpointRejected("lat/lon out of range")
+            x, y = self.home.to_local_xy(lat_int * 1e-7, lon_int * 1e-7)
+            sp = self._resolve_local(FRAME_LOCAL_NED, type_mask, (x, y, z), velocity, accel, yaw, yaw_rate)
+        except SetpointRejected as exc:
+            self._reject(exc)
+            raise
+        self._accept_trajectory(sp)
+        return sp
+
+    def _resolve_local(self, frame: int, type_mask: int, position: tuple[float, float, float],
+                       velocity: tuple[float, float, float], accel: tuple[float, float, float],
+                       yaw: float, yaw_rate: float) -> TrajectorySetpoint:
+        if frame not in (FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED):
+            raise SetpointRejected(f"frame {frame} not supported")
+        if type_mask & PT_FORCE:
+            raise SetpointRejected("force setpoints are not supported")
+        nan = float("nan")
+        pos = [nan if type_mask & b else _check(v, MAX_POSITION_M, "position")
+               for b, v in zip((PT_X, PT_Y, PT_Z), position)]
+        vel = [nan if type_mask & b else _check(v, MAX_SPEED_MPS, "velocity")
+               for b, v in zip((PT_VX, PT_VY, PT_VZ), velocity)]
+        acc = [nan if type_mask & b else _check(v, MAX_ACCEL_MPS2, "acceleration")
+               for b, v in zip((PT_AX, PT_AY, PT_AZ), accel)]
+        yaw_sp = None if type_mask & PT_YAW else _check(yaw, 4 * math.pi, "yaw")
+        yaw_rate_sp = None if type_mask & PT_YAW_RATE else _check(yaw_rate, MAX_RATE_RAD_S, "yaw rate")
+        if all(math.isnan(v) for v in pos + vel + acc) and yaw_sp is None and yaw_rate_sp is None:
+            raise SetpointRejected("type_mask ignores every field")
+        s = self.model.state_tuple
+        heading = s[8]
+        if frame in (FRAME_BODY_NED, FRAME_BODY_OFFSET_NED):
+            vel = list(_rot_yaw(heading, (vel[0], vel[1], vel[2])))
+            acc = list(_rot_yaw(heading, (acc[0], acc[1], acc[2])))
+        if frame == FRAME_BODY_OFFSET_NED:
+            pos = list(_rot_yaw(heading, (pos[0], pos[1], pos[2])))
+        if frame in (FRAME_LOCAL_OFFSET_NED, FRAME_BODY_OFFSET_NED):
+            pos = [p + s[i] for i, p in enumerate(pos)]
+        if any(abs(p) > MAX_POSITION_M for p in pos if not math.isnan(p)):
+            raise SetpointRejected("position out of range")
+        return TrajectorySetpoint((pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2]),
+                                  (acc[0], acc[1], acc[2]), yaw_sp, yaw_rate_sp)
+
+    def _accept_trajectory(self, sp: TrajectorySetpoint) -> None:
+        previous = self._trajectory_sp
+        self._trajectory_sp = sp
+        if not self._accept("trajectory") and self.mode is Mode.OFFBOARD:
+            self._load_trajectory_reference(sp, previous)
+
+    def _accept(self, kind: str) -> bool:
+        """Count a valid setpoint of `kind`; True if it switched an active OFFBOARD to that kind
+        (the references were then reloaded from it)."""
+        self.setpoints_accepted += 1
+        self._last_setpoint_time = self.time_s
+        switched = kind != self._offboard_kind
+        self._offboard_kind = kind
+        if switched and self.mode is Mode.OFFBOARD:
+            self._load_offboard_reference()
+            return True
+        return False
+
+    def _reject(self, exc: SetpointRejected) -> None:
+        self.setpoints_rejected += 1
+        self.last_reject_reason = str(exc)
+
+    # ------------------------------------------------------------------ mode machine
+    def _switch(self, mode: Mode) -> None:
+        self.mode = mode
+
+    def _enter_hold_reference(self) -> None:
+        s = self.model.state_tuple
+        self._pos_ref = [s[0], s[1], s[2]]
+        self._vel_ref = [0.0, 0.0, 0.0]
+        self._yaw_ref = s[8]
+
+    def _enter_offboard(self) -> None:
+        self._switch(Mode.OFFBOARD)
+        self._load_offboard_reference()
+
+    def _load_offboard_reference(self) -> None:
+        s = self.model.state_tuple
+        if self._offboard_kind == "attitude" and self._attitude_sp is not None:
+            sp = self._attitude_sp
+            self._att_ref = ([s[6], s[7], s[8]] if sp.rates_rad_s is not None
+                             else [sp.roll_rad, sp.pitch_rad, sp.yaw_rad])
+        elif self._trajectory_sp is not None:
+            self._pos_ref = [s[0], s[1], s[2]]
+            self._yaw_ref = s[8]
+            self._load_trajectory_reference(self._trajectory_sp, None)
+
+    def _load_trajectory_reference(self, sp: TrajectorySetpoint, previous: TrajectorySetpoint | None) -> None:
+        s = self.model.state_tuple
+        for i in range(3):
+            if not math.isnan(sp.position_m[i]):
+                self._pos_ref[i] = sp.position_m[i]
+            elif not math.isnan(sp.velocity_mps[i]):
+                was_velocity = (previous is not None and math.isnan(previous.position_m[i])
+                                and not math.isnan(previous.velocity_mps[i]))
+                if not was_velocity:         # velocity control starts from where the vehicle is
+                    self._pos_ref[i] = s[i]
+        if sp.yaw_rad is not None:
+            self._yaw_ref = sp.yaw_rad
+
+    def _do_disarm(self, text: str) -> None:
+        self.armed = False
+        self._airborne_since_arm = False
+        self._say(6, text)
+
+    def _update_mode_machine(self) -> None:
+        t = self.time_s
+        on_ground = self.model.on_ground
+        if on_ground:
+            if self._ground_since is None:
+                self._ground_since = t
+        else:
+            self._ground_since = None
+            if self.armed:
+                self._airborne_since_arm = True
+        if self.mode is Mode.OFFBOARD and t - self._last_setpoint_time > float(self.params.value("COM_OF_LOSS_T")):
+            self._say(4, "Offboard setpoints lost: switching to Hold")
+            self._switch(Mode.HOLD)
+            self._enter_hold_reference()
+        if not self.armed:
+            return
+        if self.landed and self._airborne_since_arm:
+            if self.mode in (Mode.LAND, Mode.RTL):
+                self._do_disarm("Landed: disarmed")
+                self._switch(Mode.HOLD)
+                self._enter_hold_reference()
+            elif t - self._ground_since >= LANDED_DWELL_S + float(self.params.value("COM_DISARM_LAND")):
+                self._do_disarm("Landed: auto-disarmed")
+            return
+        if self.mode is Mode.TAKEOFF:
+            self._advance_takeoff()
+        elif self.mode is Mode.LAND:
+            speed = float(self.params.value("MPC_LAND_SPEED"))
+            self._pos_ref[2] = min(self._pos_ref[2] + speed * self.dt, 1.0)
+            self._vel_ref = [0.0, 0.0, speed]
+        elif self.mode is Mode.RTL:
+            self._advance_rtl()
+
+    def _advance_takeoff(self) -> None:
+        speed = float(self.params.value("MPC_TKO_SPEED"))
+        target = self._takeoff_target_z
+        z_ref = self._pos_ref[2]
+        if z_ref > target:
+            self._pos_ref[2] = max(target, z_ref - speed * self.dt)
+            self._vel_ref = [0.0, 0.0, -speed if self._pos_ref[2] > target else 0.0]
+        s = self.model.state_tuple
+        if self._pos_ref[2] <= target and abs(s[2] - target) < 0.1 and abs(s[5]) < 0.3:
+            self._switch(Mode.HOLD)
+            self._pos_ref[2] = target
+            self._vel_ref = [0.0, 0.0, 0.0]
+            self._say(6, "Takeoff complete: holding")
+
+    def _advance_rtl(self) -> None:
+        speed = float(self.params.value("MPC_XY_CRUISE"))
+        dx, dy = -self._pos_ref[0], -self._pos_ref[1]
+        dist = math.hypot(dx, dy)
+        step = speed * self.dt
+        if dist > step:
+            ux, uy = dx / dist, dy / dist
+            self._pos_ref[0] += ux * step
+            self._pos_ref[1] += uy * step
+            self._vel_ref = [ux * speed, uy * speed, 0.0]
+        else:
+            self._pos_ref[0] = self._pos_ref[1] = 0.0
+            self._vel_ref = [0.0, 0.0, 0.0]
+            s = self.model.state_tuple
+            if math.hypot(s[0], s[1]) < 0.3:
+                self.land()
+
+    # ------------------------------------------------------------------ control
+    def _control(self) -> tuple[float, float, float, float]:
+        if not self.armed:
+            return ZERO_U
+        if self.mode is Mode.OFFBOARD:
+            if self._offboard_kind == "attitude" and self._attitude_sp is not None:
+                return self._attitude_control(self._attitude_sp)
+            if self._trajectory_sp is not None:
+                return self._trajectory_control(self._trajectory_sp)
+        if self.model.on_ground and self.mode is not Mode.TAKEOFF:
+            return ZERO_U               # idle on the ground (spun up, no lift)
+        return self._position_control(0.0)
+
+    def _position_control(self, accel_down_ff: float) -> tuple[float, float, float, float]:
+        """The paper's LQR toward the position/velocity references, plus a vertical acceleration
+        feed-forward (m/s^2, NED down) on u_z."""
+        u_z, u_phi, u_theta, u_psi = self.position_controller.control_floats(
+            self.model.state_tuple, self._pos_ref, self._yaw_ref, self._vel_ref)
+        if accel_down_ff:
+            u_z -= self._m_over_b * accel_down_ff
+        return u_z, u_phi, u_theta, u_psi
+
+    def _attitude_control(self, sp: AttitudeSetpoint) -> tuple[float, float, float, float]:
+        ref = self._att_ref
+        if sp.rates_rad_s is not None:
+            for i in range(3):
+                ref[i] += sp.rates_rad_s[i] * self.dt
+        return self.attitude_controller.control_floats(self.model.state_tuple, ref[0], ref[1], ref[2], sp.thrust)
+
+    def _trajectory_control(self, sp: TrajectorySetpoint) -> tuple[float, float, float, float]:
+        s = self.model.state_tuple
+        pos_set = [not math.isnan(v) for v in sp.position_m]
+        vel_set = [not math.isnan(v) for v in sp.velocity_mps]
+        acc = [0.0 if math.isnan(a) else a for a in sp.accel_mps2]
+        if sp.yaw_rate_rad_s is not None and sp.yaw_rad is None:
+            self._yaw_ref = wrap_pi(self._yaw_ref + sp.yaw_rate_rad_s * self.dt)
+        if not any(pos_set) and not any(vel_set):
+            return self._acceleration_control(acc)
+        for i in range(3):
+            if vel_set[i]:
+                self._vel_ref[i] = sp.velocity_mps[i]
+                if not pos_set[i]:
+                    lo, hi = s[i] - VELOCITY_REF_WINDOW_M, s[i] + VELOCITY_REF_WINDOW_M
+                    self._pos_ref[i] = min(hi, max(lo, self._pos_ref[i] + sp.velocity_mps[i] * self.dt))
+            else:
+                self._vel_ref[i] = 0.0
+        return self._position_control(acc[2])
+
+    def _acceleration_control(self, accel_ned: list[float]) -> tuple[float, float, float, float]:
+        """Acceleration-only setpoint: the thrust vector that gives it, flown by the attitude controller."""
+        p = self.params_model
+        # Body z axis (down) must point along g e3 - a; expressed in the heading frame.
+        tx, ty, tz = -accel_ned[0], -accel_ned[1], p.gravity_mps2 - accel_ned[2]
+        c, si = math.cos(self._yaw_ref), math.sin(self._yaw_ref)
+        tx, ty = c * tx + si * ty, -si * tx + c * ty
+        tz = max(tz, 0.1)
+        norm = math.sqrt(tx * tx + ty * ty + tz * tz)
+        roll = math.asin(max(-1.0, min(1.0, -ty / norm)))
+        pitch = math.atan2(tx, tz)
+        thrust = min(1.0, self._m_over_b * norm / p.u_z_max)
+        return self.attitude_controller.control_floats(self.model.state_tuple, roll, pitch, self._yaw_ref, thrust)
+
+    def step(self) -> None:
+        """Advance the mode machine, the controllers and the model by one step of `dt` seconds."""
+        self._update_mode_machine()
+        u = self._u = self._control()
+        self.model.step_floats(u[0], u[1], u[2], u[3], self.dt)
+
+    @property
+    def commanded_u(self) -> tuple[float, float, float, float]:
+        """Last virtual input (u_z, u_phi, u_theta, u_psi), rad^2/s^2, sent to the model."""
+        return self._u

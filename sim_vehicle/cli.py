@@ -1,0 +1,178 @@
+"""`sim-vehicle`: run the simulated bicopter in real time, speaking MAVLink 2 over UDP like PX4.
+
+    sim-vehicle --connect udpout:127.0.0.1:14540 [--config FILE] [--sysid N] [--truth-log FILE]
+    sim-vehicle --connect udpin:0.0.0.0:14550
+
+One thread: 1 ms physics steps kept in step with the wall clock (several steps per wake-up when late),
+sleeping in `select` on the socket until the next step is due. A status line goes to stderr every second.
+SIGINT or SIGTERM stops it cleanly (exit 0) after flushing the truth log. A bad --connect URL or config
+prints one line and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import select
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import TextIO
+
+from .autopilot import Autopilot
+from .mavlink_io import MavlinkVehicle, UdpEndpoint, parse_connect_url
+from .model import load_sim_config
+
+STEP_S = 0.001
+MAX_STEPS_PER_WAKE = 50        # service the socket at least every 50 ms of simulated time when late
+MAX_LAG_S = 0.5                # further behind than this: give up catching up, re-anchor the clock
+TRUTH_HEADER = "t,x,y,z,vx,vy,vz,roll,pitch,yaw,p,q,r,omega1,omega2,tilt1,tilt2,u_z,mode,armed"
+
+
+class TruthLog:
+    """Ground-truth CSV (SI units, NED, header TRUTH_HEADER), written every `every_steps` steps,
+    buffered and flushed once a second and on close."""
+
+    def __init__(self, path: Path, every_steps: int) -> None:
+        self.file: TextIO = open(path, "w", encoding="ascii", buffering=1 << 16)
+        self.file.write(TRUTH_HEADER + "\n")
+        self.every_steps = every_steps
+        self._countdown = 0
+        self._lines: list[str] = []
+
+    def maybe_write(self, ap: Autopilot) -> None:
+        """Record the current state if this step is one of the decimated ones."""
+        if self._countdown > 0:
+            self._countdown -= 1
+            return
+        self._countdown = self.every_steps - 1
+        m = ap.model
+        s = m.state_tuple
+        w = m.rotor_speeds_rad_s
+        d = m.tilts_rad
+        self._lines.append(
+            f"{m.time_s:.3f},{s[0]:.4f},{s[1]:.4f},{s[2]:.4f},{s[3]:.4f},{s[4]:.4f},{s[5]:.4f},"
+            f"{s[6]:.5f},{s[7]:.5f},{s[8]:.5f},{s[9]:.5f},{s[10]:.5f},{s[11]:.5f},"
+            f"{w[0]:.2f},{w[1]:.2f},{d[0]:.5f},{d[1]:.5f},{m.applied_u_virtual[0]:.1f},"
+            f"{ap.mode.name},{int(ap.armed)}\n")
+
+    def flush(self) -> None:
+        if self._lines:
+            self.file.write("".join(self._lines))
+            self._lines.clear()
+        self.file.flush()
+
+    def close(self) -> None:
+        self.flush()
+        self.file.close()
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sim-vehicle", description=__doc__.split("\n\n")[0])
+    p.add_argument("--connect", required=True, metavar="URL",
+                   help="udpout:HOST:PORT (send to a GCS/gateway) or udpin:HOST:PORT (listen, answer every peer)")
+    p.add_argument("--config", metavar="FILE", help="bicopter YAML (default: config/bicopter.yaml)")
+    p.add_argument("--sysid", type=int, default=1, metavar="N", help="MAVLink system id, 1..250 (default 1)")
+    p.add_argument("--truth-log", metavar="FILE", help="write ground truth as CSV to FILE")
+    p.add_argument("--truth-rate", type=float, default=50.0, metavar="HZ",
+                   help="truth log rate, Hz (default 50; at most 1000)")
+    return p
+
+
+def _fail(message: str) -> int:
+    print(f"sim-vehicle: {message}", file=sys.stderr, flush=True)
+    return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `sim-vehicle` console script; returns the exit code."""
+    args = _parser().parse_args(argv)
+    if not 1 <= args.sysid <= 250:
+        return _fail(f"--sysid {args.sysid}: must be 1..250")
+    if not 0.0 < args.truth_rate <= 1000.0:
+        return _fail(f"--truth-rate {args.truth_rate}: must be in (0, 1000] Hz")
+    try:
+        spec = parse_connect_url(args.connect)
+    except ValueError as exc:
+        return _fail(str(exc))
+    try:
+        config = load_sim_config(args.config)
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        return _fail(f"--config {args.config or 'default'}: {exc}")
+    try:
+        endpoint = UdpEndpoint(spec)
+    except OSError as exc:
+        print(f"sim-vehicle: cannot open {args.connect}: {exc}", file=sys.stderr, flush=True)
+        return 1
+    truth = None
+    try:
+        autopilot = Autopilot(config, sysid=args.sysid, dt=STEP_S)
+        vehicle = MavlinkVehicle(autopilot, endpoint, args.sysid, dict(config.telemetry_rates_hz))
+        if args.truth_log:
+            truth = TruthLog(Path(args.truth_log), max(1, round(1.0 / (args.truth_rate * STEP_S))))
+    except (OSError, ValueError) as exc:
+        endpoint.close()
+        return _fail(str(exc))
+    try:
+        run(autopilot, vehicle, truth)
+    finally:
+        if truth is not None:
+            truth.close()
+        endpoint.close()
+    return 0
+
+
+def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None) -> None:
+    """The real-time loop; returns on SIGINT/SIGTERM."""
+    stop = False
+
+    def on_signal(signum: int, _frame: object) -> None:
+        nonlocal stop
+        stop = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    fd = vehicle.endpoint.fileno()
+    dt = ap.dt
+    origin = time.monotonic() - ap.time_s       # wall time of sim time 0
+    next_status = time.monotonic() + 1.0
+    lag_resets = 0
+    print(f"sim-vehicle: sysid {vehicle.sysid} on {vehicle.endpoint.spec.mode}:{vehicle.endpoint.spec.host}:"
+          f"{vehicle.endpoint.spec.port}", file=sys.stderr, flush=True)
+    while not stop:
+        wall = time.monotonic()
+        behind = wall - origin - ap.time_s
+        if behind > MAX_LAG_S:
+            origin += behind - dt
+            lag_resets += 1
+        steps = 0
+        while ap.time_s + dt <= time.monotonic() - origin and steps < MAX_STEPS_PER_WAKE:
+            ap.step()
+            steps += 1
+            if truth is not None:
+                truth.maybe_write(ap)
+        vehicle.service()
+        if wall >= next_status:
+            next_status += 1.0
+            if next_status < wall:
+                next_status = wall + 1.0
+            print(status_line(ap, vehicle, lag_resets), file=sys.stderr, flush=True)
+            if truth is not None:
+                truth.flush()
+        timeout = ap.time_s + dt - (time.monotonic() - origin)
+        readable, _, _ = select.select([fd], [], [], max(0.0, timeout))
+        if readable:
+            vehicle.poll_input()
+
+
+def status_line(ap: Autopilot, vehicle: MavlinkVehicle, lag_resets: int) -> str:
+    """One line: sim time, mode, armed, height, input/output counters."""
+    c = vehicle.counters
+    return (f"sim-vehicle t={ap.time_s:.1f} mode={ap.mode.name} armed={int(ap.armed)} h={ap.height_m:.2f} "
+            f"rx={c.rx_frames} garbage={c.rx_garbage} badcrc={c.rx_bad_crc} unknown={c.rx_unknown} "
+            f"sp_ok={ap.setpoints_accepted} sp_bad={ap.setpoints_rejected} cmds={c.commands} "
+            f"errors={c.handler_errors} tx={c.tx_frames} peers={len(vehicle.endpoint.peers)} lag_resets={lag_resets}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

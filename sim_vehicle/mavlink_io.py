@@ -1,0 +1,706 @@
+"""MAVLink 2 over UDP for the simulated vehicle: what a PX4 autopilot shows a GCS or an SDK.
+
+One `MavlinkVehicle` owns a UDP socket (`udpin:HOST:PORT`: bound, answers every peer it hears from;
+`udpout:HOST:PORT`: sends to that address and reads the replies) and speaks for component 1 of system
+`sysid`: HEARTBEAT, COMMAND_LONG/COMMAND_INT with a COMMAND_ACK for each, the PARAM protocol (INT32
+bytewise), AUTOPILOT_VERSION, REQUEST_MESSAGE, SET/GET_MESSAGE_INTERVAL, TIMESYNC, a MAVLink-FTP NAK,
+the mission upload/download handshake (items are stored, not flown), offboard setpoints, and the
+telemetry streams. Frames go out as MAVLink 2; MAVLink 1 frames are still read.
+
+Incoming datagrams are split into frames here (each datagram is independent), so garbage, truncated
+frames, bad CRCs and unknown message ids are counted per kind, and no peer input can raise out of
+`poll_input()`: every handler runs under a guard that counts its exceptions.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import struct
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Callable
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from .autopilot import (  # noqa: E402
+    FORCE_ARM_MAGIC, FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT,
+    FRAME_GLOBAL_RELATIVE_ALT_INT, Autopilot, CommandResult, SetpointRejected, quaternion_from_euler, wrap_pi,
+)
+
+MAX_PEERS = 16
+MAX_DATAGRAMS_PER_POLL = 256
+MIN_INTERVAL_S = 1.0 / 250.0            # SET_MESSAGE_INTERVAL honoured up to 250 Hz
+SOCKET_BUFFER_BYTES = 1 << 20
+INT32_MAX = 2**31 - 1
+
+MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+MAV_RESULT_DENIED = mavlink.MAV_RESULT_DENIED
+MAV_RESULT_UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+
+FTP_OP_NAK = 129
+FTP_ERR_UNKNOWN_COMMAND = 7
+
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 0xFF     # 1.14.0 release: the PX4 behaviour emulated
+SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+           | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+           | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+           | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+           | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+           | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS
+           | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+
+# Telemetry streams: name -> default rate (Hz). config/bicopter.yaml telemetry_rates_hz overrides.
+DEFAULT_RATES_HZ: dict[str, float] = {
+    "HEARTBEAT": 1.0, "ATTITUDE": 50.0, "ATTITUDE_QUATERNION": 50.0, "LOCAL_POSITION_NED": 50.0,
+    "GLOBAL_POSITION_INT": 10.0, "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 1.0,
+    "GPS_RAW_INT": 5.0,
+}
+STREAM_IDS: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
+ONE_SHOT_IDS: dict[int, str] = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION"}
+
+
+# ------------------------------------------------------------------------------------------- endpoints
+
+@dataclass(frozen=True)
+class ConnectSpec:
+    """A parsed --connect URL."""
+
+    mode: str          # "udpin" (bind, answer peers) | "udpout" (send to host:port)
+    host: str
+    port: int
+    address: tuple[str, int]   # resolved IPv4 address
+
+
+def parse_connect_url(url: str) -> ConnectSpec:
+    """Parse `udpin:HOST:PORT` or `udpout:HOST:PORT` (also with `://`). Raises ValueError saying why."""
+    scheme, sep, rest = url.partition(":")
+    if not sep or scheme not in ("udpin", "udpout"):
+        raise ValueError(f"bad --connect URL {url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
+    rest = rest[2:] if rest.startswith("//") else rest
+    host, sep, port_text = rest.rpartition(":")
+    if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        raise ValueError(f"bad --connect URL {url!r}: expected {scheme}:HOST:PORT with PORT 1..65535")
+    try:
+        info = socket.getaddrinfo(host, int(port_text), socket.AF_INET, socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise ValueError(f"bad --connect URL {url!r}: cannot resolve host {host!r} ({exc})") from None
+    address = info[0][4]
+    return ConnectSpec(scheme, host, int(port_text), (address[0], address[1]))
+
+
+class UdpEndpoint:
+    """A non-blocking UDP socket. udpin: bound to the address, replies go to every peer heard from
+    (at most MAX_PEERS, the least recently heard is dropped). udpout: sends to the address."""
+
+    def __init__(self, spec: ConnectSpec) -> None:
+        self.spec = spec
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+            self.sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER_BYTES)
+        if spec.mode == "udpin":
+            self.sock.bind(spec.address)
+            self.peers: dict[tuple[str, int], float] = {}
+        else:
+            self.sock.bind(("0.0.0.0", 0))
+            self.peers = {spec.address: math.inf}
+        self.sock.setblocking(False)
+        self.tx_errors = 0
+        self.tx_datagrams = 0
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def receive(self) -> list[tuple[bytes, tuple[str, int]]]:
+        """All datagrams waiting (up to MAX_DATAGRAMS_PER_POLL), with their sender."""
+        out: list[tuple[bytes, tuple[str, int]]] = []
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:            # e.g. ICMP port unreachable reported on a later call
+                continue
+            if self.spec.mode == "udpin":
+                self._note_peer(addr)
+            out.append((data, addr))
+        return out
+
+    def _note_peer(self, addr: tuple[str, int]) -> None:
+        if addr not in self.peers and len(self.peers) >= MAX_PEERS:
+            del self.peers[min(self.peers, key=self.peers.__getitem__)]
+        self.peers[addr] = time.monotonic()
+
+    def send(self, frame: bytes) -> None:
+        """Send one frame to every peer; errors are counted, never raised."""
+        for addr in self.peers:
+            try:
+                self.sock.sendto(frame, addr)
+                self.tx_datagrams += 1
+            except OSError:
+                self.tx_errors += 1
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+# --------------------------------------------------------------------------------------------- helpers
+
+@dataclass
+class Counters:
+    """Input and output counters shown in the status line."""
+
+    rx_frames: int = 0        # frames decoded
+    rx_garbage: int = 0       # runs of bytes that were not a frame, truncated frames
+    rx_bad_crc: int = 0       # frames whose CRC (or length/header) did not check
+    rx_unknown: int = 0       # frames with a message id the dialect does not know
+    handler_errors: int = 0   # exceptions inside a message handler (logged, then ignored)
+    commands: int = 0
+    tx_frames: int = 0
+
+
+@dataclass
+class Stream:
+    """A periodic message: interval (s, 0 = off) and next due time (sim clock)."""
+
+    default_interval_s: float
+    interval_s: float
+    next_due_s: float = 0.0
+
+
+@dataclass
+class MissionUpload:
+    """An upload in progress: who sends it, how many items, the items received so far."""
+
+    count: int
+    items: list[tuple] = field(default_factory=list)
+
+
+def _payload(frame: bytes, size: int) -> bytes:
+    """The payload of a frame, zero-extended to `size` bytes (MAVLink 2 truncates trailing zeros)."""
+    if frame[0] == 0xFD:
+        raw = frame[10:10 + frame[1]]
+    else:
+        raw = frame[6:6 + frame[1]]
+    return raw + bytes(max(0, size - len(raw)))
+
+
+def _text(value: str | bytes) -> str:
+    if isinstance(value, bytes):
+        value = value.decode("ascii", errors="replace")
+    return value.split("\x00", 1)[0]
+
+
+def _clamp_int(value: float, lo: int, hi: int) -> int:
+    return max(lo, min(hi, int(round(value))))
+
+
+# --------------------------------------------------------------------------------------------- vehicle
+
+class MavlinkVehicle:
+    """The autopilot's MAVLink face. Call `poll_input()` when the socket is readable and `service()` after
+    every batch of physics steps (it sends what is due on the simulation clock)."""
+
+    def __init__(self, autopilot: Autopilot, endpoint: UdpEndpoint, sysid: int,
+                 rates_hz: dict[str, float] | None = None, log: Callable[[str], None] | None = None) -> None:
+        self.ap = autopilot
+        self.endpoint = endpoint
+        self.sysid = sysid
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
+        self.parser = mavlink.MAVLink(None)
+        self.counters = Counters()
+        self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+        self.streams = self._make_streams(rates_hz or {})
+        self.missions: dict[int, list[tuple]] = {}
+        self.uploads: dict[tuple[int, int, int], MissionUpload] = {}
+        self._last_announced = (None, None)
+        self._cpu_mark = (time.process_time(), time.monotonic())
+        self._load_permille = 0
+        self._handlers: dict[str, Callable[[object, bytes], None]] = {
+            "COMMAND_LONG": self._on_command_long, "COMMAND_INT": self._on_command_int,
+            "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local_ned,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global_int,
+            "PARAM_REQUEST_LIST": self._on_param_request_list, "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set, "TIMESYNC": self._on_timesync,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp, "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "MISSION_REQUEST_INT": self._on_mission_request, "MISSION_REQUEST": self._on_mission_request,
+            "MISSION_COUNT": self._on_mission_count, "MISSION_ITEM_INT": self._on_mission_item_int,
+            "MISSION_ITEM": self._on_mission_item, "MISSION_CLEAR_ALL": self._on_mission_clear_all,
+        }
+        self._builders: dict[str, Callable[[], object]] = {
+            "HEARTBEAT": self._heartbeat, "ATTITUDE": self._attitude, "ATTITUDE_QUATERNION": self._attitude_q,
+            "LOCAL_POSITION_NED": self._local_position, "GLOBAL_POSITION_INT": self._global_position,
+            "HOME_POSITION": self._home_position, "EXTENDED_SYS_STATE": self._extended_sys_state,
+            "SYS_STATUS": self._sys_status, "GPS_RAW_INT": self._gps_raw_int,
+            "AUTOPILOT_VERSION": self._autopilot_version,
+        }
+        self._id_to_name = {**{v: k for k, v in STREAM_IDS.items()}, **ONE_SHOT_IDS}
+
+    @staticmethod
+    def _make_streams(rates_hz: dict[str, float]) -> dict[str, Stream]:
+        rates = dict(DEFAULT_RATES_HZ)
+        for key, value in rates_hz.items():
+            name = key.upper().removesuffix("_HZ")
+            if name not in rates:
+                raise ValueError(f"telemetry_rates_hz: unknown message {key!r} (known: {', '.join(rates)})")
+            if not (math.isfinite(value) and 0.0 <= value <= 250.0):
+                raise ValueError(f"telemetry_rates_hz.{key}: {value} is not within 0..250 Hz")
+            rates[name] = float(value)
+        streams = {}
+        for name, hz in rates.items():
+            interval = 1.0 / hz if hz > 0 else 0.0
+            streams[name] = Stream(interval, interval)
+        return streams
+
+    # ------------------------------------------------------------------ output
+    def _send(self, msg: object) -> None:
+        self.endpoint.send(msg.pack(self.mav))   # type: ignore[attr-defined]
+        self.counters.tx_frames += 1
+
+    def _send_raw_payload(self, msg: object, payload: bytes) -> None:
+        self.endpoint.send(msg._pack(self.mav, msg.crc_extra, payload))  # type: ignore[attr-defined]
+        self.counters.tx_frames += 1
+
+    def statustext(self, severity: int, text: str) -> None:
+        """Send a STATUSTEXT (text cut to 50 characters)."""
+        self._send(self.mav.statustext_encode(severity, text.encode("ascii", "replace")[:50]))
+
+    def service(self) -> None:
+        """Send everything due now: queued STATUSTEXTs, a HEARTBEAT on arm/mode change, the streams."""
+        now = self.ap.time_s
+        if not self.endpoint.peers:       # nobody to talk to yet (udpin before the first datagram)
+            self.ap.statustexts.clear()
+            return
+        self.service_statustexts()
+        self.service_announce()
+        for name, stream in self.streams.items():
+            if stream.interval_s > 0.0 and now >= stream.next_due_s:
+                self._send(self._builders[name]())
+                stream.next_due_s += stream.interval_s
+                if stream.next_due_s <= now:          # fell behind (or was just enabled): re-phase
+                    stream.next_due_s = now + stream.interval_s
+
+    # ------------------------------------------------------------------ input
+    def poll_input(self) -> None:
+        """Read every waiting datagram and handle its frames. Never raises because of peer input."""
+        for data, _addr in self.endpoint.receive():
+            for msg, frame in self._frames(data):
+                self._dispatch(msg, frame)
+
+    def _frames(self, data: bytes):
+        """Yield (decoded message, frame bytes) for each valid frame in one datagram; count the rest."""
+        n = len(data)
+        i = 0
+        c = self.counters
+        while i < n:
+            magic = data[i]
+            if magic == 0xFD and n - i >= 12:
+                total = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+            elif magic == 0xFE and n - i >= 8:
+                total = 8 + data[i + 1]
+            else:
+                c.rx_garbage += 1
+                i = self._next_magic(data, i + 1)
+                continue
+            if i + total > n:
+                c.rx_garbage += 1
+                i = self._next_magic(data, i + 1)
+                continue
+            frame = data[i:i + total]
+            try:
+                msg = self.parser.decode(bytearray(frame))
+            except Exception:          # MAVError (CRC, length, header) or struct errors
+                c.rx_bad_crc += 1
+                i = self._next_magic(data, i + 1)
+                continue
+            i += total
+            if isinstance(msg, mavlink.MAVLink_unknown):
+                c.rx_unknown += 1
+                continue
+            c.rx_frames += 1
+            yield msg, frame
+
+    @staticmethod
+    def _next_magic(data: bytes, start: int) -> int:
+        hits = [j for j in (data.find(b"\xfd", start), data.find(b"\xfe", start)) if j >= 0]
+        return min(hits) if hits else len(data)
+
+    def _dispatch(self, msg: object, frame: bytes) -> None:
+        handler = self._handlers.get(msg.get_type())   # type: ignore[attr-defined]
+        if handler is None:
+            return
+        try:
+            handler(msg, frame)
+        except Exception:
+            self.counters.handler_errors += 1
+            if self.counters.handler_errors <= 5:
+                self.log("sim-vehicle: error handling %s (ignored):\n%s"
+                         % (msg.get_type(), traceback.format_exc()))   # type: ignore[attr-defined]
+
+    def _for_me(self, target_system: int, target_component: int | None = None) -> bool:
+        if target_system not in (0, self.sysid):
+            return False
+        return target_component is None or target_component in (0, mavlink.MAV_COMP_ID_AUTOPILOT1)
+
+    # ------------------------------------------------------------------ commands
+    def _ack(self, msg: object, command: int, result: int) -> None:
+        self._send(self.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(),  # type: ignore
+                                               msg.get_srcComponent()))   # type: ignore[attr-defined]
+
+    def _on_command_long(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+        self._command(msg, msg.command, p, FRAME_GLOBAL)
+
+    def _on_command_int(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        frame_id = msg.frame
+        lat = float("nan") if msg.x == INT32_MAX else msg.x * 1e-7
+        lon = float("nan") if msg.y == INT32_MAX else msg.y * 1e-7
+        alt = msg.z
+        if frame_id in (FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT):
+            alt = alt + self.ap.home.alt_amsl_m
+        elif frame_id not in (FRAME_GLOBAL, FRAME_GLOBAL_INT) and msg.command in (
+                mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_DO_REPOSITION):
+            self.counters.commands += 1
+            self.statustext(4, f"Command {msg.command} denied: frame {frame_id} not supported")
+            self._ack(msg, msg.command, MAV_RESULT_DENIED)
+            return
+        self._command(msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, lat, lon, alt], frame_id)
+
+    def _command(self, msg, command: int, p: list[float], frame_id: int) -> None:
+        """Dispatch a command; p[4:7] are lat deg, lon deg, altitude AMSL m for position commands."""
+        self.counters.commands += 1
+        ap = self.ap
+        result: CommandResult | int
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = round(p[1]) == FORCE_ARM_MAGIC
+            if p[0] == 1.0:
+                result = ap.arm(force)
+            elif p[0] == 0.0:
+                result = ap.disarm(force)
+            else:
+                result = MAV_RESULT_DENIED
+        elif command == mavlink.MAV_CMD_DO_SET_MODE:
+            if not math.isfinite(p[0]) or not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                self.statustext(4, "Mode change denied: only PX4 custom modes are supported")
+                result = MAV_RESULT_DENIED
+            elif not (math.isfinite(p[1]) and math.isfinite(p[2])):
+                result = MAV_RESULT_DENIED
+            else:
+                result = ap.set_mode(int(p[1]), int(p[2]))
+        elif command == mavlink.MAV_CMD_NAV_TAKEOFF:
+            result = ap.takeoff(p[6])
+        elif command == mavlink.MAV_CMD_NAV_LAND:
+            result = ap.land()
+        elif command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = ap.return_to_launch()
+        elif command == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
+            result = ap.hold()
+        elif command == mavlink.MAV_CMD_DO_REPOSITION:
+            yaw = math.radians(p[3]) if math.isfinite(p[3]) else p[3]
+            result = ap.reposition(p[4], p[5], p[6], yaw)
+        elif command == mavlink.MAV_CMD_DO_CHANGE_ALTITUDE:
+            result = ap.change_altitude(p[0], int(p[1]) if math.isfinite(p[1]) else -1)
+        elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_message_interval(p[0], p[1])
+        elif command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            result = self._get_message_interval(p[0])
+        elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            name = self._id_to_name.get(int(p[0])) if math.isfinite(p[0]) else None
+            self._ack(msg, command, MAV_RESULT_ACCEPTED if name else MAV_RESULT_DENIED)
+            if name:
+                self._send(self._builders[name]())
+            return
+        elif command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._ack(msg, command, MAV_RESULT_ACCEPTED)
+            self._send(self._autopilot_version())
+            return
+        else:
+            result = MAV_RESULT_UNSUPPORTED
+        if isinstance(result, CommandResult):
+            result = MAV_RESULT_ACCEPTED if result.accepted else MAV_RESULT_DENIED
+        self.service_statustexts()
+        self._ack(msg, command, result)
+        self.service_announce()
+
+    def service_statustexts(self) -> None:
+        """Send queued STATUSTEXTs now (a refusal's reason goes out before its DENIED ack)."""
+        while self.ap.statustexts:
+            severity, text = self.ap.statustexts.pop(0)
+            self.statustext(severity, text)
+
+    def service_announce(self) -> None:
+        """Send a HEARTBEAT at once if armed state or mode changed (clients wait for it after an ack)."""
+        announced = (self.ap.armed, self.ap.mode)
+        if announced != self._last_announced:
+            self._last_announced = announced
+            self._send(self._heartbeat())
+
+    def _set_message_interval(self, msg_id: float, interval_us: float) -> int:
+        name = self._id_to_name.get(int(msg_id)) if math.isfinite(msg_id) else None
+        if name not in self.streams or not math.isfinite(interval_us):
+            return MAV_RESULT_DENIED
+        stream = self.streams[name]
+        if interval_us < 0:
+            stream.interval_s = 0.0
+        elif interval_us == 0:
+            stream.interval_s = stream.default_interval_s
+        else:
+            stream.interval_s = max(MIN_INTERVAL_S, interval_us * 1e-6)
+        stream.next_due_s = self.ap.time_s
+        return MAV_RESULT_ACCEPTED
+
+    def _get_message_interval(self, msg_id: float) -> int:
+        name = self._id_to_name.get(int(msg_id)) if math.isfinite(msg_id) else None
+        if name not in self.streams:
+            return MAV_RESULT_DENIED
+        interval = self.streams[name].interval_s
+        self._send(self.mav.message_interval_encode(int(msg_id), int(round(interval * 1e6)) if interval else -1))
+        return MAV_RESULT_ACCEPTED
+
+    # ------------------------------------------------------------------ setpoints
+    def _on_set_attitude_target(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system):
+            return
+        thrust_body_z = None
+        if msg.type_mask & 32:      # thrust_body extension: pymavlink 2.4.50 does not decode it
+            thrust_body_z = struct.unpack_from("<f", _payload(frame, 51), 47)[0]
+        q = msg.q
+        try:
+            self.ap.set_attitude_target(msg.type_mask, (q[0], q[1], q[2], q[3]),
+                                        (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
+                                        msg.thrust, thrust_body_z)
+        except SetpointRejected:
+            pass                    # counted by the autopilot
+
+    def _on_set_position_target_local_ned(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system):
+            return
+        try:
+            self.ap.set_position_target_local(msg.coordinate_frame, msg.type_mask, (msg.x, msg.y, msg.z),
+                                              (msg.vx, msg.vy, msg.vz), (msg.afx, msg.afy, msg.afz),
+                                              msg.yaw, msg.yaw_rate)
+        except SetpointRejected:
+            pass
+
+    def _on_set_position_target_global_int(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system):
+            return
+        try:
+            self.ap.set_position_target_global(msg.coordinate_frame, msg.type_mask, msg.lat_int, msg.lon_int,
+                                               msg.alt, (msg.vx, msg.vy, msg.vz), (msg.afx, msg.afy, msg.afz),
+                                               msg.yaw, msg.yaw_rate)
+        except SetpointRejected:
+            pass
+
+    # ------------------------------------------------------------------ params
+    def _send_param(self, index: int) -> None:
+        store = self.ap.params
+        p = store.by_index(index)
+        ptype = mavlink.MAV_PARAM_TYPE_INT32 if p.is_int else mavlink.MAV_PARAM_TYPE_REAL32
+        name = p.name.encode("ascii")
+        msg = mavlink.MAVLink_param_value_message(name, 0.0, ptype, len(store), index)
+        payload = struct.pack("<4sHH16sB", store.wire_bytes(p), len(store), index, name, ptype)
+        self._send_raw_payload(msg, payload)
+
+    def _on_param_request_list(self, msg, frame: bytes) -> None:
+        if self._for_me(msg.target_system, msg.target_component):
+            for index in range(len(self.ap.params)):
+                self._send_param(index)
+
+    def _on_param_request_read(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        store = self.ap.params
+        if msg.param_index >= 0:
+            if msg.param_index < len(store):
+                self._send_param(msg.param_index)
+        else:
+            name = _text(msg.param_id)
+            if store.get(name) is not None:
+                self._send_param(store.index_of(name))
+
+    def _on_param_set(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        name = _text(msg.param_id)
+        raw = _payload(frame, 23)[0:4]
+        param, error = self.ap.params.set_from_wire(name, raw)
+        if error:
+            self.statustext(4, f"Param set failed: {error}")
+        if param is not None:
+            self._send_param(self.ap.params.index_of(name))
+
+    # ------------------------------------------------------------------ misc protocol
+    def _on_timesync(self, msg, frame: bytes) -> None:
+        if msg.tc1 == 0:
+            self._send(self.mav.timesync_encode(int(self.ap.time_s * 1e9), msg.ts1))
+
+    def _on_ftp(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        req = bytes(msg.payload[:12]) if len(msg.payload) >= 12 else bytes(12)
+        seq, session, opcode = struct.unpack_from("<HBB", req, 0)
+        reply = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0)
+        reply += bytes([FTP_ERR_UNKNOWN_COMMAND])
+        data = list(reply) + [0] * (251 - len(reply))
+        self._send(self.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), data))
+
+    # ------------------------------------------------------------------ missions (stored, not flown)
+    def _mission_ack(self, msg, mission_type: int, result: int) -> None:
+        self._send(self.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result, mission_type))
+
+    def _on_mission_request_list(self, msg, frame: bytes) -> None:
+        if self._for_me(msg.target_system, msg.target_component):
+            items = self.missions.get(msg.mission_type, [])
+            self._send(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), len(items),
+                                                     msg.mission_type))
+
+    def _on_mission_request(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        items = self.missions.get(msg.mission_type, [])
+        if 0 <= msg.seq < len(items):
+            self._send(self.mav.mission_item_int_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                        *items[msg.seq]))
+        else:
+            self._mission_ack(msg, msg.mission_type, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+
+    def _on_mission_count(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.mission_type)
+        if msg.count == 0:
+            self.missions[msg.mission_type] = []
+            self.uploads.pop(key, None)
+            self._mission_ack(msg, msg.mission_type, mavlink.MAV_MISSION_ACCEPTED)
+            return
+        self.uploads[key] = MissionUpload(msg.count)
+        self._send(self.mav.mission_request_int_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                       msg.mission_type))
+
+    def _store_item(self, msg, item: tuple) -> None:
+        key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.mission_type)
+        upload = self.uploads.get(key)
+        if upload is None:
+            return
+        if msg.seq == len(upload.items):
+            upload.items.append(item)
+        if len(upload.items) == upload.count:
+            self.missions[msg.mission_type] = upload.items
+            del self.uploads[key]
+            self._mission_ack(msg, msg.mission_type, mavlink.MAV_MISSION_ACCEPTED)
+        else:
+            self._send(self.mav.mission_request_int_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                           len(upload.items), msg.mission_type))
+
+    def _on_mission_item_int(self, msg, frame: bytes) -> None:
+        if self._for_me(msg.target_system, msg.target_component):
+            self._store_item(msg, (msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1,
+                                   msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z, msg.mission_type))
+
+    def _on_mission_item(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        scale = 1e7 if msg.frame in (0, 3, 5, 6, 10, 11) else 1e4
+        x = _clamp_int(msg.x * scale, -INT32_MAX, INT32_MAX) if math.isfinite(msg.x) else 0
+        y = _clamp_int(msg.y * scale, -INT32_MAX, INT32_MAX) if math.isfinite(msg.y) else 0
+        self._store_item(msg, (msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1,
+                               msg.param2, msg.param3, msg.param4, x, y, msg.z, msg.mission_type))
+
+    def _on_mission_clear_all(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        if msg.mission_type == mavlink.MAV_MISSION_TYPE_ALL:
+            self.missions.clear()
+        else:
+            self.missions.pop(msg.mission_type, None)
+        self._mission_ack(msg, msg.mission_type, mavlink.MAV_MISSION_ACCEPTED)
+
+    # ------------------------------------------------------------------ message builders
+    def _time_boot_ms(self) -> int:
+        return int(self.ap.time_s * 1000.0) & 0xFFFFFFFF
+
+    def _heartbeat(self):
+        ap = self.ap
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED \
+            | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        if ap.mode.value[0] in (4, 6):
+            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+        if ap.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        status = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
+        return self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
+                                         ap.mode.custom_mode, status, 3)
+
+    def _attitude(self):
+        s = self.ap.state
+        return self.mav.attitude_encode(self._time_boot_ms(), float(s[6]), float(s[7]), wrap_pi(float(s[8])),
+                                        float(s[9]), float(s[10]), float(s[11]))
+
+    def _attitude_q(self):
+        s = self.ap.state
+        w, x, y, z = quaternion_from_euler(float(s[6]), float(s[7]), float(s[8]))
+        return self.mav.attitude_quaternion_encode(self._time_boot_ms(), w, x, y, z, float(s[9]), float(s[10]),
+                                                   float(s[11]), [0.0, 0.0, 0.0, 0.0])
+
+    def _local_position(self):
+        s = self.ap.state
+        return self.mav.local_position_ned_encode(self._time_boot_ms(), float(s[0]), float(s[1]), float(s[2]),
+                                                  float(s[3]), float(s[4]), float(s[5]))
+
+    def _global_position(self):
+        s = self.ap.state
+        lat, lon, alt = self.ap.home.to_global(float(s[0]), float(s[1]), float(s[2]))
+        hdg = int(round(math.degrees(float(s[8])) * 100.0)) % 36000
+        return self.mav.global_position_int_encode(
+            self._time_boot_ms(), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)),
+            int(round(-float(s[2]) * 1000.0)), _clamp_int(s[3] * 100.0, -32767, 32767),
+            _clamp_int(s[4] * 100.0, -32767, 32767), _clamp_int(s[5] * 100.0, -32767, 32767), hdg)
+
+    def _home_position(self):
+        h = self.ap.home
+        return self.mav.home_position_encode(int(round(h.lat_deg * 1e7)), int(round(h.lon_deg * 1e7)),
+                                             int(round(h.alt_amsl_m * 1000.0)), 0.0, 0.0, 0.0,
+                                             [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(self.ap.time_s * 1e6))
+
+    def _extended_sys_state(self):
+        return self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, self.ap.landed_state)
+
+    def _sys_status(self):
+        cpu, wall = time.process_time(), time.monotonic()
+        if wall > self._cpu_mark[1]:
+            self._load_permille = _clamp_int(1000.0 * (cpu - self._cpu_mark[0]) / (wall - self._cpu_mark[1]),
+                                             0, 1000)
+        self._cpu_mark = (cpu, wall)
+        return self.mav.sys_status_encode(SENSORS, SENSORS, SENSORS, self._load_permille, 0xFFFF, -1, -1,
+                                          0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+    def _gps_raw_int(self):
+        s = self.ap.state
+        lat, lon, alt = self.ap.home.to_global(float(s[0]), float(s[1]), float(s[2]))
+        speed = math.hypot(float(s[3]), float(s[4]))
+        cog = int(round(math.degrees(math.atan2(float(s[4]), float(s[3]))) * 100.0)) % 36000 \
+            if speed > 0.2 else 0xFFFF
+        return self.mav.gps_raw_int_encode(int(self.ap.time_s * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX,
+                                           int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)),
+                                           80, 120, _clamp_int(speed * 100.0, 0, 65534), cog, 12,
+                                           int(round(alt * 1000.0)), 300, 500, 100, 0, 0)
+
+    def _autopilot_version(self):
+        uid = (0x414C544755415244 ^ self.sysid) & 0xFFFFFFFFFFFFFFFF
+        return self.mav.autopilot_version_encode(CAPABILITIES, PX4_VERSION, 0, 0, 0, list(b"altguard"),
+                                                 [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)
