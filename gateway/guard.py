@@ -199,14 +199,22 @@ class ThrustGuard:
             reason = self.state.stale_reason(now) or "stale state"
             payload = None if value == nominal else sp.with_thrust(value)
             return payload, self._decision(now, vs, nominal, value, result, True, reason, reemitted)
-        result = self.filter.filter(vs, nominal)
+        try:
+            result = self.filter.filter(vs, nominal)
+        except ValueError:                       # non-finite telemetry: the barrier cannot be evaluated
+            value, _ = self._fallback_thrust(None, nominal)
+            payload = None if value == nominal else sp.with_thrust(value)
+            return payload, self._decision(now, None, nominal, value, None, True, "state not finite", reemitted)
         payload = sp.with_thrust(result.value) if result.value != nominal else None
         return payload, self._decision(now, vs, nominal, result.value, result, False, "", reemitted)
 
     def _fallback_thrust(self, vs: VerticalState | None, nominal: float | None) -> tuple[float, FilterResult | None]:
         if vs is not None:
-            result = self.filter.filter(vs, self.hover_thrust)
-            return result.value, result
+            try:
+                result = self.filter.filter(vs, self.hover_thrust)
+                return result.value, result
+            except ValueError:                   # non-finite telemetry: as if there were no state
+                pass
         return (self.hover_thrust if nominal is None else min(nominal, self.hover_thrust)), None
 
     def _fallback_q(self, sp: AttitudeTarget) -> tuple[float, float, float, float]:

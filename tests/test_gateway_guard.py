@@ -102,15 +102,16 @@ def test_inactive_filter_forwards_the_original_and_active_filter_limits() -> Non
     g = make_guard(fresh_state(z=-2.0))
     payload, d = g.judge(decode_attitude_target(sat_payload(0.45)), 0.05)
     assert payload is None and d is not None and not d.active and not d.fallback
-    g = make_guard(fresh_state(z=-8.9, vz=-2.0))                         # 8.9 m, climbing at 2 m/s
+    g = make_guard(fresh_state(z=-8.5, vz=-1.0))                         # 8.5 m, climbing at 1 m/s
     payload, d = g.judge(decode_attitude_target(sat_payload(0.9)), 0.05)
-    assert payload is not None and d.active and d.filtered < 0.4 and d.reason == "ceiling"
+    assert payload is not None and d.active and not d.infeasible and d.reason == "ceiling"
+    assert d.filtered == pytest.approx(35.93 / 73.575, abs=1e-3)          # closed form b / a
     assert struct.unpack_from("<f", payload, 32)[0] == pytest.approx(d.filtered)
-    assert d.z == pytest.approx(-8.9) and d.h == pytest.approx((-8.9 + 10.0) ** 2 - 1.0, abs=1e-5)
+    assert d.z == pytest.approx(-8.5) and d.h == pytest.approx((-8.5 + 10.0) ** 2 - 1.0, abs=1e-5)
 
 
 def test_thrust_ignored_passes_without_a_decision() -> None:
-    g = make_guard(fresh_state(z=-8.9, vz=-2.0))
+    g = make_guard(fresh_state(z=-8.5, vz=-1.0))
     assert g.judge(decode_attitude_target(sat_payload(0.9, mask=7 | MASK_THRUST_IGNORED)), 0.0) == (None, None)
 
 
@@ -137,3 +138,8 @@ def test_invalid_command_is_replaced_by_barrier_limited_hover_with_a_sane_attitu
     assert out.type_mask & 7 == 7 and not out.uses_thrust_body
     payload, d = make_guard(state).judge(decode_attitude_target(sat_payload(0.5, q=(0, 0, 0, 0))), 0.02)
     assert decode_attitude_target(payload).q == pytest.approx((1, 0, 0, 0))   # level, current heading (0)
+
+
+def test_non_finite_telemetry_means_fallback() -> None:
+    payload, d = make_guard(fresh_state(z=math.nan)).judge(decode_attitude_target(sat_payload(0.9)), 0.01)
+    assert d.fallback and d.reason == "state not finite" and d.filtered == pytest.approx(0.4)

@@ -1,0 +1,97 @@
+"""`gateway` command line: route MAVLink between GCSs and one vehicle, filtering every thrust setpoint.
+
+    gateway [--vehicle URL] [--gcs URL ...] [--config FILE] [--log-dir DIR] [--monitor-only]
+
+URLs as MAVProxy/pymavlink write them: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT,
+DEVICE[,BAUD]. Defaults: vehicle udpin:0.0.0.0:14540, GCS udpin:0.0.0.0:14550. A bad URL, a port in use,
+a missing device or a bad config file: one line on stderr, exit code 2. SIGINT/SIGTERM: clean shutdown
+(flight log flushed), exit code 0. A status line goes to stderr every second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from gateway.app import Gateway
+from gateway.config import load_config
+from gateway.links import Link, LinkError, open_link
+from gateway.router import Router
+from gateway.safety.config import ConfigError
+
+DEFAULT_VEHICLE = "udpin:0.0.0.0:14540"
+DEFAULT_GCS = "udpin:0.0.0.0:14550"
+EXIT_USAGE = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="gateway", description="MAVLink altitude safety gateway (HOCBF filter).")
+    ap.add_argument("--vehicle", default=DEFAULT_VEHICLE, metavar="URL",
+                    help=f"link to the vehicle (default {DEFAULT_VEHICLE})")
+    ap.add_argument("--gcs", action="append", metavar="URL",
+                    help=f"link to GCSs, repeatable (default {DEFAULT_GCS})")
+    ap.add_argument("--config", type=Path, default=None, metavar="FILE",
+                    help="gateway YAML (default: the repository's config/gateway.yaml)")
+    ap.add_argument("--log-dir", type=Path, default=None, metavar="DIR",
+                    help="write the flight log (one CSV row per filter decision) here")
+    ap.add_argument("--monitor-only", action="store_true",
+                    help="change nothing: forward every frame as it arrived, log what the filter would do")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="gateway: %(message)s", stream=sys.stderr)
+    try:
+        config = load_config(args.config)
+    except ConfigError as e:
+        print(f"gateway: bad config: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.monitor_only:
+        config = config.with_monitor_only(True)
+
+    links: list[Link] = []
+    try:
+        links.append(open_link(args.vehicle, "vehicle"))
+        for i, url in enumerate(args.gcs or [DEFAULT_GCS]):
+            links.append(open_link(url, f"gcs{i}" if args.gcs and len(args.gcs) > 1 else "gcs"))
+    except LinkError as e:
+        print(f"gateway: {e}", file=sys.stderr)
+        for link in links:
+            link.close()
+        return EXIT_USAGE
+
+    router = Router(links[0], links[1:])
+    try:
+        gateway = Gateway(config, router, links, log_dir=args.log_dir)
+    except OSError as e:
+        print(f"gateway: cannot write the flight log in {args.log_dir}: {e.strerror or e}", file=sys.stderr)
+        for link in links:
+            link.close()
+        router.close()
+        return EXIT_USAGE
+    router.call_every(1.0, lambda: print(gateway.status_line(), file=sys.stderr, flush=True))
+
+    def on_signal(_signum: int, _frame: object) -> None:
+        router.stop()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        router.run()
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        gateway.close()
+        for link in links:
+            link.close()
+        router.close()
+        print(f"gateway: stopped. {gateway.status_line()}", file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

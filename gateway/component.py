@@ -1,0 +1,178 @@
+"""The gateway's own MAVLink component: identity, HEARTBEAT, STATUSTEXT, commands to the vehicle.
+
+Identity: the vehicle's system id (once its HEARTBEAT was seen; 1 before) and MAV_COMP_ID_ONBOARD_COMPUTER
+(191), MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID: to a GCS it is a companion computer of the
+vehicle. Frames it makes carry its own sequence counter. Payloads are packed here with `struct` in
+MAVLink wire order; frames are built by `gateway.frames.build_frame` (MAVLink 2).
+
+Also here: `IntervalRequester`, which asks the vehicle for the telemetry rates the gateway needs with
+MAV_CMD_SET_MESSAGE_INTERVAL (one request in flight at a time, since COMMAND_ACK does not say which
+message it answers), and the PX4/ArduPilot hold-mode request used by the `hold` fallback.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Callable, Mapping
+
+from gateway import frames
+
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+
+MSG_HEARTBEAT = 0
+MSG_COMMAND_LONG = 76
+MSG_COMMAND_ACK = 77
+MSG_STATUSTEXT = 253
+
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_IN_PROGRESS = 5
+
+SEVERITY_CRITICAL = 2
+SEVERITY_WARNING = 4
+SEVERITY_NOTICE = 5
+SEVERITY_INFO = 6
+
+STATUSTEXT_PREFIX = "altguard: "
+STATUSTEXT_LEN = 50
+
+_HEARTBEAT = struct.Struct("<IBBBBB")
+_STATUSTEXT = struct.Struct("<B50sHB")         # severity, text, id, chunk_seq
+_COMMAND_LONG = struct.Struct("<7fHBBB")       # param1..7, command, target_system, target_component, confirmation
+_COMMAND_ACK = struct.Struct("<HBBiBB")        # command, result, progress, result_param2, target sys/comp
+
+
+class Component:
+    """Makes the gateway's own frames. `send_gcs(frame)` goes to every GCS, `send_vehicle(frame)` to the vehicle.
+
+    statustext_min_interval: s, at most one STATUSTEXT per `key` per interval (others are counted as
+    suppressed).
+    """
+
+    def __init__(self, send_gcs: Callable[[bytes], None], send_vehicle: Callable[[bytes], None],
+                 statustext_min_interval: float = 1.0) -> None:
+        self.send_gcs = send_gcs
+        self.send_vehicle = send_vehicle
+        self.statustext_min_interval = statustext_min_interval
+        self.sysid: int | None = None
+        self.compid = MAV_COMP_ID_ONBOARD_COMPUTER
+        self._seq = 0
+        self._last_text: dict[str, float] = {}
+        self.statustexts_sent = 0
+        self.statustexts_suppressed = 0
+
+    def frame(self, msgid: int, payload: bytes) -> bytes:
+        """A MAVLink 2 frame from this component with the next sequence number."""
+        f = frames.build_frame(msgid, payload, self.sysid or 1, self.compid, self._seq)
+        self._seq = (self._seq + 1) & 0xFF
+        return f
+
+    def heartbeat(self) -> None:
+        """Send a HEARTBEAT to the GCSs and the vehicle (call at 1 Hz); nothing before the vehicle is known."""
+        if self.sysid is None:
+            return
+        f = self.frame(MSG_HEARTBEAT, _HEARTBEAT.pack(0, MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID,
+                                                       0, MAV_STATE_ACTIVE, 3))
+        self.send_gcs(f)
+        self.send_vehicle(f)
+
+    def statustext(self, text: str, severity: int = SEVERITY_WARNING, key: str | None = None,
+                   now: float | None = None) -> bool:
+        """Send `altguard: text` (cut to 50 characters) to the GCSs, unless one with the same `key` went out
+        less than `statustext_min_interval` ago (`now`, s, monotonic; None disables the limit). Return True
+        if sent."""
+        if key is not None and now is not None:
+            last = self._last_text.get(key)
+            if last is not None and now - last < self.statustext_min_interval:
+                self.statustexts_suppressed += 1
+                return False
+            self._last_text[key] = now
+        raw = (STATUSTEXT_PREFIX + text).encode("ascii", "replace")[:STATUSTEXT_LEN]
+        self.send_gcs(self.frame(MSG_STATUSTEXT, _STATUSTEXT.pack(severity, raw, 0, 0)))
+        self.statustexts_sent += 1
+        return True
+
+    def command_long(self, target_system: int, target_component: int, command: int,
+                     params: tuple[float, ...] = ()) -> None:
+        """Send a COMMAND_LONG to the vehicle (params padded with zeros to seven)."""
+        p = tuple(params) + (0.0,) * (7 - len(params))
+        self.send_vehicle(self.frame(MSG_COMMAND_LONG,
+                                     _COMMAND_LONG.pack(*p, command, target_system, target_component, 0)))
+
+
+def decode_command_ack(payload: bytes) -> tuple[int, int, int, int]:
+    """(command, result, target_system, target_component) of a zero-extended COMMAND_ACK payload."""
+    command, result, _progress, _param2, tsys, tcomp = _COMMAND_ACK.unpack_from(payload)
+    return command, result, tsys, tcomp
+
+
+def hold_mode_params(autopilot: int) -> tuple[float, float, float]:
+    """MAV_CMD_DO_SET_MODE params 1-3 for the autopilot's position-hold mode: PX4 AUTO.LOITER (main 4, sub 3),
+    ArduPilot BRAKE (17)."""
+    if autopilot == 3:      # MAV_AUTOPILOT_ARDUPILOTMEGA
+        return (1.0, 17.0, 0.0)
+    return (1.0, 4.0, 3.0)
+
+
+class IntervalRequester:
+    """Asks the vehicle for message rates with MAV_CMD_SET_MESSAGE_INTERVAL, one request at a time.
+
+    Each request is retried every `retry_s` up to `attempts` times until a COMMAND_ACK for 511 addressed
+    to this component arrives (accepted or not). `results` maps msgid -> MAV_RESULT (None: no answer).
+    """
+
+    def __init__(self, component: Component, retry_s: float = 0.5, attempts: int = 4) -> None:
+        self.component = component
+        self.retry_s = retry_s
+        self.attempts = attempts
+        self._queue: list[tuple[int, float]] = []
+        self._target: tuple[int, int] = (1, 1)
+        self._sent_t = -1e9
+        self._tries = 0
+        self.results: dict[int, int | None] = {}
+
+    def start(self, target_system: int, target_component: int, rates_hz: Mapping[int, float]) -> None:
+        """(Re)start requesting `rates_hz` (msgid -> Hz; 0 Hz asks the vehicle to stop the message)."""
+        self._target = (target_system, target_component)
+        self._queue = list(rates_hz.items())
+        self._tries = 0
+        self._sent_t = -1e9
+        self.results = {}
+
+    @property
+    def done(self) -> bool:
+        return not self._queue
+
+    def tick(self, now: float) -> None:
+        """Send or retry the current request (call every ~0.1 s)."""
+        if not self._queue or now - self._sent_t < self.retry_s:
+            return
+        msgid, rate = self._queue[0]
+        if self._tries >= self.attempts:
+            self.results[msgid] = None
+            self._advance()
+            if not self._queue:
+                return
+            msgid, rate = self._queue[0]
+        interval_us = 1e6 / rate if rate > 0 else -1.0
+        self.component.command_long(*self._target, MAV_CMD_SET_MESSAGE_INTERVAL, (float(msgid), interval_us))
+        self._sent_t = now
+        self._tries += 1
+
+    def on_ack(self, command: int, result: int, target_system: int, target_component: int, now: float) -> None:
+        """Feed every COMMAND_ACK from the vehicle."""
+        if (command != MAV_CMD_SET_MESSAGE_INTERVAL or not self._queue or result == MAV_RESULT_IN_PROGRESS
+                or target_component != self.component.compid):
+            return
+        self.results[self._queue[0][0]] = result
+        self._advance()
+        self._sent_t = -1e9
+        self.tick(now)
+
+    def _advance(self) -> None:
+        self._queue.pop(0)
+        self._tries = 0
