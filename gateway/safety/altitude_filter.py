@@ -1,0 +1,265 @@
+"""The altitude safety filter: HOCBF rows for the ceiling (and optional floor), solved as a tiny QP.
+
+NED throughout (z down, metres relative to home; heights are -z), seconds, radians. Inputs are
+normalised thrust 0..1 (`filter`) or a commanded NED vertical acceleration in m/s^2
+(`filter_acceleration`). Pure computation: no I/O, no MAVLink.
+
+Non-finite inputs (NaN or inf in the state or the nominal command) raise `ValueError`: the filter cannot
+judge such a command and the caller must fall back (the gateway's "cannot judge" path).
+
+Where the HOCBF row loses its meaning the filter still answers, flagged `infeasible`:
+* the vehicle is at or beyond an obstacle (distance <= 0): the input is pushed to the limit that moves
+  it away (minimum thrust under a ceiling when upright);
+* the input has no authority over a violated barrier (|a| ~ 0, e.g. roll or pitch near 90 deg): the
+  nominal is kept within limits, since no input helps.
+A row whose `a` changed sign (vehicle inverted) is handled exactly: it becomes a lower bound.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+from gateway.safety import barriers
+from gateway.safety.barriers import CEILING, FLOOR, GRAVITY_MPS2, VerticalModel
+from gateway.safety.config import SafetyConfig
+from gateway.safety.hocbf import HocbfGains, hocbf_row
+from gateway.safety.qp import OsqpBoundsQP, QpSolution, solve_closed_form
+
+SOLVERS = ("auto", "closed_form", "osqp")
+_A_EPS = 1e-9  # |a| below this: the input has no authority over the barrier
+_ACTIVE_EPS = 1e-9
+_INF = math.inf
+
+
+@dataclass(frozen=True, slots=True)
+class VerticalState:
+    """What the filter needs of the vehicle state (NED, SI).
+
+    `accel_extra_mps2` is a known vertical acceleration not produced by the commanded input (drag, a
+    thrust component the collective does not include), NED down; 0 when unknown (the default).
+    """
+
+    z_m: float  # NED down, relative to home (height = -z)
+    vz_mps: float  # NED down velocity
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    airborne: bool = True
+    landing: bool = False
+    accel_extra_mps2: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class FilterResult:
+    """One decision. `value`/`nominal` are normalised thrust (0..1) or NED acceleration (m/s^2).
+
+    `slack` is how far `value` violates the HOCBF rows (units of the input; 0 when feasible; a row
+    without authority over the input, |a| ~ 0, does not count).
+    `solve_time_s` is the time to compute the decision (rows and QP).
+    """
+
+    value: float
+    nominal: float
+    active: bool  # the filter changed the command (|value - nominal| > 1e-9)
+    infeasible: bool  # constraints could not all hold; value is the least-violating one
+    h_ceiling: float
+    h_floor: float | None
+    slack: float
+    solve_time_s: float
+    solver: str  # "closed_form" | "osqp"
+
+
+class AltitudeFilter:
+    """HOCBF altitude filter for normalised thrust and vertical acceleration commands.
+
+    `solver`: "auto" uses the exact closed form when a single barrier row applies (the ceiling, with
+    the thrust limits) and OSQP when the floor is active too; "closed_form" / "osqp" force one.
+    """
+
+    def __init__(self, config: SafetyConfig, hover_thrust: float, solver: str = "auto",
+                 gravity_mps2: float = GRAVITY_MPS2) -> None:
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, not {solver!r}")
+        if not (math.isfinite(gravity_mps2) and gravity_mps2 > 0.0):
+            raise ValueError(f"gravity must be finite and > 0, not {gravity_mps2}")
+        self._solver_choice = solver
+        self._g = gravity_mps2
+        self._hover = _check_hover(hover_thrust)
+        self.reconfigure(config)
+
+    # ----- configuration -----
+    @property
+    def config(self) -> SafetyConfig:
+        """The active configuration."""
+        return self._config
+
+    @property
+    def hover_thrust(self) -> float:
+        """Normalised thrust that holds a level vehicle (PX4 MPC_THR_HOVER), in (0, 1]."""
+        return self._hover
+
+    @hover_thrust.setter
+    def hover_thrust(self, value: float) -> None:
+        self._hover = _check_hover(value)
+        self._accel_qp.set_limits(*self._accel_limits())
+
+    def reconfigure(self, config: SafetyConfig) -> None:
+        """Switch to a new configuration (the QPs are rebuilt)."""
+        self._config = config
+        self._gains = HocbfGains.from_alpha_beta(
+            config.alpha, config.beta,
+            brake_accel_mps2=config.brake_accel_mps2 if config.braking_aware else None,
+            robust_delta_mps2=config.robust_delta_mps2)
+        self._thrust_qp = OsqpBoundsQP(config.thrust_min, config.thrust_max)
+        self._accel_qp = OsqpBoundsQP(*self._accel_limits())
+        # hot-path constants
+        self._form = config.barrier
+        self._z_ceiling = config.z_ceiling_ned
+        self._z_floor = config.z_floor_ned
+
+    def _accel_limits(self) -> tuple[float, float]:
+        """NED vertical acceleration a level vehicle reaches within the thrust limits (m/s^2)."""
+        c = self._config
+        return self._g * (1.0 - c.thrust_max / self._hover), self._g * (1.0 - c.thrust_min / self._hover)
+
+    # ----- the HOCBF filter -----
+    def filter(self, state: VerticalState, nominal_thrust: float) -> FilterResult:
+        """Safe normalised thrust for `nominal_thrust` at `state` (ValueError on non-finite input)."""
+        _check_finite(state, nominal_thrust)
+        model = barriers.thrust_model(state.roll_rad, state.pitch_rad, self._hover,
+                                      state.accel_extra_mps2, self._g)
+        return self._decide(state, nominal_thrust, model, self._thrust_qp)
+
+    def filter_acceleration(self, state: VerticalState, nominal_accel_down_mps2: float) -> FilterResult:
+        """Safe NED vertical acceleration (m/s^2, positive down) for a commanded one (g_u = 1).
+
+        The result lies within what a level vehicle reaches inside the thrust limits,
+        [g (1 - thrust_max / T_hover), g (1 - thrust_min / T_hover)].
+        """
+        _check_finite(state, nominal_accel_down_mps2)
+        model = barriers.acceleration_model(state.accel_extra_mps2)
+        return self._decide(state, nominal_accel_down_mps2, model, self._accel_qp)
+
+    def _decide(self, state: VerticalState, nominal: float, model: VerticalModel,
+                qp: OsqpBoundsQP) -> FilterResult:
+        start = time.perf_counter()
+        c = self._config
+        u_min, u_max = qp.limits
+        ceiling = barriers.evaluate(self._form, CEILING, self._z_ceiling, c.margin_m,
+                                    state.z_m, state.vz_mps, model)
+        lower, upper, forced, raw_lower, raw_upper = _row_bounds(ceiling, self._gains, u_min, u_max)
+        h_floor = None
+        use_osqp = self._solver_choice == "osqp"
+        if self._z_floor is not None and state.airborne and not state.landing:
+            floor = barriers.evaluate(self._form, FLOOR, self._z_floor, c.floor_margin_m,
+                                      state.z_m, state.vz_mps, model)
+            lo2, up2, forced2, raw_lo2, raw_up2 = _row_bounds(floor, self._gains, u_min, u_max)
+            lower, upper, forced = max(lower, lo2), min(upper, up2), forced or forced2
+            raw_lower, raw_upper = max(raw_lower, raw_lo2), min(raw_upper, raw_up2)
+            h_floor = floor.h
+            use_osqp = use_osqp or self._solver_choice == "auto"
+        # Far outside the limits a bound changes nothing in the answer, only OSQP's conditioning.
+        span = 10.0 * (u_max - u_min) + 1.0
+        lower = _clip(lower, u_min - span, u_max + span)
+        upper = _clip(upper, u_min - span, u_max + span)
+        solver = "closed_form"
+        solution = None
+        if use_osqp:
+            solution = qp.solve(nominal, lower, upper)
+            solver = "osqp"
+            if not solution.ok:  # never seen with these settings; keep the answer defined anyway
+                solution, solver = None, "closed_form"
+        if solution is None:
+            solution = solve_closed_form(nominal, lower, upper, u_min, u_max)
+        value = solution.value
+        slack = value - raw_upper if value > raw_upper else (raw_lower - value if value < raw_lower else 0.0)
+        return FilterResult(value, nominal, abs(value - nominal) > _ACTIVE_EPS,
+                            solution.infeasible or forced, ceiling.h, h_floor, slack,
+                            time.perf_counter() - start, solver)
+
+    # ----- velocity and position setpoints -----
+    def limit_vertical_velocity(self, state: VerticalState, vz_nominal_mps: float) -> float:
+        """NED vertical velocity setpoint limited toward each boundary (m/s).
+
+        At distance d >= 0 from a boundary (ceiling - margin, or floor + floor_margin when the floor is
+        active) the speed toward it is limited to min(gamma d, sqrt(2 a_brake d)) (first-order barrier
+        and braking speed); beyond a boundary (d < 0) the vehicle must move back at gamma |d|.
+        ValueError on non-finite input.
+        """
+        _check_finite(state, vz_nominal_mps)
+        c = self._config
+        lo, hi = -_INF, _INF
+        d_ceiling = state.z_m - c.z_boundary_ned
+        lo = -self._speed_limit(d_ceiling)  # toward the ceiling is vz < 0
+        if c.z_floor_boundary_ned is not None and state.airborne and not state.landing:
+            hi = self._speed_limit(c.z_floor_boundary_ned - state.z_m)
+        if lo > hi:  # outside the band on one side: recovering from the violated boundary wins
+            return lo if d_ceiling < 0.0 else hi
+        return min(max(vz_nominal_mps, lo), hi)
+
+    def _speed_limit(self, d: float) -> float:
+        c = self._config
+        if d < 0.0:
+            return c.velocity_gamma * d
+        return min(c.velocity_gamma * d, math.sqrt(2.0 * c.brake_accel_mps2 * d))
+
+    def clamp_position_z(self, z_ned_m: float) -> float:
+        """NED z clamped into the safe band shrunk by position_margin (the floor, when configured,
+        always counts here: the caller decides whether a landing target bypasses it). ValueError on
+        a non-finite z."""
+        if not math.isfinite(z_ned_m):
+            raise ValueError(f"non-finite position z {z_ned_m}")
+        c = self._config
+        z = max(z_ned_m, c.z_boundary_ned + c.position_margin_m)
+        if c.z_floor_boundary_ned is not None:
+            z = min(z, c.z_floor_boundary_ned - c.position_margin_m)
+        return z
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else (hi if x > hi else x)
+
+
+def _row_bounds(terms: barriers.BarrierTerms, gains: HocbfGains, u_min: float,
+                u_max: float) -> tuple[float, float, bool, float, float]:
+    """One barrier's HOCBF row `a u <= b` as bounds on u: (lower, upper, forced_infeasible,
+    raw_lower, raw_upper). The raw bounds are the row as it is (for the slack); the others are what
+    the solver gets, with the push-away override at or beyond the obstacle or without authority."""
+    a, b = hocbf_row(terms, gains)
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"non-finite HOCBF row a={a}, b={b}: state out of range")
+    raw_lower, raw_upper = -_INF, _INF
+    if a > _A_EPS:
+        raw_upper = b / a
+    elif a < -_A_EPS:
+        raw_lower = b / a
+    if terms.distance > 0.0:
+        if a > _A_EPS or a < -_A_EPS:
+            return raw_lower, raw_upper, False, raw_lower, raw_upper
+        if b >= 0.0:  # no authority, but the condition holds whatever the input
+            return -_INF, _INF, False, raw_lower, raw_upper
+    # at or beyond the obstacle, or no authority over a violated condition: push away, flagged
+    if terms.away_gain > _A_EPS:
+        return u_max, _INF, True, raw_lower, raw_upper
+    if terms.away_gain < -_A_EPS:
+        return -_INF, u_min, True, raw_lower, raw_upper
+    return -_INF, _INF, True, raw_lower, raw_upper
+
+
+def _check_hover(value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0.0 < value <= 1.0):
+        raise ValueError(f"hover thrust must be a number in (0, 1], not {value!r}")
+    return float(value)
+
+
+def _check_finite(state: VerticalState, nominal: float) -> None:
+    if math.isfinite(state.z_m + state.vz_mps + state.roll_rad + state.pitch_rad
+                     + state.accel_extra_mps2 + nominal):
+        return  # the sum of finite values is finite unless huge (then the check below says which)
+    for name, value in (("z_m", state.z_m), ("vz_mps", state.vz_mps), ("roll_rad", state.roll_rad),
+                        ("pitch_rad", state.pitch_rad), ("accel_extra_mps2", state.accel_extra_mps2),
+                        ("nominal", nominal)):
+        if not math.isfinite(value):
+            raise ValueError(f"non-finite {name}: {value!r}")
+    raise ValueError("state or nominal out of range (their sum overflows)")

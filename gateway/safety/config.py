@@ -1,0 +1,167 @@
+"""The `safety:` section of the gateway configuration, validated into a frozen dataclass.
+
+Heights in the file are metres above home, positive up, because people think that way. The derived
+properties convert them once to NED (z down, metres, relative to home), which is what the filter uses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+BARRIER_FORMS = ("quadratic", "linear")
+
+
+class ConfigError(ValueError):
+    """An invalid configuration value. `str(e)` is `"{key}: {reason}"`, e.g. `"safety.beta: ..."`."""
+
+    def __init__(self, key: str, reason: str) -> None:
+        super().__init__(f"{key}: {reason}")
+        self.key = key
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Altitude safety settings (heights positive up, metres above home; accelerations m/s^2).
+
+    Construction validates every value (raising `ConfigError` naming `safety.<field>`), so an instance
+    is always usable. Integers are accepted for float fields and stored as floats.
+    """
+
+    enabled: bool = True
+    ceiling_height_m: float = 10.0
+    margin_m: float = 1.0  # D: the vehicle stays at least this far below the ceiling
+    floor_height_m: float | None = None  # optional floor (active only airborne and not landing)
+    floor_margin_m: float = 0.5  # the vehicle stays at least this far above the floor
+    barrier: str = "quadratic"  # "quadratic" (paper eq. 23) | "linear"
+    alpha: float = 30.0  # HOCBF gains (eq. 24): beta^2 >= 4 alpha (eq. 25)
+    beta: float = 11.0
+    thrust_min: float = 0.0  # normalised thrust limits, 0..1
+    thrust_max: float = 1.0
+    braking_aware: bool = False  # limit the approach speed to the braking speed under brake_accel
+    brake_accel_mps2: float = 5.0
+    robust_delta_mps2: float = 0.0  # bound on unmodelled vertical acceleration
+    position_margin_m: float = 0.5  # position targets are clamped this far inside the safe band
+    velocity_gamma: float = 1.0  # first-order barrier gain for velocity setpoints, 1/s
+
+    def __post_init__(self) -> None:
+        self._validate()
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None, prefix: str = "safety") -> SafetyConfig:
+        """Build from the parsed YAML section; missing keys take the defaults, unknown keys fail.
+
+        `None` (an empty `safety:` section) gives the defaults. Errors name `f"{prefix}.{key}"`.
+        """
+        if data is None:
+            data = {}
+        if not isinstance(data, Mapping):
+            raise ConfigError(prefix, f"must be a mapping, not {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        for key in data:
+            if key not in known:
+                raise ConfigError(f"{prefix}.{key}", f"unknown key (known: {', '.join(sorted(known))})")
+        try:
+            return cls(**dict(data))
+        except ConfigError as exc:
+            raise _with_prefix(exc, prefix) from None
+
+    def replace(self, **changes: Any) -> SafetyConfig:
+        """A copy with `changes` applied, validated like `from_dict`."""
+        return SafetyConfig.from_dict({**dataclasses.asdict(self), **changes})
+
+    # ----- derived values, NED (z down, metres relative to home) -----
+    @property
+    def z_ceiling_ned(self) -> float:
+        """NED z of the ceiling (the paper's z_min)."""
+        return -self.ceiling_height_m
+
+    @property
+    def z_boundary_ned(self) -> float:
+        """NED z of the ceiling-side edge of the safe set: height ceiling - margin."""
+        return -(self.ceiling_height_m - self.margin_m)
+
+    @property
+    def z_floor_ned(self) -> float | None:
+        """NED z of the floor, or None without a floor."""
+        return None if self.floor_height_m is None else -self.floor_height_m
+
+    @property
+    def z_floor_boundary_ned(self) -> float | None:
+        """NED z of the floor-side edge of the safe set: height floor + floor_margin, or None."""
+        return None if self.floor_height_m is None else -(self.floor_height_m + self.floor_margin_m)
+
+    @property
+    def hocbf_roots(self) -> tuple[float, float]:
+        """(p1, p2), p1 <= p2: the negated roots of s^2 + beta s + alpha (beta = p1 + p2, alpha = p1 p2)."""
+        disc = math.sqrt(max(self.beta * self.beta - 4.0 * self.alpha, 0.0))
+        return (self.beta - disc) / 2.0, (self.beta + disc) / 2.0
+
+    # ----- validation -----
+    def _validate(self) -> None:
+        for name in ("enabled", "braking_aware"):
+            if not isinstance(getattr(self, name), bool):
+                _fail(name, f"must be true or false, not {getattr(self, name)!r}")
+        for f in dataclasses.fields(self):
+            if f.name in ("enabled", "braking_aware", "barrier"):
+                continue
+            value = getattr(self, f.name)
+            if value is None and f.name == "floor_height_m":
+                continue
+            object.__setattr__(self, f.name, _finite_float(f.name, value))
+        if not isinstance(self.barrier, str) or self.barrier not in BARRIER_FORMS:
+            _fail("barrier", f"must be one of {', '.join(BARRIER_FORMS)}, not {self.barrier!r}")
+
+        for name in ("ceiling_height_m", "margin_m", "floor_margin_m", "alpha", "beta",
+                     "brake_accel_mps2", "velocity_gamma"):
+            if getattr(self, name) <= 0.0:
+                _fail(name, f"must be > 0, not {getattr(self, name)}")
+        for name in ("robust_delta_mps2", "position_margin_m"):
+            if getattr(self, name) < 0.0:
+                _fail(name, f"must be >= 0, not {getattr(self, name)}")
+        if self.beta * self.beta < 4.0 * self.alpha:
+            _fail("beta", f"beta^2 = {self.beta ** 2:g} < 4 alpha = {4 * self.alpha:g}: "
+                          "s^2 + beta s + alpha must have real negative roots (paper eq. 25)")
+        if self.margin_m >= self.ceiling_height_m:
+            _fail("margin_m", f"must be below ceiling_height_m ({self.ceiling_height_m:g}): "
+                              "home would be outside the safe set")
+        if not 0.0 <= self.thrust_min < 1.0:
+            _fail("thrust_min", f"must be in [0, 1), not {self.thrust_min}")
+        if not 0.0 < self.thrust_max <= 1.0:
+            _fail("thrust_max", f"must be in (0, 1], not {self.thrust_max}")
+        if self.thrust_min >= self.thrust_max:
+            _fail("thrust_min", f"must be below thrust_max ({self.thrust_max:g}), not {self.thrust_min:g}")
+        if self.floor_height_m is not None:
+            top = self.ceiling_height_m - self.margin_m
+            bottom = self.floor_height_m + self.floor_margin_m
+            if self.floor_height_m >= self.ceiling_height_m:
+                _fail("floor_height_m", f"must be below ceiling_height_m ({self.ceiling_height_m:g})")
+            if bottom >= top:
+                _fail("floor_height_m", f"safe band is empty: floor + floor_margin = {bottom:g} m is not "
+                                        f"below ceiling - margin = {top:g} m")
+            if top - bottom <= 2.0 * self.position_margin_m:
+                _fail("floor_height_m", f"safe band ({top - bottom:g} m) must be wider than "
+                                        f"2 * position_margin_m ({2 * self.position_margin_m:g} m)")
+
+
+def _fail(name: str, reason: str) -> None:
+    raise ConfigError(f"safety.{name}", reason)
+
+
+def _finite_float(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(name, f"must be a number, not {value!r}")
+    result = float(value)
+    if not math.isfinite(result):
+        _fail(name, f"must be finite, not {value!r}")
+    return result
+
+
+def _with_prefix(exc: ConfigError, prefix: str) -> ConfigError:
+    if prefix == "safety":
+        return exc
+    return ConfigError(prefix + exc.key[len("safety"):], exc.reason)
