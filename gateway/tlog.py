@@ -1,0 +1,100 @@
+"""Telemetry log (`.tlog`) of every frame the gateway routed, in MAVProxy's format.
+
+Each record is an 8-byte big-endian unsigned count of microseconds since the Unix epoch, then the raw
+MAVLink frame (v1 or v2, signature included) exactly as it went out. pymavlink reads it
+(`mavutil.mavlink_connection("x.tlog")`, `mavlogdump.py x.tlog`), as do MAVProxy, MAVExplorer and QGC.
+
+Off the hot path: `record()` appends `(time.time(), frame)` to a deque (thread-safe, no I/O); a writer
+thread packs and writes the queue every `flush_interval` s, and `close()` writes what is left. If the
+writer falls behind by more than `max_pending` frames, or the disk fails, frames are counted in
+`dropped` instead of growing memory or raising on the I/O thread (`error` keeps the first OSError).
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+_USEC = struct.Struct(">Q")
+
+
+class TlogWriter:
+    """Writes a `.tlog` at `path` (parent directories created, an existing file truncated).
+
+    flush_interval: s between writer-thread flushes. max_pending: frames queued at most between flushes.
+    Counters: frames_written, bytes_written (file bytes, timestamps included), dropped.
+    """
+
+    def __init__(self, path: str | Path, flush_interval: float = 0.5, max_pending: int = 500_000) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self.flush_interval = flush_interval
+        self.max_pending = max_pending
+        self.frames_written = 0
+        self.bytes_written = 0
+        self.dropped = 0
+        self.error: OSError | None = None
+        self._queue: deque[tuple[float, bytes]] = deque()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="tlog", daemon=True)
+        self._thread.start()
+
+    def record(self, frame: bytes, t: float | None = None) -> None:
+        """Queue one frame (bytes as sent) with its time `t` (s, Unix epoch; default now). Never blocks."""
+        if len(self._queue) >= self.max_pending or self._closed:
+            self.dropped += 1
+            return
+        self._queue.append((time.time() if t is None else t, frame))
+
+    def flush(self) -> None:
+        """Write every queued frame now (any thread)."""
+        with self._lock:
+            queue = self._queue
+            n = len(queue)
+            if n == 0 or self._file.closed:
+                return
+            batch = [queue.popleft() for _ in range(n)]
+            if self.error is not None:
+                self.dropped += n
+                return
+            pack = _USEC.pack
+            data = b"".join(pack(int(t * 1e6)) + bytes(f) for t, f in batch)
+            try:
+                self._file.write(data)
+                self._file.flush()
+            except OSError as e:
+                self.error = e
+                self.dropped += n
+                return
+            self.frames_written += n
+            self.bytes_written += len(data)
+
+    def close(self) -> None:
+        """Stop the writer thread, write the rest, close the file. Later `record()` calls are dropped."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.flush()
+        with self._lock:
+            try:
+                self._file.close()
+            except OSError as e:
+                self.error = self.error or e
+
+    def __enter__(self) -> "TlogWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.flush_interval):
+            self.flush()
