@@ -71,7 +71,6 @@ MAV_PARAM_TYPE_REAL32 = 9
 SEVERITY_WARNING = 4
 SEVERITY_INFO = 6
 
-PARAM_ID_LEN = 16
 _PARAM_VALUE = struct.Struct("<fHH16sB")         # param_value, param_count, param_index, param_id, param_type
 _PARAM_SET = struct.Struct("<fBB16sB")           # param_value, target_system, target_component, param_id, param_type
 _PARAM_REQUEST_READ = struct.Struct("<hBB16s")   # param_index, target_system, target_component, param_id
@@ -97,14 +96,6 @@ class ParamSpec:
     units: str
     range_doc: str
     choices: tuple[str, ...] = ()
-
-    @property
-    def section(self) -> str:
-        return self.key.split(".", 1)[0]
-
-    @property
-    def field(self) -> str:
-        return self.key.split(".", 1)[1]
 
     def to_param(self, value: Any) -> float:
         """The float sent in PARAM_VALUE for config value `value`."""
@@ -352,16 +343,6 @@ class ParamServer:
                 self._persisted_keys = set(_read_overrides(self.persist_path))
             except ConfigError:
                 self._persisted_keys = set()     # load_overrides reports a bad file at start
-
-    @property
-    def count(self) -> int:
-        """Number of parameters."""
-        return len(PARAMS)
-
-    def value(self, name: str) -> float:
-        """The current value of parameter `name` as a PARAM_VALUE carries it (float32). KeyError if unknown."""
-        spec = PARAMS[_BY_NAME[name]]
-        return float32(spec.to_param(config_value(self.get_config(), spec.key)))
 
     def value_payload(self, index: int, config: GatewayConfig | None = None) -> bytes:
         """PARAM_VALUE payload of parameter `index` (from `config`, default the one in force)."""

@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 from gateway import frames
 from gateway.config import GatewayConfig, load_config
 from gateway.params import (HANDLED_MSGIDS, MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, MAV_PARAM_TYPE_UINT8,
-                            MSG_PARAM_VALUE, PARAMS, ParamServer, apply_changes, config_value,
+                            PARAMS, ParamServer, apply_changes, config_value,
                             decimal_short, decode_set_value, load_overrides)
 from gateway.safety.config import ConfigError
 
