@@ -569,7 +569,7 @@ class Autopilot:
                        yaw: float, yaw_rate: float) -> TrajectorySetpoint:
         if frame not in (FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED):
             raise SetpointRejected(f"frame {frame} not supported")
-        if type_mask & PT_FORCE:
+        if type_mask & PT_FORCE and (~type_mask & (PT_AX | PT_AY | PT_AZ)):
             raise SetpointRejected("force setpoints are not supported")
         nan = float("nan")
         pos = [nan if type_mask & b else _check(v, MAX_POSITION_M, "position")
