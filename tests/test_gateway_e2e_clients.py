@@ -1,0 +1,104 @@
+"""Real clients through the gateway (simulator behind it): MAVProxy driven headless on stdin (arm,
+`param fetch`), MAVSDK 4.x (arm, offboard attitude with thrust 0.9 stays under the boundary). One
+simulator + gateway stack is shared by the module."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Iterator
+
+import pytest
+
+from support import REPO_ROOT, wait_until
+
+sys.path.insert(0, str(REPO_ROOT / "tools"))
+import fly  # noqa: E402
+
+pytestmark = pytest.mark.e2e
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[int, fly.Setup, Path]]:
+    out = tmp_path_factory.mktemp("clients")
+    procs = fly.Processes()
+    try:
+        setup = fly.start_stack(procs, out, "clients", True)
+        yield int(setup.client_url.rsplit(":", 1)[1]), setup, out
+    finally:
+        procs.stop_all()
+
+
+class HeadlessMavproxy:
+    """mavproxy.py with commands piped on stdin and its output collected line by line."""
+
+    def __init__(self, gcs_port: int, cwd: Path) -> None:
+        exe = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
+        self.proc = subprocess.Popen([sys.executable, exe, f"--master=udpout:127.0.0.1:{gcs_port}", "--no-state"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     cwd=cwd, text=True, bufsize=1)
+        self.lines: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip())
+
+    def send(self, command: str) -> int:
+        """Send one command; return the output line count before it (to look for its answer after)."""
+        mark = len(self.lines)
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+        return mark
+
+    def saw(self, text: str, since: int = 0) -> bool:
+        return any(text in line for line in self.lines[since:])
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=5)
+
+
+def test_mavproxy_arms_and_fetches_the_vehicles_parameters(stack: tuple[int, fly.Setup, Path]) -> None:
+    port, _setup, out = stack
+    mp = HeadlessMavproxy(port, out)
+    try:
+        wait_until(lambda: mp.saw("online system 1"), 30, what="MAVProxy to see the vehicle")
+        mark = mp.send("arm throttle")
+        wait_until(lambda: mp.saw("COMPONENT_ARM_DISARM: ACCEPTED", mark), 20, what="the arm ACK")
+        mark = mp.send("param fetch")
+        wait_until(lambda: mp.saw("Requested parameter list", mark) and mp.saw("parameters", mark + 1), 30,
+                   what="the parameter list")
+        mark = mp.send("param show MPC_THR_HOVER")
+        wait_until(lambda: mp.saw("MPC_THR_HOVER", mark), 10, what="MPC_THR_HOVER")
+        value = next(line for line in mp.lines[mark:] if "MPC_THR_HOVER" in line).split()[-1]
+        assert float(value) == pytest.approx(0.4, abs=1e-3)
+    finally:
+        mp.stop()
+        print("\n".join(mp.lines[-30:]))
+
+
+def test_mavsdk_offboard_attitude_thrust_09_stays_under_the_boundary(stack: tuple[int, fly.Setup, Path]) -> None:
+    port, setup, _out = stack
+    result = subprocess.run([sys.executable, str(REPO_ROOT / "tests" / "gateway_mavsdk_client.py"),
+                             f"udpout://127.0.0.1:{port}", "0.9", "6"],
+                            capture_output=True, text=True, timeout=120, cwd=REPO_ROOT)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    seen = json.loads(result.stdout.strip().splitlines()[-1])
+    time.sleep(1.5)                                         # the truth log is flushed once a second
+    cols = fly.read_truth(setup.truth_log)
+    peak = max(-z for z in cols["z"])
+    print(f"MAVSDK thrust 0.9: true peak {peak:.3f} m, MAVSDK saw {seen['peak_height']:.3f} m")
+    assert 8.0 < peak <= 9.05
+    assert seen["peak_height"] <= 9.05
