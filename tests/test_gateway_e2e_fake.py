@@ -4,6 +4,9 @@ stale state. Real `python -m gateway.cli` processes on free loopback ports."""
 from __future__ import annotations
 
 import math
+import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -152,3 +155,40 @@ def test_stale_state_means_fallback_within_state_timeout_plus_50ms(tmp_path: Pat
             for t in threads:
                 t.join()
     assert proc.returncode == 0
+
+
+@pytest.mark.parametrize("args, words", [
+    (("--vehicle", "bogus:1"), "bad link URL"),
+    (("--gcs", "/dev/ttyNOPE_altguard"), "No such file"),
+    (("--config", "/nonexistent/gateway.yaml"), "cannot read"),
+])
+def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: tuple[str, ...], words: str) -> None:
+    r = subprocess.run([sys.executable, "-m", "gateway.cli", "--vehicle", "udpin:127.0.0.1:0",
+                        "--gcs", "udpin:127.0.0.1:0", *args], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and lines[0].startswith("gateway: ")
+
+
+def test_port_in_use_exits_2_and_sigterm_exits_0_with_the_log_flushed(tmp_path: Path) -> None:
+    proc, vport, (gport,) = gateway_process(tmp_path)
+    with proc, FakeEndpoint(vport, *VEHICLE) as veh, FakeEndpoint(gport, *GCS_A) as gcs:
+        connect(veh, [gcs], proc)
+        second, _, _ = gateway_process(tmp_path, name="second")
+        second.argv[second.argv.index("--vehicle") + 1] = f"udpin:127.0.0.1:{vport}"
+        with second:
+            wait_until(lambda: second.returncode is not None, 30, what="the second gateway to exit")
+            assert second.returncode == 2
+        assert "cannot listen" in second.stderr_text() and len(second.stderr_text().strip().splitlines()) == 1
+        veh.send(veh.mav.local_position_ned_encode(1, 0, 0, -2, 0, 0, 0))
+        veh.send(veh.mav.attitude_encode(1, 0, 0, 0, 0, 0, 0))
+        gcs.send(gcs.mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5))
+        wait_until(lambda: any(m.get_type() == "SET_ATTITUDE_TARGET" for _, _, m in veh.messages()), 10,
+                   what="the command through")
+        assert proc.proc is not None
+        proc.proc.send_signal(signal.SIGTERM)
+        wait_until(lambda: proc.returncode is not None, 10, what="the gateway to stop")
+        assert proc.returncode == 0
+    rows = (tmp_path / "gateway-logs").glob("gateway-flight-*.csv")
+    text = next(rows).read_text().splitlines()
+    assert len(text) >= 2 and text[0].startswith("t,z,vz,h,nominal,filtered")

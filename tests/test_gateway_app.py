@@ -1,0 +1,285 @@
+"""gateway.app wired to a fake router and clock: guarding, re-emitter, notices, fallback modes, rate
+requests, monitor-only, flight log. Frames are built with pymavlink and read back with it."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import struct
+from pathlib import Path
+from typing import Callable
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from gateway import frames  # noqa: E402
+from gateway.app import Gateway  # noqa: E402
+from gateway.config import GatewayConfig  # noqa: E402
+
+VEH = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+GCS = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+
+
+class FakeLink:
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.counters = type("C", (), {"frames_in": 0, "frames_out": 0, "malformed": 0, "dropped": 0})()
+
+
+class FakeRouter:
+    """Records hooks; `vehicle_frame`/`gcs_frame` play frames through them like the router."""
+
+    def __init__(self) -> None:
+        self.observers: dict[int, list[Callable]] = {}
+        self.guards: dict[int, list[Callable]] = {}
+        self.timers: list[tuple[float, Callable[[], None]]] = []
+        self.to_vehicle: list[bytes] = []
+        self.to_gcs: list[bytes] = []
+        self.link = FakeLink("gcs")
+
+    def add_observer(self, msgid: int, fn: Callable, from_vehicle: bool) -> None:
+        assert from_vehicle
+        self.observers.setdefault(msgid, []).append(fn)
+
+    def add_guard(self, msgid: int, fn: Callable) -> None:
+        self.guards.setdefault(msgid, []).append(fn)
+
+    def call_every(self, period: float, fn: Callable[[], None]) -> None:
+        self.timers.append((period, fn))
+
+    def send_to_vehicle(self, frame: bytes) -> None:
+        self.to_vehicle.append(frame)
+
+    def send_to_gcs(self, frame: bytes) -> None:
+        self.to_gcs.append(frame)
+
+    def vehicle_frame(self, msg: mavlink.MAVLink_message) -> None:
+        frame = msg.pack(VEH)
+        VEH.seq = (VEH.seq + 1) % 256
+        for fn in self.observers.get(msg.get_msgId(), []):
+            fn(self.link, frames.parse_header(frame), frame)
+
+    def gcs_frame(self, frame: bytes) -> bytes | None:
+        header = frames.parse_header(frame)
+        for fn in self.guards.get(header.msgid, []):
+            out = fn(self.link, header, frame)
+            if out is None:
+                return None
+            frame = out
+            header = frames.parse_header(frame)
+        return frame
+
+    def tick(self, period: float) -> None:
+        for p, fn in self.timers:
+            if p == period:
+                fn()
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def decode(frame: bytes) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink(None).decode(bytearray(frame))
+
+
+def sat(thrust: float, target: int = 1, mask: int = 7, q: tuple[float, ...] = (1, 0, 0, 0)) -> bytes:
+    frame = GCS.set_attitude_target_encode(5, target, 1, mask, list(q), 0, 0, 0, thrust).pack(GCS)
+    GCS.seq = (GCS.seq + 1) % 256
+    return frame
+
+
+def make(tmp_path: Path | None = None, **gateway_changes: object) -> tuple[Gateway, FakeRouter, Clock]:
+    cfg = GatewayConfig()
+    cfg = GatewayConfig(cfg.safety, cfg.gateway.replace(**gateway_changes))
+    router, clock = FakeRouter(), Clock()
+    gw = Gateway(cfg, router, [router.link], log_dir=tmp_path, clock=clock)  # type: ignore[arg-type]
+    return gw, router, clock
+
+
+def telemetry(router: FakeRouter, z: float = -2.0, vz: float = 0.0, offboard: bool = True,
+              autopilot: int = mavlink.MAV_AUTOPILOT_PX4) -> None:
+    mode = (6 << 16) if offboard else (4 << 16) | (3 << 24)
+    router.vehicle_frame(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, autopilot, 129, mode, 4))
+    router.vehicle_frame(VEH.local_position_ned_encode(1, 0, 0, z, 0, 0, vz))
+    router.vehicle_frame(VEH.attitude_encode(1, 0, 0, 0.3, 0, 0, 0))
+
+
+def texts(router: FakeRouter) -> list[str]:
+    return [decode(f).text for f in router.to_gcs if decode(f).get_type() == "STATUSTEXT"]
+
+
+def test_inactive_filter_forwards_the_same_bytes_and_active_filter_rewrites_in_place() -> None:
+    gw, router, clock = make()
+    telemetry(router, z=-2.0)
+    frame = sat(0.5)
+    assert router.gcs_frame(frame) is frame
+    telemetry(router, z=-8.5, vz=-1.0)
+    out = router.gcs_frame(sat(0.9))
+    msg = decode(out)
+    assert msg.thrust == pytest.approx(35.93 / 73.575, abs=1e-3)
+    assert (msg.get_srcSystem(), msg.get_srcComponent()) == (245, 190) and msg.time_boot_ms == 5
+    assert gw.counters.decisions == 2 and gw.counters.interventions == 1
+    assert any("limiting thrust" in t for t in texts(router))
+
+
+def test_thrust_body_extension_and_unknown_trailing_bytes_survive_a_frame_rewrite() -> None:
+    gw, router, clock = make()
+    telemetry(router, z=-8.5, vz=-1.0)
+    base = GCS.set_attitude_target_encode(5, 1, 1, 7 | 32, [1, 0, 0, 0], 0, 0, 0, 0.0)
+    base.pack(GCS)
+    payload = base.get_payload().ljust(39, b"\0") + struct.pack("<3f", 0.125, -0.25, -0.9) + b"\x05\x06"
+    frame = frames.build_frame(82, payload, 245, 190, 77)
+    out = router.gcs_frame(frame)
+    h = frames.parse_header(out)
+    new = frames.payload(out, h)
+    assert (h.seq, h.sysid, h.compid) == (77, 245, 190) and frames.check_crc(out, h)
+    assert len(new) == len(payload) and new[:47] == payload[:47] and new[51:] == b"\x05\x06"
+    assert struct.unpack_from("<f", new, 47)[0] == pytest.approx(-35.93 / 73.575, abs=1e-3)
+
+
+def test_commands_for_another_system_and_thrust_ignored_pass_untouched() -> None:
+    gw, router, clock = make()
+    telemetry(router, z=-8.5, vz=-1.0)
+    other = sat(0.9, target=7)
+    assert router.gcs_frame(other) is other
+    ignored = sat(0.9, mask=7 | 64)
+    assert router.gcs_frame(ignored) is ignored
+    assert gw.counters.decisions == 0
+
+
+def test_reemitter_refilters_the_held_command_as_the_vehicle_climbs() -> None:
+    gw, router, clock = make()
+    telemetry(router, z=-2.0)
+    router.gcs_frame(sat(0.9))                     # passes unchanged, held
+    router.to_vehicle.clear()
+    clock.t += 0.01
+    router.tick(0.01)
+    assert router.to_vehicle == []                 # nothing changed: nothing re-sent
+    telemetry(router, z=-8.5, vz=-1.0)             # the vehicle climbed between two commands
+    clock.t += 0.01
+    router.tick(0.01)
+    sats = [decode(f) for f in router.to_vehicle if decode(f).get_type() == "SET_ATTITUDE_TARGET"]
+    assert len(sats) == 1 and sats[0].thrust < 0.6
+    assert (sats[0].get_srcSystem(), sats[0].get_srcComponent()) == (1, 191)   # the gateway's own frame
+    clock.t += 0.6                                 # command older than command_timeout
+    telemetry(router, z=-8.9, vz=-1.0)
+    router.to_vehicle.clear()
+    router.tick(0.01)
+    assert not [f for f in router.to_vehicle if decode(f).get_type() == "SET_ATTITUDE_TARGET"]
+
+
+def test_reemitter_stops_outside_offboard() -> None:
+    gw, router, clock = make()
+    telemetry(router, z=-2.0, offboard=False)
+    router.gcs_frame(sat(0.9))
+    telemetry(router, z=-8.5, vz=-1.0, offboard=False)
+    router.to_vehicle.clear()
+    clock.t += 0.01
+    router.tick(0.01)
+    assert not [f for f in router.to_vehicle if decode(f).get_type() == "SET_ATTITUDE_TARGET"]
+
+
+def test_stale_state_fallback_hover_with_one_statustext_per_interval() -> None:
+    gw, router, clock = make()
+    telemetry(router, z=-5.0)
+    clock.t += 0.3
+    for _ in range(20):
+        out = decode(router.gcs_frame(sat(0.7)))
+        assert out.thrust == pytest.approx(0.4)
+        clock.t += 0.02
+    fallback_texts = [t for t in texts(router) if "fallback" in t]
+    assert len(fallback_texts) == 1 and "stale" in fallback_texts[0]
+    assert gw.counters.fallbacks == 20
+
+
+def test_hold_fallback_asks_the_autopilot_for_its_hold_mode() -> None:
+    gw, router, clock = make(fallback="hold")
+    telemetry(router, z=-5.0)
+    clock.t += 0.3
+    router.gcs_frame(sat(0.7))
+    router.gcs_frame(sat(0.7))
+    cmds = [decode(f) for f in router.to_vehicle if decode(f).get_type() == "COMMAND_LONG"
+            and decode(f).command == mavlink.MAV_CMD_DO_SET_MODE]
+    assert len(cmds) == 1 and (cmds[0].param1, cmds[0].param2, cmds[0].param3) == (1, 4, 3)   # AUTO.LOITER
+    assert (cmds[0].target_system, cmds[0].target_component) == (1, 1)
+
+
+def test_invalid_command_is_replaced_and_counted() -> None:
+    gw, router, clock = make()
+    telemetry(router, z=-2.0)
+    out = decode(router.gcs_frame(sat(math.nan)))
+    assert out.thrust == pytest.approx(0.4) and out.type_mask & 7 == 7
+    assert gw.counters.rejected_invalid == 1 and gw.counters.fallbacks == 1
+    assert any("invalid" in t for t in texts(router))
+
+
+def test_monitor_only_changes_nothing_but_logs_and_counts(tmp_path: Path) -> None:
+    gw, router, clock = make(tmp_path, monitor_only=True)
+    telemetry(router, z=-8.5, vz=-1.0)
+    frame = sat(0.9)
+    assert router.gcs_frame(frame) is frame
+    router.to_vehicle.clear()
+    clock.t += 0.01
+    router.tick(0.01)
+    assert not [f for f in router.to_vehicle if decode(f).get_type() == "SET_ATTITUDE_TARGET"]
+    assert gw.counters.interventions == 1
+    assert any(t.startswith("altguard: monitor: limiting") for t in texts(router))
+    assert "MONITOR-ONLY" in gw.status_line()
+    gw.close()
+    rows = list(csv.DictReader(open(next(tmp_path.glob("gateway-flight-*.csv")))))
+    assert len(rows) == 1 and rows[0]["active"] == "1" and float(rows[0]["filtered"]) < 0.6
+    assert float(rows[0]["nominal"]) == pytest.approx(0.9) and float(rows[0]["z"]) == pytest.approx(-8.5)
+
+
+def test_release_notice_after_release_delay() -> None:
+    gw, router, clock = make()
+    telemetry(router, z=-8.5, vz=-1.0)
+    router.gcs_frame(sat(0.9))
+    telemetry(router, z=-2.0)
+    router.gcs_frame(sat(0.5))
+    router.tick(0.1)
+    assert not any("stopped" in t for t in texts(router))
+    clock.t += 1.1
+    router.tick(0.1)
+    assert sum("stopped limiting" in t for t in texts(router)) == 1
+
+
+def test_rates_requested_one_at_a_time_and_again_when_the_vehicle_reappears() -> None:
+    gw, router, clock = make()
+    telemetry(router)
+
+    def interval_requests() -> list[mavlink.MAVLink_message]:
+        return [decode(f) for f in router.to_vehicle if decode(f).get_type() == "COMMAND_LONG"
+                and decode(f).command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+
+    assert [(m.param1, m.param2) for m in interval_requests()] == [(32, 20000)]   # LOCAL_POSITION_NED 50 Hz
+    assert (interval_requests()[0].target_system, interval_requests()[0].get_srcComponent()) == (1, 191)
+    for _ in range(4):
+        router.vehicle_frame(VEH.command_ack_encode(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 0, 0, 1, 191))
+    got = [int(m.param1) for m in interval_requests()]
+    assert got == [32, 30, 242, 245, 33]
+    assert gw.intervals.results == {32: 0, 30: 0, 242: 0, 245: 0}
+    clock.t += 5.0                                  # silence: the vehicle rebooted
+    router.to_vehicle.clear()
+    telemetry(router)
+    assert [int(m.param1) for m in interval_requests()] == [32]
+
+
+def test_heartbeat_as_onboard_computer_with_the_vehicles_sysid() -> None:
+    gw, router, clock = make()
+    router.tick(1.0)
+    assert router.to_gcs == []                      # vehicle unknown: no identity yet
+    telemetry(router)
+    router.tick(1.0)
+    hb = [decode(f) for f in router.to_gcs if decode(f).get_type() == "HEARTBEAT"]
+    assert len(hb) == 1 and (hb[0].get_srcSystem(), hb[0].get_srcComponent()) == (1, 191)
+    assert hb[0].type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER and hb[0].autopilot == mavlink.MAV_AUTOPILOT_INVALID
