@@ -27,7 +27,10 @@ import scipy.sparse as sp
 
 OSQP_INFTY = 1e30
 OSQP_EPS = 1e-9  # eps_abs = eps_rel; gives ~3e-9 agreement with the closed form in u
-SLACK_TOLERANCE = 1e-7  # per unit of (u_max - u_min): an OSQP slack above this flags infeasibility
+OSQP_RHO = 0.35
+OSQP_FAST_MAX_ITER = 500  # converged solves take 50-250 iterations
+OSQP_MAX_ITER = 4000
+SLACK_TOLERANCE = 1e-7  # per unit of (u_max - u_min): a violation above this flags infeasibility
 
 
 class QpSolution(NamedTuple):
@@ -58,33 +61,34 @@ def solve_closed_form(nominal: float, lower: float, upper: float, u_min: float, 
 class OsqpBoundsQP:
     """The QP above in OSQP: set up once; each solve updates q, l, u in place and warm-starts.
 
-    The constraint matrix never changes (the direction of each HOCBF row is carried by which bound it
-    feeds), so OSQP's KKT factorisation is computed once at setup. Settings: polishing off (OSQP 1.1.3
-    prints from C on every polished solve), verbose off, fixed rho (adaptive rho changes made the warm
-    start useless on this tiny problem), eps 1e-9.
+    OSQP works on the input normalised to the limits, t = (u - u_min) / (u_max - u_min) in [0, 1], so
+    thrust and acceleration problems are equally conditioned. The constraint matrix never changes (the
+    direction of each HOCBF row is carried by which bound it feeds), so OSQP's KKT factorisation is
+    computed once at setup. Settings: polishing off (OSQP 1.1.3 prints from C on every polished solve),
+    verbose off, a fixed rho tuned for this problem (adaptive rho made warm starts slower), eps 1e-9.
 
-    The per-step update and solve go to the extension object behind `osqp.OSQP` when it has one: the
-    Python wrapper's `update()` / `solve()` spend ~35 us per call on bookkeeping (derivative cache,
-    result namespace) around ~6 us of solver work. The public methods are used otherwise.
+    A fixed rho stalls, rarely (about 1 solve in 10^4 on random states), when a barrier bound sits
+    within ~1e-5 of a limit: ADMM then crawls until max_iter. Such a solve is repeated by a second
+    instance with adaptive rho (slower on average, but it has converged on every case seen); only if
+    that fails too is `ok` False.
     """
 
     def __init__(self, u_min: float, u_max: float, eps: float = OSQP_EPS) -> None:
-        self._q = np.array([0.0, 1.0])
-        self._l = np.array([-OSQP_INFTY, -OSQP_INFTY, 0.0, 0.0])
-        self._u = np.array([OSQP_INFTY, OSQP_INFTY, 0.0, OSQP_INFTY])
         self.set_limits(u_min, u_max)
+        self._q = np.array([0.0, 4.0])  # slack weight 4 > 2 (the largest multiplier, in units of t)
+        self._l = np.array([-OSQP_INFTY, -OSQP_INFTY, 0.0, 0.0])
+        self._u = np.array([OSQP_INFTY, OSQP_INFTY, 1.0, OSQP_INFTY])
         p = sp.csc_matrix(np.array([[2.0, 0.0], [0.0, 2.0]]))
-        a = sp.csc_matrix(np.array([[1.0, -1.0],    # u - s <= upper
-                                    [1.0, 1.0],     # u + s >= lower
-                                    [1.0, 0.0],     # u_min <= u <= u_max
+        a = sp.csc_matrix(np.array([[1.0, -1.0],    # t - s <= upper
+                                    [1.0, 1.0],     # t + s >= lower
+                                    [1.0, 0.0],     # 0 <= t <= 1 (the limits)
                                     [0.0, 1.0]]))   # s >= 0
-        self._solver = osqp.OSQP()
-        self._solver.setup(p, self._q, a, self._l, self._u, verbose=False, polishing=False,
-                           warm_starting=True, eps_abs=eps, eps_rel=eps, rho=0.35, adaptive_rho=False,
-                           check_termination=10, max_iter=4000)
-        self._ext = getattr(self._solver, "_solver", None)
-        if self._ext is not None and not (hasattr(self._ext, "update_data_vec") and hasattr(self._ext, "solve")):
-            self._ext = None
+        common = dict(verbose=False, polishing=False, warm_starting=True, eps_abs=eps, eps_rel=eps,
+                      check_termination=10, rho=OSQP_RHO)
+        self._fast = _Osqp(p, self._q, a, self._l, self._u, adaptive_rho=False, max_iter=OSQP_FAST_MAX_ITER,
+                           **common)
+        self._robust = _Osqp(p, self._q, a, self._l, self._u, adaptive_rho=True, adaptive_rho_interval=25,
+                             max_iter=OSQP_MAX_ITER, **common)
 
     @property
     def limits(self) -> tuple[float, float]:
@@ -92,33 +96,57 @@ class OsqpBoundsQP:
         return self._u_min, self._u_max
 
     def set_limits(self, u_min: float, u_max: float) -> None:
-        """New hard limits on u (taken into OSQP at the next solve; no new setup)."""
+        """New hard limits on u (no new setup: they only rescale the normalised problem)."""
         if not (math.isfinite(u_min) and math.isfinite(u_max) and u_min <= u_max):
             raise ValueError(f"need finite u_min <= u_max, got {u_min}, {u_max}")
         self._u_min = u_min
         self._u_max = u_max
-        self._q[1] = 4.0 * max(u_max - u_min, 1e-3)
-        self._l[2] = u_min
-        self._u[2] = u_max
+        self._scale = max(u_max - u_min, 1e-12)
 
     def solve(self, nominal: float, lower: float, upper: float) -> QpSolution:
-        """Solve with barrier bounds `lower`, `upper` (+-inf allowed) around `nominal`."""
-        u_nom = min(max(nominal, self._u_min), self._u_max)
-        self._q[0] = -2.0 * u_nom
-        self._u[0] = min(upper, OSQP_INFTY)
-        self._l[1] = max(lower, -OSQP_INFTY)
-        if self._ext is not None:
-            self._ext.update_data_vec(q=self._q, l=self._l, u=self._u)
-            self._ext.solve()
-            x = self._ext.solution.x
-            ok = self._ext.info.status_val == osqp.SolverStatus.OSQP_SOLVED
-        else:
-            self._solver.update(q=self._q, l=self._l, u=self._u)
-            result = self._solver.solve(raise_error=False)
-            x = result.x
-            ok = result.info.status_val == osqp.SolverStatus.OSQP_SOLVED
-        value = min(max(float(x[0]), self._u_min), self._u_max)
+        """Solve with barrier bounds `lower` (may be -inf) and `upper` (may be +inf) around `nominal`.
+
+        Accuracy is relative to the size of the problem: keep finite bounds within a few times the
+        limits' span (the filter clips them; farther out they change nothing in the answer)."""
+        if math.isnan(nominal) or math.isnan(lower) or math.isnan(upper):
+            raise ValueError(f"NaN in QP data: nominal={nominal}, lower={lower}, upper={upper}")
+        u_min, scale = self._u_min, self._scale
+        t_nom = (nominal - u_min) / scale
+        self._q[0] = -2.0 * (0.0 if t_nom < 0.0 else (1.0 if t_nom > 1.0 else t_nom))
+        self._u[0] = min(max((upper - u_min) / scale, -OSQP_INFTY), OSQP_INFTY)  # l <= u on every row
+        self._l[1] = min(max((lower - u_min) / scale, -OSQP_INFTY), OSQP_INFTY)
+        t, ok = self._fast.solve(self._q, self._l, self._u)
+        if not ok:
+            t, ok = self._robust.solve(self._q, self._l, self._u)
+        value = min(max(u_min + scale * t, u_min), self._u_max)
         ok = ok and math.isfinite(value)
         slack = max(value - upper, lower - value, 0.0)
-        infeasible = slack > SLACK_TOLERANCE * max(self._u_max - self._u_min, 1.0)
-        return QpSolution(value, slack, infeasible, ok)
+        return QpSolution(value, slack, slack > SLACK_TOLERANCE * scale, ok)
+
+
+class _Osqp:
+    """One OSQP instance of the problem; `solve` updates q, l, u in place and returns (t, solved).
+
+    The per-step update and solve go to the extension object behind `osqp.OSQP` when it has one: the
+    Python wrapper's `update()` / `solve()` spend ~35 us per call on bookkeeping (derivative cache,
+    result namespace) around ~6 us of solver work. The public methods are used otherwise.
+    """
+
+    def __init__(self, p: sp.csc_matrix, q: np.ndarray, a: sp.csc_matrix, l: np.ndarray, u: np.ndarray,
+                 **settings: object) -> None:
+        self._solver = osqp.OSQP()
+        self._solver.setup(p, q, a, l, u, **settings)
+        ext = getattr(self._solver, "_solver", None)
+        self._ext = ext if hasattr(ext, "update_data_vec") and hasattr(ext, "solve") else None
+
+    def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray) -> tuple[float, bool]:
+        if self._ext is not None:
+            ok = self._ext.update_data_vec(q=q, l=l, u=u) == 0
+            self._ext.solve()
+            return float(self._ext.solution.x[0]), ok and self._ext.info.status_val == _SOLVED
+        self._solver.update(q=q, l=l, u=u)
+        result = self._solver.solve(raise_error=False)
+        return float(result.x[0]), result.info.status_val == _SOLVED
+
+
+_SOLVED = osqp.SolverStatus.OSQP_SOLVED
