@@ -93,6 +93,23 @@ class Gateway:
         router.call_every(1.0, self.component.heartbeat)
         router.call_every(0.1, self._tick_housekeeping)
 
+    def apply_config(self, config: GatewayConfig) -> None:
+        """Apply a new configuration live (e.g. after a parameter set from a GCS). Everything takes effect
+        at once except `filter_rate_hz` (the re-emitter's timer period), which applies at the next start."""
+        s = config.gateway
+        self.config = config
+        self.filter.reconfigure(config.safety)
+        self.filter.hover_thrust = s.hover_thrust
+        self.guard.hover_thrust = s.hover_thrust
+        self.state.state_timeout = s.state_timeout
+        self.reemitter.command_timeout = s.command_timeout
+        self.component.statustext_min_interval = s.statustext_min_interval
+        if s.monitor_only != self.monitor_only:
+            self.monitor_only = s.monitor_only
+            self.reemitter.enabled = not s.monitor_only
+            self.reemitter.clear()
+            self.component.statustext(f"monitor-only {'on' if s.monitor_only else 'off'}", SEVERITY_NOTICE)
+
     # ------------------------------------------------------------------ vehicle side
 
     def _on_telemetry(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
@@ -187,17 +204,20 @@ class Gateway:
     # ------------------------------------------------------------------ observability
 
     def status_line(self) -> str:
-        """One line: per-link frame rates (in/out per second since the last call), malformed and dropped
-        frames; filter counters; vehicle state."""
+        """One line: per link, frame and byte rates in/out since the last call and the malformed and dropped
+        totals; the filter counters (decisions, interventions, fallbacks, infeasible, invalid, re-emitted);
+        the vehicle state (fresh or why not, mode, armed)."""
         now = self.clock()
         dt = max(now - self._status_t, 1e-6)
         parts = []
         for link in self.links:
             c = link.counters
-            prev_in, prev_out = self._status_prev.get(link.name, (c.frames_in, c.frames_out))
-            parts.append(f"{link.name} {(c.frames_in - prev_in) / dt:.0f}/{(c.frames_out - prev_out) / dt:.0f}"
-                         f" fps mal {c.malformed} drop {c.dropped}")
-            self._status_prev[link.name] = (c.frames_in, c.frames_out)
+            now_counts = (c.frames_in, c.frames_out, c.bytes_in, c.bytes_out)
+            f_in, f_out, b_in, b_out = (now_counts[i] - p for i, p in
+                                        enumerate(self._status_prev.get(link.name, now_counts)))
+            parts.append(f"{link.name} {f_in / dt:.0f}/{f_out / dt:.0f} fps {b_in / dt / 1e3:.1f}/{b_out / dt / 1e3:.1f}"
+                         f" kB/s mal {c.malformed} drop {c.dropped}")
+            self._status_prev[link.name] = now_counts
         self._status_t = now
         k = self.counters
         parts.append(f"filter dec {k.decisions} int {k.interventions} fb {k.fallbacks} inf {k.infeasible}"

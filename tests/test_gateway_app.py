@@ -27,7 +27,8 @@ GCS = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
 class FakeLink:
     def __init__(self, name: str) -> None:
         self.name = name
-        self.counters = type("C", (), {"frames_in": 0, "frames_out": 0, "malformed": 0, "dropped": 0})()
+        self.counters = type("C", (), {"frames_in": 0, "frames_out": 0, "bytes_in": 0, "bytes_out": 0,
+                                       "malformed": 0, "dropped": 0})()
 
 
 class FakeRouter:
@@ -283,3 +284,16 @@ def test_heartbeat_as_onboard_computer_with_the_vehicles_sysid() -> None:
     hb = [decode(f) for f in router.to_gcs if decode(f).get_type() == "HEARTBEAT"]
     assert len(hb) == 1 and (hb[0].get_srcSystem(), hb[0].get_srcComponent()) == (1, 191)
     assert hb[0].type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER and hb[0].autopilot == mavlink.MAV_AUTOPILOT_INVALID
+
+
+def test_apply_config_takes_effect_live() -> None:
+    gw, router, clock = make()
+    telemetry(router, z=-7.5, vz=0.0)
+    frame = sat(0.45)
+    assert router.gcs_frame(frame) is frame             # 7.5 m, boundary 9 m: no intervention
+    lower = gw.config.safety.replace(ceiling_height_m=8.0)
+    gw.apply_config(type(gw.config)(lower, gw.config.gateway.replace(monitor_only=True)))
+    assert router.gcs_frame(frame) is frame             # monitor-only now: unchanged, but judged
+    assert gw.counters.interventions == 1 and any("monitor-only on" in t for t in texts(router))
+    gw.apply_config(type(gw.config)(lower, gw.config.gateway.replace(monitor_only=False)))
+    assert decode(router.gcs_frame(sat(0.45))).thrust < 0.4    # above the new 7 m boundary: limited
