@@ -106,11 +106,12 @@ class VehicleState:
 
     state_timeout: s, freshness limit of position/velocity and attitude.
     landed_timeout: s; a landed state older than this is treated as unknown (then `airborne` is False, so
-        an optional floor barrier never pushes a vehicle whose landed state is unknown upward).
+        an optional floor barrier never pushes a vehicle whose landed state is unknown upward). The default
+        tolerates EXTENDED_SYS_STATE at PX4's default 1 Hz if the rate request is refused.
     reappear_gap: s; a vehicle HEARTBEAT after a silence this long counts as the vehicle reappearing.
     """
 
-    def __init__(self, state_timeout: float = 0.2, landed_timeout: float = 1.0, reappear_gap: float = 3.0) -> None:
+    def __init__(self, state_timeout: float = 0.2, landed_timeout: float = 2.5, reappear_gap: float = 3.0) -> None:
         self.state_timeout = state_timeout
         self.landed_timeout = landed_timeout
         self.reappear_gap = reappear_gap
