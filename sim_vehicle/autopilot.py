@@ -25,7 +25,7 @@ EARTH_RADIUS_M = 6_378_137.0
 FORCE_ARM_MAGIC = 21196                # MAV_CMD_COMPONENT_ARM_DISARM param2 that overrides checks
 STREAM_LIVE_S = 0.5                    # OFFBOARD entry needs a setpoint received within this window
 LANDED_DWELL_S = 0.3                   # on the ground this long before the land detector says "landed"
-VELOCITY_REF_WINDOW_M = 2.0            # velocity control: integrated reference stays this close to the vehicle
+VELOCITY_REF_WINDOW_M = 0.5            # velocity control: integrated reference stays this close to the vehicle
 
 # Plausibility limits: setpoints outside are counted and ignored (never integrated).
 MAX_POSITION_M = 10_000.0

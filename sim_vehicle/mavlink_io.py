@@ -361,7 +361,7 @@ class MavlinkVehicle:
         if not self._for_me(msg.target_system, msg.target_component):
             return
         p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
-        self._command(msg, msg.command, p, FRAME_GLOBAL)
+        self._command(msg, msg.command, p)
 
     def _on_command_int(self, msg, frame: bytes) -> None:
         if not self._for_me(msg.target_system, msg.target_component):
@@ -378,15 +378,26 @@ class MavlinkVehicle:
             self.statustext(4, f"Command {msg.command} denied: frame {frame_id} not supported")
             self._ack(msg, msg.command, MAV_RESULT_DENIED)
             return
-        self._command(msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, lat, lon, alt], frame_id)
+        self._command(msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, lat, lon, alt])
 
-    def _command(self, msg, command: int, p: list[float], frame_id: int) -> None:
-        """Dispatch a command; p[4:7] are lat deg, lon deg, altitude AMSL m for position commands."""
+    def _command(self, msg, command: int, p: list[float]) -> None:
+        """Run a command and answer it with COMMAND_ACK, also if it failed inside (MAV_RESULT_FAILED)."""
         self.counters.commands += 1
+        try:
+            self._run_command(msg, command, p)
+        except Exception:
+            self.counters.handler_errors += 1
+            if self.counters.handler_errors <= 5:
+                self.log(f"sim-vehicle: error in command {command} (answered FAILED):\n{traceback.format_exc()}")
+            self._ack(msg, command, mavlink.MAV_RESULT_FAILED)
+
+    def _run_command(self, msg, command: int, p: list[float]) -> None:
+        """Dispatch a command; p[4:7] are lat deg, lon deg, altitude AMSL m for position commands.
+        NaN means "unset" in any parameter, as MAVSDK sends them to PX4."""
         ap = self.ap
         result: CommandResult | int
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = round(p[1]) == FORCE_ARM_MAGIC
+            force = p[1] == FORCE_ARM_MAGIC
             if p[0] == 1.0:
                 result = ap.arm(force)
             elif p[0] == 0.0:
