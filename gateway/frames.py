@@ -370,6 +370,16 @@ class FrameSplitter:
         else:
             buf = data if type(data) is bytes else bytes(data)
             self._in_bad = False
+            # fast path: the usual datagram, one unsigned MAVLink 2 frame of a known message
+            n = len(buf)
+            if n >= 12 and buf[0] == STX_V2 and buf[2] == 0 and buf[1] + 12 == n:
+                msgid = buf[7] | (buf[8] << 8) | (buf[9] << 16)
+                info = MESSAGES.get(msgid)
+                if info is not None:
+                    t = buf.translate(_REV8)
+                    if crc_hqx(info.crc_extra_rev, crc_hqx(t[1:n - 2], 0xFFFF)) == ((t[n - 2] << 8) | t[n - 1]):
+                        self.frames += 1
+                        return [(buf, msgid, buf[5], info)]
         out: list[RawFrame] = []
         n = len(buf)
         i = 0

@@ -9,8 +9,8 @@ frames; ``Link.sysids`` is the union over the link's peers.
 
 Every link presents one file descriptor (``fileno()``) to the router's selector: the socket itself
 for UDP, an internal epoll set (listening socket, clients, pending connect, pending output) for TCP
-and serial. When it is readable the router calls ``read_raw()``, which drains the link (up to a batch
-limit) and returns the frames found. ``tick(now)`` does the slow work (reconnects) and is called by
+and serial. When it is readable the router iterates ``read_raw()``, which drains the link (up to a
+batch limit) and yields the frames of each read as soon as it is read. ``tick(now)`` does the slow work (reconnects) and is called by
 the router about ten times a second.
 
 Sending never blocks: UDP datagrams that the kernel refuses (EAGAIN, no route) are counted as
@@ -30,6 +30,7 @@ import termios
 import time
 import tty
 from dataclasses import dataclass, fields
+from typing import Iterator
 
 from gateway.frames import FrameHeader, FrameSplitter, MsgInfo, parse_header
 
@@ -43,7 +44,7 @@ RECONNECT_MAX_S = 5.0
 DEFAULT_BAUD = 57600
 
 RawBatch = tuple["Peer", list[tuple[bytes, int, int, "MsgInfo | None"]]]
-"""(peer the data came from, [(frame, msgid, sysid, MsgInfo or None)]): what read_raw() returns."""
+"""(peer the data came from, [(frame, msgid, sysid, MsgInfo or None)]): what read_raw() yields."""
 
 
 class LinkError(Exception):
@@ -181,11 +182,18 @@ class Link:
         """Current peers (a copy)."""
         return list(self._peer_list)
 
+    @property
+    def peer_count(self) -> int:
+        return len(self._peer_list)
+
     def fileno(self) -> int:
         raise NotImplementedError
 
-    def read_raw(self) -> list[RawBatch]:
-        """Drain available input: [(peer, [(frame, msgid, sysid, MsgInfo|None)])]. Never blocks."""
+    def read_raw(self) -> Iterator[RawBatch]:
+        """Drain available input, yielding (peer, [(frame, msgid, sysid, MsgInfo|None)]) per read.
+
+        A generator, so that the router forwards each datagram before reading the next. Never blocks.
+        """
         raise NotImplementedError
 
     def read(self) -> list[tuple[FrameHeader, bytes]]:
@@ -269,47 +277,60 @@ class UdpLink(Link):
     def fileno(self) -> int:
         return self.sock.fileno()
 
-    def read_raw(self) -> list[RawBatch]:
-        out: list[RawBatch] = []
+    def read_raw(self) -> Iterator[RawBatch]:
         sock = self.sock
         sp = self._splitter
         c = self.counters
         peers = self._peers
         fixed = self._fixed
+        all_sysids = self.sysids
         bad0 = sp.malformed
         unk0 = sp.unknown_msgid
-        for _ in range(READ_BATCH):
-            try:
-                data, addr = sock.recvfrom(65536)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:      # e.g. ICMP port unreachable reported on the socket: nothing to read
-                continue
-            c.bytes_in += len(data)
-            raws = sp.feed_raw(data)
-            if not raws:
-                continue
-            c.frames_in += len(raws)
-            peer = fixed
-            if peer is None:
-                peer = peers.get(addr)
+        try:
+            for _ in range(READ_BATCH):
+                try:
+                    data, addr = sock.recvfrom(65536)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # e.g. ICMP port unreachable reported on the socket: nothing to read
+                    continue
+                c.bytes_in += len(data)
+                raws = sp.feed_raw(data)
+                if not raws:
+                    continue
+                c.frames_in += len(raws)
+                peer = fixed
                 if peer is None:
-                    peer = peers[addr] = Peer(self, addr)
-                    self._peer_list.append(peer)
-                    log.info("%s: new peer %s", self.name, addr)
-            self._note_sysids(peer, raws)
-            out.append((peer, raws))
-        c.malformed += sp.malformed - bad0
-        c.unknown_msgid += sp.unknown_msgid - unk0
-        return out
+                    peer = peers.get(addr)
+                    if peer is None:
+                        peer = peers[addr] = Peer(self, addr)
+                        self._peer_list.append(peer)
+                        log.info("%s: new peer %s", self.name, addr)
+                seen = peer.sysids
+                for _f, _m, sysid, info in raws:
+                    if info is not None and sysid not in seen:
+                        seen.add(sysid)
+                        all_sysids.add(sysid)
+                yield peer, raws
+        finally:
+            c.malformed += sp.malformed - bad0
+            c.unknown_msgid += sp.unknown_msgid - unk0
 
     def send(self, frame: bytes) -> None:
         plist = self._peer_list
+        c = self.counters
         if not plist:
-            self.counters.dropped += 1
+            c.dropped += 1
             return
+        sendto = self.sock.sendto
         for p in plist:
-            self._send_peer(frame, p)
+            try:
+                sendto(frame, p.address)
+            except OSError:  # EAGAIN (buffer full), unreachable, ...: a datagram link may lose frames
+                c.dropped += 1
+                continue
+            c.frames_out += 1
+            c.bytes_out += len(frame)
 
     def _send_peer(self, frame: bytes, peer: Peer) -> None:
         c = self.counters
@@ -390,11 +411,12 @@ class _StreamLink(Link):
         if events & (select.EPOLLIN | select.EPOLLHUP | select.EPOLLERR):
             self._read_conn(conn, out, hangup=bool(events & (select.EPOLLHUP | select.EPOLLERR)))
 
-    def read_raw(self) -> list[RawBatch]:
+    def read_raw(self) -> Iterator[RawBatch]:
         out: list[RawBatch] = []
         for fd, events in self._ep.poll(0):
             self._on_event(fd, events, out)
-        return out
+            yield from out
+            out.clear()
 
     empty_read_is_eof = True   # sockets: b"" is the end; ttys (VMIN=0) return b"" when idle
 

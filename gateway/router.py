@@ -25,7 +25,8 @@ Hooks, looked up by msgid (one dict lookup per frame; frames of other ids pay no
 
 An exception in an observer is counted and logged (at most once per second); in a guard it also DROPS
 the frame: a command that cannot be judged is not forwarded (fail safe). Timers (call_every) run in
-the same thread, scheduled on time.monotonic() without drift.
+the same thread, scheduled on time.monotonic() without drift. run() calls gc.freeze() (process-wide)
+so that full garbage collections do not pause the hot loop over every object imported before it.
 
 send_to_vehicle / send_to_gcs must be called from the router thread (observers, guards, timers) or
 through call_soon, which is thread-safe; stop() is safe from any thread and from a signal handler.
@@ -33,6 +34,7 @@ through call_soon, which is thread-safe; stop() is safe from any thread and from
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import selectors
@@ -180,6 +182,9 @@ class Router:
         sel.register(self._wake_r, selectors.EVENT_READ, self._drain_wake)
         tick_due = time.monotonic() + TICK_PERIOD_S
         self._stopping = False
+        # Objects alive now (imported libraries, tables) go to the permanent generation: a full
+        # collection would otherwise walk them all, a 15-20 ms pause in the gateway process.
+        gc.freeze()
         try:
             while not self._stopping and not (stop is not None and stop.is_set()):
                 now = time.monotonic()
@@ -280,7 +285,7 @@ class Router:
                                 continue
                     for send in dest_sends:
                         send(frame)
-                    if multi:
+                    if multi and link.peer_count > 1:
                         send_except(frame, peer)
 
         return pump

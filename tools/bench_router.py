@@ -17,8 +17,9 @@ Latency: SYSTEM_TIME frames (a message nothing in the gateway observes or guards
 at 100 Hz and 1 kHz, vehicle->GCS and GCS->vehicle, by one single-threaded loop of this process that
 also receives. Latency = receive time - send time, one way. Saturation: a sender process offers
 vehicle->GCS traffic at fixed rates and then unpaced; a receiver process counts distinct sequence
-numbers. Reported: delivered msg/s and loss. Every figure is the median over the repeats; the
-forwarders run in turn within each repeat so that load on the machine spreads over all of them.
+numbers. Reported: delivered msg/s and loss. Every figure is the median over the repeats. All
+forwarders run at once (an idle one costs nothing) and are measured in turn within each repeat, so
+that changes in the load on the machine spread over all of them.
 """
 
 from __future__ import annotations
@@ -501,24 +502,30 @@ def main(argv: list[str] | None = None) -> int:
     rates = (100, 1000)
     fws = make_forwarders(set(args.only.split(",")) if args.only else None)
     results = {fw.name: Result() for fw in fws}
-    with tempfile.TemporaryDirectory(prefix="bench_router_") as tmp:
+    with tempfile.TemporaryDirectory(prefix="bench_router_") as tmp, contextlib.ExitStack() as stack:
+        eps = {}
+        for fw in fws:                                  # all up at once; idle ones cost nothing
+            eps[fw.name] = stack.enter_context(fw.started(Path(tmp)))
+            handshake(eps[fw.name])
         for rep in range(args.repeats):
-            for fw in fws:
-                t0 = time.monotonic()
-                with fw.started(Path(tmp)) as ep:
-                    handshake(ep)
-                    res = results[fw.name]
-                    for r in rates:
-                        res.latency.setdefault(("v->g", r), []).append(
-                            measure_latency(ep.vehicle, ep.vehicle_dest, ep.gcs, VEHICLE_SYSID, r, lat_s[r]))
-                        res.latency.setdefault(("g->v", r), []).append(
-                            measure_latency(ep.gcs, ep.gcs_dest, ep.vehicle, GCS_SYSID, r, lat_s[r]))
-                    if not args.no_saturation:
-                        for r in SATURATION_RATES:
-                            res.throughput.setdefault(r, []).append(measure_throughput(ep, r, sat_s))
-                            drain(ep.gcs)
-                print(f"repeat {rep + 1}/{args.repeats}: {fw.name} done in {time.monotonic() - t0:.1f} s",
-                      file=sys.stderr, flush=True)
+            t0 = time.monotonic()
+            for fw in fws:                              # interleaved: load drift hits every forwarder
+                ep, res = eps[fw.name], results[fw.name]
+                for r in rates:
+                    res.latency.setdefault(("v->g", r), []).append(
+                        measure_latency(ep.vehicle, ep.vehicle_dest, ep.gcs, VEHICLE_SYSID, r, lat_s[r]))
+                    res.latency.setdefault(("g->v", r), []).append(
+                        measure_latency(ep.gcs, ep.gcs_dest, ep.vehicle, GCS_SYSID, r, lat_s[r]))
+            if not args.no_saturation:
+                for r in SATURATION_RATES:
+                    for fw in fws:
+                        ep = eps[fw.name]
+                        results[fw.name].throughput.setdefault(r, []).append(measure_throughput(ep, r, sat_s))
+                        time.sleep(0.2)
+                        drain(ep.gcs)
+                        drain(ep.vehicle)
+            print(f"repeat {rep + 1}/{args.repeats} done in {time.monotonic() - t0:.1f} s",
+                  file=sys.stderr, flush=True)
     print(report(fws, results, rates, args.repeats))
     return 0
 
