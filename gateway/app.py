@@ -83,7 +83,7 @@ class Gateway:
         self._last_active_t = -math.inf
         self._last_hold_request_t = -math.inf
         self._status_t = clock()
-        self._status_prev: dict[str, tuple[int, int]] = {}
+        self._status_prev: dict[str, tuple[int, int, int, int]] = {}
 
         for msgid in OBSERVED_MSGIDS:
             router.add_observer(msgid, self._on_telemetry, from_vehicle=True)
