@@ -86,8 +86,9 @@ class _RateLimitedLog:
 class Router:
     """Routes frames between one vehicle link and GCS links; see the module docstring.
 
-    Counters: observer_errors, guard_errors, timer_errors, guard_drops (guard returned None or
-    raised), unroutable (targeted to a system never seen).
+    Counters: observer_errors, guard_errors (raised, or returned something that is not a frame),
+    timer_errors, guard_drops (guard returned None or failed), unroutable (targeted to a system never
+    seen), link_errors (unexpected exceptions while serving a link; routing goes on).
     """
 
     def __init__(self, vehicle: Link, gcs_links: list[Link]) -> None:
@@ -110,6 +111,7 @@ class Router:
         self.timer_errors = 0
         self.guard_drops = 0
         self.unroutable = 0
+        self.link_errors = 0
         self._err_log = _RateLimitedLog()
         # destinations other than the source link itself
         self._dests: dict[int, tuple[Link, ...]] = {id(vehicle): tuple(self.gcs_links)}
@@ -198,7 +200,11 @@ class Router:
                 elif timeout < 0:
                     timeout = 0
                 for key, _mask in sel.select(timeout):
-                    key.data()
+                    try:
+                        key.data()
+                    except Exception:             # a bug or an unexpected OS error: keep routing
+                        self.link_errors += 1
+                        self._err_log("router: error while serving a link")
                 if self._soon:
                     self._run_soon()
                 now = time.monotonic()
@@ -313,15 +319,15 @@ class Router:
         for fn in guards:
             try:
                 out = fn(link, header, frame)
+                if out is None:
+                    self.guard_drops += 1
+                    return None
+                if out is not frame:
+                    frame = bytes(out)
+                    header = parse_header(frame)     # a guard returning a non-frame is a guard error
             except Exception:
                 self.guard_errors += 1
                 self.guard_drops += 1
-                self._err_log("router: guard %r raised on msgid %d; frame dropped", fn, header.msgid)
+                self._err_log("router: guard %r failed on msgid %d; frame dropped", fn, header.msgid)
                 return None
-            if out is None:
-                self.guard_drops += 1
-                return None
-            if out is not frame:
-                frame = bytes(out)
-                header = parse_header(frame)
         return frame

@@ -242,6 +242,38 @@ def test_guard_exception_drops_the_frame_and_the_router_goes_on(h: Harness) -> N
     assert h.router.guard_errors == 3 and h.router.guard_drops == 3 and calls == [76] * 4
 
 
+def test_guard_returning_a_non_frame_is_a_guard_error(h: Harness) -> None:
+    h.router.add_guard(76, lambda link, header, frame: b"not a frame")
+    v, a, b = setup_three(h)
+    a.send(command_long(GCS_A, VEHICLE), hb(GCS_A, 1))
+    assert v.recv_until(hb(GCS_A, 1)) == []
+    assert h.router.guard_errors == 1
+
+
+def test_an_error_serving_one_link_does_not_stop_the_others() -> None:
+    h = Harness(n_gcs=2)
+    broken = h.gcs_links[1]
+
+    def read_raw_then_fail():
+        broken.sock.recv(65536)
+        raise RuntimeError("bug")
+        yield  # pragma: no cover
+
+    broken.read_raw = read_raw_then_fail
+    h.start()
+    try:
+        v = h.client(h.vehicle_link, VEHICLE)
+        a = h.client(h.gcs_links[0], GCS_A)
+        c = Client(broken)
+        h.clients.append(c)
+        c.send(hb(GCS_B))
+        wait_until(lambda: h.router.link_errors >= 1, 5, what="link error counted")
+        v.send(system_time(VEHICLE, 1))
+        a.recv_until(system_time(VEHICLE, 1))
+    finally:
+        h.close()
+
+
 def test_guard_rewrites_and_drops(h: Harness) -> None:
     seen_by_observer: list[bytes] = []
 
