@@ -27,8 +27,6 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gateway.safety import barriers  # noqa: E402
@@ -68,16 +66,8 @@ class Run:
     active_steps: int = 0
 
     def final(self, series: str) -> float:
+        """The last sample of `series`."""
         return getattr(self, series)[-1]
-
-    def summary(self) -> dict[str, float | int | None]:
-        return {
-            "peak_height": self.peak_height, "min_barrier": self.min_barrier,
-            "final_height": self.final("height"), "final_x": self.final("x"), "final_y": self.final("y"),
-            "final_uz_nominal_n": self.final("uz_nominal_n"), "final_uz_applied_n": self.final("uz_applied_n"),
-            "first_above_ceiling_s": self.first_above_ceiling_s,
-            "infeasible_steps": self.infeasible_steps, "active_steps": self.active_steps,
-        }
 
 
 def fly(model_params: BicopterParams, seconds: float, safety: SafetyConfig | None = None,

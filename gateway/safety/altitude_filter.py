@@ -25,7 +25,7 @@ from gateway.safety import barriers
 from gateway.safety.barriers import CEILING, FLOOR, GRAVITY_MPS2, VerticalModel
 from gateway.safety.config import SafetyConfig
 from gateway.safety.hocbf import HocbfGains, hocbf_row
-from gateway.safety.qp import OsqpBoundsQP, QpSolution, solve_closed_form
+from gateway.safety.qp import OsqpBoundsQP, solve_closed_form
 
 SOLVERS = ("auto", "closed_form", "osqp")
 _A_EPS = 1e-9  # |a| below this: the input has no authority over the barrier
@@ -74,7 +74,11 @@ class AltitudeFilter:
     """HOCBF altitude filter for normalised thrust and vertical acceleration commands.
 
     `solver`: "auto" uses the exact closed form when a single barrier row applies (the ceiling, with
-    the thrust limits) and OSQP when the floor is active too; "closed_form" / "osqp" force one.
+    the thrust limits) and OSQP when the floor is active too; "closed_form" / "osqp" force one. (In one
+    variable the closed form is exact for any number of rows; OSQP is the general solver, and the tests
+    hold the two to 1e-6 of each other.)
+
+    `config.enabled` is the caller's switch: the filter itself always filters.
     """
 
     def __init__(self, config: SafetyConfig, hover_thrust: float, solver: str = "auto",

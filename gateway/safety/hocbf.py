@@ -62,17 +62,18 @@ class HocbfRow(NamedTuple):
 
 def hocbf_row(terms: BarrierTerms, gains: HocbfGains) -> HocbfRow:
     """The HOCBF row for one barrier (see the module docstring for the formula)."""
-    alpha1, alpha1_prime = _alpha1(terms, gains)
+    if gains.brake_accel_mps2 is None:  # the paper's alpha1(h) = p1 h
+        alpha1, alpha1_prime = gains.p1 * terms.h, gains.p1
+    else:
+        alpha1, alpha1_prime = _braking_alpha1(terms, gains)
     b = (terms.lf2_h + (alpha1_prime + gains.p2) * terms.lf_h + gains.p2 * alpha1
          - terms.disturbance_gain * gains.robust_delta_mps2)
     return HocbfRow(a=-terms.lglf_h, b=b)
 
 
-def _alpha1(terms: BarrierTerms, gains: HocbfGains) -> tuple[float, float]:
-    """alpha1(h) and its derivative d alpha1 / dh."""
+def _braking_alpha1(terms: BarrierTerms, gains: HocbfGains) -> tuple[float, float]:
+    """The braking-aware alpha1(h) and its derivative d alpha1 / dh."""
     p1 = gains.p1
-    if gains.brake_accel_mps2 is None:
-        return p1 * terms.h, p1
     k = p1 * p1 / (2.0 * gains.brake_accel_mps2)
     if terms.form == "linear":
         return braking_speed_limit(terms.h, p1, k)
