@@ -10,8 +10,9 @@ judge such a command and the caller must fall back (the gateway's "cannot judge"
 Where the HOCBF row loses its meaning the filter still answers, flagged `infeasible`:
 * the vehicle is at or beyond an obstacle (distance <= 0): the input is pushed to the limit that moves
   it away (minimum thrust under a ceiling when upright);
-* the input has no authority over a violated barrier (|a| ~ 0, e.g. roll or pitch near 90 deg): the
-  nominal is kept within limits, since no input helps.
+* the input has no authority over a violated barrier (|a| ~ 0): it is pushed the way that moves the
+  vehicle away when there is one, else (roll or pitch at 90 deg) the nominal is kept within limits,
+  since no input helps.
 A row whose `a` changed sign (vehicle inverted) is handled exactly: it becomes a lower bound.
 """
 
@@ -193,9 +194,9 @@ class AltitudeFilter:
         """
         _check_finite(state, vz_nominal_mps)
         c = self._config
-        lo, hi = -_INF, _INF
         d_ceiling = state.z_m - c.z_boundary_ned
         lo = -self._speed_limit(d_ceiling)  # toward the ceiling is vz < 0
+        hi = _INF
         if c.z_floor_boundary_ned is not None and state.airborne and not state.landing:
             hi = self._speed_limit(c.z_floor_boundary_ned - state.z_m)
         if lo > hi:  # outside the band on one side: recovering from the violated boundary wins

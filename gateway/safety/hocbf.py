@@ -14,11 +14,11 @@ Options beyond the paper:
   (x = e - D, m) the approach speed is kept below `A(x) = p1 x / sqrt(1 + k |x|)`, `k = p1^2 / (2 a_b)`:
   about p1 x near the boundary (the linear HOCBF), about sqrt(2 a_b x) far from it (the vehicle can stop
   within x braking at a_b). Equivalently the distance left must exceed a smooth stopping distance
-  `x_stop(v) = v^2/(4 a_b) + sqrt((v^2/(4 a_b))^2 + (v/p1)^2)` (about v/p1 + ... at low speed,
+  `x_stop(v) = v^2/(4 a_b) + sqrt((v^2/(4 a_b))^2 + (v/p1)^2)` (about v/p1 at low speed,
   v^2/(2 a_b) at high speed), counted only while moving toward the obstacle. A is C^1 and class K, so
   the barrier stays a relative-degree-2 HOCBF; inside {h >= 0, psi1 >= 0} the condition never asks for
-  more deceleration than a_b (with p1 the smaller root), so the QP stays feasible whenever the vehicle
-  can brake at a_b. For the linear form alpha1(h) = A(h); for the quadratic form
+  more deceleration than a_b (with p1 the smaller root; a_b + delta with the robust margin), so the QP
+  stays feasible whenever the vehicle can brake that hard. For the linear form alpha1(h) = A(h); for the quadratic form
   alpha1(h) = 2 e A(e - D), the same speed limit.
 * robust margin: an unmodelled vertical acceleration |w| <= delta changes h'' by at most
   `disturbance_gain * delta` (2 |e| delta quadratic, delta linear), so b is tightened by that amount.

@@ -8,7 +8,8 @@ when a < 0 (a floor, upright); in one variable all upper bounds combine into the
 bounds into their maximum, so two barrier rows carry any number of barriers. The limits are hard. The
 slack s (units of u) on the barrier rows is penalised exactly (w > 2 (u_max - u_min) exceeds any
 multiplier of the projection), so s = 0 whenever the barriers and limits can all hold, and otherwise
-u* is the least-violating input (minimum max-violation), flagged `infeasible`.
+u* is the least-violating input (minimum max-violation), flagged `infeasible`. The s^2 term only makes
+the cost strictly convex; it moves no solution.
 
 Because the cost is a projection, clipping u_nom to the limits first changes nothing, and the solution
 in closed form is: project onto [max(lower, u_min), min(upper, u_max)] when that interval is not empty;
