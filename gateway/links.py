@@ -184,6 +184,7 @@ class Link:
 
     @property
     def peer_count(self) -> int:
+        """Number of current peers."""
         return len(self._peer_list)
 
     def fileno(self) -> int:

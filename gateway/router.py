@@ -175,7 +175,7 @@ class Router:
 
     # -------------------------------------------------------------------------------------- loop
     def run(self, stop: threading.Event | None = None) -> None:
-        """Route until stop() is called or `stop` is set. Closes nothing: the links stay open."""
+        """Route until stop() is called (also before run) or `stop` is set. The links stay open."""
         sel = selectors.DefaultSelector()
         for link in self.links:
             from_vehicle = link is self.vehicle
@@ -183,7 +183,6 @@ class Router:
                          self._make_pump(link, from_vehicle))
         sel.register(self._wake_r, selectors.EVENT_READ, self._drain_wake)
         tick_due = time.monotonic() + TICK_PERIOD_S
-        self._stopping = False
         # Objects alive now (imported libraries, tables) go to the permanent generation: a full
         # collection would otherwise walk them all, a 15-20 ms pause in the gateway process.
         gc.freeze()
@@ -222,6 +221,7 @@ class Router:
                             self._err_log("router: timer %r raised", t.fn)
         finally:
             sel.close()
+            self._stopping = False     # a stop() that came before run() still stops it; run() again works
 
     @staticmethod
     def _advance(due: float, period: float, now: float) -> float:

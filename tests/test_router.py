@@ -367,6 +367,19 @@ def test_stop_from_another_thread_event_and_call_soon() -> None:
     g.close()
 
 
+def test_stop_before_run_is_not_lost() -> None:
+    v = open_link("udpin:127.0.0.1:0")
+    g = open_link("udpin:127.0.0.1:0")
+    r = Router(v, [g])
+    r.stop()                                       # e.g. SIGINT between setup and run()
+    t0 = time.monotonic()
+    r.run()
+    assert time.monotonic() - t0 < 1
+    r.close()
+    v.close()
+    g.close()
+
+
 def test_stop_from_a_signal_handler_in_the_main_thread() -> None:
     v = open_link("udpin:127.0.0.1:0")
     g = open_link("udpin:127.0.0.1:0")

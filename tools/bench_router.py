@@ -54,7 +54,7 @@ MSG_SYSTEM_TIME = 2
 MSG_HEARTBEAT = 0
 VEHICLE_SYSID, GCS_SYSID = 1, 255
 BUF = 4 << 20
-SATURATION_RATES = (20_000, 40_000, 60_000, 0)      # 0 = unpaced
+SATURATION_RATES = (20_000, 40_000, 60_000, 80_000, 100_000, 0)   # 0 = unpaced
 LOSS_OK = 0.001                                     # < 0.1 %
 
 
@@ -303,20 +303,24 @@ class Throughput:
     loss: float
 
 
+POOL = 4096     # distinct frames the saturation sender cycles through (sequence numbers mod POOL)
+
+
 def _sender(sock: socket.socket, dest: tuple, rate: int, duration_s: float, go, result) -> None:
-    n = int((rate or 150_000) * duration_s)
-    frames = [time_frame(VEHICLE_SYSID, i, 0) for i in range(n)]
+    """Send `rate` msg/s (0: as fast as possible) for duration_s; report (sent, elapsed s)."""
+    frames = [time_frame(VEHICLE_SYSID, i, 0) for i in range(POOL)]
     sendto = sock.sendto
     go.wait()
     t0 = time.perf_counter()
     sent = 0
     if rate:
-        per_ms = rate / 1000.0
+        n = int(rate * duration_s)
+        per_s = float(rate)
         while sent < n:
-            target = min(n, int((time.perf_counter() - t0) * 1000.0 * per_ms) + 1)
+            target = min(n, int((time.perf_counter() - t0) * per_s) + 1)
             while sent < target:
                 try:
-                    sendto(frames[sent], dest)
+                    sendto(frames[sent % POOL], dest)
                 except BlockingIOError:
                     pass
                 sent += 1
@@ -324,28 +328,30 @@ def _sender(sock: socket.socket, dest: tuple, rate: int, duration_s: float, go, 
                 time.sleep(0.0005)
     else:
         deadline = t0 + duration_s
-        for f in frames:
-            try:
-                sendto(f, dest)
-            except BlockingIOError:
-                pass
-            sent += 1
-            if not sent & 1023 and time.perf_counter() > deadline:
+        while True:
+            for f in frames:
+                try:
+                    sendto(f, dest)
+                except BlockingIOError:
+                    pass
+            sent += POOL
+            if time.perf_counter() > deadline:
                 break
     result.send((sent, time.perf_counter() - t0))
 
 
 def _receiver(sock: socket.socket, go, stop, result) -> None:
-    seen = bytearray(1 << 22)
+    """Count SYSTEM_TIME frames from the vehicle; report (count, first-to-last receive time s)."""
     count = 0
     sel = selectors.DefaultSelector()
     sel.register(sock, selectors.EVENT_READ)
     go.wait()
     recv = sock.recv
-    last = time.perf_counter()
+    now = time.perf_counter
+    first = last = 0.0
     while True:
         if not sel.select(0.05):
-            if stop.is_set() and time.perf_counter() - last > 0.3:
+            if stop.is_set() and now() - last > 0.3:
                 break
             continue
         while True:
@@ -354,16 +360,19 @@ def _receiver(sock: socket.socket, go, stop, result) -> None:
             except BlockingIOError:
                 break
             if len(data) >= 12 and data[7] == MSG_SYSTEM_TIME and data[5] == VEHICLE_SYSID:
-                p = data[10:10 + data[1]].ljust(12, b"\0")
-                seq = struct.unpack_from("<I", p, 8)[0]
-                if seq < len(seen) and not seen[seq]:
-                    seen[seq] = 1
-                    count += 1
-        last = time.perf_counter()
-    result.send(count)
+                count += 1
+        last = now()
+        if not first:
+            first = last
+    result.send((count, last - first))
 
 
 def measure_throughput(ep: Endpoints, rate: int, duration_s: float) -> Throughput:
+    """Offer vehicle->GCS traffic at `rate` (0: unpaced) from one process, count it in another.
+
+    delivered = frames received / time from first to last reception (for a saturated forwarder:
+    the rate it forwards at); loss = 1 - received / sent.
+    """
     ctx = mp.get_context("fork")
     go, stop = ctx.Event(), ctx.Event()
     s_out, s_in = ctx.Pipe()
@@ -372,14 +381,15 @@ def measure_throughput(ep: Endpoints, rate: int, duration_s: float) -> Throughpu
     tx = ctx.Process(target=_sender, args=(ep.vehicle, ep.vehicle_dest, rate, duration_s, go, s_in))
     rx.start()
     tx.start()
-    time.sleep(0.3 + (1.0 if not rate else 0.3))        # the sender builds its frames
+    time.sleep(0.3)                                     # the sender builds its frames
     go.set()
     sent, elapsed = s_out.recv()
     tx.join()
     stop.set()
-    received = r_out.recv()
+    received, span = r_out.recv()
     rx.join()
-    return Throughput(rate, sent / elapsed, received / elapsed, 1 - received / sent if sent else 1.0)
+    return Throughput(rate, sent / elapsed, received / span if span > 0 else 0.0,
+                      1 - received / sent if sent else 1.0)
 
 
 # ------------------------------------------------------------------------------------------- main
@@ -428,31 +438,41 @@ def report(fws: list[Forwarder], results: dict[str, Result], rates: tuple[int, .
         return Latency(med(v.p50_us for v in vals), med(v.p99_us for v in vals), med(v.loss for v in vals))
 
     base = "copy" if "copy" in results else None
-    lines.append(f"One-way latency, us (median over {repeats} repeats); ratio = p50 / socket copy p50")
-    head = f"{'forwarder':<10}" + "".join(f" | {d} {r:>4} Hz p50   p99  x copy" for d in ("v->g", "g->v")
-                                          for r in rates)
+
+    def slot_ratio(name: str, d: str, r: int) -> float:
+        """Median over repeats of p50 / copy p50, each pair measured back to back."""
+        if base is None:
+            return float("nan")
+        pairs = zip(results[name].latency[(d, r)], results[base].latency[(d, r)])
+        return med(x.p50_us / b.p50_us for x, b in pairs)
+
+    lines.append(f"One-way latency, us (median over {repeats} repeats); x copy = median of the per-repeat "
+                 "ratios p50 / socket-copy p50")
+    groups = [(d, r) for d in ("v->g", "g->v") for r in rates]
+    lines.append(f"{'':<10}" + "".join(f" | {f'{d} {r} Hz':^22}" for d, r in groups))
+    head = f"{'forwarder':<10}" + "".join(f" | {'p50':>7}{'p99':>8}{'x copy':>7}" for _ in groups)
     lines.append(head)
     lines.append("-" * len(head))
+    losses = []
     for fw in fws:
         row = f"{fw.name:<10}"
-        for d in ("v->g", "g->v"):
-            for r in rates:
-                x = lat(fw.name, d, r)
-                b = lat(base, d, r) if base else None
-                if x is None:
-                    row += f" | {'':>26}"
-                    continue
-                ratio = x.p50_us / b.p50_us if b else float("nan")
-                loss = f" L{x.loss:.1%}" if x.loss > 0 else ""
-                row += f" | {'':>4}{fmt(x.p50_us):>8}{fmt(x.p99_us):>6}{fmt(ratio, 2):>7}{loss}"
+        for d, r in groups:
+            x = lat(fw.name, d, r)
+            if x is None:
+                row += f" | {'':>22}"
+                continue
+            row += f" | {fmt(x.p50_us):>7}{fmt(x.p99_us):>8}{fmt(slot_ratio(fw.name, d, r), 2):>7}"
+            if x.loss > 0:
+                losses.append(f"{fw.name} {d} {r} Hz {x.loss:.2%}")
         lines.append(row)
+    lines.append("latency-run loss (median): " + (", ".join(losses) if losses else "none"))
     lines.append("")
     lines.append("Saturation, vehicle -> GCS: delivered msg/s (loss) per offered rate; "
-                 "'max ok' = highest offered rate with < 0.1 % loss")
+                 "'max ok' = highest delivered rate with < 0.1 % loss")
     sat_rates = sorted({t.offered for r in results.values() for ts in r.throughput.values() for t in ts},
                        key=lambda x: x or 1e12)
-    head = f"{'forwarder':<10}" + "".join(f" | {('unpaced' if r == 0 else f'{r // 1000}k offered'):>19}"
-                                          for r in sat_rates) + " | max ok | x copy"
+    head = f"{'forwarder':<10}" + "".join(f" | {('unpaced: sent -> got' if r == 0 else f'{r // 1000}k offered'):>26}"
+                                          for r in sat_rates) + " |  max ok | x copy"
     lines.append(head)
     lines.append("-" * len(head))
 
@@ -469,12 +489,15 @@ def report(fws: list[Forwarder], results: dict[str, Result], rates: tuple[int, .
         for r in sat_rates:
             ts = results[fw.name].throughput.get(r)
             if not ts:
-                row += f" | {'':>19}"
+                row += f" | {'':>26}"
                 continue
-            row += f" | {fmt(med(t.delivered for t in ts)):>9} ({med(t.loss for t in ts):6.2%})"
+            cell = f"{fmt(med(t.delivered for t in ts))} ({med(t.loss for t in ts):.2%})"
+            if r == 0:
+                cell = f"{fmt(med(t.sent_rate for t in ts) / 1000)}k -> " + cell
+            row += f" | {cell:>26}"
         ok = max_ok(fw.name)
         ratio = ok / max_ok(base) if base and max_ok(base) else float("nan")
-        row += f" | {fmt(ok):>6} | {fmt(ratio, 2):>6}"
+        row += f" | {fmt(ok):>7} | {fmt(ratio, 2):>6}"
         lines.append(row)
     lines.append("")
     for fw in fws:
@@ -484,7 +507,7 @@ def report(fws: list[Forwarder], results: dict[str, Result], rates: tuple[int, .
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="shorter runs (about a third of the time)")
     ap.add_argument("--only", help="comma-separated forwarder names")
     ap.add_argument("--no-saturation", action="store_true")
@@ -497,8 +520,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.router:
         run_router(*args.router)
         return 0
-    lat_s = {100: 1.5 if args.quick else 3.0, 1000: 1.0 if args.quick else 3.0}
-    sat_s = 0.7 if args.quick else 1.5
+    lat_s = {100: 1.0 if args.quick else 2.0, 1000: 0.5 if args.quick else 1.5}
+    sat_s = 0.5 if args.quick else 1.0
     rates = (100, 1000)
     fws = make_forwarders(set(args.only.split(",")) if args.only else None)
     results = {fw.name: Result() for fw in fws}
@@ -509,13 +532,15 @@ def main(argv: list[str] | None = None) -> int:
             handshake(eps[fw.name])
         for rep in range(args.repeats):
             t0 = time.monotonic()
-            for fw in fws:                              # interleaved: load drift hits every forwarder
-                ep, res = eps[fw.name], results[fw.name]
-                for r in rates:
-                    res.latency.setdefault(("v->g", r), []).append(
-                        measure_latency(ep.vehicle, ep.vehicle_dest, ep.gcs, VEHICLE_SYSID, r, lat_s[r]))
-                    res.latency.setdefault(("g->v", r), []).append(
-                        measure_latency(ep.gcs, ep.gcs_dest, ep.vehicle, GCS_SYSID, r, lat_s[r]))
+            for r in rates:                             # interleaved: every forwarder measured in each
+                for d in ("v->g", "g->v"):              # slot, one after the other (load drift cancels
+                    for fw in fws:                      # in the per-slot ratios)
+                        ep = eps[fw.name]
+                        if d == "v->g":
+                            m = measure_latency(ep.vehicle, ep.vehicle_dest, ep.gcs, VEHICLE_SYSID, r, lat_s[r])
+                        else:
+                            m = measure_latency(ep.gcs, ep.gcs_dest, ep.vehicle, GCS_SYSID, r, lat_s[r])
+                        results[fw.name].latency.setdefault((d, r), []).append(m)
             if not args.no_saturation:
                 for r in SATURATION_RATES:
                     for fw in fws:
