@@ -322,10 +322,24 @@ def test_arm_takeoff_to_5m_then_hold(sim):
     c.wait(lambda: time.monotonic() - t0 > 1.5, 5.0, "1.5 s of HOLD")
     heights = [-m.z for m in c.messages_since(t0, "LOCAL_POSITION_NED")]
     assert heights and all(abs(h - 5.0) <= 0.3 for h in heights), (min(heights), max(heights))
-    assert c.latest["EXTENDED_SYS_STATE"].landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+    c.wait(lambda: c.latest["EXTENDED_SYS_STATE"].landed_state == mavlink.MAV_LANDED_STATE_IN_AIR, 5.0,
+           "landed state IN_AIR")                           # EXTENDED_SYS_STATE is a 1 Hz stream
     gpi = c.latest["GLOBAL_POSITION_INT"]
     assert gpi.relative_alt == pytest.approx(5000, abs=300)
     assert gpi.alt == pytest.approx((home_alt + 5.0) * 1000, abs=300)
+
+
+def test_command_int_reposition_relative_altitude(sim):
+    _, c, _ = sim
+    t0 = time.monotonic()
+    unset = 2**31 - 1                                       # INT32_MAX: keep the current lat/lon
+    c.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
+                           -1, 0, 0, float("nan"), unset, unset, 5.5)
+    ack = c.wait(lambda: [m for m in c.messages_since(t0, "COMMAND_ACK") if m.command == 192], 5.0, "ack")[0]
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    c.wait(lambda: abs(c.height() - 5.5) < 0.05 and abs(c.latest["LOCAL_POSITION_NED"].vz) < 0.05, 20.0,
+           "hold at 5.5 m")
+    assert c.mode() == HOLD
 
 
 def test_disarm_and_arm_refused_in_air(sim):

@@ -95,7 +95,7 @@ async def fly(port: int) -> None:
         await poll(telemetry.flight_mode, lambda m: m == FlightMode.HOLD, 5.0, "HOLD after offboard stop")
         await action.land()
         await poll(telemetry.armed, lambda armed: not armed, 40.0, "disarmed after landing")
-        assert await telemetry.landed_state() == LandedState.ON_GROUND
+        await poll(telemetry.landed_state, lambda s: s == LandedState.ON_GROUND, 5.0, "ON_GROUND")  # 1 Hz stream
 
 
 def test_mavsdk_arm_takeoff_offboard_attitude_and_position(tmp_path):
