@@ -26,8 +26,12 @@ gateway:
   monitor_only: false         # true: change nothing, log and count what the filter would have done
   statustext_min_interval: 1.0  # s: at most one STATUSTEXT of each kind per interval
   release_delay: 1.0          # s: inactive this long before "stopped limiting" is reported
-  hover_thrust: 0.4           # normalised thrust that holds a level vehicle (bundled simulator: MPC_THR_HOVER 0.4)
-  thrust_semantics: thrust    # meaning of SET_ATTITUDE_TARGET.thrust: thrust (PX4)
+  hover_thrust: 0.4           # normalised thrust that holds a level vehicle (bundled simulator: MPC_THR_HOVER 0.4),
+                              # or auto: read MPC_THR_HOVER / MOT_THST_HOVER from the vehicle, refine it online
+  thrust_semantics: thrust    # meaning of SET_ATTITUDE_TARGET.thrust: thrust (PX4; ArduPilot with GUID_OPTIONS
+                              # bit 3) | climb_rate (ArduPilot GUIDED otherwise: 0.5 holds altitude)
+  climb_rate_up_mps: 2.5      # climb_rate: m/s at thrust 1 and 0 (ArduPilot WPNAV_SPEED_UP/DN defaults);
+  climb_rate_down_mps: 1.5    #   replaced by the vehicle's WPNAV_SPEED_UP/DN once read
   message_rates_hz:           # requested from the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL once it is seen
     LOCAL_POSITION_NED: 50
     ATTITUDE: 50

@@ -16,6 +16,19 @@ Data flow:
   AUTO.LOITER, ArduPilot BRAKE), at most once per second while in OFFBOARD/GUIDED.
 * `monitor_only`: every frame goes out as it arrived; decisions are still logged, counted, announced
   (prefixed "monitor:"), and the re-emitter is off.
+* Own component (gateway.component, gateway.params): HEARTBEAT at 1 Hz as (vehicle sysid, 191); the PARAM
+  protocol for the gateway's settings: PARAM_REQUEST_LIST/READ and PARAM_SET addressed to (sysid, 191)
+  are answered and NOT forwarded; with target component 0 (broadcast) they are answered AND forwarded.
+  An accepted set is applied live (`apply_config`) and persisted (`param_file`). MAVLink-FTP addressed
+  to 191 is NAKed (and not forwarded).
+* Vehicle parameters: on the vehicle's (re)appearance the gateway reads MPC_THR_HOVER (PX4) or
+  MOT_THST_HOVER, WPNAV_SPEED_UP/DN and GUID_OPTIONS (ArduPilot) with PARAM_REQUEST_READ, and observes
+  every PARAM_VALUE from the autopilot: the hover thrust (gateway.hover) with `hover_thrust: auto`, the
+  climb-rate map (gateway.climb_rate), and a warning when GUID_OPTIONS bit 3 disagrees with
+  `thrust_semantics`. The online hover estimate is fed with every LOCAL_POSITION_NED and the thrust the
+  vehicle was last sent.
+* Logs under `log_dir`: the flight CSV (gateway.flightlog) and a `.tlog` of the vehicle link, both ways,
+  plus the gateway's own frames to the GCSs and the GCS frames it answered itself (gateway.tlog).
 """
 
 from __future__ import annotations
@@ -27,19 +40,37 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from gateway import frames
-from gateway.component import (MAV_CMD_DO_SET_MODE, MSG_COMMAND_ACK, SEVERITY_CRITICAL, SEVERITY_INFO,
-                               SEVERITY_NOTICE, SEVERITY_WARNING, Component, IntervalRequester,
-                               decode_command_ack, hold_mode_params)
+from gateway.climb_rate import SPEED_DN_PARAM, SPEED_UP_PARAM, ClimbRateMap
+from gateway.component import (MAV_CMD_DO_SET_MODE, MAV_COMP_ID_ONBOARD_COMPUTER, MSG_COMMAND_ACK,
+                               MSG_FILE_TRANSFER_PROTOCOL, MSG_PARAM_VALUE, SEVERITY_CRITICAL, SEVERITY_INFO,
+                               SEVERITY_NOTICE, SEVERITY_WARNING, Component, IntervalRequester, ParamReader,
+                               decode_command_ack, decode_param_value, hold_mode_params)
 from gateway.config import MESSAGE_IDS, GatewayConfig
 from gateway.flightlog import FlightLog
 from gateway.links import Link
 from gateway.guard import MSG_SET_ATTITUDE_TARGET, Decision, ThrustGuard, decode_attitude_target
+from gateway.hover import HOVER_PARAM_ARDUPILOT, HOVER_PARAM_PX4, HoverThrust
+from gateway.params import HANDLED_MSGIDS as PARAM_MSGIDS, ParamServer, decode_set_value, request_target
 from gateway.reemitter import Reemitter
 from gateway.router import Router
 from gateway.safety.altitude_filter import AltitudeFilter
-from gateway.state import OBSERVED_MSGIDS, VehicleState
+from gateway.state import (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, MSG_LOCAL_POSITION_NED,
+                           OBSERVED_MSGIDS, VehicleState)
+from gateway.tlog import TlogWriter, tap_link
 
 HOLD_REQUEST_INTERVAL_S = 1.0
+GUID_OPTIONS = "GUID_OPTIONS"
+GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3
+ESTIMATE_MIN_HEIGHT_M = 0.5        # no hover estimate closer to home height than this (ground contact/effect)
+
+
+def vehicle_param_names(autopilot: int | None) -> tuple[str, ...]:
+    """The vehicle parameters the gateway reads, by MAV_AUTOPILOT (None or other: both hover names)."""
+    if autopilot == MAV_AUTOPILOT_PX4:
+        return (HOVER_PARAM_PX4,)
+    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return (HOVER_PARAM_ARDUPILOT, SPEED_UP_PARAM, SPEED_DN_PARAM, GUID_OPTIONS)
+    return (HOVER_PARAM_PX4, HOVER_PARAM_ARDUPILOT)
 
 
 @dataclass
@@ -56,10 +87,16 @@ class FilterCounters:
 
 
 class Gateway:
-    """One gateway instance on a router. `links` are the router's links (vehicle first) for the status line."""
+    """One gateway instance on a router. `links` are the router's links (vehicle first) for the status line.
+
+    log_dir: where the flight CSV and the tlog go (None: no logs). param_file: the YAML file parameter
+    sets from GCSs are persisted to (None: applied but not persisted); the caller loads it at start
+    (`gateway.params.load_overrides`).
+    """
 
     def __init__(self, config: GatewayConfig, router: Router, links: Sequence[Link],
-                 log_dir: str | Path | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+                 log_dir: str | Path | None = None, clock: Callable[[], float] = time.monotonic,
+                 param_file: str | Path | None = None) -> None:
         s = config.gateway
         self.config = config
         self.router = router
@@ -67,48 +104,105 @@ class Gateway:
         self.clock = clock
         self.monitor_only = s.monitor_only
         self.state = VehicleState(state_timeout=s.state_timeout)
-        self.filter = AltitudeFilter(config.safety, s.hover_thrust)
-        self.guard = ThrustGuard(self.filter, self.state, s.hover_thrust)
+        self.hover = HoverThrust(s.hover_thrust)
+        self.filter = AltitudeFilter(config.safety, self.hover.value)
+        self._vehicle_speeds: dict[str, float] = {}      # WPNAV_SPEED_UP/DN read from the vehicle, cm/s
+        self.guard = ThrustGuard(self.filter, self.state, self.hover.value, s.thrust_semantics,
+                                 self._climb_map(config))
         self.component = Component(router.send_to_gcs, router.send_to_vehicle, s.statustext_min_interval)
         self.reemitter = Reemitter(self.guard, self.state, s.command_timeout, s.filter_rate_hz,
                                    self._send_own_to_vehicle, self._on_decision)
         self.reemitter.enabled = not self.monitor_only
         self.intervals = IntervalRequester(self.component)
+        self.vehicle_params = ParamReader(self.component)
+        self.params = ParamServer(lambda: self.config, self.apply_config, param_file,
+                                  compid=MAV_COMP_ID_ONBOARD_COMPUTER)
         self.counters = FilterCounters()
         self.flightlog: FlightLog | None = None
+        self.tlog: TlogWriter | None = None
         if log_dir is not None:
             stamp = time.strftime("%Y%m%d-%H%M%S")
             self.flightlog = FlightLog(Path(log_dir) / f"gateway-flight-{stamp}.csv")
+            self.tlog = TlogWriter(Path(log_dir) / f"gateway-{stamp}.tlog")
+            tap_link(router.vehicle, self.tlog)
+            self.component.record = self.tlog.record
         self._intervening = False
         self._last_active_t = -math.inf
         self._last_hold_request_t = -math.inf
+        self._sent_thrust: float | None = None        # thrust field the vehicle was last sent (for the estimate)
+        self._sent_thrust_t = -math.inf
         self._status_t = clock()
         self._status_prev: dict[str, tuple[int, int, int, int]] = {}
+        self._filter_period = 0.0
+        self._filter_periods: set[float] = set()
+        self._update_log_context()
 
         for msgid in OBSERVED_MSGIDS:
             router.add_observer(msgid, self._on_telemetry, from_vehicle=True)
         router.add_observer(MSG_COMMAND_ACK, self._on_command_ack, from_vehicle=True)
+        router.add_observer(MSG_PARAM_VALUE, self._on_vehicle_param, from_vehicle=True)
         router.add_guard(MSG_SET_ATTITUDE_TARGET, self._guard_attitude_target)
-        router.call_every(1.0 / s.filter_rate_hz, self._tick_filter)
+        for msgid in PARAM_MSGIDS:
+            router.add_guard(msgid, self._guard_param_request)
+        router.add_guard(MSG_FILE_TRANSFER_PROTOCOL, self._guard_ftp)
+        self._schedule_filter(s.filter_rate_hz)
         router.call_every(1.0, self.component.heartbeat)
         router.call_every(0.1, self._tick_housekeeping)
 
     def apply_config(self, config: GatewayConfig) -> None:
-        """Apply a new configuration live (e.g. after a parameter set from a GCS). Everything takes effect
-        at once except `filter_rate_hz` (the re-emitter's timer period), which applies at the next start."""
+        """Apply a new configuration live (e.g. after a parameter set from a GCS); everything, including
+        `filter_rate_hz`, takes effect at once."""
         s = config.gateway
         self.config = config
         self.filter.reconfigure(config.safety)
-        self.filter.hover_thrust = s.hover_thrust
-        self.guard.hover_thrust = s.hover_thrust
+        self._say_all(self.hover.reconfigure(s.hover_thrust), SEVERITY_INFO)
+        self._apply_hover()
+        self.guard.semantics = s.thrust_semantics
+        self.guard.climb_map = self._climb_map(config)
         self.state.state_timeout = s.state_timeout
         self.reemitter.command_timeout = s.command_timeout
+        self._schedule_filter(s.filter_rate_hz)
         self.component.statustext_min_interval = s.statustext_min_interval
         if s.monitor_only != self.monitor_only:
             self.monitor_only = s.monitor_only
             self.reemitter.enabled = not s.monitor_only
             self.reemitter.clear()
             self.component.statustext(f"monitor-only {'on' if s.monitor_only else 'off'}", SEVERITY_NOTICE)
+        self._update_log_context()
+
+    def _schedule_filter(self, rate_hz: float) -> None:
+        """Run the re-emitter every 1 / rate_hz s. The router's timers cannot be removed, so one timer per
+        distinct period ever used is kept and only the current one does anything."""
+        period = 1.0 / rate_hz
+        self._filter_period = period
+        self.reemitter.period = period
+        if period not in self._filter_periods:
+            self._filter_periods.add(period)
+            self.router.call_every(period, lambda: self._tick_filter(period))
+
+    def _climb_map(self, config: GatewayConfig) -> ClimbRateMap:
+        m = ClimbRateMap(config.gateway.climb_rate_up_mps, config.gateway.climb_rate_down_mps)
+        for name, value in self._vehicle_speeds.items():
+            m = m.with_param(name, value)
+        return m
+
+    def _apply_hover(self) -> None:
+        value = self.hover.value
+        if value != self.guard.hover_thrust:
+            self.filter.hover_thrust = value
+            self.guard.hover_thrust = value
+        self._update_log_context()
+
+    def _update_log_context(self) -> None:
+        if self.flightlog is not None:
+            c = self.config.safety
+            est = self.hover.estimate
+            self.flightlog.context = (math.nan if est is None else est, c.ceiling_height_m,
+                                      c.ceiling_height_m - c.margin_m)
+
+    def _say_all(self, texts: list[str], severity: int) -> None:
+        for text in texts:
+            self.component.statustext(text, severity)
 
     # ------------------------------------------------------------------ vehicle side
 
@@ -119,8 +213,56 @@ class Gateway:
         if appeared:
             self.component.sysid = self.state.sysid
             rates = {MESSAGE_IDS[name]: hz for name, hz in self.config.gateway.message_rates_hz.items()}
-            self.intervals.start(self.state.sysid or 1, self.state.compid or 1, rates)
+            target = (self.state.sysid or 1, self.state.compid or 1)
+            self.intervals.start(*target, rates)
             self.intervals.tick(now)
+            hb = self.state.heartbeat
+            self.vehicle_params.start(*target, vehicle_param_names(hb.autopilot if hb else None))
+            self.vehicle_params.tick(now)
+            self._say_all(self.hover.start_notice(), SEVERITY_NOTICE)
+        elif (header.msgid == MSG_LOCAL_POSITION_NED and self.guard.semantics == "thrust"
+              and (header.sysid, header.compid) == (self.state.sysid, self.state.compid)):
+            self._hover_sample(now)
+
+    def _hover_sample(self, now: float) -> None:
+        """Feed the hover estimator with the state just received and the thrust the vehicle was last sent
+        (None unless it is fresh and the vehicle obeys external setpoints)."""
+        vs = self.state.last_vertical_state(now)
+        if vs is None:
+            return
+        thrust = self._sent_thrust
+        if (not self.state.external_control or now - self._sent_thrust_t > self.config.gateway.command_timeout):
+            thrust = None
+        airborne = vs.airborne and -vs.z_m > ESTIMATE_MIN_HEIGHT_M
+        texts = self.hover.on_sample(now, vs.vz_mps, vs.roll_rad, vs.pitch_rad, thrust, airborne)
+        if texts:
+            self._say_all(texts, SEVERITY_INFO)
+            self._apply_hover()
+
+    def _on_vehicle_param(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
+        if (header.sysid, header.compid) != (self.state.sysid, self.state.compid):
+            return
+        name, raw, ptype = decode_param_value(frames.full_payload(frame, header))
+        value = decode_set_value(raw, ptype)
+        self.vehicle_params.on_value(name, value)
+        if name in (SPEED_UP_PARAM, SPEED_DN_PARAM):
+            self._vehicle_speeds[name] = value
+            self.guard.climb_map = self._climb_map(self.config)
+        elif name == GUID_OPTIONS and math.isfinite(value):
+            self._check_guid_options(int(value))
+        texts = self.hover.on_param(name, value)
+        if texts:
+            self._say_all(texts, SEVERITY_INFO)
+            self._apply_hover()
+
+    def _check_guid_options(self, options: int) -> None:
+        """Warn when ArduPilot's reading of SET_ATTITUDE_TARGET.thrust differs from `thrust_semantics`."""
+        as_thrust = bool(options & GUID_OPTIONS_THRUST_AS_THRUST)
+        semantics = self.config.gateway.thrust_semantics
+        if as_thrust and semantics == "climb_rate":
+            self.component.statustext("GUID_OPTIONS bit3 set: use thrust", SEVERITY_CRITICAL)
+        elif not as_thrust and semantics == "thrust":
+            self.component.statustext("GUID_OPTIONS bit3 clear: use climb_rate", SEVERITY_CRITICAL)
 
     def _on_command_ack(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
         if header.sysid != self.state.sysid:
@@ -132,6 +274,35 @@ class Gateway:
     def _send_own_to_vehicle(self, msgid: int, payload: bytes) -> None:
         self.router.send_to_vehicle(self.component.frame(msgid, payload))
         self.counters.reemitted += 1
+
+    # ------------------------------------------------------------------ own component
+
+    def _guard_param_request(self, link: Link, header: frames.FrameHeader, frame: bytes) -> bytes | None:
+        """PARAM_REQUEST_LIST/READ, PARAM_SET: answer those for the gateway's component; forward all but
+        the ones addressed to it alone."""
+        payload = frames.full_payload(frame, header)
+        reply = self.params.handle(header.msgid, payload, self.state.sysid)
+        for msgid, p in reply.messages:
+            self.component.to_gcs(msgid, p)
+        for severity, text in reply.statustexts:
+            self.component.statustext(text, severity)
+        tsys, tcomp = request_target(header.msgid, payload)
+        if tcomp == MAV_COMP_ID_ONBOARD_COMPUTER and (self.state.sysid is None or tsys in (0, self.state.sysid)):
+            self._record_consumed(frame)
+            return None
+        return frame
+
+    def _record_consumed(self, frame: bytes) -> None:
+        """A GCS frame the gateway answered itself and did not forward still goes in the tlog."""
+        if self.tlog is not None:
+            self.tlog.record(frame)
+
+    def _guard_ftp(self, link: Link, header: frames.FrameHeader, frame: bytes) -> bytes | None:
+        """MAVLink-FTP for the gateway's component: NAK, not forwarded."""
+        if self.component.ftp_nak(frames.full_payload(frame, header), (header.sysid, header.compid)):
+            self._record_consumed(frame)
+            return None
+        return frame
 
     # ------------------------------------------------------------------ GCS side
 
@@ -165,6 +336,9 @@ class Gateway:
             c.infeasible += 1
         if self.flightlog is not None:
             self.flightlog.record(d)
+        sent = d.nominal if self.monitor_only else d.filtered
+        if sent == sent:                              # not NaN
+            self._sent_thrust, self._sent_thrust_t = sent, d.t
         prefix = "monitor: " if self.monitor_only else ""
         if d.fallback:
             kind = d.reason.split(":")[0]
@@ -190,12 +364,14 @@ class Gateway:
                                     hold_mode_params(hb.autopilot))
         self.component.statustext("fallback: switching vehicle to HOLD", SEVERITY_WARNING, "hold", now)
 
-    def _tick_filter(self) -> None:
-        self.reemitter.tick(self.clock())
+    def _tick_filter(self, period: float) -> None:
+        if period == self._filter_period:
+            self.reemitter.tick(self.clock())
 
     def _tick_housekeeping(self) -> None:
         now = self.clock()
         self.intervals.tick(now)
+        self.vehicle_params.tick(now)
         if self._intervening and now - self._last_active_t > self.config.gateway.release_delay:
             self._intervening = False
             prefix = "monitor: " if self.monitor_only else ""
@@ -228,11 +404,16 @@ class Gateway:
             fresh = "fresh" if self.state.fresh(now) else (self.state.stale_reason(now) or "stale")
             mode = "OFFBOARD" if self.state.external_control else "not-offboard"
             parts.append(f"state {fresh} {mode} {'armed' if self.state.armed else 'disarmed'}")
+        est = self.hover.estimate
+        parts.append(f"hover {self.hover.value:.3f} {self.hover.source}"
+                     + ("" if est is None else f" est {est:.3f}"))
         if self.monitor_only:
             parts.append("MONITOR-ONLY")
         return " | ".join(parts)
 
     def close(self) -> None:
-        """Flush and close the flight log."""
+        """Flush and close the flight log and the tlog."""
         if self.flightlog is not None:
             self.flightlog.close()
+        if self.tlog is not None:
+            self.tlog.close()

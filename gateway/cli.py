@@ -1,17 +1,25 @@
 """`gateway` command line: route MAVLink between GCSs and one vehicle, filtering every thrust setpoint.
 
-    gateway [--vehicle URL] [--gcs URL ...] [--config FILE] [--log-dir DIR] [--monitor-only]
+    gateway [--vehicle URL] [--gcs URL ...] [--config FILE] [--log-dir DIR] [--param-file FILE|none]
+            [--monitor-only]
 
 URLs as MAVProxy/pymavlink write them: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT,
 DEVICE[,BAUD]. Defaults: vehicle udpin:0.0.0.0:14540, GCS udpin:0.0.0.0:14550. A bad URL, a port in use,
 a missing device or a bad config file: one line on stderr, exit code 2. SIGINT/SIGTERM: clean shutdown
 (flight log flushed), exit code 0. A status line goes to stderr every second.
+
+Parameters set from a GCS (PARAM_SET to component 191) are persisted to the parameter file and applied
+over the config file at the next start: `--param-file FILE`; by default `DIR/params.yaml` with
+`--log-dir DIR`, else `$XDG_CONFIG_HOME/altguard/params.yaml` (`~/.config/altguard/params.yaml`);
+`--param-file none` applies sets live without persisting them. Overrides found at start are listed on
+stderr; delete the file to return to the config file's values.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 from pathlib import Path
@@ -20,6 +28,7 @@ from typing import Sequence
 from gateway.app import Gateway
 from gateway.config import load_config
 from gateway.links import Link, LinkError, open_link
+from gateway.params import load_overrides, read_overrides
 from gateway.router import Router
 from gateway.safety.config import ConfigError
 
@@ -37,17 +46,38 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--config", type=Path, default=None, metavar="FILE",
                     help="gateway YAML (default: the repository's config/gateway.yaml)")
     ap.add_argument("--log-dir", type=Path, default=None, metavar="DIR",
-                    help="write the flight log (one CSV row per filter decision) here")
+                    help="write the flight log (one CSV row per filter decision) and a .tlog here")
+    ap.add_argument("--param-file", default=None, metavar="FILE",
+                    help="persist parameters set from GCSs here and apply them at start (default: "
+                         "DIR/params.yaml with --log-dir, else ~/.config/altguard/params.yaml; 'none': "
+                         "do not persist)")
     ap.add_argument("--monitor-only", action="store_true",
                     help="change nothing: forward every frame as it arrived, log what the filter would do")
     return ap
 
 
+def param_file_path(param_file: str | None, log_dir: Path | None) -> Path | None:
+    """Where parameter sets are persisted (see the module docstring); None: not persisted."""
+    if param_file is not None:
+        return None if param_file.lower() == "none" else Path(param_file)
+    if log_dir is not None:
+        return log_dir / "params.yaml"
+    base = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
+    return Path(base) / "altguard" / "params.yaml"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="gateway: %(message)s", stream=sys.stderr)
+    param_file = param_file_path(args.param_file, args.log_dir)
     try:
         config = load_config(args.config)
+        if param_file is not None:
+            config = load_overrides(param_file, config)
+            overrides = read_overrides(param_file)
+            if overrides:
+                listed = ", ".join(f"{k}={v}" for k, v in sorted(overrides.items()))
+                print(f"gateway: parameter overrides from {param_file}: {listed}", file=sys.stderr)
     except ConfigError as e:
         print(f"gateway: bad config: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -67,7 +97,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     router = Router(links[0], links[1:])
     try:
-        gateway = Gateway(config, router, links, log_dir=args.log_dir)
+        gateway = Gateway(config, router, links, log_dir=args.log_dir, param_file=param_file)
     except OSError as e:
         print(f"gateway: cannot write the flight log in {args.log_dir}: {e.strerror or e}", file=sys.stderr)
         for link in links:

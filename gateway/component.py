@@ -7,7 +7,10 @@ MAVLink wire order; frames are built by `gateway.frames.build_frame` (MAVLink 2)
 
 Also here: `IntervalRequester`, which asks the vehicle for the telemetry rates the gateway needs with
 MAV_CMD_SET_MESSAGE_INTERVAL (one request in flight at a time, since COMMAND_ACK does not say which
-message it answers), and the PX4/ArduPilot hold-mode request used by the `hold` fallback.
+message it answers); `ParamReader`, which reads named parameters of the vehicle (PARAM_REQUEST_READ,
+answered by PARAM_VALUE); the MAVLink-FTP NAK the component answers FTP requests with (it has no files:
+MAVProxy then falls back to the PARAM protocol at once instead of waiting ~9 s); and the PX4/ArduPilot
+hold-mode request used by the `hold` fallback.
 """
 
 from __future__ import annotations
@@ -23,9 +26,16 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 
 MSG_HEARTBEAT = 0
+MSG_PARAM_REQUEST_READ = 20
+MSG_PARAM_VALUE = 22
 MSG_COMMAND_LONG = 76
 MSG_COMMAND_ACK = 77
 MSG_STATUSTEXT = 253
+MSG_FILE_TRANSFER_PROTOCOL = 110
+
+MAV_PARAM_TYPE_REAL32 = 9
+FTP_OP_NAK = 129
+FTP_ERR_UNKNOWN_COMMAND = 7
 
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
@@ -44,6 +54,11 @@ _HEARTBEAT = struct.Struct("<IBBBBB")
 _STATUSTEXT = struct.Struct("<B50sHB")         # severity, text, id, chunk_seq
 _COMMAND_LONG = struct.Struct("<7fHBBB")       # param1..7, command, target_system, target_component, confirmation
 _COMMAND_ACK = struct.Struct("<HBBiBB")        # command, result, progress, result_param2, target sys/comp
+_PARAM_REQUEST_READ = struct.Struct("<hBB16s")  # param_index, target_system, target_component, param_id
+_PARAM_VALUE = struct.Struct("<fHH16sB")       # param_value, param_count, param_index, param_id, param_type
+_FTP_HEADER = struct.Struct("<BBB")            # target_network, target_system, target_component (then 251 B)
+_FTP_OP = struct.Struct("<HBBBBBBI")           # seq, session, opcode, size, req_opcode, burst_complete, pad, offset
+FTP_PAYLOAD_LEN = 251
 
 
 class Component:
@@ -57,6 +72,7 @@ class Component:
                  statustext_min_interval: float = 1.0) -> None:
         self.send_gcs = send_gcs
         self.send_vehicle = send_vehicle
+        self.record: Callable[[bytes], None] | None = None   # tlog of own frames to the GCSs only
         self.statustext_min_interval = statustext_min_interval
         self.sysid: int | None = None
         self.compid = MAV_COMP_ID_ONBOARD_COMPUTER
@@ -77,8 +93,15 @@ class Component:
             return
         f = self.frame(MSG_HEARTBEAT, _HEARTBEAT.pack(0, MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID,
                                                        0, MAV_STATE_ACTIVE, 3))
-        self.send_gcs(f)
+        self.send_gcs(f)                 # not recorded here: the copy to the vehicle is
         self.send_vehicle(f)
+
+    def to_gcs(self, msgid: int, payload: bytes) -> None:
+        """Send a message of this component to every GCS (and record it in the tlog, if any)."""
+        f = self.frame(msgid, payload)
+        self.send_gcs(f)
+        if self.record is not None:
+            self.record(f)
 
     def statustext(self, text: str, severity: int = SEVERITY_WARNING, key: str | None = None,
                    now: float | None = None) -> bool:
@@ -92,7 +115,7 @@ class Component:
                 return False
             self._last_text[key] = now
         raw = (STATUSTEXT_PREFIX + text).encode("ascii", "replace")[:STATUSTEXT_LEN]
-        self.send_gcs(self.frame(MSG_STATUSTEXT, _STATUSTEXT.pack(severity, raw, 0, 0)))
+        self.to_gcs(MSG_STATUSTEXT, _STATUSTEXT.pack(severity, raw, 0, 0))
         self.statustexts_sent += 1
         return True
 
@@ -102,6 +125,32 @@ class Component:
         p = tuple(params) + (0.0,) * (7 - len(params))
         self.send_vehicle(self.frame(MSG_COMMAND_LONG,
                                      _COMMAND_LONG.pack(*p, command, target_system, target_component, 0)))
+
+
+    def param_request_read(self, target_system: int, target_component: int, name: str) -> None:
+        """Ask the vehicle for one parameter by name (PARAM_REQUEST_READ, index -1)."""
+        self.send_vehicle(self.frame(MSG_PARAM_REQUEST_READ, _PARAM_REQUEST_READ.pack(
+            -1, target_system, target_component, name.encode("ascii"))))
+
+    def ftp_nak(self, payload: bytes, requester: tuple[int, int]) -> bool:
+        """Answer a FILE_TRANSFER_PROTOCOL request (zero-extended payload) addressed to this component with a
+        NAK (error: unknown command) to the GCSs. `requester`: (sysid, compid) of the sender. Return
+        False (nothing sent) if the request is not for this component or is itself a reply."""
+        _net, tsys, tcomp = _FTP_HEADER.unpack_from(payload)
+        if tcomp != self.compid or tsys not in (0, self.sysid or 1):
+            return False
+        seq, session, opcode = struct.unpack_from("<HBB", payload, _FTP_HEADER.size)
+        if opcode in (128, FTP_OP_NAK):          # ACK / NAK: a reply, never answered
+            return False
+        op = _FTP_OP.pack((seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0) + bytes([FTP_ERR_UNKNOWN_COMMAND])
+        self.to_gcs(MSG_FILE_TRANSFER_PROTOCOL, _FTP_HEADER.pack(0, *requester) + op.ljust(FTP_PAYLOAD_LEN, b"\0"))
+        return True
+
+
+def decode_param_value(payload: bytes) -> tuple[str, float, int]:
+    """(param_id, value, param_type) of a zero-extended PARAM_VALUE payload (value as the float sent)."""
+    value, _count, _index, raw, ptype = _PARAM_VALUE.unpack_from(payload)
+    return raw.split(b"\0", 1)[0].decode("ascii", "replace"), value, ptype
 
 
 def decode_command_ack(payload: bytes) -> tuple[int, int, int, int]:
@@ -176,3 +225,47 @@ class IntervalRequester:
     def _advance(self) -> None:
         self._queue.pop(0)
         self._tries = 0
+
+
+
+class ParamReader:
+    """Reads named parameters of the vehicle: every pending name is requested (PARAM_REQUEST_READ) every
+    `retry_s`, up to `attempts` times, until a PARAM_VALUE of that name arrives from the vehicle (any
+    PARAM_VALUE counts, also one answering a GCS). `values` maps name -> the float received (REAL32 as
+    is; the names read here are all REAL32 on PX4 and ArduPilot)."""
+
+    def __init__(self, component: Component, retry_s: float = 1.0, attempts: int = 5) -> None:
+        self.component = component
+        self.retry_s = retry_s
+        self.attempts = attempts
+        self._target: tuple[int, int] = (1, 1)
+        self._pending: dict[str, int] = {}        # name -> requests sent
+        self._sent_t = -1e9
+        self.values: dict[str, float] = {}
+
+    def start(self, target_system: int, target_component: int, names: tuple[str, ...] | list[str]) -> None:
+        """(Re)start reading `names` from (target_system, target_component)."""
+        self._target = (target_system, target_component)
+        self._pending = {n: 0 for n in names}
+        self._sent_t = -1e9
+
+    @property
+    def pending(self) -> list[str]:
+        return list(self._pending)
+
+    def tick(self, now: float) -> None:
+        """Send or retry the pending requests (call every ~0.1 s); give up on a name after `attempts`."""
+        if not self._pending or now - self._sent_t < self.retry_s:
+            return
+        self._sent_t = now
+        for name, tries in list(self._pending.items()):
+            if tries >= self.attempts:
+                del self._pending[name]
+                continue
+            self.component.param_request_read(*self._target, name)
+            self._pending[name] = tries + 1
+
+    def on_value(self, name: str, value: float) -> None:
+        """Feed every PARAM_VALUE from the vehicle's autopilot."""
+        self._pending.pop(name, None)
+        self.values[name] = value

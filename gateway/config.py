@@ -6,7 +6,7 @@ Two sections: `safety:` (the altitude filter, validated by `gateway.safety.Safet
 hover, hold"`); unknown keys are rejected, so a misspelt key never silently keeps its default.
 
 Units: seconds (`*_timeout`, `statustext_min_interval`, `release_delay`), hertz (`*_hz`), normalised
-thrust 0..1 (`hover_thrust`).
+thrust 0..1 (`hover_thrust`, or "auto"), metres per second (`climb_rate_*_mps`).
 """
 
 from __future__ import annotations
@@ -24,7 +24,10 @@ from gateway.safety.config import ConfigError, SafetyConfig
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "gateway.yaml"
 
 FALLBACKS = ("hover", "hold")
-THRUST_SEMANTICS = ("thrust",)   # "climb_rate" (ArduPilot GUIDED without GUID_OPTIONS bit 3) comes later
+#: Meaning of SET_ATTITUDE_TARGET.thrust: normalised thrust (PX4; ArduPilot with GUID_OPTIONS bit 3), or a
+#: climb-rate demand (ArduPilot GUIDED without GUID_OPTIONS bit 3: 0.5 holds altitude).
+THRUST_SEMANTICS = ("thrust", "climb_rate")
+HOVER_AUTO = "auto"
 
 #: Telemetry the gateway needs, by MAVLink message name, and the rate (Hz) it asks the vehicle for.
 DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = MappingProxyType({
@@ -63,8 +66,13 @@ class GatewaySettings:
     monitor_only: forward every command unchanged; log and count what the filter would have done.
     statustext_min_interval: s; at most one STATUSTEXT of each kind per interval.
     release_delay: s; the filter must have been inactive this long before "stopped intervening" is said.
-    hover_thrust: normalised thrust (0..1) that holds a level vehicle (PX4 MPC_THR_HOVER).
-    thrust_semantics: meaning of SET_ATTITUDE_TARGET.thrust: "thrust" (PX4, ArduPilot with GUID_OPTIONS bit 3).
+    hover_thrust: normalised thrust (0..1) that holds a level vehicle, or "auto": read MPC_THR_HOVER (PX4) /
+        MOT_THST_HOVER (ArduPilot) from the vehicle and refine it online from telemetry (gateway.hover).
+    thrust_semantics: meaning of SET_ATTITUDE_TARGET.thrust: "thrust" (PX4, ArduPilot with GUID_OPTIONS
+        bit 3) or "climb_rate" (ArduPilot GUIDED otherwise: 0 = full descent, 0.5 = hold, 1 = full climb).
+    climb_rate_up_mps, climb_rate_down_mps: m/s (both > 0), the climb and descent rates that thrust 1 and
+        0 stand for under "climb_rate" (ArduPilot WPNAV_SPEED_UP / WPNAV_SPEED_DN, defaults 2.5 and 1.5);
+        used until the vehicle's own values are read.
     message_rates_hz: telemetry requested from the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL, name -> Hz.
     """
 
@@ -75,8 +83,10 @@ class GatewaySettings:
     monitor_only: bool = False
     statustext_min_interval: float = 1.0
     release_delay: float = 1.0
-    hover_thrust: float = 0.4
+    hover_thrust: float | str = 0.4
     thrust_semantics: str = "thrust"
+    climb_rate_up_mps: float = 2.5
+    climb_rate_down_mps: float = 1.5
     message_rates_hz: Mapping[str, float] = field(default_factory=lambda: DEFAULT_MESSAGE_RATES_HZ)
 
     def __post_init__(self) -> None:
@@ -190,11 +200,15 @@ def _validate_gateway(s: GatewaySettings, prefix: str = "gateway") -> None:
     set_("release_delay", _number(s.release_delay, f"{prefix}.release_delay", lo=0.0, hi=60.0))
     hover = s.hover_thrust
     if isinstance(hover, str):
-        raise ConfigError(f"{prefix}.hover_thrust", f"must be a number in (0, 1), got {hover!r}")
-    hover = _number(hover, f"{prefix}.hover_thrust", positive=True)
-    if hover >= 1.0:
-        raise ConfigError(f"{prefix}.hover_thrust", f"must be < 1 (normalised thrust), got {hover!r}")
+        if hover != HOVER_AUTO:
+            raise ConfigError(f"{prefix}.hover_thrust", f"must be a number in (0, 1) or auto, got {hover!r}")
+    else:
+        hover = _number(hover, f"{prefix}.hover_thrust", positive=True)
+        if hover >= 1.0:
+            raise ConfigError(f"{prefix}.hover_thrust", f"must be < 1 (normalised thrust), got {hover!r}")
     set_("hover_thrust", hover)
+    for name in ("climb_rate_up_mps", "climb_rate_down_mps"):
+        set_(name, _number(getattr(s, name), f"{prefix}.{name}", positive=True, hi=50.0))
     if s.fallback not in FALLBACKS:
         raise ConfigError(f"{prefix}.fallback", f"must be one of {', '.join(FALLBACKS)}, got {s.fallback!r}")
     if s.thrust_semantics not in THRUST_SEMANTICS:

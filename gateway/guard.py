@@ -16,7 +16,11 @@ extension bytes the gateway does not know; `gateway.frames.repack` recomputes th
 trailing zeros. A command that cannot be judged (NaN/inf, thrust outside 0..1, a non-unit quaternion
 while the attitude is used) is never forwarded as is: it is replaced by the fallback setpoint.
 
-Thrust values are normalised 0..1 (upward); heights in the log are metres above home.
+Thrust values are normalised 0..1 (upward); heights in the log are metres above home. Under
+`thrust_semantics: climb_rate` (ArduPilot GUIDED, see gateway.climb_rate) the same field is a climb-rate
+demand (0.5 holds altitude): it is limited by the first-order barrier instead of the HOCBF, its neutral
+(fallback) value is 0.5 rather than the hover thrust, and a decision's `h` is the distance to the ceiling
+boundary in metres.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import math
 import struct
 from dataclasses import dataclass
 
+from gateway.climb_rate import HOLD, ClimbRateMap
 from gateway.safety.altitude_filter import AltitudeFilter, FilterResult, VerticalState
 from gateway.state import VehicleState
 
@@ -142,6 +147,7 @@ class Decision:
     filtered: the thrust sent (or, in monitor-only mode, that would have been sent).
     active: the filter changed the command; fallback: the fail-safe replaced it; reason: why (or '').
     reemitted: made by the re-emitter rather than for an arriving command.
+    hover: the hover thrust the guard used (normalised).
     """
 
     t: float
@@ -155,6 +161,7 @@ class Decision:
     fallback: bool
     reason: str
     reemitted: bool = False
+    hover: float = math.nan
 
 
 class ThrustGuard:
@@ -166,13 +173,30 @@ class ThrustGuard:
     * no fresh state: the barrier cannot be evaluated, so `min(nominal, T_hover)` (T_hover if the nominal is
       unusable): never more vertical energy than hover, attitude kept as above.
     (`hold` additionally asks the vehicle for its hold mode; that is the app's job, on `fallback`.)
+    With `semantics` "climb_rate" the neutral value is 0.5 (hold altitude) instead of T_hover, and the
+    barrier is the first-order one of `climb_map.limit`.
     """
 
-    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, hover_thrust: float) -> None:
+    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, hover_thrust: float,
+                 semantics: str = "thrust", climb_map: ClimbRateMap | None = None) -> None:
         self.filter = altitude_filter
         self.state = state
         self.hover_thrust = hover_thrust
+        self.semantics = semantics
+        self.climb_map = climb_map or ClimbRateMap()
         self._last_valid_q: tuple[float, float, float, float] | None = None
+
+    @property
+    def neutral(self) -> float:
+        """The thrust field that neither climbs nor descends: T_hover, or 0.5 under climb_rate semantics."""
+        return HOLD if self.semantics == "climb_rate" else self.hover_thrust
+
+    def _limit(self, vs: VerticalState, nominal: float) -> FilterResult:
+        """The barrier applied to `nominal` at `vs` (ValueError on non-finite input)."""
+        if self.semantics != "climb_rate":
+            return self.filter.filter(vs, nominal)
+        c = self.climb_map.limit(self.filter, vs, nominal)
+        return FilterResult(c.value, nominal, c.active, c.infeasible, c.distance_m, None, 0.0, 0.0, "first_order")
 
     def judge(self, sp: AttitudeTarget, now: float,
               reemitted: bool = False) -> tuple[bytes | None, Decision | None]:
@@ -200,7 +224,7 @@ class ThrustGuard:
             payload = None if value == nominal else sp.with_thrust(value)
             return payload, self._decision(now, vs, nominal, value, result, True, reason, reemitted)
         try:
-            result = self.filter.filter(vs, nominal)
+            result = self._limit(vs, nominal)
         except ValueError:                       # non-finite telemetry: the barrier cannot be evaluated
             value, _ = self._fallback_thrust(None, nominal)
             payload = None if value == nominal else sp.with_thrust(value)
@@ -209,13 +233,14 @@ class ThrustGuard:
         return payload, self._decision(now, vs, nominal, result.value, result, False, "", reemitted)
 
     def _fallback_thrust(self, vs: VerticalState | None, nominal: float | None) -> tuple[float, FilterResult | None]:
+        neutral = self.neutral
         if vs is not None:
             try:
-                result = self.filter.filter(vs, self.hover_thrust)
+                result = self._limit(vs, neutral)
                 return result.value, result
             except ValueError:                   # non-finite telemetry: as if there were no state
                 pass
-        return (self.hover_thrust if nominal is None else min(nominal, self.hover_thrust)), None
+        return (neutral if nominal is None else min(nominal, neutral)), None
 
     def _fallback_q(self, sp: AttitudeTarget) -> tuple[float, float, float, float]:
         if not sp.attitude_ignored and is_unit_quaternion(sp.q):
@@ -240,4 +265,5 @@ class ThrustGuard:
             reason = "infeasible"
         elif not reason and active:
             reason = "ceiling" if value < nominal else "floor"
-        return Decision(now, z, vz, h, nominal, value, active, infeasible, fallback, reason, reemitted)
+        return Decision(now, z, vz, h, nominal, value, active, infeasible, fallback, reason, reemitted,
+                        self.hover_thrust)

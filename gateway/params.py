@@ -193,7 +193,7 @@ _HEADER = ("# altguard parameter overrides, written by the gateway when a GCS se
            "# Applied over the config file at start; delete this file to return to the config file's values.\n")
 
 
-def _read_overrides(path: Path) -> dict[str, Any]:
+def read_overrides(path: Path) -> dict[str, Any]:
     """{"safety.alpha": 40.0, ...} from an overrides file; {} if it does not exist. Raises ConfigError."""
     try:
         text = path.read_text()
@@ -227,7 +227,7 @@ def load_overrides(path: str | Path, config: GatewayConfig) -> GatewayConfig:
 
     A bad file raises ConfigError naming the key (e.g. `safety.beta`) and, in the reason, the file."""
     p = Path(path)
-    changes = _read_overrides(p)
+    changes = read_overrides(p)
     if not changes:
         return config
     try:
@@ -340,7 +340,7 @@ class ParamServer:
         self._persisted_keys: set[str] = set()
         if self.persist_path is not None:
             try:
-                self._persisted_keys = set(_read_overrides(self.persist_path))
+                self._persisted_keys = set(read_overrides(self.persist_path))
             except ConfigError:
                 self._persisted_keys = set()     # load_overrides reports a bad file at start
 
@@ -414,6 +414,16 @@ class ParamServer:
             parts = parts[:max_parts]
             parts[-1] = parts[-1][:self.text_width - 3] + "..."
         reply.statustexts.extend((severity, p) for p in parts)
+
+
+_TARGET_OFFSETS = {MSG_PARAM_REQUEST_READ: 2, MSG_PARAM_REQUEST_LIST: 0, MSG_PARAM_SET: 4}
+
+
+def request_target(msgid: int, payload: bytes) -> tuple[int, int]:
+    """(target_system, target_component) of a PARAM_REQUEST_READ / _LIST / PARAM_SET payload (wire bytes)."""
+    ofs = _TARGET_OFFSETS[msgid]
+    tsys, tcomp = _pad(payload[ofs:ofs + 2], 2)
+    return tsys, tcomp
 
 
 def _pad(payload: bytes, size: int) -> bytes:

@@ -4,10 +4,17 @@ Each record is an 8-byte big-endian unsigned count of microseconds since the Uni
 MAVLink frame (v1 or v2, signature included) exactly as it went out. pymavlink reads it
 (`mavutil.mavlink_connection("x.tlog")`, `mavlogdump.py x.tlog`), as do MAVProxy, MAVExplorer and QGC.
 
-Off the hot path: `record()` appends `(time.time(), frame)` to a deque (thread-safe, no I/O); a writer
-thread packs and writes the queue every `flush_interval` s, and `close()` writes what is left. If the
-writer falls behind by more than `max_pending` frames, or the disk fails, frames are counted in
-`dropped` instead of growing memory or raising on the I/O thread (`error` keeps the first OSError).
+Off the hot path: `record()` / `record_many()` append `(time.time(), frames)` to a deque (thread-safe, no
+I/O); a writer thread packs and writes the queue every `flush_interval` s, and `close()` writes what is
+left. If the writer falls behind by more than `max_pending` entries, or the disk fails, frames are
+counted in `dropped` instead of growing memory or raising on the I/O thread (`error` keeps the first
+OSError).
+
+`tap_link(link, writer)` records what one link carries, both ways: every frame read from it (as it
+arrived, one entry per datagram or read) and every frame sent on it (as sent: rewritten commands, the
+gateway's own frames). The gateway taps its vehicle link, so its tlog is the vehicle's side of the
+traffic, like MAVProxy's; the gateway's own frames to the GCSs are recorded by its component. Traffic
+between two GCSs only is not recorded.
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
+from typing import Iterator, Sequence
 
 _USEC = struct.Struct(">Q")
 
@@ -38,7 +46,7 @@ class TlogWriter:
         self.bytes_written = 0
         self.dropped = 0
         self.error: OSError | None = None
-        self._queue: deque[tuple[float, bytes]] = deque()
+        self._queue: deque[tuple[float, Sequence[bytes]]] = deque()
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._closed = False
@@ -50,7 +58,14 @@ class TlogWriter:
         if len(self._queue) >= self.max_pending or self._closed:
             self.dropped += 1
             return
-        self._queue.append((time.time() if t is None else t, frame))
+        self._queue.append((time.time() if t is None else t, (frame,)))
+
+    def record_many(self, frames: Sequence[bytes], t: float | None = None) -> None:
+        """Queue several frames with one time `t` (s, Unix epoch; default now) as one entry. Never blocks."""
+        if len(self._queue) >= self.max_pending or self._closed:
+            self.dropped += len(frames)
+            return
+        self._queue.append((time.time() if t is None else t, frames))
 
     def flush(self) -> None:
         """Write every queued frame now (any thread)."""
@@ -60,19 +75,20 @@ class TlogWriter:
             if n == 0 or self._file.closed:
                 return
             batch = [queue.popleft() for _ in range(n)]
+            count = sum(len(fs) for _t, fs in batch)
             if self.error is not None:
-                self.dropped += n
+                self.dropped += count
                 return
             pack = _USEC.pack
-            data = b"".join(pack(int(t * 1e6)) + bytes(f) for t, f in batch)
+            data = b"".join(pack(int(t * 1e6)) + bytes(f) for t, fs in batch for f in fs)
             try:
                 self._file.write(data)
                 self._file.flush()
             except OSError as e:
                 self.error = e
-                self.dropped += n
+                self.dropped += count
                 return
-            self.frames_written += n
+            self.frames_written += count
             self.bytes_written += len(data)
 
     def close(self) -> None:
@@ -98,3 +114,38 @@ class TlogWriter:
     def _run(self) -> None:
         while not self._stop.wait(self.flush_interval):
             self.flush()
+
+
+def tap_link(link: object, writer: TlogWriter) -> None:
+    """Record every frame `link` reads and sends in `writer` (see the module docstring).
+
+    Wraps the link's `read_raw`, `send` and `send_to_system` methods on the instance; call it before the
+    router starts (the router looks the methods up when `run()` begins). The added cost is one deque
+    append per datagram read and per frame sent. (`send_except`, which relays a frame between two peers
+    of this same link, is left alone: the frame was recorded when it was read.)
+    """
+    clock = time.time
+    read_raw = link.read_raw                    # type: ignore[attr-defined]
+    send = link.send                            # type: ignore[attr-defined]
+    send_to_system = link.send_to_system        # type: ignore[attr-defined]
+    record = writer.record
+    record_many = writer.record_many
+
+    def tapped_read_raw() -> Iterator:
+        for peer, raws in read_raw():
+            record_many([r[0] for r in raws], clock())
+            yield peer, raws
+
+    def tapped_send(frame: bytes) -> None:
+        record(frame)
+        send(frame)
+
+    def tapped_send_to_system(frame: bytes, sysid: int, exclude: object = None) -> bool:
+        sent = send_to_system(frame, sysid, exclude)
+        if sent:
+            record(frame)
+        return sent
+
+    link.read_raw = tapped_read_raw             # type: ignore[attr-defined]
+    link.send = tapped_send                     # type: ignore[attr-defined]
+    link.send_to_system = tapped_send_to_system  # type: ignore[attr-defined]

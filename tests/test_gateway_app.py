@@ -29,6 +29,17 @@ class FakeLink:
         self.name = name
         self.counters = type("C", (), {"frames_in": 0, "frames_out": 0, "bytes_in": 0, "bytes_out": 0,
                                        "malformed": 0, "dropped": 0})()
+        self.sent: list[bytes] = []
+
+    def read_raw(self):  # noqa: ANN201  (the Link interface, as the tlog tap wraps it)
+        return iter(())
+
+    def send(self, frame: bytes) -> None:
+        self.sent.append(frame)
+
+    def send_to_system(self, frame: bytes, sysid: int, exclude: object = None) -> bool:
+        self.sent.append(frame)
+        return True
 
 
 class FakeRouter:
@@ -41,6 +52,7 @@ class FakeRouter:
         self.to_vehicle: list[bytes] = []
         self.to_gcs: list[bytes] = []
         self.link = FakeLink("gcs")
+        self.vehicle = FakeLink("vehicle")
 
     def add_observer(self, msgid: int, fn: Callable, from_vehicle: bool) -> None:
         assert from_vehicle
@@ -53,6 +65,7 @@ class FakeRouter:
         self.timers.append((period, fn))
 
     def send_to_vehicle(self, frame: bytes) -> None:
+        self.vehicle.send(frame)
         self.to_vehicle.append(frame)
 
     def send_to_gcs(self, frame: bytes) -> None:

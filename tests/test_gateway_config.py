@@ -42,8 +42,11 @@ def test_empty_sections_take_defaults(tmp_path: Path) -> None:
     ("gateway:\n  fallback: land\n", "gateway.fallback", "hover, hold"),
     ("gateway:\n  monitor_only: 1\n", "gateway.monitor_only", "true or false"),
     ("gateway:\n  hover_thrust: 1.2\n", "gateway.hover_thrust", "< 1"),
-    ("gateway:\n  hover_thrust: auto\n", "gateway.hover_thrust", "number"),
-    ("gateway:\n  thrust_semantics: rate\n", "gateway.thrust_semantics", "thrust"),
+    ("gateway:\n  hover_thrust: automatic\n", "gateway.hover_thrust", "or auto"),
+    ("gateway:\n  hover_thrust: 0\n", "gateway.hover_thrust", "> 0"),
+    ("gateway:\n  thrust_semantics: rate\n", "gateway.thrust_semantics", "thrust, climb_rate"),
+    ("gateway:\n  climb_rate_up_mps: 0\n", "gateway.climb_rate_up_mps", "> 0"),
+    ("gateway:\n  climb_rate_down_mps: fast\n", "gateway.climb_rate_down_mps", "number"),
     ("gateway:\n  message_rates_hz: {LOCAL_POSITION: 50}\n", "gateway.message_rates_hz.LOCAL_POSITION", "unknown message"),
     ("gateway:\n  message_rates_hz: {ATTITUDE: -5}\n", "gateway.message_rates_hz.ATTITUDE", ">= 0"),
     ("gateway: 3\n", "gateway", "mapping"),
@@ -75,3 +78,12 @@ def test_replace_validates_and_monitor_only_override() -> None:
         cfg.gateway.replace(filter_rate_hz=-3)
     assert e.value.key == "gateway.filter_rate_hz"
     assert cfg.gateway.replace(filter_rate_hz=50).filter_rate_hz == 50.0
+
+
+def test_hover_auto_climb_rate_semantics_and_speeds(tmp_path: Path) -> None:
+    cfg = load_config(write(tmp_path, "gateway:\n  hover_thrust: auto\n  thrust_semantics: climb_rate\n"
+                                      "  climb_rate_up_mps: 3\n"))
+    g = cfg.gateway
+    assert g.hover_thrust == "auto" and g.thrust_semantics == "climb_rate"
+    assert (g.climb_rate_up_mps, g.climb_rate_down_mps) == (3.0, 1.5)
+    assert isinstance(g.climb_rate_up_mps, float)

@@ -237,14 +237,11 @@ def test_hover_thrust_zero_means_auto() -> None:
 
 
 def test_hover_thrust_auto_is_answered_consistently(h: Harness) -> None:
-    """0 is accepted if the config knows "auto", else refused with its reason; either way the answer is
-    the value in force."""
+    """0 means auto (the config accepts it); the answer is the value in force, and a number sets it back."""
     (m,) = h.set("AG_HOVER_THR", 0.0)
-    if h.applied:
-        assert h.config.gateway.hover_thrust == "auto" and m.param_value == 0.0
-    else:
-        assert m.param_value == pytest.approx(0.4, abs=1e-7)
-        assert " ".join(h.texts).startswith("AG_HOVER_THR 0 rejected:")
+    assert h.applied and h.config.gateway.hover_thrust == "auto" and m.param_value == 0.0
+    (m,) = h.set("AG_HOVER_THR", 0.35)
+    assert h.config.gateway.hover_thrust == 0.35 and m.param_value == pytest.approx(0.35)
 
 
 def test_unknown_or_foreign_set_gets_no_answer(h: Harness) -> None:

@@ -1,0 +1,220 @@
+"""Where the filter's hover thrust comes from: the config, the vehicle's parameter, an online estimate.
+
+`T_hover` is the normalised thrust (0..1) that holds a level vehicle; the filter's thrust model is
+`F / m = g T / T_hover` (DESIGN.md section 3), so it needs no mass, only this number.
+
+Sources, in the order `HoverThrust.value` prefers them with `hover_thrust: auto`:
+
+1. the online estimate, once `min_windows` estimation windows were accepted (below);
+2. the vehicle's parameter, MPC_THR_HOVER (PX4) or MOT_THST_HOVER (ArduPilot), read at connect;
+3. until then `CONSERVATIVE_HOVER_THRUST` (0.25), said so in a STATUSTEXT. A hover thrust lower than the
+   truth makes the filter believe thrust is more effective than it is, so it limits thrust earlier near
+   the ceiling (conservative there); typical multicopters hover at 0.3-0.6.
+
+With a configured number, that number is used; the parameter and the estimate are still read and
+logged, and a parameter that disagrees with the config by more than `DISAGREE_REL` is reported.
+
+Online estimate (`HoverEstimator`). Vertical dynamics (NED, drag neglected):
+
+    z'' = g - g (T / T_hover) cos(roll) cos(pitch)   =>   T_hover = g T cos(roll) cos(pitch) / (g - z'')
+
+Over a window of `window_s` seconds of LOCAL_POSITION_NED samples, the mean of `T cos(roll) cos(pitch)`
+(T = the thrust the vehicle was last sent, held between samples) and the mean vertical acceleration
+`(vz_end - vz_start) / duration` (no differentiation noise) give one sample of T_hover. A window counts only
+if every sample in it was airborne, under a fresh thrust command, tilted less than `max_tilt_rad`, slower
+than `max_speed_mps` vertically (drag), and the mean |z''| stayed below `max_accel_mps2`; any other sample
+restarts the window. Accepted samples are low-pass filtered (time constant `tau_s`) and bounded to
+[`lo`, `hi`] = [0.05, 0.95], and, when the vehicle's parameter is known, to [0.5, 1.5] x the parameter.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+G = 9.80665
+CONSERVATIVE_HOVER_THRUST = 0.25
+ABS_BOUNDS = (0.05, 0.95)
+PARAM_BOUNDS_REL = (0.5, 1.5)
+ANNOUNCE_REL = 0.05        # a STATUSTEXT when the estimate moved this much (relative) since the last one
+DISAGREE_REL = 0.05        # configured value vs vehicle parameter
+
+#: Vehicle parameters that carry the hover thrust, by autopilot (MAV_AUTOPILOT_*).
+HOVER_PARAM_PX4 = "MPC_THR_HOVER"
+HOVER_PARAM_ARDUPILOT = "MOT_THST_HOVER"
+HOVER_PARAMS = (HOVER_PARAM_PX4, HOVER_PARAM_ARDUPILOT)
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """Window length, filter time constant (s), acceptance limits (m/s^2, m/s, rad) and the number of
+    accepted windows before the estimate is used."""
+
+    window_s: float = 1.0
+    tau_s: float = 4.0
+    max_accel_mps2: float = 1.5
+    max_speed_mps: float = 2.0
+    max_tilt_rad: float = 0.5
+    min_windows: int = 3
+
+
+class HoverEstimator:
+    """Online T_hover from telemetry and the commanded thrust; see the module docstring."""
+
+    def __init__(self, settings: EstimatorSettings = EstimatorSettings(), g: float = G) -> None:
+        self.settings = settings
+        self.g = g
+        self.estimate: float | None = None
+        self.windows = 0                    # accepted windows
+        self.rejected = 0                   # windows closed but refused (acceleration too large)
+        self.bounds = ABS_BOUNDS
+        self._reset()
+
+    def _reset(self) -> None:
+        self._t0: float | None = None
+        self._vz0 = 0.0
+        self._t_last = 0.0
+        self._tc_last = 0.0
+        self._integral = 0.0
+
+    def set_reference(self, param_value: float | None) -> None:
+        """Bound the estimate around the vehicle's parameter (None: absolute bounds only)."""
+        lo, hi = ABS_BOUNDS
+        if param_value is not None and param_value > 0:
+            lo = max(lo, PARAM_BOUNDS_REL[0] * param_value)
+            hi = min(hi, PARAM_BOUNDS_REL[1] * param_value)
+        self.bounds = (lo, hi)
+        if self.estimate is not None:
+            self.estimate = min(max(self.estimate, lo), hi)
+
+    def observe(self, t: float, vz: float, roll: float, pitch: float, thrust: float | None,
+                airborne: bool) -> float | None:
+        """One LOCAL_POSITION_NED sample: time `t` (s), NED `vz` (m/s), attitude (rad), the thrust the
+        vehicle was last sent (None: no fresh thrust command) and whether it is airborne. Return the new
+        estimate when a window was accepted, else None."""
+        s = self.settings
+        tilt_cos = math.cos(roll) * math.cos(pitch)
+        ok = (thrust is not None and airborne and math.isfinite(vz) and abs(vz) < s.max_speed_mps
+              and math.isfinite(tilt_cos) and tilt_cos > math.cos(s.max_tilt_rad)
+              and math.isfinite(thrust) and 0.0 < thrust < 1.0)
+        if not ok:
+            self._reset()
+            return None
+        tc = thrust * tilt_cos                # type: ignore[operator]
+        if self._t0 is None or t <= self._t_last:
+            self._t0, self._vz0, self._t_last, self._tc_last, self._integral = t, vz, t, tc, 0.0
+            return None
+        self._integral += self._tc_last * (t - self._t_last)
+        self._t_last, self._tc_last = t, tc
+        duration = t - self._t0
+        if duration < s.window_s:
+            return None
+        accel = (vz - self._vz0) / duration
+        mean_tc = self._integral / duration
+        self._t0, self._vz0, self._integral = t, vz, 0.0
+        if abs(accel) > s.max_accel_mps2:
+            self.rejected += 1
+            return None
+        sample = self.g * mean_tc / (self.g - accel)
+        k = 1.0 if self.estimate is None else min(1.0, duration / s.tau_s)
+        value = sample if self.estimate is None else self.estimate + k * (sample - self.estimate)
+        lo, hi = self.bounds
+        self.estimate = min(max(value, lo), hi)
+        self.windows += 1
+        return self.estimate
+
+    @property
+    def converged(self) -> bool:
+        return self.estimate is not None and self.windows >= self.settings.min_windows
+
+
+class HoverThrust:
+    """The hover thrust in force and where it came from.
+
+    configured: a number (0..1) or "auto". `value` is what the filter uses; `source` says where it came
+    from ("config", "estimate", "MPC_THR_HOVER"/"MOT_THST_HOVER", "default"). Each input method returns
+    the notices (texts for STATUSTEXT, at most 40 characters) it caused; `value` may have changed after
+    any of them.
+    """
+
+    def __init__(self, configured: float | str, estimator: HoverEstimator | None = None) -> None:
+        self.estimator = estimator or HoverEstimator()
+        self.configured: float | str = configured
+        self.param_name: str | None = None
+        self.param_value: float | None = None
+        self._announced_estimate: float | None = None
+
+    @property
+    def auto(self) -> bool:
+        return not isinstance(self.configured, (int, float))
+
+    @property
+    def value(self) -> float:
+        """T_hover for the filter (normalised thrust)."""
+        if not self.auto:
+            return float(self.configured)         # type: ignore[arg-type]
+        est = self.estimator
+        if est.converged:
+            return est.estimate                   # type: ignore[return-value]
+        if self.param_value is not None:
+            return self.param_value
+        return CONSERVATIVE_HOVER_THRUST
+
+    @property
+    def source(self) -> str:
+        if not self.auto:
+            return "config"
+        if self.estimator.converged:
+            return "estimate"
+        return self.param_name if self.param_value is not None else "default"
+
+    @property
+    def estimate(self) -> float | None:
+        return self.estimator.estimate
+
+    def start_notice(self) -> list[str]:
+        """What to say when the vehicle appears (auto mode with nothing known yet)."""
+        if self.auto and self.param_value is None and not self.estimator.converged:
+            return [f"hover thrust unknown: {CONSERVATIVE_HOVER_THRUST:g} until read"]
+        return []
+
+    def reconfigure(self, configured: float | str) -> list[str]:
+        """A new configured value (a number or "auto")."""
+        if configured == self.configured:
+            return []
+        self.configured = configured
+        return [f"hover thrust {self.value:.3f} ({self.source})"]
+
+    def on_param(self, name: str, value: float) -> list[str]:
+        """A PARAM_VALUE from the vehicle's autopilot; names other than HOVER_PARAMS are ignored."""
+        if name not in HOVER_PARAMS or not math.isfinite(value) or not 0.0 < value < 1.0:
+            return []
+        first = self.param_value is None or self.param_name != name
+        changed = self.param_value != value
+        self.param_name, self.param_value = name, value
+        self.estimator.set_reference(value)
+        if not changed and not first:
+            return []
+        if self.auto:
+            return [f"hover thrust {self.value:.3f} ({self.source})" if self.estimator.converged
+                    else f"hover thrust {value:.3f} from {name}"]
+        cfg = float(self.configured)              # type: ignore[arg-type]
+        if abs(value - cfg) > DISAGREE_REL * cfg:
+            return [f"config hover {cfg:.2f} vs {name} {value:.2f}"]
+        return []
+
+    def on_sample(self, t: float, vz: float, roll: float, pitch: float, thrust: float | None,
+                  airborne: bool) -> list[str]:
+        """Feed the estimator (see HoverEstimator.observe); a notice when the estimate moved by more than
+        ANNOUNCE_REL since the last one (or converged for the first time)."""
+        est = self.estimator.observe(t, vz, roll, pitch, thrust, airborne)
+        if est is None or not self.estimator.converged:
+            return []
+        last = self._announced_estimate
+        if last is not None and abs(est - last) <= ANNOUNCE_REL * last:
+            return []
+        self._announced_estimate = est
+        if self.auto:
+            ref = f" (param {self.param_value:.3f})" if self.param_value is not None else ""
+            return [f"hover est {est:.3f} in use{ref}"]
+        return [f"hover est {est:.3f} (config {float(self.configured):.3f} in use)"]   # type: ignore[arg-type]
