@@ -53,7 +53,7 @@ class EstimatorSettings:
     window_s: float = 1.0
     tau_s: float = 4.0
     max_accel_mps2: float = 1.5
-    max_speed_mps: float = 2.0
+    max_speed_mps: float = 1.0
     max_tilt_rad: float = 0.5
     min_windows: int = 3
 

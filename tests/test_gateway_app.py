@@ -310,3 +310,163 @@ def test_apply_config_takes_effect_live() -> None:
     assert gw.counters.interventions == 1 and any("monitor-only on" in t for t in texts(router))
     gw.apply_config(type(gw.config)(lower, gw.config.gateway.replace(monitor_only=False)))
     assert decode(router.gcs_frame(sat(0.45))).thrust < 0.4    # above the new 7 m boundary: limited
+
+
+# ---------------------------------------------------------------------------------------- own component
+
+def gcs_msg(msg: mavlink.MAVLink_message) -> bytes:
+    frame = msg.pack(GCS)
+    GCS.seq = (GCS.seq + 1) % 256
+    return frame
+
+
+def own(router: FakeRouter, kind: str) -> list[mavlink.MAVLink_message]:
+    return [m for m in map(decode, router.to_gcs) if m.get_type() == kind and m.get_srcComponent() == 191]
+
+
+def test_param_requests_for_the_gateway_are_answered_and_not_forwarded() -> None:
+    gw, router, clock = make()
+    telemetry(router)
+    assert router.gcs_frame(gcs_msg(GCS.param_request_list_encode(1, 191))) is None
+    values = own(router, "PARAM_VALUE")
+    assert len(values) == values[0].param_count == 21 and values[0].get_srcSystem() == 1
+    router.to_gcs.clear()
+    frame = gcs_msg(GCS.param_request_read_encode(1, 0, b"AG_CEIL_H", -1))    # broadcast: answered + forwarded
+    assert router.gcs_frame(frame) is frame
+    assert [(m.param_id, m.param_value) for m in own(router, "PARAM_VALUE")] == [("AG_CEIL_H", 10.0)]
+    router.to_gcs.clear()
+    frame = gcs_msg(GCS.param_request_list_encode(1, 1))                        # the autopilot's: not ours
+    assert router.gcs_frame(frame) is frame and own(router, "PARAM_VALUE") == []
+
+
+def test_param_set_applies_live_persists_and_refuses_with_the_reason(tmp_path: Path) -> None:
+    router, clock = FakeRouter(), Clock()
+    gw = Gateway(GatewayConfig(), router, [router.link], clock=clock,  # type: ignore[arg-type]
+                 param_file=tmp_path / "params.yaml")
+    telemetry(router, z=-7.5, vz=0.0)
+    assert router.gcs_frame(gcs_msg(GCS.param_set_encode(1, 191, b"AG_CEIL_H", 8.0, 9))) is None
+    assert gw.config.safety.ceiling_height_m == 8.0 and gw.filter.config.ceiling_height_m == 8.0
+    assert decode(router.gcs_frame(sat(0.45))).thrust < 0.4          # above the new 7 m boundary: limited
+    assert "ceiling_height_m: 8.0" in (tmp_path / "params.yaml").read_text()
+    router.to_gcs.clear()
+    assert router.gcs_frame(gcs_msg(GCS.param_set_encode(1, 191, b"AG_ALPHA", 40.0, 9))) is None
+    (answer,) = own(router, "PARAM_VALUE")
+    assert answer.param_id == "AG_ALPHA" and answer.param_value == 30.0 and gw.config.safety.alpha == 30.0
+    assert "rejected" in " ".join(texts(router)) and "beta" in " ".join(texts(router))
+
+
+def test_ftp_for_the_gateway_is_nakked_and_not_forwarded() -> None:
+    gw, router, clock = make()
+    telemetry(router)
+    request = [0] * 251
+    request[0:4] = [7, 0, 0, 4]                      # seq 7, session 0, opcode 4 (OpenFileRO)
+    assert router.gcs_frame(gcs_msg(GCS.file_transfer_protocol_encode(0, 1, 191, request))) is None
+    (nak,) = own(router, "FILE_TRANSFER_PROTOCOL")
+    assert (nak.target_system, nak.target_component) == (245, 190)
+    assert list(nak.payload[:4]) == [8, 0, 0, 129] and nak.payload[5] == 4 and nak.payload[12] == 7
+    frame = gcs_msg(GCS.file_transfer_protocol_encode(0, 1, 1, request))         # the autopilot's
+    assert router.gcs_frame(frame) is frame and len(own(router, "FILE_TRANSFER_PROTOCOL")) == 1
+
+
+def param_reads(router: FakeRouter) -> list[mavlink.MAVLink_message]:
+    return [m for m in map(decode, router.to_vehicle) if m.get_type() == "PARAM_REQUEST_READ"]
+
+
+def test_hover_auto_reads_the_vehicle_parameter_and_retries() -> None:
+    gw, router, clock = make(hover_thrust="auto")
+    telemetry(router)
+    (req,) = param_reads(router)
+    assert (req.param_id, req.param_index, req.target_system, req.target_component) == ("MPC_THR_HOVER", -1, 1, 1)
+    assert (req.get_srcSystem(), req.get_srcComponent()) == (1, 191)
+    assert gw.filter.hover_thrust == 0.25 and any("unknown" in t for t in texts(router))
+    clock.t += 1.1
+    router.tick(0.1)
+    assert len(param_reads(router)) == 2                                        # no answer yet: asked again
+    router.vehicle_frame(VEH.param_value_encode(b"MPC_THR_HOVER", 0.42, 9, 60, 7))
+    assert gw.filter.hover_thrust == pytest.approx(0.42) and gw.guard.hover_thrust == pytest.approx(0.42)
+    assert any("0.420 from MPC_THR_HOVER" in t for t in texts(router))
+    clock.t += 1.1
+    router.tick(0.1)
+    assert len(param_reads(router)) == 2                                        # answered: done
+    assert "hover 0.420 MPC_THR_HOVER" in gw.status_line()
+
+
+def test_ardupilot_parameters_climb_map_and_semantics_warning() -> None:
+    gw, router, clock = make()
+    telemetry(router, autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    assert {m.param_id for m in param_reads(router)} == {"MOT_THST_HOVER", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN",
+                                                         "GUID_OPTIONS"}
+    router.vehicle_frame(VEH.param_value_encode(b"WPNAV_SPEED_UP", 400.0, 9, 900, 10))
+    assert gw.guard.climb_map.up_mps == 4.0
+    router.vehicle_frame(VEH.param_value_encode(b"GUID_OPTIONS", 0.0, 6, 900, 11))
+    assert any("GUID_OPTIONS bit3 clear" in t for t in texts(router))    # config says thrust: warned
+    gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(climb_rate_up_mps=3.0)))
+    assert gw.guard.climb_map.up_mps == 4.0                              # the vehicle's value still wins
+
+
+def test_climb_rate_semantics_through_the_app() -> None:
+    gw, router, clock = make(thrust_semantics="climb_rate")
+    guided = 4
+    router.vehicle_frame(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                              129, guided, 4))
+    router.vehicle_frame(VEH.local_position_ned_encode(1, 0, 0, -8.5, 0, 0, -1.0))
+    router.vehicle_frame(VEH.attitude_encode(1, 0, 0, 0, 0, 0, 0))
+    assert decode(router.gcs_frame(sat(1.0))).thrust == pytest.approx(0.6)
+    assert decode(router.gcs_frame(sat(0.5))).thrust == 0.5
+
+
+def test_filter_rate_is_live() -> None:
+    gw, router, clock = make()
+    telemetry(router, z=-2.0)
+    router.gcs_frame(sat(0.9))
+    gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(filter_rate_hz=50)))
+    telemetry(router, z=-8.5, vz=-1.0)
+    router.to_vehicle.clear()
+    clock.t += 0.01
+    router.tick(0.01)                                     # the old 100 Hz timer does nothing now
+    assert not [f for f in router.to_vehicle if decode(f).get_type() == "SET_ATTITUDE_TARGET"]
+    clock.t += 0.01
+    router.tick(0.02)
+    assert [f for f in router.to_vehicle if decode(f).get_type() == "SET_ATTITUDE_TARGET"]
+    assert gw.reemitter.period == pytest.approx(0.02)
+
+
+def test_online_hover_estimate_from_an_offboard_hover(tmp_path: Path) -> None:
+    """A vehicle holding 4 m at thrust 0.46 (level): the estimate converges to 0.46 and, in auto mode, is used."""
+    gw, router, clock = make(tmp_path, hover_thrust="auto")
+    router.vehicle_frame(VEH.param_value_encode(b"MPC_THR_HOVER", 0.4, 9, 60, 7))   # before the vehicle: ignored
+    telemetry(router, z=-4.0)
+    router.vehicle_frame(VEH.param_value_encode(b"MPC_THR_HOVER", 0.4, 9, 60, 7))
+    router.vehicle_frame(VEH.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_IN_AIR))
+    for i in range(300):                                  # 6 s at 50 Hz
+        clock.t += 0.02
+        router.gcs_frame(sat(0.46))
+        router.vehicle_frame(VEH.local_position_ned_encode(1, 0, 0, -4.0, 0, 0, 0.0))
+        router.vehicle_frame(VEH.attitude_encode(1, 0, 0, 0, 0, 0, 0))
+        if i % 50 == 0:
+            router.vehicle_frame(VEH.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_IN_AIR))
+    assert gw.hover.source == "estimate" and gw.filter.hover_thrust == pytest.approx(0.46, abs=1e-3)
+    assert any(t.startswith("altguard: hover est 0.46") for t in texts(router))
+    gw.close()
+    rows = list(csv.DictReader(open(next(tmp_path.glob("gateway-flight-*.csv")))))
+    assert float(rows[0]["hover"]) == pytest.approx(0.4) and float(rows[-1]["hover"]) == pytest.approx(0.46, abs=1e-3)
+    assert float(rows[-1]["hover_est"]) == pytest.approx(0.46, abs=1e-3)
+    assert (float(rows[-1]["ceiling"]), float(rows[-1]["boundary"])) == (10.0, 9.0)
+
+
+def test_tlog_records_both_directions_and_own_frames(tmp_path: Path) -> None:
+    from pymavlink import mavutil
+    gw, router, clock = make(tmp_path)
+    telemetry(router)
+    router.gcs_frame(gcs_msg(GCS.param_request_list_encode(1, 191)))     # consumed: recorded anyway
+    router.tick(1.0)                                                      # heartbeat
+    gw.component.statustext("hello")
+    router.send_to_vehicle(router.gcs_frame(sat(0.5)))                   # as the router forwards it
+    gw.close()
+    log = mavutil.mavlink_connection(str(next(tmp_path.glob("gateway-*.tlog"))))
+    seen = []
+    while (m := log.recv_match()) is not None:
+        seen.append((m.get_type(), m.get_srcComponent()))
+    assert ("PARAM_REQUEST_LIST", 190) in seen and ("SET_ATTITUDE_TARGET", 190) in seen
+    assert ("COMMAND_LONG", 191) in seen and ("PARAM_VALUE", 191) in seen and ("STATUSTEXT", 191) in seen
+    assert seen.count(("HEARTBEAT", 191)) == 1                           # to both sides, recorded once
