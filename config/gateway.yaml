@@ -32,6 +32,9 @@ gateway:
                               # bit 3) | climb_rate (ArduPilot GUIDED otherwise: 0.5 holds altitude)
   climb_rate_up_mps: 2.5      # climb_rate: m/s at thrust 1 and 0 (ArduPilot WPNAV_SPEED_UP/DN defaults);
   climb_rate_down_mps: 1.5    #   replaced by the vehicle's WPNAV_SPEED_UP/DN once read
+  commands: clamp             # NAV_TAKEOFF / DO_REPOSITION / DO_CHANGE_ALTITUDE and takeoff-height PARAM_SET
+                              # beyond the band (safe band shrunk by position_margin): clamp | deny (COMMAND_ACK DENIED)
+  mission: clamp              # mission items beyond the band: clamp | reject (upload refused with MISSION_ACK)
   message_rates_hz:           # requested from the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL once it is seen
     LOCAL_POSITION_NED: 50
     ATTITUDE: 50

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from gateway import frames
+from gateway.altitude_guards import AltitudeGuards
 from gateway.climb_rate import SPEED_DN_PARAM, SPEED_UP_PARAM, ClimbRateMap
 from gateway.component import (MAV_CMD_DO_SET_MODE, MAV_COMP_ID_ONBOARD_COMPUTER, MSG_COMMAND_ACK,
                                MSG_FILE_TRANSFER_PROTOCOL, MSG_PARAM_VALUE, SEVERITY_CRITICAL, SEVERITY_INFO,
@@ -148,6 +149,7 @@ class Gateway:
         self._schedule_filter(s.filter_rate_hz)
         router.call_every(1.0, self.component.heartbeat)
         router.call_every(0.1, self._tick_housekeeping)
+        self.altitude_guards = AltitudeGuards(self, log_dir)   # position/velocity setpoints, commands, missions
 
     def apply_config(self, config: GatewayConfig) -> None:
         """Apply a new configuration live (e.g. after a parameter set from a GCS); everything, including
@@ -398,6 +400,7 @@ class Gateway:
         k = self.counters
         parts.append(f"filter dec {k.decisions} int {k.interventions} fb {k.fallbacks} inf {k.infeasible}"
                      f" inv {k.rejected_invalid} re {k.reemitted}")
+        parts.append(self.altitude_guards.status())
         if self.state.sysid is None:
             parts.append("vehicle none")
         else:
@@ -412,7 +415,8 @@ class Gateway:
         return " | ".join(parts)
 
     def close(self) -> None:
-        """Flush and close the flight log and the tlog."""
+        """Flush and close the flight log, the guards' event log and the tlog."""
+        self.altitude_guards.close()
         if self.flightlog is not None:
             self.flightlog.close()
         if self.tlog is not None:

@@ -24,6 +24,8 @@ from gateway.safety.config import ConfigError, SafetyConfig
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "gateway.yaml"
 
 FALLBACKS = ("hover", "hold")
+COMMAND_MODES = ("clamp", "deny")    # altitude commands outside the band: clamp them, or refuse them
+MISSION_MODES = ("clamp", "reject")  # mission items outside the band: clamp them, or refuse the upload
 #: Meaning of SET_ATTITUDE_TARGET.thrust: normalised thrust (PX4; ArduPilot with GUID_OPTIONS bit 3), or a
 #: climb-rate demand (ArduPilot GUIDED without GUID_OPTIONS bit 3: 0.5 holds altitude).
 THRUST_SEMANTICS = ("thrust", "climb_rate")
@@ -74,6 +76,10 @@ class GatewaySettings:
         0 stand for under "climb_rate" (ArduPilot WPNAV_SPEED_UP / WPNAV_SPEED_DN, defaults 2.5 and 1.5);
         used until the vehicle's own values are read.
     message_rates_hz: telemetry requested from the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL, name -> Hz.
+    commands: NAV_TAKEOFF / DO_REPOSITION / DO_CHANGE_ALTITUDE and takeoff-height PARAM_SETs outside the
+        band: "clamp" them into it, or "deny" them (COMMAND_ACK DENIED; see gateway.guard_commands).
+    mission: mission items outside the band: "clamp" them, or "reject" the upload (MISSION_ACK error;
+        see gateway.guard_mission).
     """
 
     state_timeout: float = 0.2
@@ -88,6 +94,8 @@ class GatewaySettings:
     climb_rate_up_mps: float = 2.5
     climb_rate_down_mps: float = 1.5
     message_rates_hz: Mapping[str, float] = field(default_factory=lambda: DEFAULT_MESSAGE_RATES_HZ)
+    commands: str = "clamp"
+    mission: str = "clamp"
 
     def __post_init__(self) -> None:
         _validate_gateway(self)
@@ -209,6 +217,9 @@ def _validate_gateway(s: GatewaySettings, prefix: str = "gateway") -> None:
     set_("hover_thrust", hover)
     for name in ("climb_rate_up_mps", "climb_rate_down_mps"):
         set_(name, _number(getattr(s, name), f"{prefix}.{name}", positive=True, hi=50.0))
+    for key, modes in (("commands", COMMAND_MODES), ("mission", MISSION_MODES)):
+        if getattr(s, key) not in modes:
+            raise ConfigError(f"{prefix}.{key}", f"must be one of {', '.join(modes)}, got {getattr(s, key)!r}")
     if s.fallback not in FALLBACKS:
         raise ConfigError(f"{prefix}.fallback", f"must be one of {', '.join(FALLBACKS)}, got {s.fallback!r}")
     if s.thrust_semantics not in THRUST_SEMANTICS:

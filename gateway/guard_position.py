@@ -1,0 +1,371 @@
+"""Position, velocity and acceleration setpoints: SET_POSITION_TARGET_LOCAL_NED (84), _GLOBAL_INT (86).
+
+Wire layout of both payloads (53 bytes, MAVLink wire order; identical but for x/y):
+
+    time_boot_ms u32 @0 | x, y float @4, @8 (86: lat_int, lon_int i32, degE7) | z float @12 (86: alt, m) |
+    vx, vy, vz @16..24 | afx, afy, afz @28..36 | yaw @40 | yaw_rate @44 | type_mask u16 @48 |
+    target_system @50 | target_component @51 | coordinate_frame @52
+
+type_mask bits (set = ignored): 1/2/4 position, 8/16/32 velocity, 64/128/256 acceleration, 512 afx..afz
+are a force, 1024 yaw, 2048 yaw rate. Only the vertical parts are judged, and only when used: `z`/`alt`
+is clamped into the safe band shrunk by `position_margin`; `vz` toward a boundary is limited to the
+first-order barrier and the braking speed (`AltitudeFilter.limit_vertical_velocity`); `afz` goes through
+the HOCBF with acceleration input (`filter_acceleration`). A message with several of them gets each
+limited. The changed floats are written back in place in the frame they came in (the payload's other
+bytes, including unknown extensions, are kept; `frames.repack` redoes the CRC).
+
+Frames (what each autopilot does, from PX4 1.14 `mavlink_receiver.cpp`, ArduCopter 4.x `GCS_Mavlink.cpp`
+and the bundled simulator's `autopilot.py`), and the reading(s) the gateway enforces (see
+`gateway.guard_common`: a value is kept safe under every listed reading):
+
+* 84 frame 1 LOCAL_NED: z in the local frame (PX4, simulator: z - home_z is the height; ArduPilot: z is
+  relative to home). Clamped without fresh state (home does not move).
+* 84 frame 7 LOCAL_OFFSET_NED, 9 BODY_OFFSET_NED: z is an offset from the vehicle's current z (ArduPilot,
+  simulator; yaw rotation leaves z alone; PX4 refuses both frames). Needs fresh state.
+* 84 frame 8 BODY_NED: PX4 ignores positions in this frame; ArduPilot reads them as an offset from the
+  vehicle (MAVProxy's `position` command relies on that); the simulator reads them as absolute local
+  NED. The gateway clamps z so that both the absolute and the offset reading are in the band (fresh state
+  needed). Velocity and acceleration: ArduPilot and the simulator rotate by yaw only (vertical part
+  unchanged); PX4 rotates by the full attitude (only when all three components are used), so there the
+  vertical NED part is `-sin(pitch) vx + sin(roll) cos(pitch) vy + cos(roll) cos(pitch) vz`: both
+  readings are kept within the limits.
+* 86 frames 0, 5 (AMSL): height = alt - home AMSL (HOME_POSITION, else GLOBAL_POSITION_INT); frames 3, 6:
+  alt is the height above home. Terrain frames 10, 11: refused (the gateway knows no terrain).
+  Velocity and acceleration are NED.
+
+Fail safe. A setpoint stream cannot be answered DENIED, so a setpoint the gateway cannot judge (NaN/inf
+in a used field, a force setpoint, a terrain or unknown frame, a relative frame without fresh state,
+home AMSL unknown for an AMSL target, no value safe under every reading) is dropped and said with a
+STATUSTEXT: the vehicle keeps its last setpoint, which the gateway judged, and falls back to its own hold
+mode if the stream stays unusable (PX4 COM_OF_LOSS_T). NaN in an ignored field is fine. Without fresh
+state, velocities and accelerations may not point up (vz >= 0, afz >= 0, NED): never more vertical energy
+than a hover, as for thrust; absolute positions are still clamped.
+
+Re-emission. A held velocity (or acceleration) setpoint is re-judged at `filter_rate_hz` as the vehicle
+approaches the boundary, and re-sent (as the gateway's own component, like the thrust re-emitter) when
+the limited value changes, until it is older than `command_timeout`, replaced, or the vehicle leaves
+OFFBOARD/GUIDED. Setpoints with a position part in a relative frame are not re-emitted (the vehicle would
+re-read the offset from where it is now); the position target bounds the motion there.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, field
+from typing import Callable
+
+from gateway import frames
+from gateway.guard_common import (AMSL_FRAMES, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_LOCAL_NED,
+                                  FRAME_LOCAL_OFFSET_NED, RELATIVE_FRAMES, TERRAIN_FRAMES, GuardEvent,
+                                  GuardReporter, Reading, allowed_interval, clamp, home_amsl, is_ardupilot,
+                                  position_band, put_float, targets_vehicle)
+from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
+from gateway.state import VehicleState
+
+MSG_SET_POSITION_TARGET_LOCAL_NED = 84
+MSG_SET_POSITION_TARGET_GLOBAL_INT = 86
+PAYLOAD_LEN = 53
+
+MASK_X, MASK_Y, MASK_Z = 1, 2, 4
+MASK_VX, MASK_VY, MASK_VZ = 8, 16, 32
+MASK_AX, MASK_AY, MASK_AZ = 64, 128, 256
+MASK_FORCE = 512
+MASK_YAW, MASK_YAW_RATE = 1024, 2048
+MASK_POSITION = MASK_X | MASK_Y | MASK_Z
+MASK_VELOCITY = MASK_VX | MASK_VY | MASK_VZ
+MASK_ACCEL = MASK_AX | MASK_AY | MASK_AZ
+
+Z_OFFSET, VZ_OFFSET, AFZ_OFFSET = 12, 24, 36
+LOCAL_FRAMES = frozenset({FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED})
+GLOBAL_FRAMES = AMSL_FRAMES | RELATIVE_FRAMES
+MIN_TILT_COS = 0.2           # cos(roll) cos(pitch) below this: a body-frame vertical cannot be judged
+BIG_SPEED = 1e6              # m/s, beyond any setpoint: used to read the velocity limits
+BIG_ACCEL = 100.0            # m/s^2, beyond what the vehicle can do: used to read the acceleration limits
+SEND_TOLERANCE = 1e-3        # m/s, m/s^2: smaller changes of a held setpoint are not re-sent
+
+_LOCAL = struct.Struct("<IfffffffffffHBBB")
+_GLOBAL = struct.Struct("<IiifffffffffHBBB")
+
+
+@dataclass(frozen=True, slots=True)
+class PositionTarget:
+    """A decoded SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT. `payload` is the original payload zero-extended
+    to 53 bytes (longer ones kept whole). x, y: m (84) or degE7 (86); z: m (84 NED, 86 altitude up)."""
+
+    msgid: int
+    payload: bytes
+    x: float
+    y: float
+    z: float
+    v: tuple[float, float, float]
+    a: tuple[float, float, float]
+    yaw: float
+    yaw_rate: float
+    type_mask: int
+    target_system: int
+    target_component: int
+    frame: int
+
+    @property
+    def is_global(self) -> bool:
+        return self.msgid == MSG_SET_POSITION_TARGET_GLOBAL_INT
+
+    def used(self, bits: int) -> bool:
+        """True if none of `bits` is set in type_mask (all those fields are used)."""
+        return not self.type_mask & bits
+
+    @property
+    def uses_position(self) -> bool:
+        return (self.type_mask & MASK_POSITION) != MASK_POSITION
+
+    @property
+    def relative_position(self) -> bool:
+        """The position part (if used) is read relative to the vehicle by some autopilot."""
+        return not self.is_global and self.frame != FRAME_LOCAL_NED
+
+    @property
+    def source(self) -> str:
+        return f"{'SPT_GLOBAL' if self.is_global else 'SPT_LOCAL'} f{self.frame}"
+
+    def problem(self) -> str:
+        """Why this setpoint cannot be judged ('' if it can)."""
+        if self.is_global:
+            if self.frame in TERRAIN_FRAMES:
+                return "terrain frame, terrain unknown"
+            if self.frame not in GLOBAL_FRAMES:
+                return f"frame {self.frame} unsupported"
+        elif self.frame not in LOCAL_FRAMES:
+            return f"frame {self.frame} unsupported"
+        fields_ = ([] if self.is_global else [(MASK_X, self.x), (MASK_Y, self.y)]) + [
+            (MASK_Z, self.z), (MASK_VX, self.v[0]), (MASK_VY, self.v[1]), (MASK_VZ, self.v[2]),
+            (MASK_AX, self.a[0]), (MASK_AY, self.a[1]), (MASK_AZ, self.a[2]), (MASK_YAW, self.yaw),
+            (MASK_YAW_RATE, self.yaw_rate)]
+        if any(self.used(bit) and not math.isfinite(value) for bit, value in fields_):
+            return "NaN/inf in a used field"
+        if self.type_mask & MASK_FORCE and (self.type_mask & MASK_ACCEL) != MASK_ACCEL:
+            return "force setpoint"
+        return ""
+
+
+def decode_position_target(msgid: int, payload: bytes) -> PositionTarget:
+    """Decode an 84 or 86 payload as it arrived (MAVLink 2 zero truncation allowed)."""
+    full = payload + bytes(PAYLOAD_LEN - len(payload)) if len(payload) < PAYLOAD_LEN else bytes(payload)
+    layout = _GLOBAL if msgid == MSG_SET_POSITION_TARGET_GLOBAL_INT else _LOCAL
+    (_boot, x, y, z, vx, vy, vz, ax, ay, az, yaw, yaw_rate, mask, tsys, tcomp,
+     frame) = layout.unpack_from(full)
+    return PositionTarget(msgid, full, x, y, z, (vx, vy, vz), (ax, ay, az), yaw, yaw_rate, mask, tsys, tcomp,
+                          frame)
+
+
+@dataclass(slots=True)
+class Judgement:
+    """The outcome for one setpoint: payload to send (None: the original), or drop; the events; the vz and
+    afz fields sent (nan when not used)."""
+
+    payload: bytes | None = None
+    drop: bool = False
+    events: list[GuardEvent] = field(default_factory=list)
+    vz: float = math.nan
+    afz: float = math.nan
+
+
+@dataclass(slots=True)
+class _Held:
+    setpoint: PositionTarget
+    received_t: float
+    last_sent: tuple[float, float]
+    last_sent_t: float
+
+
+class PositionGuard:
+    """Judges 84/86 setpoints against the vehicle state and re-emits held velocity/acceleration setpoints.
+
+    send_own(msgid, payload): send a payload to the vehicle as the gateway's own component.
+    monitor_only(): report only, change nothing. command_timeout(): s, how long a held setpoint is re-judged.
+    on_setpoint(): called for every setpoint addressed to the vehicle (the app clears the thrust re-emitter).
+    """
+
+    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, reporter: GuardReporter,
+                 send_own: Callable[[int, bytes], None], monitor_only: Callable[[], bool],
+                 command_timeout: Callable[[], float], filter_rate_hz: float,
+                 on_setpoint: Callable[[], None] = lambda: None) -> None:
+        self.filter = altitude_filter
+        self.state = state
+        self.reporter = reporter
+        self.send_own = send_own
+        self.monitor_only = monitor_only
+        self.command_timeout = command_timeout
+        self.period = 1.0 / filter_rate_hz
+        self.on_setpoint = on_setpoint
+        self._held: _Held | None = None
+        self.reemitted = 0
+
+    # ------------------------------------------------------------------ router hooks
+
+    def guard(self, link: object, header: frames.FrameHeader, frame: bytes, now: float) -> bytes | None:
+        """Judge one 84/86 frame from a GCS; return the frame to forward (maybe rewritten) or None."""
+        if not self.filter.config.enabled:
+            return frame
+        sp = decode_position_target(header.msgid, frames.payload(frame, header))
+        if not targets_vehicle(self.state, sp.target_system, sp.target_component):
+            return frame
+        self.on_setpoint()
+        j = self.judge(sp, now)
+        for e in j.events:
+            self.reporter.report(e)
+        if self.monitor_only():
+            return frame
+        if not j.drop:
+            holdable = (sp.used(MASK_VZ) or sp.used(MASK_AZ)) and not (sp.uses_position and sp.relative_position)
+            self._held = _Held(sp, now, (j.vz, j.afz), now) if holdable else None
+            return frame if j.payload is None else frames.repack(frame, header, j.payload)
+        return None
+
+    def clear(self) -> None:
+        """Forget the held setpoint (another kind of setpoint took over)."""
+        self._held = None
+
+    def tick(self, now: float) -> None:
+        """Re-judge the held velocity/acceleration setpoint; re-send it if its limited value changed."""
+        held = self._held
+        if held is None or self.monitor_only() or not self.filter.config.enabled:
+            return
+        if now - held.received_t > self.command_timeout():
+            self._held = None
+            return
+        if not self.state.external_control or now - held.last_sent_t < 0.5 * self.period:
+            return
+        j = self.judge(held.setpoint, now, reemitted=True)
+        if j.drop:
+            return
+        new = (j.vz, j.afz)
+        if all(_same(a, b) for a, b in zip(new, held.last_sent)):
+            return
+        self.send_own(held.setpoint.msgid, j.payload if j.payload is not None else held.setpoint.payload)
+        held.last_sent, held.last_sent_t = new, now
+        self.reemitted += 1
+        for e in j.events:
+            if e.field != "z":
+                self.reporter.report(e)
+
+    # ------------------------------------------------------------------ judging
+
+    def judge(self, sp: PositionTarget, now: float, reemitted: bool = False) -> Judgement:
+        """Limit the vertical parts of `sp` at time `now` (see the module docstring)."""
+        j = Judgement()
+        problem = sp.problem()
+        if problem:
+            return self._drop(j, sp, now, problem, reemitted)
+        vs = self.state.vertical_state(now)
+        payload = sp.payload
+        if sp.used(MASK_Z):
+            readings = self._position_readings(sp, vs, now)
+            if isinstance(readings, str):
+                return self._drop(j, sp, now, readings, reemitted)
+            interval = allowed_interval(readings, *position_band(self.filter.config))
+            if interval is None:
+                return self._drop(j, sp, now, "no z safe under every frame reading", reemitted)
+            z = clamp(sp.z, interval)
+            r = readings[0]
+            if z != sp.z:
+                payload = put_float(payload, Z_OFFSET, z)
+                notice = (f"target {_height(r, sp.z):.1f} m -> {_height(r, z):.1f} m ({sp.source[4:]})")
+                j.events.append(GuardEvent(now, sp.source, "z", "clamp", sp.z, z, "ceiling"
+                                           if _height(r, z) < _height(r, sp.z) else "floor", notice, reemitted))
+            else:
+                j.events.append(GuardEvent(now, sp.source, "z", "pass", sp.z, z, "", "", reemitted))
+        for bit, index, offset, name in ((MASK_VZ, 0, VZ_OFFSET, "vz"), (MASK_AZ, 1, AFZ_OFFSET, "afz")):
+            if not sp.used(bit):
+                continue
+            vector, all_bits = (sp.v, MASK_VELOCITY) if index == 0 else (sp.a, MASK_ACCEL)
+            readings_v = [Reading(0.0, 1.0)]
+            if sp.frame == FRAME_BODY_NED and not sp.is_global and sp.used(all_bits) and vs is not None:
+                r33 = math.cos(vs.roll_rad) * math.cos(vs.pitch_rad)
+                if r33 < MIN_TILT_COS:
+                    return self._drop(j, sp, now, "body frame while tilted", reemitted)
+                horizontal = (-math.sin(vs.pitch_rad) * vector[0]
+                              + math.sin(vs.roll_rad) * math.cos(vs.pitch_rad) * vector[1])
+                readings_v.append(Reading(horizontal, r33))
+            bounds = self._velocity_bounds(vs) if index == 0 else self._accel_bounds(vs)
+            interval = allowed_interval(readings_v, *bounds)
+            if interval is None:
+                return self._drop(j, sp, now, f"no {name} safe under every frame reading", reemitted)
+            nominal = vector[2]
+            value = clamp(nominal, interval)
+            if index == 0:
+                j.vz = value
+            else:
+                j.afz = value
+            if value != nominal:
+                payload = put_float(payload, offset, value)
+                why = "no fresh state" if vs is None else ("ceiling" if value > nominal else "floor")
+                unit = "m/s" if index == 0 else "m/s2"
+                what = "climb" if index == 0 else "accel up"
+                notice = f"{what} {-nominal:.1f} -> {-value:.1f} {unit} ({why})"
+                j.events.append(GuardEvent(now, sp.source, name, "limit", nominal, value, why, notice, reemitted))
+            else:
+                j.events.append(GuardEvent(now, sp.source, name, "pass", nominal, value, "", "", reemitted))
+        if payload is not sp.payload:
+            j.payload = payload
+        return j
+
+    def _position_readings(self, sp: PositionTarget, vs: VerticalState | None,
+                           now: float) -> list[Reading] | str:
+        """How the vehicle may read the z/alt field (as NED z relative to home), or why it cannot be known."""
+        if sp.is_global:
+            if sp.frame in AMSL_FRAMES:
+                home = home_amsl(self.state)
+                if home is None:
+                    return "home altitude unknown"
+                return [Reading(home, -1.0)]
+            return [Reading(0.0, -1.0)]
+        absolute = Reading(0.0 if is_ardupilot(self.state) else -(self.state.home_z or 0.0), 1.0)
+        if sp.frame == FRAME_LOCAL_NED:
+            return [absolute]
+        if vs is None:
+            return f"{self.state.stale_reason(now) or 'stale state'}, frame {sp.frame} is relative"
+        offset = Reading(vs.z_m, 1.0)
+        if sp.frame in (FRAME_LOCAL_OFFSET_NED, FRAME_BODY_OFFSET_NED):
+            return [offset]
+        return [absolute, offset]
+
+    def _velocity_bounds(self, vs: VerticalState | None) -> tuple[float, float]:
+        """NED vz bounds (m/s): the barrier and braking limits, or no climb without fresh state."""
+        if vs is not None:
+            try:
+                lo = self.filter.limit_vertical_velocity(vs, -BIG_SPEED)
+                hi = self.filter.limit_vertical_velocity(vs, BIG_SPEED)
+                return lo, (math.inf if hi >= BIG_SPEED else hi)
+            except ValueError:                 # non-finite telemetry: as without state
+                pass
+        return 0.0, math.inf
+
+    def _accel_bounds(self, vs: VerticalState | None) -> tuple[float, float]:
+        """NED afz bounds (m/s^2) from the HOCBF with acceleration input (within what the thrust limits
+        allow), or no upward acceleration without fresh state."""
+        if vs is not None:
+            try:
+                return (self.filter.filter_acceleration(vs, -BIG_ACCEL).value,
+                        self.filter.filter_acceleration(vs, BIG_ACCEL).value)
+            except ValueError:
+                pass
+        return 0.0, math.inf
+
+    def _drop(self, j: Judgement, sp: PositionTarget, now: float, reason: str, reemitted: bool) -> Judgement:
+        j.drop = True
+        j.payload = None
+        j.events = [GuardEvent(now, sp.source, "setpoint", "drop", sp.z, math.nan, reason,
+                               f"setpoint dropped: {reason}", reemitted)]
+        return j
+
+
+def _height(r: Reading, value: float) -> float:
+    """Height above home (m) of a field value under reading r."""
+    return -(r.offset + r.gain * value)
+
+
+def _same(a: float, b: float) -> bool:
+    if math.isnan(a) or math.isnan(b):
+        return math.isnan(a) and math.isnan(b)
+    return abs(a - b) <= SEND_TOLERANCE
