@@ -10,6 +10,18 @@ Time is the simulation clock (`model.time_s`), which the real-time loop keeps in
 Modes (PX4 names and custom_mode numbers, `custom_mode = main << 16 | sub << 24`):
   POSCTL (3) holds position (no stick input exists), OFFBOARD (6), AUTO (4) with sub 2 TAKEOFF,
   3 LOITER (HOLD), 5 RTL, 6 LAND. AUTO.MISSION and the manual modes are refused.
+
+Controllers: the paper's full-state LQR (`PositionLQR`) for every position mode and for offboard
+position/velocity setpoints (a velocity-only axis integrates its position reference, kept within
+VELOCITY_REF_WINDOW_M of the vehicle; a vertical acceleration setpoint adds feed-forward on u_z); the
+`AttitudeController` for offboard attitude + thrust, for body-rate setpoints (integrated into the attitude
+reference) and for acceleration-only setpoints (turned into the thrust vector that gives them).
+
+Where it differs from PX4 (all visible only in flight behaviour, not in the protocol): HOLD returns to the
+point where it was entered (PX4 brakes and holds where it stops); RTL flies home at the current height,
+then lands; takeoff climbs at MPC_TKO_SPEED straight up from where it is (param5/6 lat/lon are ignored);
+yaw in SET_POSITION_TARGET_* is absolute in every frame; there is no preflight auto-disarm
+(COM_DISARM_PRFLT), only the one after landing (COM_DISARM_LAND; at once in LAND/RTL).
 """
 
 from __future__ import annotations
@@ -308,7 +320,6 @@ class Autopilot:
         self._yaw_ref = 0.0
         self._att_ref = [0.0, 0.0, 0.0]
         self._takeoff_target_z = 0.0
-        self._u: tuple[float, float, float, float] = ZERO_U
 
     # ------------------------------------------------------------------ state views
     @property
@@ -790,10 +801,5 @@ class Autopilot:
     def step(self) -> None:
         """Advance the mode machine, the controllers and the model by one step of `dt` seconds."""
         self._update_mode_machine()
-        u = self._u = self._control()
+        u = self._control()
         self.model.step_floats(u[0], u[1], u[2], u[3], self.dt)
-
-    @property
-    def commanded_u(self) -> tuple[float, float, float, float]:
-        """Last virtual input (u_z, u_phi, u_theta, u_psi), rad^2/s^2, sent to the model."""
-        return self._u

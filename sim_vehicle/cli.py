@@ -137,6 +137,7 @@ def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None) -> None:
     origin = time.monotonic() - ap.time_s       # wall time of sim time 0
     next_status = time.monotonic() + 1.0
     lag_resets = 0
+    reported_reject = ""
     print(f"sim-vehicle: sysid {vehicle.sysid} on {vehicle.endpoint.spec.mode}:{vehicle.endpoint.spec.host}:"
           f"{vehicle.endpoint.spec.port}", file=sys.stderr, flush=True)
     while not stop:
@@ -157,6 +158,9 @@ def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None) -> None:
             if next_status < wall:
                 next_status = wall + 1.0
             print(status_line(ap, vehicle, lag_resets), file=sys.stderr, flush=True)
+            if ap.last_reject_reason != reported_reject:
+                reported_reject = ap.last_reject_reason
+                print(f"sim-vehicle: last ignored setpoint: {reported_reject}", file=sys.stderr, flush=True)
             if truth is not None:
                 truth.flush()
         timeout = ap.time_s + dt - (time.monotonic() - origin)
