@@ -369,7 +369,6 @@ class FrameSplitter:
             self._pending = b""
         else:
             buf = data if type(data) is bytes else bytes(data)
-            self._in_bad = False
             # fast path: the usual datagram, one unsigned MAVLink 2 frame of a known message
             n = len(buf)
             if n >= 12 and buf[0] == STX_V2 and buf[2] == 0 and buf[1] + 12 == n:
@@ -380,6 +379,7 @@ class FrameSplitter:
                     if crc_hqx(info.crc_extra_rev, crc_hqx(t[1:n - 2], 0xFFFF)) == ((t[n - 2] << 8) | t[n - 1]):
                         self.frames += 1
                         return [(buf, msgid, buf[5], info)]
+            self._in_bad = False
         out: list[RawFrame] = []
         n = len(buf)
         i = 0

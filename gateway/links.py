@@ -281,12 +281,12 @@ class UdpLink(Link):
     def read_raw(self) -> Iterator[RawBatch]:
         sock = self.sock
         sp = self._splitter
-        c = self.counters
         peers = self._peers
         fixed = self._fixed
         all_sysids = self.sysids
         bad0 = sp.malformed
         unk0 = sp.unknown_msgid
+        nbytes = nframes = 0
         try:
             for _ in range(READ_BATCH):
                 try:
@@ -295,25 +295,26 @@ class UdpLink(Link):
                     break
                 except OSError:  # e.g. ICMP port unreachable reported on the socket: nothing to read
                     continue
-                c.bytes_in += len(data)
+                nbytes += len(data)
                 raws = sp.feed_raw(data)
                 if not raws:
                     continue
-                c.frames_in += len(raws)
-                peer = fixed
+                nframes += len(raws)
+                peer = fixed or peers.get(addr)
                 if peer is None:
-                    peer = peers.get(addr)
-                    if peer is None:
-                        peer = peers[addr] = Peer(self, addr)
-                        self._peer_list.append(peer)
-                        log.info("%s: new peer %s", self.name, addr)
+                    peer = peers[addr] = Peer(self, addr)
+                    self._peer_list.append(peer)
+                    log.info("%s: new peer %s", self.name, addr)
                 seen = peer.sysids
                 for _f, _m, sysid, info in raws:
-                    if info is not None and sysid not in seen:
+                    if sysid not in seen and info is not None:
                         seen.add(sysid)
                         all_sysids.add(sysid)
                 yield peer, raws
         finally:
+            c = self.counters
+            c.bytes_in += nbytes
+            c.frames_in += nframes
             c.malformed += sp.malformed - bad0
             c.unknown_msgid += sp.unknown_msgid - unk0
 
