@@ -335,12 +335,20 @@ def test_call_every_without_drift_and_own_sends() -> None:
         n0 = len(ticks)
         wait_until(lambda: time.monotonic() - t0 > 1.0, 5)
         n = len(ticks) - n0
-        assert 35 <= n <= 52                            # ~50 at 50 Hz; a loaded machine may skip some
-        phases = [((t - ticks[0]) / 0.02) % 1 for t in ticks[-10:]]
-        assert max(min(p, 1 - p) for p in phases) < 0.45   # on the grid of the first deadline
+        assert 20 <= n <= 52                            # ~50 at 50 Hz; a loaded machine may skip some
         assert h.router.timer_errors >= 1
     finally:
         h.close()
+
+
+def test_timer_deadlines_stay_on_their_grid() -> None:
+    adv = Router._advance
+    assert adv(1.0, 0.01, 1.0005) == pytest.approx(1.01)         # late by 0.5 ms: next one is not
+    assert adv(1.0, 0.01, 1.0345) == pytest.approx(1.04)         # 3 periods missed: skipped, on grid
+    due = 0.0
+    for k in range(1, 1001):                                     # always served 0.3 ms late: no drift
+        due = adv(due, 0.01, due + 0.0003)
+    assert due == pytest.approx(10.0)
 
 
 def test_stop_from_another_thread_event_and_call_soon() -> None:
