@@ -72,6 +72,8 @@ PX4_MAIN_AUTO, PX4_SUB_TAKEOFF = 4, 2
 
 COMMAND_NAMES = {MAV_CMD_NAV_TAKEOFF: "NAV_TAKEOFF", MAV_CMD_DO_REPOSITION: "DO_REPOSITION",
                  MAV_CMD_DO_CHANGE_ALTITUDE: "DO_CHANGE_ALTITUDE", MAV_CMD_DO_SET_MODE: "DO_SET_MODE"}
+SHORT_NAMES = {MAV_CMD_NAV_TAKEOFF: "takeoff", MAV_CMD_DO_REPOSITION: "reposition",
+               MAV_CMD_DO_CHANGE_ALTITUDE: "change alt", MAV_CMD_DO_SET_MODE: "mode"}
 #: Takeoff height parameters and their unit in metres.
 TAKEOFF_PARAMS = {"MIS_TAKEOFF_ALT": 1.0, "PILOT_TKOFF_ALT": 0.01}
 PARAM_REQUEST_INTERVAL_S = 1.0
@@ -104,6 +106,11 @@ class Command:
     def name(self) -> str:
         return COMMAND_NAMES.get(self.command, f"CMD {self.command}") + (" (INT)" if self.frame is not None else "")
 
+    @property
+    def short(self) -> str:
+        """For STATUSTEXTs (50 characters)."""
+        return SHORT_NAMES.get(self.command, f"cmd {self.command}")
+
 
 def decode_command(msgid: int, payload: bytes) -> Command:
     """Decode a COMMAND_LONG or COMMAND_INT payload as it arrived (MAVLink 2 zero truncation allowed)."""
@@ -114,6 +121,11 @@ def decode_command(msgid: int, payload: bytes) -> Command:
         return Command(msgid, full, (p1, p2, p3, p4, float(x), float(y), z), command, tsys, tcomp, frame)
     *params, command, tsys, tcomp, _conf = _LONG.unpack_from(full)
     return Command(msgid, full, tuple(params), command, tsys, tcomp, None)  # type: ignore[arg-type]
+
+
+def _outside(height: float, lo: float, hi: float) -> str:
+    """'12.0 m > 8.5 m' or '0.2 m < 1.0 m' (heights above home)."""
+    return f"{height:.1f} m > {hi:.1f} m" if height > hi else f"{height:.1f} m < {lo:.1f} m"
 
 
 def _param_name(raw: bytes) -> str:
@@ -196,8 +208,8 @@ class CommandGuard:
             self.reporter.report(event)
             return frame if self.monitor_only() else frames.repack(frame, header, put_float(payload, 0, sent))
         else:
-            reason = f"{height:.1f} m outside {max(lo, 0.0):.1f}..{hi:.1f} m"
-            event = GuardEvent(now, source, "value", "deny", value, math.nan, reason, f"{name} refused: {reason}")
+            reason = _outside(height, lo, hi)
+            event = GuardEvent(now, source, "value", "deny", value, math.nan, reason, f"{name} {value:g} refused")
         self.reporter.report(event)
         if self.monitor_only():
             return frame
@@ -258,16 +270,16 @@ class CommandGuard:
             return self._deny(cmd, now, field, value, readings)
         interval = allowed_interval(readings, *position_band(self.filter.config))
         if interval is None:
-            return self._deny(cmd, now, field, value, "no altitude safe under every frame reading")
+            return self._deny(cmd, now, field, value, "frame readings disagree")
         if interval[0] <= value <= interval[1]:
             return _Verdict("pass", None, GuardEvent(now, cmd.name, field, "pass", value, value))
         height = -(readings[0].offset + readings[0].gain * value)
         if self.mode() != "clamp":
-            return self._deny(cmd, now, field, value, f"{height:.1f} m outside the band")
+            return self._deny(cmd, now, field, value, _outside(height, *height_band(self.filter.config)))
         sent = clamp(value, interval)
         sent_height = -(readings[0].offset + readings[0].gain * sent)
         event = GuardEvent(now, cmd.name, field, "clamp", value, sent, "ceiling" if sent_height < height else "floor",
-                           f"{cmd.name} {height:.1f} -> {sent_height:.1f} m")
+                           f"{cmd.short} {height:.1f} -> {sent_height:.1f} m")
         return _Verdict("clamp", put_float(cmd.payload, offset, sent), event)
 
     def _judge_default_takeoff(self, cmd: Command, now: float, readings: list[Reading] | str,
@@ -282,16 +294,16 @@ class CommandGuard:
             return _Verdict("pass", None, GuardEvent(now, cmd.name, field, "pass", math.nan, math.nan,
                                                      f"takeoff height {height:.1f} m"))
         if self.mode() != "clamp":
-            return self._deny(cmd, now, field, math.nan, f"takeoff height {height:.1f} m outside the band")
+            return self._deny(cmd, now, field, math.nan, "height param " + _outside(height, lo, hi))
         if isinstance(readings, str):
             return self._deny(cmd, now, field, math.nan, readings)
         target = min(max(height, lo), hi)
         interval = allowed_interval(readings, *position_band(self.filter.config))
         if interval is None:
-            return self._deny(cmd, now, field, math.nan, "no altitude safe under every frame reading")
+            return self._deny(cmd, now, field, math.nan, "frame readings disagree")
         sent = clamp(readings[0].value_for(-target), interval)
         event = GuardEvent(now, cmd.name, field, "clamp", math.nan, sent, "takeoff height parameter",
-                           f"{cmd.name} {height:.1f} -> {target:.1f} m")
+                           f"{cmd.short} {height:.1f} -> {target:.1f} m")
         return _Verdict("clamp", put_float(cmd.payload, ALT_OFFSET, sent), event)
 
     def _judge_set_mode(self, cmd: Command, now: float) -> _Verdict:
@@ -304,9 +316,9 @@ class CommandGuard:
         lo, hi = height_band(self.filter.config)
         if height is None:
             self.tick(now)
-            return self._deny(cmd, now, "mode", math.nan, "AUTO.TAKEOFF, takeoff height unknown")
+            return self._deny(cmd, now, "mode", math.nan, "AUTO.TAKEOFF, height unknown")
         if not lo <= height <= hi:
-            return self._deny(cmd, now, "mode", math.nan, f"AUTO.TAKEOFF to {height:.1f} m")
+            return self._deny(cmd, now, "mode", math.nan, f"AUTO.TAKEOFF {_outside(height, lo, hi)}")
         return _Verdict("pass", None, GuardEvent(now, cmd.name, "mode", "pass", math.nan, math.nan,
                                                  f"AUTO.TAKEOFF to {height:.1f} m"))
 
@@ -351,7 +363,7 @@ class CommandGuard:
 
     def _deny(self, cmd: Command, now: float, field: str, value: float, reason: str) -> _Verdict:
         return _Verdict("deny", None, GuardEvent(now, cmd.name, field, "deny", value, math.nan, reason,
-                                                 f"{cmd.name} denied: {reason}"))
+                                                 f"{cmd.short} denied: {reason}"))
 
     def _deny_ack(self, cmd: Command, header: frames.FrameHeader) -> None:
         """COMMAND_ACK DENIED to the requesting client, in the name of the command's target."""

@@ -10,7 +10,8 @@ ArduPilot), the value sent is safe whichever reading the vehicle uses.
 
 `GuardEvent` is one decision of any of these guards; `GuardReporter` counts them, writes them to a CSV
 next to the flight log (`gateway-guards-<stamp>.csv`, written in batches by `flush()`) and says so with a
-STATUSTEXT (rate-limited per kind by the component).
+STATUSTEXT (rate-limited per kind by the component; an unchanged notice of a kind at most every
+NOTICE_REPEAT_S, so a stream clamped the same way for a minute does not say so sixty times).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ RELATIVE_FRAMES = frozenset({FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_AL
 TERRAIN_FRAMES = frozenset({FRAME_GLOBAL_TERRAIN_ALT, FRAME_GLOBAL_TERRAIN_ALT_INT})
 
 ACTIONS = ("pass", "clamp", "limit", "deny", "drop")
+NOTICE_REPEAT_S = 10.0       # the same notice of the same kind is repeated at most this often
 
 _FLOAT = struct.Struct("<f")
 
@@ -176,6 +178,7 @@ class GuardReporter:
         self.counts: dict[str, int] = {a: 0 for a in ACTIONS}
         self.by_source: dict[tuple[str, str], int] = {}
         self.last: GuardEvent | None = None
+        self._last_notice: dict[str, tuple[str, float]] = {}
         self._rows: list[tuple[object, ...]] = []
         self._file = None
         self._writer = None
@@ -199,9 +202,14 @@ class GuardReporter:
             self._rows.append((f"{e.t + self._clock_offset:.6f}", e.source, e.field, e.action, f"{e.nominal:.4f}",
                                f"{e.sent:.4f}", int(e.reemitted), e.reason))
         if e.notice:
+            kind = f"{key[0]} {e.field} {e.action}"
+            last = self._last_notice.get(kind)
+            if last is not None and last[0] == e.notice and e.t - last[1] < NOTICE_REPEAT_S:
+                return
             prefix = "monitor: " if self.monitor_only() else ""
             severity = 4 if e.action in ("deny", "drop") else 5          # WARNING / NOTICE
-            self.statustext(prefix + e.notice, severity, f"{key[0]} {e.field} {e.action}", e.t)
+            if self.statustext(prefix + e.notice, severity, kind, e.t):
+                self._last_notice[kind] = (e.notice, e.t)
 
     def status(self) -> str:
         c = self.counts

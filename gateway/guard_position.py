@@ -9,7 +9,9 @@ Wire layout of both payloads (53 bytes, MAVLink wire order; identical but for x/
 type_mask bits (set = ignored): 1/2/4 position, 8/16/32 velocity, 64/128/256 acceleration, 512 afx..afz
 are a force, 1024 yaw, 2048 yaw rate. Only the vertical parts are judged, and only when used: `z`/`alt`
 is clamped into the safe band shrunk by `position_margin`; `vz` toward a boundary is limited to the
-first-order barrier and the braking speed (`AltitudeFilter.limit_vertical_velocity`); `afz` goes through
+first-order barrier and the braking speed (`AltitudeFilter.limit_vertical_velocity`), with the boundaries
+moved in by `position_margin` too, since a vehicle's velocity loop lags like its position loop (the
+simulator's position reference runs up to 0.5 m ahead of the vehicle under velocity control); `afz` goes through
 the HOCBF with acceleration input (`filter_acceleration`). A message with several of them gets each
 limited. The changed floats are written back in place in the frame they came in (the payload's other
 bytes, including unknown extensions, are kept; `frames.repack` redoes the CRC).
@@ -61,6 +63,7 @@ from gateway.guard_common import (AMSL_FRAMES, FRAME_BODY_NED, FRAME_BODY_OFFSET
                                   GuardReporter, Reading, allowed_interval, clamp, home_amsl, is_ardupilot,
                                   position_band, put_float, targets_vehicle)
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
+from gateway.safety.config import SafetyConfig
 from gateway.state import VehicleState
 
 MSG_SET_POSITION_TARGET_LOCAL_NED = 84
@@ -199,6 +202,8 @@ class PositionGuard:
         self.period = 1.0 / filter_rate_hz
         self.on_setpoint = on_setpoint
         self._held: _Held | None = None
+        self._velocity_source: SafetyConfig | None = None
+        self._shrunk_filter = altitude_filter
         self.reemitted = 0
 
     # ------------------------------------------------------------------ router hooks
@@ -265,7 +270,7 @@ class PositionGuard:
                 return self._drop(j, sp, now, readings, reemitted)
             interval = allowed_interval(readings, *position_band(self.filter.config))
             if interval is None:
-                return self._drop(j, sp, now, "no z safe under every frame reading", reemitted)
+                return self._drop(j, sp, now, "frame readings disagree", reemitted)
             z = clamp(sp.z, interval)
             r = readings[0]
             if z != sp.z:
@@ -290,7 +295,7 @@ class PositionGuard:
             bounds = self._velocity_bounds(vs) if index == 0 else self._accel_bounds(vs)
             interval = allowed_interval(readings_v, *bounds)
             if interval is None:
-                return self._drop(j, sp, now, f"no {name} safe under every frame reading", reemitted)
+                return self._drop(j, sp, now, f"frame readings disagree on {name}", reemitted)
             nominal = vector[2]
             value = clamp(nominal, interval)
             if index == 0:
@@ -302,7 +307,7 @@ class PositionGuard:
                 why = "no fresh state" if vs is None else ("ceiling" if value > nominal else "floor")
                 unit = "m/s" if index == 0 else "m/s2"
                 what = "climb" if index == 0 else "accel up"
-                notice = f"{what} {-nominal:.1f} -> {-value:.1f} {unit} ({why})"
+                notice = f"{what} {-nominal:.2f} -> {-value:.2f} {unit} ({why})"
                 j.events.append(GuardEvent(now, sp.source, name, "limit", nominal, value, why, notice, reemitted))
             else:
                 j.events.append(GuardEvent(now, sp.source, name, "pass", nominal, value, "", "", reemitted))
@@ -324,18 +329,34 @@ class PositionGuard:
         if sp.frame == FRAME_LOCAL_NED:
             return [absolute]
         if vs is None:
-            return f"{self.state.stale_reason(now) or 'stale state'}, frame {sp.frame} is relative"
+            return f"no fresh state for frame {sp.frame} ({self.state.stale_reason(now) or 'stale'})"
         offset = Reading(vs.z_m, 1.0)
         if sp.frame in (FRAME_LOCAL_OFFSET_NED, FRAME_BODY_OFFSET_NED):
             return [offset]
         return [absolute, offset]
 
+    def _velocity_filter(self) -> AltitudeFilter:
+        """An altitude filter whose boundaries are moved in by position_margin (rebuilt when the shared
+        filter is reconfigured); the shared one if that band would be invalid."""
+        cfg = self.filter.config
+        if cfg is not self._velocity_source:
+            self._velocity_source = cfg
+            try:
+                shrunk = cfg.replace(margin_m=cfg.margin_m + cfg.position_margin_m,
+                                     floor_margin_m=cfg.floor_margin_m + cfg.position_margin_m)
+                self._shrunk_filter = AltitudeFilter(shrunk, self.filter.hover_thrust)
+            except ValueError:                 # ConfigError: the shrunk band does not exist
+                self._shrunk_filter = self.filter
+        return self._shrunk_filter
+
     def _velocity_bounds(self, vs: VerticalState | None) -> tuple[float, float]:
-        """NED vz bounds (m/s): the barrier and braking limits, or no climb without fresh state."""
+        """NED vz bounds (m/s): the first-order barrier and braking limits toward the boundaries moved in by
+        position_margin, or no climb without fresh state."""
         if vs is not None:
             try:
-                lo = self.filter.limit_vertical_velocity(vs, -BIG_SPEED)
-                hi = self.filter.limit_vertical_velocity(vs, BIG_SPEED)
+                f = self._velocity_filter()
+                lo = f.limit_vertical_velocity(vs, -BIG_SPEED)
+                hi = f.limit_vertical_velocity(vs, BIG_SPEED)
                 return lo, (math.inf if hi >= BIG_SPEED else hi)
             except ValueError:                 # non-finite telemetry: as without state
                 pass
@@ -356,7 +377,7 @@ class PositionGuard:
         j.drop = True
         j.payload = None
         j.events = [GuardEvent(now, sp.source, "setpoint", "drop", sp.z, math.nan, reason,
-                               f"setpoint dropped: {reason}", reemitted)]
+                               f"dropped: {reason.split(' (')[0]}", reemitted)]
         return j
 
 

@@ -1,0 +1,120 @@
+"""Helpers for the unit tests of the position, command and mission guards: a vehicle state fed with
+pymavlink-built telemetry, frames from a GCS (245/190), a recorder for what the guards send, and a guard
+set wired like the app does it."""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from gateway import frames  # noqa: E402
+from gateway.guard_commands import CommandGuard  # noqa: E402
+from gateway.guard_common import GuardReporter  # noqa: E402
+from gateway.guard_mission import MissionGuard  # noqa: E402
+from gateway.guard_position import PositionGuard  # noqa: E402
+from gateway.safety.altitude_filter import AltitudeFilter  # noqa: E402
+from gateway.safety.config import SafetyConfig  # noqa: E402
+from gateway.state import VehicleState  # noqa: E402
+
+VEH = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+GCS = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+HOME_AMSL = 488.0
+PX4, ARDUPILOT = mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+PX4_OFFBOARD = 6 << 16
+
+
+def observe(state: VehicleState, msg: mavlink.MAVLink_message, now: float) -> None:
+    msg.pack(VEH)
+    raw = msg.get_payload()
+    state.observe(msg.get_msgId(), 1, 1, raw + bytes(msg.unpacker.size - len(raw)), now)
+
+
+def make_state(z: float | None = -2.0, vz: float = 0.0, roll: float = 0.0, pitch: float = 0.0, yaw: float = 0.0,
+               home_amsl: float | None = HOME_AMSL, home_z: float = 0.0, autopilot: int = PX4,
+               custom_mode: int = PX4_OFFBOARD, now: float = 0.0) -> VehicleState:
+    """A vehicle state as the app builds it: HEARTBEAT, and (unless z is None) LOCAL_POSITION_NED, ATTITUDE,
+    HOME_POSITION (home_amsl None: no home) at time `now`. z, vz NED in the local frame."""
+    s = VehicleState(state_timeout=0.2)
+    observe(s, VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, autopilot, 129, custom_mode, 4), now)
+    if z is not None:
+        observe(s, VEH.local_position_ned_encode(1, 0, 0, z, 0, 0, vz), now)
+        observe(s, VEH.attitude_encode(1, roll, pitch, yaw, 0, 0, 0), now)
+    if home_amsl is not None:
+        observe(s, VEH.home_position_encode(473977420, 85455940, int(home_amsl * 1000), 0, 0, home_z,
+                                            [1, 0, 0, 0], 0, 0, 0), now)
+    return s
+
+
+def gcs_frame(msg: mavlink.MAVLink_message) -> tuple[frames.FrameHeader, bytes]:
+    frame = msg.pack(GCS)
+    GCS.seq = (GCS.seq + 1) % 256
+    return frames.parse_header(frame), frame
+
+
+def vehicle_frame(msg: mavlink.MAVLink_message) -> tuple[frames.FrameHeader, bytes]:
+    frame = msg.pack(VEH)
+    return frames.parse_header(frame), frame
+
+
+def decode(frame: bytes) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink(None).decode(bytearray(frame))
+
+
+def payload_of(frame: bytes) -> bytes:
+    return frames.full_payload(frame, frames.parse_header(frame))
+
+
+@dataclass
+class Recorder:
+    """What the guards sent: STATUSTEXTs (text, severity), frames to the GCSs, own payloads to the vehicle."""
+
+    texts: list[tuple[str, int]] = field(default_factory=list)
+    to_gcs: list[bytes] = field(default_factory=list)
+    to_vehicle: list[tuple[int, bytes]] = field(default_factory=list)
+    monitor: bool = False
+
+    def statustext(self, text: str, severity: int, key: str | None, now: float | None) -> bool:
+        self.texts.append((text, severity))
+        return True
+
+    def gcs_messages(self) -> list[mavlink.MAVLink_message]:
+        return [decode(f) for f in self.to_gcs]
+
+
+@dataclass
+class Guards:
+    state: VehicleState
+    filter: AltitudeFilter
+    rec: Recorder
+    reporter: GuardReporter
+    position: PositionGuard
+    commands: CommandGuard
+    mission: MissionGuard
+    settings: dict[str, object]
+
+
+def make_guards(state: VehicleState, config: SafetyConfig | None = None, commands: str = "clamp",
+                mission: str = "clamp", command_timeout: float = 0.5, log_dir: object = None) -> Guards:
+    """The three guards on one state and reporter; `g.settings` holds the live modes and monitor flag."""
+    rec = Recorder()
+    settings: dict[str, object] = {"commands": commands, "mission": mission, "monitor": False,
+                                   "command_timeout": command_timeout}
+    monitor = lambda: bool(settings["monitor"])  # noqa: E731
+    flt = AltitudeFilter(config or SafetyConfig(), 0.4)
+    reporter = GuardReporter(rec.statustext, monitor, log_dir)  # type: ignore[arg-type]
+    position = PositionGuard(flt, state, reporter, lambda m, p: rec.to_vehicle.append((m, p)), monitor,
+                             lambda: float(settings["command_timeout"]), 100.0)  # type: ignore[arg-type]
+    commands_guard = CommandGuard(flt, state, reporter, lambda: str(settings["commands"]), monitor,
+                                  rec.to_gcs.append, lambda m, p: rec.to_vehicle.append((m, p)))
+    mission_guard = MissionGuard(flt, state, reporter, lambda: str(settings["mission"]), monitor, rec.to_gcs.append)
+    return Guards(state, flt, rec, reporter, position, commands_guard, mission_guard, settings)
+
+
+def isclose32(a: float, b: float) -> bool:
+    """Equal to float32 precision."""
+    return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-5)
