@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import socket
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -150,3 +153,47 @@ def paced(rate_hz: float, duration: float, fn: Callable[[int], None], batch: int
         if delay > 0:
             time.sleep(delay)
     return i
+
+
+class HeadlessMavproxy:
+    """mavproxy.py with commands piped on stdin and its output collected line by line. It runs in `cwd` (a
+    temporary directory: MAVProxy writes mav.tlog / mav.parm into its working directory)."""
+
+    def __init__(self, master_url: str, cwd: Path) -> None:
+        exe = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
+        self.proc = subprocess.Popen([sys.executable, exe, f"--master={master_url}", "--no-state"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     cwd=cwd, text=True, bufsize=1)
+        self.lines: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip())
+
+    def send(self, command: str) -> int:
+        """Send one command; return the output line count before it (to look for its answer after)."""
+        mark = len(self.lines)
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+        return mark
+
+    def saw(self, text: str, since: int = 0) -> bool:
+        return any(text in line for line in self.lines[since:])
+
+    def line_with(self, text: str, since: int = 0) -> str:
+        """The first output line after `since` that contains `text` (AssertionError if none)."""
+        for line in self.lines[since:]:
+            if text in line:
+                return line
+        raise AssertionError(f"MAVProxy did not print {text!r}")
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=5)

@@ -47,7 +47,8 @@ def wait_until(predicate: Callable[[], T], timeout: float, interval: float = 0.0
 
 
 class ManagedProcess:
-    """A child process whose stdout/stderr go to files, stopped (SIGINT, then SIGKILL) on exit.
+    """A child process whose stdout/stderr go to files, stopped (SIGINT, then SIGKILL) on exit. It runs in
+    `cwd` (default: the repository root; give a temporary directory to programs that write files there).
 
     Use as a context manager::
 
@@ -55,8 +56,10 @@ class ManagedProcess:
             ...
     """
 
-    def __init__(self, argv: Sequence[str], log_prefix: Path, env: dict[str, str] | None = None) -> None:
+    def __init__(self, argv: Sequence[str], log_prefix: Path, env: dict[str, str] | None = None,
+                 cwd: Path | None = None) -> None:
         self.argv = list(argv)
+        self.cwd = REPO_ROOT if cwd is None else Path(cwd)
         self.stdout_path = Path(f"{log_prefix}.stdout")
         self.stderr_path = Path(f"{log_prefix}.stderr")
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
@@ -67,7 +70,7 @@ class ManagedProcess:
         self._out = open(self.stdout_path, "wb")
         self._err = open(self.stderr_path, "wb")
         self.proc = subprocess.Popen(self.argv, stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL,
-                                     env=self.env, cwd=REPO_ROOT)
+                                     env=self.env, cwd=self.cwd)
         return self
 
     def __exit__(self, *exc: object) -> None:

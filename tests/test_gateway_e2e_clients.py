@@ -5,16 +5,15 @@ simulator + gateway stack is shared by the module."""
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Iterator
 
 import pytest
 
+from gateway_e2e import HeadlessMavproxy
 from support import REPO_ROOT, wait_until
 
 sys.path.insert(0, str(REPO_ROOT / "tools"))
@@ -34,45 +33,9 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[int, fly.S
         procs.stop_all()
 
 
-class HeadlessMavproxy:
-    """mavproxy.py with commands piped on stdin and its output collected line by line."""
-
-    def __init__(self, gcs_port: int, cwd: Path) -> None:
-        exe = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
-        self.proc = subprocess.Popen([sys.executable, exe, f"--master=udpout:127.0.0.1:{gcs_port}", "--no-state"],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     cwd=cwd, text=True, bufsize=1)
-        self.lines: list[str] = []
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip())
-
-    def send(self, command: str) -> int:
-        """Send one command; return the output line count before it (to look for its answer after)."""
-        mark = len(self.lines)
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(command + "\n")
-        self.proc.stdin.flush()
-        return mark
-
-    def saw(self, text: str, since: int = 0) -> bool:
-        return any(text in line for line in self.lines[since:])
-
-    def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(timeout=5)
-
-
 def test_mavproxy_arms_and_fetches_the_vehicles_parameters(stack: tuple[int, fly.Setup, Path]) -> None:
     port, _setup, out = stack
-    mp = HeadlessMavproxy(port, out)
+    mp = HeadlessMavproxy(f"udpout:127.0.0.1:{port}", out)          # cwd: a temporary directory
     try:
         wait_until(lambda: mp.saw("online system 1"), 30, what="MAVProxy to see the vehicle")
         mark = mp.send("arm throttle")

@@ -1,12 +1,26 @@
 #!/usr/bin/env python3
-"""Fig. 3-style plots of a flight: height against time from the simulator's truth log(s), ceiling and
-boundary drawn, and (given the gateway's flight log) nominal and filtered thrust below.
+"""Pictures of a flight from the gateway's log directory.
 
-    python tools/plot_flight.py OUT.png TRUTH.csv [TRUTH2.csv ...] [--gateway-log FLIGHT.csv]
+    python tools/plot_flight.py LOGDIR [--out DIR] [--truth TRUTH.csv] [--stamp YYYYmmdd-HHMMSS]
 
-Truth logs: the simulator's CSV (`t,x,y,z,...`, NED, z down, metres). The gateway log's time is Unix time
-and the simulator's is its own clock, so the gateway log is aligned with the first truth log on the
-moment the height first exceeds 1 m in both.
+LOGDIR holds the gateway's flight log (`gateway-flight-STAMP.csv`, one row per filter decision) and its
+tlog (`gateway-STAMP.tlog`), one pair per gateway run; the newest run whose flight log has rows is drawn
+(`--stamp` picks another). A simulator ground-truth log (`--truth`, or a
+`*truth*.csv` in LOGDIR or next to it named like it: `NAME-gateway/` -> `NAME-truth.csv`) is drawn too.
+Writes into DIR (default LOGDIR/plots) and prints the paths:
+
+* `flight.png`: height above home against the ceiling and the boundary (both as they were configured at
+  each moment: parameters may change in flight), with the times the filter limited the command shaded
+  (orange) and the fail-safe replacing it (red); the barrier value h (the vehicle is safe while h >= 0);
+  nominal and filtered thrust with the hover thrust the filter used.
+* `link_rates.png`: frames per second in each direction (vehicle to GCSs, GCSs to vehicle, the gateway's
+  own frames) and the busiest message types, from the tlog.
+
+Times are seconds from the start of the tlog (or of the flight log). The simulator's clock is aligned with
+the tlog through LOCAL_POSITION_NED.time_boot_ms (the simulator stamps it with its own time); without a
+tlog, on the moment the height first exceeds 1 m in both logs.
+
+`plot_height(png, truth_logs, gateway_log)` (tools/fly.py's Fig. 3) is also here.
 """
 
 from __future__ import annotations
@@ -14,7 +28,10 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import struct
 import sys
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -24,9 +41,20 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 ALIGN_HEIGHT_M = 1.0
+GATEWAY_COMPID = 191
+MSG_HEARTBEAT, MSG_PARAM_VALUE, MSG_LOCAL_POSITION_NED = 0, 22, 32
+LIMIT_PARAMS = ("AG_CEIL_H", "AG_MARGIN")
+MAV_AUTOPILOT_INVALID = 8
+SPAN_GAP_S = 0.25          # decisions further apart than this end a shaded span
+RATE_BIN_S = 1.0
+TOP_TYPES = 8
+_MESSAGE_NAMES: dict[int, str] | None = None
 
+
+# ------------------------------------------------------------------------------------------- inputs
 
 def _columns(path: Path) -> dict[str, list[float]]:
+    """CSV columns as float lists (non-numbers become nan), by header name."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     out: dict[str, list[float]] = {}
@@ -43,9 +71,353 @@ def _first_above(t: Sequence[float], heights: Sequence[float], level: float) -> 
     return next((ti for ti, h in zip(t, heights) if h > level), None)
 
 
+@dataclass
+class Tlog:
+    """What the plots need from a tlog: per frame (Unix time, sysid, compid, msgid), the vehicle's
+    LOCAL_POSITION_NED as (Unix time, time_boot_ms, z)."""
+
+    t: list[float] = field(default_factory=list)
+    src: list[tuple[int, int]] = field(default_factory=list)
+    msgid: list[int] = field(default_factory=list)
+    vehicle: tuple[int, int] | None = None
+    positions: list[tuple[float, int, float]] = field(default_factory=list)
+    params: list[tuple[float, str, float]] = field(default_factory=list)   # the gateway's PARAM_VALUEs
+
+
+def read_tlog(path: Path) -> Tlog:
+    """Parse a tlog (8-byte big-endian microseconds + one MAVLink 1/2 frame per record) reading headers only;
+    the vehicle is the first system whose HEARTBEAT names a real autopilot."""
+    data = path.read_bytes()
+    out = Tlog()
+    i, n = 0, len(data)
+    positions: list[tuple[float, int, int, float]] = []
+    while i + 8 + 8 <= n:
+        t = struct.unpack_from(">Q", data, i)[0] * 1e-6
+        j = i + 8
+        stx = data[j]
+        if stx == 0xFD:
+            length, incompat = data[j + 1], data[j + 2]
+            sysid, compid = data[j + 5], data[j + 6]
+            msgid = data[j + 7] | data[j + 8] << 8 | data[j + 9] << 16
+            head = 10
+            size = head + length + 2 + (13 if incompat & 1 else 0)
+        elif stx == 0xFE:
+            length = data[j + 1]
+            sysid, compid, msgid = data[j + 3], data[j + 4], data[j + 5]
+            head = 6
+            size = head + length + 2
+        else:                                    # not a record boundary: resynchronise byte by byte
+            i += 1
+            continue
+        if j + size > n:
+            break
+        payload = data[j + head:j + head + length]
+        out.t.append(t)
+        out.src.append((sysid, compid))
+        out.msgid.append(msgid)
+        if msgid == MSG_HEARTBEAT and out.vehicle is None and len(payload) >= 6 and payload[5] != MAV_AUTOPILOT_INVALID \
+                and compid != GATEWAY_COMPID:
+            out.vehicle = (sysid, compid)
+        elif msgid == MSG_LOCAL_POSITION_NED:
+            boot_ms, _x, _y, z = struct.unpack_from("<Ifff", payload.ljust(28, b"\0"))
+            positions.append((t, sysid, compid, boot_ms, z))   # type: ignore[arg-type]
+        elif msgid == MSG_PARAM_VALUE and compid == GATEWAY_COMPID:
+            value, _count, _index, raw = struct.unpack_from("<fHH16s", payload.ljust(25, b"\0"))
+            out.params.append((t, raw.split(b"\0", 1)[0].decode("ascii", "replace"), value))
+        i = j + size
+    out.positions = [(t, boot, z) for t, s, c, boot, z in positions if (s, c) == out.vehicle]  # type: ignore[misc]
+    return out
+
+
+def _message_name(msgid: int) -> str:
+    global _MESSAGE_NAMES
+    if _MESSAGE_NAMES is None:
+        try:
+            from pymavlink.dialects.v20 import ardupilotmega
+            _MESSAGE_NAMES = {mid: cls.msgname for mid, cls in ardupilotmega.mavlink_map.items()}
+        except ImportError:                      # pragma: no cover - pymavlink is a dependency
+            _MESSAGE_NAMES = {}
+    return _MESSAGE_NAMES.get(msgid, f"msg {msgid}")
+
+
+def find_truth_log(log_dir: Path) -> Path | None:
+    """A simulator truth log in `log_dir`, or next to it (tools/fly.py: NAME-gateway/ beside NAME-truth.csv)."""
+    inside = sorted(log_dir.glob("*truth*.csv"))
+    if inside:
+        return inside[-1]
+    stem = log_dir.name[:-len("-gateway")] if log_dir.name.endswith("-gateway") else log_dir.name
+    beside = log_dir.parent / f"{stem}-truth.csv"
+    return beside if beside.exists() else None
+
+
+# ------------------------------------------------------------------------------------------- plots
+
+def _spans(t: Sequence[float], flags: Sequence[bool], gap: float = SPAN_GAP_S) -> list[tuple[float, float]]:
+    """Contiguous time spans where `flags` hold (a gap longer than `gap` between flagged rows ends one)."""
+    spans: list[tuple[float, float]] = []
+    start = last = None
+    for ti, f in zip(t, flags):
+        if f:
+            if start is None or ti - last > gap:   # type: ignore[operator]
+                if start is not None:
+                    spans.append((start, last))    # type: ignore[arg-type]
+                start = ti
+            last = ti
+        elif start is not None:
+            spans.append((start, last))            # type: ignore[arg-type]
+            start = None
+    if start is not None:
+        spans.append((start, last))                # type: ignore[arg-type]
+    return [(a, max(b, a + 0.02)) for a, b in spans]
+
+
+def limits_timeline(flight: Mapping[str, list[float]], params: Sequence[tuple[float, str, float]], t0: float
+                    ) -> list[tuple[float, float, float, str]]:
+    """(t relative to t0, ceiling m, boundary m, what changed) at each change of the ceiling or the margin,
+    from the flight log's columns and the gateway's PARAM_VALUEs (AG_CEIL_H, AG_MARGIN) in the tlog; starts
+    when both are first known."""
+    events: list[tuple[float, float | None, float | None, str]] = []
+    last = None
+    for t, c, b in zip(flight.get("t", []), flight.get("ceiling", []), flight.get("boundary", [])):
+        if not (math.isnan(c) or math.isnan(b)) and (c, b) != last:
+            events.append((t, c, c - b, ""))
+            last = (c, b)
+    for t, name, value in params:
+        if name == "AG_CEIL_H":
+            events.append((t, value, None, f"AG_CEIL_H {value:g}"))
+        elif name == "AG_MARGIN":
+            events.append((t, None, value, f"AG_MARGIN {value:g}"))
+    events.sort(key=lambda e: e[0])
+    out: list[tuple[float, float, float, str]] = []
+    ceiling = margin = None
+    for t, c, m, label in events:
+        ceiling = c if c is not None else ceiling
+        margin = m if m is not None else margin
+        if ceiling is None or margin is None:
+            continue
+        if out and (out[-1][1], out[-1][1] - out[-1][2]) == (ceiling, margin):
+            continue
+        out.append((t - t0, ceiling, ceiling - margin, label if out else ""))
+    return out
+
+
+def _peak(series: tuple[list[float], list[float]] | None) -> tuple[float | None, float]:
+    """(time, height) of the highest point of a (t, height) series."""
+    if not series or not series[1]:
+        return None, math.nan
+    k = max(range(len(series[1])), key=series[1].__getitem__)
+    return series[0][k], series[1][k]
+
+
+def _shade(ax: plt.Axes, spans: list[tuple[float, float]], color: str, label: str | None) -> None:
+    for k, (a, b) in enumerate(spans):
+        ax.axvspan(a, b, color=color, alpha=0.18, linewidth=0, label=label if k == 0 else None)
+
+
+def plot_flight_png(png: Path, flight: Mapping[str, list[float]], reasons: list[str], t0: float,
+                    telemetry: tuple[list[float], list[float]] | None,
+                    truth: tuple[list[float], list[float]] | None, title: str,
+                    limits: Sequence[tuple[float, float, float, str]] = ()) -> Path:
+    """The three-panel flight figure (see the module docstring). Times: Unix in `flight`, relative in the
+    `telemetry`/`truth` (t, height) pairs and in `limits` (limits_timeline)."""
+    t = [ti - t0 for ti in flight.get("t", [])]
+    fig, (ax, hx, tx) = plt.subplots(3, 1, figsize=(11, 9.5), sharex=True,
+                                     gridspec_kw={"height_ratios": [2.2, 1.0, 1.3]})
+    active = [a == 1 and f == 0 for a, f in zip(flight.get("active", []), flight.get("fallback", []))]
+    fallback = [f == 1 for f in flight.get("fallback", [])]
+    limit_spans, fallback_spans = _spans(t, active), _spans(t, fallback)
+    for axis in (ax, hx, tx):
+        _shade(axis, limit_spans, "tab:orange", "filter limiting" if axis is ax else None)
+        _shade(axis, fallback_spans, "tab:red", "fail-safe" if axis is ax else None)
+
+    if truth is not None:
+        ax.plot(*truth, color="black", linewidth=1.4, label="height (simulator truth)")
+    if telemetry is not None:
+        ax.plot(*telemetry, color="tab:blue", linewidth=1.0, alpha=0.85,
+                linestyle="--" if truth is not None else "-", label="height (telemetry)")
+    elif t:
+        ax.plot(t, [-z for z in flight["z"]], ".", color="tab:blue", markersize=2, label="height at decisions")
+    if limits:
+        ends = [s[0][-1] for s in (truth, telemetry) if s and s[0]] + ([t[-1]] if t else [])
+        end = max(ends + [limits[-1][0]])
+        tt = [e[0] for e in limits] + [end]
+        ax.step(tt, [e[1] for e in limits] + [limits[-1][1]], where="post", color="red", linewidth=1.6,
+                label="ceiling")
+        ax.step(tt, [e[2] for e in limits] + [limits[-1][2]], where="post", color="darkorange", linestyle="--",
+                linewidth=1.4, label="boundary (ceiling - margin)")
+        for te, ce, _be, label in limits:
+            if label:
+                ax.annotate(f"{label} (set)", (te, ce), textcoords="offset points", xytext=(4, 4), fontsize=8,
+                            color="red")
+    peak_t, peak_h = _peak(truth or telemetry)
+    if peak_t is not None:
+        ax.plot([peak_t], [peak_h], "v", color="black", markersize=7)
+        ax.annotate(f"peak {peak_h:.2f} m", (peak_t, peak_h), textcoords="offset points", xytext=(6, 8),
+                    fontsize=9)
+    ax.set_ylabel("height above home (m)")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8, ncol=2)
+
+    if t:
+        hx.plot(t, flight["h"], color="tab:purple", linewidth=1.0, label="barrier h at each decision")
+    hx.axhline(0.0, color="red", linewidth=1.0, label="h = 0 (boundary)")
+    hx.set_ylabel("barrier h")
+    hx.set_yscale("symlog", linthresh=1.0)
+    hx.grid(True, alpha=0.3)
+    hx.legend(loc="upper right", fontsize=8)
+
+    if t:
+        tx.plot(t, flight["nominal"], color="tab:gray", linewidth=1.0, label="nominal (commanded)")
+        tx.plot(t, flight["filtered"], color="tab:green", linewidth=1.2, label="filtered (sent)")
+        if "hover" in flight:
+            tx.plot(t, flight["hover"], color="tab:blue", linestyle=":", linewidth=1.2, label="hover thrust used")
+        if "hover_est" in flight and not all(math.isnan(v) for v in flight["hover_est"]):
+            tx.plot(t, flight["hover_est"], color="tab:cyan", linestyle="-.", linewidth=1.0,
+                    label="hover estimate")
+    tx.set_ylabel("normalised thrust")
+    tx.set_ylim(-0.02, 1.02)
+    tx.set_xlabel("time (s)")
+    tx.grid(True, alpha=0.3)
+    if t:
+        tx.legend(loc="upper right", fontsize=8, ncol=2)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+    return png
+
+
+def plot_link_rates_png(png: Path, tlog: Tlog, t0: float, title: str) -> Path:
+    """Frames/s per direction and for the busiest message types, in RATE_BIN_S bins (the last, partial bin
+    divided by its own length)."""
+    vehicle_sys = tlog.vehicle[0] if tlog.vehicle else None
+    direction: dict[str, Counter[int]] = defaultdict(Counter)
+    by_type: dict[int, Counter[int]] = defaultdict(Counter)
+    for t, (sysid, compid), msgid in zip(tlog.t, tlog.src, tlog.msgid):
+        b = int((t - t0) // RATE_BIN_S)
+        if compid == GATEWAY_COMPID and sysid == vehicle_sys:
+            kind = "gateway's own frames"
+        elif sysid == vehicle_sys:
+            kind = "vehicle -> GCSs"
+        else:
+            kind = "GCSs -> vehicle"
+        direction[kind][b] += 1
+        by_type[msgid][b] += 1
+    end = tlog.t[-1] - t0
+    nbins = int(end // RATE_BIN_S) + 1
+    widths = [min(RATE_BIN_S, end - k * RATE_BIN_S) for k in range(nbins)]
+    widths = [w if w > 0.05 * RATE_BIN_S else math.nan for w in widths]     # a sliver of a bin: not drawn
+    edges = [k * RATE_BIN_S for k in range(nbins)] + [end]
+
+    def rates(counts: Counter[int], zero: float = 0.0) -> list[float]:
+        r = [counts.get(k, 0) / w if counts.get(k, 0) else zero for k, w in enumerate(widths)]
+        return r + r[-1:]
+
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(12, 7.5), sharex=True)
+    colors = {"vehicle -> GCSs": "tab:blue", "GCSs -> vehicle": "tab:green", "gateway's own frames": "tab:purple"}
+    for kind in ("vehicle -> GCSs", "GCSs -> vehicle", "gateway's own frames"):
+        counts = direction.get(kind, Counter())
+        ax.step(edges, rates(counts), where="post", color=colors[kind], linewidth=1.4,
+                label=f"{kind}\n({sum(counts.values())} frames)")
+    ax.set_ylabel("frames/s")
+    ax.set_ylim(bottom=0)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="source", title_fontsize=8)
+    busiest = sorted(by_type, key=lambda m: -sum(by_type[m].values()))[:TOP_TYPES]
+    for msgid in busiest:
+        bx.step(edges, rates(by_type[msgid], math.nan), where="post", linewidth=1.2,
+                label=f"{_message_name(msgid)} ({sum(by_type[msgid].values())})")
+    bx.set_yscale("log")
+    bx.set_ylabel("frames/s, all directions")
+    bx.set_xlabel("time (s)")
+    bx.grid(True, which="both", alpha=0.3)
+    bx.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title=f"{len(busiest)} busiest types",
+              title_fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+    return png
+
+
+def pick_run(log_dir: Path, stamp: str | None = None) -> tuple[Path | None, Path | None]:
+    """(flight log, tlog) of one gateway run in `log_dir`: the one with `stamp`, else the newest whose flight
+    log has rows (else the newest). FileNotFoundError if there is neither kind of log."""
+    flights = sorted(log_dir.glob("gateway-flight-*.csv"))
+    tlogs = sorted(log_dir.glob("gateway-*.tlog"))
+    if not flights and not tlogs:
+        raise FileNotFoundError(f"{log_dir}: no gateway-flight-*.csv or gateway-*.tlog")
+    stamps = sorted({p.name[len("gateway-flight-"):-len(".csv")] for p in flights}
+                    | {p.name[len("gateway-"):-len(".tlog")] for p in tlogs})
+    if stamp is None:
+        with_rows = [s for s in stamps if (log_dir / f"gateway-flight-{s}.csv").exists()
+                     and (log_dir / f"gateway-flight-{s}.csv").read_bytes().count(b"\n") > 1]
+        stamp = (with_rows or stamps)[-1]
+    elif stamp not in stamps:
+        raise FileNotFoundError(f"{log_dir}: no run {stamp} (runs: {', '.join(stamps)})")
+    flight, tlog = log_dir / f"gateway-flight-{stamp}.csv", log_dir / f"gateway-{stamp}.tlog"
+    return (flight if flight.exists() else None), (tlog if tlog.exists() else None)
+
+
+def plot_log_dir(log_dir: str | Path, out_dir: str | Path | None = None,
+                 truth_log: str | Path | None = None, stamp: str | None = None) -> list[Path]:
+    """Write flight.png (if the run has a flight log or telemetry) and link_rates.png (if it has a tlog);
+    return the paths."""
+    log_dir = Path(log_dir)
+    out = Path(out_dir) if out_dir is not None else log_dir / "plots"
+    out.mkdir(parents=True, exist_ok=True)
+    flight_path, tlog_path = pick_run(log_dir, stamp)
+    truth_path = Path(truth_log) if truth_log is not None else find_truth_log(log_dir)
+    tlog = read_tlog(tlog_path) if tlog_path else None
+    flight: dict[str, list[float]] = {}
+    reasons: list[str] = []
+    if flight_path:
+        flight = _columns(flight_path)
+        with open(flight_path, newline="") as f:
+            reasons = [row["reason"] for row in csv.DictReader(f)]
+    t0 = tlog.t[0] if tlog and tlog.t else (flight["t"][0] if flight.get("t") else 0.0)
+
+    telemetry = None
+    offset = None                                 # Unix time of simulator time 0
+    if tlog and tlog.positions:
+        telemetry = ([t - t0 for t, _b, _z in tlog.positions], [-z for _t, _b, z in tlog.positions])
+        offset = min(t - boot / 1000.0 for t, boot, _z in tlog.positions)
+    truth = None
+    if truth_path is not None and truth_path.exists():
+        cols = _columns(truth_path)
+        if cols.get("t"):
+            heights = [-z for z in cols["z"]]
+            if offset is not None:
+                shift = offset - t0
+            else:                                 # no tlog: align on the first time above 1 m
+                a = _first_above(cols["t"], heights, ALIGN_HEIGHT_M)
+                b = _first_above([ti - t0 for ti in flight.get("t", [])], [-z for z in flight.get("z", [])],
+                                 ALIGN_HEIGHT_M)
+                shift = (b - a) if a is not None and b is not None else 0.0
+            truth = ([ti + shift for ti in cols["t"]], heights)
+
+    pngs: list[Path] = []
+    name = log_dir.name
+    if flight.get("t") or telemetry:
+        n = len(flight.get("t", []))
+        limited = sum(1 for a, f in zip(flight.get("active", []), flight.get("fallback", [])) if a == 1 and f == 0)
+        fallbacks = sum(1 for f in flight.get("fallback", []) if f == 1)
+        peak_src = truth[1] if truth else (telemetry[1] if telemetry else [-z for z in flight.get("z", [])])
+        peak = max(peak_src) if peak_src else math.nan
+        title = (f"{name}: peak height {peak:.2f} m, {n} decisions, {limited} limited, {fallbacks} fail-safe")
+        limits = limits_timeline(flight, tlog.params if tlog else [], t0)
+        pngs.append(plot_flight_png(out / "flight.png", flight, reasons, t0, telemetry, truth, title, limits))
+    if tlog and tlog.t:
+        span = tlog.t[-1] - tlog.t[0]
+        title = f"{name}: link traffic, {len(tlog.t)} frames in {span:.0f} s"
+        pngs.append(plot_link_rates_png(out / "link_rates.png", tlog, t0, title))
+    return pngs
+
+
 def plot_height(png: str | Path, truth_logs: Mapping[str, str | Path], gateway_log: str | Path | None = None,
                 ceiling_m: float = 10.0, boundary_m: float = 9.0) -> Path:
-    """Write the plot to `png` and return its path. `truth_logs`: label -> simulator truth CSV."""
+    """Height against time from simulator truth logs (label -> CSV), ceiling and boundary, and (given the
+    gateway's flight log, aligned on the first time above 1 m) nominal and filtered thrust below."""
     png = Path(png)
     gw = _columns(Path(gateway_log)) if gateway_log else None
     if gw is not None and not gw.get("t"):
@@ -91,11 +463,18 @@ def plot_height(png: str | Path, truth_logs: Mapping[str, str | Path], gateway_l
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("png", type=Path)
-    ap.add_argument("truth", type=Path, nargs="+", help="simulator truth log(s)")
-    ap.add_argument("--gateway-log", type=Path, help="the gateway's flight log CSV")
+    ap.add_argument("log_dir", type=Path, metavar="LOGDIR", help="the gateway's --log-dir")
+    ap.add_argument("--out", type=Path, default=None, metavar="DIR", help="output directory (default LOGDIR/plots)")
+    ap.add_argument("--truth", type=Path, default=None, metavar="CSV", help="simulator truth log")
+    ap.add_argument("--stamp", default=None, metavar="YYYYmmdd-HHMMSS", help="which gateway run (default: newest)")
     args = ap.parse_args(argv)
-    print(plot_height(args.png, {p.stem: p for p in args.truth}, args.gateway_log))
+    try:
+        pngs = plot_log_dir(args.log_dir, args.out, args.truth, args.stamp)
+    except (FileNotFoundError, NotADirectoryError) as e:
+        print(f"plot_flight: {e}", file=sys.stderr)
+        return 2
+    for p in pngs:
+        print(p)
     return 0
 
 
