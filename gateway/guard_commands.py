@@ -47,9 +47,10 @@ from dataclasses import dataclass
 from typing import Callable
 
 from gateway import frames
-from gateway.guard_common import (AMSL_FRAMES, FRAME_GLOBAL_RELATIVE_ALT, FRAME_LOCAL_NED, RELATIVE_FRAMES, TERRAIN_FRAMES, GuardEvent,
-                                  GuardReporter, Reading, ReplyIdentity, allowed_interval, clamp, height_band,
-                                  home_amsl, is_ardupilot, position_band, put_float, targets_vehicle)
+from gateway.guard_common import (AMSL_FRAMES, FRAME_GLOBAL_RELATIVE_ALT, FRAME_LOCAL_NED, RELATIVE_FRAMES,
+                                  TERRAIN_FRAMES, GuardEvent, GuardReporter, Reading, ReplyIdentity,
+                                  allowed_interval, clamp, height_band, home_amsl, is_ardupilot, position_band,
+                                  put_float, targets_vehicle)
 from gateway.safety.altitude_filter import AltitudeFilter
 from gateway.state import VehicleState
 

@@ -131,7 +131,8 @@ async def fly_clamp(c: Client) -> dict[str, Any]:
     out["position"] = {"peak": c.peak, "final": c.height}
     await c.stretch(lambda: go_to(3.0), lambda: c.settle(3.0, 15.0))
     c.peak = -math.inf
-    await c.stretch(lambda: c.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, -3.0, 0.0)), lambda: asyncio.sleep(7.0))
+    climb = VelocityNedYaw(0.0, 0.0, -3.0, 0.0)
+    await c.stretch(lambda: c.offboard.set_velocity_ned(climb), lambda: asyncio.sleep(7.0))
     out["velocity"] = {"peak": c.peak, "final": c.height, "final_vz": c.vz}
 
     out["mission_upload"] = await attempt(c.mission.upload_mission([waypoint(0, 5.0), waypoint(1, 30.0)]))

@@ -211,7 +211,8 @@ def test_param_set_refused_in_deny_mode_and_the_value_reread() -> None:
     assert g.commands.guard_param_set(None, header, frame, 0.05) is None
     (msgid, payload), = g.rec.to_vehicle
     index, tsys, tcomp, name = struct.unpack("<hBB16s", payload)
-    assert (msgid, index, tsys, tcomp) == (MSG_PARAM_REQUEST_READ, -1, 1, 1) and name.rstrip(b"\0") == b"MIS_TAKEOFF_ALT"
+    assert (msgid, index, tsys, tcomp) == (MSG_PARAM_REQUEST_READ, -1, 1, 1)
+    assert name.rstrip(b"\0") == b"MIS_TAKEOFF_ALT"
     assert g.rec.texts[-1][0] == "MIS_TAKEOFF_ALT 20 refused"
     header, frame = param_set("MIS_TAKEOFF_ALT", NAN)
     assert make_guards(make_state()).commands.guard_param_set(None, header, frame, 0.05) is None   # not finite
