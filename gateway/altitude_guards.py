@@ -8,6 +8,7 @@ Router hooks (all on the router's I/O thread):
 * vehicle -> GCS observer: PARAM_VALUE (22), for the vehicle's takeoff height.
 * timers: the velocity/acceleration re-emitter at `filter_rate_hz` (the rate at start), the takeoff-height
   request and the event CSV flush.
+GCS frames a guard keeps from the vehicle, and the acks sent in the vehicle's name, go in the tlog.
 The guards read `commands`, `mission`, `command_timeout`, `monitor_only` and the safety band live from the
 gateway, so a parameter set from a GCS applies at once.
 """
@@ -15,7 +16,7 @@ gateway, so a parameter set from a GCS applies at once.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 from gateway import frames
 from gateway.guard_commands import MSG_COMMAND_INT, MSG_COMMAND_LONG, MSG_PARAM_SET, MSG_PARAM_VALUE, CommandGuard
@@ -27,6 +28,7 @@ from gateway.guard_position import (MSG_SET_POSITION_TARGET_GLOBAL_INT, MSG_SET_
 if TYPE_CHECKING:
     from gateway.app import Gateway
 
+Guard = Callable[[object, frames.FrameHeader, bytes], "bytes | None"]
 MSG_SET_ATTITUDE_TARGET = 82
 HOUSEKEEPING_PERIOD_S = 0.5
 
@@ -43,22 +45,37 @@ class AltitudeGuards:
                                       lambda: gw.config.gateway.command_timeout, gw.config.gateway.filter_rate_hz,
                                       gw.reemitter.clear)
         self.commands = CommandGuard(gw.filter, gw.state, self.reporter, lambda: gw.config.gateway.commands,
-                                     monitor, router.send_to_gcs, self._send_own)
+                                     monitor, self._send_gcs, self._send_own)
         self.mission = MissionGuard(gw.filter, gw.state, self.reporter, lambda: gw.config.gateway.mission,
-                                    monitor, router.send_to_gcs)
-        clock = gw.clock
+                                    monitor, self._send_gcs)
         for msgid in (MSG_SET_POSITION_TARGET_LOCAL_NED, MSG_SET_POSITION_TARGET_GLOBAL_INT):
-            router.add_guard(msgid, lambda link, h, f: self.position.guard(link, h, f, clock()))
+            router.add_guard(msgid, self._hook(self.position.guard))
         router.add_guard(MSG_SET_ATTITUDE_TARGET, self._on_attitude_target)
         for msgid in (MSG_COMMAND_LONG, MSG_COMMAND_INT):
-            router.add_guard(msgid, lambda link, h, f: self.commands.guard_command(link, h, f, clock()))
-        router.add_guard(MSG_PARAM_SET, lambda link, h, f: self.commands.guard_param_set(link, h, f, clock()))
+            router.add_guard(msgid, self._hook(self.commands.guard_command))
+        router.add_guard(MSG_PARAM_SET, self._hook(self.commands.guard_param_set))
         router.add_observer(MSG_PARAM_VALUE, self.commands.observe_param_value, from_vehicle=True)
-        router.add_guard(MSG_MISSION_COUNT, lambda link, h, f: self.mission.guard_count(link, h, f, clock()))
+        router.add_guard(MSG_MISSION_COUNT, self._hook(self.mission.guard_count))
         for msgid in (MSG_MISSION_ITEM, MSG_MISSION_ITEM_INT):
-            router.add_guard(msgid, lambda link, h, f: self.mission.guard_item(link, h, f, clock()))
-        router.call_every(1.0 / gw.config.gateway.filter_rate_hz, lambda: self.position.tick(clock()))
+            router.add_guard(msgid, self._hook(self.mission.guard_item))
+        router.call_every(1.0 / gw.config.gateway.filter_rate_hz, lambda: self.position.tick(gw.clock()))
         router.call_every(HOUSEKEEPING_PERIOD_S, self._housekeeping)
+
+    def _hook(self, judge: Callable[[object, frames.FrameHeader, bytes, float], bytes | None]) -> Guard:
+        """A router guard around `judge(link, header, frame, now)`; frames it keeps from the vehicle still go
+        in the tlog, as the app does for the GCS frames it answers itself."""
+        def guard(link: object, header: frames.FrameHeader, frame: bytes) -> bytes | None:
+            out = judge(link, header, frame, self.gw.clock())
+            if out is None and self.gw.tlog is not None:
+                self.gw.tlog.record(frame)
+            return out
+        return guard
+
+    def _send_gcs(self, frame: bytes) -> None:
+        """A reply made in the vehicle's name (COMMAND_ACK, MISSION_ACK): to every GCS and the tlog."""
+        self.gw.router.send_to_gcs(frame)
+        if self.gw.tlog is not None:
+            self.gw.tlog.record(frame)
 
     def _send_own(self, msgid: int, payload: bytes) -> None:
         self.gw.router.send_to_vehicle(self.gw.component.frame(msgid, payload))

@@ -118,3 +118,52 @@ def make_guards(state: VehicleState, config: SafetyConfig | None = None, command
 def isclose32(a: float, b: float) -> bool:
     """Equal to float32 precision."""
     return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-5)
+
+
+class FakeLink:
+    name = "gcs"
+
+    def __init__(self) -> None:
+        self.counters = type("C", (), {"frames_in": 0, "frames_out": 0, "bytes_in": 0, "bytes_out": 0,
+                                       "malformed": 0, "dropped": 0})()
+
+
+class FakeRouter:
+    """The router surface the app uses: hooks recorded, `vehicle`/`gcs` play frames through them."""
+
+    def __init__(self) -> None:
+        self.observers: dict[int, list] = {}
+        self.guards: dict[int, list] = {}
+        self.timers: list[tuple[float, object]] = []
+        self.to_vehicle: list[bytes] = []
+        self.to_gcs: list[bytes] = []
+        self.link = FakeLink()
+
+    def add_observer(self, msgid: int, fn, from_vehicle: bool) -> None:
+        self.observers.setdefault(msgid, []).append(fn)
+
+    def add_guard(self, msgid: int, fn) -> None:
+        self.guards.setdefault(msgid, []).append(fn)
+
+    def call_every(self, period: float, fn) -> None:
+        self.timers.append((period, fn))
+
+    def send_to_vehicle(self, frame: bytes) -> None:
+        self.to_vehicle.append(frame)
+
+    def send_to_gcs(self, frame: bytes) -> None:
+        self.to_gcs.append(frame)
+
+    def vehicle(self, msg: mavlink.MAVLink_message) -> None:
+        header, frame = vehicle_frame(msg)
+        for fn in self.observers.get(header.msgid, []):
+            fn(self.link, header, frame)
+
+    def gcs(self, header_frame: tuple[frames.FrameHeader, bytes]) -> bytes | None:
+        header, frame = header_frame
+        for fn in self.guards.get(header.msgid, []):
+            out = fn(self.link, header, frame)
+            if out is None:
+                return None
+            frame, header = out, frames.parse_header(out)
+        return frame
