@@ -46,7 +46,8 @@ class TlogWriter:
         self.bytes_written = 0
         self.dropped = 0
         self.error: OSError | None = None
-        self._queue: deque[tuple[float, Sequence[bytes]]] = deque()
+        # entries: (Unix time, a frame) or (Unix time, [(frame, ...), ...]): a batch as Link.read_raw yields it
+        self._queue: deque[tuple[float, object]] = deque()
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._closed = False
@@ -58,14 +59,19 @@ class TlogWriter:
         if len(self._queue) >= self.max_pending or self._closed:
             self.dropped += 1
             return
-        self._queue.append((time.time() if t is None else t, (frame,)))
+        self._queue.append((time.time() if t is None else t, frame))
 
     def record_many(self, frames: Sequence[bytes], t: float | None = None) -> None:
         """Queue several frames with one time `t` (s, Unix epoch; default now) as one entry. Never blocks."""
+        self.record_batch([(f,) for f in frames], t)
+
+    def record_batch(self, raws: Sequence[Sequence[object]], t: float | None = None) -> None:
+        """Queue the frames `r[0] for r in raws` (the batches Link.read_raw yields, kept as they are: no
+        copying on the I/O thread) with one time `t` (default now). Never blocks."""
         if len(self._queue) >= self.max_pending or self._closed:
-            self.dropped += len(frames)
+            self.dropped += len(raws)
             return
-        self._queue.append((time.time() if t is None else t, frames))
+        self._queue.append((time.time() if t is None else t, raws))
 
     def flush(self) -> None:
         """Write every queued frame now (any thread)."""
@@ -75,12 +81,23 @@ class TlogWriter:
             if n == 0 or self._file.closed:
                 return
             batch = [queue.popleft() for _ in range(n)]
-            count = sum(len(fs) for _t, fs in batch)
+            pack = _USEC.pack
+            data = bytearray()
+            count = 0
+            for t, item in batch:
+                stamp = pack(int(t * 1e6))
+                if isinstance(item, (bytes, bytearray, memoryview)):
+                    data += stamp
+                    data += item
+                    count += 1
+                else:
+                    for raw in item:                    # type: ignore[attr-defined]
+                        data += stamp
+                        data += raw[0]
+                        count += 1
             if self.error is not None:
                 self.dropped += count
                 return
-            pack = _USEC.pack
-            data = b"".join(pack(int(t * 1e6)) + bytes(f) for t, fs in batch for f in fs)
             try:
                 self._file.write(data)
                 self._file.flush()
@@ -129,12 +146,12 @@ def tap_link(link: object, writer: TlogWriter) -> None:
     send = link.send                            # type: ignore[attr-defined]
     send_to_system = link.send_to_system        # type: ignore[attr-defined]
     record = writer.record
-    record_many = writer.record_many
+    record_batch = writer.record_batch
 
     def tapped_read_raw() -> Iterator:
-        for peer, raws in read_raw():
-            record_many([r[0] for r in raws], clock())
-            yield peer, raws
+        for item in read_raw():
+            record_batch(item[1], clock())
+            yield item
 
     def tapped_send(frame: bytes) -> None:
         record(frame)
