@@ -27,7 +27,8 @@ and the bundled simulator's `autopilot.py`), and the reading(s) the gateway enfo
 * 84 frame 8 BODY_NED: PX4 ignores positions in this frame; ArduPilot reads them as an offset from the
   vehicle (MAVProxy's `position` command relies on that); the simulator reads them as absolute local
   NED. The gateway clamps z so that both the absolute and the offset reading are in the band (fresh state
-  needed). Velocity and acceleration: ArduPilot and the simulator rotate by yaw only (vertical part
+  needed); from the ground both give the band top, higher up the offset reading binds (at 2 m, 15 m up
+  becomes 6.5 m up: 8.5 m for ArduPilot, 6.5 m for an absolute reader). Velocity and acceleration: ArduPilot and the simulator rotate by yaw only (vertical part
   unchanged); PX4 rotates by the full attitude (only when all three components are used), so there the
   vertical NED part is `-sin(pitch) vx + sin(roll) cos(pitch) vy + cos(roll) cos(pitch) vz`: both
   readings are kept within the limits.
