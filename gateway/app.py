@@ -26,7 +26,7 @@ Data flow:
   every PARAM_VALUE from the autopilot: the hover thrust (gateway.hover) with `hover_thrust: auto`, the
   climb-rate map (gateway.climb_rate), and a warning when GUID_OPTIONS bit 3 disagrees with
   `thrust_semantics`. The online hover estimate is fed with every LOCAL_POSITION_NED and the thrust the
-  vehicle was last sent.
+  vehicle was last sent (under `thrust_semantics: thrust` only: a climb-rate demand says nothing of it).
 * Logs under `log_dir`: the flight CSV (gateway.flightlog) and a `.tlog` of the vehicle link, both ways,
   plus the gateway's own frames to the GCSs and the GCS frames it answered itself (gateway.tlog).
 """

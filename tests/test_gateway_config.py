@@ -87,3 +87,19 @@ def test_hover_auto_climb_rate_semantics_and_speeds(tmp_path: Path) -> None:
     assert g.hover_thrust == "auto" and g.thrust_semantics == "climb_rate"
     assert (g.climb_rate_up_mps, g.climb_rate_down_mps) == (3.0, 1.5)
     assert isinstance(g.climb_rate_up_mps, float)
+
+
+def test_param_file_location_and_a_bad_overrides_file_stops_the_cli(tmp_path: Path,
+                                                                    monkeypatch: pytest.MonkeyPatch,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    from gateway import cli
+    assert cli.param_file_path("none", tmp_path) is None and cli.param_file_path("NONE", None) is None
+    assert cli.param_file_path(str(tmp_path / "p.yaml"), tmp_path / "logs") == tmp_path / "p.yaml"
+    assert cli.param_file_path(None, tmp_path / "logs") == tmp_path / "logs" / "params.yaml"
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
+    assert cli.param_file_path(None, None) == tmp_path / "xdg" / "altguard" / "params.yaml"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("safety:\n  beta: 2\n")
+    assert cli.main(["--vehicle", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0", "--param-file", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "safety.beta" in err and str(bad) in err

@@ -179,3 +179,44 @@ def test_disk_error_is_kept_and_counted(tmp_path: Path) -> None:
     real.close()
     assert w.error is not None and w.error.errno == 28
     assert (w.frames_written, w.dropped) == (0, 2)
+
+
+class _FakeLink:
+    """The three Link methods the tap wraps."""
+
+    def __init__(self, batches: list[list[bytes]]) -> None:
+        self.batches = batches
+        self.sent: list[bytes] = []
+
+    def read_raw(self):  # noqa: ANN201
+        for batch in self.batches:
+            yield "peer", [(f, 0, 1, None) for f in batch]
+
+    def send(self, frame: bytes) -> None:
+        self.sent.append(frame)
+
+    def send_to_system(self, frame: bytes, sysid: int, exclude: object = None) -> bool:
+        if sysid == 1:
+            self.sent.append(frame)
+            return True
+        return False
+
+
+def test_tap_link_records_reads_and_sends_and_passes_everything_through(tmp_path: Path) -> None:
+    from gateway.tlog import tap_link
+    sample = [f for _n, f in _sample_frames()]
+    link = _FakeLink([sample[:2], sample[2:3]])
+    path = tmp_path / "tap.tlog"
+    with TlogWriter(path) as w:
+        tap_link(link, w)
+        got = [f for _peer, raws in link.read_raw() for f, *_ in raws]
+        link.send(sample[3])
+        assert link.send_to_system(sample[4], 1) and not link.send_to_system(sample[5], 7)
+        w.record_many([sample[5]])
+    assert got == sample[:3] and link.sent == [sample[3], sample[4]]
+    log = mavutil.mavlink_connection(str(path))
+    types = []
+    while (m := log.recv_match()) is not None:
+        types.append(m.get_type())
+    assert types == [n for n, _f in _sample_frames()]          # the unsent one not recorded by the tap
+    assert w.frames_written == 6
