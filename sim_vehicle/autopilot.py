@@ -94,10 +94,14 @@ class SetpointRejected(ValueError):
 
 @dataclass(frozen=True)
 class CommandResult:
-    """Outcome of a vehicle command: accepted, or refused with a human-readable reason."""
+    """Outcome of a vehicle command: accepted, or refused with a human-readable reason. A refusal is
+    answered MAV_RESULT_DENIED, or FAILED if `failed` (ArduPilot's answer to most refusals), or
+    UNSUPPORTED if `unsupported`."""
 
     accepted: bool
     reason: str = ""
+    failed: bool = False
+    unsupported: bool = False
 
 
 ACCEPTED = CommandResult(True)
@@ -152,9 +156,13 @@ class Home:
 
 # ----------------------------------------------------------------------------------------------- params
 
+MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16, MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = 2, 4, 6, 9
+
+
 @dataclass
 class Param:
-    """One PX4 parameter. `is_int` params are MAV_PARAM_TYPE_INT32, encoded bytewise in the float field."""
+    """One autopilot parameter. `is_int` params are integers; `param_type` is their MAV_PARAM_TYPE
+    (0: INT32 if `is_int`, else REAL32)."""
 
     name: str
     value: float | int
@@ -163,34 +171,25 @@ class Param:
     maximum: float
     read_only: bool = False
     description: str = ""
+    param_type: int = 0
+
+    @property
+    def mav_type(self) -> int:
+        """MAV_PARAM_TYPE as sent in PARAM_VALUE."""
+        if self.param_type:
+            return self.param_type
+        return MAV_PARAM_TYPE_INT32 if self.is_int else MAV_PARAM_TYPE_REAL32
 
 
-class ParamStore:
-    """The autopilot's parameters, in a fixed order (PARAM_VALUE param_index).
+class ParamTable:
+    """Parameters in a fixed order (PARAM_VALUE param_index), with validation on set.
 
-    Parameters that change the simulator's behaviour: MIS_TAKEOFF_ALT, COM_OF_LOSS_T, COM_DISARM_LAND,
-    MPC_TKO_SPEED, MPC_LAND_SPEED, MPC_XY_CRUISE. MPC_THR_HOVER is read-only: it reports the model's true
-    hover thrust (u_hover / u_z_max). MAV_SYS_ID takes effect at the next start (as in PX4: reboot).
-    The remaining INT32 ones exist because ground stations read them; they describe the simulator.
+    The wire encoding of integer parameters in the 4-byte float field is the subclass's: `decode` and
+    `wire_bytes`. Values outside [minimum, maximum], non-finite ones and read-only parameters are refused
+    (the value is then unchanged).
     """
 
-    def __init__(self, hover_thrust: float, sysid: int) -> None:
-        specs = [
-            Param("MPC_THR_HOVER", hover_thrust, False, 0.0, 1.0, True, "hover thrust, normalised"),
-            Param("MIS_TAKEOFF_ALT", 2.5, False, 0.0, 1000.0, False, "takeoff height above home, m"),
-            Param("COM_OF_LOSS_T", 0.5, False, 0.0, 60.0, False, "offboard setpoint loss timeout, s"),
-            Param("COM_DISARM_LAND", 2.0, False, 0.0, 20.0, False, "auto-disarm delay after landing, s"),
-            Param("MPC_TKO_SPEED", 1.5, False, 0.1, 5.0, False, "takeoff climb speed, m/s"),
-            Param("MPC_LAND_SPEED", 0.7, False, 0.1, 5.0, False, "landing descent speed, m/s"),
-            Param("MPC_XY_CRUISE", 5.0, False, 0.1, 20.0, False, "RTL horizontal speed, m/s"),
-            Param("MAV_SYS_ID", sysid, True, 1, 250, False, "MAVLink system id (applies at restart)"),
-            Param("MAV_COMP_ID", 1, True, 1, 1, True, "MAVLink component id of the autopilot"),
-            Param("MAV_TYPE", 2, True, 2, 2, True, "MAV_TYPE_QUADROTOR, as announced"),
-            Param("COM_RC_IN_MODE", 4, True, 0, 4, False, "4: no stick input (the simulator has no RC)"),
-            Param("NAV_DLL_ACT", 0, True, 0, 6, False, "data link loss action (0: disabled)"),
-            Param("NAV_RCL_ACT", 0, True, 0, 6, False, "RC loss action (no RC: disabled)"),
-            Param("COM_OBL_RC_ACT", 5, True, 0, 7, True, "offboard loss action: 5 Hold (what the sim does)"),
-        ]
+    def __init__(self, specs: list[Param]) -> None:
         self._params: dict[str, Param] = {p.name: p for p in specs}
         self._order: list[str] = [p.name for p in specs]
 
@@ -219,8 +218,16 @@ class ParamStore:
         """Current value of a known parameter."""
         return self._params[name].value
 
+    def decode(self, p: Param, raw: bytes) -> float | int:
+        """The value meant by the 4 raw bytes of PARAM_SET.param_value for `p`."""
+        raise NotImplementedError
+
+    def wire_bytes(self, p: Param) -> bytes:
+        """The 4 bytes of PARAM_VALUE.param_value for `p`."""
+        raise NotImplementedError
+
     def set_from_wire(self, name: str, raw: bytes) -> tuple[Param | None, str]:
-        """Set `name` from the 4 raw bytes of PARAM_SET.param_value (INT32 bytewise, as PX4 decodes it).
+        """Set `name` from the 4 raw bytes of PARAM_SET.param_value.
 
         Returns (param, error); param is None if unknown; error is "" when the value was stored, else why
         it was not (the value is then unchanged).
@@ -228,18 +235,58 @@ class ParamStore:
         p = self._params.get(name)
         if p is None:
             return None, f"unknown parameter {name}"
-        if p.is_int:
-            value: float | int = struct.unpack("<i", raw)[0]
-        else:
-            value = struct.unpack("<f", raw)[0]
-            if not math.isfinite(value):
-                return p, f"{name}: value not finite"
+        return p, self._store(p, self.decode(p, raw))
+
+    def set_value(self, name: str, value: float) -> tuple[Param | None, str]:
+        """Set `name` to the number `value` (integers rounded to the nearest), validated as on the wire."""
+        p = self._params.get(name)
+        if p is None:
+            return None, f"unknown parameter {name}"
+        if p.is_int and math.isfinite(value):
+            value = int(round(value))
+        return p, self._store(p, value)
+
+    def _store(self, p: Param, value: float | int) -> str:
+        if not math.isfinite(value):
+            return f"{p.name}: value not finite"
         if p.read_only:
-            return p, f"{name} is read-only"
+            return f"{p.name} is read-only"
         if not p.minimum <= value <= p.maximum:
-            return p, f"{name}: {value} outside [{p.minimum:g}, {p.maximum:g}]"
+            return f"{p.name}: {value:g} outside [{p.minimum:g}, {p.maximum:g}]"
         p.value = value
-        return p, ""
+        return ""
+
+
+class ParamStore(ParamTable):
+    """PX4's parameters (INT32 params encoded bytewise in the float field, as PX4 does).
+
+    Parameters that change the simulator's behaviour: MIS_TAKEOFF_ALT, COM_OF_LOSS_T, COM_DISARM_LAND,
+    MPC_TKO_SPEED, MPC_LAND_SPEED, MPC_XY_CRUISE. MPC_THR_HOVER is read-only: it reports the model's true
+    hover thrust (u_hover / u_z_max). MAV_SYS_ID takes effect at the next start (as in PX4: reboot).
+    The remaining INT32 ones exist because ground stations read them; they describe the simulator.
+    """
+
+    def __init__(self, hover_thrust: float, sysid: int) -> None:
+        super().__init__([
+            Param("MPC_THR_HOVER", hover_thrust, False, 0.0, 1.0, True, "hover thrust, normalised"),
+            Param("MIS_TAKEOFF_ALT", 2.5, False, 0.0, 1000.0, False, "takeoff height above home, m"),
+            Param("COM_OF_LOSS_T", 0.5, False, 0.0, 60.0, False, "offboard setpoint loss timeout, s"),
+            Param("COM_DISARM_LAND", 2.0, False, 0.0, 20.0, False, "auto-disarm delay after landing, s"),
+            Param("MPC_TKO_SPEED", 1.5, False, 0.1, 5.0, False, "takeoff climb speed, m/s"),
+            Param("MPC_LAND_SPEED", 0.7, False, 0.1, 5.0, False, "landing descent speed, m/s"),
+            Param("MPC_XY_CRUISE", 5.0, False, 0.1, 20.0, False, "RTL horizontal speed, m/s"),
+            Param("MAV_SYS_ID", sysid, True, 1, 250, False, "MAVLink system id (applies at restart)"),
+            Param("MAV_COMP_ID", 1, True, 1, 1, True, "MAVLink component id of the autopilot"),
+            Param("MAV_TYPE", 2, True, 2, 2, True, "MAV_TYPE_QUADROTOR, as announced"),
+            Param("COM_RC_IN_MODE", 4, True, 0, 4, False, "4: no stick input (the simulator has no RC)"),
+            Param("NAV_DLL_ACT", 0, True, 0, 6, False, "data link loss action (0: disabled)"),
+            Param("NAV_RCL_ACT", 0, True, 0, 6, False, "RC loss action (no RC: disabled)"),
+            Param("COM_OBL_RC_ACT", 5, True, 0, 7, True, "offboard loss action: 5 Hold (what the sim does)"),
+        ])
+
+    def decode(self, p: Param, raw: bytes) -> float | int:
+        """INT32 bytewise (the integer's bytes in the float's place), REAL32 as the float."""
+        return struct.unpack("<i", raw)[0] if p.is_int else struct.unpack("<f", raw)[0]
 
     def wire_bytes(self, p: Param) -> bytes:
         """The 4 bytes of PARAM_VALUE.param_value for `p` (INT32 bytewise)."""
@@ -285,12 +332,31 @@ def _rot_yaw(yaw: float, v: tuple[float, float, float]) -> tuple[float, float, f
 
 # --------------------------------------------------------------------------------------------- autopilot
 
+MAV_AUTOPILOT_PX4 = 12
+# MAV_MODE_FLAG bits of HEARTBEAT.base_mode
+MODE_FLAG_CUSTOM, MODE_FLAG_AUTO, MODE_FLAG_GUIDED, MODE_FLAG_STABILIZE = 1, 4, 8, 16
+MODE_FLAG_MANUAL_INPUT, MODE_FLAG_ARMED = 64, 128
+# MAV_STATE
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE = 3, 4
+
+
 class Autopilot:
     """The simulated vehicle: model, controllers and PX4-like mode machine. Call `step()` every dt.
 
     Messages for the ground station (STATUSTEXT) are queued in `statustexts` as (severity, text);
     severity is MAV_SEVERITY (3 error, 4 warning, 6 info).
+
+    Class attributes describe the protocol differences of a flavour (`sim_vehicle.ardupilot` is the other):
+    `flavour` (its --autopilot name), `mav_autopilot` (HEARTBEAT.autopilot), `takeoff_param7_relative` (NAV_TAKEOFF param7 is a height above
+    home instead of AMSL), `reposition_in_command_long` (DO_REPOSITION accepted in COMMAND_LONG, not only
+    COMMAND_INT), `mission_item0_is_home` (mission item 0 is the home position, as ArduPilot stores it).
     """
+
+    flavour = "px4"
+    mav_autopilot = MAV_AUTOPILOT_PX4
+    takeoff_param7_relative = False
+    reposition_in_command_long = True
+    mission_item0_is_home = False
 
     def __init__(self, config: SimConfig, sysid: int = 1, dt: float = 0.001) -> None:
         self.config = config
@@ -302,7 +368,7 @@ class Autopilot:
         self.home = Home(config.home_lat_deg, config.home_lon_deg, config.home_alt_amsl_m)
         self.hover_thrust = config.params.u_hover / config.params.u_z_max
         self._m_over_b = config.params.mass_kg / config.params.thrust_factor
-        self.params = ParamStore(self.hover_thrust, sysid)
+        self.params: ParamTable = self._make_params(self.hover_thrust, sysid)
         self.mode = Mode.HOLD
         self.armed = False
         self.statustexts: list[tuple[int, str]] = []
@@ -321,7 +387,39 @@ class Autopilot:
         self._att_ref = [0.0, 0.0, 0.0]
         self._takeoff_target_z = 0.0
 
+    def _make_params(self, hover_thrust: float, sysid: int) -> ParamTable:
+        return ParamStore(hover_thrust, sysid)
+
     # ------------------------------------------------------------------ state views
+    @property
+    def mode_name(self) -> str:
+        """Name of the mode the vehicle reports (truth log, status line)."""
+        return self.mode.name
+
+    @property
+    def custom_mode(self) -> int:
+        """HEARTBEAT.custom_mode of the reported mode."""
+        return self.mode.custom_mode
+
+    @property
+    def base_mode(self) -> int:
+        """HEARTBEAT.base_mode (MAV_MODE_FLAG bits), as PX4 fills it."""
+        base = MODE_FLAG_CUSTOM | MODE_FLAG_STABILIZE | MODE_FLAG_GUIDED
+        if self.mode.value[0] in (4, 6):
+            base |= MODE_FLAG_AUTO
+        if self.armed:
+            base |= MODE_FLAG_ARMED
+        return base
+
+    @property
+    def system_status(self) -> int:
+        """HEARTBEAT.system_status (MAV_STATE): ACTIVE when armed, else STANDBY."""
+        return MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY
+
+    def decode_custom_mode(self, custom_mode: int) -> tuple[int, int]:
+        """SET_MODE.custom_mode as the (param2, param3) of MAV_CMD_DO_SET_MODE: PX4 (main, sub)."""
+        return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
     @property
     def time_s(self) -> float:
         """Simulation time, s."""
@@ -446,8 +544,10 @@ class Autopilot:
         self._enter_hold_reference()
         return ACCEPTED
 
-    def reposition(self, lat_deg: float, lon_deg: float, alt_amsl_m: float, yaw_rad: float) -> CommandResult:
-        """MAV_CMD_DO_REPOSITION: HOLD at a new point; NaN fields keep the current value."""
+    def reposition(self, lat_deg: float, lon_deg: float, alt_amsl_m: float, yaw_rad: float,
+                   flags: int = 0) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION: HOLD at a new point; NaN fields keep the current value. `flags`
+        (param2, MAV_DO_REPOSITION_FLAGS) are not used by PX4."""
         if not self.armed or self.model.on_ground:
             return self._refuse("Reposition denied: not flying")
         values = (lat_deg, lon_deg, alt_amsl_m, yaw_rad)
@@ -487,6 +587,10 @@ class Autopilot:
     def _refuse(self, reason: str) -> CommandResult:
         self._say(4, reason)
         return _denied(reason)
+
+    def _fail(self, reason: str) -> CommandResult:
+        self._say(4, reason)
+        return CommandResult(False, reason, failed=True)
 
     # ------------------------------------------------------------------ setpoints
     def set_attitude_target(self, type_mask: int, q: tuple[float, float, float, float],
@@ -682,31 +786,51 @@ class Autopilot:
             self._ground_since = None
             if self.armed:
                 self._airborne_since_arm = True
-        if self.mode is Mode.OFFBOARD and t - self._last_setpoint_time > float(self.params.value("COM_OF_LOSS_T")):
-            self._say(4, "Offboard setpoints lost: switching to Hold")
-            self._switch(Mode.HOLD)
-            self._enter_hold_reference()
+        self._check_setpoint_timeout(t)
         if not self.armed:
             return
-        if self.landed and self._airborne_since_arm:
-            if self.mode in (Mode.LAND, Mode.RTL):
-                self._do_disarm("Landed: disarmed")
-                self._switch(Mode.HOLD)
-                self._enter_hold_reference()
-            elif t - self._ground_since >= LANDED_DWELL_S + float(self.params.value("COM_DISARM_LAND")):
-                self._do_disarm("Landed: auto-disarmed")
+        if self._check_landed(t):
             return
         if self.mode is Mode.TAKEOFF:
             self._advance_takeoff()
         elif self.mode is Mode.LAND:
-            speed = float(self.params.value("MPC_LAND_SPEED"))
+            speed = self._land_speed_mps()
             self._pos_ref[2] = min(self._pos_ref[2] + speed * self.dt, 1.0)
             self._vel_ref = [0.0, 0.0, speed]
         elif self.mode is Mode.RTL:
             self._advance_rtl()
 
+    def _check_setpoint_timeout(self, t: float) -> None:
+        """PX4: offboard setpoints older than COM_OF_LOSS_T switch OFFBOARD to HOLD."""
+        if self.mode is Mode.OFFBOARD and t - self._last_setpoint_time > float(self.params.value("COM_OF_LOSS_T")):
+            self._say(4, "Offboard setpoints lost: switching to Hold")
+            self._switch(Mode.HOLD)
+            self._enter_hold_reference()
+
+    def _check_landed(self, t: float) -> bool:
+        """Armed: the land detector's consequences. True if nothing else may run this step (landed after
+        a flight). PX4: disarm at once in LAND/RTL, else after COM_DISARM_LAND."""
+        if not (self.landed and self._airborne_since_arm):
+            return False
+        if self.mode in (Mode.LAND, Mode.RTL):
+            self._do_disarm("Landed: disarmed")
+            self._switch(Mode.HOLD)
+            self._enter_hold_reference()
+        elif t - self._ground_since >= LANDED_DWELL_S + float(self.params.value("COM_DISARM_LAND")):
+            self._do_disarm("Landed: auto-disarmed")
+        return True
+
+    def _takeoff_speed_mps(self) -> float:
+        return float(self.params.value("MPC_TKO_SPEED"))
+
+    def _land_speed_mps(self) -> float:
+        return float(self.params.value("MPC_LAND_SPEED"))
+
+    def _rtl_speed_mps(self) -> float:
+        return float(self.params.value("MPC_XY_CRUISE"))
+
     def _advance_takeoff(self) -> None:
-        speed = float(self.params.value("MPC_TKO_SPEED"))
+        speed = self._takeoff_speed_mps()
         target = self._takeoff_target_z
         z_ref = self._pos_ref[2]
         if z_ref > target:
@@ -720,7 +844,7 @@ class Autopilot:
             self._say(6, "Takeoff complete: holding")
 
     def _advance_rtl(self) -> None:
-        speed = float(self.params.value("MPC_XY_CRUISE"))
+        speed = self._rtl_speed_mps()
         dx, dy = -self._pos_ref[0], -self._pos_ref[1]
         dist = math.hypot(dx, dy)
         step = speed * self.dt
@@ -758,11 +882,16 @@ class Autopilot:
             u_z -= self._m_over_b * accel_down_ff
         return u_z, u_phi, u_theta, u_psi
 
-    def _attitude_control(self, sp: AttitudeSetpoint) -> tuple[float, float, float, float]:
+    def _attitude_reference(self, sp: AttitudeSetpoint) -> list[float]:
+        """The attitude reference (roll, pitch, yaw, rad), advanced by the setpoint's body rates if any."""
         ref = self._att_ref
         if sp.rates_rad_s is not None:
             for i in range(3):
                 ref[i] += sp.rates_rad_s[i] * self.dt
+        return ref
+
+    def _attitude_control(self, sp: AttitudeSetpoint) -> tuple[float, float, float, float]:
+        ref = self._attitude_reference(sp)
         return self.attitude_controller.control_floats(self.model.state_tuple, ref[0], ref[1], ref[2], sp.thrust)
 
     def _trajectory_control(self, sp: TrajectorySetpoint) -> tuple[float, float, float, float]:

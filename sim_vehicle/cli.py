@@ -1,7 +1,10 @@
-"""`sim-vehicle`: run the simulated bicopter in real time, speaking MAVLink 2 over UDP like PX4.
+"""`sim-vehicle`: run the simulated bicopter in real time, speaking MAVLink 2 over UDP like PX4 or ArduCopter.
 
     sim-vehicle --connect udpout:127.0.0.1:14540 [--config FILE] [--sysid N] [--truth-log FILE]
-    sim-vehicle --connect udpin:0.0.0.0:14550
+    sim-vehicle --connect udpin:0.0.0.0:14550 --autopilot ardupilot [--param GUID_OPTIONS=8 ...]
+
+`--autopilot px4` (default) is `sim_vehicle.autopilot`, `--autopilot ardupilot` is `sim_vehicle.ardupilot`.
+`--param NAME=VALUE` sets a parameter at start, as if it had been saved (validated like a PARAM_SET).
 
 One thread: 1 ms physics steps kept in step with the wall clock (several steps per wake-up when late),
 sleeping in `select` on the socket until the next step is due. A status line goes to stderr every second.
@@ -12,6 +15,7 @@ prints one line and exits with code 2.
 from __future__ import annotations
 
 import argparse
+import math
 import select
 import signal
 import sys
@@ -19,6 +23,7 @@ import time
 from pathlib import Path
 from typing import TextIO
 
+from .ardupilot import ArduPilotAutopilot
 from .autopilot import Autopilot
 from .mavlink_io import MavlinkVehicle, UdpEndpoint, parse_connect_url
 from .model import load_sim_config
@@ -27,6 +32,7 @@ STEP_S = 0.001
 MAX_STEPS_PER_WAKE = 50        # service the socket at least every 50 ms of simulated time when late
 MAX_LAG_S = 0.5                # further behind than this: give up catching up, re-anchor the clock
 TRUTH_HEADER = "t,x,y,z,vx,vy,vz,roll,pitch,yaw,p,q,r,omega1,omega2,tilt1,tilt2,u_z,mode,armed"
+AUTOPILOTS: dict[str, type[Autopilot]] = {cls.flavour: cls for cls in (Autopilot, ArduPilotAutopilot)}
 
 
 class TruthLog:
@@ -54,7 +60,7 @@ class TruthLog:
             f"{m.time_s:.3f},{s[0]:.4f},{s[1]:.4f},{s[2]:.4f},{s[3]:.4f},{s[4]:.4f},{s[5]:.4f},"
             f"{s[6]:.5f},{s[7]:.5f},{s[8]:.5f},{s[9]:.5f},{s[10]:.5f},{s[11]:.5f},"
             f"{w[0]:.2f},{w[1]:.2f},{d[0]:.5f},{d[1]:.5f},{m.applied_u_virtual[0]:.1f},"
-            f"{ap.mode.name},{int(ap.armed)}\n")
+            f"{ap.mode_name},{int(ap.armed)}\n")
 
     def flush(self) -> None:
         if self._lines:
@@ -76,7 +82,27 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--truth-log", metavar="FILE", help="write ground truth as CSV to FILE")
     p.add_argument("--truth-rate", type=float, default=50.0, metavar="HZ",
                    help="truth log rate, Hz (default 50; at most 1000)")
+    p.add_argument("--autopilot", choices=sorted(AUTOPILOTS), default="px4",
+                   help="autopilot flavour the vehicle shows (default px4)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter at start (repeatable)")
     return p
+
+
+def _apply_params(autopilot: Autopilot, assignments: list[str]) -> str:
+    """Apply --param NAME=VALUE assignments; return the first error ("" if none)."""
+    for text in assignments:
+        name, sep, value_text = text.partition("=")
+        try:
+            value = float(value_text)
+        except ValueError:
+            value = math.nan
+        if not sep or not name or math.isnan(value):
+            return f"--param {text!r}: expected NAME=NUMBER"
+        param, error = autopilot.params.set_value(name.strip().upper(), value)
+        if param is None or error:
+            return f"--param {text!r}: {error}"
+    return ""
 
 
 def _fail(message: str) -> int:
@@ -106,7 +132,11 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     truth = None
     try:
-        autopilot = Autopilot(config, sysid=args.sysid, dt=STEP_S)
+        autopilot = AUTOPILOTS[args.autopilot](config, sysid=args.sysid, dt=STEP_S)
+        error = _apply_params(autopilot, args.param)
+        if error:
+            endpoint.close()
+            return _fail(error)
         vehicle = MavlinkVehicle(autopilot, endpoint, args.sysid, dict(config.telemetry_rates_hz))
         if args.truth_log:
             truth = TruthLog(Path(args.truth_log), max(1, round(1.0 / (args.truth_rate * STEP_S))))
@@ -138,7 +168,7 @@ def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None) -> None:
     next_status = time.monotonic() + 1.0
     lag_resets = 0
     reported_reject = ""
-    print(f"sim-vehicle: sysid {vehicle.sysid} on {vehicle.endpoint.spec.mode}:{vehicle.endpoint.spec.host}:"
+    print(f"sim-vehicle: {ap.flavour} sysid {vehicle.sysid} on {vehicle.endpoint.spec.mode}:{vehicle.endpoint.spec.host}:"
           f"{vehicle.endpoint.spec.port}", file=sys.stderr, flush=True)
     while not stop:
         wall = time.monotonic()
@@ -172,7 +202,7 @@ def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None) -> None:
 def status_line(ap: Autopilot, vehicle: MavlinkVehicle, lag_resets: int) -> str:
     """One line: sim time, mode, armed, height, input/output counters."""
     c = vehicle.counters
-    return (f"sim-vehicle t={ap.time_s:.1f} mode={ap.mode.name} armed={int(ap.armed)} h={ap.height_m:.2f} "
+    return (f"sim-vehicle t={ap.time_s:.1f} mode={ap.mode_name} armed={int(ap.armed)} h={ap.height_m:.2f} "
             f"rx={c.rx_frames} garbage={c.rx_garbage} badcrc={c.rx_bad_crc} unknown={c.rx_unknown} "
             f"sp_ok={ap.setpoints_accepted} sp_bad={ap.setpoints_rejected} cmds={c.commands} "
             f"errors={c.handler_errors} tx={c.tx_frames} peers={len(vehicle.endpoint.peers)} lag_resets={lag_resets}")

@@ -1,11 +1,17 @@
-"""MAVLink 2 over UDP for the simulated vehicle: what a PX4 autopilot shows a GCS or an SDK.
+"""MAVLink 2 over UDP for the simulated vehicle: what a PX4 (or ArduCopter) autopilot shows a GCS or an SDK.
 
 One `MavlinkVehicle` owns a UDP socket (`udpin:HOST:PORT`: bound, answers every peer it hears from;
 `udpout:HOST:PORT`: sends to that address and reads the replies) and speaks for component 1 of system
-`sysid`: HEARTBEAT, COMMAND_LONG/COMMAND_INT with a COMMAND_ACK for each, the PARAM protocol (INT32
-bytewise), AUTOPILOT_VERSION, REQUEST_MESSAGE, SET/GET_MESSAGE_INTERVAL, TIMESYNC, a MAVLink-FTP NAK,
-the mission upload/download handshake (items are stored, not flown), offboard setpoints, and the
-telemetry streams. Frames go out as MAVLink 2; MAVLink 1 frames are still read.
+`sysid`: HEARTBEAT, COMMAND_LONG/COMMAND_INT with a COMMAND_ACK for each, SET_MODE, the PARAM protocol,
+AUTOPILOT_VERSION, REQUEST_MESSAGE, SET/GET_MESSAGE_INTERVAL, TIMESYNC, a MAVLink-FTP NAK, the mission
+upload/download handshake (items are stored, not flown), offboard/guided setpoints, and the telemetry
+streams. Frames go out as MAVLink 2; MAVLink 1 frames are still read.
+
+The flavour is the autopilot's (`Autopilot` for PX4, `sim_vehicle.ardupilot.ArduPilotAutopilot`): it
+gives the HEARTBEAT fields, the parameter table and its encoding (PX4: INT32 bytewise; ArduPilot: every
+type as a C cast to float), what NAV_TAKEOFF param7 means (PX4: AMSL; ArduPilot: above home), whether
+DO_REPOSITION is taken in COMMAND_LONG (ArduPilot: COMMAND_INT only), and whether mission item 0 is the
+home position (ArduPilot: it is served as home on download, whatever was uploaded there).
 
 Incoming datagrams are split into frames here (each datagram is independent), so garbage, truncated
 frames, bad CRCs and unknown message ids are counted per kind, and no peer input can raise out of
@@ -50,7 +56,15 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+ARDUPILOT_CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                          | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                          | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                          | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                          | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                          | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+                          | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION)
 PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 0xFF     # 1.14.0 release: the PX4 behaviour emulated
+ARDUCOPTER_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 0xFF   # ArduCopter 4.5.7 official: the one emulated
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
            | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
@@ -204,6 +218,15 @@ def _clamp_int(value: float, lo: int, hi: int) -> int:
     return max(lo, min(hi, int(round(value))))
 
 
+def _mav_result(result: CommandResult) -> int:
+    """MAV_RESULT of a command outcome."""
+    if result.accepted:
+        return MAV_RESULT_ACCEPTED
+    if result.unsupported:
+        return MAV_RESULT_UNSUPPORTED
+    return mavlink.MAV_RESULT_FAILED if result.failed else MAV_RESULT_DENIED
+
+
 # --------------------------------------------------------------------------------------------- vehicle
 
 class MavlinkVehicle:
@@ -236,6 +259,7 @@ class MavlinkVehicle:
             "MISSION_REQUEST_INT": self._on_mission_request, "MISSION_REQUEST": self._on_mission_request,
             "MISSION_COUNT": self._on_mission_count, "MISSION_ITEM_INT": self._on_mission_item_int,
             "MISSION_ITEM": self._on_mission_item, "MISSION_CLEAR_ALL": self._on_mission_clear_all,
+            "SET_MODE": self._on_set_mode,
         }
         self._builders: dict[str, Callable[[], object]] = {
             "HEARTBEAT": self._heartbeat, "ATTITUDE": self._attitude, "ATTITUDE_QUATERNION": self._attitude_q,
@@ -361,6 +385,12 @@ class MavlinkVehicle:
         if not self._for_me(msg.target_system, msg.target_component):
             return
         p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+        if msg.command == mavlink.MAV_CMD_NAV_TAKEOFF and self.ap.takeoff_param7_relative:
+            p[6] += self.ap.home.alt_amsl_m          # above home (ArduPilot) -> AMSL, NaN stays NaN
+        elif msg.command == mavlink.MAV_CMD_DO_REPOSITION and not self.ap.reposition_in_command_long:
+            self.counters.commands += 1
+            self._ack(msg, msg.command, MAV_RESULT_UNSUPPORTED)
+            return
         self._command(msg, msg.command, p)
 
     def _on_command_int(self, msg, frame: bytes) -> None:
@@ -406,7 +436,7 @@ class MavlinkVehicle:
                 result = MAV_RESULT_DENIED
         elif command == mavlink.MAV_CMD_DO_SET_MODE:
             if not math.isfinite(p[0]) or not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                self.statustext(4, "Mode change denied: only PX4 custom modes are supported")
+                self.statustext(4, "Mode change denied: only custom modes are supported")
                 result = MAV_RESULT_DENIED
             elif not (math.isfinite(p[1]) and math.isfinite(p[2])):
                 result = MAV_RESULT_DENIED
@@ -422,7 +452,8 @@ class MavlinkVehicle:
             result = ap.hold()
         elif command == mavlink.MAV_CMD_DO_REPOSITION:
             yaw = math.radians(p[3]) if math.isfinite(p[3]) else p[3]
-            result = ap.reposition(p[4], p[5], p[6], yaw)
+            flags = int(p[1]) if math.isfinite(p[1]) else 0
+            result = ap.reposition(p[4], p[5], p[6], yaw, flags)
         elif command == mavlink.MAV_CMD_DO_CHANGE_ALTITUDE:
             result = ap.change_altitude(p[0], int(p[1]) if math.isfinite(p[1]) else -1)
         elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -442,9 +473,27 @@ class MavlinkVehicle:
         else:
             result = MAV_RESULT_UNSUPPORTED
         if isinstance(result, CommandResult):
-            result = MAV_RESULT_ACCEPTED if result.accepted else MAV_RESULT_DENIED
+            result = _mav_result(result)
         self.service_statustexts()
         self._ack(msg, command, result)
+        self.service_announce()
+
+    def _on_set_mode(self, msg, frame: bytes) -> None:
+        """SET_MODE (11): like DO_SET_MODE with the custom mode; answered with a COMMAND_ACK for command 11
+        (ArduPilot does; PX4 answers the DO_SET_MODE it turns it into, 176)."""
+        if not self._for_me(msg.target_system):
+            return
+        self.counters.commands += 1
+        ack_command = (mavlink.MAVLINK_MSG_ID_SET_MODE if self.ap.mav_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+                       else mavlink.MAV_CMD_DO_SET_MODE)
+        if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self.statustext(4, "Mode change denied: only custom modes are supported")
+            self._ack(msg, ack_command, MAV_RESULT_DENIED)
+            return
+        main, sub = self.ap.decode_custom_mode(msg.custom_mode)
+        result = self.ap.set_mode(main, sub)
+        self.service_statustexts()
+        self._ack(msg, ack_command, _mav_result(result))
         self.service_announce()
 
     def service_statustexts(self) -> None:
@@ -455,7 +504,7 @@ class MavlinkVehicle:
 
     def service_announce(self) -> None:
         """Send a HEARTBEAT at once if armed state or mode changed (clients wait for it after an ack)."""
-        announced = (self.ap.armed, self.ap.mode)
+        announced = (self.ap.armed, self.ap.custom_mode)
         if announced != self._last_announced:
             self._last_announced = announced
             self._send(self._heartbeat())
@@ -521,7 +570,7 @@ class MavlinkVehicle:
     def _send_param(self, index: int) -> None:
         store = self.ap.params
         p = store.by_index(index)
-        ptype = mavlink.MAV_PARAM_TYPE_INT32 if p.is_int else mavlink.MAV_PARAM_TYPE_REAL32
+        ptype = p.mav_type
         name = p.name.encode("ascii")
         msg = mavlink.MAVLink_param_value_message(name, 0.0, ptype, len(store), index)
         payload = struct.pack("<4sHH16sB", store.wire_bytes(p), len(store), index, name, ptype)
@@ -574,16 +623,27 @@ class MavlinkVehicle:
     def _mission_ack(self, msg, mission_type: int, result: int) -> None:
         self._send(self.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result, mission_type))
 
+    def _mission_items(self, mission_type: int) -> list[tuple]:
+        """The stored items of `mission_type` as served on download. ArduPilot: item 0 of the mission is
+        always the home position (frame GLOBAL, altitude AMSL), also when nothing was uploaded."""
+        items = self.missions.get(mission_type, [])
+        if not (self.ap.mission_item0_is_home and mission_type == mavlink.MAV_MISSION_TYPE_MISSION):
+            return items
+        h = self.ap.home
+        home = (0, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 0.0, 0.0, 0.0,
+                int(round(h.lat_deg * 1e7)), int(round(h.lon_deg * 1e7)), float(h.alt_amsl_m), mission_type)
+        return [home, *items[1:]]
+
     def _on_mission_request_list(self, msg, frame: bytes) -> None:
         if self._for_me(msg.target_system, msg.target_component):
-            items = self.missions.get(msg.mission_type, [])
+            items = self._mission_items(msg.mission_type)
             self._send(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), len(items),
                                                      msg.mission_type))
 
     def _on_mission_request(self, msg, frame: bytes) -> None:
         if not self._for_me(msg.target_system, msg.target_component):
             return
-        items = self.missions.get(msg.mission_type, [])
+        items = self._mission_items(msg.mission_type)
         if 0 <= msg.seq < len(items):
             self._send(self.mav.mission_item_int_encode(msg.get_srcSystem(), msg.get_srcComponent(),
                                                         *items[msg.seq]))
@@ -647,15 +707,8 @@ class MavlinkVehicle:
 
     def _heartbeat(self):
         ap = self.ap
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED \
-            | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-        if ap.mode.value[0] in (4, 6):
-            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-        if ap.armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        status = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
-        return self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
-                                         ap.mode.custom_mode, status, 3)
+        return self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, ap.mav_autopilot, ap.base_mode,
+                                         ap.custom_mode, ap.system_status, 3)
 
     def _attitude(self):
         s = self.ap.state
@@ -713,5 +766,9 @@ class MavlinkVehicle:
 
     def _autopilot_version(self):
         uid = (0x414C544755415244 ^ self.sysid) & 0xFFFFFFFFFFFFFFFF
-        return self.mav.autopilot_version_encode(CAPABILITIES, PX4_VERSION, 0, 0, 0, list(b"altguard"),
+        if self.ap.mav_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            capabilities, version = ARDUPILOT_CAPABILITIES, ARDUCOPTER_VERSION
+        else:
+            capabilities, version = CAPABILITIES, PX4_VERSION
+        return self.mav.autopilot_version_encode(capabilities, version, 0, 0, 0, list(b"altguard"),
                                                  [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)

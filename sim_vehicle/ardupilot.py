@@ -1,0 +1,530 @@
+"""ArduCopter flavour of the simulated autopilot (`sim-vehicle --autopilot ardupilot`).
+
+Same model and controllers as the PX4 flavour (`sim_vehicle.autopilot`), behind ArduCopter's protocol
+and mode semantics as a GCS or companion computer sees them (ArduCopter 4.5: GCS_MAVLink_Copter.cpp,
+mode_guided.cpp, AP_ExternalControl_Copter.cpp, Parameters.cpp, AC_WPNav/AC_PosControl):
+
+* HEARTBEAT: MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode = the mode number (`CopterMode`), base_mode
+  STABILIZE | MANUAL_INPUT | CUSTOM_MODE, GUIDED_ENABLED in the navigation modes, SAFETY_ARMED;
+  system_status STANDBY while landed (also armed on the ground), else ACTIVE. Boots in STABILIZE.
+* Modes flown: GUIDED 4, LOITER 5 and ALT_HOLD 2 (hold position: there is no stick input), BRAKE 17 (stop
+  at BRAKE_DECEL_MPS2, hold there), LAND 9 (descend, disarm on touchdown, stay in LAND), RTL 6 (home at
+  the current height, then land and disarm; RTL_ALT's climb is not simulated), STABILIZE 0 (on the ground
+  only: in flight it would need throttle from RC). Others are refused. Entering a hold mode in flight
+  holds the stopping point. Arming: GUIDED, LOITER, ALT_HOLD ("Mode not armable" elsewhere). Refusals are
+  answered MAV_RESULT_FAILED, as ArduPilot does. Auto-disarm after DISARM_DELAY s landed while armed
+  (also before a takeoff).
+* MAV_CMD_NAV_TAKEOFF (GUIDED, LOITER, ALT_HOLD; armed and landed): param7 = height above home, m
+  (NaN refused); climbs at WPNAV_SPEED_UP, then holds in the same mode. MAV_CMD_DO_REPOSITION: COMMAND_INT
+  only, in GUIDED (or with param2 bit 0, MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, which switches to GUIDED
+  first): a GUIDED position target. MAV_CMD_DO_CHANGE_ALTITUDE: unsupported (Copter does not take it).
+  NAV_LOITER_UNLIM switches to LOITER.
+* Setpoints are used in GUIDED only (else ignored, counted). SET_POSITION_TARGET_LOCAL_NED frames 1, 7,
+  8, 9: in BODY_NED (8) and BODY_OFFSET_NED (9) the position is an offset from the vehicle rotated by its
+  heading, and a yaw is relative to the heading; LOCAL_OFFSET_NED (7) is an unrotated offset. GUIDED
+  holds the last position target forever; a velocity or acceleration target older than GUID_TIMEOUT
+  becomes zero velocity (the vehicle stops). Position targets are not flown from the ground (take off
+  first).
+* SET_ATTITUDE_TARGET (thrust must not be ignored; thrust_body is not read): without GUID_OPTIONS bit 3
+  the thrust field is a climb-rate demand: constrained to 0..1, exactly 0.5 holds altitude, above climbs
+  at (T - 0.5) * 2 * WPNAV_SPEED_UP, below descends at (0.5 - T) * 2 * WPNAV_SPEED_DN; the vertical
+  velocity reference follows the demand at most WPNAV_ACCEL_Z (AC_PosControl's shaping, jerk not
+  limited), the position reference integrates it, and the paper's LQR vertical gains fly it with
+  drag and tilt compensation. With GUID_OPTIONS bit 3 (8) the field is normalised thrust (constrained to
+  -1..1, negative flown as 0), with ArduPilot's angle boost (divided by the tilt cosine, faded out past
+  84 degrees). A positive demand from the ground takes off; attitude targets older than GUID_TIMEOUT
+  become level attitude at zero climb rate (also after thrust targets: the vehicle then holds altitude).
+* Parameters (`ArduPilotParams`): typed like ArduPilot's AP_Param (INT8/INT16/INT32/REAL32), every value
+  sent as its C cast to float, PARAM_SET values rounded as AP_Param::set_float does (+-0.01, then
+  truncated and constrained to the type). Unlike ArduPilot, values outside the documented range are
+  refused (with a STATUSTEXT and the old value echoed) and MOT_THST_HOVER is read-only (the model's true
+  hover thrust, u_hover / u_z_max).
+
+Units as in `sim_vehicle.autopilot` (SI, NED); ArduPilot parameters keep their own units (cm, cm/s).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, replace
+from enum import IntEnum
+
+from .autopilot import (
+    FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16, MAV_PARAM_TYPE_INT32,
+    MAV_PARAM_TYPE_REAL32, MAV_STATE_ACTIVE, MAV_STATE_STANDBY, MODE_FLAG_ARMED, MODE_FLAG_CUSTOM,
+    MODE_FLAG_GUIDED, MODE_FLAG_MANUAL_INPUT, MODE_FLAG_STABILIZE, ACCEPTED, AT_THRUST, AT_THRUST_BODY,
+    LANDED_DWELL_S, MAX_POSITION_M, VELOCITY_REF_WINDOW_M, ZERO_U, AttitudeSetpoint, Autopilot, CommandResult,
+    Mode, Param, ParamTable, SetpointRejected, TrajectorySetpoint, wrap_pi,
+)
+from .model import SimConfig
+
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3     # "SetAttitudeTarget interprets Thrust As Thrust"
+REPOSITION_FLAG_CHANGE_MODE = 1            # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+BRAKE_DECEL_MPS2 = 7.5                     # BRAKE mode's deceleration (BRAKE_MODE_DECEL_RATE 750 cm/s/s)
+STOP_DECEL_MPS2 = 2.5                      # other hold modes' stopping point (LOIT_BRK_ACCEL 250 cm/s/s)
+MIN_TILT_COS = 0.5                         # climb-rate control: tilt compensation limited to 60 degrees
+
+
+class CopterMode(IntEnum):
+    """ArduCopter flight modes (HEARTBEAT.custom_mode numbers, ArduCopter/mode.h)."""
+
+    STABILIZE = 0
+    ACRO = 1
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    CIRCLE = 7
+    LAND = 9
+    DRIFT = 11
+    SPORT = 13
+    FLIP = 14
+    AUTOTUNE = 15
+    POSHOLD = 16
+    BRAKE = 17
+    THROW = 18
+    AVOID_ADSB = 19
+    GUIDED_NOGPS = 20
+    SMART_RTL = 21
+
+
+HOLD_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.ALT_HOLD, CopterMode.BRAKE})
+FLOWN_MODES = HOLD_MODES | {CopterMode.STABILIZE, CopterMode.LAND, CopterMode.RTL}
+ARMABLE_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.ALT_HOLD})
+TAKEOFF_MODES = ARMABLE_MODES
+GUIDED_FLAG_MODES = frozenset({CopterMode.AUTO, CopterMode.RTL, CopterMode.LOITER, CopterMode.AVOID_ADSB,
+                               CopterMode.GUIDED, CopterMode.CIRCLE, CopterMode.POSHOLD, CopterMode.BRAKE,
+                               CopterMode.SMART_RTL})
+
+_INT_RANGES = {MAV_PARAM_TYPE_INT8: (-128, 127), MAV_PARAM_TYPE_INT16: (-32768, 32767),
+               MAV_PARAM_TYPE_INT32: (-2**31, 2**31 - 1)}
+
+
+def _p(name: str, value: float, ptype: int, lo: float, hi: float, description: str,
+       read_only: bool = False) -> Param:
+    return Param(name, value, ptype != MAV_PARAM_TYPE_REAL32, lo, hi, read_only, description, ptype)
+
+
+class ArduPilotParams(ParamTable):
+    """ArduCopter's parameters the simulator uses or GCSs read, in ArduPilot's units and types.
+
+    Used by the simulator: WPNAV_SPEED_UP/DN (climb-rate thrust scale, takeoff and landing speeds),
+    WPNAV_ACCEL_Z, WPNAV_SPEED / RTL_SPEED (RTL), LAND_SPEED, LAND_SPEED_HIGH, LAND_ALT_LOW, GUID_OPTIONS
+    (bit 3), GUID_TIMEOUT, DISARM_DELAY. PILOT_TKOFF_ALT (cm, ArduCopter's unit in every version) and
+    PILOT_SPEED_UP/DN only matter for throttle-stick takeoffs and pilot climb rates; there is no RC here.
+    SYSID_THISMAV applies at restart. WPNAV_SPEED defaults to 500 cm/s (ArduCopter: 1000), which the
+    bicopter's drag still allows.
+    """
+
+    def __init__(self, hover_thrust: float, sysid: int) -> None:
+        i8, i16, i32, f = MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16, MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
+        super().__init__([
+            _p("SYSID_THISMAV", sysid, i16, 1, 255, "MAVLink system id (applies at restart)"),
+            _p("FRAME_CLASS", 1, i8, 1, 1, "1: Quad, as announced", read_only=True),
+            _p("MOT_THST_HOVER", hover_thrust, f, 0.125, 0.6875, "hover thrust, normalised (true value)",
+               read_only=True),
+            _p("PILOT_TKOFF_ALT", 0.0, f, 0.0, 1000.0, "throttle-stick takeoff height, cm (no RC: unused)"),
+            _p("PILOT_SPEED_UP", 250, i16, 50, 500, "pilot max climb rate, cm/s (no RC: unused)"),
+            _p("PILOT_SPEED_DN", 0, i16, 0, 500, "pilot max descent rate, cm/s, 0: PILOT_SPEED_UP (unused)"),
+            _p("WPNAV_SPEED", 500.0, f, 20.0, 2000.0, "horizontal navigation speed, cm/s"),
+            _p("WPNAV_SPEED_UP", 250.0, f, 10.0, 1000.0, "climb speed, cm/s (guided climb rate at thrust 1)"),
+            _p("WPNAV_SPEED_DN", 150.0, f, 10.0, 500.0, "descent speed, cm/s (guided rate at thrust 0)"),
+            _p("WPNAV_ACCEL_Z", 100.0, f, 50.0, 500.0, "vertical acceleration limit, cm/s/s"),
+            _p("GUID_OPTIONS", 0, i32, 0, 2**31 - 1, "guided options bitmask (bit 3: thrust as thrust)"),
+            _p("GUID_TIMEOUT", 3.0, f, 0.1, 5.0, "guided velocity/attitude target timeout, s"),
+            _p("LAND_SPEED", 50, i16, 30, 200, "final landing descent speed, cm/s"),
+            _p("LAND_SPEED_HIGH", 0, i16, 0, 500, "landing speed above LAND_ALT_LOW, cm/s, 0: WPNAV_SPEED_DN"),
+            _p("LAND_ALT_LOW", 1000, i16, 100, 10000, "height where landing slows to LAND_SPEED, cm"),
+            _p("RTL_SPEED", 0, i16, 0, 2000, "RTL horizontal speed, cm/s, 0: WPNAV_SPEED"),
+            _p("DISARM_DELAY", 10, i8, 0, 127, "auto-disarm delay when landed, s, 0: never"),
+        ])
+
+    def decode(self, p: Param, raw: bytes) -> float | int:
+        """AP_Param::set_float: the float, for integer types nudged by +-0.01, truncated and constrained."""
+        value = struct.unpack("<f", raw)[0]
+        if not p.is_int or not math.isfinite(value):
+            return value
+        lo, hi = _INT_RANGES[p.mav_type]
+        nudged = value + (0.01 if value >= 0 else -0.01)
+        return int(max(lo, min(hi, nudged)))
+
+    def wire_bytes(self, p: Param) -> bytes:
+        """The value as a C cast to float (ArduPilot's PARAM_VALUE for every type)."""
+        return struct.pack("<f", float(p.value))
+
+
+@dataclass(frozen=True)
+class GuidedAttitude(AttitudeSetpoint):
+    """An attitude target whose thrust field is a climb-rate demand: `climb_rate_mps` up (m/s)."""
+
+    climb_rate_mps: float = 0.0
+
+
+class ArduPilotAutopilot(Autopilot):
+    """The simulated vehicle as ArduCopter (see the module docstring).
+
+    `copter_mode` is the reported mode; `mode` keeps the PX4 flavour's internal behaviour it is flown
+    with (GUIDED: HOLD, TAKEOFF or OFFBOARD with the last target; LOITER/ALT_HOLD/BRAKE/STABILIZE: HOLD).
+    """
+
+    flavour = "ardupilot"
+    mav_autopilot = MAV_AUTOPILOT_ARDUPILOTMEGA
+    takeoff_param7_relative = True
+    reposition_in_command_long = False
+    mission_item0_is_home = True
+
+    def __init__(self, config: SimConfig, sysid: int = 1, dt: float = 0.001) -> None:
+        super().__init__(config, sysid, dt)
+        self.copter_mode = CopterMode.STABILIZE
+        self._armed_at = 0.0
+        self._guided_timed_out = False
+        self._vz_shaped = 0.0                         # climb-rate control: shaped NED vertical velocity, m/s
+        self._k_z = float(self.position_controller.K[0, 2])
+        self._k_vz = float(self.position_controller.K[0, 5])
+        p = config.params
+        self._kdrag = 0.5 * p.air_density_kgpm3 * p.ref_area_m2 * p.drag_coefficient / p.mass_kg
+
+    def _make_params(self, hover_thrust: float, sysid: int) -> ParamTable:
+        return ArduPilotParams(hover_thrust, sysid)
+
+    def _cm(self, name: str) -> float:
+        """A parameter in cm (or cm/s, cm/s/s) as metres."""
+        return float(self.params.value(name)) / 100.0
+
+    # ------------------------------------------------------------------ reported mode
+    @property
+    def mode_name(self) -> str:
+        return self.copter_mode.name
+
+    @property
+    def custom_mode(self) -> int:
+        return int(self.copter_mode)
+
+    @property
+    def base_mode(self) -> int:
+        """ArduCopter's HEARTBEAT.base_mode (GCS_MAVLINK_Copter::base_mode)."""
+        base = MODE_FLAG_STABILIZE | MODE_FLAG_MANUAL_INPUT | MODE_FLAG_CUSTOM
+        if self.copter_mode in GUIDED_FLAG_MODES:
+            base |= MODE_FLAG_GUIDED
+        if self.armed:
+            base |= MODE_FLAG_ARMED
+        return base
+
+    @property
+    def system_status(self) -> int:
+        """STANDBY while landed (land_complete), else ACTIVE."""
+        return MAV_STATE_STANDBY if self.landed or (self.model.on_ground and not self.armed) else MAV_STATE_ACTIVE
+
+    def decode_custom_mode(self, custom_mode: int) -> tuple[int, int]:
+        return custom_mode, 0
+
+    @property
+    def use_thrust(self) -> bool:
+        """GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET.thrust is thrust, not a climb rate."""
+        return bool(int(self.params.value("GUID_OPTIONS")) & GUID_OPTIONS_THRUST_AS_THRUST)
+
+    # ------------------------------------------------------------------ commands
+    def set_mode(self, main: int, sub: int = 0) -> CommandResult:
+        """MAV_CMD_DO_SET_MODE / SET_MODE with custom mode `main` (the ArduCopter mode number)."""
+        try:
+            mode = CopterMode(main)
+        except ValueError:
+            return self._fail(f"Mode change failed: unknown mode {main}")
+        if mode is self.copter_mode:
+            return ACCEPTED
+        if mode not in FLOWN_MODES:
+            return self._fail(f"Mode change to {mode.name} failed: not simulated")
+        if mode is CopterMode.STABILIZE and self.armed and not self.landed:
+            return self._fail("Mode change to STABILIZE failed: needs RC throttle")
+        if mode is CopterMode.RTL:
+            return self.return_to_launch()
+        if mode is CopterMode.LAND:
+            return self.land()
+        self._enter(mode)
+        return ACCEPTED
+
+    def _enter(self, mode: CopterMode) -> None:
+        """Switch the reported mode; hold modes hold the stopping point."""
+        self.copter_mode = mode
+        self._attitude_sp = None
+        self._trajectory_sp = None
+        self._offboard_kind = None
+        self._guided_timed_out = False
+        if mode in HOLD_MODES or mode is CopterMode.STABILIZE:
+            self._switch(Mode.HOLD)
+            self._enter_stop_reference(BRAKE_DECEL_MPS2 if mode is CopterMode.BRAKE else STOP_DECEL_MPS2)
+
+    def _enter_stop_reference(self, decel_mps2: float) -> None:
+        """Hold the point where braking at `decel_mps2` stops the vehicle (NED, each axis)."""
+        self._enter_hold_reference()
+        s = self.model.state_tuple
+        for i in range(3):
+            v = s[3 + i]
+            self._pos_ref[i] = s[i] + v * abs(v) / (2.0 * decel_mps2)
+        if self.model.on_ground:
+            self._pos_ref[2] = min(self._pos_ref[2], 0.0)
+
+    def arm(self, force: bool = False) -> CommandResult:
+        """Arm (force: param2 21196 skips the checks). Only in GUIDED, LOITER, ALT_HOLD."""
+        if self.armed:
+            return ACCEPTED
+        if not force and self.copter_mode not in ARMABLE_MODES:
+            return self._fail("Arm: Mode not armable")
+        result = super().arm(force)
+        if not result.accepted:
+            return CommandResult(False, result.reason, failed=True)
+        self._armed_at = self.time_s
+        return result
+
+    def disarm(self, force: bool = False) -> CommandResult:
+        result = super().disarm(force)
+        return result if result.accepted else CommandResult(False, result.reason, failed=True)
+
+    def takeoff(self, alt_amsl_m: float) -> CommandResult:
+        """MAV_CMD_NAV_TAKEOFF to `alt_amsl_m` (param7 above home + home AMSL; NaN refused), staying in the
+        current mode (GUIDED, LOITER, ALT_HOLD), which holds the height reached."""
+        if not self.armed:
+            return self._fail("Takeoff failed: disarmed")
+        if self.copter_mode not in TAKEOFF_MODES:
+            return self._fail(f"Takeoff failed: not in {self.copter_mode.name}")
+        if not self.model.on_ground:
+            return self._fail("Takeoff failed: already flying")
+        if not math.isfinite(alt_amsl_m):
+            return self._fail("Takeoff failed: altitude not given")
+        if alt_amsl_m - self.home.alt_amsl_m <= self.height_m:
+            return self._fail("Takeoff failed: cannot take off downwards")
+        self._attitude_sp = None
+        self._trajectory_sp = None
+        self._offboard_kind = None
+        result = super().takeoff(alt_amsl_m)
+        return result if result.accepted else CommandResult(False, result.reason, failed=True)
+
+    def land(self) -> CommandResult:
+        """LAND mode: descend here (LAND_SPEED_HIGH or WPNAV_SPEED_DN above LAND_ALT_LOW, then LAND_SPEED),
+        disarm on touchdown."""
+        self._enter(CopterMode.LAND)
+        return super().land()
+
+    def return_to_launch(self) -> CommandResult:
+        """RTL: home at the current height (RTL_SPEED, 0: WPNAV_SPEED), then land and disarm."""
+        if not self.armed:
+            return self._fail("Mode change to RTL failed: disarmed")
+        self._enter(CopterMode.RTL)
+        return super().return_to_launch()
+
+    def hold(self) -> CommandResult:
+        """MAV_CMD_NAV_LOITER_UNLIM: LOITER."""
+        return self.set_mode(CopterMode.LOITER)
+
+    def reposition(self, lat_deg: float, lon_deg: float, alt_amsl_m: float, yaw_rad: float,
+                   flags: int = 0) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION (COMMAND_INT): a GUIDED position target; outside GUIDED only with the
+        change-mode flag (then GUIDED is entered). NaN fields keep the current value."""
+        if self.copter_mode is not CopterMode.GUIDED and not flags & REPOSITION_FLAG_CHANGE_MODE:
+            return self._refuse("Reposition denied: not in GUIDED")
+        if not self.armed or self.model.on_ground:
+            return self._fail("Reposition failed: not flying")
+        values = (lat_deg, lon_deg, alt_amsl_m, yaw_rad)
+        if any(math.isinf(v) for v in values):
+            return self._refuse("Reposition denied: value not finite")
+        s = self.model.state_tuple
+        target = [s[0], s[1], s[2]]
+        if not (math.isnan(lat_deg) or math.isnan(lon_deg)):
+            target[0], target[1] = self.home.to_local_xy(lat_deg, lon_deg)
+        if not math.isnan(alt_amsl_m):
+            target[2] = self.home.alt_amsl_m - alt_amsl_m
+        if any(abs(v) > MAX_POSITION_M for v in target):
+            return self._refuse("Reposition denied: target too far")
+        if self.copter_mode is not CopterMode.GUIDED:
+            self._enter(CopterMode.GUIDED)
+        nan = float("nan")
+        yaw = None if math.isnan(yaw_rad) else float(yaw_rad)
+        self._trajectory_sp = TrajectorySetpoint((target[0], target[1], target[2]), (nan, nan, nan),
+                                                 (nan, nan, nan), yaw, None)
+        self._offboard_kind = "trajectory"
+        self._guided_timed_out = False
+        self._enter_offboard()
+        return ACCEPTED
+
+    def change_altitude(self, altitude_m: float, frame: int) -> CommandResult:
+        """MAV_CMD_DO_CHANGE_ALTITUDE: ArduCopter does not take it as a command."""
+        return CommandResult(False, "DO_CHANGE_ALTITUDE not supported", unsupported=True)
+
+    # ------------------------------------------------------------------ setpoints
+    def _require_guided(self) -> None:
+        if self.copter_mode is not CopterMode.GUIDED:
+            exc = SetpointRejected(f"not in GUIDED ({self.copter_mode.name})")
+            self._reject(exc)
+            raise exc
+
+    def set_attitude_target(self, type_mask: int, q: tuple[float, float, float, float],
+                            body_rates: tuple[float, float, float], thrust: float,
+                            thrust_body_z: float | None = None) -> AttitudeSetpoint:
+        """SET_ATTITUDE_TARGET in GUIDED: thrust read as a climb rate, or as thrust with GUID_OPTIONS bit 3
+        (see the module docstring). Raises SetpointRejected (counted)."""
+        self._require_guided()
+        return super().set_attitude_target(type_mask, q, body_rates, thrust, None)
+
+    def _resolve_attitude(self, type_mask: int, q: tuple[float, float, float, float],
+                          body_rates: tuple[float, float, float], thrust: float,
+                          thrust_body_z: float | None) -> AttitudeSetpoint:
+        if type_mask & AT_THRUST:
+            raise SetpointRejected("thrust ignored (ArduCopter needs it)")
+        if not math.isfinite(thrust):
+            raise SetpointRejected("thrust not finite")
+        mask = type_mask & ~AT_THRUST_BODY
+        if self.use_thrust:
+            return super()._resolve_attitude(mask, q, body_rates, max(0.0, min(1.0, thrust)), None)
+        demand = max(0.0, min(1.0, thrust))
+        sp = super()._resolve_attitude(mask, q, body_rates, demand, None)
+        return GuidedAttitude(sp.roll_rad, sp.pitch_rad, sp.yaw_rad, sp.rates_rad_s, sp.thrust,
+                              self.climb_rate(demand))
+
+    def climb_rate(self, thrust: float) -> float:
+        """The climb rate (m/s, up) ArduCopter flies for a thrust field of 0..1 under climb-rate semantics."""
+        if thrust == 0.5:
+            return 0.0
+        if thrust > 0.5:
+            return (thrust - 0.5) * 2.0 * self._cm("WPNAV_SPEED_UP")
+        return -(0.5 - thrust) * 2.0 * self._cm("WPNAV_SPEED_DN")
+
+    def set_position_target_local(self, frame: int, type_mask: int, position: tuple[float, float, float],
+                                  velocity: tuple[float, float, float], accel: tuple[float, float, float],
+                                  yaw: float, yaw_rate: float) -> TrajectorySetpoint:
+        """SET_POSITION_TARGET_LOCAL_NED in GUIDED, ArduCopter frame semantics (module docstring)."""
+        self._require_guided()
+        return super().set_position_target_local(frame, type_mask, position, velocity, accel, yaw, yaw_rate)
+
+    def set_position_target_global(self, frame: int, type_mask: int, lat_int: int, lon_int: int, alt_m: float,
+                                   velocity: tuple[float, float, float], accel: tuple[float, float, float],
+                                   yaw: float, yaw_rate: float) -> TrajectorySetpoint:
+        """SET_POSITION_TARGET_GLOBAL_INT in GUIDED."""
+        self._require_guided()
+        return super().set_position_target_global(frame, type_mask, lat_int, lon_int, alt_m, velocity, accel,
+                                                  yaw, yaw_rate)
+
+    def _resolve_local(self, frame: int, type_mask: int, position: tuple[float, float, float],
+                       velocity: tuple[float, float, float], accel: tuple[float, float, float],
+                       yaw: float, yaw_rate: float) -> TrajectorySetpoint:
+        body = frame in (FRAME_BODY_NED, FRAME_BODY_OFFSET_NED)
+        sp = super()._resolve_local(FRAME_BODY_OFFSET_NED if frame == FRAME_BODY_NED else frame, type_mask,
+                                    position, velocity, accel, yaw, yaw_rate)
+        if body and sp.yaw_rad is not None:
+            sp = replace(sp, yaw_rad=wrap_pi(sp.yaw_rad + self.model.state_tuple[8]))
+        return sp
+
+    def _accept(self, kind: str) -> bool:
+        switched = super()._accept(kind)
+        self._guided_timed_out = False
+        if self.copter_mode is CopterMode.GUIDED and self.mode is not Mode.OFFBOARD:
+            self._offboard_kind = kind
+            self._enter_offboard()
+            return True
+        return switched
+
+    def _load_offboard_reference(self) -> None:
+        super()._load_offboard_reference()
+        if self._offboard_kind == "attitude":
+            s = self.model.state_tuple
+            self._pos_ref[2] = s[2]
+            self._vz_shaped = s[5]
+
+    # ------------------------------------------------------------------ mode machine
+    def _check_setpoint_timeout(self, t: float) -> None:
+        """GUID_TIMEOUT: an attitude target becomes level at zero climb rate; a velocity/acceleration
+        target becomes zero velocity (position targets are held for ever)."""
+        if self.mode is not Mode.OFFBOARD or self._guided_timed_out:
+            return
+        if t - self._last_setpoint_time <= float(self.params.value("GUID_TIMEOUT")):
+            return
+        self._guided_timed_out = True
+        if self._offboard_kind == "attitude" and self._attitude_sp is not None:
+            yaw = self._att_ref[2]
+            self._attitude_sp = GuidedAttitude(0.0, 0.0, yaw, None, 0.5, 0.0)
+            self._att_ref = [0.0, 0.0, yaw]
+        elif self._offboard_kind == "trajectory" and self._trajectory_sp is not None:
+            sp = self._trajectory_sp
+            nan = float("nan")
+            vel = [nan if math.isnan(sp.velocity_mps[i]) and math.isnan(sp.accel_mps2[i]) else 0.0
+                   for i in range(3)]
+            self._trajectory_sp = TrajectorySetpoint(sp.position_m, (vel[0], vel[1], vel[2]), (nan, nan, nan),
+                                                     sp.yaw_rad, None)
+
+    def _check_landed(self, t: float) -> bool:
+        """LAND/RTL disarm once landed (the mode stays); otherwise landed for DISARM_DELAY s disarms."""
+        if not self.landed:
+            return False
+        if self.mode in (Mode.LAND, Mode.RTL):
+            self._do_disarm("Landed: disarmed")
+            self._switch(Mode.HOLD)
+            self._enter_hold_reference()
+            return True
+        if self.mode is Mode.TAKEOFF:
+            return False
+        delay = float(self.params.value("DISARM_DELAY"))
+        if delay > 0 and t - max(self._ground_since, self._armed_at) >= LANDED_DWELL_S + delay:
+            self._do_disarm("Auto disarmed: landed")
+            return True
+        return False
+
+    def _takeoff_speed_mps(self) -> float:
+        return self._cm("WPNAV_SPEED_UP")
+
+    def _land_speed_mps(self) -> float:
+        if self.height_m > self._cm("LAND_ALT_LOW"):
+            high = self._cm("LAND_SPEED_HIGH")
+            return high if high > 0 else self._cm("WPNAV_SPEED_DN")
+        return self._cm("LAND_SPEED")
+
+    def _rtl_speed_mps(self) -> float:
+        speed = self._cm("RTL_SPEED")
+        return speed if speed > 0 else self._cm("WPNAV_SPEED")
+
+    # ------------------------------------------------------------------ control
+    def _control(self) -> tuple[float, float, float, float]:
+        if (self.armed and self.mode is Mode.OFFBOARD and self._offboard_kind == "trajectory"
+                and self.landed):
+            return ZERO_U               # GUIDED position/velocity targets do not take off
+        return super()._control()
+
+    def _attitude_control(self, sp: AttitudeSetpoint) -> tuple[float, float, float, float]:
+        ref = self._attitude_reference(sp)
+        s = self.model.state_tuple
+        if not isinstance(sp, GuidedAttitude):
+            u_z, u_phi, u_theta, u_psi = self.attitude_controller.control_floats(s, ref[0], ref[1], ref[2],
+                                                                                 sp.thrust)
+            return u_z * _angle_boost(math.cos(s[6]) * math.cos(s[7])), u_phi, u_theta, u_psi
+        climb = sp.climb_rate_mps
+        if self.model.on_ground and climb <= 0.0:
+            self._pos_ref[2] = s[2]
+            self._vz_shaped = 0.0
+            return ZERO_U
+        _, u_phi, u_theta, u_psi = self.attitude_controller.control_floats(s, ref[0], ref[1], ref[2], 0.0)
+        return self._climb_rate_u_z(-climb), u_phi, u_theta, u_psi
+
+    def _climb_rate_u_z(self, vz_target: float) -> float:
+        """u_z (rad^2/s^2) flying NED vertical velocity `vz_target` (m/s): the reference velocity slews at
+        WPNAV_ACCEL_Z, the reference height integrates it (kept within VELOCITY_REF_WINDOW_M of the
+        vehicle), the paper's LQR vertical gains close the loop around drag and acceleration
+        feed-forward, divided by the tilt cosine."""
+        s = self.model.state_tuple
+        dt = self.dt
+        step = self._cm("WPNAV_ACCEL_Z") * dt
+        dv = max(-step, min(step, vz_target - self._vz_shaped))
+        self._vz_shaped += dv
+        vz_ref = self._vz_shaped
+        lo, hi = s[2] - VELOCITY_REF_WINDOW_M, s[2] + VELOCITY_REF_WINDOW_M
+        self._pos_ref[2] = min(hi, max(lo, self._pos_ref[2] + vz_ref * dt))
+        accel_up = self.params_model.gravity_mps2 - self._kdrag * abs(vz_ref) * vz_ref - dv / dt
+        u = (self._m_over_b * accel_up - self._k_z * (s[2] - self._pos_ref[2]) - self._k_vz * (s[5] - vz_ref))
+        return u / max(math.cos(s[6]) * math.cos(s[7]), MIN_TILT_COS)
+
+
+def _angle_boost(cos_tilt: float) -> float:
+    """ArduPilot's throttle angle boost (AC_AttitudeControl_Multi::get_throttle_boosted): 1 / cos(tilt),
+    cos limited to 0.1, faded to 0 as cos(tilt) goes below 0.1."""
+    inverted = max(0.0, min(1.0, 10.0 * cos_tilt))
+    return inverted / max(0.1, min(1.0, cos_tilt))
