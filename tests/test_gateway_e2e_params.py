@@ -54,7 +54,8 @@ def test_mavproxy_sets_the_gateways_parameters_live_and_they_persist(tmp_path: P
                        what="the gateway to read MPC_THR_HOVER from the simulator")
             mp = HeadlessMavproxy(f"udpout:127.0.0.1:{mp_port}", tmp_path)      # cwd: mav.tlog etc. land here
             wait_until(lambda: mp.saw("online system 1"), 30, what="MAVProxy to see the vehicle")
-            assert mp.saw("Detected vehicle 1:191")                  # the gateway's HEARTBEAT, vehicle's sysid
+            wait_until(lambda: mp.saw("Detected vehicle 1:191"), 5,    # the gateway's HEARTBEAT (1 Hz)
+                       what="MAVProxy to see component 191 of the vehicle's system")
             mark = mp.send("vehicle 1:191")
             wait_until(lambda: mp.saw("Set vehicle 1:191", mark), 10, what="MAVProxy to target 1:191")
             mark = mp.send("param fetch")
