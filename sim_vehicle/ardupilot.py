@@ -182,6 +182,7 @@ class ArduPilotAutopilot(Autopilot):
         self._armed_at = 0.0
         self._guided_timed_out = False
         self._vz_shaped = 0.0                         # climb-rate control: shaped NED vertical velocity, m/s
+        self._climb_until = -math.inf                 # climb-rate control ran up to this time (s)
         self._k_z = float(self.position_controller.K[0, 2])
         self._k_vz = float(self.position_controller.K[0, 5])
         p = config.params
@@ -425,13 +426,6 @@ class ArduPilotAutopilot(Autopilot):
             return True
         return switched
 
-    def _load_offboard_reference(self) -> None:
-        super()._load_offboard_reference()
-        if self._offboard_kind == "attitude":
-            s = self.model.state_tuple
-            self._pos_ref[2] = s[2]
-            self._vz_shaped = s[5]
-
     # ------------------------------------------------------------------ mode machine
     def _check_setpoint_timeout(self, t: float) -> None:
         """GUID_TIMEOUT: an attitude target becomes level at zero climb rate; a velocity/acceleration
@@ -498,6 +492,10 @@ class ArduPilotAutopilot(Autopilot):
                                                                                  sp.thrust)
             return u_z * _angle_boost(math.cos(s[6]) * math.cos(s[7])), u_phi, u_theta, u_psi
         climb = sp.climb_rate_mps
+        if self.time_s - self._climb_until > 1.5 * self.dt:       # (re)starting: from where the vehicle is
+            self._pos_ref[2] = s[2]
+            self._vz_shaped = s[5]
+        self._climb_until = self.time_s
         if self.model.on_ground and climb <= 0.0:
             self._pos_ref[2] = s[2]
             self._vz_shaped = 0.0
