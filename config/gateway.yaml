@@ -29,9 +29,11 @@ gateway:
   hover_thrust: 0.4           # normalised thrust that holds a level vehicle (bundled simulator: MPC_THR_HOVER 0.4),
                               # or auto: read MPC_THR_HOVER / MOT_THST_HOVER from the vehicle, refine it online
   thrust_semantics: thrust    # meaning of SET_ATTITUDE_TARGET.thrust: thrust (PX4; ArduPilot with GUID_OPTIONS
-                              # bit 3) | climb_rate (ArduPilot GUIDED otherwise: 0.5 holds altitude)
-  climb_rate_up_mps: 2.5      # climb_rate: m/s at thrust 1 and 0 (ArduPilot WPNAV_SPEED_UP/DN defaults);
-  climb_rate_down_mps: 1.5    #   replaced by the vehicle's WPNAV_SPEED_UP/DN once read
+                              # bit 3) | climb_rate (ArduPilot GUIDED otherwise: 0.5 holds altitude); the
+                              # vehicle's own reading (PX4, or ArduPilot's GUID_OPTIONS) wins once known
+  climb_rate_up_mps: 2.5      # climb_rate: m/s at thrust 1 and 0 (ArduPilot WPNAV_SPEED_UP/DN defaults) and
+  climb_rate_down_mps: 1.5    #   the vehicle's vertical acceleration limit, m/s^2 (WPNAV_ACCEL_Z default);
+  climb_rate_accel_mps2: 1.0  #   replaced by the vehicle's WPNAV_SPEED_UP/DN, WPNAV_ACCEL_Z once read
   commands: clamp             # NAV_TAKEOFF / DO_REPOSITION / DO_CHANGE_ALTITUDE and takeoff-height PARAM_SET
                               # beyond the band (safe band shrunk by position_margin): clamp | deny (COMMAND_ACK DENIED)
   mission: clamp              # mission items beyond the band: clamp | reject (upload refused with MISSION_ACK)

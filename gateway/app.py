@@ -22,10 +22,14 @@ Data flow:
   An accepted set is applied live (`apply_config`) and persisted (`param_file`). MAVLink-FTP addressed
   to 191 is NAKed (and not forwarded).
 * Vehicle parameters: on the vehicle's (re)appearance the gateway reads MPC_THR_HOVER (PX4) or
-  MOT_THST_HOVER, WPNAV_SPEED_UP/DN and GUID_OPTIONS (ArduPilot) with PARAM_REQUEST_READ, and observes
+  MOT_THST_HOVER, WPNAV_SPEED_UP/DN, WPNAV_ACCEL_Z and GUID_OPTIONS (ArduPilot) with PARAM_REQUEST_READ, and observes
   every PARAM_VALUE from the autopilot: the hover thrust (gateway.hover) with `hover_thrust: auto`, the
-  climb-rate map (gateway.climb_rate), and a warning when GUID_OPTIONS bit 3 disagrees with
-  `thrust_semantics`. The online hover estimate is fed with every LOCAL_POSITION_NED and the thrust the
+  climb-rate map (gateway.climb_rate), and the vehicle's own reading of SET_ATTITUDE_TARGET.thrust.
+* Thrust semantics: `thrust_semantics` from the config is an assumption that the vehicle overrides once
+  it is known: a PX4 autopilot reads thrust as thrust; ArduPilot as a climb rate unless GUID_OPTIONS
+  bit 3 is set (its PARAM_VALUE, also one echoing a GCS's PARAM_SET, switches it live). Filtering with the
+  wrong meaning would let a vehicle through the ceiling, so the gateway follows the vehicle and, while
+  the config disagrees, says so in a STATUSTEXT every `SEMANTICS_WARNING_PERIOD_S`. The online hover estimate is fed with every LOCAL_POSITION_NED and the thrust the
   vehicle was last sent (under `thrust_semantics: thrust` only: a climb-rate demand says nothing of it).
 * Logs under `log_dir`: the flight CSV (gateway.flightlog) and a `.tlog` of the vehicle link, both ways,
   plus the gateway's own frames to the GCSs and the GCS frames it answered itself (gateway.tlog).
@@ -41,7 +45,7 @@ from typing import Callable, Sequence
 
 from gateway import frames
 from gateway.altitude_guards import AltitudeGuards
-from gateway.climb_rate import SPEED_DN_PARAM, SPEED_UP_PARAM, ClimbRateMap
+from gateway.climb_rate import VEHICLE_PARAMS as CLIMB_PARAMS, ClimbRateMap
 from gateway.component import (MAV_CMD_DO_SET_MODE, MAV_COMP_ID_ONBOARD_COMPUTER, MSG_COMMAND_ACK,
                                MSG_FILE_TRANSFER_PROTOCOL, MSG_PARAM_VALUE, SEVERITY_CRITICAL, SEVERITY_INFO,
                                SEVERITY_NOTICE, SEVERITY_WARNING, Component, IntervalRequester, ParamReader,
@@ -63,6 +67,7 @@ HOLD_REQUEST_INTERVAL_S = 1.0
 GUID_OPTIONS = "GUID_OPTIONS"
 GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3
 ESTIMATE_MIN_HEIGHT_M = 0.5        # no hover estimate closer to home height than this (ground contact/effect)
+SEMANTICS_WARNING_PERIOD_S = 10.0
 
 
 def vehicle_param_names(autopilot: int | None) -> tuple[str, ...]:
@@ -70,7 +75,7 @@ def vehicle_param_names(autopilot: int | None) -> tuple[str, ...]:
     if autopilot == MAV_AUTOPILOT_PX4:
         return (HOVER_PARAM_PX4,)
     if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return (HOVER_PARAM_ARDUPILOT, SPEED_UP_PARAM, SPEED_DN_PARAM, GUID_OPTIONS)
+        return (HOVER_PARAM_ARDUPILOT, *CLIMB_PARAMS, GUID_OPTIONS)
     return (HOVER_PARAM_PX4, HOVER_PARAM_ARDUPILOT)
 
 
@@ -107,7 +112,7 @@ class Gateway:
         self.state = VehicleState(state_timeout=s.state_timeout)
         self.hover = HoverThrust(s.hover_thrust)
         self.filter = AltitudeFilter(config.safety, self.hover.value)
-        self._vehicle_speeds: dict[str, float] = {}      # WPNAV_SPEED_UP/DN read from the vehicle, cm/s
+        self._vehicle_speeds: dict[str, float] = {}      # WPNAV_SPEED_UP/DN (cm/s), WPNAV_ACCEL_Z (cm/s^2) read
         self.guard = ThrustGuard(self.filter, self.state, self.hover.value, s.thrust_semantics,
                                  self._climb_map(config))
         self.component = Component(router.send_to_gcs, router.send_to_vehicle, s.statustext_min_interval)
@@ -136,6 +141,8 @@ class Gateway:
         self._status_prev: dict[str, tuple[int, int, int, int]] = {}
         self._filter_period = 0.0
         self._filter_periods: set[float] = set()
+        self.vehicle_semantics: str | None = None     # how the vehicle reads the thrust field, once known
+        self._semantics_warned_t = -math.inf
         self._update_log_context()
 
         for msgid in OBSERVED_MSGIDS:
@@ -159,7 +166,7 @@ class Gateway:
         self.filter.reconfigure(config.safety)
         self._say_all(self.hover.reconfigure(s.hover_thrust), SEVERITY_INFO)
         self._apply_hover()
-        self.guard.semantics = s.thrust_semantics
+        self._apply_semantics()
         self.guard.climb_map = self._climb_map(config)
         self.state.state_timeout = s.state_timeout
         self.reemitter.command_timeout = s.command_timeout
@@ -182,8 +189,28 @@ class Gateway:
             self._filter_periods.add(period)
             self.router.call_every(period, lambda: self._tick_filter(period))
 
+    @property
+    def semantics(self) -> str:
+        """The meaning of SET_ATTITUDE_TARGET.thrust in force: the vehicle's once known, else the config's."""
+        return self.vehicle_semantics or self.config.gateway.thrust_semantics
+
+    def _apply_semantics(self) -> None:
+        if self.guard.semantics != self.semantics:
+            self.guard.semantics = self.semantics
+            self.reemitter.clear()
+        self._warn_semantics(self.clock(), force=True)
+
+    def _warn_semantics(self, now: float, force: bool = False) -> None:
+        """While the config's thrust_semantics disagrees with the vehicle, say so (at most every period)."""
+        if self.vehicle_semantics is None or self.vehicle_semantics == self.config.gateway.thrust_semantics:
+            return
+        if force or now - self._semantics_warned_t >= SEMANTICS_WARNING_PERIOD_S:
+            self._semantics_warned_t = now
+            self.component.statustext(f"thrust_semantics {self.vehicle_semantics} per vehicle", SEVERITY_CRITICAL)
+
     def _climb_map(self, config: GatewayConfig) -> ClimbRateMap:
-        m = ClimbRateMap(config.gateway.climb_rate_up_mps, config.gateway.climb_rate_down_mps)
+        g = config.gateway
+        m = ClimbRateMap(g.climb_rate_up_mps, g.climb_rate_down_mps, g.climb_rate_accel_mps2)
         for name, value in self._vehicle_speeds.items():
             m = m.with_param(name, value)
         return m
@@ -219,8 +246,11 @@ class Gateway:
             self.intervals.start(*target, rates)
             self.intervals.tick(now)
             hb = self.state.heartbeat
-            self.vehicle_params.start(*target, vehicle_param_names(hb.autopilot if hb else None))
+            autopilot = hb.autopilot if hb else None
+            self.vehicle_params.start(*target, vehicle_param_names(autopilot))
             self.vehicle_params.tick(now)
+            self.vehicle_semantics = "thrust" if autopilot == MAV_AUTOPILOT_PX4 else None   # ArduPilot: GUID_OPTIONS
+            self._apply_semantics()
             self._say_all(self.hover.start_notice(), SEVERITY_NOTICE)
         elif (header.msgid == MSG_LOCAL_POSITION_NED and self.guard.semantics == "thrust"
               and (header.sysid, header.compid) == (self.state.sysid, self.state.compid)):
@@ -247,24 +277,17 @@ class Gateway:
         name, raw, ptype = decode_param_value(frames.full_payload(frame, header))
         value = decode_set_value(raw, ptype)
         self.vehicle_params.on_value(name, value)
-        if name in (SPEED_UP_PARAM, SPEED_DN_PARAM):
+        if name in CLIMB_PARAMS:
             self._vehicle_speeds[name] = value
             self.guard.climb_map = self._climb_map(self.config)
         elif name == GUID_OPTIONS and math.isfinite(value):
-            self._check_guid_options(int(value))
+            as_thrust = bool(int(value) & GUID_OPTIONS_THRUST_AS_THRUST)
+            self.vehicle_semantics = "thrust" if as_thrust else "climb_rate"
+            self._apply_semantics()
         texts = self.hover.on_param(name, value)
         if texts:
             self._say_all(texts, SEVERITY_INFO)
             self._apply_hover()
-
-    def _check_guid_options(self, options: int) -> None:
-        """Warn when ArduPilot's reading of SET_ATTITUDE_TARGET.thrust differs from `thrust_semantics`."""
-        as_thrust = bool(options & GUID_OPTIONS_THRUST_AS_THRUST)
-        semantics = self.config.gateway.thrust_semantics
-        if as_thrust and semantics == "climb_rate":
-            self.component.statustext("GUID_OPTIONS bit3 set: use thrust", SEVERITY_CRITICAL)
-        elif not as_thrust and semantics == "thrust":
-            self.component.statustext("GUID_OPTIONS bit3 clear: use climb_rate", SEVERITY_CRITICAL)
 
     def _on_command_ack(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
         if header.sysid != self.state.sysid:
@@ -374,6 +397,7 @@ class Gateway:
         now = self.clock()
         self.intervals.tick(now)
         self.vehicle_params.tick(now)
+        self._warn_semantics(now)
         if self._intervening and now - self._last_active_t > self.config.gateway.release_delay:
             self._intervening = False
             prefix = "monitor: " if self.monitor_only else ""

@@ -6,7 +6,7 @@ Two sections: `safety:` (the altitude filter, validated by `gateway.safety.Safet
 hover, hold"`); unknown keys are rejected, so a misspelt key never silently keeps its default.
 
 Units: seconds (`*_timeout`, `statustext_min_interval`, `release_delay`), hertz (`*_hz`), normalised
-thrust 0..1 (`hover_thrust`, or "auto"), metres per second (`climb_rate_*_mps`).
+thrust 0..1 (`hover_thrust`, or "auto"), metres per second (`climb_rate_*_mps`), m/s^2 (`*_mps2`).
 """
 
 from __future__ import annotations
@@ -72,9 +72,12 @@ class GatewaySettings:
         MOT_THST_HOVER (ArduPilot) from the vehicle and refine it online from telemetry (gateway.hover).
     thrust_semantics: meaning of SET_ATTITUDE_TARGET.thrust: "thrust" (PX4, ArduPilot with GUID_OPTIONS
         bit 3) or "climb_rate" (ArduPilot GUIDED otherwise: 0 = full descent, 0.5 = hold, 1 = full climb).
+        An assumption until the vehicle shows its own (PX4: thrust; ArduPilot: GUID_OPTIONS bit 3), which
+        then wins, with a STATUSTEXT while they disagree (gateway.app).
     climb_rate_up_mps, climb_rate_down_mps: m/s (both > 0), the climb and descent rates that thrust 1 and
         0 stand for under "climb_rate" (ArduPilot WPNAV_SPEED_UP / WPNAV_SPEED_DN, defaults 2.5 and 1.5);
-        used until the vehicle's own values are read.
+        climb_rate_accel_mps2: m/s^2, how fast the vehicle changes its climb rate (WPNAV_ACCEL_Z, default
+        1.0); all three used until the vehicle's own values are read.
     message_rates_hz: telemetry requested from the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL, name -> Hz.
     commands: NAV_TAKEOFF / DO_REPOSITION / DO_CHANGE_ALTITUDE and takeoff-height PARAM_SETs outside the
         band: "clamp" them into it, or "deny" them (COMMAND_ACK DENIED; see gateway.guard_commands).
@@ -93,6 +96,7 @@ class GatewaySettings:
     thrust_semantics: str = "thrust"
     climb_rate_up_mps: float = 2.5
     climb_rate_down_mps: float = 1.5
+    climb_rate_accel_mps2: float = 1.0
     message_rates_hz: Mapping[str, float] = field(default_factory=lambda: DEFAULT_MESSAGE_RATES_HZ)
     commands: str = "clamp"
     mission: str = "clamp"
@@ -215,7 +219,7 @@ def _validate_gateway(s: GatewaySettings, prefix: str = "gateway") -> None:
         if hover >= 1.0:
             raise ConfigError(f"{prefix}.hover_thrust", f"must be < 1 (normalised thrust), got {hover!r}")
     set_("hover_thrust", hover)
-    for name in ("climb_rate_up_mps", "climb_rate_down_mps"):
+    for name in ("climb_rate_up_mps", "climb_rate_down_mps", "climb_rate_accel_mps2"):
         set_(name, _number(getattr(s, name), f"{prefix}.{name}", positive=True, hi=50.0))
     for key, modes in (("commands", COMMAND_MODES), ("mission", MISSION_MODES)):
         if getattr(s, key) not in modes:

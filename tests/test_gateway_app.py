@@ -391,17 +391,34 @@ def test_hover_auto_reads_the_vehicle_parameter_and_retries() -> None:
     assert "hover 0.420 MPC_THR_HOVER" in gw.status_line()
 
 
-def test_ardupilot_parameters_climb_map_and_semantics_warning() -> None:
-    gw, router, clock = make()
+def test_ardupilot_parameters_climb_map_and_the_vehicles_thrust_semantics() -> None:
+    gw, router, clock = make()                                           # config: thrust
     telemetry(router, autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
     assert {m.param_id for m in param_reads(router)} == {"MOT_THST_HOVER", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN",
-                                                         "GUID_OPTIONS"}
+                                                         "WPNAV_ACCEL_Z", "GUID_OPTIONS"}
     router.vehicle_frame(VEH.param_value_encode(b"WPNAV_SPEED_UP", 400.0, 9, 900, 10))
-    assert gw.guard.climb_map.up_mps == 4.0
+    router.vehicle_frame(VEH.param_value_encode(b"WPNAV_ACCEL_Z", 250.0, 9, 900, 12))
+    assert (gw.guard.climb_map.up_mps, gw.guard.climb_map.accel_mps2) == (4.0, 2.5)
+    assert gw.guard.semantics == "thrust"                                # GUID_OPTIONS not known yet
     router.vehicle_frame(VEH.param_value_encode(b"GUID_OPTIONS", 0.0, 6, 900, 11))
-    assert any("GUID_OPTIONS bit3 clear" in t for t in texts(router))    # config says thrust: warned
+    assert gw.guard.semantics == "climb_rate"                            # the vehicle's reading wins, said so
+    assert sum("thrust_semantics climb_rate per vehicle" in t for t in texts(router)) == 1
+    clock.t += 10.5
+    router.tick(0.1)
+    assert sum("thrust_semantics climb_rate per vehicle" in t for t in texts(router)) == 2   # repeated
+    router.vehicle_frame(VEH.param_value_encode(b"GUID_OPTIONS", 8.0, 6, 900, 11))        # a GCS set bit 3
+    assert gw.guard.semantics == "thrust"
+    clock.t += 10.5
+    router.tick(0.1)
+    assert sum("per vehicle" in t for t in texts(router)) == 2           # agreement: quiet
     gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(climb_rate_up_mps=3.0)))
     assert gw.guard.climb_map.up_mps == 4.0                              # the vehicle's value still wins
+
+
+def test_px4_reads_thrust_as_thrust_whatever_the_config_says() -> None:
+    gw, router, clock = make(thrust_semantics="climb_rate")
+    telemetry(router)
+    assert gw.guard.semantics == "thrust" and any("thrust_semantics thrust per vehicle" in t for t in texts(router))
 
 
 def test_climb_rate_semantics_through_the_app() -> None:
@@ -411,7 +428,7 @@ def test_climb_rate_semantics_through_the_app() -> None:
                                               129, guided, 4))
     router.vehicle_frame(VEH.local_position_ned_encode(1, 0, 0, -8.5, 0, 0, -1.0))
     router.vehicle_frame(VEH.attitude_encode(1, 0, 0, 0, 0, 0, 0))
-    assert decode(router.gcs_frame(sat(1.0))).thrust == pytest.approx(0.6)
+    assert decode(router.gcs_frame(sat(1.0))).thrust == pytest.approx(0.5 + (math.sqrt(2) - 1) / 5, abs=1e-6)
     assert decode(router.gcs_frame(sat(0.5))).thrust == 0.5
 
 
