@@ -95,14 +95,14 @@ class FilterCounters:
 class Gateway:
     """One gateway instance on a router. `links` are the router's links (vehicle first) for the status line.
 
-    log_dir: where the flight CSV and the tlog go (None: no logs). param_file: the YAML file parameter
-    sets from GCSs are persisted to (None: applied but not persisted); the caller loads it at start
-    (`gateway.params.load_overrides`).
+    log_dir: where the flight CSV and (unless `tlog` is False) the tlog go (None: no logs). param_file: the
+    YAML file parameter sets from GCSs are persisted to (None: applied but not persisted); the caller
+    loads it at start (`gateway.params.load_overrides`).
     """
 
     def __init__(self, config: GatewayConfig, router: Router, links: Sequence[Link],
                  log_dir: str | Path | None = None, clock: Callable[[], float] = time.monotonic,
-                 param_file: str | Path | None = None) -> None:
+                 param_file: str | Path | None = None, tlog: bool = True) -> None:
         s = config.gateway
         self.config = config
         self.router = router
@@ -129,9 +129,10 @@ class Gateway:
         if log_dir is not None:
             stamp = time.strftime("%Y%m%d-%H%M%S")
             self.flightlog = FlightLog(Path(log_dir) / f"gateway-flight-{stamp}.csv")
-            self.tlog = TlogWriter(Path(log_dir) / f"gateway-{stamp}.tlog")
-            tap_link(router.vehicle, self.tlog)
-            self.component.record = self.tlog.record
+            if tlog:
+                self.tlog = TlogWriter(Path(log_dir) / f"gateway-{stamp}.tlog")
+                tap_link(router.vehicle, self.tlog)
+                self.component.record = self.tlog.record
         self._intervening = False
         self._last_active_t = -math.inf
         self._last_hold_request_t = -math.inf

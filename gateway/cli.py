@@ -1,12 +1,16 @@
 """`gateway` command line: route MAVLink between GCSs and one vehicle, filtering every thrust setpoint.
 
-    gateway [--vehicle URL] [--gcs URL ...] [--config FILE] [--log-dir DIR] [--param-file FILE|none]
-            [--monitor-only]
+    gateway [--vehicle URL] [--gcs URL ...] [--config FILE] [--log-dir DIR] [--no-tlog]
+            [--param-file FILE|none] [--monitor-only]
 
 URLs as MAVProxy/pymavlink write them: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT,
 DEVICE[,BAUD]. Defaults: vehicle udpin:0.0.0.0:14540, GCS udpin:0.0.0.0:14550. A bad URL, a port in use,
 a missing device or a bad config file: one line on stderr, exit code 2. SIGINT/SIGTERM: clean shutdown
 (flight log flushed), exit code 0. A status line goes to stderr every second.
+
+With `--log-dir DIR` the gateway writes DIR/gateway-flight-STAMP.csv (one row per filter decision) and
+DIR/gateway-STAMP.tlog (the vehicle link both ways, MAVProxy format; `--no-tlog` leaves it out: it costs
+about 2 us of CPU per frame). `tools/plot_flight.py DIR` draws them.
 
 Parameters set from a GCS (PARAM_SET to component 191) are persisted to the parameter file and applied
 over the config file at the next start: `--param-file FILE`; by default `DIR/params.yaml` with
@@ -47,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="gateway YAML (default: the repository's config/gateway.yaml)")
     ap.add_argument("--log-dir", type=Path, default=None, metavar="DIR",
                     help="write the flight log (one CSV row per filter decision) and a .tlog here")
+    ap.add_argument("--no-tlog", action="store_true", help="with --log-dir: no .tlog (flight log only)")
     ap.add_argument("--param-file", default=None, metavar="FILE",
                     help="persist parameters set from GCSs here and apply them at start (default: "
                          "DIR/params.yaml with --log-dir, else ~/.config/altguard/params.yaml; 'none': "
@@ -97,7 +102,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     router = Router(links[0], links[1:])
     try:
-        gateway = Gateway(config, router, links, log_dir=args.log_dir, param_file=param_file)
+        gateway = Gateway(config, router, links, log_dir=args.log_dir, param_file=param_file,
+                          tlog=not args.no_tlog)
     except OSError as e:
         print(f"gateway: cannot write the flight log in {args.log_dir}: {e.strerror or e}", file=sys.stderr)
         for link in links:

@@ -487,3 +487,10 @@ def test_tlog_records_both_directions_and_own_frames(tmp_path: Path) -> None:
     assert ("PARAM_REQUEST_LIST", 190) in seen and ("SET_ATTITUDE_TARGET", 190) in seen
     assert ("COMMAND_LONG", 191) in seen and ("PARAM_VALUE", 191) in seen and ("STATUSTEXT", 191) in seen
     assert seen.count(("HEARTBEAT", 191)) == 1                           # to both sides, recorded once
+
+
+def test_no_tlog_keeps_the_flight_log_only(tmp_path: Path) -> None:
+    router, clock = FakeRouter(), Clock()
+    gw = Gateway(GatewayConfig(), router, [router.link], log_dir=tmp_path, clock=clock, tlog=False)  # type: ignore[arg-type]
+    gw.close()
+    assert gw.tlog is None and list(tmp_path.glob("*.tlog")) == [] and list(tmp_path.glob("gateway-flight-*.csv"))
