@@ -29,6 +29,15 @@ force, so the order matters:
 * `AG_THR_MIN` < `AG_THR_MAX`; floor + floor margin below ceiling - margin (with room for twice the
   position margin): move the limit that makes room first.
 
+From MAVProxy (1.8.75): parameters are kept per (system, component), and `param set` goes to the
+current target, so address component 191 first: `vehicle 1:191` (sets target_system/target_component on
+every link), `param fetch` (needed once: `param set` refuses a name it has not fetched; MAVLink-FTP is
+NAKed by the gateway, so the PARAM protocol is used at once), `param set AG_CEIL_H 8`, `param show AG_*`;
+`vehicle 1:1` goes back to the autopilot. A refused value is echoed with the old value, which MAVProxy
+retries twice and then reports as "Failed to set ... (invalid returned value ...)", after the reason in
+STATUSTEXT ("AP: altguard: AG_ALPHA 40 rejected: ..."). `set target_component 191` works too but takes
+effect on the next message from that component. QGC lists component 191 under its own heading.
+
 Messages (MAVLink common): PARAM_REQUEST_READ 20, PARAM_REQUEST_LIST 21, PARAM_VALUE 22, PARAM_SET 23.
 A request is ours when its target_system is the gateway's system (or 0, or the system is not known yet)
 and its target_component is 191 or 0 (broadcast). Unknown names and out-of-range indices get no answer,
