@@ -36,7 +36,7 @@ NAKed by the gateway, so the PARAM protocol is used at once), `param set AG_CEIL
 `vehicle 1:1` goes back to the autopilot. A refused value is echoed with the old value, which MAVProxy
 retries twice and then reports as "Failed to set ... (invalid returned value ...)", after the reason in
 STATUSTEXT ("AP: altguard: AG_ALPHA 40 rejected: ..."). `set target_component 191` works too but takes
-effect on the next message from that component. QGC lists component 191 under its own heading.
+effect on the next message from that component.
 
 Messages (MAVLink common): PARAM_REQUEST_READ 20, PARAM_REQUEST_LIST 21, PARAM_VALUE 22, PARAM_SET 23.
 A request is ours when its target_system is the gateway's system (or 0, or the system is not known yet)
