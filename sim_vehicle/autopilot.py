@@ -22,6 +22,11 @@ point where it was entered (PX4 brakes and holds where it stops); RTL flies home
 then lands; takeoff climbs at MPC_TKO_SPEED straight up from where it is (param5/6 lat/lon are ignored);
 yaw in SET_POSITION_TARGET_* is absolute in every frame; there is no preflight auto-disarm
 (COM_DISARM_PRFLT), only the one after landing (COM_DISARM_LAND; at once in LAND/RTL).
+
+The ArduCopter flavour (`sim_vehicle.ardupilot.ArduPilotAutopilot`) subclasses `Autopilot`: it reports its
+own modes (`mode_name`, `custom_mode`, `base_mode`, `system_status`), brings its parameter table
+(`_make_params`; `ParamTable` is the generic part) and overrides the mode-machine hooks
+(`_check_setpoint_timeout`, `_check_landed`, `_takeoff_speed_mps`, `_land_speed_mps`, `_rtl_speed_mps`).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Unit tests of the simulated autopilot (mode machine, setpoints, params) and the --connect URL parser.
+"""Unit tests of the simulated autopilot (mode machine, setpoints, params; PX4 and ArduCopter flavours) and the
+--connect URL parser.
 
 Offline: the autopilot is stepped directly on the simulation clock, no sockets.
 """
@@ -10,6 +11,7 @@ import struct
 
 import pytest
 
+from sim_vehicle.ardupilot import ArduPilotAutopilot, CopterMode
 from sim_vehicle.autopilot import (
     LANDED_ON_GROUND, Autopilot, Home, Mode, SetpointRejected, euler_from_quaternion, quaternion_from_euler,
 )
@@ -257,6 +259,88 @@ def test_params_int32_bytewise_float_read_only_and_ranges(ap):
     assert "finite" in error
     assert store.set_from_wire("NO_SUCH_PARAM", bytes(4))[0] is None
     assert store.by_index(store.index_of("MAV_SYS_ID")).is_int
+
+
+# ------------------------------------------------------------------------------ ArduCopter flavour
+
+@pytest.fixture
+def copter(config):
+    return ArduPilotAutopilot(config)
+
+
+def fly_guided(ap: ArduPilotAutopilot, height: float = 3.0) -> None:
+    run(ap, 0.5)
+    assert ap.set_mode(CopterMode.GUIDED).accepted and ap.arm().accepted
+    assert ap.takeoff(ap.home.alt_amsl_m + height).accepted
+    run(ap, 8.0)
+    assert ap.copter_mode is CopterMode.GUIDED and abs(ap.height_m - height) < 0.1
+
+
+def test_ardupilot_params_c_cast_rounding_and_types(copter):
+    store = copter.params
+    p, error = store.set_from_wire("DISARM_DELAY", struct.pack("<f", 4.996))     # INT8: +0.01, truncated
+    assert error == "" and p.value == 5 and store.wire_bytes(p) == struct.pack("<f", 5.0)
+    _, error = store.set_from_wire("DISARM_DELAY", struct.pack("<f", 300.0))     # constrained to 127, then in range
+    assert error == "" and p.value == 127
+    p, error = store.set_from_wire("GUID_OPTIONS", struct.pack("<f", 8.0))
+    assert error == "" and p.value == 8 and p.mav_type == 6
+    assert store.get("SYSID_THISMAV").mav_type == 4 and store.get("WPNAV_SPEED_UP").mav_type == 9
+    assert "read-only" in store.set_from_wire("MOT_THST_HOVER", struct.pack("<f", 0.5))[1]
+    assert store.value("MOT_THST_HOVER") == pytest.approx(copter.hover_thrust)
+
+
+def test_ardupilot_climb_rate_map_and_thrust_constrained(copter):
+    assert [copter.climb_rate(t) for t in (0.0, 0.25, 0.5, 0.75, 1.0)] == pytest.approx([-1.5, -0.75, 0, 1.25, 2.5])
+    copter.params.set_value("WPNAV_SPEED_UP", 500.0)
+    assert copter.climb_rate(1.0) == pytest.approx(5.0)
+    assert copter.set_mode(CopterMode.GUIDED).accepted
+    sp = copter.set_attitude_target(7, (1, 0, 0, 0), (0, 0, 0), 1.7)               # constrained, not refused
+    assert sp.climb_rate_mps == pytest.approx(5.0)
+    for bad in (dict(thrust=float("nan"), type_mask=7), dict(thrust=0.5, type_mask=7 | 64)):
+        with pytest.raises(SetpointRejected):
+            copter.set_attitude_target(bad["type_mask"], (1, 0, 0, 0), (0, 0, 0), bad["thrust"])
+    copter.params.set_value("GUID_OPTIONS", 8)
+    sp = copter.set_attitude_target(7, (1, 0, 0, 0), (0, 0, 0), 0.45)
+    assert sp.thrust == pytest.approx(0.45) and not hasattr(sp, "climb_rate_mps")
+
+
+def test_ardupilot_setpoints_only_in_guided_with_arducopter_frames(copter):
+    with pytest.raises(SetpointRejected, match="GUIDED"):
+        copter.set_position_target_local(1, POSITION_MASK, (0, 0, -3), (0, 0, 0), (0, 0, 0), 0.0, 0.0)
+    fly_guided(copter)
+    copter.model.state = [*copter.state[0:8], math.pi / 2, 0, 0, 0]              # heading east
+    x, y, z = copter.state[0:3]
+    sp = copter.set_position_target_local(8, POSITION_MASK, (1.0, 0.0, 2.0), (0, 0, 0), (0, 0, 0), 0.5, 0)
+    assert sp.position_m == pytest.approx((x, y + 1.0, z + 2.0), abs=1e-9)       # BODY_NED: a rotated offset
+    assert sp.yaw_rad == pytest.approx(math.pi / 2 + 0.5)                        # and a relative yaw
+    sp = copter.set_position_target_local(7, POSITION_MASK, (1.0, 0.0, 0.0), (0, 0, 0), (0, 0, 0), 0.5, 0)
+    assert sp.position_m == pytest.approx((x + 1.0, y, z)) and sp.yaw_rad == pytest.approx(0.5)
+
+
+def test_ardupilot_velocity_target_stops_after_guid_timeout(copter):
+    fly_guided(copter)
+    up = lambda: copter.set_position_target_local(1, VELOCITY_MASK, (0, 0, 0), (0, 0, -1.0), (0, 0, 0), 0, 0)  # noqa
+    run(copter, 3.0, up)
+    run(copter, 2.5)                                                             # no update: still climbing
+    assert copter.state[5] == pytest.approx(-1.0, abs=0.1)
+    run(copter, 8.0)                                                             # zero velocity: stops, holds
+    assert abs(copter.state[5]) < 0.02 and copter.copter_mode is CopterMode.GUIDED
+
+
+def test_ardupilot_commands(copter):
+    assert copter.arm().failed                                                   # STABILIZE: not armable
+    assert copter.set_mode(CopterMode.AUTO).failed and copter.set_mode(99).failed
+    assert copter.change_altitude(5.0, 6).unsupported
+    fly_guided(copter)
+    assert copter.takeoff(copter.home.alt_amsl_m + 5.0).failed                   # already flying
+    assert copter.set_mode(CopterMode.LOITER).accepted
+    lat, lon, _ = copter.home.to_global(2.0, 0.0, 0.0)
+    result = copter.reposition(lat, lon, copter.home.alt_amsl_m + 4.0, float("nan"))
+    assert not result.accepted and not result.failed                             # DENIED: not in GUIDED
+    assert copter.reposition(lat, lon, copter.home.alt_amsl_m + 4.0, float("nan"), flags=1).accepted
+    assert copter.copter_mode is CopterMode.GUIDED
+    run(copter, 10.0)
+    assert math.dist(copter.state[0:3], (2.0, 0.0, -4.0)) < 0.1
 
 
 # ------------------------------------------------------------------------------------------- helpers
