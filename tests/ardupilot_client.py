@@ -21,7 +21,6 @@ from support import wait_until  # noqa: E402
 STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 3, 4, 5, 6, 9, 17
 ATTITUDE_MASK = 7                  # body rates ignored: attitude + thrust
 POSITION_MASK = 2552               # position + yaw
-VELOCITY_MASK = 7 | 448 | 1024 | 2048
 SETPOINT_PERIOD_S = 0.05           # 20 Hz
 
 
