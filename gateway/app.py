@@ -199,6 +199,7 @@ class Gateway:
         if self.guard.semantics != self.semantics:
             self.guard.semantics = self.semantics
             self.reemitter.clear()
+            self._update_log_context()
         self._warn_semantics(self.clock(), force=True)
 
     def _warn_semantics(self, now: float, force: bool = False) -> None:
@@ -228,7 +229,7 @@ class Gateway:
             c = self.config.safety
             est = self.hover.estimate
             self.flightlog.context = (math.nan if est is None else est, c.ceiling_height_m,
-                                      c.ceiling_height_m - c.margin_m)
+                                      c.ceiling_height_m - c.margin_m, self.guard.semantics)
 
     def _say_all(self, texts: list[str], severity: int) -> None:
         for text in texts:

@@ -17,6 +17,7 @@ thread drains and writes it every `flush_interval` s, and `close()` writes the r
     hover_est  the online hover-thrust estimate (nan until one; see gateway.hover)
     ceiling    m above home, the configured ceiling at that moment (parameters may change in flight)
     boundary   m above home, ceiling - margin: the height the filter keeps the vehicle under
+    semantics  what the thrust field meant: thrust | climb_rate
 
 Under `thrust_semantics: climb_rate`, nominal/filtered are the thrust field read as a climb-rate demand
 (0.5 = hold) and h is the distance to the boundary in metres (the first-order barrier).
@@ -33,14 +34,15 @@ from pathlib import Path
 from gateway.guard import Decision
 
 COLUMNS = ("t", "z", "vz", "h", "nominal", "filtered", "active", "infeasible", "fallback", "reemitted", "reason",
-           "hover", "hover_est", "ceiling", "boundary")
+           "hover", "hover_est", "ceiling", "boundary", "semantics")
 
 
 class FlightLog:
     """CSV flight log at `path`; `record` is cheap and thread-safe, `close` flushes and stops the writer.
 
     Decision times are monotonic seconds; `clock_offset` (s) turns them into Unix time. `context` is the
-    tuple (hover_est, ceiling_m, boundary_m) written with every row; the owner replaces it when it changes.
+    tuple (hover_est, ceiling_m, boundary_m, semantics) written with every row; the owner replaces it when
+    it changes.
     """
 
     def __init__(self, path: str | Path, flush_interval: float = 0.5) -> None:
@@ -50,13 +52,13 @@ class FlightLog:
         self._writer = csv.writer(self._file)
         self._writer.writerow(COLUMNS)
         self._file.flush()
-        self._rows: deque[tuple[Decision, tuple[float, float, float]]] = deque()
+        self._rows: deque[tuple[Decision, tuple[float, float, float, str]]] = deque()
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self.clock_offset = time.time() - time.monotonic()
         self.flush_interval = flush_interval
         self.rows_written = 0
-        self.context: tuple[float, float, float] = (float("nan"), float("nan"), float("nan"))
+        self.context: tuple[float, float, float, str] = (float("nan"), float("nan"), float("nan"), "thrust")
         self._thread = threading.Thread(target=self._run, name="flightlog", daemon=True)
         self._thread.start()
 
@@ -76,8 +78,8 @@ class FlightLog:
             self._writer.writerows(
                 (f"{d.t + off:.6f}", f"{d.z:.4f}", f"{d.vz:.4f}", f"{d.h:.4f}", f"{d.nominal:.5f}",
                  f"{d.filtered:.5f}", int(d.active), int(d.infeasible), int(d.fallback), int(d.reemitted),
-                 d.reason, f"{d.hover:.4f}", f"{est:.4f}", f"{ceiling:.3f}", f"{boundary:.3f}")
-                for d, (est, ceiling, boundary) in rows)
+                 d.reason, f"{d.hover:.4f}", f"{est:.4f}", f"{ceiling:.3f}", f"{boundary:.3f}", semantics)
+                for d, (est, ceiling, boundary, semantics) in rows)
             self._file.flush()
             self.rows_written += len(rows)
 

@@ -61,7 +61,8 @@ def make_log_dir(tmp_path: Path) -> Path:
             h = (z + ceiling) ** 2 - 1.0
             filtered = 0.4 if active else 0.9
             w.writerow([f"{T0 + t:.6f}", z, 0.0, h, 0.9, filtered, int(active or fallback), 0, int(fallback), 0,
-                        "ceiling" if active else "", 0.4, 0.41 if t > 5 else math.nan, ceiling, ceiling - 1.0])
+                        "ceiling" if active else "", 0.4, 0.41 if t > 5 else math.nan, ceiling, ceiling - 1.0,
+                        "thrust"])
     with open(tmp_path / "flight-truth.csv", "w", newline="") as f:               # beside the log dir
         w = csv.writer(f)
         w.writerow(["t", "x", "y", "z"])

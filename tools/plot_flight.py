@@ -11,8 +11,10 @@ Writes into DIR (default LOGDIR/plots) and prints the paths:
 
 * `flight.png`: height above home against the ceiling and the boundary (both as they were configured at
   each moment: parameters may change in flight), with the times the filter limited the command shaded
-  (orange) and the fail-safe replacing it (red); the barrier value h (the vehicle is safe while h >= 0);
-  nominal and filtered thrust with the hover thrust the filter used.
+  (orange) and the fail-safe replacing it (red), and the other guards' actions on position/velocity
+  setpoints, commands and missions (`gateway-guards-STAMP.csv`: clamp, limit, deny, drop) marked along the
+  top; the barrier value h (the vehicle is safe while h >= 0); nominal and filtered thrust with the hover
+  thrust the filter used.
 * `link_rates.png`: frames per second in each direction (vehicle to GCSs, GCSs to vehicle, the gateway's
   own frames) and the busiest message types, from the tlog.
 
@@ -46,6 +48,8 @@ MSG_HEARTBEAT, MSG_PARAM_VALUE, MSG_LOCAL_POSITION_NED = 0, 22, 32
 LIMIT_PARAMS = ("AG_CEIL_H", "AG_MARGIN")
 MAV_AUTOPILOT_INVALID = 8
 SPAN_GAP_S = 0.25          # decisions further apart than this end a shaded span
+GUARD_STYLE = {"clamp": ("v", "tab:brown"), "limit": ("v", "tab:olive"), "deny": ("X", "tab:red"),
+               "drop": ("X", "black")}
 RATE_BIN_S = 1.0
 TOP_TYPES = 8
 _MESSAGE_NAMES: dict[int, str] | None = None
@@ -214,13 +218,16 @@ def _shade(ax: plt.Axes, spans: list[tuple[float, float]], color: str, label: st
         ax.axvspan(a, b, color=color, alpha=0.18, linewidth=0, label=label if k == 0 else None)
 
 
-def plot_flight_png(png: Path, flight: Mapping[str, list[float]], reasons: list[str], t0: float,
+def plot_flight_png(png: Path, flight: Mapping[str, list[float]], semantics_column: list[str], t0: float,
                     telemetry: tuple[list[float], list[float]] | None,
                     truth: tuple[list[float], list[float]] | None, title: str,
-                    limits: Sequence[tuple[float, float, float, str]] = ()) -> Path:
-    """The three-panel flight figure (see the module docstring). Times: Unix in `flight`, relative in the
-    `telemetry`/`truth` (t, height) pairs and in `limits` (limits_timeline)."""
+                    limits: Sequence[tuple[float, float, float, str]] = (),
+                    guard_events: Mapping[str, list[float]] | None = None) -> Path:
+    """The three-panel flight figure (see the module docstring). Times: Unix in `flight` and
+    `guard_events` (action -> times), relative in the `telemetry`/`truth` (t, height) pairs and in
+    `limits` (limits_timeline)."""
     t = [ti - t0 for ti in flight.get("t", [])]
+    semantics = set(semantics_column)
     fig, (ax, hx, tx) = plt.subplots(3, 1, figsize=(11, 9.5), sharex=True,
                                      gridspec_kw={"height_ratios": [2.2, 1.0, 1.3]})
     active = [a == 1 and f == 0 for a, f in zip(flight.get("active", []), flight.get("fallback", []))]
@@ -249,6 +256,13 @@ def plot_flight_png(png: Path, flight: Mapping[str, list[float]], reasons: list[
             if label:
                 ax.annotate(f"{label} (set)", (te, ce), textcoords="offset points", xytext=(4, 4), fontsize=8,
                             color="red")
+    if guard_events:
+        top = max([lim[1] for lim in limits] + [max(truth[1]) if truth else 0.0,
+                                                 max(telemetry[1]) if telemetry else 0.0]) + 0.4
+        for action, times in sorted(guard_events.items()):
+            marker, color = GUARD_STYLE.get(action, ("o", "gray"))
+            ax.plot([ti - t0 for ti in times], [top] * len(times), marker, color=color, markersize=6,
+                    linestyle="none", label=f"setpoint/command guard: {action} ({len(times)})")
     peak_t, peak_h = _peak(truth or telemetry)
     if peak_t is not None:
         ax.plot([peak_t], [peak_h], "v", color="black", markersize=7)
@@ -259,28 +273,32 @@ def plot_flight_png(png: Path, flight: Mapping[str, list[float]], reasons: list[
     ax.grid(True, alpha=0.3)
     ax.legend(loc="lower right", fontsize=8, ncol=2)
 
+    climb = "climb_rate" in semantics
     if t:
-        hx.plot(t, flight["h"], color="tab:purple", linewidth=1.0, label="barrier h at each decision")
+        hx.plot(t, flight["h"], color="tab:purple", linewidth=1.0,
+                label="barrier h at each decision" + (" (climb-rate: distance to boundary, m)" if climb else ""))
     hx.axhline(0.0, color="red", linewidth=1.0, label="h = 0 (boundary)")
     hx.set_ylabel("barrier h")
     hx.set_yscale("symlog", linthresh=1.0)
     hx.grid(True, alpha=0.3)
-    hx.legend(loc="upper right", fontsize=8)
+    hx.legend(loc="best", fontsize=8)
 
     if t:
-        tx.plot(t, flight["nominal"], color="tab:gray", linewidth=1.0, label="nominal (commanded)")
+        tx.plot(t, flight["nominal"], color="dimgray", linewidth=1.5, label="nominal (commanded)")
         tx.plot(t, flight["filtered"], color="tab:green", linewidth=1.2, label="filtered (sent)")
-        if "hover" in flight:
+        if "hover" in flight and semantics != {"climb_rate"}:
             tx.plot(t, flight["hover"], color="tab:blue", linestyle=":", linewidth=1.2, label="hover thrust used")
         if "hover_est" in flight and not all(math.isnan(v) for v in flight["hover_est"]):
             tx.plot(t, flight["hover_est"], color="tab:cyan", linestyle="-.", linewidth=1.0,
                     label="hover estimate")
-    tx.set_ylabel("normalised thrust")
-    tx.set_ylim(-0.02, 1.02)
+    if climb:
+        tx.axhline(0.5, color="gray", linewidth=0.8, linestyle="--")
+    tx.set_ylabel("thrust field" + (" (climb rate: 0.5 = hold)" if climb else " (normalised)"))
+    tx.set_ylim(-0.03, 1.06)
     tx.set_xlabel("time (s)")
     tx.grid(True, alpha=0.3)
     if t:
-        tx.legend(loc="upper right", fontsize=8, ncol=2)
+        tx.legend(loc="best", fontsize=8, ncol=2)
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)
@@ -359,6 +377,28 @@ def pick_run(log_dir: Path, stamp: str | None = None) -> tuple[Path | None, Path
     return (flight if flight.exists() else None), (tlog if tlog.exists() else None)
 
 
+def read_guard_events(log_dir: Path, run_file: Path | None) -> dict[str, list[float]]:
+    """action -> Unix times of the setpoint/command guards' actions other than "pass", from the guards log
+    of the same run (`gateway-guards-STAMP.csv`); {} if there is none."""
+    if run_file is None:
+        return {}
+    stamp = run_file.name.rsplit("-", 2)
+    path = log_dir / f"gateway-guards-{stamp[-2]}-{stamp[-1].split('.')[0]}.csv"
+    if not path.exists():
+        return {}
+    events: dict[str, list[float]] = defaultdict(list)
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            try:
+                t = float(row.get("t") or "nan")
+            except ValueError:
+                continue
+            action = row.get("action") or ""
+            if action and action != "pass" and math.isfinite(t):
+                events[action].append(t)
+    return dict(events)
+
+
 def plot_log_dir(log_dir: str | Path, out_dir: str | Path | None = None,
                  truth_log: str | Path | None = None, stamp: str | None = None) -> list[Path]:
     """Write flight.png (if the run has a flight log or telemetry) and link_rates.png (if it has a tlog);
@@ -367,14 +407,15 @@ def plot_log_dir(log_dir: str | Path, out_dir: str | Path | None = None,
     out = Path(out_dir) if out_dir is not None else log_dir / "plots"
     out.mkdir(parents=True, exist_ok=True)
     flight_path, tlog_path = pick_run(log_dir, stamp)
+    guard_events = read_guard_events(log_dir, flight_path or tlog_path)
     truth_path = Path(truth_log) if truth_log is not None else find_truth_log(log_dir)
     tlog = read_tlog(tlog_path) if tlog_path else None
     flight: dict[str, list[float]] = {}
-    reasons: list[str] = []
+    semantics: list[str] = []
     if flight_path:
         flight = _columns(flight_path)
         with open(flight_path, newline="") as f:
-            reasons = [row["reason"] for row in csv.DictReader(f)]
+            semantics = [row.get("semantics") or "thrust" for row in csv.DictReader(f)]
     t0 = tlog.t[0] if tlog and tlog.t else (flight["t"][0] if flight.get("t") else 0.0)
 
     telemetry = None
@@ -406,7 +447,10 @@ def plot_log_dir(log_dir: str | Path, out_dir: str | Path | None = None,
         peak = max(peak_src) if peak_src else math.nan
         title = (f"{name}: peak height {peak:.2f} m, {n} decisions, {limited} limited, {fallbacks} fail-safe")
         limits = limits_timeline(flight, tlog.params if tlog else [], t0)
-        pngs.append(plot_flight_png(out / "flight.png", flight, reasons, t0, telemetry, truth, title, limits))
+        if guard_events:
+            title += ", " + ", ".join(f"{len(v)} {k}" for k, v in sorted(guard_events.items()))
+        pngs.append(plot_flight_png(out / "flight.png", flight, semantics, t0, telemetry, truth, title, limits,
+                                    guard_events))
     if tlog and tlog.t:
         span = tlog.t[-1] - tlog.t[0]
         title = f"{name}: link traffic, {len(tlog.t)} frames in {span:.0f} s"
