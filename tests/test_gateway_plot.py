@@ -63,6 +63,11 @@ def make_log_dir(tmp_path: Path) -> Path:
             w.writerow([f"{T0 + t:.6f}", z, 0.0, h, 0.9, filtered, int(active or fallback), 0, int(fallback), 0,
                         "ceiling" if active else "", 0.4, 0.41 if t > 5 else math.nan, ceiling, ceiling - 1.0,
                         "thrust"])
+    with open(log_dir / "gateway-guards-20260101-000000.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t", "source", "field", "action", "nominal", "sent", "reemitted", "reason"])
+        w.writerow([T0 + 1.0, "NAV_TAKEOFF", "param7", "pass", 3, 3, 0, ""])
+        w.writerow([T0 + 7.0, "SPT_LOCAL f1", "z", "clamp", -12, -8.5, 0, "ceiling"])
     with open(tmp_path / "flight-truth.csv", "w", newline="") as f:               # beside the log dir
         w = csv.writer(f)
         w.writerow(["t", "x", "y", "z"])
@@ -75,6 +80,8 @@ def make_log_dir(tmp_path: Path) -> Path:
 def test_plots_exist_decode_and_are_not_blank(tmp_path: Path) -> None:
     log_dir = make_log_dir(tmp_path)
     assert plot_flight.find_truth_log(log_dir) == tmp_path / "flight-truth.csv"
+    flight, _tlog = plot_flight.pick_run(log_dir)
+    assert plot_flight.read_guard_events(log_dir, flight) == {"clamp": [pytest.approx(T0 + 7.0)]}
     pngs = plot_flight.plot_log_dir(log_dir)
     assert [p.name for p in pngs] == ["flight.png", "link_rates.png"]
     for p in pngs:
