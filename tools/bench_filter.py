@@ -2,7 +2,8 @@
 
 Cases
 * closed form: `AltitudeFilter.filter` with the ceiling and the thrust limits (the paper's setting;
-  the filter picks the exact closed form).
+  the filter picks the exact closed form, on its fused float path), and the same decision through the
+  general path (barrier, row and QP objects) for comparison.
 * osqp: the same with a floor as well, so the filter solves the QP (ceiling + floor + limits) in OSQP.
 * the QP kernels alone (`solve_closed_form`, `OsqpBoundsQP.solve`), and OSQP through the public
   Python wrapper (`OSQP.update` / `OSQP.solve`) for comparison.
@@ -119,6 +120,8 @@ def run(n: int, repeats: int) -> list[dict]:
         assert osqp_filter.filter(*items[0]).solver == "osqp"
         rows.append({"case": "filter(): closed form (ceiling + limits)", "states": seq_name,
                      **_measure(closed.filter, items, repeats)})
+        rows.append({"case": "filter(): closed form, general path", "states": seq_name,
+                     **_measure(closed._filter_general, items, repeats)})
         rows.append({"case": "filter(): OSQP (ceiling + floor + limits)", "states": seq_name,
                      **_measure(osqp_filter.filter, items, repeats)})
         kernel = _kernel_inputs(items, WITH_FLOOR)

@@ -21,17 +21,22 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from gateway.safety import barriers
 from gateway.safety.barriers import CEILING, FLOOR, GRAVITY_MPS2, VerticalModel
 from gateway.safety.config import SafetyConfig
-from gateway.safety.hocbf import HocbfGains, hocbf_row
+from gateway.safety.hocbf import HocbfGains, braking_speed_limit, hocbf_row
 from gateway.safety.qp import OsqpBoundsQP, solve_closed_form
 
 SOLVERS = ("auto", "closed_form", "osqp")
 _A_EPS = 1e-9  # |a| below this: the input has no authority over the barrier
 _ACTIVE_EPS = 1e-9
 _INF = math.inf
+_perf = time.perf_counter
+_isfinite = math.isfinite
+_cos = math.cos
+_new_tuple = tuple.__new__
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,13 +56,15 @@ class VerticalState:
     accel_extra_mps2: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
-class FilterResult:
+class FilterResult(NamedTuple):
     """One decision. `value`/`nominal` are normalised thrust (0..1) or NED acceleration (m/s^2).
 
     `slack` is how far `value` violates the HOCBF rows (units of the input; 0 when feasible; a row
     without authority over the input, |a| ~ 0, does not count).
     `solve_time_s` is the time to compute the decision (rows and QP).
+
+    A named tuple (immutable; `_replace` makes a modified copy): a frozen dataclass costs ~1 us more
+    to build, a large part of the closed form's budget.
     """
 
     value: float
@@ -122,6 +129,14 @@ class AltitudeFilter:
         self._form = config.barrier
         self._z_ceiling = config.z_ceiling_ned
         self._z_floor = config.z_floor_ned
+        # the fused ceiling path (`_filter_ceiling`): the same values `_decide` computes on every call
+        self._fused = self._solver_choice != "osqp"
+        self._quadratic = config.barrier == "quadratic"
+        self._margin = config.margin_m
+        self._margin_sq = config.margin_m * config.margin_m
+        self._brake_k = (None if self._gains.brake_accel_mps2 is None
+                         else self._gains.p1 * self._gains.p1 / (2.0 * self._gains.brake_accel_mps2))
+        self._thrust_limits = self._thrust_qp.limits
 
     def _accel_limits(self) -> tuple[float, float]:
         """NED vertical acceleration a level vehicle reaches within the thrust limits (m/s^2)."""
@@ -131,6 +146,12 @@ class AltitudeFilter:
     # ----- the HOCBF filter -----
     def filter(self, state: VerticalState, nominal_thrust: float) -> FilterResult:
         """Safe normalised thrust for `nominal_thrust` at `state` (ValueError on non-finite input)."""
+        if self._fused and (self._z_floor is None or not state.airborne or state.landing):
+            return self._filter_ceiling(state, nominal_thrust)
+        return self._filter_general(state, nominal_thrust)
+
+    def _filter_general(self, state: VerticalState, nominal_thrust: float) -> FilterResult:
+        """`filter` through the barrier, row and QP objects (any rows, any solver)."""
         _check_finite(state, nominal_thrust)
         model = barriers.thrust_model(state.roll_rad, state.pitch_rad, self._hover,
                                       state.accel_extra_mps2, self._g)
@@ -183,6 +204,62 @@ class AltitudeFilter:
                             solution.infeasible or forced, ceiling.h, h_floor, slack,
                             time.perf_counter() - start, solver)
 
+    def _filter_ceiling(self, state: VerticalState, nominal: float) -> FilterResult:
+        """`_filter_general` when the ceiling is the only row and the closed form solves it, fused.
+
+        The same operations in the same order as `barriers.thrust_model` -> `barriers.evaluate`
+        (side = CEILING) -> `hocbf_row` -> `_row_bounds` -> `solve_closed_form` -> `_decide`, on
+        floats instead of intermediate objects, so the result is the same bit for bit
+        (tests/test_safety_fastpath.py compares the two on random states for every option). About 3x
+        faster: the closed-form target is <= 5 us per decision.
+        """
+        start = _perf()
+        z, vz, roll, pitch, extra = (state.z_m, state.vz_mps, state.roll_rad, state.pitch_rad,
+                                     state.accel_extra_mps2)
+        if not _isfinite(z + vz + roll + pitch + extra + nominal):
+            _check_finite(state, nominal)  # raises, naming the field
+        drift = self._g + extra  # model.f
+        gain = -self._g * _cos(roll) * _cos(pitch) / self._hover  # model.g_u
+        e = z - self._z_ceiling  # distance (side +1: e' = vz, e'' = drift + gain u)
+        if self._quadratic:
+            abs_e = abs(e)
+            disturbance_gain = 2.0 * abs_e
+            h = e * abs_e - self._margin_sq
+            lf_h = disturbance_gain * vz
+            lf2_h = 2.0 * (1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0)) * vz * vz + disturbance_gain * drift
+            lglf_h = disturbance_gain * gain
+        else:
+            disturbance_gain = 1.0
+            h, lf_h, lf2_h, lglf_h = e - self._margin, vz, drift, gain
+        gains = self._gains
+        p1 = gains.p1
+        if self._brake_k is None:
+            alpha1, alpha1_prime = p1 * h, p1
+        elif not self._quadratic:
+            alpha1, alpha1_prime = braking_speed_limit(h, p1, self._brake_k)
+        elif e <= 0.0:
+            alpha1, alpha1_prime = p1 * h, p1
+        else:
+            speed, slope = braking_speed_limit(e - self._margin, p1, self._brake_k)
+            alpha1, alpha1_prime = 2.0 * e * speed, speed / e + slope
+        b = (lf2_h + (alpha1_prime + gains.p2) * lf_h + gains.p2 * alpha1
+             - disturbance_gain * gains.robust_delta_mps2)
+        u_min, u_max = self._thrust_limits
+        lower, upper, forced, raw_lower, raw_upper = _bounds(-lglf_h, b, e, gain, u_min, u_max)
+        # `solve_closed_form` for one row (lower <= upper always). `_decide` first clips the bounds to
+        # u_min - span .. u_max + span, outside [u_min, u_max]: that changes none of the comparisons below.
+        u_nom = u_min if nominal < u_min else (u_max if nominal > u_max else nominal)
+        lo = lower if lower > u_min else u_min
+        hi = upper if upper < u_max else u_max
+        if lo <= hi:
+            value, infeasible = (lo if u_nom < lo else (hi if u_nom > hi else u_nom)), forced
+        else:
+            value, infeasible = (u_min if upper < u_min else u_max), True
+        slack = value - raw_upper if value > raw_upper else (raw_lower - value if value < raw_lower else 0.0)
+        # tuple.__new__: FilterResult(...) without the named tuple's Python-level __new__ (~0.3 us)
+        return _new_tuple(FilterResult, (value, nominal, abs(value - nominal) > _ACTIVE_EPS, infeasible, h, None,
+                                         slack, _perf() - start, "closed_form"))
+
     # ----- velocity and position setpoints -----
     def limit_vertical_velocity(self, state: VerticalState, vz_nominal_mps: float) -> float:
         """NED vertical velocity setpoint limited toward each boundary (m/s).
@@ -232,6 +309,12 @@ def _row_bounds(terms: barriers.BarrierTerms, gains: HocbfGains, u_min: float,
     raw_lower, raw_upper). The raw bounds are the row as it is (for the slack); the others are what
     the solver gets, with the push-away override at or beyond the obstacle or without authority."""
     a, b = hocbf_row(terms, gains)
+    return _bounds(a, b, terms.distance, terms.away_gain, u_min, u_max)
+
+
+def _bounds(a: float, b: float, distance: float, away_gain: float, u_min: float,
+            u_max: float) -> tuple[float, float, bool, float, float]:
+    """`_row_bounds` on the row `a u <= b` and the barrier's `distance` and `away_gain`."""
     if not (math.isfinite(a) and math.isfinite(b)):
         raise ValueError(f"non-finite HOCBF row a={a}, b={b}: state out of range")
     raw_lower, raw_upper = -_INF, _INF
@@ -239,15 +322,15 @@ def _row_bounds(terms: barriers.BarrierTerms, gains: HocbfGains, u_min: float,
         raw_upper = b / a
     elif a < -_A_EPS:
         raw_lower = b / a
-    if terms.distance > 0.0:
+    if distance > 0.0:
         if a > _A_EPS or a < -_A_EPS:
             return raw_lower, raw_upper, False, raw_lower, raw_upper
         if b >= 0.0:  # no authority, but the condition holds whatever the input
             return -_INF, _INF, False, raw_lower, raw_upper
     # at or beyond the obstacle, or no authority over a violated condition: push away, flagged
-    if terms.away_gain > _A_EPS:
+    if away_gain > _A_EPS:
         return u_max, _INF, True, raw_lower, raw_upper
-    if terms.away_gain < -_A_EPS:
+    if away_gain < -_A_EPS:
         return -_INF, u_min, True, raw_lower, raw_upper
     return -_INF, _INF, True, raw_lower, raw_upper
 
