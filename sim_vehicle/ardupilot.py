@@ -15,7 +15,8 @@ mode_guided.cpp, AP_ExternalControl_Copter.cpp, Parameters.cpp, AC_WPNav/AC_PosC
   answered MAV_RESULT_FAILED, as ArduPilot does. Auto-disarm after DISARM_DELAY s landed while armed
   (also before a takeoff).
 * MAV_CMD_NAV_TAKEOFF (GUIDED, LOITER, ALT_HOLD; armed and landed): param7 = height above home, m
-  (NaN refused); climbs at WPNAV_SPEED_UP, then holds in the same mode. MAV_CMD_DO_REPOSITION: COMMAND_INT
+  (NaN refused); climbs at WPNAV_SPEED_UP (accelerating and braking into the target at WPNAV_ACCEL_Z),
+  then holds in the same mode. MAV_CMD_DO_REPOSITION: COMMAND_INT
   only, in GUIDED (or with param2 bit 0, MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, which switches to GUIDED
   first): a GUIDED position target. MAV_CMD_DO_CHANGE_ALTITUDE: unsupported (Copter does not take it).
   NAV_LOITER_UNLIM switches to LOITER.
@@ -466,6 +467,9 @@ class ArduPilotAutopilot(Autopilot):
 
     def _takeoff_speed_mps(self) -> float:
         return self._cm("WPNAV_SPEED_UP")
+
+    def _move_accel_z_mps2(self) -> float:
+        return self._cm("WPNAV_ACCEL_Z")
 
     def _land_speed_mps(self) -> float:
         if self.height_m > self._cm("LAND_ALT_LOW"):

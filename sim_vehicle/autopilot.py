@@ -13,13 +13,17 @@ Modes (PX4 names and custom_mode numbers, `custom_mode = main << 16 | sub << 24`
 
 Controllers: the paper's full-state LQR (`PositionLQR`) for every position mode and for offboard
 position/velocity setpoints (a velocity-only axis integrates its position reference, kept within
-VELOCITY_REF_WINDOW_M of the vehicle; a vertical acceleration setpoint adds feed-forward on u_z); the
+VELOCITY_REF_WINDOW_M of the vehicle; a vertical acceleration setpoint adds feed-forward on u_z); in
+takeoff, reposition and change altitude the height reference follows a trapezoidal velocity profile
+(`HeightMove`: accelerate, cruise, brake into the target) with velocity and acceleration feed-forward, so
+the vehicle arrives without overshoot (horizontal targets are steps, as before); the
 `AttitudeController` for offboard attitude + thrust, for body-rate setpoints (integrated into the attitude
 reference) and for acceleration-only setpoints (turned into the thrust vector that gives them).
 
 Where it differs from PX4 (all visible only in flight behaviour, not in the protocol): HOLD returns to the
 point where it was entered (PX4 brakes and holds where it stops); RTL flies home at the current height,
-then lands; takeoff climbs at MPC_TKO_SPEED straight up from where it is (param5/6 lat/lon are ignored);
+then lands; takeoff climbs at MPC_TKO_SPEED straight up from where it is (param5/6 lat/lon are ignored),
+accelerating and braking at MOVE_ACCEL_Z_MPS2 (PX4: jerk-limited at MPC_ACC_UP_MAX);
 yaw in SET_POSITION_TARGET_* is absolute in every frame; there is no preflight auto-disarm
 (COM_DISARM_PRFLT), only the one after landing (COM_DISARM_LAND; at once in LAND/RTL).
 
@@ -43,6 +47,12 @@ FORCE_ARM_MAGIC = 21196                # MAV_CMD_COMPONENT_ARM_DISARM param2 tha
 STREAM_LIVE_S = 0.5                    # OFFBOARD entry needs a setpoint received within this window
 LANDED_DWELL_S = 0.3                   # on the ground this long before the land detector says "landed"
 VELOCITY_REF_WINDOW_M = 0.5            # velocity control: integrated reference stays this close to the vehicle
+
+# AUTO height moves (takeoff, reposition, change altitude): the height reference follows a trapezoidal
+# velocity profile (accelerate, cruise, brake into the target) with velocity and acceleration feed-forward.
+MOVE_ACCEL_Z_MPS2 = 1.0                # vertical acceleration/braking (PX4 flavour; ArduPilot: WPNAV_ACCEL_Z)
+MOVE_SPEED_UP_MPS = 3.0                # reposition/change altitude climb speed (PX4 MPC_Z_V_AUTO_UP)
+MOVE_SPEED_DOWN_MPS = 1.5              # reposition/change altitude descent speed (PX4 MPC_Z_V_AUTO_DN)
 
 # Plausibility limits: setpoints outside are counted and ignored (never integrated).
 MAX_POSITION_M = 10_000.0
@@ -335,6 +345,57 @@ def _rot_yaw(yaw: float, v: tuple[float, float, float]) -> tuple[float, float, f
     return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
 
 
+class HeightMove:
+    """A vertical move of the height reference from `start_z` to `target_z` (NED, m) that stops exactly at
+    the target: a trapezoidal velocity profile, accelerating from rest at `accel_mps2` up to `speed_mps`
+    and braking at `accel_mps2` on the braking curve v = sqrt(2 a d) (d: distance left).
+
+    `advance(dt)` steps it; `z`, `vz` and `az` are the reference and its velocity and acceleration
+    feed-forwards (NED, down positive).
+    """
+
+    def __init__(self, start_z: float, target_z: float, speed_mps: float, accel_mps2: float) -> None:
+        self.start_z = start_z
+        self.target_z = target_z
+        self.length = abs(target_z - start_z)
+        self.sign = 1.0 if target_z >= start_z else -1.0
+        self.speed = speed_mps
+        self.accel_limit = accel_mps2
+        self.s = 0.0                  # distance travelled, m
+        self.v = 0.0                  # speed, m/s
+        self.a = 0.0                  # acceleration in the last step, m/s^2
+        self.done = self.length == 0.0
+
+    def advance(self, dt: float) -> bool:
+        """One step of `dt` s; True once the reference has arrived (at rest at the target)."""
+        if self.done:
+            self.a = 0.0
+            return True
+        left = self.length - self.s
+        v_goal = min(self.speed, math.sqrt(2.0 * self.accel_limit * left))
+        step = self.accel_limit * dt
+        v_new = self.v + max(-step, min(step, v_goal - self.v))
+        if self.s + v_new * dt >= self.length or (v_new <= step and left <= step * dt):
+            self.s, self.v, self.a, self.done = self.length, 0.0, 0.0, True     # arrived (v_new ~ 0 here)
+            return True
+        self.a = (v_new - self.v) / dt
+        self.v = v_new
+        self.s += v_new * dt
+        return False
+
+    @property
+    def z(self) -> float:
+        return self.target_z if self.done else self.start_z + self.sign * self.s
+
+    @property
+    def vz(self) -> float:
+        return self.sign * self.v
+
+    @property
+    def az(self) -> float:
+        return self.sign * self.a
+
+
 # --------------------------------------------------------------------------------------------- autopilot
 
 MAV_AUTOPILOT_PX4 = 12
@@ -389,8 +450,10 @@ class Autopilot:
         self._pos_ref = [0.0, 0.0, 0.0]
         self._vel_ref = [0.0, 0.0, 0.0]
         self._yaw_ref = 0.0
+        self._acc_ref = [0.0, 0.0, 0.0]          # acceleration feed-forward of an AUTO move, NED m/s^2
         self._att_ref = [0.0, 0.0, 0.0]
         self._takeoff_target_z = 0.0
+        self._move: HeightMove | None = None
 
     def _make_params(self, hover_thrust: float, sysid: int) -> ParamTable:
         return ParamStore(hover_thrust, sysid)
@@ -526,6 +589,8 @@ class Autopilot:
         self._yaw_ref = s[8]
         self._takeoff_target_z = -height
         self._switch(Mode.TAKEOFF)
+        if self._pos_ref[2] > -height:
+            self._start_height_move(-height, self._takeoff_speed_mps())
         self._say(6, f"Takeoff to {height:.1f} m")
         return ACCEPTED
 
@@ -570,6 +635,7 @@ class Autopilot:
         self._pos_ref = target
         self._vel_ref = [0.0, 0.0, 0.0]
         self._yaw_ref = s[8] if math.isnan(yaw_rad) else float(yaw_rad)
+        self._start_height_move(target[2])
         return ACCEPTED
 
     def change_altitude(self, altitude_m: float, frame: int) -> CommandResult:
@@ -586,7 +652,7 @@ class Autopilot:
             return self._refuse(f"Change altitude denied: frame {frame} not supported")
         if abs(z) > MAX_POSITION_M:
             return self._refuse("Change altitude denied: out of range")
-        self._pos_ref[2] = z
+        self._start_height_move(z)
         return ACCEPTED
 
     def _refuse(self, reason: str) -> CommandResult:
@@ -741,12 +807,45 @@ class Autopilot:
     # ------------------------------------------------------------------ mode machine
     def _switch(self, mode: Mode) -> None:
         self.mode = mode
+        self._cancel_move()
 
     def _enter_hold_reference(self) -> None:
+        self._cancel_move()
         s = self.model.state_tuple
         self._pos_ref = [s[0], s[1], s[2]]
         self._vel_ref = [0.0, 0.0, 0.0]
         self._yaw_ref = s[8]
+
+    # ------------------------------------------------------------------ AUTO height moves
+    def _move_accel_z_mps2(self) -> float:
+        return MOVE_ACCEL_Z_MPS2
+
+    def _start_height_move(self, target_z: float, speed_mps: float | None = None) -> None:
+        """Fly the height reference from the vehicle's height to `target_z` (NED) along a trapezoidal
+        velocity profile (`HeightMove`), with velocity and acceleration feed-forward. Default speed:
+        MOVE_SPEED_UP_MPS climbing, MOVE_SPEED_DOWN_MPS descending."""
+        start_z = min(self.model.state_tuple[2], 0.0)
+        if speed_mps is None:
+            speed_mps = MOVE_SPEED_UP_MPS if target_z < start_z else MOVE_SPEED_DOWN_MPS
+        self._move = HeightMove(start_z, target_z, speed_mps, self._move_accel_z_mps2())
+        self._pos_ref[2] = start_z
+        self._vel_ref[2] = 0.0
+        self._acc_ref = [0.0, 0.0, 0.0]
+
+    def _advance_move(self) -> None:
+        move = self._move
+        if move is None:
+            return
+        done = move.advance(self.dt)
+        self._pos_ref[2] = move.z
+        self._vel_ref[2] = move.vz
+        self._acc_ref[2] = move.az
+        if done:
+            self._move = None
+
+    def _cancel_move(self) -> None:
+        self._move = None
+        self._acc_ref = [0.0, 0.0, 0.0]
 
     def _enter_offboard(self) -> None:
         self._switch(Mode.OFFBOARD)
@@ -777,6 +876,7 @@ class Autopilot:
             self._yaw_ref = sp.yaw_rad
 
     def _do_disarm(self, text: str) -> None:
+        self._cancel_move()
         self.armed = False
         self._airborne_since_arm = False
         self._say(6, text)
@@ -796,6 +896,7 @@ class Autopilot:
             return
         if self._check_landed(t):
             return
+        self._advance_move()
         if self.mode is Mode.TAKEOFF:
             self._advance_takeoff()
         elif self.mode is Mode.LAND:
@@ -835,14 +936,9 @@ class Autopilot:
         return float(self.params.value("MPC_XY_CRUISE"))
 
     def _advance_takeoff(self) -> None:
-        speed = self._takeoff_speed_mps()
         target = self._takeoff_target_z
-        z_ref = self._pos_ref[2]
-        if z_ref > target:
-            self._pos_ref[2] = max(target, z_ref - speed * self.dt)
-            self._vel_ref = [0.0, 0.0, -speed if self._pos_ref[2] > target else 0.0]
         s = self.model.state_tuple
-        if self._pos_ref[2] <= target and abs(s[2] - target) < 0.1 and abs(s[5]) < 0.3:
+        if self._move is None and abs(s[2] - target) < 0.1 and abs(s[5]) < 0.3:
             self._switch(Mode.HOLD)
             self._pos_ref[2] = target
             self._vel_ref = [0.0, 0.0, 0.0]
@@ -876,7 +972,7 @@ class Autopilot:
                 return self._trajectory_control(self._trajectory_sp)
         if self.model.on_ground and self.mode is not Mode.TAKEOFF:
             return ZERO_U               # idle on the ground (spun up, no lift)
-        return self._position_control(0.0)
+        return self._position_control(self._acc_ref[2])
 
     def _position_control(self, accel_down_ff: float) -> tuple[float, float, float, float]:
         """The paper's LQR toward the position/velocity references, plus a vertical acceleration

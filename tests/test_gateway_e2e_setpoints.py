@@ -34,6 +34,7 @@ BOUNDARY_M = 9.0
 POSITION_MARGIN_M = 0.5
 TOLERANCE_M = 0.15              # a position target may end this far below the clamped 8.5 m
 VELOCITY_PEAK_M = 9.05
+TAKEOFF_PEAK_M = BOUNDARY_M + 0.05   # the takeoff to the clamped 8.5 m brakes into the target: no overshoot
 CEILING_M = 10.0
 CLIENT = REPO_ROOT / "tests" / "gateway_mavsdk_setpoints_client.py"
 
@@ -115,7 +116,7 @@ def test_mavsdk_takeoff_position_velocity_and_mission_are_clamped(clamp_stack: t
           f"set_position_ned 12 m: from {h[p0]:.2f} m, peak {position_peak:.3f} m, end {position_end:.3f} m; "
           f"set_velocity_ned -3 m/s: from {h[v0]:.2f} m, peak {velocity_peak:.3f} m, end {velocity_end:.3f} m; "
           f"mission heights {seen['mission_heights']}")
-    assert 8.5 - TOLERANCE_M <= takeoff_end <= BOUNDARY_M and takeoff_peak < CEILING_M
+    assert 8.5 - TOLERANCE_M <= takeoff_end <= BOUNDARY_M and takeoff_peak <= TAKEOFF_PEAK_M
     assert h[p0] < 4.0 and position_peak <= BOUNDARY_M
     assert BOUNDARY_M - POSITION_MARGIN_M - TOLERANCE_M <= position_end <= BOUNDARY_M
     assert h[v0] < 4.0 and velocity_peak <= VELOCITY_PEAK_M and abs(cols["vz"][v1]) < 0.3

@@ -94,6 +94,32 @@ def test_takeoff_nan_uses_mis_takeoff_alt_then_hold(ap):
     assert not ap.takeoff(ap.home.alt_amsl_m - 1.0).accepted     # below home
 
 
+def takeoff_profile(ap: Autopilot, height: float, seconds: float = 14.0) -> tuple[float, float, float | None]:
+    """Take off to `height` m from the ground; (peak height, peak climb rate, time to HOLD or None)."""
+    assert ap.takeoff(ap.home.alt_amsl_m + height).accepted
+    t0, peak, climb, hold_after = ap.time_s, 0.0, 0.0, None
+    for _ in range(round(seconds / ap.dt)):
+        ap.step()
+        peak, climb = max(peak, ap.height_m), max(climb, -ap.state[5])
+        if hold_after is None and ap.mode is Mode.HOLD:
+            hold_after = ap.time_s - t0
+    return peak, climb, hold_after
+
+
+@pytest.mark.parametrize("height, speed", [(2.5, 1.5), (8.5, 1.5), (8.5, 3.0)])
+def test_takeoff_decelerates_into_the_target_without_overshoot(ap, height, speed):
+    """The height reference brakes smoothly into the target (trapezoidal velocity, acceleration
+    feed-forward): the truth height overshoots by < 0.1 m (it was 0.63 m at 8.5 m, 1.5 m/s)."""
+    ap.params.set_value("MPC_TKO_SPEED", speed)
+    run(ap, 0.5)
+    assert ap.arm().accepted
+    peak, climb, hold_after = takeoff_profile(ap, height)
+    assert peak - height < 0.1, peak
+    assert climb == pytest.approx(min(speed, math.sqrt(height * 1.0)), abs=0.15)   # MPC_TKO_SPEED if reached
+    assert hold_after is not None and ap.mode is Mode.HOLD and abs(ap.height_m - height) < 0.02
+    assert "Takeoff complete" in ap.statustexts[-1][1]
+
+
 def test_land_disarms_on_touchdown(ap):
     fly_to_hold(ap, 2.0)
     assert ap.land().accepted and ap.mode is Mode.LAND
@@ -274,6 +300,15 @@ def fly_guided(ap: ArduPilotAutopilot, height: float = 3.0) -> None:
     assert ap.takeoff(ap.home.alt_amsl_m + height).accepted
     run(ap, 8.0)
     assert ap.copter_mode is CopterMode.GUIDED and abs(ap.height_m - height) < 0.1
+
+
+def test_ardupilot_takeoff_decelerates_into_the_target_without_overshoot(copter):
+    run(copter, 0.5)
+    assert copter.set_mode(CopterMode.GUIDED).accepted and copter.arm().accepted
+    peak, climb, _ = takeoff_profile(copter, 8.5)
+    assert peak - 8.5 < 0.1, peak                                       # was 0.87 m at WPNAV_SPEED_UP 2.5 m/s
+    assert climb == pytest.approx(2.5, abs=0.15)                        # WPNAV_SPEED_UP, WPNAV_ACCEL_Z 1 m/s/s
+    assert copter.copter_mode is CopterMode.GUIDED and abs(copter.height_m - 8.5) < 0.02
 
 
 def test_ardupilot_params_c_cast_rounding_and_types(copter):
