@@ -130,9 +130,14 @@ def test_stale_state_means_fallback_within_state_timeout_plus_50ms(tmp_path: Pat
                 time.sleep(0.02)
 
         threads = [threading.Thread(target=vehicle_loop), threading.Thread(target=gcs_loop)]
-        for t in threads:
-            t.start()
+        threads[0].start()
         try:
+            # Commands start only once telemetry flows through the gateway (its state is fresh), else
+            # the first ones rightly meet the no-state fallback.
+            wait_until(lambda: any(m.get_type() == "LOCAL_POSITION_NED" for _, _, m in gcs.messages()), 15,
+                       what="telemetry through the gateway")
+            threads[1].start()
+
             def thrusts(since: int = 0) -> list[tuple[float, float]]:
                 return [(t, m.thrust) for t, _, m in veh.messages(since) if m.get_type() == "SET_ATTITUDE_TARGET"]
             wait_until(lambda: len(thrusts()) > 40, 15, what="commands through the gateway")
@@ -153,7 +158,8 @@ def test_stale_state_means_fallback_within_state_timeout_plus_50ms(tmp_path: Pat
         finally:
             stop_all.set()
             for t in threads:
-                t.join()
+                if t.is_alive():
+                    t.join()
     assert proc.returncode == 0
 
 
