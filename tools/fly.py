@@ -394,10 +394,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     print_table(results)
     sys.path.insert(0, str(REPO_ROOT / "tools"))
-    from plot_flight import plot_height   # noqa: E402  (tools/ sibling)
+    from plot_flight import plot_height, plot_log_dir   # noqa: E402  (tools/ sibling)
     png = plot_height(args.out / "fig3_height.png", {r.name: r.truth_log for r in results},
                       gateway_log=next((r.gateway_log for r in results if r.gateway_log), None))
     print(f"plot: {png}")
+    for r in results:
+        if r.gateway_log is not None:     # the guarded flight: the gateway's own pictures of it
+            for png in plot_log_dir(r.gateway_log.parent, args.out / f"{r.name}-plots", truth_log=r.truth_log):
+                print(f"plot: {png}")
     print(f"logs: {args.out}")
     return 0
 
