@@ -27,11 +27,11 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from gateway.climb_rate import HOLD, ClimbRateMap
 from gateway.safety.altitude_filter import AltitudeFilter, FilterResult, VerticalState
-from gateway.state import VehicleState
+from gateway.state import MAV_AUTOPILOT_ARDUPILOTMEGA, VehicleState
 
 MSG_SET_ATTITUDE_TARGET = 82
 BASE_LEN = 39            # payload bytes pymavlink 2.4.50 knows (and the only ones in MAVLink 1)
@@ -192,8 +192,16 @@ class ThrustGuard:
         return HOLD if self.semantics == "climb_rate" else self.hover_thrust
 
     def _limit(self, vs: VerticalState, nominal: float) -> FilterResult:
-        """The barrier applied to `nominal` at `vs` (ValueError on non-finite input)."""
+        """The barrier applied to `nominal` at `vs` (ValueError on non-finite input).
+
+        ArduPilot boosts a thrust demand by 1 / (cos(roll) cos(pitch)) (its angle boost), so its vertical
+        part stays T whatever the tilt: the filter then judges it as a level vehicle's. Judging it with the
+        tilt would under-estimate the climb.
+        """
         if self.semantics != "climb_rate":
+            hb = self.state.heartbeat
+            if hb is not None and hb.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+                vs = replace(vs, roll_rad=0.0, pitch_rad=0.0)
             return self.filter.filter(vs, nominal)
         c = self.climb_map.limit(self.filter, vs, nominal)
         return FilterResult(c.value, nominal, c.active, c.infeasible, c.distance_m, None, 0.0, 0.0, "first_order")

@@ -143,3 +143,28 @@ def test_invalid_command_is_replaced_by_barrier_limited_hover_with_a_sane_attitu
 def test_non_finite_telemetry_means_fallback() -> None:
     payload, d = make_guard(fresh_state(z=math.nan)).judge(decode_attitude_target(sat_payload(0.9)), 0.01)
     assert d.fallback and d.reason == "state not finite" and d.filtered == pytest.approx(0.4)
+
+
+def _tilted_state(autopilot: int, roll: float, z: float = -8.5, vz: float = -1.0) -> VehicleState:
+    """A fresh state 8.5 m up, climbing at 1 m/s, rolled by `roll` rad, from an autopilot of that kind."""
+    s = VehicleState(state_timeout=0.2)
+    msgs = (MAV.heartbeat_encode(2, autopilot, 129, 4, 4), MAV.local_position_ned_encode(1, 0, 0, z, 0, 0, vz),
+            MAV.attitude_encode(1, roll, 0, 0, 0, 0, 0))
+    for msg in msgs:
+        msg.pack(MAV)
+        raw = msg.get_payload()
+        s.observe(msg.get_msgId(), 1, 1, raw + bytes(msg.unpacker.size - len(raw)), 0.0)
+    return s
+
+
+def test_ardupilot_thrust_is_judged_as_level_because_its_angle_boost_keeps_the_vertical_part() -> None:
+    """PX4: a rolled vehicle's thrust has less vertical effect, so the filter allows more of it. ArduPilot
+    divides thrust by the tilt cosine: the same command climbs as hard as when level, so the filter must
+    allow only what it allows a level vehicle."""
+    sp = decode_attitude_target(sat_payload(0.9))
+    px4_level, px4_rolled, ap_level, ap_rolled = (
+        make_guard(_tilted_state(ap, roll)).judge(sp, 0.0)[1].filtered
+        for ap, roll in ((12, 0.0), (12, 0.4), (3, 0.0), (3, 0.4)))
+    assert px4_level < 0.9 and ap_level < 0.9            # all of them limited
+    assert px4_rolled > px4_level + 1e-3                 # the tilt costs PX4 vertical thrust
+    assert ap_rolled == pytest.approx(ap_level, abs=1e-12)
