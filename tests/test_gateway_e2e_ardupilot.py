@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from ardupilot_client import GUIDED, Client, mavlink
+from sim_client import GUIDED, ArduPilotClient, mavlink
 from support import ManagedProcess, free_udp_port, python_module, wait_until
 
 pytestmark = pytest.mark.e2e
@@ -33,7 +33,7 @@ CLIMB_S = 8.0                  # s of full climb-rate demand
 
 @dataclass
 class Flight:
-    client: Client
+    client: ArduPilotClient
     sim: ManagedProcess
     gateway: ManagedProcess | None
     truth: Path
@@ -61,14 +61,13 @@ def start(stack: ExitStack, tmp_path: Path, name: str, gateway_yaml: str | None,
     sim = stack.enter_context(ManagedProcess(
         python_module("sim_vehicle.cli", "--connect", sim_url, "--autopilot", "ardupilot", "--truth-log", str(truth),
                       *params), tmp_path / f"{name}-sim"))
-    client = Client(client_url)
+    client = ArduPilotClient(client_url)
     stack.callback(client.close)
-    client.wait(lambda: "HEARTBEAT" in client.latest and "LOCAL_POSITION_NED" in client.latest, 30.0,
-                "the vehicle's HEARTBEAT and LOCAL_POSITION_NED")
+    client.wait_for_vehicle(30.0)
     return Flight(client, sim, gateway, truth, log_dir)
 
 
-def take_off_guided(c: Client) -> None:
+def take_off_guided(c: ArduPilotClient) -> None:
     """GUIDED, arm, NAV_TAKEOFF to TAKEOFF_M above home (ArduPilot: param7 relative), wait until there."""
     assert c.set_mode(GUIDED) == mavlink.MAV_RESULT_ACCEPTED
     c.wait(lambda: c.mode() == GUIDED, 5.0, "GUIDED")

@@ -13,8 +13,8 @@ import time
 
 import pytest
 
-from ardupilot_client import BRAKE, GUIDED, LAND, LOITER, STABILIZE, Client, c_cast_int, mavlink, raw_int32
-from support import ManagedProcess, free_udp_port, python_module
+from sim_client import (BRAKE, GUIDED, LAND, LOITER, STABILIZE, ArduPilotClient, c_cast_int, mavlink, raw_int32,
+                        simulator)
 
 pytestmark = pytest.mark.e2e
 
@@ -25,19 +25,8 @@ HOME_ALT = 488.0
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("sim_ardupilot")
-    port = free_udp_port()
-    truth = tmp / "truth.csv"
-    proc = ManagedProcess(python_module("sim_vehicle.cli", "--connect", f"udpin:127.0.0.1:{port}",
-                                        "--autopilot", "ardupilot", "--truth-log", str(truth)), tmp / "sim")
-    with proc:
-        client = Client(f"udpout:127.0.0.1:{port}")
-        try:
-            client.wait(lambda: "HEARTBEAT" in client.latest and "LOCAL_POSITION_NED" in client.latest, 20.0,
-                        "first HEARTBEAT and LOCAL_POSITION_NED")
-            yield proc, client, truth
-        finally:
-            client.close()
+    with simulator(tmp_path_factory.mktemp("sim_ardupilot"), ArduPilotClient, "--autopilot", "ardupilot") as flight:
+        yield flight
 
 
 # ----------------------------------------------------------------------------------- on the ground

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import random
 import struct
 import subprocess
@@ -19,11 +18,7 @@ from pathlib import Path
 
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
-from support import ManagedProcess, free_udp_port, python_module, wait_until  # noqa: E402
+from sim_client import POSITION_MASK, SETPOINT_PERIOD_S, Client, mavlink, simulator
 
 pytestmark = pytest.mark.e2e
 
@@ -31,115 +26,7 @@ HOLD = (4 << 16) | (3 << 24)
 TAKEOFF = (4 << 16) | (2 << 24)
 LAND = (4 << 16) | (6 << 24)
 OFFBOARD = 6 << 16
-SETPOINT_PERIOD_S = 0.05          # 20 Hz, as MAVSDK streams
-POSITION_MASK = 2552              # position + yaw (MAVSDK set_position_ned)
 VELOCITY_MASK = 7 | 448 | 1024 | 2048  # velocity only: position, acceleration, yaw, yaw rate ignored
-
-
-class Client:
-    """A pymavlink GCS (sysid 245, compid 190) that keeps the latest message of each type."""
-
-    def __init__(self, port: int) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=245,
-                                               source_component=190, dialect="ardupilotmega")
-        self.mav = self.conn.mav
-        self.latest: dict[str, object] = {}
-        self.received: list[tuple[float, object]] = []   # (monotonic time, message), every message kept
-        self.last_heartbeat_sent = 0.0
-
-    def pump(self) -> None:
-        """Read everything waiting; send our heartbeat once a second (the sim learns peers from input)."""
-        now = time.monotonic()
-        if now - self.last_heartbeat_sent > 1.0:
-            self.last_heartbeat_sent = now
-            self.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        while True:
-            msg = self.conn.recv_match(blocking=False)
-            if msg is None:
-                return
-            if msg.get_type() == "BAD_DATA":
-                continue
-            self.latest[msg.get_type()] = msg
-            self.received.append((time.monotonic(), msg))
-            if len(self.received) > 20000:
-                del self.received[:10000]
-
-    def wait(self, predicate, timeout: float, what: str, tick=None):
-        """Pump until `predicate()` is truthy (calling `tick()` each round, e.g. to stream setpoints)."""
-        def check():
-            if tick is not None:
-                tick()
-            self.pump()
-            return predicate()
-        return wait_until(check, timeout, interval=0.01, what=what)
-
-    def messages_since(self, t0: float, mtype: str) -> list:
-        return [m for t, m in self.received if t >= t0 and m.get_type() == mtype]
-
-    def command(self, command: int, *params: float, timeout: float = 5.0) -> int:
-        """COMMAND_LONG to (1, 1); returns the COMMAND_ACK result (resends once a second, like GCSs)."""
-        p = list(params) + [0.0] * (7 - len(params))
-        t0 = time.monotonic()
-        last_send = -math.inf
-
-        def acked():
-            nonlocal last_send
-            if time.monotonic() - last_send > 1.0:
-                last_send = time.monotonic()
-                self.mav.command_long_send(1, 1, command, 0, *p)
-            acks = [m for m in self.messages_since(t0, "COMMAND_ACK") if m.command == command]
-            return acks[0] if acks else None
-
-        ack = self.wait(acked, timeout, f"COMMAND_ACK for {command}")
-        assert ack.target_system == 245 and ack.target_component == 190
-        return ack.result
-
-    # ---- views
-    @property
-    def heartbeat(self):
-        return self.latest["HEARTBEAT"]
-
-    def mode(self) -> int:
-        return self.heartbeat.custom_mode
-
-    def armed(self) -> bool:
-        return bool(self.heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-
-    def height(self) -> float:
-        return -self.latest["LOCAL_POSITION_NED"].z
-
-    def param(self, name: str, timeout: float = 5.0):
-        t0 = time.monotonic()
-        self.mav.param_request_read_send(1, 1, name.encode(), -1)
-        return self.wait(lambda: next((m for m in self.messages_since(t0, "PARAM_VALUE") if m.param_id == name),
-                                      None), timeout, f"PARAM_VALUE {name}")
-
-    def set_param_raw(self, name: str, raw4: bytes, ptype: int, timeout: float = 5.0):
-        """PARAM_SET with the 4 value bytes given exactly (INT32 params: bytewise)."""
-        t0 = time.monotonic()
-        msg = self.mav.param_set_encode(1, 1, name.encode(), 0.0, ptype)
-        payload = raw4 + struct.pack("<BB16sB", 1, 1, name.encode(), ptype)
-        self.conn.write(msg._pack(self.mav, msg.crc_extra, payload))
-        return self.wait(lambda: next((m for m in self.messages_since(t0, "PARAM_VALUE") if m.param_id == name),
-                                      None), timeout, f"PARAM_VALUE {name} after set")
-
-    def attitude_target(self, thrust: float, q=(1.0, 0.0, 0.0, 0.0), type_mask: int = 7,
-                        thrust_body_z: float | None = None) -> None:
-        """SET_ATTITUDE_TARGET; with `thrust_body_z` the thrust_body extension is packed by hand."""
-        msg = self.mav.set_attitude_target_encode(0, 1, 1, type_mask, list(q), 0.0, 0.0, 0.0, thrust)
-        if thrust_body_z is None:
-            self.conn.write(msg.pack(self.mav))
-            return
-        payload = struct.pack("<I4f4fBBB3f", 0, *q, 0.0, 0.0, 0.0, thrust, 1, 1, type_mask, 0.0, 0.0, thrust_body_z)
-        self.conn.write(msg._pack(self.mav, msg.crc_extra, payload))
-
-    def position_target(self, x: float, y: float, z: float, vx=0.0, vy=0.0, vz=0.0,
-                        type_mask: int = POSITION_MASK, frame: int = 1) -> None:
-        self.mav.set_position_target_local_ned_send(0, 1, 1, frame, type_mask, x, y, z, vx, vy, vz,
-                                                    0.0, 0.0, 0.0, 0.0, 0.0)
-
-    def close(self) -> None:
-        self.conn.close()
 
 
 class Streamer:
@@ -157,19 +44,8 @@ class Streamer:
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("sim_e2e")
-    port = free_udp_port()
-    truth = tmp / "truth.csv"
-    proc = ManagedProcess(python_module("sim_vehicle.cli", "--connect", f"udpin:127.0.0.1:{port}",
-                                        "--truth-log", str(truth)), tmp / "sim")
-    with proc:
-        client = Client(port)
-        try:
-            client.wait(lambda: "HEARTBEAT" in client.latest and "LOCAL_POSITION_NED" in client.latest, 20.0,
-                        "first HEARTBEAT and LOCAL_POSITION_NED")
-            yield proc, client, truth
-        finally:
-            client.close()
+    with simulator(tmp_path_factory.mktemp("sim_e2e"), Client) as flight:
+        yield flight
 
 
 # ----------------------------------------------------------------------------------- on the ground
