@@ -55,7 +55,7 @@ from .autopilot import (
     FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16, MAV_PARAM_TYPE_INT32,
     MAV_PARAM_TYPE_REAL32, MAV_STATE_ACTIVE, MAV_STATE_STANDBY, MODE_FLAG_ARMED, MODE_FLAG_CUSTOM,
     MODE_FLAG_GUIDED, MODE_FLAG_MANUAL_INPUT, MODE_FLAG_STABILIZE, ACCEPTED, AT_THRUST, AT_THRUST_BODY,
-    LANDED_DWELL_S, MAX_POSITION_M, VELOCITY_REF_WINDOW_M, ZERO_U, AttitudeSetpoint, Autopilot, CommandResult,
+    LANDED_DWELL_S, VELOCITY_REF_WINDOW_M, ZERO_U, AttitudeSetpoint, Autopilot, CommandResult,
     Mode, Param, ParamTable, SetpointRejected, TrajectorySetpoint, wrap_pi,
 )
 from .model import SimConfig
@@ -329,17 +329,9 @@ class ArduPilotAutopilot(Autopilot):
             return self._refuse("Reposition denied: not in GUIDED")
         if not self.armed or self.model.on_ground:
             return self._fail("Reposition failed: not flying")
-        values = (lat_deg, lon_deg, alt_amsl_m, yaw_rad)
-        if any(math.isinf(v) for v in values):
-            return self._refuse("Reposition denied: value not finite")
-        s = self.model.state_tuple
-        target = [s[0], s[1], s[2]]
-        if not (math.isnan(lat_deg) or math.isnan(lon_deg)):
-            target[0], target[1] = self.home.to_local_xy(lat_deg, lon_deg)
-        if not math.isnan(alt_amsl_m):
-            target[2] = self.home.alt_amsl_m - alt_amsl_m
-        if any(abs(v) > MAX_POSITION_M for v in target):
-            return self._refuse("Reposition denied: target too far")
+        target = self._reposition_target(lat_deg, lon_deg, alt_amsl_m, yaw_rad)
+        if isinstance(target, CommandResult):
+            return target
         if self.copter_mode is not CopterMode.GUIDED:
             self._enter(CopterMode.GUIDED)
         nan = float("nan")

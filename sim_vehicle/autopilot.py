@@ -620,8 +620,21 @@ class Autopilot:
         (param2, MAV_DO_REPOSITION_FLAGS) are not used by PX4."""
         if not self.armed or self.model.on_ground:
             return self._refuse("Reposition denied: not flying")
-        values = (lat_deg, lon_deg, alt_amsl_m, yaw_rad)
-        if any(math.isinf(v) for v in values):
+        target = self._reposition_target(lat_deg, lon_deg, alt_amsl_m, yaw_rad)
+        if isinstance(target, CommandResult):
+            return target
+        self._switch(Mode.HOLD)
+        self._pos_ref = target
+        self._vel_ref = [0.0, 0.0, 0.0]
+        self._yaw_ref = self.model.state_tuple[8] if math.isnan(yaw_rad) else float(yaw_rad)
+        self._start_height_move(target[2])
+        return ACCEPTED
+
+    def _reposition_target(self, lat_deg: float, lon_deg: float, alt_amsl_m: float,
+                           yaw_rad: float) -> list[float] | CommandResult:
+        """A DO_REPOSITION's local NED target: NaN fields keep the current position, lat/lon and AMSL
+        altitude are taken relative to home; a refusal for an infinite value or a target too far out."""
+        if any(math.isinf(v) for v in (lat_deg, lon_deg, alt_amsl_m, yaw_rad)):
             return self._refuse("Reposition denied: value not finite")
         s = self.model.state_tuple
         target = [s[0], s[1], s[2]]
@@ -631,12 +644,7 @@ class Autopilot:
             target[2] = self.home.alt_amsl_m - alt_amsl_m
         if any(abs(v) > MAX_POSITION_M for v in target):
             return self._refuse("Reposition denied: target too far")
-        self._switch(Mode.HOLD)
-        self._pos_ref = target
-        self._vel_ref = [0.0, 0.0, 0.0]
-        self._yaw_ref = s[8] if math.isnan(yaw_rad) else float(yaw_rad)
-        self._start_height_move(target[2])
-        return ACCEPTED
+        return target
 
     def change_altitude(self, altitude_m: float, frame: int) -> CommandResult:
         """MAV_CMD_DO_CHANGE_ALTITUDE (frame 0/5 AMSL, 1/3/6 relative to home) while holding."""
