@@ -163,6 +163,9 @@ class Gateway:
         """Apply a new configuration live (e.g. after a parameter set from a GCS); everything, including
         `filter_rate_hz`, takes effect at once."""
         s = config.gateway
+        if config.safety.enabled != self.config.safety.enabled:
+            self.component.statustext(f"altitude filter {'enabled' if config.safety.enabled else 'DISABLED'}",
+                                      SEVERITY_NOTICE if config.safety.enabled else SEVERITY_CRITICAL)
         self.config = config
         self.filter.reconfigure(config.safety)
         self._say_all(self.hover.reconfigure(s.hover_thrust), SEVERITY_INFO)
@@ -337,6 +340,9 @@ class Gateway:
         sp = decode_attitude_target(frames.payload(frame, header), header.version)
         if self.state.sysid is not None and sp.target_system not in (0, self.state.sysid):
             return frame                              # for another system: not ours to judge
+        if not self.config.safety.enabled:            # filter switched off (AG_ENABLE 0): a plain router
+            self.reemitter.clear()
+            return frame
         now = self.clock()
         payload, decision = self.guard.judge(sp, now)
         if decision is None:                          # thrust ignored: nothing vertical
@@ -438,6 +444,8 @@ class Gateway:
                      + ("" if est is None else f" est {est:.3f}"))
         if self.monitor_only:
             parts.append("MONITOR-ONLY")
+        if not self.config.safety.enabled:
+            parts.append("FILTER DISABLED")
         return " | ".join(parts)
 
     def close(self) -> None:

@@ -312,6 +312,23 @@ def test_apply_config_takes_effect_live() -> None:
     assert decode(router.gcs_frame(sat(0.45))).thrust < 0.4    # above the new 7 m boundary: limited
 
 
+
+def test_disabling_the_filter_forwards_thrust_untouched_and_says_so() -> None:
+    """safety.enabled false (AG_ENABLE 0) means what it means for the other guards: no filtering. The switch
+    is announced (CRITICAL when off) and shown on the status line; enabling again filters again."""
+    gw, router, clock = make()
+    telemetry(router, z=-8.5, vz=-1.0)
+    assert decode(router.gcs_frame(sat(0.9))).thrust < 0.9                   # limited near the boundary
+    gw.apply_config(type(gw.config)(gw.config.safety.replace(enabled=False), gw.config.gateway))
+    frame = sat(0.9)
+    decisions = gw.counters.decisions
+    assert router.gcs_frame(frame) is frame and gw.counters.decisions == decisions
+    assert any("altitude filter DISABLED" in t for t in texts(router)) and "FILTER DISABLED" in gw.status_line()
+    gw.apply_config(type(gw.config)(gw.config.safety.replace(enabled=True), gw.config.gateway))
+    assert decode(router.gcs_frame(sat(0.9))).thrust < 0.9
+    assert any("altitude filter enabled" in t for t in texts(router)) and "FILTER DISABLED" not in gw.status_line()
+
+
 # ---------------------------------------------------------------------------------------- own component
 
 def gcs_msg(msg: mavlink.MAVLink_message) -> bytes:
