@@ -1,9 +1,9 @@
 """Wires the position, command and mission guards into a running gateway (`gateway.app.Gateway`).
 
 Router hooks (all on the router's I/O thread):
-* GCS -> vehicle guards: SET_POSITION_TARGET_LOCAL_NED (84) and _GLOBAL_INT (86) (gateway.guard_position),
-  COMMAND_LONG (76), COMMAND_INT (75) and PARAM_SET (23) (gateway.guard_commands), MISSION_COUNT (44),
-  MISSION_ITEM (39) and MISSION_ITEM_INT (73) (gateway.guard_mission); SET_ATTITUDE_TARGET (82) only
+* GCS -> vehicle guards: SET_POSITION_TARGET_LOCAL_NED (84) and _GLOBAL_INT (86) (gateway.guards.position),
+  COMMAND_LONG (76), COMMAND_INT (75) and PARAM_SET (23) (gateway.guards.commands), MISSION_COUNT (44),
+  MISSION_ITEM (39) and MISSION_ITEM_INT (73) (gateway.guards.mission); SET_ATTITUDE_TARGET (82) only
   clears the held position/velocity setpoint (a position/velocity setpoint likewise clears the held thrust).
 * vehicle -> GCS observer: PARAM_VALUE (22), for the vehicle's takeoff height.
 * timers: the velocity/acceleration re-emitter at `filter_rate_hz` (the rate at start), the takeoff-height
@@ -18,11 +18,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
-from gateway import frames
-from gateway.guard_commands import MSG_COMMAND_INT, MSG_COMMAND_LONG, MSG_PARAM_SET, MSG_PARAM_VALUE, CommandGuard
-from gateway.guard_common import GuardReporter
-from gateway.guard_mission import MSG_MISSION_COUNT, MSG_MISSION_ITEM, MSG_MISSION_ITEM_INT, MissionGuard
-from gateway.guard_position import (MSG_SET_POSITION_TARGET_GLOBAL_INT, MSG_SET_POSITION_TARGET_LOCAL_NED,
+from gateway.mavlink import frames
+from gateway.guards.commands import MSG_COMMAND_INT, MSG_COMMAND_LONG, MSG_PARAM_SET, MSG_PARAM_VALUE, CommandGuard
+from gateway.guards.readings import GuardReporter
+from gateway.guards.mission import MSG_MISSION_COUNT, MSG_MISSION_ITEM, MSG_MISSION_ITEM_INT, MissionGuard
+from gateway.guards.position import (MSG_SET_POSITION_TARGET_GLOBAL_INT, MSG_SET_POSITION_TARGET_LOCAL_NED,
                                     PositionGuard)
 
 if TYPE_CHECKING:

@@ -23,8 +23,8 @@ Data flow:
   to 191 is NAKed (and not forwarded).
 * Vehicle parameters: on the vehicle's (re)appearance the gateway reads MPC_THR_HOVER (PX4) or
   MOT_THST_HOVER, WPNAV_SPEED_UP/DN, WPNAV_ACCEL_Z and GUID_OPTIONS (ArduPilot) with PARAM_REQUEST_READ, and observes
-  every PARAM_VALUE from the autopilot: the hover thrust (gateway.hover) with `hover_thrust: auto`, the
-  climb-rate map (gateway.climb_rate), and the vehicle's own reading of SET_ATTITUDE_TARGET.thrust.
+  every PARAM_VALUE from the autopilot: the hover thrust (gateway.vehicle.hover) with `hover_thrust: auto`, the
+  climb-rate map (gateway.vehicle.climb_rate), and the vehicle's own reading of SET_ATTITUDE_TARGET.thrust.
 * Thrust semantics: `thrust_semantics` from the config is an assumption that the vehicle overrides once
   it is known: a PX4 autopilot reads thrust as thrust; ArduPilot as a climb rate unless GUID_OPTIONS
   bit 3 is set (its PARAM_VALUE, also one echoing a GCS's PARAM_SET, switches it live). Filtering with the
@@ -32,7 +32,7 @@ Data flow:
   the config disagrees, says so in a STATUSTEXT every `SEMANTICS_WARNING_PERIOD_S`. The online hover estimate is fed with every LOCAL_POSITION_NED and the thrust the
   vehicle was last sent (under `thrust_semantics: thrust` only: a climb-rate demand says nothing of it).
 * Logs under `log_dir`: the flight CSV (gateway.flightlog) and a `.tlog` of the vehicle link, both ways,
-  plus the gateway's own frames to the GCSs and the GCS frames it answered itself (gateway.tlog).
+  plus the gateway's own frames to the GCSs and the GCS frames it answered itself (gateway.mavlink.tlog).
 """
 
 from __future__ import annotations
@@ -43,25 +43,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
-from gateway import frames
+from gateway.mavlink import frames
 from gateway.altitude_guards import AltitudeGuards
-from gateway.climb_rate import VEHICLE_PARAMS as CLIMB_PARAMS, ClimbRateMap
+from gateway.vehicle.climb_rate import VEHICLE_PARAMS as CLIMB_PARAMS, ClimbRateMap
 from gateway.component import (MAV_CMD_DO_SET_MODE, MAV_COMP_ID_ONBOARD_COMPUTER, MSG_COMMAND_ACK,
                                MSG_FILE_TRANSFER_PROTOCOL, MSG_PARAM_VALUE, SEVERITY_CRITICAL, SEVERITY_INFO,
                                SEVERITY_NOTICE, SEVERITY_WARNING, Component, IntervalRequester, ParamReader,
                                decode_command_ack, decode_param_value, hold_mode_params)
 from gateway.config import MESSAGE_IDS, GatewayConfig
 from gateway.flightlog import FlightLog
-from gateway.links import Link
-from gateway.guard import MSG_SET_ATTITUDE_TARGET, Decision, ThrustGuard, decode_attitude_target
-from gateway.hover import HOVER_PARAM_ARDUPILOT, HOVER_PARAM_PX4, HoverThrust
+from gateway.mavlink.links import Link
+from gateway.guards.attitude import MSG_SET_ATTITUDE_TARGET, Decision, ThrustGuard, decode_attitude_target
+from gateway.vehicle.hover import HOVER_PARAM_ARDUPILOT, HOVER_PARAM_PX4, HoverThrust
 from gateway.params import HANDLED_MSGIDS as PARAM_MSGIDS, ParamServer, decode_set_value, request_target
-from gateway.reemitter import Reemitter
-from gateway.router import Router
+from gateway.guards.held import Reemitter
+from gateway.mavlink.router import Router
 from gateway.safety.altitude_filter import AltitudeFilter
-from gateway.state import (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, MSG_LOCAL_POSITION_NED,
+from gateway.vehicle.state import (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, MSG_LOCAL_POSITION_NED,
                            OBSERVED_MSGIDS, VehicleState)
-from gateway.tlog import TlogWriter, tap_link
+from gateway.mavlink.tlog import TlogWriter, tap_link
 
 HOLD_REQUEST_INTERVAL_S = 1.0
 GUID_OPTIONS = "GUID_OPTIONS"

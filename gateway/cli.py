@@ -31,9 +31,9 @@ from typing import Sequence
 
 from gateway.app import Gateway
 from gateway.config import load_config
-from gateway.links import Link, LinkError, open_link
+from gateway.mavlink.links import Link, LinkError, open_link
 from gateway.params import load_overrides, read_overrides
-from gateway.router import Router
+from gateway.mavlink.router import Router
 from gateway.safety.config import ConfigError
 
 DEFAULT_VEHICLE = "udpin:0.0.0.0:14540"

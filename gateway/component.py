@@ -3,7 +3,7 @@
 Identity: the vehicle's system id (once its HEARTBEAT was seen; 1 before) and MAV_COMP_ID_ONBOARD_COMPUTER
 (191), MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID: to a GCS it is a companion computer of the
 vehicle. Frames it makes carry its own sequence counter. Payloads are packed here with `struct` in
-MAVLink wire order; frames are built by `gateway.frames.build_frame` (MAVLink 2).
+MAVLink wire order; frames are built by `gateway.mavlink.frames.build_frame` (MAVLink 2).
 
 Also here: `IntervalRequester`, which asks the vehicle for the telemetry rates the gateway needs with
 MAV_CMD_SET_MESSAGE_INTERVAL (one request in flight at a time, since COMMAND_ACK does not say which
@@ -18,7 +18,7 @@ from __future__ import annotations
 import struct
 from typing import Callable, Mapping
 
-from gateway import frames
+from gateway.mavlink import frames
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 MAV_TYPE_ONBOARD_CONTROLLER = 18

@@ -69,7 +69,7 @@ class GatewaySettings:
     statustext_min_interval: s; at most one STATUSTEXT of each kind per interval.
     release_delay: s; the filter must have been inactive this long before "stopped intervening" is said.
     hover_thrust: normalised thrust (0..1) that holds a level vehicle, or "auto": read MPC_THR_HOVER (PX4) /
-        MOT_THST_HOVER (ArduPilot) from the vehicle and refine it online from telemetry (gateway.hover).
+        MOT_THST_HOVER (ArduPilot) from the vehicle and refine it online from telemetry (gateway.vehicle.hover).
     thrust_semantics: meaning of SET_ATTITUDE_TARGET.thrust: "thrust" (PX4, ArduPilot with GUID_OPTIONS
         bit 3) or "climb_rate" (ArduPilot GUIDED otherwise: 0 = full descent, 0.5 = hold, 1 = full climb).
         An assumption until the vehicle shows its own (PX4: thrust; ArduPilot: GUID_OPTIONS bit 3), which
@@ -80,9 +80,9 @@ class GatewaySettings:
         1.0); all three used until the vehicle's own values are read.
     message_rates_hz: telemetry requested from the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL, name -> Hz.
     commands: NAV_TAKEOFF / DO_REPOSITION / DO_CHANGE_ALTITUDE and takeoff-height PARAM_SETs outside the
-        band: "clamp" them into it, or "deny" them (COMMAND_ACK DENIED; see gateway.guard_commands).
+        band: "clamp" them into it, or "deny" them (COMMAND_ACK DENIED; see gateway.guards.commands).
     mission: mission items outside the band: "clamp" them, or "reject" the upload (MISSION_ACK error;
-        see gateway.guard_mission).
+        see gateway.guards.mission).
     """
 
     state_timeout: float = 0.2

@@ -14,7 +14,7 @@ thread drains and writes it every `flush_interval` s, and `close()` writes the r
     reemitted  1 for a re-emitter decision, 0 for an arriving command
     reason     why ('' for plain filtering)
     hover      hover thrust the filter used (normalised)
-    hover_est  the online hover-thrust estimate (nan until one; see gateway.hover)
+    hover_est  the online hover-thrust estimate (nan until one; see gateway.vehicle.hover)
     ceiling    m above home, the configured ceiling at that moment (parameters may change in flight)
     boundary   m above home, ceiling - margin: the height the filter keeps the vehicle under
     semantics  what the thrust field meant: thrust | climb_rate
@@ -31,7 +31,7 @@ import threading
 import time
 from pathlib import Path
 
-from gateway.guard import Decision
+from gateway.guards.attitude import Decision
 
 COLUMNS = ("t", "z", "vz", "h", "nominal", "filtered", "active", "infeasible", "fallback", "reemitted", "reason",
            "hover", "hover_est", "ceiling", "boundary", "semantics")

@@ -12,14 +12,14 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from gateway import frames  # noqa: E402
-from gateway.guard_commands import CommandGuard  # noqa: E402
-from gateway.guard_common import GuardReporter  # noqa: E402
-from gateway.guard_mission import MissionGuard  # noqa: E402
-from gateway.guard_position import PositionGuard  # noqa: E402
+from gateway.mavlink import frames  # noqa: E402
+from gateway.guards.commands import CommandGuard  # noqa: E402
+from gateway.guards.readings import GuardReporter  # noqa: E402
+from gateway.guards.mission import MissionGuard  # noqa: E402
+from gateway.guards.position import PositionGuard  # noqa: E402
 from gateway.safety.altitude_filter import AltitudeFilter  # noqa: E402
 from gateway.safety.config import SafetyConfig  # noqa: E402
-from gateway.state import VehicleState  # noqa: E402
+from gateway.vehicle.state import VehicleState  # noqa: E402
 
 VEH = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
 GCS = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)

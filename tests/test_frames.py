@@ -1,4 +1,4 @@
-"""gateway.frames: dialect table, CRC, header parse, splitting (datagram and stream), repack, signing."""
+"""gateway.mavlink.frames: dialect table, CRC, header parse, splitting (datagram and stream), repack, signing."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pymavlink.generator import mavparse
 from pymavlink.generator.mavcrc import x25crc
 
-from gateway import frames as F
+from gateway.mavlink import frames as F
 
 RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-2**15, 2**15 - 1),
           "uint16_t": (0, 2**16 - 1), "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1),

@@ -16,7 +16,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from gateway import frames  # noqa: E402
+from gateway.mavlink import frames  # noqa: E402
 from gateway.app import Gateway  # noqa: E402
 from gateway.config import GatewayConfig  # noqa: E402
 

@@ -1,4 +1,4 @@
-"""gateway.climb_rate and the guard under `thrust_semantics: climb_rate` (ArduPilot GUIDED without
+"""gateway.vehicle.climb_rate and the guard under `thrust_semantics: climb_rate` (ArduPilot GUIDED without
 GUID_OPTIONS bit 3): ArduPilot's thrust <-> climb-rate map, the first-order barrier on the climb rate,
 the 0.5 (hold) fallback, and the map following the vehicle's WPNAV_SPEED_UP/DN."""
 
@@ -11,8 +11,8 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from gateway.climb_rate import ClimbRateMap, speed_limit  # noqa: E402
-from gateway.guard import ThrustGuard, decode_attitude_target  # noqa: E402
+from gateway.vehicle.climb_rate import ClimbRateMap, speed_limit  # noqa: E402
+from gateway.guards.attitude import ThrustGuard, decode_attitude_target  # noqa: E402
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState  # noqa: E402
 from gateway.safety.config import SafetyConfig  # noqa: E402
 from test_gateway_guard import fresh_state, sat_payload  # noqa: E402

@@ -1,4 +1,4 @@
-"""gateway.guard: SET_ATTITUDE_TARGET decoding, validation, in-place thrust rewriting, fallback."""
+"""gateway.guards.attitude: SET_ATTITUDE_TARGET decoding, validation, in-place thrust rewriting, fallback."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from gateway.guard import (BASE_LEN, FULL_LEN, MASK_THRUST_BODY, MASK_THRUST_IGNORED, ThrustGuard,  # noqa: E402
+from gateway.guards.attitude import (BASE_LEN, FULL_LEN, MASK_THRUST_BODY, MASK_THRUST_IGNORED, ThrustGuard,  # noqa: E402
                            decode_attitude_target)
 from gateway.safety.altitude_filter import AltitudeFilter  # noqa: E402
 from gateway.safety.config import SafetyConfig  # noqa: E402
-from gateway.state import VehicleState  # noqa: E402
+from gateway.vehicle.state import VehicleState  # noqa: E402
 
 MAV = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
 LEVEL = (1.0, 0.0, 0.0, 0.0)

@@ -1,4 +1,4 @@
-"""gateway.guard_commands: NAV_TAKEOFF / DO_REPOSITION / DO_CHANGE_ALTITUDE in COMMAND_LONG and COMMAND_INT,
+"""gateway.guards.commands: NAV_TAKEOFF / DO_REPOSITION / DO_CHANGE_ALTITUDE in COMMAND_LONG and COMMAND_INT,
 AUTO.TAKEOFF mode changes, takeoff-height PARAM_SETs; clamp and deny modes, COMMAND_ACK DENIED with the
 right identities, NAV_LAND and disarm always pass; config validation of `commands` and `mission`.
 
@@ -15,7 +15,7 @@ from gateway_guards_support import (ARDUPILOT, GCS, HOME_AMSL, VEH, FakeRouter, 
                                     make_state, mavlink, payload_of, vehicle_frame)
 from gateway.app import Gateway
 from gateway.config import GatewayConfig, GatewaySettings
-from gateway.guard_commands import MSG_PARAM_REQUEST_READ
+from gateway.guards.commands import MSG_PARAM_REQUEST_READ
 from gateway.safety.config import ConfigError, SafetyConfig
 
 NAN = math.nan

@@ -1,4 +1,4 @@
-"""gateway.guard_mission: MISSION_ITEM_INT / MISSION_ITEM altitudes by frame, clamped in place or the upload
+"""gateway.guards.mission: MISSION_ITEM_INT / MISSION_ITEM altitudes by frame, clamped in place or the upload
 refused with MISSION_ACK (to the uploading GCS, in the vehicle's name), terrain refused, landing items only
 held under the ceiling. Home 488 m AMSL, band top 8.5 m above home."""
 
@@ -9,7 +9,7 @@ import math
 import pytest
 
 from gateway_guards_support import GCS, HOME_AMSL, decode, gcs_frame, make_guards, make_state, payload_of
-from gateway.guard_mission import MAV_MISSION_DENIED, MAV_MISSION_INVALID_PARAM7, MAV_MISSION_UNSUPPORTED_FRAME
+from gateway.guards.mission import MAV_MISSION_DENIED, MAV_MISSION_INVALID_PARAM7, MAV_MISSION_UNSUPPORTED_FRAME
 from gateway.safety.config import SafetyConfig
 
 WAYPOINT, LAND, TAKEOFF, CHANGE_SPEED = 16, 21, 22, 178

@@ -1,4 +1,4 @@
-"""gateway.guard_position: SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT frame resolution, clamping written
+"""gateway.guards.position: SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT frame resolution, clamping written
 back in place, velocity and acceleration limits, NaN and stale-state fail safes, re-emission.
 
 Default safety config: ceiling 10 m, margin 1 m, position_margin 0.5 m, so targets are clamped to 8.5 m
@@ -13,8 +13,8 @@ import pytest
 
 from gateway_guards_support import (ARDUPILOT, GCS, HOME_AMSL, PX4_OFFBOARD, VEH, decode, gcs_frame, isclose32,
                                     make_guards, make_state, observe, payload_of)
-from gateway import frames
-from gateway.guard_position import MASK_FORCE, MSG_SET_POSITION_TARGET_LOCAL_NED, decode_position_target
+from gateway.mavlink import frames
+from gateway.guards.position import MASK_FORCE, MSG_SET_POSITION_TARGET_LOCAL_NED, decode_position_target
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
 from gateway.safety.config import SafetyConfig
 

@@ -1,4 +1,4 @@
-"""gateway.hover: the online hover-thrust estimate on synthetic telemetry and on the simulated bicopter
+"""gateway.vehicle.hover: the online hover-thrust estimate on synthetic telemetry and on the simulated bicopter
 (mass mismatch, tilt), its acceptance rules and bounds, and the choice of source with its notices."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import random
 
 import pytest
 
-from gateway.hover import (CONSERVATIVE_HOVER_THRUST, EstimatorSettings, HoverEstimator, HoverThrust)
+from gateway.vehicle.hover import (CONSERVATIVE_HOVER_THRUST, EstimatorSettings, HoverEstimator, HoverThrust)
 from sim_vehicle.lqr import AttitudeController
 from sim_vehicle.model import BicopterModel, load_sim_config
 

@@ -15,7 +15,7 @@ import yaml
 from pymavlink.dialects.v10 import ardupilotmega as mav1
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from gateway import frames
+from gateway.mavlink import frames
 from gateway.config import GatewayConfig, load_config
 from gateway.params import (HANDLED_MSGIDS, MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, MAV_PARAM_TYPE_UINT8,
                             PARAMS, ParamServer, apply_changes, config_value,
@@ -44,7 +44,7 @@ class Harness:
         self.applied.append(cfg)
 
     def send(self, msg, v1: bool = False) -> list:
-        """Encode `msg` with pymavlink, cut the frame with gateway.frames, hand it to the server the way the
+        """Encode `msg` with pymavlink, cut the frame with gateway.mavlink.frames, hand it to the server the way the
         integrator does, build the answers with frames.build_frame and decode them with pymavlink."""
         wire = msg.pack(self.gcs1 if v1 else self.gcs)
         (header, frame), = frames.FrameSplitter(stream=False).feed(wire)

@@ -17,8 +17,8 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 
 from gateway.flightlog import COLUMNS  # noqa: E402
-from gateway.frames import build_frame  # noqa: E402
-from gateway.tlog import TlogWriter  # noqa: E402
+from gateway.mavlink.frames import build_frame  # noqa: E402
+from gateway.mavlink.tlog import TlogWriter  # noqa: E402
 from support import REPO_ROOT  # noqa: E402
 
 sys.path.insert(0, str(REPO_ROOT / "tools"))

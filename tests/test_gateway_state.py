@@ -1,4 +1,4 @@
-"""gateway.state: decoding the vehicle's telemetry, freshness, autopilot identification, modes."""
+"""gateway.vehicle.state: decoding the vehicle's telemetry, freshness, autopilot identification, modes."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from gateway.state import VehicleState, quaternion_to_euler  # noqa: E402
+from gateway.vehicle.state import VehicleState, quaternion_to_euler  # noqa: E402
 
 MAV = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
 PX4_OFFBOARD = 6 << 16

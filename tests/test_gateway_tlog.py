@@ -1,4 +1,4 @@
-"""gateway.tlog: MAVProxy-format telemetry log, written in batches, read back by pymavlink and mavlogdump."""
+"""gateway.mavlink.tlog: MAVProxy-format telemetry log, written in batches, read back by pymavlink and mavlogdump."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v10 import ardupilotmega as mav1
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from gateway import frames
-from gateway.tlog import TlogWriter
+from gateway.mavlink import frames
+from gateway.mavlink.tlog import TlogWriter
 from tests.support import wait_until
 
 T0 = 1_700_000_000.25
@@ -203,7 +203,7 @@ class _FakeLink:
 
 
 def test_tap_link_records_reads_and_sends_and_passes_everything_through(tmp_path: Path) -> None:
-    from gateway.tlog import tap_link
+    from gateway.mavlink.tlog import tap_link
     sample = [f for _n, f in _sample_frames()]
     link = _FakeLink([sample[:2], sample[2:3]])
     path = tmp_path / "tap.tlog"

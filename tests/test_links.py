@@ -1,4 +1,4 @@
-"""gateway.links: URL parsing, each link kind on loopback / a pty, errors, counters, peers."""
+"""gateway.mavlink.links: URL parsing, each link kind on loopback / a pty, errors, counters, peers."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gateway.frames import FrameHeader
-from gateway.links import LinkError, LinkSpec, open_link, parse_url
+from gateway.mavlink.frames import FrameHeader
+from gateway.mavlink.links import LinkError, LinkSpec, open_link, parse_url
 from tests.support import free_tcp_port, free_udp_port, wait_until
 
 

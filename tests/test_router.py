@@ -1,4 +1,4 @@
-"""gateway.router in-process, with real sockets on free loopback ports: routing, hooks, timers, stop."""
+"""gateway.mavlink.router in-process, with real sockets on free loopback ports: routing, hooks, timers, stop."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from gateway import frames as F
-from gateway.links import Link, open_link
-from gateway.router import Router
+from gateway.mavlink import frames as F
+from gateway.mavlink.links import Link, open_link
+from gateway.mavlink.router import Router
 from tests.support import wait_until
 
 VEHICLE, GCS_A, GCS_B = 1, 255, 254

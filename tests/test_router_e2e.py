@@ -22,8 +22,8 @@ from tests.support import ManagedProcess, free_udp_port, wait_until
 
 RUNNER = """
 import signal, sys
-from gateway.links import open_link
-from gateway.router import Router
+from gateway.mavlink.links import open_link
+from gateway.mavlink.router import Router
 links = [open_link(u, n) for n, u in zip(("vehicle", "gcs1", "gcs2"), sys.argv[1:])]
 router = Router(links[0], links[1:])
 signal.signal(signal.SIGINT, lambda *_: router.stop())

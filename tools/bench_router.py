@@ -7,7 +7,7 @@ Forwarders, each between a "vehicle" socket and a "GCS" socket of this tool:
 * direct:    no hop, the two sockets talk to each other (the floor);
 * copy:      a bare Python socket-copy relay (two udpin sockets, recvfrom -> sendto; run from this file
              in its own process): the baseline the ratios refer to;
-* router:    a minimal runner around gateway.router.Router (links + router, nothing else);
+* router:    a minimal runner around gateway.mavlink.router.Router (links + router, nothing else);
 * gateway:   the real gateway, ``python -m gateway.cli --vehicle udpin:... --gcs udpin:...`` (replaced
              by the router runner, and said so, when gateway/cli.py does not exist);
 * mavproxy:  ``mavproxy.py --master udpin:... --out udpout:... --daemon`` (skipped if not installed).
@@ -48,7 +48,7 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from gateway.frames import build_frame  # noqa: E402
+from gateway.mavlink.frames import build_frame  # noqa: E402
 
 MSG_SYSTEM_TIME = 2
 MSG_HEARTBEAT = 0
@@ -122,8 +122,8 @@ def run_relay(port_a: int, port_b: int) -> None:
 
 def run_router(port_a: int, port_b: int) -> None:
     """The bare Router between udpin:A (vehicle) and udpin:B (GCS)."""
-    from gateway.links import open_link
-    from gateway.router import Router
+    from gateway.mavlink.links import open_link
+    from gateway.mavlink.router import Router
     router = Router(open_link(f"udpin:127.0.0.1:{port_a}", "vehicle"),
                     [open_link(f"udpin:127.0.0.1:{port_b}", "gcs")])
     signal.signal(signal.SIGTERM, lambda *_: router.stop())
@@ -404,7 +404,7 @@ def make_forwarders(only: set[str] | None) -> list[Forwarder]:
     fws: list[Forwarder] = [
         Direct("direct", "no hop"),
         Process("copy", lambda a, b: me + ["--relay", str(a), str(b)], "bare Python socket copy (baseline)"),
-        Process("router", lambda a, b: me + ["--router", str(a), str(b)], "gateway.router.Router alone"),
+        Process("router", lambda a, b: me + ["--router", str(a), str(b)], "gateway.mavlink.router.Router alone"),
     ]
     if (REPO / "gateway" / "cli.py").exists():
         fws.append(Process("gateway", lambda a, b: [sys.executable, "-m", "gateway.cli",

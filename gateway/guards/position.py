@@ -18,7 +18,7 @@ bytes, including unknown extensions, are kept; `frames.repack` redoes the CRC).
 
 Frames (what each autopilot does, from PX4 1.14 `mavlink_receiver.cpp`, ArduCopter 4.x `GCS_Mavlink.cpp`
 and the bundled simulator's `autopilot.py`), and the reading(s) the gateway enforces (see
-`gateway.guard_common`: a value is kept safe under every listed reading):
+`gateway.guards.readings`: a value is kept safe under every listed reading):
 
 * 84 frame 1 LOCAL_NED: z in the local frame (PX4, simulator: z - home_z is the height; ArduPilot: z is
   relative to home). Clamped without fresh state (home does not move).
@@ -58,14 +58,14 @@ import struct
 from dataclasses import dataclass, field
 from typing import Callable
 
-from gateway import frames
-from gateway.guard_common import (AMSL_FRAMES, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_LOCAL_NED,
+from gateway.mavlink import frames
+from gateway.guards.readings import (AMSL_FRAMES, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_LOCAL_NED,
                                   FRAME_LOCAL_OFFSET_NED, RELATIVE_FRAMES, TERRAIN_FRAMES, GuardEvent,
                                   GuardReporter, Reading, allowed_interval, clamp, home_amsl, is_ardupilot,
                                   position_band, put_float, targets_vehicle)
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
 from gateway.safety.config import SafetyConfig
-from gateway.state import VehicleState
+from gateway.vehicle.state import VehicleState
 
 MSG_SET_POSITION_TARGET_LOCAL_NED = 84
 MSG_SET_POSITION_TARGET_GLOBAL_INT = 86

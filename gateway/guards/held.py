@@ -23,8 +23,8 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-from gateway.guard import MSG_SET_ATTITUDE_TARGET, AttitudeTarget, Decision, ThrustGuard
-from gateway.state import VehicleState
+from gateway.guards.attitude import MSG_SET_ATTITUDE_TARGET, AttitudeTarget, Decision, ThrustGuard
+from gateway.vehicle.state import VehicleState
 
 SEND_TOLERANCE = 1e-6     # normalised thrust; smaller changes are not re-sent
 

@@ -43,10 +43,10 @@ import time
 from collections import deque
 from typing import Callable
 
-from gateway.frames import STX_V2, FrameHeader, MESSAGES, parse_header
-from gateway.links import Link, Peer
+from gateway.mavlink.frames import STX_V2, FrameHeader, MESSAGES, parse_header
+from gateway.mavlink.links import Link, Peer
 
-log = logging.getLogger("gateway.router")
+log = logging.getLogger("gateway.mavlink.router")
 
 Observer = Callable[[Link, FrameHeader, bytes], None]
 Guard = Callable[[Link, FrameHeader, bytes], "bytes | None"]

@@ -32,9 +32,9 @@ import tty
 from dataclasses import dataclass, fields
 from typing import Iterator
 
-from gateway.frames import FrameHeader, FrameSplitter, MsgInfo, parse_header
+from gateway.mavlink.frames import FrameHeader, FrameSplitter, MsgInfo, parse_header
 
-log = logging.getLogger("gateway.links")
+log = logging.getLogger("gateway.mavlink.links")
 
 SOCKET_BUFFER_BYTES = 4 * 1024 * 1024
 STREAM_TX_LIMIT_BYTES = 1024 * 1024

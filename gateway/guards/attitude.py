@@ -12,12 +12,12 @@ type_mask bits: 1/2/4 body rates ignored, 32 thrust_body used instead of thrust,
 normalised thrust is `-thrust_body[2]` (PX4 itself writes `thrust_body[2] = -thrust` for multicopters).
 
 Rewriting changes one float in place in the zero-extended payload and keeps every other byte, including
-extension bytes the gateway does not know; `gateway.frames.repack` recomputes the CRC and re-truncates
+extension bytes the gateway does not know; `gateway.mavlink.frames.repack` recomputes the CRC and re-truncates
 trailing zeros. A command that cannot be judged (NaN/inf, thrust outside 0..1, a non-unit quaternion
 while the attitude is used) is never forwarded as is: it is replaced by the fallback setpoint.
 
 Thrust values are normalised 0..1 (upward); heights in the log are metres above home. Under
-`thrust_semantics: climb_rate` (ArduPilot GUIDED, see gateway.climb_rate) the same field is a climb-rate
+`thrust_semantics: climb_rate` (ArduPilot GUIDED, see gateway.vehicle.climb_rate) the same field is a climb-rate
 demand (0.5 holds altitude): it is limited by the first-order barrier instead of the HOCBF, its neutral
 (fallback) value is 0.5 rather than the hover thrust, and a decision's `h` is the distance to the ceiling
 boundary in metres.
@@ -29,9 +29,9 @@ import math
 import struct
 from dataclasses import dataclass, replace
 
-from gateway.climb_rate import HOLD, ClimbRateMap
+from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
 from gateway.safety.altitude_filter import AltitudeFilter, FilterResult, VerticalState
-from gateway.state import MAV_AUTOPILOT_ARDUPILOTMEGA, VehicleState
+from gateway.vehicle.state import MAV_AUTOPILOT_ARDUPILOTMEGA, VehicleState
 
 MSG_SET_ATTITUDE_TARGET = 82
 BASE_LEN = 39            # payload bytes pymavlink 2.4.50 knows (and the only ones in MAVLink 1)

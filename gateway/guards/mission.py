@@ -31,12 +31,12 @@ import math
 import struct
 from typing import Callable
 
-from gateway import frames
-from gateway.guard_common import (AMSL_FRAMES, FRAME_LOCAL_NED, RELATIVE_FRAMES, TERRAIN_FRAMES, GuardEvent,
+from gateway.mavlink import frames
+from gateway.guards.readings import (AMSL_FRAMES, FRAME_LOCAL_NED, RELATIVE_FRAMES, TERRAIN_FRAMES, GuardEvent,
                                   GuardReporter, Reading, ReplyIdentity, allowed_interval, clamp, home_amsl,
                                   position_band, put_float, targets_vehicle)
 from gateway.safety.altitude_filter import AltitudeFilter
-from gateway.state import VehicleState
+from gateway.vehicle.state import VehicleState
 
 MSG_MISSION_ITEM = 39
 MSG_MISSION_COUNT = 44

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
 
-from gateway import frames
+from gateway.mavlink import frames
 from gateway.safety.config import SafetyConfig
-from gateway.state import MAV_AUTOPILOT_ARDUPILOTMEGA, VehicleState
+from gateway.vehicle.state import MAV_AUTOPILOT_ARDUPILOTMEGA, VehicleState
 
 # MAV_FRAME
 FRAME_GLOBAL = 0

@@ -46,13 +46,13 @@ import struct
 from dataclasses import dataclass
 from typing import Callable
 
-from gateway import frames
-from gateway.guard_common import (AMSL_FRAMES, FRAME_GLOBAL_RELATIVE_ALT, FRAME_LOCAL_NED, RELATIVE_FRAMES,
+from gateway.mavlink import frames
+from gateway.guards.readings import (AMSL_FRAMES, FRAME_GLOBAL_RELATIVE_ALT, FRAME_LOCAL_NED, RELATIVE_FRAMES,
                                   TERRAIN_FRAMES, GuardEvent, GuardReporter, Reading, ReplyIdentity,
                                   allowed_interval, clamp, height_band, home_amsl, is_ardupilot, position_band,
                                   put_float, targets_vehicle)
 from gateway.safety.altitude_filter import AltitudeFilter
-from gateway.state import VehicleState
+from gateway.vehicle.state import VehicleState
 
 MSG_PARAM_REQUEST_READ = 20
 MSG_PARAM_VALUE = 22

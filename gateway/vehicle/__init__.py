@@ -1,0 +1,1 @@
+"""The vehicle as the gateway knows it: its state from telemetry and its profile (autopilot, parameters)."""
