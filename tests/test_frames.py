@@ -71,6 +71,11 @@ def heartbeat(seq: int = 0, sysid: int = 1) -> bytes:
     return mav.heartbeat_encode(2, 12, 0, 0, 4).pack(mav)
 
 
+def split(sp: F.FrameSplitter, data: bytes) -> list[tuple[F.FrameHeader, bytes]]:
+    """feed_raw, with each frame's parsed header."""
+    return [(F.parse_header(f), f) for f, *_ in sp.feed_raw(data)]
+
+
 def attitude_target(thrust: float = 0.5, target: int = 1, mav: mavlink.MAVLink | None = None,
                     v1: bool = False) -> bytes:
     mav = mav or encoder(255, 190)
@@ -121,7 +126,7 @@ def test_every_dialect_message_parses_and_checks(v1: bool) -> None:
     classes = [c for c in MSG_CLASSES if not v1 or c.id < 256]
     encoded = [random_message(rng, c).pack(mav, force_mavlink1=v1) for c in classes]
     sp = F.FrameSplitter(stream=True)
-    got = sp.feed(b"".join(encoded))
+    got = split(sp, b"".join(encoded))
     assert [f for _h, f in got] == encoded
     for (h, f), cls in zip(got, classes):
         assert (h.version, h.sysid, h.compid, h.msgid, h.signed) == (1 if v1 else 2, 42, 17, cls.id, False)
@@ -148,7 +153,7 @@ def test_signed_frames_parse_and_pass_unchanged() -> None:
     frames = [mav.heartbeat_encode(2, 12, 0, 0, 4).pack(mav), attitude_target(mav=mav)]
     sp = F.FrameSplitter(stream=False)
     for f in frames:
-        ((h, out),) = sp.feed(f)
+        ((h, out),) = split(sp, f)
         assert out == f and h.signed and h.incompat_flags == F.IFLAG_SIGNED
         assert h.frame_len == len(f) == 10 + h.payload_len + 2 + 13
     assert sp.malformed == 0
@@ -208,14 +213,75 @@ def test_unknown_msgid_forwarded_without_crc_check_and_counted() -> None:
     unknown = bytes([0xFD, 3, 0, 0, 9, 1, 1, 0x39, 0x30, 0x00]) + payload + b"\xaa\xbb"   # msgid 12345
     assert 12345 not in F.MESSAGES
     sp = F.FrameSplitter(stream=False)
-    got = sp.feed(heartbeat() + unknown + heartbeat())
+    got = split(sp, heartbeat() + unknown + heartbeat())
     assert [f for _h, f in got] == [heartbeat(), unknown, heartbeat()]
     assert got[1][0].msgid == 12345 and F.check_crc(unknown, got[1][0]) is None
     assert sp.unknown_msgid == 1 and sp.malformed == 0
     # followed by something that is not a start byte, it is not trusted
     sp2 = F.FrameSplitter(stream=False)
-    assert [f for _h, f in sp2.feed(unknown + b"zz" + heartbeat())] == [heartbeat()]
+    assert [f for f, *_ in sp2.feed_raw(unknown + b"zz" + heartbeat())] == [heartbeat()]
     assert sp2.malformed == 1
+
+
+def container(incompat: int, signer: F.Signer | None = None) -> tuple[bytes, bytes]:
+    """(a HEARTBEAT with incompat flags `incompat` and a valid CRC whose payload holds a whole valid
+    SET_ATTITUDE_TARGET frame, that hidden frame)."""
+    hidden = attitude_target(thrust=0.9)
+    hb_payload = F.payload(heartbeat(), F.parse_header(heartbeat()))
+    frame = F.build_frame(0, hb_payload + hidden + b"\x01", 1, 1, 0, signer=signer, incompat_flags=incompat)
+    assert frame[2] == incompat | (F.IFLAG_SIGNED if signer else 0) and hidden in frame
+    return frame, hidden
+
+
+@pytest.mark.parametrize("signed", [False, True])
+@pytest.mark.parametrize("stream", [False, True])
+def test_unknown_incompat_flag_drops_the_whole_frame(stream: bool, signed: bool) -> None:
+    box, hidden = container(0x02, F.Signer(bytes(32)) if signed else None)
+    assert len(box) == 10 + 9 + len(hidden) + 1 + 2 + (13 if signed else 0)
+    a, b = heartbeat(1), attitude_target(thrust=0.3)
+    sp = F.FrameSplitter(stream=stream)
+    assert sp.feed_raw(box) == []
+    assert [f for f, *_ in sp.feed_raw(a + box + b + box + box + a)] == [a, b, a]
+    assert (sp.unknown_incompat, sp.malformed, sp.garbage_bytes) == (4, 3, 4 * len(box))
+    assert (sp.bad_crc, sp.truncated, sp.unknown_msgid, sp.frames) == (0, 0, 0, 3)
+    ref = mavlink.MAVLink(None)                   # pymavlink drops it whole too
+    ref.robust_parsing = True
+    assert [m.get_type() for m in ref.parse_buffer(box + b)] == ["BAD_DATA", "SET_ATTITUDE_TARGET"]
+
+
+def test_unknown_incompat_frame_split_anywhere_in_a_stream_hides_nothing() -> None:
+    box, _hidden = container(0x80)
+    a = heartbeat(1)
+    data = a + box + a
+    for cut in range(len(data) + 1):
+        for cut2 in (cut, min(cut + 7, len(data))):
+            sp = F.FrameSplitter(stream=True)
+            got = [f for piece in (data[:cut], data[cut:cut2], data[cut2:]) for f, *_ in sp.feed_raw(piece)]
+            assert got == [a, a], (cut, cut2)
+            assert (sp.unknown_incompat, sp.malformed) == (1, 1)
+
+
+def test_unknown_incompat_frame_behind_a_false_start_in_a_stream() -> None:
+    """An incomplete false start does not hold back a later unknown-incompat frame (it is a frame), and
+    the frame hidden in that one's payload is not found either."""
+    box, _hidden = container(0x02)
+    a = heartbeat(1)
+    sp = F.FrameSplitter(stream=True)
+    got = [f for f, *_ in sp.feed_raw(a + b"\xfe\xff" + bytes(4) + box + a)]
+    assert got == [a, a]
+    assert sp.unknown_incompat == 1 and sp.malformed == 1 and sp.garbage_bytes == 6 + len(box)
+
+
+def test_unknown_incompat_candidate_with_bad_crc_is_a_false_start() -> None:
+    """A bad CRC means no frame, as for any candidate: resynchronised one byte after it, so a valid frame
+    inside its span is found (a false start never swallows frames)."""
+    box, hidden = container(0x02)
+    bad = box[:-1] + bytes([box[-1] ^ 0xFF])
+    a = heartbeat(1)
+    for stream in (False, True):
+        sp = F.FrameSplitter(stream=stream)
+        assert [f for f, *_ in sp.feed_raw(a + bad + a)] == [a, hidden, a], stream
+        assert (sp.unknown_incompat, sp.malformed) == (0, 2) and sp.bad_crc >= 1
 
 
 _chunks = st.lists(st.integers(0, 4000), max_size=30)
@@ -329,13 +395,9 @@ def test_repack_signs_with_a_configured_key() -> None:
     assert msg.get_signed() and dec.signing.goodsig_count == 1
     with pytest.raises(Exception):
         decoder(bytes(32)).decode(bytearray(out))  # wrong key: rejected
-    # the process-wide signer, and strictly increasing timestamps
-    F.set_signing(signer)
-    try:
-        a = F.repack(f, h, F.full_payload(f, h))
-        b = F.repack(f, h, F.full_payload(f, h))
-    finally:
-        F.set_signing(None)
+    # strictly increasing timestamps
+    a = F.repack(f, h, F.full_payload(f, h), signer=signer)
+    b = F.repack(f, h, F.full_payload(f, h), signer=signer)
     ts = [int.from_bytes(x[-12:-6], "little") for x in (out, a, b)]
     assert ts[0] < ts[1] < ts[2]
     assert decoder(key).decode(bytearray(a)).get_signed()

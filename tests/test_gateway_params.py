@@ -47,7 +47,8 @@ class Harness:
         """Encode `msg` with pymavlink, cut the frame with gateway.mavlink.frames, hand it to the server the way the
         integrator does, build the answers with frames.build_frame and decode them with pymavlink."""
         wire = msg.pack(self.gcs1 if v1 else self.gcs)
-        (header, frame), = frames.FrameSplitter(stream=False).feed(wire)
+        (frame, *_), = frames.FrameSplitter(stream=False).feed_raw(wire)
+        header = frames.parse_header(frame)
         assert header.msgid in HANDLED_MSGIDS
         reply = self.server.handle(header.msgid, frames.full_payload(frame, header), SYSID)
         self.texts.extend(text for _sev, text in reply.statustexts)

@@ -10,7 +10,8 @@ Wire layout (little endian):
 * MAVLink 1: ``FE len seq sysid compid msgid payload[len] crc16``                      (6 + len + 2 bytes)
 * MAVLink 2: ``FD len incompat compat seq sysid compid msgid[3] payload[len] crc16 [signature 13]``
   (10 + len + 2 [+ 13] bytes). incompat flag 0x01 = signed. Trailing zero bytes of a v2 payload are
-  truncated by senders (never below 1 byte); a missing byte reads as 0.
+  truncated by senders (never below 1 byte); a missing byte reads as 0. A frame with any other incompat
+  flag cannot be understood and is dropped whole (MAVLink spec; pymavlink does the same).
 
 The CRC covers everything after the start byte up to the payload end, then the message's CRC_EXTRA
 byte. Frames whose msgid is not in the dialect cannot be CRC-checked: they are accepted (mavlink-router
@@ -262,31 +263,15 @@ class Signer:
         return block + digest[:6]
 
 
-_default_signer: Signer | None = None
-
-
-def set_signing(signer: Signer | None) -> None:
-    """Configure the process-wide signer used by repack/build_frame when none is passed (None = off)."""
-    global _default_signer
-    _default_signer = signer
-
-
-def signing() -> Signer | None:
-    """The process-wide signer, or None when signing is off."""
-    return _default_signer
-
-
 # -------------------------------------------------------------------------------------- frame building
 def build_frame(msgid: int, payload: bytes, sysid: int, compid: int, seq: int, version: int = 2,
                 *, signer: Signer | None = None, incompat_flags: int = 0, compat_flags: int = 0) -> bytes:
     """Encode a frame of a dialect message from its payload bytes (in wire order).
 
-    v2: trailing zeros are truncated (never below 1 byte); signed when `signer` (or the process-wide
-    signer, see set_signing) is set. v1: the payload is sent as given (msgid must be < 256).
-    Raises KeyError for a msgid outside the dialect (no CRC_EXTRA).
+    v2: trailing zeros are truncated (never below 1 byte); signed when `signer` is set. v1: the payload
+    is sent as given (msgid must be < 256). Raises KeyError for a msgid outside the dialect (no CRC_EXTRA).
     """
     info = MESSAGES[msgid]
-    signer = signer if signer is not None else _default_signer
     if version == 1:
         if msgid > 255:
             raise ValueError(f"msgid {msgid} cannot be sent as MAVLink 1")
@@ -309,8 +294,8 @@ def repack(frame: bytes, header: FrameHeader, new_payload: bytes, *, signer: Sig
     """Re-encode `frame` with `new_payload`, keeping version, seq, ids and compat flags.
 
     The CRC is recomputed. MAVLink 2: trailing zeros are truncated again (never below 1 byte); the
-    signature is dropped and the signed flag cleared, unless a signer is passed or configured
-    (set_signing), in which case the frame is signed anew. MAVLink 1 stays MAVLink 1 with the original
+    signature is dropped and the signed flag cleared, unless a signer is passed, in which case the
+    frame is signed anew. MAVLink 1 stays MAVLink 1 with the original
     payload length (extension bytes beyond it cannot travel in v1 and are cut; shorter payloads are
     zero-padded). Raises KeyError for a msgid outside the dialect.
     """
@@ -341,11 +326,18 @@ class FrameSplitter:
       truncated:      datagrams ending in the middle of a candidate frame
       garbage_bytes:  bytes skipped
       unknown_msgid:  frames accepted without a CRC check (msgid not in the dialect)
+      unknown_incompat: MAVLink 2 frames dropped whole for an incompat flag other than 0x01 (signed):
+                      whole means header + payload + CRC (+ signature when 0x01 is set too), so no frame
+                      hidden in their payload is extracted. A candidate is such a frame when it is
+                      complete and its CRC is valid (unknown msgid: the unknown_msgid rule); otherwise
+                      it is a false start (bad_crc / truncated, resynchronised one byte after). Stream
+                      mode waits for the whole declared length before deciding. Their bytes count in
+                      garbage_bytes and in malformed like any other stretch.
       frames:         frames accepted
     """
 
     __slots__ = ("stream", "malformed", "bad_crc", "truncated", "garbage_bytes", "unknown_msgid",
-                 "frames", "_pending", "_in_bad")
+                 "unknown_incompat", "frames", "_pending", "_in_bad")
 
     def __init__(self, stream: bool = True) -> None:
         self.stream = stream
@@ -354,16 +346,14 @@ class FrameSplitter:
         self.truncated = 0
         self.garbage_bytes = 0
         self.unknown_msgid = 0
+        self.unknown_incompat = 0
         self.frames = 0
         self._pending = b""
         self._in_bad = False
 
-    def feed(self, data: bytes | bytearray | memoryview) -> list[tuple[FrameHeader, bytes]]:
-        """Whole frames found in `data` (plus what earlier feeds left, in stream mode), with headers."""
-        return [(parse_header(f), f) for f, _m, _s, _i in self.feed_raw(data)]
-
     def feed_raw(self, data: bytes | bytearray | memoryview) -> list[RawFrame]:
-        """Like feed, without building FrameHeader objects: [(frame, msgid, sysid, MsgInfo|None)]."""
+        """Whole frames found in `data` (plus what earlier feeds left, in stream mode), without building
+        FrameHeader objects (see parse_header): [(frame, msgid, sysid, MsgInfo|None)]."""
         if self.stream:
             buf = self._pending + data if self._pending else bytes(data)
             self._pending = b""
@@ -408,20 +398,18 @@ class FrameSplitter:
             plen = buf[i + 1]
             if hl == HEADER_LEN_V2:
                 flags = buf[i + 2]
-                if flags & ~IFLAG_SIGNED:          # unknown incompat flag: not a frame we can handle
-                    self._skip_one()
-                    i += 1
-                    continue
-                flen = 12 + plen + (SIGNATURE_LEN if flags else 0)
+                unknown_flags = flags & ~IFLAG_SIGNED    # set: a frame to drop whole, once it is one
+                flen = 12 + plen + (SIGNATURE_LEN if flags & IFLAG_SIGNED else 0)
                 msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
                 sysid = buf[i + 5]
             else:
+                unknown_flags = 0
                 flen = 8 + plen
                 msgid = buf[i + 5]
                 sysid = buf[i + 3]
             end = i + flen
             if end > n:
-                if stream and not self._later_frame(buf, i + 1):
+                if stream and (unknown_flags or not self._later_frame(buf, i + 1)):
                     break
                 if not stream:
                     self.truncated += 1
@@ -439,11 +427,15 @@ class FrameSplitter:
                     self._skip_one()
                     i += 1
                     continue
-            else:
-                if end < n and buf[end] != STX_V2 and buf[end] != STX_V1:
-                    self._skip_one()
-                    i += 1
-                    continue
+            elif end < n and buf[end] != STX_V2 and buf[end] != STX_V1:
+                self._skip_one()
+                i += 1
+                continue
+            if unknown_flags:
+                self._drop_unknown_incompat(flen)
+                i = end
+                continue
+            if info is None:
                 self.unknown_msgid += 1
             out.append((buf if flen == n else buf[i:end], msgid, sysid, info))
             self._in_bad = False
@@ -462,6 +454,11 @@ class FrameSplitter:
         self.garbage_bytes += 1
         self._bad()
 
+    def _drop_unknown_incompat(self, frame_len: int) -> None:
+        self.unknown_incompat += 1
+        self.garbage_bytes += frame_len
+        self._bad()
+
     @staticmethod
     def _next_start(buf: bytes, start: int) -> int:
         a = buf.find(_START_V2, start)
@@ -475,7 +472,8 @@ class FrameSplitter:
         """True if a complete, CRC-valid frame of a known msgid starts at or after `start`.
 
         Used in stream mode when a candidate frame is still incomplete: if a valid frame lies inside
-        its would-be span, the candidate was a false start and must not hold that frame back.
+        its would-be span, the candidate was a false start and must not hold that frame back. A frame
+        with an unknown incompat flag counts (it is a frame, which feed_raw then drops whole).
         """
         n = len(buf)
         i = FrameSplitter._next_start(buf, start)
@@ -485,12 +483,12 @@ class FrameSplitter:
                 plen = buf[i + 1]
                 if hl == HEADER_LEN_V2:
                     msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
-                    sig = SIGNATURE_LEN if buf[i + 2] == IFLAG_SIGNED else 0
+                    sig = SIGNATURE_LEN if buf[i + 2] & IFLAG_SIGNED else 0
                 else:
                     msgid, sig = buf[i + 5], 0
                 info = MESSAGES.get(msgid)
                 k = i + hl + plen
-                if info is not None and k + 2 + sig <= n and (hl == HEADER_LEN_V1 or buf[i + 2] <= 1):
+                if info is not None and k + 2 + sig <= n:
                     if x25_crc(buf[i + 1:k], info.crc_extra) == (buf[k] | (buf[k + 1] << 8)):
                         return True
             i = FrameSplitter._next_start(buf, i + 1)
