@@ -103,8 +103,6 @@ def test_non_finite_nominal_raises_value_error(bad):
     for call in (f.filter, f.filter_acceleration, f.limit_vertical_velocity):
         with pytest.raises(ValueError, match="nominal"):
             call(VerticalState(-5.0, 0.0), bad)
-    with pytest.raises(ValueError):
-        f.clamp_position_z(bad)
 
 
 def test_huge_finite_state_raises_instead_of_returning_nan():
@@ -182,14 +180,6 @@ def test_vertical_velocity_limit():
     far = AltitudeFilter(SafetyConfig(ceiling_height_m=100.0, velocity_gamma=2.0), 0.4)
     # 80 m below: braking speed sqrt(2 * 5 * 80) = 28.3 < gamma d = 160
     assert far.limit_vertical_velocity(VerticalState(-19.0, 0.0), -50.0) == pytest.approx(-math.sqrt(800.0))
-
-
-def test_position_clamp():
-    f = AltitudeFilter(SafetyConfig(position_margin_m=0.5, floor_height_m=2.0, floor_margin_m=0.5), 0.4)
-    assert f.clamp_position_z(-15.0) == pytest.approx(-8.5)  # 15 m -> 10 - 1 - 0.5
-    assert f.clamp_position_z(-5.0) == -5.0
-    assert f.clamp_position_z(-1.0) == pytest.approx(-3.0)  # 1 m -> 2 + 0.5 + 0.5
-    assert AltitudeFilter(SafetyConfig(), 0.4).clamp_position_z(3.0) == 3.0  # no floor: anything below
 
 
 def test_reconfigure():

@@ -260,7 +260,7 @@ class AltitudeFilter:
         return _new_tuple(FilterResult, (value, nominal, abs(value - nominal) > _ACTIVE_EPS, infeasible, h, None,
                                          slack, _perf() - start, "closed_form"))
 
-    # ----- velocity and position setpoints -----
+    # ----- velocity setpoints -----
     def limit_vertical_velocity(self, state: VerticalState, vz_nominal_mps: float) -> float:
         """NED vertical velocity setpoint limited toward each boundary (m/s).
 
@@ -285,18 +285,6 @@ class AltitudeFilter:
         if d < 0.0:
             return c.velocity_gamma * d
         return min(c.velocity_gamma * d, math.sqrt(2.0 * c.brake_accel_mps2 * d))
-
-    def clamp_position_z(self, z_ned_m: float) -> float:
-        """NED z clamped into the safe band shrunk by position_margin (the floor, when configured,
-        always counts here: the caller decides whether a landing target bypasses it). ValueError on
-        a non-finite z."""
-        if not math.isfinite(z_ned_m):
-            raise ValueError(f"non-finite position z {z_ned_m}")
-        c = self._config
-        z = max(z_ned_m, c.z_boundary_ned + c.position_margin_m)
-        if c.z_floor_boundary_ned is not None:
-            z = min(z, c.z_floor_boundary_ned - c.position_margin_m)
-        return z
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
