@@ -64,7 +64,7 @@ FTP_PAYLOAD_LEN = 251
 class Component:
     """Makes the gateway's own frames. `send_gcs(frame)` goes to every GCS, `send_vehicle(frame)` to the vehicle.
 
-    statustext_min_interval: s, at most one STATUSTEXT per `key` per interval (others are counted as
+    statustext_min_interval: s, at most one STATUSTEXT text per `key` per interval (others are counted as
     suppressed).
     """
 
@@ -78,6 +78,7 @@ class Component:
         self.compid = MAV_COMP_ID_ONBOARD_COMPUTER
         self._seq = 0
         self._last_text: dict[str, float] = {}
+        self._text_id = 0                      # id of the last chunked STATUSTEXT (1..65535, then 1 again)
         self.statustexts_sent = 0
         self.statustexts_suppressed = 0
 
@@ -105,19 +106,28 @@ class Component:
 
     def statustext(self, text: str, severity: int = SEVERITY_WARNING, key: str | None = None,
                    now: float | None = None) -> bool:
-        """Send `altguard: text` (cut to 50 characters) to the GCSs, unless one with the same `key` went out
-        less than `statustext_min_interval` ago (`now`, s, monotonic; None disables the limit). Return True
-        if sent."""
+        """Send `altguard: text` to the GCSs, unless one with the same `key` went out less than
+        `statustext_min_interval` ago (`now`, s, monotonic; None disables the limit). Return True if sent.
+
+        Up to 50 characters: one STATUSTEXT with id 0. Longer: 50-character chunks (see
+        `statustext_chunks`) sharing one non-zero id, chunk_seq 0, 1, ..., which MAVProxy, QGC and MAVSDK
+        join again."""
         if key is not None and now is not None:
             last = self._last_text.get(key)
             if last is not None and now - last < self.statustext_min_interval:
                 self.statustexts_suppressed += 1
                 return False
             self._last_text[key] = now
-        raw = (STATUSTEXT_PREFIX + text).encode("ascii", "replace")[:STATUSTEXT_LEN]
-        self.to_gcs(MSG_STATUSTEXT, _STATUSTEXT.pack(severity, raw, 0, 0))
+        chunks = statustext_chunks((STATUSTEXT_PREFIX + text).encode("ascii", "replace"))
+        text_id = 0 if len(chunks) == 1 else self._next_text_id()
+        for seq, chunk in enumerate(chunks):
+            self.to_gcs(MSG_STATUSTEXT, _STATUSTEXT.pack(severity, chunk, text_id, seq))
         self.statustexts_sent += 1
         return True
+
+    def _next_text_id(self) -> int:
+        self._text_id = self._text_id % 0xFFFF + 1
+        return self._text_id
 
     def command_long(self, target_system: int, target_component: int, command: int,
                      params: tuple[float, ...] = ()) -> None:
@@ -145,6 +155,20 @@ class Component:
         op = _FTP_OP.pack((seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0) + bytes([FTP_ERR_UNKNOWN_COMMAND])
         self.to_gcs(MSG_FILE_TRANSFER_PROTOCOL, _FTP_HEADER.pack(0, *requester) + op.ljust(FTP_PAYLOAD_LEN, b"\0"))
         return True
+
+
+def statustext_chunks(raw: bytes, size: int = STATUSTEXT_LEN) -> list[bytes]:
+    """`raw` as STATUSTEXT text fields (at most `size` bytes each) that join back to `raw`.
+
+    One field if it fits (exactly `size` bytes too: sent with id 0 it needs no NUL). Longer: chunks of
+    exactly `size` bytes, then the rest, an empty chunk when nothing is left: receivers (MAVProxy, QGC,
+    MAVSDK) take a chunk holding a NUL, i.e. shorter than `size`, for the last one. So no chunk but the
+    last can end early at a word boundary: reassembled, the text reads whole; a receiver that does not
+    reassemble shows the first chunk as the old 50-character cut.
+    """
+    if len(raw) <= size:
+        return [raw]
+    return [raw[i:i + size] for i in range(0, len(raw) + 1, size)]
 
 
 def decode_param_value(payload: bytes) -> tuple[str, float, int]:

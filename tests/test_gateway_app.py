@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from gateway.mavlink import frames  # noqa: E402
 from gateway.app import Gateway  # noqa: E402
+from gateway.component import Component  # noqa: E402
 from gateway.config import GatewayConfig  # noqa: E402
 
 VEH = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -511,3 +512,71 @@ def test_no_tlog_keeps_the_flight_log_only(tmp_path: Path) -> None:
     gw = Gateway(GatewayConfig(), router, [router.link], log_dir=tmp_path, clock=clock, tlog=False)  # type: ignore[arg-type]
     gw.close()
     assert gw.tlog is None and list(tmp_path.glob("*.tlog")) == [] and list(tmp_path.glob("gateway-flight-*.csv"))
+
+
+# ------------------------------------------------------------------------------------ STATUSTEXT chunks
+REASON_130 = ("MIS_TAKEOFF_ALT refused: not a finite REAL32 value; send a height above home in metres, "
+              "between the floor and the ceiling band, ok")
+
+
+def component_texts(*calls: tuple) -> tuple[Component, list[mavlink.MAVLink_message]]:
+    """A Component's STATUSTEXTs for `calls` (statustext arguments), decoded by pymavlink."""
+    sent: list[bytes] = []
+    comp = Component(sent.append, lambda _f: None)
+    for args in calls:
+        comp.statustext(*args)
+    dec = mavlink.MAVLink(None)
+    return comp, [dec.decode(bytearray(f)) for f in sent]
+
+
+def reassemble(msgs: list[mavlink.MAVLink_message]) -> list[str]:
+    """Texts joined as MAVProxy does: per id, chunks in chunk_seq order; id 0 or a chunk shorter than 50
+    (it holds a NUL) ends a text. Every text must be complete and its chunks in sequence."""
+    out, pending = [], {}
+    for m in msgs:
+        chunks = pending.setdefault(m.id, [])
+        assert m.chunk_seq == len(chunks) and len(m.text) <= 50
+        chunks.append(m.text)
+        if m.id == 0 or len(m.text) < 50:
+            out.append("".join(pending.pop(m.id)))
+    assert not pending
+    return out
+
+
+def test_long_statustext_is_sent_as_chunks_that_reassemble() -> None:
+    assert len(REASON_130) == 130
+    comp, msgs = component_texts((REASON_130,))
+    assert len(msgs) == 3 and len({m.id for m in msgs}) == 1 and msgs[0].id != 0
+    assert [m.chunk_seq for m in msgs] == [0, 1, 2] and all(m.severity == 4 for m in msgs)
+    assert [len(m.text) for m in msgs] == [50, 50, 40]  # a chunk with a NUL ends the text: none ends early
+    assert reassemble(msgs) == ["altguard: " + REASON_130]
+    assert comp.statustexts_sent == 1
+
+
+def test_statustext_of_exactly_50_characters_is_one_frame() -> None:
+    text = "x" * (50 - len("altguard: "))
+    _comp, msgs = component_texts((text,))
+    assert [(m.text, m.id, m.chunk_seq) for m in msgs] == [("altguard: " + text, 0, 0)]
+
+
+def test_statustext_chunk_edge_cases() -> None:
+    full_last = "a" * 90                           # 100 with the prefix: an empty terminating chunk follows
+    one_over = "b" * 91
+    _comp, msgs = component_texts((full_last,), (one_over,), ("short",))
+    assert [(m.id, m.chunk_seq, len(m.text)) for m in msgs] == [
+        (1, 0, 50), (1, 1, 50), (1, 2, 0), (2, 0, 50), (2, 1, 50), (2, 2, 1), (0, 0, 15)]
+    assert reassemble(msgs) == ["altguard: " + full_last, "altguard: " + one_over, "altguard: short"]
+
+
+def test_statustext_ids_wrap_and_rate_limit_counts_whole_texts() -> None:
+    sent: list[bytes] = []
+    comp = Component(sent.append, lambda _f: None)
+    comp._text_id = 0xFFFD                         # the last id used
+    assert comp.statustext(REASON_130, key="k", now=0.0)
+    assert not comp.statustext(REASON_130, key="k", now=0.5)             # suppressed: nothing sent
+    assert comp.statustext(REASON_130, key="k", now=1.0)
+    comp.statustext(REASON_130)
+    dec = mavlink.MAVLink(None)
+    ids = [dec.decode(bytearray(f)).id for f in sent]
+    assert ids == [0xFFFE] * 3 + [0xFFFF] * 3 + [1] * 3
+    assert (comp.statustexts_sent, comp.statustexts_suppressed) == (3, 1)
