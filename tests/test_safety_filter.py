@@ -235,7 +235,8 @@ _commands = st.lists(st.tuples(st.one_of(st.just(1.0), st.just(0.0), st.floats(0
 def _gains(draw):
     p1 = draw(st.floats(0.5, 8.0))
     p2 = draw(st.floats(p1, 12.0))
-    return p1 * p2, p1 + p2  # alpha, beta: beta^2 >= 4 alpha by construction
+    beta = p1 + p2
+    return min(p1 * p2, beta * beta / 4.0), beta  # alpha, beta: beta^2 >= 4 alpha, also when rounded
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
