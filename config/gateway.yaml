@@ -37,6 +37,8 @@ gateway:
   commands: clamp             # NAV_TAKEOFF / DO_REPOSITION / DO_CHANGE_ALTITUDE and takeoff-height PARAM_SET
                               # beyond the band (safe band shrunk by position_margin): clamp | deny (COMMAND_ACK DENIED)
   mission: clamp              # mission items beyond the band: clamp | reject (upload refused with MISSION_ACK)
+  unknown_messages: drop      # GCS frames of a message id the dialect does not know: drop (counted) | pass
+  actuators: deny_while_armed # motor tests, actuator/servo outputs, forced arming: deny_while_armed | deny
   message_rates_hz:           # requested from the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL once it is seen
     LOCAL_POSITION_NED: 50
     ATTITUDE: 50

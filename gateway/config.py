@@ -26,6 +26,8 @@ DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "gatew
 FALLBACKS = ("hover", "hold")
 COMMAND_MODES = ("clamp", "deny")    # altitude commands outside the band: clamp them, or refuse them
 MISSION_MODES = ("clamp", "reject")  # mission items outside the band: clamp them, or refuse the upload
+UNKNOWN_MESSAGE_MODES = ("drop", "pass")            # GCS frames of a message id the dialect does not know
+ACTUATOR_MODES = ("deny_while_armed", "deny")       # policy `deny_armed` rows (motor tests, actuator outputs)
 #: Meaning of SET_ATTITUDE_TARGET.thrust: normalised thrust (PX4; ArduPilot with GUID_OPTIONS bit 3), or a
 #: climb-rate demand (ArduPilot GUIDED without GUID_OPTIONS bit 3: 0.5 holds altitude).
 THRUST_SEMANTICS = ("thrust", "climb_rate")
@@ -83,6 +85,10 @@ class GatewaySettings:
         band: "clamp" them into it, or "deny" them (COMMAND_ACK DENIED; see gateway.guards.commands).
     mission: mission items outside the band: "clamp" them, or "reject" the upload (MISSION_ACK error;
         see gateway.guards.mission).
+    unknown_messages: GCS frames toward the vehicle whose message id the dialect does not know (they cannot
+        be judged): "drop" them (counted) or "pass" them (gateway.guards.runner).
+    actuators: the policy table's `deny_armed` rows (motor tests, actuator and servo outputs, forced
+        arming): "deny_while_armed" (allowed on the ground, disarmed) or "deny" (always refused).
     """
 
     state_timeout: float = 0.2
@@ -100,6 +106,8 @@ class GatewaySettings:
     message_rates_hz: Mapping[str, float] = field(default_factory=lambda: DEFAULT_MESSAGE_RATES_HZ)
     commands: str = "clamp"
     mission: str = "clamp"
+    unknown_messages: str = "drop"
+    actuators: str = "deny_while_armed"
 
     def __post_init__(self) -> None:
         _validate_gateway(self)
@@ -221,7 +229,8 @@ def _validate_gateway(s: GatewaySettings, prefix: str = "gateway") -> None:
     set_("hover_thrust", hover)
     for name in ("climb_rate_up_mps", "climb_rate_down_mps", "climb_rate_accel_mps2"):
         set_(name, _number(getattr(s, name), f"{prefix}.{name}", positive=True, hi=50.0))
-    for key, modes in (("commands", COMMAND_MODES), ("mission", MISSION_MODES)):
+    for key, modes in (("commands", COMMAND_MODES), ("mission", MISSION_MODES),
+                       ("unknown_messages", UNKNOWN_MESSAGE_MODES), ("actuators", ACTUATOR_MODES)):
         if getattr(s, key) not in modes:
             raise ConfigError(f"{prefix}.{key}", f"must be one of {', '.join(modes)}, got {getattr(s, key)!r}")
     if s.fallback not in FALLBACKS:

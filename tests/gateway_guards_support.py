@@ -12,13 +12,17 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from gateway.mavlink import frames  # noqa: E402
 from gateway.guards.commands import CommandGuard  # noqa: E402
-from gateway.guards.readings import GuardReporter  # noqa: E402
+from gateway.guards.events import GuardReporter  # noqa: E402
 from gateway.guards.mission import MissionGuard  # noqa: E402
+from gateway.guards.mode import ModeGuard  # noqa: E402
 from gateway.guards.position import PositionGuard  # noqa: E402
+from gateway.guards.runner import GuardRunner, RunnerSettings  # noqa: E402
+from gateway.guards.vehicle_params import VehicleParamGuard  # noqa: E402
+from gateway.mavlink import frames  # noqa: E402
 from gateway.safety.altitude_filter import AltitudeFilter  # noqa: E402
 from gateway.safety.config import SafetyConfig  # noqa: E402
+from gateway.vehicle.profile import VehicleProfile  # noqa: E402
 from gateway.vehicle.state import VehicleState  # noqa: E402
 
 VEH = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -88,31 +92,72 @@ class Recorder:
 
 @dataclass
 class Guards:
+    """The guard pipeline as the app wires it, on a fake router: `play` runs a GCS frame through the hooks,
+    `tick` re-judges the held setpoint, `observe_param` feeds a PARAM_VALUE to the vehicle profile."""
+
     state: VehicleState
     filter: AltitudeFilter
     rec: Recorder
     reporter: GuardReporter
+    runner: GuardRunner
+    router: "FakeRouter"
+    profile: VehicleProfile
     position: PositionGuard
     commands: CommandGuard
     mission: MissionGuard
+    mode: ModeGuard
+    vehicle_param: VehicleParamGuard
     settings: dict[str, object]
+    clock: list[float]
+
+    def play(self, header: frames.FrameHeader, frame: bytes, now: float = 0.05) -> bytes | None:
+        self.clock[0] = now
+        return self.router.gcs((header, frame))
+
+    def tick(self, now: float) -> None:
+        self.clock[0] = now
+        self.runner.tick(now)
+
+    def observe_param(self, header: frames.FrameHeader, frame: bytes) -> None:
+        """A PARAM_VALUE as the app takes it: from the vehicle's autopilot only."""
+        if (header.sysid, header.compid) != (self.state.sysid, self.state.compid):
+            return
+        m = decode(frame)
+        self.profile.on_param_value(m.param_id, m.param_value)
 
 
 def make_guards(state: VehicleState, config: SafetyConfig | None = None, commands: str = "clamp",
-                mission: str = "clamp", command_timeout: float = 0.5, log_dir: object = None) -> Guards:
-    """The three guards on one state and reporter; `g.settings` holds the live modes and monitor flag."""
+                mission: str = "clamp", command_timeout: float = 0.5, log_dir: object = None,
+                mission_judged: bool = False) -> Guards:
+    """The guards on one state, runner and reporter; `g.settings` holds the live modes and monitor flag."""
     rec = Recorder()
     settings: dict[str, object] = {"commands": commands, "mission": mission, "monitor": False,
-                                   "command_timeout": command_timeout}
+                                   "command_timeout": command_timeout,
+                                   "unknown_messages": "drop", "actuators": "deny_while_armed",
+                                   "mission_judged": mission_judged}
     monitor = lambda: bool(settings["monitor"])  # noqa: E731
     flt = AltitudeFilter(config or SafetyConfig(), 0.4)
     reporter = GuardReporter(rec.statustext, monitor, log_dir)  # type: ignore[arg-type]
-    position = PositionGuard(flt, state, reporter, lambda m, p: rec.to_vehicle.append((m, p)), monitor,
-                             lambda: float(settings["command_timeout"]), 100.0)  # type: ignore[arg-type]
-    commands_guard = CommandGuard(flt, state, reporter, lambda: str(settings["commands"]), monitor,
-                                  rec.to_gcs.append, lambda m, p: rec.to_vehicle.append((m, p)))
-    mission_guard = MissionGuard(flt, state, reporter, lambda: str(settings["mission"]), monitor, rec.to_gcs.append)
-    return Guards(state, flt, rec, reporter, position, commands_guard, mission_guard, settings)
+    router, clock = FakeRouter(), [0.0]
+    profile = VehicleProfile()
+    if state.heartbeat is not None:
+        profile.appeared(state.heartbeat.autopilot)
+
+    def runner_settings() -> RunnerSettings:
+        return RunnerSettings(flt.config.enabled, monitor(), str(settings["unknown_messages"]),
+                              str(settings["actuators"]))
+
+    runner = GuardRunner(router, state, reporter, runner_settings, rec.to_gcs.append,  # type: ignore[arg-type]
+                         lambda m, p: rec.to_vehicle.append((m, p)), lambda f: None,
+                         lambda: float(settings["command_timeout"]), lambda: clock[0])
+    position = PositionGuard(flt, state)
+    commands_guard = CommandGuard(flt, state, profile, lambda: str(settings["commands"]), runner.denies)
+    mission_guard = MissionGuard(flt, state, lambda: str(settings["mission"]))
+    mode = ModeGuard(state, profile, commands_guard, lambda: bool(settings["mission_judged"]))
+    vehicle_param = VehicleParamGuard(flt, state, lambda: str(settings["commands"]))
+    runner.install([position, commands_guard, mission_guard, mode, vehicle_param])
+    return Guards(state, flt, rec, reporter, runner, router, profile, position, commands_guard, mission_guard,
+                  mode, vehicle_param, settings, clock)
 
 
 def isclose32(a: float, b: float) -> bool:
@@ -128,6 +173,16 @@ class FakeLink:
                                        "malformed": 0, "dropped": 0})()
 
 
+@dataclass
+class FakeTimer:
+    router: "FakeRouter"
+    period: float
+    fn: object
+
+    def cancel(self) -> None:
+        self.router.timers.remove((self.period, self.fn))
+
+
 class FakeRouter:
     """The router surface the app uses: hooks recorded, `vehicle`/`gcs` play frames through them."""
 
@@ -138,6 +193,7 @@ class FakeRouter:
         self.to_vehicle: list[bytes] = []
         self.to_gcs: list[bytes] = []
         self.link = FakeLink()
+        self.guard_errors = self.guard_drops = self.unroutable = 0
 
     def add_observer(self, msgid: int, fn, from_vehicle: bool) -> None:
         self.observers.setdefault(msgid, []).append(fn)
@@ -145,8 +201,12 @@ class FakeRouter:
     def add_guard(self, msgid: int, fn) -> None:
         self.guards.setdefault(msgid, []).append(fn)
 
-    def call_every(self, period: float, fn) -> None:
+    def set_unknown_guard(self, fn) -> None:
+        self.unknown_guard = fn
+
+    def call_every(self, period: float, fn) -> "FakeTimer":
         self.timers.append((period, fn))
+        return FakeTimer(self, period, fn)
 
     def send_to_vehicle(self, frame: bytes) -> None:
         self.to_vehicle.append(frame)

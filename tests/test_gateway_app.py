@@ -43,6 +43,14 @@ class FakeLink:
         return True
 
 
+class FakeTimer:
+    def __init__(self, router: "FakeRouter", period: float, fn: Callable[[], None]) -> None:
+        self.router, self.period, self.fn = router, period, fn
+
+    def cancel(self) -> None:
+        self.router.timers.remove((self.period, self.fn))
+
+
 class FakeRouter:
     """Records hooks; `vehicle_frame`/`gcs_frame` play frames through them like the router."""
 
@@ -54,6 +62,7 @@ class FakeRouter:
         self.to_gcs: list[bytes] = []
         self.link = FakeLink("gcs")
         self.vehicle = FakeLink("vehicle")
+        self.guard_errors = self.guard_drops = self.unroutable = 0
 
     def add_observer(self, msgid: int, fn: Callable, from_vehicle: bool) -> None:
         assert from_vehicle
@@ -62,8 +71,12 @@ class FakeRouter:
     def add_guard(self, msgid: int, fn: Callable) -> None:
         self.guards.setdefault(msgid, []).append(fn)
 
-    def call_every(self, period: float, fn: Callable[[], None]) -> None:
+    def set_unknown_guard(self, fn: Callable) -> None:
+        self.unknown_guard = fn
+
+    def call_every(self, period: float, fn: Callable[[], None]) -> "FakeTimer":
         self.timers.append((period, fn))
+        return FakeTimer(self, period, fn)
 
     def send_to_vehicle(self, frame: bytes) -> None:
         self.vehicle.send(frame)
@@ -386,34 +399,35 @@ def test_ftp_for_the_gateway_is_nakked_and_not_forwarded() -> None:
     assert router.gcs_frame(frame) is frame and len(own(router, "FILE_TRANSFER_PROTOCOL")) == 1
 
 
-def param_reads(router: FakeRouter) -> list[mavlink.MAVLink_message]:
-    return [m for m in map(decode, router.to_vehicle) if m.get_type() == "PARAM_REQUEST_READ"]
+def param_reads(router: FakeRouter, name: str | None = None) -> list[mavlink.MAVLink_message]:
+    return [m for m in map(decode, router.to_vehicle) if m.get_type() == "PARAM_REQUEST_READ"
+            and name in (None, m.param_id)]
 
 
 def test_hover_auto_reads_the_vehicle_parameter_and_retries() -> None:
     gw, router, clock = make(hover_thrust="auto")
     telemetry(router)
-    (req,) = param_reads(router)
+    (req,) = param_reads(router, "MPC_THR_HOVER")
     assert (req.param_id, req.param_index, req.target_system, req.target_component) == ("MPC_THR_HOVER", -1, 1, 1)
     assert (req.get_srcSystem(), req.get_srcComponent()) == (1, 191)
     assert gw.filter.hover_thrust == 0.25 and any("unknown" in t for t in texts(router))
     clock.t += 1.1
     router.tick(0.1)
-    assert len(param_reads(router)) == 2                                        # no answer yet: asked again
+    assert len(param_reads(router, "MPC_THR_HOVER")) == 2                       # no answer yet: asked again
     router.vehicle_frame(VEH.param_value_encode(b"MPC_THR_HOVER", 0.42, 9, 60, 7))
     assert gw.filter.hover_thrust == pytest.approx(0.42) and gw.guard.hover_thrust == pytest.approx(0.42)
     assert any("0.420 from MPC_THR_HOVER" in t for t in texts(router))
     clock.t += 1.1
     router.tick(0.1)
-    assert len(param_reads(router)) == 2                                        # answered: done
+    assert len(param_reads(router, "MPC_THR_HOVER")) == 2                       # answered: done
     assert "hover 0.420 MPC_THR_HOVER" in gw.status_line()
 
 
 def test_ardupilot_parameters_climb_map_and_the_vehicles_thrust_semantics() -> None:
     gw, router, clock = make()                                           # config: thrust
     telemetry(router, autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
-    assert {m.param_id for m in param_reads(router)} == {"MOT_THST_HOVER", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN",
-                                                         "WPNAV_ACCEL_Z", "GUID_OPTIONS"}
+    assert {m.param_id for m in param_reads(router)} >= {"MOT_THST_HOVER", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN",
+                                                         "WPNAV_ACCEL_Z", "GUID_OPTIONS", "PILOT_TKOFF_ALT"}
     router.vehicle_frame(VEH.param_value_encode(b"WPNAV_SPEED_UP", 400.0, 9, 900, 10))
     router.vehicle_frame(VEH.param_value_encode(b"WPNAV_ACCEL_Z", 250.0, 9, 900, 12))
     assert (gw.guard.climb_map.up_mps, gw.guard.climb_map.accel_mps2) == (4.0, 2.5)
@@ -463,7 +477,10 @@ def test_filter_rate_is_live() -> None:
     clock.t += 0.01
     router.tick(0.02)
     assert [f for f in router.to_vehicle if decode(f).get_type() == "SET_ATTITUDE_TARGET"]
-    assert gw.reemitter.period == pytest.approx(0.02)
+    timers = len(router.timers)
+    for k in range(1500):                                 # every distinct rate replaces the timer, none piles up
+        gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(filter_rate_hz=20 + k / 10)))
+    assert len(router.timers) == timers
 
 
 def test_online_hover_estimate_from_an_offboard_hover(tmp_path: Path) -> None:

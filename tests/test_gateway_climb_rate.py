@@ -89,21 +89,21 @@ def climb_guard(z: float, vz: float = 0.0) -> ThrustGuard:
 
 def test_guard_rewrites_the_climb_rate_demand_in_place() -> None:
     guard = climb_guard(-8.5, -1.0)
-    payload, d = guard.judge(decode_attitude_target(sat_payload(1.0)), 0.01)
+    payload, d = guard.decide(decode_attitude_target(sat_payload(1.0)), 0.01)
     assert payload is not None and d is not None
     expected = 0.5 + speed_limit(0.5, 1.0, 1.0) / (2 * 2.5)
     assert decode_attitude_target(payload).thrust == pytest.approx(expected, abs=1e-6)
     assert d.active and not d.fallback and d.reason == "ceiling" and d.h == pytest.approx(0.5)
-    payload, d = climb_guard(-2.0).judge(decode_attitude_target(sat_payload(0.8)), 0.01)
+    payload, d = climb_guard(-2.0).decide(decode_attitude_target(sat_payload(0.8)), 0.01)
     assert payload is None and d is not None and not d.active
 
 
 def test_fallbacks_hold_altitude_instead_of_hover_thrust() -> None:
     guard = climb_guard(-5.0)
     assert guard.neutral == 0.5
-    payload, d = guard.judge(decode_attitude_target(sat_payload(math.nan)), 0.01)     # invalid command
+    payload, d = guard.decide(decode_attitude_target(sat_payload(math.nan)), 0.01)     # invalid command
     assert d is not None and d.fallback and decode_attitude_target(payload).thrust == pytest.approx(0.5)
-    payload, d = guard.judge(decode_attitude_target(sat_payload(0.9)), 1.0)           # state stale
+    payload, d = guard.decide(decode_attitude_target(sat_payload(0.9)), 1.0)           # state stale
     assert d is not None and d.fallback and decode_attitude_target(payload).thrust == pytest.approx(0.5)
-    payload, d = guard.judge(decode_attitude_target(sat_payload(0.3)), 1.0)           # descending: kept
+    payload, d = guard.decide(decode_attitude_target(sat_payload(0.3)), 1.0)           # descending: kept
     assert d is not None and payload is None

@@ -100,10 +100,10 @@ def test_valid_commands_have_no_problem() -> None:
 
 def test_inactive_filter_forwards_the_original_and_active_filter_limits() -> None:
     g = make_guard(fresh_state(z=-2.0))
-    payload, d = g.judge(decode_attitude_target(sat_payload(0.45)), 0.05)
+    payload, d = g.decide(decode_attitude_target(sat_payload(0.45)), 0.05)
     assert payload is None and d is not None and not d.active and not d.fallback
     g = make_guard(fresh_state(z=-8.5, vz=-1.0))                         # 8.5 m, climbing at 1 m/s
-    payload, d = g.judge(decode_attitude_target(sat_payload(0.9)), 0.05)
+    payload, d = g.decide(decode_attitude_target(sat_payload(0.9)), 0.05)
     assert payload is not None and d.active and not d.infeasible and d.reason == "ceiling"
     assert d.filtered == pytest.approx(35.93 / 73.575, abs=1e-3)          # closed form b / a
     assert struct.unpack_from("<f", payload, 32)[0] == pytest.approx(d.filtered)
@@ -112,17 +112,17 @@ def test_inactive_filter_forwards_the_original_and_active_filter_limits() -> Non
 
 def test_thrust_ignored_passes_without_a_decision() -> None:
     g = make_guard(fresh_state(z=-8.5, vz=-1.0))
-    assert g.judge(decode_attitude_target(sat_payload(0.9, mask=7 | MASK_THRUST_IGNORED)), 0.0) == (None, None)
+    assert g.decide(decode_attitude_target(sat_payload(0.9, mask=7 | MASK_THRUST_IGNORED)), 0.0) == (None, None)
 
 
 def test_stale_state_falls_back_to_at_most_hover() -> None:
     g = make_guard(fresh_state(z=-5.0))
-    payload, d = g.judge(decode_attitude_target(sat_payload(0.9)), 0.5)   # state 0.5 s old
+    payload, d = g.decide(decode_attitude_target(sat_payload(0.9)), 0.5)   # state 0.5 s old
     assert d.fallback and d.active and d.filtered == pytest.approx(0.4) and "stale" in d.reason
     assert struct.unpack_from("<f", payload, 32)[0] == pytest.approx(0.4)
-    payload, d = g.judge(decode_attitude_target(sat_payload(0.3)), 0.5)   # below hover: kept
+    payload, d = g.decide(decode_attitude_target(sat_payload(0.3)), 0.5)   # below hover: kept
     assert payload is None and d.fallback and not d.active and d.filtered == pytest.approx(0.3)
-    payload, d = make_guard(VehicleState()).judge(decode_attitude_target(sat_payload(0.9)), 0.0)
+    payload, d = make_guard(VehicleState()).decide(decode_attitude_target(sat_payload(0.9)), 0.0)
     assert d.fallback and d.reason == "no vehicle" and d.filtered == pytest.approx(0.4)
 
 
@@ -130,18 +130,18 @@ def test_invalid_command_is_replaced_by_barrier_limited_hover_with_a_sane_attitu
     state = fresh_state(z=-5.0)
     g = make_guard(state)
     q = (math.cos(0.1), math.sin(0.1), 0.0, 0.0)
-    g.judge(decode_attitude_target(sat_payload(0.5, q=q)), 0.01)            # a valid command first
-    payload, d = g.judge(decode_attitude_target(sat_payload(math.nan, q=(2, 0, 0, 0))), 0.02)
+    g.decide(decode_attitude_target(sat_payload(0.5, q=q)), 0.01)            # a valid command first
+    payload, d = g.decide(decode_attitude_target(sat_payload(math.nan, q=(2, 0, 0, 0))), 0.02)
     assert d.fallback and d.active and "invalid" in d.reason and math.isnan(d.nominal)
     out = decode_attitude_target(payload)
     assert out.problem() == "" and out.thrust == pytest.approx(0.4) and out.q == pytest.approx(q)
     assert out.type_mask & 7 == 7 and not out.uses_thrust_body
-    payload, d = make_guard(state).judge(decode_attitude_target(sat_payload(0.5, q=(0, 0, 0, 0))), 0.02)
+    payload, d = make_guard(state).decide(decode_attitude_target(sat_payload(0.5, q=(0, 0, 0, 0))), 0.02)
     assert decode_attitude_target(payload).q == pytest.approx((1, 0, 0, 0))   # level, current heading (0)
 
 
 def test_non_finite_telemetry_means_fallback() -> None:
-    payload, d = make_guard(fresh_state(z=math.nan)).judge(decode_attitude_target(sat_payload(0.9)), 0.01)
+    payload, d = make_guard(fresh_state(z=math.nan)).decide(decode_attitude_target(sat_payload(0.9)), 0.01)
     assert d.fallback and d.reason == "state not finite" and d.filtered == pytest.approx(0.4)
 
 
@@ -163,7 +163,7 @@ def test_ardupilot_thrust_is_judged_as_level_because_its_angle_boost_keeps_the_v
     allow only what it allows a level vehicle."""
     sp = decode_attitude_target(sat_payload(0.9))
     px4_level, px4_rolled, ap_level, ap_rolled = (
-        make_guard(_tilted_state(ap, roll)).judge(sp, 0.0)[1].filtered
+        make_guard(_tilted_state(ap, roll)).decide(sp, 0.0)[1].filtered
         for ap, roll in ((12, 0.0), (12, 0.4), (3, 0.0), (3, 0.4)))
     assert px4_level < 0.9 and ap_level < 0.9            # all of them limited
     assert px4_rolled > px4_level + 1e-3                 # the tilt costs PX4 vertical thrust

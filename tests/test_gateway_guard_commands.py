@@ -11,11 +11,12 @@ import struct
 
 import pytest
 
-from gateway_guards_support import (ARDUPILOT, GCS, HOME_AMSL, VEH, FakeRouter, decode, gcs_frame, make_guards,
+from gateway_guards_support import (ARDUPILOT, PX4, GCS, HOME_AMSL, VEH, FakeRouter, decode, gcs_frame, make_guards,
                                     make_state, mavlink, payload_of, vehicle_frame)
 from gateway.app import Gateway
+from gateway.vehicle.profile import vehicle_param_names
 from gateway.config import GatewayConfig, GatewaySettings
-from gateway.guards.commands import MSG_PARAM_REQUEST_READ
+from gateway.mavlink.messages import PARAM_REQUEST_READ as MSG_PARAM_REQUEST_READ
 from gateway.safety.config import ConfigError, SafetyConfig
 
 NAN = math.nan
@@ -33,7 +34,7 @@ def cmd_int(command: int, frame: int, z: float, p1: float = 0.0, p2: float = 0.0
 
 def run(g, header_frame, now=0.05):
     header, frame = header_frame
-    out = g.commands.guard_command(None, header, frame, now)
+    out = g.play(header, frame, now)
     return None if out is None else decode(out)
 
 
@@ -44,13 +45,13 @@ def the_ack(g):
 
 
 def learn_takeoff_height(g, value: float, name: str = "MIS_TAKEOFF_ALT") -> None:
-    g.commands.observe_param_value(None, *vehicle_frame(GCS.param_value_encode(name.encode(), value, 9, 14, 1)))
+    g.observe_param(*vehicle_frame(GCS.param_value_encode(name.encode(), value, 9, 14, 1)))
 
 
 def test_takeoff_amsl_clamped_in_place() -> None:
     g = make_guards(make_state())
     header, frame = long(22, 0, 0, 0, NAN, NAN, NAN, HOME_AMSL + 20.0)
-    out = g.commands.guard_command(None, header, frame, 0.05)
+    out = g.play(header, frame, 0.05)
     assert decode(out).param7 == pytest.approx(TOP_AMSL, abs=1e-3)
     assert payload_of(out)[:24] == payload_of(frame)[:24] and payload_of(out)[28:] == payload_of(frame)[28:]
     assert g.rec.texts[-1][0] == "takeoff 20.0 -> 8.5 m" and g.reporter.counts["clamp"] == 1
@@ -69,10 +70,8 @@ def test_deny_mode_acks_denied_to_the_requester_in_the_targets_name() -> None:
 
 def test_takeoff_with_nan_altitude_uses_the_vehicles_takeoff_height() -> None:
     g = make_guards(make_state())
-    assert run(g, long(22, 0, 0, 0, NAN, NAN, NAN, NAN)) is None                  # unknown: denied, asked for
+    assert run(g, long(22, 0, 0, 0, NAN, NAN, NAN, NAN)) is None                  # unknown: denied
     assert "height unknown" in g.rec.texts[-1][0]
-    (msgid, payload), = g.rec.to_vehicle
-    assert msgid == MSG_PARAM_REQUEST_READ and payload[4:19] == b"MIS_TAKEOFF_ALT"
     learn_takeoff_height(g, 2.5)
     assert math.isnan(run(g, long(22, 0, 0, 0, NAN, NAN, NAN, NAN)).param7)        # in the band: unchanged
     learn_takeoff_height(g, 20.0)
@@ -84,15 +83,15 @@ def test_takeoff_with_nan_altitude_uses_the_vehicles_takeoff_height() -> None:
 def test_takeoff_height_only_learnt_from_the_vehicle_autopilot() -> None:
     g = make_guards(make_state())
     header, frame = gcs_frame(GCS.param_value_encode(b"MIS_TAKEOFF_ALT", 20.0, 9, 14, 1))   # from 245/190
-    g.commands.observe_param_value(None, header, frame)
-    assert g.commands.takeoff_height_m is None
+    g.observe_param(header, frame)
+    assert g.profile.takeoff_height_m() is None
 
 
 def test_ardupilot_takeoff_param7_is_relative_and_pilot_tkoff_alt_in_cm() -> None:
     g = make_guards(make_state(autopilot=ARDUPILOT))
     assert run(g, long(22, 0, 0, 0, 0, 0, 0, 20.0)).param7 == pytest.approx(8.5)
     learn_takeoff_height(g, 2000.0, "PILOT_TKOFF_ALT")
-    assert g.commands.takeoff_height_m == pytest.approx(20.0)
+    assert g.profile.takeoff_height_m() == pytest.approx(20.0)
     assert run(g, long(22, 0, 0, 0, 0, 0, 0, NAN)).param7 == pytest.approx(8.5)
 
 
@@ -147,7 +146,7 @@ def test_land_and_disarm_always_pass_even_in_deny_mode() -> None:
     for header_frame in (long(21, 0, 0, 0, NAN, NAN, NAN, HOME_AMSL + 50.0), long(400, 0.0, 21196.0),
                          cmd_int(21, 11, 50.0), long(400, 0.0)):
         header, frame = header_frame
-        assert g.commands.guard_command(None, header, frame, 0.05) is frame
+        assert g.play(header, frame, 0.05) is frame
     assert g.rec.to_gcs == [] and g.reporter.counts["deny"] == 0
 
 
@@ -175,18 +174,31 @@ def test_unjudgeable_commands_denied_in_clamp_mode_too() -> None:
 def test_other_targets_and_other_commands_pass_untouched() -> None:
     g = make_guards(make_state(), commands="deny")
     for header_frame in (long(22, 0, 0, 0, 0, 0, 0, HOME_AMSL + 20.0, target=(7, 1)),
-                         long(22, 0, 0, 0, 0, 0, 0, HOME_AMSL + 20.0, target=(1, 191)),
-                         long(178, 1, 20.0), long(400, 1.0)):
+                         long(520), long(400, 1.0)):
         header, frame = header_frame
-        assert g.commands.guard_command(None, header, frame, 0.05) is frame
+        assert g.play(header, frame, 0.05) is frame
     assert g.rec.to_gcs == []
+
+
+def test_any_component_of_the_vehicles_system_is_judged() -> None:
+    g = make_guards(make_state(), commands="deny")
+    for target in ((1, 191), (1, 0), (0, 0), (1, 25)):
+        assert g.play(*long(22, 0, 0, 0, 0, 0, 0, HOME_AMSL + 20.0, target=target), 0.05) is None
+    assert len(g.rec.to_gcs) == 4
+
+
+def test_forced_arming_refused_forced_disarm_passes() -> None:
+    g = make_guards(make_state())
+    assert g.play(*long(400, 1.0, 21196.0), 0.05) is None
+    assert the_ack(g)[1].result == 2
+    assert g.play(*long(400, 0.0, 21196.0), 0.05) is not None                    # emergency stop: downward only
 
 
 def test_monitor_only_never_denies() -> None:
     g = make_guards(make_state(), commands="deny")
     g.settings["monitor"] = True
     header, frame = long(22, 0, 0, 0, NAN, NAN, NAN, HOME_AMSL + 20.0)
-    assert g.commands.guard_command(None, header, frame, 0.05) is frame
+    assert g.play(header, frame, 0.05) is frame
     assert g.rec.to_gcs == [] and g.rec.texts[-1][0].startswith("monitor: takeoff denied")
 
 
@@ -197,45 +209,41 @@ def param_set(name: str, value: float, target=(1, 1), ptype: int = 9):
 def test_param_set_of_the_takeoff_height_clamped() -> None:
     g = make_guards(make_state())
     header, frame = param_set("MIS_TAKEOFF_ALT", 20.0)
-    out = g.commands.guard_param_set(None, header, frame, 0.05)
+    out = g.play(header, frame, 0.05)
     assert decode(out).param_value == pytest.approx(8.5) and payload_of(out)[4:] == payload_of(frame)[4:]
     assert g.rec.texts[-1][0] == "MIS_TAKEOFF_ALT 20 -> 8.5"
     header, frame = param_set("MIS_TAKEOFF_ALT", 5.0)
-    assert g.commands.guard_param_set(None, header, frame, 0.05) is frame
+    assert g.play(header, frame, 0.05) is frame
     header, frame = param_set("PILOT_TKOFF_ALT", 2000.0)                            # centimetres
-    assert decode(g.commands.guard_param_set(None, header, frame, 0.05)).param_value == pytest.approx(850.0)
+    assert decode(g.play(header, frame, 0.05)).param_value == pytest.approx(850.0)
 
 
 def test_param_set_refused_in_deny_mode_and_the_value_reread() -> None:
     g = make_guards(make_state(), commands="deny")
     header, frame = param_set("MIS_TAKEOFF_ALT", 20.0)
-    assert g.commands.guard_param_set(None, header, frame, 0.05) is None
+    assert g.play(header, frame, 0.05) is None
     (msgid, payload), = g.rec.to_vehicle
     index, tsys, tcomp, name = struct.unpack("<hBB16s", payload)
     assert (msgid, index, tsys, tcomp) == (MSG_PARAM_REQUEST_READ, -1, 1, 1)
     assert name.rstrip(b"\0") == b"MIS_TAKEOFF_ALT"
-    assert g.rec.texts[-1][0] == "MIS_TAKEOFF_ALT 20 refused"
+    assert g.rec.texts[-1][0] == "MIS_TAKEOFF_ALT refused: 20.0 m > 8.5 m"
     header, frame = param_set("MIS_TAKEOFF_ALT", NAN)
-    assert make_guards(make_state()).commands.guard_param_set(None, header, frame, 0.05) is None   # not finite
+    assert make_guards(make_state()).play(header, frame, 0.05) is None   # not finite
 
 
 def test_param_set_for_other_components_or_params_passes() -> None:
     g = make_guards(make_state(), commands="deny")
     for args in (("MIS_TAKEOFF_ALT", 20.0, (1, 191)), ("MIS_TAKEOFF_ALT", 20.0, (3, 1)), ("MPC_XY_CRUISE", 20.0)):
         header, frame = param_set(*args)
-        assert g.commands.guard_param_set(None, header, frame, 0.05) is frame
+        assert g.play(header, frame, 0.05) is frame
 
 
-def test_tick_asks_for_the_flavours_takeoff_height_a_few_times() -> None:
-    g = make_guards(make_state(autopilot=ARDUPILOT))
-    for i in range(10):
-        g.commands.tick(float(i))
-    assert len(g.rec.to_vehicle) == 5 and all(p[4:19] == b"PILOT_TKOFF_ALT" for _, p in g.rec.to_vehicle)
+def test_the_profile_reads_each_flavours_takeoff_height() -> None:
+    assert "PILOT_TKOFF_ALT" in vehicle_param_names(ARDUPILOT) and "MIS_TAKEOFF_ALT" not in vehicle_param_names(ARDUPILOT)
+    assert "MIS_TAKEOFF_ALT" in vehicle_param_names(PX4)
     g = make_guards(make_state())
-    g.commands.tick(0.0)
     learn_takeoff_height(g, 2.5)
-    g.commands.tick(5.0)
-    assert len(g.rec.to_vehicle) == 1 and g.rec.to_vehicle[0][1][4:19] == b"MIS_TAKEOFF_ALT"
+    assert g.profile.takeoff_height_m() == pytest.approx(2.5)
 
 
 @pytest.mark.parametrize("key, value", [("commands", "refuse"), ("mission", "deny"), ("commands", 1)])
@@ -248,7 +256,7 @@ def test_config_modes_validated(key, value) -> None:
 def test_floor_band_for_takeoff_heights() -> None:
     g = make_guards(make_state(), config=SafetyConfig(floor_height_m=2.0))           # band 3.0 .. 8.5 m
     header, frame = param_set("MIS_TAKEOFF_ALT", 1.0)
-    assert decode(g.commands.guard_param_set(None, header, frame, 0.05)).param_value == pytest.approx(3.0)
+    assert decode(g.play(header, frame, 0.05)).param_value == pytest.approx(3.0)
 
 
 def test_the_gateway_wires_the_guards_live_modes_and_status() -> None:

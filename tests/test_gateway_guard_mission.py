@@ -9,7 +9,7 @@ import math
 import pytest
 
 from gateway_guards_support import GCS, HOME_AMSL, decode, gcs_frame, make_guards, make_state, payload_of
-from gateway.guards.mission import MAV_MISSION_DENIED, MAV_MISSION_INVALID_PARAM7, MAV_MISSION_UNSUPPORTED_FRAME
+from gateway.mavlink.messages import MAV_MISSION_DENIED, MAV_MISSION_INVALID_PARAM7, MAV_MISSION_UNSUPPORTED_FRAME
 from gateway.safety.config import SafetyConfig
 
 WAYPOINT, LAND, TAKEOFF, CHANGE_SPEED = 16, 21, 22, 178
@@ -30,7 +30,7 @@ def count(n: int, mission_type: int = 0):
 
 def run(g, header_frame, now=0.05):
     header, frame = header_frame
-    out = g.mission.guard_item(None, header, frame, now)
+    out = g.play(header, frame, now)
     return None if out is None else decode(out)
 
 
@@ -50,12 +50,12 @@ def test_clamp_by_frame(frame_id, z, z_out) -> None:
 def test_clamp_rewrites_only_z() -> None:
     g = make_guards(make_state())
     header, frame = item(30.0)
-    out = g.mission.guard_item(None, header, frame, 0.05)
+    out = g.play(header, frame, 0.05)
     a, b = payload_of(frame), payload_of(out)
     assert a[:24] == b[:24] and a[28:] == b[28:] and math.isnan(decode(out).param4)
     assert g.rec.texts[-1][0] == "mission item 1: 30.0 -> 8.5 m" and g.reporter.counts["clamp"] == 1
     header, frame = item(5.0)
-    assert g.mission.guard_item(None, header, frame, 0.05) is frame                # in the band: the same frame
+    assert g.play(header, frame, 0.05) is frame                # in the band: the same frame
 
 
 def test_legacy_mission_item() -> None:
@@ -67,7 +67,7 @@ def test_legacy_mission_item() -> None:
 def test_non_position_items_pass_and_landing_only_held_under_the_ceiling() -> None:
     g = make_guards(make_state(), config=SafetyConfig(floor_height_m=2.0))           # band 3.0 .. 8.5 m
     header, frame = item(100.0, 2, command=CHANGE_SPEED)
-    assert g.mission.guard_item(None, header, frame, 0.05) is frame
+    assert g.play(header, frame, 0.05) is frame
     assert run(g, item(0.0, command=LAND)).z == 0.0                                   # not lifted to the floor
     assert run(g, item(30.0, command=LAND)).z == pytest.approx(8.5)
     assert math.isnan(run(g, item(math.nan, command=LAND)).z)
@@ -76,7 +76,7 @@ def test_non_position_items_pass_and_landing_only_held_under_the_ceiling() -> No
 
 def test_reject_mode_refuses_the_upload_with_mission_ack() -> None:
     g = make_guards(make_state(), mission="reject")
-    g.mission.guard_count(None, *count(3), 0.0)
+    g.play(*count(3), 0.0)
     assert run(g, item(5.0, seq=0)) is not None
     assert run(g, item(30.0, seq=1)) is None
     ack, = acks(g)
@@ -85,7 +85,7 @@ def test_reject_mode_refuses_the_upload_with_mission_ack() -> None:
     assert (ack.get_srcSystem(), ack.get_srcComponent()) == (1, 1)
     assert g.rec.texts[-1] == ("mission refused: item 1 at 30.0 m", 4) and g.reporter.counts["deny"] == 1
     assert run(g, item(5.0, seq=2)) is None and len(acks(g)) == 2                   # rest of the upload dropped
-    g.mission.guard_count(None, *count(1), 1.0)                                       # a new upload
+    g.play(*count(1), 1.0)                                       # a new upload
     assert run(g, item(5.0, seq=0)) is not None
 
 
@@ -116,11 +116,11 @@ def test_unjudgeable_items_refused() -> None:
 def test_other_targets_pass_and_monitor_only_changes_nothing() -> None:
     g = make_guards(make_state(), mission="reject")
     header, frame = gcs_frame(GCS.mission_item_int_encode(7, 1, 0, 6, WAYPOINT, 0, 1, 0, 0, 0, 0, 0, 0, 30.0, 0))
-    assert g.mission.guard_item(None, header, frame, 0.05) is frame
+    assert g.play(header, frame, 0.05) is frame
     g.settings["monitor"] = True
     header, frame = item(30.0)
-    assert g.mission.guard_item(None, header, frame, 0.05) is frame
+    assert g.play(header, frame, 0.05) is frame
     assert acks(g) == [] and g.rec.texts[-1][0].startswith("monitor: mission refused")
     g = make_guards(make_state(), config=SafetyConfig(enabled=False))
     header, frame = item(30.0)
-    assert g.mission.guard_item(None, header, frame, 0.05) is frame
+    assert g.play(header, frame, 0.05) is frame

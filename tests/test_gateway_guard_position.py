@@ -36,7 +36,7 @@ def global_int(alt: float, frame: int = 6, mask: int = POS, v=(0.0, 0.0, 0.0)):
 
 
 def sent(g, header, frame, now=0.05):
-    out = g.position.guard(None, header, frame, now)
+    out = g.play(header, frame, now)
     return None if out is None else decode(out)
 
 
@@ -102,14 +102,14 @@ def test_unsupported_frames_are_dropped() -> None:
 def test_clamp_rewrites_only_z_and_keeps_unknown_extension_bytes() -> None:
     g = make_guards(make_state())
     header, frame = local(-12.0, 1, MAVSDK_POS)
-    out = g.position.guard(None, header, frame, 0.05)
+    out = g.play(header, frame, 0.05)
     a, b = payload_of(frame), payload_of(out)
     assert a[:12] == b[:12] and a[16:] == b[16:] and struct.unpack_from("<f", b, 12)[0] == TOP
     assert out[3:10] == frame[3:10]                     # header (seq, sysid, compid, msgid) kept
     # a payload longer than the dialect knows (a future extension) keeps its extra bytes
     extra = a + b"\x05\x06"
     ext_frame = frames.build_frame(header.msgid, extra, header.sysid, header.compid, header.seq)
-    out = g.position.guard(None, frames.parse_header(ext_frame), ext_frame, 0.06)
+    out = g.play(frames.parse_header(ext_frame), ext_frame, 0.06)
     assert payload_of(out)[53:] == b"\x05\x06" and struct.unpack_from("<f", payload_of(out), 12)[0] == TOP
 
 
@@ -151,12 +151,12 @@ def test_climb_rate_limited_toward_the_band_top() -> None:
 def test_stale_state_no_climb_and_relative_frames_dropped() -> None:
     g = make_guards(make_state(z=-3.0, now=0.0))
     late = 1.0                                                                        # state 1 s old
-    out = g.position.guard(None, *local(math.nan, 1, MAVSDK_VEL, v=(0.0, 0.0, -2.0)), late)
+    out = g.play(*local(math.nan, 1, MAVSDK_VEL, v=(0.0, 0.0, -2.0)), late)
     assert decode(out).vz == 0.0 and "no fresh state" in g.rec.texts[-1][0]
-    out = g.position.guard(None, *local(-12.0, 1, MAVSDK_POS), late)
+    out = g.play(*local(-12.0, 1, MAVSDK_POS), late)
     assert decode(out).z == TOP                                                      # absolute: still clamped
-    assert g.position.guard(None, *local(-1.0, 7, MAVSDK_POS), late) is None         # relative: dropped
-    assert g.position.guard(None, *local(-1.0, 8, MAVSDK_POS), late) is None
+    assert g.play(*local(-1.0, 7, MAVSDK_POS), late) is None         # relative: dropped
+    assert g.play(*local(-1.0, 8, MAVSDK_POS), late) is None
 
 
 def test_acceleration_through_the_hocbf() -> None:
@@ -190,19 +190,19 @@ def test_body_frame_velocity_kept_safe_under_the_full_attitude_reading_too() -> 
 def test_other_system_and_disabled_filter_pass_untouched() -> None:
     g = make_guards(make_state())
     header, frame = local(-12.0, 1, target=7)
-    assert g.position.guard(None, header, frame, 0.05) is frame
+    assert g.play(header, frame, 0.05) is frame
     g = make_guards(make_state(), config=SafetyConfig(enabled=False))
     header, frame = local(-12.0, 1)
-    assert g.position.guard(None, header, frame, 0.05) is frame
+    assert g.play(header, frame, 0.05) is frame
 
 
 def test_monitor_only_reports_and_forwards_unchanged() -> None:
     g = make_guards(make_state())
     g.settings["monitor"] = True
     header, frame = local(-12.0, 1)
-    assert g.position.guard(None, header, frame, 0.05) is frame
+    assert g.play(header, frame, 0.05) is frame
     assert g.reporter.counts["clamp"] == 1 and g.rec.texts[-1][0].startswith("monitor: target 12.0 m -> 8.5 m")
-    assert g.position.guard(None, *global_int(5.0, 11), 0.06) is not None             # not dropped either
+    assert g.play(*global_int(5.0, 11), 0.06) is not None             # not dropped either
 
 
 def test_reemitter_tightens_a_held_climb_as_the_vehicle_rises() -> None:
@@ -210,20 +210,20 @@ def test_reemitter_tightens_a_held_climb_as_the_vehicle_rises() -> None:
     g = make_guards(state)
     out = sent(g, *local(math.nan, 1, MAVSDK_VEL, v=(0.0, 0.0, -3.0)), now=0.0)
     assert out.vz == pytest.approx(-3.0)                                              # far: allowed
-    g.position.tick(0.02)
+    g.tick(0.02)
     assert g.rec.to_vehicle == []                                                     # unchanged: not re-sent
     observe(state, VEH.local_position_ned_encode(1, 0, 0, -7.5, 0, 0, -3.0), 0.03)
     observe(state, VEH.attitude_encode(1, 0, 0, 0, 0, 0, 0), 0.03)
-    g.position.tick(0.04)
+    g.tick(0.04)
     (msgid, payload), = g.rec.to_vehicle
     assert msgid == MSG_SET_POSITION_TARGET_LOCAL_NED
     assert struct.unpack_from("<f", payload, 24)[0] == pytest.approx(shrunk_limit(-7.5, -3.0, -3.0))
-    g.position.tick(0.05)
+    g.tick(0.05)
     assert len(g.rec.to_vehicle) == 1                                                 # same value: not repeated
-    g.position.tick(0.7)                                                              # older than command_timeout
+    g.tick(0.7)                                                              # older than command_timeout
     observe(state, VEH.local_position_ned_encode(1, 0, 0, -8.4, 0, 0, -1.0), 0.71)
-    g.position.tick(0.72)
-    assert len(g.rec.to_vehicle) == 1 and g.position.reemitted == 1
+    g.tick(0.72)
+    assert len(g.rec.to_vehicle) == 1 and g.runner.held.sent == 1
 
 
 def test_reemitter_only_in_offboard_and_not_for_relative_positions() -> None:
@@ -232,17 +232,17 @@ def test_reemitter_only_in_offboard_and_not_for_relative_positions() -> None:
     sent(g, *local(math.nan, 1, MAVSDK_VEL, v=(0.0, 0.0, -3.0)), now=0.0)
     observe(state, VEH.local_position_ned_encode(1, 0, 0, -8.0, 0, 0, -3.0), 0.03)
     observe(state, VEH.attitude_encode(1, 0, 0, 0, 0, 0, 0), 0.03)
-    g.position.tick(0.04)
+    g.tick(0.04)
     assert g.rec.to_vehicle == []
     observe(state, VEH.heartbeat_encode(2, 12, 129, PX4_OFFBOARD, 4), 0.05)
-    g.position.tick(0.06)
+    g.tick(0.06)
     assert len(g.rec.to_vehicle) == 1
-    g.position.clear()                                                                # e.g. an attitude setpoint
-    g.position.tick(0.08)
+    g.runner.held.clear()                                                                # e.g. an attitude setpoint
+    g.tick(0.08)
     assert len(g.rec.to_vehicle) == 1
     sent(g, *local(-1.0, 7, 0b110111000000, v=(0.0, 0.0, -3.0)), now=0.09)          # offset position + velocity
     observe(state, VEH.local_position_ned_encode(1, 0, 0, -8.2, 0, 0, -3.0), 0.1)
-    g.position.tick(0.11)
+    g.tick(0.11)
     assert len(g.rec.to_vehicle) == 1
 
 

@@ -29,11 +29,15 @@ import math
 import struct
 from dataclasses import dataclass, replace
 
-from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
-from gateway.safety.altitude_filter import AltitudeFilter, FilterResult, VerticalState
-from gateway.vehicle.state import MAV_AUTOPILOT_ARDUPILOTMEGA, VehicleState
+from typing import Callable
 
-MSG_SET_ATTITUDE_TARGET = 82
+from gateway.guards.base import Inbound, Verdict
+from gateway.mavlink import messages
+from gateway.safety.altitude_filter import AltitudeFilter, FilterResult, VerticalState
+from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
+from gateway.vehicle.state import VehicleState
+
+MSG_SET_ATTITUDE_TARGET = messages.SET_ATTITUDE_TARGET
 BASE_LEN = 39            # payload bytes pymavlink 2.4.50 knows (and the only ones in MAVLink 1)
 FULL_LEN = 51            # with the thrust_body extension
 
@@ -165,7 +169,7 @@ class Decision:
 
 
 class ThrustGuard:
-    """Judges attitude/thrust commands against the vehicle state and rewrites them.
+    """The `attitude` guard: judges SET_ATTITUDE_TARGET against the vehicle state and rewrites it.
 
     Fallback (no fresh state, or a command that cannot be judged), in both `hover` and `hold` modes:
     * fresh state, invalid command: hover thrust limited by the barrier (`filter(state, T_hover)`), attitude
@@ -175,16 +179,35 @@ class ThrustGuard:
     (`hold` additionally asks the vehicle for its hold mode; that is the app's job, on `fallback`.)
     With `semantics` "climb_rate" the neutral value is 0.5 (hold altitude) instead of T_hover, and the
     barrier is the first-order one of `climb_map.limit`.
+    Every decision goes to `on_decision` (the filter's counters, flight log and notices).
     """
 
+    name = "attitude"
+    msgids = (MSG_SET_ATTITUDE_TARGET,)
+    holds_setpoints = True
+
     def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, hover_thrust: float,
-                 semantics: str = "thrust", climb_map: ClimbRateMap | None = None) -> None:
+                 semantics: str = "thrust", climb_map: ClimbRateMap | None = None,
+                 on_decision: Callable[["Decision"], None] = lambda d: None) -> None:
         self.filter = altitude_filter
         self.state = state
         self.hover_thrust = hover_thrust
         self.semantics = semantics
         self.climb_map = climb_map or ClimbRateMap()
+        self.on_decision = on_decision
         self._last_valid_q: tuple[float, float, float, float] | None = None
+
+    def judge(self, frame: Inbound) -> Verdict:
+        """The Guard interface: decide, report the decision, hold the command (see `decide`)."""
+        sp = decode_attitude_target(frame.payload, frame.header.version)
+        payload, decision = self.decide(sp, frame.now, frame.reemitted)
+        if decision is None:                      # thrust ignored: nothing vertical to hold
+            return Verdict.pass_()
+        self.on_decision(decision)
+        vertical = (decision.filtered,)
+        if payload is None:
+            return Verdict.pass_(hold=frame, vertical=vertical)
+        return Verdict.rewrite(payload, hold=frame, vertical=vertical)
 
     @property
     def neutral(self) -> float:
@@ -200,14 +223,14 @@ class ThrustGuard:
         """
         if self.semantics != "climb_rate":
             hb = self.state.heartbeat
-            if hb is not None and hb.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+            if hb is not None and hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
                 vs = replace(vs, roll_rad=0.0, pitch_rad=0.0)
             return self.filter.filter(vs, nominal)
         c = self.climb_map.limit(self.filter, vs, nominal)
         return FilterResult(c.value, nominal, c.active, c.infeasible, c.distance_m, None, 0.0, 0.0, "first_order")
 
-    def judge(self, sp: AttitudeTarget, now: float,
-              reemitted: bool = False) -> tuple[bytes | None, Decision | None]:
+    def decide(self, sp: AttitudeTarget, now: float,
+               reemitted: bool = False) -> tuple[bytes | None, Decision | None]:
         """Return (payload to send, or None to send the original unchanged; the decision).
 
         Commands with thrust ignored (type_mask bit 64) and a valid attitude pass unchanged, with no decision

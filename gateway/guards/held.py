@@ -1,90 +1,105 @@
-"""Re-emitter: holds the last attitude/thrust command and re-filters it against fresh state at a fixed rate.
+"""The held setpoint: the one vertical command the vehicle executes, re-judged against fresh state.
 
-A GCS may send thrust at 10 Hz while the vehicle climbs toward the ceiling between two messages. The
-re-emitter therefore re-judges the held command every `1 / filter_rate_hz` s and sends the result when it
-differs from what the vehicle last got for that command (the filter tightening as the vehicle nears the
-ceiling, or the fail-safe taking over when the state goes stale). It stops when the command is older than
-`command_timeout`, is replaced, or the vehicle is not in OFFBOARD (PX4) / GUIDED (ArduPilot). A value
-identical to the last one sent is not repeated: streaming is the client's job, and not repeating keeps
-the gateway transparent while the filter is inactive.
+An autopilot under external control (PX4 OFFBOARD, ArduPilot GUIDED) keeps executing the last setpoint it
+received, while a GCS may send at 10 Hz and the vehicle climbs toward the ceiling between two messages. The
+gateway therefore keeps exactly ONE held setpoint, of whichever kind arrived last (attitude + thrust,
+position, velocity, acceleration): a setpoint guard's verdict replaces it (`hold`), and every
+`1 / filter_rate_hz` s `tick` has the same guard judge it again at the current time. When the vertical
+values it would send (`Verdict.vertical`) differ from those the vehicle last got for it (the filter
+tightening near the ceiling, the fail-safe taking over on stale state), the re-judged payload is sent as the
+gateway's own frame (vehicle sysid, component 191, own sequence). A value equal to the last one sent is not
+repeated: streaming is the client's job, and not repeating keeps the gateway transparent while the filter is
+inactive.
 
-Identity and sequence numbers of re-emitted frames: they are the gateway's own frames, sent as its
-component (the vehicle's system id, MAV_COMP_ID_ONBOARD_COMPUTER 191) with the component's own sequence
-counter, exactly like a companion computer's setpoints. Autopilots accept setpoints from any sender that
-targets them (PX4 and ArduPilot check target_system/target_component, not the source) and use the
-sequence number only to count lost frames per sender, so borrowing the client's sysid/compid would
-corrupt the client's loss statistics (two interleaved counters) for no gain. The rewritten command frames
-themselves keep the client's header and sequence number.
+It stops when the setpoint is older than `command_timeout`, or is replaced by another kind, or while the
+vehicle is not under external control; nothing is held in monitor-only mode or with the filter disabled.
+Autopilots accept setpoints from any sender that targets them (PX4 and ArduPilot check target_system and
+target_component, not the source), so the gateway's own identity works.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
-from gateway.guards.attitude import MSG_SET_ATTITUDE_TARGET, AttitudeTarget, Decision, ThrustGuard
+from gateway.guards.base import Inbound, Verdict
 from gateway.vehicle.state import VehicleState
 
-SEND_TOLERANCE = 1e-6     # normalised thrust; smaller changes are not re-sent
+if TYPE_CHECKING:
+    from gateway.guards.base import Guard
+
+SEND_TOLERANCE = 1e-4      # normalised thrust, m/s, m/s^2: smaller changes of a held setpoint are not re-sent
 
 
 @dataclass(slots=True)
 class _Held:
-    setpoint: AttitudeTarget
+    guard: "Guard"
+    frame: Inbound
     received_t: float
-    last_sent: float           # thrust the vehicle last got for this command (nan: unchanged/unknown)
-    last_sent_t: float
+    vertical: tuple[float, ...]     # the vertical values the vehicle last got for this setpoint
 
 
-class Reemitter:
-    """Holds the latest SET_ATTITUDE_TARGET (from any GCS) and re-judges it at `filter_rate_hz`.
+class HeldSetpoint:
+    """The held setpoint service (see the module docstring).
 
-    send_frame(msgid, payload) sends a payload to the vehicle as the gateway's own component.
-    on_decision(decision) receives every re-emitter decision (flight log, counters, notices).
+    send_own(msgid, payload): to the vehicle as the gateway's own component. report(verdict): counts, logs
+    and announces a re-judged verdict (the runner's reporter). command_timeout(): s. active(): False in
+    monitor-only mode or with the filter disabled.
     """
 
-    def __init__(self, guard: ThrustGuard, state: VehicleState, command_timeout: float, filter_rate_hz: float,
-                 send_frame: Callable[[int, bytes], None], on_decision: Callable[[Decision], None]) -> None:
-        self.guard = guard
+    def __init__(self, state: VehicleState, send_own: Callable[[int, bytes], None],
+                 report: Callable[[Verdict], None], command_timeout: Callable[[], float],
+                 active: Callable[[], bool]) -> None:
         self.state = state
+        self.send_own = send_own
+        self.report = report
         self.command_timeout = command_timeout
-        self.period = 1.0 / filter_rate_hz
-        self.send_frame = send_frame
-        self.on_decision = on_decision
-        self.enabled = True
+        self.active = active
         self._held: _Held | None = None
         self.sent = 0
 
-    def hold(self, setpoint: AttitudeTarget, sent_thrust: float, now: float) -> None:
-        """Remember a command that just went to the vehicle with thrust `sent_thrust` (nan if unchanged)."""
-        if setpoint.thrust_ignored and not setpoint.problem():
-            self._held = None        # nothing vertical to hold; the vehicle keeps its last thrust
+    @property
+    def kind(self) -> str:
+        """The guard whose setpoint is held ('' when none)."""
+        return self._held.guard.name if self._held is not None else ""
+
+    def hold(self, guard: "Guard", verdict: Verdict, now: float) -> None:
+        """The vehicle now executes what `verdict` let through: hold it (or nothing, when it holds nothing)."""
+        if verdict.hold is None:
+            self._held = None
             return
-        self._held = _Held(setpoint, now, sent_thrust, now)
+        self._held = _Held(guard, verdict.hold, now, verdict.vertical)
 
     def clear(self) -> None:
         self._held = None
 
     def tick(self, now: float) -> None:
-        """Re-judge the held command; send it if its thrust changed. Call at `filter_rate_hz`."""
+        """Re-judge the held setpoint; send it if its vertical values changed. Call at `filter_rate_hz`."""
         held = self._held
-        if held is None or not self.enabled:
+        if held is None:
             return
-        if now - held.received_t > self.command_timeout:
+        if not self.active() or now - held.received_t > self.command_timeout():
             self._held = None
             return
-        if not self.state.external_control or now - held.last_sent_t < 0.5 * self.period:
+        if not self.state.external_control:
             return
-        payload, decision = self.guard.judge(held.setpoint, now, reemitted=True)
-        if decision is None:
+        verdict = held.guard.judge(held.frame.again(now))
+        self.report(verdict)
+        if not verdict.forwards or _same(verdict.vertical, held.vertical):
             return
-        self.on_decision(decision)
-        value = decision.filtered
-        previous = held.last_sent if not math.isnan(held.last_sent) else held.setpoint.thrust
-        if abs(value - previous) <= SEND_TOLERANCE:
-            return
-        self.send_frame(MSG_SET_ATTITUDE_TARGET, payload if payload is not None else held.setpoint.payload)
-        held.last_sent = value
-        held.last_sent_t = now
+        self.send_own(held.frame.msgid, verdict.sent_payload(held.frame.payload))
+        held.vertical = verdict.vertical
         self.sent += 1
+
+
+def _same(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b):
+        if math.isnan(x) or math.isnan(y):
+            if not (math.isnan(x) and math.isnan(y)):
+                return False
+        elif abs(x - y) > SEND_TOLERANCE:
+            return False
+    return True

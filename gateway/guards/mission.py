@@ -1,4 +1,4 @@
-"""Mission items on their way to the vehicle: MISSION_ITEM_INT (73) and the legacy MISSION_ITEM (39).
+"""The `mission` guard: mission items on their way to the vehicle, MISSION_ITEM_INT (73) and MISSION_ITEM (39).
 
 Payload of both (MAVLink wire order; x, y are int32 degE7 in MISSION_ITEM_INT, floats in MISSION_ITEM):
 
@@ -28,139 +28,110 @@ logged `GuardEvent`.
 from __future__ import annotations
 
 import math
-import struct
 from typing import Callable
 
-from gateway.mavlink import frames
-from gateway.guards.readings import (AMSL_FRAMES, FRAME_LOCAL_NED, RELATIVE_FRAMES, TERRAIN_FRAMES, GuardEvent,
-                                  GuardReporter, Reading, ReplyIdentity, allowed_interval, clamp, home_amsl,
-                                  position_band, put_float, targets_vehicle)
+from gateway.guards.base import Inbound, Reply, Verdict
+from gateway.guards.events import GuardEvent
+from gateway.guards.readings import (AMSL_FRAMES, FRAME_LOCAL_NED, RELATIVE_FRAMES, TERRAIN_FRAMES, Reading,
+                                     allowed_interval, clamp, home_amsl, position_band, put_float)
+from gateway.mavlink import messages
 from gateway.safety.altitude_filter import AltitudeFilter
 from gateway.vehicle.state import VehicleState
 
-MSG_MISSION_ITEM = 39
-MSG_MISSION_COUNT = 44
-MSG_MISSION_ACK = 47
-MSG_MISSION_ITEM_INT = 73
-
-MAV_MISSION_UNSUPPORTED_FRAME = 2
-MAV_MISSION_INVALID_PARAM7 = 11
-MAV_MISSION_DENIED = 14
-
-#: MAV_CMDs whose z is an altitude the vehicle flies to.
-POSITION_COMMANDS = frozenset({16, 17, 18, 19, 22, 24, 30, 31, 82, 84, 5100})
-#: Landing items: z is held under the ceiling only.
-LAND_COMMANDS = frozenset({21, 23, 85})
-Z_OFFSET = 24
-
-_ITEM = struct.Struct("<4f8xfHHBBBBBB")
-_COUNT = struct.Struct("<HBBB")
-_ACK = struct.Struct("<BBBB")
+CMD = messages.COMMAND_NUMBERS
+#: Items that fly to the altitude in z.
+POSITION_COMMANDS = frozenset(CMD[n] for n in (
+    "NAV_WAYPOINT", "NAV_LOITER_UNLIM", "NAV_LOITER_TURNS", "NAV_LOITER_TIME", "NAV_TAKEOFF",
+    "NAV_CONTINUE_AND_CHANGE_ALT", "NAV_LOITER_TO_ALT", "NAV_SPLINE_WAYPOINT", "NAV_VTOL_TAKEOFF",
+    "NAV_RALLY_POINT"))
+#: Landing items: held under the ceiling, never lifted to a floor; NaN z (land where you are) passes.
+LAND_COMMANDS = frozenset(CMD[n] for n in ("NAV_LAND", "NAV_LAND_LOCAL", "NAV_VTOL_LAND"))
+Z_OFFSET = messages.field_offset(messages.MISSION_ITEM_INT, "z")
+assert Z_OFFSET == messages.field_offset(messages.MISSION_ITEM, "z")
+_ACK = messages.layout(messages.MISSION_ACK)
 
 UploadKey = tuple[int, int, int]          # uploading GCS sysid, compid, mission_type
 
 
 class MissionGuard:
-    """Judges mission items addressed to the vehicle. mode(): "clamp" | "reject" (config `mission`);
-    monitor_only(): report only; send_gcs(frame): to every GCS."""
+    """The `mission` guard. mode(): "clamp" | "reject" (config `mission`)."""
 
-    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, reporter: GuardReporter,
-                 mode: Callable[[], str], monitor_only: Callable[[], bool],
-                 send_gcs: Callable[[bytes], None]) -> None:
+    name = "mission"
+    msgids = (messages.MISSION_COUNT, messages.MISSION_ITEM, messages.MISSION_ITEM_INT)
+    holds_setpoints = False
+
+    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, mode: Callable[[], str]) -> None:
         self.filter = altitude_filter
         self.state = state
-        self.reporter = reporter
         self.mode = mode
-        self.monitor_only = monitor_only
-        self.send_gcs = send_gcs
-        self.replies = ReplyIdentity()
         self.refused: dict[UploadKey, int] = {}    # refused uploads -> the MISSION_ACK type they got
 
-    # ------------------------------------------------------------------ router hooks
+    def judge(self, frame: Inbound) -> Verdict:
+        m = messages.unpack(frame.msgid, frame.payload)
+        key = (frame.header.sysid, frame.header.compid, m.get("mission_type", 0))
+        if frame.msgid == messages.MISSION_COUNT:         # a new upload: forget an earlier refusal
+            self.refused.pop(key, None)
+            return Verdict.pass_()
+        return self._judge_item(frame, m, key)
 
-    def guard_count(self, link: object, header: frames.FrameHeader, frame: bytes, now: float) -> bytes:
-        """MISSION_COUNT from a GCS starts a new upload: forget an earlier refusal. Always forwarded."""
-        _count, tsys, tcomp, mission_type = _COUNT.unpack_from(frames.full_payload(frame, header))
-        if targets_vehicle(self.state, tsys, tcomp):
-            self.refused.pop((header.sysid, header.compid, mission_type), None)
-        return frame
-
-    def guard_item(self, link: object, header: frames.FrameHeader, frame: bytes, now: float) -> bytes | None:
-        """Judge one MISSION_ITEM(_INT); return the frame to forward (maybe rewritten) or None."""
-        if not self.filter.config.enabled:
-            return frame
-        payload = frames.full_payload(frame, header)
-        (_p1, _p2, _p3, _p4, z, seq, command, tsys, tcomp, frame_id, _current, _auto,
-         mission_type) = _ITEM.unpack_from(payload)
-        if not targets_vehicle(self.state, tsys, tcomp):
-            return frame
-        key = (header.sysid, header.compid, mission_type)
-        source = f"{'MISSION_ITEM_INT' if header.msgid == MSG_MISSION_ITEM_INT else 'MISSION_ITEM'} {seq}"
+    def _judge_item(self, frame: Inbound, m: dict, key: UploadKey) -> Verdict:
+        now, z, seq, command = frame.now, m["z"], m["seq"], m["command"]
+        tsys, tcomp = m["target_system"], m["target_component"]
+        source = f"{'MISSION_ITEM_INT' if frame.msgid == messages.MISSION_ITEM_INT else 'MISSION_ITEM'} {seq}"
         if key in self.refused:
-            self.reporter.report(GuardEvent(now, source, "z", "drop", z, math.nan, "upload refused"))
-            if self.monitor_only():
-                return frame
-            self._ack(key, tsys, tcomp, self.refused[key])
-            return None
+            return Verdict.deny("upload refused", GuardEvent(now, source, "z", "drop", z, math.nan, "upload refused"),
+                                reply=self._ack(key, tsys, tcomp, self.refused[key]))
         landing = command in LAND_COMMANDS
         if not landing and command not in POSITION_COMMANDS:
-            return frame
-        readings = self._readings(frame_id)
+            return Verdict.pass_()
+        readings = self._readings(m["frame"])
         if isinstance(readings, tuple):
             ack_type, reason = readings
-            return self._refuse(frame, key, tsys, tcomp, ack_type, source, z, reason, now)
+            return self._refuse(key, tsys, tcomp, ack_type, source, z, reason, now)
         if not math.isfinite(z):
             if landing and math.isnan(z):
-                return frame
-            return self._refuse(frame, key, tsys, tcomp, MAV_MISSION_INVALID_PARAM7, source, z, "z not finite", now)
+                return Verdict.pass_()
+            return self._refuse(key, tsys, tcomp, messages.MAV_MISSION_INVALID_PARAM7, source, z, "z not finite", now)
         lo, hi = position_band(self.filter.config)
         interval = allowed_interval(readings, lo, math.inf if landing else hi)
         if interval is None:                        # a single reading: only with an empty band
-            return self._refuse(frame, key, tsys, tcomp, MAV_MISSION_DENIED, source, z, "empty band", now)
+            return self._refuse(key, tsys, tcomp, messages.MAV_MISSION_DENIED, source, z, "empty band", now)
         if interval[0] <= z <= interval[1]:
-            self.reporter.report(GuardEvent(now, source, "z", "pass", z, z))
-            return frame
+            return Verdict.pass_(GuardEvent(now, source, "z", "pass", z, z))
         r = readings[0]
         height = -(r.offset + r.gain * z)
         if self.mode() != "clamp":
-            return self._refuse(frame, key, tsys, tcomp, MAV_MISSION_INVALID_PARAM7, source, z,
+            return self._refuse(key, tsys, tcomp, messages.MAV_MISSION_INVALID_PARAM7, source, z,
                                 f"item {seq} at {height:.1f} m", now)
         sent = clamp(z, interval)
         sent_height = -(r.offset + r.gain * sent)
-        self.reporter.report(GuardEvent(now, source, "z", "clamp", z, sent,
-                                        "ceiling" if sent_height < height else "floor",
-                                        f"mission item {seq}: {height:.1f} -> {sent_height:.1f} m"))
-        if self.monitor_only():
-            return frame
-        return frames.repack(frame, header, put_float(payload, Z_OFFSET, sent))
-
-    # ------------------------------------------------------------------ helpers
+        return Verdict.rewrite(put_float(frame.payload, Z_OFFSET, sent),
+                               GuardEvent(now, source, "z", "clamp", z, sent, "ceiling" if sent_height < height
+                                          else "floor", f"mission item {seq}: {height:.1f} -> {sent_height:.1f} m"))
 
     def _readings(self, frame_id: int) -> list[Reading] | tuple[int, str]:
         """How the vehicle reads z (as NED z relative to home), or (MISSION_ACK type, reason) to refuse."""
         if frame_id in AMSL_FRAMES:
             home = home_amsl(self.state)
-            return (MAV_MISSION_DENIED, "home altitude unknown") if home is None else [Reading(home, -1.0)]
+            return (messages.MAV_MISSION_DENIED, "home altitude unknown") if home is None else [Reading(home, -1.0)]
         if frame_id in RELATIVE_FRAMES:
             return [Reading(0.0, -1.0)]
         if frame_id == FRAME_LOCAL_NED:
             return [Reading(-(self.state.home_z or 0.0), 1.0)]
         if frame_id in TERRAIN_FRAMES:
-            return MAV_MISSION_UNSUPPORTED_FRAME, "terrain frame, terrain unknown"
-        return MAV_MISSION_UNSUPPORTED_FRAME, f"frame {frame_id} unsupported"
+            return messages.MAV_MISSION_UNSUPPORTED_FRAME, "terrain frame, terrain unknown"
+        return messages.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {frame_id} unsupported"
 
-    def _refuse(self, frame: bytes, key: UploadKey, tsys: int, tcomp: int, ack_type: int, source: str, z: float,
-                reason: str, now: float) -> bytes | None:
-        self.reporter.report(GuardEvent(now, source, "z", "deny", z, math.nan, reason, f"mission refused: {reason}"))
-        if self.monitor_only():
-            return frame
+    def _refuse(self, key: UploadKey, tsys: int, tcomp: int, ack_type: int, source: str, z: float,
+                reason: str, now: float) -> Verdict:
+        """Refuse the upload: this item and the rest of the upload are answered with MISSION_ACK `ack_type`."""
         self.refused[key] = ack_type
-        self._ack(key, tsys, tcomp, ack_type)
-        return None
+        return Verdict.deny(reason, GuardEvent(now, source, "z", "deny", z, math.nan, reason,
+                                               f"mission refused: {reason}"),
+                            reply=self._ack(key, tsys, tcomp, ack_type))
 
-    def _ack(self, key: UploadKey, tsys: int, tcomp: int, ack_type: int) -> None:
+    def _ack(self, key: UploadKey, tsys: int, tcomp: int, ack_type: int) -> Reply:
         """MISSION_ACK to the uploading GCS, in the name of the vehicle component the upload was for."""
         gcs_sys, gcs_comp, mission_type = key
         payload = _ACK.pack(gcs_sys, gcs_comp, ack_type, mission_type)
-        self.send_gcs(self.replies.frame(MSG_MISSION_ACK, payload, tsys or self.state.sysid or 1,
-                                         tcomp or self.state.compid or 1))
+        return Reply(messages.MISSION_ACK, payload, tsys or self.state.sysid or 1, tcomp or self.state.compid or 1)

@@ -56,19 +56,19 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass, field
-from typing import Callable
 
-from gateway.mavlink import frames
+from gateway.guards.base import Inbound, Verdict
+from gateway.guards.events import GuardEvent
 from gateway.guards.readings import (AMSL_FRAMES, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_LOCAL_NED,
-                                  FRAME_LOCAL_OFFSET_NED, RELATIVE_FRAMES, TERRAIN_FRAMES, GuardEvent,
-                                  GuardReporter, Reading, allowed_interval, clamp, home_amsl, is_ardupilot,
-                                  position_band, put_float, targets_vehicle)
+                                     FRAME_LOCAL_OFFSET_NED, RELATIVE_FRAMES, TERRAIN_FRAMES, Reading,
+                                     allowed_interval, clamp, home_amsl, is_ardupilot, position_band, put_float)
+from gateway.mavlink import messages
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
 from gateway.safety.config import SafetyConfig
 from gateway.vehicle.state import VehicleState
 
-MSG_SET_POSITION_TARGET_LOCAL_NED = 84
-MSG_SET_POSITION_TARGET_GLOBAL_INT = 86
+MSG_SET_POSITION_TARGET_LOCAL_NED = messages.SET_POSITION_TARGET_LOCAL_NED
+MSG_SET_POSITION_TARGET_GLOBAL_INT = messages.SET_POSITION_TARGET_GLOBAL_INT
 PAYLOAD_LEN = 53
 
 MASK_X, MASK_Y, MASK_Z = 1, 2, 4
@@ -86,7 +86,6 @@ GLOBAL_FRAMES = AMSL_FRAMES | RELATIVE_FRAMES
 MIN_TILT_COS = 0.2           # cos(roll) cos(pitch) below this: a body-frame vertical cannot be judged
 BIG_SPEED = 1e6              # m/s, beyond any setpoint: used to read the velocity limits
 BIG_ACCEL = 100.0            # m/s^2, beyond what the vehicle can do: used to read the acceleration limits
-SEND_TOLERANCE = 1e-3        # m/s, m/s^2: smaller changes of a held setpoint are not re-sent
 
 _LOCAL = struct.Struct("<IfffffffffffHBBB")
 _GLOBAL = struct.Struct("<IiifffffffffHBBB")
@@ -174,90 +173,37 @@ class Judgement:
     afz: float = math.nan
 
 
-@dataclass(slots=True)
-class _Held:
-    setpoint: PositionTarget
-    received_t: float
-    last_sent: tuple[float, float]
-    last_sent_t: float
-
-
 class PositionGuard:
-    """Judges 84/86 setpoints against the vehicle state and re-emits held velocity/acceleration setpoints.
+    """The `position` guard: judges 84/86 setpoints against the vehicle state (see the module docstring).
+    A velocity/acceleration setpoint it lets through is held (`gateway.guards.held`) and re-judged."""
 
-    send_own(msgid, payload): send a payload to the vehicle as the gateway's own component.
-    monitor_only(): report only, change nothing. command_timeout(): s, how long a held setpoint is re-judged.
-    on_setpoint(): called for every setpoint addressed to the vehicle (the app clears the thrust re-emitter).
-    """
+    name = "position"
+    msgids = (MSG_SET_POSITION_TARGET_LOCAL_NED, MSG_SET_POSITION_TARGET_GLOBAL_INT)
+    holds_setpoints = True
 
-    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, reporter: GuardReporter,
-                 send_own: Callable[[int, bytes], None], monitor_only: Callable[[], bool],
-                 command_timeout: Callable[[], float], filter_rate_hz: float,
-                 on_setpoint: Callable[[], None] = lambda: None) -> None:
+    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState) -> None:
         self.filter = altitude_filter
         self.state = state
-        self.reporter = reporter
-        self.send_own = send_own
-        self.monitor_only = monitor_only
-        self.command_timeout = command_timeout
-        self.period = 1.0 / filter_rate_hz
-        self.on_setpoint = on_setpoint
-        self._held: _Held | None = None
         self._velocity_source: SafetyConfig | None = None
         self._shrunk_filter = altitude_filter
-        self.reemitted = 0
 
-    # ------------------------------------------------------------------ router hooks
-
-    def guard(self, link: object, header: frames.FrameHeader, frame: bytes, now: float) -> bytes | None:
-        """Judge one 84/86 frame from a GCS; return the frame to forward (maybe rewritten) or None."""
-        if not self.filter.config.enabled:
-            return frame
-        sp = decode_position_target(header.msgid, frames.payload(frame, header))
-        if not targets_vehicle(self.state, sp.target_system, sp.target_component):
-            return frame
-        self.on_setpoint()
-        j = self.judge(sp, now)
-        for e in j.events:
-            self.reporter.report(e)
-        if self.monitor_only():
-            return frame
-        if not j.drop:
-            holdable = (sp.used(MASK_VZ) or sp.used(MASK_AZ)) and not (sp.uses_position and sp.relative_position)
-            self._held = _Held(sp, now, (j.vz, j.afz), now) if holdable else None
-            return frame if j.payload is None else frames.repack(frame, header, j.payload)
-        return None
-
-    def clear(self) -> None:
-        """Forget the held setpoint (another kind of setpoint took over)."""
-        self._held = None
-
-    def tick(self, now: float) -> None:
-        """Re-judge the held velocity/acceleration setpoint; re-send it if its limited value changed."""
-        held = self._held
-        if held is None or self.monitor_only() or not self.filter.config.enabled:
-            return
-        if now - held.received_t > self.command_timeout():
-            self._held = None
-            return
-        if not self.state.external_control or now - held.last_sent_t < 0.5 * self.period:
-            return
-        j = self.judge(held.setpoint, now, reemitted=True)
+    def judge(self, frame: Inbound) -> Verdict:
+        """The Guard interface: decide, and hold a velocity/acceleration setpoint that went through."""
+        sp = decode_position_target(frame.msgid, frame.payload)
+        j = self.decide(sp, frame.now, frame.reemitted)
+        events = tuple(e for e in j.events if not (frame.reemitted and e.field == "z"))
         if j.drop:
-            return
-        new = (j.vz, j.afz)
-        if all(_same(a, b) for a, b in zip(new, held.last_sent)):
-            return
-        self.send_own(held.setpoint.msgid, j.payload if j.payload is not None else held.setpoint.payload)
-        held.last_sent, held.last_sent_t = new, now
-        self.reemitted += 1
-        for e in j.events:
-            if e.field != "z":
-                self.reporter.report(e)
+            return Verdict.deny(j.events[0].reason if j.events else "dropped", *events)
+        holdable = (sp.used(MASK_VZ) or sp.used(MASK_AZ)) and not (sp.uses_position and sp.relative_position)
+        hold = frame if holdable else None
+        vertical = (j.vz, j.afz)
+        if j.payload is None:
+            return Verdict.pass_(*events, hold=hold, vertical=vertical)
+        return Verdict.rewrite(j.payload, *events, hold=hold, vertical=vertical)
 
     # ------------------------------------------------------------------ judging
 
-    def judge(self, sp: PositionTarget, now: float, reemitted: bool = False) -> Judgement:
+    def decide(self, sp: PositionTarget, now: float, reemitted: bool = False) -> Judgement:
         """Limit the vertical parts of `sp` at time `now` (see the module docstring)."""
         j = Judgement()
         problem = sp.problem()
@@ -385,9 +331,3 @@ class PositionGuard:
 def _height(r: Reading, value: float) -> float:
     """Height above home (m) of a field value under reading r."""
     return -(r.offset + r.gain * value)
-
-
-def _same(a: float, b: float) -> bool:
-    if math.isnan(a) or math.isnan(b):
-        return math.isnan(a) and math.isnan(b)
-    return abs(a - b) <= SEND_TOLERANCE

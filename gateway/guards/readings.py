@@ -7,22 +7,14 @@ vehicle may read a field as a `Reading` (z relative to home = offset + gain * va
 inside the band under every plausible reading at once (`allowed_interval`): when autopilots disagree on
 a frame (MAV_FRAME_BODY_NED positions: absolute in the bundled simulator, an offset from the vehicle in
 ArduPilot), the value sent is safe whichever reading the vehicle uses.
-
-`GuardEvent` is one decision of any of these guards; `GuardReporter` counts them, writes them to a CSV
-next to the flight log (`gateway-guards-<stamp>.csv`, written in batches by `flush()`) and says so with a
-STATUSTEXT (rate-limited per kind by the component; an unchanged notice of a kind at most every
-NOTICE_REPEAT_S, so a stream clamped the same way for a minute does not say so sixty times).
 """
 
 from __future__ import annotations
 
-import csv
 import math
 import struct
-import time
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Callable, Iterable
+from typing import Iterable
 
 from gateway.mavlink import frames
 from gateway.safety.config import SafetyConfig
@@ -42,9 +34,6 @@ FRAME_GLOBAL_TERRAIN_ALT_INT = 11
 AMSL_FRAMES = frozenset({FRAME_GLOBAL, FRAME_GLOBAL_INT})
 RELATIVE_FRAMES = frozenset({FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT})
 TERRAIN_FRAMES = frozenset({FRAME_GLOBAL_TERRAIN_ALT, FRAME_GLOBAL_TERRAIN_ALT_INT})
-
-ACTIONS = ("pass", "clamp", "limit", "deny", "drop")
-NOTICE_REPEAT_S = 10.0       # the same notice of the same kind is repeated at most this often
 
 _FLOAT = struct.Struct("<f")
 
@@ -133,95 +122,3 @@ class ReplyIdentity:
         f = frames.build_frame(msgid, payload, sysid, compid, self._seq)
         self._seq = (self._seq + 1) & 0xFF
         return f
-
-
-# ----------------------------------------------------------------------------------------------- events
-
-@dataclass(frozen=True, slots=True)
-class GuardEvent:
-    """One decision of a position/command/mission guard.
-
-    source: what was judged ("SPT_LOCAL f8", "NAV_TAKEOFF", "PARAM_SET MIS_TAKEOFF_ALT", "MISSION_ITEM_INT 3");
-    field: the field ("z", "vz", "afz", "param7", "value"); action: one of ACTIONS ("pass": judged and left
-    alone; "clamp": a position/altitude moved into the band; "limit": a velocity/acceleration limited;
-    "deny": refused with an answer to the client; "drop": not forwarded, fail-safe);
-    nominal, sent: the field as commanded and as sent (field units; nan when there is none);
-    reason: why; notice: the STATUSTEXT text ('' for none).
-    """
-
-    t: float
-    source: str
-    field: str
-    action: str
-    nominal: float
-    sent: float
-    reason: str = ""
-    notice: str = ""
-    reemitted: bool = False
-
-
-COLUMNS = ("t", "source", "field", "action", "nominal", "sent", "reemitted", "reason")
-
-
-class GuardReporter:
-    """Counts, logs and announces guard events.
-
-    statustext(text, severity, key, now) is the component's rate-limited STATUSTEXT; monitor_only() says
-    whether decisions are only being reported (notices are then prefixed "monitor:"). Times are monotonic
-    seconds; the CSV has Unix time.
-    """
-
-    def __init__(self, statustext: Callable[[str, int, str | None, float | None], bool],
-                 monitor_only: Callable[[], bool], log_dir: str | Path | None = None) -> None:
-        self.statustext = statustext
-        self.monitor_only = monitor_only
-        self.counts: dict[str, int] = {a: 0 for a in ACTIONS}
-        self.by_source: dict[tuple[str, str], int] = {}
-        self.last: GuardEvent | None = None
-        self._last_notice: dict[str, tuple[str, float]] = {}
-        self._rows: list[tuple[object, ...]] = []
-        self._file = None
-        self._writer = None
-        self._clock_offset = time.time() - time.monotonic()
-        if log_dir is not None:
-            path = Path(log_dir) / f"gateway-guards-{time.strftime('%Y%m%d-%H%M%S')}.csv"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(path, "w", newline="")
-            self._writer = csv.writer(self._file)
-            self._writer.writerow(COLUMNS)
-            self.path: Path | None = path
-        else:
-            self.path = None
-
-    def report(self, e: GuardEvent) -> None:
-        self.counts[e.action] = self.counts.get(e.action, 0) + 1
-        key = (e.source.split(" ")[0], e.action)
-        self.by_source[key] = self.by_source.get(key, 0) + 1
-        self.last = e
-        if self._writer is not None:
-            self._rows.append((f"{e.t + self._clock_offset:.6f}", e.source, e.field, e.action, f"{e.nominal:.4f}",
-                               f"{e.sent:.4f}", int(e.reemitted), e.reason))
-        if e.notice:
-            kind = f"{key[0]} {e.field} {e.action}"
-            last = self._last_notice.get(kind)
-            if last is not None and last[0] == e.notice and e.t - last[1] < NOTICE_REPEAT_S:
-                return
-            prefix = "monitor: " if self.monitor_only() else ""
-            severity = 4 if e.action in ("deny", "drop") else 5          # WARNING / NOTICE
-            if self.statustext(prefix + e.notice, severity, kind, e.t):
-                self._last_notice[kind] = (e.notice, e.t)
-
-    def status(self) -> str:
-        c = self.counts
-        return f"guards clamp {c['clamp']} limit {c['limit']} deny {c['deny']} drop {c['drop']}"
-
-    def flush(self) -> None:
-        if self._writer is not None and self._rows and self._file is not None and not self._file.closed:
-            self._writer.writerows(self._rows)
-            self._rows.clear()
-            self._file.flush()
-
-    def close(self) -> None:
-        self.flush()
-        if self._file is not None:
-            self._file.close()

@@ -55,13 +55,21 @@ TICK_PERIOD_S = 0.1          # link housekeeping (reconnects)
 MAX_SELECT_TIMEOUT_S = 0.1   # also bounds how late a stop Event set without stop() is noticed
 
 
-class _Timer:
-    __slots__ = ("period", "fn", "due")
+class Timer:
+    """A periodic call of the router's (`Router.call_every`); `cancel()` removes it."""
 
-    def __init__(self, period: float, fn: Callable[[], None], due: float) -> None:
+    __slots__ = ("period", "fn", "due", "_timers")
+
+    def __init__(self, period: float, fn: Callable[[], None], due: float, timers: list["Timer"]) -> None:
         self.period = period
         self.fn = fn
         self.due = due
+        self._timers = timers
+
+    def cancel(self) -> None:
+        """Stop calling fn (router thread only). Cancelling twice is harmless."""
+        if self in self._timers:
+            self._timers.remove(self)
 
 
 class _RateLimitedLog:
@@ -98,9 +106,10 @@ class Router:
         self._observers_up: dict[int, list[Observer]] = {}     # from the vehicle
         self._observers_down: dict[int, list[Observer]] = {}   # from a GCS
         self._guards: dict[int, list[Guard]] = {}
+        self._unknown_guard: Guard | None = None
         self._hooks_up: dict[int, tuple] = {}
         self._hooks_down: dict[int, tuple] = {}
-        self._timers: list[_Timer] = []
+        self._timers: list[Timer] = []
         self._soon: deque[Callable[[], None]] = deque()
         self._stopping = False
         self._wake_r, self._wake_w = os.pipe()
@@ -130,6 +139,10 @@ class Router:
         self._guards.setdefault(msgid, []).append(fn)
         self._rebuild_hooks()
 
+    def set_unknown_guard(self, fn: Guard) -> None:
+        """Judge every GCS frame whose msgid the dialect does not know (return the bytes to forward, or None)."""
+        self._unknown_guard = fn
+
     def _rebuild_hooks(self) -> None:
         self._hooks_up = {m: (tuple(fns), ()) for m, fns in self._observers_up.items()}
         down = set(self._observers_down) | set(self._guards)
@@ -147,15 +160,18 @@ class Router:
             g.send(frame)
 
     # ------------------------------------------------------------------------------------ timing
-    def call_every(self, period_s: float, fn: Callable[[], None]) -> None:
-        """Run fn() every `period_s` seconds in the router thread, first after one period.
+    def call_every(self, period_s: float, fn: Callable[[], None]) -> Timer:
+        """Run fn() every `period_s` seconds in the router thread, first after one period; return the timer
+        (its `cancel()` stops it).
 
         Deadlines advance by exactly one period (no drift); periods missed while the thread was busy
         are skipped, not run in a burst.
         """
         if period_s <= 0:
             raise ValueError("period_s must be > 0")
-        self._timers.append(_Timer(period_s, fn, time.monotonic() + period_s))
+        timer = Timer(period_s, fn, time.monotonic() + period_s, self._timers)
+        self._timers.append(timer)
+        return timer
 
     def call_soon(self, fn: Callable[[], None]) -> None:
         """Run fn() in the router thread as soon as possible. Safe from any thread."""
@@ -211,7 +227,7 @@ class Router:
                     tick_due = self._advance(tick_due, TICK_PERIOD_S, now)
                     for link in self.links:
                         link.tick(now)
-                for t in self._timers:
+                for t in tuple(self._timers):
                     if now >= t.due:
                         t.due = self._advance(t.due, t.period, now)
                         try:
@@ -279,6 +295,10 @@ class Router:
                             else:
                                 msgid = frame[5]
                             info = MESSAGES.get(msgid)
+                    if info is None and not from_vehicle and router._unknown_guard is not None:
+                        frame = router._run_hooks(link, frame, ((), (router._unknown_guard,)))
+                        if frame is None:
+                            continue
                     if info is not None:
                         ofs = info.target_system_ofs
                         if ofs >= 0:

@@ -1,0 +1,217 @@
+"""The guard runner: every GCS frame toward the vehicle, classified by the policy table and judged once.
+
+For each message id of the dialect the policy table (`gateway.guards.policy`) says `pass`, `guard`,
+`deny` or `deny_armed`; the runner installs one router hook per id that is not `pass` (a `pass` id costs
+the router nothing), and one for ids the dialect does not know (`unknown_messages: drop | pass`). Every
+hooked frame goes down one ladder, the same for every guard (mavlink-router's `accept_msg` shape):
+
+1. addressed to another system (target_system neither 0 nor the vehicle's)? forward: not ours to judge.
+   Any component of the vehicle's system is judged, not only the autopilot; before the vehicle is known,
+   every frame is judged.
+2. filter disabled (`safety.enabled: false`, AG_ENABLE 0)? forward.
+3. `deny` / `deny_armed` (while armed, or always with `actuators: deny`) row? deny.
+   `guard` row? the guard's `judge(Inbound) -> Verdict`.
+4. report the verdict's events (count, event CSV, STATUSTEXT), and count the verdict.
+5. monitor-only? forward the frame as it arrived.
+6. apply: PASS forwards, REWRITE repacks the payload (CRC and length: `frames.repack`), REPLACE sends the
+   replacement as the gateway's own, DENY sends the verdict's reply (COMMAND_ACK / MISSION_ACK) in the
+   name of the component addressed; frames not forwarded still go in the tlog (`record_consumed`).
+7. a setpoint guard's verdict updates the one held setpoint (`gateway.guards.held`).
+
+A guard that raises drops the frame (the router counts it as a guard error): what cannot be judged is not
+forwarded. A frame the policy denies gets a STATUSTEXT naming the message and the policy's reason.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from typing import Callable, Iterable
+
+from gateway.guards import policy
+from gateway.guards.base import Action, Guard, Inbound, Reply, Verdict
+from gateway.guards.events import GuardEvent, GuardReporter
+from gateway.guards.held import HeldSetpoint
+from gateway.mavlink import frames
+from gateway.mavlink.frames import MESSAGES, FrameHeader
+from gateway.mavlink.router import Router
+from gateway.vehicle.state import VehicleState
+
+
+OWN_COMPONENT = "own"
+
+
+@dataclass(frozen=True, slots=True)
+class RunnerSettings:
+    """What the runner reads from the configuration, live. enabled: `safety.enabled`; monitor_only;
+    unknown_messages: "drop" | "pass"; actuators: "deny_while_armed" | "deny"."""
+
+    enabled: bool
+    monitor_only: bool
+    unknown_messages: str
+    actuators: str
+
+
+class ReplyIdentity:
+    """Frames sent in the name of another component (a COMMAND_ACK or MISSION_ACK answering for the vehicle
+    component a command was addressed to), with a sequence counter of their own."""
+
+    def __init__(self) -> None:
+        self._seq = 0
+
+    def frame(self, reply: Reply) -> bytes:
+        f = frames.build_frame(reply.msgid, reply.payload, reply.sysid, reply.compid, self._seq)
+        self._seq = (self._seq + 1) & 0xFF
+        return f
+
+
+class GuardRunner:
+    """Installs the policy table on `router` and runs the ladder of the module docstring.
+
+    settings(): the live `RunnerSettings`; send_gcs(frame): to every GCS; send_own(msgid, payload): to the
+    vehicle as the gateway's component; record_consumed(frame): a GCS frame not forwarded, for the tlog;
+    clock(): monotonic s.
+    """
+
+    def __init__(self, router: Router, state: VehicleState, reporter: GuardReporter,
+                 settings: Callable[[], RunnerSettings], send_gcs: Callable[[bytes], None],
+                 send_own: Callable[[int, bytes], None], record_consumed: Callable[[bytes], None],
+                 command_timeout: Callable[[], float], clock: Callable[[], float]) -> None:
+        self.router = router
+        self.state = state
+        self.reporter = reporter
+        self.settings = settings
+        self.send_gcs = send_gcs
+        self.send_own = send_own
+        self.record_consumed = record_consumed
+        self.clock = clock
+        self.replies = ReplyIdentity()
+        self.held = HeldSetpoint(state, send_own, self._report, command_timeout, self._holding)
+        self.verdicts: Counter[str] = Counter()       # "<action>" -> count
+        self.denied: Counter[str] = Counter()         # message (or command) name -> frames denied
+        self.unknown_dropped = 0
+        self._guards: dict[str, Guard] = {}
+
+    # ------------------------------------------------------------------ installation
+
+    def install(self, guards: Iterable[Guard]) -> None:
+        """Hook every message id the policy does not pass. A `guard` row whose guard is not among `guards` is
+        denied; `own` rows are left to the gateway's own component, which answers what is addressed to it."""
+        for g in guards:
+            self._guards[g.name] = g
+        for msgid, info in MESSAGES.items():
+            rule = policy.message_rule(msgid)
+            if rule is None or rule.policy is policy.Policy.PASS:
+                continue
+            if rule.policy is policy.Policy.GUARD:
+                if rule.guard == OWN_COMPONENT:
+                    continue                              # the own component answers these (gateway.app)
+                guard = self._guards.get(rule.guard)
+                if guard is None:                         # fail closed: a guarded message without its guard
+                    missing = policy.Rule(policy.Policy.DENY, f"{rule.guard} guard not installed")
+                    self.router.add_guard(msgid, self._deny_hook(info.name, missing))
+                else:
+                    self.router.add_guard(msgid, self._guard_hook(guard))
+            else:
+                self.router.add_guard(msgid, self._deny_hook(info.name, rule))
+        self.router.set_unknown_guard(self._unknown_hook)
+
+    # ------------------------------------------------------------------ the ladder
+
+    def _addressed_to_vehicle(self, header: FrameHeader, frame: bytes) -> bool:
+        target = frames.target_system(header, frame)
+        sysid = self.state.sysid
+        return target is None or target == 0 or sysid is None or target == sysid
+
+    def _guard_hook(self, guard: Guard) -> Callable[[object, FrameHeader, bytes], bytes | None]:
+        def hook(link: object, header: FrameHeader, frame: bytes) -> bytes | None:
+            if not self._addressed_to_vehicle(header, frame):
+                return frame
+            s = self.settings()
+            if not s.enabled:
+                self.held.clear()
+                return frame
+            inbound = Inbound(header, frames.full_payload(frame, header), self.clock())
+            verdict = guard.judge(inbound)
+            return self._apply(guard, verdict, inbound, frame, s)
+        return hook
+
+    def _deny_hook(self, name: str, rule: policy.Rule) -> Callable[[object, FrameHeader, bytes], bytes | None]:
+        def hook(link: object, header: FrameHeader, frame: bytes) -> bytes | None:
+            if not self._addressed_to_vehicle(header, frame):
+                return frame
+            s = self.settings()
+            if not s.enabled or not self.denies(rule, s):
+                return frame
+            now = self.clock()
+            verdict = Verdict.deny(rule.why, GuardEvent(now, name, "message", "deny", math.nan, math.nan, rule.why,
+                                                        f"{name} denied: {rule.why}"))
+            return self._apply(None, verdict, Inbound(header, b"", now), frame, s)
+        return hook
+
+    def _unknown_hook(self, link: object, header: FrameHeader, frame: bytes) -> bytes | None:
+        if self.settings().unknown_messages == "pass" or not self.settings().enabled:
+            return frame
+        self.unknown_dropped += 1
+        self.record_consumed(frame)
+        self.reporter.report(GuardEvent(self.clock(), f"msgid {header.msgid}", "message", "drop", math.nan,
+                                        math.nan, "unknown message id", "unknown message id dropped"))
+        return None
+
+    def denies(self, rule: policy.Rule, s: RunnerSettings | None = None) -> bool:
+        """A `deny` row always; a `deny_armed` row while the vehicle is armed (or not known to be disarmed),
+        or always with `actuators: deny`."""
+        if rule.policy is policy.Policy.DENY:
+            return True
+        if rule.policy is policy.Policy.DENY_ARMED:
+            s = s or self.settings()
+            return s.actuators == "deny" or self.state.heartbeat is None or self.state.armed
+        return False
+
+    def _apply(self, guard: Guard | None, verdict: Verdict, inbound: Inbound, frame: bytes,
+               s: RunnerSettings) -> bytes | None:
+        self._report(verdict)
+        if verdict.action is Action.DENY:
+            self.denied[self._source(verdict)] += 1
+        if s.monitor_only:
+            return frame
+        if verdict.action is Action.PASS:
+            out: bytes | None = frame
+        elif verdict.action is Action.REWRITE:
+            out = frames.repack(frame, inbound.header, verdict.payload or b"")
+        else:
+            self.record_consumed(frame)
+            if verdict.replacement is not None:
+                self.send_own(*verdict.replacement)
+            if verdict.reply is not None:
+                reply = self.replies.frame(verdict.reply)
+                self.send_gcs(reply)
+                self.record_consumed(reply)
+            out = None
+        if guard is not None and guard.holds_setpoints and verdict.action is not Action.DENY:
+            self.held.hold(guard, verdict, inbound.now)
+        return out
+
+    def _report(self, verdict: Verdict) -> None:
+        self.verdicts[verdict.action.value] += 1
+        for e in verdict.events:
+            self.reporter.report(e)
+
+    @staticmethod
+    def _source(verdict: Verdict) -> str:
+        return verdict.events[0].source.split(" ")[0] if verdict.events else "?"
+
+    def _holding(self) -> bool:
+        s = self.settings()
+        return s.enabled and not s.monitor_only
+
+    def tick(self, now: float) -> None:
+        """Re-judge the held setpoint (call at `filter_rate_hz`)."""
+        self.held.tick(now)
+
+    def status(self) -> str:
+        """Counts for the status line."""
+        v = self.verdicts
+        return (f"verdicts pass {v['pass']} rewrite {v['rewrite']} replace {v['replace']} deny {v['deny']}"
+                f" unknown {self.unknown_dropped} held {self.held.kind or '-'}")

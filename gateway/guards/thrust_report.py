@@ -1,0 +1,117 @@
+"""What the thrust filter's decisions become: counters, the flight log, STATUSTEXTs and the hold request.
+
+The attitude guard hands every `Decision` (gateway.guards.attitude) to `ThrustReport.on_decision`, whether
+it judged a client's frame or the held-setpoint service re-judged one. Notices (STATUSTEXT to the GCSs):
+the filter starting to limit thrust (edge) and stopping (after `release_delay` without intervention, see
+`tick`), every fallback reason and infeasibility (each at most once per `statustext_min_interval`), all
+prefixed "monitor:" in monitor-only mode. With `fallback: hold` the vehicle is also asked for its hold mode
+(PX4 AUTO.LOITER, ArduPilot BRAKE), at most once per HOLD_REQUEST_INTERVAL_S while under external control.
+Times are monotonic seconds; thrust is normalised 0..1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+from gateway.component import Component, hold_mode_params
+from gateway.flightlog import FlightLog
+from gateway.guards.attitude import Decision
+from gateway.mavlink import messages
+from gateway.vehicle.state import VehicleState
+
+HOLD_REQUEST_INTERVAL_S = 1.0
+MAV_CMD_DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
+
+
+@dataclass
+class FilterCounters:
+    """Filter decisions since start. interventions: the filter changed a command; fallbacks: the fail-safe
+    replaced one; rejected_invalid: the command itself could not be judged (a subset of fallbacks)."""
+
+    decisions: int = 0
+    interventions: int = 0
+    fallbacks: int = 0
+    infeasible: int = 0
+    rejected_invalid: int = 0
+
+
+class ThrustReport:
+    """The sink of the thrust filter's decisions (see the module docstring).
+
+    monitor_only(), fallback() ("hover" | "hold") and release_delay() (s) are read live from the config.
+    """
+
+    def __init__(self, component: Component, state: VehicleState, flightlog: FlightLog | None,
+                 monitor_only: Callable[[], bool], fallback: Callable[[], str],
+                 release_delay: Callable[[], float]) -> None:
+        self.component = component
+        self.state = state
+        self.flightlog = flightlog
+        self.monitor_only = monitor_only
+        self.fallback = fallback
+        self.release_delay = release_delay
+        self.counters = FilterCounters()
+        self.sent_thrust: float | None = None        # thrust field the vehicle was last sent (for the estimate)
+        self.sent_thrust_t = -math.inf
+        self._intervening = False
+        self._last_active_t = -math.inf
+        self._last_hold_request_t = -math.inf
+
+    def _prefix(self) -> str:
+        return "monitor: " if self.monitor_only() else ""
+
+    def on_decision(self, d: Decision) -> None:
+        c = self.counters
+        c.decisions += 1
+        if d.fallback:
+            c.fallbacks += 1
+            if d.reason.startswith("invalid"):
+                c.rejected_invalid += 1
+        elif d.active:
+            c.interventions += 1
+        if d.infeasible:
+            c.infeasible += 1
+        if self.flightlog is not None:
+            self.flightlog.record(d)
+        sent = d.nominal if self.monitor_only() else d.filtered
+        if sent == sent:                              # not NaN
+            self.sent_thrust, self.sent_thrust_t = sent, d.t
+        prefix = self._prefix()
+        if d.fallback:
+            kind = d.reason.split(":")[0]
+            self.component.statustext(f"{prefix}fallback ({d.reason})", messages.SEVERITY_WARNING,
+                                      f"fallback {kind}", d.t)
+            if self.fallback() == "hold" and not self.monitor_only():
+                self._request_hold(d.t)
+        if d.infeasible:
+            self.component.statustext(f"{prefix}ceiling infeasible, least violation", messages.SEVERITY_CRITICAL,
+                                      "infeasible", d.t)
+        if d.active and not d.fallback:
+            self._last_active_t = d.t
+            if not self._intervening:
+                self._intervening = True
+                self.component.statustext(f"{prefix}limiting thrust ({d.reason})", messages.SEVERITY_NOTICE,
+                                          None, d.t)
+
+    def _request_hold(self, now: float) -> None:
+        hb = self.state.heartbeat
+        if (hb is None or not self.state.external_control
+                or now - self._last_hold_request_t < HOLD_REQUEST_INTERVAL_S):
+            return
+        self._last_hold_request_t = now
+        self.component.command_long(self.state.sysid or 1, self.state.compid or 1, MAV_CMD_DO_SET_MODE,
+                                    hold_mode_params(hb.autopilot))
+        self.component.statustext("fallback: switching vehicle to HOLD", messages.SEVERITY_WARNING, "hold", now)
+
+    def tick(self, now: float) -> None:
+        """Say "stopped limiting" once the filter has been inactive for `release_delay` (call at ~10 Hz)."""
+        if self._intervening and now - self._last_active_t > self.release_delay():
+            self._intervening = False
+            self.component.statustext(f"{self._prefix()}stopped limiting thrust", messages.SEVERITY_INFO, None, now)
+
+    def status(self) -> str:
+        k = self.counters
+        return (f"filter dec {k.decisions} int {k.interventions} fb {k.fallbacks} inf {k.infeasible}"
+                f" inv {k.rejected_invalid}")

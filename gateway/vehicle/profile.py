@@ -1,0 +1,81 @@
+"""The vehicle's profile: which autopilot it is and the parameters the gateway reads from it.
+
+One reader for every vehicle parameter the gateway needs: the names (`VEHICLE_PARAMS`, by autopilot) are
+asked for with PARAM_REQUEST_READ when the vehicle (re)appears (`gateway.component.ParamReader`), and every
+PARAM_VALUE from the vehicle's autopilot (sysid and compid of its HEARTBEAT) updates `values`, including
+one that answers a GCS's PARAM_SET. Nothing else updates them: a GCS's PARAM_SET changes the gateway's
+model only once the vehicle has confirmed it. A new appearance of the vehicle (reboot, new vehicle)
+forgets them.
+
+Units as the autopilot stores them (PX4 metres, ArduPilot centimetres); the accessors convert to metres
+above home.
+"""
+
+from __future__ import annotations
+
+import math
+
+from gateway.mavlink import messages
+
+#: PX4 parameters the gateway reads, and what for.
+PX4_PARAMS: dict[str, str] = {
+    "MPC_THR_HOVER": "hover thrust (normalised)",
+    "MIS_TAKEOFF_ALT": "takeoff height, m above home",
+    "RTL_RETURN_ALT": "RTL return height, m above home",
+    "RTL_DESCEND_ALT": "RTL descend height, m above home",
+}
+#: ArduCopter parameters the gateway reads, and what for.
+ARDUPILOT_PARAMS: dict[str, str] = {
+    "MOT_THST_HOVER": "hover thrust (normalised)",
+    "WPNAV_SPEED_UP": "climb rate at thrust 1 under climb-rate semantics, cm/s",
+    "WPNAV_SPEED_DN": "descent rate at thrust 0 under climb-rate semantics, cm/s",
+    "WPNAV_ACCEL_Z": "vertical acceleration limit, cm/s^2",
+    "GUID_OPTIONS": "bit 3: SET_ATTITUDE_TARGET thrust is thrust, not a climb rate",
+    "PILOT_TKOFF_ALT": "takeoff height, cm above home",
+    "RTL_ALT": "RTL return height, cm above home (0: current height)",
+    "RTL_ALT_FINAL": "RTL final height, cm above home (0: land)",
+}
+#: Height parameters: name -> metres per unit.
+HEIGHT_PARAMS: dict[str, float] = {"MIS_TAKEOFF_ALT": 1.0, "RTL_RETURN_ALT": 1.0, "RTL_DESCEND_ALT": 1.0,
+                                   "PILOT_TKOFF_ALT": 0.01, "RTL_ALT": 0.01, "RTL_ALT_FINAL": 0.01}
+
+
+def vehicle_param_names(autopilot: int | None) -> tuple[str, ...]:
+    """The vehicle parameters the gateway reads, by MAV_AUTOPILOT (None or other: both hover names)."""
+    if autopilot == messages.MAV_AUTOPILOT_PX4:
+        return tuple(PX4_PARAMS)
+    if autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return tuple(ARDUPILOT_PARAMS)
+    return ("MPC_THR_HOVER", "MOT_THST_HOVER")
+
+
+class VehicleProfile:
+    """What the gateway knows of the vehicle beyond its state (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self.autopilot: int | None = None
+        self.values: dict[str, float] = {}
+
+    def appeared(self, autopilot: int | None) -> None:
+        """The vehicle (re)appeared: forget its parameters."""
+        self.autopilot = autopilot
+        self.values.clear()
+
+    def on_param_value(self, name: str, value: float) -> None:
+        """A PARAM_VALUE from the vehicle's autopilot (value decoded by its type)."""
+        self.values[name] = value
+
+    @property
+    def is_ardupilot(self) -> bool:
+        return self.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    def height_m(self, name: str) -> float | None:
+        """Height parameter `name` in metres above home, None while unknown or not finite."""
+        value = self.values.get(name)
+        if value is None or not math.isfinite(value):
+            return None
+        return value * HEIGHT_PARAMS[name]
+
+    def takeoff_height_m(self) -> float | None:
+        """The height a takeoff without an explicit altitude climbs to (m above home), None while unknown."""
+        return self.height_m("PILOT_TKOFF_ALT" if self.is_ardupilot else "MIS_TAKEOFF_ALT")
