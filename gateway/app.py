@@ -42,6 +42,7 @@ from gateway.flightlog import FlightLog
 from gateway.guards.attitude import ThrustGuard
 from gateway.guards.commands import CommandGuard
 from gateway.guards.events import GuardReporter
+from gateway.guards.intervals import IntervalGuard
 from gateway.guards.mission import MissionGuard
 from gateway.guards.mode import ModeGuard
 from gateway.guards.position import PositionGuard
@@ -116,6 +117,7 @@ class Gateway:
                                      self.runner.denies)
         self.mission = MissionGuard(self.filter, self.state, lambda: self.config.gateway.mission)
         self.mode = ModeGuard(self.state, self.profile, self.commands, mission_judged=lambda: False)
+        self.rate_guard = IntervalGuard(lambda: self.config.gateway.message_rates_hz, self.profile, self.commands)
         self.position = PositionGuard(self.filter, self.state)
         self.vehicle_param = VehicleParamGuard(self.filter, self.state, lambda: self.config.gateway.commands)
         self._status_t = clock()
@@ -133,7 +135,7 @@ class Gateway:
             router.add_guard(msgid, self._guard_param_request)
         router.add_guard(MSG_FILE_TRANSFER_PROTOCOL, self._guard_ftp)
         self.runner.install([self.guard, self.position, self.commands, self.mission, self.mode,
-                             self.vehicle_param])
+                             self.vehicle_param, self.rate_guard])
         self._schedule_filter(s.filter_rate_hz)
         router.call_every(1.0, self.component.heartbeat)
         router.call_every(HOUSEKEEPING_PERIOD_S, self._tick_housekeeping)

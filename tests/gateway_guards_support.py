@@ -12,8 +12,10 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from gateway.config import DEFAULT_MESSAGE_RATES_HZ  # noqa: E402
 from gateway.guards.commands import CommandGuard  # noqa: E402
 from gateway.guards.events import GuardReporter  # noqa: E402
+from gateway.guards.intervals import IntervalGuard  # noqa: E402
 from gateway.guards.mission import MissionGuard  # noqa: E402
 from gateway.guards.mode import ModeGuard  # noqa: E402
 from gateway.guards.position import PositionGuard  # noqa: E402
@@ -109,6 +111,7 @@ class Guards:
     vehicle_param: VehicleParamGuard
     settings: dict[str, object]
     clock: list[float]
+    intervals: IntervalGuard
 
     def play(self, header: frames.FrameHeader, frame: bytes, now: float = 0.05) -> bytes | None:
         self.clock[0] = now
@@ -134,7 +137,7 @@ def make_guards(state: VehicleState, config: SafetyConfig | None = None, command
     settings: dict[str, object] = {"commands": commands, "mission": mission, "monitor": False,
                                    "command_timeout": command_timeout,
                                    "unknown_messages": "drop", "actuators": "deny_while_armed",
-                                   "mission_judged": mission_judged}
+                                   "mission_judged": mission_judged, "message_rates_hz": DEFAULT_MESSAGE_RATES_HZ}
     monitor = lambda: bool(settings["monitor"])  # noqa: E731
     flt = AltitudeFilter(config or SafetyConfig(), 0.4)
     reporter = GuardReporter(rec.statustext, monitor, log_dir)  # type: ignore[arg-type]
@@ -155,9 +158,11 @@ def make_guards(state: VehicleState, config: SafetyConfig | None = None, command
     mission_guard = MissionGuard(flt, state, lambda: str(settings["mission"]))
     mode = ModeGuard(state, profile, commands_guard, lambda: bool(settings["mission_judged"]))
     vehicle_param = VehicleParamGuard(flt, state, lambda: str(settings["commands"]))
-    runner.install([position, commands_guard, mission_guard, mode, vehicle_param])
+    intervals = IntervalGuard(lambda: settings["message_rates_hz"],  # type: ignore[arg-type,return-value]
+                              profile, commands_guard)
+    runner.install([position, commands_guard, mission_guard, mode, vehicle_param, intervals])
     return Guards(state, flt, rec, reporter, runner, router, profile, position, commands_guard, mission_guard,
-                  mode, vehicle_param, settings, clock)
+                  mode, vehicle_param, settings, clock, intervals)
 
 
 def isclose32(a: float, b: float) -> bool:

@@ -1,0 +1,143 @@
+"""The `intervals` guard: a GCS may not slow or stop the telemetry the gateway judges by.
+
+The gateway asks the vehicle for its state streams at `gateway.message_rates_hz` (Hz, by message name;
+`gateway.component.IntervalRequester`). A GCS slowing those streams leaves the state stale or coarse (the
+vehicle climbs between two samples), so the requests that change stream rates are judged against the
+needed rates, read live from the config (`rates()`; a rate of 0 Hz means the gateway does not need the
+message):
+
+* MAV_CMD_SET_MESSAGE_INTERVAL (511, COMMAND_LONG or COMMAND_INT; handed over by the command guard):
+  param1 message id (truncated toward zero, as the autopilots' C casts do), param2 interval in us
+  (< 0 disables, 0 the vehicle's default, which may be slower). For a needed message, an interval longer
+  than the gateway's, a disable or the default is REWRITTEN to the gateway's interval (float32, as sent):
+  the GCS gets what it asked for or more. Faster requests and messages the gateway does not need pass.
+  NaN/inf in param1 or param2: COMMAND_ACK DENIED.
+* REQUEST_DATA_STREAM (66): req_message_rate (Hz), req_stream_id (MAV_DATA_STREAM_*), start_stop. Read two
+  ways, since the frame does not say which autopilot reads it:
+  - ArduPilot (libraries/GCS_MAVLink/GCS_Common.cpp handle_request_data_stream): start_stop 0 stops the
+    group, 1 sets it to req_message_rate (0 Hz stops), other values are ignored; MAV_DATA_STREAM_ALL sets
+    every group. The groups carrying messages the gateway may need (`STREAM_GROUPS`, ArduCopter
+    GCS_Mavlink.cpp): POSITION: GLOBAL_POSITION_INT, LOCAL_POSITION_NED; EXTRA1: ATTITUDE;
+    EXTENDED_STATUS: SYS_STATUS, GPS_RAW_INT. HOME_POSITION and EXTENDED_SYS_STATE are in no group.
+    A stop, or a rate below the highest needed rate of the group's messages, is REWRITTEN to start the
+    group at that rate (rounded up to whole Hz); the group's other messages then come faster.
+  - PX4: current PX4 ignores REQUEST_DATA_STREAM (deprecated for SET_MESSAGE_INTERVAL); older PX4
+    (src/modules/mavlink/mavlink_receiver.cpp) read req_stream_id as a message id, start_stop 0 as stop and
+    req_message_rate as an interval in ms. Unless the vehicle is known to be ArduPilot, a frame that would
+    stop or slow a needed message under that reading is DENIED (dropped with a STATUSTEXT: the message
+    has no ack).
+
+A rewritten request leaves the vehicle streaming at least as fast as the gateway asked, so the gateway's
+own requests (`IntervalRequester`) need not be repeated.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Callable, Mapping
+
+from gateway.config import MESSAGE_IDS
+from gateway.guards.base import Inbound, Verdict
+from gateway.guards.commands import CMD, Command, CommandGuard
+from gateway.guards.events import GuardEvent
+from gateway.guards.readings import put_float
+from gateway.mavlink import messages
+from gateway.vehicle.profile import VehicleProfile
+
+SET_MESSAGE_INTERVAL = CMD["SET_MESSAGE_INTERVAL"]
+PARAM2_OFFSET = messages.field_offset(messages.COMMAND_LONG, "param2")
+assert PARAM2_OFFSET == messages.field_offset(messages.COMMAND_INT, "param2")
+
+_STREAM = messages.dialect
+#: ArduPilot MAV_DATA_STREAM group -> the messages (of `gateway.config.MESSAGE_IDS`) it carries.
+STREAM_GROUPS: dict[int, tuple[str, ...]] = {
+    _STREAM.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+    _STREAM.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    _STREAM.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT"),
+}
+STREAM_ALL = _STREAM.MAV_DATA_STREAM_ALL
+assert all(n in MESSAGE_IDS for names in STREAM_GROUPS.values() for n in names)
+_STREAM_NAMES = {v: e.name.removeprefix("MAV_DATA_STREAM_") for v, e in _STREAM.enums["MAV_DATA_STREAM"].items()}
+_RDS = messages.layout(messages.REQUEST_DATA_STREAM)
+_FLOAT = struct.Struct("<f")
+_NAMES = {msgid: name for name, msgid in MESSAGE_IDS.items()}
+
+
+def _float32(value: float) -> float:
+    return _FLOAT.unpack(_FLOAT.pack(value))[0]
+
+
+class IntervalGuard:
+    """The `intervals` guard (see the module docstring). rates(): the config's `message_rates_hz`
+    (message name -> Hz), read at every decision; commands: the command guard, which hands over
+    SET_MESSAGE_INTERVAL and whose `deny` answers a refused one."""
+
+    name = "intervals"
+    msgids = (messages.REQUEST_DATA_STREAM,)
+    holds_setpoints = False
+
+    def __init__(self, rates: Callable[[], Mapping[str, float]], profile: VehicleProfile,
+                 commands: CommandGuard) -> None:
+        self.rates = rates
+        self.profile = profile
+        self.commands = commands
+        commands.delegates[self.name] = self.judge_command
+
+    def _needed_hz(self, msgid: int) -> float:
+        """The rate (Hz) the gateway needs of `msgid`; 0 when it does not need it."""
+        name = _NAMES.get(msgid)
+        return self.rates().get(name, 0.0) if name is not None else 0.0
+
+    # ------------------------------------------------------------------ SET_MESSAGE_INTERVAL
+
+    def judge_command(self, cmd: Command, frame: Inbound) -> Verdict:
+        """The commands the policy gives this guard (COMMAND_LONG / COMMAND_INT)."""
+        if cmd.command != SET_MESSAGE_INTERVAL:
+            return self.commands.deny(cmd, frame.now, "command", math.nan, "no interval judge for this command")
+        msg_value, interval_us = cmd.params[0], cmd.params[1]
+        for field, value in (("param1", msg_value), ("param2", interval_us)):
+            if not math.isfinite(value):
+                return self.commands.deny(cmd, frame.now, field, value, f"{field} not finite")
+        msgid = int(msg_value)
+        hz = self._needed_hz(msgid)
+        if hz <= 0.0:
+            return Verdict.pass_()
+        needed_us = _float32(1e6 / hz)
+        if 0.0 < interval_us <= needed_us:
+            return Verdict.pass_()
+        name = _NAMES[msgid]
+        reason = ("disable" if interval_us < 0 else "vehicle default" if interval_us == 0
+                  else f"{interval_us / 1000:g} ms > {needed_us / 1000:g} ms")
+        event = GuardEvent(frame.now, cmd.name, "param2", "clamp", interval_us, needed_us, f"{name}: {reason}",
+                           f"{name} interval kept at {needed_us / 1000:g} ms")
+        return Verdict.rewrite(put_float(cmd.payload, PARAM2_OFFSET, needed_us), event)
+
+    # ------------------------------------------------------------------ REQUEST_DATA_STREAM
+
+    def judge(self, frame: Inbound) -> Verdict:
+        rate, tsys, tcomp, stream, start_stop = _RDS.unpack_from(frame.payload)
+        events: list[GuardEvent] = []
+        if start_stop in (0, 1):                                     # ArduPilot's reading
+            carried = (tuple(n for names in STREAM_GROUPS.values() for n in names) if stream == STREAM_ALL
+                       else STREAM_GROUPS.get(stream, ()))
+            needed = max((self.rates().get(n, 0.0) for n in carried), default=0.0)
+            asked = float(rate) if start_stop == 1 else 0.0
+            if needed > 0.0 and asked < needed:
+                sent = math.ceil(needed)
+                group = _STREAM_NAMES.get(stream, str(stream))
+                events.append(GuardEvent(frame.now, "REQUEST_DATA_STREAM", "req_message_rate", "clamp", asked,
+                                         float(sent), f"{group} carries {', '.join(carried)}",
+                                         f"{group} stream kept at {sent} Hz"))
+                rate, start_stop = sent, 1
+        if not self.profile.is_ardupilot:                            # older PX4's reading
+            hz = self._needed_hz(stream)
+            if hz > 0.0 and (start_stop == 0 or (rate > 0 and 1000.0 / rate < hz)):
+                reason = f"would {'stop' if start_stop == 0 else 'slow'} {_NAMES[stream]} (PX4 reading)"
+                events.append(GuardEvent(frame.now, "REQUEST_DATA_STREAM", "req_stream_id", "deny", float(stream),
+                                         math.nan, reason, f"data stream request denied: {reason}"))
+                return Verdict.deny(reason, *events)
+        if not events:
+            return Verdict.pass_()
+        return Verdict.rewrite(_RDS.pack(rate, tsys, tcomp, stream, start_stop) + frame.payload[_RDS.size:],
+                               *events)
