@@ -49,7 +49,7 @@ from gateway.guards.position import PositionGuard
 from gateway.guards.runner import GuardRunner, RunnerSettings
 from gateway.guards.thrust_report import ThrustReport
 from gateway.guards.vehicle_params import VehicleParamGuard
-from gateway.mavlink import frames
+from gateway.mavlink import frames, messages
 from gateway.mavlink.links import Link
 from gateway.mavlink.router import Router
 from gateway.mavlink.tlog import TlogWriter, tap_link
@@ -115,8 +115,9 @@ class Gateway:
                                   lambda: self.config.gateway.command_timeout, clock)
         self.commands = CommandGuard(self.filter, self.state, self.profile, lambda: self.config.gateway.commands,
                                      self.runner.denies)
-        self.mission = MissionGuard(self.filter, self.state, lambda: self.config.gateway.mission)
-        self.mode = ModeGuard(self.state, self.profile, self.commands, mission_judged=lambda: False)
+        self.mission = MissionGuard(self.filter, self.state, lambda: self.config.gateway.mission,
+                                    lambda: self.monitor_only)
+        self.mode = ModeGuard(self.state, self.profile, self.commands, mission_judged=self.mission.mission_judged)
         self.rate_guard = IntervalGuard(lambda: self.config.gateway.message_rates_hz, self.profile, self.commands)
         self.position = PositionGuard(self.filter, self.state)
         self.vehicle_param = VehicleParamGuard(self.filter, self.state, lambda: self.config.gateway.commands)
@@ -131,6 +132,8 @@ class Gateway:
             router.add_observer(msgid, self._on_telemetry, from_vehicle=True)
         router.add_observer(MSG_COMMAND_ACK, self._on_command_ack, from_vehicle=True)
         router.add_observer(MSG_PARAM_VALUE, self._on_vehicle_param, from_vehicle=True)
+        router.add_observer(messages.MISSION_ACK, lambda link, header, frame: self.mission.observe_vehicle_ack(
+            header, frames.full_payload(frame, header)), from_vehicle=True)
         for msgid in PARAM_MSGIDS:                     # the own component first, then the runner's guards
             router.add_guard(msgid, self._guard_param_request)
         router.add_guard(MSG_FILE_TRANSFER_PROTOCOL, self._guard_ftp)

@@ -130,14 +130,13 @@ class Guards:
 
 
 def make_guards(state: VehicleState, config: SafetyConfig | None = None, commands: str = "clamp",
-                mission: str = "clamp", command_timeout: float = 0.5, log_dir: object = None,
-                mission_judged: bool = False) -> Guards:
+                mission: str = "clamp", command_timeout: float = 0.5, log_dir: object = None) -> Guards:
     """The guards on one state, runner and reporter; `g.settings` holds the live modes and monitor flag."""
     rec = Recorder()
     settings: dict[str, object] = {"commands": commands, "mission": mission, "monitor": False,
                                    "command_timeout": command_timeout,
                                    "unknown_messages": "drop", "actuators": "deny_while_armed",
-                                   "mission_judged": mission_judged, "message_rates_hz": DEFAULT_MESSAGE_RATES_HZ}
+                                   "message_rates_hz": DEFAULT_MESSAGE_RATES_HZ}
     monitor = lambda: bool(settings["monitor"])  # noqa: E731
     flt = AltitudeFilter(config or SafetyConfig(), 0.4)
     reporter = GuardReporter(rec.statustext, monitor, log_dir)  # type: ignore[arg-type]
@@ -155,8 +154,8 @@ def make_guards(state: VehicleState, config: SafetyConfig | None = None, command
                          lambda: float(settings["command_timeout"]), lambda: clock[0])
     position = PositionGuard(flt, state)
     commands_guard = CommandGuard(flt, state, profile, lambda: str(settings["commands"]), runner.denies)
-    mission_guard = MissionGuard(flt, state, lambda: str(settings["mission"]))
-    mode = ModeGuard(state, profile, commands_guard, lambda: bool(settings["mission_judged"]))
+    mission_guard = MissionGuard(flt, state, lambda: str(settings["mission"]), monitor)
+    mode = ModeGuard(state, profile, commands_guard, mission_guard.mission_judged)
     vehicle_param = VehicleParamGuard(flt, state, lambda: str(settings["commands"]))
     intervals = IntervalGuard(lambda: settings["message_rates_hz"],  # type: ignore[arg-type,return-value]
                               profile, commands_guard)
