@@ -55,9 +55,11 @@ from .autopilot import (
     FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16, MAV_PARAM_TYPE_INT32,
     MAV_PARAM_TYPE_REAL32, MAV_STATE_ACTIVE, MAV_STATE_STANDBY, MODE_FLAG_ARMED, MODE_FLAG_CUSTOM,
     MODE_FLAG_GUIDED, MODE_FLAG_MANUAL_INPUT, MODE_FLAG_STABILIZE, ACCEPTED, AT_THRUST, AT_THRUST_BODY,
-    LANDED_DWELL_S, VELOCITY_REF_WINDOW_M, ZERO_U, AttitudeSetpoint, Autopilot, CommandResult,
+    LANDED_DWELL_S, ZERO_U, AttitudeSetpoint, Autopilot, CommandResult,
     Mode, Param, ParamTable, SetpointRejected, TrajectorySetpoint, wrap_pi,
 )
+from . import manual
+from .mission import CMD_NAV_TAKEOFF
 from .model import SimConfig
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -65,7 +67,9 @@ GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3     # "SetAttitudeTarget interprets Thrus
 REPOSITION_FLAG_CHANGE_MODE = 1            # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
 BRAKE_DECEL_MPS2 = 7.5                     # BRAKE mode's deceleration (BRAKE_MODE_DECEL_RATE 750 cm/s/s)
 STOP_DECEL_MPS2 = 2.5                      # other hold modes' stopping point (LOIT_BRK_ACCEL 250 cm/s/s)
-MIN_TILT_COS = 0.5                         # climb-rate control: tilt compensation limited to 60 degrees
+RTL_ALT_MIN_CM = 200                       # mode_rtl.cpp RTL_ALT_MIN
+RTL_ABS_MIN_CLIMB_CM = 250                 # mode_rtl.cpp RTL_ABS_MIN_CLIMB
+RTL_MIN_CONE_SLOPE = 0.5                   # mode_rtl.cpp RTL_MIN_CONE_SLOPE
 
 
 class CopterMode(IntEnum):
@@ -93,9 +97,11 @@ class CopterMode(IntEnum):
 
 
 HOLD_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.ALT_HOLD, CopterMode.BRAKE})
-FLOWN_MODES = HOLD_MODES | {CopterMode.STABILIZE, CopterMode.LAND, CopterMode.RTL}
-ARMABLE_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.ALT_HOLD})
-TAKEOFF_MODES = ARMABLE_MODES
+FLOWN_MODES = HOLD_MODES | {CopterMode.STABILIZE, CopterMode.LAND, CopterMode.RTL, CopterMode.AUTO}
+ARMABLE_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.ALT_HOLD})   # (ArduCopter: also STABILIZE)
+TAKEOFF_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.ALT_HOLD})
+STICK_FLIGHT = {CopterMode.STABILIZE: Mode.STABILIZED, CopterMode.ALT_HOLD: Mode.ALTCTL,
+                CopterMode.LOITER: Mode.POSCTL}     # the internal stick mode each is flown with
 GUIDED_FLAG_MODES = frozenset({CopterMode.AUTO, CopterMode.RTL, CopterMode.LOITER, CopterMode.AVOID_ADSB,
                                CopterMode.GUIDED, CopterMode.CIRCLE, CopterMode.POSHOLD, CopterMode.BRAKE,
                                CopterMode.SMART_RTL})
@@ -141,6 +147,18 @@ class ArduPilotParams(ParamTable):
             _p("LAND_ALT_LOW", 1000, i16, 100, 10000, "height where landing slows to LAND_SPEED, cm"),
             _p("RTL_SPEED", 0, i16, 0, 2000, "RTL horizontal speed, cm/s, 0: WPNAV_SPEED"),
             _p("DISARM_DELAY", 10, i8, 0, 127, "auto-disarm delay when landed, s, 0: never"),
+            _p("SYSID_MYGCS", 255, i16, 1, 255, "the GCS whose RC override / MANUAL_CONTROL is taken"),
+            _p("RCMAP_THROTTLE", 3, i8, 1, 16, "RC channel of the throttle stick"),
+            _p("RC_OVERRIDE_TIME", 3.0, f, -1.0, 120.0, "RC override timeout, s (-1: never)"),
+            _p("FS_THR_ENABLE", 1, i8, 0, 7, "radio failsafe: 0 off, 1 RTL, 3 land, ... (see docstring)"),
+            _p("THR_DZ", 100, i16, 0, 300, "throttle deadband around mid stick (control_in)"),
+            _p("PILOT_ACCEL_Z", 250, i16, 50, 500, "pilot vertical acceleration, cm/s/s"),
+            _p("RTL_ALT", 1500, i32, 200, 300000, "RTL return height above home, cm"),
+            _p("RTL_CLIMB_MIN", 0, i16, 0, 3000, "RTL minimum climb, cm"),
+            _p("RTL_CONE_SLOPE", 3.0, f, 0.0, 10.0, "RTL cone slope (below 0.5: no cone)"),
+            _p("RTL_ALT_FINAL", 0, i16, 0, 1000, "RTL final height, cm, 0: land"),
+            _p("RTL_LOIT_TIME", 5000, i32, 0, 60000, "RTL loiter at home before the final phase, ms"),
+            _p("WPNAV_RADIUS", 200.0, f, 5.0, 1000.0, "waypoint radius, cm"),
         ])
 
     def decode(self, p: Param, raw: bytes) -> float | int:
@@ -182,12 +200,6 @@ class ArduPilotAutopilot(Autopilot):
         self.copter_mode = CopterMode.STABILIZE
         self._armed_at = 0.0
         self._guided_timed_out = False
-        self._vz_shaped = 0.0                         # climb-rate control: shaped NED vertical velocity, m/s
-        self._climb_until = -math.inf                 # climb-rate control ran up to this time (s)
-        self._k_z = float(self.position_controller.K[0, 2])
-        self._k_vz = float(self.position_controller.K[0, 5])
-        p = config.params
-        self._kdrag = 0.5 * p.air_density_kgpm3 * p.ref_area_m2 * p.drag_coefficient / p.mass_kg
 
     def _make_params(self, hover_thrust: float, sysid: int) -> ParamTable:
         return ArduPilotParams(hover_thrust, sysid)
@@ -239,12 +251,15 @@ class ArduPilotAutopilot(Autopilot):
             return ACCEPTED
         if mode not in FLOWN_MODES:
             return self._fail(f"Mode change to {mode.name} failed: not simulated")
-        if mode is CopterMode.STABILIZE and self.armed and not self.landed:
-            return self._fail("Mode change to STABILIZE failed: needs RC throttle")
+        if (mode is CopterMode.STABILIZE and self.armed and not self.landed
+                and not self.sticks.live(self.time_s, self._stick_timeout_s())):
+            return self._fail("Mode change to STABILIZE failed: no RC throttle input")
         if mode is CopterMode.RTL:
             return self.return_to_launch()
         if mode is CopterMode.LAND:
             return self.land()
+        if mode is CopterMode.AUTO:
+            return self.start_mission()
         self._enter(mode)
         return ACCEPTED
 
@@ -256,7 +271,7 @@ class ArduPilotAutopilot(Autopilot):
         self._offboard_kind = None
         self._guided_timed_out = False
         if mode in HOLD_MODES or mode is CopterMode.STABILIZE:
-            self._switch(Mode.HOLD)
+            self._switch(STICK_FLIGHT.get(mode, Mode.HOLD))
             self._enter_stop_reference(BRAKE_DECEL_MPS2 if mode is CopterMode.BRAKE else STOP_DECEL_MPS2)
 
     def _enter_stop_reference(self, decel_mps2: float) -> None:
@@ -311,11 +326,150 @@ class ArduPilotAutopilot(Autopilot):
         return super().land()
 
     def return_to_launch(self) -> CommandResult:
-        """RTL: home at the current height (RTL_SPEED, 0: WPNAV_SPEED), then land and disarm."""
+        """RTL (mode_rtl.cpp): climb to `_rtl_return_height_m` (WPNAV_SPEED_UP), home (RTL_SPEED, 0:
+        WPNAV_SPEED), loiter RTL_LOIT_TIME, then land and disarm, or with RTL_ALT_FINAL > 0 descend to it
+        and hold (ArduCopter loiters before that descent; here the descent comes first)."""
         if not self.armed:
             return self._fail("Mode change to RTL failed: disarmed")
         self._enter(CopterMode.RTL)
         return super().return_to_launch()
+
+    def _rtl_return_height_m(self) -> float:
+        """ModeRTL::compute_return_target with home as target: max(RTL_ALT, RTL_ALT_MIN, current +
+        RTL_CLIMB_MIN); with RTL_CONE_SLOPE >= 0.5 limited to max(distance x slope, current +
+        RTL_ABS_MIN_CLIMB); never below the current height."""
+        s = self.model.state_tuple
+        curr = self.height_m * 100.0
+        target = max(curr + max(0.0, float(self.params.value("RTL_CLIMB_MIN"))),
+                     float(self.params.value("RTL_ALT")), RTL_ALT_MIN_CM)
+        slope = float(self.params.value("RTL_CONE_SLOPE"))
+        if slope >= RTL_MIN_CONE_SLOPE:
+            dist_cm = math.hypot(s[0], s[1]) * 100.0
+            target = max(curr, min(target, max(dist_cm * slope, curr + RTL_ABS_MIN_CLIMB_CM)))
+        return max(target, curr) / 100.0
+
+    def _rtl_descend_height_m(self) -> float:
+        final = self._cm("RTL_ALT_FINAL")
+        return min(final, self.height_m) if final > 0 else self.height_m
+
+    def _rtl_loiter_s(self) -> float:
+        return float(self.params.value("RTL_LOIT_TIME")) / 1000.0
+
+    def _rtl_lands(self) -> bool:
+        return self._cm("RTL_ALT_FINAL") <= 0
+
+    def _climb_speed_mps(self) -> float:
+        return self._cm("WPNAV_SPEED_UP")
+
+    def _descent_speed_mps(self) -> float:
+        return self._cm("WPNAV_SPEED_DN")
+
+    def _hold_mode_after_takeoff(self) -> Mode:
+        return STICK_FLIGHT.get(self.copter_mode, Mode.HOLD)
+
+    # ------------------------------------------------------------------ AUTO (sim_vehicle.mission)
+    def _first_mission_item(self) -> int:
+        """Item 0 is home: the mission starts at 1."""
+        return 1 if len(self.mission_items) > 1 else len(self.mission_items)
+
+    def start_mission(self, first: float = math.nan) -> CommandResult:
+        """AUTO (ModeAuto::init): needs mission items after home; armed on the ground the current item
+        must be a NAV_TAKEOFF ("Missing Takeoff Cmd")."""
+        if len(self.mission_items) <= 1:
+            return self._fail("Mode change to AUTO failed: no mission")
+        current = int(first) if math.isfinite(first) and 1 <= int(first) < len(self.mission_items) \
+            else self.mission_current
+        if (self.armed and self.model.on_ground
+                and self.mission_items[min(current, len(self.mission_items) - 1)].command != CMD_NAV_TAKEOFF):
+            return self._fail("Auto: Missing Takeoff Cmd")
+        self._enter(CopterMode.AUTO)
+        result = super().start_mission(first)
+        return result if result.accepted else CommandResult(False, result.reason, failed=True)
+
+    def mission_start(self, first: float, last: float) -> CommandResult:
+        """MAV_CMD_MISSION_START (GCS_MAVLINK_Copter): only armed; switches to AUTO and starts."""
+        if not self.armed:
+            return self._fail("Mission start failed: disarmed")
+        return self.start_mission(first)
+
+    def _mission_takeoff_height_m(self) -> float | None:
+        return None                     # ArduCopter does not insert a takeoff (start_mission refuses)
+
+    def _mission_cruise_mps(self) -> float:
+        return self._cm("WPNAV_SPEED")
+
+    def _mission_radius_m(self) -> float:
+        return self._cm("WPNAV_RADIUS")
+
+    # ------------------------------------------------------------------ pilot sticks (sim_vehicle.manual)
+    def manual_control(self, z: int, sender_sysid: int = 255) -> bool:
+        """MANUAL_CONTROL (target == this system, from SYSID_MYGCS): z 0..1000 overrides the throttle
+        channel (control_in = z); z < 0 drops the message, INT16_MAX releases the override."""
+        if sender_sysid != int(self.params.value("SYSID_MYGCS")) or z < 0:
+            return False
+        if z == manual.INT16_MAX:
+            self.sticks.release()
+        else:
+            self.sticks.set(float(min(z, 1000)), self.time_s, "manual_control")
+        return True
+
+    def rc_override(self, channels: list[int], sender_sysid: int) -> bool:
+        """RC_CHANNELS_OVERRIDE from SYSID_MYGCS: the RCMAP_THROTTLE channel, ignored (UINT16_MAX; 0 on
+        9-18), released (0 on 1-8, UINT16_MAX - 1 on 9-18) or set (us, read over RC3_MIN..RC3_MAX)."""
+        if sender_sysid != int(self.params.value("SYSID_MYGCS")):
+            return False
+        ch = int(self.params.value("RCMAP_THROTTLE"))
+        value = channels[ch - 1]
+        if value == manual.UINT16_MAX or (ch > 8 and value == 0):
+            return True
+        if (ch <= 8 and value == 0) or (ch > 8 and value == manual.UINT16_MAX - 1):
+            self.sticks.release()
+            return True
+        self.sticks.set(manual.ardupilot_control_in_from_pwm(value), self.time_s, "rc_override")
+        return True
+
+    def _stick_timeout_s(self) -> float:
+        return float(self.params.value("RC_OVERRIDE_TIME"))
+
+    def _stick_thrust(self) -> float:
+        """STABILIZE: get_pilot_desired_throttle; no RC input is throttle 0."""
+        if self.sticks.throttle is None:
+            return 0.0
+        return manual.ardupilot_pilot_throttle(self.sticks.throttle, self.hover_thrust)
+
+    def _level_thrust_control(self, thrust: float) -> tuple[float, float, float, float]:
+        u_z, u_phi, u_theta, u_psi = super()._level_thrust_control(thrust)
+        s = self.model.state_tuple
+        return u_z * _angle_boost(math.cos(s[6]) * math.cos(s[7])), u_phi, u_theta, u_psi
+
+    def _stick_climb_rate(self) -> tuple[float, float]:
+        """ALT_HOLD/LOITER: get_pilot_desired_climb_rate (0 without RC input), shaped at PILOT_ACCEL_Z."""
+        accel = self._cm("PILOT_ACCEL_Z")
+        if self.sticks.throttle is None:
+            return 0.0, accel
+        p = self.params
+        return manual.ardupilot_climb_rate(self.sticks.throttle, float(p.value("PILOT_SPEED_UP")),
+                                           float(p.value("PILOT_SPEED_DN")), float(p.value("THR_DZ"))), accel
+
+    def _check_stick_loss(self, t: float) -> None:
+        """Overrides older than RC_OVERRIDE_TIME expire; with no RC receiver that is the radio failsafe
+        (FS_THR_ENABLE 0: none, the throttle is then 0; 3, 5, 7: LAND; else RTL) in the stick modes;
+        landed it disarms."""
+        if self.sticks.throttle is None or self.sticks.live(t, self._stick_timeout_s()):
+            return
+        self.sticks.release()
+        if self.copter_mode not in STICK_FLIGHT or not self.armed:
+            return
+        action = int(self.params.value("FS_THR_ENABLE"))
+        if action == 0:
+            return
+        self._say(2, "Radio Failsafe")
+        if self.landed:
+            self._do_disarm("Radio failsafe: disarmed")
+        elif action in (3, 5, 7):
+            self.land()
+        else:
+            self.return_to_launch()
 
     def hold(self) -> CommandResult:
         """MAV_CMD_NAV_LOITER_UNLIM: LOITER."""
@@ -444,7 +598,7 @@ class ArduPilotAutopilot(Autopilot):
         """LAND/RTL disarm once landed (the mode stays); otherwise landed for DISARM_DELAY s disarms."""
         if not self.landed:
             return False
-        if self.mode in (Mode.LAND, Mode.RTL):
+        if self._landing:
             self._do_disarm("Landed: disarmed")
             self._switch(Mode.HOLD)
             self._enter_hold_reference()
@@ -488,33 +642,11 @@ class ArduPilotAutopilot(Autopilot):
                                                                                  sp.thrust)
             return u_z * _angle_boost(math.cos(s[6]) * math.cos(s[7])), u_phi, u_theta, u_psi
         climb = sp.climb_rate_mps
-        if self.time_s - self._climb_until > 1.5 * self.dt:       # (re)starting: from where the vehicle is
-            self._pos_ref[2] = s[2]
-            self._vz_shaped = s[5]
-        self._climb_until = self.time_s
         if self.model.on_ground and climb <= 0.0:
-            self._pos_ref[2] = s[2]
-            self._vz_shaped = 0.0
+            self._climb_until = -math.inf
             return ZERO_U
         _, u_phi, u_theta, u_psi = self.attitude_controller.control_floats(s, ref[0], ref[1], ref[2], 0.0)
-        return self._climb_rate_u_z(-climb), u_phi, u_theta, u_psi
-
-    def _climb_rate_u_z(self, vz_target: float) -> float:
-        """u_z (rad^2/s^2) flying NED vertical velocity `vz_target` (m/s): the reference velocity slews at
-        WPNAV_ACCEL_Z, the reference height integrates it (kept within VELOCITY_REF_WINDOW_M of the
-        vehicle), the paper's LQR vertical gains close the loop around drag and acceleration
-        feed-forward, divided by the tilt cosine."""
-        s = self.model.state_tuple
-        dt = self.dt
-        step = self._cm("WPNAV_ACCEL_Z") * dt
-        dv = max(-step, min(step, vz_target - self._vz_shaped))
-        self._vz_shaped += dv
-        vz_ref = self._vz_shaped
-        lo, hi = s[2] - VELOCITY_REF_WINDOW_M, s[2] + VELOCITY_REF_WINDOW_M
-        self._pos_ref[2] = min(hi, max(lo, self._pos_ref[2] + vz_ref * dt))
-        accel_up = self.params_model.gravity_mps2 - self._kdrag * abs(vz_ref) * vz_ref - dv / dt
-        u = (self._m_over_b * accel_up - self._k_z * (s[2] - self._pos_ref[2]) - self._k_vz * (s[5] - vz_ref))
-        return u / max(math.cos(s[6]) * math.cos(s[7]), MIN_TILT_COS)
+        return self._climb_u_z(climb, self._cm("WPNAV_ACCEL_Z")), u_phi, u_theta, u_psi
 
 
 def _angle_boost(cos_tilt: float) -> float:

@@ -8,8 +8,13 @@ thrust 0..1 (as in SET_ATTITUDE_TARGET: u_z = T * u_z_max).
 Time is the simulation clock (`model.time_s`), which the real-time loop keeps in step with the wall clock.
 
 Modes (PX4 names and custom_mode numbers, `custom_mode = main << 16 | sub << 24`):
-  POSCTL (3) holds position (no stick input exists), OFFBOARD (6), AUTO (4) with sub 2 TAKEOFF,
-  3 LOITER (HOLD), 5 RTL, 6 LAND. AUTO.MISSION and the manual modes are refused.
+  MANUAL (1), STABILIZED (7), ACRO (5): the throttle stick is collective thrust, attitude level
+  (`sim_vehicle.manual`); entering them needs live stick input (PX4's mode requirement).
+  ALTCTL (2), POSCTL (3): the throttle stick is a climb rate, centre (or no stick ever) holds altitude;
+  POSCTL also holds the horizontal position, ALTCTL levels. Stick input lost for COM_RC_LOSS_T in these
+  modes runs NAV_RCL_ACT (1 Hold, 2 Return, 3 Land, anything else Land).
+  OFFBOARD (6), AUTO (4) with sub 2 TAKEOFF, 3 LOITER (HOLD), 4 MISSION (`sim_vehicle.mission`), 5 RTL,
+  6 LAND.
 
 Controllers: the paper's full-state LQR (`PositionLQR`) for every position mode and for offboard
 position/velocity setpoints (a velocity-only axis integrates its position reference, kept within
@@ -20,9 +25,13 @@ the vehicle arrives without overshoot (horizontal targets are steps, as before);
 `AttitudeController` for offboard attitude + thrust, for body-rate setpoints (integrated into the attitude
 reference) and for acceleration-only setpoints (turned into the thrust vector that gives them).
 
+RTL (PX4 navigator rtl.cpp computeReturnAltitude, rtl_direct.cpp): climbs to the return height if below it
+(RTL_RETURN_ALT above home, limited near home by the RTL_CONE_ANG cone inside RTL_MIN_DIST, 2x the distance
+inside NAV_ACC_RAD, never a descent), flies home at MPC_XY_CRUISE, descends to RTL_DESCEND_ALT, lands.
+
 Where it differs from PX4 (all visible only in flight behaviour, not in the protocol): HOLD returns to the
-point where it was entered (PX4 brakes and holds where it stops); RTL flies home at the current height,
-then lands; takeoff climbs at MPC_TKO_SPEED straight up from where it is (param5/6 lat/lon are ignored),
+point where it was entered (PX4 brakes and holds where it stops); RTL_LAND_DELAY is not modelled (its
+default 0: land at once); takeoff climbs at MPC_TKO_SPEED straight up from where it is (param5/6 lat/lon are ignored),
 accelerating and braking at MOVE_ACCEL_Z_MPS2 (PX4: jerk-limited at MPC_ACC_UP_MAX);
 yaw in SET_POSITION_TARGET_* is absolute in every frame; there is no preflight auto-disarm
 (COM_DISARM_PRFLT), only the one after landing (COM_DISARM_LAND; at once in LAND/RTL).
@@ -39,7 +48,11 @@ import math
 import struct
 from dataclasses import dataclass
 from enum import Enum
+from . import manual
 from .lqr import AttitudeController, PositionLQR
+from .manual import Sticks
+from .mission import (CMD_NAV_TAKEOFF, MissionItem, MissionStep, STEP_GOTO, STEP_LAND, STEP_SKIP, STEP_TAKEOFF,
+                      resolve_step)
 from .model import BicopterModel, SimConfig
 
 EARTH_RADIUS_M = 6_378_137.0
@@ -53,6 +66,8 @@ VELOCITY_REF_WINDOW_M = 0.5            # velocity control: integrated reference 
 MOVE_ACCEL_Z_MPS2 = 1.0                # vertical acceleration/braking (PX4 flavour; ArduPilot: WPNAV_ACCEL_Z)
 MOVE_SPEED_UP_MPS = 3.0                # reposition/change altitude climb speed (PX4 MPC_Z_V_AUTO_UP)
 MOVE_SPEED_DOWN_MPS = 1.5              # reposition/change altitude descent speed (PX4 MPC_Z_V_AUTO_DN)
+MIN_TILT_COS = 0.5                     # climb-rate control: tilt compensation limited to 60 degrees
+ALT_ACCEPT_M = 0.8                     # mission/RTL waypoint reached vertically within this (PX4 NAV_MC_ALT_RAD)
 
 # Plausibility limits: setpoints outside are counted and ignored (never integrated).
 MAX_POSITION_M = 10_000.0
@@ -81,7 +96,12 @@ ZERO_U = (0.0, 0.0, 0.0, 0.0)
 class Mode(Enum):
     """Flight modes, valued by their PX4 (main, sub) custom mode."""
 
+    MANUAL = (1, 0)
+    ALTCTL = (2, 0)
     POSCTL = (3, 0)
+    ACRO = (5, 0)
+    STABILIZED = (7, 0)
+    MISSION = (4, 4)
     OFFBOARD = (6, 0)
     TAKEOFF = (4, 2)
     HOLD = (4, 3)
@@ -101,6 +121,12 @@ class Mode(Enum):
             if mode.value == (main, sub):
                 return mode
         return None
+
+
+STICK_THRUST_MODES = frozenset({Mode.MANUAL, Mode.STABILIZED, Mode.ACRO})   # throttle stick = thrust
+STICK_CLIMB_MODES = frozenset({Mode.ALTCTL, Mode.POSCTL})                   # throttle stick = climb rate
+STICK_MODES = STICK_THRUST_MODES | STICK_CLIMB_MODES
+HOLDING_MODES = STICK_CLIMB_MODES | {Mode.HOLD}                             # hold when the sticks are centred
 
 
 class SetpointRejected(ValueError):
@@ -276,7 +302,11 @@ class ParamStore(ParamTable):
     """PX4's parameters (INT32 params encoded bytewise in the float field, as PX4 does).
 
     Parameters that change the simulator's behaviour: MIS_TAKEOFF_ALT, COM_OF_LOSS_T, COM_DISARM_LAND,
-    MPC_TKO_SPEED, MPC_LAND_SPEED, MPC_XY_CRUISE. MPC_THR_HOVER is read-only: it reports the model's true
+    MPC_TKO_SPEED, MPC_LAND_SPEED, MPC_XY_CRUISE; stick input: COM_RC_IN_MODE (0 RC override only, 1
+    MANUAL_CONTROL only, 2/3 both, 4 none), RC_MAP_THROTTLE, COM_RC_LOSS_T, NAV_RCL_ACT, MPC_THR_CURVE,
+    MPC_MANTHR_MIN, MPC_THR_MAX, MPC_Z_VEL_MAX_UP/DN, MPC_HOLD_DZ, MPC_Z_MAN_EXPO, MPC_ACC_UP_MAX,
+    MPC_ACC_DOWN_MAX; RTL: RTL_RETURN_ALT, RTL_DESCEND_ALT, RTL_CONE_ANG, RTL_MIN_DIST, NAV_ACC_RAD (also the
+    mission acceptance radius). Defaults are PX4 1.14's. MPC_THR_HOVER is read-only: it reports the model's true
     hover thrust (u_hover / u_z_max). MAV_SYS_ID takes effect at the next start (as in PX4: reboot).
     The remaining INT32 ones exist because ground stations read them; they describe the simulator.
     """
@@ -293,9 +323,25 @@ class ParamStore(ParamTable):
             Param("MAV_SYS_ID", sysid, True, 1, 250, False, "MAVLink system id (applies at restart)"),
             Param("MAV_COMP_ID", 1, True, 1, 1, True, "MAVLink component id of the autopilot"),
             Param("MAV_TYPE", 2, True, 2, 2, True, "MAV_TYPE_QUADROTOR, as announced"),
-            Param("COM_RC_IN_MODE", 4, True, 0, 4, False, "4: no stick input (the simulator has no RC)"),
+            Param("COM_RC_IN_MODE", 3, True, 0, 4, False, "stick input: 0 RC, 1 MAVLink, 2/3 both, 4 none"),
+            Param("RC_MAP_THROTTLE", 3, True, 1, 18, False, "RC channel of the throttle stick"),
+            Param("COM_RC_LOSS_T", 0.5, False, 0.0, 35.0, False, "stick input loss timeout, s"),
             Param("NAV_DLL_ACT", 0, True, 0, 6, False, "data link loss action (0: disabled)"),
-            Param("NAV_RCL_ACT", 0, True, 0, 6, False, "RC loss action (no RC: disabled)"),
+            Param("NAV_RCL_ACT", 2, True, 0, 6, False, "stick loss action: 1 Hold, 2 Return, 3 Land"),
+            Param("MPC_THR_CURVE", 0, True, 0, 1, False, "stabilized thrust curve: 0 hover at mid, 1 linear"),
+            Param("MPC_MANTHR_MIN", 0.08, False, 0.0, 1.0, False, "minimum stabilized thrust, normalised"),
+            Param("MPC_THR_MAX", 1.0, False, 0.0, 1.0, False, "maximum thrust, normalised"),
+            Param("MPC_Z_VEL_MAX_UP", 3.0, False, 0.5, 8.0, False, "stick climb rate at full up, m/s"),
+            Param("MPC_Z_VEL_MAX_DN", 1.5, False, 0.5, 4.0, False, "stick descent rate at full down, m/s"),
+            Param("MPC_HOLD_DZ", 0.1, False, 0.0, 1.0, False, "throttle stick deadzone, normalised"),
+            Param("MPC_Z_MAN_EXPO", 0.6, False, 0.0, 1.0, False, "throttle stick expo"),
+            Param("MPC_ACC_UP_MAX", 4.0, False, 2.0, 15.0, False, "stick climb acceleration limit, m/s^2"),
+            Param("MPC_ACC_DOWN_MAX", 3.0, False, 2.0, 15.0, False, "stick descent acceleration limit, m/s^2"),
+            Param("RTL_RETURN_ALT", 60.0, False, 0.0, 1000.0, False, "RTL return height above home, m"),
+            Param("RTL_DESCEND_ALT", 30.0, False, 0.0, 500.0, False, "RTL height before landing, m"),
+            Param("RTL_CONE_ANG", 45, True, 0, 90, False, "RTL cone half angle, deg (0: no cone)"),
+            Param("RTL_MIN_DIST", 10.0, False, 0.5, 100.0, False, "RTL: cone applies within this distance, m"),
+            Param("NAV_ACC_RAD", 10.0, False, 0.05, 200.0, False, "waypoint acceptance radius, m"),
             Param("COM_OBL_RC_ACT", 5, True, 0, 7, True, "offboard loss action: 5 Hold (what the sim does)"),
         ])
 
@@ -454,6 +500,23 @@ class Autopilot:
         self._att_ref = [0.0, 0.0, 0.0]
         self._takeoff_target_z = 0.0
         self._move: HeightMove | None = None
+        self.sticks = Sticks()
+        self._vz_shaped = 0.0                    # climb-rate control: shaped NED vertical velocity, m/s
+        self._climb_until = -math.inf            # climb-rate control ran up to this time (s)
+        self._k_z = float(self.position_controller.K[0, 2])
+        self._k_vz = float(self.position_controller.K[0, 5])
+        p = config.params
+        self._kdrag = 0.5 * p.air_density_kgpm3 * p.ref_area_m2 * p.drag_coefficient / p.mass_kg
+        self._goto_xy: tuple[float, float] | None = None   # horizontal target the reference flies to
+        self._goto_speed = 0.0
+        self._rtl_phase = ""                     # climb, return, descend, loiter, land, hold
+        self._rtl_loiter_until = 0.0
+        self.mission_items: list[MissionItem] = []
+        self.mission_current = 0
+        self.mission_reached: list[int] = []     # seqs reached, for MISSION_ITEM_REACHED (taken by mavlink_io)
+        self._mission_step: MissionStep | None = None
+        self._mission_hold_until = math.inf
+        self._mission_done = False
 
     def _make_params(self, hover_thrust: float, sysid: int) -> ParamTable:
         return ParamStore(hover_thrust, sysid)
@@ -475,6 +538,8 @@ class Autopilot:
         base = MODE_FLAG_CUSTOM | MODE_FLAG_STABILIZE | MODE_FLAG_GUIDED
         if self.mode.value[0] in (4, 6):
             base |= MODE_FLAG_AUTO
+        if self.mode in STICK_MODES:
+            base |= MODE_FLAG_MANUAL_INPUT
         if self.armed:
             base |= MODE_FLAG_ARMED
         return base
@@ -535,7 +600,7 @@ class Autopilot:
             return self._refuse("Arming denied: vehicle not landed")
         self.armed = True
         self._airborne_since_arm = not self.model.on_ground
-        if self.mode in (Mode.HOLD, Mode.POSCTL):
+        if self.mode in HOLDING_MODES or self.mode in STICK_MODES:
             self._enter_hold_reference()
         self._say(6, "Armed")
         return ACCEPTED
@@ -567,6 +632,10 @@ class Autopilot:
             return self.land()
         if mode is Mode.RTL:
             return self.return_to_launch()
+        if mode is Mode.MISSION:
+            return self.start_mission()
+        if mode in STICK_THRUST_MODES and not self.sticks.live(self.time_s, self._stick_timeout_s()):
+            return self._refuse(f"Mode change to {mode.name} denied: no manual control input")
         self._switch(mode)
         self._enter_hold_reference()
         return ACCEPTED
@@ -601,12 +670,57 @@ class Autopilot:
         return ACCEPTED
 
     def return_to_launch(self) -> CommandResult:
-        """AUTO.RTL: fly home at the current height (MPC_XY_CRUISE), then land."""
+        """AUTO.RTL: climb to `_rtl_return_height_m` if below it, fly home (`_rtl_speed_mps`), descend to
+        `_rtl_descend_height_m`, wait `_rtl_loiter_s`, then land (or hold, if `_rtl_lands` says not)."""
         if not self.armed:
             return self._refuse("RTL denied: disarmed")
         self._enter_hold_reference()
         self._switch(Mode.RTL)
+        target = self._rtl_return_height_m()
+        if target > self.height_m + 0.05:
+            self._start_height_move(-target, self._climb_speed_mps())
+        self._rtl_phase = "climb"
+        self._say(6, f"Return: at {max(target, self.height_m):.1f} m")
         return ACCEPTED
+
+    def _rtl_return_height_m(self) -> float:
+        """PX4 RTL::computeReturnAltitude (home is the destination): RTL_RETURN_ALT; with RTL_CONE_ANG > 0,
+        inside NAV_ACC_RAD 2x the distance, inside RTL_MIN_DIST the cone, else at least 2 x NAV_ACC_RAD
+        (capped at RTL_RETURN_ALT); never below the current height."""
+        s = self.model.state_tuple
+        dist = math.hypot(s[0], s[1])
+        ret = float(self.params.value("RTL_RETURN_ALT"))
+        cone = float(self.params.value("RTL_CONE_ANG"))
+        acc = float(self.params.value("NAV_ACC_RAD"))
+        height = ret
+        if cone > 0:
+            if dist <= acc:
+                height = 2.0 * dist
+            else:
+                if dist <= float(self.params.value("RTL_MIN_DIST")):
+                    height = min(dist / math.tan(math.radians(min(89.0, max(1.0, cone)))), height)
+                height = min(max(height, 2.0 * acc), ret)
+        return max(height, self.height_m)
+
+    def _rtl_descend_height_m(self) -> float:
+        """PX4: RTL_DESCEND_ALT above home (no climb if lower)."""
+        return min(float(self.params.value("RTL_DESCEND_ALT")), self.height_m)
+
+    def _rtl_loiter_s(self) -> float:
+        """Wait at home before the final phase (PX4: RTL_LAND_DELAY, not modelled: 0)."""
+        return 0.0
+
+    def _rtl_lands(self) -> bool:
+        """True if RTL ends with a landing (PX4: always)."""
+        return True
+
+    def _climb_speed_mps(self) -> float:
+        """AUTO climb speed (PX4 MPC_Z_V_AUTO_UP)."""
+        return MOVE_SPEED_UP_MPS
+
+    def _descent_speed_mps(self) -> float:
+        """AUTO descent speed (PX4 MPC_Z_V_AUTO_DN)."""
+        return MOVE_SPEED_DOWN_MPS
 
     def hold(self) -> CommandResult:
         """AUTO.LOITER at the current position (MAV_CMD_NAV_LOITER_UNLIM, DO_SET_MODE HOLD)."""
@@ -816,6 +930,9 @@ class Autopilot:
     def _switch(self, mode: Mode) -> None:
         self.mode = mode
         self._cancel_move()
+        self._goto_xy = None
+        if mode is not Mode.MISSION:
+            self._mission_step = None
 
     def _enter_hold_reference(self) -> None:
         self._cancel_move()
@@ -900,19 +1017,34 @@ class Autopilot:
             if self.armed:
                 self._airborne_since_arm = True
         self._check_setpoint_timeout(t)
+        self._check_stick_loss(t)
         if not self.armed:
             return
         if self._check_landed(t):
             return
         self._advance_move()
+        self._advance_goto()
         if self.mode is Mode.TAKEOFF:
             self._advance_takeoff()
         elif self.mode is Mode.LAND:
-            speed = self._land_speed_mps()
-            self._pos_ref[2] = min(self._pos_ref[2] + speed * self.dt, 1.0)
-            self._vel_ref = [0.0, 0.0, speed]
+            self._land_step()
         elif self.mode is Mode.RTL:
             self._advance_rtl()
+        elif self.mode is Mode.MISSION:
+            self._advance_mission()
+
+    def _land_step(self) -> None:
+        """Descend the reference at the landing speed (LAND, and the last phase of RTL and NAV_LAND)."""
+        speed = self._land_speed_mps()
+        self._pos_ref[2] = min(self._pos_ref[2] + speed * self.dt, 1.0)
+        self._vel_ref = [0.0, 0.0, speed]
+
+    @property
+    def _landing(self) -> bool:
+        """True in a mode phase that ends on the ground (disarm when landed)."""
+        return (self.mode in (Mode.LAND, Mode.RTL)
+                or (self.mode is Mode.MISSION and self._mission_step is not None
+                    and self._mission_step.kind == STEP_LAND))
 
     def _check_setpoint_timeout(self, t: float) -> None:
         """PX4: offboard setpoints older than COM_OF_LOSS_T switch OFFBOARD to HOLD."""
@@ -926,7 +1058,7 @@ class Autopilot:
         a flight). PX4: disarm at once in LAND/RTL, else after COM_DISARM_LAND."""
         if not (self.landed and self._airborne_since_arm):
             return False
-        if self.mode in (Mode.LAND, Mode.RTL):
+        if self._landing:
             self._do_disarm("Landed: disarmed")
             self._switch(Mode.HOLD)
             self._enter_hold_reference()
@@ -947,27 +1079,232 @@ class Autopilot:
         target = self._takeoff_target_z
         s = self.model.state_tuple
         if self._move is None and abs(s[2] - target) < 0.1 and abs(s[5]) < 0.3:
-            self._switch(Mode.HOLD)
             self._pos_ref[2] = target
             self._vel_ref = [0.0, 0.0, 0.0]
             self._say(6, "Takeoff complete: holding")
+            self._switch(self._hold_mode_after_takeoff())
 
-    def _advance_rtl(self) -> None:
-        speed = self._rtl_speed_mps()
-        dx, dy = -self._pos_ref[0], -self._pos_ref[1]
+    def _hold_mode_after_takeoff(self) -> Mode:
+        return Mode.HOLD
+
+    # ------------------------------------------------------------------ pilot sticks (sim_vehicle.manual)
+    def manual_control(self, z: int) -> bool:
+        """MANUAL_CONTROL (already addressed to us): latch its throttle axis `z`. False if not taken
+        (COM_RC_IN_MODE 0 or 4: MAVLink manual control off)."""
+        if int(self.params.value("COM_RC_IN_MODE")) not in (1, 2, 3):
+            return False
+        self.sticks.set(manual.px4_stick_from_manual_z(z), self.time_s, "manual_control")
+        return True
+
+    def rc_override(self, channels: list[int], sender_sysid: int) -> bool:
+        """RC_CHANNELS_OVERRIDE (18 channels, us): PX4 takes the whole frame as RC input (COM_RC_IN_MODE
+        0, 2, 3); the RC_MAP_THROTTLE channel is the throttle, an ignored value (UINT16_MAX, or 0 on
+        channels 9-18) arrives as 0 us."""
+        if int(self.params.value("COM_RC_IN_MODE")) not in (0, 2, 3):
+            return False
+        ch = int(self.params.value("RC_MAP_THROTTLE"))
+        value = channels[ch - 1]
+        if value == manual.UINT16_MAX or (ch > 8 and value == 0):
+            value = 0
+        self.sticks.set(manual.px4_stick_from_pwm(value), self.time_s, "rc_override")
+        return True
+
+    def _stick_timeout_s(self) -> float:
+        return float(self.params.value("COM_RC_LOSS_T"))
+
+    def _stick_thrust(self) -> float:
+        """Collective thrust 0..1 of the latched stick in a thrust mode (PX4 throttle_curve)."""
+        stick = self.sticks.throttle if self.sticks.throttle is not None else -1.0
+        p = self.params
+        return manual.px4_stabilized_thrust(stick, self.hover_thrust, float(p.value("MPC_MANTHR_MIN")),
+                                            float(p.value("MPC_THR_MAX")), int(p.value("MPC_THR_CURVE")),
+                                            self.landed)
+
+    def _stick_climb_rate(self) -> tuple[float, float]:
+        """(climb rate m/s up, acceleration limit m/s^2) of the latched stick in an altitude mode; no stick
+        is a centred stick."""
+        if self.sticks.throttle is None:
+            return 0.0, float(self.params.value("MPC_ACC_DOWN_MAX"))
+        p = self.params
+        climb = manual.px4_climb_rate(self.sticks.throttle, float(p.value("MPC_Z_VEL_MAX_UP")),
+                                      float(p.value("MPC_Z_VEL_MAX_DN")), float(p.value("MPC_HOLD_DZ")),
+                                      float(p.value("MPC_Z_MAN_EXPO")))
+        return climb, float(p.value("MPC_ACC_UP_MAX" if climb > 0 else "MPC_ACC_DOWN_MAX"))
+
+    def _check_stick_loss(self, t: float) -> None:
+        """A latched stick older than the loss timeout is dropped; in a stick mode that runs the RC-loss
+        failsafe (PX4 NAV_RCL_ACT: 1 Hold, 2 Return, 3 Land, else Land)."""
+        if self.sticks.throttle is None or self.sticks.live(t, self._stick_timeout_s()):
+            return
+        self.sticks.release()
+        if self.mode in STICK_MODES and self.armed:
+            self._say(4, "Manual control lost: failsafe")
+            self._stick_loss_failsafe()
+
+    def _stick_loss_failsafe(self) -> None:
+        action = int(self.params.value("NAV_RCL_ACT"))
+        if action == 1:
+            self.hold()
+        elif action == 2:
+            self.return_to_launch()
+        else:
+            self.land()
+
+    # ------------------------------------------------------------------ AUTO goto (RTL, missions)
+    def _goto(self, x: float, y: float, z: float, speed_mps: float) -> None:
+        """Fly the references to (x, y, z) NED: horizontally at `speed_mps`, vertically as a HeightMove."""
+        self._goto_xy = (x, y)
+        self._goto_speed = speed_mps
+        if abs(z - self._pos_ref[2]) > 0.05 or self._move is not None:
+            up = z < self.model.state_tuple[2]
+            self._start_height_move(z, self._climb_speed_mps() if up else self._descent_speed_mps())
+
+    def _advance_goto(self) -> None:
+        if self._goto_xy is None:
+            return
+        dx, dy = self._goto_xy[0] - self._pos_ref[0], self._goto_xy[1] - self._pos_ref[1]
         dist = math.hypot(dx, dy)
+        speed = self._goto_speed
         step = speed * self.dt
         if dist > step:
             ux, uy = dx / dist, dy / dist
             self._pos_ref[0] += ux * step
             self._pos_ref[1] += uy * step
-            self._vel_ref = [ux * speed, uy * speed, 0.0]
+            self._vel_ref[0], self._vel_ref[1] = ux * speed, uy * speed
         else:
-            self._pos_ref[0] = self._pos_ref[1] = 0.0
-            self._vel_ref = [0.0, 0.0, 0.0]
-            s = self.model.state_tuple
-            if math.hypot(s[0], s[1]) < 0.3:
-                self.land()
+            self._pos_ref[0], self._pos_ref[1] = self._goto_xy
+            self._vel_ref[0] = self._vel_ref[1] = 0.0
+
+    def _goto_arrived(self, radius_m: float) -> bool:
+        """The references are at the goto target and the vehicle within `radius_m` of it horizontally
+        and ALT_ACCEPT_M vertically."""
+        if self._move is not None or self._goto_xy is None:
+            return False
+        if (self._pos_ref[0], self._pos_ref[1]) != self._goto_xy:
+            return False
+        s = self.model.state_tuple
+        return (math.hypot(s[0] - self._goto_xy[0], s[1] - self._goto_xy[1]) <= radius_m
+                and abs(s[2] - self._pos_ref[2]) <= ALT_ACCEPT_M)
+
+    def _advance_rtl(self) -> None:
+        phase = self._rtl_phase
+        if phase == "climb" and self._move is None:
+            self._rtl_phase = "return"
+            self._goto(0.0, 0.0, self._pos_ref[2], self._rtl_speed_mps())
+        elif phase == "return" and self._goto_arrived(0.3):
+            self._rtl_phase = "descend"
+            target = self._rtl_descend_height_m()
+            if target < self.height_m - 0.05:
+                self._start_height_move(-target, self._descent_speed_mps())
+        elif phase == "descend" and self._move is None:
+            self._rtl_phase = "loiter"
+            self._rtl_loiter_until = self.time_s + self._rtl_loiter_s()
+        elif phase == "loiter" and self.time_s >= self._rtl_loiter_until:
+            self._rtl_phase = "land" if self._rtl_lands() else "hold"
+        elif phase == "land":
+            self._land_step()
+
+    # ------------------------------------------------------------------ missions (sim_vehicle.mission)
+    def set_mission(self, items: list[MissionItem]) -> None:
+        """A new mission was uploaded: its first item becomes current (restarted if flying one)."""
+        self.mission_items = items
+        self.mission_current = self._first_mission_item()
+        self._mission_done = False
+        if self.mode is Mode.MISSION:
+            self._begin_mission_item()
+
+    def _first_mission_item(self) -> int:
+        return 0
+
+    def set_mission_current(self, seq: int) -> bool:
+        """MISSION_SET_CURRENT: fly `seq` next (at once in mission mode). False if out of range."""
+        if not 0 <= seq < len(self.mission_items):
+            return False
+        self.mission_current = seq
+        self._mission_done = False
+        if self.mode is Mode.MISSION and self.armed:
+            self._begin_mission_item()
+        return True
+
+    def start_mission(self, first: float = math.nan) -> CommandResult:
+        """AUTO.MISSION (DO_SET_MODE, MAV_CMD_MISSION_START with param1 the first item if finite). From
+        the ground (armed) PX4 takes off to MIS_TAKEOFF_ALT first unless the item is a NAV_TAKEOFF."""
+        if not self.mission_items:
+            return self._refuse("Mission denied: no mission uploaded")
+        if not self.armed:
+            return self._refuse("Mission denied: arm first (PX4 would wait armed in AUTO.MISSION)")
+        if math.isfinite(first) and 0 <= int(first) < len(self.mission_items):
+            self.mission_current = int(first)
+        if self._mission_done:
+            self.mission_current = self._first_mission_item()
+            self._mission_done = False
+        self._enter_hold_reference()
+        self._switch(Mode.MISSION)
+        if self.armed:
+            self._begin_mission_item()
+        return ACCEPTED
+
+    def mission_start(self, first: float, last: float) -> CommandResult:
+        """MAV_CMD_MISSION_START (param1 first item; param2 last, not used): PX4 commander switches to
+        AUTO.MISSION (denied without a mission)."""
+        return self.start_mission(first)
+
+    def _mission_takeoff_height_m(self) -> float | None:
+        """Height of the takeoff inserted before a mission started on the ground (PX4: MIS_TAKEOFF_ALT)."""
+        return float(self.params.value("MIS_TAKEOFF_ALT"))
+
+    def _mission_cruise_mps(self) -> float:
+        return float(self.params.value("MPC_XY_CRUISE"))
+
+    def _mission_radius_m(self) -> float:
+        return float(self.params.value("NAV_ACC_RAD"))
+
+    def _begin_mission_item(self) -> None:
+        if self.mission_current >= len(self.mission_items):
+            self._mission_step = None
+            self._mission_done = True
+            return
+        item = self.mission_items[self.mission_current]
+        s = self.model.state_tuple
+        step = resolve_step(item, self.home, (s[0], s[1], s[2]), self._mission_cruise_mps())
+        height = self._mission_takeoff_height_m()
+        if self.model.on_ground and step.kind not in (STEP_TAKEOFF, STEP_SKIP) and height is not None:
+            step = MissionStep(STEP_TAKEOFF, s[0], s[1], -height)
+            self._say(6, f"Mission: takeoff to {height:.1f} m first")
+        else:
+            self._say(6, f"Mission: item {self.mission_current}")
+        self._mission_step = step
+        self._mission_hold_until = math.inf
+        if step.kind != STEP_SKIP and step.kind != STEP_LAND:
+            self._pos_ref[2] = min(self._pos_ref[2], 0.0)
+            self._goto(step.x, step.y, min(step.z, 0.0), self._mission_cruise_mps())
+            if step.kind == STEP_TAKEOFF and self._move is not None and step.z < self._move.start_z:
+                self._start_height_move(step.z, self._takeoff_speed_mps())
+        elif step.kind == STEP_LAND:
+            self._goto(step.x, step.y, self._pos_ref[2], self._mission_cruise_mps())
+
+    def _advance_mission(self) -> None:
+        step = self._mission_step
+        if step is None:
+            if not self._mission_done and self.mission_items:
+                self._begin_mission_item()
+            return
+        if step.kind == STEP_LAND:
+            if self._goto_arrived(self._mission_radius_m()):
+                self._land_step()
+            return
+        if self._mission_hold_until == math.inf:
+            if step.kind == STEP_SKIP or self._goto_arrived(self._mission_radius_m()):
+                inserted = step.kind == STEP_TAKEOFF and self.mission_items[self.mission_current].command != CMD_NAV_TAKEOFF
+                if inserted:
+                    self._begin_mission_item()
+                    return
+                self.mission_reached.append(self.mission_items[self.mission_current].seq)
+                self._mission_hold_until = self.time_s + step.hold_s
+            return
+        if self.time_s >= self._mission_hold_until:
+            self.mission_current += 1
+            self._begin_mission_item()
 
     # ------------------------------------------------------------------ control
     def _control(self) -> tuple[float, float, float, float]:
@@ -978,9 +1315,67 @@ class Autopilot:
                 return self._attitude_control(self._attitude_sp)
             if self._trajectory_sp is not None:
                 return self._trajectory_control(self._trajectory_sp)
-        if self.model.on_ground and self.mode is not Mode.TAKEOFF:
+        if self.mode in STICK_THRUST_MODES:
+            return self._stick_thrust_control()
+        if self.mode in STICK_CLIMB_MODES:
+            return self._stick_climb_control()
+        climbing = self._move is not None and self._move.sign < 0
+        if self.model.on_ground and self.mode is not Mode.TAKEOFF and not climbing:
             return ZERO_U               # idle on the ground (spun up, no lift)
         return self._position_control(self._acc_ref[2])
+
+    def _stick_thrust_control(self) -> tuple[float, float, float, float]:
+        """Thrust modes: level attitude, heading held, the stick's collective thrust."""
+        thrust = self._stick_thrust()
+        if self.model.on_ground and thrust <= self.hover_thrust:
+            return ZERO_U
+        return self._level_thrust_control(thrust)
+
+    def _level_thrust_control(self, thrust: float) -> tuple[float, float, float, float]:
+        return self.attitude_controller.control_floats(self.model.state_tuple, 0.0, 0.0, self._yaw_ref, thrust)
+
+    def _stick_climb_control(self) -> tuple[float, float, float, float]:
+        """Altitude modes: the stick's climb rate; POSCTL (LOITER) holds the horizontal position, ALTCTL
+        (ALT_HOLD) levels."""
+        climb, accel = self._stick_climb_rate()
+        s = self.model.state_tuple
+        if self.model.on_ground and climb <= 0.0:
+            self._climb_until = -math.inf
+            self._pos_ref[2] = min(s[2], 0.0)
+            return ZERO_U
+        u_z = self._climb_u_z(climb, accel)
+        if self.mode is Mode.POSCTL:
+            _, u_phi, u_theta, u_psi = self.position_controller.control_floats(
+                s, [self._pos_ref[0], self._pos_ref[1], s[2]], self._yaw_ref, [0.0, 0.0, s[5]])
+        else:
+            _, u_phi, u_theta, u_psi = self.attitude_controller.control_floats(s, 0.0, 0.0, self._yaw_ref, 0.0)
+        return u_z, u_phi, u_theta, u_psi
+
+    def _climb_u_z(self, climb_mps: float, accel_mps2: float) -> float:
+        """u_z flying climb rate `climb_mps` (up); (re)starting from the vehicle's height and speed."""
+        s = self.model.state_tuple
+        if self.time_s - self._climb_until > 1.5 * self.dt:
+            self._pos_ref[2] = s[2]
+            self._vz_shaped = s[5]
+        self._climb_until = self.time_s
+        return self._climb_rate_u_z(-climb_mps, accel_mps2)
+
+    def _climb_rate_u_z(self, vz_target: float, accel_mps2: float) -> float:
+        """u_z (rad^2/s^2) flying NED vertical velocity `vz_target` (m/s): the reference velocity slews at
+        `accel_mps2`, the reference height integrates it (kept within VELOCITY_REF_WINDOW_M of the
+        vehicle), the paper's LQR vertical gains close the loop around drag and acceleration
+        feed-forward, divided by the tilt cosine."""
+        s = self.model.state_tuple
+        dt = self.dt
+        step = accel_mps2 * dt
+        dv = max(-step, min(step, vz_target - self._vz_shaped))
+        self._vz_shaped += dv
+        vz_ref = self._vz_shaped
+        lo, hi = s[2] - VELOCITY_REF_WINDOW_M, s[2] + VELOCITY_REF_WINDOW_M
+        self._pos_ref[2] = min(hi, max(lo, self._pos_ref[2] + vz_ref * dt))
+        accel_up = self.params_model.gravity_mps2 - self._kdrag * abs(vz_ref) * vz_ref - dv / dt
+        u = (self._m_over_b * accel_up - self._k_z * (s[2] - self._pos_ref[2]) - self._k_vz * (s[5] - vz_ref))
+        return u / max(math.cos(s[6]) * math.cos(s[7]), MIN_TILT_COS)
 
     def _position_control(self, accel_down_ff: float) -> tuple[float, float, float, float]:
         """The paper's LQR toward the position/velocity references, plus a vertical acceleration

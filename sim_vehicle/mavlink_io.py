@@ -4,8 +4,31 @@ One `MavlinkVehicle` owns a UDP socket (`udpin:HOST:PORT`: bound, answers every 
 `udpout:HOST:PORT`: sends to that address and reads the replies) and speaks for component 1 of system
 `sysid`: HEARTBEAT, COMMAND_LONG/COMMAND_INT with a COMMAND_ACK for each, SET_MODE, the PARAM protocol,
 AUTOPILOT_VERSION, REQUEST_MESSAGE, SET/GET_MESSAGE_INTERVAL, TIMESYNC, a MAVLink-FTP NAK, the mission
-upload/download handshake (items are stored, not flown), offboard/guided setpoints, and the telemetry
-streams. Frames go out as MAVLink 2; MAVLink 1 frames are still read.
+upload/download handshake (the uploaded mission is flown in AUTO.MISSION / AUTO), MISSION_SET_CURRENT,
+MISSION_CURRENT (stream) and MISSION_ITEM_REACHED, offboard/guided setpoints, pilot sticks (MANUAL_CONTROL,
+RC_CHANNELS_OVERRIDE: `sim_vehicle.manual`), and the telemetry streams. Frames go out as MAVLink 2;
+MAVLink 1 frames are still read.
+
+Who a message must be addressed to, as the autopilots check it (own = this sysid / component 1):
+
+| message | PX4 (mavlink_receiver.cpp, mavlink_mission.cpp, mavlink_parameters.cpp, commander) | ArduPilot (MAVLink_routing + handler) |
+| --- | --- | --- |
+| COMMAND_LONG / COMMAND_INT | system own (not 0), component own or 0 (evaluate_target_ok); else COMMAND_ACK FAILED. REQUEST_AUTOPILOT_CAPABILITIES: system 0 or own, any component | system 0 or own, component 0 or own; else ignored |
+| SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT | system 0 or own, component 0 or own | system 0 or own, component 0 or own |
+| MANUAL_CONTROL | `target` 0 or own (no component field) | sender sysid == SYSID_MYGCS and `target` == own (not 0) |
+| RC_CHANNELS_OVERRIDE | target_system 0 or own; component not checked | system 0 or own, component 0 or own; sender sysid == SYSID_MYGCS |
+| SET_MODE | target_system own (commander drops others silently); answered COMMAND_ACK 176 | target_system 0 or own; answered COMMAND_ACK with command 11 |
+| PARAM_SET / PARAM_REQUEST_* | system own, component own or 0 | system 0 or own, component 0 or own |
+| MISSION_* | system own, component own, 0 or 190 (MAV_COMP_ID_MISSIONPLANNER) | system 0 or own, component 0 or own |
+| SET_ACTUATOR_CONTROL_TARGET | not handled (removed with actuator_controls in 1.14): ignored | not handled: ignored |
+
+Actuator commands in flight: MAV_CMD_DO_MOTOR_TEST is DENIED while armed (PX4 commander
+handle_command_motor_test) / FAILED unless landed (ArduCopter mavlink_motor_test_check "vehicle not
+landed"); on the ground the test spin itself is not simulated (UNSUPPORTED). MAV_CMD_DO_SET_SERVO: PX4
+UNSUPPORTED; ArduPilot FAILED on a motor output (channels 1-4: AP_ServoRelayEvents "Channel already in
+use"), accepted without effect elsewhere. MAV_CMD_DO_SET_ACTUATOR: accepted without vertical effect (it
+drives outputs assigned to the actuator-set functions, which are never the motors by default; not
+verified against either source).
 
 The flavour is the autopilot's (`Autopilot` for PX4, `sim_vehicle.ardupilot.ArduPilotAutopilot`): it
 gives the HEARTBEAT fields, the parameter table and its encoding (PX4: INT32 bytewise; ArduPilot: every
@@ -33,6 +56,7 @@ from typing import Callable
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from .mission import MissionItem  # noqa: E402
 from .autopilot import (  # noqa: E402
     FORCE_ARM_MAGIC, FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT,
     FRAME_GLOBAL_RELATIVE_ALT_INT, Autopilot, CommandResult, SetpointRejected, quaternion_from_euler, wrap_pi,
@@ -77,7 +101,7 @@ SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR
 DEFAULT_RATES_HZ: dict[str, float] = {
     "HEARTBEAT": 1.0, "ATTITUDE": 50.0, "ATTITUDE_QUATERNION": 50.0, "LOCAL_POSITION_NED": 50.0,
     "GLOBAL_POSITION_INT": 10.0, "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 1.0,
-    "GPS_RAW_INT": 5.0,
+    "GPS_RAW_INT": 5.0, "MISSION_CURRENT": 1.0,
 }
 STREAM_IDS: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
 ONE_SHOT_IDS: dict[int, str] = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION"}
@@ -259,13 +283,15 @@ class MavlinkVehicle:
             "MISSION_REQUEST_INT": self._on_mission_request, "MISSION_REQUEST": self._on_mission_request,
             "MISSION_COUNT": self._on_mission_count, "MISSION_ITEM_INT": self._on_mission_item_int,
             "MISSION_ITEM": self._on_mission_item, "MISSION_CLEAR_ALL": self._on_mission_clear_all,
-            "SET_MODE": self._on_set_mode,
+            "SET_MODE": self._on_set_mode, "MANUAL_CONTROL": self._on_manual_control,
+            "RC_CHANNELS_OVERRIDE": self._on_rc_channels_override, "MISSION_SET_CURRENT": self._on_mission_set_current,
         }
         self._builders: dict[str, Callable[[], object]] = {
             "HEARTBEAT": self._heartbeat, "ATTITUDE": self._attitude, "ATTITUDE_QUATERNION": self._attitude_q,
             "LOCAL_POSITION_NED": self._local_position, "GLOBAL_POSITION_INT": self._global_position,
             "HOME_POSITION": self._home_position, "EXTENDED_SYS_STATE": self._extended_sys_state,
             "SYS_STATUS": self._sys_status, "GPS_RAW_INT": self._gps_raw_int,
+            "MISSION_CURRENT": self._mission_current,
             "AUTOPILOT_VERSION": self._autopilot_version,
         }
         self._id_to_name = {**{v: k for k, v in STREAM_IDS.items()}, **ONE_SHOT_IDS}
@@ -307,6 +333,9 @@ class MavlinkVehicle:
             return
         self.service_statustexts()
         self.service_announce()
+        while self.ap.mission_reached:
+            self._send(self.mav.mission_item_reached_encode(self.ap.mission_reached.pop(0)))
+            self._send(self._mission_current())
         for name, stream in self.streams.items():
             if stream.interval_s > 0.0 and now >= stream.next_due_s:
                 self._send(self._builders[name]())
@@ -371,18 +400,45 @@ class MavlinkVehicle:
                 self.log("sim-vehicle: error handling %s (ignored):\n%s"
                          % (msg.get_type(), traceback.format_exc()))   # type: ignore[attr-defined]
 
+    @property
+    def _px4(self) -> bool:
+        return self.ap.mav_autopilot != mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+
     def _for_me(self, target_system: int, target_component: int | None = None) -> bool:
+        """System 0 or own, component (if given) 0 or own: ArduPilot's routing, PX4's setpoint checks."""
         if target_system not in (0, self.sysid):
             return False
         return target_component is None or target_component in (0, mavlink.MAV_COMP_ID_AUTOPILOT1)
+
+    def _for_me_strict(self, target_system: int, target_component: int, *extra_components: int) -> bool:
+        """PX4's commands, parameters and missions: system own (not 0), component own, 0 or `extra`;
+        ArduPilot: `_for_me`."""
+        if not self._px4:
+            return self._for_me(target_system, target_component)
+        return target_system == self.sysid and target_component in (0, mavlink.MAV_COMP_ID_AUTOPILOT1,
+                                                                    *extra_components)
+
+    def _for_my_missions(self, msg) -> bool:
+        return self._for_me_strict(msg.target_system, msg.target_component, mavlink.MAV_COMP_ID_MISSIONPLANNER)
 
     # ------------------------------------------------------------------ commands
     def _ack(self, msg: object, command: int, result: int) -> None:
         self._send(self.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(),  # type: ignore
                                                msg.get_srcComponent()))   # type: ignore[attr-defined]
 
+    def _command_for_me(self, msg) -> bool:
+        """PX4 evaluate_target_ok (a command for another target is answered FAILED); ArduPilot routing."""
+        if self._px4 and msg.command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return self._for_me(msg.target_system)
+        if self._for_me_strict(msg.target_system, msg.target_component):
+            return True
+        if self._px4 and self._for_me(msg.target_system, msg.target_component):
+            self.counters.commands += 1
+            self._ack(msg, msg.command, mavlink.MAV_RESULT_FAILED)
+        return False
+
     def _on_command_long(self, msg, frame: bytes) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self._command_for_me(msg):
             return
         p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
         if msg.command == mavlink.MAV_CMD_NAV_TAKEOFF and self.ap.takeoff_param7_relative:
@@ -394,7 +450,7 @@ class MavlinkVehicle:
         self._command(msg, msg.command, p)
 
     def _on_command_int(self, msg, frame: bytes) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self._command_for_me(msg):
             return
         frame_id = msg.frame
         lat = float("nan") if msg.x == INT32_MAX else msg.x * 1e-7
@@ -456,6 +512,11 @@ class MavlinkVehicle:
             result = ap.reposition(p[4], p[5], p[6], yaw, flags)
         elif command == mavlink.MAV_CMD_DO_CHANGE_ALTITUDE:
             result = ap.change_altitude(p[0], int(p[1]) if math.isfinite(p[1]) else -1)
+        elif command == mavlink.MAV_CMD_MISSION_START:
+            result = ap.mission_start(p[0], p[1])
+        elif command in (mavlink.MAV_CMD_DO_MOTOR_TEST, mavlink.MAV_CMD_DO_SET_SERVO,
+                         mavlink.MAV_CMD_DO_SET_ACTUATOR):
+            result = self._actuator_command(command, p)
         elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_message_interval(p[0], p[1])
         elif command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
@@ -478,10 +539,46 @@ class MavlinkVehicle:
         self._ack(msg, command, result)
         self.service_announce()
 
+    def _actuator_command(self, command: int, p: list[float]) -> int:
+        """DO_MOTOR_TEST, DO_SET_SERVO, DO_SET_ACTUATOR as the module docstring says."""
+        ap = self.ap
+        if command == mavlink.MAV_CMD_DO_MOTOR_TEST:
+            if self._px4 and ap.armed:
+                self.statustext(4, "Motor test denied: armed")
+                return MAV_RESULT_DENIED
+            if not self._px4 and not ap.landed:
+                self.statustext(4, "Motor Test: vehicle not landed")
+                return mavlink.MAV_RESULT_FAILED
+            return MAV_RESULT_UNSUPPORTED
+        if command == mavlink.MAV_CMD_DO_SET_SERVO:
+            if self._px4:
+                return MAV_RESULT_UNSUPPORTED
+            channel = int(p[0]) if math.isfinite(p[0]) else 0
+            if 1 <= channel <= 4:
+                self.statustext(6, f"ServoRelayEvent: Channel {channel} is already in use")
+                return mavlink.MAV_RESULT_FAILED
+            return MAV_RESULT_ACCEPTED
+        return MAV_RESULT_ACCEPTED
+
+    def _on_manual_control(self, msg, frame: bytes) -> None:
+        """MANUAL_CONTROL: the throttle axis z to the autopilot (target checks in the module docstring)."""
+        if self._px4:
+            if msg.target in (0, self.sysid):
+                self.ap.manual_control(msg.z)
+        elif msg.target == self.sysid:
+            self.ap.manual_control(msg.z, msg.get_srcSystem())
+
+    def _on_rc_channels_override(self, msg, frame: bytes) -> None:
+        if not self._for_me(msg.target_system, None if self._px4 else msg.target_component):
+            return
+        channels = [getattr(msg, f"chan{i}_raw") for i in range(1, 19)]
+        self.ap.rc_override(channels, msg.get_srcSystem())
+
     def _on_set_mode(self, msg, frame: bytes) -> None:
         """SET_MODE (11): like DO_SET_MODE with the custom mode; answered with a COMMAND_ACK for command 11
-        (ArduPilot does; PX4 answers the DO_SET_MODE it turns it into, 176)."""
-        if not self._for_me(msg.target_system):
+        (ArduPilot GCS_MAVLINK::handle_set_mode does; PX4's mavlink_receiver handle_message_set_mode turns it
+        into a DO_SET_MODE vehicle command, and commander answers that: 176)."""
+        if not (msg.target_system == self.sysid if self._px4 else self._for_me(msg.target_system)):
             return
         self.counters.commands += 1
         ack_command = (mavlink.MAVLINK_MSG_ID_SET_MODE if self.ap.mav_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -533,7 +630,7 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ setpoints
     def _on_set_attitude_target(self, msg, frame: bytes) -> None:
-        if not self._for_me(msg.target_system):
+        if not self._for_me(msg.target_system, msg.target_component):
             return
         thrust_body_z = None
         if msg.type_mask & 32:      # thrust_body extension: pymavlink 2.4.50 does not decode it
@@ -547,7 +644,7 @@ class MavlinkVehicle:
             pass                    # counted by the autopilot
 
     def _on_set_position_target_local_ned(self, msg, frame: bytes) -> None:
-        if not self._for_me(msg.target_system):
+        if not self._for_me(msg.target_system, msg.target_component):
             return
         try:
             self.ap.set_position_target_local(msg.coordinate_frame, msg.type_mask, (msg.x, msg.y, msg.z),
@@ -557,7 +654,7 @@ class MavlinkVehicle:
             pass
 
     def _on_set_position_target_global_int(self, msg, frame: bytes) -> None:
-        if not self._for_me(msg.target_system):
+        if not self._for_me(msg.target_system, msg.target_component):
             return
         try:
             self.ap.set_position_target_global(msg.coordinate_frame, msg.type_mask, msg.lat_int, msg.lon_int,
@@ -577,12 +674,12 @@ class MavlinkVehicle:
         self._send_raw_payload(msg, payload)
 
     def _on_param_request_list(self, msg, frame: bytes) -> None:
-        if self._for_me(msg.target_system, msg.target_component):
+        if self._for_me_strict(msg.target_system, msg.target_component):
             for index in range(len(self.ap.params)):
                 self._send_param(index)
 
     def _on_param_request_read(self, msg, frame: bytes) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self._for_me_strict(msg.target_system, msg.target_component):
             return
         store = self.ap.params
         if msg.param_index >= 0:
@@ -594,7 +691,7 @@ class MavlinkVehicle:
                 self._send_param(store.index_of(name))
 
     def _on_param_set(self, msg, frame: bytes) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self._for_me_strict(msg.target_system, msg.target_component):
             return
         name = _text(msg.param_id)
         raw = _payload(frame, 23)[0:4]
@@ -635,13 +732,13 @@ class MavlinkVehicle:
         return [home, *items[1:]]
 
     def _on_mission_request_list(self, msg, frame: bytes) -> None:
-        if self._for_me(msg.target_system, msg.target_component):
+        if self._for_my_missions(msg):
             items = self._mission_items(msg.mission_type)
             self._send(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), len(items),
                                                      msg.mission_type))
 
     def _on_mission_request(self, msg, frame: bytes) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self._for_my_missions(msg):
             return
         items = self._mission_items(msg.mission_type)
         if 0 <= msg.seq < len(items):
@@ -651,11 +748,13 @@ class MavlinkVehicle:
             self._mission_ack(msg, msg.mission_type, mavlink.MAV_MISSION_INVALID_SEQUENCE)
 
     def _on_mission_count(self, msg, frame: bytes) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self._for_my_missions(msg):
             return
         key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.mission_type)
         if msg.count == 0:
             self.missions[msg.mission_type] = []
+            if msg.mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
+                self.ap.set_mission([])
             self.uploads.pop(key, None)
             self._mission_ack(msg, msg.mission_type, mavlink.MAV_MISSION_ACCEPTED)
             return
@@ -672,6 +771,8 @@ class MavlinkVehicle:
             upload.items.append(item)
         if len(upload.items) == upload.count:
             self.missions[msg.mission_type] = upload.items
+            if msg.mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
+                self.ap.set_mission([MissionItem.from_wire(item) for item in upload.items])
             del self.uploads[key]
             self._mission_ack(msg, msg.mission_type, mavlink.MAV_MISSION_ACCEPTED)
         else:
@@ -679,12 +780,12 @@ class MavlinkVehicle:
                                                            len(upload.items), msg.mission_type))
 
     def _on_mission_item_int(self, msg, frame: bytes) -> None:
-        if self._for_me(msg.target_system, msg.target_component):
+        if self._for_my_missions(msg):
             self._store_item(msg, (msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1,
                                    msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z, msg.mission_type))
 
     def _on_mission_item(self, msg, frame: bytes) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self._for_my_missions(msg):
             return
         scale = 1e7 if msg.frame in (0, 3, 5, 6, 10, 11) else 1e4
         x = _clamp_int(msg.x * scale, -INT32_MAX, INT32_MAX) if math.isfinite(msg.x) else 0
@@ -693,15 +794,31 @@ class MavlinkVehicle:
                                msg.param2, msg.param3, msg.param4, x, y, msg.z, msg.mission_type))
 
     def _on_mission_clear_all(self, msg, frame: bytes) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self._for_my_missions(msg):
             return
         if msg.mission_type == mavlink.MAV_MISSION_TYPE_ALL:
             self.missions.clear()
         else:
             self.missions.pop(msg.mission_type, None)
+        if msg.mission_type in (mavlink.MAV_MISSION_TYPE_ALL, mavlink.MAV_MISSION_TYPE_MISSION):
+            self.ap.set_mission([])
         self._mission_ack(msg, msg.mission_type, mavlink.MAV_MISSION_ACCEPTED)
 
+    def _on_mission_set_current(self, msg, frame: bytes) -> None:
+        """MISSION_SET_CURRENT: the item flown next (at once in mission mode), confirmed by MISSION_CURRENT;
+        an item out of range is answered MISSION_ACK INVALID_SEQUENCE."""
+        if not self._for_my_missions(msg):
+            return
+        if self.ap.set_mission_current(msg.seq):
+            self.service_statustexts()
+            self._send(self._mission_current())
+        else:
+            self._mission_ack(msg, mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+
     # ------------------------------------------------------------------ message builders
+    def _mission_current(self):
+        return self.mav.mission_current_encode(self.ap.mission_current, len(self.ap.mission_items))
+
     def _time_boot_ms(self) -> int:
         return int(self.ap.time_s * 1000.0) & 0xFFFFFFFF
 

@@ -216,3 +216,47 @@ def c_cast_int(value: float) -> int:
 def raw_int32(value: float) -> int:
     """The INT32 in a float's bytes (a bytewise-encoded value), for contrast with the C cast."""
     return struct.unpack("<i", struct.pack("<f", value))[0]
+
+
+# ---- attack helpers (tests/test_sim_manual.py, test_sim_modes.py, test_sim_mission_flight.py; gateway tests)
+def manual_control(client: Client, z: int, target: int = 1) -> None:
+    """MANUAL_CONTROL with throttle axis `z` (0..1000), other axes centred."""
+    client.mav.manual_control_send(target, 0, 0, z, 0, 0)
+
+
+def rc_override_throttle(client: Client, pwm: int, channel: int = 3) -> None:
+    """RC_CHANNELS_OVERRIDE to (1, 1) with `pwm` (us) on `channel`, every other channel 'ignore'."""
+    chans = [0xFFFF] * 8 + [0] * 10
+    chans[channel - 1] = pwm
+    client.mav.rc_channels_override_send(1, 1, *chans)
+
+
+def set_mode_message(client: Client, custom_mode: int) -> None:
+    """SET_MODE (11) to system 1 with the custom-mode flag."""
+    client.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
+
+
+def upload_mission(client: Client, items: list[tuple[int, float, float, float]], timeout: float = 10.0) -> int:
+    """Upload (command, lat deg, lon deg, relative alt m) items as MISSION_ITEM_INT (frame 6) to (1, 1);
+    the MISSION_ACK type."""
+    t0 = time.monotonic()
+    client.mav.mission_count_send(1, 1, len(items), 0)
+    sent: set[int] = set()
+
+    def step():
+        for m in client.messages_since(t0, "MISSION_REQUEST_INT"):
+            if m.seq not in sent and m.seq < len(items):
+                sent.add(m.seq)
+                cmd, lat, lon, alt = items[m.seq]
+                client.mav.mission_item_int_send(1, 1, m.seq, 6, cmd, 0, 1, 0, 0, 0, 0, int(lat * 1e7),
+                                                 int(lon * 1e7), alt, 0)
+        acks = client.messages_since(t0, "MISSION_ACK")
+        return acks[0] if acks else None
+    return client.wait(step, timeout, "MISSION_ACK").type
+
+
+def max_height_in_truth(truth: Path) -> float:
+    """Highest height above home (m, -z) in a truth log so far."""
+    import csv
+    with open(truth, encoding="ascii") as f:
+        return max((-float(row["z"]) for row in csv.DictReader(f)), default=0.0)

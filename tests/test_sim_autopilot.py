@@ -64,7 +64,8 @@ def test_px4_custom_modes():
     assert Mode.RTL.custom_mode == (4 << 16) | (5 << 24)
     assert Mode.POSCTL.custom_mode == 3 << 16
     assert Mode.from_px4(6, 0) is Mode.OFFBOARD and Mode.from_px4(4, 3) is Mode.HOLD
-    assert Mode.from_px4(4, 4) is None and Mode.from_px4(1, 0) is None     # mission, manual: not flown
+    assert Mode.from_px4(4, 4) is Mode.MISSION and Mode.from_px4(1, 0) is Mode.MANUAL
+    assert Mode.from_px4(4, 7) is None
 
 
 def test_arm_refused_when_not_landed_unless_forced(ap):
