@@ -42,12 +42,13 @@ from gateway.flightlog import FlightLog
 from gateway.guards.attitude import ThrustGuard
 from gateway.guards.commands import CommandGuard
 from gateway.guards.events import GuardReporter
-from gateway.guards.intervals import IntervalGuard
 from gateway.guards.mission import MissionGuard
+from gateway.guards.intervals import IntervalGuard
 from gateway.guards.mode import ModeGuard
 from gateway.guards.position import PositionGuard
 from gateway.guards.runner import GuardRunner, RunnerSettings
 from gateway.guards.thrust_report import ThrustReport
+from gateway.guards.manual import ManualGuard
 from gateway.guards.vehicle_params import VehicleParamGuard
 from gateway.mavlink import frames, messages
 from gateway.mavlink.links import Link
@@ -121,6 +122,7 @@ class Gateway:
         self.rate_guard = IntervalGuard(lambda: self.config.gateway.message_rates_hz, self.profile, self.commands)
         self.position = PositionGuard(self.filter, self.state)
         self.vehicle_param = VehicleParamGuard(self.filter, self.state, lambda: self.config.gateway.commands)
+        self.manual = ManualGuard(self.filter, self.state, self.profile)
         self._status_t = clock()
         self._status_prev: dict[str, tuple[int, int, int, int]] = {}
         self._filter_timer = None
@@ -138,7 +140,7 @@ class Gateway:
             router.add_guard(msgid, self._guard_param_request)
         router.add_guard(MSG_FILE_TRANSFER_PROTOCOL, self._guard_ftp)
         self.runner.install([self.guard, self.position, self.commands, self.mission, self.mode,
-                             self.vehicle_param, self.rate_guard])
+                             self.vehicle_param, self.manual, self.rate_guard])
         self._schedule_filter(s.filter_rate_hz)
         router.call_every(1.0, self.component.heartbeat)
         router.call_every(HOUSEKEEPING_PERIOD_S, self._tick_housekeeping)

@@ -20,6 +20,7 @@ from gateway.guards.mission import MissionGuard  # noqa: E402
 from gateway.guards.mode import ModeGuard  # noqa: E402
 from gateway.guards.position import PositionGuard  # noqa: E402
 from gateway.guards.runner import GuardRunner, RunnerSettings  # noqa: E402
+from gateway.guards.manual import ManualGuard  # noqa: E402
 from gateway.guards.vehicle_params import VehicleParamGuard  # noqa: E402
 from gateway.mavlink import frames  # noqa: E402
 from gateway.safety.altitude_filter import AltitudeFilter  # noqa: E402
@@ -157,9 +158,10 @@ def make_guards(state: VehicleState, config: SafetyConfig | None = None, command
     mission_guard = MissionGuard(flt, state, lambda: str(settings["mission"]), monitor)
     mode = ModeGuard(state, profile, commands_guard, mission_guard.mission_judged)
     vehicle_param = VehicleParamGuard(flt, state, lambda: str(settings["commands"]))
+    manual = ManualGuard(flt, state, profile)
     intervals = IntervalGuard(lambda: settings["message_rates_hz"],  # type: ignore[arg-type,return-value]
                               profile, commands_guard)
-    runner.install([position, commands_guard, mission_guard, mode, vehicle_param, intervals])
+    runner.install([position, commands_guard, mission_guard, mode, vehicle_param, intervals, manual])
     return Guards(state, flt, rec, reporter, runner, router, profile, position, commands_guard, mission_guard,
                   mode, vehicle_param, settings, clock, intervals)
 

@@ -23,6 +23,14 @@ PX4_PARAMS: dict[str, str] = {
     "MIS_TAKEOFF_ALT": "takeoff height, m above home",
     "RTL_RETURN_ALT": "RTL return height, m above home",
     "RTL_DESCEND_ALT": "RTL descend height, m above home",
+    "MPC_Z_VEL_MAX_UP": "stick climb rate at full throttle (ALTCTL/POSCTL), m/s",
+    "MPC_Z_VEL_MAX_DN": "stick descent rate at zero throttle (ALTCTL/POSCTL), m/s",
+    "MPC_THR_CURVE": "stabilized throttle curve: 0 hover at mid stick, 1 linear",
+    "MPC_MANTHR_MIN": "stabilized thrust at zero throttle (normalised)",
+    "MPC_THR_MAX": "thrust at full throttle (normalised)",
+    "RC_MAP_THROTTLE": "RC channel of the throttle (0: unassigned)",
+    "RC3_MIN": "RC channel 3 calibrated minimum, us",
+    "RC3_MAX": "RC channel 3 calibrated maximum, us",
 }
 #: ArduCopter parameters the gateway reads, and what for.
 ARDUPILOT_PARAMS: dict[str, str] = {
@@ -34,6 +42,12 @@ ARDUPILOT_PARAMS: dict[str, str] = {
     "PILOT_TKOFF_ALT": "takeoff height, cm above home",
     "RTL_ALT": "RTL return height, cm above home (0: current height)",
     "RTL_ALT_FINAL": "RTL final height, cm above home (0: land)",
+    "PILOT_SPEED_UP": "stick climb rate at full throttle (ALT_HOLD, LOITER, ...), cm/s",
+    "PILOT_SPEED_DN": "stick descent rate at zero throttle, cm/s (0: PILOT_SPEED_UP)",
+    "ACRO_THR_MID": "ACRO mid-stick throttle (0: MOT_THST_HOVER)",
+    "RCMAP_THROTTLE": "RC channel of the throttle",
+    "RC3_MIN": "RC channel 3 calibrated minimum, us",
+    "RC3_MAX": "RC channel 3 calibrated maximum, us",
 }
 #: Height parameters: name -> metres per unit.
 HEIGHT_PARAMS: dict[str, float] = {"MIS_TAKEOFF_ALT": 1.0, "RTL_RETURN_ALT": 1.0, "RTL_DESCEND_ALT": 1.0,
