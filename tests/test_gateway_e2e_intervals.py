@@ -1,0 +1,113 @@
+"""The `intervals` guard end to end with the simulator (PX4 flavour, which honours SET_MESSAGE_INTERVAL):
+a GCS asking the vehicle to stop (-1) or slow (250 ms = 4 Hz) LOCAL_POSITION_NED through the gateway
+still receives it at the gateway's rate (50 Hz); straight to the simulator the same requests stop and slow
+the stream. After the stop attempt, a climb at thrust 0.9 through the gateway stays under the boundary
+(9 m, + 5 cm) by the simulator's ground-truth log, with the gateway's state fresh all along (no fallback
+decision in its flight log). Rates are counted over 1 s of the vehicle's clock (time_boot_ms)."""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sim_client import Client, mavlink, simulator
+from support import REPO_ROOT
+
+sys.path.insert(0, str(REPO_ROOT / "tools"))
+import fly  # noqa: E402
+
+from gateway.config import DEFAULT_MESSAGE_RATES_HZ  # noqa: E402
+
+pytestmark = pytest.mark.e2e
+
+LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+NEEDED_HZ = DEFAULT_MESSAGE_RATES_HZ["LOCAL_POSITION_NED"]
+SLOW_US = 250_000.0            # 4 Hz
+LIMIT_M = 9.05
+PX4_OFFBOARD = 6 << 16
+
+
+def command(c: Client, command_id: int, *params: float, tick=None) -> int:
+    """COMMAND_LONG to (1, 1), resent once a second until a COMMAND_ACK addressed to this client (not the
+    gateway's own requests' acks); `tick` runs meanwhile (a setpoint stream). The ack result."""
+    p = list(params) + [0.0] * (7 - len(params))
+    t0, last = time.monotonic(), [-math.inf]
+
+    def acked():
+        if time.monotonic() - last[0] > 1.0:
+            last[0] = time.monotonic()
+            c.mav.command_long_send(1, 1, command_id, 0, *p)
+        return next((m for m in c.messages_since(t0, "COMMAND_ACK")
+                     if m.command == command_id and (m.target_system, m.target_component) == (245, 190)), None)
+    return c.wait(acked, 10.0, f"COMMAND_ACK for {command_id}", tick).result
+
+
+def position_rate_hz(c: Client, tick=None) -> float:
+    """LOCAL_POSITION_NED per second of vehicle time, over 1 s at the client."""
+    t0 = c.hold_for(1.0, tick)
+    boot_ms = [m.time_boot_ms for m in c.messages_since(t0, "LOCAL_POSITION_NED")]
+    if len(boot_ms) < 2:
+        return float(len(boot_ms))
+    return (len(boot_ms) - 1) / ((boot_ms[-1] - boot_ms[0]) / 1000.0)
+
+
+def since_last_position_s(c: Client) -> float:
+    return time.monotonic() - max((t for t, m in c.received if m.get_type() == "LOCAL_POSITION_NED"), default=0.0)
+
+
+def test_stopping_or_slowing_the_position_stream_works_straight_to_the_simulator(tmp_path: Path) -> None:
+    with simulator(tmp_path, Client) as (_proc, c, _truth):
+        assert position_rate_hz(c) >= 0.9 * NEEDED_HZ
+        assert command(c, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, -1.0) == mavlink.MAV_RESULT_ACCEPTED
+        c.wait(lambda: since_last_position_s(c) > 1.0, 5.0, "LOCAL_POSITION_NED to stop")
+        assert command(c, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, SLOW_US) == mavlink.MAV_RESULT_ACCEPTED
+        c.wait(lambda: since_last_position_s(c) < 0.5, 5.0, "LOCAL_POSITION_NED to restart")
+        slow = position_rate_hz(c)
+    print(f"straight to the simulator: stopped, then {slow:.1f} Hz")
+    assert slow < 5.0
+
+
+def test_the_gateway_keeps_the_position_stream_and_a_full_thrust_climb_stays_under_the_boundary(
+        tmp_path: Path) -> None:
+    procs = fly.Processes()
+    try:
+        setup = fly.start_stack(procs, tmp_path, "intervals", True)
+        c = Client(setup.client_url)
+        try:
+            c.wait_for_vehicle(30.0)
+            t0 = time.monotonic()
+            assert command(c, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, -1.0) == mavlink.MAV_RESULT_ACCEPTED
+            c.wait(lambda: "LOCAL_POSITION_NED interval kept at 20 ms" in "".join(c.texts_since(t0)), 5.0,
+                   "the notice (a STATUSTEXT in 50-character chunks)")
+            after_stop = position_rate_hz(c)
+            assert command(c, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, SLOW_US) == mavlink.MAV_RESULT_ACCEPTED
+            after_slow = position_rate_hz(c)
+            assert command(c, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, -1.0) == mavlink.MAV_RESULT_ACCEPTED
+            idle = c.stream(lambda: c.attitude_target(0.0))
+            c.hold_for(0.3, idle)                                    # a setpoint stream before OFFBOARD
+            assert command(c, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
+            assert command(c, mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
+            c.wait(lambda: c.mode() == PX4_OFFBOARD, 5.0, "OFFBOARD", idle)
+            up = c.stream(lambda: c.attitude_target(0.9))
+            c.wait(lambda: c.height() > 8.5, 20.0, "the climb to the boundary", up)
+            climbing = position_rate_hz(c, up)
+        finally:
+            c.close()
+    finally:
+        procs.stop_all()
+    heights = [-z for z in fly.read_truth(setup.truth_log)["z"]]
+    assert setup.gateway_log_dir is not None
+    flight_log, = setup.gateway_log_dir.glob("gateway-flight-*.csv")
+    with open(flight_log, newline="") as f:
+        rows = list(csv.DictReader(f))
+    fallbacks = sum(r["fallback"] == "1" for r in rows)
+    print(f"through the gateway: {after_stop:.1f} Hz after -1, {after_slow:.1f} Hz after {SLOW_US / 1000:g} ms, "
+          f"{climbing:.1f} Hz climbing; peak {max(heights):.3f} m; {fallbacks}/{len(rows)} fallback decisions")
+    assert after_stop >= 0.9 * NEEDED_HZ and after_slow >= 0.9 * NEEDED_HZ and climbing >= 0.9 * NEEDED_HZ
+    assert max(heights) <= LIMIT_M
+    assert rows and fallbacks == 0
