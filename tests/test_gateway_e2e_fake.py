@@ -43,7 +43,7 @@ def test_transparent_both_ways_at_1khz_and_several_gcs_see_everything(tmp_path: 
             if i % 10 == 5:     # targeted at the vehicle
                 msg = a.mav.param_request_read_encode(VEHICLE[0], VEHICLE[1], b"MPC_THR_HOVER", -1)
             else:
-                msg = a.mav.named_value_int_encode(i, b"down", i)
+                msg = a.mav.system_time_encode(i, i)      # a message the policy passes
             down.append(a.send(msg, v1=(i % 7 == 0)))
 
         t = threading.Thread(target=paced, args=(1000, 5.0, gcs_frame))
@@ -56,7 +56,7 @@ def test_transparent_both_ways_at_1khz_and_several_gcs_see_everything(tmp_path: 
                     and m.get_msgId() in msgids]
 
         up_ids, down_ids = {mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT, mavlink.MAVLINK_MSG_ID_COMMAND_ACK}, \
-            {mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ}
+            {mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ}
         wait_until(lambda: len(from_ids(a, VEHICLE, up_ids)) >= len(up)
                    and len(from_ids(veh, GCS_A, down_ids)) >= len(down), 15, what="all frames")
         assert from_ids(a, VEHICLE, up_ids) == up                      # byte-identical, in order, no loss
@@ -91,7 +91,7 @@ def test_malformed_frames_at_both_ports_are_counted_and_traffic_goes_on(tmp_path
         n_veh = len(veh.frames())
         n_gcs = len(gcs.frames())
         marker_up = veh.send(veh.mav.named_value_int_encode(2, b"after", 2))
-        marker_down = gcs.send(gcs.mav.named_value_int_encode(3, b"after", 3))
+        marker_down = gcs.send(gcs.mav.system_time_encode(3, 3))
         wait_until(lambda: marker_up in [d for _, d in gcs.frames()[n_gcs:]]
                    and marker_down in [d for _, d in veh.frames()[n_veh:]], 10, what="traffic after garbage")
         wait_until(lambda: last_status(proc).get("vehicle", (0, 0))[0] >= 4

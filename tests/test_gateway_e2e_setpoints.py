@@ -57,7 +57,10 @@ def deny_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[int, 
     config.write_text("gateway:\n  commands: deny\n  mission: reject\n")
     procs = fly.Processes()
     try:
-        setup = fly.start_stack(procs, out, "deny", True, ("--config", str(config)))
+        # MAVProxy's `position` is one frame: the vehicle's offboard loss timeout is 30 s from its start (a set
+        # through the gateway is refused: it changes how long OFFBOARD holds the last setpoint)
+        setup = fly.start_stack(procs, out, "deny", True, ("--config", str(config)),
+                                ("--param", "COM_OF_LOSS_T=30"))
         yield int(setup.client_url.rsplit(":", 1)[1]), setup, out
     finally:
         procs.stop_all()
@@ -140,14 +143,14 @@ def test_mavsdk_is_refused_takeoff_height_goto_and_mission(deny_stack: tuple[int
     assert seen["mission_low"] == "ok" and seen["mission_high"] != "ok"
     assert seen["mission_heights"] == pytest.approx([5.0])       # the vehicle kept the mission it had
     texts = seen["statustexts"]
-    for words in ("MIS_TAKEOFF_ALT 20 refused", "reposition denied: 30.0 m > 8.5 m", "mission refused: item 1"):
+    for words in ("MIS_TAKEOFF_ALT refused: 20.0 m > 8.5 m", "reposition denied: 30.0 m > 8.5 m", "mission refused: item 1"):
         assert any(words in t for t in texts), (words, texts)
 
 
 def test_mavproxy_position_in_body_frame_is_clamped(deny_stack: tuple[int, fly.Setup, Path]) -> None:
     """`position 0 0 -15` sends SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED (15 m up from here for
     ArduPilot; absolute for the simulator): from the ground both readings are clamped to 8.5 m. MAVProxy
-    sends it once, so the offboard loss timeout is raised first and OFFBOARD entered right after."""
+    sends it once, so the vehicle runs with a long offboard loss timeout and OFFBOARD is entered right after."""
     port, setup, out = deny_stack
     mp = HeadlessMavproxy(f"udpout:127.0.0.1:{port}", out)
     try:
@@ -155,13 +158,6 @@ def test_mavproxy_position_in_body_frame_is_clamped(deny_stack: tuple[int, fly.S
         mark = mp.send("param fetch")
         wait_until(lambda: any(re.search(r"Received \d+ parameters", ln) for ln in mp.lines[mark:]), 20,
                    what="the parameter list")
-        mp.send("param set COM_OF_LOSS_T 30")
-
-        def loss_timeout_set() -> bool:           # MAVProxy prints nothing on a set: read the value back
-            mark = mp.send("param fetch COM_OF_LOSS_T")
-            time.sleep(0.5)
-            return mp.saw("COM_OF_LOSS_T = 30", mark)
-        wait_until(loss_timeout_set, 15, interval=0.0, what="COM_OF_LOSS_T set to 30 s")
         mark = mp.send("arm throttle")
         wait_until(lambda: mp.saw("COMPONENT_ARM_DISARM: ACCEPTED", mark), 20, what="the arm ACK")
         mp.send("position 0 0 -15")

@@ -37,7 +37,7 @@ from gateway.safety.config import SafetyConfig  # noqa: E402
 from gateway.safety.qp import OsqpBoundsQP, solve_closed_form  # noqa: E402
 
 HOVER = 0.4
-G = 9.81
+from gateway.safety.barriers import GRAVITY_MPS2 as G  # noqa: E402
 CEILING_ONLY = SafetyConfig(thrust_min=0.05, thrust_max=0.95)
 WITH_FLOOR = CEILING_ONLY.replace(floor_height_m=2.0)
 

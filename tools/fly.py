@@ -41,7 +41,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-G = 9.81
+from gateway.safety.barriers import GRAVITY_MPS2 as G  # noqa: E402
 HOVER_THRUST = 0.4            # the bundled simulator's MPC_THR_HOVER
 CEILING_M = 10.0
 BOUNDARY_M = 9.0
@@ -267,7 +267,7 @@ class Setup:
 
 
 def start_stack(procs: Processes, out_dir: Path, name: str, through_gateway: bool,
-                gateway_args: Sequence[str] = ()) -> Setup:
+                gateway_args: Sequence[str] = (), sim_args: Sequence[str] = ()) -> Setup:
     """Start sim-vehicle (and the gateway) for one flight; return where the client connects."""
     truth = out_dir / f"{name}-truth.csv"
     py = sys.executable
@@ -278,11 +278,11 @@ def start_stack(procs: Processes, out_dir: Path, name: str, through_gateway: boo
                      "--gcs", f"udpin:127.0.0.1:{gport}", "--log-dir", str(log_dir), *gateway_args],
                     out_dir / f"{name}-gateway")
         procs.start([py, "-m", "sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{vport}",
-                     "--truth-log", str(truth)], out_dir / f"{name}-sim")
+                     "--truth-log", str(truth), *sim_args], out_dir / f"{name}-sim")
         return Setup(f"udpout:127.0.0.1:{gport}", truth, log_dir)
     port = free_udp_port()
     procs.start([py, "-m", "sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{port}",
-                 "--truth-log", str(truth)], out_dir / f"{name}-sim")
+                 "--truth-log", str(truth), *sim_args], out_dir / f"{name}-sim")
     return Setup(f"udpin:127.0.0.1:{port}", truth, None)
 
 

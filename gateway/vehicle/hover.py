@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-G = 9.80665
+from gateway.safety.barriers import GRAVITY_MPS2 as G
 CONSERVATIVE_HOVER_THRUST = 0.25
 ABS_BOUNDS = (0.05, 0.95)
 PARAM_BOUNDS_REL = (0.5, 1.5)
