@@ -76,7 +76,8 @@ from gateway.guards import policy
 from gateway.guards.base import Action, Inbound, Reply, Verdict
 from gateway.guards.events import GuardEvent
 from gateway.guards.readings import (AMSL_FRAMES, FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_LOCAL_NED,
-                                     RELATIVE_FRAMES, TERRAIN_FRAMES, Reading, allowed_interval, clamp, home_amsl, is_ardupilot, position_band, put_float)
+                                     RELATIVE_FRAMES, TERRAIN_FRAMES, Reading, allowed_interval, clamp, home_amsl,
+                                     is_ardupilot, position_band, put_float)
 from gateway.mavlink import messages
 from gateway.mavlink.frames import FrameHeader
 from gateway.safety.altitude_filter import AltitudeFilter
