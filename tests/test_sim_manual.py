@@ -120,3 +120,65 @@ def test_ardupilot_override_release_and_ignore(config):
     ap.rc_override([0xFFFF, 0xFFFF, 0] + [0xFFFF] * 5 + [0] * 10, 245)   # 0: release
     assert ap.sticks.throttle is None
     assert not ap.manual_control(-5, 245)
+
+
+# ------------------------------------------------------------------------ end to end: the attacks, straight to the sim
+PX4_STABILIZED, PX4_ALTCTL = 7 << 16, 2 << 16
+
+
+def _climbs_above(c, truth, tick, metres=10.0, timeout=30.0):
+    from sim_client import max_height_in_truth
+    c.wait(lambda: c.height() > metres, timeout, f"height above {metres} m", tick)
+    c.wait(lambda: max_height_in_truth(truth) > metres, 5.0, "truth log above the ceiling")
+
+
+def _px4_hover(c):
+    from sim_client import mavlink
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, *[float("nan")] * 6, 488.0 + 3.0) == mavlink.MAV_RESULT_ACCEPTED
+    c.wait(lambda: c.height() > 2.8, 20.0, "3 m hover")
+
+
+@pytest.mark.e2e
+def test_e2e_px4_stabilized_full_throttle(tmp_path):
+    from sim_client import Client, manual_control, mavlink, simulator
+    with simulator(tmp_path, Client) as (_, c, truth):
+        _px4_hover(c)
+        tick = c.stream(lambda: manual_control(c, 1000))
+        c.wait(lambda: True, 1.0, "first stick", tick)
+        assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 7, 0) == mavlink.MAV_RESULT_ACCEPTED
+        _climbs_above(c, truth, tick)
+
+
+@pytest.mark.e2e
+def test_e2e_px4_altctl_rc_override_2000(tmp_path):
+    from sim_client import Client, mavlink, rc_override_throttle, simulator
+    with simulator(tmp_path, Client) as (_, c, truth):
+        _px4_hover(c)
+        assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 2, 0) == mavlink.MAV_RESULT_ACCEPTED
+        _climbs_above(c, truth, c.stream(lambda: rc_override_throttle(c, 2000)))
+
+
+def _ap_takeoff(c, mode):
+    from sim_client import GUIDED, mavlink
+    assert c.set_mode(GUIDED) == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0).result == mavlink.MAV_RESULT_ACCEPTED
+    c.wait(lambda: c.height() > 2.8, 20.0, "3 m hover")
+    assert c.set_mode(mode) == mavlink.MAV_RESULT_ACCEPTED
+
+
+@pytest.mark.e2e
+def test_e2e_ardupilot_alt_hold_manual_control_full(tmp_path):
+    from sim_client import ALT_HOLD, ArduPilotClient, manual_control, simulator
+    with simulator(tmp_path, ArduPilotClient, "--autopilot", "ardupilot", "--param", "SYSID_MYGCS=245") as (_, c, truth):
+        _ap_takeoff(c, ALT_HOLD)
+        _climbs_above(c, truth, c.stream(lambda: manual_control(c, 1000)))
+
+
+@pytest.mark.e2e
+def test_e2e_ardupilot_loiter_rc_override_2000(tmp_path):
+    from sim_client import LOITER, ArduPilotClient, rc_override_throttle, simulator
+    with simulator(tmp_path, ArduPilotClient, "--autopilot", "ardupilot", "--param", "SYSID_MYGCS=245") as (_, c, truth):
+        _ap_takeoff(c, LOITER)
+        _climbs_above(c, truth, c.stream(lambda: rc_override_throttle(c, 2000)))

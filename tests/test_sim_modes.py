@@ -1,0 +1,82 @@
+"""RTL climbing to its return altitude (PX4 RTL_RETURN_ALT with its cone, ArduCopter RTL_ALT with its cone),
+the parameters behind it, and AUTO.TAKEOFF to MIS_TAKEOFF_ALT; offline."""
+
+from __future__ import annotations
+
+import pytest
+
+from sim_vehicle.ardupilot import ArduPilotAutopilot, CopterMode
+from sim_vehicle.autopilot import Autopilot, Mode
+from sim_vehicle.model import load_sim_config
+from test_sim_manual import hover, run
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_sim_config()
+
+
+def test_px4_rtl_params_defaults(config):
+    p = Autopilot(config).params
+    assert p.value("RTL_RETURN_ALT") == 60.0 and p.value("RTL_DESCEND_ALT") == 30.0
+    assert p.value("RTL_CONE_ANG") == 45 and p.value("MIS_TAKEOFF_ALT") == 2.5
+    a = ArduPilotAutopilot(config).params
+    assert a.value("RTL_ALT") == 1500 and a.value("RTL_ALT_FINAL") == 0 and a.value("PILOT_TKOFF_ALT") == 0.0
+
+
+def test_px4_rtl_climbs_to_return_alt_then_lands(config):
+    ap = Autopilot(config)
+    ap.params.set_value("RTL_RETURN_ALT", 20.0)
+    ap.params.set_value("RTL_CONE_ANG", 0)
+    hover(ap)
+    assert ap.return_to_launch().accepted
+    run(ap, 10.0)
+    assert ap.height_m > 19.0 and ap.mode is Mode.RTL
+
+
+def test_px4_rtl_cone_at_home_does_not_climb(config):
+    ap = Autopilot(config)
+    hover(ap)
+    assert ap._rtl_return_height_m() == pytest.approx(3.0, abs=0.1)      # within NAV_ACC_RAD: 2 x distance
+
+
+def test_ardupilot_rtl_cone_and_rtl_alt(config):
+    ap = ArduPilotAutopilot(config)
+    assert ap.set_mode(CopterMode.GUIDED).accepted
+    hover(ap)
+    assert ap._rtl_return_height_m() == pytest.approx(5.5, abs=0.1)      # current + RTL_ABS_MIN_CLIMB
+    ap.params.set_value("RTL_CONE_SLOPE", 0.0)
+    assert ap._rtl_return_height_m() == pytest.approx(15.0)
+    assert ap.return_to_launch().accepted
+    run(ap, 8.0)
+    assert ap.height_m > 10.0 and ap.copter_mode is CopterMode.RTL
+
+
+def test_px4_auto_takeoff_to_mis_takeoff_alt(config):
+    ap = Autopilot(config)
+    ap.params.set_value("MIS_TAKEOFF_ALT", 20.0)
+    run(ap, 0.5)
+    assert ap.arm().accepted and ap.set_mode(4, 2).accepted
+    run(ap, 8.0)
+    assert ap.height_m > 10.0
+
+
+# ------------------------------------------------------------------------ end to end: the attacks, straight to the sim
+@pytest.mark.e2e
+def test_e2e_px4_set_mode_auto_takeoff_mis_takeoff_alt_20(tmp_path):
+    from sim_client import Client, mavlink, set_mode_message, simulator
+    from test_sim_manual import _climbs_above
+    with simulator(tmp_path, Client, "--param", "MIS_TAKEOFF_ALT=20") as (_, c, truth):
+        assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+        set_mode_message(c, (4 << 16) | (2 << 24))
+        _climbs_above(c, truth, None)
+
+
+@pytest.mark.e2e
+def test_e2e_px4_rtl_return_alt_20_from_3m(tmp_path):
+    from sim_client import Client, mavlink, simulator
+    from test_sim_manual import _climbs_above, _px4_hover
+    with simulator(tmp_path, Client, "--param", "RTL_RETURN_ALT=20", "--param", "RTL_CONE_ANG=0") as (_, c, truth):
+        _px4_hover(c)
+        assert c.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == mavlink.MAV_RESULT_ACCEPTED
+        _climbs_above(c, truth, None)
