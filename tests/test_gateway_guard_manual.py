@@ -22,7 +22,6 @@ PX4_THRUST_MODES = {"MANUAL": 1 << 16, "STABILIZED": 7 << 16}
 PX4_ACRO = 5 << 16
 PX4_CLIMB_MODES = {"ALTCTL": 2 << 16, "POSCTL": 3 << 16, "POSCTL.ORBIT": 3 << 16 | 1 << 24,
                    "AUTO.LOITER": 4 << 16 | 3 << 24, "OFFBOARD": 6 << 16}
-AP_THRUST_MODES = {"STABILIZE": 0, "ACRO": 1}
 AP_CLIMB_MODES = {"ALT_HOLD": 2, "LOITER": 5, "CIRCLE": 7, "SPORT": 13, "POSHOLD": 16}
 AP_NOT_READ_MODES = {"AUTO": 3, "GUIDED": 4, "RTL": 6, "LAND": 9, "BRAKE": 17, "GUIDED_NOGPS": 20,
                      "SMART_RTL": 21, "AUTO_RTL": 27}
@@ -126,11 +125,13 @@ def test_px4_above_the_boundary_the_climb_rate_stick_is_sent_down():
 
 # ------------------------------------------------------------------------------- ArduPilot thrust modes
 
-@pytest.mark.parametrize("mode", AP_THRUST_MODES.values(), ids=AP_THRUST_MODES.keys())
-def test_ardupilot_thrust_modes_are_judged_level_and_lowered(mode):
+@pytest.mark.parametrize("mode,level", [(0, True), (1, False)], ids=["STABILIZE level", "ACRO tilted"])
+def test_ardupilot_thrust_modes_are_lowered_level_in_stabilize_tilted_in_acro(mode, level):
     g = guards(ARDUPILOT, mode, roll=0.5, pitch=0.3, **NEAR)
     m = decode(g.play(*sticks(1000)))
-    expected = g.filter.filter(vs(**NEAR), 1.0).value                  # level: angle boost keeps T vertical
+    tilt = VerticalState(z_m=NEAR["z"], vz_mps=NEAR["vz"], roll_rad=0.0 if level else 0.5,
+                         pitch_rad=0.0 if level else 0.3)
+    expected = g.filter.filter(tilt, 1.0).value                        # STABILIZE: angle boost keeps T vertical
     hover = g.filter.hover_thrust
     assert ardupilot_thrust(m.z / 1000, hover) <= expected + 1e-9
     assert ardupilot_thrust((m.z + 1) / 1000, hover) > expected
@@ -138,7 +139,7 @@ def test_ardupilot_thrust_modes_are_judged_level_and_lowered(mode):
 
 
 def test_ardupilot_acro_mid_stick_throttle_comes_from_acro_thr_mid_when_set():
-    g = guards(ARDUPILOT, AP_THRUST_MODES["ACRO"], **NEAR)
+    g = guards(ARDUPILOT, 1, **NEAR)                                  # ACRO
     g.profile.on_param_value("ACRO_THR_MID", 0.6)
     m = decode(g.play(*sticks(1000)))
     expected = g.filter.filter(vs(**NEAR), 1.0).value
@@ -224,7 +225,7 @@ def test_px4_manual_control_z_out_of_range_is_denied(z):
 
 
 def test_ardupilot_manual_control_z_above_1000_is_denied():
-    g = guards(ARDUPILOT, AP_THRUST_MODES["STABILIZE"], **FAR)
+    g = guards(ARDUPILOT, 0, **FAR)                                   # STABILIZE
     assert dropped(g, g.play(*sticks(1500)))
 
 

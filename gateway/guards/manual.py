@@ -17,7 +17,8 @@ PX4 AUTO (4), OFFBOARD (6)                  climb rate      as ALTCTL: moving th
                                                             to POSCTL (COM_RC_OVERRIDE), where they are one
 ArduCopter STABILIZE (0), ACRO (1)          thrust          stick -> throttle by get_pilot_desired_throttle
                                                             (mid stick = MOT_THST_HOVER, ACRO_THR_MID in ACRO
-                                                            when set), HOCBF judged level (angle boost)
+                                                            when set), HOCBF; STABILIZE judged level (angle
+                                                            boost), ACRO with its tilt (no angle boost)
 ArduCopter ALT_HOLD (2), LOITER (5),        climb rate      first-order barrier with PILOT_SPEED_UP /
 CIRCLE (7), SPORT (13), POSHOLD (16)                        PILOT_SPEED_DN (0: PILOT_SPEED_UP)
 ArduCopter AUTO (3), GUIDED (4), RTL (6),   not read        pass: the mode's vertical controller does not read
@@ -45,9 +46,9 @@ Stick units. The throttle is handled as a normalised stick n, 0 (down) .. 0.5 (c
   climbs no faster than the barrier allows.
 * Where it reads thrust: PX4 throttle_curve in MANUAL/STABILIZED (mc_att_control; MPC_THR_CURVE 0: stick
   -1, 0, 1 -> MPC_MANTHR_MIN, hover, MPC_THR_MAX piecewise linear; 1: linear MPC_MANTHR_MIN..MPC_THR_MAX),
-  n itself in ACRO; ArduCopter throttle_in = n, then
-  the expo that puts the hover throttle at mid stick. The hover thrust is the gateway's (the filter's,
-  from the vehicle's MPC_THR_HOVER / MOT_THST_HOVER or the online estimate), the one the HOCBF models.
+  n itself in ACRO; ArduCopter throttle_in = n, then the expo that puts the hover throttle at mid stick.
+  The hover thrust is the gateway's (the filter's, from the vehicle's MPC_THR_HOVER / MOT_THST_HOVER or
+  the online estimate), the one the HOCBF models.
 
 The limited value is written back into the same field (REWRITE, every other byte kept), rounded toward
 the safe side (down when the ceiling lowered it, up when the floor raised it). Axes other than the throttle
@@ -67,6 +68,9 @@ Limitations (the gateway does not own this vertical channel yet):
   judged value until that timeout, which near the boundary may carry it past the barrier's limit.
 * A throttle judged as "not read" (ArduPilot GUIDED, AUTO, ...) stays latched when the vehicle later
   switches to a mode that reads it, until the next frame arrives and is judged.
+* The linear climb-rate bound ignores the stick deadband, so in climb-rate modes the vehicle settles
+  short of the boundary, where the limited demand falls inside the deadband (simulator, defaults: PX4
+  ALTCTL 8.5 m, ArduCopter ALT_HOLD 8.4 m under a 9 m boundary).
 * A throttle remapped to a channel other than 3 is denied (only RC3_MIN/RC3_MAX are read); RC<n>_TRIM
   is taken as mid range for PX4.
 """
@@ -200,7 +204,8 @@ def ardupilot_stick(thrust: float, mid: float) -> float:
 @dataclass(frozen=True, slots=True)
 class StickMap:
     """How one vehicle in one mode reads the normalised throttle stick: `thrust(n)` and its inverse
-    `stick(thrust)` in a thrust mode (judged level when `level`), or `climb` in a climb-rate mode."""
+    `stick(thrust)` in a thrust mode (judged level when `level`: an angle boost keeps the vertical part at
+    the thrust), or `climb` in a climb-rate mode."""
 
     reading: str
     thrust: Callable[[float], float] = lambda n: n
@@ -333,7 +338,7 @@ class ManualGuard:
             if not 0.0 < mid < 1.0:
                 return f"mid-stick throttle {mid:g}"
             return StickMap(THRUST, lambda n: ardupilot_thrust(n, mid), lambda t: ardupilot_stick(t, mid),
-                            level=True)
+                            level=custom_mode != ARDUPILOT_ACRO)
         if (custom_mode >> 16) & 0xFF == PX4_ACRO:
             return StickMap(THRUST)                           # thrust = n
         low, high = self._param("MPC_MANTHR_MIN", ardupilot), self._param("MPC_THR_MAX", ardupilot)
