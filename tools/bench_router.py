@@ -1,33 +1,68 @@
-"""Router benchmark: one-way latency and saturation throughput through MAVLink forwarders on loopback UDP.
+"""Gateway benchmark on the real message mix: one-way latency, saturation and guard verdicts on loopback UDP.
 
-    python tools/bench_router.py [--repeats 3] [--quick] [--only direct,copy,router,gateway,mavproxy]
+    python tools/bench_router.py [--repeats 5] [--duration 1.5] [--json FILE] [--quick]
+                                 [--only direct,copy,gateway,mavproxy,router]
+
+What is measured is what the gateway actually works on, not a message it ignores:
+
+* vehicle -> GCS, the telemetry mix: ATTITUDE and LOCAL_POSITION_NED alternating, plus a HEARTBEAT (in
+  the latency runs once a second, in the saturation runs one frame in 100). All three are observed by the
+  gateway for its vehicle state. The fake vehicle is a PX4 autopilot (sysid 1, compid 1, MAV_AUTOPILOT_PX4,
+  base_mode custom-mode-enabled | armed, custom_mode OFFBOARD = 6 << 16) hovering at 5 m (LOCAL_POSITION_NED
+  z = -5 m +- 0.2 m, vz +- 0.1 m/s), below the 9 m boundary: the filter evaluates every command and
+  (normally) lets it pass.
+* GCS -> vehicle, the guarded command: SET_ATTITUDE_TARGET from sysid 255 to (1, 1), type_mask 7 (body
+  rates ignored), unit quaternion, thrust 0.5, while the vehicle side keeps sending its telemetry (ATTITUDE
+  and LOCAL_POSITION_NED at 50 Hz each, HEARTBEAT at 1 Hz, from 0.3 s before the first command to 0.6 s
+  after the last, while the gateway still holds and re-judges it) so that the gateway's state is always fresh (state_timeout 0.2 s) and every command is judged. The receiver
+  decodes the thrust of every command: 0.5 = judged and passed unchanged, anything else = rewritten (for
+  instance the stale-state fallback), missing = dropped. The gateway's status line (its stderr) gives the
+  number of filter decisions, reported as well.
+
+Each frame carries a sequence number in time_boot_ms (strictly increasing over the whole run, so the
+gateway never sees the vehicle's clock go back, i.e. never a "reboot"); the sender keeps the send time
+(time.perf_counter_ns) of each sequence number in a dict, the receiver (the same single-threaded selector
+loop) looks it up: latency = receive time - send time, one way, per frame. The gateway's own frames
+(its HEARTBEAT, STATUSTEXT, parameter and interval requests, re-emitted setpoints as component 191) are
+filtered out at the receiver by msgid and source ids.
 
 Forwarders, each between a "vehicle" socket and a "GCS" socket of this tool:
 
 * direct:    no hop, the two sockets talk to each other (the floor);
-* copy:      a bare Python socket-copy relay (two udpin sockets, recvfrom -> sendto; run from this file
-             in its own process): the baseline the ratios refer to;
-* router:    a minimal runner around gateway.mavlink.router.Router (links + router, nothing else);
-* gateway:   the real gateway, ``python -m gateway.cli --vehicle udpin:... --gcs udpin:...`` (replaced
-             by the router runner, and said so, when gateway/cli.py does not exist);
-* mavproxy:  ``mavproxy.py --master udpin:... --out udpout:... --daemon`` (skipped if not installed).
+* copy:      a bare Python socket copy (two udpin sockets, recvfrom -> sendto; run from this file in its
+             own process): the baseline of every ratio;
+* gateway:   ``python -m gateway.cli --vehicle udpin:... --gcs udpin:... --no-tlog`` (a private XDG_CONFIG_HOME,
+             so no saved parameter overrides apply);
+* mavproxy:  ``mavproxy.py --master udpin:... --out udpout:... --daemon`` (only if installed; parses every
+             message with pymavlink, so it is expected to saturate early);
+* router:    (only with --only) a minimal runner around gateway.mavlink.router.Router, no hooks.
 
-Latency: SYSTEM_TIME frames (a message nothing in the gateway observes or guards) carry the send time
-(time.perf_counter_ns, CLOCK_MONOTONIC) in time_unix_usec and a sequence number in time_boot_ms; sent
-at 100 Hz and 1 kHz, vehicle->GCS and GCS->vehicle, by one single-threaded loop of this process that
-also receives. Latency = receive time - send time, one way. Saturation: a sender process offers
-vehicle->GCS traffic at fixed rates and then unpaced; a receiver process counts distinct sequence
-numbers. Reported: delivered msg/s and loss. Every figure is the median over the repeats. All
-forwarders run at once (an idle one costs nothing) and are measured in turn within each repeat, so
-that changes in the load on the machine spread over all of them.
+Reported per direction and rate (100 Hz and 1 kHz): p50 and p99 of the one-way latency, the ratio of p50
+to the socket copy's (the median over the repeats of the per-repeat ratios; every forwarder is measured
+in each slot one after the other, in an order rotated each repeat, so load drift on the shared machine
+cancels in the ratios), the loss. Saturation: a sender process offers the telemetry mix vehicle -> GCS at
+fixed rates and unpaced, a receiver process counts distinct sequence numbers (a forwarder that lost more
+than 10 % at one paced rate skips the higher ones in that repeat, not the unpaced step); "max ok" is the highest
+delivered rate with < 0.1 % loss. Every figure is the median over the repeats. Targets (printed next to
+the numbers): gateway p50 at 1 kHz <= 1.15 x the socket copy both ways, p99 <= 1 ms, 40k msg/s of the
+telemetry mix with < 0.1 % loss.
+
+`--duration S`: length of each 1 kHz latency run and of each saturation step (the 100 Hz runs last 2 S).
+`--quick`: a smoke configuration (1 repeat, 0.3 s runs, saturation at 40k only, no MAVProxy).
+
+The tool needs only pymavlink's dialect tables (for CRC_EXTRA) and the gateway's command line; it does
+not import the gateway (except for the opt-in `router` forwarder).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
+import math
 import multiprocessing as mp
 import os
+import re
 import selectors
 import shutil
 import signal
@@ -37,46 +72,148 @@ import struct
 import subprocess
 import sys
 import tempfile
+import threading
 import time
-from dataclasses import dataclass, field
+from binascii import crc_hqx
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Iterator
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from pymavlink.dialects.v20 import common as _mav  # noqa: E402  (after MAVLINK20)
+
 REPO = Path(__file__).resolve().parent.parent
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
-from gateway.mavlink.frames import build_frame  # noqa: E402
-
-MSG_SYSTEM_TIME = 2
 MSG_HEARTBEAT = 0
-VEHICLE_SYSID, GCS_SYSID = 1, 255
+MSG_ATTITUDE = 30
+MSG_LOCAL_POSITION_NED = 32
+MSG_SET_ATTITUDE_TARGET = 82
+CRC_EXTRA = {MSG_HEARTBEAT: _mav.MAVLink_heartbeat_message.crc_extra,
+             MSG_ATTITUDE: _mav.MAVLink_attitude_message.crc_extra,
+             MSG_LOCAL_POSITION_NED: _mav.MAVLink_local_position_ned_message.crc_extra,
+             MSG_SET_ATTITUDE_TARGET: _mav.MAVLink_set_attitude_target_message.crc_extra}
+
+VEHICLE_SYSID, VEHICLE_COMPID = 1, 1
+GCS_SYSID, GCS_COMPID = 255, 190
+MAV_TYPE_QUADROTOR, MAV_TYPE_GCS = 2, 6
+MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID = 12, 8
+BASE_MODE = 1 | 128                     # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_SAFETY_ARMED
+PX4_OFFBOARD = 6 << 16                  # PX4 custom_mode: main mode OFFBOARD
+MAV_STATE_ACTIVE = 4
+THRUST = 0.5
+TYPE_MASK = 7                           # body rates ignored: attitude + thrust
+
 BUF = 4 << 20
-SATURATION_RATES = (20_000, 40_000, 60_000, 80_000, 100_000, 0)   # 0 = unpaced
-LOSS_OK = 0.001                                     # < 0.1 %
+RATES = (100, 1000)                     # latency probe rates, Hz
+TELEMETRY_HZ = 100                      # vehicle side during the guarded runs: ATTITUDE + LPN 50 Hz each
+TELEMETRY_LEAD_S = 0.3                  # ... started this long before the first command
+TELEMETRY_TAIL_S = 0.6                  # ... and going on this long after the last (the gateway holds a
+                                        # command for command_timeout 0.5 s: state stays fresh meanwhile)
+WARMUP_S = 0.1                          # latency samples of the first 0.1 s (at most 5 %) are dropped
+SATURATION_RATES = (10_000, 20_000, 40_000, 60_000, 80_000, 0)   # 0 = unpaced
+UNPACED_POOL_PER_S = 200_000            # frames prepared for an unpaced step, per second of duration
+HEARTBEAT_EVERY = 100                   # saturation mix: one HEARTBEAT every 100 frames
+LOSS_OK = 0.001                         # < 0.1 %
+SKIP_LOSS = 0.10                        # a forwarder losing more at a paced rate skips the higher ones
+TARGET_RATIO = 1.15
+TARGET_P99_US = 1000.0
+TARGET_RATE = 40_000
+DIRECTIONS = ("v->g", "g->v")
 
 
 # ------------------------------------------------------------------------------------------ frames
-def time_frame(sysid: int, seq: int, t_ns: int) -> bytes:
-    """SYSTEM_TIME carrying t_ns and seq (payload: uint64 time_unix_usec, uint32 time_boot_ms)."""
-    return build_frame(MSG_SYSTEM_TIME, struct.pack("<QI", t_ns, seq & 0xFFFFFFFF), sysid, 1, seq & 0xFF)
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+_U32 = struct.Struct("<I")
+_F32 = struct.Struct("<f")
 
 
-def heartbeat(sysid: int) -> bytes:
-    return build_frame(MSG_HEARTBEAT, struct.pack("<IBBBBB", 0, 6, 8, 0, 4, 3), sysid, 1, 0)
+def x25(data: bytes, crc_extra: int) -> int:
+    """MAVLink's CRC-16/MCRF4XX over data then CRC_EXTRA (via the C crc_hqx on bit-reflected bytes)."""
+    c = crc_hqx(_REV8[crc_extra:crc_extra + 1], crc_hqx(data.translate(_REV8), 0xFFFF))
+    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
 
 
-def parse_time_frame(data: bytes, sysid: int) -> tuple[int, int] | None:
-    """(t_ns, seq) of a SYSTEM_TIME v2 frame from `sysid`, else None."""
-    if len(data) < 12 or data[0] != 0xFD or data[7] != MSG_SYSTEM_TIME or data[8] or data[9] or data[5] != sysid:
-        return None
-    p = data[10:10 + data[1]].ljust(12, b"\0")
-    t_ns, seq = struct.unpack_from("<QI", p)
-    return t_ns, seq
+def frame(msgid: int, payload: bytes, sysid: int, compid: int, seq: int) -> bytes:
+    """A MAVLink 2 frame (unsigned, trailing payload zeros truncated)."""
+    n = len(payload)
+    while n > 1 and payload[n - 1] == 0:
+        n -= 1
+    body = bytes((n, 0, 0, seq & 0xFF, sysid, compid, msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16)) + payload[:n]
+    return b"\xfd" + body + struct.pack("<H", x25(body, CRC_EXTRA[msgid]))
 
 
+def vehicle_heartbeat(seq: int = 0) -> bytes:
+    return frame(MSG_HEARTBEAT, struct.pack("<IBBBBB", PX4_OFFBOARD, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4,
+                                            BASE_MODE, MAV_STATE_ACTIVE, 3), VEHICLE_SYSID, VEHICLE_COMPID, seq)
+
+
+def gcs_heartbeat(seq: int = 0) -> bytes:
+    return frame(MSG_HEARTBEAT, struct.pack("<IBBBBB", 0, MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0,
+                                            MAV_STATE_ACTIVE, 3), GCS_SYSID, GCS_COMPID, seq)
+
+
+def telemetry(n: int) -> bytes:
+    """Telemetry frame number n (time_boot_ms = n): ATTITUDE for even n, LOCAL_POSITION_NED for odd n."""
+    s = n & 0xFFFFFFFF
+    if n & 1 == 0:
+        p = struct.pack("<Iffffff", s, 0.01, -0.02, 0.5, 0.001, -0.001, 0.002)
+        return frame(MSG_ATTITUDE, p, VEHICLE_SYSID, VEHICLE_COMPID, n >> 1)
+    a = n * 0.002
+    p = struct.pack("<Iffffff", s, 1.0, 2.0, -5.0 + 0.2 * math.sin(a), 0.01, -0.01, 0.1 * math.cos(a))
+    return frame(MSG_LOCAL_POSITION_NED, p, VEHICLE_SYSID, VEHICLE_COMPID, n >> 1)
+
+
+def attitude_target(n: int) -> bytes:
+    """SET_ATTITUDE_TARGET number n (time_boot_ms = n) to (1, 1): level unit quaternion, thrust 0.5."""
+    p = struct.pack("<I4f3ffBBB", n & 0xFFFFFFFF, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, THRUST,
+                    VEHICLE_SYSID, VEHICLE_COMPID, TYPE_MASK)
+    return frame(MSG_SET_ATTITUDE_TARGET, p, GCS_SYSID, GCS_COMPID, n)
+
+
+def parse_telemetry(d: bytes) -> int | None:
+    """Sequence number of an ATTITUDE/LOCAL_POSITION_NED frame of the fake vehicle, else None."""
+    if len(d) >= 14 and d[0] == 0xFD and d[7] in (MSG_ATTITUDE, MSG_LOCAL_POSITION_NED) and not d[8] \
+            and not d[9] and d[5] == VEHICLE_SYSID and d[6] == VEHICLE_COMPID:
+        return _U32.unpack_from(d, 10)[0]
+    return None
+
+
+def is_vehicle_heartbeat(d: bytes) -> bool:
+    return len(d) >= 12 and d[0] == 0xFD and d[7] == MSG_HEARTBEAT and not d[8] and not d[9] \
+        and d[5] == VEHICLE_SYSID and d[6] == VEHICLE_COMPID
+
+
+def parse_attitude_target(d: bytes) -> tuple[int, float] | None:
+    """(sequence number, thrust) of the tool's SET_ATTITUDE_TARGET as it arrived, else None.
+
+    Only frames with the GCS's source ids count: the gateway's own re-emitted setpoints (component 191 of
+    the vehicle's system) are not the measured frames.
+    """
+    if len(d) >= 14 and d[0] == 0xFD and d[7] == MSG_SET_ATTITUDE_TARGET and not d[8] and not d[9] \
+            and d[5] == GCS_SYSID and d[6] == GCS_COMPID:
+        p = d[10:10 + d[1]]
+        if len(p) < 36:
+            p = p.ljust(36, b"\0")
+        return _U32.unpack_from(p, 0)[0], _F32.unpack_from(p, 32)[0]
+    return None
+
+
+class SeqCounter:
+    """Sequence numbers, strictly increasing over the whole run (the vehicle's time_boot_ms)."""
+
+    def __init__(self, start: int = 1_000) -> None:
+        self.next = start
+
+    def take(self, n: int) -> int:
+        base = self.next
+        self.next += n + 1_000
+        if self.next >= 1 << 32:
+            raise RuntimeError("sequence numbers exhausted")
+        return base
+
+
+# ----------------------------------------------------------------------------------------- sockets
 def udp_socket(port: int = 0) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
@@ -90,6 +227,18 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def drain(s: socket.socket) -> int:
+    n = 0
+    while True:
+        try:
+            s.recv(65536)
+            n += 1
+        except BlockingIOError:
+            return n
+        except OSError:
+            continue
 
 
 # ------------------------------------------------------------------------------- the socket copy
@@ -111,17 +260,20 @@ def run_relay(port_a: int, port_b: int) -> None:
                     data, addr = s.recvfrom(65536)
                 except BlockingIOError:
                     break
+                except OSError:
+                    continue
                 peer[s] = addr
                 dest = peer[o]
                 if dest is not None:
                     try:
                         o.sendto(data, dest)
-                    except BlockingIOError:
+                    except OSError:
                         pass
 
 
 def run_router(port_a: int, port_b: int) -> None:
-    """The bare Router between udpin:A (vehicle) and udpin:B (GCS)."""
+    """The bare Router between udpin:A (vehicle) and udpin:B (GCS) (opt-in forwarder `router`)."""
+    sys.path.insert(0, str(REPO))
     from gateway.mavlink.links import open_link
     from gateway.mavlink.router import Router
     router = Router(open_link(f"udpin:127.0.0.1:{port_a}", "vehicle"),
@@ -140,12 +292,20 @@ class Endpoints:
     gcs: socket.socket
     vehicle_dest: tuple | None
     gcs_dest: tuple | None
+    log: Path | None = None
+    proc: subprocess.Popen | None = None
+
+    def check_alive(self) -> None:
+        """Raise, with the end of its log, if the forwarder process has exited."""
+        if self.proc is not None and self.proc.poll() is not None:
+            tail = self.log.read_text(errors="replace")[-2000:] if self.log and self.log.exists() else ""
+            raise RuntimeError(f"forwarder exited with code {self.proc.returncode}:\n{tail}")
 
 
-@dataclass
 class Forwarder:
-    name: str
-    note: str = ""
+    def __init__(self, name: str, note: str) -> None:
+        self.name = name
+        self.note = note
 
     @contextlib.contextmanager
     def started(self, workdir: Path) -> Iterator[Endpoints]:
@@ -164,49 +324,60 @@ class Direct(Forwarder):
 
 
 class Process(Forwarder):
-    """A forwarder process listening on udpin A (vehicle side); GCS side udpin B unless gcs_out."""
+    """A forwarder process listening on udpin A (vehicle side); GCS side udpin B, or (gcs_out) sending to
+    our GCS socket bound at B."""
 
-    def __init__(self, name: str, argv_fn, note: str = "", gcs_out: bool = False) -> None:
+    def __init__(self, name: str, argv_fn, note: str, gcs_out: bool = False, root: Path = REPO) -> None:
         super().__init__(name, note)
         self.argv_fn = argv_fn
         self.gcs_out = gcs_out
+        self.root = root
 
     @contextlib.contextmanager
     def started(self, workdir: Path) -> Iterator[Endpoints]:
         a, b = free_port(), free_port()
         g = udp_socket(b) if self.gcs_out else udp_socket()
         v = udp_socket()
-        log = open(workdir / f"{self.name}.log", "wb")
-        proc = subprocess.Popen(self.argv_fn(a, b), stdin=subprocess.DEVNULL, stdout=log, stderr=log,
-                                cwd=workdir, env={**os.environ, "PYTHONPATH": str(REPO)},
-                                start_new_session=True)
+        log_path = workdir / f"{self.name}.log"
+        log = open(log_path, "wb")
+        env = {**os.environ,
+               "PYTHONPATH": os.pathsep.join(filter(None, [str(self.root), os.environ.get("PYTHONPATH")])),
+               "XDG_CONFIG_HOME": str(workdir / "xdg")}
+        proc = None
         try:
-            yield Endpoints(v, g, ("127.0.0.1", a), None if self.gcs_out else ("127.0.0.1", b))
+            proc = subprocess.Popen(self.argv_fn(a, b), stdin=subprocess.DEVNULL, stdout=log, stderr=log,
+                                    cwd=workdir, env=env, start_new_session=True)
+            yield Endpoints(v, g, ("127.0.0.1", a), None if self.gcs_out else ("127.0.0.1", b), log_path, proc)
         finally:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(10)
+            if proc is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGTERM)
+                try:
+                    proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait(10)
             log.close()
             v.close()
             g.close()
 
 
 def handshake(ep: Endpoints, timeout: float = 60.0) -> None:
-    """Announce both sides until each receives the other's heartbeat (peers learned everywhere)."""
+    """Announce both sides until each receives the other's heartbeat through the forwarder (then every
+    peer is learned and the gateway knows its vehicle). Polls at 10 Hz; no fixed sleep."""
     deadline = time.monotonic() + timeout
     got_v = got_g = False
     sel = selectors.DefaultSelector()
     sel.register(ep.vehicle, selectors.EVENT_READ)
     sel.register(ep.gcs, selectors.EVENT_READ)
-    hv, hg = heartbeat(VEHICLE_SYSID), heartbeat(GCS_SYSID)
+    hv, hg = vehicle_heartbeat(), gcs_heartbeat()
     try:
         while not (got_v and got_g):
+            ep.check_alive()
             if time.monotonic() > deadline:
-                raise RuntimeError("forwarder did not pass heartbeats both ways")
+                tail = ep.log.read_text(errors="replace")[-2000:] if ep.log and ep.log.exists() else ""
+                raise RuntimeError(f"forwarder did not pass heartbeats both ways in {timeout:.0f} s:\n{tail}")
             ep.vehicle.sendto(hv, ep.vehicle_dest)
             if ep.gcs_dest is not None:
                 ep.gcs.sendto(hg, ep.gcs_dest)
@@ -217,27 +388,44 @@ def handshake(ep: Endpoints, timeout: float = 60.0) -> None:
                         data, addr = s.recvfrom(65536)
                     except BlockingIOError:
                         break
-                    if s is ep.gcs and data[:1] == b"\xfd" and data[5] == VEHICLE_SYSID:
+                    except OSError:
+                        continue
+                    if s is ep.gcs and is_vehicle_heartbeat(data):
                         got_g = True
                         if ep.gcs_dest is None:
                             ep.gcs_dest = addr
-                    elif s is ep.vehicle and data[:1] == b"\xfd" and data[5] == GCS_SYSID:
+                    elif s is ep.vehicle and len(data) > 7 and data[0] == 0xFD and data[7] == MSG_HEARTBEAT \
+                            and data[5] == GCS_SYSID:
                         got_v = True
-        time.sleep(0.2)
-        drain(ep.vehicle)
-        drain(ep.gcs)
     finally:
         sel.close()
+    drain(ep.vehicle)
+    drain(ep.gcs)
 
 
-def drain(s: socket.socket) -> int:
-    n = 0
-    while True:
-        try:
-            s.recv(65536)
-            n += 1
-        except BlockingIOError:
-            return n
+class Keepalive:
+    """A vehicle HEARTBEAT every 0.5 s to the gateway while other forwarders are measured, so that it never
+    sees its vehicle vanish (3 s of silence) and reappear (a burst of interval and parameter requests)."""
+
+    def __init__(self, eps: list[Endpoints]) -> None:
+        self.eps = eps
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="keepalive", daemon=True)
+
+    def _run(self) -> None:
+        hb = vehicle_heartbeat()
+        while not self._stop.wait(0.5):
+            for ep in self.eps:
+                with contextlib.suppress(OSError):
+                    ep.vehicle.sendto(hb, ep.vehicle_dest)
+
+    def __enter__(self) -> "Keepalive":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(2)
 
 
 # -------------------------------------------------------------------------------------- latency
@@ -245,53 +433,129 @@ def drain(s: socket.socket) -> int:
 class Latency:
     p50_us: float
     p99_us: float
+    sent: int
+    received: int
     loss: float
+    unchanged: int = 0          # guarded direction: thrust arrived as sent
+    rewritten: int = 0          # guarded direction: thrust arrived changed
+    rewritten_thrust: list[float] = field(default_factory=list)   # a few of the changed values
 
 
-def measure_latency(tx: socket.socket, dest: tuple, rx: socket.socket, sysid: int, rate_hz: float,
-                    duration_s: float) -> Latency:
-    """Send at rate_hz for duration_s from tx to dest; receive on rx in the same loop."""
-    n = int(rate_hz * duration_s)
-    period_ns = int(1e9 / rate_hz)
+def percentile(sorted_vals: list[int], q: float) -> float:
+    return sorted_vals[min(len(sorted_vals) - 1, int(len(sorted_vals) * q))] / 1000.0
+
+
+def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: float,
+                    seqs: SeqCounter) -> Latency:
+    """Probes at rate_hz for duration_s in `direction`; receive both sockets in the same loop.
+
+    v->g: the probes are the telemetry mix (ATTITUDE / LOCAL_POSITION_NED alternating), plus a HEARTBEAT
+    at 1 Hz (not timed). g->v: the probes are SET_ATTITUDE_TARGET; the vehicle side sends its telemetry at
+    TELEMETRY_HZ (+ HEARTBEAT 1 Hz) from TELEMETRY_LEAD_S before the first probe until the last reply.
+    Sends that fall behind by more than 5 periods (the process was descheduled) are skipped, not burst.
+    """
+    guarded = direction == "g->v"
+    n = max(1, int(rate_hz * duration_s))
+    base = seqs.take(n)
+    if guarded:
+        probes = [attitude_target(base + i) for i in range(n)]
+        tx, dest, rx = ep.gcs, ep.gcs_dest, ep.vehicle
+        n_tel = int((duration_s + TELEMETRY_LEAD_S + TELEMETRY_TAIL_S + 1.0) * TELEMETRY_HZ)
+        tel_base = seqs.take(n_tel) & ~1
+        tel = [telemetry(tel_base + i) for i in range(n_tel)]
+        tel_period = int(1e9 / TELEMETRY_HZ)
+    else:
+        probes = [telemetry(base + i) for i in range(n)]
+        tx, dest, rx = ep.vehicle, ep.vehicle_dest, ep.gcs
+        tel, tel_period = [], 0
+    period = int(1e9 / rate_hz)
+    hb = vehicle_heartbeat()
+    drain(ep.vehicle)
+    drain(ep.gcs)
     sel = selectors.DefaultSelector()
-    sel.register(rx, selectors.EVENT_READ)
+    sel.register(ep.vehicle, selectors.EVENT_READ)
+    sel.register(ep.gcs, selectors.EVENT_READ)
+    sent_at: dict[int, int] = {}
     lat: dict[int, int] = {}
+    thrust_of: dict[int, float] = {}
     now = time.perf_counter_ns
-    t_next = now() + period_ns
-    sent = 0
-    end = None
+    t0 = now()
+    t_probe = t0 + (int(TELEMETRY_LEAD_S * 1e9) if guarded else 0)
+    t_tel = t0
+    t_hb = t0
+    i_probe = i_tel = 0
+    end = tel_end = 1 << 62        # replies awaited until `end`; vehicle side sends until `tel_end`
     try:
         while True:
             t = now()
-            if sent < n and t >= t_next:
-                tx.sendto(time_frame(sysid, sent, now()), dest)
-                sent += 1
-                t_next += period_ns
-                if sent == n:
+            if i_probe < n and t >= t_probe:
+                seq = base + i_probe
+                sent_at[seq] = now()
+                try:
+                    tx.sendto(probes[i_probe], dest)
+                except OSError:
+                    pass
+                i_probe += 1
+                t_probe += period
+                if t - t_probe > 5 * period:
+                    t_probe = t + period
+                if i_probe == n:
                     end = t + 500_000_000
+                    tel_end = t + int(TELEMETRY_TAIL_S * 1e9) if guarded else t
                 continue
-            if end is not None and (t >= end or len(lat) == n):
+            if i_tel < len(tel) and t >= t_tel and t < tel_end:
+                with contextlib.suppress(OSError):
+                    ep.vehicle.sendto(tel[i_tel], ep.vehicle_dest)
+                i_tel += 1
+                t_tel += tel_period
+                if t - t_tel > 5 * tel_period:
+                    t_tel = t + tel_period
+                continue
+            if t >= t_hb and t < tel_end:
+                with contextlib.suppress(OSError):
+                    ep.vehicle.sendto(hb, ep.vehicle_dest)
+                t_hb += 1_000_000_000
+                continue
+            if i_probe == n and (t >= end or len(lat) == n) and (t >= tel_end or i_tel >= len(tel)):
                 break
-            wait = (t_next - t) if sent < n else (end - t)
-            for _key, _ in sel.select(max(0.0, wait / 1e9)):
+            due = t_probe if i_probe < n else (tel_end if len(lat) == n else min(end, tel_end))
+            if t < tel_end:
+                due = min(due, t_hb, t_tel if i_tel < len(tel) else due)
+            for key, _ in sel.select(max(0.0, (due - t) / 1e9)):
+                s = key.fileobj
                 while True:
                     try:
-                        data = rx.recv(65536)
+                        data = s.recv(65536)
                     except BlockingIOError:
                         break
+                    except OSError:
+                        continue
                     t_rx = now()
-                    parsed = parse_time_frame(data, sysid)
-                    if parsed is not None:
-                        lat.setdefault(parsed[1], t_rx - parsed[0])
+                    if s is not rx:
+                        continue
+                    if guarded:
+                        parsed = parse_attitude_target(data)
+                        if parsed is None:
+                            continue
+                        seq, thrust = parsed
+                    else:
+                        seq = parse_telemetry(data)
+                        thrust = THRUST
+                    ts = sent_at.get(seq)
+                    if ts is not None and seq not in lat:
+                        lat[seq] = t_rx - ts
+                        thrust_of[seq] = thrust
     finally:
         sel.close()
-    skip = min(len(lat) // 20, int(rate_hz * 0.1))   # drop the first 0.1 s (or 5 %): warm-up
-    vals = sorted(v for k, v in lat.items() if k >= skip)
-    if not vals:
-        return Latency(float("nan"), float("nan"), 1.0)
-    p50 = vals[len(vals) // 2] / 1000
-    p99 = vals[min(len(vals) - 1, int(len(vals) * 0.99))] / 1000
-    return Latency(p50, p99, 1 - len(lat) / n)
+    skip = min(n // 20, int(rate_hz * WARMUP_S))
+    vals = sorted(v for k, v in lat.items() if k >= base + skip)
+    sent = len(sent_at)
+    changed = [x for x in thrust_of.values() if x != THRUST]
+    out = Latency(float("nan"), float("nan"), sent, len(lat), 1 - len(lat) / sent if sent else 1.0,
+                  len(thrust_of) - len(changed), len(changed), sorted(set(round(x, 4) for x in changed))[:5])
+    if vals:
+        out.p50_us, out.p99_us = percentile(vals, 0.5), percentile(vals, 0.99)
+    return out
 
 
 # ----------------------------------------------------------------------------------- saturation
@@ -299,218 +563,350 @@ def measure_latency(tx: socket.socket, dest: tuple, rx: socket.socket, sysid: in
 class Throughput:
     offered: int       # msg/s, 0 = unpaced
     sent_rate: float   # msg/s actually sent
-    delivered: float   # msg/s received
+    delivered: float   # msg/s received (first to last reception)
     loss: float
 
 
-POOL = 4096     # distinct frames the saturation sender cycles through (sequence numbers mod POOL)
+def saturation_frames(base: int, n: int) -> list[bytes]:
+    """The telemetry mix: ATTITUDE / LOCAL_POSITION_NED alternating, a HEARTBEAT every HEARTBEAT_EVERY."""
+    hbs = [vehicle_heartbeat(1 + k) for k in range(255)]      # header seq 1..255 (the keepalive's is 0)
+    return [hbs[(i // HEARTBEAT_EVERY) % 255] if i % HEARTBEAT_EVERY == HEARTBEAT_EVERY - 1 else telemetry(base + i)
+            for i in range(n)]
 
 
-def _sender(sock: socket.socket, dest: tuple, rate: int, duration_s: float, go, result) -> None:
-    """Send `rate` msg/s (0: as fast as possible) for duration_s; report (sent, elapsed s)."""
-    frames = [time_frame(VEHICLE_SYSID, i, 0) for i in range(POOL)]
+def _sender(sock: socket.socket, dest: tuple, base: int, n: int, rate: int, duration_s: float,
+            ready, go, result) -> None:
+    """Send the n prepared frames at `rate` msg/s (0: as fast as possible, at most duration_s)."""
+    frames = saturation_frames(base, n)
     sendto = sock.sendto
+    ready.send(True)
     go.wait()
     t0 = time.perf_counter()
     sent = 0
     if rate:
-        n = int(rate * duration_s)
         per_s = float(rate)
         while sent < n:
             target = min(n, int((time.perf_counter() - t0) * per_s) + 1)
             while sent < target:
                 try:
-                    sendto(frames[sent % POOL], dest)
-                except BlockingIOError:
+                    sendto(frames[sent], dest)
+                except OSError:
                     pass
                 sent += 1
             if sent < n:
                 time.sleep(0.0005)
     else:
         deadline = t0 + duration_s
-        while True:
-            for f in frames:
+        while sent < n:
+            for f in frames[sent:sent + 1024]:
                 try:
                     sendto(f, dest)
-                except BlockingIOError:
+                except OSError:
                     pass
-            sent += POOL
+            sent = min(n, sent + 1024)
             if time.perf_counter() > deadline:
                 break
     result.send((sent, time.perf_counter() - t0))
 
 
-def _receiver(sock: socket.socket, go, stop, result) -> None:
-    """Count SYSTEM_TIME frames from the vehicle; report (count, first-to-last receive time s)."""
-    count = 0
+def _receiver(sock: socket.socket, base: int, n: int, go, stop, result) -> None:
+    """Count the fake vehicle's frames of this step: distinct telemetry sequence numbers in
+    [base, base + n) and the step's heartbeats (header seq != 0; the keepalive's have seq 0)."""
+    seen: set[int] = set()
+    add = seen.add
+    heartbeats = 0
     sel = selectors.DefaultSelector()
     sel.register(sock, selectors.EVENT_READ)
     go.wait()
     recv = sock.recv
     now = time.perf_counter
-    first = last = 0.0
+    first = last = stop_seen = 0.0
+    u32 = _U32.unpack_from
+    end = base + n
     while True:
         if not sel.select(0.05):
-            if stop.is_set() and now() - last > 0.3:
-                break
+            if stop.is_set():
+                if not stop_seen:
+                    stop_seen = now()
+                if now() - max(last, stop_seen) > 0.3:
+                    break
             continue
+        got = False
         while True:
             try:
-                data = recv(65536)
+                d = recv(65536)
             except BlockingIOError:
                 break
-            if len(data) >= 12 and data[7] == MSG_SYSTEM_TIME and data[5] == VEHICLE_SYSID:
-                count += 1
-        last = now()
-        if not first:
-            first = last
-    result.send((count, last - first))
+            except OSError:
+                continue
+            if len(d) >= 14 and d[5] == VEHICLE_SYSID and d[6] == VEHICLE_COMPID:
+                m = d[7]
+                if m == MSG_ATTITUDE or m == MSG_LOCAL_POSITION_NED:
+                    s = u32(d, 10)[0]
+                    if base <= s < end:
+                        add(s)
+                        got = True
+                elif m == MSG_HEARTBEAT and d[4]:
+                    heartbeats += 1
+                    got = True
+        if got:
+            last = now()
+            if not first:
+                first = last
+    result.send((len(seen) + heartbeats, last - first))
 
 
-def measure_throughput(ep: Endpoints, rate: int, duration_s: float) -> Throughput:
-    """Offer vehicle->GCS traffic at `rate` (0: unpaced) from one process, count it in another.
+def measure_throughput(ep: Endpoints, rate: int, duration_s: float, seqs: SeqCounter) -> Throughput:
+    """Offer the telemetry mix vehicle -> GCS at `rate` (0: unpaced) from one process, count it in another.
 
-    delivered = frames received / time from first to last reception (for a saturated forwarder:
-    the rate it forwards at); loss = 1 - received / sent.
+    delivered = frames received / time from first to last reception; loss = 1 - received / sent.
     """
+    n = int(rate * duration_s) if rate else int(UNPACED_POOL_PER_S * duration_s)
+    base = seqs.take(n)
     ctx = mp.get_context("fork")
     go, stop = ctx.Event(), ctx.Event()
-    s_out, s_in = ctx.Pipe()
-    r_out, r_in = ctx.Pipe()
-    rx = ctx.Process(target=_receiver, args=(ep.gcs, go, stop, r_in))
-    tx = ctx.Process(target=_sender, args=(ep.vehicle, ep.vehicle_dest, rate, duration_s, go, s_in))
+    ready_out, ready_in = ctx.Pipe(False)
+    s_out, s_in = ctx.Pipe(False)
+    r_out, r_in = ctx.Pipe(False)
+    drain(ep.gcs)
+    rx = ctx.Process(target=_receiver, args=(ep.gcs, base, n, go, stop, r_in), daemon=True)
+    tx = ctx.Process(target=_sender, args=(ep.vehicle, ep.vehicle_dest, base, n, rate, duration_s,
+                                           ready_in, go, s_in), daemon=True)
     rx.start()
     tx.start()
-    time.sleep(0.3)                                     # the sender builds its frames
-    go.set()
-    sent, elapsed = s_out.recv()
-    tx.join()
-    stop.set()
-    received, span = r_out.recv()
-    rx.join()
-    return Throughput(rate, sent / elapsed, received / span if span > 0 else 0.0,
-                      1 - received / sent if sent else 1.0)
+    try:
+        if not ready_out.poll(60):
+            raise RuntimeError("saturation sender did not get ready")
+        ready_out.recv()
+        go.set()
+        if not s_out.poll(duration_s * 3 + 60):
+            raise RuntimeError("saturation sender did not finish")
+        sent, elapsed = s_out.recv()
+        stop.set()
+        if not r_out.poll(60):
+            raise RuntimeError("saturation receiver did not finish")
+        received, span = r_out.recv()
+    finally:
+        for p in (tx, rx):
+            p.join(5)
+            if p.is_alive():
+                p.kill()
+                p.join(5)
+    drain(ep.vehicle)
+    return Throughput(rate, sent / elapsed if elapsed > 0 else 0.0, received / span if span > 0 else 0.0,
+                      max(0.0, 1 - received / sent) if sent else 1.0)
+
+
+# ------------------------------------------------------------------------------------- gateway log
+_STATUS = re.compile(r"filter dec (\d+) int (\d+) fb (\d+)")
+
+
+def gateway_counters(log: Path | None) -> dict[str, int] | None:
+    """The filter counters of the gateway's last status line (decisions, interventions, fallbacks)."""
+    if log is None or not log.exists():
+        return None
+    found = _STATUS.findall(log.read_text(errors="replace"))
+    if not found:
+        return None
+    dec, inter, fb = map(int, found[-1])
+    return {"decisions": dec, "interventions": inter, "fallbacks": fb}
 
 
 # ------------------------------------------------------------------------------------------- main
 @dataclass
 class Result:
-    latency: dict[tuple[str, int], list[Latency]] = field(default_factory=dict)   # (direction, rate)
-    throughput: dict[int, list[Throughput]] = field(default_factory=dict)
+    latency: dict[str, list[Latency]] = field(default_factory=dict)        # "v->g 1000" -> per repeat
+    throughput: dict[str, list[Throughput]] = field(default_factory=dict)  # "40000" / "0"
 
 
-def make_forwarders(only: set[str] | None) -> list[Forwarder]:
+def make_forwarders(names: list[str], gateway_root: Path = REPO) -> list[Forwarder]:
     me = [sys.executable, str(Path(__file__).resolve())]
-    fws: list[Forwarder] = [
-        Direct("direct", "no hop"),
-        Process("copy", lambda a, b: me + ["--relay", str(a), str(b)], "bare Python socket copy (baseline)"),
-        Process("router", lambda a, b: me + ["--router", str(a), str(b)], "gateway.mavlink.router.Router alone"),
-    ]
-    if (REPO / "gateway" / "cli.py").exists():
-        fws.append(Process("gateway", lambda a, b: [sys.executable, "-m", "gateway.cli",
+    known: dict[str, Forwarder] = {
+        "direct": Direct("direct", "no hop (floor)"),
+        "copy": Process("copy", lambda a, b: me + ["--relay", str(a), str(b)], "bare Python socket copy (baseline)"),
+        "gateway": Process("gateway", lambda a, b: [sys.executable, "-m", "gateway.cli",
                                                      "--vehicle", f"udpin:127.0.0.1:{a}",
-                                                     "--gcs", f"udpin:127.0.0.1:{b}"],
-                           "python -m gateway.cli (full gateway, default config)"))
-    else:
-        fws.append(Process("gateway", lambda a, b: me + ["--router", str(a), str(b)],
-                           "gateway/cli.py missing: minimal Router runner instead"))
-    mavproxy = shutil.which("mavproxy.py")
+                                                     "--gcs", f"udpin:127.0.0.1:{b}",
+                                                     "--no-tlog"],
+                           "python -m gateway.cli (full gateway, default config)"
+                           + ("" if gateway_root == REPO else f", from {gateway_root}"), root=gateway_root),
+        "router": Process("router", lambda a, b: me + ["--router", str(a), str(b)],
+                          "gateway.mavlink.router.Router alone, no hooks"),
+    }
+    mavproxy = shutil.which("mavproxy.py") or shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
     if mavproxy:
-        fws.append(Process("mavproxy", lambda a, b: [sys.executable, mavproxy, f"--master=udpin:127.0.0.1:{a}",
-                                                      f"--out=udpout:127.0.0.1:{b}", "--daemon",
-                                                      "--state-basedir=.", "--nowait"],
-                           "MAVProxy --daemon", gcs_out=True))
-    return [f for f in fws if only is None or f.name in only]
+        known["mavproxy"] = Process("mavproxy", lambda a, b: [sys.executable, mavproxy,
+                                                               f"--master=udpin:127.0.0.1:{a}",
+                                                               f"--out=udpout:127.0.0.1:{b}", "--daemon",
+                                                               "--state-basedir=.", "--nowait"],
+                                    "MAVProxy --daemon", gcs_out=True)
+    out = []
+    for name in names:
+        if name not in known:
+            if name == "mavproxy":
+                print("bench: mavproxy.py not installed, skipped", file=sys.stderr)
+                continue
+            raise SystemExit(f"bench: unknown forwarder {name!r} (known: {', '.join(known)})")
+        out.append(known[name])
+    return out
+
+
+def med(xs) -> float:
+    xs = [x for x in xs if x == x]
+    return statistics.median(xs) if xs else float("nan")
+
+
+def summarize(fws: list[Forwarder], results: dict[str, Result], rates: tuple[int, ...],
+              sat_rates: tuple[int, ...], counters: dict[str, dict | None]) -> dict:
+    """Medians, ratios, verdicts: the JSON document (the Markdown report is printed from it)."""
+    base = "copy" if "copy" in results else None
+    summary: dict = {"forwarders": {}, "targets": {}}
+    for fw in fws:
+        r = results[fw.name]
+        lat = {}
+        for d in DIRECTIONS:
+            for rate in rates:
+                key = f"{d} {rate}"
+                vals = r.latency.get(key, [])
+                if not vals:
+                    continue
+                ratio = float("nan")
+                if base is not None and results[base].latency.get(key):
+                    ratio = med(x.p50_us / b.p50_us for x, b in zip(vals, results[base].latency[key]))
+                lat[key] = {"p50_us": med(v.p50_us for v in vals), "p99_us": med(v.p99_us for v in vals),
+                            "p50_x_copy": ratio, "loss": med(v.loss for v in vals),
+                            "sent": sum(v.sent for v in vals), "received": sum(v.received for v in vals),
+                            "unchanged": sum(v.unchanged for v in vals),
+                            "rewritten": sum(v.rewritten for v in vals),
+                            "rewritten_thrust": sorted({t for v in vals for t in v.rewritten_thrust})[:5]}
+        sat = {}
+        max_ok = 0.0
+        for rate in sat_rates:
+            ts = r.throughput.get(str(rate), [])
+            if not ts:
+                continue
+            delivered, loss = med(t.delivered for t in ts), med(t.loss for t in ts)
+            sat[str(rate)] = {"offered": rate, "sent_rate": med(t.sent_rate for t in ts),
+                              "delivered": delivered, "loss": loss}
+            if loss < LOSS_OK:
+                max_ok = max(max_ok, delivered)
+        summary["forwarders"][fw.name] = {"note": fw.note, "latency": lat, "saturation": sat,
+                                          "max_ok_msg_s": max_ok if sat else float("nan"),
+                                          "gateway_counters": counters.get(fw.name)}
+    g = summary["forwarders"].get("gateway")
+    if g is not None:
+        t = summary["targets"]
+        for d in DIRECTIONS:
+            x = g["latency"].get(f"{d} 1000")
+            if x:
+                t[f"{d} p50 at 1 kHz <= {TARGET_RATIO} x copy"] = {"measured": x["p50_x_copy"],
+                                                                  "met": x["p50_x_copy"] <= TARGET_RATIO}
+            for rate in rates:
+                x = g["latency"].get(f"{d} {rate}")
+                if x:
+                    t[f"{d} p99 at {rate} Hz <= 1 ms"] = {"measured": x["p99_us"],
+                                                         "met": x["p99_us"] <= TARGET_P99_US}
+        s40 = g["saturation"].get(str(TARGET_RATE))
+        if s40:
+            t[f"{TARGET_RATE // 1000}k msg/s telemetry mix, loss < 0.1 %"] = {
+                "measured": s40["loss"], "met": s40["loss"] < LOSS_OK}
+        x = g["latency"].get("g->v 1000") or g["latency"].get("g->v 100")
+        if x:
+            t["guarded frames judged and passed unchanged (thrust 0.5)"] = {
+                "measured": f"{x['unchanged']} unchanged, {x['rewritten']} rewritten, "
+                            f"{x['sent'] - x['received']} lost of {x['sent']}",
+                "met": x["unchanged"] > 0 and x["rewritten"] == 0}
+    return summary
 
 
 def fmt(x: float, digits: int = 0) -> str:
-    return "-" if x != x else f"{x:,.{digits}f}"
+    return "-" if x is None or x != x else f"{x:,.{digits}f}"
 
 
-def report(fws: list[Forwarder], results: dict[str, Result], rates: tuple[int, ...], repeats: int) -> str:
-    lines = []
-    med = statistics.median
-
-    def lat(name: str, d: str, r: int) -> Latency | None:
-        vals = results[name].latency.get((d, r))
-        if not vals:
-            return None
-        return Latency(med(v.p50_us for v in vals), med(v.p99_us for v in vals), med(v.loss for v in vals))
-
-    base = "copy" if "copy" in results else None
-
-    def slot_ratio(name: str, d: str, r: int) -> float:
-        """Median over repeats of p50 / copy p50, each pair measured back to back."""
-        if base is None:
-            return float("nan")
-        pairs = zip(results[name].latency[(d, r)], results[base].latency[(d, r)])
-        return med(x.p50_us / b.p50_us for x, b in pairs)
-
-    lines.append(f"One-way latency, us (median over {repeats} repeats); x copy = median of the per-repeat "
-                 "ratios p50 / socket-copy p50")
-    groups = [(d, r) for d in ("v->g", "g->v") for r in rates]
-    lines.append(f"{'':<10}" + "".join(f" | {f'{d} {r} Hz':^22}" for d, r in groups))
-    head = f"{'forwarder':<10}" + "".join(f" | {'p50':>7}{'p99':>8}{'x copy':>7}" for _ in groups)
-    lines.append(head)
-    lines.append("-" * len(head))
-    losses = []
-    for fw in fws:
-        row = f"{fw.name:<10}"
-        for d, r in groups:
-            x = lat(fw.name, d, r)
+def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], meta: dict) -> str:
+    lines = [f"### One-way latency, us (median over {meta['repeats']} repeats; x copy = median of the "
+             "per-repeat ratios p50 / socket-copy p50)", ""]
+    head = "| forwarder | direction |" + "".join(f" p50 {r} Hz | p99 {r} Hz | x copy {r} Hz |" for r in rates) \
+        + " loss | guarded: unchanged / rewritten / lost |"
+    lines += [head, "|" + "---|" * (head.count("|") - 1)]
+    for name, f in summary["forwarders"].items():
+        for d in DIRECTIONS:
+            cells = []
+            loss = 0.0
+            guard = ""
+            for r in rates:
+                x = f["latency"].get(f"{d} {r}")
+                if x is None:
+                    cells += ["", "", ""]
+                    continue
+                cells += [fmt(x["p50_us"]), fmt(x["p99_us"]), fmt(x["p50_x_copy"], 2)]
+                loss = max(loss, x["loss"])
+                if d == "g->v":
+                    u, w, lost = x["unchanged"], x["rewritten"], x["sent"] - x["received"]
+                    guard = (guard + "; " if guard else "") + f"{r} Hz: {u} / {w} / {lost}"
+                    if x["rewritten_thrust"]:
+                        guard += f" (thrust {', '.join(map(str, x['rewritten_thrust']))})"
+            if d == "g->v" and f.get("gateway_counters"):
+                c = f["gateway_counters"]
+                guard += f"; gateway: {c['decisions']} decisions, {c['interventions']} int, {c['fallbacks']} fb"
+            lines.append(f"| {name} | {d} | " + " | ".join(cells) + f" | {loss:.2%} | {guard} |")
+    lines += ["", f"### Saturation, vehicle -> GCS telemetry mix: delivered msg/s (loss) per offered rate; "
+              "max ok = highest delivered rate with < 0.1 % loss", ""]
+    head = "| forwarder |" + "".join(f" {'unpaced' if r == 0 else f'{r // 1000}k'} |" for r in sat_rates) \
+        + " max ok | x copy |"
+    lines += [head, "|" + "---|" * (head.count("|") - 1)]
+    copy_ok = summary["forwarders"].get("copy", {}).get("max_ok_msg_s", float("nan"))
+    for name, f in summary["forwarders"].items():
+        cells = []
+        for r in sat_rates:
+            x = f["saturation"].get(str(r))
             if x is None:
-                row += f" | {'':>22}"
+                cells.append("")
                 continue
-            row += f" | {fmt(x.p50_us):>7}{fmt(x.p99_us):>8}{fmt(slot_ratio(fw.name, d, r), 2):>7}"
-            if x.loss > 0:
-                losses.append(f"{fw.name} {d} {r} Hz {x.loss:.2%}")
-        lines.append(row)
-    lines.append("latency-run loss (median): " + (", ".join(losses) if losses else "none"))
-    lines.append("")
-    lines.append("Saturation, vehicle -> GCS: delivered msg/s (loss) per offered rate; "
-                 "'max ok' = highest delivered rate with < 0.1 % loss")
-    sat_rates = sorted({t.offered for r in results.values() for ts in r.throughput.values() for t in ts},
-                       key=lambda x: x or 1e12)
-    head = f"{'forwarder':<10}" + "".join(f" | {('unpaced: sent -> got' if r == 0 else f'{r // 1000}k offered'):>26}"
-                                          for r in sat_rates) + " |  max ok | x copy"
-    lines.append(head)
-    lines.append("-" * len(head))
-
-    def max_ok(name: str) -> float:
-        ok = 0.0
-        for r in sat_rates:
-            ts = results[name].throughput.get(r)
-            if ts and med(t.loss for t in ts) < LOSS_OK:
-                ok = max(ok, med(t.delivered for t in ts))
-        return ok
-
-    for fw in fws:
-        row = f"{fw.name:<10}"
-        for r in sat_rates:
-            ts = results[fw.name].throughput.get(r)
-            if not ts:
-                row += f" | {'':>26}"
-                continue
-            cell = f"{fmt(med(t.delivered for t in ts))} ({med(t.loss for t in ts):.2%})"
+            cell = f"{fmt(x['delivered'])} ({x['loss']:.2%})"
             if r == 0:
-                cell = f"{fmt(med(t.sent_rate for t in ts) / 1000)}k -> " + cell
-            row += f" | {cell:>26}"
-        ok = max_ok(fw.name)
-        ratio = ok / max_ok(base) if base and max_ok(base) else float("nan")
-        row += f" | {fmt(ok):>7} | {fmt(ratio, 2):>6}"
-        lines.append(row)
-    lines.append("")
-    for fw in fws:
-        lines.append(f"  {fw.name:<9} {fw.note}")
+                cell = f"{fmt(x['sent_rate'] / 1000)}k sent -> " + cell
+            cells.append(cell)
+        ok = f["max_ok_msg_s"]
+        ratio = ok / copy_ok if copy_ok and copy_ok == copy_ok else float("nan")
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {fmt(ok)} | {fmt(ratio, 2)} |")
+    if summary["targets"]:
+        lines += ["", "### Gateway targets", "", "| target | measured | met |", "|---|---|---|"]
+        for k, v in summary["targets"].items():
+            m = v["measured"]
+            if isinstance(m, float):
+                m = f"{m:.2%}" if "loss" in k else (f"{m:.2f} x" if "copy" in k else f"{m:,.0f} us")
+            lines.append(f"| {k} | {m} | {'yes' if v['met'] else '**NO**'} |")
+    lines += ["", f"Run: {meta['started']}, {meta['cpus']} CPUs, load average at start {meta['load_start']}, "
+              f"at end {meta['load_end']}; {meta['repeats']} repeats, {meta['duration_s']} s per run, "
+              f"{meta['elapsed_s']:.0f} s in all.", ""]
+    for name, f in summary["forwarders"].items():
+        lines.append(f"- {name}: {f['note']}")
     return "\n".join(lines)
+
+
+def jsonable(x):
+    if isinstance(x, float) and x != x:
+        return None
+    if isinstance(x, dict):
+        return {k: jsonable(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [jsonable(v) for v in x]
+    return x
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--quick", action="store_true", help="shorter runs (about a third of the time)")
-    ap.add_argument("--only", help="comma-separated forwarder names")
+    ap.add_argument("--repeats", type=int, default=None, help="repeats (default 5, --quick 1)")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="s per 1 kHz latency run and per saturation step; 100 Hz runs last twice as long "
+                         "(default 1.5, --quick 0.3)")
+    ap.add_argument("--quick", action="store_true", help="smoke configuration: 1 repeat, 0.3 s, saturation at 40k only")
+    ap.add_argument("--only", help="comma-separated forwarders (default direct,copy,gateway,mavproxy; also: router)")
     ap.add_argument("--no-saturation", action="store_true")
+    ap.add_argument("--gateway-root", type=Path, default=REPO, metavar="DIR",
+                    help="run the gateway package found in DIR (e.g. an exported commit; default: this repository)")
+    ap.add_argument("--json", type=Path, metavar="FILE", help="write the results (summary and per repeat) here")
     ap.add_argument("--relay", nargs=2, type=int, metavar=("PORT_A", "PORT_B"), help=argparse.SUPPRESS)
     ap.add_argument("--router", nargs=2, type=int, metavar=("PORT_A", "PORT_B"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -520,38 +916,63 @@ def main(argv: list[str] | None = None) -> int:
     if args.router:
         run_router(*args.router)
         return 0
-    lat_s = {100: 1.0 if args.quick else 2.0, 1000: 0.5 if args.quick else 1.5}
-    sat_s = 0.5 if args.quick else 1.0
-    rates = (100, 1000)
-    fws = make_forwarders(set(args.only.split(",")) if args.only else None)
+    repeats = args.repeats if args.repeats is not None else (1 if args.quick else 5)
+    duration = args.duration if args.duration is not None else (0.3 if args.quick else 1.5)
+    names = args.only.split(",") if args.only else (["direct", "copy", "gateway"] if args.quick
+                                                    else ["direct", "copy", "gateway", "mavproxy"])
+    sat_rates: tuple[int, ...] = () if args.no_saturation else ((TARGET_RATE,) if args.quick else SATURATION_RATES)
+    lat_s = {100: 2 * duration, 1000: duration}
+    fws = make_forwarders(names, args.gateway_root.resolve())
     results = {fw.name: Result() for fw in fws}
-    with tempfile.TemporaryDirectory(prefix="bench_router_") as tmp, contextlib.ExitStack() as stack:
-        eps = {}
-        for fw in fws:                                  # all up at once; idle ones cost nothing
-            eps[fw.name] = stack.enter_context(fw.started(Path(tmp)))
-            handshake(eps[fw.name])
-        for rep in range(args.repeats):
-            t0 = time.monotonic()
-            for r in rates:                             # interleaved: every forwarder measured in each
-                for d in ("v->g", "g->v"):              # slot, one after the other (load drift cancels
-                    for fw in fws:                      # in the per-slot ratios)
-                        ep = eps[fw.name]
-                        if d == "v->g":
-                            m = measure_latency(ep.vehicle, ep.vehicle_dest, ep.gcs, VEHICLE_SYSID, r, lat_s[r])
-                        else:
-                            m = measure_latency(ep.gcs, ep.gcs_dest, ep.vehicle, GCS_SYSID, r, lat_s[r])
-                        results[fw.name].latency.setdefault((d, r), []).append(m)
-            if not args.no_saturation:
-                for r in SATURATION_RATES:
-                    for fw in fws:
-                        ep = eps[fw.name]
-                        results[fw.name].throughput.setdefault(r, []).append(measure_throughput(ep, r, sat_s))
-                        time.sleep(0.2)
-                        drain(ep.gcs)
-                        drain(ep.vehicle)
-            print(f"repeat {rep + 1}/{args.repeats} done in {time.monotonic() - t0:.1f} s",
-                  file=sys.stderr, flush=True)
-    print(report(fws, results, rates, args.repeats))
+    seqs = SeqCounter()
+    meta = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "cpus": os.cpu_count(),
+            "load_start": " ".join(f"{x:.2f}" for x in os.getloadavg()), "repeats": repeats,
+            "duration_s": duration, "rates_hz": list(RATES), "saturation_rates": list(sat_rates),
+            "forwarders": [fw.name for fw in fws], "argv": sys.argv,
+            "gateway_root": str(args.gateway_root.resolve())}
+    t_start = time.monotonic()
+    counters: dict[str, dict | None] = {}
+    with tempfile.TemporaryDirectory(prefix="bench_router_") as tmp:
+        eps: dict[str, Endpoints] = {}
+        with contextlib.ExitStack() as stack:
+            for fw in fws:                                  # all up at once; idle ones cost nothing
+                eps[fw.name] = stack.enter_context(fw.started(Path(tmp)))
+            for fw in fws:
+                handshake(eps[fw.name])
+            if "gateway" in eps:
+                stack.enter_context(Keepalive([eps["gateway"]]))
+            for rep in range(repeats):
+                t0 = time.monotonic()
+                order = fws[rep % len(fws):] + fws[:rep % len(fws)]
+                for r in RATES:                             # every forwarder measured in each slot, one after
+                    for d in DIRECTIONS:                    # the other (load drift cancels in the ratios)
+                        for fw in order:
+                            m = measure_latency(eps[fw.name], d, r, lat_s[r], seqs)
+                            results[fw.name].latency.setdefault(f"{d} {r}", []).append(m)
+                failed: set[str] = set()        # lost > 10 % at a lower paced rate in this repeat
+                for r in sat_rates:
+                    for fw in order:
+                        if r and fw.name in failed:
+                            continue
+                        t = measure_throughput(eps[fw.name], r, duration, seqs)
+                        results[fw.name].throughput.setdefault(str(r), []).append(t)
+                        if t.loss > SKIP_LOSS:
+                            failed.add(fw.name)
+                print(f"repeat {rep + 1}/{repeats} done in {time.monotonic() - t0:.1f} s",
+                      file=sys.stderr, flush=True)
+        # the forwarders are stopped: the gateway has written its final status line
+        for fw in fws:
+            counters[fw.name] = gateway_counters(eps[fw.name].log) if fw.name == "gateway" else None
+    meta["load_end"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    meta["elapsed_s"] = time.monotonic() - t_start
+    summary = summarize(fws, results, RATES, sat_rates, counters)
+    print(report(summary, RATES, sat_rates, meta))
+    if args.json:
+        doc = {"meta": meta, "summary": summary,
+               "per_repeat": {name: {"latency": {k: [asdict(x) for x in v] for k, v in r.latency.items()},
+                                     "throughput": {k: [asdict(x) for x in v] for k, v in r.throughput.items()}}
+                              for name, r in results.items()}}
+        args.json.write_text(json.dumps(jsonable(doc), indent=2) + "\n")
     return 0
 
 

@@ -1,0 +1,42 @@
+"""Smoke test of tools/bench_router.py: a tiny run (socket copy and gateway, 0.2 s per run, saturation at 40k
+msg/s only) must produce well-formed results, and the gateway must have forwarded the guarded
+SET_ATTITUDE_TARGET frames after judging them (thrust 0.5 arriving unchanged). No timing is asserted."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_bench_router_smoke(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, str(REPO / "tools" / "bench_router.py"), "--quick",
+                           "--only", "copy,gateway", "--duration", "0.2", "--json", str(out)],
+                          capture_output=True, text=True, timeout=180, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "| gateway | g->v |" in proc.stdout and "### Saturation" in proc.stdout
+    doc = json.loads(out.read_text())
+    fws = doc["summary"]["forwarders"]
+    assert set(fws) == {"copy", "gateway"}
+    for name, f in fws.items():
+        for key in ("v->g 100", "v->g 1000", "g->v 100", "g->v 1000"):
+            x = f["latency"][key]
+            assert x["received"] > 0, (name, key)
+            assert 0 < x["p50_us"] <= x["p99_us"], (name, key)
+            assert 0.0 <= x["loss"] <= 1.0
+            assert x["p50_x_copy"] is not None and math.isfinite(x["p50_x_copy"])
+        sat = f["saturation"]["40000"]
+        assert sat["delivered"] > 0 and 0.0 <= sat["loss"] <= 1.0
+    assert fws["copy"]["latency"]["v->g 1000"]["p50_x_copy"] == 1.0
+    for key in ("g->v 100", "g->v 1000"):
+        g = fws["gateway"]["latency"][key]
+        # judged and forwarded: the thrust decoded at the vehicle side is the 0.5 that was sent
+        assert g["unchanged"] > 0 and g["unchanged"] >= 0.9 * g["received"], g
+        assert g["unchanged"] + g["rewritten"] == g["received"]
+    counters = fws["gateway"]["gateway_counters"]
+    if counters is not None:          # the gateway's status line, when its format is the expected one
+        assert counters["decisions"] >= fws["gateway"]["latency"]["g->v 1000"]["unchanged"]
+    assert doc["per_repeat"]["gateway"]["latency"]["g->v 1000"][0]["sent"] > 0
