@@ -58,15 +58,16 @@ from typing import Any, Callable, Mapping
 
 import yaml
 
+from gateway.mavlink import messages
 from gateway.config import GatewayConfig
 from gateway.safety.config import ConfigError
 
-MAV_COMP_ID_ONBOARD_COMPUTER = 191
+MAV_COMP_ID_ONBOARD_COMPUTER = messages.MAV_COMP_ID_ONBOARD_COMPUTER
 
-MSG_PARAM_REQUEST_READ = 20
-MSG_PARAM_REQUEST_LIST = 21
-MSG_PARAM_VALUE = 22
-MSG_PARAM_SET = 23
+MSG_PARAM_REQUEST_READ = messages.PARAM_REQUEST_READ
+MSG_PARAM_REQUEST_LIST = messages.PARAM_REQUEST_LIST
+MSG_PARAM_VALUE = messages.PARAM_VALUE
+MSG_PARAM_SET = messages.PARAM_SET
 HANDLED_MSGIDS = (MSG_PARAM_REQUEST_READ, MSG_PARAM_REQUEST_LIST, MSG_PARAM_SET)
 
 MAV_PARAM_TYPE_UINT8 = 1
@@ -75,10 +76,10 @@ MAV_PARAM_TYPE_UINT16 = 3
 MAV_PARAM_TYPE_INT16 = 4
 MAV_PARAM_TYPE_UINT32 = 5
 MAV_PARAM_TYPE_INT32 = 6
-MAV_PARAM_TYPE_REAL32 = 9
+MAV_PARAM_TYPE_REAL32 = messages.MAV_PARAM_TYPE_REAL32
 
-SEVERITY_WARNING = 4
-SEVERITY_INFO = 6
+SEVERITY_WARNING = messages.SEVERITY_WARNING
+SEVERITY_INFO = messages.SEVERITY_INFO
 
 _PARAM_VALUE = struct.Struct("<fHH16sB")         # param_value, param_count, param_index, param_id, param_type
 _PARAM_SET = struct.Struct("<fBB16sB")           # param_value, target_system, target_component, param_id, param_type

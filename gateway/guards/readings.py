@@ -16,21 +16,21 @@ import struct
 from dataclasses import dataclass
 from typing import Iterable
 
-from gateway.mavlink import frames
 from gateway.safety.config import SafetyConfig
-from gateway.vehicle.state import MAV_AUTOPILOT_ARDUPILOTMEGA, VehicleState
+from gateway.mavlink import messages
+from gateway.vehicle.state import VehicleState
 
 # MAV_FRAME
-FRAME_GLOBAL = 0
-FRAME_LOCAL_NED = 1
-FRAME_GLOBAL_RELATIVE_ALT = 3
-FRAME_GLOBAL_INT = 5
-FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-FRAME_LOCAL_OFFSET_NED = 7
-FRAME_BODY_NED = 8
-FRAME_BODY_OFFSET_NED = 9
-FRAME_GLOBAL_TERRAIN_ALT = 10
-FRAME_GLOBAL_TERRAIN_ALT_INT = 11
+FRAME_GLOBAL = messages.dialect.MAV_FRAME_GLOBAL
+FRAME_LOCAL_NED = messages.dialect.MAV_FRAME_LOCAL_NED
+FRAME_GLOBAL_RELATIVE_ALT = messages.dialect.MAV_FRAME_GLOBAL_RELATIVE_ALT
+FRAME_GLOBAL_INT = messages.dialect.MAV_FRAME_GLOBAL_INT
+FRAME_GLOBAL_RELATIVE_ALT_INT = messages.dialect.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+FRAME_LOCAL_OFFSET_NED = messages.dialect.MAV_FRAME_LOCAL_OFFSET_NED
+FRAME_BODY_NED = messages.dialect.MAV_FRAME_BODY_NED
+FRAME_BODY_OFFSET_NED = messages.dialect.MAV_FRAME_BODY_OFFSET_NED
+FRAME_GLOBAL_TERRAIN_ALT = messages.dialect.MAV_FRAME_GLOBAL_TERRAIN_ALT
+FRAME_GLOBAL_TERRAIN_ALT_INT = messages.dialect.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
 AMSL_FRAMES = frozenset({FRAME_GLOBAL, FRAME_GLOBAL_INT})
 RELATIVE_FRAMES = frozenset({FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT})
 TERRAIN_FRAMES = frozenset({FRAME_GLOBAL_TERRAIN_ALT, FRAME_GLOBAL_TERRAIN_ALT_INT})
@@ -67,8 +67,7 @@ def clamp(value: float, interval: tuple[float, float]) -> float:
 
 def position_band(config: SafetyConfig) -> tuple[float, float]:
     """NED z band (relative to home) a position or altitude target is clamped into: the safe band shrunk
-    by position_margin (ceiling side always; floor side when a floor is configured, else +inf). Same as
-    `AltitudeFilter.clamp_position_z`."""
+    by position_margin (ceiling side always; floor side when a floor is configured, else +inf)."""
     lo = config.z_boundary_ned + config.position_margin_m
     floor = config.z_floor_boundary_ned
     return lo, (floor - config.position_margin_m if floor is not None else math.inf)
@@ -90,17 +89,7 @@ def home_amsl(state: VehicleState) -> float | None:
 
 
 def is_ardupilot(state: VehicleState) -> bool:
-    return state.heartbeat is not None and state.heartbeat.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA
-
-
-def targets_vehicle(state: VehicleState, target_system: int, target_component: int | None = None) -> bool:
-    """The message is addressed to the vehicle's autopilot (or broadcast). Before the vehicle is known,
-    anything addressed to system 0/1 and component 0/1 is taken as addressed to it."""
-    sysid = state.sysid if state.sysid is not None else 1
-    compid = state.compid if state.compid is not None else 1
-    if target_system not in (0, sysid):
-        return False
-    return target_component is None or target_component in (0, compid)
+    return state.heartbeat is not None and state.heartbeat.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA
 
 
 def put_float(payload: bytes, offset: int, value: float) -> bytes:
@@ -108,17 +97,3 @@ def put_float(payload: bytes, offset: int, value: float) -> bytes:
     buf = bytearray(payload)
     _FLOAT.pack_into(buf, offset, value)
     return bytes(buf)
-
-
-class ReplyIdentity:
-    """Frames sent in the name of another component (a COMMAND_ACK or MISSION_ACK answering for the vehicle
-    the command was addressed to), with a sequence counter of their own. Clients match such replies by
-    their source: MAVSDK accepts a COMMAND_ACK only from the component the command targeted."""
-
-    def __init__(self) -> None:
-        self._seq = 0
-
-    def frame(self, msgid: int, payload: bytes, sysid: int, compid: int) -> bytes:
-        f = frames.build_frame(msgid, payload, sysid, compid, self._seq)
-        self._seq = (self._seq + 1) & 0xFF
-        return f

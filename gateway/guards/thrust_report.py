@@ -15,14 +15,13 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-from gateway.component import Component, hold_mode_params
+from gateway.component import MAV_CMD_DO_SET_MODE, Component, hold_mode_params
 from gateway.flightlog import FlightLog
 from gateway.guards.attitude import Decision
 from gateway.mavlink import messages
 from gateway.vehicle.state import VehicleState
 
 HOLD_REQUEST_INTERVAL_S = 1.0
-MAV_CMD_DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
 
 
 @dataclass
