@@ -42,13 +42,13 @@ from gateway.flightlog import FlightLog
 from gateway.guards.attitude import ThrustGuard
 from gateway.guards.commands import CommandGuard
 from gateway.guards.events import GuardReporter
-from gateway.guards.mission import MissionGuard
 from gateway.guards.intervals import IntervalGuard
+from gateway.guards.manual import ManualGuard
+from gateway.guards.mission import MissionGuard
 from gateway.guards.mode import ModeGuard
 from gateway.guards.position import PositionGuard
 from gateway.guards.runner import GuardRunner, RunnerSettings
 from gateway.guards.thrust_report import ThrustReport
-from gateway.guards.manual import ManualGuard
 from gateway.guards.vehicle_params import VehicleParamGuard
 from gateway.mavlink import frames, messages
 from gateway.mavlink.links import Link

@@ -151,7 +151,7 @@ class ModeGuard:
         if height is None:
             return f"{label}: {target} unknown"
         lo, hi = height_band(self.commands.filter.config)
-        if target in ("RTL_ALT",) and height == 0.0:
+        if target == "RTL_ALT" and height == 0.0:
             return ""                                    # ArduPilot RTL_ALT 0: return at the current height
         if not lo <= height <= hi:
             return f"{label}: {target} {height:.1f} m > {hi:.1f} m" if height > hi else \

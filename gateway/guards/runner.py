@@ -151,7 +151,8 @@ class GuardRunner:
         return hook
 
     def _unknown_hook(self, link: object, header: FrameHeader, frame: bytes) -> bytes | None:
-        if self.settings().unknown_messages == "pass" or not self.settings().enabled:
+        s = self.settings()
+        if s.unknown_messages == "pass" or not s.enabled:
             return frame
         self.unknown_dropped += 1
         self.record_consumed(frame)
