@@ -125,6 +125,9 @@ class AltitudeFilter:
             robust_delta_mps2=config.robust_delta_mps2)
         self._thrust_qp = OsqpBoundsQP(config.thrust_min, config.thrust_max)
         self._accel_qp = OsqpBoundsQP(*self._accel_limits())
+        if self._solver_choice == "osqp" or (self._solver_choice == "auto" and config.z_floor_ned is not None):
+            self._thrust_qp.prepare()    # the OSQP path can be chosen: set it up (and import it) now
+            self._accel_qp.prepare()
         # hot-path constants
         self._form = config.barrier
         self._z_ceiling = config.z_ceiling_ned

@@ -15,16 +15,19 @@ Because the cost is a projection, clipping u_nom to the limits first changes not
 in closed form is: project onto [max(lower, u_min), min(upper, u_max)] when that interval is not empty;
 else the limit nearest the barrier interval; else (the barriers conflict) the midpoint of the two
 barrier bounds, clipped to the limits. With only a ceiling this is the paper's `min(u_nom, b / a)`.
+
+numpy, scipy and osqp (the `osqp` extra) are imported when an `OsqpBoundsQP` is first set up, not with
+this module: the default ceiling-only path never needs them.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-import numpy as np
-import osqp
-import scipy.sparse as sp
+if TYPE_CHECKING:
+    import numpy as np
+    import scipy.sparse as sp
 
 OSQP_INFTY = 1e30
 OSQP_EPS = 1e-9  # eps_abs = eps_rel; gives ~3e-9 agreement with the closed form in u
@@ -72,10 +75,29 @@ class OsqpBoundsQP:
     within ~1e-5 of a limit: ADMM then crawls until max_iter. Such a solve is repeated by a second
     instance with adaptive rho (slower on average, but it has converged on every case seen); only if
     that fails too is `ok` False.
+
+    OSQP is set up by `prepare()`, or by the first `solve()`: constructing one costs nothing and imports
+    nothing (`limits` work without OSQP installed).
     """
 
     def __init__(self, u_min: float, u_max: float, eps: float = OSQP_EPS) -> None:
         self.set_limits(u_min, u_max)
+        self._eps = eps
+        self._fast: _Osqp | None = None
+        self._robust: _Osqp | None = None
+
+    def prepare(self) -> None:
+        """Import numpy/scipy/osqp and set up both OSQP instances (once). ImportError names the extra."""
+        if self._fast is not None:
+            return
+        try:
+            import numpy as np
+            import osqp  # noqa: F401  (used by _Osqp)
+            import scipy.sparse as sp
+        except ImportError as e:
+            raise ImportError(f"the OSQP solver needs osqp, scipy and numpy (pip install 'altguard[osqp]'): "
+                              f"{e}") from None
+        eps = self._eps
         self._q = np.array([0.0, 4.0])  # slack weight 4 > 2 (the largest multiplier, in units of t)
         self._l = np.array([-OSQP_INFTY, -OSQP_INFTY, 0.0, 0.0])
         self._u = np.array([OSQP_INFTY, OSQP_INFTY, 1.0, OSQP_INFTY])
@@ -111,14 +133,16 @@ class OsqpBoundsQP:
         limits' span (the filter clips them; farther out they change nothing in the answer)."""
         if math.isnan(nominal) or math.isnan(lower) or math.isnan(upper):
             raise ValueError(f"NaN in QP data: nominal={nominal}, lower={lower}, upper={upper}")
+        if self._fast is None:
+            self.prepare()
         u_min, scale = self._u_min, self._scale
         t_nom = (nominal - u_min) / scale
         self._q[0] = -2.0 * (0.0 if t_nom < 0.0 else (1.0 if t_nom > 1.0 else t_nom))
         self._u[0] = min(max((upper - u_min) / scale, -OSQP_INFTY), OSQP_INFTY)  # l <= u on every row
         self._l[1] = min(max((lower - u_min) / scale, -OSQP_INFTY), OSQP_INFTY)
-        t, ok = self._fast.solve(self._q, self._l, self._u)
+        t, ok = self._fast.solve(self._q, self._l, self._u)   # type: ignore[union-attr]
         if not ok:
-            t, ok = self._robust.solve(self._q, self._l, self._u)
+            t, ok = self._robust.solve(self._q, self._l, self._u)   # type: ignore[union-attr]
         value = min(max(u_min + scale * t, u_min), self._u_max)
         ok = ok and math.isfinite(value)
         slack = max(value - upper, lower - value, 0.0)
@@ -135,6 +159,9 @@ class _Osqp:
 
     def __init__(self, p: sp.csc_matrix, q: np.ndarray, a: sp.csc_matrix, l: np.ndarray, u: np.ndarray,
                  **settings: object) -> None:
+        import osqp          # imported by OsqpBoundsQP.prepare
+
+        self._solved = osqp.SolverStatus.OSQP_SOLVED
         self._solver = osqp.OSQP()
         self._solver.setup(p, q, a, l, u, **settings)
         ext = getattr(self._solver, "_solver", None)
@@ -144,10 +171,8 @@ class _Osqp:
         if self._ext is not None:
             ok = self._ext.update_data_vec(q=q, l=l, u=u) == 0
             self._ext.solve()
-            return float(self._ext.solution.x[0]), ok and self._ext.info.status_val == _SOLVED
+            return float(self._ext.solution.x[0]), ok and self._ext.info.status_val == self._solved
         self._solver.update(q=q, l=l, u=u)
         result = self._solver.solve(raise_error=False)
-        return float(result.x[0]), result.info.status_val == _SOLVED
+        return float(result.x[0]), result.info.status_val == self._solved
 
-
-_SOLVED = osqp.SolverStatus.OSQP_SOLVED
