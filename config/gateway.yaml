@@ -17,6 +17,16 @@ safety:
   robust_delta_mps2: 0.0      # bound on unmodelled vertical acceleration (wind, mass error)
   position_margin_m: 0.5      # position targets are clamped this far inside the safe band
   velocity_gamma: 1.0         # first-order barrier gain for vertical velocity setpoints, 1/s
+  latency_prediction: false   # judge the state predicted by its age + command_latency_s (README: Monte Carlo campaign)
+  command_latency_s: 0.0      # s: bound on the delay from the decision to the thrust acting (link + motors)
+  height_error_m: 0.0         # m: bound on the reported height's error (noise)
+  vertical_speed_error_mps: 0.0  # m/s: bound on the reported vertical speed's error
+  declared_mass_error: 0.0    # declared bounds, added to robust_delta_mps2: vehicle up to this fraction lighter,
+  declared_thrust_factor_error: 0.0  # rotors up to this fraction stronger than modelled,
+  declared_updraft_mps: 0.0   # steady upward wind (m/s), plus
+  declared_gust_mps: 0.0      # vertical gusts (m/s), felt through drag at
+  declared_horizontal_speed_mps: 0.0  # horizontal airspeed up to this (m/s), with
+  declared_drag_per_mass_per_m: 0.0   # 0.5 rho S C_D / m (1/m; bundled simulator: 0.1714)
 
 gateway:
   state_timeout: 0.2          # s: the vehicle state is fresh only while z, vz, roll, pitch are younger than this

@@ -14,6 +14,16 @@ Where the HOCBF row loses its meaning the filter still answers, flagged `infeasi
   vehicle away when there is one, else (roll or pitch at 90 deg) the nominal is kept within limits,
   since no input helps.
 A row whose `a` changed sign (vehicle inverted) is handled exactly: it becomes a lower bound.
+
+Latency awareness (`config.latency_prediction`, off by default): `filter` / `filter_acceleration` take the
+state's age (s) and the `PriorCommand` the vehicle is acting on; the state is predicted forward by
+`state_age_s + config.command_latency_s` with the last command's acceleration
+(`gateway.safety.prediction.predict`), and the ceiling row is judged at the corner of the prediction's
+error box nearest the ceiling (the floor row at the one nearest the floor). The error bound counts the
+spread of the prior commands, the robust margin and the declared sensor errors (`height_error_m`,
+`vertical_speed_error_mps`, which widen the judged state even without prediction). Without a prior
+(no command sent yet) any command within the limits may be acting. The robust margin is
+`config.effective_robust_delta_mps2` (robust_delta_mps2 plus the declared physical bounds).
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ from gateway.safety import barriers
 from gateway.safety.barriers import CEILING, FLOOR, GRAVITY_MPS2, VerticalModel
 from gateway.safety.config import SafetyConfig
 from gateway.safety.hocbf import HocbfGains, braking_speed_limit, hocbf_row
+from gateway.safety.prediction import PriorCommand, predict
 from gateway.safety.qp import OsqpBoundsQP, solve_closed_form
 
 SOLVERS = ("auto", "closed_form", "osqp")
@@ -122,7 +133,7 @@ class AltitudeFilter:
         self._gains = HocbfGains.from_alpha_beta(
             config.alpha, config.beta,
             brake_accel_mps2=config.brake_accel_mps2 if config.braking_aware else None,
-            robust_delta_mps2=config.robust_delta_mps2)
+            robust_delta_mps2=config.effective_robust_delta_mps2)
         self._thrust_qp = OsqpBoundsQP(config.thrust_min, config.thrust_max)
         self._accel_qp = OsqpBoundsQP(*self._accel_limits())
         if self._solver_choice == "osqp" or (self._solver_choice == "auto" and config.z_floor_ned is not None):
@@ -140,6 +151,9 @@ class AltitudeFilter:
         self._brake_k = (None if self._gains.brake_accel_mps2 is None
                          else self._gains.p1 * self._gains.p1 / (2.0 * self._gains.brake_accel_mps2))
         self._thrust_limits = self._thrust_qp.limits
+        # latency awareness: judge a widened (and, with prediction, predicted) state
+        self._predict = config.latency_prediction
+        self._widen = config.latency_prediction or config.height_error_m > 0.0 or config.vertical_speed_error_mps > 0.0
 
     def _accel_limits(self) -> tuple[float, float]:
         """NED vertical acceleration a level vehicle reaches within the thrust limits (m/s^2)."""
@@ -147,31 +161,74 @@ class AltitudeFilter:
         return self._g * (1.0 - c.thrust_max / self._hover), self._g * (1.0 - c.thrust_min / self._hover)
 
     # ----- the HOCBF filter -----
-    def filter(self, state: VerticalState, nominal_thrust: float) -> FilterResult:
-        """Safe normalised thrust for `nominal_thrust` at `state` (ValueError on non-finite input)."""
+    def filter(self, state: VerticalState, nominal_thrust: float, state_age_s: float = 0.0,
+               prior: PriorCommand | None = None) -> FilterResult:
+        """Safe normalised thrust for `nominal_thrust` at `state` (ValueError on non-finite input).
+
+        `state_age_s` (s, >= 0: how old the telemetry is) and `prior` (normalised thrust) are used only
+        with `config.latency_prediction` (see the module docstring).
+        """
+        floor_state = None
+        if self._widen:
+            _check_finite(state, nominal_thrust)
+            model = barriers.thrust_model(state.roll_rad, state.pitch_rad, self._hover,
+                                          state.accel_extra_mps2, self._g)
+            state, floor_state = self._judged_states(state, nominal_thrust, state_age_s, prior, model,
+                                                     self._thrust_limits)
         if self._fused and (self._z_floor is None or not state.airborne or state.landing):
             return self._filter_ceiling(state, nominal_thrust)
-        return self._filter_general(state, nominal_thrust)
+        return self._filter_general(state, nominal_thrust, floor_state)
 
-    def _filter_general(self, state: VerticalState, nominal_thrust: float) -> FilterResult:
+    def _filter_general(self, state: VerticalState, nominal_thrust: float,
+                        floor_state: VerticalState | None = None) -> FilterResult:
         """`filter` through the barrier, row and QP objects (any rows, any solver)."""
         _check_finite(state, nominal_thrust)
         model = barriers.thrust_model(state.roll_rad, state.pitch_rad, self._hover,
                                       state.accel_extra_mps2, self._g)
-        return self._decide(state, nominal_thrust, model, self._thrust_qp)
+        return self._decide(state, nominal_thrust, model, self._thrust_qp, floor_state)
 
-    def filter_acceleration(self, state: VerticalState, nominal_accel_down_mps2: float) -> FilterResult:
+    def filter_acceleration(self, state: VerticalState, nominal_accel_down_mps2: float,
+                            state_age_s: float = 0.0, prior: PriorCommand | None = None) -> FilterResult:
         """Safe NED vertical acceleration (m/s^2, positive down) for a commanded one (g_u = 1).
 
         The result lies within what a level vehicle reaches inside the thrust limits,
-        [g (1 - thrust_max / T_hover), g (1 - thrust_min / T_hover)].
+        [g (1 - thrust_max / T_hover), g (1 - thrust_min / T_hover)]. `state_age_s` and `prior` (NED
+        acceleration, m/s^2) as in `filter`.
         """
         _check_finite(state, nominal_accel_down_mps2)
         model = barriers.acceleration_model(state.accel_extra_mps2)
-        return self._decide(state, nominal_accel_down_mps2, model, self._accel_qp)
+        floor_state = None
+        if self._widen:
+            state, floor_state = self._judged_states(state, nominal_accel_down_mps2, state_age_s, prior, model,
+                                                     self._accel_qp.limits)
+        return self._decide(state, nominal_accel_down_mps2, model, self._accel_qp, floor_state)
+
+    def _judged_states(self, state: VerticalState, nominal: float, state_age_s: float,
+                       prior: PriorCommand | None, model: VerticalModel,
+                       limits: tuple[float, float]) -> tuple[VerticalState, VerticalState]:
+        """(state judged by the ceiling row, by the floor row): predicted by the state's age plus the
+        command latency under the prior command, at the corners of the error box (module docstring)."""
+        if not (math.isfinite(state_age_s) and state_age_s >= 0.0):
+            raise ValueError(f"state age must be finite and >= 0, not {state_age_s!r}")
+        c = self._config
+        u_min, u_max = limits
+        if prior is None:  # nothing sent yet: any command within the limits may be acting
+            prior = PriorCommand(_clip(nominal, u_min, u_max), u_min, u_max)
+        elif not (math.isfinite(prior.last) and math.isfinite(prior.low) and math.isfinite(prior.high)):
+            raise ValueError(f"non-finite prior command {prior!r}")
+        horizon = state_age_s + c.command_latency_s if self._predict else 0.0
+        spread = abs(model.g_u) * max(prior.last - prior.low, prior.high - prior.last, 0.0)
+        p = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.last, horizon,
+                    spread + self._gains.robust_delta_mps2, c.height_error_m, c.vertical_speed_error_mps)
+        z_c, vz_c = p.toward_ceiling
+        z_f, vz_f = p.toward_floor
+        return (VerticalState(z_c, vz_c, state.roll_rad, state.pitch_rad, state.airborne, state.landing,
+                              state.accel_extra_mps2),
+                VerticalState(z_f, vz_f, state.roll_rad, state.pitch_rad, state.airborne, state.landing,
+                              state.accel_extra_mps2))
 
     def _decide(self, state: VerticalState, nominal: float, model: VerticalModel,
-                qp: OsqpBoundsQP) -> FilterResult:
+                qp: OsqpBoundsQP, floor_state: VerticalState | None = None) -> FilterResult:
         start = time.perf_counter()
         c = self._config
         u_min, u_max = qp.limits
@@ -181,8 +238,9 @@ class AltitudeFilter:
         h_floor = None
         use_osqp = self._solver_choice == "osqp"
         if self._z_floor is not None and state.airborne and not state.landing:
+            fs = state if floor_state is None else floor_state
             floor = barriers.evaluate(self._form, FLOOR, self._z_floor, c.floor_margin_m,
-                                      state.z_m, state.vz_mps, model)
+                                      fs.z_m, fs.vz_mps, model)
             lo2, up2, forced2, raw_lo2, raw_up2 = _row_bounds(floor, self._gains, u_min, u_max)
             lower, upper, forced = max(lower, lo2), min(upper, up2), forced or forced2
             raw_lower, raw_upper = max(raw_lower, raw_lo2), min(raw_upper, raw_up2)

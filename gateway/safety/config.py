@@ -12,7 +12,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from gateway.safety.robust_margin import DeclaredBounds, robust_delta
+
 BARRIER_FORMS = ("quadratic", "linear")
+_BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction")
+_DECLARED_FIELDS = ("declared_mass_error", "declared_thrust_factor_error", "declared_updraft_mps",
+                    "declared_gust_mps", "declared_horizontal_speed_mps", "declared_drag_per_mass_per_m")
 
 
 class ConfigError(ValueError):
@@ -47,6 +52,18 @@ class SafetyConfig:
     robust_delta_mps2: float = 0.0  # bound on unmodelled vertical acceleration
     position_margin_m: float = 0.5  # position targets are clamped this far inside the safe band
     velocity_gamma: float = 1.0  # first-order barrier gain for velocity setpoints, 1/s
+    # latency awareness (gateway.safety.prediction): judge the state predicted to when the command acts
+    latency_prediction: bool = False  # predict by the state's age + command_latency_s
+    command_latency_s: float = 0.0  # bound on the delay from the decision to the thrust acting, s
+    height_error_m: float = 0.0  # bound on the reported height's error (noise), m
+    vertical_speed_error_mps: float = 0.0  # bound on the reported vertical speed's error, m/s
+    # declared physical bounds (gateway.safety.robust_margin): add their robust_delta to robust_delta_mps2
+    declared_mass_error: float = 0.0  # vehicle at most this fraction lighter than modelled, < 1
+    declared_thrust_factor_error: float = 0.0  # rotors at most this fraction stronger than modelled
+    declared_updraft_mps: float = 0.0  # steady upward wind, m/s
+    declared_gust_mps: float = 0.0  # upward vertical gust on top of it, m/s
+    declared_horizontal_speed_mps: float = 0.0  # horizontal airspeed near the ceiling, m/s
+    declared_drag_per_mass_per_m: float = 0.0  # 0.5 rho S C_D / m of the vehicle, 1/m
 
     def __post_init__(self) -> None:
         self._validate()
@@ -96,6 +113,19 @@ class SafetyConfig:
         return None if self.floor_height_m is None else -(self.floor_height_m + self.floor_margin_m)
 
     @property
+    def declared_bounds(self) -> DeclaredBounds:
+        """The declared physical bounds (the `declared_*` fields)."""
+        return DeclaredBounds(self.declared_mass_error, self.declared_thrust_factor_error,
+                              self.declared_updraft_mps, self.declared_gust_mps,
+                              self.declared_horizontal_speed_mps, self.declared_drag_per_mass_per_m)
+
+    @property
+    def effective_robust_delta_mps2(self) -> float:
+        """The filter's bound on unmodelled vertical acceleration, m/s^2: robust_delta_mps2 plus the
+        robust delta of the declared bounds (0 when none are declared)."""
+        return self.robust_delta_mps2 + robust_delta(self.declared_bounds)
+
+    @property
     def hocbf_roots(self) -> tuple[float, float]:
         """(p1, p2), p1 <= p2: the negated roots of s^2 + beta s + alpha (beta = p1 + p2, alpha = p1 p2)."""
         disc = math.sqrt(max(self.beta * self.beta - 4.0 * self.alpha, 0.0))
@@ -103,11 +133,11 @@ class SafetyConfig:
 
     # ----- validation -----
     def _validate(self) -> None:
-        for name in ("enabled", "braking_aware"):
+        for name in _BOOLEAN_FIELDS:
             if not isinstance(getattr(self, name), bool):
                 _fail(name, f"must be true or false, not {getattr(self, name)!r}")
         for f in dataclasses.fields(self):
-            if f.name in ("enabled", "braking_aware", "barrier"):
+            if f.name in _BOOLEAN_FIELDS or f.name == "barrier":
                 continue
             value = getattr(self, f.name)
             if value is None and f.name == "floor_height_m":
@@ -120,9 +150,12 @@ class SafetyConfig:
                      "brake_accel_mps2", "velocity_gamma"):
             if getattr(self, name) <= 0.0:
                 _fail(name, f"must be > 0, not {getattr(self, name)}")
-        for name in ("robust_delta_mps2", "position_margin_m"):
+        for name in ("robust_delta_mps2", "position_margin_m", "command_latency_s", "height_error_m",
+                     "vertical_speed_error_mps", *_DECLARED_FIELDS):
             if getattr(self, name) < 0.0:
                 _fail(name, f"must be >= 0, not {getattr(self, name)}")
+        if self.declared_mass_error >= 1.0:
+            _fail("declared_mass_error", f"must be below 1, not {self.declared_mass_error}")
         if self.beta * self.beta < 4.0 * self.alpha:
             _fail("beta", f"beta^2 = {self.beta ** 2:g} < 4 alpha = {4 * self.alpha:g}: "
                           "s^2 + beta s + alpha must have real negative roots (paper eq. 25)")

@@ -1,0 +1,202 @@
+"""Latency-aware prediction: exact for constant acceleration, error bound holds, the filter uses it."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+
+from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
+from gateway.safety.barriers import GRAVITY_MPS2 as G
+from gateway.safety.config import SafetyConfig
+from gateway.safety.prediction import CommandWindow, PriorCommand, predict
+
+HOVER = 0.4
+
+
+def _fly_constant(z: float, vz: float, a: float, horizon: float, steps: int = 1000) -> tuple[float, float]:
+    """Integrate z'' = a step by step (each step exact for constant acceleration)."""
+    dt = horizon / steps
+    for _ in range(steps):
+        z += vz * dt + 0.5 * a * dt * dt
+        vz += a * dt
+    return z, vz
+
+
+@pytest.mark.parametrize("z, vz, a, horizon", [
+    (-8.0, -2.0, -3.0, 0.15), (-5.0, 0.0, 9.81, 0.3), (0.0, 1.5, -14.7, 0.05), (-9.2, -4.0, 2.0, 0.0),
+])
+def test_exact_for_constant_acceleration(z, vz, a, horizon):
+    p = predict(z, vz, a, horizon)
+    z_true, vz_true = _fly_constant(z, vz, a, horizon)
+    assert p.z_m == pytest.approx(z_true, abs=1e-9)
+    assert p.vz_mps == pytest.approx(vz_true, abs=1e-9)
+    assert (p.z_error_m, p.vz_error_mps, p.horizon_s) == (0.0, 0.0, horizon)
+    assert p.toward_ceiling == (p.z_m, p.vz_mps) == p.toward_floor
+
+
+def test_error_bound_holds_for_any_acceleration_within_it():
+    rng = random.Random(7)
+    for _ in range(300):
+        z, vz, a = rng.uniform(-10, 0), rng.uniform(-5, 5), rng.uniform(-10, 10)
+        horizon, eps = rng.uniform(0.0, 0.4), rng.uniform(0.0, 5.0)
+        ez, ev = rng.uniform(0.0, 0.05), rng.uniform(0.0, 0.2)
+        p = predict(z + rng.uniform(-ez, ez), vz + rng.uniform(-ev, ev), a, horizon, eps, ez, ev)
+        # the truth flies from (z, vz) with an acceleration wandering within a +- eps
+        zt, vt, dt = z, vz, horizon / 200
+        for _ in range(200):
+            at = a + rng.uniform(-eps, eps)
+            zt += vt * dt + 0.5 * at * dt * dt
+            vt += at * dt
+        assert abs(zt - p.z_m) <= p.z_error_m + 1e-9
+        assert abs(vt - p.vz_mps) <= p.vz_error_mps + 1e-9
+        zc, vc = p.toward_ceiling
+        zf, vf = p.toward_floor
+        assert zc <= zt + 1e-9 and vc <= vt + 1e-9  # NED: the ceiling corner is higher and faster up
+        assert zf >= zt - 1e-9 and vf >= vt - 1e-9
+
+
+def test_error_bound_formula():
+    p = predict(-5.0, -1.0, 0.0, 0.2, accel_error_mps2=2.0, z_error_m=0.03, vz_error_mps=0.1)
+    assert p.z_error_m == pytest.approx(0.03 + 0.1 * 0.2 + 0.5 * 2.0 * 0.04)
+    assert p.vz_error_mps == pytest.approx(0.1 + 2.0 * 0.2)
+
+
+@pytest.mark.parametrize("args", [
+    (math.nan, 0.0, 0.0, 0.1), (0.0, math.inf, 0.0, 0.1), (0.0, 0.0, 0.0, -0.1), (0.0, 0.0, 0.0, 0.1, -1.0),
+    (0.0, 0.0, 0.0, 0.1, 0.0, -0.01), (0.0, 0.0, math.nan, 0.1),
+])
+def test_bad_input_raises(args):
+    with pytest.raises(ValueError):
+        predict(*args)
+
+
+def test_command_window_prior_covers_what_may_still_act():
+    w = CommandWindow(keep_s=1.0)
+    assert w.prior(0.0, 0.2) is None
+    for t, value in ((0.0, 0.9), (0.1, 0.5), (0.2, 0.4), (0.3, 0.45)):
+        w.record(t, value)
+    # horizon 0.15 before 0.3: sent at 0.2 and 0.3, plus the one acting at 0.15 (sent at 0.1)
+    assert w.prior(0.3, 0.15) == PriorCommand(0.45, 0.4, 0.5)
+    assert w.prior(0.3, 0.0) == PriorCommand.steady(0.45)  # no delay: only the last one acts
+    assert w.prior(0.3, 1.0) == PriorCommand(0.45, 0.4, 0.9)
+    w.record(5.0, 0.6)  # everything older than keep_s is forgotten except what acted at 5.0 - 1.0
+    assert w.prior(5.0, 10.0) == PriorCommand(0.6, 0.45, 0.6)
+    w.clear()
+    assert w.prior(5.0, 0.1) is None
+    with pytest.raises(ValueError):
+        w.record(1.0, math.nan)
+    assert PriorCommand.steady(0.4) == PriorCommand(0.4, 0.4, 0.4)
+
+
+# ----------------------------------------------------------------------------------------- the filter
+
+def _random_states(n: int, seed: int = 3):
+    rng = random.Random(seed)
+    for _ in range(n):
+        yield (VerticalState(rng.uniform(-9.8, 0.0), rng.uniform(-6, 6), rng.uniform(-0.4, 0.4),
+                             rng.uniform(-0.4, 0.4)), rng.uniform(0.0, 1.0))
+
+
+def test_defaults_ignore_age_and_prior():
+    f = AltitudeFilter(SafetyConfig(), HOVER)
+    for vs, nominal in _random_states(200):
+        plain = f.filter(vs, nominal)
+        late = f.filter(vs, nominal, state_age_s=0.3, prior=PriorCommand(1.0, 0.0, 1.0))
+        assert late[:7] == plain[:7]
+        accel = -3.0 + 6.0 * nominal
+        assert f.filter_acceleration(vs, accel, 0.3, PriorCommand.steady(-9.0))[:7] == \
+            f.filter_acceleration(vs, accel)[:7]
+
+
+def test_prediction_with_zero_horizon_and_steady_prior_is_the_plain_filter():
+    plain = AltitudeFilter(SafetyConfig(), HOVER)
+    aware = AltitudeFilter(SafetyConfig(latency_prediction=True), HOVER)
+    for vs, nominal in _random_states(200):
+        assert aware.filter(vs, nominal, 0.0, PriorCommand.steady(0.3))[:7] == plain.filter(vs, nominal)[:7]
+
+
+def test_prediction_judges_the_state_when_the_command_acts():
+    """Old state + steady prior: the aware filter decides what the plain one decides at the true state."""
+    config = SafetyConfig(latency_prediction=True, command_latency_s=0.05)
+    plain = AltitudeFilter(SafetyConfig(), HOVER)
+    aware = AltitudeFilter(config, HOVER)
+    rng = random.Random(11)
+    for _ in range(200):
+        z, vz, roll, pitch = rng.uniform(-8.5, -3.0), rng.uniform(-4, 1), rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3)
+        age, prior, nominal = rng.uniform(0.0, 0.2), rng.uniform(0.2, 0.8), rng.uniform(0.0, 1.0)
+        a = G - G * math.cos(roll) * math.cos(pitch) * prior / HOVER
+        z_then, vz_then = _fly_constant(z, vz, a, age + 0.05)
+        got = aware.filter(VerticalState(z, vz, roll, pitch), nominal, age, PriorCommand.steady(prior))
+        want = plain.filter(VerticalState(z_then, vz_then, roll, pitch), nominal)
+        assert got.value == pytest.approx(want.value, abs=1e-6)
+
+
+def test_prior_spread_and_sensor_error_make_it_stricter():
+    base = SafetyConfig(latency_prediction=True, command_latency_s=0.05)
+    vs = VerticalState(-8.0, -1.5)
+    tight = AltitudeFilter(base, HOVER).filter(vs, 1.0, 0.1, PriorCommand.steady(HOVER)).value
+    spread = AltitudeFilter(base, HOVER).filter(vs, 1.0, 0.1, PriorCommand(HOVER, 0.35, 0.5)).value
+    noisy = AltitudeFilter(base.replace(height_error_m=0.05, vertical_speed_error_mps=0.2), HOVER).filter(
+        vs, 1.0, 0.1, PriorCommand.steady(HOVER)).value
+    unknown = AltitudeFilter(base, HOVER).filter(vs, 1.0, 0.1, None).value
+    assert 0.0 < spread < tight and 0.0 < noisy < tight and unknown < spread
+    # sensor errors widen even without prediction
+    plain = AltitudeFilter(SafetyConfig(), HOVER).filter(vs, 1.0).value
+    widened = AltitudeFilter(SafetyConfig(height_error_m=0.05), HOVER).filter(vs, 1.0).value
+    assert widened < plain
+
+
+def test_bad_age_or_prior_raise_with_prediction_on():
+    f = AltitudeFilter(SafetyConfig(latency_prediction=True), HOVER)
+    vs = VerticalState(-5.0, 0.0)
+    for age in (math.nan, -0.01, math.inf):
+        with pytest.raises(ValueError):
+            f.filter(vs, 0.5, age, PriorCommand.steady(0.4))
+    with pytest.raises(ValueError):
+        f.filter(vs, 0.5, 0.1, PriorCommand(math.nan, 0.0, 1.0))
+
+
+def test_floor_is_judged_at_its_own_corner():
+    config = SafetyConfig(floor_height_m=1.0, latency_prediction=True, command_latency_s=0.1)
+    f = AltitudeFilter(config, HOVER)
+    vs = VerticalState(-2.0, 1.5)  # 2 m high, falling at 1.5 m/s toward the 1.5 m floor boundary
+    late = f.filter(vs, 0.0, 0.1, PriorCommand.steady(0.2)).value
+    fresh = AltitudeFilter(SafetyConfig(floor_height_m=1.0), HOVER).filter(vs, 0.0).value
+    assert late > fresh  # the predicted vehicle is lower and faster: more thrust
+
+
+def _fly_delayed(config: SafetyConfig, delay_s: float, seconds: float = 5.0) -> float:
+    """Point-mass vertical loop: full-thrust demand, state delay_s old, command acting delay_s later, filter
+    at 50 Hz. Returns the peak height (m)."""
+    f = AltitudeFilter(config, HOVER)
+    dt, hold = 0.001, 20
+    lag = round(delay_s / dt)
+    z, vz = -6.0, 0.0
+    history = [(z, vz)] * (lag + 1)
+    sent = [HOVER] * (lag + 1)
+    window = CommandWindow()
+    peak = 0.0
+    thrust = HOVER
+    for k in range(round(seconds / dt)):
+        t = k * dt
+        if k % hold == 0:
+            z_seen, vz_seen = history[-lag - 1]
+            thrust = f.filter(VerticalState(z_seen, vz_seen), 1.0, delay_s, window.prior(t, 2 * delay_s)).value
+            window.record(t, thrust)
+        sent.append(thrust)
+        acting = sent[-lag - 1]
+        a = G - G * acting / HOVER
+        z += vz * dt + 0.5 * a * dt * dt
+        vz += a * dt
+        history.append((z, vz))
+        peak = max(peak, -z)
+    return peak
+
+
+def test_prediction_keeps_a_delayed_loop_below_the_boundary():
+    plain = _fly_delayed(SafetyConfig(), 0.15)
+    aware = _fly_delayed(SafetyConfig(latency_prediction=True, command_latency_s=0.15 + 0.02), 0.15)
+    assert plain > 9.05  # 150 ms each way: the paper's filter crosses its 9 m boundary
+    assert aware <= 9.0
