@@ -1,16 +1,22 @@
 """`gateway` command line: route MAVLink between GCSs and one vehicle, filtering every thrust setpoint.
 
     gateway [--vehicle URL] [--gcs URL ...] [--config FILE] [--log-dir DIR] [--no-tlog]
-            [--param-file FILE|none] [--monitor-only]
+            [--param-file FILE|none] [--monitor-only] [--status-interval S] [-v|-q]
+    gateway --print-config [--config FILE] [--param-file FILE]      gateway --version
 
 URLs as MAVProxy/pymavlink write them: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT,
 DEVICE[,BAUD]. Defaults: vehicle udpin:0.0.0.0:14540, GCS udpin:0.0.0.0:14550. A bad URL, a port in use,
 a missing device or a bad config file: one line on stderr, exit code 2. SIGINT/SIGTERM: clean shutdown
-(flight log flushed), exit code 0. A status line goes to stderr every second.
+(flight log flushed), exit code 0. A status line goes to stderr every `--status-interval` seconds
+(default 1; 0: none; `-q` implies 0); `-v` adds informational log lines (links connecting), `-vv` debug.
+
+The configuration is the packaged defaults (`gateway --print-config` prints them, with their comments) or
+`--config FILE`; `--print-config` with `--config` or parameter overrides prints the configuration in force
+as YAML, loadable again with `--config`.
 
 With `--log-dir DIR` the gateway writes DIR/gateway-flight-STAMP.csv (one row per filter decision) and
 DIR/gateway-STAMP.tlog (the vehicle link both ways, MAVProxy format; `--no-tlog` leaves it out: it costs
-about 2 us of CPU per frame). `tools/plot_flight.py DIR` draws them.
+about 2 us of CPU per frame). `altguard-plot DIR` (tools/plot_flight.py) draws them.
 
 Parameters set from a GCS (PARAM_SET to component 191) are persisted to the parameter file and applied
 over the config file at the next start: `--param-file FILE`; by default `DIR/params.yaml` with
@@ -22,15 +28,19 @@ stderr; delete the file to return to the config file's values.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import signal
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
+import yaml
+
+from gateway import __version__
 from gateway.app import Gateway
-from gateway.config import load_config
+from gateway.config import DEFAULT_CONFIG_PATH, GatewayConfig, load_config
 from gateway.mavlink.links import Link, LinkError, open_link
 from gateway.params import load_overrides, read_overrides
 from gateway.mavlink.router import Router
@@ -38,17 +48,21 @@ from gateway.safety.config import ConfigError
 
 DEFAULT_VEHICLE = "udpin:0.0.0.0:14540"
 DEFAULT_GCS = "udpin:0.0.0.0:14550"
+DEFAULT_STATUS_INTERVAL_S = 1.0
 EXIT_USAGE = 2
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="gateway", description="MAVLink altitude safety gateway (HOCBF filter).")
+    ap.add_argument("--version", action="version", version=f"altguard gateway {__version__}")
     ap.add_argument("--vehicle", default=DEFAULT_VEHICLE, metavar="URL",
                     help=f"link to the vehicle (default {DEFAULT_VEHICLE})")
     ap.add_argument("--gcs", action="append", metavar="URL",
                     help=f"link to GCSs, repeatable (default {DEFAULT_GCS})")
     ap.add_argument("--config", type=Path, default=None, metavar="FILE",
-                    help="gateway YAML (default: the repository's config/gateway.yaml)")
+                    help="gateway YAML (default: the packaged defaults, see --print-config)")
+    ap.add_argument("--print-config", action="store_true",
+                    help="print the configuration in force as YAML and exit")
     ap.add_argument("--log-dir", type=Path, default=None, metavar="DIR",
                     help="write the flight log (one CSV row per filter decision) and a .tlog here")
     ap.add_argument("--no-tlog", action="store_true", help="with --log-dir: no .tlog (flight log only)")
@@ -58,6 +72,13 @@ def build_parser() -> argparse.ArgumentParser:
                          "do not persist)")
     ap.add_argument("--monitor-only", action="store_true",
                     help="change nothing: forward every frame as it arrived, log what the filter would do")
+    ap.add_argument("--status-interval", type=float, default=None, metavar="S",
+                    help=f"seconds between status lines on stderr (default {DEFAULT_STATUS_INTERVAL_S:g}; "
+                         "0: none)")
+    noise = ap.add_mutually_exclusive_group()
+    noise.add_argument("-v", "--verbose", action="count", default=0,
+                       help="more log lines: -v informational (links), -vv debug")
+    noise.add_argument("-q", "--quiet", action="store_true", help="errors and warnings only, no status line")
     return ap
 
 
@@ -71,16 +92,41 @@ def param_file_path(param_file: str | None, log_dir: Path | None) -> Path | None
     return Path(base) / "altguard" / "params.yaml"
 
 
+def config_yaml(config: GatewayConfig) -> str:
+    """`config` as a YAML document that `load_config` reads back to an equal configuration."""
+    def section(obj: Any) -> dict[str, Any]:
+        out = {}
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            out[f.name] = dict(value) if hasattr(value, "items") else value
+        return out
+    doc = {"safety": section(config.safety), "gateway": section(config.gateway)}
+    return f"# altguard gateway configuration in force (from {config.source})\n" + yaml.safe_dump(
+        doc, sort_keys=False, default_flow_style=False)
+
+
+def status_interval(args: argparse.Namespace) -> float:
+    """Seconds between status lines (0: none): `--status-interval`, 0 with `-q`, else the default."""
+    if args.status_interval is not None:
+        return args.status_interval
+    return 0.0 if args.quiet else DEFAULT_STATUS_INTERVAL_S
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="gateway: %(message)s", stream=sys.stderr)
+    level = logging.ERROR if args.quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
+    logging.basicConfig(level=level, format="gateway: %(message)s", stream=sys.stderr)
+    interval = status_interval(args)
+    if not (interval == 0.0 or 0.05 <= interval <= 3600.0):
+        print(f"gateway: --status-interval {interval:g}: must be 0 or 0.05..3600 s", file=sys.stderr)
+        return EXIT_USAGE
     param_file = param_file_path(args.param_file, args.log_dir)
     try:
         config = load_config(args.config)
-        if param_file is not None:
+        overrides = read_overrides(param_file) if param_file is not None else {}
+        if overrides:
             config = load_overrides(param_file, config)
-            overrides = read_overrides(param_file)
-            if overrides:
+            if not args.print_config:
                 listed = ", ".join(f"{k}={v}" for k, v in sorted(overrides.items()))
                 print(f"gateway: parameter overrides from {param_file}: {listed}", file=sys.stderr)
     except ConfigError as e:
@@ -88,6 +134,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     if args.monitor_only:
         config = config.with_monitor_only(True)
+    if args.print_config:
+        if args.config is None and not overrides and not args.monitor_only:
+            sys.stdout.write(DEFAULT_CONFIG_PATH.read_text(encoding="utf-8"))   # the defaults, commented
+        else:
+            sys.stdout.write(config_yaml(config))
+        return 0
 
     links: list[Link] = []
     try:
@@ -110,7 +162,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             link.close()
         router.close()
         return EXIT_USAGE
-    router.call_every(1.0, lambda: print(gateway.status_line(), file=sys.stderr, flush=True))
+    if interval > 0.0:
+        router.call_every(interval, lambda: print(gateway.status_line(), file=sys.stderr, flush=True))
 
     def on_signal(_signum: int, _frame: object) -> None:
         router.stop()

@@ -1,4 +1,7 @@
-"""The whole gateway's configuration: `config/gateway.yaml` loaded, validated and made immutable.
+"""The whole gateway's configuration: a YAML file loaded, validated and made immutable.
+
+The defaults are the package's `gateway/data/gateway.yaml` (`gateway --print-config` shows them; the
+repository's `config/gateway.yaml` is a link to it).
 
 Two sections: `safety:` (the altitude filter, validated by `gateway.safety.SafetyConfig.from_dict`) and
 `gateway:` (timeouts, rates, fallback, monitor-only, hover thrust; validated here). Every error is a
@@ -12,6 +15,7 @@ thrust 0..1 (`hover_thrust`, or "auto"), metres per second (`climb_rate_*_mps`),
 from __future__ import annotations
 
 import math
+from importlib import resources
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from types import MappingProxyType
@@ -21,7 +25,7 @@ import yaml
 
 from gateway.safety.config import ConfigError, SafetyConfig
 
-DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "gateway.yaml"
+DEFAULT_CONFIG_PATH = Path(str(resources.files("gateway") / "data" / "gateway.yaml"))
 
 FALLBACKS = ("hover", "hold")
 COMMAND_MODES = ("clamp", "deny")    # altitude commands outside the band: clamp them, or refuse them
@@ -160,7 +164,7 @@ class GatewayConfig:
 
 
 def load_config(path: str | Path | None = None) -> GatewayConfig:
-    """Load and validate a gateway YAML file (default: the repository's `config/gateway.yaml`).
+    """Load and validate a gateway YAML file (default: the packaged `gateway/data/gateway.yaml`).
 
     Raises ConfigError naming the key (or the file, if it cannot be read or parsed) and the reason.
     """

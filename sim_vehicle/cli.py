@@ -77,7 +77,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sim-vehicle", description=__doc__.split("\n\n")[0])
     p.add_argument("--connect", required=True, metavar="URL",
                    help="udpout:HOST:PORT (send to a GCS/gateway) or udpin:HOST:PORT (listen, answer every peer)")
-    p.add_argument("--config", metavar="FILE", help="bicopter YAML (default: config/bicopter.yaml)")
+    p.add_argument("--config", metavar="FILE", help="bicopter YAML (default: the packaged bicopter.yaml)")
     p.add_argument("--sysid", type=int, default=1, metavar="N", help="MAVLink system id, 1..250 (default 1)")
     p.add_argument("--truth-log", metavar="FILE", help="write ground truth as CSV to FILE")
     p.add_argument("--truth-rate", type=float, default=50.0, metavar="HZ",

@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -32,7 +33,7 @@ import yaml
 
 from sim_vehicle.allocation import allocate, forward_sq
 
-DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "bicopter.yaml"
+DEFAULT_CONFIG_PATH = Path(str(resources.files("sim_vehicle") / "data" / "bicopter.yaml"))
 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
 
@@ -139,7 +140,7 @@ def _check_keys(section: str, data: Any, expected: set[str]) -> None:
 
 
 def load_sim_config(path: str | Path | None = None) -> SimConfig:
-    """Load and validate bicopter.yaml (default: config/bicopter.yaml of this repository)."""
+    """Load and validate bicopter.yaml (default: the packaged sim_vehicle/data/bicopter.yaml)."""
     with open(DEFAULT_CONFIG_PATH if path is None else path, encoding="utf-8") as fh:
         data = yaml.safe_load(fh)
     _check_keys("bicopter.yaml", data, {"vehicle", "home", "telemetry_rates_hz"})

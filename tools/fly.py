@@ -40,7 +40,6 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
 from gateway.safety.barriers import GRAVITY_MPS2 as G  # noqa: E402
 HOVER_THRUST = 0.4            # the bundled simulator's MPC_THR_HOVER
 CEILING_M = 10.0
@@ -239,7 +238,7 @@ class Processes:
         out = open(f"{log_prefix}.log", "wb")
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "MAVLINK20": "1"}
         proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                cwd=REPO_ROOT, env=env)
+                                env=env)
         self.procs.append((proc, out))
         return proc
 
@@ -367,7 +366,8 @@ def print_table(results: Sequence[FlightSummary], out: object = sys.stdout) -> N
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1], formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=REPO_ROOT / "flight-results", help="output directory")
+    ap.add_argument("--out", type=Path, default=Path("flight-results"),
+                    help="output directory (default ./flight-results)")
     ap.add_argument("--duration", type=float, default=30.0, help="seconds of flight after take-off (default 30)")
     ap.add_argument("--no-direct", action="store_true", help="skip the flight straight to the vehicle")
     ap.add_argument("--no-gateway", action="store_true", help="skip the flight through the gateway")
@@ -393,8 +393,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"fly: {e} (see the logs in {args.out})", file=sys.stderr)
         return 1
     print_table(results)
-    sys.path.insert(0, str(REPO_ROOT / "tools"))
-    from plot_flight import plot_height, plot_log_dir   # noqa: E402  (tools/ sibling)
+    if __package__:                                      # installed: altguard_tools.fly (altguard-demo)
+        from .plot_flight import plot_height, plot_log_dir
+    else:                                                # python tools/fly.py, or tools/ on sys.path
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from plot_flight import plot_height, plot_log_dir   # noqa: E402
     png = plot_height(args.out / "fig3_height.png", {r.name: r.truth_log for r in results},
                       gateway_log=next((r.gateway_log for r in results if r.gateway_log), None))
     print(f"plot: {png}")

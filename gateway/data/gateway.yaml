@@ -1,0 +1,57 @@
+# altguard gateway defaults. Heights are metres above home, positive up (the code converts to NED once).
+# Defaults fit the bundled simulator (hover thrust 0.4) and the paper (ceiling 10 m, margin 1 m).
+
+safety:
+  enabled: true
+  ceiling_height_m: 10.0      # the obstacle / legal limit
+  margin_m: 1.0               # D: the vehicle stays at least this far below the ceiling
+  floor_height_m: null        # optional floor barrier (active only when airborne and not landing)
+  floor_margin_m: 0.5
+  barrier: quadratic          # quadratic (paper eq. 23) | linear
+  alpha: 30.0                 # HOCBF gains: beta^2 >= 4 alpha (paper: 30 and 11)
+  beta: 11.0
+  thrust_min: 0.0             # normalised thrust limits of the vehicle
+  thrust_max: 1.0
+  braking_aware: false        # subtract the stopping distance vz^2 / (2 brake_accel) from the barrier
+  brake_accel_mps2: 5.0
+  robust_delta_mps2: 0.0      # bound on unmodelled vertical acceleration (wind, mass error)
+  position_margin_m: 0.5      # position targets are clamped this far inside the safe band
+  velocity_gamma: 1.0         # first-order barrier gain for vertical velocity setpoints, 1/s
+  latency_prediction: false   # judge the state predicted by its age + command_latency_s (README: Monte Carlo campaign)
+  command_latency_s: 0.0      # s: bound on the delay from the decision to the thrust acting (link + motors)
+  height_error_m: 0.0         # m: bound on the reported height's error (noise)
+  vertical_speed_error_mps: 0.0  # m/s: bound on the reported vertical speed's error
+  declared_mass_error: 0.0    # declared bounds, added to robust_delta_mps2: vehicle up to this fraction lighter,
+  declared_thrust_factor_error: 0.0  # rotors up to this fraction stronger than modelled,
+  declared_updraft_mps: 0.0   # steady upward wind (m/s), plus
+  declared_gust_mps: 0.0      # vertical gusts (m/s), felt through drag at
+  declared_horizontal_speed_mps: 0.0  # horizontal airspeed up to this (m/s), with
+  declared_drag_per_mass_per_m: 0.0   # 0.5 rho S C_D / m (1/m; bundled simulator: 0.1714)
+
+gateway:
+  state_timeout: 0.2          # s: the vehicle state is fresh only while z, vz, roll, pitch are younger than this
+  command_timeout: 0.5        # s: a held setpoint is re-filtered and re-sent until it is this old
+  filter_rate_hz: 100         # Hz: re-emitter rate
+  fallback: hover             # hover (hover thrust, barrier-limited when the state allows) | hold (also switch to HOLD)
+  monitor_only: false         # true: change nothing, log and count what the filter would have done
+  statustext_min_interval: 1.0  # s: at most one STATUSTEXT of each kind per interval
+  release_delay: 1.0          # s: inactive this long before "stopped limiting" is reported
+  hover_thrust: 0.4           # normalised thrust that holds a level vehicle (bundled simulator: MPC_THR_HOVER 0.4),
+                              # or auto: read MPC_THR_HOVER / MOT_THST_HOVER from the vehicle, refine it online
+  thrust_semantics: thrust    # meaning of SET_ATTITUDE_TARGET.thrust: thrust (PX4; ArduPilot with GUID_OPTIONS
+                              # bit 3) | climb_rate (ArduPilot GUIDED otherwise: 0.5 holds altitude); the
+                              # vehicle's own reading (PX4, or ArduPilot's GUID_OPTIONS) wins once known
+  climb_rate_up_mps: 2.5      # climb_rate: m/s at thrust 1 and 0 (ArduPilot WPNAV_SPEED_UP/DN defaults) and
+  climb_rate_down_mps: 1.5    #   the vehicle's vertical acceleration limit, m/s^2 (WPNAV_ACCEL_Z default);
+  climb_rate_accel_mps2: 1.0  #   replaced by the vehicle's WPNAV_SPEED_UP/DN, WPNAV_ACCEL_Z once read
+  commands: clamp             # NAV_TAKEOFF / DO_REPOSITION / DO_CHANGE_ALTITUDE and takeoff-height PARAM_SET
+                              # beyond the band (safe band shrunk by position_margin): clamp | deny (COMMAND_ACK DENIED)
+  mission: clamp              # mission items beyond the band: clamp | reject (upload refused with MISSION_ACK)
+  unknown_messages: drop      # GCS frames of a message id the dialect does not know: drop (counted) | pass
+  actuators: deny_while_armed # motor tests, actuator/servo outputs, forced arming: deny_while_armed | deny
+  message_rates_hz:           # requested from the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL once it is seen
+    LOCAL_POSITION_NED: 50
+    ATTITUDE: 50
+    HOME_POSITION: 1
+    EXTENDED_SYS_STATE: 5
+    GLOBAL_POSITION_INT: 10

@@ -1,0 +1,119 @@
+"""`gateway` command line: --version, --print-config (the packaged defaults verbatim, or the configuration in
+force as YAML that loads back equal), -v/-q, --status-interval, and what importing gateway.cli costs
+(no OSQP, scipy, numpy, matplotlib or simulator on the default path; <= 0.25 s in a fresh interpreter)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+import gateway
+from gateway.cli import build_parser, config_yaml, status_interval
+from gateway.config import DEFAULT_CONFIG_PATH, GatewayConfig, load_config
+from gateway.params import apply_changes
+from support import free_tcp_port, free_udp_port
+
+CLI = [sys.executable, "-m", "gateway.cli"]
+IMPORT_BUDGET_S = 0.25
+
+
+def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=60, cwd=cwd)
+
+
+def test_version_names_the_package_version(tmp_path: Path) -> None:
+    r = run("--version", cwd=tmp_path)
+    assert r.returncode == 0 and r.stdout.strip() == f"altguard gateway {gateway.__version__}"
+    assert re.fullmatch(r"\d+\.\d+\.\d+", gateway.__version__)
+
+
+def test_print_config_without_changes_is_the_packaged_file_with_its_comments(tmp_path: Path) -> None:
+    r = run("--print-config", "--param-file", "none", cwd=tmp_path)
+    assert r.returncode == 0
+    assert r.stdout == DEFAULT_CONFIG_PATH.read_text(encoding="utf-8")
+    assert "# altguard gateway defaults" in r.stdout
+
+
+def test_print_config_with_overrides_is_the_configuration_in_force_and_loads_back_equal(tmp_path: Path) -> None:
+    config = tmp_path / "mine.yaml"
+    config.write_text("safety:\n  ceiling_height_m: 25\ngateway:\n  fallback: hold\n")
+    params = tmp_path / "params.yaml"
+    params.write_text("safety:\n  margin_m: 2.5\n")
+    r = run("--print-config", "--config", str(config), "--param-file", str(params), "--monitor-only", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr == ""                      # the override listing goes with a run, not with --print-config
+    printed = tmp_path / "printed.yaml"
+    printed.write_text(r.stdout)
+    again = load_config(printed)
+    expected = apply_changes(load_config(config), {"safety.margin_m": 2.5}).with_monitor_only(True)
+    assert (again.safety, again.gateway) == (expected.safety, expected.gateway)
+    assert again.safety.ceiling_height_m == 25.0 and again.gateway.fallback == "hold"
+    assert yaml.safe_load(r.stdout)["gateway"]["message_rates_hz"]["ATTITUDE"] == 50.0
+
+
+def test_config_yaml_round_trips_the_defaults() -> None:
+    cfg = load_config()
+    doc = yaml.safe_load(config_yaml(cfg))
+    assert set(doc) == {"safety", "gateway"}
+    back = GatewayConfig.from_dict(doc)
+    assert (back.safety, back.gateway) == (cfg.safety, cfg.gateway)
+
+
+def test_bad_config_exits_2_also_for_print_config(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("safety:\n  ceiling_height_m: nope\n")
+    r = run("--print-config", "--config", str(bad), cwd=tmp_path)
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.startswith("gateway: bad config: safety.ceiling_height_m")
+
+
+@pytest.mark.parametrize("argv, interval", [([], 1.0), (["-q"], 0.0), (["--status-interval", "5"], 5.0),
+                                            (["-q", "--status-interval", "2"], 2.0), (["-vv"], 1.0)])
+def test_status_interval_follows_the_options(argv: list[str], interval: float) -> None:
+    assert status_interval(build_parser().parse_args(argv)) == interval
+
+
+def test_verbose_and_quiet_exclude_each_other_and_bad_intervals_exit_2(tmp_path: Path) -> None:
+    r = run("-v", "-q", cwd=tmp_path)
+    assert r.returncode == 2 and "not allowed with" in r.stderr
+    r = run("--status-interval", "-1", "--vehicle", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0",
+            cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.strip() == "gateway: --status-interval -1: must be 0 or 0.05..3600 s"
+
+
+def test_status_lines_come_at_the_interval_and_verbose_logs_links(tmp_path: Path) -> None:
+    """-v: informational lines; --status-interval 0.1: about ten status lines a second."""
+    proc = subprocess.Popen([*CLI, "-v", "--status-interval", "0.1", "--param-file", "none",
+                             "--vehicle", f"tcp:127.0.0.1:{free_tcp_port()}",
+                             "--gcs", f"udpin:127.0.0.1:{free_udp_port()}"],
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    lines: list[str] = []
+    try:
+        assert proc.stderr is not None
+        t0 = time.monotonic()
+        while sum("gcs" in ln and "vehicle" in ln for ln in lines) < 10:
+            lines.append(proc.stderr.readline())
+            assert time.monotonic() - t0 < 30, lines
+        elapsed = time.monotonic() - t0
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    assert elapsed < 5.0, f"10 status lines took {elapsed:.1f} s"
+    assert any("not connected" in ln for ln in lines), "-v shows the TCP client link's connection attempts"
+
+
+def test_import_loads_no_solver_plot_or_simulator_and_fits_the_budget(tmp_path: Path) -> None:
+    probe = ("import sys, time; t = time.perf_counter(); import gateway.cli; dt = time.perf_counter() - t; "
+             "print(dt, *sorted(m for m in ('osqp', 'scipy', 'numpy', 'matplotlib', 'sim_vehicle', 'serial') "
+             "if m in sys.modules))")
+    runs = [subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60,
+                           cwd=tmp_path, check=True).stdout.split() for _ in range(3)]
+    assert all(r[1:] == [] for r in runs), runs
+    best = min(float(r[0]) for r in runs)
+    assert best <= IMPORT_BUDGET_S, f"import gateway.cli took {best:.3f} s (budget {IMPORT_BUDGET_S} s)"
