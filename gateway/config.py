@@ -4,7 +4,8 @@ The defaults are the package's `gateway/data/gateway.yaml` (`gateway --print-con
 repository's `config/gateway.yaml` is a link to it).
 
 Two sections: `safety:` (the altitude filter, validated by `gateway.safety.SafetyConfig.from_dict`) and
-`gateway:` (timeouts, rates, fallback, monitor-only, hover thrust; validated here). Every error is a
+`gateway:` (timeouts, rates, fallback, monitor-only, hover thrust; validated here), and `signing:` (MAVLink 2
+signing keys and what GCS frames must be: `gateway.mavlink.signing.SigningSettings`). Every error is a
 `ConfigError` whose message names the offending key and the reason (`"gateway.fallback: must be one of
 hover, hold"`); unknown keys are rejected, so a misspelt key never silently keeps its default.
 
@@ -23,6 +24,7 @@ from typing import Any, Mapping
 
 import yaml
 
+from gateway.mavlink.signing import SigningSettings
 from gateway.safety.config import ConfigError, SafetyConfig
 
 DEFAULT_CONFIG_PATH = Path(str(resources.files("gateway") / "data" / "gateway.yaml"))
@@ -138,6 +140,7 @@ class GatewayConfig:
 
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     gateway: GatewaySettings = field(default_factory=GatewaySettings)
+    signing: SigningSettings = field(default_factory=SigningSettings)    # gateway.mavlink.signing
     source: str = "<defaults>"   # where it was loaded from, for messages
 
     @classmethod
@@ -146,7 +149,7 @@ class GatewayConfig:
         data = {} if data is None else data
         if not isinstance(data, Mapping):
             raise ConfigError(source, "the document must be a mapping of sections")
-        sections = ("safety", "gateway")
+        sections = ("safety", "gateway", "signing")
         for key in data:
             if key not in sections:
                 raise ConfigError(str(key), f"unknown section (known: {', '.join(sections)})")
@@ -156,6 +159,7 @@ class GatewayConfig:
             raise ConfigError("safety", "must be a mapping")
         return cls(safety=SafetyConfig.from_dict(safety_data, prefix="safety"),
                    gateway=GatewaySettings.from_dict(gateway_data),
+                   signing=SigningSettings.from_dict(data.get("signing")),
                    source=source)
 
     def with_monitor_only(self, monitor_only: bool) -> "GatewayConfig":

@@ -423,3 +423,15 @@ def test_setup_installs_gates_by_mode(tmp_path: Path) -> None:
     assert route(g1, [signed, heartbeat(plain_mav())]) == []
     assert route(g0, [signed]) == [(signed, True)]
     assert "gcs1: signature required" in req.start_notices()
+
+
+def test_signing_section_of_the_gateway_config(tmp_path: Path) -> None:
+    from gateway.config import GatewayConfig, load_config
+    key = write_key(tmp_path, "g.key")
+    path = tmp_path / "gw.yaml"
+    path.write_text(f"signing:\n  gcs: off\n  keys:\n    gcs: {key}\n")
+    c = load_config(path)
+    assert c.signing.gcs == "off" and c.signing.key("gcs") == KEY
+    assert GatewayConfig().signing.gcs == "off"
+    with pytest.raises(ConfigError, match=r"^signing.gcs: required needs a GCS key"):
+        GatewayConfig.from_dict({"signing": {"gcs": "required"}})
