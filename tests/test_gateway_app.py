@@ -63,6 +63,10 @@ class FakeRouter:
         self.link = FakeLink("gcs")
         self.vehicle = FakeLink("vehicle")
         self.guard_errors = self.guard_drops = self.unroutable = 0
+        self.sinks: list = []
+
+    def add_vehicle_sink(self, sink) -> None:
+        self.sinks.append(sink)
 
     def add_observer(self, msgid: int, fn: Callable, from_vehicle: bool) -> None:
         assert from_vehicle
@@ -79,6 +83,8 @@ class FakeRouter:
         return FakeTimer(self, period, fn)
 
     def send_to_vehicle(self, frame: bytes) -> None:
+        for sink in self.sinks:
+            sink.record(frame)
         self.vehicle.send(frame)
         self.to_vehicle.append(frame)
 
@@ -88,6 +94,8 @@ class FakeRouter:
     def vehicle_frame(self, msg: mavlink.MAVLink_message) -> None:
         frame = msg.pack(VEH)
         VEH.seq = (VEH.seq + 1) % 256
+        for sink in self.sinks:
+            sink.record_batch([(frame,)])
         for fn in self.observers.get(msg.get_msgId(), []):
             fn(self.link, frames.parse_header(frame), frame)
 
@@ -295,7 +303,7 @@ def test_rates_requested_one_at_a_time_and_again_when_the_vehicle_reappears() ->
         router.vehicle_frame(VEH.command_ack_encode(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 0, 0, 1, 191))
     got = [int(m.param1) for m in interval_requests()]
     assert got == [32, 30, 242, 245, 33]
-    assert gw.intervals.results == {32: 0, 30: 0, 242: 0, 245: 0}
+    assert gw.observer.intervals.results == {32: 0, 30: 0, 242: 0, 245: 0}
     clock.t += 5.0                                  # silence: the vehicle rebooted
     router.to_vehicle.clear()
     telemetry(router)

@@ -181,42 +181,37 @@ def test_disk_error_is_kept_and_counted(tmp_path: Path) -> None:
     assert (w.frames_written, w.dropped) == (0, 2)
 
 
-class _FakeLink:
-    """The three Link methods the tap wraps."""
-
-    def __init__(self, batches: list[list[bytes]]) -> None:
-        self.batches = batches
-        self.sent: list[bytes] = []
-
-    def read_raw(self):  # noqa: ANN201
-        for batch in self.batches:
-            yield "peer", [(f, 0, 1, None) for f in batch]
-
-    def send(self, frame: bytes) -> None:
-        self.sent.append(frame)
-
-    def send_to_system(self, frame: bytes, sysid: int, exclude: object = None) -> bool:
-        if sysid == 1:
-            self.sent.append(frame)
-            return True
-        return False
-
-
-def test_tap_link_records_reads_and_sends_and_passes_everything_through(tmp_path: Path) -> None:
-    from gateway.mavlink.tlog import tap_link
-    sample = [f for _n, f in _sample_frames()]
-    link = _FakeLink([sample[:2], sample[2:3]])
-    path = tmp_path / "tap.tlog"
+def test_router_feeds_its_vehicle_sink_both_ways_and_nothing_between_gcss(tmp_path: Path) -> None:
+    """The tlog is a router sink: frames read from the vehicle, forwarded to it (untargeted and targeted)
+    and the gateway's own frames to it are recorded; GCS-to-GCS-only traffic is not."""
+    from tests.test_router import Harness, command_long, hb, system_time
+    h = Harness(n_gcs=2)
+    path = tmp_path / "sink.tlog"
     with TlogWriter(path) as w:
-        tap_link(link, w)
-        got = [f for _peer, raws in link.read_raw() for f, *_ in raws]
-        link.send(sample[3])
-        assert link.send_to_system(sample[4], 1) and not link.send_to_system(sample[5], 7)
-        w.record_many([sample[5]])
-    assert got == sample[:3] and link.sent == [sample[3], sample[4]]
+        h.router.add_vehicle_sink(w)
+        h.start()
+        try:
+            v = h.client(h.vehicle_link, 1)
+            a = h.client(h.gcs_links[0], 200)
+            b = h.client(h.gcs_links[1], 201)
+            v.recv_until(hb(201))
+            untargeted, targeted, own = system_time(200, 1), command_long(200, 1), system_time(250, 2)
+            a.send(untargeted, targeted)
+            v.recv_until(targeted)
+            between_gcss = command_long(200, 201)             # targeted at the other GCS only
+            a.send(between_gcss)
+            b.recv_until(between_gcss)
+            h.router.call_soon(lambda: h.router.send_to_vehicle(own))
+            v.recv_until(own)
+            telemetry = system_time(1, 3)
+            v.send(telemetry)
+            a.recv_until(telemetry)
+        finally:
+            h.close()
     log = mavutil.mavlink_connection(str(path))
-    types = []
+    recorded = []
     while (m := log.recv_match()) is not None:
-        types.append(m.get_type())
-    assert types == [n for n, _f in _sample_frames()]          # the unsent one not recorded by the tap
-    assert w.frames_written == 6
+        recorded.append(bytes(m.get_msgbuf()))
+    for frame in (hb(1), untargeted, targeted, own, telemetry):
+        assert frame in recorded
+    assert between_gcss not in recorded and hb(201) in recorded     # the heartbeat went to the vehicle too

@@ -23,6 +23,11 @@ Hooks, looked up by msgid (one dict lookup per frame; frames of other ids pay no
   what the vehicle actually received. Several guards of one msgid run in the order added, each on the
   previous one's output.
 
+Sinks (`add_vehicle_sink`), like mavlink-router's log endpoint, are fed what the vehicle link carries,
+both ways, and change nothing: every batch of frames read from the vehicle (`record_batch(raws, t)`, as the
+link yields it, with the read time, Unix s) and every frame sent to the vehicle (`record(frame)`: forwarded
+GCS frames as guarded, the gateway's own frames). The tlog is one.
+
 An exception in an observer is counted and logged (at most once per second); in a guard it also DROPS
 the frame: a command that cannot be judged is not forwarded (fail safe). Timers (call_every) run in
 the same thread, scheduled on time.monotonic() without drift. run() calls gc.freeze() (process-wide)
@@ -41,7 +46,7 @@ import selectors
 import threading
 import time
 from collections import deque
-from typing import Callable
+from typing import Callable, Protocol, Sequence
 
 from gateway.mavlink.frames import STX_V2, FrameHeader, MESSAGES, parse_header
 from gateway.mavlink.links import Link, Peer
@@ -50,6 +55,14 @@ log = logging.getLogger("gateway.mavlink.router")
 
 Observer = Callable[[Link, FrameHeader, bytes], None]
 Guard = Callable[[Link, FrameHeader, bytes], "bytes | None"]
+
+
+class VehicleSink(Protocol):
+    """Something fed the vehicle link's traffic (see the module docstring); it must never block."""
+
+    def record(self, frame: bytes, t: float | None = None) -> None: ...
+
+    def record_batch(self, raws: Sequence[Sequence[object]], t: float | None = None) -> None: ...
 
 TICK_PERIOD_S = 0.1          # link housekeeping (reconnects)
 MAX_SELECT_TIMEOUT_S = 0.1   # also bounds how late a stop Event set without stop() is noticed
@@ -110,6 +123,7 @@ class Router:
         self._hooks_up: dict[int, tuple] = {}
         self._hooks_down: dict[int, tuple] = {}
         self._timers: list[Timer] = []
+        self._vehicle_sinks: list[VehicleSink] = []
         self._soon: deque[Callable[[], None]] = deque()
         self._stopping = False
         self._wake_r, self._wake_w = os.pipe()
@@ -134,6 +148,10 @@ class Router:
         table.setdefault(msgid, []).append(fn)
         self._rebuild_hooks()
 
+    def add_vehicle_sink(self, sink: VehicleSink) -> None:
+        """Feed `sink` every frame read from and sent to the vehicle link (add before run())."""
+        self._vehicle_sinks.append(sink)
+
     def add_guard(self, msgid: int, fn: Guard) -> None:
         """Judge every GCS frame of `msgid` before it goes on: return the bytes to forward, or None."""
         self._guards.setdefault(msgid, []).append(fn)
@@ -152,7 +170,15 @@ class Router:
     # -------------------------------------------------------------------------------------- sends
     def send_to_vehicle(self, frame: bytes) -> None:
         """Send a frame of the gateway's own to the vehicle link (router thread only)."""
+        for sink in self._vehicle_sinks:
+            sink.record(frame)
         self.vehicle.send(frame)
+
+    def _sender(self, link: Link) -> Callable[[bytes], None]:
+        """`link.send`, or for the vehicle link with sinks, a send that feeds them first."""
+        if link is not self.vehicle or not self._vehicle_sinks:
+            return link.send
+        return self.send_to_vehicle
 
     def send_to_gcs(self, frame: bytes) -> None:
         """Send a frame of the gateway's own to every GCS link, every peer (router thread only)."""
@@ -277,12 +303,16 @@ class Router:
         multi = link.multi_peer
         read_raw = link.read_raw
         send_except = link.send_except
-        dest_sends = tuple(d.send for d in dests)
+        dest_sends = tuple(self._sender(d) for d in dests)
+        sinks = tuple(self._vehicle_sinks) if from_vehicle else ()
+        clock = time.time
         router = self
 
         def pump() -> None:
             hooks = router._hooks_up if from_vehicle else router._hooks_down
             for peer, raws in read_raw():
+                for sink in sinks:
+                    sink.record_batch(raws, clock())
                 for frame, msgid, _sysid, info in raws:
                     if hooks:
                         h = hooks.get(msgid)
@@ -322,6 +352,9 @@ class Router:
         for d in dests:
             if target in d.sysids and d.send_to_system(frame, target):
                 sent = True
+                if d is self.vehicle:
+                    for sink in self._vehicle_sinks:
+                        sink.record(frame)
         if link.multi_peer and target in link.sysids and link.send_to_system(frame, target, exclude=peer):
             sent = True
         if not sent:

@@ -10,11 +10,11 @@ left. If the writer falls behind by more than `max_pending` entries, or the disk
 counted in `dropped` instead of growing memory or raising on the I/O thread (`error` keeps the first
 OSError).
 
-`tap_link(link, writer)` records what one link carries, both ways: every frame read from it (as it
-arrived, one entry per datagram or read) and every frame sent on it (as sent: rewritten commands, the
-gateway's own frames). The gateway taps its vehicle link, so its tlog is the vehicle's side of the
-traffic, like MAVProxy's; the gateway's own frames to the GCSs are recorded by its component. Traffic
-between two GCSs only is not recorded.
+The gateway adds its writer to the router as a vehicle sink (`Router.add_vehicle_sink`): every frame read
+from the vehicle link (as it arrived, one entry per datagram or read) and every frame sent to it (as sent:
+rewritten commands, the gateway's own frames), so its tlog is the vehicle's side of the traffic, like
+MAVProxy's; the gateway's own frames to the GCSs are recorded by its component. Traffic between two GCSs
+only is not recorded.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Sequence
 
 _USEC = struct.Struct(">Q")
 
@@ -131,38 +131,3 @@ class TlogWriter:
     def _run(self) -> None:
         while not self._stop.wait(self.flush_interval):
             self.flush()
-
-
-def tap_link(link: object, writer: TlogWriter) -> None:
-    """Record every frame `link` reads and sends in `writer` (see the module docstring).
-
-    Wraps the link's `read_raw`, `send` and `send_to_system` methods on the instance; call it before the
-    router starts (the router looks the methods up when `run()` begins). The added cost is one deque
-    append per datagram read and per frame sent. (`send_except`, which relays a frame between two peers
-    of this same link, is left alone: the frame was recorded when it was read.)
-    """
-    clock = time.time
-    read_raw = link.read_raw                    # type: ignore[attr-defined]
-    send = link.send                            # type: ignore[attr-defined]
-    send_to_system = link.send_to_system        # type: ignore[attr-defined]
-    record = writer.record
-    record_batch = writer.record_batch
-
-    def tapped_read_raw() -> Iterator:
-        for item in read_raw():
-            record_batch(item[1], clock())
-            yield item
-
-    def tapped_send(frame: bytes) -> None:
-        record(frame)
-        send(frame)
-
-    def tapped_send_to_system(frame: bytes, sysid: int, exclude: object = None) -> bool:
-        sent = send_to_system(frame, sysid, exclude)
-        if sent:
-            record(frame)
-        return sent
-
-    link.read_raw = tapped_read_raw             # type: ignore[attr-defined]
-    link.send = tapped_send                     # type: ignore[attr-defined]
-    link.send_to_system = tapped_send_to_system  # type: ignore[attr-defined]

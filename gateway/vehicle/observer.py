@@ -1,0 +1,205 @@
+"""The vehicle side of the gateway: what it learns from the vehicle's frames, and what follows from it.
+
+Router observers on the vehicle link (the router forwards these frames untouched):
+
+* telemetry (`gateway.vehicle.state.OBSERVED_MSGIDS`) feeds `VehicleState`; on the vehicle's
+  (re)appearance the gateway requests its telemetry rates (MAV_CMD_SET_MESSAGE_INTERVAL) and reads the
+  vehicle parameters of its profile (`gateway.vehicle.profile.vehicle_param_names`);
+* PARAM_VALUE from the vehicle's autopilot feeds the profile, the climb-rate map (WPNAV_SPEED_UP/DN,
+  WPNAV_ACCEL_Z), the hover thrust (MPC_THR_HOVER / MOT_THST_HOVER) and the thrust semantics;
+* COMMAND_ACK answers the gateway's own interval requests; MISSION_ACK tells the mission guard which
+  upload the vehicle accepted.
+
+Thrust semantics: `thrust_semantics` from the config is an assumption the vehicle overrides once it is
+known: a PX4 autopilot reads SET_ATTITUDE_TARGET.thrust as thrust; ArduPilot as a climb rate unless
+GUID_OPTIONS bit 3 is set (its PARAM_VALUE, also one echoing a GCS's PARAM_SET, switches it live).
+Filtering with the wrong meaning would let a vehicle through the ceiling, so the gateway follows the
+vehicle and, while the config disagrees, says so in a STATUSTEXT every `SEMANTICS_WARNING_PERIOD_S`.
+
+Hover thrust: the online estimate is fed with every LOCAL_POSITION_NED and the thrust the vehicle was last
+sent (under `thrust_semantics: thrust` only: a climb-rate demand says nothing of it). Times are the gateway's monotonic clock (s).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+from gateway.component import (SEVERITY_CRITICAL, SEVERITY_INFO, SEVERITY_NOTICE, Component, IntervalRequester,
+                               ParamReader, decode_command_ack, decode_param_value)
+from gateway.config import MESSAGE_IDS, GatewayConfig
+from gateway.guards.attitude import ThrustGuard
+from gateway.guards.held import HeldSetpoint
+from gateway.guards.mission import MissionGuard
+from gateway.guards.thrust_report import ThrustReport
+from gateway.mavlink import frames, messages
+from gateway.mavlink.links import Link
+from gateway.mavlink.router import Router
+from gateway.params import decode_set_value
+from gateway.safety.altitude_filter import AltitudeFilter
+from gateway.vehicle.climb_rate import VEHICLE_PARAMS as CLIMB_PARAMS, ClimbRateMap
+from gateway.vehicle.hover import HoverThrust
+from gateway.vehicle.profile import VehicleProfile, vehicle_param_names
+from gateway.vehicle.state import MAV_AUTOPILOT_PX4, MSG_LOCAL_POSITION_NED, OBSERVED_MSGIDS, VehicleState
+
+GUID_OPTIONS = "GUID_OPTIONS"
+GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3
+ESTIMATE_MIN_HEIGHT_M = 0.5        # no hover estimate closer to home height than this (ground contact/effect)
+SEMANTICS_WARNING_PERIOD_S = 10.0
+
+
+class VehicleObserver:
+    """Feeds the gateway's model of the vehicle from the vehicle link; see the module docstring.
+
+    config: returns the configuration in force. on_context: called when the hover value, the ceiling or
+    the thrust semantics may have changed (the flight log's context line).
+    """
+
+    def __init__(self, router: Router, config: Callable[[], GatewayConfig], state: VehicleState,
+                 profile: VehicleProfile, hover: HoverThrust, filter: AltitudeFilter, guard: ThrustGuard,
+                 held: HeldSetpoint, component: Component, thrust_report: ThrustReport, mission: MissionGuard,
+                 clock: Callable[[], float], on_context: Callable[[], None]) -> None:
+        self.config = config
+        self.state = state
+        self.profile = profile
+        self.hover = hover
+        self.filter = filter
+        self.guard = guard
+        self.held = held
+        self.component = component
+        self.thrust_report = thrust_report
+        self.clock = clock
+        self.on_context = on_context
+        self.intervals = IntervalRequester(component)
+        self.vehicle_params = ParamReader(component)
+        self.vehicle_semantics: str | None = None     # how the vehicle reads the thrust field, once known
+        self._vehicle_speeds: dict[str, float] = {}   # WPNAV_SPEED_UP/DN (cm/s), WPNAV_ACCEL_Z (cm/s^2) read
+        self._semantics_warned_t = -math.inf
+        for msgid in OBSERVED_MSGIDS:
+            router.add_observer(msgid, self._on_telemetry, from_vehicle=True)
+        router.add_observer(messages.COMMAND_ACK, self._on_command_ack, from_vehicle=True)
+        router.add_observer(messages.PARAM_VALUE, self._on_param_value, from_vehicle=True)
+        router.add_observer(messages.MISSION_ACK, lambda link, header, frame: mission.observe_vehicle_ack(
+            header, frames.full_payload(frame, header)), from_vehicle=True)
+
+    # ------------------------------------------------------------------ configuration
+
+    def reconfigure(self, config: GatewayConfig) -> None:
+        """Apply a new configuration's hover thrust, climb-rate settings and thrust semantics."""
+        self._say_all(self.hover.reconfigure(config.gateway.hover_thrust), SEVERITY_INFO)
+        self._apply_hover()
+        self._apply_semantics()
+        self.guard.climb_map = self.climb_map(config)
+
+    @property
+    def semantics(self) -> str:
+        """The meaning of SET_ATTITUDE_TARGET.thrust in force: the vehicle's once known, else the config's."""
+        return self.vehicle_semantics or self.config().gateway.thrust_semantics
+
+    def climb_map(self, config: GatewayConfig) -> ClimbRateMap:
+        """The config's climb-rate map with the vehicle's own speed limits applied where it reported them."""
+        g = config.gateway
+        m = ClimbRateMap(g.climb_rate_up_mps, g.climb_rate_down_mps, g.climb_rate_accel_mps2)
+        for name, value in self._vehicle_speeds.items():
+            m = m.with_param(name, value)
+        return m
+
+    def tick(self, now: float) -> None:
+        """Housekeeping: repeat unanswered interval and parameter requests, warn of a semantics mismatch."""
+        self.intervals.tick(now)
+        self.vehicle_params.tick(now)
+        self._warn_semantics(now)
+
+    def _apply_semantics(self) -> None:
+        if self.guard.semantics != self.semantics:
+            self.guard.semantics = self.semantics
+            self.held.clear()
+            self.on_context()
+        self._warn_semantics(self.clock(), force=True)
+
+    def _warn_semantics(self, now: float, force: bool = False) -> None:
+        """While the config's thrust_semantics disagrees with the vehicle, say so (at most every period)."""
+        if self.vehicle_semantics is None or self.vehicle_semantics == self.config().gateway.thrust_semantics:
+            return
+        if force or now - self._semantics_warned_t >= SEMANTICS_WARNING_PERIOD_S:
+            self._semantics_warned_t = now
+            self.component.statustext(f"thrust_semantics {self.vehicle_semantics} per vehicle", SEVERITY_CRITICAL)
+
+    def _apply_hover(self) -> None:
+        value = self.hover.value
+        if value != self.guard.hover_thrust:
+            self.filter.hover_thrust = value
+            self.guard.hover_thrust = value
+        self.on_context()
+
+    def _say_all(self, texts: list[str], severity: int) -> None:
+        for text in texts:
+            self.component.statustext(text, severity)
+
+    # ------------------------------------------------------------------ observers
+
+    def _on_telemetry(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
+        now = self.clock()
+        if self.state.observe(header.msgid, header.sysid, header.compid, frames.full_payload(frame, header), now):
+            self._appeared(now)
+        elif (header.msgid == MSG_LOCAL_POSITION_NED and self.guard.semantics == "thrust"
+              and (header.sysid, header.compid) == (self.state.sysid, self.state.compid)):
+            self._hover_sample(now)
+
+    def _appeared(self, now: float) -> None:
+        """The vehicle (re)appeared: request its telemetry rates and read its parameters."""
+        self.component.sysid = self.state.sysid
+        rates = {MESSAGE_IDS[name]: hz for name, hz in self.config().gateway.message_rates_hz.items()}
+        target = (self.state.sysid or 1, self.state.compid or 1)
+        self.intervals.start(*target, rates)
+        self.intervals.tick(now)
+        hb = self.state.heartbeat
+        autopilot = hb.autopilot if hb else None
+        self.profile.appeared(autopilot)
+        self.vehicle_params.start(*target, vehicle_param_names(autopilot))
+        self.vehicle_params.tick(now)
+        self.vehicle_semantics = "thrust" if autopilot == MAV_AUTOPILOT_PX4 else None   # ArduPilot: GUID_OPTIONS
+        self._apply_semantics()
+        self._say_all(self.hover.start_notice(), SEVERITY_NOTICE)
+
+    def _hover_sample(self, now: float) -> None:
+        """Feed the hover estimator with the state just received and the thrust the vehicle was last sent
+        (None unless it is fresh and the vehicle obeys external setpoints)."""
+        vs = self.state.last_vertical_state(now)
+        if vs is None:
+            return
+        thrust = self.thrust_report.sent_thrust
+        if (not self.state.external_control
+                or now - self.thrust_report.sent_thrust_t > self.config().gateway.command_timeout):
+            thrust = None
+        airborne = vs.airborne and -vs.z_m > ESTIMATE_MIN_HEIGHT_M
+        texts = self.hover.on_sample(now, vs.vz_mps, vs.roll_rad, vs.pitch_rad, thrust, airborne)
+        if texts:
+            self._say_all(texts, SEVERITY_INFO)
+            self._apply_hover()
+
+    def _on_param_value(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
+        if (header.sysid, header.compid) != (self.state.sysid, self.state.compid):
+            return
+        name, raw, ptype = decode_param_value(frames.full_payload(frame, header))
+        value = decode_set_value(raw, ptype)
+        self.vehicle_params.on_value(name, value)
+        self.profile.on_param_value(name, value)
+        if name in CLIMB_PARAMS:
+            self._vehicle_speeds[name] = value
+            self.guard.climb_map = self.climb_map(self.config())
+        elif name == GUID_OPTIONS and math.isfinite(value):
+            as_thrust = bool(int(value) & GUID_OPTIONS_THRUST_AS_THRUST)
+            self.vehicle_semantics = "thrust" if as_thrust else "climb_rate"
+            self._apply_semantics()
+        texts = self.hover.on_param(name, value)
+        if texts:
+            self._say_all(texts, SEVERITY_INFO)
+            self._apply_hover()
+
+    def _on_command_ack(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
+        if header.sysid != self.state.sysid:
+            return
+        command, result, tsys, tcomp = decode_command_ack(frames.full_payload(frame, header))
+        if tsys == self.component.sysid:
+            self.intervals.on_ack(command, result, tsys, tcomp, self.clock())
