@@ -9,7 +9,8 @@ wheel, which the test checks. From another directory, with no PYTHONPATH: `gatew
 `--print-config`, the other console scripts' `--help`; then a short flight through the installed
 `gateway` and `sim-vehicle`: take off in OFFBOARD and command thrust 0.9 (which climbs well above 10 m
 straight to the simulator, see test_gateway_e2e_sim); the simulator's ground truth must stay <= 9.05 m
-while the vehicle is pushed up to the boundary.
+while the vehicle is pushed up to the boundary, and the running gateway has loaded none of the optional
+extensions (numpy, scipy, osqp, matplotlib: /proc/PID/maps).
 """
 
 from __future__ import annotations
@@ -124,6 +125,9 @@ def test_a_flight_through_the_installed_gateway_stays_under_the_boundary(
         fly.take_off_offboard(client)
         fly.fly(client, ATTACK_S, lambda c: (0.0, 0.0, 0.0, ATTACK_THRUST))
         assert gw.poll() is None, "the installed gateway died"
+        mapped = Path(f"/proc/{gw.pid}/maps").read_text()
+        assert not [m for m in ("numpy", "scipy", "osqp", "matplotlib") if f"/{m}" in mapped], \
+            "the default (ceiling-only) gateway loaded an optional extension"
     finally:
         if client is not None:
             client.close()
