@@ -11,11 +11,18 @@ message it answers); `ParamReader`, which reads named parameters of the vehicle 
 answered by PARAM_VALUE); the MAVLink-FTP NAK the component answers FTP requests with (it has no files:
 MAVProxy then falls back to the PARAM protocol at once instead of waiting ~9 s); and the PX4/ArduPilot
 hold-mode request used by the `hold` fallback.
+
+STATUSTEXT severities (what a GCS shows as an alarm must be one): CRITICAL (and above) is for a
+safety-relevant change of state (the filter disabled, the ceiling cannot be held, the thrust field read
+differently than configured) and goes out at that severity once per kind, then at most once every
+CRITICAL_REPEAT_S: repeats in between are sent as WARNING. WARNING: a command refused or replaced;
+NOTICE: a command changed (clamped, limited) or a mode switched; INFO: values read or applied.
 """
 
 from __future__ import annotations
 
 import struct
+import time
 from typing import Callable, Mapping
 
 from gateway.mavlink import messages
@@ -50,6 +57,7 @@ SEVERITY_INFO = messages.SEVERITY_INFO
 
 STATUSTEXT_PREFIX = "altguard: "
 STATUSTEXT_LEN = 50
+CRITICAL_REPEAT_S = 60.0     # a CRITICAL STATUSTEXT of one kind at most this often; WARNING in between
 
 _HEARTBEAT = struct.Struct("<IBBBBB")
 _STATUSTEXT = struct.Struct("<B50sHB")         # severity, text, id, chunk_seq
@@ -66,11 +74,11 @@ class Component:
     """Makes the gateway's own frames. `send_gcs(frame)` goes to every GCS, `send_vehicle(frame)` to the vehicle.
 
     statustext_min_interval: s, at most one STATUSTEXT text per `key` per interval (others are counted as
-    suppressed).
+    suppressed). clock: monotonic seconds, for the CRITICAL repeat limit when a caller gives no `now`.
     """
 
     def __init__(self, send_gcs: Callable[[bytes], None], send_vehicle: Callable[[bytes], None],
-                 statustext_min_interval: float = 1.0) -> None:
+                 statustext_min_interval: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
         self.send_gcs = send_gcs
         self.send_vehicle = send_vehicle
         self.record: Callable[[bytes], None] | None = None   # tlog of own frames to the GCSs only
@@ -80,6 +88,9 @@ class Component:
         self._seq = 0
         self._last_text: dict[str, float] = {}
         self._text_id = 0                      # id of the last chunked STATUSTEXT (1..65535, then 1 again)
+        self.clock = clock
+        self._last_critical: dict[str, float] = {}    # kind (key, else text) -> when last sent as CRITICAL
+        self.criticals_demoted = 0
         self.statustexts_sent = 0
         self.statustexts_suppressed = 0
 
@@ -112,19 +123,32 @@ class Component:
 
         Up to 50 characters: one STATUSTEXT with id 0. Longer: 50-character chunks (see
         `statustext_chunks`) sharing one non-zero id, chunk_seq 0, 1, ..., which MAVProxy, QGC and MAVSDK
-        join again."""
+        join again. CRITICAL or more severe: see the module docstring (WARNING when the same kind, `key`
+        or else the text, went out as CRITICAL less than CRITICAL_REPEAT_S ago)."""
         if key is not None and now is not None:
             last = self._last_text.get(key)
             if last is not None and now - last < self.statustext_min_interval:
                 self.statustexts_suppressed += 1
                 return False
             self._last_text[key] = now
+        if severity <= SEVERITY_CRITICAL:
+            severity = self._critical_severity(key or text, self.clock() if now is None else now, severity)
         chunks = statustext_chunks((STATUSTEXT_PREFIX + text).encode("ascii", "replace"))
         text_id = 0 if len(chunks) == 1 else self._next_text_id()
         for seq, chunk in enumerate(chunks):
             self.to_gcs(MSG_STATUSTEXT, _STATUSTEXT.pack(severity, chunk, text_id, seq))
         self.statustexts_sent += 1
         return True
+
+    def _critical_severity(self, kind: str, now: float, severity: int) -> int:
+        """`severity` (CRITICAL or above) for `kind` once per CRITICAL_REPEAT_S (s, monotonic `now`), WARNING
+        in between."""
+        last = self._last_critical.get(kind)
+        if last is not None and now - last < CRITICAL_REPEAT_S:
+            self.criticals_demoted += 1
+            return SEVERITY_WARNING
+        self._last_critical[kind] = now
+        return severity
 
     def _next_text_id(self) -> int:
         self._text_id = self._text_id % 0xFFFF + 1
