@@ -7,6 +7,15 @@ from, ``tcpin`` has one peer per accepted client, ``udpout``/``tcp``/serial have
 records the system ids it has sent (CRC-checked frames only), which the router uses for targeted
 frames; ``Link.sysids`` is the union over the link's peers.
 
+Peer bookkeeping (``set_peer_limits``): a ``udpin`` peer that sends nothing for ``peer_idle_s`` (default
+10 s; a GCS HEARTBEAT every second keeps it) is forgotten at the next ``tick``; a multi-peer link holds at
+most ``max_peers`` (default 16): a new one replaces a peer that sent a single read, the longest idle of
+those first, else the longest idle peer; each peer may have a token-bucket rate limit (frames/s and
+burst, off by default). The vehicle link has a ``gate`` (gateway.mavlink.vehicle_peer): it holds and
+sends to exactly one peer, the vehicle, and what other sources send is handed to the gate and dropped.
+GCS links may have ``claims``: frames from a system id the peer has not shown yet are checked, and those
+claiming a protected identity (the vehicle's) are dropped. Every drop is counted in ``LinkCounters``.
+
 Every link presents one file descriptor (``fileno()``) to the router's selector: the socket itself
 for UDP, an internal epoll set (listening socket, clients, pending connect, pending output) for TCP
 and serial. When it is readable the router iterates ``read_raw()``, which drains the link (up to a
@@ -30,7 +39,7 @@ import termios
 import time
 import tty
 from dataclasses import dataclass, fields
-from typing import Iterator
+from typing import Iterator, Protocol
 
 from gateway.mavlink.frames import FrameHeader, FrameSplitter, MsgInfo, parse_header
 
@@ -42,6 +51,8 @@ READ_BATCH = 64            # datagrams / reads per read_raw() call, so one busy 
 RECONNECT_MIN_S = 0.25
 RECONNECT_MAX_S = 5.0
 DEFAULT_BAUD = 57600
+DEFAULT_PEER_IDLE_S = 10.0  # a udpin peer silent this long is forgotten (GCSs send a HEARTBEAT every second)
+DEFAULT_MAX_PEERS = 16      # peers per multi-peer link; a new one beyond this replaces the longest idle
 
 RawBatch = tuple["Peer", list[tuple[bytes, int, int, "MsgInfo | None"]]]
 """(peer the data came from, [(frame, msgid, sysid, MsgInfo or None)]): what read_raw() yields."""
@@ -125,6 +136,11 @@ class LinkCounters:
     malformed: int = 0       # malformed stretches (bad CRC, truncated, garbage), see FrameSplitter
     dropped: int = 0         # frames not written: send failed, EAGAIN, queue full, no peer/connection
     unknown_msgid: int = 0   # frames forwarded without CRC check (msgid not in the dialect)
+    foreign: int = 0         # vehicle link: frames read from a peer that is not the vehicle peer (dropped)
+    claims: int = 0          # GCS links: frames claiming the vehicle's or the gateway's identity (dropped)
+    rate_limited: int = 0    # frames dropped by their peer's rate limit
+    peers_expired: int = 0   # UDP peers forgotten after peer_idle_s without a datagram
+    peers_evicted: int = 0   # peers dropped to make room for a new one (max_peers)
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -134,18 +150,46 @@ class LinkCounters:
 
 
 class Peer:
-    """One remote end of a link: a UDP address or a stream connection, with the system ids seen."""
+    """One remote end of a link: a UDP address or a stream connection, with the system ids seen.
 
-    __slots__ = ("link", "address", "sysids", "conn")
+    created_t / last_rx: time.monotonic() s of its first and its last datagram (read); a peer whose
+    last_rx is still its created_t has sent one read only (the first to go when the link is full).
+    tokens / token_t: its rate-limit bucket (frames) and when it was last refilled (links with a rate).
+    """
 
-    def __init__(self, link: "Link", address: object, conn: "_Conn | None" = None) -> None:
+    __slots__ = ("link", "address", "sysids", "conn", "created_t", "last_rx", "tokens", "token_t")
+
+    def __init__(self, link: "Link", address: object, conn: "_Conn | None" = None, now: float | None = None) -> None:
         self.link = link
         self.address = address
         self.sysids: set[int] = set()
         self.conn = conn
+        t = time.monotonic() if now is None else now
+        self.created_t = self.last_rx = self.token_t = t
+        self.tokens = link.rate_burst
 
     def __repr__(self) -> str:
         return f"Peer({self.link.name}, {self.address})"
+
+
+class VehicleGate(Protocol):
+    """Chooses the one peer of the vehicle link (gateway.mavlink.vehicle_peer.VehiclePeerGate)."""
+
+    def admit(self, link: "Link", address: object, raws: list, now: float, current: Peer | None,
+              locked: bool) -> bool:
+        """Frames `raws` came from `address`, which is not the vehicle peer `current`: True makes it the
+        vehicle peer; False drops them (the gate counts and reports them). `locked`: the link's vehicle peer
+        is fixed (a configured address, udpout): never True."""
+
+
+class IdentityClaims(Protocol):
+    """Identities a GCS link's peers may not use (gateway.mavlink.vehicle_peer.VehiclePeerGate)."""
+
+    def is_claim(self, sysid: int, frame: bytes) -> bool:
+        """True if a GCS frame from system `sysid` claims the vehicle's or the gateway's identity."""
+
+    def on_claim(self, link: "Link", peer: Peer, sysid: int, now: float) -> None:
+        """A claim from `peer` was dropped (counted by the link): report it."""
 
 
 def _resolve(host: str, port: int, socktype: int, spec: LinkSpec) -> tuple[int, tuple]:
@@ -176,6 +220,81 @@ class Link:
         self.counters = LinkCounters()
         self.sysids: set[int] = set()
         self._peer_list: list[Peer] = []
+        self.peer_idle_s = DEFAULT_PEER_IDLE_S
+        self.max_peers = DEFAULT_MAX_PEERS
+        self.rate_hz = 0.0                            # frames/s per peer (token bucket); 0: no limit
+        self.rate_burst = 0.0                         # frames a peer may send at once
+        self.gate: VehicleGate | None = None          # the vehicle link: its one peer is chosen by the gate
+        self.claims: IdentityClaims | None = None     # GCS links: identities their peers may not use
+
+    # -- peer bookkeeping
+    def set_peer_limits(self, idle_s: float = DEFAULT_PEER_IDLE_S, max_peers: int = DEFAULT_MAX_PEERS,
+                        rate_hz: float = 0.0, burst: float = 0.0) -> None:
+        """udpin peers are forgotten after `idle_s` s without a datagram; at most `max_peers` peers (udpin
+        clients, tcpin connections; the longest idle one-read peer goes first, then the longest idle); each
+        peer may send `rate_hz` frames/s with bursts of `burst` frames (token bucket; 0: no limit), frames
+        beyond are dropped and counted (rate_limited). Raises ValueError for a bad value."""
+        if not idle_s > 0 or not max_peers >= 1 or not rate_hz >= 0 or (rate_hz > 0 and not burst >= 1):
+            raise ValueError(f"bad peer limits: idle {idle_s}, max {max_peers}, rate {rate_hz}, burst {burst}")
+        self.peer_idle_s = float(idle_s)
+        self.max_peers = int(max_peers)
+        self.rate_hz = float(rate_hz)
+        self.rate_burst = float(burst) if rate_hz > 0 else 0.0
+        for p in self._all_peers():
+            p.tokens = self.rate_burst
+
+    def _all_peers(self) -> list[Peer]:
+        """Every peer the link holds, also those it does not send to (a vehicle link's other connections)."""
+        return list(self._peer_list)
+
+    def forget_sysid(self, sysid: int) -> None:
+        """Forget that any peer showed `sysid` (it became the vehicle's: a GCS frame from it is a claim)."""
+        for p in self._all_peers():
+            p.sysids.discard(sysid)
+        self.sysids.discard(sysid)
+
+    def _rebuild_sysids(self) -> None:
+        self.sysids.clear()
+        for p in self._peer_list:
+            self.sysids.update(p.sysids)
+
+    @staticmethod
+    def _eviction_victim(candidates: list[Peer]) -> Peer:
+        """The peer to drop for a new one: one that sent a single read first, then the longest idle."""
+        return min(candidates, key=lambda p: (p.last_rx > p.created_t, p.last_rx))
+
+    def _screen(self, peer: Peer, raws: list, now: float) -> list:
+        """The slow path for frames of a system id `peer` has not shown (or of an unknown msgid): drop the
+        claims of a protected identity (GCS links), note the others' system ids (CRC-checked frames only).
+        Returns the frames to route."""
+        claims = self.claims
+        seen = peer.sysids
+        keep = []
+        for fr in raws:
+            sysid = fr[2]
+            if sysid not in seen:
+                if claims is not None and claims.is_claim(sysid, fr[0]):
+                    self.counters.claims += 1
+                    claims.on_claim(self, peer, sysid, now)
+                    continue
+                if fr[3] is not None:
+                    seen.add(sysid)
+                    self.sysids.add(sysid)
+            keep.append(fr)
+        return keep
+
+    def _over_rate(self, peer: Peer, n: int, now: float) -> bool:
+        """Take `n` frames from `peer`'s token bucket; True (and counted) if it has not got them."""
+        t = peer.tokens + (now - peer.token_t) * self.rate_hz
+        if t > self.rate_burst:
+            t = self.rate_burst
+        peer.token_t = now
+        if t < n:
+            peer.tokens = t
+            self.counters.rate_limited += n
+            return True
+        peer.tokens = t - n
+        return False
 
     @property
     def peers(self) -> list[Peer]:
@@ -229,13 +348,6 @@ class Link:
     def close(self) -> None:
         raise NotImplementedError
 
-    def _note_sysids(self, peer: Peer, raws: list) -> None:
-        seen = peer.sysids
-        for _f, _m, sysid, info in raws:
-            if info is not None and sysid not in seen:
-                seen.add(sysid)
-                self.sysids.add(sysid)
-
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r})"
 
@@ -283,10 +395,12 @@ class UdpLink(Link):
         sp = self._splitter
         peers = self._peers
         fixed = self._fixed
-        all_sysids = self.sysids
+        strict = fixed is not None and self.gate is not None   # vehicle link: its one address only
+        rate = self.rate_hz
         bad0 = sp.malformed
         unk0 = sp.unknown_msgid
         nbytes = nframes = 0
+        now = time.monotonic()
         try:
             for _ in range(READ_BATCH):
                 try:
@@ -301,22 +415,77 @@ class UdpLink(Link):
                     continue
                 nframes += len(raws)
                 peer = fixed or peers.get(addr)
-                if peer is None:
-                    peer = peers[addr] = Peer(self, addr)
-                    self._peer_list.append(peer)
-                    log.info("%s: new peer %s", self.name, addr)
+                if peer is None or (strict and addr != peer.address):
+                    peer = self._new_source(addr, raws, now)
+                    if peer is None:
+                        continue
+                peer.last_rx = now
+                if rate and self._over_rate(peer, len(raws), now):
+                    continue
                 seen = peer.sysids
-                for _f, _m, sysid, info in raws:
-                    if sysid not in seen and info is not None:
-                        seen.add(sysid)
-                        all_sysids.add(sysid)
-                yield peer, raws
+                for fr in raws:
+                    if fr[2] not in seen:
+                        raws = self._screen(peer, raws, now)
+                        break
+                if raws:
+                    yield peer, raws
         finally:
             c = self.counters
             c.bytes_in += nbytes
             c.frames_in += nframes
             c.malformed += sp.malformed - bad0
             c.unknown_msgid += sp.unknown_msgid - unk0
+
+    def _new_source(self, addr: object, raws: list, now: float) -> Peer | None:
+        """Datagrams from an address that is not a peer: on the vehicle link the gate decides whether it
+        becomes the one (vehicle) peer; elsewhere it becomes a peer, replacing one if the link is full."""
+        gate = self.gate
+        if gate is not None:
+            current = self._peer_list[0] if self._peer_list else None
+            if not gate.admit(self, addr, raws, now, current, self._fixed is not None):
+                return None
+            if current is not None:
+                self._remove_peer(current)
+            log.warning("%s: vehicle peer %s%s", self.name, addr,
+                        "" if current is None else f" (was {current.address})")
+        elif len(self._peers) >= self.max_peers:
+            self._remove_peer(self._eviction_victim(list(self._peers.values())))
+            self.counters.peers_evicted += 1
+        peer = self._peers[addr] = Peer(self, addr, now=now)
+        self._peer_list.append(peer)
+        log.info("%s: new peer %s", self.name, addr)
+        return peer
+
+    def _remove_peer(self, peer: Peer) -> None:
+        self._peers.pop(peer.address, None)
+        self._peer_list.remove(peer)
+        self._rebuild_sysids()
+
+    def set_fixed_peer(self, host: str, port: int) -> None:
+        """udpin: HOST:PORT becomes the link's one peer for good (frames are sent to it at once; on the
+        vehicle link, datagrams from any other address go to the gate, which drops them). Raises LinkError."""
+        family = self.sock.family
+        try:
+            infos = socket.getaddrinfo(host, port, family, socket.SOCK_DGRAM)
+        except socket.gaierror as e:
+            raise LinkError(f"{self.spec.url}: cannot resolve peer {host!r}: {e.strerror}") from None
+        addr = infos[0][4]
+        self._peers.clear()
+        self._peer_list.clear()
+        self.sysids.clear()
+        self._fixed = Peer(self, addr)
+        self._peer_list.append(self._fixed)
+        self.multi_peer = False
+
+    def tick(self, now: float) -> None:
+        """Forget udpin peers idle for more than peer_idle_s (never the vehicle link's one peer)."""
+        if self._fixed is not None or self.gate is not None:
+            return
+        idle = self.peer_idle_s
+        for p in [p for p in self._peer_list if now - p.last_rx > idle]:
+            self._remove_peer(p)
+            self.counters.peers_expired += 1
+            log.info("%s: peer %s idle for %.0f s, forgotten", self.name, p.address, now - p.last_rx)
 
     def send(self, frame: bytes) -> None:
         plist = self._peer_list
@@ -374,13 +543,24 @@ class _StreamLink(Link):
     def fileno(self) -> int:
         return self._ep.fileno()
 
+    def _all_peers(self) -> list[Peer]:
+        return [c.peer for c in self._conns.values()]
+
     # -- connections
     def _add_conn(self, fd: int, closer, address: object) -> _Conn:
+        """A new connection. On a multi-peer link beyond max_peers the longest idle one is closed first; on
+        the vehicle link a tcpin client is not sent to before the gate made it the vehicle peer."""
+        if self.multi_peer and len(self._conns) >= self.max_peers:
+            victim = self._eviction_victim(self._all_peers())
+            self.counters.peers_evicted += 1
+            assert victim.conn is not None
+            self._drop_conn(victim.conn, f"more than {self.max_peers} peers")
         peer = Peer(self, address)
         conn = _Conn(fd, closer, peer)
         peer.conn = conn
         self._conns[fd] = conn
-        self._peer_list.append(peer)
+        if self.gate is None or not self.multi_peer:
+            self._peer_list.append(peer)
         self._ep.register(fd, select.EPOLLIN)
         return conn
 
@@ -392,10 +572,9 @@ class _StreamLink(Link):
             self._ep.unregister(conn.fd)
         except (OSError, ValueError):
             pass
-        try:
+        if conn.peer in self._peer_list:
             self._peer_list.remove(conn.peer)
-        except ValueError:
-            pass
+            self._rebuild_sysids()
         if conn.txbuf:
             self.counters.dropped += 1
         conn.closer()
@@ -403,6 +582,18 @@ class _StreamLink(Link):
 
     def _on_closed(self, conn: _Conn) -> None:
         """Hook for subclasses (schedule a reconnect)."""
+
+    def _admit(self, peer: Peer, raws: list, now: float) -> bool:
+        """Vehicle link, tcpin: a client that is not the vehicle peer; the gate may make it the one."""
+        assert self.gate is not None
+        current = self._peer_list[0] if self._peer_list else None
+        if not self.gate.admit(self, peer.address, raws, now, current, False):
+            return False
+        self._peer_list[:] = [peer]
+        self._rebuild_sysids()
+        log.warning("%s: vehicle peer %s%s", self.name, peer.address,
+                    "" if current is None else f" (was {current.address})")
+        return True
 
     def _on_event(self, fd: int, events: int, out: list[RawBatch]) -> None:
         conn = self._conns.get(fd)
@@ -428,6 +619,8 @@ class _StreamLink(Link):
         bad0 = sp.malformed
         unk0 = sp.unknown_msgid
         reason = None
+        peer = conn.peer
+        now = time.monotonic()
         for _ in range(READ_BATCH):
             try:
                 data = os.read(conn.fd, 65536)
@@ -442,10 +635,17 @@ class _StreamLink(Link):
                 break
             c.bytes_in += len(data)
             raws = sp.feed_raw(data)
+            if not raws:
+                continue
+            c.frames_in += len(raws)
+            peer.last_rx = now
+            if self.gate is not None and peer not in self._peer_list and not self._admit(peer, raws, now):
+                continue
+            if self.rate_hz and self._over_rate(peer, len(raws), now):
+                continue
+            raws = self._screen(peer, raws, now)
             if raws:
-                c.frames_in += len(raws)
-                self._note_sysids(conn.peer, raws)
-                out.append((conn.peer, raws))
+                out.append((peer, raws))
         c.malformed += sp.malformed - bad0
         c.unknown_msgid += sp.unknown_msgid - unk0
         if reason is not None:
