@@ -25,8 +25,9 @@ from typing import TextIO
 
 from .ardupilot import ArduPilotAutopilot
 from .autopilot import Autopilot
-from .mavlink_io import MavlinkVehicle, UdpEndpoint, parse_connect_url
+from .mavlink_io import MavlinkVehicle, UdpEndpoint, parse_connect_url, read_signing_key
 from .model import load_sim_config
+from .world import SimWorld
 
 STEP_S = 0.001
 MAX_STEPS_PER_WAKE = 50        # service the socket at least every 50 ms of simulated time when late
@@ -86,6 +87,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="autopilot flavour the vehicle shows (default px4)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at start (repeatable)")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="enforce MAVLink 2 signing with this key (32 bytes or 64 hex digits): sign every frame, "
+                        "refuse unsigned or badly signed ones (RADIO_STATUS/RADIO excepted, as ArduPilot)")
     return p
 
 
@@ -126,6 +130,10 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError, TypeError, KeyError) as exc:
         return _fail(f"--config {args.config or 'default'}: {exc}")
     try:
+        signing_key = read_signing_key(args.signing_key) if args.signing_key else None
+    except (OSError, ValueError) as exc:
+        return _fail(str(exc))
+    try:
         endpoint = UdpEndpoint(spec)
     except OSError as exc:
         print(f"sim-vehicle: cannot open {args.connect}: {exc}", file=sys.stderr, flush=True)
@@ -137,14 +145,16 @@ def main(argv: list[str] | None = None) -> int:
         if error:
             endpoint.close()
             return _fail(error)
-        vehicle = MavlinkVehicle(autopilot, endpoint, args.sysid, dict(config.telemetry_rates_hz))
+        vehicle = MavlinkVehicle(autopilot, endpoint, args.sysid, dict(config.telemetry_rates_hz),
+                                 signing_key=signing_key)
+        world = SimWorld(config.world, autopilot, vehicle)
         if args.truth_log:
             truth = TruthLog(Path(args.truth_log), max(1, round(1.0 / (args.truth_rate * STEP_S))))
     except (OSError, ValueError) as exc:
         endpoint.close()
         return _fail(str(exc))
     try:
-        run(autopilot, vehicle, truth)
+        run(autopilot, vehicle, truth, world)
     finally:
         if truth is not None:
             truth.close()
@@ -152,8 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None) -> None:
-    """The real-time loop; returns on SIGINT/SIGTERM."""
+def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None, world: SimWorld | None = None) -> None:
+    """The real-time loop; returns on SIGINT/SIGTERM. `world`: link, noise and gust (config `world:`)."""
     stop = False
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -178,11 +188,15 @@ def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None) -> None:
             lag_resets += 1
         steps = 0
         while ap.time_s + dt <= time.monotonic() - origin and steps < MAX_STEPS_PER_WAKE:
+            if world is not None:
+                world.before_step()
             ap.step()
             steps += 1
             if truth is not None:
                 truth.maybe_write(ap)
         vehicle.service()
+        if world is not None:
+            world.service()
         if wall >= next_status:
             next_status += 1.0
             if next_status < wall:
@@ -195,7 +209,7 @@ def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None) -> None:
                 truth.flush()
         timeout = ap.time_s + dt - (time.monotonic() - origin)
         readable, _, _ = select.select([fd], [], [], max(0.0, timeout))
-        if readable:
+        if readable or (world is not None and world.input_pending):
             vehicle.poll_input()
 
 
@@ -203,7 +217,8 @@ def status_line(ap: Autopilot, vehicle: MavlinkVehicle, lag_resets: int) -> str:
     """One line: sim time, mode, armed, height, input/output counters."""
     c = vehicle.counters
     return (f"sim-vehicle t={ap.time_s:.1f} mode={ap.mode_name} armed={int(ap.armed)} h={ap.height_m:.2f} "
-            f"rx={c.rx_frames} garbage={c.rx_garbage} badcrc={c.rx_bad_crc} unknown={c.rx_unknown} "
+            f"rx={c.rx_frames} garbage={c.rx_garbage} badcrc={c.rx_bad_crc} badsig={c.rx_bad_signature} "
+            f"unknown={c.rx_unknown} "
             f"sp_ok={ap.setpoints_accepted} sp_bad={ap.setpoints_rejected} cmds={c.commands} "
             f"errors={c.handler_errors} tx={c.tx_frames} peers={len(vehicle.endpoint.peers)} lag_resets={lag_resets}")
 

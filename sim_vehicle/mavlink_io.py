@@ -39,6 +39,13 @@ home position (ArduPilot: it is served as home on download, whatever was uploade
 Incoming datagrams are split into frames here (each datagram is independent), so garbage, truncated
 frames, bad CRCs and unknown message ids are counted per kind, and no peer input can raise out of
 `poll_input()`: every handler runs under a guard that counts its exceptions.
+
+MAVLink 2 signing (`signing_key`, `sim-vehicle --signing-key FILE`), as ArduPilot enforces it once a key is
+set (GCS_Signing.cpp): every frame sent is signed (link id `SIGNING_LINK_ID`, timestamps kept at least at
+the wall clock); a frame received unsigned, badly signed, replayed or from a new stream more than a minute
+old is refused (counted in `rx_bad_signature`), except RADIO_STATUS and RADIO, which ArduPilot accepts
+unsigned (its channel 0, USB, accepts everything: not emulated). pymavlink does the checks; its receive and
+send state is one, so accepted timestamps advance the vehicle's own, as the spec says.
 """
 
 from __future__ import annotations
@@ -61,6 +68,10 @@ from .autopilot import (  # noqa: E402
     FORCE_ARM_MAGIC, FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT,
     FRAME_GLOBAL_RELATIVE_ALT_INT, Autopilot, CommandResult, SetpointRejected, quaternion_from_euler, wrap_pi,
 )
+
+SIGNING_EPOCH_UNIX_S = 1420070400          # 2015-01-01 UTC: MAVLink signing timestamps count from here
+SIGNING_LINK_ID = 1                        # the link id of the vehicle's signed frames
+ACCEPT_UNSIGNED = frozenset((mavlink.MAVLINK_MSG_ID_RADIO_STATUS, mavlink.MAVLINK_MSG_ID_RADIO))
 
 MAX_PEERS = 16
 MAX_DATAGRAMS_PER_POLL = 256
@@ -200,6 +211,7 @@ class Counters:
     rx_frames: int = 0        # frames decoded
     rx_garbage: int = 0       # runs of bytes that were not a frame, truncated frames
     rx_bad_crc: int = 0       # frames whose CRC (or length/header) did not check
+    rx_bad_signature: int = 0  # frames refused by signing: unsigned, bad signature, replayed, old stream
     rx_unknown: int = 0       # frames with a message id the dialect does not know
     handler_errors: int = 0   # exceptions inside a message handler (logged, then ignored)
     commands: int = 0
@@ -242,6 +254,26 @@ def _clamp_int(value: float, lo: int, hi: int) -> int:
     return max(lo, min(hi, int(round(value))))
 
 
+def signing_timestamp() -> int:
+    """Now as a MAVLink signing timestamp: 10 us units since 2015-01-01 UTC."""
+    return int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+def read_signing_key(path: str) -> bytes:
+    """The 32-byte secret of a key file: 32 raw bytes, or 64 hex digits. Raises ValueError saying why."""
+    with open(path, "rb") as f:
+        data = f.read()
+    if len(data) == 32:
+        return data
+    try:
+        key = bytes.fromhex(data.strip().decode("ascii"))
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) != 32:
+        raise ValueError(f"--signing-key {path}: expected 32 bytes or 64 hex digits, found {len(data)} bytes")
+    return key
+
+
 def _mav_result(result: CommandResult) -> int:
     """MAV_RESULT of a command outcome."""
     if result.accepted:
@@ -258,12 +290,21 @@ class MavlinkVehicle:
     every batch of physics steps (it sends what is due on the simulation clock)."""
 
     def __init__(self, autopilot: Autopilot, endpoint: UdpEndpoint, sysid: int,
-                 rates_hz: dict[str, float] | None = None, log: Callable[[str], None] | None = None) -> None:
+                 rates_hz: dict[str, float] | None = None, log: Callable[[str], None] | None = None,
+                 signing_key: bytes | None = None) -> None:
         self.ap = autopilot
         self.endpoint = endpoint
         self.sysid = sysid
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
         self.parser = mavlink.MAVLink(None)
+        if signing_key is not None:
+            signing = self.mav.signing
+            signing.secret_key = bytes(signing_key)
+            signing.link_id = SIGNING_LINK_ID
+            signing.sign_outgoing = True
+            signing.allow_unsigned_callback = lambda _mav, msgid: msgid in ACCEPT_UNSIGNED
+            signing.timestamp = signing_timestamp()
+            self.parser.signing = signing
         self.counters = Counters()
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
         self.streams = self._make_streams(rates_hz or {})
@@ -328,6 +369,8 @@ class MavlinkVehicle:
     def service(self) -> None:
         """Send everything due now: queued STATUSTEXTs, a HEARTBEAT on arm/mode change, the streams."""
         now = self.ap.time_s
+        if self.mav.signing.sign_outgoing:   # pymavlink adds 1 per frame: keep up with the wall clock
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp())
         if not self.endpoint.peers:       # nobody to talk to yet (udpin before the first datagram)
             self.ap.statustexts.clear()
             return
@@ -370,9 +413,14 @@ class MavlinkVehicle:
                 i = self._next_magic(data, i + 1)
                 continue
             frame = data[i:i + total]
+            refused = self.parser.signing.reject_count
             try:
                 msg = self.parser.decode(bytearray(frame))
-            except Exception:          # MAVError (CRC, length, header) or struct errors
+            except Exception:          # MAVError (CRC, length, header, signature) or struct errors
+                if self.parser.signing.reject_count != refused:
+                    c.rx_bad_signature += 1
+                    i += total
+                    continue
                 c.rx_bad_crc += 1
                 i = self._next_magic(data, i + 1)
                 continue
