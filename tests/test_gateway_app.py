@@ -178,18 +178,20 @@ def test_thrust_body_extension_and_unknown_trailing_bytes_survive_a_frame_rewrit
     h = frames.parse_header(out)
     new = frames.payload(out, h)
     assert (h.seq, h.sysid, h.compid) == (77, 245, 190) and frames.check_crc(out, h)
-    assert len(new) == len(payload) and new[:47] == payload[:47] and new[51:] == b"\x05\x06"
+    assert len(new) == len(payload) and new[:32] == payload[:32] and new[36:47] == payload[36:47]
+    assert new[51:] == b"\x05\x06"                                   # the scalar and thrust_body[2] both rewritten
     assert struct.unpack_from("<f", new, 47)[0] == pytest.approx(-35.93 / 73.575, abs=1e-3)
+    assert struct.unpack_from("<f", new, 32)[0] == pytest.approx(35.93 / 73.575, abs=1e-3)
 
 
-def test_commands_for_another_system_and_thrust_ignored_pass_untouched() -> None:
+def test_commands_for_another_system_pass_untouched_and_thrust_ignored_is_judged() -> None:
     gw, router, clock = make()
     telemetry(router, z=-8.5, vz=-1.0)
     other = sat(0.9, target=7)
     assert router.gcs_frame(other) is other
-    ignored = sat(0.9, mask=7 | 64)
-    assert router.gcs_frame(ignored) is ignored
     assert gw.counters.decisions == 0
+    out = decode(router.gcs_frame(sat(0.9, mask=7 | 64)))             # carries the judged neutral thrust
+    assert out.type_mask == 7 and out.thrust == pytest.approx(0.4) and gw.counters.decisions == 1
 
 
 def test_reemitter_refilters_the_held_command_as_the_vehicle_climbs() -> None:
@@ -206,11 +208,12 @@ def test_reemitter_refilters_the_held_command_as_the_vehicle_climbs() -> None:
     sats = [decode(f) for f in router.to_vehicle if decode(f).get_type() == "SET_ATTITUDE_TARGET"]
     assert len(sats) == 1 and sats[0].thrust < 0.6
     assert (sats[0].get_srcSystem(), sats[0].get_srcComponent()) == (1, 191)   # the gateway's own frame
-    clock.t += 0.6                                 # command older than command_timeout
+    clock.t += 0.6                                 # the client silent for longer than command_timeout
     telemetry(router, z=-8.9, vz=-1.0)
     router.to_vehicle.clear()
     router.tick(0.01)
-    assert not [f for f in router.to_vehicle if decode(f).get_type() == "SET_ATTITUDE_TARGET"]
+    sats = [decode(f) for f in router.to_vehicle if decode(f).get_type() == "SET_ATTITUDE_TARGET"]
+    assert len(sats) == 1 and sats[0].thrust < 0.4            # neutral thrust limited: kept flowing
 
 
 def test_reemitter_stops_outside_offboard() -> None:

@@ -67,13 +67,15 @@ def test_rewrite_changes_only_the_thrust_float_and_keeps_unknown_extension_bytes
     p = sat_payload(0.9, mask=7, thrust_body=(0.25, -0.5, 0.75), extra=extra)
     sp = decode_attitude_target(p)
     assert sp.payload == p                                               # longer than known: all kept
-    out = sp.with_thrust(0.3)
-    assert len(out) == len(p) and out[:32] == p[:32] and out[36:] == p[36:]
+    out = sp.with_thrust(0.3)                                            # both thrust fields, all else kept
+    assert len(out) == len(p) and out[:32] == p[:32] and out[36:47] == p[36:47] and out[51:] == extra
     assert struct.unpack_from("<f", out, 32)[0] == pytest.approx(0.3)
+    assert struct.unpack_from("<3f", out, 39) == pytest.approx((0.25, -0.5, -0.3))
     sp = decode_attitude_target(sat_payload(0.0, mask=7 | MASK_THRUST_BODY, thrust_body=(0.25, -0.5, -0.9),
                                             extra=extra))
     out = sp.with_thrust(0.3)
-    assert out[:47] == sp.payload[:47] and out[51:] == extra
+    assert out[:32] == sp.payload[:32] and out[36:47] == sp.payload[36:47] and out[51:] == extra
+    assert struct.unpack_from("<f", out, 32)[0] == pytest.approx(0.3)
     assert struct.unpack_from("<3f", out, 39) == pytest.approx((0.25, -0.5, -0.3))
 
 
@@ -110,9 +112,12 @@ def test_inactive_filter_forwards_the_original_and_active_filter_limits() -> Non
     assert d.z == pytest.approx(-8.5) and d.h == pytest.approx((-8.5 + 10.0) ** 2 - 1.0, abs=1e-5)
 
 
-def test_thrust_ignored_passes_without_a_decision() -> None:
-    g = make_guard(fresh_state(z=-8.5, vz=-1.0))
-    assert g.decide(decode_attitude_target(sat_payload(0.9, mask=7 | MASK_THRUST_IGNORED)), 0.0) == (None, None)
+def test_thrust_ignored_is_rewritten_to_carry_the_judged_neutral_thrust() -> None:
+    g = make_guard(fresh_state(z=-8.5, vz=-1.0))                          # nothing latched: neutral (hover)
+    payload, d = g.decide(decode_attitude_target(sat_payload(0.9, mask=7 | MASK_THRUST_IGNORED)), 0.0)
+    out = decode_attitude_target(payload)
+    assert d.nominal == pytest.approx(0.4) and not out.thrust_ignored
+    assert out.thrust_field == pytest.approx(d.filtered) and d.filtered == pytest.approx(0.4)
 
 
 def test_stale_state_falls_back_to_at_most_hover() -> None:

@@ -219,11 +219,13 @@ def test_reemitter_tightens_a_held_climb_as_the_vehicle_rises() -> None:
     assert msgid == MSG_SET_POSITION_TARGET_LOCAL_NED
     assert struct.unpack_from("<f", payload, 24)[0] == pytest.approx(shrunk_limit(-7.5, -3.0, -3.0))
     g.tick(0.05)
-    assert len(g.rec.to_vehicle) == 1                                                 # same value: not repeated
+    assert len(g.rec.to_vehicle) == 2                                 # the client is quiet: kept flowing
     g.tick(0.7)                                                              # older than command_timeout
     observe(state, VEH.local_position_ned_encode(1, 0, 0, -8.4, 0, 0, -1.0), 0.71)
     g.tick(0.72)
-    assert len(g.rec.to_vehicle) == 1 and g.runner.held.sent == 1
+    msgid, payload = g.rec.to_vehicle[-1]                             # silent client: zero velocity, judged
+    assert struct.unpack_from("<3f", payload, 16) == (0.0, 0.0, 0.0)
+    assert g.runner.held.silenced == 1
 
 
 def test_reemitter_only_in_offboard_and_not_for_relative_positions() -> None:

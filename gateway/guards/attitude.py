@@ -16,11 +16,24 @@ extension bytes the gateway does not know; `gateway.mavlink.frames.repack` recom
 trailing zeros. A command that cannot be judged (NaN/inf, thrust outside 0..1, a non-unit quaternion
 while the attitude is used) is never forwarded as is: it is replaced by the fallback setpoint.
 
+Frames that leave the vertical part unspecified (gateway.vehicle.vertical_channel: thrust ignored, bit 64,
+with or without bit 32; attitude and roll/pitch rates both ignored): some autopilot keeps executing the
+thrust it latched before (PX4 up to 1.9, ArduPilot, which drops the frame, keep-last firmware), another
+reads zero thrust (PX4 1.12+) or thrust_body (PX4 with bit 32). Such a frame is rewritten to carry the
+judged vertical command: the latched nominal (the held attitude setpoint's, else the neutral value) and
+every thrust field some reading may take, filtered; bit 64 cleared, a missing attitude filled in (the
+last valid one, else level at the current heading). Both thrust fields are written with the same value
+whenever the frame is rewritten, and a frame whose thrust fields disagree is always rewritten: every
+reading then gets the filtered value of the largest one (a scalar NaN or 1e38 next to a valid thrust_body
+makes the frame invalid, since the scalar is read by PX4 without bit 32, by PX4 1.9 and ArduPilot).
+
 Thrust values are normalised 0..1 (upward); heights in the log are metres above home. Under
 `thrust_semantics: climb_rate` (ArduPilot GUIDED, see gateway.vehicle.climb_rate) the same field is a climb-rate
 demand (0.5 holds altitude): it is limited by the first-order barrier instead of the HOCBF, its neutral
 (fallback) value is 0.5 rather than the hover thrust, and a decision's `h` is the distance to the ceiling
-boundary in metres.
+boundary in metres. Under `thrust_semantics: both` (an ArduPilot vehicle whose GUID_OPTIONS bit 3 is not
+confirmed yet) a value is kept safe under both readings: the lower of the two filtered values when either
+limits the command toward the ceiling, else the higher; the neutral value is min(T_hover, 0.5).
 """
 
 from __future__ import annotations
@@ -32,8 +45,10 @@ from dataclasses import dataclass, replace
 from typing import Callable
 
 from gateway.guards.base import Inbound, Verdict
+from gateway.guards.held import HeldSetpoint
 from gateway.mavlink import messages
 from gateway.safety.altitude_filter import AltitudeFilter, FilterResult, VerticalState
+from gateway.vehicle import vertical_channel as vc
 from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
 from gateway.vehicle.state import VehicleState
 
@@ -41,19 +56,23 @@ MSG_SET_ATTITUDE_TARGET = messages.SET_ATTITUDE_TARGET
 BASE_LEN = 39            # payload bytes pymavlink 2.4.50 knows (and the only ones in MAVLink 1)
 FULL_LEN = 51            # with the thrust_body extension
 
-MASK_BODY_RATES_IGNORED = 1 | 2 | 4
-MASK_THRUST_BODY = 32
-MASK_THRUST_IGNORED = 64
-MASK_ATTITUDE_IGNORED = 128
+MASK_BODY_RATES_IGNORED = vc.AT_RATES
+MASK_THRUST_BODY = vc.AT_THRUST_BODY
+MASK_THRUST_IGNORED = vc.AT_THRUST_IGNORED
+MASK_ATTITUDE_IGNORED = vc.AT_ATTITUDE_IGNORED
 
 THRUST_OFFSET = 32
+THRUST_BODY_OFFSET = 39
 THRUST_BODY_Z_OFFSET = 47
+Q_OFFSET = 4
+TYPE_MASK_OFFSET = 38
 QUATERNION_TOLERANCE = 1e-2      # | |q| - 1 | above this is a malformed attitude
 THRUST_TOLERANCE = 1e-6          # thrust may exceed 0..1 by float rounding only
 
 _BASE = struct.Struct("<I4f3ffBBB")
 _THRUST_BODY = struct.Struct("<3f")
 _FLOAT = struct.Struct("<f")
+_Q = struct.Struct("<4f")
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,32 +107,52 @@ class AttitudeTarget:
         """Commanded upward normalised thrust: `thrust`, or `-thrust_body[2]` with type_mask bit 32."""
         return -self.thrust_body[2] if self.uses_thrust_body else self.thrust_field
 
-    def problem(self) -> str:
-        """Why this command cannot be judged ('' if it can): non-finite values, thrust outside 0..1,
+    def readings(self, fields: frozenset[str]) -> list[float]:
+        """The upward thrust under each field in `fields` (vertical_channel.THRUST, THRUST_BODY)."""
+        out = []
+        if vc.THRUST in fields:
+            out.append(self.thrust_field)
+        if vc.THRUST_BODY in fields:
+            out.append(-self.thrust_body[2])
+        return out
+
+    def problem(self, fields: frozenset[str] | None = None) -> str:
+        """Why this command cannot be judged ('' if it can): non-finite values, thrust outside 0..1 in a
+        field some reading takes (`fields`; default: the one `thrust` names, none when thrust is ignored),
         a non-unit quaternion while the attitude is used."""
         if not self.attitude_ignored and not is_unit_quaternion(self.q):
             return f"quaternion {'NaN/inf' if not all(map(math.isfinite, self.q)) else 'not unit'}"
         for bit, rate in zip((1, 2, 4), self.body_rates):
             if not self.type_mask & bit and not math.isfinite(rate):
                 return "body rate NaN/inf"
-        if self.thrust_ignored:
-            return ""
-        if self.uses_thrust_body and not all(math.isfinite(c) for c in self.thrust_body):
+        if fields is None:
+            fields = frozenset() if self.thrust_ignored else frozenset(
+                {vc.THRUST_BODY if self.uses_thrust_body else vc.THRUST})
+        if vc.THRUST_BODY in fields and not all(math.isfinite(c) for c in self.thrust_body):
             return "thrust_body NaN/inf"
-        t = self.thrust
-        if not math.isfinite(t):
-            return "thrust NaN/inf"
-        if t < -THRUST_TOLERANCE or t > 1.0 + THRUST_TOLERANCE:
-            return f"thrust {t:.3g} outside 0..1"
+        for t in self.readings(fields):
+            if not math.isfinite(t):
+                return "thrust NaN/inf"
+            if t < -THRUST_TOLERANCE or t > 1.0 + THRUST_TOLERANCE:
+                return f"thrust {t:.3g} outside 0..1"
         return ""
 
     def with_thrust(self, thrust: float) -> bytes:
-        """The payload with the vertical thrust replaced by `thrust` (upward, 0..1), every other byte kept."""
+        """The payload carrying upward `thrust` (0..1) in every thrust field (the scalar, and thrust_body[2]
+        when the extension is there), thrust-ignored bit cleared; every other byte kept."""
         buf = bytearray(self.payload)
-        if self.uses_thrust_body and len(buf) >= FULL_LEN:
+        _FLOAT.pack_into(buf, THRUST_OFFSET, thrust)
+        if len(buf) >= FULL_LEN:
             _FLOAT.pack_into(buf, THRUST_BODY_Z_OFFSET, -thrust)
-        else:
-            _FLOAT.pack_into(buf, THRUST_OFFSET, thrust)
+        buf[TYPE_MASK_OFFSET] = self.type_mask & ~MASK_THRUST_IGNORED
+        return bytes(buf)
+
+    def carrying(self, thrust: float, q: tuple[float, float, float, float] | None) -> bytes:
+        """`with_thrust`, and with attitude `q` filled in (attitude-ignored bit cleared) when given."""
+        buf = bytearray(self.with_thrust(thrust))
+        if q is not None:
+            _Q.pack_into(buf, Q_OFFSET, *q)
+            buf[TYPE_MASK_OFFSET] &= ~MASK_ATTITUDE_IGNORED
         return bytes(buf)
 
     def replaced(self, q: tuple[float, float, float, float], thrust: float) -> bytes:
@@ -178,7 +217,9 @@ class ThrustGuard:
       unusable): never more vertical energy than hover, attitude kept as above.
     (`hold` additionally asks the vehicle for its hold mode; that is the app's job, on `fallback`.)
     With `semantics` "climb_rate" the neutral value is 0.5 (hold altitude) instead of T_hover, and the
-    barrier is the first-order one of `climb_map.limit`.
+    barrier is the first-order one of `climb_map.limit`; "both" keeps both readings safe.
+    A frame that leaves the thrust unspecified is judged as the command it makes the vehicle execute
+    (`as_command`, see the module docstring).
     Every decision goes to `on_decision` (the filter's counters, flight log and notices).
     """
 
@@ -196,32 +237,62 @@ class ThrustGuard:
         self.climb_map = climb_map or ClimbRateMap()
         self.on_decision = on_decision
         self._last_valid_q: tuple[float, float, float, float] | None = None
+        self._latched: Callable[[], Inbound | None] = lambda: None
+
+    def bind(self, held: HeldSetpoint) -> None:
+        """Read the attitude setpoint the vehicle executes from the held-setpoint service."""
+        self._latched = lambda: held.latched(self)
 
     def judge(self, frame: Inbound) -> Verdict:
-        """The Guard interface: decide, report the decision, hold the command (see `decide`)."""
+        """The Guard interface: decide, report the decision, hold the command the vehicle now executes (the
+        frame, or the frame carrying the latched vertical command when it left it unspecified)."""
         sp = decode_attitude_target(frame.payload, frame.header.version)
-        payload, decision = self.decide(sp, frame.now, frame.reemitted)
-        if decision is None:                      # thrust ignored: nothing vertical to hold
-            return Verdict.pass_()
+        cmd, payload, decision = self.decide_command(sp, frame.now, frame.reemitted)
         self.on_decision(decision)
+        hold = frame if cmd is sp else replace(frame, payload=cmd.payload)
         vertical = (decision.filtered,)
         if payload is None:
-            return Verdict.pass_(hold=frame, vertical=vertical)
-        return Verdict.rewrite(payload, hold=frame, vertical=vertical)
+            return Verdict.pass_(hold=hold, vertical=vertical)
+        return Verdict.rewrite(payload, hold=hold, vertical=vertical)
+
+    def silent(self, frame: Inbound, now: float) -> Inbound:
+        """What to keep sending once the client went silent: level at the current heading, neutral thrust."""
+        sp = decode_attitude_target(frame.payload, frame.header.version)
+        yaw = self.state.attitude.yaw if self.state.attitude is not None else 0.0
+        return replace(frame, payload=sp.replaced(level_quaternion(yaw), self.neutral), now=now)
 
     @property
     def neutral(self) -> float:
-        """The thrust field that neither climbs nor descends: T_hover, or 0.5 under climb_rate semantics."""
-        return HOLD if self.semantics == "climb_rate" else self.hover_thrust
+        """The thrust field that neither climbs nor descends: T_hover, 0.5 under climb_rate semantics, the
+        lower of the two under both."""
+        if self.semantics == "climb_rate":
+            return HOLD
+        if self.semantics == "both":
+            return min(HOLD, self.hover_thrust)
+        return self.hover_thrust
+
+    def _flavours(self) -> tuple[vc.Flavour, ...]:
+        hb = self.state.heartbeat
+        return vc.flavours_for(hb.autopilot if hb is not None else None)
 
     def _limit(self, vs: VerticalState, nominal: float) -> FilterResult:
-        """The barrier applied to `nominal` at `vs` (ValueError on non-finite input).
+        """The barrier applied to `nominal` at `vs` (ValueError on non-finite input); under `both` semantics
+        the more restrictive of the two readings (see the module docstring)."""
+        if self.semantics != "both":
+            return self._limit_as(self.semantics, vs, nominal)
+        a = self._limit_as("thrust", vs, nominal)
+        b = self._limit_as("climb_rate", vs, nominal)
+        low, high = (a, b) if a.value <= b.value else (b, a)
+        return low if low.value < nominal else high
+
+    def _limit_as(self, semantics: str, vs: VerticalState, nominal: float) -> FilterResult:
+        """The barrier under one reading of the field.
 
         ArduPilot boosts a thrust demand by 1 / (cos(roll) cos(pitch)) (its angle boost), so its vertical
         part stays T whatever the tilt: the filter then judges it as a level vehicle's. Judging it with the
         tilt would under-estimate the climb.
         """
-        if self.semantics != "climb_rate":
+        if semantics != "climb_rate":
             hb = self.state.heartbeat
             if hb is not None and hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
                 vs = replace(vs, roll_rad=0.0, pitch_rad=0.0)
@@ -229,39 +300,79 @@ class ThrustGuard:
         c = self.climb_map.limit(self.filter, vs, nominal)
         return FilterResult(c.value, nominal, c.active, c.infeasible, c.distance_m, None, 0.0, 0.0, "first_order")
 
-    def decide(self, sp: AttitudeTarget, now: float,
-               reemitted: bool = False) -> tuple[bytes | None, Decision | None]:
-        """Return (payload to send, or None to send the original unchanged; the decision).
+    def _latched_nominal(self) -> float:
+        """The nominal thrust field of the held attitude setpoint (what the vehicle may keep executing), or
+        the neutral value when none is held or it cannot be read."""
+        frame = self._latched()
+        if frame is None:
+            return self.neutral
+        sp = decode_attitude_target(frame.payload, frame.header.version)
+        fields = vc.fields_read(self._flavours(), sp.type_mask)
+        readings = sp.readings(fields)
+        if not readings or sp.problem(fields):
+            return self.neutral
+        return max(readings)
 
-        Commands with thrust ignored (type_mask bit 64) and a valid attitude pass unchanged, with no decision
-        (there is nothing vertical to judge); with an invalid attitude they are replaced like any other
-        invalid command.
+    def as_command(self, sp: AttitudeTarget) -> AttitudeTarget:
+        """`sp` when every reading takes its vertical command from it; else `sp` carrying the latched
+        nominal, raised to any thrust field some reading takes from it, in every thrust field (bit 64
+        cleared), with an attitude when neither it nor the roll/pitch rates are used."""
+        flavours = self._flavours()
+        if not vc.attitude_unspecified(flavours, sp.type_mask):
+            return sp
+        fields = vc.fields_read(flavours, sp.type_mask)
+        if sp.problem(fields):
+            return sp                              # replaced by the fallback in decide_command
+        nominal = max([self._latched_nominal(), *sp.readings(fields)])
+        rates_used = not sp.type_mask & (vc.AT_ROLL_RATE | vc.AT_PITCH_RATE)
+        q = self._fallback_q(sp) if sp.attitude_ignored and not rates_used else None
+        return replace(sp, payload=sp.carrying(nominal, q), thrust_field=nominal,
+                       type_mask=sp.type_mask & ~(MASK_THRUST_IGNORED | (MASK_ATTITUDE_IGNORED if q else 0)),
+                       q=q or sp.q, thrust_body=(sp.thrust_body[0], sp.thrust_body[1], -nominal))
+
+    def decide(self, sp: AttitudeTarget, now: float,
+               reemitted: bool = False) -> tuple[bytes | None, Decision]:
+        """Return (payload to send, or None to send the original unchanged; the decision)."""
+        _, payload, decision = self.decide_command(sp, now, reemitted)
+        return payload, decision
+
+    def decide_command(self, sp: AttitudeTarget, now: float,
+                       reemitted: bool = False) -> tuple[AttitudeTarget, bytes | None, Decision]:
+        """Return (the command the vehicle is taken to execute, `as_command(sp)`; the payload to send, or
+        None to send the original unchanged; the decision).
+
+        The nominal is the largest thrust any reading takes from the command; when its thrust fields
+        disagree, or the command is not `sp`, the payload is always rewritten.
         """
-        problem = sp.problem()
+        cmd = self.as_command(sp)
+        fields = vc.fields_read(self._flavours(), cmd.type_mask)
+        problem = cmd.problem(fields)
         vs = self.state.vertical_state(now)
-        if not problem and not sp.attitude_ignored:
-            self._last_valid_q = sp.q
-        if not problem and sp.thrust_ignored:
-            return None, None
+        if not problem and not cmd.attitude_ignored:
+            self._last_valid_q = cmd.q
         if problem:
             nominal = math.nan
             value, result = self._fallback_thrust(vs, None)
             payload = sp.replaced(self._fallback_q(sp), value)
-            return payload, self._decision(now, vs, nominal, value, result, True, f"invalid: {problem}", reemitted)
-        nominal = sp.thrust
+            return cmd, payload, self._decision(now, vs, nominal, value, result, True, f"invalid: {problem}",
+                                                reemitted)
+        readings = cmd.readings(fields) or [self._latched_nominal()]
+        nominal = max(readings)
+        must_write = cmd is not sp or min(readings) != nominal
         if vs is None:
             value, result = self._fallback_thrust(None, nominal)
             reason = self.state.stale_reason(now) or "stale state"
-            payload = None if value == nominal else sp.with_thrust(value)
-            return payload, self._decision(now, vs, nominal, value, result, True, reason, reemitted)
+            payload = cmd.with_thrust(value) if must_write or value != nominal else None
+            return cmd, payload, self._decision(now, vs, nominal, value, result, True, reason, reemitted)
         try:
             result = self._limit(vs, nominal)
         except ValueError:                       # non-finite telemetry: the barrier cannot be evaluated
             value, _ = self._fallback_thrust(None, nominal)
-            payload = None if value == nominal else sp.with_thrust(value)
-            return payload, self._decision(now, None, nominal, value, None, True, "state not finite", reemitted)
-        payload = sp.with_thrust(result.value) if result.value != nominal else None
-        return payload, self._decision(now, vs, nominal, result.value, result, False, "", reemitted)
+            payload = cmd.with_thrust(value) if must_write or value != nominal else None
+            return cmd, payload, self._decision(now, None, nominal, value, None, True, "state not finite",
+                                                reemitted)
+        payload = cmd.with_thrust(result.value) if must_write or result.value != nominal else None
+        return cmd, payload, self._decision(now, vs, nominal, result.value, result, False, "", reemitted)
 
     def _fallback_thrust(self, vs: VerticalState | None, nominal: float | None) -> tuple[float, FilterResult | None]:
         neutral = self.neutral

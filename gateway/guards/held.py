@@ -1,20 +1,28 @@
-"""The held setpoint: the one vertical command the vehicle executes, re-judged against fresh state.
+"""The held setpoint: the one vertical command the vehicle executes, re-judged and kept flowing.
 
 An autopilot under external control (PX4 OFFBOARD, ArduPilot GUIDED) keeps executing the last setpoint it
-received, while a GCS may send at 10 Hz and the vehicle climbs toward the ceiling between two messages. The
-gateway therefore keeps exactly ONE held setpoint, of whichever kind arrived last (attitude + thrust,
-position, velocity, acceleration): a setpoint guard's verdict replaces it (`hold`), and every
-`1 / filter_rate_hz` s `tick` has the same guard judge it again at the current time. When the vertical
-values it would send (`Verdict.vertical`) differ from those the vehicle last got for it (the filter
-tightening near the ceiling, the fail-safe taking over on stale state), the re-judged payload is sent as the
-gateway's own frame (vehicle sysid, component 191, own sequence). A value equal to the last one sent is not
-repeated: streaming is the client's job, and not repeating keeps the gateway transparent while the filter is
-inactive.
+received until a newer one arrives or its own loss timer fires (COM_OF_LOSS_T, GUID_TIMEOUT: up to a
+minute), and a frame that says nothing vertical may leave that setpoint running
+(gateway.vehicle.vertical_channel). The gateway therefore keeps exactly ONE held setpoint, of whichever kind
+arrived last (attitude + thrust, position, velocity, acceleration): a setpoint guard's verdict replaces it
+(`Verdict.hold`: the command the vehicle now executes, with its nominal, unfiltered, vertical value), and
+the guards read it back (`latched`) to give frames that leave the vertical part unspecified the vertical
+command the vehicle would keep.
 
-It stops when the setpoint is older than `command_timeout`, or is replaced by another kind, or while the
-vehicle is not under external control; nothing is held in monitor-only mode or with the filter disabled.
-Autopilots accept setpoints from any sender that targets them (PX4 and ArduPilot check target_system and
-target_component, not the source), so the gateway's own identity works.
+Every `1 / filter_rate_hz` s `tick` has the holding guard judge it again against fresh state, and, while
+the vehicle is under external control, sends the judged payload as the gateway's own frame (vehicle
+sysid, component 191, own sequence) unless the client's own frame arrived since the last tick with the
+same vertical values: a judged vertical command reaches the vehicle at least at the filter rate, so the
+vehicle's own loss timer never decides anything. When the client has been silent for `command_timeout`,
+the held setpoint becomes the guard's `silent` version (neutral vertical command: hover thrust, zero
+climb rate or zero velocity, still re-judged), and the vehicle is asked for its hold mode (`request_hold`,
+rate-limited by its receiver) on every tick until it leaves external control.
+
+It stops when the vehicle is not (or no longer) under external control and the client has been silent for
+`command_timeout`, or when a setpoint guard's verdict holds nothing; nothing is held in monitor-only mode
+or with the filter disabled. Autopilots accept setpoints from any sender that targets them (PX4 and
+ArduPilot check target_system and target_component, not the source), so the gateway's own identity works.
+Times are monotonic seconds.
 """
 
 from __future__ import annotations
@@ -29,15 +37,17 @@ from gateway.vehicle.state import VehicleState
 if TYPE_CHECKING:
     from gateway.guards.base import Guard
 
-SEND_TOLERANCE = 1e-4      # normalised thrust, m/s, m/s^2: smaller changes of a held setpoint are not re-sent
+SEND_TOLERANCE = 1e-4      # normalised thrust, m/s, m/s^2: a client frame this close to the judged one is enough
 
 
 @dataclass(slots=True)
 class _Held:
     guard: "Guard"
     frame: Inbound
-    received_t: float
+    received_t: float               # the client's last frame for it
     vertical: tuple[float, ...]     # the vertical values the vehicle last got for this setpoint
+    fresh: bool = True              # the client's frame arrived since the last tick
+    silenced: bool = False          # replaced by the guard's silent version
 
 
 class HeldSetpoint:
@@ -45,24 +55,31 @@ class HeldSetpoint:
 
     send_own(msgid, payload): to the vehicle as the gateway's own component. report(verdict): counts, logs
     and announces a re-judged verdict (the runner's reporter). command_timeout(): s. active(): False in
-    monitor-only mode or with the filter disabled.
+    monitor-only mode or with the filter disabled. request_hold(now): ask the vehicle for its hold mode.
     """
 
     def __init__(self, state: VehicleState, send_own: Callable[[int, bytes], None],
                  report: Callable[[Verdict], None], command_timeout: Callable[[], float],
-                 active: Callable[[], bool]) -> None:
+                 active: Callable[[], bool], request_hold: Callable[[float], None] = lambda now: None) -> None:
         self.state = state
         self.send_own = send_own
         self.report = report
         self.command_timeout = command_timeout
         self.active = active
+        self.request_hold = request_hold
         self._held: _Held | None = None
         self.sent = 0
+        self.silenced = 0
 
     @property
     def kind(self) -> str:
         """The guard whose setpoint is held ('' when none)."""
         return self._held.guard.name if self._held is not None else ""
+
+    def latched(self, guard: object) -> Inbound | None:
+        """The held setpoint if `guard` holds it (what the vehicle executes of that kind), else None."""
+        held = self._held
+        return held.frame if held is not None and held.guard is guard else None
 
     def hold(self, guard: "Guard", verdict: Verdict, now: float) -> None:
         """The vehicle now executes what `verdict` let through: hold it (or nothing, when it holds nothing)."""
@@ -74,19 +91,40 @@ class HeldSetpoint:
     def clear(self) -> None:
         self._held = None
 
+    def neutralize(self, now: float) -> None:
+        """The held setpoint's vertical value lost its meaning (e.g. the vehicle now reads the thrust field
+        differently): hold the guard's silent version instead, as if the client had gone silent."""
+        held = self._held
+        if held is not None and not held.silenced:
+            self._silence(held, now)
+
+    def _silence(self, held: _Held, now: float) -> None:
+        held.frame = held.guard.silent(held.frame, now)  # type: ignore[attr-defined]
+        held.silenced = True
+        self.silenced += 1
+
     def tick(self, now: float) -> None:
-        """Re-judge the held setpoint; send it if its vertical values changed. Call at `filter_rate_hz`."""
+        """Re-judge the held setpoint and keep it flowing (see the module docstring). Call at
+        `filter_rate_hz`."""
         held = self._held
         if held is None:
             return
-        if not self.active() or now - held.received_t > self.command_timeout():
+        if not self.active():
             self._held = None
             return
+        silent = now - held.received_t > self.command_timeout()
         if not self.state.external_control:
+            if silent:
+                self._held = None
             return
+        if silent and not held.silenced:
+            self._silence(held, now)
+        if held.silenced:
+            self.request_hold(now)
         verdict = held.guard.judge(held.frame.again(now))
         self.report(verdict)
-        if not verdict.forwards or _same(verdict.vertical, held.vertical):
+        fresh, held.fresh = held.fresh, False
+        if not verdict.forwards or (fresh and _same(verdict.vertical, held.vertical)):
             return
         self.send_own(held.frame.msgid, verdict.sent_payload(held.frame.payload))
         held.vertical = verdict.vertical

@@ -44,27 +44,38 @@ mode if the stream stays unusable (PX4 COM_OF_LOSS_T). NaN in an ignored field i
 state, velocities and accelerations may not point up (vz >= 0, afz >= 0, NED): never more vertical energy
 than a hover, as for thrust; absolute positions are still clamped.
 
+Frames with no vertical part (z, vz and afz all ignored: yaw only, x/y acceleration only, x/y velocity
+only, ...) leave the vertical command unspecified for some reading (gateway.vehicle.vertical_channel:
+PX4 1.12+ brakes or drops it, PX4 1.10 may keep flying the last attitude setpoint, ArduPilot stops,
+keep-last firmware keeps the last vertical command). Such a frame is rewritten to carry a vertical
+velocity: the held velocity setpoint's vz when one is held (the vehicle may keep it), else 0, limited as
+any vz; for an ArduPilot (or unknown) vehicle, which ignores a velocity group with any bit set, the
+ignored vx/vy are set to 0 as well (ArduPilot would have stopped on the original frame anyway).
+
 Re-emission. A held velocity (or acceleration) setpoint is re-judged at `filter_rate_hz` as the vehicle
-approaches the boundary, and re-sent (as the gateway's own component, like the thrust re-emitter) when
-the limited value changes, until it is older than `command_timeout`, replaced, or the vehicle leaves
-OFFBOARD/GUIDED. Setpoints with a position part in a relative frame are not re-emitted (the vehicle would
-re-read the offset from where it is now); the position target bounds the motion there.
+approaches the boundary and kept flowing (gateway.guards.held) while the vehicle is in OFFBOARD/GUIDED;
+once the client is silent for `command_timeout` it becomes zero velocity (`silent`). Setpoints with a
+position part in a relative frame are not re-emitted (the vehicle would re-read the offset from where it
+is now); the position target bounds the motion there, as an absolute height target does.
 """
 
 from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Callable
 
 from gateway.guards.base import Inbound, Verdict
 from gateway.guards.events import GuardEvent
+from gateway.guards.held import HeldSetpoint
 from gateway.guards.readings import (AMSL_FRAMES, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_LOCAL_NED,
                                      FRAME_LOCAL_OFFSET_NED, RELATIVE_FRAMES, TERRAIN_FRAMES, Reading,
                                      allowed_interval, clamp, home_amsl, is_ardupilot, position_band, put_float)
 from gateway.mavlink import messages
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
 from gateway.safety.config import SafetyConfig
+from gateway.vehicle import vertical_channel as vc
 from gateway.vehicle.state import VehicleState
 
 MSG_SET_POSITION_TARGET_LOCAL_NED = messages.SET_POSITION_TARGET_LOCAL_NED
@@ -80,7 +91,8 @@ MASK_POSITION = MASK_X | MASK_Y | MASK_Z
 MASK_VELOCITY = MASK_VX | MASK_VY | MASK_VZ
 MASK_ACCEL = MASK_AX | MASK_AY | MASK_AZ
 
-Z_OFFSET, VZ_OFFSET, AFZ_OFFSET = 12, 24, 36
+Z_OFFSET, VX_OFFSET, VY_OFFSET, VZ_OFFSET, AFZ_OFFSET = 12, 16, 20, 24, 36
+MASK_OFFSET = 48
 LOCAL_FRAMES = frozenset({FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED})
 GLOBAL_FRAMES = AMSL_FRAMES | RELATIVE_FRAMES
 MIN_TILT_COS = 0.2           # cos(roll) cos(pitch) below this: a body-frame vertical cannot be judged
@@ -89,6 +101,7 @@ BIG_ACCEL = 100.0            # m/s^2, beyond what the vehicle can do: used to re
 
 _LOCAL = struct.Struct("<IfffffffffffHBBB")
 _GLOBAL = struct.Struct("<IiifffffffffHBBB")
+_MASK = struct.Struct("<H")
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,20 +199,64 @@ class PositionGuard:
         self.state = state
         self._velocity_source: SafetyConfig | None = None
         self._shrunk_filter = altitude_filter
+        self._latched: Callable[[], Inbound | None] = lambda: None
+
+    def bind(self, held: HeldSetpoint) -> None:
+        """Read the position-kind setpoint the vehicle executes from the held-setpoint service."""
+        self._latched = lambda: held.latched(self)
 
     def judge(self, frame: Inbound) -> Verdict:
-        """The Guard interface: decide, and hold a velocity/acceleration setpoint that went through."""
+        """The Guard interface: decide (on the frame as the vehicle must execute it, `as_command`), and
+        hold a velocity/acceleration setpoint that went through."""
         sp = decode_position_target(frame.msgid, frame.payload)
-        j = self.decide(sp, frame.now, frame.reemitted)
+        cmd = self.as_command(sp)
+        j = self.decide(cmd, frame.now, frame.reemitted)
         events = tuple(e for e in j.events if not (frame.reemitted and e.field == "z"))
         if j.drop:
             return Verdict.deny(j.events[0].reason if j.events else "dropped", *events)
-        holdable = (sp.used(MASK_VZ) or sp.used(MASK_AZ)) and not (sp.uses_position and sp.relative_position)
-        hold = frame if holdable else None
+        holdable = (cmd.used(MASK_VZ) or cmd.used(MASK_AZ)) and not (cmd.uses_position and cmd.relative_position)
+        hold = (frame if cmd is sp else replace(frame, payload=cmd.payload)) if holdable else None
         vertical = (j.vz, j.afz)
-        if j.payload is None:
+        payload = j.payload if j.payload is not None else (None if cmd is sp else cmd.payload)
+        if payload is None:
             return Verdict.pass_(*events, hold=hold, vertical=vertical)
-        return Verdict.rewrite(j.payload, *events, hold=hold, vertical=vertical)
+        return Verdict.rewrite(payload, *events, hold=hold, vertical=vertical)
+
+    def as_command(self, sp: PositionTarget) -> PositionTarget:
+        """`sp` when every reading takes a vertical command from it; else `sp` carrying the vertical
+        velocity the vehicle may keep (see the module docstring)."""
+        hb = self.state.heartbeat
+        flavours = vc.flavours_for(hb.autopilot if hb is not None else None)
+        if not vc.position_unspecified(flavours, sp.type_mask) or sp.problem():
+            return sp
+        vz = self._latched_vz()
+        mask = sp.type_mask & ~MASK_VZ
+        payload = put_float(sp.payload, VZ_OFFSET, vz)
+        v = [sp.v[0], sp.v[1], vz]
+        if vc.Flavour.ARDUPILOT in flavours:          # ArduPilot ignores a velocity group with any bit set
+            for i, (bit, offset) in enumerate(((MASK_VX, VX_OFFSET), (MASK_VY, VY_OFFSET))):
+                if mask & bit:
+                    mask &= ~bit
+                    payload = put_float(payload, offset, 0.0)
+                    v[i] = 0.0
+        return replace(sp, payload=_with_mask(payload, mask), type_mask=mask, v=(v[0], v[1], v[2]))
+
+    def _latched_vz(self) -> float:
+        """The held velocity setpoint's NED vz (m/s), or 0 when none is held."""
+        frame = self._latched()
+        if frame is None:
+            return 0.0
+        held = decode_position_target(frame.msgid, frame.payload)
+        return held.v[2] if held.used(MASK_VZ) and math.isfinite(held.v[2]) else 0.0
+
+    def silent(self, frame: Inbound, now: float) -> Inbound:
+        """What to keep sending once the client went silent: zero velocity (yaw kept, yaw rate dropped)."""
+        sp = decode_position_target(frame.msgid, frame.payload)
+        mask = MASK_POSITION | MASK_ACCEL | MASK_YAW_RATE | (sp.type_mask & MASK_YAW)
+        payload = sp.payload
+        for offset in (VX_OFFSET, VY_OFFSET, VZ_OFFSET):
+            payload = put_float(payload, offset, 0.0)
+        return replace(frame, payload=_with_mask(payload, mask), now=now)
 
     # ------------------------------------------------------------------ judging
 
@@ -326,6 +383,12 @@ class PositionGuard:
         j.events = [GuardEvent(now, sp.source, "setpoint", "drop", sp.z, math.nan, reason,
                                f"dropped: {reason.split(' (')[0]}", reemitted)]
         return j
+
+
+def _with_mask(payload: bytes, mask: int) -> bytes:
+    buf = bytearray(payload)
+    _MASK.pack_into(buf, MASK_OFFSET, mask)
+    return bytes(buf)
 
 
 def _height(r: Reading, value: float) -> float:

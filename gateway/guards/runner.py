@@ -71,13 +71,15 @@ class GuardRunner:
 
     settings(): the live `RunnerSettings`; send_gcs(frame): to every GCS; send_own(msgid, payload): to the
     vehicle as the gateway's component; record_consumed(frame): a GCS frame not forwarded, for the tlog;
-    clock(): monotonic s.
+    clock(): monotonic s; request_hold(now): ask the vehicle for its hold mode (the held setpoint does once
+    the client went silent).
     """
 
     def __init__(self, router: Router, state: VehicleState, reporter: GuardReporter,
                  settings: Callable[[], RunnerSettings], send_gcs: Callable[[bytes], None],
                  send_own: Callable[[int, bytes], None], record_consumed: Callable[[bytes], None],
-                 command_timeout: Callable[[], float], clock: Callable[[], float]) -> None:
+                 command_timeout: Callable[[], float], clock: Callable[[], float],
+                 request_hold: Callable[[float], None] = lambda now: None) -> None:
         self.router = router
         self.state = state
         self.reporter = reporter
@@ -87,7 +89,7 @@ class GuardRunner:
         self.record_consumed = record_consumed
         self.clock = clock
         self.replies = ReplyIdentity()
-        self.held = HeldSetpoint(state, send_own, self._report, command_timeout, self._holding)
+        self.held = HeldSetpoint(state, send_own, self._report, command_timeout, self._holding, request_hold)
         self.verdicts: Counter[str] = Counter()       # "<action>" -> count
         self.denied: Counter[str] = Counter()         # message (or command) name -> frames denied
         self.unknown_dropped = 0
@@ -97,9 +99,12 @@ class GuardRunner:
 
     def install(self, guards: Iterable[Guard]) -> None:
         """Hook every message id the policy does not pass. A `guard` row whose guard is not among `guards` is
-        denied; `own` rows are left to the gateway's own component, which answers what is addressed to it."""
+        denied; `own` rows are left to the gateway's own component, which answers what is addressed to it.
+        A setpoint guard with a `bind` method is given the held setpoint (what the vehicle executes)."""
         for g in guards:
             self._guards[g.name] = g
+            if g.holds_setpoints and hasattr(g, "bind"):
+                g.bind(self.held)
         for msgid, info in MESSAGES.items():
             rule = policy.message_rule(msgid)
             if rule is None or rule.policy is policy.Policy.PASS:

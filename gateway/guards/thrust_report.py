@@ -83,7 +83,7 @@ class ThrustReport:
             self.component.statustext(f"{prefix}fallback ({d.reason})", messages.SEVERITY_WARNING,
                                       f"fallback {kind}", d.t)
             if self.fallback() == "hold" and not self.monitor_only():
-                self._request_hold(d.t)
+                self.request_hold(d.t)
         if d.infeasible:
             self.component.statustext(f"{prefix}ceiling infeasible, least violation", messages.SEVERITY_CRITICAL,
                                       "infeasible", d.t)
@@ -94,7 +94,12 @@ class ThrustReport:
                 self.component.statustext(f"{prefix}limiting thrust ({d.reason})", messages.SEVERITY_NOTICE,
                                           None, d.t)
 
-    def _request_hold(self, now: float) -> None:
+    def request_hold(self, now: float) -> None:
+        """Ask the vehicle for its hold mode (PX4 AUTO.LOITER, ArduPilot BRAKE) while it is under external
+        control, at most once per HOLD_REQUEST_INTERVAL_S; also the held setpoint's request once the client
+        went silent (gateway.guards.held)."""
+        if self.monitor_only():
+            return
         hb = self.state.heartbeat
         if (hb is None or not self.state.external_control
                 or now - self._last_hold_request_t < HOLD_REQUEST_INTERVAL_S):
