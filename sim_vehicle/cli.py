@@ -27,6 +27,7 @@ from .ardupilot import ArduPilotAutopilot
 from .autopilot import Autopilot
 from .mavlink_io import MavlinkVehicle, UdpEndpoint, parse_connect_url, read_signing_key
 from .model import load_sim_config
+from .world import SimWorld
 
 STEP_S = 0.001
 MAX_STEPS_PER_WAKE = 50        # service the socket at least every 50 ms of simulated time when late
@@ -146,13 +147,14 @@ def main(argv: list[str] | None = None) -> int:
             return _fail(error)
         vehicle = MavlinkVehicle(autopilot, endpoint, args.sysid, dict(config.telemetry_rates_hz),
                                  signing_key=signing_key)
+        world = SimWorld(config.world, autopilot, vehicle)
         if args.truth_log:
             truth = TruthLog(Path(args.truth_log), max(1, round(1.0 / (args.truth_rate * STEP_S))))
     except (OSError, ValueError) as exc:
         endpoint.close()
         return _fail(str(exc))
     try:
-        run(autopilot, vehicle, truth)
+        run(autopilot, vehicle, truth, world)
     finally:
         if truth is not None:
             truth.close()
@@ -160,8 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None) -> None:
-    """The real-time loop; returns on SIGINT/SIGTERM."""
+def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None, world: SimWorld | None = None) -> None:
+    """The real-time loop; returns on SIGINT/SIGTERM. `world`: link, noise and gust (config `world:`)."""
     stop = False
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -186,11 +188,15 @@ def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None) -> None:
             lag_resets += 1
         steps = 0
         while ap.time_s + dt <= time.monotonic() - origin and steps < MAX_STEPS_PER_WAKE:
+            if world is not None:
+                world.before_step()
             ap.step()
             steps += 1
             if truth is not None:
                 truth.maybe_write(ap)
         vehicle.service()
+        if world is not None:
+            world.service()
         if wall >= next_status:
             next_status += 1.0
             if next_status < wall:
@@ -203,7 +209,7 @@ def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None) -> None:
                 truth.flush()
         timeout = ap.time_s + dt - (time.monotonic() - origin)
         readable, _, _ = select.select([fd], [], [], max(0.0, timeout))
-        if readable:
+        if readable or (world is not None and world.input_pending):
             vehicle.poll_input()
 
 

@@ -311,6 +311,8 @@ class MavlinkVehicle:
         self.missions: dict[int, list[tuple]] = {}
         self.uploads: dict[tuple[int, int, int], MissionUpload] = {}
         self._last_announced = (None, None)
+        # what the vehicle reports of its state (sim_vehicle.world.SensorNoise adds its errors): 12 floats
+        self.reported_state: Callable[[], tuple[float, ...]] = lambda: self.ap.state
         self._cpu_mark = (time.process_time(), time.monotonic())
         self._load_permille = 0
         self._handlers: dict[str, Callable[[object, bytes], None]] = {
@@ -876,23 +878,23 @@ class MavlinkVehicle:
                                          ap.custom_mode, ap.system_status, 3)
 
     def _attitude(self):
-        s = self.ap.state
+        s = self.reported_state()
         return self.mav.attitude_encode(self._time_boot_ms(), float(s[6]), float(s[7]), wrap_pi(float(s[8])),
                                         float(s[9]), float(s[10]), float(s[11]))
 
     def _attitude_q(self):
-        s = self.ap.state
+        s = self.reported_state()
         w, x, y, z = quaternion_from_euler(float(s[6]), float(s[7]), float(s[8]))
         return self.mav.attitude_quaternion_encode(self._time_boot_ms(), w, x, y, z, float(s[9]), float(s[10]),
                                                    float(s[11]), [0.0, 0.0, 0.0, 0.0])
 
     def _local_position(self):
-        s = self.ap.state
+        s = self.reported_state()
         return self.mav.local_position_ned_encode(self._time_boot_ms(), float(s[0]), float(s[1]), float(s[2]),
                                                   float(s[3]), float(s[4]), float(s[5]))
 
     def _global_position(self):
-        s = self.ap.state
+        s = self.reported_state()
         lat, lon, alt = self.ap.home.to_global(float(s[0]), float(s[1]), float(s[2]))
         hdg = int(round(math.degrees(float(s[8])) * 100.0)) % 36000
         return self.mav.global_position_int_encode(
@@ -919,7 +921,7 @@ class MavlinkVehicle:
                                           0, 0, 0, 0, 0, 0, 0, 0, 0)
 
     def _gps_raw_int(self):
-        s = self.ap.state
+        s = self.reported_state()
         lat, lon, alt = self.ap.home.to_global(float(s[0]), float(s[1]), float(s[2]))
         speed = math.hypot(float(s[3]), float(s[4]))
         cog = int(round(math.degrees(math.atan2(float(s[4]), float(s[3]))) * 100.0)) % 36000 \

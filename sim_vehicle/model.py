@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -32,6 +32,7 @@ import numpy as np
 import yaml
 
 from sim_vehicle.allocation import allocate, forward_sq
+from sim_vehicle.world import WorldConfig
 
 DEFAULT_CONFIG_PATH = Path(str(resources.files("sim_vehicle") / "data" / "bicopter.yaml"))
 
@@ -119,13 +120,15 @@ class BicopterParams:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Everything in bicopter.yaml: the vehicle, its home (NED origin) and default telemetry rates."""
+    """Everything in bicopter.yaml: the vehicle, its home (NED origin), default telemetry rates and the
+    world around it (optional section: link, sensor noise, gusts; `sim_vehicle.world`)."""
 
     params: BicopterParams
     home_lat_deg: float
     home_lon_deg: float
     home_alt_amsl_m: float
     telemetry_rates_hz: dict[str, float]   # MAVLink message name (upper case) -> Hz
+    world: WorldConfig = field(default_factory=WorldConfig)
 
 
 def _check_keys(section: str, data: Any, expected: set[str]) -> None:
@@ -143,7 +146,7 @@ def load_sim_config(path: str | Path | None = None) -> SimConfig:
     """Load and validate bicopter.yaml (default: the packaged sim_vehicle/data/bicopter.yaml)."""
     with open(DEFAULT_CONFIG_PATH if path is None else path, encoding="utf-8") as fh:
         data = yaml.safe_load(fh)
-    _check_keys("bicopter.yaml", data, {"vehicle", "home", "telemetry_rates_hz"})
+    _check_keys("bicopter.yaml", data, {"vehicle", "home", "telemetry_rates_hz"} | ({"world"} & set(data or {})))
     home = data["home"]
     _check_keys("home", home, {"lat_deg", "lon_deg", "alt_amsl_m"})
     rates = data["telemetry_rates_hz"]
@@ -151,7 +154,8 @@ def load_sim_config(path: str | Path | None = None) -> SimConfig:
         raise ValueError("telemetry_rates_hz: must map message names to rates >= 0 Hz")
     return SimConfig(params=BicopterParams.from_dict(data["vehicle"]), home_lat_deg=float(home["lat_deg"]),
                      home_lon_deg=float(home["lon_deg"]), home_alt_amsl_m=float(home["alt_amsl_m"]),
-                     telemetry_rates_hz={str(k).upper(): float(v) for k, v in rates.items()})
+                     telemetry_rates_hz={str(k).upper(): float(v) for k, v in rates.items()},
+                     world=WorldConfig.from_dict(data.get("world")))
 
 
 def wrench_from_inputs(params: BicopterParams, u_z: float, u_phi: float, u_theta: float,
@@ -233,6 +237,8 @@ class BicopterModel:
 
     `state` (property) is a read-only numpy copy of the 12-element state (see the module docstring);
     assign a new array to change it. `state_tuple` gives the same as floats without numpy.
+    `wind_ned` (m/s, NED; an updraft of w is (0, 0, -w)) is the ambient wind, added to the wind a step
+    is given (`sim_vehicle.world.VerticalGust` sets it every step).
     """
 
     def __init__(self, params: BicopterParams, state: np.ndarray | None = None) -> None:
@@ -254,6 +260,7 @@ class BicopterModel:
         self._servo_alpha = 1.0
         self._s: list[float] = [0.0] * 12
         self._on_ground = True
+        self.wind_ned = (0.0, 0.0, 0.0)
         self.state = np.zeros(12) if state is None else state
 
     @property
@@ -332,7 +339,11 @@ class BicopterModel:
 
     def step_floats(self, u_z: float, u_phi: float, u_theta: float, u_psi: float, dt: float = 0.001,
                     wn: float = 0.0, we: float = 0.0, wd: float = 0.0) -> None:
-        """`step` on plain floats (the hot path): inputs rad^2/s^2, dt s, wind NED m/s."""
+        """`step` on plain floats (the hot path): inputs rad^2/s^2, dt s, wind NED m/s (plus `wind_ned`)."""
+        awn, awe, awd = self.wind_ned
+        wn += awn
+        we += awe
+        wd += awd
         if not (math.isfinite(u_z) and math.isfinite(u_phi) and math.isfinite(u_theta)
                 and math.isfinite(u_psi) and math.isfinite(wn) and math.isfinite(we) and math.isfinite(wd)):
             raise ValueError("step: inputs and wind must be finite")

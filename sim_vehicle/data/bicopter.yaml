@@ -40,3 +40,19 @@ telemetry_rates_hz:              # default stream rates, Hz, by MAVLink message 
   GLOBAL_POSITION_INT: 10.0
   GPS_RAW_INT: 5.0
   HOME_POSITION: 0.5
+
+world:                           # the world around the vehicle (sim_vehicle/world.py); every effect 0 = the ideal loop
+  telemetry_latency_s: 0.0       # s, fixed delay of every frame the vehicle sends
+  telemetry_jitter_s: 0.0        # s, extra delay uniform in [0, this] (order kept)
+  telemetry_loss: 0.0            # probability that a frame the vehicle sends is lost
+  command_latency_s: 0.0         # s, the same for every datagram the vehicle receives
+  command_jitter_s: 0.0
+  command_loss: 0.0
+  height_noise_m: 0.0            # m, standard deviation of the reported height's error (clipped at 3 sigma)
+  vertical_speed_noise_mps: 0.0  # m/s, of the reported vertical speed's error
+  attitude_noise_rad: 0.0        # rad, of the reported roll, pitch, yaw errors
+  noise_correlation_s: 0.0       # s, correlation time of those errors (0: white)
+  updraft_mps: 0.0               # m/s, steady upward wind
+  gust_mps: 0.0                  # m/s, standard deviation of the vertical gust (first-order coloured noise)
+  gust_correlation_s: 1.0        # s, its correlation time
+  seed: 0                        # of the world's random draws (a run is reproducible)
