@@ -1,0 +1,67 @@
+"""MAVProxy (headless, a real client) through the gateway, by the README's route: `vehicle 1:191` makes the
+gateway's component MAVProxy's target, so MAVProxy prints its STATUSTEXTs and `param fetch` lists the AG_*
+parameters; a refusal reason longer than one STATUSTEXT (50 characters) arrives as one reassembled line;
+`vehicle 1:1` goes back to the autopilot. The simulator sits on the ground (no flight)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Iterator
+
+import pytest
+
+from gateway.guards.policy import command_rule
+from gateway.mavlink import messages
+from gateway.params import PARAMS
+from gateway_e2e import HeadlessMavproxy
+from support import REPO_ROOT, wait_until
+
+sys.path.insert(0, str(REPO_ROOT / "tools"))
+import fly  # noqa: E402
+
+pytestmark = pytest.mark.e2e
+
+
+@pytest.fixture()
+def mavproxy(tmp_path: Path) -> Iterator[HeadlessMavproxy]:
+    procs = fly.Processes()
+    mp = None
+    try:
+        setup = fly.start_stack(procs, tmp_path, "mavproxy", True, gateway_args=("--param-file", "none"))
+        mp = HeadlessMavproxy(setup.client_url, tmp_path)
+        wait_until(lambda: mp.saw("online system 1"), 30, what="MAVProxy to see the vehicle")
+        yield mp
+    finally:
+        if mp is not None:
+            mp.stop()
+            print("\n".join(mp.lines[-40:]))
+        procs.stop_all()
+
+
+def test_mavproxy_sees_the_gateways_statustexts_and_parameters_after_vehicle_1_191(
+        mavproxy: HeadlessMavproxy) -> None:
+    mp = mavproxy
+    mark = mp.send("vehicle 1:191")
+    wait_until(lambda: mp.saw("Set vehicle 1:191", mark), 10, what="the target switch")
+
+    mark = mp.send("param fetch")
+    wait_until(lambda: mp.saw(f"Received {len(PARAMS)} parameters", mark), 30, what="the AG_* parameter list")
+    mark = mp.send("param show AG_CEIL_H")
+    wait_until(lambda: mp.saw("AG_CEIL_H", mark), 10, what="AG_CEIL_H")
+    assert float(mp.line_with("AG_CEIL_H", mark).split()[-1]) == pytest.approx(10.0)
+
+    mark = mp.send("param set AG_MARGIN 2")          # the gateway's answer is its STATUSTEXT
+    wait_until(lambda: mp.saw("altguard: AG_MARGIN = 2", mark), 10, what="the gateway's STATUSTEXT")
+
+    why = command_rule(messages.COMMAND_NUMBERS["DO_SET_HOME"]).why
+    mark = mp.send("long DO_SET_HOME 1")
+    wait_until(lambda: mp.saw(why, mark), 10, what="the refusal reason")
+    line = mp.line_with(why, mark)
+    text = line[line.index("altguard: "):]
+    assert len(text) > 50, "the reason fits one STATUSTEXT: this test needs a longer one"
+    assert text.endswith(why), f"not reassembled into one line: {line!r}"
+    wait_until(lambda: mp.saw("DO_SET_HOME: DENIED", mark), 10, what="the COMMAND_ACK")
+
+    mark = mp.send("vehicle 1:1")
+    wait_until(lambda: mp.saw("Set vehicle 1:1", mark), 10, what="the switch back to the autopilot")
