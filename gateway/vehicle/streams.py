@@ -1,0 +1,98 @@
+"""The gateway's own state streams: watch the arrival of the telemetry it asked for, say when to ask again.
+
+The gateway asks the vehicle for its state streams at `gateway.message_rates_hz` when it appears
+(`gateway.component.IntervalRequester`, MAV_CMD_SET_MESSAGE_INTERVAL). They can slow or stop later: a GCS
+on another link of the vehicle, a reboot, a lost or refused request, the vehicle's own stream settings.
+`StreamWatch` is fed the arrival time of every frame of a watched message (`arrived`) and tells which
+messages to request again (`due`); it sends nothing itself and reads no clock (times are passed in).
+
+A stream is *slow* when the mean period over its last `window` arrivals, counting the current gap since
+the last one, is more than `slow_factor` times the requested period: with the defaults (5 arrivals,
+factor 2) a 50 Hz stream that stops is noticed 120 ms after its last frame, one slowed to 4 Hz at its
+first 120 ms gap. A slow stream is due for a new request at once unless it was requested less than
+`retry_s` ago (also by `start`, the first request), so at most every `retry_s` while it stays slow: a
+vehicle that cannot deliver, or a link that is down, is not flooded with requests.
+
+What the state needs: the vehicle state is fresh only while position and attitude are younger than
+`state_timeout` (s), so their streams must bring `SAMPLES_PER_STATE_TIMEOUT` samples per state_timeout at
+least (`needed_rate_hz`): one lost sample then does not make the state stale. The config refuses a lower
+requested rate for those messages, and so the intervals guard (gateway.guards.intervals), which keeps GCS
+requests at the configured rates, refuses or rewrites a GCS rate below that too.
+
+Units: times in seconds (monotonic), rates in Hz.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Mapping
+
+#: Samples of position and attitude per state_timeout the requested rates must give at least.
+SAMPLES_PER_STATE_TIMEOUT = 2.0
+
+
+def needed_rate_hz(state_timeout_s: float) -> float:
+    """The lowest rate (Hz) of a stream the state's freshness depends on, for `state_timeout_s` (s, > 0)."""
+    if not (math.isfinite(state_timeout_s) and state_timeout_s > 0.0):
+        raise ValueError(f"state_timeout must be finite and > 0, not {state_timeout_s!r}")
+    return SAMPLES_PER_STATE_TIMEOUT / state_timeout_s
+
+
+class StreamWatch:
+    """Arrival times of the watched messages and when to re-request them (see the module docstring).
+
+    window: arrivals the mean period is taken over (>= 1); slow_factor: > 1; retry_s: s between two
+    requests for a message that stays slow. `re_requests` counts the requests `due` asked for, per msgid.
+    """
+
+    def __init__(self, window: int = 5, slow_factor: float = 2.0, retry_s: float = 2.0) -> None:
+        if window < 1 or not slow_factor > 1.0 or not retry_s > 0.0:
+            raise ValueError(f"window >= 1, slow_factor > 1 and retry_s > 0 needed, not {window}, "
+                             f"{slow_factor}, {retry_s}")
+        self.window = window
+        self.slow_factor = slow_factor
+        self.retry_s = retry_s
+        self._rates: dict[int, float] = {}
+        self._arrivals: dict[int, deque[float]] = {}
+        self._requested_t: dict[int, float] = {}
+        self.re_requests: dict[int, int] = {}
+
+    def start(self, rates_hz: Mapping[int, float], now: float) -> None:
+        """(Re)start watching `rates_hz` (msgid -> the requested Hz; 0 Hz is not watched), as requested at
+        `now` (s): each stream gets until then plus its slow limit to show it flows."""
+        self._rates = {msgid: float(hz) for msgid, hz in rates_hz.items() if hz > 0.0}
+        self._arrivals = {msgid: deque([now], maxlen=self.window) for msgid in self._rates}
+        self._requested_t = {msgid: now for msgid in self._rates}
+
+    @property
+    def watched(self) -> frozenset[int]:
+        return frozenset(self._rates)
+
+    def arrived(self, msgid: int, t: float) -> None:
+        """A frame of `msgid` from the vehicle arrived at `t` (s); messages not watched are ignored."""
+        arrivals = self._arrivals.get(msgid)
+        if arrivals is not None:
+            arrivals.append(t)
+
+    def rate_hz(self, msgid: int, now: float) -> float:
+        """The observed rate (Hz) of a watched message: arrivals over the last `window` periods, the gap
+        since the last one counted as a period; inf at a burst (all at `now`)."""
+        arrivals = self._arrivals[msgid]
+        span = now - arrivals[0]
+        return math.inf if span <= 0.0 else len(arrivals) / span
+
+    def slow(self, now: float) -> dict[int, float]:
+        """msgid -> observed Hz of every watched message below its requested rate / slow_factor."""
+        return {msgid: observed for msgid, hz in self._rates.items()
+                if (observed := self.rate_hz(msgid, now)) * self.slow_factor < hz}
+
+    def due(self, now: float) -> dict[int, float]:
+        """msgid -> requested Hz of the slow messages not requested within `retry_s`; the caller requests
+        them now (they are counted in `re_requests` and not due again before `retry_s`)."""
+        due = {msgid: self._rates[msgid] for msgid in self.slow(now)
+               if now - self._requested_t[msgid] >= self.retry_s or self._requested_t[msgid] > now}
+        for msgid in due:
+            self._requested_t[msgid] = now
+            self.re_requests[msgid] = self.re_requests.get(msgid, 0) + 1
+        return due

@@ -1,0 +1,94 @@
+"""gateway.vehicle.streams: when the gateway's own state streams are slow and due for a new request."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from gateway.vehicle.streams import SAMPLES_PER_STATE_TIMEOUT, StreamWatch, needed_rate_hz
+
+LPN, ATT, HOME = 32, 30, 242
+
+
+def fed(watch: StreamWatch, msgid: int, hz: float, t0: float, t1: float) -> None:
+    """Arrivals of `msgid` every 1 / hz from t0 up to (not including) t1."""
+    n = 0
+    while (t := t0 + n / hz) < t1 - 1e-9:
+        watch.arrived(msgid, t)
+        n += 1
+
+
+def test_needed_rate_is_two_samples_per_state_timeout() -> None:
+    assert SAMPLES_PER_STATE_TIMEOUT == 2.0
+    assert needed_rate_hz(0.2) == pytest.approx(10.0)
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError):
+            needed_rate_hz(bad)
+
+
+def test_streams_at_their_rate_are_not_slow_and_nothing_is_due() -> None:
+    w = StreamWatch()
+    w.start({LPN: 50.0, ATT: 50.0, HOME: 1.0}, 0.0)
+    fed(w, LPN, 50.0, 0.0, 10.0)
+    fed(w, ATT, 55.0, 0.0, 10.0)
+    fed(w, HOME, 1.0, 0.5, 10.0)
+    assert w.slow(10.0) == {} and w.due(10.0) == {}
+    assert w.rate_hz(LPN, 10.0) == pytest.approx(50.0, rel=0.05)
+
+
+def test_a_stopped_50hz_stream_is_slow_120ms_after_its_last_frame_and_due_at_once() -> None:
+    w = StreamWatch()
+    w.start({LPN: 50.0, ATT: 50.0}, 0.0)
+    fed(w, LPN, 50.0, 0.0, 5.0)                         # last frame at 4.98 s
+    fed(w, ATT, 50.0, 0.0, 6.0)
+    assert LPN not in w.slow(4.98 + 0.115)
+    assert LPN in w.slow(4.98 + 0.125)
+    assert w.due(4.98 + 0.125) == {LPN: 50.0}
+    assert w.re_requests == {LPN: 1}
+
+
+def test_a_stream_slowed_to_4hz_is_slow_at_its_first_long_gap() -> None:
+    w = StreamWatch()
+    w.start({LPN: 50.0}, 0.0)
+    fed(w, LPN, 50.0, 0.0, 3.0)
+    fed(w, LPN, 4.0, 3.0, 4.0)                          # 3.0, 3.25, 3.5, 3.75
+    assert w.slow(3.9) == {LPN: pytest.approx(w.rate_hz(LPN, 3.9))}
+    assert w.rate_hz(LPN, 3.9) < 10.0
+
+
+def test_a_stream_that_stays_slow_is_due_again_only_every_retry_s() -> None:
+    w = StreamWatch(retry_s=2.0)
+    w.start({LPN: 50.0}, 0.0)
+    fed(w, LPN, 50.0, 0.0, 3.0)
+    assert w.due(3.5) == {LPN: 50.0}
+    assert w.due(4.0) == {} and w.due(5.4) == {}
+    assert w.due(5.5) == {LPN: 50.0}
+    assert w.re_requests[LPN] == 2
+
+
+def test_after_start_the_first_request_has_retry_s_to_take_effect() -> None:
+    w = StreamWatch(retry_s=2.0)
+    w.start({LPN: 50.0, HOME: 0.0}, 10.0)
+    assert w.watched == frozenset({LPN})                # 0 Hz: not asked for, not watched
+    assert LPN in w.slow(10.5) and w.due(10.5) == {}    # nothing arrived yet, but just requested
+    assert w.due(12.0) == {LPN: 50.0}
+    fed(w, LPN, 50.0, 12.1, 13.0)
+    assert w.slow(13.0) == {}
+
+
+def test_a_restart_forgets_the_old_arrivals_and_unwatched_messages_are_ignored() -> None:
+    w = StreamWatch()
+    w.start({LPN: 50.0}, 0.0)
+    fed(w, LPN, 50.0, 0.0, 1.0)
+    w.arrived(HOME, 0.5)
+    w.start({ATT: 50.0}, 1.0)
+    assert w.watched == frozenset({ATT})
+    with pytest.raises(KeyError):
+        w.rate_hz(LPN, 1.0)
+
+
+def test_bad_settings_are_refused() -> None:
+    for kwargs in (dict(window=0), dict(slow_factor=1.0), dict(retry_s=0.0), dict(slow_factor=math.nan)):
+        with pytest.raises(ValueError):
+            StreamWatch(**kwargs)
