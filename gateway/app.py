@@ -94,7 +94,8 @@ class Gateway:
         self.reporter = GuardReporter(self.component.statustext, lambda: self.monitor_only, log_dir)
         self.runner = GuardRunner(router, self.state, self.reporter, self._runner_settings, router.send_to_gcs,
                                   self._send_own_to_vehicle, self._record_consumed,
-                                  lambda: self.config.gateway.command_timeout, clock)
+                                  lambda: self.config.gateway.command_timeout, clock,
+                                  request_hold=self.thrust_report.request_hold)
         self.commands = CommandGuard(self.filter, self.state, self.profile, lambda: self.config.gateway.commands,
                                      self.runner.denies)
         self.mission = MissionGuard(self.filter, self.state, lambda: self.config.gateway.mission,
