@@ -19,7 +19,10 @@ hooked frame goes down one ladder, the same for every guard (mavlink-router's `a
 7. a setpoint guard's verdict updates the one held setpoint (`gateway.guards.held`).
 
 A guard that raises drops the frame (the router counts it as a guard error): what cannot be judged is not
-forwarded. A frame the policy denies gets a STATUSTEXT naming the message and the policy's reason.
+forwarded. Toward a vehicle that signs its frames (`gateway.mavlink.signing.VehicleSigning`), rewritten frames
+are signed with the vehicle key; without a key the vehicle accepts, every frame the gateway would change
+(REWRITE, REPLACE) or would have to keep re-judging (a setpoint guard's PASS) is dropped instead, with a
+STATUSTEXT saying a key is needed: never the original in its place. A frame the policy denies gets a STATUSTEXT naming the message and the policy's reason.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from gateway.guards.events import GuardEvent, GuardReporter
 from gateway.guards.held import HeldSetpoint
 from gateway.mavlink import frames
 from gateway.mavlink.frames import MESSAGES, FrameHeader
+from gateway.mavlink.signing import VehicleSigning
 from gateway.mavlink.router import Router
 from gateway.vehicle.state import VehicleState
 
@@ -72,14 +76,16 @@ class GuardRunner:
     settings(): the live `RunnerSettings`; send_gcs(frame): to every GCS; send_own(msgid, payload): to the
     vehicle as the gateway's component; record_consumed(frame): a GCS frame not forwarded, for the tlog;
     clock(): monotonic s; request_hold(now): ask the vehicle for its hold mode (the held setpoint does once
-    the client went silent).
+    the client went silent); vehicle_signing: signs rewritten frames, says when they cannot be (None: the
+    vehicle is not known to sign and there is no key).
     """
 
     def __init__(self, router: Router, state: VehicleState, reporter: GuardReporter,
                  settings: Callable[[], RunnerSettings], send_gcs: Callable[[bytes], None],
                  send_own: Callable[[int, bytes], None], record_consumed: Callable[[bytes], None],
                  command_timeout: Callable[[], float], clock: Callable[[], float],
-                 request_hold: Callable[[float], None] = lambda now: None) -> None:
+                 request_hold: Callable[[float], None] = lambda now: None,
+                 vehicle_signing: VehicleSigning | None = None) -> None:
         self.router = router
         self.state = state
         self.reporter = reporter
@@ -88,6 +94,7 @@ class GuardRunner:
         self.send_own = send_own
         self.record_consumed = record_consumed
         self.clock = clock
+        self.vehicle_signing = vehicle_signing if vehicle_signing is not None else VehicleSigning(None)
         self.replies = ReplyIdentity()
         self.held = HeldSetpoint(state, send_own, self._report, command_timeout, self._holding, request_hold)
         self.verdicts: Counter[str] = Counter()       # "<action>" -> count
@@ -182,10 +189,14 @@ class GuardRunner:
             self.denied[self._source(verdict)] += 1
         if s.monitor_only:
             return frame
+        if not self.vehicle_signing.can_rewrite() and (
+                verdict.action in (Action.REWRITE, Action.REPLACE)
+                or (verdict.action is Action.PASS and guard is not None and guard.holds_setpoints)):
+            return self._refuse_unsignable(frame, inbound)
         if verdict.action is Action.PASS:
             out: bytes | None = frame
         elif verdict.action is Action.REWRITE:
-            out = frames.repack(frame, inbound.header, verdict.payload or b"")
+            out = self.vehicle_signing.sign(frames.repack(frame, inbound.header, verdict.payload or b""))
         else:
             self.record_consumed(frame)
             if verdict.replacement is not None:
@@ -198,6 +209,18 @@ class GuardRunner:
         if guard is not None and guard.holds_setpoints and verdict.action is not Action.DENY:
             self.held.hold(guard, verdict, inbound.now)
         return out
+
+    def _refuse_unsignable(self, frame: bytes, inbound: Inbound) -> None:
+        """Drop a frame the vehicle would refuse changed (it signs; no key it accepts): fail closed."""
+        vs = self.vehicle_signing
+        vs.refused += 1
+        self.record_consumed(frame)
+        info = MESSAGES.get(inbound.msgid)
+        name = info.name if info is not None else f"msgid {inbound.msgid}"
+        reason = vs.reason()
+        self.reporter.report(GuardEvent(inbound.now, name, "signature", "drop", math.nan, math.nan, reason,
+                                        f"{name} dropped: {reason}"))
+        return None
 
     def _report(self, verdict: Verdict) -> None:
         self.verdicts[verdict.action.value] += 1

@@ -31,8 +31,10 @@ The gates (the gateway's use of the primitives, one per link):
   being routed was verified, for guards that let only authenticated links relax something.
 * `VehicleSigning` signs what the gateway rewrites or originates toward the vehicle with the vehicle link's
   key (link id `GATEWAY_LINK_ID`, its own timestamps); frames forwarded unchanged keep their signature.
-  It notices a vehicle that signs its own frames; without a key for it, a frame the gateway would have to
-  change cannot be made acceptable, and `can_rewrite()` is False: the caller drops it (fails closed).
+  It notices a vehicle that signs its own frames; without a key for it (or with another key than the
+  vehicle's), a frame the gateway would have to change cannot be made acceptable, and `can_rewrite()` is
+  False: the caller drops it (fails closed). That includes setpoints the filter passes today: the gateway
+  keeps them safe by re-judging and re-sending them (the held setpoint), which the vehicle would refuse.
 """
 
 from __future__ import annotations
@@ -402,17 +404,21 @@ class VehicleSigning:
             return frame
         return self.signer.sign(frame)
 
-    def notice(self) -> str:
-        """What the gateway says about the vehicle's signing ('' when it can sign what it changes)."""
+    def reason(self) -> str:
+        """Why a changed frame cannot be sent ('' when it can)."""
         if self.can_rewrite():
             return ""
-        need = "signing key needed" if self.signer is None else "vehicle signs with another key"
-        return f"vehicle signs MAVLink: {need}; commands the filter changes are dropped"
+        return "signing key needed" if self.signer is None else "vehicle signs with another key"
+
+    def notice(self) -> str:
+        """What the gateway says about the vehicle's signing ('' when it can sign what it changes)."""
+        reason = self.reason()
+        return f"vehicle signs MAVLink: {reason}; setpoints and changed commands dropped" if reason else ""
 
     def start_notice(self) -> str:
         """What the gateway says at start."""
         if self.signer is None:
-            return "no vehicle signing key: if the vehicle signs, commands the filter changes are dropped"
+            return "no vehicle signing key: if the vehicle signs, setpoints and changed commands are dropped"
         return "frames the gateway changes or sends to the vehicle are signed with the vehicle key"
 
     def status(self) -> str:
