@@ -92,3 +92,18 @@ def test_bad_settings_are_refused() -> None:
     for kwargs in (dict(window=0), dict(slow_factor=1.0), dict(retry_s=0.0), dict(slow_factor=math.nan)):
         with pytest.raises(ValueError):
             StreamWatch(**kwargs)
+
+
+def test_counts_polled_from_a_latest_frame_slot_tell_a_slowed_stream_from_a_healthy_one() -> None:
+    """A reader polling every 0.1 s sees how many frames arrived since and when the last one did."""
+    w = StreamWatch()
+    w.start({LPN: 50.0}, 0.0)
+    for k in range(1, 31):                           # 3 s at 50 Hz: 5 frames per poll
+        w.arrived(LPN, k * 0.1 - 0.001, 5)
+        assert w.slow(k * 0.1) == {}
+    for k in range(31, 41):                          # then 1 s at 20 Hz: 2 frames per poll
+        w.arrived(LPN, k * 0.1 - 0.001, 2)
+    assert LPN in w.slow(4.0)
+    w.arrived(LPN, 4.099, 5)                         # back to 50 Hz
+    assert w.slow(4.1) == {}
+    assert LPN in w.slow(4.1 + 0.21)                 # stopped: noticed within 2 poll periods

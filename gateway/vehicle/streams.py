@@ -69,11 +69,14 @@ class StreamWatch:
     def watched(self) -> frozenset[int]:
         return frozenset(self._rates)
 
-    def arrived(self, msgid: int, t: float) -> None:
-        """A frame of `msgid` from the vehicle arrived at `t` (s); messages not watched are ignored."""
+    def arrived(self, msgid: int, t: float, count: int = 1) -> None:
+        """`count` frames of `msgid` from the vehicle arrived, the last at `t` (s); messages not watched are
+        ignored. With count > 1 (a reader that polls a latest-frame slot and its frame count) the earlier
+        ones are taken as arriving at `t` too: the rate then reads high for up to one poll period, and a
+        stop is noticed up to one poll period later."""
         arrivals = self._arrivals.get(msgid)
         if arrivals is not None:
-            arrivals.append(t)
+            arrivals.extend((t,) * min(count, self.window))
 
     def rate_hz(self, msgid: int, now: float) -> float:
         """The observed rate (Hz) of a watched message: arrivals over the last `window` periods, the gap
