@@ -358,10 +358,16 @@ class MavlinkVehicle:
     # ------------------------------------------------------------------ output
     def _send(self, msg: object) -> None:
         self.endpoint.send(msg.pack(self.mav))   # type: ignore[attr-defined]
-        self.counters.tx_frames += 1
+        self._sent()
 
     def _send_raw_payload(self, msg: object, payload: bytes) -> None:
         self.endpoint.send(msg._pack(self.mav, msg.crc_extra, payload))  # type: ignore[attr-defined]
+        self._sent()
+
+    def _sent(self) -> None:
+        """Count a frame sent and advance the sequence number (pack() reads it, only MAVLink.send() would
+        advance it): consecutive frames carry consecutive seq, so clients' link-loss figures are true."""
+        self.mav.seq = (self.mav.seq + 1) % 256
         self.counters.tx_frames += 1
 
     def statustext(self, severity: int, text: str) -> None:
