@@ -28,6 +28,8 @@ def test_without_timesync_the_age_is_the_part_above_the_smallest_latency():
         true_age = arrival - stamp - OFFSET
         got = age.age_s(stamp, arrival)
         assert got <= true_age - 0.08 + 1e-9  # the fixed 80 ms is not observable without TIMESYNC
+        if true_age <= 0.2:  # with a latency bound of 0.2 s the bound holds
+            assert true_age - 1e-9 <= age.age_bound_s(stamp, arrival, 0.2) <= true_age + 0.2
         worst = max(worst, true_age - 0.08 - got)
     assert not age.measured
     assert worst < 0.005  # the jitter part is measured: the smallest latency seen is close to 80 ms
@@ -47,6 +49,7 @@ def test_with_timesync_the_age_is_never_below_the_truth_and_close_to_it():
         true_age = arrival - t_vehicle - OFFSET
         got = age.age_s(t_vehicle, arrival)
         assert true_age - 1e-9 <= got <= true_age + age.best_rtt_s + 1e-9
+        assert age.age_bound_s(t_vehicle, arrival, 5.0) == got  # measured: no allowance added
     assert age.measured
     assert 0.11 <= age.best_rtt_s <= 0.15  # 110 ms fixed + the least jitter of the last 10 answers
     lower, upper = age.offset_bounds()

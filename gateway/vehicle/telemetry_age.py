@@ -107,6 +107,15 @@ class TelemetryAge:
             return None
         return max(0.0, now_s - stamp_s - offset)
 
+    def age_bound_s(self, stamp_s: float, now_s: float, unmeasured_latency_s: float) -> float | None:
+        """`age_s`, plus `unmeasured_latency_s` (s: a bound on the one-way link latency, jitter included)
+        while TIMESYNC has not bounded the offset (`measured` False): a bound on the true age either way
+        (without TIMESYNC `age_s` is the true age less the smallest latency seen)."""
+        age = self.age_s(stamp_s, now_s)
+        if age is None or self.measured:
+            return age
+        return age + unmeasured_latency_s
+
     def _check_order(self, stamp_s: float) -> None:
         if stamp_s < self._last_stamp - 1.0:  # went back by more than a second: a new boot clock
             self._upper.clear()
