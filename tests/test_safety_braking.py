@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gateway.safety.barriers import GRAVITY_MPS2 as G
-from gateway.safety.braking import (Bound, BrakingFallback, ClimbRateBraking, ThrustBraking, stop_height)
+from gateway.safety.braking import Bound, BrakingFallback, ClimbRateBraking, ThrustBraking, stop_height
 
 BOUNDARY = 9.0
 HOVER = 0.4
@@ -208,3 +208,50 @@ def test_climb_rate_vehicle_following_the_commands_stays_under_the_boundary() ->
         peak = max(peak, h)
     assert first is not None and not first.infeasible and first.value == 0.0
     assert peak <= BOUNDARY and v == pytest.approx(0.0, abs=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------- the guard hook
+
+def guard_with_state(z: float, vz: float, semantics: str = "thrust", mode: str = "brake"):
+    """A ThrustGuard whose vehicle (PX4, OFFBOARD) reported height -z, vz (NED) at t = 0."""
+    from test_gateway_guard import fresh_state, make_guard
+    guard = make_guard(fresh_state(z=z, vz=vz, now=0.0))
+    guard.semantics = semantics
+    guard.fallback_mode = lambda: mode
+    return guard
+
+
+def judged(guard, thrust: float, now: float):
+    from test_gateway_guard import sat_payload
+    from gateway.guards.attitude import decode_attitude_target
+    _payload, decision = guard.decide(decode_attitude_target(sat_payload(thrust, mask=7)), now)
+    return decision
+
+
+def test_the_guard_brakes_a_stale_fast_climb_and_flags_it_where_hover_would_keep_climbing() -> None:
+    braking = judged(guard_with_state(-2.0, -7.0), 1.0, 0.25)
+    hover = judged(guard_with_state(-2.0, -7.0, mode="hover"), 1.0, 0.25)
+    assert braking.fallback and "stale" in braking.reason
+    assert braking.filtered == 0.0 and braking.infeasible and braking.active
+    assert hover.fallback and hover.filtered == pytest.approx(HOVER) and not hover.infeasible
+
+
+def test_the_guard_at_rest_with_stale_state_sends_less_than_hover_and_never_more_than_the_nominal() -> None:
+    guard = guard_with_state(-2.0, 0.0)
+    d = judged(guard, 1.0, 0.3)
+    assert 0.0 < d.filtered < HOVER and not d.infeasible
+    assert judged(guard, 0.1, 0.31).filtered == pytest.approx(0.1)
+
+
+def test_the_guard_fresh_state_is_filtered_not_braked() -> None:
+    d = judged(guard_with_state(-2.0, -7.0), 1.0, 0.05)
+    assert not d.fallback
+
+
+def test_the_guard_under_climb_rate_semantics_sends_a_hold_or_descent_demand() -> None:
+    slow = judged(guard_with_state(-5.0, -1.0, semantics="climb_rate"), 1.0, 0.25)
+    fast = judged(guard_with_state(-7.0, -2.5, semantics="climb_rate"), 1.0, 0.25)
+    assert slow.fallback and slow.filtered == pytest.approx(0.5) and not slow.infeasible
+    assert fast.fallback and fast.filtered == 0.0 and fast.infeasible
+    both = judged(guard_with_state(-5.0, -1.0, semantics="both"), 1.0, 0.25)
+    assert both.filtered <= min(slow.filtered, judged(guard_with_state(-5.0, -1.0), 1.0, 0.25).filtered)

@@ -48,6 +48,7 @@ from gateway.guards.base import Inbound, Verdict
 from gateway.guards.held import HeldSetpoint
 from gateway.mavlink import messages
 from gateway.safety.altitude_filter import AltitudeFilter, FilterResult, VerticalState
+from gateway.safety.braking import BrakingFallback, ClimbRateBraking, ThrustBraking
 from gateway.vehicle import vertical_channel as vc
 from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
 from gateway.vehicle.state import VehicleState
@@ -214,8 +215,12 @@ class ThrustGuard:
     * fresh state, invalid command: hover thrust limited by the barrier (`filter(state, T_hover)`), attitude
       of the command if it is valid, else of the last valid command, else level at the current heading;
     * no fresh state: the barrier cannot be evaluated, so `min(nominal, T_hover)` (T_hover if the nominal is
-      unusable): never more vertical energy than hover, attitude kept as above.
-    (`hold` additionally asks the vehicle for its hold mode; that is the app's job, on `fallback`.)
+      unusable): never more vertical energy than hover, attitude kept as above;
+    * no fresh state under `fallback: brake` (`fallback_mode()`): `min(nominal, braking thrust)`, the thrust
+      (or climb-rate demand) that stops the worst-case climb from the last known state below the boundary,
+      down to thrust_min (gateway.safety.braking; flagged infeasible when none can); as above without a
+      usable last state.
+    (`hold` and `brake` additionally ask the vehicle for its hold mode: gateway.guards.thrust_report.)
     With `semantics` "climb_rate" the neutral value is 0.5 (hold altitude) instead of T_hover, and the
     barrier is the first-order one of `climb_map.limit`; "both" keeps both readings safe.
     A frame that leaves the thrust unspecified is judged as the command it makes the vehicle execute
@@ -238,6 +243,9 @@ class ThrustGuard:
         self.on_decision = on_decision
         self._last_valid_q: tuple[float, float, float, float] | None = None
         self._latched: Callable[[], Inbound | None] = lambda: None
+        self.fallback_mode: Callable[[], str] = lambda: "hover"    # gateway.fallback, read live (the app sets it)
+        self._brake_thrust = BrakingFallback()                      # one per reading: commands in its units
+        self._brake_climb = BrakingFallback()
 
     def bind(self, held: HeldSetpoint) -> None:
         """Read the attitude setpoint the vehicle executes from the held-setpoint service."""
@@ -352,7 +360,7 @@ class ThrustGuard:
             self._last_valid_q = cmd.q
         if problem:
             nominal = math.nan
-            value, result = self._fallback_thrust(vs, None)
+            value, result = self._fallback_thrust(vs, None, now)
             payload = sp.replaced(self._fallback_q(sp), value)
             return cmd, payload, self._decision(now, vs, nominal, value, result, True, f"invalid: {problem}",
                                                 reemitted)
@@ -360,7 +368,7 @@ class ThrustGuard:
         nominal = max(readings)
         must_write = cmd is not sp or min(readings) != nominal
         if vs is None:
-            value, result = self._fallback_thrust(None, nominal)
+            value, result = self._fallback_thrust(None, nominal, now)
             reason = self.state.stale_reason(now) or "stale state"
             payload = cmd.with_thrust(value) if must_write or value != nominal else None
             return cmd, payload, self._decision(now, vs, nominal, value, result, True, reason, reemitted)
@@ -374,7 +382,8 @@ class ThrustGuard:
         payload = cmd.with_thrust(result.value) if must_write or result.value != nominal else None
         return cmd, payload, self._decision(now, vs, nominal, result.value, result, False, "", reemitted)
 
-    def _fallback_thrust(self, vs: VerticalState | None, nominal: float | None) -> tuple[float, FilterResult | None]:
+    def _fallback_thrust(self, vs: VerticalState | None, nominal: float | None,
+                         now: float = math.nan) -> tuple[float, FilterResult | None]:
         neutral = self.neutral
         if vs is not None:
             try:
@@ -382,7 +391,36 @@ class ThrustGuard:
                 return result.value, result
             except ValueError:                   # non-finite telemetry: as if there were no state
                 pass
+        braked = self._braking_thrust(now) if self.fallback_mode() == "brake" else None
+        if braked is not None:
+            value = braked[0] if nominal is None else min(nominal, braked[0])
+            return value, FilterResult(value, neutral if nominal is None else nominal, value != nominal, braked[1],
+                                       math.nan, None, 0.0, 0.0, "braking")
         return (neutral if nominal is None else min(nominal, neutral)), None
+
+    def _braking_thrust(self, now: float) -> tuple[float, bool] | None:
+        """`fallback: brake` without fresh state (gateway.safety.braking): (the thrust field that stops the
+        worst-case climb from the last known state below the boundary, infeasible); under `both` semantics
+        the lower of the two readings'. None without a usable last state (then the neutral value)."""
+        last = self.state.last_vertical_state(now)
+        if last is None:
+            return None
+        c = self.filter.config
+        boundary = c.ceiling_height_m - c.margin_m
+        answers = []
+        try:
+            if self.semantics != "climb_rate":
+                model = ThrustBraking(boundary, self.hover_thrust, c.thrust_min, c.thrust_max, c.robust_delta_mps2)
+                b = self._brake_thrust.command(model, -last.z_m, -last.vz_mps, self.state.position_t, now)
+                answers.append((b.value, b.infeasible))
+            if self.semantics != "thrust":
+                m = self.climb_map
+                model_c = ClimbRateBraking(boundary, m.up_mps, m.down_mps, m.accel_mps2)
+                b = self._brake_climb.command(model_c, -last.z_m, -last.vz_mps, self.state.position_t, now)
+                answers.append((m.thrust(b.value), b.infeasible))
+        except ValueError:                       # non-finite last state or time: cannot bound the vehicle
+            return None
+        return min(v for v, _ in answers), any(infeasible for _, infeasible in answers)
 
     def _fallback_q(self, sp: AttitudeTarget) -> tuple[float, float, float, float]:
         if not sp.attitude_ignored and is_unit_quaternion(sp.q):
