@@ -252,44 +252,63 @@ def test_passphrase_file_gives_mavproxys_key(tmp_path: Path) -> None:
 # ----------------------------------------------------------------------------------------------- gates
 
 class FakeLink:
-    """What a gate uses of a link: its name and read_raw()."""
+    """A link as the gates see it: its name."""
 
     def __init__(self, name: str) -> None:
         self.name = name
-        self.incoming: list[list[bytes]] = []
 
-    def read_raw(self):
-        for datagram in self.incoming:
-            yield "peer", [(f, F.parse_header(f).msgid, f[5], F.MESSAGES.get(F.parse_header(f).msgid))
-                           for f in datagram]
-        self.incoming = []
+
+class FakeRouter:
+    """The router surface `setup` and the gates use: links, admissions, observers; `route` plays frames."""
+
+    def __init__(self, vehicle: FakeLink, *gcs: FakeLink) -> None:
+        self.vehicle, self.gcs_links = vehicle, list(gcs)
+        self.admissions: dict[int, object] = {}
+        self.observers: dict[int, list] = {}
+
+    def set_admission(self, link: FakeLink, admit) -> None:
+        self.admissions[id(link)] = admit
+
+    def add_observer(self, msgid: int, fn, from_vehicle: bool) -> None:
+        assert from_vehicle
+        self.observers.setdefault(msgid, []).append(fn)
+
+    def from_vehicle(self, frame: bytes) -> None:
+        for fn in self.observers.get(F.parse_header(frame).msgid, []):
+            fn(self.vehicle, F.parse_header(frame), frame)
+
+
+def route(router: FakeRouter, link: FakeLink, *frames: bytes) -> list[tuple[bytes, bool]]:
+    """What the router routes from `link`, each frame with `authenticated` asked while it is routed."""
+    admit = router.admissions.get(id(link))
+    out = []
+    for f in frames:
+        if admit is None or admit(f, F.parse_header(f).msgid):
+            out.append((f, S.authenticated(link, f)))
+    return out
 
 
 PASS_IDS = policy.message_ids(policy.Policy.PASS)
 
 
-def gate_on(mode: str, notes: list[str] | None = None, t: list[float] | None = None) -> tuple[FakeLink, S.GcsGate]:
+def gate_on(mode: str, notes: list[str] | None = None, t: list[float] | None = None
+            ) -> tuple[FakeRouter, FakeLink, S.GcsGate]:
     link = FakeLink("gcs")
+    router = FakeRouter(FakeLink("vehicle"), link)
     clock = (lambda: t[0]) if t is not None else (lambda: 0.0)
     gate = S.GcsGate("gcs", verifier(), mode, PASS_IDS, notes.append if notes is not None else None, clock)
-    gate.install(link)
-    return link, gate
-
-
-def route(link: FakeLink, *datagrams: list[bytes]) -> list[tuple[bytes, bool]]:
-    """What the router would route, each frame with `authenticated` asked while it is routed."""
-    link.incoming = list(datagrams)
-    return [(raw[0], S.authenticated(link, raw[0])) for _peer, raws in link.read_raw() for raw in raws]
+    gate.install(router, link)
+    return router, link, gate
 
 
 def test_required_drops_unsigned_bad_and_replayed_frames() -> None:
     notes: list[str] = []
-    link, gate = gate_on("required", notes)
+    router, link, gate = gate_on("required", notes)
     mav = signed_mav()
     good = [thrust_frame(mav), heartbeat(mav)]
     unsigned = [thrust_frame(plain_mav()), heartbeat(plain_mav())]
     forged = thrust_frame(signed_mav(key=OTHER))
-    out = route(link, good + unsigned, [forged, good[0]])         # good[0] again: a replay
+    out = route(router, link, *good, *unsigned, forged, good[0])         # good[0] again: a replay
     assert out == [(good[0], True), (good[1], True)]
     assert gate.dropped == {"unsigned": 2, "bad_signature": 1, "replay": 1}
     assert notes == ["gcs: unsigned SET_ATTITUDE_TARGET dropped (signing required)",
@@ -299,41 +318,43 @@ def test_required_drops_unsigned_bad_and_replayed_frames() -> None:
 
 
 def test_required_for_control_lets_pass_messages_through_unauthenticated() -> None:
-    link, gate = gate_on("required_for_control")
+    router, link, gate = gate_on("required_for_control")
     hb, sp = heartbeat(plain_mav()), thrust_frame(plain_mav())
     param_set = plain_mav().param_set_encode(1, 191, b"AG_ENABLE", 0, 9).pack(plain_mav())
     signed_sp = thrust_frame(signed_mav())
-    assert route(link, [hb, sp, param_set, signed_sp]) == [(hb, False), (signed_sp, True)]
+    assert route(router, link, hb, sp, param_set, signed_sp) == [(hb, False), (signed_sp, True)]
     assert gate.dropped == {"unsigned": 2}
     assert mavlink.MAVLINK_MSG_ID_HEARTBEAT in PASS_IDS and mavlink.MAVLINK_MSG_ID_PARAM_SET not in PASS_IDS
 
 
 def test_optional_routes_everything_and_marks_only_good_signatures() -> None:
-    link, gate = gate_on("optional")
+    router, link, gate = gate_on("optional")
     mav = signed_mav()
     good = thrust_frame(mav)
     unsigned, forged = thrust_frame(plain_mav()), thrust_frame(signed_mav(key=OTHER))
-    out = route(link, [good, unsigned, forged, good])
+    out = route(router, link, good, unsigned, forged, good)
     assert out == [(good, True), (unsigned, False), (forged, False), (good, False)]   # the replay: False
     assert not gate.dropped
 
 
 def test_authenticated_is_only_true_for_the_frame_being_routed() -> None:
-    link, gate = gate_on("optional")
-    good = thrust_frame(signed_mav())
-    assert route(link, [good]) == [(good, True)]
-    assert not S.authenticated(link, good)            # after it was routed
+    router, link, gate = gate_on("optional")
+    good, later = thrust_frame(signed_mav()), thrust_frame(plain_mav(), 0.3)
+    assert route(router, link, good) == [(good, True)]
+    assert S.authenticated(link, bytearray(good))     # the same bytes, copied, while it is routed
+    assert not S.authenticated(link, later)           # another frame
+    assert route(router, link, later) == [(later, False)]
+    assert not S.authenticated(link, good)            # once the next frame is routed
     assert not S.authenticated(FakeLink("gcs"), good)  # a link without a gate
-    assert S.authenticated(link, bytes(good)) is False
 
 
 def test_drop_notices_are_rate_limited_per_reason() -> None:
     notes: list[str] = []
     t = [0.0]
-    link, _ = gate_on("required", notes, t)
-    route(link, [thrust_frame(plain_mav())] * 3)
+    router, link, _ = gate_on("required", notes, t)
+    route(router, link, *[thrust_frame(plain_mav())] * 3)
     t[0] = S.DROP_NOTICE_PERIOD_S + 0.1
-    route(link, [thrust_frame(plain_mav())])
+    route(router, link, thrust_frame(plain_mav()))
     assert len(notes) == 2
 
 
@@ -405,24 +426,37 @@ def test_settings_errors_name_the_key(tmp_path: Path, data: dict, key: str, reas
 def test_setup_installs_gates_by_mode(tmp_path: Path) -> None:
     keys = {"vehicle": write_key(tmp_path, "v.key", OTHER), "gcs0": write_key(tmp_path, "g.key")}
 
-    def links() -> list[FakeLink]:
-        return [FakeLink("vehicle"), FakeLink("gcs0"), FakeLink("gcs1")]
+    def router() -> FakeRouter:
+        return FakeRouter(FakeLink("vehicle"), FakeLink("gcs0"), FakeLink("gcs1"))
 
-    vehicle, g0, g1 = links()
-    off = S.setup(S.SigningSettings.from_dict({"keys": keys}), vehicle, [g0, g1], PASS_IDS)
-    assert off.gates == [] and off.vehicle.signer is not None and off.vehicle.signer.key == OTHER
-    opt = S.setup(S.SigningSettings.from_dict({"gcs": "optional", "keys": keys}), vehicle, [g0, g1], PASS_IDS)
+    r = router()
+    off = S.setup(S.SigningSettings.from_dict({"keys": keys}), r, PASS_IDS)
+    assert off.gates == [] and r.admissions == {} and off.vehicle.signer.key == OTHER
+    r = router()
+    opt = S.setup(S.SigningSettings.from_dict({"gcs": "optional", "keys": keys}), r, PASS_IDS)
     assert [g.name for g in opt.gates] == ["gcs0"]    # gcs1 has no key: nothing to verify
     with pytest.raises(ValueError, match="already"):
-        opt.gates[0].install(g0)
-    vehicle, g0, g1 = links()
-    req = S.setup(S.SigningSettings.from_dict({"gcs": "required", "keys": keys}), vehicle, [g0, g1], PASS_IDS)
+        opt.gates[0].install(r, r.gcs_links[0])
+    r = router()
+    notes: list[str] = []
+    req = S.setup(S.SigningSettings.from_dict({"gcs": "required", "keys": keys}), r, PASS_IDS, notes.append)
     assert [g.name for g in req.gates] == ["gcs0", "gcs1"]
+    g0, g1 = r.gcs_links
     # gcs1 has no key under `required`: nothing from it is authenticated, all of it is dropped
     signed = thrust_frame(signed_mav(timestamp=S.TimestampClock().next()))     # the real clock: a fresh stream
-    assert route(g1, [signed, heartbeat(plain_mav())]) == []
-    assert route(g0, [signed]) == [(signed, True)]
+    assert route(r, g1, signed, heartbeat(plain_mav())) == []
+    assert route(r, g0, signed) == [(signed, True)]
     assert "gcs1: signature required" in req.start_notices()
+    assert notes == ["gcs1: bad signature SET_ATTITUDE_TARGET dropped (signing required)",
+                     "gcs1: unsigned HEARTBEAT dropped (signing required)"]
+    notes.clear()
+    # the vehicle's heartbeats tell whether it signs (with the vehicle key here: nothing to say)
+    r.from_vehicle(heartbeat(signed_mav(key=OTHER, sysid=1, compid=1, timestamp=S.TimestampClock().next())))
+    assert req.vehicle.vehicle_signs and req.vehicle.can_rewrite() and notes == []
+    r = router()
+    nokey = S.setup(S.SigningSettings.from_dict({"gcs": "optional"}), r, PASS_IDS, notes.append)
+    r.from_vehicle(heartbeat(signed_mav(key=OTHER, sysid=1, compid=1)))
+    assert not nokey.vehicle.can_rewrite() and notes == [nokey.vehicle.notice()]
 
 
 def test_signing_section_of_the_gateway_config(tmp_path: Path) -> None:

@@ -18,6 +18,8 @@ Routing (mavlink-router's rules, with one vehicle link and any number of GCS lin
 Hooks, looked up by msgid (one dict lookup per frame; frames of other ids pay nothing more):
 
 * observers ``fn(link, header, frame)``, per direction, see a frame before it is forwarded;
+* an admission ``admit(frame, msgid) -> bool`` per link (`set_admission`: the signing gate of a GCS link with a
+  key) sees each frame first; False drops it. A link without one pays a None test per frame;
 * guards ``fn(link, header, frame) -> bytes | None`` (GCS -> vehicle) may replace the frame or drop it
   (None). The guarded bytes are what the vehicle gets *and* what the other GCSs get, so every GCS sees
   what the vehicle actually received. Several guards of one msgid run in the order added, each on the
@@ -124,6 +126,7 @@ class Router:
         self._hooks_down: dict[int, tuple] = {}
         self._timers: list[Timer] = []
         self._vehicle_sinks: list[VehicleSink] = []
+        self._admissions: dict[int, Callable[[bytes, int], bool]] = {}
         self._soon: deque[Callable[[], None]] = deque()
         self._stopping = False
         self._wake_r, self._wake_w = os.pipe()
@@ -151,6 +154,11 @@ class Router:
     def add_vehicle_sink(self, sink: VehicleSink) -> None:
         """Feed `sink` every frame read from and sent to the vehicle link (add before run())."""
         self._vehicle_sinks.append(sink)
+
+    def set_admission(self, link: Link, admit: Callable[[bytes, int], bool]) -> None:
+        """Judge every frame read from `link` before anything else: `admit(frame, msgid)` False drops it (the
+        signing gate, gateway.mavlink.signing.GcsGate.admit). Set before run()."""
+        self._admissions[id(link)] = admit
 
     def add_guard(self, msgid: int, fn: Guard) -> None:
         """Judge every GCS frame of `msgid` before it goes on: return the bytes to forward, or None."""
@@ -305,6 +313,7 @@ class Router:
         send_except = link.send_except
         dest_sends = tuple(self._sender(d) for d in dests)
         sinks = tuple(self._vehicle_sinks) if from_vehicle else ()
+        admit = self._admissions.get(id(link))
         clock = time.time
         router = self
 
@@ -314,6 +323,8 @@ class Router:
                 for sink in sinks:
                     sink.record_batch(raws, clock())
                 for frame, msgid, _sysid, info in raws:
+                    if admit is not None and not admit(frame, msgid):
+                        continue
                     if hooks:
                         h = hooks.get(msgid)
                         if h is not None:

@@ -27,8 +27,9 @@ The gates (the gateway's use of the primitives, one per link):
 * `GcsGate` verifies every frame of one GCS link that has a key and, by `signing.gcs` (`GCS_MODES`), drops
   the frames that are not authenticated: `required` all of them, `required_for_control` those whose
   message the policy table does not classify `pass`, `optional` none (they travel marked unauthenticated).
-  It is installed on the link (`GcsGate.install`); `authenticated(link, frame)` then says whether the frame
-  being routed was verified, for guards that let only authenticated links relax something.
+  It is the link's admission in the router (`GcsGate.install`: `Router.set_admission`), so it judges each
+  frame right before the router routes it; `authenticated(link, frame)` then says whether the frame being
+  routed was verified, for guards that let only authenticated links relax something.
 * `VehicleSigning` signs what the gateway rewrites or originates toward the vehicle with the vehicle link's
   key (link id `GATEWAY_LINK_ID`, its own timestamps); frames forwarded unchanged keep their signature.
   It notices a vehicle that signs its own frames; without a key for it (or with another key than the
@@ -49,14 +50,16 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, Callable, Iterable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping
 
+from gateway.mavlink import messages
 from gateway.mavlink.frames import (HEADER_LEN_V2, IFLAG_SIGNED, MESSAGES, SIGNATURE_LEN, STX_V2,
                                     x25_crc)
 from gateway.safety.config import ConfigError
 
 if TYPE_CHECKING:
-    from gateway.mavlink.links import Link, RawBatch
+    from gateway.mavlink.links import Link
+    from gateway.mavlink.router import Router
 
 KEY_LEN = 32
 SIGNING_EPOCH_UNIX_S = 1420070400          # 2015-01-01 00:00:00 UTC, in seconds since the Unix epoch
@@ -324,21 +327,12 @@ class GcsGate:
         cur = self._current
         return cur is not None and (frame is cur or frame == cur)
 
-    def filter(self, batches: Iterator["RawBatch"]) -> Iterator["RawBatch"]:
-        """The link's read batches, one admitted frame at a time (so `is_current` names the frame routed)."""
-        for peer, raws in batches:
-            for raw in raws:
-                if self.admit(raw[0], raw[1]):
-                    yield peer, [raw]
-        self._current = None
-
-    def install(self, link: "Link") -> None:
-        """Put the gate in front of `link.read_raw` (before the router starts) and register it for
-        `authenticated`. A link has at most one gate."""
+    def install(self, router: "Router", link: "Link") -> None:
+        """Judge every frame read from `link` first (`Router.set_admission`, before the router runs) and
+        register the gate for `authenticated`. A link has at most one gate."""
         if link in _GATES:
             raise ValueError(f"{self.name}: the link has a signing gate already")
-        read_raw = link.read_raw
-        link.read_raw = lambda: self.filter(read_raw())      # type: ignore[method-assign]
+        router.set_admission(link, self.admit)
         _GATES[link] = self
 
     def _notice(self, r: Result, msgid: int) -> None:
@@ -524,22 +518,29 @@ class Signing:
         return " ".join([self.vehicle.status(), *(g.status() for g in self.gates)])
 
 
-def setup(settings: SigningSettings, vehicle: "Link", gcs_links: Sequence["Link"], pass_msgids: Iterable[int],
+def setup(settings: SigningSettings, router: "Router", pass_msgids: Iterable[int],
           notify: Callable[[str], None] | None = None, clock: Callable[[], float] = time.monotonic) -> Signing:
-    """Make the gateway's signing from the settings and install the GCS gates on their links (call before the
-    router runs). A GCS link without a key under a required mode gets a gate that authenticates nothing,
-    so its control frames are dropped (fail closed). The vehicle's frames go to `Signing.vehicle.observe`
-    (the caller adds the observer)."""
-    vkey = settings.key(vehicle.name)
+    """Make the gateway's signing from the settings, on `router` (before it runs): a gate on every GCS link
+    that has a key (and, under a required mode, on every GCS link: one without a key authenticates nothing,
+    so what it must authenticate is dropped: fail closed), and an observer of the vehicle's HEARTBEATs that
+    tells `Signing.vehicle` whether the vehicle signs (`notify` says what changes)."""
+    vkey = settings.key(router.vehicle.name)
     signing = Signing(VehicleSigning(Signer(vkey) if vkey is not None else None), [])
+
+    def on_vehicle_heartbeat(_link: object, _header: object, frame: bytes) -> None:
+        text = signing.vehicle.observe(frame)
+        if text and notify is not None:
+            notify(text)
+
+    router.add_observer(messages.HEARTBEAT, on_vehicle_heartbeat, from_vehicle=True)
     if settings.gcs == "off":
         return signing
     passes = frozenset(pass_msgids)
-    for link in gcs_links:
+    for link in router.gcs_links:
         key = settings.key(link.name)
         if key is None and settings.gcs == "optional":
             continue
         gate = GcsGate(link.name, Verifier(key), settings.gcs, passes, notify, clock)
-        gate.install(link)
+        gate.install(router, link)
         signing.gates.append(gate)
     return signing
