@@ -19,6 +19,7 @@ only the flight log and the tlog write from threads of their own. Times are `tim
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from pathlib import Path
@@ -29,6 +30,7 @@ from gateway.config import GatewayConfig
 from gateway.flightlog import FlightLog
 from gateway.guards.attitude import ThrustGuard
 from gateway.guards.commands import CommandGuard
+from gateway.guards import policy
 from gateway.guards.events import GuardReporter
 from gateway.guards.intervals import IntervalGuard
 from gateway.guards.manual import ManualGuard
@@ -38,6 +40,7 @@ from gateway.guards.position import PositionGuard
 from gateway.guards.runner import GuardRunner, RunnerSettings
 from gateway.guards.thrust_report import ThrustReport
 from gateway.guards.vehicle_params import VehicleParamGuard
+from gateway.mavlink import signing
 from gateway.mavlink.links import Link
 from gateway.mavlink.router import Router, Timer
 from gateway.mavlink.tlog import TlogWriter
@@ -51,6 +54,7 @@ from gateway.vehicle.profile import VehicleProfile
 from gateway.vehicle.state import VehicleState
 
 HOUSEKEEPING_PERIOD_S = 0.1
+log = logging.getLogger("gateway.app")
 
 
 class Gateway:
@@ -73,7 +77,12 @@ class Gateway:
         self.hover = HoverThrust(s.hover_thrust)
         self.filter = AltitudeFilter(config.safety, self.hover.value)
         self.profile = VehicleProfile()
-        self.component = Component(router.send_to_gcs, router.send_to_vehicle, s.statustext_min_interval)
+        self.component = Component(router.send_to_gcs, self._send_to_vehicle, s.statustext_min_interval)
+        self.signing = signing.setup(config.signing, router, policy.message_ids(policy.Policy.PASS),
+                                     self._signing_notice, clock)
+        if config.signing != signing.SigningSettings():
+            for text in self.signing.start_notices():
+                log.warning("signing: %s", text)
         self.params = ParamServer(lambda: self.config, self.apply_config, param_file,
                                   compid=MAV_COMP_ID_ONBOARD_COMPUTER)
         self.flightlog: FlightLog | None = None
@@ -95,7 +104,8 @@ class Gateway:
         self.runner = GuardRunner(router, self.state, self.reporter, self._runner_settings, router.send_to_gcs,
                                   self._send_own_to_vehicle, self._record_consumed,
                                   lambda: self.config.gateway.command_timeout, clock,
-                                  request_hold=self.thrust_report.request_hold)
+                                  request_hold=self.thrust_report.request_hold,
+                                  vehicle_signing=self.signing.vehicle)
         self.commands = CommandGuard(self.filter, self.state, self.profile, lambda: self.config.gateway.commands,
                                      self.runner.denies)
         self.mission = MissionGuard(self.filter, self.state, lambda: self.config.gateway.mission,
@@ -114,6 +124,7 @@ class Gateway:
                              self.vehicle_param, self.manual, self.rate_guard])
         self.status = StatusLine(links, router, self.state, self.thrust_report, self.reporter, self.runner,
                                  self.hover, lambda: self.monitor_only, lambda: self.config.safety.enabled, clock())
+        self.status.extra.append(self.signing.status)
         self._filter_timer: Timer | None = None
         self._schedule_filter(s.filter_rate_hz)
         self._update_log_context()
@@ -160,7 +171,15 @@ class Gateway:
                                       c.ceiling_height_m - c.margin_m, self.guard.semantics)
 
     def _send_own_to_vehicle(self, msgid: int, payload: bytes) -> None:
-        self.router.send_to_vehicle(self.component.frame(msgid, payload))
+        self._send_to_vehicle(self.component.frame(msgid, payload))
+
+    def _send_to_vehicle(self, frame: bytes) -> None:
+        """Every frame the gateway makes for the vehicle: signed with the vehicle key when there is one."""
+        self.router.send_to_vehicle(self.signing.vehicle.sign(frame))
+
+    def _signing_notice(self, text: str) -> None:
+        log.warning("signing: %s", text)
+        self.component.statustext(text, SEVERITY_CRITICAL)
 
     def _record_consumed(self, frame: bytes) -> None:
         """A GCS frame the gateway answered itself and did not forward still goes in the tlog."""

@@ -23,7 +23,8 @@ class StatusLine:
     the runner's verdicts; the router's errors; the vehicle state (fresh or why not, mode, armed); the hover
     thrust in force; MONITOR-ONLY / FILTER DISABLED when so.
 
-    monitor_only, filter_enabled: read at every line (they change live with parameter sets).
+    monitor_only, filter_enabled: read at every line (they change live with parameter sets). `extra`: more
+    parts (callables returning one string each, e.g. the signing counters), appended in order.
     """
 
     def __init__(self, links: Sequence[Link], router: Router, state: VehicleState, thrust_report: ThrustReport,
@@ -40,6 +41,7 @@ class StatusLine:
         self.filter_enabled = filter_enabled
         self._t = now
         self._prev: dict[str, tuple[int, int, int, int]] = {}
+        self.extra: list[Callable[[], str]] = []
 
     def line(self, now: float) -> str:
         """The status line at `now` (monotonic s); rates are over the time since the previous call."""
@@ -66,6 +68,7 @@ class StatusLine:
             parts.append(f"state {fresh} {mode} {'armed' if self.state.armed else 'disarmed'}")
         est = self.hover.estimate
         parts.append(f"hover {self.hover.value:.3f} {self.hover.source}" + ("" if est is None else f" est {est:.3f}"))
+        parts.extend(part() for part in self.extra)
         if self.monitor_only():
             parts.append("MONITOR-ONLY")
         if not self.filter_enabled():
