@@ -25,6 +25,7 @@ from typing import Any, Mapping
 import yaml
 
 from gateway.mavlink.signing import SigningSettings
+from gateway.mavlink.vehicle_peer import LinkSettings
 from gateway.safety.config import ConfigError, SafetyConfig
 
 DEFAULT_CONFIG_PATH = Path(str(resources.files("gateway") / "data" / "gateway.yaml"))
@@ -141,6 +142,7 @@ class GatewayConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     gateway: GatewaySettings = field(default_factory=GatewaySettings)
     signing: SigningSettings = field(default_factory=SigningSettings)    # gateway.mavlink.signing
+    links: LinkSettings = field(default_factory=LinkSettings)           # gateway.mavlink.vehicle_peer
     source: str = "<defaults>"   # where it was loaded from, for messages
 
     @classmethod
@@ -149,7 +151,7 @@ class GatewayConfig:
         data = {} if data is None else data
         if not isinstance(data, Mapping):
             raise ConfigError(source, "the document must be a mapping of sections")
-        sections = ("safety", "gateway", "signing")
+        sections = ("safety", "gateway", "signing", "links")
         for key in data:
             if key not in sections:
                 raise ConfigError(str(key), f"unknown section (known: {', '.join(sections)})")
@@ -160,6 +162,7 @@ class GatewayConfig:
         return cls(safety=SafetyConfig.from_dict(safety_data, prefix="safety"),
                    gateway=GatewaySettings.from_dict(gateway_data),
                    signing=SigningSettings.from_dict(data.get("signing")),
+                   links=LinkSettings.from_dict(data.get("links")),
                    source=source)
 
     def with_monitor_only(self, monitor_only: bool) -> "GatewayConfig":
