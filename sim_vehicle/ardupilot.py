@@ -25,8 +25,11 @@ mode_guided.cpp, AP_ExternalControl_Copter.cpp, Parameters.cpp, AC_WPNav/AC_PosC
   heading, and a yaw is relative to the heading; LOCAL_OFFSET_NED (7) is an unrotated offset. GUIDED
   holds the last position target forever; a velocity or acceleration target older than GUID_TIMEOUT
   becomes zero velocity (the vehicle stops). Position targets are not flown from the ground (take off
-  first).
-* SET_ATTITUDE_TARGET (thrust must not be ignored; thrust_body is not read): without GUID_OPTIONS bit 3
+  first). As `handle_message_set_position_target_local_ned` reads the type_mask, a group (position,
+  velocity, acceleration) with ANY bit set is ignored whole; a frame with no usable group (yaw only, x/y
+  acceleration only, vz only...) stops the vehicle at its stopping point (`mode_guided.init(true)`).
+* SET_ATTITUDE_TARGET (a frame with the thrust ignored, or only some body rates ignored, is dropped and
+  does not refresh GUID_TIMEOUT; thrust_body is not read): without GUID_OPTIONS bit 3
   the thrust field is a climb-rate demand: constrained to 0..1, exactly 0.5 holds altitude, above climbs
   at (T - 0.5) * 2 * WPNAV_SPEED_UP, below descends at (0.5 - T) * 2 * WPNAV_SPEED_DN; the vertical
   velocity reference follows the demand at most WPNAV_ACCEL_Z (AC_PosControl's shaping, jerk not
@@ -41,6 +44,9 @@ mode_guided.cpp, AP_ExternalControl_Copter.cpp, Parameters.cpp, AC_WPNav/AC_PosC
   refused (with a STATUSTEXT and the old value echoed) and MOT_THST_HOVER is read-only (the model's true
   hover thrust, u_hover / u_z_max).
 
+* `setpoint_latch = "keep-last"`: thrust-ignored frames keep the last thrust or climb-rate demand, frames
+  with no vertical part keep the vertical setpoint, and GUID_TIMEOUT never fires (a vehicle that differs).
+
 Units as in `sim_vehicle.autopilot` (SI, NED); ArduPilot parameters keep their own units (cm, cm/s).
 """
 
@@ -54,7 +60,8 @@ from enum import IntEnum
 from .autopilot import (
     FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16, MAV_PARAM_TYPE_INT32,
     MAV_PARAM_TYPE_REAL32, MAV_STATE_ACTIVE, MAV_STATE_STANDBY, MODE_FLAG_ARMED, MODE_FLAG_CUSTOM,
-    MODE_FLAG_GUIDED, MODE_FLAG_MANUAL_INPUT, MODE_FLAG_STABILIZE, ACCEPTED, AT_THRUST, AT_THRUST_BODY,
+    MODE_FLAG_GUIDED, MODE_FLAG_MANUAL_INPUT, MODE_FLAG_STABILIZE, ACCEPTED, AT_RATES, AT_THRUST, AT_THRUST_BODY,
+    PT_AX, PT_AY, PT_AZ, PT_VX, PT_VY, PT_VZ, PT_X, PT_Y, PT_Z,
     LANDED_DWELL_S, ZERO_U, AttitudeSetpoint, Autopilot, CommandResult,
     Mode, Param, ParamTable, SetpointRejected, TrajectorySetpoint, wrap_pi,
 )
@@ -516,11 +523,32 @@ class ArduPilotAutopilot(Autopilot):
         self._require_guided()
         return super().set_attitude_target(type_mask, q, body_rates, thrust, None)
 
+    def _attitude_not_taken(self, type_mask: int) -> str:
+        """ArduCopter `handle_message_set_attitude_target` drops (`break`) a frame with the thrust ignored
+        or with only some body rates ignored: the last target runs on, its GUID_TIMEOUT not refreshed."""
+        if self.setpoint_latch == "keep-last":
+            return ""
+        if type_mask & AT_THRUST:
+            return "thrust ignored (ArduCopter needs it)"
+        if 0 < type_mask & AT_RATES < AT_RATES:
+            return "some body rates ignored"
+        return ""
+
     def _resolve_attitude(self, type_mask: int, q: tuple[float, float, float, float],
                           body_rates: tuple[float, float, float], thrust: float,
                           thrust_body_z: float | None) -> AttitudeSetpoint:
-        if type_mask & AT_THRUST:
-            raise SetpointRejected("thrust ignored (ArduCopter needs it)")
+        why = self._attitude_not_taken(type_mask)
+        if why:
+            raise SetpointRejected(why)
+        previous = self._attitude_sp
+        if type_mask & AT_THRUST:                      # keep-last: the last thrust or climb-rate demand kept
+            sp = super()._resolve_attitude(type_mask & ~AT_THRUST_BODY, q, body_rates, 0.0, None)
+            if isinstance(previous, GuidedAttitude):
+                return GuidedAttitude(sp.roll_rad, sp.pitch_rad, sp.yaw_rad, sp.rates_rad_s, previous.thrust,
+                                      previous.climb_rate_mps)
+            if previous is None and not self.use_thrust:
+                return GuidedAttitude(sp.roll_rad, sp.pitch_rad, sp.yaw_rad, sp.rates_rad_s, 0.5, 0.0)
+            return sp
         if not math.isfinite(thrust):
             raise SetpointRejected("thrust not finite")
         mask = type_mask & ~AT_THRUST_BODY
@@ -564,8 +592,24 @@ class ArduPilotAutopilot(Autopilot):
             sp = replace(sp, yaw_rad=wrap_pi(sp.yaw_rad + self.model.state_tuple[8]))
         return sp
 
-    def _accept(self, kind: str) -> bool:
-        switched = super()._accept(kind)
+    def _complete_trajectory(self, sp: TrajectorySetpoint, type_mask: int) -> tuple[TrajectorySetpoint, bool]:
+        """ArduCopter `handle_message_set_position_target_*`: a group (position, velocity, acceleration) is
+        ignored if ANY of its bits is set; position and/or velocity, else acceleration targets are flown;
+        nothing usable: `mode_guided.init(true)`, stop at the stopping point (a position target there)."""
+        nan = float("nan")
+        groups = []
+        for bits, values in ((PT_X | PT_Y | PT_Z, sp.position_m), (PT_VX | PT_VY | PT_VZ, sp.velocity_mps),
+                             (PT_AX | PT_AY | PT_AZ, sp.accel_mps2)):
+            groups.append((nan, nan, nan) if type_mask & bits else values)
+        pos, vel, acc = groups
+        if math.isnan(pos[0]) and math.isnan(vel[0]) and math.isnan(acc[0]):
+            s = self.model.state_tuple
+            stop = tuple(s[i] + s[3 + i] * abs(s[3 + i]) / (2.0 * STOP_DECEL_MPS2) for i in range(3))
+            pos = (stop[0], stop[1], min(stop[2], 0.0) if self.model.on_ground else stop[2])
+        return TrajectorySetpoint(pos, vel, acc, sp.yaw_rad, sp.yaw_rate_rad_s), True
+
+    def _accept(self, kind: str, keep_alive: bool = True) -> bool:
+        switched = super()._accept(kind, keep_alive)
         self._guided_timed_out = False
         if self.copter_mode is CopterMode.GUIDED and self.mode is not Mode.OFFBOARD:
             self._offboard_kind = kind
@@ -577,7 +621,7 @@ class ArduPilotAutopilot(Autopilot):
     def _check_setpoint_timeout(self, t: float) -> None:
         """GUID_TIMEOUT: an attitude target becomes level at zero climb rate; a velocity/acceleration
         target becomes zero velocity (position targets are held for ever)."""
-        if self.mode is not Mode.OFFBOARD or self._guided_timed_out:
+        if self.mode is not Mode.OFFBOARD or self._guided_timed_out or self.setpoint_latch == "keep-last":
             return
         if t - self._last_setpoint_time <= float(self.params.value("GUID_TIMEOUT")):
             return

@@ -36,6 +36,20 @@ accelerating and braking at MOVE_ACCEL_Z_MPS2 (PX4: jerk-limited at MPC_ACC_UP_M
 yaw in SET_POSITION_TARGET_* is absolute in every frame; there is no preflight auto-disarm
 (COM_DISARM_PRFLT), only the one after landing (COM_DISARM_LAND; at once in LAND/RTL).
 
+External setpoints (PX4 v1.12+ `src/modules/mavlink/mavlink_receiver.cpp`, read, not copied; see also
+`gateway.vehicle.vertical_channel`): SET_ATTITUDE_TARGET builds a fresh setpoint per frame
+(`handle_message_set_attitude_target`): type_mask bit 32 takes the thrust from thrust_body[2] (checked
+before bit 64), else the scalar thrust, else (thrust ignored) thrust 0; a frame with neither the attitude
+nor the roll and pitch rates used is not taken (no setpoint, not a keep-alive). SET_POSITION_TARGET_*
+(`handle_message_set_position_target_local_ned` / `_global_int`): NaN in every ignored field; an axis
+with no position, velocity or acceleration makes the setpoint invalid and the position controller's
+failsafe (`mc_pos_control` `failsafe`) flies zero velocity on every axis; a frame with no position,
+velocity or acceleration at all (yaw only) publishes no `offboard_control_mode`, so it does not refresh
+the COM_OF_LOSS_T timer. `setpoint_latch = "keep-last"` (`sim-vehicle --setpoint-latch keep-last`) is a
+vehicle that differs: whatever a frame leaves unspecified keeps its last value (thrust ignored keeps the
+thrust; a frame with no vertical part keeps the vertical setpoint, or the whole attitude setpoint), and
+it never times out (no COM_OF_LOSS_T / GUID_TIMEOUT).
+
 The ArduCopter flavour (`sim_vehicle.ardupilot.ArduPilotAutopilot`) subclasses `Autopilot`: it reports its
 own modes (`mode_name`, `custom_mode`, `base_mode`, `system_status`), brings its parameter table
 (`_make_params`; `ParamTable` is the generic part) and overrides the mode-machine hooks
@@ -83,6 +97,7 @@ PT_AX, PT_AY, PT_AZ = 64, 128, 256
 PT_FORCE, PT_YAW, PT_YAW_RATE = 512, 1024, 2048
 # SET_ATTITUDE_TARGET type_mask bits (ATTITUDE_TARGET_TYPEMASK)
 AT_ROLL_RATE, AT_PITCH_RATE, AT_YAW_RATE = 1, 2, 4
+AT_RATES = AT_ROLL_RATE | AT_PITCH_RATE | AT_YAW_RATE
 AT_THRUST_BODY, AT_THRUST, AT_ATTITUDE = 32, 64, 128
 # MAV_FRAME
 FRAME_GLOBAL, FRAME_LOCAL_NED, FRAME_GLOBAL_RELATIVE_ALT = 0, 1, 3
@@ -91,6 +106,7 @@ FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED = 7, 8, 9
 # MAV_LANDED_STATE
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
 ZERO_U = (0.0, 0.0, 0.0, 0.0)
+SETPOINT_LATCHES = ("autopilot", "keep-last")   # what the vehicle does with what a frame leaves unspecified
 
 
 class Mode(Enum):
@@ -386,6 +402,11 @@ def _check(value: float, limit: float, what: str) -> float:
     return float(value)
 
 
+def _has_vertical(sp: TrajectorySetpoint) -> bool:
+    """The setpoint says something about the vertical axis (z, vz or az)."""
+    return not (math.isnan(sp.position_m[2]) and math.isnan(sp.velocity_mps[2]) and math.isnan(sp.accel_mps2[2]))
+
+
 def _rot_yaw(yaw: float, v: tuple[float, float, float]) -> tuple[float, float, float]:
     c, s = math.cos(yaw), math.sin(yaw)
     return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
@@ -490,6 +511,7 @@ class Autopilot:
         self._airborne_since_arm = False
         self._ground_since: float | None = 0.0
         self._last_setpoint_time = -math.inf
+        self.setpoint_latch = "autopilot"        # or "keep-last" (module docstring)
         self._attitude_sp: AttitudeSetpoint | None = None
         self._trajectory_sp: TrajectorySetpoint | None = None
         self._offboard_kind: str | None = None   # "attitude" | "trajectory": the last received kind
@@ -807,13 +829,19 @@ class Autopilot:
     def _resolve_attitude(self, type_mask: int, q: tuple[float, float, float, float],
                           body_rates: tuple[float, float, float], thrust: float,
                           thrust_body_z: float | None) -> AttitudeSetpoint:
+        why = self._attitude_not_taken(type_mask)
+        if why:
+            raise SetpointRejected(why)
         previous = self._attitude_sp
-        if type_mask & AT_THRUST and not (type_mask & AT_THRUST_BODY and thrust_body_z is not None):
-            thrust_value = previous.thrust if previous else self.hover_thrust
-        elif type_mask & AT_THRUST_BODY and thrust_body_z is not None:
+        keep_last = self.setpoint_latch == "keep-last"
+        if type_mask & AT_THRUST_BODY and thrust_body_z is not None and not (keep_last and type_mask & AT_THRUST):
             thrust_value = -_check(thrust_body_z, 1.0, "thrust_body[2]")
-        else:
+        elif not type_mask & AT_THRUST:
             thrust_value = _check(thrust, 1.0, "thrust")
+        elif keep_last:
+            thrust_value = previous.thrust if previous else self.hover_thrust
+        else:
+            thrust_value = 0.0          # PX4 1.12+: a fresh setpoint, thrust_body left zero
         if not 0.0 <= thrust_value <= 1.0:
             raise SetpointRejected(f"thrust {thrust_value:g} outside 0..1")
         if type_mask & AT_ATTITUDE:
@@ -835,6 +863,14 @@ class Autopilot:
                 rates = (given[0], given[1], given[2])
         return AttitudeSetpoint(roll, pitch, yaw, rates, thrust_value)
 
+    def _attitude_not_taken(self, type_mask: int) -> str:
+        """Why the flavour ignores a SET_ATTITUDE_TARGET with `type_mask` ('' if it takes it). PX4 publishes
+        nothing without the attitude or the roll and pitch rates."""
+        if (self.setpoint_latch != "keep-last" and type_mask & AT_ATTITUDE
+                and type_mask & (AT_ROLL_RATE | AT_PITCH_RATE)):
+            return "neither attitude nor body rates used"
+        return ""
+
     def set_position_target_local(self, frame: int, type_mask: int, position: tuple[float, float, float],
                                   velocity: tuple[float, float, float], accel: tuple[float, float, float],
                                   yaw: float, yaw_rate: float) -> TrajectorySetpoint:
@@ -847,8 +883,7 @@ class Autopilot:
         except SetpointRejected as exc:
             self._reject(exc)
             raise
-        self._accept_trajectory(sp)
-        return sp
+        return self._take_trajectory(sp, type_mask)
 
     def set_position_target_global(self, frame: int, type_mask: int, lat_int: int, lon_int: int, alt_m: float,
                                    velocity: tuple[float, float, float], accel: tuple[float, float, float],
@@ -869,8 +904,38 @@ class Autopilot:
         except SetpointRejected as exc:
             self._reject(exc)
             raise
-        self._accept_trajectory(sp)
+        return self._take_trajectory(sp, type_mask)
+
+    def _take_trajectory(self, sp: TrajectorySetpoint, type_mask: int) -> TrajectorySetpoint:
+        """Take a resolved trajectory setpoint: as the flavour completes it (`_complete_trajectory`), or,
+        keep-last, with the vertical part it leaves unspecified kept (an attitude setpoint kept whole)."""
+        if self.setpoint_latch == "keep-last" and not _has_vertical(sp):
+            if self._offboard_kind == "attitude" and self._attitude_sp is not None:
+                self._accept("attitude")
+                return sp
+            previous = self._trajectory_sp
+            if previous is not None:
+                sp = TrajectorySetpoint(
+                    (sp.position_m[0], sp.position_m[1], previous.position_m[2]),
+                    (sp.velocity_mps[0], sp.velocity_mps[1], previous.velocity_mps[2]),
+                    (sp.accel_mps2[0], sp.accel_mps2[1], previous.accel_mps2[2]), sp.yaw_rad, sp.yaw_rate_rad_s)
+            self._accept_trajectory(sp)
+            return sp
+        sp, keep_alive = self._complete_trajectory(sp, type_mask)
+        self._accept_trajectory(sp, keep_alive)
         return sp
+
+    def _complete_trajectory(self, sp: TrajectorySetpoint, type_mask: int) -> tuple[TrajectorySetpoint, bool]:
+        """PX4: an axis with no position, velocity or acceleration makes the setpoint invalid, and the
+        position controller's failsafe flies zero velocity on every axis (yaw kept); a frame with none of
+        them at all is no keep-alive. Returns (the setpoint flown, whether it refreshes COM_OF_LOSS_T)."""
+        axes = [not (math.isnan(sp.position_m[i]) and math.isnan(sp.velocity_mps[i])
+                     and math.isnan(sp.accel_mps2[i])) for i in range(3)]
+        if all(axes):
+            return sp, True
+        nan = float("nan")
+        failsafe = TrajectorySetpoint((nan, nan, nan), (0.0, 0.0, 0.0), (nan, nan, nan), sp.yaw_rad, sp.yaw_rate_rad_s)
+        return failsafe, any(axes)
 
     def _resolve_local(self, frame: int, type_mask: int, position: tuple[float, float, float],
                        velocity: tuple[float, float, float], accel: tuple[float, float, float],
@@ -904,17 +969,18 @@ class Autopilot:
         return TrajectorySetpoint((pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2]),
                                   (acc[0], acc[1], acc[2]), yaw_sp, yaw_rate_sp)
 
-    def _accept_trajectory(self, sp: TrajectorySetpoint) -> None:
+    def _accept_trajectory(self, sp: TrajectorySetpoint, keep_alive: bool = True) -> None:
         previous = self._trajectory_sp
         self._trajectory_sp = sp
-        if not self._accept("trajectory") and self.mode is Mode.OFFBOARD:
+        if not self._accept("trajectory", keep_alive) and self.mode is Mode.OFFBOARD:
             self._load_trajectory_reference(sp, previous)
 
-    def _accept(self, kind: str) -> bool:
-        """Count a valid setpoint of `kind`; True if it switched an active OFFBOARD to that kind
-        (the references were then reloaded from it)."""
+    def _accept(self, kind: str, keep_alive: bool = True) -> bool:
+        """Count a valid setpoint of `kind` (a keep-alive refreshes the loss timer); True if it switched an
+        active OFFBOARD to that kind (the references were then reloaded from it)."""
         self.setpoints_accepted += 1
-        self._last_setpoint_time = self.time_s
+        if keep_alive:
+            self._last_setpoint_time = self.time_s
         switched = kind != self._offboard_kind
         self._offboard_kind = kind
         if switched and self.mode is Mode.OFFBOARD:
@@ -1047,7 +1113,9 @@ class Autopilot:
                     and self._mission_step.kind == STEP_LAND))
 
     def _check_setpoint_timeout(self, t: float) -> None:
-        """PX4: offboard setpoints older than COM_OF_LOSS_T switch OFFBOARD to HOLD."""
+        """PX4: offboard setpoints older than COM_OF_LOSS_T switch OFFBOARD to HOLD (never with keep-last)."""
+        if self.setpoint_latch == "keep-last":
+            return
         if self.mode is Mode.OFFBOARD and t - self._last_setpoint_time > float(self.params.value("COM_OF_LOSS_T")):
             self._say(4, "Offboard setpoints lost: switching to Hold")
             self._switch(Mode.HOLD)

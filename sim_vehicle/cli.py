@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import TextIO
 
 from .ardupilot import ArduPilotAutopilot
-from .autopilot import Autopilot
+from .autopilot import SETPOINT_LATCHES, Autopilot
 from .mavlink_io import MavlinkVehicle, UdpEndpoint, parse_connect_url, read_signing_key
 from .model import load_sim_config
 from .world import SimWorld
@@ -87,6 +87,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="autopilot flavour the vehicle shows (default px4)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at start (repeatable)")
+    p.add_argument("--setpoint-latch", choices=SETPOINT_LATCHES, default="autopilot",
+                   help="what a setpoint frame leaves unspecified: as the autopilot flavour does (default), or "
+                        "keep-last: keep the last vertical setpoint for ever (no loss timer)")
     p.add_argument("--signing-key", metavar="FILE",
                    help="enforce MAVLink 2 signing with this key (32 bytes or 64 hex digits): sign every frame, "
                         "refuse unsigned or badly signed ones (RADIO_STATUS/RADIO excepted, as ArduPilot)")
@@ -141,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     truth = None
     try:
         autopilot = AUTOPILOTS[args.autopilot](config, sysid=args.sysid, dt=STEP_S)
+        autopilot.setpoint_latch = args.setpoint_latch
         error = _apply_params(autopilot, args.param)
         if error:
             endpoint.close()

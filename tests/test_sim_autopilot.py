@@ -198,8 +198,8 @@ def test_bad_position_setpoints_counted_never_used(ap, frame, mask, pos, vel, ac
 def test_attitude_thrust_and_thrust_body(ap):
     sp = ap.set_attitude_target(7, (1, 0, 0, 0), (0, 0, 0), 0.6)
     assert sp.thrust == pytest.approx(0.6)
-    sp = ap.set_attitude_target(7 | 64, (1, 0, 0, 0), (0, 0, 0), 0.9)          # thrust ignored: kept
-    assert sp.thrust == pytest.approx(0.6)
+    sp = ap.set_attitude_target(7 | 64, (1, 0, 0, 0), (0, 0, 0), 0.9)          # thrust ignored: PX4 1.12+ zero
+    assert sp.thrust == 0.0
     sp = ap.set_attitude_target(7 | 32, (1, 0, 0, 0), (0, 0, 0), 0.9, -0.3)    # thrust_body[2] wins
     assert sp.thrust == pytest.approx(0.3)
     roll = math.radians(10.0)
