@@ -44,6 +44,7 @@ from gateway.config import DEFAULT_CONFIG_PATH, GatewayConfig, load_config
 from gateway.mavlink.links import Link, LinkError, open_link
 from gateway.params import load_overrides, read_overrides
 from gateway.mavlink.router import Router
+from gateway.mavlink.vehicle_peer import VehiclePeerGate
 from gateway.safety.config import ConfigError
 
 DEFAULT_VEHICLE = "udpin:0.0.0.0:14540"
@@ -154,6 +155,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     router = Router(links[0], links[1:])
     try:
+        peers = VehiclePeerGate(router, config.links)     # the one vehicle peer, peer limits, identity claims
+    except ConfigError as e:
+        print(f"gateway: bad config: {e}", file=sys.stderr)
+        for link in links:
+            link.close()
+        router.close()
+        return EXIT_USAGE
+    try:
         gateway = Gateway(config, router, links, log_dir=args.log_dir, param_file=param_file,
                           tlog=not args.no_tlog)
     except OSError as e:
@@ -162,6 +171,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             link.close()
         router.close()
         return EXIT_USAGE
+    peers.notify = gateway.component.statustext
     if interval > 0.0:
         router.call_every(interval, lambda: print(gateway.status_line(), file=sys.stderr, flush=True))
 
