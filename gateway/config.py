@@ -5,7 +5,10 @@ repository's `config/gateway.yaml` is a link to it).
 
 Two sections: `safety:` (the altitude filter, validated by `gateway.safety.SafetyConfig.from_dict`) and
 `gateway:` (timeouts, rates, fallback, monitor-only, hover thrust; validated here), and `signing:` (MAVLink 2
-signing keys and what GCS frames must be: `gateway.mavlink.signing.SigningSettings`). Every error is a
+signing keys and what GCS frames must be: `gateway.mavlink.signing.SigningSettings`), and `params:` (who may
+relax a limit by PARAM_SET, the highest ceiling: `ParamSettings`). Every AG_* parameter's range comes from
+the one table in `gateway.params`, checked here for the file, the persisted overrides and PARAM_SET alike.
+Every error is a
 `ConfigError` whose message names the offending key and the reason (`"gateway.fallback: must be one of
 hover, hold"`); unknown keys are rejected, so a misspelt key never silently keeps its default.
 
@@ -25,6 +28,7 @@ from typing import Any, Mapping
 import yaml
 
 from gateway.mavlink.signing import SigningSettings
+from gateway.params import RELAX_MODES, check_config, check_ranges
 from gateway.mavlink.vehicle_peer import LinkSettings
 from gateway.safety.config import ConfigError, SafetyConfig
 
@@ -136,6 +140,35 @@ class GatewaySettings:
 
 
 @dataclass(frozen=True)
+class ParamSettings:
+    """The `params:` section: the parameter authority (gateway.params).
+
+    relax: who may relax a limit by PARAM_SET (`RELAX_MODES`): "signed" (frames authenticated by MAVLink 2
+        signing only), "any" (every GCS), "never" (nobody; only the config file). Tightening is always allowed.
+    max_ceiling_m: m above home, the highest AG_CEIL_H (and AG_FLOOR_H) the file or a PARAM_SET may give.
+    """
+
+    relax: str = "signed"
+    max_ceiling_m: float = 120.0
+
+    def __post_init__(self) -> None:
+        if self.relax not in RELAX_MODES:
+            raise ConfigError("params.relax", f"must be one of {', '.join(RELAX_MODES)}, got {self.relax!r}")
+        object.__setattr__(self, "max_ceiling_m", _number(self.max_ceiling_m, "params.max_ceiling_m", positive=True))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "ParamSettings":
+        """Build from the YAML section; unknown keys and bad values raise ConfigError."""
+        if not isinstance(data, Mapping):
+            raise ConfigError("params", "must be a mapping")
+        known = {f.name for f in fields(cls)}
+        for key in data:
+            if key not in known:
+                raise ConfigError(f"params.{key}", f"unknown key (known: {', '.join(sorted(known))})")
+        return cls(**data)
+
+
+@dataclass(frozen=True)
 class GatewayConfig:
     """Everything the gateway process is configured with."""
 
@@ -143,7 +176,14 @@ class GatewayConfig:
     gateway: GatewaySettings = field(default_factory=GatewaySettings)
     signing: SigningSettings = field(default_factory=SigningSettings)    # gateway.mavlink.signing
     links: LinkSettings = field(default_factory=LinkSettings)           # gateway.mavlink.vehicle_peer
+    params: ParamSettings = field(default_factory=lambda: ParamSettings())
     source: str = "<defaults>"   # where it was loaded from, for messages
+    #: the config file this one was derived from by persisted overrides (gateway.params.load_overrides):
+    #: the floor that parameter sets are judged relaxing against; None: this config is its own floor.
+    floor: GatewayConfig | None = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        check_config(self)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None, source: str = "<dict>") -> "GatewayConfig":
@@ -151,7 +191,7 @@ class GatewayConfig:
         data = {} if data is None else data
         if not isinstance(data, Mapping):
             raise ConfigError(source, "the document must be a mapping of sections")
-        sections = ("safety", "gateway", "signing", "links")
+        sections = ("safety", "gateway", "signing", "links", "params")
         for key in data:
             if key not in sections:
                 raise ConfigError(str(key), f"unknown section (known: {', '.join(sections)})")
@@ -163,6 +203,7 @@ class GatewayConfig:
                    gateway=GatewaySettings.from_dict(gateway_data),
                    signing=SigningSettings.from_dict(data.get("signing")),
                    links=LinkSettings.from_dict(data.get("links")),
+                   params=ParamSettings.from_dict(data.get("params") or {}),
                    source=source)
 
     def with_monitor_only(self, monitor_only: bool) -> "GatewayConfig":
@@ -252,3 +293,4 @@ def _validate_gateway(s: GatewaySettings, prefix: str = "gateway") -> None:
     if not isinstance(s.monitor_only, bool):
         raise ConfigError(f"{prefix}.monitor_only", f"must be true or false, got {s.monitor_only!r}")
     set_("message_rates_hz", _message_rates(s.message_rates_hz, f"{prefix}.message_rates_hz"))
+    check_ranges("gateway", s)

@@ -99,7 +99,7 @@ def test_param_file_location_and_a_bad_overrides_file_stops_the_cli(tmp_path: Pa
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
     assert cli.param_file_path(None, None) == tmp_path / "xdg" / "altguard" / "params.yaml"
     bad = tmp_path / "bad.yaml"
-    bad.write_text("safety:\n  beta: 2\n")
+    bad.write_text("safety:\n  beta: 200\n")      # tightening, but out of range: refused
     assert cli.main(["--vehicle", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0", "--param-file", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "safety.beta" in err and str(bad) in err

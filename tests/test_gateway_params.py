@@ -43,14 +43,14 @@ class Harness:
         self.config = cfg
         self.applied.append(cfg)
 
-    def send(self, msg, v1: bool = False) -> list:
+    def send(self, msg, v1: bool = False, authenticated: bool = False) -> list:
         """Encode `msg` with pymavlink, cut the frame with gateway.mavlink.frames, hand it to the server the way the
         integrator does, build the answers with frames.build_frame and decode them with pymavlink."""
         wire = msg.pack(self.gcs1 if v1 else self.gcs)
         (frame, *_), = frames.FrameSplitter(stream=False).feed_raw(wire)
         header = frames.parse_header(frame)
         assert header.msgid in HANDLED_MSGIDS
-        reply = self.server.handle(header.msgid, frames.full_payload(frame, header), SYSID)
+        reply = self.server.handle(header.msgid, frames.full_payload(frame, header), SYSID, authenticated)
         self.texts.extend(text for _sev, text in reply.statustexts)
         out = []
         for seq, (msgid, payload) in enumerate(reply.messages):
@@ -60,8 +60,9 @@ class Harness:
         return out
 
     def set(self, name: str, value: float, ptype: int = MAV_PARAM_TYPE_REAL32, tcomp: int = COMPID,
-            v1: bool = False) -> list:
-        return self.send(mav2.MAVLink_param_set_message(SYSID, tcomp, name.encode(), value, ptype), v1)
+            v1: bool = False, signed: bool = False) -> list:
+        """PARAM_SET; `signed`: as if it came authenticated (a set that relaxes a limit needs it)."""
+        return self.send(mav2.MAVLink_param_set_message(SYSID, tcomp, name.encode(), value, ptype), v1, signed)
 
     def read(self, name: str = "", index: int = -1) -> list:
         return self.send(mav2.MAVLink_param_request_read_message(SYSID, COMPID, name.encode(), index))
@@ -99,7 +100,8 @@ def test_list_returns_every_param_with_count_index_type_and_value(h: Harness) ->
     assert by_name["AG_CEIL_H"] == 10.0 and by_name["AG_MARGIN"] == 1.0
     assert by_name["AG_ALPHA"] == 30.0 and by_name["AG_BETA"] == 11.0
     assert by_name["AG_FLOOR_H"] == -1.0                      # no floor
-    assert by_name["AG_BARRIER"] == 0.0 and by_name["AG_FALLBACK"] == 0.0
+    fallback = next(p for p in PARAMS if p.name == "AG_FALLBACK").to_param(load_config().gateway.fallback)
+    assert by_name["AG_BARRIER"] == 0.0 and by_name["AG_FALLBACK"] == fallback
     assert by_name["AG_ENABLE"] == 1.0 and by_name["AG_MONITOR"] == 0.0
     assert by_name["AG_HOVER_THR"] == pytest.approx(0.4, abs=1e-7)
     assert by_name["AG_FILT_RATE"] == 100.0
@@ -154,18 +156,18 @@ def test_set_valid_value_applies_live_persists_and_survives_restart(tmp_path: Pa
     h2 = Harness(path, restarted)
     (m,) = h2.read("AG_CEIL_H")
     assert m.param_value == 8.0
-    h2.set("AG_MONITOR", 1.0)
+    h2.set("AG_FILT_RATE", 200.0)
     assert yaml.safe_load(path.read_text()) == {"safety": {"ceiling_height_m": 8.0},
-                                                "gateway": {"monitor_only": True}}
+                                                "gateway": {"filter_rate_hz": 200.0}}
     again = load_overrides(path, load_config())
-    assert again.safety.ceiling_height_m == 8.0 and again.gateway.monitor_only is True
+    assert again.safety.ceiling_height_m == 8.0 and again.gateway.filter_rate_hz == 200.0
 
 
 def test_float32_values_are_stored_as_the_decimal_the_user_typed(h: Harness) -> None:
-    (m,) = h.set("AG_HOVER_THR", 0.45)
+    (m,) = h.set("AG_HOVER_THR", 0.45, signed=True)
     assert m.param_value == pytest.approx(0.45, abs=1e-7)
     assert h.config.gateway.hover_thrust == 0.45              # not 0.44999998807907104
-    h.set("AG_STATE_TOUT", 0.3)
+    h.set("AG_STATE_TOUT", 0.3, signed=True)
     assert h.config.gateway.state_timeout == 0.3
     assert decimal_short(0.1) == 0.1 and decimal_short(123.456) == 123.456
 
@@ -190,7 +192,7 @@ def test_invalid_beta_is_answered_with_old_value_and_reason(h: Harness) -> None:
 def test_documented_order_raises_alpha_after_beta(h: Harness) -> None:
     (m,) = h.set("AG_BETA", 16.0)
     assert m.param_value == 16.0
-    (m,) = h.set("AG_ALPHA", 60.0)
+    (m,) = h.set("AG_ALPHA", 60.0, signed=True)                # raising alpha relaxes
     assert m.param_value == 60.0
     assert (h.config.safety.alpha, h.config.safety.beta) == (60.0, 16.0)
 
@@ -205,11 +207,11 @@ def test_other_config_rules_are_enforced(h: Harness) -> None:
 
 
 def test_enum_and_bool_params(h: Harness) -> None:
-    assert h.set("AG_BARRIER", 1.0)[0].param_value == 1.0
+    assert h.set("AG_BARRIER", 1.0, signed=True)[0].param_value == 1.0
     assert h.config.safety.barrier == "linear"
-    assert h.set("AG_FALLBACK", 1.0)[0].param_value == 1.0
+    assert h.set("AG_FALLBACK", 1.0, signed=True)[0].param_value == 1.0
     assert h.config.gateway.fallback == "hold"
-    assert h.set("AG_ENABLE", 0.0)[0].param_value == 0.0
+    assert h.set("AG_ENABLE", 0.0, signed=True)[0].param_value == 0.0
     assert h.config.safety.enabled is False
     assert h.set("AG_BRAKE_AWARE", 1.0)[0].param_value == 1.0
     assert h.config.safety.braking_aware is True
@@ -220,13 +222,11 @@ def test_enum_and_bool_params(h: Harness) -> None:
     assert h.config.gateway.monitor_only is False
 
 
-def test_floor_negative_or_nan_means_none(h: Harness) -> None:
+def test_floor_negative_means_none_and_nan_is_refused(h: Harness) -> None:
     assert h.set("AG_FLOOR_H", 2.0)[0].param_value == 2.0
     assert h.config.safety.floor_height_m == 2.0
-    assert h.set("AG_FLOOR_H", -1.0)[0].param_value == -1.0
-    assert h.config.safety.floor_height_m is None
-    h.set("AG_FLOOR_H", 2.0)
-    assert h.set("AG_FLOOR_H", math.nan)[0].param_value == -1.0
+    assert h.set("AG_FLOOR_H", math.nan, signed=True)[0].param_value == 2.0     # not finite: refused
+    assert h.set("AG_FLOOR_H", -1.0, signed=True)[0].param_value == -1.0
     assert h.config.safety.floor_height_m is None
     assert h.set("AG_FLOOR_H", 9.5)[0].param_value == -1.0    # above ceiling - margin: rejected
 
@@ -239,9 +239,9 @@ def test_hover_thrust_zero_means_auto() -> None:
 
 def test_hover_thrust_auto_is_answered_consistently(h: Harness) -> None:
     """0 means auto (the config accepts it); the answer is the value in force, and a number sets it back."""
-    (m,) = h.set("AG_HOVER_THR", 0.0)
+    (m,) = h.set("AG_HOVER_THR", 0.0, signed=True)
     assert h.applied and h.config.gateway.hover_thrust == "auto" and m.param_value == 0.0
-    (m,) = h.set("AG_HOVER_THR", 0.35)
+    (m,) = h.set("AG_HOVER_THR", 0.35, signed=True)
     assert h.config.gateway.hover_thrust == 0.35 and m.param_value == pytest.approx(0.35)
 
 
@@ -259,10 +259,10 @@ def test_set_of_same_value_answers_without_notice(h: Harness) -> None:
 
 def test_integer_typed_set_is_read_as_c_cast_or_bytewise(h: Harness) -> None:
     bytewise_one = struct.unpack("<f", struct.pack("<i", 1))[0]
-    assert h.set("AG_BARRIER", bytewise_one, ptype=MAV_PARAM_TYPE_INT32)[0].param_value == 1.0
+    assert h.set("AG_BARRIER", bytewise_one, ptype=MAV_PARAM_TYPE_INT32, signed=True)[0].param_value == 1.0
     assert h.config.safety.barrier == "linear"
     assert h.set("AG_BARRIER", 0.0, ptype=MAV_PARAM_TYPE_UINT8)[0].param_value == 0.0
-    assert h.set("AG_FALLBACK", 1.0, ptype=MAV_PARAM_TYPE_INT32)[0].param_value == 1.0   # C cast
+    assert h.set("AG_FALLBACK", 1.0, ptype=MAV_PARAM_TYPE_INT32, signed=True)[0].param_value == 1.0   # C cast
     assert h.config.gateway.fallback == "hold"
     uint8_one = struct.unpack("<f", bytes((1, 0, 0, 0)))[0]
     assert decode_set_value(uint8_one, MAV_PARAM_TYPE_UINT8) == 1.0
@@ -318,16 +318,15 @@ def test_load_overrides_missing_or_empty_file_changes_nothing(tmp_path: Path) ->
 
 def test_load_overrides_applies_a_consistent_pair_together(tmp_path: Path) -> None:
     p = tmp_path / "p.yaml"
-    p.write_text("safety:\n  alpha: 60\n  beta: 16\n")
+    p.write_text("safety:\n  alpha: 20\n  beta: 16\n")         # both tighten 30/11
     cfg = load_overrides(p, load_config())
-    assert (cfg.safety.alpha, cfg.safety.beta) == (60.0, 16.0)
+    assert (cfg.safety.alpha, cfg.safety.beta) == (20.0, 16.0)
     assert str(p) in cfg.source
 
 
 @pytest.mark.parametrize("text, key", [
-    ("safety:\n  beta: 5\n", "safety.beta"),
-    ("safety:\n  bogus: 1\n", "safety.bogus"),
-    ("gateway:\n  bogus: 1\n", "gateway.bogus"),
+    ("safety:\n  beta: 200\n", "safety.beta"),                 # tightens, out of range
+    ("safety:\n  alpha: [1]\n", "safety.alpha"),
     ("gateway:\n  fallback: land\n", "gateway.fallback"),
     ("wings:\n  span: 1\n", "wings"),
     ("- 1\n- 2\n", None),

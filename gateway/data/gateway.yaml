@@ -55,3 +55,8 @@ gateway:
     HOME_POSITION: 1
     EXTENDED_SYS_STATE: 5
     GLOBAL_POSITION_INT: 10
+
+params:                       # the AG_* parameters GCSs set live (component 191; table in the README)
+  relax: signed               # who may relax a limit by PARAM_SET: signed (MAVLink 2 signed links only) | any | never;
+                              # tightening is always allowed; persisted values that relax this file are ignored
+  max_ceiling_m: 120.0        # m: the highest AG_CEIL_H (and AG_FLOOR_H) this file or a PARAM_SET may give
