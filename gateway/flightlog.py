@@ -21,17 +21,23 @@ thread drains and writes it every `flush_interval` s, and `close()` writes the r
 
 Under `thrust_semantics: climb_rate`, nominal/filtered are the thrust field read as a climb-rate demand
 (0.5 = hold) and h is the distance to the boundary in metres (the first-order barrier).
+
+The file obeys the log directory's rules (`gateway.logfiles`: size cap and rotation, free space, armed
+only, stop on the first disk error); at most `max_pending` rows wait for the writer, the rest are counted
+in `dropped`.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 from collections import deque
 import threading
 import time
 from pathlib import Path
 
 from gateway.guards.attitude import Decision
+from gateway.logfiles import LogControl, RotatingFile
 
 COLUMNS = ("t", "z", "vz", "h", "nominal", "filtered", "active", "infeasible", "fallback", "reemitted", "reason",
            "hover", "hover_est", "ceiling", "boundary", "semantics")
@@ -45,13 +51,16 @@ class FlightLog:
     it changes.
     """
 
-    def __init__(self, path: str | Path, flush_interval: float = 0.5) -> None:
+    def __init__(self, path: str | Path, flush_interval: float = 0.5, control: LogControl | None = None,
+                 max_pending: int = 100_000) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "w", newline="")
-        self._writer = csv.writer(self._file)
+        self.control = control or LogControl(self.path.parent)
+        self._text = io.StringIO()
+        self._writer = csv.writer(self._text)
         self._writer.writerow(COLUMNS)
-        self._file.flush()
+        self._file = RotatingFile(self.path, self.control, self._take_text())
+        self.max_pending = max_pending
+        self.dropped = 0
         self._rows: deque[tuple[Decision, tuple[float, float, float, str]]] = deque()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -63,7 +72,10 @@ class FlightLog:
         self._thread.start()
 
     def record(self, d: Decision) -> None:
-        """Queue one decision (called on the I/O thread)."""
+        """Queue one decision (called on the I/O thread); dropped (counted) when the logs may not record."""
+        if len(self._rows) >= self.max_pending or not self.control.recording():
+            self.dropped += 1
+            return
         self._rows.append((d, self.context))
 
     def flush(self) -> None:
@@ -80,8 +92,17 @@ class FlightLog:
                  f"{d.filtered:.5f}", int(d.active), int(d.infeasible), int(d.fallback), int(d.reemitted),
                  d.reason, f"{d.hover:.4f}", f"{est:.4f}", f"{ceiling:.3f}", f"{boundary:.3f}", semantics)
                 for d, (est, ceiling, boundary, semantics) in rows)
-            self._file.flush()
-            self.rows_written += len(rows)
+            if self._file.write(self._take_text()):
+                self.rows_written += len(rows)
+            else:
+                self.dropped += len(rows)
+
+    def _take_text(self) -> bytes:
+        """The CSV text formatted since the last call, as bytes."""
+        data = self._text.getvalue().encode("utf-8")
+        self._text.seek(0)
+        self._text.truncate()
+        return data
 
     def close(self) -> None:
         """Stop the writer thread, write what is left, close the file."""

@@ -4,16 +4,19 @@
 the flight log (in batches, by `flush()`), and says so with a STATUSTEXT when an event carries a notice
 (rate-limited per kind by the component; an unchanged notice of a kind at most every NOTICE_REPEAT_S, so a
 stream clamped the same way for a minute does not say so sixty times). Times are monotonic seconds; the
-CSV has Unix time.
+CSV has Unix time. The CSV obeys the log directory's rules (`gateway.logfiles`).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
+
+from gateway.logfiles import LogControl, RotatingFile
 
 ACTIONS = ("pass", "clamp", "limit", "deny", "drop")
 NOTICE_REPEAT_S = 10.0       # the same notice of the same kind is repeated at most this often
@@ -53,7 +56,8 @@ class GuardReporter:
     """
 
     def __init__(self, statustext: Callable[[str, int, str | None, float | None], bool],
-                 monitor_only: Callable[[], bool], log_dir: str | Path | None = None) -> None:
+                 monitor_only: Callable[[], bool], log_dir: str | Path | None = None,
+                 control: LogControl | None = None) -> None:
         self.statustext = statustext
         self.monitor_only = monitor_only
         self.counts: dict[str, int] = {a: 0 for a in ACTIONS}
@@ -64,12 +68,14 @@ class GuardReporter:
         self._file = None
         self._writer = None
         self._clock_offset = time.time() - time.monotonic()
+        self._control = None
         if log_dir is not None:
             path = Path(log_dir) / f"gateway-guards-{time.strftime('%Y%m%d-%H%M%S')}.csv"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(path, "w", newline="")
-            self._writer = csv.writer(self._file)
+            self._control = control or LogControl(path.parent)
+            self._text = io.StringIO()
+            self._writer = csv.writer(self._text)
             self._writer.writerow(COLUMNS)
+            self._file = RotatingFile(path, self._control, self._take_text())
             self.path: Path | None = path
         else:
             self.path = None
@@ -79,7 +85,7 @@ class GuardReporter:
         key = (e.source.split(" ")[0], e.action)
         self.by_source[key] = self.by_source.get(key, 0) + 1
         self.last = e
-        if self._writer is not None:
+        if self._writer is not None and self._control.recording():      # type: ignore[union-attr]
             self._rows.append((f"{e.t + self._clock_offset:.6f}", e.source, e.field, e.action, f"{e.nominal:.4f}",
                                f"{e.sent:.4f}", int(e.reemitted), e.reason))
         if e.notice:
@@ -100,7 +106,13 @@ class GuardReporter:
         if self._writer is not None and self._rows and self._file is not None and not self._file.closed:
             self._writer.writerows(self._rows)
             self._rows.clear()
-            self._file.flush()
+            self._file.write(self._take_text())
+
+    def _take_text(self) -> bytes:
+        data = self._text.getvalue().encode("utf-8")
+        self._text.seek(0)
+        self._text.truncate()
+        return data
 
     def close(self) -> None:
         self.flush()

@@ -8,7 +8,7 @@ Off the hot path: `record()` / `record_many()` append `(time.time(), frames)` to
 I/O); a writer thread packs and writes the queue every `flush_interval` s, and `close()` writes what is
 left. If the writer falls behind by more than `max_pending` entries, or the disk fails, frames are
 counted in `dropped` instead of growing memory or raising on the I/O thread (`error` keeps the first
-OSError).
+OSError). The file obeys the log directory's rules (`gateway.logfiles`: size cap, free space, armed only).
 
 The gateway adds its writer to the router as a vehicle sink (`Router.add_vehicle_sink`): every frame read
 from the vehicle link (as it arrived, one entry per datagram or read) and every frame sent to it (as sent:
@@ -26,6 +26,8 @@ from collections import deque
 from pathlib import Path
 from typing import Sequence
 
+from gateway.logfiles import LogControl, RotatingFile
+
 _USEC = struct.Struct(">Q")
 
 
@@ -36,10 +38,11 @@ class TlogWriter:
     Counters: frames_written, bytes_written (file bytes, timestamps included), dropped.
     """
 
-    def __init__(self, path: str | Path, flush_interval: float = 0.5, max_pending: int = 500_000) -> None:
+    def __init__(self, path: str | Path, flush_interval: float = 0.5, max_pending: int = 500_000,
+                 control: LogControl | None = None) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
+        self.control = control or LogControl(self.path.parent)
+        self._file = RotatingFile(self.path, self.control)
         self.flush_interval = flush_interval
         self.max_pending = max_pending
         self.frames_written = 0
@@ -56,7 +59,7 @@ class TlogWriter:
 
     def record(self, frame: bytes, t: float | None = None) -> None:
         """Queue one frame (bytes as sent) with its time `t` (s, Unix epoch; default now). Never blocks."""
-        if len(self._queue) >= self.max_pending or self._closed:
+        if len(self._queue) >= self.max_pending or self._closed or not self.control.recording():
             self.dropped += 1
             return
         self._queue.append((time.time() if t is None else t, frame))
@@ -68,7 +71,7 @@ class TlogWriter:
     def record_batch(self, raws: Sequence[Sequence[object]], t: float | None = None) -> None:
         """Queue the frames `r[0] for r in raws` (the batches Link.read_raw yields, kept as they are: no
         copying on the I/O thread) with one time `t` (default now). Never blocks."""
-        if len(self._queue) >= self.max_pending or self._closed:
+        if len(self._queue) >= self.max_pending or self._closed or not self.control.recording():
             self.dropped += len(raws)
             return
         self._queue.append((time.time() if t is None else t, raws))
@@ -99,10 +102,12 @@ class TlogWriter:
                 self.dropped += count
                 return
             try:
-                self._file.write(data)
-                self._file.flush()
+                written = self._file.write(data)          # False once logging stopped
             except OSError as e:
-                self.error = e
+                self.control.fail(e)
+                written = False
+            if not written:
+                self.error = self.error or self.control.error
                 self.dropped += count
                 return
             self.frames_written += count
