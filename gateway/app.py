@@ -45,7 +45,7 @@ from gateway.mavlink.links import Link
 from gateway.mavlink.router import Router, Timer
 from gateway.mavlink.tlog import TlogWriter
 from gateway.own_requests import OwnRequests
-from gateway.params import ParamServer
+from gateway.params import RELAXED_ANNOUNCE_PERIOD_S, ParamReply, ParamServer
 from gateway.safety.altitude_filter import AltitudeFilter
 from gateway.status import StatusLine
 from gateway.vehicle.hover import HoverThrust
@@ -125,11 +125,14 @@ class Gateway:
         self.status = StatusLine(links, router, self.state, self.thrust_report, self.reporter, self.runner,
                                  self.hover, lambda: self.monitor_only, lambda: self.config.safety.enabled, clock())
         self.status.extra.append(self.signing.status)
+        self.status.extra.append(self.params.status)
         self._filter_timer: Timer | None = None
         self._schedule_filter(s.filter_rate_hz)
         self._update_log_context()
         router.call_every(1.0, self.component.heartbeat)
         router.call_every(HOUSEKEEPING_PERIOD_S, self._tick_housekeeping)
+        router.call_every(RELAXED_ANNOUNCE_PERIOD_S, lambda: self._say(self.params.announcement()))
+        self._say(self.params.start_reply())
 
     def _runner_settings(self) -> RunnerSettings:
         g = self.config.gateway
@@ -180,6 +183,12 @@ class Gateway:
     def _signing_notice(self, text: str) -> None:
         log.warning("signing: %s", text)
         self.component.statustext(text, SEVERITY_CRITICAL)
+
+    def _say(self, reply: ParamReply) -> None:
+        """Log and send the STATUSTEXTs of a parameter-server reply (the relaxed state, ignored overrides)."""
+        for severity, text in reply.statustexts:
+            log.warning("params: %s", text)
+            self.component.statustext(text, severity)
 
     def _record_consumed(self, frame: bytes) -> None:
         """A GCS frame the gateway answered itself and did not forward still goes in the tlog."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 from typing import Callable
 
 from gateway.component import MAV_COMP_ID_ONBOARD_COMPUTER, Component
-from gateway.mavlink import frames, messages
+from gateway.mavlink import frames, messages, signing
 from gateway.mavlink.links import Link
 from gateway.mavlink.router import Router
 from gateway.params import HANDLED_MSGIDS as PARAM_MSGIDS, ParamServer, request_target
@@ -37,7 +37,7 @@ class OwnRequests:
 
     def _param_request(self, link: Link, header: frames.FrameHeader, frame: bytes) -> bytes | None:
         payload = frames.full_payload(frame, header)
-        reply = self.params.handle(header.msgid, payload, self.state.sysid)
+        reply = self.params.handle(header.msgid, payload, self.state.sysid, signing.authenticated(link, frame))
         for msgid, p in reply.messages:
             self.component.to_gcs(msgid, p)
         for severity, text in reply.statustexts:

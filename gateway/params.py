@@ -614,6 +614,12 @@ class ParamServer:
         text = relaxed_text(self.floor, self.get_config())
         return f"RELAXED {text}" if text else ""
 
+    def status(self) -> str:
+        """The status-line part: 'params set 2 bad 1 refused 3', then `relaxed_status` when relaxed."""
+        relaxed = self.relaxed_status
+        return (f"params set {self.sets_accepted} bad {self.sets_rejected} refused {self.sets_refused}"
+                + (f" {relaxed}" if relaxed else ""))
+
     def announcement(self) -> ParamReply:
         """The relaxed state as a STATUSTEXT WARNING (nothing while no limit is relaxed): to send at start
         and every RELAXED_ANNOUNCE_PERIOD_S."""
