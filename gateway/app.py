@@ -25,9 +25,11 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
-from gateway.component import MAV_COMP_ID_ONBOARD_COMPUTER, SEVERITY_CRITICAL, SEVERITY_NOTICE, Component
+from gateway.component import (MAV_COMP_ID_ONBOARD_COMPUTER, SEVERITY_CRITICAL, SEVERITY_NOTICE, SEVERITY_WARNING,
+                               Component)
 from gateway.config import GatewayConfig
 from gateway.flightlog import FlightLog
+from gateway.logfiles import LogControl
 from gateway.guards.attitude import ThrustGuard
 from gateway.guards.commands import CommandGuard
 from gateway.guards import policy
@@ -87,11 +89,13 @@ class Gateway:
                                   compid=MAV_COMP_ID_ONBOARD_COMPUTER)
         self.flightlog: FlightLog | None = None
         self.tlog: TlogWriter | None = None
+        self.logs: LogControl | None = None
         if log_dir is not None:
             stamp = time.strftime("%Y%m%d-%H%M%S")
-            self.flightlog = FlightLog(Path(log_dir) / f"gateway-flight-{stamp}.csv")
+            self.logs = LogControl(log_dir, config.logs)
+            self.flightlog = FlightLog(Path(log_dir) / f"gateway-flight-{stamp}.csv", control=self.logs)
             if tlog:
-                self.tlog = TlogWriter(Path(log_dir) / f"gateway-{stamp}.tlog")
+                self.tlog = TlogWriter(Path(log_dir) / f"gateway-{stamp}.tlog", control=self.logs)
                 router.add_vehicle_sink(self.tlog)
                 self.component.record = self.tlog.record
         self.thrust_report = ThrustReport(self.component, self.state, self.flightlog, lambda: self.monitor_only,
@@ -100,7 +104,9 @@ class Gateway:
         self.counters = self.thrust_report.counters
         self.guard = ThrustGuard(self.filter, self.state, self.hover.value, s.thrust_semantics,
                                  None, self.thrust_report.on_decision)
-        self.reporter = GuardReporter(self.component.statustext, lambda: self.monitor_only, log_dir)
+        self.reporter = GuardReporter(self.component.statustext, lambda: self.monitor_only, log_dir, self.logs)
+        if self.logs is not None:
+            self.logs.prune()                  # the oldest runs beyond logs.keep_logs
         self.runner = GuardRunner(router, self.state, self.reporter, self._runner_settings, router.send_to_gcs,
                                   self._send_own_to_vehicle, self._record_consumed,
                                   lambda: self.config.gateway.command_timeout, clock,
@@ -126,6 +132,8 @@ class Gateway:
                                  self.hover, lambda: self.monitor_only, lambda: self.config.safety.enabled, clock())
         self.status.extra.append(self.signing.status)
         self.status.extra.append(self.params.status)
+        if self.logs is not None:
+            self.status.extra.append(self.logs.status)
         self._filter_timer: Timer | None = None
         self._schedule_filter(s.filter_rate_hz)
         self._update_log_context()
@@ -200,6 +208,9 @@ class Gateway:
         self.observer.tick(now)
         self.thrust_report.tick(now)
         self.reporter.flush()
+        notice = self.logs.tick(self.state.armed) if self.logs is not None else None
+        if notice:
+            self.component.statustext(notice, SEVERITY_WARNING)
 
     def status_line(self) -> str:
         """One line for people (see `gateway.status.StatusLine`)."""

@@ -34,7 +34,7 @@ import os
 import signal
 import sys
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import yaml
 
@@ -94,14 +94,15 @@ def param_file_path(param_file: str | None, log_dir: Path | None) -> Path | None
 
 
 def config_yaml(config: GatewayConfig) -> str:
-    """`config` as a YAML document that `load_config` reads back to an equal configuration."""
-    def section(obj: Any) -> dict[str, Any]:
-        out = {}
-        for f in dataclasses.fields(obj):
-            value = getattr(obj, f.name)
-            out[f.name] = dict(value) if hasattr(value, "items") else value
-        return out
-    doc = {"safety": section(config.safety), "gateway": section(config.gateway)}
+    """`config` as a YAML document that `load_config` reads back to an equal configuration: one mapping per
+    section (every field of GatewayConfig that is itself a dataclass)."""
+    def plain(value: Any) -> Any:
+        if isinstance(value, Mapping):
+            return {k: plain(v) for k, v in value.items()}
+        return list(map(plain, value)) if isinstance(value, (tuple, list)) else value
+    doc = {f.name: {g.name: plain(getattr(section, g.name)) for g in dataclasses.fields(section)}
+           for f in dataclasses.fields(config)
+           if f.compare and dataclasses.is_dataclass(section := getattr(config, f.name))}
     return f"# altguard gateway configuration in force (from {config.source})\n" + yaml.safe_dump(
         doc, sort_keys=False, default_flow_style=False)
 

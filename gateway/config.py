@@ -5,7 +5,8 @@ repository's `config/gateway.yaml` is a link to it).
 
 Two sections: `safety:` (the altitude filter, validated by `gateway.safety.SafetyConfig.from_dict`) and
 `gateway:` (timeouts, rates, fallback, monitor-only, hover thrust; validated here), and `signing:` (MAVLink 2
-signing keys and what GCS frames must be: `gateway.mavlink.signing.SigningSettings`), and `params:` (who may
+signing keys and what GCS frames must be: `gateway.mavlink.signing.SigningSettings`), `logs:` (size cap,
+runs kept, free space, armed only: `gateway.logfiles.LogSettings`), and `params:` (who may
 relax a limit by PARAM_SET, the highest ceiling: `ParamSettings`). Every AG_* parameter's range comes from
 the one table in `gateway.params`, checked here for the file, the persisted overrides and PARAM_SET alike.
 Every error is a
@@ -27,6 +28,7 @@ from typing import Any, Mapping
 
 import yaml
 
+from gateway.logfiles import LogSettings
 from gateway.mavlink.signing import SigningSettings
 from gateway.params import RELAX_MODES, check_config, check_ranges
 from gateway.mavlink.vehicle_peer import LinkSettings
@@ -175,6 +177,7 @@ class GatewayConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     gateway: GatewaySettings = field(default_factory=GatewaySettings)
     signing: SigningSettings = field(default_factory=SigningSettings)    # gateway.mavlink.signing
+    logs: LogSettings = field(default_factory=LogSettings)              # gateway.logfiles
     links: LinkSettings = field(default_factory=LinkSettings)           # gateway.mavlink.vehicle_peer
     params: ParamSettings = field(default_factory=lambda: ParamSettings())
     source: str = "<defaults>"   # where it was loaded from, for messages
@@ -191,7 +194,7 @@ class GatewayConfig:
         data = {} if data is None else data
         if not isinstance(data, Mapping):
             raise ConfigError(source, "the document must be a mapping of sections")
-        sections = ("safety", "gateway", "signing", "links", "params")
+        sections = ("safety", "gateway", "signing", "logs", "links", "params")
         for key in data:
             if key not in sections:
                 raise ConfigError(str(key), f"unknown section (known: {', '.join(sections)})")
@@ -202,6 +205,7 @@ class GatewayConfig:
         return cls(safety=SafetyConfig.from_dict(safety_data, prefix="safety"),
                    gateway=GatewaySettings.from_dict(gateway_data),
                    signing=SigningSettings.from_dict(data.get("signing")),
+                   logs=LogSettings.from_dict(data.get("logs")),
                    links=LinkSettings.from_dict(data.get("links")),
                    params=ParamSettings.from_dict(data.get("params") or {}),
                    source=source)

@@ -1,9 +1,11 @@
 """`gateway` command line: --version, --print-config (the packaged defaults verbatim, or the configuration in
 force as YAML that loads back equal), -v/-q, --status-interval, and what importing gateway.cli costs
-(no OSQP, scipy, numpy, matplotlib or simulator on the default path; <= 0.25 s in a fresh interpreter)."""
+(no OSQP, scipy, numpy, matplotlib or simulator on the default path; <= 0.25 s of CPU in a fresh
+interpreter, the best of five)."""
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import subprocess
 import sys
@@ -52,7 +54,7 @@ def test_print_config_with_overrides_is_the_configuration_in_force_and_loads_bac
     printed.write_text(r.stdout)
     again = load_config(printed)
     expected = apply_changes(load_config(config), {"safety.margin_m": 2.5}).with_monitor_only(True)
-    assert (again.safety, again.gateway) == (expected.safety, expected.gateway)
+    assert dataclasses.replace(again, source=expected.source) == expected
     assert again.safety.ceiling_height_m == 25.0 and again.gateway.fallback == "hold"
     assert yaml.safe_load(r.stdout)["gateway"]["message_rates_hz"]["ATTITUDE"] == 50.0
 
@@ -60,9 +62,9 @@ def test_print_config_with_overrides_is_the_configuration_in_force_and_loads_bac
 def test_config_yaml_round_trips_the_defaults() -> None:
     cfg = load_config()
     doc = yaml.safe_load(config_yaml(cfg))
-    assert set(doc) == {"safety", "gateway"}
-    back = GatewayConfig.from_dict(doc)
-    assert (back.safety, back.gateway) == (cfg.safety, cfg.gateway)
+    assert {"safety", "gateway", "logs"} <= set(doc)
+    back = GatewayConfig.from_dict(doc, source=cfg.source)
+    assert back == cfg
 
 
 def test_bad_config_exits_2_also_for_print_config(tmp_path: Path) -> None:
@@ -109,11 +111,12 @@ def test_status_lines_come_at_the_interval_and_verbose_logs_links(tmp_path: Path
 
 
 def test_import_loads_no_solver_plot_or_simulator_and_fits_the_budget(tmp_path: Path) -> None:
-    probe = ("import sys, time; t = time.perf_counter(); import gateway.cli; dt = time.perf_counter() - t; "
+    # CPU time of the import (wall time on a loaded 2-core CI machine measures the other processes too)
+    probe = ("import sys, time; t = time.process_time(); import gateway.cli; dt = time.process_time() - t; "
              "print(dt, *sorted(m for m in ('osqp', 'scipy', 'numpy', 'matplotlib', 'sim_vehicle', 'serial') "
              "if m in sys.modules))")
     runs = [subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60,
-                           cwd=tmp_path, check=True).stdout.split() for _ in range(3)]
+                           cwd=tmp_path, check=True).stdout.split() for _ in range(5)]
     assert all(r[1:] == [] for r in runs), runs
     best = min(float(r[0]) for r in runs)
     assert best <= IMPORT_BUDGET_S, f"import gateway.cli took {best:.3f} s (budget {IMPORT_BUDGET_S} s)"

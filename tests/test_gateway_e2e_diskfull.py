@@ -1,0 +1,116 @@
+"""A disk that fills in flight: the gateway's --log-dir is a 256 kB tmpfs (we run as root; without mount
+rights the gateway gets a file-size limit instead, RLIMIT_FSIZE, which fails its writes the same way with
+EFBIG), nearly full before the flight. The tlog and the flight CSV fill it within seconds of a thrust-0.9
+attack; then logging stops with one STATUSTEXT ("logging stopped: No space left on device ...") and
+LOG STOPPED on the status line; filtering goes on (the simulator's ground truth stays <= 9.05 m for the
+seconds of attack after the stop), the gateway's memory stays flat (RSS after the stop and at the end) and
+SIGINT still gives a clean exit (0, no traceback)."""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Iterator
+
+import pytest
+
+from support import REPO_ROOT, free_udp_port, wait_until
+
+sys.path.insert(0, str(REPO_ROOT / "tools"))
+import fly  # noqa: E402
+
+pytestmark = pytest.mark.e2e
+
+TMPFS_KB = 256
+FREE_LEFT_KB = 24            # what the filler leaves free: a few seconds of tlog and flight log
+FSIZE_LIMIT = 48 * 1024      # the fallback: bytes any one file of the gateway may reach
+ATTACK_AFTER_STOP_S = 4.0
+RSS_GROWTH_MAX_KB = 4096
+
+
+def rss_kb(pid: int) -> int:
+    line = next(ln for ln in Path(f"/proc/{pid}/status").read_text().splitlines() if ln.startswith("VmRSS"))
+    return int(line.split()[1])
+
+
+@pytest.fixture()
+def small_disk(tmp_path: Path) -> Iterator[tuple[Path, object]]:
+    """(log directory, preexec_fn for the gateway): a nearly full tmpfs, or a file-size limit."""
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={TMPFS_KB}k", "tmpfs", str(logs)],
+                             capture_output=True).returncode == 0
+    try:
+        if mounted:
+            st = os.statvfs(logs)
+            (logs / "filler").write_bytes(b"\0" * (st.f_bavail * st.f_frsize - FREE_LEFT_KB * 1024))
+            yield logs, None
+        else:
+            def limit() -> None:
+                signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+                resource.setrlimit(resource.RLIMIT_FSIZE, (FSIZE_LIMIT, FSIZE_LIMIT))
+            print("mount not permitted: RLIMIT_FSIZE instead")
+            yield logs, limit
+    finally:
+        if mounted:
+            subprocess.run(["umount", "-l", str(logs)], check=False)
+
+
+def test_disk_full_in_flight_stops_logging_once_and_filtering_goes_on(tmp_path: Path,
+                                                                     small_disk: tuple[Path, object]) -> None:
+    logs, preexec = small_disk
+    config = tmp_path / "gateway.yaml"
+    config.write_text("logs:\n  min_free_mb: 0\n")            # the write itself must fail, not the free check
+    vport, gport = free_udp_port(), free_udp_port()
+    truth = tmp_path / "truth.csv"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "MAVLINK20": "1"}
+    gw_err = open(tmp_path / "gateway.log", "wb")
+    gw = subprocess.Popen([sys.executable, "-m", "gateway.cli", "--vehicle", f"udpin:127.0.0.1:{vport}",
+                           "--gcs", f"udpin:127.0.0.1:{gport}", "--log-dir", str(logs), "--config", str(config),
+                           "--param-file", "none", "--status-interval", "0.5"],
+                          stdout=gw_err, stderr=subprocess.STDOUT, env=env, preexec_fn=preexec)  # type: ignore[arg-type]
+    procs = fly.Processes()
+    client = None
+    try:
+        t_sim_start = time.monotonic()
+        procs.start([sys.executable, "-m", "sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{vport}",
+                     "--truth-log", str(truth)], tmp_path / "sim")
+        client = fly.OffboardClient(f"udpout:127.0.0.1:{gport}")
+        fly.take_off_offboard(client)
+        climb = lambda c: (0.0, 0.0, 0.0, 0.9)                   # noqa: E731
+        stop_texts = lambda: [t for t in client.statustexts if "logging stopped" in t]   # noqa: E731
+        fly.wait_for(lambda: bool(stop_texts()), 60, lambda: fly.fly(client, 0.1, climb), "logging to stop")
+        t_stop = time.monotonic()
+        rss_at_stop = rss_kb(gw.pid)
+        fly.fly(client, ATTACK_AFTER_STOP_S, climb)
+        rss_end = rss_kb(gw.pid)
+        assert gw.poll() is None, "the gateway died when the disk filled"
+    finally:
+        if client is not None:
+            client.close()
+        if gw.poll() is None:
+            gw.send_signal(signal.SIGINT)
+        try:
+            gw.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            gw.kill()
+            gw.wait(timeout=10)
+        gw_err.close()
+        procs.stop_all()
+    text = (tmp_path / "gateway.log").read_text()
+    assert gw.returncode == 0 and "Traceback" not in text, text[-3000:]
+    assert len(stop_texts()) == 1, stop_texts()             # one STATUSTEXT (its first chunk says so)
+    assert ("No space left on device" if preexec is None else "File too large") in "".join(client.statustexts)
+    assert "LOG STOPPED" in text.splitlines()[-1]             # the last status line, at exit
+    assert rss_end - rss_at_stop <= RSS_GROWTH_MAX_KB, f"RSS grew {rss_end - rss_at_stop} kB after the stop"
+    cols = fly.read_truth(truth)
+    heights = [-z for z in cols["z"]]
+    assert max(heights) <= 9.05, f"peak {max(heights):.3f} m"
+    t_after = t_stop - t_sim_start + 1.0                         # simulator time (real time from its start)
+    after = [h for t, h in zip(cols["t"], heights) if t_after <= t <= t_after + ATTACK_AFTER_STOP_S - 1.0]
+    assert after and max(after) >= 8.0, "the attack did not push the vehicle up to the boundary after the stop"
