@@ -36,7 +36,7 @@ from gateway.safety.config import ConfigError, SafetyConfig
 
 DEFAULT_CONFIG_PATH = Path(str(resources.files("gateway") / "data" / "gateway.yaml"))
 
-FALLBACKS = ("hover", "hold")
+FALLBACKS = ("hover", "hold", "brake")
 COMMAND_MODES = ("clamp", "deny")    # altitude commands outside the band: clamp them, or refuse them
 MISSION_MODES = ("clamp", "reject")  # mission items outside the band: clamp them, or refuse the upload
 UNKNOWN_MESSAGE_MODES = ("drop", "pass")            # GCS frames of a message id the dialect does not know
@@ -78,8 +78,11 @@ class GatewaySettings:
     state_timeout: s; the vehicle state is fresh only while every value the filter needs is younger.
     command_timeout: s; the re-emitter stops repeating a held command older than this.
     filter_rate_hz: Hz; rate at which the held command is re-filtered and re-sent.
-    fallback: "hover" (hover thrust, limited by the barrier when the state allows) or "hold" (also ask the
-        vehicle to switch to its position-hold mode).
+    fallback: what replaces a command without fresh state or that cannot be judged: "brake" (the thrust, or
+        climb-rate demand, that stops the worst-case climb from the last known state below the boundary,
+        down to thrust_min: gateway.safety.braking; and ask the vehicle for its hold mode), "hover" (hover
+        thrust, limited by the barrier when the state allows; a climb keeps its speed) or "hold" (hover, and
+        ask the vehicle for its hold mode).
     monitor_only: forward every command unchanged; log and count what the filter would have done.
     statustext_min_interval: s; at most one STATUSTEXT of each kind per interval.
     release_delay: s; the filter must have been inactive this long before "stopped intervening" is said.
@@ -107,7 +110,7 @@ class GatewaySettings:
     state_timeout: float = 0.2
     command_timeout: float = 0.5
     filter_rate_hz: float = 100.0
-    fallback: str = "hover"
+    fallback: str = "brake"
     monitor_only: bool = False
     statustext_min_interval: float = 1.0
     release_delay: float = 1.0

@@ -22,7 +22,7 @@ def test_repository_config_loads_with_documented_defaults() -> None:
     assert cfg.safety.ceiling_height_m == 10.0 and cfg.safety.margin_m == 1.0
     g = cfg.gateway
     assert (g.state_timeout, g.command_timeout, g.filter_rate_hz) == (0.2, 0.5, 100.0)
-    assert g.fallback == "hover" and g.monitor_only is False and g.hover_thrust == 0.4
+    assert g.fallback == "brake" and g.monitor_only is False and g.hover_thrust == 0.4
     assert g.message_rates_hz["LOCAL_POSITION_NED"] == 50.0 and g.message_rates_hz["ATTITUDE"] == 50.0
     assert load_config() == cfg
 

@@ -32,7 +32,10 @@ gateway:
   state_timeout: 0.2          # s: the vehicle state is fresh only while z, vz, roll, pitch are younger than this
   command_timeout: 0.5        # s: a held setpoint is re-filtered and re-sent until it is this old
   filter_rate_hz: 100         # Hz: re-emitter rate
-  fallback: hover             # hover (hover thrust, barrier-limited when the state allows) | hold (also switch to HOLD)
+  fallback: brake             # without fresh state: brake (stop the worst-case climb from the last known height and
+                              # speed below the boundary, down to thrust_min, and switch to HOLD) | hover (hover
+                              # thrust, barrier-limited when the state allows: a climb keeps its speed) | hold (hover,
+                              # and switch to HOLD)
   monitor_only: false         # true: change nothing, log and count what the filter would have done
   statustext_min_interval: 1.0  # s: at most one STATUSTEXT of each kind per interval
   release_delay: 1.0          # s: inactive this long before "stopped limiting" is reported
