@@ -200,9 +200,19 @@ class FakeRouter:
         self.to_gcs: list[bytes] = []
         self.link = FakeLink()
         self.guard_errors = self.guard_drops = self.unroutable = 0
+        self.latest: dict = {}
+        self.clock = lambda: 0.0          # arrival time of the frames kept in latest-frame slots
 
     def add_observer(self, msgid: int, fn, from_vehicle: bool) -> None:
         self.observers.setdefault(msgid, []).append(fn)
+
+    def add_latest(self, msgid: int, slot) -> None:
+        self.latest[msgid] = slot
+
+    def _keep_latest(self, msgid: int, frame: bytes) -> None:
+        slot = self.latest.get(msgid)
+        if slot is not None and (frame[5], frame[6]) == (slot.sysid, slot.compid):
+            slot.frame, slot.t = frame, self.clock()
 
     def add_guard(self, msgid: int, fn) -> None:
         self.guards.setdefault(msgid, []).append(fn)
@@ -222,6 +232,7 @@ class FakeRouter:
 
     def vehicle(self, msg: mavlink.MAVLink_message) -> None:
         header, frame = vehicle_frame(msg)
+        self._keep_latest(header.msgid, frame)
         for fn in self.observers.get(header.msgid, []):
             fn(self.link, header, frame)
 

@@ -17,7 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from gateway.mavlink import frames  # noqa: E402
-from gateway.app import Gateway  # noqa: E402
+from gateway.app import HOUSEKEEPING_PERIOD_S, Gateway  # noqa: E402
 from gateway.component import Component  # noqa: E402
 from gateway.config import GatewayConfig  # noqa: E402
 
@@ -63,6 +63,8 @@ class FakeRouter:
         self.link = FakeLink("gcs")
         self.vehicle = FakeLink("vehicle")
         self.guard_errors = self.guard_drops = self.unroutable = 0
+        self.latest: dict = {}
+        self.clock = lambda: 0.0          # arrival time of the frames kept in latest-frame slots
         self.sinks: list = []
 
     def add_vehicle_sink(self, sink) -> None:
@@ -71,6 +73,14 @@ class FakeRouter:
     def add_observer(self, msgid: int, fn: Callable, from_vehicle: bool) -> None:
         assert from_vehicle
         self.observers.setdefault(msgid, []).append(fn)
+
+    def add_latest(self, msgid: int, slot) -> None:
+        self.latest[msgid] = slot
+
+    def _keep_latest(self, msgid: int, frame: bytes) -> None:
+        slot = self.latest.get(msgid)
+        if slot is not None and (frame[5], frame[6]) == (slot.sysid, slot.compid):
+            slot.frame, slot.t = frame, self.clock()
 
     def add_guard(self, msgid: int, fn: Callable) -> None:
         self.guards.setdefault(msgid, []).append(fn)
@@ -96,6 +106,7 @@ class FakeRouter:
         VEH.seq = (VEH.seq + 1) % 256
         for sink in self.sinks:
             sink.record_batch([(frame,)])
+        self._keep_latest(msg.get_msgId(), frame)
         for fn in self.observers.get(msg.get_msgId(), []):
             fn(self.link, frames.parse_header(frame), frame)
 
@@ -137,6 +148,7 @@ def make(tmp_path: Path | None = None, **gateway_changes: object) -> tuple[Gatew
     cfg = GatewayConfig()
     cfg = GatewayConfig(cfg.safety, cfg.gateway.replace(**gateway_changes))
     router, clock = FakeRouter(), Clock()
+    router.clock = clock
     gw = Gateway(cfg, router, [router.link], log_dir=tmp_path, clock=clock)  # type: ignore[arg-type]
     return gw, router, clock
 
@@ -228,7 +240,7 @@ def test_reemitter_stops_outside_offboard() -> None:
 
 
 def test_stale_state_fallback_hover_with_one_statustext_per_interval() -> None:
-    gw, router, clock = make()
+    gw, router, clock = make(fallback="hover")
     telemetry(router, z=-5.0)
     clock.t += 0.3
     for _ in range(20):
@@ -383,6 +395,7 @@ def test_param_requests_for_the_gateway_are_answered_and_not_forwarded() -> None
 
 def test_param_set_applies_live_persists_and_refuses_with_the_reason(tmp_path: Path) -> None:
     router, clock = FakeRouter(), Clock()
+    router.clock = clock
     gw = Gateway(GatewayConfig(), router, [router.link], clock=clock,  # type: ignore[arg-type]
                  param_file=tmp_path / "params.yaml")
     telemetry(router, z=-7.5, vz=0.0)
@@ -508,6 +521,8 @@ def test_online_hover_estimate_from_an_offboard_hover(tmp_path: Path) -> None:
         router.vehicle_frame(VEH.attitude_encode(1, 0, 0, 0, 0, 0, 0))
         if i % 50 == 0:
             router.vehicle_frame(VEH.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_IN_AIR))
+        if i % 5 == 0:                                    # the estimator is fed at the housekeeping tick
+            router.tick(HOUSEKEEPING_PERIOD_S)
     assert gw.hover.source == "estimate" and gw.filter.hover_thrust == pytest.approx(0.46, abs=1e-3)
     assert any(t.startswith("altguard: hover est 0.46") for t in texts(router))
     gw.close()
@@ -537,6 +552,7 @@ def test_tlog_records_both_directions_and_own_frames(tmp_path: Path) -> None:
 
 def test_no_tlog_keeps_the_flight_log_only(tmp_path: Path) -> None:
     router, clock = FakeRouter(), Clock()
+    router.clock = clock
     gw = Gateway(GatewayConfig(), router, [router.link], log_dir=tmp_path, clock=clock, tlog=False)  # type: ignore[arg-type]
     gw.close()
     assert gw.tlog is None and list(tmp_path.glob("*.tlog")) == [] and list(tmp_path.glob("gateway-flight-*.csv"))

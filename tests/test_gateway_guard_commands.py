@@ -261,6 +261,7 @@ def test_floor_band_for_takeoff_heights() -> None:
 
 def test_the_gateway_wires_the_guards_live_modes_and_status() -> None:
     router, now = FakeRouter(), [100.0]
+    router.clock = lambda: now[0]
     gw = Gateway(GatewayConfig(), router, [router.link], clock=lambda: now[0])  # type: ignore[arg-type]
     router.vehicle(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, 12, 129, 6 << 16, 4))
     router.vehicle(VEH.home_position_encode(0, 0, int(HOME_AMSL * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))

@@ -104,3 +104,29 @@ def test_landed_state_drives_airborne_and_expires() -> None:
     feed(s, MAV.local_position_ned_encode(10, 0, 0, -1, 0, 0, 0), 1.15)
     feed(s, MAV.attitude_encode(10, 0, 0, 0, 0, 0, 0), 1.15)
     assert s.vertical_state(1.2).airborne is False
+
+
+def test_latest_frame_slots_are_decoded_when_read_with_their_arrival_time() -> None:
+    """The router keeps only the last LOCAL_POSITION_NED / ATTITUDE(_QUATERNION) frame and its arrival time
+    in the state's slots; the state decodes them when read, the newest attitude message wins, a reboot in
+    time_boot_ms is counted, and the slots take only the vehicle's autopilot (named at its HEARTBEAT)."""
+    s = VehicleState(state_timeout=0.2)
+    slots = s.latest
+    assert all((slot.sysid, slot.compid) == (-1, -1) for slot in slots.values())
+    feed(s, heartbeat(), 0.0)
+    assert all((slot.sysid, slot.compid) == (1, 1) for slot in slots.values())
+    pos = MAV.local_position_ned_encode(5000, 1.0, 2.0, -5.0, 0.1, 0.2, -0.5).pack(MAV)
+    att = MAV.attitude_encode(5000, 0.1, 0.0, 0.0, 0, 0, 0).pack(MAV)
+    att_q = MAV.attitude_quaternion_encode(5000, 1.0, 0.0, 0.0, 0.0, 0, 0, 0).pack(MAV)
+    slots[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED].frame, slots[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED].t = pos, 1.00
+    slots[mavlink.MAVLINK_MSG_ID_ATTITUDE].frame, slots[mavlink.MAVLINK_MSG_ID_ATTITUDE].t = att, 1.02
+    slots[mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION].frame, slots[mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION].t = att_q, 1.01
+    assert s.position_t == 1.00 and s.position.z == -5.0 and s.attitude_t == 1.02
+    assert math.isclose(s.attitude.roll, 0.1, rel_tol=1e-6)               # ATTITUDE came after the quaternion
+    assert s.fresh(1.15) and not s.fresh(1.21)                            # ages from arrival, not from reading
+    assert s.vertical_state(1.1).z_m == -5.0
+    before = s.appearances
+    slots[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED].frame = MAV.local_position_ned_encode(
+        10, 0, 0, -1.0, 0, 0, 0).pack(MAV)                                # time_boot_ms went back: a reboot
+    slots[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED].t = 2.0
+    assert s.poll() is True and s.appearances == before + 1 and s.position.z == -1.0

@@ -129,6 +129,32 @@ def test_udpin_remembers_every_peer_and_their_sysids() -> None:
         b.close()
 
 
+@pytest.mark.parametrize("stamped", [True, False])
+def test_udp_arrival_time_is_when_the_datagram_arrived_not_when_it_was_read(stamped: bool) -> None:
+    """With kernel timestamps a datagram that waited in the socket's backlog is known for as old as it is;
+    without them, the read time is taken once, before the backlog is processed."""
+    link = open_link("udpin:127.0.0.1:0", "vehicle")
+    s = udp_sock()
+    try:
+        if stamped:
+            assert link.stamp_arrivals()
+        sent_t = time.monotonic()
+        s.sendto(hb(), link.local_address)
+        s.sendto(hb(seq=1), link.local_address)
+        wait_until(lambda: time.monotonic() - sent_t > 0.3, 5, what="the datagrams to wait in the backlog")
+        read_t = time.monotonic()
+        select.select([link.fileno()], [], [], 5)
+        arrivals = [link.arrival_t for _peer, _raws in link.read_raw()]
+        assert len(arrivals) == 2
+        if stamped:
+            assert all(sent_t - 0.01 <= t < sent_t + 0.1 for t in arrivals), (sent_t, arrivals)
+        else:
+            assert all(t >= read_t for t in arrivals)
+    finally:
+        link.close()
+        s.close()
+
+
 def test_udpin_garbage_counted_and_not_a_peer() -> None:
     link = open_link("udpin:127.0.0.1:0")
     s = udp_sock()

@@ -443,3 +443,22 @@ def _read_some(fd: int) -> bytes:
         return os.read(fd, 1000)
     except BlockingIOError:
         return b""
+
+
+def test_latest_frame_slot_keeps_the_last_frame_of_its_source_with_the_arrival_time() -> None:
+    from gateway.mavlink.router import LatestFrame
+    h = Harness(n_gcs=1)
+    slot = LatestFrame()
+    slot.sysid, slot.compid = VEHICLE, 1
+    h.router.add_latest(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, slot)
+    h.start()
+    try:
+        v = h.client(h.vehicle_link, VEHICLE)
+        a = h.client(h.gcs_links[0], GCS_A)
+        ours, other_component = system_time(VEHICLE, 1), enc(VEHICLE, 2).system_time_encode(0, 2).pack(enc(VEHICLE, 2))
+        before = time.monotonic()
+        v.send(ours, other_component)
+        a.recv_until(other_component)                        # both forwarded as ever
+        assert slot.frame == ours and before - 0.01 <= slot.t <= time.monotonic()
+    finally:
+        h.close()

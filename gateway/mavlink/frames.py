@@ -201,6 +201,19 @@ def full_payload(frame: bytes, header: FrameHeader) -> bytes:
     return p
 
 
+def frame_payload(frame: bytes) -> bytes:
+    """`full_payload` of a complete frame without building its FrameHeader (v1 or v2)."""
+    if frame[0] == STX_V2:
+        start, msgid = HEADER_LEN_V2, frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    else:
+        start, msgid = HEADER_LEN_V1, frame[5]
+    p = frame[start:start + frame[1]]
+    info = MESSAGES.get(msgid)
+    if info is not None and len(p) < info.max_len:
+        p += bytes(info.max_len - len(p))
+    return p
+
+
 def _payload_byte(frame: bytes, header: FrameHeader, ofs: int) -> int | None:
     if ofs < 0:
         return None

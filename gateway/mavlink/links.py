@@ -31,10 +31,13 @@ from __future__ import annotations
 
 import errno
 import logging
+import math
 import os
 import re
 import select
 import socket
+import struct
+import sys
 import termios
 import time
 import tty
@@ -51,6 +54,9 @@ READ_BATCH = 64            # datagrams / reads per read_raw() call, so one busy 
 RECONNECT_MIN_S = 0.25
 RECONNECT_MAX_S = 5.0
 DEFAULT_BAUD = 57600
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)   # Linux's value; Python does not export it
+_TIMESPEC = struct.Struct("@qq")                           # struct timespec: tv_sec, tv_nsec
+_TIMESTAMP_SPACE = socket.CMSG_SPACE(_TIMESPEC.size)
 DEFAULT_PEER_IDLE_S = 10.0  # a udpin peer silent this long is forgotten (GCSs send a HEARTBEAT every second)
 DEFAULT_MAX_PEERS = 16      # peers per multi-peer link; a new one beyond this replaces the longest idle
 
@@ -224,6 +230,7 @@ class Link:
         self.max_peers = DEFAULT_MAX_PEERS
         self.rate_hz = 0.0                            # frames/s per peer (token bucket); 0: no limit
         self.rate_burst = 0.0                         # frames a peer may send at once
+        self.arrival_t = -math.inf                    # monotonic s the batch read_raw last yielded arrived
         self.gate: VehicleGate | None = None          # the vehicle link: its one peer is chosen by the gate
         self.claims: IdentityClaims | None = None     # GCS links: identities their peers may not use
 
@@ -316,6 +323,10 @@ class Link:
         """
         raise NotImplementedError
 
+    def stamp_arrivals(self) -> bool:
+        """Take `arrival_t` from the kernel's receive time where the link can; False: the read time is used."""
+        return False
+
     def read(self) -> list[tuple[FrameHeader, bytes]]:
         """Drain available input as (header, frame) pairs. Never blocks."""
         return [(parse_header(f), f) for _peer, raws in self.read_raw() for f, _m, _s, _i in raws]
@@ -373,6 +384,7 @@ class UdpLink(Link):
             raise LinkError(f"{spec.url}: {what}: {e.strerror or e}") from None
         sock.setblocking(False)
         self.sock = sock
+        self._recv = sock.recvfrom
         self._splitter = FrameSplitter(stream=False)
         self._peers: dict[object, Peer] = {}
         self._fixed: Peer | None = None
@@ -390,6 +402,27 @@ class UdpLink(Link):
     def fileno(self) -> int:
         return self.sock.fileno()
 
+    def stamp_arrivals(self) -> bool:
+        """Take each datagram's arrival time from the kernel (SO_TIMESTAMPNS, Linux) instead of the read
+        time, so that datagrams that waited in the socket's backlog are known for as old as they are.
+        Return False where the OS does not offer it (the read time is used)."""
+        if not sys.platform.startswith("linux"):
+            return False
+        self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        self._recv = self._recv_stamped
+        return True
+
+    def _recv_stamped(self, bufsize: int) -> tuple[bytes, object]:
+        """recvfrom that also sets `arrival_t` from the kernel's receive time (CLOCK_REALTIME, mapped to
+        the monotonic clock with the offset read now; never later than now)."""
+        data, ancillary, _flags, addr = self.sock.recvmsg(bufsize, _TIMESTAMP_SPACE)
+        for level, kind, raw in ancillary:
+            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= _TIMESPEC.size:
+                sec, nsec = _TIMESPEC.unpack_from(raw)
+                now = time.monotonic()
+                self.arrival_t = min(now, sec + nsec * 1e-9 - (time.time() - now))
+        return data, addr
+
     def read_raw(self) -> Iterator[RawBatch]:
         sock = self.sock
         sp = self._splitter
@@ -400,11 +433,12 @@ class UdpLink(Link):
         bad0 = sp.malformed
         unk0 = sp.unknown_msgid
         nbytes = nframes = 0
-        now = time.monotonic()
+        now = self.arrival_t = time.monotonic()      # the read time, before any backlog is processed
+        recv = self._recv
         try:
             for _ in range(READ_BATCH):
                 try:
-                    data, addr = sock.recvfrom(65536)
+                    data, addr = recv(65536)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:  # e.g. ICMP port unreachable reported on the socket: nothing to read
@@ -607,6 +641,7 @@ class _StreamLink(Link):
     def read_raw(self) -> Iterator[RawBatch]:
         out: list[RawBatch] = []
         for fd, events in self._ep.poll(0):
+            self.arrival_t = time.monotonic()         # the read time, before the reads are processed
             self._on_event(fd, events, out)
             yield from out
             out.clear()

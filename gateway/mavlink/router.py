@@ -18,6 +18,9 @@ Routing (mavlink-router's rules, with one vehicle link and any number of GCS lin
 Hooks, looked up by msgid (one dict lookup per frame; frames of other ids pay nothing more):
 
 * observers ``fn(link, header, frame)``, per direction, see a frame before it is forwarded;
+* latest-frame slots (`add_latest`, vehicle link only) keep the last frame of a message id from the
+  slot's source and its arrival time, with no call and no decoding: the cost of an observed telemetry
+  message is two stores;
 * an admission ``admit(frame, msgid) -> bool`` per link (`set_admission`: the signing gate of a GCS link with a
   key) sees each frame first; False drops it. A link without one pays a None test per frame;
 * guards ``fn(link, header, frame) -> bytes | None`` (GCS -> vehicle) may replace the frame or drop it
@@ -42,6 +45,7 @@ through call_soon, which is thread-safe; stop() is safe from any thread and from
 from __future__ import annotations
 
 import gc
+import math
 import logging
 import os
 import selectors
@@ -57,6 +61,24 @@ log = logging.getLogger("gateway.mavlink.router")
 
 Observer = Callable[[Link, FrameHeader, bytes], None]
 Guard = Callable[[Link, FrameHeader, bytes], "bytes | None"]
+
+
+class LatestFrame:
+    """The last frame of one message id from one vehicle component, and its arrival time; kept by the
+    router for `Router.add_latest` without decoding it (the reader decodes when it needs the values).
+
+    frame: the frame as it arrived (None: none yet). t: its arrival time (monotonic s: the link's
+    `arrival_t`, the kernel's receive time where the link has it). sysid, compid: the only source taken
+    (-1: none, so nothing is taken until the reader names its vehicle).
+    """
+
+    __slots__ = ("frame", "t", "sysid", "compid")
+
+    def __init__(self) -> None:
+        self.frame: bytes | None = None
+        self.t = -math.inf
+        self.sysid = -1
+        self.compid = -1
 
 
 class VehicleSink(Protocol):
@@ -116,6 +138,7 @@ class Router:
 
     def __init__(self, vehicle: Link, gcs_links: list[Link]) -> None:
         self.vehicle = vehicle
+        vehicle.stamp_arrivals()          # the vehicle's telemetry ages from when it arrived, backlog or not
         self.gcs_links = list(gcs_links)
         self.links = [vehicle, *self.gcs_links]
         self._observers_up: dict[int, list[Observer]] = {}     # from the vehicle
@@ -127,6 +150,7 @@ class Router:
         self._timers: list[Timer] = []
         self._vehicle_sinks: list[VehicleSink] = []
         self._admissions: dict[int, Callable[[bytes, int], bool]] = {}
+        self._latest: dict[int, LatestFrame] = {}
         self._soon: deque[Callable[[], None]] = deque()
         self._stopping = False
         self._wake_r, self._wake_w = os.pipe()
@@ -150,6 +174,10 @@ class Router:
         table = self._observers_up if from_vehicle else self._observers_down
         table.setdefault(msgid, []).append(fn)
         self._rebuild_hooks()
+
+    def add_latest(self, msgid: int, slot: LatestFrame) -> None:
+        """Keep the last vehicle frame of `msgid` from (slot.sysid, slot.compid) in `slot` (add before run())."""
+        self._latest[msgid] = slot
 
     def add_vehicle_sink(self, sink: VehicleSink) -> None:
         """Feed `sink` every frame read from and sent to the vehicle link (add before run())."""
@@ -314,6 +342,7 @@ class Router:
         dest_sends = tuple(self._sender(d) for d in dests)
         sinks = tuple(self._vehicle_sinks) if from_vehicle else ()
         admit = self._admissions.get(id(link))
+        latest = self._latest if from_vehicle else {}
         clock = time.time
         router = self
 
@@ -325,6 +354,13 @@ class Router:
                 for frame, msgid, _sysid, info in raws:
                     if admit is not None and not admit(frame, msgid):
                         continue
+                    if latest:
+                        slot = latest.get(msgid)
+                        if slot is not None and (
+                                (frame[5], frame[6]) if frame[0] == STX_V2 else (frame[3], frame[4])) == (
+                                slot.sysid, slot.compid):
+                            slot.frame = frame
+                            slot.t = link.arrival_t
                     if hooks:
                         h = hooks.get(msgid)
                         if h is not None:

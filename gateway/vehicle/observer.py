@@ -2,8 +2,9 @@
 
 Router observers on the vehicle link (the router forwards these frames untouched):
 
-* telemetry (`gateway.vehicle.state.OBSERVED_MSGIDS`) feeds `VehicleState`; on the vehicle's
-  (re)appearance the gateway requests its telemetry rates (MAV_CMD_SET_MESSAGE_INTERVAL) and reads the
+* telemetry feeds `VehicleState`: HEARTBEAT, HOME_POSITION, GLOBAL_POSITION_INT and EXTENDED_SYS_STATE
+  frame by frame (`OBSERVED_MSGIDS`), LOCAL_POSITION_NED and ATTITUDE(_QUATERNION) through the router's
+  latest-frame slots (`LATEST_MSGIDS`: stored, decoded when read); on the vehicle's (re)appearance the gateway requests its telemetry rates (MAV_CMD_SET_MESSAGE_INTERVAL) and reads the
   vehicle parameters of its profile (`gateway.vehicle.profile.vehicle_param_names`);
 * PARAM_VALUE from the vehicle's autopilot feeds the profile, the climb-rate map (WPNAV_SPEED_UP/DN,
   WPNAV_ACCEL_Z), the hover thrust (MPC_THR_HOVER / MOT_THST_HOVER) and the thrust semantics;
@@ -18,8 +19,8 @@ vehicle's PARAM_VALUE; the held setpoint then becomes neutral (`HeldSetpoint.neu
 Filtering with the wrong meaning would let a vehicle through the ceiling, so the gateway follows the
 vehicle and, while the config disagrees, says so in a STATUSTEXT every `SEMANTICS_WARNING_PERIOD_S`.
 
-Hover thrust: the online estimate is fed with every LOCAL_POSITION_NED and the thrust the vehicle was last
-sent (under `thrust_semantics: thrust` only: a climb-rate demand says nothing of it). Times are the gateway's monotonic clock (s).
+Hover thrust: the online estimate is fed, at every housekeeping tick, with the newest LOCAL_POSITION_NED
+(if one arrived since the last tick) and the thrust the vehicle was last sent (under `thrust_semantics: thrust` only: a climb-rate demand says nothing of it). Times are the gateway's monotonic clock (s).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from gateway.safety.altitude_filter import AltitudeFilter
 from gateway.vehicle.climb_rate import VEHICLE_PARAMS as CLIMB_PARAMS, ClimbRateMap
 from gateway.vehicle.hover import HoverThrust
 from gateway.vehicle.profile import VehicleProfile, vehicle_param_names
-from gateway.vehicle.state import MAV_AUTOPILOT_PX4, MSG_LOCAL_POSITION_NED, OBSERVED_MSGIDS, VehicleState
+from gateway.vehicle.state import MAV_AUTOPILOT_PX4, OBSERVED_MSGIDS, VehicleState
 
 GUID_OPTIONS = "GUID_OPTIONS"
 GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3
@@ -77,8 +78,12 @@ class VehicleObserver:
         self.vehicle_semantics: str | None = None     # how the vehicle reads the thrust field, once known
         self._vehicle_speeds: dict[str, float] = {}   # WPNAV_SPEED_UP/DN (cm/s), WPNAV_ACCEL_Z (cm/s^2) read
         self._semantics_warned_t = -math.inf
+        self._appearances = state.appearances
+        self._sampled_t = -math.inf                   # arrival time of the position last fed to the estimator
         for msgid in OBSERVED_MSGIDS:
             router.add_observer(msgid, self._on_telemetry, from_vehicle=True)
+        for msgid, slot in state.latest.items():
+            router.add_latest(msgid, slot)
         router.add_observer(messages.COMMAND_ACK, self._on_command_ack, from_vehicle=True)
         router.add_observer(messages.PARAM_VALUE, self._on_param_value, from_vehicle=True)
         router.add_observer(messages.MISSION_ACK, lambda link, header, frame: mission.observe_vehicle_ack(
@@ -107,7 +112,13 @@ class VehicleObserver:
         return m
 
     def tick(self, now: float) -> None:
-        """Housekeeping: repeat unanswered interval and parameter requests, warn of a semantics mismatch."""
+        """Housekeeping: notice a reboot in the telemetry kept since the last tick, feed the hover estimator,
+        repeat unanswered interval and parameter requests, warn of a semantics mismatch."""
+        self.state.poll()
+        self._check_appeared(now)
+        if self.guard.semantics == "thrust" and self.state.position_t > self._sampled_t:
+            self._sampled_t = self.state.position_t
+            self._hover_sample(self._sampled_t)
         self.intervals.tick(now)
         self.vehicle_params.tick(now)
         self._warn_semantics(now)
@@ -142,14 +153,15 @@ class VehicleObserver:
 
     def _on_telemetry(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
         now = self.clock()
-        if self.state.observe(header.msgid, header.sysid, header.compid, frames.full_payload(frame, header), now):
-            self._appeared(now)
-        elif (header.msgid == MSG_LOCAL_POSITION_NED and self.guard.semantics == "thrust"
-              and (header.sysid, header.compid) == (self.state.sysid, self.state.compid)):
-            self._hover_sample(now)
+        self.state.observe(header.msgid, header.sysid, header.compid, frames.full_payload(frame, header), now)
+        self._check_appeared(now)
 
-    def _appeared(self, now: float) -> None:
-        """The vehicle (re)appeared: request its telemetry rates and read its parameters."""
+    def _check_appeared(self, now: float) -> None:
+        """If the vehicle (re)appeared since the last check (first sight, a new system, a reboot):
+        request its telemetry rates and read its parameters."""
+        if self.state.appearances == self._appearances:
+            return
+        self._appearances = self.state.appearances
         self.component.sysid = self.state.sysid
         rates = {MESSAGE_IDS[name]: hz for name, hz in self.config().gateway.message_rates_hz.items()}
         target = (self.state.sysid or 1, self.state.compid or 1)

@@ -11,8 +11,15 @@ names a real autopilot, i.e. not MAV_AUTOPILOT_INVALID):
 * GLOBAL_POSITION_INT (33): AMSL and relative altitude (m)
 * EXTENDED_SYS_STATE (245): landed state (on ground, in air, taking off, landing)
 
-Times are the receiver's monotonic clock (s). `fresh(now)` holds only while position/velocity and
-attitude are both younger than `state_timeout`; `vertical_state(now)` is then the filter's input.
+Times are the receiver's monotonic clock (s): for the frames the router keeps in `latest` (below) the
+datagram's arrival time (the kernel's receive time where the link has it), else the `now` given to
+`observe`. `fresh(now)` holds only while position/velocity and attitude are both younger than
+`state_timeout`; `vertical_state(now)` is then the filter's input.
+
+Lazy decoding: LOCAL_POSITION_NED, ATTITUDE and ATTITUDE_QUATERNION arrive at the telemetry rate and are
+read far less often, so the router keeps only the last frame of each and its arrival time
+(`latest`, `gateway.mavlink.router.LatestFrame`, filled for the vehicle's autopilot only); they are decoded
+when a value is read. A reboot seen in their time_boot_ms is noticed then, and counted in `appearances`.
 """
 
 from __future__ import annotations
@@ -21,7 +28,8 @@ import math
 import struct
 from dataclasses import dataclass
 
-from gateway.mavlink import messages
+from gateway.mavlink import frames, messages
+from gateway.mavlink.router import LatestFrame
 from gateway.safety.altitude_filter import VerticalState
 
 MSG_HEARTBEAT = messages.HEARTBEAT
@@ -32,9 +40,10 @@ MSG_GLOBAL_POSITION_INT = messages.GLOBAL_POSITION_INT
 MSG_HOME_POSITION = messages.HOME_POSITION
 MSG_EXTENDED_SYS_STATE = messages.EXTENDED_SYS_STATE
 
-#: Message ids this module decodes (the app observes these on the vehicle link).
-OBSERVED_MSGIDS = (MSG_HEARTBEAT, MSG_ATTITUDE, MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED,
-                   MSG_GLOBAL_POSITION_INT, MSG_HOME_POSITION, MSG_EXTENDED_SYS_STATE)
+#: Message ids this module decodes: the first three from the router's latest-frame slots (`latest`),
+#: the others observed frame by frame (`observe`).
+LATEST_MSGIDS = (MSG_LOCAL_POSITION_NED, MSG_ATTITUDE, MSG_ATTITUDE_QUATERNION)
+OBSERVED_MSGIDS = (MSG_HEARTBEAT, MSG_GLOBAL_POSITION_INT, MSG_HOME_POSITION, MSG_EXTENDED_SYS_STATE)
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = messages.MAV_AUTOPILOT_ARDUPILOTMEGA
 MAV_AUTOPILOT_INVALID = messages.MAV_AUTOPILOT_INVALID
@@ -120,10 +129,12 @@ class VehicleState:
         self.compid: int | None = None
         self.heartbeat: Heartbeat | None = None
         self.heartbeat_t = -math.inf
-        self.position: LocalPosition | None = None
-        self.position_t = -math.inf
-        self.attitude: Attitude | None = None
-        self.attitude_t = -math.inf
+        self.latest = {msgid: LatestFrame() for msgid in LATEST_MSGIDS}
+        self._decoded: dict[int, bytes | None] = dict.fromkeys(LATEST_MSGIDS)   # the slot frame last decoded
+        self._position: LocalPosition | None = None
+        self._position_t = -math.inf
+        self._attitude: Attitude | None = None
+        self._attitude_t = -math.inf
         self.home_z: float | None = None          # home in the local frame, NED z (m)
         self.home_amsl_m: float | None = None
         self.home_t = -math.inf
@@ -139,29 +150,18 @@ class VehicleState:
     # ------------------------------------------------------------------ input
 
     def observe(self, msgid: int, sysid: int, compid: int, payload: bytes, now: float) -> bool:
-        """Take one frame's zero-extended payload. Return True when the vehicle (re)appeared (first
-        HEARTBEAT, a HEARTBEAT after `reappear_gap` of silence, a new system id, or a reboot seen as
-        time_boot_ms going backwards): the caller then (re)requests its telemetry rates."""
+        """Take one frame's zero-extended payload (any of OBSERVED_MSGIDS and LATEST_MSGIDS). Return True
+        when the vehicle (re)appeared (first HEARTBEAT, a HEARTBEAT after `reappear_gap` of silence, a new
+        system id, or a reboot seen as time_boot_ms going backwards): the caller then (re)requests its
+        telemetry rates."""
         if msgid == MSG_HEARTBEAT:
             return self._heartbeat(sysid, compid, payload, now)
         if sysid != self.sysid or compid != self.compid:
             return False
         self.last_telemetry_t = now
-        if msgid == MSG_LOCAL_POSITION_NED:
-            boot_ms, x, y, z, vx, vy, vz = _LOCAL_POSITION.unpack_from(payload)
-            self.position = LocalPosition(x, y, z, vx, vy, vz)
-            self.position_t = now
-            return self._boot_time(boot_ms)
-        if msgid == MSG_ATTITUDE:
-            boot_ms, roll, pitch, yaw = _ATTITUDE.unpack_from(payload)
-            self.attitude = Attitude(roll, pitch, yaw)
-            self.attitude_t = now
-            return self._boot_time(boot_ms)
-        if msgid == MSG_ATTITUDE_QUATERNION:
-            boot_ms, w, x, y, z = _ATTITUDE_Q.unpack_from(payload)
-            self.attitude = Attitude(*quaternion_to_euler(w, x, y, z))
-            self.attitude_t = now
-            return self._boot_time(boot_ms)
+        if msgid in self.latest:
+            self._refresh()                    # older slot frames must not overwrite this one later
+            return self._take(msgid, payload, now)
         if msgid == MSG_HOME_POSITION:
             _lat, _lon, alt_mm, _x, _y, z = _HOME_POSITION.unpack_from(payload)
             self.home_z = z
@@ -177,6 +177,71 @@ class VehicleState:
             self.landed_t = now
         return False
 
+    def _take(self, msgid: int, payload: bytes, t: float) -> bool:
+        """Decode one LOCAL_POSITION_NED / ATTITUDE / ATTITUDE_QUATERNION payload that arrived at `t`;
+        True if its time_boot_ms shows a reboot."""
+        if msgid == MSG_LOCAL_POSITION_NED:
+            boot_ms, x, y, z, vx, vy, vz = _LOCAL_POSITION.unpack_from(payload)
+            self._position = LocalPosition(x, y, z, vx, vy, vz)
+            self._position_t = t
+        elif msgid == MSG_ATTITUDE:
+            boot_ms, roll, pitch, yaw = _ATTITUDE.unpack_from(payload)
+            self._attitude = Attitude(roll, pitch, yaw)
+            self._attitude_t = t
+        else:
+            boot_ms, w, x, y, z = _ATTITUDE_Q.unpack_from(payload)
+            self._attitude = Attitude(*quaternion_to_euler(w, x, y, z))
+            self._attitude_t = t
+        return self._boot_time(boot_ms)
+
+    def _refresh(self) -> bool:
+        """Decode the slot frames that arrived since they were last decoded, oldest first (so ATTITUDE and
+        ATTITUDE_QUATERNION: whichever arrived last wins); True if one shows a reboot."""
+        decoded = self._decoded
+        fresh = None
+        for msgid, slot in self.latest.items():
+            frame = slot.frame
+            if frame is not None and frame is not decoded[msgid]:
+                fresh = fresh or []
+                fresh.append((slot.t, msgid, frame))
+        if fresh is None:
+            return False
+        rebooted = False
+        for t, msgid, frame in sorted(fresh):
+            self._decoded[msgid] = frame
+            self.last_telemetry_t = max(self.last_telemetry_t, t)
+            rebooted = self._take(msgid, frames.frame_payload(frame), t) or rebooted
+        return rebooted
+
+    def poll(self) -> bool:
+        """Decode what the router kept since the last read; True if it shows a reboot (the vehicle
+        reappeared: the caller re-requests its rates, as for `observe`)."""
+        return self._refresh()
+
+    @property
+    def position(self) -> LocalPosition | None:
+        """The last LOCAL_POSITION_NED of the autopilot (NED m, m/s, local origin); None before one."""
+        self._refresh()
+        return self._position
+
+    @property
+    def position_t(self) -> float:
+        """When `position` arrived (monotonic s; -inf before one)."""
+        self._refresh()
+        return self._position_t
+
+    @property
+    def attitude(self) -> Attitude | None:
+        """The last attitude of the autopilot (rad), from ATTITUDE or ATTITUDE_QUATERNION; None before one."""
+        self._refresh()
+        return self._attitude
+
+    @property
+    def attitude_t(self) -> float:
+        """When `attitude` arrived (monotonic s; -inf before one)."""
+        self._refresh()
+        return self._attitude_t
+
     def _heartbeat(self, sysid: int, compid: int, payload: bytes, now: float) -> bool:
         custom_mode, mav_type, autopilot, base_mode, status, _ver = _HEARTBEAT.unpack_from(payload)
         if autopilot == MAV_AUTOPILOT_INVALID or mav_type in NON_VEHICLE_TYPES:
@@ -188,6 +253,8 @@ class VehicleState:
         if (sysid, compid) != (self.sysid, self.compid):
             self._forget()
         self.sysid, self.compid = sysid, compid
+        for slot in self.latest.values():
+            slot.sysid, slot.compid = sysid, compid
         self.heartbeat = Heartbeat(custom_mode, mav_type, autopilot, base_mode, status)
         self.heartbeat_t = now
         if appeared:
@@ -202,15 +269,19 @@ class VehicleState:
         return rebooted
 
     def _forget(self) -> None:
-        self.position = self.attitude = self.home_z = self.home_amsl_m = None
-        self.position_t = self.attitude_t = self.home_t = self.global_t = self.landed_t = -math.inf
+        for slot in self.latest.values():
+            slot.frame, slot.t = None, -math.inf
+        self._decoded = dict.fromkeys(LATEST_MSGIDS)
+        self._position = self._attitude = self.home_z = self.home_amsl_m = None
+        self._position_t = self._attitude_t = self.home_t = self.global_t = self.landed_t = -math.inf
         self.amsl_m = self.relative_alt_m = self.landed_state = self._boot_ms = None
 
     # ------------------------------------------------------------------ output
 
     def fresh(self, now: float) -> bool:
         """True while position/velocity and attitude are both younger than `state_timeout`."""
-        return now - self.position_t < self.state_timeout and now - self.attitude_t < self.state_timeout
+        self._refresh()
+        return now - self._position_t < self.state_timeout and now - self._attitude_t < self.state_timeout
 
     def stale_reason(self, now: float) -> str:
         """Why the state is not fresh (for STATUSTEXT and the flight log); '' when it is."""
@@ -233,14 +304,16 @@ class VehicleState:
 
     def last_vertical_state(self, now: float) -> VerticalState | None:
         """The filter's input from the last values of any age; None before position and attitude arrived."""
-        if self.position is None or self.attitude is None:
+        self._refresh()
+        position, attitude = self._position, self._attitude
+        if position is None or attitude is None:
             return None
         landed = self.landed_state if now - self.landed_t < self.landed_timeout else None
         return VerticalState(
-            z_m=self.position.z - (self.home_z or 0.0),
-            vz_mps=self.position.vz,
-            roll_rad=self.attitude.roll,
-            pitch_rad=self.attitude.pitch,
+            z_m=position.z - (self.home_z or 0.0),
+            vz_mps=position.vz,
+            roll_rad=attitude.roll,
+            pitch_rad=attitude.pitch,
             airborne=landed is not None and landed != MAV_LANDED_STATE_ON_GROUND,
             landing=landed == MAV_LANDED_STATE_LANDING,
         )
