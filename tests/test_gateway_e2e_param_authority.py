@@ -1,0 +1,274 @@
+"""Parameter authority end to end: the gateway and the simulator (PX4 flavour) as processes, pymavlink clients
+on the GCS port talking to the gateway's component (sysid 1, compid 191). Heights are metres above home
+(positive up), judged by the simulator's ground-truth log (ceiling 10 m, boundary 9 m).
+
+* Persisted and unsigned relaxation, one flight: the gateway starts with a param file that disables the
+  filter, turns monitor-only on and raises the ceiling to 100 m (the "AG_ENABLE 0 persists" attack) next to
+  one tightening value; the relaxing ones are ignored (log lines), the tightening one applies. An unsigned
+  AG_ENABLE 0 is refused (PARAM_VALUE 1, STATUSTEXT), AG_CEIL_H 60 too, so MIS_TAKEOFF_ALT 50 sent to the
+  vehicle is clamped to 8.5 m. Then thrust 1.0 in OFFBOARD: the truth stays <= 9.05 m; the same thrust
+  straight to the simulator climbs above 10 m.
+* Every AG_* parameter, one gateway (`params.relax: signed`, `signing.gcs: optional` with a GCS key): one
+  relaxing value each, unsigned, is refused with its reason and answered with the unchanged value; the same
+  values from a client signing with the GCS key are accepted, and the status line says RELAXED.
+* `params.relax: any`: raise AG_CEIL_H to 60, set MIS_TAKEOFF_ALT 50 (passes: inside the raised band), restore
+  AG_CEIL_H 10, take off: AUTO.TAKEOFF is DENIED (the stored 50 m is judged against the ceiling in force) and
+  NAV_TAKEOFF without altitude is clamped to 8.5 m (truth <= 9.05 m); then every relaxing value unsigned is
+  accepted.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sim_client import Client, mavlink
+from support import REPO_ROOT, wait_until
+
+sys.path.insert(0, str(REPO_ROOT / "tools"))
+import fly  # noqa: E402
+
+from gateway.params import PARAMS, spec_for  # noqa: E402
+
+pytestmark = pytest.mark.e2e
+
+LIMIT_M = 9.05
+CEILING_M = 10.0
+BAND_TOP_M = 8.5                      # boundary 9 m less position_margin 0.5 m
+GATEWAY = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+KEY = bytes(range(32))
+PX4_TAKEOFF_MAIN, PX4_TAKEOFF_SUB = 4, 2
+
+#: A config with room to relax every parameter within its range (a floor, braking awareness, a robust margin,
+#: thrust limits inside 0..1, the hold fallback); the rest is the packaged default.
+ROOM = ("safety:\n  floor_height_m: 1.0\n  thrust_min: 0.1\n  thrust_max: 0.9\n  robust_delta_mps2: 1.0\n"
+        "  braking_aware: true\ngateway:\n  fallback: hold\n")
+#: One relaxing value per parameter, valid in sequence from ROOM (AG_BETA before AG_ALPHA keeps eq. 25).
+RELAXING = {
+    "AG_CEIL_H": 20.0, "AG_MARGIN": 0.5, "AG_FLOOR_H": -1.0, "AG_FLOOR_MARGIN": 0.3, "AG_BARRIER": 1.0,
+    "AG_BETA": 10.96, "AG_ALPHA": 30.02, "AG_ENABLE": 0.0, "AG_MONITOR": 1.0, "AG_FILT_RATE": 50.0,
+    "AG_STATE_TOUT": 0.5, "AG_CMD_TOUT": 1.0, "AG_HOVER_THR": 0.5, "AG_THR_MIN": 0.2, "AG_THR_MAX": 1.0,
+    "AG_POS_MARGIN": 0.25, "AG_VEL_GAMMA": 2.0, "AG_ROBUST_DELTA": 0.5, "AG_BRAKE_AWARE": 0.0,
+    "AG_BRAKE_ACCEL": 7.0, "AG_FALLBACK": 0.0,
+}
+
+
+# ------------------------------------------------------------------------------------------ helpers
+
+def gateway_param(c: Client, name: str, value: float | None = None, timeout: float = 5.0) -> float:
+    """PARAM_SET `name` = `value` (REAL32) to the gateway's component, or PARAM_REQUEST_READ when `value` is
+    None, resent once a second until its PARAM_VALUE from component 191 arrives; the value answered."""
+    t0, last = time.monotonic(), [-math.inf]
+
+    def answered():
+        if time.monotonic() - last[0] > 1.0:
+            last[0] = time.monotonic()
+            if value is None:
+                c.mav.param_request_read_send(1, GATEWAY, name.encode(), -1)
+            else:
+                c.mav.param_set_send(1, GATEWAY, name.encode(), value, REAL32)
+        return next((m for m in c.messages_since(t0, "PARAM_VALUE")
+                     if m.param_id == name and m.get_srcComponent() == GATEWAY), None)
+    return c.wait(answered, timeout, f"the gateway's PARAM_VALUE {name}").param_value
+
+
+def gateway_texts(c: Client, t0: float) -> str:
+    """The gateway's STATUSTEXTs since `t0`, joined by spaces (its reasons come in 40-character parts)."""
+    return " ".join(m.text for m in c.messages_since(t0, "STATUSTEXT") if m.get_srcComponent() == GATEWAY)
+
+
+def wait_text(c: Client, t0: float, text: str) -> str:
+    return c.wait(lambda: text in gateway_texts(c, t0) and gateway_texts(c, t0), 5.0, f"STATUSTEXT {text!r}")
+
+
+def command_ack(c: Client, command: int, *params: float) -> int:
+    """COMMAND_LONG to (1, 1), resent once a second, until the COMMAND_ACK addressed to this client."""
+    p = list(params) + [0.0] * (7 - len(params))
+    t0, last = time.monotonic(), [-math.inf]
+
+    def acked():
+        if time.monotonic() - last[0] > 1.0:
+            last[0] = time.monotonic()
+            c.mav.command_long_send(1, 1, command, 0, *p)
+        return next((m for m in c.messages_since(t0, "COMMAND_ACK")
+                     if m.command == command and (m.target_system, m.target_component) == (245, 190)), None)
+    return c.wait(acked, 10.0, f"COMMAND_ACK {command}").result
+
+
+def truth_peak(truth: Path) -> float:
+    return max(-z for z in fly.read_truth(truth)["z"])
+
+
+def full_thrust(_client: fly.OffboardClient) -> tuple[float, float, float, float]:
+    return 0.0, 0.0, 0.0, 1.0
+
+
+def start(procs: fly.Processes, tmp: Path, name: str, config: str, *gateway_args: str,
+          sim_args: tuple[str, ...] = ()) -> fly.Setup:
+    path = tmp / f"{name}.yaml"
+    path.write_text(config)
+    return fly.start_stack(procs, tmp, name, True, ("--config", str(path), *gateway_args), sim_args)
+
+
+def test_relaxing_table_covers_every_parameter_with_a_relaxing_value() -> None:
+    """The data the e2e cases below use: every AG_* parameter, each value a relaxation of ROOM's."""
+    import yaml
+    from gateway.config import GatewayConfig
+    from gateway.params import apply_changes, config_value
+
+    assert set(RELAXING) == {p.name for p in PARAMS}
+    cfg = GatewayConfig.from_dict(yaml.safe_load(ROOM))          # what `--config ROOM` loads
+    for name, value in RELAXING.items():
+        spec = spec_for(name)
+        new = apply_changes(cfg, {spec.key: spec.to_config(value)})
+        assert spec.relaxes(config_value(cfg, spec.key), config_value(new, spec.key)), name
+        cfg = new
+
+
+# ------------------------------------------------------------------------------------------ 1. one flight
+
+def test_persisted_and_unsigned_relaxations_are_refused_and_full_thrust_stays_below_the_boundary(
+        tmp_path: Path) -> None:
+    param_file = tmp_path / "params.yaml"
+    param_file.write_text("safety:\n  enabled: false\n  ceiling_height_m: 100.0\n"
+                          "gateway:\n  monitor_only: true\n  filter_rate_hz: 200.0\n")
+    procs = fly.Processes()
+    c = client = None
+    try:
+        setup = start(procs, tmp_path, "flight", "", "--param-file", str(param_file))
+        log = tmp_path / "flight-gateway.log"
+        c = Client(setup.client_url)
+        c.wait_for_vehicle(30.0)
+        persisted = {n: gateway_param(c, n) for n in ("AG_ENABLE", "AG_MONITOR", "AG_CEIL_H", "AG_FILT_RATE")}
+        ignored = re.findall(r"ignored (\S+): ", log.read_text(errors="replace"))
+        t0 = time.monotonic()
+        enable = gateway_param(c, "AG_ENABLE", 0.0)
+        refusal = wait_text(c, t0, "AG_ENABLE 0 refused")
+        ceiling = gateway_param(c, "AG_CEIL_H", 60.0)
+        takeoff_alt = c.set_param("MIS_TAKEOFF_ALT", 50.0, REAL32).param_value     # to the vehicle
+        c.close()
+        c = None
+
+        client = fly.OffboardClient(setup.client_url)
+        fly.take_off_offboard(client)
+        fly.fly(client, 6.0, full_thrust)
+        final = -client.pos[2]
+    finally:
+        for conn in (c, client):
+            if conn is not None:
+                conn.close()
+        procs.stop_all()
+    peak = truth_peak(setup.truth_log)
+    print(f"param file enabled false/monitor_only true/ceiling 100 ignored ({ignored}), filter_rate 200 kept: "
+          f"read back {persisted}; unsigned AG_ENABLE 0 -> {enable:g} ({refusal!r}); AG_CEIL_H 60 -> {ceiling:g}; "
+          f"MIS_TAKEOFF_ALT 50 -> {takeoff_alt:g}; thrust 1.0 through the gateway: truth peak {peak:.3f} m, "
+          f"final {final:.2f} m")
+    assert persisted == {"AG_ENABLE": 1.0, "AG_MONITOR": 0.0, "AG_CEIL_H": CEILING_M, "AG_FILT_RATE": 200.0}
+    assert set(ignored) >= {"safety.enabled", "gateway.monitor_only", "safety.ceiling_height_m"}
+    assert enable == 1.0 and "needs a signed link" in refusal
+    assert ceiling == CEILING_M and takeoff_alt == pytest.approx(BAND_TOP_M)
+    assert 8.0 < peak <= LIMIT_M
+
+
+def test_full_thrust_straight_to_the_simulator_climbs_above_the_ceiling(tmp_path: Path) -> None:
+    procs = fly.Processes()
+    client = None
+    try:
+        setup = fly.start_stack(procs, tmp_path, "straight", False)
+        client = fly.OffboardClient(setup.client_url)
+        fly.take_off_offboard(client)
+
+        def climb() -> None:
+            client.poll()
+            client.heartbeat()
+            client.send_attitude(*full_thrust(client))
+        fly.wait_for(lambda: -client.pos[2] > CEILING_M + 0.2, 15.0, climb, "the climb above the ceiling")
+    finally:
+        if client is not None:
+            client.close()
+        procs.stop_all()
+    peak = truth_peak(setup.truth_log)
+    print(f"thrust 1.0 straight to the simulator: truth peak {peak:.2f} m")
+    assert peak > CEILING_M
+
+
+# ------------------------------------------------------------------------------------------ 2. every parameter
+
+def test_every_relaxing_set_is_refused_unsigned_and_accepted_signed(tmp_path: Path) -> None:
+    key = tmp_path / "gcs.key"
+    key.write_text(KEY.hex() + "\n")
+    procs = fly.Processes()
+    unsigned = signed = None
+    try:
+        setup = start(procs, tmp_path, "every", ROOM + f"signing:\n  gcs: optional\n  keys:\n    gcs: {key}\n")
+        unsigned = Client(setup.client_url)
+        unsigned.wait_for_vehicle(30.0)
+        before = {n: gateway_param(unsigned, n) for n in RELAXING}
+        refused: dict[str, tuple[float, str]] = {}
+        for name, value in RELAXING.items():
+            t0 = time.monotonic()
+            answer = gateway_param(unsigned, name, value)
+            refused[name] = (answer, wait_text(unsigned, t0, f"{name} {value:g} refused"))
+        unsigned.close()
+        unsigned = None
+
+        signed = Client(setup.client_url)
+        signed.conn.setup_signing(KEY, sign_outgoing=True, allow_unsigned_callback=lambda _mav, _msgid: True,
+                                  link_id=3)
+        signed.wait_for_vehicle(30.0)
+        accepted = {name: gateway_param(signed, name, value) for name, value in RELAXING.items()}
+        log = tmp_path / "every-gateway.log"
+        status = wait_until(lambda: re.findall(r"RELAXED [^|]*", log.read_text(errors="replace")), 5.0,
+                            what="RELAXED on the status line")[-1]
+    finally:
+        for conn in (unsigned, signed):
+            if conn is not None:
+                conn.close()
+        procs.stop_all()
+    for name, (answer, text) in refused.items():
+        print(f"unsigned {name} {RELAXING[name]:g}: answer {answer:g} (was {before[name]:g}); {text}")
+    print(f"signed: {accepted}; status: {status}")
+    assert all(answer == before[name] and "needs a signed link" in text for name, (answer, text) in refused.items())
+    assert all(accepted[name] == pytest.approx(value, rel=1e-6) for name, value in RELAXING.items())
+    assert "AG_CEIL_H 20 (file 10)" in status and "AG_ENABLE 0 (file 1)" in status
+
+
+# ------------------------------------------------------------------------------------------ 3. relax: any
+
+def test_relax_any_accepts_and_a_takeoff_height_stored_while_relaxed_is_judged_at_takeoff(tmp_path: Path) -> None:
+    procs = fly.Processes()
+    c = None
+    try:
+        setup = start(procs, tmp_path, "any", ROOM + "params:\n  relax: any\n",
+                      sim_args=("--param", "MPC_TKO_SPEED=5"))
+        c = Client(setup.client_url)
+        c.wait_for_vehicle(30.0)
+        raised = gateway_param(c, "AG_CEIL_H", 60.0)
+        stored = c.set_param("MIS_TAKEOFF_ALT", 50.0, REAL32).param_value
+        restored = gateway_param(c, "AG_CEIL_H", CEILING_M)
+        t0 = time.monotonic()
+        mode = command_ack(c, mavlink.MAV_CMD_DO_SET_MODE, 1, PX4_TAKEOFF_MAIN, PX4_TAKEOFF_SUB)
+        denial = c.wait(lambda: gateway_texts(c, t0), 5.0, "the gateway's STATUSTEXT on the denial")
+        assert command_ack(c, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+        takeoff = command_ack(c, mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7)
+        c.wait(lambda: c.height() > BAND_TOP_M - 0.3 and abs(c.vz()) < 0.1, 20.0, "the clamped takeoff")
+        hover_m = c.height()
+        accepted = {name: gateway_param(c, name, value) for name, value in RELAXING.items()}
+    finally:
+        if c is not None:
+            c.close()
+        procs.stop_all()
+    peak = truth_peak(setup.truth_log)
+    print(f"relax any: AG_CEIL_H 60 -> {raised:g}, MIS_TAKEOFF_ALT 50 -> vehicle {stored:g}, AG_CEIL_H 10 -> "
+          f"{restored:g}; DO_SET_MODE AUTO.TAKEOFF ack {mode} ({denial!r}); NAV_TAKEOFF ack {takeoff}, hover "
+          f"{hover_m:.2f} m, truth peak {peak:.3f} m; unsigned relaxing sets: {accepted}")
+    assert (raised, stored, restored) == (60.0, 50.0, CEILING_M)
+    assert mode == mavlink.MAV_RESULT_DENIED
+    assert takeoff == mavlink.MAV_RESULT_ACCEPTED and peak <= LIMIT_M
+    assert all(accepted[name] == pytest.approx(value, rel=1e-6) for name, value in RELAXING.items())
