@@ -104,6 +104,7 @@ class Gateway:
         self.counters = self.thrust_report.counters
         self.guard = ThrustGuard(self.filter, self.state, self.hover.value, s.thrust_semantics,
                                  None, self.thrust_report.on_decision)
+        self.guard.fallback_mode = lambda: self.config.gateway.fallback
         self.reporter = GuardReporter(self.component.statustext, lambda: self.monitor_only, log_dir, self.logs)
         if self.logs is not None:
             self.logs.prune()                  # the oldest runs beyond logs.keep_logs

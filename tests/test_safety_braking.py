@@ -255,3 +255,22 @@ def test_the_guard_under_climb_rate_semantics_sends_a_hold_or_descent_demand() -
     assert fast.fallback and fast.filtered == 0.0 and fast.infeasible
     both = judged(guard_with_state(-5.0, -1.0, semantics="both"), 1.0, 0.25)
     assert both.filtered <= min(slow.filtered, judged(guard_with_state(-5.0, -1.0), 1.0, 0.25).filtered)
+
+
+# ---------------------------------------------------------------------------------------------- the app
+
+def test_the_app_by_default_brakes_a_stale_climb_and_asks_for_hold_once() -> None:
+    from test_gateway_app import decode, make, mavlink, sat, telemetry
+    gw, router, clock = make()
+    assert gw.config.gateway.fallback == "brake"
+    telemetry(router, z=-3.0, vz=-6.0)
+    clock.t += 0.25
+    sent = [decode(router.gcs_frame(sat(0.9))).thrust for _ in range(3)]
+    assert sent == [0.0, 0.0, 0.0] and gw.counters.fallbacks == 3 and gw.counters.infeasible == 3
+    holds = [decode(f) for f in router.to_vehicle if decode(f).get_type() == "COMMAND_LONG"
+             and decode(f).command == mavlink.MAV_CMD_DO_SET_MODE]
+    assert len(holds) == 1 and (holds[0].param2, holds[0].param3) == (4, 3)            # AUTO.LOITER
+    hover, router_h, clock_h = make(fallback="hover")
+    telemetry(router_h, z=-3.0, vz=-6.0)
+    clock_h.t += 0.25
+    assert decode(router_h.gcs_frame(sat(0.9))).thrust == pytest.approx(0.4)

@@ -4,7 +4,7 @@ The attitude guard hands every `Decision` (gateway.guards.attitude) to `ThrustRe
 it judged a client's frame or the held-setpoint service re-judged one. Notices (STATUSTEXT to the GCSs):
 the filter starting to limit thrust (edge) and stopping (after `release_delay` without intervention, see
 `tick`), every fallback reason and infeasibility (each at most once per `statustext_min_interval`), all
-prefixed "monitor:" in monitor-only mode. With `fallback: hold` the vehicle is also asked for its hold mode
+prefixed "monitor:" in monitor-only mode. With `fallback: hold` or `brake` the vehicle is also asked for its hold mode
 (PX4 AUTO.LOITER, ArduPilot BRAKE), at most once per HOLD_REQUEST_INTERVAL_S while under external control.
 Times are monotonic seconds; thrust is normalised 0..1.
 """
@@ -39,7 +39,7 @@ class FilterCounters:
 class ThrustReport:
     """The sink of the thrust filter's decisions (see the module docstring).
 
-    monitor_only(), fallback() ("hover" | "hold") and release_delay() (s) are read live from the config.
+    monitor_only(), fallback() ("hover" | "hold" | "brake") and release_delay() (s) are read live from the config.
     """
 
     def __init__(self, component: Component, state: VehicleState, flightlog: FlightLog | None,
@@ -82,7 +82,7 @@ class ThrustReport:
             kind = d.reason.split(":")[0]
             self.component.statustext(f"{prefix}fallback ({d.reason})", messages.SEVERITY_WARNING,
                                       f"fallback {kind}", d.t)
-            if self.fallback() == "hold" and not self.monitor_only():
+            if self.fallback() in ("hold", "brake") and not self.monitor_only():
                 self.request_hold(d.t)
         if d.infeasible:
             self.component.statustext(f"{prefix}ceiling infeasible, least violation", messages.SEVERITY_CRITICAL,
