@@ -33,6 +33,7 @@ from gateway.mavlink.signing import SigningSettings
 from gateway.params import RELAX_MODES, check_config, check_ranges
 from gateway.mavlink.vehicle_peer import LinkSettings
 from gateway.safety.config import ConfigError, SafetyConfig
+from gateway.textfile import read_text_file
 
 DEFAULT_CONFIG_PATH = Path(str(resources.files("gateway") / "data" / "gateway.yaml"))
 
@@ -221,11 +222,12 @@ class GatewayConfig:
 def load_config(path: str | Path | None = None) -> GatewayConfig:
     """Load and validate a gateway YAML file (default: the packaged `gateway/data/gateway.yaml`).
 
-    Raises ConfigError naming the key (or the file, if it cannot be read or parsed) and the reason.
+    Raises ConfigError naming the key (or the file, if it cannot be read or parsed, is not a regular file,
+    is larger than 1 MB or not UTF-8: gateway.textfile) and the reason.
     """
     p = Path(path) if path is not None else DEFAULT_CONFIG_PATH
     try:
-        text = p.read_text()
+        text = read_text_file(p)
     except OSError as e:
         raise ConfigError(str(p), f"cannot read the file: {e.strerror or e}") from None
     try:

@@ -72,6 +72,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import errno
 import os
 import struct
 import tempfile
@@ -85,6 +86,7 @@ import yaml
 from gateway.mavlink import messages
 from gateway.safety.barriers import GRAVITY_MPS2
 from gateway.safety.config import ConfigError
+from gateway.textfile import read_text_file
 
 if TYPE_CHECKING:
     from gateway.config import GatewayConfig
@@ -434,9 +436,10 @@ _HEADER = ("# altguard parameter overrides, written by the gateway when a GCS se
 
 
 def read_overrides(path: Path) -> dict[str, Any]:
-    """{"safety.alpha": 40.0, ...} from an overrides file; {} if it does not exist. Raises ConfigError."""
+    """{"safety.alpha": 40.0, ...} from an overrides file; {} if it does not exist. Raises ConfigError (also
+    for a file that is not a regular one, larger than 1 MB or not UTF-8: gateway.textfile)."""
     try:
-        text = path.read_text()
+        text = read_text_file(path)
     except FileNotFoundError:
         return {}
     except OSError as e:
@@ -485,8 +488,11 @@ def load_overrides(path: str | Path, config: GatewayConfig) -> GatewayConfig:
 
 def write_overrides(path: str | Path, config: GatewayConfig, keys: set[str] | frozenset[str]) -> None:
     """Write the values of `keys` in `config` to `path` atomically (temporary file in the same
-    directory, fsync, rename). Raises OSError."""
+    directory, fsync, rename). Raises OSError, also when `path` exists and is not a regular file (a device
+    or FIFO is never replaced by one)."""
     p = Path(path)
+    if os.path.lexists(p) and not p.is_file():
+        raise OSError(errno.EINVAL, f"{p} is not a regular file")
     p.parent.mkdir(parents=True, exist_ok=True)
     doc: dict[str, dict[str, Any]] = {}
     for key in sorted(keys):
