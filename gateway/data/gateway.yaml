@@ -63,3 +63,9 @@ params:                       # the AG_* parameters GCSs set live (component 191
   relax: signed               # who may relax a limit by PARAM_SET: signed (MAVLink 2 signed links only) | any | never;
                               # tightening is always allowed; persisted values that relax this file are ignored
   max_ceiling_m: 120.0        # m: the highest AG_CEIL_H (and AG_FLOOR_H) this file or a PARAM_SET may give
+
+logs:                         # the files under --log-dir (flight CSV, guards' CSV, tlog): gateway.logfiles
+  max_log_mb: 200             # MB: a file reaching this moves to NAME.old (replacing an older one) and begins again
+  keep_logs: 20               # runs kept in the log directory: older runs' files are deleted at start (0: keep all)
+  min_free_mb: 100            # MB: logging stops (one STATUSTEXT, LOG STOPPED on the status line) below this free
+  armed_only: false           # true: record only while the vehicle is armed
