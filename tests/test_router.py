@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import select
 import signal
 import socket
 import struct
@@ -460,5 +461,31 @@ def test_latest_frame_slot_keeps_the_last_frame_of_its_source_with_the_arrival_t
         v.send(ours, other_component)
         a.recv_until(other_component)                        # both forwarded as ever
         assert slot.frame == ours and before - 0.01 <= slot.t <= time.monotonic()
+    finally:
+        h.close()
+
+
+def test_a_giant_datagram_on_a_gcs_link_does_not_hold_up_the_vehicle_link() -> None:
+    """Fair reading: 1,000 guarded frames in one GCS datagram, then one vehicle frame: the vehicle frame is
+    handled within the first few turns, not after the 1,000; every GCS frame is still judged and forwarded."""
+    from gateway.mavlink.router import FRAMES_PER_TURN
+    h = Harness(n_gcs=1)
+    order: list[str] = []
+
+    def judge(link: Link, header: F.FrameHeader, frame: bytes) -> bytes:
+        order.append("gcs")
+        return frame
+
+    h.router.add_guard(mavlink.MAVLINK_MSG_ID_COMMAND_LONG, judge)
+    h.router.add_observer(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, lambda *a: order.append("vehicle"), from_vehicle=True)
+    h.start()
+    try:
+        v = h.client(h.vehicle_link, VEHICLE)
+        g = h.client(h.gcs_links[0], GCS_A)
+        giant = b"".join(command_long(GCS_A, VEHICLE, i % 200) for i in range(1000))
+        h.router.call_soon(lambda: (g.sock.sendto(giant, g.addr), v.sock.sendto(system_time(VEHICLE, 1), v.addr),
+                                    wait_until(lambda: select.select([h.vehicle_link.fileno()], [], [], 0)[0], 5)))
+        wait_until(lambda: order.count("gcs") == 1000 and "vehicle" in order, 10, what="every frame handled")
+        assert FRAMES_PER_TURN <= 64 and order.index("vehicle") <= FRAMES_PER_TURN     # 1,000 without fairness
     finally:
         h.close()

@@ -33,6 +33,10 @@ both ways, and change nothing: every batch of frames read from the vehicle (`rec
 link yields it, with the read time, Unix s) and every frame sent to the vehicle (`record(frame)`: forwarded
 GCS frames as guarded, the gateway's own frames). The tlog is one.
 
+Fair reading: a link's frames are handled at most FRAMES_PER_TURN per loop turn; the rest of a datagram
+waits in the link's backlog (and further datagrams in its socket) for the next turn, after the other links
+and the timers had theirs.
+
 An exception in an observer is counted and logged (at most once per second); in a guard it also DROPS
 the frame: a command that cannot be judged is not forwarded (fail safe). Timers (call_every) run in
 the same thread, scheduled on time.monotonic() without drift. run() calls gc.freeze() (process-wide)
@@ -69,16 +73,18 @@ class LatestFrame:
 
     frame: the frame as it arrived (None: none yet). t: its arrival time (monotonic s: the link's
     `arrival_t`, the kernel's receive time where the link has it). sysid, compid: the only source taken
-    (-1: none, so nothing is taken until the reader names its vehicle).
+    (-1: none, so nothing is taken until the reader names its vehicle). count: frames taken so far (the
+    stream's rate, for gateway.vehicle.streams).
     """
 
-    __slots__ = ("frame", "t", "sysid", "compid")
+    __slots__ = ("frame", "t", "sysid", "compid", "count")
 
     def __init__(self) -> None:
         self.frame: bytes | None = None
         self.t = -math.inf
         self.sysid = -1
         self.compid = -1
+        self.count = 0
 
 
 class VehicleSink(Protocol):
@@ -90,6 +96,10 @@ class VehicleSink(Protocol):
 
 TICK_PERIOD_S = 0.1          # link housekeeping (reconnects)
 MAX_SELECT_TIMEOUT_S = 0.1   # also bounds how late a stop Event set without stop() is noticed
+#: Frames one link may have handled per loop turn; the rest of a big datagram waits for the next turn (and
+#: further datagrams in the socket), so a flood or a giant datagram on one link delays the others' frames
+#: and the timers (the filter's re-emission) by one budget at most: about 1-2 ms of guarded frames.
+FRAMES_PER_TURN = 32
 
 
 class Timer:
@@ -151,6 +161,7 @@ class Router:
         self._vehicle_sinks: list[VehicleSink] = []
         self._admissions: dict[int, Callable[[bytes, int], bool]] = {}
         self._latest: dict[int, LatestFrame] = {}
+        self._backlogged: dict[int, Callable[[], None]] = {}     # id(link) -> its pump, while it has a backlog
         self._soon: deque[Callable[[], None]] = deque()
         self._stopping = False
         self._wake_r, self._wake_w = os.pipe()
@@ -274,14 +285,15 @@ class Router:
                 timeout = due - now
                 if timeout > MAX_SELECT_TIMEOUT_S:
                     timeout = MAX_SELECT_TIMEOUT_S
-                elif timeout < 0:
+                elif timeout < 0 or self._backlogged:
                     timeout = 0
+                served = []
                 for key, _mask in sel.select(timeout):
-                    try:
-                        key.data()
-                    except Exception:             # a bug or an unexpected OS error: keep routing
-                        self.link_errors += 1
-                        self._err_log("router: error while serving a link")
+                    served.append(key.data)
+                    self._serve(key.data)
+                for pump in tuple(self._backlogged.values()):
+                    if pump not in served:
+                        self._serve(pump)
                 if self._soon:
                     self._run_soon()
                 now = time.monotonic()
@@ -300,6 +312,13 @@ class Router:
         finally:
             sel.close()
             self._stopping = False     # a stop() that came before run() still stops it; run() again works
+
+    def _serve(self, handler: Callable[[], None]) -> None:
+        try:
+            handler()
+        except Exception:             # a bug or an unexpected OS error: keep routing
+            self.link_errors += 1
+            self._err_log("router: error while serving a link")
 
     @staticmethod
     def _advance(due: float, period: float, now: float) -> float:
@@ -346,50 +365,79 @@ class Router:
         clock = time.time
         router = self
 
+        backlog: deque[tuple[Peer, list]] = deque()      # frames read but not yet handled (fair reading)
+
         def pump() -> None:
+            budget = FRAMES_PER_TURN
+            while backlog and budget > 0:
+                peer, raws = backlog.popleft()
+                if len(raws) > budget:
+                    backlog.appendleft((peer, raws[budget:]))
+                    raws = raws[:budget]
+                budget -= len(raws)
+                handle(peer, raws)
+            if budget > 0:
+                batches = read_raw()
+                try:
+                    for peer, raws in batches:
+                        for sink in sinks:
+                            sink.record_batch(raws, clock())
+                        if len(raws) > budget:
+                            backlog.append((peer, raws[budget:]))
+                            raws = raws[:budget]
+                        budget -= len(raws)
+                        handle(peer, raws)
+                        if budget <= 0:
+                            break
+                finally:
+                    batches.close()
+            if backlog:
+                router._backlogged[id(link)] = pump
+            else:
+                router._backlogged.pop(id(link), None)
+
+        def handle(peer: Peer, raws: list) -> None:
             hooks = router._hooks_up if from_vehicle else router._hooks_down
-            for peer, raws in read_raw():
-                for sink in sinks:
-                    sink.record_batch(raws, clock())
-                for frame, msgid, _sysid, info in raws:
-                    if admit is not None and not admit(frame, msgid):
-                        continue
-                    if latest:
-                        slot = latest.get(msgid)
-                        if slot is not None and (
-                                (frame[5], frame[6]) if frame[0] == STX_V2 else (frame[3], frame[4])) == (
-                                slot.sysid, slot.compid):
-                            slot.frame = frame
-                            slot.t = link.arrival_t
-                    if hooks:
-                        h = hooks.get(msgid)
-                        if h is not None:
-                            frame = router._run_hooks(link, frame, h)
-                            if frame is None:
-                                continue
-                            if frame[0] == STX_V2:
-                                msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
-                            else:
-                                msgid = frame[5]
-                            info = MESSAGES.get(msgid)
-                    if info is None and not from_vehicle and router._unknown_guard is not None:
-                        frame = router._run_hooks(link, frame, ((), (router._unknown_guard,)))
+            for frame, msgid, _sysid, info in raws:
+                if admit is not None and not admit(frame, msgid):
+                    continue
+                if latest:
+                    slot = latest.get(msgid)
+                    if slot is not None and (
+                            (frame[5], frame[6]) if frame[0] == STX_V2 else (frame[3], frame[4])) == (
+                            slot.sysid, slot.compid):
+                        slot.frame = frame
+                        slot.t = link.arrival_t
+                        slot.count += 1
+                if hooks:
+                    h = hooks.get(msgid)
+                    if h is not None:
+                        frame = router._run_hooks(link, frame, h)
                         if frame is None:
                             continue
-                    if info is not None:
-                        ofs = info.target_system_ofs
-                        if ofs >= 0:
-                            if frame[0] == STX_V2:
-                                target = frame[10 + ofs] if ofs < frame[1] else 0
-                            else:
-                                target = frame[6 + ofs] if ofs < frame[1] else 0
-                            if target:
-                                router._route_targeted(link, peer, dests, frame, target)
-                                continue
-                    for send in dest_sends:
-                        send(frame)
-                    if multi and link.peer_count > 1:
-                        send_except(frame, peer)
+                        if frame[0] == STX_V2:
+                            msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+                        else:
+                            msgid = frame[5]
+                        info = MESSAGES.get(msgid)
+                if info is None and not from_vehicle and router._unknown_guard is not None:
+                    frame = router._run_hooks(link, frame, ((), (router._unknown_guard,)))
+                    if frame is None:
+                        continue
+                if info is not None:
+                    ofs = info.target_system_ofs
+                    if ofs >= 0:
+                        if frame[0] == STX_V2:
+                            target = frame[10 + ofs] if ofs < frame[1] else 0
+                        else:
+                            target = frame[6 + ofs] if ofs < frame[1] else 0
+                        if target:
+                            router._route_targeted(link, peer, dests, frame, target)
+                            continue
+                for send in dest_sends:
+                    send(frame)
+                if multi and link.peer_count > 1:
+                    send_except(frame, peer)
 
         return pump
 
