@@ -81,6 +81,7 @@ class FakeRouter:
         slot = self.latest.get(msgid)
         if slot is not None and (frame[5], frame[6]) == (slot.sysid, slot.compid):
             slot.frame, slot.t = frame, self.clock()
+            slot.count += 1
 
     def add_guard(self, msgid: int, fn: Callable) -> None:
         self.guards.setdefault(msgid, []).append(fn)

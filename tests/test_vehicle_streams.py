@@ -107,3 +107,50 @@ def test_counts_polled_from_a_latest_frame_slot_tell_a_slowed_stream_from_a_heal
     w.arrived(LPN, 4.099, 5)                         # back to 50 Hz
     assert w.slow(4.1) == {}
     assert LPN in w.slow(4.1 + 0.21)                 # stopped: noticed within 2 poll periods
+
+
+# ---------------------------------------------------------------------------------------------- in the gateway
+
+def test_the_gateway_requests_a_stream_that_stopped_again_with_a_notice() -> None:
+    """The app on a fake router: the vehicle streams LOCAL_POSITION_NED and ATTITUDE at 50 Hz and acks
+    every SET_MESSAGE_INTERVAL; LOCAL_POSITION_NED then stops (as if another GCS had stopped it)."""
+    from test_gateway_app import VEH, decode, make, mavlink
+
+    gw, router, clock = make()
+    acked = [0]
+
+    def interval_requests(since: int = 0) -> list:
+        return [m for m in map(decode, router.to_vehicle[since:]) if m.get_type() == "COMMAND_LONG"
+                and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+
+    def fly(seconds: float, position: bool = True) -> None:
+        end = clock.t + seconds
+        while clock.t < end - 1e-9:
+            step = round(clock.t * 1000)
+            if step % 1000 == 0:
+                router.vehicle_frame(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                                          129, 6 << 16, 4))
+            if position:
+                router.vehicle_frame(VEH.local_position_ned_encode(step, 0, 0, -2.0, 0, 0, 0))
+            router.vehicle_frame(VEH.attitude_encode(step, 0, 0, 0, 0, 0, 0))
+            if step % 100 == 0:
+                router.tick(0.1)
+            while acked[0] < len(interval_requests()):
+                acked[0] += 1
+                router.vehicle_frame(VEH.command_ack_encode(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 0, 0, 1, 191))
+            clock.t += 0.02
+
+    fly(3.0)
+    initial = interval_requests()
+    assert {int(m.param1) for m in initial} == {30, 32, 33, 242, 245}
+    assert LPN not in gw.observer.streams.slow(clock.t)
+    mark = len(router.to_vehicle)
+    fly(0.4, position=False)
+    again = [m for m in interval_requests(mark) if int(m.param1) == LPN]
+    assert len(again) == 1 and again[0].param2 == pytest.approx(20000.0)
+    notices = [m.text for m in map(decode, router.to_gcs) if m.get_type() == "STATUSTEXT"]
+    assert any("slow telemetry" in t and "LOCAL_POSITION_NED" in t for t in notices)
+    mark = len(router.to_vehicle)
+    fly(1.0, position=False)                              # still stopped: not again before retry_s
+    assert not [m for m in interval_requests(mark) if int(m.param1) == LPN]
+    assert gw.observer.streams.re_requests[LPN] == 1

@@ -8,6 +8,8 @@ Router observers on the vehicle link (the router forwards these frames untouched
   vehicle parameters of its profile (`gateway.vehicle.profile.vehicle_param_names`);
 * PARAM_VALUE from the vehicle's autopilot feeds the profile, the climb-rate map (WPNAV_SPEED_UP/DN,
   WPNAV_ACCEL_Z), the hover thrust (MPC_THR_HOVER / MOT_THST_HOVER) and the thrust semantics;
+* the requested streams' arrivals (frame by frame, or counted in the latest-frame slots at each tick) are
+  watched (`gateway.vehicle.streams`): one that slowed is requested again, with a notice;
 * COMMAND_ACK answers the gateway's own interval requests; MISSION_ACK tells the mission guard which
   upload the vehicle accepted.
 
@@ -44,6 +46,9 @@ from gateway.vehicle.climb_rate import VEHICLE_PARAMS as CLIMB_PARAMS, ClimbRate
 from gateway.vehicle.hover import HoverThrust
 from gateway.vehicle.profile import VehicleProfile, vehicle_param_names
 from gateway.vehicle.state import MAV_AUTOPILOT_PX4, OBSERVED_MSGIDS, VehicleState
+from gateway.vehicle.streams import StreamWatch
+
+_MESSAGE_NAMES = {msgid: name for name, msgid in MESSAGE_IDS.items()}
 
 GUID_OPTIONS = "GUID_OPTIONS"
 GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3
@@ -80,6 +85,8 @@ class VehicleObserver:
         self._semantics_warned_t = -math.inf
         self._appearances = state.appearances
         self._sampled_t = -math.inf                   # arrival time of the position last fed to the estimator
+        self.streams = StreamWatch()                  # the requested streams' arrivals: re-request when slow
+        self._slot_counts = dict.fromkeys(state.latest, 0)
         for msgid in OBSERVED_MSGIDS:
             router.add_observer(msgid, self._on_telemetry, from_vehicle=True)
         for msgid, slot in state.latest.items():
@@ -119,6 +126,7 @@ class VehicleObserver:
         if self.guard.semantics == "thrust" and self.state.position_t > self._sampled_t:
             self._sampled_t = self.state.position_t
             self._hover_sample(self._sampled_t)
+        self._watch_streams(now)
         self.intervals.tick(now)
         self.vehicle_params.tick(now)
         self._warn_semantics(now)
@@ -155,6 +163,25 @@ class VehicleObserver:
         now = self.clock()
         self.state.observe(header.msgid, header.sysid, header.compid, frames.full_payload(frame, header), now)
         self._check_appeared(now)
+        if (header.sysid, header.compid) == (self.state.sysid, self.state.compid):
+            self.streams.arrived(header.msgid, now)
+
+    def _watch_streams(self, now: float) -> None:
+        """Count the slot frames that arrived since the last tick; once the rate requests are done, request
+        the streams that slowed again (gateway.vehicle.streams), with a notice."""
+        for msgid, slot in self.state.latest.items():
+            if slot.count != self._slot_counts[msgid]:
+                self.streams.arrived(msgid, slot.t, slot.count - self._slot_counts[msgid])
+                self._slot_counts[msgid] = slot.count
+        if not self.intervals.done:
+            return
+        slow = self.streams.slow(now)
+        due = self.streams.due(now)
+        if due:
+            self.intervals.start(self.state.sysid or 1, self.state.compid or 1, due)
+            self.intervals.tick(now)
+            names = ", ".join(f"{_MESSAGE_NAMES[m]} {slow[m]:.1f} Hz" for m in due)
+            self.component.statustext(f"slow telemetry ({names}): requested again", SEVERITY_NOTICE, "streams", now)
 
     def _check_appeared(self, now: float) -> None:
         """If the vehicle (re)appeared since the last check (first sight, a new system, a reboot):
@@ -167,6 +194,7 @@ class VehicleObserver:
         target = (self.state.sysid or 1, self.state.compid or 1)
         self.intervals.start(*target, rates)
         self.intervals.tick(now)
+        self.streams.start({m: hz for m, hz in rates.items() if m in self.state.latest or m in OBSERVED_MSGIDS}, now)
         hb = self.state.heartbeat
         autopilot = hb.autopilot if hb else None
         self.profile.appeared(autopilot)
