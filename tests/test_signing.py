@@ -312,6 +312,7 @@ def test_required_drops_unsigned_bad_and_replayed_frames() -> None:
     assert out == [(good[0], True), (good[1], True)]
     assert gate.dropped == {"unsigned": 2, "bad_signature": 1, "replay": 1}
     assert notes == ["gcs: unsigned SET_ATTITUDE_TARGET dropped (signing required)",
+                     "gcs: unsigned HEARTBEAT dropped (signing required)",
                      "gcs: bad signature SET_ATTITUDE_TARGET dropped (signing required)",
                      "gcs: replay SET_ATTITUDE_TARGET dropped (signing required)"]
     assert "gcs sig ok 2 unsigned 2 bad 1 replay 1 drop 4" == gate.status()
@@ -352,10 +353,12 @@ def test_drop_notices_are_rate_limited_per_reason() -> None:
     notes: list[str] = []
     t = [0.0]
     router, link, _ = gate_on("required", notes, t)
-    route(router, link, *[thrust_frame(plain_mav())] * 3)
+    route(router, link, *[thrust_frame(plain_mav())] * 3, heartbeat(plain_mav()))
     t[0] = S.DROP_NOTICE_PERIOD_S + 0.1
     route(router, link, thrust_frame(plain_mav()))
-    assert len(notes) == 2
+    assert notes == ["gcs: unsigned SET_ATTITUDE_TARGET dropped (signing required)",
+                     "gcs: unsigned HEARTBEAT dropped (signing required)",
+                     "gcs: unsigned SET_ATTITUDE_TARGET dropped (signing required)"]
 
 
 # -------------------------------------------------------------------------------------------- vehicle
@@ -454,9 +457,17 @@ def test_setup_installs_gates_by_mode(tmp_path: Path) -> None:
     r.from_vehicle(heartbeat(signed_mav(key=OTHER, sysid=1, compid=1, timestamp=S.TimestampClock().next())))
     assert req.vehicle.vehicle_signs and req.vehicle.can_rewrite() and notes == []
     r = router()
-    nokey = S.setup(S.SigningSettings.from_dict({"gcs": "optional"}), r, PASS_IDS, notes.append)
-    r.from_vehicle(heartbeat(signed_mav(key=OTHER, sysid=1, compid=1)))
+    t = [100.0]
+    nokey = S.setup(S.SigningSettings.from_dict({"gcs": "optional"}), r, PASS_IDS, notes.append, lambda: t[0])
+    vmav = signed_mav(key=OTHER, sysid=1, compid=1)
+    r.from_vehicle(heartbeat(vmav))
     assert not nokey.vehicle.can_rewrite() and notes == [nokey.vehicle.notice()]
+    t[0] += S.VEHICLE_NOTICE_PERIOD_S - 0.1
+    r.from_vehicle(heartbeat(vmav))
+    assert len(notes) == 1
+    t[0] += 0.2
+    r.from_vehicle(heartbeat(vmav))                   # repeated while it holds, for GCSs that came later
+    assert notes == [nokey.vehicle.notice()] * 2
 
 
 def test_signing_section_of_the_gateway_config(tmp_path: Path) -> None:

@@ -43,6 +43,7 @@ from __future__ import annotations
 import enum
 import hashlib
 import hmac
+import math
 import re
 import time
 import weakref
@@ -69,7 +70,8 @@ TIMESTAMP_MAX = (1 << 48) - 1
 MAX_STREAMS = 64                           # streams remembered per verifier (the C library: 16)
 GATEWAY_LINK_ID = 191                      # link id of the frames the gateway signs (its component id)
 GCS_MODES = ("off", "optional", "required_for_control", "required")
-DROP_NOTICE_PERIOD_S = 10.0                # at most one notice per drop reason and link per period
+DROP_NOTICE_PERIOD_S = 10.0                # at most one notice per drop reason and message per period
+VEHICLE_NOTICE_PERIOD_S = 10.0             # "signing key needed" repeated this often while it holds
 
 
 class KeyFileError(ValueError):
@@ -289,7 +291,7 @@ class GcsGate:
 
     mode: "optional" | "required_for_control" | "required" (`GCS_MODES`; "off" installs no gate).
     pass_msgids: message ids the policy table classifies `pass` (required_for_control lets those through
-    unauthenticated). notify(text): says why frames are dropped, at most once per reason per
+    unauthenticated). notify(text): says why frames are dropped, at most once per reason and message per
     `DROP_NOTICE_PERIOD_S` of `clock()` (monotonic s). Counters: `verifier.counts` (every verdict) and
     `dropped` (reason -> frames dropped).
     """
@@ -306,7 +308,7 @@ class GcsGate:
         self.clock = clock
         self.dropped: Counter[str] = Counter()
         self._current: bytes | None = None
-        self._noticed: dict[str, float] = {}
+        self._noticed: dict[tuple[str, int], float] = {}
 
     def admit(self, frame: bytes, msgid: int) -> bool:
         """Verify `frame` (of `msgid`); True if it is to be routed. It becomes the current frame, the one
@@ -339,10 +341,10 @@ class GcsGate:
         if self.notify is None:
             return
         now = self.clock()
-        last = self._noticed.get(r.value)
+        last = self._noticed.get((r.value, msgid))
         if last is not None and now - last < DROP_NOTICE_PERIOD_S:
             return
-        self._noticed[r.value] = now
+        self._noticed[(r.value, msgid)] = now
         info = MESSAGES.get(msgid)
         name = info.name if info is not None else f"msgid {msgid}"
         self.notify(f"{self.name}: {r.value.replace('_', ' ')} {name} dropped (signing {self.mode})")
@@ -523,13 +525,20 @@ def setup(settings: SigningSettings, router: "Router", pass_msgids: Iterable[int
     """Make the gateway's signing from the settings, on `router` (before it runs): a gate on every GCS link
     that has a key (and, under a required mode, on every GCS link: one without a key authenticates nothing,
     so what it must authenticate is dropped: fail closed), and an observer of the vehicle's HEARTBEATs that
-    tells `Signing.vehicle` whether the vehicle signs (`notify` says what changes)."""
+    tells `Signing.vehicle` whether the vehicle signs (`notify` says what changes, and repeats a missing key
+    every `VEHICLE_NOTICE_PERIOD_S` of `clock()`)."""
     vkey = settings.key(router.vehicle.name)
     signing = Signing(VehicleSigning(Signer(vkey) if vkey is not None else None), [])
 
+    said = [-math.inf]
+
     def on_vehicle_heartbeat(_link: object, _header: object, frame: bytes) -> None:
         text = signing.vehicle.observe(frame)
+        now = clock()
+        if not text and signing.vehicle.notice() and now - said[0] >= VEHICLE_NOTICE_PERIOD_S:
+            text = signing.vehicle.notice()           # repeated, for GCSs that connect later
         if text and notify is not None:
+            said[0] = now
             notify(text)
 
     router.add_observer(messages.HEARTBEAT, on_vehicle_heartbeat, from_vehicle=True)

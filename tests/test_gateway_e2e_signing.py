@@ -1,0 +1,226 @@
+"""MAVLink 2 signing end to end: `sim-vehicle --signing-key` (signs its frames, refuses unsigned and badly signed
+ones, as ArduPilot does), the gateway, and signing clients (pymavlink `setup_signing`, MAVProxy's `signing`
+module with a passphrase). Heights come from the simulator's ground truth (ceiling 10 m, boundary 9 m).
+
+* With the vehicle key and `signing.gcs: required`: thrust 0.9 from a signing client is rewritten by the
+  filter, signed with the vehicle key and obeyed (peak <= 9.05 m, held near the boundary, nothing refused by
+  the vehicle); the same attack straight to the signing simulator climbs above 10 m. Then unsigned thrust
+  1.0 frames and replays of the client's own captured frames are all dropped by the gateway (its counters)
+  and none reaches the vehicle (the simulator refused nothing).
+* Without the vehicle key: the gateway says a key is needed and drops the setpoints it would have to keep
+  judging; the vehicle never gets one (its accepted-setpoint count stays 0) and never climbs.
+* MAVProxy: unsigned, its arm command is dropped by the gateway (`required_for_control`; counted, and said on
+  stderr and in a STATUSTEXT, which MAVProxy shows only from the component it targets); after
+  `signing key PASSPHRASE` the same command is accepted by the vehicle.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from gateway_e2e import HeadlessMavproxy
+from support import REPO_ROOT, wait_until
+
+sys.path.insert(0, str(REPO_ROOT / "tools"))
+import fly  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+
+pytestmark = pytest.mark.e2e
+
+PASSPHRASE = "altguard-signing-e2e"              # MAVProxy takes one word
+KEY = hashlib.sha256(PASSPHRASE.encode()).digest()     # MAVProxy's and QGC's key of the passphrase
+LIMIT_M = 9.05
+GATE_STATUS = re.compile(r"gcs sig ok (\d+) unsigned (\d+) bad (\d+) replay (\d+) drop (\d+)")
+
+
+def full_thrust(_client: fly.OffboardClient) -> tuple[float, float, float, float]:
+    return 0.0, 0.0, 0.0, 0.9
+
+
+def signing_client(url: str, key: bytes = KEY, link_id: int = 7) -> fly.OffboardClient:
+    """fly's offboard client, signing every frame; unsigned frames (the gateway's own) are still read."""
+    client = fly.OffboardClient(url)
+    client.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=lambda _mav, _msgid: True,
+                              link_id=link_id)
+    return client
+
+
+def texts(client: fly.OffboardClient) -> str:
+    """The STATUSTEXTs received, joined (texts over 50 characters come in chunks, in order)."""
+    return "".join(client.statustexts)
+
+
+def write_keys(tmp: Path) -> tuple[Path, Path]:
+    key_file = tmp / "vehicle.key"
+    key_file.write_text(KEY.hex() + "\n")
+    pass_file = tmp / "gcs.pass"
+    pass_file.write_text(PASSPHRASE + "\n")
+    return key_file, pass_file
+
+
+def last(log: Path, pattern: str) -> re.Match[str] | None:
+    """The last match of `pattern` in a process's log."""
+    matches = list(re.finditer(pattern, log.read_text(errors="replace")))
+    return matches[-1] if matches else None
+
+
+def sim_count(log: Path, name: str) -> int:
+    m = last(log, rf"\b{name}=(\d+)")
+    assert m is not None, f"no {name}= in {log}"
+    return int(m.group(1))
+
+
+def gate_counts(log: Path) -> tuple[int, ...] | None:
+    """(ok, unsigned, bad, replay, drop) of the GCS link's gate from the gateway's last status line."""
+    m = last(log, GATE_STATUS.pattern)
+    return tuple(int(g) for g in m.groups()) if m else None
+
+
+def peak_height(truth_log: Path) -> float:
+    time.sleep(1.2)                                     # the simulator flushes its truth log once a second
+    return max(-z for z in fly.read_truth(truth_log)["z"])
+
+
+def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path: Path) -> None:
+    key_file, pass_file = write_keys(tmp_path)
+    config = tmp_path / "gateway.yaml"
+    config.write_text(f"signing:\n  gcs: required\n  keys:\n    vehicle: {key_file}\n"
+                      f"  passphrases:\n    gcs: {pass_file}\n")
+    procs = fly.Processes()
+    client = attacker = None
+    try:
+        setup = fly.start_stack(procs, tmp_path, "signed", True, ("--config", str(config)),
+                                ("--signing-key", str(key_file)))
+        sim_log, gw_log = tmp_path / "signed-sim.log", tmp_path / "signed-gateway.log"
+        client = signing_client(setup.client_url)
+        fly.take_off_offboard(client)
+        fly.fly(client, 6.0, full_thrust)
+        client.poll()
+        peak = peak_height(setup.truth_log)
+        final = -client.pos[2]
+        print(f"signed thrust 0.9 through the gateway: peak {peak:.3f} m, final {final:.3f} m")
+        assert peak <= LIMIT_M
+        assert final > 8.5                                # the vehicle obeyed the rewritten, re-signed thrust
+        assert "limiting thrust" in texts(client)
+        signed = last(gw_log, r"vehicle sig SIGNS key signed (\d+)")
+        assert signed is not None and int(signed.group(1)) > 50
+        assert sim_count(sim_log, "badsig") == 0          # the vehicle refused nothing the gateway sent
+
+        # an attacker on the GCS port: unsigned thrust 1.0, then replays of the client's own frames
+        captured = []
+        for _ in range(50):
+            msg = client.mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.9)
+            frame = msg.pack(client.mav)                  # signed by the client, sent by it once
+            client.conn.write(frame)
+            captured.append(frame)
+        attacker = mavutil.mavlink_connection(setup.client_url, source_system=245, source_component=190)
+        gate0 = wait_until(lambda: gate_counts(gw_log), 5.0, what="the gateway's status line")
+        badsig0 = sim_count(sim_log, "badsig")
+        for _ in range(100):
+            attacker.mav.set_attitude_target_send(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 1.0)
+        for frame in captured:
+            attacker.write(frame)
+        expected = (gate0[1] + 100, gate0[3] + 50, gate0[4] + 150)
+
+        def counted() -> bool:
+            got = gate_counts(gw_log)
+            return got is not None and (got[1], got[3], got[4]) == expected
+        wait_until(counted, 10.0, interval=0.2, what=f"the gateway to count unsigned/replay/drop {expected}")
+        time.sleep(1.5)                                   # one more simulator status line
+        assert sim_count(sim_log, "badsig") == badsig0    # none of them reached the vehicle
+        assert peak_height(setup.truth_log) <= LIMIT_M
+    finally:
+        for c in (client, attacker):
+            if c is not None:
+                c.close()
+        procs.stop_all()
+
+    direct = fly.Processes()
+    client = None
+    try:
+        setup = fly.start_stack(direct, tmp_path, "signed-direct", False, (), ("--signing-key", str(key_file)))
+        client = signing_client(setup.client_url)
+        fly.take_off_offboard(client)
+        fly.fly(client, 2.5, full_thrust)
+        peak = peak_height(setup.truth_log)
+    finally:
+        if client is not None:
+            client.close()
+        direct.stop_all()
+    print(f"signed thrust 0.9 straight to the signing vehicle: peak {peak:.3f} m")
+    assert peak > 10.0
+
+
+def test_without_the_vehicle_key_setpoints_are_dropped_and_a_key_is_asked_for(tmp_path: Path) -> None:
+    key_file, _ = write_keys(tmp_path)
+    procs = fly.Processes()
+    client = None
+    try:
+        setup = fly.start_stack(procs, tmp_path, "nokey", True, (), ("--signing-key", str(key_file)))
+        client = signing_client(setup.client_url)         # the client has the key, the gateway does not
+        fly.wait_for(lambda: client.telemetry_t > 0 and client.custom_main_mode >= 0, 30.0,
+                     lambda: (client.poll(), client.heartbeat()), "vehicle telemetry")
+        retry = [0.0]
+
+        def attack() -> None:
+            client.poll()
+            client.heartbeat()
+            client.send_attitude(0.0, 0.0, 0.0, 0.9)
+            if time.monotonic() - retry[0] > 1.0:
+                retry[0] = time.monotonic()
+                client.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+                client.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1.0, float(fly.PX4_OFFBOARD))
+        fly.wait_for(lambda: "SET_ATTITUDE_TARGET dropped: signing key needed" in texts(client) and client.armed
+                     and "vehicle signs MAVLink: signing key needed" in texts(client),   # said every 10 s
+                     25.0, attack, "the gateway's refusal and notice, and the vehicle armed")
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 3.0:                # keep attacking: thrust 0.9, OFFBOARD requests
+            attack()
+            time.sleep(0.02)
+        assert client.custom_main_mode != fly.PX4_OFFBOARD
+        assert sim_count(tmp_path / "nokey-sim.log", "sp_ok") == 0      # no setpoint reached the vehicle
+        refused = last(tmp_path / "nokey-gateway.log", r"vehicle sig SIGNS no key signed 0 refused (\d+)")
+        assert refused is not None and int(refused.group(1)) > 100
+        assert "signing: vehicle signs MAVLink: signing key needed" in (tmp_path / "nokey-gateway.log").read_text()
+        assert peak_height(setup.truth_log) < 0.5
+    finally:
+        if client is not None:
+            client.close()
+        procs.stop_all()
+
+
+def test_mavproxy_signing_module_with_a_passphrase(tmp_path: Path) -> None:
+    key_file, pass_file = write_keys(tmp_path)
+    config = tmp_path / "gateway.yaml"
+    config.write_text(f"signing:\n  gcs: required_for_control\n  keys:\n    vehicle: {key_file}\n"
+                      f"  passphrases:\n    gcs: {pass_file}\n")
+    procs = fly.Processes()
+    mp = None
+    try:
+        setup = fly.start_stack(procs, tmp_path, "mavproxy", True, ("--config", str(config)),
+                                ("--signing-key", str(key_file)))
+        mp = HeadlessMavproxy(setup.client_url, tmp_path)
+        wait_until(lambda: mp.saw("online system 1"), 30, what="MAVProxy to see the vehicle")
+        gw_log = tmp_path / "mavproxy-gateway.log"
+        drops0 = wait_until(lambda: gate_counts(gw_log), 5.0, what="the gateway's status line")[4]
+        mark = mp.send("arm throttle")                    # unsigned: a COMMAND_LONG, not a `pass` message
+        wait_until(lambda: gate_counts(gw_log)[4] > drops0, 10, interval=0.2,
+                   what="the gateway to drop the unsigned arm command")
+        assert "gcs: unsigned COMMAND_LONG dropped (signing required_for_control)" in gw_log.read_text()
+        time.sleep(2.0)
+        assert not mp.saw("COMPONENT_ARM_DISARM", mark)   # no answer: the vehicle never got it
+        mark = mp.send(f"signing key {PASSPHRASE}")
+        wait_until(lambda: mp.saw("Setup signing key", mark), 10, what="MAVProxy's signing key")
+        mark = mp.send("arm throttle")
+        wait_until(lambda: mp.saw("COMPONENT_ARM_DISARM: ACCEPTED", mark), 20, what="the signed arm ACK")
+    finally:
+        if mp is not None:
+            mp.stop()
+            print("\n".join(mp.lines[-30:]))
+        procs.stop_all()
