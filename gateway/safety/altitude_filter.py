@@ -22,7 +22,7 @@ state's age (s) and the `PriorCommand` the vehicle is acting on; the state is pr
 error box nearest the ceiling (the floor row at the one nearest the floor). The error bound counts the
 spread of the prior commands, the robust margin and the declared sensor errors (`height_error_m`,
 `vertical_speed_error_mps`, which widen the judged state even without prediction). Without a prior
-(no command sent yet) any command within the limits may be acting. The robust margin is
+(no command sent yet) any command within the limits may be acting (`PriorCommand.unknown`). The robust margin is
 `config.effective_robust_delta_mps2` (robust_delta_mps2 plus the declared physical bounds).
 """
 
@@ -212,14 +212,18 @@ class AltitudeFilter:
             raise ValueError(f"state age must be finite and >= 0, not {state_age_s!r}")
         c = self._config
         u_min, u_max = limits
-        if prior is None:  # nothing sent yet: any command within the limits may be acting
-            prior = PriorCommand(_clip(nominal, u_min, u_max), u_min, u_max)
-        elif not (math.isfinite(prior.last) and math.isfinite(prior.low) and math.isfinite(prior.high)):
-            raise ValueError(f"non-finite prior command {prior!r}")
         horizon = state_age_s + c.command_latency_s if self._predict else 0.0
-        spread = abs(model.g_u) * max(prior.last - prior.low, prior.high - prior.last, 0.0)
+        if prior is None:  # nothing sent yet: any command within the limits may be acting
+            prior = PriorCommand.unknown(nominal, u_min, u_max, horizon)
+        elif not (math.isfinite(prior.last) and math.isfinite(prior.deviation_s)
+                  and math.isfinite(prior.deviation_s2)) or prior.deviation_s < 0.0 or prior.deviation_s2 < 0.0:
+            raise ValueError(f"prior command must be finite with deviations >= 0, not {prior!r}")
+        gain = abs(model.g_u)
         p = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.last, horizon,
-                    spread + self._gains.robust_delta_mps2, c.height_error_m, c.vertical_speed_error_mps)
+                    self._gains.robust_delta_mps2, c.height_error_m, c.vertical_speed_error_mps)
+        if self._predict:
+            p = p._replace(z_error_m=p.z_error_m + gain * prior.deviation_s2,
+                           vz_error_mps=p.vz_error_mps + gain * prior.deviation_s)
         z_c, vz_c = p.toward_ceiling
         z_f, vz_f = p.toward_floor
         return (VerticalState(z_c, vz_c, state.roll_rad, state.pitch_rad, state.airborne, state.landing,

@@ -11,18 +11,23 @@ forward with the last commanded acceleration `a`:
     z(H) = z + vz H + a H^2 / 2,        vz(H) = vz + a H,
 
 which is exact when the acceleration is constant over the horizon. When the real acceleration differs
-from `a` by at most `accel_error_mps2` (unmodelled disturbance, and the spread of the commands that may
-still be acting) and the measured state is off by at most `z_error_m` / `vz_error_mps` (sensor noise),
-the prediction is off by at most
+from `a` by at most `accel_error_mps2` (an unmodelled disturbance) and the measured state is off by at
+most `z_error_m` / `vz_error_mps` (sensor noise), the prediction is off by at most
 
     |dz| <= z_error + vz_error H + accel_error H^2 / 2,        |dvz| <= vz_error + accel_error H.
+
+The commands acting over the horizon are not all the last one: `PriorCommand` carries, besides the
+last command u_L, the bounds `deviation_s = int |u(t) - u_L| dt` and `deviation_s2 = int (t_e - t) |u(t)
+- u_L| dt` over the horizon (t_e its end), in input units times s and s^2; with the model's input gain
+g_u they add `|g_u| deviation_s` to |dvz| and `|g_u| deviation_s2` to |dz| (the filter adds them).
 
 `Prediction.toward_ceiling` / `toward_floor` are the corners of that box closest to each obstacle: the
 filter judges the ceiling at the first and the floor at the second, which widens its margin by the
 error bound.
 
 `CommandWindow` remembers the commands the gateway sent (time, value in the filter's input units) and
-gives the `PriorCommand` for a horizon: the last one and the range of those that may still be acting.
+gives the `PriorCommand` for a horizon. A command sent at s_i and replaced at s_(i+1) may act during
+[s_i, s_(i+1) + latency] (any path delay between 0 and the latency bound), which bounds the deviations.
 """
 
 from __future__ import annotations
@@ -33,18 +38,27 @@ from typing import NamedTuple
 
 
 class PriorCommand(NamedTuple):
-    """The commands the vehicle may be acting on, in the filter's input units (normalised thrust 0..1 or
-    NED acceleration m/s^2): `last`, the one sent most recently; `low` <= `last` <= `high`, the range of
-    every command sent within the prediction horizon (which one acts depends on the path delay)."""
+    """The commands the vehicle may be acting on over the prediction horizon, in the filter's input units
+    (normalised thrust 0..1 or NED acceleration m/s^2): `last`, the one sent most recently; bounds on
+    the deviation of the acting command u(t) from it, `deviation_s` >= int |u - last| dt (units x s)
+    and `deviation_s2` >= int (t_end - t) |u - last| dt (units x s^2), over the horizon."""
 
     last: float
-    low: float
-    high: float
+    deviation_s: float = 0.0
+    deviation_s2: float = 0.0
 
     @classmethod
     def steady(cls, value: float) -> PriorCommand:
         """One command held over the whole horizon."""
-        return cls(value, value, value)
+        return cls(value, 0.0, 0.0)
+
+    @classmethod
+    def unknown(cls, guess: float, low: float, high: float, horizon_s: float) -> PriorCommand:
+        """Nothing known but that every command lies in [low, high]: predict with `guess` (clipped there),
+        deviations as if the farthest limit acted over the whole horizon."""
+        last = min(max(guess, low), high)
+        worst = max(high - last, last - low)
+        return cls(last, worst * horizon_s, 0.5 * worst * horizon_s * horizon_s)
 
 
 class Prediction(NamedTuple):
@@ -118,18 +132,55 @@ class CommandWindow:
         """Forget every command (e.g. when the vehicle leaves external control)."""
         self._sent.clear()
 
-    def prior(self, now_s: float, horizon_s: float) -> PriorCommand | None:
-        """The last command and the range of those that may act within `horizon_s` before `now_s`."""
-        if not self._sent:
+    def prior(self, now_s: float, state_age_s: float, latency_s: float) -> PriorCommand | None:
+        """The `PriorCommand` over the horizon from the state's time `now_s - state_age_s` to the new
+        command's effect at `now_s + latency_s` (s), a command taking 0..`latency_s` to act; None before
+        the first command.
+
+        At each instant t of the horizon the acting command is one of those that may act then (sent at
+        or before t, replaced no earlier than t - latency); the deviation bound integrates the largest
+        |u_i - last| among them (a sweep over the send and expiry times, both increasing).
+        """
+        sent = self._sent
+        if not sent:
             return None
-        start = now_s - horizon_s
-        last = self._sent[-1][1]
-        low = high = last
-        for t, value in reversed(self._sent):
-            if value < low:
-                low = value
-            elif value > high:
-                high = value
-            if t <= start:  # this one was acting when the horizon began: older ones no longer do
+        start, end = now_s - state_age_s, now_s + latency_s
+        last = sent[-1][1]
+        sends: list[float] = []  # newest first, then reversed: send times, expiry times, deviations
+        expiries: list[float] = []
+        deviations: list[float] = []
+        expiry = math.inf
+        for t, value in reversed(sent):
+            sends.append(t)
+            expiries.append(expiry)
+            deviations.append(abs(value - last))
+            if t <= start - latency_s:  # acting before the horizon began: older ones cannot act in it
                 break
-        return PriorCommand(last, low, high)
+            expiry = t + latency_s
+        sends.reverse()
+        expiries.reverse()
+        deviations.reverse()
+        n = len(sends)
+        window: deque[int] = deque()  # candidate indices, deviations decreasing (sliding maximum)
+        dev1 = dev2 = 0.0
+        i = j = 0  # next command to enter (by send time) / next expiry to pass
+        t = start
+        while t < end:
+            while i < n and sends[i] <= t:
+                while window and deviations[window[-1]] <= deviations[i]:
+                    window.pop()
+                window.append(i)
+                i += 1
+            while j < n and expiries[j] <= t:
+                j += 1
+            while window and window[0] < j:
+                window.popleft()
+            nxt = min(sends[i] if i < n else math.inf, expiries[j] if j < n else math.inf, end)
+            if window and nxt > t:
+                d = deviations[window[0]]
+                if d > 0.0:
+                    span = nxt - t
+                    dev1 += d * span
+                    dev2 += d * span * (end - t)
+            t = nxt
+        return PriorCommand(last, dev1, dev2)
