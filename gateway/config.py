@@ -34,6 +34,7 @@ from gateway.params import RELAX_MODES, check_config, check_ranges
 from gateway.mavlink.vehicle_peer import LinkSettings
 from gateway.safety.config import ConfigError, SafetyConfig
 from gateway.textfile import read_text_file
+from gateway.vehicle.streams import SAMPLES_PER_STATE_TIMEOUT, needed_rate_hz
 
 DEFAULT_CONFIG_PATH = Path(str(resources.files("gateway") / "data" / "gateway.yaml"))
 
@@ -97,7 +98,8 @@ class GatewaySettings:
         0 stand for under "climb_rate" (ArduPilot WPNAV_SPEED_UP / WPNAV_SPEED_DN, defaults 2.5 and 1.5);
         climb_rate_accel_mps2: m/s^2, how fast the vehicle changes its climb rate (WPNAV_ACCEL_Z, default
         1.0); all three used until the vehicle's own values are read.
-    message_rates_hz: telemetry requested from the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL, name -> Hz.
+    message_rates_hz: telemetry requested from the vehicle with MAV_CMD_SET_MESSAGE_INTERVAL, name -> Hz;
+        LOCAL_POSITION_NED and ATTITUDE (or ATTITUDE_QUATERNION), when given, at least 2 / state_timeout.
     commands: NAV_TAKEOFF / DO_REPOSITION / DO_CHANGE_ALTITUDE and takeoff-height PARAM_SETs outside the
         band: "clamp" them into it, or "deny" them (COMMAND_ACK DENIED; see gateway.guards.commands).
     mission: mission items outside the band: "clamp" them, or "reject" the upload (MISSION_ACK error;
@@ -302,4 +304,11 @@ def _validate_gateway(s: GatewaySettings, prefix: str = "gateway") -> None:
     if not isinstance(s.monitor_only, bool):
         raise ConfigError(f"{prefix}.monitor_only", f"must be true or false, got {s.monitor_only!r}")
     set_("message_rates_hz", _message_rates(s.message_rates_hz, f"{prefix}.message_rates_hz"))
+    needed = needed_rate_hz(s.state_timeout)         # the state's streams: 2 samples per state_timeout
+    for names in (("LOCAL_POSITION_NED",), ("ATTITUDE", "ATTITUDE_QUATERNION")):
+        given = [s.message_rates_hz[n] for n in names if n in s.message_rates_hz]
+        if given and max(given) < needed:
+            raise ConfigError(f"{prefix}.message_rates_hz.{names[0]}",
+                              f"must be >= {needed:g} Hz ({SAMPLES_PER_STATE_TIMEOUT:g} samples per state_timeout "
+                              f"{s.state_timeout:g} s), got {max(given):g}")
     check_ranges("gateway", s)

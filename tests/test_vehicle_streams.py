@@ -154,3 +154,23 @@ def test_the_gateway_requests_a_stream_that_stopped_again_with_a_notice() -> Non
     fly(1.0, position=False)                              # still stopped: not again before retry_s
     assert not [m for m in interval_requests(mark) if int(m.param1) == LPN]
     assert gw.observer.streams.re_requests[LPN] == 1
+
+
+# ---------------------------------------------------------------------------------------------- the config
+
+@pytest.mark.parametrize("gateway, key", [
+    (dict(message_rates_hz={"LOCAL_POSITION_NED": 4.0, "ATTITUDE": 50.0}), "LOCAL_POSITION_NED"),
+    (dict(message_rates_hz={"LOCAL_POSITION_NED": 50.0, "ATTITUDE": 0.0}), "ATTITUDE"),
+    (dict(state_timeout=0.05, message_rates_hz={"LOCAL_POSITION_NED": 50.0, "ATTITUDE": 25.0}), "ATTITUDE"),
+])
+def test_the_config_refuses_a_state_stream_rate_below_what_state_timeout_needs(gateway: dict, key: str) -> None:
+    from gateway.config import ConfigError, GatewaySettings
+    with pytest.raises(ConfigError) as e:
+        GatewaySettings(**gateway)
+    assert e.value.key == f"gateway.message_rates_hz.{key}" and "state_timeout" in e.value.reason
+
+
+def test_the_config_takes_either_attitude_message_and_the_default_rates() -> None:
+    from gateway.config import GatewaySettings
+    GatewaySettings(message_rates_hz={"LOCAL_POSITION_NED": 10.0, "ATTITUDE": 0.0, "ATTITUDE_QUATERNION": 50.0})
+    assert GatewaySettings().message_rates_hz["LOCAL_POSITION_NED"] >= needed_rate_hz(GatewaySettings().state_timeout)
