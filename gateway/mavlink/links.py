@@ -24,7 +24,7 @@ the router about ten times a second.
 
 Sending never blocks: UDP datagrams that the kernel refuses (EAGAIN, no route) are counted as
 ``dropped``; stream links queue up to 1 MiB of output and drop whole frames beyond that, or while
-disconnected. Linux only (epoll, termios).
+disconnected. Linux only (epoll). Serial links are in ``gateway.mavlink.serial_link`` (pyserial).
 """
 
 from __future__ import annotations
@@ -38,9 +38,7 @@ import select
 import socket
 import struct
 import sys
-import termios
 import time
-import tty
 from dataclasses import dataclass, fields
 from typing import Iterator, Protocol
 
@@ -53,7 +51,6 @@ STREAM_TX_LIMIT_BYTES = 1024 * 1024
 READ_BATCH = 64            # datagrams / reads per read_raw() call, so one busy link cannot starve others
 RECONNECT_MIN_S = 0.25
 RECONNECT_MAX_S = 5.0
-DEFAULT_BAUD = 57600
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)   # Linux's value; Python does not export it
 _TIMESPEC = struct.Struct("@qq")                           # struct timespec: tv_sec, tv_nsec
 _TIMESTAMP_SPACE = socket.CMSG_SPACE(_TIMESPEC.size)
@@ -78,19 +75,23 @@ class LinkSpec:
     port: int = 0
     device: str = ""
     baud: int = 0
+    flow_control: bool = False     # serial: RTS/CTS
 
 
-_URL_FORMS = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or DEVICE[,BAUD]"
-_SCHEMES = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp", "tcpin": "tcpin"}
+_URL_FORMS = ("udpin:HOST:PORT, udpout:HOST:PORT, udpbcast:BCAST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or "
+              "DEVICE[,BAUD][,rtscts] / DEVICE:BAUD")
+_SCHEMES = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "udpbcast": "udpout", "tcp": "tcp",
+            "tcpin": "tcpin"}
 
 
 def parse_url(url: str) -> LinkSpec:
     """Parse a link URL. Raises LinkError with the reason.
 
     ``udpin:HOST:PORT`` listen (``udp:`` is an alias, as in pymavlink); ``udpout:HOST:PORT`` send to
-    HOST:PORT and receive its replies; ``tcp:HOST:PORT`` connect (and reconnect); ``tcpin:HOST:PORT``
-    listen for TCP clients; ``/dev/ttyXXX[,BAUD]`` serial device (default 57600 baud). ``scheme://``
-    is accepted too. PORT 0 (an ephemeral port) is allowed for the listening kinds.
+    HOST:PORT and receive its replies (``udpbcast:`` is the same toward a broadcast address, as MAVProxy
+    users write it); ``tcp:HOST:PORT`` connect (and reconnect); ``tcpin:HOST:PORT`` listen for TCP
+    clients; a path is a serial device (``gateway.mavlink.serial_link.parse_serial``). ``scheme://`` is
+    accepted too. PORT 0 (an ephemeral port) is allowed for the listening kinds.
     """
     text = url.strip()
     m = re.fullmatch(r"([A-Za-z]+):(?://)?(.*)", text)
@@ -105,16 +106,9 @@ def parse_url(url: str) -> LinkSpec:
         if not (0 <= port <= 65535) or (port == 0 and kind in ("udpout", "tcp")):
             raise LinkError(f"bad link URL {url!r}: port {port} out of range")
         return LinkSpec(kind=kind, url=text, host=host, port=port)
-    if text.startswith("/") and ":" not in text:
-        device, _, baud_text = text.partition(",")
-        baud = DEFAULT_BAUD
-        if baud_text:
-            if not baud_text.isdigit():
-                raise LinkError(f"bad link URL {url!r}: baud rate {baud_text!r} is not a number")
-            baud = int(baud_text)
-        if not hasattr(termios, f"B{baud}"):
-            raise LinkError(f"bad link URL {url!r}: unsupported baud rate {baud}")
-        return LinkSpec(kind="serial", url=text, device=device, baud=baud)
+    if text.startswith("/"):
+        from gateway.mavlink.serial_link import parse_serial
+        return parse_serial(text)
     raise LinkError(f"bad link URL {url!r}: expected {_URL_FORMS}")
 
 
@@ -128,6 +122,7 @@ def open_link(url: str | LinkSpec, name: str | None = None) -> "Link":
         return TcpClientLink(spec, name)
     if spec.kind == "tcpin":
         return TcpServerLink(spec, name)
+    from gateway.mavlink.serial_link import SerialLink
     return SerialLink(spec, name)
 
 
@@ -857,55 +852,3 @@ class TcpClientLink(_StreamLink):
             self._pending.close()
             self._pending = None
         super().close()
-
-
-# --------------------------------------------------------------------------------------------- serial
-class SerialLink(_StreamLink):
-    """DEVICE[,BAUD]: a serial device in raw mode (8N1, no flow control), reopened if it goes away."""
-
-    empty_read_is_eof = False
-
-    def __init__(self, spec: LinkSpec, name: str) -> None:
-        super().__init__(spec, name)
-        self._next_attempt = 0.0
-        self._backoff = RECONNECT_MIN_S
-        try:
-            self._open()
-        except OSError as e:
-            self._ep.close()
-            raise LinkError(f"{spec.device}: cannot open serial device: {e.strerror or e}") from None
-
-    def _open(self) -> None:
-        fd = os.open(self.spec.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK | os.O_CLOEXEC)
-        try:
-            tty.setraw(fd, termios.TCSANOW)
-            attrs = termios.tcgetattr(fd)
-            speed = getattr(termios, f"B{self.spec.baud}")
-            attrs[2] = (attrs[2] & ~(termios.CRTSCTS | termios.PARENB | termios.CSTOPB | termios.CSIZE)
-                        | termios.CS8 | termios.CLOCAL | termios.CREAD)
-            attrs[4] = attrs[5] = speed
-            attrs[6][termios.VMIN] = 0
-            attrs[6][termios.VTIME] = 0
-            termios.tcsetattr(fd, termios.TCSANOW, attrs)
-        except (OSError, termios.error) as e:
-            os.close(fd)
-            err = e.args[0] if isinstance(e, termios.error) else e.errno
-            raise OSError(err, os.strerror(err) if isinstance(err, int) else str(e)) from None
-        self._add_conn(fd, lambda: os.close(fd), self.spec.device)
-        self._backoff = RECONNECT_MIN_S
-
-    def _on_closed(self, conn: _Conn) -> None:
-        self._schedule_reopen()
-
-    def _schedule_reopen(self) -> None:
-        self._next_attempt = time.monotonic() + self._backoff
-        self._backoff = min(self._backoff * 2, RECONNECT_MAX_S)
-
-    def tick(self, now: float) -> None:
-        if not self._conns and now >= self._next_attempt:
-            try:
-                self._open()
-                log.info("%s: reopened", self.name)
-            except OSError as e:
-                self._schedule_reopen()
-                log.debug("%s: reopen failed: %s", self.name, e)
