@@ -450,6 +450,8 @@ def test_setup_installs_gates_by_mode(tmp_path: Path) -> None:
     assert route(r, g1, signed, heartbeat(plain_mav())) == []
     assert route(r, g0, signed) == [(signed, True)]
     assert "gcs1: signature required" in req.start_notices()
+    assert "gcs0: key is not the vehicle key: a signing vehicle refuses its frames forwarded unchanged" \
+        in req.start_notices()
     assert notes == ["gcs1: bad signature SET_ATTITUDE_TARGET dropped (signing required)",
                      "gcs1: unsigned HEARTBEAT dropped (signing required)"]
     notes.clear()

@@ -510,10 +510,13 @@ class Signing:
 
     vehicle: VehicleSigning
     gates: list[GcsGate]
+    other_keys: list[str] = field(default_factory=list)    # GCS links whose key is not the vehicle's
 
     def start_notices(self) -> list[str]:
         """What to say at start (stderr and STATUSTEXT)."""
-        return [self.vehicle.start_notice()] + [f"{g.name}: signature {g.mode}" for g in self.gates]
+        return ([self.vehicle.start_notice()] + [f"{g.name}: signature {g.mode}" for g in self.gates]
+                + [f"{name}: key is not the vehicle key: a signing vehicle refuses its frames forwarded unchanged"
+                   for name in self.other_keys])
 
     def status(self) -> str:
         """For the status line."""
@@ -547,6 +550,8 @@ def setup(settings: SigningSettings, router: "Router", pass_msgids: Iterable[int
     passes = frozenset(pass_msgids)
     for link in router.gcs_links:
         key = settings.key(link.name)
+        if key is not None and vkey is not None and key != vkey:
+            signing.other_keys.append(link.name)
         if key is None and settings.gcs == "optional":
             continue
         gate = GcsGate(link.name, Verifier(key), settings.gcs, passes, notify, clock)
