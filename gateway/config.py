@@ -304,6 +304,7 @@ def _validate_gateway(s: GatewaySettings, prefix: str = "gateway") -> None:
     if not isinstance(s.monitor_only, bool):
         raise ConfigError(f"{prefix}.monitor_only", f"must be true or false, got {s.monitor_only!r}")
     set_("message_rates_hz", _message_rates(s.message_rates_hz, f"{prefix}.message_rates_hz"))
+    check_ranges("gateway", s)                       # the AG_* ranges (gateway.params) before rules built on them
     needed = needed_rate_hz(s.state_timeout)         # the state's streams: 2 samples per state_timeout
     for names in (("LOCAL_POSITION_NED",), ("ATTITUDE", "ATTITUDE_QUATERNION")):
         given = [s.message_rates_hz[n] for n in names if n in s.message_rates_hz]
@@ -311,4 +312,3 @@ def _validate_gateway(s: GatewaySettings, prefix: str = "gateway") -> None:
             raise ConfigError(f"{prefix}.message_rates_hz.{names[0]}",
                               f"must be >= {needed:g} Hz ({SAMPLES_PER_STATE_TIMEOUT:g} samples per state_timeout "
                               f"{s.state_timeout:g} s), got {max(given):g}")
-    check_ranges("gateway", s)

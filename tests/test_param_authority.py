@@ -174,7 +174,7 @@ INF_BYTES = struct.pack("<f", math.inf)
 ])
 def test_non_finite_values_are_refused_in_every_encoding(ptype: int, raw4: bytes) -> None:
     for name in ("AG_CEIL_H", "AG_STATE_TOUT", "AG_FLOOR_H", "AG_ENABLE", "AG_HOVER_THR"):
-        s = Server(room().__class__.from_dict(yaml.safe_load(ROOM) | {"params": {"relax": "any"}}))
+        s = Server(GatewayConfig.from_dict(yaml.safe_load(ROOM) | {"params": {"relax": "any"}}))
         before = now_value(s, name)
         assert s.set(name, 0.0, ptype, raw4=raw4) == before, name
         assert s.server.sets_rejected == 1 and "not finite" in s.text()
@@ -294,3 +294,50 @@ def test_split_overrides_keeps_wrong_types_for_the_validation_to_name() -> None:
     with pytest.raises(ConfigError) as e:
         apply_changes(load_config(), kept)
     assert e.value.key == "safety.alpha"
+
+
+# ------------------------------------------------------------------------------------------ in the app
+
+def test_the_gateway_says_ignored_values_at_start_and_the_relaxed_state_every_minute(tmp_path: Path) -> None:
+    from test_gateway_app import GCS, Clock, FakeRouter, decode
+
+    from gateway.app import Gateway
+    from gateway.params import RELAXED_ANNOUNCE_PERIOD_S
+
+    path = tmp_path / "params.yaml"
+    path.write_text("safety:\n  enabled: false\ngateway:\n  filter_rate_hz: 200.0\n")
+    base = GatewayConfig.from_dict({"params": {"relax": "any"}})
+    cfg = load_overrides(path, base)                       # as the CLI does
+    router, clock = FakeRouter(), Clock()
+    gw = Gateway(cfg, router, [router.link], clock=clock, param_file=path)  # type: ignore[arg-type]
+
+    def texts() -> list[str]:
+        out = [decode(f) for f in router.to_gcs]
+        return [m.text for m in out if m.get_type() == "STATUSTEXT"]
+    assert any("ignored safety.enabled" in t for t in texts()) and gw.config.safety.enabled is True
+    assert RELAXED_ANNOUNCE_PERIOD_S in [p for p, _fn in router.timers]
+    router.tick(RELAXED_ANNOUNCE_PERIOD_S)
+    assert not any("limits relaxed" in t for t in texts())             # nothing relaxed yet
+    frame = GCS.param_set_encode(1, 191, b"AG_CEIL_H", 20.0, MAV_PARAM_TYPE_REAL32).pack(GCS)
+    assert router.gcs_frame(frame) is None                             # ours: answered, not forwarded
+    assert gw.config.safety.ceiling_height_m == 20.0 and gw.filter.config.ceiling_height_m == 20.0
+    router.tick(RELAXED_ANNOUNCE_PERIOD_S)
+    assert any(t.startswith("altguard: limits relaxed: AG_CEIL_H 20 (file 10)") for t in texts())
+    assert "RELAXED AG_CEIL_H 20 (file 10)" in gw.status_line()
+    gw.close()
+
+
+def test_the_gateway_refuses_an_unsigned_relaxing_set_from_a_link_without_signing() -> None:
+    from test_gateway_app import GCS, FakeRouter, decode
+
+    from gateway.app import Gateway
+
+    router = FakeRouter()
+    gw = Gateway(load_config(), router, [router.link])  # type: ignore[arg-type]
+    assert router.gcs_frame(GCS.param_set_encode(1, 191, b"AG_ENABLE", 0.0, MAV_PARAM_TYPE_REAL32).pack(GCS)) is None
+    answers = [decode(f) for f in router.to_gcs]
+    (value,) = [m.param_value for m in answers if m.get_type() == "PARAM_VALUE" and m.param_id == "AG_ENABLE"]
+    assert value == 1.0 and gw.config.safety.enabled is True
+    assert any("AG_ENABLE 0 refused" in m.text for m in answers if m.get_type() == "STATUSTEXT")
+    assert "params set 0 bad 0 refused 1" in gw.status_line()
+    gw.close()
