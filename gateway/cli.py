@@ -4,8 +4,9 @@
             [--param-file FILE|none] [--monitor-only] [--status-interval S] [-v|-q]
     gateway --print-config [--config FILE] [--param-file FILE]      gateway --version
 
-URLs as MAVProxy/pymavlink write them: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT,
-DEVICE[,BAUD]. Defaults: vehicle udpin:0.0.0.0:14540, GCS udpin:0.0.0.0:14550. A bad URL, a port in use,
+URLs as MAVProxy/pymavlink write them: udpin:HOST:PORT, udpout:HOST:PORT (udpbcast:BCAST:PORT), tcp:HOST:PORT,
+tcpin:HOST:PORT, DEVICE[,BAUD][,rtscts] or DEVICE:BAUD; also `links: {vehicle: URL, gcs: [URL, ...]}` in the
+config, which the options override. Defaults: vehicle udpin:0.0.0.0:14540, GCS udpin:0.0.0.0:14550. A bad URL, a port in use,
 a missing device or a bad config file: one line on stderr, exit code 2. SIGINT/SIGTERM: clean shutdown
 (flight log flushed), exit code 0. A status line goes to stderr every `--status-interval` seconds
 (default 1; 0: none; `-q` implies 0); `-v` adds informational log lines (links connecting), `-vv` debug.
@@ -56,10 +57,10 @@ EXIT_USAGE = 2
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="gateway", description="MAVLink altitude safety gateway (HOCBF filter).")
     ap.add_argument("--version", action="version", version=f"altguard gateway {__version__}")
-    ap.add_argument("--vehicle", default=DEFAULT_VEHICLE, metavar="URL",
-                    help=f"link to the vehicle (default {DEFAULT_VEHICLE})")
+    ap.add_argument("--vehicle", default=None, metavar="URL",
+                    help=f"link to the vehicle (default: links.vehicle of the config, else {DEFAULT_VEHICLE})")
     ap.add_argument("--gcs", action="append", metavar="URL",
-                    help=f"link to GCSs, repeatable (default {DEFAULT_GCS})")
+                    help=f"link to GCSs, repeatable (default: links.gcs of the config, else {DEFAULT_GCS})")
     ap.add_argument("--config", type=Path, default=None, metavar="FILE",
                     help="gateway YAML (default: the packaged defaults, see --print-config)")
     ap.add_argument("--print-config", action="store_true",
@@ -144,10 +145,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
 
     links: list[Link] = []
+    gcs_urls = args.gcs or list(config.links.gcs) or [DEFAULT_GCS]
     try:
-        links.append(open_link(args.vehicle, "vehicle"))
-        for i, url in enumerate(args.gcs or [DEFAULT_GCS]):
-            links.append(open_link(url, f"gcs{i}" if args.gcs and len(args.gcs) > 1 else "gcs"))
+        links.append(open_link(args.vehicle or config.links.vehicle or DEFAULT_VEHICLE, "vehicle"))
+        for i, url in enumerate(gcs_urls):
+            links.append(open_link(url, f"gcs{i}" if len(gcs_urls) > 1 else "gcs"))
     except LinkError as e:
         print(f"gateway: {e}", file=sys.stderr)
         for link in links:

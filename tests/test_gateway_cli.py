@@ -120,3 +120,34 @@ def test_import_loads_no_solver_plot_or_simulator_and_fits_the_budget(tmp_path: 
     assert all(r[1:] == [] for r in runs), runs
     best = min(float(r[0]) for r in runs)
     assert best <= IMPORT_BUDGET_S, f"import gateway.cli took {best:.3f} s (budget {IMPORT_BUDGET_S} s)"
+
+
+def test_links_from_the_config_file_and_the_options_override_them(tmp_path: Path) -> None:
+    """links.vehicle / links.gcs of the YAML open when no --vehicle / --gcs is given: a port in use on the
+    config's vehicle URL says so (exit 2); --vehicle replaces it."""
+    import socket
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind(("127.0.0.1", 0))
+    port = busy.getsockname()[1]
+    config = tmp_path / "links.yaml"
+    config.write_text(f"links:\n  vehicle: udpin:127.0.0.1:{port}\n  gcs: [udpin:127.0.0.1:0, 'tcpin:127.0.0.1:0']\n")
+    with busy:
+        r = run("--config", str(config), "--param-file", "none", cwd=tmp_path)
+        assert r.returncode == 2 and r.stderr.strip() == (f"gateway: udpin:127.0.0.1:{port}: cannot listen: "
+                                                          "Address already in use")
+        printed = run("--config", str(config), "--print-config", cwd=tmp_path, ).stdout
+        assert yaml.safe_load(printed)["links"]["gcs"] == ["udpin:127.0.0.1:0", "tcpin:127.0.0.1:0"]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("links:\n  gcs: [udpin:nowhere]\n")
+    r = run("--config", str(bad), cwd=tmp_path)
+    assert r.returncode == 2 and "links.gcs[0]" in r.stderr and "expected udpin:HOST:PORT" in r.stderr
+    proc = subprocess.Popen([*CLI, "--config", str(config), "--param-file", "none", "--vehicle",
+                             f"udpin:127.0.0.1:{free_udp_port()}", "--status-interval", "0.1"],
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()
+        assert "gcs0" in line and "gcs1" in line, line          # both GCS links of the config are open
+    finally:
+        proc.terminate()
+        proc.wait(10)

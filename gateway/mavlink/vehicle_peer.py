@@ -34,7 +34,7 @@ from typing import Any, Callable, Mapping
 
 from gateway.mavlink import messages
 from gateway.mavlink.frames import STX_V2, FrameHeader
-from gateway.mavlink.links import DEFAULT_MAX_PEERS, DEFAULT_PEER_IDLE_S, Link, Peer, UdpLink
+from gateway.mavlink.links import DEFAULT_MAX_PEERS, DEFAULT_PEER_IDLE_S, Link, LinkError, Peer, UdpLink, parse_url
 from gateway.safety.config import ConfigError
 from gateway.vehicle.state import NON_VEHICLE_TYPES
 
@@ -57,6 +57,8 @@ _HB_AUTOPILOT = messages.field_offset(messages.HEARTBEAT, "autopilot")
 class LinkSettings:
     """The `links:` section of the configuration.
 
+    vehicle, gcs: the link URLs (gateway.mavlink.links.parse_url) used when the command line gives no
+        --vehicle / --gcs: one vehicle URL, a list of GCS URLs (None / empty: the command line's defaults).
     vehicle_peer: "HOST:PORT", the vehicle's address on a udpin vehicle link (its only peer from the start;
         nothing else is ever taken), or None: the first source with an autopilot HEARTBEAT.
     vehicle_switch_s: s, how long the vehicle peer must have been silent before a new source with an
@@ -68,6 +70,8 @@ class LinkSettings:
         larger than any GCS's connection-time requests, so a real client never meets them.
     """
 
+    vehicle: str | None = None
+    gcs: tuple[str, ...] = ()
     vehicle_peer: str | None = None
     vehicle_switch_s: float = 5.0
     peer_idle_s: float = DEFAULT_PEER_IDLE_S
@@ -77,6 +81,12 @@ class LinkSettings:
 
     def __post_init__(self) -> None:
         set_ = lambda name, v: object.__setattr__(self, name, v)     # noqa: E731  (frozen dataclass)
+        gcs = [self.gcs] if isinstance(self.gcs, str) else self.gcs
+        if not isinstance(gcs, (list, tuple)):
+            raise ConfigError("links.gcs", f"must be a list of link URLs, got {self.gcs!r}")
+        set_("gcs", tuple(_url(u, f"links.gcs[{i}]") for i, u in enumerate(gcs)))
+        if self.vehicle is not None:
+            set_("vehicle", _url(self.vehicle, "links.vehicle"))
         if self.vehicle_peer is not None:
             set_("vehicle_peer", _host_port(self.vehicle_peer, "links.vehicle_peer"))
         set_("vehicle_switch_s", _float(self.vehicle_switch_s, "links.vehicle_switch_s", 2.0, 600.0,
@@ -126,6 +136,16 @@ def _int(value: Any, key: str, lo: int, hi: int) -> int:
     if not lo <= value <= hi:
         raise ConfigError(key, f"must be in [{lo}, {hi}], got {value!r}")
     return value
+
+
+def _url(value: Any, key: str) -> str:
+    """A link URL that parses (gateway.mavlink.links.parse_url), stripped; ConfigError otherwise."""
+    if not isinstance(value, str):
+        raise ConfigError(key, f"must be a link URL, got {value!r}")
+    try:
+        return parse_url(value).url
+    except LinkError as e:
+        raise ConfigError(key, str(e)) from None
 
 
 def _host_port(value: Any, key: str) -> str:
