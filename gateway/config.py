@@ -217,8 +217,9 @@ class GatewayConfig:
                    source=source)
 
     def with_monitor_only(self, monitor_only: bool) -> "GatewayConfig":
-        """A copy with `gateway.monitor_only` set (the CLI's `--monitor-only`)."""
-        return replace(self, gateway=self.gateway.replace(monitor_only=monitor_only))
+        """A copy with `gateway.monitor_only` set (the CLI's `--monitor-only`); the file stays its floor, so
+        monitor-only from the command line is announced as a relaxation (gateway.params)."""
+        return replace(self, gateway=self.gateway.replace(monitor_only=monitor_only), floor=self.floor or self)
 
 
 def load_config(path: str | Path | None = None) -> GatewayConfig:

@@ -341,3 +341,12 @@ def test_the_gateway_refuses_an_unsigned_relaxing_set_from_a_link_without_signin
     assert any("AG_ENABLE 0 refused" in m.text for m in answers if m.get_type() == "STATUSTEXT")
     assert "params set 0 bad 0 refused 1" in gw.status_line()
     gw.close()
+
+
+def test_monitor_only_from_the_command_line_is_a_relaxation_announced_at_start() -> None:
+    cfg = load_config().with_monitor_only(True)
+    s = Server(cfg)
+    assert s.server.relaxed == ("AG_MONITOR",)
+    (sev, text), = s.server.start_reply().statustexts
+    assert text == "limits relaxed: AG_MONITOR 1 (file 0)"
+    assert s.set("AG_MONITOR", 0.0) == 0.0 and s.server.relaxed == ()      # back to the file: tightening
