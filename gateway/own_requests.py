@@ -4,7 +4,8 @@ Router guards that run before the guard runner's:
 
 * PARAM_REQUEST_LIST/READ and PARAM_SET (`gateway.params`): answered; addressed to (sysid, 191) they are
   NOT forwarded; with target component 0 (broadcast) they are answered AND forwarded (then judged like any
-  other frame by the runner). An accepted set is applied live and persisted by the `ParamServer`.
+  other frame by the runner). An accepted set is applied live and persisted by the `ParamServer`; whether
+  the frame was signed (`signing.authenticated`) decides whether it may relax a limit (`params.relax`).
 * MAVLink-FTP addressed to 191: NAKed (the gateway has no file system to offer), not forwarded.
 
 Every frame kept from the vehicle still goes to `record_consumed` (the tlog).
