@@ -2,7 +2,7 @@
 
     gateway [--vehicle URL] [--gcs URL ...] [--config FILE] [--log-dir DIR] [--no-tlog]
             [--param-file FILE|none] [--monitor-only] [--status-interval S] [-v|-q]
-    gateway --print-config [--config FILE] [--param-file FILE]      gateway --version
+    gateway --print-config [--config FILE] [--param-file FILE]      gateway --print-service      gateway --version
 
 URLs as MAVProxy/pymavlink write them: udpin:HOST:PORT, udpout:HOST:PORT (udpbcast:BCAST:PORT), tcp:HOST:PORT,
 tcpin:HOST:PORT, DEVICE[,BAUD][,rtscts] or DEVICE:BAUD; also `links: {vehicle: URL, gcs: [URL, ...]}` in the
@@ -51,6 +51,7 @@ from gateway.safety.config import ConfigError
 DEFAULT_VEHICLE = "udpin:0.0.0.0:14540"
 DEFAULT_GCS = "udpin:0.0.0.0:14550"
 DEFAULT_STATUS_INTERVAL_S = 1.0
+SERVICE_UNIT_PATH = DEFAULT_CONFIG_PATH.with_name("altguard-gateway.service")
 EXIT_USAGE = 2
 
 
@@ -65,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="gateway YAML (default: the packaged defaults, see --print-config)")
     ap.add_argument("--print-config", action="store_true",
                     help="print the configuration in force as YAML and exit")
+    ap.add_argument("--print-service", action="store_true",
+                    help="print the packaged systemd unit (altguard-gateway.service) and exit")
     ap.add_argument("--log-dir", type=Path, default=None, metavar="DIR",
                     help="write the flight log (one CSV row per filter decision) and a .tlog here")
     ap.add_argument("--no-tlog", action="store_true", help="with --log-dir: no .tlog (flight log only)")
@@ -117,6 +120,9 @@ def status_interval(args: argparse.Namespace) -> float:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.print_service:
+        sys.stdout.write(SERVICE_UNIT_PATH.read_text(encoding="utf-8"))
+        return 0
     level = logging.ERROR if args.quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
     logging.basicConfig(level=level, format="gateway: %(message)s", stream=sys.stderr)
     interval = status_interval(args)
