@@ -2,8 +2,9 @@
 ones, as ArduPilot does), the gateway, and signing clients (pymavlink `setup_signing`, MAVProxy's `signing`
 module with a passphrase). Heights come from the simulator's ground truth (ceiling 10 m, boundary 9 m).
 
-* With the vehicle key and `signing.gcs: required`: thrust 0.9 from a signing client is rewritten by the
-  filter, signed with the vehicle key and obeyed (peak <= 9.05 m, held near the boundary, nothing refused by
+* With the vehicle key and `signing.gcs: required`: thrust 0.9 from a signing client (one that refuses
+  unsigned frames: the gateway signs its own for it) is rewritten by the filter, signed with the vehicle key
+  and obeyed (peak <= 9.05 m, held near the boundary, nothing refused by
   the vehicle); the same attack straight to the signing simulator climbs above 10 m. Then unsigned thrust
   1.0 frames and replays of the client's own captured frames are all dropped by the gateway (its counters)
   and none reaches the vehicle (the simulator refused nothing).
@@ -43,11 +44,12 @@ def full_thrust(_client: fly.OffboardClient) -> tuple[float, float, float, float
     return 0.0, 0.0, 0.0, 0.9
 
 
-def signing_client(url: str, key: bytes = KEY, link_id: int = 7) -> fly.OffboardClient:
-    """fly's offboard client, signing every frame; unsigned frames (the gateway's own) are still read."""
+def signing_client(url: str, key: bytes = KEY, link_id: int = 7, strict: bool = False) -> fly.OffboardClient:
+    """fly's offboard client, signing every frame; `strict`: it refuses unsigned and badly signed frames too
+    (else it reads unsigned ones, as MAVProxy does by default)."""
     client = fly.OffboardClient(url)
-    client.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=lambda _mav, _msgid: True,
-                              link_id=link_id)
+    client.conn.setup_signing(key, sign_outgoing=True, link_id=link_id,
+                              allow_unsigned_callback=None if strict else (lambda _mav, _msgid: True))
     return client
 
 
@@ -98,7 +100,7 @@ def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path:
         setup = fly.start_stack(procs, tmp_path, "signed", True, ("--config", str(config)),
                                 ("--signing-key", str(key_file)))
         sim_log, gw_log = tmp_path / "signed-sim.log", tmp_path / "signed-gateway.log"
-        client = signing_client(setup.client_url)
+        client = signing_client(setup.client_url, strict=True)   # hears only frames signed with the key
         fly.take_off_offboard(client)
         fly.fly(client, 6.0, full_thrust)
         client.poll()
@@ -107,7 +109,8 @@ def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path:
         print(f"signed thrust 0.9 through the gateway: peak {peak:.3f} m, final {final:.3f} m")
         assert peak <= LIMIT_M
         assert final > 8.5                                # the vehicle obeyed the rewritten, re-signed thrust
-        assert "limiting thrust" in texts(client)
+        assert "limiting thrust" in texts(client)            # the gateway's STATUSTEXT, signed for this link
+        assert client.conn.mav.signing.reject_count == 0     # everything it heard was signed with the key
         signed = last(gw_log, r"vehicle sig SIGNS key signed (\d+)")
         assert signed is not None and int(signed.group(1)) > 50
         assert sim_count(sim_log, "badsig") == 0          # the vehicle refused nothing the gateway sent

@@ -264,10 +264,14 @@ class FakeRouter:
     def __init__(self, vehicle: FakeLink, *gcs: FakeLink) -> None:
         self.vehicle, self.gcs_links = vehicle, list(gcs)
         self.admissions: dict[int, object] = {}
+        self.signers: dict[int, object] = {}
         self.observers: dict[int, list] = {}
 
     def set_admission(self, link: FakeLink, admit) -> None:
         self.admissions[id(link)] = admit
+
+    def set_own_signer(self, link: FakeLink, sign) -> None:
+        self.signers[id(link)] = sign
 
     def add_observer(self, msgid: int, fn, from_vehicle: bool) -> None:
         assert from_vehicle
@@ -445,6 +449,9 @@ def test_setup_installs_gates_by_mode(tmp_path: Path) -> None:
     req = S.setup(S.SigningSettings.from_dict({"gcs": "required", "keys": keys}), r, PASS_IDS, notes.append)
     assert [g.name for g in req.gates] == ["gcs0", "gcs1"]
     g0, g1 = r.gcs_links
+    own = r.signers[id(g0)](heartbeat(plain_mav(1, 191)))   # the gateway's own frames to gcs0: its key
+    assert S.Verifier(KEY).verify(own) is S.Result.OK and own[-13] == S.GATEWAY_LINK_ID
+    assert id(g1) not in r.signers                    # no key: nothing to sign with
     # gcs1 has no key under `required`: nothing from it is authenticated, all of it is dropped
     signed = thrust_frame(signed_mav(timestamp=S.TimestampClock().next()))     # the real clock: a fresh stream
     assert route(r, g1, signed, heartbeat(plain_mav())) == []

@@ -160,6 +160,7 @@ class Router:
         self._timers: list[Timer] = []
         self._vehicle_sinks: list[VehicleSink] = []
         self._admissions: dict[int, Callable[[bytes, int], bool]] = {}
+        self._own_signers: dict[int, Callable[[bytes], bytes]] = {}
         self._latest: dict[int, LatestFrame] = {}
         self._backlogged: dict[int, Callable[[], None]] = {}     # id(link) -> its pump, while it has a backlog
         self._soon: deque[Callable[[], None]] = deque()
@@ -199,6 +200,11 @@ class Router:
         signing gate, gateway.mavlink.signing.GcsGate.admit). Set before run()."""
         self._admissions[id(link)] = admit
 
+    def set_own_signer(self, link: Link, sign: Callable[[bytes], bytes]) -> None:
+        """The gateway's own frames for GCS link `link` (`send_to_gcs`) go out as `sign(frame)` (signing with
+        the link's key); forwarded frames are never changed."""
+        self._own_signers[id(link)] = sign
+
     def add_guard(self, msgid: int, fn: Guard) -> None:
         """Judge every GCS frame of `msgid` before it goes on: return the bytes to forward, or None."""
         self._guards.setdefault(msgid, []).append(fn)
@@ -228,9 +234,11 @@ class Router:
         return self.send_to_vehicle
 
     def send_to_gcs(self, frame: bytes) -> None:
-        """Send a frame of the gateway's own to every GCS link, every peer (router thread only)."""
+        """Send a frame of the gateway's own to every GCS link, every peer (router thread only); signed for a
+        link with an own-frame signer (`set_own_signer`)."""
         for g in self.gcs_links:
-            g.send(frame)
+            sign = self._own_signers.get(id(g))
+            g.send(frame if sign is None else sign(frame))
 
     # ------------------------------------------------------------------------------------ timing
     def call_every(self, period_s: float, fn: Callable[[], None]) -> Timer:

@@ -30,6 +30,8 @@ The gates (the gateway's use of the primitives, one per link):
   It is the link's admission in the router (`GcsGate.install`: `Router.set_admission`), so it judges each
   frame right before the router routes it; `authenticated(link, frame)` then says whether the frame being
   routed was verified, for guards that let only authenticated links relax something.
+* The gateway's own frames to a GCS link with a key (STATUSTEXT, its parameters, the answers it gives) are
+  signed with that key (`Router.set_own_signer`), so a client that refuses unsigned frames still hears it.
 * `VehicleSigning` signs what the gateway rewrites or originates toward the vehicle with the vehicle link's
   key (link id `GATEWAY_LINK_ID`, its own timestamps); frames forwarded unchanged keep their signature.
   It notices a vehicle that signs its own frames; without a key for it (or with another key than the
@@ -552,6 +554,8 @@ def setup(settings: SigningSettings, router: "Router", pass_msgids: Iterable[int
         key = settings.key(link.name)
         if key is not None and vkey is not None and key != vkey:
             signing.other_keys.append(link.name)
+        if key is not None:
+            router.set_own_signer(link, Signer(key).sign)   # what the gateway says to that GCS is signed
         if key is None and settings.gcs == "optional":
             continue
         gate = GcsGate(link.name, Verifier(key), settings.gcs, passes, notify, clock)
