@@ -79,3 +79,12 @@ def test_a_vehicle_that_does_not_sign_gets_unsigned_rewrites() -> None:
     header, frame = position(-12.0)
     out = g.play(header, frame)
     assert out is not None and not out[2] & frames.IFLAG_SIGNED and decode(out).z == -8.5
+
+
+def test_setup_signing_is_never_forwarded_even_when_signed() -> None:
+    g = make_guards(make_state(z=-2.0))
+    mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = VKEY, True, 1
+    frame = mav.setup_signing_encode(1, 1, list(bytes(32)), 0).pack(mav)   # all zero: disables signing
+    assert g.play(frames.parse_header(frame), frame) is None
+    assert any("SETUP_SIGNING denied" in text for text, _ in g.rec.texts)

@@ -153,7 +153,7 @@ MESSAGE_GROUPS: tuple[tuple[Rule, tuple[str, ...]], ...] = (
         "NAMED_VALUE_FLOAT", "NAMED_VALUE_INT", "NAMED_VALUE_STRING", "TUNNEL", "V2_EXTENSION")),
     (Rule(D, "firmware update data: replaces the vehicle's code"), (
         "CUBEPILOT_FIRMWARE_UPDATE_START", "ENCAPSULATED_DATA")),
-    (Rule(D, "signing/keys: not from an unauthenticated link"), (
+    (Rule(D, "signing and keys: never forwarded, from any link"), (
         "SETUP_SIGNING", "SECURE_COMMAND")),
 
     # ---- deny while armed
