@@ -89,8 +89,9 @@ class Client:
     def texts_since(self, t0: float) -> list[str]:
         return [m.text for m in self.messages_since(t0, "STATUSTEXT")]
 
-    def command_ack(self, command: int, *params: float, timeout: float = 5.0):
-        """COMMAND_LONG to (1, 1), resent once a second (like GCSs) until its COMMAND_ACK (returned)."""
+    def command_ack(self, command: int, *params: float, timeout: float = 5.0, tick=None):
+        """COMMAND_LONG to (1, 1), resent once a second (like GCSs) until its COMMAND_ACK (returned);
+        `tick` runs meanwhile (e.g. a setpoint stream)."""
         p = list(params) + [0.0] * (7 - len(params))
         t0 = time.monotonic()
         last = -math.inf
@@ -102,11 +103,11 @@ class Client:
                 self.mav.command_long_send(1, 1, command, 0, *p)
             acks = [m for m in self.messages_since(t0, "COMMAND_ACK") if m.command == command]
             return acks[0] if acks else None
-        return self.wait(acked, timeout, f"COMMAND_ACK for {command}")
+        return self.wait(acked, timeout, f"COMMAND_ACK for {command}", tick)
 
-    def command(self, command: int, *params: float, timeout: float = 5.0) -> int:
+    def command(self, command: int, *params: float, timeout: float = 5.0, tick=None) -> int:
         """`command_ack`, checked to be addressed to us; the ack result."""
-        ack = self.command_ack(command, *params, timeout=timeout)
+        ack = self.command_ack(command, *params, timeout=timeout, tick=tick)
         assert ack.target_system == 245 and ack.target_component == 190
         return ack.result
 
