@@ -130,7 +130,8 @@ class Gateway:
         self.runner.install([self.guard, self.position, self.commands, self.mission, self.mode,
                              self.vehicle_param, self.manual, self.rate_guard])
         self.status = StatusLine(links, router, self.state, self.thrust_report, self.reporter, self.runner,
-                                 self.hover, lambda: self.monitor_only, lambda: self.config.safety.enabled, clock())
+                                 self.hover, lambda: self.monitor_only, lambda: self.config.safety.enabled, clock(),
+                                 limits=self._limits)
         self.status.extra.append(self.signing.status)
         self.status.extra.append(self.params.status)
         if self.logs is not None:
@@ -142,6 +143,11 @@ class Gateway:
         router.call_every(HOUSEKEEPING_PERIOD_S, self._tick_housekeeping)
         router.call_every(RELAXED_ANNOUNCE_PERIOD_S, lambda: self._say(self.params.announcement()))
         self._say(self.params.start_reply())
+
+    def _limits(self) -> tuple[float, float]:
+        """(ceiling, boundary), m above home, as configured now (for the status line)."""
+        c = self.config.safety
+        return c.ceiling_height_m, -c.z_boundary_ned
 
     def _runner_settings(self) -> RunnerSettings:
         g = self.config.gateway

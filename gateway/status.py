@@ -18,10 +18,23 @@ from gateway.vehicle.state import VehicleState
 
 
 class StatusLine:
-    """Per link, frame and byte rates in/out since the last call and the malformed and dropped totals; the
-    filter counters (decisions, interventions, fallbacks, infeasible, invalid, re-emitted); the guards' and
-    the runner's verdicts; the router's errors; the vehicle state (fresh or why not, mode, armed); the hover
-    thrust in force; MONITOR-ONLY / FILTER DISABLED when so.
+    """One line, in this order (the README explains every part):
+
+        height 8.73 m, ceiling 10.0 m, boundary 9.0 m | state 14 ms old, OFFBOARD, armed |
+        filter LIMITING: 1520 decisions, 340 limited, 0 fallbacks, 0 infeasible, 0 invalid, 120 re-sent |
+        guards clamp 0 limit 0 deny 1 drop 0 | verdicts ... | vehicle in 102/s out 50/s 4.1/2.2 kB/s,
+        malformed 0, lost 0, sent to no peer 0 | gcs ... | router guard errors 0, guard drops 0, unroutable 0 |
+        hover 0.400 config | (extra parts) | MONITOR-ONLY | FILTER DISABLED
+
+    height: m above home (positive up) of the last position, against the ceiling and the boundary the
+    filter keeps the vehicle under (`limits()`: (ceiling, boundary), m above home; read at every line).
+    state: the age of the older of position and attitude (STALE with what is too old beyond
+    state_timeout). filter: what it did since the previous line: idle (no thrust command judged), passing
+    (judged, unchanged), LIMITING (some limited), FALLBACK (some replaced by the fail-safe); then the
+    totals. Per link: frames per second in and out since the previous line, kB/s, and totals: malformed
+    stretches, frames lost on the way out (send failures, full queues), and frames that had no peer to go
+    to (a GCS link before any GCS connected: nothing was lost). Rates are over the time since the
+    previous call of `line`.
 
     monitor_only, filter_enabled: read at every line (they change live with parameter sets). `extra`: more
     parts (callables returning one string each, e.g. the signing counters), appended in order.
@@ -29,7 +42,8 @@ class StatusLine:
 
     def __init__(self, links: Sequence[Link], router: Router, state: VehicleState, thrust_report: ThrustReport,
                  reporter: GuardReporter, runner: GuardRunner, hover: HoverThrust,
-                 monitor_only: Callable[[], bool], filter_enabled: Callable[[], bool], now: float) -> None:
+                 monitor_only: Callable[[], bool], filter_enabled: Callable[[], bool], now: float,
+                 limits: Callable[[], tuple[float, float]] | None = None) -> None:
         self.links = list(links)
         self.router = router
         self.state = state
@@ -39,33 +53,27 @@ class StatusLine:
         self.hover = hover
         self.monitor_only = monitor_only
         self.filter_enabled = filter_enabled
+        self.limits = limits
         self._t = now
         self._prev: dict[str, tuple[int, int, int, int]] = {}
+        self._prev_filter = (0, 0, 0)
         self.extra: list[Callable[[], str]] = []
 
     def line(self, now: float) -> str:
         """The status line at `now` (monotonic s); rates are over the time since the previous call."""
         dt = max(now - self._t, 1e-6)
-        parts = []
+        self._t = now
+        parts = [self._height(), self._state(now), self._filter(), self.reporter.status(), self.runner.status()]
         for link in self.links:
             c = link.counters
             counts = (c.frames_in, c.frames_out, c.bytes_in, c.bytes_out)
             f_in, f_out, b_in, b_out = (counts[i] - p for i, p in enumerate(self._prev.get(link.name, counts)))
-            parts.append(f"{link.name} {f_in / dt:.0f}/{f_out / dt:.0f} fps {b_in / dt / 1e3:.1f}/{b_out / dt / 1e3:.1f}"
-                         f" kB/s mal {c.malformed} drop {c.dropped}")
             self._prev[link.name] = counts
-        self._t = now
-        parts.append(self.thrust_report.status() + f" re {self.runner.held.sent}")
-        parts.append(self.reporter.status())
-        parts.append(self.runner.status())
+            parts.append(f"{link.name} in {f_in / dt:.0f}/s out {f_out / dt:.0f}/s {b_in / dt / 1e3:.1f}/"
+                         f"{b_out / dt / 1e3:.1f} kB/s, malformed {c.malformed}, lost {c.dropped - c.no_peer}, "
+                         f"sent to no peer {c.no_peer}")
         r = self.router
-        parts.append(f"router guard-err {r.guard_errors} drops {r.guard_drops} unroutable {r.unroutable}")
-        if self.state.sysid is None:
-            parts.append("vehicle none")
-        else:
-            fresh = "fresh" if self.state.fresh(now) else (self.state.stale_reason(now) or "stale")
-            mode = "OFFBOARD" if self.state.external_control else "not-offboard"
-            parts.append(f"state {fresh} {mode} {'armed' if self.state.armed else 'disarmed'}")
+        parts.append(f"router guard errors {r.guard_errors}, guard drops {r.guard_drops}, unroutable {r.unroutable}")
         est = self.hover.estimate
         parts.append(f"hover {self.hover.value:.3f} {self.hover.source}" + ("" if est is None else f" est {est:.3f}"))
         parts.extend(part() for part in self.extra)
@@ -74,3 +82,29 @@ class StatusLine:
         if not self.filter_enabled():
             parts.append("FILTER DISABLED")
         return " | ".join(parts)
+
+    def _height(self) -> str:
+        z = self.state.z_home
+        text = "height unknown" if z is None else f"height {-z:.2f} m"
+        if self.limits is not None:
+            ceiling, boundary = self.limits()
+            text += f", ceiling {ceiling:.1f} m, boundary {boundary:.1f} m"
+        return text
+
+    def _state(self, now: float) -> str:
+        st = self.state
+        if st.sysid is None:
+            return "no vehicle yet"
+        age = now - min(st.position_t, st.attitude_t)
+        fresh = f"{age * 1000:.0f} ms old" if st.fresh(now) else f"STALE ({st.stale_reason(now) or 'old'})"
+        mode = "OFFBOARD" if st.external_control else "not offboard"
+        return f"state {fresh}, {mode}, {'armed' if st.armed else 'disarmed'}"
+
+    def _filter(self) -> str:
+        k = self.thrust_report.counters
+        d_dec, d_int, d_fb = (now - before for now, before in
+                              zip((k.decisions, k.interventions, k.fallbacks), self._prev_filter))
+        self._prev_filter = (k.decisions, k.interventions, k.fallbacks)
+        doing = "idle" if not d_dec else "FALLBACK" if d_fb else "LIMITING" if d_int else "passing"
+        return (f"filter {doing}: {k.decisions} decisions, {k.interventions} limited, {k.fallbacks} fallbacks, "
+                f"{k.infeasible} infeasible, {k.rejected_invalid} invalid, {self.runner.held.sent} re-sent")

@@ -129,12 +129,12 @@ def connect(vehicle: FakeEndpoint, gcss: list[FakeEndpoint], proc: ManagedProces
     wait_until(linked, timeout, interval=0.1, what="the gateway to link the fake vehicle and GCSs")
 
 
-STATUS_LINK = re.compile(r"(\w+) (\d+)/(\d+) fps \S+ kB/s mal (\d+) drop (\d+)")
+STATUS_LINK = re.compile(r"(\w+) in (\d+)/s out (\d+)/s \S+ kB/s, malformed (\d+), lost (\d+)")
 
 
 def last_status(proc: ManagedProcess) -> dict[str, tuple[int, int]]:
-    """link name -> (malformed, dropped) from the gateway's last status line on stderr."""
-    lines = [ln for ln in proc.stderr_text().splitlines() if " kB/s mal " in ln]
+    """link name -> (malformed, lost) from the gateway's last status line on stderr."""
+    lines = [ln for ln in proc.stderr_text().splitlines() if " kB/s, malformed " in ln]
     if not lines:
         return {}
     return {m.group(1): (int(m.group(4)), int(m.group(5))) for m in STATUS_LINK.finditer(lines[-1])}

@@ -176,7 +176,7 @@ class FakeLink:
 
     def __init__(self) -> None:
         self.counters = type("C", (), {"frames_in": 0, "frames_out": 0, "bytes_in": 0, "bytes_out": 0,
-                                       "malformed": 0, "dropped": 0})()
+                                       "malformed": 0, "dropped": 0, "no_peer": 0})()
 
 
 @dataclass

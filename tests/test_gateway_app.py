@@ -29,7 +29,7 @@ class FakeLink:
     def __init__(self, name: str) -> None:
         self.name = name
         self.counters = type("C", (), {"frames_in": 0, "frames_out": 0, "bytes_in": 0, "bytes_out": 0,
-                                       "malformed": 0, "dropped": 0})()
+                                       "malformed": 0, "dropped": 0, "no_peer": 0})()
         self.sent: list[bytes] = []
 
     def read_raw(self):  # noqa: ANN201  (the Link interface, as the tlog tap wraps it)

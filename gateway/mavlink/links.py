@@ -136,6 +136,7 @@ class LinkCounters:
     bytes_out: int = 0
     malformed: int = 0       # malformed stretches (bad CRC, truncated, garbage), see FrameSplitter
     dropped: int = 0         # frames not written: send failed, EAGAIN, queue full, no peer/connection
+    no_peer: int = 0         # of those, frames sent while the link had no peer (e.g. no GCS connected yet)
     unknown_msgid: int = 0   # frames forwarded without CRC check (msgid not in the dialect)
     foreign: int = 0         # vehicle link: frames read from a peer that is not the vehicle peer (dropped)
     claims: int = 0          # GCS links: frames claiming the vehicle's or the gateway's identity (dropped)
@@ -475,7 +476,7 @@ class UdpLink(Link):
                 return None
             if current is not None:
                 self._remove_peer(current)
-            log.warning("%s: vehicle peer %s%s", self.name, addr,
+            log.info("%s: vehicle peer %s%s", self.name, addr,
                         "" if current is None else f" (was {current.address})")
         elif len(self._peers) >= self.max_peers:
             self._remove_peer(self._eviction_victim(list(self._peers.values())))
@@ -521,6 +522,7 @@ class UdpLink(Link):
         c = self.counters
         if not plist:
             c.dropped += 1
+            c.no_peer += 1
             return
         sendto = self.sock.sendto
         for p in plist:
@@ -620,7 +622,7 @@ class _StreamLink(Link):
             return False
         self._peer_list[:] = [peer]
         self._rebuild_sysids()
-        log.warning("%s: vehicle peer %s%s", self.name, peer.address,
+        log.info("%s: vehicle peer %s%s", self.name, peer.address,
                     "" if current is None else f" (was {current.address})")
         return True
 
@@ -686,6 +688,7 @@ class _StreamLink(Link):
         plist = self._peer_list
         if not plist:
             self.counters.dropped += 1
+            self.counters.no_peer += 1
             return
         for p in plist:
             self._send_peer(frame, p)
