@@ -477,7 +477,7 @@ class UdpLink(Link):
             if current is not None:
                 self._remove_peer(current)
             log.info("%s: vehicle peer %s%s", self.name, addr,
-                        "" if current is None else f" (was {current.address})")
+                     "" if current is None else f" (was {current.address})")
         elif len(self._peers) >= self.max_peers:
             self._remove_peer(self._eviction_victim(list(self._peers.values())))
             self.counters.peers_evicted += 1
@@ -623,7 +623,7 @@ class _StreamLink(Link):
         self._peer_list[:] = [peer]
         self._rebuild_sysids()
         log.info("%s: vehicle peer %s%s", self.name, peer.address,
-                    "" if current is None else f" (was {current.address})")
+                 "" if current is None else f" (was {current.address})")
         return True
 
     def _on_event(self, fd: int, events: int, out: list[RawBatch]) -> None:
