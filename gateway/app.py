@@ -34,6 +34,7 @@ from gateway.guards.attitude import ThrustGuard
 from gateway.guards.commands import CommandGuard
 from gateway.guards import policy
 from gateway.guards.events import GuardReporter
+from gateway.guards.ftp import FtpGuard
 from gateway.guards.intervals import IntervalGuard
 from gateway.guards.manual import ManualGuard
 from gateway.guards.mission import MissionGuard
@@ -128,7 +129,7 @@ class Gateway:
         self.guard.climb_map = self.observer.climb_map(config)
         self.own_requests = OwnRequests(router, self.component, self.params, self.state, self._record_consumed)
         self.runner.install([self.guard, self.position, self.commands, self.mission, self.mode,
-                             self.vehicle_param, self.manual, self.rate_guard])
+                             self.vehicle_param, self.manual, self.rate_guard, FtpGuard()])
         self.status = StatusLine(links, router, self.state, self.thrust_report, self.reporter, self.runner,
                                  self.hover, lambda: self.monitor_only, lambda: self.config.safety.enabled, clock(),
                                  limits=self._limits)

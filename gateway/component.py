@@ -25,8 +25,7 @@ import struct
 import time
 from typing import Callable, Mapping
 
-from gateway.mavlink import messages
-from gateway.mavlink import frames
+from gateway.mavlink import frames, ftp, messages
 
 MAV_COMP_ID_ONBOARD_COMPUTER = messages.MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_TYPE_ONBOARD_CONTROLLER = messages.MAV_TYPE_ONBOARD_CONTROLLER
@@ -42,8 +41,6 @@ MSG_STATUSTEXT = messages.STATUSTEXT
 MSG_FILE_TRANSFER_PROTOCOL = messages.FILE_TRANSFER_PROTOCOL
 
 MAV_PARAM_TYPE_REAL32 = messages.MAV_PARAM_TYPE_REAL32
-FTP_OP_NAK = 129
-FTP_ERR_UNKNOWN_COMMAND = 7
 
 MAV_CMD_DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
 MAV_CMD_SET_MESSAGE_INTERVAL = messages.COMMAND_NUMBERS["SET_MESSAGE_INTERVAL"]
@@ -65,9 +62,6 @@ _COMMAND_LONG = struct.Struct("<7fHBBB")       # param1..7, command, target_syst
 _COMMAND_ACK = struct.Struct("<HBBiBB")        # command, result, progress, result_param2, target sys/comp
 _PARAM_REQUEST_READ = struct.Struct("<hBB16s")  # param_index, target_system, target_component, param_id
 _PARAM_VALUE = struct.Struct("<fHH16sB")       # param_value, param_count, param_index, param_id, param_type
-_FTP_HEADER = struct.Struct("<BBB")            # target_network, target_system, target_component (then 251 B)
-_FTP_OP = struct.Struct("<HBBBBBBI")           # seq, session, opcode, size, req_opcode, burst_complete, pad, offset
-FTP_PAYLOAD_LEN = 251
 
 
 class Component:
@@ -171,14 +165,12 @@ class Component:
         """Answer a FILE_TRANSFER_PROTOCOL request (zero-extended payload) addressed to this component with a
         NAK (error: unknown command) to the GCSs. `requester`: (sysid, compid) of the sender. Return
         False (nothing sent) if the request is not for this component or is itself a reply."""
-        _net, tsys, tcomp = _FTP_HEADER.unpack_from(payload)
+        tsys, tcomp, seq, session, opcode = ftp.request(payload)
         if tcomp != self.compid or tsys not in (0, self.sysid or 1):
             return False
-        seq, session, opcode = struct.unpack_from("<HBB", payload, _FTP_HEADER.size)
-        if opcode in (128, FTP_OP_NAK):          # ACK / NAK: a reply, never answered
+        if opcode in (ftp.OP_ACK, ftp.OP_NAK):   # a reply, never answered
             return False
-        op = _FTP_OP.pack((seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0) + bytes([FTP_ERR_UNKNOWN_COMMAND])
-        self.to_gcs(MSG_FILE_TRANSFER_PROTOCOL, _FTP_HEADER.pack(0, *requester) + op.ljust(FTP_PAYLOAD_LEN, b"\0"))
+        self.to_gcs(MSG_FILE_TRANSFER_PROTOCOL, ftp.nak(requester, seq, session, opcode, ftp.ERR_UNKNOWN_COMMAND))
         return True
 
 

@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from gateway.config import DEFAULT_MESSAGE_RATES_HZ  # noqa: E402
 from gateway.guards.commands import CommandGuard  # noqa: E402
 from gateway.guards.events import GuardReporter  # noqa: E402
+from gateway.guards.ftp import FtpGuard  # noqa: E402
 from gateway.guards.intervals import IntervalGuard  # noqa: E402
 from gateway.guards.mission import MissionGuard  # noqa: E402
 from gateway.guards.mode import ModeGuard  # noqa: E402
@@ -161,7 +162,7 @@ def make_guards(state: VehicleState, config: SafetyConfig | None = None, command
     manual = ManualGuard(flt, state, profile)
     intervals = IntervalGuard(lambda: settings["message_rates_hz"],  # type: ignore[arg-type,return-value]
                               profile, commands_guard)
-    runner.install([position, commands_guard, mission_guard, mode, vehicle_param, intervals, manual])
+    runner.install([position, commands_guard, mission_guard, mode, vehicle_param, intervals, manual, FtpGuard()])
     return Guards(state, flt, rec, reporter, runner, router, profile, position, commands_guard, mission_guard,
                   mode, vehicle_param, settings, clock, intervals)
 

@@ -149,7 +149,7 @@ GUARDED_MESSAGES = {
     "MISSION_SET_CURRENT": "mission", "MISSION_WRITE_PARTIAL_LIST": "mission", "MISSION_CLEAR_ALL": "mission",
     "MANUAL_CONTROL": "manual", "RC_CHANNELS_OVERRIDE": "manual", "SET_MODE": "mode",
     "PARAM_SET": "vehicle_param", "PARAM_EXT_SET": "vehicle_param", "PARAM_REQUEST_READ": "own",
-    "PARAM_REQUEST_LIST": "own", "FILE_TRANSFER_PROTOCOL": "own", "REQUEST_DATA_STREAM": "intervals",
+    "PARAM_REQUEST_LIST": "own", "FILE_TRANSFER_PROTOCOL": "ftp", "REQUEST_DATA_STREAM": "intervals",
 }
 
 

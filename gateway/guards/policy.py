@@ -59,7 +59,8 @@ class Rule:
     guard: str = ""            # for GUARD: the guard's name, one of GUARD_NAMES
 
 
-GUARD_NAMES = ("attitude", "position", "command", "mission", "manual", "mode", "vehicle_param", "intervals", "own")
+GUARD_NAMES = ("attitude", "position", "command", "mission", "manual", "mode", "vehicle_param", "intervals", "ftp",
+               "own")
 
 #: Policies in the order the README table lists them.
 POLICY_ORDER = (Policy.GUARD, Policy.DENY, Policy.DENY_ARMED, Policy.PASS)
@@ -90,7 +91,7 @@ MESSAGE_GROUPS: tuple[tuple[Rule, tuple[str, ...]], ...] = (
         "PARAM_SET", "PARAM_EXT_SET")),
     (Rule(G, "parameter read: the gateway answers its own", "own"), (
         "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST")),
-    (Rule(G, "file transfer: judged by the gateway component", "own"), (
+    (Rule(G, "file transfer: reads pass, writes are denied", "ftp"), (
         "FILE_TRANSFER_PROTOCOL",)),
     (Rule(G, "stream rates: the state streams the gateway needs", "intervals"), (
         "REQUEST_DATA_STREAM",)),
