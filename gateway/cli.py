@@ -181,6 +181,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         router.close()
         return EXIT_USAGE
     peers.notify = gateway.component.statustext
+    gateway.status.extra.append(peers.status)
     if interval > 0.0:
         router.call_every(interval, lambda: print(gateway.status_line(), file=sys.stderr, flush=True))
 

@@ -179,9 +179,10 @@ def test_a_second_vehicle_port_peer_is_dropped_counted_unobserved_and_unanswered
     assert local_position(VEHICLE, -5.0, 7) in st.seen_up
     assert st.vehicle_link.counters.foreign == 12
     assert st.gate.peer is not None and st.gate.peer.address == v.address and st.vehicle_link.peer_count == 1
-    foreign = [t for t, _ in st.texts if "dropped: not the vehicle" in t]
-    assert len(foreign) == 1 and f"{x.address[0]}:{x.address[1]}" in foreign[0]     # said once
-    assert "foreign 12" in st.gate.status()
+    foreign = [t for t, _ in st.texts if t.endswith(", not the vehicle")]
+    assert foreign == [f"vehicle port: dropped {x.address[0]}:{x.address[1]}, not the vehicle"]     # said once
+    assert st.gate.status() == (f"peers: vehicle {v.address[0]}:{v.address[1]} (switches 0), foreign 12, claims 0, "
+                                "rate-limited 0, gcs peers 1 (expired 0, evicted 0)")
 
 
 def test_nothing_reaches_the_vehicle_port_before_an_autopilot_heartbeat(stack: Stack) -> None:
@@ -288,7 +289,7 @@ def test_switching_needs_a_silent_vehicle_peer_and_its_system_id(stack: Stack) -
     assert not gate.admit(link, new, _raws(heartbeat(VEHICLE)), t + switch + 1, current, True)     # fixed peer
     assert gate.switches == 0
     assert gate.admit(link, new, _raws(heartbeat(VEHICLE)), t + switch + 0.1, current, False)
-    assert gate.switches == 1 and any("vehicle peer now 127.0.0.1:1" in text for text, _ in st.texts)
+    assert gate.switches == 1 and any("vehicle now 127.0.0.1:1" in text for text, _ in st.texts)
     assert not gate.admit(link, new, _raws(heartbeat(7)), t, None, False)    # no peer: still the vehicle's system
     assert gate.admit(link, new, _raws(heartbeat(VEHICLE)), t, None, False)
 
@@ -310,7 +311,7 @@ def test_a_vehicle_reconnecting_from_a_new_port_is_taken_after_its_silence() -> 
         new.send(marker(VEHICLE, 6))
         assert g.recv_until(marker(VEHICLE, 6)) == []
         assert thrust(GCS_A, 0.3) not in old.quiet(0.1)
-        assert any("vehicle peer now" in text for text, _ in st.texts)
+        assert any("vehicle now" in text for text, _ in st.texts)
     finally:
         st.close()
 
@@ -335,8 +336,8 @@ def test_gcs_frames_claiming_the_gateway_or_the_vehicle_are_dropped(stack: Stack
     a.send(marker(GCS_A, 4))
     assert v.recv_until(marker(GCS_A, 4)) == [marker(GCS_A, 2)]     # nor to the vehicle
     assert st.gcs_link.counters.claims == 4
-    claims = [t for t, _ in st.texts if "as system 1 dropped" in t]
-    assert len(claims) == 1 and "the gateway's identity" in claims[0]
+    claims = [t for t, _ in st.texts if " claiming " in t]
+    assert claims == [f"gcs: dropped {a.address[0]}:{a.address[1]} claiming gateway system 1"]
 
 
 # ------------------------------------------------------------------------------------------ settings

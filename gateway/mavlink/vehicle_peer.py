@@ -9,7 +9,7 @@ Rules (issue 10, "one vehicle"; times are time.monotonic() s):
   from it is routed or observed. A udpout vehicle link takes datagrams from the address it sends to only.
 * Frames from any other source on the vehicle link are dropped and counted (`LinkCounters.foreign`); they
   are never routed nor observed (the vehicle state sees the vehicle peer only) and nothing is sent to their
-  source. A STATUSTEXT names such a source (the first one, then at most one new one per NOTICE_PERIOD_S).
+  source. A STATUSTEXT names such a source (once per source, at most NOTICE_BURST per NOTICE_PERIOD_S).
 * Re-acquisition: a new source becomes the vehicle peer only when the vehicle peer has been silent for more
   than `links.vehicle_switch_s` and the newcomer's autopilot HEARTBEAT comes from a system id the vehicle
   has shown (a reboot, a reconnect from a new port). The switch is announced. Never two vehicle peers at
@@ -45,7 +45,8 @@ Notify = Callable[[str, int], object]
 
 OWN_SYSID_BEFORE_VEHICLE = 1     # gateway.component's system id until the vehicle's is known
 OWN_COMPID = messages.MAV_COMP_ID_ONBOARD_COMPUTER
-NOTICE_PERIOD_S = 10.0           # at most one STATUSTEXT per kind (foreign source, claim) per period
+NOTICE_PERIOD_S = 10.0           # at most NOTICE_BURST STATUSTEXTs per kind (foreign source, claim) per period
+NOTICE_BURST = 3
 _NOTICED_MAX = 64                # sources remembered as announced (then forgotten all at once)
 _HB_TYPE = messages.field_offset(messages.HEARTBEAT, "type")
 _HB_AUTOPILOT = messages.field_offset(messages.HEARTBEAT, "autopilot")
@@ -206,7 +207,7 @@ class VehiclePeerGate:
         self.sysids: set[int] = set()        # system ids the vehicle peer has sent autopilot HEARTBEATs from
         self.switches = 0
         self._noticed: dict[str, set[object]] = {"foreign": set(), "claim": set()}
-        self._notice_t: dict[str, float] = {"foreign": -math.inf, "claim": -math.inf}
+        self._notice_t: dict[str, list[float]] = {"foreign": [], "claim": []}   # times of the recent ones
         self.vehicle.gate = self
         for g in self.gcs_links:
             g.claims = self
@@ -241,18 +242,17 @@ class VehiclePeerGate:
         if sysid is not None:
             if current is None and (not self.sysids or sysid in self.sysids):
                 self._take(sysid)
-                self._say(f"vehicle peer {_where(address)} (system {sysid})", messages.SEVERITY_NOTICE)
+                self._say(f"vehicle is {_where(address)} (system {sysid})", messages.SEVERITY_NOTICE)
                 return True
             if (current is not None and sysid in self.sysids
                     and now - current.last_rx > self.settings.vehicle_switch_s):
                 self.switches += 1
-                self._say(f"vehicle peer now {_where(address)}, was {_where(current.address)} "
+                self._say(f"vehicle now {_where(address)}, was {_where(current.address)} "
                           f"(silent {now - current.last_rx:.0f} s)", messages.SEVERITY_WARNING)
                 return True
         link.counters.foreign += len(raws)
         if current is not None:                   # before the vehicle is known its own first frames land here
-            self._notice("foreign", address, now, f"{link.name}: frames from {_where(address)} dropped: "
-                                                  f"not the vehicle ({_where(current.address)})")
+            self._notice("foreign", address, now, f"vehicle port: dropped {_where(address)}, not the vehicle")
         return False
 
     def _take(self, sysid: int) -> None:
@@ -274,20 +274,22 @@ class VehiclePeerGate:
         return sysid == OWN_SYSID_BEFORE_VEHICLE and compid == OWN_COMPID
 
     def on_claim(self, link: Link, peer: Peer, sysid: int, now: float) -> None:
-        self._notice("claim", (peer.address, sysid), now,
-                     f"{link.name}: frames from {_where(peer.address)} as system {sysid} dropped: "
-                     f"{'the vehicle' if self.sysids else 'the gateway'}'s identity")
+        self._notice("claim", (peer.address, sysid), now, f"{link.name}: dropped {_where(peer.address)} claiming "
+                     f"{'vehicle' if self.sysids else 'gateway'} system {sysid}")
 
     # -- reporting
     def _notice(self, kind: str, key: object, now: float, text: str) -> None:
-        """Say `text` once per `key`, at most once per NOTICE_PERIOD_S per kind."""
+        """Say `text` once per `key`, at most NOTICE_BURST times per NOTICE_PERIOD_S per kind (a flood of
+        sources is not a flood of STATUSTEXTs)."""
         seen = self._noticed[kind]
-        if key in seen or now - self._notice_t[kind] < NOTICE_PERIOD_S:
+        recent = self._notice_t[kind]
+        recent[:] = [t for t in recent if now - t < NOTICE_PERIOD_S]
+        if key in seen or len(recent) >= NOTICE_BURST:
             return
         if len(seen) >= _NOTICED_MAX:
             seen.clear()
         seen.add(key)
-        self._notice_t[kind] = now
+        recent.append(now)
         self._say(text, messages.SEVERITY_WARNING)
 
     def _say(self, text: str, severity: int) -> None:
@@ -296,8 +298,13 @@ class VehiclePeerGate:
             self.notify(text, severity)
 
     def status(self) -> str:
-        """For the status line: the vehicle peer (or none), switches, and the links' foreign/claims counts."""
+        """For the status line (gateway.status.StatusLine.extra): the vehicle peer (or none) and its switches;
+        the frames dropped from other vehicle-port sources (foreign), claiming a protected identity (claims)
+        and over a peer's rate (rate-limited); GCS peers forgotten idle (expired) and replaced (evicted)."""
         p = self.peer
-        claims = sum(g.counters.claims for g in self.gcs_links)
-        return (f"vehicle-peer {_where(p.address) if p else 'none'} switches {self.switches} "
-                f"foreign {self.vehicle.counters.foreign} claims {claims}")
+        gcs = [g.counters for g in self.gcs_links]
+        return (f"peers: vehicle {_where(p.address) if p else 'none'} (switches {self.switches}), "
+                f"foreign {self.vehicle.counters.foreign}, claims {sum(c.claims for c in gcs)}, "
+                f"rate-limited {sum(c.rate_limited for c in gcs)}, gcs peers "
+                f"{sum(g.peer_count for g in self.gcs_links)} (expired {sum(c.peers_expired for c in gcs)}, "
+                f"evicted {sum(c.peers_evicted for c in gcs)})")
