@@ -5,6 +5,7 @@
 
 `--autopilot px4` (default) is `sim_vehicle.autopilot`, `--autopilot ardupilot` is `sim_vehicle.ardupilot`.
 `--param NAME=VALUE` sets a parameter at start, as if it had been saved (validated like a PARAM_SET).
+The config's `world:` section adds link latency, jitter and loss, sensor noise and gusts (`sim_vehicle.world`).
 
 One thread: 1 ms physics steps kept in step with the wall clock (several steps per wake-up when late),
 sleeping in `select` on the socket until the next step is due. A status line goes to stderr every second.

@@ -75,7 +75,7 @@ def test_cli_writes_results_scenarios_and_plots(tmp_path: Path, capsys):
 
 
 def test_dask_local_cluster_gives_the_local_results():
-    distributed = pytest.importorskip("distributed")
+    import distributed
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
         results, rows = campaign.run_campaign(8, SEED, robust=True, scheduler=client, short=True)
@@ -87,8 +87,11 @@ def test_dask_local_cluster_gives_the_local_results():
 
 @pytest.mark.e2e
 def test_udp_share_agrees_with_the_offline_twin(tmp_path: Path):
-    """Two scenarios through real gateway and sim-vehicle processes (from the ground, paper defaults as the
-    gateway ships): their truth peaks agree with the in-process twins within 0.15 m."""
-    share = campaign.udp_share(2, SEED, robust=False, out=tmp_path)
+    """Two scenarios through real gateway and sim-vehicle processes, from the ground, with the robust options
+    as the shipped gateway applies them (margin and error bounds; it does not pass the telemetry age to
+    the filter yet): their truth peaks agree with the in-process twins within 0.15 m, and neither crosses
+    the ceiling."""
+    share = campaign.udp_share(2, SEED, robust=True, out=tmp_path)
     assert share["scenarios"] == 2
     assert share["max_abs_difference_m"] <= 0.15, share["pairs"]
+    assert share["ceiling_crossings_udp"] == share["ceiling_crossings_offline"] == 0
