@@ -215,9 +215,17 @@ def test_mavproxy_signing_module_with_a_passphrase(tmp_path: Path) -> None:
         mark = mp.send("arm throttle")                    # unsigned: a COMMAND_LONG, not a `pass` message
         wait_until(lambda: gate_counts(gw_log)[4] > drops0, 10, interval=0.2,
                    what="the gateway to drop the unsigned arm command")
-        assert "gcs: unsigned COMMAND_LONG dropped (signing required_for_control)" in gw_log.read_text()
-        time.sleep(2.0)
-        assert not mp.saw("COMPONENT_ARM_DISARM", mark)   # no answer: the vehicle never got it
+        said = "gcs: unsigned COMMAND_LONG dropped (signing required_for_control)"
+        tries = [0.0]
+
+        def arm_again_until_said() -> bool:               # notices: at most one a second per link
+            if time.monotonic() - tries[0] > 1.5:
+                tries[0] = time.monotonic()
+                mp.send("arm throttle")
+            return said in gw_log.read_text()
+        wait_until(arm_again_until_said, 10, interval=0.2, what="the gateway to say it dropped the arm command")
+        time.sleep(1.0)
+        assert not mp.saw("COMPONENT_ARM_DISARM", mark)   # no answer: the vehicle never got one
         mark = mp.send(f"signing key {PASSPHRASE}")
         wait_until(lambda: mp.saw("Setup signing key", mark), 10, what="MAVProxy's signing key")
         mark = mp.send("arm throttle")

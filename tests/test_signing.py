@@ -295,11 +295,22 @@ def route(router: FakeRouter, link: FakeLink, *frames: bytes) -> list[tuple[byte
 PASS_IDS = policy.message_ids(policy.Policy.PASS)
 
 
+class Ticker:
+    """A clock that moves on by `step` s at every reading."""
+
+    def __init__(self, step: float = S.NOTICE_GAP_S) -> None:
+        self.t, self.step = 0.0, step
+
+    def __call__(self) -> float:
+        self.t += self.step
+        return self.t
+
+
 def gate_on(mode: str, notes: list[str] | None = None, t: list[float] | None = None
             ) -> tuple[FakeRouter, FakeLink, S.GcsGate]:
     link = FakeLink("gcs")
     router = FakeRouter(FakeLink("vehicle"), link)
-    clock = (lambda: t[0]) if t is not None else (lambda: 0.0)
+    clock = (lambda: t[0]) if t is not None else Ticker()
     gate = S.GcsGate("gcs", verifier(), mode, PASS_IDS, notes.append if notes is not None else None, clock)
     gate.install(router, link)
     return router, link, gate
@@ -353,16 +364,29 @@ def test_authenticated_is_only_true_for_the_frame_being_routed() -> None:
     assert not S.authenticated(FakeLink("gcs"), good)  # a link without a gate
 
 
-def test_drop_notices_are_rate_limited_per_reason() -> None:
+def test_drop_notices_are_rate_limited_per_reason_and_message() -> None:
     notes: list[str] = []
     t = [0.0]
-    router, link, _ = gate_on("required", notes, t)
-    route(router, link, *[thrust_frame(plain_mav())] * 3, heartbeat(plain_mav()))
+    router, link, gate = gate_on("required", notes, t)
+    route(router, link, *[thrust_frame(plain_mav())] * 3)
+    t[0] = S.NOTICE_GAP_S
+    route(router, link, heartbeat(plain_mav()), thrust_frame(plain_mav()))
     t[0] = S.DROP_NOTICE_PERIOD_S + 0.1
-    route(router, link, thrust_frame(plain_mav()))
+    route(router, link, thrust_frame(plain_mav()), heartbeat(plain_mav()))   # the second: within the gap
     assert notes == ["gcs: unsigned SET_ATTITUDE_TARGET dropped (signing required)",
                      "gcs: unsigned HEARTBEAT dropped (signing required)",
                      "gcs: unsigned SET_ATTITUDE_TARGET dropped (signing required)"]
+    assert gate.dropped["unsigned"] == 7              # every drop counted, said or not
+
+
+def test_a_flood_of_unknown_message_ids_is_said_once_and_kept_in_bounded_memory() -> None:
+    notes: list[str] = []
+    router, link, gate = gate_on("required", notes, [0.0])
+    flood = [bytes((0xFD, 1, 0, 0, 0, 245, 190)) + (60000 + i).to_bytes(3, "little") + b"\x05\x00\x00"
+             for i in range(500)]
+    route(router, link, *flood)
+    assert gate.dropped["unsigned"] == 500
+    assert notes == ["gcs: unsigned unknown message dropped (signing required)"] and len(gate._noticed) == 1
 
 
 # -------------------------------------------------------------------------------------------- vehicle
@@ -446,7 +470,8 @@ def test_setup_installs_gates_by_mode(tmp_path: Path) -> None:
         opt.gates[0].install(r, r.gcs_links[0])
     r = router()
     notes: list[str] = []
-    req = S.setup(S.SigningSettings.from_dict({"gcs": "required", "keys": keys}), r, PASS_IDS, notes.append)
+    req = S.setup(S.SigningSettings.from_dict({"gcs": "required", "keys": keys}), r, PASS_IDS, notes.append,
+                  Ticker())
     assert [g.name for g in req.gates] == ["gcs0", "gcs1"]
     g0, g1 = r.gcs_links
     own = r.signers[id(g0)](heartbeat(plain_mav(1, 191)))   # the gateway's own frames to gcs0: its key

@@ -72,7 +72,8 @@ TIMESTAMP_MAX = (1 << 48) - 1
 MAX_STREAMS = 64                           # streams remembered per verifier (the C library: 16)
 GATEWAY_LINK_ID = 191                      # link id of the frames the gateway signs (its component id)
 GCS_MODES = ("off", "optional", "required_for_control", "required")
-DROP_NOTICE_PERIOD_S = 10.0                # at most one notice per drop reason and message per period
+DROP_NOTICE_PERIOD_S = 10.0                # at most one notice per drop reason and message per period,
+NOTICE_GAP_S = 1.0                         # and at most one per gate per second (a flood is counted, not said)
 VEHICLE_NOTICE_PERIOD_S = 10.0             # "signing key needed" repeated this often while it holds
 
 
@@ -294,7 +295,7 @@ class GcsGate:
     mode: "optional" | "required_for_control" | "required" (`GCS_MODES`; "off" installs no gate).
     pass_msgids: message ids the policy table classifies `pass` (required_for_control lets those through
     unauthenticated). notify(text): says why frames are dropped, at most once per reason and message per
-    `DROP_NOTICE_PERIOD_S` of `clock()` (monotonic s). Counters: `verifier.counts` (every verdict) and
+    `DROP_NOTICE_PERIOD_S` and once per `NOTICE_GAP_S` of `clock()` (monotonic s). Counters: `verifier.counts` (every verdict) and
     `dropped` (reason -> frames dropped).
     """
 
@@ -311,6 +312,7 @@ class GcsGate:
         self.dropped: Counter[str] = Counter()
         self._current: bytes | None = None
         self._noticed: dict[tuple[str, int], float] = {}
+        self._last_notice = -math.inf
 
     def admit(self, frame: bytes, msgid: int) -> bool:
         """Verify `frame` (of `msgid`); True if it is to be routed. It becomes the current frame, the one
@@ -343,12 +345,13 @@ class GcsGate:
         if self.notify is None:
             return
         now = self.clock()
-        last = self._noticed.get((r.value, msgid))
-        if last is not None and now - last < DROP_NOTICE_PERIOD_S:
-            return
-        self._noticed[(r.value, msgid)] = now
         info = MESSAGES.get(msgid)
-        name = info.name if info is not None else f"msgid {msgid}"
+        key = (r.value, msgid if info is not None else -1)    # bounded: unknown ids share one entry
+        last = self._noticed.get(key)
+        if (last is not None and now - last < DROP_NOTICE_PERIOD_S) or now - self._last_notice < NOTICE_GAP_S:
+            return
+        self._noticed[key] = self._last_notice = now
+        name = info.name if info is not None else "unknown message"
         self.notify(f"{self.name}: {r.value.replace('_', ' ')} {name} dropped (signing {self.mode})")
 
     def status(self) -> str:
