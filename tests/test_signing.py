@@ -460,9 +460,11 @@ def test_setup_installs_gates_by_mode(tmp_path: Path) -> None:
     def router() -> FakeRouter:
         return FakeRouter(FakeLink("vehicle"), FakeLink("gcs0"), FakeLink("gcs1"))
 
+    assert S.setup(S.SigningSettings(), router(), PASS_IDS).status() == "signing off"
     r = router()
     off = S.setup(S.SigningSettings.from_dict({"keys": keys}), r, PASS_IDS)
     assert off.gates == [] and r.admissions == {} and off.vehicle.signer.key == OTHER
+    assert off.status() == "vehicle sig unsigned key signed 0 refused 0"
     r = router()
     opt = S.setup(S.SigningSettings.from_dict({"gcs": "optional", "keys": keys}), r, PASS_IDS)
     assert [g.name for g in opt.gates] == ["gcs0"]    # gcs1 has no key: nothing to verify

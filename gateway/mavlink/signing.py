@@ -524,8 +524,11 @@ class Signing:
                    for name in self.other_keys])
 
     def status(self) -> str:
-        """For the status line."""
-        return " ".join([self.vehicle.status(), *(g.status() for g in self.gates)])
+        """For the status line: `signing off` while nothing is signed or verified."""
+        v = self.vehicle
+        if not self.gates and v.signer is None and not v.vehicle_signs:
+            return "signing off"
+        return " ".join([v.status(), *(g.status() for g in self.gates)])
 
 
 def setup(settings: SigningSettings, router: "Router", pass_msgids: Iterable[int],
