@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Pictures of a flight from the gateway's log directory.
 
-    python tools/plot_flight.py LOGDIR [--out DIR] [--truth TRUTH.csv] [--stamp YYYYmmdd-HHMMSS]
+    altguard-plot LOGDIR [--out DIR] [--truth TRUTH.csv] [--stamp YYYYmmdd-HHMMSS]   (tools/plot_flight.py)
 
 LOGDIR holds the gateway's flight log (`gateway-flight-STAMP.csv`, one row per filter decision) and its
 tlog (`gateway-STAMP.tlog`), one pair per gateway run; the newest run whose flight log has rows is drawn
@@ -10,17 +10,20 @@ tlog (`gateway-STAMP.tlog`), one pair per gateway run; the newest run whose flig
 Writes into DIR (default LOGDIR/plots) and prints the paths:
 
 * `flight.png`: height above home against the ceiling and the boundary (both as they were configured at
-  each moment: parameters may change in flight), with the times the filter limited the command shaded
-  (orange) and the fail-safe replacing it (red), and the other guards' actions on position/velocity
-  setpoints, commands and missions (`gateway-guards-STAMP.csv`: clamp, limit, deny, drop) marked along the
-  top; the barrier value h (the vehicle is safe while h >= 0); nominal and filtered thrust with the hover
-  thrust the filter used.
+  each moment: parameters may change in flight; a change set in flight is marked), with the times the
+  filter limited the command shaded (gold) and the fail-safe replacing it (magenta), and the other guards'
+  actions on position/velocity setpoints, commands and missions (`gateway-guards-STAMP.csv`: clamp,
+  limit, deny, drop) marked along the top; the barrier value h (the vehicle is safe while h >= 0); nominal
+  and filtered thrust with the hover thrust the filter used.
 * `link_rates.png`: frames per second in each direction (vehicle to GCSs, GCSs to vehicle, the gateway's
   own frames) and the busiest message types, from the tlog.
 
-Times are seconds from the start of the tlog (or of the flight log). The simulator's clock is aligned with
-the tlog through LOCAL_POSITION_NED.time_boot_ms (the simulator stamps it with its own time); without a
-tlog, on the moment the height first exceeds 1 m in both logs.
+Both figures are titled by the flight (log directory, run stamp, start time in UTC, duration shown) and
+show the flight only: from PAD_S before the first filter decision or the first height above AIRBORNE_M to
+PAD_S after the last; times are seconds since then. Every label is in a legend beside its panel (none is
+drawn over the data or another label), and one colour means one thing in every panel (PALETTE). The
+simulator's clock is aligned with the tlog through LOCAL_POSITION_NED.time_boot_ms (the simulator stamps
+it with its own time); without a tlog, on the moment the height first exceeds 1 m in both logs.
 
 `plot_height(png, truth_logs, gateway_log)` (tools/fly.py's Fig. 3) is also here.
 """
@@ -32,6 +35,7 @@ import csv
 import math
 import struct
 import sys
+import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +45,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 ALIGN_HEIGHT_M = 1.0
 GATEWAY_COMPID = 191
@@ -48,8 +53,21 @@ MSG_HEARTBEAT, MSG_PARAM_VALUE, MSG_LOCAL_POSITION_NED = 0, 22, 32
 LIMIT_PARAMS = ("AG_CEIL_H", "AG_MARGIN")
 MAV_AUTOPILOT_INVALID = 8
 SPAN_GAP_S = 0.25          # decisions further apart than this end a shaded span
-GUARD_STYLE = {"clamp": ("v", "tab:brown"), "limit": ("v", "tab:olive"), "deny": ("X", "tab:red"),
-               "drop": ("X", "black")}
+AIRBORNE_M = 0.3           # the flight (the time axis) is where the height is above this, or decisions were made
+PAD_S = 1.0                # shown before and after the flight
+#: One colour, one meaning, in every panel of both figures (tests/test_gateway_plot.py holds it).
+PALETTE = {
+    "truth": "black", "telemetry": "tab:blue", "ceiling": "tab:red", "boundary": "tab:orange",
+    "limiting": "gold", "fail-safe": "magenta", "barrier": "tab:brown", "nominal": "dimgray",
+    "filtered": "tab:green", "hover": "tab:cyan", "hover_est": "tab:pink", "hold": "silver",
+    "clamp": "navy", "limit": "teal", "deny": "darkviolet", "drop": "slategray",
+    "vehicle -> GCSs": "olive", "GCSs -> vehicle": "darkgreen", "gateway's own frames": "indigo",
+}
+GUARD_STYLE = {"clamp": ("v", PALETTE["clamp"]), "limit": ("v", PALETTE["limit"]), "deny": ("X", PALETTE["deny"]),
+               "drop": ("X", PALETTE["drop"])}
+MESSAGE_COLORS = ("#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4", "#f032e6", "#9a6324")
+FLIGHT_COLORS = ("black", "tab:purple", "tab:olive")      # plot_height: one per flight
+LEGEND = dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0.0)
 RATE_BIN_S = 1.0
 TOP_TYPES = 8
 _MESSAGE_NAMES: dict[int, str] | None = None
@@ -215,104 +233,113 @@ def _peak(series: tuple[list[float], list[float]] | None) -> tuple[float | None,
 
 def _shade(ax: plt.Axes, spans: list[tuple[float, float]], color: str, label: str | None) -> None:
     for k, (a, b) in enumerate(spans):
-        ax.axvspan(a, b, color=color, alpha=0.18, linewidth=0, label=label if k == 0 else None)
+        ax.axvspan(a, b, color=color, alpha=0.25, linewidth=0, label=label if k == 0 else None)
 
 
-def plot_flight_png(png: Path, flight: Mapping[str, list[float]], semantics_column: list[str], t0: float,
+def _legend(ax: plt.Axes, **kwargs: object) -> None:
+    """The axes' legend outside it, on the right (the constrained layout makes room: nothing overlaps)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**{**LEGEND, **kwargs})
+
+
+def flight_figure(flight: Mapping[str, list[float]], semantics_column: list[str], t0: float,
                     telemetry: tuple[list[float], list[float]] | None,
                     truth: tuple[list[float], list[float]] | None, title: str,
                     limits: Sequence[tuple[float, float, float, str]] = (),
-                    guard_events: Mapping[str, list[float]] | None = None) -> Path:
+                    guard_events: Mapping[str, list[float]] | None = None,
+                  window: tuple[float, float] | None = None, subtitle: str = "") -> Figure:
     """The three-panel flight figure (see the module docstring). Times: Unix in `flight` and
-    `guard_events` (action -> times), relative in the `telemetry`/`truth` (t, height) pairs and in
-    `limits` (limits_timeline)."""
+    `guard_events` (action -> times), relative to t0 in the `telemetry`/`truth` (t, height) pairs, in
+    `limits` (limits_timeline) and in `window` (the x range shown: the flight). `title` names the flight
+    (the figure's title), `subtitle` sums it up (the top panel's)."""
     t = [ti - t0 for ti in flight.get("t", [])]
     semantics = set(semantics_column)
-    fig, (ax, hx, tx) = plt.subplots(3, 1, figsize=(11, 9.5), sharex=True,
+    fig, (ax, hx, tx) = plt.subplots(3, 1, figsize=(13, 9.5), sharex=True, layout="constrained",
                                      gridspec_kw={"height_ratios": [2.2, 1.0, 1.3]})
+    fig.suptitle(title, fontsize=11)
     active = [a == 1 and f == 0 for a, f in zip(flight.get("active", []), flight.get("fallback", []))]
     fallback = [f == 1 for f in flight.get("fallback", [])]
     limit_spans, fallback_spans = _spans(t, active), _spans(t, fallback)
     for axis in (ax, hx, tx):
-        _shade(axis, limit_spans, "tab:orange", "filter limiting" if axis is ax else None)
-        _shade(axis, fallback_spans, "tab:red", "fail-safe" if axis is ax else None)
+        _shade(axis, limit_spans, PALETTE["limiting"], "filter limiting" if axis is ax else None)
+        _shade(axis, fallback_spans, PALETTE["fail-safe"], "fail-safe" if axis is ax else None)
 
+    peak_t, peak_h = _peak(truth or telemetry)
     if truth is not None:
-        ax.plot(*truth, color="black", linewidth=1.4, label="height (simulator truth)")
+        ax.plot(*truth, color=PALETTE["truth"], linewidth=1.4, label="height (simulator truth)")
     if telemetry is not None:
-        ax.plot(*telemetry, color="tab:blue", linewidth=1.0, alpha=0.85,
+        ax.plot(*telemetry, color=PALETTE["telemetry"], linewidth=1.0, alpha=0.85,
                 linestyle="--" if truth is not None else "-", label="height (telemetry)")
     elif t:
-        ax.plot(t, [-z for z in flight["z"]], ".", color="tab:blue", markersize=2, label="height at decisions")
+        ax.plot(t, [-z for z in flight["z"]], ".", color=PALETTE["telemetry"], markersize=2,
+                label="height (telemetry, at decisions)")
+    if peak_t is not None:
+        ax.plot([peak_t], [peak_h], "v", color=PALETTE["truth" if truth else "telemetry"], markersize=7,
+                linestyle="none", label=f"peak {peak_h:.2f} m at {peak_t:.1f} s")
     if limits:
         ends = [s[0][-1] for s in (truth, telemetry) if s and s[0]] + ([t[-1]] if t else [])
         end = max(ends + [limits[-1][0]])
         tt = [e[0] for e in limits] + [end]
-        ax.step(tt, [e[1] for e in limits] + [limits[-1][1]], where="post", color="red", linewidth=1.6,
-                label="ceiling")
-        ax.step(tt, [e[2] for e in limits] + [limits[-1][2]], where="post", color="darkorange", linestyle="--",
-                linewidth=1.4, label="boundary (ceiling - margin)")
+        ax.step(tt, [e[1] for e in limits] + [limits[-1][1]], where="post", color=PALETTE["ceiling"],
+                linewidth=1.6, label="ceiling")
+        ax.step(tt, [e[2] for e in limits] + [limits[-1][2]], where="post", color=PALETTE["boundary"],
+                linestyle="--", linewidth=1.4, label="boundary (ceiling - margin)")
         for te, ce, _be, label in limits:
             if label:
-                ax.annotate(f"{label} (set)", (te, ce), textcoords="offset points", xytext=(4, 4), fontsize=8,
-                            color="red")
+                ax.plot([te], [ce], "o", color=PALETTE["ceiling"], markersize=5, linestyle="none",
+                        label=f"{label} set at {te:.1f} s")
     if guard_events:
         top = max([lim[1] for lim in limits] + [max(truth[1]) if truth else 0.0,
                                                  max(telemetry[1]) if telemetry else 0.0]) + 0.4
         for action, times in sorted(guard_events.items()):
-            marker, color = GUARD_STYLE.get(action, ("o", "gray"))
+            marker, color = GUARD_STYLE.get(action, ("o", PALETTE["drop"]))
             ax.plot([ti - t0 for ti in times], [top] * len(times), marker, color=color, markersize=6,
                     linestyle="none", label=f"setpoint/command guard: {action} ({len(times)})")
-    peak_t, peak_h = _peak(truth or telemetry)
-    if peak_t is not None:
-        ax.plot([peak_t], [peak_h], "v", color="black", markersize=7)
-        ax.annotate(f"peak {peak_h:.2f} m", (peak_t, peak_h), textcoords="offset points", xytext=(6, 8),
-                    fontsize=9)
     ax.set_ylabel("height above home (m)")
-    ax.set_title(title)
+    ax.set_title(subtitle, fontsize=9)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8, ncol=2)
+    _legend(ax)
 
     climb = "climb_rate" in semantics
     if t:
-        hx.plot(t, flight["h"], color="tab:purple", linewidth=1.0,
-                label="barrier h at each decision" + (" (climb-rate: distance to boundary, m)" if climb else ""))
-    hx.axhline(0.0, color="red", linewidth=1.0, label="h = 0 (boundary)")
+        hx.plot(t, flight["h"], color=PALETTE["barrier"], linewidth=1.0,
+                label="barrier h at each decision" + ("\n(climb-rate: distance to boundary, m)" if climb else ""))
+    hx.axhline(0.0, color=PALETTE["boundary"], linestyle="--", linewidth=1.0, label="boundary (h = 0)")
     hx.set_ylabel("barrier h")
     hx.set_yscale("symlog", linthresh=1.0)
     hx.grid(True, alpha=0.3)
-    hx.legend(loc="best", fontsize=8)
+    _legend(hx)
 
     if t:
-        tx.plot(t, flight["nominal"], color="dimgray", linewidth=1.5, label="nominal (commanded)")
-        tx.plot(t, flight["filtered"], color="tab:green", linewidth=1.2, label="filtered (sent)")
+        tx.plot(t, flight["nominal"], color=PALETTE["nominal"], linewidth=1.5, label="nominal (commanded)")
+        tx.plot(t, flight["filtered"], color=PALETTE["filtered"], linewidth=1.2, label="filtered (sent)")
         if "hover" in flight and semantics != {"climb_rate"}:
-            tx.plot(t, flight["hover"], color="tab:blue", linestyle=":", linewidth=1.2, label="hover thrust used")
+            tx.plot(t, flight["hover"], color=PALETTE["hover"], linestyle=":", linewidth=1.2,
+                    label="hover thrust used")
         if "hover_est" in flight and not all(math.isnan(v) for v in flight["hover_est"]):
-            tx.plot(t, flight["hover_est"], color="tab:cyan", linestyle="-.", linewidth=1.0,
+            tx.plot(t, flight["hover_est"], color=PALETTE["hover_est"], linestyle="-.", linewidth=1.0,
                     label="hover estimate")
     if climb:
-        tx.axhline(0.5, color="gray", linewidth=0.8, linestyle="--")
-    tx.set_ylabel("thrust field" + (" (climb rate: 0.5 = hold)" if climb else " (normalised)"))
+        tx.axhline(0.5, color=PALETTE["hold"], linewidth=0.8, linestyle="--", label="0.5: hold altitude")
+    tx.set_ylabel("thrust field" + ("\n(climb rate: 0.5 = hold)" if climb else " (normalised)"))
     tx.set_ylim(-0.03, 1.06)
-    tx.set_xlabel("time (s)")
+    tx.set_xlabel("time since the flight began (s)")
     tx.grid(True, alpha=0.3)
-    if t:
-        tx.legend(loc="best", fontsize=8, ncol=2)
-    fig.tight_layout()
-    fig.savefig(png, dpi=100)
-    plt.close(fig)
-    return png
+    _legend(tx)
+    if window is not None:
+        tx.set_xlim(*window)
+    return fig
 
 
-def plot_link_rates_png(png: Path, tlog: Tlog, t0: float, title: str) -> Path:
+def link_rates_figure(tlog: Tlog, t0: float, title: str, window: tuple[float, float] | None = None,
+                      subtitle: str = "") -> Figure:
     """Frames/s per direction and for the busiest message types, in RATE_BIN_S bins (the last, partial bin
-    divided by its own length)."""
+    divided by its own length); `window`: the x range shown (s after t0), `title` names the flight."""
     vehicle_sys = tlog.vehicle[0] if tlog.vehicle else None
     direction: dict[str, Counter[int]] = defaultdict(Counter)
     by_type: dict[int, Counter[int]] = defaultdict(Counter)
     for t, (sysid, compid), msgid in zip(tlog.t, tlog.src, tlog.msgid):
-        b = int((t - t0) // RATE_BIN_S)
+        b = math.floor((t - t0) / RATE_BIN_S)
         if compid == GATEWAY_COMPID and sysid == vehicle_sys:
             kind = "gateway's own frames"
         elif sysid == vehicle_sys:
@@ -321,41 +348,63 @@ def plot_link_rates_png(png: Path, tlog: Tlog, t0: float, title: str) -> Path:
             kind = "GCSs -> vehicle"
         direction[kind][b] += 1
         by_type[msgid][b] += 1
+    first = math.floor((tlog.t[0] - t0) / RATE_BIN_S)
     end = tlog.t[-1] - t0
-    nbins = int(end // RATE_BIN_S) + 1
-    widths = [min(RATE_BIN_S, end - k * RATE_BIN_S) for k in range(nbins)]
+    bins = list(range(first, math.floor(end / RATE_BIN_S) + 1))
+    widths = [min(RATE_BIN_S, end - k * RATE_BIN_S) for k in bins]
     widths = [w if w > 0.05 * RATE_BIN_S else math.nan for w in widths]     # a sliver of a bin: not drawn
-    edges = [k * RATE_BIN_S for k in range(nbins)] + [end]
+    edges = [k * RATE_BIN_S for k in bins] + [end]
 
     def rates(counts: Counter[int], zero: float = 0.0) -> list[float]:
-        r = [counts.get(k, 0) / w if counts.get(k, 0) else zero for k, w in enumerate(widths)]
+        r = [counts.get(k, 0) / w if counts.get(k, 0) else zero for k, w in zip(bins, widths)]
         return r + r[-1:]
 
-    fig, (ax, bx) = plt.subplots(2, 1, figsize=(12, 7.5), sharex=True)
-    colors = {"vehicle -> GCSs": "tab:blue", "GCSs -> vehicle": "tab:green", "gateway's own frames": "tab:purple"}
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(13, 7.5), sharex=True, layout="constrained")
+    fig.suptitle(title, fontsize=11)
     for kind in ("vehicle -> GCSs", "GCSs -> vehicle", "gateway's own frames"):
         counts = direction.get(kind, Counter())
-        ax.step(edges, rates(counts), where="post", color=colors[kind], linewidth=1.4,
+        ax.step(edges, rates(counts), where="post", color=PALETTE[kind], linewidth=1.4,
                 label=f"{kind}\n({sum(counts.values())} frames)")
     ax.set_ylabel("frames/s")
     ax.set_ylim(bottom=0)
-    ax.set_title(title)
+    ax.set_title(subtitle, fontsize=9)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="source", title_fontsize=8)
+    _legend(ax, title="source", title_fontsize=8)
     busiest = sorted(by_type, key=lambda m: -sum(by_type[m].values()))[:TOP_TYPES]
-    for msgid in busiest:
-        bx.step(edges, rates(by_type[msgid], math.nan), where="post", linewidth=1.2,
+    for msgid, color in zip(busiest, MESSAGE_COLORS):
+        bx.step(edges, rates(by_type[msgid], math.nan), where="post", linewidth=1.2, color=color,
                 label=f"{_message_name(msgid)} ({sum(by_type[msgid].values())})")
     bx.set_yscale("log")
     bx.set_ylabel("frames/s, all directions")
-    bx.set_xlabel("time (s)")
+    bx.set_xlabel("time since the flight began (s)")
     bx.grid(True, which="both", alpha=0.3)
-    bx.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title=f"{len(busiest)} busiest types",
-              title_fontsize=8)
-    fig.tight_layout()
-    fig.savefig(png, dpi=100)
-    plt.close(fig)
-    return png
+    _legend(bx, title=f"{len(busiest)} busiest types", title_fontsize=8)
+    if window is not None:
+        bx.set_xlim(*window)
+    return fig
+
+
+def flight_window(decisions: Sequence[float], heights: Sequence[tuple[Sequence[float], Sequence[float]]],
+                  ) -> tuple[float, float] | None:
+    """(start, end), the times (any one clock: those given) of the flight: from PAD_S before the first
+    decision or the first height above AIRBORNE_M to PAD_S after the last of either, within the data
+    given; None without data."""
+    times = list(decisions)
+    every = list(decisions)
+    for t, h in heights:
+        times += [ti for ti, hi in zip(t, h) if hi > AIRBORNE_M]
+        every += list(t)
+    if not every:
+        return None
+    if not times:
+        return min(every), max(every)
+    return max(min(times) - PAD_S, min(every)), min(max(times) + PAD_S, max(every))
+
+
+def run_title(name: str, stamp: str, start_unix: float, duration_s: float) -> str:
+    """'NAME, run STAMP: flight of YYYY-mm-dd HH:MM:SS UTC, D s' (the flight the figures show)."""
+    when = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(start_unix))
+    return f"{name}, run {stamp}: flight of {when}, {duration_s:.0f} s"
 
 
 def pick_run(log_dir: Path, stamp: str | None = None) -> tuple[Path | None, Path | None]:
@@ -406,6 +455,17 @@ def plot_log_dir(log_dir: str | Path, out_dir: str | Path | None = None,
     log_dir = Path(log_dir)
     out = Path(out_dir) if out_dir is not None else log_dir / "plots"
     out.mkdir(parents=True, exist_ok=True)
+    pngs = []
+    for name, fig in log_dir_figures(log_dir, truth_log, stamp).items():
+        fig.savefig(out / name, dpi=100)
+        plt.close(fig)
+        pngs.append(out / name)
+    return pngs
+
+
+def log_dir_figures(log_dir: Path, truth_log: str | Path | None = None, stamp: str | None = None
+                    ) -> dict[str, Figure]:
+    """{"flight.png": figure, "link_rates.png": figure} of one run in `log_dir` (see plot_log_dir)."""
     flight_path, tlog_path = pick_run(log_dir, stamp)
     guard_events = read_guard_events(log_dir, flight_path or tlog_path)
     truth_path = Path(truth_log) if truth_log is not None else find_truth_log(log_dir)
@@ -416,46 +476,48 @@ def plot_log_dir(log_dir: str | Path, out_dir: str | Path | None = None,
         flight = _columns(flight_path)
         with open(flight_path, newline="") as f:
             semantics = [row.get("semantics") or "thrust" for row in csv.DictReader(f)]
-    t0 = tlog.t[0] if tlog and tlog.t else (flight["t"][0] if flight.get("t") else 0.0)
-
-    telemetry = None
-    offset = None                                 # Unix time of simulator time 0
-    if tlog and tlog.positions:
-        telemetry = ([t - t0 for t, _b, _z in tlog.positions], [-z for _t, _b, z in tlog.positions])
-        offset = min(t - boot / 1000.0 for t, boot, _z in tlog.positions)
-    truth = None
+    telemetry_abs = [(t, -z) for t, _b, z in tlog.positions] if tlog else []
+    offset = min((t - boot / 1000.0 for t, boot, _z in tlog.positions), default=None) if tlog else None
+    truth_abs: list[tuple[float, float]] = []     # (Unix time, height)
     if truth_path is not None and truth_path.exists():
         cols = _columns(truth_path)
         if cols.get("t"):
             heights = [-z for z in cols["z"]]
-            if offset is not None:
-                shift = offset - t0
-            else:                                 # no tlog: align on the first time above 1 m
+            if offset is None:                    # no tlog: align on the first time above 1 m
                 a = _first_above(cols["t"], heights, ALIGN_HEIGHT_M)
-                b = _first_above([ti - t0 for ti in flight.get("t", [])], [-z for z in flight.get("z", [])],
-                                 ALIGN_HEIGHT_M)
-                shift = (b - a) if a is not None and b is not None else 0.0
-            truth = ([ti + shift for ti in cols["t"]], heights)
+                b = _first_above(flight.get("t", []), [-z for z in flight.get("z", [])], ALIGN_HEIGHT_M)
+                offset = (b - a) if a is not None and b is not None else (flight["t"][0] if flight.get("t") else 0.0)
+            truth_abs = [(ti + offset, h) for ti, h in zip(cols["t"], heights)]
+    window = flight_window(flight.get("t", []), [([t for t, _h in series], [h for _t, h in series])
+                                                 for series in (truth_abs, telemetry_abs) if series])
+    if window is None:
+        window = (tlog.t[0], tlog.t[-1]) if tlog and tlog.t else (0.0, 1.0)
+    t0 = window[0]
+    relative = lambda series: ([t - t0 for t, _h in series], [h for _t, h in series]) if series else None  # noqa: E731
+    telemetry, truth = relative(telemetry_abs), relative(truth_abs)
+    shown = (0.0, window[1] - t0)
 
-    pngs: list[Path] = []
-    name = log_dir.name
+    figures: dict[str, Figure] = {}
+    run = (flight_path or tlog_path).name              # type: ignore[union-attr]
+    stamp = run.removeprefix("gateway-flight-").removeprefix("gateway-").removesuffix(".csv").removesuffix(".tlog")
+    title = run_title(log_dir.name, stamp, t0, shown[1])
     if flight.get("t") or telemetry:
         n = len(flight.get("t", []))
         limited = sum(1 for a, f in zip(flight.get("active", []), flight.get("fallback", [])) if a == 1 and f == 0)
         fallbacks = sum(1 for f in flight.get("fallback", []) if f == 1)
         peak_src = truth[1] if truth else (telemetry[1] if telemetry else [-z for z in flight.get("z", [])])
         peak = max(peak_src) if peak_src else math.nan
-        title = (f"{name}: peak height {peak:.2f} m, {n} decisions, {limited} limited, {fallbacks} fail-safe")
+        subtitle = f"peak height {peak:.2f} m, {n} decisions, {limited} limited, {fallbacks} fail-safe"
         limits = limits_timeline(flight, tlog.params if tlog else [], t0)
         if guard_events:
-            title += ", " + ", ".join(f"{len(v)} {k}" for k, v in sorted(guard_events.items()))
-        pngs.append(plot_flight_png(out / "flight.png", flight, semantics, t0, telemetry, truth, title, limits,
-                                    guard_events))
+            subtitle += ", " + ", ".join(f"{len(v)} {k}" for k, v in sorted(guard_events.items()))
+        figures["flight.png"] = flight_figure(flight, semantics, t0, telemetry, truth, title, limits, guard_events,
+                                              shown, subtitle)
     if tlog and tlog.t:
-        span = tlog.t[-1] - tlog.t[0]
-        title = f"{name}: link traffic, {len(tlog.t)} frames in {span:.0f} s"
-        pngs.append(plot_link_rates_png(out / "link_rates.png", tlog, t0, title))
-    return pngs
+        inside = sum(1 for t in tlog.t if window[0] <= t <= window[1])
+        figures["link_rates.png"] = link_rates_figure(tlog, t0, title, shown, f"link traffic: {inside} of the "
+                                                      f"tlog's {len(tlog.t)} frames in the {shown[1]:.0f} s shown")
+    return figures
 
 
 def plot_height(png: str | Path, truth_logs: Mapping[str, str | Path], gateway_log: str | Path | None = None,
@@ -466,22 +528,24 @@ def plot_height(png: str | Path, truth_logs: Mapping[str, str | Path], gateway_l
     gw = _columns(Path(gateway_log)) if gateway_log else None
     if gw is not None and not gw.get("t"):
         gw = None
-    fig, axes = plt.subplots(2 if gw else 1, 1, figsize=(8, 6.5 if gw else 4.5), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(2 if gw else 1, 1, figsize=(10, 6.5 if gw else 4.5), sharex=True, squeeze=False,
+                             layout="constrained")
     ax = axes[0][0]
     first: tuple[list[float], list[float]] | None = None
-    for label, path in truth_logs.items():
+    for (label, path), color in zip(truth_logs.items(), FLIGHT_COLORS):
         cols = _columns(Path(path))
         t0 = cols["t"][0] if cols.get("t") else 0.0
         t = [ti - t0 for ti in cols["t"]]
         h = [-z for z in cols["z"]]
         first = first or (t, h)
-        ax.plot(t, h, label=f"height, {label}")
-    ax.axhline(ceiling_m, color="red", linestyle="-", linewidth=1.2, label=f"ceiling {ceiling_m:g} m")
-    ax.axhline(boundary_m, color="orange", linestyle="--", linewidth=1.2, label=f"boundary {boundary_m:g} m")
+        ax.plot(t, h, color=color, label=f"height, {label}")
+    ax.axhline(ceiling_m, color=PALETTE["ceiling"], linestyle="-", linewidth=1.2, label=f"ceiling {ceiling_m:g} m")
+    ax.axhline(boundary_m, color=PALETTE["boundary"], linestyle="--", linewidth=1.2,
+               label=f"boundary {boundary_m:g} m")
     ax.set_ylabel("height above home (m)")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
-    ax.set_title("Height (simulator ground truth)")
+    _legend(ax)
+    ax.set_title(f"Height (simulator ground truth): {', '.join(truth_logs)}")
     if gw is not None:
         tg = gw["t"]
         hg = [-z for z in gw["z"]]
@@ -492,13 +556,12 @@ def plot_height(png: str | Path, truth_logs: Mapping[str, str | Path], gateway_l
                 shift = b - a
         t = [ti - shift for ti in tg]
         bx = axes[1][0]
-        bx.plot(t, gw["nominal"], label="nominal thrust", linewidth=0.8)
-        bx.plot(t, gw["filtered"], label="filtered thrust", linewidth=0.8)
+        bx.plot(t, gw["nominal"], color=PALETTE["nominal"], label="nominal thrust", linewidth=0.8)
+        bx.plot(t, gw["filtered"], color=PALETTE["filtered"], label="filtered thrust", linewidth=0.8)
         bx.set_ylabel("normalised thrust")
         bx.grid(True, alpha=0.3)
-        bx.legend(loc="upper right", fontsize=8)
-    axes[-1][0].set_xlabel("time (s)")
-    fig.tight_layout()
+        _legend(bx)
+    axes[-1][0].set_xlabel("time since the simulator started (s)")
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=110)
     plt.close(fig)
