@@ -111,8 +111,9 @@ def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path:
         assert final > 8.5                                # the vehicle obeyed the rewritten, re-signed thrust
         assert "limiting thrust" in texts(client)            # the gateway's STATUSTEXT, signed for this link
         assert client.conn.mav.signing.reject_count == 0     # everything it heard was signed with the key
-        signed = last(gw_log, r"vehicle sig SIGNS key signed (\d+)")
+        signed = last(gw_log, r"vehicle sig SIGNS key signed (\d+) refused (\d+) drop (\d+)")
         assert signed is not None and int(signed.group(1)) > 50
+        assert signed.group(3) == "0"                     # every frame of the vehicle verified with the key
         assert sim_count(sim_log, "badsig") == 0          # the vehicle refused nothing the gateway sent
 
         # an attacker on the GCS port: unsigned thrust 1.0, then replays of the client's own frames

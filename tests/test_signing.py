@@ -463,8 +463,9 @@ def test_setup_installs_gates_by_mode(tmp_path: Path) -> None:
     assert S.setup(S.SigningSettings(), router(), PASS_IDS).status() == "signing off"
     r = router()
     off = S.setup(S.SigningSettings.from_dict({"keys": keys}), r, PASS_IDS)
-    assert off.gates == [] and r.admissions == {} and off.vehicle.signer.key == OTHER
-    assert off.status() == "vehicle sig unsigned key signed 0 refused 0"
+    assert off.gates == [] and off.vehicle.signer.key == OTHER
+    assert set(r.admissions) == {id(r.vehicle)}          # the vehicle link's admission only
+    assert off.status() == "vehicle sig unsigned key signed 0 refused 0 drop 0"
     r = router()
     opt = S.setup(S.SigningSettings.from_dict({"gcs": "optional", "keys": keys}), r, PASS_IDS)
     assert [g.name for g in opt.gates] == ["gcs0"]    # gcs1 has no key: nothing to verify
@@ -516,3 +517,26 @@ def test_signing_section_of_the_gateway_config(tmp_path: Path) -> None:
     assert GatewayConfig().signing.gcs == "off"
     with pytest.raises(ConfigError, match=r"^signing.gcs: required needs a GCS key"):
         GatewayConfig.from_dict({"signing": {"gcs": "required"}})
+
+
+def test_vehicle_link_admission_with_the_key() -> None:
+    """Once the vehicle's frames verified with the key, unsigned, forged and replayed frames on the vehicle
+    link are dropped (the vehicle's state comes from what it signed); RADIO_STATUS passes unsigned."""
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        r = FakeRouter(FakeLink("vehicle"), FakeLink("gcs"))
+        notes: list[str] = []
+        sig = S.setup(S.SigningSettings.from_dict({"keys": {"vehicle": write_key(Path(tmp), "v.key")}}), r,
+                      PASS_IDS, notes.append, Ticker(S.DROP_NOTICE_PERIOD_S))
+    vehicle = r.vehicle
+    vmav = signed_mav(sysid=1, compid=1, timestamp=S.TimestampClock().next())
+    spoof = plain_mav(1, 1).local_position_ned_encode(0, 0, 0, 0.0, 0, 0, 0).pack(plain_mav(1, 1))
+    assert route(r, vehicle, spoof) == [(spoof, False)]       # before the vehicle showed it signs: routed
+    hb = heartbeat(vmav)
+    assert route(r, vehicle, hb) == [(hb, False)] and sig.vehicle.verified
+    radio = plain_mav(1, 68).radio_status_encode(200, 190, 50, 40, 30, 0, 0).pack(plain_mav(1, 68))
+    forged = heartbeat(signed_mav(key=OTHER, sysid=1, compid=1, timestamp=S.TimestampClock().next()))
+    assert route(r, vehicle, spoof, hb, forged, radio) == [(radio, False)]
+    assert sig.vehicle.dropped == {"unsigned": 1, "replay": 1, "bad_signature": 1}
+    assert notes[0] == "vehicle link: unsigned frame dropped (the vehicle signs)" and len(notes) == 3
+    assert sig.status().startswith("vehicle sig unsigned key signed 0 refused 0 drop 3")

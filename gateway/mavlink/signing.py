@@ -74,6 +74,8 @@ GATEWAY_LINK_ID = 191                      # link id of the frames the gateway s
 GCS_MODES = ("off", "optional", "required_for_control", "required")
 DROP_NOTICE_PERIOD_S = 10.0                # at most one notice per drop reason and message per period,
 NOTICE_GAP_S = 1.0                         # and at most one per gate per second (a flood is counted, not said)
+#: What radios insert unsigned and ArduPilot accepts so (GCS_Signing.cpp accept_list).
+UNSIGNED_RADIO_MSGIDS = frozenset((messages.MSG_IDS["RADIO_STATUS"], messages.MSG_IDS["RADIO"]))
 VEHICLE_NOTICE_PERIOD_S = 10.0             # "signing key needed" repeated this often while it holds
 
 
@@ -371,13 +373,43 @@ class VehicleSigning:
     False when the vehicle signs and the gateway has no key it accepts: a changed frame would be refused, so
     the caller drops what it cannot forward unchanged (fail closed), never the original instead. `refused`
     counts the frames the caller dropped for that reason.
+
+    With a key, `admit` is the vehicle link's admission: once the vehicle's frames verified with the key,
+    what comes over the vehicle link unsigned, badly signed or replayed is dropped (`dropped`, by reason),
+    RADIO_STATUS/RADIO excepted (radios insert them unsigned, ArduPilot accepts them so): the vehicle's
+    state then comes only from frames the vehicle signed. `notify(text)`, at most every
+    `DROP_NOTICE_PERIOD_S` of `clock()`, says so.
     """
 
-    def __init__(self, signer: Signer | None) -> None:
+    def __init__(self, signer: Signer | None, notify: Callable[[str], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.signer = signer
         self.vehicle_signs = False
         self.key_mismatch = False
         self.refused = 0
+        self.verifier = Verifier(signer.key, signer.clock) if signer is not None else None
+        self.verified = False
+        self.dropped: Counter[str] = Counter()
+        self.notify = notify
+        self.clock = clock
+        self._noticed = -math.inf
+
+    def admit(self, frame: bytes, msgid: int) -> bool:
+        """The vehicle link's admission (see the class docstring): True to route `frame` (of `msgid`)."""
+        if self.verifier is None:
+            return True
+        r = self.verifier.verify(frame)
+        if r is Result.OK:
+            self.verified = True
+            return True
+        if not self.verified or msgid in UNSIGNED_RADIO_MSGIDS:
+            return True
+        self.dropped[r.value] += 1
+        now = self.clock()
+        if self.notify is not None and now - self._noticed >= DROP_NOTICE_PERIOD_S:
+            self._noticed = now
+            self.notify(f"vehicle link: {r.value.replace('_', ' ')} frame dropped (the vehicle signs)")
+        return False
 
     def observe(self, frame: bytes) -> str:
         """Judge one vehicle frame; return a notice when what the gateway can do changed ('' otherwise)."""
@@ -427,7 +459,8 @@ class VehicleSigning:
         state = "SIGNS" if self.vehicle_signs else "unsigned"
         key = "no key" if self.signer is None else ("KEY MISMATCH" if self.key_mismatch else "key")
         signed = 0 if self.signer is None else self.signer.signed
-        return f"vehicle sig {state} {key} signed {signed} refused {self.refused}"
+        return (f"vehicle sig {state} {key} signed {signed} refused {self.refused}"
+                f" drop {sum(self.dropped.values())}")
 
 
 # ------------------------------------------------------------------------------------- configuration
@@ -533,13 +566,17 @@ class Signing:
 
 def setup(settings: SigningSettings, router: "Router", pass_msgids: Iterable[int],
           notify: Callable[[str], None] | None = None, clock: Callable[[], float] = time.monotonic) -> Signing:
-    """Make the gateway's signing from the settings, on `router` (before it runs): a gate on every GCS link
-    that has a key (and, under a required mode, on every GCS link: one without a key authenticates nothing,
-    so what it must authenticate is dropped: fail closed), and an observer of the vehicle's HEARTBEATs that
+    """Make the gateway's signing from the settings, on `router` (before it runs): with a vehicle key, the
+    vehicle link's admission (`VehicleSigning.admit`); a gate on every GCS link that has a key (and, under a
+    required mode, on every GCS link: one without a key authenticates nothing, so what it must authenticate
+    is dropped: fail closed); own-frame signers for the GCS links with a key; an observer of the vehicle's
+    HEARTBEATs that
     tells `Signing.vehicle` whether the vehicle signs (`notify` says what changes, and repeats a missing key
     every `VEHICLE_NOTICE_PERIOD_S` of `clock()`)."""
     vkey = settings.key(router.vehicle.name)
-    signing = Signing(VehicleSigning(Signer(vkey) if vkey is not None else None), [])
+    signing = Signing(VehicleSigning(Signer(vkey) if vkey is not None else None, notify, clock), [])
+    if vkey is not None:
+        router.set_admission(router.vehicle, signing.vehicle.admit)
 
     said = [-math.inf]
 
