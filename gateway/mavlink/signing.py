@@ -38,6 +38,10 @@ The gates (the gateway's use of the primitives, one per link):
   vehicle's), a frame the gateway would have to change cannot be made acceptable, and `can_rewrite()` is
   False: the caller drops it (fails closed). That includes setpoints the filter passes today: the gateway
   keeps them safe by re-judging and re-sending them (the held setpoint), which the vehicle would refuse.
+  With the key it is also the vehicle link's admission: once the vehicle's frames verify, frames on that
+  link that do not (unsigned, forged, replayed) are dropped, so the vehicle state is what the vehicle signed.
+
+`SigningSettings` is the `signing:` section of the configuration; `setup` builds all of it on the router.
 """
 
 from __future__ import annotations
