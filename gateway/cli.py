@@ -174,6 +174,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         gateway = Gateway(config, router, links, log_dir=args.log_dir, param_file=param_file,
                           tlog=not args.no_tlog)
+    except ImportError as e:           # an optional extra the configuration needs (the OSQP path)
+        print(f"gateway: {e}", file=sys.stderr)
+        for link in links:
+            link.close()
+        router.close()
+        return EXIT_USAGE
     except OSError as e:
         print(f"gateway: cannot write the flight log in {args.log_dir}: {e.strerror or e}", file=sys.stderr)
         for link in links:

@@ -151,3 +151,18 @@ def test_links_from_the_config_file_and_the_options_override_them(tmp_path: Path
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+def test_a_floor_without_the_osqp_extra_is_one_clear_line(tmp_path: Path) -> None:
+    """The floor barrier takes the OSQP path: without osqp installed (here: its import blocked) the gateway
+    says which extra to install and exits 2, before any flight."""
+    config = tmp_path / "floor.yaml"
+    config.write_text("safety:\n  floor_height_m: 1.0\n")
+    probe = ("import sys; sys.modules['osqp'] = None; from gateway.cli import main; "
+             "sys.exit(main(sys.argv[1:]))")
+    base = [sys.executable, "-c", probe, "--vehicle", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0",
+            "--param-file", "none"]
+    r = subprocess.run([*base, "--config", str(config)], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert "pip install 'altguard[osqp]'" in lines[0] and lines[0].startswith("gateway: the OSQP solver needs")
