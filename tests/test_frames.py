@@ -18,6 +18,7 @@ from pymavlink.generator import mavparse
 from pymavlink.generator.mavcrc import x25crc
 
 from gateway.mavlink import frames as F
+from gateway.mavlink import signing
 
 RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-2**15, 2**15 - 1),
           "uint16_t": (0, 2**16 - 1), "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1),
@@ -223,20 +224,22 @@ def test_unknown_msgid_forwarded_without_crc_check_and_counted() -> None:
     assert sp2.malformed == 1
 
 
-def container(incompat: int, signer: F.Signer | None = None) -> tuple[bytes, bytes]:
+def container(incompat: int, signed: bool = False) -> tuple[bytes, bytes]:
     """(a HEARTBEAT with incompat flags `incompat` and a valid CRC whose payload holds a whole valid
     SET_ATTITUDE_TARGET frame, that hidden frame)."""
     hidden = attitude_target(thrust=0.9)
     hb_payload = F.payload(heartbeat(), F.parse_header(heartbeat()))
-    frame = F.build_frame(0, hb_payload + hidden + b"\x01", 1, 1, 0, signer=signer, incompat_flags=incompat)
-    assert frame[2] == incompat | (F.IFLAG_SIGNED if signer else 0) and hidden in frame
+    frame = F.build_frame(0, hb_payload + hidden + b"\x01", 1, 1, 0, incompat_flags=incompat)
+    if signed:
+        frame = signing.sign(frame, bytes(32), 0, 1)
+    assert frame[2] == incompat | (F.IFLAG_SIGNED if signed else 0) and hidden in frame
     return frame, hidden
 
 
 @pytest.mark.parametrize("signed", [False, True])
 @pytest.mark.parametrize("stream", [False, True])
 def test_unknown_incompat_flag_drops_the_whole_frame(stream: bool, signed: bool) -> None:
-    box, hidden = container(0x02, F.Signer(bytes(32)) if signed else None)
+    box, hidden = container(0x02, signed)
     assert len(box) == 10 + 9 + len(hidden) + 1 + 2 + (13 if signed else 0)
     a, b = heartbeat(1), attitude_target(thrust=0.3)
     sp = F.FrameSplitter(stream=stream)
@@ -381,26 +384,6 @@ def test_repack_of_signed_frame_drops_signature_without_key() -> None:
     oh = F.parse_header(out)
     assert not oh.signed and oh.incompat_flags == 0 and len(out) == len(f) - 13
     assert decoder().decode(bytearray(out)).thrust == pytest.approx(0.5)
-
-
-def test_repack_signs_with_a_configured_key() -> None:
-    key = bytes(range(100, 132))
-    f = attitude_target(mav=encoder(255, 190, key=key))
-    h = F.parse_header(f)
-    signer = F.Signer(key, link_id=3)
-    out = F.repack(f, h, F.full_payload(f, h), signer=signer)
-    assert F.parse_header(out).signed
-    dec = decoder(key)
-    msg = dec.decode(bytearray(out))             # raises on a bad signature
-    assert msg.get_signed() and dec.signing.goodsig_count == 1
-    with pytest.raises(Exception):
-        decoder(bytes(32)).decode(bytearray(out))  # wrong key: rejected
-    # strictly increasing timestamps
-    a = F.repack(f, h, F.full_payload(f, h), signer=signer)
-    b = F.repack(f, h, F.full_payload(f, h), signer=signer)
-    ts = [int.from_bytes(x[-12:-6], "little") for x in (out, a, b)]
-    assert ts[0] < ts[1] < ts[2]
-    assert decoder(key).decode(bytearray(a)).get_signed()
 
 
 def test_build_frame_matches_pymavlink_byte_for_byte() -> None:

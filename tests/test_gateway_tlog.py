@@ -17,7 +17,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v10 import ardupilotmega as mav1
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from gateway.mavlink import frames
+from gateway.mavlink import signing
 from gateway.mavlink.tlog import TlogWriter
 from tests.support import wait_until
 
@@ -36,10 +36,8 @@ def _sample_frames() -> list[tuple[str, bytes]]:
         ("PARAM_REQUEST_LIST", mav2.MAVLink_param_request_list_message(1, 0).pack(v2)),
         ("STATUSTEXT", mav2.MAVLink_statustext_message(4, b"altguard: hello", 0, 0).pack(v2)),
     ]
-    signer = frames.Signer(b"k" * 32)
     own = mav2.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3).pack(mav2.MAVLink(None, 1, 191))
-    header = frames.parse_header(own)
-    out.append(("HEARTBEAT", frames.repack(own, header, frames.full_payload(own, header), signer=signer)))
+    out.append(("HEARTBEAT", signing.sign(own, b"k" * 32, 0, 1)))
     return out
 
 

@@ -21,10 +21,8 @@ ends or where another start byte follows (so a false start byte in garbage does 
 
 from __future__ import annotations
 
-import hashlib
 import os
 import struct
-import time
 from binascii import crc_hqx
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -243,46 +241,14 @@ def check_crc(frame: bytes, header: FrameHeader) -> bool | None:
     return x25_crc(frame[1:end], info.crc_extra) == (frame[end] | (frame[end + 1] << 8))
 
 
-# ------------------------------------------------------------------------------------------- signing
-_EPOCH_2015 = 1420070400.0   # 1 Jan 2015 00:00 UTC, the MAVLink signing epoch
-
-
-class Signer:
-    """MAVLink 2 message signing: SHA-256 over key + header + payload + crc + link_id + timestamp.
-
-    `key` is the 32-byte secret; timestamps are in 10 us units since 2015-01-01 and strictly increase.
-    """
-
-    def __init__(self, key: bytes, link_id: int = 0) -> None:
-        if len(key) != 32:
-            raise ValueError("MAVLink signing key must be 32 bytes")
-        if not 0 <= link_id <= 255:
-            raise ValueError("link_id must be 0..255")
-        self.key = bytes(key)
-        self.link_id = link_id
-        self._last_ts = 0
-
-    def next_timestamp(self) -> int:
-        """Now in 10 us units since 2015, at least one more than the last one used."""
-        ts = max(int((time.time() - _EPOCH_2015) * 100_000), self._last_ts + 1)
-        self._last_ts = ts
-        return ts
-
-    def signature(self, unsigned_frame: bytes, timestamp: int | None = None) -> bytes:
-        """The 13-byte signature block for a frame (header with the signed flag set, payload, crc)."""
-        ts = self.next_timestamp() if timestamp is None else timestamp
-        block = bytes([self.link_id]) + ts.to_bytes(6, "little")
-        digest = hashlib.sha256(self.key + unsigned_frame + block).digest()
-        return block + digest[:6]
-
-
 # -------------------------------------------------------------------------------------- frame building
 def build_frame(msgid: int, payload: bytes, sysid: int, compid: int, seq: int, version: int = 2,
-                *, signer: Signer | None = None, incompat_flags: int = 0, compat_flags: int = 0) -> bytes:
-    """Encode a frame of a dialect message from its payload bytes (in wire order).
+                *, incompat_flags: int = 0, compat_flags: int = 0) -> bytes:
+    """Encode a frame of a dialect message from its payload bytes (in wire order), unsigned (the signed
+    flag is cleared; `gateway.mavlink.signing.sign` signs a frame).
 
-    v2: trailing zeros are truncated (never below 1 byte); signed when `signer` is set. v1: the payload
-    is sent as given (msgid must be < 256). Raises KeyError for a msgid outside the dialect (no CRC_EXTRA).
+    v2: trailing zeros are truncated (never below 1 byte). v1: the payload is sent as given (msgid must be
+    < 256). Raises KeyError for a msgid outside the dialect (no CRC_EXTRA).
     """
     info = MESSAGES[msgid]
     if version == 1:
@@ -294,21 +260,18 @@ def build_frame(msgid: int, payload: bytes, sysid: int, compid: int, seq: int, v
     plen = len(payload)
     while plen > 1 and payload[plen - 1] == 0:
         plen -= 1
-    flags = (incompat_flags | IFLAG_SIGNED) if signer is not None else (incompat_flags & ~IFLAG_SIGNED)
+    flags = incompat_flags & ~IFLAG_SIGNED
     body = bytes((plen, flags, compat_flags, seq & 0xFF, sysid, compid,
                   msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16)) + payload[:plen]
-    frame = b"\xfd" + body + struct.pack("<H", x25_crc(body, info.crc_extra))
-    if signer is not None:
-        frame += signer.signature(frame)
-    return frame
+    return b"\xfd" + body + struct.pack("<H", x25_crc(body, info.crc_extra))
 
 
-def repack(frame: bytes, header: FrameHeader, new_payload: bytes, *, signer: Signer | None = None) -> bytes:
+def repack(frame: bytes, header: FrameHeader, new_payload: bytes) -> bytes:
     """Re-encode `frame` with `new_payload`, keeping version, seq, ids and compat flags.
 
     The CRC is recomputed. MAVLink 2: trailing zeros are truncated again (never below 1 byte); the
-    signature is dropped and the signed flag cleared, unless a signer is passed, in which case the
-    frame is signed anew. MAVLink 1 stays MAVLink 1 with the original
+    signature is dropped and the signed flag cleared (the runner signs anew for a signing vehicle:
+    `gateway.mavlink.signing`). MAVLink 1 stays MAVLink 1 with the original
     payload length (extension bytes beyond it cannot travel in v1 and are cut; shorter payloads are
     zero-padded). Raises KeyError for a msgid outside the dialect.
     """
@@ -316,7 +279,7 @@ def repack(frame: bytes, header: FrameHeader, new_payload: bytes, *, signer: Sig
         p = bytes(new_payload[:header.payload_len]).ljust(header.payload_len, b"\0")
         return build_frame(header.msgid, p, header.sysid, header.compid, header.seq, version=1)
     return build_frame(header.msgid, bytes(new_payload), header.sysid, header.compid, header.seq, 2,
-                       signer=signer, incompat_flags=header.incompat_flags, compat_flags=frame[3])
+                       incompat_flags=header.incompat_flags, compat_flags=frame[3])
 
 
 # --------------------------------------------------------------------------------------- splitting
