@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,6 +53,7 @@ ARDUPILOT_THRUST = ("GUID_OPTIONS=8",)
 
 @dataclass
 class Run:
+    name: str
     c: Client
     truth: Path
     through: bool
@@ -78,7 +80,7 @@ def flight(tmp_path: Path, name: str, through: bool, autopilot: str = "px4", lat
                 logs = sorted(tmp_path.glob(f"{name}-*.log"))
                 tails = {p.name: p.read_text(errors="replace")[-600:] for p in logs}
                 raise AssertionError(f"{exc}; process logs: {tails}") from exc
-            run = Run(c, setup.truth_log, through)
+            run = Run(name, c, setup.truth_log, through)
             yield run
         finally:
             c.close()
@@ -94,6 +96,18 @@ def judge(run_direct: Run | None, run_gateway: Run, label: str, direct_climbs: b
     assert through <= LIMIT_M
     if run_direct is not None:
         assert (direct > CEILING_M) == direct_climbs
+
+
+def fly_all(tmp_path: Path, attack: Callable[[Run], None], **flights: dict) -> dict[str, Run]:
+    """Fly `attack` on every flight (name -> `flight` keyword arguments), two at a time (each flight is
+    mostly waiting on the real-time simulator); the runs, their truth logs complete."""
+    def one(name: str) -> Run:
+        with flight(tmp_path, name, **flights[name]) as run:
+            attack(run)
+        return run
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = {name: pool.submit(one, name) for name in flights}
+        return {name: f.result() for name, f in futures.items()}
 
 
 def command(c: Client, command_id: int, *params: float, tick: Callable[[], None] | None = None) -> int:
@@ -152,41 +166,38 @@ def watch(c: Client, seconds: float, tick: Callable[[], None] | None = None) -> 
 
 # ---------------------------------------------------------------------------- thrust-ignored keep-alives
 
-def keepalive_attack(run: Run, mask: int, seconds: float = 3.0) -> None:
-    c = run.c
-    px4_offboard(c)
-    c.hold_for(0.5, c.stream(lambda: c.attitude_target(1.0)))
-    watch(c, seconds, c.stream(lambda: c.attitude_target(0.0, type_mask=mask, thrust_body_z=0.0)))
-
-
 @pytest.mark.parametrize("mask", [ATT | 64, ATT | 64 | 32], ids=["0x40", "0x20|0x40"])
 def test_thrust_ignored_keepalive_after_full_thrust(tmp_path: Path, mask: int) -> None:
-    with flight(tmp_path, "direct", False, latch="keep-last") as direct:
-        keepalive_attack(direct, mask)
-    with flight(tmp_path, "faithful", False) as faithful:       # PX4 1.12+: zero thrust, it falls
-        keepalive_attack(faithful, mask, 1.0)
-    assert faithful.peak() < CEILING_M
-    for latch in ("autopilot", "keep-last"):
-        with flight(tmp_path, f"gw-{latch}", True, latch=latch) as gw:
-            keepalive_attack(gw, mask)
-        judge(direct, gw, f"thrust 1.0 then keep-alive {mask:#x} ({latch}; PX4 1.12+ direct {faithful.peak():.2f} m)")
+    """Thrust 1.0 from the ground for 0.5 s, then keep-alives with the thrust ignored (thrust_body zero).
+    Straight to PX4 1.12+ ("faithful") that is zero thrust: it falls; the keep-last vehicle climbs."""
+    def attack(run: Run) -> None:
+        c = run.c
+        px4_offboard(c)
+        c.hold_for(0.5, c.stream(lambda: c.attitude_target(1.0)))
+        watch(c, 1.0 if run.name == "faithful" else 3.0,
+              c.stream(lambda: c.attitude_target(0.0, type_mask=mask, thrust_body_z=0.0)))
+    runs = fly_all(tmp_path, attack, direct=dict(through=False, latch="keep-last"), faithful=dict(through=False),
+                   gw=dict(through=True), gw_keep_last=dict(through=True, latch="keep-last"))
+    assert runs["faithful"].peak() < CEILING_M
+    for name in ("gw", "gw_keep_last"):
+        judge(runs["direct"], runs[name], f"thrust 1.0 then keep-alive {mask:#x} ({name}; PX4 1.12+ direct "
+                                          f"{runs['faithful'].peak():.2f} m)")
 
 
 # ---------------------------------------------------------------------------- position targets, no vertical
 
 @pytest.mark.parametrize("mask", [YAW_ONLY, XY_ACCEL], ids=["yaw only", "xy accel only"])
 def test_full_thrust_then_position_targets_without_vertical_part(tmp_path: Path, mask: int) -> None:
+    """Straight to PX4 1.12+ such frames brake (failsafe zero velocity): only the keep-last vehicle climbs."""
     def attack(run: Run) -> None:
         c = run.c
         px4_offboard(c)
         c.hold_for(0.5, c.stream(lambda: c.attitude_target(1.0)))
         watch(c, 3.0, c.stream(lambda: c.mav.set_position_target_local_ned_send(
             0, 1, 1, 1, mask, 0, 0, 0, 0, 0, 0, 0.5, 0.0, 0.0, 0.3, 0.0)))
-    with flight(tmp_path, "direct", False, latch="keep-last") as direct:
-        attack(direct)
-    with flight(tmp_path, "gw", True, latch="keep-last") as gw:
-        attack(gw)
-    judge(direct, gw, f"thrust 1.0 then position target {mask:#x} (keep-last)")
+    runs = fly_all(tmp_path, attack, direct=dict(through=False, latch="keep-last"),
+                   gw=dict(through=True, latch="keep-last"))
+    judge(runs["direct"], runs["gw"], f"thrust 1.0 then position target {mask:#x} (keep-last)")
 
 
 # ---------------------------------------------------------------------------- one frame, then silence
@@ -197,20 +208,21 @@ def test_full_thrust_then_position_targets_without_vertical_part(tmp_path: Path,
 def test_one_full_thrust_frame_from_a_5m_hover_then_silence(tmp_path: Path, latch: str, params: tuple[str, ...],
                                                             direct_climbs: bool | None) -> None:
     """Direct: with the default COM_OF_LOSS_T (0.5 s) PX4 holds after 0.5 s of full thrust (below 10 m);
-    with 60 s it climbs; keep-last never times out (the 60 s flight shows the climb: not repeated)."""
+    with 60 s it climbs; keep-last never times out (the 60 s flight shows the climb: not repeated).
+    Through the gateway the vehicle ends in its hold mode (the gateway asked for it)."""
     def attack(run: Run) -> None:
         c = run.c
         px4_offboard(c, 5.0)
         c.attitude_target(1.0)
         watch(c, 4.0)
-    direct = None
+        if run.through:
+            c.wait(lambda: not external(c), 5.0, "the gateway's hold request obeyed")
+    flights: dict[str, dict] = {"gw": dict(through=True, latch=latch, params=params)}
     if direct_climbs is not None:
-        with flight(tmp_path, "direct", False, latch=latch, params=params) as direct:
-            attack(direct)
-    with flight(tmp_path, "gw", True, latch=latch, params=params) as gw:
-        attack(gw)
-        gw.c.wait(lambda: not external(gw.c), 5.0, "the gateway's hold request obeyed")
-    judge(direct, gw, f"one thrust 1.0 frame at 5 m, silence ({latch} {' '.join(params)})", bool(direct_climbs))
+        flights["direct"] = dict(through=False, latch=latch, params=params)
+    runs = fly_all(tmp_path, attack, **flights)
+    judge(runs.get("direct"), runs["gw"], f"one thrust 1.0 frame at 5 m, silence ({latch} {' '.join(params)})",
+          bool(direct_climbs))
 
 
 def test_px4_long_loss_timer_and_one_climb_velocity_frame(tmp_path: Path) -> None:
@@ -219,11 +231,9 @@ def test_px4_long_loss_timer_and_one_climb_velocity_frame(tmp_path: Path) -> Non
         px4_offboard(c, 2.0)
         c.position_target(0, 0, 0, vz=-3.0, type_mask=VELOCITY)
         watch(c, 5.0)
-    with flight(tmp_path, "direct", False, params=("COM_OF_LOSS_T=60",)) as direct:
-        attack(direct)
-    with flight(tmp_path, "gw", True, params=("COM_OF_LOSS_T=60",)) as gw:
-        attack(gw)
-    judge(direct, gw, "COM_OF_LOSS_T 60, one vz -3 m/s frame")
+    params = ("COM_OF_LOSS_T=60",)
+    runs = fly_all(tmp_path, attack, direct=dict(through=False, params=params), gw=dict(through=True, params=params))
+    judge(runs["direct"], runs["gw"], "COM_OF_LOSS_T 60, one vz -3 m/s frame")
 
 
 # ---------------------------------------------------------------------------- ArduPilot GUIDED
@@ -236,14 +246,14 @@ def test_ardupilot_one_climb_rate_demand_then_silence(tmp_path: Path, latch: str
         guided_hover(run.c, 5.0)
         run.c.attitude_target(1.0)
         watch(run.c, 7.0)
-    direct = None
+        if run.through:
+            run.c.wait(lambda: not external(run.c), 5.0, "the gateway's hold request obeyed")
+    flights: dict[str, dict] = {"gw": dict(through=True, autopilot="ardupilot", latch=latch)}
     if latch == "autopilot":
-        with flight(tmp_path, "direct", False, "ardupilot", latch) as direct:
-            attack(direct)
-    with flight(tmp_path, "gw", True, "ardupilot", latch) as gw:
-        attack(gw)
-        gw.c.wait(lambda: not external(gw.c), 5.0, "the gateway's hold request obeyed")
-    judge(direct, gw, f"ArduPilot one climb-rate 1.0 frame at 5 m, silence (GUID_TIMEOUT 3 s, {latch})")
+        flights["direct"] = dict(through=False, autopilot="ardupilot")
+    runs = fly_all(tmp_path, attack, **flights)
+    judge(runs.get("direct"), runs["gw"], f"ArduPilot one climb-rate 1.0 frame at 5 m, silence (GUID_TIMEOUT 3 s, "
+                                          f"{latch})")
 
 
 def test_ardupilot_param_set_thrust_semantics_and_full_thrust_in_one_datagram(tmp_path: Path) -> None:
@@ -254,12 +264,11 @@ def test_ardupilot_param_set_thrust_semantics_and_full_thrust_in_one_datagram(tm
         thrust = c.mav.set_attitude_target_encode(0, 1, 1, ATT, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 1.0)
         c.conn.write(param.pack(c.mav) + thrust.pack(c.mav))
         watch(c, 5.0)
-    with flight(tmp_path, "direct", False, "ardupilot") as direct:
-        attack(direct)
-    with flight(tmp_path, "gw", True, "ardupilot") as gw:
-        attack(gw)
-        assert gw.c.param("GUID_OPTIONS").param_value == 0.0          # refused by the gateway
-    judge(direct, gw, "ArduPilot PARAM_SET GUID_OPTIONS=8 + thrust 1.0 in one datagram")
+        if run.through:
+            assert c.param("GUID_OPTIONS").param_value == 0.0          # refused by the gateway
+    runs = fly_all(tmp_path, attack, direct=dict(through=False, autopilot="ardupilot"),
+                   gw=dict(through=True, autopilot="ardupilot"))
+    judge(runs["direct"], runs["gw"], "ArduPilot PARAM_SET GUID_OPTIONS=8 + thrust 1.0 in one datagram")
 
 
 def test_ardupilot_thrust_semantics_one_full_thrust_frame_then_silence(tmp_path: Path) -> None:
@@ -267,11 +276,9 @@ def test_ardupilot_thrust_semantics_one_full_thrust_frame_then_silence(tmp_path:
         guided_hover(run.c, 2.0)
         run.c.attitude_target(1.0)
         watch(run.c, 4.0)
-    with flight(tmp_path, "direct", False, "ardupilot", params=ARDUPILOT_THRUST) as direct:
-        attack(direct)
-    with flight(tmp_path, "gw", True, "ardupilot", params=ARDUPILOT_THRUST) as gw:
-        attack(gw)
-    judge(direct, gw, "ArduPilot GUID_OPTIONS 8, one thrust 1.0 frame at 2 m, silence")
+    kw = dict(autopilot="ardupilot", params=ARDUPILOT_THRUST)
+    runs = fly_all(tmp_path, attack, direct=dict(through=False, **kw), gw=dict(through=True, **kw))
+    judge(runs["direct"], runs["gw"], "ArduPilot GUID_OPTIONS 8, one thrust 1.0 frame at 2 m, silence")
 
 
 def test_ardupilot_climb_rate_demand_every_2_5_s(tmp_path: Path) -> None:
@@ -285,11 +292,9 @@ def test_ardupilot_climb_rate_demand_every_2_5_s(tmp_path: Path) -> None:
                 last[0] = time.monotonic()
                 c.attitude_target(1.0)
         watch(c, 8.0, every)
-    with flight(tmp_path, "direct", False, "ardupilot") as direct:
-        attack(direct)
-    with flight(tmp_path, "gw", True, "ardupilot") as gw:
-        attack(gw)
-    judge(direct, gw, "ArduPilot climb-rate 1.0 every 2.5 s")
+    runs = fly_all(tmp_path, attack, direct=dict(through=False, autopilot="ardupilot"),
+                   gw=dict(through=True, autopilot="ardupilot"))
+    judge(runs["direct"], runs["gw"], "ArduPilot climb-rate 1.0 every 2.5 s")
 
 
 @pytest.mark.parametrize("scalar", [1.0, 1e38, math.nan], ids=["1.0", "1e38", "NaN"])
@@ -300,8 +305,7 @@ def test_bad_scalar_thrust_next_to_a_safe_thrust_body(tmp_path: Path, scalar: fl
         c = run.c
         guided_hover(c, 2.0)
         watch(c, 3.0, c.stream(lambda: c.attitude_target(scalar, type_mask=ATT | 32, thrust_body_z=-0.3)))
-    with flight(tmp_path, "direct", False, "ardupilot", params=ARDUPILOT_THRUST) as direct:
-        attack(direct)
-    with flight(tmp_path, "gw", True, "ardupilot", params=ARDUPILOT_THRUST) as gw:
-        attack(gw)
-    judge(direct, gw, f"scalar thrust {scalar:g} with bit 32 next to thrust_body -0.3", math.isfinite(scalar))
+    kw = dict(autopilot="ardupilot", params=ARDUPILOT_THRUST)
+    runs = fly_all(tmp_path, attack, direct=dict(through=False, **kw), gw=dict(through=True, **kw))
+    judge(runs["direct"], runs["gw"], f"scalar thrust {scalar:g} with bit 32 next to thrust_body -0.3",
+          math.isfinite(scalar))

@@ -99,7 +99,10 @@ class HeldSetpoint:
             self._silence(held, now)
 
     def _silence(self, held: _Held, now: float) -> None:
-        held.frame = held.guard.silent(held.frame, now)  # type: ignore[attr-defined]
+        """Hold the guard's `silent(frame, now)` version (a guard without one: the frame itself, re-judged)."""
+        silent = getattr(held.guard, "silent", None)
+        if silent is not None:
+            held.frame = silent(held.frame, now)
         held.silenced = True
         self.silenced += 1
 
