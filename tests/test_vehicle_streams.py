@@ -67,14 +67,15 @@ def test_a_stream_that_stays_slow_is_due_again_only_every_retry_s() -> None:
     assert w.re_requests[LPN] == 2
 
 
-def test_after_start_the_first_request_has_retry_s_to_take_effect() -> None:
-    w = StreamWatch(retry_s=2.0)
+def test_after_start_the_first_request_has_start_grace_s_to_take_effect() -> None:
+    w = StreamWatch(retry_s=2.0, start_grace_s=1.0)
     w.start({LPN: 50.0, HOME: 0.0}, 10.0)
     assert w.watched == frozenset({LPN})                # 0 Hz: not asked for, not watched
     assert LPN in w.slow(10.5) and w.due(10.5) == {}    # nothing arrived yet, but just requested
-    assert w.due(12.0) == {LPN: 50.0}
+    assert w.due(11.0) == {LPN: 50.0}
+    w.start({LPN: 50.0}, 12.0)
     fed(w, LPN, 50.0, 12.1, 13.0)
-    assert w.slow(13.0) == {}
+    assert w.slow(13.0) == {} and w.due(13.0) == {}
 
 
 def test_a_restart_forgets_the_old_arrivals_and_unwatched_messages_are_ignored() -> None:
@@ -89,7 +90,8 @@ def test_a_restart_forgets_the_old_arrivals_and_unwatched_messages_are_ignored()
 
 
 def test_bad_settings_are_refused() -> None:
-    for kwargs in (dict(window=0), dict(slow_factor=1.0), dict(retry_s=0.0), dict(slow_factor=math.nan)):
+    for kwargs in (dict(window=0), dict(slow_factor=1.0), dict(retry_s=0.0), dict(slow_factor=math.nan),
+                   dict(start_grace_s=3.0), dict(start_grace_s=-1.0)):
         with pytest.raises(ValueError):
             StreamWatch(**kwargs)
 

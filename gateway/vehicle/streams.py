@@ -10,8 +10,8 @@ A stream is *slow* when the mean period over its last `window` arrivals, countin
 the last one, is more than `slow_factor` times the requested period: with the defaults (5 arrivals,
 factor 2) a 50 Hz stream that stops is noticed 120 ms after its last frame, one slowed to 4 Hz at its
 first 120 ms gap. A slow stream is due for a new request at once unless it was requested less than
-`retry_s` ago (also by `start`, the first request), so at most every `retry_s` while it stays slow: a
-vehicle that cannot deliver, or a link that is down, is not flooded with requests.
+`retry_s` ago, so at most every `retry_s` while it stays slow (a vehicle that cannot deliver, or a link
+that is down, is not flooded with requests); after `start` (the first request) it has `start_grace_s`.
 
 What the state needs: the vehicle state is fresh only while position and attitude are younger than
 `state_timeout` (s), so their streams must bring `SAMPLES_PER_STATE_TIMEOUT` samples per state_timeout at
@@ -43,16 +43,18 @@ class StreamWatch:
     """Arrival times of the watched messages and when to re-request them (see the module docstring).
 
     window: arrivals the mean period is taken over (>= 1); slow_factor: > 1; retry_s: s between two
-    requests for a message that stays slow. `re_requests` counts the requests `due` asked for, per msgid.
+    requests for a message that stays slow; start_grace_s: s after `start` before a slow stream is due. `re_requests` counts the requests `due` asked for, per msgid.
     """
 
-    def __init__(self, window: int = 5, slow_factor: float = 2.0, retry_s: float = 2.0) -> None:
-        if window < 1 or not slow_factor > 1.0 or not retry_s > 0.0:
-            raise ValueError(f"window >= 1, slow_factor > 1 and retry_s > 0 needed, not {window}, "
-                             f"{slow_factor}, {retry_s}")
+    def __init__(self, window: int = 5, slow_factor: float = 2.0, retry_s: float = 2.0,
+                 start_grace_s: float = 1.0) -> None:
+        if window < 1 or not slow_factor > 1.0 or not retry_s > 0.0 or not 0.0 <= start_grace_s <= retry_s:
+            raise ValueError(f"window >= 1, slow_factor > 1, retry_s > 0 and 0 <= start_grace_s <= retry_s "
+                             f"needed, not {window}, {slow_factor}, {retry_s}, {start_grace_s}")
         self.window = window
         self.slow_factor = slow_factor
         self.retry_s = retry_s
+        self.start_grace_s = start_grace_s
         self._rates: dict[int, float] = {}
         self._arrivals: dict[int, deque[float]] = {}
         self._requested_t: dict[int, float] = {}
@@ -60,10 +62,10 @@ class StreamWatch:
 
     def start(self, rates_hz: Mapping[int, float], now: float) -> None:
         """(Re)start watching `rates_hz` (msgid -> the requested Hz; 0 Hz is not watched), as requested at
-        `now` (s): each stream gets until then plus its slow limit to show it flows."""
+        `now` (s): each stream gets `start_grace_s` to show it flows."""
         self._rates = {msgid: float(hz) for msgid, hz in rates_hz.items() if hz > 0.0}
         self._arrivals = {msgid: deque([now], maxlen=self.window) for msgid in self._rates}
-        self._requested_t = {msgid: now for msgid in self._rates}
+        self._requested_t = {msgid: now - self.retry_s + self.start_grace_s for msgid in self._rates}
 
     @property
     def watched(self) -> frozenset[int]:
