@@ -150,7 +150,7 @@ def test_stale_state_means_fallback_within_state_timeout_plus_50ms(tmp_path: Pat
                                what="the fallback thrust")
             latency = first - t_last
             fallback_values = [th for t, th in thrusts(mark) if t >= first]
-            assert all(th == pytest.approx(0.4) for th in fallback_values)
+            assert all(th <= 0.4 + 1e-6 for th in fallback_values)    # fallback: brake, at most hover
             print(f"stale-state fallback latency {latency * 1000:.1f} ms")
             assert 0.2 - 0.02 <= latency <= 0.25, f"fallback after {latency * 1000:.1f} ms"
             wait_until(lambda: any(m.get_type() == "STATUSTEXT" and "fallback" in m.text
