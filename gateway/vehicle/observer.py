@@ -140,8 +140,8 @@ class VehicleObserver:
 
     def _warn_semantics(self, now: float, force: bool = False) -> None:
         """While the config's thrust_semantics disagrees with the vehicle, say so (at most every period)."""
-        if self.vehicle_semantics is None or self.vehicle_semantics == self.config().gateway.thrust_semantics:
-            return
+        if self.vehicle_semantics in (None, "both", self.config().gateway.thrust_semantics):
+            return                                 # "both": not known yet, every reading judged
         if force or now - self._semantics_warned_t >= SEMANTICS_WARNING_PERIOD_S:
             self._semantics_warned_t = now
             self.component.statustext(f"thrust_semantics {self.vehicle_semantics} per vehicle", SEVERITY_CRITICAL)
