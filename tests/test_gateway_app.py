@@ -456,7 +456,7 @@ def test_ardupilot_parameters_climb_map_and_the_vehicles_thrust_semantics() -> N
     router.vehicle_frame(VEH.param_value_encode(b"WPNAV_SPEED_UP", 400.0, 9, 900, 10))
     router.vehicle_frame(VEH.param_value_encode(b"WPNAV_ACCEL_Z", 250.0, 9, 900, 12))
     assert (gw.guard.climb_map.up_mps, gw.guard.climb_map.accel_mps2) == (4.0, 2.5)
-    assert gw.guard.semantics == "thrust"                                # GUID_OPTIONS not known yet
+    assert gw.guard.semantics == "both"                      # GUID_OPTIONS not known yet: both readings
     router.vehicle_frame(VEH.param_value_encode(b"GUID_OPTIONS", 0.0, 6, 900, 11))
     assert gw.guard.semantics == "climb_rate"                            # the vehicle's reading wins, said so
     assert sum("thrust_semantics climb_rate per vehicle" in t for t in texts(router)) == 1
@@ -485,7 +485,11 @@ def test_climb_rate_semantics_through_the_app() -> None:
                                               129, guided, 4))
     router.vehicle_frame(VEH.local_position_ned_encode(1, 0, 0, -8.5, 0, 0, -1.0))
     router.vehicle_frame(VEH.attitude_encode(1, 0, 0, 0, 0, 0, 0))
-    assert decode(router.gcs_frame(sat(1.0))).thrust == pytest.approx(0.5 + (math.sqrt(2) - 1) / 5, abs=1e-6)
+    unknown = decode(router.gcs_frame(sat(1.0))).thrust          # GUID_OPTIONS not read yet: both readings
+    router.vehicle_frame(VEH.param_value_encode(b"GUID_OPTIONS", 0.0, 6, 900, 11))
+    climb_rate = decode(router.gcs_frame(sat(1.0))).thrust
+    assert climb_rate == pytest.approx(0.5 + (math.sqrt(2) - 1) / 5, abs=1e-6)
+    assert unknown < climb_rate                                  # the thrust reading is the tighter one here
     assert decode(router.gcs_frame(sat(0.5))).thrust == 0.5
 
 
