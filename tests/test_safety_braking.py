@@ -274,3 +274,13 @@ def test_the_app_by_default_brakes_a_stale_climb_and_asks_for_hold_once() -> Non
     telemetry(router_h, z=-3.0, vz=-6.0)
     clock_h.t += 0.25
     assert decode(router_h.gcs_frame(sat(0.9))).thrust == pytest.approx(0.4)
+
+
+def test_the_guard_takes_the_configured_latency_and_disturbance_bounds_when_larger() -> None:
+    from gateway.safety.config import SafetyConfig
+    base = judged(guard_with_state(-2.0, 0.0), 1.0, 0.3).filtered
+    slow_link = guard_with_state(-2.0, 0.0)
+    slow_link.filter.reconfigure(SafetyConfig(command_latency_s=0.3))
+    windy = guard_with_state(-2.0, 0.0)
+    windy.filter.reconfigure(SafetyConfig(robust_delta_mps2=1.0))
+    assert judged(slow_link, 1.0, 0.3).filtered < base and judged(windy, 1.0, 0.3).filtered < base

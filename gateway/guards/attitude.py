@@ -48,7 +48,7 @@ from gateway.guards.base import Inbound, Verdict
 from gateway.guards.held import HeldSetpoint
 from gateway.mavlink import messages
 from gateway.safety.altitude_filter import AltitudeFilter, FilterResult, VerticalState
-from gateway.safety.braking import BrakingFallback, ClimbRateBraking, ThrustBraking
+from gateway.safety.braking import DEFAULT_LATENCY_S, BrakingFallback, ClimbRateBraking, ThrustBraking
 from gateway.vehicle import vertical_channel as vc
 from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
 from gateway.vehicle.state import VehicleState
@@ -407,10 +407,13 @@ class ThrustGuard:
             return None
         c = self.filter.config
         boundary = c.ceiling_height_m - c.margin_m
+        for brake in (self._brake_thrust, self._brake_climb):       # the link allowance: at least the default
+            brake.latency_s = max(DEFAULT_LATENCY_S, c.command_latency_s)
         answers = []
         try:
             if self.semantics != "climb_rate":
-                model = ThrustBraking(boundary, self.hover_thrust, c.thrust_min, c.thrust_max, c.robust_delta_mps2)
+                model = ThrustBraking(boundary, self.hover_thrust, c.thrust_min, c.thrust_max,
+                                      c.effective_robust_delta_mps2)
                 b = self._brake_thrust.command(model, -last.z_m, -last.vz_mps, self.state.position_t, now)
                 answers.append((b.value, b.infeasible))
             if self.semantics != "thrust":
