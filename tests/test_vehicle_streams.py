@@ -57,14 +57,19 @@ def test_a_stream_slowed_to_4hz_is_slow_at_its_first_long_gap() -> None:
     assert w.rate_hz(LPN, 3.9) < 10.0
 
 
-def test_a_stream_that_stays_slow_is_due_again_only_every_retry_s() -> None:
-    w = StreamWatch(retry_s=2.0)
+def test_a_stream_that_stays_slow_is_due_again_at_doubling_intervals_and_at_once_after_it_flowed() -> None:
+    w = StreamWatch(retry_s=2.0, max_retry_s=8.0)
     w.start({LPN: 50.0}, 0.0)
     fed(w, LPN, 50.0, 0.0, 3.0)
     assert w.due(3.5) == {LPN: 50.0}
-    assert w.due(4.0) == {} and w.due(5.4) == {}
-    assert w.due(5.5) == {LPN: 50.0}
-    assert w.re_requests[LPN] == 2
+    assert w.due(4.0) == {} and w.due(7.4) == {}
+    assert w.due(7.5) == {LPN: 50.0}                  # 4 s later
+    assert w.due(15.4) == {} and w.due(15.5) == {LPN: 50.0}     # 8 s later: the most
+    assert w.due(23.5) == {LPN: 50.0}
+    fed(w, LPN, 50.0, 24.0, 30.0)
+    assert w.due(30.0) == {}                          # flows: the interval is back to retry_s
+    assert w.due(30.5) == {LPN: 50.0}                 # stopped again: at once
+    assert w.re_requests[LPN] == 5
 
 
 def test_after_start_the_first_request_has_start_grace_s_to_take_effect() -> None:
@@ -91,7 +96,7 @@ def test_a_restart_forgets_the_old_arrivals_and_unwatched_messages_are_ignored()
 
 def test_bad_settings_are_refused() -> None:
     for kwargs in (dict(window=0), dict(slow_factor=1.0), dict(retry_s=0.0), dict(slow_factor=math.nan),
-                   dict(start_grace_s=3.0), dict(start_grace_s=-1.0)):
+                   dict(start_grace_s=3.0), dict(start_grace_s=-1.0), dict(max_retry_s=1.0)):
         with pytest.raises(ValueError):
             StreamWatch(**kwargs)
 

@@ -9,9 +9,10 @@ messages to request again (`due`); it sends nothing itself and reads no clock (t
 A stream is *slow* when the mean period over its last `window` arrivals, counting the current gap since
 the last one, is more than `slow_factor` times the requested period: with the defaults (5 arrivals,
 factor 2) a 50 Hz stream that stops is noticed 120 ms after its last frame, one slowed to 4 Hz at its
-first 120 ms gap. A slow stream is due for a new request at once unless it was requested less than
-`retry_s` ago, so at most every `retry_s` while it stays slow (a vehicle that cannot deliver, or a link
-that is down, is not flooded with requests); after `start` (the first request) it has `start_grace_s`.
+first 120 ms gap. A slow stream is due for a new request at once unless it was requested less than its
+retry interval ago: `retry_s`, doubled after each request while it stays slow up to `max_retry_s`, and
+back to `retry_s` once it flows again (a vehicle that cannot or will not deliver, or a link that is down,
+is not flooded with requests); after `start` (the first request) it has `start_grace_s`.
 
 What the state needs: the vehicle state is fresh only while position and attitude are younger than
 `state_timeout` (s), so their streams must bring `SAMPLES_PER_STATE_TIMEOUT` samples per state_timeout at
@@ -42,22 +43,27 @@ def needed_rate_hz(state_timeout_s: float) -> float:
 class StreamWatch:
     """Arrival times of the watched messages and when to re-request them (see the module docstring).
 
-    window: arrivals the mean period is taken over (>= 1); slow_factor: > 1; retry_s: s between two
-    requests for a message that stays slow; start_grace_s: s after `start` before a slow stream is due. `re_requests` counts the requests `due` asked for, per msgid.
+    window: arrivals the mean period is taken over (>= 1); slow_factor: > 1; retry_s <= max_retry_s: s
+    between requests for a message that stays slow (doubling); start_grace_s (<= retry_s): s after `start`
+    before a slow stream is due. `re_requests` counts the requests `due` asked for, per msgid.
     """
 
     def __init__(self, window: int = 5, slow_factor: float = 2.0, retry_s: float = 2.0,
-                 start_grace_s: float = 1.0) -> None:
-        if window < 1 or not slow_factor > 1.0 or not retry_s > 0.0 or not 0.0 <= start_grace_s <= retry_s:
-            raise ValueError(f"window >= 1, slow_factor > 1, retry_s > 0 and 0 <= start_grace_s <= retry_s "
-                             f"needed, not {window}, {slow_factor}, {retry_s}, {start_grace_s}")
+                 start_grace_s: float = 1.0, max_retry_s: float = 60.0) -> None:
+        if (window < 1 or not slow_factor > 1.0 or not 0.0 < retry_s <= max_retry_s
+                or not 0.0 <= start_grace_s <= retry_s):
+            raise ValueError(f"window >= 1, slow_factor > 1, 0 < retry_s <= max_retry_s and 0 <= start_grace_s "
+                             f"<= retry_s needed, not {window}, {slow_factor}, {retry_s}, {max_retry_s}, "
+                             f"{start_grace_s}")
         self.window = window
         self.slow_factor = slow_factor
         self.retry_s = retry_s
+        self.max_retry_s = max_retry_s
         self.start_grace_s = start_grace_s
         self._rates: dict[int, float] = {}
         self._arrivals: dict[int, deque[float]] = {}
         self._requested_t: dict[int, float] = {}
+        self._retry: dict[int, float] = {}
         self.re_requests: dict[int, int] = {}
 
     def start(self, rates_hz: Mapping[int, float], now: float) -> None:
@@ -66,6 +72,7 @@ class StreamWatch:
         self._rates = {msgid: float(hz) for msgid, hz in rates_hz.items() if hz > 0.0}
         self._arrivals = {msgid: deque([now], maxlen=self.window) for msgid in self._rates}
         self._requested_t = {msgid: now - self.retry_s + self.start_grace_s for msgid in self._rates}
+        self._retry = dict.fromkeys(self._rates, self.retry_s)
 
     @property
     def watched(self) -> frozenset[int]:
@@ -93,11 +100,15 @@ class StreamWatch:
                 if (observed := self.rate_hz(msgid, now)) * self.slow_factor < hz}
 
     def due(self, now: float) -> dict[int, float]:
-        """msgid -> requested Hz of the slow messages not requested within `retry_s`; the caller requests
-        them now (they are counted in `re_requests` and not due again before `retry_s`)."""
-        due = {msgid: self._rates[msgid] for msgid in self.slow(now)
-               if now - self._requested_t[msgid] >= self.retry_s or self._requested_t[msgid] > now}
+        """msgid -> requested Hz of the slow messages not requested within their retry interval; the caller
+        requests them now (they are counted in `re_requests`, and their interval doubles)."""
+        slow = self.slow(now)
+        for msgid in self._rates.keys() - slow.keys():
+            self._retry[msgid] = self.retry_s                    # flows again: the next slow-down is news
+        due = {msgid: self._rates[msgid] for msgid in slow
+               if now - self._requested_t[msgid] >= self._retry[msgid] or self._requested_t[msgid] > now}
         for msgid in due:
+            self._retry[msgid] = min(2.0 * self._retry[msgid], self.max_retry_s)
             self._requested_t[msgid] = now
             self.re_requests[msgid] = self.re_requests.get(msgid, 0) + 1
         return due
