@@ -191,7 +191,15 @@ class HeadlessMavproxy:
         raise AssertionError(f"MAVProxy did not print {text!r}")
 
     def stop(self) -> None:
-        self.proc.terminate()
+        """End of input ends MAVProxy at once (SIGTERM takes it ~5 s); terminate/kill if it does not."""
+        try:
+            if self.proc.stdin is not None:
+                self.proc.stdin.close()
+            self.proc.wait(timeout=5)
+        except (OSError, subprocess.TimeoutExpired):
+            pass
+        if self.proc.poll() is None:
+            self.proc.terminate()
         try:
             self.proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
