@@ -204,9 +204,9 @@ class BlackoutRelay:
                 if msg.get_msgId() == SAT:
                     self.record.thrusts.append((now, msg.thrust))
 
-    def _blocked(self, msg: object) -> bool:
-        return (msg.get_type() == "COMMAND_LONG" and msg.get_srcComponent() == GATEWAY_COMPID  # type: ignore[attr-defined]
-                and msg.command in self.blocked_commands)  # type: ignore[attr-defined]
+    def _blocked(self, msg: mavlink.MAVLink_message) -> bool:
+        return (msg.get_type() == "COMMAND_LONG" and msg.get_srcComponent() == GATEWAY_COMPID
+                and msg.command in self.blocked_commands)
 
     @staticmethod
     def _parse(parser: mavlink.MAVLink, data: bytes) -> list:
