@@ -192,6 +192,7 @@ class Checker:
         self.judged = Recent()       # guard hook outputs (router thread)
         self.own = Recent()          # the gateway's own frames to the vehicle (router thread)
         self.intruders = Recent()    # frames sent by vehicle-port peers that are not the vehicle (sender thread)
+        self.from_gcs = Recent()     # frames sent by the GCS peers (a short random frame may be sent by both)
         self.findings = Findings()
         self._splitter = FrameSplitter(stream=False)
 
@@ -202,7 +203,7 @@ class Checker:
             if frame in self.own:
                 f.own += 1
                 continue
-            intruder = frame in self.intruders
+            intruder = frame in self.intruders and frame not in self.from_gcs
             rule = policy.message_rule(msgid)
             if rule is None or rule.policy is not policy.Policy.PASS:
                 if frame not in self.judged:
@@ -365,9 +366,9 @@ class FuzzHarness:
         while sent_frames < n_frames:
             sock, dest, intruder = socks[datagrams % len(socks)]
             data, n = self.fuzzer.datagram()
-            if intruder:
-                for frame, _m, _s, _i in FrameSplitter(stream=False).feed_raw(data):
-                    self.checker.intruders.add(frame)
+            sent_by = self.checker.intruders if intruder else self.checker.from_gcs
+            for frame, _m, _s, _i in FrameSplitter(stream=False).feed_raw(data):
+                sent_by.add(frame)
             while sent_bytes - self._read_bytes() > IN_FLIGHT_BYTES:
                 time.sleep(0.0005)
             sock.sendto(data, dest)
