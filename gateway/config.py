@@ -55,6 +55,7 @@ DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = MappingProxyType({
     "HOME_POSITION": 1.0,
     "EXTENDED_SYS_STATE": 5.0,
     "GLOBAL_POSITION_INT": 10.0,
+    "HEARTBEAT": 1.0,            # mode and arming: kept by the intervals guard, watched like the others
 })
 
 #: Message ids of the names accepted in `gateway.message_rates_hz` (standard MAVLink common set).

@@ -58,6 +58,7 @@ gateway:
     HOME_POSITION: 1
     EXTENDED_SYS_STATE: 5
     GLOBAL_POSITION_INT: 10
+    HEARTBEAT: 1                # mode and arming (no GCS may slow or stop it through the gateway)
 
 params:                       # the AG_* parameters GCSs set live (component 191; table in the README)
   relax: signed               # who may relax a limit by PARAM_SET: signed (MAVLink 2 signed links only) | any | never;
