@@ -65,6 +65,16 @@ params:                       # the AG_* parameters GCSs set live (component 191
                               # tightening is always allowed; persisted values that relax this file are ignored
   max_ceiling_m: 120.0        # m: the highest AG_CEIL_H (and AG_FLOOR_H) this file or a PARAM_SET may give
 
+links:                        # the links' peers (gateway.mavlink.vehicle_peer), counted on the status line (peers:)
+  vehicle_peer: null          # HOST:PORT of the vehicle on a udpin vehicle link: its only peer from the start; null:
+                              # the first source whose frames include an autopilot HEARTBEAT. Other vehicle-port
+                              # sources are dropped (foreign); a udpout/tcp/serial vehicle link has its one peer
+  vehicle_switch_s: 5.0       # s: a new source with the vehicle's system id replaces a vehicle peer silent this long
+  peer_idle_s: 10.0           # s: a udpin GCS peer that sends nothing this long is forgotten
+  max_peers: 16               # peers per udpin/tcpin link; a new one replaces a one-read peer, else the longest idle
+  rate_limit_hz: 2000         # frames/s each GCS peer may send (token bucket; 0: no limit); beyond: rate-limited
+  rate_burst: 1000            # frames a GCS peer may send at once
+
 logs:                         # the files under --log-dir (flight CSV, guards' CSV, tlog): gateway.logfiles
   max_log_mb: 200             # MB: a file reaching this moves to NAME.old (replacing an older one) and begins again
   keep_logs: 20               # runs kept in the log directory: older runs' files are deleted at start (0: keep all)
