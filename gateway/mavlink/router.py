@@ -3,7 +3,9 @@
 Routing (mavlink-router's rules, with one vehicle link and any number of GCS links):
 
 * A frame from the vehicle goes to every GCS link (every peer of each) and to the vehicle link's other
-  peers, if it has several.
+  peers, if it has several. With the vehicle peer gate (gateway.mavlink.vehicle_peer, installed by the
+  gateway's command line) the vehicle link has exactly one peer, the vehicle: what other sources on it send
+  is dropped in the link and never reaches the router, and nothing is sent to them.
 * A frame from a GCS goes to the vehicle, to the other GCS links, and to the other peers of its own
   link (two GCSs on one ``udpin`` port see each other), never back to the peer that sent it.
 * A frame whose message has a target_system field that is non-zero goes only to the peers where that
