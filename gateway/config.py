@@ -79,7 +79,9 @@ class GatewaySettings:
     """The `gateway:` section.
 
     state_timeout: s; the vehicle state is fresh only while every value the filter needs is younger.
-    command_timeout: s; the re-emitter stops repeating a held command older than this.
+    command_timeout: s; the client silent this long, the held command turns neutral (hover thrust, zero climb
+        rate or zero velocity), is still re-judged and sent at filter_rate_hz, and the vehicle is asked for
+        its hold mode.
     filter_rate_hz: Hz; rate at which the held command is re-filtered and re-sent.
     fallback: what replaces a command without fresh state or that cannot be judged: "brake" (the thrust, or
         climb-rate demand, that stops the worst-case climb from the last known state below the boundary,

@@ -285,7 +285,7 @@ PARAMS: tuple[ParamSpec, ...] = (
           "the vehicle state is fresh only while every value the filter needs is younger",
           "a longer timeout judges commands on older state"),
     _real("AG_CMD_TOUT", "gateway.command_timeout", "s", 0.1, 5.0, UP,
-          "a held command is re-judged and re-sent until it is this old",
+          "client silent this long: the held command turns neutral (still judged, sent) and hold is asked",
           "a longer timeout keeps flying a command its sender stopped sending"),
     ParamSpec("AG_HOVER_THR", "gateway.hover_thrust", "hover", "", 0.05, 0.95, CHANGE,
               "normalised thrust that holds a level vehicle (the filter's thrust model)",

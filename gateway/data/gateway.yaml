@@ -30,7 +30,8 @@ safety:
 
 gateway:
   state_timeout: 0.2          # s: the vehicle state is fresh only while z, vz, roll, pitch are younger than this
-  command_timeout: 0.5        # s: a held setpoint is re-filtered and re-sent until it is this old
+  command_timeout: 0.5        # s: client silent this long: the held command turns neutral (still filtered and
+                              # sent at filter_rate_hz) and the vehicle is asked for its hold mode
   filter_rate_hz: 100         # Hz: re-emitter rate
   fallback: brake             # without fresh state: brake (stop the worst-case climb from the last known height and
                               # speed below the boundary, down to thrust_min, and switch to HOLD) | hover (hover

@@ -243,4 +243,4 @@ class GuardRunner:
         """Counts for the status line."""
         v = self.verdicts
         return (f"verdicts pass {v['pass']} rewrite {v['rewrite']} replace {v['replace']} deny {v['deny']}"
-                f" unknown {self.unknown_dropped} held {self.held.kind or '-'}")
+                f" unknown {self.unknown_dropped} held {self.held.kind or '-'} silent {self.held.silenced}")
