@@ -9,6 +9,8 @@
   real vehicle's state only, and the truth stays at or under the boundary (9 m + 5 cm).
 * A GCS-link peer claiming the vehicle's system id or the gateway's component (fake endpoints): none of its
   frames reaches the vehicle or the other GCS; the gateway says so.
+* Re-acquisition: the simulator restarted (a new source port, the same system id) is the vehicle again once
+  the old port has been silent for links.vehicle_switch_s (2 s here); the GCS is told and its requests reach it.
 * Churn: 10,000 one-datagram peers on the GCS port (and 10,000 on the vehicle port), then a normal flight
   (a fake armed OFFBOARD PX4 at 5 m, telemetry at 100 Hz, guarded setpoints at 100 Hz): the one-way latency
   p99 both ways is back under 2 ms within 5 s (under 1.5 x the p99 before the flood when the shared machine's
@@ -407,3 +409,33 @@ def test_churn_of_10000_peers_then_a_normal_flight(tmp_path: Path) -> None:
     assert median < 2.0               # (the p99 after recovery is printed: on a shared machine load moves the tail)
     assert delivered >= 0.99 * len(sent_after) and len(sent_after) > 400
     assert rss1 - rss0 < 3 * 1024, (rss0, rss1)
+
+
+# ------------------------------------------------------------------------------------------ re-acquisition
+
+def test_a_restarted_vehicle_on_a_new_port_is_taken_again(tmp_path: Path) -> None:
+    vport, gport = free_udp_port(), free_udp_port()
+    config = tmp_path / "gateway.yaml"
+    config.write_text("links:\n  vehicle_switch_s: 2\n")
+    gw = ManagedProcess(python_module("gateway.cli", "--vehicle", f"udpin:127.0.0.1:{vport}", "--gcs",
+                                      f"udpin:127.0.0.1:{gport}", "--config", str(config)), tmp_path / "gateway")
+
+    def sim(name: str) -> ManagedProcess:
+        return ManagedProcess(python_module("sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{vport}",
+                                            "--truth-log", str(tmp_path / f"{name}-truth.csv")), tmp_path / name)
+    with gw:
+        c = Client(f"udpout:127.0.0.1:{gport}")
+        try:
+            with sim("sim1"):
+                c.wait_for_vehicle(20.0)
+                first = c.param("MPC_THR_HOVER").param_value
+            t0 = time.monotonic()
+            with sim("sim2"):                               # a new process: a new source port, the same system 1
+                c.wait(lambda: "vehicle now" in "".join(c.texts_since(t0)), 20.0, "the gateway's switch notice")
+                c.wait(lambda: c.messages_since(time.monotonic() - 0.5, "LOCAL_POSITION_NED"), 5.0, "its telemetry")
+                again = c.param("MPC_THR_HOVER").param_value          # and the GCS's requests reach it
+                said = "".join(c.texts_since(t0))
+        finally:
+            c.close()
+    print(f"restarted vehicle: {said[said.index('vehicle now'):][:80]!r}; MPC_THR_HOVER {first} then {again}")
+    assert first == again == pytest.approx(0.4)
