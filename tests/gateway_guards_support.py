@@ -173,9 +173,8 @@ def isclose32(a: float, b: float) -> bool:
 
 
 class FakeLink:
-    name = "gcs"
-
-    def __init__(self) -> None:
+    def __init__(self, name: str = "gcs") -> None:
+        self.name = name
         self.counters = type("C", (), {"frames_in": 0, "frames_out": 0, "bytes_in": 0, "bytes_out": 0,
                                        "malformed": 0, "dropped": 0, "no_peer": 0})()
 
@@ -191,7 +190,7 @@ class FakeTimer:
 
 
 class FakeRouter:
-    """The router surface the app uses: hooks recorded, `vehicle`/`gcs` play frames through them."""
+    """The router surface the app uses: hooks recorded, `vehicle_frame`/`gcs` play frames through them."""
 
     def __init__(self) -> None:
         self.observers: dict[int, list] = {}
@@ -200,6 +199,7 @@ class FakeRouter:
         self.to_vehicle: list[bytes] = []
         self.to_gcs: list[bytes] = []
         self.link = FakeLink()
+        self.vehicle = FakeLink("vehicle")
         self.guard_errors = self.guard_drops = self.unroutable = 0
         self.latest: dict = {}
         self.clock = lambda: 0.0          # arrival time of the frames kept in latest-frame slots
@@ -231,7 +231,7 @@ class FakeRouter:
     def send_to_gcs(self, frame: bytes) -> None:
         self.to_gcs.append(frame)
 
-    def vehicle(self, msg: mavlink.MAVLink_message) -> None:
+    def vehicle_frame(self, msg: mavlink.MAVLink_message) -> None:
         header, frame = vehicle_frame(msg)
         self._keep_latest(header.msgid, frame)
         for fn in self.observers.get(header.msgid, []):

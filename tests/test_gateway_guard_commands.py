@@ -263,10 +263,10 @@ def test_the_gateway_wires_the_guards_live_modes_and_status() -> None:
     router, now = FakeRouter(), [100.0]
     router.clock = lambda: now[0]
     gw = Gateway(GatewayConfig(), router, [router.link], clock=lambda: now[0])  # type: ignore[arg-type]
-    router.vehicle(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, 12, 129, 6 << 16, 4))
-    router.vehicle(VEH.home_position_encode(0, 0, int(HOME_AMSL * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
-    router.vehicle(VEH.local_position_ned_encode(1, 0, 0, -2.0, 0, 0, 0))
-    router.vehicle(VEH.attitude_encode(1, 0, 0, 0, 0, 0, 0))
+    router.vehicle_frame(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, 12, 129, 6 << 16, 4))
+    router.vehicle_frame(VEH.home_position_encode(0, 0, int(HOME_AMSL * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
+    router.vehicle_frame(VEH.local_position_ned_encode(1, 0, 0, -2.0, 0, 0, 0))
+    router.vehicle_frame(VEH.attitude_encode(1, 0, 0, 0, 0, 0, 0))
     out = router.gcs(long(22, 0, 0, 0, NAN, NAN, NAN, HOME_AMSL + 20.0))
     assert decode(out).param7 == pytest.approx(TOP_AMSL, abs=1e-3)
     gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(commands="deny")))
