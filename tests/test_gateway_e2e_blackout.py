@@ -7,9 +7,11 @@ LOCAL_POSITION_NED once it climbs at 7 m/s or more above 3.5 m (the filter, on t
 allows full thrust: the stale state is what the fallback must make up for). Judged by the simulator's
 ground truth:
 
-* default configuration (`fallback: brake`), cuts of 1 s and 3 s: the height stays <= 9.05 m, both when the
-  vehicle takes the hold mode the fallback asks for (the simulator's HOLD then brakes) and when that
-  request is lost (the relay takes the gateway's DO_SET_MODE out: the braking thrust alone holds);
+* default configuration (`fallback: brake`), cuts of 1 s and 3 s: the height stays <= 9.05 m. The gateway
+  brakes (thrust_min until the worst-case climb has stopped) and only then asks for the hold mode (PX4's
+  own hold brakes at MPC_ACC_DOWN_MAX, 3 m/s^2): not at all in the 1 s cut, about 1.3 s into the 3 s one,
+  which is flown with the vehicle taking the hold and with the request lost (the relay takes the
+  gateway's DO_SET_MODE out: the braking thrust alone holds);
 * the old `fallback: hover` (hover thrust keeps the climb's speed), and `fallback: hold` with its hold
   request lost: above 9.05 m, so the test can fail;
 * the gateway keeps its own streams: LOCAL_POSITION_NED stopped by a SET_MESSAGE_INTERVAL -1 sent straight to
@@ -63,6 +65,8 @@ def fly_blackout(tmp_path: Path, name: str, cut_s: float, gateway_args: tuple[st
         bench_fallback.stream_until(client, 1.0, lambda: time.monotonic() > cut.end_t + SETTLE_S,
                                     cut_s + SETTLE_S + 5.0, "the end of the cut")
         blocked_holds = relay.snapshot().blocked
+        holds = [t - cut.start_t for t, command in relay.snapshot().own_commands
+                 if command == bench_fallback.mavlink.MAV_CMD_DO_SET_MODE]
     finally:
         if client is not None:
             client.close()
@@ -80,21 +84,26 @@ def fly_blackout(tmp_path: Path, name: str, cut_s: float, gateway_args: tuple[st
     result = {"peak": max(heights), "cut_height": cut.height_m, "cut_climb": cut.climb_mps,
               "fallbacks": sum(r["fallback"] == "1" for r in rows),
               "braked": sum(r["fallback"] == "1" and float(r["filtered"]) < 0.4 - 1e-6 for r in rows),
-              "blocked_holds": blocked_holds, "left_offboard": left_offboard}
+              "blocked_holds": blocked_holds, "left_offboard": left_offboard, "holds": holds}
     print(f"{name}: cut {cut_s:g} s at {cut.height_m:.2f} m climbing {cut.climb_mps:.2f} m/s -> peak "
           f"{result['peak']:.3f} m (truth); {result['fallbacks']} fallback decisions, {result['braked']} below "
-          f"hover; hold requests taken out {blocked_holds}; vehicle left OFFBOARD: {left_offboard}")
+          f"hover; hold requests {', '.join(f'{t:.2f}' for t in holds) or 'none'} s into the cut ({blocked_holds} "
+          f"taken out); vehicle left OFFBOARD: {left_offboard}")
     return result
 
 
-@pytest.mark.parametrize("hold_lost", [False, True], ids=["hold-taken", "hold-lost"])
-@pytest.mark.parametrize("cut_s", [1.0, 3.0])
+@pytest.mark.parametrize("cut_s, hold_lost", [(1.0, False), (3.0, False), (3.0, True)],
+                         ids=["1s", "3s-hold-taken", "3s-hold-lost"])
 def test_a_telemetry_blackout_during_a_7mps_climb_holds_the_ceiling_with_the_default_fallback(
         tmp_path: Path, cut_s: float, hold_lost: bool) -> None:
     r = fly_blackout(tmp_path, f"brake-{cut_s:g}s", cut_s, hold_lost=hold_lost)
     assert r["cut_climb"] >= CLIMB_MPS and CUT_HEIGHT_M <= r["cut_height"] < CUT_HEIGHT_M + 0.5
     assert r["fallbacks"] > 0 and r["braked"] > 0
-    assert r["left_offboard"] is not hold_lost and (r["blocked_holds"] > 0) is hold_lost
+    if cut_s < 1.2:                                   # telemetry back before the worst case stopped
+        assert r["holds"] == [] and not r["left_offboard"]
+    else:                                             # asked once the worst-case climb stopped
+        assert r["holds"] and 1.0 < r["holds"][0] < 2.0
+        assert r["left_offboard"] is not hold_lost and (r["blocked_holds"] > 0) is hold_lost
     assert r["peak"] <= LIMIT_M
 
 

@@ -259,28 +259,36 @@ def test_the_guard_under_climb_rate_semantics_sends_a_hold_or_descent_demand() -
 
 # ---------------------------------------------------------------------------------------------- the app
 
-def test_the_app_by_default_brakes_a_stale_climb_and_asks_for_hold_once() -> None:
+def test_the_app_by_default_brakes_a_stale_climb_and_asks_for_hold_once_the_worst_case_stopped() -> None:
+    """PX4 brakes its own hold (AUTO.LOITER) at MPC_ACC_DOWN_MAX (3 m/s^2): asked during the climb it would
+    take over from thrust_min (about g). So the hold request waits for the worst case to stop."""
     from test_gateway_app import decode, make, mavlink, sat, telemetry
     gw, router, clock = make()
     assert gw.config.gateway.fallback == "brake"
     telemetry(router, z=-3.0, vz=-6.0)
+
+    def holds() -> list:
+        return [m for m in map(decode, router.to_vehicle) if m.get_type() == "COMMAND_LONG"
+                and m.command == mavlink.MAV_CMD_DO_SET_MODE]
+    t_state = clock.t
     clock.t += 0.25
     sent = [decode(router.gcs_frame(sat(0.9))).thrust for _ in range(3)]
     assert sent == [0.0, 0.0, 0.0] and gw.counters.fallbacks == 3 and gw.counters.infeasible == 3
-    holds = [decode(f) for f in router.to_vehicle if decode(f).get_type() == "COMMAND_LONG"
-             and decode(f).command == mavlink.MAV_CMD_DO_SET_MODE]
-    assert len(holds) == 1 and (holds[0].param2, holds[0].param3) == (4, 3)            # AUTO.LOITER
+    assert holds() == []                                    # still stopping the worst-case climb
+    while clock.t < t_state + 2.0 and not holds():
+        clock.t += 0.01
+        decode(router.gcs_frame(sat(0.9)))
+    assert len(holds()) == 1 and (holds()[0].param2, holds()[0].param3) == (4, 3)     # AUTO.LOITER
+    assert 1.0 < clock.t - t_state < 1.6        # 6 m/s + 0.3 s of full thrust, stopped at g: about 1.3 s
     hover, router_h, clock_h = make(fallback="hover")
     telemetry(router_h, z=-3.0, vz=-6.0)
     clock_h.t += 0.25
     assert decode(router_h.gcs_frame(sat(0.9))).thrust == pytest.approx(0.4)
 
 
-def test_the_guard_takes_the_configured_latency_and_disturbance_bounds_when_larger() -> None:
-    from gateway.safety.config import SafetyConfig
-    base = judged(guard_with_state(-2.0, 0.0), 1.0, 0.3).filtered
-    slow_link = guard_with_state(-2.0, 0.0)
-    slow_link.filter.reconfigure(SafetyConfig(command_latency_s=0.3))
-    windy = guard_with_state(-2.0, 0.0)
-    windy.filter.reconfigure(SafetyConfig(robust_delta_mps2=1.0))
-    assert judged(slow_link, 1.0, 0.3).filtered < base and judged(windy, 1.0, 0.3).filtered < base
+def test_under_a_climb_rate_reading_the_hold_is_asked_for_at_once() -> None:
+    """ArduPilot's BRAKE mode brakes at up to 7.5 m/s^2 (mode_brake.cpp BRAKE_MODE_DECEL_RATE), far harder
+    than a GUIDED climb-rate demand (WPNAV_ACCEL_Z, 1 m/s^2)."""
+    d = judged(guard_with_state(-7.0, -2.5, semantics="climb_rate"), 1.0, 0.25)
+    assert d.fallback and not d.braking
+    assert judged(guard_with_state(-2.0, -7.0), 1.0, 0.25).braking

@@ -71,13 +71,14 @@ class Cut:
 @dataclass
 class RelayRecord:
     """What the relay saw: the vehicle's last LOCAL_POSITION_NED (height m, climb m/s, both up) and the
-    arrival times of all of them, the gateway's SET_ATTITUDE_TARGET thrusts (arrival t, thrust), the cuts
-    made."""
+    arrival times of all of them, the gateway's SET_ATTITUDE_TARGET thrusts (arrival t, thrust), the
+    COMMAND_LONGs of the gateway's own component (arrival t, MAV_CMD), the cuts made."""
 
     height_m: float = math.nan
     climb_mps: float = math.nan
     position_times: list[float] = field(default_factory=list)
     thrusts: list[tuple[float, float]] = field(default_factory=list)
+    own_commands: list[tuple[float, int]] = field(default_factory=list)
     cuts: list[Cut] = field(default_factory=list)
     dropped: int = 0
     blocked: int = 0
@@ -145,8 +146,8 @@ class BlackoutRelay:
         """A copy of the record so far."""
         with self._lock:
             r = self.record
-            return RelayRecord(r.height_m, r.climb_mps, list(r.position_times), list(r.thrusts), list(r.cuts),
-                               r.dropped, r.blocked)
+            return RelayRecord(r.height_m, r.climb_mps, list(r.position_times), list(r.thrusts),
+                               list(r.own_commands), list(r.cuts), r.dropped, r.blocked)
 
     def inject_to_vehicle(self, frame: bytes) -> None:
         if self.sim_addr is not None:
@@ -203,6 +204,8 @@ class BlackoutRelay:
             for msg in msgs:
                 if msg.get_msgId() == SAT:
                     self.record.thrusts.append((now, msg.thrust))
+                elif msg.get_type() == "COMMAND_LONG" and msg.get_srcComponent() == GATEWAY_COMPID:
+                    self.record.own_commands.append((now, msg.command))
 
     def _blocked(self, msg: mavlink.MAVLink_message) -> bool:
         return (msg.get_type() == "COMMAND_LONG" and msg.get_srcComponent() == GATEWAY_COMPID

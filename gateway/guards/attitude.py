@@ -54,6 +54,8 @@ from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
 from gateway.vehicle.state import VehicleState
 
 MSG_SET_ATTITUDE_TARGET = messages.SET_ATTITUDE_TARGET
+SOLVER_BRAKING = "braking"    # FilterResult.solver of the braking fallback while the worst-case climb is stopped
+SOLVER_BRAKED = "braked"      # ... once it has stopped
 BASE_LEN = 39            # payload bytes pymavlink 2.4.50 knows (and the only ones in MAVLink 1)
 FULL_LEN = 51            # with the thrust_body extension
 
@@ -192,6 +194,9 @@ class Decision:
     active: the filter changed the command; fallback: the fail-safe replaced it; reason: why (or '').
     reemitted: made by the re-emitter rather than for an arriving command.
     hover: the hover thrust the guard used (normalised).
+    braking: the braking fallback (`fallback: brake`, thrust reading) is still stopping the worst-case climb:
+    the hold request waits until it has stopped, since the vehicle's own hold brakes more gently (PX4's
+    AUTO.LOITER at MPC_ACC_DOWN_MAX, 3 m/s^2 by default, jerk-limited; thrust_min brakes at about g).
     """
 
     t: float
@@ -206,6 +211,7 @@ class Decision:
     reason: str
     reemitted: bool = False
     hover: float = math.nan
+    braking: bool = False
 
 
 class ThrustGuard:
@@ -395,13 +401,15 @@ class ThrustGuard:
         if braked is not None:
             value = braked[0] if nominal is None else min(nominal, braked[0])
             return value, FilterResult(value, neutral if nominal is None else nominal, value != nominal, braked[1],
-                                       math.nan, None, 0.0, 0.0, "braking")
+                                       math.nan, None, 0.0, 0.0, SOLVER_BRAKING if braked[2] else SOLVER_BRAKED)
         return (neutral if nominal is None else min(nominal, neutral)), None
 
-    def _braking_thrust(self, now: float) -> tuple[float, bool] | None:
+    def _braking_thrust(self, now: float) -> tuple[float, bool, bool] | None:
         """`fallback: brake` without fresh state (gateway.safety.braking): (the thrust field that stops the
-        worst-case climb from the last known state below the boundary, infeasible); under `both` semantics
-        the lower of the two readings'. None without a usable last state (then the neutral value)."""
+        worst-case climb from the last known state below the boundary, infeasible, still stopping it: under
+        the thrust reading only, since under a climb-rate reading the vehicle's hold, ArduPilot BRAKE, brakes
+        harder than a climb-rate demand can); under `both` semantics the lower of the two readings'. None
+        without a usable last state (then the neutral value)."""
         last = self.state.last_vertical_state(now)
         if last is None:
             return None
@@ -410,12 +418,14 @@ class ThrustGuard:
         for brake in (self._brake_thrust, self._brake_climb):       # the link allowance: at least the default
             brake.latency_s = max(DEFAULT_LATENCY_S, c.command_latency_s)
         answers = []
+        stopping = False
         try:
             if self.semantics != "climb_rate":
                 model = ThrustBraking(boundary, self.hover_thrust, c.thrust_min, c.thrust_max,
                                       c.effective_robust_delta_mps2)
                 b = self._brake_thrust.command(model, -last.z_m, -last.vz_mps, self.state.position_t, now)
                 answers.append((b.value, b.infeasible))
+                stopping = self.semantics == "thrust" and b.bound.climb_mps > 0.0
             if self.semantics != "thrust":
                 m = self.climb_map
                 model_c = ClimbRateBraking(boundary, m.up_mps, m.down_mps, m.accel_mps2)
@@ -423,7 +433,7 @@ class ThrustGuard:
                 answers.append((m.thrust(b.value), b.infeasible))
         except ValueError:                       # non-finite last state or time: cannot bound the vehicle
             return None
-        return min(v for v, _ in answers), any(infeasible for _, infeasible in answers)
+        return min(v for v, _ in answers), any(infeasible for _, infeasible in answers), stopping
 
     def _fallback_q(self, sp: AttitudeTarget) -> tuple[float, float, float, float]:
         if not sp.attitude_ignored and is_unit_quaternion(sp.q):
@@ -449,4 +459,4 @@ class ThrustGuard:
         elif not reason and active:
             reason = "ceiling" if value < nominal else "floor"
         return Decision(now, z, vz, h, nominal, value, active, infeasible, fallback, reason, reemitted,
-                        self.hover_thrust)
+                        self.hover_thrust, result is not None and result.solver == SOLVER_BRAKING)

@@ -4,7 +4,8 @@ The attitude guard hands every `Decision` (gateway.guards.attitude) to `ThrustRe
 it judged a client's frame or the held-setpoint service re-judged one. Notices (STATUSTEXT to the GCSs):
 the filter starting to limit thrust (edge) and stopping (after `release_delay` without intervention, see
 `tick`), every fallback reason and infeasibility (each at most once per `statustext_min_interval`), all
-prefixed "monitor:" in monitor-only mode. With `fallback: hold` or `brake` the vehicle is also asked for its hold mode
+prefixed "monitor:" in monitor-only mode. With `fallback: hold` or `brake` (once the braking fallback has stopped
+the worst-case climb: `Decision.braking`) the vehicle is also asked for its hold mode
 (PX4 AUTO.LOITER, ArduPilot BRAKE), at most once per HOLD_REQUEST_INTERVAL_S while under external control.
 Times are monotonic seconds; thrust is normalised 0..1.
 """
@@ -82,7 +83,7 @@ class ThrustReport:
             kind = d.reason.split(":")[0]
             self.component.statustext(f"{prefix}fallback ({d.reason})", messages.SEVERITY_WARNING,
                                       f"fallback {kind}", d.t)
-            if self.fallback() in ("hold", "brake") and not self.monitor_only():
+            if self.fallback() in ("hold", "brake") and not self.monitor_only() and not d.braking:
                 self.request_hold(d.t)
         if d.infeasible:
             self.component.statustext(f"{prefix}ceiling infeasible, least violation", messages.SEVERITY_CRITICAL,
