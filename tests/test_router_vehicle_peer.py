@@ -19,7 +19,7 @@ from gateway.config import GatewayConfig
 from gateway.mavlink.frames import FrameSplitter
 from gateway.mavlink.links import Link, Peer, open_link
 from gateway.mavlink.router import Router
-from gateway.mavlink.vehicle_peer import LinkSettings, VehiclePeerGate
+from gateway.mavlink.vehicle_peer import NOTICE_BURST, LinkSettings, VehiclePeerGate
 from gateway.safety.config import ConfigError
 from tests.support import free_tcp_port, wait_until
 
@@ -265,6 +265,48 @@ def test_a_udpout_vehicle_link_reads_its_address_only() -> None:
     finally:
         v.close()
         st.close()
+
+
+def test_a_serial_vehicle_link_has_its_one_peer_by_nature() -> None:
+    master, slave = os.openpty()
+    st = Stack(f"{os.ttyname(slave)},115200")
+    try:
+        g = st.sock(st.gcs_link)
+        g.send(heartbeat(GCS_A, 190, autopilot=False))
+        wait_until(lambda: st.gcs_link.peer_count == 1, 5, what="the GCS peer")
+        os.write(master, local_position(VEHICLE, -2.0))                 # no heartbeat needed: it is the vehicle
+        assert g.recv_until(local_position(VEHICLE, -2.0)) == []
+        os.write(master, heartbeat(VEHICLE))                            # its system id is learnt from this
+        g.recv_until(heartbeat(VEHICLE))
+        assert st.gate.sysids == {VEHICLE} and st.gate.peer is not None
+        g.send(local_position(VEHICLE, 0.0), marker(GCS_A, 1))          # a claim of it from the GCS side
+        os.set_blocking(master, False)
+        got = b""
+
+        def read() -> bool:
+            nonlocal got
+            try:
+                got += os.read(master, 4096)
+            except BlockingIOError:
+                pass
+            return marker(GCS_A, 1) in got
+        wait_until(read, 5, what="the marker on the serial line")
+        assert local_position(VEHICLE, 0.0) not in got and st.gcs_link.counters.claims == 1
+    finally:
+        st.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_flood_of_vehicle_port_sources_is_not_a_flood_of_statustexts(stack: Stack) -> None:
+    st = stack
+    _v, g = connect(st)
+    xs = [st.sock(st.vehicle_link) for _ in range(8)]
+    for x in xs:
+        x.send(thrust(INTRUDER))
+    wait_until(lambda: st.vehicle_link.counters.foreign == 8, 5, what="8 foreign frames")
+    foreign = [t for t, _ in st.texts if t.endswith(", not the vehicle")]
+    assert len(foreign) == NOTICE_BURST and st.vehicle_link.peer_count == 1
 
 
 # ------------------------------------------------------------------------------------------ re-acquisition
