@@ -194,6 +194,18 @@ class IdentityClaims(Protocol):
         """A claim from `peer` was dropped (counted by the link): report it."""
 
 
+def wall_clock_offset(tries: int = 5) -> float:
+    """time.time() - time.monotonic() (s), from the tightest of a few bracketed readings: a reading
+    interrupted by the scheduler would put every kernel timestamp off by the interruption."""
+    best = (math.inf, 0.0)
+    for _ in range(tries):
+        a = time.monotonic()
+        wall = time.time()
+        b = time.monotonic()
+        best = min(best, (b - a, wall - (a + b) / 2))
+    return best[1]
+
+
 def _resolve(host: str, port: int, socktype: int, spec: LinkSpec) -> tuple[int, tuple]:
     try:
         infos = socket.getaddrinfo(host, port, socket.AF_UNSPEC, socktype)
@@ -381,6 +393,9 @@ class UdpLink(Link):
         sock.setblocking(False)
         self.sock = sock
         self._recv = sock.recvfrom
+        self._read_t = -math.inf                      # monotonic s of the current read_raw call
+        self._stamped = False                         # arrival_t from the kernel's receive time
+        self._wall_offset = 0.0                       # time.time() - time.monotonic(), s (stamped arrivals)
         self._splitter = FrameSplitter(stream=False)
         self._peers: dict[object, Peer] = {}
         self._fixed: Peer | None = None
@@ -405,18 +420,19 @@ class UdpLink(Link):
         if not sys.platform.startswith("linux"):
             return False
         self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        self._wall_offset = wall_clock_offset()
+        self._stamped = True
         self._recv = self._recv_stamped
         return True
 
     def _recv_stamped(self, bufsize: int) -> tuple[bytes, object]:
         """recvfrom that also sets `arrival_t` from the kernel's receive time (CLOCK_REALTIME, mapped to
-        the monotonic clock with the offset read now; never later than now)."""
+        the monotonic clock with the offset `tick` keeps; never later than the read time)."""
         data, ancillary, _flags, addr = self.sock.recvmsg(bufsize, _TIMESTAMP_SPACE)
         for level, kind, raw in ancillary:
             if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= _TIMESPEC.size:
                 sec, nsec = _TIMESPEC.unpack_from(raw)
-                now = time.monotonic()
-                self.arrival_t = min(now, sec + nsec * 1e-9 - (time.time() - now))
+                self.arrival_t = min(self._read_t, sec + nsec * 1e-9 - self._wall_offset)
         return data, addr
 
     def read_raw(self) -> Iterator[RawBatch]:
@@ -429,7 +445,7 @@ class UdpLink(Link):
         bad0 = sp.malformed
         unk0 = sp.unknown_msgid
         nbytes = nframes = 0
-        now = self.arrival_t = time.monotonic()      # the read time, before any backlog is processed
+        now = self.arrival_t = self._read_t = time.monotonic()   # the read time, before any backlog
         recv = self._recv
         try:
             for _ in range(READ_BATCH):
@@ -508,7 +524,10 @@ class UdpLink(Link):
         self.multi_peer = False
 
     def tick(self, now: float) -> None:
-        """Forget udpin peers idle for more than peer_idle_s (never the vehicle link's one peer)."""
+        """Follow the wall clock (stamped arrivals); forget udpin peers idle for more than peer_idle_s (never
+        the vehicle link's one peer)."""
+        if self._stamped:
+            self._wall_offset = wall_clock_offset()
         if self._fixed is not None or self.gate is not None:
             return
         idle = self.peer_idle_s
