@@ -414,7 +414,7 @@ class ThrustGuard:
         if last is None:
             return None
         c = self.filter.config
-        boundary = c.ceiling_height_m - c.margin_m
+        boundary = -c.z_boundary_ned                    # m above home: ceiling - margin
         for brake in (self._brake_thrust, self._brake_climb):       # the link allowance: at least the default
             brake.latency_s = max(DEFAULT_LATENCY_S, c.command_latency_s)
         answers = []
