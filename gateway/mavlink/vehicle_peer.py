@@ -36,7 +36,7 @@ from gateway.mavlink import messages
 from gateway.mavlink.frames import STX_V2, FrameHeader
 from gateway.mavlink.links import DEFAULT_MAX_PEERS, DEFAULT_PEER_IDLE_S, Link, LinkError, Peer, UdpLink, parse_url
 from gateway.safety.config import ConfigError
-from gateway.vehicle.state import NON_VEHICLE_TYPES
+from gateway.vehicle.state import is_vehicle_autopilot
 
 log = logging.getLogger("gateway.mavlink.vehicle_peer")
 
@@ -161,8 +161,8 @@ def _host_port(value: Any, key: str) -> str:
 # ------------------------------------------------------------------------------------------ heartbeats
 
 def autopilot_heartbeat(frame: bytes) -> bool:
-    """True if `frame` (a whole, CRC-checked frame) is a HEARTBEAT of a vehicle's autopilot: autopilot not
-    MAV_AUTOPILOT_INVALID and a MAV_TYPE that is a vehicle (gateway.vehicle.state.NON_VEHICLE_TYPES)."""
+    """True if `frame` (a whole, CRC-checked frame) is a HEARTBEAT of a vehicle's autopilot
+    (gateway.vehicle.state.is_vehicle_autopilot: the same test as the vehicle state's)."""
     if frame[0] == STX_V2:
         hl, msgid = 10, frame[7] | (frame[8] << 8) | (frame[9] << 16)
     else:
@@ -172,7 +172,7 @@ def autopilot_heartbeat(frame: bytes) -> bool:
     plen = frame[1]
     mav_type = frame[hl + _HB_TYPE] if _HB_TYPE < plen else 0          # MAVLink 2 zero truncation
     autopilot = frame[hl + _HB_AUTOPILOT] if _HB_AUTOPILOT < plen else 0
-    return autopilot != messages.MAV_AUTOPILOT_INVALID and mav_type not in NON_VEHICLE_TYPES
+    return is_vehicle_autopilot(mav_type, autopilot)
 
 
 def _autopilot_sysid(raws: list) -> int | None:

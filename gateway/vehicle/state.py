@@ -57,6 +57,13 @@ MAV_LANDED_STATE_LANDING = messages.MAV_LANDED_STATE_LANDING
 #: HEARTBEAT types that are not vehicles (GCS 6, gimbal 26, ADSB 27, camera 30, onboard controller 18, ...).
 NON_VEHICLE_TYPES = frozenset({6, 18, 26, 27, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42})
 
+
+def is_vehicle_autopilot(mav_type: int, autopilot: int) -> bool:
+    """A HEARTBEAT's MAV_TYPE and MAV_AUTOPILOT name a vehicle's autopilot (the autopilot is not
+    MAV_AUTOPILOT_INVALID and the type is none of NON_VEHICLE_TYPES); also how the vehicle link's one peer is
+    chosen (gateway.mavlink.vehicle_peer)."""
+    return autopilot != MAV_AUTOPILOT_INVALID and mav_type not in NON_VEHICLE_TYPES
+
 _HEARTBEAT = struct.Struct("<IBBBBB")          # custom_mode, type, autopilot, base_mode, system_status, version
 _ATTITUDE = struct.Struct("<Ifff")             # time_boot_ms, roll, pitch, yaw
 _ATTITUDE_Q = struct.Struct("<Iffff")          # time_boot_ms, q1 (w), q2 (x), q3 (y), q4 (z)
@@ -244,7 +251,7 @@ class VehicleState:
 
     def _heartbeat(self, sysid: int, compid: int, payload: bytes, now: float) -> bool:
         custom_mode, mav_type, autopilot, base_mode, status, _ver = _HEARTBEAT.unpack_from(payload)
-        if autopilot == MAV_AUTOPILOT_INVALID or mav_type in NON_VEHICLE_TYPES:
+        if not is_vehicle_autopilot(mav_type, autopilot):
             return False
         if self.sysid is not None and (sysid, compid) != (self.sysid, self.compid):
             if now - self.heartbeat_t < self.reappear_gap:
