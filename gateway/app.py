@@ -13,7 +13,8 @@ only the flight log and the tlog write from threads of their own. Times are `tim
   persisted to `param_file`), MAVLink-FTP NAKed.
 * logs under `log_dir`: the flight CSV of thrust decisions (`gateway.flightlog`), the guards' event CSV
   (`gateway.guards.events`) and a `.tlog` of the vehicle link, both ways, plus the gateway's own frames to
-  the GCSs and the GCS frames it kept from the vehicle (`gateway.mavlink.tlog`, a router sink).
+  the GCSs, the GCS frames it kept from the vehicle and the client's original of every command it rewrote
+  (`gateway.mavlink.tlog`, a router sink), so a replay shows what the filter did.
 * `status_line()`: `gateway.status`.
 """
 

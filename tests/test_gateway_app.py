@@ -555,6 +555,20 @@ def test_tlog_records_both_directions_and_own_frames(tmp_path: Path) -> None:
     assert seen.count(("HEARTBEAT", 191)) == 1                           # to both sides, recorded once
 
 
+def test_tlog_records_the_clients_command_and_what_the_vehicle_was_sent(tmp_path: Path) -> None:
+    """A rewritten command: the tlog holds the client's original (thrust 1.0) and the filtered one sent."""
+    from pymavlink import mavutil
+    gw, router, clock = make(tmp_path)
+    telemetry(router, z=-8.9, vz=-2.0)
+    router.send_to_vehicle(router.gcs_frame(sat(1.0)))                   # as the router forwards it
+    gw.close()
+    log = mavutil.mavlink_connection(str(next(tmp_path.glob("gateway-*.tlog"))))
+    thrusts = []
+    while (m := log.recv_match(type="SET_ATTITUDE_TARGET")) is not None:
+        thrusts.append(m.thrust)
+    assert len(thrusts) == 2 and thrusts[0] == 1.0 and thrusts[1] < 0.5
+
+
 def test_no_tlog_keeps_the_flight_log_only(tmp_path: Path) -> None:
     router, clock = FakeRouter(), Clock()
     router.clock = clock

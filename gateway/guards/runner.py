@@ -196,6 +196,7 @@ class GuardRunner:
         if verdict.action is Action.PASS:
             out: bytes | None = frame
         elif verdict.action is Action.REWRITE:
+            self.record_consumed(frame)                   # the client's command too, so a replay shows both
             out = self.vehicle_signing.sign(frames.repack(frame, inbound.header, verdict.payload or b""))
         else:
             self.record_consumed(frame)
