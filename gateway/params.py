@@ -76,7 +76,6 @@ import errno
 import os
 import struct
 import tempfile
-import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Mapping
@@ -124,6 +123,7 @@ AUTO = "auto"
 RELAX_MODES = ("signed", "any", "never")
 #: s, how often the relaxed state is announced (STATUSTEXT WARNING) while it lasts.
 RELAXED_ANNOUNCE_PERIOD_S = 60.0
+MAX_TEXT = 480                     # characters of one reply STATUSTEXT (sent in chunks clients reassemble)
 #: The config key that bounds AG_CEIL_H (and AG_FLOOR_H).
 MAX_CEILING_KEY = "params.max_ceiling_m"
 
@@ -562,7 +562,8 @@ class ParamReply:
     """What the integrator sends after `ParamServer.handle`.
 
     messages: (msgid, payload) to wrap in a frame from the gateway's component and send to every GCS.
-    statustexts: (severity, text) to send as STATUSTEXT, each text at most `text_width` characters.
+    statustexts: (severity, text) to send as STATUSTEXT, each text at most MAX_TEXT characters (the
+    component sends a longer text in chunks that clients reassemble).
     """
 
     messages: list[tuple[int, bytes]] = field(default_factory=list)
@@ -577,8 +578,7 @@ class ParamServer:
     the new GatewayConfig after an accepted set (it must apply it live and not raise). persist_path: YAML
     overrides file rewritten after each accepted set (None: not persisted); keys already in that file stay
     in it, except those `load_overrides` ignored and those whose value now relaxes the config file.
-    compid: the gateway's component id. text_width: longest STATUSTEXT text returned (Component adds
-    "altguard: " to its 50-character field, leaving 40); longer texts are split over several.
+    compid: the gateway's component id.
 
     Counters: sets_accepted, sets_rejected (invalid values), sets_refused (relaxing sets the config's
     `params.relax` does not allow from that link).
@@ -587,12 +587,11 @@ class ParamServer:
     def __init__(self, config_getter: Callable[[], GatewayConfig],
                  config_setter: Callable[[GatewayConfig], None],
                  persist_path: str | Path | None,
-                 compid: int = MAV_COMP_ID_ONBOARD_COMPUTER, text_width: int = 40) -> None:
+                 compid: int = MAV_COMP_ID_ONBOARD_COMPUTER) -> None:
         self.get_config = config_getter
         self.set_config = config_setter
         self.persist_path = Path(persist_path) if persist_path is not None else None
         self.compid = compid
-        self.text_width = text_width
         self.sets_accepted = 0
         self.sets_rejected = 0
         self.sets_refused = 0
@@ -632,7 +631,7 @@ class ParamServer:
         reply = ParamReply()
         text = relaxed_text(self.floor, self.get_config())
         if text:
-            self._text(reply, SEVERITY_WARNING, f"limits relaxed: {text}", max_parts=12)
+            self._text(reply, SEVERITY_WARNING, f"limits relaxed: {text}")
         return reply
 
     def start_reply(self) -> ParamReply:
@@ -736,12 +735,8 @@ class ParamServer:
         self._text(reply, SEVERITY_WARNING, text)
         reply.messages.append((MSG_PARAM_VALUE, self.value_payload(index, old)))
 
-    def _text(self, reply: ParamReply, severity: int, text: str, max_parts: int = 4) -> None:
-        parts = textwrap.wrap(text, self.text_width) or [""]
-        if len(parts) > max_parts:
-            parts = parts[:max_parts]
-            parts[-1] = parts[-1][:self.text_width - 3] + "..."
-        reply.statustexts.extend((severity, p) for p in parts)
+    def _text(self, reply: ParamReply, severity: int, text: str) -> None:
+        reply.statustexts.append((severity, text if len(text) <= MAX_TEXT else text[:MAX_TEXT - 3] + "..."))
 
 
 _TARGET_OFFSETS = {MSG_PARAM_REQUEST_READ: 2, MSG_PARAM_REQUEST_LIST: 0, MSG_PARAM_SET: 4}

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from gateway.mavlink import frames
 from gateway.config import GatewayConfig, load_config
-from gateway.params import (HANDLED_MSGIDS, MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, MAV_PARAM_TYPE_UINT8,
+from gateway.params import (HANDLED_MSGIDS, MAX_TEXT, MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, MAV_PARAM_TYPE_UINT8,
                             PARAMS, ParamServer, apply_changes, config_value,
                             decimal_short, decode_set_value, load_overrides)
 from gateway.safety.config import ConfigError
@@ -178,9 +178,8 @@ def test_invalid_alpha_is_answered_with_old_value_and_reason(h: Harness, tmp_pat
     assert h.applied == [] and h.config.safety.alpha == 30.0
     assert h.server.sets_rejected == 1
     assert not (tmp_path / "params.yaml").exists()
-    text = " ".join(h.texts)
+    text, = h.texts                                           # one text: the component chunks it
     assert text.startswith("AG_ALPHA 40 rejected: safety.beta:") and "4 alpha" in text
-    assert all(len(t) <= 40 for t in h.texts)
 
 
 def test_invalid_beta_is_answered_with_old_value_and_reason(h: Harness) -> None:
@@ -300,11 +299,10 @@ def test_no_persist_path(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == []
 
 
-def test_long_reason_is_split_into_statustext_sized_parts(tmp_path: Path) -> None:
+def test_a_long_reason_is_one_text_the_component_sends_in_chunks(tmp_path: Path) -> None:
     h = Harness(tmp_path / "p.yaml")
-    h.server.text_width = 20
     h.set("AG_ALPHA", 1000.0)
-    assert 1 < len(h.texts) <= 4 and all(len(t) <= 20 for t in h.texts)
+    assert len(h.texts) == 1 and 40 < len(h.texts[0]) <= MAX_TEXT
 
 
 # ------------------------------------------------------------------------------------ overrides file
