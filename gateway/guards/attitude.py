@@ -177,8 +177,10 @@ def decode_attitude_target(payload: bytes, version: int = 2) -> AttitudeTarget:
 
 
 def is_unit_quaternion(q: tuple[float, float, float, float]) -> bool:
-    """All components finite and the norm within QUATERNION_TOLERANCE of 1."""
-    return all(math.isfinite(c) for c in q) and abs(math.sqrt(sum(c * c for c in q)) - 1.0) <= QUATERNION_TOLERANCE
+    """All components finite and the norm within QUATERNION_TOLERANCE of 1 (a NaN or inf component makes
+    the norm NaN or inf, which fails the comparison)."""
+    w, x, y, z = q
+    return abs(math.sqrt(w * w + x * x + y * y + z * z) - 1.0) <= QUATERNION_TOLERANCE
 
 
 def level_quaternion(yaw: float) -> tuple[float, float, float, float]:
@@ -327,11 +329,10 @@ class ThrustGuard:
             return self.neutral
         return max(readings)
 
-    def as_command(self, sp: AttitudeTarget) -> AttitudeTarget:
-        """`sp` when every reading takes its vertical command from it; else `sp` carrying the latched
-        nominal, raised to any thrust field some reading takes from it, in every thrust field (bit 64
+    def as_command(self, sp: AttitudeTarget, flavours: tuple[vc.Flavour, ...]) -> AttitudeTarget:
+        """`sp` when every reading (`flavours`) takes its vertical command from it; else `sp` carrying the
+        latched nominal, raised to any thrust field some reading takes from it, in every thrust field (bit 64
         cleared), with an attitude when neither it nor the roll/pitch rates are used."""
-        flavours = self._flavours()
         if not vc.attitude_unspecified(flavours, sp.type_mask):
             return sp
         fields = vc.fields_read(flavours, sp.type_mask)
@@ -358,8 +359,9 @@ class ThrustGuard:
         The nominal is the largest thrust any reading takes from the command; when its thrust fields
         disagree, or the command is not `sp`, the payload is always rewritten.
         """
-        cmd = self.as_command(sp)
-        fields = vc.fields_read(self._flavours(), cmd.type_mask)
+        flavours = self._flavours()
+        cmd = self.as_command(sp, flavours)
+        fields = vc.fields_read(flavours, cmd.type_mask)
         problem = cmd.problem(fields)
         vs = self.state.vertical_state(now)
         if not problem and not cmd.attitude_ignored:

@@ -52,6 +52,7 @@ Thrust is normalised 0..1 (upward); type_mask bits are those of the MAVLink mess
 from __future__ import annotations
 
 import enum
+import functools
 from typing import Iterable
 
 from gateway.mavlink import messages
@@ -79,6 +80,8 @@ class Flavour(enum.Enum):
     PX4_LEGACY = "px4_legacy"
     ARDUPILOT = "ardupilot"
     KEEP_LAST = "keep_last"
+
+    __hash__ = object.__hash__       # members are singletons: hash by identity, in C (cache keys, per setpoint)
 
 
 class Effect(enum.Enum):
@@ -148,18 +151,22 @@ def unspecified(effects: Iterable[Effect]) -> bool:
     return any(e in (Effect.KEEPS, Effect.DROPPED) for e in effects)
 
 
-def attitude_unspecified(flavours: Iterable[Flavour], type_mask: int) -> bool:
-    """A SET_ATTITUDE_TARGET with `type_mask` may leave the vertical command as it was."""
+@functools.lru_cache(maxsize=1024)
+def attitude_unspecified(flavours: tuple[Flavour, ...], type_mask: int) -> bool:
+    """A SET_ATTITUDE_TARGET with `type_mask` may leave the vertical command as it was (cached: a pure
+    function of a few flavour tuples and a mask, asked for every setpoint)."""
     return unspecified(attitude_effect(f, type_mask) for f in flavours)
 
 
-def position_unspecified(flavours: Iterable[Flavour], type_mask: int) -> bool:
-    """A position target with `type_mask` may leave the vertical command as it was."""
+@functools.lru_cache(maxsize=1024)
+def position_unspecified(flavours: tuple[Flavour, ...], type_mask: int) -> bool:
+    """A position target with `type_mask` may leave the vertical command as it was (cached)."""
     return unspecified(position_effect(f, type_mask) for f in flavours)
 
 
-def fields_read(flavours: Iterable[Flavour], type_mask: int) -> frozenset[str]:
-    """Every thrust field some flavour that takes the frame (REPLACES) reads."""
+@functools.lru_cache(maxsize=1024)
+def fields_read(flavours: tuple[Flavour, ...], type_mask: int) -> frozenset[str]:
+    """Every thrust field some flavour that takes the frame (REPLACES) reads (cached)."""
     out: set[str] = set()
     for f in flavours:
         if attitude_effect(f, type_mask) is Effect.REPLACES:
