@@ -134,6 +134,7 @@ class Gateway:
         self.status = StatusLine(links, router, self.state, self.thrust_report, self.reporter, self.runner,
                                  self.hover, lambda: self.monitor_only, lambda: self.config.safety.enabled, clock(),
                                  limits=self._limits)
+        self.status.extra.append(self.observer.streams.status)
         self.status.extra.append(self.signing.status)
         self.status.extra.append(self.params.status)
         if self.logs is not None:

@@ -66,6 +66,10 @@ class StreamWatch:
         self._retry: dict[int, float] = {}
         self.re_requests: dict[int, int] = {}
 
+    def status(self) -> str:
+        """For the status line: how often streams had to be requested again."""
+        return f"streams re-requested {sum(self.re_requests.values())}"
+
     def start(self, rates_hz: Mapping[int, float], now: float) -> None:
         """(Re)start watching `rates_hz` (msgid -> the requested Hz; 0 Hz is not watched), as requested at
         `now` (s): each stream gets `start_grace_s` to show it flows."""
