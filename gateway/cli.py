@@ -43,7 +43,7 @@ from gateway import __version__
 from gateway.app import Gateway
 from gateway.config import DEFAULT_CONFIG_PATH, GatewayConfig, load_config
 from gateway.mavlink.links import Link, LinkError, open_link
-from gateway.params import load_overrides, read_overrides
+from gateway.params import load_overrides, read_overrides, split_overrides
 from gateway.mavlink.router import Router
 from gateway.mavlink.vehicle_peer import VehiclePeerGate
 from gateway.safety.config import ConfigError
@@ -134,9 +134,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = load_config(args.config)
         overrides = read_overrides(param_file) if param_file is not None else {}
         if overrides:
+            kept, _ignored = split_overrides(config, overrides)    # the ignored ones: said by the ParamServer
             config = load_overrides(param_file, config)
-            if not args.print_config:
-                listed = ", ".join(f"{k}={v}" for k, v in sorted(overrides.items()))
+            if kept and not args.print_config:
+                listed = ", ".join(f"{k}={v}" for k, v in sorted(kept.items()))
                 print(f"gateway: parameter overrides from {param_file}: {listed}", file=sys.stderr)
     except ConfigError as e:
         print(f"gateway: bad config: {e}", file=sys.stderr)
