@@ -18,8 +18,8 @@ from gateway.params import PARAMS, config_value, markdown_table  # noqa: E402
 
 def test_readme_section_is_the_generated_table() -> None:
     readme = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
-    assert readme.count(param_table.START) == 1 and readme.count(param_table.END) == 1
-    assert param_table.between_markers(readme) == param_table.table(), \
+    assert readme.count(param_table.SECTION.start) == 1 and readme.count(param_table.SECTION.end) == 1
+    assert param_table.SECTION.between_markers(readme) == param_table.table(), \
         "README parameter table is stale: python tools/param_table.py --readme README.md"
     assert param_table.main(["--check", str(REPO_ROOT / "README.md")]) == 0
 
@@ -39,16 +39,16 @@ def test_every_parameter_is_a_row_with_its_range_default_and_direction() -> None
 
 def test_check_fails_on_a_stale_table_and_readme_rewrites_only_between_the_markers(tmp_path, capsys) -> None:
     doc = tmp_path / "README.md"
-    doc.write_text(f"before\n{param_table.START}\n| old |\n{param_table.END}\nafter\n", encoding="utf-8")
+    doc.write_text(f"before\n{param_table.SECTION.start}\n| old |\n{param_table.SECTION.end}\nafter\n", encoding="utf-8")
     assert param_table.main(["--check", str(doc)]) == 1
     assert "stale" in capsys.readouterr().err
     assert param_table.main(["--readme", str(doc)]) == 0
     text = doc.read_text(encoding="utf-8")
-    assert text.startswith("before\n") and text.endswith(f"{param_table.END}\nafter\n")
+    assert text.startswith("before\n") and text.endswith(f"{param_table.SECTION.end}\nafter\n")
     assert param_table.main(["--check", str(doc)]) == 0
 
 
-@pytest.mark.parametrize("text", ["no markers here\n", f"{param_table.END}\n{param_table.START}\n"])
+@pytest.mark.parametrize("text", ["no markers here\n", f"{param_table.SECTION.end}\n{param_table.SECTION.start}\n"])
 def test_missing_markers_raise(tmp_path, text: str) -> None:
     with pytest.raises(ValueError):
-        param_table.between_markers(text)
+        param_table.SECTION.between_markers(text)

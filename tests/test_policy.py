@@ -242,15 +242,15 @@ def test_markdown_table_lists_every_name_once():
 
 def test_readme_section_is_the_generated_table():
     readme = (REPO / "README.md").read_text(encoding="utf-8")
-    assert readme.count(policy_table.START) == 1 and readme.count(policy_table.END) == 1
+    assert readme.count(policy_table.SECTION.start) == 1 and readme.count(policy_table.SECTION.end) == 1
     assert "## What reaches the vehicle" in readme
-    assert policy_table.between_markers(readme) == policy.markdown_table(), \
+    assert policy_table.SECTION.between_markers(readme) == policy.markdown_table(), \
         "README policy table is stale: python tools/policy_table.py --readme README.md"
 
 
 def test_tool_rewrites_only_between_the_markers():
-    text = f"before\n{policy_table.START}\nold table\n{policy_table.END}\nafter\n"
-    new = policy_table.with_table(text, "| t |\n")
-    assert new == f"before\n{policy_table.START}\n| t |\n{policy_table.END}\nafter\n"
-    assert policy_table.between_markers(new) == "| t |\n"
-    assert policy_table.with_table(new, "| t |\n") == new
+    text = f"before\n{policy_table.SECTION.start}\nold table\n{policy_table.SECTION.end}\nafter\n"
+    new = policy_table.SECTION.replaced(text, "| t |\n")
+    assert new == f"before\n{policy_table.SECTION.start}\n| t |\n{policy_table.SECTION.end}\nafter\n"
+    assert policy_table.SECTION.between_markers(new) == "| t |\n"
+    assert policy_table.SECTION.replaced(new, "| t |\n") == new
