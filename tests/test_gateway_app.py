@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from gateway.mavlink import frames  # noqa: E402
 from gateway.app import HOUSEKEEPING_PERIOD_S, Gateway  # noqa: E402
+from gateway.safety.barriers import GRAVITY_MPS2  # noqa: E402
 from gateway.component import Component  # noqa: E402
 from gateway.config import GatewayConfig  # noqa: E402
 
@@ -263,6 +264,27 @@ def test_hold_fallback_asks_the_autopilot_for_its_hold_mode() -> None:
             and decode(f).command == mavlink.MAV_CMD_DO_SET_MODE]
     assert len(cmds) == 1 and (cmds[0].param1, cmds[0].param2, cmds[0].param3) == (1, 4, 3)   # AUTO.LOITER
     assert (cmds[0].target_system, cmds[0].target_component) == (1, 1)
+
+
+def test_a_silent_client_during_a_stale_fast_climb_gets_no_hold_request_until_the_brake_stopped_it() -> None:
+    """fallback: brake, telemetry lost at 8 m/s up from 2 m, the client silent: the held setpoint turns
+    neutral after command_timeout but the hold mode (which brakes more gently than thrust_min) is asked for
+    only once the worst-case climb has stopped."""
+    gw, router, clock = make()
+    telemetry(router, z=-2.0, vz=-8.0)
+    router.gcs_frame(sat(0.9))
+    lost_t = clock.t
+    hold_requests: list[float] = []
+    while clock.t - lost_t < 3.0:
+        clock.t += 0.01
+        router.to_vehicle.clear()
+        router.tick(0.01)
+        if any(decode(f).get_type() == "COMMAND_LONG" and decode(f).command == mavlink.MAV_CMD_DO_SET_MODE
+               for f in router.to_vehicle):
+            hold_requests.append(clock.t - lost_t)
+    first = hold_requests[0]
+    assert first > 0.5 + 0.2                                # after command_timeout and the braking
+    assert first >= 0.8 * 8.0 / GRAVITY_MPS2                # 8 m/s braked at about g takes ~0.8 s
 
 
 def test_invalid_command_is_replaced_and_counted() -> None:

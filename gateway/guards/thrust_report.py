@@ -58,6 +58,7 @@ class ThrustReport:
         self._intervening = False
         self._last_active_t = -math.inf
         self._last_hold_request_t = -math.inf
+        self._braking = False                         # the last decision: the braking fallback still stops a climb
 
     def _prefix(self) -> str:
         return "monitor: " if self.monitor_only() else ""
@@ -65,6 +66,7 @@ class ThrustReport:
     def on_decision(self, d: Decision) -> None:
         c = self.counters
         c.decisions += 1
+        self._braking = d.braking
         if d.fallback:
             c.fallbacks += 1
             if d.reason.startswith("invalid"):
@@ -83,7 +85,7 @@ class ThrustReport:
             kind = d.reason.split(":")[0]
             self.component.statustext(f"{prefix}fallback ({d.reason})", messages.SEVERITY_WARNING,
                                       f"fallback {kind}", d.t)
-            if self.fallback() in ("hold", "brake") and not self.monitor_only() and not d.braking:
+            if self.fallback() in ("hold", "brake") and not self.monitor_only():
                 self.request_hold(d.t)
         if d.infeasible:
             self.component.statustext(f"{prefix}ceiling infeasible, least violation", messages.SEVERITY_CRITICAL,
@@ -98,8 +100,9 @@ class ThrustReport:
     def request_hold(self, now: float) -> None:
         """Ask the vehicle for its hold mode (PX4 AUTO.LOITER, ArduPilot BRAKE) while it is under external
         control, at most once per HOLD_REQUEST_INTERVAL_S; also the held setpoint's request once the client
-        went silent (gateway.guards.held)."""
-        if self.monitor_only():
+        went silent (gateway.guards.held). Not while the braking fallback still stops a worst-case climb
+        (`Decision.braking`): the vehicle's own hold brakes more gently than thrust_min."""
+        if self.monitor_only() or self._braking:
             return
         hb = self.state.heartbeat
         if (hb is None or not self.state.external_control
