@@ -72,43 +72,46 @@ def test_bad_input_raises(args):
         predict(*args)
 
 
-def test_command_window_prior_bounds_the_deviation_of_what_may_still_act():
+def test_command_window_prior_over_what_may_still_act():
     w = CommandWindow(keep_s=1.0)
     assert w.prior(0.0, 0.1, 0.05) is None
     for t, value in ((0.0, 0.9), (0.1, 0.5), (0.2, 0.4), (0.3, 0.45)):
         w.record(t, value)
     assert w.prior(0.3, 0.0, 0.0) == PriorCommand.steady(0.45)  # no delay, no age: only the last one acts
-    # state 0.15 s old, latency 0.05: horizon [0.15, 0.35]. 0.5 (sent 0.1, replaced 0.2) may act in
-    # [0.15, 0.25], 0.4 (sent 0.2, replaced 0.3) in [0.2, 0.35]: at most 0.05 off at any instant
+    # state 0.15 s old, latency 0.05: horizon [0.15, 0.35]. Candidates: [0.15, 0.2) 0.5; [0.2, 0.25) 0.5
+    # and 0.4; [0.25, 0.3) 0.4; [0.3, 0.35) 0.4 and 0.45
     p = w.prior(0.3, 0.15, 0.05)
-    assert p.last == 0.45
-    assert p.deviation_s == pytest.approx(0.05 * 0.2)
-    assert p.deviation_s2 == pytest.approx(0.05 * 0.05 * (0.2 + 0.15 + 0.1 + 0.05))  # 4 pieces, each (end - start)
-    # a longer horizon reaches the 0.9 sent at 0 (acting until 0.1 + 0.05)
-    assert w.prior(0.3, 0.3, 0.05).deviation_s == pytest.approx(0.45 * 0.15 + 0.05 * 0.2)
+    mids = ((0.15, 0.5), (0.2, 0.45), (0.25, 0.4), (0.3, 0.425))
+    halves = ((0.15, 0.0), (0.2, 0.05), (0.25, 0.0), (0.3, 0.025))
+    assert p.velocity_level == pytest.approx(sum(m * 0.05 for _, m in mids) / 0.2)
+    assert p.position_level == pytest.approx(
+        sum(m * 0.05 * (0.35 - t - 0.025) for t, m in mids) / (0.5 * 0.2 * 0.2))
+    assert p.deviation_s == pytest.approx(sum(h * 0.05 for _, h in halves))
+    assert p.deviation_s2 == pytest.approx(sum(h * 0.05 * (0.35 - t) for t, h in halves))
     w.record(5.0, 0.6)  # everything older than keep_s is forgotten except what acted at 5.0 - 1.0
-    assert w.prior(5.0, 10.0, 0.0).deviation_s == pytest.approx(0.15 * 4.7)  # 0.45 from 0.3 to 5.0
+    assert tuple(w.prior(5.0, 1.0, 0.0)) == pytest.approx((0.45, 0.45, 0.0, 0.0))
     w.clear()
     assert w.prior(5.0, 0.1, 0.0) is None
     with pytest.raises(ValueError):
         w.record(1.0, math.nan)
-    assert PriorCommand.steady(0.4) == PriorCommand(0.4, 0.0, 0.0)
-    assert PriorCommand.unknown(2.0, 0.0, 1.0, 0.2) == PriorCommand(1.0, 0.2, pytest.approx(0.02))
+    assert PriorCommand.steady(0.4) == PriorCommand(0.4, 0.4, 0.0, 0.0)
+    assert PriorCommand.unknown(0.0, 1.0, 0.2) == PriorCommand(0.5, 0.5, 0.1, pytest.approx(0.01))
 
 
-def test_deviation_bound_holds_for_a_random_command_history():
-    """The truth flies the commands sent, each delayed by 0..latency; the prediction with the window's prior
-    bounds it."""
+def test_prior_bounds_a_random_command_history():
+    """The truth flies the commands sent, each delayed by its own 0..latency (order kept); the prediction
+    with the window's prior bounds it."""
     rng = random.Random(5)
     gain = -G / HOVER
     for _ in range(100):
         latency, age, period = rng.uniform(0.0, 0.1), rng.uniform(0.0, 0.2), rng.uniform(0.01, 0.05)
         w = CommandWindow()
         sends = []
-        t = 0.0
+        t, due = 0.0, 0.0
         while t < 1.0:
             value = rng.uniform(0.0, 1.0)
-            sends.append((t, value, rng.uniform(0.0, latency)))  # this one's own path delay
+            due = max(due, t + rng.uniform(0.0, latency))
+            sends.append((t, value, due))
             w.record(t, value)
             t += period
         now = sends[-1][0]
@@ -117,15 +120,17 @@ def test_deviation_bound_holds_for_a_random_command_history():
         z, vz, dt = 0.0, 0.0, 1e-4
         tau = start
         while tau < end:
-            acting = [v for s, v, d in sends if s + d <= tau]
+            acting = [v for s, v, d in sends if d <= tau]
             u = acting[-1] if acting else sends[0][1]
             a = G + gain * u
             z += vz * dt + 0.5 * a * dt * dt
             vz += a * dt
             tau += dt
-        p = predict(0.0, 0.0, G + gain * prior.last, end - start)
-        assert abs(vz - p.vz_mps) <= abs(gain) * prior.deviation_s + 0.01
-        assert abs(z - p.z_m) <= abs(gain) * prior.deviation_s2 + 0.001
+        h = end - start
+        vz_pred = (G + gain * prior.velocity_level) * h
+        z_pred = 0.5 * (G + gain * prior.position_level) * h * h
+        assert abs(vz - vz_pred) <= abs(gain) * prior.deviation_s + 0.01
+        assert abs(z - z_pred) <= abs(gain) * prior.deviation_s2 + 0.001
 
 
 # ----------------------------------------------------------------------------------------- the filter
@@ -141,7 +146,7 @@ def test_defaults_ignore_age_and_prior():
     f = AltitudeFilter(SafetyConfig(), HOVER)
     for vs, nominal in _random_states(200):
         plain = f.filter(vs, nominal)
-        late = f.filter(vs, nominal, state_age_s=0.3, prior=PriorCommand(1.0, 0.3, 0.05))
+        late = f.filter(vs, nominal, state_age_s=0.3, prior=PriorCommand(1.0, 1.0, 0.3, 0.05))
         assert late[:7] == plain[:7]
         accel = -3.0 + 6.0 * nominal
         assert f.filter_acceleration(vs, accel, 0.3, PriorCommand.steady(-9.0))[:7] == \
@@ -175,7 +180,7 @@ def test_prior_spread_and_sensor_error_make_it_stricter():
     base = SafetyConfig(latency_prediction=True, command_latency_s=0.05)
     vs = VerticalState(-8.0, -1.5)
     tight = AltitudeFilter(base, HOVER).filter(vs, 1.0, 0.1, PriorCommand.steady(HOVER)).value
-    spread = AltitudeFilter(base, HOVER).filter(vs, 1.0, 0.1, PriorCommand(HOVER, 0.01, 0.001)).value
+    spread = AltitudeFilter(base, HOVER).filter(vs, 1.0, 0.1, PriorCommand(HOVER, HOVER, 0.01, 0.001)).value
     noisy = AltitudeFilter(base.replace(height_error_m=0.05, vertical_speed_error_mps=0.2), HOVER).filter(
         vs, 1.0, 0.1, PriorCommand.steady(HOVER)).value
     unknown = AltitudeFilter(base, HOVER).filter(vs, 1.0, 0.1, None).value
@@ -195,7 +200,7 @@ def test_bad_age_or_prior_raise_with_prediction_on():
     with pytest.raises(ValueError):
         f.filter(vs, 0.5, 0.1, PriorCommand(math.nan, 0.0, 1.0))
     with pytest.raises(ValueError):
-        f.filter(vs, 0.5, 0.1, PriorCommand(0.4, -0.1, 0.0))
+        f.filter(vs, 0.5, 0.1, PriorCommand(0.4, 0.4, -0.1, 0.0))
 
 
 def test_floor_is_judged_at_its_own_corner():

@@ -17,12 +17,14 @@ A row whose `a` changed sign (vehicle inverted) is handled exactly: it becomes a
 
 Latency awareness (`config.latency_prediction`, off by default): `filter` / `filter_acceleration` take the
 state's age (s) and the `PriorCommand` the vehicle is acting on; the state is predicted forward by
-`state_age_s + config.command_latency_s` with the last command's acceleration
+`state_age_s + config.command_latency_s` with the acceleration of the commands in flight
 (`gateway.safety.prediction.predict`), and the ceiling row is judged at the corner of the prediction's
 error box nearest the ceiling (the floor row at the one nearest the floor). The error bound counts the
 spread of the prior commands, the robust margin and the declared sensor errors (`height_error_m`,
 `vertical_speed_error_mps`, which widen the judged state even without prediction). Without a prior
-(no command sent yet) any command within the limits may be acting (`PriorCommand.unknown`). The robust margin is
+(no command sent yet) any command within the limits may be acting (`PriorCommand.unknown`).
+`PriorCommand` (from `prediction.CommandWindow`) gives the average command levels over the horizon and
+their error bounds; for a steady command that is the last commanded acceleration. The robust margin is
 `config.effective_robust_delta_mps2` (robust_delta_mps2 plus the declared physical bounds).
 """
 
@@ -214,16 +216,18 @@ class AltitudeFilter:
         u_min, u_max = limits
         horizon = state_age_s + c.command_latency_s if self._predict else 0.0
         if prior is None:  # nothing sent yet: any command within the limits may be acting
-            prior = PriorCommand.unknown(nominal, u_min, u_max, horizon)
-        elif not (math.isfinite(prior.last) and math.isfinite(prior.deviation_s)
-                  and math.isfinite(prior.deviation_s2)) or prior.deviation_s < 0.0 or prior.deviation_s2 < 0.0:
+            prior = PriorCommand.unknown(u_min, u_max, horizon)
+        elif not all(math.isfinite(v) for v in prior) or prior.deviation_s < 0.0 or prior.deviation_s2 < 0.0:
             raise ValueError(f"prior command must be finite with deviations >= 0, not {prior!r}")
+        if not self._predict:
+            prior = PriorCommand.steady(0.0)  # horizon 0: only the sensor errors widen the state
         gain = abs(model.g_u)
-        p = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.last, horizon,
-                    self._gains.robust_delta_mps2, c.height_error_m, c.vertical_speed_error_mps)
-        if self._predict:
-            p = p._replace(z_error_m=p.z_error_m + gain * prior.deviation_s2,
-                           vz_error_mps=p.vz_error_mps + gain * prior.deviation_s)
+        delta = self._gains.robust_delta_mps2
+        p = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.velocity_level, horizon, delta,
+                    c.height_error_m, c.vertical_speed_error_mps)
+        z_m = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.position_level, horizon).z_m
+        p = p._replace(z_m=z_m, z_error_m=p.z_error_m + gain * prior.deviation_s2,
+                       vz_error_mps=p.vz_error_mps + gain * prior.deviation_s)
         z_c, vz_c = p.toward_ceiling
         z_f, vz_f = p.toward_floor
         return (VerticalState(z_c, vz_c, state.roll_rad, state.pitch_rad, state.airborne, state.landing,

@@ -16,18 +16,18 @@ most `z_error_m` / `vz_error_mps` (sensor noise), the prediction is off by at mo
 
     |dz| <= z_error + vz_error H + accel_error H^2 / 2,        |dvz| <= vz_error + accel_error H.
 
-The commands acting over the horizon are not all the last one: `PriorCommand` carries, besides the
-last command u_L, the bounds `deviation_s = int |u(t) - u_L| dt` and `deviation_s2 = int (t_e - t) |u(t)
-- u_L| dt` over the horizon (t_e its end), in input units times s and s^2; with the model's input gain
-g_u they add `|g_u| deviation_s` to |dvz| and `|g_u| deviation_s2` to |dz| (the filter adds them).
-
-`Prediction.toward_ceiling` / `toward_floor` are the corners of that box closest to each obstacle: the
-filter judges the ceiling at the first and the floor at the second, which widens its margin by the
-error bound.
+The commands acting over the horizon are not all the last one: which command acts at an instant
+depends on the path delay. `PriorCommand` gives, for the commands that may act at each instant t of
+the horizon [t_s, t_e], the middle m(t) and half-width r(t) of their range: the acceleration is then
+predicted with the average levels `velocity_level = int m dt / H` (for vz) and `position_level =
+int (t_e - t) m dt / (H^2 / 2)` (for z), and the error gains `|g_u| deviation_s` (`int r dt`) on vz and
+`|g_u| deviation_s2` (`int (t_e - t) r dt`) on z. For a command held over the whole horizon both levels
+are that command and the deviations 0: the prediction with the last commanded acceleration, exact for
+a constant acceleration.
 
 `CommandWindow` remembers the commands the gateway sent (time, value in the filter's input units) and
 gives the `PriorCommand` for a horizon. A command sent at s_i and replaced at s_(i+1) may act during
-[s_i, s_(i+1) + latency] (any path delay between 0 and the latency bound), which bounds the deviations.
+[s_i, s_(i+1) + latency] (any path delay between 0 and the latency bound).
 """
 
 from __future__ import annotations
@@ -38,27 +38,27 @@ from typing import NamedTuple
 
 
 class PriorCommand(NamedTuple):
-    """The commands the vehicle may be acting on over the prediction horizon, in the filter's input units
-    (normalised thrust 0..1 or NED acceleration m/s^2): `last`, the one sent most recently; bounds on
-    the deviation of the acting command u(t) from it, `deviation_s` >= int |u - last| dt (units x s)
-    and `deviation_s2` >= int (t_end - t) |u - last| dt (units x s^2), over the horizon."""
+    """The commands the vehicle may act on over the prediction horizon, in the filter's input units
+    (normalised thrust 0..1 or NED acceleration m/s^2; module docstring): `velocity_level` and
+    `position_level`, the average command for the vertical speed and the height; `deviation_s` (units x
+    s) and `deviation_s2` (units x s^2), bounds on how far the acting command's integrals can be from
+    those levels."""
 
-    last: float
+    velocity_level: float
+    position_level: float
     deviation_s: float = 0.0
     deviation_s2: float = 0.0
 
     @classmethod
     def steady(cls, value: float) -> PriorCommand:
         """One command held over the whole horizon."""
-        return cls(value, 0.0, 0.0)
+        return cls(value, value, 0.0, 0.0)
 
     @classmethod
-    def unknown(cls, guess: float, low: float, high: float, horizon_s: float) -> PriorCommand:
-        """Nothing known but that every command lies in [low, high]: predict with `guess` (clipped there),
-        deviations as if the farthest limit acted over the whole horizon."""
-        last = min(max(guess, low), high)
-        worst = max(high - last, last - low)
-        return cls(last, worst * horizon_s, 0.5 * worst * horizon_s * horizon_s)
+    def unknown(cls, low: float, high: float, horizon_s: float) -> PriorCommand:
+        """Nothing known but that every command lies in [low, high]."""
+        mid, half = 0.5 * (low + high), 0.5 * (high - low)
+        return cls(mid, mid, half * horizon_s, 0.5 * half * horizon_s * horizon_s)
 
 
 class Prediction(NamedTuple):
@@ -134,53 +134,64 @@ class CommandWindow:
 
     def prior(self, now_s: float, state_age_s: float, latency_s: float) -> PriorCommand | None:
         """The `PriorCommand` over the horizon from the state's time `now_s - state_age_s` to the new
-        command's effect at `now_s + latency_s` (s), a command taking 0..`latency_s` to act; None before
-        the first command.
+        command's effect at `now_s + latency_s` (s), a command taking 0..`latency_s` to act (pass the
+        filter the same age and `command_latency_s`); None before the first command.
 
-        At each instant t of the horizon the acting command is one of those that may act then (sent at
-        or before t, replaced no earlier than t - latency); the deviation bound integrates the largest
-        |u_i - last| among them (a sweep over the send and expiry times, both increasing).
+        At each instant the candidates are the commands sent at or before it and replaced no earlier than
+        `latency_s` before it: a sweep over the send and expiry times (both increasing) keeps their
+        largest and smallest values. Before the first command only the first is assumed.
         """
         sent = self._sent
         if not sent:
             return None
         start, end = now_s - state_age_s, now_s + latency_s
-        last = sent[-1][1]
-        sends: list[float] = []  # newest first, then reversed: send times, expiry times, deviations
+        horizon = end - start
+        if horizon <= 0.0:
+            return PriorCommand.steady(sent[-1][1])
+        sends: list[float] = []  # newest first, then reversed: send times, expiry times, values
         expiries: list[float] = []
-        deviations: list[float] = []
+        values: list[float] = []
         expiry = math.inf
         for t, value in reversed(sent):
             sends.append(t)
             expiries.append(expiry)
-            deviations.append(abs(value - last))
+            values.append(value)
             if t <= start - latency_s:  # acting before the horizon began: older ones cannot act in it
                 break
             expiry = t + latency_s
         sends.reverse()
         expiries.reverse()
-        deviations.reverse()
+        values.reverse()
         n = len(sends)
-        window: deque[int] = deque()  # candidate indices, deviations decreasing (sliding maximum)
-        dev1 = dev2 = 0.0
+        high: deque[int] = deque()  # candidate indices, values decreasing (sliding maximum)
+        low: deque[int] = deque()  # values increasing (sliding minimum)
+        mean1 = mean2 = dev1 = dev2 = 0.0
         i = j = 0  # next command to enter (by send time) / next expiry to pass
         t = start
         while t < end:
-            while i < n and sends[i] <= t:
-                while window and deviations[window[-1]] <= deviations[i]:
-                    window.pop()
-                window.append(i)
+            while i < n and (sends[i] <= t or i == 0):
+                while high and values[high[-1]] <= values[i]:
+                    high.pop()
+                high.append(i)
+                while low and values[low[-1]] >= values[i]:
+                    low.pop()
+                low.append(i)
                 i += 1
             while j < n and expiries[j] <= t:
                 j += 1
-            while window and window[0] < j:
-                window.popleft()
+            while high[0] < j:
+                high.popleft()
+            while low[0] < j:
+                low.popleft()
             nxt = min(sends[i] if i < n else math.inf, expiries[j] if j < n else math.inf, end)
-            if window and nxt > t:
-                d = deviations[window[0]]
-                if d > 0.0:
-                    span = nxt - t
-                    dev1 += d * span
-                    dev2 += d * span * (end - t)
+            span = nxt - t
+            top, bottom = values[high[0]], values[low[0]]
+            mid, half = 0.5 * (top + bottom), 0.5 * (top - bottom)
+            weight = span * (end - t - 0.5 * span)  # int (end - tau) dtau over the piece
+            mean1 += mid * span
+            mean2 += mid * weight
+            if half > 0.0:
+                dev1 += half * span
+                dev2 += half * span * (end - t)
             t = nxt
-        return PriorCommand(last, dev1, dev2)
+        return PriorCommand(mean1 / horizon, mean2 / (0.5 * horizon * horizon), dev1, dev2)
