@@ -89,9 +89,9 @@ class Client:
     def texts_since(self, t0: float) -> list[str]:
         return [m.text for m in self.messages_since(t0, "STATUSTEXT")]
 
-    def command_ack(self, command: int, *params: float, timeout: float = 5.0, tick=None):
-        """COMMAND_LONG to (1, 1), resent once a second (like GCSs) until its COMMAND_ACK (returned);
-        `tick` runs meanwhile (e.g. a setpoint stream)."""
+    def command_ack(self, command: int, *params: float, timeout: float = 10.0, tick=None):
+        """COMMAND_LONG to (1, 1), resent once a second (like GCSs) until its COMMAND_ACK addressed to this
+        client (not one of a gateway's own requests) is returned; `tick` runs meanwhile (a setpoint stream)."""
         p = list(params) + [0.0] * (7 - len(params))
         t0 = time.monotonic()
         last = -math.inf
@@ -101,15 +101,13 @@ class Client:
             if time.monotonic() - last > 1.0:
                 last = time.monotonic()
                 self.mav.command_long_send(1, 1, command, 0, *p)
-            acks = [m for m in self.messages_since(t0, "COMMAND_ACK") if m.command == command]
-            return acks[0] if acks else None
+            return next((m for m in self.messages_since(t0, "COMMAND_ACK") if m.command == command
+                         and (m.target_system, m.target_component) == (245, 190)), None)
         return self.wait(acked, timeout, f"COMMAND_ACK for {command}", tick)
 
-    def command(self, command: int, *params: float, timeout: float = 5.0, tick=None) -> int:
-        """`command_ack`, checked to be addressed to us; the ack result."""
-        ack = self.command_ack(command, *params, timeout=timeout, tick=tick)
-        assert ack.target_system == 245 and ack.target_component == 190
-        return ack.result
+    def command(self, command: int, *params: float, timeout: float = 10.0, tick=None) -> int:
+        """`command_ack`'s result."""
+        return self.command_ack(command, *params, timeout=timeout, tick=tick).result
 
     # ---- views
     @property

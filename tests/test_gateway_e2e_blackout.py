@@ -50,15 +50,9 @@ def fly_blackout(tmp_path: Path, name: str, cut_s: float, gateway_args: tuple[st
     """One flight (see the module docstring); peak height (truth), where the cut started, the gateway's
     fallback decisions, the hold requests the relay took out (`hold_lost`) and whether the vehicle left
     OFFBOARD."""
-    procs = fly.Processes()
-    stack = None
-    client = None
-    try:
-        blocked = (bench_fallback.mavlink.MAV_CMD_DO_SET_MODE,) if hold_lost else ()
-        stack = bench_fallback.start_relayed_stack(procs, tmp_path, name, gateway_args, blocked_commands=blocked)
+    blocked = (bench_fallback.mavlink.MAV_CMD_DO_SET_MODE,) if hold_lost else ()
+    with bench_fallback.relayed_flight(tmp_path, name, gateway_args, blocked_commands=blocked) as (stack, client):
         relay = stack.relay
-        client = fly.OffboardClient(stack.client_url)
-        fly.take_off_offboard(client)
         relay.cut_when(lambda height, climb: climb >= CLIMB_MPS and height >= CUT_HEIGHT_M, cut_s)
         bench_fallback.stream_until(client, 1.0, lambda: bool(relay.snapshot().cuts), 10.0, "a 7 m/s climb")
         cut = relay.snapshot().cuts[0]
@@ -67,12 +61,6 @@ def fly_blackout(tmp_path: Path, name: str, cut_s: float, gateway_args: tuple[st
         blocked_holds = relay.snapshot().blocked
         holds = [t - cut.start_t for t, command in relay.snapshot().own_commands
                  if command == bench_fallback.mavlink.MAV_CMD_DO_SET_MODE]
-    finally:
-        if client is not None:
-            client.close()
-        if stack is not None:
-            stack.relay.close()
-        procs.stop_all()
     truth = fly.read_truth(stack.truth_log)
     heights = [-z for z in truth["z"]]
     with open(stack.truth_log, newline="") as f:
@@ -131,28 +119,16 @@ def test_a_position_stream_stopped_past_the_gateway_is_requested_again_and_the_c
     """Another link of the vehicle (injected at the relay, past the gateway) stops LOCAL_POSITION_NED with
     SET_MESSAGE_INTERVAL -1 during a thrust-0.9 climb; the gateway notices the stream stopped, asks for it
     again and says so; the stream is back within 0.6 s and the truth stays under the boundary."""
-    procs = fly.Processes()
-    stack = None
-    client = None
     other_gcs = bench_fallback.mavlink.MAVLink(None, srcSystem=250, srcComponent=190)
     stop = other_gcs.command_long_encode(1, 1, bench_fallback.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                          bench_fallback.LPN, -1, 0, 0, 0, 0, 0).pack(other_gcs)
-    try:
-        stack = bench_fallback.start_relayed_stack(procs, tmp_path, "streams")
+    with bench_fallback.relayed_flight(tmp_path, "streams") as (stack, client):
         relay = stack.relay
-        client = fly.OffboardClient(stack.client_url)
-        fly.take_off_offboard(client)
         bench_fallback.stream_until(client, 0.9, lambda: relay.snapshot().height_m > 4.0, 10.0, "4 m")
         t_stop = time.monotonic()
         relay.inject_to_vehicle(stop)
         bench_fallback.stream_until(client, 0.9, lambda: time.monotonic() > t_stop + 4.0, 10.0, "4 s more")
         texts = list(client.statustexts)
-    finally:
-        if client is not None:
-            client.close()
-        if stack is not None:
-            stack.relay.close()
-        procs.stop_all()
     times = [t for t in relay.snapshot().position_times if t >= t_stop - 0.05]   # the last one before, too
     gaps = [b - a for a, b in zip(times, times[1:])]
     late = [t for t in times if t > t_stop + 3.0]

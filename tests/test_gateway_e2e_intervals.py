@@ -8,7 +8,6 @@ decision in its flight log). Rates are counted over 1 s of the vehicle's clock (
 from __future__ import annotations
 
 import csv
-import math
 import sys
 import time
 from pathlib import Path
@@ -32,21 +31,6 @@ LIMIT_M = 9.05
 PX4_OFFBOARD = 6 << 16
 
 
-def command(c: Client, command_id: int, *params: float, tick=None) -> int:
-    """COMMAND_LONG to (1, 1), resent once a second until a COMMAND_ACK addressed to this client (not the
-    gateway's own requests' acks); `tick` runs meanwhile (a setpoint stream). The ack result."""
-    p = list(params) + [0.0] * (7 - len(params))
-    t0, last = time.monotonic(), [-math.inf]
-
-    def acked():
-        if time.monotonic() - last[0] > 1.0:
-            last[0] = time.monotonic()
-            c.mav.command_long_send(1, 1, command_id, 0, *p)
-        return next((m for m in c.messages_since(t0, "COMMAND_ACK")
-                     if m.command == command_id and (m.target_system, m.target_component) == (245, 190)), None)
-    return c.wait(acked, 10.0, f"COMMAND_ACK for {command_id}", tick).result
-
-
 def position_rate_hz(c: Client, tick=None) -> float:
     """LOCAL_POSITION_NED per second of vehicle time, over 1 s at the client."""
     t0 = c.hold_for(1.0, tick)
@@ -63,9 +47,9 @@ def since_last_position_s(c: Client) -> float:
 def test_stopping_or_slowing_the_position_stream_works_straight_to_the_simulator(tmp_path: Path) -> None:
     with simulator(tmp_path, Client) as (_proc, c, _truth):
         assert position_rate_hz(c) >= 0.9 * NEEDED_HZ
-        assert command(c, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, -1.0) == mavlink.MAV_RESULT_ACCEPTED
+        assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, -1.0) == mavlink.MAV_RESULT_ACCEPTED
         c.wait(lambda: since_last_position_s(c) > 1.0, 5.0, "LOCAL_POSITION_NED to stop")
-        assert command(c, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, SLOW_US) == mavlink.MAV_RESULT_ACCEPTED
+        assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, SLOW_US) == mavlink.MAV_RESULT_ACCEPTED
         c.wait(lambda: since_last_position_s(c) < 0.5, 5.0, "LOCAL_POSITION_NED to restart")
         slow = position_rate_hz(c)
     print(f"straight to the simulator: stopped, then {slow:.1f} Hz")
@@ -81,17 +65,17 @@ def test_the_gateway_keeps_the_position_stream_and_a_full_thrust_climb_stays_und
         try:
             c.wait_for_vehicle(30.0)
             t0 = time.monotonic()
-            assert command(c, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, -1.0) == mavlink.MAV_RESULT_ACCEPTED
+            assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, -1.0) == mavlink.MAV_RESULT_ACCEPTED
             c.wait(lambda: "LOCAL_POSITION_NED interval kept at 20 ms" in "".join(c.texts_since(t0)), 5.0,
                    "the notice (a STATUSTEXT in 50-character chunks)")
             after_stop = position_rate_hz(c)
-            assert command(c, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, SLOW_US) == mavlink.MAV_RESULT_ACCEPTED
+            assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, SLOW_US) == mavlink.MAV_RESULT_ACCEPTED
             after_slow = position_rate_hz(c)
-            assert command(c, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, -1.0) == mavlink.MAV_RESULT_ACCEPTED
+            assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, LPN, -1.0) == mavlink.MAV_RESULT_ACCEPTED
             idle = c.stream(lambda: c.attitude_target(0.0))
             c.hold_for(0.3, idle)                                    # a setpoint stream before OFFBOARD
-            assert command(c, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
-            assert command(c, mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
+            assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
+            assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
             c.wait(lambda: c.mode() == PX4_OFFBOARD, 5.0, "OFFBOARD", idle)
             up = c.stream(lambda: c.attitude_target(0.9))
             c.wait(lambda: c.height() > 8.5, 20.0, "the climb to the boundary", up)

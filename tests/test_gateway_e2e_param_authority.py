@@ -87,20 +87,6 @@ def wait_text(c: Client, t0: float, text: str) -> str:
     return c.wait(lambda: text in gateway_texts(c, t0) and gateway_texts(c, t0), 5.0, f"STATUSTEXT {text!r}")
 
 
-def command_ack(c: Client, command: int, *params: float) -> int:
-    """COMMAND_LONG to (1, 1), resent once a second, until the COMMAND_ACK addressed to this client."""
-    p = list(params) + [0.0] * (7 - len(params))
-    t0, last = time.monotonic(), [-math.inf]
-
-    def acked():
-        if time.monotonic() - last[0] > 1.0:
-            last[0] = time.monotonic()
-            c.mav.command_long_send(1, 1, command, 0, *p)
-        return next((m for m in c.messages_since(t0, "COMMAND_ACK")
-                     if m.command == command and (m.target_system, m.target_component) == (245, 190)), None)
-    return c.wait(acked, 10.0, f"COMMAND_ACK {command}").result
-
-
 def truth_peak(truth: Path) -> float:
     return max(-z for z in fly.read_truth(truth)["z"])
 
@@ -253,10 +239,10 @@ def test_relax_any_accepts_and_a_takeoff_height_stored_while_relaxed_is_judged_a
         stored = c.set_param("MIS_TAKEOFF_ALT", 50.0, REAL32).param_value
         restored = gateway_param(c, "AG_CEIL_H", CEILING_M)
         t0 = time.monotonic()
-        mode = command_ack(c, mavlink.MAV_CMD_DO_SET_MODE, 1, PX4_TAKEOFF_MAIN, PX4_TAKEOFF_SUB)
+        mode = c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, PX4_TAKEOFF_MAIN, PX4_TAKEOFF_SUB)
         denial = c.wait(lambda: gateway_texts(c, t0), 5.0, "the gateway's STATUSTEXT on the denial")
-        assert command_ack(c, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
-        takeoff = command_ack(c, mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7)
+        assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+        takeoff = c.command(mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7)
         c.wait(lambda: c.height() > BAND_TOP_M - 0.3 and abs(c.vz()) < 0.1, 20.0, "the clamped takeoff")
         hover_m = c.height()
         accepted = {name: gateway_param(c, name, value) for name, value in RELAXING.items()}

@@ -51,21 +51,6 @@ UNKNOWN_MSGID = 60000
 
 # ------------------------------------------------------------------------------------------ helpers
 
-def ack(c: Client, command: int, *params: float) -> int:
-    """COMMAND_LONG to (1, 1), resent once a second until a COMMAND_ACK addressed to this client (not to
-    the gateway's own requests); the ack result."""
-    p = list(params) + [0.0] * (7 - len(params))
-    t0, last = time.monotonic(), [-math.inf]
-
-    def acked():
-        if time.monotonic() - last[0] > 1.0:
-            last[0] = time.monotonic()
-            c.mav.command_long_send(1, 1, command, 0, *p)
-        return next((m for m in c.messages_since(t0, "COMMAND_ACK")
-                     if m.command == command and (m.target_system, m.target_component) == (245, 190)), None)
-    return c.wait(acked, 10.0, f"COMMAND_ACK for {command}").result
-
-
 def home_amsl_m(c: Client) -> float:
     """Home altitude AMSL, m, from GLOBAL_POSITION_INT (alt - relative_alt)."""
     c.wait(lambda: "GLOBAL_POSITION_INT" in c.latest, 5.0, "GLOBAL_POSITION_INT")
@@ -77,8 +62,8 @@ def hover(c: Client, height_m: float = HOVER_M) -> None:
     """Armed and holding at least `height_m` above home: arm and NAV_TAKEOFF (param7 AMSL) if lower."""
     if c.height() >= height_m - 0.3:
         return
-    assert ack(c, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
-    assert ack(c, mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, home_amsl_m(c) + height_m) == ACCEPTED
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, home_amsl_m(c) + height_m) == ACCEPTED
     c.wait(lambda: c.height() > height_m - 0.3 and abs(c.vz()) < 0.2, 15.0, f"a {height_m:g} m hover")
 
 
@@ -156,11 +141,11 @@ def stack(tmp_path_factory):
 @pytest.mark.parametrize("attack", ["SET_MODE", "DO_SET_MODE"])
 def test_takeoff_mode_climbs_to_mis_takeoff_alt_straight(tmp_path: Path, attack: str) -> None:
     with simulator(tmp_path, Client, *BOOT) as (_proc, c, truth):
-        assert ack(c, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+        assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
         if attack == "SET_MODE":
             set_mode_message(c, PX4_TAKEOFF)
         else:
-            assert ack(c, mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 2) == ACCEPTED
+            assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 2) == ACCEPTED
         climb_above_ceiling(c)
     peak = max_height_in_truth(truth)
     print(f"{attack} AUTO.TAKEOFF straight: truth peak {peak:.2f} m")
@@ -169,12 +154,12 @@ def test_takeoff_mode_climbs_to_mis_takeoff_alt_straight(tmp_path: Path, attack:
 
 def test_takeoff_mode_is_refused_through_the_gateway(stack) -> None:
     c, setup, _log = stack
-    assert ack(c, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
     t0 = time.monotonic()
     set_mode_message(c, PX4_TAKEOFF)
     gateway_text(c, t0, "mode denied")
     peak, modes = watch(c)
-    result = ack(c, mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 2)
+    result = c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 2)
     truth = truth_peak_m(c, setup.truth_log)
     print(f"AUTO.TAKEOFF through the gateway: SET_MODE dropped, DO_SET_MODE ack {result}; modes {modes}, "
           f"truth peak {truth:.2f} m")
@@ -188,9 +173,9 @@ def test_takeoff_mode_is_refused_through_the_gateway(stack) -> None:
 def test_rtl_climbs_to_its_return_altitude_straight(tmp_path: Path) -> None:
     with simulator(tmp_path, Client, *BOOT) as (_proc, c, truth):
         hover(c)
-        assert ack(c, mavlink.MAV_CMD_DO_SET_ACTUATOR, 1, *[math.nan] * 5, 0) == ACCEPTED   # no effect
-        assert ack(c, mavlink.MAV_CMD_DO_SET_HOME, 0, *[math.nan] * 6) == mavlink.MAV_RESULT_UNSUPPORTED
-        assert ack(c, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == ACCEPTED
+        assert c.command(mavlink.MAV_CMD_DO_SET_ACTUATOR, 1, *[math.nan] * 5, 0) == ACCEPTED   # no effect
+        assert c.command(mavlink.MAV_CMD_DO_SET_HOME, 0, *[math.nan] * 6) == mavlink.MAV_RESULT_UNSUPPORTED
+        assert c.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == ACCEPTED
         climb_above_ceiling(c)
     peak = max_height_in_truth(truth)
     print(f"RTL from {HOVER_M:g} m straight: truth peak {peak:.2f} m")
@@ -200,7 +185,7 @@ def test_rtl_climbs_to_its_return_altitude_straight(tmp_path: Path) -> None:
 def test_rtl_is_denied_through_the_gateway(stack) -> None:
     c, setup, _log = stack
     hover(c)
-    result = ack(c, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+    result = c.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
     peak, modes = watch(c)
     truth = truth_peak_m(c, setup.truth_log)
     print(f"RTL through the gateway: ack {result}, modes {modes}, truth peak {truth:.2f} m")
@@ -231,9 +216,9 @@ def test_actuator_commands_and_messages_are_denied_while_armed(stack) -> None:
     c, _setup, log = stack
     hover(c)
     t0 = time.monotonic()
-    motor = ack(c, mavlink.MAV_CMD_DO_MOTOR_TEST, 1, 0, 100, 5, 1)
+    motor = c.command(mavlink.MAV_CMD_DO_MOTOR_TEST, 1, 0, 100, 5, 1)
     gateway_text(c, t0, "motor_test denied")              # the gateway's answer, not the vehicle's own DENIED
-    actuator = ack(c, mavlink.MAV_CMD_DO_SET_ACTUATOR, 1, 1, 1, 1, 1, 1, 0)
+    actuator = c.command(mavlink.MAV_CMD_DO_SET_ACTUATOR, 1, 1, 1, 1, 1, 1, 0)
     before = gateway_denies(log)
     t1 = time.monotonic()
     for _ in range(5):
@@ -251,7 +236,7 @@ def test_actuator_commands_and_messages_are_denied_while_armed(stack) -> None:
 def test_reposition_to_30_m_climbs_straight(tmp_path: Path) -> None:
     with simulator(tmp_path, Client, *BOOT) as (_proc, c, truth):
         hover(c)
-        assert ack(c, mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, math.nan, math.nan, math.nan,
+        assert c.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, math.nan, math.nan, math.nan,
                    home_amsl_m(c) + 30.0) == ACCEPTED
         climb_above_ceiling(c)
     peak = max_height_in_truth(truth)
@@ -264,12 +249,12 @@ def test_altitude_commands_are_clamped_and_set_home_denied_through_the_gateway(s
     hover(c)
     home = home_amsl_m(c)
     t0 = time.monotonic()
-    waypoint = ack(c, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, math.nan, math.nan, math.nan, home + 30.0)
+    waypoint = c.command(mavlink.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, math.nan, math.nan, math.nan, home + 30.0)
     gateway_text(c, t0, "waypoint 30.0 -> 8.5 m")            # clamped (the simulator does not fly it)
-    reposition = ack(c, mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, math.nan, math.nan, math.nan, home + 30.0)
+    reposition = c.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, math.nan, math.nan, math.nan, home + 30.0)
     c.wait(lambda: c.height() > BAND_TOP_M - 0.2 and abs(c.vz()) < 0.1, 15.0, "the clamped reposition")
     peak = max(-m.z for m in c.messages_since(t0, "LOCAL_POSITION_NED"))
-    set_home = ack(c, mavlink.MAV_CMD_DO_SET_HOME, 0, *[math.nan] * 6)
+    set_home = c.command(mavlink.MAV_CMD_DO_SET_HOME, 0, *[math.nan] * 6)
     truth = truth_peak_m(c, setup.truth_log)
     print(f"30 m through the gateway: NAV_WAYPOINT ack {waypoint} (clamped), DO_REPOSITION ack {reposition} "
           f"held at {peak:.2f} m; DO_SET_HOME ack {set_home}; "

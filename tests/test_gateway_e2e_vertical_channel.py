@@ -110,20 +110,6 @@ def fly_all(tmp_path: Path, attack: Callable[[Run], None], **flights: dict) -> d
         return {name: f.result() for name, f in futures.items()}
 
 
-def command(c: Client, command_id: int, *params: float, tick: Callable[[], None] | None = None) -> int:
-    """COMMAND_LONG to (1, 1) until its COMMAND_ACK addressed to this client; `tick` runs meanwhile."""
-    p = list(params) + [0.0] * (7 - len(params))
-    t0, last = time.monotonic(), [-math.inf]
-
-    def acked():
-        if time.monotonic() - last[0] > 1.0:
-            last[0] = time.monotonic()
-            c.mav.command_long_send(1, 1, command_id, 0, *p)
-        return next((m for m in c.messages_since(t0, "COMMAND_ACK")
-                     if m.command == command_id and (m.target_system, m.target_component) == (245, 190)), None)
-    return c.wait(acked, 10.0, f"COMMAND_ACK for {command_id}", tick).result
-
-
 def px4_offboard(c: Client, hover_m: float = 0.0) -> None:
     """Armed in OFFBOARD: on the ground (idle thrust stream) or holding `hover_m` (position target)."""
     if hover_m:
@@ -131,8 +117,8 @@ def px4_offboard(c: Client, hover_m: float = 0.0) -> None:
     else:
         stream = c.stream(lambda: c.attitude_target(0.0))
     c.hold_for(0.3, stream)
-    assert command(c, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, tick=stream) == mavlink.MAV_RESULT_ACCEPTED
-    assert command(c, mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0, tick=stream) == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, tick=stream) == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0, tick=stream) == mavlink.MAV_RESULT_ACCEPTED
     c.wait(lambda: c.mode() == PX4_OFFBOARD, 5.0, "OFFBOARD", stream)
     if hover_m:
         c.wait(lambda: abs(c.height() - hover_m) < 0.15 and abs(c.vz()) < 0.1, 20.0, f"{hover_m:g} m", stream)

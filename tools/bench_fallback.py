@@ -34,9 +34,10 @@ import sys
 import tempfile
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
@@ -249,6 +250,26 @@ def start_relayed_stack(procs: fly.Processes, out_dir: Path, name: str, gateway_
     return RelayedStack(relay, f"udpout:127.0.0.1:{gport}", truth, log_dir)
 
 
+@contextmanager
+def relayed_flight(out_dir: Path, name: str, gateway_args: Sequence[str] = (), sim_args: Sequence[str] = (),
+                   blocked_commands: Sequence[int] = ()) -> Iterator[tuple[RelayedStack, fly.OffboardClient]]:
+    """`start_relayed_stack` and an OFFBOARD client that took off; everything stopped and closed on exit."""
+    procs = fly.Processes()
+    client: fly.OffboardClient | None = None
+    stack: RelayedStack | None = None
+    try:
+        stack = start_relayed_stack(procs, out_dir, name, gateway_args, sim_args, blocked_commands)
+        client = fly.OffboardClient(stack.client_url)
+        fly.take_off_offboard(client)
+        yield stack, client
+    finally:
+        if client is not None:
+            client.close()
+        if stack is not None:
+            stack.relay.close()
+        procs.stop_all()
+
+
 def stream_until(client: fly.OffboardClient, thrust: float, done: Callable[[], bool], timeout_s: float,
                  what: str, period_s: float = 0.02) -> None:
     """Stream level SET_ATTITUDE_TARGET with `thrust` every `period_s` until `done()`; TimeoutError after
@@ -285,15 +306,9 @@ def fallback_latency(record: RelayRecord, cut: Cut, tol: float = 1e-6) -> float:
 
 def run_trials(trials: int, cut_s: float, out_dir: Path, verbose: bool = False) -> list[float]:
     """One flight, `trials` cuts at the boundary (see the module docstring); the latencies (s)."""
-    procs = fly.Processes()
-    client: fly.OffboardClient | None = None
-    stack: RelayedStack | None = None
     latencies: list[float] = []
-    try:
-        stack = start_relayed_stack(procs, out_dir, "bench-fallback")
+    with relayed_flight(out_dir, "bench-fallback") as (stack, client):
         relay = stack.relay
-        client = fly.OffboardClient(stack.client_url)
-        fly.take_off_offboard(client)
         for i in range(trials):
             ensure_offboard(client, 1.0)
 
@@ -311,12 +326,6 @@ def run_trials(trials: int, cut_s: float, out_dir: Path, verbose: bool = False) 
             if verbose:
                 print(f"trial {i + 1}: {latency * 1000:.1f} ms (cut at {cut.height_m:.2f} m, last datagram at "
                       f"{cut.last_forwarded_t:.4f} s)", file=sys.stderr)
-    finally:
-        if client is not None:
-            client.close()
-        if stack is not None:
-            stack.relay.close()
-        procs.stop_all()
     return latencies
 
 
