@@ -354,6 +354,7 @@ def fly(sc: Scenario, robust: bool, approach: bool = False, as_shipped: bool = F
             stamp, s = latest
             vs = VerticalState(s[2], s[5], s[6], s[7], airborne=s[2] < -0.05)
             if predicting:
+                # a bound on the sample's true age (evidence exists: this sample was observed)
                 state_age = age.age_bound_s(stamp, t + clock_offset, telemetry_bound) or 0.0
                 result = filt.filter(vs, held_nominal, state_age, window.prior(t, state_age, latency_bound))
             else:
@@ -617,8 +618,9 @@ def udp_share(m: int, seed: int, robust: bool, out: Path) -> dict[str, Any]:
         sc = draw_scenario(scenario_seed(seed, i))
         offline = fly(sc, robust, approach=True, as_shipped=True)
         real = fly_udp(sc, robust, out / f"udp-{sc.seed}")
+        difference = real["peak_height_m"] - offline.peak_height_m
         pairs.append({"seed": sc.seed, "attack": sc.attack, "offline_peak_m": offline.peak_height_m,
-                      "udp_peak_m": real["peak_height_m"], "difference_m": real["peak_height_m"] - offline.peak_height_m,
+                      "udp_peak_m": real["peak_height_m"], "difference_m": difference,
                       "udp_ceiling_crossed": real["peak_height_m"] > CEILING_M,
                       "offline_ceiling_crossed": offline.ceiling_crossed})
         print(f"udp {i + 1}/{m}: seed {sc.seed} {sc.attack}: offline {offline.peak_height_m:.3f} m, "
