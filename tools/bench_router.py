@@ -404,8 +404,10 @@ def handshake(ep: Endpoints, timeout: float = 60.0) -> None:
 
 
 class Keepalive:
-    """A vehicle HEARTBEAT every 0.5 s to the gateway while other forwarders are measured, so that it never
-    sees its vehicle vanish (3 s of silence) and reappear (a burst of interval and parameter requests)."""
+    """What a real vehicle and GCS send anyway, every 0.5 s, to the gateway and the bare router while other
+    forwarders are measured: a vehicle HEARTBEAT, so that the gateway never sees its vehicle vanish (3 s of
+    silence) and reappear (a burst of interval and parameter requests), and a GCS HEARTBEAT, so that the
+    GCS peer is not forgotten as idle (`peer_idle_s`) during the vehicle -> GCS runs."""
 
     def __init__(self, eps: list[Endpoints]) -> None:
         self.eps = eps
@@ -413,11 +415,12 @@ class Keepalive:
         self._thread = threading.Thread(target=self._run, name="keepalive", daemon=True)
 
     def _run(self) -> None:
-        hb = vehicle_heartbeat()
+        hb, gcs_hb = vehicle_heartbeat(), gcs_heartbeat()
         while not self._stop.wait(0.5):
             for ep in self.eps:
                 with contextlib.suppress(OSError):
                     ep.vehicle.sendto(hb, ep.vehicle_dest)
+                    ep.gcs.sendto(gcs_hb, ep.gcs_dest)
 
     def __enter__(self) -> "Keepalive":
         self._thread.start()
@@ -939,8 +942,9 @@ def main(argv: list[str] | None = None) -> int:
                 eps[fw.name] = stack.enter_context(fw.started(Path(tmp)))
             for fw in fws:
                 handshake(eps[fw.name])
-            if "gateway" in eps:
-                stack.enter_context(Keepalive([eps["gateway"]]))
+            kept = [eps[name] for name in ("gateway", "router") if name in eps]
+            if kept:
+                stack.enter_context(Keepalive(kept))
             for rep in range(repeats):
                 t0 = time.monotonic()
                 order = fws[rep % len(fws):] + fws[:rep % len(fws)]
