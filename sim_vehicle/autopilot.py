@@ -65,7 +65,7 @@ from enum import Enum
 from . import manual
 from .lqr import AttitudeController, PositionLQR
 from .manual import Sticks
-from .mission import (CMD_NAV_TAKEOFF, MissionItem, MissionStep, STEP_GOTO, STEP_LAND, STEP_SKIP, STEP_TAKEOFF,
+from .mission import (CMD_NAV_TAKEOFF, MissionItem, MissionStep, STEP_LAND, STEP_SKIP, STEP_TAKEOFF,
                       resolve_step)
 from .model import BicopterModel, SimConfig
 

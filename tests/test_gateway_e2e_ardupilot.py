@@ -136,7 +136,7 @@ def test_guid_options_8_thrust_09_held_under_the_boundary(tmp_path: Path) -> Non
                    what="the gateway to read MOT_THST_HOVER")
         c = f.client
         take_off_guided(c)
-        t0 = c.hold_for(6.0, c.stream(lambda: c.attitude_target(0.9)))
+        c.hold_for(6.0, c.stream(lambda: c.attitude_target(0.9)))
         final = c.height()
         texts = c.texts_since(0.0)
     h = heights(f.truth)

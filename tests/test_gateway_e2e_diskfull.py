@@ -19,7 +19,7 @@ from typing import Iterator
 
 import pytest
 
-from support import REPO_ROOT, free_udp_port, wait_until
+from support import REPO_ROOT, free_udp_port
 
 sys.path.insert(0, str(REPO_ROOT / "tools"))
 import fly  # noqa: E402

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from gateway_guards_support import GCS, decode, gcs_frame, make_guards, make_state, mavlink
+from gateway_guards_support import GCS, gcs_frame, make_guards, make_state
 from gateway.mavlink import ftp
 
 

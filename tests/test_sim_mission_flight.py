@@ -11,7 +11,7 @@ from sim_vehicle.ardupilot import ArduPilotAutopilot, CopterMode
 from sim_vehicle.autopilot import Autopilot, Mode
 from sim_vehicle.mission import MissionItem, resolve_step, STEP_GOTO, STEP_SKIP
 from sim_vehicle.model import load_sim_config
-from test_sim_manual import hover, run
+from test_sim_manual import run
 
 
 @pytest.fixture(scope="module")

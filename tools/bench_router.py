@@ -853,7 +853,7 @@ def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], me
                 c = f["gateway_counters"]
                 guard += f"; gateway: {c['decisions']} decisions, {c['interventions']} int, {c['fallbacks']} fb"
             lines.append(f"| {name} | {d} | " + " | ".join(cells) + f" | {loss:.2%} | {guard} |")
-    lines += ["", f"### Saturation, vehicle -> GCS telemetry mix: delivered msg/s (loss) per offered rate; "
+    lines += ["", "### Saturation, vehicle -> GCS telemetry mix: delivered msg/s (loss) per offered rate; "
               "max ok = highest delivered rate with < 0.1 % loss", ""]
     head = "| forwarder |" + "".join(f" {'unpaced' if r == 0 else f'{r // 1000}k'} |" for r in sat_rates) \
         + " max ok | x copy |"

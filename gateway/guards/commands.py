@@ -42,7 +42,6 @@ plus a STATUSTEXT from the gateway saying why.
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass
 from typing import Callable
 

@@ -436,7 +436,6 @@ class UdpLink(Link):
         return data, addr
 
     def read_raw(self) -> Iterator[RawBatch]:
-        sock = self.sock
         sp = self._splitter
         peers = self._peers
         fixed = self._fixed
