@@ -53,7 +53,7 @@ def test_robust_options_come_from_the_scenario_bounds():
     assert cfg.command_latency_s == pytest.approx(0.03 + 0.01 + 0.02 + 0.02)
     assert cfg.declared_mass_error == pytest.approx(0.17) and cfg.declared_thrust_factor_error == pytest.approx(0.12)
     assert cfg.declared_gust_mps == pytest.approx(0.9) and cfg.height_error_m == pytest.approx(0.065)
-    assert not campaign.safety_for(sc, robust=True, as_shipped=True).latency_prediction
+    assert campaign.safety_for(sc, robust=True) == cfg
     assert campaign.safety_for(sc, robust=False) == campaign.SafetyConfig()
 
 

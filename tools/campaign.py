@@ -31,7 +31,7 @@ DIR/scenarios.csv (one row per scenario) and plots: overshoot distribution, wors
 against telemetry delay. `--reproduce SEED` flies one scenario again and prints it (the same numbers).
 `--udp M` also flies M scenarios (from the ground: an approach to the start height, then the attack)
 through real `gateway` and `sim-vehicle` processes on loopback UDP and compares each with its in-process
-twin (options as the shipped gateway applies them: `as_shipped`).
+twin (the same options: the gateway passes the telemetry's age and the commands in flight to the filter).
 Local runs use `--workers` processes (multiprocessing); `--scheduler ADDRESS` sends batches to a Dask
 cluster (`pip install altguard[campaign]`).
 """
@@ -192,7 +192,7 @@ def draw_scenario(seed: int, short: bool = False) -> Scenario:
 
 # ------------------------------------------------------------------------------------- filter options
 
-def robust_safety(sc: Scenario, prediction: bool = True) -> SafetyConfig:
+def robust_safety(sc: Scenario) -> SafetyConfig:
     """The `--robust` options for a scenario: what a user who knows the link, the sensors and the vehicle's
     and weather's bounds (each rounded up) would configure.
 
@@ -205,7 +205,7 @@ def robust_safety(sc: Scenario, prediction: bool = True) -> SafetyConfig:
     period = 1.0 / sc.filter_rate_hz
     latency = sc.command_delay_max_s + sc.motor_tau_s + period + (period if sc.command_loss > 0.0 else 0.0)
     return SafetyConfig(
-        latency_prediction=prediction, command_latency_s=latency,
+        latency_prediction=True, command_latency_s=latency,
         height_error_m=3.0 * sc.height_noise_m + 0.005, vertical_speed_error_mps=3.0 * sc.vz_noise_mps + 0.02,
         declared_mass_error=min(0.9, max(0.0, 1.0 - sc.mass_factor) + 0.02),
         declared_thrust_factor_error=max(0.0, sc.thrust_factor - 1.0) + 0.02,
@@ -213,10 +213,9 @@ def robust_safety(sc: Scenario, prediction: bool = True) -> SafetyConfig:
         declared_horizontal_speed_mps=3.0, declared_drag_per_mass_per_m=DRAG_PER_MASS)
 
 
-def safety_for(sc: Scenario, robust: bool, as_shipped: bool = False) -> SafetyConfig:
-    """Paper defaults, or the robust options (without the prediction when `as_shipped`: the gateway as
-    shipped does not pass the telemetry age and the prior command to the filter yet)."""
-    return robust_safety(sc, prediction=not as_shipped) if robust else SafetyConfig()
+def safety_for(sc: Scenario, robust: bool) -> SafetyConfig:
+    """Paper defaults, or the robust options."""
+    return robust_safety(sc) if robust else SafetyConfig()
 
 
 # ----------------------------------------------------------------------------------------- the client
@@ -300,7 +299,7 @@ class Outcome:
     cpu_s: float
 
 
-def fly(sc: Scenario, robust: bool, approach: bool = False, as_shipped: bool = False,
+def fly(sc: Scenario, robust: bool, approach: bool = False,
         trace: list[tuple[float, float, float, float]] | None = None) -> Outcome:
     """Fly `sc` in process (module docstring). `trace`, if given, receives (t, height, nominal, sent)
     every 10 ms."""
@@ -312,7 +311,7 @@ def fly(sc: Scenario, robust: bool, approach: bool = False, as_shipped: bool = F
     up = DelayLine(world.command_latency_s, world.command_jitter_s, world.command_loss, rng)
     noise = SensorNoise(world, rng)
     gust = VerticalGust(world, rng)
-    safety = safety_for(sc, robust, as_shipped)
+    safety = safety_for(sc, robust)
     filt = AltitudeFilter(safety, HOVER_MODEL)
     predicting = safety.latency_prediction
     age = TelemetryAge()
@@ -616,7 +615,7 @@ def udp_share(m: int, seed: int, robust: bool, out: Path) -> dict[str, Any]:
     pairs = []
     for i in range(m):
         sc = draw_scenario(scenario_seed(seed, i))
-        offline = fly(sc, robust, approach=True, as_shipped=True)
+        offline = fly(sc, robust, approach=True)
         real = fly_udp(sc, robust, out / f"udp-{sc.seed}")
         difference = real["peak_height_m"] - offline.peak_height_m
         pairs.append({"seed": sc.seed, "attack": sc.attack, "offline_peak_m": offline.peak_height_m,
@@ -650,7 +649,7 @@ def _sim_yaml(sc: Scenario, path: Path) -> None:
 def _gateway_yaml(sc: Scenario, robust: bool, path: Path) -> None:
     import yaml
 
-    safety = dataclasses.asdict(safety_for(sc, robust, as_shipped=True))
+    safety = dataclasses.asdict(safety_for(sc, robust))
     gateway = {"filter_rate_hz": round(sc.filter_rate_hz), "hover_thrust": HOVER_MODEL}
     path.write_text(yaml.safe_dump({"safety": safety, "gateway": gateway}))
 

@@ -49,6 +49,7 @@ from gateway.guards.held import HeldSetpoint
 from gateway.mavlink import messages
 from gateway.safety.altitude_filter import AltitudeFilter, FilterResult, VerticalState
 from gateway.safety.braking import DEFAULT_LATENCY_S, BrakingFallback, ClimbRateBraking, ThrustBraking
+from gateway.safety.prediction import CommandWindow, PriorCommand
 from gateway.vehicle import vertical_channel as vc
 from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
 from gateway.vehicle.state import VehicleState
@@ -188,6 +189,10 @@ def level_quaternion(yaw: float) -> tuple[float, float, float, float]:
     return (math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0))
 
 
+class AgeUnknown(ValueError):
+    """The latency-aware filter needs the telemetry's age and it is not known yet (no evidence)."""
+
+
 @dataclass(frozen=True, slots=True)
 class Decision:
     """One judgement of a thrust command. Heights/z in metres (z NED relative to home), thrust 0..1.
@@ -254,6 +259,8 @@ class ThrustGuard:
         self.fallback_mode: Callable[[], str] = lambda: "hover"    # gateway.fallback, read live (the app sets it)
         self._brake_thrust = BrakingFallback()                      # one per reading: commands in its units
         self._brake_climb = BrakingFallback()
+        self.state_age: Callable[[float], float | None] = lambda now: 0.0   # the position's age bound (the app sets it)
+        self._commands = CommandWindow()                            # thrust sent: what may still act (prediction)
 
     def bind(self, held: HeldSetpoint) -> None:
         """Read the attitude setpoint the vehicle executes from the held-setpoint service."""
@@ -264,6 +271,7 @@ class ThrustGuard:
         frame, or the frame carrying the latched vertical command when it left it unspecified)."""
         sp = decode_attitude_target(frame.payload, frame.header.version)
         cmd, payload, decision = self.decide_command(sp, frame.now, frame.reemitted)
+        self._remember(decision)
         self.on_decision(decision)
         hold = frame if cmd is sp else replace(frame, payload=cmd.payload)
         vertical = (decision.filtered,)
@@ -291,18 +299,38 @@ class ThrustGuard:
         hb = self.state.heartbeat
         return vc.flavours_for(hb.autopilot if hb is not None else None)
 
-    def _limit(self, vs: VerticalState, nominal: float) -> FilterResult:
-        """The barrier applied to `nominal` at `vs` (ValueError on non-finite input); under `both` semantics
-        the more restrictive of the two readings (see the module docstring)."""
+    def _remember(self, decision: "Decision") -> None:
+        """The thrust the vehicle was sent, for the latency-aware prediction (forgotten outside external
+        control, where the vehicle acts on none of it)."""
+        if not self.state.external_control:
+            self._commands.clear()
+        elif math.isfinite(decision.filtered):
+            self._commands.record(decision.t, decision.filtered)
+
+    def _prediction(self, now: float) -> tuple[float, PriorCommand | None]:
+        """(state age s, the thrust commands that may act over the horizon) for the filter: (0, None) unless
+        `latency_prediction`; ValueError while the telemetry's age is not known yet (the fallback then)."""
+        c = self.filter.config
+        if not c.latency_prediction:
+            return 0.0, None
+        age = self.state_age(now)
+        if age is None or not math.isfinite(age):
+            raise AgeUnknown("telemetry age unknown")
+        return age, self._commands.prior(now, age, c.command_latency_s)
+
+    def _limit(self, vs: VerticalState, nominal: float, now: float) -> FilterResult:
+        """The barrier applied to `nominal` at `vs` at `now` (ValueError on non-finite input); under `both`
+        semantics the more restrictive of the two readings (see the module docstring)."""
         if self.semantics != "both":
-            return self._limit_as(self.semantics, vs, nominal)
-        a = self._limit_as("thrust", vs, nominal)
-        b = self._limit_as("climb_rate", vs, nominal)
+            return self._limit_as(self.semantics, vs, nominal, now)
+        a = self._limit_as("thrust", vs, nominal, now)
+        b = self._limit_as("climb_rate", vs, nominal, now)
         low, high = (a, b) if a.value <= b.value else (b, a)
         return low if low.value < nominal else high
 
-    def _limit_as(self, semantics: str, vs: VerticalState, nominal: float) -> FilterResult:
-        """The barrier under one reading of the field.
+    def _limit_as(self, semantics: str, vs: VerticalState, nominal: float, now: float) -> FilterResult:
+        """The barrier under one reading of the field (the thrust reading latency-aware with
+        `latency_prediction`: `_prediction`).
 
         ArduPilot boosts a thrust demand by 1 / (cos(roll) cos(pitch)) (its angle boost), so its vertical
         part stays T whatever the tilt: the filter then judges it as a level vehicle's. Judging it with the
@@ -312,7 +340,7 @@ class ThrustGuard:
             hb = self.state.heartbeat
             if hb is not None and hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
                 vs = replace(vs, roll_rad=0.0, pitch_rad=0.0)
-            return self.filter.filter(vs, nominal)
+            return self.filter.filter(vs, nominal, *self._prediction(now))
         c = self.climb_map.limit(self.filter, vs, nominal)
         return FilterResult(c.value, nominal, c.active, c.infeasible, c.distance_m, None, 0.0, 0.0, "first_order")
 
@@ -381,12 +409,12 @@ class ThrustGuard:
             payload = cmd.with_thrust(value) if must_write or value != nominal else None
             return cmd, payload, self._decision(now, vs, nominal, value, result, True, reason, reemitted)
         try:
-            result = self._limit(vs, nominal)
-        except ValueError:                       # non-finite telemetry: the barrier cannot be evaluated
+            result = self._limit(vs, nominal, now)
+        except ValueError as e:                  # non-finite telemetry, or its age unknown: cannot be judged
             value, _ = self._fallback_thrust(None, nominal)
             payload = cmd.with_thrust(value) if must_write or value != nominal else None
-            return cmd, payload, self._decision(now, None, nominal, value, None, True, "state not finite",
-                                                reemitted)
+            reason = str(e) if isinstance(e, AgeUnknown) else "state not finite"
+            return cmd, payload, self._decision(now, None, nominal, value, None, True, reason, reemitted)
         payload = cmd.with_thrust(result.value) if must_write or result.value != nominal else None
         return cmd, payload, self._decision(now, vs, nominal, result.value, result, False, "", reemitted)
 
@@ -395,7 +423,7 @@ class ThrustGuard:
         neutral = self.neutral
         if vs is not None:
             try:
-                result = self._limit(vs, neutral)
+                result = self._limit(vs, neutral, now)
                 return result.value, result
             except ValueError:                   # non-finite telemetry: as if there were no state
                 pass

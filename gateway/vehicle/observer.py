@@ -10,6 +10,9 @@ Router observers on the vehicle link (the router forwards these frames untouched
   WPNAV_ACCEL_Z), the hover thrust (MPC_THR_HOVER / MOT_THST_HOVER) and the thrust semantics;
 * the requested streams' arrivals (frame by frame, or counted in the latest-frame slots at each tick) are
   watched (`gateway.vehicle.streams`): one that slowed is requested again, with a notice;
+* the telemetry's age: the newest position's time stamp against its arrival, and the answers to the
+  gateway's TIMESYNC requests (one a second), bracket the vehicle's clock (`gateway.vehicle.telemetry_age`,
+  `gateway.vehicle.timesync`); `state_age(now)` bounds how old the position is (the latency-aware filter);
 * COMMAND_ACK answers the gateway's own interval requests; MISSION_ACK tells the mission guard which
   upload the vehicle accepted.
 
@@ -47,6 +50,8 @@ from gateway.vehicle.hover import HoverThrust
 from gateway.vehicle.profile import VehicleProfile, vehicle_param_names
 from gateway.vehicle.state import MAV_AUTOPILOT_PX4, OBSERVED_MSGIDS, VehicleState
 from gateway.vehicle.streams import StreamWatch
+from gateway.vehicle.telemetry_age import TelemetryAge
+from gateway.vehicle.timesync import TimesyncProbe
 
 _MESSAGE_NAMES = {msgid: name for name, msgid in MESSAGE_IDS.items()}
 
@@ -54,6 +59,7 @@ GUID_OPTIONS = "GUID_OPTIONS"
 GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3
 ESTIMATE_MIN_HEIGHT_M = 0.5        # no hover estimate closer to home height than this (ground contact/effect)
 SEMANTICS_WARNING_PERIOD_S = 10.0
+TIMESYNC_PERIOD_S = 1.0
 
 
 class VehicleObserver:
@@ -86,12 +92,17 @@ class VehicleObserver:
         self._appearances = state.appearances
         self._sampled_t = -math.inf                   # arrival time of the position last fed to the estimator
         self.streams = StreamWatch()                  # the requested streams' arrivals: re-request when slow
+        self.telemetry_age = TelemetryAge()           # the vehicle's clock against the gateway's
+        self.timesync = TimesyncProbe(self.telemetry_age)
+        self._aged_t = -math.inf                      # arrival time of the position last fed to telemetry_age
+        self._timesync_t = -math.inf                  # when the last TIMESYNC request went out
         self._slot_counts = dict.fromkeys(state.latest, 0)
         for msgid in OBSERVED_MSGIDS:
             router.add_observer(msgid, self._on_telemetry, from_vehicle=True)
         for msgid, slot in state.latest.items():
             router.add_latest(msgid, slot)
         router.add_observer(messages.COMMAND_ACK, self._on_command_ack, from_vehicle=True)
+        router.add_observer(messages.TIMESYNC, self._on_timesync, from_vehicle=True)
         router.add_observer(messages.PARAM_VALUE, self._on_param_value, from_vehicle=True)
         router.add_observer(messages.MISSION_ACK, lambda link, header, frame: mission.observe_vehicle_ack(
             header, frames.full_payload(frame, header)), from_vehicle=True)
@@ -127,9 +138,30 @@ class VehicleObserver:
             self._sampled_t = self.state.position_t
             self._hover_sample(self._sampled_t)
         self._watch_streams(now)
+        self._track_clock(now)
         self.intervals.tick(now)
         self.vehicle_params.tick(now)
         self._warn_semantics(now)
+
+    def state_age(self, now: float) -> float | None:
+        """A bound on the age of the vehicle's position at `now` (s, gateway clock; None: no evidence yet):
+        `TelemetryAge.age_bound_s` of its own time stamp, with `state_timeout` as the bound on the link
+        latency while TIMESYNC is unanswered."""
+        return self.telemetry_age.age_bound_s(self.state.position_boot_s, now, self.state.state_timeout)
+
+    def _track_clock(self, now: float) -> None:
+        """Feed the newest position's (stamp, arrival) to `telemetry_age`; a TIMESYNC request every
+        TIMESYNC_PERIOD_S once the vehicle is known."""
+        if self.state.position_t > self._aged_t:
+            self._aged_t = self.state.position_t
+            self.telemetry_age.observe_sample(self.state.position_boot_s, self._aged_t)
+        if self.state.sysid is not None and now - self._timesync_t >= TIMESYNC_PERIOD_S:
+            self._timesync_t = now
+            self.component.send_vehicle(self.component.frame(messages.TIMESYNC, self.timesync.request(now)))
+
+    def _on_timesync(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
+        if (header.sysid, header.compid) == (self.state.sysid, self.state.compid):
+            self.timesync.answer(frames.full_payload(frame, header), self.clock())
 
     def _apply_semantics(self) -> None:
         if self.guard.semantics != self.semantics:

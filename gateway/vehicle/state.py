@@ -140,6 +140,7 @@ class VehicleState:
         self._decoded: dict[int, bytes | None] = dict.fromkeys(LATEST_MSGIDS)   # the slot frame last decoded
         self._position: LocalPosition | None = None
         self._position_t = -math.inf
+        self._position_boot_s = math.nan               # the vehicle's time_boot_ms of `position`, s
         self._attitude: Attitude | None = None
         self._attitude_t = -math.inf
         self.home_z: float | None = None          # home in the local frame, NED z (m)
@@ -191,6 +192,7 @@ class VehicleState:
             boot_ms, x, y, z, vx, vy, vz = _LOCAL_POSITION.unpack_from(payload)
             self._position = LocalPosition(x, y, z, vx, vy, vz)
             self._position_t = t
+            self._position_boot_s = boot_ms / 1000.0
         elif msgid == MSG_ATTITUDE:
             boot_ms, roll, pitch, yaw = _ATTITUDE.unpack_from(payload)
             self._attitude = Attitude(roll, pitch, yaw)
@@ -238,6 +240,13 @@ class VehicleState:
         return self._position_t
 
     @property
+    def position_boot_s(self) -> float:
+        """The vehicle's own time stamp of `position` (time_boot_ms, s; NaN before one): its age on the
+        gateway's clock is `gateway.vehicle.telemetry_age.TelemetryAge`'s business."""
+        self._refresh()
+        return self._position_boot_s
+
+    @property
     def attitude(self) -> Attitude | None:
         """The last attitude of the autopilot (rad), from ATTITUDE or ATTITUDE_QUATERNION; None before one."""
         self._refresh()
@@ -281,6 +290,7 @@ class VehicleState:
         self._decoded = dict.fromkeys(LATEST_MSGIDS)
         self._position = self._attitude = self.home_z = self.home_amsl_m = None
         self._position_t = self._attitude_t = self.home_t = self.global_t = self.landed_t = -math.inf
+        self._position_boot_s = math.nan
         self.amsl_m = self.relative_alt_m = self.landed_state = self._boot_ms = None
 
     # ------------------------------------------------------------------ output

@@ -1,0 +1,83 @@
+"""The latency-aware filter wired in the gateway: the TIMESYNC probe, the telemetry's age from the vehicle's
+own time stamps, and the thrust guard judging against the state predicted over that age (issue 12). Frames
+run through the app's hooks on the fake router of tests/test_gateway_app.py."""
+
+from __future__ import annotations
+
+import dataclasses
+import struct
+
+import pytest
+
+from test_gateway_app import GCS, VEH, Clock, FakeRouter, decode, mavlink, sat
+from gateway.app import HOUSEKEEPING_PERIOD_S, Gateway
+from gateway.config import GatewayConfig
+from gateway.vehicle.telemetry_age import TelemetryAge
+from gateway.vehicle.timesync import TimesyncProbe
+
+PX4_OFFBOARD = 6 << 16
+
+
+def test_the_probe_takes_answers_to_its_own_requests_only() -> None:
+    age = TelemetryAge()
+    probe = TimesyncProbe(age)
+    tc1, ts1 = struct.unpack("<qq", probe.request(100.0))
+    assert (tc1, ts1) == (0, 100_000_000_000)
+    probe.answer(struct.pack("<qq", 5_000_000_000, 123), 100.01)              # another client's request
+    probe.answer(struct.pack("<qq", 0, ts1), 100.01)                          # a request, not an answer
+    assert not age.measured and probe.answers == 0
+    probe.answer(struct.pack("<qq", 5_000_000_000, ts1), 100.004)             # vehicle boot clock 5 s
+    assert age.measured and probe.answers == 1 and age.best_rtt_s == pytest.approx(0.004)
+    lower, upper = age.offset_bounds()
+    assert lower == pytest.approx(95.0) and upper == pytest.approx(95.004)    # gateway - vehicle clock
+
+
+def make(prediction: bool) -> tuple[Gateway, FakeRouter, Clock]:
+    cfg = GatewayConfig()
+    cfg = GatewayConfig(dataclasses.replace(cfg.safety, latency_prediction=prediction, command_latency_s=0.05),
+                        cfg.gateway)
+    router, clock = FakeRouter(), Clock()
+    router.clock = clock
+    return Gateway(cfg, router, [router.link], clock=clock), router, clock  # type: ignore[arg-type]
+
+
+def climbing(router: FakeRouter, clock: Clock, boot_s: float, z: float = -8.5, vz: float = -1.5) -> None:
+    """The vehicle at `-z` m climbing at `-vz` m/s (NED), its samples stamped `boot_s` on its own clock."""
+    ms = int(boot_s * 1000)
+    router.vehicle_frame(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 129,
+                                              PX4_OFFBOARD, 4))
+    router.vehicle_frame(VEH.local_position_ned_encode(ms, 0, 0, z, 0, 0, vz))
+    router.vehicle_frame(VEH.attitude_encode(ms, 0, 0, 0, 0, 0, 0))
+    router.vehicle_frame(VEH.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_IN_AIR))
+
+
+def test_until_the_telemetry_has_an_age_a_latency_aware_gateway_falls_back() -> None:
+    gw, router, clock = make(prediction=True)
+    climbing(router, clock, 10.0)
+    out = decode(router.gcs_frame(sat(0.6)))
+    assert gw.counters.fallbacks == 1 and out.thrust < 0.6
+    router.tick(HOUSEKEEPING_PERIOD_S)                       # the sample reaches the age tracker
+    sent = [decode(f) for f in router.to_vehicle if decode(f).get_type() == "TIMESYNC"]
+    assert len(sent) == 1 and sent[0].tc1 == 0               # and the first TIMESYNC request went out
+    router.gcs_frame(sat(0.6))
+    assert gw.counters.fallbacks == 1                        # judged now
+
+
+def test_the_prediction_judges_a_climb_against_where_the_old_telemetry_says_it_is_now() -> None:
+    """The vehicle was sent hover thrust at 3 m; now at 8.5 m climbing 1.5 m/s, a sample that looks fresh
+    (younger than state_timeout) but is 150 ms old on the vehicle's clock (TIMESYNC): the latency-aware
+    gateway judges thrust 0.6 where the vehicle will be when it acts, and limits harder than the plain one."""
+    thrust = {}
+    for prediction in (False, True):
+        gw, router, clock = make(prediction)
+        climbing(router, clock, 9.9, z=-3.0, vz=0.0)
+        router.tick(HOUSEKEEPING_PERIOD_S)
+        assert decode(router.gcs_frame(sat(0.4))).thrust == pytest.approx(0.4)   # what the vehicle flies
+        climbing(router, clock, 10.0)
+        router.tick(HOUSEKEEPING_PERIOD_S)
+        request, = [decode(f) for f in router.to_vehicle if decode(f).get_type() == "TIMESYNC"]
+        clock.t += 0.15                                      # no newer telemetry: 150 ms old, still fresh
+        gw.observer.timesync.answer(struct.pack("<qq", int(10.0e9), request.ts1), clock.t)
+        thrust[prediction] = decode(router.gcs_frame(sat(0.6))).thrust
+        assert gw.counters.fallbacks == 0
+    assert thrust[True] < thrust[False] < 0.6
