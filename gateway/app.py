@@ -136,6 +136,7 @@ class Gateway:
                                  self.hover, lambda: self.monitor_only, lambda: self.config.safety.enabled, clock(),
                                  limits=self._limits)
         self.status.extra.append(self.observer.streams.status)
+        self.status.extra.append(self.observer.clock_status)
         self.status.extra.append(self.signing.status)
         self.status.extra.append(self.params.status)
         if self.logs is not None:

@@ -80,4 +80,5 @@ def test_the_prediction_judges_a_climb_against_where_the_old_telemetry_says_it_i
         gw.observer.timesync.answer(struct.pack("<qq", int(10.0e9), request.ts1), clock.t)
         thrust[prediction] = decode(router.gcs_frame(sat(0.6))).thrust
         assert gw.counters.fallbacks == 0
+        assert "vehicle clock by TIMESYNC, rtt 150.0 ms" in gw.status_line()
     assert thrust[True] < thrust[False] < 0.6

@@ -33,7 +33,7 @@ pytestmark = pytest.mark.e2e
 
 PACKAGES = {"gateway": "gateway", "sim_vehicle": "sim_vehicle", "tools": "altguard_tools"}
 SCRIPTS = ("gateway", "sim-vehicle", "altguard-demo", "altguard-plot", "altguard-paper", "altguard-bench-filter",
-           "altguard-bench-router", "altguard-bench-sim")
+           "altguard-bench-router", "altguard-bench-sim", "altguard-campaign")
 IGNORE = shutil.ignore_patterns(".git", ".venv*", "build", "dist", "*.egg-info", "__pycache__", ".pytest_cache",
                                 ".hypothesis", "flight-results", "results", "tests")
 BOUNDARY_TOLERANCE_M = 9.05

@@ -149,6 +149,14 @@ class VehicleObserver:
         latency while TIMESYNC is unanswered."""
         return self.telemetry_age.age_bound_s(self.state.position_boot_s, now, self.state.state_timeout)
 
+    def clock_status(self) -> str:
+        """For the status line: how the telemetry's age is known (TIMESYNC answered, with the best round
+        trip, or the vehicle's time stamps only)."""
+        age = self.telemetry_age
+        if age.measured and age.best_rtt_s is not None:
+            return f"vehicle clock by TIMESYNC, rtt {age.best_rtt_s * 1000:.1f} ms"
+        return "vehicle clock by time stamps only"
+
     def _track_clock(self, now: float) -> None:
         """Feed the newest position's (stamp, arrival) to `telemetry_age`; a TIMESYNC request every
         TIMESYNC_PERIOD_S once the vehicle is known."""
