@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from importlib import resources
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
@@ -32,7 +32,7 @@ from gateway.logfiles import LogSettings
 from gateway.mavlink.signing import SigningSettings
 from gateway.params import RELAX_MODES, check_config, check_ranges
 from gateway.mavlink.vehicle_peer import LinkSettings
-from gateway.safety.config import ConfigError, SafetyConfig
+from gateway.safety.config import ConfigError, SafetyConfig, section_fields
 from gateway.textfile import read_text_file
 from gateway.vehicle.streams import SAMPLES_PER_STATE_TIMEOUT, needed_rate_hz
 
@@ -137,13 +137,7 @@ class GatewaySettings:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "GatewaySettings":
         """Build from a mapping (the YAML section); unknown keys and bad values raise ConfigError."""
-        if not isinstance(data, Mapping):
-            raise ConfigError("gateway", "must be a mapping")
-        known = {f.name for f in fields(cls)}
-        for key in data:
-            if key not in known:
-                raise ConfigError(f"gateway.{key}", f"unknown key (known: {', '.join(sorted(known))})")
-        return cls(**data)
+        return cls(**section_fields(cls, "gateway", data))
 
     def replace(self, **changes: Any) -> "GatewaySettings":
         """A copy with `changes` applied, validated."""
@@ -170,13 +164,7 @@ class ParamSettings:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "ParamSettings":
         """Build from the YAML section; unknown keys and bad values raise ConfigError."""
-        if not isinstance(data, Mapping):
-            raise ConfigError("params", "must be a mapping")
-        known = {f.name for f in fields(cls)}
-        for key in data:
-            if key not in known:
-                raise ConfigError(f"params.{key}", f"unknown key (known: {', '.join(sorted(known))})")
-        return cls(**data)
+        return cls(**section_fields(cls, "params", data))
 
 
 @dataclass(frozen=True)

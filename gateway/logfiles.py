@@ -24,11 +24,11 @@ import os
 import re
 import threading
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from gateway.safety.config import ConfigError
+from gateway.safety.config import ConfigError, section_fields
 
 MB = 1_000_000
 FREE_CHECK_PERIOD_S = 1.0
@@ -58,14 +58,7 @@ class LogSettings:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "LogSettings":
         """Build from the YAML section; unknown keys and bad values raise ConfigError."""
-        data = {} if data is None else data
-        if not isinstance(data, Mapping):
-            raise ConfigError("logs", "must be a mapping")
-        known = {f.name for f in fields(cls)}
-        for key in data:
-            if key not in known:
-                raise ConfigError(f"logs.{key}", f"unknown key (known: {', '.join(sorted(known))})")
-        return cls(**data)
+        return cls(**section_fields(cls, "logs", data))
 
 
 class LogControl:

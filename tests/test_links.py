@@ -139,15 +139,16 @@ def test_udp_arrival_time_is_when_the_datagram_arrived_not_when_it_was_read(stam
         if stamped:
             assert link.stamp_arrivals()
         sent_t = time.monotonic()
-        s.sendto(hb(), link.local_address)
+        s.sendto(hb(), link.local_address)                  # loopback: in the socket when sendto returns
         s.sendto(hb(seq=1), link.local_address)
-        wait_until(lambda: time.monotonic() - sent_t > 0.3, 5, what="the datagrams to wait in the backlog")
+        sent_by = time.monotonic()
+        wait_until(lambda: time.monotonic() - sent_by > 0.3, 5, what="the datagrams to wait in the backlog")
         read_t = time.monotonic()
         select.select([link.fileno()], [], [], 5)
         arrivals = [link.arrival_t for _peer, _raws in link.read_raw()]
         assert len(arrivals) == 2
         if stamped:
-            assert all(sent_t - 0.01 <= t < sent_t + 0.1 for t in arrivals), (sent_t, arrivals)
+            assert all(sent_t - 0.005 <= t <= sent_by + 0.005 for t in arrivals), (sent_t, sent_by, arrivals)
         else:
             assert all(t >= read_t for t in arrivals)
     finally:

@@ -62,7 +62,7 @@ from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping
 from gateway.mavlink import messages
 from gateway.mavlink.frames import (HEADER_LEN_V2, IFLAG_SIGNED, MESSAGES, SIGNATURE_LEN, STX_V2,
                                     x25_crc)
-from gateway.safety.config import ConfigError
+from gateway.safety.config import ConfigError, section_fields
 
 if TYPE_CHECKING:
     from gateway.mavlink.links import Link
@@ -521,14 +521,7 @@ class SigningSettings:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "SigningSettings":
         """Build from the YAML section; unknown keys and bad values raise ConfigError."""
-        data = {} if data is None else data
-        if not isinstance(data, Mapping):
-            raise ConfigError(_SECTION, "must be a mapping")
-        known = ("gcs", "keys", "passphrases")
-        for k in data:
-            if k not in known:
-                raise ConfigError(f"{_SECTION}.{k}", f"unknown key (known: {', '.join(known)})")
-        return cls(**data)
+        return cls(**section_fields(cls, _SECTION, data))
 
     def key(self, link_name: str) -> bytes | None:
         """The key of a link by its name ("gcsN" falls back to "gcs"), or None. Raises ConfigError."""

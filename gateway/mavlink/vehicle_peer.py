@@ -29,13 +29,13 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 from gateway.mavlink import messages
 from gateway.mavlink.frames import STX_V2, FrameHeader
 from gateway.mavlink.links import DEFAULT_MAX_PEERS, DEFAULT_PEER_IDLE_S, Link, LinkError, Peer, UdpLink, parse_url
-from gateway.safety.config import ConfigError
+from gateway.safety.config import ConfigError, section_fields
 from gateway.vehicle.state import is_vehicle_autopilot
 
 log = logging.getLogger("gateway.mavlink.vehicle_peer")
@@ -105,14 +105,7 @@ class LinkSettings:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "LinkSettings":
         """Build from the YAML section; unknown keys and bad values raise ConfigError."""
-        data = {} if data is None else data
-        if not isinstance(data, Mapping):
-            raise ConfigError("links", "must be a mapping")
-        known = {f.name for f in fields(cls)}
-        for key in data:
-            if key not in known:
-                raise ConfigError(f"links.{key}", f"unknown key (known: {', '.join(sorted(known))})")
-        return cls(**data)
+        return cls(**section_fields(cls, "links", data))
 
     @property
     def vehicle_address(self) -> tuple[str, int] | None:

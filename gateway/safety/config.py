@@ -29,6 +29,20 @@ class ConfigError(ValueError):
         self.reason = reason
 
 
+def section_fields(cls: type, name: str, data: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The keyword arguments of dataclass `cls` from the parsed YAML section `name` (None, an empty section:
+    none); ConfigError naming the section if it is not a mapping, or `name.key` for a key `cls` lacks."""
+    if data is None:
+        return {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(name, f"must be a mapping, not {type(data).__name__}")
+    known = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in known:
+            raise ConfigError(f"{name}.{key}", f"unknown key (known: {', '.join(sorted(known))})")
+    return dict(data)
+
+
 @dataclass(frozen=True)
 class SafetyConfig:
     """Altitude safety settings (heights positive up, metres above home; accelerations m/s^2).
@@ -74,16 +88,9 @@ class SafetyConfig:
 
         `None` (an empty `safety:` section) gives the defaults. Errors name `f"{prefix}.{key}"`.
         """
-        if data is None:
-            data = {}
-        if not isinstance(data, Mapping):
-            raise ConfigError(prefix, f"must be a mapping, not {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        for key in data:
-            if key not in known:
-                raise ConfigError(f"{prefix}.{key}", f"unknown key (known: {', '.join(sorted(known))})")
+        kwargs = section_fields(cls, prefix, data)
         try:
-            return cls(**dict(data))
+            return cls(**kwargs)
         except ConfigError as exc:
             raise _with_prefix(exc, prefix) from None
 
