@@ -129,6 +129,7 @@ class Gateway:
                                         self.thrust_report, self.mission, clock, self._update_log_context)
         self.guard.climb_map = self.observer.climb_map(config)
         self.guard.state_age = self.observer.state_age
+        self.guard.measured_latency = self.observer.command_latency
         self.own_requests = OwnRequests(router, self.component, self.params, self.state, self._record_consumed)
         self.runner.install([self.guard, self.position, self.commands, self.mission, self.mode,
                              self.vehicle_param, self.manual, self.rate_guard, FtpGuard()])

@@ -81,4 +81,6 @@ def test_the_prediction_judges_a_climb_against_where_the_old_telemetry_says_it_i
         thrust[prediction] = decode(router.gcs_frame(sat(0.6))).thrust
         assert gw.counters.fallbacks == 0
         assert "vehicle clock by TIMESYNC, rtt 150.0 ms" in gw.status_line()
+        period = 1.0 / gw.config.gateway.filter_rate_hz                 # the measured command-path bound:
+        assert gw.observer.command_latency() == pytest.approx(0.075 + period)   # one way + one period
     assert thrust[True] < thrust[False] < 0.6

@@ -260,6 +260,7 @@ class ThrustGuard:
         self._brake_thrust = BrakingFallback()                      # one per reading: commands in its units
         self._brake_climb = BrakingFallback()
         self.state_age: Callable[[float], float | None] = lambda now: 0.0   # the position's age bound (the app sets it)
+        self.measured_latency: Callable[[], float] = lambda: 0.0   # the command path's, s (the app sets it)
         self._commands = CommandWindow()                            # thrust sent: what may still act (prediction)
 
     def bind(self, held: HeldSetpoint) -> None:
@@ -309,14 +310,19 @@ class ThrustGuard:
 
     def _prediction(self, now: float) -> tuple[float, PriorCommand | None]:
         """(state age s, the thrust commands that may act over the horizon) for the filter: (0, None) unless
-        `latency_prediction`; ValueError while the telemetry's age is not known yet (the fallback then)."""
+        `latency_prediction`; ValueError while the telemetry's age is not known yet (the fallback then).
+
+        The command path's latency bound is the configured `command_latency_s` or, when larger, the measured
+        one (`measured_latency()`: half the best TIMESYNC round trip and one filter period); the filter
+        predicts over `state_age + command_latency_s`, so the excess is handed to it as age."""
         c = self.filter.config
         if not c.latency_prediction:
             return 0.0, None
         age = self.state_age(now)
         if age is None or not math.isfinite(age):
             raise AgeUnknown("telemetry age unknown")
-        return age, self._commands.prior(now, age, c.command_latency_s)
+        latency = max(c.command_latency_s, self.measured_latency())
+        return age + latency - c.command_latency_s, self._commands.prior(now, age, latency)
 
     def _limit(self, vs: VerticalState, nominal: float, now: float) -> FilterResult:
         """The barrier applied to `nominal` at `vs` at `now` (ValueError on non-finite input); under `both`

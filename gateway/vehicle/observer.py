@@ -149,6 +149,14 @@ class VehicleObserver:
         latency while TIMESYNC is unanswered."""
         return self.telemetry_age.age_bound_s(self.state.position_boot_s, now, self.state.state_timeout)
 
+    def command_latency(self) -> float:
+        """A measured bound on the command path's latency, s: half the best TIMESYNC round trip (one way)
+        plus one filter period (a command is held that long); 0 until TIMESYNC is answered."""
+        rtt = self.telemetry_age.best_rtt_s
+        if rtt is None:
+            return 0.0
+        return 0.5 * rtt + 1.0 / self.config().gateway.filter_rate_hz
+
     def clock_status(self) -> str:
         """For the status line: how the telemetry's age is known (TIMESYNC answered, with the best round
         trip, or the vehicle's time stamps only)."""
