@@ -51,8 +51,8 @@ through call_soon, which is thread-safe; stop() is safe from any thread and from
 from __future__ import annotations
 
 import gc
-import math
 import logging
+import math
 import os
 import selectors
 import threading
