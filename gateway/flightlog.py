@@ -11,7 +11,7 @@ thread drains and writes it every `flush_interval` s, and `close()` writes the r
     active     1 if the sent thrust differs from the nominal
     infeasible 1 if the constraints could not all hold
     fallback   1 if the fail-safe replaced the command
-    reemitted  1 for a re-emitter decision, 0 for an arriving command
+    reemitted  1 for a decision of the held-setpoint service, 0 for an arriving command
     reason     why ('' for plain filtering)
     hover      hover thrust the filter used (normalised)
     hover_est  the online hover-thrust estimate (nan until one; see gateway.vehicle.hover)

@@ -199,7 +199,7 @@ class Decision:
 
     filtered: the thrust sent (or, in monitor-only mode, that would have been sent).
     active: the filter changed the command; fallback: the fail-safe replaced it; reason: why (or '').
-    reemitted: made by the re-emitter rather than for an arriving command.
+    reemitted: made by the held-setpoint service (gateway.guards.held) rather than for an arriving command.
     hover: the hover thrust the guard used (normalised).
     braking: the braking fallback (`fallback: brake`, thrust reading) is still stopping the worst-case climb:
     the hold request waits until it has stopped, since the vehicle's own hold brakes more gently (PX4's
