@@ -287,6 +287,24 @@ def test_a_silent_client_during_a_stale_fast_climb_gets_no_hold_request_until_th
     assert first >= 0.8 * 8.0 / GRAVITY_MPS2                # 8 m/s braked at about g takes ~0.8 s
 
 
+def test_a_braking_decision_defers_the_hold_request_only_while_it_is_current() -> None:
+    """Once the thrust decisions stop (the client went on with other setpoints), an old braking decision
+    must not keep the held-setpoint service's hold request back."""
+    from gateway.guards.attitude import Decision
+    gw, router, clock = make()
+    telemetry(router, z=-5.0)
+    gw.thrust_report.on_decision(Decision(clock.t, -5.0, -3.0, 1.0, 0.5, 0.0, True, False, False, "", True, 0.4,
+                                          True))
+
+    def holds() -> int:
+        return sum(decode(f).get_type() == "COMMAND_LONG" and decode(f).command == mavlink.MAV_CMD_DO_SET_MODE
+                   for f in router.to_vehicle)
+    gw.thrust_report.request_hold(clock.t + 0.1)
+    assert holds() == 0
+    gw.thrust_report.request_hold(clock.t + 0.5)
+    assert holds() == 1
+
+
 def test_invalid_command_is_replaced_and_counted() -> None:
     gw, router, clock = make()
     telemetry(router, z=-2.0)

@@ -23,6 +23,7 @@ from gateway.mavlink import messages
 from gateway.vehicle.state import VehicleState
 
 HOLD_REQUEST_INTERVAL_S = 1.0
+BRAKING_CURRENT_S = 0.2      # a braking decision older than this no longer defers the hold request
 
 
 @dataclass
@@ -58,7 +59,7 @@ class ThrustReport:
         self._intervening = False
         self._last_active_t = -math.inf
         self._last_hold_request_t = -math.inf
-        self._braking = False                         # the last decision: the braking fallback still stops a climb
+        self._braking_t = -math.inf                   # the last decision that said the brake still stops a climb
 
     def _prefix(self) -> str:
         return "monitor: " if self.monitor_only() else ""
@@ -66,7 +67,7 @@ class ThrustReport:
     def on_decision(self, d: Decision) -> None:
         c = self.counters
         c.decisions += 1
-        self._braking = d.braking
+        self._braking_t = d.t if d.braking else -math.inf
         if d.fallback:
             c.fallbacks += 1
             if d.reason.startswith("invalid"):
@@ -101,8 +102,10 @@ class ThrustReport:
         """Ask the vehicle for its hold mode (PX4 AUTO.LOITER, ArduPilot BRAKE) while it is under external
         control, at most once per HOLD_REQUEST_INTERVAL_S; also the held setpoint's request once the client
         went silent (gateway.guards.held). Not while the braking fallback still stops a worst-case climb
-        (`Decision.braking`): the vehicle's own hold brakes more gently than thrust_min."""
-        if self.monitor_only() or self._braking:
+        (`Decision.braking`, of the last BRAKING_CURRENT_S: the vehicle's own hold brakes more gently than
+        thrust_min); a braking decision older than that (the client went on with other setpoints, which the
+        held-setpoint service keeps judging) defers nothing."""
+        if self.monitor_only() or now - self._braking_t < BRAKING_CURRENT_S:
             return
         hb = self.state.heartbeat
         if (hb is None or not self.state.external_control
