@@ -71,7 +71,9 @@ class StatusLine:
             self._prev[link.name] = counts
             parts.append(f"{link.name} in {f_in / dt:.0f}/s out {f_out / dt:.0f}/s {b_in / dt / 1e3:.1f}/"
                          f"{b_out / dt / 1e3:.1f} kB/s, malformed {c.malformed}, lost {c.dropped - c.no_peer}, "
-                         f"sent to no peer {c.no_peer}")
+                         f"sent to no peer {c.no_peer}"
+                         + (f", clock steps {c.clock_steps}, unstamped {c.unstamped}"
+                            if c.clock_steps or c.unstamped else ""))
         r = self.router
         parts.append(f"router guard errors {r.guard_errors}, guard drops {r.guard_drops}, unroutable {r.unroutable}")
         est = self.hover.estimate

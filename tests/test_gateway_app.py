@@ -17,6 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from gateway.mavlink import frames  # noqa: E402
+from gateway.mavlink.links import LinkCounters  # noqa: E402
 from gateway.app import HOUSEKEEPING_PERIOD_S, Gateway  # noqa: E402
 from gateway.safety.barriers import GRAVITY_MPS2  # noqa: E402
 from gateway.component import Component  # noqa: E402
@@ -29,8 +30,7 @@ GCS = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
 class FakeLink:
     def __init__(self, name: str) -> None:
         self.name = name
-        self.counters = type("C", (), {"frames_in": 0, "frames_out": 0, "bytes_in": 0, "bytes_out": 0,
-                                       "malformed": 0, "dropped": 0, "no_peer": 0})()
+        self.counters = LinkCounters()
         self.sent: list[bytes] = []
 
     def read_raw(self):  # noqa: ANN201  (the Link interface, as the tlog tap wraps it)

@@ -156,6 +156,32 @@ def test_udp_arrival_time_is_when_the_datagram_arrived_not_when_it_was_read(stam
         s.close()
 
 
+@pytest.mark.parametrize("step_s", [-5.0, 5.0])
+def test_udp_arrival_time_survives_a_wall_clock_step(step_s: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Kernel receive times are wall-clock times: when the wall clock was stepped after the link took its
+    offset (NTP at boot, a restored VM), the offset is taken again and the arrival stays when it was."""
+    link = open_link("udpin:127.0.0.1:0", "vehicle")
+    s = udp_sock()
+    try:
+        real_time = time.time
+        monkeypatch.setattr(time, "time", lambda: real_time() - step_s)   # the offset taken before the step
+        assert link.stamp_arrivals()
+        monkeypatch.setattr(time, "time", real_time)                      # the step
+        sent_t = time.monotonic()
+        s.sendto(hb(), link.local_address)
+        s.sendto(hb(seq=1), link.local_address)
+        sent_by = time.monotonic()
+        wait_until(lambda: time.monotonic() - sent_by > 0.2, 5, what="the datagrams to wait in the backlog")
+        select.select([link.fileno()], [], [], 5)
+        arrivals = [link.arrival_t for _peer, _raws in link.read_raw()]
+        assert len(arrivals) == 2
+        assert all(sent_t - 0.005 <= t <= sent_by + 0.005 for t in arrivals), (sent_t, sent_by, arrivals)
+        assert link.counters.clock_steps == 1 and link.counters.unstamped == 0
+    finally:
+        link.close()
+        s.close()
+
+
 def test_udpin_garbage_counted_and_not_a_peer() -> None:
     link = open_link("udpin:127.0.0.1:0")
     s = udp_sock()

@@ -54,6 +54,8 @@ RECONNECT_MAX_S = 5.0
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)   # Linux's value; Python does not export it
 _TIMESPEC = struct.Struct("@qq")                           # struct timespec: tv_sec, tv_nsec
 _TIMESTAMP_SPACE = socket.CMSG_SPACE(_TIMESPEC.size)
+_CLOCK_STEP_S = 0.002   # a kernel timestamp this far outside its possible window: the wall clock was stepped
+_PROBE_GAP_S = 0.002    # kernel_stamps_arrivals: the time between its two datagrams
 DEFAULT_PEER_IDLE_S = 10.0  # a udpin peer silent this long is forgotten (GCSs send a HEARTBEAT every second)
 DEFAULT_MAX_PEERS = 16      # peers per multi-peer link; a new one beyond this replaces the longest idle
 
@@ -143,6 +145,8 @@ class LinkCounters:
     rate_limited: int = 0    # frames dropped by their peer's rate limit
     peers_expired: int = 0   # UDP peers forgotten after peer_idle_s without a datagram
     peers_evicted: int = 0   # peers dropped to make room for a new one (max_peers)
+    clock_steps: int = 0     # stamped UDP links: wall-clock steps seen in kernel receive times (offset retaken)
+    unstamped: int = 0       # stamped UDP links: datagrams the kernel gave no receive time (read time used)
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -204,6 +208,46 @@ def wall_clock_offset(tries: int = 5) -> float:
         b = time.monotonic()
         best = min(best, (b - a, wall - (a + b) / 2))
     return best[1]
+
+
+def kernel_stamps_arrivals(timeout_s: float = 1.0) -> bool:
+    """Whether the kernel stamps a datagram when it arrives (SO_TIMESTAMPNS), tried on a loopback socket.
+
+    Linux turns receive timestamps on for the whole system only some time after the first socket asks
+    for them; until then, and on kernels that never do, a datagram is stamped when it is read, which
+    would make a backlog look fresh. Waits (up to `timeout_s`) until two datagrams sent `_PROBE_GAP_S`
+    apart and read back to back are stamped that far apart (differences only: any wall-clock step cancels)."""
+    try:
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    except OSError:
+        return False
+    try:
+        probe.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        probe.bind(("127.0.0.1", 0))
+        probe.settimeout(timeout_s)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            probe.sendto(b"a", probe.getsockname())
+            time.sleep(_PROBE_GAP_S)
+            probe.sendto(b"b", probe.getsockname())
+            first = _stamp_of(probe.recvmsg(16, _TIMESTAMP_SPACE)[1])
+            second = _stamp_of(probe.recvmsg(16, _TIMESTAMP_SPACE)[1])
+            if first is not None and second is not None and second - first >= _PROBE_GAP_S / 2:
+                return True
+    except OSError:
+        return False
+    finally:
+        probe.close()
+    return False
+
+
+def _stamp_of(ancillary: list[tuple[int, int, bytes]]) -> float | None:
+    """The SO_TIMESTAMPNS receive time (s, CLOCK_REALTIME) in a recvmsg's ancillary data, else None."""
+    for level, kind, raw in ancillary:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(raw)
+            return sec + nsec * 1e-9
+    return None
 
 
 def _resolve(host: str, port: int, socktype: int, spec: LinkSpec) -> tuple[int, tuple]:
@@ -396,6 +440,7 @@ class UdpLink(Link):
         self._read_t = -math.inf                      # monotonic s of the current read_raw call
         self._stamped = False                         # arrival_t from the kernel's receive time
         self._wall_offset = 0.0                       # time.time() - time.monotonic(), s (stamped arrivals)
+        self._drained_t = -math.inf                   # monotonic s: start of the last read that emptied the socket
         self._splitter = FrameSplitter(stream=False)
         self._peers: dict[object, Peer] = {}
         self._fixed: Peer | None = None
@@ -417,22 +462,36 @@ class UdpLink(Link):
         """Take each datagram's arrival time from the kernel (SO_TIMESTAMPNS, Linux) instead of the read
         time, so that datagrams that waited in the socket's backlog are known for as old as they are.
         Return False where the OS does not offer it (the read time is used)."""
-        if not sys.platform.startswith("linux"):
+        if not sys.platform.startswith("linux") or not kernel_stamps_arrivals():
             return False
         self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
         self._wall_offset = wall_clock_offset()
+        self._drained_t = time.monotonic()            # nothing in the socket arrived stamped before this
         self._stamped = True
         self._recv = self._recv_stamped
         return True
 
     def _recv_stamped(self, bufsize: int) -> tuple[bytes, object]:
-        """recvfrom that also sets `arrival_t` from the kernel's receive time (CLOCK_REALTIME, mapped to
-        the monotonic clock with the offset `tick` keeps; never later than the read time)."""
+        """recvfrom that also sets `arrival_t` from the kernel's receive time (CLOCK_REALTIME, mapped to the
+        monotonic clock with the offset `tick` keeps).
+
+        The datagram arrived after the last read that emptied the socket and before this read began: a
+        mapped time outside that window means the wall clock was stepped (NTP at boot, a restored VM), so
+        the offset is taken again (counted in `clock_steps`) and the time kept inside the window. A
+        datagram the kernel did not stamp gets the read time (counted in `unstamped`)."""
         data, ancillary, _flags, addr = self.sock.recvmsg(bufsize, _TIMESTAMP_SPACE)
-        for level, kind, raw in ancillary:
-            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= _TIMESPEC.size:
-                sec, nsec = _TIMESPEC.unpack_from(raw)
-                self.arrival_t = min(self._read_t, sec + nsec * 1e-9 - self._wall_offset)
+        wall = _stamp_of(ancillary)
+        if wall is not None:
+            earliest, latest = self._drained_t, self._read_t
+            t = wall - self._wall_offset
+            if not earliest - _CLOCK_STEP_S <= t <= latest + _CLOCK_STEP_S:
+                self.counters.clock_steps += 1
+                self._wall_offset = wall_clock_offset()
+                t = wall - self._wall_offset
+            self.arrival_t = min(max(t, earliest), latest)
+            return data, addr
+        self.counters.unstamped += 1
+        self.arrival_t = self._read_t
         return data, addr
 
     def read_raw(self) -> Iterator[RawBatch]:
@@ -451,6 +510,7 @@ class UdpLink(Link):
                 try:
                     data, addr = recv(65536)
                 except (BlockingIOError, InterruptedError):
+                    self._drained_t = now
                     break
                 except OSError:  # e.g. ICMP port unreachable reported on the socket: nothing to read
                     continue
