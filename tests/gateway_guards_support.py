@@ -24,6 +24,7 @@ from gateway.guards.runner import GuardRunner, RunnerSettings  # noqa: E402
 from gateway.guards.manual import ManualGuard  # noqa: E402
 from gateway.guards.vehicle_params import VehicleParamGuard  # noqa: E402
 from gateway.mavlink import frames  # noqa: E402
+from gateway.mavlink.links import LinkCounters  # noqa: E402
 from gateway.safety.altitude_filter import AltitudeFilter  # noqa: E402
 from gateway.safety.config import SafetyConfig  # noqa: E402
 from gateway.vehicle.profile import VehicleProfile  # noqa: E402
@@ -175,8 +176,7 @@ def isclose32(a: float, b: float) -> bool:
 class FakeLink:
     def __init__(self, name: str = "gcs") -> None:
         self.name = name
-        self.counters = type("C", (), {"frames_in": 0, "frames_out": 0, "bytes_in": 0, "bytes_out": 0,
-                                       "malformed": 0, "dropped": 0, "no_peer": 0})()
+        self.counters = LinkCounters()
 
 
 @dataclass
