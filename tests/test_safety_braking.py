@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gateway.safety.barriers import GRAVITY_MPS2 as G
-from gateway.safety.braking import Bound, BrakingFallback, ClimbRateBraking, ThrustBraking, stop_height
+from gateway.safety.braking import (Bound, BrakingFallback, ClimbRateBraking, ThrustBraking, carry_bound,
+                                    stop_height)
 
 BOUNDARY = 9.0
 HOVER = 0.4
@@ -91,6 +92,46 @@ def test_a_command_that_may_act_early_is_judged_as_if_it_did() -> None:
     f.command(m, 5.0, 2.0, 0.0, 0.0)                      # the worst case climbs: brake
     later = f.command(m, 5.0, 2.0, 0.0, 0.5)
     assert later.bound.climb_mps <= 0.0 or later.value < HOVER
+
+
+def reference_bound(model: ThrustBraking | ClimbRateBraking, bound: Bound, t_from: float, t_to: float,
+                    sent: list[tuple[float, float | None]], latency_s: float) -> Bound:
+    """A2 read literally: cut the time at every send and every send + latency; in each piece, the command
+    that climbs most among those sent before it that were recent or still the last one sent before."""
+    cuts = sorted({t for ts, _ in sent for t in (ts, ts + latency_s) if t_from < t < t_to} | {t_to})
+    t = t_from
+    for end in cuts:
+        mid = 0.5 * (t + end)
+        acting = [value for k, (ts, value) in enumerate(sent) if ts <= mid and (
+            ts >= mid - latency_s or (sent[k + 1][0] if k + 1 < len(sent) else math.inf) > mid - latency_s)]
+        worst = None if None in acting else max(acting)  # type: ignore[type-var]
+        bound = model.advance(bound, worst, end - t)
+        t = end
+    return bound
+
+
+@settings(max_examples=300, deadline=None)
+@given(gaps=st.lists(st.floats(0.0, 0.08), min_size=1, max_size=60),
+       values=st.lists(st.floats(0.0, 1.0), min_size=60, max_size=60),
+       latency=st.sampled_from([0.0, 0.01, 0.05, 0.2]), unknown_first=st.booleans(),
+       climb_rate=st.booleans(), span=st.floats(0.0, 1.0))
+def test_the_carried_bound_is_a2_read_literally(gaps: list[float], values: list[float], latency: float,
+                                                 unknown_first: bool, climb_rate: bool, span: float) -> None:
+    """The one-sweep bound equals A2 evaluated piece by piece, for bursts, repeats and long gaps."""
+    model: ThrustBraking | ClimbRateBraking = (ClimbRateBraking(BOUNDARY, 2.5, 1.5, 2.0) if climb_rate
+                                               else ThrustBraking(BOUNDARY, HOVER))
+    scale = 2.5 if climb_rate else 1.0
+    sent: list[tuple[float, float | None]] = [(-math.inf, None)] if unknown_first else []
+    t = 0.0
+    for gap, value in zip(gaps, values):
+        sent.append((t, round(value * 4) / 4 * scale))      # quarters: equal commands side by side too
+        t += gap
+    start = sent[0][0] if not unknown_first else 0.0
+    t_from, t_to = start, t + span
+    got = carry_bound(model, Bound(2.0, 1.0), t_from, t_to, sent, latency)
+    want = reference_bound(model, Bound(2.0, 1.0), t_from, t_to, sent, latency)
+    assert got.height_m == pytest.approx(want.height_m, rel=1e-9, abs=1e-9)
+    assert got.climb_mps == pytest.approx(want.climb_mps, rel=1e-9, abs=1e-9)
 
 
 @pytest.mark.parametrize("kwargs", [dict(hover_thrust=0.0), dict(hover_thrust=math.nan), dict(thrust_min=0.6,

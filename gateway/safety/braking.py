@@ -54,6 +54,7 @@ acceleration limit).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -104,6 +105,11 @@ def _finite(**values: float) -> None:
     for name, value in values.items():
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ValueError(f"{name} must be a finite number, not {value!r}")
+
+
+def _climbs_no_more(command: float | None, than: float | None) -> bool:
+    """Whether `command` climbs no more than `than` (None, the unknown command of A1, climbs most)."""
+    return than is None or (command is not None and command <= than)
 
 
 def stop_height(bound: Bound, decel_mps2: float) -> float:
@@ -200,6 +206,43 @@ class ClimbRateBraking:
         return -self.down_mps, True, stop
 
 
+def carry_bound(model: BrakingModel, bound: Bound, t_from: float, t_to: float,
+                sent: list[tuple[float, float | None]], latency_s: float) -> Bound:
+    """`bound` (at `t_from`) carried to `t_to` (s), at each instant under the command that climbs most
+    among those that may act then by A2; `sent` is (send time s, command or None: the unknown command of
+    A1, which climbs most), oldest first, the first sent no later than `t_from`.
+
+    The command sent at s_i may act from s_i until s_(i+1) + `latency_s` (the last one: from s_i on).
+    Both ends increase with i, so one sweep keeps the largest candidate (a sliding maximum), and each
+    stretch under one command is advanced in one step: O(len(sent))."""
+    n = len(sent)
+    inf = math.inf
+    high: deque[int] = deque()             # candidate indices, climbing most first
+    i = 0                                  # the next command to become a candidate
+    t = t_from
+    acting: float | None = None
+    stretch = 0.0                          # s under `acting`, not yet applied
+    while t < t_to:
+        while i < n and sent[i][0] <= t:
+            value = sent[i][1]
+            while high and _climbs_no_more(sent[high[-1]][1], value):
+                high.pop()
+            high.append(i)
+            i += 1
+        while high and high[0] + 1 < n and sent[high[0] + 1][0] + latency_s <= t:
+            high.popleft()
+        worst = sent[high[0]][1] if high else None
+        end = sent[high[0] + 1][0] + latency_s if high and high[0] + 1 < n else inf
+        nxt = min(sent[i][0] if i < n else inf, end, t_to)
+        if stretch > 0.0 and worst != acting:
+            bound = model.advance(bound, acting, stretch)
+            stretch = 0.0
+        acting = worst
+        stretch += nxt - t
+        t = nxt
+    return model.advance(bound, acting, stretch) if stretch > 0.0 else bound
+
+
 class BrakingFallback:
     """The fallback of one stale-state episode (see the module docstring): fed the last state and the
     time, it keeps the worst-case bound across calls and the commands it returned.
@@ -238,41 +281,18 @@ class BrakingFallback:
             self._origin, self._kind = origin, type(model)
             self._bound, self._bound_t = Bound(height_m, climb_mps), state_t_s
             self._sent = [(-math.inf, None)]
-        self._bound = self._advance(model, self._bound, self._bound_t, now_s, self._sent)
+        self._bound = carry_bound(model, self._bound, self._bound_t, now_s, self._sent, self.latency_s)
         self._bound_t = now_s
         self._forget_before(now_s - self.latency_s)
         acts_t = now_s + self.latency_s
         # The new command may act at once: judge it on the bound that lets it act from now on. A lower
         # bound never asks for a command that climbs more, so one refinement is safe.
-        first, _, _ = model.command(self._advance(model, self._bound, now_s, acts_t, self._sent))
-        bound = self._advance(model, self._bound, now_s, acts_t, self._sent + [(now_s, first)])
+        first, _, _ = model.command(carry_bound(model, self._bound, now_s, acts_t, self._sent, self.latency_s))
+        bound = carry_bound(model, self._bound, now_s, acts_t, self._sent + [(now_s, first)],
+                            self.latency_s)
         value, infeasible, stop = model.command(bound)
         self._sent.append((now_s, value))
         return BrakeCommand(value, infeasible, bound, stop, acts_t - state_t_s)
-
-    def _acting(self, t: float, sent: list[tuple[float, float | None]]) -> float | None:
-        """The command that climbs most among those that may act at `t` (None: the unknown one, A1)."""
-        worst: float | None = -math.inf
-        for i, (ts, value) in enumerate(sent):
-            if ts > t:
-                break
-            later = sent[i + 1][0] if i + 1 < len(sent) else math.inf
-            if ts >= t - self.latency_s or later > t - self.latency_s:   # recent, or the last before
-                if value is None:
-                    return None
-                worst = max(worst, value)  # type: ignore[type-var]
-        return worst
-
-    def _advance(self, model: BrakingModel, bound: Bound, t_from: float, t_to: float,
-                 sent: list[tuple[float, float | None]]) -> Bound:
-        """`bound` carried from `t_from` to `t_to` through the pieces where the acting set is constant."""
-        cuts = sorted({t for ts, _ in sent for t in (ts, ts + self.latency_s) if t_from < t < t_to})
-        t = t_from
-        for end in (*cuts, t_to):
-            if end > t:
-                bound = model.advance(bound, self._acting(0.5 * (t + end), sent), end - t)
-                t = end
-        return bound
 
     def _forget_before(self, t: float) -> None:
         """Drop the commands that can no longer act after `t` (all but the last one returned before it)."""
