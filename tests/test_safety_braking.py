@@ -333,3 +333,14 @@ def test_under_a_climb_rate_reading_the_hold_is_asked_for_at_once() -> None:
     d = judged(guard_with_state(-7.0, -2.5, semantics="climb_rate"), 1.0, 0.25)
     assert d.fallback and not d.braking
     assert judged(guard_with_state(-2.0, -7.0), 1.0, 0.25).braking
+
+
+def test_the_guard_brakes_for_the_measured_command_latency_when_it_is_the_slowest() -> None:
+    """A2 must hold on the real link: a TIMESYNC-measured latency above the configured one widens the
+    braking bound (lower thrust for the same stale climb)."""
+    configured = guard_with_state(-4.0, -2.0)
+    slow_link = guard_with_state(-4.0, -2.0)
+    slow_link.measured_latency = lambda: 0.3
+    a, b = judged(configured, 1.0, 0.3), judged(slow_link, 1.0, 0.3)
+    assert a.fallback and b.fallback and not a.infeasible
+    assert b.filtered < a.filtered

@@ -451,8 +451,9 @@ class ThrustGuard:
             return None
         c = self.filter.config
         boundary = -c.z_boundary_ned                    # m above home: ceiling - margin
-        for brake in (self._brake_thrust, self._brake_climb):       # the link allowance: at least the default
-            brake.latency_s = max(DEFAULT_LATENCY_S, c.command_latency_s)
+        latency = max(DEFAULT_LATENCY_S, c.command_latency_s, self.measured_latency())   # A2: the slowest
+        for brake in (self._brake_thrust, self._brake_climb):
+            brake.latency_s = latency
         answers = []
         stopping = False
         try:
