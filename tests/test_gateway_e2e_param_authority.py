@@ -34,6 +34,7 @@ sys.path.insert(0, str(REPO_ROOT / "tools"))
 import fly  # noqa: E402
 
 from gateway.params import PARAMS, spec_for  # noqa: E402
+from test_param_authority import ROOM  # noqa: E402  (one config with room to relax every parameter)
 
 pytestmark = pytest.mark.e2e
 
@@ -45,17 +46,13 @@ REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 KEY = bytes(range(32))
 PX4_TAKEOFF_MAIN, PX4_TAKEOFF_SUB = 4, 2
 
-#: A config with room to relax every parameter within its range (a floor, braking awareness, a robust margin,
-#: thrust limits inside 0..1, the hold fallback); the rest is the packaged default.
-ROOM = ("safety:\n  floor_height_m: 1.0\n  thrust_min: 0.1\n  thrust_max: 0.9\n  robust_delta_mps2: 1.0\n"
-        "  braking_aware: true\ngateway:\n  fallback: hold\n")
 #: One relaxing value per parameter, valid in sequence from ROOM (AG_BETA before AG_ALPHA keeps eq. 25).
 RELAXING = {
     "AG_CEIL_H": 20.0, "AG_MARGIN": 0.5, "AG_FLOOR_H": -1.0, "AG_FLOOR_MARGIN": 0.3, "AG_BARRIER": 1.0,
     "AG_BETA": 10.96, "AG_ALPHA": 30.02, "AG_ENABLE": 0.0, "AG_MONITOR": 1.0, "AG_FILT_RATE": 50.0,
     "AG_STATE_TOUT": 0.5, "AG_CMD_TOUT": 1.0, "AG_HOVER_THR": 0.5, "AG_THR_MIN": 0.2, "AG_THR_MAX": 1.0,
     "AG_POS_MARGIN": 0.25, "AG_VEL_GAMMA": 2.0, "AG_ROBUST_DELTA": 0.5, "AG_BRAKE_AWARE": 0.0,
-    "AG_BRAKE_ACCEL": 7.0, "AG_FALLBACK": 0.0,
+    "AG_BRAKE_ACCEL": 7.0, "AG_FALLBACK": 0.0, "AG_LAT_PRED": 0.0, "AG_CMD_LAT": 0.05,
 }
 
 

@@ -77,7 +77,7 @@ def h(tmp_path: Path) -> Harness:
 
 def test_table_names_fit_and_every_key_is_a_config_field() -> None:
     names = [p.name for p in PARAMS]
-    assert len(names) == len(set(names)) == 21
+    assert len(names) == len(set(names)) == 23
     cfg = GatewayConfig()
     for p in PARAMS:
         assert len(p.name) <= 16 and p.name.startswith("AG_")

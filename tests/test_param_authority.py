@@ -25,8 +25,10 @@ from gateway.params import (MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, MAV_PAR
 from gateway.safety.config import ConfigError
 
 SYSID, COMPID = 1, 191
+#: A config with room to relax every parameter within its range (a floor, braking awareness, a robust margin,
+#: thrust limits inside 0..1, latency awareness, the hold fallback); the rest is the packaged default.
 ROOM = ("safety:\n  floor_height_m: 1.0\n  thrust_min: 0.1\n  thrust_max: 0.9\n  robust_delta_mps2: 1.0\n"
-        "  braking_aware: true\ngateway:\n  fallback: hold\n")
+        "  braking_aware: true\n  latency_prediction: true\n  command_latency_s: 0.1\ngateway:\n  fallback: hold\n")
 #: From ROOM: a value that relaxes each parameter and one that tightens it (None: no direction tightens).
 RELAX_TIGHTEN = {
     "AG_CEIL_H": (20.0, 8.0), "AG_MARGIN": (0.5, 1.5), "AG_FLOOR_H": (-1.0, 2.0), "AG_FLOOR_MARGIN": (0.3, 0.7),
@@ -35,6 +37,7 @@ RELAX_TIGHTEN = {
     "AG_CMD_TOUT": (1.0, 0.3), "AG_HOVER_THR": (0.5, None), "AG_THR_MIN": (0.2, 0.05), "AG_THR_MAX": (1.0, 0.8),
     "AG_POS_MARGIN": (0.25, 0.75), "AG_VEL_GAMMA": (2.0, 0.5), "AG_ROBUST_DELTA": (0.5, 2.0),
     "AG_BRAKE_AWARE": (0.0, None), "AG_BRAKE_ACCEL": (7.0, 3.0), "AG_FALLBACK": (0.0, 2.0),
+    "AG_LAT_PRED": (0.0, None), "AG_CMD_LAT": (0.05, 0.2),
 }
 
 
