@@ -182,6 +182,29 @@ def test_udp_arrival_time_survives_a_wall_clock_step(step_s: float, monkeypatch:
         s.close()
 
 
+def test_a_datagram_that_arrives_while_a_read_goes_on_is_no_clock_step() -> None:
+    """The read is a generator (the router forwards each datagram before the next): one that arrives
+    meanwhile counts from the read's start, and is not taken for a wall-clock step."""
+    link = open_link("udpin:127.0.0.1:0", "vehicle")
+    s = udp_sock()
+    try:
+        assert link.stamp_arrivals()
+        s.sendto(hb(), link.local_address)
+        select.select([link.fileno()], [], [], 5)
+        before_read = time.monotonic()
+        reads = link.read_raw()
+        next(reads)
+        wait_until(lambda: time.monotonic() - before_read > 0.02, 5, what="the router busy with the first one")
+        sent_t = time.monotonic()
+        s.sendto(hb(seq=1), link.local_address)          # loopback: in the socket when sendto returns
+        next(reads)
+        assert before_read <= link.arrival_t <= sent_t - 0.015     # from the read's start, not its own arrival
+        assert link.counters.clock_steps == 0
+    finally:
+        link.close()
+        s.close()
+
+
 def test_udpin_garbage_counted_and_not_a_peer() -> None:
     link = open_link("udpin:127.0.0.1:0")
     s = udp_sock()

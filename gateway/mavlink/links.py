@@ -475,16 +475,19 @@ class UdpLink(Link):
         """recvfrom that also sets `arrival_t` from the kernel's receive time (CLOCK_REALTIME, mapped to the
         monotonic clock with the offset `tick` keeps).
 
-        The datagram arrived after the last read that emptied the socket and before this read began: a
-        mapped time outside that window means the wall clock was stepped (NTP at boot, a restored VM), so
-        the offset is taken again (counted in `clock_steps`) and the time kept inside the window. A
-        datagram the kernel did not stamp gets the read time (counted in `unstamped`)."""
+        The datagram arrived after the last read that emptied the socket and before now: a mapped time
+        outside that window means the wall clock was stepped (NTP at boot, a restored VM), so the offset is
+        taken again (counted in `clock_steps`). The arrival is then kept between that read and the start of
+        this one (one that came while this read goes on counts from its start: older, never newer, than
+        it is). A datagram the kernel did not stamp gets the read time (counted in `unstamped`)."""
         data, ancillary, _flags, addr = self.sock.recvmsg(bufsize, _TIMESTAMP_SPACE)
         wall = _stamp_of(ancillary)
         if wall is not None:
             earliest, latest = self._drained_t, self._read_t
             t = wall - self._wall_offset
-            if not earliest - _CLOCK_STEP_S <= t <= latest + _CLOCK_STEP_S:
+            stepped = t < earliest - _CLOCK_STEP_S or (t > latest + _CLOCK_STEP_S
+                                                       and t > time.monotonic() + _CLOCK_STEP_S)
+            if stepped:
                 self.counters.clock_steps += 1
                 self._wall_offset = wall_clock_offset()
                 t = wall - self._wall_offset
