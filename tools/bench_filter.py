@@ -7,6 +7,10 @@ Cases
 * osqp: the same with a floor as well, so the filter solves the QP (ceiling + floor + limits) in OSQP.
 * the QP kernels alone (`solve_closed_form`, `OsqpBoundsQP.solve`), and OSQP through the public
   Python wrapper (`OSQP.update` / `OSQP.solve`) for comparison.
+* the braking fallback (`BrakingFallback.command`): what replaces each command while the state is stale,
+  over a 1 s stale episode of a 2 m/s climb, commands at 100, 1000 and 2000 Hz (a client's rate or a
+  flood), with the default 50 ms link allowance and a 200 ms one (its work grows with the commands
+  inside the allowance).
 
 States come in two sequences: "flight" (consecutive 2 ms steps of a vertical flight that climbs into
 the ceiling and the floor in turn: what warm starts see in service) and "random" (independent random
@@ -33,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gateway.safety import barriers  # noqa: E402
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState, _row_bounds  # noqa: E402
+from gateway.safety.braking import BrakingFallback, ThrustBraking  # noqa: E402
 from gateway.safety.config import SafetyConfig  # noqa: E402
 from gateway.safety.qp import OsqpBoundsQP, solve_closed_form  # noqa: E402
 
@@ -132,9 +137,25 @@ def run(n: int, repeats: int) -> list[dict]:
         rows.append({"case": "kernel: OsqpBoundsQP.solve", "states": seq_name,
                      **_measure(qp.solve, kernel, repeats)})
         public = OsqpBoundsQP(lo, hi)
+        public.prepare()                                 # set up now: OSQP is imported lazily
         public._fast._ext = public._robust._ext = None  # force the public wrapper's update()/solve()
         rows.append({"case": "kernel: OSQP via the public update()/solve()", "states": seq_name,
                      **_measure(public.solve, kernel, repeats)})
+    rows.extend(braking_rows(repeats))
+    return rows
+
+
+def braking_rows(repeats: int) -> list[dict]:
+    """The braking fallback over one stale episode: the last state (5 m, climbing 2 m/s) at t = 0, commands
+    from the state timeout (0.2 s) for 1 s at each rate."""
+    model = ThrustBraking(boundary_height_m=9.0, hover_thrust=HOVER, thrust_min=0.05, thrust_max=0.95)
+    rows = []
+    for latency in (0.05, 0.2):
+        for rate in (100, 1000, 2000):
+            fallback = BrakingFallback(latency)
+            items = [(model, 5.0, 2.0, 0.0, 0.2 + k / rate) for k in range(rate)]
+            rows.append({"case": f"fallback: braking, {rate} Hz, allowance {latency * 1e3:.0f} ms", "states": "stale",
+                         **_measure(fallback.command, items, repeats)})
     return rows
 
 
