@@ -1,0 +1,22 @@
+"""Smoke test of tools/bench_filter.py: a tiny run must time every case (the closed form, OSQP set up
+lazily, the kernels, the braking fallback while stale) and write them as JSON. No timing is asserted."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_bench_filter_smoke(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, str(REPO / "tools" / "bench_filter.py"), "--n", "200", "--repeats", "1",
+                           "--json", str(out)], capture_output=True, text=True, timeout=180, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = json.loads(out.read_text())
+    cases = {(r["case"], r["states"]) for r in rows}
+    assert ("kernel: OSQP via the public update()/solve()", "random") in cases
+    assert ("fallback: braking, 2000 Hz, allowance 200 ms", "stale") in cases
+    assert len(cases) == len(rows) == 2 * 6 + 6
+    assert all(0 < r["p50_us"] <= r["p99_us"] and r["decisions_per_s"] > 0 for r in rows)
