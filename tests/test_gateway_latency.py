@@ -84,3 +84,16 @@ def test_the_prediction_judges_a_climb_against_where_the_old_telemetry_says_it_i
         period = 1.0 / gw.config.gateway.filter_rate_hz                 # the measured command-path bound:
         assert gw.observer.command_latency() == pytest.approx(0.075 + period)   # one way + one period
     assert thrust[True] < thrust[False] < 0.6
+
+
+def test_ag_lat_pred_turns_the_latency_aware_filter_on_live() -> None:
+    """AG_LAT_PRED 1 tightens (accepted from any link): the next command is judged latency-aware, so while
+    the telemetry's age is not known yet it gets the fallback."""
+    from test_gateway_app import gcs_msg
+    gw, router, clock = make(prediction=False)
+    climbing(router, clock, 10.0, z=-3.0, vz=0.0)
+    assert decode(router.gcs_frame(sat(0.4))).thrust == pytest.approx(0.4) and gw.counters.fallbacks == 0
+    assert router.gcs_frame(gcs_msg(GCS.param_set_encode(1, 191, b"AG_LAT_PRED", 1.0, 9))) is None
+    assert gw.filter.config.latency_prediction
+    router.gcs_frame(sat(0.4))
+    assert gw.counters.fallbacks == 1
