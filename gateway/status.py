@@ -72,6 +72,7 @@ class StatusLine:
             parts.append(f"{link.name} in {f_in / dt:.0f}/s out {f_out / dt:.0f}/s {b_in / dt / 1e3:.1f}/"
                          f"{b_out / dt / 1e3:.1f} kB/s, malformed {c.malformed}, lost {c.dropped - c.no_peer}, "
                          f"sent to no peer {c.no_peer}"
+                         + (f", full turns {c.full_turns}" if c.full_turns else "")
                          + (f", clock steps {c.clock_steps}, unstamped {c.unstamped}"
                             if c.clock_steps or c.unstamped else ""))
         r = self.router

@@ -55,11 +55,12 @@ def test_frames_with_no_gcs_to_go_to_are_not_lost() -> None:
     assert m is not None and tuple(map(int, m.groups())) == (50, 150, 0, 2, 5)
 
 
-def test_clock_steps_and_unstamped_datagrams_are_on_the_line_once_there_are_some() -> None:
+def test_full_turns_clock_steps_and_unstamped_datagrams_are_on_the_line_once_there_are_some() -> None:
     gw, router, _clock = make()
-    assert "clock steps" not in gw.status_line()
-    router.link.counters.clock_steps, router.link.counters.unstamped = 1, 3
-    assert "sent to no peer 0, clock steps 1, unstamped 3" in gw.status_line()
+    assert "full turns" not in gw.status_line() and "clock steps" not in gw.status_line()
+    c = router.link.counters
+    c.full_turns, c.clock_steps, c.unstamped = 4, 1, 3
+    assert "sent to no peer 0, full turns 4, clock steps 1, unstamped 3" in gw.status_line()
 
 
 def test_log_stopped_is_on_the_line(tmp_path: Path) -> None:

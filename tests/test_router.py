@@ -487,5 +487,7 @@ def test_a_giant_datagram_on_a_gcs_link_does_not_hold_up_the_vehicle_link() -> N
                                     wait_until(lambda: select.select([h.vehicle_link.fileno()], [], [], 0)[0], 5)))
         wait_until(lambda: order.count("gcs") == 1000 and "vehicle" in order, 10, what="every frame handled")
         assert FRAMES_PER_TURN <= 64 and order.index("vehicle") <= FRAMES_PER_TURN     # 1,000 without fairness
+        assert h.gcs_links[0].counters.full_turns == 1000 // FRAMES_PER_TURN          # counted: on the status line
+        assert h.vehicle_link.counters.full_turns == 0
     finally:
         h.close()

@@ -145,6 +145,7 @@ class LinkCounters:
     rate_limited: int = 0    # frames dropped by their peer's rate limit
     peers_expired: int = 0   # UDP peers forgotten after peer_idle_s without a datagram
     peers_evicted: int = 0   # peers dropped to make room for a new one (max_peers)
+    full_turns: int = 0      # router loop turns in which the link used its whole frame budget (the rest waited)
     clock_steps: int = 0     # stamped UDP links: wall-clock steps seen in kernel receive times (offset retaken)
     unstamped: int = 0       # stamped UDP links: datagrams the kernel gave no receive time (read time used)
 

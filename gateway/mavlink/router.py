@@ -377,6 +377,7 @@ class Router:
         router = self
 
         backlog: deque[tuple[Peer, list]] = deque()      # frames read but not yet handled (fair reading)
+        counters = link.counters
 
         def pump() -> None:
             budget = FRAMES_PER_TURN
@@ -402,6 +403,8 @@ class Router:
                             break
                 finally:
                     batches.close()
+            if budget <= 0:
+                counters.full_turns += 1
             if backlog:
                 router._backlogged[id(link)] = pump
             else:
