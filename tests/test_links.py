@@ -182,6 +182,19 @@ def test_udp_arrival_time_survives_a_wall_clock_step(step_s: float, monkeypatch:
         s.close()
 
 
+def test_a_kernel_that_stamps_at_read_time_is_not_trusted(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where the probe finds datagrams stamped when read (timestamps not on yet, or never), the link says so
+    and ages from the read time, with the socket option off again."""
+    from gateway.mavlink import links
+    monkeypatch.setattr(links, "kernel_stamps_arrivals", lambda: False)
+    link = open_link("udpin:127.0.0.1:0", "vehicle")
+    try:
+        assert not link.stamp_arrivals()
+        assert link.sock.getsockopt(socket.SOL_SOCKET, getattr(socket, "SO_TIMESTAMPNS", 35)) == 0
+    finally:
+        link.close()
+
+
 def test_a_datagram_that_arrives_while_a_read_goes_on_is_no_clock_step() -> None:
     """The read is a generator (the router forwards each datagram before the next): one that arrives
     meanwhile counts from the read's start, and is not taken for a wall-clock step."""

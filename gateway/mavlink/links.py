@@ -215,7 +215,8 @@ def kernel_stamps_arrivals(timeout_s: float = 1.0) -> bool:
     """Whether the kernel stamps a datagram when it arrives (SO_TIMESTAMPNS), tried on a loopback socket.
 
     Linux turns receive timestamps on for the whole system only some time after the first socket asks
-    for them; until then, and on kernels that never do, a datagram is stamped when it is read, which
+    for them (and off again some time after the last one stops: ask on the socket that needs them before
+    probing); until then, and on kernels that never do, a datagram is stamped when it is read, which
     would make a backlog look fresh. Waits (up to `timeout_s`) until two datagrams sent `_PROBE_GAP_S`
     apart and read back to back are stamped that far apart (differences only: any wall-clock step cancels)."""
     try:
@@ -462,10 +463,14 @@ class UdpLink(Link):
     def stamp_arrivals(self) -> bool:
         """Take each datagram's arrival time from the kernel (SO_TIMESTAMPNS, Linux) instead of the read
         time, so that datagrams that waited in the socket's backlog are known for as old as they are.
-        Return False where the OS does not offer it (the read time is used)."""
-        if not sys.platform.startswith("linux") or not kernel_stamps_arrivals():
+        Return False where the OS does not offer it or stamps at read time (`kernel_stamps_arrivals`): the
+        read time is used."""
+        if not sys.platform.startswith("linux"):
             return False
-        self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)   # first: it keeps them on past the probe
+        if not kernel_stamps_arrivals():
+            self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 0)
+            return False
         self._wall_offset = wall_clock_offset()
         self._drained_t = time.monotonic()            # nothing in the socket arrived stamped before this
         self._stamped = True
