@@ -190,7 +190,7 @@ def test_a_kernel_that_stamps_at_read_time_is_not_trusted(monkeypatch: pytest.Mo
     link = open_link("udpin:127.0.0.1:0", "vehicle")
     try:
         assert not link.stamp_arrivals()
-        assert link.sock.getsockopt(socket.SOL_SOCKET, getattr(socket, "SO_TIMESTAMPNS", 35)) == 0
+        assert link.sock.getsockopt(socket.SOL_SOCKET, links._SO_TIMESTAMPNS) == 0
     finally:
         link.close()
 
