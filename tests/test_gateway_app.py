@@ -22,6 +22,7 @@ from gateway.app import HOUSEKEEPING_PERIOD_S, Gateway  # noqa: E402
 from gateway.safety.barriers import GRAVITY_MPS2  # noqa: E402
 from gateway.component import Component  # noqa: E402
 from gateway.config import GatewayConfig  # noqa: E402
+from gateway.params import PARAMS  # noqa: E402
 
 VEH = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
 GCS = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
@@ -424,7 +425,7 @@ def test_param_requests_for_the_gateway_are_answered_and_not_forwarded() -> None
     telemetry(router)
     assert router.gcs_frame(gcs_msg(GCS.param_request_list_encode(1, 191))) is None
     values = own(router, "PARAM_VALUE")
-    assert len(values) == values[0].param_count == 21 and values[0].get_srcSystem() == 1
+    assert len(values) == values[0].param_count == len(PARAMS) and values[0].get_srcSystem() == 1
     router.to_gcs.clear()
     frame = gcs_msg(GCS.param_request_read_encode(1, 0, b"AG_CEIL_H", -1))    # broadcast: answered + forwarded
     assert router.gcs_frame(frame) is frame

@@ -24,6 +24,8 @@ sys.path.insert(0, str(REPO_ROOT / "tools"))
 import fly  # noqa: E402
 import plot_flight  # noqa: E402
 
+from gateway.params import PARAMS  # noqa: E402
+
 pytestmark = pytest.mark.e2e
 
 NEW_CEILING_M = 8.0
@@ -59,8 +61,8 @@ def test_mavproxy_sets_the_gateways_parameters_live_and_they_persist(tmp_path: P
             mark = mp.send("vehicle 1:191")
             wait_until(lambda: mp.saw("Set vehicle 1:191", mark), 10, what="MAVProxy to target 1:191")
             mark = mp.send("param fetch")
-            wait_until(lambda: mp.saw("Received 23 parameters", mark), 8,
-                       what="the gateway's 23 parameters (FTP NAKed, no 9 s wait)")
+            wait_until(lambda: mp.saw(f"Received {len(PARAMS)} parameters", mark), 8,
+                       what=f"the gateway's {len(PARAMS)} parameters (FTP NAKed, no 9 s wait)")
             mark = mp.send(f"param set AG_CEIL_H {NEW_CEILING_M:g}")
             wait_until(lambda: mp.saw(f"AG_CEIL_H = {NEW_CEILING_M:g}", mark), 10, what="the ceiling set")
             mark = mp.send("param set AG_ALPHA 40")
