@@ -51,16 +51,16 @@ def climbing(router: FakeRouter, clock: Clock, boot_s: float, z: float = -8.5, v
     router.vehicle_frame(VEH.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_IN_AIR))
 
 
-def test_until_the_telemetry_has_an_age_a_latency_aware_gateway_falls_back() -> None:
+def test_the_first_command_is_judged_on_the_vehicles_own_time_stamps_at_once() -> None:
+    """No housekeeping tick needed: the newest position is the first clock sample, and without TIMESYNC
+    yet its age bound adds state_timeout, so a climb at 8.5 m is limited (not a fallback)."""
     gw, router, clock = make(prediction=True)
     climbing(router, clock, 10.0)
     out = decode(router.gcs_frame(sat(0.6)))
-    assert gw.counters.fallbacks == 1 and out.thrust < 0.6
-    router.tick(HOUSEKEEPING_PERIOD_S)                       # the sample reaches the age tracker
+    assert gw.counters.fallbacks == 0 and out.thrust < 0.6
+    router.tick(HOUSEKEEPING_PERIOD_S)
     sent = [decode(f) for f in router.to_vehicle if decode(f).get_type() == "TIMESYNC"]
     assert len(sent) == 1 and sent[0].tc1 == 0               # and the first TIMESYNC request went out
-    router.gcs_frame(sat(0.6))
-    assert gw.counters.fallbacks == 1                        # judged now
 
 
 def test_the_prediction_judges_a_climb_against_where_the_old_telemetry_says_it_is_now() -> None:
@@ -87,13 +87,27 @@ def test_the_prediction_judges_a_climb_against_where_the_old_telemetry_says_it_i
 
 
 def test_ag_lat_pred_turns_the_latency_aware_filter_on_live() -> None:
-    """AG_LAT_PRED 1 tightens (accepted from any link): the next command is judged latency-aware, so while
-    the telemetry's age is not known yet it gets the fallback."""
+    """AG_LAT_PRED 1 tightens (accepted from any link): the same command at the same state is judged
+    latency-aware at once, against where the climbing vehicle will be."""
     from test_gateway_app import gcs_msg
     gw, router, clock = make(prediction=False)
-    climbing(router, clock, 10.0, z=-3.0, vz=0.0)
-    assert decode(router.gcs_frame(sat(0.4))).thrust == pytest.approx(0.4) and gw.counters.fallbacks == 0
+    climbing(router, clock, 10.0)
+    plain = decode(router.gcs_frame(sat(0.6))).thrust
     assert router.gcs_frame(gcs_msg(GCS.param_set_encode(1, 191, b"AG_LAT_PRED", 1.0, 9))) is None
     assert gw.filter.config.latency_prediction
-    router.gcs_frame(sat(0.4))
-    assert gw.counters.fallbacks == 1
+    assert decode(router.gcs_frame(sat(0.6))).thrust < plain < 0.6 and gw.counters.fallbacks == 0
+
+
+def test_a_latency_aware_guard_that_cannot_bound_the_states_age_falls_back() -> None:
+    """Fail closed: no bound on the telemetry's age (the app's `state_age` says None) is a fallback with its
+    reason, never a judgement on a state of unknown age."""
+    from test_gateway_guard import fresh_state, make_guard, sat_payload
+    from gateway.guards.attitude import decode_attitude_target
+    guard = make_guard(fresh_state(z=-3.0, vz=0.0, now=0.0))
+    guard.filter.reconfigure(dataclasses.replace(guard.filter.config, latency_prediction=True))
+    guard.state_age = lambda now: None
+    _payload, decision = guard.decide(decode_attitude_target(sat_payload(0.4, mask=7)), 0.05)
+    assert decision.fallback and decision.reason == "telemetry age unknown"
+    guard.state_age = lambda now: 0.05
+    _payload, decision = guard.decide(decode_attitude_target(sat_payload(0.4, mask=7)), 0.05)
+    assert not decision.fallback

@@ -146,7 +146,9 @@ class VehicleObserver:
     def state_age(self, now: float) -> float | None:
         """A bound on the age of the vehicle's position at `now` (s, gateway clock; None: no evidence yet):
         `TelemetryAge.age_bound_s` of its own time stamp, with `state_timeout` as the bound on the link
-        latency while TIMESYNC is unanswered."""
+        latency while TIMESYNC is unanswered. The newest position is taken as a clock sample first, so
+        the first command after the vehicle appears is judged on it, not a housekeeping tick later."""
+        self._observe_newest_position()
         return self.telemetry_age.age_bound_s(self.state.position_boot_s, now, self.state.state_timeout)
 
     def command_latency(self) -> float:
@@ -168,12 +170,16 @@ class VehicleObserver:
     def _track_clock(self, now: float) -> None:
         """Feed the newest position's (stamp, arrival) to `telemetry_age`; a TIMESYNC request every
         TIMESYNC_PERIOD_S once the vehicle is known."""
-        if self.state.position_t > self._aged_t:
-            self._aged_t = self.state.position_t
-            self.telemetry_age.observe_sample(self.state.position_boot_s, self._aged_t)
+        self._observe_newest_position()
         if self.state.sysid is not None and now - self._timesync_t >= TIMESYNC_PERIOD_S:
             self._timesync_t = now
             self.component.send_vehicle(self.component.frame(messages.TIMESYNC, self.timesync.request(now)))
+
+    def _observe_newest_position(self) -> None:
+        """The newest position's (own time stamp, arrival) to `telemetry_age`, once."""
+        if self.state.position_t > self._aged_t:
+            self._aged_t = self.state.position_t
+            self.telemetry_age.observe_sample(self.state.position_boot_s, self._aged_t)
 
     def _on_timesync(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
         if (header.sysid, header.compid) == (self.state.sysid, self.state.compid):
