@@ -316,9 +316,10 @@ PARAMS: tuple[ParamSpec, ...] = (
           "what replaces a command without fresh state or that cannot be judged: hover thrust, also the "
           "vehicle's hold mode, or the thrust that stops the worst-case climb and the hold mode",
           "hover drops the vehicle's own hold mode; hover and hold keep a stale climb's speed"),
-    _switch("AG_LAT_PRED", "safety.latency_prediction", DOWN,
+    _switch("AG_LAT_PRED", "safety.latency_prediction", CHANGE,
             "latency-aware filter: judge the state predicted to when the command acts (telemetry age + "
-            "AG_CMD_LAT)", "0 judges old telemetry as if it were the vehicle now"),
+            "AG_CMD_LAT)", "either way: 0 judges old telemetry as if it were the vehicle now; 1 predicts from "
+            "the commands the gateway sent, which another command source would make optimistic"),
     _real("AG_CMD_LAT", "safety.command_latency_s", "s", 0.0, 1.0, DOWN,
           "bound on the delay from the decision to the thrust acting (link, autopilot, motors); the "
           "measured one is used when larger", "a smaller bound predicts less far ahead"),

@@ -86,13 +86,19 @@ def test_the_prediction_judges_a_climb_against_where_the_old_telemetry_says_it_i
     assert thrust[True] < thrust[False] < 0.6
 
 
-def test_ag_lat_pred_turns_the_latency_aware_filter_on_live() -> None:
-    """AG_LAT_PRED 1 tightens (accepted from any link): the same command at the same state is judged
-    latency-aware at once, against where the climbing vehicle will be."""
-    from test_gateway_app import gcs_msg
+def test_ag_lat_pred_needs_an_authenticated_link_and_then_turns_the_latency_aware_filter_on_live() -> None:
+    """Either way is a relaxation (on, the prediction trusts the commands the gateway sent): unsigned it is
+    refused with its reason; where the config allows relaxing, the same command at the same state is then
+    judged latency-aware at once, against where the climbing vehicle will be."""
+    from test_gateway_app import gcs_msg, own, texts
+    from gateway.config import ParamSettings
     gw, router, clock = make(prediction=False)
     climbing(router, clock, 10.0)
     plain = decode(router.gcs_frame(sat(0.6))).thrust
+    assert router.gcs_frame(gcs_msg(GCS.param_set_encode(1, 191, b"AG_LAT_PRED", 1.0, 9))) is None
+    assert not gw.filter.config.latency_prediction and [m.param_value for m in own(router, "PARAM_VALUE")] == [0.0]
+    assert "needs a signed link" in " ".join(texts(router))
+    gw.apply_config(dataclasses.replace(gw.config, params=ParamSettings(relax="any")))
     assert router.gcs_frame(gcs_msg(GCS.param_set_encode(1, 191, b"AG_LAT_PRED", 1.0, 9))) is None
     assert gw.filter.config.latency_prediction
     assert decode(router.gcs_frame(sat(0.6))).thrust < plain < 0.6 and gw.counters.fallbacks == 0

@@ -195,7 +195,7 @@ def test_integer_encodings_of_an_in_range_value_still_work() -> None:
 
 def test_the_direction_table_covers_every_parameter() -> None:
     assert set(RELAX_TIGHTEN) == {p.name for p in PARAMS}
-    assert {p.name for p in PARAMS if p.relax == "change"} == {"AG_HOVER_THR"}
+    assert {p.name for p in PARAMS if p.relax == "change"} == {"AG_HOVER_THR", "AG_LAT_PRED"}
     for name, (relax, tighten) in RELAX_TIGHTEN.items():
         spec = spec_for(name)
         base = config_value(room(), spec.key)

@@ -151,7 +151,8 @@ class Router:
     def __init__(self, vehicle: Link, gcs_links: list[Link]) -> None:
         self.vehicle = vehicle
         if not vehicle.stamp_arrivals():  # the vehicle's telemetry ages from when it arrived, backlog or not
-            log.info("%s: no kernel receive times; telemetry ages from when it is read", vehicle.name)
+            log.warning("%s: no kernel receive times; telemetry ages from when it is read (a backlog in the "
+                        "socket looks fresher than it is)", vehicle.name)
         self.gcs_links = list(gcs_links)
         self.links = [vehicle, *self.gcs_links]
         self._observers_up: dict[int, list[Observer]] = {}     # from the vehicle
