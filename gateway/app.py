@@ -48,6 +48,7 @@ from gateway.mavlink import signing
 from gateway.mavlink.links import Link
 from gateway.mavlink.router import Router, Timer
 from gateway.mavlink.tlog import TlogWriter
+from gateway.mavlink.vehicle_peer import VehiclePeerGate
 from gateway.own_requests import OwnRequests
 from gateway.params import RELAXED_ANNOUNCE_PERIOD_S, ParamReply, ParamServer
 from gateway.safety.altitude_filter import AltitudeFilter
@@ -63,6 +64,7 @@ log = logging.getLogger("gateway.app")
 
 class Gateway:
     """One gateway instance on a router. `links` are the router's links (vehicle first) for the status line.
+    clock / wall: the monotonic and the wall clock (s; the router's platform's, see `build`).
 
     log_dir: where the flight CSV and (unless `tlog` is False) the tlog go (None: no logs). param_file: the
     YAML file parameter sets from GCSs are persisted to (None: applied but not persisted); the caller
@@ -71,7 +73,8 @@ class Gateway:
 
     def __init__(self, config: GatewayConfig, router: Router, links: Sequence[Link],
                  log_dir: str | Path | None = None, clock: Callable[[], float] = time.monotonic,
-                 param_file: str | Path | None = None, tlog: bool = True) -> None:
+                 param_file: str | Path | None = None, tlog: bool = True,
+                 wall: Callable[[], float] = time.time) -> None:
         s = config.gateway
         self.config = config
         self.router = router
@@ -92,12 +95,14 @@ class Gateway:
         self.flightlog: FlightLog | None = None
         self.tlog: TlogWriter | None = None
         self.logs: LogControl | None = None
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(wall()))
+        clock_offset = wall() - clock()
         if log_dir is not None:
-            stamp = time.strftime("%Y%m%d-%H%M%S")
             self.logs = LogControl(log_dir, config.logs)
-            self.flightlog = FlightLog(Path(log_dir) / f"gateway-flight-{stamp}.csv", control=self.logs)
+            self.flightlog = FlightLog(Path(log_dir) / f"gateway-flight-{stamp}.csv", control=self.logs,
+                                       clock_offset=clock_offset)
             if tlog:
-                self.tlog = TlogWriter(Path(log_dir) / f"gateway-{stamp}.tlog", control=self.logs)
+                self.tlog = TlogWriter(Path(log_dir) / f"gateway-{stamp}.tlog", control=self.logs, wall=wall)
                 router.add_vehicle_sink(self.tlog)
                 self.component.record = self.tlog.record
         self.thrust_report = ThrustReport(self.component, self.state, self.flightlog, lambda: self.monitor_only,
@@ -107,7 +112,8 @@ class Gateway:
         self.guard = ThrustGuard(self.filter, self.state, self.hover.value, s.thrust_semantics,
                                  None, self.thrust_report.on_decision)
         self.guard.fallback_mode = lambda: self.config.gateway.fallback
-        self.reporter = GuardReporter(self.component.statustext, lambda: self.monitor_only, log_dir, self.logs)
+        self.reporter = GuardReporter(self.component.statustext, lambda: self.monitor_only, log_dir, self.logs,
+                                      clock_offset, stamp)
         if self.logs is not None:
             self.logs.prune()                  # the oldest runs beyond logs.keep_logs
         self.runner = GuardRunner(router, self.state, self.reporter, self._runner_settings, router.send_to_gcs,
@@ -236,3 +242,24 @@ class Gateway:
             self.flightlog.close()
         if self.tlog is not None:
             self.tlog.close()
+
+
+def build(config: GatewayConfig, links: Sequence[Link], log_dir: str | Path | None = None,
+          param_file: str | Path | None = None, tlog: bool = True) -> tuple[Router, Gateway]:
+    """The gateway as `gateway` runs it, on open links (vehicle first): the router, the one vehicle peer with
+    its peer limits and identity claims (`gateway.mavlink.vehicle_peer`), and the gateway, all on the links'
+    platform (its clocks). The command line and the lockstep harness (altguard_tools.lockstep) both build
+    it here. Raises ConfigError (the links section), ImportError (an extra the configuration needs) or
+    OSError (the logs); the links stay open either way, the router is closed."""
+    router = Router(links[0], list(links[1:]))
+    platform = links[0].platform
+    try:
+        peers = VehiclePeerGate(router, config.links)
+        gateway = Gateway(config, router, links, log_dir=log_dir, clock=platform.monotonic, param_file=param_file,
+                          tlog=tlog, wall=platform.wall)
+    except BaseException:
+        router.close()
+        raise
+    peers.notify = gateway.component.statustext
+    gateway.status.extra.append(peers.status)
+    return router, gateway

@@ -40,12 +40,10 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 from gateway import __version__
-from gateway.app import Gateway
+from gateway.app import build
 from gateway.config import DEFAULT_CONFIG_PATH, GatewayConfig, load_config
 from gateway.mavlink.links import Link, LinkError, open_link
 from gateway.params import load_overrides, read_overrides, split_overrides
-from gateway.mavlink.router import Router
-from gateway.mavlink.vehicle_peer import VehiclePeerGate
 from gateway.safety.config import ConfigError
 
 DEFAULT_VEHICLE = "udpin:0.0.0.0:14540"
@@ -163,32 +161,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             link.close()
         return EXIT_USAGE
 
-    router = Router(links[0], links[1:])
     try:
-        peers = VehiclePeerGate(router, config.links)     # the one vehicle peer, peer limits, identity claims
-    except ConfigError as e:
-        print(f"gateway: bad config: {e}", file=sys.stderr)
+        router, gateway = build(config, links, log_dir=args.log_dir, param_file=param_file, tlog=not args.no_tlog)
+    except (ConfigError, ImportError, OSError) as e:
+        if isinstance(e, ConfigError):
+            print(f"gateway: bad config: {e}", file=sys.stderr)
+        elif isinstance(e, ImportError):       # an optional extra the configuration needs (the OSQP path)
+            print(f"gateway: {e}", file=sys.stderr)
+        else:
+            print(f"gateway: cannot write the flight log in {args.log_dir}: {e.strerror or e}", file=sys.stderr)
         for link in links:
             link.close()
-        router.close()
         return EXIT_USAGE
-    try:
-        gateway = Gateway(config, router, links, log_dir=args.log_dir, param_file=param_file,
-                          tlog=not args.no_tlog)
-    except ImportError as e:           # an optional extra the configuration needs (the OSQP path)
-        print(f"gateway: {e}", file=sys.stderr)
-        for link in links:
-            link.close()
-        router.close()
-        return EXIT_USAGE
-    except OSError as e:
-        print(f"gateway: cannot write the flight log in {args.log_dir}: {e.strerror or e}", file=sys.stderr)
-        for link in links:
-            link.close()
-        router.close()
-        return EXIT_USAGE
-    peers.notify = gateway.component.statustext
-    gateway.status.extra.append(peers.status)
     if interval > 0.0:
         router.call_every(interval, lambda: print(gateway.status_line(), file=sys.stderr, flush=True))
 

@@ -46,13 +46,14 @@ COLUMNS = ("t", "z", "vz", "h", "nominal", "filtered", "active", "infeasible", "
 class FlightLog:
     """CSV flight log at `path`; `record` is cheap and thread-safe, `close` flushes and stops the writer.
 
-    Decision times are monotonic seconds; `clock_offset` (s) turns them into Unix time. `context` is the
+    Decision times are monotonic seconds; `clock_offset` (s; default: time.time() - time.monotonic() now)
+    turns them into Unix time. `context` is the
     tuple (hover_est, ceiling_m, boundary_m, semantics) written with every row; the owner replaces it when
     it changes.
     """
 
     def __init__(self, path: str | Path, flush_interval: float = 0.5, control: LogControl | None = None,
-                 max_pending: int = 100_000) -> None:
+                 max_pending: int = 100_000, clock_offset: float | None = None) -> None:
         self.path = Path(path)
         self.control = control or LogControl(self.path.parent)
         self._text = io.StringIO()
@@ -64,7 +65,7 @@ class FlightLog:
         self._rows: deque[tuple[Decision, tuple[float, float, float, str]]] = deque()
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self.clock_offset = time.time() - time.monotonic()
+        self.clock_offset = time.time() - time.monotonic() if clock_offset is None else clock_offset
         self.flush_interval = flush_interval
         self.rows_written = 0
         self.context: tuple[float, float, float, str] = (float("nan"), float("nan"), float("nan"), "thrust")

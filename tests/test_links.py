@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import select
 import socket
@@ -14,7 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gateway.mavlink.frames import FrameHeader
-from gateway.mavlink.links import LinkError, LinkSpec, open_link, parse_url
+from gateway.mavlink.links import SYSTEM, LinkError, LinkSpec, open_link, parse_url
 from tests.support import free_tcp_port, free_udp_port, wait_until
 
 
@@ -157,16 +158,16 @@ def test_udp_arrival_time_is_when_the_datagram_arrived_not_when_it_was_read(stam
 
 
 @pytest.mark.parametrize("step_s", [-5.0, 5.0])
-def test_udp_arrival_time_survives_a_wall_clock_step(step_s: float, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_udp_arrival_time_survives_a_wall_clock_step(step_s: float) -> None:
     """Kernel receive times are wall-clock times: when the wall clock was stepped after the link took its
     offset (NTP at boot, a restored VM), the offset is taken again and the arrival stays when it was."""
-    link = open_link("udpin:127.0.0.1:0", "vehicle")
+    shift = [-step_s]                                     # the link's wall clock before the step
+    platform = dataclasses.replace(SYSTEM, wall=lambda: time.time() + shift[0])
+    link = open_link("udpin:127.0.0.1:0", "vehicle", platform)
     s = udp_sock()
     try:
-        real_time = time.time
-        monkeypatch.setattr(time, "time", lambda: real_time() - step_s)   # the offset taken before the step
         assert link.stamp_arrivals()
-        monkeypatch.setattr(time, "time", real_time)                      # the step
+        shift[0] = 0.0                                    # the step
         sent_t = time.monotonic()
         s.sendto(hb(), link.local_address)
         s.sendto(hb(seq=1), link.local_address)
@@ -182,12 +183,11 @@ def test_udp_arrival_time_survives_a_wall_clock_step(step_s: float, monkeypatch:
         s.close()
 
 
-def test_a_kernel_that_stamps_at_read_time_is_not_trusted(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_kernel_that_stamps_at_read_time_is_not_trusted() -> None:
     """Where the probe finds datagrams stamped when read (timestamps not on yet, or never), the link says so
     and ages from the read time, with the socket option off again."""
     from gateway.mavlink import links
-    monkeypatch.setattr(links, "kernel_stamps_arrivals", lambda: False)
-    link = open_link("udpin:127.0.0.1:0", "vehicle")
+    link = open_link("udpin:127.0.0.1:0", "vehicle", dataclasses.replace(SYSTEM, stamps_arrivals=lambda: False))
     try:
         assert not link.stamp_arrivals()
         assert link.sock.getsockopt(socket.SOL_SOCKET, links._SO_TIMESTAMPNS) == 0

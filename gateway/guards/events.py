@@ -52,12 +52,14 @@ class GuardReporter:
 
     statustext(text, severity, key, now) is the component's rate-limited STATUSTEXT; monitor_only() says
     whether decisions are only being reported (notices are then prefixed "monitor:"). Times are monotonic
-    seconds; the CSV has Unix time.
+    seconds; the CSV has Unix time (monotonic + `clock_offset`; default: the offset now). `stamp`: the
+    run's stamp in the CSV's name (default: the local time now).
     """
 
     def __init__(self, statustext: Callable[[str, int, str | None, float | None], bool],
                  monitor_only: Callable[[], bool], log_dir: str | Path | None = None,
-                 control: LogControl | None = None) -> None:
+                 control: LogControl | None = None, clock_offset: float | None = None,
+                 stamp: str | None = None) -> None:
         self.statustext = statustext
         self.monitor_only = monitor_only
         self.counts: dict[str, int] = {a: 0 for a in ACTIONS}
@@ -67,10 +69,10 @@ class GuardReporter:
         self._rows: list[tuple[object, ...]] = []
         self._file = None
         self._writer = None
-        self._clock_offset = time.time() - time.monotonic()
+        self._clock_offset = time.time() - time.monotonic() if clock_offset is None else clock_offset
         self._control = None
         if log_dir is not None:
-            path = Path(log_dir) / f"gateway-guards-{time.strftime('%Y%m%d-%H%M%S')}.csv"
+            path = Path(log_dir) / f"gateway-guards-{stamp or time.strftime('%Y%m%d-%H%M%S')}.csv"
             self._control = control or LogControl(path.parent)
             self._text = io.StringIO()
             self._writer = csv.writer(self._text)

@@ -16,6 +16,11 @@ sends to exactly one peer, the vehicle, and what other sources send is handed to
 GCS links may have ``claims``: frames from a system id the peer has not shown yet are checked, and those
 claiming a protected identity (the vehicle's) are dropped. Every drop is counted in ``LinkCounters``.
 
+Links take their sockets and clocks from a `Platform` (default `SYSTEM`: the operating system's sockets,
+time.monotonic() and time.time(), kernel receive times where Linux gives them). UDP links also run on
+another platform (the lockstep harness, altguard_tools.lockstep: in-memory datagrams on a virtual clock);
+that is the one seam, so their logic is the same bytes either way.
+
 Every link presents one file descriptor (``fileno()``) to the router's selector: the socket itself
 for UDP, an internal epoll set (listening socket, clients, pending connect, pending output) for TCP
 and serial. When it is readable the router iterates ``read_raw()``, which drains the link (up to a
@@ -40,7 +45,7 @@ import struct
 import sys
 import time
 from dataclasses import dataclass, fields
-from typing import Iterator, Protocol
+from typing import Any, Callable, Iterator, Protocol
 
 from gateway.mavlink.frames import FrameHeader, FrameSplitter, MsgInfo, parse_header
 
@@ -61,6 +66,31 @@ DEFAULT_MAX_PEERS = 16      # peers per multi-peer link; a new one beyond this r
 
 RawBatch = tuple["Peer", list[tuple[bytes, int, int, "MsgInfo | None"]]]
 """(peer the data came from, [(frame, msgid, sysid, MsgInfo or None)]): what read_raw() yields."""
+
+
+@dataclass(frozen=True)
+class Platform:
+    """What a link needs from the machine. socket(family, type): a datagram socket object with the
+    methods of `socket.socket` that UdpLink uses (bind, sendto, recvfrom, recvmsg, setsockopt, getsockname,
+    setblocking, fileno, close, family). monotonic / wall: seconds (time.monotonic, time.time).
+    stamps_arrivals(): whether datagrams are stamped with their arrival time (SO_TIMESTAMPNS), asked
+    after the socket enabled the option (`kernel_stamps_arrivals` for the operating system)."""
+
+    socket: Callable[[int, int], Any]
+    monotonic: Callable[[], float]
+    wall: Callable[[], float]
+    stamps_arrivals: Callable[[], bool]
+
+    def wall_offset(self, tries: int = 5) -> float:
+        """wall() - monotonic() (s), from the tightest of a few bracketed readings: a reading interrupted
+        by the scheduler would put every kernel timestamp off by the interruption."""
+        best = (math.inf, 0.0)
+        for _ in range(tries):
+            a = self.monotonic()
+            wall = self.wall()
+            b = self.monotonic()
+            best = min(best, (b - a, wall - (a + b) / 2))
+        return best[1]
 
 
 class LinkError(Exception):
@@ -114,12 +144,16 @@ def parse_url(url: str) -> LinkSpec:
     raise LinkError(f"bad link URL {url!r}: expected {_URL_FORMS}")
 
 
-def open_link(url: str | LinkSpec, name: str | None = None) -> "Link":
-    """Create and open the link for a URL or spec (sockets bound, device opened). Raises LinkError."""
+def open_link(url: str | LinkSpec, name: str | None = None, platform: Platform | None = None) -> "Link":
+    """Create and open the link for a URL or spec (sockets bound, device opened). Raises LinkError. A
+    platform other than SYSTEM (the default) has UDP links only."""
+    platform = SYSTEM if platform is None else platform
     spec = url if isinstance(url, LinkSpec) else parse_url(url)
     name = name or spec.url
     if spec.kind in ("udpin", "udpout"):
-        return UdpLink(spec, name)
+        return UdpLink(spec, name, platform)
+    if platform is not SYSTEM:
+        raise LinkError(f"{spec.url}: only UDP links run on this platform")
     if spec.kind == "tcp":
         return TcpClientLink(spec, name)
     if spec.kind == "tcpin":
@@ -159,7 +193,7 @@ class LinkCounters:
 class Peer:
     """One remote end of a link: a UDP address or a stream connection, with the system ids seen.
 
-    created_t / last_rx: time.monotonic() s of its first and its last datagram (read); a peer whose
+    created_t / last_rx: monotonic s (the link platform's) of its first and its last datagram (read); a peer whose
     last_rx is still its created_t has sent one read only (the first to go when the link is full).
     tokens / token_t: its rate-limit bucket (frames) and when it was last refilled (links with a rate).
     """
@@ -171,7 +205,7 @@ class Peer:
         self.address = address
         self.sysids: set[int] = set()
         self.conn = conn
-        t = time.monotonic() if now is None else now
+        t = link.platform.monotonic() if now is None else now
         self.created_t = self.last_rx = self.token_t = t
         self.tokens = link.rate_burst
 
@@ -197,18 +231,6 @@ class IdentityClaims(Protocol):
 
     def on_claim(self, link: "Link", peer: Peer, sysid: int, now: float) -> None:
         """A claim from `peer` was dropped (counted by the link): report it."""
-
-
-def wall_clock_offset(tries: int = 5) -> float:
-    """time.time() - time.monotonic() (s), from the tightest of a few bracketed readings: a reading
-    interrupted by the scheduler would put every kernel timestamp off by the interruption."""
-    best = (math.inf, 0.0)
-    for _ in range(tries):
-        a = time.monotonic()
-        wall = time.time()
-        b = time.monotonic()
-        best = min(best, (b - a, wall - (a + b) / 2))
-    return best[1]
 
 
 def kernel_stamps_arrivals(timeout_s: float = 1.0) -> bool:
@@ -243,6 +265,10 @@ def kernel_stamps_arrivals(timeout_s: float = 1.0) -> bool:
     return False
 
 
+SYSTEM = Platform(socket.socket, time.monotonic, time.time, kernel_stamps_arrivals)
+"""The operating system: real sockets and clocks."""
+
+
 def _stamp_of(ancillary: list[tuple[int, int, bytes]]) -> float | None:
     """The SO_TIMESTAMPNS receive time (s, CLOCK_REALTIME) in a recvmsg's ancillary data, else None."""
     for level, kind, raw in ancillary:
@@ -274,9 +300,10 @@ class Link:
 
     multi_peer = False   # True for links that can have several peers (udpin, tcpin)
 
-    def __init__(self, spec: LinkSpec, name: str) -> None:
+    def __init__(self, spec: LinkSpec, name: str, platform: Platform = SYSTEM) -> None:
         self.spec = spec
         self.name = name
+        self.platform = platform
         self.counters = LinkCounters()
         self.sysids: set[int] = set()
         self._peer_list: list[Peer] = []
@@ -408,7 +435,7 @@ class Link:
         raise NotImplementedError
 
     def tick(self, now: float) -> None:
-        """Periodic housekeeping (reconnects); `now` is time.monotonic()."""
+        """Periodic housekeeping (reconnects); `now` is the platform's monotonic time."""
 
     def close(self) -> None:
         raise NotImplementedError
@@ -421,10 +448,10 @@ class Link:
 class UdpLink(Link):
     """udpin (listen, answer every peer seen) or udpout (send to one address, read its replies)."""
 
-    def __init__(self, spec: LinkSpec, name: str) -> None:
-        super().__init__(spec, name)
+    def __init__(self, spec: LinkSpec, name: str, platform: Platform = SYSTEM) -> None:
+        super().__init__(spec, name, platform)
         family, addr = _resolve(spec.host, spec.port, socket.SOCK_DGRAM, spec)
-        sock = socket.socket(family, socket.SOCK_DGRAM)
+        sock = platform.socket(family, socket.SOCK_DGRAM)
         try:
             _set_buffers(sock)
             if spec.kind == "udpin":
@@ -441,7 +468,7 @@ class UdpLink(Link):
         self._recv = sock.recvfrom
         self._read_t = -math.inf                      # monotonic s of the current read_raw call
         self._stamped = False                         # arrival_t from the kernel's receive time
-        self._wall_offset = 0.0                       # time.time() - time.monotonic(), s (stamped arrivals)
+        self._wall_offset = 0.0                       # platform wall - monotonic, s (stamped arrivals)
         self._drained_t = -math.inf                   # monotonic s: start of the last read that emptied the socket
         self._splitter = FrameSplitter(stream=False)
         self._peers: dict[object, Peer] = {}
@@ -468,11 +495,11 @@ class UdpLink(Link):
         if not sys.platform.startswith("linux"):
             return False
         self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)   # first: it keeps them on past the probe
-        if not kernel_stamps_arrivals():
+        if not self.platform.stamps_arrivals():
             self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 0)
             return False
-        self._wall_offset = wall_clock_offset()
-        self._drained_t = time.monotonic()            # nothing in the socket arrived stamped before this
+        self._wall_offset = self.platform.wall_offset()
+        self._drained_t = self.platform.monotonic()   # nothing in the socket arrived stamped before this
         self._stamped = True
         self._recv = self._recv_stamped
         return True
@@ -492,10 +519,10 @@ class UdpLink(Link):
             earliest, latest = self._drained_t, self._read_t
             t = wall - self._wall_offset
             stepped = t < earliest - _CLOCK_STEP_S or (t > latest + _CLOCK_STEP_S
-                                                       and t > time.monotonic() + _CLOCK_STEP_S)
+                                                       and t > self.platform.monotonic() + _CLOCK_STEP_S)
             if stepped:
                 self.counters.clock_steps += 1
-                self._wall_offset = wall_clock_offset()
+                self._wall_offset = self.platform.wall_offset()
                 t = wall - self._wall_offset
             self.arrival_t = min(max(t, earliest), latest)
             return data, addr
@@ -512,7 +539,7 @@ class UdpLink(Link):
         bad0 = sp.malformed
         unk0 = sp.unknown_msgid
         nbytes = nframes = 0
-        now = self.arrival_t = self._read_t = time.monotonic()   # the read time, before any backlog
+        now = self.arrival_t = self._read_t = self.platform.monotonic()   # the read time, before any backlog
         recv = self._recv
         try:
             for _ in range(READ_BATCH):
@@ -595,7 +622,7 @@ class UdpLink(Link):
         """Follow the wall clock (stamped arrivals); forget udpin peers idle for more than peer_idle_s (never
         the vehicle link's one peer)."""
         if self._stamped:
-            self._wall_offset = wall_clock_offset()
+            self._wall_offset = self.platform.wall_offset()
         if self._fixed is not None or self.gate is not None:
             return
         idle = self.peer_idle_s
@@ -725,7 +752,7 @@ class _StreamLink(Link):
     def read_raw(self) -> Iterator[RawBatch]:
         out: list[RawBatch] = []
         for fd, events in self._ep.poll(0):
-            self.arrival_t = time.monotonic()         # the read time, before the reads are processed
+            self.arrival_t = self.platform.monotonic()         # the read time, before the reads are processed
             self._on_event(fd, events, out)
             yield from out
             out.clear()
@@ -739,7 +766,7 @@ class _StreamLink(Link):
         unk0 = sp.unknown_msgid
         reason = None
         peer = conn.peer
-        now = time.monotonic()
+        now = self.platform.monotonic()
         for _ in range(READ_BATCH):
             try:
                 data = os.read(conn.fd, 65536)
@@ -910,7 +937,7 @@ class TcpClientLink(_StreamLink):
             self._schedule_retry(os.strerror(err))
 
     def _schedule_retry(self, reason: str) -> None:
-        self._next_attempt = time.monotonic() + self._backoff
+        self._next_attempt = self.platform.monotonic() + self._backoff
         log.info("%s: not connected (%s), retrying in %.2f s", self.name, reason, self._backoff)
         self._backoff = min(self._backoff * 2, RECONNECT_MAX_S)
 

@@ -41,7 +41,8 @@ and the timers had theirs.
 
 An exception in an observer is counted and logged (at most once per second); in a guard it also DROPS
 the frame: a command that cannot be judged is not forwarded (fail safe). Timers (call_every) run in
-the same thread, scheduled on time.monotonic() without drift. run() calls gc.freeze() (process-wide)
+the same thread, scheduled on the links' monotonic clock (`Link.platform`: time.monotonic() but in the
+lockstep harness, which drives the loop by `turn()` on a virtual clock) without drift. run() calls gc.freeze() (process-wide)
 so that full garbage collections do not pause the hot loop over every object imported before it.
 
 send_to_vehicle / send_to_gcs must be called from the router thread (observers, guards, timers) or
@@ -150,6 +151,10 @@ class Router:
 
     def __init__(self, vehicle: Link, gcs_links: list[Link]) -> None:
         self.vehicle = vehicle
+        self._monotonic = vehicle.platform.monotonic     # the links' clocks (all links share one platform)
+        self._wall = vehicle.platform.wall
+        if any(g.platform is not vehicle.platform for g in gcs_links):
+            raise ValueError("the router's links must share one platform")
         if not vehicle.stamp_arrivals():  # the vehicle's telemetry ages from when it arrived, backlog or not
             log.warning("%s: no kernel receive times; telemetry ages from when it is read (a backlog in the "
                         "socket looks fresher than it is)", vehicle.name)
@@ -168,6 +173,8 @@ class Router:
         self._latest: dict[int, LatestFrame] = {}
         self._backlogged: dict[int, Callable[[], None]] = {}     # id(link) -> its pump, while it has a backlog
         self._soon: deque[Callable[[], None]] = deque()
+        self._pumps: dict[int, Callable[[], None]] | None = None    # made by _start()
+        self._tick_due = -math.inf
         self._stopping = False
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
@@ -254,7 +261,7 @@ class Router:
         """
         if period_s <= 0:
             raise ValueError("period_s must be > 0")
-        timer = Timer(period_s, fn, time.monotonic() + period_s, self._timers)
+        timer = Timer(period_s, fn, self._monotonic() + period_s, self._timers)
         self._timers.append(timer)
         return timer
 
@@ -277,53 +284,74 @@ class Router:
     # -------------------------------------------------------------------------------------- loop
     def run(self, stop: threading.Event | None = None) -> None:
         """Route until stop() is called (also before run) or `stop` is set. The links stay open."""
+        pumps = self._start()
         sel = selectors.DefaultSelector()
         for link in self.links:
-            from_vehicle = link is self.vehicle
-            sel.register(link.fileno(), selectors.EVENT_READ,
-                         self._make_pump(link, from_vehicle))
+            sel.register(link.fileno(), selectors.EVENT_READ, pumps[id(link)])
         sel.register(self._wake_r, selectors.EVENT_READ, self._drain_wake)
-        tick_due = time.monotonic() + TICK_PERIOD_S
         # Objects alive now (imported libraries, tables) go to the permanent generation: a full
         # collection would otherwise walk them all, a 15-20 ms pause in the gateway process.
         gc.freeze()
         try:
             while not self._stopping and not (stop is not None and stop.is_set()):
-                now = time.monotonic()
-                due = tick_due
-                for t in self._timers:
-                    if t.due < due:
-                        due = t.due
-                timeout = due - now
+                timeout = self._next_due() - self._monotonic()
                 if timeout > MAX_SELECT_TIMEOUT_S:
                     timeout = MAX_SELECT_TIMEOUT_S
                 elif timeout < 0 or self._backlogged:
                     timeout = 0
-                served = []
-                for key, _mask in sel.select(timeout):
-                    served.append(key.data)
-                    self._serve(key.data)
-                for pump in tuple(self._backlogged.values()):
-                    if pump not in served:
-                        self._serve(pump)
-                if self._soon:
-                    self._run_soon()
-                now = time.monotonic()
-                if now >= tick_due:
-                    tick_due = self._advance(tick_due, TICK_PERIOD_S, now)
-                    for link in self.links:
-                        link.tick(now)
-                for t in tuple(self._timers):
-                    if now >= t.due:
-                        t.due = self._advance(t.due, t.period, now)
-                        try:
-                            t.fn()
-                        except Exception:
-                            self.timer_errors += 1
-                            self._err_log("router: timer %r raised", t.fn)
+                self._turn([key.data for key, _mask in sel.select(timeout)])
         finally:
             sel.close()
             self._stopping = False     # a stop() that came before run() still stops it; run() again works
+
+    def turn(self, ready: Sequence[Link]) -> None:
+        """One loop turn without waiting, for a caller that knows which links have input (the lockstep
+        harness, on a virtual platform): the same turn run() takes after its select() returned `ready`."""
+        pumps = self._start()
+        self._turn([pumps[id(link)] for link in ready])
+
+    def next_due(self) -> float:
+        """When the next timer or link tick is due (the platform's monotonic s; the lockstep harness)."""
+        self._start()
+        return self._next_due()
+
+    def _start(self) -> dict[int, Callable[[], None]]:
+        """The links' pumps, made once (after the hooks were added) with the first tick's deadline."""
+        if self._pumps is None:
+            self._pumps = {id(link): self._make_pump(link, link is self.vehicle) for link in self.links}
+            self._tick_due = self._monotonic() + TICK_PERIOD_S
+        return self._pumps
+
+    def _next_due(self) -> float:
+        due = self._tick_due
+        for t in self._timers:
+            if t.due < due:
+                due = t.due
+        return due
+
+    def _turn(self, served: list[Callable[[], None]]) -> None:
+        """Serve the ready links, then those with a backlog, the call_soon queue, the link ticks and the
+        timers that are due."""
+        for pump in served:
+            self._serve(pump)
+        for pump in tuple(self._backlogged.values()):
+            if pump not in served:
+                self._serve(pump)
+        if self._soon:
+            self._run_soon()
+        now = self._monotonic()
+        if now >= self._tick_due:
+            self._tick_due = self._advance(self._tick_due, TICK_PERIOD_S, now)
+            for link in self.links:
+                link.tick(now)
+        for t in tuple(self._timers):
+            if now >= t.due:
+                t.due = self._advance(t.due, t.period, now)
+                try:
+                    t.fn()
+                except Exception:
+                    self.timer_errors += 1
+                    self._err_log("router: timer %r raised", t.fn)
 
     def _serve(self, handler: Callable[[], None]) -> None:
         try:
@@ -374,7 +402,7 @@ class Router:
         sinks = tuple(self._vehicle_sinks) if from_vehicle else ()
         admit = self._admissions.get(id(link))
         latest = self._latest if from_vehicle else {}
-        clock = time.time
+        clock = self._wall
         router = self
 
         backlog: deque[tuple[Peer, list]] = deque()      # frames read but not yet handled (fair reading)

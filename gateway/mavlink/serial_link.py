@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 import os
-import time
 
 from gateway.mavlink.links import RECONNECT_MAX_S, RECONNECT_MIN_S, LinkError, LinkSpec, _Conn, _StreamLink
 
@@ -86,7 +85,7 @@ class SerialLink(_StreamLink):
         self._schedule_reopen()
 
     def _schedule_reopen(self) -> None:
-        self._next_attempt = time.monotonic() + self._backoff
+        self._next_attempt = self.platform.monotonic() + self._backoff
         self._backoff = min(self._backoff * 2, RECONNECT_MAX_S)
 
     def tick(self, now: float) -> None:

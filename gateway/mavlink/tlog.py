@@ -24,7 +24,7 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 from gateway.logfiles import LogControl, RotatingFile
 
@@ -39,8 +39,9 @@ class TlogWriter:
     """
 
     def __init__(self, path: str | Path, flush_interval: float = 0.5, max_pending: int = 500_000,
-                 control: LogControl | None = None) -> None:
+                 control: LogControl | None = None, wall: Callable[[], float] = time.time) -> None:
         self.path = Path(path)
+        self.wall = wall                       # "now" for frames recorded without a time (Unix s)
         self.control = control or LogControl(self.path.parent)
         self._file = RotatingFile(self.path, self.control)
         self.flush_interval = flush_interval
@@ -62,7 +63,7 @@ class TlogWriter:
         if len(self._queue) >= self.max_pending or self._closed or not self.control.recording():
             self.dropped += 1
             return
-        self._queue.append((time.time() if t is None else t, frame))
+        self._queue.append((self.wall() if t is None else t, frame))
 
     def record_many(self, frames: Sequence[bytes], t: float | None = None) -> None:
         """Queue several frames with one time `t` (s, Unix epoch; default now) as one entry. Never blocks."""
@@ -74,7 +75,7 @@ class TlogWriter:
         if len(self._queue) >= self.max_pending or self._closed or not self.control.recording():
             self.dropped += len(raws)
             return
-        self._queue.append((time.time() if t is None else t, raws))
+        self._queue.append((self.wall() if t is None else t, raws))
 
     def flush(self) -> None:
         """Write every queued frame now (any thread)."""
