@@ -7,7 +7,7 @@
 `--param NAME=VALUE` sets a parameter at start, as if it had been saved (validated like a PARAM_SET).
 The config's `world:` section adds link latency, jitter and loss, sensor noise and gusts (`sim_vehicle.world`).
 
-One thread: 1 ms physics steps kept in step with the wall clock (several steps per wake-up when late),
+One thread: 1 ms physics steps (`sim_vehicle.loop.VehicleLoop`) kept in step with the wall clock (several steps per wake-up when late),
 sleeping in `select` on the socket until the next step is due. A status line goes to stderr every second.
 SIGINT or SIGTERM stops it cleanly (exit 0) after flushing the truth log. A bad --connect URL or config
 prints one line and exits with code 2.
@@ -16,63 +16,19 @@ prints one line and exits with code 2.
 from __future__ import annotations
 
 import argparse
-import math
 import select
 import signal
 import sys
 import time
 from pathlib import Path
-from typing import TextIO
 
-from .ardupilot import ArduPilotAutopilot
 from .autopilot import SETPOINT_LATCHES, Autopilot
+from .loop import AUTOPILOTS, VehicleLoop, build_vehicle
 from .mavlink_io import MavlinkVehicle, UdpEndpoint, parse_connect_url, read_signing_key
 from .model import load_sim_config
-from .world import SimWorld
 
-STEP_S = 0.001
 MAX_STEPS_PER_WAKE = 50        # service the socket at least every 50 ms of simulated time when late
 MAX_LAG_S = 0.5                # further behind than this: give up catching up, re-anchor the clock
-TRUTH_HEADER = "t,x,y,z,vx,vy,vz,roll,pitch,yaw,p,q,r,omega1,omega2,tilt1,tilt2,u_z,mode,armed"
-AUTOPILOTS: dict[str, type[Autopilot]] = {cls.flavour: cls for cls in (Autopilot, ArduPilotAutopilot)}
-
-
-class TruthLog:
-    """Ground-truth CSV (SI units, NED, header TRUTH_HEADER), written every `every_steps` steps,
-    buffered and flushed once a second and on close."""
-
-    def __init__(self, path: Path, every_steps: int) -> None:
-        self.file: TextIO = open(path, "w", encoding="ascii", buffering=1 << 16)
-        self.file.write(TRUTH_HEADER + "\n")
-        self.every_steps = every_steps
-        self._countdown = 0
-        self._lines: list[str] = []
-
-    def maybe_write(self, ap: Autopilot) -> None:
-        """Record the current state if this step is one of the decimated ones."""
-        if self._countdown > 0:
-            self._countdown -= 1
-            return
-        self._countdown = self.every_steps - 1
-        m = ap.model
-        s = m.state_tuple
-        w = m.rotor_speeds_rad_s
-        d = m.tilts_rad
-        self._lines.append(
-            f"{m.time_s:.3f},{s[0]:.4f},{s[1]:.4f},{s[2]:.4f},{s[3]:.4f},{s[4]:.4f},{s[5]:.4f},"
-            f"{s[6]:.5f},{s[7]:.5f},{s[8]:.5f},{s[9]:.5f},{s[10]:.5f},{s[11]:.5f},"
-            f"{w[0]:.2f},{w[1]:.2f},{d[0]:.5f},{d[1]:.5f},{m.applied_u_virtual[0]:.1f},"
-            f"{ap.mode_name},{int(ap.armed)}\n")
-
-    def flush(self) -> None:
-        if self._lines:
-            self.file.write("".join(self._lines))
-            self._lines.clear()
-        self.file.flush()
-
-    def close(self) -> None:
-        self.flush()
-        self.file.close()
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -95,22 +51,6 @@ def _parser() -> argparse.ArgumentParser:
                    help="enforce MAVLink 2 signing with this key (32 bytes or 64 hex digits): sign every frame, "
                         "refuse unsigned or badly signed ones (RADIO_STATUS/RADIO excepted, as ArduPilot)")
     return p
-
-
-def _apply_params(autopilot: Autopilot, assignments: list[str]) -> str:
-    """Apply --param NAME=VALUE assignments; return the first error ("" if none)."""
-    for text in assignments:
-        name, sep, value_text = text.partition("=")
-        try:
-            value = float(value_text)
-        except ValueError:
-            value = math.nan
-        if not sep or not name or math.isnan(value):
-            return f"--param {text!r}: expected NAME=NUMBER"
-        param, error = autopilot.params.set_value(name.strip().upper(), value)
-        if param is None or error:
-            return f"--param {text!r}: {error}"
-    return ""
 
 
 def _fail(message: str) -> int:
@@ -142,33 +82,22 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         print(f"sim-vehicle: cannot open {args.connect}: {exc}", file=sys.stderr, flush=True)
         return 1
-    truth = None
     try:
-        autopilot = AUTOPILOTS[args.autopilot](config, sysid=args.sysid, dt=STEP_S)
-        autopilot.setpoint_latch = args.setpoint_latch
-        error = _apply_params(autopilot, args.param)
-        if error:
-            endpoint.close()
-            return _fail(error)
-        vehicle = MavlinkVehicle(autopilot, endpoint, args.sysid, dict(config.telemetry_rates_hz),
-                                 signing_key=signing_key)
-        world = SimWorld(config.world, autopilot, vehicle)
-        if args.truth_log:
-            truth = TruthLog(Path(args.truth_log), max(1, round(1.0 / (args.truth_rate * STEP_S))))
+        loop = build_vehicle(config, endpoint, args.autopilot, args.sysid, args.setpoint_latch, args.param,
+                             signing_key, Path(args.truth_log) if args.truth_log else None, args.truth_rate)
     except (OSError, ValueError) as exc:
         endpoint.close()
         return _fail(str(exc))
     try:
-        run(autopilot, vehicle, truth, world)
+        run(loop)
     finally:
-        if truth is not None:
-            truth.close()
-        endpoint.close()
+        loop.close()
     return 0
 
 
-def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None, world: SimWorld | None = None) -> None:
-    """The real-time loop; returns on SIGINT/SIGTERM. `world`: link, noise and gust (config `world:`)."""
+def run(loop: VehicleLoop) -> None:
+    """The real-time loop; returns on SIGINT/SIGTERM."""
+    ap, vehicle, truth = loop.ap, loop.vehicle, loop.truth
     stop = False
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -193,15 +122,9 @@ def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None, world: S
             lag_resets += 1
         steps = 0
         while ap.time_s + dt <= time.monotonic() - origin and steps < MAX_STEPS_PER_WAKE:
-            if world is not None:
-                world.before_step()
-            ap.step()
+            loop.step()
             steps += 1
-            if truth is not None:
-                truth.maybe_write(ap)
-        vehicle.service()
-        if world is not None:
-            world.service()
+        loop.send()
         if wall >= next_status:
             next_status += 1.0
             if next_status < wall:
@@ -214,8 +137,8 @@ def run(ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None, world: S
                 truth.flush()
         timeout = ap.time_s + dt - (time.monotonic() - origin)
         readable, _, _ = select.select([fd], [], [], max(0.0, timeout))
-        if readable or (world is not None and world.input_pending):
-            vehicle.poll_input()
+        if readable or loop.input_pending:
+            loop.receive()
 
 
 def status_line(ap: Autopilot, vehicle: MavlinkVehicle, lag_resets: int) -> str:

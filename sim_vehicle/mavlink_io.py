@@ -58,7 +58,7 @@ import sys
 import time
 import traceback
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
@@ -147,13 +147,30 @@ def parse_connect_url(url: str) -> ConnectSpec:
     return ConnectSpec(scheme, host, int(port_text), (address[0], address[1]))
 
 
+@dataclass(frozen=True)
+class Machine:
+    """What the simulator takes from the machine it runs on: datagram sockets (`socket(family, type)`, the
+    methods of socket.socket that UdpEndpoint uses) and clocks (s): monotonic, wall (Unix) and the process's
+    CPU time (SYS_STATUS load). `REAL` is the operating system's; the lockstep harness
+    (altguard_tools.lockstep) gives in-memory sockets and its virtual clock, the only difference."""
+
+    socket: Callable[[int, int], Any] = socket.socket
+    monotonic: Callable[[], float] = time.monotonic
+    wall: Callable[[], float] = time.time
+    cpu: Callable[[], float] = time.process_time
+
+
+REAL = Machine()
+
+
 class UdpEndpoint:
     """A non-blocking UDP socket. udpin: bound to the address, replies go to every peer heard from
     (at most MAX_PEERS, the least recently heard is dropped). udpout: sends to the address."""
 
-    def __init__(self, spec: ConnectSpec) -> None:
+    def __init__(self, spec: ConnectSpec, machine: Machine = REAL) -> None:
         self.spec = spec
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.machine = machine
+        self.sock = machine.socket(socket.AF_INET, socket.SOCK_DGRAM)
         for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
             self.sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER_BYTES)
         if spec.mode == "udpin":
@@ -187,7 +204,7 @@ class UdpEndpoint:
     def _note_peer(self, addr: tuple[str, int]) -> None:
         if addr not in self.peers and len(self.peers) >= MAX_PEERS:
             del self.peers[min(self.peers, key=self.peers.__getitem__)]
-        self.peers[addr] = time.monotonic()
+        self.peers[addr] = self.machine.monotonic()
 
     def send(self, frame: bytes) -> None:
         """Send one frame to every peer; errors are counted, never raised."""
@@ -254,9 +271,9 @@ def _clamp_int(value: float, lo: int, hi: int) -> int:
     return max(lo, min(hi, int(round(value))))
 
 
-def signing_timestamp() -> int:
-    """Now as a MAVLink signing timestamp: 10 us units since 2015-01-01 UTC."""
-    return int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
+def signing_timestamp(wall: Callable[[], float] = time.time) -> int:
+    """Now (`wall()`, Unix s) as a MAVLink signing timestamp: 10 us units since 2015-01-01 UTC."""
+    return int((wall() - SIGNING_EPOCH_UNIX_S) * 100_000)
 
 
 def read_signing_key(path: str) -> bytes:
@@ -294,6 +311,7 @@ class MavlinkVehicle:
                  signing_key: bytes | None = None) -> None:
         self.ap = autopilot
         self.endpoint = endpoint
+        self.machine = endpoint.machine
         self.sysid = sysid
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
         self.parser = mavlink.MAVLink(None)
@@ -303,7 +321,7 @@ class MavlinkVehicle:
             signing.link_id = SIGNING_LINK_ID
             signing.sign_outgoing = True
             signing.allow_unsigned_callback = lambda _mav, msgid: msgid in ACCEPT_UNSIGNED
-            signing.timestamp = signing_timestamp()
+            signing.timestamp = signing_timestamp(self.machine.wall)
             self.parser.signing = signing
         self.counters = Counters()
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
@@ -313,7 +331,7 @@ class MavlinkVehicle:
         self._last_announced = (None, None)
         # what the vehicle reports of its state (sim_vehicle.world.SensorNoise adds its errors): 12 floats
         self.reported_state: Callable[[], tuple[float, ...]] = lambda: self.ap.state
-        self._cpu_mark = (time.process_time(), time.monotonic())
+        self._cpu_mark = (self.machine.cpu(), self.machine.monotonic())
         self._load_permille = 0
         self._handlers: dict[str, Callable[[object, bytes], None]] = {
             "COMMAND_LONG": self._on_command_long, "COMMAND_INT": self._on_command_int,
@@ -378,7 +396,7 @@ class MavlinkVehicle:
         """Send everything due now: queued STATUSTEXTs, a HEARTBEAT on arm/mode change, the streams."""
         now = self.ap.time_s
         if self.mav.signing.sign_outgoing:   # pymavlink adds 1 per frame: keep up with the wall clock
-            self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp())
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp(self.machine.wall))
         if not self.endpoint.peers:       # nobody to talk to yet (udpin before the first datagram)
             self.ap.statustexts.clear()
             return
@@ -918,7 +936,7 @@ class MavlinkVehicle:
         return self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, self.ap.landed_state)
 
     def _sys_status(self):
-        cpu, wall = time.process_time(), time.monotonic()
+        cpu, wall = self.machine.cpu(), self.machine.monotonic()
         if wall > self._cpu_mark[1]:
             self._load_permille = _clamp_int(1000.0 * (cpu - self._cpu_mark[0]) / (wall - self._cpu_mark[1]),
                                              0, 1000)

@@ -7,7 +7,9 @@ run is reproducible.
 
 * `DelayLine`: a link direction. Each item is lost with probability `loss`, else delivered after
   `latency_s` plus a jitter uniform in [0, `jitter_s`], in the order sent (a radio link does not reorder),
-  so no item is ever later than `latency_s + jitter_s` after the one before it was due.
+  so no item is ever later than `latency_s + jitter_s` after the one before it was due. Two effects for
+  other networks, off by default: `duplicate` (probability that a delivered item is delivered twice, the
+  copy with a jitter of its own) and `reorder` (each item keeps its own delay, so jitter reorders).
 * `ImpairedEndpoint`: wraps the simulator's UDP endpoint with one `DelayLine` per direction: frames the
   vehicle sends (telemetry, acks) and datagrams it receives (commands).
 * `SensorNoise`: what the vehicle reports of its height, vertical speed and attitude carries a
@@ -100,15 +102,19 @@ class WorldConfig:
 class DelayLine:
     """One link direction (module docstring). Times in seconds on any clock, passed in."""
 
-    def __init__(self, latency_s: float, jitter_s: float, loss: float, rng: random.Random) -> None:
+    def __init__(self, latency_s: float, jitter_s: float, loss: float, rng: random.Random,
+                 duplicate: float = 0.0, reorder: bool = False) -> None:
         self.latency_s = latency_s
         self.jitter_s = jitter_s
         self.loss = loss
+        self.duplicate = duplicate
+        self.reorder = reorder
         self._rng = rng
         self._queue: deque[tuple[float, Any]] = deque()
         self._last_due = -math.inf
         self.sent = 0
         self.lost = 0
+        self.duplicated = 0
 
     def push(self, t: float, item: Any) -> bool:
         """Send `item` at `t`; False when the link lost it."""
@@ -116,20 +122,38 @@ class DelayLine:
         if self.loss > 0.0 and self._rng.random() < self.loss:
             self.lost += 1
             return False
-        due = t + self.latency_s + (self._rng.random() * self.jitter_s if self.jitter_s > 0.0 else 0.0)
-        if due < self._last_due:
-            due = self._last_due
-        self._last_due = due
-        self._queue.append((due, item))
+        self._enqueue(t, item)
+        if self.duplicate > 0.0 and self._rng.random() < self.duplicate:
+            self.duplicated += 1
+            self._enqueue(t, item)
         return True
 
+    def _enqueue(self, t: float, item: Any) -> None:
+        due = t + self.latency_s + (self._rng.random() * self.jitter_s if self.jitter_s > 0.0 else 0.0)
+        if not self.reorder:
+            if due < self._last_due:
+                due = self._last_due
+            self._last_due = due
+            self._queue.append((due, item))
+            return
+        queue = self._queue                       # kept sorted by due time (stable for equal times)
+        i = len(queue)
+        while i > 0 and queue[i - 1][0] > due:
+            i -= 1
+        queue.insert(i, (due, item))
+
     def pop_due(self, t: float) -> list[Any]:
-        """Every item due at or before `t`, in the order sent."""
+        """Every item due at or before `t`, in the order due (the order sent, unless `reorder`)."""
         queue = self._queue
         out = []
         while queue and queue[0][0] <= t:
             out.append(queue.popleft()[1])
         return out
+
+    @property
+    def next_due(self) -> float:
+        """When the first item in flight is due (inf: none)."""
+        return self._queue[0][0] if self._queue else math.inf
 
     @property
     def pending(self) -> int:
@@ -275,7 +299,7 @@ class SimWorld:
         rng = random.Random(config.seed)
         self.link: ImpairedEndpoint | None = None
         if config.impairs_link:
-            self.link = ImpairedEndpoint(vehicle.endpoint, config, rng)
+            self.link = ImpairedEndpoint(vehicle.endpoint, config, rng, clock=vehicle.machine.monotonic)
             vehicle.endpoint = self.link
         if config.noisy:
             noise = SensorNoise(config, rng)
