@@ -130,6 +130,24 @@ def unpack(msgid: int, payload: bytes) -> dict[str, Any]:
     return out
 
 
+def pack(msgid: int, fields: dict[str, Any]) -> bytes:
+    """The payload of `msgid` with `fields` by name (arrays as sequences, padded with zeros; char[] as
+    bytes); fields not given are zero. The inverse of `unpack`, full length (not truncated)."""
+    cls = dialect.mavlink_map[msgid]
+    unknown = set(fields) - set(cls.ordered_fieldnames)
+    if unknown:
+        raise KeyError(f"{cls.msgname} has no field {sorted(unknown)[0]}")
+    values: list[Any] = []
+    for fname, length, ftype in zip(cls.ordered_fieldnames, _ordered_lengths(cls), _wire_types(cls)):
+        value = fields.get(fname, b"" if ftype == "s" else 0)
+        if length and ftype != "s":
+            items = list(value) if value else []
+            values.extend(items + [0] * (length - len(items)))
+        else:
+            values.append(value)
+    return cls.unpacker.pack(*values)
+
+
 def _ordered_lengths(cls: type) -> list[int]:
     return list(cls.array_lengths)        # pymavlink keeps these in wire order (fieldtypes in XML order)
 

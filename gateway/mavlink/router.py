@@ -310,6 +310,11 @@ class Router:
         pumps = self._start()
         self._turn([pumps[id(link)] for link in ready])
 
+    @property
+    def backlogged(self) -> bool:
+        """True while a link has frames read but not yet handled (fair reading)."""
+        return bool(self._backlogged)
+
     def next_due(self) -> float:
         """When the next timer or link tick is due (the platform's monotonic s; the lockstep harness)."""
         self._start()

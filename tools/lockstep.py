@@ -1,0 +1,456 @@
+"""One lockstep world: the shipped gateway and the simulated vehicle in one process, on one virtual clock.
+
+    world = World(gateway=load_config(None))            # through the gateway (None: straight to the vehicle)
+    client = world.client()                             # an altguard_tools.client.Client on the GCS port
+    client.wait_for_vehicle(5.0)
+    ...                                                 # every wait steps the world
+    world.peak_m                                        # the truth: the highest height above home so far
+
+What runs is what the processes run:
+
+* the gateway as `gateway.app.build` wires it for the command line (router, vehicle peer gate, policy,
+  every guard, the held-setpoint service, observers, TIMESYNC, signing, the gateway's own component, logs),
+  with its links opened from the same URLs (`udpin:127.0.0.1:14540` for the vehicle, `udpin:127.0.0.1:
+  14550+i` for the GCSs) by `gateway.mavlink.links.open_link`, so the link code (peers, the vehicle gate,
+  rate limits, kernel receive times) is the shipped one;
+* the vehicle as `sim-vehicle` builds it (`sim_vehicle.loop.build_vehicle`: the autopilot flavour and
+  setpoint latch, its parameters, its MAVLink face, the config's `world:` section: link delays inside the
+  simulator, sensor noise, gusts), stepped by `sim_vehicle.loop.VehicleLoop` as `sim-vehicle` steps it;
+* clients are `altguard_tools.client.Client`s, the same library the tests use over UDP.
+
+What differs from the processes, and only this:
+
+* **The clock.** One virtual clock (`VirtualClock`: monotonic seconds from `CLOCK_START_S`, the wall clock
+  `WALL_EPOCH_S` later) drives everything in steps of the simulator's physics step (1 ms): each step is one
+  physics step, then the vehicle sends what is due, the network delivers what has arrived, the vehicle reads
+  its input, the gateway's router takes one loop turn (`Router.turn`: the links with input, backlogs,
+  call_soon, link ticks, the timers that are due), and the network delivers again. So a reply is never
+  faster than the step, the gateway's timers fire on the step at or after their deadline (a real process
+  wakes within a fraction of a millisecond), and nothing is preempted: there is no scheduling jitter,
+  and a process's CPU time does not exist (the vehicle's SYS_STATUS load reads 0).
+* **The link.** UDP datagrams are in memory (`Network`, `VirtualSocket`): bound addresses, ports, datagram
+  boundaries and kernel receive times (the step a datagram was delivered in, as SO_TIMESTAMPNS) as the
+  operating system gives them; no buffer limits (nothing is dropped for a full socket). Between the vehicle
+  and the gateway, both ways, the world's link model (`LinkModel`: latency, jitter, loss; duplication and
+  reordering available, off by default), drawn from `seed`. The simulator's own `world:` link delays apply
+  inside the simulator as they do in `sim-vehicle`.
+
+Deterministic: the same arguments (and seed) give the same truth log and the same tlog bytes. The
+gateway's log threads (flight CSV, tlog) write what the loop queued, in order; signing timestamps take the
+virtual wall clock only where the gateway passes its clock (its own frames sign with the machine's wall
+clock: a signed world is not bytewise deterministic).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import random
+import socket
+import struct
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from altguard_tools.client import ArduPilotClient, Client
+from gateway.app import Gateway, build
+from gateway.config import GatewayConfig
+from gateway.mavlink.links import Link, Platform, UdpLink, open_link
+from gateway.mavlink.router import Router
+from sim_vehicle.loop import STEP_S, VehicleLoop, build_vehicle
+from sim_vehicle.mavlink_io import Machine, UdpEndpoint, parse_connect_url
+from sim_vehicle.model import SimConfig, load_sim_config
+from sim_vehicle.world import DelayLine
+
+CLOCK_START_S = 1000.0          # the virtual monotonic clock at the start (a machine up for a while)
+WALL_EPOCH_S = 1_767_225_600.0  # the virtual wall clock minus the monotonic one: 2026-01-01 00:00 UTC
+HOST = "127.0.0.1"
+VEHICLE_PORT = 14540            # the gateway's vehicle link (udpin), the simulator sends there (udpout)
+GCS_PORT = 14550                # the gateway's first GCS link (udpin); straight to the vehicle: the client's
+EPHEMERAL_PORTS = range(40000, 60000)
+CLIENT_IDLE_S = 0.005           # what a client's wait round lets pass (the UDP clients sleep as long)
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@qq")
+
+Address = tuple[str, int]
+
+
+class VirtualClock:
+    """Monotonic seconds (`now`), advanced only by the world; `wall()` is Unix seconds."""
+
+    def __init__(self, start_s: float = CLOCK_START_S) -> None:
+        self.now = start_s
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def wall(self) -> float:
+        return self.now + WALL_EPOCH_S
+
+
+@dataclass(frozen=True)
+class LinkModel:
+    """One direction of the network between the vehicle and the gateway: every datagram is lost with
+    probability `loss`, else delivered after `latency_s` plus a jitter uniform in [0, `jitter_s`] (s), in
+    the order sent unless `reorder`; with probability `duplicate` it is delivered twice."""
+
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    duplicate: float = 0.0
+    reorder: bool = False
+
+    @property
+    def ideal(self) -> bool:
+        return not (self.latency_s or self.jitter_s or self.loss or self.duplicate)
+
+
+IDEAL = LinkModel()
+
+
+class VirtualSocket:
+    """A UDP socket of the `Network`: the methods of socket.socket that the links, the simulator's endpoint
+    and the clients use. Datagrams wait in `inbox` as (data, sender, arrival time) until read."""
+
+    family = socket.AF_INET
+
+    def __init__(self, network: "Network") -> None:
+        self._net = network
+        self.address: Address | None = None
+        self.inbox: deque[tuple[bytes, Address, float]] = deque()
+        self.stamps = False
+        self.closed = False
+
+    # -- socket.socket's calls
+    def setsockopt(self, level: int, option: int, value: int) -> None:
+        if level == socket.SOL_SOCKET and option == _SO_TIMESTAMPNS:
+            self.stamps = bool(value)
+
+    def getsockopt(self, level: int, option: int) -> int:
+        return int(self.stamps) if (level, option) == (socket.SOL_SOCKET, _SO_TIMESTAMPNS) else 0
+
+    def setblocking(self, _flag: bool) -> None:
+        """Always non-blocking."""
+
+    def bind(self, address: tuple) -> None:
+        self._net.bind(self, (HOST if address[0] in ("0.0.0.0", "", "::") else address[0], int(address[1])))
+
+    def getsockname(self) -> Address:
+        if self.address is None:
+            return ("0.0.0.0", 0)
+        return self.address
+
+    def fileno(self) -> int:
+        return -1                         # no descriptor: the world knows when there is input
+
+    def sendto(self, data: bytes, address: tuple) -> int:
+        if self.address is None:
+            self.bind(("0.0.0.0", 0))
+        self._net.send(self, bytes(data), (address[0], int(address[1])))
+        return len(data)
+
+    def recvfrom(self, _bufsize: int) -> tuple[bytes, Address]:
+        data, sender, _t = self._pop()
+        return data, sender
+
+    def recvmsg(self, _bufsize: int, _ancbufsize: int = 0) -> tuple[bytes, list, int, Address]:
+        data, sender, t = self._pop()
+        ancillary = []
+        if self.stamps:
+            wall = t + WALL_EPOCH_S
+            sec = math.floor(wall)
+            ancillary.append((socket.SOL_SOCKET, _SO_TIMESTAMPNS, _TIMESPEC.pack(sec, round((wall - sec) * 1e9))))
+        return data, ancillary, 0, sender
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._net.unbind(self)
+
+    # -- the world's
+    @property
+    def pending(self) -> bool:
+        return bool(self.inbox)
+
+    def _pop(self) -> tuple[bytes, Address, float]:
+        if not self.inbox:
+            raise BlockingIOError
+        return self.inbox.popleft()
+
+
+class Network:
+    """In-memory UDP between the world's sockets, on `clock`. A datagram sent from a socket with a
+    `LinkModel` (`impair`) goes through it; others arrive at the next delivery. A datagram to an address
+    nobody has bound is lost (as with ICMP port unreachable, nothing is said)."""
+
+    def __init__(self, clock: VirtualClock, rng: random.Random) -> None:
+        self.clock = clock
+        self._rng = rng
+        self._bound: dict[Address, VirtualSocket] = {}
+        self._lines: dict[Address, DelayLine] = {}
+        self._direct: list[tuple[VirtualSocket, Address, bytes]] = []
+        self._next_port = iter(EPHEMERAL_PORTS)
+        self.platform = Platform(self.socket, clock.monotonic, clock.wall, lambda: True)
+        self.machine = Machine(socket=self.socket, monotonic=clock.monotonic, wall=clock.wall, cpu=lambda: 0.0)
+        self.delivered = 0
+        self.unreachable = 0
+
+    def socket(self, _family: int = socket.AF_INET, _type: int = socket.SOCK_DGRAM) -> VirtualSocket:
+        return VirtualSocket(self)
+
+    def bind(self, sock: VirtualSocket, address: Address) -> None:
+        if address[1] == 0:
+            address = (address[0], next(p for p in self._next_port if (address[0], p) not in self._bound))
+        if address in self._bound:
+            raise OSError(98, "Address already in use")
+        sock.address = address
+        self._bound[address] = sock
+
+    def unbind(self, sock: VirtualSocket) -> None:
+        if sock.address is not None and self._bound.get(sock.address) is sock:
+            del self._bound[sock.address]
+
+    def impair(self, sock: VirtualSocket, model: LinkModel) -> None:
+        """Send what `sock` sends through `model` (bind it first)."""
+        assert sock.address is not None, "bind the socket before impairing its link"
+        if not model.ideal:
+            self._lines[sock.address] = DelayLine(model.latency_s, model.jitter_s, model.loss, self._rng,
+                                                  model.duplicate, model.reorder)
+
+    def send(self, sock: VirtualSocket, data: bytes, to: Address) -> None:
+        assert sock.address is not None
+        line = self._lines.get(sock.address)
+        if line is None:
+            self._direct.append((sock, to, data))
+        else:
+            line.push(self.clock.now, (sock.address, to, data))
+
+    def deliver(self) -> None:
+        """Put every datagram that has arrived by now into its socket."""
+        now = self.clock.now
+        if self._direct:
+            batch, self._direct = self._direct, []
+            for sock, to, data in batch:
+                self._arrive(sock.address, to, data, now)   # type: ignore[arg-type]
+        for line in self._lines.values():
+            if line.next_due <= now:
+                for sender, to, data in line.pop_due(now):
+                    self._arrive(sender, to, data, now)
+
+    def _arrive(self, sender: Address, to: Address, data: bytes, now: float) -> None:
+        dest = self._bound.get(to) or self._bound.get(("0.0.0.0", to[1]))
+        if dest is None:
+            self.unreachable += 1
+            return
+        dest.inbox.append((data, sender, now))
+        self.delivered += 1
+
+
+class WorldPacer:
+    """A client's time in the world: `idle()` steps the world `CLIENT_IDLE_S`."""
+
+    def __init__(self, world: "World") -> None:
+        self.world = world
+
+    def now(self) -> float:
+        return self.world.clock.now
+
+    def idle(self) -> None:
+        self.world.run_for(CLIENT_IDLE_S)
+
+
+class VirtualTransport:
+    """A client's socket in the world: `udpout` to `peer` (reads the replies), or `udpin` on `address`
+    (answers whoever spoke last)."""
+
+    def __init__(self, sock: VirtualSocket, peer: Address | None) -> None:
+        self.sock = sock
+        self.peer = peer
+        self.listening = peer is None
+
+    def write(self, data: bytes) -> None:
+        if self.peer is not None:
+            self.sock.sendto(data, self.peer)
+
+    def read(self) -> list[bytes]:
+        out = []
+        while self.sock.inbox:
+            data, sender, _t = self.sock.inbox.popleft()
+            if self.listening:
+                self.peer = sender
+            out.append(data)
+        return out
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@dataclass
+class TruthPeak:
+    """The highest height above home (m) the vehicle reached, and when (monotonic s); `reset()` starts over."""
+
+    height_m: float = -math.inf
+    t: float = math.nan
+
+    def reset(self) -> None:
+        self.height_m, self.t = -math.inf, math.nan
+
+
+@dataclass
+class World:
+    """The lockstep world (module docstring). gateway: the gateway's configuration (None: the clients talk
+    straight to the vehicle). sim: the simulator's configuration (default: the packaged bicopter). autopilot,
+    setpoint_latch, params: as `sim-vehicle --autopilot/--setpoint-latch/--param`. uplink / downlink: the
+    network between the gateway and the vehicle (commands / telemetry). n_gcs: the gateway's GCS links.
+    log_dir: the gateway's logs (None: none; tlog as `gateway --no-tlog` when False). truth_path: the truth
+    CSV (None: none; `truth_rate_hz` rows a second). param_file: the gateway's parameter file (None: sets
+    are applied, not persisted). seed: the network's draws."""
+
+    gateway: GatewayConfig | None = None
+    sim: SimConfig | None = None
+    autopilot: str = "px4"
+    setpoint_latch: str = "autopilot"
+    params: Sequence[str] = ()
+    uplink: LinkModel = IDEAL
+    downlink: LinkModel = IDEAL
+    n_gcs: int = 1
+    log_dir: Path | None = None
+    tlog: bool = True
+    truth_path: Path | None = None
+    truth_rate_hz: float = 50.0
+    param_file: Path | None = None
+    seed: int = 0
+    vehicle_signing_key: bytes | None = None
+
+    clock: VirtualClock = field(init=False)
+    network: Network = field(init=False)
+    vehicle: VehicleLoop = field(init=False)
+    router: Router | None = field(init=False, default=None)
+    app: Gateway | None = field(init=False, default=None)
+    links: list[Link] = field(init=False, default_factory=list)
+    peak: TruthPeak = field(init=False, default_factory=TruthPeak)
+    clients: list[Client] = field(init=False, default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.clock = VirtualClock()
+        self.network = Network(self.clock, random.Random(self.seed))
+        through = self.gateway is not None
+        if through:
+            assert self.gateway is not None
+            urls = [f"udpin:{HOST}:{VEHICLE_PORT}"] + [f"udpin:{HOST}:{GCS_PORT + i}" for i in range(self.n_gcs)]
+            names = ["vehicle"] + (["gcs"] if self.n_gcs == 1 else [f"gcs{i}" for i in range(self.n_gcs)])
+            self.links = [open_link(u, n, self.network.platform) for u, n in zip(urls, names)]
+            self.router, self.app = build(self.gateway, self.links, log_dir=self.log_dir,
+                                          param_file=self.param_file, tlog=self.tlog)
+            self._link_socks = [(link, link.sock) for link in self.links if isinstance(link, UdpLink)]
+            self.network.impair(self._link_socks[0][1], self.uplink)
+        connect = f"udpout:{HOST}:{VEHICLE_PORT if through else GCS_PORT}"
+        endpoint = UdpEndpoint(parse_connect_url(connect), self.network.machine)
+        self._vehicle_sock: VirtualSocket = endpoint.sock
+        if through:
+            self.network.impair(self._vehicle_sock, self.downlink)
+        self.vehicle = build_vehicle(self.sim or load_sim_config(None), endpoint, self.autopilot, 1,
+                                     self.setpoint_latch, tuple(self.params), self.vehicle_signing_key,
+                                     self.truth_path, self.truth_rate_hz)
+        self._start = self.clock.now
+        self._router_due = self.router.next_due() if self.router is not None else math.inf
+
+    # ---- clients
+    def client(self, kind: type[Client] | None = None, gcs: int = 0, sysid: int | None = None,
+               compid: int | None = None) -> Client:
+        """A client (default: `Client` for PX4, `ArduPilotClient` for ArduPilot) on GCS link `gcs` of the
+        gateway, or straight to the vehicle (it listens where the vehicle sends: one such client)."""
+        kind = kind or (ArduPilotClient if self.autopilot == "ardupilot" else Client)
+        sock = self.network.socket()
+        if self.gateway is not None:
+            sock.bind((HOST, 0))
+            transport = VirtualTransport(sock, (HOST, GCS_PORT + gcs))
+        else:
+            sock.bind((HOST, GCS_PORT))
+            transport = VirtualTransport(sock, None)
+        ids = {k: v for k, v in (("sysid", sysid), ("compid", compid)) if v is not None}
+        c = kind(transport, WorldPacer(self), **ids)
+        self.clients.append(c)
+        return c
+
+    def raw_socket(self) -> VirtualSocket:
+        """A bound socket of this world's network, to send hand-made datagrams from (an attacker, a fuzzer)."""
+        sock = self.network.socket()
+        sock.bind((HOST, 0))
+        return sock
+
+    def gcs_address(self, gcs: int = 0) -> Address:
+        """Where a client of GCS link `gcs` sends (straight to the vehicle: where the vehicle sends)."""
+        return (HOST, GCS_PORT + gcs)
+
+    # ---- time
+    @property
+    def t(self) -> float:
+        """Seconds since the world started."""
+        return self.clock.now - self._start
+
+    def step(self) -> None:
+        """One physics step and everything due with it (module docstring)."""
+        v = self.vehicle
+        v.step()
+        self.clock.now = self._start + v.ap.time_s
+        h = v.ap.height_m
+        if h > self.peak.height_m:
+            self.peak.height_m, self.peak.t = h, self.clock.now
+        v.send()
+        net = self.network
+        net.deliver()
+        if self._vehicle_sock.inbox or v.input_pending:
+            v.receive()
+        router = self.router
+        if router is not None:
+            ready = [link for link, sock in self._link_socks if sock.inbox]
+            if ready or router.backlogged or self._router_due <= self.clock.now:
+                router.turn(ready)
+                self._router_due = router.next_due()     # timers change only in a turn
+        net.deliver()
+
+    def run_for(self, seconds: float) -> None:
+        """Step the world for `seconds` (rounded up to whole steps)."""
+        end = self.clock.now + seconds - STEP_S / 2
+        while self.clock.now < end:
+            self.step()
+
+    def run_until(self, predicate: Callable[[], Any], timeout: float, what: str = "condition") -> Any:
+        """Step until `predicate()` is truthy (returned); AssertionError after `timeout` virtual seconds."""
+        end = self.clock.now + timeout
+        while True:
+            result = predicate()
+            if result:
+                return result
+            if self.clock.now >= end:
+                raise AssertionError(f"timed out after {timeout:g} s (virtual) waiting for {what}")
+            self.step()
+
+    @property
+    def peak_m(self) -> float:
+        """The highest height above home (m) so far (the truth, not the telemetry)."""
+        return self.peak.height_m
+
+    def status_line(self) -> str:
+        return self.app.status_line() if self.app is not None else ""
+
+    def close(self) -> None:
+        """Close the gateway (flushing its logs), its links and router, the clients and the vehicle."""
+        for c in self.clients:
+            c.close()
+        if self.app is not None:
+            self.app.close()
+        for link in self.links:
+            link.close()
+        if self.router is not None:
+            self.router.close()
+        self.vehicle.close()
+
+    def __enter__(self) -> "World":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
