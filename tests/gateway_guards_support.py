@@ -29,6 +29,7 @@ from gateway.safety.altitude_filter import AltitudeFilter  # noqa: E402
 from gateway.safety.config import SafetyConfig  # noqa: E402
 from gateway.vehicle.profile import VehicleProfile  # noqa: E402
 from gateway.vehicle.state import VehicleState  # noqa: E402
+from fakes import FakeRouter  # noqa: E402
 
 VEH = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
 GCS = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
@@ -171,77 +172,3 @@ def make_guards(state: VehicleState, config: SafetyConfig | None = None, command
 def isclose32(a: float, b: float) -> bool:
     """Equal to float32 precision."""
     return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-5)
-
-
-class FakeLink:
-    def __init__(self, name: str = "gcs") -> None:
-        self.name = name
-        self.counters = LinkCounters()
-
-
-@dataclass
-class FakeTimer:
-    router: "FakeRouter"
-    period: float
-    fn: object
-
-    def cancel(self) -> None:
-        self.router.timers.remove((self.period, self.fn))
-
-
-class FakeRouter:
-    """The router surface the app uses: hooks recorded, `vehicle_frame`/`gcs` play frames through them."""
-
-    def __init__(self) -> None:
-        self.observers: dict[int, list] = {}
-        self.guards: dict[int, list] = {}
-        self.timers: list[tuple[float, object]] = []
-        self.to_vehicle: list[bytes] = []
-        self.to_gcs: list[bytes] = []
-        self.link = FakeLink()
-        self.vehicle = FakeLink("vehicle")
-        self.guard_errors = self.guard_drops = self.unroutable = 0
-        self.latest: dict = {}
-        self.clock = lambda: 0.0          # arrival time of the frames kept in latest-frame slots
-
-    def add_observer(self, msgid: int, fn, from_vehicle: bool) -> None:
-        self.observers.setdefault(msgid, []).append(fn)
-
-    def add_latest(self, msgid: int, slot) -> None:
-        self.latest[msgid] = slot
-
-    def _keep_latest(self, msgid: int, frame: bytes) -> None:
-        slot = self.latest.get(msgid)
-        if slot is not None and (frame[5], frame[6]) == (slot.sysid, slot.compid):
-            slot.frame, slot.t = frame, self.clock()
-
-    def add_guard(self, msgid: int, fn) -> None:
-        self.guards.setdefault(msgid, []).append(fn)
-
-    def set_unknown_guard(self, fn) -> None:
-        self.unknown_guard = fn
-
-    def call_every(self, period: float, fn) -> "FakeTimer":
-        self.timers.append((period, fn))
-        return FakeTimer(self, period, fn)
-
-    def send_to_vehicle(self, frame: bytes) -> None:
-        self.to_vehicle.append(frame)
-
-    def send_to_gcs(self, frame: bytes) -> None:
-        self.to_gcs.append(frame)
-
-    def vehicle_frame(self, msg: mavlink.MAVLink_message) -> None:
-        header, frame = vehicle_frame(msg)
-        self._keep_latest(header.msgid, frame)
-        for fn in self.observers.get(header.msgid, []):
-            fn(self.link, header, frame)
-
-    def gcs(self, header_frame: tuple[frames.FrameHeader, bytes]) -> bytes | None:
-        header, frame = header_frame
-        for fn in self.guards.get(header.msgid, []):
-            out = fn(self.link, header, frame)
-            if out is None:
-                return None
-            frame, header = out, frames.parse_header(out)
-        return frame

@@ -7,14 +7,12 @@ crashes. The check itself is shown to catch what the gateway let through before 
 
 from __future__ import annotations
 
-import sys
 
 import pytest
 
 from tests.support import REPO_ROOT
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fuzz  # noqa: E402
+from altguard_tools import fuzz  # noqa: E402
 
 
 @pytest.fixture

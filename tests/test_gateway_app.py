@@ -23,118 +23,10 @@ from gateway.safety.barriers import GRAVITY_MPS2  # noqa: E402
 from gateway.component import Component  # noqa: E402
 from gateway.config import GatewayConfig  # noqa: E402
 from gateway.params import PARAMS  # noqa: E402
+from fakes import FakeClock, FakeRouter  # noqa: E402
 
 VEH = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
 GCS = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
-
-
-class FakeLink:
-    def __init__(self, name: str) -> None:
-        self.name = name
-        self.counters = LinkCounters()
-        self.sent: list[bytes] = []
-
-    def read_raw(self):  # noqa: ANN201  (the Link interface, as the tlog tap wraps it)
-        return iter(())
-
-    def send(self, frame: bytes) -> None:
-        self.sent.append(frame)
-
-    def send_to_system(self, frame: bytes, sysid: int, exclude: object = None) -> bool:
-        self.sent.append(frame)
-        return True
-
-
-class FakeTimer:
-    def __init__(self, router: "FakeRouter", period: float, fn: Callable[[], None]) -> None:
-        self.router, self.period, self.fn = router, period, fn
-
-    def cancel(self) -> None:
-        self.router.timers.remove((self.period, self.fn))
-
-
-class FakeRouter:
-    """Records hooks; `vehicle_frame`/`gcs_frame` play frames through them like the router."""
-
-    def __init__(self) -> None:
-        self.observers: dict[int, list[Callable]] = {}
-        self.guards: dict[int, list[Callable]] = {}
-        self.timers: list[tuple[float, Callable[[], None]]] = []
-        self.to_vehicle: list[bytes] = []
-        self.to_gcs: list[bytes] = []
-        self.link = FakeLink("gcs")
-        self.vehicle = FakeLink("vehicle")
-        self.guard_errors = self.guard_drops = self.unroutable = 0
-        self.latest: dict = {}
-        self.clock = lambda: 0.0          # arrival time of the frames kept in latest-frame slots
-        self.sinks: list = []
-
-    def add_vehicle_sink(self, sink) -> None:
-        self.sinks.append(sink)
-
-    def add_observer(self, msgid: int, fn: Callable, from_vehicle: bool) -> None:
-        assert from_vehicle
-        self.observers.setdefault(msgid, []).append(fn)
-
-    def add_latest(self, msgid: int, slot) -> None:
-        self.latest[msgid] = slot
-
-    def _keep_latest(self, msgid: int, frame: bytes) -> None:
-        slot = self.latest.get(msgid)
-        if slot is not None and (frame[5], frame[6]) == (slot.sysid, slot.compid):
-            slot.frame, slot.t = frame, self.clock()
-            slot.count += 1
-
-    def add_guard(self, msgid: int, fn: Callable) -> None:
-        self.guards.setdefault(msgid, []).append(fn)
-
-    def set_unknown_guard(self, fn: Callable) -> None:
-        self.unknown_guard = fn
-
-    def call_every(self, period: float, fn: Callable[[], None]) -> "FakeTimer":
-        self.timers.append((period, fn))
-        return FakeTimer(self, period, fn)
-
-    def send_to_vehicle(self, frame: bytes) -> None:
-        for sink in self.sinks:
-            sink.record(frame)
-        self.vehicle.send(frame)
-        self.to_vehicle.append(frame)
-
-    def send_to_gcs(self, frame: bytes) -> None:
-        self.to_gcs.append(frame)
-
-    def vehicle_frame(self, msg: mavlink.MAVLink_message) -> None:
-        frame = msg.pack(VEH)
-        VEH.seq = (VEH.seq + 1) % 256
-        for sink in self.sinks:
-            sink.record_batch([(frame,)])
-        self._keep_latest(msg.get_msgId(), frame)
-        for fn in self.observers.get(msg.get_msgId(), []):
-            fn(self.link, frames.parse_header(frame), frame)
-
-    def gcs_frame(self, frame: bytes) -> bytes | None:
-        header = frames.parse_header(frame)
-        for fn in self.guards.get(header.msgid, []):
-            out = fn(self.link, header, frame)
-            if out is None:
-                return None
-            frame = out
-            header = frames.parse_header(frame)
-        return frame
-
-    def tick(self, period: float) -> None:
-        for p, fn in self.timers:
-            if p == period:
-                fn()
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 def decode(frame: bytes) -> mavlink.MAVLink_message:
@@ -147,10 +39,10 @@ def sat(thrust: float, target: int = 1, mask: int = 7, q: tuple[float, ...] = (1
     return frame
 
 
-def make(tmp_path: Path | None = None, **gateway_changes: object) -> tuple[Gateway, FakeRouter, Clock]:
+def make(tmp_path: Path | None = None, **gateway_changes: object) -> tuple[Gateway, FakeRouter, FakeClock]:
     cfg = GatewayConfig()
     cfg = GatewayConfig(cfg.safety, cfg.gateway.replace(**gateway_changes))
-    router, clock = FakeRouter(), Clock()
+    router, clock = FakeRouter(), FakeClock(100.0)
     router.clock = clock
     gw = Gateway(cfg, router, [router.link], log_dir=tmp_path, clock=clock)  # type: ignore[arg-type]
     return gw, router, clock
@@ -436,7 +328,7 @@ def test_param_requests_for_the_gateway_are_answered_and_not_forwarded() -> None
 
 
 def test_param_set_applies_live_persists_and_refuses_with_the_reason(tmp_path: Path) -> None:
-    router, clock = FakeRouter(), Clock()
+    router, clock = FakeRouter(), FakeClock(100.0)
     router.clock = clock
     gw = Gateway(GatewayConfig(), router, [router.link], clock=clock,  # type: ignore[arg-type]
                  param_file=tmp_path / "params.yaml")
@@ -611,7 +503,7 @@ def test_tlog_records_the_clients_command_and_what_the_vehicle_was_sent(tmp_path
 
 
 def test_no_tlog_keeps_the_flight_log_only(tmp_path: Path) -> None:
-    router, clock = FakeRouter(), Clock()
+    router, clock = FakeRouter(), FakeClock(100.0)
     router.clock = clock
     gw = Gateway(GatewayConfig(), router, [router.link], log_dir=tmp_path, clock=clock, tlog=False)  # type: ignore[arg-type]
     gw.close()

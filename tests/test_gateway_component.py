@@ -12,17 +12,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from gateway.component import CRITICAL_REPEAT_S, Component  # noqa: E402
 from gateway.mavlink import messages  # noqa: E402
+from fakes import FakeClock  # noqa: E402
 
 CRIT, WARN, NOTICE, EMERG = (messages.SEVERITY_CRITICAL, messages.SEVERITY_WARNING, messages.SEVERITY_NOTICE,
                              mavlink.MAV_SEVERITY_EMERGENCY)
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 def sent_severities(frames: list[bytes]) -> list[tuple[int, str]]:
@@ -32,7 +25,7 @@ def sent_severities(frames: list[bytes]) -> list[tuple[int, str]]:
 
 def test_a_repeated_critical_without_key_is_critical_once_a_minute_and_warning_between() -> None:
     frames: list[bytes] = []
-    clock = Clock()
+    clock = FakeClock(100.0)
     comp = Component(frames.append, lambda _f: None, clock=clock)
     severities = []
     for _ in range(13):                                  # every 10 s for 2 minutes, like the semantics reminder
@@ -57,7 +50,7 @@ def test_criticals_of_different_kinds_are_each_critical_and_the_caller_now_is_us
 
 def test_more_severe_than_critical_keeps_its_severity_and_other_severities_pass() -> None:
     frames: list[bytes] = []
-    comp = Component(frames.append, lambda _f: None, clock=Clock())
+    comp = Component(frames.append, lambda _f: None, clock=FakeClock(100.0))
     comp.statustext("boom", EMERG)
     comp.statustext("boom", EMERG)
     for _ in range(3):
@@ -69,7 +62,7 @@ def test_more_severe_than_critical_keeps_its_severity_and_other_severities_pass(
 
 def test_a_long_critical_is_demoted_whole_every_chunk_the_same_severity() -> None:
     frames: list[bytes] = []
-    clock = Clock()
+    clock = FakeClock(100.0)
     comp = Component(frames.append, lambda _f: None, clock=clock)
     text = "thrust_semantics climb_rate per vehicle (GUID_OPTIONS bit 3 clear): thrust read as climb rate"
     comp.statustext(text, CRIT)

@@ -24,7 +24,6 @@ from __future__ import annotations
 import csv
 import re
 import socket
-import sys
 import threading
 import time
 from pathlib import Path
@@ -35,8 +34,7 @@ from gateway_e2e import ARMED_CUSTOM, PX4_OFFBOARD, FakeEndpoint, connect, gatew
 from sim_client import Client, mavlink, max_height_in_truth, simulator
 from support import REPO_ROOT, ManagedProcess, free_udp_port, python_module, wait_until
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fly  # noqa: E402
+from altguard_tools import fly  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 

@@ -18,7 +18,6 @@ import csv
 import os
 import signal
 import socket
-import sys
 import threading
 import time
 from pathlib import Path
@@ -28,8 +27,7 @@ import pytest
 from sim_client import Client, mavlink, max_height_in_truth, simulator
 from support import REPO_ROOT
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fly  # noqa: E402
+from altguard_tools import fly  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 

@@ -24,7 +24,6 @@ ground truth:
 from __future__ import annotations
 
 import csv
-import sys
 import time
 from pathlib import Path
 
@@ -32,9 +31,8 @@ import pytest
 
 from support import REPO_ROOT
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import bench_fallback  # noqa: E402
-import fly  # noqa: E402
+from altguard_tools import bench_fallback  # noqa: E402
+from altguard_tools import fly  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 

@@ -21,8 +21,7 @@ import pytest
 
 from support import REPO_ROOT, free_udp_port
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fly  # noqa: E402
+from altguard_tools import fly  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 

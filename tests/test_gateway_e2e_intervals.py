@@ -8,7 +8,6 @@ decision in its flight log). Rates are counted over 1 s of the vehicle's clock (
 from __future__ import annotations
 
 import csv
-import sys
 import time
 from pathlib import Path
 
@@ -17,8 +16,7 @@ import pytest
 from sim_client import Client, mavlink, simulator
 from support import REPO_ROOT
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fly  # noqa: E402
+from altguard_tools import fly  # noqa: E402
 
 from gateway.config import DEFAULT_MESSAGE_RATES_HZ  # noqa: E402
 

@@ -5,7 +5,6 @@ parameters; a refusal reason longer than one STATUSTEXT (50 characters) arrives 
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Iterator
 
@@ -17,8 +16,7 @@ from gateway.params import PARAMS
 from gateway_e2e import HeadlessMavproxy
 from support import REPO_ROOT, wait_until
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fly  # noqa: E402
+from altguard_tools import fly  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import re
-import sys
 import time
 from pathlib import Path
 
@@ -30,8 +29,7 @@ import pytest
 from sim_client import Client, mavlink
 from support import REPO_ROOT, wait_until
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fly  # noqa: E402
+from altguard_tools import fly  # noqa: E402
 
 from gateway.params import PARAMS, spec_for  # noqa: E402
 from test_param_authority import ROOM  # noqa: E402  (one config with room to relax every parameter)

@@ -20,9 +20,8 @@ import pytest
 from gateway_e2e import HeadlessMavproxy
 from support import REPO_ROOT, ManagedProcess, free_udp_port, python_module, wait_until
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fly  # noqa: E402
-import plot_flight  # noqa: E402
+from altguard_tools import fly  # noqa: E402
+from altguard_tools import plot_flight  # noqa: E402
 
 from gateway.params import PARAMS  # noqa: E402
 

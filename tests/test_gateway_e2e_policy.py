@@ -20,7 +20,6 @@ from __future__ import annotations
 import csv
 import math
 import re
-import sys
 import time
 from pathlib import Path
 
@@ -30,8 +29,7 @@ from gateway_e2e import FakeEndpoint, connect, gateway_process
 from sim_client import Client, mavlink, max_height_in_truth, set_mode_message, simulator
 from support import REPO_ROOT, wait_until
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fly  # noqa: E402
+from altguard_tools import fly  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 

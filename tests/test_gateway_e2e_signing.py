@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import hashlib
 import re
-import sys
 import time
 from pathlib import Path
 
@@ -28,8 +27,7 @@ import pytest
 from gateway_e2e import HeadlessMavproxy
 from support import REPO_ROOT, wait_until
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fly  # noqa: E402
+from altguard_tools import fly  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 pytestmark = pytest.mark.e2e

@@ -4,15 +4,13 @@ Heights come from the simulator's ground-truth log."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
 
 from support import REPO_ROOT
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fly  # noqa: E402
+from altguard_tools import fly  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 

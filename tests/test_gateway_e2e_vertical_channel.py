@@ -23,7 +23,6 @@ type_mask bit 32 next to a safe thrust_body, to a vehicle that reads the scalar 
 from __future__ import annotations
 
 import math
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -36,8 +35,7 @@ import pytest
 from sim_client import GUIDED, ArduPilotClient, Client, mavlink
 from support import REPO_ROOT
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fly  # noqa: E402
+from altguard_tools import fly  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 

@@ -9,7 +9,8 @@ import struct
 
 import pytest
 
-from test_gateway_app import GCS, VEH, Clock, FakeRouter, decode, mavlink, sat
+from fakes import FakeClock
+from test_gateway_app import GCS, VEH, FakeRouter, decode, mavlink, sat
 from gateway.app import HOUSEKEEPING_PERIOD_S, Gateway
 from gateway.config import GatewayConfig
 from gateway.vehicle.telemetry_age import TelemetryAge
@@ -32,16 +33,16 @@ def test_the_probe_takes_answers_to_its_own_requests_only() -> None:
     assert lower == pytest.approx(95.0) and upper == pytest.approx(95.004)    # gateway - vehicle clock
 
 
-def make(prediction: bool) -> tuple[Gateway, FakeRouter, Clock]:
+def make(prediction: bool) -> tuple[Gateway, FakeRouter, FakeClock]:
     cfg = GatewayConfig()
     cfg = GatewayConfig(dataclasses.replace(cfg.safety, latency_prediction=prediction, command_latency_s=0.05),
                         cfg.gateway)
-    router, clock = FakeRouter(), Clock()
+    router, clock = FakeRouter(), FakeClock(100.0)
     router.clock = clock
     return Gateway(cfg, router, [router.link], clock=clock), router, clock  # type: ignore[arg-type]
 
 
-def climbing(router: FakeRouter, clock: Clock, boot_s: float, z: float = -8.5, vz: float = -1.5) -> None:
+def climbing(router: FakeRouter, clock: FakeClock, boot_s: float, z: float = -8.5, vz: float = -1.5) -> None:
     """The vehicle at `-z` m climbing at `-vz` m/s (NED), its samples stamped `boot_s` on its own clock."""
     ms = int(boot_s * 1000)
     router.vehicle_frame(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 129,

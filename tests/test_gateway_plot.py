@@ -7,7 +7,6 @@ import csv
 import math
 import os
 import struct
-import sys
 from pathlib import Path
 
 import matplotlib.image as mpimg
@@ -21,8 +20,7 @@ from gateway.mavlink.frames import build_frame  # noqa: E402
 from gateway.mavlink.tlog import TlogWriter  # noqa: E402
 from support import REPO_ROOT  # noqa: E402
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import plot_flight  # noqa: E402
+from altguard_tools import plot_flight  # noqa: E402
 
 T0 = 1_800_000_000.0          # Unix time of the synthetic flight's start
 SIM_START_S = 12.0            # simulator time at T0 (its clock starts earlier)

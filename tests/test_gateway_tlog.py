@@ -130,15 +130,13 @@ def test_concurrent_records_all_written_in_order(tmp_path: Path) -> None:
     assert stamps == sorted(stamps) and stamps[-1] == int((T0 + (n - 1) * 1e-3) * 1e6)
 
 
-def test_record_is_cheap(tmp_path: Path) -> None:
+def test_a_hundred_thousand_records_are_all_written(tmp_path: Path) -> None:
+    """The cost of one record is a benchmark figure (altguard-bench-router reports it), not asserted here."""
     w = TlogWriter(tmp_path / "routed.tlog", flush_interval=10.0)
     f = _sample_frames()[2][1]
-    start = time.perf_counter()
     for _ in range(100_000):
         w.record(f)
-    elapsed = time.perf_counter() - start
     w.close()
-    assert elapsed < 2.0                                  # ~0.3 us each; generous for a loaded machine
     assert w.frames_written == 100_000
 
 

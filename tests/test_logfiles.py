@@ -12,6 +12,7 @@ from gateway.guards.attitude import Decision
 from gateway.flightlog import FlightLog
 from gateway.logfiles import MB, LogControl, LogSettings, RotatingFile
 from gateway.safety.config import ConfigError
+from fakes import FakeClock
 
 
 class FreeSpace:
@@ -20,14 +21,6 @@ class FreeSpace:
 
     def __call__(self, _path: Path) -> int:
         return self.free
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 @pytest.mark.parametrize("data, key", [({"max_log_mb": 0}, "logs.max_log_mb"), ({"keep_logs": -1}, "logs.keep_logs"),
@@ -54,7 +47,7 @@ def test_a_file_at_the_cap_moves_to_old_and_begins_again_with_its_header(tmp_pat
 
 
 def test_low_free_space_stops_logging_once_with_one_notice(tmp_path: Path) -> None:
-    free, clock = FreeSpace(500 * MB), Clock()
+    free, clock = FreeSpace(500 * MB), FakeClock()
     control = LogControl(tmp_path, LogSettings(min_free_mb=100.0), free_bytes=free, clock=clock)
     f = RotatingFile(tmp_path / "gateway-x.tlog", control)
     assert f.write(b"x" * 100)

@@ -302,7 +302,8 @@ def test_split_overrides_keeps_wrong_types_for_the_validation_to_name() -> None:
 # ------------------------------------------------------------------------------------------ in the app
 
 def test_the_gateway_says_ignored_values_at_start_and_the_relaxed_state_every_minute(tmp_path: Path) -> None:
-    from test_gateway_app import GCS, Clock, FakeRouter, decode
+    from fakes import FakeClock
+    from test_gateway_app import GCS, FakeRouter, decode
 
     from gateway.app import Gateway
     from gateway.params import RELAXED_ANNOUNCE_PERIOD_S
@@ -311,7 +312,7 @@ def test_the_gateway_says_ignored_values_at_start_and_the_relaxed_state_every_mi
     path.write_text("safety:\n  enabled: false\ngateway:\n  filter_rate_hz: 200.0\n")
     base = GatewayConfig.from_dict({"params": {"relax": "any"}})
     cfg = load_overrides(path, base)                       # as the CLI does
-    router, clock = FakeRouter(), Clock()
+    router, clock = FakeRouter(), FakeClock(100.0)
     gw = Gateway(cfg, router, [router.link], clock=clock, param_file=path)  # type: ignore[arg-type]
 
     def texts() -> list[str]:

@@ -3,14 +3,12 @@ table documents every parameter (unit, range, default, relaxing direction, meani
 
 from __future__ import annotations
 
-import sys
 
 import pytest
 
 from support import REPO_ROOT
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import param_table  # noqa: E402
+from altguard_tools import param_table  # noqa: E402
 
 from gateway.config import load_config  # noqa: E402
 from gateway.params import PARAMS, config_value, markdown_table  # noqa: E402

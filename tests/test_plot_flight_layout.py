@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import itertools
 import struct
-import sys
 from pathlib import Path
 
 import matplotlib.colors as mcolors
@@ -16,8 +15,7 @@ import pytest
 from support import REPO_ROOT
 from test_gateway_plot import SIM_START_S, T0, make_log_dir
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import plot_flight  # noqa: E402
+from altguard_tools import plot_flight  # noqa: E402
 from gateway.mavlink.frames import build_frame  # noqa: E402
 from gateway.mavlink.tlog import TlogWriter  # noqa: E402
 

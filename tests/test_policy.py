@@ -4,7 +4,6 @@ known guard and a short reason; the lookups fail closed; the README table is the
 from __future__ import annotations
 
 import os
-import sys
 from collections import Counter
 from pathlib import Path
 
@@ -18,9 +17,8 @@ from gateway.guards import policy  # noqa: E402
 from gateway.guards.policy import COMMANDS, GUARD_NAMES, MESSAGES, Policy  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tools"))
 
-import policy_table  # noqa: E402
+from altguard_tools import policy_table  # noqa: E402
 
 # The dialect itself, read here independently of the module under test.
 DIALECT_MESSAGES: dict[str, int] = {cls.msgname: msgid for msgid, cls in mavlink.mavlink_map.items()}

@@ -10,16 +10,14 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 import pytest
 
 from sim_vehicle.model import load_sim_config
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 
-import reproduce_paper  # noqa: E402
+from altguard_tools import reproduce_paper  # noqa: E402
 
 SECONDS = 25.0
 

@@ -16,6 +16,7 @@ from gateway.guards import policy
 from gateway.mavlink import frames as F
 from gateway.mavlink import signing as S
 from gateway.safety.config import ConfigError
+from fakes import FakeLink, FakeRouter
 
 KEY = bytes(range(1, 33))
 OTHER = bytes(range(101, 133))
@@ -250,37 +251,6 @@ def test_passphrase_file_gives_mavproxys_key(tmp_path: Path) -> None:
 
 
 # ----------------------------------------------------------------------------------------------- gates
-
-class FakeLink:
-    """A link as the gates see it: its name."""
-
-    def __init__(self, name: str) -> None:
-        self.name = name
-
-
-class FakeRouter:
-    """The router surface `setup` and the gates use: links, admissions, observers; `route` plays frames."""
-
-    def __init__(self, vehicle: FakeLink, *gcs: FakeLink) -> None:
-        self.vehicle, self.gcs_links = vehicle, list(gcs)
-        self.admissions: dict[int, object] = {}
-        self.signers: dict[int, object] = {}
-        self.observers: dict[int, list] = {}
-
-    def set_admission(self, link: FakeLink, admit) -> None:
-        self.admissions[id(link)] = admit
-
-    def set_own_signer(self, link: FakeLink, sign) -> None:
-        self.signers[id(link)] = sign
-
-    def add_observer(self, msgid: int, fn, from_vehicle: bool) -> None:
-        assert from_vehicle
-        self.observers.setdefault(msgid, []).append(fn)
-
-    def from_vehicle(self, frame: bytes) -> None:
-        for fn in self.observers.get(F.parse_header(frame).msgid, []):
-            fn(self.vehicle, F.parse_header(frame), frame)
-
 
 def route(router: FakeRouter, link: FakeLink, *frames: bytes) -> list[tuple[bytes, bool]]:
     """What the router routes from `link`, each frame with `authenticated` asked while it is routed."""

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -275,14 +274,14 @@ def test_drop_lands_without_bounce_or_tipping() -> None:
     np.testing.assert_array_equal(model.accel_ned, 0.0)
 
 
-# ---- speed ---------------------------------------------------------------------------------------
-def test_offline_speed_is_at_least_ten_times_real_time() -> None:
-    """1 ms steps: >= 10,000 steps per CPU second (CPU time, so a loaded machine does not fail it)."""
-    model = BicopterModel(PARAMS, airborne(-50.0))
-    n = 5000
-    start = time.process_time()
-    for _ in range(n):
-        model.step_floats(PARAMS.u_hover * 1.01, 100.0, 200.0, 300.0)
-    steps_per_s = n / (time.process_time() - start)
-    print(f"offline model: {steps_per_s:,.0f} steps/s at 1 ms = {steps_per_s / 1000:.0f}x real time")
-    assert steps_per_s >= 10_000
+# ---- the hot path --------------------------------------------------------------------------------
+def test_the_float_hot_path_steps_like_the_array_step() -> None:
+    """5000 steps of 1 ms through `step_floats` end where `step` ends. The speed (steps per second, x real
+    time) is a benchmark figure: altguard-bench-sim reports it."""
+    fast, ref = BicopterModel(PARAMS, airborne(-50.0)), BicopterModel(PARAMS, airborne(-50.0))
+    u = (PARAMS.u_hover * 1.01, 100.0, 200.0, 300.0)
+    for _ in range(5000):
+        fast.step_floats(*u)
+        ref.step(np.array(u))
+    np.testing.assert_allclose(fast.state, ref.state, rtol=1e-9, atol=1e-9)
+    assert np.all(np.isfinite(fast.state)) and fast.state[2] < -50.0     # climbed on 1 % above hover

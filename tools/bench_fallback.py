@@ -42,8 +42,10 @@ from typing import Callable, Iterator, Sequence
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import fly  # noqa: E402
+if __package__:                                  # installed: altguard_tools.bench_fallback
+    from . import fly
+else:                                            # python tools/bench_fallback.py
+    import fly  # noqa: E402
 
 LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 SAT = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET

@@ -28,8 +28,6 @@ import csv
 import math
 import os
 import signal
-import socket
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -41,6 +39,11 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from gateway.safety.barriers import GRAVITY_MPS2 as G  # noqa: E402
+
+if __package__:                                      # installed: altguard_tools.fly (altguard-demo)
+    from .processes import Processes, free_udp_port
+else:                                                # python tools/fly.py
+    from processes import Processes, free_udp_port  # noqa: E402
 HOVER_THRUST = 0.4            # the bundled simulator's MPC_THR_HOVER
 CEILING_M = 10.0
 BOUNDARY_M = 9.0
@@ -221,41 +224,6 @@ def paper_command(controller: PositionController, target: Sequence[float] = TARG
 
 # ----------------------------------------------------------------------------------------- processes
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Processes:
-    """Child processes, each with its stdout/stderr in a file; `stop_all` stops them (SIGINT, then kill)."""
-
-    def __init__(self) -> None:
-        self.procs: list[tuple[subprocess.Popen[bytes], object]] = []
-
-    def start(self, argv: list[str], log_prefix: Path) -> subprocess.Popen[bytes]:
-        log_prefix.parent.mkdir(parents=True, exist_ok=True)
-        out = open(f"{log_prefix}.log", "wb")
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", "MAVLINK20": "1"}
-        proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                env=env)
-        self.procs.append((proc, out))
-        return proc
-
-    def stop_all(self) -> None:
-        for proc, _ in reversed(self.procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        for proc, out in reversed(self.procs):
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
-            out.close()  # type: ignore[attr-defined]
-        self.procs.clear()
-
-
 @dataclass
 class Setup:
     """URLs and files of one flight's processes."""
@@ -395,9 +363,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print_table(results)
     if __package__:                                      # installed: altguard_tools.fly (altguard-demo)
         from .plot_flight import plot_height, plot_log_dir
-    else:                                                # python tools/fly.py, or tools/ on sys.path
-        sys.path.insert(0, str(Path(__file__).resolve().parent))
-        from plot_flight import plot_height, plot_log_dir   # noqa: E402
+    else:                                                # python tools/fly.py
+        from plot_flight import plot_height, plot_log_dir
     png = plot_height(args.out / "fig3_height.png", {r.name: r.truth_log for r in results},
                       gateway_log=next((r.gateway_log for r in results if r.gateway_log), None))
     print(f"plot: {png}")

@@ -16,7 +16,7 @@ import sys
 
 if __package__:                                  # installed: altguard_tools.param_table
     from .readme_section import Section
-else:                                            # python tools/param_table.py, or tools/ on sys.path
+else:                                            # python tools/param_table.py
     from readme_section import Section
 
 from gateway.config import load_config

@@ -15,7 +15,7 @@ import sys
 
 if __package__:                                  # installed: altguard_tools.policy_table
     from .readme_section import Section
-else:                                            # python tools/policy_table.py, or tools/ on sys.path
+else:                                            # python tools/policy_table.py
     from readme_section import Section
 
 from gateway.guards.policy import markdown_table
