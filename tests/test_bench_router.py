@@ -40,3 +40,6 @@ def test_bench_router_smoke(tmp_path):
     if counters is not None:          # the gateway's status line, when its format is the expected one
         assert counters["decisions"] >= fws["gateway"]["latency"]["g->v 1000"]["unchanged"]
     assert doc["per_repeat"]["gateway"]["latency"]["g->v 1000"][0]["sent"] > 0
+    costs = doc["meta"]["gateway_costs"]                 # reported, not judged
+    assert costs["import_cli_cpu_s"] > 0 and costs["tlog_record_cpu_us"] > 0
+    assert "Gateway CPU costs: `import gateway.cli`" in proc.stdout

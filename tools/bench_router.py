@@ -47,6 +47,9 @@ delivered rate with < 0.1 % loss. Every figure is the median over the repeats. T
 the numbers): gateway p50 at 1 kHz <= 1.15 x the socket copy both ways, p99 <= 1 ms, 40k msg/s of the
 telemetry mix with < 0.1 % loss.
 
+With the gateway benched, its CPU costs too (fresh child processes, CPU time so other load does not count):
+`import gateway.cli` (best of 5; target <= 250 ms) and one tlog record (median of 5 x 100k; target <= 20 us).
+
 `--duration S`: length of each 1 kHz latency run and of each saturation step (the 100 Hz runs last 2 S).
 `--quick`: a smoke configuration (1 repeat, 0.3 s runs, saturation at 40k only, no MAVProxy).
 
@@ -715,6 +718,40 @@ def gateway_counters(log: Path | None) -> dict[str, int] | None:
     return {"decisions": dec, "interventions": inter, "fallbacks": fb}
 
 
+# ------------------------------------------------------------------------------------ gateway costs
+IMPORT_TARGET_S = 0.25          # CPU time of `import gateway.cli` (the start-up a service restart pays)
+TLOG_RECORD_TARGET_US = 20.0    # CPU time of one TlogWriter.record on the routing thread
+COST_RUNS = 5
+_COST_PROBE = """
+import json, sys, tempfile, time
+from pathlib import Path
+t = time.process_time(); import gateway.cli; imported = time.process_time() - t
+from gateway.mavlink.frames import build_frame
+from gateway.mavlink.tlog import TlogWriter
+frame, n = build_frame(30, bytes(28), 1, 1, 0), 100_000
+with tempfile.TemporaryDirectory() as d:
+    w = TlogWriter(Path(d) / "x.tlog", flush_interval=10.0)
+    t = time.process_time()
+    for _ in range(n):
+        w.record(frame)
+    record = (time.process_time() - t) / n
+    w.close()
+print(json.dumps({"import_cli_cpu_s": imported, "tlog_record_cpu_us": record * 1e6}))
+"""
+
+
+def gateway_costs(root: Path) -> dict[str, float]:
+    """CPU cost, in fresh child processes of `root`'s gateway, of `import gateway.cli` (s, best of
+    COST_RUNS) and of one tlog record (us, median over the runs of 100k records each)."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))}
+    with tempfile.TemporaryDirectory(prefix="bench_router_costs_") as tmp:
+        runs = [json.loads(subprocess.run([sys.executable, "-c", _COST_PROBE], capture_output=True, text=True,
+                                          timeout=120, cwd=tmp, env=env, check=True).stdout)
+                for _ in range(COST_RUNS)]
+    return {"import_cli_cpu_s": min(r["import_cli_cpu_s"] for r in runs),
+            "tlog_record_cpu_us": statistics.median(r["tlog_record_cpu_us"] for r in runs)}
+
+
 # ------------------------------------------------------------------------------------------- main
 @dataclass
 class Result:
@@ -880,6 +917,11 @@ def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], me
             if isinstance(m, float):
                 m = f"{m:.2%}" if "loss" in k else (f"{m:.2f} x" if "copy" in k else f"{m:,.0f} us")
             lines.append(f"| {k} | {m} | {'yes' if v['met'] else '**NO**'} |")
+    costs = meta.get("gateway_costs")
+    if costs:
+        lines += ["", f"Gateway CPU costs: `import gateway.cli` {costs['import_cli_cpu_s'] * 1000:.0f} ms "
+                  f"(target <= {IMPORT_TARGET_S * 1000:.0f} ms), one tlog record "
+                  f"{costs['tlog_record_cpu_us']:.2f} us (target <= {TLOG_RECORD_TARGET_US:.0f} us)."]
     lines += ["", f"Run: {meta['started']}, {meta['cpus']} CPUs, load average at start {meta['load_start']}, "
               f"at end {meta['load_end']}; {meta['repeats']} repeats, {meta['duration_s']} s per run, "
               f"{meta['elapsed_s']:.0f} s in all.", ""]
@@ -967,6 +1009,8 @@ def main(argv: list[str] | None = None) -> int:
         # the forwarders are stopped: the gateway has written its final status line
         for fw in fws:
             counters[fw.name] = gateway_counters(eps[fw.name].log) if fw.name == "gateway" else None
+    if "gateway" in names:
+        meta["gateway_costs"] = gateway_costs(args.gateway_root.resolve())
     meta["load_end"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
     meta["elapsed_s"] = time.monotonic() - t_start
     summary = summarize(fws, results, RATES, sat_rates, counters)
