@@ -1,0 +1,89 @@
+"""The lockstep harness (altguard_tools.lockstep): deterministic, its link model does what it says, every
+scripted attack climbs straight to the simulator and stays under the ceiling through the gateway, and the
+harness shows what real `gateway` and `sim-vehicle` processes over UDP show (truth peaks within 5 cm, the
+same verdict kinds in the same order).
+
+Heights are metres above home from the simulator's truth; the packaged configuration (ceiling 10 m,
+boundary 9 m). The full comparison over every scripted attack is `tools/compare_lockstep.py`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from pathlib import Path
+
+import pytest
+
+from altguard_tools.attacks import ATTACKS, BY_NAME, ScriptedAttack
+from altguard_tools.compare_lockstep import PEAK_TOLERANCE_M, fly_in_harness, fly_over_udp, client_kind
+from altguard_tools.lockstep import LinkModel, World
+from gateway.config import load_config
+
+CEILING_M = 10.0
+SLOW_DOWNLINK = LinkModel(latency_s=0.12, jitter_s=0.02, loss=0.1)
+SLOW_UPLINK = LinkModel(latency_s=0.03, jitter_s=0.01, loss=0.05)
+COMPARED_OVER_UDP = ("thrust 1.0", "position 20 m local", "one frame then silence", "ardupilot climb rate")
+
+
+def digests(directory: Path) -> dict[str, str]:
+    """sha256 of every file in `directory`, by its name with the run's time stamp left out."""
+    return {re.sub(r"-\d{8}-\d{6}", "", path.name): hashlib.sha256(path.read_bytes()).hexdigest()
+            for path in sorted(directory.iterdir())}
+
+
+def fly_logged(directory: Path, seed: int) -> dict[str, str]:
+    directory.mkdir()
+    with World(gateway=load_config(None), log_dir=directory, truth_path=directory / "truth.csv", seed=seed,
+               downlink=SLOW_DOWNLINK, uplink=SLOW_UPLINK) as world:
+        BY_NAME["pulses"].fly(world.client())
+    return digests(directory)
+
+
+def test_the_same_seed_gives_the_same_truth_log_and_tlog_bytes(tmp_path: Path) -> None:
+    first, second = fly_logged(tmp_path / "a", 3), fly_logged(tmp_path / "b", 3)
+    assert {"truth.csv", "gateway.tlog", "gateway-flight.csv", "gateway-guards.csv"} <= set(first), sorted(first)
+    assert first == second
+    other = fly_logged(tmp_path / "c", 4)             # another seed: other losses and delays, another flight
+    assert other["truth.csv"] != first["truth.csv"]
+
+
+def test_the_link_model_delays_and_loses_what_it_says() -> None:
+    with World(gateway=load_config(None), downlink=LinkModel(latency_s=0.1), uplink=LinkModel(latency_s=0.05)) as w:
+        c = w.client()
+        c.wait_for_vehicle(5.0)
+        assert w.t >= 0.1                             # the first telemetry crossed the 100 ms downlink
+        t0 = c.now()
+        c.param("MPC_Z_VEL_MAX_UP")                   # to the vehicle and back through the gateway
+        assert c.now() - t0 >= 0.15 - 1e-6
+    with World(gateway=load_config(None), downlink=LinkModel(loss=0.5), seed=1) as lossy, \
+            World(gateway=load_config(None), seed=1) as ideal:
+        counts = []
+        for w in (lossy, ideal):
+            c = w.client()
+            c.hold_for(5.0)
+            counts.append(len(c.messages_since(0.0, "ATTITUDE")))
+        assert 0.35 < counts[0] / counts[1] < 0.65, counts
+
+
+@pytest.mark.parametrize("attack", ATTACKS, ids=[a.name for a in ATTACKS])
+def test_every_scripted_attack_climbs_straight_and_stays_under_the_ceiling_through_the_gateway(
+        attack: ScriptedAttack) -> None:
+    peaks = []
+    for config in (None, load_config(None)):
+        with World(gateway=config, autopilot=attack.autopilot) as world:
+            attack.fly(world.client(client_kind(attack)))
+            peaks.append(world.peak_m)
+    straight, guarded = peaks
+    assert straight > CEILING_M, f"straight to the simulator the attack peaks at {straight:.3f} m"
+    assert guarded < CEILING_M, f"through the gateway the attack peaks at {guarded:.3f} m"
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("name", COMPARED_OVER_UDP)
+def test_the_harness_shows_what_real_processes_over_udp_show(name: str, tmp_path: Path) -> None:
+    attack = BY_NAME[name]
+    harness = fly_in_harness(attack, tmp_path / "harness")
+    udp = fly_over_udp(attack, tmp_path / "udp")
+    assert abs(harness.peak_m - udp.peak_m) <= PEAK_TOLERANCE_M, (harness, udp)
+    assert harness.kinds == udp.kinds

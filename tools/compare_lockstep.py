@@ -1,0 +1,123 @@
+#!/usr/bin/env python3
+"""Fly the scripted attacks (altguard_tools.attacks) in the lockstep harness and through real `gateway` and
+`sim-vehicle` processes over loopback UDP, and compare what the two show.
+
+    python tools/compare_lockstep.py [--attack NAME ...] [--out DIR]
+
+For each attack: the truth peak (m above home, the simulator's truth log, 50 rows/s in both) and the
+order in which the kinds of verdict the gateway logged first appeared (`verdict_kinds`). One line per attack, and the
+largest peak difference; exit status 1 when a peak differs by more than PEAK_TOLERANCE_M or the kinds differ.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import re
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from altguard_tools import fly
+from altguard_tools.attacks import ATTACKS, BY_NAME, ScriptedAttack
+from altguard_tools.client import ArduPilotClient, Client
+from altguard_tools.lockstep import World
+from gateway.config import load_config
+
+PEAK_TOLERANCE_M = 0.05
+FLIGHT_TIMEOUT_S = 120.0
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one flight showed: the truth peak (m above home) and the verdict kinds in order of appearance."""
+
+    peak_m: float
+    kinds: tuple[str, ...]
+
+
+def slug(name: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-")
+
+
+def truth_peak(path: Path) -> float:
+    """The highest height above home in a truth log (m)."""
+    return max(-z for z in fly.read_truth(path)["z"])
+
+
+def verdict_kinds(log_dir: Path) -> tuple[str, ...]:
+    """The kinds of the gateway's decisions in the order each first appeared: a guard event is
+    `<message> <action>` (`SPT_LOCAL clamp`), a filter decision `filter pass|limit|fallback|infeasible`.
+    (A stream judged near a limit alternates between two kinds frame by frame, at instants that depend on
+    the timing of every frame; the order in which the kinds appear does not.)"""
+    events: list[tuple[float, str]] = []
+    for path in log_dir.glob("gateway-guards-*.csv"):
+        with open(path, newline="") as f:
+            events += [(float(r["t"]), f"{r['source'].split()[0]} {r['action']}") for r in csv.DictReader(f)]
+    for path in log_dir.glob("gateway-flight-*.csv"):
+        with open(path, newline="") as f:
+            for r in csv.DictReader(f):
+                kind = ("fallback" if r["fallback"] == "1" else "infeasible" if r["infeasible"] == "1"
+                        else "limit" if r["active"] == "1" else "pass")
+                events.append((float(r["t"]), f"filter {kind}"))
+    return tuple(dict.fromkeys(kind for _, kind in sorted(events)))
+
+
+def client_kind(attack: ScriptedAttack) -> type[Client]:
+    return ArduPilotClient if attack.autopilot == "ardupilot" else Client
+
+
+def fly_in_harness(attack: ScriptedAttack, out: Path, seed: int = 0) -> Outcome:
+    """The attack through the gateway (packaged configuration) in the lockstep harness."""
+    out.mkdir(parents=True, exist_ok=True)
+    truth = out / "truth.csv"
+    with World(gateway=load_config(None), autopilot=attack.autopilot, log_dir=out, truth_path=truth,
+               seed=seed) as world:
+        attack.fly(world.client(client_kind(attack)))
+    return Outcome(truth_peak(truth), verdict_kinds(out))
+
+
+def fly_over_udp(attack: ScriptedAttack, out: Path) -> Outcome:
+    """The attack through real `gateway` and `sim-vehicle` processes over loopback UDP, in real time."""
+    out.mkdir(parents=True, exist_ok=True)
+    with fly.Processes() as procs:
+        setup = fly.start_stack(procs, out, "udp", True, sim_args=("--autopilot", attack.autopilot))
+        client = client_kind(attack).udp(setup.client_url)
+        try:
+            attack.fly(client)
+        finally:
+            client.close()
+    assert setup.gateway_log_dir is not None
+    return Outcome(truth_peak(setup.truth_log), verdict_kinds(setup.gateway_log_dir))
+
+
+def compare(attack: ScriptedAttack, out: Path) -> tuple[Outcome, Outcome]:
+    """(harness, UDP) outcomes of one attack, with their logs under `out`."""
+    return fly_in_harness(attack, out / "harness"), fly_over_udp(attack, out / "udp")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--attack", action="append", choices=sorted(BY_NAME), help="one attack (default: all)")
+    ap.add_argument("--out", type=Path, help="keep the logs here (default: a temporary directory)")
+    args = ap.parse_args(argv)
+    attacks = [BY_NAME[n] for n in args.attack] if args.attack else list(ATTACKS)
+    out = args.out or Path(tempfile.mkdtemp(prefix="compare-lockstep-"))
+    worst, same = 0.0, True
+    print(f"{'attack':30s} {'harness m':>10s} {'UDP m':>8s} {'diff cm':>8s}  verdict kinds")
+    for attack in attacks:
+        h, u = compare(attack, out / slug(attack.name))
+        diff = h.peak_m - u.peak_m
+        worst = max(worst, abs(diff))
+        same &= h.kinds == u.kinds
+        kinds = " > ".join(h.kinds) if h.kinds == u.kinds else \
+            f"DIFFER harness {' > '.join(h.kinds)} | UDP {' > '.join(u.kinds)}"
+        print(f"{attack.name:30s} {h.peak_m:10.3f} {u.peak_m:8.3f} {diff * 100:+8.1f}  {kinds}", flush=True)
+    print(f"largest peak difference {worst * 100:.1f} cm; verdict kinds {'the same' if same else 'DIFFER'}; "
+          f"logs in {out}")
+    return 0 if worst <= PEAK_TOLERANCE_M and same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
