@@ -10,3 +10,43 @@ os.environ.setdefault("MAVLINK20", "1")
 # test session (and every process it starts) a private one, so a developer's saved settings never change a
 # test and no test leaves settings behind.
 os.environ["XDG_CONFIG_HOME"] = tempfile.mkdtemp(prefix="altguard-test-xdg-")
+
+
+# ---- `make test-fast` (`pytest --fast`): the edit-test loop, no processes and no sockets
+# Tests over real processes or sockets are marked `e2e` (flights) or `io` (everything else that starts a
+# process or opens a socket); --fast deselects both and makes a socket or a process started by any other
+# test fail loudly, so a test that needs them and is not marked shows itself.
+import socket  # noqa: E402
+import subprocess  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--fast", action="store_true",
+                     help="only tests without processes or sockets (deselect the e2e and io marks)")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if config.getoption("--fast"):
+        expr = config.option.markexpr
+        config.option.markexpr = f"({expr}) and not e2e and not io" if expr else "not e2e and not io"
+
+
+@pytest.fixture(autouse=True)
+def _no_io_in_fast_mode(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    if not request.config.getoption("--fast"):
+        return
+
+    def refuse(*_args: object, **_kwargs: object) -> None:
+        raise AssertionError(f"{request.node.nodeid} opens a socket or starts a process: mark it `io`")
+    monkeypatch.setattr(socket, "socket", refuse)
+    monkeypatch.setattr(subprocess.Popen, "__init__", refuse)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Real-time flights (mark e2e) share one xdist group: under `--dist loadgroup` they run one after
+    the other on one worker, so two of them never compete for the cores in the middle of a flight."""
+    for item in items:
+        if item.get_closest_marker("e2e") is not None:
+            item.add_marker(pytest.mark.xdist_group("realtime"))
