@@ -108,8 +108,9 @@ class Gateway:
                                  None, self.thrust_report.on_decision)
         self.guard.fallback_mode = lambda: self.config.gateway.fallback
         self.reporter = GuardReporter(self.component.statustext, lambda: self.monitor_only, log_dir, self.logs)
-        if self.logs is not None:
-            self.logs.prune()                  # the oldest runs beyond logs.keep_logs
+        if self.logs is not None:              # the oldest runs beyond logs.keep_logs, never this one
+            self.logs.prune(current=[f.path for f in (self.flightlog, self.tlog, self.reporter)
+                                     if f is not None and f.path is not None])
         self.runner = GuardRunner(router, self.state, self.reporter, self._runner_settings, router.send_to_gcs,
                                   self._send_own_to_vehicle, self._record_consumed,
                                   lambda: self.config.gateway.command_timeout, clock,

@@ -26,14 +26,13 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
 
-import yaml
 
 from gateway.logfiles import LogSettings
 from gateway.mavlink.signing import SigningSettings
 from gateway.params import RELAX_MODES, check_config, check_ranges
 from gateway.mavlink.vehicle_peer import LinkSettings
 from gateway.safety.config import ConfigError, SafetyConfig, section_fields
-from gateway.textfile import read_text_file
+from gateway.textfile import parse_yaml, read_text_file
 from gateway.vehicle.streams import SAMPLES_PER_STATE_TIMEOUT, needed_rate_hz
 
 DEFAULT_CONFIG_PATH = Path(str(resources.files("gateway") / "data" / "gateway.yaml"))
@@ -216,21 +215,15 @@ class GatewayConfig:
 def load_config(path: str | Path | None = None) -> GatewayConfig:
     """Load and validate a gateway YAML file (default: the packaged `gateway/data/gateway.yaml`).
 
-    Raises ConfigError naming the key (or the file, if it cannot be read or parsed, is not a regular file,
-    is larger than 1 MB or not UTF-8: gateway.textfile) and the reason.
+    Raises ConfigError naming the key (or the file, if it cannot be read or parsed, gives a key twice, is not
+    a regular file, is larger than 1 MB or not UTF-8: gateway.textfile) and the reason.
     """
     p = Path(path) if path is not None else DEFAULT_CONFIG_PATH
     try:
         text = read_text_file(p)
     except OSError as e:
         raise ConfigError(str(p), f"cannot read the file: {e.strerror or e}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise ConfigError(str(p), f"not valid YAML{where}: {getattr(e, 'problem', None) or e}") from None
-    return GatewayConfig.from_dict(data, source=str(p))
+    return GatewayConfig.from_dict(parse_yaml(text, str(p)), source=str(p))
 
 
 # ----------------------------------------------------------------------------------------------- helpers

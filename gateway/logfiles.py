@@ -5,8 +5,9 @@
     max_log_mb    MB (10^6 bytes), the most one log file grows to: at the cap it is moved to NAME.old
                   (replacing an older one) and a new NAME begun (the CSVs with their header again), so
                   one run's files take at most twice the cap each.
-    keep_logs     runs kept in the directory: at start, the files of older runs (by their stamp) beyond
-                  this many are deleted (0: keep every run).
+    keep_logs     runs kept in the directory, the current one included: at start, the files of the older
+                  runs beyond this many are deleted (0: keep every run). The current run is never
+                  deleted, whatever the clock says (see `LogControl.prune`).
     min_free_mb   MB; logging stops when the log file system has less free space than this (checked at
                   most once a second, before writing).
     armed_only    record only while the vehicle is armed (the gateway tells `LogControl.armed`).
@@ -26,7 +27,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 from gateway.safety.config import ConfigError, section_fields
 
@@ -131,18 +132,30 @@ class LogControl:
             notice, self._notice = self._notice, None
         return notice
 
-    def prune(self, keep: int | None = None) -> list[Path]:
-        """Delete the files of all but the newest `keep` (default settings.keep_logs) runs; return them."""
+    def prune(self, current: Iterable[str | Path] = (), keep: int | None = None) -> list[Path]:
+        """Delete the files of all but the newest `keep` (default settings.keep_logs) runs; return them.
+
+        A run is the files sharing one stamp in their name (`STAMP`). `current` are the files of the run
+        being recorded: their run (all their stamps, should they straddle a second) is always kept and
+        counts as one of the `keep`. The other runs are ranked by their stamp, newest first. The wall
+        clock is the only source of both the stamp and a file's modification time, so when it was set
+        back (a companion computer without a real-time clock, a GPS time fix), older runs can carry later
+        stamps than the current one; ranking by modification time would not help (the same wrong clock
+        set it, and a copy or a backup tool changes it), so the stamp, which the operator also sees, is
+        kept as the order and the current run is exempted by name instead of by its place in the order.
+        """
         keep = self.settings.keep_logs if keep is None else keep
         if keep <= 0 or not self.directory.is_dir():
             return []
+        current_stamps = {m.group(1) for m in (STAMP.match(Path(c).name) for c in current) if m}
         runs: dict[str, list[Path]] = {}
         for p in self.directory.iterdir():
             m = STAMP.match(p.name)
-            if m and p.is_file():
+            if m and m.group(1) not in current_stamps and p.is_file():
                 runs.setdefault(m.group(1), []).append(p)
+        others = keep - 1 if current_stamps else keep
         removed = []
-        for stamp in sorted(runs)[:-keep]:
+        for stamp in sorted(runs, reverse=True)[others:]:
             for p in runs[stamp]:
                 try:
                     p.unlink()

@@ -85,7 +85,7 @@ import yaml
 from gateway.mavlink import messages
 from gateway.safety.barriers import GRAVITY_MPS2
 from gateway.safety.config import ConfigError
-from gateway.textfile import read_text_file
+from gateway.textfile import parse_yaml, read_text_file
 
 if TYPE_CHECKING:
     from gateway.config import GatewayConfig
@@ -444,17 +444,15 @@ _HEADER = ("# altguard parameter overrides, written by the gateway when a GCS se
 
 def read_overrides(path: Path) -> dict[str, Any]:
     """{"safety.alpha": 40.0, ...} from an overrides file; {} if it does not exist. Raises ConfigError (also
-    for a file that is not a regular one, larger than 1 MB or not UTF-8: gateway.textfile)."""
+    for a file that is not a regular one, larger than 1 MB, not UTF-8, not valid YAML or giving a key twice:
+    gateway.textfile)."""
     try:
         text = read_text_file(path)
     except FileNotFoundError:
         return {}
     except OSError as e:
         raise ConfigError(str(path), f"cannot read the overrides file: {e.strerror or e}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ConfigError(str(path), f"overrides file is not valid YAML: {e}") from None
+    data = parse_yaml(text, str(path))
     if data is None:
         return {}
     if not isinstance(data, Mapping):

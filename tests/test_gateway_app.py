@@ -22,6 +22,7 @@ from gateway.app import HOUSEKEEPING_PERIOD_S, Gateway  # noqa: E402
 from gateway.safety.barriers import GRAVITY_MPS2  # noqa: E402
 from gateway.component import Component  # noqa: E402
 from gateway.config import GatewayConfig  # noqa: E402
+from gateway.logfiles import LogSettings  # noqa: E402
 from gateway.params import PARAMS  # noqa: E402
 
 VEH = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -684,3 +685,23 @@ def test_statustext_ids_wrap_and_rate_limit_counts_whole_texts() -> None:
     ids = [dec.decode(bytearray(f)).id for f in sent]
     assert ids == [0xFFFE] * 3 + [0xFFFF] * 3 + [1] * 3
     assert (comp.statustexts_sent, comp.statustexts_suppressed) == (3, 1)
+
+
+def test_keep_logs_keeps_the_new_run_when_the_clock_is_behind_the_stamps_of_older_runs(tmp_path: Path) -> None:
+    for s in ("20300101-120000", "20300102-120000"):
+        for name in (f"gateway-flight-{s}.csv", f"gateway-guards-{s}.csv", f"gateway-{s}.tlog"):
+            (tmp_path / name).write_text("x")
+    base = GatewayConfig()
+    cfg = GatewayConfig(base.safety, base.gateway, logs=LogSettings(keep_logs=2))
+    router, clock = FakeRouter(), Clock()
+    router.clock = clock
+    gw = Gateway(cfg, router, [router.link], log_dir=tmp_path, clock=clock)  # type: ignore[arg-type]
+    try:
+        mine = [gw.flightlog.path, gw.tlog.path, gw.reporter.path]  # type: ignore[union-attr]
+        assert all(p is not None and p.exists() for p in mine)
+        assert "log on" in gw.status_line()
+        assert not (tmp_path / "gateway-flight-20300101-120000.csv").exists()
+        assert (tmp_path / "gateway-flight-20300102-120000.csv").exists()
+    finally:
+        gw.close()
+    assert all(p.exists() for p in mine)

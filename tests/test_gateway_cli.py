@@ -166,3 +166,13 @@ def test_a_floor_without_the_osqp_extra_is_one_clear_line(tmp_path: Path) -> Non
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1, r.stderr
     assert "pip install 'altguard[osqp]'" in lines[0] and lines[0].startswith("gateway: the OSQP solver needs")
+
+
+def test_a_config_with_a_key_given_twice_stops_with_one_line(tmp_path: Path) -> None:
+    config = tmp_path / "twice.yaml"
+    config.write_text("safety:\n  ceiling_height_m: 10\n  ceiling_height_m: 100\n")
+    r = run("--config", str(config), "--vehicle", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0",
+            "--param-file", "none", cwd=tmp_path)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert "duplicate key 'safety.ceiling_height_m' at line 3 (first at line 2)" in lines[0]

@@ -103,3 +103,37 @@ def test_param_file_location_and_a_bad_overrides_file_stops_the_cli(tmp_path: Pa
     assert cli.main(["--vehicle", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0", "--param-file", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "safety.beta" in err and str(bad) in err
+
+
+def test_a_key_given_twice_is_refused_naming_the_key_and_both_lines(tmp_path: Path) -> None:
+    path = write(tmp_path, "safety:\n  ceiling_height_m: 10\n  margin_m: 1\n  ceiling_height_m: 100\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(path)
+    assert e.value.key == str(path)
+    assert e.value.reason == "duplicate key 'safety.ceiling_height_m' at line 4 (first at line 2)"
+    with pytest.raises(ConfigError) as e:                      # a section given twice, too
+        load_config(write(tmp_path, "gateway: {}\nsafety: {}\ngateway:\n  commands: deny\n"))
+    assert e.value.reason == "duplicate key 'gateway' at line 3 (first at line 1)"
+    cfg = load_config(write(tmp_path, "safety:\n  ceiling_height_m: 10\ngateway:\n  state_timeout: 0.5\n"))
+    assert cfg.safety.ceiling_height_m == 10.0                 # the same name in two sections is not a repeat
+
+
+def test_an_overrides_file_with_a_key_given_twice_is_refused(tmp_path: Path) -> None:
+    from gateway.params import read_overrides
+    path = tmp_path / "params.yaml"
+    path.write_text("safety:\n  alpha: 30\n  alpha: 60\n")
+    with pytest.raises(ConfigError) as e:
+        read_overrides(path)
+    assert str(e.value) == f"{path}: duplicate key 'safety.alpha' at line 3 (first at line 2)"
+
+
+def test_parse_yaml_allows_merge_keys_and_aliases_and_keeps_errors_on_one_line() -> None:
+    from gateway.textfile import parse_yaml
+    data = parse_yaml("base: &b {a: 1, b: 2}\nx:\n  <<: *b\n  a: 3\ny: *b\n", "t.yaml")
+    assert data == {"base": {"a": 1, "b": 2}, "x": {"a": 3, "b": 2}, "y": {"a": 1, "b": 2}}
+    with pytest.raises(ConfigError) as e:
+        parse_yaml("l:\n  - {k: 1, k: 2}\n", "t.yaml")
+    assert e.value.reason == "duplicate key 'l[0].k' at line 2 (first at line 2)"
+    with pytest.raises(ConfigError) as e:
+        parse_yaml("a: [1, 2\n", "t.yaml")
+    assert "\n" not in str(e.value) and e.value.reason.startswith("not valid YAML at line 2")

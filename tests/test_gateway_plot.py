@@ -111,3 +111,22 @@ def test_cli_writes_to_out_and_fails_cleanly_on_an_empty_directory(tmp_path: Pat
     empty.mkdir()
     assert plot_flight.main([str(empty)]) == 2
     assert "no gateway-flight" in capsys.readouterr().err
+
+
+def test_stream_rate_rewrites_are_drawn_as_such_not_as_clamps(tmp_path: Path) -> None:
+    log_dir = make_log_dir(tmp_path)
+    with open(log_dir / "gateway-guards-20260101-000000.csv", "a", newline="") as f:
+        w = csv.writer(f)
+        w.writerow([T0 + 2.0, "REQUEST_DATA_STREAM", "req_message_rate", "clamp", 0, 50, 0, "POSITION carries ..."])
+        w.writerow([T0 + 2.5, "SET_MESSAGE_INTERVAL", "param2", "clamp", -1, 20000, 0, "ATTITUDE: disable"])
+        w.writerow([T0 + 2.6, "SET_MESSAGE_INTERVAL (INT)", "param2", "clamp", 0, 20000, 0, "ATTITUDE: default"])
+        w.writerow([T0 + 3.0, "REQUEST_DATA_STREAM", "req_stream_id", "deny", 32, math.nan, 0, "would stop"])
+        w.writerow([T0 + 4.0, "NAV_TAKEOFF", "param7", "clamp", 30, 8, 0, "ceiling"])
+    flight, _tlog = plot_flight.pick_run(log_dir)
+    events = plot_flight.read_guard_events(log_dir, flight)
+    assert {k: len(v) for k, v in events.items()} == {"clamp": 2, "stream-rate rewrite": 3, "stream-rate deny": 1}
+    fig = plot_flight.log_dir_figures(log_dir)["flight.png"]
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert "setpoint/command guard: clamp (2)" in labels
+    assert "stream-rate guard: rewrite (3)" in labels and "stream-rate guard: deny (1)" in labels
+    plot_flight.plt.close(fig)

@@ -120,3 +120,19 @@ def test_prune_keeps_the_newest_runs_and_nothing_else_is_touched(tmp_path: Path)
     assert left == sorted(["params.yaml", "notes.csv"] + [n for s in stamps[-2:] for n in (
         f"gateway-flight-{s}.csv", f"gateway-guards-{s}.csv", f"gateway-{s}.tlog", f"gateway-{s}.tlog.old")])
     assert LogControl(tmp_path, LogSettings(keep_logs=0)).prune() == []
+
+
+def test_prune_never_deletes_the_current_run_even_when_older_runs_carry_later_stamps(tmp_path: Path) -> None:
+    for s in ("20300101-120000", "20300102-120000"):          # recorded while the clock was ahead
+        (tmp_path / f"gateway-flight-{s}.csv").write_text("x")
+        (tmp_path / f"gateway-{s}.tlog").write_text("x")
+    current = [tmp_path / "gateway-flight-20260101-120000.csv", tmp_path / "gateway-guards-20260101-120001.csv"]
+    for p in current:
+        p.write_text("now")
+    removed = LogControl(tmp_path, LogSettings(keep_logs=2)).prune(current=current)
+    assert sorted(p.name for p in removed) == ["gateway-20300101-120000.tlog", "gateway-flight-20300101-120000.csv"]
+    assert all(p.exists() for p in current)                   # both stamps of the run being recorded
+    assert (tmp_path / "gateway-flight-20300102-120000.csv").exists()
+    removed = LogControl(tmp_path, LogSettings(keep_logs=1)).prune(current=current)
+    assert sorted(p.name for p in removed) == ["gateway-20300102-120000.tlog", "gateway-flight-20300102-120000.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in current)

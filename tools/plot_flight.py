@@ -13,7 +13,9 @@ Writes into DIR (default LOGDIR/plots) and prints the paths:
   each moment: parameters may change in flight; a change set in flight is marked), with the times the
   filter limited the command shaded (gold) and the fail-safe replacing it (magenta), and the other guards'
   actions on position/velocity setpoints, commands and missions (`gateway-guards-STAMP.csv`: clamp,
-  limit, deny, drop) marked along the top; the barrier value h (the vehicle is safe while h >= 0); nominal
+  limit, deny, drop) marked along the top, the stream-rate guard's apart (a REQUEST_DATA_STREAM or
+  SET_MESSAGE_INTERVAL whose rate was rewritten to the one the gateway needs is not a clamp: it moved
+  nothing; which guard judged an event is the policy table's row for its source); the barrier value h (the vehicle is safe while h >= 0); nominal
   and filtered thrust with the hover thrust the filter used.
 * `link_rates.png`: frames per second in each direction (vehicle to GCSs, GCSs to vehicle, the gateway's
   own frames) and the busiest message types, from the tlog.
@@ -43,6 +45,10 @@ from typing import Mapping, Sequence
 
 import matplotlib
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from gateway.guards import policy  # noqa: E402
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
@@ -60,11 +66,14 @@ PALETTE = {
     "truth": "black", "telemetry": "tab:blue", "ceiling": "tab:red", "boundary": "tab:orange",
     "limiting": "gold", "fail-safe": "magenta", "barrier": "tab:brown", "nominal": "dimgray",
     "filtered": "tab:green", "hover": "tab:cyan", "hover_est": "tab:pink", "hold": "silver",
-    "clamp": "navy", "limit": "teal", "deny": "darkviolet", "drop": "slategray",
+    "clamp": "navy", "limit": "teal", "deny": "darkviolet", "drop": "slategray", "stream-rate rewrite": "peru",
     "vehicle -> GCSs": "olive", "GCSs -> vehicle": "darkgreen", "gateway's own frames": "indigo",
 }
 GUARD_STYLE = {"clamp": ("v", PALETTE["clamp"]), "limit": ("v", PALETTE["limit"]), "deny": ("X", PALETTE["deny"]),
-               "drop": ("X", PALETTE["drop"])}
+               "drop": ("X", PALETTE["drop"]), "stream-rate rewrite": ("^", PALETTE["stream-rate rewrite"]),
+               "stream-rate deny": ("X", PALETTE["deny"])}
+STREAM_RATE_GUARD = "intervals"     # the policy table's guard of REQUEST_DATA_STREAM and SET_MESSAGE_INTERVAL
+STREAM_RATE = "stream-rate "        # the prefix of its marks
 MESSAGE_COLORS = ("#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4", "#f032e6", "#9a6324")
 FLIGHT_COLORS = ("black", "tab:purple", "tab:olive")      # plot_height: one per flight
 LEGEND = dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0.0)
@@ -293,8 +302,10 @@ def flight_figure(flight: Mapping[str, list[float]], semantics_column: list[str]
                                                  max(telemetry[1]) if telemetry else 0.0]) + 0.4
         for action, times in sorted(guard_events.items()):
             marker, color = GUARD_STYLE.get(action, ("o", PALETTE["drop"]))
+            label = (f"stream-rate guard: {action.removeprefix(STREAM_RATE)}" if action.startswith(STREAM_RATE)
+                     else f"setpoint/command guard: {action}")
             ax.plot([ti - t0 for ti in times], [top] * len(times), marker, color=color, markersize=6,
-                    linestyle="none", label=f"setpoint/command guard: {action} ({len(times)})")
+                    linestyle="none", label=f"{label} ({len(times)})")
     ax.set_ylabel("height above home (m)")
     ax.set_title(subtitle, fontsize=9)
     ax.grid(True, alpha=0.3)
@@ -427,8 +438,10 @@ def pick_run(log_dir: Path, stamp: str | None = None) -> tuple[Path | None, Path
 
 
 def read_guard_events(log_dir: Path, run_file: Path | None) -> dict[str, list[float]]:
-    """action -> Unix times of the setpoint/command guards' actions other than "pass", from the guards log
-    of the same run (`gateway-guards-STAMP.csv`); {} if there is none."""
+    """mark -> Unix times of the guards' actions other than "pass", from the guards log of the same run
+    (`gateway-guards-STAMP.csv`); {} if there is none. The mark is the action ("clamp", "limit", "deny",
+    "drop") of the setpoint/command guards, and "stream-rate rewrite" / "stream-rate deny" for the
+    stream-rate guard's (`guard_mark`)."""
     if run_file is None:
         return {}
     stamp = run_file.name.rsplit("-", 2)
@@ -444,8 +457,16 @@ def read_guard_events(log_dir: Path, run_file: Path | None) -> dict[str, list[fl
                 continue
             action = row.get("action") or ""
             if action and action != "pass" and math.isfinite(t):
-                events[action].append(t)
+                events[guard_mark(row.get("source") or "", action)].append(t)
     return dict(events)
+
+
+def guard_mark(source: str, action: str) -> str:
+    """How a guard event of `source` (its first word: the message or command judged) and `action` is drawn:
+    the stream-rate guard's clamp is a "stream-rate rewrite" (the rate the gateway needs written in)."""
+    if policy.guard_of(source.split(" ", 1)[0]) != STREAM_RATE_GUARD:
+        return action
+    return STREAM_RATE + ("rewrite" if action == "clamp" else action)
 
 
 def plot_log_dir(log_dir: str | Path, out_dir: str | Path | None = None,

@@ -397,6 +397,13 @@ def command_rule(command: int) -> Rule:
     return _BY_COMMAND.get(command, UNKNOWN_COMMAND)
 
 
+def guard_of(name: str) -> str | None:
+    """The guard that judges the message or command `name` (a message name, else a MAV_CMD name without
+    "MAV_CMD_"), as a `GuardEvent.source` starts with it; None when no guard row lists it."""
+    rule = MESSAGES.get(name) or COMMANDS.get(name)
+    return rule.guard if rule is not None and rule.policy is Policy.GUARD else None
+
+
 def message_ids(policy: Policy) -> frozenset[int]:
     """Every message id of the dialect whose rule has this policy."""
     return frozenset(msgid for msgid, rule in _BY_MSGID.items() if rule.policy is policy)
