@@ -45,7 +45,9 @@ MAV_PARAM_TYPE_REAL32 = messages.MAV_PARAM_TYPE_REAL32
 MAV_CMD_DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
 MAV_CMD_SET_MESSAGE_INTERVAL = messages.COMMAND_NUMBERS["SET_MESSAGE_INTERVAL"]
 MAV_RESULT_ACCEPTED = messages.MAV_RESULT_ACCEPTED
+MAV_RESULT_DENIED = messages.MAV_RESULT_DENIED
 MAV_RESULT_IN_PROGRESS = messages.MAV_RESULT_IN_PROGRESS
+MAV_RESULT_UNSUPPORTED = messages.MAV_RESULT_UNSUPPORTED
 
 SEVERITY_CRITICAL = messages.SEVERITY_CRITICAL
 SEVERITY_WARNING = messages.SEVERITY_WARNING
@@ -155,6 +157,11 @@ class Component:
         self.send_vehicle(self.frame(MSG_COMMAND_LONG,
                                      _COMMAND_LONG.pack(*p, command, target_system, target_component, 0)))
 
+
+    def command_ack(self, command: int, result: int, requester: tuple[int, int]) -> None:
+        """Answer a command addressed to this component: COMMAND_ACK (MAV_RESULT `result`) to the GCSs,
+        addressed to `requester` (the (sysid, compid) that sent the command)."""
+        self.to_gcs(MSG_COMMAND_ACK, _COMMAND_ACK.pack(command, result, 0, 0, *requester))
 
     def param_request_read(self, target_system: int, target_component: int, name: str) -> None:
         """Ask the vehicle for one parameter by name (PARAM_REQUEST_READ, index -1)."""

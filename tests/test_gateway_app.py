@@ -705,3 +705,45 @@ def test_keep_logs_keeps_the_new_run_when_the_clock_is_behind_the_stamps_of_olde
     finally:
         gw.close()
     assert all(p.exists() for p in mine)
+
+
+def acks(router: FakeRouter) -> list[tuple[int, int, int, int]]:
+    return [(m.command, m.result, m.target_system, m.target_component) for m in own(router, "COMMAND_ACK")]
+
+
+def test_commands_for_the_gateway_are_answered_unsupported_and_neither_forwarded_nor_judged() -> None:
+    gw, router, clock = make()
+    telemetry(router)
+    arm = gcs_msg(GCS.command_long_encode(1, 191, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert router.gcs_frame(arm) is None
+    assert acks(router) == [(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_UNSUPPORTED, 245, 190)]
+    router.to_gcs.clear()
+    takeoff = gcs_msg(GCS.command_long_encode(1, 191, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 500.0))
+    assert router.gcs_frame(takeoff) is None
+    assert acks(router) == [(mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_RESULT_UNSUPPORTED, 245, 190)]
+    assert texts(router) == [] and gw.reporter.counts["clamp"] == 0 and gw.runner.verdicts == {}
+    router.to_gcs.clear()
+    cint = gcs_msg(GCS.command_int_encode(1, 191, 6, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, 0, 0, 0, 0, 0, 0, 900.0))
+    assert router.gcs_frame(cint) is None
+    assert acks(router) == [(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_RESULT_UNSUPPORTED, 245, 190)]
+    assert [decode(f).get_srcSystem() for f in router.to_vehicle if decode(f).get_type().startswith("COMMAND")
+            and decode(f).get_srcComponent() != 191] == []
+
+
+def test_request_message_to_the_gateway_is_answered_and_commands_to_the_autopilot_still_judged() -> None:
+    gw, router, clock = make()
+    telemetry(router, autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)      # takeoff heights above home
+    req = gcs_msg(GCS.command_long_encode(1, 191, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert router.gcs_frame(req) is None
+    assert acks(router) == [(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_RESULT_ACCEPTED, 245, 190)]
+    assert len(own(router, "HEARTBEAT")) == 1
+    router.to_gcs.clear()
+    req = gcs_msg(GCS.command_long_encode(1, 191, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0))
+    assert router.gcs_frame(req) is None                      # AUTOPILOT_VERSION: not the gateway's to give
+    assert acks(router) == [(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_RESULT_DENIED, 245, 190)]
+    router.to_gcs.clear()
+    for target in (1, 0):                                     # the autopilot's, and a broadcast: judged as before
+        takeoff = gcs_msg(GCS.command_long_encode(1, target, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 500.0))
+        out = router.gcs_frame(takeoff)
+        assert out is not None and decode(out).param7 < 500.0
+    assert acks(router) == [] and gw.reporter.counts["clamp"] == 2
