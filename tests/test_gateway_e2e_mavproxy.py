@@ -1,7 +1,8 @@
 """MAVProxy (headless, a real client) through the gateway, by the README's route: `vehicle 1:191` makes the
 gateway's component MAVProxy's target, so MAVProxy prints its STATUSTEXTs and `param fetch` lists the AG_*
-parameters; a refusal reason longer than one STATUSTEXT (50 characters) arrives as one reassembled line;
-`vehicle 1:1` goes back to the autopilot. The simulator sits on the ground (no flight)."""
+parameters; a command for 191 the gateway does not implement gets COMMAND_ACK UNSUPPORTED; a refusal
+reason longer than one STATUSTEXT (50 characters) arrives as one reassembled line; `vehicle 1:1` goes back
+to the autopilot, whose denied command is answered in its name. The simulator sits on the ground (no flight)."""
 
 from __future__ import annotations
 
@@ -11,8 +12,6 @@ from typing import Iterator
 
 import pytest
 
-from gateway.guards.policy import command_rule
-from gateway.mavlink import messages
 from gateway.params import PARAMS
 from gateway_e2e import HeadlessMavproxy
 from support import REPO_ROOT, wait_until
@@ -54,14 +53,17 @@ def test_mavproxy_sees_the_gateways_statustexts_and_parameters_after_vehicle_1_1
     mark = mp.send("param set AG_MARGIN 2")          # the gateway's answer is its STATUSTEXT
     wait_until(lambda: mp.saw("altguard: AG_MARGIN = 2", mark), 10, what="the gateway's STATUSTEXT")
 
-    why = command_rule(messages.COMMAND_NUMBERS["DO_SET_HOME"]).why
-    mark = mp.send("long DO_SET_HOME 1")
-    wait_until(lambda: mp.saw(why, mark), 10, what="the refusal reason")
-    line = mp.line_with(why, mark)
+    mark = mp.send("arm throttle")                   # a command for 191 the gateway does not implement
+    wait_until(lambda: mp.saw("COMPONENT_ARM_DISARM: UNSUPPORTED", mark), 10, what="the gateway's COMMAND_ACK")
+
+    mark = mp.send("param set AG_CEIL_H 500")        # refused with a reason longer than one STATUSTEXT
+    wait_until(lambda: mp.saw("AG_CEIL_H 500 rejected", mark), 10, what="the refusal reason")
+    line = mp.line_with("AG_CEIL_H 500 rejected", mark)
     text = line[line.index("altguard: "):]
     assert len(text) > 50, "the reason fits one STATUSTEXT: this test needs a longer one"
-    assert text.endswith(why), f"not reassembled into one line: {line!r}"
-    wait_until(lambda: mp.saw("DO_SET_HOME: DENIED", mark), 10, what="the COMMAND_ACK")
+    assert text.endswith("got 500"), f"not reassembled into one line: {line!r}"
 
     mark = mp.send("vehicle 1:1")
     wait_until(lambda: mp.saw("Set vehicle 1:1", mark), 10, what="the switch back to the autopilot")
+    mark = mp.send("long DO_SET_HOME 1")             # for the autopilot: denied by the policy, in its name
+    wait_until(lambda: mp.saw("DO_SET_HOME: DENIED", mark), 10, what="the COMMAND_ACK")
