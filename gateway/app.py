@@ -43,6 +43,7 @@ from gateway.guards.mode import ModeGuard
 from gateway.guards.position import PositionGuard
 from gateway.guards.runner import GuardRunner, RunnerSettings
 from gateway.guards.thrust_report import ThrustReport
+from gateway.guards.trusted import TrustedSources
 from gateway.guards.vehicle_params import VehicleParamGuard
 from gateway.mavlink import signing
 from gateway.mavlink.links import Link
@@ -115,7 +116,8 @@ class Gateway:
                                   self._send_own_to_vehicle, self._record_consumed,
                                   lambda: self.config.gateway.command_timeout, clock,
                                   request_hold=self.thrust_report.request_hold,
-                                  vehicle_signing=self.signing.vehicle)
+                                  vehicle_signing=self.signing.vehicle,
+                                  trusted=TrustedSources(s.trusted_sources))
         self.commands = CommandGuard(self.filter, self.state, self.profile, lambda: self.config.gateway.commands,
                                      self.runner.denies)
         self.mission = MissionGuard(self.filter, self.state, lambda: self.config.gateway.mission,
@@ -143,6 +145,8 @@ class Gateway:
         self.status.extra.append(self.params.status)
         if self.logs is not None:
             self.status.extra.append(self.logs.status)
+        if self.runner.trusted.sources:
+            self.status.extra.append(self.runner.trusted.status)
         self._filter_timer: Timer | None = None
         self._schedule_filter(s.filter_rate_hz)
         self._update_log_context()
@@ -150,6 +154,9 @@ class Gateway:
         router.call_every(HOUSEKEEPING_PERIOD_S, self._tick_housekeeping)
         router.call_every(RELAXED_ANNOUNCE_PERIOD_S, lambda: self._say(self.params.announcement()))
         self._say(self.params.start_reply())
+        for text in self.runner.trusted.start_notices():
+            log.warning("%s", text)
+            self.component.statustext(text, SEVERITY_NOTICE)
 
     def _limits(self) -> tuple[float, float]:
         """(ceiling, boundary), m above home, as configured now (for the status line)."""

@@ -27,6 +27,7 @@ from types import MappingProxyType
 from typing import Any, Mapping
 
 
+from gateway.guards import trusted
 from gateway.logfiles import LogSettings
 from gateway.mavlink.signing import SigningSettings
 from gateway.params import RELAX_MODES, check_config, check_ranges
@@ -110,6 +111,8 @@ class GatewaySettings:
         be judged): "drop" them (counted) or "pass" them (gateway.guards.runner).
     actuators: the policy table's `deny_armed` rows (motor tests, actuator and servo outputs, forced
         arming): "deny_while_armed" (allowed on the ground, disarmed) or "deny" (always refused).
+    trusted_sources: denied sensor readings and estimates let through from one source each, a list of
+        {message, link, address, sysid, compid} (gateway.guards.trusted; config only, no parameter).
     """
 
     state_timeout: float = 0.2
@@ -129,6 +132,7 @@ class GatewaySettings:
     mission: str = "clamp"
     unknown_messages: str = "drop"
     actuators: str = "deny_while_armed"
+    trusted_sources: tuple[Mapping[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         _validate_gateway(self)
@@ -289,6 +293,7 @@ def _validate_gateway(s: GatewaySettings, prefix: str = "gateway") -> None:
     if not isinstance(s.monitor_only, bool):
         raise ConfigError(f"{prefix}.monitor_only", f"must be true or false, got {s.monitor_only!r}")
     set_("message_rates_hz", _message_rates(s.message_rates_hz, f"{prefix}.message_rates_hz"))
+    set_("trusted_sources", trusted.validate(s.trusted_sources, f"{prefix}.trusted_sources"))
     check_ranges("gateway", s)                       # the AG_* ranges (gateway.params) before rules built on them
     needed = needed_rate_hz(s.state_timeout)         # the state's streams: 2 samples per state_timeout
     for names in (("LOCAL_POSITION_NED",), ("ATTITUDE", "ATTITUDE_QUATERNION")):

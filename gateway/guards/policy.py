@@ -72,6 +72,21 @@ G, D, DA, P = Policy.GUARD, Policy.DENY, Policy.DENY_ARMED, Policy.PASS
 
 # --------------------------------------------------------------------------------------------- messages
 
+# Denied readings and estimates that a local sensor bridge legitimately sends (a motion-capture bridge, a VIO
+# node, a rangefinder or battery driver): the only rows `gateway.trusted_sources` may open, for one source
+# (gateway.guards.trusted). Never setpoints, commands, side doors, keys, home, terrain or simulation input.
+EXTERNAL_STATE = Rule(D, "external position/velocity: can fake the height")
+SENSOR_READING = Rule(D, "range/baro/IMU reading: can fake the height")
+OPTICAL_FLOW = Rule(D, "optical flow: carries range, feeds terrain height")
+AIRSPEED_READING = Rule(D, "airspeed reading: TECS trades speed for height")
+LANDING_TARGET = Rule(D, "landing target: drives precision landing and search")
+OBSTACLES_3D = Rule(D, "3D obstacles: avoidance may move it vertically")
+TRAFFIC_REPORT = Rule(D, "traffic report: avoidance may climb or return")
+BATTERY_REPORT = Rule(D, "battery report: a false low battery triggers RTL")
+TRUSTABLE_RULES = (EXTERNAL_STATE, SENSOR_READING, OPTICAL_FLOW, AIRSPEED_READING, LANDING_TARGET, OBSTACLES_3D,
+                   TRAFFIC_REPORT, BATTERY_REPORT)
+
+
 MESSAGE_GROUPS: tuple[tuple[Rule, tuple[str, ...]], ...] = (
     # ---- guard
     (Rule(G, "thrust/attitude setpoint: HOCBF altitude filter", "attitude"), (
@@ -100,16 +115,16 @@ MESSAGE_GROUPS: tuple[tuple[Rule, tuple[str, ...]], ...] = (
     (Rule(D, "simulation input: fakes the state or drives outputs"), (
         "HIL_ACTUATOR_CONTROLS", "HIL_CONTROLS", "HIL_GPS", "HIL_OPTICAL_FLOW", "HIL_RC_INPUTS_RAW",
         "HIL_SENSOR", "HIL_STATE", "HIL_STATE_QUATERNION", "SIM_STATE", "SIMSTATE")),
-    (Rule(D, "external position/velocity: can fake the height"), (
+    (EXTERNAL_STATE, (
         "ATT_POS_MOCAP", "GLOBAL_POSITION_SENSOR", "GLOBAL_VISION_POSITION_ESTIMATE", "GPS_INPUT",
         "ODOMETRY", "VICON_POSITION_ESTIMATE", "VISION_POSITION_DELTA", "VISION_POSITION_ESTIMATE",
         "VISION_SPEED_ESTIMATE")),
-    (Rule(D, "range/baro/IMU reading: can fake the height"), (
+    (SENSOR_READING, (
         "DISTANCE_SENSOR", "HIGHRES_IMU", "RANGEFINDER", "RAW_IMU", "RAW_PRESSURE", "SCALED_IMU",
         "SCALED_IMU2", "SCALED_IMU3", "SCALED_PRESSURE", "SCALED_PRESSURE2", "SCALED_PRESSURE3")),
-    (Rule(D, "optical flow: carries range, feeds terrain height"), (
+    (OPTICAL_FLOW, (
         "OPTICAL_FLOW", "OPTICAL_FLOW_RAD")),
-    (Rule(D, "airspeed reading: TECS trades speed for height"), (
+    (AIRSPEED_READING, (
         "AIRSPEED",)),
     (Rule(D, "compass offsets: corrupt the estimator"), (
         "SET_MAG_OFFSETS",)),
@@ -117,15 +132,15 @@ MESSAGE_GROUPS: tuple[tuple[Rule, tuple[str, ...]], ...] = (
         "SET_GPS_GLOBAL_ORIGIN", "SET_HOME_POSITION")),
     (Rule(D, "terrain heights: terrain following climbs with them"), (
         "TERRAIN_DATA",)),
-    (Rule(D, "landing target: drives precision landing and search"), (
+    (LANDING_TARGET, (
         "LANDING_TARGET",)),
-    (Rule(D, "3D obstacles: avoidance may move it vertically"), (
+    (OBSTACLES_3D, (
         "OBSTACLE_DISTANCE_3D",)),
-    (Rule(D, "traffic report: avoidance may climb or return"), (
+    (TRAFFIC_REPORT, (
         "ADSB_VEHICLE", "COLLISION", "UTM_GLOBAL_POSITION")),
     (Rule(D, "target position: Follow mode flies to its height"), (
         "FOLLOW_TARGET", "GLOBAL_POSITION_INT")),
-    (Rule(D, "battery report: a false low battery triggers RTL"), (
+    (BATTERY_REPORT, (
         "BATTERY_STATUS", "BATTERY2", "SMART_BATTERY_INFO")),
     # ---- deny: commands no guard judges
     (Rule(D, "operator thrust setpoint: no guard judges it"), (
@@ -375,6 +390,10 @@ MESSAGES: dict[str, Rule] = _expand(MESSAGE_GROUPS)
 
 COMMANDS: dict[str, Rule] = _expand(COMMAND_GROUPS)
 """MAV_CMD name without the "MAV_CMD_" prefix -> Rule, for every command of the dialect."""
+
+#: Message names `gateway.trusted_sources` may let through from one source: the TRUSTABLE_RULES rows.
+TRUSTABLE_MESSAGES: frozenset[str] = frozenset(name for rule, names in MESSAGE_GROUPS if rule in TRUSTABLE_RULES
+                                               for name in names)
 
 #: The dialect's message ids and MAV_CMD numbers, by name (what the tables are checked against).
 DIALECT_MESSAGES: dict[str, int] = {info.name: msgid for msgid, info in _FRAME_MESSAGES.items()}

@@ -9,7 +9,8 @@ hooked frame goes down one ladder, the same for every guard (mavlink-router's `a
    Any component of the vehicle's system is judged, not only the autopilot; before the vehicle is known,
    every frame is judged.
 2. filter disabled (`safety.enabled: false`, AG_ENABLE 0)? forward.
-3. `deny` / `deny_armed` (while armed, or always with `actuators: deny`) row? deny.
+3. `deny` / `deny_armed` (while armed, or always with `actuators: deny`) row? deny, unless the frame is
+   from a trusted source configured for that message (`gateway.guards.trusted`): forwarded and counted.
    `guard` row? the guard's `judge(Inbound) -> Verdict`.
 4. report the verdict's events (count, event CSV, STATUSTEXT), and count the verdict.
 5. monitor-only? forward the frame as it arrived.
@@ -36,6 +37,7 @@ from gateway.guards import policy
 from gateway.guards.base import Action, Guard, Inbound, Reply, Verdict
 from gateway.guards.events import GuardEvent, GuardReporter
 from gateway.guards.held import HeldSetpoint
+from gateway.guards.trusted import TrustedSources
 from gateway.mavlink import frames
 from gateway.mavlink.frames import MESSAGES, FrameHeader
 from gateway.mavlink.signing import VehicleSigning
@@ -77,7 +79,7 @@ class GuardRunner:
     vehicle as the gateway's component; record_consumed(frame): a GCS frame not forwarded, for the tlog;
     clock(): monotonic s; request_hold(now): ask the vehicle for its hold mode (the held setpoint does once
     the client went silent); vehicle_signing: signs rewritten frames, says when they cannot be (None: the
-    vehicle is not known to sign and there is no key).
+    vehicle is not known to sign and there is no key); trusted: the trusted local sources (None: none).
     """
 
     def __init__(self, router: Router, state: VehicleState, reporter: GuardReporter,
@@ -85,7 +87,7 @@ class GuardRunner:
                  send_own: Callable[[int, bytes], None], record_consumed: Callable[[bytes], None],
                  command_timeout: Callable[[], float], clock: Callable[[], float],
                  request_hold: Callable[[float], None] = lambda now: None,
-                 vehicle_signing: VehicleSigning | None = None) -> None:
+                 vehicle_signing: VehicleSigning | None = None, trusted: TrustedSources | None = None) -> None:
         self.router = router
         self.state = state
         self.reporter = reporter
@@ -96,6 +98,7 @@ class GuardRunner:
         self.clock = clock
         self.vehicle_signing = vehicle_signing if vehicle_signing is not None else VehicleSigning(None)
         self.replies = ReplyIdentity()
+        self.trusted = trusted if trusted is not None else TrustedSources(())
         self.held = HeldSetpoint(state, send_own, self._report, command_timeout, self._holding, request_hold)
         self.verdicts: Counter[str] = Counter()       # "<action>" -> count
         self.denied: Counter[str] = Counter()         # message (or command) name -> frames denied
@@ -126,7 +129,7 @@ class GuardRunner:
                 else:
                     self.router.add_guard(msgid, self._guard_hook(guard))
             else:
-                self.router.add_guard(msgid, self._deny_hook(info.name, rule))
+                self.router.add_guard(msgid, self._deny_hook(info.name, rule, msgid in self.trusted.by_msgid))
         self.router.set_unknown_guard(self._unknown_hook)
 
     # ------------------------------------------------------------------ the ladder
@@ -149,9 +152,12 @@ class GuardRunner:
             return self._apply(guard, verdict, inbound, frame, s)
         return hook
 
-    def _deny_hook(self, name: str, rule: policy.Rule) -> Callable[[object, FrameHeader, bytes], bytes | None]:
+    def _deny_hook(self, name: str, rule: policy.Rule,
+                   trustable: bool = False) -> Callable[[object, FrameHeader, bytes], bytes | None]:
         def hook(link: object, header: FrameHeader, frame: bytes) -> bytes | None:
             if not self._addressed_to_vehicle(header, frame):
+                return frame
+            if trustable and self._trusted(link, header):
                 return frame
             s = self.settings()
             if not s.enabled or not self.denies(rule, s):
@@ -161,6 +167,11 @@ class GuardRunner:
                                                         f"{name} denied: {rule.why}"))
             return self._apply(None, verdict, Inbound(header, b"", now), frame, s)
         return hook
+
+    def _trusted(self, link: object, header: FrameHeader) -> bool:
+        peer = getattr(link, "current_peer", None)
+        return self.trusted.admits(header.msgid, getattr(link, "name", ""), getattr(peer, "address", None),
+                                   header.sysid, header.compid)
 
     def _unknown_hook(self, link: object, header: FrameHeader, frame: bytes) -> bytes | None:
         s = self.settings()

@@ -285,6 +285,7 @@ class Link:
         self.rate_hz = 0.0                            # frames/s per peer (token bucket); 0: no limit
         self.rate_burst = 0.0                         # frames a peer may send at once
         self.arrival_t = -math.inf                    # monotonic s the batch read_raw last yielded arrived
+        self.current_peer: Peer | None = None         # the peer whose frames the router is routing now
         self.gate: VehicleGate | None = None          # the vehicle link: its one peer is chosen by the gate
         self.claims: IdentityClaims | None = None     # GCS links: identities their peers may not use
 

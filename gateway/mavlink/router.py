@@ -413,6 +413,7 @@ class Router:
 
         def handle(peer: Peer, raws: list) -> None:
             hooks = router._hooks_up if from_vehicle else router._hooks_down
+            link.current_peer = peer                  # for hooks that judge by the peer (gateway.guards.trusted)
             for frame, msgid, _sysid, info in raws:
                 if admit is not None and not admit(frame, msgid):
                     continue

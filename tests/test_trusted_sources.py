@@ -1,0 +1,184 @@
+"""gateway.guards.trusted: `gateway.trusted_sources` lets a denied reading through from one source only.
+
+The config is validated (unknown, guarded, passing and untrustable messages, no source restriction, bad
+fields: one clear error each); it is not a parameter (no PARAM_SET, no overrides file); with a real router
+on loopback sockets the listed message passes only from its link, address and system id, everything else
+stays denied and counted; the start announcement and the status line say what is trusted."""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import os
+import socket
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from gateway.app import Gateway  # noqa: E402
+from gateway.config import GatewayConfig, load_config  # noqa: E402
+from gateway.guards import policy  # noqa: E402
+from gateway.guards.trusted import TrustedSource, TrustedSources, parse  # noqa: E402
+from gateway.mavlink.links import Link  # noqa: E402
+from gateway.params import PARAMS, load_overrides  # noqa: E402
+from gateway.safety.config import ConfigError  # noqa: E402
+from tests.test_router import Client, Harness, hb  # noqa: E402
+
+ODOMETRY = policy.DIALECT_MESSAGES["ODOMETRY"]
+VISION = policy.DIALECT_MESSAGES["VISION_POSITION_ESTIMATE"]
+
+
+def config(*entries: dict) -> GatewayConfig:
+    base = GatewayConfig()
+    return GatewayConfig(base.safety, base.gateway.replace(trusted_sources=list(entries)))
+
+
+# ------------------------------------------------------------------------------------------ validation
+
+@pytest.mark.parametrize("entry, key, words", [
+    ({"message": "ODOMETRI", "link": "gcs"}, "[0].message", "unknown MAVLink message 'ODOMETRI'"),
+    ({"message": "SET_POSITION_TARGET_LOCAL_NED", "link": "gcs"}, "[0].message",
+     "judged by the position guard, not denied"),
+    ({"message": "COMMAND_LONG", "link": "gcs"}, "[0].message", "judged by the command guard"),
+    ({"message": "HEARTBEAT", "link": "gcs"}, "[0].message", "not denied (it passes already)"),
+    ({"message": "SETUP_SIGNING", "link": "gcs"}, "[0].message", "cannot be trusted (signing and keys"),
+    ({"message": "MANUAL_SETPOINT", "link": "gcs"}, "[0].message", "cannot be trusted"),
+    ({"message": "SET_HOME_POSITION", "link": "gcs"}, "[0].message", "cannot be trusted"),
+    ({"message": "SET_ACTUATOR_CONTROL_TARGET", "link": "gcs"}, "[0].message", "cannot be trusted"),
+    ({"message": "ODOMETRY", "sysid": 1}, "[0]", "needs link and/or address"),
+    ({"message": "ODOMETRY"}, "[0]", "needs link and/or address"),
+    ({"message": "ODOMETRY", "link": "gcs", "port": 5}, "[0].port", "unknown field"),
+    ({"message": "ODOMETRY", "address": "localhost"}, "[0].address", "must be an IP address"),
+    ({"message": "ODOMETRY", "address": "127.0.0.1:70000"}, "[0].address", "must be an IP address"),
+    ({"message": "ODOMETRY", "link": "gcs", "sysid": 256}, "[0].sysid", "0..255"),
+    ({"message": "ODOMETRY", "link": "gcs", "compid": True}, "[0].compid", "0..255"),
+    ({"message": "ODOMETRY", "link": 3}, "[0].link", "must be a GCS link name"),
+    ("ODOMETRY", "[0]", "must be a mapping"),
+])
+def test_bad_entries_are_refused_naming_the_key_and_the_reason(entry: object, key: str, words: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        config(entry)                                           # type: ignore[arg-type]
+    assert e.value.key == f"gateway.trusted_sources{key}" and words in e.value.reason, str(e.value)
+
+
+def test_the_config_file_form_loads_and_a_non_list_is_refused(tmp_path: Path) -> None:
+    p = tmp_path / "gw.yaml"
+    p.write_text("gateway:\n  trusted_sources:\n    - {message: ODOMETRY, link: gcs1, address: '[::1]:14650'}\n"
+                 "    - {message: DISTANCE_SENSOR, address: 127.0.0.1, sysid: 1, compid: 158}\n")
+    cfg = load_config(p)
+    assert [dict(e) for e in cfg.gateway.trusted_sources] == [
+        {"message": "ODOMETRY", "link": "gcs1", "address": "[::1]:14650"},
+        {"message": "DISTANCE_SENSOR", "address": "127.0.0.1", "sysid": 1, "compid": 158}]
+    assert TrustedSources(cfg.gateway.trusted_sources).start_notices() == [
+        "trusted source: ODOMETRY from link gcs1, [::1]:14650 passes (policy: deny)",
+        "trusted source: DISTANCE_SENSOR from 127.0.0.1, sysid 1, compid 158 passes (policy: deny)"]
+    p.write_text("gateway:\n  trusted_sources: ODOMETRY\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    assert e.value.key == "gateway.trusted_sources" and "must be a list" in e.value.reason
+
+
+def test_every_trustable_message_is_a_denied_reading_and_no_setpoint() -> None:
+    for name in policy.TRUSTABLE_MESSAGES:
+        assert policy.MESSAGES[name].policy is policy.Policy.DENY, name
+        parse({"message": name, "link": "gcs"}, "k")
+    for name in ("SET_ATTITUDE_TARGET", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE", "MISSION_ITEM_INT",
+                 "FOLLOW_TARGET", "SERIAL_CONTROL", "HIL_STATE", "TERRAIN_DATA"):
+        assert name not in policy.TRUSTABLE_MESSAGES, name
+
+
+def test_a_source_matches_only_when_every_given_field_does() -> None:
+    s = parse({"message": "ODOMETRY", "link": "gcs1", "address": "127.0.0.1:14650", "sysid": 1, "compid": 197}, "k")
+    assert s == TrustedSource("ODOMETRY", "gcs1", ipaddress.ip_address("127.0.0.1"), 14650, 1, 197)
+    assert s.matches("gcs1", ("127.0.0.1", 14650), 1, 197)
+    assert s.matches("gcs1", ("::ffff:127.0.0.1", 14650, 0, 0), 1, 197)        # IPv4 on a dual-stack socket
+    assert not s.matches("gcs0", ("127.0.0.1", 14650), 1, 197)                 # other link
+    assert not s.matches("gcs1", ("127.0.0.2", 14650), 1, 197)                 # other host
+    assert not s.matches("gcs1", ("127.0.0.1", 14651), 1, 197)                 # other port
+    assert not s.matches("gcs1", ("127.0.0.1", 14650), 2, 197)                 # other system
+    assert not s.matches("gcs1", ("127.0.0.1", 14650), 1, 1)                   # other component
+    assert not s.matches("gcs1", "/dev/ttyUSB0", 1, 197)                       # no socket address
+    v6 = parse({"message": "ODOMETRY", "address": "::1"}, "k")
+    assert v6.matches("gcs", ("::1", 5, 0, 0), 9, 9) and not v6.matches("gcs", ("127.0.0.1", 5), 9, 9)
+
+
+# ------------------------------------------------------------------------------------------ not a parameter
+
+def test_trusted_sources_are_no_parameter_and_an_overrides_file_cannot_add_them(tmp_path: Path) -> None:
+    assert not any("trusted" in spec.key for spec in PARAMS)
+    p = tmp_path / "params.yaml"
+    p.write_text("gateway:\n  trusted_sources: [{message: ODOMETRY, link: gcs}]\n")
+    assert load_overrides(p, GatewayConfig()).gateway.trusted_sources == ()
+
+
+# ------------------------------------------------------------------------------------------ real sockets
+
+def odometry(sysid: int, n: int) -> bytes:
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=197)
+    return mav.odometry_encode(n, 1, 1, 0, 0, -float(n), [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
+                               [float("nan")] * 21, [float("nan")] * 21).pack(mav)
+
+
+def vision(sysid: int, n: int) -> bytes:
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=197)
+    return mav.vision_position_estimate_encode(n, 0, 0, -float(n), 0, 0, 0).pack(mav)
+
+
+def client_from(link: Link, host: str) -> Client:
+    """A client of `link` sending from `host` (any 127/8 address is loopback on Linux)."""
+    c = Client(link)
+    c.sock.close()
+    c.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    c.sock.bind((host, 0))
+    return c
+
+
+def received(c: Client, marker: bytes) -> list[int]:
+    """Message ids `c` received before `marker` (a heartbeat sent after the frames under test)."""
+    return [f[7] | (f[8] << 8) | (f[9] << 16) for f in c.recv_until(marker) if f[0] == 0xFD]
+
+
+def test_the_listed_message_passes_only_from_its_source_on_a_real_router(caplog: pytest.LogCaptureFixture) -> None:
+    h = Harness(n_gcs=2)
+    cfg = config({"message": "ODOMETRY", "link": "gcs1", "address": "127.0.0.1", "sysid": 245})
+    try:
+        with caplog.at_level(logging.WARNING, logger="gateway.app"):
+            gw = Gateway(cfg, h.router, [h.vehicle_link, *h.gcs_links])
+        assert "trusted source: ODOMETRY from link gcs1, 127.0.0.1, sysid 245 passes (policy: deny)" in caplog.text
+        h.start()
+        v = h.client(h.vehicle_link, 1)
+        trusted = h.client(h.gcs_links[1], 245)                             # gcs1, 127.0.0.1
+        other_link = h.client(h.gcs_links[0], 245)                          # gcs0, 127.0.0.1
+        other_host = client_from(h.gcs_links[1], "127.0.0.2")               # gcs1, 127.0.0.2
+        h.clients.append(other_host)
+        other_host.send(hb(245, 1))
+        n = 10
+        trusted.send(odometry(245, 1), vision(245, 2), odometry(246, 3), hb(245, n))
+        assert received(v, hb(245, n)).count(ODOMETRY) == 1                 # only the first: right source
+        for c in (other_link, other_host):
+            n += 1
+            c.send(odometry(245, n), hb(245, n))
+            assert ODOMETRY not in received(v, hb(245, n))
+        assert gw.runner.trusted.passed["ODOMETRY"] == 1
+        assert gw.runner.denied["ODOMETRY"] == 3 and gw.runner.denied["VISION_POSITION_ESTIMATE"] == 1
+        assert "trusted ODOMETRY 1" in gw.status_line()
+    finally:
+        h.close()
+
+
+def test_without_trusted_sources_the_reading_is_denied_and_the_status_line_says_nothing() -> None:
+    h = Harness(n_gcs=1)
+    try:
+        gw = Gateway(GatewayConfig(), h.router, [h.vehicle_link, *h.gcs_links])
+        h.start()
+        v = h.client(h.vehicle_link, 1)
+        c = h.client(h.gcs_links[0], 245)
+        c.send(odometry(245, 1), hb(245, 2))
+        assert ODOMETRY not in received(v, hb(245, 2))
+        assert gw.runner.denied["ODOMETRY"] == 1 and "trusted" not in gw.status_line()
+    finally:
+        h.close()
