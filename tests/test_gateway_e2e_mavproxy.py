@@ -6,7 +6,6 @@ to the autopilot, whose denied command is answered in its name. The simulator si
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Iterator
 
@@ -16,8 +15,7 @@ from gateway.params import PARAMS
 from gateway_e2e import HeadlessMavproxy
 from support import REPO_ROOT, wait_until
 
-sys.path.insert(0, str(REPO_ROOT / "tools"))
-import fly  # noqa: E402
+from altguard_tools import fly  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 
