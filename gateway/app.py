@@ -77,6 +77,7 @@ class Gateway:
                  param_file: str | Path | None = None, tlog: bool = True,
                  wall: Callable[[], float] = time.time) -> None:
         s = config.gateway
+        trusted = TrustedSources(s.trusted_sources, gcs_links=[link.name for link in links[1:]])
         self.config = config
         self.router = router
         self.clock = clock
@@ -123,7 +124,7 @@ class Gateway:
                                   lambda: self.config.gateway.command_timeout, clock,
                                   request_hold=self.thrust_report.request_hold,
                                   vehicle_signing=self.signing.vehicle,
-                                  trusted=TrustedSources(s.trusted_sources))
+                                  trusted=trusted)
         self.commands = CommandGuard(self.filter, self.state, self.profile, lambda: self.config.gateway.commands,
                                      self.runner.denies)
         self.mission = MissionGuard(self.filter, self.state, lambda: self.config.gateway.mission,

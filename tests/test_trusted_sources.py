@@ -27,6 +27,7 @@ from gateway.mavlink.links import Link  # noqa: E402
 from gateway.params import PARAMS, load_overrides  # noqa: E402
 from gateway.safety.config import ConfigError  # noqa: E402
 from tests.test_router import Client, Harness, hb  # noqa: E402
+from altguard_tools.lockstep import World  # noqa: E402
 
 ODOMETRY = policy.DIALECT_MESSAGES["ODOMETRY"]
 VISION = policy.DIALECT_MESSAGES["VISION_POSITION_ESTIMATE"]
@@ -182,3 +183,112 @@ def test_without_trusted_sources_the_reading_is_denied_and_the_status_line_says_
         assert gw.runner.denied["ODOMETRY"] == 1 and "trusted" not in gw.status_line()
     finally:
         h.close()
+
+
+# ------------------------------------------------------------------------------------------ unknown link
+
+@pytest.mark.parametrize("n_gcs, link, known", [(1, "gcs1", "gcs"), (2, "gcs", "gcs0, gcs1"),
+                                                (1, "vehicle", "gcs")])
+def test_an_entry_naming_a_link_the_gateway_does_not_have_is_refused(n_gcs: int, link: str, known: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        World(gateway=config({"message": "ODOMETRY", "address": "127.0.0.1"}, {"message": "ODOMETRY", "link": link}),
+              n_gcs=n_gcs).close()
+    assert e.value.key == "gateway.trusted_sources[1].link", str(e.value)
+    assert e.value.reason == f"unknown link {link!r}: the GCS links are {known}", str(e.value)
+
+
+def test_the_command_line_says_a_bad_entry_in_one_line_and_exits_2(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    from gateway.cli import main
+    p = tmp_path / "gw.yaml"
+    for entry, words in (("{message: VISION_POSITION_ESTIMATE, link: gcs2}",
+                          "gateway.trusted_sources[0].link: unknown link 'gcs2': the GCS links are gcs"),
+                         ("{message: VISION_POSITION_ESTIMAT, link: gcs}",
+                          "gateway.trusted_sources[0].message: unknown MAVLink message 'VISION_POSITION_ESTIMAT'"),
+                         ("{message: SET_ATTITUDE_TARGET, link: gcs}",
+                          "gateway.trusted_sources[0].message: SET_ATTITUDE_TARGET is judged by the attitude "
+                          "guard, not denied")):
+        p.write_text(f"gateway:\n  trusted_sources:\n    - {entry}\n")
+        code = main(["--config", str(p), "--vehicle", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0",
+                     "--log-dir", str(tmp_path / "logs"), "--param-file", "none"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and words in err[0], err
+
+
+# ------------------------------------------------------------------------------------------ lockstep
+
+def _arrivals(world: World) -> list[tuple[str, int]]:
+    """(message type, source sysid) of every frame the simulated vehicle decodes from now on."""
+    seen: list[tuple[str, int]] = []
+    mv = world.vehicle.vehicle
+    dispatch = mv._dispatch
+
+    def record(msg: object, frame: bytes) -> None:
+        seen.append((msg.get_type(), msg.get_srcSystem()))       # type: ignore[attr-defined]
+        dispatch(msg, frame)
+    mv._dispatch = record                                           # type: ignore[method-assign]
+    return seen
+
+
+def _send_readings(*clients: object) -> None:
+    for c in clients:
+        mav = c.mav                                                 # type: ignore[attr-defined]
+        mav.vision_position_estimate_send(1, 0.0, 0.0, -50.0, 0.0, 0.0, 0.0)   # a fake 50 m
+        mav.odometry_send(1, 1, 1, 0.0, 0.0, -50.0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
+                          [float("nan")] * 21, [float("nan")] * 21)
+
+
+def test_lockstep_the_listed_message_passes_only_from_its_link_and_param_set_cannot_change_that() -> None:
+    """The shipped gateway (app.build) and the simulated vehicle: VISION_POSITION_ESTIMATE trusted from
+    gcs1 reaches the vehicle from gcs1 only; ODOMETRY (not listed) from gcs1 and both from gcs0 stay denied;
+    no parameter names the list, a PARAM_SET of a made-up AG_TRUST* name is not answered, and after a
+    PARAM_SET that applies (a lower ceiling) the list is what it was."""
+    cfg = config({"message": "VISION_POSITION_ESTIMATE", "link": "gcs1"})
+    with World(gateway=cfg, n_gcs=2) as world:
+        other, trusted = world.client(gcs=0, sysid=245), world.client(gcs=1, sysid=246)
+        for c in (other, trusted):
+            c.wait_for_vehicle(10.0)
+        t0 = other.now()
+        seen = _arrivals(world)
+        _send_readings(trusted, other)
+        world.run_for(0.5)
+        assert ("VISION_POSITION_ESTIMATE", 246) in seen
+        assert ("VISION_POSITION_ESTIMATE", 245) not in seen
+        assert not [s for s in seen if s[0] == "ODOMETRY"]
+        runner = world.app.runner                                   # type: ignore[union-attr]
+        assert runner.trusted.passed["VISION_POSITION_ESTIMATE"] == 1
+        assert runner.denied["VISION_POSITION_ESTIMATE"] == 1 and runner.denied["ODOMETRY"] == 2
+        assert "trusted VISION_POSITION_ESTIMATE 1" in world.status_line()
+
+        # not a parameter: the list has no such name, a made-up one is not answered, a real set keeps it
+        other.mav.param_request_list_send(1, 191)
+        other.wait(lambda: len({m.param_id for m in other.messages_since(t0, "PARAM_VALUE")}) >= len(PARAMS),
+                   5.0, "every parameter")
+        assert not [m.param_id for m in other.messages_since(t0, "PARAM_VALUE") if "TRUST" in m.param_id]
+        for name in ("AG_TRUSTED", "AG_TRUST_SRC"):
+            t1 = other.now()
+            other.mav.param_set_send(1, 191, name.encode(), 1.0, mavlink.MAV_PARAM_TYPE_REAL32)
+            other.hold_for(0.3)
+            assert not [m for m in other.messages_since(t1, "PARAM_VALUE") if m.param_id == name]
+        assert other.set_param("AG_CEIL_H", 8.0, mavlink.MAV_PARAM_TYPE_REAL32, target=(1, 191)).param_value == 8.0
+        assert world.app.config.safety.ceiling_height_m == 8.0     # type: ignore[union-attr]
+        del seen[:]
+        _send_readings(trusted, other)
+        world.run_for(0.5)
+        assert [s for s in seen if s[0] in ("VISION_POSITION_ESTIMATE", "ODOMETRY")] == [
+            ("VISION_POSITION_ESTIMATE", 246)]
+        assert runner.denied["VISION_POSITION_ESTIMATE"] == 2 and runner.denied["ODOMETRY"] == 4
+        assert [dict(e) for e in world.app.config.gateway.trusted_sources] == [  # type: ignore[union-attr]
+            {"message": "VISION_POSITION_ESTIMATE", "link": "gcs1"}]
+
+
+def test_lockstep_the_start_announcement_is_logged_and_the_status_line_counts(caplog: pytest.LogCaptureFixture) -> None:
+    cfg = config({"message": "VISION_POSITION_ESTIMATE", "link": "gcs", "sysid": 245})
+    with caplog.at_level(logging.WARNING, logger="gateway.app"), World(gateway=cfg) as world:
+        assert "trusted source: VISION_POSITION_ESTIMATE from link gcs, sysid 245 passes (policy: deny)" \
+            in caplog.text
+        gcs = world.client(sysid=245)
+        gcs.wait_for_vehicle(10.0)
+        assert "trusted VISION_POSITION_ESTIMATE 0" in world.status_line()
+        _send_readings(gcs)
+        world.run_until(lambda: "trusted VISION_POSITION_ESTIMATE 1" in world.status_line(), 1.0, "status line")

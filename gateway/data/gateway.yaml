@@ -60,6 +60,10 @@ gateway:
     EXTENDED_SYS_STATE: 5
     GLOBAL_POSITION_INT: 10
     HEARTBEAT: 1                # mode and arming (no GCS may slow or stop it through the gateway)
+  trusted_sources: []         # denied readings let through from one source each (config only, no AG_* param):
+                              #   - {message: VISION_POSITION_ESTIMATE, link: gcs1, address: 127.0.0.1}
+                              # message: an external estimate or sensor reading the policy table denies;
+                              # link (gcs, gcs0, ...) and/or address (IP[:port]); optional sysid, compid
 
 params:                       # the AG_* parameters GCSs set live (component 191; table in the README)
   relax: signed               # who may relax a limit by PARAM_SET: signed (MAVLink 2 signed links only) | any | never;

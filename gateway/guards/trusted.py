@@ -35,7 +35,7 @@ import re
 from collections import Counter
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Mapping, Sequence
 
 from gateway.guards import policy
 from gateway.safety.config import ConfigError
@@ -157,8 +157,16 @@ def validate(value: Any, key: str = "gateway.trusted_sources") -> tuple[Mapping[
 class TrustedSources:
     """The configured entries by message id, and what they let through (`passed`: message name -> frames)."""
 
-    def __init__(self, entries: Iterable[Mapping[str, Any]], key: str = "gateway.trusted_sources") -> None:
+    def __init__(self, entries: Iterable[Mapping[str, Any]], key: str = "gateway.trusted_sources",
+                 gcs_links: Sequence[str] | None = None) -> None:
+        """`gcs_links`: the names of the gateway's GCS links (None: not checked); an entry naming another
+        link raises ConfigError naming its key."""
         self.sources = tuple(parse(e, f"{key}[{i}]") for i, e in enumerate(entries))
+        if gcs_links is not None:
+            for i, s in enumerate(self.sources):
+                if s.link is not None and s.link not in gcs_links:
+                    raise ConfigError(f"{key}[{i}].link", f"unknown link {s.link!r}: the GCS links are "
+                                                          f"{', '.join(gcs_links) or 'none'}")
         self.by_msgid: dict[int, tuple[TrustedSource, ...]] = {}
         for s in self.sources:
             msgid = policy.DIALECT_MESSAGES[s.message]
