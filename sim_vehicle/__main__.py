@@ -1,7 +1,7 @@
-"""`python -m sim_vehicle`: same as `sim-vehicle` (see sim_vehicle.cli)."""
+"""`python -m sim_vehicle`: same as `sim-vehicle` (see sim_vehicle.cli; sim_vehicle.launch for a missing extra)."""
 
 import sys
 
-from .cli import main
+from .launch import main
 
 sys.exit(main())

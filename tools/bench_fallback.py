@@ -44,8 +44,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 if __package__:                                  # installed: altguard_tools.bench_fallback
     from . import fly
+    from .launch import require
 else:                                            # python tools/bench_fallback.py
     import fly  # noqa: E402
+    from launch import require  # noqa: E402
 
 LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 SAT = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
@@ -348,6 +350,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print the summary as JSON")
     ap.add_argument("--verbose", action="store_true", help="print every trial")
     args = ap.parse_args(argv)
+    missing = require("bench_fallback", ("numpy", "scipy"))     # the sim-vehicle it starts
+    if missing is not None:
+        print(missing, file=sys.stderr)
+        return 2
     with tempfile.TemporaryDirectory(prefix="bench-fallback-") as tmp:
         out = args.out or Path(tmp)
         out.mkdir(parents=True, exist_ok=True)

@@ -41,8 +41,10 @@ from pymavlink import mavutil  # noqa: E402
 from gateway.safety.barriers import GRAVITY_MPS2 as G  # noqa: E402
 
 if __package__:                                      # installed: altguard_tools.fly (altguard-demo)
+    from .launch import require
     from .processes import Processes, free_udp_port
 else:                                                # python tools/fly.py
+    from launch import require  # noqa: E402
     from processes import Processes, free_udp_port  # noqa: E402
 HOVER_THRUST = 0.4            # the bundled simulator's MPC_THR_HOVER
 CEILING_M = 10.0
@@ -340,6 +342,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--no-direct", action="store_true", help="skip the flight straight to the vehicle")
     ap.add_argument("--no-gateway", action="store_true", help="skip the flight through the gateway")
     args = ap.parse_args(argv)
+    missing = require("altguard-demo", ("numpy", "scipy", "matplotlib"))   # sim-vehicle, then the plots
+    if missing is not None:
+        print(missing, file=sys.stderr)
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
 
     def terminate(signum: int, _frame: object) -> None:
