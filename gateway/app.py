@@ -161,9 +161,9 @@ class Gateway:
         router.call_every(HOUSEKEEPING_PERIOD_S, self._tick_housekeeping)
         router.call_every(RELAXED_ANNOUNCE_PERIOD_S, lambda: self._say(self.params.announcement()))
         self._say(self.params.start_reply())
-        for text in self.runner.trusted.start_notices():
-            log.warning("%s", text)
-            self.component.statustext(text, SEVERITY_NOTICE)
+        self._announce_trusted(log_it=True)
+        if self.runner.trusted.sources:        # like the relaxed state: a GCS that connects later hears it too
+            router.call_every(RELAXED_ANNOUNCE_PERIOD_S, lambda: self._announce_trusted(log_it=False))
 
     def _limits(self) -> tuple[float, float]:
         """(ceiling, boundary), m above home, as configured now (for the status line)."""
@@ -219,6 +219,13 @@ class Gateway:
     def _signing_notice(self, text: str) -> None:
         log.warning("signing: %s", text)
         self.component.statustext(text, SEVERITY_CRITICAL)
+
+    def _announce_trusted(self, log_it: bool) -> None:
+        """The trusted local sources (gateway.guards.trusted) as STATUSTEXT NOTICEs; logged at start only."""
+        for text in self.runner.trusted.start_notices():
+            if log_it:
+                log.warning("%s", text)
+            self.component.statustext(text, SEVERITY_NOTICE)
 
     def _say(self, reply: ParamReply) -> None:
         """Log and send the STATUSTEXTs of a parameter-server reply (the relaxed state, ignored overrides)."""

@@ -292,3 +292,26 @@ def test_lockstep_the_start_announcement_is_logged_and_the_status_line_counts(ca
         assert "trusted VISION_POSITION_ESTIMATE 0" in world.status_line()
         _send_readings(gcs)
         world.run_until(lambda: "trusted VISION_POSITION_ESTIMATE 1" in world.status_line(), 1.0, "status line")
+
+
+def test_the_announcement_is_repeated_like_the_relaxed_state_for_gcss_that_connect_later(
+        caplog: pytest.LogCaptureFixture) -> None:
+    from fakes import FakeClock, FakeRouter
+    from gateway.params import RELAXED_ANNOUNCE_PERIOD_S
+    router, clock = FakeRouter(), FakeClock(100.0)
+    router.clock = clock
+    cfg = config({"message": "ODOMETRY", "address": "127.0.0.1"})
+    with caplog.at_level(logging.WARNING, logger="gateway.app"):
+        gw = Gateway(cfg, router, [router.link], clock=clock)          # type: ignore[arg-type]
+    text = "altguard: trusted source: ODOMETRY from 127.0.0.1 passes (policy: deny)"
+    dec = mavlink.MAVLink(None)
+
+    def texts() -> str:                                             # the chunks of one long text, joined
+        return "".join(m.text for m in (dec.decode(bytearray(f)) for f in router.to_gcs)
+                       if m.get_type() == "STATUSTEXT")
+    assert texts() == text and caplog.text.count("trusted source: ODOMETRY") == 1
+    router.to_gcs.clear()
+    clock.advance(RELAXED_ANNOUNCE_PERIOD_S)
+    router.tick(RELAXED_ANNOUNCE_PERIOD_S)
+    assert texts() == text and caplog.text.count("trusted source: ODOMETRY") == 1     # the journal: once
+    gw.close()
