@@ -25,7 +25,8 @@ counted and announced like before). `link` or `address` is required: a system or
 no restriction, since any client can put any id in its frames. Nothing else changes: every other message
 from the trusted source is judged as before, and the list is configuration only (no AG_* parameter, so
 no PARAM_SET and no overrides file can change it). The gateway announces the list at start (log and
-STATUSTEXT; the STATUSTEXT again every minute) and counts the frames it let through on the status line (`TrustedSources.status`).
+STATUSTEXT; the STATUSTEXT again every minute) and counts the frames it let through on the status line
+(`TrustedSources.status`).
 """
 
 from __future__ import annotations
