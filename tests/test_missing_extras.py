@@ -143,3 +143,16 @@ def test_a_broken_param_file_is_one_line_naming_the_file_and_the_line(tmp_path: 
                        capture_output=True, text=True, timeout=60)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and str(p) in lines[0] and "line 3" in lines[0], r.stderr
+
+
+@pytest.mark.parametrize("blocked, args, module, extra, tail", [
+    ("matplotlib", (), "matplotlib", "plot", " or pass --no-plots"),
+    ("dask,distributed", ("--scheduler", "tcp://127.0.0.1:1", "--no-plots"), "distributed", "campaign", ""),
+])
+def test_the_campaign_says_what_it_will_need_before_it_flies(tmp_path: Path, blocked: str, args: tuple[str, ...],
+                                                            module: str, extra: str, tail: str) -> None:
+    out = tmp_path / "out"
+    line = one_line(run_script("altguard-campaign", blocked, "--scenarios", "2", "--out", str(out), *args))
+    assert line == (f"altguard-campaign: {module} is not installed: install the {extra!r} extra "
+                    f"(pip install 'altguard[{extra}]')" + tail)
+    assert not out.exists()

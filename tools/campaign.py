@@ -64,6 +64,11 @@ from sim_vehicle.autopilot import Autopilot, quaternion_from_euler
 from sim_vehicle.model import SimConfig, load_sim_config
 from sim_vehicle.world import DelayLine, SensorNoise, VerticalGust, WorldConfig
 
+if __package__:                                  # installed: altguard_tools.campaign (altguard-campaign)
+    from .launch import require
+else:                                            # python tools/campaign.py
+    from launch import require  # noqa: E402
+
 DT = 0.001  # physics step, s (as sim-vehicle)
 TELEMETRY_PERIOD_STEPS = 20  # 50 Hz LOCAL_POSITION_NED + ATTITUDE, as the gateway requests
 TIMESYNC_PERIOD_S = 1.0
@@ -740,6 +745,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error("--out is required (except with --reproduce)")
     if args.scenarios < 1 or args.workers < 1 or args.udp < 0:
         ap.error("--scenarios and --workers must be >= 1, --udp >= 0")
+    needed = (("distributed",) if args.scheduler else ()) + (() if args.no_plots else ("matplotlib",))
+    missing = require("altguard-campaign", needed)      # before the campaign, not after it
+    if missing is not None:
+        print(missing + ("" if "matplotlib" not in missing else " or pass --no-plots"), file=sys.stderr)
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
     results, rows = run_campaign(args.scenarios, args.seed, args.robust, args.workers, args.scheduler, _progress,
                                  args.short)
