@@ -61,10 +61,12 @@ def one_line(p: subprocess.CompletedProcess[str]) -> str:
     ("altguard-demo", "numpy,scipy", "numpy", "sim"),
     ("altguard-demo", "matplotlib", "matplotlib", "plot"),
     ("altguard-paper", "numpy,scipy", "numpy", "sim"),
+    ("altguard-paper", "matplotlib", "matplotlib", "plot"),
 ])
 def test_a_tool_without_its_extra_says_which_to_install(tmp_path: Path, script: str, blocked: str, module: str,
                                                        extra: str) -> None:
-    line = one_line(run_script(script, blocked, cwd=tmp_path))
+    args = ("--out", str(tmp_path / "out")) if script == "altguard-paper" else ()
+    line = one_line(run_script(script, blocked, *args, cwd=tmp_path))
     assert line == f"{script}: {module} is not installed: install the {extra!r} extra (pip install 'altguard[{extra}]')"
     assert not any(tmp_path.iterdir()), "nothing written before the check"
 

@@ -36,6 +36,11 @@ from gateway.safety.config import SafetyConfig  # noqa: E402
 from sim_vehicle.lqr import PositionLQR  # noqa: E402
 from sim_vehicle.model import BicopterModel, BicopterParams, load_sim_config  # noqa: E402
 
+if __package__:                                  # installed: altguard_tools.reproduce_paper (altguard-paper)
+    from .launch import require
+else:                                            # python tools/reproduce_paper.py
+    from launch import require  # noqa: E402
+
 REF_NED = (5.0, 4.0, -12.0)
 PAPER_SAFETY = SafetyConfig()  # ceiling 10 m, D = 1 m, quadratic barrier, alpha 30, beta 11
 DT = 0.001
@@ -365,6 +370,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not args.seconds >= 1.0:
         ap.error("--seconds must be >= 1")
+    missing = require("altguard-paper", ("matplotlib",))   # the figures, before the runs
+    if missing is not None:
+        print(missing, file=sys.stderr)
+        return 2
     params = load_sim_config().params
     runs = paper_runs(params, args.seconds)
     mismatch = mismatch_runs(params, args.seconds) if args.mismatch else None
