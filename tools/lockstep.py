@@ -49,7 +49,8 @@ import random
 import socket
 import struct
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -374,6 +375,25 @@ class World:
         c = kind(transport, WorldPacer(self), **ids)
         self.clients.append(c)
         return c
+
+    @contextmanager
+    def before_gateway(self, kind: type[Client] | None = None) -> Iterator[Client]:
+        """A client in the gateway's place on its vehicle port (where the vehicle sends), the gateway's vehicle
+        link unbound meanwhile: the vehicle talks to the client alone, as to a GCS on that port before the
+        gateway process started (use it first, before the gateway has heard the vehicle). On exit the client
+        is closed and the gateway's link bound again."""
+        assert self.gateway is not None, "a world without a gateway: use client()"
+        link_sock = self._link_socks[0][1]
+        self.network.unbind(link_sock)
+        sock = self.network.socket()
+        sock.bind((HOST, VEHICLE_PORT))
+        c = (kind or (ArduPilotClient if self.autopilot == "ardupilot" else Client))(
+            VirtualTransport(sock, None), WorldPacer(self))
+        try:
+            yield c
+        finally:
+            c.close()
+            self.network.bind(link_sock, (HOST, VEHICLE_PORT))
 
     def raw_socket(self) -> VirtualSocket:
         """A bound socket of this world's network, to send hand-made datagrams from (an attacker, a fuzzer)."""
