@@ -192,6 +192,7 @@ class Network:
         self._bound: dict[Address, VirtualSocket] = {}
         self._lines: dict[Address, DelayLine] = {}
         self._direct: list[tuple[VirtualSocket, Address, bytes]] = []
+        self._taps: dict[Address, Callable[[bytes], bytes | None]] = {}
         self._next_port = iter(EPHEMERAL_PORTS)
         self.platform = Platform(self.socket, clock.monotonic, clock.wall, lambda: True)
         self.machine = Machine(socket=self.socket, monotonic=clock.monotonic, wall=clock.wall, cpu=lambda: 0.0)
@@ -220,8 +221,23 @@ class Network:
             self._lines[sock.address] = DelayLine(model.latency_s, model.jitter_s, model.loss, self._rng,
                                                   model.duplicate, model.reorder)
 
+    def tap(self, sock: VirtualSocket, fn: Callable[[bytes], bytes | None] | None) -> None:
+        """Pass what `sock` sends through `fn` first (a relay in the middle): it returns the datagram to
+        send on (changed or not), or None (or b"") to drop it. None: no tap."""
+        assert sock.address is not None, "bind the socket before tapping it"
+        if fn is None:
+            self._taps.pop(sock.address, None)
+        else:
+            self._taps[sock.address] = fn
+
     def send(self, sock: VirtualSocket, data: bytes, to: Address) -> None:
         assert sock.address is not None
+        tap = self._taps.get(sock.address)
+        if tap is not None:
+            tapped = tap(data)
+            if not tapped:
+                return
+            data = tapped
         line = self._lines.get(sock.address)
         if line is None:
             self._direct.append((sock, to, data))
@@ -394,6 +410,23 @@ class World:
         finally:
             c.close()
             self.network.bind(link_sock, (HOST, VEHICLE_PORT))
+
+    def tap(self, downlink: Callable[[bytes], bytes | None] | None = None,
+            uplink: Callable[[bytes], bytes | None] | None = None) -> None:
+        """A relay between the vehicle and the gateway: `downlink(data)` sees every datagram the vehicle sends
+        the gateway, `uplink(data)` every one the gateway sends the vehicle, when it is sent (`clock.now`),
+        before the link model; each returns the datagram to pass on (changed or not) or None to drop it."""
+        assert self.gateway is not None, "a world without a gateway has no link to tap"
+        self.network.tap(self._vehicle_sock, downlink)
+        self.network.tap(self._link_socks[0][1], uplink)
+
+    def inject_to_vehicle(self, data: bytes) -> None:
+        """A datagram to the vehicle from where the gateway's vehicle link sends (so the vehicle takes it as
+        from its peer), past the gateway, its taps and the link model: another link of the vehicle, or a
+        relay in front of it, sending on its own."""
+        assert self.gateway is not None
+        link_sock = self._link_socks[0][1]
+        self.network._direct.append((link_sock, self._vehicle_sock.address, bytes(data)))  # type: ignore[arg-type]
 
     def raw_socket(self) -> VirtualSocket:
         """A bound socket of this world's network, to send hand-made datagrams from (an attacker, a fuzzer)."""
