@@ -220,6 +220,12 @@ class Client:
         self.wait(lambda: self.pacer.now() - t0 >= seconds, seconds + 30.0, f"{seconds:g} s", tick)
         return t0
 
+    def request_time(self) -> float:
+        """Where a request's answers are looked for from (`messages_since`): just after now. An answer never
+        comes in the instant its request is sent, while on the lockstep world's clock the previous request's
+        answer can carry the current time (no time passes between two calls)."""
+        return math.nextafter(self.pacer.now(), math.inf)
+
     def messages_since(self, t0: float, mtype: str) -> list[Any]:
         return [m for t, m in self._by_type.get(mtype, ()) if t >= t0]
 
@@ -232,7 +238,7 @@ class Client:
         """COMMAND_LONG to `target`, resent once a second (like GCSs) until its COMMAND_ACK addressed to this
         client (not one of a gateway's own requests) is returned; `tick` runs meanwhile (a setpoint stream)."""
         p = list(params) + [0.0] * (7 - len(params))
-        t0 = self.pacer.now()
+        t0 = self.request_time()
         last = -math.inf
         me = (self.mav.srcSystem, self.mav.srcComponent)
 
@@ -244,6 +250,25 @@ class Client:
             return next((m for m in self.messages_since(t0, "COMMAND_ACK") if m.command == command
                          and (m.target_system, m.target_component) == me), None)
         return self.wait(acked, timeout, f"COMMAND_ACK for {command}", tick)
+
+    def command_int_ack(self, command: int, frame: int, params: Sequence[float] = (), x: int = 0, y: int = 0,
+                        z: float = 0.0, timeout: float = 10.0, tick: Callable[[], None] | None = None,
+                        target: tuple[int, int] = (1, 1)) -> Any:
+        """COMMAND_INT to `target` (MAV_FRAME `frame`, param1..4 `params`, x/y as sent: degE7 for global
+        frames, z), resent once a second until its COMMAND_ACK addressed to this client is returned."""
+        p = list(params) + [0.0] * (4 - len(params))
+        t0 = self.request_time()
+        last = -math.inf
+        me = (self.mav.srcSystem, self.mav.srcComponent)
+
+        def acked() -> Any:
+            nonlocal last
+            if self.pacer.now() - last > 1.0:
+                last = self.pacer.now()
+                self.mav.command_int_send(*target, frame, command, 0, 0, *p, x, y, z)
+            return next((m for m in self.messages_since(t0, "COMMAND_ACK") if m.command == command
+                         and (m.target_system, m.target_component) == me), None)
+        return self.wait(acked, timeout, f"COMMAND_ACK for {command} (COMMAND_INT)", tick)
 
     def command(self, command: int, *params: float, timeout: float = 10.0,
                 tick: Callable[[], None] | None = None) -> int:
@@ -273,21 +298,21 @@ class Client:
                                       None), timeout, what)
 
     def param(self, name: str, timeout: float = 5.0, target: tuple[int, int] = (1, 1)) -> Any:
-        t0 = self.pacer.now()
+        t0 = self.request_time()
         self.mav.param_request_read_send(*target, name.encode(), -1)
         return self._param_value(t0, name, timeout, f"PARAM_VALUE {name}")
 
     def set_param(self, name: str, value: float, ptype: int, timeout: float = 5.0,
                   target: tuple[int, int] = (1, 1)) -> Any:
         """PARAM_SET with the value as a float (ArduPilot's C cast); the PARAM_VALUE answer."""
-        t0 = self.pacer.now()
+        t0 = self.request_time()
         self.mav.param_set_send(*target, name.encode(), value, ptype)
         return self._param_value(t0, name, timeout, f"PARAM_VALUE {name} after set")
 
     def set_param_raw(self, name: str, raw4: bytes, ptype: int, timeout: float = 5.0,
                       target: tuple[int, int] = (1, 1)) -> Any:
         """PARAM_SET with the 4 value bytes given exactly (PX4's INT32 params: bytewise)."""
-        t0 = self.pacer.now()
+        t0 = self.request_time()
         msg = self.mav.param_set_encode(*target, name.encode(), 0.0, ptype)
         offset = messages.field_offset(messages.PARAM_SET, "param_value")
         payload = bytearray(messages.pack(messages.PARAM_SET, {
@@ -349,7 +374,7 @@ class Client:
     def upload_mission(self, items: Sequence[tuple[int, float, float, float]], timeout: float = 10.0) -> int:
         """Upload (command, lat deg, lon deg, relative alt m) items as MISSION_ITEM_INT (frame 6) to (1, 1);
         the MISSION_ACK type."""
-        t0 = self.pacer.now()
+        t0 = self.request_time()
         self.mav.mission_count_send(1, 1, len(items), 0)
         sent: set[int] = set()
 
