@@ -1,6 +1,12 @@
 """Real clients through the gateway (simulator behind it): MAVProxy driven headless on stdin (arm,
 `param fetch`), MAVSDK 4.x (arm, offboard attitude with thrust 0.9 stays under the boundary). One
-simulator + gateway stack is shared by the module."""
+simulator + gateway stack is shared by the module.
+
+Over real processes because only they show it: the `gateway` and `sim-vehicle` command lines on loopback
+UDP, MAVProxy and MAVSDK (its native mavsdk_server) as clients. The guarded thrust-0.9 flight is the
+suite's one such flight through the real processes; its logic, with the straight-to-the-vehicle leg, is
+judged in the lockstep world (tests/test_gateway_world_sim.py), as are the MAVSDK and MAVProxy setpoint
+scenarios (tests/test_gateway_world_setpoints.py)."""
 
 from __future__ import annotations
 

@@ -7,6 +7,10 @@ addresses component 191 (`vehicle 1:191`), fetches its parameters (FTP NAKed at 
 ground truth) and is refused an alpha that breaks beta^2 >= 4 alpha, with the reason. Then the gateway
 restarts on the same ports and log directory: the ceiling is still 8 m. Its tlog is read by mavlogdump,
 and tools/plot_flight.py draws the run.
+
+Over real processes because only they show it: MAVProxy as the client, the `gateway` command line's
+parameter file under --log-dir across a restart of the process, the tlog on disk. The same sets judged by
+the truth in the lockstep world: tests/test_gateway_world_params.py.
 """
 
 from __future__ import annotations
