@@ -32,7 +32,8 @@ from typing import Callable, Sequence
 import pytest
 from gateway_world import config, flight_rows, take_off_offboard, thrust_stream, truth
 
-from altguard_tools.bench_fallback import GATEWAY_COMPID, LPN, RECOVER_S, SAT, Cut, RelayRecord, fallback_latency, summary
+from altguard_tools.bench_fallback import (GATEWAY_COMPID, LPN, RECOVER_S, SAT, Cut, RelayRecord, fallback_latency,
+                                          summary)
 from altguard_tools.client import Client, mavlink
 from altguard_tools.lockstep import World
 
@@ -139,7 +140,8 @@ def fly_blackout(tmp_path: Path, name: str, cut_s: float, gateway_yaml: str = ""
         relay.cut_when(lambda height, climb: climb >= CLIMB_MPS and height >= CUT_HEIGHT_M, cut_s)
         stream_until(w, c, 1.0, lambda: bool(relay.record.cuts), 10.0, "a 7 m/s climb")
         cut = relay.record.cuts[0]
-        stream_until(w, c, 1.0, lambda: w.clock.now > cut.end_t + SETTLE_S, cut_s + SETTLE_S + 5.0, "the end of the cut")
+        stream_until(w, c, 1.0, lambda: w.clock.now > cut.end_t + SETTLE_S, cut_s + SETTLE_S + 5.0,
+                     "the end of the cut")
         holds = [t - cut.start_t for t, command in relay.record.own_commands if command == mavlink.MAV_CMD_DO_SET_MODE]
         peak = w.peak_m
     cols = truth(tmp_path / f"{name}-truth.csv")

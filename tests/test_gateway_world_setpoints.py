@@ -208,7 +208,8 @@ def test_mavsdk_is_refused_takeoff_height_goto_and_mission() -> None:
     assert seen["goto"] == mavlink.MAV_RESULT_DENIED                # answered DENIED at once, not a timeout
     assert seen["mission_low"] and not seen["mission_high"]
     assert seen["mission_heights"] == pytest.approx([5.0])       # the vehicle kept the mission it had
-    for words in ("MIS_TAKEOFF_ALT refused: 20.0 m > 8.5 m", "reposition denied: 30.0 m > 8.5 m", "mission refused: item 1"):
+    for words in ("MIS_TAKEOFF_ALT refused: 20.0 m > 8.5 m", "reposition denied: 30.0 m > 8.5 m",
+                  "mission refused: item 1"):
         assert any(words in t for t in texts), (words, texts)
     assert peak < 0.5
 
