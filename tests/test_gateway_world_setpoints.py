@@ -1,6 +1,6 @@
 """Position/velocity setpoints, altitude commands and missions through the gateway in the lockstep world
-(altguard_tools.lockstep.World), flown with altguard_tools.client sending what MAVSDK 4.x
-(tests/gateway_mavsdk_setpoints_client.py) and MAVProxy send for the same calls (`Sdk` below: each call's
+(altguard_tools.lockstep.World), flown with altguard_tools.client sending what MAVSDK 4.x and MAVProxy
+send for the same calls (MAVSDK itself flies through the gateway in tests/test_gateway_e2e_clients.py) (`Sdk` below: each call's
 MAVLink). Heights are the simulator's ground truth (its truth log, with the mode of each row; metres above
 home; ceiling 10 m, boundary 9 m, position_margin 0.5 m, so position targets are clamped to 8.5 m).
 
@@ -128,7 +128,7 @@ def connect(w: World) -> Sdk:
 
 
 def fly_clamp(s: Sdk) -> dict[str, Any]:
-    """tests/gateway_mavsdk_setpoints_client.py's `clamp` scenario."""
+    """MAVSDK's takeoff, set_position_ned, set_velocity_ned, mission upload and land, as its calls send them."""
     out: dict[str, Any] = {}
     s.set_param_float("MPC_LAND_SPEED", 3.0)
     out["set_takeoff_altitude"] = s.set_param_float("MIS_TAKEOFF_ALT", 20.0)
@@ -191,7 +191,7 @@ DENY = "gateway:\n  commands: deny\n  mission: reject\n"
 
 
 def test_mavsdk_is_refused_takeoff_height_goto_and_mission() -> None:
-    """tests/gateway_mavsdk_setpoints_client.py's `deny` scenario."""
+    """MAVSDK's takeoff height, goto_location and mission upload, each refused, as its calls send them."""
     with World(gateway=config(DENY)) as w:
         s = connect(w)
         seen: dict[str, Any] = {"set_takeoff_altitude": s.set_param_float("MIS_TAKEOFF_ALT", 20.0)}
