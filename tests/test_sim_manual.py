@@ -1,10 +1,14 @@
-"""Pilot sticks (MANUAL_CONTROL / RC_CHANNELS_OVERRIDE) on the simulated autopilots, offline: the mappings of
-sim_vehicle.manual, thrust and climb-rate modes, latching and the loss failsafes (PX4 and ArduCopter)."""
+"""Pilot sticks (MANUAL_CONTROL / RC_CHANNELS_OVERRIDE) on the simulated autopilots: offline, the mappings of
+sim_vehicle.manual, thrust and climb-rate modes, latching and the loss failsafes (PX4 and ArduCopter); then
+the stick attacks flown straight to the simulator in the lockstep world (no processes, virtual time)."""
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import pytest
 
+from altguard_tools.client import ALT_HOLD, GUIDED, LOITER, mavlink
 from sim_vehicle import manual
 from sim_vehicle.ardupilot import ArduPilotAutopilot, CopterMode
 from sim_vehicle.autopilot import Autopilot, Mode
@@ -123,44 +127,50 @@ def test_ardupilot_override_release_and_ignore(config):
 
 
 # ------------------------------------------------------------------------ end to end: the attacks, straight to the sim
+# In the lockstep world (altguard_tools.lockstep, `World(gateway=None)`): the client talks straight to the
+# simulated vehicle on the virtual clock; the truth is the world's peak height.
 PX4_STABILIZED, PX4_ALTCTL = 7 << 16, 2 << 16
 
 
-def _climbs_above(c, truth, tick, metres=10.0, timeout=30.0):
-    from sim_client import max_height_in_truth
+@contextmanager
+def straight_to_the_sim(autopilot="px4", params=(), **world_args):
+    """A lockstep world without the gateway (`World(gateway=None)`, seed 0) and its client, connected:
+    yields (world, client)."""
+    from altguard_tools.lockstep import World
+    with World(gateway=None, autopilot=autopilot, params=params, **world_args) as world:
+        client = world.client()
+        client.wait_for_vehicle(20.0)
+        yield world, client
+
+
+def _climbs_above(world, c, tick, metres=10.0, timeout=30.0):
     c.wait(lambda: c.height() > metres, timeout, f"height above {metres} m", tick)
-    c.wait(lambda: max_height_in_truth(truth) > metres, 5.0, "truth log above the ceiling")
+    world.run_until(lambda: world.peak_m > metres, 5.0, "the truth above the ceiling")
 
 
 def _px4_hover(c):
-    from sim_client import mavlink
     assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, *[float("nan")] * 6, 488.0 + 3.0) == mavlink.MAV_RESULT_ACCEPTED
     c.wait(lambda: c.height() > 2.8, 20.0, "3 m hover")
 
 
-@pytest.mark.e2e
-def test_e2e_px4_stabilized_full_throttle(tmp_path):
-    from sim_client import Client, manual_control, mavlink, simulator
-    with simulator(tmp_path, Client) as (_, c, truth):
+def test_e2e_px4_stabilized_full_throttle():
+    with straight_to_the_sim() as (world, c):
         _px4_hover(c)
-        tick = c.stream(lambda: manual_control(c, 1000))
+        tick = c.stream(lambda: c.manual_control(1000))
         c.wait(lambda: True, 1.0, "first stick", tick)
         assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 7, 0) == mavlink.MAV_RESULT_ACCEPTED
-        _climbs_above(c, truth, tick)
+        _climbs_above(world, c, tick)
 
 
-@pytest.mark.e2e
-def test_e2e_px4_altctl_rc_override_2000(tmp_path):
-    from sim_client import Client, mavlink, rc_override_throttle, simulator
-    with simulator(tmp_path, Client) as (_, c, truth):
+def test_e2e_px4_altctl_rc_override_2000():
+    with straight_to_the_sim() as (world, c):
         _px4_hover(c)
         assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 2, 0) == mavlink.MAV_RESULT_ACCEPTED
-        _climbs_above(c, truth, c.stream(lambda: rc_override_throttle(c, 2000)))
+        _climbs_above(world, c, c.stream(lambda: c.rc_override_throttle(2000)))
 
 
 def _ap_takeoff(c, mode):
-    from sim_client import GUIDED, mavlink
     assert c.set_mode(GUIDED) == mavlink.MAV_RESULT_ACCEPTED
     assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
     assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0).result == mavlink.MAV_RESULT_ACCEPTED
@@ -168,17 +178,13 @@ def _ap_takeoff(c, mode):
     assert c.set_mode(mode) == mavlink.MAV_RESULT_ACCEPTED
 
 
-@pytest.mark.e2e
-def test_e2e_ardupilot_alt_hold_manual_control_full(tmp_path):
-    from sim_client import ALT_HOLD, ArduPilotClient, manual_control, simulator
-    with simulator(tmp_path, ArduPilotClient, "--autopilot", "ardupilot", "--param", "SYSID_MYGCS=245") as (_, c, truth):
+def test_e2e_ardupilot_alt_hold_manual_control_full():
+    with straight_to_the_sim("ardupilot", ["SYSID_MYGCS=245"]) as (world, c):
         _ap_takeoff(c, ALT_HOLD)
-        _climbs_above(c, truth, c.stream(lambda: manual_control(c, 1000)))
+        _climbs_above(world, c, c.stream(lambda: c.manual_control(1000)))
 
 
-@pytest.mark.e2e
-def test_e2e_ardupilot_loiter_rc_override_2000(tmp_path):
-    from sim_client import LOITER, ArduPilotClient, rc_override_throttle, simulator
-    with simulator(tmp_path, ArduPilotClient, "--autopilot", "ardupilot", "--param", "SYSID_MYGCS=245") as (_, c, truth):
+def test_e2e_ardupilot_loiter_rc_override_2000():
+    with straight_to_the_sim("ardupilot", ["SYSID_MYGCS=245"]) as (world, c):
         _ap_takeoff(c, LOITER)
-        _climbs_above(c, truth, c.stream(lambda: rc_override_throttle(c, 2000)))
+        _climbs_above(world, c, c.stream(lambda: c.rc_override_throttle(2000)))

@@ -438,7 +438,11 @@ class World:
         return self.app.status_line() if self.app is not None else ""
 
     def close(self) -> None:
-        """Close the gateway (flushing its logs), its links and router, the clients and the vehicle."""
+        """Close the gateway (flushing its logs), its links and router, the clients and the vehicle (once:
+        closing again does nothing)."""
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
         for c in self.clients:
             c.close()
         if self.app is not None:
