@@ -1,5 +1,6 @@
 """Missions flown (PX4 AUTO.MISSION, ArduCopter AUTO), offline: waypoints, takeoff, loiter time, change
-altitude, land, MISSION_SET_CURRENT, MISSION_START, item-reached events."""
+altitude, land, MISSION_SET_CURRENT, MISSION_START, item-reached events; then a mission attack flown straight
+to the simulator in the lockstep world."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ from sim_vehicle.ardupilot import ArduPilotAutopilot, CopterMode
 from sim_vehicle.autopilot import Autopilot, Mode
 from sim_vehicle.mission import MissionItem, resolve_step, STEP_GOTO, STEP_SKIP
 from sim_vehicle.model import load_sim_config
-from test_sim_manual import run
+from altguard_tools.client import mavlink
+from test_sim_manual import _climbs_above, run, straight_to_the_sim
 
 
 @pytest.fixture(scope="module")
@@ -83,13 +85,11 @@ def test_ardupilot_mission_start_disarmed_fails(config):
 
 
 # ------------------------------------------------------------------------ end to end: the attack, straight to the sim
-@pytest.mark.e2e
-def test_e2e_px4_mission_20m_waypoint(tmp_path):
-    from sim_client import Client, mavlink, simulator, upload_mission
-    from test_sim_manual import _climbs_above
-    with simulator(tmp_path, Client) as (_, c, truth):
-        assert upload_mission(c, [(22, 0.0, 0.0, 5.0), (16, 0.0, 0.0, 20.0)]) == mavlink.MAV_MISSION_ACCEPTED
+def test_e2e_px4_mission_20m_waypoint():
+    """In the lockstep world (World(gateway=None)): the mission uploaded and started over MAVLink climbs."""
+    with straight_to_the_sim() as (world, c):
+        assert c.upload_mission([(22, 0.0, 0.0, 5.0), (16, 0.0, 0.0, 20.0)]) == mavlink.MAV_MISSION_ACCEPTED
         assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
         assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4) == mavlink.MAV_RESULT_ACCEPTED
-        _climbs_above(c, truth, None)
+        _climbs_above(world, c, None)
         assert c.messages_since(0.0, "MISSION_ITEM_REACHED") and "MISSION_CURRENT" in c.latest
