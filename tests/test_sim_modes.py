@@ -1,5 +1,6 @@
 """RTL climbing to its return altitude (PX4 RTL_RETURN_ALT with its cone, ArduCopter RTL_ALT with its cone),
-the parameters behind it, and AUTO.TAKEOFF to MIS_TAKEOFF_ALT; offline."""
+the parameters behind it, and AUTO.TAKEOFF to MIS_TAKEOFF_ALT; offline, then the attacks flown straight to
+the simulator in the lockstep world."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ import pytest
 from sim_vehicle.ardupilot import ArduPilotAutopilot, CopterMode
 from sim_vehicle.autopilot import Autopilot, Mode
 from sim_vehicle.model import load_sim_config
-from test_sim_manual import hover, run
+from altguard_tools.client import mavlink
+from test_sim_manual import _climbs_above, _px4_hover, hover, run, straight_to_the_sim
 
 
 @pytest.fixture(scope="module")
@@ -62,21 +64,16 @@ def test_px4_auto_takeoff_to_mis_takeoff_alt(config):
 
 
 # ------------------------------------------------------------------------ end to end: the attacks, straight to the sim
-@pytest.mark.e2e
-def test_e2e_px4_set_mode_auto_takeoff_mis_takeoff_alt_20(tmp_path):
-    from sim_client import Client, mavlink, set_mode_message, simulator
-    from test_sim_manual import _climbs_above
-    with simulator(tmp_path, Client, "--param", "MIS_TAKEOFF_ALT=20") as (_, c, truth):
+# In the lockstep world (World(gateway=None)), on the virtual clock.
+def test_e2e_px4_set_mode_auto_takeoff_mis_takeoff_alt_20():
+    with straight_to_the_sim(params=["MIS_TAKEOFF_ALT=20"]) as (world, c):
         assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
-        set_mode_message(c, (4 << 16) | (2 << 24))
-        _climbs_above(c, truth, None)
+        c.set_mode_message((4 << 16) | (2 << 24))
+        _climbs_above(world, c, None)
 
 
-@pytest.mark.e2e
-def test_e2e_px4_rtl_return_alt_20_from_3m(tmp_path):
-    from sim_client import Client, mavlink, simulator
-    from test_sim_manual import _climbs_above, _px4_hover
-    with simulator(tmp_path, Client, "--param", "RTL_RETURN_ALT=20", "--param", "RTL_CONE_ANG=0") as (_, c, truth):
+def test_e2e_px4_rtl_return_alt_20_from_3m():
+    with straight_to_the_sim(params=["RTL_RETURN_ALT=20", "RTL_CONE_ANG=0"]) as (world, c):
         _px4_hover(c)
         assert c.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == mavlink.MAV_RESULT_ACCEPTED
-        _climbs_above(c, truth, None)
+        _climbs_above(world, c, None)
