@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import statistics
-import time
 from pathlib import Path
 
 import pytest
@@ -142,33 +142,29 @@ def test_impaired_endpoint_delays_both_directions():
     assert link.peers is inner.peers and link.spec == "fake"
 
 
-@pytest.mark.e2e
-def test_running_simulator_delays_and_noises_its_telemetry(tmp_path: Path):
-    """A real sim-vehicle with a world: TIMESYNC answers come back >= 2 x 0.1 s later; the resting
-    vehicle's reported height is noisy while the truth stays 0."""
-    from sim_client import Client, simulator
+def test_running_simulator_delays_and_noises_its_telemetry():
+    """The simulated vehicle with a world, in the lockstep world (World(gateway=None), virtual time): TIMESYNC
+    answers come back >= 2 x 0.1 s later; the resting vehicle's reported height is noisy while the truth
+    stays 0."""
+    from altguard_tools.lockstep import World
 
-    data = yaml.safe_load(DEFAULT_CONFIG_PATH.read_text())
-    data["world"].update(telemetry_latency_s=0.1, command_latency_s=0.1, height_noise_m=0.02, seed=7)
-    config = tmp_path / "world.yaml"
-    config.write_text(yaml.safe_dump(data))
-    with simulator(tmp_path, Client, "--config", str(config)) as (_proc, client, _truth):
+    base = load_sim_config()
+    sim = dataclasses.replace(base, world=dataclasses.replace(
+        base.world, telemetry_latency_s=0.1, command_latency_s=0.1, height_noise_m=0.02, seed=7))
+    with World(gateway=None, sim=sim) as world:
+        client = world.client()
+        client.wait_for_vehicle(20.0)
         rtts = []
         for _ in range(3):
-            sent = time.monotonic()
+            sent = client.now()
             client.mav.timesync_send(0, int(sent * 1e9))
-            deadline = sent + 3.0
-            while time.monotonic() < deadline:
-                client.pump()
-                answers = [m for t, m in client.received if m.get_type() == "TIMESYNC" and m.ts1 == int(sent * 1e9)]
-                if answers:
-                    rtts.append(time.monotonic() - sent)
-                    break
-                time.sleep(0.005)
+            client.wait(lambda: [m for t, m in client.received if m.get_type() == "TIMESYNC"
+                                 and m.ts1 == int(sent * 1e9)], 3.0, "the TIMESYNC answer")
+            rtts.append(client.now() - sent)
         assert len(rtts) == 3 and min(rtts) >= 0.2 and max(rtts) < 0.6
-        t0 = time.monotonic()
-        while len([1 for t, m in client.received if t > t0 and m.get_type() == "LOCAL_POSITION_NED"]) < 40:
-            client.pump()
-            time.sleep(0.01)
-        heights = [-m.z for t, m in client.received if t > t0 and m.get_type() == "LOCAL_POSITION_NED"]
+        t0 = client.now()
+        client.wait(lambda: len(client.messages_since(t0, "LOCAL_POSITION_NED")) >= 40, 10.0,
+                    "40 LOCAL_POSITION_NED")
+        heights = [-m.z for m in client.messages_since(t0, "LOCAL_POSITION_NED")]
         assert 0.01 < statistics.pstdev(heights) < 0.04 and max(abs(h) for h in heights) <= 0.06 + 1e-6
+        assert abs(world.peak_m) < 1e-3                     # the truth: resting on the ground
