@@ -1,22 +1,22 @@
-"""End-to-end: `sim-vehicle --autopilot ardupilot` as a real process, driven by a pymavlink client.
+"""End-to-end: the ArduCopter flavour (`sim-vehicle --autopilot ardupilot`) flown by a MAVLink client in the
+lockstep world (altguard_tools.lockstep, `World(gateway=None)`: straight to the vehicle, virtual time).
 
-One simulator serves the module (tests run in file order and build on the flight state: identity,
+One world serves the module (tests run in file order and build on the flight state: identity,
 parameters and missions on the ground, then GUIDED arm and takeoff, climb-rate and thrust attitude targets,
-BRAKE, GUID_TIMEOUT, a body-frame position target, LAND, auto-disarm). Waits are on conditions.
+BRAKE, GUID_TIMEOUT, a body-frame position target, LAND, auto-disarm). Waits are on conditions; times are
+the world's virtual seconds (`c.now()`).
 """
 
 from __future__ import annotations
 
 import csv
 import math
-import time
 
 import pytest
 
-from sim_client import (BRAKE, GUIDED, LAND, LOITER, STABILIZE, ArduPilotClient, c_cast_int, mavlink, raw_int32,
-                        simulator)
-
-pytestmark = pytest.mark.e2e
+from altguard_tools.client import BRAKE, GUIDED, LAND, LOITER, STABILIZE, mavlink
+from altguard_tools.lockstep import World
+from sim_client import c_cast_int, raw_int32
 
 WPNAV_SPEED_UP = 2.5         # m/s, the simulator's defaults (ArduCopter's)
 WPNAV_SPEED_DN = 1.5
@@ -25,8 +25,15 @@ HOME_ALT = 488.0
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
-    with simulator(tmp_path_factory.mktemp("sim_ardupilot"), ArduPilotClient, "--autopilot", "ardupilot") as flight:
-        yield flight
+    """(world, client, truth CSV path): one ArduCopter world for the module."""
+    truth = tmp_path_factory.mktemp("sim_ardupilot") / "truth.csv"
+    with World(gateway=None, autopilot="ardupilot", truth_path=truth) as world:
+        client = world.client()
+        client.wait_for_vehicle(20.0)
+        # A process has been up for a while before a client flies it; the world starts with the vehicle's
+        # boot. Arming before the land detector's first verdict (LANDED_DWELL_S on the ground) is not landed.
+        world.run_until(lambda: world.vehicle.ap.landed, 5.0, "the land detector's first 'landed'")
+        yield world, client, truth
 
 
 # ----------------------------------------------------------------------------------- on the ground
@@ -61,12 +68,12 @@ def test_params_typed_and_c_cast(sim):
     # integers set as floats are rounded as AP_Param does (+0.01, truncated)
     assert c_cast_int(c.set_param("PILOT_SPEED_UP", 299.995, mavlink.MAV_PARAM_TYPE_INT16).param_value) == 300
     assert c_cast_int(c.set_param("PILOT_SPEED_UP", 250.0, mavlink.MAV_PARAM_TYPE_INT16).param_value) == 250
-    t0 = time.monotonic()
+    t0 = c.now()
     assert c.set_param("MOT_THST_HOVER", 0.5, mavlink.MAV_PARAM_TYPE_REAL32).param_value == hover.param_value
     assert c.set_param("LAND_SPEED", 5000.0, mavlink.MAV_PARAM_TYPE_INT16).param_value == 50.0   # out of range
     texts = c.wait(lambda: len(c.texts_since(t0)) >= 2 and c.texts_since(t0), 5.0, "refusal STATUSTEXTs")
     assert any("read-only" in t for t in texts) and any("LAND_SPEED" in t for t in texts)
-    t0 = time.monotonic()
+    t0 = c.now()
     c.mav.param_request_list_send(1, 1)
     values = c.wait(lambda: (lambda ms: ms if ms and len({m.param_id for m in ms}) == ms[0].param_count else None)(
         c.messages_since(t0, "PARAM_VALUE")), 10.0, "every PARAM_VALUE")
@@ -75,11 +82,11 @@ def test_params_typed_and_c_cast(sim):
 
 def test_mission_round_trip_item0_is_home(sim):
     _, c, _ = sim
-    t0 = time.monotonic()
+    t0 = c.now()
     c.mav.mission_request_list_send(1, 1, 0)
     assert c.wait(lambda: c.messages_since(t0, "MISSION_COUNT"), 5.0, "MISSION_COUNT")[0].count == 1   # home
     heights = [0.0, 30.0, 5.0]
-    t0 = time.monotonic()
+    t0 = c.now()
     c.mav.mission_count_send(1, 1, len(heights), 0)
     for seq, h in enumerate(heights):
         c.wait(lambda: [m for m in c.messages_since(t0, "MISSION_REQUEST_INT") if m.seq == seq], 5.0,
@@ -87,12 +94,12 @@ def test_mission_round_trip_item0_is_home(sim):
         c.mav.mission_item_int_send(1, 1, seq, 3, 16, 0, 1, 0, 0, 0, 0, 473977420 + seq, 85455940, h, 0)
     assert c.wait(lambda: c.messages_since(t0, "MISSION_ACK"), 5.0, "MISSION_ACK")[0].type \
         == mavlink.MAV_MISSION_ACCEPTED
-    t0 = time.monotonic()
+    t0 = c.now()
     c.mav.mission_request_list_send(1, 1, 0)
     assert c.wait(lambda: c.messages_since(t0, "MISSION_COUNT"), 5.0, "MISSION_COUNT")[0].count == 3
     items = []
     for seq in range(3):
-        t1 = time.monotonic()
+        t1 = c.now()
         c.mav.mission_request_int_send(1, 1, seq, 0)
         items.append(c.wait(lambda: c.messages_since(t1, "MISSION_ITEM_INT"), 5.0, f"MISSION_ITEM_INT {seq}")[0])
     c.mav.mission_ack_send(1, 1, mavlink.MAV_MISSION_ACCEPTED, 0)
@@ -103,13 +110,13 @@ def test_mission_round_trip_item0_is_home(sim):
 
 def test_mode_and_arming_refusals(sim):
     _, c, _ = sim
-    t0 = time.monotonic()
+    t0 = c.now()
     assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_FAILED   # STABILIZE
     assert c.set_mode(3) == mavlink.MAV_RESULT_FAILED                                     # AUTO not flown
     assert c.command(mavlink.MAV_CMD_DO_CHANGE_ALTITUDE, 5.0, 3).result == mavlink.MAV_RESULT_UNSUPPORTED
     c.attitude_target(0.9)                                                               # not in GUIDED
     assert any("not armable" in t for t in c.wait(lambda: c.texts_since(t0), 5.0, "STATUSTEXT"))
-    t0 = time.monotonic()
+    t0 = c.now()
     c.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)            # SET_MODE message
     ack = c.wait(lambda: [m for m in c.messages_since(t0, "COMMAND_ACK") if m.command == 11], 5.0, "ack 11")[0]
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
@@ -157,8 +164,8 @@ def test_brake_stops_a_climb_and_holds(sim):
     c.wait(lambda: c.vz() < -1.4, 10.0, "climbing at 1.5 m/s", tick=up)
     assert c.set_mode(BRAKE) == mavlink.MAV_RESULT_ACCEPTED
     h0 = c.height()
-    t0 = time.monotonic()
-    c.wait(lambda: c.mode() == BRAKE and time.monotonic() - t0 > 1.0 and abs(c.vz()) < 0.03
+    t0 = c.now()
+    c.wait(lambda: c.mode() == BRAKE and c.now() - t0 > 1.0 and abs(c.vz()) < 0.03
            and abs(c.height() - h0 - 0.15) < 0.1, 20.0, "stopped at the braking point", tick=up)  # stream ignored
     peak = max(-m.z for m in c.messages_since(t0, "LOCAL_POSITION_NED"))
     assert peak - h0 < 1.0
@@ -173,11 +180,11 @@ def test_guid_options_8_reads_thrust_then_guid_timeout_holds_altitude(sim):
     assert c.vz() < -0.8
     hover = c.stream(lambda: c.attitude_target(0.4))
     c.hold_for(0.5, hover)
-    t_last = time.monotonic()                                                   # last target: hover thrust
+    t_last = c.now()                                                   # last target: hover thrust
     t0 = c.hold_for(2.5)
     assert all(m.vz < -0.5 for m in c.messages_since(t0 + 1.5, "LOCAL_POSITION_NED"))   # still climbing
     c.wait(lambda: abs(c.vz()) < 0.05, 10.0, "GUID_TIMEOUT: holding altitude")
-    assert time.monotonic() - t_last > 3.0 and c.mode() == GUIDED
+    assert c.now() - t_last > 3.0 and c.mode() == GUIDED
     h = c.height()
     c.hold_for(1.0)
     assert abs(c.height() - h) < 0.05
@@ -204,15 +211,15 @@ def test_land_disarms_and_stays_in_land_then_auto_disarm(sim):
     assert c.set_mode(LOITER) == mavlink.MAV_RESULT_ACCEPTED
     assert c_cast_int(c.set_param("DISARM_DELAY", 1.0, mavlink.MAV_PARAM_TYPE_INT8).param_value) == 1
     assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
-    t0 = time.monotonic()
+    t0 = c.now()
     c.wait(c.armed, 5.0, "armed")
     c.wait(lambda: not c.armed(), 10.0, "auto-disarmed after DISARM_DELAY")
-    assert 0.8 < time.monotonic() - t0 < 5.0
+    assert 0.8 < c.now() - t0 < 5.0
 
 
 def test_clean_exit_and_truth_log_modes(sim):
-    proc, _, truth = sim
-    assert proc.stop() == 0
+    world, _, truth = sim
+    world.close()                                                               # flushes the truth log
     with open(truth) as f:
         rows = list(csv.DictReader(f))
     modes = {r["mode"] for r in rows}
