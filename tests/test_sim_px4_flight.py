@@ -1,8 +1,10 @@
-"""End-to-end: `sim-vehicle` as a real process on a free loopback port, driven by a pymavlink client.
+"""End-to-end: the PX4 flavour of the simulated vehicle flown by a MAVLink client in the lockstep world
+(altguard_tools.lockstep, `World(gateway=None)`: straight to the vehicle, one virtual clock).
 
-One simulator serves the whole module (tests run in file order and build on each other's flight state:
+One world serves the whole module (tests run in file order and build on each other's flight state:
 identity and protocol checks on the ground, then arm, takeoff, offboard, setpoint loss, land). Every wait
-is on a condition with a generous timeout, never a fixed sleep.
+is on a condition with a generous timeout; times are the world's virtual seconds (`c.now()`). The
+`sim-vehicle` command line over real UDP is tests/test_sim_e2e.py.
 """
 
 from __future__ import annotations
@@ -11,16 +13,12 @@ import csv
 import math
 import random
 import struct
-import subprocess
-import sys
-import time
-from pathlib import Path
 
 import pytest
 
-from sim_client import POSITION_MASK, SETPOINT_PERIOD_S, Client, mavlink, simulator
-
-pytestmark = pytest.mark.e2e
+from altguard_tools.client import POSITION_MASK, SETPOINT_PERIOD_S, mavlink
+from altguard_tools.lockstep import World
+from sim_vehicle.cli import status_line
 
 HOLD = (4 << 16) | (3 << 24)
 TAKEOFF = (4 << 16) | (2 << 24)
@@ -30,28 +28,33 @@ VELOCITY_MASK = 7 | 448 | 1024 | 2048  # velocity only: position, acceleration, 
 
 
 class Streamer:
-    """Calls `send()` every SETPOINT_PERIOD_S when ticked (used as the `tick` of Client.wait)."""
+    """Calls `send()` every SETPOINT_PERIOD_S of `clock` when ticked (used as the `tick` of Client.wait)."""
 
-    def __init__(self, send) -> None:
+    def __init__(self, clock, send) -> None:
+        self.clock = clock
         self.send = send
         self.last = -math.inf
 
     def __call__(self) -> None:
-        if time.monotonic() - self.last >= SETPOINT_PERIOD_S:
-            self.last = time.monotonic()
+        if self.clock() - self.last >= SETPOINT_PERIOD_S:
+            self.last = self.clock()
             self.send()
 
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
-    with simulator(tmp_path_factory.mktemp("sim_e2e"), Client) as flight:
-        yield flight
+    """(world, client, truth CSV path): one PX4 world for the module."""
+    truth = tmp_path_factory.mktemp("sim_px4") / "truth.csv"
+    with World(gateway=None, truth_path=truth) as world:
+        client = world.client()
+        client.wait_for_vehicle(20.0)
+        yield world, client, truth
 
 
 # ----------------------------------------------------------------------------------- on the ground
 
 def test_heartbeat_identity_and_version(sim):
-    proc, c, _ = sim
+    _, c, _ = sim
     hb = c.heartbeat
     assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
     assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and hb.type == mavlink.MAV_TYPE_QUADROTOR
@@ -93,7 +96,7 @@ def test_params_float_and_int32_bytewise(sim):
     v = c.set_param_raw("MPC_THR_HOVER", struct.pack("<f", 0.7), mavlink.MAV_PARAM_TYPE_REAL32)
     assert v.param_value == pytest.approx(hover.param_value)
     # the full list
-    t0 = time.monotonic()
+    t0 = c.now()
     c.mav.param_request_list_send(1, 1)
     values = c.wait(lambda: (lambda ms: ms if ms and len({m.param_id for m in ms}) == ms[0].param_count else None)(
         c.messages_since(t0, "PARAM_VALUE")), 10.0, "every PARAM_VALUE")
@@ -103,17 +106,17 @@ def test_params_float_and_int32_bytewise(sim):
 
 def test_ftp_nak_mission_handshake_and_intervals(sim):
     _, c, _ = sim
-    t0 = time.monotonic()
+    t0 = c.now()
     request = struct.pack("<HBBBBBBI", 7, 0, 4, 0, 0, 0, 0, 0) + b"@PARAM/param.pck\x00"   # OpenFileRO
     c.mav.file_transfer_protocol_send(0, 1, 1, list(request) + [0] * (251 - len(request)))
     ftp = c.wait(lambda: c.messages_since(t0, "FILE_TRANSFER_PROTOCOL"), 5.0, "FTP reply")[0]
     seq, _session, opcode, size, req_opcode = struct.unpack_from("<HBBBB", bytes(ftp.payload))
     assert (seq, opcode, size, req_opcode) == (8, 129, 1, 4)
     # mission: empty list, then an upload of two items, then a download of the count
-    t0 = time.monotonic()
+    t0 = c.now()
     c.mav.mission_request_list_send(1, 1, 0)
     assert c.wait(lambda: c.messages_since(t0, "MISSION_COUNT"), 5.0, "MISSION_COUNT")[0].count == 0
-    t0 = time.monotonic()
+    t0 = c.now()
     c.mav.mission_count_send(1, 1, 2, 0)
     for seq in range(2):
         req = c.wait(lambda: [m for m in c.messages_since(t0, "MISSION_REQUEST_INT") if m.seq == seq], 5.0,
@@ -122,19 +125,19 @@ def test_ftp_nak_mission_handshake_and_intervals(sim):
         c.mav.mission_item_int_send(1, 1, seq, 6, 16, 0, 1, 0, 0, 0, float("nan"), 473977420, 85455940, 5.0, 0)
     ack = c.wait(lambda: c.messages_since(t0, "MISSION_ACK"), 5.0, "MISSION_ACK")[0]
     assert ack.type == mavlink.MAV_MISSION_ACCEPTED
-    t0 = time.monotonic()
+    t0 = c.now()
     c.mav.mission_request_list_send(1, 1, 0)
     assert c.wait(lambda: c.messages_since(t0, "MISSION_COUNT"), 5.0, "MISSION_COUNT")[0].count == 2
     # message intervals: disable GPS_RAW_INT, then HOME_POSITION at 20 Hz
     gps = mavlink.MAVLINK_MSG_ID_GPS_RAW_INT
     assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gps, -1) == mavlink.MAV_RESULT_ACCEPTED
-    t0 = time.monotonic()
-    c.wait(lambda: time.monotonic() - t0 > 1.5, 5.0, "1.5 s")
+    t0 = c.now()
+    c.wait(lambda: c.now() - t0 > 1.5, 5.0, "1.5 s")
     assert not c.messages_since(t0 + 0.3, "GPS_RAW_INT")
     assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gps, 0) == mavlink.MAV_RESULT_ACCEPTED
     home = mavlink.MAVLINK_MSG_ID_HOME_POSITION
     assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, home, 50_000) == mavlink.MAV_RESULT_ACCEPTED
-    t0 = time.monotonic()
+    t0 = c.now()
     c.wait(lambda: len(c.messages_since(t0, "HOME_POSITION")) >= 10, 5.0, "HOME_POSITION at 20 Hz")
     assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, home, 0) == mavlink.MAV_RESULT_ACCEPTED
     assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 99999, 1000) == mavlink.MAV_RESULT_DENIED
@@ -142,7 +145,7 @@ def test_ftp_nak_mission_handshake_and_intervals(sim):
 
 def test_denied_paths(sim):
     _, c, _ = sim
-    t0 = time.monotonic()
+    t0 = c.now()
     assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_DENIED   # no setpoint stream
     assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, *[float("nan")] * 7) == mavlink.MAV_RESULT_DENIED  # disarmed
     assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4) == mavlink.MAV_RESULT_DENIED   # AUTO.MISSION
@@ -152,7 +155,7 @@ def test_denied_paths(sim):
 
 
 def test_garbage_and_bad_setpoints_survived(sim):
-    proc, c, _ = sim
+    world, c, _ = sim
     rng = random.Random(2)
     for _ in range(200):
         c.conn.write(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))))
@@ -167,19 +170,15 @@ def test_garbage_and_bad_setpoints_survived(sim):
     c.position_target(0.0, 0.0, -1e9)
     c.position_target(0.0, 0.0, -5.0, frame=11)                              # terrain frame
     c.mav.set_position_target_global_int_send(0, 1, 1, 6, POSITION_MASK, 0, 0, float("inf"), 0, 0, 0, 0, 0, 0, 0, 0)
-    # still answering, not crashed, and the bad input counted in the status line
+    # still answering, not crashed, and the bad input counted in the status line (`sim-vehicle`'s)
     assert 0.39 < c.param("MPC_THR_HOVER").param_value < 0.41
-    assert proc.returncode is None
 
     def counters():
-        lines = [ln for ln in proc.stderr_text().splitlines() if ln.startswith("sim-vehicle t=")]
-        if not lines:
-            return None
-        fields = dict(f.split("=", 1) for f in lines[-1].split()[1:])
+        line = status_line(world.vehicle.ap, world.vehicle.vehicle, 0)
+        fields = dict(f.split("=", 1) for f in line.split()[1:])
         return fields if int(fields["sp_bad"]) >= 9 and int(fields["badcrc"]) >= 1 else None
     fields = c.wait(counters, 10.0, "status line counting the bad input")
     assert int(fields["garbage"]) > 0 and int(fields["unknown"]) >= 1 and int(fields["errors"]) == 0
-    assert "Traceback" not in proc.stderr_text()
 
 
 # ----------------------------------------------------------------------------------------- flying
@@ -194,8 +193,8 @@ def test_arm_takeoff_to_5m_then_hold(sim):
                      home_alt + 5.0) == mavlink.MAV_RESULT_ACCEPTED
     c.wait(lambda: c.mode() == TAKEOFF or c.mode() == HOLD, 5.0, "AUTO.TAKEOFF")
     c.wait(lambda: c.mode() == HOLD, 30.0, "HOLD after takeoff")
-    t0 = time.monotonic()
-    c.wait(lambda: time.monotonic() - t0 > 1.5, 5.0, "1.5 s of HOLD")
+    t0 = c.now()
+    c.wait(lambda: c.now() - t0 > 1.5, 5.0, "1.5 s of HOLD")
     heights = [-m.z for m in c.messages_since(t0, "LOCAL_POSITION_NED")]
     assert heights and all(abs(h - 5.0) <= 0.3 for h in heights), (min(heights), max(heights))
     c.wait(lambda: c.latest["EXTENDED_SYS_STATE"].landed_state == mavlink.MAV_LANDED_STATE_IN_AIR, 5.0,
@@ -207,7 +206,7 @@ def test_arm_takeoff_to_5m_then_hold(sim):
 
 def test_command_int_reposition_relative_altitude(sim):
     _, c, _ = sim
-    t0 = time.monotonic()
+    t0 = c.now()
     unset = 2**31 - 1                                       # INT32_MAX: keep the current lat/lon
     c.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
                            -1, 0, 0, float("nan"), unset, unset, 5.5)
@@ -220,7 +219,7 @@ def test_command_int_reposition_relative_altitude(sim):
 
 def test_disarm_and_arm_refused_in_air(sim):
     _, c, _ = sim
-    t0 = time.monotonic()
+    t0 = c.now()
     assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_DENIED
     assert any("not landed" in m.text for m in c.messages_since(t0, "STATUSTEXT"))
     assert c.armed()
@@ -229,9 +228,9 @@ def test_disarm_and_arm_refused_in_air(sim):
 def test_offboard_position_setpoint(sim):
     _, c, _ = sim
     target = (2.0, -1.0, -6.0)
-    stream = Streamer(lambda: c.position_target(*target))
-    c.wait(lambda: stream.last > 0 and time.monotonic() - stream.last < 0.2, 2.0, "stream started", tick=stream)
-    c.wait(lambda: time.monotonic() - stream.last > 0.04, 1.0, "a few setpoints", tick=stream)
+    stream = Streamer(c.now, lambda: c.position_target(*target))
+    c.wait(lambda: stream.last > 0 and c.now() - stream.last < 0.2, 2.0, "stream started", tick=stream)
+    c.wait(lambda: c.now() - stream.last > 0.04, 1.0, "a few setpoints", tick=stream)
     result = None
 
     def switch():
@@ -240,7 +239,7 @@ def test_offboard_position_setpoint(sim):
         if result is None:
             c.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
             result = "sent"
-    t0 = time.monotonic()
+    t0 = c.now()
     ack = c.wait(lambda: [m for m in c.messages_since(t0, "COMMAND_ACK") if m.command == 176], 5.0,
                  "DO_SET_MODE ack", tick=switch)[0]
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
@@ -255,11 +254,11 @@ def test_offboard_position_setpoint(sim):
 
 def test_offboard_velocity_setpoint(sim):
     _, c, _ = sim
-    stream = Streamer(lambda: c.position_target(0, 0, 0, vx=0.5, vy=0.0, vz=0.0, type_mask=VELOCITY_MASK))
+    stream = Streamer(c.now, lambda: c.position_target(0, 0, 0, vx=0.5, vy=0.0, vz=0.0, type_mask=VELOCITY_MASK))
     c.wait(lambda: abs(c.latest["LOCAL_POSITION_NED"].vx - 0.5) < 0.1 and abs(c.latest["LOCAL_POSITION_NED"].vz) < 0.2,
            20.0, "vx = 0.5 m/s", tick=stream)
-    t0 = time.monotonic()
-    c.wait(lambda: time.monotonic() - t0 > 1.0, 3.0, "1 s", tick=stream)
+    t0 = c.now()
+    c.wait(lambda: c.now() - t0 > 1.0, 3.0, "1 s", tick=stream)
     vx = [m.vx for m in c.messages_since(t0, "LOCAL_POSITION_NED")]
     assert all(abs(v - 0.5) < 0.15 for v in vx), (min(vx), max(vx))
     assert c.mode() == OFFBOARD
@@ -269,20 +268,20 @@ def test_offboard_attitude_thrust_climbs_above_hover_descends_below(sim):
     _, c, _ = sim
     hover = c.param("MPC_THR_HOVER").param_value
     h0 = c.height()
-    up = Streamer(lambda: c.attitude_target(hover + 0.06))
+    up = Streamer(c.now, lambda: c.attitude_target(hover + 0.06))
     c.wait(lambda: c.height() > h0 + 1.0 and c.latest["LOCAL_POSITION_NED"].vz < -0.5, 10.0, "climb", tick=up)
     assert c.mode() == OFFBOARD
     # below hover, sent as thrust_body[2] (type_mask bit 32; thrust field deliberately far off)
-    down = Streamer(lambda: c.attitude_target(0.9, type_mask=7 | 32, thrust_body_z=-(hover - 0.06)))
+    down = Streamer(c.now, lambda: c.attitude_target(0.9, type_mask=7 | 32, thrust_body_z=-(hover - 0.06)))
     c.wait(lambda: c.latest["LOCAL_POSITION_NED"].vz > 0.5, 10.0, "descent", tick=down)
     assert c.mode() == OFFBOARD and c.height() > 3.0
 
 
 def test_setpoint_loss_falls_back_to_hold(sim):
     _, c, truth = sim
-    t_last = time.monotonic()
+    t_last = c.now()
     c.wait(lambda: c.mode() == HOLD, 5.0, "HOLD after setpoint loss")
-    assert time.monotonic() - t_last >= 0.45
+    assert c.now() - t_last >= 0.45
     assert any("lost" in m.text for m in c.messages_since(t_last, "STATUSTEXT"))
     c.wait(lambda: abs(c.latest["LOCAL_POSITION_NED"].vz) < 0.1 and c.height() > 2.0, 20.0, "holding")
 
@@ -299,8 +298,8 @@ def test_land_and_disarm_on_touchdown(sim):
 
 
 def test_clean_exit_and_truth_log(sim):
-    proc, c, truth = sim
-    assert proc.stop() == 0
+    world, c, truth = sim
+    world.close()                                                    # flushes and closes the truth log
     with open(truth) as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0].keys()) == ("t,x,y,z,vx,vy,vz,roll,pitch,yaw,p,q,r,omega1,omega2,tilt1,tilt2,u_z,"
@@ -313,12 +312,3 @@ def test_clean_exit_and_truth_log(sim):
     landing = [r for r in rows if r["mode"] == "LAND"]
     assert landing and all(r["armed"] == "1" for r in landing[:-20])  # armed while landing
     assert max(-float(r["z"]) for r in rows) < 12.0
-
-
-def test_bad_connect_url_exits_2(tmp_path):
-    for url in ("bogus", "udpin:127.0.0.1:notaport", "tcp:127.0.0.1:5760", "udpout:no.such.host.invalid:14540"):
-        result = subprocess.run([sys.executable, "-m", "sim_vehicle.cli", "--connect", url], capture_output=True,
-                                text=True, timeout=30, cwd=Path(__file__).resolve().parent.parent)
-        assert result.returncode == 2, (url, result.stderr)
-        lines = result.stderr.strip().splitlines()
-        assert len(lines) == 1 and "--connect" in lines[0], result.stderr
