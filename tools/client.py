@@ -53,7 +53,9 @@ class Transport(Protocol):
 
 
 class Pacer(Protocol):
-    """The client's time: `now()` in seconds, `idle()` lets a little of it pass."""
+    """The client's time: `now()` in seconds, `idle()` lets a little of it pass. A pacer may also have
+    `received_at()`: the time to stamp what is read now (default: `now()`; the lockstep world's is just
+    before now, as its clock stands still between reads)."""
 
     def now(self) -> float: ...
 
@@ -175,13 +177,15 @@ class Client:
         if now - self._last_heartbeat > 1.0:
             self._last_heartbeat = now
             self.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        received_at = getattr(self.pacer, "received_at", None)
+        stamp = received_at() if received_at is not None else now
         for data in self.conn.read():
             try:
                 msgs = self._parser.parse_buffer(data) or []
             except Exception:               # a bad signature or a frame pymavlink refuses
                 continue
             for msg in msgs:
-                self._keep(now, msg)
+                self._keep(stamp, msg)
 
     def _keep(self, now: float, msg: Any) -> None:
         mtype = msg.get_type()

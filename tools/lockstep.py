@@ -71,8 +71,7 @@ VEHICLE_PORT = 14540            # the gateway's vehicle link (udpin), the simula
 GCS_PORT = 14550                # the gateway's first GCS link (udpin); straight to the vehicle: the client's
 EPHEMERAL_PORTS = range(40000, 60000)
 CLIENT_IDLE_S = 0.005           # what a client's wait round lets pass (the UDP clients sleep as long)
-CLOCK_READ_S = 1e-9             # how much later a client's next clock reading is while the world stands still
-CLOCK_READS_PER_STEP = 100_000  # readings that are later (0.1 ms of a 1 ms step); the rest read the same
+RECEIVED_BEFORE_S = 1e-6        # a client's stamp on what it reads, before now (less than a step)
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _TIMESPEC = struct.Struct("@qq")
 
@@ -251,23 +250,20 @@ class Network:
 
 
 class WorldPacer:
-    """A client's time in the world: `idle()` steps the world `CLIENT_IDLE_S`. Each reading of `now()` is
-    `CLOCK_READ_S` after the previous one while the world stands still (never a whole step), as a real
-    monotonic clock never reads the same twice: so what a client received before it took a time `t0` is
-    stamped before `t0` (`Client.messages_since(t0)` is what came after), as over UDP."""
+    """A client's time in the world: `idle()` steps the world `CLIENT_IDLE_S`. What the client reads is
+    stamped `received_at()`: a hair (`RECEIVED_BEFORE_S`) before `now()`, since it arrived in a step at or
+    before now. The world stands still between a client's calls, so without it a time `t0` taken after a
+    read would equal the stamps of what was read, and `Client.messages_since(t0)` would count replies that
+    came before t0 (over UDP the clock moves on between the two)."""
 
     def __init__(self, world: "World") -> None:
         self.world = world
-        self._at = math.nan
-        self._reads = 0
 
     def now(self) -> float:
-        t = self.world.clock.now
-        if t != self._at:
-            self._at, self._reads = t, 0
-        else:
-            self._reads = min(self._reads + 1, CLOCK_READS_PER_STEP)
-        return t + self._reads * CLOCK_READ_S
+        return self.world.clock.now
+
+    def received_at(self) -> float:
+        return self.world.clock.now - RECEIVED_BEFORE_S
 
     def idle(self) -> None:
         self.world.run_for(CLIENT_IDLE_S)
