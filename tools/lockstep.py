@@ -72,6 +72,7 @@ VEHICLE_PORT = 14540            # the gateway's vehicle link (udpin), the simula
 GCS_PORT = 14550                # the gateway's first GCS link (udpin); straight to the vehicle: the client's
 EPHEMERAL_PORTS = range(40000, 60000)
 CLIENT_IDLE_S = 0.005           # what a client's wait round lets pass (the UDP clients sleep as long)
+RECEIVED_BEFORE_S = 1e-6        # a client's stamp on what it reads, before now (less than a step)
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _TIMESPEC = struct.Struct("@qq")
 
@@ -266,13 +267,20 @@ class Network:
 
 
 class WorldPacer:
-    """A client's time in the world: `idle()` steps the world `CLIENT_IDLE_S`."""
+    """A client's time in the world: `idle()` steps the world `CLIENT_IDLE_S`. What the client reads is
+    stamped `received_at()`: a hair (`RECEIVED_BEFORE_S`) before `now()`, since it arrived in a step at or
+    before now. The world stands still between a client's calls, so without it a time `t0` taken after a
+    read would equal the stamps of what was read, and `Client.messages_since(t0)` would count replies that
+    came before t0 (over UDP the clock moves on between the two)."""
 
     def __init__(self, world: "World") -> None:
         self.world = world
 
     def now(self) -> float:
         return self.world.clock.now
+
+    def received_at(self) -> float:
+        return self.world.clock.now - RECEIVED_BEFORE_S
 
     def idle(self) -> None:
         self.world.run_for(CLIENT_IDLE_S)
@@ -491,7 +499,11 @@ class World:
         return self.app.status_line() if self.app is not None else ""
 
     def close(self) -> None:
-        """Close the gateway (flushing its logs), its links and router, the clients and the vehicle."""
+        """Close the gateway (flushing its logs), its links and router, the clients and the vehicle (once:
+        closing again does nothing)."""
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
         for c in self.clients:
             c.close()
         if self.app is not None:
