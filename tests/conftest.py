@@ -45,8 +45,10 @@ def _no_io_in_fast_mode(request: pytest.FixtureRequest, monkeypatch: pytest.Monk
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Real-time flights (mark e2e) share one xdist group: under `--dist loadgroup` they run one after
-    the other on one worker, so two of them never compete for the cores in the middle of a flight."""
+    """xdist groups (`--dist loadgroup`): the real-time flights (mark e2e) share one group, so they run one
+    after the other on one worker and two of them never compete for the cores in the middle of a flight;
+    every other test is grouped with its module, whose tests may share a flight (module fixtures) and run
+    in file order."""
     for item in items:
-        if item.get_closest_marker("e2e") is not None:
-            item.add_marker(pytest.mark.xdist_group("realtime"))
+        group = "realtime" if item.get_closest_marker("e2e") is not None else item.nodeid.split("::", 1)[0]
+        item.add_marker(pytest.mark.xdist_group(group))

@@ -30,7 +30,7 @@ AUTO_MISSION = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4)           # DO_
 
 def download_mission(c: Client, timeout: float = 10.0) -> list:
     """The vehicle's mission (type 0) as MISSION_ITEM_INT messages, read with the mission protocol."""
-    t0 = c.request_time()
+    t0 = c.now()
     c.mav.mission_request_list_send(1, 1, 0)
     count = c.wait(lambda: (c.messages_since(t0, "MISSION_COUNT") or [None])[0], timeout, "MISSION_COUNT").count
     items: dict[int, object] = {}

@@ -29,13 +29,13 @@ def test_the_gateways_parameters_are_set_live_and_persist(tmp_path: Path) -> Non
                     "the gateway to read MPC_THR_HOVER from the simulator")
         c = w.client()
         c.wait_for_vehicle(10.0)
-        t0 = c.request_time()
+        t0 = c.now()
         c.mav.param_request_list_send(*GATEWAY)
         c.wait(lambda: len({m.param_id for m in c.messages_since(t0, "PARAM_VALUE")
                             if m.get_srcComponent() == GATEWAY[1]}) == len(PARAMS), 8.0,
                f"the gateway's {len(PARAMS)} parameters")
         assert c.set_param("AG_CEIL_H", NEW_CEILING_M, REAL32, target=GATEWAY).param_value == NEW_CEILING_M
-        t1 = c.request_time()
+        t1 = c.now()
         assert c.set_param("AG_ALPHA", 40.0, REAL32, target=GATEWAY).param_value == 30.0     # refused
         c.wait(lambda: "beta^2 = 121 < 4 alpha = 160" in "".join(c.texts_since(t1)), 5.0, "the alpha refusal")
         assert any("AG_ALPHA 40 rejected" in t for t in c.texts_since(t1))

@@ -106,7 +106,7 @@ class Sdk:
 
     def download_heights(self, timeout: float = 10.0) -> list[float]:
         c = self.c
-        t0 = c.request_time()
+        t0 = c.now()
         c.mav.mission_request_list_send(1, 1, 0)
         count = c.wait(lambda: (c.messages_since(t0, "MISSION_COUNT") or [None])[0], timeout, "MISSION_COUNT").count
         heights = []
@@ -224,7 +224,7 @@ def test_mavproxy_position_in_body_frame_is_clamped(tmp_path: Path) -> None:
     with World(gateway=config(DENY), params=("COM_OF_LOSS_T=30",), truth_path=truth_log) as w:
         c = w.client()
         c.wait_for_vehicle(30.0)
-        t0 = c.request_time()
+        t0 = c.now()
         c.mav.param_request_list_send(1, 1)                                      # param fetch
         c.wait(lambda: (v := c.messages_since(t0, "PARAM_VALUE")) and len({m.param_id for m in v}) >= v[0].param_count,
                20.0, "the parameter list")

@@ -224,12 +224,6 @@ class Client:
         self.wait(lambda: self.pacer.now() - t0 >= seconds, seconds + 30.0, f"{seconds:g} s", tick)
         return t0
 
-    def request_time(self) -> float:
-        """Where a request's answers are looked for from (`messages_since`): just after now. An answer never
-        comes in the instant its request is sent, while on the lockstep world's clock the previous request's
-        answer can carry the current time (no time passes between two calls)."""
-        return math.nextafter(self.pacer.now(), math.inf)
-
     def messages_since(self, t0: float, mtype: str) -> list[Any]:
         return [m for t, m in self._by_type.get(mtype, ()) if t >= t0]
 
@@ -242,7 +236,7 @@ class Client:
         """COMMAND_LONG to `target`, resent once a second (like GCSs) until its COMMAND_ACK addressed to this
         client (not one of a gateway's own requests) is returned; `tick` runs meanwhile (a setpoint stream)."""
         p = list(params) + [0.0] * (7 - len(params))
-        t0 = self.request_time()
+        t0 = self.pacer.now()
         last = -math.inf
         me = (self.mav.srcSystem, self.mav.srcComponent)
 
@@ -261,7 +255,7 @@ class Client:
         """COMMAND_INT to `target` (MAV_FRAME `frame`, param1..4 `params`, x/y as sent: degE7 for global
         frames, z), resent once a second until its COMMAND_ACK addressed to this client is returned."""
         p = list(params) + [0.0] * (4 - len(params))
-        t0 = self.request_time()
+        t0 = self.pacer.now()
         last = -math.inf
         me = (self.mav.srcSystem, self.mav.srcComponent)
 
@@ -302,21 +296,21 @@ class Client:
                                       None), timeout, what)
 
     def param(self, name: str, timeout: float = 5.0, target: tuple[int, int] = (1, 1)) -> Any:
-        t0 = self.request_time()
+        t0 = self.pacer.now()
         self.mav.param_request_read_send(*target, name.encode(), -1)
         return self._param_value(t0, name, timeout, f"PARAM_VALUE {name}")
 
     def set_param(self, name: str, value: float, ptype: int, timeout: float = 5.0,
                   target: tuple[int, int] = (1, 1)) -> Any:
         """PARAM_SET with the value as a float (ArduPilot's C cast); the PARAM_VALUE answer."""
-        t0 = self.request_time()
+        t0 = self.pacer.now()
         self.mav.param_set_send(*target, name.encode(), value, ptype)
         return self._param_value(t0, name, timeout, f"PARAM_VALUE {name} after set")
 
     def set_param_raw(self, name: str, raw4: bytes, ptype: int, timeout: float = 5.0,
                       target: tuple[int, int] = (1, 1)) -> Any:
         """PARAM_SET with the 4 value bytes given exactly (PX4's INT32 params: bytewise)."""
-        t0 = self.request_time()
+        t0 = self.pacer.now()
         msg = self.mav.param_set_encode(*target, name.encode(), 0.0, ptype)
         offset = messages.field_offset(messages.PARAM_SET, "param_value")
         payload = bytearray(messages.pack(messages.PARAM_SET, {
@@ -378,7 +372,7 @@ class Client:
     def upload_mission(self, items: Sequence[tuple[int, float, float, float]], timeout: float = 10.0) -> int:
         """Upload (command, lat deg, lon deg, relative alt m) items as MISSION_ITEM_INT (frame 6) to (1, 1);
         the MISSION_ACK type."""
-        t0 = self.request_time()
+        t0 = self.pacer.now()
         self.mav.mission_count_send(1, 1, len(items), 0)
         sent: set[int] = set()
 
