@@ -120,7 +120,8 @@ class Gateway:
         self.mission = MissionGuard(self.filter, self.state, lambda: self.config.gateway.mission,
                                     lambda: self.monitor_only)
         self.mode = ModeGuard(self.state, self.profile, self.commands, mission_judged=self.mission.mission_judged)
-        self.rate_guard = IntervalGuard(lambda: self.config.gateway.message_rates_hz, self.profile, self.commands)
+        self.rate_guard = IntervalGuard(lambda: self.config.gateway.message_rates_hz, self.profile, self.commands,
+                                        lambda rates: self.observer.request_after(rates))
         self.position = PositionGuard(self.filter, self.state)
         self.vehicle_param = VehicleParamGuard(self.filter, self.state, lambda: self.config.gateway.commands)
         self.manual = ManualGuard(self.filter, self.state, self.profile)

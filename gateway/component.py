@@ -233,6 +233,16 @@ class IntervalRequester:
         self._sent_t = -1e9
         self.results = {}
 
+    def request(self, rates_hz: Mapping[int, float]) -> None:
+        """Ask for `rates_hz` (msgid -> Hz) again, after what is queued, from the target of the last `start`:
+        the request in flight stays (the vehicle may have applied it before whatever made these due),
+        queued requests for the same messages give way to the new ones."""
+        if not self._queue:
+            self._tries = 0
+            self._sent_t = -1e9
+        rest = [(m, hz) for m, hz in self._queue[1:] if m not in rates_hz]
+        self._queue = self._queue[:1] + rest + list(rates_hz.items())
+
     @property
     def done(self) -> bool:
         return not self._queue

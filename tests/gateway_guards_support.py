@@ -115,6 +115,7 @@ class Guards:
     settings: dict[str, object]
     clock: list[float]
     intervals: IntervalGuard
+    requested_after: list[dict[int, float]]        # the intervals guard's request_after calls
 
     def play(self, header: frames.FrameHeader, frame: bytes, now: float = 0.05) -> bytes | None:
         self.clock[0] = now
@@ -161,11 +162,12 @@ def make_guards(state: VehicleState, config: SafetyConfig | None = None, command
     mode = ModeGuard(state, profile, commands_guard, mission_guard.mission_judged)
     vehicle_param = VehicleParamGuard(flt, state, lambda: str(settings["commands"]))
     manual = ManualGuard(flt, state, profile)
+    requested_after: list[dict[int, float]] = []
     intervals = IntervalGuard(lambda: settings["message_rates_hz"],  # type: ignore[arg-type,return-value]
-                              profile, commands_guard)
+                              profile, commands_guard, lambda rates: requested_after.append(dict(rates)))
     runner.install([position, commands_guard, mission_guard, mode, vehicle_param, intervals, manual, FtpGuard()])
     return Guards(state, flt, rec, reporter, runner, router, profile, position, commands_guard, mission_guard,
-                  mode, vehicle_param, settings, clock, intervals)
+                  mode, vehicle_param, settings, clock, intervals, requested_after)
 
 
 def isclose32(a: float, b: float) -> bool:
@@ -203,6 +205,7 @@ class FakeRouter:
         self.guard_errors = self.guard_drops = self.unroutable = 0
         self.latest: dict = {}
         self.clock = lambda: 0.0          # arrival time of the frames kept in latest-frame slots
+        self.soon: list = []
 
     def add_observer(self, msgid: int, fn, from_vehicle: bool) -> None:
         self.observers.setdefault(msgid, []).append(fn)
@@ -237,11 +240,18 @@ class FakeRouter:
         for fn in self.observers.get(header.msgid, []):
             fn(self.link, header, frame)
 
+    def call_soon(self, fn) -> None:
+        """Run after the GCS frame being played has gone on (`gcs`), as the router's next turn."""
+        self.soon.append(fn)
+
     def gcs(self, header_frame: tuple[frames.FrameHeader, bytes]) -> bytes | None:
         header, frame = header_frame
+        out: bytes | None = frame
         for fn in self.guards.get(header.msgid, []):
             out = fn(self.link, header, frame)
             if out is None:
-                return None
+                break
             frame, header = out, frames.parse_header(out)
-        return frame
+        while self.soon:
+            self.soon.pop(0)()
+        return out

@@ -68,6 +68,7 @@ class FakeRouter:
         self.latest: dict = {}
         self.clock = lambda: 0.0          # arrival time of the frames kept in latest-frame slots
         self.sinks: list = []
+        self.soon: list[Callable[[], None]] = []
 
     def add_vehicle_sink(self, sink) -> None:
         self.sinks.append(sink)
@@ -90,6 +91,10 @@ class FakeRouter:
 
     def set_unknown_guard(self, fn: Callable) -> None:
         self.unknown_guard = fn
+
+    def call_soon(self, fn: Callable[[], None]) -> None:
+        """Run after the GCS frame being played has gone on (`gcs_frame`), as the router's next turn."""
+        self.soon.append(fn)
 
     def call_every(self, period: float, fn: Callable[[], None]) -> "FakeTimer":
         self.timers.append((period, fn))
@@ -114,14 +119,18 @@ class FakeRouter:
             fn(self.link, frames.parse_header(frame), frame)
 
     def gcs_frame(self, frame: bytes) -> bytes | None:
+        """The frame the vehicle gets (None: dropped); what the guards left for `call_soon` runs after it."""
         header = frames.parse_header(frame)
+        out: bytes | None = frame
         for fn in self.guards.get(header.msgid, []):
             out = fn(self.link, header, frame)
             if out is None:
-                return None
+                break
             frame = out
             header = frames.parse_header(frame)
-        return frame
+        while self.soon:
+            self.soon.pop(0)()
+        return out
 
     def tick(self, period: float) -> None:
         for p, fn in self.timers:

@@ -13,6 +13,7 @@ import pytest
 from gateway_guards_support import (ARDUPILOT, GCS, FakeRouter, decode, gcs_frame, make_guards, make_state, mavlink,
                                     payload_of)
 from gateway.app import Gateway
+from gateway.guards.intervals import ardupilot_stream_interval_ms
 from gateway.config import GatewayConfig, GatewaySettings
 
 LPN, ATT, GPI, HOME = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
@@ -108,24 +109,41 @@ def test_the_gateway_reads_its_own_config(g) -> None:
 # ------------------------------------------------------------------ REQUEST_DATA_STREAM
 
 
-@pytest.mark.parametrize("stream, rate, start_stop, sent, notice", [
-    (POSITION, 4, 0, 50, "POSITION stream kept at 50 Hz"),             # stop
-    (POSITION, 20, 1, 50, "POSITION stream kept at 50 Hz"),            # slower than LOCAL_POSITION_NED
-    (POSITION, 0, 1, 50, "POSITION stream kept at 50 Hz"),             # ArduPilot: 0 Hz stops
-    (EXTRA1, 10, 1, 50, "EXTRA1 stream kept at 50 Hz"),                # ATTITUDE
-    (mavlink.MAV_DATA_STREAM_ALL, 2, 1, 50, "ALL stream kept at 50 Hz"),
+@pytest.mark.parametrize("stream, rate, start_stop, reset, notice", [
+    (POSITION, 4, 0, {GPI: 10.0, LPN: 50.0},                            # stop
+     "POSITION stream 0 Hz; kept GLOBAL_POSITION_INT 10, LOCAL_POSITION_NED 50 Hz"),
+    (POSITION, 20, 1, {LPN: 50.0}, "POSITION stream 20 Hz; kept LOCAL_POSITION_NED 50 Hz"),
+    (POSITION, 0, 1, {GPI: 10.0, LPN: 50.0},                            # ArduPilot: 0 Hz stops
+     "POSITION stream 0 Hz; kept GLOBAL_POSITION_INT 10, LOCAL_POSITION_NED 50 Hz"),
+    (EXTRA1, 10, 1, {ATT: 50.0}, "EXTRA1 stream 10 Hz; kept ATTITUDE 50 Hz"),
+    (mavlink.MAV_DATA_STREAM_ALL, 4, 1, {GPI: 10.0, LPN: 50.0, ATT: 50.0},
+     "ALL stream 4 Hz; kept GLOBAL_POSITION_INT 10, LOCAL_POSITION_NED 50, ATTITUDE 50 Hz"),
 ])
-def test_a_stop_or_slow_rate_on_a_group_carrying_needed_messages_is_rewritten_to_start(
-        g, stream, rate, start_stop, sent, notice) -> None:
-    m = play(g, rds(stream, rate, start_stop))
-    assert (m.req_stream_id, m.req_message_rate, m.start_stop, m.target_system) == (stream, sent, 1, 1)
+def test_a_stop_or_slow_rate_on_a_group_carrying_needed_messages_passes_and_the_gateway_asks_again(
+        g, stream, rate, start_stop, reset, notice) -> None:
+    """The GCS gets what it asked for on every message of the group; the needed messages it would slow are
+    requested again (after the frame: the app's request_after) at the gateway's rates. No group is raised."""
+    header, frame = rds(stream, rate, start_stop)
+    assert g.play(header, frame) == frame
+    assert g.requested_after == [reset]
     assert g.rec.texts == [(notice, 5)]
     assert g.reporter.last.action == "clamp" and g.reporter.last.nominal == (rate if start_stop else 0)
 
 
-def test_a_group_rate_is_rounded_up_to_whole_hz(g) -> None:
-    g.settings["message_rates_hz"] = MappingProxyType({"GLOBAL_POSITION_INT": 12.5})
-    assert play(g, rds(POSITION, 4, 1)).req_message_rate == 13
+@pytest.mark.parametrize("rate, interval_ms", [(4, 250), (3, 333), (50, 20), (1000, 1), (1001, 0), (32767, 0),
+                                               (40000, 0), (64535, 0), (64536, 60000), (65535, 60000)])
+def test_ardupilots_reading_of_the_rate_as_int16_and_c_division(rate, interval_ms) -> None:
+    assert ardupilot_stream_interval_ms(rate, 1) == interval_ms
+    assert ardupilot_stream_interval_ms(rate, 0) == 0
+
+
+@pytest.mark.parametrize("rate", [1001, 5000, 40000, 65535])
+def test_a_rate_arducopter_reads_as_a_stop_or_a_minute_is_not_taken_for_fast(g, rate) -> None:
+    """1000 / rate is 0 ms above 1000 Hz (the group stops), a rate of 32768 or more is negative (stop, or
+    60 s): the needed messages of the group are requested again."""
+    header, frame = rds(POSITION, rate, 1)
+    assert g.play(header, frame) == frame
+    assert g.requested_after == [{GPI: 10.0, LPN: 50.0}]
 
 
 @pytest.mark.parametrize("stream, rate, start_stop", [
@@ -137,7 +155,7 @@ def test_a_group_rate_is_rounded_up_to_whole_hz(g) -> None:
 def test_fast_requests_and_unrelated_groups_pass(g, stream, rate, start_stop) -> None:
     header, frame = rds(stream, rate, start_stop)
     assert g.play(header, frame) == frame
-    assert not g.rec.texts
+    assert not g.rec.texts and not g.requested_after
 
 
 @pytest.mark.parametrize("rate, start_stop, verb", [(20, 0, "stop"), (500, 1, "slow")])

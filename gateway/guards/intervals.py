@@ -14,21 +14,30 @@ message):
   NaN/inf in param1 or param2: COMMAND_ACK DENIED.
 * REQUEST_DATA_STREAM (66): req_message_rate (Hz), req_stream_id (MAV_DATA_STREAM_*), start_stop. Read two
   ways, since the frame does not say which autopilot reads it:
-  - ArduPilot (libraries/GCS_MAVLink/GCS_Common.cpp handle_request_data_stream): start_stop 0 stops the
-    group, 1 sets it to req_message_rate (0 Hz stops), other values are ignored; MAV_DATA_STREAM_ALL sets
-    every group. The groups carrying messages the gateway may need (`STREAM_GROUPS`, ArduCopter
-    GCS_Mavlink.cpp): POSITION: GLOBAL_POSITION_INT, LOCAL_POSITION_NED; EXTRA1: ATTITUDE;
-    EXTENDED_STATUS: SYS_STATUS, GPS_RAW_INT. HOME_POSITION and EXTENDED_SYS_STATE are in no group.
-    A stop, or a rate below the highest needed rate of the group's messages, is REWRITTEN to start the
-    group at that rate (rounded up to whole Hz); the group's other messages then come faster.
+  - ArduPilot (libraries/GCS_MAVLink/GCS_Param.cpp, formerly GCS_Common.cpp, handle_request_data_stream):
+    start_stop 0 stops the group, 1 sets it to req_message_rate, other values are ignored;
+    MAV_DATA_STREAM_ALL sets every group but PARAMS. The rate is read as an int16 (a rate of 32768 or more
+    is negative) and every message of the group gets the interval 1000 / rate ms (C integer division;
+    0 Hz, and so any rate above 32768 + 1000, stops it; a negative interval becomes 60 s:
+    `ardupilot_stream_interval_ms`), which overrides an earlier SET_MESSAGE_INTERVAL of those messages.
+    The groups carrying messages the gateway may need (`STREAM_GROUPS`; GCS_MAVLink_Parameters.cpp, formerly
+    ArduCopter/GCS_Mavlink.cpp, STREAM_*_msgs): POSITION: GLOBAL_POSITION_INT, LOCAL_POSITION_NED;
+    EXTRA1: ATTITUDE; EXTENDED_STATUS: SYS_STATUS, GPS_RAW_INT. HOME_POSITION, EXTENDED_SYS_STATE and
+    HEARTBEAT are in no group. The request PASSES as sent, so the GCS gets the rate it asked for on every
+    message it asked for; when it would leave a needed message slower than needed, the gateway asks the
+    vehicle for that message's rate again right after the request (`request_after`: the vehicle
+    component's MAV_CMD_SET_MESSAGE_INTERVAL, once the frame has gone on), with a notice. A GCS's
+    `MAV_DATA_STREAM_ALL` at 4 Hz thus leaves everything at 4 Hz but the gateway's messages, at the
+    gateway's rates: no group is raised, so no message the gateway does not need comes faster.
   - PX4: current PX4 ignores REQUEST_DATA_STREAM (deprecated for SET_MESSAGE_INTERVAL); older PX4
     (src/modules/mavlink/mavlink_receiver.cpp) read req_stream_id as a message id, start_stop 0 as stop and
     req_message_rate as an interval in ms. Unless the vehicle is known to be ArduPilot, a frame that would
     stop or slow a needed message under that reading is DENIED (dropped with a STATUSTEXT: the message
     has no ack).
 
-A rewritten request leaves the vehicle streaming at least as fast as the gateway asked, so the gateway's
-own requests (`IntervalRequester`) need not be repeated.
+A rewritten SET_MESSAGE_INTERVAL leaves the vehicle streaming at least as fast as the gateway asked, so
+the gateway's own requests (`IntervalRequester`) need not be repeated; a passed REQUEST_DATA_STREAM that
+resets a needed message does need them, and gets them (`request_after`).
 """
 
 from __future__ import annotations
@@ -71,17 +80,19 @@ def _float32(value: float) -> float:
 class IntervalGuard:
     """The `intervals` guard (see the module docstring). rates(): the config's `message_rates_hz`
     (message name -> Hz), read at every decision; commands: the command guard, which hands over
-    SET_MESSAGE_INTERVAL and whose `deny` answers a refused one."""
+    SET_MESSAGE_INTERVAL and whose `deny` answers a refused one; request_after(msgid -> Hz): ask the
+    vehicle for these rates once the frame being judged has gone on."""
 
     name = "intervals"
     msgids = (messages.REQUEST_DATA_STREAM,)
     holds_setpoints = False
 
     def __init__(self, rates: Callable[[], Mapping[str, float]], profile: VehicleProfile,
-                 commands: CommandGuard) -> None:
+                 commands: CommandGuard, request_after: Callable[[Mapping[int, float]], None]) -> None:
         self.rates = rates
         self.profile = profile
         self.commands = commands
+        self.request_after = request_after
         commands.delegates[self.name] = self.judge_command
 
     def _needed_hz(self, msgid: int) -> float:
@@ -116,20 +127,21 @@ class IntervalGuard:
     # ------------------------------------------------------------------ REQUEST_DATA_STREAM
 
     def judge(self, frame: Inbound) -> Verdict:
-        rate, tsys, tcomp, stream, start_stop = _RDS.unpack_from(frame.payload)
+        rate, _tsys, _tcomp, stream, start_stop = _RDS.unpack_from(frame.payload)
         events: list[GuardEvent] = []
+        reset: dict[int, float] = {}
         if start_stop in (0, 1):                                     # ArduPilot's reading
+            interval_ms = ardupilot_stream_interval_ms(rate, start_stop)
+            asked = 1000.0 / interval_ms if interval_ms else 0.0
             carried = (tuple(n for names in STREAM_GROUPS.values() for n in names) if stream == STREAM_ALL
                        else STREAM_GROUPS.get(stream, ()))
-            needed = max((self.rates().get(n, 0.0) for n in carried), default=0.0)
-            asked = float(rate) if start_stop == 1 else 0.0
-            if needed > 0.0 and asked < needed:
-                sent = math.ceil(needed)
+            reset = {MESSAGE_IDS[n]: hz for n in carried if (hz := self.rates().get(n, 0.0)) > asked}
+            if reset:
                 group = _STREAM_NAMES.get(stream, str(stream))
+                kept = ", ".join(f"{_NAMES[m]} {hz:g}" for m, hz in reset.items())
                 events.append(GuardEvent(frame.now, "REQUEST_DATA_STREAM", "req_message_rate", "clamp", asked,
-                                         float(sent), f"{group} carries {', '.join(carried)}",
-                                         f"{group} stream kept at {sent} Hz"))
-                rate, start_stop = sent, 1
+                                         min(reset.values()), f"{group} at {asked:g} Hz would slow {kept} Hz",
+                                         f"{group} stream {asked:g} Hz; kept {kept} Hz"))
         if not self.profile.is_ardupilot:                            # older PX4's reading
             hz = self._needed_hz(stream)
             if hz > 0.0 and (start_stop == 0 or (rate > 0 and 1000.0 / rate < hz)):
@@ -137,7 +149,17 @@ class IntervalGuard:
                 events.append(GuardEvent(frame.now, "REQUEST_DATA_STREAM", "req_stream_id", "deny", float(stream),
                                          math.nan, reason, f"data stream request denied: {reason}"))
                 return Verdict.deny(reason, *events)
-        if not events:
-            return Verdict.pass_()
-        return Verdict.rewrite(_RDS.pack(rate, tsys, tcomp, stream, start_stop) + frame.payload[_RDS.size:],
-                               *events)
+        if reset:
+            self.request_after(reset)
+        return Verdict.pass_(*events)
+
+
+def ardupilot_stream_interval_ms(rate: int, start_stop: int) -> int:
+    """The interval (ms; 0 = stopped) ArduPilot gives every message of a group for REQUEST_DATA_STREAM
+    `rate` (uint16, Hz) with start_stop 0 or 1 (handle_request_data_stream, get_interval_for_stream): the
+    rate as an int16, 1000 / rate in C integer division, a negative result taken as 60 s."""
+    freq = (rate - 65536 if rate >= 32768 else rate) if start_stop == 1 else 0
+    if freq == 0:
+        return 0
+    interval = int(1000 / freq)                 # C division truncates toward zero
+    return 60000 if interval < 0 or interval > 60000 else interval

@@ -9,7 +9,9 @@ Router observers on the vehicle link (the router forwards these frames untouched
 * PARAM_VALUE from the vehicle's autopilot feeds the profile, the climb-rate map (WPNAV_SPEED_UP/DN,
   WPNAV_ACCEL_Z), the hover thrust (MPC_THR_HOVER / MOT_THST_HOVER) and the thrust semantics;
 * the requested streams' arrivals (frame by frame, or counted in the latest-frame slots at each tick) are
-  watched (`gateway.vehicle.streams`): one that slowed is requested again, with a notice;
+  watched (`gateway.vehicle.streams`): one that slowed is requested again, with a notice; one that never
+  came since the request (ArduPilot before its EKF origin) is requested again too, said once (INFO);
+  `request_after` asks again for rates a passed GCS REQUEST_DATA_STREAM resets (gateway.guards.intervals);
 * the telemetry's age: the newest position's time stamp against its arrival, and the answers to the
   gateway's TIMESYNC requests (one a second), bracket the vehicle's clock (`gateway.vehicle.telemetry_age`,
   `gateway.vehicle.timesync`); `state_age(now)` bounds how old the position is (the latency-aware filter);
@@ -22,7 +24,8 @@ GUID_OPTIONS bit 3 is set (its PARAM_VALUE, also one echoing a GCS's PARAM_SET, 
 the first one, frames are judged under both readings). A change takes effect for frames after the
 vehicle's PARAM_VALUE; the held setpoint then becomes neutral (`HeldSetpoint.neutralize`).
 Filtering with the wrong meaning would let a vehicle through the ceiling, so the gateway follows the
-vehicle and, while the config disagrees, says so in a STATUSTEXT every `SEMANTICS_WARNING_PERIOD_S`.
+vehicle, and says so once (NOTICE) when the vehicle's reading is not the config's or changes; it does not
+repeat it (an ArduPilot configured as shipped reads climb rates: that is no fault).
 
 Hover thrust: the online estimate is fed, at every housekeeping tick, with the newest LOCAL_POSITION_NED
 (if one arrived since the last tick) and the thrust the vehicle was last sent (under `thrust_semantics: thrust` only: a climb-rate demand says nothing of it). Times are the gateway's monotonic clock (s).
@@ -31,7 +34,7 @@ Hover thrust: the online estimate is fed, at every housekeeping tick, with the n
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import Callable, Mapping
 
 from gateway.component import (SEVERITY_CRITICAL, SEVERITY_INFO, SEVERITY_NOTICE, Component, IntervalRequester,
                                ParamReader, decode_command_ack, decode_param_value)
@@ -58,7 +61,6 @@ _MESSAGE_NAMES = {msgid: name for name, msgid in MESSAGE_IDS.items()}
 GUID_OPTIONS = "GUID_OPTIONS"
 GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3
 ESTIMATE_MIN_HEIGHT_M = 0.5        # no hover estimate closer to home height than this (ground contact/effect)
-SEMANTICS_WARNING_PERIOD_S = 10.0
 TIMESYNC_PERIOD_S = 1.0
 
 
@@ -88,7 +90,7 @@ class VehicleObserver:
         self.vehicle_params = ParamReader(component)
         self.vehicle_semantics: str | None = None     # how the vehicle reads the thrust field, once known
         self._vehicle_speeds: dict[str, float] = {}   # WPNAV_SPEED_UP/DN (cm/s), WPNAV_ACCEL_Z (cm/s^2) read
-        self._semantics_warned_t = -math.inf
+        self._said_semantics: str | None = None       # the vehicle's thrust reading last said (STATUSTEXT)
         self._appearances = state.appearances
         self._sampled_t = -math.inf                   # arrival time of the position last fed to the estimator
         self.streams = StreamWatch()                  # the requested streams' arrivals: re-request when slow
@@ -97,6 +99,8 @@ class VehicleObserver:
         self._aged_t = -math.inf                      # arrival time of the position last fed to telemetry_age
         self._timesync_t = -math.inf                  # when the last TIMESYNC request went out
         self._slot_counts = dict.fromkeys(state.latest, 0)
+        self._said_waiting: set[int] = set()          # streams said to be waiting since the last appearance
+        self._router = router
         for msgid in OBSERVED_MSGIDS:
             router.add_observer(msgid, self._on_telemetry, from_vehicle=True)
         for msgid, slot in state.latest.items():
@@ -131,7 +135,7 @@ class VehicleObserver:
 
     def tick(self, now: float) -> None:
         """Housekeeping: notice a reboot in the telemetry kept since the last tick, feed the hover estimator,
-        repeat unanswered interval and parameter requests, warn of a semantics mismatch."""
+        repeat unanswered interval and parameter requests."""
         self.state.poll()
         self._check_appeared(now)
         if self.guard.semantics == "thrust" and self.state.position_t > self._sampled_t:
@@ -141,7 +145,6 @@ class VehicleObserver:
         self._track_clock(now)
         self.intervals.tick(now)
         self.vehicle_params.tick(now)
-        self._warn_semantics(now)
 
     def state_age(self, now: float) -> float | None:
         """A bound on the age of the vehicle's position at `now` (s, gateway clock; None: no evidence yet):
@@ -190,15 +193,20 @@ class VehicleObserver:
             self.guard.semantics = self.semantics
             self.held.neutralize(self.clock())     # the held value's meaning changed: neutral until the next frame
             self.on_context()
-        self._warn_semantics(self.clock(), force=True)
+        self._say_semantics()
 
-    def _warn_semantics(self, now: float, force: bool = False) -> None:
-        """While the config's thrust_semantics disagrees with the vehicle, say so (at most every period)."""
-        if self.vehicle_semantics in (None, "both", self.config().gateway.thrust_semantics):
+    def _say_semantics(self) -> None:
+        """Say the vehicle's reading of the thrust field once: when first known and not the config's, and
+        whenever it changes from the one said (a GCS set GUID_OPTIONS). The gateway follows the vehicle,
+        so this is a fact, not an alarm; a vehicle's reappearance with the same reading is not news."""
+        known = self.vehicle_semantics
+        if known in (None, "both") or known == self._said_semantics:
             return                                 # "both": not known yet, every reading judged
-        if force or now - self._semantics_warned_t >= SEMANTICS_WARNING_PERIOD_S:
-            self._semantics_warned_t = now
-            self.component.statustext(f"thrust_semantics {self.vehicle_semantics} per vehicle", SEVERITY_CRITICAL)
+        if self._said_semantics is None and known == self.config().gateway.thrust_semantics:
+            return                                 # as configured: nothing to say
+        self._said_semantics = known
+        config = self.config().gateway.thrust_semantics
+        self.component.statustext(f"thrust_semantics {known} per vehicle (config {config})", SEVERITY_NOTICE)
 
     def _apply_hover(self) -> None:
         value = self.hover.value
@@ -212,6 +220,16 @@ class VehicleObserver:
             self.component.statustext(text, severity)
 
     # ------------------------------------------------------------------ observers
+
+    def request_after(self, rates_hz: Mapping[int, float]) -> None:
+        """Ask the vehicle for `rates_hz` (msgid -> Hz) again once the frame being judged has gone on to it
+        (a GCS's REQUEST_DATA_STREAM resets them on ArduPilot: `gateway.guards.intervals`); nothing before
+        the vehicle is known (its appearance requests every rate)."""
+        def send() -> None:
+            if self.state.sysid is not None:
+                self.intervals.request(rates_hz)
+                self.intervals.tick(self.clock())
+        self._router.call_soon(send)
 
     def _on_telemetry(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
         now = self.clock()
@@ -231,11 +249,19 @@ class VehicleObserver:
             return
         slow = self.streams.slow(now)
         due = self.streams.due(now)
-        if due:
-            self.intervals.start(self.state.sysid or 1, self.state.compid or 1, due)
-            self.intervals.tick(now)
-            names = ", ".join(f"{_MESSAGE_NAMES[m]} {slow[m]:.1f} Hz" for m in due)
-            self.component.statustext(f"slow telemetry ({names}): requested again", SEVERITY_NOTICE, "streams", now)
+        if not due:
+            return
+        self.intervals.start(self.state.sysid or 1, self.state.compid or 1, due)
+        self.intervals.tick(now)
+        waiting = self.streams.waiting
+        slowed = ", ".join(f"{_MESSAGE_NAMES[m]} {slow[m]:.1f} Hz" for m in due if m not in waiting)
+        if slowed:                                 # it flowed, then slowed: a fault
+            self.component.statustext(f"slow telemetry ({slowed}): requested again", SEVERITY_NOTICE, "streams",
+                                      now)
+        for m in sorted(due.keys() & waiting - self._said_waiting):
+            self._said_waiting.add(m)              # none yet since the request: the vehicle's state, said once
+            self.component.statustext(f"no {_MESSAGE_NAMES[m]} from the vehicle yet (asked {due[m]:g} Hz)",
+                                      SEVERITY_INFO)
 
     def _check_appeared(self, now: float) -> None:
         """If the vehicle (re)appeared since the last check (first sight, a new system, a reboot):
@@ -249,6 +275,7 @@ class VehicleObserver:
         self.intervals.start(*target, rates)
         self.intervals.tick(now)
         self.streams.start({m: hz for m, hz in rates.items() if m in self.state.latest or m in OBSERVED_MSGIDS}, now)
+        self._said_waiting = set()
         hb = self.state.heartbeat
         autopilot = hb.autopilot if hb else None
         self.profile.appeared(autopilot)

@@ -14,6 +14,12 @@ retry interval ago: `retry_s`, doubled after each request while it stays slow up
 back to `retry_s` once it flows again (a vehicle that cannot or will not deliver, or a link that is down,
 is not flooded with requests); after `start` (the first request) it has `start_grace_s`.
 
+A stream that has not arrived once since `start` is *waiting* (`waiting`), not slowed: an ArduPilot
+vehicle accepts the rate of LOCAL_POSITION_NED and sends none until its EKF has an origin, and
+HOME_POSITION none until home is set. It is requested again like a slow one (the request may have been
+lost), but the caller tells it apart: a stream that flowed and then slowed is a fault, one that never
+came is the vehicle's state.
+
 What the state needs: the vehicle state is fresh only while position and attitude are younger than
 `state_timeout` (s), so their streams must bring `SAMPLES_PER_STATE_TIMEOUT` samples per state_timeout at
 least (`needed_rate_hz`): one lost sample then does not make the state stale. The config refuses a lower
@@ -64,6 +70,7 @@ class StreamWatch:
         self._arrivals: dict[int, deque[float]] = {}
         self._requested_t: dict[int, float] = {}
         self._retry: dict[int, float] = {}
+        self._flowing: set[int] = set()
         self.re_requests: dict[int, int] = {}
 
     def status(self) -> str:
@@ -77,10 +84,16 @@ class StreamWatch:
         self._arrivals = {msgid: deque([now], maxlen=self.window) for msgid in self._rates}
         self._requested_t = {msgid: now - self.retry_s + self.start_grace_s for msgid in self._rates}
         self._retry = dict.fromkeys(self._rates, self.retry_s)
+        self._flowing = set()
 
     @property
     def watched(self) -> frozenset[int]:
         return frozenset(self._rates)
+
+    @property
+    def waiting(self) -> frozenset[int]:
+        """The watched messages that have not arrived once since `start`."""
+        return frozenset(self._rates.keys() - self._flowing)
 
     def arrived(self, msgid: int, t: float, count: int = 1) -> None:
         """`count` frames of `msgid` from the vehicle arrived, the last at `t` (s); messages not watched are
@@ -88,8 +101,9 @@ class StreamWatch:
         ones are taken as arriving at `t` too: the rate then reads high for up to one poll period, and a
         stop is noticed up to one poll period later."""
         arrivals = self._arrivals.get(msgid)
-        if arrivals is not None:
+        if arrivals is not None and count > 0:
             arrivals.extend((t,) * min(count, self.window))
+            self._flowing.add(msgid)
 
     def rate_hz(self, msgid: int, now: float) -> float:
         """The observed rate (Hz) of a watched message: arrivals over the last `window` periods, the gap
