@@ -24,7 +24,7 @@ GUID_OPTIONS bit 3 is set (its PARAM_VALUE, also one echoing a GCS's PARAM_SET, 
 the first one, frames are judged under both readings). A change takes effect for frames after the
 vehicle's PARAM_VALUE; the held setpoint then becomes neutral (`HeldSetpoint.neutralize`).
 Filtering with the wrong meaning would let a vehicle through the ceiling, so the gateway follows the
-vehicle, and says so once (NOTICE) when the vehicle's reading is not the config's or changes; it does not
+vehicle, and says so once (INFO) when the vehicle's reading is not the config's or changes; it does not
 repeat it (an ArduPilot configured as shipped reads climb rates: that is no fault).
 
 Hover thrust: the online estimate is fed, at every housekeeping tick, with the newest LOCAL_POSITION_NED
@@ -196,17 +196,16 @@ class VehicleObserver:
         self._say_semantics()
 
     def _say_semantics(self) -> None:
-        """Say the vehicle's reading of the thrust field once: when first known and not the config's, and
-        whenever it changes from the one said (a GCS set GUID_OPTIONS). The gateway follows the vehicle,
+        """Say the vehicle's reading of the thrust field once (INFO): when first known and not the config's,
+        and whenever it changes from the one said (a GCS set GUID_OPTIONS). The gateway follows the vehicle,
         so this is a fact, not an alarm; a vehicle's reappearance with the same reading is not news."""
         known = self.vehicle_semantics
         if known in (None, "both") or known == self._said_semantics:
             return                                 # "both": not known yet, every reading judged
         if self._said_semantics is None and known == self.config().gateway.thrust_semantics:
             return                                 # as configured: nothing to say
-        self._said_semantics = known
-        config = self.config().gateway.thrust_semantics
-        self.component.statustext(f"thrust_semantics {known} per vehicle (config {config})", SEVERITY_NOTICE)
+        self._said_semantics = known              # (the text fills the 50 characters: no room for the config's)
+        self.component.statustext(f"thrust_semantics {known} per vehicle", SEVERITY_INFO)
 
     def _apply_hover(self) -> None:
         value = self.hover.value
