@@ -3,7 +3,7 @@
 One `MavlinkVehicle` owns a UDP socket (`udpin:HOST:PORT`: bound, answers every peer it hears from;
 `udpout:HOST:PORT`: sends to that address and reads the replies) and speaks for component 1 of system
 `sysid`: HEARTBEAT, COMMAND_LONG/COMMAND_INT with a COMMAND_ACK for each, SET_MODE, the PARAM protocol,
-AUTOPILOT_VERSION, REQUEST_MESSAGE, SET/GET_MESSAGE_INTERVAL, TIMESYNC, a MAVLink-FTP NAK, the mission
+AUTOPILOT_VERSION, REQUEST_MESSAGE, SET/GET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM (ArduPilot), TIMESYNC, a MAVLink-FTP NAK, the mission
 upload/download handshake (the uploaded mission is flown in AUTO.MISSION / AUTO), MISSION_SET_CURRENT,
 MISSION_CURRENT (stream) and MISSION_ITEM_REACHED, offboard/guided setpoints, pilot sticks (MANUAL_CONTROL,
 RC_CHANNELS_OVERRIDE: `sim_vehicle.manual`), and the telemetry streams. Frames go out as MAVLink 2;
@@ -35,6 +35,13 @@ gives the HEARTBEAT fields, the parameter table and its encoding (PX4: INT32 byt
 type as a C cast to float), what NAV_TAKEOFF param7 means (PX4: AMSL; ArduPilot: above home), whether
 DO_REPOSITION is taken in COMMAND_LONG (ArduPilot: COMMAND_INT only), and whether mission item 0 is the
 home position (ArduPilot: it is served as home on download, whatever was uploaded there).
+
+Streams: every message streams at its `telemetry_rates_hz` from the start, for either flavour (ArduCopter
+ships its SRn_ stream rates at 0 and sends only HEARTBEAT until a GCS asks; a GCS such as MAVProxy or
+Mission Planner asks at once, and tests flown straight to the simulator expect telemetry). ArduPilot's
+REQUEST_DATA_STREAM sets its stream groups (`ARDUPILOT_STREAM_GROUPS`, `_on_request_data_stream`) as
+ArduPilot does: every message of the group at the group's rate, over an earlier SET_MESSAGE_INTERVAL;
+SET_MESSAGE_INTERVAL 0 ("default") then gives a grouped message its group's rate. PX4 ignores it.
 
 Incoming datagrams are split into frames here (each datagram is independent), so garbage, truncated
 frames, bad CRCs and unknown message ids are counted per kind, and no peer input can raise out of
@@ -115,6 +122,19 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "GPS_RAW_INT": 5.0, "MISSION_CURRENT": 1.0,
 }
 STREAM_IDS: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
+# ArduPilot's stream groups (SRn_ parameters; GCS_MAVLink_Parameters.cpp STREAM_*_msgs), as far as the simulator
+# sends their messages: MAV_DATA_STREAM id -> messages. MISSION_CURRENT is MSG_CURRENT_WAYPOINT. HEARTBEAT,
+# HOME_POSITION, EXTENDED_SYS_STATE and ATTITUDE_QUATERNION are in no group (SET_MESSAGE_INTERVAL only).
+ARDUPILOT_STREAM_GROUPS: dict[int, tuple[str, ...]] = {
+    mavlink.MAV_DATA_STREAM_RAW_SENSORS: (),
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "MISSION_CURRENT", "GPS_RAW_INT"),
+    mavlink.MAV_DATA_STREAM_RC_CHANNELS: (),
+    mavlink.MAV_DATA_STREAM_RAW_CONTROLLER: (),
+    mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+    mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    mavlink.MAV_DATA_STREAM_EXTRA2: (),
+    mavlink.MAV_DATA_STREAM_EXTRA3: (),
+}
 ONE_SHOT_IDS: dict[int, str] = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION"}
 
 
@@ -346,7 +366,9 @@ class MavlinkVehicle:
             "MISSION_ITEM": self._on_mission_item, "MISSION_CLEAR_ALL": self._on_mission_clear_all,
             "SET_MODE": self._on_set_mode, "MANUAL_CONTROL": self._on_manual_control,
             "RC_CHANNELS_OVERRIDE": self._on_rc_channels_override, "MISSION_SET_CURRENT": self._on_mission_set_current,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
         }
+        self._group_interval_s: dict[int, float] = {}     # ArduPilot: the groups set by REQUEST_DATA_STREAM
         self._builders: dict[str, Callable[[], object]] = {
             "HEARTBEAT": self._heartbeat, "ATTITUDE": self._attitude, "ATTITUDE_QUATERNION": self._attitude_q,
             "LOCAL_POSITION_NED": self._local_position, "GLOBAL_POSITION_INT": self._global_position,
@@ -687,12 +709,44 @@ class MavlinkVehicle:
         stream = self.streams[name]
         if interval_us < 0:
             stream.interval_s = 0.0
-        elif interval_us == 0:
-            stream.interval_s = stream.default_interval_s
+        elif interval_us == 0:                        # ArduPilot: the rate of its group, once one was set
+            group = next((g for g, names in ARDUPILOT_STREAM_GROUPS.items() if name in names), None)
+            stream.interval_s = (self._group_interval_s[group] if not self._px4 and group in self._group_interval_s
+                                 else stream.default_interval_s)
         else:
             stream.interval_s = max(MIN_INTERVAL_S, interval_us * 1e-6)
         stream.next_due_s = self.ap.time_s
         return MAV_RESULT_ACCEPTED
+
+    def _on_request_data_stream(self, msg, frame: bytes) -> None:
+        """ArduPilot (GCS_Param.cpp handle_request_data_stream, GCS_Common.cpp get_interval_for_stream,
+        initialise_message_intervals_for_stream): start_stop 0 stops the group, 1 sets it to req_message_rate
+        read as an int16, other values are ignored; MAV_DATA_STREAM_ALL sets every group (not PARAMS), an
+        unknown stream id nothing. Every message of the group gets the interval 1000 / rate ms (C integer
+        division; 0 stops it, a negative one is 60 s), over an earlier SET_MESSAGE_INTERVAL. PX4 ignores the
+        message (deprecated for SET_MESSAGE_INTERVAL)."""
+        if self._px4 or not self._for_me(msg.target_system, msg.target_component):
+            return
+        if msg.start_stop not in (0, 1):
+            return
+        rate = msg.req_message_rate if msg.start_stop == 1 else 0
+        freq = rate - 65536 if rate >= 32768 else rate
+        interval_ms = 0 if freq == 0 else int(1000 / freq)          # C division truncates toward zero
+        if interval_ms < 0 or interval_ms > 60000:
+            interval_ms = 60000                                      # uint32 of a negative: above 60000
+        if msg.req_stream_id == mavlink.MAV_DATA_STREAM_ALL:
+            groups = list(ARDUPILOT_STREAM_GROUPS)
+        elif msg.req_stream_id in ARDUPILOT_STREAM_GROUPS:
+            groups = [msg.req_stream_id]
+        else:
+            return
+        now = self.ap.time_s
+        for group in groups:
+            self._group_interval_s[group] = interval_ms / 1000.0
+            for name in ARDUPILOT_STREAM_GROUPS[group]:
+                stream = self.streams[name]
+                stream.interval_s = interval_ms / 1000.0
+                stream.next_due_s = now
 
     def _get_message_interval(self, msg_id: float) -> int:
         name = self._id_to_name.get(int(msg_id)) if math.isfinite(msg_id) else None

@@ -581,3 +581,51 @@ def test_statustext_ids_wrap_and_rate_limit_counts_whole_texts() -> None:
     ids = [dec.decode(bytearray(f)).id for f in sent]
     assert ids == [0xFFFE] * 3 + [0xFFFF] * 3 + [1] * 3
     assert (comp.statustexts_sent, comp.statustexts_suppressed) == (3, 1)
+
+
+def _fly_ticks(router: FakeRouter, clock: FakeClock, seconds: float, lpn: bool, ack: bool = True) -> None:
+    """`seconds` of housekeeping ticks with ArduPilot telemetry at 50 Hz (HEARTBEAT once a second),
+    LOCAL_POSITION_NED only with `lpn`; every SET_MESSAGE_INTERVAL the gateway sent is acknowledged."""
+    for i in range(int(round(seconds / HOUSEKEEPING_PERIOD_S))):
+        for _ in range(5):
+            clock.t += HOUSEKEEPING_PERIOD_S / 5
+            router.vehicle_frame(VEH.attitude_encode(1, 0, 0, 0.3, 0, 0, 0))
+            if lpn:
+                router.vehicle_frame(VEH.local_position_ned_encode(1, 0, 0, -2.0, 0, 0, 0))
+        if i % 10 == 0:
+            router.vehicle_frame(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                      129, 0, 4))
+        router.tick(HOUSEKEEPING_PERIOD_S)
+        while ack and router.to_vehicle:
+            m = decode(router.to_vehicle.pop(0))
+            if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                router.vehicle_frame(VEH.command_ack_encode(m.command, 0, 0, 0, 1, 191))
+
+
+def statustexts(router: FakeRouter) -> list[tuple[str, int]]:
+    return [(m.text, m.severity) for m in map(decode, router.to_gcs) if m.get_type() == "STATUSTEXT"]
+
+
+def test_a_stream_the_vehicle_has_not_sent_yet_is_asked_again_and_said_once_not_as_slow() -> None:
+    """ArduPilot before its EKF has an origin accepts the rate of LOCAL_POSITION_NED and sends none: the
+    gateway asks again (the request may have been lost) and says so once, at INFO; "slow telemetry" is
+    for a stream that flowed and then slowed (a fault), said at NOTICE."""
+    gw, router, clock = make()
+    router.vehicle_frame(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                              129, 0, 4))
+    sent: list[mavlink.MAVLink_message] = []
+    router.send_to_vehicle = lambda frame: (sent.append(decode(frame)), router.to_vehicle.append(frame))  # type: ignore
+    _fly_ticks(router, clock, 30.0, lpn=False)
+    lpn_id = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    asked = [m for m in sent if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+             and int(m.param1) == lpn_id]
+    assert len(asked) >= 3                                       # asked again, backing off
+    said = statustexts(router)
+    assert not [t for t in said if "slow telemetry" in t[0]]
+    waiting = [t for t in said if t[0].startswith("altguard: no LOCAL_POSITION_NED")]
+    assert waiting == [("altguard: no LOCAL_POSITION_NED yet (asked 50 Hz)", mavlink.MAV_SEVERITY_INFO)]
+    _fly_ticks(router, clock, 5.0, lpn=True)                     # the EKF has its origin: it flows
+    _fly_ticks(router, clock, 10.0, lpn=False)                   # and stops: a fault
+    slowed = [t for t in statustexts(router) if "slow telemetry" in t[0] and "LOCAL_POSITION_NED" in t[0]]
+    assert slowed and {s for _, s in slowed} == {mavlink.MAV_SEVERITY_NOTICE}
+    assert sum(t.startswith("altguard: no LOCAL_POSITION_NED") for t, _ in statustexts(router)) == 1

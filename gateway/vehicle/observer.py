@@ -259,8 +259,7 @@ class VehicleObserver:
                                       now)
         for m in sorted(due.keys() & waiting - self._said_waiting):
             self._said_waiting.add(m)              # none yet since the request: the vehicle's state, said once
-            self.component.statustext(f"no {_MESSAGE_NAMES[m]} from the vehicle yet (asked {due[m]:g} Hz)",
-                                      SEVERITY_INFO)
+            self.component.statustext(f"no {_MESSAGE_NAMES[m]} yet (asked {due[m]:g} Hz)", SEVERITY_INFO)
 
     def _check_appeared(self, now: float) -> None:
         """If the vehicle (re)appeared since the last check (first sight, a new system, a reboot):
