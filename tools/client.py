@@ -120,6 +120,44 @@ class UdpTransport:
         self.sock.close()
 
 
+class TcpTransport:
+    """A TCP connection (`tcp:HOST:PORT`, as ArduPilot's SITL serves on 5760), non-blocking: bytes out and
+    in (the parser takes a byte stream as well as datagrams)."""
+
+    def __init__(self, url: str, timeout: float = 10.0) -> None:
+        kind, _, rest = url.partition(":")
+        host, _, port = rest.removeprefix("//").rpartition(":")
+        if kind != "tcp" or not host or not port.isdigit():
+            raise ValueError(f"bad client URL {url!r}: expected tcp:HOST:PORT")
+        self.sock = socket.create_connection((host, int(port)), timeout=timeout)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sock.setblocking(False)
+
+    def write(self, data: bytes) -> None:
+        try:
+            self.sock.sendall(bytes(data))
+        except BlockingIOError:
+            pass                          # the peer is not reading: like a lost frame, the waits notice
+        except OSError:
+            pass
+
+    def read(self) -> list[bytes]:
+        out = []
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:
+                return out
+            if not data:
+                return out
+            out.append(data)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 def attitude_target_payload(fields: dict[str, Any], thrust_body: Sequence[float]) -> bytes:
     """SET_ATTITUDE_TARGET's payload with the thrust_body extension (body NED, normalised), which the
     pymavlink dialect predates: the dialect's fields, then the extension's three floats (MAVLink wire order:
@@ -149,6 +187,12 @@ class Client:
     def udp(cls, url: str, pacer: Pacer | None = None) -> "Client":
         """A client on a UDP socket (`udpout:HOST:PORT` toward the vehicle or the gateway) on real time."""
         return cls(UdpTransport(url), pacer or RealTime())
+
+    @classmethod
+    def connect(cls, url: str, pacer: Pacer | None = None) -> "Client":
+        """A client on `tcp:HOST:PORT` or a UDP URL (`udp`), on real time."""
+        transport = TcpTransport(url) if url.startswith("tcp:") else UdpTransport(url)
+        return cls(transport, pacer or RealTime())
 
     def close(self) -> None:
         self.conn.close()
