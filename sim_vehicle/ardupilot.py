@@ -8,12 +8,12 @@ mode_guided.cpp, AP_ExternalControl_Copter.cpp, Parameters.cpp, AC_WPNav/AC_PosC
   STABILIZE | MANUAL_INPUT | CUSTOM_MODE, GUIDED_ENABLED in the navigation modes, SAFETY_ARMED;
   system_status STANDBY while landed (also armed on the ground), else ACTIVE. Boots in STABILIZE.
 * Modes flown: GUIDED 4, LOITER 5 and ALT_HOLD 2 (hold position: there is no stick input), BRAKE 17 (stop
-  at BRAKE_DECEL_MPS2, hold there), LAND 9 (descend, disarm on touchdown, stay in LAND), RTL 6 (home at
-  the current height, then land and disarm; RTL_ALT's climb is not simulated), STABILIZE 0 (on the ground
-  only: in flight it would need throttle from RC). Others are refused. Entering a hold mode in flight
-  holds the stopping point. Arming: GUIDED, LOITER, ALT_HOLD ("Mode not armable" elsewhere). Refusals are
-  answered MAV_RESULT_FAILED, as ArduPilot does. Auto-disarm after DISARM_DELAY s landed while armed
-  (also before a takeoff).
+  at BRAKE_DECEL_MPS2, hold there), LAND 9 (descend, disarm on touchdown, stay in LAND), RTL 6 (climb to
+  the return height of RTL_ALT and the cone, `_rtl_return_height_m`, home, then land and disarm),
+  STABILIZE 0 (on the ground only: in flight it would need throttle from RC). Others are refused.
+  Entering a hold mode in flight holds the stopping point. Arming: GUIDED, LOITER, ALT_HOLD ("Mode not
+  armable" elsewhere). Refusals are answered MAV_RESULT_FAILED, as ArduPilot does. Auto-disarm after
+  DISARM_DELAY s landed while armed (also before a takeoff).
 * MAV_CMD_NAV_TAKEOFF (GUIDED, LOITER, ALT_HOLD; armed and landed): param7 = height above home, m
   (NaN refused); climbs at WPNAV_SPEED_UP (accelerating and braking into the target at WPNAV_ACCEL_Z),
   then holds in the same mode. MAV_CMD_DO_REPOSITION: COMMAND_INT

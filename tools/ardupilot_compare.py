@@ -62,8 +62,9 @@ def watch(c: ArduPilotClient, seconds: float, tick: Callable[[], None] | None = 
     return c.height(), peak[0]
 
 
-def hover(c: ArduPilotClient, height: float = HOVER_M, timeout: float = 60.0) -> None:
-    """GUIDED, armed, flying, steady at `height` above home (taking off if on the ground)."""
+def hover(c: ArduPilotClient, height: float | None = None, timeout: float = 60.0) -> None:
+    """GUIDED, armed, flying, steady at `height` (default HOVER_M) above home (taking off if on the ground)."""
+    height = HOVER_M if height is None else height
     if c.mode() != GUIDED:
         c.set_mode(GUIDED)
     if not c.armed() or c.height() < 0.5:
@@ -138,6 +139,13 @@ def case_targets(c: ArduPilotClient) -> list[dict[str, str]]:
                     "accel": "az -1 m/s^2 at 20 Hz, 3 s"}[kind]
             out.append(row(f"SET_POSITION_TARGET_LOCAL_NED {fname} {kind}", sent, c, end, peak))
     return out
+
+
+def case_position_high(c: ArduPilotClient) -> list[dict[str, str]]:
+    hover(c)
+    send = c.stream(lambda: c.position_target(0.0, 0.0, -20.0, type_mask=POS_MASK))
+    end, peak = watch(c, 20.0, send)
+    return [row("SET_POSITION_TARGET_LOCAL_NED LOCAL_NED position", "z -20 at 20 Hz for 20 s", c, end, peak)]
 
 
 def case_commands(c: ArduPilotClient) -> list[dict[str, str]]:
@@ -218,6 +226,7 @@ def case_streams(c: ArduPilotClient) -> list[dict[str, str]]:
 CASES: dict[str, Callable[[ArduPilotClient], list[dict[str, str]]]] = {
     "attitude0": lambda c: case_attitude(c, 0), "attitude8": lambda c: case_attitude(c, 8),
     "one_frame": case_one_frame, "ignore_bits": case_ignore_bits, "targets": case_targets,
+    "position_high": case_position_high,
     "commands": case_commands, "rtl": case_rtl, "mission": case_mission, "streams": case_streams,
 }
 
@@ -252,12 +261,15 @@ def table(rows: list[dict[str, str]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    global HOVER_M
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--url", help="tcp:HOST:PORT or udpout:/udpin:HOST:PORT of a running vehicle")
     ap.add_argument("--lockstep", action="store_true", help="fly the simulator in the lockstep harness")
     ap.add_argument("--gateway", action="store_true", help="with --lockstep: through the gateway (defaults)")
+    ap.add_argument("--hover", type=float, default=HOVER_M, help="the height each case starts at (m above home)")
     ap.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of: {', '.join(CASES)}")
     args = ap.parse_args(argv)
+    HOVER_M = args.hover
     names = [n for n in args.cases.split(",") if n]
     unknown = [n for n in names if n not in CASES]
     if unknown or bool(args.url) == bool(args.lockstep):
