@@ -44,6 +44,12 @@ def g():
     return make_guards(make_state())
 
 
+@pytest.fixture
+def ap():
+    """Guards for an ArduPilot vehicle (REQUEST_DATA_STREAM read as ArduPilot's stream groups)."""
+    return make_guards(make_state(autopilot=ARDUPILOT, custom_mode=4))
+
+
 @pytest.mark.parametrize("interval_us, why", [(100_000.0, "100 ms > 20 ms"), (-1.0, "disable"),
                                               (0.0, "vehicle default")])
 @pytest.mark.parametrize("command_int", [False, True])
@@ -120,14 +126,26 @@ def test_the_gateway_reads_its_own_config(g) -> None:
      "ALL stream 4 Hz; kept GLOBAL_POSITION_INT 10, LOCAL_POSITION_NED 50, ATTITUDE 50 Hz"),
 ])
 def test_a_stop_or_slow_rate_on_a_group_carrying_needed_messages_passes_and_the_gateway_asks_again(
-        g, stream, rate, start_stop, reset, notice) -> None:
+        ap, stream, rate, start_stop, reset, notice) -> None:
     """The GCS gets what it asked for on every message of the group; the needed messages it would slow are
     requested again (after the frame: the app's request_after) at the gateway's rates. No group is raised."""
     header, frame = rds(stream, rate, start_stop)
+    assert ap.play(header, frame) == frame
+    assert ap.requested_after == [reset]
+    assert ap.rec.texts == [(notice, 5)]
+    assert ap.reporter.last.action == "clamp" and ap.reporter.last.nominal == (rate if start_stop else 0)
+
+
+def test_an_unknown_autopilot_is_read_as_ardupilot_too_and_a_known_px4_not(g) -> None:
+    """PX4 ignores REQUEST_DATA_STREAM: nothing to keep, nothing said. Before the vehicle is known both
+    readings apply."""
+    header, frame = rds(mavlink.MAV_DATA_STREAM_ALL, 4, 1)
+    assert g.play(header, frame) == frame                              # PX4 (old reading: HEARTBEAT at 4 ms)
+    assert not g.requested_after and not g.rec.texts
+    g.profile.appeared(None)
+    header, frame = rds(mavlink.MAV_DATA_STREAM_ALL, 4, 1)
     assert g.play(header, frame) == frame
-    assert g.requested_after == [reset]
-    assert g.rec.texts == [(notice, 5)]
-    assert g.reporter.last.action == "clamp" and g.reporter.last.nominal == (rate if start_stop else 0)
+    assert g.requested_after == [{GPI: 10.0, LPN: 50.0, ATT: 50.0}]
 
 
 @pytest.mark.parametrize("rate, interval_ms", [(4, 250), (3, 333), (50, 20), (1000, 1), (1001, 0), (32767, 0),
@@ -138,12 +156,12 @@ def test_ardupilots_reading_of_the_rate_as_int16_and_c_division(rate, interval_m
 
 
 @pytest.mark.parametrize("rate", [1001, 5000, 40000, 65535])
-def test_a_rate_arducopter_reads_as_a_stop_or_a_minute_is_not_taken_for_fast(g, rate) -> None:
+def test_a_rate_arducopter_reads_as_a_stop_or_a_minute_is_not_taken_for_fast(ap, rate) -> None:
     """1000 / rate is 0 ms above 1000 Hz (the group stops), a rate of 32768 or more is negative (stop, or
     60 s): the needed messages of the group are requested again."""
     header, frame = rds(POSITION, rate, 1)
-    assert g.play(header, frame) == frame
-    assert g.requested_after == [{GPI: 10.0, LPN: 50.0}]
+    assert ap.play(header, frame) == frame
+    assert ap.requested_after == [{GPI: 10.0, LPN: 50.0}]
 
 
 @pytest.mark.parametrize("stream, rate, start_stop", [
@@ -152,10 +170,10 @@ def test_a_rate_arducopter_reads_as_a_stop_or_a_minute_is_not_taken_for_fast(g, 
     (mavlink.MAV_DATA_STREAM_EXTENDED_STATUS, 0, 0),                   # SYS_STATUS, GPS_RAW_INT not needed
     (POSITION, 0, 2),                                                  # ArduPilot ignores start_stop 2
 ])
-def test_fast_requests_and_unrelated_groups_pass(g, stream, rate, start_stop) -> None:
+def test_fast_requests_and_unrelated_groups_pass(ap, stream, rate, start_stop) -> None:
     header, frame = rds(stream, rate, start_stop)
-    assert g.play(header, frame) == frame
-    assert not g.rec.texts and not g.requested_after
+    assert ap.play(header, frame) == frame
+    assert not ap.rec.texts and not ap.requested_after
 
 
 @pytest.mark.parametrize("rate, start_stop, verb", [(20, 0, "stop"), (500, 1, "slow")])

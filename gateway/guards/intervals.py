@@ -28,7 +28,8 @@ message):
     vehicle for that message's rate again right after the request (`request_after`: the vehicle
     component's MAV_CMD_SET_MESSAGE_INTERVAL, once the frame has gone on), with a notice. A GCS's
     `MAV_DATA_STREAM_ALL` at 4 Hz thus leaves everything at 4 Hz but the gateway's messages, at the
-    gateway's rates: no group is raised, so no message the gateway does not need comes faster.
+    gateway's rates: no group is raised, so no message the gateway does not need comes faster. A vehicle
+    known to be PX4 is not read this way (it ignores the message): no notice, nothing asked again.
   - PX4: current PX4 ignores REQUEST_DATA_STREAM (deprecated for SET_MESSAGE_INTERVAL); older PX4
     (src/modules/mavlink/mavlink_receiver.cpp) read req_stream_id as a message id, start_stop 0 as stop and
     req_message_rate as an interval in ms. Unless the vehicle is known to be ArduPilot, a frame that would
@@ -130,7 +131,8 @@ class IntervalGuard:
         rate, _tsys, _tcomp, stream, start_stop = _RDS.unpack_from(frame.payload)
         events: list[GuardEvent] = []
         reset: dict[int, float] = {}
-        if start_stop in (0, 1):                                     # ArduPilot's reading
+        px4 = self.profile.autopilot == messages.MAV_AUTOPILOT_PX4
+        if start_stop in (0, 1) and not px4:                         # ArduPilot's reading (PX4 ignores it)
             interval_ms = ardupilot_stream_interval_ms(rate, start_stop)
             asked = 1000.0 / interval_ms if interval_ms else 0.0
             carried = (tuple(n for names in STREAM_GROUPS.values() for n in names) if stream == STREAM_ALL
