@@ -116,6 +116,7 @@ class Guards:
     settings: dict[str, object]
     clock: list[float]
     intervals: IntervalGuard
+    requested_after: list[dict[int, float]]        # the intervals guard's request_after calls
 
     def play(self, header: frames.FrameHeader, frame: bytes, now: float = 0.05) -> bytes | None:
         self.clock[0] = now
@@ -162,11 +163,12 @@ def make_guards(state: VehicleState, config: SafetyConfig | None = None, command
     mode = ModeGuard(state, profile, commands_guard, mission_guard.mission_judged)
     vehicle_param = VehicleParamGuard(flt, state, lambda: str(settings["commands"]))
     manual = ManualGuard(flt, state, profile)
+    requested_after: list[dict[int, float]] = []
     intervals = IntervalGuard(lambda: settings["message_rates_hz"],  # type: ignore[arg-type,return-value]
-                              profile, commands_guard)
+                              profile, commands_guard, lambda rates: requested_after.append(dict(rates)))
     runner.install([position, commands_guard, mission_guard, mode, vehicle_param, intervals, manual, FtpGuard()])
     return Guards(state, flt, rec, reporter, runner, router, profile, position, commands_guard, mission_guard,
-                  mode, vehicle_param, settings, clock, intervals)
+                  mode, vehicle_param, settings, clock, intervals, requested_after)
 
 
 def isclose32(a: float, b: float) -> bool:
