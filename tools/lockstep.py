@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from altguard_tools.client import ArduPilotClient, Client
+from altguard_tools.client import ArduPilotClient, Client, mavlink
 from gateway.app import Gateway, build
 from gateway.config import GatewayConfig
 from gateway.mavlink.links import Link, Platform, UdpLink, open_link
@@ -287,6 +287,73 @@ class VirtualTransport:
         self.sock.close()
 
 
+class RawEndpoint:
+    """A hand-driven MAVLink endpoint on a world's network (a fake vehicle or GCS, an attacker, a flood):
+    frames packed with its ids (`mav`: sysid, compid) go to `peer`; every datagram it receives is kept with
+    its arrival time (virtual monotonic s), read on demand (`frames`, `messages`), never dropped."""
+
+    def __init__(self, world: "World", peer: Address, sysid: int, compid: int) -> None:
+        self.world = world
+        self.sock = world.raw_socket()
+        self.peer = peer
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.received: list[tuple[float, bytes]] = []
+        self._decoded: list[tuple[float, bytes, Any]] = []
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+
+    @property
+    def address(self) -> Address:
+        assert self.sock.address is not None
+        return self.sock.address
+
+    def pack(self, msg: Any, v1: bool = False) -> bytes:
+        """`msg` encoded with this endpoint's ids and next sequence number (not sent)."""
+        frame = msg.pack(self.mav, force_mavlink1=v1)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return bytes(frame)
+
+    def send(self, msg: Any, v1: bool = False) -> bytes:
+        frame = self.pack(msg, v1)
+        self.sock.sendto(frame, self.peer)
+        return frame
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendto(data, self.peer)
+
+    def heartbeat(self, autopilot: bool = False, custom_mode: int = 6 << 16, armed: bool = True) -> bytes:
+        """A GCS HEARTBEAT, or (`autopilot`) a PX4 quadrotor's, armed (or not) in `custom_mode` (OFFBOARD)."""
+        if autopilot:
+            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+            return self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                                       base, custom_mode, mavlink.MAV_STATE_ACTIVE))
+        return self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+
+    def frames(self) -> list[tuple[float, bytes]]:
+        """Every datagram received so far: (arrival time, data)."""
+        inbox = self.sock.inbox
+        while inbox:
+            data, _sender, t = inbox.popleft()
+            self.received.append((t, data))
+        return self.received
+
+    def messages(self, since: int = 0) -> list[tuple[float, bytes, Any]]:
+        """Received datagrams from index `since` decoded by pymavlink (one frame per datagram), undecodable
+        ones skipped: (arrival time, data, message)."""
+        frames = self.frames()
+        decoded = self._decoded
+        for t, data in frames[len(decoded):]:
+            try:
+                msg = self._parser.decode(bytearray(data))
+            except Exception:
+                msg = None
+            decoded.append((t, data, msg))
+        return [d for d in decoded[since:] if d[2] is not None]
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 @dataclass
 class TruthPeak:
     """The highest height above home (m) the vehicle reached, and when (monotonic s); `reset()` starts over."""
@@ -301,7 +368,9 @@ class TruthPeak:
 @dataclass
 class World:
     """The lockstep world (module docstring). gateway: the gateway's configuration (None: the clients talk
-    straight to the vehicle). sim: the simulator's configuration (default: the packaged bicopter). autopilot,
+    straight to the vehicle). sim: the simulator's configuration (default: the packaged bicopter); with
+    `fake_vehicle` there is no simulator: the test's own `RawEndpoint`s speak for the vehicle at
+    `vehicle_address()` and `peak_m` stays undefined. autopilot,
     setpoint_latch, params: as `sim-vehicle --autopilot/--setpoint-latch/--param`. uplink / downlink: the
     network between the gateway and the vehicle (commands / telemetry). n_gcs: the gateway's GCS links.
     log_dir: the gateway's logs (None: none; tlog as `gateway --no-tlog` when False). truth_path: the truth
@@ -323,15 +392,17 @@ class World:
     param_file: Path | None = None
     seed: int = 0
     vehicle_signing_key: bytes | None = None
+    fake_vehicle: bool = False
 
     clock: VirtualClock = field(init=False)
     network: Network = field(init=False)
-    vehicle: VehicleLoop = field(init=False)
+    vehicle: VehicleLoop | None = field(init=False, default=None)
     router: Router | None = field(init=False, default=None)
     app: Gateway | None = field(init=False, default=None)
     links: list[Link] = field(init=False, default_factory=list)
     peak: TruthPeak = field(init=False, default_factory=TruthPeak)
     clients: list[Client] = field(init=False, default_factory=list)
+    watchers: list[Callable[[], None]] = field(init=False, default_factory=list)
 
     def __post_init__(self) -> None:
         self.clock = VirtualClock()
@@ -346,6 +417,11 @@ class World:
                                           param_file=self.param_file, tlog=self.tlog)
             self._link_socks = [(link, link.sock) for link in self.links if isinstance(link, UdpLink)]
             self.network.impair(self._link_socks[0][1], self.uplink)
+        self._start = self.clock.now
+        self._steps = 0
+        if self.fake_vehicle:
+            assert through, "a fake vehicle needs the gateway"
+            return
         connect = f"udpout:{HOST}:{VEHICLE_PORT if through else GCS_PORT}"
         endpoint = UdpEndpoint(parse_connect_url(connect), self.network.machine)
         self._vehicle_sock: VirtualSocket = endpoint.sock
@@ -354,7 +430,6 @@ class World:
         self.vehicle = build_vehicle(self.sim or load_sim_config(None), endpoint, self.autopilot, 1,
                                      self.setpoint_latch, tuple(self.params), self.vehicle_signing_key,
                                      self.truth_path, self.truth_rate_hz)
-        self._start = self.clock.now
         self._router_due = self.router.next_due() if self.router is not None else math.inf
 
     # ---- clients
@@ -385,6 +460,18 @@ class World:
         """Where a client of GCS link `gcs` sends (straight to the vehicle: where the vehicle sends)."""
         return (HOST, GCS_PORT + gcs)
 
+    def vehicle_address(self) -> Address:
+        """The gateway's vehicle link (where the vehicle, or a fake one, sends)."""
+        return (HOST, VEHICLE_PORT)
+
+    def endpoint(self, peer: Address, sysid: int, compid: int) -> RawEndpoint:
+        """A `RawEndpoint` with ids (sysid, compid) sending to `peer` (e.g. `vehicle_address()`)."""
+        return RawEndpoint(self, peer, sysid, compid)
+
+    def watch(self, fn: Callable[[], None]) -> None:
+        """Call `fn()` after every step (e.g. to record the truth: `world.vehicle.ap`)."""
+        self.watchers.append(fn)
+
     # ---- time
     @property
     def t(self) -> float:
@@ -394,15 +481,19 @@ class World:
     def step(self) -> None:
         """One physics step and everything due with it (module docstring)."""
         v = self.vehicle
-        v.step()
-        self.clock.now = self._start + v.ap.time_s
-        h = v.ap.height_m
-        if h > self.peak.height_m:
-            self.peak.height_m, self.peak.t = h, self.clock.now
-        v.send()
+        if v is None:                                    # a fake vehicle: only the clock
+            self._steps += 1
+            self.clock.now = self._start + self._steps * STEP_S
+        else:
+            v.step()
+            self.clock.now = self._start + v.ap.time_s
+            h = v.ap.height_m
+            if h > self.peak.height_m:
+                self.peak.height_m, self.peak.t = h, self.clock.now
+            v.send()
         net = self.network
         net.deliver()
-        if self._vehicle_sock.inbox or v.input_pending:
+        if v is not None and (self._vehicle_sock.inbox or v.input_pending):
             v.receive()
         router = self.router
         if router is not None:
@@ -411,6 +502,8 @@ class World:
                 router.turn(ready)
                 self._router_due = router.next_due()     # timers change only in a turn
         net.deliver()
+        for fn in self.watchers:
+            fn()
 
     def run_for(self, seconds: float) -> None:
         """Step the world for `seconds` (rounded up to whole steps)."""
@@ -447,7 +540,8 @@ class World:
             link.close()
         if self.router is not None:
             self.router.close()
-        self.vehicle.close()
+        if self.vehicle is not None:
+            self.vehicle.close()
 
     def __enter__(self) -> "World":
         return self
