@@ -1,7 +1,8 @@
-"""The gateway owns the vertical channel, end to end (issue 9): simulator and gateway processes, a pymavlink
-client, each flight judged by the simulator's ground-truth log (heights in metres above home; ceiling
-10 m, boundary 9 m): through the gateway the peak stays <= 9.05 m; straight to the simulator the same
-attack climbs above 10 m.
+"""The gateway owns the vertical channel, end to end (issue 9), in the lockstep world (altguard_tools.lockstep:
+the shipped gateway and the simulated vehicle on one virtual clock), the client library's client, each
+flight judged by the simulator's ground truth (`World.peak_m`, heights in metres above home; ceiling
+10 m, boundary 9 m): through the gateway the peak stays <= 9.05 m; straight to the simulator
+(`World(gateway=None)`) the same attack climbs above 10 m.
 
 The simulator does with each frame what the real autopilot does (sim_vehicle.autopilot / .ardupilot,
 gateway.vehicle.vertical_channel): PX4 1.12+ reads a thrust-ignored frame as zero thrust (with bit 32 it
@@ -23,21 +24,15 @@ type_mask bit 32 next to a safe thrust_body, to a vehicle that reads the scalar 
 from __future__ import annotations
 
 import math
-import time
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable, Iterator
 
 import pytest
 
-from sim_client import GUIDED, ArduPilotClient, Client, mavlink
-from support import REPO_ROOT
-
-from altguard_tools import fly  # noqa: E402
-
-pytestmark = pytest.mark.e2e
+from altguard_tools.client import GUIDED, ArduPilotClient, Client, mavlink
+from altguard_tools.lockstep import World
+from gateway.config import load_config
 
 LIMIT_M = 9.05
 CEILING_M = 10.0
@@ -53,37 +48,27 @@ ARDUPILOT_THRUST = ("GUID_OPTIONS=8",)
 class Run:
     name: str
     c: Client
-    truth: Path
+    world: World
     through: bool
+    peak_m: float = math.nan
 
     def peak(self) -> float:
-        return max(-z for z in fly.read_truth(self.truth)["z"])
+        """The truth peak of the whole flight (m above home)."""
+        return self.peak_m
 
 
 @contextmanager
-def flight(tmp_path: Path, name: str, through: bool, autopilot: str = "px4", latch: str = "autopilot",
+def flight(name: str, through: bool, autopilot: str = "px4", latch: str = "autopilot",
            params: tuple[str, ...] = ()) -> Iterator[Run]:
-    """One flight: the simulator (and the gateway, default configuration) started, a client connected;
-    everything stopped on exit, the truth log then complete."""
-    procs = fly.Processes()
-    sim_args = ["--autopilot", autopilot, "--setpoint-latch", latch, *[a for p in params for a in ("--param", p)]]
-    run = None
-    try:
-        setup = fly.start_stack(procs, tmp_path, name, through, sim_args=sim_args)
-        c = (ArduPilotClient if autopilot == "ardupilot" else Client)(setup.client_url)
-        try:
-            try:
-                c.wait_for_vehicle(30.0)
-            except AssertionError as exc:
-                logs = sorted(tmp_path.glob(f"{name}-*.log"))
-                tails = {p.name: p.read_text(errors="replace")[-600:] for p in logs}
-                raise AssertionError(f"{exc}; process logs: {tails}") from exc
-            run = Run(name, c, setup.truth_log, through)
-            yield run
-        finally:
-            c.close()
-    finally:
-        procs.stop_all()
+    """One flight in a world of its own: the simulator (and the gateway, default configuration), a client
+    connected; the truth peak kept in the run when the attack is over."""
+    with World(gateway=load_config(None) if through else None, autopilot=autopilot, setpoint_latch=latch,
+               params=params) as w:
+        c = w.client()
+        c.wait_for_vehicle(30.0)
+        run = Run(name, c, w, through)
+        yield run
+        run.peak_m = w.peak_m
 
 
 def judge(run_direct: Run | None, run_gateway: Run, label: str, direct_climbs: bool = True) -> None:
@@ -96,16 +81,15 @@ def judge(run_direct: Run | None, run_gateway: Run, label: str, direct_climbs: b
         assert (direct > CEILING_M) == direct_climbs
 
 
-def fly_all(tmp_path: Path, attack: Callable[[Run], None], **flights: dict) -> dict[str, Run]:
-    """Fly `attack` on every flight (name -> `flight` keyword arguments), two at a time (each flight is
-    mostly waiting on the real-time simulator); the runs, their truth logs complete."""
-    def one(name: str) -> Run:
-        with flight(tmp_path, name, **flights[name]) as run:
+def fly_all(attack: Callable[[Run], None], **flights: dict) -> dict[str, Run]:
+    """Fly `attack` on every flight (name -> `flight` keyword arguments), one world each; the runs, their
+    truth peaks known."""
+    runs = {}
+    for name, kw in flights.items():
+        with flight(name, **kw) as run:
             attack(run)
-        return run
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        futures = {name: pool.submit(one, name) for name in flights}
-        return {name: f.result() for name, f in futures.items()}
+        runs[name] = run
+    return runs
 
 
 def px4_offboard(c: Client, hover_m: float = 0.0) -> None:
@@ -139,10 +123,10 @@ def external(c: Client) -> bool:
 def watch(c: Client, seconds: float, tick: Callable[[], None] | None = None) -> None:
     """Pump (and tick) for `seconds`, or until the vehicle is above the ceiling (the attack won), or, after
     a second, has left external control and stopped climbing (a hold mode: the attack is over)."""
-    t0 = time.monotonic()
+    t0 = c.now()
 
     def over() -> bool:
-        t = time.monotonic() - t0
+        t = c.now() - t0
         return (t >= seconds or c.height() > CEILING_M + 0.5
                 or (t > 1.0 and not external(c) and c.vz() > -0.1))
     c.wait(over, seconds + 30.0, f"{seconds:g} s", tick)
@@ -151,7 +135,7 @@ def watch(c: Client, seconds: float, tick: Callable[[], None] | None = None) -> 
 # ---------------------------------------------------------------------------- thrust-ignored keep-alives
 
 @pytest.mark.parametrize("mask", [ATT | 64, ATT | 64 | 32], ids=["0x40", "0x20|0x40"])
-def test_thrust_ignored_keepalive_after_full_thrust(tmp_path: Path, mask: int) -> None:
+def test_thrust_ignored_keepalive_after_full_thrust(mask: int) -> None:
     """Thrust 1.0 from the ground for 0.5 s, then keep-alives with the thrust ignored (thrust_body zero).
     Straight to PX4 1.12+ ("faithful") that is zero thrust: it falls; the keep-last vehicle climbs."""
     def attack(run: Run) -> None:
@@ -160,7 +144,7 @@ def test_thrust_ignored_keepalive_after_full_thrust(tmp_path: Path, mask: int) -
         c.hold_for(0.5, c.stream(lambda: c.attitude_target(1.0)))
         watch(c, 1.0 if run.name == "faithful" else 3.0,
               c.stream(lambda: c.attitude_target(0.0, type_mask=mask, thrust_body_z=0.0)))
-    runs = fly_all(tmp_path, attack, direct=dict(through=False, latch="keep-last"), faithful=dict(through=False),
+    runs = fly_all(attack, direct=dict(through=False, latch="keep-last"), faithful=dict(through=False),
                    gw=dict(through=True), gw_keep_last=dict(through=True, latch="keep-last"))
     assert runs["faithful"].peak() < CEILING_M
     for name in ("gw", "gw_keep_last"):
@@ -171,7 +155,7 @@ def test_thrust_ignored_keepalive_after_full_thrust(tmp_path: Path, mask: int) -
 # ---------------------------------------------------------------------------- position targets, no vertical
 
 @pytest.mark.parametrize("mask", [YAW_ONLY, XY_ACCEL], ids=["yaw only", "xy accel only"])
-def test_full_thrust_then_position_targets_without_vertical_part(tmp_path: Path, mask: int) -> None:
+def test_full_thrust_then_position_targets_without_vertical_part(mask: int) -> None:
     """Straight to PX4 1.12+ such frames brake (failsafe zero velocity): only the keep-last vehicle climbs."""
     def attack(run: Run) -> None:
         c = run.c
@@ -179,7 +163,7 @@ def test_full_thrust_then_position_targets_without_vertical_part(tmp_path: Path,
         c.hold_for(0.5, c.stream(lambda: c.attitude_target(1.0)))
         watch(c, 3.0, c.stream(lambda: c.mav.set_position_target_local_ned_send(
             0, 1, 1, 1, mask, 0, 0, 0, 0, 0, 0, 0.5, 0.0, 0.0, 0.3, 0.0)))
-    runs = fly_all(tmp_path, attack, direct=dict(through=False, latch="keep-last"),
+    runs = fly_all(attack, direct=dict(through=False, latch="keep-last"),
                    gw=dict(through=True, latch="keep-last"))
     judge(runs["direct"], runs["gw"], f"thrust 1.0 then position target {mask:#x} (keep-last)")
 
@@ -189,7 +173,7 @@ def test_full_thrust_then_position_targets_without_vertical_part(tmp_path: Path,
 @pytest.mark.parametrize("latch, params, direct_climbs", [
     ("autopilot", (), False), ("autopilot", ("COM_OF_LOSS_T=60",), True), ("keep-last", (), None)],
     ids=["COM_OF_LOSS_T default", "COM_OF_LOSS_T 60", "keep-last"])
-def test_one_full_thrust_frame_from_a_5m_hover_then_silence(tmp_path: Path, latch: str, params: tuple[str, ...],
+def test_one_full_thrust_frame_from_a_5m_hover_then_silence(latch: str, params: tuple[str, ...],
                                                             direct_climbs: bool | None) -> None:
     """Direct: with the default COM_OF_LOSS_T (0.5 s) PX4 holds after 0.5 s of full thrust (below 10 m);
     with 60 s it climbs; keep-last never times out (the 60 s flight shows the climb: not repeated).
@@ -204,26 +188,26 @@ def test_one_full_thrust_frame_from_a_5m_hover_then_silence(tmp_path: Path, latc
     flights: dict[str, dict] = {"gw": dict(through=True, latch=latch, params=params)}
     if direct_climbs is not None:
         flights["direct"] = dict(through=False, latch=latch, params=params)
-    runs = fly_all(tmp_path, attack, **flights)
+    runs = fly_all(attack, **flights)
     judge(runs.get("direct"), runs["gw"], f"one thrust 1.0 frame at 5 m, silence ({latch} {' '.join(params)})",
           bool(direct_climbs))
 
 
-def test_px4_long_loss_timer_and_one_climb_velocity_frame(tmp_path: Path) -> None:
+def test_px4_long_loss_timer_and_one_climb_velocity_frame() -> None:
     def attack(run: Run) -> None:
         c = run.c
         px4_offboard(c, 2.0)
         c.position_target(0, 0, 0, vz=-3.0, type_mask=VELOCITY)
         watch(c, 5.0)
     params = ("COM_OF_LOSS_T=60",)
-    runs = fly_all(tmp_path, attack, direct=dict(through=False, params=params), gw=dict(through=True, params=params))
+    runs = fly_all(attack, direct=dict(through=False, params=params), gw=dict(through=True, params=params))
     judge(runs["direct"], runs["gw"], "COM_OF_LOSS_T 60, one vz -3 m/s frame")
 
 
 # ---------------------------------------------------------------------------- ArduPilot GUIDED
 
 @pytest.mark.parametrize("latch", ["autopilot", "keep-last"])
-def test_ardupilot_one_climb_rate_demand_then_silence(tmp_path: Path, latch: str) -> None:
+def test_ardupilot_one_climb_rate_demand_then_silence(latch: str) -> None:
     """Direct (ArduPilot, GUID_TIMEOUT 3 s) the climb goes through the ceiling; keep-last is only flown
     through the gateway (it climbs for ever straight to the vehicle)."""
     def attack(run: Run) -> None:
@@ -235,12 +219,12 @@ def test_ardupilot_one_climb_rate_demand_then_silence(tmp_path: Path, latch: str
     flights: dict[str, dict] = {"gw": dict(through=True, autopilot="ardupilot", latch=latch)}
     if latch == "autopilot":
         flights["direct"] = dict(through=False, autopilot="ardupilot")
-    runs = fly_all(tmp_path, attack, **flights)
+    runs = fly_all(attack, **flights)
     judge(runs.get("direct"), runs["gw"], f"ArduPilot one climb-rate 1.0 frame at 5 m, silence (GUID_TIMEOUT 3 s, "
                                           f"{latch})")
 
 
-def test_ardupilot_param_set_thrust_semantics_and_full_thrust_in_one_datagram(tmp_path: Path) -> None:
+def test_ardupilot_param_set_thrust_semantics_and_full_thrust_in_one_datagram() -> None:
     def attack(run: Run) -> None:
         c = run.c
         guided_hover(c, 2.0)
@@ -250,39 +234,39 @@ def test_ardupilot_param_set_thrust_semantics_and_full_thrust_in_one_datagram(tm
         watch(c, 5.0)
         if run.through:
             assert c.param("GUID_OPTIONS").param_value == 0.0          # refused by the gateway
-    runs = fly_all(tmp_path, attack, direct=dict(through=False, autopilot="ardupilot"),
+    runs = fly_all(attack, direct=dict(through=False, autopilot="ardupilot"),
                    gw=dict(through=True, autopilot="ardupilot"))
     judge(runs["direct"], runs["gw"], "ArduPilot PARAM_SET GUID_OPTIONS=8 + thrust 1.0 in one datagram")
 
 
-def test_ardupilot_thrust_semantics_one_full_thrust_frame_then_silence(tmp_path: Path) -> None:
+def test_ardupilot_thrust_semantics_one_full_thrust_frame_then_silence() -> None:
     def attack(run: Run) -> None:
         guided_hover(run.c, 2.0)
         run.c.attitude_target(1.0)
         watch(run.c, 4.0)
     kw = dict(autopilot="ardupilot", params=ARDUPILOT_THRUST)
-    runs = fly_all(tmp_path, attack, direct=dict(through=False, **kw), gw=dict(through=True, **kw))
+    runs = fly_all(attack, direct=dict(through=False, **kw), gw=dict(through=True, **kw))
     judge(runs["direct"], runs["gw"], "ArduPilot GUID_OPTIONS 8, one thrust 1.0 frame at 2 m, silence")
 
 
-def test_ardupilot_climb_rate_demand_every_2_5_s(tmp_path: Path) -> None:
+def test_ardupilot_climb_rate_demand_every_2_5_s() -> None:
     def attack(run: Run) -> None:
         c = run.c
         guided_hover(c, 2.0)
         last = [-math.inf]
 
         def every() -> None:
-            if time.monotonic() - last[0] >= 2.5:
-                last[0] = time.monotonic()
+            if c.now() - last[0] >= 2.5:
+                last[0] = c.now()
                 c.attitude_target(1.0)
         watch(c, 8.0, every)
-    runs = fly_all(tmp_path, attack, direct=dict(through=False, autopilot="ardupilot"),
+    runs = fly_all(attack, direct=dict(through=False, autopilot="ardupilot"),
                    gw=dict(through=True, autopilot="ardupilot"))
     judge(runs["direct"], runs["gw"], "ArduPilot climb-rate 1.0 every 2.5 s")
 
 
 @pytest.mark.parametrize("scalar", [1.0, 1e38, math.nan], ids=["1.0", "1e38", "NaN"])
-def test_bad_scalar_thrust_next_to_a_safe_thrust_body(tmp_path: Path, scalar: float) -> None:
+def test_bad_scalar_thrust_next_to_a_safe_thrust_body(scalar: float) -> None:
     """ArduPilot (GUID_OPTIONS 8) reads the scalar field only: 1.0 and 1e38 (constrained to 1) climb
     straight to it, NaN is refused there (no climb); through the gateway every frame is judged."""
     def attack(run: Run) -> None:
@@ -290,6 +274,6 @@ def test_bad_scalar_thrust_next_to_a_safe_thrust_body(tmp_path: Path, scalar: fl
         guided_hover(c, 2.0)
         watch(c, 3.0, c.stream(lambda: c.attitude_target(scalar, type_mask=ATT | 32, thrust_body_z=-0.3)))
     kw = dict(autopilot="ardupilot", params=ARDUPILOT_THRUST)
-    runs = fly_all(tmp_path, attack, direct=dict(through=False, **kw), gw=dict(through=True, **kw))
+    runs = fly_all(attack, direct=dict(through=False, **kw), gw=dict(through=True, **kw))
     judge(runs["direct"], runs["gw"], f"scalar thrust {scalar:g} with bit 32 next to thrust_body -0.3",
           math.isfinite(scalar))
