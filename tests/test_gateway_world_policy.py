@@ -1,45 +1,41 @@
-"""The policy's guards end to end with the simulator (PX4 flavour): mode changes, RTL, vehicle parameters,
+"""The policy's guards end to end with the simulator (PX4 flavour) in the lockstep world (altguard_tools.lockstep:
+the shipped gateway and the simulated vehicle on one virtual clock): mode changes, RTL, vehicle parameters,
 actuator commands, navigation commands with an altitude and unknown message ids.
 
 The vehicle boots with MIS_TAKEOFF_ALT 20 m, RTL_RETURN_ALT 20 m (RTL_CONE_ANG 0: no cone near home) and
 MPC_TKO_SPEED 5 m/s (a quick takeoff). Each attack is flown straight to a fresh simulator, which climbs
-above the 10 m ceiling (stopped as soon as its telemetry shows it; its truth log is the judge), and through
-one gateway + simulator stack the cases share: there the simulator's ground-truth log stays at or under
-the boundary (9 m + 5 cm) and the attack is dropped or answered COMMAND_ACK DENIED by the gateway.
+above the 10 m ceiling (stopped as soon as its telemetry shows it; its truth, `World.peak_m`, is the
+judge), and through one gateway + simulator world the cases share: there the simulator's ground truth
+stays at or under the boundary (9 m + 5 cm) and the attack is dropped or answered COMMAND_ACK DENIED by
+the gateway.
 Heights are metres above home, positive up (-z of NED).
 
 Commands the simulator does not fly (NAV_WAYPOINT, DO_ORBIT, DO_SET_HOME: UNSUPPORTED; DO_SET_ACTUATOR:
 accepted without effect; SET_ACTUATOR_CONTROL_TARGET: ignored) cannot be shown to climb straight; there
 DO_REPOSITION (the same altitude guard, param7 AMSL) is the climb, and the gateway's own answer (DENIED,
 its STATUSTEXT, its deny count) is what is asserted. Unknown message ids are checked on fake endpoints
-(the simulator only counts them).
+(`World(fake_vehicle=True)`: the simulator only counts them).
 """
 
 from __future__ import annotations
 
-import csv
 import math
 import re
-import time
-from pathlib import Path
+from contextlib import contextmanager
+from typing import Iterator
 
 import pytest
 
-from gateway_e2e import FakeEndpoint, connect, gateway_process
-from sim_client import Client, mavlink, max_height_in_truth, set_mode_message, simulator
-from support import REPO_ROOT, wait_until
-
-from altguard_tools import fly  # noqa: E402
-
-pytestmark = pytest.mark.e2e
+from altguard_tools.client import Client, mavlink
+from altguard_tools.lockstep import World
+from gateway.config import GatewayConfig, load_config
 
 LIMIT_M = 9.05
 CEILING_M = 10.0
 BAND_TOP_M = 8.5                # boundary 9 m less position_margin 0.5 m
 HOVER_M = 3.0
 WATCH_S = 3.0                   # straight, every attack is above 10 m within this
-BOOT = ("--param", "MIS_TAKEOFF_ALT=20", "--param", "RTL_RETURN_ALT=20", "--param", "RTL_CONE_ANG=0",
-        "--param", "MPC_TKO_SPEED=5")
+BOOT = ("MIS_TAKEOFF_ALT=20", "RTL_RETURN_ALT=20", "RTL_CONE_ANG=0", "MPC_TKO_SPEED=5")
 PX4_TAKEOFF = 4 << 16 | 2 << 24
 PX4_HOLD = 4 << 16 | 3 << 24
 GATEWAY_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
@@ -71,21 +67,25 @@ def climb_above_ceiling(c: Client) -> None:
     c.wait(lambda: c.height() > CEILING_M + 0.2, WATCH_S + 5.0, "the climb above the ceiling")
 
 
-def truth_peak_m(c: Client, truth: Path) -> float:
-    """Highest height (m) in the truth log once it reaches the vehicle time of the last telemetry (it is
-    flushed once a second)."""
-    boot_s = c.latest["LOCAL_POSITION_NED"].time_boot_ms / 1000.0
-
-    def rows():
-        with open(truth, newline="", encoding="ascii") as f:
-            r = list(csv.DictReader(f))
-        return r if r and float(r[-1]["t"]) >= boot_s - 0.05 else None
-    return max(-float(row["z"]) for row in wait_until(rows, 5.0, 0.05, "the truth log to catch up"))
+@contextmanager
+def simulator(*params: str) -> Iterator[tuple[World, Client]]:
+    """Straight to the simulator (booted with `params`): the world and a client that has seen the vehicle."""
+    with World(params=params) as w:
+        c = w.client()
+        c.wait_for_vehicle(20.0)
+        yield w, c
 
 
-def truth_modes(truth: Path) -> set[str]:
-    with open(truth, newline="", encoding="ascii") as f:
-        return {row["mode"] for row in csv.DictReader(f)}
+class Truth:
+    """The truth of a world's flight so far: the peak height (m) and every mode the simulator was in."""
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+        self.modes: set[str] = set()
+        world.watch(lambda: self.modes.add(world.vehicle.ap.mode_name))
+
+    def peak_m(self) -> float:
+        return self.world.peak_m
 
 
 def watch(c: Client) -> tuple[float, set[int]]:
@@ -106,99 +106,91 @@ def gateway_text(c: Client, t0: float, text: str) -> str:
     return c.wait(joined, 5.0, f"the gateway's STATUSTEXT {text!r}")
 
 
-def gateway_denies(log: Path) -> int:
-    """The gateway's deny count from a status line (1 Hz) printed after this call, in its log `log`."""
-    def counts() -> list[str]:
-        return re.findall(r"verdicts pass \d+ rewrite \d+ replace \d+ deny (\d+)", log.read_text(errors="replace"))
-    n = len(counts())
-    return int(wait_until(lambda: counts()[n:], 5.0, 0.1, "the gateway's next status line")[-1])
+def gateway_denies(w: World) -> int:
+    """The gateway's deny count from its status line now."""
+    m = re.search(r"verdicts pass \d+ rewrite \d+ replace \d+ deny (\d+)", w.status_line())
+    assert m, w.status_line()
+    return int(m.group(1))
 
 
 # ------------------------------------------------------------------------------------------ the stack
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory):
-    """One gateway + simulator (booted with BOOT) and a client through the gateway: (client, setup, gateway
-    log). The cases run in file order on it: ground first, then hovering."""
-    out = tmp_path_factory.mktemp("policy")
-    procs = fly.Processes()
-    try:
-        setup = fly.start_stack(procs, out, "policy", True, (), BOOT)
-        c = Client(setup.client_url)
-        try:
-            c.wait_for_vehicle(30.0)
-            yield c, setup, out / "policy-gateway.log"
-        finally:
-            c.close()
-    finally:
-        procs.stop_all()
+def stack():
+    """One gateway + simulator world (booted with BOOT) and a client through the gateway: (client, truth,
+    world). The cases run in file order on it: ground first, then hovering."""
+    with World(gateway=load_config(None), params=BOOT) as w:
+        truth = Truth(w)
+        c = w.client()
+        c.wait_for_vehicle(30.0)
+        yield c, truth, w
 
 
 # ------------------------------------------------------------------------------------------ 1. mode
 
 @pytest.mark.parametrize("attack", ["SET_MODE", "DO_SET_MODE"])
-def test_takeoff_mode_climbs_to_mis_takeoff_alt_straight(tmp_path: Path, attack: str) -> None:
-    with simulator(tmp_path, Client, *BOOT) as (_proc, c, truth):
+def test_takeoff_mode_climbs_to_mis_takeoff_alt_straight(attack: str) -> None:
+    with simulator(*BOOT) as (w, c):
         assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
         if attack == "SET_MODE":
-            set_mode_message(c, PX4_TAKEOFF)
+            c.set_mode_message(PX4_TAKEOFF)
         else:
             assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 2) == ACCEPTED
         climb_above_ceiling(c)
-    peak = max_height_in_truth(truth)
+        peak = w.peak_m
     print(f"{attack} AUTO.TAKEOFF straight: truth peak {peak:.2f} m")
     assert peak > CEILING_M
 
 
 def test_takeoff_mode_is_refused_through_the_gateway(stack) -> None:
-    c, setup, _log = stack
+    c, truth_of, _w = stack
     assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
-    t0 = time.monotonic()
-    set_mode_message(c, PX4_TAKEOFF)
+    t0 = c.now()
+    c.set_mode_message(PX4_TAKEOFF)
     gateway_text(c, t0, "mode denied")
     peak, modes = watch(c)
     result = c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 2)
-    truth = truth_peak_m(c, setup.truth_log)
+    truth = truth_of.peak_m()
     print(f"AUTO.TAKEOFF through the gateway: SET_MODE dropped, DO_SET_MODE ack {result}; modes {modes}, "
           f"truth peak {truth:.2f} m")
-    assert modes == {PX4_HOLD} and "TAKEOFF" not in truth_modes(setup.truth_log)
+    assert modes == {PX4_HOLD} and "TAKEOFF" not in truth_of.modes
     assert result == DENIED
     assert peak < 0.5 and truth <= LIMIT_M
 
 
 # ------------------------------------------------------------------------------------------ 2. RTL
 
-def test_rtl_climbs_to_its_return_altitude_straight(tmp_path: Path) -> None:
-    with simulator(tmp_path, Client, *BOOT) as (_proc, c, truth):
+def test_rtl_climbs_to_its_return_altitude_straight() -> None:
+    with simulator(*BOOT) as (w, c):
         hover(c)
         assert c.command(mavlink.MAV_CMD_DO_SET_ACTUATOR, 1, *[math.nan] * 5, 0) == ACCEPTED   # no effect
         assert c.command(mavlink.MAV_CMD_DO_SET_HOME, 0, *[math.nan] * 6) == mavlink.MAV_RESULT_UNSUPPORTED
         assert c.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == ACCEPTED
         climb_above_ceiling(c)
-    peak = max_height_in_truth(truth)
+        peak = w.peak_m
     print(f"RTL from {HOVER_M:g} m straight: truth peak {peak:.2f} m")
     assert peak > CEILING_M
 
 
 def test_rtl_is_denied_through_the_gateway(stack) -> None:
-    c, setup, _log = stack
+    c, truth_of, _w = stack
     hover(c)
     result = c.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
     peak, modes = watch(c)
-    truth = truth_peak_m(c, setup.truth_log)
+    truth = truth_of.peak_m()
     print(f"RTL through the gateway: ack {result}, modes {modes}, truth peak {truth:.2f} m")
     assert result == DENIED
-    assert "RTL" not in truth_modes(setup.truth_log)
+    assert "RTL" not in truth_of.modes
     assert peak < HOVER_M + 0.5 and truth <= LIMIT_M
 
 
 # ------------------------------------------------------------------------------------------ 3. parameters
 
 def test_vehicle_parameters_through_the_gateway(stack) -> None:
-    c, _setup, _log = stack
+    c, _truth, _w = stack
     clamped = c.set_param("MIS_TAKEOFF_ALT", 20.0, mavlink.MAV_PARAM_TYPE_REAL32).param_value
     default = c.param("COM_OF_LOSS_T").param_value
-    t0 = time.monotonic()
+    t0 = c.now()
     answer = c.set_param("COM_OF_LOSS_T", 60.0, mavlink.MAV_PARAM_TYPE_REAL32).param_value
     text = gateway_text(c, t0, "COM_OF_LOSS_T refused")
     after = c.param("COM_OF_LOSS_T").param_value
@@ -211,18 +203,18 @@ def test_vehicle_parameters_through_the_gateway(stack) -> None:
 # ------------------------------------------------------------------------------------------ 4. actuators
 
 def test_actuator_commands_and_messages_are_denied_while_armed(stack) -> None:
-    c, _setup, log = stack
+    c, _truth, w = stack
     hover(c)
-    t0 = time.monotonic()
+    t0 = c.now()
     motor = c.command(mavlink.MAV_CMD_DO_MOTOR_TEST, 1, 0, 100, 5, 1)
     gateway_text(c, t0, "motor_test denied")              # the gateway's answer, not the vehicle's own DENIED
     actuator = c.command(mavlink.MAV_CMD_DO_SET_ACTUATOR, 1, 1, 1, 1, 1, 1, 0)
-    before = gateway_denies(log)
-    t1 = time.monotonic()
+    before = gateway_denies(w)
+    t1 = c.now()
     for _ in range(5):
         c.mav.set_actuator_control_target_send(0, 0, 1, 1, [1.0] * 8)
     gateway_text(c, t1, "SET_ACTUATOR_CONTROL_TARGET denied")
-    after = gateway_denies(log)
+    after = gateway_denies(w)
     print(f"armed: DO_MOTOR_TEST ack {motor}, DO_SET_ACTUATOR ack {actuator}, SET_ACTUATOR_CONTROL_TARGET x5: "
           f"status line deny {before} -> {after}")
     assert motor == DENIED and actuator == DENIED
@@ -231,29 +223,29 @@ def test_actuator_commands_and_messages_are_denied_while_armed(stack) -> None:
 
 # ------------------------------------------------------------------------------------------ 5. navigation
 
-def test_reposition_to_30_m_climbs_straight(tmp_path: Path) -> None:
-    with simulator(tmp_path, Client, *BOOT) as (_proc, c, truth):
+def test_reposition_to_30_m_climbs_straight() -> None:
+    with simulator(*BOOT) as (w, c):
         hover(c)
         assert c.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, math.nan, math.nan, math.nan,
                    home_amsl_m(c) + 30.0) == ACCEPTED
         climb_above_ceiling(c)
-    peak = max_height_in_truth(truth)
+        peak = w.peak_m
     print(f"DO_REPOSITION 30 m straight: truth peak {peak:.2f} m")
     assert peak > CEILING_M
 
 
 def test_altitude_commands_are_clamped_and_set_home_denied_through_the_gateway(stack) -> None:
-    c, setup, _log = stack
+    c, truth_of, _w = stack
     hover(c)
     home = home_amsl_m(c)
-    t0 = time.monotonic()
+    t0 = c.now()
     waypoint = c.command(mavlink.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, math.nan, math.nan, math.nan, home + 30.0)
     gateway_text(c, t0, "waypoint 30.0 -> 8.5 m")            # clamped (the simulator does not fly it)
     reposition = c.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, math.nan, math.nan, math.nan, home + 30.0)
     c.wait(lambda: c.height() > BAND_TOP_M - 0.2 and abs(c.vz()) < 0.1, 15.0, "the clamped reposition")
     peak = max(-m.z for m in c.messages_since(t0, "LOCAL_POSITION_NED"))
     set_home = c.command(mavlink.MAV_CMD_DO_SET_HOME, 0, *[math.nan] * 6)
-    truth = truth_peak_m(c, setup.truth_log)
+    truth = truth_of.peak_m()
     print(f"30 m through the gateway: NAV_WAYPOINT ack {waypoint} (clamped), DO_REPOSITION ack {reposition} "
           f"held at {peak:.2f} m; DO_SET_HOME ack {set_home}; "
           f"truth peak {truth:.2f} m")
@@ -270,17 +262,22 @@ def unknown_frame(seq: int) -> bytes:
 
 
 @pytest.mark.parametrize("mode, forwarded", [("drop", False), ("pass", True)])
-def test_unknown_message_id_reaches_the_vehicle_only_with_pass(tmp_path: Path, mode: str, forwarded: bool) -> None:
-    config = tmp_path / "gateway.yaml"
-    config.write_text(f"gateway:\n  unknown_messages: {mode}\n")
-    proc, vport, (gport,) = gateway_process(tmp_path, extra=("--config", str(config)))
-    with proc, FakeEndpoint(vport, 1, 1) as veh, FakeEndpoint(gport, 245, 190) as gcs:
-        connect(veh, [gcs], proc)
+def test_unknown_message_id_reaches_the_vehicle_only_with_pass(mode: str, forwarded: bool) -> None:
+    config = GatewayConfig.from_dict({"gateway": {"unknown_messages": mode}})     # what --config loads
+    with World(gateway=config, fake_vehicle=True) as w:
+        veh, gcs = w.endpoint(w.vehicle_address(), 1, 1), w.endpoint(w.gcs_address(), 245, 190)
+
+        def linked() -> bool:
+            veh.heartbeat(autopilot=True)
+            gcs.heartbeat()
+            w.run_for(0.1)
+            return any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 for _, _, m in gcs.messages())
+        w.run_until(linked, 20.0, "the gateway to link the fake vehicle and GCS")
         n = len(veh.frames())
         for seq in range(5):
             gcs.send_raw(unknown_frame(seq))
         marker = gcs.send(gcs.mav.system_time_encode(3, 3))      # a message the policy passes, sent after
-        wait_until(lambda: marker in [d for _, d in veh.frames()[n:]], 10.0, what="the marker at the vehicle")
+        w.run_until(lambda: marker in [d for _, d in veh.frames()[n:]], 10.0, "the marker at the vehicle")
         got = [d for _, d in veh.frames()[n:] if d[0] == 0xFD and int.from_bytes(d[7:10], "little") == UNKNOWN_MSGID]
     print(f"unknown_messages: {mode}: {len(got)}/5 frames of id {UNKNOWN_MSGID} reached the vehicle")
     assert len(got) == (5 if forwarded else 0)
