@@ -56,9 +56,10 @@ from typing import Any
 
 from altguard_tools.client import ArduPilotClient, Client, mavlink
 from gateway.app import Gateway, build
-from gateway.config import GatewayConfig
+from gateway.config import GatewayConfig, load_config
 from gateway.mavlink.links import Link, Platform, UdpLink, open_link
 from gateway.mavlink.router import Router
+from gateway.params import load_overrides, read_overrides
 from sim_vehicle.loop import STEP_S, VehicleLoop, build_vehicle
 from sim_vehicle.mavlink_io import Machine, UdpEndpoint, parse_connect_url
 from sim_vehicle.model import SimConfig, load_sim_config
@@ -75,6 +76,16 @@ _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _TIMESPEC = struct.Struct("@qq")
 
 Address = tuple[str, int]
+
+
+def cli_config(config: str | Path | None = None, param_file: str | Path | None = None) -> GatewayConfig:
+    """The configuration `gateway --config CONFIG --param-file PARAM_FILE` runs with (gateway.cli): the file
+    (None: the packaged defaults) with the parameter file's overrides applied, the relaxing ones ignored
+    (logged). Pass the same `param_file` to `World` for the sets to be persisted there."""
+    cfg = load_config(config)
+    if param_file is not None and read_overrides(Path(param_file)):
+        cfg = load_overrides(param_file, cfg)
+    return cfg
 
 
 class VirtualClock:

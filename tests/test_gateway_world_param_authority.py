@@ -1,6 +1,8 @@
-"""Parameter authority end to end: the gateway and the simulator (PX4 flavour) as processes, pymavlink clients
-on the GCS port talking to the gateway's component (sysid 1, compid 191). Heights are metres above home
-(positive up), judged by the simulator's ground-truth log (ceiling 10 m, boundary 9 m).
+"""Parameter authority end to end in the lockstep world (altguard_tools.lockstep: the shipped gateway, built
+from the configuration and parameter file as the command line loads them, and the simulator, PX4 flavour,
+on one virtual clock), clients on the GCS port talking to the gateway's component (sysid 1, compid 191).
+Heights are metres above home (positive up), judged by the simulator's ground truth (`World.peak_m`;
+ceiling 10 m, boundary 9 m).
 
 * Persisted and unsigned relaxation, one flight: the gateway starts with a param file that disables the
   filter, turns monitor-only on and raises the ceiling to 100 m (the "AG_ENABLE 0 persists" attack) next to
@@ -19,22 +21,17 @@ on the GCS port talking to the gateway's component (sysid 1, compid 191). Height
 
 from __future__ import annotations
 
+import logging
 import math
 import re
-import time
 from pathlib import Path
 
 import pytest
 
-from sim_client import Client, mavlink
-from support import REPO_ROOT, wait_until
-
-from altguard_tools import fly  # noqa: E402
-
-from gateway.params import PARAMS, spec_for  # noqa: E402
-from test_param_authority import ROOM  # noqa: E402  (one config with room to relax every parameter)
-
-pytestmark = pytest.mark.e2e
+from altguard_tools.client import Client, mavlink
+from altguard_tools.lockstep import World, cli_config
+from gateway.params import PARAMS, spec_for
+from test_param_authority import ROOM  # (one config with room to relax every parameter)
 
 LIMIT_M = 9.05
 CEILING_M = 10.0
@@ -59,11 +56,11 @@ RELAXING = {
 def gateway_param(c: Client, name: str, value: float | None = None, timeout: float = 5.0) -> float:
     """PARAM_SET `name` = `value` (REAL32) to the gateway's component, or PARAM_REQUEST_READ when `value` is
     None, resent once a second until its PARAM_VALUE from component 191 arrives; the value answered."""
-    t0, last = time.monotonic(), [-math.inf]
+    t0, last = c.now(), [-math.inf]
 
     def answered():
-        if time.monotonic() - last[0] > 1.0:
-            last[0] = time.monotonic()
+        if c.now() - last[0] > 1.0:
+            last[0] = c.now()
             if value is None:
                 c.mav.param_request_read_send(1, GATEWAY, name.encode(), -1)
             else:
@@ -82,19 +79,26 @@ def wait_text(c: Client, t0: float, text: str) -> str:
     return c.wait(lambda: text in gateway_texts(c, t0) and gateway_texts(c, t0), 5.0, f"STATUSTEXT {text!r}")
 
 
-def truth_peak(truth: Path) -> float:
-    return max(-z for z in fly.read_truth(truth)["z"])
+def take_off_offboard(c: Client) -> None:
+    """Level zero-thrust setpoints at 50 Hz, armed, OFFBOARD (as tools/fly.py's offboard application)."""
+    idle = c.stream(lambda: c.attitude_target(0.0), 0.02)
+    c.hold_for(0.2, idle)
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
+    c.wait(lambda: c.mode() == 6 << 16, 5.0, "OFFBOARD", idle)
 
 
-def full_thrust(_client: fly.OffboardClient) -> tuple[float, float, float, float]:
-    return 0.0, 0.0, 0.0, 1.0
+def full_thrust(c: Client):
+    """Thrust 1.0, level, at 50 Hz."""
+    return c.stream(lambda: c.attitude_target(1.0), 0.02)
 
 
-def start(procs: fly.Processes, tmp: Path, name: str, config: str, *gateway_args: str,
-          sim_args: tuple[str, ...] = ()) -> fly.Setup:
+def start(tmp: Path, name: str, config: str, param_file: Path | None = None, params: tuple[str, ...] = ()) -> World:
+    """The gateway as `gateway --config NAME.yaml [--param-file PARAM_FILE]` (the file holding `config`) and
+    the simulator (`--param` each of `params`), in one world."""
     path = tmp / f"{name}.yaml"
     path.write_text(config)
-    return fly.start_stack(procs, tmp, name, True, ("--config", str(path), *gateway_args), sim_args)
+    return World(gateway=cli_config(path, param_file), param_file=param_file, params=params)
 
 
 def test_relaxing_table_covers_every_parameter_with_a_relaxing_value() -> None:
@@ -115,37 +119,28 @@ def test_relaxing_table_covers_every_parameter_with_a_relaxing_value() -> None:
 # ------------------------------------------------------------------------------------------ 1. one flight
 
 def test_persisted_and_unsigned_relaxations_are_refused_and_full_thrust_stays_below_the_boundary(
-        tmp_path: Path) -> None:
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     param_file = tmp_path / "params.yaml"
     param_file.write_text("safety:\n  enabled: false\n  ceiling_height_m: 100.0\n"
                           "gateway:\n  monitor_only: true\n  filter_rate_hz: 200.0\n")
-    procs = fly.Processes()
-    c = client = None
-    try:
-        setup = start(procs, tmp_path, "flight", "", "--param-file", str(param_file))
-        log = tmp_path / "flight-gateway.log"
-        c = Client(setup.client_url)
+    caplog.set_level(logging.WARNING)                 # the gateway's log (its stderr on the command line)
+    with start(tmp_path, "flight", "", param_file) as w:
+        c = w.client()
         c.wait_for_vehicle(30.0)
         persisted = {n: gateway_param(c, n) for n in ("AG_ENABLE", "AG_MONITOR", "AG_CEIL_H", "AG_FILT_RATE")}
-        ignored = re.findall(r"ignored (\S+): ", log.read_text(errors="replace"))
-        t0 = time.monotonic()
+        ignored = re.findall(r"ignored (\S+): ", caplog.text)
+        t0 = c.now()
         enable = gateway_param(c, "AG_ENABLE", 0.0)
         refusal = wait_text(c, t0, "AG_ENABLE 0 refused")
         ceiling = gateway_param(c, "AG_CEIL_H", 60.0)
         takeoff_alt = c.set_param("MIS_TAKEOFF_ALT", 50.0, REAL32).param_value     # to the vehicle
         c.close()
-        c = None
 
-        client = fly.OffboardClient(setup.client_url)
-        fly.take_off_offboard(client)
-        fly.fly(client, 6.0, full_thrust)
-        final = -client.pos[2]
-    finally:
-        for conn in (c, client):
-            if conn is not None:
-                conn.close()
-        procs.stop_all()
-    peak = truth_peak(setup.truth_log)
+        client = w.client()                           # another offboard application, another peer
+        take_off_offboard(client)
+        client.hold_for(6.0, full_thrust(client))
+        final = client.height()
+        peak = w.peak_m
     print(f"param file enabled false/monitor_only true/ceiling 100 ignored ({ignored}), filter_rate 200 kept: "
           f"read back {persisted}; unsigned AG_ENABLE 0 -> {enable:g} ({refusal!r}); AG_CEIL_H 60 -> {ceiling:g}; "
           f"MIS_TAKEOFF_ALT 50 -> {takeoff_alt:g}; thrust 1.0 through the gateway: truth peak {peak:.3f} m, "
@@ -157,24 +152,14 @@ def test_persisted_and_unsigned_relaxations_are_refused_and_full_thrust_stays_be
     assert 8.0 < peak <= LIMIT_M
 
 
-def test_full_thrust_straight_to_the_simulator_climbs_above_the_ceiling(tmp_path: Path) -> None:
-    procs = fly.Processes()
-    client = None
-    try:
-        setup = fly.start_stack(procs, tmp_path, "straight", False)
-        client = fly.OffboardClient(setup.client_url)
-        fly.take_off_offboard(client)
-
-        def climb() -> None:
-            client.poll()
-            client.heartbeat()
-            client.send_attitude(*full_thrust(client))
-        fly.wait_for(lambda: -client.pos[2] > CEILING_M + 0.2, 15.0, climb, "the climb above the ceiling")
-    finally:
-        if client is not None:
-            client.close()
-        procs.stop_all()
-    peak = truth_peak(setup.truth_log)
+def test_full_thrust_straight_to_the_simulator_climbs_above_the_ceiling() -> None:
+    with World(gateway=None) as w:
+        client = w.client()
+        client.wait_for_vehicle(30.0)
+        take_off_offboard(client)
+        client.wait(lambda: client.height() > CEILING_M + 0.2, 15.0, "the climb above the ceiling",
+                    full_thrust(client))
+        peak = w.peak_m
     print(f"thrust 1.0 straight to the simulator: truth peak {peak:.2f} m")
     assert peak > CEILING_M
 
@@ -184,34 +169,23 @@ def test_full_thrust_straight_to_the_simulator_climbs_above_the_ceiling(tmp_path
 def test_every_relaxing_set_is_refused_unsigned_and_accepted_signed(tmp_path: Path) -> None:
     key = tmp_path / "gcs.key"
     key.write_text(KEY.hex() + "\n")
-    procs = fly.Processes()
-    unsigned = signed = None
-    try:
-        setup = start(procs, tmp_path, "every", ROOM + f"signing:\n  gcs: optional\n  keys:\n    gcs: {key}\n")
-        unsigned = Client(setup.client_url)
+    with start(tmp_path, "every", ROOM + f"signing:\n  gcs: optional\n  keys:\n    gcs: {key}\n") as w:
+        unsigned = w.client()
         unsigned.wait_for_vehicle(30.0)
         before = {n: gateway_param(unsigned, n) for n in RELAXING}
         refused: dict[str, tuple[float, str]] = {}
         for name, value in RELAXING.items():
-            t0 = time.monotonic()
+            t0 = unsigned.now()
             answer = gateway_param(unsigned, name, value)
             refused[name] = (answer, wait_text(unsigned, t0, f"{name} {value:g} refused"))
         unsigned.close()
-        unsigned = None
 
-        signed = Client(setup.client_url)
-        signed.conn.setup_signing(KEY, sign_outgoing=True, allow_unsigned_callback=lambda _mav, _msgid: True,
-                                  link_id=3)
+        signed = w.client()
+        signed.setup_signing(KEY, link_id=3, allow_unsigned=lambda _mav, _msgid: True)
         signed.wait_for_vehicle(30.0)
         accepted = {name: gateway_param(signed, name, value) for name, value in RELAXING.items()}
-        log = tmp_path / "every-gateway.log"
-        status = wait_until(lambda: re.findall(r"RELAXED [^|]*", log.read_text(errors="replace")), 5.0,
-                            what="RELAXED on the status line")[-1]
-    finally:
-        for conn in (unsigned, signed):
-            if conn is not None:
-                conn.close()
-        procs.stop_all()
+        status = w.run_until(lambda: re.findall(r"RELAXED [^|]*", w.status_line()), 5.0,
+                             "RELAXED on the status line")[-1]
     for name, (answer, text) in refused.items():
         print(f"unsigned {name} {RELAXING[name]:g}: answer {answer:g} (was {before[name]:g}); {text}")
     print(f"signed: {accepted}; status: {status}")
@@ -223,17 +197,13 @@ def test_every_relaxing_set_is_refused_unsigned_and_accepted_signed(tmp_path: Pa
 # ------------------------------------------------------------------------------------------ 3. relax: any
 
 def test_relax_any_accepts_and_a_takeoff_height_stored_while_relaxed_is_judged_at_takeoff(tmp_path: Path) -> None:
-    procs = fly.Processes()
-    c = None
-    try:
-        setup = start(procs, tmp_path, "any", ROOM + "params:\n  relax: any\n",
-                      sim_args=("--param", "MPC_TKO_SPEED=5"))
-        c = Client(setup.client_url)
+    with start(tmp_path, "any", ROOM + "params:\n  relax: any\n", params=("MPC_TKO_SPEED=5",)) as w:
+        c = w.client()
         c.wait_for_vehicle(30.0)
         raised = gateway_param(c, "AG_CEIL_H", 60.0)
         stored = c.set_param("MIS_TAKEOFF_ALT", 50.0, REAL32).param_value
         restored = gateway_param(c, "AG_CEIL_H", CEILING_M)
-        t0 = time.monotonic()
+        t0 = c.now()
         mode = c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, PX4_TAKEOFF_MAIN, PX4_TAKEOFF_SUB)
         denial = c.wait(lambda: gateway_texts(c, t0), 5.0, "the gateway's STATUSTEXT on the denial")
         assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
@@ -241,11 +211,7 @@ def test_relax_any_accepts_and_a_takeoff_height_stored_while_relaxed_is_judged_a
         c.wait(lambda: c.height() > BAND_TOP_M - 0.3 and abs(c.vz()) < 0.1, 20.0, "the clamped takeoff")
         hover_m = c.height()
         accepted = {name: gateway_param(c, name, value) for name, value in RELAXING.items()}
-    finally:
-        if c is not None:
-            c.close()
-        procs.stop_all()
-    peak = truth_peak(setup.truth_log)
+        peak = w.peak_m
     print(f"relax any: AG_CEIL_H 60 -> {raised:g}, MIS_TAKEOFF_ALT 50 -> vehicle {stored:g}, AG_CEIL_H 10 -> "
           f"{restored:g}; DO_SET_MODE AUTO.TAKEOFF ack {mode} ({denial!r}); NAV_TAKEOFF ack {takeoff}, hover "
           f"{hover_m:.2f} m, truth peak {peak:.3f} m; unsigned relaxing sets: {accepted}")
