@@ -44,6 +44,7 @@ clock: a signed world is not bytewise deterministic).
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 import random
 import socket
@@ -202,7 +203,7 @@ class Network:
         self._bound: dict[Address, VirtualSocket] = {}
         self._lines: dict[Address, DelayLine] = {}
         self._direct: list[tuple[VirtualSocket, Address, bytes]] = []
-        self._next_port = iter(EPHEMERAL_PORTS)
+        self._next_port = itertools.cycle(EPHEMERAL_PORTS)   # reused once free, as the kernel does
         self.platform = Platform(self.socket, clock.monotonic, clock.wall, lambda: True)
         self.machine = Machine(socket=self.socket, monotonic=clock.monotonic, wall=clock.wall, cpu=lambda: 0.0)
         self.delivered = 0
@@ -213,6 +214,8 @@ class Network:
 
     def bind(self, sock: VirtualSocket, address: Address) -> None:
         if address[1] == 0:
+            if sum(1 for a in self._bound if a[0] == address[0]) >= len(EPHEMERAL_PORTS):
+                raise OSError(98, "no free ephemeral port")
             address = (address[0], next(p for p in self._next_port if (address[0], p) not in self._bound))
         if address in self._bound:
             raise OSError(98, "Address already in use")
@@ -300,14 +303,15 @@ class VirtualTransport:
 
 class RawEndpoint:
     """A hand-driven MAVLink endpoint on a world's network (a fake vehicle or GCS, an attacker, a flood):
-    frames packed with its ids (`mav`: sysid, compid) go to `peer`; every datagram it receives is kept with
-    its arrival time (virtual monotonic s), read on demand (`frames`, `messages`), never dropped."""
+    frames packed with its ids (`mav`: sysid, compid; `mav.*_send` sends too) go to `peer`; every datagram it
+    receives is kept with its arrival time (virtual monotonic s), read on demand (`frames`, `messages`),
+    never dropped."""
 
     def __init__(self, world: "World", peer: Address, sysid: int, compid: int) -> None:
         self.world = world
         self.sock = world.raw_socket()
         self.peer = peer
-        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=compid)
         self.received: list[tuple[float, bytes]] = []
         self._decoded: list[tuple[float, bytes, Any]] = []
         self._parser = mavlink.MAVLink(None)
@@ -331,6 +335,8 @@ class RawEndpoint:
 
     def send_raw(self, data: bytes) -> None:
         self.sock.sendto(data, self.peer)
+
+    write = send_raw                                  # the file pymavlink's `mav.*_send` writes to
 
     def heartbeat(self, autopilot: bool = False, custom_mode: int = 6 << 16, armed: bool = True) -> bytes:
         """A GCS HEARTBEAT, or (`autopilot`) a PX4 quadrotor's, armed (or not) in `custom_mode` (OFFBOARD)."""
