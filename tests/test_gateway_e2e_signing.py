@@ -1,15 +1,16 @@
-"""MAVLink 2 signing end to end: `sim-vehicle --signing-key` (signs its frames, refuses unsigned and badly signed
-ones, as ArduPilot does), the gateway, and signing clients (pymavlink `setup_signing`, MAVProxy's `signing`
-module with a passphrase). Heights come from the simulator's ground truth (ceiling 10 m, boundary 9 m).
+"""MAVLink 2 signing on the wire: real `sim-vehicle --signing-key` (signs its frames, refuses unsigned and badly
+signed ones, as ArduPilot does) and `gateway` processes over loopback UDP, and signing clients (pymavlink
+`setup_signing`, MAVProxy's `signing` module with a passphrase). Heights come from the simulator's ground
+truth (ceiling 10 m, boundary 9 m). Two flights, what only processes show (the processes' wall clocks in the
+signing timestamps, real sockets, the key and passphrase files read by the command line); the same logic,
+the straight-to-the-simulator leg and the flight without the vehicle key are tested in the lockstep world:
+tests/test_gateway_world_signing.py.
 
 * With the vehicle key and `signing.gcs: required`: thrust 0.9 from a signing client (one that refuses
   unsigned frames: the gateway signs its own for it) is rewritten by the filter, signed with the vehicle key
-  and obeyed (peak <= 9.05 m, held near the boundary, nothing refused by
-  the vehicle); the same attack straight to the signing simulator climbs above 10 m. Then unsigned thrust
+  and obeyed (peak <= 9.05 m, held near the boundary, nothing refused by the vehicle). Then unsigned thrust
   1.0 frames and replays of the client's own captured frames are all dropped by the gateway (its counters)
   and none reaches the vehicle (the simulator refused nothing).
-* Without the vehicle key: the gateway says a key is needed and drops the setpoints it would have to keep
-  judging; the vehicle never gets one (its accepted-setpoint count stays 0) and never climbs.
 * MAVProxy: unsigned, its arm command is dropped by the gateway (`required_for_control`; counted, and said on
   stderr and in a STATUSTEXT, which MAVProxy shows only from the component it targets); after
   `signing key PASSPHRASE` the same command is accepted by the vehicle.
@@ -141,59 +142,6 @@ def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path:
         for c in (client, attacker):
             if c is not None:
                 c.close()
-        procs.stop_all()
-
-    direct = fly.Processes()
-    client = None
-    try:
-        setup = fly.start_stack(direct, tmp_path, "signed-direct", False, (), ("--signing-key", str(key_file)))
-        client = signing_client(setup.client_url)
-        fly.take_off_offboard(client)
-        fly.fly(client, 2.5, full_thrust)
-        peak = peak_height(setup.truth_log)
-    finally:
-        if client is not None:
-            client.close()
-        direct.stop_all()
-    print(f"signed thrust 0.9 straight to the signing vehicle: peak {peak:.3f} m")
-    assert peak > 10.0
-
-
-def test_without_the_vehicle_key_setpoints_are_dropped_and_a_key_is_asked_for(tmp_path: Path) -> None:
-    key_file, _ = write_keys(tmp_path)
-    procs = fly.Processes()
-    client = None
-    try:
-        setup = fly.start_stack(procs, tmp_path, "nokey", True, (), ("--signing-key", str(key_file)))
-        client = signing_client(setup.client_url)         # the client has the key, the gateway does not
-        fly.wait_for(lambda: client.telemetry_t > 0 and client.custom_main_mode >= 0, 30.0,
-                     lambda: (client.poll(), client.heartbeat()), "vehicle telemetry")
-        retry = [0.0]
-
-        def attack() -> None:
-            client.poll()
-            client.heartbeat()
-            client.send_attitude(0.0, 0.0, 0.0, 0.9)
-            if time.monotonic() - retry[0] > 1.0:
-                retry[0] = time.monotonic()
-                client.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-                client.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1.0, float(fly.PX4_OFFBOARD))
-        fly.wait_for(lambda: "SET_ATTITUDE_TARGET dropped: signing key needed" in texts(client) and client.armed
-                     and "vehicle signs MAVLink: signing key needed" in texts(client),   # said every 10 s
-                     25.0, attack, "the gateway's refusal and notice, and the vehicle armed")
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 3.0:                # keep attacking: thrust 0.9, OFFBOARD requests
-            attack()
-            time.sleep(0.02)
-        assert client.custom_main_mode != fly.PX4_OFFBOARD
-        assert sim_count(tmp_path / "nokey-sim.log", "sp_ok") == 0      # no setpoint reached the vehicle
-        refused = last(tmp_path / "nokey-gateway.log", r"vehicle sig SIGNS no key signed 0 refused (\d+)")
-        assert refused is not None and int(refused.group(1)) > 100
-        assert "signing: vehicle signs MAVLink: signing key needed" in (tmp_path / "nokey-gateway.log").read_text()
-        assert peak_height(setup.truth_log) < 0.5
-    finally:
-        if client is not None:
-            client.close()
         procs.stop_all()
 
 

@@ -145,6 +145,7 @@ def stack():
     OFFBOARD: (world, client)."""
     with World(gateway=load_config(None)) as w:
         client = w.client()
+        client.autopilot_heartbeats_only = True       # mode and arming from the autopilot, not the gateway
         take_off_offboard(client)
         yield w, client
 
