@@ -13,7 +13,8 @@ the shipped gateway and the simulated vehicle, PX4 flavour, on one virtual clock
 * Churn: 10,000 one-datagram peers on the GCS port (and 10,000 on the vehicle port), then a normal flight
   (a fake armed OFFBOARD PX4 at 5 m, telemetry at 100 Hz, guarded setpoints at 100 Hz): the one-way latency
   (virtual: what the gateway's turns and backlogs add) p99 both ways is back under 2 ms within 5 s, every
-  setpoint is delivered, and the memory the gateway's code holds stays flat.
+  setpoint is delivered, and the memory the gateway's code holds stays flat (tracemalloc: what its code
+  allocated during the flood and still holds after it, instead of the process's RSS).
 
 Re-acquisition of a restarted simulator (a new process) stays on real processes:
 tests/test_gateway_e2e_authority.py. Heights are metres above home, positive up (-z of NED).
@@ -351,16 +352,17 @@ def test_churn_of_10000_peers_then_a_normal_flight() -> None:
         connect(w, veh, [gcs])
         flight = NormalFlight(w, veh, gcs)
         flight.run_for(3.0)
-        tracemalloc.start()
+        tracemalloc.start()                           # what the flood leaves allocated by the gateway's code
         try:
             mem0 = gateway_memory(tracemalloc.take_snapshot())
             t_flood = w.clock.now
             took = flood(w, flight, 10_000)
             t_end = w.clock.now
-            flight.run_for(6.2)
+            flight.run_for(0.2)
             mem1 = gateway_memory(tracemalloc.take_snapshot())
         finally:
             tracemalloc.stop()
+        flight.run_for(6.0)
         up, down = flight.latencies()
         stopped = w.status_line()
     counts = re.search(r"foreign (\d+), claims \d+, rate-limited (\d+), gcs peers (\d+) \(expired \d+, evicted (\d+)\)",
