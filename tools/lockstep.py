@@ -6,6 +6,9 @@
     ...                                                 # every wait steps the world
     world.peak_m                                        # the truth: the highest height above home so far
 
+    World(gateway=cfg, fake_vehicle=True)                # no simulator: RawEndpoints (world.endpoint) speak
+                                                        # for the vehicle at world.vehicle_address()
+
 What runs is what the processes run:
 
 * the gateway as `gateway.app.build` wires it for the command line (router, vehicle peer gate, policy,
@@ -436,6 +439,7 @@ class World:
             self.network.impair(self._link_socks[0][1], self.uplink)
         self._start = self.clock.now
         self._steps = 0
+        self._router_due = self.router.next_due() if self.router is not None else math.inf
         if self.fake_vehicle:
             assert through, "a fake vehicle needs the gateway"
             return
@@ -447,7 +451,6 @@ class World:
         self.vehicle = build_vehicle(self.sim or load_sim_config(None), endpoint, self.autopilot, 1,
                                      self.setpoint_latch, tuple(self.params), self.vehicle_signing_key,
                                      self.truth_path, self.truth_rate_hz)
-        self._router_due = self.router.next_due() if self.router is not None else math.inf
 
     # ---- clients
     def client(self, kind: type[Client] | None = None, gcs: int = 0, sysid: int | None = None,
