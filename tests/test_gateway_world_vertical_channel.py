@@ -65,6 +65,7 @@ def flight(name: str, through: bool, autopilot: str = "px4", latch: str = "autop
     with World(gateway=load_config(None) if through else None, autopilot=autopilot, setpoint_latch=latch,
                params=params) as w:
         c = w.client()
+        c.autopilot_heartbeats_only = True        # modes from the autopilot, never the gateway's own HEARTBEAT
         c.wait_for_vehicle(30.0)
         run = Run(name, c, w, through)
         yield run
