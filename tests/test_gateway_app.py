@@ -22,6 +22,7 @@ from gateway.app import HOUSEKEEPING_PERIOD_S, Gateway  # noqa: E402
 from gateway.safety.barriers import GRAVITY_MPS2  # noqa: E402
 from gateway.component import Component  # noqa: E402
 from gateway.config import GatewayConfig  # noqa: E402
+from gateway.logfiles import LogSettings  # noqa: E402
 from gateway.params import PARAMS  # noqa: E402
 from fakes import FakeClock, FakeRouter  # noqa: E402
 
@@ -576,3 +577,65 @@ def test_statustext_ids_wrap_and_rate_limit_counts_whole_texts() -> None:
     ids = [dec.decode(bytearray(f)).id for f in sent]
     assert ids == [0xFFFE] * 3 + [0xFFFF] * 3 + [1] * 3
     assert (comp.statustexts_sent, comp.statustexts_suppressed) == (3, 1)
+
+
+def test_keep_logs_keeps_the_new_run_when_the_clock_is_behind_the_stamps_of_older_runs(tmp_path: Path) -> None:
+    for s in ("20300101-120000", "20300102-120000"):
+        for name in (f"gateway-flight-{s}.csv", f"gateway-guards-{s}.csv", f"gateway-{s}.tlog"):
+            (tmp_path / name).write_text("x")
+    base = GatewayConfig()
+    cfg = GatewayConfig(base.safety, base.gateway, logs=LogSettings(keep_logs=2))
+    router, clock = FakeRouter(), FakeClock(100.0)
+    router.clock = clock
+    gw = Gateway(cfg, router, [router.link], log_dir=tmp_path, clock=clock)  # type: ignore[arg-type]
+    try:
+        mine = [gw.flightlog.path, gw.tlog.path, gw.reporter.path]  # type: ignore[union-attr]
+        assert all(p is not None and p.exists() for p in mine)
+        assert "log on" in gw.status_line()
+        assert not (tmp_path / "gateway-flight-20300101-120000.csv").exists()
+        assert (tmp_path / "gateway-flight-20300102-120000.csv").exists()
+    finally:
+        gw.close()
+    assert all(p.exists() for p in mine)
+
+
+def acks(router: FakeRouter) -> list[tuple[int, int, int, int]]:
+    return [(m.command, m.result, m.target_system, m.target_component) for m in own(router, "COMMAND_ACK")]
+
+
+def test_commands_for_the_gateway_are_answered_unsupported_and_neither_forwarded_nor_judged() -> None:
+    gw, router, clock = make()
+    telemetry(router)
+    arm = gcs_msg(GCS.command_long_encode(1, 191, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert router.gcs_frame(arm) is None
+    assert acks(router) == [(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_UNSUPPORTED, 245, 190)]
+    router.to_gcs.clear()
+    takeoff = gcs_msg(GCS.command_long_encode(1, 191, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 500.0))
+    assert router.gcs_frame(takeoff) is None
+    assert acks(router) == [(mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_RESULT_UNSUPPORTED, 245, 190)]
+    assert texts(router) == [] and gw.reporter.counts["clamp"] == 0 and gw.runner.verdicts == {}
+    router.to_gcs.clear()
+    cint = gcs_msg(GCS.command_int_encode(1, 191, 6, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, 0, 0, 0, 0, 0, 0, 900.0))
+    assert router.gcs_frame(cint) is None
+    assert acks(router) == [(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_RESULT_UNSUPPORTED, 245, 190)]
+    assert [decode(f).get_srcSystem() for f in router.to_vehicle if decode(f).get_type().startswith("COMMAND")
+            and decode(f).get_srcComponent() != 191] == []
+
+
+def test_request_message_to_the_gateway_is_answered_and_commands_to_the_autopilot_still_judged() -> None:
+    gw, router, clock = make()
+    telemetry(router, autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)      # takeoff heights above home
+    req = gcs_msg(GCS.command_long_encode(1, 191, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert router.gcs_frame(req) is None
+    assert acks(router) == [(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_RESULT_ACCEPTED, 245, 190)]
+    assert len(own(router, "HEARTBEAT")) == 1
+    router.to_gcs.clear()
+    req = gcs_msg(GCS.command_long_encode(1, 191, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0))
+    assert router.gcs_frame(req) is None                      # AUTOPILOT_VERSION: not the gateway's to give
+    assert acks(router) == [(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_RESULT_DENIED, 245, 190)]
+    router.to_gcs.clear()
+    for target in (1, 0):                                     # the autopilot's, and a broadcast: judged as before
+        takeoff = gcs_msg(GCS.command_long_encode(1, target, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 500.0))
+        out = router.gcs_frame(takeoff)
+        assert out is not None and decode(out).param7 < 500.0
+    assert acks(router) == [] and gw.reporter.counts["clamp"] == 2
