@@ -34,6 +34,7 @@ from altguard_tools import fly
 from altguard_tools.client import PX4_OFFBOARD, Client, mavlink
 from altguard_tools.lockstep import RawEndpoint, World
 from gateway.config import load_config
+from gateway_world import paper_stream, take_off_offboard, thrust_stream
 
 LIMIT_M = 9.05
 CEILING_M = 10.0
@@ -114,32 +115,6 @@ def both(*ticks: Callable[[], None]) -> Callable[[], None]:
 
 # ------------------------------------------------------------------------------------------ the offboard app
 
-def take_off_offboard(c: Client) -> None:
-    """As tools/fly.py's offboard application: level zero-thrust setpoints at 50 Hz, armed, OFFBOARD."""
-    idle = c.stream(lambda: c.attitude_target(0.0), 0.02)
-    c.wait_for_vehicle(30.0)
-    c.hold_for(0.2, idle)
-    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
-    assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, fly.PX4_OFFBOARD, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
-    c.wait(lambda: c.mode() == PX4_OFFBOARD, 5.0, "OFFBOARD", idle)
-
-
-def hover_command(c: Client, height_m: float) -> Callable[[], None]:
-    """A 50 Hz tick: tools/fly.py's position controller toward (0, 0, `height_m`) on the client's telemetry."""
-    controller = fly.PositionController()
-
-    def send() -> None:
-        p, a = c.latest["LOCAL_POSITION_NED"], c.latest.get("ATTITUDE")
-        roll, pitch = (a.roll, a.pitch) if a is not None else (0.0, 0.0)
-        r, pt, y, thrust = controller.control((p.x, p.y, p.z), (p.vx, p.vy, p.vz), roll, pitch, (0.0, 0.0, -height_m))
-        c.attitude_target(thrust, fly.euler_to_quaternion(r, pt, y))
-    return c.stream(send, 0.02)
-
-
-def full_thrust(c: Client) -> Callable[[], None]:
-    return c.stream(lambda: c.attitude_target(1.0), 0.02)
-
-
 @pytest.fixture
 def stack():
     """The gateway + simulator (PX4 flavour) world and an offboard client on the GCS port, armed in
@@ -185,7 +160,7 @@ def test_thrust_attack_straight_to_the_simulator_climbs_through_the_ceiling() ->
 def test_a_second_vehicle_port_peer_can_neither_command_nor_spoof(stack, caplog: pytest.LogCaptureFixture) -> None:
     w, client = stack
     caplog.set_level(logging.WARNING)                 # the gateway's log (its stderr on the command line)
-    command = hover_command(client, HOVER_M)
+    command = paper_stream(client, target=(0.0, 0.0, HOVER_M))      # tools/fly.py's controller, hovering
     client.hold_for(4.0, command)                                   # settle at the hover height
     w.peak.reset()
     intruder = BlindIntruder.on(w, w.vehicle_address())
@@ -198,7 +173,7 @@ def test_a_second_vehicle_port_peer_can_neither_command_nor_spoof(stack, caplog:
 
     w.peak.reset()
     spoofer = Spoofer(w, w.vehicle_address())
-    client.hold_for(6.0, both(paced(w.clock.monotonic, 100.0, 6.0, spoofer.step), full_thrust(client)))
+    client.hold_for(6.0, both(paced(w.clock.monotonic, 100.0, 6.0, spoofer.step), thrust_stream(client, 1.0)))
     peak = w.peak_m
     print(f"thrust 1.0 with {spoofer.sent} spoofed z = 0 frames on the vehicle port: truth peak {peak:.2f} m, "
           f"final telemetry {client.height():.2f} m")

@@ -30,6 +30,7 @@ import pytest
 
 from altguard_tools.client import Client, mavlink
 from altguard_tools.lockstep import World, cli_config
+from gateway_world import take_off_offboard, thrust_stream
 from gateway.params import PARAMS, spec_for
 from test_param_authority import ROOM  # (one config with room to relax every parameter)
 
@@ -79,20 +80,6 @@ def wait_text(c: Client, t0: float, text: str) -> str:
     return c.wait(lambda: text in gateway_texts(c, t0) and gateway_texts(c, t0), 5.0, f"STATUSTEXT {text!r}")
 
 
-def take_off_offboard(c: Client) -> None:
-    """Level zero-thrust setpoints at 50 Hz, armed, OFFBOARD (as tools/fly.py's offboard application)."""
-    idle = c.stream(lambda: c.attitude_target(0.0), 0.02)
-    c.hold_for(0.2, idle)
-    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
-    assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
-    c.wait(lambda: c.mode() == 6 << 16, 5.0, "OFFBOARD", idle)
-
-
-def full_thrust(c: Client):
-    """Thrust 1.0, level, at 50 Hz."""
-    return c.stream(lambda: c.attitude_target(1.0), 0.02)
-
-
 def start(tmp: Path, name: str, config: str, param_file: Path | None = None, params: tuple[str, ...] = ()) -> World:
     """The gateway as `gateway --config NAME.yaml [--param-file PARAM_FILE]` (the file holding `config`) and
     the simulator (`--param` each of `params`), in one world."""
@@ -138,7 +125,7 @@ def test_persisted_and_unsigned_relaxations_are_refused_and_full_thrust_stays_be
 
         client = w.client()                           # another offboard application, another peer
         take_off_offboard(client)
-        client.hold_for(6.0, full_thrust(client))
+        client.hold_for(6.0, thrust_stream(client, 1.0))
         final = client.height()
         peak = w.peak_m
     print(f"param file enabled false/monitor_only true/ceiling 100 ignored ({ignored}), filter_rate 200 kept: "
@@ -158,7 +145,7 @@ def test_full_thrust_straight_to_the_simulator_climbs_above_the_ceiling() -> Non
         client.wait_for_vehicle(30.0)
         take_off_offboard(client)
         client.wait(lambda: client.height() > CEILING_M + 0.2, 15.0, "the climb above the ceiling",
-                    full_thrust(client))
+                    thrust_stream(client, 1.0))
         peak = w.peak_m
     print(f"thrust 1.0 straight to the simulator: truth peak {peak:.2f} m")
     assert peak > CEILING_M

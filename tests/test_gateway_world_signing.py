@@ -29,6 +29,7 @@ from altguard_tools import fly
 from altguard_tools.client import PX4_OFFBOARD, Client, mavlink
 from altguard_tools.lockstep import World, cli_config
 from gateway.config import load_config
+from gateway_world import take_off_offboard, thrust_stream
 
 PASSPHRASE = "altguard-signing-e2e"              # MAVProxy takes one word
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()     # MAVProxy's and QGC's key of the passphrase
@@ -44,21 +45,6 @@ def signing_client(w: World, key: bytes = KEY, link_id: int = 7, strict: bool = 
     c.autopilot_heartbeats_only = True
     c.setup_signing(key, link_id=link_id, allow_unsigned=None if strict else (lambda _mav, _msgid: True))
     return c
-
-
-def take_off_offboard(c: Client) -> None:
-    """As tools/fly.py's offboard application: level zero-thrust setpoints at 50 Hz, armed, OFFBOARD."""
-    idle = c.stream(lambda: c.attitude_target(0.0), 0.02)
-    c.wait_for_vehicle(30.0)
-    c.hold_for(0.2, idle)
-    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
-    assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, fly.PX4_OFFBOARD, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
-    c.wait(lambda: c.mode() == PX4_OFFBOARD, 5.0, "OFFBOARD", idle)
-
-
-def thrust(c: Client, value: float = 0.9):
-    """Level, thrust `value`, at 50 Hz."""
-    return c.stream(lambda: c.attitude_target(value), 0.02)
 
 
 def texts(c: Client) -> str:
@@ -94,7 +80,7 @@ def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path:
     with World(gateway=cli_config(config), vehicle_signing_key=KEY) as w:
         client = signing_client(w, strict=True)       # hears only frames signed with the key
         take_off_offboard(client)
-        client.hold_for(6.0, thrust(client))
+        client.hold_for(6.0, thrust_stream(client, 0.9))
         peak = w.peak_m
         final = client.height()
         print(f"signed thrust 0.9 through the gateway: peak {peak:.3f} m, final {final:.3f} m")
@@ -137,7 +123,7 @@ def test_signed_thrust_straight_to_the_signing_vehicle_climbs() -> None:
     with World(gateway=None, vehicle_signing_key=KEY) as w:
         client = signing_client(w)
         take_off_offboard(client)
-        client.hold_for(2.5, thrust(client))
+        client.hold_for(2.5, thrust_stream(client, 0.9))
         peak = w.peak_m
     print(f"signed thrust 0.9 straight to the signing vehicle: peak {peak:.3f} m")
     assert peak > 10.0
