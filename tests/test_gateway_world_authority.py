@@ -92,7 +92,8 @@ class Spoofer:
         self._send(self.mav.attitude_encode(boot_ms, 0, 0, 0, 0, 0, 0))
 
 
-def paced(clock: Callable[[], float], rate_hz: float, seconds: float, step: Callable[[int], None]) -> Callable[[], None]:
+def paced(clock: Callable[[], float], rate_hz: float, seconds: float,
+          step: Callable[[int], None]) -> Callable[[], None]:
     """A tick calling step(i) `rate_hz` times a (virtual) second for `seconds` s from the first tick."""
     state = {"t0": None, "i": 0}
 
