@@ -184,6 +184,7 @@ class Client:
         self._by_type: dict[str, list[tuple[float, Any]]] = defaultdict(list)
         self._last_heartbeat = -math.inf
         self._last_setpoint = -math.inf
+        self._autopilot_heartbeat: Any = None   # the last HEARTBEAT of component 1 (not a gateway's own)
 
     @classmethod
     def udp(cls, url: str, pacer: Pacer | None = None) -> "Client":
@@ -237,6 +238,8 @@ class Client:
                                    and msg.get_srcComponent() != 1):
             return
         self.latest[mtype] = msg
+        if mtype == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            self._autopilot_heartbeat = msg
         for store in (self.received, self._by_type[mtype]):
             store.append((now, msg))
             if len(store) > KEEP_MESSAGES:
@@ -320,7 +323,9 @@ class Client:
     # ---- views
     @property
     def heartbeat(self) -> Any:
-        return self.latest["HEARTBEAT"]
+        """The autopilot's (component 1) last HEARTBEAT: `mode()` and `armed()` read it, never the one a
+        gateway sends as its own component (mode 0); any component's before the autopilot has spoken."""
+        return self._autopilot_heartbeat or self.latest["HEARTBEAT"]
 
     def mode(self) -> int:
         return self.heartbeat.custom_mode
