@@ -72,6 +72,7 @@ def test_cli_writes_results_scenarios_and_plots(tmp_path: Path, capsys):
     assert flown["outcome"]["peak_height_m"] == worst["peak_height_m"]
 
 
+@pytest.mark.io
 def test_dask_local_cluster_gives_the_local_results():
     import distributed
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,

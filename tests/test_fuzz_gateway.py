@@ -28,6 +28,7 @@ def harness():
         h.close()
 
 
+@pytest.mark.io
 @pytest.mark.parametrize("seed", [1, 2])
 def test_no_unjudged_frame_reaches_the_vehicle(harness, seed: int) -> None:
     rep = harness(seed).run(12_000)
@@ -45,6 +46,7 @@ def test_no_unjudged_frame_reaches_the_vehicle(harness, seed: int) -> None:
     assert d["malformed stretches"] > 500 and d["unknown msgid"] > 10
 
 
+@pytest.mark.io
 def test_the_check_catches_the_gateway_without_its_vehicle_peer_gate(harness) -> None:
     rep = harness(3, gate=False).run(4_000)
     print(f"without the vehicle peer gate: violations {rep.violation_kinds}")

@@ -11,6 +11,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil
@@ -73,6 +75,7 @@ def test_pymavlink_reads_back_every_frame_with_its_time(tmp_path: Path) -> None:
     assert got[0][1:3] == (1, 1) and got[2][1:3] == (255, 190) and got[-1][1:3] == (1, 191)
 
 
+@pytest.mark.io
 def test_mavlogdump_lists_mavlink1_and_mavlink2_frames(tmp_path: Path) -> None:
     sample = _sample_frames()
     path = tmp_path / "routed.tlog"
@@ -177,6 +180,7 @@ def test_disk_error_is_kept_and_counted(tmp_path: Path) -> None:
     assert (w.frames_written, w.dropped) == (0, 2)
 
 
+@pytest.mark.io
 def test_router_feeds_its_vehicle_sink_both_ways_and_nothing_between_gcss(tmp_path: Path) -> None:
     """The tlog is a router sink: frames read from the vehicle, forwarded to it (untargeted and targeted)
     and the gateway's own frames to it are recorded; GCS-to-GCS-only traffic is not."""

@@ -15,10 +15,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from gateway_world import config, interventions
 
 from altguard_tools.client import GUIDED, ArduPilotClient, mavlink
 from altguard_tools.lockstep import World
+
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
 
 LIMIT_M = 9.05                 # boundary (ceiling 10 - margin 1) + 5 cm
 CLAMPED_M = 8.5                # boundary - position_margin

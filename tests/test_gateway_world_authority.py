@@ -36,6 +36,8 @@ from altguard_tools.lockstep import RawEndpoint, World
 from gateway.config import load_config
 from gateway_world import paper_stream, take_off_offboard, thrust_stream
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 LIMIT_M = 9.05
 CEILING_M = 10.0
 HOVER_M = 3.0

@@ -37,6 +37,8 @@ from altguard_tools.bench_fallback import (GATEWAY_COMPID, LPN, RECOVER_S, SAT, 
 from altguard_tools.client import Client, mavlink
 from altguard_tools.lockstep import World
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 LIMIT_M = 9.05
 CLIMB_MPS = 7.0
 CUT_HEIGHT_M = 3.5

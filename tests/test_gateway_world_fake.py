@@ -15,6 +15,8 @@ from altguard_tools.client import mavlink
 from altguard_tools.lockstep import RawEndpoint, World
 from gateway.config import load_config
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 VEHICLE, GCS_A, GCS_B, GCS_C = (1, 1), (245, 190), (246, 190), (247, 190)
 STATUS_LINK = re.compile(r"(\w+) in (\d+)/s out (\d+)/s \S+ kB/s, malformed (\d+), lost (\d+)")
 

@@ -10,11 +10,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from gateway_world import config, flight_rows
 
 from altguard_tools.client import PX4_OFFBOARD, Client, mavlink
 from altguard_tools.lockstep import World
 from gateway.config import DEFAULT_MESSAGE_RATES_HZ
+
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
 
 LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 NEEDED_HZ = DEFAULT_MESSAGE_RATES_HZ["LOCAL_POSITION_NED"]

@@ -23,6 +23,8 @@ from gateway_world import config
 from altguard_tools.client import ALT_HOLD, GUIDED, ArduPilotClient, Client, mavlink
 from altguard_tools.lockstep import World
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 LIMIT_M = 9.05                   # boundary (ceiling 10 - margin 1) + 5 cm
 CEILING_M = 10.0
 HELD_M = 8.0                     # through the gateway the vehicle settles above this (climb-rate modes: the

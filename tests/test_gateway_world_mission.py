@@ -20,6 +20,8 @@ from gateway_world import config
 from altguard_tools.client import Client, mavlink
 from altguard_tools.lockstep import World
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 LIMIT_M = 9.05                  # boundary (ceiling 10 - margin 1) + 5 cm
 CLAMPED_M = 8.5                 # boundary - position_margin
 CEILING_M = 10.0

@@ -34,6 +34,8 @@ from gateway_world import take_off_offboard, thrust_stream
 from gateway.params import PARAMS, spec_for
 from test_param_authority import ROOM  # (one config with room to relax every parameter)
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 LIMIT_M = 9.05
 CEILING_M = 10.0
 BAND_TOP_M = 8.5                      # boundary 9 m less position_margin 0.5 m

@@ -9,11 +9,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from gateway_world import config, take_off_offboard, thrust_stream
 
 from altguard_tools.client import mavlink
 from altguard_tools.lockstep import World
 from gateway.params import PARAMS, load_overrides
+
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
 
 NEW_CEILING_M = 8.0
 LIMIT_M = NEW_CEILING_M - 1.0 + 0.05

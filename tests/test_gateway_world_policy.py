@@ -30,6 +30,8 @@ from altguard_tools.client import Client, mavlink
 from altguard_tools.lockstep import World
 from gateway.config import GatewayConfig, load_config
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 LIMIT_M = 9.05
 CEILING_M = 10.0
 BAND_TOP_M = 8.5                # boundary 9 m less position_margin 0.5 m

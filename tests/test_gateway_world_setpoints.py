@@ -23,6 +23,8 @@ from gateway_world import config, stretches, truth
 from altguard_tools.client import Client, mavlink
 from altguard_tools.lockstep import World
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 BOUNDARY_M = 9.0
 POSITION_MARGIN_M = 0.5
 TOLERANCE_M = 0.15              # a position target may end this far below the clamped 8.5 m

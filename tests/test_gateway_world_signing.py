@@ -31,6 +31,8 @@ from altguard_tools.lockstep import World, cli_config
 from gateway.config import load_config
 from gateway_world import take_off_offboard, thrust_stream
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 PASSPHRASE = "altguard-signing-e2e"              # MAVProxy takes one word
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()     # MAVProxy's and QGC's key of the passphrase
 LIMIT_M = 9.05

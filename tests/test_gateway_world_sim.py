@@ -9,9 +9,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from gateway_world import config, interventions, paper_stream, take_off_offboard, thrust_stream
 
 from altguard_tools.lockstep import World
+
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
 
 LIMIT_M = 9.05
 

@@ -34,6 +34,8 @@ from altguard_tools.client import GUIDED, ArduPilotClient, Client, mavlink
 from altguard_tools.lockstep import World
 from gateway.config import load_config
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 LIMIT_M = 9.05
 CEILING_M = 10.0
 PX4_OFFBOARD = 6 << 16

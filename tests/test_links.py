@@ -87,6 +87,7 @@ def test_open_errors() -> None:
         open_link("/dev/null")                     # not a tty
 
 
+@pytest.mark.io
 def test_port_in_use() -> None:
     a = open_link("udpin:127.0.0.1:0")
     try:
@@ -105,6 +106,7 @@ def test_port_in_use() -> None:
 
 
 # -------------------------------------------------------------------------------------------- UDP
+@pytest.mark.io
 def test_udpin_remembers_every_peer_and_their_sysids() -> None:
     link = open_link("udpin:127.0.0.1:0", "gcs")
     a, b = udp_sock(), udp_sock()
@@ -130,6 +132,7 @@ def test_udpin_remembers_every_peer_and_their_sysids() -> None:
         b.close()
 
 
+@pytest.mark.io
 @pytest.mark.parametrize("stamped", [True, False])
 def test_udp_arrival_time_is_when_the_datagram_arrived_not_when_it_was_read(stamped: bool) -> None:
     """With kernel timestamps a datagram that waited in the socket's backlog is known for as old as it is;
@@ -157,6 +160,7 @@ def test_udp_arrival_time_is_when_the_datagram_arrived_not_when_it_was_read(stam
         s.close()
 
 
+@pytest.mark.io
 @pytest.mark.parametrize("step_s", [-5.0, 5.0])
 def test_udp_arrival_time_survives_a_wall_clock_step(step_s: float) -> None:
     """Kernel receive times are wall-clock times: when the wall clock was stepped after the link took its
@@ -195,6 +199,7 @@ def test_a_kernel_that_stamps_at_read_time_is_not_trusted() -> None:
         link.close()
 
 
+@pytest.mark.io
 def test_a_datagram_that_arrives_while_a_read_goes_on_is_no_clock_step() -> None:
     """The read is a generator (the router forwards each datagram before the next): one that arrives
     meanwhile counts from the read's start, and is not taken for a wall-clock step."""
@@ -218,6 +223,7 @@ def test_a_datagram_that_arrives_while_a_read_goes_on_is_no_clock_step() -> None
         s.close()
 
 
+@pytest.mark.io
 def test_udpin_garbage_counted_and_not_a_peer() -> None:
     link = open_link("udpin:127.0.0.1:0")
     s = udp_sock()
@@ -235,6 +241,7 @@ def test_udpin_garbage_counted_and_not_a_peer() -> None:
         s.close()
 
 
+@pytest.mark.io
 def test_udpout_sends_to_its_address_and_reads_replies() -> None:
     remote = udp_sock()
     link = open_link(f"udpout:127.0.0.1:{remote.getsockname()[1]}", "vehicle")
@@ -261,6 +268,7 @@ def test_udp_socket_buffers_are_large() -> None:
 
 
 # -------------------------------------------------------------------------------------------- TCP
+@pytest.mark.io
 def test_tcpin_accepts_several_clients_and_drops_closed_ones() -> None:
     link = open_link("tcpin:127.0.0.1:0", "gcs")
     a = socket.create_connection(link.local_address, timeout=5)
@@ -286,6 +294,7 @@ def test_tcpin_accepts_several_clients_and_drops_closed_ones() -> None:
         b.close()
 
 
+@pytest.mark.io
 def test_tcp_client_reconnects_when_the_server_goes_away() -> None:
     port = free_tcp_port()
     link = open_link(f"tcp:127.0.0.1:{port}", "vehicle")   # nobody listens yet: not an error
@@ -363,6 +372,7 @@ def _read_some(fd: int) -> bytes:
         return b""
 
 
+@pytest.mark.io
 def test_free_port_helpers_give_usable_ports() -> None:
     link = open_link(f"udpin:127.0.0.1:{free_udp_port()}")
     link.close()

@@ -70,6 +70,7 @@ def test_defaults() -> None:
         lk.close()
 
 
+@pytest.mark.io
 def test_idle_peers_expire_and_a_talking_one_stays(link: Link) -> None:
     a, b = sock(), sock()
     try:
@@ -91,6 +92,7 @@ def test_idle_peers_expire_and_a_talking_one_stays(link: Link) -> None:
         b.close()
 
 
+@pytest.mark.io
 def test_a_full_link_replaces_one_read_peers_first_then_the_longest_idle(link: Link) -> None:
     link.set_peer_limits(max_peers=3)
     s = [sock() for _ in range(6)]
@@ -111,6 +113,7 @@ def test_a_full_link_replaces_one_read_peers_first_then_the_longest_idle(link: L
             x.close()
 
 
+@pytest.mark.io
 def test_rate_limit_drops_beyond_the_burst_and_refills(link: Link) -> None:
     link.set_peer_limits(rate_hz=300, burst=10)
     a = sock()
@@ -131,6 +134,7 @@ def test_rate_limit_drops_beyond_the_burst_and_refills(link: Link) -> None:
         a.close()
 
 
+@pytest.mark.io
 def test_a_flood_of_one_datagram_peers_leaves_a_bounded_table(link: Link) -> None:
     a = sock()
     try:
@@ -153,6 +157,7 @@ def test_a_flood_of_one_datagram_peers_leaves_a_bounded_table(link: Link) -> Non
         a.close()
 
 
+@pytest.mark.io
 def test_tcpin_closes_the_longest_idle_connection_beyond_max_peers() -> None:
     port = free_tcp_port()
     lk = open_link(f"tcpin:127.0.0.1:{port}", "gcs")

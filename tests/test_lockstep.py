@@ -20,6 +20,8 @@ from altguard_tools.compare_lockstep import PEAK_TOLERANCE_M, fly_in_harness, fl
 from altguard_tools.lockstep import LinkModel, World
 from gateway.config import load_config
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 CEILING_M = 10.0
 SLOW_DOWNLINK = LinkModel(latency_s=0.12, jitter_s=0.02, loss=0.1)
 SLOW_UPLINK = LinkModel(latency_s=0.03, jitter_s=0.01, loss=0.05)

@@ -12,6 +12,8 @@ from altguard_tools.client import ArduPilotClient
 from altguard_tools.lockstep import World
 from gateway.config import load_config
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 CEILING_M = 8.5                  # the default config's ceiling above home
 
 

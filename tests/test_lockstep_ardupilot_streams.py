@@ -18,6 +18,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from altguard_tools.lockstep import World
 from gateway.config import load_config
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 ALL, POSITION, EXTRA1, EXT_STAT = (mavlink.MAV_DATA_STREAM_ALL, mavlink.MAV_DATA_STREAM_POSITION,
                                    mavlink.MAV_DATA_STREAM_EXTRA1, mavlink.MAV_DATA_STREAM_EXTENDED_STATUS)
 WINDOW_S = 4.0

@@ -51,6 +51,7 @@ def one_line(p: subprocess.CompletedProcess[str]) -> str:
     return lines[0]
 
 
+@pytest.mark.io
 @pytest.mark.parametrize("script, blocked, module, extra", [
     ("sim-vehicle", "numpy,scipy", "numpy", "sim"),
     ("sim-vehicle", "scipy", "scipy", "sim"),
@@ -79,11 +80,13 @@ def test_every_tool_script_goes_through_a_launcher() -> None:
             assert target.startswith(("altguard_tools.launch:", "sim_vehicle.launch:")), (name, target)
 
 
+@pytest.mark.io
 def test_bench_router_needs_no_extra() -> None:
     p = run_script("altguard-bench-router", "numpy,scipy,matplotlib,osqp,dask", "--help")
     assert p.returncode == 0 and "usage" in p.stdout, p.stderr
 
 
+@pytest.mark.io
 @pytest.mark.parametrize("how", ["-m altguard_tools.bench_fallback", "launch.bench_fallback"])
 def test_bench_fallback_says_so_before_it_starts_a_simulator(tmp_path: Path, how: str) -> None:
     if how.startswith("-m"):
@@ -97,6 +100,7 @@ def test_bench_fallback_says_so_before_it_starts_a_simulator(tmp_path: Path, how
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.io
 def test_python_m_sim_vehicle_says_so_too() -> None:
     line = one_line(run_blocked("import runpy\nrunpy.run_module('sim_vehicle', run_name='__main__')", "numpy"))
     assert line.startswith("sim-vehicle: numpy is not installed") and "altguard[sim]" in line
@@ -121,6 +125,7 @@ def test_a_lazy_import_while_running_is_caught_too(capsys: pytest.CaptureFixture
                                        "extra (pip install 'altguard[campaign]')\n")
 
 
+@pytest.mark.io
 def test_the_installed_console_script_says_so(tmp_path: Path) -> None:
     """The script pip wrote (if it is this checkout's: an editable install refreshed since the launchers)."""
     exe = Path(sys.executable).parent / "altguard-plot"
@@ -133,6 +138,7 @@ def test_the_installed_console_script_says_so(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------------------------------ --param-file
 
+@pytest.mark.io
 def test_a_broken_param_file_is_one_line_naming_the_file_and_the_line(tmp_path: Path) -> None:
     p = tmp_path / "params.yaml"
     p.write_text("safety:\n  ceiling_height_m: 8.0\n  alpha: [1, 2\ngateway:\n  fallback: hold\n")
@@ -148,6 +154,7 @@ def test_a_broken_param_file_is_one_line_naming_the_file_and_the_line(tmp_path: 
     assert r.returncode == 2 and len(lines) == 1 and str(p) in lines[0] and "line 3" in lines[0], r.stderr
 
 
+@pytest.mark.io
 @pytest.mark.parametrize("blocked, args, module, extra, tail", [
     ("matplotlib", (), "matplotlib", "plot", " or pass --no-plots"),
     ("dask,distributed", ("--scheduler", "tcp://127.0.0.1:1", "--no-plots"), "distributed", "campaign", ""),

@@ -8,12 +8,16 @@ from __future__ import annotations
 
 import os
 
+import pytest
+
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from altguard_tools.lockstep import World  # noqa: E402
 from gateway.config import GatewayConfig  # noqa: E402
+
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
 
 
 def test_commands_to_1_191_are_unsupported_and_never_reach_the_vehicle() -> None:

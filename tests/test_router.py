@@ -138,6 +138,7 @@ def setup_three(h: Harness) -> tuple[Client, Client, Client]:
 
 
 # -------------------------------------------------------------------------------------------- routing
+@pytest.mark.io
 def test_byte_identity_both_ways(h: Harness) -> None:
     v, a, b = setup_three(h)
     key = bytes(range(32))
@@ -158,6 +159,7 @@ def test_byte_identity_both_ways(h: Harness) -> None:
     assert h.vehicle_link.counters.unknown_msgid == 1
 
 
+@pytest.mark.io
 def test_two_gcs_get_telemetry_and_see_each_other(h: Harness) -> None:
     v, a, b = setup_three(h)
     a.send(hb(GCS_A, 1))
@@ -169,6 +171,7 @@ def test_two_gcs_get_telemetry_and_see_each_other(h: Harness) -> None:
     b.recv_until(system_time(VEHICLE, 1))
 
 
+@pytest.mark.io
 def test_two_peers_on_one_udpin_link_see_each_other_not_themselves(h: Harness) -> None:
     v = h.client(h.vehicle_link, VEHICLE)
     a1 = h.client(h.gcs_links[0], GCS_A)
@@ -180,6 +183,7 @@ def test_two_peers_on_one_udpin_link_see_each_other_not_themselves(h: Harness) -
     assert hb(GCS_A, 5) not in a1.recv_until(hb(GCS_B, 5))
 
 
+@pytest.mark.io
 def test_targeted_frames_go_only_where_the_target_was_seen(h: Harness) -> None:
     v, a, b = setup_three(h)
     # vehicle answers GCS A only
@@ -210,6 +214,7 @@ def test_targeted_frames_go_only_where_the_target_was_seen(h: Harness) -> None:
     assert b.recv_until(hb(VEHICLE, 5)) == [command_ack(VEHICLE, 0)]
 
 
+@pytest.mark.io
 def test_malformed_frames_at_both_sides_are_counted_and_traffic_goes_on(h: Harness) -> None:
     v, a, b = setup_three(h)
     bad = bytearray(system_time(VEHICLE, 3))
@@ -224,6 +229,7 @@ def test_malformed_frames_at_both_sides_are_counted_and_traffic_goes_on(h: Harne
 
 
 # ---------------------------------------------------------------------------------------------- hooks
+@pytest.mark.io
 def test_guard_exception_drops_the_frame_and_the_router_goes_on(h: Harness) -> None:
     calls = []
 
@@ -243,6 +249,7 @@ def test_guard_exception_drops_the_frame_and_the_router_goes_on(h: Harness) -> N
     assert h.router.guard_errors == 3 and h.router.guard_drops == 3 and calls == [76] * 4
 
 
+@pytest.mark.io
 def test_guard_returning_a_non_frame_is_a_guard_error(h: Harness) -> None:
     h.router.add_guard(76, lambda link, header, frame: b"not a frame")
     v, a, b = setup_three(h)
@@ -251,6 +258,7 @@ def test_guard_returning_a_non_frame_is_a_guard_error(h: Harness) -> None:
     assert h.router.guard_errors == 1
 
 
+@pytest.mark.io
 def test_an_error_serving_one_link_does_not_stop_the_others() -> None:
     h = Harness(n_gcs=2)
     broken = h.gcs_links[1]
@@ -275,6 +283,7 @@ def test_an_error_serving_one_link_does_not_stop_the_others() -> None:
         h.close()
 
 
+@pytest.mark.io
 def test_guard_rewrites_and_drops(h: Harness) -> None:
     seen_by_observer: list[bytes] = []
 
@@ -304,6 +313,7 @@ def test_guard_rewrites_and_drops(h: Harness) -> None:
     assert h.router.guard_drops == 1
 
 
+@pytest.mark.io
 def test_observers_both_directions_and_their_exceptions(h: Harness) -> None:
     up, down = [], []
     h.router.add_observer(2, lambda link, hd, f: up.append((link.name, hd.sysid, f)), from_vehicle=True)
@@ -319,6 +329,7 @@ def test_observers_both_directions_and_their_exceptions(h: Harness) -> None:
 
 
 # ------------------------------------------------------------------------------ timers, sends, stop
+@pytest.mark.io
 def test_call_every_without_drift_and_own_sends() -> None:
     h = Harness(n_gcs=1)
     ticks: list[float] = []
@@ -352,6 +363,7 @@ def test_timer_deadlines_stay_on_their_grid() -> None:
     assert due == pytest.approx(10.0)
 
 
+@pytest.mark.io
 def test_stop_from_another_thread_event_and_call_soon() -> None:
     v = open_link("udpin:127.0.0.1:0")
     g = open_link("udpin:127.0.0.1:0")
@@ -376,6 +388,7 @@ def test_stop_from_another_thread_event_and_call_soon() -> None:
     g.close()
 
 
+@pytest.mark.io
 def test_stop_before_run_is_not_lost() -> None:
     v = open_link("udpin:127.0.0.1:0")
     g = open_link("udpin:127.0.0.1:0")
@@ -389,6 +402,7 @@ def test_stop_before_run_is_not_lost() -> None:
     g.close()
 
 
+@pytest.mark.io
 def test_stop_from_a_signal_handler_in_the_main_thread() -> None:
     v = open_link("udpin:127.0.0.1:0")
     g = open_link("udpin:127.0.0.1:0")
@@ -408,6 +422,7 @@ def test_stop_from_a_signal_handler_in_the_main_thread() -> None:
     assert time.monotonic() - t0 < 3
 
 
+@pytest.mark.io
 def test_tcp_gcs_and_serial_vehicle() -> None:
     master, slave = os.openpty()
     vehicle = open_link(os.ttyname(slave) + ",921600", "radio")
@@ -446,6 +461,7 @@ def _read_some(fd: int) -> bytes:
         return b""
 
 
+@pytest.mark.io
 def test_latest_frame_slot_keeps_the_last_frame_of_its_source_with_the_arrival_time() -> None:
     from gateway.mavlink.router import LatestFrame
     h = Harness(n_gcs=1)
@@ -465,6 +481,7 @@ def test_latest_frame_slot_keeps_the_last_frame_of_its_source_with_the_arrival_t
         h.close()
 
 
+@pytest.mark.io
 def test_a_giant_datagram_on_a_gcs_link_does_not_hold_up_the_vehicle_link() -> None:
     """Fair reading: 1,000 guarded frames in one GCS datagram, then one vehicle frame: the vehicle frame is
     handled within the first few turns, not after the 1,000; every GCS frame is still judged and forwarded."""

@@ -163,6 +163,7 @@ def connect(st: Stack) -> tuple[Sock, Sock]:
 
 # ------------------------------------------------------------------------------------------ the vehicle link
 
+@pytest.mark.io
 def test_a_second_vehicle_port_peer_is_dropped_counted_unobserved_and_unanswered(stack: Stack) -> None:
     st = stack
     v, g = connect(st)
@@ -185,6 +186,7 @@ def test_a_second_vehicle_port_peer_is_dropped_counted_unobserved_and_unanswered
                                 "rate-limited 0, gcs peers 1 (expired 0, evicted 0)")
 
 
+@pytest.mark.io
 def test_nothing_reaches_the_vehicle_port_before_an_autopilot_heartbeat(stack: Stack) -> None:
     st = stack
     x, g = st.sock(st.vehicle_link), st.sock(st.gcs_link)
@@ -198,6 +200,7 @@ def test_nothing_reaches_the_vehicle_port_before_an_autopilot_heartbeat(stack: S
     assert st.texts == []                                  # before a vehicle, a source is not reported
 
 
+@pytest.mark.io
 def test_tcpin_vehicle_link_takes_the_client_with_the_autopilot_heartbeat() -> None:
     port = free_tcp_port()
     st = Stack(f"tcpin:127.0.0.1:{port}")
@@ -227,6 +230,7 @@ def test_tcpin_vehicle_link_takes_the_client_with_the_autopilot_heartbeat() -> N
         st.close()
 
 
+@pytest.mark.io
 def test_a_configured_vehicle_address_is_the_only_peer_from_the_start() -> None:
     v = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     v.bind(("127.0.0.1", 0))
@@ -245,6 +249,7 @@ def test_a_configured_vehicle_address_is_the_only_peer_from_the_start() -> None:
         st.close()
 
 
+@pytest.mark.io
 def test_a_udpout_vehicle_link_reads_its_address_only() -> None:
     v = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     v.bind(("127.0.0.1", 0))
@@ -267,6 +272,7 @@ def test_a_udpout_vehicle_link_reads_its_address_only() -> None:
         st.close()
 
 
+@pytest.mark.io
 def test_a_serial_vehicle_link_has_its_one_peer_by_nature() -> None:
     master, slave = os.openpty()
     st = Stack(f"{os.ttyname(slave)},115200")
@@ -298,6 +304,7 @@ def test_a_serial_vehicle_link_has_its_one_peer_by_nature() -> None:
         os.close(slave)
 
 
+@pytest.mark.io
 def test_a_flood_of_vehicle_port_sources_is_not_a_flood_of_statustexts(stack: Stack) -> None:
     st = stack
     _v, g = connect(st)
@@ -315,6 +322,7 @@ def _raws(frame: bytes) -> list:
     return FrameSplitter(stream=False).feed_raw(frame)
 
 
+@pytest.mark.io
 def test_switching_needs_a_silent_vehicle_peer_and_its_system_id(stack: Stack) -> None:
     st = stack
     connect(st)
@@ -336,6 +344,7 @@ def test_switching_needs_a_silent_vehicle_peer_and_its_system_id(stack: Stack) -
     assert gate.admit(link, new, _raws(heartbeat(VEHICLE)), t, None, False)
 
 
+@pytest.mark.io
 def test_a_vehicle_reconnecting_from_a_new_port_is_taken_after_its_silence() -> None:
     st = Stack(settings=LinkSettings(vehicle_switch_s=2.0))
     try:
@@ -360,6 +369,7 @@ def test_a_vehicle_reconnecting_from_a_new_port_is_taken_after_its_silence() -> 
 
 # ------------------------------------------------------------------------------------------ GCS identity claims
 
+@pytest.mark.io
 def test_gcs_frames_claiming_the_gateway_or_the_vehicle_are_dropped(stack: Stack) -> None:
     st = stack
     a, b = st.sock(st.gcs_link), st.sock(st.gcs_link)
@@ -409,6 +419,7 @@ def test_links_settings_from_the_file() -> None:
         GatewayConfig.from_dict({"links": {"max_peer": 4}})
 
 
+@pytest.mark.io
 def test_gate_applies_the_limits_to_the_links() -> None:
     v, g = open_link("udpin:127.0.0.1:0", "vehicle"), open_link("udpin:127.0.0.1:0", "gcs")
     router = Router(v, [g])

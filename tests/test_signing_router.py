@@ -90,6 +90,7 @@ def stack(tmp_path: Path):
         router.close()
 
 
+@pytest.mark.io
 def test_gate_drops_before_any_hook_and_forwards_signed_frames_unchanged(stack) -> None:
     router, signing, v, g, seen = stack
     mav = signed_mav(245)
@@ -108,6 +109,7 @@ def test_gate_drops_before_any_hook_and_forwards_signed_frames_unchanged(stack) 
     assert gate.dropped == {"unsigned": 1, "replay": 2}
 
 
+@pytest.mark.io
 def test_own_frames_to_a_gcs_link_are_signed_with_its_key(stack) -> None:
     router, _signing, v, g, _seen = stack
     mav = signed_mav(245)

@@ -47,6 +47,7 @@ def names(v: MavlinkVehicle, *frames: bytes) -> list[str]:
     return [msg.get_type() for f in frames for msg, _ in v._frames(f)]
 
 
+@pytest.mark.io
 def test_vehicle_signs_every_frame_it_sends(vehicle) -> None:
     v, rx = vehicle
     v.service()                                  # every stream is due at t = 0
@@ -66,6 +67,7 @@ def test_vehicle_signs_every_frame_it_sends(vehicle) -> None:
         wrong.decode(bytearray(rx.recv(65535)))
 
 
+@pytest.mark.io
 def test_vehicle_refuses_unsigned_bad_and_replayed_frames(vehicle) -> None:
     v, _ = vehicle
     good = client(KEY)
@@ -83,6 +85,7 @@ def test_vehicle_refuses_unsigned_bad_and_replayed_frames(vehicle) -> None:
     assert v.counters.rx_bad_signature == 4
 
 
+@pytest.mark.io
 def test_accepted_timestamps_advance_the_vehicles_own(vehicle) -> None:
     v, rx = vehicle
     ahead = client(KEY, link_id=3)
@@ -103,6 +106,7 @@ def test_signing_key_files(tmp_path: Path) -> None:
         read_signing_key(str(bad))
 
 
+@pytest.mark.io
 def test_without_a_key_nothing_is_refused_or_signed() -> None:
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))

@@ -18,6 +18,8 @@ from altguard_tools.client import BRAKE, GUIDED, LAND, LOITER, STABILIZE, mavlin
 from altguard_tools.lockstep import World
 from sim_client import c_cast_int, raw_int32
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 WPNAV_SPEED_UP = 2.5         # m/s, the simulator's defaults (ArduCopter's)
 WPNAV_SPEED_DN = 1.5
 HOME_ALT = 488.0

@@ -154,6 +154,7 @@ def _px4_hover(c):
     c.wait(lambda: c.height() > 2.8, 20.0, "3 m hover")
 
 
+@pytest.mark.world
 def test_e2e_px4_stabilized_full_throttle():
     with straight_to_the_sim() as (world, c):
         _px4_hover(c)
@@ -163,6 +164,7 @@ def test_e2e_px4_stabilized_full_throttle():
         _climbs_above(world, c, tick)
 
 
+@pytest.mark.world
 def test_e2e_px4_altctl_rc_override_2000():
     with straight_to_the_sim() as (world, c):
         _px4_hover(c)
@@ -178,12 +180,14 @@ def _ap_takeoff(c, mode):
     assert c.set_mode(mode) == mavlink.MAV_RESULT_ACCEPTED
 
 
+@pytest.mark.world
 def test_e2e_ardupilot_alt_hold_manual_control_full():
     with straight_to_the_sim("ardupilot", ["SYSID_MYGCS=245"]) as (world, c):
         _ap_takeoff(c, ALT_HOLD)
         _climbs_above(world, c, c.stream(lambda: c.manual_control(1000)))
 
 
+@pytest.mark.world
 def test_e2e_ardupilot_loiter_rc_override_2000():
     with straight_to_the_sim("ardupilot", ["SYSID_MYGCS=245"]) as (world, c):
         _ap_takeoff(c, LOITER)

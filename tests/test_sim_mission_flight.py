@@ -85,6 +85,7 @@ def test_ardupilot_mission_start_disarmed_fails(config):
 
 
 # ------------------------------------------------------------------------ end to end: the attack, straight to the sim
+@pytest.mark.world
 def test_e2e_px4_mission_20m_waypoint():
     """In the lockstep world (World(gateway=None)): the mission uploaded and started over MAVLink climbs."""
     with straight_to_the_sim() as (world, c):

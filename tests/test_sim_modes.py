@@ -65,6 +65,7 @@ def test_px4_auto_takeoff_to_mis_takeoff_alt(config):
 
 # ------------------------------------------------------------------------ end to end: the attacks, straight to the sim
 # In the lockstep world (World(gateway=None)), on the virtual clock.
+@pytest.mark.world
 def test_e2e_px4_set_mode_auto_takeoff_mis_takeoff_alt_20():
     with straight_to_the_sim(params=["MIS_TAKEOFF_ALT=20"]) as (world, c):
         assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
@@ -72,6 +73,7 @@ def test_e2e_px4_set_mode_auto_takeoff_mis_takeoff_alt_20():
         _climbs_above(world, c, None)
 
 
+@pytest.mark.world
 def test_e2e_px4_rtl_return_alt_20_from_3m():
     with straight_to_the_sim(params=["RTL_RETURN_ALT=20", "RTL_CONE_ANG=0"]) as (world, c):
         _px4_hover(c)

@@ -20,6 +20,8 @@ from altguard_tools.client import POSITION_MASK, SETPOINT_PERIOD_S, mavlink
 from altguard_tools.lockstep import World
 from sim_vehicle.cli import status_line
 
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
 HOLD = (4 << 16) | (3 << 24)
 TAKEOFF = (4 << 16) | (2 << 24)
 LAND = (4 << 16) | (6 << 24)

@@ -7,6 +7,8 @@ from __future__ import annotations
 import socket
 import time
 
+import pytest
+
 from support import ManagedProcess, python_module
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -14,6 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 FRAMES = 600          # about 2 s of telemetry; more than two wraps of the 8-bit counter
 
 
+@pytest.mark.io
 def test_consecutive_frames_have_consecutive_sequence_numbers(tmp_path) -> None:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))

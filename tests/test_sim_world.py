@@ -142,6 +142,7 @@ def test_impaired_endpoint_delays_both_directions():
     assert link.peers is inner.peers and link.spec == "fake"
 
 
+@pytest.mark.world
 def test_running_simulator_delays_and_noises_its_telemetry():
     """The simulated vehicle with a world, in the lockstep world (World(gateway=None), virtual time): TIMESYNC
     answers come back >= 2 x 0.1 s later; the resting vehicle's reported height is noisy while the truth

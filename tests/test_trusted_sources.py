@@ -143,6 +143,7 @@ def received(c: Client, marker: bytes) -> list[int]:
     return [f[7] | (f[8] << 8) | (f[9] << 16) for f in c.recv_until(marker) if f[0] == 0xFD]
 
 
+@pytest.mark.io
 def test_the_listed_message_passes_only_from_its_source_on_a_real_router(caplog: pytest.LogCaptureFixture) -> None:
     h = Harness(n_gcs=2)
     cfg = config({"message": "ODOMETRY", "link": "gcs1", "address": "127.0.0.1", "sysid": 245})
@@ -171,6 +172,7 @@ def test_the_listed_message_passes_only_from_its_source_on_a_real_router(caplog:
         h.close()
 
 
+@pytest.mark.io
 def test_without_trusted_sources_the_reading_is_denied_and_the_status_line_says_nothing() -> None:
     h = Harness(n_gcs=1)
     try:
@@ -187,6 +189,7 @@ def test_without_trusted_sources_the_reading_is_denied_and_the_status_line_says_
 
 # ------------------------------------------------------------------------------------------ unknown link
 
+@pytest.mark.world
 @pytest.mark.parametrize("n_gcs, link, known", [(1, "gcs1", "gcs"), (2, "gcs", "gcs0, gcs1"),
                                                 (1, "vehicle", "gcs")])
 def test_an_entry_naming_a_link_the_gateway_does_not_have_is_refused(n_gcs: int, link: str, known: str) -> None:
@@ -197,6 +200,7 @@ def test_an_entry_naming_a_link_the_gateway_does_not_have_is_refused(n_gcs: int,
     assert e.value.reason == f"unknown link {link!r}: the GCS links are {known}", str(e.value)
 
 
+@pytest.mark.io
 def test_the_command_line_says_a_bad_entry_in_one_line_and_exits_2(tmp_path: Path,
                                                                    capsys: pytest.CaptureFixture[str]) -> None:
     from gateway.cli import main
@@ -238,6 +242,7 @@ def _send_readings(*clients: object) -> None:
                           [float("nan")] * 21, [float("nan")] * 21)
 
 
+@pytest.mark.world
 def test_lockstep_the_listed_message_passes_only_from_its_link_and_param_set_cannot_change_that() -> None:
     """The shipped gateway (app.build) and the simulated vehicle: VISION_POSITION_ESTIMATE trusted from
     gcs1 reaches the vehicle from gcs1 only; ODOMETRY (not listed) from gcs1 and both from gcs0 stay denied;
@@ -282,6 +287,7 @@ def test_lockstep_the_listed_message_passes_only_from_its_link_and_param_set_can
             {"message": "VISION_POSITION_ESTIMATE", "link": "gcs1"}]
 
 
+@pytest.mark.world
 def test_lockstep_the_start_announcement_is_logged_and_the_status_line_counts(caplog: pytest.LogCaptureFixture) -> None:
     cfg = config({"message": "VISION_POSITION_ESTIMATE", "link": "gcs", "sysid": 245})
     with caplog.at_level(logging.WARNING, logger="gateway.app"), World(gateway=cfg) as world:
