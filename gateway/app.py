@@ -140,8 +140,10 @@ class Gateway:
         self.status.extra.append(self.observer.clock_status)
         self.status.extra.append(self.signing.status)
         self.status.extra.append(self.params.status)
+        self.status.alarm_sources.append(lambda: self.params.relaxed_status)
         if self.logs is not None:
             self.status.extra.append(self.logs.status)
+            self.status.alarm_sources.append(lambda: "LOG STOPPED" if self.logs.stopped is not None else "")
         self._filter_timer: Timer | None = None
         self._schedule_filter(s.filter_rate_hz)
         self._update_log_context()
@@ -202,13 +204,11 @@ class Gateway:
         self.router.send_to_vehicle(self.signing.vehicle.sign(frame))
 
     def _signing_notice(self, text: str) -> None:
-        log.warning("signing: %s", text)
-        self.component.statustext(text, SEVERITY_CRITICAL)
+        self.component.statustext(text, SEVERITY_CRITICAL)          # logged by the component
 
     def _say(self, reply: ParamReply) -> None:
-        """Log and send the STATUSTEXTs of a parameter-server reply (the relaxed state, ignored overrides)."""
+        """Send (and so log) the STATUSTEXTs of a parameter-server reply (the relaxed state, ignored overrides)."""
         for severity, text in reply.statustexts:
-            log.warning("params: %s", text)
             self.component.statustext(text, severity)
 
     def _record_consumed(self, frame: bytes) -> None:
@@ -226,8 +226,12 @@ class Gateway:
             self.component.statustext(notice, SEVERITY_WARNING)
 
     def status_line(self) -> str:
-        """One line for people (see `gateway.status.StatusLine`)."""
+        """One line for people, all of it (see `gateway.status.StatusLine`)."""
         return self.status.line(self.clock())
+
+    def status_short(self) -> str:
+        """The short status line (`gateway.status.StatusLine.short`)."""
+        return self.status.short(self.clock())
 
     def close(self) -> None:
         """Flush and close the flight log, the guards' event log and the tlog."""

@@ -16,15 +16,20 @@ STATUSTEXT severities (what a GCS shows as an alarm must be one): CRITICAL (and 
 safety-relevant change of state (the filter disabled, the ceiling cannot be held, the thrust field read
 differently than configured) and goes out at that severity once per kind, then at most once every
 CRITICAL_REPEAT_S: repeats in between are sent as WARNING. WARNING: a command refused or replaced;
-NOTICE: a command changed (clamped, limited) or a mode switched; INFO: values read or applied.
+NOTICE: a command changed (clamped, limited) or a mode switched; INFO: values read or applied. Every
+STATUSTEXT sent is also logged, at the matching priority, to the operator's logger (`gateway.journal`), and
+the last RECENT_TEXTS are kept in `Component.recent` for the status file and page.
 """
 
 from __future__ import annotations
 
+import logging
 import struct
 import time
-from typing import Callable, Mapping
+from collections import deque
+from typing import Callable, Mapping, NamedTuple
 
+from gateway import journal
 from gateway.mavlink import frames, ftp, messages
 
 MAV_COMP_ID_ONBOARD_COMPUTER = messages.MAV_COMP_ID_ONBOARD_COMPUTER
@@ -55,6 +60,9 @@ SEVERITY_INFO = messages.SEVERITY_INFO
 STATUSTEXT_PREFIX = "altguard: "
 STATUSTEXT_LEN = 50
 CRITICAL_REPEAT_S = 60.0     # a CRITICAL STATUSTEXT of one kind at most this often; WARNING in between
+RECENT_TEXTS = 20            # STATUSTEXTs kept in Component.recent
+SEVERITY_NAMES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+log = logging.getLogger(f"{journal.OPERATOR}.statustext")
 
 _HEARTBEAT = struct.Struct("<IBBBBB")
 _STATUSTEXT = struct.Struct("<B50sHB")         # severity, text, id, chunk_seq
@@ -62,6 +70,14 @@ _COMMAND_LONG = struct.Struct("<7fHBBB")       # param1..7, command, target_syst
 _COMMAND_ACK = struct.Struct("<HBBiBB")        # command, result, progress, result_param2, target sys/comp
 _PARAM_REQUEST_READ = struct.Struct("<hBB16s")  # param_index, target_system, target_component, param_id
 _PARAM_VALUE = struct.Struct("<fHH16sB")       # param_value, param_count, param_index, param_id, param_type
+
+
+class SentText(NamedTuple):
+    """A STATUSTEXT the component sent: when (Unix s), MAV_SEVERITY as sent, the text without the prefix."""
+
+    t_unix: float
+    severity: int
+    text: str
 
 
 class Component:
@@ -87,6 +103,7 @@ class Component:
         self.criticals_demoted = 0
         self.statustexts_sent = 0
         self.statustexts_suppressed = 0
+        self.recent: deque[SentText] = deque(maxlen=RECENT_TEXTS)
 
     def frame(self, msgid: int, payload: bytes) -> bytes:
         """A MAVLink 2 frame from this component with the next sequence number."""
@@ -132,6 +149,8 @@ class Component:
         for seq, chunk in enumerate(chunks):
             self.to_gcs(MSG_STATUSTEXT, _STATUSTEXT.pack(severity, chunk, text_id, seq))
         self.statustexts_sent += 1
+        self.recent.append(SentText(time.time(), severity, text))
+        log.log(journal.level_of(severity), "%s: %s", severity_name(severity), text)
         return True
 
     def _critical_severity(self, kind: str, now: float, severity: int) -> int:
@@ -172,6 +191,11 @@ class Component:
             return False
         self.to_gcs(MSG_FILE_TRANSFER_PROTOCOL, ftp.nak(requester, seq, session, opcode, ftp.ERR_UNKNOWN_COMMAND))
         return True
+
+
+def severity_name(severity: int) -> str:
+    """MAV_SEVERITY's name (`NOTICE`), or the number when out of range."""
+    return SEVERITY_NAMES[severity] if 0 <= severity < len(SEVERITY_NAMES) else str(severity)
 
 
 def statustext_chunks(raw: bytes, size: int = STATUSTEXT_LEN) -> list[bytes]:

@@ -1,11 +1,14 @@
 """The gateway's status line: one line a person can read, printed every `--status-interval` s.
 
 It is built from what the parts already count (links, filter, guards, runner, router, vehicle state, hover)
-and never changes anything; `StatusLine.line(now)` gives the rates since the previous call.
+and never changes anything. `StatusLine.line(now)` is the full line (`gateway -v`), `StatusLine.short(now)`
+the short one (the default: height, ceiling, state, filter, links, alarms); each gives the rates since the
+previous call of either. `fork(now)` is another view with rates of its own (the status file's).
 """
 
 from __future__ import annotations
 
+import copy
 from typing import Callable, Sequence
 
 from gateway.guards.events import GuardReporter
@@ -38,6 +41,11 @@ class StatusLine:
 
     monitor_only, filter_enabled: read at every line (they change live with parameter sets). `extra`: more
     parts (callables returning one string each, e.g. the signing counters), appended in order.
+    `alarm_sources`: callables returning an alarm text or '' (the relaxed state, a stopped log), listed by
+    `alarms` with the state's own (see there).
+
+    The short line: `height 8.73 m of 10.0 (boundary 9.0) | state 14 ms, OFFBOARD, armed | filter LIMITING
+    | vehicle 102/s, gcs 50/s | alarms none`.
     """
 
     def __init__(self, links: Sequence[Link], router: Router, state: VehicleState, thrust_report: ThrustReport,
@@ -58,19 +66,82 @@ class StatusLine:
         self._prev: dict[str, tuple[int, int, int, int]] = {}
         self._prev_filter = (0, 0, 0)
         self.extra: list[Callable[[], str]] = []
+        self.alarm_sources: list[Callable[[], str]] = []
+        self.activity = "idle"
+        self.rates: dict[str, tuple[float, float, float, float]] = {}
 
-    def line(self, now: float) -> str:
-        """The status line at `now` (monotonic s); rates are over the time since the previous call."""
+    def fork(self, now: float) -> "StatusLine":
+        """A view on the same parts (and the same `extra`, `alarm_sources` lists) with rates of its own."""
+        twin = copy.copy(self)
+        twin._t = now
+        twin._prev = dict(self._prev)
+        twin.rates = {}
+        return twin
+
+    def turn(self, now: float) -> None:
+        """Take the rates since the previous turn: `activity` (idle, passing, LIMITING, FALLBACK: see the class
+        docstring) and `rates` (link name -> frames in/s, out/s, bytes in/s, out/s)."""
         dt = max(now - self._t, 1e-6)
         self._t = now
-        parts = [self._height(), self._state(now), self._filter(), self.reporter.status(), self.runner.status()]
+        k = self.thrust_report.counters
+        d_dec, d_int, d_fb = (now_ - before for now_, before in
+                              zip((k.decisions, k.interventions, k.fallbacks), self._prev_filter))
+        self._prev_filter = (k.decisions, k.interventions, k.fallbacks)
+        self.activity = "idle" if not d_dec else "FALLBACK" if d_fb else "LIMITING" if d_int else "passing"
         for link in self.links:
             c = link.counters
             counts = (c.frames_in, c.frames_out, c.bytes_in, c.bytes_out)
-            f_in, f_out, b_in, b_out = (counts[i] - p for i, p in enumerate(self._prev.get(link.name, counts)))
+            prev = self._prev.get(link.name, counts)
             self._prev[link.name] = counts
-            parts.append(f"{link.name} in {f_in / dt:.0f}/s out {f_out / dt:.0f}/s {b_in / dt / 1e3:.1f}/"
-                         f"{b_out / dt / 1e3:.1f} kB/s, malformed {c.malformed}, lost {c.dropped - c.no_peer}, "
+            self.rates[link.name] = tuple((n - p) / dt for n, p in zip(counts, prev))  # type: ignore[assignment]
+
+    def alarms(self, now: float) -> list[str]:
+        """What needs the operator's eye now: the state STALE, the vehicle link without its peer, frames lost
+        on a link, MONITOR-ONLY, FILTER DISABLED, then `alarm_sources` (RELAXED ..., LOG STOPPED ...)."""
+        st = self.state
+        out = []
+        if st.sysid is not None and not st.fresh(now):
+            out.append("STALE")
+        if self.links and not self.links[0].peer_count:
+            out.append(f"{self.links[0].name} link down")
+        out.extend(f"{link.name} lost {lost}" for link in self.links
+                   if (lost := link.counters.dropped - link.counters.no_peer) > 0)
+        if self.monitor_only():
+            out.append("MONITOR-ONLY")
+        if not self.filter_enabled():
+            out.append("FILTER DISABLED")
+        out.extend(text for source in self.alarm_sources if (text := source()))
+        return out
+
+    def short(self, now: float) -> str:
+        """The short status line at `now` (monotonic s; see the class docstring)."""
+        self.turn(now)
+        z = self.state.z_home
+        height = "height unknown" if z is None else f"height {-z:.2f} m"
+        if self.limits is not None:
+            ceiling, boundary = self.limits()
+            height += f" of {ceiling:.1f} (boundary {boundary:.1f})"
+        st = self.state
+        if st.sysid is None:
+            state = "no vehicle yet"
+        else:
+            age = now - min(st.position_t, st.attitude_t)
+            state = (f"state {age * 1000:.0f} ms" if st.fresh(now) else "state STALE") + (
+                f", {'OFFBOARD' if st.external_control else 'not offboard'}, "
+                f"{'armed' if st.armed else 'disarmed'}")
+        links = ", ".join(f"{link.name} {self.rates[link.name][0]:.0f}/s" for link in self.links)
+        return " | ".join((height, state, f"filter {self.activity}", links,
+                           f"alarms {', '.join(self.alarms(now)) or 'none'}"))
+
+    def line(self, now: float) -> str:
+        """The status line at `now` (monotonic s); rates are over the time since the previous call."""
+        self.turn(now)
+        parts = [self._height(), self._state(now), self._filter(), self.reporter.status(), self.runner.status()]
+        for link in self.links:
+            c = link.counters
+            f_in, f_out, b_in, b_out = self.rates[link.name]
+            parts.append(f"{link.name} in {f_in:.0f}/s out {f_out:.0f}/s {b_in / 1e3:.1f}/"
+                         f"{b_out / 1e3:.1f} kB/s, malformed {c.malformed}, lost {c.dropped - c.no_peer}, "
                          f"sent to no peer {c.no_peer}"
                          + (f", full turns {c.full_turns}" if c.full_turns else "")
                          + (f", clock steps {c.clock_steps}, unstamped {c.unstamped}"
@@ -105,9 +176,5 @@ class StatusLine:
 
     def _filter(self) -> str:
         k = self.thrust_report.counters
-        d_dec, d_int, d_fb = (now - before for now, before in
-                              zip((k.decisions, k.interventions, k.fallbacks), self._prev_filter))
-        self._prev_filter = (k.decisions, k.interventions, k.fallbacks)
-        doing = "idle" if not d_dec else "FALLBACK" if d_fb else "LIMITING" if d_int else "passing"
-        return (f"filter {doing}: {k.decisions} decisions, {k.interventions} limited, {k.fallbacks} fallbacks, "
+        return (f"filter {self.activity}: {k.decisions} decisions, {k.interventions} limited, {k.fallbacks} fallbacks, "
                 f"{k.infeasible} infeasible, {k.rejected_invalid} invalid, {self.runner.held.sent} re-sent")

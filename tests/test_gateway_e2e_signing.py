@@ -191,7 +191,7 @@ def test_without_the_vehicle_key_setpoints_are_dropped_and_a_key_is_asked_for(tm
         assert sim_count(tmp_path / "nokey-sim.log", "sp_ok") == 0      # no setpoint reached the vehicle
         refused = last(tmp_path / "nokey-gateway.log", r"vehicle sig SIGNS no key signed 0 refused (\d+)")
         assert refused is not None and int(refused.group(1)) > 100
-        assert "signing: vehicle signs MAVLink: signing key needed" in (tmp_path / "nokey-gateway.log").read_text()
+        assert "vehicle signs MAVLink: signing key needed" in (tmp_path / "nokey-gateway.log").read_text()
         assert peak_height(setup.truth_log) < 0.5
     finally:
         if client is not None:

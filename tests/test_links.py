@@ -80,8 +80,6 @@ def test_parse_url_errors_are_one_clear_line(url: str, reason: str) -> None:
 def test_open_errors() -> None:
     with pytest.raises(LinkError, match="cannot resolve host"):
         open_link("udpout:no-such-host.invalid:14550")
-    with pytest.raises(LinkError, match="cannot open serial device: No such file"):
-        open_link("/dev/ttyNOPE_altguard")
     with pytest.raises(LinkError, match="cannot open serial device"):
         open_link("/dev/null")                     # not a tty
 

@@ -4,6 +4,8 @@ open, a vanished device reopened when it is back; udpbcast: is the udpout link t
 
 from __future__ import annotations
 
+import errno
+import logging
 import os
 import termios
 import time
@@ -12,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from gateway.mavlink.links import LinkError, open_link, parse_url
-from gateway.mavlink.serial_link import DEFAULT_BAUD
+from gateway.mavlink.serial_link import DEFAULT_BAUD, _explained
 from support import wait_until
 from test_links import _read_some, collect, hb
 
@@ -97,7 +99,69 @@ def test_a_device_that_goes_away_is_reopened_when_it_is_back(tmp_path: Path) -> 
         os.close(master)
 
 
-def test_a_missing_device_is_one_clear_line() -> None:
-    with pytest.raises(LinkError) as e:
-        open_link("/dev/ttyNOPE_altguard,115200", "vehicle")
-    assert str(e.value) == "/dev/ttyNOPE_altguard: cannot open serial device: No such file or directory"
+def test_a_device_missing_at_start_is_waited_for_and_opened_when_it_appears(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    path = tmp_path / "ttyLATE"
+    with caplog.at_level(logging.WARNING, logger="gateway.mavlink.serial_link"):
+        link = open_link(f"{path},115200", "vehicle")
+    master = slave = -1
+    try:
+        assert f"vehicle: waiting for {path} (No such file or directory)" in caplog.text
+        assert not link.peers
+        link.send(hb())
+        assert link.counters.dropped == 1                            # nothing to send to yet, nothing raised
+        master, slave = os.openpty()
+        path.symlink_to(os.ttyname(slave))                           # the device appears
+        with caplog.at_level(logging.WARNING, logger="gateway.mavlink.serial_link"):
+            wait_until(lambda: (link.tick(time.monotonic() + 10), bool(link.peers))[1], 10, what="opened")
+        assert f"vehicle: {path} opened" in caplog.text
+        os.write(master, hb(1, 1))
+        assert [f for _h, f in collect(link, 1)] == [hb(1, 1)]
+        os.close(slave)
+        os.close(master)
+        master = slave = -1
+        with caplog.at_level(logging.WARNING, logger="gateway.mavlink.serial_link"):
+            wait_until(lambda: (link.read(), not link.peers)[1], 5, what="hangup noticed")
+        assert f"vehicle: {path} lost (" in caplog.text                # the loss is a warning, not only -v
+    finally:
+        link.close()
+        for fd in (slave, master):
+            if fd >= 0:
+                os.close(fd)
+
+
+def test_permission_denied_says_how_to_fix_it() -> None:
+    """Opened by a user without access to the device: nobody (a forked child drops to it when run as root)."""
+    master, slave = os.openpty()
+    r, w = os.pipe()
+    try:
+        os.chmod(os.ttyname(slave), 0o600)
+        pid = os.fork()
+        if pid == 0:                                       # the child: never returns into pytest
+            try:
+                if os.geteuid() == 0:
+                    os.setgroups([])
+                    os.setgid(65534)
+                    os.setuid(65534)
+                open_link(os.ttyname(slave), "vehicle")
+                os.write(w, b"opened")
+            except LinkError as e:
+                os.write(w, str(e).encode())
+            finally:
+                os._exit(0)
+        os.close(w)
+        w = -1
+        os.waitpid(pid, 0)
+        said = os.read(r, 4096).decode()
+        assert "cannot open serial device: Permission denied; " in said and "dialout" in said
+        assert "\n" not in said
+    finally:
+        for fd in (slave, master, r, w):
+            if fd >= 0:
+                os.close(fd)
+
+
+def test_the_permission_hint_names_the_dialout_group() -> None:
+    e = PermissionError(errno.EACCES, "Permission denied")
+    assert _explained(e).startswith("Permission denied; ") and "usermod -aG dialout" in _explained(e)
+    assert _explained(FileNotFoundError(errno.ENOENT, "x")) == "No such file or directory"

@@ -67,6 +67,8 @@ params:                       # the AG_* parameters GCSs set live (component 191
   max_ceiling_m: 120.0        # m: the highest AG_CEIL_H (and AG_FLOOR_H) this file or a PARAM_SET may give
 
 links:                        # the links' peers (gateway.mavlink.vehicle_peer), counted on the status line (peers:)
+  vehicle: null               # link URL to the vehicle when --vehicle is not given (null: udpin:0.0.0.0:14540)
+  gcs: []                     # link URLs to GCSs when no --gcs is given (empty: [udpin:0.0.0.0:14550])
   vehicle_peer: null          # HOST:PORT of the vehicle on a udpin vehicle link: its only peer from the start; null:
                               # the first source whose frames include an autopilot HEARTBEAT. Other vehicle-port
                               # sources are dropped (foreign); a udpout/tcp/serial vehicle link has its one peer

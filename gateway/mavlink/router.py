@@ -150,7 +150,8 @@ class Router:
 
     def __init__(self, vehicle: Link, gcs_links: list[Link]) -> None:
         self.vehicle = vehicle
-        if not vehicle.stamp_arrivals():  # the vehicle's telemetry ages from when it arrived, backlog or not
+        # the vehicle's telemetry ages from when it arrived, backlog or not; a tty has no receive times at all
+        if not vehicle.stamp_arrivals() and vehicle.spec.kind != "serial":
             log.warning("%s: no kernel receive times; telemetry ages from when it is read (a backlog in the "
                         "socket looks fresher than it is)", vehicle.name)
         self.gcs_links = list(gcs_links)

@@ -10,12 +10,17 @@ BRD_SERx_RTSCTS use at high rates. The device is opened exclusively (a second pr
 
 pyserial opens and configures the port (raw mode, the rate, flow control; POSIX, and a pty too); the
 link then reads and writes its file descriptor without blocking like the TCP links (`links._StreamLink`).
-A device that goes away (a USB adapter unplugged, a hangup) is reopened with backoff. pyserial is imported
-when a serial link opens, so the other links do not need it.
+A device that goes away (a USB adapter unplugged, a hangup) is reopened with backoff, and so is one that is
+missing when the link is made (a USB adapter not plugged in yet, a udev name not made yet): both are
+announced at WARNING (`lost ...; reopening` / `waiting for DEVICE`), and so is the device's return
+(`DEVICE opened`). Any other failure at start (permission denied, busy, not a tty) is a LinkError; one
+that says "Permission denied" adds the usual fix (the user needs the `dialout` group). pyserial is
+imported when a serial link opens, so the other links do not need it.
 """
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import time
@@ -29,6 +34,11 @@ STANDARD_BAUDS = frozenset((1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200,
                             921600, 1000000, 1500000, 2000000, 3000000))
 FLOW_CONTROL = "rtscts"
 FORMS = "DEVICE[,BAUD][,rtscts] or DEVICE:BAUD"
+#: errnos of a device that is not there (yet): waited for, at start as at run time
+ABSENT = frozenset((errno.ENOENT, errno.ENODEV, errno.ENXIO))
+DIALOUT_HINT = ("the user running the gateway needs the group that owns the device, on Debian and "
+                "Raspberry Pi OS 'dialout': sudo usermod -aG dialout USER, then log in again (the unit: "
+                "SupplementaryGroups=dialout)")
 
 
 def parse_serial(url: str) -> LinkSpec:
@@ -66,11 +76,19 @@ class SerialLink(_StreamLink):
         super().__init__(spec, name)
         self._next_attempt = 0.0
         self._backoff = RECONNECT_MIN_S
+        self._closing = False
+        self._failure: str | None = None         # the last reopen failure's reason (announced when new)
         try:
             self._open()
         except OSError as e:
+            if e.errno in ABSENT:
+                self._failure = _explained(e)
+                log.warning("%s: waiting for %s (%s); it is opened when it appears", name, spec.device,
+                            self._failure)
+                self._schedule_reopen()
+                return
             self._ep.close()
-            raise LinkError(f"{spec.device}: cannot open serial device: {_reason(e)}") from None
+            raise LinkError(f"{spec.device}: cannot open serial device: {_explained(e)}") from None
 
     def _open(self) -> None:
         import serial            # pyserial, a dependency of the package, imported only for serial links
@@ -82,8 +100,18 @@ class SerialLink(_StreamLink):
         self._add_conn(port.fileno(), port.close, self.spec.device)
         self._backoff = RECONNECT_MIN_S
 
+    def _drop_conn(self, conn: _Conn, reason: str) -> None:
+        if not self._closing and conn.fd in self._conns:
+            log.warning("%s: %s lost (%s); reopening it when it is back", self.name, self.spec.device, reason)
+        super()._drop_conn(conn, reason)
+
     def _on_closed(self, conn: _Conn) -> None:
-        self._schedule_reopen()
+        if not self._closing:
+            self._schedule_reopen()
+
+    def close(self) -> None:
+        self._closing = True
+        super().close()
 
     def _schedule_reopen(self) -> None:
         self._next_attempt = time.monotonic() + self._backoff
@@ -93,12 +121,22 @@ class SerialLink(_StreamLink):
         if not self._conns and now >= self._next_attempt:
             try:
                 self._open()
-                log.info("%s: reopened", self.name)
+                log.warning("%s: %s opened", self.name, self.spec.device)
             except OSError as e:
                 self._schedule_reopen()
-                log.debug("%s: reopen failed: %s", self.name, _reason(e))
+                reason = _explained(e)
+                say = log.warning if reason != self._failure else log.debug    # a new reason is announced
+                self._failure = reason
+                say("%s: cannot open %s yet: %s", self.name, self.spec.device, reason)
+            else:
+                self._failure = None
 
 
 def _reason(e: OSError) -> str:
     """One short line: the system's words for the errno when there is one (pyserial repeats the path)."""
     return os.strerror(e.errno) if isinstance(e.errno, int) and e.errno > 0 else str(e)
+
+
+def _explained(e: OSError) -> str:
+    """`_reason(e)`, with the dialout hint after a permission error."""
+    return _reason(e) + (f"; {DIALOUT_HINT}" if e.errno in (errno.EACCES, errno.EPERM) else "")

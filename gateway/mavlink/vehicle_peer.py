@@ -286,9 +286,11 @@ class VehiclePeerGate:
         self._say(text, messages.SEVERITY_WARNING)
 
     def _say(self, text: str, severity: int) -> None:
-        log.warning("%s", text)
+        """To `notify` (the gateway's STATUSTEXT, which logs it too), else to the log."""
         if self.notify is not None:
             self.notify(text, severity)
+        else:
+            log.warning("%s", text)
 
     def status(self) -> str:
         """For the status line (gateway.status.StatusLine.extra): the vehicle peer (or none) and its switches;
