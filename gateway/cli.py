@@ -2,14 +2,25 @@
 
     gateway [--vehicle URL] [--gcs URL ...] [--config FILE] [--log-dir DIR] [--no-tlog]
             [--param-file FILE|none] [--monitor-only] [--status-interval S] [-v|-q]
+            [--status-file PATH|none] [--http [HOST:]PORT]
     gateway --print-config [--config FILE] [--param-file FILE]      gateway --print-service      gateway --version
 
 URLs as MAVProxy/pymavlink write them: udpin:HOST:PORT, udpout:HOST:PORT (udpbcast:BCAST:PORT), tcp:HOST:PORT,
 tcpin:HOST:PORT, DEVICE[,BAUD][,rtscts] or DEVICE:BAUD; also `links: {vehicle: URL, gcs: [URL, ...]}` in the
-config, which the options override. Defaults: vehicle udpin:0.0.0.0:14540, GCS udpin:0.0.0.0:14550. A bad URL, a port in use,
-a missing device or a bad config file: one line on stderr, exit code 2. SIGINT/SIGTERM: clean shutdown
-(flight log flushed), exit code 0. A status line goes to stderr every `--status-interval` seconds
-(default 1; 0: none; `-q` implies 0); `-v` adds informational log lines (links connecting), `-vv` debug.
+config, which the options override. Defaults: vehicle udpin:0.0.0.0:14540, GCS udpin:0.0.0.0:14550. A bad URL, a bad
+config file or option: one line on stderr, exit code 2 (EXIT_USAGE: the unit does not restart on it); a
+link that cannot be made (a port in use, a host not resolved, a device refused): exit code 3 (EXIT_LINK).
+A serial device that is not there yet is waited for (gateway.mavlink.serial_link). SIGINT/SIGTERM: clean
+shutdown (flight log flushed), exit code 0. A short status line goes to stderr every `--status-interval`
+seconds (default 1; 0: none; `-q` implies 0); `-v` prints the full line and adds informational log lines
+(links connecting), `-vv` debug. Every STATUSTEXT the gateway sends is logged at its priority, and one
+start banner (gateway.journal, gateway.banner).
+
+Machine-readable status (gateway.status_json): `--status-file PATH` is replaced every second (default
+$RUNTIME_DIRECTORY/status.json under systemd, else none); `--http [HOST:]PORT` serves /status.json,
+/metrics and a live page (gateway.http_status; loopback for a bare PORT; the `http` extra). Under systemd
+(Type=notify) the gateway sends READY=1 and, with WatchdogSec, WATCHDOG=1 from the router's loop
+(gateway.notify).
 
 The configuration is the packaged defaults (`gateway --print-config` prints them, with their comments) or
 `--config FILE`; `--print-config` with `--config` or parameter overrides prints the configuration in force
@@ -35,24 +46,33 @@ import os
 import signal
 import sys
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import yaml
 
-from gateway import __version__
+from gateway import __version__, journal
 from gateway.app import Gateway
+from gateway.banner import start_banner
 from gateway.config import DEFAULT_CONFIG_PATH, GatewayConfig, load_config
-from gateway.mavlink.links import Link, LinkError, open_link
+from gateway.mavlink.links import Link, LinkError, open_link, parse_url
+from gateway.notify import Notifier
+from gateway.service import gateway_command, home_warning, unit_text
+from gateway.status_json import StatusPublisher, status_file_path, status_publisher
 from gateway.params import load_overrides, read_overrides, split_overrides
 from gateway.mavlink.router import Router
 from gateway.mavlink.vehicle_peer import VehiclePeerGate
 from gateway.safety.config import ConfigError
 
+if TYPE_CHECKING:
+    from gateway.http_status import StatusServer
+
 DEFAULT_VEHICLE = "udpin:0.0.0.0:14540"
 DEFAULT_GCS = "udpin:0.0.0.0:14550"
 DEFAULT_STATUS_INTERVAL_S = 1.0
 SERVICE_UNIT_PATH = DEFAULT_CONFIG_PATH.with_name("altguard-gateway.service")
-EXIT_USAGE = 2
+EXIT_USAGE = 2      # usage or configuration: restarting cannot help (the unit's RestartPreventExitStatus)
+EXIT_LINK = 3       # a link could not be made: a port in use, a host not resolved, a device refused
+STATUS_PERIOD_S = 1.0   # s between status documents (file, HTTP) and systemd STATUS= updates
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -67,7 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--print-config", action="store_true",
                     help="print the configuration in force as YAML and exit")
     ap.add_argument("--print-service", action="store_true",
-                    help="print the packaged systemd unit (altguard-gateway.service) and exit")
+                    help="print the packaged systemd unit (altguard-gateway.service), ExecStart naming this "
+                         "gateway, and exit")
     ap.add_argument("--log-dir", type=Path, default=None, metavar="DIR",
                     help="write the flight log (one CSV row per filter decision) and a .tlog here")
     ap.add_argument("--no-tlog", action="store_true", help="with --log-dir: no .tlog (flight log only)")
@@ -80,9 +101,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--status-interval", type=float, default=None, metavar="S",
                     help=f"seconds between status lines on stderr (default {DEFAULT_STATUS_INTERVAL_S:g}; "
                          "0: none)")
+    ap.add_argument("--status-file", default=None, metavar="PATH",
+                    help="the JSON status, replaced every second (default: $RUNTIME_DIRECTORY/status.json "
+                         "under systemd, else none; 'none': none)")
+    ap.add_argument("--http", default=None, metavar="[HOST:]PORT",
+                    help="serve /status.json, /metrics and a live status page (a bare PORT: 127.0.0.1; "
+                         "needs the http extra)")
     noise = ap.add_mutually_exclusive_group()
     noise.add_argument("-v", "--verbose", action="count", default=0,
-                       help="more log lines: -v informational (links), -vv debug")
+                       help="the full status line and more log lines: -v informational (links), -vv debug")
     noise.add_argument("-q", "--quiet", action="store_true", help="errors and warnings only, no status line")
     return ap
 
@@ -121,13 +148,24 @@ def status_interval(args: argparse.Namespace) -> float:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.print_service:
-        sys.stdout.write(SERVICE_UNIT_PATH.read_text(encoding="utf-8"))
+        command = gateway_command()
+        if (warning := home_warning(command)) is not None:
+            print(f"gateway: warning: {warning}", file=sys.stderr)
+        sys.stdout.write(unit_text(command))
         return 0
-    level = logging.ERROR if args.quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
-    logging.basicConfig(level=level, format="gateway: %(message)s", stream=sys.stderr)
+    journal.setup(args.verbose, args.quiet)
     interval = status_interval(args)
     if not (interval == 0.0 or 0.05 <= interval <= 3600.0):
         print(f"gateway: --status-interval {interval:g}: must be 0 or 0.05..3600 s", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        http = None
+        if args.http is not None:     # imported only then: http.server costs ~0.1 s of the start
+            from gateway.http_status import parse_address, require_extra
+            http = parse_address(args.http)
+            require_extra()
+    except (ValueError, ImportError) as e:
+        print(f"gateway: {e}", file=sys.stderr)
         return EXIT_USAGE
     param_file = param_file_path(args.param_file, args.log_dir)
     try:
@@ -145,23 +183,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.monitor_only:
         config = config.with_monitor_only(True)
     if args.print_config:
-        if args.config is None and not overrides and not args.monitor_only:
+        if args.config is None and not overrides and not args.monitor_only and not (args.vehicle or args.gcs):
             sys.stdout.write(DEFAULT_CONFIG_PATH.read_text(encoding="utf-8"))   # the defaults, commented
-        else:
-            sys.stdout.write(config_yaml(config))
+            return 0
+        try:                                  # the links in force: the options over the config's links:
+            config = dataclasses.replace(config, links=dataclasses.replace(
+                config.links, vehicle=args.vehicle or config.links.vehicle, gcs=args.gcs or config.links.gcs))
+        except ConfigError as e:
+            print(f"gateway: bad config: {e}", file=sys.stderr)
+            return EXIT_USAGE
+        sys.stdout.write(config_yaml(config))
         return 0
 
-    links: list[Link] = []
     gcs_urls = args.gcs or list(config.links.gcs) or [DEFAULT_GCS]
+    try:                                      # a bad URL is a usage error, found before any link opens
+        specs = [parse_url(u) for u in (args.vehicle or config.links.vehicle or DEFAULT_VEHICLE, *gcs_urls)]
+    except LinkError as e:
+        print(f"gateway: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    links: list[Link] = []
     try:
-        links.append(open_link(args.vehicle or config.links.vehicle or DEFAULT_VEHICLE, "vehicle"))
-        for i, url in enumerate(gcs_urls):
-            links.append(open_link(url, f"gcs{i}" if len(gcs_urls) > 1 else "gcs"))
+        links.append(open_link(specs[0], "vehicle"))
+        for i, spec in enumerate(specs[1:]):
+            links.append(open_link(spec, f"gcs{i}" if len(gcs_urls) > 1 else "gcs"))
     except LinkError as e:
         print(f"gateway: {e}", file=sys.stderr)
         for link in links:
             link.close()
-        return EXIT_USAGE
+        return EXIT_LINK
 
     router = Router(links[0], links[1:])
     try:
@@ -190,7 +239,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     peers.notify = gateway.component.statustext
     gateway.status.extra.append(peers.status)
     if interval > 0.0:
-        router.call_every(interval, lambda: print(gateway.status_line(), file=sys.stderr, flush=True))
+        line = gateway.status_line if args.verbose else gateway.status_short
+        router.call_every(interval, lambda: print(line(), file=sys.stderr, flush=True))
+    publisher = status_publisher(gateway, status_file_path(args.status_file))
+    server: StatusServer | None = None
+    if http is not None:
+        from gateway.http_status import StatusServer
+        try:
+            server = StatusServer(*http, lambda: publisher.latest)
+        except OSError as e:
+            print(f"gateway: --http {args.http}: cannot listen: {e.strerror or e}", file=sys.stderr)
+            gateway.close()
+            for link in links:
+                link.close()
+            router.close()
+            return EXIT_LINK
+    notifier = Notifier()
+    _start_services(gateway, router, publisher, server, notifier)
 
     def on_signal(_signum: int, _frame: object) -> None:
         router.stop()
@@ -199,14 +264,40 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         router.run()
     finally:
+        notifier.stopping()
         for s, handler in previous.items():
             signal.signal(s, handler)
+        if server is not None:
+            server.close()
         gateway.close()
         for link in links:
             link.close()
         router.close()
         print(f"gateway: stopped. {gateway.status_line()}", file=sys.stderr, flush=True)
+        notifier.close()
     return 0
+
+
+def _start_services(gateway: Gateway, router: Router, publisher: StatusPublisher, server: StatusServer | None,
+                    notifier: Notifier) -> None:
+    """The start banner; the status document every STATUS_PERIOD_S (and systemd's STATUS= with the short
+    line); the HTTP server; READY=1 from the router's first loop turn, WATCHDOG=1 from a router timer."""
+    url = None if server is None else "http://{}:{}/".format(*server.address)
+    logging.getLogger(f"{journal.OPERATOR}.banner").log(
+        journal.NOTICE, "%s", start_banner(gateway.config, gateway.status.links, gateway.params.relaxed_status, url))
+
+    def publish() -> None:
+        now = gateway.clock()
+        publisher.publish(now)
+        notifier.notify(STATUS=publisher.view.short_text(now))       # `systemctl status` shows it
+
+    publisher.publish(gateway.clock())
+    router.call_every(STATUS_PERIOD_S, publish)
+    if server is not None:
+        server.start()
+    if notifier.watchdog_period_s is not None:
+        router.call_every(notifier.watchdog_period_s, notifier.watchdog)
+    router.call_soon(lambda: notifier.ready("routing"))
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ from gateway.mavlink.signing import SigningSettings
 from gateway.params import RELAX_MODES, check_config, check_ranges
 from gateway.mavlink.vehicle_peer import LinkSettings
 from gateway.safety.config import ConfigError, SafetyConfig, section_fields
-from gateway.textfile import read_text_file
+from gateway.textfile import read_text_file, yaml_error
 from gateway.vehicle.streams import SAMPLES_PER_STATE_TIMEOUT, needed_rate_hz
 
 DEFAULT_CONFIG_PATH = Path(str(resources.files("gateway") / "data" / "gateway.yaml"))
@@ -227,9 +227,7 @@ def load_config(path: str | Path | None = None) -> GatewayConfig:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise ConfigError(str(p), f"not valid YAML{where}: {getattr(e, 'problem', None) or e}") from None
+        raise ConfigError(str(p), yaml_error(e)) from None
     return GatewayConfig.from_dict(data, source=str(p))
 
 

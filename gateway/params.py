@@ -85,7 +85,7 @@ import yaml
 from gateway.mavlink import messages
 from gateway.safety.barriers import GRAVITY_MPS2
 from gateway.safety.config import ConfigError
-from gateway.textfile import read_text_file
+from gateway.textfile import read_text_file, yaml_error
 
 if TYPE_CHECKING:
     from gateway.config import GatewayConfig
@@ -454,7 +454,7 @@ def read_overrides(path: Path) -> dict[str, Any]:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
-        raise ConfigError(str(path), f"overrides file is not valid YAML: {e}") from None
+        raise ConfigError(str(path), f"overrides file is {yaml_error(e)}") from None
     if data is None:
         return {}
     if not isinstance(data, Mapping):

@@ -44,8 +44,8 @@ class StatusLine:
     `alarm_sources`: callables returning an alarm text or '' (the relaxed state, a stopped log), listed by
     `alarms` with the state's own (see there).
 
-    The short line: `height 8.73 m of 10.0 (boundary 9.0) | state 14 ms, OFFBOARD, armed | filter LIMITING
-    | vehicle 102/s, gcs 50/s | alarms none`.
+    The short line: `height 8.73 m, ceiling 10.0 m (boundary 9.0 m) | state 14 ms, OFFBOARD, armed |
+    filter LIMITING | vehicle 102/s, gcs 50/s | alarms none` (frames in per second per link).
     """
 
     def __init__(self, links: Sequence[Link], router: Router, state: VehicleState, thrust_report: ThrustReport,
@@ -116,11 +116,15 @@ class StatusLine:
     def short(self, now: float) -> str:
         """The short status line at `now` (monotonic s; see the class docstring)."""
         self.turn(now)
+        return self.short_text(now)
+
+    def short_text(self, now: float) -> str:
+        """The short line with the rates of the last `turn`."""
         z = self.state.z_home
         height = "height unknown" if z is None else f"height {-z:.2f} m"
         if self.limits is not None:
             ceiling, boundary = self.limits()
-            height += f" of {ceiling:.1f} (boundary {boundary:.1f})"
+            height += f", ceiling {ceiling:.1f} m (boundary {boundary:.1f} m)"
         st = self.state
         if st.sysid is None:
             state = "no vehicle yet"
@@ -129,7 +133,7 @@ class StatusLine:
             state = (f"state {age * 1000:.0f} ms" if st.fresh(now) else "state STALE") + (
                 f", {'OFFBOARD' if st.external_control else 'not offboard'}, "
                 f"{'armed' if st.armed else 'disarmed'}")
-        links = ", ".join(f"{link.name} {self.rates[link.name][0]:.0f}/s" for link in self.links)
+        links = ", ".join(f"{link.name} {self.rates.get(link.name, (0.0,))[0]:.0f}/s" for link in self.links)
         return " | ".join((height, state, f"filter {self.activity}", links,
                            f"alarms {', '.join(self.alarms(now)) or 'none'}"))
 

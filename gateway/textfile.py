@@ -2,7 +2,8 @@
 files only, at most MAX_TEXT_FILE_BYTES, UTF-8, each refusal one clear `ConfigError` naming the file.
 
 A FIFO or device is not read (`--config /dev/zero` would otherwise grow without bound; a FIFO would block
-the start); the file is opened non-blocking and checked with fstat before a byte is read.
+the start); the file is opened non-blocking and checked with fstat before a byte is read. `yaml_error`
+puts a YAML parser's error, several lines with a caret, in one line.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ from __future__ import annotations
 import os
 import stat
 from pathlib import Path
+
+import yaml
 
 from gateway.safety.config import ConfigError
 
@@ -41,3 +44,12 @@ def read_text_file(path: str | Path) -> str:
     except UnicodeDecodeError as e:
         line = data.count(b"\n", 0, e.start) + 1
         raise ConfigError(str(p), f"not UTF-8 text (byte 0x{data[e.start]:02x} at line {line})") from None
+
+
+
+def yaml_error(e: yaml.YAMLError) -> str:
+    """`not valid YAML at line L, column C: PROBLEM` (the position of the problem, else of its context)."""
+    mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+    return f"not valid YAML{where}: {problem}"

@@ -124,7 +124,7 @@ def test_import_loads_no_solver_plot_or_simulator_and_fits_the_budget(tmp_path: 
 
 def test_links_from_the_config_file_and_the_options_override_them(tmp_path: Path) -> None:
     """links.vehicle / links.gcs of the YAML open when no --vehicle / --gcs is given: a port in use on the
-    config's vehicle URL says so (exit 2); --vehicle replaces it."""
+    config's vehicle URL says so (exit 3, a link error: the service is restarted); --vehicle replaces it."""
     import socket
     busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     busy.bind(("127.0.0.1", 0))
@@ -133,7 +133,7 @@ def test_links_from_the_config_file_and_the_options_override_them(tmp_path: Path
     config.write_text(f"links:\n  vehicle: udpin:127.0.0.1:{port}\n  gcs: [udpin:127.0.0.1:0, 'tcpin:127.0.0.1:0']\n")
     with busy:
         r = run("--config", str(config), "--param-file", "none", cwd=tmp_path)
-        assert r.returncode == 2 and r.stderr.strip() == (f"gateway: udpin:127.0.0.1:{port}: cannot listen: "
+        assert r.returncode == 3 and r.stderr.strip() == (f"gateway: udpin:127.0.0.1:{port}: cannot listen: "
                                                           "Address already in use")
         printed = run("--config", str(config), "--print-config", cwd=tmp_path, ).stdout
         assert yaml.safe_load(printed)["links"]["gcs"] == ["udpin:127.0.0.1:0", "tcpin:127.0.0.1:0"]
