@@ -51,7 +51,7 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 import yaml
 
 from gateway import __version__, journal
-from gateway.app import Gateway
+from gateway.app import Gateway, build
 from gateway.banner import start_banner
 from gateway.config import DEFAULT_CONFIG_PATH, GatewayConfig, load_config
 from gateway.mavlink.links import Link, LinkError, open_link, parse_url
@@ -59,12 +59,11 @@ from gateway.notify import Notifier
 from gateway.service import gateway_command, home_warning, unit_text
 from gateway.status_json import StatusPublisher, status_file_path, status_publisher
 from gateway.params import load_overrides, read_overrides, split_overrides
-from gateway.mavlink.router import Router
-from gateway.mavlink.vehicle_peer import VehiclePeerGate
 from gateway.safety.config import ConfigError
 
 if TYPE_CHECKING:
     from gateway.http_status import StatusServer
+    from gateway.mavlink.router import Router
 
 DEFAULT_VEHICLE = "udpin:0.0.0.0:14540"
 DEFAULT_GCS = "udpin:0.0.0.0:14550"
@@ -156,7 +155,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     journal.setup(args.verbose, args.quiet)
     interval = status_interval(args)
     if not (interval == 0.0 or 0.05 <= interval <= 3600.0):
-        print(f"gateway: --status-interval {interval:g}: must be 0 or 0.05..3600 s", file=sys.stderr)
+        _error(f"--status-interval {interval:g}: must be 0 or 0.05..3600 s")
         return EXIT_USAGE
     try:
         http = None
@@ -165,7 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             http = parse_address(args.http)
             require_extra()
     except (ValueError, ImportError) as e:
-        print(f"gateway: {e}", file=sys.stderr)
+        _error(f"{e}")
         return EXIT_USAGE
     param_file = param_file_path(args.param_file, args.log_dir)
     try:
@@ -176,9 +175,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             config = load_overrides(param_file, config)
             if kept and not args.print_config:
                 listed = ", ".join(f"{k}={v}" for k, v in sorted(kept.items()))
-                print(f"gateway: parameter overrides from {param_file}: {listed}", file=sys.stderr)
+                print(journal.prefixed(f"gateway: parameter overrides from {param_file}: {listed}",
+                                       journal.NOTICE_PRIORITY), file=sys.stderr)
     except ConfigError as e:
-        print(f"gateway: bad config: {e}", file=sys.stderr)
+        _error(f"bad config: {e}")
         return EXIT_USAGE
     if args.monitor_only:
         config = config.with_monitor_only(True)
@@ -190,7 +190,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             config = dataclasses.replace(config, links=dataclasses.replace(
                 config.links, vehicle=args.vehicle or config.links.vehicle, gcs=args.gcs or config.links.gcs))
         except ConfigError as e:
-            print(f"gateway: bad config: {e}", file=sys.stderr)
+            _error(f"bad config: {e}")
             return EXIT_USAGE
         sys.stdout.write(config_yaml(config))
         return 0
@@ -199,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:                                      # a bad URL is a usage error, found before any link opens
         specs = [parse_url(u) for u in (args.vehicle or config.links.vehicle or DEFAULT_VEHICLE, *gcs_urls)]
     except LinkError as e:
-        print(f"gateway: {e}", file=sys.stderr)
+        _error(f"{e}")
         return EXIT_USAGE
     links: list[Link] = []
     try:
@@ -207,40 +207,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         for i, spec in enumerate(specs[1:]):
             links.append(open_link(spec, f"gcs{i}" if len(gcs_urls) > 1 else "gcs"))
     except LinkError as e:
-        print(f"gateway: {e}", file=sys.stderr)
+        _error(f"{e}")
         for link in links:
             link.close()
         return EXIT_LINK
 
-    router = Router(links[0], links[1:])
     try:
-        peers = VehiclePeerGate(router, config.links)     # the one vehicle peer, peer limits, identity claims
-    except ConfigError as e:
-        print(f"gateway: bad config: {e}", file=sys.stderr)
+        router, gateway = build(config, links, log_dir=args.log_dir, param_file=param_file, tlog=not args.no_tlog)
+    except (ConfigError, ImportError, OSError) as e:
+        if isinstance(e, ConfigError):
+            _error(f"bad config: {e}")
+        elif isinstance(e, ImportError):       # an optional extra the configuration needs (the OSQP path)
+            _error(f"{e}")
+        else:
+            _error(f"cannot write the flight log in {args.log_dir}: {e.strerror or e}")
         for link in links:
             link.close()
-        router.close()
         return EXIT_USAGE
-    try:
-        gateway = Gateway(config, router, links, log_dir=args.log_dir, param_file=param_file,
-                          tlog=not args.no_tlog)
-    except ImportError as e:           # an optional extra the configuration needs (the OSQP path)
-        print(f"gateway: {e}", file=sys.stderr)
-        for link in links:
-            link.close()
-        router.close()
-        return EXIT_USAGE
-    except OSError as e:
-        print(f"gateway: cannot write the flight log in {args.log_dir}: {e.strerror or e}", file=sys.stderr)
-        for link in links:
-            link.close()
-        router.close()
-        return EXIT_USAGE
-    peers.notify = gateway.component.statustext
-    gateway.status.extra.append(peers.status)
     if interval > 0.0:
         line = gateway.status_line if args.verbose else gateway.status_short
-        router.call_every(interval, lambda: print(line(), file=sys.stderr, flush=True))
+        router.call_every(interval, lambda: print(journal.prefixed(line(), journal.INFO_PRIORITY), file=sys.stderr,
+                                                   flush=True))
     publisher = status_publisher(gateway, status_file_path(args.status_file))
     server: StatusServer | None = None
     if http is not None:
@@ -248,7 +235,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             server = StatusServer(*http, lambda: publisher.latest)
         except OSError as e:
-            print(f"gateway: --http {args.http}: cannot listen: {e.strerror or e}", file=sys.stderr)
+            _error(f"--http {args.http}: cannot listen: {e.strerror or e}")
             gateway.close()
             for link in links:
                 link.close()
@@ -273,9 +260,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         for link in links:
             link.close()
         router.close()
-        print(f"gateway: stopped. {gateway.status_line()}", file=sys.stderr, flush=True)
+        print(journal.prefixed(f"gateway: stopped. {gateway.status_line()}", journal.NOTICE_PRIORITY), file=sys.stderr,
+              flush=True)
         notifier.close()
     return 0
+
+
+def _error(text: str) -> None:
+    """One line on stderr: `gateway: text`, at priority err in the journal."""
+    print(journal.prefixed(f"gateway: {text}", journal.ERR), file=sys.stderr, flush=True)
 
 
 def _start_services(gateway: Gateway, router: Router, publisher: StatusPublisher, server: StatusServer | None,

@@ -31,6 +31,8 @@ _LEVELS = (logging.CRITICAL, logging.CRITICAL, logging.CRITICAL, logging.ERROR, 
 #: logging level -> syslog priority, highest level first.
 _PRIORITIES = ((logging.CRITICAL, 2), (logging.ERROR, 3), (logging.WARNING, 4), (NOTICE, 5), (logging.INFO, 6))
 DEBUG_PRIORITY = 7
+ERR, NOTICE_PRIORITY, INFO_PRIORITY = 3, 5, 6
+_on_journal = False             # set by setup(): whether stderr is the journal stream
 
 
 def level_of(severity: int) -> int:
@@ -72,7 +74,8 @@ def setup(verbose: int, quiet: bool, stream: TextIO | None = None) -> bool:
     lines carry journald priority prefixes."""
     out = sys.stderr if stream is None else stream
     level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
-    journal = is_journal(out)
+    global _on_journal
+    journal = _on_journal = is_journal(out)
     handler = logging.StreamHandler(out)
     fmt = "gateway: %(message)s"
     handler.setFormatter(_JournalFormatter(fmt) if journal else logging.Formatter(fmt))
@@ -84,3 +87,9 @@ def setup(verbose: int, quiet: bool, stream: TextIO | None = None) -> bool:
     logging.getLogger(OPERATOR).setLevel(logging.WARNING if quiet else min(level, logging.INFO))
     return journal
 
+
+
+def prefixed(text: str, priority: int) -> str:
+    """`text` as a line written straight to stderr (not through logging: the status line, the stop summary,
+    a fatal error): with journald's `<N>` prefix once setup() found the journal stream, else unchanged."""
+    return f"<{priority}>{text}" if _on_journal else text

@@ -23,7 +23,6 @@ from __future__ import annotations
 import errno
 import logging
 import os
-import time
 
 from gateway.mavlink.links import RECONNECT_MAX_S, RECONNECT_MIN_S, LinkError, LinkSpec, _Conn, _StreamLink
 
@@ -114,7 +113,7 @@ class SerialLink(_StreamLink):
         super().close()
 
     def _schedule_reopen(self) -> None:
-        self._next_attempt = time.monotonic() + self._backoff
+        self._next_attempt = self.platform.monotonic() + self._backoff
         self._backoff = min(self._backoff * 2, RECONNECT_MAX_S)
 
     def tick(self, now: float) -> None:
