@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import logging
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -137,3 +138,41 @@ def test_no_kernel_receive_time_warning_for_a_serial_vehicle_link(caplog: pytest
         gcs.close()
         os.close(slave)
         os.close(master)
+
+
+def test_a_serial_vehicle_under_journald_waited_for_opened_lost_at_warning(tmp_path: Path) -> None:
+    """The gateway process on a serial device that is not there yet (a pty behind a symbolic link made
+    later, as udev makes /dev/serial/by-id names): `<4>` waiting, `<4>` opened, `<4>` lost when the other
+    end hangs up; one banner naming the serial link; no kernel receive time warning (a tty has none)."""
+    err = tmp_path / "stderr"
+    device = tmp_path / "ttyFC"
+    gport = free_udp_port()
+    master = slave = -1
+    with open(err, "w") as f:
+        st = os.fstat(f.fileno())
+        env = {**os.environ, "JOURNAL_STREAM": f"{st.st_dev}:{st.st_ino}"}
+        proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "--vehicle", f"{device},115200", "--gcs",
+                                 f"udpin:127.0.0.1:{gport}", "--param-file", "none", "--status-interval", "0"],
+                                env=env, stdout=subprocess.DEVNULL, stderr=f, cwd=tmp_path)
+    try:
+        wait_until(lambda: f"<4>gateway: vehicle: waiting for {device}" in err.read_text(), 20,
+                   what="the device awaited")
+        master, slave = os.openpty()
+        device.symlink_to(os.ttyname(slave))
+        wait_until(lambda: f"<4>gateway: vehicle: {device} opened" in err.read_text(), 20, what="opened")
+        os.close(slave)
+        os.close(master)
+        master = slave = -1
+        wait_until(lambda: f"<4>gateway: vehicle: {device} lost (" in err.read_text(), 20, what="lost")
+        assert proc.poll() is None                      # a lost device is waited for again, not fatal
+    finally:
+        for fd in (slave, master):
+            if fd >= 0:
+                os.close(fd)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(20) == 0
+    lines = err.read_text().splitlines()
+    banners = [ln for ln in lines if "altguard gateway" in ln]
+    assert len(banners) == 1 and f"vehicle serial {device},115200" in banners[0], banners
+    assert not [ln for ln in lines if "kernel receive times" in ln], lines
+    assert all(re.match(r"<[0-7]>", ln) for ln in lines), lines       # every line carries its priority

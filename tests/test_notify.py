@@ -6,12 +6,14 @@ STOPPING=1 on SIGTERM."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -147,6 +149,57 @@ def test_the_gateway_process_is_ready_feeds_the_watchdog_and_says_stopping(tmp_p
         assert proc.wait(20) == 0
         assert "STOPPING" in systemd.until("STOPPING")[-1]
     finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        assert proc.stderr is not None
+        proc.stderr.close()
+
+
+def test_a_gateway_process_whose_loop_hangs_stops_feeding_the_watchdog(tmp_path: Path,
+                                                                       systemd: FakeSystemd) -> None:
+    """A real hang: the status file's temporary file is replaced by a FIFO nobody reads, so the router
+    thread's next status write blocks in open() (as on a hung file system). No WATCHDOG=1 (nor anything
+    else) comes while it hangs, which is what lets systemd restart a hung gateway; once the FIFO is read
+    the loop turns again and the watchdog is fed again."""
+    status = tmp_path / "status.json"
+    fifo = tmp_path / "status.json.tmp"
+    env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "400000"}
+    env.pop("WATCHDOG_PID", None)
+    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "--vehicle", f"udpin:127.0.0.1:{free_udp_port()}",
+                             "--gcs", f"udpin:127.0.0.1:{free_udp_port()}", "--param-file", "none",
+                             "--status-interval", "0", "--status-file", str(status)], env=env, cwd=tmp_path,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        systemd.until("READY")
+        assert "WATCHDOG" in systemd.until("WATCHDOG")[-1]
+        deadline = time.monotonic() + 20
+        while True:                    # between two writes the temporary file does not exist: take its place
+            try:
+                os.mkfifo(fifo)
+                break
+            except FileExistsError:
+                assert time.monotonic() < deadline, "the status file's temporary file never went away"
+        quiet = False
+        while time.monotonic() < deadline:      # the next write (within a second) hangs: silence
+            try:
+                systemd.next(timeout=1.0)       # 5 watchdog periods
+            except socket.timeout:
+                quiet = True
+                break
+        assert quiet, "the watchdog was fed while the loop hung"
+        assert proc.poll() is None
+        with open(fifo, "rb") as f:             # the blocked writer goes on
+            assert json.loads(f.read())["schema"] == "altguard-status/1"
+        assert "WATCHDOG" in systemd.until("WATCHDOG", timeout=10)[-1]    # the loop turns again
+        assert "WATCHDOG" in systemd.until("WATCHDOG", timeout=10)[-1]
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(20) == 0
+        assert "STOPPING" in systemd.until("STOPPING")[-1]
+    finally:
+        if fifo.exists() and proc.poll() is None:          # never leave the gateway blocked on the FIFO
+            fd = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
+            os.close(fd)
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
