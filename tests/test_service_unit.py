@@ -76,7 +76,8 @@ def test_the_unit_notifies_restarts_on_link_errors_only_and_has_its_directories(
     s = unit()["Service"]
     assert s["Type"] == "notify" and s["NotifyAccess"] == "main" and float(s["WatchdogSec"]) > 0
     assert s["Restart"] == "on-failure" and float(s["RestartSec"]) > 0
-    assert s["RestartPreventExitStatus"].split() == [str(EXIT_USAGE)] and EXIT_LINK != EXIT_USAGE
+    assert (EXIT_USAGE, EXIT_LINK) == (2, 3)               # documented: configuration error 2, link error 3
+    assert s["RestartPreventExitStatus"].split() == [str(EXIT_USAGE)]
     assert (s["RuntimeDirectory"], s["LogsDirectory"], s["StateDirectory"], s["ConfigurationDirectory"]) == (
         ("altguard",) * 4)
     assert s["KillSignal"] == "SIGTERM"

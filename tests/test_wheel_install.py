@@ -10,12 +10,16 @@ wheel, which the test checks. From another directory, with no PYTHONPATH: `gatew
 `gateway` and `sim-vehicle`: take off in OFFBOARD and command thrust 0.9 (which climbs well above 10 m
 straight to the simulator, see test_gateway_e2e_sim); the simulator's ground truth must stay <= 9.05 m
 while the vehicle is pushed up to the boundary, and the running gateway has loaded none of the optional
-extensions (numpy, scipy, osqp, matplotlib: /proc/PID/maps).
+extensions (numpy, scipy, osqp, matplotlib: /proc/PID/maps). And the installed `gateway --print-service`
+prints a unit whose ExecStart is that installed gateway, which `systemd-analyze verify` accepts and
+`systemd-analyze security --offline=yes` rates at most 2.0 (test_service_unit's checks; .ci/run installs
+systemd-analyze when it is missing).
 """
 
 from __future__ import annotations
 
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -27,6 +31,7 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 from altguard_tools import fly  # noqa: E402
+from test_service_unit import MAX_EXPOSURE, exposure, parse_unit, verify  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 
@@ -98,6 +103,24 @@ def test_commands_run_from_any_directory_and_import_the_wheel(tmp_path: Path,
     for script in SCRIPTS[1:]:
         r = run(str(bin_dir / script), "--help")
         assert r.returncode == 0 and "usage:" in r.stdout, f"{script} --help: {r.stderr[-500:]}"
+
+
+def test_the_installed_gateway_prints_a_unit_systemd_accepts(tmp_path: Path,
+                                                            installed: tuple[Path, dict[str, str]]) -> None:
+    bin_dir, env = installed
+    r = subprocess.run([str(bin_dir / "gateway"), "--print-service"], capture_output=True, text=True, timeout=60,
+                       cwd=tmp_path, env=env)
+    assert r.returncode == 0, r.stderr
+    exec_start = shlex.split(parse_unit(r.stdout)["Service"]["ExecStart"])
+    assert exec_start[0] == str((bin_dir / "gateway").resolve())            # the gateway it was run from
+    assert exec_start[1:3] == ["--config", "/etc/altguard/gateway.yaml"]
+    unit = tmp_path / "altguard-gateway.service"
+    unit.write_text(r.stdout)
+    checked = verify(unit)
+    assert checked.returncode == 0 and checked.stdout + checked.stderr == "", checked.stdout + checked.stderr
+    score = exposure(unit)
+    assert score <= MAX_EXPOSURE, f"systemd-analyze security: {score}"
+    print(f"installed wheel's unit: systemd-analyze security {score}")
 
 
 def test_a_flight_through_the_installed_gateway_stays_under_the_boundary(
