@@ -143,7 +143,7 @@ def test_no_kernel_receive_time_warning_for_a_serial_vehicle_link(caplog: pytest
 def test_a_serial_vehicle_under_journald_waited_for_opened_lost_at_warning(tmp_path: Path) -> None:
     """The gateway process on a serial device that is not there yet (a pty behind a symbolic link made
     later, as udev makes /dev/serial/by-id names): `<4>` waiting, `<4>` opened, `<4>` lost when the other
-    end hangs up; one banner naming the serial link; no kernel receive time warning (a tty has none)."""
+    end hangs up, `<4>` opened again when it is back; one banner naming the serial link; no kernel receive time warning (a tty has none)."""
     err = tmp_path / "stderr"
     device = tmp_path / "ttyFC"
     gport = free_udp_port()
@@ -165,6 +165,11 @@ def test_a_serial_vehicle_under_journald_waited_for_opened_lost_at_warning(tmp_p
         master = slave = -1
         wait_until(lambda: f"<4>gateway: vehicle: {device} lost (" in err.read_text(), 20, what="lost")
         assert proc.poll() is None                      # a lost device is waited for again, not fatal
+        device.unlink()
+        master, slave = os.openpty()                    # it comes back (another pty behind the same name)
+        device.symlink_to(os.ttyname(slave))
+        wait_until(lambda: err.read_text().count(f"<4>gateway: vehicle: {device} opened") == 2, 20,
+                   what="the device regained")
     finally:
         for fd in (slave, master):
             if fd >= 0:
