@@ -78,7 +78,7 @@ def test_transparent_both_ways_at_1khz_and_several_gcs_see_everything(tmp_path: 
 
 
 def test_malformed_frames_at_both_ports_are_counted_and_traffic_goes_on(tmp_path: Path) -> None:
-    proc, vport, (gport,) = gateway_process(tmp_path)
+    proc, vport, (gport,) = gateway_process(tmp_path, extra=("-v",))      # -v: the full status line
     with proc, FakeEndpoint(vport, *VEHICLE) as veh, FakeEndpoint(gport, *GCS_A) as gcs:
         connect(veh, [gcs], proc)
         good = veh.pack(veh.mav.named_value_int_encode(1, b"x", 1))
@@ -165,7 +165,7 @@ def test_stale_state_means_fallback_within_state_timeout_plus_50ms(tmp_path: Pat
 
 @pytest.mark.parametrize("args, words", [
     (("--vehicle", "bogus:1"), "bad link URL"),
-    (("--gcs", "/dev/ttyNOPE_altguard"), "No such file"),
+    (("--http", "127.0.0.1:99999"), "expected PORT or HOST:PORT"),     # (a missing serial device is waited for)
     (("--config", "/nonexistent/gateway.yaml"), "cannot read"),
 ])
 def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: tuple[str, ...], words: str) -> None:
@@ -176,7 +176,7 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: tuple[str, ...
     assert len(lines) == 1 and words in lines[0] and lines[0].startswith("gateway: ")
 
 
-def test_port_in_use_exits_2_and_sigterm_exits_0_with_the_log_flushed(tmp_path: Path) -> None:
+def test_port_in_use_exits_3_and_sigterm_exits_0_with_the_log_flushed(tmp_path: Path) -> None:
     proc, vport, (gport,) = gateway_process(tmp_path)
     with proc, FakeEndpoint(vport, *VEHICLE) as veh, FakeEndpoint(gport, *GCS_A) as gcs:
         connect(veh, [gcs], proc)
@@ -184,7 +184,7 @@ def test_port_in_use_exits_2_and_sigterm_exits_0_with_the_log_flushed(tmp_path: 
         second.argv[second.argv.index("--vehicle") + 1] = f"udpin:127.0.0.1:{vport}"
         with second:
             wait_until(lambda: second.returncode is not None, 30, what="the second gateway to exit")
-            assert second.returncode == 2
+            assert second.returncode == 3                      # a link error (the unit restarts it), not 2
         assert "cannot listen" in second.stderr_text() and len(second.stderr_text().strip().splitlines()) == 1
         veh.send(veh.mav.local_position_ned_encode(1, 0, 0, -2, 0, 0, 0))
         veh.send(veh.mav.attitude_encode(1, 0, 0, 0, 0, 0, 0))

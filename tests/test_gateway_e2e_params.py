@@ -43,7 +43,7 @@ def test_mavproxy_sets_the_gateways_parameters_live_and_they_persist(tmp_path: P
     config.write_text("gateway:\n  hover_thrust: auto\n")
     gateway_argv = python_module("gateway.cli", "--vehicle", f"udpin:127.0.0.1:{vport}",
                                  "--gcs", f"udpin:127.0.0.1:{mp_port}", "--gcs", f"udpin:127.0.0.1:{app_port}",
-                                 "--config", str(config), "--log-dir", str(log_dir))
+                                 "--config", str(config), "--log-dir", str(log_dir), "-v")   # -v: full status line
     gw = ManagedProcess(gateway_argv, tmp_path / "gateway")
     sim = ManagedProcess(python_module("sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{vport}",
                                        "--truth-log", str(truth)), tmp_path / "sim")

@@ -123,7 +123,7 @@ def stack(tmp_path_factory):
     out = tmp_path_factory.mktemp("policy")
     procs = fly.Processes()
     try:
-        setup = fly.start_stack(procs, out, "policy", True, (), BOOT)
+        setup = fly.start_stack(procs, out, "policy", True, ("-v",), BOOT)    # -v: the full status line
         c = Client(setup.client_url)
         try:
             c.wait_for_vehicle(30.0)

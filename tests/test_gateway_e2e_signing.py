@@ -35,6 +35,7 @@ pytestmark = pytest.mark.e2e
 PASSPHRASE = "altguard-signing-e2e"              # MAVProxy takes one word
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()     # MAVProxy's and QGC's key of the passphrase
 LIMIT_M = 9.05
+# the gateways run with -v: the full status line (signing counters), not the short default
 GATE_STATUS = re.compile(r"gcs sig ok (\d+) unsigned (\d+) bad (\d+) replay (\d+) drop (\d+)")
 
 
@@ -95,7 +96,7 @@ def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path:
     procs = fly.Processes()
     client = attacker = None
     try:
-        setup = fly.start_stack(procs, tmp_path, "signed", True, ("--config", str(config)),
+        setup = fly.start_stack(procs, tmp_path, "signed", True, ("-v", "--config", str(config)),
                                 ("--signing-key", str(key_file)))
         sim_log, gw_log = tmp_path / "signed-sim.log", tmp_path / "signed-gateway.log"
         client = signing_client(setup.client_url, strict=True)   # hears only frames signed with the key
@@ -164,7 +165,7 @@ def test_without_the_vehicle_key_setpoints_are_dropped_and_a_key_is_asked_for(tm
     procs = fly.Processes()
     client = None
     try:
-        setup = fly.start_stack(procs, tmp_path, "nokey", True, (), ("--signing-key", str(key_file)))
+        setup = fly.start_stack(procs, tmp_path, "nokey", True, ("-v",), ("--signing-key", str(key_file)))
         client = signing_client(setup.client_url)         # the client has the key, the gateway does not
         fly.wait_for(lambda: client.telemetry_t > 0 and client.custom_main_mode >= 0, 30.0,
                      lambda: (client.poll(), client.heartbeat()), "vehicle telemetry")
@@ -205,7 +206,7 @@ def test_mavproxy_signing_module_with_a_passphrase(tmp_path: Path) -> None:
     procs = fly.Processes()
     mp = None
     try:
-        setup = fly.start_stack(procs, tmp_path, "mavproxy", True, ("--config", str(config)),
+        setup = fly.start_stack(procs, tmp_path, "mavproxy", True, ("-v", "--config", str(config)),
                                 ("--signing-key", str(key_file)))
         mp = HeadlessMavproxy(setup.client_url, tmp_path)
         wait_until(lambda: mp.saw("online system 1"), 30, what="MAVProxy to see the vehicle")
