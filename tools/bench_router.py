@@ -704,7 +704,7 @@ def measure_throughput(ep: Endpoints, rate: int, duration_s: float, seqs: SeqCou
 
 
 # ------------------------------------------------------------------------------------- gateway log
-_STATUS = re.compile(r"filter dec (\d+) int (\d+) fb (\d+)")
+_STATUS = re.compile(r"(\d+) decisions, (\d+) limited, (\d+) fallbacks")   # the full line (the stop summary)
 
 
 def gateway_counters(log: Path | None) -> dict[str, int] | None:
