@@ -13,7 +13,6 @@ import resource
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Iterator
 
@@ -76,7 +75,6 @@ def test_disk_full_in_flight_stops_logging_once_and_filtering_goes_on(tmp_path: 
     procs = fly.Processes()
     client = None
     try:
-        t_sim_start = time.monotonic()
         procs.start([sys.executable, "-m", "sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{vport}",
                      "--truth-log", str(truth)], tmp_path / "sim")
         client = fly.OffboardClient(f"udpout:127.0.0.1:{gport}")
@@ -84,7 +82,6 @@ def test_disk_full_in_flight_stops_logging_once_and_filtering_goes_on(tmp_path: 
         climb = lambda c: (0.0, 0.0, 0.0, 0.9)                   # noqa: E731
         stop_texts = lambda: [t for t in client.statustexts if "logging stopped" in t]   # noqa: E731
         fly.wait_for(lambda: bool(stop_texts()), 60, lambda: fly.fly(client, 0.1, climb), "logging to stop")
-        t_stop = time.monotonic()
         rss_at_stop = rss_kb(gw.pid)
         fly.fly(client, ATTACK_AFTER_STOP_S, climb)
         rss_end = rss_kb(gw.pid)
@@ -110,6 +107,9 @@ def test_disk_full_in_flight_stops_logging_once_and_filtering_goes_on(tmp_path: 
     cols = fly.read_truth(truth)
     heights = [-z for z in cols["z"]]
     assert max(heights) <= 9.05, f"peak {max(heights):.3f} m"
-    t_after = t_stop - t_sim_start + 1.0                         # simulator time (real time from its start)
-    after = [h for t, h in zip(cols["t"], heights) if t_after <= t <= t_after + ATTACK_AFTER_STOP_S - 1.0]
+    # the attack after the stop is the flight's last ATTACK_AFTER_STOP_S (then the client closes and the
+    # processes stop): the truth log's last seconds, in the simulator's time (its start-up, the interpreter's
+    # import, is not known here: a loaded machine takes seconds, so the wall clock cannot place it)
+    t_end = cols["t"][-1]
+    after = [h for t, h in zip(cols["t"], heights) if t_end - ATTACK_AFTER_STOP_S <= t]
     assert after and max(after) >= 8.0, "the attack did not push the vehicle up to the boundary after the stop"

@@ -205,8 +205,8 @@ def test_every_relaxing_set_is_refused_unsigned_and_accepted_signed(tmp_path: Pa
         signed.wait_for_vehicle(30.0)
         accepted = {name: gateway_param(signed, name, value) for name, value in RELAXING.items()}
         log = tmp_path / "every-gateway.log"
-        status = wait_until(lambda: re.findall(r"RELAXED [^|]*", log.read_text(errors="replace")), 5.0,
-                            what="RELAXED on the status line")[-1]
+        status = wait_until(lambda: re.findall(r"^(?!gateway: ).*?(RELAXED [^|\n]*)", log.read_text(errors="replace"),
+                                               re.M), 5.0, what="RELAXED on the status line")[-1]   # not a logged text
     finally:
         for conn in (unsigned, signed):
             if conn is not None:
