@@ -43,6 +43,7 @@ from gateway.guards.mode import ModeGuard
 from gateway.guards.position import PositionGuard
 from gateway.guards.runner import GuardRunner, RunnerSettings
 from gateway.guards.thrust_report import ThrustReport
+from gateway.guards.trusted import TrustedSources
 from gateway.guards.vehicle_params import VehicleParamGuard
 from gateway.mavlink import signing
 from gateway.mavlink.links import Link
@@ -76,6 +77,7 @@ class Gateway:
                  param_file: str | Path | None = None, tlog: bool = True,
                  wall: Callable[[], float] = time.time) -> None:
         s = config.gateway
+        trusted = TrustedSources(s.trusted_sources, gcs_links=[link.name for link in links[1:]])
         self.config = config
         self.router = router
         self.clock = clock
@@ -114,13 +116,15 @@ class Gateway:
         self.guard.fallback_mode = lambda: self.config.gateway.fallback
         self.reporter = GuardReporter(self.component.statustext, lambda: self.monitor_only, log_dir, self.logs,
                                       clock_offset, stamp)
-        if self.logs is not None:
-            self.logs.prune()                  # the oldest runs beyond logs.keep_logs
+        if self.logs is not None:              # the oldest runs beyond logs.keep_logs, never this one
+            self.logs.prune(current=[f.path for f in (self.flightlog, self.tlog, self.reporter)
+                                     if f is not None and f.path is not None])
         self.runner = GuardRunner(router, self.state, self.reporter, self._runner_settings, router.send_to_gcs,
                                   self._send_own_to_vehicle, self._record_consumed,
                                   lambda: self.config.gateway.command_timeout, clock,
                                   request_hold=self.thrust_report.request_hold,
-                                  vehicle_signing=self.signing.vehicle)
+                                  vehicle_signing=self.signing.vehicle,
+                                  trusted=trusted)
         self.commands = CommandGuard(self.filter, self.state, self.profile, lambda: self.config.gateway.commands,
                                      self.runner.denies)
         self.mission = MissionGuard(self.filter, self.state, lambda: self.config.gateway.mission,
@@ -150,6 +154,8 @@ class Gateway:
         if self.logs is not None:
             self.status.extra.append(self.logs.status)
             self.status.alarm_sources.append(lambda: "LOG STOPPED" if self.logs.stopped is not None else "")
+        if self.runner.trusted.sources:
+            self.status.extra.append(self.runner.trusted.status)
         self._filter_timer: Timer | None = None
         self._schedule_filter(s.filter_rate_hz)
         self._update_log_context()
@@ -157,6 +163,9 @@ class Gateway:
         router.call_every(HOUSEKEEPING_PERIOD_S, self._tick_housekeeping)
         router.call_every(RELAXED_ANNOUNCE_PERIOD_S, lambda: self._say(self.params.announcement()))
         self._say(self.params.start_reply())
+        self._announce_trusted(log_it=True)
+        if self.runner.trusted.sources:        # like the relaxed state: a GCS that connects later hears it too
+            router.call_every(RELAXED_ANNOUNCE_PERIOD_S, lambda: self._announce_trusted(log_it=False))
 
     def _limits(self) -> tuple[float, float]:
         """(ceiling, boundary), m above home, as configured now (for the status line)."""
@@ -211,6 +220,14 @@ class Gateway:
 
     def _signing_notice(self, text: str) -> None:
         self.component.statustext(text, SEVERITY_CRITICAL)          # logged by the component
+
+    def _announce_trusted(self, log_it: bool) -> None:
+        """The trusted local sources (gateway.guards.trusted) as STATUSTEXT NOTICEs; logged (a warning: what
+        the policy table denies passes) at start only, the repeats for GCSs that connect later are not."""
+        for text in self.runner.trusted.start_notices():
+            if log_it:
+                log.warning("%s", text)
+            self.component.statustext(text, SEVERITY_NOTICE, log_it=False)
 
     def _say(self, reply: ParamReply) -> None:
         """Send (and so log) the STATUSTEXTs of a parameter-server reply (the relaxed state, ignored overrides)."""

@@ -50,7 +50,9 @@ MAV_PARAM_TYPE_REAL32 = messages.MAV_PARAM_TYPE_REAL32
 MAV_CMD_DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
 MAV_CMD_SET_MESSAGE_INTERVAL = messages.COMMAND_NUMBERS["SET_MESSAGE_INTERVAL"]
 MAV_RESULT_ACCEPTED = messages.MAV_RESULT_ACCEPTED
+MAV_RESULT_DENIED = messages.MAV_RESULT_DENIED
 MAV_RESULT_IN_PROGRESS = messages.MAV_RESULT_IN_PROGRESS
+MAV_RESULT_UNSUPPORTED = messages.MAV_RESULT_UNSUPPORTED
 
 SEVERITY_CRITICAL = messages.SEVERITY_CRITICAL
 SEVERITY_WARNING = messages.SEVERITY_WARNING
@@ -128,14 +130,15 @@ class Component:
             self.record(f)
 
     def statustext(self, text: str, severity: int = SEVERITY_WARNING, key: str | None = None,
-                   now: float | None = None) -> bool:
+                   now: float | None = None, log_it: bool = True) -> bool:
         """Send `altguard: text` to the GCSs, unless one with the same `key` went out less than
         `statustext_min_interval` ago (`now`, s, monotonic; None disables the limit). Return True if sent.
 
         Up to 50 characters: one STATUSTEXT with id 0. Longer: 50-character chunks (see
         `statustext_chunks`) sharing one non-zero id, chunk_seq 0, 1, ..., which MAVProxy, QGC and MAVSDK
         join again. CRITICAL or more severe: see the module docstring (WARNING when the same kind, `key`
-        or else the text, went out as CRITICAL less than CRITICAL_REPEAT_S ago)."""
+        or else the text, went out as CRITICAL less than CRITICAL_REPEAT_S ago). Every text sent is logged
+        at its severity (the journal), unless `log_it` is False: a caller that logs it itself."""
         if key is not None and now is not None:
             last = self._last_text.get(key)
             if last is not None and now - last < self.statustext_min_interval:
@@ -150,7 +153,8 @@ class Component:
             self.to_gcs(MSG_STATUSTEXT, _STATUSTEXT.pack(severity, chunk, text_id, seq))
         self.statustexts_sent += 1
         self.recent.append(SentText(time.time(), severity, text))
-        log.log(journal.level_of(severity), "%s: %s", severity_name(severity), text)
+        if log_it:
+            log.log(journal.level_of(severity), "%s: %s", severity_name(severity), text)
         return True
 
     def _critical_severity(self, kind: str, now: float, severity: int) -> int:
@@ -174,6 +178,11 @@ class Component:
         self.send_vehicle(self.frame(MSG_COMMAND_LONG,
                                      _COMMAND_LONG.pack(*p, command, target_system, target_component, 0)))
 
+
+    def command_ack(self, command: int, result: int, requester: tuple[int, int]) -> None:
+        """Answer a command addressed to this component: COMMAND_ACK (MAV_RESULT `result`) to the GCSs,
+        addressed to `requester` (the (sysid, compid) that sent the command)."""
+        self.to_gcs(MSG_COMMAND_ACK, _COMMAND_ACK.pack(command, result, 0, 0, *requester))
 
     def param_request_read(self, target_system: int, target_component: int, name: str) -> None:
         """Ask the vehicle for one parameter by name (PARAM_REQUEST_READ, index -1)."""

@@ -96,6 +96,7 @@ def test_on_the_journal_stream_lines_carry_syslog_priorities(tmp_path: Path, res
         assert f.read().splitlines() == ["<5>gateway: NOTICE: clamped", "<4>gateway: lost", "<2>gateway: bad"]
 
 
+@pytest.mark.io
 def test_the_gateway_under_journald_starts_with_one_banner_at_notice(tmp_path: Path) -> None:
     err = tmp_path / "stderr"
     config = tmp_path / "gateway.yaml"
@@ -125,6 +126,7 @@ def test_the_gateway_under_journald_starts_with_one_banner_at_notice(tmp_path: P
     assert [ln for ln in lines if "limits relaxed" in ln and ln.startswith("<4>")], lines   # the STATUSTEXT
 
 
+@pytest.mark.io
 def test_no_kernel_receive_time_warning_for_a_serial_vehicle_link(caplog: pytest.LogCaptureFixture) -> None:
     master, slave = os.openpty()
     vehicle = open_link(os.ttyname(slave), "vehicle")
@@ -140,6 +142,7 @@ def test_no_kernel_receive_time_warning_for_a_serial_vehicle_link(caplog: pytest
         os.close(master)
 
 
+@pytest.mark.io
 def test_a_serial_vehicle_under_journald_waited_for_opened_lost_at_warning(tmp_path: Path) -> None:
     """The gateway process on a serial device that is not there yet (a pty behind a symbolic link made
     later, as udev makes /dev/serial/by-id names): `<4>` waiting, `<4>` opened, `<4>` lost when the other

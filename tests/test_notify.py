@@ -23,6 +23,8 @@ from gateway.mavlink.router import Router
 from gateway.notify import Notifier
 from support import free_udp_port
 
+pytestmark = pytest.mark.io          # real sockets and gateway processes
+
 
 class FakeSystemd:
     """The notify socket: collects every datagram."""

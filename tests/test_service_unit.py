@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from gateway.cli import EXIT_LINK, EXIT_USAGE, SERVICE_UNIT_PATH, build_parser
 from gateway.service import gateway_command, home_warning, unit_text
 
@@ -48,6 +50,7 @@ def exposure(path: Path) -> float:
     return float(m.group(1))
 
 
+@pytest.mark.io
 def test_print_service_names_the_gateway_it_was_run_from(tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-m", "gateway.cli", "--print-service"], capture_output=True, text=True,
                        timeout=30, cwd=tmp_path)
@@ -94,6 +97,7 @@ def test_exec_start_is_a_command_line_the_gateway_accepts() -> None:
     assert args.status_interval == 10.0 and args.status_file is None       # $RUNTIME_DIRECTORY/status.json
 
 
+@pytest.mark.io
 def test_systemd_analyze_verifies_the_unit_and_rates_it_at_most_2(tmp_path: Path) -> None:
     path = tmp_path / "altguard-gateway.service"
     path.write_text(unit_text([str(Path(sys.executable).with_name("gateway"))]))

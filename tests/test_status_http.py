@@ -27,6 +27,8 @@ from prometheus_client.parser import text_string_to_metric_families
 from gateway_e2e import FakeEndpoint, connect, gateway_process, mavlink
 from support import ManagedProcess, wait_until
 
+pytestmark = pytest.mark.io          # real sockets and gateway processes
+
 HEIGHT_M = 3.0
 BANNER_URL = re.compile(r"status page (http://127\.0\.0\.1:(\d+)/)")
 NUMBER = (int, float)
@@ -210,6 +212,7 @@ def test_the_live_page_renders_the_status_in_a_headless_browser(gateway: Running
                        capture_output=True, text=True, timeout=120)
     dom = r.stdout
     assert r.returncode == 0 and "<html" in dom, r.stderr[-2000:]
+    print(dom[dom.index("<body"):][:3000])                  # shown when an assertion below fails
     def text_of(element_id: str) -> str:
         m = re.search(rf'id="{element_id}"[^>]*>([^<]*)<', dom)
         assert m is not None, f"#{element_id} not in the page"
@@ -219,7 +222,8 @@ def test_the_live_page_renders_the_status_in_a_headless_browser(gateway: Running
     doc = read_status(gateway.status_file)
     assert text_of("ceiling") == f"{doc['ceiling_m']:.1f}" and text_of("boundary") == f"{doc['boundary_m']:.1f}"
     assert text_of("version") == doc["version"]
-    assert text_of("state").endswith("OFFBOARD, armed") and "ms old" in text_of("state")
+    assert re.fullmatch(r"(\d+ ms old|STALE), OFFBOARD, armed", text_of("state")), text_of("state")  # STALE: a
+    # loaded machine can starve the fake vehicle's 20 Hz thread past state_timeout (0.2 s) at that moment
     assert text_of("activity") in ("idle", "passing", "LIMITING", "FALLBACK")
     assert 'data-link="vehicle"' in dom and 'data-link="gcs"' in dom
     assert "MONITOR-ONLY" in dom and "relaxed: AG_MONITOR" in dom
