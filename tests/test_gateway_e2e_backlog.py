@@ -125,7 +125,8 @@ def test_telemetry_that_waited_in_the_socket_is_judged_by_its_true_age(tmp_path:
     procs = fly.Processes()
     try:
         setup = fly.start_stack(procs, tmp_path, "backlog", True)
-        gateway = procs.procs[0][0]
+        gateway = procs.procs[0].proc                                # the gateway: started first
+        assert gateway is not None
         c = Client(setup.client_url)
         try:
             c.wait_for_vehicle(30.0)
