@@ -53,7 +53,9 @@ class Transport(Protocol):
 
 
 class Pacer(Protocol):
-    """The client's time: `now()` in seconds, `idle()` lets a little of it pass."""
+    """The client's time: `now()` in seconds, `idle()` lets a little of it pass. A pacer may also have
+    `received_at()`: the time to stamp what is read now (default: `now()`; the lockstep world's is just
+    before now, as its clock stands still between reads)."""
 
     def now(self) -> float: ...
 
@@ -120,6 +122,44 @@ class UdpTransport:
         self.sock.close()
 
 
+class TcpTransport:
+    """A TCP connection (`tcp:HOST:PORT`, as ArduPilot's SITL serves on 5760), non-blocking: bytes out and
+    in (the parser takes a byte stream as well as datagrams)."""
+
+    def __init__(self, url: str, timeout: float = 10.0) -> None:
+        kind, _, rest = url.partition(":")
+        host, _, port = rest.removeprefix("//").rpartition(":")
+        if kind != "tcp" or not host or not port.isdigit():
+            raise ValueError(f"bad client URL {url!r}: expected tcp:HOST:PORT")
+        self.sock = socket.create_connection((host, int(port)), timeout=timeout)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sock.setblocking(False)
+
+    def write(self, data: bytes) -> None:
+        try:
+            self.sock.sendall(bytes(data))
+        except BlockingIOError:
+            pass                          # the peer is not reading: like a lost frame, the waits notice
+        except OSError:
+            pass
+
+    def read(self) -> list[bytes]:
+        out = []
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:
+                return out
+            if not data:
+                return out
+            out.append(data)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 def attitude_target_payload(fields: dict[str, Any], thrust_body: Sequence[float]) -> bytes:
     """SET_ATTITUDE_TARGET's payload with the thrust_body extension (body NED, normalised), which the
     pymavlink dialect predates: the dialect's fields, then the extension's three floats (MAVLink wire order:
@@ -144,11 +184,18 @@ class Client:
         self._by_type: dict[str, list[tuple[float, Any]]] = defaultdict(list)
         self._last_heartbeat = -math.inf
         self._last_setpoint = -math.inf
+        self._autopilot_heartbeat: Any = None   # the last HEARTBEAT of component 1 (not a gateway's own)
 
     @classmethod
     def udp(cls, url: str, pacer: Pacer | None = None) -> "Client":
         """A client on a UDP socket (`udpout:HOST:PORT` toward the vehicle or the gateway) on real time."""
         return cls(UdpTransport(url), pacer or RealTime())
+
+    @classmethod
+    def connect(cls, url: str, pacer: Pacer | None = None) -> "Client":
+        """A client on `tcp:HOST:PORT` or a UDP URL (`udp`), on real time."""
+        transport = TcpTransport(url) if url.startswith("tcp:") else UdpTransport(url)
+        return cls(transport, pacer or RealTime())
 
     def close(self) -> None:
         self.conn.close()
@@ -175,13 +222,15 @@ class Client:
         if now - self._last_heartbeat > 1.0:
             self._last_heartbeat = now
             self.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        received_at = getattr(self.pacer, "received_at", None)
+        stamp = received_at() if received_at is not None else now
         for data in self.conn.read():
             try:
                 msgs = self._parser.parse_buffer(data) or []
             except Exception:               # a bad signature or a frame pymavlink refuses
                 continue
             for msg in msgs:
-                self._keep(now, msg)
+                self._keep(stamp, msg)
 
     def _keep(self, now: float, msg: Any) -> None:
         mtype = msg.get_type()
@@ -189,6 +238,8 @@ class Client:
                                    and msg.get_srcComponent() != 1):
             return
         self.latest[mtype] = msg
+        if mtype == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            self._autopilot_heartbeat = msg
         for store in (self.received, self._by_type[mtype]):
             store.append((now, msg))
             if len(store) > KEEP_MESSAGES:
@@ -220,12 +271,6 @@ class Client:
         self.wait(lambda: self.pacer.now() - t0 >= seconds, seconds + 30.0, f"{seconds:g} s", tick)
         return t0
 
-    def request_time(self) -> float:
-        """Where a request's answers are looked for from (`messages_since`): just after now. An answer never
-        comes in the instant its request is sent, while on the lockstep world's clock the previous request's
-        answer can carry the current time (no time passes between two calls)."""
-        return math.nextafter(self.pacer.now(), math.inf)
-
     def messages_since(self, t0: float, mtype: str) -> list[Any]:
         return [m for t, m in self._by_type.get(mtype, ()) if t >= t0]
 
@@ -238,7 +283,7 @@ class Client:
         """COMMAND_LONG to `target`, resent once a second (like GCSs) until its COMMAND_ACK addressed to this
         client (not one of a gateway's own requests) is returned; `tick` runs meanwhile (a setpoint stream)."""
         p = list(params) + [0.0] * (7 - len(params))
-        t0 = self.request_time()
+        t0 = self.pacer.now()
         last = -math.inf
         me = (self.mav.srcSystem, self.mav.srcComponent)
 
@@ -257,7 +302,7 @@ class Client:
         """COMMAND_INT to `target` (MAV_FRAME `frame`, param1..4 `params`, x/y as sent: degE7 for global
         frames, z), resent once a second until its COMMAND_ACK addressed to this client is returned."""
         p = list(params) + [0.0] * (4 - len(params))
-        t0 = self.request_time()
+        t0 = self.pacer.now()
         last = -math.inf
         me = (self.mav.srcSystem, self.mav.srcComponent)
 
@@ -278,7 +323,9 @@ class Client:
     # ---- views
     @property
     def heartbeat(self) -> Any:
-        return self.latest["HEARTBEAT"]
+        """The autopilot's (component 1) last HEARTBEAT: `mode()` and `armed()` read it, never the one a
+        gateway sends as its own component (mode 0); any component's before the autopilot has spoken."""
+        return self._autopilot_heartbeat or self.latest["HEARTBEAT"]
 
     def mode(self) -> int:
         return self.heartbeat.custom_mode
@@ -298,21 +345,21 @@ class Client:
                                       None), timeout, what)
 
     def param(self, name: str, timeout: float = 5.0, target: tuple[int, int] = (1, 1)) -> Any:
-        t0 = self.request_time()
+        t0 = self.pacer.now()
         self.mav.param_request_read_send(*target, name.encode(), -1)
         return self._param_value(t0, name, timeout, f"PARAM_VALUE {name}")
 
     def set_param(self, name: str, value: float, ptype: int, timeout: float = 5.0,
                   target: tuple[int, int] = (1, 1)) -> Any:
         """PARAM_SET with the value as a float (ArduPilot's C cast); the PARAM_VALUE answer."""
-        t0 = self.request_time()
+        t0 = self.pacer.now()
         self.mav.param_set_send(*target, name.encode(), value, ptype)
         return self._param_value(t0, name, timeout, f"PARAM_VALUE {name} after set")
 
     def set_param_raw(self, name: str, raw4: bytes, ptype: int, timeout: float = 5.0,
                       target: tuple[int, int] = (1, 1)) -> Any:
         """PARAM_SET with the 4 value bytes given exactly (PX4's INT32 params: bytewise)."""
-        t0 = self.request_time()
+        t0 = self.pacer.now()
         msg = self.mav.param_set_encode(*target, name.encode(), 0.0, ptype)
         offset = messages.field_offset(messages.PARAM_SET, "param_value")
         payload = bytearray(messages.pack(messages.PARAM_SET, {
@@ -374,7 +421,7 @@ class Client:
     def upload_mission(self, items: Sequence[tuple[int, float, float, float]], timeout: float = 10.0) -> int:
         """Upload (command, lat deg, lon deg, relative alt m) items as MISSION_ITEM_INT (frame 6) to (1, 1);
         the MISSION_ACK type."""
-        t0 = self.request_time()
+        t0 = self.pacer.now()
         self.mav.mission_count_send(1, 1, len(items), 0)
         sent: set[int] = set()
 

@@ -6,6 +6,9 @@
     ...                                                 # every wait steps the world
     world.peak_m                                        # the truth: the highest height above home so far
 
+    World(gateway=cfg, fake_vehicle=True)                # no simulator: RawEndpoints (world.endpoint) speak
+                                                        # for the vehicle at world.vehicle_address()
+
 What runs is what the processes run:
 
 * the gateway as `gateway.app.build` wires it for the command line (router, vehicle peer gate, policy,
@@ -44,6 +47,7 @@ clock: a signed world is not bytewise deterministic).
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 import random
 import socket
@@ -55,11 +59,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from altguard_tools.client import ArduPilotClient, Client
+from altguard_tools.client import ArduPilotClient, Client, mavlink
 from gateway.app import Gateway, build
-from gateway.config import GatewayConfig
+from gateway.config import GatewayConfig, load_config
 from gateway.mavlink.links import Link, Platform, UdpLink, open_link
 from gateway.mavlink.router import Router
+from gateway.params import load_overrides, read_overrides
 from sim_vehicle.loop import STEP_S, VehicleLoop, build_vehicle
 from sim_vehicle.mavlink_io import Machine, UdpEndpoint, parse_connect_url
 from sim_vehicle.model import SimConfig, load_sim_config
@@ -72,10 +77,21 @@ VEHICLE_PORT = 14540            # the gateway's vehicle link (udpin), the simula
 GCS_PORT = 14550                # the gateway's first GCS link (udpin); straight to the vehicle: the client's
 EPHEMERAL_PORTS = range(40000, 60000)
 CLIENT_IDLE_S = 0.005           # what a client's wait round lets pass (the UDP clients sleep as long)
+RECEIVED_BEFORE_S = 1e-6        # a client's stamp on what it reads, before now (less than a step)
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _TIMESPEC = struct.Struct("@qq")
 
 Address = tuple[str, int]
+
+
+def cli_config(config: str | Path | None = None, param_file: str | Path | None = None) -> GatewayConfig:
+    """The configuration `gateway --config CONFIG --param-file PARAM_FILE` runs with (gateway.cli): the file
+    (None: the packaged defaults) with the parameter file's overrides applied, the relaxing ones ignored
+    (logged). Pass the same `param_file` to `World` for the sets to be persisted there."""
+    cfg = load_config(config)
+    if param_file is not None and read_overrides(Path(param_file)):
+        cfg = load_overrides(param_file, cfg)
+    return cfg
 
 
 class VirtualClock:
@@ -193,7 +209,7 @@ class Network:
         self._lines: dict[Address, DelayLine] = {}
         self._direct: list[tuple[VirtualSocket, Address, bytes]] = []
         self._taps: dict[Address, Callable[[bytes], bytes | None]] = {}
-        self._next_port = iter(EPHEMERAL_PORTS)
+        self._next_port = itertools.cycle(EPHEMERAL_PORTS)   # reused once free, as the kernel does
         self.platform = Platform(self.socket, clock.monotonic, clock.wall, lambda: True)
         self.machine = Machine(socket=self.socket, monotonic=clock.monotonic, wall=clock.wall, cpu=lambda: 0.0)
         self.delivered = 0
@@ -204,6 +220,8 @@ class Network:
 
     def bind(self, sock: VirtualSocket, address: Address) -> None:
         if address[1] == 0:
+            if sum(1 for a in self._bound if a[0] == address[0]) >= len(EPHEMERAL_PORTS):
+                raise OSError(98, "no free ephemeral port")
             address = (address[0], next(p for p in self._next_port if (address[0], p) not in self._bound))
         if address in self._bound:
             raise OSError(98, "Address already in use")
@@ -266,13 +284,20 @@ class Network:
 
 
 class WorldPacer:
-    """A client's time in the world: `idle()` steps the world `CLIENT_IDLE_S`."""
+    """A client's time in the world: `idle()` steps the world `CLIENT_IDLE_S`. What the client reads is
+    stamped `received_at()`: a hair (`RECEIVED_BEFORE_S`) before `now()`, since it arrived in a step at or
+    before now. The world stands still between a client's calls, so without it a time `t0` taken after a
+    read would equal the stamps of what was read, and `Client.messages_since(t0)` would count replies that
+    came before t0 (over UDP the clock moves on between the two)."""
 
     def __init__(self, world: "World") -> None:
         self.world = world
 
     def now(self) -> float:
         return self.world.clock.now
+
+    def received_at(self) -> float:
+        return self.world.clock.now - RECEIVED_BEFORE_S
 
     def idle(self) -> None:
         self.world.run_for(CLIENT_IDLE_S)
@@ -304,6 +329,76 @@ class VirtualTransport:
         self.sock.close()
 
 
+class RawEndpoint:
+    """A hand-driven MAVLink endpoint on a world's network (a fake vehicle or GCS, an attacker, a flood):
+    frames packed with its ids (`mav`: sysid, compid; `mav.*_send` sends too) go to `peer`; every datagram it
+    receives is kept with its arrival time (virtual monotonic s), read on demand (`frames`, `messages`),
+    never dropped."""
+
+    def __init__(self, world: "World", peer: Address, sysid: int, compid: int) -> None:
+        self.world = world
+        self.sock = world.raw_socket()
+        self.peer = peer
+        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=compid)
+        self.received: list[tuple[float, bytes]] = []
+        self._decoded: list[tuple[float, bytes, Any]] = []
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+
+    @property
+    def address(self) -> Address:
+        assert self.sock.address is not None
+        return self.sock.address
+
+    def pack(self, msg: Any, v1: bool = False) -> bytes:
+        """`msg` encoded with this endpoint's ids and next sequence number (not sent)."""
+        frame = msg.pack(self.mav, force_mavlink1=v1)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return bytes(frame)
+
+    def send(self, msg: Any, v1: bool = False) -> bytes:
+        frame = self.pack(msg, v1)
+        self.sock.sendto(frame, self.peer)
+        return frame
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendto(data, self.peer)
+
+    write = send_raw                                  # the file pymavlink's `mav.*_send` writes to
+
+    def heartbeat(self, autopilot: bool = False, custom_mode: int = 6 << 16, armed: bool = True) -> bytes:
+        """A GCS HEARTBEAT, or (`autopilot`) a PX4 quadrotor's, armed (or not) in `custom_mode` (OFFBOARD)."""
+        if autopilot:
+            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+            return self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                                       base, custom_mode, mavlink.MAV_STATE_ACTIVE))
+        return self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+
+    def frames(self) -> list[tuple[float, bytes]]:
+        """Every datagram received so far: (arrival time, data)."""
+        inbox = self.sock.inbox
+        while inbox:
+            data, _sender, t = inbox.popleft()
+            self.received.append((t, data))
+        return self.received
+
+    def messages(self, since: int = 0) -> list[tuple[float, bytes, Any]]:
+        """Received datagrams from index `since` decoded by pymavlink (one frame per datagram), undecodable
+        ones skipped: (arrival time, data, message)."""
+        frames = self.frames()
+        decoded = self._decoded
+        for t, data in frames[len(decoded):]:
+            try:
+                msg = self._parser.decode(bytearray(data))
+            except Exception:
+                msg = None
+            decoded.append((t, data, msg))
+        return [d for d in decoded[since:] if d[2] is not None]
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 @dataclass
 class TruthPeak:
     """The highest height above home (m) the vehicle reached, and when (monotonic s); `reset()` starts over."""
@@ -318,7 +413,9 @@ class TruthPeak:
 @dataclass
 class World:
     """The lockstep world (module docstring). gateway: the gateway's configuration (None: the clients talk
-    straight to the vehicle). sim: the simulator's configuration (default: the packaged bicopter). autopilot,
+    straight to the vehicle). sim: the simulator's configuration (default: the packaged bicopter); with
+    `fake_vehicle` there is no simulator: the test's own `RawEndpoint`s speak for the vehicle at
+    `vehicle_address()` and `peak_m` stays undefined. autopilot,
     setpoint_latch, params: as `sim-vehicle --autopilot/--setpoint-latch/--param`. uplink / downlink: the
     network between the gateway and the vehicle (commands / telemetry). n_gcs: the gateway's GCS links.
     log_dir: the gateway's logs (None: none; tlog as `gateway --no-tlog` when False). truth_path: the truth
@@ -340,15 +437,17 @@ class World:
     param_file: Path | None = None
     seed: int = 0
     vehicle_signing_key: bytes | None = None
+    fake_vehicle: bool = False
 
     clock: VirtualClock = field(init=False)
     network: Network = field(init=False)
-    vehicle: VehicleLoop = field(init=False)
+    vehicle: VehicleLoop | None = field(init=False, default=None)
     router: Router | None = field(init=False, default=None)
     app: Gateway | None = field(init=False, default=None)
     links: list[Link] = field(init=False, default_factory=list)
     peak: TruthPeak = field(init=False, default_factory=TruthPeak)
     clients: list[Client] = field(init=False, default_factory=list)
+    watchers: list[Callable[[], None]] = field(init=False, default_factory=list)
 
     def __post_init__(self) -> None:
         self.clock = VirtualClock()
@@ -363,6 +462,12 @@ class World:
                                           param_file=self.param_file, tlog=self.tlog)
             self._link_socks = [(link, link.sock) for link in self.links if isinstance(link, UdpLink)]
             self.network.impair(self._link_socks[0][1], self.uplink)
+        self._start = self.clock.now
+        self._steps = 0
+        self._router_due = self.router.next_due() if self.router is not None else math.inf
+        if self.fake_vehicle:
+            assert through, "a fake vehicle needs the gateway"
+            return
         connect = f"udpout:{HOST}:{VEHICLE_PORT if through else GCS_PORT}"
         endpoint = UdpEndpoint(parse_connect_url(connect), self.network.machine)
         self._vehicle_sock: VirtualSocket = endpoint.sock
@@ -371,8 +476,6 @@ class World:
         self.vehicle = build_vehicle(self.sim or load_sim_config(None), endpoint, self.autopilot, 1,
                                      self.setpoint_latch, tuple(self.params), self.vehicle_signing_key,
                                      self.truth_path, self.truth_rate_hz)
-        self._start = self.clock.now
-        self._router_due = self.router.next_due() if self.router is not None else math.inf
 
     # ---- clients
     def client(self, kind: type[Client] | None = None, gcs: int = 0, sysid: int | None = None,
@@ -438,6 +541,18 @@ class World:
         """Where a client of GCS link `gcs` sends (straight to the vehicle: where the vehicle sends)."""
         return (HOST, GCS_PORT + gcs)
 
+    def vehicle_address(self) -> Address:
+        """The gateway's vehicle link (where the vehicle, or a fake one, sends)."""
+        return (HOST, VEHICLE_PORT)
+
+    def endpoint(self, peer: Address, sysid: int, compid: int) -> RawEndpoint:
+        """A `RawEndpoint` with ids (sysid, compid) sending to `peer` (e.g. `vehicle_address()`)."""
+        return RawEndpoint(self, peer, sysid, compid)
+
+    def watch(self, fn: Callable[[], None]) -> None:
+        """Call `fn()` after every step (e.g. to record the truth: `world.vehicle.ap`)."""
+        self.watchers.append(fn)
+
     # ---- time
     @property
     def t(self) -> float:
@@ -447,15 +562,19 @@ class World:
     def step(self) -> None:
         """One physics step and everything due with it (module docstring)."""
         v = self.vehicle
-        v.step()
-        self.clock.now = self._start + v.ap.time_s
-        h = v.ap.height_m
-        if h > self.peak.height_m:
-            self.peak.height_m, self.peak.t = h, self.clock.now
-        v.send()
+        if v is None:                                    # a fake vehicle: only the clock
+            self._steps += 1
+            self.clock.now = self._start + self._steps * STEP_S
+        else:
+            v.step()
+            self.clock.now = self._start + v.ap.time_s
+            h = v.ap.height_m
+            if h > self.peak.height_m:
+                self.peak.height_m, self.peak.t = h, self.clock.now
+            v.send()
         net = self.network
         net.deliver()
-        if self._vehicle_sock.inbox or v.input_pending:
+        if v is not None and (self._vehicle_sock.inbox or v.input_pending):
             v.receive()
         router = self.router
         if router is not None:
@@ -464,6 +583,8 @@ class World:
                 router.turn(ready)
                 self._router_due = router.next_due()     # timers change only in a turn
         net.deliver()
+        for fn in self.watchers:
+            fn()
 
     def run_for(self, seconds: float) -> None:
         """Step the world for `seconds` (rounded up to whole steps)."""
@@ -491,7 +612,11 @@ class World:
         return self.app.status_line() if self.app is not None else ""
 
     def close(self) -> None:
-        """Close the gateway (flushing its logs), its links and router, the clients and the vehicle."""
+        """Close the gateway (flushing its logs), its links and router, the clients and the vehicle (once:
+        closing again does nothing)."""
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
         for c in self.clients:
             c.close()
         if self.app is not None:
@@ -500,7 +625,8 @@ class World:
             link.close()
         if self.router is not None:
             self.router.close()
-        self.vehicle.close()
+        if self.vehicle is not None:
+            self.vehicle.close()
 
     def __enter__(self) -> "World":
         return self
