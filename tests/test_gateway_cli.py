@@ -28,12 +28,14 @@ def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]
     return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=60, cwd=cwd)
 
 
+@pytest.mark.io
 def test_version_names_the_package_version(tmp_path: Path) -> None:
     r = run("--version", cwd=tmp_path)
     assert r.returncode == 0 and r.stdout.strip() == f"altguard gateway {gateway.__version__}"
     assert re.fullmatch(r"\d+\.\d+\.\d+", gateway.__version__)
 
 
+@pytest.mark.io
 def test_print_config_without_changes_is_the_packaged_file_with_its_comments(tmp_path: Path) -> None:
     r = run("--print-config", "--param-file", "none", cwd=tmp_path)
     assert r.returncode == 0
@@ -41,6 +43,7 @@ def test_print_config_without_changes_is_the_packaged_file_with_its_comments(tmp
     assert "# altguard gateway defaults" in r.stdout
 
 
+@pytest.mark.io
 def test_print_config_with_overrides_is_the_configuration_in_force_and_loads_back_equal(tmp_path: Path) -> None:
     config = tmp_path / "mine.yaml"
     config.write_text("safety:\n  ceiling_height_m: 25\ngateway:\n  fallback: hold\n")
@@ -66,6 +69,7 @@ def test_config_yaml_round_trips_the_defaults() -> None:
     assert back == cfg
 
 
+@pytest.mark.io
 def test_bad_config_exits_2_also_for_print_config(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("safety:\n  ceiling_height_m: nope\n")
@@ -80,6 +84,7 @@ def test_status_interval_follows_the_options(argv: list[str], interval: float) -
     assert status_interval(build_parser().parse_args(argv)) == interval
 
 
+@pytest.mark.io
 def test_verbose_and_quiet_exclude_each_other_and_bad_intervals_exit_2(tmp_path: Path) -> None:
     r = run("-v", "-q", cwd=tmp_path)
     assert r.returncode == 2 and "not allowed with" in r.stderr
@@ -88,6 +93,7 @@ def test_verbose_and_quiet_exclude_each_other_and_bad_intervals_exit_2(tmp_path:
     assert r.returncode == 2 and r.stderr.strip() == "gateway: --status-interval -1: must be 0 or 0.05..3600 s"
 
 
+@pytest.mark.io
 def test_status_lines_come_at_the_interval_and_verbose_logs_links(tmp_path: Path) -> None:
     """-v: informational lines; --status-interval 0.1: about ten status lines a second."""
     proc = subprocess.Popen([*CLI, "-v", "--status-interval", "0.1", "--param-file", "none",
@@ -109,6 +115,7 @@ def test_status_lines_come_at_the_interval_and_verbose_logs_links(tmp_path: Path
     assert any("not connected" in ln for ln in lines), "-v shows the TCP client link's connection attempts"
 
 
+@pytest.mark.io
 def test_import_loads_no_solver_plot_or_simulator(tmp_path: Path) -> None:
     """The import's CPU time is a benchmark figure (altguard-bench-router reports it), not asserted here."""
     probe = ("import sys; import gateway.cli; "
@@ -119,6 +126,7 @@ def test_import_loads_no_solver_plot_or_simulator(tmp_path: Path) -> None:
     assert loaded == []
 
 
+@pytest.mark.io
 def test_links_from_the_config_file_and_the_options_override_them(tmp_path: Path) -> None:
     """links.vehicle / links.gcs of the YAML open when no --vehicle / --gcs is given: a port in use on the
     config's vehicle URL says so (exit 3, a link error: the service is restarted); --vehicle replaces it."""
@@ -150,6 +158,7 @@ def test_links_from_the_config_file_and_the_options_override_them(tmp_path: Path
         proc.wait(10)
 
 
+@pytest.mark.io
 def test_a_floor_without_the_osqp_extra_is_one_clear_line(tmp_path: Path) -> None:
     """The floor barrier takes the OSQP path: without osqp installed (here: its import blocked) the gateway
     says which extra to install and exits 2, before any flight."""
@@ -165,6 +174,7 @@ def test_a_floor_without_the_osqp_extra_is_one_clear_line(tmp_path: Path) -> Non
     assert "pip install 'altguard[osqp]'" in lines[0] and lines[0].startswith("gateway: the OSQP solver needs")
 
 
+@pytest.mark.io
 def test_a_config_with_a_key_given_twice_stops_with_one_line(tmp_path: Path) -> None:
     config = tmp_path / "twice.yaml"
     config.write_text("safety:\n  ceiling_height_m: 10\n  ceiling_height_m: 100\n")

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
 from gateway.safety.config import SafetyConfig
-from gateway.safety.qp import OsqpBoundsQP, solve_closed_form
+from gateway.safety.qp import OsqpBoundsQP, QpSolution, solve_closed_form
 
 TOL = 1e-6
 
@@ -31,7 +31,9 @@ _RAW_QP = OsqpBoundsQP(0.1, 0.9)
 def test_osqp_matches_closed_form_on_raw_bounds(nominal, lower, upper):
     exact = solve_closed_form(nominal, lower, upper, 0.1, 0.9)
     got = _RAW_QP.solve(nominal, lower, upper)
-    assert got.ok
+    if not got.ok:      # OSQP may stall only with a bound at a limit; the filter then takes the closed form
+        assert min(abs(b - limit) for b in (lower, upper) for limit in (0.1, 0.9)) < 1e-3, got
+        return
     assert got.value == pytest.approx(exact.value, abs=TOL)
     assert got.slack == pytest.approx(exact.slack, abs=TOL)
     if abs(exact.slack) > TOL:
@@ -116,3 +118,12 @@ def test_auto_uses_the_closed_form_unless_the_floor_is_active():
     assert auto.filter(VerticalState(-5.0, 0.0, landing=True), 0.5).solver == "closed_form"
     assert auto.filter(VerticalState(-5.0, 0.0, airborne=False), 0.5).solver == "closed_form"
     assert AltitudeFilter(SafetyConfig(), 0.4).filter(VerticalState(-5.0, 0.0), 0.5).solver == "closed_form"
+
+
+def test_a_stalled_osqp_solve_is_answered_by_the_closed_form(monkeypatch):
+    exact, numeric = AltitudeFilter(_BASE, 0.4, solver="closed_form"), AltitudeFilter(_BASE, 0.4, solver="osqp")
+    stalled = QpSolution(0.123, 0.0, False, False)
+    monkeypatch.setattr(numeric._thrust_qp, "solve", lambda *_args: stalled)
+    state = VerticalState(-8.9, -1.5)                  # near the ceiling, climbing: the bound is active
+    got, want = numeric.filter(state, 0.9), exact.filter(state, 0.9)
+    assert got.solver == "closed_form" and got.value == want.value and got.active

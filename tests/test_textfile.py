@@ -50,6 +50,7 @@ def test_a_missing_parameter_file_is_no_overrides_and_a_device_is_never_replaced
     assert (tmp_path / "fifo").is_fifo()
 
 
+@pytest.mark.io
 @pytest.mark.parametrize("args, words", [
     (("--config", "/dev/zero"), "/dev/zero: is a character device"),
     (("--param-file", "/dev/null"), "/dev/null: is a character device"),

@@ -263,7 +263,7 @@ class AltitudeFilter:
         if use_osqp:
             solution = qp.solve(nominal, lower, upper)
             solver = "osqp"
-            if not solution.ok:  # never seen with these settings; keep the answer defined anyway
+            if not solution.ok:  # OSQP stalled (a bound within ~1e-4 of a limit): the closed form answers
                 solution, solver = None, "closed_form"
         if solution is None:
             solution = solve_closed_form(nominal, lower, upper, u_min, u_max)

@@ -73,8 +73,9 @@ class OsqpBoundsQP:
 
     A fixed rho stalls, rarely (about 1 solve in 10^4 on random states), when a barrier bound sits
     within ~1e-5 of a limit: ADMM then crawls until max_iter. Such a solve is repeated by a second
-    instance with adaptive rho (slower on average, but it has converged on every case seen); only if
-    that fails too is `ok` False.
+    instance with adaptive rho (slower on average); if that fails too, `ok` is False and the filter
+    answers with the closed form. Both stall together only with a bound within ~1e-4 of a limit (random
+    draws with the upper bound that close above the lower limit: about 3 % of them).
 
     OSQP is set up by `prepare()`, or by the first `solve()`: constructing one costs nothing and imports
     nothing (`limits` work without OSQP installed).
