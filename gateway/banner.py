@@ -4,8 +4,8 @@
     ceiling 10.0 m, boundary 9.0 m above home | thrust semantics thrust, fallback brake, hover 0.4 |
     signing off (GCS frames not authenticated) | filtering | limits as in /etc/altguard/gateway.yaml
 
-Everything in it is read from the configuration in force and the open links; heights are metres above
-home. The signing part says "off" when the gateway neither verifies GCS frames nor holds a vehicle key,
+Everything in it is read from the configuration in force and the open links (a link asked for on port 0
+is named with the port it was bound to); heights are metres above home. The signing part says "off" when the gateway neither verifies GCS frames nor holds a vehicle key,
 the last part names the relaxed parameters (`ParamServer.relaxed_status`) when any limit is more
 permissive than the config file's.
 """
@@ -26,7 +26,7 @@ def start_banner(config: GatewayConfig, links: Sequence[Link], relaxed: str, htt
     status server's URL, if one runs."""
     s, g = config.safety, config.gateway
     parts = [f"altguard gateway {__version__}: " + " | ".join(
-        f"{link.name} {'serial ' if link.spec.kind == 'serial' else ''}{link.spec.url}" for link in links)]
+        f"{link.name} {'serial ' if link.spec.kind == 'serial' else ''}{link.bound_url}" for link in links)]
     parts.append(f"ceiling {s.ceiling_height_m:.1f} m, boundary {-s.z_boundary_ned:.1f} m above home")
     hover = g.hover_thrust if isinstance(g.hover_thrust, str) else f"{g.hover_thrust:g}"
     parts.append(f"thrust semantics {g.thrust_semantics}, fallback {g.fallback}, hover {hover}")

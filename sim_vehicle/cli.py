@@ -112,8 +112,10 @@ def run(loop: VehicleLoop) -> None:
     next_status = time.monotonic() + 1.0
     lag_resets = 0
     reported_reject = ""
-    print(f"sim-vehicle: {ap.flavour} sysid {vehicle.sysid} on {vehicle.endpoint.spec.mode}:{vehicle.endpoint.spec.host}:"
-          f"{vehicle.endpoint.spec.port}", file=sys.stderr, flush=True)
+    spec = vehicle.endpoint.spec
+    port = vehicle.endpoint.sock.getsockname()[1] if spec.mode == "udpin" else spec.port   # port 0: bound
+    print(f"sim-vehicle: {ap.flavour} sysid {vehicle.sysid} on {spec.mode}:{spec.host}:{port}",
+          file=sys.stderr, flush=True)
     while not stop:
         wall = time.monotonic()
         behind = wall - origin - ap.time_s

@@ -374,3 +374,18 @@ def _read_some(fd: int) -> bytes:
 def test_free_port_helpers_give_usable_ports() -> None:
     link = open_link(f"udpin:127.0.0.1:{free_udp_port()}")
     link.close()
+
+
+@pytest.mark.io
+def test_a_link_asked_for_port_0_names_the_port_it_was_bound_to() -> None:
+    link = open_link("udpin:127.0.0.1:0")
+    try:
+        port = link.local_address[1]
+        assert port != 0 and link.bound_url == f"udpin:127.0.0.1:{port}"
+    finally:
+        link.close()
+    fixed = open_link(f"udpin:127.0.0.1:{free_udp_port()}")
+    try:
+        assert fixed.bound_url == fixed.spec.url
+    finally:
+        fixed.close()

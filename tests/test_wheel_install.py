@@ -31,6 +31,7 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 from altguard_tools import fly  # noqa: E402
+from altguard_tools.processes import wait_for_line  # noqa: E402
 from test_service_unit import MAX_EXPOSURE, exposure, parse_unit, verify  # noqa: E402
 
 pytestmark = pytest.mark.e2e
@@ -126,7 +127,6 @@ def test_the_installed_gateway_prints_a_unit_systemd_accepts(tmp_path: Path,
 def test_a_flight_through_the_installed_gateway_stays_under_the_boundary(
         tmp_path: Path, installed: tuple[Path, dict[str, str]]) -> None:
     bin_dir, env = installed
-    vport, gport = fly.free_udp_port(), fly.free_udp_port()
     truth = tmp_path / "truth.csv"
     procs: list[tuple[subprocess.Popen[bytes], object]] = []
 
@@ -139,8 +139,11 @@ def test_a_flight_through_the_installed_gateway_stays_under_the_boundary(
 
     client = None
     try:
-        gw = start([str(bin_dir / "gateway"), "--vehicle", f"udpin:127.0.0.1:{vport}", "--gcs",
-                    f"udpin:127.0.0.1:{gport}", "--log-dir", "logs", "--param-file", "none"], "gateway")
+        gw = start([str(bin_dir / "gateway"), "--vehicle", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0",
+                    "--log-dir", "logs", "--param-file", "none"], "gateway")
+        banner = wait_for_line(tmp_path / "gateway.log",
+                               r"vehicle udpin:127\.0\.0\.1:(\d+) \| gcs udpin:127\.0\.0\.1:(\d+)", gw)
+        vport, gport = banner.group(1), banner.group(2)
         start([str(bin_dir / "sim-vehicle"), "--connect", f"udpout:127.0.0.1:{vport}", "--truth-log",
                str(truth)], "sim")
         client = fly.OffboardClient(f"udpout:127.0.0.1:{gport}")

@@ -45,9 +45,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 if __package__:                                  # installed: altguard_tools.bench_fallback
     from . import fly
     from .launch import require
+    from .processes import wait_for_line
 else:                                            # python tools/bench_fallback.py
     import fly  # noqa: E402
     from launch import require  # noqa: E402
+    from processes import wait_for_line  # noqa: E402
 
 LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 SAT = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
@@ -238,16 +240,18 @@ class RelayedStack:
 
 def start_relayed_stack(procs: fly.Processes, out_dir: Path, name: str, gateway_args: Sequence[str] = (),
                         sim_args: Sequence[str] = (), blocked_commands: Sequence[int] = ()) -> RelayedStack:
-    """`gateway` (vehicle link udpin on a free port, GCS link udpin on another), the relay in front of its
-    vehicle port (`blocked_commands`: see BlackoutRelay), `sim-vehicle` sending to the relay. The caller
-    closes the relay and stops `procs`."""
-    vport, gport = fly.free_udp_port(), fly.free_udp_port()
+    """`gateway` (vehicle and GCS links udpin on ports it binds, read from its banner), the relay in front
+    of its vehicle port (`blocked_commands`: see BlackoutRelay), `sim-vehicle` sending to the relay. The
+    caller closes the relay and stops `procs`."""
     log_dir = out_dir / f"{name}-gateway"
     truth = out_dir / f"{name}-truth.csv"
     py = sys.executable
-    procs.start([py, "-m", "gateway.cli", "--vehicle", f"udpin:127.0.0.1:{vport}", "--gcs",
-                 f"udpin:127.0.0.1:{gport}", "--log-dir", str(log_dir), "--no-tlog", *gateway_args],
-                out_dir / f"{name}-gateway")
+    gateway = procs.start([py, "-m", "gateway.cli", "--vehicle", "udpin:127.0.0.1:0", "--gcs",
+                           "udpin:127.0.0.1:0", "--log-dir", str(log_dir), "--no-tlog", *gateway_args],
+                          out_dir / f"{name}-gateway")
+    banner = wait_for_line(out_dir / f"{name}-gateway.log",
+                               r"vehicle udpin:127\.0\.0\.1:(\d+) \| gcs udpin:127\.0\.0\.1:(\d+)", gateway)
+    vport, gport = int(banner.group(1)), int(banner.group(2))
     relay = BlackoutRelay(vport, blocked_commands)
     procs.start([py, "-m", "sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{relay.sim_port}",
                  "--truth-log", str(truth), *sim_args], out_dir / f"{name}-sim")

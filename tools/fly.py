@@ -42,10 +42,10 @@ from gateway.safety.barriers import GRAVITY_MPS2 as G  # noqa: E402
 
 if __package__:                                      # installed: altguard_tools.fly (altguard-demo)
     from .launch import require
-    from .processes import Processes, free_udp_port
+    from .processes import Processes, wait_for_line
 else:                                                # python tools/fly.py
     from launch import require  # noqa: E402
-    from processes import Processes, free_udp_port  # noqa: E402
+    from processes import Processes, wait_for_line  # noqa: E402
 HOVER_THRUST = 0.4            # the bundled simulator's MPC_THR_HOVER
 CEILING_M = 10.0
 BOUNDARY_M = 9.0
@@ -237,22 +237,27 @@ class Setup:
 
 def start_stack(procs: Processes, out_dir: Path, name: str, through_gateway: bool,
                 gateway_args: Sequence[str] = (), sim_args: Sequence[str] = ()) -> Setup:
-    """Start sim-vehicle (and the gateway) for one flight; return where the client connects."""
+    """Start sim-vehicle (and the gateway) for one flight; return where the client connects.
+
+    Every port is bound by the child that listens on it, asked for port 0, and read from what it says at
+    start (the gateway's banner, sim-vehicle's first line): no free-port race with other processes."""
     truth = out_dir / f"{name}-truth.csv"
     py = sys.executable
     if through_gateway:
-        vport, gport = free_udp_port(), free_udp_port()
         log_dir = out_dir / f"{name}-gateway"
-        procs.start([py, "-m", "gateway.cli", "--vehicle", f"udpin:127.0.0.1:{vport}",
-                     "--gcs", f"udpin:127.0.0.1:{gport}", "--log-dir", str(log_dir), *gateway_args],
-                    out_dir / f"{name}-gateway")
+        gateway = procs.start([py, "-m", "gateway.cli", "--vehicle", "udpin:127.0.0.1:0",
+                               "--gcs", "udpin:127.0.0.1:0", "--log-dir", str(log_dir), *gateway_args],
+                              out_dir / f"{name}-gateway")
+        banner = wait_for_line(out_dir / f"{name}-gateway.log",
+                               r"vehicle udpin:127\.0\.0\.1:(\d+) \| gcs udpin:127\.0\.0\.1:(\d+)", gateway)
+        vport, gport = banner.group(1), banner.group(2)
         procs.start([py, "-m", "sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{vport}",
                      "--truth-log", str(truth), *sim_args], out_dir / f"{name}-sim")
         return Setup(f"udpout:127.0.0.1:{gport}", truth, log_dir)
-    port = free_udp_port()
-    procs.start([py, "-m", "sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{port}",
-                 "--truth-log", str(truth), *sim_args], out_dir / f"{name}-sim")
-    return Setup(f"udpin:127.0.0.1:{port}", truth, None)
+    sim = procs.start([py, "-m", "sim_vehicle.cli", "--connect", "udpin:127.0.0.1:0",
+                       "--truth-log", str(truth), *sim_args], out_dir / f"{name}-sim")
+    port = wait_for_line(out_dir / f"{name}-sim.log", r"on udpin:127\.0\.0\.1:(\d+)", sim).group(1)
+    return Setup(f"udpout:127.0.0.1:{port}", truth, None)
 
 
 # ----------------------------------------------------------------------------------------- results

@@ -7,20 +7,39 @@
 Both are context managers; leaving the block stops what is still running.
 
 `free_udp_port` / `free_tcp_port` probe a loopback port that is free now and release it for a child to
-bind: another process may take it in between, so prefer a child that binds port 0 and reports its port.
+bind: another process may take it in between, so prefer a child that binds port 0 and reports its port
+(`wait_for_line`: the gateway's start banner and `sim-vehicle`'s first line name the ports they bound).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
+import time
 from pathlib import Path
 from typing import IO, Sequence
 
 STOP_TIMEOUT_S = 10.0
 """How long a child gets to exit after the stop signal (and again after the kill), in seconds."""
+
+
+def wait_for_line(path: Path, pattern: str, proc: subprocess.Popen[bytes], timeout: float = 30.0) -> re.Match[str]:
+    """The first match of the regular expression `pattern` in the log file `path` a child `proc` writes,
+    read again every 20 ms until it appears; RuntimeError if the child exits first or after `timeout` s."""
+    regex = re.compile(pattern)
+    deadline = time.monotonic() + timeout
+    while True:
+        text = path.read_text(errors="replace") if path.exists() else ""
+        match = regex.search(text)
+        if match is not None:
+            return match
+        if proc.poll() is not None or time.monotonic() > deadline:
+            why = f"exited with {proc.returncode}" if proc.poll() is not None else f"not within {timeout:g} s"
+            raise RuntimeError(f"{path.name}: no line matching {pattern!r} ({why}); it says: {text[-600:]}")
+        time.sleep(0.02)
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:

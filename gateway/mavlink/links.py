@@ -316,6 +316,15 @@ class Link:
         self.gate: VehicleGate | None = None          # the vehicle link: its one peer is chosen by the gate
         self.claims: IdentityClaims | None = None     # GCS links: identities their peers may not use
 
+    @property
+    def bound_url(self) -> str:
+        """The link's URL with the port it really listens on: a udpin or tcpin link asked for port 0 is
+        bound by the operating system to a free one (the start banner says which)."""
+        spec = self.spec
+        if spec.kind in ("udpin", "tcpin") and spec.port == 0:
+            return f"{spec.kind}:{spec.host}:{self.local_address[1]}"   # type: ignore[attr-defined]
+        return spec.url
+
     # -- peer bookkeeping
     def set_peer_limits(self, idle_s: float = DEFAULT_PEER_IDLE_S, max_peers: int = DEFAULT_MAX_PEERS,
                         rate_hz: float = 0.0, burst: float = 0.0) -> None:
