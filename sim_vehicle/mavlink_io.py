@@ -151,14 +151,16 @@ class ConnectSpec:
 
 
 def parse_connect_url(url: str) -> ConnectSpec:
-    """Parse `udpin:HOST:PORT` or `udpout:HOST:PORT` (also with `://`). Raises ValueError saying why."""
+    """Parse `udpin:HOST:PORT` or `udpout:HOST:PORT` (also with `://`; udpin may ask for port 0, any free
+    one, which `sim-vehicle` names in its first line). Raises ValueError saying why."""
     scheme, sep, rest = url.partition(":")
     if not sep or scheme not in ("udpin", "udpout"):
         raise ValueError(f"bad --connect URL {url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
     rest = rest[2:] if rest.startswith("//") else rest
     host, sep, port_text = rest.rpartition(":")
-    if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
-        raise ValueError(f"bad --connect URL {url!r}: expected {scheme}:HOST:PORT with PORT 1..65535")
+    lowest = 0 if scheme == "udpin" else 1
+    if not sep or not host or not port_text.isdigit() or not lowest <= int(port_text) < 65536:
+        raise ValueError(f"bad --connect URL {url!r}: expected {scheme}:HOST:PORT with PORT {lowest}..65535")
     try:
         info = socket.getaddrinfo(host, int(port_text), socket.AF_INET, socket.SOCK_DGRAM)
     except (socket.gaierror, UnicodeError) as exc:

@@ -15,6 +15,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable
 
@@ -22,7 +24,9 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from support import ManagedProcess, free_udp_port, python_module, wait_until  # noqa: E402
+from support import ManagedProcess, python_module, wait_until  # noqa: E402
+
+from altguard_tools.processes import wait_for_line  # noqa: E402
 
 PX4_OFFBOARD = 6 << 16
 ARMED_CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -104,16 +108,22 @@ class FakeEndpoint:
         return self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
 
 
+BANNER_PORTS = re.compile(r"vehicle udpin:127\.0\.0\.1:(\d+)((?: \| gcs\d* udpin:127\.0\.0\.1:\d+)+)")
+
+
+@contextmanager
 def gateway_process(tmp_path: Path, n_gcs: int = 1, extra: tuple[str, ...] = (),
-                  name: str = "gateway") -> tuple[ManagedProcess, int, list[int]]:
-    """A `python -m gateway.cli` on free loopback ports, not started yet (use it as a context manager):
-    (process, vehicle port, GCS ports)."""
-    vport = free_udp_port()
-    gports = [free_udp_port() for _ in range(n_gcs)]
-    argv = python_module("gateway.cli", "--vehicle", f"udpin:127.0.0.1:{vport}",
-                         *[a for p in gports for a in ("--gcs", f"udpin:127.0.0.1:{p}")],
+                    name: str = "gateway") -> Iterator[tuple[ManagedProcess, int, list[int]]]:
+    """A running `python -m gateway.cli` whose links listen on ports it bound (asked for port 0, read from
+    its start banner): (process, vehicle port, GCS ports); stopped on leaving the block."""
+    argv = python_module("gateway.cli", "--vehicle", "udpin:127.0.0.1:0",
+                         *[a for _ in range(n_gcs) for a in ("--gcs", "udpin:127.0.0.1:0")],
                          "--log-dir", str(tmp_path / f"{name}-logs"), *extra)
-    return ManagedProcess(argv, tmp_path / name), vport, gports
+    with ManagedProcess(argv, tmp_path / name) as proc:
+        assert proc.proc is not None
+        banner = wait_for_line(proc.stderr_path, BANNER_PORTS.pattern, proc.proc)
+        gports = [int(p) for p in re.findall(r"127\.0\.0\.1:(\d+)", banner.group(2))]
+        yield proc, int(banner.group(1)), gports
 
 
 def connect(vehicle: FakeEndpoint, gcss: list[FakeEndpoint], proc: ManagedProcess, timeout: float = 20.0) -> None:

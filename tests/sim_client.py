@@ -19,7 +19,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from support import ManagedProcess, free_udp_port, python_module, wait_until  # noqa: E402
+from support import ManagedProcess, python_module, wait_until  # noqa: E402
+
+from altguard_tools.processes import wait_for_line  # noqa: E402
 
 # ArduCopter custom modes (HEARTBEAT.custom_mode)
 STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 3, 4, 5, 6, 9, 17
@@ -191,13 +193,15 @@ class ArduPilotClient(Client):
 
 @contextmanager
 def simulator(tmp: Path, client_class: type[Client], *sim_args: str):
-    """`sim-vehicle` (with `sim_args`) on a free loopback port, its ground truth logged to tmp/truth.csv,
-    and a `client_class` client connected: yields (process, client, truth path)."""
-    port = free_udp_port()
+    """`sim-vehicle` (with `sim_args`) on a loopback port it binds (port 0, read from its first line), its
+    ground truth logged to tmp/truth.csv, and a `client_class` client connected: yields (process, client,
+    truth path)."""
     truth = tmp / "truth.csv"
-    proc = ManagedProcess(python_module("sim_vehicle.cli", "--connect", f"udpin:127.0.0.1:{port}", *sim_args,
+    proc = ManagedProcess(python_module("sim_vehicle.cli", "--connect", "udpin:127.0.0.1:0", *sim_args,
                                         "--truth-log", str(truth)), tmp / "sim")
     with proc:
+        assert proc.proc is not None
+        port = wait_for_line(proc.stderr_path, r"on udpin:127\.0\.0\.1:(\d+)", proc.proc).group(1)
         client = client_class(f"udpout:127.0.0.1:{port}")
         try:
             client.wait_for_vehicle(20.0)

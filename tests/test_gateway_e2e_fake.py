@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from gateway_e2e import FakeEndpoint, connect, gateway_process
-from support import wait_until
+from support import ManagedProcess, python_module, wait_until
 
 pytestmark = pytest.mark.e2e
 
@@ -34,11 +34,12 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: tuple[str, ...
 
 
 def test_port_in_use_exits_3_and_sigterm_exits_0_with_the_log_flushed(tmp_path: Path) -> None:
-    proc, vport, (gport,) = gateway_process(tmp_path)
-    with proc, FakeEndpoint(vport, *VEHICLE) as veh, FakeEndpoint(gport, *GCS_A) as gcs:
+    with gateway_process(tmp_path) as (proc, vport, (gport,)), FakeEndpoint(vport, *VEHICLE) as veh, \
+            FakeEndpoint(gport, *GCS_A) as gcs:
         connect(veh, [gcs], proc)
-        second, _, _ = gateway_process(tmp_path, name="second")
-        second.argv[second.argv.index("--vehicle") + 1] = f"udpin:127.0.0.1:{vport}"
+        second = ManagedProcess(python_module("gateway.cli", "--vehicle", f"udpin:127.0.0.1:{vport}", "--gcs",
+                                              "udpin:127.0.0.1:0", "--log-dir", str(tmp_path / "second-logs")),
+                                tmp_path / "second")
         with second:
             wait_until(lambda: second.returncode is not None, 30, what="the second gateway to exit")
             assert second.returncode == 3                      # a link error (the unit restarts it), not 2

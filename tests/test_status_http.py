@@ -86,11 +86,11 @@ def gateway(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Running]:
     tmp = tmp_path_factory.mktemp("status")
     status_file = tmp / "run" / "status.json"
     status_file.parent.mkdir()
-    proc, vport, (gport,) = gateway_process(tmp, extra=(
-        "--param-file", "none", "--monitor-only", "--status-interval", "0", "--status-file", str(status_file),
-        "--http", "127.0.0.1:0"))
     stop = threading.Event()
-    with proc, FakeEndpoint(vport, 1, 1) as vehicle, FakeEndpoint(gport, 255, 190) as gcs:
+    with gateway_process(tmp, extra=(
+            "--param-file", "none", "--monitor-only", "--status-interval", "0", "--status-file", str(status_file),
+            "--http", "127.0.0.1:0")) as (proc, vport, (gport,)), \
+            FakeEndpoint(vport, 1, 1) as vehicle, FakeEndpoint(gport, 255, 190) as gcs:
         connect(vehicle, [gcs], proc)
 
         def telemetry() -> None:                 # the vehicle at HEIGHT_M, level, 20 Hz
