@@ -14,8 +14,8 @@ os.environ["XDG_CONFIG_HOME"] = tempfile.mkdtemp(prefix="altguard-test-xdg-")
 
 # ---- `make test-fast` (`pytest --fast`): the edit-test loop, no processes and no sockets
 # Tests over real processes or sockets are marked `e2e` (flights) or `io` (everything else that starts a
-# process or opens a socket), flights in the lockstep world `world` (no sockets, but seconds of CPU each);
-# --fast deselects the three and makes a socket or a process started by any other test fail loudly, so a
+# process or opens a socket), flights in the lockstep world `world`, other tests of seconds of CPU `slow`.
+# --fast deselects the four and makes a socket or a process started by any other test fail loudly, so a
 # test that needs them and is not marked shows itself.
 import socket  # noqa: E402
 import subprocess  # noqa: E402
@@ -25,13 +25,13 @@ import pytest  # noqa: E402
 
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption("--fast", action="store_true",
-                     help="only tests without processes, sockets or world flights (deselect e2e, io, world)")
+                     help="the quick tests: no processes, sockets, world flights or slow ones (deselect e2e, io, world, slow)")
 
 
 def pytest_configure(config: pytest.Config) -> None:
     if config.getoption("--fast"):
         expr = config.option.markexpr
-        fast = "not e2e and not io and not world"
+        fast = "not e2e and not io and not world and not slow"
         config.option.markexpr = f"({expr}) and {fast}" if expr else fast
 
 

@@ -290,6 +290,7 @@ def test_unknown_incompat_candidate_with_bad_crc_is_a_false_start() -> None:
 _chunks = st.lists(st.integers(0, 4000), max_size=30)
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**32 - 1), cuts=_chunks, garbage=st.booleans())
 def test_stream_reassembly_at_any_split_points(seed: int, cuts: list[int], garbage: bool) -> None:

@@ -99,6 +99,7 @@ def test_configured_value_wins_and_a_disagreeing_parameter_is_reported() -> None
     assert hover.value == pytest.approx(0.5, rel=0.01)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mass_factor, motor_lag_s", [(0.8, 0.0), (1.2, 0.0), (1.2, 0.05)])
 def test_estimate_on_the_simulated_bicopter_with_a_mass_mismatch(mass_factor: float, motor_lag_s: float) -> None:
     """The bicopter (RK4, drag, tilting rotors, optional motor lag) flown by a controller that believes

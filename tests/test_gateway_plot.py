@@ -75,6 +75,7 @@ def make_log_dir(tmp_path: Path) -> Path:
     return log_dir
 
 
+@pytest.mark.slow
 def test_plots_exist_decode_and_are_not_blank(tmp_path: Path) -> None:
     log_dir = make_log_dir(tmp_path)
     assert plot_flight.find_truth_log(log_dir) == tmp_path / "flight-truth.csv"
@@ -100,6 +101,7 @@ def test_tlog_reader_and_alignment(tmp_path: Path) -> None:
     assert offset == pytest.approx(T0 - SIM_START_S + 0.002, abs=1e-3)
 
 
+@pytest.mark.slow
 def test_cli_writes_to_out_and_fails_cleanly_on_an_empty_directory(tmp_path: Path,
                                                                   capsys: pytest.CaptureFixture[str]) -> None:
     log_dir = make_log_dir(tmp_path)

@@ -19,6 +19,8 @@ from altguard_tools import plot_flight  # noqa: E402
 from gateway.mavlink.frames import build_frame  # noqa: E402
 from gateway.mavlink.tlog import TlogWriter  # noqa: E402
 
+pytestmark = pytest.mark.slow   # seconds of CPU per test: `make test-fast` leaves it out
+
 IDLE_S = 10.0          # tlog traffic before the flight (a vehicle on the ground, nothing commanded)
 
 

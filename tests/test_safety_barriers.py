@@ -25,6 +25,7 @@ def _h_along(form, side, z_obs, margin, z, vz, accel, t):
     return barriers.evaluate(form, side, z_obs, margin, zt, vt, model).h
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(form=st.sampled_from(["quadratic", "linear"]), side=st.sampled_from([CEILING, FLOOR]),
        distance=st.floats(0.05, 30.0), vz=st.floats(-8.0, 8.0), roll=st.floats(-0.6, 0.6),

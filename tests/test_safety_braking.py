@@ -110,6 +110,7 @@ def reference_bound(model: ThrustBraking | ClimbRateBraking, bound: Bound, t_fro
     return bound
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(gaps=st.lists(st.floats(0.0, 0.08), min_size=1, max_size=60),
        values=st.lists(st.floats(0.0, 1.0), min_size=60, max_size=60),
@@ -184,6 +185,7 @@ def fly_thrust(h0: float, v0: float, first_thrust: float, stale_s: float, latenc
     return peak, checks, heights, first
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(h0=st.floats(0.0, 8.5), v0=st.floats(-3.0, 9.0), first=st.floats(0.3, 1.0), stale=st.floats(0.05, 0.3),
        latency=st.sampled_from([0.0, 0.02, 0.05]), delay_fraction=st.floats(0.0, 1.0),

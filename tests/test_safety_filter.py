@@ -239,6 +239,7 @@ def _gains(draw):
     return min(p1 * p2, beta * beta / 4.0), beta  # alpha, beta: beta^2 >= 4 alpha, also when rounded
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(gains=_gains(), form=st.sampled_from(["quadratic", "linear"]), with_floor=st.booleans(),
        hover=st.floats(0.3, 0.6), t_min=st.floats(0.0, 0.2), t_max=st.floats(0.8, 1.0),
@@ -270,6 +271,7 @@ def test_braking_aware_filter_keeps_the_band_and_stays_feasible(gains, form, wit
         assert hf_min >= -H_TOL
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(gains=_gains(), form=st.sampled_from(["quadratic", "linear"]), with_floor=st.booleans(),
        hover=st.floats(0.3, 0.9), t_max=st.floats(0.8, 1.0), where=st.floats(0.0, 1.0),

@@ -19,6 +19,8 @@ from sim_vehicle.model import load_sim_config
 
 from altguard_tools import reproduce_paper  # noqa: E402
 
+pytestmark = pytest.mark.slow   # seconds of CPU per test: `make test-fast` leaves it out
+
 SECONDS = 25.0
 
 

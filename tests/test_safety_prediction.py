@@ -98,6 +98,7 @@ def test_command_window_prior_over_what_may_still_act():
     assert PriorCommand.unknown(0.0, 1.0, 0.2) == PriorCommand(0.5, 0.5, 0.1, pytest.approx(0.01))
 
 
+@pytest.mark.slow
 def test_prior_bounds_a_random_command_history():
     """The truth flies the commands sent, each delayed by its own 0..latency (order kept); the prediction
     with the window's prior bounds it."""

@@ -25,6 +25,7 @@ TOL = 1e-6
 _RAW_QP = OsqpBoundsQP(0.1, 0.9)
 
 
+@pytest.mark.slow
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(nominal=st.floats(-1.0, 2.0), lower=st.one_of(st.floats(-1.0, 2.0), st.just(-math.inf)),
        upper=st.one_of(st.floats(-1.0, 2.0), st.just(math.inf)))
@@ -97,6 +98,7 @@ def _decode(blob: bytes) -> np.ndarray:
     return _FIELDS[:, 0] + raw * (_FIELDS[:, 1] - _FIELDS[:, 0])
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(blob=st.binary(min_size=2 * _BATCH * len(_FIELDS), max_size=2 * _BATCH * len(_FIELDS)))
 def test_closed_form_and_osqp_agree_on_10000_random_states(blob):
@@ -104,6 +106,7 @@ def test_closed_form_and_osqp_agree_on_10000_random_states(blob):
         _check_pair(int(row[0]), *map(float, row[1:7]), bool(row[7] >= 0.5))
 
 
+@pytest.mark.slow
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(index=st.integers(0, len(_PAIRS) - 1), height=st.floats(-2.0, 14.0), vz=st.floats(-12.0, 12.0),
        roll=st.floats(-1.2, 1.2), pitch=st.floats(-1.2, 1.2), nominal=st.floats(-0.5, 1.5),

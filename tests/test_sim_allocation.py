@@ -38,6 +38,7 @@ feasible_speed = st.floats(min_value=PARAMS.omega_min_rad_s + 1.0, max_value=W_M
 feasible_tilt = st.floats(min_value=-TILT_MAX * 0.999, max_value=TILT_MAX * 0.999)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(feasible_speed, feasible_speed, feasible_tilt, feasible_tilt)
 def test_round_trip_rotors_to_virtual_and_back(o1: float, o2: float, t1: float, t2: float) -> None:

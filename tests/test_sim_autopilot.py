@@ -77,6 +77,7 @@ def test_arm_refused_when_not_landed_unless_forced(ap):
     assert ap.arm(force=True).accepted and ap.armed
 
 
+@pytest.mark.slow
 def test_disarm_refused_in_air_takeoff_refused_disarmed(ap):
     assert not ap.takeoff(float("nan")).accepted
     fly_to_hold(ap)
@@ -84,6 +85,7 @@ def test_disarm_refused_in_air_takeoff_refused_disarmed(ap):
     assert ap.disarm(force=True).accepted and not ap.armed
 
 
+@pytest.mark.slow
 def test_takeoff_nan_uses_mis_takeoff_alt_then_hold(ap):
     ap.params.set_from_wire("MIS_TAKEOFF_ALT", struct.pack("<f", 4.0))
     run(ap, 0.5)
@@ -107,6 +109,7 @@ def takeoff_profile(ap: Autopilot, height: float, seconds: float = 14.0) -> tupl
     return peak, climb, hold_after
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("height, speed", [(2.5, 1.5), (8.5, 1.5), (8.5, 3.0)])
 def test_takeoff_decelerates_into_the_target_without_overshoot(ap, height, speed):
     """The height reference brakes smoothly into the target (trapezoidal velocity, acceleration
@@ -121,6 +124,7 @@ def test_takeoff_decelerates_into_the_target_without_overshoot(ap, height, speed
     assert "Takeoff complete" in ap.statustexts[-1][1]
 
 
+@pytest.mark.slow
 def test_land_disarms_on_touchdown(ap):
     fly_to_hold(ap, 2.0)
     assert ap.land().accepted and ap.mode is Mode.LAND
@@ -131,6 +135,7 @@ def test_land_disarms_on_touchdown(ap):
     assert ap.mode is Mode.HOLD                                   # ready to arm again
 
 
+@pytest.mark.slow
 def test_offboard_needs_a_live_stream_and_falls_back_to_hold(ap):
     fly_to_hold(ap)
     assert not ap.set_mode(6, 0).accepted                         # no setpoints yet
@@ -151,6 +156,7 @@ def test_offboard_needs_a_live_stream_and_falls_back_to_hold(ap):
     assert math.dist(ap.state[0:3], (1.0, 0.0, -3.0)) < 0.1       # holds where it was
 
 
+@pytest.mark.slow
 def test_com_of_loss_t_is_honoured(ap):
     ap.params.set_from_wire("COM_OF_LOSS_T", struct.pack("<f", 1.5))
     fly_to_hold(ap)
@@ -207,6 +213,7 @@ def test_attitude_thrust_and_thrust_body(ap):
     assert sp.roll_rad == pytest.approx(roll) and sp.rates_rad_s is None
 
 
+@pytest.mark.slow
 def test_offboard_thrust_above_hover_climbs_below_descends(ap):
     fly_to_hold(ap, 5.0)
     up = lambda: ap.set_attitude_target(7, (1, 0, 0, 0), (0, 0, 0), ap.hover_thrust + 0.05)  # noqa: E731
@@ -221,6 +228,7 @@ def test_offboard_thrust_above_hover_climbs_below_descends(ap):
                                                           rel=1e-6)
 
 
+@pytest.mark.slow
 def test_velocity_and_acceleration_setpoints(ap):
     fly_to_hold(ap)
     vel = lambda: ap.set_position_target_local(1, VELOCITY_MASK, (0, 0, 0), (1.0, 0.0, -0.5), (0, 0, 0), 0, 0)  # noqa
@@ -237,6 +245,7 @@ def test_velocity_and_acceleration_setpoints(ap):
     assert ap.height_m == pytest.approx(h - 1.0, abs=0.4)   # -0.5 m/s * 2 s + 0.5 * 1 m/s^2 * (2 s)^2 down
 
 
+@pytest.mark.slow
 def test_frames_offset_body_and_global(ap):
     fly_to_hold(ap)
     ap.model.state = [*ap.state[0:8], math.pi / 2, 0, 0, 0]             # heading east
@@ -258,6 +267,7 @@ def test_frames_offset_body_and_global(ap):
         ap.set_position_target_global(10, POSITION_MASK, 0, 0, 5.0, (0, 0, 0), (0, 0, 0), 0, 0)
 
 
+@pytest.mark.slow
 def test_reposition_and_change_altitude(ap):
     fly_to_hold(ap)
     lat, lon, _ = ap.home.to_global(2.0, 1.0, 0.0)
@@ -303,6 +313,7 @@ def fly_guided(ap: ArduPilotAutopilot, height: float = 3.0) -> None:
     assert ap.copter_mode is CopterMode.GUIDED and abs(ap.height_m - height) < 0.1
 
 
+@pytest.mark.slow
 def test_ardupilot_takeoff_decelerates_into_the_target_without_overshoot(copter):
     run(copter, 0.5)
     assert copter.set_mode(CopterMode.GUIDED).accepted and copter.arm().accepted
@@ -340,6 +351,7 @@ def test_ardupilot_climb_rate_map_and_thrust_constrained(copter):
     assert sp.thrust == pytest.approx(0.45) and not hasattr(sp, "climb_rate_mps")
 
 
+@pytest.mark.slow
 def test_ardupilot_setpoints_only_in_guided_with_arducopter_frames(copter):
     with pytest.raises(SetpointRejected, match="GUIDED"):
         copter.set_position_target_local(1, POSITION_MASK, (0, 0, -3), (0, 0, 0), (0, 0, 0), 0.0, 0.0)
@@ -353,6 +365,7 @@ def test_ardupilot_setpoints_only_in_guided_with_arducopter_frames(copter):
     assert sp.position_m == pytest.approx((x + 1.0, y, z)) and sp.yaw_rad == pytest.approx(0.5)
 
 
+@pytest.mark.slow
 def test_ardupilot_velocity_target_stops_after_guid_timeout(copter):
     fly_guided(copter)
     up = lambda: copter.set_position_target_local(1, VELOCITY_MASK, (0, 0, 0), (0, 0, -1.0), (0, 0, 0), 0, 0)  # noqa
@@ -363,6 +376,7 @@ def test_ardupilot_velocity_target_stops_after_guid_timeout(copter):
     assert abs(copter.state[5]) < 0.02 and copter.copter_mode is CopterMode.GUIDED
 
 
+@pytest.mark.slow
 def test_ardupilot_commands(copter):
     assert copter.arm().failed                                                   # STABILIZE: not armable
     assert copter.set_mode(CopterMode.AUTO).failed and copter.set_mode(99).failed

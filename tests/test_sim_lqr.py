@@ -110,6 +110,7 @@ def _fly(controller: PositionLQR, state: np.ndarray, seconds: float, ref, yaw_re
     return trace
 
 
+@pytest.mark.slow
 def test_position_lqr_is_heading_invariant() -> None:
     """A step flown at yaw 90 deg is the yaw-0 step rotated by 90 deg (gains act in the heading frame)."""
     north = _fly(POSITION, hovering(-10.0), 8.0, (2.0, 1.0, -11.0))
@@ -121,6 +122,7 @@ def test_position_lqr_is_heading_invariant() -> None:
     assert abs(north[-1][0] - 2.0) < 0.2 and abs(north[-1][2] + 11.0) < 0.02
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vel", [(1.0, 0.0, 0.0), (0.0, 2.0, -0.5)])
 def test_velocity_reference_is_tracked(vel) -> None:
     start = hovering(-10.0)
@@ -132,6 +134,7 @@ def test_velocity_reference_is_tracked(vel) -> None:
     np.testing.assert_allclose(end[3:6], vel, atol=0.01)
 
 
+@pytest.mark.slow
 def test_without_drag_feedforward_the_lqr_trails_a_moving_reference() -> None:
     plain = PositionLQR(PARAMS, drag_feedforward=False)
     start = hovering(-10.0)

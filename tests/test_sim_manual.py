@@ -57,6 +57,7 @@ def test_ardupilot_mappings():
     assert manual.ardupilot_climb_rate(0, 250, 150, 100) == pytest.approx(-1.5)
 
 
+@pytest.mark.slow
 def test_px4_stabilized_full_throttle_climbs_and_needs_sticks(config):
     ap = Autopilot(config)
     hover(ap)
@@ -67,6 +68,7 @@ def test_px4_stabilized_full_throttle_climbs_and_needs_sticks(config):
     assert ap.height_m > 10.0
 
 
+@pytest.mark.slow
 def test_px4_altctl_climb_rate_centre_holds_and_loss_failsafe(config):
     ap = Autopilot(config)
     hover(ap)
@@ -82,6 +84,7 @@ def test_px4_altctl_climb_rate_centre_holds_and_loss_failsafe(config):
     assert ap.mode is Mode.LAND
 
 
+@pytest.mark.slow
 def test_px4_posctl_without_sticks_holds_position(config):
     ap = Autopilot(config)
     hover(ap)
@@ -97,6 +100,7 @@ def test_px4_rc_in_mode_4_ignores_sticks(config):
     assert not ap.manual_control(1000) and not ap.rc_override([2000] * 18, 245)
 
 
+@pytest.mark.slow
 def test_ardupilot_althold_stick_climbs_stabilize_thrust_and_failsafe(config):
     ap = ArduPilotAutopilot(config)
     ap.params.set_value("SYSID_MYGCS", 245)

@@ -37,6 +37,7 @@ def test_resolve_frames(config):
     assert resolve_step(item(0, 17, 5.0), ap.home, here, 5.0).hold_s == math.inf
 
 
+@pytest.mark.slow
 def test_px4_mission_takeoff_waypoint_loiter_land(config):
     ap = Autopilot(config)
     run(ap, 0.5)
@@ -52,6 +53,7 @@ def test_px4_mission_takeoff_waypoint_loiter_land(config):
     assert not ap.armed and ap.mission_reached == [0, 1, 2]          # NAV_LAND ends with the disarm
 
 
+@pytest.mark.slow
 def test_px4_mission_inserts_takeoff_and_set_current(config):
     ap = Autopilot(config)
     run(ap, 0.5)
@@ -65,6 +67,7 @@ def test_px4_mission_inserts_takeoff_and_set_current(config):
     assert not ap.set_mission_current(5)
 
 
+@pytest.mark.slow
 def test_ardupilot_auto_needs_takeoff_and_skips_home(config):
     ap = ArduPilotAutopilot(config)
     run(ap, 0.5)

@@ -26,6 +26,7 @@ def test_px4_rtl_params_defaults(config):
     assert a.value("RTL_ALT") == 1500 and a.value("RTL_ALT_FINAL") == 0 and a.value("PILOT_TKOFF_ALT") == 0.0
 
 
+@pytest.mark.slow
 def test_px4_rtl_climbs_to_return_alt_then_lands(config):
     ap = Autopilot(config)
     ap.params.set_value("RTL_RETURN_ALT", 20.0)
@@ -42,6 +43,7 @@ def test_px4_rtl_cone_at_home_does_not_climb(config):
     assert ap._rtl_return_height_m() == pytest.approx(3.0, abs=0.1)      # within NAV_ACC_RAD: 2 x distance
 
 
+@pytest.mark.slow
 def test_ardupilot_rtl_cone_and_rtl_alt(config):
     ap = ArduPilotAutopilot(config)
     assert ap.set_mode(CopterMode.GUIDED).accepted
@@ -54,6 +56,7 @@ def test_ardupilot_rtl_cone_and_rtl_alt(config):
     assert ap.height_m > 10.0 and ap.copter_mode is CopterMode.RTL
 
 
+@pytest.mark.slow
 def test_px4_auto_takeoff_to_mis_takeoff_alt(config):
     ap = Autopilot(config)
     ap.params.set_value("MIS_TAKEOFF_ALT", 20.0)

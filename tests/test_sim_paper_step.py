@@ -4,6 +4,7 @@ origin to x = 5 m, y = 4 m, height 12 m (z_ref = -12), 20 s at 1 ms steps."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from sim_vehicle.lqr import PositionLQR
 from sim_vehicle.model import BicopterModel, load_sim_config
@@ -11,6 +12,7 @@ from sim_vehicle.model import BicopterModel, load_sim_config
 REF = (5.0, 4.0, -12.0)
 
 
+@pytest.mark.slow
 def test_paper_step_reaches_the_target_within_2_cm_by_20_s(record_property) -> None:
     params = load_sim_config().params
     controller = PositionLQR(params)

@@ -54,6 +54,7 @@ def copter_guided(config, latch: str = "autopilot", height: float = 3.0) -> Ardu
     return ap
 
 
+@pytest.mark.slow
 def test_px4_thrust_ignored_is_zero_thrust_and_thrust_body_wins_over_the_ignore_bit(config):
     ap = px4_offboard(config)
     ap.set_attitude_target(ATT, (1, 0, 0, 0), (0, 0, 0), 1.0)
@@ -63,6 +64,7 @@ def test_px4_thrust_ignored_is_zero_thrust_and_thrust_body_wins_over_the_ignore_
         ap.set_attitude_target(0x80 | 7, (1, 0, 0, 0), (0, 0, 0), 1.0)
 
 
+@pytest.mark.slow
 def test_px4_thrust_ignored_keepalive_falls_and_keep_last_climbs(config):
     ap = px4_offboard(config)
     ap.set_attitude_target(ATT, (1, 0, 0, 0), (0, 0, 0), 1.0)
@@ -74,6 +76,7 @@ def test_px4_thrust_ignored_keepalive_falls_and_keep_last_climbs(config):
     assert keep.state[5] < -3.0                                  # thrust 1.0 kept: climbing
 
 
+@pytest.mark.slow
 def test_px4_position_target_without_vertical_part_brakes_and_yaw_only_is_no_keepalive(config):
     ap = px4_offboard(config)
     ap.set_attitude_target(ATT, (1, 0, 0, 0), (0, 0, 0), 1.0)
