@@ -171,7 +171,7 @@ class ParamSettings:
 class GatewayConfig:
     """Everything the gateway process is configured with."""
 
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    safety: SafetyConfig = field(default_factory=lambda: SafetyConfig.from_dict(None))
     gateway: GatewaySettings = field(default_factory=GatewaySettings)
     signing: SigningSettings = field(default_factory=SigningSettings)    # gateway.mavlink.signing
     logs: LogSettings = field(default_factory=LogSettings)              # gateway.logfiles

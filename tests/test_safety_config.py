@@ -1,4 +1,5 @@
-"""SafetyConfig: defaults equal config/gateway.yaml, validation names the key and the reason."""
+"""SafetyConfig: defaults equal config/gateway.yaml (the default profile; the paper profile is the dataclass's
+own defaults), validation names the key and the reason."""
 
 from __future__ import annotations
 
@@ -9,15 +10,22 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gateway.safety.config import ConfigError, SafetyConfig
+from gateway.safety.config import DEFAULT_PROFILE, ConfigError, SafetyConfig
 
 YAML = Path(__file__).resolve().parents[1] / "config" / "gateway.yaml"
 
 
 def test_defaults_equal_the_yaml_section_and_the_paper():
     section = yaml.safe_load(YAML.read_text())["safety"]
-    assert SafetyConfig.from_dict(section) == SafetyConfig()
-    assert set(section) == {f.name for f in dataclasses.fields(SafetyConfig)}
+    assert SafetyConfig.from_dict(section) == SafetyConfig.from_dict(None)
+    assert section["profile"] == "default"
+    # every key is in the file, the profile's ones as comments giving their values
+    commented = yaml.safe_load("\n".join(line.split("# ", 1)[1] for line in YAML.read_text().splitlines()
+                                         if line.startswith("  # ") and ": " in line and "[profile]" not in line))
+    assert set(section) | set(commented) == {f.name for f in dataclasses.fields(SafetyConfig)}
+    assert set(DEFAULT_PROFILE) <= set(commented) and not set(section) & set(commented)
+    assert {k: commented[k] for k in DEFAULT_PROFILE} == DEFAULT_PROFILE
+    assert SafetyConfig.from_dict({"profile": "paper"}) == SafetyConfig()
     c = SafetyConfig()
     assert (c.ceiling_height_m, c.margin_m, c.barrier, c.alpha, c.beta) == (10.0, 1.0, "quadratic", 30.0, 11.0)
     assert c.hocbf_roots == pytest.approx((5.0, 6.0))
@@ -33,7 +41,7 @@ def test_derived_ned_values():
 
 
 def test_empty_section_and_ints_are_accepted():
-    assert SafetyConfig.from_dict(None) == SafetyConfig()
+    assert SafetyConfig.from_dict(None) == SafetyConfig(profile="default", **DEFAULT_PROFILE)
     c = SafetyConfig.from_dict({"ceiling_height_m": 20, "alpha": 4, "beta": 4})
     assert isinstance(c.ceiling_height_m, float) and c.ceiling_height_m == 20.0
     assert c.hocbf_roots == pytest.approx((2.0, 2.0))

@@ -2,6 +2,10 @@
 # Defaults fit the bundled simulator (hover thrust 0.4) and the paper (ceiling 10 m, margin 1 m).
 
 safety:
+  profile: default            # default: safe over the shipped envelope with nothing declared (the keys marked
+                              # [profile] below take the profile's values when left out; declare a tighter
+                              # envelope to get a less conservative filter) | paper: the paper's filter exactly
+                              # (every [profile] option off)
   enabled: true
   ceiling_height_m: 10.0      # the obstacle / legal limit
   margin_m: 1.0               # D: the vehicle stays at least this far below the ceiling
@@ -12,21 +16,23 @@ safety:
   beta: 11.0
   thrust_min: 0.0             # normalised thrust limits of the vehicle
   thrust_max: 1.0
-  braking_aware: false        # subtract the stopping distance vz^2 / (2 brake_accel) from the barrier
-  brake_accel_mps2: 5.0
-  robust_delta_mps2: 0.0      # bound on unmodelled vertical acceleration (wind, mass error)
+  robust_delta_mps2: 0.0      # bound on unmodelled vertical acceleration beyond the declared bounds below
   position_margin_m: 0.5      # position targets are clamped this far inside the safe band
   velocity_gamma: 1.0         # first-order barrier gain for vertical velocity setpoints, 1/s
-  latency_prediction: false   # judge the state predicted by its age + command_latency_s (README: Monte Carlo campaign)
-  command_latency_s: 0.0      # s: bound on the delay from the decision to the thrust acting (link + motors)
-  height_error_m: 0.0         # m: bound on the reported height's error (noise)
-  vertical_speed_error_mps: 0.0  # m/s: bound on the reported vertical speed's error
-  declared_mass_error: 0.0    # declared bounds, added to robust_delta_mps2: vehicle up to this fraction lighter,
-  declared_thrust_factor_error: 0.0  # rotors up to this fraction stronger than modelled,
-  declared_updraft_mps: 0.0   # steady upward wind (m/s), plus
-  declared_gust_mps: 0.0      # vertical gusts (m/s), felt through drag at
-  declared_horizontal_speed_mps: 0.0  # horizontal airspeed up to this (m/s), with
-  declared_drag_per_mass_per_m: 0.0   # 0.5 rho S C_D / m (1/m; bundled simulator: 0.1714)
+  # [profile] values of `default` (paper: false / 0 for every one):
+  # braking_aware: true           # subtract the stopping distance under brake_accel_mps2 from the barrier
+  # brake_accel_mps2: 5.0
+  # latency_prediction: true      # judge the state predicted by its measured age + the command latency
+  # command_latency_s: 0.1        # s: bound on the delay from the decision to the thrust acting (link + motors;
+  #                               #   the measured TIMESYNC one-way latency is used when larger)
+  # height_error_m: 0.06          # m: bound on the reported height's error (noise)
+  # vertical_speed_error_mps: 0.15  # m/s: bound on the reported vertical speed's error
+  # declared_mass_error: 0.2      # the vehicle up to this fraction lighter than configured,
+  # declared_thrust_factor_error: 0.2  # its rotors up to this fraction stronger,
+  # declared_updraft_mps: 3.0     # steady upward wind (m/s), plus
+  # declared_gust_mps: 1.0        # vertical gusts (m/s), felt through drag at
+  # declared_horizontal_speed_mps: 0.0  # horizontal airspeed up to this (m/s), with
+  # declared_drag_per_mass_per_m: 0.1714  # 0.5 rho S C_D / m (1/m; bundled simulator: 0.1714)
 
 gateway:
   state_timeout: 0.2          # s: the vehicle state is fresh only while z, vz, roll, pitch are younger than this

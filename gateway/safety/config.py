@@ -2,6 +2,20 @@
 
 Heights in the file are metres above home, positive up, because people think that way. The derived
 properties convert them once to NED (z down, metres, relative to home), which is what the filter uses.
+
+Profiles (`safety.profile`). A key the file leaves out takes its profile's value:
+
+* `default` (what a file without `profile` gets): safe over the envelope the gateway is shipped for with
+  nothing declared by the user (`DEFAULT_PROFILE`: telemetry 0-150 ms old with loss, command path and
+  motors up to 100 ms, sensor noise, a vehicle up to 20 % lighter with rotors up to 20 % stronger than
+  configured, 3 m/s updraft plus 1 m/s gusts): latency-aware prediction over the telemetry's measured age,
+  a braking-aware barrier, a robust margin sized for those bounds and the sensor error bounds. A user who
+  knows a tighter envelope (a known vehicle, a fast link) declares it and gets a less conservative filter.
+* `paper`: the paper's filter exactly (every option off: the dataclass's own defaults), as
+  `altguard-paper` and the paper's tests use it.
+
+Constructed directly (`SafetyConfig(...)`), the dataclass's defaults apply: the `paper` profile, the
+filter's plain mathematics.
 """
 
 from __future__ import annotations
@@ -15,6 +29,23 @@ from typing import Any
 from gateway.safety.robust_margin import DeclaredBounds, robust_delta
 
 BARRIER_FORMS = ("quadratic", "linear")
+PROFILES = ("default", "paper")
+#: The `default` profile's values for the keys a file leaves out (module docstring); chosen with
+#: `altguard-sweep-defaults` (tools/sweep_defaults.py) over the envelope's worst corners.
+DEFAULT_PROFILE: dict[str, Any] = {
+    "braking_aware": True,
+    "brake_accel_mps2": 5.0,
+    "latency_prediction": True,
+    "command_latency_s": 0.1,
+    "height_error_m": 0.06,
+    "vertical_speed_error_mps": 0.15,
+    "declared_mass_error": 0.2,
+    "declared_thrust_factor_error": 0.2,
+    "declared_updraft_mps": 3.0,
+    "declared_gust_mps": 1.0,
+    "declared_drag_per_mass_per_m": 0.1714,
+}
+PROFILE_VALUES: dict[str, dict[str, Any]] = {"default": DEFAULT_PROFILE, "paper": {}}
 _BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction")
 _DECLARED_FIELDS = ("declared_mass_error", "declared_thrust_factor_error", "declared_updraft_mps",
                     "declared_gust_mps", "declared_horizontal_speed_mps", "declared_drag_per_mass_per_m")
@@ -51,6 +82,7 @@ class SafetyConfig:
     is always usable. Integers are accepted for float fields and stored as floats.
     """
 
+    profile: str = "paper"  # whose values the keys a file leaves out take (module docstring)
     enabled: bool = True
     ceiling_height_m: float = 10.0
     margin_m: float = 1.0  # D: the vehicle stays at least this far below the ceiling
@@ -84,11 +116,16 @@ class SafetyConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None, prefix: str = "safety") -> SafetyConfig:
-        """Build from the parsed YAML section; missing keys take the defaults, unknown keys fail.
+        """Build from the parsed YAML section; missing keys take their profile's values (`profile`, default
+        "default": module docstring), unknown keys fail.
 
-        `None` (an empty `safety:` section) gives the defaults. Errors name `f"{prefix}.{key}"`.
+        `None` (an empty `safety:` section) gives the default profile. Errors name `f"{prefix}.{key}"`.
         """
         kwargs = section_fields(cls, prefix, data)
+        profile = kwargs.get("profile", "default")
+        if not isinstance(profile, str) or profile not in PROFILES:
+            raise ConfigError(f"{prefix}.profile", f"must be one of {', '.join(PROFILES)}, not {profile!r}")
+        kwargs = {**PROFILE_VALUES[profile], **kwargs, "profile": profile}
         try:
             return cls(**kwargs)
         except ConfigError as exc:
@@ -144,12 +181,14 @@ class SafetyConfig:
             if not isinstance(getattr(self, name), bool):
                 _fail(name, f"must be true or false, not {getattr(self, name)!r}")
         for f in dataclasses.fields(self):
-            if f.name in _BOOLEAN_FIELDS or f.name == "barrier":
+            if f.name in _BOOLEAN_FIELDS or f.name in ("barrier", "profile"):
                 continue
             value = getattr(self, f.name)
             if value is None and f.name == "floor_height_m":
                 continue
             object.__setattr__(self, f.name, _finite_float(f.name, value))
+        if not isinstance(self.profile, str) or self.profile not in PROFILES:
+            _fail("profile", f"must be one of {', '.join(PROFILES)}, not {self.profile!r}")
         if not isinstance(self.barrier, str) or self.barrier not in BARRIER_FORMS:
             _fail("barrier", f"must be one of {', '.join(BARRIER_FORMS)}, not {self.barrier!r}")
 
