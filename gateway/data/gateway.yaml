@@ -33,6 +33,10 @@ safety:
   # declared_gust_mps: 1.0        # vertical gusts (m/s), felt through drag at
   # declared_horizontal_speed_mps: 0.0  # horizontal airspeed up to this (m/s), with
   # declared_drag_per_mass_per_m: 0.1714  # 0.5 rho S C_D / m (1/m; bundled simulator: 0.1714)
+  # adaptive: true                # once the hover thrust is estimated online (gateway.hover_thrust's estimator),
+  #                               #   judge with the estimate: mass/thrust errors become adaptive_hover_error,
+  #                               #   the declared wind only its variation about the steady updraft
+  # adaptive_hover_error: 0.1     # bound on the converged estimate's relative error
 
 gateway:
   state_timeout: 0.2          # s: the vehicle state is fresh only while z, vz, roll, pitch are younger than this

@@ -44,9 +44,11 @@ DEFAULT_PROFILE: dict[str, Any] = {
     "declared_updraft_mps": 3.0,
     "declared_gust_mps": 1.0,
     "declared_drag_per_mass_per_m": 0.1714,
+    "adaptive": True,
+    "adaptive_hover_error": 0.1,
 }
 PROFILE_VALUES: dict[str, dict[str, Any]] = {"default": DEFAULT_PROFILE, "paper": {}}
-_BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction")
+_BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction", "adaptive")
 _DECLARED_FIELDS = ("declared_mass_error", "declared_thrust_factor_error", "declared_updraft_mps",
                     "declared_gust_mps", "declared_horizontal_speed_mps", "declared_drag_per_mass_per_m")
 
@@ -110,6 +112,9 @@ class SafetyConfig:
     declared_gust_mps: float = 0.0  # upward vertical gust on top of it, m/s
     declared_horizontal_speed_mps: float = 0.0  # horizontal airspeed near the ceiling, m/s
     declared_drag_per_mass_per_m: float = 0.0  # 0.5 rho S C_D / m of the vehicle, 1/m
+    # adaptation (`adapted`): once the vehicle's hover thrust is estimated online, judge with the estimate
+    adaptive: bool = False
+    adaptive_hover_error: float = 0.1  # bound on the converged estimate's relative error (fraction)
 
     def __post_init__(self) -> None:
         self._validate()
@@ -134,6 +139,20 @@ class SafetyConfig:
     def replace(self, **changes: Any) -> SafetyConfig:
         """A copy with `changes` applied, validated like `from_dict`."""
         return SafetyConfig.from_dict({**dataclasses.asdict(self), **changes})
+
+    def adapted(self) -> SafetyConfig:
+        """The configuration once the vehicle's effective hover thrust is estimated online (the gateway then
+        judges with the estimate; `gateway.vehicle.hover`), when `adaptive`: the estimate measures the
+        vehicle's thrust effectiveness (mass and thrust factor) and the steady updraft at hover, so the
+        declared mass and thrust errors become the estimate's error `adaptive_hover_error`, and the declared
+        wind only its variation about the steady updraft the estimate absorbed: a gust of
+        sqrt((w + g)^2 - w^2) m/s gives the drag change of a gust g on an updraft w. Without `adaptive`:
+        self."""
+        if not self.adaptive:
+            return self
+        w, g = self.declared_updraft_mps, self.declared_gust_mps
+        return self.replace(declared_mass_error=self.adaptive_hover_error, declared_thrust_factor_error=0.0,
+                            declared_updraft_mps=0.0, declared_gust_mps=math.sqrt((w + g) ** 2 - w * w))
 
     # ----- derived values, NED (z down, metres relative to home) -----
     @property
@@ -196,6 +215,8 @@ class SafetyConfig:
                      "brake_accel_mps2", "velocity_gamma"):
             if getattr(self, name) <= 0.0:
                 _fail(name, f"must be > 0, not {getattr(self, name)}")
+        if not 0.0 <= self.adaptive_hover_error < 1.0:
+            _fail("adaptive_hover_error", f"must be in [0, 1), not {self.adaptive_hover_error}")
         for name in ("robust_delta_mps2", "position_margin_m", "command_latency_s", "height_error_m",
                      "vertical_speed_error_mps", *_DECLARED_FIELDS):
             if getattr(self, name) < 0.0:

@@ -201,8 +201,16 @@ class VehicleObserver:
             self.component.statustext(f"thrust_semantics {self.vehicle_semantics} per vehicle", SEVERITY_CRITICAL)
 
     def _apply_hover(self) -> None:
+        """The hover thrust in force; with `safety.adaptive` and a converged online estimate, the estimate and
+        the adapted safety configuration (`SafetyConfig.adapted`), else the configuration as it is."""
+        safety = self.config().safety
         value = self.hover.value
-        if value != self.guard.hover_thrust:
+        est = self.hover.estimator
+        if safety.adaptive and est.converged and est.estimate is not None:
+            value, safety = est.estimate, safety.adapted()
+        if safety != self.filter.config:
+            self.filter.reconfigure(safety)
+        if value != self.guard.hover_thrust or value != self.filter.hover_thrust:
             self.filter.hover_thrust = value
             self.guard.hover_thrust = value
         self.on_context()
