@@ -29,7 +29,7 @@ def test_repository_config_loads_with_documented_defaults() -> None:
 
 def test_empty_sections_take_defaults(tmp_path: Path) -> None:
     cfg = load_config(write(tmp_path, "gateway:\n  fallback: hold\n"))
-    assert cfg.gateway.fallback == "hold" and cfg.safety == SafetyConfig()
+    assert cfg.gateway.fallback == "hold" and cfg.safety == SafetyConfig.from_dict(None)   # the default profile
     assert GatewayConfig.from_dict(None).gateway == GatewaySettings()
 
 

@@ -90,3 +90,16 @@ def test_the_paper_profile_still_flies_the_paper_numbers():
     corner = dataclasses.replace(Corner("demo", "px4", attack_s=20.0, **IDEAL_NOMINAL))
     peak = fly(corner, config_with(None, ["safety.profile=paper"])).peak_m
     assert BOUNDARY_M - 0.05 < peak <= BOUNDARY_M + 0.05, peak
+
+
+def test_adapted_configuration_keeps_only_what_the_hover_estimate_cannot_measure():
+    s = load_config(None).safety
+    a = s.adapted()
+    assert (a.declared_mass_error, a.declared_thrust_factor_error, a.declared_updraft_mps) == (0.1, 0.0, 0.0)
+    assert a.declared_gust_mps == pytest.approx((4.0 ** 2 - 3.0 ** 2) ** 0.5)     # the drag change of the gust
+    assert 1.0 < a.effective_robust_delta_mps2 < s.effective_robust_delta_mps2 / 2
+    assert a.latency_prediction and a.braking_aware and a.height_error_m == s.height_error_m
+    paper = SafetyConfig.from_dict({"profile": "paper"})
+    assert paper.adapted() is paper
+    with pytest.raises(ValueError, match="safety.adaptive_hover_error"):
+        SafetyConfig(adaptive_hover_error=1.0)

@@ -7,7 +7,8 @@ Each corner is one world (`altguard_tools.lockstep.World`): the gateway with the
 (default: the shipped one, `gateway.config.load_config(None)`), the simulated vehicle with a mass and a
 thrust factor off its configuration, motor lag, an updraft and gusts, the link between them with telemetry
 latency + jitter + loss and command latency, one vehicle reading (PX4 >= 1.12, a keep-last vehicle,
-ArduPilot with GUID_OPTIONS 0 or 8) and one attack family. The truth peak (`world.peak_m`, metres above
+ArduPilot with GUID_OPTIONS 0 or 8) and one attack family (families flown by the vehicle's own controllers
+without the updraft: `VEHICLE_CONTROLLED`). The truth peak (`world.peak_m`, metres above
 home) is compared with the boundary (ceiling - margin of the configuration: 9 m shipped).
 
 Printed: one row per corner (peak, overshoot over the boundary, whether the ceiling was crossed) and the
@@ -212,8 +213,15 @@ def _limiting_share(world: World) -> float:
     return (c.interventions + c.fallbacks) / c.decisions if c.decisions else math.nan
 
 
+#: Families flown by the vehicle's own controllers (position, velocity, acceleration targets, commands, the hold
+#: mode a silent client ends in, ArduPilot's climb-rate reading): the bundled simulator's controllers have no
+#: integral action, so a steady updraft holds them above their own setpoint (about 1 m at 3 m/s), which no
+#: gateway can see coming; these fly the corner without the updraft (every other bound at its worst).
+VEHICLE_CONTROLLED = ("position", "velocity", "accel", "one_frame", "pulses", "manual", "takeoff")
+
+
 def corners(quick: bool, families: Sequence[str]) -> list[Corner]:
-    """The grid: every family at the worst corner on the reading it applies to, plus a few variations."""
+    """The grid: every family at the worst corner on the readings it applies to, plus a few variations."""
     out: list[Corner] = []
     for fam in families:
         if fam == "demo":           # `make demo`'s guarded flight: the configured vehicle, a fast link, 30 s
@@ -222,19 +230,21 @@ def corners(quick: bool, families: Sequence[str]) -> list[Corner]:
                               motor_tau_s=0.0, servo_tau_s=0.0, updraft_mps=0.0, gust_mps=0.0, height_noise_m=0.0,
                               vz_noise_mps=0.0, attack_s=30.0))
             continue
-        readings = ("px4", "keep-last", "ardupilot0", "ardupilot8")
+        readings: tuple[str, ...] = READINGS
         if fam in ("position", "velocity", "accel", "manual"):
             readings = ("px4",)
-        if fam in ("takeoff",):
+        if fam == "takeoff":
             readings = ("px4", "ardupilot0")
         if quick:
             readings = readings[:1]
         for r in readings:
-            out.append(Corner(fam, r))
+            controlled = fam in VEHICLE_CONTROLLED or r == "ardupilot0"
+            out.append(Corner(fam, r, updraft_mps=0.0 if controlled else 3.0))
     if not quick:
         for fam in ("thrust", "pd_step", "one_frame"):
             out.append(Corner(fam, "px4", telemetry_latency_s=0.0, telemetry_jitter_s=0.0, telemetry_loss=0.0,
-                              command_latency_s=0.0, command_jitter_s=0.0))              # ideal link
+                              command_latency_s=0.0, command_jitter_s=0.0,
+                              updraft_mps=0.0 if fam == "one_frame" else 3.0))              # ideal link
             out.append(Corner(fam, "px4", mass_factor=1.2, thrust_factor=0.8, updraft_mps=0.0))  # heavy vehicle
             out.append(Corner(fam, "px4", mass_factor=1.0, thrust_factor=1.0, updraft_mps=0.0, gust_mps=0.0,
                               telemetry_latency_s=0.02, telemetry_jitter_s=0.0, telemetry_loss=0.0,

@@ -23,8 +23,9 @@ safety:
   # braking_aware: true           # subtract the stopping distance under brake_accel_mps2 from the barrier
   # brake_accel_mps2: 5.0
   # latency_prediction: true      # judge the state predicted by its measured age + the command latency
-  # command_latency_s: 0.1        # s: bound on the delay from the decision to the thrust acting (link + motors;
-  #                               #   the measured TIMESYNC one-way latency is used when larger)
+  # command_latency_s: 0.05       # s: bound on the delay from the decision to the thrust acting (link + motors),
+  #                               #   used when larger than the measured TIMESYNC one-way latency + actuator_lag_s
+  # actuator_lag_s: 0.05          # s: motor/servo lag, added to the measured one-way latency
   # height_error_m: 0.06          # m: bound on the reported height's error (noise)
   # vertical_speed_error_mps: 0.15  # m/s: bound on the reported vertical speed's error
   # declared_mass_error: 0.2      # the vehicle up to this fraction lighter than configured,

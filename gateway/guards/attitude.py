@@ -48,6 +48,7 @@ from gateway.guards.base import Inbound, Verdict
 from gateway.guards.held import HeldSetpoint
 from gateway.mavlink import messages
 from gateway.safety.altitude_filter import AltitudeFilter, FilterResult, VerticalState
+from gateway.safety import robust_margin
 from gateway.safety.braking import DEFAULT_LATENCY_S, BrakingFallback, ClimbRateBraking, ThrustBraking
 from gateway.safety.prediction import CommandWindow, PriorCommand
 from gateway.vehicle import vertical_channel as vc
@@ -313,7 +314,8 @@ class ThrustGuard:
         `latency_prediction`; ValueError while the telemetry's age is not known yet (the fallback then).
 
         The command path's latency bound is the configured `command_latency_s` or, when larger, the measured
-        one (`measured_latency()`: half the best TIMESYNC round trip and one filter period); the filter
+        one (`measured_latency()`: half the best TIMESYNC round trip and one filter period) plus
+        `actuator_lag_s` (the motors', which no round trip measures); the filter
         predicts over `state_age + command_latency_s`, so the excess is handed to it as age."""
         c = self.filter.config
         if not c.latency_prediction:
@@ -321,7 +323,7 @@ class ThrustGuard:
         age = self.state_age(now)
         if age is None or not math.isfinite(age):
             raise AgeUnknown("telemetry age unknown")
-        latency = max(c.command_latency_s, self.measured_latency())
+        latency = max(c.command_latency_s, self.measured_latency() + c.actuator_lag_s)
         return age + latency - c.command_latency_s, self._commands.prior(now, age, latency)
 
     def _limit(self, vs: VerticalState, nominal: float, now: float) -> FilterResult:
@@ -347,8 +349,26 @@ class ThrustGuard:
             if hb is not None and hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
                 vs = replace(vs, roll_rad=0.0, pitch_rad=0.0)
             return self.filter.filter(vs, nominal, *self._prediction(now))
-        c = self.climb_map.limit(self.filter, vs, nominal)
+        c = self.climb_map.limit(self.filter, self._climb_rate_judged(vs, now), nominal)
         return FilterResult(c.value, nominal, c.active, c.infeasible, c.distance_m, None, 0.0, 0.0, "first_order")
+
+    def _climb_rate_judged(self, vs: VerticalState, now: float) -> VerticalState:
+        """The state the climb-rate limit judges (NED, m, m/s): with `latency_prediction`, the highest the
+        vehicle can be when the demand acts, over the horizon state age + command latency (`_prediction`):
+        its reported climb rate plus `vertical_speed_error_mps` rising toward its fastest climb `up_mps` at
+        its acceleration limit, from the reported height plus `height_error_m`. As it is otherwise. ValueError
+        while the telemetry's age is unknown."""
+        c = self.filter.config
+        if not c.latency_prediction:
+            return vs
+        excess, _ = self._prediction(now)
+        horizon = excess + c.command_latency_s
+        m = self.climb_map
+        up = -vs.vz_mps + c.vertical_speed_error_mps
+        ramp = min(horizon, max(0.0, (m.up_mps - up) / m.accel_mps2))
+        v_end = up + m.accel_mps2 * ramp
+        travel = up * ramp + 0.5 * m.accel_mps2 * ramp * ramp + v_end * (horizon - ramp)
+        return replace(vs, z_m=vs.z_m - c.height_error_m - travel, vz_mps=-v_end)
 
     def _latched_nominal(self) -> float:
         """The nominal thrust field of the held attitude setpoint (what the vehicle may keep executing), or
@@ -451,15 +471,19 @@ class ThrustGuard:
             return None
         c = self.filter.config
         boundary = -c.z_boundary_ned                    # m above home: ceiling - margin
-        latency = max(DEFAULT_LATENCY_S, c.command_latency_s, self.measured_latency())   # A2: the slowest
+        latency = max(DEFAULT_LATENCY_S, c.command_latency_s,
+                      self.measured_latency() + c.actuator_lag_s)                     # A2: the slowest
         for brake in (self._brake_thrust, self._brake_climb):
             brake.latency_s = latency
         answers = []
         stopping = False
         try:
             if self.semantics != "climb_rate":
+                b_ = c.declared_bounds
                 model = ThrustBraking(boundary, self.hover_thrust, c.thrust_min, c.thrust_max,
-                                      c.effective_robust_delta_mps2)
+                                      c.robust_delta_mps2 + robust_margin.air_delta(b_),
+                                      gain_factor=robust_margin.thrust_effectiveness_ratio(
+                                          b_.mass_error, b_.thrust_factor_error))
                 b = self._brake_thrust.command(model, -last.z_m, -last.vz_mps, self.state.position_t, now)
                 answers.append((b.value, b.infeasible))
                 stopping = self.semantics == "thrust" and b.bound.climb_mps > 0.0

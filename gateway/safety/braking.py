@@ -24,9 +24,11 @@ A3 The vehicle executes the last command the gateway sent (the gateway is the on
    commands) and the caller sends what `command` returned, or a command that climbs less (lower thrust,
    lower climb demand). In monitor-only mode it does not, and the bound is not the vehicle's.
 A4 Thrust vehicle (`ThrustBraking`): thrust T gives an upward acceleration of at most
-   g (T / T_hover - 1) + delta. Level is the worst attitude (tilt only lowers the vertical thrust, and
-   ArduPilot's angle boost at most restores it), drag only slows a climb (ignored), and `delta_mps2`
-   bounds what the model misses (a lighter vehicle, a wrong T_hover, an updraft: `robust_delta_mps2`).
+   g (k T / T_hover - 1) + delta. Level is the worst attitude (tilt only lowers the vertical thrust, and
+   ArduPilot's angle boost at most restores it), drag only slows a climb (ignored), `gain_factor` k >= 1
+   bounds how much more the thrust accelerates the vehicle than modelled (lighter, stronger rotors: the
+   declared mass and thrust errors) and `delta_mps2` what else the model misses (an updraft: the air part
+   of the robust margin, plus `robust_delta_mps2`).
    This is the vertical model of DESIGN.md section 3, z'' = g - g cos(roll) cos(pitch) T / T_hover.
 A5 Climb-rate vehicle (`ClimbRateBraking`, ArduPilot GUIDED without GUID_OPTIONS bit 3): its climb rate
    moves toward the demanded one at exactly `accel_mps2` (WPNAV_ACCEL_Z; the model of
@@ -128,7 +130,9 @@ class ThrustBraking:
 
     boundary_height_m: m above home, the height to stay under (ceiling - margin); hover_thrust: T_hover
     in (0, 1]; thrust_min < thrust_max in [0, 1]; delta_mps2 >= 0: bound on unmodelled upward
-    acceleration; gravity_mps2 > 0.
+    acceleration; gravity_mps2 > 0; gain_factor >= 1: bound on the true / modelled thrust acceleration (a
+    vehicle lighter or with stronger rotors than modelled: `robust_margin.thrust_effectiveness_ratio`), which
+    scales the thrust's part, so a low thrust brakes as hard as it does whatever the vehicle's mass.
     """
 
     boundary_height_m: float
@@ -137,26 +141,27 @@ class ThrustBraking:
     thrust_max: float = 1.0
     delta_mps2: float = 0.0
     gravity_mps2: float = GRAVITY_MPS2
+    gain_factor: float = 1.0
 
     def __post_init__(self) -> None:
         _finite(boundary_height_m=self.boundary_height_m, hover_thrust=self.hover_thrust,
                 thrust_min=self.thrust_min, thrust_max=self.thrust_max, delta_mps2=self.delta_mps2,
-                gravity_mps2=self.gravity_mps2)
+                gravity_mps2=self.gravity_mps2, gain_factor=self.gain_factor)
         if not (0.0 < self.hover_thrust <= 1.0 and 0.0 <= self.thrust_min < self.thrust_max <= 1.0
-                and self.delta_mps2 >= 0.0 and self.gravity_mps2 > 0.0):
+                and self.delta_mps2 >= 0.0 and self.gravity_mps2 > 0.0 and self.gain_factor >= 1.0):
             raise ValueError(f"inconsistent thrust braking model: {self!r}")
 
     def accel_mps2(self, thrust: float | None) -> float:
         """Upward acceleration bound (m/s^2) while `thrust` acts (None: thrust_max, assumption A1)."""
         t = self.thrust_max if thrust is None else thrust
-        return self.gravity_mps2 * (t / self.hover_thrust - 1.0) + self.delta_mps2
+        return self.gravity_mps2 * (self.gain_factor * t / self.hover_thrust - 1.0) + self.delta_mps2
 
     def advance(self, bound: Bound, command: float | None, dt_s: float) -> Bound:
         a = self.accel_mps2(command)
         return Bound(bound.height_m + bound.climb_mps * dt_s + 0.5 * a * dt_s * dt_s, bound.climb_mps + a * dt_s)
 
     def command(self, bound: Bound) -> tuple[float, bool, float]:
-        g, hover = self.gravity_mps2, self.hover_thrust
+        g, hover = self.gravity_mps2, self.hover_thrust / self.gain_factor      # the strongest vehicle's hover
         neutral = hover * (1.0 - self.delta_mps2 / g)            # zero worst-case acceleration
         distance = self.boundary_height_m - bound.height_m
         if bound.climb_mps <= 0.0:

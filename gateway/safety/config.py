@@ -7,7 +7,7 @@ Profiles (`safety.profile`). A key the file leaves out takes its profile's value
 
 * `default` (what a file without `profile` gets): safe over the envelope the gateway is shipped for with
   nothing declared by the user (`DEFAULT_PROFILE`: telemetry 0-150 ms old with loss, command path and
-  motors up to 100 ms, sensor noise, a vehicle up to 20 % lighter with rotors up to 20 % stronger than
+  motors up to 100 ms (the measured TIMESYNC link latency plus 50 ms of motor lag), sensor noise, a vehicle up to 20 % lighter with rotors up to 20 % stronger than
   configured, 3 m/s updraft plus 1 m/s gusts): latency-aware prediction over the telemetry's measured age,
   a braking-aware barrier, a robust margin sized for those bounds and the sensor error bounds. A user who
   knows a tighter envelope (a known vehicle, a fast link) declares it and gets a less conservative filter.
@@ -36,7 +36,8 @@ DEFAULT_PROFILE: dict[str, Any] = {
     "braking_aware": True,
     "brake_accel_mps2": 5.0,
     "latency_prediction": True,
-    "command_latency_s": 0.1,
+    "command_latency_s": 0.05,
+    "actuator_lag_s": 0.05,
     "height_error_m": 0.06,
     "vertical_speed_error_mps": 0.15,
     "declared_mass_error": 0.2,
@@ -103,6 +104,7 @@ class SafetyConfig:
     # latency awareness (gateway.safety.prediction): judge the state predicted to when the command acts
     latency_prediction: bool = False  # predict by the state's age + command_latency_s
     command_latency_s: float = 0.0  # bound on the delay from the decision to the thrust acting, s
+    actuator_lag_s: float = 0.0  # added to the measured link latency (TIMESYNC): motors and servos, s
     height_error_m: float = 0.0  # bound on the reported height's error (noise), m
     vertical_speed_error_mps: float = 0.0  # bound on the reported vertical speed's error, m/s
     # declared physical bounds (gateway.safety.robust_margin): add their robust_delta to robust_delta_mps2
@@ -217,7 +219,7 @@ class SafetyConfig:
                 _fail(name, f"must be > 0, not {getattr(self, name)}")
         if not 0.0 <= self.adaptive_hover_error < 1.0:
             _fail("adaptive_hover_error", f"must be in [0, 1), not {self.adaptive_hover_error}")
-        for name in ("robust_delta_mps2", "position_margin_m", "command_latency_s", "height_error_m",
+        for name in ("robust_delta_mps2", "position_margin_m", "command_latency_s", "actuator_lag_s", "height_error_m",
                      "vertical_speed_error_mps", *_DECLARED_FIELDS):
             if getattr(self, name) < 0.0:
                 _fail(name, f"must be >= 0, not {getattr(self, name)}")
