@@ -22,6 +22,7 @@ from gateway.app import HOUSEKEEPING_PERIOD_S, Gateway  # noqa: E402
 from gateway.safety.barriers import GRAVITY_MPS2  # noqa: E402
 from gateway.component import Component  # noqa: E402
 from gateway.config import GatewayConfig  # noqa: E402
+from gateway.safety.config import SafetyConfig  # noqa: E402
 from gateway.params import PARAMS  # noqa: E402
 from fakes import FakeClock, FakeRouter  # noqa: E402
 
@@ -39,8 +40,16 @@ def sat(thrust: float, target: int = 1, mask: int = 7, q: tuple[float, ...] = (1
     return frame
 
 
+def paper_config() -> GatewayConfig:
+    """The gateway's defaults with the paper's filter (`safety.profile: paper`): the app tests here check the
+    gateway's mechanics against the paper filter's numbers (tests/test_safety_defaults.py flies the default
+    profile)."""
+    import dataclasses
+    return dataclasses.replace(GatewayConfig(), safety=SafetyConfig.from_dict({"profile": "paper"}))
+
+
 def make(tmp_path: Path | None = None, **gateway_changes: object) -> tuple[Gateway, FakeRouter, FakeClock]:
-    cfg = GatewayConfig()
+    cfg = paper_config()
     cfg = GatewayConfig(cfg.safety, cfg.gateway.replace(**gateway_changes))
     router, clock = FakeRouter(), FakeClock(100.0)
     router.clock = clock
@@ -330,7 +339,7 @@ def test_param_requests_for_the_gateway_are_answered_and_not_forwarded() -> None
 def test_param_set_applies_live_persists_and_refuses_with_the_reason(tmp_path: Path) -> None:
     router, clock = FakeRouter(), FakeClock(100.0)
     router.clock = clock
-    gw = Gateway(GatewayConfig(), router, [router.link], clock=clock,  # type: ignore[arg-type]
+    gw = Gateway(paper_config(), router, [router.link], clock=clock,  # type: ignore[arg-type]
                  param_file=tmp_path / "params.yaml")
     telemetry(router, z=-7.5, vz=0.0)
     assert router.gcs_frame(gcs_msg(GCS.param_set_encode(1, 191, b"AG_CEIL_H", 8.0, 9))) is None
@@ -505,7 +514,7 @@ def test_tlog_records_the_clients_command_and_what_the_vehicle_was_sent(tmp_path
 def test_no_tlog_keeps_the_flight_log_only(tmp_path: Path) -> None:
     router, clock = FakeRouter(), FakeClock(100.0)
     router.clock = clock
-    gw = Gateway(GatewayConfig(), router, [router.link], log_dir=tmp_path, clock=clock, tlog=False)  # type: ignore[arg-type]
+    gw = Gateway(paper_config(), router, [router.link], log_dir=tmp_path, clock=clock, tlog=False)  # type: ignore[arg-type]
     gw.close()
     assert gw.tlog is None and list(tmp_path.glob("*.tlog")) == [] and list(tmp_path.glob("gateway-flight-*.csv"))
 

@@ -10,7 +10,7 @@ import struct
 import pytest
 
 from fakes import FakeClock
-from test_gateway_app import GCS, VEH, FakeRouter, decode, mavlink, sat
+from test_gateway_app import GCS, VEH, FakeRouter, decode, mavlink, paper_config, sat
 from gateway.app import HOUSEKEEPING_PERIOD_S, Gateway
 from gateway.config import GatewayConfig
 from gateway.vehicle.telemetry_age import TelemetryAge
@@ -34,7 +34,7 @@ def test_the_probe_takes_answers_to_its_own_requests_only() -> None:
 
 
 def make(prediction: bool) -> tuple[Gateway, FakeRouter, FakeClock]:
-    cfg = GatewayConfig()
+    cfg = paper_config()
     cfg = GatewayConfig(dataclasses.replace(cfg.safety, latency_prediction=prediction, command_latency_s=0.05),
                         cfg.gateway)
     router, clock = FakeRouter(), FakeClock(100.0)
