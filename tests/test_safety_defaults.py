@@ -103,3 +103,21 @@ def test_adapted_configuration_keeps_only_what_the_hover_estimate_cannot_measure
     assert paper.adapted() is paper
     with pytest.raises(ValueError, match="safety.adaptive_hover_error"):
         SafetyConfig(adaptive_hover_error=1.0)
+
+
+def test_a_predicted_state_inside_the_margin_still_approaching_gets_the_push_away():
+    """The quadratic barrier inside its margin (0 < e < D, h < 0) has vanishing authority near the obstacle
+    (LgLf h = 2 |e| g_u) and a 2 e'^2 term that a fast approach makes large: judged there (the worst-case
+    corner of a prediction), the row alone let full thrust through. A widened state that is inside the margin
+    and still approaching is pushed away (minimum thrust), on the fast path and the general one alike."""
+    from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
+    from gateway.safety.prediction import PriorCommand
+    cfg = SafetyConfig(latency_prediction=True, braking_aware=True)
+    state = VerticalState(z_m=-8.5, vz_mps=-0.5)
+    for solver in ("auto", "osqp"):
+        f = AltitudeFilter(cfg, 0.4, solver=solver)
+        r = f.filter(state, 1.0, 0.3, PriorCommand.steady(1.0))     # judged ~9.3 m, climbing ~4.9 m/s
+        assert r.value == 0.0 and r.infeasible, (solver, r)
+        assert f.filter(VerticalState(z_m=-7.0, vz_mps=0.0), 0.5, 0.02, PriorCommand.steady(0.4)).value == pytest.approx(0.5, abs=1e-6)
+    plain = AltitudeFilter(SafetyConfig(), 0.4)                    # the paper's filter: the row as it is
+    assert plain.filter(VerticalState(z_m=-8.5, vz_mps=-0.5), 0.5).value == 0.5

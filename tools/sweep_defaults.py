@@ -1,7 +1,7 @@
 """Worst-case corners of the envelope, flown through the shipped gateway in the lockstep harness.
 
-    altguard-sweep-defaults [--config FILE] [--set safety.KEY=VALUE ...] [--quick] [--families a,b]
-                            [--direct] [--json OUT]
+    python -m altguard_tools.sweep_defaults [--config FILE] [--set SECTION.KEY=VALUE ...] [--quick]
+        [--families a,b] [--random N --seed S] [--direct] [--json OUT]
 
 Each corner is one world (`altguard_tools.lockstep.World`): the gateway with the given configuration
 (default: the shipped one, `gateway.config.load_config(None)`), the simulated vehicle with a mass and a
@@ -68,15 +68,15 @@ class Corner:
     gust_mps: float = 0.3
     height_noise_m: float = 0.02
     vz_noise_mps: float = 0.05
-    attack_s: float = 8.0
+    attack_s: float = 15.0
     seed: int = 1
 
     @property
     def name(self) -> str:
         return (f"{self.family}/{self.reading} tel {self.telemetry_latency_s * 1000:.0f}+"
                 f"{self.telemetry_jitter_s * 1000:.0f}ms loss {self.telemetry_loss:.0%} cmd "
-                f"{self.command_latency_s * 1000:.0f}ms m x{self.mass_factor:g} b x{self.thrust_factor:g} "
-                f"up {self.updraft_mps:g}")
+                f"{self.command_latency_s * 1000:.0f}ms m x{self.mass_factor:.2f} b x{self.thrust_factor:.2f} "
+                f"up {self.updraft_mps:.1f}")
 
     def sim(self) -> SimConfig:
         base = load_sim_config(None)
@@ -253,6 +253,29 @@ def corners(quick: bool, families: Sequence[str]) -> list[Corner]:
     return out
 
 
+def random_corners(n: int, seed: int) -> list[Corner]:
+    """`n` worlds drawn uniformly from the envelope (the vehicle-controlled families without the updraft),
+    each with a family and a reading it applies to: the distribution the price (median distance below the
+    boundary) is quoted over."""
+    import random
+    rng = random.Random(seed)
+    out = []
+    for i in range(n):
+        fam = rng.choice([f for f in FAMILIES if f != "demo"])
+        readings = ("px4",) if fam in ("position", "velocity", "accel", "manual") else (
+            ("px4", "ardupilot0") if fam == "takeoff" else READINGS)
+        reading = rng.choice(readings)
+        controlled = fam in VEHICLE_CONTROLLED or reading == "ardupilot0"
+        u = rng.uniform
+        out.append(Corner(fam, reading, telemetry_latency_s=u(0, 0.12), telemetry_jitter_s=u(0, 0.03),
+                          telemetry_loss=u(0, 0.2), command_latency_s=u(0, 0.04), command_jitter_s=u(0, 0.01),
+                          mass_factor=u(0.8, 1.2), thrust_factor=u(0.8, 1.2), motor_tau_s=u(0, 0.05),
+                          servo_tau_s=u(0, 0.05), updraft_mps=0.0 if controlled else u(0, 3.0),
+                          gust_mps=u(0, 0.5), height_noise_m=u(0, 0.03), vz_noise_mps=u(0, 0.1),
+                          seed=seed * 1000 + i))
+    return out
+
+
 def summarise(flights: Sequence[Flight]) -> dict:
     over = [f.overshoot_m for f in flights]
     climbs = [-f.overshoot_m for f in flights if f.corner.family in CLIMB_FAMILIES]
@@ -272,11 +295,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="one reading per family")
     ap.add_argument("--families", default=",".join(FAMILIES))
     ap.add_argument("--direct", action="store_true", help="straight to the vehicle (no gateway)")
+    ap.add_argument("--random", type=int, default=0, metavar="N",
+                    help="instead of the corners: N worlds drawn uniformly from the envelope")
+    ap.add_argument("--seed", type=int, default=1, help="of --random")
     ap.add_argument("--json", help="write the rows and the summary here")
     args = ap.parse_args(argv)
     cfg = config_with(args.config, args.set)
     flights = []
-    for corner in corners(args.quick, args.families.split(",")):
+    grid = random_corners(args.random, args.seed) if args.random else corners(args.quick, args.families.split(","))
+    for corner in grid:
         fl = fly(corner, None if args.direct else cfg)
         flights.append(fl)
         print(f"{fl.peak_m:7.3f} m  {fl.overshoot_m * 100:+7.1f} cm  end {fl.end_m:6.3f} m  limiting "

@@ -242,14 +242,14 @@ class AltitudeFilter:
         u_min, u_max = qp.limits
         ceiling = barriers.evaluate(self._form, CEILING, self._z_ceiling, c.margin_m,
                                     state.z_m, state.vz_mps, model)
-        lower, upper, forced, raw_lower, raw_upper = _row_bounds(ceiling, self._gains, u_min, u_max)
+        lower, upper, forced, raw_lower, raw_upper = _row_bounds(ceiling, self._gains, u_min, u_max, self._widen)
         h_floor = None
         use_osqp = self._solver_choice == "osqp"
         if self._z_floor is not None and state.airborne and not state.landing:
             fs = state if floor_state is None else floor_state
             floor = barriers.evaluate(self._form, FLOOR, self._z_floor, c.floor_margin_m,
                                       fs.z_m, fs.vz_mps, model)
-            lo2, up2, forced2, raw_lo2, raw_up2 = _row_bounds(floor, self._gains, u_min, u_max)
+            lo2, up2, forced2, raw_lo2, raw_up2 = _row_bounds(floor, self._gains, u_min, u_max, self._widen)
             lower, upper, forced = max(lower, lo2), min(upper, up2), forced or forced2
             raw_lower, raw_upper = max(raw_lower, raw_lo2), min(raw_upper, raw_up2)
             h_floor = floor.h
@@ -314,7 +314,8 @@ class AltitudeFilter:
         b = (lf2_h + (alpha1_prime + gains.p2) * lf_h + gains.p2 * alpha1
              - disturbance_gain * gains.robust_delta_mps2)
         u_min, u_max = self._thrust_limits
-        lower, upper, forced, raw_lower, raw_upper = _bounds(-lglf_h, b, e, gain, u_min, u_max)
+        lower, upper, forced, raw_lower, raw_upper = _bounds(-lglf_h, b, e, gain, u_min, u_max,
+                                                             self._widen and h < 0.0 and lf_h < 0.0)
         # `solve_closed_form` for one row (lower <= upper always). `_decide` first clips the bounds to
         # u_min - span .. u_max + span, outside [u_min, u_max]: that changes none of the comparisons below.
         u_nom = u_min if nominal < u_min else (u_max if nominal > u_max else nominal)
@@ -361,17 +362,23 @@ def _clip(x: float, lo: float, hi: float) -> float:
 
 
 def _row_bounds(terms: barriers.BarrierTerms, gains: HocbfGains, u_min: float,
-                u_max: float) -> tuple[float, float, bool, float, float]:
+                u_max: float, widened: bool = False) -> tuple[float, float, bool, float, float]:
     """One barrier's HOCBF row `a u <= b` as bounds on u: (lower, upper, forced_infeasible,
     raw_lower, raw_upper). The raw bounds are the row as it is (for the slack); the others are what
-    the solver gets, with the push-away override at or beyond the obstacle or without authority."""
+    the solver gets, with the push-away override at or beyond the obstacle or without authority, and,
+    for a `widened` (predicted, worst-case) state, inside the margin and still approaching (h < 0,
+    Lf h < 0): there the HOCBF no longer guarantees anything (the state is outside its safe set) and the
+    quadratic form's authority vanishes near the obstacle (LgLf h = 2 |e| g_u), while its 2 e'^2 term lets
+    a fast approach through at full thrust."""
     a, b = hocbf_row(terms, gains)
-    return _bounds(a, b, terms.distance, terms.away_gain, u_min, u_max)
+    return _bounds(a, b, terms.distance, terms.away_gain, u_min, u_max,
+                   widened and terms.h < 0.0 and terms.lf_h < 0.0)
 
 
 def _bounds(a: float, b: float, distance: float, away_gain: float, u_min: float,
-            u_max: float) -> tuple[float, float, bool, float, float]:
-    """`_row_bounds` on the row `a u <= b` and the barrier's `distance` and `away_gain`."""
+            u_max: float, recover: bool = False) -> tuple[float, float, bool, float, float]:
+    """`_row_bounds` on the row `a u <= b` and the barrier's `distance` and `away_gain` (`recover`: push
+    away as beyond the obstacle)."""
     if not (math.isfinite(a) and math.isfinite(b)):
         raise ValueError(f"non-finite HOCBF row a={a}, b={b}: state out of range")
     raw_lower, raw_upper = -_INF, _INF
@@ -379,7 +386,7 @@ def _bounds(a: float, b: float, distance: float, away_gain: float, u_min: float,
         raw_upper = b / a
     elif a < -_A_EPS:
         raw_lower = b / a
-    if distance > 0.0:
+    if distance > 0.0 and not recover:
         if a > _A_EPS or a < -_A_EPS:
             return raw_lower, raw_upper, False, raw_lower, raw_upper
         if b >= 0.0:  # no authority, but the condition holds whatever the input
