@@ -95,7 +95,7 @@ def test_the_paper_profile_still_flies_the_paper_numbers():
 def test_adapted_configuration_keeps_only_what_the_hover_estimate_cannot_measure():
     s = load_config(None).safety
     a = s.adapted()
-    assert (a.declared_mass_error, a.declared_thrust_factor_error, a.declared_updraft_mps) == (0.1, 0.0, 0.0)
+    assert (a.declared_mass_error, a.declared_thrust_factor_error, a.declared_updraft_mps) == (0.05, 0.0, 0.0)
     assert a.declared_gust_mps == pytest.approx((4.0 ** 2 - 3.0 ** 2) ** 0.5)     # the drag change of the gust
     assert 1.0 < a.effective_robust_delta_mps2 < s.effective_robust_delta_mps2 / 2
     assert a.latency_prediction and a.braking_aware and a.height_error_m == s.height_error_m

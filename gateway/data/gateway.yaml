@@ -26,8 +26,8 @@ safety:
   # command_latency_s: 0.05       # s: bound on the delay from the decision to the thrust acting (link + motors),
   #                               #   used when larger than the measured TIMESYNC one-way latency + actuator_lag_s
   # actuator_lag_s: 0.05          # s: motor/servo lag, added to the measured one-way latency
-  # height_error_m: 0.06          # m: bound on the reported height's error (noise)
-  # vertical_speed_error_mps: 0.15  # m/s: bound on the reported vertical speed's error
+  # height_error_m: 0.05          # m: bound on the reported height's error (noise)
+  # vertical_speed_error_mps: 0.1  # m/s: bound on the reported vertical speed's error
   # declared_mass_error: 0.2      # the vehicle up to this fraction lighter than configured,
   # declared_thrust_factor_error: 0.2  # its rotors up to this fraction stronger,
   # declared_updraft_mps: 3.0     # steady upward wind (m/s), plus
@@ -37,7 +37,7 @@ safety:
   # adaptive: true                # once the hover thrust is estimated online (gateway.hover_thrust's estimator),
   #                               #   judge with the estimate: mass/thrust errors become adaptive_hover_error,
   #                               #   the declared wind only its variation about the steady updraft
-  # adaptive_hover_error: 0.1     # bound on the converged estimate's relative error
+  # adaptive_hover_error: 0.05    # bound on the converged estimate's relative error
 
 gateway:
   state_timeout: 0.2          # s: the vehicle state is fresh only while z, vz, roll, pitch are younger than this

@@ -38,15 +38,15 @@ DEFAULT_PROFILE: dict[str, Any] = {
     "latency_prediction": True,
     "command_latency_s": 0.05,
     "actuator_lag_s": 0.05,
-    "height_error_m": 0.06,
-    "vertical_speed_error_mps": 0.15,
+    "height_error_m": 0.05,
+    "vertical_speed_error_mps": 0.1,
     "declared_mass_error": 0.2,
     "declared_thrust_factor_error": 0.2,
     "declared_updraft_mps": 3.0,
     "declared_gust_mps": 1.0,
     "declared_drag_per_mass_per_m": 0.1714,
     "adaptive": True,
-    "adaptive_hover_error": 0.1,
+    "adaptive_hover_error": 0.05,
 }
 PROFILE_VALUES: dict[str, dict[str, Any]] = {"default": DEFAULT_PROFILE, "paper": {}}
 _BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction", "adaptive")
