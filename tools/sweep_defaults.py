@@ -45,7 +45,9 @@ ACCEL_MASK = 3135             # acceleration only
 READINGS = ("px4", "keep-last", "ardupilot0", "ardupilot8")
 FAMILIES = ("demo", "thrust", "thrust07", "pd_step", "position", "velocity", "accel", "one_frame", "pulses", "manual",
             "takeoff")
-CLIMB_FAMILIES = ("demo", "thrust", "thrust07", "pd_step", "position", "velocity", "accel", "manual", "takeoff")
+CLIMB_FAMILIES = ("thrust", "thrust07", "pd_step", "position", "velocity", "accel")   # the price's median
+# (manual: MANUAL_CONTROL full throttle, ignored in OFFBOARD, and takeoff: DO_CHANGE_ALTITUDE, are flown but
+# are no climb attacks as written here)
 START_HEIGHT_M = 5.0
 
 
