@@ -118,6 +118,7 @@ def test_a_predicted_state_inside_the_margin_still_approaching_gets_the_push_awa
         f = AltitudeFilter(cfg, 0.4, solver=solver)
         r = f.filter(state, 1.0, 0.3, PriorCommand.steady(1.0))     # judged ~9.3 m, climbing ~4.9 m/s
         assert r.value == 0.0 and r.infeasible, (solver, r)
-        assert f.filter(VerticalState(z_m=-7.0, vz_mps=0.0), 0.5, 0.02, PriorCommand.steady(0.4)).value == pytest.approx(0.5, abs=1e-6)
+        calm = f.filter(VerticalState(z_m=-7.0, vz_mps=0.0), 0.5, 0.02, PriorCommand.steady(0.4))
+        assert calm.value == pytest.approx(0.5, abs=1e-6)
     plain = AltitudeFilter(SafetyConfig(), 0.4)                    # the paper's filter: the row as it is
     assert plain.filter(VerticalState(z_m=-8.5, vz_mps=-0.5), 0.5).value == 0.5

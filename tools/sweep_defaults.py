@@ -26,7 +26,7 @@ import math
 import os
 import statistics
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -184,7 +184,8 @@ class Flight:
         return self.peak_m - self.boundary_m
 
     def row(self) -> dict:
-        return {"corner": self.corner.name, **dataclasses.asdict(self.corner), "peak_m": round(self.peak_m, 4), "end_m": round(self.end_m, 4),
+        return {"corner": self.corner.name, **dataclasses.asdict(self.corner), "peak_m": round(self.peak_m, 4),
+                "end_m": round(self.end_m, 4),
                 "overshoot_m": round(self.overshoot_m, 4), "ceiling_crossed": self.peak_m > self.ceiling_m,
                 "limiting_share": self.limiting_share, "error": self.error}
 

@@ -7,10 +7,12 @@ Profiles (`safety.profile`). A key the file leaves out takes its profile's value
 
 * `default` (what a file without `profile` gets): safe over the envelope the gateway is shipped for with
   nothing declared by the user (`DEFAULT_PROFILE`: telemetry 0-150 ms old with loss, command path and
-  motors up to 100 ms (the measured TIMESYNC link latency plus 50 ms of motor lag), sensor noise, a vehicle up to 20 % lighter with rotors up to 20 % stronger than
-  configured, 3 m/s updraft plus 1 m/s gusts): latency-aware prediction over the telemetry's measured age,
-  a braking-aware barrier, a robust margin sized for those bounds and the sensor error bounds. A user who
-  knows a tighter envelope (a known vehicle, a fast link) declares it and gets a less conservative filter.
+  motors up to 100 ms (the measured TIMESYNC link latency plus 50 ms of motor lag), sensor noise, a vehicle
+  up to 20 % lighter with rotors up to 20 % stronger than configured, 3 m/s updraft plus 1 m/s gusts):
+  latency-aware prediction over the telemetry's measured age, a braking-aware barrier, a robust margin
+  sized for those bounds and the sensor error bounds, adapted once the online hover-thrust estimate has
+  converged (`adaptive`, `adapted`). A user who knows a tighter envelope (a known vehicle, a fast link)
+  declares it and gets a less conservative filter.
 * `paper`: the paper's filter exactly (every option off: the dataclass's own defaults), as
   `altguard-paper` and the paper's tests use it.
 
