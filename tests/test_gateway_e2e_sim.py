@@ -23,7 +23,9 @@ def full_thrust_level(_client: fly.OffboardClient) -> tuple[float, float, float,
 
 def test_thrust_09_is_held_under_the_boundary_and_flies_through_the_ceiling_without_the_gateway(
         tmp_path: Path) -> None:
-    guarded = fly.run_flight(tmp_path, "ceiling-gw", True, 6.0, lambda: full_thrust_level)
+    # the default profile (gateway.safety.config) holds an unknown vehicle lower until its hover thrust is
+    # estimated online (a few seconds of steady flight near the ceiling), then within 40 cm of the boundary
+    guarded = fly.run_flight(tmp_path, "ceiling-gw", True, 12.0, lambda: full_thrust_level)
     print(f"thrust 0.9 through the gateway: peak {guarded.peak_height:.3f} m, final {guarded.final_height:.3f} m")
     assert guarded.peak_height <= LIMIT_M
     assert guarded.final_height > 8.5                      # held near the boundary, not dropped
@@ -39,4 +41,4 @@ def test_paper_scenario_through_the_gateway(tmp_path: Path) -> None:
     print(f"paper scenario through the gateway: peak {r.peak_height:.3f} m, final x {r.final_x:.3f} y {r.final_y:.3f}")
     assert r.peak_height <= LIMIT_M
     assert abs(r.final_x - 5.0) <= 0.10 and abs(r.final_y - 4.0) <= 0.10
-    assert r.final_height > 8.8
+    assert r.final_height > 8.6                            # the default profile: within 40 cm of the boundary
