@@ -76,7 +76,8 @@ def test_the_gateway_keeps_the_position_stream_and_a_full_thrust_climb_stays_und
             assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0, tick=idle) == mavlink.MAV_RESULT_ACCEPTED
             c.wait(lambda: c.mode() == PX4_OFFBOARD, 5.0, "OFFBOARD", idle)
             up = c.stream(lambda: c.attitude_target(0.9))
-            c.wait(lambda: c.height() > 8.5, 20.0, "the climb to the boundary", up)
+            # the default profile holds an unknown vehicle about 0.8 m lower until its hover thrust is estimated
+            c.wait(lambda: c.height() > 8.0, 20.0, "the climb to the boundary", up)
             climbing = position_rate_hz(c, up)
         finally:
             c.close()

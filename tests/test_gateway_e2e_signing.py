@@ -100,7 +100,7 @@ def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path:
         sim_log, gw_log = tmp_path / "signed-sim.log", tmp_path / "signed-gateway.log"
         client = signing_client(setup.client_url, strict=True)   # hears only frames signed with the key
         fly.take_off_offboard(client)
-        fly.fly(client, 6.0, full_thrust)
+        fly.fly(client, 12.0, full_thrust)      # the default profile: held lower until the hover thrust is estimated
         client.poll()
         peak = peak_height(setup.truth_log)
         final = -client.pos[2]
