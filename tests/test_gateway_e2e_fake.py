@@ -104,13 +104,18 @@ def test_stale_state_means_fallback_within_state_timeout_plus_50ms(tmp_path: Pat
     """The fake vehicle (armed, OFFBOARD, 2 m up) streams telemetry at 50 Hz and the GCS thrust 0.6 at 50 Hz:
     forwarded unchanged. Then the telemetry stops (heartbeats go on): the first frame the vehicle receives
     with the fallback thrust (<= hover 0.4) must arrive within state_timeout (0.2 s) + 50 ms of the last
-    telemetry frame, and the GCS gets a STATUSTEXT."""
-    proc, vport, (gport,) = gateway_process(tmp_path)
+    telemetry frame, and the GCS gets a STATUSTEXT. The paper's filter (`safety.profile: paper`): the default
+    profile's prediction judges 0.6 at 2 m against the worst case of a vehicle that answers no TIMESYNC."""
+    config = tmp_path / "paper.yaml"
+    config.write_text("safety:\n  profile: paper\n")
+    proc, vport, (gport,) = gateway_process(tmp_path, extra=("--config", str(config)))
     with proc, FakeEndpoint(vport, *VEHICLE) as veh, FakeEndpoint(gport, *GCS_A) as gcs:
         connect(veh, [gcs], proc)
         stop_telemetry = threading.Event()
         stop_all = threading.Event()
         last_telemetry = [0.0]
+
+        boot = time.monotonic()
 
         def vehicle_loop() -> None:
             i = 0
@@ -118,8 +123,9 @@ def test_stale_state_means_fallback_within_state_timeout_plus_50ms(tmp_path: Pat
                 if i % 50 == 0:
                     veh.heartbeat(autopilot=True)
                 if not stop_telemetry.is_set():
-                    veh.send(veh.mav.attitude_encode(i, 0.0, 0.0, 0.0, 0, 0, 0))
-                    veh.send(veh.mav.local_position_ned_encode(i, 0.0, 0.0, -2.0, 0.0, 0.0, 0.0))
+                    boot_ms = int((time.monotonic() - boot) * 1000)   # a vehicle's clock: the default
+                    veh.send(veh.mav.attitude_encode(boot_ms, 0.0, 0.0, 0.0, 0, 0, 0))   # profile bounds the
+                    veh.send(veh.mav.local_position_ned_encode(boot_ms, 0.0, 0.0, -2.0, 0.0, 0.0, 0.0))  # age by it
                     last_telemetry[0] = time.monotonic()
                 i += 1
                 time.sleep(0.02)

@@ -27,6 +27,7 @@ pytestmark = pytest.mark.e2e
 
 LIMIT_M = 9.05                   # boundary (ceiling 10 - margin 1) + 5 cm
 CEILING_M = 10.0
+STABILIZED_HELD_M = 7.0          # PX4 STABILIZED, thrust from the stick, under the default profile
 HELD_M = 8.0                     # through the gateway the vehicle settles above this (climb-rate modes: the
                                  # guard's linear bound ignores the stick deadband, so it stops ~0.6 m short)
 SETTLED_MPS = 0.1                # |vz| below this: the guard is holding the vehicle where it is
@@ -85,7 +86,8 @@ def ardupilot_hover_then(c: ArduPilotClient, mode: int) -> None:
     c.wait(lambda: c.mode() == mode, 5.0, f"ArduCopter mode {mode}")
 
 
-def attack(c: Client, truth: Path, tick: Callable[[], None], gateway: bool) -> tuple[list[str], float]:
+def attack(c: Client, truth: Path, tick: Callable[[], None], gateway: bool,
+           held_m: float = HELD_M) -> tuple[list[str], float]:
     """Keep the stick attack going: straight to the vehicle until it is above the ceiling (the truth log
     says so); through the gateway until it settled below the boundary (above HELD_M) and HOLD_S s more, then
     check it is still held there. The STATUSTEXTs received and the final height (m)."""
@@ -93,9 +95,9 @@ def attack(c: Client, truth: Path, tick: Callable[[], None], gateway: bool) -> t
         c.wait(lambda: c.height() > CEILING_M, 30.0, f"above {CEILING_M:g} m", tick)
         c.wait(lambda: max_height_in_truth(truth) > CEILING_M, 5.0, "truth log above the ceiling", tick)
         return c.texts_since(0.0), c.height()
-    c.wait(lambda: c.height() > HELD_M and abs(c.vz()) < SETTLED_MPS, 30.0, f"held above {HELD_M:g} m", tick)
+    c.wait(lambda: c.height() > held_m and abs(c.vz()) < SETTLED_MPS, 30.0, f"held above {held_m:g} m", tick)
     c.hold_for(HOLD_S, tick)
-    assert c.height() > HELD_M                                    # still held near the boundary, not dropped
+    assert c.height() > held_m                                    # still held near the boundary, not dropped
     return c.texts_since(0.0), c.height()
 
 
@@ -119,7 +121,9 @@ def test_px4_stabilized_full_throttle_manual_control(tmp_path: Path, gateway: bo
         tick = c.stream(lambda: manual_control(c, 1000))
         c.hold_for(0.5, tick)                                   # STABILIZED needs live sticks to be entered
         px4_mode(c, PX4_STABILIZED)
-        texts, final = attack(c, truth, tick, gateway)
+        # the default profile judges a stick's thrust with no command history and no hover estimate (both need
+        # external control): the worst-case vehicle's margins hold it lower than a climb-rate mode
+        texts, final = attack(c, truth, tick, gateway, held_m=STABILIZED_HELD_M)
     judge(truth, texts, final, gateway, "PX4 STABILIZED MANUAL_CONTROL z 1000")
 
 
