@@ -2,6 +2,22 @@
 
 Heights in the file are metres above home, positive up, because people think that way. The derived
 properties convert them once to NED (z down, metres, relative to home), which is what the filter uses.
+
+Profiles (`safety.profile`). A key the file leaves out takes its profile's value:
+
+* `default` (what a file without `profile` gets): safe over the envelope the gateway is shipped for with
+  nothing declared by the user (`DEFAULT_PROFILE`: telemetry 0-150 ms old with loss, command path and
+  motors up to 100 ms (the measured TIMESYNC link latency plus 50 ms of motor lag), sensor noise, a vehicle
+  up to 20 % lighter with rotors up to 20 % stronger than configured, 3 m/s updraft plus 1 m/s gusts):
+  latency-aware prediction over the telemetry's measured age, a braking-aware barrier, a robust margin
+  sized for those bounds and the sensor error bounds, adapted once the online hover-thrust estimate has
+  converged (`adaptive`, `adapted`). A user who knows a tighter envelope (a known vehicle, a fast link)
+  declares it and gets a less conservative filter.
+* `paper`: the paper's filter exactly (every option off: the dataclass's own defaults), as
+  `altguard-paper` and the paper's tests use it.
+
+Constructed directly (`SafetyConfig(...)`), the dataclass's defaults apply: the `paper` profile, the
+filter's plain mathematics.
 """
 
 from __future__ import annotations
@@ -15,7 +31,27 @@ from typing import Any
 from gateway.safety.robust_margin import DeclaredBounds, robust_delta
 
 BARRIER_FORMS = ("quadratic", "linear")
-_BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction")
+PROFILES = ("default", "paper")
+#: The `default` profile's values for the keys a file leaves out (module docstring); chosen with
+#: `altguard-sweep-defaults` (tools/sweep_defaults.py) over the envelope's worst corners.
+DEFAULT_PROFILE: dict[str, Any] = {
+    "braking_aware": True,
+    "brake_accel_mps2": 5.0,
+    "latency_prediction": True,
+    "command_latency_s": 0.05,
+    "actuator_lag_s": 0.05,
+    "height_error_m": 0.05,
+    "vertical_speed_error_mps": 0.1,
+    "declared_mass_error": 0.2,
+    "declared_thrust_factor_error": 0.2,
+    "declared_updraft_mps": 3.0,
+    "declared_gust_mps": 1.0,
+    "declared_drag_per_mass_per_m": 0.1714,
+    "adaptive": True,
+    "adaptive_hover_error": 0.05,
+}
+PROFILE_VALUES: dict[str, dict[str, Any]] = {"default": DEFAULT_PROFILE, "paper": {}}
+_BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction", "adaptive")
 _DECLARED_FIELDS = ("declared_mass_error", "declared_thrust_factor_error", "declared_updraft_mps",
                     "declared_gust_mps", "declared_horizontal_speed_mps", "declared_drag_per_mass_per_m")
 
@@ -51,6 +87,7 @@ class SafetyConfig:
     is always usable. Integers are accepted for float fields and stored as floats.
     """
 
+    profile: str = "paper"  # whose values the keys a file leaves out take (module docstring)
     enabled: bool = True
     ceiling_height_m: float = 10.0
     margin_m: float = 1.0  # D: the vehicle stays at least this far below the ceiling
@@ -69,6 +106,7 @@ class SafetyConfig:
     # latency awareness (gateway.safety.prediction): judge the state predicted to when the command acts
     latency_prediction: bool = False  # predict by the state's age + command_latency_s
     command_latency_s: float = 0.0  # bound on the delay from the decision to the thrust acting, s
+    actuator_lag_s: float = 0.0  # added to the measured link latency (TIMESYNC): motors and servos, s
     height_error_m: float = 0.0  # bound on the reported height's error (noise), m
     vertical_speed_error_mps: float = 0.0  # bound on the reported vertical speed's error, m/s
     # declared physical bounds (gateway.safety.robust_margin): add their robust_delta to robust_delta_mps2
@@ -78,17 +116,25 @@ class SafetyConfig:
     declared_gust_mps: float = 0.0  # upward vertical gust on top of it, m/s
     declared_horizontal_speed_mps: float = 0.0  # horizontal airspeed near the ceiling, m/s
     declared_drag_per_mass_per_m: float = 0.0  # 0.5 rho S C_D / m of the vehicle, 1/m
+    # adaptation (`adapted`): once the vehicle's hover thrust is estimated online, judge with the estimate
+    adaptive: bool = False
+    adaptive_hover_error: float = 0.1  # bound on the converged estimate's relative error (fraction)
 
     def __post_init__(self) -> None:
         self._validate()
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None, prefix: str = "safety") -> SafetyConfig:
-        """Build from the parsed YAML section; missing keys take the defaults, unknown keys fail.
+        """Build from the parsed YAML section; missing keys take their profile's values (`profile`, default
+        "default": module docstring), unknown keys fail.
 
-        `None` (an empty `safety:` section) gives the defaults. Errors name `f"{prefix}.{key}"`.
+        `None` (an empty `safety:` section) gives the default profile. Errors name `f"{prefix}.{key}"`.
         """
         kwargs = section_fields(cls, prefix, data)
+        profile = kwargs.get("profile", "default")
+        if not isinstance(profile, str) or profile not in PROFILES:
+            raise ConfigError(f"{prefix}.profile", f"must be one of {', '.join(PROFILES)}, not {profile!r}")
+        kwargs = {**PROFILE_VALUES[profile], **kwargs, "profile": profile}
         try:
             return cls(**kwargs)
         except ConfigError as exc:
@@ -97,6 +143,20 @@ class SafetyConfig:
     def replace(self, **changes: Any) -> SafetyConfig:
         """A copy with `changes` applied, validated like `from_dict`."""
         return SafetyConfig.from_dict({**dataclasses.asdict(self), **changes})
+
+    def adapted(self) -> SafetyConfig:
+        """The configuration once the vehicle's effective hover thrust is estimated online (the gateway then
+        judges with the estimate; `gateway.vehicle.hover`), when `adaptive`: the estimate measures the
+        vehicle's thrust effectiveness (mass and thrust factor) and the steady updraft at hover, so the
+        declared mass and thrust errors become the estimate's error `adaptive_hover_error`, and the declared
+        wind only its variation about the steady updraft the estimate absorbed: a gust of
+        sqrt((w + g)^2 - w^2) m/s gives the drag change of a gust g on an updraft w. Without `adaptive`:
+        self."""
+        if not self.adaptive:
+            return self
+        w, g = self.declared_updraft_mps, self.declared_gust_mps
+        return self.replace(declared_mass_error=self.adaptive_hover_error, declared_thrust_factor_error=0.0,
+                            declared_updraft_mps=0.0, declared_gust_mps=math.sqrt((w + g) ** 2 - w * w))
 
     # ----- derived values, NED (z down, metres relative to home) -----
     @property
@@ -144,12 +204,14 @@ class SafetyConfig:
             if not isinstance(getattr(self, name), bool):
                 _fail(name, f"must be true or false, not {getattr(self, name)!r}")
         for f in dataclasses.fields(self):
-            if f.name in _BOOLEAN_FIELDS or f.name == "barrier":
+            if f.name in _BOOLEAN_FIELDS or f.name in ("barrier", "profile"):
                 continue
             value = getattr(self, f.name)
             if value is None and f.name == "floor_height_m":
                 continue
             object.__setattr__(self, f.name, _finite_float(f.name, value))
+        if not isinstance(self.profile, str) or self.profile not in PROFILES:
+            _fail("profile", f"must be one of {', '.join(PROFILES)}, not {self.profile!r}")
         if not isinstance(self.barrier, str) or self.barrier not in BARRIER_FORMS:
             _fail("barrier", f"must be one of {', '.join(BARRIER_FORMS)}, not {self.barrier!r}")
 
@@ -157,7 +219,9 @@ class SafetyConfig:
                      "brake_accel_mps2", "velocity_gamma"):
             if getattr(self, name) <= 0.0:
                 _fail(name, f"must be > 0, not {getattr(self, name)}")
-        for name in ("robust_delta_mps2", "position_margin_m", "command_latency_s", "height_error_m",
+        if not 0.0 <= self.adaptive_hover_error < 1.0:
+            _fail("adaptive_hover_error", f"must be in [0, 1), not {self.adaptive_hover_error}")
+        for name in ("robust_delta_mps2", "position_margin_m", "command_latency_s", "actuator_lag_s", "height_error_m",
                      "vertical_speed_error_mps", *_DECLARED_FIELDS):
             if getattr(self, name) < 0.0:
                 _fail(name, f"must be >= 0, not {getattr(self, name)}")
