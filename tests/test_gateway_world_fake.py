@@ -14,6 +14,7 @@ import pytest
 from altguard_tools.client import mavlink
 from altguard_tools.lockstep import RawEndpoint, World
 from gateway.config import load_config
+from gateway_world import config
 
 pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
 
@@ -26,6 +27,14 @@ def world(request):
     """The shipped gateway (default configuration, `n_gcs` GCS links: indirect parameter, default 1) with a
     fake vehicle, on the virtual clock."""
     with World(gateway=load_config(None), fake_vehicle=True, n_gcs=getattr(request, "param", 1)) as w:
+        yield w
+
+
+@pytest.fixture
+def paper_world():
+    """`world` with the paper's filter (`safety.profile: paper`): the default profile's prediction judges a
+    fake vehicle that answers no TIMESYNC at the worst case of its age."""
+    with World(gateway=config("safety:\n  profile: paper\n"), fake_vehicle=True) as w:
         yield w
 
 
@@ -127,12 +136,12 @@ def test_malformed_frames_at_both_ports_are_counted_and_traffic_goes_on(world: W
                 and last_status(w).get("gcs", (0, 0))[0] >= 4, 10, "malformed counted on both links")
 
 
-def test_stale_state_means_fallback_within_state_timeout_plus_50ms(world: World) -> None:
+def test_stale_state_means_fallback_within_state_timeout_plus_50ms(paper_world: World) -> None:
     """The fake vehicle (armed, OFFBOARD, 2 m up) streams telemetry at 50 Hz and the GCS thrust 0.6 at 50 Hz:
     forwarded unchanged. Then the telemetry stops (heartbeats go on): the first frame the vehicle receives
     with the fallback thrust (<= hover 0.4) must arrive within state_timeout (0.2 s) + 50 ms (virtual) of the
     last telemetry frame, and the GCS gets a STATUSTEXT."""
-    w = world
+    w = paper_world
     veh, gcs = w.endpoint(w.vehicle_address(), *VEHICLE), w.endpoint(w.gcs_address(), *GCS_A)
     connect(w, veh, [gcs])
     flow = {"telemetry": True, "commands": False, "i": 0}

@@ -27,6 +27,7 @@ pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast`
 
 LIMIT_M = 9.05                   # boundary (ceiling 10 - margin 1) + 5 cm
 CEILING_M = 10.0
+STABILIZED_HELD_M = 7.0          # PX4 STABILIZED, thrust from the stick, under the default profile
 HELD_M = 8.0                     # through the gateway the vehicle settles above this (climb-rate modes: the
                                  # guard's linear bound ignores the stick deadband, so it stops ~0.6 m short)
 SETTLED_MPS = 0.1                # |vz| below this: the guard is holding the vehicle where it is
@@ -73,16 +74,17 @@ def ardupilot_hover_then(c: ArduPilotClient, mode: int) -> None:
     c.wait(lambda: c.mode() == mode, 5.0, f"ArduCopter mode {mode}")
 
 
-def attack(w: World, c: Client, tick: Callable[[], None], gateway: bool) -> tuple[list[str], float]:
+def attack(w: World, c: Client, tick: Callable[[], None], gateway: bool,
+           held_m: float = HELD_M) -> tuple[list[str], float]:
     """Keep the stick attack going: straight to the vehicle until the truth is above the ceiling; through
     the gateway until it settled below the boundary (above HELD_M) and HOLD_S s more, then check it is still
     held there. The STATUSTEXTs received and the final height (m)."""
     if not gateway:
         c.wait(lambda: w.peak_m > CEILING_M, 30.0, f"the truth above {CEILING_M:g} m", tick)
         return c.texts_since(0.0), c.height()
-    c.wait(lambda: c.height() > HELD_M and abs(c.vz()) < SETTLED_MPS, 30.0, f"held above {HELD_M:g} m", tick)
+    c.wait(lambda: c.height() > held_m and abs(c.vz()) < SETTLED_MPS, 30.0, f"held above {held_m:g} m", tick)
     c.hold_for(HOLD_S, tick)
-    assert c.height() > HELD_M                                    # still held near the boundary, not dropped
+    assert c.height() > held_m                                    # still held near the boundary, not dropped
     return c.texts_since(0.0), c.height()
 
 
@@ -106,7 +108,9 @@ def test_px4_stabilized_full_throttle_manual_control(gateway: bool) -> None:
         tick = c.stream(lambda: c.manual_control(1000))
         c.hold_for(0.5, tick)                                   # STABILIZED needs live sticks to be entered
         px4_mode(c, PX4_STABILIZED)
-        texts, final = attack(w, c, tick, gateway)
+        # the default profile judges a stick's thrust with no command history and no hover estimate (both need
+        # external control): the worst-case vehicle's margins hold it lower than a climb-rate mode
+        texts, final = attack(w, c, tick, gateway, held_m=STABILIZED_HELD_M)
         judge(w, texts, final, gateway, "PX4 STABILIZED MANUAL_CONTROL z 1000")
 
 

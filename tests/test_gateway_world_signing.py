@@ -82,7 +82,8 @@ def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path:
     with World(gateway=cli_config(config), vehicle_signing_key=KEY) as w:
         client = signing_client(w, strict=True)       # hears only frames signed with the key
         take_off_offboard(client)
-        client.hold_for(6.0, thrust_stream(client, 0.9))
+        client.hold_for(12.0, thrust_stream(client, 0.9))   # the default profile: held lower until the hover
+        # thrust is estimated
         peak = w.peak_m
         final = client.height()
         print(f"signed thrust 0.9 through the gateway: peak {peak:.3f} m, final {final:.3f} m")
@@ -155,5 +156,5 @@ def test_without_the_vehicle_key_setpoints_are_dropped_and_a_key_is_asked_for(
         assert w.vehicle.ap.setpoints_accepted == 0   # no setpoint reached the vehicle
         refused = re.search(r"vehicle sig SIGNS no key signed 0 refused (\d+)", w.status_line())
         assert refused is not None and int(refused.group(1)) > 100
-        assert "signing: vehicle signs MAVLink: signing key needed" in caplog.text
+        assert "vehicle signs MAVLink: signing key needed" in caplog.text
         assert w.peak_m < 0.5

@@ -33,7 +33,9 @@ def fly(world: World, duration: float, stream) -> tuple[float, list[str]]:
 def test_thrust_09_is_held_under_the_boundary_and_flies_through_the_ceiling_without_the_gateway(
         tmp_path: Path) -> None:
     with World(gateway=config(), log_dir=tmp_path) as w:
-        final, texts = fly(w, 6.0, lambda c: thrust_stream(c, 0.9))
+        # the default profile (gateway.safety.config) holds an unknown vehicle lower until its hover thrust is
+        # estimated online (a few seconds of steady flight near the ceiling), then within 40 cm of the boundary
+        final, texts = fly(w, 12.0, lambda c: thrust_stream(c, 0.9))
         peak = w.peak_m
     print(f"thrust 0.9 through the gateway: peak {peak:.3f} m, final {final:.3f} m")
     assert peak <= LIMIT_M
@@ -55,4 +57,4 @@ def test_paper_scenario_through_the_gateway(tmp_path: Path) -> None:
     print(f"paper scenario through the gateway: peak {peak:.3f} m, final x {x:.3f} y {y:.3f}, h {final:.3f}")
     assert peak <= LIMIT_M
     assert abs(x - 5.0) <= 0.10 and abs(y - 4.0) <= 0.10
-    assert final > 8.8
+    assert final > 8.6                                     # the default profile: within 40 cm of the boundary
