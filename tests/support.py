@@ -1,7 +1,8 @@
-"""Shared helpers for end-to-end tests: free ports, managed processes, waiting on conditions.
+"""Shared helpers for end-to-end tests: managed processes, waiting on conditions.
 
-End-to-end tests start real processes (simulator, gateway) on loopback UDP ports chosen free at run time
-and always clean them up. They wait on conditions with timeouts, never on fixed sleeps.
+End-to-end tests start real processes (simulator, gateway) on loopback UDP ports they bind themselves
+(asked for port 0, read back from what they print) and always clean them up. They wait on conditions with
+timeouts, never on fixed sleeps.
 """
 
 from __future__ import annotations
@@ -12,9 +13,8 @@ from pathlib import Path
 from typing import Callable, Sequence, TypeVar
 
 from altguard_tools import processes
-from altguard_tools.processes import free_tcp_port, free_udp_port
 
-__all__ = ["REPO_ROOT", "ManagedProcess", "free_tcp_port", "free_udp_port", "python_module", "wait_until"]
+__all__ = ["REPO_ROOT", "ManagedProcess", "python_module", "wait_until"]
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 

@@ -19,7 +19,6 @@ import gateway
 from gateway.cli import build_parser, config_yaml, status_interval
 from gateway.config import DEFAULT_CONFIG_PATH, GatewayConfig, load_config
 from gateway.params import apply_changes
-from support import free_tcp_port, free_udp_port
 
 CLI = [sys.executable, "-m", "gateway.cli"]
 
@@ -96,9 +95,12 @@ def test_verbose_and_quiet_exclude_each_other_and_bad_intervals_exit_2(tmp_path:
 @pytest.mark.io
 def test_status_lines_come_at_the_interval_and_verbose_logs_links(tmp_path: Path) -> None:
     """-v: informational lines; --status-interval 0.1: about ten status lines a second."""
+    import socket
+    nobody = socket.socket(socket.AF_INET, socket.SOCK_STREAM)   # a port taken (port 0) that does not listen:
+    nobody.bind(("127.0.0.1", 0))                                # the TCP client link is refused there
     proc = subprocess.Popen([*CLI, "-v", "--status-interval", "0.1", "--param-file", "none",
-                             "--vehicle", f"tcp:127.0.0.1:{free_tcp_port()}",
-                             "--gcs", f"udpin:127.0.0.1:{free_udp_port()}"],
+                             "--vehicle", f"tcp:127.0.0.1:{nobody.getsockname()[1]}",
+                             "--gcs", "udpin:127.0.0.1:0"],
                             stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     lines: list[str] = []
     try:
@@ -111,6 +113,7 @@ def test_status_lines_come_at_the_interval_and_verbose_logs_links(tmp_path: Path
     finally:
         proc.terminate()
         proc.wait(10)
+        nobody.close()
     assert elapsed < 5.0, f"10 status lines took {elapsed:.1f} s"
     assert any("not connected" in ln for ln in lines), "-v shows the TCP client link's connection attempts"
 
@@ -147,7 +150,7 @@ def test_links_from_the_config_file_and_the_options_override_them(tmp_path: Path
     r = run("--config", str(bad), cwd=tmp_path)
     assert r.returncode == 2 and "links.gcs[0]" in r.stderr and "expected udpin:HOST:PORT" in r.stderr
     proc = subprocess.Popen([*CLI, "--config", str(config), "--param-file", "none", "--vehicle",
-                             f"udpin:127.0.0.1:{free_udp_port()}", "--status-interval", "0.1"],
+                             "udpin:127.0.0.1:0", "--status-interval", "0.1"],
                             stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     try:
         assert proc.stderr is not None

@@ -16,22 +16,21 @@ from pathlib import Path
 import pytest
 
 from sim_client import Client
-from support import ManagedProcess, free_udp_port, python_module
+from gateway_e2e import gateway_process
+from support import ManagedProcess, python_module
 
 pytestmark = pytest.mark.e2e
 
 
 def test_a_restarted_vehicle_on_a_new_port_is_taken_again(tmp_path: Path) -> None:
-    vport, gport = free_udp_port(), free_udp_port()
     config = tmp_path / "gateway.yaml"
     config.write_text("links:\n  vehicle_switch_s: 2\n")
-    gw = ManagedProcess(python_module("gateway.cli", "--vehicle", f"udpin:127.0.0.1:{vport}", "--gcs",
-                                      f"udpin:127.0.0.1:{gport}", "--config", str(config)), tmp_path / "gateway")
+    with gateway_process(tmp_path, extra=("--config", str(config))) as (_gw, vport, (gport,)):
 
-    def sim(name: str) -> ManagedProcess:
-        return ManagedProcess(python_module("sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{vport}",
-                                            "--truth-log", str(tmp_path / f"{name}-truth.csv")), tmp_path / name)
-    with gw:
+        def sim(name: str) -> ManagedProcess:
+            return ManagedProcess(python_module("sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{vport}",
+                                                "--truth-log", str(tmp_path / f"{name}-truth.csv")),
+                                  tmp_path / name)
         c = Client(f"udpout:127.0.0.1:{gport}")
         try:
             with sim("sim1"):

@@ -9,6 +9,7 @@ SIGINT still gives a clean exit (0, no traceback)."""
 from __future__ import annotations
 
 import os
+import re
 import resource
 import signal
 import subprocess
@@ -18,9 +19,11 @@ from typing import Iterator
 
 import pytest
 
-from support import REPO_ROOT, free_udp_port
+from gateway_e2e import BANNER_PORTS
+from support import REPO_ROOT
 
 from altguard_tools import fly  # noqa: E402
+from altguard_tools.processes import wait_for_line  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 
@@ -64,17 +67,18 @@ def test_disk_full_in_flight_stops_logging_once_and_filtering_goes_on(tmp_path: 
     logs, preexec = small_disk
     config = tmp_path / "gateway.yaml"
     config.write_text("logs:\n  min_free_mb: 0\n")            # the write itself must fail, not the free check
-    vport, gport = free_udp_port(), free_udp_port()
     truth = tmp_path / "truth.csv"
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "MAVLINK20": "1"}
     gw_err = open(tmp_path / "gateway.log", "wb")
-    gw = subprocess.Popen([sys.executable, "-m", "gateway.cli", "--vehicle", f"udpin:127.0.0.1:{vport}",
-                           "--gcs", f"udpin:127.0.0.1:{gport}", "--log-dir", str(logs), "--config", str(config),
+    gw = subprocess.Popen([sys.executable, "-m", "gateway.cli", "--vehicle", "udpin:127.0.0.1:0",
+                           "--gcs", "udpin:127.0.0.1:0", "--log-dir", str(logs), "--config", str(config),
                            "--param-file", "none", "--status-interval", "0.5"],
                           stdout=gw_err, stderr=subprocess.STDOUT, env=env, preexec_fn=preexec)  # type: ignore[arg-type]
     procs = fly.Processes()
     client = None
     try:
+        banner = wait_for_line(tmp_path / "gateway.log", BANNER_PORTS.pattern, gw)     # the ports it bound
+        vport, gport = banner.group(1), re.findall(r"127\.0\.0\.1:(\d+)", banner.group(2))[0]
         procs.start([sys.executable, "-m", "sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{vport}",
                      "--truth-log", str(truth)], tmp_path / "sim")
         client = fly.OffboardClient(f"udpout:127.0.0.1:{gport}")

@@ -21,7 +21,7 @@ from gateway import __version__, journal
 from gateway.component import SEVERITY_CRITICAL, SEVERITY_INFO, SEVERITY_NOTICE, SEVERITY_WARNING, Component
 from gateway.mavlink.links import open_link
 from gateway.mavlink.router import Router
-from support import free_udp_port, wait_until
+from support import wait_until
 
 
 @pytest.fixture
@@ -101,12 +101,11 @@ def test_the_gateway_under_journald_starts_with_one_banner_at_notice(tmp_path: P
     err = tmp_path / "stderr"
     config = tmp_path / "gateway.yaml"
     config.write_text("safety:\n  ceiling_height_m: 12\n  margin_m: 1.5\n")
-    vport, gport = free_udp_port(), free_udp_port()
     with open(err, "w") as f:
         st = os.fstat(f.fileno())
         env = {**os.environ, "JOURNAL_STREAM": f"{st.st_dev}:{st.st_ino}"}
         proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "--config", str(config), "--vehicle",
-                                 f"udpin:127.0.0.1:{vport}", "--gcs", f"udpin:127.0.0.1:{gport}", "--param-file",
+                                 "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0", "--param-file",
                                  "none", "--monitor-only", "--status-interval", "0"],
                                 env=env, stdout=subprocess.DEVNULL, stderr=f, cwd=tmp_path)
     try:
@@ -118,8 +117,9 @@ def test_the_gateway_under_journald_starts_with_one_banner_at_notice(tmp_path: P
     banners = [ln for ln in lines if "altguard gateway" in ln]
     assert len(banners) == 1
     banner = banners[0]
-    assert banner.startswith(f"<5>gateway: altguard gateway {__version__}: vehicle udpin:127.0.0.1:{vport} | "
-                             f"gcs udpin:127.0.0.1:{gport} | ceiling 12.0 m, boundary 10.5 m above home | ")
+    # port 0 asked, the bound ports named (nonzero)
+    assert re.match(rf"<5>gateway: altguard gateway {re.escape(__version__)}: vehicle udpin:127\.0\.0\.1:[1-9]\d* \| "
+                    r"gcs udpin:127\.0\.0\.1:[1-9]\d* \| ceiling 12\.0 m, boundary 10\.5 m above home \| ", banner), banner
     for words in ("thrust semantics thrust", "signing off", "MONITOR-ONLY", "RELAXED AG_MONITOR 1 (file 0)"):
         assert words in banner, banner
     assert not [ln for ln in lines if "kernel receive times" in ln]       # a udp link on Linux has them
@@ -149,13 +149,12 @@ def test_a_serial_vehicle_under_journald_waited_for_opened_lost_at_warning(tmp_p
     end hangs up, `<4>` opened again when it is back; one banner naming the serial link; no kernel receive time warning (a tty has none)."""
     err = tmp_path / "stderr"
     device = tmp_path / "ttyFC"
-    gport = free_udp_port()
     master = slave = -1
     with open(err, "w") as f:
         st = os.fstat(f.fileno())
         env = {**os.environ, "JOURNAL_STREAM": f"{st.st_dev}:{st.st_ino}"}
         proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "--vehicle", f"{device},115200", "--gcs",
-                                 f"udpin:127.0.0.1:{gport}", "--param-file", "none", "--status-interval", "0"],
+                                 "udpin:127.0.0.1:0", "--param-file", "none", "--status-interval", "0"],
                                 env=env, stdout=subprocess.DEVNULL, stderr=f, cwd=tmp_path)
     try:
         wait_until(lambda: f"<4>gateway: vehicle: waiting for {device}" in err.read_text(), 20,

@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gateway.mavlink.frames import FrameHeader
 from gateway.mavlink.links import SYSTEM, LinkError, LinkSpec, open_link, parse_url
-from tests.support import free_tcp_port, free_udp_port, wait_until
+from tests.support import wait_until
 
 
 def hb(sysid: int = 1, compid: int = 1, seq: int = 0) -> bytes:
@@ -294,12 +294,16 @@ def test_tcpin_accepts_several_clients_and_drops_closed_ones() -> None:
 
 @pytest.mark.io
 def test_tcp_client_reconnects_when_the_server_goes_away() -> None:
-    port = free_tcp_port()
+    # the server's port is taken (bound to port 0) before the link connects, but nobody listens on it yet:
+    # a connection to a bound socket that does not listen is refused, as to no socket at all
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    port = server.getsockname()[1]
     link = open_link(f"tcp:127.0.0.1:{port}", "vehicle")   # nobody listens yet: not an error
     try:
         link.send(hb())
         assert link.counters.dropped == 1 and not link.connected
-        server = socket.create_server(("127.0.0.1", port))
+        server.listen()
         server.settimeout(10)
 
         def accept_one() -> socket.socket:
@@ -329,8 +333,8 @@ def test_tcp_client_reconnects_when_the_server_goes_away() -> None:
         link.send(hb(255, 190, 1))
         assert c2.recv(100) == hb(255, 190, 1)
         c2.close()
-        server.close()
     finally:
+        server.close()
         link.close()
 
 
@@ -371,21 +375,17 @@ def _read_some(fd: int) -> bytes:
 
 
 @pytest.mark.io
-def test_free_port_helpers_give_usable_ports() -> None:
-    link = open_link(f"udpin:127.0.0.1:{free_udp_port()}")
-    link.close()
-
-
-@pytest.mark.io
 def test_a_link_asked_for_port_0_names_the_port_it_was_bound_to() -> None:
     link = open_link("udpin:127.0.0.1:0")
     try:
         port = link.local_address[1]
         assert port != 0 and link.bound_url == f"udpin:127.0.0.1:{port}"
+        # a link given its port names that port: a udpout link to the one above (a udpin link given a fixed
+        # port would need a port known to be free, which only binding port 0 guarantees)
+        fixed = open_link(f"udpout:127.0.0.1:{port}")
+        try:
+            assert fixed.bound_url == fixed.spec.url == f"udpout:127.0.0.1:{port}"
+        finally:
+            fixed.close()
     finally:
         link.close()
-    fixed = open_link(f"udpin:127.0.0.1:{free_udp_port()}")
-    try:
-        assert fixed.bound_url == fixed.spec.url
-    finally:
-        fixed.close()

@@ -15,7 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from gateway.mavlink.links import DEFAULT_MAX_PEERS, DEFAULT_PEER_IDLE_S, Link, open_link
-from tests.support import free_tcp_port, wait_until
+from tests.support import wait_until
 
 
 def hb(sysid: int, seq: int = 0) -> bytes:
@@ -159,8 +159,8 @@ def test_a_flood_of_one_datagram_peers_leaves_a_bounded_table(link: Link) -> Non
 
 @pytest.mark.io
 def test_tcpin_closes_the_longest_idle_connection_beyond_max_peers() -> None:
-    port = free_tcp_port()
-    lk = open_link(f"tcpin:127.0.0.1:{port}", "gcs")
+    lk = open_link("tcpin:127.0.0.1:0", "gcs")
+    port = lk.local_address[1]
     lk.set_peer_limits(max_peers=2)
     clients = []
     try:

@@ -21,7 +21,6 @@ import pytest
 from gateway.mavlink.links import open_link
 from gateway.mavlink.router import Router
 from gateway.notify import Notifier
-from support import free_udp_port
 
 pytestmark = pytest.mark.io          # real sockets and gateway processes
 
@@ -138,8 +137,8 @@ def test_the_gateway_process_is_ready_feeds_the_watchdog_and_says_stopping(tmp_p
                                                                            systemd: FakeSystemd) -> None:
     env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "400000"}
     env.pop("WATCHDOG_PID", None)
-    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "--vehicle", f"udpin:127.0.0.1:{free_udp_port()}",
-                             "--gcs", f"udpin:127.0.0.1:{free_udp_port()}", "--param-file", "none",
+    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "--vehicle", "udpin:127.0.0.1:0",
+                             "--gcs", "udpin:127.0.0.1:0", "--param-file", "none",
                              "--status-interval", "0"], env=env, cwd=tmp_path,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
@@ -168,8 +167,8 @@ def test_a_gateway_process_whose_loop_hangs_stops_feeding_the_watchdog(tmp_path:
     fifo = tmp_path / "status.json.tmp"
     env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "400000"}
     env.pop("WATCHDOG_PID", None)
-    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "--vehicle", f"udpin:127.0.0.1:{free_udp_port()}",
-                             "--gcs", f"udpin:127.0.0.1:{free_udp_port()}", "--param-file", "none",
+    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "--vehicle", "udpin:127.0.0.1:0",
+                             "--gcs", "udpin:127.0.0.1:0", "--param-file", "none",
                              "--status-interval", "0", "--status-file", str(status)], env=env, cwd=tmp_path,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:

@@ -18,7 +18,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from tests.support import ManagedProcess, free_udp_port, wait_until
+from altguard_tools.processes import wait_for_line
+from tests.support import ManagedProcess, wait_until
 
 RUNNER = """
 import signal, sys
@@ -28,7 +29,7 @@ links = [open_link(u, n) for n, u in zip(("vehicle", "gcs1", "gcs2"), sys.argv[1
 router = Router(links[0], links[1:])
 signal.signal(signal.SIGINT, lambda *_: router.stop())
 signal.signal(signal.SIGTERM, lambda *_: router.stop())
-print("ready", flush=True)
+print("ready", *(link.local_address[1] for link in links), flush=True)
 router.run()
 for link in links:
     print(link.name, link.counters.as_dict(), flush=True)
@@ -72,11 +73,11 @@ def _sock() -> socket.socket:
 
 @pytest.mark.e2e
 def test_transparent_at_1khz_both_ways_for_5s(tmp_path) -> None:
-    ports = [free_udp_port() for _ in range(3)]
-    urls = [f"udpin:127.0.0.1:{p}" for p in ports]
+    urls = ["udpin:127.0.0.1:0"] * 3          # the runner binds port 0 and prints the ports it got
     with ManagedProcess([sys.executable, "-c", RUNNER, *urls], tmp_path / "router") as proc:
-        wait_until(lambda: "ready" in proc.stdout_text() or proc.returncode is not None, 20, what="router ready")
-        assert proc.returncode is None, proc.stderr_text()
+        assert proc.proc is not None
+        ready = wait_for_line(proc.stdout_path, r"ready (\d+) (\d+) (\d+)\n", proc.proc, timeout=20)
+        ports = [int(p) for p in ready.groups()]
         vehicle, gcs1, gcs2 = (_sock() for _ in range(3))
         addr = {vehicle: ("127.0.0.1", ports[0]), gcs1: ("127.0.0.1", ports[1]), gcs2: ("127.0.0.1", ports[2])}
         received: dict[socket.socket, list[bytes]] = {s: [] for s in addr}

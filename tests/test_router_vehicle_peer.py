@@ -21,7 +21,7 @@ from gateway.mavlink.links import Link, Peer, open_link
 from gateway.mavlink.router import Router
 from gateway.mavlink.vehicle_peer import NOTICE_BURST, LinkSettings, VehiclePeerGate
 from gateway.safety.config import ConfigError
-from tests.support import free_tcp_port, wait_until
+from tests.support import wait_until
 
 VEHICLE, GCS_A, GCS_B, INTRUDER = 1, 245, 254, 66
 
@@ -202,8 +202,8 @@ def test_nothing_reaches_the_vehicle_port_before_an_autopilot_heartbeat(stack: S
 
 @pytest.mark.io
 def test_tcpin_vehicle_link_takes_the_client_with_the_autopilot_heartbeat() -> None:
-    port = free_tcp_port()
-    st = Stack(f"tcpin:127.0.0.1:{port}")
+    st = Stack("tcpin:127.0.0.1:0")
+    port = st.port(st.vehicle_link)
     clients = []
     try:
         g = st.sock(st.gcs_link)

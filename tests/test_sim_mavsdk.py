@@ -1,7 +1,7 @@
 """End-to-end: MAVSDK 4.x (the native Python binding) flies `sim-vehicle` as it would fly PX4.
 
-The simulator sends to MAVSDK's udpin port, as PX4 SITL does on 14540. MAVSDK connects, reads params
-(float and INT32), arms, takes off (MIS_TAKEOFF_ALT), runs offboard with `set_attitude` then
+The simulator listens on a port it bound (asked for port 0, named in its first line) and MAVSDK sends to
+it (udpout; no port chosen by the test for being free). MAVSDK connects, reads params (float and INT32), arms, takes off (MIS_TAKEOFF_ALT), runs offboard with `set_attitude` then
 `set_position_ned`, reads position and attitude, stops offboard (HOLD) and lands (disarms on touchdown).
 """
 
@@ -13,7 +13,9 @@ import time
 
 import pytest
 
-from support import ManagedProcess, free_udp_port, python_module
+from support import ManagedProcess, python_module
+
+from altguard_tools.processes import wait_for_line
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -42,7 +44,7 @@ async def poll(read, predicate, timeout: float, what: str):
 async def fly(port: int) -> None:
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        await mavsdk.add_any_connection(f"udpout://127.0.0.1:{port}")
         system = await mavsdk.first_autopilot(timeout_s=20.0)
         assert system is not None, "no autopilot found"
         action, offboard = ActionAsync(system), OffboardAsync(system)
@@ -99,9 +101,10 @@ async def fly(port: int) -> None:
 
 
 def test_mavsdk_arm_takeoff_offboard_attitude_and_position(tmp_path):
-    port = free_udp_port()
-    with ManagedProcess(python_module("sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{port}"),
+    with ManagedProcess(python_module("sim_vehicle.cli", "--connect", "udpin:127.0.0.1:0"),
                         tmp_path / "sim") as sim:
+        assert sim.proc is not None
+        port = int(wait_for_line(sim.stderr_path, r"on udpin:127\.0\.0\.1:(\d+)", sim.proc).group(1))
         asyncio.run(asyncio.wait_for(fly(port), timeout=150.0))
         assert sim.returncode is None
         assert sim.stop() == 0

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -71,12 +70,6 @@ def offline_autopilot_steps_per_s(steps: int) -> float:
 
 # -------------------------------------------------------------------------------------------- real time
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _cpu_seconds(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
@@ -87,8 +80,9 @@ class Session:
     """A `sim-vehicle` child sending to our udpin port, and a pymavlink client draining it."""
 
     def __init__(self) -> None:
-        port = _free_udp_port()
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=245, source_component=190)
+        # our socket is bound first (port 0: the OS picks a free one), then its port is given to the child
+        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=245, source_component=190)
+        port = self.conn.port.getsockname()[1]
         self.proc = subprocess.Popen([sys.executable, "-m", "sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{port}"],
                                      cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         self.latest: dict[str, object] = {}

@@ -6,9 +6,10 @@
 `Processes` is a group of them started one after the other and stopped together, newest first.
 Both are context managers; leaving the block stops what is still running.
 
-`free_udp_port` / `free_tcp_port` probe a loopback port that is free now and release it for a child to
-bind: another process may take it in between, so prefer a child that binds port 0 and reports its port
-(`wait_for_line`: the gateway's start banner and `sim-vehicle`'s first line name the ports they bound).
+Ports: a child that listens is asked for port 0 and says which port it got (`wait_for_line`: the gateway's
+start banner and `sim-vehicle`'s first line name the ports they bound); a socket of ours that a child sends
+to is bound to port 0 first and its port given to the child. No port is probed as "free now" and released
+for a child to take (another process may take it in between).
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from __future__ import annotations
 import os
 import re
 import signal
-import socket
 import subprocess
 import time
 from pathlib import Path
@@ -40,20 +40,6 @@ def wait_for_line(path: Path, pattern: str, proc: subprocess.Popen[bytes], timeo
             why = f"exited with {proc.returncode}" if proc.poll() is not None else f"not within {timeout:g} s"
             raise RuntimeError(f"{path.name}: no line matching {pattern!r} ({why}); it says: {text[-600:]}")
         time.sleep(0.02)
-
-
-def free_udp_port(host: str = "127.0.0.1") -> int:
-    """A UDP port on `host` that is free right now (bound and released by the OS)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
-
-
-def free_tcp_port(host: str = "127.0.0.1") -> int:
-    """A TCP port on `host` that is free right now (bound and released by the OS)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
 
 
 class ManagedProcess:
