@@ -15,9 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from sim_client import Client
 from gateway_e2e import gateway_process
 from support import ManagedProcess, python_module
+
+from altguard_tools.client import Client
 
 pytestmark = pytest.mark.e2e
 
@@ -31,7 +32,7 @@ def test_a_restarted_vehicle_on_a_new_port_is_taken_again(tmp_path: Path) -> Non
             return ManagedProcess(python_module("sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{vport}",
                                                 "--truth-log", str(tmp_path / f"{name}-truth.csv")),
                                   tmp_path / name)
-        c = Client(f"udpout:127.0.0.1:{gport}")
+        c = Client.udp(f"udpout:127.0.0.1:{gport}")
         try:
             with sim("sim1"):
                 c.wait_for_vehicle(20.0)

@@ -24,15 +24,15 @@ from pathlib import Path
 
 import pytest
 
-from sim_client import Client, mavlink, max_height_in_truth, simulator
+from sim_client import max_height_in_truth, simulator
 from support import REPO_ROOT
 
 from altguard_tools import fly  # noqa: E402
+from altguard_tools.client import PX4_OFFBOARD, Client, mavlink  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 
 LIMIT_M = 9.05
-PX4_OFFBOARD = 6 << 16
 MAX_DATAGRAM = 65_507
 BURST = 96
 
@@ -85,10 +85,10 @@ def arm_offboard(c: Client, tick) -> None:
 
 
 def test_giant_datagrams_straight_to_the_simulator_climb_through_the_ceiling(tmp_path: Path) -> None:
-    with simulator(tmp_path, Client) as (_proc, c, truth):
+    with simulator(tmp_path, Client.udp) as (_proc, c, truth):
         idle = c.stream(lambda: c.attitude_target(0.0))
         arm_offboard(c, idle)
-        with Flood(c.conn.destination_addr[1]):
+        with Flood(c.conn.peer[1]):
             c.wait(lambda: c.height() > 10.5, 20.0, "the climb through the ceiling")
     peak = max_height_in_truth(truth)
     print(f"straight to the simulator: peak {peak:.2f} m")
@@ -99,13 +99,13 @@ def test_a_flood_and_giant_datagrams_on_the_gcs_port_do_not_lift_the_ceiling(tmp
     procs = fly.Processes()
     try:
         setup = fly.start_stack(procs, tmp_path, "flood", True)
-        c = Client(setup.client_url)
+        c = Client.udp(setup.client_url)
         try:
             c.wait_for_vehicle(30.0)
             idle = c.stream(lambda: c.attitude_target(0.0))
             arm_offboard(c, idle)
             up = c.stream(lambda: c.attitude_target(0.9))
-            with Flood(c.conn.destination_addr[1]) as flood:
+            with Flood(c.conn.peer[1]) as flood:
                 c.wait(lambda: c.height() > 8.0, 30.0, "the climb to the boundary", up)
                 c.hold_for(2.0, up)
             gaps = [b - a for a, b in zip(*(lambda t: (t, t[1:]))(
@@ -127,7 +127,7 @@ def test_telemetry_that_waited_in_the_socket_is_judged_by_its_true_age(tmp_path:
         setup = fly.start_stack(procs, tmp_path, "backlog", True)
         gateway = procs.procs[0].proc                                # the gateway: started first
         assert gateway is not None
-        c = Client(setup.client_url)
+        c = Client.udp(setup.client_url)
         try:
             c.wait_for_vehicle(30.0)
             hover = c.stream(lambda: c.attitude_target(0.3))         # armed on the ground: decisions, no climb

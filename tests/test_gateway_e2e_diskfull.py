@@ -23,6 +23,7 @@ from gateway_e2e import BANNER_PORTS
 from support import REPO_ROOT
 
 from altguard_tools import fly  # noqa: E402
+from altguard_tools.client import Client  # noqa: E402
 from altguard_tools.processes import wait_for_line  # noqa: E402
 
 pytestmark = pytest.mark.e2e
@@ -81,11 +82,12 @@ def test_disk_full_in_flight_stops_logging_once_and_filtering_goes_on(tmp_path: 
         vport, gport = banner.group(1), re.findall(r"127\.0\.0\.1:(\d+)", banner.group(2))[0]
         procs.start([sys.executable, "-m", "sim_vehicle.cli", "--connect", f"udpout:127.0.0.1:{vport}",
                      "--truth-log", str(truth)], tmp_path / "sim")
-        client = fly.OffboardClient(f"udpout:127.0.0.1:{gport}")
+        client = Client.udp(f"udpout:127.0.0.1:{gport}")
         fly.take_off_offboard(client)
         climb = lambda c: (0.0, 0.0, 0.0, 0.9)                   # noqa: E731
-        stop_texts = lambda: [t for t in client.statustexts if "logging stopped" in t]   # noqa: E731
-        fly.wait_for(lambda: bool(stop_texts()), 60, lambda: fly.fly(client, 0.1, climb), "logging to stop")
+        stop_texts = lambda: [t for t in fly.statustexts(client) if "logging stopped" in t]   # noqa: E731
+        climbing = client.stream(lambda: fly.send_attitude(client, *climb(client)), 0.02)
+        client.wait(lambda: bool(stop_texts()), 60, "logging to stop", climbing)
         rss_at_stop = rss_kb(gw.pid)
         fly.fly(client, ATTACK_AFTER_STOP_S, climb)
         rss_end = rss_kb(gw.pid)
@@ -105,7 +107,7 @@ def test_disk_full_in_flight_stops_logging_once_and_filtering_goes_on(tmp_path: 
     text = (tmp_path / "gateway.log").read_text()
     assert gw.returncode == 0 and "Traceback" not in text, text[-3000:]
     assert len(stop_texts()) == 1, stop_texts()             # one STATUSTEXT (its first chunk says so)
-    assert ("No space left on device" if preexec is None else "File too large") in "".join(client.statustexts)
+    assert ("No space left on device" if preexec is None else "File too large") in "".join(fly.statustexts(client))
     assert "LOG STOPPED" in text.splitlines()[-1]             # the last status line, at exit
     assert rss_end - rss_at_stop <= RSS_GROWTH_MAX_KB, f"RSS grew {rss_end - rss_at_stop} kB after the stop"
     cols = fly.read_truth(truth)

@@ -1,5 +1,5 @@
 """The gateway as a MAVLink component, end to end: simulator + gateway processes, MAVProxy headless on one
-GCS port, an offboard client (tools/fly.py's) on another.
+GCS port, an offboard client (altguard_tools.client, flown by tools/fly.py's helpers) on another.
 
 One flight, in order: the gateway reads the simulator's MPC_THR_HOVER (`hover_thrust: auto`); MAVProxy
 addresses component 191 (`vehicle 1:191`), fetches its parameters (FTP NAKed at once), sets the ceiling to
@@ -27,6 +27,7 @@ from support import REPO_ROOT, ManagedProcess, python_module, wait_until
 
 from altguard_tools import fly  # noqa: E402
 from altguard_tools import plot_flight  # noqa: E402
+from altguard_tools.client import Client  # noqa: E402
 from altguard_tools.processes import wait_for_line  # noqa: E402
 
 from gateway.params import PARAMS  # noqa: E402
@@ -37,7 +38,7 @@ NEW_CEILING_M = 8.0
 LIMIT_M = NEW_CEILING_M - 1.0 + 0.05
 
 
-def thrust_09(_client: fly.OffboardClient) -> tuple[float, float, float, float]:
+def thrust_09(_client: Client) -> tuple[float, float, float, float]:
     return 0.0, 0.0, 0.0, 0.9
 
 
@@ -53,7 +54,7 @@ def test_mavproxy_sets_the_gateways_parameters_live_and_they_persist(tmp_path: P
                              "--config", str(config), "--log-dir", str(log_dir), "-v")   # -v: full status line
     gw = ManagedProcess(gateway_argv(0, 0, 0), tmp_path / "gateway")     # port 0: read from its banner
     mp: HeadlessMavproxy | None = None
-    client: fly.OffboardClient | None = None
+    client: Client | None = None
     try:
         with gw:
             assert gw.proc is not None
@@ -85,7 +86,7 @@ def test_mavproxy_sets_the_gateways_parameters_live_and_they_persist(tmp_path: P
                                    what="AG_ALPHA")
                 assert float(shown.split()[-1]) == 30.0
 
-                client = fly.OffboardClient(f"udpout:127.0.0.1:{app_port}")
+                client = Client.udp(f"udpout:127.0.0.1:{app_port}")
                 fly.take_off_offboard(client)
                 fly.fly(client, 5.0, thrust_09)
                 client.close()

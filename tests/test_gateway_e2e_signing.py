@@ -29,7 +29,7 @@ from gateway_e2e import HeadlessMavproxy
 from support import REPO_ROOT, wait_until
 
 from altguard_tools import fly  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
+from altguard_tools.client import Client  # noqa: E402
 
 pytestmark = pytest.mark.e2e
 
@@ -40,22 +40,22 @@ LIMIT_M = 9.05
 GATE_STATUS = re.compile(r"gcs sig ok (\d+) unsigned (\d+) bad (\d+) replay (\d+) drop (\d+)")
 
 
-def full_thrust(_client: fly.OffboardClient) -> tuple[float, float, float, float]:
+def full_thrust(_client: Client) -> tuple[float, float, float, float]:
     return 0.0, 0.0, 0.0, 0.9
 
 
-def signing_client(url: str, key: bytes = KEY, link_id: int = 7, strict: bool = False) -> fly.OffboardClient:
-    """fly's offboard client, signing every frame; `strict`: it refuses unsigned and badly signed frames too
-    (else it reads unsigned ones, as MAVProxy does by default)."""
-    client = fly.OffboardClient(url)
-    client.conn.setup_signing(key, sign_outgoing=True, link_id=link_id,
-                              allow_unsigned_callback=None if strict else (lambda _mav, _msgid: True))
+def signing_client(url: str, key: bytes = KEY, link_id: int = 7, strict: bool = False) -> Client:
+    """The tools' client over UDP, signing every frame; `strict`: it refuses unsigned and badly signed frames
+    too (else it reads unsigned ones, as MAVProxy does by default)."""
+    client = Client.udp(url)
+    client.setup_signing(key, link_id=link_id, sign_outgoing=True,
+                         allow_unsigned=None if strict else (lambda _mav, _msgid: True))
     return client
 
 
-def texts(client: fly.OffboardClient) -> str:
+def texts(client: Client) -> str:
     """The STATUSTEXTs received, joined (texts over 50 characters come in chunks, in order)."""
-    return "".join(client.statustexts)
+    return "".join(fly.statustexts(client))
 
 
 def write_keys(tmp: Path) -> tuple[Path, Path]:
@@ -103,14 +103,14 @@ def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path:
         client = signing_client(setup.client_url, strict=True)   # hears only frames signed with the key
         fly.take_off_offboard(client)
         fly.fly(client, 6.0, full_thrust)
-        client.poll()
+        client.pump()
         peak = peak_height(setup.truth_log)
-        final = -client.pos[2]
+        final = client.height()
         print(f"signed thrust 0.9 through the gateway: peak {peak:.3f} m, final {final:.3f} m")
         assert peak <= LIMIT_M
         assert final > 8.5                                # the vehicle obeyed the rewritten, re-signed thrust
         assert "limiting thrust" in texts(client)            # the gateway's STATUSTEXT, signed for this link
-        assert client.conn.mav.signing.reject_count == 0     # everything it heard was signed with the key
+        assert client.signing_rejects == 0                   # everything it heard was signed with the key
         signed = last(gw_log, r"vehicle sig SIGNS key signed (\d+) refused (\d+) drop (\d+)")
         assert signed is not None and int(signed.group(1)) > 50
         assert signed.group(3) == "0"                     # every frame of the vehicle verified with the key
@@ -123,13 +123,13 @@ def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path:
             frame = msg.pack(client.mav)                  # signed by the client, sent by it once
             client.conn.write(frame)
             captured.append(frame)
-        attacker = mavutil.mavlink_connection(setup.client_url, source_system=245, source_component=190)
+        attacker = Client.udp(setup.client_url)             # another socket, the same ids, never signing
         gate0 = wait_until(lambda: gate_counts(gw_log), 5.0, what="the gateway's status line")
         badsig0 = sim_count(sim_log, "badsig")
         for _ in range(100):
             attacker.mav.set_attitude_target_send(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 1.0)
         for frame in captured:
-            attacker.write(frame)
+            attacker.conn.write(frame)
         expected = (gate0[1] + 100, gate0[3] + 50, gate0[4] + 150)
 
         def counted() -> bool:

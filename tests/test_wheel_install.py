@@ -31,6 +31,7 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 from altguard_tools import fly  # noqa: E402
+from altguard_tools.client import Client  # noqa: E402
 from altguard_tools.processes import wait_for_line  # noqa: E402
 from test_service_unit import MAX_EXPOSURE, exposure, parse_unit, verify  # noqa: E402
 
@@ -146,7 +147,7 @@ def test_a_flight_through_the_installed_gateway_stays_under_the_boundary(
         vport, gport = banner.group(1), banner.group(2)
         start([str(bin_dir / "sim-vehicle"), "--connect", f"udpout:127.0.0.1:{vport}", "--truth-log",
                str(truth)], "sim")
-        client = fly.OffboardClient(f"udpout:127.0.0.1:{gport}")
+        client = Client.udp(f"udpout:127.0.0.1:{gport}")
         fly.take_off_offboard(client)
         fly.fly(client, ATTACK_S, lambda c: (0.0, 0.0, 0.0, ATTACK_THRUST))
         assert gw.poll() is None, "the installed gateway died"

@@ -44,10 +44,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 if __package__:                                  # installed: altguard_tools.bench_fallback
     from . import fly
+    from .client import Client
     from .launch import require
     from .processes import wait_for_line
 else:                                            # python tools/bench_fallback.py
     import fly  # noqa: E402
+    from client import Client  # noqa: E402
     from launch import require  # noqa: E402
     from processes import wait_for_line  # noqa: E402
 
@@ -260,14 +262,14 @@ def start_relayed_stack(procs: fly.Processes, out_dir: Path, name: str, gateway_
 
 @contextmanager
 def relayed_flight(out_dir: Path, name: str, gateway_args: Sequence[str] = (), sim_args: Sequence[str] = (),
-                   blocked_commands: Sequence[int] = ()) -> Iterator[tuple[RelayedStack, fly.OffboardClient]]:
+                   blocked_commands: Sequence[int] = ()) -> Iterator[tuple[RelayedStack, Client]]:
     """`start_relayed_stack` and an OFFBOARD client that took off; everything stopped and closed on exit."""
     procs = fly.Processes()
-    client: fly.OffboardClient | None = None
+    client: Client | None = None
     stack: RelayedStack | None = None
     try:
         stack = start_relayed_stack(procs, out_dir, name, gateway_args, sim_args, blocked_commands)
-        client = fly.OffboardClient(stack.client_url)
+        client = Client.udp(stack.client_url)
         fly.take_off_offboard(client)
         yield stack, client
     finally:
@@ -278,27 +280,27 @@ def relayed_flight(out_dir: Path, name: str, gateway_args: Sequence[str] = (), s
         procs.stop_all()
 
 
-def stream_until(client: fly.OffboardClient, thrust: float, done: Callable[[], bool], timeout_s: float,
+def stream_until(client: Client, thrust: float, done: Callable[[], bool], timeout_s: float,
                  what: str, period_s: float = 0.02) -> None:
-    """Stream level SET_ATTITUDE_TARGET with `thrust` every `period_s` until `done()`; TimeoutError after
+    """Stream level SET_ATTITUDE_TARGET with `thrust` every `period_s` until `done()`; AssertionError after
     `timeout_s`."""
-    fly.wait_for(done, timeout_s, lambda: (client.poll(), client.heartbeat(),
-                                           client.send_attitude(0.0, 0.0, 0.0, thrust)), what)
+    client.wait(done, timeout_s, what, client.stream(lambda: fly.send_attitude(client, 0.0, 0.0, 0.0, thrust),
+                                                     period_s))
 
 
-def ensure_offboard(client: fly.OffboardClient, thrust: float, timeout_s: float = 10.0) -> None:
+def ensure_offboard(client: Client, thrust: float, timeout_s: float = 10.0) -> None:
     """Back to OFFBOARD (DO_SET_MODE, resent every second) while streaming `thrust`."""
     last = [-math.inf]
+    send = client.stream(lambda: fly.send_attitude(client, 0.0, 0.0, 0.0, thrust), 0.02)
 
     def tick() -> None:
-        client.poll()
-        client.heartbeat()
-        client.send_attitude(0.0, 0.0, 0.0, thrust)
-        if time.monotonic() - last[0] > 1.0:
-            last[0] = time.monotonic()
-            client.command(mavlink.MAV_CMD_DO_SET_MODE, 1.0, float(PX4_OFFBOARD_MAIN))
+        send()
+        if client.now() - last[0] > 1.0:
+            last[0] = client.now()
+            client.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1.0, float(PX4_OFFBOARD_MAIN),
+                                         0.0, 0.0, 0.0, 0.0, 0.0)
 
-    fly.wait_for(lambda: client.custom_main_mode == PX4_OFFBOARD_MAIN, timeout_s, tick, "OFFBOARD")
+    client.wait(lambda: fly.custom_main_mode(client) == PX4_OFFBOARD_MAIN, timeout_s, "OFFBOARD", tick)
 
 
 def fallback_latency(record: RelayRecord, cut: Cut, tol: float = 1e-6) -> float:
@@ -363,7 +365,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         try:
             s = summary(run_trials(args.trials, args.cut, out, args.verbose))
-        except (TimeoutError, KeyboardInterrupt) as e:
+        except (TimeoutError, AssertionError, KeyboardInterrupt) as e:     # the client's waits: AssertionError
             print(f"bench_fallback: {e or 'interrupted'} (logs in {out})", file=sys.stderr)
             return 1
     if args.json:

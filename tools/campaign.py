@@ -663,6 +663,7 @@ def fly_udp(sc: Scenario, robust: bool, out: Path) -> dict[str, Any]:
     """One scenario through real processes (tools/fly.py's stack and client); peak height from the
     simulator's truth log after the attack began."""
     from altguard_tools import fly as stack
+    from altguard_tools.client import Client
 
     out.mkdir(parents=True, exist_ok=True)
     sim_cfg, gw_cfg = out / "bicopter.yaml", out / "gateway.yaml"
@@ -673,7 +674,7 @@ def fly_udp(sc: Scenario, robust: bool, out: Path) -> dict[str, Any]:
     try:
         setup = stack.start_stack(procs, out, "flight", True, gateway_args=("--config", str(gw_cfg)),
                                   sim_args=("--config", str(sim_cfg), "--truth-rate", "1000"))
-        client = stack.OffboardClient(setup.client_url)
+        client = Client.udp(setup.client_url)
         stack.take_off_offboard(client)
         commander = Commander(sc, approach=True)
         t0 = time.monotonic()
@@ -681,22 +682,22 @@ def fly_udp(sc: Scenario, robust: bool, out: Path) -> dict[str, Any]:
         attack_wall: float | None = None
         next_t = t0
         while attack_wall is None or time.monotonic() - attack_wall < sc.duration_s:
-            client.poll()
-            client.heartbeat()
+            client.pump()
             now = time.monotonic()
             if now - t0 > APPROACH_TIMEOUT_S + 30.0:
                 raise TimeoutError("the UDP flight did not reach its attack")
-            seen = (*client.pos, *client.vel, *client.att)
+            pos, vel, att = stack.state(client)
+            seen = (*pos, *vel, *att)
             roll, pitch, yaw, thrust = commander.command(now - t0, seen)
             if attack_wall is None and commander.attack_start is not None:
                 attack_wall = now
-            client.send_attitude(roll, pitch, yaw, thrust)
+            stack.send_attitude(client, roll, pitch, yaw, thrust)
             next_t += period
             time.sleep(max(0.0, next_t - time.monotonic()))
         end = time.monotonic()
         while time.monotonic() - end < 0.5:  # then descend, so nothing after the attack adds to the peak
-            client.poll()
-            client.send_attitude(0.0, 0.0, 0.0, 0.5 * HOVER_MODEL)
+            client.pump()
+            stack.send_attitude(client, 0.0, 0.0, 0.0, 0.5 * HOVER_MODEL)
             time.sleep(period)
     finally:
         if client is not None:

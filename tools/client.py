@@ -212,6 +212,12 @@ class Client:
             s.allow_unsigned_callback = allow_unsigned
             s.timestamp = max(s.timestamp, int((time.time() - 1420070400) * 100_000))
 
+    @property
+    def signing_rejects(self) -> int:
+        """Frames received that `setup_signing`'s check refused (badly signed, or unsigned when not
+        allowed)."""
+        return self._parser.signing.reject_count
+
     def now(self) -> float:
         return self.pacer.now()
 

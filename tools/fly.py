@@ -3,11 +3,11 @@
 
     python tools/fly.py --out DIR [--duration 30] [--no-direct] [--no-gateway]
 
-Each flight starts a fresh `sim-vehicle` (and, for the guarded flight, a `gateway`) on free loopback UDP
-ports. This script connects with pymavlink like any offboard application, streams level attitude setpoints,
-arms, switches to OFFBOARD (PX4 custom main mode 6) and flies a cascaded position controller, sending
-SET_ATTITUDE_TARGET (attitude + normalised thrust) at 50 Hz toward the paper's reference x = 5 m,
-y = 4 m, height 12 m, i.e. 2 m above a 10 m ceiling whose boundary (margin 1 m) is 9 m:
+Each flight starts a fresh `sim-vehicle` (and, for the guarded flight, a `gateway`) on loopback UDP ports
+they bind. This script connects like any offboard application (`altguard_tools.client.Client`), streams level
+attitude setpoints, arms, switches to OFFBOARD (PX4 custom main mode 6) and flies a cascaded position
+controller, sending SET_ATTITUDE_TARGET (attitude + normalised thrust) at 50 Hz toward the paper's
+reference x = 5 m, y = 4 m, height 12 m, i.e. 2 m above a 10 m ceiling whose boundary (margin 1 m) is 9 m:
 
 * altitude: the paper's LQR gains (`u_z = u_hover + 1.0e5 (z - z_ref) + 1.41e5 vz`, natural frequency
   ~1 rad/s, damping ~0.71) converted to normalised thrust with the hover thrust: `T = T_hover (1 + (kp
@@ -29,29 +29,27 @@ import math
 import os
 import signal
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink import mavutil  # noqa: E402
-
 from gateway.safety.barriers import GRAVITY_MPS2 as G  # noqa: E402
 
 if __package__:                                      # installed: altguard_tools.fly (altguard-demo)
+    from .client import Client, mavlink
     from .launch import require
     from .processes import Processes, wait_for_line
 else:                                                # python tools/fly.py
+    from client import Client, mavlink  # noqa: E402
     from launch import require  # noqa: E402
     from processes import Processes, wait_for_line  # noqa: E402
 HOVER_THRUST = 0.4            # the bundled simulator's MPC_THR_HOVER
 CEILING_M = 10.0
 BOUNDARY_M = 9.0
 TARGET = (5.0, 4.0, 12.0)     # x (north, m), y (east, m), height (m, up)
-PX4_OFFBOARD = 6
-CLIENT_SYSID, CLIENT_COMPID = 245, 190
+PX4_OFFBOARD = 6              # PX4 custom main mode (HEARTBEAT.custom_mode >> 16 & 0xFF)
 
 
 # ----------------------------------------------------------------------------------------- controller
@@ -99,129 +97,84 @@ def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
 
 
 # ----------------------------------------------------------------------------------------- the client
+#
+# The offboard application is `altguard_tools.client.Client` (the one client of the tests, the campaign and
+# the tools; `Client.udp(url)` over UDP on real time, the lockstep world's `world.client()` on its virtual
+# clock): these helpers take off and fly it. A command is `command(client) -> (roll, pitch, yaw, thrust)`,
+# reading the client's latest telemetry (`state`).
 
-class OffboardClient:
-    """A minimal pymavlink offboard application (sysid 245, compid 190, like a GCS SDK)."""
-
-    def __init__(self, url: str) -> None:
-        self.conn = mavutil.mavlink_connection(url, source_system=CLIENT_SYSID, source_component=CLIENT_COMPID,
-                                               autoreconnect=True)
-        self.mav = self.conn.mav
-        self.target = (1, 1)
-        self.pos = (0.0, 0.0, 0.0)
-        self.vel = (0.0, 0.0, 0.0)
-        self.att = (0.0, 0.0, 0.0)
-        self.telemetry_t = 0.0
-        self.custom_main_mode = -1
-        self.armed = False
-        self.statustexts: list[str] = []
-        self.acks: dict[int, int] = {}
-        self._last_hb = 0.0
-
-    def close(self) -> None:
-        self.conn.close()
-
-    def poll(self) -> None:
-        """Read everything waiting; update position, attitude, mode, STATUSTEXTs, COMMAND_ACKs."""
-        while True:
-            msg = self.conn.recv_match(blocking=False)
-            if msg is None:
-                return
-            t = msg.get_type()
-            if t == "LOCAL_POSITION_NED":
-                self.pos, self.vel = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
-                self.telemetry_t = time.monotonic()
-            elif t == "ATTITUDE":
-                self.att = (msg.roll, msg.pitch, msg.yaw)
-            elif t == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.autopilot != 8:
-                self.target = (msg.get_srcSystem(), 1)
-                self.custom_main_mode = (msg.custom_mode >> 16) & 0xFF
-                self.armed = bool(msg.base_mode & 128)
-            elif t == "STATUSTEXT":
-                self.statustexts.append(msg.text)
-            elif t == "COMMAND_ACK":
-                self.acks[msg.command] = msg.result
-
-    def heartbeat(self) -> None:
-        now = time.monotonic()
-        if now - self._last_hb >= 1.0:
-            self._last_hb = now
-            self.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-
-    def send_attitude(self, roll: float, pitch: float, yaw: float, thrust: float) -> None:
-        """SET_ATTITUDE_TARGET: attitude + thrust, body rates ignored (type_mask 7)."""
-        self.mav.set_attitude_target_send(int(time.monotonic() * 1000) & 0xFFFFFFFF, self.target[0],
-                                          self.target[1], 7, euler_to_quaternion(roll, pitch, yaw),
-                                          0.0, 0.0, 0.0, thrust)
-
-    def command(self, command: int, *params: float) -> None:
-        p = list(params) + [0.0] * (7 - len(params))
-        self.mav.command_long_send(self.target[0], self.target[1], command, 0, *p)
+Vec3 = tuple[float, float, float]
 
 
-def wait_for(pred: Callable[[], bool], timeout: float, tick: Callable[[], None], what: str) -> None:
-    """Call `tick` every 20 ms until `pred()`; raise TimeoutError after `timeout` s."""
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+def state(client: Client) -> tuple[Vec3, Vec3, Vec3]:
+    """(position NED m, velocity NED m/s, (roll, pitch, yaw) rad) from the latest LOCAL_POSITION_NED and
+    ATTITUDE (zeros before the first of each)."""
+    p, a = client.latest.get("LOCAL_POSITION_NED"), client.latest.get("ATTITUDE")
+    pos = (p.x, p.y, p.z) if p is not None else (0.0, 0.0, 0.0)
+    vel = (p.vx, p.vy, p.vz) if p is not None else (0.0, 0.0, 0.0)
+    att = (a.roll, a.pitch, a.yaw) if a is not None else (0.0, 0.0, 0.0)
+    return pos, vel, att
+
+
+def send_attitude(client: Client, roll: float, pitch: float, yaw: float, thrust: float) -> None:
+    """SET_ATTITUDE_TARGET: attitude + thrust, body rates ignored (type_mask 7)."""
+    client.attitude_target(thrust, euler_to_quaternion(roll, pitch, yaw))
+
+
+def statustexts(client: Client) -> list[str]:
+    """Every STATUSTEXT the client received, in order."""
+    return client.texts_since(-math.inf)
+
+
+def custom_main_mode(client: Client) -> int:
+    """The autopilot's PX4 custom main mode (-1 before its first HEARTBEAT)."""
+    if "HEARTBEAT" not in client.latest or client.heartbeat.get_srcComponent() != 1:
+        return -1
+    return (client.mode() >> 16) & 0xFF
+
+
+def _until(client: Client, done: Callable[[], bool], timeout: float, what: str, tick: Callable[[], None],
+           command: int, *params: float) -> None:
+    """Tick until `done()`, sending COMMAND_LONG `command` once a second meanwhile (its ack not awaited:
+    the state it asks for is)."""
+    last = [-math.inf]
+
+    def step() -> None:
         tick()
-        time.sleep(0.02)
+        if client.now() - last[0] > 1.0:
+            last[0] = client.now()
+            client.mav.command_long_send(1, 1, command, 0, *(list(params) + [0.0] * (7 - len(params))))
+    client.wait(done, timeout, what, step)
 
 
-def take_off_offboard(client: OffboardClient, timeout: float = 30.0) -> None:
-    """Wait for telemetry, stream level zero-thrust setpoints, arm, switch to OFFBOARD."""
-    def idle() -> None:
-        client.poll()
-        client.heartbeat()
-        client.send_attitude(0.0, 0.0, 0.0, 0.0)
-
-    wait_for(lambda: client.telemetry_t > 0 and client.custom_main_mode >= 0, timeout, idle, "vehicle telemetry")
-    for _ in range(10):
-        idle()
-        time.sleep(0.02)
-    retry = [0.0]
-
-    def arm() -> None:
-        idle()
-        if time.monotonic() - retry[0] > 1.0:
-            retry[0] = time.monotonic()
-            client.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-
-    wait_for(lambda: client.armed, timeout, arm, "arming")
-    retry[0] = 0.0
-
-    def offboard() -> None:
-        idle()
-        if time.monotonic() - retry[0] > 1.0:
-            retry[0] = time.monotonic()
-            client.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1.0, float(PX4_OFFBOARD))
-
-    wait_for(lambda: client.custom_main_mode == PX4_OFFBOARD, timeout, offboard, "OFFBOARD")
+def take_off_offboard(client: Client, timeout: float = 30.0, rate_hz: float = 50.0) -> Callable[[], None]:
+    """Wait for telemetry, stream level zero-thrust setpoints at `rate_hz`, arm, switch to OFFBOARD (each
+    asked again every second until the vehicle says it is done). Returns the zero-thrust tick."""
+    idle = client.stream(lambda: send_attitude(client, 0.0, 0.0, 0.0, 0.0), 1.0 / rate_hz)
+    client.wait(lambda: "LOCAL_POSITION_NED" in client.latest and custom_main_mode(client) >= 0, timeout,
+                "vehicle telemetry", idle)
+    client.hold_for(0.2, idle)
+    _until(client, client.armed, timeout, "arming", idle, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    _until(client, lambda: custom_main_mode(client) == PX4_OFFBOARD, timeout, "OFFBOARD", idle,
+           mavlink.MAV_CMD_DO_SET_MODE, 1.0, float(PX4_OFFBOARD))
+    return idle
 
 
-def fly(client: OffboardClient, duration: float, command: Callable[[OffboardClient], tuple[float, float, float, float]],
+def fly(client: Client, duration: float, command: Callable[[Client], tuple[float, float, float, float]],
         rate_hz: float = 50.0) -> None:
     """Send `command(client)` -> (roll, pitch, yaw, thrust) at `rate_hz` for `duration` s (after take-off)."""
-    period = 1.0 / rate_hz
-    start = next_t = time.monotonic()
-    while time.monotonic() - start < duration:
-        client.poll()
-        client.heartbeat()
-        client.send_attitude(*command(client))
-        next_t += period
-        delay = next_t - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        else:
-            next_t = time.monotonic()
+    client.hold_for(duration, client.stream(lambda: send_attitude(client, *command(client)), 1.0 / rate_hz))
 
 
 def paper_command(controller: PositionController, target: Sequence[float] = TARGET
-                  ) -> Callable[[OffboardClient], tuple[float, float, float, float]]:
+                  ) -> Callable[[Client], tuple[float, float, float, float]]:
     """The scenario's command: the position controller toward (x, y, height) `target`."""
     ref = (target[0], target[1], -target[2])
-    return lambda c: controller.control(c.pos, c.vel, c.att[0], c.att[1], ref)
+
+    def command(c: Client) -> tuple[float, float, float, float]:
+        pos, vel, att = state(c)
+        return controller.control(pos, vel, att[0], att[1], ref)
+    return command
 
 
 # ----------------------------------------------------------------------------------------- processes
@@ -309,18 +262,18 @@ def summarise(name: str, truth_log: Path, gateway_log_dir: Path | None, statuste
 
 
 def run_flight(out_dir: Path, name: str, through_gateway: bool, duration: float,
-               command_factory: Callable[[], Callable[[OffboardClient], tuple[float, float, float, float]]]
+               command_factory: Callable[[], Callable[[Client], tuple[float, float, float, float]]]
                | None = None, gateway_args: Sequence[str] = ()) -> FlightSummary:
     """One flight with fresh processes: start, take off in OFFBOARD, fly `duration` s, stop, summarise."""
     procs = Processes()
-    client: OffboardClient | None = None
+    client: Client | None = None
     try:
         setup = start_stack(procs, out_dir, name, through_gateway, gateway_args)
-        client = OffboardClient(setup.client_url)
+        client = Client.udp(setup.client_url)
         take_off_offboard(client)
         command = (command_factory or (lambda: paper_command(PositionController())))()
         fly(client, duration, command)
-        texts = list(client.statustexts)
+        texts = statustexts(client)
     finally:
         if client is not None:
             client.close()
@@ -368,7 +321,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted; every process stopped", file=sys.stderr)
         return 130
-    except TimeoutError as e:
+    except (TimeoutError, AssertionError) as e:        # the client's waits time out with AssertionError
         print(f"fly: {e} (see the logs in {args.out})", file=sys.stderr)
         return 1
     print_table(results)
