@@ -226,10 +226,26 @@ def udp_socket(port: int = 0) -> socket.socket:
     return s
 
 
-def free_port() -> int:
+def probed_free_port() -> int:
+    """A port free right now, released for a child to bind: only for a forwarder that must be given the
+    port it listens on and cannot say which one it bound (MAVProxy's --master udpin; a gateway from another
+    checkout, which may predate the banner naming bound ports). Another process may take it in between."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def wait_for_ports(path: Path, pattern: str, proc: subprocess.Popen, timeout: float = 60.0) -> tuple[int, int]:
+    """The two ports (groups 1 and 2 of `pattern`) a forwarder asked for port 0 says it bound, from its log."""
+    deadline = time.monotonic() + timeout
+    regex = re.compile(pattern)
+    while True:
+        m = regex.search(path.read_text(errors="replace") if path.exists() else "")
+        if m is not None:
+            return int(m.group(1)), int(m.group(2))
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"{path.name}: no line matching {pattern!r}")
+        time.sleep(0.02)
 
 
 def drain(s: socket.socket) -> int:
@@ -248,6 +264,7 @@ def drain(s: socket.socket) -> int:
 def run_relay(port_a: int, port_b: int) -> None:
     """The baseline: two udpin sockets; whatever arrives on one goes to the last peer of the other."""
     a, b = udp_socket(port_a), udp_socket(port_b)
+    print(f"relay listening on {a.getsockname()[1]} {b.getsockname()[1]}", flush=True)   # ports asked as 0
     peer = {a: None, b: None}
     other = {a: b, b: a}
     sel = selectors.DefaultSelector()
@@ -279,8 +296,9 @@ def run_router(port_a: int, port_b: int) -> None:
     sys.path.insert(0, str(REPO))
     from gateway.mavlink.links import open_link
     from gateway.mavlink.router import Router
-    router = Router(open_link(f"udpin:127.0.0.1:{port_a}", "vehicle"),
-                    [open_link(f"udpin:127.0.0.1:{port_b}", "gcs")])
+    vehicle, gcs = open_link(f"udpin:127.0.0.1:{port_a}", "vehicle"), open_link(f"udpin:127.0.0.1:{port_b}", "gcs")
+    print(f"router listening on {vehicle.local_address[1]} {gcs.local_address[1]}", flush=True)
+    router = Router(vehicle, [gcs])
     signal.signal(signal.SIGTERM, lambda *_: router.stop())
     signal.signal(signal.SIGINT, lambda *_: router.stop())
     router.run()
@@ -328,18 +346,25 @@ class Direct(Forwarder):
 
 class Process(Forwarder):
     """A forwarder process listening on udpin A (vehicle side); GCS side udpin B, or (gcs_out) sending to
-    our GCS socket bound at B."""
+    our GCS socket bound at B. With `ports` (a regular expression whose groups 1 and 2 are A and B) it is
+    asked for port 0 on both and says in its log which ports it bound; without, A is probed free (see
+    `probed_free_port`) and, gcs_out, B is our socket's port (bound to port 0 first)."""
 
-    def __init__(self, name: str, argv_fn, note: str, gcs_out: bool = False, root: Path = REPO) -> None:
+    def __init__(self, name: str, argv_fn, note: str, gcs_out: bool = False, root: Path = REPO,
+                 ports: str | None = None) -> None:
         super().__init__(name, note)
         self.argv_fn = argv_fn
         self.gcs_out = gcs_out
         self.root = root
+        self.ports = ports
 
     @contextlib.contextmanager
     def started(self, workdir: Path) -> Iterator[Endpoints]:
-        a, b = free_port(), free_port()
-        g = udp_socket(b) if self.gcs_out else udp_socket()
+        g = udp_socket()
+        if self.ports is not None:
+            a, b = 0, 0
+        else:
+            a, b = probed_free_port(), (g.getsockname()[1] if self.gcs_out else probed_free_port())
         v = udp_socket()
         log_path = workdir / f"{self.name}.log"
         log = open(log_path, "wb")
@@ -350,6 +375,8 @@ class Process(Forwarder):
         try:
             proc = subprocess.Popen(self.argv_fn(a, b), stdin=subprocess.DEVNULL, stdout=log, stderr=log,
                                     cwd=workdir, env=env, start_new_session=True)
+            if self.ports is not None:
+                a, b = wait_for_ports(log_path, self.ports, proc)
             yield Endpoints(v, g, ("127.0.0.1", a), None if self.gcs_out else ("127.0.0.1", b), log_path, proc)
         finally:
             if proc is not None:
@@ -763,15 +790,18 @@ def make_forwarders(names: list[str], gateway_root: Path = REPO) -> list[Forward
     me = [sys.executable, str(Path(__file__).resolve())]
     known: dict[str, Forwarder] = {
         "direct": Direct("direct", "no hop (floor)"),
-        "copy": Process("copy", lambda a, b: me + ["--relay", str(a), str(b)], "bare Python socket copy (baseline)"),
+        "copy": Process("copy", lambda a, b: me + ["--relay", str(a), str(b)], "bare Python socket copy (baseline)",
+                        ports=r"relay listening on (\d+) (\d+)"),
         "gateway": Process("gateway", lambda a, b: [sys.executable, "-m", "gateway.cli",
                                                      "--vehicle", f"udpin:127.0.0.1:{a}",
                                                      "--gcs", f"udpin:127.0.0.1:{b}",
                                                      "--no-tlog"],
                            "python -m gateway.cli (full gateway, default config)"
-                           + ("" if gateway_root == REPO else f", from {gateway_root}"), root=gateway_root),
+                           + ("" if gateway_root == REPO else f", from {gateway_root}"), root=gateway_root,
+                           ports=(r"vehicle udpin:127\.0\.0\.1:(\d+) \| gcs udpin:127\.0\.0\.1:(\d+)"
+                                  if gateway_root == REPO else None)),
         "router": Process("router", lambda a, b: me + ["--router", str(a), str(b)],
-                          "gateway.mavlink.router.Router alone, no hooks"),
+                          "gateway.mavlink.router.Router alone, no hooks", ports=r"router listening on (\d+) (\d+)"),
     }
     mavproxy = shutil.which("mavproxy.py") or shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
     if mavproxy:
