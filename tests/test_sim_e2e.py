@@ -1,4 +1,4 @@
-"""End-to-end over real processes: the `sim-vehicle` command line on a free loopback UDP port, flown once by a
+"""End-to-end over real processes: the `sim-vehicle` command line on a loopback UDP port it binds, flown once by a
 client over a real socket (what only a process shows: the CLI, its socket, its real-time loop, its status line
 and exit). The flight's logic is tested in the lockstep world (tests/test_sim_px4_flight.py, virtual time).
 
