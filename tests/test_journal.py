@@ -119,7 +119,8 @@ def test_the_gateway_under_journald_starts_with_one_banner_at_notice(tmp_path: P
     banner = banners[0]
     # port 0 asked, the bound ports named (nonzero)
     assert re.match(rf"<5>gateway: altguard gateway {re.escape(__version__)}: vehicle udpin:127\.0\.0\.1:[1-9]\d* \| "
-                    r"gcs udpin:127\.0\.0\.1:[1-9]\d* \| ceiling 12\.0 m, boundary 10\.5 m above home \| ", banner), banner
+                    r"gcs udpin:127\.0\.0\.1:[1-9]\d* \| ceiling 12\.0 m, boundary 10\.5 m above home \| ",
+                    banner), banner
     for words in ("thrust semantics thrust", "signing off", "MONITOR-ONLY", "RELAXED AG_MONITOR 1 (file 0)"):
         assert words in banner, banner
     assert not [ln for ln in lines if "kernel receive times" in ln]       # a udp link on Linux has them

@@ -2,7 +2,8 @@
 
 The simulator listens on a port it bound (asked for port 0, named in its first line) and MAVSDK sends to
 it (udpout; no port chosen by the test for being free). MAVSDK connects, reads params (float and INT32),
-arms, takes off (MIS_TAKEOFF_ALT), runs offboard with `set_attitude` then `set_position_ned`, reads position and attitude, stops offboard (HOLD) and lands (disarms on touchdown).
+arms, takes off (MIS_TAKEOFF_ALT), runs offboard with `set_attitude` then `set_position_ned`, reads position
+and attitude, stops offboard (HOLD) and lands (disarms on touchdown).
 """
 
 from __future__ import annotations
