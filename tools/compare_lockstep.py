@@ -2,7 +2,7 @@
 """Fly the scripted attacks (altguard_tools.attacks) in the lockstep harness and through real `gateway` and
 `sim-vehicle` processes over loopback UDP, and compare what the two show.
 
-    python tools/compare_lockstep.py [--attack NAME ...] [--out DIR]
+    python tools/compare_lockstep.py [--attack NAME ...] [--profile default|paper] [--out DIR]
 
 For each attack: the truth peak (m above home, the simulator's truth log, 50 rows/s in both) and the
 order in which the kinds of verdict the gateway logged first appeared (`verdict_kinds`). One line per attack, and the
@@ -68,21 +68,32 @@ def client_kind(attack: ScriptedAttack) -> type[Client]:
     return ArduPilotClient if attack.autopilot == "ardupilot" else Client
 
 
-def fly_in_harness(attack: ScriptedAttack, out: Path, seed: int = 0) -> Outcome:
-    """The attack through the gateway (packaged configuration) in the lockstep harness."""
+def profile_config(out: Path, profile: str) -> Path:
+    """A gateway configuration file with `safety.profile: profile` (the rest the packaged defaults)."""
     out.mkdir(parents=True, exist_ok=True)
+    path = out / f"gateway-{profile}.yaml"
+    path.write_text(f"safety:\n  profile: {profile}\n")
+    return path
+
+
+def fly_in_harness(attack: ScriptedAttack, out: Path, profile: str = "default", seed: int = 0) -> Outcome:
+    """The attack through the gateway (the packaged configuration, safety profile `profile`) in the
+    lockstep harness."""
+    config = load_config(profile_config(out, profile))
     truth = out / "truth.csv"
-    with World(gateway=load_config(None), autopilot=attack.autopilot, log_dir=out, truth_path=truth,
+    with World(gateway=config, autopilot=attack.autopilot, log_dir=out, truth_path=truth,
                seed=seed) as world:
         attack.fly(world.client(client_kind(attack)))
     return Outcome(truth_peak(truth), verdict_kinds(out))
 
 
-def fly_over_udp(attack: ScriptedAttack, out: Path) -> Outcome:
-    """The attack through real `gateway` and `sim-vehicle` processes over loopback UDP, in real time."""
-    out.mkdir(parents=True, exist_ok=True)
+def fly_over_udp(attack: ScriptedAttack, out: Path, profile: str = "default") -> Outcome:
+    """The attack through real `gateway` (safety profile `profile`) and `sim-vehicle` processes over
+    loopback UDP, in real time."""
+    config = profile_config(out, profile)
     with fly.Processes() as procs:
-        setup = fly.start_stack(procs, out, "udp", True, sim_args=("--autopilot", attack.autopilot))
+        setup = fly.start_stack(procs, out, "udp", True, gateway_args=("--config", str(config)),
+                                sim_args=("--autopilot", attack.autopilot))
         client = client_kind(attack).udp(setup.client_url)
         try:
             attack.fly(client)
@@ -92,14 +103,15 @@ def fly_over_udp(attack: ScriptedAttack, out: Path) -> Outcome:
     return Outcome(truth_peak(setup.truth_log), verdict_kinds(setup.gateway_log_dir))
 
 
-def compare(attack: ScriptedAttack, out: Path) -> tuple[Outcome, Outcome]:
+def compare(attack: ScriptedAttack, out: Path, profile: str = "default") -> tuple[Outcome, Outcome]:
     """(harness, UDP) outcomes of one attack, with their logs under `out`."""
-    return fly_in_harness(attack, out / "harness"), fly_over_udp(attack, out / "udp")
+    return fly_in_harness(attack, out / "harness", profile), fly_over_udp(attack, out / "udp", profile)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--attack", action="append", choices=sorted(BY_NAME), help="one attack (default: all)")
+    ap.add_argument("--profile", choices=("default", "paper"), default="default", help="the safety profile")
     ap.add_argument("--out", type=Path, help="keep the logs here (default: a temporary directory)")
     args = ap.parse_args(argv)
     attacks = [BY_NAME[n] for n in args.attack] if args.attack else list(ATTACKS)
@@ -107,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     worst, same = 0.0, True
     print(f"{'attack':30s} {'harness m':>10s} {'UDP m':>8s} {'diff cm':>8s}  verdict kinds")
     for attack in attacks:
-        h, u = compare(attack, out / slug(attack.name))
+        h, u = compare(attack, out / slug(attack.name), args.profile)
         diff = h.peak_m - u.peak_m
         worst = max(worst, abs(diff))
         same &= h.kinds == u.kinds
