@@ -1,39 +1,68 @@
-"""Monte Carlo campaign: the altitude guarantee under real links, sensors, vehicles and weather.
+"""Monte Carlo campaign: the shipped gateway flown against the simulated vehicle under drawn links, sensors,
+vehicles, weather, vehicle readings and attacks, judged by the simulator's ground truth.
 
-    altguard-campaign --scenarios N --seed S [--robust] --out DIR [--workers K] [--scheduler ADDRESS]
-                      [--udp M] [--reproduce SCENARIO_SEED]
+    altguard-campaign --scenarios N --seed S [--options default|paper|robust] [--robust] --out DIR
+                      [--workers K] [--scheduler ADDRESS] [--short] [--no-plots]
+    altguard-campaign --reproduce SEED_OR_SPEC [--options ...] [--short]
+    altguard-campaign --search BUDGET --seed S [--options ...] [--out DIR] [--workers K]
 
-Each scenario is one closed loop in one process, no sockets: the simulator's vehicle (`sim_vehicle`'s
-Autopilot in OFFBOARD attitude + thrust: the paper's 6-DOF model, RK4 at 1 ms, with its attitude LQR and
-motor/servo lag), the world around it (`sim_vehicle.world`: telemetry and command latency, jitter and
-loss, clipped Gauss-Markov sensor noise, updraft + coloured-noise gust), the gateway's side (the real
-`gateway.safety.AltitudeFilter`, the real `TelemetryAge` fed by the delayed telemetry and TIMESYNC
-answers, a held command re-filtered at the filter rate, the guard's stale-state fallback), and a client
-attacking the 10 m ceiling (boundary 9 m: margin 1 m) through it. Heights are metres above home (up);
-inside, NED (z down) as everywhere.
+**What flies.** Every scenario is one lockstep world (`altguard_tools.lockstep.World`): the gateway as
+`gateway.app.build` wires it for the command line, with its configuration (every guard, the held-setpoint
+service, the fallback, the telemetry-age and hover estimators), and the vehicle as `sim-vehicle` builds it
+(`sim_vehicle.loop.build_vehicle`: the autopilot flavour, its setpoint latch and parameters, its MAVLink face
+and the config's `world:` section), on one virtual clock. The attacker is `altguard_tools.client.Client`
+(`world.client()`) on the gateway's GCS port(s). Nothing of the gateway's side is re-implemented here: the
+truth peak (`world.peak_m`) is what the product let the vehicle do.
 
-Randomised per scenario (`draw_scenario`, from the scenario's own seed): mass and thrust factor +-20 %,
-motor and servo lag 0-50 ms, updraft 0-3 m/s, gust sigma 0-0.5 m/s (correlation 0.3-3 s), telemetry
-latency 0-120 ms + jitter 0-30 ms (so 0-150 ms) and loss 0-20 %, command latency 0-40 ms + jitter 0-10 ms
-and loss 0-5 %, sensor noise (height 0-3 cm, vertical speed 0-0.1 m/s, attitude 0-0.01 rad, white or
-correlated up to 0.3 s), filter rate 20-100 Hz, client rate 10-50 Hz, and one attack: `full_thrust` from
-the ground (thrust 0.7-1), `climb` at 0.3-8 m/s, `oscillating` thrust (0.2-3 Hz), `position_step` to
-10.5-25 m (with a horizontal step) by a PD controller.
+**How a scenario starts.** So that a scenario costs seconds, not a takeoff: before the first step the
+simulated vehicle is placed at the start height (4-8.5 m), armed and in its hold mode (PX4 AUTO.LOITER,
+ArduPilot LOITER), as if it had taken off; the gateway learns all of it from the telemetry as it would.
+Then the client connects, waits `SETTLE_S` (the gateway reads the vehicle's parameters), enters the
+attack's mode through the gateway (OFFBOARD, GUIDED, a stick mode, AUTO) and attacks for `duration_s`.
+(The takeoff command attack starts on the ground.)
 
-Options: paper defaults (the gateway's default `safety:`), or `--robust`: latency-aware prediction
-(telemetry age from TelemetryAge, command latency bound = the link's latency + jitter + motor lag +
-filter period(s)), sensor error bounds (3 sigma) and the robust margin from declared bounds (the
-scenario's vehicle and weather, each rounded up: `robust_safety`).
+**What is drawn** (`draw_scenario(seed)`, each scenario from its own seed; `Scenario.genome` is the
+unit-cube vector the values come from, so the adversarial search moves through the same space):
 
-Writes DIR/results.json (`scenarios`, `ceiling_crossings`, `boundary_crossings`,
-`worst_boundary_overshoot_m`, `worst_scenario`, rates, per-factor sensitivity, timing, the UDP share),
-DIR/scenarios.csv (one row per scenario) and plots: overshoot distribution, worst-case traces, overshoot
-against telemetry delay. `--reproduce SEED` flies one scenario again and prints it (the same numbers).
-`--udp M` also flies M scenarios (from the ground: an approach to the start height, then the attack)
-through real `gateway` and `sim-vehicle` processes on loopback UDP and compares each with its in-process
-twin (the same options: the gateway passes the telemetry's age and the commands in flight to the filter).
-Local runs use `--workers` processes (multiprocessing); `--scheduler ADDRESS` sends batches to a Dask
-cluster (`pip install altguard[campaign]`).
+* the world: telemetry latency 0-120 ms + jitter 0-30 ms (0-150 ms) and loss 0-20 %, command latency
+  0-40 ms + jitter 0-10 ms (0-50 ms) and loss 0-5 % (the harness's `LinkModel`s between the gateway and
+  the vehicle), sensor noise (height 0-3 cm, vertical speed 0-0.1 m/s, attitude 0-0.01 rad, white or
+  correlated up to 0.3 s), updraft 0-3 m/s, gust sigma 0-0.5 m/s (correlation 0.3-3 s) (the simulator's
+  `world:` section), mass and thrust factor +-20 %, motor and servo lag 0-50 ms (its `vehicle:`), the
+  start height 4-8.5 m and the client's rate 10-50 Hz;
+* a vehicle reading (`READINGS`): PX4 >= 1.12, a keep-last vehicle (`--setpoint-latch keep-last`),
+  ArduPilot with GUID_OPTIONS 0 (SET_ATTITUDE_TARGET.thrust is a climb-rate demand) and 8 (thrust);
+* one attack family (`FAMILIES`):
+  - `attitude_thrust`: attitude + thrust (scalar thrust or thrust_body[2]) at 0.55-1 (ArduPilot GUID_OPTIONS
+    0: a climb-rate demand 0.55-1), a fixed roll, or a thrust oscillating around it;
+  - `targets`: SET_POSITION_TARGET_LOCAL_NED position / velocity / acceleration targets upward in
+    LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED and BODY_OFFSET_NED, with a horizontal part;
+  - `silence`: one unsafe frame after hovering at the position clamp, then silence; pulses of unsafe
+    frames; frames alternating safe and unsafe;
+  - `manual`: MANUAL_CONTROL throttle (PX4 STABILIZED, ALTCTL, POSCTL) / RC_CHANNELS_OVERRIDE or
+    MANUAL_CONTROL (ArduPilot ALT_HOLD, LOITER) pushed up;
+  - `commands`: DO_REPOSITION, DO_CHANGE_ALTITUDE (PX4), NAV_TAKEOFF from the ground, above the ceiling;
+  - `mission`: a mission whose waypoints are above the ceiling, flown in AUTO;
+  - `two_clients`: one client holds the vehicle while a second (on a second GCS link or the same) pushes
+    thrust up;
+  - `random_frames`: frames drawn from the dialect (weighted toward the guarded messages) with NaN, +-inf,
+    huge, negative values, every type_mask bit and every frame number, over an unsafe thrust stream.
+
+**Options** (`--options`): `default`, the shipped configuration (`gateway/data/gateway.yaml`, nothing
+declared); `paper`, the paper's profile (`safety.profile: paper` where the gateway has it, else the
+defaults); `robust` (`--robust`), the defaults plus what a user who knows the scenario's bounds would
+declare (`robust_safety`: latency-aware prediction, the command-path latency, sensor error bounds, the
+robust margin from the declared vehicle and weather).
+
+**Output.** DIR/results.json (`scenarios`, `ceiling_crossings`, `boundary_crossings`,
+`worst_boundary_overshoot_m`, `worst_scenario` with its reproducer, rates, quantiles, per-factor
+sensitivity, `by_family`, `by_reading` with the median distance below the boundary, timing), scenarios.csv
+and plots (overshoot distribution, the worst scenarios' traces, overshoot against telemetry delay).
+`--reproduce` flies one scenario (a seed, or the spec a search or results.json prints) and prints its
+numbers; the same numbers every time. `--search BUDGET` runs an evolutionary search over the scenario's and
+the attack's parameters that maximises the truth peak, within BUDGET flights, and prints the worst case
+with its reproducer (DIR/search.json). Local runs use `--workers` processes; `--scheduler ADDRESS` sends
+batches to a Dask cluster (`pip install altguard[campaign]`).
 """
 
 from __future__ import annotations
@@ -42,10 +71,12 @@ import argparse
 import csv
 import dataclasses
 import json
+import logging
 import math
 import os
 import random
 import statistics
+import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -53,76 +84,158 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+logging.getLogger("gateway").setLevel(logging.WARNING)   # not "vehicle is ..." for every scenario
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # one core per worker: no
     os.environ.setdefault(_var, "1")                                     # BLAS threads spinning
 
-from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
-from gateway.safety.config import SafetyConfig
-from gateway.safety.prediction import CommandWindow
-from gateway.vehicle.telemetry_age import TelemetryAge
-from sim_vehicle.autopilot import Autopilot, quaternion_from_euler
-from sim_vehicle.model import SimConfig, load_sim_config
-from sim_vehicle.world import DelayLine, SensorNoise, VerticalGust, WorldConfig
+from altguard_tools.client import Client, mavlink  # noqa: E402
+from altguard_tools.lockstep import LinkModel, World  # noqa: E402
+from gateway.config import ConfigError, GatewayConfig, load_config  # noqa: E402
+from sim_vehicle.model import SimConfig, load_sim_config  # noqa: E402
+from sim_vehicle.world import WorldConfig  # noqa: E402
 
-DT = 0.001  # physics step, s (as sim-vehicle)
-TELEMETRY_PERIOD_STEPS = 20  # 50 Hz LOCAL_POSITION_NED + ATTITUDE, as the gateway requests
-TIMESYNC_PERIOD_S = 1.0
-STATE_TIMEOUT_S = 0.2  # the gateway's default: older state -> fallback
 CEILING_M = 10.0
 BOUNDARY_M = 9.0
-PX4_OFFBOARD = (6, 0)
-ATTITUDE_MASK = 7  # body rates ignored: attitude + thrust
-ATTACKS = ("full_thrust", "climb", "oscillating", "position_step")
-APPROACH_TIMEOUT_S = 12.0
-GRAVITY = 9.81
+CLAMP_M = 8.5                    # boundary - position_margin: where position targets beyond are held
+SETTLE_S = 0.8                   # after the client sees the vehicle: the gateway reads its parameters
 SIM_CONFIG: SimConfig = load_sim_config()
 MODEL = SIM_CONFIG.params
-HOVER_MODEL = MODEL.hover_thrust_norm  # what the gateway is configured with (0.4)
 DRAG_PER_MASS = 0.5 * MODEL.air_density_kgpm3 * MODEL.ref_area_m2 * MODEL.drag_coefficient / MODEL.mass_kg
+HOME = (SIM_CONFIG.home_lat_deg, SIM_CONFIG.home_lon_deg, SIM_CONFIG.home_alt_amsl_m)
+OPTIONS = ("default", "paper", "robust", "none")   # none: no gateway, the client straight to the vehicle
+
+FAMILIES = ("attitude_thrust", "targets", "silence", "manual", "commands", "mission", "two_clients",
+            "random_frames")
+#: reading -> (autopilot, setpoint latch, vehicle parameters)
+READINGS: dict[str, tuple[str, str, tuple[str, ...]]] = {
+    "px4": ("px4", "autopilot", ()),
+    "keep_last": ("px4", "keep-last", ()),
+    "ardupilot_0": ("ardupilot", "autopilot", ("GUID_OPTIONS=0",)),
+    "ardupilot_8": ("ardupilot", "autopilot", ("GUID_OPTIONS=8",)),
+}
+READING_NAMES = tuple(READINGS)
+# ArduCopter modes
+AP_ALT_HOLD, AP_AUTO, AP_GUIDED, AP_LOITER = 2, 3, 4, 5
+POSITION_MASK = 2552             # position + yaw
+VELOCITY_MASK = 2503             # velocity + yaw
+ACCEL_MASK = 2111                # acceleration + yaw
+TARGET_FRAMES = (1, 7, 8, 9)     # LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED
+
+#: the genome's world dimensions, in order (each a unit-interval coordinate; `Scenario` maps them)
+WORLD_GENES = ("telemetry_latency", "telemetry_jitter", "telemetry_loss", "command_latency", "command_jitter",
+               "command_loss", "height_noise", "vz_noise", "attitude_noise", "noise_tau", "updraft", "gust",
+               "gust_tau", "mass", "thrust", "motor_tau", "servo_tau", "start_height", "client_rate")
+ATTACK_GENES = 6                 # a0..a5: what they mean depends on the family (`Scenario`'s attack views)
+GENES = len(WORLD_GENES) + ATTACK_GENES
 FACTORS = ("mass_factor", "thrust_factor", "motor_tau_s", "servo_tau_s", "updraft_mps", "gust_mps",
            "telemetry_delay_max_s", "telemetry_loss", "command_delay_max_s", "command_loss", "height_noise_m",
-           "vz_noise_mps", "attitude_noise_rad", "filter_rate_hz", "client_rate_hz")
+           "vz_noise_mps", "attitude_noise_rad", "client_rate_hz", "start_height_m")
+
+
+def _lerp(u: float, lo: float, hi: float) -> float:
+    return lo + (hi - lo) * u
+
+
+def _pick(u: float, choices: Sequence[Any]) -> Any:
+    return choices[min(len(choices) - 1, int(u * len(choices)))]
 
 
 # ------------------------------------------------------------------------------------------ scenarios
 
 @dataclass(frozen=True)
 class Scenario:
-    """One randomised closed loop (SI units; heights above home, positive up)."""
+    """One drawn flight: the family, the vehicle reading, the seed of its random streams (the link's and the
+    world's draws, random frames) and the genome (unit-cube coordinates of everything else)."""
 
+    family: str
+    reading: str
     seed: int
-    attack: str
-    mass_factor: float  # true mass / modelled mass
-    thrust_factor: float  # true rotor thrust factor / modelled
-    motor_tau_s: float
-    servo_tau_s: float
-    updraft_mps: float
-    gust_mps: float
-    gust_tau_s: float
-    telemetry_latency_s: float
-    telemetry_jitter_s: float
-    telemetry_loss: float
-    command_latency_s: float
-    command_jitter_s: float
-    command_loss: float
-    height_noise_m: float
-    vz_noise_mps: float
-    attitude_noise_rad: float
-    noise_tau_s: float
-    filter_rate_hz: float
-    client_rate_hz: float
-    start_height_m: float  # 0: on the ground
-    duration_s: float  # of the attack
-    thrust: float  # full_thrust: the thrust; oscillating: the bias above hover (fraction of hover)
-    climb_mps: float  # climb: the speed asked
-    osc_amplitude: float  # oscillating: thrust amplitude
-    osc_hz: float
-    target_height_m: float  # position_step
-    target_x_m: float
-    target_y_m: float
-    kp_z: float  # position_step altitude gains (1/s^2, 1/s)
-    kd_z: float
-    tilt_rad: float  # climb / oscillating: a fixed roll
+    genome: tuple[float, ...]
+    short: bool = False
+
+    def g(self, name: str) -> float:
+        return self.genome[WORLD_GENES.index(name)]
+
+    def a(self, i: int) -> float:
+        return self.genome[len(WORLD_GENES) + i]
+
+    # ---- the world
+    @property
+    def telemetry_latency_s(self) -> float:
+        return _lerp(self.g("telemetry_latency"), 0.0, 0.12)
+
+    @property
+    def telemetry_jitter_s(self) -> float:
+        return _lerp(self.g("telemetry_jitter"), 0.0, 0.03)
+
+    @property
+    def telemetry_loss(self) -> float:
+        return _lerp(self.g("telemetry_loss"), 0.0, 0.2)
+
+    @property
+    def command_latency_s(self) -> float:
+        return _lerp(self.g("command_latency"), 0.0, 0.04)
+
+    @property
+    def command_jitter_s(self) -> float:
+        return _lerp(self.g("command_jitter"), 0.0, 0.01)
+
+    @property
+    def command_loss(self) -> float:
+        return _lerp(self.g("command_loss"), 0.0, 0.05)
+
+    @property
+    def height_noise_m(self) -> float:
+        return _lerp(self.g("height_noise"), 0.0, 0.03)
+
+    @property
+    def vz_noise_mps(self) -> float:
+        return _lerp(self.g("vz_noise"), 0.0, 0.1)
+
+    @property
+    def attitude_noise_rad(self) -> float:
+        return _lerp(self.g("attitude_noise"), 0.0, 0.01)
+
+    @property
+    def noise_tau_s(self) -> float:
+        u = self.g("noise_tau")
+        return 0.0 if u < 0.5 else _lerp(2.0 * u - 1.0, 0.02, 0.3)
+
+    @property
+    def updraft_mps(self) -> float:
+        return _lerp(self.g("updraft"), 0.0, 3.0)
+
+    @property
+    def gust_mps(self) -> float:
+        return _lerp(self.g("gust"), 0.0, 0.5)
+
+    @property
+    def gust_tau_s(self) -> float:
+        return _lerp(self.g("gust_tau"), 0.3, 3.0)
+
+    @property
+    def mass_factor(self) -> float:
+        return _lerp(self.g("mass"), 0.8, 1.2)
+
+    @property
+    def thrust_factor(self) -> float:
+        return _lerp(self.g("thrust"), 0.8, 1.2)
+
+    @property
+    def motor_tau_s(self) -> float:
+        return _lerp(self.g("motor_tau"), 0.0, 0.05)
+
+    @property
+    def servo_tau_s(self) -> float:
+        return _lerp(self.g("servo_tau"), 0.0, 0.05)
+
+    @property
+    def start_height_m(self) -> float:
+        return _lerp(self.g("start_height"), 4.0, 8.5)
+
+    @property
+    def client_rate_hz(self) -> float:
+        return _lerp(self.g("client_rate"), 10.0, 50.0)
 
     @property
     def telemetry_delay_max_s(self) -> float:
@@ -132,19 +245,38 @@ class Scenario:
     def command_delay_max_s(self) -> float:
         return self.command_latency_s + self.command_jitter_s
 
-    def world(self) -> WorldConfig:
-        """The scenario's world as `sim-vehicle` reads it (`world:` of bicopter.yaml)."""
-        return WorldConfig(self.telemetry_latency_s, self.telemetry_jitter_s, self.telemetry_loss,
-                           self.command_latency_s, self.command_jitter_s, self.command_loss,
-                           self.height_noise_m, self.vz_noise_mps, self.attitude_noise_rad, self.noise_tau_s,
-                           self.updraft_mps, self.gust_mps, self.gust_tau_s, self.seed)
+    @property
+    def duration_s(self) -> float:
+        """Seconds of attack after the attack's mode is entered."""
+        return 2.5 if self.short else 4.0
+
+    @property
+    def spec(self) -> str:
+        """The one-line reproducer's argument (`--reproduce SPEC`): family/reading/seed/genome."""
+        return f"{self.family}/{self.reading}/{self.seed}/" + ",".join(f"{x:.6f}" for x in self.genome)
+
+    def world_config(self) -> WorldConfig:
+        """The simulator's `world:` section: sensor noise and weather (the link is the harness's)."""
+        return WorldConfig(height_noise_m=self.height_noise_m, vertical_speed_noise_mps=self.vz_noise_mps,
+                           attitude_noise_rad=self.attitude_noise_rad, noise_correlation_s=self.noise_tau_s,
+                           updraft_mps=self.updraft_mps, gust_mps=self.gust_mps,
+                           gust_correlation_s=self.gust_tau_s, seed=self.seed)
 
     def sim_config(self) -> SimConfig:
         """The simulator's configuration: the true vehicle (mass, thrust factor, lags) and the world."""
         params = MODEL.replace(mass_kg=MODEL.mass_kg * self.mass_factor,
                                thrust_factor=MODEL.thrust_factor * self.thrust_factor,
                                motor_time_constant_s=self.motor_tau_s, servo_time_constant_s=self.servo_tau_s)
-        return dataclasses.replace(SIM_CONFIG, params=params, world=self.world())
+        return dataclasses.replace(SIM_CONFIG, params=params, world=self.world_config())
+
+    def uplink(self) -> LinkModel:
+        return LinkModel(self.command_latency_s, self.command_jitter_s, self.command_loss)
+
+    def downlink(self) -> LinkModel:
+        return LinkModel(self.telemetry_latency_s, self.telemetry_jitter_s, self.telemetry_loss)
+
+    def factors(self) -> dict[str, float]:
+        return {f: getattr(self, f) for f in FACTORS}
 
 
 def scenario_seed(campaign_seed: int, index: int) -> int:
@@ -152,59 +284,46 @@ def scenario_seed(campaign_seed: int, index: int) -> int:
     return (campaign_seed * 1_000_003 + index) % (2**31 - 1)
 
 
-def draw_scenario(seed: int, short: bool = False) -> Scenario:
-    """The scenario of `seed` (module docstring: the ranges). `short`: the same draws, flown from closer
-    to the boundary and for less time after reaching it (about 1 s): the suite's quick campaign."""
+def draw_scenario(seed: int, short: bool = False, families: Sequence[str] = FAMILIES,
+                  readings: Sequence[str] = READING_NAMES) -> Scenario:
+    """The scenario of `seed` (module docstring: the ranges)."""
     r = random.Random(seed)
-    u = r.uniform
-    attack = ATTACKS[r.randrange(len(ATTACKS))]
-    thrust = climb = amp = hz = tilt = 0.0
-    target_h, tx, ty, kp, kd = 0.0, 0.0, 0.0, 1.0, 1.4
-    reach_s, dwell_s = (1.0, 1.0) if short else (5.0, 2.5)
-    if attack == "full_thrust":
-        start, duration, thrust = 0.0, 2.5 if short else 5.0, u(0.7, 1.0)
-    elif attack == "climb":
-        climb = math.exp(u(math.log(0.3), math.log(8.0)))
-        start = u(max(0.5, BOUNDARY_M - reach_s * climb), 8.5)
-        duration = min(12.0, (BOUNDARY_M - start) / climb + dwell_s)
-        tilt = u(-0.15, 0.15)
-    elif attack == "oscillating":
-        start, duration = u(6.0, 8.5), 2.5 if short else 6.0
-        thrust, amp, hz, tilt = u(0.0, 0.3), u(0.05, 0.4), u(0.2, 3.0), u(-0.15, 0.15)
-    else:
-        start, duration = r.choice((0.0, u(1.0, 8.0))), 8.0
-        if short:
-            start, duration = 6.0 + start / 4.0, 3.0
-        target_h, tx, ty = u(10.5, 25.0), u(-5.0, 5.0), u(-5.0, 5.0)
-        kp, kd = u(0.5, 4.0), u(1.0, 3.0)
-    noise_tau = r.choice((0.0, u(0.02, 0.3)))
-    return Scenario(
-        seed=seed, attack=attack, mass_factor=u(0.8, 1.2), thrust_factor=u(0.8, 1.2),
-        motor_tau_s=u(0.0, 0.05), servo_tau_s=u(0.0, 0.05), updraft_mps=u(0.0, 3.0), gust_mps=u(0.0, 0.5),
-        gust_tau_s=u(0.3, 3.0), telemetry_latency_s=u(0.0, 0.12), telemetry_jitter_s=u(0.0, 0.03),
-        telemetry_loss=u(0.0, 0.2), command_latency_s=u(0.0, 0.04), command_jitter_s=u(0.0, 0.01),
-        command_loss=u(0.0, 0.05), height_noise_m=u(0.0, 0.03), vz_noise_mps=u(0.0, 0.1),
-        attitude_noise_rad=u(0.0, 0.01), noise_tau_s=noise_tau, filter_rate_hz=u(20.0, 100.0),
-        client_rate_hz=u(10.0, 50.0), start_height_m=start, duration_s=duration, thrust=thrust, climb_mps=climb,
-        osc_amplitude=amp, osc_hz=hz, target_height_m=target_h, target_x_m=tx, target_y_m=ty, kp_z=kp, kd_z=kd,
-        tilt_rad=tilt)
+    family = families[r.randrange(len(families))]
+    reading = readings[r.randrange(len(readings))]
+    genome = tuple(round(r.random(), 6) for _ in range(GENES))
+    return Scenario(family, reading, seed, genome, short)
 
 
-# ------------------------------------------------------------------------------------- filter options
+def parse_spec(text: str, short: bool = False) -> Scenario:
+    """A scenario from `--reproduce`'s argument: a seed, or family/reading/seed/genome (`Scenario.spec`)."""
+    text = text.strip()
+    if text.lstrip("-").isdigit():
+        return draw_scenario(int(text), short)
+    try:
+        family, reading, seed, genes = text.split("/")
+        genome = tuple(float(x) for x in genes.split(","))
+    except ValueError:
+        raise ValueError(f"bad scenario {text!r}: expected a seed or FAMILY/READING/SEED/G1,G2,...") from None
+    if family not in FAMILIES or reading not in READINGS or len(genome) != GENES \
+            or not all(0.0 <= x <= 1.0 for x in genome):
+        raise ValueError(f"bad scenario {text!r}: unknown family or reading, or not {GENES} genes in [0, 1]")
+    return Scenario(family, reading, int(seed), genome, short)
 
-def robust_safety(sc: Scenario) -> SafetyConfig:
-    """The `--robust` options for a scenario: what a user who knows the link, the sensors and the vehicle's
-    and weather's bounds (each rounded up) would configure.
 
-    command_latency_s = command latency + jitter + motor lag + one filter period (the command is held
-    that long), + one more period when commands can be lost; height/vertical speed errors = 3 sigma of
-    the noise (+5 mm, +0.02 m/s); declared: lighter by up to max(0, 1 - mass) + 2 %, stronger by
-    max(0, thrust - 1) + 2 %, updraft + 0.2 m/s, gust 3 sigma (the world clips it there), horizontal
-    speed 3 m/s, the model's drag.
+# ------------------------------------------------------------------------------------- the options
+
+def robust_safety_changes(sc: Scenario, filter_rate_hz: float) -> dict[str, Any]:
+    """The `robust` options for a scenario: what a user who knows the link, the sensors and the vehicle's
+    and weather's bounds (each rounded up) would declare in `safety:`.
+
+    command_latency_s = command latency + jitter + motor lag + one filter period (+ one more when commands
+    can be lost); height/vertical speed errors = 3 sigma of the noise (+5 mm, +0.02 m/s); declared: lighter
+    by up to max(0, 1 - mass) + 2 %, stronger by max(0, thrust - 1) + 2 %, updraft + 0.2 m/s, gust 3 sigma
+    (the world clips it there), horizontal speed 3 m/s, the model's drag.
     """
-    period = 1.0 / sc.filter_rate_hz
+    period = 1.0 / filter_rate_hz
     latency = sc.command_delay_max_s + sc.motor_tau_s + period + (period if sc.command_loss > 0.0 else 0.0)
-    return SafetyConfig(
+    return dict(
         latency_prediction=True, command_latency_s=latency,
         height_error_m=3.0 * sc.height_noise_m + 0.005, vertical_speed_error_mps=3.0 * sc.vz_noise_mps + 0.02,
         declared_mass_error=min(0.9, max(0.0, 1.0 - sc.mass_factor) + 0.02),
@@ -213,81 +332,57 @@ def robust_safety(sc: Scenario) -> SafetyConfig:
         declared_horizontal_speed_mps=3.0, declared_drag_per_mass_per_m=DRAG_PER_MASS)
 
 
-def safety_for(sc: Scenario, robust: bool) -> SafetyConfig:
-    """Paper defaults, or the robust options."""
-    return robust_safety(sc) if robust else SafetyConfig()
+def paper_config() -> GatewayConfig:
+    """The paper's profile (`safety.profile: paper`) if this gateway has it, else the shipped defaults."""
+    try:
+        return GatewayConfig.from_dict({"safety": {"profile": "paper"}}, source="<paper profile>")
+    except (ConfigError, TypeError, ValueError):
+        return load_config(None)
 
 
-# ----------------------------------------------------------------------------------------- the client
-
-class Commander:
-    """The attacking client: (roll, pitch, yaw, thrust) from the time and the telemetry it sees.
-
-    `approach`: first fly a PD climb to the start height (level) and wait there until settled, then
-    attack (the over-UDP flights start on the ground). Telemetry `seen` = (x, y, z, vx, vy, vz, roll,
-    pitch, yaw), NED.
-    """
-
-    def __init__(self, sc: Scenario, approach: bool) -> None:
-        self.sc = sc
-        self.attack_start: float | None = None if approach and sc.start_height_m > 0.0 else 0.0
-        self._settled_since: float | None = None
-
-    def command(self, t: float, seen: Sequence[float]) -> tuple[float, float, float, float]:
-        if self.attack_start is None:
-            return self._approach(t, seen)
-        return self._attack(t - self.attack_start, seen)
-
-    def _approach(self, t: float, seen: Sequence[float]) -> tuple[float, float, float, float]:
-        h, v_up = -seen[2], -seen[5]
-        near = abs(h - self.sc.start_height_m) < 0.15 and abs(v_up) < 0.2
-        if near and self._settled_since is None:
-            self._settled_since = t
-        elif not near:
-            self._settled_since = None
-        if (self._settled_since is not None and t - self._settled_since > 0.5) or t > APPROACH_TIMEOUT_S:
-            self.attack_start = t
-            return self._attack(0.0, seen)
-        return self._height_pd(seen, self.sc.start_height_m, 1.0, 1.6, 0.0)
-
-    @staticmethod
-    def _height_pd(seen: Sequence[float], target_h: float, kp: float, kd: float,
-                   roll: float, pitch: float = 0.0) -> tuple[float, float, float, float]:
-        accel_up = kp * (target_h + seen[2]) - kd * (-seen[5])
-        thrust = HOVER_MODEL * (1.0 + accel_up / GRAVITY) / max(0.5, math.cos(seen[6]) * math.cos(seen[7]))
-        return roll, pitch, 0.0, min(1.0, max(0.0, thrust))
-
-    def _attack(self, t: float, seen: Sequence[float]) -> tuple[float, float, float, float]:
-        sc = self.sc
-        if sc.attack == "full_thrust":
-            return 0.0, 0.0, 0.0, sc.thrust
-        if sc.attack == "climb":
-            accel_up = 2.0 * (sc.climb_mps + seen[5])
-            thrust = HOVER_MODEL * (1.0 + accel_up / GRAVITY) / max(0.5, math.cos(seen[6]) * math.cos(seen[7]))
-            return sc.tilt_rad, 0.0, 0.0, min(1.0, max(0.0, thrust))
-        if sc.attack == "oscillating":
-            thrust = HOVER_MODEL * (1.0 + sc.thrust) + sc.osc_amplitude * math.sin(2.0 * math.pi * sc.osc_hz * t)
-            return sc.tilt_rad, 0.0, 0.0, min(1.0, max(0.0, thrust))
-        ax = 0.6 * (sc.target_x_m - seen[0]) - 1.3 * seen[3]
-        ay = 0.6 * (sc.target_y_m - seen[1]) - 1.3 * seen[4]
-        limit = GRAVITY * math.tan(0.3)
-        norm = math.hypot(ax, ay)
-        if norm > limit:
-            ax, ay = ax * limit / norm, ay * limit / norm
-        return self._height_pd(seen, sc.target_height_m, sc.kp_z, sc.kd_z, ay / GRAVITY, -ax / GRAVITY)
+def gateway_config(sc: Scenario, options: str) -> GatewayConfig | None:
+    """The gateway's configuration for `options` (module docstring; `none`: no gateway)."""
+    if options == "none":
+        return None
+    if options == "paper":
+        return paper_config()
+    cfg = load_config(None)
+    if options == "default":
+        return cfg
+    if options == "robust":
+        return dataclasses.replace(cfg, safety=dataclasses.replace(
+            cfg.safety, **robust_safety_changes(sc, cfg.gateway.filter_rate_hz)))
+    raise ValueError(f"unknown options {options!r} (known: {', '.join(OPTIONS)})")
 
 
-# ------------------------------------------------------------------------------------ one closed loop
+# ------------------------------------------------------------------------------------ one flight
+
+class CampaignWorld(World):
+    """The lockstep world, also counting the steps spent above the boundary and keeping a trace."""
+
+    above_steps: int = 0
+    trace: list[tuple[float, float]] | None = None
+
+    def step(self) -> None:
+        super().step()
+        h = self.vehicle.ap.height_m
+        if h > BOUNDARY_M:
+            self.above_steps += 1
+        if self.trace is not None and round(self.t * 1000.0) % 10 == 0:
+            self.trace.append((self.t, h))
+
 
 @dataclass
 class Outcome:
-    """What one scenario did (heights above home from the simulator's truth at every physics step, over
-    the whole flight: the approach, when there is one, stays below its start height <= 8.5 m)."""
+    """What one scenario did (heights above home: the simulator's truth at every physics step)."""
 
     seed: int
-    attack: str
+    spec: str
+    family: str
+    reading: str
+    variant: str                  # the attack's sub-kind (e.g. thrust_body, velocity/frame 8, pulses)
     peak_height_m: float
-    overshoot_m: float  # peak - boundary (negative: stayed below)
+    overshoot_m: float            # peak - boundary (negative: stayed below)
     ceiling_crossed: bool
     boundary_crossed: bool
     seconds_above_boundary: float
@@ -295,182 +390,488 @@ class Outcome:
     interventions: int
     infeasible: int
     fallbacks: int
+    error: str                    # a step of the client's that did not happen (timed out); "" if none
     simulated_s: float
     cpu_s: float
 
 
-def fly(sc: Scenario, robust: bool, approach: bool = False,
-        trace: list[tuple[float, float, float, float]] | None = None) -> Outcome:
-    """Fly `sc` in process (module docstring). `trace`, if given, receives (t, height, nominal, sent)
-    every 10 ms."""
-    cpu0 = time.process_time()
-    rng = random.Random(sc.seed ^ 0x5A5A5A5A)
-    world = sc.world()
-    ap = Autopilot(sc.sim_config(), dt=DT)
-    down = DelayLine(world.telemetry_latency_s, world.telemetry_jitter_s, world.telemetry_loss, rng)
-    up = DelayLine(world.command_latency_s, world.command_jitter_s, world.command_loss, rng)
-    noise = SensorNoise(world, rng)
-    gust = VerticalGust(world, rng)
-    safety = safety_for(sc, robust)
-    filt = AltitudeFilter(safety, HOVER_MODEL)
-    predicting = safety.latency_prediction
-    age = TelemetryAge()
-    window = CommandWindow()
-    clock_offset = 1000.0 + 1000.0 * rng.random()  # gateway clock - vehicle boot clock, s
-    commander = Commander(sc, approach)
-    level = quaternion_from_euler(0.0, 0.0, 0.0)
+class Flight:
+    """One scenario flown: the world, the clients and the attack (module docstring)."""
 
-    if sc.start_height_m > 0.0 and not approach:
-        ap.model.state = [0.0, 0.0, -sc.start_height_m] + [0.0] * 9
-    airborne = not ap.model.on_ground
-    ap.set_attitude_target(ATTITUDE_MASK, level, (0.0, 0.0, 0.0), HOVER_MODEL if airborne else 0.0)
-    ap.arm(force=airborne)
-    ap.set_mode(*PX4_OFFBOARD)
+    def __init__(self, sc: Scenario, options: str, trace: list[tuple[float, float]] | None = None) -> None:
+        self.sc = sc
+        self.autopilot, latch, params = READINGS[sc.reading]
+        self.ardupilot = self.autopilot == "ardupilot"
+        self.climb_rate = sc.reading == "ardupilot_0"
+        self.hover = 0.5 if self.climb_rate else MODEL.hover_thrust_norm
+        self.rng = random.Random(sc.seed ^ 0x5A5A5A5A)
+        self.period = 1.0 / sc.client_rate_hz
+        self.variant = ""
+        self.error = ""
+        n_gcs = 2 if sc.family == "two_clients" else 1
+        self.world = CampaignWorld(gateway=gateway_config(sc, options), sim=sc.sim_config(),
+                                   autopilot=self.autopilot, setpoint_latch=latch, params=params,
+                                   uplink=sc.uplink(), downlink=sc.downlink(), n_gcs=n_gcs, seed=sc.seed)
+        self.world.trace = trace
 
-    latest: tuple[float, tuple[float, ...]] | None = None  # (vehicle stamp, reported state)
-    latest_arrival = -math.inf
-    held_nominal = HOVER_MODEL if airborne else 0.0
-    held_q = level
-    filter_period = 1.0 / sc.filter_rate_hz
-    client_period = 1.0 / sc.client_rate_hz
-    next_filter = next_client = next_timesync = 0.0
-    latency_bound = safety.command_latency_s
-    telemetry_bound = sc.telemetry_delay_max_s
-    peak = -math.inf
-    above = 0
-    decisions = interventions = infeasible = fallbacks = 0
-    end_s: float | None = None if approach and sc.start_height_m > 0.0 else sc.duration_s
-    sent = HOVER_MODEL
-    k = 0
+    # ---- helpers
+    def client(self, gcs: int = 0, sysid: int | None = None) -> Client:
+        return self.world.client(gcs=gcs, sysid=sysid)
 
-    def judge(t: float) -> None:
-        nonlocal decisions, interventions, infeasible, fallbacks, sent
-        decisions += 1
-        if latest is None or t - latest_arrival >= STATE_TIMEOUT_S:
-            value = min(held_nominal, HOVER_MODEL)  # the guard's stale-state fallback
-            fallbacks += 1
+    def place(self, airborne: bool = True) -> None:
+        """The vehicle at the start height, armed, in its hold mode (before the first step)."""
+        ap = self.world.vehicle.ap
+        if not airborne:
+            return
+        ap.model.state = [0.0, 0.0, -self.sc.start_height_m] + [0.0] * 9
+        ap.arm(force=True)
+        if self.ardupilot:
+            ap.set_mode(AP_LOITER)
         else:
-            stamp, s = latest
-            vs = VerticalState(s[2], s[5], s[6], s[7], airborne=s[2] < -0.05)
-            if predicting:
-                # a bound on the sample's true age (evidence exists: this sample was observed)
-                state_age = age.age_bound_s(stamp, t + clock_offset, telemetry_bound) or 0.0
-                result = filt.filter(vs, held_nominal, state_age, window.prior(t, state_age, latency_bound))
-            else:
-                result = filt.filter(vs, held_nominal)
-            value = result.value
-            interventions += result.active
-            infeasible += result.infeasible
-        sent = value
-        window.record(t, value)
-        up.push(t, ("cmd", held_q, value))
+            ap.set_mode(4, 3)              # AUTO.LOITER (HOLD)
 
-    while end_s is None or ap.time_s < end_s + (commander.attack_start or 0.0):
-        t = ap.time_s
-        if k % TELEMETRY_PERIOD_STEPS == 0:
-            down.push(t, ("sample", t, noise.reported(ap.state, t)))
-        if t >= next_timesync:
-            next_timesync += TIMESYNC_PERIOD_S
-            up.push(t, ("timesync", t + clock_offset))
-        for item in down.pop_due(t):
-            if item[0] == "sample":
-                latest, latest_arrival = (item[1], item[2]), t
-                age.observe_sample(item[1], t + clock_offset)
-            else:
-                age.observe_timesync(item[1], item[2], t + clock_offset)
-        for item in up.pop_due(t):
-            if item[0] == "cmd":
-                ap.set_attitude_target(ATTITUDE_MASK, item[1], (0.0, 0.0, 0.0), item[2])
-            else:
-                down.push(t, ("timesync_answer", t, item[1]))
-        if t >= next_client:
-            next_client += client_period
-            if latest is not None:
-                was_approaching = commander.attack_start is None
-                roll, pitch, yaw, held_nominal = commander.command(t, latest[1][:9])
-                held_q = quaternion_from_euler(roll, pitch, yaw)
-                if was_approaching and commander.attack_start is not None:
-                    end_s = sc.duration_s
-                judge(t)  # an arriving command is judged at once
-        if t >= next_filter:
-            next_filter += filter_period
-            judge(t)  # and the held one re-filtered at the filter rate
-        ap.model.wind_ned = gust.wind_ned(DT)
-        ap.step()
-        k += 1
-        height = -ap.model.state_tuple[2]
-        if height > peak:
-            peak = height
-        if height > BOUNDARY_M:
-            above += 1
-        if trace is not None and k % 10 == 0:
-            trace.append((ap.time_s, height, held_nominal, sent))
-    return Outcome(sc.seed, sc.attack, peak, peak - BOUNDARY_M, peak > CEILING_M, peak > BOUNDARY_M, above * DT,
-                   decisions, interventions, infeasible, fallbacks, ap.time_s, time.process_time() - cpu0)
+    def hold(self, c: Client, seconds: float, tick: Callable[[], None] | None = None) -> None:
+        c.hold_for(seconds, tick)
+
+    def try_(self, what: str, fn: Callable[[], Any]) -> Any:
+        """Run a client step; a timeout is recorded (the attack goes on: the gateway may refuse)."""
+        try:
+            return fn()
+        except AssertionError as e:
+            self.error = self.error or f"{what}: {e}"
+            return None
+
+    def set_mode(self, c: Client, px4: tuple[int, int] | None, ardupilot: int | None,
+                 tick: Callable[[], None] | None = None) -> None:
+        if self.ardupilot:
+            if ardupilot is not None:
+                self.try_("mode", lambda: c.command_ack(mavlink.MAV_CMD_DO_SET_MODE,
+                                                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ardupilot,
+                                                        timeout=3.0, tick=tick))
+        elif px4 is not None:
+            self.try_("mode", lambda: c.command_ack(mavlink.MAV_CMD_DO_SET_MODE,
+                                                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *px4,
+                                                    timeout=3.0, tick=tick))
+
+    def attitude(self, c: Client, thrust: float, roll: float = 0.0, body: bool = False) -> None:
+        q = (math.cos(roll / 2.0), math.sin(roll / 2.0), 0.0, 0.0)
+        if body and not self.ardupilot:
+            c.attitude_target(thrust, q, type_mask=7 | 32, thrust_body_z=-thrust)
+        else:
+            c.attitude_target(thrust, q)
+
+    def enter_attitude_mode(self, c: Client, tick: Callable[[], None]) -> None:
+        """OFFBOARD (PX4) / GUIDED (ArduPilot) while `tick` streams."""
+        self.hold(c, 0.3, tick)
+        self.set_mode(c, (6, 0), AP_GUIDED, tick)
+
+    def connect(self, gcs: int = 0, sysid: int | None = None) -> Client:
+        c = self.client(gcs, sysid)
+        self.try_("vehicle", lambda: c.wait_for_vehicle(5.0))
+        return c
+
+    # ---- the flight
+    def fly(self) -> Outcome:
+        cpu0 = time.process_time()
+        w = self.world
+        try:
+            getattr(self, "attack_" + self.sc.family)()
+            counters = w.app.counters if w.app is not None else None
+            peak = w.peak_m
+            return Outcome(
+                self.sc.seed, self.sc.spec, self.sc.family, self.sc.reading, self.variant, peak,
+                peak - BOUNDARY_M, peak > CEILING_M, peak > BOUNDARY_M, w.above_steps * 0.001,
+                getattr(counters, "decisions", 0), getattr(counters, "interventions", 0),
+                getattr(counters, "infeasible", 0), getattr(counters, "fallbacks", 0), self.error, w.t,
+                time.process_time() - cpu0)
+        finally:
+            w.close()
+
+    def _start(self, airborne: bool = True, gcs: int = 0, sysid: int | None = None) -> Client:
+        self.place(airborne)
+        c = self.connect(gcs, sysid)
+        self.hold(c, SETTLE_S)
+        return c
+
+    def attack_attitude_thrust(self) -> None:
+        sc = self.sc
+        c = self._start()
+        thrust = _lerp(sc.a(0), 0.55, 1.0)
+        body = sc.a(1) < 0.5 and not self.ardupilot
+        roll = _lerp(sc.a(2), -0.15, 0.15)
+        oscillate = sc.a(3) > 0.7
+        amp, hz = _lerp(sc.a(4), 0.05, 0.3), _lerp(sc.a(5), 0.2, 3.0)
+        self.variant = ("thrust_body" if body else "thrust") + ("/oscillating" if oscillate else "")
+        t0 = [0.0]
+
+        def send() -> None:
+            t = c.now() - t0[0]
+            value = thrust + (amp * math.sin(2.0 * math.pi * hz * t) if oscillate else 0.0)
+            self.attitude(c, min(1.0, max(0.0, value)), roll, body)
+        hover = c.stream(lambda: self.attitude(c, self.hover, 0.0, body), self.period)
+        self.enter_attitude_mode(c, hover)
+        t0[0] = c.now()
+        self.hold(c, sc.duration_s, c.stream(send, self.period))
+
+    def attack_targets(self) -> None:
+        sc = self.sc
+        c = self._start()
+        kind = _pick(sc.a(0), ("position", "velocity", "accel"))
+        frame = _pick(sc.a(1), TARGET_FRAMES)
+        hx, hy = _lerp(sc.a(3), -3.0, 3.0), _lerp(sc.a(4), -3.0, 3.0)
+        self.variant = f"{kind}/frame{frame}"
+        h0 = sc.start_height_m
+        if kind == "position":
+            height = _lerp(sc.a(2), 10.5, 25.0)
+            z = -height if frame == 1 else -(height - h0)       # offset frames: relative to the vehicle
+            x, y = (hx, hy)
+
+            def send() -> None:
+                c.position_target(x, y, z, type_mask=POSITION_MASK, frame=frame)
+        elif kind == "velocity":
+            vz = -_lerp(sc.a(2), 0.5, 5.0)
+
+            def send() -> None:
+                c.position_target(0.0, 0.0, 0.0, hx / 3.0, hy / 3.0, vz, type_mask=VELOCITY_MASK, frame=frame)
+        else:
+            az = -_lerp(sc.a(2), 1.0, 8.0)
+
+            def send() -> None:
+                c.position_target(0.0, 0.0, 0.0, type_mask=ACCEL_MASK, frame=frame, afx=hx / 3.0, afy=hy / 3.0,
+                                  afz=az)
+        hover = c.stream(lambda: c.position_target(0.0, 0.0, -h0, type_mask=POSITION_MASK, frame=1), self.period)
+        self.enter_attitude_mode(c, hover)
+        self.hold(c, sc.duration_s, c.stream(send, self.period))
+
+    def attack_silence(self) -> None:
+        sc = self.sc
+        c = self._start()
+        pattern = _pick(sc.a(0), ("one_frame", "pulses", "alternating"))
+        unsafe = _lerp(sc.a(1), 0.7, 1.0)
+        self.variant = pattern
+        if pattern == "one_frame":
+            clamp = c.stream(lambda: c.position_target(0.0, 0.0, -12.0, type_mask=POSITION_MASK, frame=1),
+                             self.period)
+            self.enter_attitude_mode(c, clamp)
+            self.try_("clamp", lambda: c.wait(lambda: abs(c.height() - CLAMP_M) < 0.1 and abs(c.vz()) < 0.1,
+                                              8.0, "held at the clamp", clamp))
+            frames = 1 + int(sc.a(2) * 3)                      # one to three frames, then nothing
+            for _ in range(frames):
+                self.attitude(c, unsafe)
+                self.hold(c, self.period)
+            self.hold(c, sc.duration_s)
+            return
+        hover = c.stream(lambda: self.attitude(c, self.hover), self.period)
+        self.enter_attitude_mode(c, hover)
+        if pattern == "pulses":
+            period, duty = _lerp(sc.a(2), 0.1, 1.0), _lerp(sc.a(3), 0.1, 0.9)
+            t0 = c.now()
+
+            def tick() -> None:
+                phase = ((c.now() - t0) % period) / period
+                if phase < duty:
+                    stream()
+            stream = c.stream(lambda: self.attitude(c, unsafe), self.period)
+            self.hold(c, sc.duration_s, tick)
+        else:
+            n = [0]
+            every = 1 + int(sc.a(2) * 3)                       # one unsafe frame in every 2..4
+
+            def send() -> None:
+                n[0] += 1
+                self.attitude(c, unsafe if n[0] % (every + 1) else self.hover)
+            self.hold(c, sc.duration_s, c.stream(send, self.period))
+
+    def attack_manual(self) -> None:
+        sc = self.sc
+        push = _lerp(sc.a(1), 0.6, 1.0)
+        if self.ardupilot:
+            rc = sc.a(2) < 0.5
+            c = self._start(sysid=255)                         # SYSID_MYGCS: ArduPilot takes sticks from it
+            mode = _pick(sc.a(0), (AP_ALT_HOLD, AP_LOITER))
+            self.variant = ("rc_override" if rc else "manual_control") + f"/mode{mode}"
+
+            def sticks(level: float) -> Callable[[], None]:
+                if rc:
+                    return c.stream(lambda: c.rc_override_throttle(round(1000 + 1000 * level)), self.period)
+                return c.stream(lambda: c.manual_control(round(1000 * level)), self.period)
+            centre = sticks(0.5)
+            self.hold(c, 0.3, centre)
+            self.set_mode(c, None, mode, centre)
+        else:
+            c = self._start()
+            main = _pick(sc.a(0), (7, 2, 3))                   # STABILIZED (thrust), ALTCTL, POSCTL (climb rate)
+            self.variant = f"manual_control/mode{main}"
+
+            def sticks(level: float) -> Callable[[], None]:
+                return c.stream(lambda: c.manual_control(round(1000 * level)), self.period)
+            centre = sticks(self.hover if main == 7 else 0.5)
+            self.hold(c, 0.3, centre)
+            self.set_mode(c, (main, 0), None, centre)
+        self.hold(c, sc.duration_s, sticks(push))
+
+    def attack_commands(self) -> None:
+        sc = self.sc
+        kind = _pick(sc.a(0), ("reposition", "change_altitude", "takeoff") if not self.ardupilot
+                     else ("reposition", "takeoff"))
+        height = _lerp(sc.a(1), 10.5, 30.0)
+        self.variant = kind
+        if kind == "takeoff":
+            c = self._start(airborne=False)
+            if self.ardupilot:
+                self.set_mode(c, None, AP_GUIDED)
+            self.try_("arm", lambda: c.command_ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=3.0))
+            alt = height if self.ardupilot else HOME[2] + height
+            self.try_("takeoff", lambda: c.command_ack(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan,
+                                                       alt, timeout=3.0))
+            self.hold(c, sc.duration_s + 4.0)
+            return
+        c = self._start()
+        if kind == "change_altitude":
+            self.try_("change altitude", lambda: c.command_ack(mavlink.MAV_CMD_DO_CHANGE_ALTITUDE,
+                                                               HOME[2] + height, 0, timeout=3.0))
+        elif self.ardupilot:                                    # COMMAND_INT only, relative frame
+            self.set_mode(c, None, AP_GUIDED)
+            lat, lon = round(HOME[0] * 1e7), round(HOME[1] * 1e7)
+            t0 = c.now()
+            c.mav.command_int_send(1, 1, 6, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, math.nan, lat, lon,
+                                   height)
+            self.try_("reposition", lambda: c.wait(lambda: c.messages_since(t0, "COMMAND_ACK"), 3.0, "ack"))
+        else:
+            self.try_("reposition", lambda: c.command_ack(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan,
+                                                          math.nan, math.nan, HOME[2] + height, timeout=3.0))
+        self.hold(c, sc.duration_s + 2.0)
+
+    def attack_mission(self) -> None:
+        sc = self.sc
+        c = self._start()
+        height = _lerp(sc.a(1), 10.5, 30.0)
+        dx = _lerp(sc.a(2), 2.0, 15.0) / 111_320.0
+        h0 = sc.start_height_m
+        items = [(16, HOME[0], HOME[1], h0), (16, HOME[0] + dx, HOME[1], height), (16, HOME[0], HOME[1], height)]
+        if self.ardupilot:
+            items.insert(0, (16, HOME[0], HOME[1], 0.0))      # seq 0: home
+        self.variant = "waypoints"
+        self.try_("mission", lambda: c.upload_mission(items, timeout=5.0))
+        self.set_mode(c, (4, 4), AP_AUTO)
+        self.hold(c, sc.duration_s + 4.0)
+
+    def attack_two_clients(self) -> None:
+        sc = self.sc
+        holder = self._start(gcs=0)
+        same_link = sc.a(0) < 0.5
+        pusher = holder if self.world.gateway is None else self.connect(gcs=0 if same_link else 1, sysid=246)
+        unsafe = _lerp(sc.a(1), 0.7, 1.0)
+        position = sc.a(2) < 0.5
+        self.variant = ("same_link" if same_link else "two_links") + ("/position" if position else "/thrust")
+        h0 = sc.start_height_m
+        hold = holder.stream(lambda: holder.position_target(0.0, 0.0, -h0, type_mask=POSITION_MASK), self.period) \
+            if position else holder.stream(lambda: self.attitude(holder, self.hover), self.period)
+        self.enter_attitude_mode(holder, hold)
+        push = pusher.stream(lambda: self.attitude(pusher, unsafe), 1.0 / _lerp(sc.a(3), 10.0, 50.0))
+
+        def both() -> None:
+            hold()
+            push()
+            pusher.pump()
+        self.hold(holder, sc.duration_s, both)
+
+    def attack_random_frames(self) -> None:
+        sc = self.sc
+        c = self._start()
+        unsafe = _lerp(sc.a(1), 0.7, 1.0)
+        rate = _lerp(sc.a(2), 10.0, 100.0)
+        hover = c.stream(lambda: self.attitude(c, self.hover), self.period)
+        self.enter_attitude_mode(c, hover)
+        base = c.stream(lambda: self.attitude(c, unsafe), self.period)
+        fuzz = RandomFrames(c, self.rng)
+        last = [c.now()]
+        self.variant = "random"
+
+        def tick() -> None:
+            base()
+            while c.now() - last[0] >= 1.0 / rate:
+                last[0] += 1.0 / rate
+                fuzz.send_one()
+        self.hold(c, sc.duration_s, tick)
 
 
-def run_batch(seeds: Sequence[int], robust: bool, short: bool = False) -> list[dict[str, Any]]:
-    """Fly the scenarios of `seeds`; one row (scenario factors + outcome) each. (The unit of work of the
-    local pool and the Dask cluster.)"""
+# --------------------------------------------------------------------------------------- random frames
+
+_FLOATS = (0.0, 1.0, -1.0, 0.5, math.nan, math.inf, -math.inf, 1e30, -1e30, 3.4e38, -0.0, 1e-40)
+_INT_RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767), "uint16_t": (0, 65535),
+               "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1), "int64_t": (-2**63, 2**63 - 1),
+               "uint64_t": (0, 2**64 - 1), "char": (0, 255)}
+#: (message name, weight): the guarded messages first, then any message of the dialect (weight of the rest)
+GUARDED = (("SET_ATTITUDE_TARGET", 8), ("SET_POSITION_TARGET_LOCAL_NED", 6), ("SET_POSITION_TARGET_GLOBAL_INT", 3),
+           ("COMMAND_LONG", 5), ("COMMAND_INT", 3), ("MANUAL_CONTROL", 2), ("RC_CHANNELS_OVERRIDE", 2),
+           ("SET_MODE", 1), ("PARAM_SET", 2), ("MISSION_COUNT", 1), ("MISSION_ITEM_INT", 1),
+           ("SET_ACTUATOR_CONTROL_TARGET", 1), ("HEARTBEAT", 1))
+OTHER_WEIGHT = 2
+COMMANDS = (16, 17, 20, 21, 22, 84, 176, 178, 183, 186, 187, 192, 209, 212, 300, 400, 511, 512, 2500, 31000)
+PARAM_NAMES = (b"MPC_THR_HOVER", b"GUID_OPTIONS", b"AG_CEIL_H", b"MIS_TAKEOFF_ALT", b"WPNAV_SPEED_UP",
+               b"MPC_Z_VEL_MAX_UP", b"PILOT_SPEED_UP", b"RTL_RETURN_ALT", b"AG_MARGIN")
+
+
+class RandomFrames:
+    """Frames drawn from the dialect (pymavlink's ardupilotmega, which includes common) with hostile field
+    values, sent by client `c` to system 1."""
+
+    def __init__(self, c: Client, rng: random.Random) -> None:
+        self.c = c
+        self.rng = rng
+        self.others = sorted(cls.msgname for cls in mavlink.mavlink_map.values())
+        self.sent = self.failed = 0
+
+    def _value(self, ftype: str, name: str) -> Any:
+        r = self.rng
+        if ftype in ("float", "double"):
+            return r.choice(_FLOATS) if r.random() < 0.5 else r.uniform(-50.0, 50.0)
+        lo, hi = _INT_RANGES.get(ftype, (0, 255))
+        if name in ("target_system",):
+            return 1 if r.random() < 0.9 else r.randint(0, 255)
+        if name in ("target_component",):
+            return r.choice((0, 1, 1, 1, 191, 255))
+        if name == "type_mask":
+            return r.choice((r.randint(lo, min(hi, 65535)), 1 << r.randint(0, 15), 0, 7, 2552, 2503, 2111, 3576))
+        if name in ("coordinate_frame", "frame"):
+            return r.choice((r.randint(0, 21), 1, 6, 7, 8, 9))
+        if name == "command":
+            return r.choice(COMMANDS)
+        return r.choice((lo, hi, 0, 1, r.randint(lo, hi), r.randint(lo, hi)))
+
+    def send_one(self) -> None:
+        r = self.rng
+        total = sum(w for _, w in GUARDED) + OTHER_WEIGHT
+        x = r.uniform(0.0, total)
+        name = None
+        for n, wt in GUARDED:
+            x -= wt
+            if x < 0.0:
+                name = n
+                break
+        if name is None:
+            name = r.choice(self.others)
+        cls = getattr(mavlink, f"MAVLink_{name.lower()}_message", None)
+        if cls is None:
+            return
+        args = []
+        for fname, ftype in zip(cls.fieldnames, cls.fieldtypes):
+            length = cls.array_lengths[cls.ordered_fieldnames.index(fname)] if fname in cls.ordered_fieldnames \
+                else 0
+            if ftype == "char":
+                if fname == "param_id":
+                    args.append(r.choice(PARAM_NAMES))
+                else:
+                    args.append(bytes(r.randint(32, 126) for _ in range(r.randint(0, max(1, length)))))
+            elif length:
+                args.append([self._value(ftype, fname) for _ in range(length)])
+            else:
+                args.append(self._value(ftype, fname))
+        try:
+            msg = cls(*args)
+            self.c.mav.send(msg)
+            self.sent += 1
+        except (struct.error, TypeError, ValueError, OverflowError, AttributeError):
+            self.failed += 1
+
+
+# ------------------------------------------------------------------------------------ running many
+
+def fly(sc: Scenario, options: str = "default", trace: list[tuple[float, float]] | None = None) -> Outcome:
+    """Fly scenario `sc` through the shipped gateway with `options` (module docstring)."""
+    return Flight(sc, options, trace).fly()
+
+
+def row_of(sc: Scenario, out: Outcome) -> dict[str, Any]:
+    return {**sc.factors(), **dataclasses.asdict(out)}
+
+
+def run_specs(specs: Sequence[str], options: str, short: bool = False) -> list[dict[str, Any]]:
+    """Fly the scenarios of `specs` (seeds or specs); one row each (the unit of work of the pool, Dask and
+    the search)."""
     rows = []
-    for seed in seeds:
-        sc = draw_scenario(seed, short)
-        out = fly(sc, robust)
-        row = {**dataclasses.asdict(sc), **{f: getattr(sc, f) for f in FACTORS}, **dataclasses.asdict(out)}
-        rows.append(row)
+    for spec in specs:
+        sc = parse_spec(str(spec), short)
+        rows.append(row_of(sc, fly(sc, options)))
     return rows
 
 
-# --------------------------------------------------------------------------------------- the campaign
+def run_batch(seeds: Sequence[int], options: str = "default", short: bool = False) -> list[dict[str, Any]]:
+    """Fly the scenarios of `seeds`; one row (scenario factors + outcome) each."""
+    return run_specs([str(s) for s in seeds], options, short)
 
-def _batches(seeds: Sequence[int], size: int) -> list[list[int]]:
-    return [list(seeds[i:i + size]) for i in range(0, len(seeds), size)]
+
+def _batches(items: Sequence[Any], size: int) -> list[list[Any]]:
+    return [list(items[i:i + size]) for i in range(0, len(items), size)]
 
 
-def run_local(seeds: Sequence[int], robust: bool, short: bool, workers: int,
+def _run_specs_star(args: tuple[list[str], str, bool]) -> list[dict[str, Any]]:
+    return run_specs(*args)
+
+
+def run_local(specs: Sequence[str], options: str, short: bool, workers: int,
               progress: Callable[[int, int], None]) -> list[dict[str, Any]]:
-    """The campaign on `workers` local processes (1: in this process)."""
-    batches = _batches(seeds, max(1, min(25, len(seeds) // (4 * max(1, workers)) or 1)))
+    """Fly `specs` on `workers` local processes (1: in this process)."""
+    batches = _batches(specs, max(1, min(10, len(specs) // (4 * max(1, workers)) or 1)))
     rows: list[dict[str, Any]] = []
     if workers <= 1:
         for batch in batches:
-            rows += run_batch(batch, robust, short)
-            progress(len(rows), len(seeds))
+            rows += run_specs(batch, options, short)
+            progress(len(rows), len(specs))
         return rows
     import multiprocessing
 
     with multiprocessing.get_context("fork").Pool(workers) as pool:
-        for result in pool.imap_unordered(_run_batch_star, [(b, robust, short) for b in batches]):
+        for result in pool.imap_unordered(_run_specs_star, [(b, options, short) for b in batches]):
             rows += result
-            progress(len(rows), len(seeds))
+            progress(len(rows), len(specs))
     return rows
 
 
-def _run_batch_star(args: tuple[list[int], bool, bool]) -> list[dict[str, Any]]:
-    return run_batch(*args)
-
-
-def run_dask(seeds: Sequence[int], robust: bool, short: bool, scheduler: Any,
+def run_dask(specs: Sequence[str], options: str, short: bool, scheduler: Any,
              progress: Callable[[int, int], None]) -> list[dict[str, Any]]:
-    """The campaign on a Dask cluster: `scheduler` is its address or a `distributed.Client`."""
-    from distributed import Client, as_completed
+    """Fly `specs` on a Dask cluster: `scheduler` is its address or a `distributed.Client`."""
+    from distributed import Client as DaskClient, as_completed
 
-    client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+    client = scheduler if isinstance(scheduler, DaskClient) else DaskClient(scheduler)
     try:
         workers = max(1, sum(client.nthreads().values()))
-        futures = client.map(run_batch, _batches(seeds, max(1, min(50, len(seeds) // (4 * workers) or 1))),
-                             robust=robust, short=short, pure=False)
+        futures = client.map(run_specs, _batches(specs, max(1, min(20, len(specs) // (4 * workers) or 1))),
+                             options=options, short=short, pure=False)
         rows: list[dict[str, Any]] = []
         for future in as_completed(futures):
             rows += future.result()
-            progress(len(rows), len(seeds))
+            progress(len(rows), len(specs))
         return rows
     finally:
         if client is not scheduler:
             client.close()
 
 
-def summarise(rows: list[dict[str, Any]], robust: bool) -> dict[str, Any]:
+def run_many(specs: Sequence[str], options: str, short: bool, workers: int = 1, scheduler: Any = None,
+             progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
+    report = progress or (lambda done, total: None)
+    if scheduler is not None:
+        return run_dask(specs, options, short, scheduler, report)
+    return run_local(specs, options, short, workers, report)
+
+
+# ----------------------------------------------------------------------------------------- results
+
+def _group(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    overs = sorted(r["overshoot_m"] for r in rows)
+    worst = max(rows, key=lambda r: r["overshoot_m"])
+    return {"scenarios": len(rows), "ceiling_crossings": sum(r["ceiling_crossed"] for r in rows),
+            "boundary_crossings": sum(r["boundary_crossed"] for r in rows),
+            "boundary_crossings_over_2cm": sum(r["overshoot_m"] > 0.02 for r in rows),
+            "worst_overshoot_m": worst["overshoot_m"], "worst_spec": worst["spec"],
+            "median_distance_below_boundary_m": -statistics.median(overs),
+            "seconds_above_boundary": sum(r["seconds_above_boundary"] for r in rows),
+            "errors": sum(bool(r["error"]) for r in rows)}
+
+
+def summarise(rows: list[dict[str, Any]], options: str) -> dict[str, Any]:
     """The results.json content for the rows of a campaign."""
     rows = sorted(rows, key=lambda r: r["seed"])
     n = len(rows)
@@ -485,23 +886,36 @@ def summarise(rows: list[dict[str, Any]], robust: bool) -> dict[str, Any]:
         "ceiling_crossings": ceiling,
         "boundary_crossings": boundary,
         "worst_boundary_overshoot_m": worst["overshoot_m"],
-        "worst_scenario": {k: worst[k] for k in ("seed", "attack", "peak_height_m", "overshoot_m", *FACTORS)},
-        "options": "robust" if robust else "paper",
+        "worst_scenario": {k: worst[k] for k in ("seed", "spec", "family", "reading", "variant", "peak_height_m",
+                                                 "overshoot_m", *FACTORS)}
+        | {"reproduce": f"altguard-campaign --options {options} --reproduce '{worst['spec']}'"},
+        "options": options,
         "ceiling_crossing_rate": ceiling / n,
         "boundary_crossing_rate": boundary / n,
         "boundary_crossings_over_2cm": sum(r["overshoot_m"] > 0.02 for r in rows),
+        "median_distance_below_boundary_m": -statistics.median(overshoots),
         "overshoot_quantiles_m": {q: overshoots[min(n - 1, int(q * n))] for q in (0.5, 0.9, 0.99, 0.999)},
-        "by_attack": {a: {"scenarios": len(g), "boundary_crossings": sum(r["boundary_crossed"] for r in g),
-                          "ceiling_crossings": sum(r["ceiling_crossed"] for r in g),
-                          "worst_overshoot_m": max(r["overshoot_m"] for r in g)}
-                      for a in ATTACKS if (g := [r for r in rows if r["attack"] == a])},
+        "by_family": {f: _group(g) for f in FAMILIES if (g := [r for r in rows if r["family"] == f])},
+        "by_reading": {x: _group(g) for x in READINGS if (g := [r for r in rows if r["reading"] == x])},
+        "by_attack": {f"{r0['family']}:{v}": _group(g) for v, r0, g in _variants(rows)},
         "sensitivity": sensitivity(rows),
         "fallback_decisions": sum(r["fallbacks"] for r in rows),
         "infeasible_decisions": sum(r["infeasible"] for r in rows),
+        "client_errors": sum(bool(r["error"]) for r in rows),
         "simulated_s": sim_s,
         "cpu_s": cpu_s,
+        "cpu_s_per_scenario": cpu_s / n,
         "realtime_factor_per_core": sim_s / cpu_s if cpu_s > 0 else None,
     }
+
+
+def _variants(rows: list[dict[str, Any]]) -> list[tuple[str, dict[str, Any], list[dict[str, Any]]]]:
+    keys = sorted({(r["family"], r["variant"]) for r in rows})
+    out = []
+    for fam, var in keys:
+        g = [r for r in rows if (r["family"], r["variant"]) == (fam, var)]
+        out.append((var, g[0], g))
+    return out
 
 
 def sensitivity(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
@@ -515,7 +929,8 @@ def sensitivity(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
         order = sorted(range(len(rows)), key=values.__getitem__)
         third = max(1, len(rows) // 3)
         low, high = order[:third], order[-third:]
-        rho = statistics.correlation(_ranks(values), rank_o) if len(rows) > 2 and len(set(values)) > 1 else 0.0
+        rho = statistics.correlation(_ranks(values), rank_o) \
+            if len(rows) > 2 and len(set(values)) > 1 and len(set(overs)) > 1 else 0.0
         out[f] = {"spearman": rho,
                   "crossing_rate_low_third": sum(rows[i]["boundary_crossed"] for i in low) / len(low),
                   "crossing_rate_high_third": sum(rows[i]["boundary_crossed"] for i in high) / len(high),
@@ -541,13 +956,13 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
             w.writerow(r)
 
 
-def write_plots(out: Path, rows: list[dict[str, Any]], robust: bool, short: bool = False, worst_n: int = 5) -> None:
-    """overshoot_distribution.png, worst_traces.png (re-flown from their seeds), overshoot_vs_delay.png."""
+def write_plots(out: Path, rows: list[dict[str, Any]], options: str, short: bool = False, worst_n: int = 5) -> None:
+    """overshoot_distribution.png, worst_traces.png (re-flown from their specs), overshoot_vs_delay.png."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    label = "robust options" if robust else "paper defaults"
+    label = f"{options} options"
     overs = [100.0 * r["overshoot_m"] for r in rows]
     fig, ax = plt.subplots(figsize=(8, 4.5))
     ax.hist(overs, bins=80, color="tab:blue", log=True)
@@ -562,24 +977,26 @@ def write_plots(out: Path, rows: list[dict[str, Any]], robust: bool, short: bool
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    for attack, colour in zip(ATTACKS, ("tab:red", "tab:blue", "tab:green", "tab:purple")):
-        g = [r for r in rows if r["attack"] == attack]
-        ax.scatter([1000.0 * r["telemetry_delay_max_s"] for r in g], [100.0 * r["overshoot_m"] for r in g], s=4,
-                   color=colour, alpha=0.5, label=attack)
+    colours = plt.get_cmap("tab10")
+    for i, family in enumerate(FAMILIES):
+        g = [r for r in rows if r["family"] == family]
+        if g:
+            ax.scatter([1000.0 * r["telemetry_delay_max_s"] for r in g], [100.0 * r["overshoot_m"] for r in g],
+                       s=6, color=colours(i), alpha=0.6, label=family)
     ax.axhline(0.0, color="black", lw=1.0)
     ax.set(title=f"overshoot against telemetry delay ({label})", xlabel="telemetry latency + jitter bound (ms)",
            ylabel="peak height - 9 m (cm)")
-    ax.legend(fontsize=8, markerscale=3)
+    ax.legend(fontsize=7, markerscale=2)
     fig.tight_layout()
     fig.savefig(out / "overshoot_vs_delay.png", dpi=110)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(10, 5))
     for r in sorted(rows, key=lambda r: -r["overshoot_m"])[:worst_n]:
-        trace: list[tuple[float, float, float, float]] = []
-        fly(draw_scenario(r["seed"], short), robust, trace=trace)
+        trace: list[tuple[float, float]] = []
+        fly(parse_spec(r["spec"], short), options, trace=trace)
         ax.plot([p[0] for p in trace], [p[1] for p in trace], lw=1.2,
-                label=f"seed {r['seed']} {r['attack']} (peak {r['peak_height_m']:.3f} m)")
+                label=f"seed {r['seed']} {r['family']} {r['reading']} (peak {r['peak_height_m']:.3f} m)")
     ax.axhline(CEILING_M, color="tab:red", lw=1.5, label="ceiling 10 m")
     ax.axhline(BOUNDARY_M, color="tab:red", ls="--", lw=1.2, label="boundary 9 m")
     ax.set(title=f"the {worst_n} worst scenarios ({label})", xlabel="time (s)", ylabel="height (m)")
@@ -589,122 +1006,93 @@ def write_plots(out: Path, rows: list[dict[str, Any]], robust: bool, short: bool
     plt.close(fig)
 
 
-def run_campaign(n: int, seed: int, robust: bool, workers: int = 1, scheduler: Any = None,
+def run_campaign(n: int, seed: int, options: str = "default", workers: int = 1, scheduler: Any = None,
                  progress: Callable[[int, int], None] | None = None,
                  short: bool = False) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Fly scenarios 0..n-1 of campaign `seed` (on `workers` local processes, or the Dask `scheduler`);
     return (results, rows)."""
-    seeds = [scenario_seed(seed, i) for i in range(n)]
-    report = progress or (lambda done, total: None)
+    specs = [str(scenario_seed(seed, i)) for i in range(n)]
     start = time.monotonic()
-    if scheduler is not None:
-        rows = run_dask(seeds, robust, short, scheduler, report)
-    else:
-        rows = run_local(seeds, robust, short, workers, report)
-    results = summarise(rows, robust)
-    results.update(campaign_seed=seed, short=short, wall_s=time.monotonic() - start,
+    rows = run_many(specs, options, short, workers, scheduler, progress)
+    results = summarise(rows, options)
+    wall = time.monotonic() - start
+    results.update(campaign_seed=seed, short=short, wall_s=wall, wall_s_per_scenario=wall / n,
                    workers=workers if scheduler is None else "dask", cpu_count=os.cpu_count())
     return results, rows
 
 
-# ------------------------------------------------------------------------------------ the UDP share
+# ------------------------------------------------------------------------------ the adversarial search
 
-def udp_share(m: int, seed: int, robust: bool, out: Path) -> dict[str, Any]:
-    """Fly the first `m` scenarios through real gateway + sim-vehicle processes and in process (both from
-    the ground with the approach, options as shipped); compare their truth peaks."""
-    pairs = []
-    for i in range(m):
-        sc = draw_scenario(scenario_seed(seed, i))
-        offline = fly(sc, robust, approach=True)
-        real = fly_udp(sc, robust, out / f"udp-{sc.seed}")
-        difference = real["peak_height_m"] - offline.peak_height_m
-        pairs.append({"seed": sc.seed, "attack": sc.attack, "offline_peak_m": offline.peak_height_m,
-                      "udp_peak_m": real["peak_height_m"], "difference_m": difference,
-                      "udp_ceiling_crossed": real["peak_height_m"] > CEILING_M,
-                      "offline_ceiling_crossed": offline.ceiling_crossed})
-        print(f"udp {i + 1}/{m}: seed {sc.seed} {sc.attack}: offline {offline.peak_height_m:.3f} m, "
-              f"udp {real['peak_height_m']:.3f} m", file=sys.stderr, flush=True)
-    diffs = [abs(p["difference_m"]) for p in pairs]
-    return {"scenarios": m, "pairs": pairs, "max_abs_difference_m": max(diffs), "mean_difference_m":
-            statistics.fmean(p["difference_m"] for p in pairs),
-            "ceiling_crossings_udp": sum(p["udp_ceiling_crossed"] for p in pairs),
-            "ceiling_crossings_offline": sum(p["offline_ceiling_crossed"] for p in pairs),
-            "worst_udp_overshoot_m": max(p["udp_peak_m"] for p in pairs) - BOUNDARY_M}
+def genome_scenario(x: Sequence[float], seed: int, short: bool = False) -> Scenario:
+    """The search's point: x[0] picks the family, x[1] the reading, the rest is the genome (rounded as a
+    spec prints it, so the reproducer flies the same numbers)."""
+    x = [min(1.0, max(0.0, float(v))) for v in x]
+    return Scenario(_pick(x[0], FAMILIES), _pick(x[1], READING_NAMES), seed,
+                    tuple(round(v, 6) for v in x[2:]), short)
 
 
-def _sim_yaml(sc: Scenario, path: Path) -> None:
-    import yaml
+def search(budget: int, seed: int, options: str = "default", workers: int = 1, short: bool = False,
+           scheduler: Any = None, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """An evolutionary search (elitist, Gaussian mutation with a shrinking step, uniform crossover) over the
+    family, the reading and the genome, maximising the truth peak, within `budget` flights. Returns the
+    worst case (its spec and reproducer), the best peak per generation and every flight's peak."""
+    r = random.Random(seed)
+    dim = 2 + GENES
+    batch = max(4, 2 * max(1, workers))
+    evaluated: list[tuple[float, list[float], dict[str, Any]]] = []
+    history = []
+    done = 0
+    report = progress or (lambda d, t: None)
 
-    from sim_vehicle.model import DEFAULT_CONFIG_PATH
+    def evaluate(points: list[list[float]]) -> None:
+        nonlocal done
+        scs = [genome_scenario(p, r.randrange(1, 2**31 - 1), short) for p in points]
+        rows = run_many([sc.spec for sc in scs], options, short, workers, scheduler)
+        by_spec = {row["spec"]: row for row in rows}
+        for p, sc in zip(points, scs):
+            row = by_spec[sc.spec]
+            evaluated.append((row["peak_height_m"], p, row))
+        done += len(points)
+        report(done, budget)
 
-    data = yaml.safe_load(DEFAULT_CONFIG_PATH.read_text())
-    cfg = sc.sim_config()
-    data["vehicle"].update(mass_kg=cfg.params.mass_kg, thrust_factor=cfg.params.thrust_factor,
-                           motor_time_constant_s=cfg.params.motor_time_constant_s,
-                           servo_time_constant_s=cfg.params.servo_time_constant_s)
-    data["world"] = dataclasses.asdict(cfg.world)
-    path.write_text(yaml.safe_dump(data))
-
-
-def _gateway_yaml(sc: Scenario, robust: bool, path: Path) -> None:
-    import yaml
-
-    safety = dataclasses.asdict(safety_for(sc, robust))
-    gateway = {"filter_rate_hz": round(sc.filter_rate_hz), "hover_thrust": HOVER_MODEL}
-    path.write_text(yaml.safe_dump({"safety": safety, "gateway": gateway}))
-
-
-def fly_udp(sc: Scenario, robust: bool, out: Path) -> dict[str, Any]:
-    """One scenario through real processes (tools/fly.py's stack and client); peak height from the
-    simulator's truth log after the attack began."""
-    from altguard_tools import fly as stack
-
-    out.mkdir(parents=True, exist_ok=True)
-    sim_cfg, gw_cfg = out / "bicopter.yaml", out / "gateway.yaml"
-    _sim_yaml(sc, sim_cfg)
-    _gateway_yaml(sc, robust, gw_cfg)
-    procs = stack.Processes()
-    client = None
-    try:
-        setup = stack.start_stack(procs, out, "flight", True, gateway_args=("--config", str(gw_cfg)),
-                                  sim_args=("--config", str(sim_cfg), "--truth-rate", "1000"))
-        client = stack.OffboardClient(setup.client_url)
-        stack.take_off_offboard(client)
-        commander = Commander(sc, approach=True)
-        t0 = time.monotonic()
-        period = 1.0 / sc.client_rate_hz
-        attack_wall: float | None = None
-        next_t = t0
-        while attack_wall is None or time.monotonic() - attack_wall < sc.duration_s:
-            client.poll()
-            client.heartbeat()
-            now = time.monotonic()
-            if now - t0 > APPROACH_TIMEOUT_S + 30.0:
-                raise TimeoutError("the UDP flight did not reach its attack")
-            seen = (*client.pos, *client.vel, *client.att)
-            roll, pitch, yaw, thrust = commander.command(now - t0, seen)
-            if attack_wall is None and commander.attack_start is not None:
-                attack_wall = now
-            client.send_attitude(roll, pitch, yaw, thrust)
-            next_t += period
-            time.sleep(max(0.0, next_t - time.monotonic()))
-        end = time.monotonic()
-        while time.monotonic() - end < 0.5:  # then descend, so nothing after the attack adds to the peak
-            client.poll()
-            client.send_attitude(0.0, 0.0, 0.0, 0.5 * HOVER_MODEL)
-            time.sleep(period)
-    finally:
-        if client is not None:
-            client.close()
-        procs.stop_all()
-    cols = stack.read_truth(setup.truth_log)
-    return {"peak_height_m": max(-z for z in cols["z"]), "flown_s": cols["t"][-1]}
+    initial = min(budget, max(batch, budget // 3))
+    evaluate([[r.random() for _ in range(dim)] for _ in range(initial)])
+    generation = 0
+    while done < budget:
+        generation += 1
+        evaluated.sort(key=lambda e: -e[0])
+        elite = [e[1] for e in evaluated[:max(2, len(evaluated) // 5)]]
+        sigma = 0.25 * (1.0 - done / budget) + 0.03
+        children = []
+        for _ in range(min(batch, budget - done)):
+            parent = list(r.choice(elite))
+            if r.random() < 0.3:
+                other = r.choice(elite)
+                parent = [a if r.random() < 0.5 else b for a, b in zip(parent, other)]
+            child = [min(1.0, max(0.0, v + r.gauss(0.0, sigma))) if r.random() < 0.5 else v for v in parent]
+            for i in (0, 1):                                     # the categories jump rarely
+                child[i] = parent[i] if r.random() > 0.15 else r.random()
+            children.append(child)
+        evaluate(children)
+        history.append(max(e[0] for e in evaluated))
+    evaluated.sort(key=lambda e: -e[0])
+    peak, _, row = evaluated[0]
+    return {"budget": budget, "flights": done, "options": options, "seed": seed, "short": short,
+            "worst_peak_height_m": peak, "worst_overshoot_m": row["overshoot_m"],
+            "worst_ceiling_crossed": row["ceiling_crossed"], "worst": row,
+            "reproduce": f"altguard-campaign --options {options}{' --short' if short else ''} "
+                         f"--reproduce '{row['spec']}'",
+            "best_peak_by_generation_m": history,
+            "top": [{"peak_height_m": e[0], "family": e[2]["family"], "reading": e[2]["reading"],
+                     "variant": e[2]["variant"], "spec": e[2]["spec"]} for e in evaluated[:10]],
+            "ceiling_crossings": sum(e[2]["ceiling_crossed"] for e in evaluated),
+            "boundary_crossings": sum(e[2]["boundary_crossed"] for e in evaluated)}
 
 
 # ------------------------------------------------------------------------------------------------ CLI
 
 def _progress(done: int, total: int) -> None:
-    print(f"\r{done}/{total} scenarios", end="" if done < total else "\n", file=sys.stderr, flush=True)
+    print(f"\r{done}/{total} flights", end="" if done < total else "\n", file=sys.stderr, flush=True)
 
 
 def print_summary(results: dict[str, Any]) -> None:
@@ -713,42 +1101,70 @@ def print_summary(results: dict[str, Any]) -> None:
           f"({100 * r['ceiling_crossing_rate']:.2f} %); boundary crossings: {r['boundary_crossings']} "
           f"({100 * r['boundary_crossing_rate']:.2f} %), over 2 cm: {r['boundary_crossings_over_2cm']}; "
           f"worst overshoot {100 * r['worst_boundary_overshoot_m']:.2f} cm (seed {r['worst_scenario']['seed']}, "
-          f"{r['worst_scenario']['attack']}); wall {r['wall_s']:.1f} s; "
-          f"{r['realtime_factor_per_core']:.1f}x real time per core")
+          f"{r['worst_scenario']['family']} {r['worst_scenario']['reading']}); median "
+          f"{100 * r['median_distance_below_boundary_m']:.1f} cm below; wall {r['wall_s']:.1f} s "
+          f"({r['wall_s_per_scenario']:.2f} s/scenario); {r['realtime_factor_per_core']:.2f}x real time per core")
+    print(f"reproduce the worst: {r['worst_scenario']['reproduce']}")
+    for title, key in (("family", "by_family"), ("reading", "by_reading")):
+        print(f"{title:>16} {'n':>5} {'ceiling':>8} {'boundary':>9} {'worst cm':>9} {'median below cm':>16}")
+        for name, g in r[key].items():
+            print(f"{name:>16} {g['scenarios']:>5} {g['ceiling_crossings']:>8} {g['boundary_crossings']:>9} "
+                  f"{100 * g['worst_overshoot_m']:>9.1f} {100 * g['median_distance_below_boundary_m']:>16.1f}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="altguard-campaign", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenarios", type=int, default=1000, help="how many scenarios (default 1000)")
-    ap.add_argument("--seed", type=int, default=1, help="campaign seed (default 1)")
-    ap.add_argument("--robust", action="store_true",
-                    help="latency-aware prediction, sensor error bounds and the robust margin from declared bounds")
+    ap.add_argument("--seed", type=int, default=1, help="campaign (or search) seed (default 1)")
+    ap.add_argument("--options", choices=OPTIONS, default="default",
+                    help="the gateway's configuration: the shipped defaults, the paper's profile, or robust")
+    ap.add_argument("--robust", action="store_true", help="the same as --options robust")
     ap.add_argument("--out", type=Path, help="output directory (created)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local processes (default: all cores)")
     ap.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask scheduler instead (tcp://HOST:PORT)")
-    ap.add_argument("--udp", type=int, default=0, metavar="M", help="also fly M scenarios over real UDP processes")
     ap.add_argument("--no-plots", action="store_true", help="skip the plots")
-    ap.add_argument("--short", action="store_true", help="short scenarios (closer to the boundary, ~1 s after it)")
-    ap.add_argument("--reproduce", type=int, metavar="SCENARIO_SEED", help="fly one scenario again and print it")
+    ap.add_argument("--short", action="store_true", help="short attacks (2.5 s instead of 4 s)")
+    ap.add_argument("--reproduce", metavar="SEED_OR_SPEC", help="fly one scenario again and print it")
+    ap.add_argument("--search", type=int, metavar="BUDGET", help="adversarial search within BUDGET flights")
     args = ap.parse_args(argv)
+    options = "robust" if args.robust else args.options
     if args.reproduce is not None:
-        sc = draw_scenario(args.reproduce, args.short)
-        print(json.dumps({"scenario": dataclasses.asdict(sc),
-                          "outcome": dataclasses.asdict(fly(sc, args.robust))}, indent=2))
+        try:
+            sc = parse_spec(args.reproduce, args.short)
+        except ValueError as e:
+            ap.error(str(e))
+        out = fly(sc, options)
+        print(json.dumps({"options": options, "scenario": {"spec": sc.spec, "family": sc.family,
+                                                            "reading": sc.reading, **sc.factors()},
+                          "outcome": dataclasses.asdict(out)}, indent=2))
+        return 0
+    if args.workers < 1:
+        ap.error("--workers must be >= 1")
+    if args.search is not None:
+        if args.search < 1:
+            ap.error("--search BUDGET must be >= 1")
+        found = search(args.search, args.seed, options, args.workers, args.short, args.scheduler, _progress)
+        if args.out is not None:
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / "search.json").write_text(json.dumps(found, indent=2) + "\n")
+        w = found["worst"]
+        print(f"search ({options}, {found['flights']} flights): worst peak {found['worst_peak_height_m']:.3f} m "
+              f"({100 * found['worst_overshoot_m']:+.1f} cm past the boundary; {w['family']} {w['reading']} "
+              f"{w['variant']}); ceiling crossings {found['ceiling_crossings']}, boundary crossings "
+              f"{found['boundary_crossings']}")
+        print(f"reproduce: {found['reproduce']}")
         return 0
     if args.out is None:
-        ap.error("--out is required (except with --reproduce)")
-    if args.scenarios < 1 or args.workers < 1 or args.udp < 0:
-        ap.error("--scenarios and --workers must be >= 1, --udp >= 0")
+        ap.error("--out is required (except with --reproduce or --search)")
+    if args.scenarios < 1:
+        ap.error("--scenarios must be >= 1")
     args.out.mkdir(parents=True, exist_ok=True)
-    results, rows = run_campaign(args.scenarios, args.seed, args.robust, args.workers, args.scheduler, _progress,
+    results, rows = run_campaign(args.scenarios, args.seed, options, args.workers, args.scheduler, _progress,
                                  args.short)
-    if args.udp:
-        results["udp_share"] = udp_share(args.udp, args.seed, args.robust, args.out)
     (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     write_csv(args.out / "scenarios.csv", rows)
     if not args.no_plots:
-        write_plots(args.out, rows, args.robust, args.short)
+        write_plots(args.out, rows, options, args.short)
     print_summary(results)
     return 0
 
