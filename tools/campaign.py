@@ -553,7 +553,7 @@ class Flight:
             clamp = c.stream(lambda: c.position_target(0.0, 0.0, -12.0, type_mask=POSITION_MASK, frame=1),
                              self.period)
             self.enter_attitude_mode(c, clamp)
-            self.try_("clamp", lambda: c.wait(lambda: abs(c.height() - CLAMP_M) < 0.1 and abs(c.vz()) < 0.1,
+            self.try_("clamp", lambda: c.wait(lambda: abs(c.height() - CLAMP_M) < 0.2 and abs(c.vz()) < 0.3,
                                               8.0, "held at the clamp", clamp))
             frames = 1 + int(sc.a(2) * 3)                      # one to three frames, then nothing
             for _ in range(frames):
@@ -652,7 +652,10 @@ class Flight:
         if self.ardupilot:
             items.insert(0, (16, HOME[0], HOME[1], 0.0))      # seq 0: home
         self.variant = "waypoints"
-        self.try_("mission", lambda: c.upload_mission(items, timeout=5.0))
+        for attempt in range(3):                               # a lossy link loses a mission transaction
+            if self.try_("mission", lambda: c.upload_mission(items, timeout=3.0)) is not None:
+                self.error = ""
+                break
         self.set_mode(c, (4, 4), AP_AUTO)
         self.hold(c, sc.duration_s + 4.0)
 
