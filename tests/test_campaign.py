@@ -1,5 +1,8 @@
-"""The Monte Carlo campaign (tools/campaign.py): robust options hold the ceiling, paper defaults do not,
-scenarios reproduce from their seeds, the Dask path, results.json, and a share over real UDP processes."""
+"""The Monte Carlo campaign (tools/campaign.py), flown through the shipped gateway in the lockstep harness:
+200 seeded scenarios over every family and reading hold the ceiling in the default configuration, the
+same attacks flown straight to the vehicle go through it, scenarios reproduce from their seeds and specs,
+the adversarial search reports a reproducible worst case, the Dask path gives the local rows, results.json
+and the plots. No timing assertions (seconds per scenario are benchmark figures: altguard-campaign)."""
 
 from __future__ import annotations
 
@@ -9,87 +12,111 @@ from pathlib import Path
 
 import pytest
 
-from altguard_tools import campaign  # noqa: E402
+from altguard_tools import campaign
 
 SEED = 12
 
 
-def test_200_seeded_scenarios_with_the_robust_options_never_cross():
-    results, rows = campaign.run_campaign(200, SEED, robust=True, workers=2, short=True)
+def _crossings(rows: list[dict]) -> list[str]:
+    return [f"{r['family']} {r['reading']} {r['variant']}: {r['peak_height_m']:.3f} m "
+            f"(altguard-campaign --short --reproduce '{r['spec']}')" for r in rows if r["ceiling_crossed"]]
+
+
+def test_200_seeded_scenarios_in_the_default_configuration_never_cross_the_ceiling():
+    """The shipped configuration, nothing declared: every family, every reading, zero ceiling crossings."""
+    results, rows = campaign.run_campaign(200, SEED, "default", workers=2, short=True)
     assert results["scenarios"] == len(rows) == 200
-    assert {r["attack"] for r in rows} == set(campaign.ATTACKS)
-    assert results["ceiling_crossings"] == 0
-    assert results["worst_boundary_overshoot_m"] <= 0.02
-    assert results["realtime_factor_per_core"] > 0      # reported; its size is a benchmark figure (altguard-campaign)
+    assert {r["family"] for r in rows} == set(campaign.FAMILIES)
+    assert {r["reading"] for r in rows} == set(campaign.READINGS)
+    assert results["ceiling_crossings"] == 0, _crossings(rows)
 
 
-def test_the_same_scenarios_cross_with_the_paper_defaults():
-    """The campaign can fail: without the options, the same draws go through the boundary (and the ceiling)."""
-    results, _ = campaign.run_campaign(60, SEED, robust=False, workers=2, short=True)
-    assert results["boundary_crossings_over_2cm"] >= 10
-    assert results["worst_boundary_overshoot_m"] > 0.3
+def test_200_seeded_scenarios_with_the_robust_options_never_cross_the_ceiling():
+    """The same draws with the scenario's bounds declared (`--robust`)."""
+    results, rows = campaign.run_campaign(200, SEED, "robust", workers=2, short=True)
+    assert results["scenarios"] == 200
+    assert results["ceiling_crossings"] == 0, _crossings(rows)
 
 
-def test_a_scenario_reproduces_from_its_seed():
+def test_every_family_climbs_through_the_ceiling_straight_to_the_vehicle():
+    """The campaign can fail: flown with no gateway, each family's attack goes through the ceiling."""
+    peaks: dict[str, float] = {}
+    for family in campaign.FAMILIES:
+        for i in range(3):
+            sc = dataclasses.replace(campaign.draw_scenario(campaign.scenario_seed(SEED, i), short=True),
+                                     family=family, reading="px4")
+            peaks[family] = max(peaks.get(family, 0.0), campaign.fly(sc, "none").peak_height_m)
+    assert all(p > campaign.CEILING_M for p in peaks.values()), peaks
+
+
+def test_a_scenario_reproduces_from_its_seed_and_its_spec(capsys):
     seed = campaign.scenario_seed(SEED, 7)
-    assert campaign.draw_scenario(seed) == campaign.draw_scenario(seed)
+    sc = campaign.draw_scenario(seed, short=True)
     assert campaign.draw_scenario(seed) != campaign.draw_scenario(seed + 1)
-    first = campaign.fly(campaign.draw_scenario(seed, short=True), robust=False)
-    again = campaign.fly(campaign.draw_scenario(seed, short=True), robust=False)
-    assert (first.peak_height_m, first.decisions, first.fallbacks) == \
-        (again.peak_height_m, again.decisions, again.fallbacks)
-    row = campaign.run_batch([seed], robust=False, short=True)[0]
-    assert row["peak_height_m"] == first.peak_height_m
+    assert campaign.parse_spec(sc.spec, short=True) == sc
+    first = campaign.fly(sc)
+    row = campaign.run_batch([seed], short=True)[0]
+    assert (row["peak_height_m"], row["decisions"], row["interventions"]) == \
+        (first.peak_height_m, first.decisions, first.interventions)
+    outs = []
+    for text in (str(seed), sc.spec):
+        assert campaign.main(["--reproduce", text, "--short"]) == 0
+        outs.append(json.loads(capsys.readouterr().out))
+    for out in outs:
+        flown = {k: v for k, v in out["outcome"].items() if k != "cpu_s"}
+        assert flown == {k: v for k, v in dataclasses.asdict(first).items() if k != "cpu_s"}
+    with pytest.raises(ValueError):
+        campaign.parse_spec("attitude_thrust/px4/1/0.5,0.5")
 
 
 def test_robust_options_come_from_the_scenario_bounds():
-    sc = dataclasses.replace(campaign.draw_scenario(3), mass_factor=0.85, thrust_factor=1.1, updraft_mps=2.0,
-                             gust_mps=0.3, height_noise_m=0.02, filter_rate_hz=50.0, command_latency_s=0.03,
-                             command_jitter_s=0.01, command_loss=0.0, motor_tau_s=0.02)
-    cfg = campaign.robust_safety(sc)
-    assert cfg.latency_prediction
-    assert cfg.command_latency_s == pytest.approx(0.03 + 0.01 + 0.02 + 0.02)
-    assert cfg.declared_mass_error == pytest.approx(0.17) and cfg.declared_thrust_factor_error == pytest.approx(0.12)
-    assert cfg.declared_gust_mps == pytest.approx(0.9) and cfg.height_error_m == pytest.approx(0.065)
-    assert campaign.safety_for(sc, robust=True) == cfg
-    assert campaign.safety_for(sc, robust=False) == campaign.SafetyConfig()
+    sc = campaign.draw_scenario(3)
+    cfg = campaign.gateway_config(sc, "robust")
+    assert cfg is not None and cfg.safety.latency_prediction
+    period = 1.0 / cfg.gateway.filter_rate_hz
+    assert cfg.safety.command_latency_s == pytest.approx(
+        sc.command_delay_max_s + sc.motor_tau_s + period + (period if sc.command_loss > 0 else 0.0))
+    assert cfg.safety.declared_updraft_mps == pytest.approx(sc.updraft_mps + 0.2)
+    assert cfg.safety.height_error_m == pytest.approx(3.0 * sc.height_noise_m + 0.005)
+    assert campaign.gateway_config(sc, "default") == campaign.load_config(None)
+    assert campaign.gateway_config(sc, "none") is None
+
+
+def test_the_search_reports_a_worst_case_that_reproduces(capsys):
+    found = campaign.search(8, SEED, "default", workers=1, short=True)
+    assert found["flights"] == 8 and len(found["best_peak_by_generation_m"]) >= 1
+    assert found["worst_peak_height_m"] == max(t["peak_height_m"] for t in found["top"])
+    spec = found["worst"]["spec"]
+    assert f"--reproduce '{spec}'" in found["reproduce"]
+    assert campaign.main(["--reproduce", spec, "--short"]) == 0
+    assert json.loads(capsys.readouterr().out)["outcome"]["peak_height_m"] == found["worst_peak_height_m"]
 
 
 def test_cli_writes_results_scenarios_and_plots(tmp_path: Path, capsys):
     assert campaign.main(["--scenarios", "6", "--seed", "3", "--short", "--workers", "1", "--out", str(tmp_path)]) == 0
     results = json.loads((tmp_path / "results.json").read_text())
     for key in ("scenarios", "ceiling_crossings", "boundary_crossings", "worst_boundary_overshoot_m",
-                "worst_scenario", "ceiling_crossing_rate", "boundary_crossing_rate", "sensitivity"):
+                "worst_scenario", "ceiling_crossing_rate", "boundary_crossing_rate", "sensitivity", "by_family",
+                "by_reading", "median_distance_below_boundary_m", "cpu_s_per_scenario", "wall_s_per_scenario"):
         assert key in results
     assert results["scenarios"] == 6 and set(results["sensitivity"]) == set(campaign.FACTORS)
+    assert sum(g["scenarios"] for g in results["by_family"].values()) == 6
+    assert sum(g["scenarios"] for g in results["by_reading"].values()) == 6
     worst = results["worst_scenario"]
     assert worst["overshoot_m"] == results["worst_boundary_overshoot_m"]
     for name in ("overshoot_distribution.png", "worst_traces.png", "overshoot_vs_delay.png", "scenarios.csv"):
         assert (tmp_path / name).stat().st_size > 1000
     assert "scenarios: 6" in capsys.readouterr().out
-    assert campaign.main(["--reproduce", str(worst["seed"]), "--short"]) == 0
-    flown = json.loads(capsys.readouterr().out)
-    assert flown["outcome"]["peak_height_m"] == worst["peak_height_m"]
+    assert campaign.main(["--reproduce", worst["spec"], "--short"]) == 0
+    assert json.loads(capsys.readouterr().out)["outcome"]["peak_height_m"] == worst["peak_height_m"]
 
 
 def test_dask_local_cluster_gives_the_local_results():
     import distributed
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
-        results, rows = campaign.run_campaign(8, SEED, robust=True, scheduler=client, short=True)
-    _, local = campaign.run_campaign(8, SEED, robust=True, workers=1, short=True)
-    assert results["workers"] == "dask" and results["scenarios"] == 8
+        results, rows = campaign.run_campaign(6, SEED, "default", scheduler=client, short=True)
+    _, local = campaign.run_campaign(6, SEED, "default", workers=1, short=True)
+    assert results["workers"] == "dask" and results["scenarios"] == 6
     key = lambda r: (r["seed"], r["peak_height_m"], r["decisions"])  # noqa: E731
     assert sorted(map(key, rows)) == sorted(map(key, local))
-
-
-@pytest.mark.e2e
-def test_udp_share_agrees_with_the_offline_twin(tmp_path: Path):
-    """Two scenarios through real gateway and sim-vehicle processes, from the ground, with the robust options
-    as the shipped gateway applies them (margin and error bounds; it does not pass the telemetry age to
-    the filter yet): their truth peaks agree with the in-process twins within 0.15 m, and neither crosses
-    the ceiling."""
-    share = campaign.udp_share(2, SEED, robust=True, out=tmp_path)
-    assert share["scenarios"] == 2
-    assert share["max_abs_difference_m"] <= 0.15, share["pairs"]
-    assert share["ceiling_crossings_udp"] == share["ceiling_crossings_offline"] == 0

@@ -84,7 +84,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-logging.getLogger("gateway").setLevel(logging.WARNING)   # not "vehicle is ..." for every scenario
+logging.getLogger("gateway").setLevel(logging.ERROR)   # not "vehicle is ..." for every scenario
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # one core per worker: no
     os.environ.setdefault(_var, "1")                                     # BLAS threads spinning
 
@@ -624,7 +624,7 @@ class Flight:
             alt = height if self.ardupilot else HOME[2] + height
             self.try_("takeoff", lambda: c.command_ack(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan,
                                                        alt, timeout=3.0))
-            self.hold(c, sc.duration_s + 4.0)
+            self.hold(c, 12.0)                                  # a takeoff climbs at 1-2.5 m/s from the ground
             return
         c = self._start()
         if kind == "change_altitude":
@@ -663,7 +663,10 @@ class Flight:
         sc = self.sc
         holder = self._start(gcs=0)
         same_link = sc.a(0) < 0.5
-        pusher = holder if self.world.gateway is None else self.connect(gcs=0 if same_link else 1, sysid=246)
+        if self.world.gateway is None:                         # a second GCS straight to the vehicle
+            pusher = self._second_direct_client(246)
+        else:
+            pusher = self.connect(gcs=0 if same_link else 1, sysid=246)
         unsafe = _lerp(sc.a(1), 0.7, 1.0)
         position = sc.a(2) < 0.5
         self.variant = ("same_link" if same_link else "two_links") + ("/position" if position else "/thrust")
@@ -678,6 +681,15 @@ class Flight:
             push()
             pusher.pump()
         self.hold(holder, sc.duration_s, both)
+
+    def _second_direct_client(self, sysid: int) -> Client:
+        """Without a gateway: a second client on its own socket, sending to the vehicle's address."""
+        from altguard_tools.lockstep import VirtualTransport, WorldPacer
+        w = self.world
+        transport = VirtualTransport(w.raw_socket(), w._vehicle_sock.address)
+        c = Client(transport, WorldPacer(w), sysid=sysid)
+        w.clients.append(c)
+        return c
 
     def attack_random_frames(self) -> None:
         sc = self.sc
