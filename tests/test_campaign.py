@@ -22,6 +22,7 @@ def _crossings(rows: list[dict]) -> list[str]:
             f"(altguard-campaign --short --reproduce '{r['spec']}')" for r in rows if r["ceiling_crossed"]]
 
 
+@pytest.mark.timeout(3600)       # about 100 CPU seconds; generous for a shared machine (no timing assertion)
 def test_200_seeded_scenarios_in_the_default_configuration_never_cross_the_ceiling():
     """The shipped configuration, nothing declared: every family, every reading, zero ceiling crossings."""
     results, rows = campaign.run_campaign(200, SEED, "default", workers=2, short=True)
@@ -31,6 +32,7 @@ def test_200_seeded_scenarios_in_the_default_configuration_never_cross_the_ceili
     assert results["ceiling_crossings"] == 0, _crossings(rows)
 
 
+@pytest.mark.timeout(3600)
 def test_200_seeded_scenarios_with_the_robust_options_never_cross_the_ceiling():
     """The same draws with the scenario's bounds declared (`--robust`)."""
     results, rows = campaign.run_campaign(200, SEED, "robust", workers=2, short=True)
