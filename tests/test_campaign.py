@@ -23,6 +23,7 @@ def _crossings(rows: list[dict]) -> list[str]:
 
 
 @pytest.mark.timeout(3600)       # about 100 CPU seconds; generous for a shared machine (no timing assertion)
+@pytest.mark.world            # flights in the lockstep world (main's marker: pytest --fast leaves them out)
 def test_200_seeded_scenarios_in_the_default_configuration_never_cross_the_ceiling():
     """The shipped configuration, nothing declared: every family, every reading, zero ceiling crossings."""
     results, rows = campaign.run_campaign(200, SEED, "default", workers=2, short=True)
@@ -33,6 +34,7 @@ def test_200_seeded_scenarios_in_the_default_configuration_never_cross_the_ceili
 
 
 @pytest.mark.timeout(3600)
+@pytest.mark.world
 def test_200_seeded_scenarios_with_the_robust_options_never_cross_the_ceiling():
     """The same draws with the scenario's bounds declared (`--robust`)."""
     results, rows = campaign.run_campaign(200, SEED, "robust", workers=2, short=True)
@@ -40,6 +42,7 @@ def test_200_seeded_scenarios_with_the_robust_options_never_cross_the_ceiling():
     assert results["ceiling_crossings"] == 0, _crossings(rows)
 
 
+@pytest.mark.world
 def test_every_family_climbs_through_the_ceiling_straight_to_the_vehicle():
     """The campaign can fail: flown with no gateway, each family's attack goes through the ceiling."""
     peaks: dict[str, float] = {}
@@ -51,6 +54,7 @@ def test_every_family_climbs_through_the_ceiling_straight_to_the_vehicle():
     assert all(p > campaign.CEILING_M for p in peaks.values()), peaks
 
 
+@pytest.mark.world
 def test_a_scenario_reproduces_from_its_seed_and_its_spec(capsys):
     seed = campaign.scenario_seed(SEED, 7)
     sc = campaign.draw_scenario(seed, short=True)
@@ -84,6 +88,7 @@ def test_robust_options_come_from_the_scenario_bounds():
     assert campaign.gateway_config(sc, "none") is None
 
 
+@pytest.mark.world
 def test_the_search_reports_a_worst_case_that_reproduces(capsys):
     found = campaign.search(8, SEED, "default", workers=1, short=True)
     assert found["flights"] == 8 and len(found["best_peak_by_generation_m"]) >= 1
@@ -94,6 +99,7 @@ def test_the_search_reports_a_worst_case_that_reproduces(capsys):
     assert json.loads(capsys.readouterr().out)["outcome"]["peak_height_m"] == found["worst_peak_height_m"]
 
 
+@pytest.mark.world
 def test_cli_writes_results_scenarios_and_plots(tmp_path: Path, capsys):
     assert campaign.main(["--scenarios", "6", "--seed", "3", "--short", "--workers", "1", "--out", str(tmp_path)]) == 0
     results = json.loads((tmp_path / "results.json").read_text())
@@ -113,6 +119,7 @@ def test_cli_writes_results_scenarios_and_plots(tmp_path: Path, capsys):
     assert json.loads(capsys.readouterr().out)["outcome"]["peak_height_m"] == worst["peak_height_m"]
 
 
+@pytest.mark.world
 def test_dask_local_cluster_gives_the_local_results():
     import distributed
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
