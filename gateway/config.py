@@ -26,14 +26,14 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
 
-import yaml
 
+from gateway.guards import trusted
 from gateway.logfiles import LogSettings
 from gateway.mavlink.signing import SigningSettings
 from gateway.params import RELAX_MODES, check_config, check_ranges
 from gateway.mavlink.vehicle_peer import LinkSettings
 from gateway.safety.config import ConfigError, SafetyConfig, section_fields
-from gateway.textfile import read_text_file
+from gateway.textfile import parse_yaml, read_text_file
 from gateway.vehicle.streams import SAMPLES_PER_STATE_TIMEOUT, needed_rate_hz
 
 DEFAULT_CONFIG_PATH = Path(str(resources.files("gateway") / "data" / "gateway.yaml"))
@@ -111,6 +111,8 @@ class GatewaySettings:
         be judged): "drop" them (counted) or "pass" them (gateway.guards.runner).
     actuators: the policy table's `deny_armed` rows (motor tests, actuator and servo outputs, forced
         arming): "deny_while_armed" (allowed on the ground, disarmed) or "deny" (always refused).
+    trusted_sources: denied sensor readings and estimates let through from one source each, a list of
+        {message, link, address, sysid, compid} (gateway.guards.trusted; config only, no parameter).
     """
 
     state_timeout: float = 0.2
@@ -130,6 +132,7 @@ class GatewaySettings:
     mission: str = "clamp"
     unknown_messages: str = "drop"
     actuators: str = "deny_while_armed"
+    trusted_sources: tuple[Mapping[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         _validate_gateway(self)
@@ -216,21 +219,15 @@ class GatewayConfig:
 def load_config(path: str | Path | None = None) -> GatewayConfig:
     """Load and validate a gateway YAML file (default: the packaged `gateway/data/gateway.yaml`).
 
-    Raises ConfigError naming the key (or the file, if it cannot be read or parsed, is not a regular file,
-    is larger than 1 MB or not UTF-8: gateway.textfile) and the reason.
+    Raises ConfigError naming the key (or the file, if it cannot be read or parsed, gives a key twice, is not
+    a regular file, is larger than 1 MB or not UTF-8: gateway.textfile) and the reason.
     """
     p = Path(path) if path is not None else DEFAULT_CONFIG_PATH
     try:
         text = read_text_file(p)
     except OSError as e:
         raise ConfigError(str(p), f"cannot read the file: {e.strerror or e}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise ConfigError(str(p), f"not valid YAML{where}: {getattr(e, 'problem', None) or e}") from None
-    return GatewayConfig.from_dict(data, source=str(p))
+    return GatewayConfig.from_dict(parse_yaml(text, str(p)), source=str(p))
 
 
 # ----------------------------------------------------------------------------------------------- helpers
@@ -296,6 +293,7 @@ def _validate_gateway(s: GatewaySettings, prefix: str = "gateway") -> None:
     if not isinstance(s.monitor_only, bool):
         raise ConfigError(f"{prefix}.monitor_only", f"must be true or false, got {s.monitor_only!r}")
     set_("message_rates_hz", _message_rates(s.message_rates_hz, f"{prefix}.message_rates_hz"))
+    set_("trusted_sources", trusted.validate(s.trusted_sources, f"{prefix}.trusted_sources"))
     check_ranges("gateway", s)                       # the AG_* ranges (gateway.params) before rules built on them
     needed = needed_rate_hz(s.state_timeout)         # the state's streams: 2 samples per state_timeout
     for names in (("LOCAL_POSITION_NED",), ("ATTITUDE", "ATTITUDE_QUATERNION")):

@@ -93,6 +93,7 @@ class FakeRouter:
         self.guard_errors = self.guard_drops = self.unroutable = 0
         self.clock: Callable[[], float] = lambda: 0.0   # arrival time of the frames kept in latest-frame slots
         self._vehicle_mav = mavlink.MAVLink(None, srcSystem=VEHICLE_SYSID, srcComponent=VEHICLE_COMPID)
+        self.soon: list[Callable[[], None]] = []
 
     # ------------------------------------------------------------------ hooks (the Router's surface)
 
@@ -117,6 +118,10 @@ class FakeRouter:
 
     def set_own_signer(self, link: FakeLink, sign) -> None:
         self.signers[id(link)] = sign
+
+    def call_soon(self, fn: Callable[[], None]) -> None:
+        """Run after the GCS frame being played has gone on (`gcs`), as the router's next turn."""
+        self.soon.append(fn)
 
     def call_every(self, period: float, fn: Callable[[], None]) -> FakeTimer:
         self.timers.append((period, fn))
@@ -153,12 +158,15 @@ class FakeRouter:
     def gcs(self, header_frame: tuple[frames.FrameHeader, bytes]) -> bytes | None:
         """The frame the guards let through (rewritten or the same bytes), None when one drops it."""
         header, frame = header_frame
+        out: bytes | None = frame
         for fn in self.guards.get(header.msgid, []):
             out = fn(self.link, header, frame)
             if out is None:
-                return None
+                break
             frame, header = out, frames.parse_header(out)
-        return frame
+        while self.soon:                 # what the guards left for call_soon runs after the frame went on
+            self.soon.pop(0)()
+        return out
 
     def gcs_frame(self, frame: bytes) -> bytes | None:
         """`gcs` for raw bytes."""

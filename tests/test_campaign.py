@@ -119,6 +119,7 @@ def test_cli_writes_results_scenarios_and_plots(tmp_path: Path, capsys):
     assert json.loads(capsys.readouterr().out)["outcome"]["peak_height_m"] == worst["peak_height_m"]
 
 
+@pytest.mark.io
 @pytest.mark.world
 def test_dask_local_cluster_gives_the_local_results():
     import distributed

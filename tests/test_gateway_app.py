@@ -22,6 +22,7 @@ from gateway.app import HOUSEKEEPING_PERIOD_S, Gateway  # noqa: E402
 from gateway.safety.barriers import GRAVITY_MPS2  # noqa: E402
 from gateway.component import Component  # noqa: E402
 from gateway.config import GatewayConfig  # noqa: E402
+from gateway.logfiles import LogSettings  # noqa: E402
 from gateway.params import PARAMS  # noqa: E402
 from fakes import FakeClock, FakeRouter  # noqa: E402
 
@@ -390,17 +391,22 @@ def test_ardupilot_parameters_climb_map_and_the_vehicles_thrust_semantics() -> N
     router.vehicle_frame(VEH.param_value_encode(b"WPNAV_ACCEL_Z", 250.0, 9, 900, 12))
     assert (gw.guard.climb_map.up_mps, gw.guard.climb_map.accel_mps2) == (4.0, 2.5)
     assert gw.guard.semantics == "both"                      # GUID_OPTIONS not known yet: both readings
-    router.vehicle_frame(VEH.param_value_encode(b"GUID_OPTIONS", 0.0, 6, 900, 11))
-    assert gw.guard.semantics == "climb_rate"                            # the vehicle's reading wins, said so
-    assert sum("thrust_semantics climb_rate per vehicle" in t for t in texts(router)) == 1
-    clock.t += 10.5
-    router.tick(0.1)
-    assert sum("thrust_semantics climb_rate per vehicle" in t for t in texts(router)) == 2   # repeated
+    router.vehicle_frame(VEH.param_value_encode(b"GUID_OPTIONS", 0.0, 6, 900, 11))   # as ArduPilot ships
+    assert gw.guard.semantics == "climb_rate"                            # the vehicle's reading wins, said once
+    said = [m for m in map(decode, router.to_gcs) if m.get_type() == "STATUSTEXT" and "per vehicle" in m.text]
+    assert [(m.text, m.severity) for m in said] == [("altguard: thrust_semantics climb_rate per vehicle",
+                                                     mavlink.MAV_SEVERITY_INFO)]          # a fact, no alarm
+    for _ in range(3):
+        clock.t += 10.5
+        router.tick(0.1)
+    router.vehicle_frame(VEH.param_value_encode(b"GUID_OPTIONS", 0.0, 6, 900, 11))   # read again: no news
+    assert sum("per vehicle" in t for t in texts(router)) == 1           # not repeated
     router.vehicle_frame(VEH.param_value_encode(b"GUID_OPTIONS", 8.0, 6, 900, 11))        # a GCS set bit 3
     assert gw.guard.semantics == "thrust"
+    assert sum("thrust_semantics thrust per vehicle" in t for t in texts(router)) == 1    # a change: said once
     clock.t += 10.5
     router.tick(0.1)
-    assert sum("per vehicle" in t for t in texts(router)) == 2           # agreement: quiet
+    assert sum("per vehicle" in t for t in texts(router)) == 2
     gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(climb_rate_up_mps=3.0)))
     assert gw.guard.climb_map.up_mps == 4.0                              # the vehicle's value still wins
 
@@ -576,3 +582,113 @@ def test_statustext_ids_wrap_and_rate_limit_counts_whole_texts() -> None:
     ids = [dec.decode(bytearray(f)).id for f in sent]
     assert ids == [0xFFFE] * 3 + [0xFFFF] * 3 + [1] * 3
     assert (comp.statustexts_sent, comp.statustexts_suppressed) == (3, 1)
+
+
+def test_keep_logs_keeps_the_new_run_when_the_clock_is_behind_the_stamps_of_older_runs(tmp_path: Path) -> None:
+    for s in ("20300101-120000", "20300102-120000"):
+        for name in (f"gateway-flight-{s}.csv", f"gateway-guards-{s}.csv", f"gateway-{s}.tlog"):
+            (tmp_path / name).write_text("x")
+    base = GatewayConfig()
+    cfg = GatewayConfig(base.safety, base.gateway, logs=LogSettings(keep_logs=2))
+    router, clock = FakeRouter(), FakeClock(100.0)
+    router.clock = clock
+    gw = Gateway(cfg, router, [router.link], log_dir=tmp_path, clock=clock)  # type: ignore[arg-type]
+    try:
+        mine = [gw.flightlog.path, gw.tlog.path, gw.reporter.path]  # type: ignore[union-attr]
+        assert all(p is not None and p.exists() for p in mine)
+        assert "log on" in gw.status_line()
+        assert not (tmp_path / "gateway-flight-20300101-120000.csv").exists()
+        assert (tmp_path / "gateway-flight-20300102-120000.csv").exists()
+    finally:
+        gw.close()
+    assert all(p.exists() for p in mine)
+
+
+def acks(router: FakeRouter) -> list[tuple[int, int, int, int]]:
+    return [(m.command, m.result, m.target_system, m.target_component) for m in own(router, "COMMAND_ACK")]
+
+
+def test_commands_for_the_gateway_are_answered_unsupported_and_neither_forwarded_nor_judged() -> None:
+    gw, router, clock = make()
+    telemetry(router)
+    arm = gcs_msg(GCS.command_long_encode(1, 191, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert router.gcs_frame(arm) is None
+    assert acks(router) == [(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_UNSUPPORTED, 245, 190)]
+    router.to_gcs.clear()
+    takeoff = gcs_msg(GCS.command_long_encode(1, 191, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 500.0))
+    assert router.gcs_frame(takeoff) is None
+    assert acks(router) == [(mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_RESULT_UNSUPPORTED, 245, 190)]
+    assert texts(router) == [] and gw.reporter.counts["clamp"] == 0 and gw.runner.verdicts == {}
+    router.to_gcs.clear()
+    cint = gcs_msg(GCS.command_int_encode(1, 191, 6, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, 0, 0, 0, 0, 0, 0, 900.0))
+    assert router.gcs_frame(cint) is None
+    assert acks(router) == [(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_RESULT_UNSUPPORTED, 245, 190)]
+    assert [decode(f).get_srcSystem() for f in router.to_vehicle if decode(f).get_type().startswith("COMMAND")
+            and decode(f).get_srcComponent() != 191] == []
+
+
+def test_request_message_to_the_gateway_is_answered_and_commands_to_the_autopilot_still_judged() -> None:
+    gw, router, clock = make()
+    telemetry(router, autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)      # takeoff heights above home
+    req = gcs_msg(GCS.command_long_encode(1, 191, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert router.gcs_frame(req) is None
+    assert acks(router) == [(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_RESULT_ACCEPTED, 245, 190)]
+    assert len(own(router, "HEARTBEAT")) == 1
+    router.to_gcs.clear()
+    req = gcs_msg(GCS.command_long_encode(1, 191, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0))
+    assert router.gcs_frame(req) is None                      # AUTOPILOT_VERSION: not the gateway's to give
+    assert acks(router) == [(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_RESULT_DENIED, 245, 190)]
+    router.to_gcs.clear()
+    for target in (1, 0):                                     # the autopilot's, and a broadcast: judged as before
+        takeoff = gcs_msg(GCS.command_long_encode(1, target, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 500.0))
+        out = router.gcs_frame(takeoff)
+        assert out is not None and decode(out).param7 < 500.0
+    assert acks(router) == [] and gw.reporter.counts["clamp"] == 2
+
+
+def _fly_ticks(router: FakeRouter, clock: FakeClock, seconds: float, lpn: bool, ack: bool = True) -> None:
+    """`seconds` of housekeeping ticks with ArduPilot telemetry at 50 Hz (HEARTBEAT once a second),
+    LOCAL_POSITION_NED only with `lpn`; every SET_MESSAGE_INTERVAL the gateway sent is acknowledged."""
+    for i in range(int(round(seconds / HOUSEKEEPING_PERIOD_S))):
+        for _ in range(5):
+            clock.t += HOUSEKEEPING_PERIOD_S / 5
+            router.vehicle_frame(VEH.attitude_encode(1, 0, 0, 0.3, 0, 0, 0))
+            if lpn:
+                router.vehicle_frame(VEH.local_position_ned_encode(1, 0, 0, -2.0, 0, 0, 0))
+        if i % 10 == 0:
+            router.vehicle_frame(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                      129, 0, 4))
+        router.tick(HOUSEKEEPING_PERIOD_S)
+        while ack and router.to_vehicle:
+            m = decode(router.to_vehicle.pop(0))
+            if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                router.vehicle_frame(VEH.command_ack_encode(m.command, 0, 0, 0, 1, 191))
+
+
+def statustexts(router: FakeRouter) -> list[tuple[str, int]]:
+    return [(m.text, m.severity) for m in map(decode, router.to_gcs) if m.get_type() == "STATUSTEXT"]
+
+
+def test_a_stream_the_vehicle_has_not_sent_yet_is_asked_again_and_said_once_not_as_slow() -> None:
+    """ArduPilot before its EKF has an origin accepts the rate of LOCAL_POSITION_NED and sends none: the
+    gateway asks again (the request may have been lost) and says so once, at INFO; "slow telemetry" is
+    for a stream that flowed and then slowed (a fault), said at NOTICE."""
+    gw, router, clock = make()
+    router.vehicle_frame(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                              129, 0, 4))
+    sent: list[mavlink.MAVLink_message] = []
+    router.send_to_vehicle = lambda frame: (sent.append(decode(frame)), router.to_vehicle.append(frame))  # type: ignore
+    _fly_ticks(router, clock, 30.0, lpn=False)
+    lpn_id = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    asked = [m for m in sent if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+             and int(m.param1) == lpn_id]
+    assert len(asked) >= 3                                       # asked again, backing off
+    said = statustexts(router)
+    assert not [t for t in said if "slow telemetry" in t[0]]
+    waiting = [t for t in said if t[0].startswith("altguard: no LOCAL_POSITION_NED")]
+    assert waiting == [("altguard: no LOCAL_POSITION_NED yet (asked 50 Hz)", mavlink.MAV_SEVERITY_INFO)]
+    _fly_ticks(router, clock, 5.0, lpn=True)                     # the EKF has its origin: it flows
+    _fly_ticks(router, clock, 10.0, lpn=False)                   # and stops: a fault
+    slowed = [t for t in statustexts(router) if "slow telemetry" in t[0] and "LOCAL_POSITION_NED" in t[0]]
+    assert slowed and {s for _, s in slowed} == {mavlink.MAV_SEVERITY_NOTICE}
+    assert sum(t.startswith("altguard: no LOCAL_POSITION_NED") for t, _ in statustexts(router)) == 1

@@ -1,157 +1,46 @@
-"""End-to-end: `sim-vehicle` as a real process on a free loopback port, driven by a pymavlink client.
+"""End-to-end over real processes: the `sim-vehicle` command line on a free loopback UDP port, flown once by a
+client over a real socket (what only a process shows: the CLI, its socket, its real-time loop, its status line
+and exit). The flight's logic is tested in the lockstep world (tests/test_sim_px4_flight.py, virtual time).
 
-One simulator serves the whole module (tests run in file order and build on each other's flight state:
-identity and protocol checks on the ground, then arm, takeoff, offboard, setpoint loss, land). Every wait
-is on a condition with a generous timeout, never a fixed sleep.
+One simulator serves the module (tests run in file order: identity and bad input on the ground, then arm,
+takeoff, land, clean exit). Every wait is on a condition with a generous timeout, never a fixed sleep; no
+assertion is on the wall clock.
 """
 
 from __future__ import annotations
 
 import csv
-import math
 import random
-import struct
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
-from sim_client import POSITION_MASK, SETPOINT_PERIOD_S, Client, mavlink, simulator
+from altguard_tools.client import Client, mavlink
+from sim_client import simulator
 
 pytestmark = pytest.mark.e2e
 
 HOLD = (4 << 16) | (3 << 24)
-TAKEOFF = (4 << 16) | (2 << 24)
 LAND = (4 << 16) | (6 << 24)
-OFFBOARD = 6 << 16
-VELOCITY_MASK = 7 | 448 | 1024 | 2048  # velocity only: position, acceleration, yaw, yaw rate ignored
-
-
-class Streamer:
-    """Calls `send()` every SETPOINT_PERIOD_S when ticked (used as the `tick` of Client.wait)."""
-
-    def __init__(self, send) -> None:
-        self.send = send
-        self.last = -math.inf
-
-    def __call__(self) -> None:
-        if time.monotonic() - self.last >= SETPOINT_PERIOD_S:
-            self.last = time.monotonic()
-            self.send()
 
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
-    with simulator(tmp_path_factory.mktemp("sim_e2e"), Client) as flight:
+    with simulator(tmp_path_factory.mktemp("sim_e2e"), Client.udp) as flight:
         yield flight
 
 
-# ----------------------------------------------------------------------------------- on the ground
-
-def test_heartbeat_identity_and_version(sim):
-    proc, c, _ = sim
+def test_heartbeat_over_the_socket(sim):
+    _, c, _ = sim
     hb = c.heartbeat
     assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
-    assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and hb.type == mavlink.MAV_TYPE_QUADROTOR
-    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    assert not c.armed() and hb.system_status == mavlink.MAV_STATE_STANDBY
-    assert c.mode() == HOLD
-    assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) \
-        == mavlink.MAV_RESULT_ACCEPTED
-    version = c.wait(lambda: c.latest.get("AUTOPILOT_VERSION"), 5.0, "AUTOPILOT_VERSION")
-    for cap in ("MAVLINK2", "PARAM_FLOAT", "PARAM_ENCODE_BYTEWISE", "COMMAND_INT", "SET_ATTITUDE_TARGET",
-                "SET_POSITION_TARGET_LOCAL_NED", "MISSION_INT"):
-        assert version.capabilities & getattr(mavlink, f"MAV_PROTOCOL_CAPABILITY_{cap}"), cap
-    assert not version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FTP
-    c.wait(lambda: all(k in c.latest for k in ("ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT",
-                                                "HOME_POSITION", "EXTENDED_SYS_STATE", "SYS_STATUS",
-                                                "GPS_RAW_INT")), 10.0, "every telemetry stream")
-    assert c.latest["EXTENDED_SYS_STATE"].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
-    assert c.command(mavlink.MAV_CMD_DO_SET_CAM_TRIGG_DIST, 1.0) == mavlink.MAV_RESULT_UNSUPPORTED
+    assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and not c.armed() and c.mode() == HOLD
+    assert 0.39 < c.param("MPC_THR_HOVER").param_value < 0.41
 
 
-def test_params_float_and_int32_bytewise(sim):
-    _, c, _ = sim
-    hover = c.param("MPC_THR_HOVER")
-    assert hover.param_type == mavlink.MAV_PARAM_TYPE_REAL32 and 0.39 < hover.param_value < 0.41
-    assert c.param("COM_OF_LOSS_T").param_value == pytest.approx(0.5)
-    assert c.param("MIS_TAKEOFF_ALT").param_value == pytest.approx(2.5)
-    sysid = c.param("MAV_SYS_ID")
-    assert sysid.param_type == mavlink.MAV_PARAM_TYPE_INT32
-    assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 1
-    # float round trip
-    v = c.set_param_raw("MIS_TAKEOFF_ALT", struct.pack("<f", 3.25), mavlink.MAV_PARAM_TYPE_REAL32)
-    assert v.param_value == pytest.approx(3.25)
-    assert c.param("MIS_TAKEOFF_ALT").param_value == pytest.approx(3.25)
-    # INT32 round trip, bytewise as PX4 encodes it
-    v = c.set_param_raw("COM_RC_IN_MODE", struct.pack("<i", 1), mavlink.MAV_PARAM_TYPE_INT32)
-    assert v.param_type == mavlink.MAV_PARAM_TYPE_INT32
-    assert struct.unpack("<i", struct.pack("<f", v.param_value))[0] == 1
-    # read-only: the value is echoed unchanged
-    v = c.set_param_raw("MPC_THR_HOVER", struct.pack("<f", 0.7), mavlink.MAV_PARAM_TYPE_REAL32)
-    assert v.param_value == pytest.approx(hover.param_value)
-    # the full list
-    t0 = time.monotonic()
-    c.mav.param_request_list_send(1, 1)
-    values = c.wait(lambda: (lambda ms: ms if ms and len({m.param_id for m in ms}) == ms[0].param_count else None)(
-        c.messages_since(t0, "PARAM_VALUE")), 10.0, "every PARAM_VALUE")
-    names = {m.param_id for m in values}
-    assert {"MPC_THR_HOVER", "MIS_TAKEOFF_ALT", "COM_OF_LOSS_T", "MAV_SYS_ID", "NAV_DLL_ACT"} <= names
-
-
-def test_ftp_nak_mission_handshake_and_intervals(sim):
-    _, c, _ = sim
-    t0 = time.monotonic()
-    request = struct.pack("<HBBBBBBI", 7, 0, 4, 0, 0, 0, 0, 0) + b"@PARAM/param.pck\x00"   # OpenFileRO
-    c.mav.file_transfer_protocol_send(0, 1, 1, list(request) + [0] * (251 - len(request)))
-    ftp = c.wait(lambda: c.messages_since(t0, "FILE_TRANSFER_PROTOCOL"), 5.0, "FTP reply")[0]
-    seq, _session, opcode, size, req_opcode = struct.unpack_from("<HBBBB", bytes(ftp.payload))
-    assert (seq, opcode, size, req_opcode) == (8, 129, 1, 4)
-    # mission: empty list, then an upload of two items, then a download of the count
-    t0 = time.monotonic()
-    c.mav.mission_request_list_send(1, 1, 0)
-    assert c.wait(lambda: c.messages_since(t0, "MISSION_COUNT"), 5.0, "MISSION_COUNT")[0].count == 0
-    t0 = time.monotonic()
-    c.mav.mission_count_send(1, 1, 2, 0)
-    for seq in range(2):
-        req = c.wait(lambda: [m for m in c.messages_since(t0, "MISSION_REQUEST_INT") if m.seq == seq], 5.0,
-                     f"MISSION_REQUEST_INT {seq}")[0]
-        assert req.target_system == 245
-        c.mav.mission_item_int_send(1, 1, seq, 6, 16, 0, 1, 0, 0, 0, float("nan"), 473977420, 85455940, 5.0, 0)
-    ack = c.wait(lambda: c.messages_since(t0, "MISSION_ACK"), 5.0, "MISSION_ACK")[0]
-    assert ack.type == mavlink.MAV_MISSION_ACCEPTED
-    t0 = time.monotonic()
-    c.mav.mission_request_list_send(1, 1, 0)
-    assert c.wait(lambda: c.messages_since(t0, "MISSION_COUNT"), 5.0, "MISSION_COUNT")[0].count == 2
-    # message intervals: disable GPS_RAW_INT, then HOME_POSITION at 20 Hz
-    gps = mavlink.MAVLINK_MSG_ID_GPS_RAW_INT
-    assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gps, -1) == mavlink.MAV_RESULT_ACCEPTED
-    t0 = time.monotonic()
-    c.wait(lambda: time.monotonic() - t0 > 1.5, 5.0, "1.5 s")
-    assert not c.messages_since(t0 + 0.3, "GPS_RAW_INT")
-    assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gps, 0) == mavlink.MAV_RESULT_ACCEPTED
-    home = mavlink.MAVLINK_MSG_ID_HOME_POSITION
-    assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, home, 50_000) == mavlink.MAV_RESULT_ACCEPTED
-    t0 = time.monotonic()
-    c.wait(lambda: len(c.messages_since(t0, "HOME_POSITION")) >= 10, 5.0, "HOME_POSITION at 20 Hz")
-    assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, home, 0) == mavlink.MAV_RESULT_ACCEPTED
-    assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 99999, 1000) == mavlink.MAV_RESULT_DENIED
-
-
-def test_denied_paths(sim):
-    _, c, _ = sim
-    t0 = time.monotonic()
-    assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_DENIED   # no setpoint stream
-    assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, *[float("nan")] * 7) == mavlink.MAV_RESULT_DENIED  # disarmed
-    assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4) == mavlink.MAV_RESULT_DENIED   # AUTO.MISSION
-    texts = [m.text for m in c.messages_since(t0, "STATUSTEXT")]
-    assert any("Offboard denied" in t for t in texts) and any("Takeoff denied" in t for t in texts)
-    assert c.mode() == HOLD and not c.armed()
-
-
-def test_garbage_and_bad_setpoints_survived(sim):
+def test_garbage_datagrams_counted_on_the_status_line(sim):
     proc, c, _ = sim
     rng = random.Random(2)
     for _ in range(200):
@@ -159,15 +48,7 @@ def test_garbage_and_bad_setpoints_survived(sim):
     good = c.mav.param_request_read_encode(1, 1, b"MPC_THR_HOVER", -1).pack(c.mav)
     c.conn.write(good[:-2] + bytes([good[-2] ^ 0xFF, good[-1]]))              # bad CRC
     c.conn.write(b"\xfd\x05\x00\x00\x00\x01\x01\x39\x30\x00" + bytes(7))       # unknown msg id 12345
-    c.conn.write(good[:12])                                                  # truncated
-    for bad in (float("nan"), float("inf"), 1.5, -0.2):
-        c.attitude_target(bad)
-    c.attitude_target(0.5, q=(0.1, 0.0, 0.0, 0.0))                             # not a unit quaternion
-    c.position_target(float("nan"), 0.0, -5.0)
-    c.position_target(0.0, 0.0, -1e9)
-    c.position_target(0.0, 0.0, -5.0, frame=11)                              # terrain frame
-    c.mav.set_position_target_global_int_send(0, 1, 1, 6, POSITION_MASK, 0, 0, float("inf"), 0, 0, 0, 0, 0, 0, 0, 0)
-    # still answering, not crashed, and the bad input counted in the status line
+    c.attitude_target(float("nan"))
     assert 0.39 < c.param("MPC_THR_HOVER").param_value < 0.41
     assert proc.returncode is None
 
@@ -176,143 +57,35 @@ def test_garbage_and_bad_setpoints_survived(sim):
         if not lines:
             return None
         fields = dict(f.split("=", 1) for f in lines[-1].split()[1:])
-        return fields if int(fields["sp_bad"]) >= 9 and int(fields["badcrc"]) >= 1 else None
+        return fields if int(fields["sp_bad"]) >= 1 and int(fields["badcrc"]) >= 1 else None
     fields = c.wait(counters, 10.0, "status line counting the bad input")
     assert int(fields["garbage"]) > 0 and int(fields["unknown"]) >= 1 and int(fields["errors"]) == 0
     assert "Traceback" not in proc.stderr_text()
 
 
-# ----------------------------------------------------------------------------------------- flying
-
-def test_arm_takeoff_to_5m_then_hold(sim):
+def test_arm_takeoff_and_land(sim):
     _, c, _ = sim
     assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
-    c.wait(c.armed, 5.0, "armed in HEARTBEAT")
-    assert c.heartbeat.system_status == mavlink.MAV_STATE_ACTIVE
-    home_alt = c.latest["HOME_POSITION"].altitude / 1000.0
+    home_alt = c.wait(lambda: c.latest.get("HOME_POSITION"), 5.0, "HOME_POSITION").altitude / 1000.0
     assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"),
-                     home_alt + 5.0) == mavlink.MAV_RESULT_ACCEPTED
-    c.wait(lambda: c.mode() == TAKEOFF or c.mode() == HOLD, 5.0, "AUTO.TAKEOFF")
-    c.wait(lambda: c.mode() == HOLD, 30.0, "HOLD after takeoff")
-    t0 = time.monotonic()
-    c.wait(lambda: time.monotonic() - t0 > 1.5, 5.0, "1.5 s of HOLD")
-    heights = [-m.z for m in c.messages_since(t0, "LOCAL_POSITION_NED")]
-    assert heights and all(abs(h - 5.0) <= 0.3 for h in heights), (min(heights), max(heights))
-    c.wait(lambda: c.latest["EXTENDED_SYS_STATE"].landed_state == mavlink.MAV_LANDED_STATE_IN_AIR, 5.0,
-           "landed state IN_AIR")                           # EXTENDED_SYS_STATE is a 1 Hz stream
-    gpi = c.latest["GLOBAL_POSITION_INT"]
-    assert gpi.relative_alt == pytest.approx(5000, abs=300)
-    assert gpi.alt == pytest.approx((home_alt + 5.0) * 1000, abs=300)
-
-
-def test_command_int_reposition_relative_altitude(sim):
-    _, c, _ = sim
-    t0 = time.monotonic()
-    unset = 2**31 - 1                                       # INT32_MAX: keep the current lat/lon
-    c.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
-                           -1, 0, 0, float("nan"), unset, unset, 5.5)
-    ack = c.wait(lambda: [m for m in c.messages_since(t0, "COMMAND_ACK") if m.command == 192], 5.0, "ack")[0]
-    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-    c.wait(lambda: abs(c.height() - 5.5) < 0.05 and abs(c.latest["LOCAL_POSITION_NED"].vz) < 0.05, 20.0,
-           "hold at 5.5 m")
-    assert c.mode() == HOLD
-
-
-def test_disarm_and_arm_refused_in_air(sim):
-    _, c, _ = sim
-    t0 = time.monotonic()
-    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_DENIED
-    assert any("not landed" in m.text for m in c.messages_since(t0, "STATUSTEXT"))
-    assert c.armed()
-
-
-def test_offboard_position_setpoint(sim):
-    _, c, _ = sim
-    target = (2.0, -1.0, -6.0)
-    stream = Streamer(lambda: c.position_target(*target))
-    c.wait(lambda: stream.last > 0 and time.monotonic() - stream.last < 0.2, 2.0, "stream started", tick=stream)
-    c.wait(lambda: time.monotonic() - stream.last > 0.04, 1.0, "a few setpoints", tick=stream)
-    result = None
-
-    def switch():
-        nonlocal result
-        stream()
-        if result is None:
-            c.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
-            result = "sent"
-    t0 = time.monotonic()
-    ack = c.wait(lambda: [m for m in c.messages_since(t0, "COMMAND_ACK") if m.command == 176], 5.0,
-                 "DO_SET_MODE ack", tick=switch)[0]
-    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-    c.wait(lambda: c.mode() == OFFBOARD, 5.0, "OFFBOARD in HEARTBEAT", tick=stream)
-
-    def there():
-        p = c.latest["LOCAL_POSITION_NED"]
-        return math.dist((p.x, p.y, p.z), target) < 0.2 and abs(p.vz) < 0.2
-    c.wait(there, 30.0, "offboard position reached", tick=stream)
-    assert c.mode() == OFFBOARD
-
-
-def test_offboard_velocity_setpoint(sim):
-    _, c, _ = sim
-    stream = Streamer(lambda: c.position_target(0, 0, 0, vx=0.5, vy=0.0, vz=0.0, type_mask=VELOCITY_MASK))
-    c.wait(lambda: abs(c.latest["LOCAL_POSITION_NED"].vx - 0.5) < 0.1 and abs(c.latest["LOCAL_POSITION_NED"].vz) < 0.2,
-           20.0, "vx = 0.5 m/s", tick=stream)
-    t0 = time.monotonic()
-    c.wait(lambda: time.monotonic() - t0 > 1.0, 3.0, "1 s", tick=stream)
-    vx = [m.vx for m in c.messages_since(t0, "LOCAL_POSITION_NED")]
-    assert all(abs(v - 0.5) < 0.15 for v in vx), (min(vx), max(vx))
-    assert c.mode() == OFFBOARD
-
-
-def test_offboard_attitude_thrust_climbs_above_hover_descends_below(sim):
-    _, c, _ = sim
-    hover = c.param("MPC_THR_HOVER").param_value
-    h0 = c.height()
-    up = Streamer(lambda: c.attitude_target(hover + 0.06))
-    c.wait(lambda: c.height() > h0 + 1.0 and c.latest["LOCAL_POSITION_NED"].vz < -0.5, 10.0, "climb", tick=up)
-    assert c.mode() == OFFBOARD
-    # below hover, sent as thrust_body[2] (type_mask bit 32; thrust field deliberately far off)
-    down = Streamer(lambda: c.attitude_target(0.9, type_mask=7 | 32, thrust_body_z=-(hover - 0.06)))
-    c.wait(lambda: c.latest["LOCAL_POSITION_NED"].vz > 0.5, 10.0, "descent", tick=down)
-    assert c.mode() == OFFBOARD and c.height() > 3.0
-
-
-def test_setpoint_loss_falls_back_to_hold(sim):
-    _, c, truth = sim
-    t_last = time.monotonic()
-    c.wait(lambda: c.mode() == HOLD, 5.0, "HOLD after setpoint loss")
-    assert time.monotonic() - t_last >= 0.45
-    assert any("lost" in m.text for m in c.messages_since(t_last, "STATUSTEXT"))
-    c.wait(lambda: abs(c.latest["LOCAL_POSITION_NED"].vz) < 0.1 and c.height() > 2.0, 20.0, "holding")
-
-
-def test_land_and_disarm_on_touchdown(sim):
-    _, c, _ = sim
+                     home_alt + 3.0) == mavlink.MAV_RESULT_ACCEPTED
+    c.wait(lambda: c.mode() == HOLD and abs(c.height() - 3.0) < 0.3, 30.0, "HOLD at 3 m after takeoff")
     assert c.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), float("nan"), float("nan"),
                      float("nan")) == mavlink.MAV_RESULT_ACCEPTED
     c.wait(lambda: c.mode() == LAND, 5.0, "AUTO.LAND")
     c.wait(lambda: not c.armed(), 60.0, "disarmed after touchdown")
     assert c.height() < 0.05
-    c.wait(lambda: c.latest["EXTENDED_SYS_STATE"].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND, 5.0,
-           "landed state ON_GROUND")
 
 
-def test_clean_exit_and_truth_log(sim):
-    proc, c, truth = sim
+def test_clean_exit_and_truth_log_without_gaps(sim):
+    proc, _, truth = sim
     assert proc.stop() == 0
     with open(truth) as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0].keys()) == ("t,x,y,z,vx,vy,vz,roll,pitch,yaw,p,q,r,omega1,omega2,tilt1,tilt2,u_z,"
-                                    "mode,armed").split(",")
-    modes = {r["mode"] for r in rows}
-    assert {"HOLD", "TAKEOFF", "OFFBOARD", "LAND"} <= modes
+    assert {"HOLD", "TAKEOFF", "LAND"} <= {r["mode"] for r in rows}
     times = [float(r["t"]) for r in rows]
-    assert all(0.015 < b - a < 0.025 for a, b in zip(times, times[1:]))   # 50 Hz, no gaps
-    assert float(rows[-1]["z"]) == pytest.approx(0.0, abs=0.01)      # on the ground at the end
-    landing = [r for r in rows if r["mode"] == "LAND"]
-    assert landing and all(r["armed"] == "1" for r in landing[:-20])  # armed while landing
-    assert max(-float(r["z"]) for r in rows) < 12.0
+    assert all(0.015 < b - a < 0.025 for a, b in zip(times, times[1:]))   # 50 Hz of sim time, no gaps
+    assert float(rows[-1]["z"]) == pytest.approx(0.0, abs=0.01)
 
 
 def test_bad_connect_url_exits_2(tmp_path):

@@ -89,6 +89,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # o
     os.environ.setdefault(_var, "1")                                     # BLAS threads spinning
 
 from altguard_tools.client import Client, mavlink  # noqa: E402
+from altguard_tools.launch import require  # noqa: E402
 from altguard_tools.lockstep import LinkModel, World  # noqa: E402
 from gateway.config import ConfigError, GatewayConfig, load_config  # noqa: E402
 from sim_vehicle.model import SimConfig, load_sim_config  # noqa: E402
@@ -1158,6 +1159,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.search is not None:
         if args.search < 1:
             ap.error("--search BUDGET must be >= 1")
+        missing = require("altguard-campaign", ("distributed",) if args.scheduler else ())
+        if missing is not None:
+            print(missing, file=sys.stderr)
+            return 2
         found = search(args.search, args.seed, options, args.workers, args.short, args.scheduler, _progress)
         if args.out is not None:
             args.out.mkdir(parents=True, exist_ok=True)
@@ -1173,6 +1178,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error("--out is required (except with --reproduce or --search)")
     if args.scenarios < 1:
         ap.error("--scenarios must be >= 1")
+    needed = (("distributed",) if args.scheduler else ()) + (() if args.no_plots else ("matplotlib",))
+    missing = require("altguard-campaign", needed)      # before the campaign, not after it
+    if missing is not None:
+        print(missing + ("" if "matplotlib" not in missing else " or pass --no-plots"), file=sys.stderr)
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
     results, rows = run_campaign(args.scenarios, args.seed, options, args.workers, args.scheduler, _progress,
                                  args.short)

@@ -53,7 +53,9 @@ class Transport(Protocol):
 
 
 class Pacer(Protocol):
-    """The client's time: `now()` in seconds, `idle()` lets a little of it pass."""
+    """The client's time: `now()` in seconds, `idle()` lets a little of it pass. A pacer may also have
+    `received_at()`: the time to stamp what is read now (default: `now()`; the lockstep world's is just
+    before now, as its clock stands still between reads)."""
 
     def now(self) -> float: ...
 
@@ -120,6 +122,44 @@ class UdpTransport:
         self.sock.close()
 
 
+class TcpTransport:
+    """A TCP connection (`tcp:HOST:PORT`, as ArduPilot's SITL serves on 5760), non-blocking: bytes out and
+    in (the parser takes a byte stream as well as datagrams)."""
+
+    def __init__(self, url: str, timeout: float = 10.0) -> None:
+        kind, _, rest = url.partition(":")
+        host, _, port = rest.removeprefix("//").rpartition(":")
+        if kind != "tcp" or not host or not port.isdigit():
+            raise ValueError(f"bad client URL {url!r}: expected tcp:HOST:PORT")
+        self.sock = socket.create_connection((host, int(port)), timeout=timeout)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sock.setblocking(False)
+
+    def write(self, data: bytes) -> None:
+        try:
+            self.sock.sendall(bytes(data))
+        except BlockingIOError:
+            pass                          # the peer is not reading: like a lost frame, the waits notice
+        except OSError:
+            pass
+
+    def read(self) -> list[bytes]:
+        out = []
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:
+                return out
+            if not data:
+                return out
+            out.append(data)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 def attitude_target_payload(fields: dict[str, Any], thrust_body: Sequence[float]) -> bytes:
     """SET_ATTITUDE_TARGET's payload with the thrust_body extension (body NED, normalised), which the
     pymavlink dialect predates: the dialect's fields, then the extension's three floats (MAVLink wire order:
@@ -144,11 +184,18 @@ class Client:
         self._by_type: dict[str, list[tuple[float, Any]]] = defaultdict(list)
         self._last_heartbeat = -math.inf
         self._last_setpoint = -math.inf
+        self._autopilot_heartbeat: Any = None   # the last HEARTBEAT of component 1 (not a gateway's own)
 
     @classmethod
     def udp(cls, url: str, pacer: Pacer | None = None) -> "Client":
         """A client on a UDP socket (`udpout:HOST:PORT` toward the vehicle or the gateway) on real time."""
         return cls(UdpTransport(url), pacer or RealTime())
+
+    @classmethod
+    def connect(cls, url: str, pacer: Pacer | None = None) -> "Client":
+        """A client on `tcp:HOST:PORT` or a UDP URL (`udp`), on real time."""
+        transport = TcpTransport(url) if url.startswith("tcp:") else UdpTransport(url)
+        return cls(transport, pacer or RealTime())
 
     def close(self) -> None:
         self.conn.close()
@@ -175,13 +222,15 @@ class Client:
         if now - self._last_heartbeat > 1.0:
             self._last_heartbeat = now
             self.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        received_at = getattr(self.pacer, "received_at", None)
+        stamp = received_at() if received_at is not None else now
         for data in self.conn.read():
             try:
                 msgs = self._parser.parse_buffer(data) or []
             except Exception:               # a bad signature or a frame pymavlink refuses
                 continue
             for msg in msgs:
-                self._keep(now, msg)
+                self._keep(stamp, msg)
 
     def _keep(self, now: float, msg: Any) -> None:
         mtype = msg.get_type()
@@ -189,6 +238,8 @@ class Client:
                                    and msg.get_srcComponent() != 1):
             return
         self.latest[mtype] = msg
+        if mtype == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            self._autopilot_heartbeat = msg
         for store in (self.received, self._by_type[mtype]):
             store.append((now, msg))
             if len(store) > KEEP_MESSAGES:
@@ -245,6 +296,25 @@ class Client:
                          and (m.target_system, m.target_component) == me), None)
         return self.wait(acked, timeout, f"COMMAND_ACK for {command}", tick)
 
+    def command_int_ack(self, command: int, frame: int, params: Sequence[float] = (), x: int = 0, y: int = 0,
+                        z: float = 0.0, timeout: float = 10.0, tick: Callable[[], None] | None = None,
+                        target: tuple[int, int] = (1, 1)) -> Any:
+        """COMMAND_INT to `target` (MAV_FRAME `frame`, param1..4 `params`, x/y as sent: degE7 for global
+        frames, z), resent once a second until its COMMAND_ACK addressed to this client is returned."""
+        p = list(params) + [0.0] * (4 - len(params))
+        t0 = self.pacer.now()
+        last = -math.inf
+        me = (self.mav.srcSystem, self.mav.srcComponent)
+
+        def acked() -> Any:
+            nonlocal last
+            if self.pacer.now() - last > 1.0:
+                last = self.pacer.now()
+                self.mav.command_int_send(*target, frame, command, 0, 0, *p, x, y, z)
+            return next((m for m in self.messages_since(t0, "COMMAND_ACK") if m.command == command
+                         and (m.target_system, m.target_component) == me), None)
+        return self.wait(acked, timeout, f"COMMAND_ACK for {command} (COMMAND_INT)", tick)
+
     def command(self, command: int, *params: float, timeout: float = 10.0,
                 tick: Callable[[], None] | None = None) -> int:
         """`command_ack`'s result."""
@@ -253,7 +323,9 @@ class Client:
     # ---- views
     @property
     def heartbeat(self) -> Any:
-        return self.latest["HEARTBEAT"]
+        """The autopilot's (component 1) last HEARTBEAT: `mode()` and `armed()` read it, never the one a
+        gateway sends as its own component (mode 0); any component's before the autopilot has spoken."""
+        return self._autopilot_heartbeat or self.latest["HEARTBEAT"]
 
     def mode(self) -> int:
         return self.heartbeat.custom_mode

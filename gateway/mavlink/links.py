@@ -312,8 +312,18 @@ class Link:
         self.rate_hz = 0.0                            # frames/s per peer (token bucket); 0: no limit
         self.rate_burst = 0.0                         # frames a peer may send at once
         self.arrival_t = -math.inf                    # monotonic s the batch read_raw last yielded arrived
+        self.current_peer: Peer | None = None         # the peer whose frames the router is routing now
         self.gate: VehicleGate | None = None          # the vehicle link: its one peer is chosen by the gate
         self.claims: IdentityClaims | None = None     # GCS links: identities their peers may not use
+
+    @property
+    def bound_url(self) -> str:
+        """The link's URL with the port it really listens on: a udpin or tcpin link asked for port 0 is
+        bound by the operating system to a free one (the start banner says which)."""
+        spec = self.spec
+        if spec.kind in ("udpin", "tcpin") and spec.port == 0:
+            return f"{spec.kind}:{spec.host}:{self.local_address[1]}"   # type: ignore[attr-defined]
+        return spec.url
 
     # -- peer bookkeeping
     def set_peer_limits(self, idle_s: float = DEFAULT_PEER_IDLE_S, max_peers: int = DEFAULT_MAX_PEERS,

@@ -155,7 +155,8 @@ class Router:
         self._wall = vehicle.platform.wall
         if any(g.platform is not vehicle.platform for g in gcs_links):
             raise ValueError("the router's links must share one platform")
-        if not vehicle.stamp_arrivals():  # the vehicle's telemetry ages from when it arrived, backlog or not
+        # the vehicle's telemetry ages from when it arrived, backlog or not; a tty has no receive times at all
+        if not vehicle.stamp_arrivals() and vehicle.spec.kind != "serial":
             log.warning("%s: no kernel receive times; telemetry ages from when it is read (a backlog in the "
                         "socket looks fresher than it is)", vehicle.name)
         self.gcs_links = list(gcs_links)
@@ -446,6 +447,7 @@ class Router:
 
         def handle(peer: Peer, raws: list) -> None:
             hooks = router._hooks_up if from_vehicle else router._hooks_down
+            link.current_peer = peer                  # for hooks that judge by the peer (gateway.guards.trusted)
             for frame, msgid, _sysid, info in raws:
                 if admit is not None and not admit(frame, msgid):
                     continue
