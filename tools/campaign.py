@@ -84,7 +84,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-logging.getLogger("gateway").setLevel(logging.ERROR)   # not "vehicle is ..." for every scenario
+# not "vehicle is ..." nor the gateway's STATUSTEXTs (gateway.operator) for every scenario: the counters say it
+logging.getLogger("gateway").setLevel(logging.CRITICAL + 1)
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # one core per worker: no
     os.environ.setdefault(_var, "1")                                     # BLAS threads spinning
 
