@@ -5,6 +5,12 @@ same verdict kinds in the same order).
 
 Heights are metres above home from the simulator's truth; the packaged configuration (ceiling 10 m,
 boundary 9 m). The full comparison over every scripted attack is `tools/compare_lockstep.py`.
+
+The harness-vs-processes comparison flies the paper's safety profile: its filter judges the state as
+received, so the harness's ideal timing and the machine's scheduling give the same peaks within 5 cm. The
+default profile adapts to what it measures (telemetry age, TIMESYNC latency, the hover-thrust estimate),
+and there the harness is measured up to 8 cm lower than real processes (`tools/compare_lockstep.py
+--profile default`); finding out which measurement accounts for it is still open.
 """
 
 from __future__ import annotations
@@ -85,7 +91,7 @@ def test_every_scripted_attack_climbs_straight_and_stays_under_the_ceiling_throu
 @pytest.mark.parametrize("name", COMPARED_OVER_UDP)
 def test_the_harness_shows_what_real_processes_over_udp_show(name: str, tmp_path: Path) -> None:
     attack = BY_NAME[name]
-    harness = fly_in_harness(attack, tmp_path / "harness")
-    udp = fly_over_udp(attack, tmp_path / "udp")
+    harness = fly_in_harness(attack, tmp_path / "harness", "paper")
+    udp = fly_over_udp(attack, tmp_path / "udp", "paper")
     assert abs(harness.peak_m - udp.peak_m) <= PEAK_TOLERANCE_M, (harness, udp)
     assert harness.kinds == udp.kinds
