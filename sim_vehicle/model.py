@@ -39,6 +39,7 @@ DEFAULT_CONFIG_PATH = Path(str(resources.files("sim_vehicle") / "data" / "bicopt
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
 
 Derivative = Callable[..., tuple[float, ...]]
+Rates = Callable[..., tuple[float, ...]]
 
 
 @dataclass(frozen=True)
@@ -171,10 +172,12 @@ def wrench_from_inputs(params: BicopterParams, u_z: float, u_phi: float, u_theta
             a * b * u_phi - d * u_psi, -b * h * u_theta, a * b * u_psi + d * u_phi)
 
 
-def make_derivative(params: BicopterParams) -> Derivative:
-    """The state derivative as a float function f(s, fxm, fzm, mx, my, mz, wn, we, wd) -> 12-tuple.
+def make_rates(params: BicopterParams) -> Rates:
+    """The state derivative without its first three components (which are the velocity) as a float function
+    f(vx, vy, vz, phi, theta, psi, p, q, r, fxm, fzm, mx, my, mz, wn, we, wd) -> 9-tuple (the derivatives
+    of vx .. r).
 
-    `s` is the 12-element state (sequence of floats), (fxm, fzm, mx, my, mz) from `wrench_from_inputs`,
+    The arguments are state components 3..11, (fxm, fzm, mx, my, mz) from `wrench_from_inputs` and
     (wn, we, wd) the wind in NED (m/s). No saturation and no ground: pure flight dynamics.
     """
     g = params.gravity_mps2
@@ -184,9 +187,9 @@ def make_derivative(params: BicopterParams) -> Derivative:
     (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = (tuple(float(v) for v in row) for row in inv)
     sin, cos, sqrt = math.sin, math.cos, math.sqrt
 
-    def derivative(s: Sequence[float], fxm: float, fzm: float, mx: float, my: float, mz: float,
-                   wn: float, we: float, wd: float) -> tuple[float, ...]:
-        _, _, _, vx, vy, vz, phi, th, psi, p, q, r = s
+    def rates(vx: float, vy: float, vz: float, phi: float, th: float, psi: float, p: float, q: float, r: float,
+              fxm: float, fzm: float, mx: float, my: float, mz: float,
+              wn: float, we: float, wd: float) -> tuple[float, ...]:
         cph = cos(phi)
         sph = sin(phi)
         cth = cos(th)
@@ -218,8 +221,24 @@ def make_derivative(params: BicopterParams) -> Derivative:
         tx = mx - (q * hz - r * hy)
         ty = my - (r * hx - p * hz)
         tz = mz - (p * hy - q * hx)
-        return (vx, vy, vz, ax, ay, az, phid, thd, psid,
+        return (ax, ay, az, phid, thd, psid,
                 j00 * tx + j01 * ty + j02 * tz, j10 * tx + j11 * ty + j12 * tz, j20 * tx + j21 * ty + j22 * tz)
+
+    return rates
+
+
+def make_derivative(params: BicopterParams) -> Derivative:
+    """The state derivative as a float function f(s, fxm, fzm, mx, my, mz, wn, we, wd) -> 12-tuple.
+
+    `s` is the 12-element state (sequence of floats), (fxm, fzm, mx, my, mz) from `wrench_from_inputs`,
+    (wn, we, wd) the wind in NED (m/s). No saturation and no ground: pure flight dynamics.
+    """
+    rates = make_rates(params)
+
+    def derivative(s: Sequence[float], fxm: float, fzm: float, mx: float, my: float, mz: float,
+                   wn: float, we: float, wd: float) -> tuple[float, ...]:
+        _, _, _, vx, vy, vz, phi, th, psi, p, q, r = s
+        return (vx, vy, vz) + rates(vx, vy, vz, phi, th, psi, p, q, r, fxm, fzm, mx, my, mz, wn, we, wd)
 
     return derivative
 
@@ -244,7 +263,7 @@ class BicopterModel:
     def __init__(self, params: BicopterParams, state: np.ndarray | None = None) -> None:
         self._params = params
         self.time_s = 0.0
-        self._f = make_derivative(params)
+        self._rates = make_rates(params)
         self._w2_min = params.omega_min_rad_s ** 2
         self._w2_max = params.omega_max_rad_s ** 2
         self._tilt_max = params.tilt_max_rad
@@ -358,21 +377,31 @@ class BicopterModel:
         mx = ab * uphi - d * upsi
         my = -bh * uth
         mz = ab * upsi + d * uphi
-        f = self._f
-        s = self._s
+        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = s = self._s
+        rates = self._rates
+        k1 = rates(vx, vy, vz, phi, th, psi, p, q, r, fxm, fzm, mx, my, mz, wn, we, wd)
         self.time_s += dt
         if self._on_ground:
-            if f(s, fxm, fzm, mx, my, mz, wn, we, wd)[5] >= 0.0:
+            if k1[2] >= 0.0:
                 self._accel = (0.0, 0.0, 0.0)
                 return                        # resting: thrust does not exceed the weight
             self._on_ground = False
+
+        def at(h: float, k: tuple[float, ...]) -> tuple[float, ...]:
+            """The rates at the state advanced by h * k (h s, k the rates of a stage): RK4's next stage."""
+            return rates(vx + h * k[0], vy + h * k[1], vz + h * k[2], phi + h * k[3], th + h * k[4],
+                         psi + h * k[5], p + h * k[6], q + h * k[7], r + h * k[8], fxm, fzm, mx, my, mz, wn, we, wd)
+
         h2 = 0.5 * dt
-        k1 = f(s, fxm, fzm, mx, my, mz, wn, we, wd)
-        k2 = f([a + h2 * b for a, b in zip(s, k1)], fxm, fzm, mx, my, mz, wn, we, wd)
-        k3 = f([a + h2 * b for a, b in zip(s, k2)], fxm, fzm, mx, my, mz, wn, we, wd)
-        k4 = f([a + dt * b for a, b in zip(s, k3)], fxm, fzm, mx, my, mz, wn, we, wd)
+        k2 = at(h2, k1)
+        k3 = at(h2, k2)
+        k4 = at(dt, k3)
         h6 = dt / 6.0
-        n = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
+        # The position's rates at the four stages are the stages' velocities.
+        n = [x + h6 * (vx + 2.0 * ((vx + h2 * k1[0]) + (vx + h2 * k2[0])) + (vx + dt * k3[0])),
+             y + h6 * (vy + 2.0 * ((vy + h2 * k1[1]) + (vy + h2 * k2[1])) + (vy + dt * k3[1])),
+             z + h6 * (vz + 2.0 * ((vz + h2 * k1[2]) + (vz + h2 * k2[2])) + (vz + dt * k3[2]))]
+        n += [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s[3:], k1, k2, k3, k4)]
         if n[2] >= 0.0:                       # touched (or is still on) the ground
             n[2] = 0.0
             if n[5] >= 0.0:
