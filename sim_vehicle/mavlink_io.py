@@ -348,6 +348,7 @@ class MavlinkVehicle:
         self.counters = Counters()
         self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
         self.streams = self._make_streams(rates_hz or {})
+        self._streams_changed()
         self.missions: dict[int, list[tuple]] = {}
         self.uploads: dict[tuple[int, int, int], MissionUpload] = {}
         self._last_announced = (None, None)
@@ -429,12 +430,20 @@ class MavlinkVehicle:
         while self.ap.mission_reached:
             self._send(self.mav.mission_item_reached_encode(self.ap.mission_reached.pop(0)))
             self._send(self._mission_current())
+        if now < self._streams_due_s:
+            return
         for name, stream in self.streams.items():
             if stream.interval_s > 0.0 and now >= stream.next_due_s:
                 self._send(self._builders[name]())
                 stream.next_due_s += stream.interval_s
                 if stream.next_due_s <= now:          # fell behind (or was just enabled): re-phase
                     stream.next_due_s = now + stream.interval_s
+        self._streams_changed()
+
+    def _streams_changed(self) -> None:
+        """Note when the first stream is due (sim clock s; inf: none on): call after changing `streams`."""
+        self._streams_due_s = min((st.next_due_s for st in self.streams.values() if st.interval_s > 0.0),
+                                  default=math.inf)
 
     # ------------------------------------------------------------------ input
     def poll_input(self) -> None:
@@ -718,6 +727,7 @@ class MavlinkVehicle:
         else:
             stream.interval_s = max(MIN_INTERVAL_S, interval_us * 1e-6)
         stream.next_due_s = self.ap.time_s
+        self._streams_changed()
         return MAV_RESULT_ACCEPTED
 
     def _on_request_data_stream(self, msg, frame: bytes) -> None:
@@ -749,6 +759,7 @@ class MavlinkVehicle:
                 stream = self.streams[name]
                 stream.interval_s = interval_ms / 1000.0
                 stream.next_due_s = now
+        self._streams_changed()
 
     def _get_message_interval(self, msg_id: float) -> int:
         name = self._id_to_name.get(int(msg_id)) if math.isfinite(msg_id) else None
