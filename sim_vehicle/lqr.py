@@ -12,6 +12,7 @@ Both `control` methods compute on floats (they run at the simulator rate) and re
 from __future__ import annotations
 
 import math
+from operator import mul
 from typing import Sequence
 
 import numpy as np
@@ -108,7 +109,7 @@ class PositionLQR:
     def control_floats(self, state: Sequence[float], pos_ref_ned: Sequence[float], yaw_ref: float = 0.0,
                        vel_ref_ned: Sequence[float] = (0.0, 0.0, 0.0)) -> tuple[float, float, float, float]:
         """`control` on floats, returning a 4-tuple."""
-        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = (float(v) for v in state)
+        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = map(float, state)
         rvx, rvy, rvz = float(vel_ref_ned[0]), float(vel_ref_ned[1]), float(vel_ref_ned[2])
         ex = x - float(pos_ref_ned[0])
         ey = y - float(pos_ref_ned[1])
@@ -123,8 +124,7 @@ class PositionLQR:
              c * evx + s * evy, -s * evx + c * evy, vz - rvz,
              phi - phi_trim, th - th_trim, _wrap_pi(psi - float(yaw_ref)), p, q, r)
         k0, k1, k2, k3 = self._rows
-        return (u_trim - sum(k * v for k, v in zip(k0, e)), -sum(k * v for k, v in zip(k1, e)),
-                -sum(k * v for k, v in zip(k2, e)), -sum(k * v for k, v in zip(k3, e)))
+        return (u_trim - sum(map(mul, k0, e)), -sum(map(mul, k1, e)), -sum(map(mul, k2, e)), -sum(map(mul, k3, e)))
 
     def _trim(self, vx: float, vy: float, vz: float) -> tuple[float, float, float]:
         """(u_z, roll, pitch) that hold velocity (vx, vy, vz) (heading frame, m/s) in still air."""
@@ -170,8 +170,7 @@ class AttitudeController:
     def control_floats(self, state: Sequence[float], roll_ref: float, pitch_ref: float, yaw_ref: float,
                        thrust_norm: float) -> tuple[float, float, float, float]:
         """`control` on floats, returning a 4-tuple."""
-        phi, th, psi, p, q, r = (float(v) for v in state[6:12])
+        phi, th, psi, p, q, r = map(float, state[6:12])
         e = (phi - roll_ref, th - pitch_ref, _wrap_pi(psi - yaw_ref), p, q, r)
         k0, k1, k2 = self._rows
-        return (float(thrust_norm) * self.u_z_max, -sum(k * v for k, v in zip(k0, e)),
-                -sum(k * v for k, v in zip(k1, e)), -sum(k * v for k, v in zip(k2, e)))
+        return (float(thrust_norm) * self.u_z_max, -sum(map(mul, k0, e)), -sum(map(mul, k1, e)), -sum(map(mul, k2, e)))
