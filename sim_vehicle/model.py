@@ -387,15 +387,13 @@ class BicopterModel:
                 return                        # resting: thrust does not exceed the weight
             self._on_ground = False
 
-        def at(h: float, k: tuple[float, ...]) -> tuple[float, ...]:
-            """The rates at the state advanced by h * k (h s, k the rates of a stage): RK4's next stage."""
-            return rates(vx + h * k[0], vy + h * k[1], vz + h * k[2], phi + h * k[3], th + h * k[4],
-                         psi + h * k[5], p + h * k[6], q + h * k[7], r + h * k[8], fxm, fzm, mx, my, mz, wn, we, wd)
-
-        h2 = 0.5 * dt
-        k2 = at(h2, k1)
-        k3 = at(h2, k2)
-        k4 = at(dt, k3)
+        h2 = 0.5 * dt                         # RK4's stages: the rates at the state advanced by h * k
+        k2 = rates(vx + h2 * k1[0], vy + h2 * k1[1], vz + h2 * k1[2], phi + h2 * k1[3], th + h2 * k1[4],
+                   psi + h2 * k1[5], p + h2 * k1[6], q + h2 * k1[7], r + h2 * k1[8], fxm, fzm, mx, my, mz, wn, we, wd)
+        k3 = rates(vx + h2 * k2[0], vy + h2 * k2[1], vz + h2 * k2[2], phi + h2 * k2[3], th + h2 * k2[4],
+                   psi + h2 * k2[5], p + h2 * k2[6], q + h2 * k2[7], r + h2 * k2[8], fxm, fzm, mx, my, mz, wn, we, wd)
+        k4 = rates(vx + dt * k3[0], vy + dt * k3[1], vz + dt * k3[2], phi + dt * k3[3], th + dt * k3[4],
+                   psi + dt * k3[5], p + dt * k3[6], q + dt * k3[7], r + dt * k3[8], fxm, fzm, mx, my, mz, wn, we, wd)
         h6 = dt / 6.0
         # The position's rates at the four stages are the stages' velocities.
         n = [x + h6 * (vx + 2.0 * ((vx + h2 * k1[0]) + (vx + h2 * k2[0])) + (vx + dt * k3[0])),
