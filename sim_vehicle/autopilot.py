@@ -61,6 +61,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from functools import cached_property
 from enum import Enum
 from . import manual
 from .lqr import AttitudeController, PositionLQR
@@ -392,6 +393,12 @@ class TrajectorySetpoint:
     accel_mps2: tuple[float, float, float]
     yaw_rad: float | None
     yaw_rate_rad_s: float | None
+
+    @cached_property
+    def controlled(self) -> tuple[tuple[bool, ...], tuple[bool, ...], tuple[float, ...]]:
+        """Per axis: position set, velocity set; the acceleration with NaN as 0 (m/s^2). Worked out once."""
+        return (tuple(not math.isnan(v) for v in self.position_m), tuple(not math.isnan(v) for v in self.velocity_mps),
+                tuple(0.0 if math.isnan(a) else a for a in self.accel_mps2))
 
 
 def _check(value: float, limit: float, what: str) -> float:
@@ -1468,9 +1475,7 @@ class Autopilot:
 
     def _trajectory_control(self, sp: TrajectorySetpoint) -> tuple[float, float, float, float]:
         s = self.model.state_tuple
-        pos_set = [not math.isnan(v) for v in sp.position_m]
-        vel_set = [not math.isnan(v) for v in sp.velocity_mps]
-        acc = [0.0 if math.isnan(a) else a for a in sp.accel_mps2]
+        pos_set, vel_set, acc = sp.controlled
         if sp.yaw_rate_rad_s is not None and sp.yaw_rad is None:
             self._yaw_ref = wrap_pi(self._yaw_ref + sp.yaw_rate_rad_s * self.dt)
         if not any(pos_set) and not any(vel_set):
@@ -1485,7 +1490,7 @@ class Autopilot:
                 self._vel_ref[i] = 0.0
         return self._position_control(acc[2])
 
-    def _acceleration_control(self, accel_ned: list[float]) -> tuple[float, float, float, float]:
+    def _acceleration_control(self, accel_ned: tuple[float, ...]) -> tuple[float, float, float, float]:
         """Acceleration-only setpoint: the thrust vector that gives it, flown by the attitude controller."""
         p = self.params_model
         # Body z axis (down) must point along g e3 - a; expressed in the heading frame.
