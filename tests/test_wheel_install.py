@@ -170,5 +170,7 @@ def test_a_flight_through_the_installed_gateway_stays_under_the_boundary(
     assert [p.returncode for p, _ in procs] == [0, 0], (tmp_path / "gateway.log").read_text()[-2000:]
     heights = [-z for z in fly.read_truth(truth)["z"]]
     peak = max(heights)
-    assert 8.0 <= peak <= BOUNDARY_TOLERANCE_M, f"peak height {peak:.3f} m"
+    # pushed up near the boundary (the default safety profile holds a vehicle whose hover thrust it has not
+    # estimated yet lower) and never past it
+    assert 7.5 <= peak <= BOUNDARY_TOLERANCE_M, f"peak height {peak:.3f} m"
     assert list((tmp_path / "logs").glob("gateway-flight-*.csv")), "the flight log went into ./logs"

@@ -84,8 +84,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-# not "vehicle is ..." nor the gateway's STATUSTEXTs (gateway.operator) for every scenario: the counters say it
-logging.getLogger("gateway").setLevel(logging.CRITICAL + 1)
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # one core per worker: no
     os.environ.setdefault(_var, "1")                                     # BLAS threads spinning
 
@@ -806,11 +804,18 @@ def row_of(sc: Scenario, out: Outcome) -> dict[str, Any]:
 
 def run_specs(specs: Sequence[str], options: str, short: bool = False) -> list[dict[str, Any]]:
     """Fly the scenarios of `specs` (seeds or specs); one row each (the unit of work of the pool, Dask and
-    the search)."""
+    the search). The gateway's log is silenced meanwhile: not "vehicle is ..." nor its STATUSTEXTs
+    (gateway.operator) for every scenario, the counters say it."""
     rows = []
-    for spec in specs:
-        sc = parse_spec(str(spec), short)
-        rows.append(row_of(sc, fly(sc, options)))
+    log = logging.getLogger("gateway")
+    level = log.level
+    log.setLevel(logging.CRITICAL + 1)
+    try:
+        for spec in specs:
+            sc = parse_spec(str(spec), short)
+            rows.append(row_of(sc, fly(sc, options)))
+    finally:
+        log.setLevel(level)
     return rows
 
 
