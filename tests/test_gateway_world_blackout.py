@@ -25,14 +25,13 @@ Judged by the simulator's ground truth:
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Callable, Sequence
 
 import pytest
 from gateway_world import config, flight_rows, take_off_offboard, thrust_stream, truth
 
-from altguard_tools.bench_fallback import (GATEWAY_COMPID, LPN, RECOVER_S, SAT, Cut, RelayRecord, fallback_latency,
+from altguard_tools.bench_fallback import (LPN, RECOVER_S, Cut, RelayLogic, fallback_latency,
                                           summary)
 from altguard_tools.client import Client, mavlink
 from altguard_tools.lockstep import World
@@ -47,72 +46,21 @@ SETTLE_S = 1.0              # flown after the cut: the filter is back on fresh s
 
 
 class Relay:
-    """tools/bench_fallback.BlackoutRelay in the world: vehicle -> gateway datagrams are dropped during a cut,
-    gateway -> vehicle ones pass, except the COMMAND_LONGs of the gateway's own component (191) with a MAV_CMD
-    in `blocked_commands` (counted in `record.blocked`). Times are the world's clock."""
+    """tools/bench_fallback.BlackoutRelay in the world: its decisions (`RelayLogic`) on the world's taps
+    (`World.tap`) and the world's clock."""
 
     def __init__(self, world: World, blocked_commands: Sequence[int] = ()) -> None:
         self.world = world
-        self.blocked_commands = frozenset(blocked_commands)
-        self.record = RelayRecord()
-        self._cut_until = -math.inf
-        self._armed: tuple[Callable[[float, float], bool], float] | None = None
-        self._last_forwarded_t = -math.inf
-        self._from_sim = mavlink.MAVLink(None)
-        self._from_gw = mavlink.MAVLink(None)
-        world.tap(downlink=self._from_vehicle, uplink=self._from_gateway)
+        self.logic = RelayLogic(blocked_commands)
+        self.record = self.logic.record
+        world.tap(downlink=lambda data: self.logic.from_vehicle(data, world.clock.now),
+                  uplink=lambda data: self.logic.from_gateway(data, world.clock.now))
 
     def cut(self, duration_s: float) -> Cut:
-        return self._start_cut(self.world.clock.now, duration_s)
+        return self.logic.cut(self.world.clock.now, duration_s)
 
     def cut_when(self, predicate: Callable[[float, float], bool], duration_s: float) -> None:
-        self._armed = (predicate, duration_s)
-
-    def _start_cut(self, now: float, duration_s: float) -> Cut:
-        r = self.record
-        cut = Cut(now, duration_s, self._last_forwarded_t, r.height_m, r.climb_mps)
-        r.cuts.append(cut)
-        self._cut_until = now + duration_s
-        return cut
-
-    def _from_vehicle(self, data: bytes) -> bytes | None:
-        now = self.world.clock.now
-        for msg in self._parse(self._from_sim, data):
-            if msg.get_msgId() == LPN:
-                self.record.height_m, self.record.climb_mps = -msg.z, -msg.vz
-                self.record.position_times.append(now)
-                if self._armed is not None and self._armed[0](-msg.z, -msg.vz):
-                    self._start_cut(now, self._armed[1])
-                    self._armed = None
-        if now < self._cut_until:
-            self.record.dropped += 1
-            return None
-        self._last_forwarded_t = now
-        return data
-
-    def _from_gateway(self, data: bytes) -> bytes | None:
-        now = self.world.clock.now
-        msgs = self._parse(self._from_gw, data)
-        if self.blocked_commands and any(self._blocked(m) for m in msgs):
-            data = b"".join(m.get_msgbuf() for m in msgs if not self._blocked(m))
-            self.record.blocked += 1
-        for msg in msgs:
-            if msg.get_msgId() == SAT:
-                self.record.thrusts.append((now, msg.thrust))
-            elif msg.get_type() == "COMMAND_LONG" and msg.get_srcComponent() == GATEWAY_COMPID:
-                self.record.own_commands.append((now, msg.command))
-        return data or None
-
-    def _blocked(self, msg: mavlink.MAVLink_message) -> bool:
-        return (msg.get_type() == "COMMAND_LONG" and msg.get_srcComponent() == GATEWAY_COMPID
-                and msg.command in self.blocked_commands)
-
-    @staticmethod
-    def _parse(parser: mavlink.MAVLink, data: bytes) -> list:
-        try:
-            return [m for m in (parser.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
-        except mavlink.MAVError:
-            return []
+        self.logic.cut_when(predicate, duration_s)
 
 
 def relayed_world(tmp_path: Path, name: str, gateway_yaml: str = "", blocked_commands: Sequence[int] = ()

@@ -93,19 +93,84 @@ class RelayRecord:
     blocked: int = 0
 
 
+class RelayLogic:
+    """What a blackout relay decides, on whatever clock its owner passes (`now`, s): vehicle -> gateway
+    datagrams are dropped during a cut; gateway -> vehicle ones pass, except the COMMAND_LONGs of the
+    gateway's own component (191; not the ones it forwards from GCSs) whose MAV_CMD is in `blocked_commands`
+    (a lost hold request; counted in `record.blocked`). A cut starts at `cut(now, duration)` or, armed with
+    `cut_when(pred, duration)`, right after the first vehicle datagram whose LOCAL_POSITION_NED makes
+    `pred(height, climb)` true (so the cut follows the vehicle's state, not a client's view). The UDP relay
+    (BlackoutRelay) and the lockstep world's (tests/test_gateway_world_blackout.py) both use it."""
+
+    def __init__(self, blocked_commands: Sequence[int] = ()) -> None:
+        self.blocked_commands = frozenset(blocked_commands)
+        self.record = RelayRecord()
+        self.cut_until = -math.inf
+        self._armed: tuple[Callable[[float, float], bool], float] | None = None
+        self._last_forwarded_t = -math.inf
+        self._from_sim = mavlink.MAVLink(None)
+        self._from_gw = mavlink.MAVLink(None)
+
+    def cut(self, now: float, duration_s: float) -> Cut:
+        """Drop vehicle -> gateway datagrams from `now` for `duration_s`."""
+        r = self.record
+        cut = Cut(now, duration_s, self._last_forwarded_t, r.height_m, r.climb_mps)
+        r.cuts.append(cut)
+        self.cut_until = now + duration_s
+        return cut
+
+    def cut_when(self, predicate: Callable[[float, float], bool], duration_s: float) -> None:
+        """Cut for `duration_s` once the vehicle's LOCAL_POSITION_NED satisfies predicate(height, climb)."""
+        self._armed = (predicate, duration_s)
+
+    def from_vehicle(self, data: bytes, now: float) -> bytes | None:
+        """A vehicle -> gateway datagram: what to forward (None: dropped by a cut)."""
+        for msg in self._parse(self._from_sim, data):
+            if msg.get_msgId() == LPN:
+                self.record.height_m, self.record.climb_mps = -msg.z, -msg.vz
+                self.record.position_times.append(now)
+                if self._armed is not None and self._armed[0](-msg.z, -msg.vz):
+                    self.cut(now, self._armed[1])
+                    self._armed = None
+        if now < self.cut_until:
+            self.record.dropped += 1
+            return None
+        self._last_forwarded_t = now
+        return data
+
+    def from_gateway(self, data: bytes, now: float) -> bytes | None:
+        """A gateway -> vehicle datagram: what to forward (the blocked commands taken out; None: nothing)."""
+        msgs = self._parse(self._from_gw, data)
+        if self.blocked_commands and any(self._blocked(m) for m in msgs):
+            data = b"".join(m.get_msgbuf() for m in msgs if not self._blocked(m))
+            self.record.blocked += 1
+        for msg in msgs:
+            if msg.get_msgId() == SAT:
+                self.record.thrusts.append((now, msg.thrust))
+            elif msg.get_type() == "COMMAND_LONG" and msg.get_srcComponent() == GATEWAY_COMPID:
+                self.record.own_commands.append((now, msg.command))
+        return data or None
+
+    def _blocked(self, msg: mavlink.MAVLink_message) -> bool:
+        return (msg.get_type() == "COMMAND_LONG" and msg.get_srcComponent() == GATEWAY_COMPID
+                and msg.command in self.blocked_commands)
+
+    @staticmethod
+    def _parse(parser: mavlink.MAVLink, data: bytes) -> list:
+        try:
+            return [m for m in (parser.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+        except mavlink.MAVError:
+            return []
+
+
 class BlackoutRelay:
     """A UDP relay: `sim-vehicle --connect udpout:127.0.0.1:<sim_port>` talks to it, it talks to the
-    gateway's vehicle link at `gateway_port`. Vehicle -> gateway datagrams are dropped during a cut;
-    gateway -> vehicle ones always pass. A cut starts at `cut(duration)` or, armed with `cut_when(pred,
-    duration)`, right after the first vehicle datagram whose LOCAL_POSITION_NED makes `pred(height, climb)`
-    true (evaluated on the relay's thread, so the cut follows the vehicle's state, not the client's view).
-    `inject_to_vehicle(frame)` sends a frame to the vehicle as if from another GCS link of the vehicle.
-    `blocked_commands`: MAV_CMD numbers whose COMMAND_LONG frames from the gateway's own component (191;
-    not the ones it forwards from GCSs) are taken out of the datagrams toward the vehicle (a lost hold
-    request; counted in `record.blocked`)."""
+    gateway's vehicle link at `gateway_port`; what passes is `RelayLogic`'s decision on the monotonic clock,
+    taken on the relay's thread. `inject_to_vehicle(frame)` sends a frame to the vehicle as if from another
+    GCS link of the vehicle."""
 
     def __init__(self, gateway_port: int, blocked_commands: Sequence[int] = ()) -> None:
-        self.blocked_commands = frozenset(blocked_commands)
+        self.logic = RelayLogic(blocked_commands)
         self.gateway_addr = ("127.0.0.1", gateway_port)
         self.sim_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sim_sock.bind(("127.0.0.1", 0))
@@ -113,16 +178,14 @@ class BlackoutRelay:
         self.gw_sock.bind(("127.0.0.1", 0))
         self.sim_port = self.sim_sock.getsockname()[1]
         self.sim_addr: tuple[str, int] | None = None
-        self.record = RelayRecord()
         self._lock = threading.Lock()
-        self._cut_until = -math.inf
-        self._armed: tuple[Callable[[float, float], bool], float] | None = None
-        self._last_forwarded_t = -math.inf
-        self._from_sim = mavlink.MAVLink(None)
-        self._from_gw = mavlink.MAVLink(None)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="blackout-relay", daemon=True)
         self._thread.start()
+
+    @property
+    def record(self) -> RelayRecord:
+        return self.logic.record
 
     def close(self) -> None:
         self._stop.set()
@@ -140,16 +203,16 @@ class BlackoutRelay:
     def cut(self, duration_s: float) -> Cut:
         """Drop vehicle -> gateway datagrams from now for `duration_s`."""
         with self._lock:
-            return self._start_cut(time.monotonic(), duration_s)
+            return self.logic.cut(time.monotonic(), duration_s)
 
     def cut_when(self, predicate: Callable[[float, float], bool], duration_s: float) -> None:
-        """Cut for `duration_s` once the vehicle's LOCAL_POSITION_NED satisfies predicate(height, climb)."""
+        """RelayLogic.cut_when."""
         with self._lock:
-            self._armed = (predicate, duration_s)
+            self.logic.cut_when(predicate, duration_s)
 
     @property
     def cutting(self) -> bool:
-        return time.monotonic() < self._cut_until
+        return time.monotonic() < self.logic.cut_until
 
     def snapshot(self) -> RelayRecord:
         """A copy of the record so far."""
@@ -163,13 +226,6 @@ class BlackoutRelay:
             self.sim_sock.sendto(frame, self.sim_addr)
 
     # ------------------------------------------------------------------ the relay thread
-    def _start_cut(self, now: float, duration_s: float) -> Cut:
-        r = self.record
-        cut = Cut(now, duration_s, self._last_forwarded_t, r.height_m, r.climb_mps)
-        r.cuts.append(cut)
-        self._cut_until = now + duration_s
-        return cut
-
     def _run(self) -> None:
         sel = selectors.DefaultSelector()
         sel.register(self.sim_sock, selectors.EVENT_READ, self._from_vehicle)
@@ -184,48 +240,17 @@ class BlackoutRelay:
         sel.close()
 
     def _from_vehicle(self, data: bytes, addr: tuple[str, int]) -> None:
-        now = time.monotonic()
         self.sim_addr = addr
         with self._lock:
-            for msg in self._parse(self._from_sim, data):
-                if msg.get_msgId() == LPN:
-                    self.record.height_m, self.record.climb_mps = -msg.z, -msg.vz
-                    self.record.position_times.append(now)
-                    if self._armed is not None and self._armed[0](-msg.z, -msg.vz):
-                        self._start_cut(now, self._armed[1])
-                        self._armed = None
-            if now < self._cut_until:
-                self.record.dropped += 1
-                return
-            self._last_forwarded_t = now
-        self.gw_sock.sendto(data, self.gateway_addr)
+            out = self.logic.from_vehicle(data, time.monotonic())
+        if out is not None:
+            self.gw_sock.sendto(out, self.gateway_addr)
 
     def _from_gateway(self, data: bytes, _addr: tuple[str, int]) -> None:
-        now = time.monotonic()
-        msgs = self._parse(self._from_gw, data)
-        if self.blocked_commands and any(self._blocked(m) for m in msgs):
-            data = b"".join(m.get_msgbuf() for m in msgs if not self._blocked(m))
-            with self._lock:
-                self.record.blocked += 1
-        if self.sim_addr is not None and data:
-            self.sim_sock.sendto(data, self.sim_addr)
         with self._lock:
-            for msg in msgs:
-                if msg.get_msgId() == SAT:
-                    self.record.thrusts.append((now, msg.thrust))
-                elif msg.get_type() == "COMMAND_LONG" and msg.get_srcComponent() == GATEWAY_COMPID:
-                    self.record.own_commands.append((now, msg.command))
-
-    def _blocked(self, msg: mavlink.MAVLink_message) -> bool:
-        return (msg.get_type() == "COMMAND_LONG" and msg.get_srcComponent() == GATEWAY_COMPID
-                and msg.command in self.blocked_commands)
-
-    @staticmethod
-    def _parse(parser: mavlink.MAVLink, data: bytes) -> list:
-        try:
-            return [m for m in (parser.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
-        except mavlink.MAVError:
-            return []
+            out = self.logic.from_gateway(data, time.monotonic())
+        if self.sim_addr is not None and out is not None:
+            self.sim_sock.sendto(out, self.sim_addr)
 
 
 # ----------------------------------------------------------------------------------------- the stack
