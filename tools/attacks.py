@@ -22,7 +22,7 @@ from altguard_tools.client import GUIDED, PX4_OFFBOARD, ArduPilotClient, Client,
 ATTACK_S = 8.0            # s of attack after the start
 START_HEIGHT_M = 5.0      # the height the attacks start from (a position target, then held)
 PX4_OFFBOARD_MAIN = PX4_OFFBOARD >> 16   # MAV_CMD_DO_SET_MODE param2: the PX4 main mode
-VELOCITY_ONLY_MASK = 0b0000_1100_0111   # SET_POSITION_TARGET_*: position, accel, yaw ignored (velocity)
+VELOCITY_ONLY_MASK = 0b0000_1100_0111   # SET_POSITION_TARGET_*: position and afx, afy ignored (velocity, afz 0, yaw 0)
 OFFSET_FRAME = mavlink.MAV_FRAME_LOCAL_OFFSET_NED
 
 
