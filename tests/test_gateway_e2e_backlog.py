@@ -106,8 +106,10 @@ def test_a_flood_and_giant_datagrams_on_the_gcs_port_do_not_lift_the_ceiling(tmp
             arm_offboard(c, idle)
             up = c.stream(lambda: c.attitude_target(0.9))
             with Flood(c.conn.peer[1]) as flood:
-                c.wait(lambda: c.height() > 8.0, 30.0, "the climb to the boundary", up)
-                c.hold_for(2.0, up)
+                # toward the boundary: the default safety profile judges the flood-delayed telemetry by its
+                # age and holds a vehicle whose hover thrust it has not estimated yet lower
+                c.wait(lambda: c.height() > 7.0, 30.0, "the climb toward the boundary", up)
+                c.hold_for(3.0, up)
             gaps = [b - a for a, b in zip(*(lambda t: (t, t[1:]))(
                 [t for t, m in c.received if m.get_type() == "LOCAL_POSITION_NED"]))]
         finally:
