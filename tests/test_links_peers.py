@@ -150,7 +150,9 @@ def test_a_flood_of_one_datagram_peers_leaves_a_bounded_table(link: Link) -> Non
         assert link.peer_count == DEFAULT_MAX_PEERS and a.getsockname() in {p.address for p in link.peers}
         # one eviction per new address (a port the kernel hands out again while still a peer is no new one)
         assert 0.95 * n <= link.counters.peers_evicted <= n - (DEFAULT_MAX_PEERS - 1)
-        assert len(link.sysids) <= DEFAULT_MAX_PEERS
+        # the link's system ids are its current peers' (none left by an evicted one); a port the kernel hands
+        # out again while still a peer adds its new id to that peer, so there may be more ids than peers
+        assert link.sysids == set().union(*(p.sysids for p in link.peers))
         link.tick(time.monotonic() + DEFAULT_PEER_IDLE_S + 1)    # and all of them go once idle
         assert link.peer_count == 0 and link.sysids == set()
     finally:
