@@ -45,3 +45,15 @@ class ManagedProcess(processes.ManagedProcess):
 def python_module(module: str, *args: str) -> list[str]:
     """argv that runs `python -m module args...` with the interpreter running the tests."""
     return [sys.executable, "-m", module, *args]
+
+
+def truth_flushed(truth_log: Path, timeout: float = 10.0) -> Path:
+    """Wait until a running simulator has flushed its truth log (once a second) after this call: its last
+    row is more than half a second later than when called. Returns the path."""
+    def last_t() -> float:
+        lines = truth_log.read_text().splitlines() if truth_log.exists() else []
+        return float(lines[-1].split(",", 1)[0]) if len(lines) > 1 else -1.0
+    start = last_t()
+    wait_until(lambda: last_t() > start + 0.5, timeout, interval=0.05, what=f"{truth_log.name} flushed")
+    return truth_log
+

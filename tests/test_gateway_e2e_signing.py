@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 
 from gateway_e2e import HeadlessMavproxy
-from support import REPO_ROOT, wait_until
+from support import truth_flushed, wait_until
 
 from altguard_tools import fly  # noqa: E402
 from altguard_tools.client import Client  # noqa: E402
@@ -85,8 +85,7 @@ def gate_counts(log: Path) -> tuple[int, ...] | None:
 
 
 def peak_height(truth_log: Path) -> float:
-    time.sleep(1.2)                                     # the simulator flushes its truth log once a second
-    return max(-z for z in fly.read_truth(truth_log)["z"])
+    return max(-z for z in fly.read_truth(truth_flushed(truth_log))["z"])
 
 
 def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path: Path) -> None:
