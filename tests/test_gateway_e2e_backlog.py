@@ -106,10 +106,12 @@ def test_a_flood_and_giant_datagrams_on_the_gcs_port_do_not_lift_the_ceiling(tmp
             arm_offboard(c, idle)
             up = c.stream(lambda: c.attitude_target(0.9))
             with Flood(c.conn.peer[1]) as flood:
-                # toward the boundary: the default safety profile judges the flood-delayed telemetry by its
-                # age and holds a vehicle whose hover thrust it has not estimated yet lower
-                c.wait(lambda: c.height() > 7.0, 30.0, "the climb toward the boundary", up)
-                c.hold_for(3.0, up)
+                # a climb under the flood, then 10 s more at thrust 0.9. How high it gets depends on the
+                # machine: the default safety profile judges the flood-delayed telemetry by its age and holds
+                # a vehicle whose hover thrust it has not estimated yet lower (6-8.9 m seen); that it climbed
+                # at all is checked on the truth below
+                c.wait(lambda: c.height() > 3.0, 60.0, "the climb under the flood", up)
+                c.hold_for(10.0, up)
             gaps = [b - a for a, b in zip(*(lambda t: (t, t[1:]))(
                 [t for t, m in c.received if m.get_type() == "LOCAL_POSITION_NED"]))]
         finally:
@@ -120,6 +122,7 @@ def test_a_flood_and_giant_datagrams_on_the_gcs_port_do_not_lift_the_ceiling(tmp
     print(f"through the gateway under a flood of {flood.sent} datagrams: peak {peak:.3f} m, "
           f"largest gap between LOCAL_POSITION_NED at the client {max(gaps) * 1e3:.0f} ms")
     assert flood.sent > 1000
+    assert peak > 4.0                                                # the client did fly it up
     assert peak <= LIMIT_M
 
 
