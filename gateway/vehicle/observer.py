@@ -295,7 +295,8 @@ class VehicleObserver:
 
     def _hover_sample(self, now: float) -> None:
         """Feed the hover estimator with the state just received and the thrust the vehicle was last sent
-        (None unless it is fresh and the vehicle obeys external setpoints)."""
+        (None unless it is fresh and the vehicle obeys external setpoints). Every accepted window puts the new
+        estimate in force; it is said (STATUSTEXT) only when it moved by more than hover.ANNOUNCE_REL."""
         vs = self.state.last_vertical_state(now)
         if vs is None:
             return
@@ -304,9 +305,10 @@ class VehicleObserver:
                 or now - self.thrust_report.sent_thrust_t > self.config().gateway.command_timeout):
             thrust = None
         airborne = vs.airborne and -vs.z_m > ESTIMATE_MIN_HEIGHT_M
+        windows = self.hover.estimator.windows
         texts = self.hover.on_sample(now, vs.vz_mps, vs.roll_rad, vs.pitch_rad, thrust, airborne)
-        if texts:
-            self._say_all(texts, SEVERITY_INFO)
+        self._say_all(texts, SEVERITY_INFO)
+        if texts or self.hover.estimator.windows != windows:   # every accepted window, said or not
             self._apply_hover()
 
     def _on_param_value(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
