@@ -1,4 +1,4 @@
-"""tools/param_table.py: the README's parameter table is the one generated from gateway.params.PARAMS, and the
+"""tools/param_table.py: the parameter table of docs/parameters.md is the one generated from gateway.params.PARAMS, and the
 table documents every parameter (unit, range, default, relaxing direction, meaning)."""
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ from gateway.config import load_config  # noqa: E402
 from gateway.params import PARAMS, config_value, markdown_table  # noqa: E402
 
 
-def test_readme_section_is_the_generated_table() -> None:
-    readme = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
-    assert readme.count(param_table.SECTION.start) == 1 and readme.count(param_table.SECTION.end) == 1
-    assert param_table.SECTION.between_markers(readme) == param_table.table(), \
-        "README parameter table is stale: python tools/param_table.py --readme README.md"
-    assert param_table.main(["--check", str(REPO_ROOT / "README.md")]) == 0
+def test_docs_section_is_the_generated_table() -> None:
+    doc = (REPO_ROOT / param_table.DOC).read_text(encoding="utf-8")
+    assert doc.count(param_table.SECTION.start) == 1 and doc.count(param_table.SECTION.end) == 1
+    assert param_table.SECTION.between_markers(doc) == param_table.table(), \
+        f"{param_table.DOC} parameter table is stale: python tools/param_table.py --write {param_table.DOC}"
+    assert param_table.main(["--check", str(REPO_ROOT / param_table.DOC)]) == 0
 
 
 def test_every_parameter_is_a_row_with_its_range_default_and_direction() -> None:
@@ -35,12 +35,12 @@ def test_every_parameter_is_a_row_with_its_range_default_and_direction() -> None
     assert "`params.max_ceiling_m`" in rows[0]
 
 
-def test_check_fails_on_a_stale_table_and_readme_rewrites_only_between_the_markers(tmp_path, capsys) -> None:
-    doc = tmp_path / "README.md"
+def test_check_fails_on_a_stale_table_and_write_rewrites_only_between_the_markers(tmp_path, capsys) -> None:
+    doc = tmp_path / "parameters.md"
     doc.write_text(f"before\n{param_table.SECTION.start}\n| old |\n{param_table.SECTION.end}\nafter\n", encoding="utf-8")
     assert param_table.main(["--check", str(doc)]) == 1
     assert "stale" in capsys.readouterr().err
-    assert param_table.main(["--readme", str(doc)]) == 0
+    assert param_table.main(["--write", str(doc)]) == 0
     text = doc.read_text(encoding="utf-8")
     assert text.startswith("before\n") and text.endswith(f"{param_table.SECTION.end}\nafter\n")
     assert param_table.main(["--check", str(doc)]) == 0

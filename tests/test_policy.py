@@ -1,5 +1,5 @@
 """gateway.guards.policy: every message and MAV_CMD of the dialect is classified explicitly, once, with a
-known guard and a short reason; the lookups fail closed; the README table is the generated one."""
+known guard and a short reason; the lookups fail closed; the table in docs/policy.md is the generated one."""
 
 from __future__ import annotations
 
@@ -227,7 +227,7 @@ def test_passed_commands(name):
     assert COMMANDS[name].policy is Policy.PASS
 
 
-# ------------------------------------------------------------------------------------------ README
+# -------------------------------------------------------------------------------------- docs/policy.md
 
 def test_markdown_table_lists_every_name_once():
     table = policy.markdown_table()
@@ -238,12 +238,13 @@ def test_markdown_table_lists_every_name_once():
     assert table.endswith("\n") and "| policy | why | names |" in table
 
 
-def test_readme_section_is_the_generated_table():
-    readme = (REPO / "README.md").read_text(encoding="utf-8")
-    assert readme.count(policy_table.SECTION.start) == 1 and readme.count(policy_table.SECTION.end) == 1
-    assert "## What reaches the vehicle" in readme
-    assert policy_table.SECTION.between_markers(readme) == policy.markdown_table(), \
-        "README policy table is stale: python tools/policy_table.py --readme README.md"
+def test_docs_section_is_the_generated_table():
+    doc = (REPO / policy_table.DOC).read_text(encoding="utf-8")
+    assert doc.count(policy_table.SECTION.start) == 1 and doc.count(policy_table.SECTION.end) == 1
+    assert "## The policy table" in doc
+    assert policy_table.SECTION.between_markers(doc) == policy.markdown_table(), \
+        f"{policy_table.DOC} policy table is stale: python tools/policy_table.py --write {policy_table.DOC}"
+    assert policy_table.main(["--check", str(REPO / policy_table.DOC)]) == 0
 
 
 def test_tool_rewrites_only_between_the_markers():

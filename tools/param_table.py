@@ -1,13 +1,13 @@
 #!/usr/bin/env python3
-"""The AG_* parameter table (`gateway.params.PARAMS`) as Markdown, for the README's "Parameters".
+"""The AG_* parameter table (`gateway.params.PARAMS`) as Markdown, for docs/parameters.md.
 
-    python tools/param_table.py                    # print the table
-    python tools/param_table.py --readme README.md # rewrite the part of README.md between the markers
-    python tools/param_table.py --check README.md  # exit 1 if that part is not current
+    python tools/param_table.py                             # print the table
+    python tools/param_table.py --write docs/parameters.md  # rewrite the part of the file between the markers
+    python tools/param_table.py --check docs/parameters.md  # exit 1 if that part is not current
 
 Defaults are the packaged config file's (`gateway.config.load_config()`). The generated part sits between
-`<!-- param-table:start -->` and `<!-- param-table:end -->` (tools/readme_section.py).
-tests/test_param_table.py fails when the README is not current.
+`<!-- param-table:start -->` and `<!-- param-table:end -->` (tools/doc_section.py).
+tests/test_param_table.py fails when docs/parameters.md is not current.
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from __future__ import annotations
 import sys
 
 if __package__:                                  # installed: altguard_tools.param_table
-    from .readme_section import Section
+    from .doc_section import Section
 else:                                            # python tools/param_table.py
-    from readme_section import Section
+    from doc_section import Section
 
 from gateway.config import load_config
 from gateway.params import markdown_table
@@ -29,6 +29,7 @@ def table() -> str:
 
 
 SECTION = Section("param-table", table)
+DOC = "docs/parameters.md"                       # the file the table lives in, from the repository root
 
 
 def main(argv: list[str] | None = None) -> int:
