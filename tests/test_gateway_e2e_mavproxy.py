@@ -1,6 +1,6 @@
-"""MAVProxy (headless, a real client) through the gateway, by the operator guide's route (docs/operator-guide.md): `vehicle 1:191` makes the
-gateway's component MAVProxy's target, so MAVProxy prints its STATUSTEXTs and `param fetch` lists the AG_*
-parameters; a command for 191 the gateway does not implement gets COMMAND_ACK UNSUPPORTED; a refusal
+"""MAVProxy (headless, a real client) through the gateway, by the operator guide's route
+(docs/operator-guide.md): `vehicle 1:191` makes the gateway's component MAVProxy's target, so MAVProxy
+prints its STATUSTEXTs and `param fetch` lists the AG_* parameters; a command for 191 the gateway does not implement gets COMMAND_ACK UNSUPPORTED; a refusal
 reason longer than one STATUSTEXT (50 characters) arrives as one reassembled line; `vehicle 1:1` goes back
 to the autopilot, whose denied command is answered in its name. The simulator sits on the ground (no flight)."""
 

@@ -1,5 +1,5 @@
-"""tools/param_table.py: the parameter table of docs/parameters.md is the one generated from gateway.params.PARAMS, and the
-table documents every parameter (unit, range, default, relaxing direction, meaning)."""
+"""tools/param_table.py: the parameter table of docs/parameters.md is the one generated from
+gateway.params.PARAMS, and the table documents every parameter (unit, range, default, relaxing direction, meaning)."""
 
 from __future__ import annotations
 
