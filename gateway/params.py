@@ -3,8 +3,8 @@
 The table (`PARAMS`). Every AG_* parameter is one field of `GatewayConfig` (`safety.*` or `gateway.*`)
 with a unit, a sane range, the direction that relaxes safety and a meaning. The range is checked by the
 config's own validation (`check_ranges`, called by `gateway.config`), so the YAML file, the persisted
-overrides and a PARAM_SET are held to the same numbers. `tools/param_table.py` renders the table into the
-README.
+overrides and a PARAM_SET are held to the same numbers. `tools/param_table.py` renders the table into
+docs/parameters.md.
 
 Authority. A PARAM_SET that relaxes safety (the parameter's `relax` direction: disabling the filter,
 monitor-only, a higher ceiling, smaller margins, ...) is refused unless it came over an authenticated link
@@ -208,7 +208,7 @@ class ParamSpec:
         a, b = self.to_param(old), self.to_param(new)
         return b > a if self.relax == UP else b < a
 
-    # ---- for people (the README table)
+    # ---- for people (the table in docs/parameters.md)
     def range_doc(self) -> str:
         if self.kind == "bool":
             return "0, 1"
@@ -342,7 +342,7 @@ def config_value(config: GatewayConfig, key: str) -> Any:
 
 def markdown_table(defaults: GatewayConfig) -> str:
     """The table as Markdown (name, config key, unit, range, default in `defaults`, the direction that
-    relaxes, meaning), for the README (tools/param_table.py)."""
+    relaxes, meaning), for docs/parameters.md (tools/param_table.py)."""
     rows = ["| parameter | config key | unit | range | default | relaxes | meaning |",
             "| --- | --- | --- | --- | --- | --- | --- |"]
     for p in PARAMS:

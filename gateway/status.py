@@ -21,7 +21,7 @@ from gateway.vehicle.state import VehicleState
 
 
 class StatusLine:
-    """One line, in this order (the README explains every part):
+    """One line, in this order (docs/operator-guide.md explains every part):
 
         height 8.73 m, ceiling 10.0 m, boundary 9.0 m | state 14 ms old, OFFBOARD, armed |
         filter LIMITING: 1520 decisions, 340 limited, 0 fallbacks, 0 infeasible, 0 invalid, 120 re-sent |

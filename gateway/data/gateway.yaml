@@ -76,7 +76,7 @@ gateway:
                               # message: an external estimate or sensor reading the policy table denies;
                               # link (gcs, gcs0, ...) and/or address (IP[:port]); optional sysid, compid
 
-params:                       # the AG_* parameters GCSs set live (component 191; table in the README)
+params:                       # the AG_* parameters GCSs set live (component 191; table in docs/parameters.md)
   relax: signed               # who may relax a limit by PARAM_SET: signed (MAVLink 2 signed links only) | any | never;
                               # tightening is always allowed; persisted values that relax this file are ignored
   max_ceiling_m: 120.0        # m: the highest AG_CEIL_H (and AG_FLOOR_H) this file or a PARAM_SET may give

@@ -23,12 +23,12 @@ returns None) and the runner applies `unknown_messages: drop | pass`; MAV_CMD nu
 are denied ("unknown command").
 
 The tables are written as groups: one `Rule` (policy, a short why, the guard) and the tuple of names it
-covers. A `why` is at most 60 characters: it is shown in the deny STATUSTEXT and in the README table
-(`python tools/policy_table.py --readme README.md` regenerates the README's "What reaches the vehicle").
+covers. A `why` is at most 60 characters: it is shown in the deny STATUSTEXT and in the table of
+docs/policy.md (`python tools/policy_table.py --write docs/policy.md` regenerates it).
 
 To judge a message that is denied today: write the guard module (its `name` one of `GUARD_NAMES`, its
 `msgids` the message), move the message's name to a `guard` group here, and add a test for the guard;
-then regenerate the README table (tests/test_policy.py checks that it is current).
+then regenerate the table in docs/policy.md (tests/test_policy.py checks that it is current).
 """
 
 from __future__ import annotations
@@ -55,14 +55,14 @@ class Policy(str, Enum):
 @dataclass(frozen=True, slots=True)
 class Rule:
     policy: Policy
-    why: str                   # one short sentence shown in the README table and in the deny STATUSTEXT
+    why: str                   # one short sentence shown in docs/policy.md and in the deny STATUSTEXT
     guard: str = ""            # for GUARD: the guard's name, one of GUARD_NAMES
 
 
 GUARD_NAMES = ("attitude", "position", "command", "mission", "manual", "mode", "vehicle_param", "intervals", "ftp",
                "own")
 
-#: Policies in the order the README table lists them.
+#: Policies in the order the table in docs/policy.md lists them.
 POLICY_ORDER = (Policy.GUARD, Policy.DENY, Policy.DENY_ARMED, Policy.PASS)
 
 NOT_LISTED = Rule(Policy.DENY, "not in the policy table")
@@ -448,7 +448,7 @@ def _table(title: str, groups: tuple[tuple[Rule, tuple[str, ...]], ...], total: 
 
 
 def markdown_table() -> str:
-    """The tables as Markdown, grouped by policy (guard, deny, deny_armed, pass), for the README."""
+    """The tables as Markdown, grouped by policy (guard, deny, deny_armed, pass), for docs/policy.md."""
     lines = _table("Messages toward the vehicle", MESSAGE_GROUPS, len(MESSAGES))
     lines.append("")
     lines += _table("Commands (`MAV_CMD_*` in `COMMAND_LONG` / `COMMAND_INT`)", COMMAND_GROUPS, len(COMMANDS))
