@@ -6,7 +6,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= flight-results
 
-.PHONY: demo test test-fast install
+.PHONY: demo test test-fast install docs
 
 # pytest-xdist workers: the real-time flights (mark e2e) run in one group on one worker, the rest spread.
 WORKERS ?= 2
@@ -27,3 +27,8 @@ test: install
 
 test-fast: install
 	$(PY) -m pytest --fast -n $(WORKERS)
+
+# The generated tables of docs/parameters.md and docs/policy.md, rewritten from the code (tests check them).
+docs: install
+	$(PY) tools/param_table.py --write docs/parameters.md
+	$(PY) tools/policy_table.py --write docs/policy.md
