@@ -188,11 +188,11 @@ def test_udp_arrival_time_survives_a_wall_clock_step(step_s: float) -> None:
 def test_a_kernel_that_stamps_at_read_time_is_not_trusted() -> None:
     """Where the probe finds datagrams stamped when read (timestamps not on yet, or never), the link says so
     and ages from the read time, with the socket option off again."""
-    from gateway.mavlink import links
+    from gateway.mavlink.links import kernel_time
     link = open_link("udpin:127.0.0.1:0", "vehicle", dataclasses.replace(SYSTEM, stamps_arrivals=lambda: False))
     try:
         assert not link.stamp_arrivals()
-        assert link.sock.getsockopt(socket.SOL_SOCKET, links._SO_TIMESTAMPNS) == 0
+        assert link.sock.getsockopt(socket.SOL_SOCKET, kernel_time.SO_TIMESTAMPNS) == 0
     finally:
         link.close()
 

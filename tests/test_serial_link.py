@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from gateway.mavlink.links import LinkError, open_link, parse_url
-from gateway.mavlink.serial_link import DEFAULT_BAUD, _explained
+from gateway.mavlink.links.serial import DEFAULT_BAUD, _explained
 from support import wait_until
 from test_links import _read_some, collect, hb
 
@@ -102,7 +102,7 @@ def test_a_device_that_goes_away_is_reopened_when_it_is_back(tmp_path: Path) -> 
 def test_a_device_missing_at_start_is_waited_for_and_opened_when_it_appears(
         tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     path = tmp_path / "ttyLATE"
-    with caplog.at_level(logging.WARNING, logger="gateway.mavlink.serial_link"):
+    with caplog.at_level(logging.WARNING, logger="gateway.mavlink.links.serial"):
         link = open_link(f"{path},115200", "vehicle")
     master = slave = -1
     try:
@@ -112,7 +112,7 @@ def test_a_device_missing_at_start_is_waited_for_and_opened_when_it_appears(
         assert link.counters.dropped == 1                            # nothing to send to yet, nothing raised
         master, slave = os.openpty()
         path.symlink_to(os.ttyname(slave))                           # the device appears
-        with caplog.at_level(logging.WARNING, logger="gateway.mavlink.serial_link"):
+        with caplog.at_level(logging.WARNING, logger="gateway.mavlink.links.serial"):
             wait_until(lambda: (link.tick(time.monotonic() + 10), bool(link.peers))[1], 10, what="opened")
         assert f"vehicle: {path} opened" in caplog.text
         os.write(master, hb(1, 1))
@@ -120,7 +120,7 @@ def test_a_device_missing_at_start_is_waited_for_and_opened_when_it_appears(
         os.close(slave)
         os.close(master)
         master = slave = -1
-        with caplog.at_level(logging.WARNING, logger="gateway.mavlink.serial_link"):
+        with caplog.at_level(logging.WARNING, logger="gateway.mavlink.links.serial"):
             wait_until(lambda: (link.read(), not link.peers)[1], 5, what="hangup noticed")
         assert f"vehicle: {path} lost (" in caplog.text                # the loss is a warning, not only -v
     finally:

@@ -9,7 +9,7 @@ baud rate only when NUMBER is a standard rate). Default 57600 baud (the SiK radi
 BRD_SERx_RTSCTS use at high rates. The device is opened exclusively (a second program cannot open it).
 
 pyserial opens and configures the port (raw mode, the rate, flow control; POSIX, and a pty too); the
-link then reads and writes its file descriptor without blocking like the TCP links (`links._StreamLink`).
+link then reads and writes its file descriptor without blocking like the TCP links (`gateway.mavlink.links.stream`).
 A device that goes away (a USB adapter unplugged, a hangup) is reopened with backoff, and so is one that is
 missing when the link is made (a USB adapter not plugged in yet, a udev name not made yet): both are
 announced at WARNING (`lost ...; reopening` / `waiting for DEVICE`), and so is the device's return
@@ -24,9 +24,10 @@ import errno
 import logging
 import os
 
-from gateway.mavlink.links import RECONNECT_MAX_S, RECONNECT_MIN_S, LinkError, LinkSpec, _Conn, _StreamLink
+from gateway.mavlink.links.base import LinkError, LinkSpec
+from gateway.mavlink.links.stream import RECONNECT_MAX_S, RECONNECT_MIN_S, Conn, StreamLink
 
-log = logging.getLogger("gateway.mavlink.serial_link")
+log = logging.getLogger("gateway.mavlink.links.serial")
 
 DEFAULT_BAUD = 57600
 STANDARD_BAUDS = frozenset((1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000,
@@ -66,7 +67,7 @@ def parse_serial(url: str) -> LinkSpec:
     return LinkSpec(kind="serial", url=text, device=device, baud=baud or DEFAULT_BAUD, flow_control=flow)
 
 
-class SerialLink(_StreamLink):
+class SerialLink(StreamLink):
     """A serial device (see the module docstring): 8N1 at `spec.baud`, RTS/CTS if `spec.flow_control`."""
 
     empty_read_is_eof = False      # a tty read with nothing waiting returns b"" (VMIN 0); a hangup is an error
@@ -99,12 +100,12 @@ class SerialLink(_StreamLink):
         self._add_conn(port.fileno(), port.close, self.spec.device)
         self._backoff = RECONNECT_MIN_S
 
-    def _drop_conn(self, conn: _Conn, reason: str) -> None:
+    def _drop_conn(self, conn: Conn, reason: str) -> None:
         if not self._closing and conn.fd in self._conns:
             log.warning("%s: %s lost (%s); reopening it when it is back", self.name, self.spec.device, reason)
         super()._drop_conn(conn, reason)
 
-    def _on_closed(self, conn: _Conn) -> None:
+    def _on_closed(self, conn: Conn) -> None:
         if not self._closing:
             self._schedule_reopen()
 
