@@ -8,7 +8,7 @@ Two sections: `safety:` (the altitude filter, validated by `gateway.safety.Safet
 signing keys and what GCS frames must be: `gateway.mavlink.signing.SigningSettings`), `logs:` (size cap,
 runs kept, free space, armed only: `gateway.logfiles.LogSettings`), and `params:` (who may
 relax a limit by PARAM_SET, the highest ceiling: `ParamSettings`). Every AG_* parameter's range comes from
-the one table in `gateway.params`, checked here for the file, the persisted overrides and PARAM_SET alike.
+the one table in `gateway.params.table`, checked here for the file, the persisted overrides and PARAM_SET alike.
 Every error is a
 `ConfigError` whose message names the offending key and the reason (`"gateway.fallback: must be one of
 hover, hold"`); unknown keys are rejected, so a misspelt key never silently keeps its default.
@@ -19,20 +19,21 @@ thrust 0..1 (`hover_thrust`, or "auto"), metres per second (`climb_rate_*_mps`),
 
 from __future__ import annotations
 
-import math
-from importlib import resources
 from dataclasses import dataclass, field, replace
+from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
 
-
 from gateway.guards import trusted
 from gateway.logfiles import LogSettings
+from gateway.mavlink import messages
 from gateway.mavlink.signing import SigningSettings
-from gateway.params import RELAX_MODES, check_config, check_ranges
 from gateway.mavlink.vehicle_peer import LinkSettings
-from gateway.safety.config import ConfigError, SafetyConfig, section_fields
+from gateway.params.table import RELAX_MODES, check_config, check_ranges
+from gateway.safety.checks import ConfigError, section_fields
+from gateway.safety.checks import number as _number
+from gateway.safety.config import SafetyConfig
 from gateway.textfile import parse_yaml, read_text_file
 from gateway.vehicle.streams import SAMPLES_PER_STATE_TIMEOUT, needed_rate_hz
 
@@ -58,20 +59,11 @@ DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = MappingProxyType({
     "HEARTBEAT": 1.0,            # mode and arming: kept by the intervals guard, watched like the others
 })
 
-#: Message ids of the names accepted in `gateway.message_rates_hz` (standard MAVLink common set).
-MESSAGE_IDS: Mapping[str, int] = MappingProxyType({
-    "HEARTBEAT": 0,
-    "SYS_STATUS": 1,
-    "GPS_RAW_INT": 24,
-    "ATTITUDE": 30,
-    "ATTITUDE_QUATERNION": 31,
-    "LOCAL_POSITION_NED": 32,
-    "GLOBAL_POSITION_INT": 33,
-    "ATTITUDE_TARGET": 83,
-    "POSITION_TARGET_LOCAL_NED": 85,
-    "HOME_POSITION": 242,
-    "EXTENDED_SYS_STATE": 245,
-})
+#: Message ids of the names accepted in `gateway.message_rates_hz` (the telemetry a vehicle streams), from the
+#: dialect (gateway.mavlink.messages).
+MESSAGE_IDS: Mapping[str, int] = MappingProxyType({name: messages.MSG_IDS[name] for name in (
+    "HEARTBEAT", "SYS_STATUS", "GPS_RAW_INT", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
+    "GLOBAL_POSITION_INT", "ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "HOME_POSITION", "EXTENDED_SYS_STATE")})
 
 
 @dataclass(frozen=True)
@@ -231,22 +223,6 @@ def load_config(path: str | Path | None = None) -> GatewayConfig:
 
 
 # ----------------------------------------------------------------------------------------------- helpers
-
-def _number(value: Any, key: str, *, positive: bool = False, lo: float | None = None,
-            hi: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(key, f"must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ConfigError(key, f"must be finite, got {value!r}")
-    if positive and v <= 0.0:
-        raise ConfigError(key, f"must be > 0, got {value!r}")
-    if lo is not None and v < lo:
-        raise ConfigError(key, f"must be >= {lo:g}, got {value!r}")
-    if hi is not None and v > hi:
-        raise ConfigError(key, f"must be <= {hi:g}, got {value!r}")
-    return v
-
 
 def _message_rates(value: Any, key: str) -> Mapping[str, float]:
     if not isinstance(value, Mapping):

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
-from gateway.safety.config import ConfigError, section_fields
+from gateway.safety.checks import ConfigError, section_fields
 
 MB = 1_000_000
 FREE_CHECK_PERIOD_S = 1.0

@@ -62,7 +62,7 @@ from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping
 from gateway.mavlink import messages
 from gateway.mavlink.frames import (HEADER_LEN_V2, IFLAG_SIGNED, MESSAGES, SIGNATURE_LEN, STX_V2,
                                     x25_crc)
-from gateway.safety.config import ConfigError, section_fields
+from gateway.safety.checks import ConfigError, section_fields
 
 if TYPE_CHECKING:
     from gateway.mavlink.links import Link

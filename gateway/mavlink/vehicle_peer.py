@@ -35,7 +35,7 @@ from typing import Any, Callable, Mapping
 from gateway.mavlink import messages
 from gateway.mavlink.frames import STX_V2, FrameHeader
 from gateway.mavlink.links import DEFAULT_MAX_PEERS, DEFAULT_PEER_IDLE_S, Link, LinkError, Peer, UdpLink, parse_url
-from gateway.safety.config import ConfigError, section_fields
+from gateway.safety.checks import ConfigError, section_fields
 from gateway.vehicle.state import is_vehicle_autopilot
 
 log = logging.getLogger("gateway.mavlink.vehicle_peer")

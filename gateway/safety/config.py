@@ -28,6 +28,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from gateway.safety.checks import ConfigError, section_fields
 from gateway.safety.robust_margin import DeclaredBounds, robust_delta
 
 BARRIER_FORMS = ("quadratic", "linear")
@@ -54,29 +55,6 @@ PROFILE_VALUES: dict[str, dict[str, Any]] = {"default": DEFAULT_PROFILE, "paper"
 _BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction", "adaptive")
 _DECLARED_FIELDS = ("declared_mass_error", "declared_thrust_factor_error", "declared_updraft_mps",
                     "declared_gust_mps", "declared_horizontal_speed_mps", "declared_drag_per_mass_per_m")
-
-
-class ConfigError(ValueError):
-    """An invalid configuration value. `str(e)` is `"{key}: {reason}"`, e.g. `"safety.beta: ..."`."""
-
-    def __init__(self, key: str, reason: str) -> None:
-        super().__init__(f"{key}: {reason}")
-        self.key = key
-        self.reason = reason
-
-
-def section_fields(cls: type, name: str, data: Mapping[str, Any] | None) -> dict[str, Any]:
-    """The keyword arguments of dataclass `cls` from the parsed YAML section `name` (None, an empty section:
-    none); ConfigError naming the section if it is not a mapping, or `name.key` for a key `cls` lacks."""
-    if data is None:
-        return {}
-    if not isinstance(data, Mapping):
-        raise ConfigError(name, f"must be a mapping, not {type(data).__name__}")
-    known = {f.name for f in dataclasses.fields(cls)}
-    for key in data:
-        if key not in known:
-            raise ConfigError(f"{name}.{key}", f"unknown key (known: {', '.join(sorted(known))})")
-    return dict(data)
 
 
 @dataclass(frozen=True)
