@@ -93,6 +93,18 @@ SEVERITY_INFO = dialect.MAV_SEVERITY_INFO
 # MAV_COMPONENT
 MAV_COMP_ID_ONBOARD_COMPUTER = dialect.MAV_COMP_ID_ONBOARD_COMPUTER
 
+#: HEARTBEAT types that are not vehicles: ground stations, companion computers and the peripherals that send
+#: HEARTBEATs of their own (gimbal, ADS-B, camera, ...).
+NON_VEHICLE_TYPES: frozenset[int] = frozenset(getattr(dialect, "MAV_TYPE_" + name) for name in (
+    "GCS", "ONBOARD_CONTROLLER", "GIMBAL", "ADSB", "CAMERA", "CHARGING_STATION", "FLARM", "SERVO", "ODID",
+    "BATTERY", "PARACHUTE", "LOG", "OSD", "IMU", "GPS", "WINCH"))
+
+
+def is_vehicle_autopilot(mav_type: int, autopilot: int) -> bool:
+    """A HEARTBEAT's MAV_TYPE and MAV_AUTOPILOT name a vehicle's autopilot (the autopilot is not
+    MAV_AUTOPILOT_INVALID and the type is none of NON_VEHICLE_TYPES)."""
+    return autopilot != MAV_AUTOPILOT_INVALID and mav_type not in NON_VEHICLE_TYPES
+
 
 def layout(msgid: int) -> struct.Struct:
     """The dialect's payload layout of `msgid` (every field, extensions included), MAVLink wire order."""

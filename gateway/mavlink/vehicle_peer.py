@@ -36,7 +36,6 @@ from gateway.mavlink import messages
 from gateway.mavlink.frames import STX_V2, FrameHeader
 from gateway.mavlink.links import DEFAULT_MAX_PEERS, DEFAULT_PEER_IDLE_S, Link, LinkError, Peer, UdpLink, parse_url
 from gateway.safety.checks import ConfigError, section_fields
-from gateway.vehicle.state import is_vehicle_autopilot
 
 log = logging.getLogger("gateway.mavlink.vehicle_peer")
 
@@ -155,7 +154,7 @@ def _host_port(value: Any, key: str) -> str:
 
 def autopilot_heartbeat(frame: bytes) -> bool:
     """True if `frame` (a whole, CRC-checked frame) is a HEARTBEAT of a vehicle's autopilot
-    (gateway.vehicle.state.is_vehicle_autopilot: the same test as the vehicle state's)."""
+    (messages.is_vehicle_autopilot: the same test as the vehicle state's)."""
     if frame[0] == STX_V2:
         hl, msgid = 10, frame[7] | (frame[8] << 8) | (frame[9] << 16)
     else:
@@ -165,7 +164,7 @@ def autopilot_heartbeat(frame: bytes) -> bool:
     plen = frame[1]
     mav_type = frame[hl + _HB_TYPE] if _HB_TYPE < plen else 0          # MAVLink 2 zero truncation
     autopilot = frame[hl + _HB_AUTOPILOT] if _HB_AUTOPILOT < plen else 0
-    return is_vehicle_autopilot(mav_type, autopilot)
+    return messages.is_vehicle_autopilot(mav_type, autopilot)
 
 
 def _autopilot_sysid(raws: list) -> int | None:
