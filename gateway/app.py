@@ -105,8 +105,7 @@ class Gateway:
                                        clock_offset=clock_offset)
             if tlog:
                 self.tlog = TlogWriter(Path(log_dir) / f"gateway-{stamp}.tlog", control=self.logs, wall=wall)
-                router.add_vehicle_sink(self.tlog)
-                self.component.record = self.tlog.record
+                router.add_sink(self.tlog)
         self.thrust_report = ThrustReport(self.component, self.state, self.flightlog, lambda: self.monitor_only,
                                           lambda: self.config.gateway.fallback,
                                           lambda: self.config.gateway.release_delay)
@@ -236,9 +235,7 @@ class Gateway:
             self.component.statustext(text, severity)
 
     def _record_consumed(self, frame: bytes) -> None:
-        """A GCS frame the gateway answered itself and did not forward still goes in the tlog."""
-        if self.tlog is not None:
-            self.tlog.record(frame)
+        """Nothing: the router's sink records every frame with its disposition, consumed ones too."""
 
     def _tick_housekeeping(self) -> None:
         now = self.clock()

@@ -93,7 +93,6 @@ class Component:
                  statustext_min_interval: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
         self.send_gcs = send_gcs
         self.send_vehicle = send_vehicle
-        self.record: Callable[[bytes], None] | None = None   # tlog of own frames to the GCSs only
         self.statustext_min_interval = statustext_min_interval
         self.sysid: int | None = None
         self.compid = MAV_COMP_ID_ONBOARD_COMPUTER
@@ -119,15 +118,12 @@ class Component:
             return
         f = self.frame(MSG_HEARTBEAT, _HEARTBEAT.pack(0, MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID,
                                                        0, MAV_STATE_ACTIVE, 3))
-        self.send_gcs(f)                 # not recorded here: the copy to the vehicle is
+        self.send_gcs(f)
         self.send_vehicle(f)
 
     def to_gcs(self, msgid: int, payload: bytes) -> None:
-        """Send a message of this component to every GCS (and record it in the tlog, if any)."""
-        f = self.frame(msgid, payload)
-        self.send_gcs(f)
-        if self.record is not None:
-            self.record(f)
+        """Send a message of this component to every GCS."""
+        self.send_gcs(self.frame(msgid, payload))
 
     def statustext(self, text: str, severity: int = SEVERITY_WARNING, key: str | None = None,
                    now: float | None = None, log_it: bool = True) -> bool:

@@ -107,6 +107,10 @@ class LogControl:
                 return False
         return True
 
+    def open(self, path: str | Path, header: bytes = b"") -> RotatingFile:
+        """A file at `path` that obeys these rules (`RotatingFile`); raises OSError (logging stopped)."""
+        return RotatingFile(path, self, header)
+
     def fail(self, error: OSError) -> None:
         """A write, flush or open failed: stop logging (the first reason is kept)."""
         if self.error is None:

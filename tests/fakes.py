@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from gateway.mavlink import frames  # noqa: E402
 from gateway.mavlink.links import LinkCounters  # noqa: E402
+from gateway.mavlink.router import Disposition  # noqa: E402
 
 VEHICLE_SYSID, VEHICLE_COMPID = 1, 1
 
@@ -110,7 +111,7 @@ class FakeRouter:
     def set_unknown_guard(self, fn: Callable) -> None:
         self.unknown_guard = fn
 
-    def add_vehicle_sink(self, sink) -> None:
+    def add_sink(self, sink) -> None:
         self.sinks.append(sink)
 
     def set_admission(self, link: FakeLink, admit) -> None:
@@ -127,13 +128,18 @@ class FakeRouter:
         self.timers.append((period, fn))
         return FakeTimer(self, period, fn)
 
-    def send_to_vehicle(self, frame: bytes) -> None:
+    def _record(self, frame: bytes, disposition: Disposition, original: bytes | None = None) -> None:
         for sink in self.sinks:
-            sink.record(frame)
+            sink.record_frame(frame, disposition, original)
+
+    def send_to_vehicle(self, frame: bytes) -> None:
+        if not (self.to_gcs and self.to_gcs[-1] is frame):          # one own frame to both sides: recorded once
+            self._record(frame, Disposition.OWN)
         self.vehicle.send(frame)
         self.to_vehicle.append(frame)
 
     def send_to_gcs(self, frame: bytes) -> None:
+        self._record(frame, Disposition.OWN)
         self.to_gcs.append(frame)
 
     # ------------------------------------------------------------------ playing frames
@@ -158,12 +164,19 @@ class FakeRouter:
     def gcs(self, header_frame: tuple[frames.FrameHeader, bytes]) -> bytes | None:
         """The frame the guards let through (rewritten or the same bytes), None when one drops it."""
         header, frame = header_frame
+        original = frame
         out: bytes | None = frame
         for fn in self.guards.get(header.msgid, []):
             out = fn(self.link, header, frame)
             if out is None:
                 break
             frame, header = out, frames.parse_header(out)
+        if out is None:
+            self._record(original, Disposition.CONSUMED)
+        elif out == original:
+            self._record(out, Disposition.FORWARDED)
+        else:
+            self._record(out, Disposition.REWRITTEN, original)
         while self.soon:                 # what the guards left for call_soon runs after the frame went on
             self.soon.pop(0)()
         return out

@@ -492,7 +492,7 @@ def test_tlog_records_both_directions_and_own_frames(tmp_path: Path) -> None:
     router.gcs_frame(gcs_msg(GCS.param_request_list_encode(1, 191)))     # consumed: recorded anyway
     router.tick(1.0)                                                      # heartbeat
     gw.component.statustext("hello")
-    router.send_to_vehicle(router.gcs_frame(sat(0.5)))                   # as the router forwards it
+    router.gcs_frame(sat(0.5))                                           # recorded as the router forwards it
     gw.close()
     log = mavutil.mavlink_connection(str(next(tmp_path.glob("gateway-*.tlog"))))
     seen = []
@@ -508,7 +508,7 @@ def test_tlog_records_the_clients_command_and_what_the_vehicle_was_sent(tmp_path
     from pymavlink import mavutil
     gw, router, clock = make(tmp_path)
     telemetry(router, z=-8.9, vz=-2.0)
-    router.send_to_vehicle(router.gcs_frame(sat(1.0)))                   # as the router forwards it
+    router.gcs_frame(sat(1.0))                                           # recorded as the router forwards it
     gw.close()
     log = mavutil.mavlink_connection(str(next(tmp_path.glob("gateway-*.tlog"))))
     thrusts = []

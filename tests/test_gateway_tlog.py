@@ -188,7 +188,7 @@ def test_router_feeds_its_vehicle_sink_both_ways_and_nothing_between_gcss(tmp_pa
     h = Harness(n_gcs=2)
     path = tmp_path / "sink.tlog"
     with TlogWriter(path) as w:
-        h.router.add_vehicle_sink(w)
+        h.router.add_sink(w)
         h.start()
         try:
             v = h.client(h.vehicle_link, 1)
@@ -215,3 +215,57 @@ def test_router_feeds_its_vehicle_sink_both_ways_and_nothing_between_gcss(tmp_pa
     for frame in (hb(1), untargeted, targeted, own, telemetry):
         assert frame in recorded
     assert between_gcss not in recorded and hb(201) in recorded     # the heartbeat went to the vehicle too
+
+
+@pytest.mark.io
+def test_the_router_sink_sees_every_frame_with_its_disposition() -> None:
+    """One recording path: the router's sink gets the vehicle's reads, GCS frames forwarded as they came or
+    rewritten (with the original), GCS frames a guard kept (consumed), and own frames to either side, a frame
+    sent to both recorded once."""
+    from gateway.mavlink import frames as F
+    from gateway.mavlink.router import Disposition
+    from tests.test_router import Harness, hb, system_time
+
+    class Sink:
+        def __init__(self) -> None:
+            self.seen: list[tuple[Disposition, bytes, bytes | None]] = []
+
+        def record_batch(self, raws, t=None) -> None:
+            self.seen.extend((Disposition.FORWARDED, r[0], None) for r in raws)
+
+        def record_frame(self, frame: bytes, disposition: Disposition, original: bytes | None = None) -> None:
+            self.seen.append((disposition, frame, original))
+
+    rewritten_marker = system_time(250, 9)
+
+    def guard(link, header, frame: bytes) -> bytes | None:        # SYSTEM_TIME: 7 dropped, 8 rewritten
+        n = F.full_payload(frame, header)[8]
+        if n == 7:
+            return None
+        return rewritten_marker if n == 8 else frame
+
+    sink = Sink()
+    h = Harness(n_gcs=1)
+    h.router.add_sink(sink)
+    h.router.add_guard(2, guard)
+    h.start()
+    try:
+        v = h.client(h.vehicle_link, 1)
+        a = h.client(h.gcs_links[0], 200)
+        kept, consumed, changed = system_time(200, 1), system_time(200, 7), system_time(200, 8)
+        a.send(kept, consumed, changed)
+        v.recv_until(rewritten_marker)
+        both = hb(250, 5)
+        h.router.call_soon(lambda: (h.router.send_to_gcs(both), h.router.send_to_vehicle(both)))
+        v.recv_until(both)
+        telemetry = system_time(1, 3)
+        v.send(telemetry)
+        a.recv_until(telemetry)
+    finally:
+        h.close()
+    seen = sink.seen
+    assert (Disposition.FORWARDED, kept, None) in seen
+    assert (Disposition.CONSUMED, consumed, None) in seen
+    assert (Disposition.REWRITTEN, rewritten_marker, changed) in seen
+    assert seen.count((Disposition.OWN, both, None)) == 1
+    assert (Disposition.FORWARDED, telemetry, None) in seen and (Disposition.FORWARDED, hb(1), None) in seen

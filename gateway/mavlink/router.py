@@ -30,10 +30,14 @@ Hooks, looked up by msgid (one dict lookup per frame; frames of other ids pay no
   what the vehicle actually received. Several guards of one msgid run in the order added, each on the
   previous one's output.
 
-Sinks (`add_vehicle_sink`), like mavlink-router's log endpoint, are fed what the vehicle link carries,
-both ways, and change nothing: every batch of frames read from the vehicle (`record_batch(raws, t)`, as the
-link yields it, with the read time, Unix s) and every frame sent to the vehicle (`record(frame)`: forwarded
-GCS frames as guarded, the gateway's own frames). The tlog is one.
+Sinks (`add_sink`), like mavlink-router's log endpoint, are the one recording path: they change nothing
+and are fed every frame the vehicle link carries, both ways, and every frame of the gateway's own, each with
+its `Disposition`: every batch of frames read from the vehicle (`record_batch(raws, t)`, as the link yields
+it, with the read time, Unix s: forwarded as they arrived), and `record_frame(frame, disposition, original)`
+for a GCS frame forwarded to the vehicle as it arrived (FORWARDED) or as a guard rewrote it (REWRITTEN, with
+the `original`), a GCS frame a guard kept from the vehicle (CONSUMED: dropped, or answered by the gateway
+itself), and a frame of the gateway's own to the vehicle or to the GCSs (OWN; a frame sent to both is
+recorded once). Traffic between GCSs only is not recorded. The tlog is one (gateway.mavlink.tlog).
 
 Fair reading: a link's frames are handled at most FRAMES_PER_TURN per loop turn; the rest of a datagram
 waits in the link's backlog (and further datagrams in its socket) for the next turn, after the other links
@@ -51,6 +55,7 @@ through call_soon, which is thread-safe; stop() is safe from any thread and from
 
 from __future__ import annotations
 
+import enum
 import gc
 import logging
 import math
@@ -90,12 +95,24 @@ class LatestFrame:
         self.count = 0
 
 
-class VehicleSink(Protocol):
-    """Something fed the vehicle link's traffic (see the module docstring); it must never block."""
+class Disposition(enum.Enum):
+    """What the router did with a frame it shows its sinks."""
 
-    def record(self, frame: bytes, t: float | None = None) -> None: ...
+    FORWARDED = "forwarded"     # routed as it arrived (from the vehicle; from a GCS to the vehicle)
+    REWRITTEN = "rewritten"     # a GCS frame a guard changed, forwarded to the vehicle (the original comes too)
+    CONSUMED = "consumed"       # a GCS frame kept from the vehicle (dropped by a guard, answered by the gateway)
+    OWN = "own"                 # a frame of the gateway's own, to the vehicle or to the GCSs
 
-    def record_batch(self, raws: Sequence[Sequence[object]], t: float | None = None) -> None: ...
+
+class FrameSink(Protocol):
+    """Something fed every frame the router records (see the module docstring); it must never block."""
+
+    def record_batch(self, raws: Sequence[Sequence[object]], t: float | None = None) -> None:
+        """Frames read from the vehicle link, `r[0] for r in raws`, read at `t` (Unix s): FORWARDED."""
+
+    def record_frame(self, frame: bytes, disposition: Disposition, original: bytes | None = None) -> None:
+        """One frame and what the router did with it; `original`: what arrived, for REWRITTEN."""
+
 
 TICK_PERIOD_S = 0.1          # link housekeeping (reconnects)
 MAX_SELECT_TIMEOUT_S = 0.1   # also bounds how late a stop Event set without stop() is noticed
@@ -168,7 +185,8 @@ class Router:
         self._hooks_up: dict[int, tuple] = {}
         self._hooks_down: dict[int, tuple] = {}
         self._timers: list[Timer] = []
-        self._vehicle_sinks: list[VehicleSink] = []
+        self._sinks: list[FrameSink] = []
+        self._last_own: bytes | None = None                      # the last own frame recorded (sent to both sides)
         self._admissions: dict[int, Callable[[bytes, int], bool]] = {}
         self._own_signers: dict[int, Callable[[bytes], bytes]] = {}
         self._latest: dict[int, LatestFrame] = {}
@@ -203,9 +221,10 @@ class Router:
         """Keep the last vehicle frame of `msgid` from (slot.sysid, slot.compid) in `slot` (add before run())."""
         self._latest[msgid] = slot
 
-    def add_vehicle_sink(self, sink: VehicleSink) -> None:
-        """Feed `sink` every frame read from and sent to the vehicle link (add before run())."""
-        self._vehicle_sinks.append(sink)
+    def add_sink(self, sink: FrameSink) -> None:
+        """Feed `sink` every frame read from and sent to the vehicle link and every own frame, each with its
+        disposition (module docstring; add before run())."""
+        self._sinks.append(sink)
 
     def set_admission(self, link: Link, admit: Callable[[bytes, int], bool]) -> None:
         """Judge every frame read from `link` before anything else: `admit(frame, msgid)` False drops it (the
@@ -235,22 +254,33 @@ class Router:
     # -------------------------------------------------------------------------------------- sends
     def send_to_vehicle(self, frame: bytes) -> None:
         """Send a frame of the gateway's own to the vehicle link (router thread only)."""
-        for sink in self._vehicle_sinks:
-            sink.record(frame)
+        self._record_own(frame)
         self.vehicle.send(frame)
-
-    def _sender(self, link: Link) -> Callable[[bytes], None]:
-        """`link.send`, or for the vehicle link with sinks, a send that feeds them first."""
-        if link is not self.vehicle or not self._vehicle_sinks:
-            return link.send
-        return self.send_to_vehicle
 
     def send_to_gcs(self, frame: bytes) -> None:
         """Send a frame of the gateway's own to every GCS link, every peer (router thread only); signed for a
-        link with an own-frame signer (`set_own_signer`)."""
+        link with an own-frame signer (`set_own_signer`; recorded as made, unsigned)."""
+        self._record_own(frame)
         for g in self.gcs_links:
             sign = self._own_signers.get(id(g))
             g.send(frame if sign is None else sign(frame))
+
+    def _record_own(self, frame: bytes) -> None:
+        if self._sinks and frame is not self._last_own:       # one frame sent to both sides: recorded once
+            self._last_own = frame
+            for sink in self._sinks:
+                sink.record_frame(frame, Disposition.OWN)
+
+    def _record_down(self, frame: bytes | None, original: bytes) -> None:
+        """A GCS frame after the guards: `frame` forwarded to the vehicle (None: consumed)."""
+        if frame is None:
+            disposition, frame, original_or_none = Disposition.CONSUMED, original, None
+        elif frame is original or frame == original:
+            disposition, original_or_none = Disposition.FORWARDED, None
+        else:
+            disposition, original_or_none = Disposition.REWRITTEN, original
+        for sink in self._sinks:
+            sink.record_frame(frame, disposition, original_or_none)
 
     # ------------------------------------------------------------------------------------ timing
     def call_every(self, period_s: float, fn: Callable[[], None]) -> Timer:
@@ -404,8 +434,9 @@ class Router:
         multi = link.multi_peer
         read_raw = link.read_raw
         send_except = link.send_except
-        dest_sends = tuple(self._sender(d) for d in dests)
-        sinks = tuple(self._vehicle_sinks) if from_vehicle else ()
+        dest_sends = tuple(d.send for d in dests)
+        sinks = tuple(self._sinks) if from_vehicle else ()          # the vehicle's reads, as they arrive
+        record_down = bool(self._sinks) and not from_vehicle        # a GCS frame toward the vehicle
         admit = self._admissions.get(id(link))
         latest = self._latest if from_vehicle else {}
         clock = self._wall
@@ -451,6 +482,7 @@ class Router:
             for frame, msgid, _sysid, info in raws:
                 if admit is not None and not admit(frame, msgid):
                     continue
+                original = frame
                 if latest:
                     slot = latest.get(msgid)
                     if slot is not None and (
@@ -464,6 +496,8 @@ class Router:
                     if h is not None:
                         frame = router._run_hooks(link, frame, h)
                         if frame is None:
+                            if record_down:
+                                router._record_down(None, original)
                             continue
                         if frame[0] == STX_V2:
                             msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
@@ -473,6 +507,8 @@ class Router:
                 if info is None and not from_vehicle and router._unknown_guard is not None:
                     frame = router._run_hooks(link, frame, ((), (router._unknown_guard,)))
                     if frame is None:
+                        if record_down:
+                            router._record_down(None, original)
                         continue
                 if info is not None:
                     ofs = info.target_system_ofs
@@ -482,8 +518,10 @@ class Router:
                         else:
                             target = frame[6 + ofs] if ofs < frame[1] else 0
                         if target:
-                            router._route_targeted(link, peer, dests, frame, target)
+                            router._route_targeted(link, peer, dests, frame, target, original)
                             continue
+                if record_down:
+                    router._record_down(frame, original)
                 for send in dest_sends:
                     send(frame)
                 if multi and link.peer_count > 1:
@@ -492,14 +530,13 @@ class Router:
         return pump
 
     def _route_targeted(self, link: Link, peer: Peer, dests: tuple[Link, ...], frame: bytes,
-                        target: int) -> None:
+                        target: int, original: bytes) -> None:
         sent = False
         for d in dests:
             if target in d.sysids and d.send_to_system(frame, target):
                 sent = True
-                if d is self.vehicle:
-                    for sink in self._vehicle_sinks:
-                        sink.record(frame)
+                if d is self.vehicle and self._sinks:
+                    self._record_down(frame, original)
         if link.multi_peer and target in link.sysids and link.send_to_system(frame, target, exclude=peer):
             sent = True
         if not sent:

@@ -8,13 +8,15 @@ Off the hot path: `record()` / `record_many()` append `(time.time(), frames)` to
 I/O); a writer thread packs and writes the queue every `flush_interval` s, and `close()` writes what is
 left. If the writer falls behind by more than `max_pending` entries, or the disk fails, frames are
 counted in `dropped` instead of growing memory or raising on the I/O thread (`error` keeps the first
-OSError). The file obeys the log directory's rules (`gateway.logfiles`: size cap, free space, armed only).
+OSError). The file obeys the rules it is given (`LogRules`: the app passes the log directory's,
+gateway.logfiles.LogControl: size cap, free space, armed only); without them it is written plainly.
 
-The gateway adds its writer to the router as a vehicle sink (`Router.add_vehicle_sink`): every frame read
-from the vehicle link (as it arrived, one entry per datagram or read) and every frame sent to it (as sent:
-rewritten commands, the gateway's own frames), so its tlog is the vehicle's side of the traffic, like
-MAVProxy's; the gateway's own frames to the GCSs are recorded by its component. Traffic between two GCSs
-only is not recorded.
+The gateway adds its writer to the router as its sink (`Router.add_sink`, the one recording path): every
+frame read from the vehicle link (as it arrived, one entry per datagram or read), every GCS frame forwarded
+to the vehicle (as sent; a rewritten command after the command as it arrived, so a replay shows both), every
+GCS frame the gateway kept from the vehicle, and the gateway's own frames to either side: the vehicle's side
+of the traffic, like MAVProxy's, and what the gateway did with it. Traffic between two GCSs only is not
+recorded.
 """
 
 from __future__ import annotations
@@ -24,11 +26,79 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import BinaryIO, Callable, Protocol, Sequence
 
-from gateway.logfiles import LogControl, RotatingFile
+from gateway.mavlink.router import Disposition
 
-_USEC = struct.Struct(">Q")
+_USEC = struct.Struct(">Q")     # the tlog's own record header: microseconds since the epoch, big endian
+
+
+class LogFile(Protocol):
+    """A log file the writer appends to (gateway.logfiles.RotatingFile)."""
+
+    @property
+    def closed(self) -> bool: ...
+
+    def write(self, data: bytes) -> bool:
+        """Append `data`; False if it was not written (logging stopped). May raise OSError."""
+
+    def close(self) -> None: ...
+
+
+class LogRules(Protocol):
+    """Whether a record may be kept, what happens on a disk error, and the file (gateway.logfiles.LogControl)."""
+
+    @property
+    def error(self) -> OSError | None: ...
+
+    def recording(self) -> bool:
+        """True if a record made now may be kept."""
+
+    def fail(self, error: OSError) -> None:
+        """A write failed: stop logging."""
+
+    def open(self, path: Path) -> LogFile:
+        """The file at `path` (parents made, an existing file truncated). Raises OSError."""
+
+
+class _PlainFile:
+    """A file written as it is asked: no cap, no rules (a writer given no LogRules)."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: BinaryIO | None = open(path, "wb")
+
+    @property
+    def closed(self) -> bool:
+        return self._file is None
+
+    def write(self, data: bytes) -> bool:
+        if self._file is None:
+            return False
+        self._file.write(data)
+        self._file.flush()
+        return True
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+class _NoRules:
+    """Every record kept; the first disk error stops the writer."""
+
+    def __init__(self) -> None:
+        self.error: OSError | None = None
+
+    def recording(self) -> bool:
+        return self.error is None
+
+    def fail(self, error: OSError) -> None:
+        self.error = self.error or error
+
+    def open(self, path: Path) -> LogFile:
+        return _PlainFile(path)
 
 
 class TlogWriter:
@@ -39,11 +109,11 @@ class TlogWriter:
     """
 
     def __init__(self, path: str | Path, flush_interval: float = 0.5, max_pending: int = 500_000,
-                 control: LogControl | None = None, wall: Callable[[], float] = time.time) -> None:
+                 control: LogRules | None = None, wall: Callable[[], float] = time.time) -> None:
         self.path = Path(path)
         self.wall = wall                       # "now" for frames recorded without a time (Unix s)
-        self.control = control or LogControl(self.path.parent)
-        self._file = RotatingFile(self.path, self.control)
+        self.control: LogRules = control or _NoRules()
+        self._file = self.control.open(self.path)
         self.flush_interval = flush_interval
         self.max_pending = max_pending
         self.frames_written = 0
@@ -68,6 +138,14 @@ class TlogWriter:
     def record_many(self, frames: Sequence[bytes], t: float | None = None) -> None:
         """Queue several frames with one time `t` (s, Unix epoch; default now) as one entry. Never blocks."""
         self.record_batch([(f,) for f in frames], t)
+
+    def record_frame(self, frame: bytes, disposition: Disposition, original: bytes | None = None) -> None:
+        """A frame the router shows its sink (gateway.mavlink.router.FrameSink): written as it went (or was
+        kept), a rewritten one after its `original`. Never blocks."""
+        if original is None:
+            self.record(frame)
+        else:
+            self.record_batch(((original,), (frame,)))
 
     def record_batch(self, raws: Sequence[Sequence[object]], t: float | None = None) -> None:
         """Queue the frames `r[0] for r in raws` (the batches Link.read_raw yields, kept as they are: no
