@@ -21,15 +21,12 @@ ends or where another start byte follows (so a false start byte in garbage does 
 
 from __future__ import annotations
 
-import os
 import struct
 from binascii import crc_hqx
 from dataclasses import dataclass
 from typing import NamedTuple
 
-os.environ.setdefault("MAVLINK20", "1")
-
-from pymavlink.dialects.v20 import ardupilotmega as _dialect  # noqa: E402  (after MAVLINK20)
+from gateway.mavlink import messages
 
 STX_V1 = 0xFE
 STX_V2 = 0xFD
@@ -100,10 +97,6 @@ def x25_crc(data: bytes | bytearray | memoryview, crc_extra: int | None = None) 
 
 
 # ------------------------------------------------------------------------------------ dialect table
-_TYPE_SIZES = {"char": 1, "int8_t": 1, "uint8_t": 1, "int16_t": 2, "uint16_t": 2, "int32_t": 4,
-               "uint32_t": 4, "float": 4, "int64_t": 8, "uint64_t": 8, "double": 8}
-
-
 def _mavgen_crc_extra(name: str, fields: list[tuple[str, str, int]]) -> int:
     """CRC_EXTRA as mavgen computes it: over the name and the base (non-extension) fields."""
     text = bytearray((name + " ").encode())
@@ -123,41 +116,34 @@ def _msg_info(cls: type) -> MsgInfo:
     the extensions are not), and the CRC_EXTRA is computed over the base fields only, so the smallest
     tail length whose CRC_EXTRA matches the class's is the right one.
     """
-    ordered: list[str] = list(cls.ordered_fieldnames)
+    wire = messages.wire_fields(cls.id)
+    ordered = [f.name for f in wire]
     declared: list[str] = list(cls.fieldnames)
-    types = dict(zip(declared, cls.fieldtypes))
-    alens = dict(zip(ordered, cls.array_lengths))
-    offsets: dict[str, int] = {}
-    sizes: dict[str, int] = {}
-    ofs = 0
-    for f in ordered:
-        offsets[f] = ofs
-        sizes[f] = _TYPE_SIZES[types[f]] * max(1, alens[f])
-        ofs += sizes[f]
-    max_len = ofs
-    assert max_len == cls.unpacker.size, cls.msgname
+    by_name = {f.name: f for f in wire}
+    max_len = sum(f.size for f in wire)
     n = len(ordered)
     n_ext = None
     for e in range(n + 1):
         if declared[n - e:] != ordered[n - e:]:
             continue
         base = ordered[:n - e]
-        elem = [_TYPE_SIZES[types[f]] for f in base]
+        elem = [by_name[f].size // max(1, by_name[f].length) for f in base]
         if elem != sorted(elem, reverse=True):
             continue
-        if _mavgen_crc_extra(cls.msgname, [(f, types[f], alens[f]) for f in base]) == cls.crc_extra:
+        fields = [(f, by_name[f].ctype, by_name[f].length) for f in base]
+        if _mavgen_crc_extra(cls.msgname, fields) == cls.crc_extra:
             n_ext = e
             break
-    min_len = max_len if n_ext is None else sum(sizes[f] for f in ordered[:n - n_ext])
+    min_len = max_len if n_ext is None else sum(by_name[f].size for f in ordered[:n - n_ext])
     return MsgInfo(
         msgid=cls.id, name=cls.msgname, crc_extra=cls.crc_extra, min_len=min_len, max_len=max_len,
-        target_system_ofs=offsets.get("target_system", -1),
-        target_component_ofs=offsets.get("target_component", -1),
+        target_system_ofs=by_name["target_system"].offset if "target_system" in by_name else -1,
+        target_component_ofs=by_name["target_component"].offset if "target_component" in by_name else -1,
         crc_extra_rev=_REV8[cls.crc_extra:cls.crc_extra + 1],
     )
 
 
-MESSAGES: dict[int, MsgInfo] = {mid: _msg_info(cls) for mid, cls in _dialect.mavlink_map.items()}
+MESSAGES: dict[int, MsgInfo] = {mid: _msg_info(cls) for mid, cls in messages.dialect.mavlink_map.items()}
 """msgid -> MsgInfo for every message of the ardupilotmega dialect (common included)."""
 
 

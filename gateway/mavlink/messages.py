@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import os
 import struct
-from typing import Any
+from typing import Any, NamedTuple
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -106,6 +106,22 @@ def is_vehicle_autopilot(mav_type: int, autopilot: int) -> bool:
     return autopilot != MAV_AUTOPILOT_INVALID and mav_type not in NON_VEHICLE_TYPES
 
 
+class WireField(NamedTuple):
+    """One field of a message's payload, in MAVLink wire order."""
+
+    name: str
+    ctype: str        # the XML's type ("float", "uint8_t", "char", ...)
+    code: str         # its struct code ("f", "B", "s", ...)
+    length: int       # array length (0: a scalar)
+    offset: int       # byte offset in the payload
+    size: int         # bytes
+
+
+def wire_fields(msgid: int) -> tuple[WireField, ...]:
+    """The fields of `msgid`'s payload in wire order (fields sorted by size, extensions last)."""
+    return _WIRE_FIELDS[msgid]
+
+
 def layout(msgid: int) -> struct.Struct:
     """The dialect's payload layout of `msgid` (every field, extensions included), MAVLink wire order."""
     return dialect.mavlink_map[msgid].unpacker
@@ -113,32 +129,38 @@ def layout(msgid: int) -> struct.Struct:
 
 def field_names(msgid: int) -> tuple[str, ...]:
     """Field names of `msgid` in wire order (array fields once: their values are consecutive in `unpack`)."""
-    return tuple(dialect.mavlink_map[msgid].ordered_fieldnames)
+    return tuple(f.name for f in _WIRE_FIELDS[msgid])
+
+
+def _field(msgid: int, name: str) -> WireField:
+    for f in _WIRE_FIELDS[msgid]:
+        if f.name == name:
+            return f
+    raise KeyError(f"{dialect.mavlink_map[msgid].msgname} has no field {name}")
 
 
 def field_offset(msgid: int, name: str) -> int:
     """Byte offset of field `name` in the payload of `msgid` (wire order)."""
-    cls = dialect.mavlink_map[msgid]
-    offset = 0
-    for fname, ftype, length in zip(cls.ordered_fieldnames, _wire_types(cls), _ordered_lengths(cls)):
-        if fname == name:
-            return offset
-        offset += struct.calcsize("<" + ftype) * max(length, 1)
-    raise KeyError(f"{cls.msgname} has no field {name}")
+    return _field(msgid, name).offset
+
+
+def array_length(msgid: int, name: str) -> int:
+    """The array length of field `name` of `msgid` (0: a scalar)."""
+    return _field(msgid, name).length
 
 
 def unpack(msgid: int, payload: bytes) -> dict[str, Any]:
     """Field name -> value for a zero-extended payload of `msgid` (arrays as tuples, char[] as bytes)."""
-    cls = dialect.mavlink_map[msgid]
-    values = cls.unpacker.unpack_from(payload.ljust(cls.unpacker.size, b"\0"))
+    unpacker = dialect.mavlink_map[msgid].unpacker
+    values = unpacker.unpack_from(payload.ljust(unpacker.size, b"\0"))
     out: dict[str, Any] = {}
     i = 0
-    for fname, length, ftype in zip(cls.ordered_fieldnames, _ordered_lengths(cls), _wire_types(cls)):
-        if length and ftype != "s":
-            out[fname] = tuple(values[i:i + length])
-            i += length
+    for f in _WIRE_FIELDS[msgid]:
+        if f.length and f.code != "s":
+            out[f.name] = tuple(values[i:i + f.length])
+            i += f.length
         else:
-            out[fname] = values[i]
+            out[f.name] = values[i]
             i += 1
     return out
 
@@ -146,29 +168,38 @@ def unpack(msgid: int, payload: bytes) -> dict[str, Any]:
 def pack(msgid: int, fields: dict[str, Any]) -> bytes:
     """The payload of `msgid` with `fields` by name (arrays as sequences, padded with zeros; char[] as
     bytes); fields not given are zero. The inverse of `unpack`, full length (not truncated)."""
-    cls = dialect.mavlink_map[msgid]
-    unknown = set(fields) - set(cls.ordered_fieldnames)
+    wire = _WIRE_FIELDS[msgid]
+    unknown = set(fields) - {f.name for f in wire}
     if unknown:
-        raise KeyError(f"{cls.msgname} has no field {sorted(unknown)[0]}")
+        raise KeyError(f"{dialect.mavlink_map[msgid].msgname} has no field {sorted(unknown)[0]}")
     values: list[Any] = []
-    for fname, length, ftype in zip(cls.ordered_fieldnames, _ordered_lengths(cls), _wire_types(cls)):
-        value = fields.get(fname, b"" if ftype == "s" else 0)
-        if length and ftype != "s":
+    for f in wire:
+        value = fields.get(f.name, b"" if f.code == "s" else 0)
+        if f.length and f.code != "s":
             items = list(value) if value else []
-            values.extend(items + [0] * (length - len(items)))
+            values.extend(items + [0] * (f.length - len(items)))
         else:
             values.append(value)
-    return cls.unpacker.pack(*values)
-
-
-def _ordered_lengths(cls: type) -> list[int]:
-    return list(cls.array_lengths)        # pymavlink keeps these in wire order (fieldtypes in XML order)
+    return bytes(dialect.mavlink_map[msgid].unpacker.pack(*values))
 
 
 _TYPE_CODES = {"float": "f", "double": "d", "char": "s", "int8_t": "b", "uint8_t": "B", "uint8_t_mavlink_version": "B",
                "int16_t": "h", "uint16_t": "H", "int32_t": "i", "uint32_t": "I", "int64_t": "q", "uint64_t": "Q"}
 
 
-def _wire_types(cls: type) -> list[str]:
-    order = {name: k for k, name in enumerate(cls.fieldnames)}
-    return [_TYPE_CODES[cls.fieldtypes[order[name]]] for name in cls.ordered_fieldnames]
+def _wire_fields_of(cls: Any) -> tuple[WireField, ...]:
+    """pymavlink keeps `array_lengths` in wire order, `fieldtypes` in XML order."""
+    types = dict(zip(cls.fieldnames, cls.fieldtypes))
+    out = []
+    offset = 0
+    for name, length in zip(cls.ordered_fieldnames, cls.array_lengths):
+        ctype = types[name]
+        code = _TYPE_CODES[ctype]
+        size = struct.calcsize("<" + code) * max(length, 1)
+        out.append(WireField(name, ctype, code, length, offset, size))
+        offset += size
+    assert offset == cls.unpacker.size, cls.msgname
+    return tuple(out)
+
+
+_WIRE_FIELDS: dict[int, tuple[WireField, ...]] = {mid: _wire_fields_of(cls) for mid, cls in dialect.mavlink_map.items()}
