@@ -59,11 +59,8 @@ DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = MappingProxyType({
     "HEARTBEAT": 1.0,            # mode and arming: kept by the intervals guard, watched like the others
 })
 
-#: Message ids of the names accepted in `gateway.message_rates_hz` (the telemetry a vehicle streams), from the
-#: dialect (gateway.mavlink.messages).
-MESSAGE_IDS: Mapping[str, int] = MappingProxyType({name: messages.MSG_IDS[name] for name in (
-    "HEARTBEAT", "SYS_STATUS", "GPS_RAW_INT", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
-    "GLOBAL_POSITION_INT", "ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "HOME_POSITION", "EXTENDED_SYS_STATE")})
+#: Message ids of the names accepted in `gateway.message_rates_hz` (gateway.mavlink.messages.TELEMETRY_IDS).
+MESSAGE_IDS: Mapping[str, int] = messages.TELEMETRY_IDS
 
 
 @dataclass(frozen=True)

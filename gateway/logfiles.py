@@ -194,7 +194,7 @@ class RotatingFile:
             control.fail(e)
             raise
 
-    def write(self, data: bytes) -> bool:
+    def write(self, data: bytes | bytearray) -> bool:
         """Write `data` (one batch of whole records); False if it was not written (logging stopped)."""
         if self._file is None or not self.control.may_write():
             return False

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import pytest
 
-from tests.support import REPO_ROOT
 
 from altguard_tools import fuzz  # noqa: E402
 

@@ -8,7 +8,6 @@ import math
 import os
 import struct
 from pathlib import Path
-from typing import Callable
 
 import pytest
 
@@ -17,7 +16,6 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from gateway.mavlink import frames  # noqa: E402
-from gateway.mavlink.links import LinkCounters  # noqa: E402
 from gateway.app import HOUSEKEEPING_PERIOD_S, Gateway  # noqa: E402
 from gateway.safety.barriers import GRAVITY_MPS2  # noqa: E402
 from gateway.component import Component  # noqa: E402

@@ -25,7 +25,6 @@ from pathlib import Path
 import pytest
 
 from sim_client import max_height_in_truth, simulator
-from support import REPO_ROOT
 
 from altguard_tools import fly  # noqa: E402
 from altguard_tools.client import PX4_OFFBOARD, Client, mavlink  # noqa: E402

@@ -20,7 +20,6 @@ from typing import Iterator
 import pytest
 
 from gateway_e2e import BANNER_PORTS
-from support import REPO_ROOT
 
 from altguard_tools import fly  # noqa: E402
 from altguard_tools.client import Client  # noqa: E402

@@ -13,7 +13,7 @@ import pytest
 
 from gateway.params import PARAMS
 from gateway_e2e import HeadlessMavproxy
-from support import REPO_ROOT, wait_until
+from support import wait_until
 
 from altguard_tools import fly  # noqa: E402
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from gateway_e2e import BANNER_PORTS, HeadlessMavproxy
-from support import REPO_ROOT, ManagedProcess, python_module, wait_until
+from support import ManagedProcess, python_module, wait_until
 
 from altguard_tools import fly  # noqa: E402
 from altguard_tools import plot_flight  # noqa: E402

@@ -18,7 +18,6 @@ os.environ.setdefault("MAVLINK20", "1")
 from gateway.flightlog import COLUMNS  # noqa: E402
 from gateway.mavlink.frames import build_frame  # noqa: E402
 from gateway.mavlink.tlog import TlogWriter  # noqa: E402
-from support import REPO_ROOT  # noqa: E402
 
 from altguard_tools import plot_flight  # noqa: E402
 

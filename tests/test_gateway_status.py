@@ -7,7 +7,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from test_gateway_app import FakeRouter, make, sat, telemetry
+from test_gateway_app import make, sat, telemetry
 
 LINK = re.compile(r"gcs in (\d+)/s out (\d+)/s \S+ kB/s, malformed (\d+), lost (\d+), sent to no peer (\d+)")
 

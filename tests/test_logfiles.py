@@ -24,7 +24,8 @@ class FreeSpace:
 
 
 @pytest.mark.parametrize("data, key", [({"max_log_mb": 0}, "logs.max_log_mb"), ({"keep_logs": -1}, "logs.keep_logs"),
-                                       ({"keep_logs": 2.5}, "logs.keep_logs"), ({"min_free_mb": "x"}, "logs.min_free_mb"),
+                                       ({"keep_logs": 2.5}, "logs.keep_logs"),
+                                       ({"min_free_mb": "x"}, "logs.min_free_mb"),
                                        ({"armed_only": "yes"}, "logs.armed_only"), ({"max_log": 3}, "logs.max_log")])
 def test_bad_settings_name_the_key(data: dict, key: str) -> None:
     with pytest.raises(ConfigError) as e:
@@ -103,7 +104,8 @@ def test_the_flight_log_queue_is_bounded(tmp_path: Path) -> None:
 def test_prune_keeps_the_newest_runs_and_nothing_else_is_touched(tmp_path: Path) -> None:
     stamps = [f"2026010{i}-120000" for i in range(1, 6)]
     for s in stamps:
-        for name in (f"gateway-flight-{s}.csv", f"gateway-guards-{s}.csv", f"gateway-{s}.tlog", f"gateway-{s}.tlog.old"):
+        for name in (f"gateway-flight-{s}.csv", f"gateway-guards-{s}.csv", f"gateway-{s}.tlog",
+                     f"gateway-{s}.tlog.old"):
             (tmp_path / name).write_text("x")
     (tmp_path / "params.yaml").write_text("safety: {}\n")
     (tmp_path / "notes.csv").write_text("mine")

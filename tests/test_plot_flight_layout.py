@@ -12,7 +12,6 @@ from pathlib import Path
 import matplotlib.colors as mcolors
 import pytest
 
-from support import REPO_ROOT
 from test_gateway_plot import SIM_START_S, T0, make_log_dir
 
 from altguard_tools import plot_flight  # noqa: E402

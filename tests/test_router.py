@@ -358,7 +358,7 @@ def test_timer_deadlines_stay_on_their_grid() -> None:
     assert adv(1.0, 0.01, 1.0005) == pytest.approx(1.01)         # late by 0.5 ms: next one is not
     assert adv(1.0, 0.01, 1.0345) == pytest.approx(1.04)         # 3 periods missed: skipped, on grid
     due = 0.0
-    for k in range(1, 1001):                                     # always served 0.3 ms late: no drift
+    for _ in range(1, 1001):                                     # always served 0.3 ms late: no drift
         due = adv(due, 0.01, due + 0.0003)
     assert due == pytest.approx(10.0)
 

@@ -134,7 +134,8 @@ def test_transparent_at_1khz_both_ways_for_5s(tmp_path) -> None:
                    and len(data(vehicle)) >= n, 20, what="all frames received")
         stop.set()
         rx.join(5)
-        assert elapsed < DURATION_S * 4, f"sender too slow for {RATE_HZ} Hz: {elapsed:.1f} s"   # generous: a loaded machine
+        # generous: a loaded machine
+        assert elapsed < DURATION_S * 4, f"sender too slow for {RATE_HZ} Hz: {elapsed:.1f} s"
         assert data(vehicle) == down                     # byte identity, order, nothing lost
         assert data(gcs1) == up
         got2 = data(gcs2)

@@ -24,7 +24,7 @@ from typing import Iterator, NamedTuple
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from gateway_e2e import FakeEndpoint, connect, gateway_process, mavlink
+from gateway_e2e import FakeEndpoint, connect, gateway_process
 from support import ManagedProcess, wait_until
 
 pytestmark = pytest.mark.io          # real sockets and gateway processes

@@ -24,7 +24,7 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
-from altguard_tools.client import AUTO, GUIDED, LOITER, RTL, ArduPilotClient, mavlink
+from altguard_tools.client import AUTO, GUIDED, RTL, ArduPilotClient, mavlink
 
 HOVER_M = 10.0
 MODE_NAMES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND", 17: "BRAKE"}

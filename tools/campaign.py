@@ -652,7 +652,7 @@ class Flight:
         if self.ardupilot:
             items.insert(0, (16, HOME[0], HOME[1], 0.0))      # seq 0: home
         self.variant = "waypoints"
-        for attempt in range(3):                               # a lossy link loses a mission transaction
+        for _attempt in range(3):                             # a lossy link loses a mission transaction
             if self.try_("mission", lambda: c.upload_mission(items, timeout=3.0)) is not None:
                 self.error = ""
                 break

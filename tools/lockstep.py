@@ -46,7 +46,6 @@ clock: a signed world is not bytewise deterministic).
 
 from __future__ import annotations
 
-import heapq
 import itertools
 import math
 import random

@@ -47,7 +47,7 @@ import math
 import struct
 from typing import Callable, Mapping
 
-from gateway.config import MESSAGE_IDS
+from gateway.mavlink.messages import TELEMETRY_IDS as MESSAGE_IDS
 from gateway.guards.base import Inbound, Verdict
 from gateway.guards.commands import CMD, Command, CommandGuard
 from gateway.guards.events import GuardEvent

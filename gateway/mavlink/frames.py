@@ -24,7 +24,7 @@ from __future__ import annotations
 import struct
 from binascii import crc_hqx
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from gateway.mavlink import messages
 
@@ -108,7 +108,7 @@ def _mavgen_crc_extra(name: str, fields: list[tuple[str, str, int]]) -> int:
     return (c & 0xFF) ^ (c >> 8)
 
 
-def _msg_info(cls: type) -> MsgInfo:
+def _msg_info(cls: Any) -> MsgInfo:
     """Build the MsgInfo of one pymavlink message class.
 
     pymavlink does not mark extension fields, so the number of extensions is recovered: extensions

@@ -15,11 +15,16 @@ from __future__ import annotations
 
 import os
 import struct
+from collections.abc import Mapping
+from types import MappingProxyType
 from typing import Any, NamedTuple
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink.dialects.v20 import ardupilotmega as dialect  # noqa: E402  (after MAVLINK20)
+from pymavlink.dialects.v20 import ardupilotmega as _ardupilotmega  # noqa: E402  (after MAVLINK20)
+
+dialect: Any = _ardupilotmega
+"""The dialect module (pymavlink's generated `ardupilotmega`, common included)."""
 
 MSG_IDS: dict[str, int] = {cls.msgname: msgid for msgid, cls in dialect.mavlink_map.items()}
 """Message name (as in the XML, e.g. "SET_ATTITUDE_TARGET") -> id, for every message of the dialect."""
@@ -93,6 +98,11 @@ SEVERITY_INFO = dialect.MAV_SEVERITY_INFO
 # MAV_COMPONENT
 MAV_COMP_ID_ONBOARD_COMPUTER = dialect.MAV_COMP_ID_ONBOARD_COMPUTER
 
+#: The telemetry a vehicle streams at a rate the gateway may ask for (MAV_CMD_SET_MESSAGE_INTERVAL): name -> id.
+TELEMETRY_IDS: Mapping[str, int] = MappingProxyType({name: MSG_IDS[name] for name in (
+    "HEARTBEAT", "SYS_STATUS", "GPS_RAW_INT", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
+    "GLOBAL_POSITION_INT", "ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "HOME_POSITION", "EXTENDED_SYS_STATE")})
+
 #: HEARTBEAT types that are not vehicles: ground stations, companion computers and the peripherals that send
 #: HEARTBEATs of their own (gimbal, ADS-B, camera, ...).
 NON_VEHICLE_TYPES: frozenset[int] = frozenset(getattr(dialect, "MAV_TYPE_" + name) for name in (
@@ -124,7 +134,8 @@ def wire_fields(msgid: int) -> tuple[WireField, ...]:
 
 def layout(msgid: int) -> struct.Struct:
     """The dialect's payload layout of `msgid` (every field, extensions included), MAVLink wire order."""
-    return dialect.mavlink_map[msgid].unpacker
+    unpacker: struct.Struct = dialect.mavlink_map[msgid].unpacker
+    return unpacker
 
 
 def field_names(msgid: int) -> tuple[str, ...]:

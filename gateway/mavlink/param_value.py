@@ -27,7 +27,7 @@ _BYTEWISE = {MAV_PARAM_TYPE_UINT8: "<B3x", MAV_PARAM_TYPE_INT8: "<b3x", MAV_PARA
 def float32(value: float) -> float:
     """`value` rounded to float32 (what a PARAM_VALUE carries); +-inf beyond the float32 range."""
     try:
-        return _F32.unpack(_F32.pack(value))[0]
+        return float(_F32.unpack(_F32.pack(value))[0])
     except OverflowError:
         return math.copysign(math.inf, value)
 

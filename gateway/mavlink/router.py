@@ -46,8 +46,9 @@ and the timers had theirs.
 An exception in an observer is counted and logged (at most once per second); in a guard it also DROPS
 the frame: a command that cannot be judged is not forwarded (fail safe). Timers (call_every) run in
 the same thread, scheduled on the links' monotonic clock (`Link.platform`: time.monotonic() but in the
-lockstep harness, which drives the loop by `turn()` on a virtual clock) without drift. run() calls gc.freeze() (process-wide)
-so that full garbage collections do not pause the hot loop over every object imported before it.
+lockstep harness, which drives the loop by `turn()` on a virtual clock) without drift. run() calls
+gc.freeze() (process-wide) so that full garbage collections do not pause the hot loop over every object
+imported before it.
 
 send_to_vehicle / send_to_gcs must be called from the router thread (observers, guards, timers) or
 through call_soon, which is thread-safe; stop() is safe from any thread and from a signal handler.
@@ -67,12 +68,14 @@ from collections import deque
 from typing import Callable, Protocol, Sequence
 
 from gateway.mavlink.frames import STX_V2, FrameHeader, MESSAGES, parse_header
-from gateway.mavlink.links import Link, Peer
+from gateway.mavlink.links import Link, Peer, RawBatch, RawFrame
 
 log = logging.getLogger("gateway.mavlink.router")
 
 Observer = Callable[[Link, FrameHeader, bytes], None]
 Guard = Callable[[Link, FrameHeader, bytes], "bytes | None"]
+Hooks = tuple[tuple[Observer, ...], tuple[Guard, ...]]
+"""The observers and the guards of one message id, in the order added."""
 
 
 class LatestFrame:
@@ -182,8 +185,8 @@ class Router:
         self._observers_down: dict[int, list[Observer]] = {}   # from a GCS
         self._guards: dict[int, list[Guard]] = {}
         self._unknown_guard: Guard | None = None
-        self._hooks_up: dict[int, tuple] = {}
-        self._hooks_down: dict[int, tuple] = {}
+        self._hooks_up: dict[int, Hooks] = {}
+        self._hooks_down: dict[int, Hooks] = {}
         self._timers: list[Timer] = []
         self._sinks: list[FrameSink] = []
         self._last_own: bytes | None = None                      # the last own frame recorded (sent to both sides)
@@ -442,7 +445,7 @@ class Router:
         clock = self._wall
         router = self
 
-        backlog: deque[tuple[Peer, list]] = deque()      # frames read but not yet handled (fair reading)
+        backlog: deque[RawBatch] = deque()      # frames read but not yet handled (fair reading)
         counters = link.counters
 
         def pump() -> None:
@@ -476,7 +479,7 @@ class Router:
             else:
                 router._backlogged.pop(id(link), None)
 
-        def handle(peer: Peer, raws: list) -> None:
+        def handle(peer: Peer, raws: list[RawFrame]) -> None:
             hooks = router._hooks_up if from_vehicle else router._hooks_down
             link.current_peer = peer                  # for hooks that judge by the peer (gateway.guards.trusted)
             for frame, msgid, _sysid, info in raws:
@@ -494,22 +497,24 @@ class Router:
                 if hooks:
                     h = hooks.get(msgid)
                     if h is not None:
-                        frame = router._run_hooks(link, frame, h)
-                        if frame is None:
+                        out = router._run_hooks(link, frame, h)
+                        if out is None:
                             if record_down:
                                 router._record_down(None, original)
                             continue
+                        frame = out
                         if frame[0] == STX_V2:
                             msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
                         else:
                             msgid = frame[5]
                         info = MESSAGES.get(msgid)
                 if info is None and not from_vehicle and router._unknown_guard is not None:
-                    frame = router._run_hooks(link, frame, ((), (router._unknown_guard,)))
-                    if frame is None:
+                    out = router._run_hooks(link, frame, ((), (router._unknown_guard,)))
+                    if out is None:
                         if record_down:
                             router._record_down(None, original)
                         continue
+                    frame = out
                 if info is not None:
                     ofs = info.target_system_ofs
                     if ofs >= 0:
@@ -542,7 +547,7 @@ class Router:
         if not sent:
             self.unroutable += 1
 
-    def _run_hooks(self, link: Link, frame: bytes, hooks: tuple) -> bytes | None:
+    def _run_hooks(self, link: Link, frame: bytes, hooks: Hooks) -> bytes | None:
         observers, guards = hooks
         header = parse_header(frame)
         for fn in observers:
@@ -551,9 +556,9 @@ class Router:
             except Exception:
                 self.observer_errors += 1
                 self._err_log("router: observer %r raised on msgid %d", fn, header.msgid)
-        for fn in guards:
+        for guard in guards:
             try:
-                out = fn(link, header, frame)
+                out = guard(link, header, frame)
                 if out is None:
                     self.guard_drops += 1
                     return None
@@ -563,6 +568,6 @@ class Router:
             except Exception:
                 self.guard_errors += 1
                 self.guard_drops += 1
-                self._err_log("router: guard %r failed on msgid %d; frame dropped", fn, header.msgid)
+                self._err_log("router: guard %r failed on msgid %d; frame dropped", guard, header.msgid)
                 return None
         return frame

@@ -301,8 +301,8 @@ class GcsGate:
     mode: "optional" | "required_for_control" | "required" (`GCS_MODES`; "off" installs no gate).
     pass_msgids: message ids the policy table classifies `pass` (required_for_control lets those through
     unauthenticated). notify(text): says why frames are dropped, at most once per reason and message per
-    `DROP_NOTICE_PERIOD_S` and once per `NOTICE_GAP_S` of `clock()` (monotonic s). Counters: `verifier.counts` (every verdict) and
-    `dropped` (reason -> frames dropped).
+    `DROP_NOTICE_PERIOD_S` and once per `NOTICE_GAP_S` of `clock()` (monotonic s). Counters:
+    `verifier.counts` (every verdict) and `dropped` (reason -> frames dropped).
     """
 
     def __init__(self, name: str, verifier: Verifier, mode: str, pass_msgids: Iterable[int],
@@ -492,7 +492,8 @@ class SigningSettings:
 
     def __post_init__(self) -> None:
         p = _SECTION
-        mode = "off" if self.gcs is False else self.gcs
+        given: object = self.gcs
+        mode = "off" if given is False else given             # YAML reads a bare off as false
         if mode not in GCS_MODES:
             raise ConfigError(f"{p}.gcs", f"must be one of {', '.join(GCS_MODES)}, got {self.gcs!r}")
         object.__setattr__(self, "gcs", mode)

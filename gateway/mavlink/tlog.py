@@ -39,7 +39,7 @@ class LogFile(Protocol):
     @property
     def closed(self) -> bool: ...
 
-    def write(self, data: bytes) -> bool:
+    def write(self, data: bytes | bytearray) -> bool:
         """Append `data`; False if it was not written (logging stopped). May raise OSError."""
 
     def close(self) -> None: ...
@@ -72,7 +72,7 @@ class _PlainFile:
     def closed(self) -> bool:
         return self._file is None
 
-    def write(self, data: bytes) -> bool:
+    def write(self, data: bytes | bytearray) -> bool:
         if self._file is None:
             return False
         self._file.write(data)

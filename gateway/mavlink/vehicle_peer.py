@@ -34,7 +34,8 @@ from typing import Any, Callable, Mapping
 
 from gateway.mavlink import messages
 from gateway.mavlink.frames import STX_V2, FrameHeader
-from gateway.mavlink.links import DEFAULT_MAX_PEERS, DEFAULT_PEER_IDLE_S, Link, LinkError, Peer, UdpLink, parse_url
+from gateway.mavlink.links import (DEFAULT_MAX_PEERS, DEFAULT_PEER_IDLE_S, Link, LinkError, Peer, RawFrame, UdpLink,
+                                   parse_url)
 from gateway.safety.checks import ConfigError, section_fields
 
 log = logging.getLogger("gateway.mavlink.vehicle_peer")
@@ -80,7 +81,9 @@ class LinkSettings:
     rate_burst: int = 1000
 
     def __post_init__(self) -> None:
-        set_ = lambda name, v: object.__setattr__(self, name, v)     # noqa: E731  (frozen dataclass)
+        def set_(name: str, v: object) -> None:                      # a frozen dataclass
+            object.__setattr__(self, name, v)
+
         gcs = [self.gcs] if isinstance(self.gcs, str) else self.gcs
         if not isinstance(gcs, (list, tuple)):
             raise ConfigError("links.gcs", f"must be a list of link URLs, got {self.gcs!r}")
@@ -167,11 +170,11 @@ def autopilot_heartbeat(frame: bytes) -> bool:
     return messages.is_vehicle_autopilot(mav_type, autopilot)
 
 
-def _autopilot_sysid(raws: list) -> int | None:
+def _autopilot_sysid(raws: list[RawFrame]) -> int | None:
     """The system id of the first autopilot HEARTBEAT among (frame, msgid, sysid, info) frames, or None."""
     for frame, msgid, sysid, info in raws:
         if msgid == messages.HEARTBEAT and info is not None and autopilot_heartbeat(frame):
-            return sysid
+            return int(sysid)
     return None
 
 
@@ -228,7 +231,7 @@ class VehiclePeerGate:
         return peers[0] if peers else None
 
     # -- the vehicle link (links.VehicleGate)
-    def admit(self, link: Link, address: object, raws: list, now: float, current: Peer | None,
+    def admit(self, link: Link, address: object, raws: list[RawFrame], now: float, current: Peer | None,
               locked: bool) -> bool:
         sysid = None if locked else _autopilot_sysid(raws)
         if sysid is not None:

@@ -65,16 +65,15 @@ def hocbf_row(terms: BarrierTerms, gains: HocbfGains) -> HocbfRow:
     if gains.brake_accel_mps2 is None:  # the paper's alpha1(h) = p1 h
         alpha1, alpha1_prime = gains.p1 * terms.h, gains.p1
     else:
-        alpha1, alpha1_prime = _braking_alpha1(terms, gains)
+        alpha1, alpha1_prime = _braking_alpha1(terms, gains.p1, gains.brake_accel_mps2)
     b = (terms.lf2_h + (alpha1_prime + gains.p2) * terms.lf_h + gains.p2 * alpha1
          - terms.disturbance_gain * gains.robust_delta_mps2)
     return HocbfRow(a=-terms.lglf_h, b=b)
 
 
-def _braking_alpha1(terms: BarrierTerms, gains: HocbfGains) -> tuple[float, float]:
+def _braking_alpha1(terms: BarrierTerms, p1: float, brake_accel_mps2: float) -> tuple[float, float]:
     """The braking-aware alpha1(h) and its derivative d alpha1 / dh."""
-    p1 = gains.p1
-    k = p1 * p1 / (2.0 * gains.brake_accel_mps2)
+    k = p1 * p1 / (2.0 * brake_accel_mps2)
     if terms.form == "linear":
         return braking_speed_limit(terms.h, p1, k)
     # quadratic: h = e^2 - D^2 (e > 0), alpha1(h) = 2 e A(e - D), d/dh = A(x)/e + A'(x).

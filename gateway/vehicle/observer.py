@@ -46,7 +46,7 @@ from gateway.guards.thrust_report import ThrustReport
 from gateway.mavlink import frames, messages
 from gateway.mavlink.links import Link
 from gateway.mavlink.router import Router
-from gateway.params import decode_set_value
+from gateway.mavlink.param_value import decode_set_value
 from gateway.safety.altitude_filter import AltitudeFilter
 from gateway.vehicle.climb_rate import VEHICLE_PARAMS as CLIMB_PARAMS, ClimbRateMap
 from gateway.vehicle.hover import HoverThrust

@@ -24,8 +24,8 @@ that is the one seam, so their logic is the same bytes either way.
 Every link presents one file descriptor (``fileno()``) to the router's selector: the socket itself
 for UDP, an internal epoll set (listening socket, clients, pending connect, pending output) for TCP
 and serial. When it is readable the router iterates ``read_raw()``, which drains the link (up to a
-batch limit) and yields the frames of each read as soon as it is read. ``tick(now)`` does the slow work (reconnects) and is called by
-the router about ten times a second.
+batch limit) and yields the frames of each read as soon as it is read. ``tick(now)`` does the slow work
+(reconnects) and is called by the router about ten times a second.
 
 Sending never blocks: UDP datagrams that the kernel refuses (EAGAIN, no route) are counted as
 ``dropped``; stream links queue up to 1 MiB of output and drop whole frames beyond that, or while
@@ -39,7 +39,7 @@ re-exported here.
 
 from gateway.mavlink.links.base import (DEFAULT_MAX_PEERS, DEFAULT_PEER_IDLE_S, READ_BATCH, SOCKET_BUFFER_BYTES, SYSTEM,
                                         IdentityClaims, Link, LinkCounters, LinkError, LinkSpec, Peer, Platform,
-                                        RawBatch, VehicleGate)
+                                        RawBatch, RawFrame, VehicleGate)
 from gateway.mavlink.links.kernel_time import kernel_stamps_arrivals
 from gateway.mavlink.links.serial import SerialLink, parse_serial
 from gateway.mavlink.links.stream import RECONNECT_MAX_S, RECONNECT_MIN_S, STREAM_TX_LIMIT_BYTES, StreamLink
@@ -49,6 +49,6 @@ from gateway.mavlink.links.url import open_link, parse_url
 
 __all__ = ["DEFAULT_MAX_PEERS", "DEFAULT_PEER_IDLE_S", "READ_BATCH", "RECONNECT_MAX_S", "RECONNECT_MIN_S",
            "SOCKET_BUFFER_BYTES", "STREAM_TX_LIMIT_BYTES", "SYSTEM", "IdentityClaims", "Link", "LinkCounters",
-           "LinkError", "LinkSpec", "Peer", "Platform", "RawBatch", "SerialLink", "StreamLink", "TcpClientLink",
-           "TcpServerLink", "UdpLink", "VehicleGate", "kernel_stamps_arrivals", "open_link", "parse_serial",
-           "parse_url"]
+           "LinkError", "LinkSpec", "Peer", "Platform", "RawBatch", "RawFrame", "SerialLink", "StreamLink",
+           "TcpClientLink", "TcpServerLink", "UdpLink", "VehicleGate", "kernel_stamps_arrivals", "open_link",
+           "parse_serial", "parse_url"]

@@ -9,7 +9,7 @@ import math
 import socket
 import time
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING, Any, Callable, Iterator, Protocol
+from typing import TYPE_CHECKING, Any, Callable, Generator, Protocol
 
 from gateway.mavlink.frames import FrameHeader, MsgInfo, parse_header
 from gateway.mavlink.links.kernel_time import kernel_stamps_arrivals
@@ -24,8 +24,10 @@ READ_BATCH = 64            # datagrams / reads per read_raw() call, so one busy 
 DEFAULT_PEER_IDLE_S = 10.0  # a udpin peer silent this long is forgotten (GCSs send a HEARTBEAT every second)
 DEFAULT_MAX_PEERS = 16      # peers per multi-peer link; a new one beyond this replaces the longest idle
 
-RawBatch = tuple["Peer", list[tuple[bytes, int, int, "MsgInfo | None"]]]
-"""(peer the data came from, [(frame, msgid, sysid, MsgInfo or None)]): what read_raw() yields."""
+RawFrame = tuple[bytes, int, int, "MsgInfo | None"]
+"""(frame, msgid, sysid, MsgInfo or None: a msgid the dialect does not know, not CRC-checked)."""
+RawBatch = tuple["Peer", list[RawFrame]]
+"""(peer the data came from, [RawFrame]): what read_raw() yields."""
 
 
 @dataclass(frozen=True)
@@ -96,7 +98,8 @@ class LinkCounters:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     def __getitem__(self, key: str) -> int:
-        return getattr(self, key)
+        value: int = getattr(self, key)
+        return value
 
 
 class Peer:
@@ -125,7 +128,7 @@ class Peer:
 class VehicleGate(Protocol):
     """Chooses the one peer of the vehicle link (gateway.mavlink.vehicle_peer.VehiclePeerGate)."""
 
-    def admit(self, link: "Link", address: object, raws: list, now: float, current: Peer | None,
+    def admit(self, link: "Link", address: object, raws: list[RawFrame], now: float, current: Peer | None,
               locked: bool) -> bool:
         """Frames `raws` came from `address`, which is not the vehicle peer `current`: True makes it the
         vehicle peer; False drops them (the gate counts and reports them). `locked`: the link's vehicle peer
@@ -146,7 +149,7 @@ SYSTEM = Platform(socket.socket, time.monotonic, time.time, kernel_stamps_arriva
 """The operating system: real sockets and clocks."""
 
 
-def resolve(host: str, port: int, socktype: int, spec: LinkSpec) -> tuple[int, tuple]:
+def resolve(host: str, port: int, socktype: int, spec: LinkSpec) -> tuple[int, Any]:
     try:
         infos = socket.getaddrinfo(host, port, socket.AF_UNSPEC, socktype)
     except socket.gaierror as e:
@@ -229,13 +232,13 @@ class Link:
         """The peer to drop for a new one: one that sent a single read first, then the longest idle."""
         return min(candidates, key=lambda p: (p.last_rx > p.created_t, p.last_rx))
 
-    def _screen(self, peer: Peer, raws: list, now: float) -> list:
+    def _screen(self, peer: Peer, raws: list[RawFrame], now: float) -> list[RawFrame]:
         """The slow path for frames of a system id `peer` has not shown (or of an unknown msgid): drop the
         claims of a protected identity (GCS links), note the others' system ids (CRC-checked frames only).
         Returns the frames to route."""
         claims = self.claims
         seen = peer.sysids
-        keep = []
+        keep: list[RawFrame] = []
         for fr in raws:
             sysid = fr[2]
             if sysid not in seen:
@@ -275,7 +278,7 @@ class Link:
     def fileno(self) -> int:
         raise NotImplementedError
 
-    def read_raw(self) -> Iterator[RawBatch]:
+    def read_raw(self) -> Generator[RawBatch, None, None]:
         """Drain available input, yielding (peer, [(frame, msgid, sysid, MsgInfo|None)]) per read.
 
         A generator, so that the router forwards each datagram before reading the next. Never blocks.

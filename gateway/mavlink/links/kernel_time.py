@@ -50,6 +50,6 @@ def stamp_of(ancillary: list[tuple[int, int, bytes]]) -> float | None:
     for level, kind, raw in ancillary:
         if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= TIMESPEC.size:
             sec, nsec = TIMESPEC.unpack_from(raw)
-            return sec + nsec * 1e-9
+            return float(sec + nsec * 1e-9)
     return None
 

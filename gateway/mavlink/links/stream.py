@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import os
 import select
-from typing import Callable, Iterator
+from typing import Callable, Generator
 
 from gateway.mavlink.frames import FrameSplitter
-from gateway.mavlink.links.base import READ_BATCH, Link, LinkSpec, Peer, RawBatch, log
+from gateway.mavlink.links.base import READ_BATCH, Link, LinkSpec, Peer, RawBatch, RawFrame, log
 
 STREAM_TX_LIMIT_BYTES = 1024 * 1024
 RECONNECT_MIN_S = 0.25     # reconnect / reopen backoff: doubling from this
@@ -80,7 +80,7 @@ class StreamLink(Link):
     def _on_closed(self, conn: Conn) -> None:
         """Hook for subclasses (schedule a reconnect)."""
 
-    def _admit(self, peer: Peer, raws: list, now: float) -> bool:
+    def _admit(self, peer: Peer, raws: list[RawFrame], now: float) -> bool:
         """Vehicle link, tcpin: a client that is not the vehicle peer; the gate may make it the one."""
         assert self.gate is not None
         current = self._peer_list[0] if self._peer_list else None
@@ -101,7 +101,7 @@ class StreamLink(Link):
         if events & (select.EPOLLIN | select.EPOLLHUP | select.EPOLLERR):
             self._read_conn(conn, out, hangup=bool(events & (select.EPOLLHUP | select.EPOLLERR)))
 
-    def read_raw(self) -> Iterator[RawBatch]:
+    def read_raw(self) -> Generator[RawBatch, None, None]:
         out: list[RawBatch] = []
         for fd, events in self._ep.poll(0):
             self.arrival_t = self.platform.monotonic()         # the read time, before the reads are processed

@@ -6,6 +6,7 @@ import errno
 import os
 import select
 import socket
+from typing import Any
 
 from gateway.mavlink.links.base import LinkError, LinkSpec, RawBatch, log, resolve, set_buffers
 from gateway.mavlink.links.stream import RECONNECT_MAX_S, RECONNECT_MIN_S, Conn, StreamLink
@@ -39,8 +40,9 @@ class TcpServerLink(StreamLink):
         self._ep.register(lsock.fileno(), select.EPOLLIN)
 
     @property
-    def local_address(self) -> tuple:
-        return self.listen_sock.getsockname()
+    def local_address(self) -> tuple[Any, ...]:
+        address: tuple[Any, ...] = self.listen_sock.getsockname()
+        return address
 
     def _on_event(self, fd: int, events: int, out: list[RawBatch]) -> None:
         if fd == self.listen_sock.fileno():

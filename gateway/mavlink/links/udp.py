@@ -6,11 +6,11 @@ from __future__ import annotations
 import math
 import socket
 import sys
-from typing import Iterator
+from typing import Any, Generator
 
 from gateway.mavlink.frames import FrameSplitter
 from gateway.mavlink.links.base import (READ_BATCH, SYSTEM, Link, LinkError, LinkSpec, Peer, Platform, RawBatch,
-                                        log, resolve, set_buffers)
+                                        RawFrame, log, resolve, set_buffers)
 from gateway.mavlink.links.kernel_time import SO_TIMESTAMPNS, TIMESTAMP_SPACE, stamp_of
 
 _CLOCK_STEP_S = 0.002   # a kernel timestamp this far outside its possible window: the wall clock was stepped
@@ -51,12 +51,14 @@ class UdpLink(Link):
             self._peer_list.append(self._fixed)
 
     @property
-    def local_address(self) -> tuple:
+    def local_address(self) -> tuple[Any, ...]:
         """The bound (host, port) of the socket (useful with port 0)."""
-        return self.sock.getsockname()
+        address: tuple[Any, ...] = self.sock.getsockname()
+        return address
 
     def fileno(self) -> int:
-        return self.sock.fileno()
+        fd: int = self.sock.fileno()
+        return fd
 
     def stamp_arrivals(self) -> bool:
         """Take each datagram's arrival time from the kernel (SO_TIMESTAMPNS, Linux) instead of the read
@@ -101,7 +103,7 @@ class UdpLink(Link):
         self.arrival_t = self._read_t
         return data, addr
 
-    def read_raw(self) -> Iterator[RawBatch]:
+    def read_raw(self) -> Generator[RawBatch, None, None]:
         sp = self._splitter
         peers = self._peers
         fixed = self._fixed
@@ -148,7 +150,7 @@ class UdpLink(Link):
             c.malformed += sp.malformed - bad0
             c.unknown_msgid += sp.unknown_msgid - unk0
 
-    def _new_source(self, addr: object, raws: list, now: float) -> Peer | None:
+    def _new_source(self, addr: object, raws: list[RawFrame], now: float) -> Peer | None:
         """Datagrams from an address that is not a peer: on the vehicle link the gate decides whether it
         becomes the one (vehicle) peer; elsewhere it becomes a peer, replacing one if the link is full."""
         gate = self.gate
