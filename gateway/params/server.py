@@ -16,16 +16,10 @@ from gateway.safety.checks import ConfigError
 if TYPE_CHECKING:
     from gateway.config import GatewayConfig
 
-MAV_COMP_ID_ONBOARD_COMPUTER = messages.MAV_COMP_ID_ONBOARD_COMPUTER
-MSG_PARAM_REQUEST_READ = messages.PARAM_REQUEST_READ
-MSG_PARAM_REQUEST_LIST = messages.PARAM_REQUEST_LIST
-MSG_PARAM_VALUE = messages.PARAM_VALUE
-MSG_PARAM_SET = messages.PARAM_SET
-HANDLED_MSGIDS = (MSG_PARAM_REQUEST_READ, MSG_PARAM_REQUEST_LIST, MSG_PARAM_SET)
+#: The PARAM requests the server answers.
+HANDLED_MSGIDS = (messages.PARAM_REQUEST_READ, messages.PARAM_REQUEST_LIST, messages.PARAM_SET)
 
 
-SEVERITY_WARNING = messages.SEVERITY_WARNING
-SEVERITY_INFO = messages.SEVERITY_INFO
 
 RELAXED_ANNOUNCE_PERIOD_S = 60.0
 MAX_TEXT = 480                     # characters of one reply STATUSTEXT (sent in chunks clients reassemble)
@@ -61,7 +55,7 @@ class ParamServer:
     def __init__(self, config_getter: Callable[[], GatewayConfig],
                  config_setter: Callable[[GatewayConfig], None],
                  persist_path: str | Path | None,
-                 compid: int = MAV_COMP_ID_ONBOARD_COMPUTER) -> None:
+                 compid: int = messages.MAV_COMP_ID_ONBOARD_COMPUTER) -> None:
         self.get_config = config_getter
         self.set_config = config_setter
         self.persist_path = Path(persist_path) if persist_path is not None else None
@@ -105,14 +99,14 @@ class ParamServer:
         reply = ParamReply()
         text = relaxed_text(self.floor, self.get_config())
         if text:
-            self._text(reply, SEVERITY_WARNING, f"limits relaxed: {text}")
+            self._text(reply, messages.SEVERITY_WARNING, f"limits relaxed: {text}")
         return reply
 
     def start_reply(self) -> ParamReply:
         """What to say at start: each persisted override that was ignored (WARNING), then `announcement`."""
         reply = ParamReply()
         for key, why in self._ignored.items():
-            self._text(reply, SEVERITY_WARNING, f"param file: ignored {key}: {why}")
+            self._text(reply, messages.SEVERITY_WARNING, f"param file: ignored {key}: {why}")
         later = self.announcement()
         reply.statustexts.extend(later.statustexts)
         return reply
@@ -124,14 +118,14 @@ class ParamServer:
         spec = PARAMS[index]
         cfg = self.get_config() if config is None else config
         v = float32(spec.to_param(config_value(cfg, spec.key)))
-        return messages.pack(MSG_PARAM_VALUE, {"param_value": v, "param_count": len(PARAMS), "param_index": index,
+        return messages.pack(messages.PARAM_VALUE, {"param_value": v, "param_count": len(PARAMS), "param_index": index,
                                                "param_id": spec.name.encode("ascii"),
                                                "param_type": MAV_PARAM_TYPE_REAL32})
 
     def all_values(self) -> list[tuple[int, bytes]]:
         """PARAM_VALUE (msgid, payload) of every parameter in index order (the answer to a list request)."""
         cfg = self.get_config()
-        return [(MSG_PARAM_VALUE, self.value_payload(i, cfg)) for i in range(len(PARAMS))]
+        return [(messages.PARAM_VALUE, self.value_payload(i, cfg)) for i in range(len(PARAMS))]
 
     def handle(self, msgid: int, payload: bytes, own_sysid: int | None, authenticated: bool = False) -> ParamReply:
         """Answer one PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET payload (wire bytes; v2 zero
@@ -145,13 +139,13 @@ class ParamServer:
         m = messages.unpack(msgid, bytes(payload))
         if not self._ours(m["target_system"], m["target_component"], own_sysid):
             return reply
-        if msgid == MSG_PARAM_REQUEST_LIST:
+        if msgid == messages.PARAM_REQUEST_LIST:
             reply.messages = self.all_values()
-        elif msgid == MSG_PARAM_REQUEST_READ:
+        elif msgid == messages.PARAM_REQUEST_READ:
             index = m["param_index"]
             i = _BY_NAME.get(param_id(m["param_id"])) if index == -1 else index
             if i is not None and 0 <= i < len(PARAMS):
-                reply.messages.append((MSG_PARAM_VALUE, self.value_payload(i)))
+                reply.messages.append((messages.PARAM_VALUE, self.value_payload(i)))
         else:
             i = _BY_NAME.get(param_id(m["param_id"]))
             if i is not None:
@@ -182,9 +176,10 @@ class ParamServer:
             if relax == "never" or (relax == "signed" and not authenticated):
                 self.sets_refused += 1
                 needs = "params.relax is never" if relax == "never" else "needs a signed link"
-                self._text(reply, SEVERITY_WARNING, f"{spec.name} {value:g} refused: {spec.to_param(before):g} -> "
-                                                    f"{value:g} relaxes safety; {needs}")
-                reply.messages.append((MSG_PARAM_VALUE, self.value_payload(index, old)))
+                self._text(reply, messages.SEVERITY_WARNING,
+                           f"{spec.name} {value:g} refused: {spec.to_param(before):g} -> {value:g} relaxes safety; "
+                           f"{needs}")
+                reply.messages.append((messages.PARAM_VALUE, self.value_payload(index, old)))
                 return
         self.sets_accepted += 1
         self.set_config(new)
@@ -197,20 +192,20 @@ class ParamServer:
             try:
                 write_overrides(self.persist_path, new, self._persisted_keys)
             except OSError as e:
-                self._text(reply, SEVERITY_WARNING, f"{spec.name} applied but not saved: {e.strerror or e}")
+                self._text(reply, messages.SEVERITY_WARNING, f"{spec.name} applied but not saved: {e.strerror or e}")
         if before != after:
             shown = f"{spec.name} = {spec.to_param(after):g}"
             if relaxes_file:
                 file_value = spec.to_param(config_value(self.floor, spec.key))
-                self._text(reply, SEVERITY_WARNING, f"{shown}: RELAXED (file {file_value:g}), not saved")
+                self._text(reply, messages.SEVERITY_WARNING, f"{shown}: RELAXED (file {file_value:g}), not saved")
             else:
-                self._text(reply, SEVERITY_INFO, shown)
-        reply.messages.append((MSG_PARAM_VALUE, self.value_payload(index, new)))
+                self._text(reply, messages.SEVERITY_INFO, shown)
+        reply.messages.append((messages.PARAM_VALUE, self.value_payload(index, new)))
 
     def _reject(self, reply: ParamReply, index: int, old: GatewayConfig, text: str) -> None:
         self.sets_rejected += 1
-        self._text(reply, SEVERITY_WARNING, text)
-        reply.messages.append((MSG_PARAM_VALUE, self.value_payload(index, old)))
+        self._text(reply, messages.SEVERITY_WARNING, text)
+        reply.messages.append((messages.PARAM_VALUE, self.value_payload(index, old)))
 
     def _text(self, reply: ParamReply, severity: int, text: str) -> None:
         reply.statustexts.append((severity, text if len(text) <= MAX_TEXT else text[:MAX_TEXT - 3] + "..."))
