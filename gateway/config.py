@@ -30,7 +30,7 @@ from gateway.logfiles import LogSettings
 from gateway.mavlink import messages
 from gateway.mavlink.signing import SigningSettings
 from gateway.mavlink.vehicle_peer import LinkSettings
-from gateway.params.table import RELAX_MODES, check_config, check_ranges
+from gateway.params.table import FALLBACKS, RELAX_MODES, check_config, check_ranges
 from gateway.safety.checks import ConfigError, section_fields
 from gateway.safety.checks import number as _number
 from gateway.safety.config import SafetyConfig
@@ -39,7 +39,6 @@ from gateway.vehicle.streams import SAMPLES_PER_STATE_TIMEOUT, needed_rate_hz
 
 DEFAULT_CONFIG_PATH = Path(str(resources.files("gateway") / "data" / "gateway.yaml"))
 
-FALLBACKS = ("hover", "hold", "brake")
 COMMAND_MODES = ("clamp", "deny")    # altitude commands outside the band: clamp them, or refuse them
 MISSION_MODES = ("clamp", "reject")  # mission items outside the band: clamp them, or refuse the upload
 UNKNOWN_MESSAGE_MODES = ("drop", "pass")            # GCS frames of a message id the dialect does not know

@@ -14,11 +14,14 @@ from typing import TYPE_CHECKING, Any, Mapping
 
 from gateway.safety.barriers import GRAVITY_MPS2
 from gateway.safety.checks import ConfigError
+from gateway.safety.config import BARRIER_FORMS
 
 if TYPE_CHECKING:
     from gateway.config import GatewayConfig
 
 AUTO = "auto"
+#: `gateway.fallback`: what replaces a command that cannot be judged (the order is AG_FALLBACK's values).
+FALLBACKS = ("hover", "hold", "brake")
 
 #: `params.relax`: who may relax a limit by PARAM_SET: authenticated (signed) links, anyone, or nobody.
 RELAX_MODES = ("signed", "any", "never")
@@ -159,7 +162,7 @@ PARAMS: tuple[ParamSpec, ...] = (
               "< AG_CEIL_H; band wider than 2 AG_POS_MARGIN"),
     _real("AG_FLOOR_MARGIN", "safety.floor_margin_m", "m", 0.2, 50.0, DOWN,
           "the vehicle stays this far above the floor", "a smaller margin moves the floor boundary down"),
-    _enum("AG_BARRIER", "safety.barrier", ("quadratic", "linear"), UP,
+    _enum("AG_BARRIER", "safety.barrier", BARRIER_FORMS, UP,
           "barrier form: the paper's quadratic (eq. 23) or linear",
           "the linear barrier allows approach speeds up to p1 x, the quadratic p1 x (x + 2D) / (2 (x + D)) "
           "<= p1 x at a distance x from the boundary"),
@@ -209,7 +212,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     _real("AG_BRAKE_ACCEL", "safety.brake_accel_mps2", "m/s^2", 0.5, GRAVITY_MPS2, UP,
           "deceleration the braking-aware barrier counts on",
           "a larger value assumes harder braking than the vehicle may have (a climb brakes at most at g)"),
-    _enum("AG_FALLBACK", "gateway.fallback", ("hover", "hold", "brake"), DOWN,
+    _enum("AG_FALLBACK", "gateway.fallback", FALLBACKS, DOWN,
           "what replaces a command without fresh state or that cannot be judged: hover thrust, also the "
           "vehicle's hold mode, or the thrust that stops the worst-case climb and the hold mode",
           "hover drops the vehicle's own hold mode; hover and hold keep a stale climb's speed"),
