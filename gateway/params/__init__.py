@@ -3,8 +3,8 @@
 The table (`PARAMS`). Every AG_* parameter is one field of `GatewayConfig` (`safety.*` or `gateway.*`)
 with a unit, a sane range, the direction that relaxes safety and a meaning. The range is checked by the
 config's own validation (`check_ranges`, called by `gateway.config`), so the YAML file, the persisted
-overrides and a PARAM_SET are held to the same numbers. `tools/param_table.py` renders the table into the
-README.
+overrides and a PARAM_SET are held to the same numbers. `tools/param_table.py` renders the table into
+docs/parameters.md.
 
 Authority. A PARAM_SET that relaxes safety (the parameter's `relax` direction: disabling the filter,
 monitor-only, a higher ceiling, smaller margins, ...) is refused unless it came over an authenticated link

@@ -108,7 +108,7 @@ class ParamSpec:
         a, b = self.to_param(old), self.to_param(new)
         return b > a if self.relax == UP else b < a
 
-    # ---- for people (the README table)
+    # ---- for people (the table in docs/parameters.md)
     def range_doc(self) -> str:
         if self.kind == "bool":
             return "0, 1"
@@ -242,7 +242,7 @@ def config_value(config: GatewayConfig, key: str) -> Any:
 
 def markdown_table(defaults: GatewayConfig) -> str:
     """The table as Markdown (name, config key, unit, range, default in `defaults`, the direction that
-    relaxes, meaning), for the README (tools/param_table.py)."""
+    relaxes, meaning), for docs/parameters.md (tools/param_table.py)."""
     rows = ["| parameter | config key | unit | range | default | relaxes | meaning |",
             "| --- | --- | --- | --- | --- | --- | --- |"]
     for p in PARAMS:
