@@ -2,6 +2,9 @@
 # `make test-fast` is the edit-test loop: the tests without processes or sockets (`pytest --fast`).
 # Both create and fill a virtual environment in $(VENV) first, with every extra (`.[all]`: the OSQP
 # solver, the simulator, plots and tests); a companion computer needs only `pip install .` (see README).
+# `make lint` checks the architecture and the code: the import contracts (import-linter: the layers, no cycles,
+# the gateway never imports the simulator or the tools), ruff, and mypy strict on gateway/safety and gateway/mavlink
+# (their settings are in pyproject.toml).
 VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= flight-results
@@ -18,6 +21,12 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[all]'
 	touch $@
+
+.PHONY: lint
+lint: install
+	$(VENV)/bin/lint-imports
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 
 demo: install
 	$(PY) tools/fly.py --out $(OUT)

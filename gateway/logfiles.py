@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
-from gateway.safety.config import ConfigError, section_fields
+from gateway.safety.checks import ConfigError, section_fields
 
 MB = 1_000_000
 FREE_CHECK_PERIOD_S = 1.0
@@ -106,6 +106,10 @@ class LogControl:
                 self._stop(f"less than {self.settings.min_free_mb:g} MB free in {self.directory}")
                 return False
         return True
+
+    def open(self, path: str | Path, header: bytes = b"") -> RotatingFile:
+        """A file at `path` that obeys these rules (`RotatingFile`); raises OSError (logging stopped)."""
+        return RotatingFile(path, self, header)
 
     def fail(self, error: OSError) -> None:
         """A write, flush or open failed: stop logging (the first reason is kept)."""
@@ -190,7 +194,7 @@ class RotatingFile:
             control.fail(e)
             raise
 
-    def write(self, data: bytes) -> bool:
+    def write(self, data: bytes | bytearray) -> bool:
         """Write `data` (one batch of whole records); False if it was not written (logging stopped)."""
         if self._file is None or not self.control.may_write():
             return False

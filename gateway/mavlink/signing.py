@@ -62,7 +62,7 @@ from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping
 from gateway.mavlink import messages
 from gateway.mavlink.frames import (HEADER_LEN_V2, IFLAG_SIGNED, MESSAGES, SIGNATURE_LEN, STX_V2,
                                     x25_crc)
-from gateway.safety.config import ConfigError, section_fields
+from gateway.safety.checks import ConfigError, section_fields
 
 if TYPE_CHECKING:
     from gateway.mavlink.links import Link
@@ -74,7 +74,7 @@ UNITS_PER_S = 100_000                      # timestamp units (10 us) per second
 NEW_STREAM_WINDOW = 60 * UNITS_PER_S       # a new stream may be this far behind the local timestamp
 TIMESTAMP_MAX = (1 << 48) - 1
 MAX_STREAMS = 64                           # streams remembered per verifier (the C library: 16)
-GATEWAY_LINK_ID = 191                      # link id of the frames the gateway signs (its component id)
+GATEWAY_LINK_ID = messages.MAV_COMP_ID_ONBOARD_COMPUTER   # link id of the frames the gateway signs (its compid)
 GCS_MODES = ("off", "optional", "required_for_control", "required")
 DROP_NOTICE_PERIOD_S = 10.0                # at most one notice per drop reason and message per period,
 NOTICE_GAP_S = 1.0                         # and at most one per gate per second (a flood is counted, not said)
@@ -301,8 +301,8 @@ class GcsGate:
     mode: "optional" | "required_for_control" | "required" (`GCS_MODES`; "off" installs no gate).
     pass_msgids: message ids the policy table classifies `pass` (required_for_control lets those through
     unauthenticated). notify(text): says why frames are dropped, at most once per reason and message per
-    `DROP_NOTICE_PERIOD_S` and once per `NOTICE_GAP_S` of `clock()` (monotonic s). Counters: `verifier.counts` (every verdict) and
-    `dropped` (reason -> frames dropped).
+    `DROP_NOTICE_PERIOD_S` and once per `NOTICE_GAP_S` of `clock()` (monotonic s). Counters:
+    `verifier.counts` (every verdict) and `dropped` (reason -> frames dropped).
     """
 
     def __init__(self, name: str, verifier: Verifier, mode: str, pass_msgids: Iterable[int],
@@ -492,7 +492,8 @@ class SigningSettings:
 
     def __post_init__(self) -> None:
         p = _SECTION
-        mode = "off" if self.gcs is False else self.gcs
+        given: object = self.gcs
+        mode = "off" if given is False else given             # YAML reads a bare off as false
         if mode not in GCS_MODES:
             raise ConfigError(f"{p}.gcs", f"must be one of {', '.join(GCS_MODES)}, got {self.gcs!r}")
         object.__setattr__(self, "gcs", mode)

@@ -34,9 +34,9 @@ from typing import Any, Callable, Mapping
 
 from gateway.mavlink import messages
 from gateway.mavlink.frames import STX_V2, FrameHeader
-from gateway.mavlink.links import DEFAULT_MAX_PEERS, DEFAULT_PEER_IDLE_S, Link, LinkError, Peer, UdpLink, parse_url
-from gateway.safety.config import ConfigError, section_fields
-from gateway.vehicle.state import is_vehicle_autopilot
+from gateway.mavlink.links import (DEFAULT_MAX_PEERS, DEFAULT_PEER_IDLE_S, Link, LinkError, Peer, RawFrame, UdpLink,
+                                   parse_url)
+from gateway.safety.checks import ConfigError, section_fields
 
 log = logging.getLogger("gateway.mavlink.vehicle_peer")
 
@@ -81,7 +81,9 @@ class LinkSettings:
     rate_burst: int = 1000
 
     def __post_init__(self) -> None:
-        set_ = lambda name, v: object.__setattr__(self, name, v)     # noqa: E731  (frozen dataclass)
+        def set_(name: str, v: object) -> None:                      # a frozen dataclass
+            object.__setattr__(self, name, v)
+
         gcs = [self.gcs] if isinstance(self.gcs, str) else self.gcs
         if not isinstance(gcs, (list, tuple)):
             raise ConfigError("links.gcs", f"must be a list of link URLs, got {self.gcs!r}")
@@ -155,7 +157,7 @@ def _host_port(value: Any, key: str) -> str:
 
 def autopilot_heartbeat(frame: bytes) -> bool:
     """True if `frame` (a whole, CRC-checked frame) is a HEARTBEAT of a vehicle's autopilot
-    (gateway.vehicle.state.is_vehicle_autopilot: the same test as the vehicle state's)."""
+    (messages.is_vehicle_autopilot: the same test as the vehicle state's)."""
     if frame[0] == STX_V2:
         hl, msgid = 10, frame[7] | (frame[8] << 8) | (frame[9] << 16)
     else:
@@ -165,14 +167,14 @@ def autopilot_heartbeat(frame: bytes) -> bool:
     plen = frame[1]
     mav_type = frame[hl + _HB_TYPE] if _HB_TYPE < plen else 0          # MAVLink 2 zero truncation
     autopilot = frame[hl + _HB_AUTOPILOT] if _HB_AUTOPILOT < plen else 0
-    return is_vehicle_autopilot(mav_type, autopilot)
+    return messages.is_vehicle_autopilot(mav_type, autopilot)
 
 
-def _autopilot_sysid(raws: list) -> int | None:
+def _autopilot_sysid(raws: list[RawFrame]) -> int | None:
     """The system id of the first autopilot HEARTBEAT among (frame, msgid, sysid, info) frames, or None."""
     for frame, msgid, sysid, info in raws:
         if msgid == messages.HEARTBEAT and info is not None and autopilot_heartbeat(frame):
-            return sysid
+            return int(sysid)
     return None
 
 
@@ -229,7 +231,7 @@ class VehiclePeerGate:
         return peers[0] if peers else None
 
     # -- the vehicle link (links.VehicleGate)
-    def admit(self, link: Link, address: object, raws: list, now: float, current: Peer | None,
+    def admit(self, link: Link, address: object, raws: list[RawFrame], now: float, current: Peer | None,
               locked: bool) -> bool:
         sysid = None if locked else _autopilot_sysid(raws)
         if sysid is not None:
