@@ -4,10 +4,12 @@ the logs. Wiring only: every behaviour lives in the module named next to it.
 Everything runs on the router's single I/O thread (observers, guards and timers are router callbacks);
 only the flight log and the tlog write from threads of their own. Times are `time.monotonic()` seconds.
 
-* vehicle -> gateway: `gateway.vehicle.observer` (state, rates, vehicle parameters, thrust semantics,
-  hover thrust); the router forwards these frames untouched.
+* vehicle -> gateway: `gateway.observer` (state, rates, and the vehicle model: vehicle parameters, thrust
+  semantics, hover thrust, climb map, clock); the router forwards these frames untouched.
 * GCS -> vehicle: every frame is classified by the policy table and judged by the guard runner
-  (`gateway.guards.runner`, `gateway.guards.policy`); the held setpoint is re-judged at `filter_rate_hz`.
+  (`gateway.guards.runner`, `gateway.guards.policy`) with the guards of `gateway.guards.registry`; the
+  runner reports the verdicts (the thrust decisions to `gateway.guards.thrust_report`) and hands what they
+  ask of the vehicle to `_ask`; the held setpoint is re-judged at `filter_rate_hz`.
 * own component (`gateway.component`, `gateway.own_requests`, `gateway.params`): HEARTBEAT at 1 Hz as
   (vehicle sysid, 191), the PARAM protocol for the gateway's settings (applied live by `apply_config`,
   persisted to `param_file`), MAVLink-FTP NAKed.
@@ -31,32 +33,26 @@ from gateway.component import (MAV_COMP_ID_ONBOARD_COMPUTER, SEVERITY_CRITICAL, 
 from gateway.config import GatewayConfig
 from gateway.flightlog import FlightLog
 from gateway.logfiles import LogControl
-from gateway.guards.attitude import ThrustGuard
-from gateway.guards.commands import CommandGuard
 from gateway.guards import policy
+from gateway.guards.base import Request, RequestKind
+from gateway.guards.context import GuardContext, GuardSettings
 from gateway.guards.events import GuardReporter
-from gateway.guards.ftp import FtpGuard
-from gateway.guards.intervals import IntervalGuard
-from gateway.guards.manual import ManualGuard
-from gateway.guards.mission import MissionGuard
-from gateway.guards.mode import ModeGuard
-from gateway.guards.position import PositionGuard
+from gateway.guards.registry import build_guards
 from gateway.guards.runner import GuardRunner, RunnerSettings
 from gateway.guards.thrust_report import ThrustReport
 from gateway.guards.trusted import TrustedSources
-from gateway.guards.vehicle_params import VehicleParamGuard
-from gateway.mavlink import signing
+from gateway.mavlink import frames, messages, signing
 from gateway.mavlink.links import Link
 from gateway.mavlink.router import Router, Timer
 from gateway.mavlink.tlog import TlogWriter
 from gateway.mavlink.vehicle_peer import VehiclePeerGate
+from gateway.observer import VehicleObserver
 from gateway.own_requests import OwnRequests
 from gateway.params import RELAXED_ANNOUNCE_PERIOD_S, ParamReply, ParamServer
 from gateway.safety.altitude_filter import AltitudeFilter
 from gateway.status import StatusLine
 from gateway.vehicle.hover import HoverThrust
-from gateway.vehicle.observer import VehicleObserver
-from gateway.vehicle.profile import VehicleProfile
+from gateway.vehicle.model import VehicleModel
 from gateway.vehicle.state import VehicleState
 
 HOUSEKEEPING_PERIOD_S = 0.1
@@ -85,7 +81,8 @@ class Gateway:
         self.state = VehicleState(state_timeout=s.state_timeout)
         self.hover = HoverThrust(s.hover_thrust)
         self.filter = AltitudeFilter(config.safety, self.hover.value)
-        self.profile = VehicleProfile()
+        self.model = VehicleModel(s.thrust_semantics, self.hover.value)
+        self.guard_context = GuardContext(self.filter, self.state, self.model, self._guard_settings(config))
         self.component = Component(router.send_to_gcs, self._send_to_vehicle, s.statustext_min_interval)
         self.signing = signing.setup(config.signing, router, policy.message_ids(policy.Policy.PASS),
                                      self._signing_notice, clock)
@@ -108,42 +105,27 @@ class Gateway:
                 router.add_vehicle_sink(self.tlog)
                 self.component.record = self.tlog.record
         self.thrust_report = ThrustReport(self.component, self.state, self.flightlog, lambda: self.monitor_only,
-                                          lambda: self.config.gateway.fallback,
                                           lambda: self.config.gateway.release_delay)
         self.counters = self.thrust_report.counters
-        self.guard = ThrustGuard(self.filter, self.state, self.hover.value, s.thrust_semantics,
-                                 None, self.thrust_report.on_decision)
-        self.guard.fallback_mode = lambda: self.config.gateway.fallback
         self.reporter = GuardReporter(self.component.statustext, lambda: self.monitor_only, log_dir, self.logs,
                                       clock_offset, stamp)
         if self.logs is not None:              # the oldest runs beyond logs.keep_logs, never this one
             self.logs.prune(current=[f.path for f in (self.flightlog, self.tlog, self.reporter)
                                      if f is not None and f.path is not None])
+        self.guards = build_guards(self.guard_context)
+        self.guard = self.guards.thrust
         self.runner = GuardRunner(router, self.state, self.reporter, self._runner_settings, router.send_to_gcs,
                                   self._send_own_to_vehicle, self._record_consumed,
                                   lambda: self.config.gateway.command_timeout, clock,
-                                  request_hold=self.thrust_report.request_hold,
-                                  vehicle_signing=self.signing.vehicle,
-                                  trusted=trusted)
-        self.commands = CommandGuard(self.filter, self.state, self.profile, lambda: self.config.gateway.commands,
-                                     self.runner.denies)
-        self.mission = MissionGuard(self.filter, self.state, lambda: self.config.gateway.mission,
-                                    lambda: self.monitor_only)
-        self.mode = ModeGuard(self.state, self.profile, self.commands, mission_judged=self.mission.mission_judged)
-        self.rate_guard = IntervalGuard(lambda: self.config.gateway.message_rates_hz, self.profile, self.commands,
-                                        lambda rates: self.observer.request_after(rates))
-        self.position = PositionGuard(self.filter, self.state)
-        self.vehicle_param = VehicleParamGuard(self.filter, self.state, lambda: self.config.gateway.commands)
-        self.manual = ManualGuard(self.filter, self.state, self.profile)
-        self.observer = VehicleObserver(router, lambda: self.config, self.state, self.profile, self.hover,
-                                        self.filter, self.guard, self.runner.held, self.component,
-                                        self.thrust_report, self.mission, clock, self._update_log_context)
-        self.guard.climb_map = self.observer.climb_map(config)
-        self.guard.state_age = self.observer.state_age
-        self.guard.measured_latency = self.observer.command_latency
+                                  ask=self._ask, on_decision=self.thrust_report.on_decision,
+                                  before_judging=lambda: self.observer.update(),
+                                  vehicle_signing=self.signing.vehicle, trusted=trusted)
+        self.observer = VehicleObserver(router, lambda: self.config, self.state, self.model, self.hover,
+                                        self.filter, self.runner.held, self.component, self.thrust_report,
+                                        self.guards.vehicle_params(), clock, self._update_log_context)
+        router.add_observer(messages.MISSION_ACK, self._on_mission_ack, from_vehicle=True)
         self.own_requests = OwnRequests(router, self.component, self.params, self.state, self._record_consumed)
-        self.runner.install([self.guard, self.position, self.commands, self.mission, self.mode,
-                             self.vehicle_param, self.manual, self.rate_guard, FtpGuard()])
+        self.runner.install(self.guards.all, self.guards.setpoint_guards)
         self.status = StatusLine(links, router, self.state, self.thrust_report, self.reporter, self.runner,
                                  self.hover, lambda: self.monitor_only, lambda: self.config.safety.enabled, clock(),
                                  limits=self._limits)
@@ -173,6 +155,23 @@ class Gateway:
         c = self.config.safety
         return c.ceiling_height_m, -c.z_boundary_ned
 
+    @staticmethod
+    def _guard_settings(config: GatewayConfig) -> GuardSettings:
+        g = config.gateway
+        return GuardSettings(g.commands, g.mission, g.fallback, g.monitor_only, dict(g.message_rates_hz))
+
+    def _ask(self, request: Request, now: float) -> None:
+        """What a verdict asks of the vehicle: its hold mode (rate-limited, not in monitor-only mode:
+        `ThrustReport.request_hold`), or its telemetry rates again once the frame went on."""
+        if request.kind is RequestKind.HOLD:
+            self.thrust_report.request_hold(now)
+        elif request.kind is RequestKind.RATES:
+            self.observer.request_after(request.rates_hz)
+
+    def _on_mission_ack(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
+        """A MISSION_ACK from the vehicle: the mission guard learns which upload the vehicle accepted."""
+        self.guards.mission.observe_vehicle_ack(header, frames.full_payload(frame, header))
+
     def _runner_settings(self) -> RunnerSettings:
         g = self.config.gateway
         return RunnerSettings(self.config.safety.enabled, self.monitor_only, g.unknown_messages, g.actuators)
@@ -185,6 +184,7 @@ class Gateway:
             self.component.statustext(f"altitude filter {'enabled' if config.safety.enabled else 'DISABLED'}",
                                       SEVERITY_NOTICE if config.safety.enabled else SEVERITY_CRITICAL)
         self.config = config
+        self.guard_context.settings = self._guard_settings(config)
         self.filter.reconfigure(config.safety)
         self.observer.reconfigure(config)
         self.state.state_timeout = s.state_timeout
@@ -210,7 +210,7 @@ class Gateway:
             c = self.config.safety
             est = self.hover.estimate
             self.flightlog.context = (math.nan if est is None else est, c.ceiling_height_m,
-                                      c.ceiling_height_m - c.margin_m, self.guard.semantics)
+                                      c.ceiling_height_m - c.margin_m, self.model.semantics)
 
     def _send_own_to_vehicle(self, msgid: int, payload: bytes) -> None:
         self._send_to_vehicle(self.component.frame(msgid, payload))
@@ -250,11 +250,13 @@ class Gateway:
             self.component.statustext(notice, SEVERITY_WARNING)
 
     def status_line(self) -> str:
-        """One line for people, all of it (see `gateway.status.StatusLine`)."""
+        """One line for people, all of it (see `gateway.status.StatusLine`), on the state as of now."""
+        self.observer.update()
         return self.status.line(self.clock())
 
     def status_short(self) -> str:
-        """The short status line (`gateway.status.StatusLine.short`)."""
+        """The short status line (`gateway.status.StatusLine.short`), on the state as of now."""
+        self.observer.update()
         return self.status.short(self.clock())
 
     def close(self) -> None:

@@ -11,11 +11,13 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from gateway.vehicle.climb_rate import ClimbRateMap, speed_limit  # noqa: E402
+from gateway.safety.speed_limit import speed_limit  # noqa: E402
+from gateway.vehicle.climb_rate import ClimbRateMap  # noqa: E402
 from gateway.guards.attitude import ThrustGuard, decode_attitude_target  # noqa: E402
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState  # noqa: E402
 from gateway.safety.config import SafetyConfig  # noqa: E402
 from test_gateway_guard import fresh_state, sat_payload  # noqa: E402
+from gateway_guards_support import thrust_guard  # noqa: E402
 
 CFG = SafetyConfig()                  # ceiling 10 m, margin 1 m: boundary at 9 m; gamma 1/s, brake 5 m/s^2
 FILTER = AltitudeFilter(CFG, 0.4)
@@ -84,7 +86,7 @@ def test_map_follows_the_vehicle_parameters_in_cm_per_s() -> None:
 
 
 def climb_guard(z: float, vz: float = 0.0) -> ThrustGuard:
-    return ThrustGuard(AltitudeFilter(CFG, 0.4), fresh_state(z, vz), 0.4, semantics="climb_rate")
+    return thrust_guard(fresh_state(z, vz), AltitudeFilter(CFG, 0.4), 0.4, semantics="climb_rate")
 
 
 def test_guard_rewrites_the_climb_rate_demand_in_place() -> None:

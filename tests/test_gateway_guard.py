@@ -11,6 +11,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+from gateway_guards_support import thrust_guard  # noqa: E402
 
 from gateway.guards.attitude import (BASE_LEN, FULL_LEN, MASK_THRUST_BODY, MASK_THRUST_IGNORED, ThrustGuard,  # noqa: E402
                            decode_attitude_target)
@@ -46,7 +47,7 @@ def fresh_state(z: float = -5.0, vz: float = 0.0, now: float = 0.0) -> VehicleSt
 
 
 def make_guard(state: VehicleState) -> ThrustGuard:
-    return ThrustGuard(AltitudeFilter(SafetyConfig(), 0.4), state, hover_thrust=0.4)
+    return thrust_guard(state, AltitudeFilter(SafetyConfig(), 0.4), 0.4)
 
 
 def test_decode_matches_pymavlink_and_the_extension() -> None:

@@ -76,7 +76,7 @@ def test_takeoff_with_nan_altitude_uses_the_vehicles_takeoff_height() -> None:
     assert math.isnan(run(g, long(22, 0, 0, 0, NAN, NAN, NAN, NAN)).param7)        # in the band: unchanged
     learn_takeoff_height(g, 20.0)
     assert run(g, long(22, 0, 0, 0, NAN, NAN, NAN, NAN)).param7 == pytest.approx(TOP_AMSL, abs=1e-3)
-    g.settings["commands"] = "deny"
+    g.set(commands="deny")
     assert run(g, long(22, 0, 0, 0, NAN, NAN, NAN, NAN)) is None
 
 
@@ -84,14 +84,14 @@ def test_takeoff_height_only_learnt_from_the_vehicle_autopilot() -> None:
     g = make_guards(make_state())
     header, frame = gcs_frame(GCS.param_value_encode(b"MIS_TAKEOFF_ALT", 20.0, 9, 14, 1))   # from 245/190
     g.observe_param(header, frame)
-    assert g.profile.takeoff_height_m() is None
+    assert g.model.takeoff_height_m() is None
 
 
 def test_ardupilot_takeoff_param7_is_relative_and_pilot_tkoff_alt_in_cm() -> None:
     g = make_guards(make_state(autopilot=ARDUPILOT))
     assert run(g, long(22, 0, 0, 0, 0, 0, 0, 20.0)).param7 == pytest.approx(8.5)
     learn_takeoff_height(g, 2000.0, "PILOT_TKOFF_ALT")
-    assert g.profile.takeoff_height_m() == pytest.approx(20.0)
+    assert g.model.takeoff_height_m() == pytest.approx(20.0)
     assert run(g, long(22, 0, 0, 0, 0, 0, 0, NAN)).param7 == pytest.approx(8.5)
 
 
@@ -196,7 +196,7 @@ def test_forced_arming_refused_forced_disarm_passes() -> None:
 
 def test_monitor_only_never_denies() -> None:
     g = make_guards(make_state(), commands="deny")
-    g.settings["monitor"] = True
+    g.set(monitor=True)
     header, frame = long(22, 0, 0, 0, NAN, NAN, NAN, HOME_AMSL + 20.0)
     assert g.play(header, frame, 0.05) is frame
     assert g.rec.to_gcs == [] and g.rec.texts[-1][0].startswith("monitor: takeoff denied")
@@ -243,7 +243,7 @@ def test_the_profile_reads_each_flavours_takeoff_height() -> None:
     assert "MIS_TAKEOFF_ALT" in vehicle_param_names(PX4)
     g = make_guards(make_state())
     learn_takeoff_height(g, 2.5)
-    assert g.profile.takeoff_height_m() == pytest.approx(2.5)
+    assert g.model.takeoff_height_m() == pytest.approx(2.5)
 
 
 @pytest.mark.parametrize("key, value", [("commands", "refuse"), ("mission", "deny"), ("commands", 1)])

@@ -100,7 +100,7 @@ def test_nan_or_inf_params_are_denied_with_an_ack(g, p1, p2, field, command_int)
 
 
 def test_needed_rates_are_read_live_from_the_config(g) -> None:
-    g.settings["message_rates_hz"] = MappingProxyType({"LOCAL_POSITION_NED": 10.0, "ATTITUDE": 0.0})
+    g.set(message_rates_hz=MappingProxyType({"LOCAL_POSITION_NED": 10.0, "ATTITUDE": 0.0}))
     assert play(g, smi(LPN, 50_000.0)).param2 == 50_000.0                  # 20 Hz > 10 Hz: passes now
     assert play(g, smi(LPN, 200_000.0)).param2 == 100_000.0
     assert play(g, smi(ATT, -1.0)).param2 == -1.0                          # 0 Hz: not needed
@@ -108,8 +108,8 @@ def test_needed_rates_are_read_live_from_the_config(g) -> None:
 
 def test_the_gateway_reads_its_own_config(g) -> None:
     gw = Gateway(GatewayConfig(gateway=GatewaySettings(message_rates_hz={"ATTITUDE": 25.0})), FakeRouter(), [])
-    assert gw.commands.delegates["intervals"] == gw.rate_guard.judge_command
-    assert gw.rate_guard.rates() == {"ATTITUDE": 25.0}
+    assert gw.guards.intervals.commands == ("SET_MESSAGE_INTERVAL",)      # dispatched by its policy row
+    assert gw.guards.intervals.rates() == {"ATTITUDE": 25.0}
 
 
 # ------------------------------------------------------------------ REQUEST_DATA_STREAM
@@ -142,7 +142,7 @@ def test_an_unknown_autopilot_is_read_as_ardupilot_too_and_a_known_px4_not(g) ->
     header, frame = rds(mavlink.MAV_DATA_STREAM_ALL, 4, 1)
     assert g.play(header, frame) == frame                              # PX4 (old reading: HEARTBEAT at 4 ms)
     assert not g.requested_after and not g.rec.texts
-    g.profile.appeared(None)
+    g.model.appeared(None)
     header, frame = rds(mavlink.MAV_DATA_STREAM_ALL, 4, 1)
     assert g.play(header, frame) == frame
     assert g.requested_after == [{GPI: 10.0, LPN: 50.0, ATT: 50.0}]

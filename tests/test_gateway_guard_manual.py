@@ -83,7 +83,7 @@ def test_px4_thrust_modes_far_below_pass_the_frame_unchanged(mode):
 
 def test_px4_linear_throttle_curve_is_read_from_the_profile():
     g = guards(PX4, PX4_THRUST_MODES["STABILIZED"], **NEAR)
-    g.profile.on_param_value("MPC_THR_CURVE", 1.0)
+    g.model.on_param_value("MPC_THR_CURVE", 1.0)
     m = decode(g.play(*sticks(1000)))
     expected = g.filter.filter(vs(**NEAR), 1.0).value
     assert px4_thrust(m.z / 1000, g.filter.hover_thrust, 0.08, 1.0, 1) <= expected + 1e-9
@@ -104,7 +104,7 @@ def test_px4_climb_rate_modes_limit_the_stick_by_the_first_order_barrier(mode):
 
 def test_px4_climb_rate_uses_the_vehicles_mpc_z_vel_max_up():
     g = guards(PX4, PX4_CLIMB_MODES["ALTCTL"], **NEAR)
-    g.profile.on_param_value("MPC_Z_VEL_MAX_UP", 8.0)
+    g.model.on_param_value("MPC_Z_VEL_MAX_UP", 8.0)
     m = decode(g.play(*sticks(1000)))
     limit = ClimbRateMap(up_mps=8.0, down_mps=1.5).limit(g.filter, vs(**NEAR), 1.0)
     assert m.z == math.floor(limit.value * 1000 + 1e-9)
@@ -140,7 +140,7 @@ def test_ardupilot_thrust_modes_are_lowered_level_in_stabilize_tilted_in_acro(mo
 
 def test_ardupilot_acro_mid_stick_throttle_comes_from_acro_thr_mid_when_set():
     g = guards(ARDUPILOT, 1, **NEAR)                                  # ACRO
-    g.profile.on_param_value("ACRO_THR_MID", 0.6)
+    g.model.on_param_value("ACRO_THR_MID", 0.6)
     m = decode(g.play(*sticks(1000)))
     expected = g.filter.filter(vs(**NEAR), 1.0).value
     assert ardupilot_thrust(m.z / 1000, 0.6) <= expected + 1e-9
@@ -159,7 +159,7 @@ def test_ardupilot_climb_rate_modes_limit_the_stick(mode):
 
 def test_ardupilot_rc_override_throttle_2000_in_alt_hold_is_limited_on_channel_3_only():
     g = guards(ARDUPILOT, AP_CLIMB_MODES["ALT_HOLD"], **NEAR)
-    g.profile.on_param_value("PILOT_SPEED_UP", 500.0)
+    g.model.on_param_value("PILOT_SPEED_UP", 500.0)
     m = decode(g.play(*override(2000, high=1700)))
     limit = ClimbRateMap(up_mps=5.0, down_mps=5.0).limit(g.filter, vs(**NEAR), 1.0)    # 2000 clipped to RC3_MAX
     assert m.chan3_raw == math.floor(1100 + limit.value * 800 + 1e-9)
@@ -170,8 +170,8 @@ def test_ardupilot_rc_override_throttle_2000_in_alt_hold_is_limited_on_channel_3
 
 def test_ardupilot_rc_range_comes_from_the_profile():
     g = guards(ARDUPILOT, AP_CLIMB_MODES["LOITER"], **NEAR)
-    g.profile.on_param_value("RC3_MIN", 1000.0)
-    g.profile.on_param_value("RC3_MAX", 2000.0)
+    g.model.on_param_value("RC3_MIN", 1000.0)
+    g.model.on_param_value("RC3_MAX", 2000.0)
     m = decode(g.play(*override(2000)))
     limit = ClimbRateMap(up_mps=2.5, down_mps=2.5).limit(g.filter, vs(**NEAR), 1.0)
     assert m.chan3_raw == math.floor(1000 + limit.value * 1000 + 1e-9)
@@ -204,14 +204,14 @@ def test_rc_override_throttle_release_or_ignore_passes(autopilot, mode, pwm):
 
 def test_rc_override_on_another_throttle_channel_judges_that_channel():
     g = guards(PX4, PX4_CLIMB_MODES["ALTCTL"], **NEAR)
-    g.profile.on_param_value("RC_MAP_THROTTLE", 4.0)                 # RC4 range is not read: cannot map
+    g.model.on_param_value("RC_MAP_THROTTLE", 4.0)                 # RC4 range is not read: cannot map
     out = g.play(*override(1500))
     assert dropped(g, out)
 
 
 def test_px4_throttle_channel_unassigned_is_denied_in_the_air():
     g = guards(PX4, PX4_CLIMB_MODES["ALTCTL"], **FAR)
-    g.profile.on_param_value("RC_MAP_THROTTLE", 0.0)
+    g.model.on_param_value("RC_MAP_THROTTLE", 0.0)
     assert dropped(g, g.play(*override(1500)))
 
 

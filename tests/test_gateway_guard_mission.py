@@ -125,7 +125,7 @@ def test_other_targets_pass_and_monitor_only_changes_nothing() -> None:
     g = make_guards(make_state(), mission="reject")
     header, frame = gcs_frame(GCS.mission_item_int_encode(7, 1, 0, 6, WAYPOINT, 0, 1, 0, 0, 0, 0, 0, 0, 30.0, 0))
     assert g.play(header, frame, 0.05) is frame
-    g.settings["monitor"] = True
+    g.set(monitor=True)
     header, frame = item(30.0)
     assert g.play(header, frame, 0.05) is frame
     assert acks(g) == [] and g.rec.texts[-1][0].startswith("monitor: mission refused")
@@ -316,7 +316,7 @@ def test_acks_from_another_component_are_ignored() -> None:
 
 def test_monitor_only_clamps_are_not_judged() -> None:
     g = make_guards(make_state())
-    g.settings["monitor"] = True
+    g.set(monitor=True)
     upload(g)                                                       # item 1 reaches the vehicle at 30 m
     vehicle_ack(g)
     assert not g.mission.mission_judged()

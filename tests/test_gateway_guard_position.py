@@ -198,7 +198,7 @@ def test_other_system_and_disabled_filter_pass_untouched() -> None:
 
 def test_monitor_only_reports_and_forwards_unchanged() -> None:
     g = make_guards(make_state())
-    g.settings["monitor"] = True
+    g.set(monitor=True)
     header, frame = local(-12.0, 1)
     assert g.play(header, frame, 0.05) is frame
     assert g.reporter.counts["clamp"] == 1 and g.rec.texts[-1][0].startswith("monitor: target 12.0 m -> 8.5 m")

@@ -83,7 +83,7 @@ def test_the_prediction_judges_a_climb_against_where_the_old_telemetry_says_it_i
         assert gw.counters.fallbacks == 0
         assert "vehicle clock by TIMESYNC, rtt 150.0 ms" in gw.status_line()
         period = 1.0 / gw.config.gateway.filter_rate_hz                 # the measured command-path bound:
-        assert gw.observer.command_latency() == pytest.approx(0.075 + period)   # one way + one period
+        assert gw.model.command_latency_s() == pytest.approx(0.075 + period)   # one way + one period
     assert thrust[True] < thrust[False] < 0.6
 
 
@@ -106,15 +106,15 @@ def test_ag_lat_pred_needs_an_authenticated_link_and_then_turns_the_latency_awar
 
 
 def test_a_latency_aware_guard_that_cannot_bound_the_states_age_falls_back() -> None:
-    """Fail closed: no bound on the telemetry's age (the app's `state_age` says None) is a fallback with its
-    reason, never a judgement on a state of unknown age."""
+    """Fail closed: no bound on the telemetry's age (the vehicle model's `position_age` says None: no clock
+    evidence yet) is a fallback with its reason, never a judgement on a state of unknown age."""
     from test_gateway_guard import fresh_state, make_guard, sat_payload
     from gateway.guards.attitude import decode_attitude_target
     guard = make_guard(fresh_state(z=-3.0, vz=0.0, now=0.0))
     guard.filter.reconfigure(dataclasses.replace(guard.filter.config, latency_prediction=True))
-    guard.state_age = lambda now: None
     _payload, decision = guard.decide(decode_attitude_target(sat_payload(0.4, mask=7)), 0.05)
     assert decision.fallback and decision.reason == "telemetry age unknown"
-    guard.state_age = lambda now: 0.05
+    guard.model.age.observe_timesync(0.001, 0.0, 0.0)     # the clock measured: the position (stamp 1 ms) 50 ms old
+    assert guard.model.position_age(guard.state, 0.05) == pytest.approx(0.05)
     _payload, decision = guard.decide(decode_attitude_target(sat_payload(0.4, mask=7)), 0.05)
     assert not decision.fallback

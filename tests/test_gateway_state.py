@@ -108,8 +108,9 @@ def test_landed_state_drives_airborne_and_expires() -> None:
 
 def test_latest_frame_slots_are_decoded_when_read_with_their_arrival_time() -> None:
     """The router keeps only the last LOCAL_POSITION_NED / ATTITUDE(_QUATERNION) frame and its arrival time
-    in the state's slots; the state decodes them when read, the newest attitude message wins, a reboot in
-    time_boot_ms is counted, and the slots take only the vehicle's autopilot (named at its HEARTBEAT)."""
+    in the state's slots; the state decodes them at its explicit update step (reading has no side effect),
+    the newest attitude message wins, a reboot in time_boot_ms is counted there, and the slots take only the
+    vehicle's autopilot (named at its HEARTBEAT)."""
     s = VehicleState(state_timeout=0.2)
     slots = s.latest
     assert all((slot.sysid, slot.compid) == (-1, -1) for slot in slots.values())
@@ -121,6 +122,8 @@ def test_latest_frame_slots_are_decoded_when_read_with_their_arrival_time() -> N
     slots[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED].frame, slots[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED].t = pos, 1.00
     slots[mavlink.MAVLINK_MSG_ID_ATTITUDE].frame, slots[mavlink.MAVLINK_MSG_ID_ATTITUDE].t = att, 1.02
     slots[mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION].frame, slots[mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION].t = att_q, 1.01
+    assert s.position is None and s.position_t == -math.inf               # not decoded before the update step
+    assert s.update() is False
     assert s.position_t == 1.00 and s.position.z == -5.0 and s.attitude_t == 1.02
     assert math.isclose(s.attitude.roll, 0.1, rel_tol=1e-6)               # ATTITUDE came after the quaternion
     assert s.fresh(1.15) and not s.fresh(1.21)                            # ages from arrival, not from reading
@@ -129,4 +132,5 @@ def test_latest_frame_slots_are_decoded_when_read_with_their_arrival_time() -> N
     slots[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED].frame = MAV.local_position_ned_encode(
         10, 0, 0, -1.0, 0, 0, 0).pack(MAV)                                # time_boot_ms went back: a reboot
     slots[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED].t = 2.0
-    assert s.poll() is True and s.appearances == before + 1 and s.position.z == -1.0
+    assert s.position.z == -5.0 and s.appearances == before              # reading registers nothing
+    assert s.update() is True and s.appearances == before + 1 and s.position.z == -1.0

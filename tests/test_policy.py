@@ -14,7 +14,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402  (after MAVLINK20)
 
 from gateway.guards import policy  # noqa: E402
-from gateway.guards.policy import COMMANDS, GUARD_NAMES, MESSAGES, Policy  # noqa: E402
+from gateway.guards.policy import COMMANDS, MESSAGES, OWN, Policy  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -76,6 +76,13 @@ def test_expand_refuses_a_duplicate():
 
 # ------------------------------------------------------------------------------------------ rules
 
+def _guard_names() -> set[str]:
+    """The names of the app's guards (gateway.guards.registry) and the own component's rows."""
+    from gateway_guards_support import make_guards, make_state
+    return {g.name for g in make_guards(make_state()).guards.all} | {OWN}
+
+
+GUARD_NAMES = _guard_names()
 ALL_RULES = sorted({*MESSAGES.values(), *COMMANDS.values()}, key=lambda r: (r.policy.value, r.guard, r.why))
 
 
@@ -91,7 +98,8 @@ def test_rule_is_well_formed(rule):
 
 
 def test_command_rows_name_a_guard_that_judges_commands():
-    """COMMAND_LONG / COMMAND_INT go to the command guard, which judges or delegates to mode / intervals."""
+    """COMMAND_LONG / COMMAND_INT are dispatched by the runner to the guard of the MAV_CMD's row: command, mode
+    or intervals (gateway.guards.registry checks that each declares its commands)."""
     assert {r.guard for r in COMMANDS.values() if r.policy is Policy.GUARD} == {"command", "mode", "intervals"}
 
 

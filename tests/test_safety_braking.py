@@ -258,9 +258,10 @@ def test_climb_rate_vehicle_following_the_commands_stays_under_the_boundary() ->
 def guard_with_state(z: float, vz: float, semantics: str = "thrust", mode: str = "brake"):
     """A ThrustGuard whose vehicle (PX4, OFFBOARD) reported height -z, vz (NED) at t = 0."""
     from test_gateway_guard import fresh_state, make_guard
+    from gateway.guards.context import GuardSettings
     guard = make_guard(fresh_state(z=z, vz=vz, now=0.0))
-    guard.semantics = semantics
-    guard.fallback_mode = lambda: mode
+    guard.model.semantics = semantics
+    guard.ctx.settings = GuardSettings(fallback=mode)
     return guard
 
 
@@ -342,7 +343,8 @@ def test_the_guard_brakes_for_the_measured_command_latency_when_it_is_the_slowes
     braking bound (lower thrust for the same stale climb)."""
     configured = guard_with_state(-4.0, -2.0)
     slow_link = guard_with_state(-4.0, -2.0)
-    slow_link.measured_latency = lambda: 0.3
+    slow_link.model.age.observe_timesync(5.0, 0.0, 0.58)           # TIMESYNC: round trip 0.58 s, so the
+    assert slow_link.model.command_latency_s() == pytest.approx(0.3)  # one-way bound + one filter period 0.3 s
     a, b = judged(configured, 1.0, 0.3), judged(slow_link, 1.0, 0.3)
     assert a.fallback and b.fallback and not a.infeasible
     assert b.filtered < a.filtered

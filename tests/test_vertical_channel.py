@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from gateway_guards_support import (ARDUPILOT, GCS, PX4, VEH, FakeRouter, Recorder, decode, gcs_frame, make_state,
+from gateway_guards_support import (ARDUPILOT, GCS, PX4, VEH, FakeRouter, Recorder, decode, gcs_frame, guard_context, make_state,
                                     observe)
 from gateway.guards.attitude import ThrustGuard
 from gateway.guards.events import GuardReporter
@@ -116,10 +116,10 @@ def rig(z: float = -2.0, vz: float = 0.0, autopilot: int = PX4, semantics: str =
     reporter = GuardReporter(rec.statustext, lambda: False, None)  # type: ignore[arg-type]
     runner = GuardRunner(router, state, reporter, lambda: RunnerSettings(True, False, "drop", "deny_while_armed"),
                          rec.to_gcs.append, lambda m, p: rec.to_vehicle.append((m, p)), lambda f: None,
-                         lambda: 0.5, lambda: clock[0], holds.append)
-    thrust = ThrustGuard(flt, state, HOVER, semantics)
-    position = PositionGuard(flt, state)
-    runner.install([thrust, position])
+                         lambda: 0.5, lambda: clock[0], ask=lambda request, now: holds.append(now))
+    ctx = guard_context(state, flt, HOVER, semantics)
+    thrust, position = ThrustGuard(ctx), PositionGuard(ctx)
+    runner.install([thrust, position], [thrust, position])
     return Rig(state, thrust, position, runner, router, rec, holds, clock)
 
 

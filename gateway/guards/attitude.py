@@ -42,10 +42,8 @@ import math
 import struct
 from dataclasses import dataclass, replace
 
-from typing import Callable
-
-from gateway.guards.base import Inbound, Verdict
-from gateway.guards.held import HeldSetpoint
+from gateway.guards.base import HOLD as HOLD_REQUEST, Guard, HeldView, Inbound, Verdict
+from gateway.guards.context import GuardContext
 from gateway.mavlink import messages
 from gateway.safety.altitude_filter import AltitudeFilter, FilterResult, VerticalState
 from gateway.safety import robust_margin
@@ -53,7 +51,6 @@ from gateway.safety.braking import DEFAULT_LATENCY_S, BrakingFallback, ClimbRate
 from gateway.safety.prediction import CommandWindow, PriorCommand
 from gateway.vehicle import vertical_channel as vc
 from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
-from gateway.vehicle.state import VehicleState
 
 MSG_SET_ATTITUDE_TARGET = messages.SET_ATTITUDE_TARGET
 SOLVER_BRAKING = "braking"    # FilterResult.solver of the braking fallback while the worst-case climb is stopped
@@ -222,7 +219,7 @@ class Decision:
     braking: bool = False
 
 
-class ThrustGuard:
+class ThrustGuard(Guard):
     """The `attitude` guard: judges SET_ATTITUDE_TARGET against the vehicle state and rewrites it.
 
     Fallback (no fresh state, or a command that cannot be judged), in both `hover` and `hold` modes:
@@ -234,52 +231,71 @@ class ThrustGuard:
       (or climb-rate demand) that stops the worst-case climb from the last known state below the boundary,
       down to thrust_min (gateway.safety.braking; flagged infeasible when none can); as above without a
       usable last state.
-    (`hold` and `brake` additionally ask the vehicle for its hold mode: gateway.guards.thrust_report.)
-    With `semantics` "climb_rate" the neutral value is 0.5 (hold altitude) instead of T_hover, and the
-    barrier is the first-order one of `climb_map.limit`; "both" keeps both readings safe.
+    (`hold` and `brake` additionally ask the vehicle for its hold mode: the verdict's HOLD request, which the
+    runner hands to gateway.guards.thrust_report.)
+    With the model's `semantics` "climb_rate" the neutral value is 0.5 (hold altitude) instead of T_hover, and
+    the barrier is the first-order one of `climb_map.limit`; "both" keeps both readings safe.
     A frame that leaves the thrust unspecified is judged as the command it makes the vehicle execute
     (`as_command`, see the module docstring).
-    Every decision goes to `on_decision` (the filter's counters, flight log and notices).
+    Every verdict carries its decision (`Verdict.decision`: the filter's counters, flight log and notices).
+    The hover thrust, the thrust semantics, the climb-rate map, the telemetry's age and the measured
+    command latency are the vehicle model's (`ctx.model`, kept by the observer); the fallback mode is the
+    live settings' (`ctx.settings.fallback`).
     """
 
     name = "attitude"
     msgids = (MSG_SET_ATTITUDE_TARGET,)
     holds_setpoints = True
 
-    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, hover_thrust: float,
-                 semantics: str = "thrust", climb_map: ClimbRateMap | None = None,
-                 on_decision: Callable[["Decision"], None] = lambda d: None) -> None:
-        self.filter = altitude_filter
-        self.state = state
-        self.hover_thrust = hover_thrust
-        self.semantics = semantics
-        self.climb_map = climb_map or ClimbRateMap()
-        self.on_decision = on_decision
+    vehicle_params = ("MPC_THR_HOVER", "MOT_THST_HOVER", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "WPNAV_ACCEL_Z",
+                      "GUID_OPTIONS")
+
+    def __init__(self, ctx: GuardContext) -> None:
+        self.ctx = ctx
+        self.filter = ctx.filter
+        self.state = ctx.state
+        self.model = ctx.model
         self._last_valid_q: tuple[float, float, float, float] | None = None
-        self._latched: Callable[[], Inbound | None] = lambda: None
-        self.fallback_mode: Callable[[], str] = lambda: "hover"    # gateway.fallback, read live (the app sets it)
+        self._held: HeldView | None = None
         self._brake_thrust = BrakingFallback()                      # one per reading: commands in its units
         self._brake_climb = BrakingFallback()
-        self.state_age: Callable[[float], float | None] = lambda now: 0.0   # the position's age bound (the app sets it)
-        self.measured_latency: Callable[[], float] = lambda: 0.0   # the command path's, s (the app sets it)
         self._commands = CommandWindow()                            # thrust sent: what may still act (prediction)
 
-    def bind(self, held: HeldSetpoint) -> None:
+    @property
+    def hover_thrust(self) -> float:
+        return self.model.hover_thrust
+
+    @property
+    def semantics(self) -> str:
+        return self.model.semantics
+
+    @property
+    def climb_map(self) -> ClimbRateMap:
+        return self.model.climb_map
+
+    def fallback_mode(self) -> str:
+        return self.ctx.settings.fallback
+
+    def bind(self, held: HeldView) -> None:
         """Read the attitude setpoint the vehicle executes from the held-setpoint service."""
-        self._latched = lambda: held.latched(self)
+        self._held = held
+
+    def _latched(self) -> Inbound | None:
+        return self._held.latched(self) if self._held is not None else None
 
     def judge(self, frame: Inbound) -> Verdict:
-        """The Guard interface: decide, report the decision, hold the command the vehicle now executes (the
-        frame, or the frame carrying the latched vertical command when it left it unspecified)."""
+        """The Guard interface: decide; the verdict carries the decision, the hold request of a fallback
+        under `fallback: hold | brake`, and the command the vehicle now executes (the frame, or the frame
+        carrying the latched vertical command when it left it unspecified)."""
         sp = decode_attitude_target(frame.payload, frame.header.version)
         cmd, payload, decision = self.decide_command(sp, frame.now, frame.reemitted)
         self._remember(decision)
-        self.on_decision(decision)
         hold = frame if cmd is sp else replace(frame, payload=cmd.payload)
         vertical = (decision.filtered,)
-        if payload is None:
-            return Verdict.pass_(hold=hold, vertical=vertical)
-        return Verdict.rewrite(payload, hold=hold, vertical=vertical)
+        verdict = (Verdict.pass_(hold=hold, vertical=vertical) if payload is None
+                   else Verdict.rewrite(payload, hold=hold, vertical=vertical))
+        asks = (HOLD_REQUEST,) if decision.fallback and self.fallback_mode() in ("hold", "brake") else ()
+        return verdict.with_(decision=decision, requests=asks)
 
     def silent(self, frame: Inbound, now: float) -> Inbound:
         """What to keep sending once the client went silent: level at the current heading, neutral thrust."""
@@ -314,16 +330,16 @@ class ThrustGuard:
         `latency_prediction`; ValueError while the telemetry's age is not known yet (the fallback then).
 
         The command path's latency bound is the configured `command_latency_s` or, when larger, the measured
-        one (`measured_latency()`: half the best TIMESYNC round trip and one filter period) plus
+        one (`VehicleModel.command_latency_s`: half the best TIMESYNC round trip and one filter period) plus
         `actuator_lag_s` (the motors', which no round trip measures); the filter
         predicts over `state_age + command_latency_s`, so the excess is handed to it as age."""
         c = self.filter.config
         if not c.latency_prediction:
             return 0.0, None
-        age = self.state_age(now)
+        age = self.model.position_age(self.state, now)
         if age is None or not math.isfinite(age):
             raise AgeUnknown("telemetry age unknown")
-        latency = max(c.command_latency_s, self.measured_latency() + c.actuator_lag_s)
+        latency = max(c.command_latency_s, self.model.command_latency_s() + c.actuator_lag_s)
         return age + latency - c.command_latency_s, self._commands.prior(now, age, latency)
 
     def _limit(self, vs: VerticalState, nominal: float, now: float) -> FilterResult:
@@ -472,7 +488,7 @@ class ThrustGuard:
         c = self.filter.config
         boundary = -c.z_boundary_ned                    # m above home: ceiling - margin
         latency = max(DEFAULT_LATENCY_S, c.command_latency_s,
-                      self.measured_latency() + c.actuator_lag_s)                     # A2: the slowest
+                      self.model.command_latency_s() + c.actuator_lag_s)                     # A2: the slowest
         for brake in (self._brake_thrust, self._brake_climb):
             brake.latency_s = latency
         answers = []

@@ -6,10 +6,11 @@ Payloads (MAVLink wire order):
     COMMAND_INT:  param1..4 float @0..12 | x, y i32 @16, @20 | z float @24 | command u16 @28 | target_system @30 |
                   target_component @31 | frame @32 | current @33 | autocontinue @34
 
-Every command is first looked up in the policy table (`gateway.guards.policy.COMMANDS`): `pass` goes on,
-`deny` (and `deny_armed` while armed) is answered COMMAND_ACK DENIED with the table's reason; `guard` rows
-are judged here (`command`) or by the guard the row names (`mode`, `intervals`), which receive the same
-normalised `Command`. Judged here:
+The runner (`gateway.guards.runner`) decodes every command once (`decode_command`) and looks its MAV_CMD up
+in the policy table (`gateway.guards.policy.COMMANDS`): `pass` goes on, `deny` (and `deny_armed` while armed)
+is answered COMMAND_ACK DENIED with the table's reason (`deny_command`); a `guard` row goes to the guard that
+declares the command (`Guard.commands`: this one, `mode`, `intervals`), which receives the normalised
+`Command`. Judged here (`CommandGuard.commands`):
 
 * MAV_CMD_NAV_TAKEOFF (22) and NAV_VTOL_TAKEOFF (84), altitude in param7 (COMMAND_INT: z). NaN means the
   vehicle's own takeoff height parameter (PX4 MIS_TAKEOFF_ALT, m; ArduPilot PILOT_TKOFF_ALT, cm), read by
@@ -43,17 +44,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
-
-from gateway.guards import policy
-from gateway.guards.base import Inbound, Reply, Verdict
+from gateway.guards.base import Guard, Inbound, Reply, Verdict
+from gateway.guards.context import GuardContext
 from gateway.guards.events import GuardEvent
 from gateway.guards.readings import (AMSL_FRAMES, FRAME_GLOBAL_RELATIVE_ALT, FRAME_LOCAL_NED, RELATIVE_FRAMES,
                                      TERRAIN_FRAMES, Reading, allowed_interval, clamp, height_band, home_amsl,
                                      position_band, put_float)
 from gateway.mavlink import messages
-from gateway.safety.altitude_filter import AltitudeFilter
-from gateway.vehicle.profile import VehicleProfile
 from gateway.vehicle.state import VehicleState
 
 CMD = messages.COMMAND_NUMBERS
@@ -121,44 +118,35 @@ def _outside(height: float, lo: float, hi: float) -> str:
     return f"{height:.1f} m > {hi:.1f} m" if height > hi else f"{height:.1f} m < {lo:.1f} m"
 
 
-CommandJudge = Callable[[Command, Inbound], Verdict]
+def deny_command(cmd: Command, now: float, field: str, value: float, reason: str, state: VehicleState) -> Verdict:
+    """Refuse `cmd`: COMMAND_ACK DENIED to the requesting client, in the name of the command's target (the
+    vehicle's autopilot when the command names no component)."""
+    payload = _ACK.pack(cmd.command, messages.MAV_RESULT_DENIED, 0, 0, *cmd.requester)
+    sysid = cmd.target_system or state.sysid or 1
+    compid = cmd.target_component or state.compid or 1
+    event = GuardEvent(now, cmd.name, field, "deny", value, math.nan, reason, f"{cmd.short} denied: {reason}")
+    return Verdict.deny(reason, event, reply=Reply(messages.COMMAND_ACK, payload, sysid, compid))
 
 
-class CommandGuard:
-    """The `command` guard (see the module docstring).
-
-    mode(): "clamp" | "deny" (config `commands`); denies(rule): whether a deny/deny_armed row refuses now
-    (the runner's `denies`); delegates: guard name -> judge of the commands the policy gives that guard.
-    """
+class CommandGuard(Guard):
+    """The `command` guard (see the module docstring); `ctx.settings.commands`: "clamp" | "deny"."""
 
     name = "command"
-    msgids = (messages.COMMAND_LONG, messages.COMMAND_INT)
-    holds_setpoints = False
+    commands = ("NAV_TAKEOFF", "NAV_VTOL_TAKEOFF", "NAV_WAYPOINT", "NAV_LOITER_UNLIM", "NAV_LOITER_TURNS",
+                "NAV_LOITER_TIME", "NAV_LOITER_TO_ALT", "NAV_SPLINE_WAYPOINT", "NAV_CONTINUE_AND_CHANGE_ALT",
+                "DO_ORBIT", "DO_REPOSITION", "DO_CHANGE_ALTITUDE", "COMPONENT_ARM_DISARM")
+    vehicle_params = ("MIS_TAKEOFF_ALT", "PILOT_TKOFF_ALT")
 
-    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, profile: VehicleProfile,
-                 mode: Callable[[], str], denies: Callable[[policy.Rule], bool],
-                 delegates: dict[str, CommandJudge] | None = None) -> None:
-        self.filter = altitude_filter
-        self.state = state
-        self.profile = profile
-        self.mode = mode
-        self.denies = denies
-        self.delegates: dict[str, CommandJudge] = dict(delegates or {})
+    def __init__(self, ctx: GuardContext) -> None:
+        self.ctx = ctx
+        self.filter = ctx.filter
+        self.state = ctx.state
+        self.model = ctx.model
 
-    def judge(self, frame: Inbound) -> Verdict:
-        cmd = decode_command(frame.msgid, frame.payload, (frame.header.sysid, frame.header.compid))
-        rule = policy.command_rule(cmd.command)
-        if rule.policy is policy.Policy.PASS:
-            return Verdict.pass_()
-        if rule.policy is not policy.Policy.GUARD:
-            if self.denies(rule):
-                return self.deny(cmd, frame.now, "command", math.nan, rule.why)
-            return Verdict.pass_()
-        if rule.guard != self.name:
-            judge = self.delegates.get(rule.guard)
-            if judge is None:
-                return self.deny(cmd, frame.now, "command", math.nan, f"{rule.guard} guard not installed")
-            return judge(cmd, frame)
+    def mode(self) -> str:
+        return self.ctx.settings.commands
+
+    def judge_command(self, cmd: Command, frame: Inbound) -> Verdict:
         return self._judge(cmd, frame.now)
 
     # ------------------------------------------------------------------ judging
@@ -204,7 +192,7 @@ class CommandGuard:
     def _judge_default_takeoff(self, cmd: Command, now: float, readings: list[Reading] | str,
                                field: str) -> Verdict:
         """A takeoff with NaN altitude: the vehicle climbs to its takeoff height parameter."""
-        height = self.profile.takeoff_height_m()
+        height = self.model.takeoff_height_m()
         if height is None:
             return self.deny(cmd, now, field, math.nan, "takeoff height unknown")
         lo, hi = height_band(self.filter.config)
@@ -232,7 +220,7 @@ class CommandGuard:
         amsl = self._amsl_reading()
         if self.state.heartbeat is None:
             return "vehicle autopilot unknown"
-        if not self.profile.is_ardupilot:
+        if not self.model.is_ardupilot:
             return amsl
         if kind == "takeoff":
             return [Reading(0.0, -1.0)]
@@ -244,7 +232,7 @@ class CommandGuard:
             return "param2 (frame) not finite"
         frame = int(frame_value)
         readings = self._frame_reading(FRAME_GLOBAL_RELATIVE_ALT if frame == FRAME_LOCAL_NED else frame)
-        if isinstance(readings, str) or self.profile.is_ardupilot or frame in AMSL_FRAMES:
+        if isinstance(readings, str) or self.model.is_ardupilot or frame in AMSL_FRAMES:
             return readings
         amsl = self._amsl_reading()
         return amsl if isinstance(amsl, str) else readings + amsl
@@ -265,9 +253,4 @@ class CommandGuard:
     # ------------------------------------------------------------------ answers
 
     def deny(self, cmd: Command, now: float, field: str, value: float, reason: str) -> Verdict:
-        """Refuse `cmd`: COMMAND_ACK DENIED to the requesting client, in the name of the command's target."""
-        payload = _ACK.pack(cmd.command, messages.MAV_RESULT_DENIED, 0, 0, *cmd.requester)
-        sysid = cmd.target_system or self.state.sysid or 1
-        compid = cmd.target_component or self.state.compid or 1
-        event = GuardEvent(now, cmd.name, field, "deny", value, math.nan, reason, f"{cmd.short} denied: {reason}")
-        return Verdict.deny(reason, event, reply=Reply(messages.COMMAND_ACK, payload, sysid, compid))
+        return deny_command(cmd, now, field, value, reason, self.state)

@@ -13,17 +13,16 @@ from __future__ import annotations
 
 import math
 
-from gateway.guards.base import Inbound, Reply, Verdict
+from gateway.guards.base import Guard, Inbound, Reply, Verdict
 from gateway.guards.events import GuardEvent
 from gateway.mavlink import ftp, messages
 
 
-class FtpGuard:
+class FtpGuard(Guard):
     """Judges FILE_TRANSFER_PROTOCOL to the vehicle; see the module docstring."""
 
     name = "ftp"
     msgids = (messages.FILE_TRANSFER_PROTOCOL,)
-    holds_setpoints = False
 
     def judge(self, frame: Inbound) -> Verdict:
         tsys, tcomp, seq, session, opcode = ftp.request(frame.payload)

@@ -29,20 +29,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
-from gateway.guards.base import Inbound, Verdict
+from gateway.guards.base import Inbound, SetpointGuard, Verdict
 from gateway.vehicle.state import VehicleState
-
-if TYPE_CHECKING:
-    from gateway.guards.base import Guard
 
 SEND_TOLERANCE = 1e-4      # normalised thrust, m/s, m/s^2: a client frame this close to the judged one is enough
 
 
 @dataclass(slots=True)
 class _Held:
-    guard: "Guard"
+    guard: SetpointGuard
     frame: Inbound
     received_t: float               # the client's last frame for it
     vertical: tuple[float, ...]     # the vertical values the vehicle last got for this setpoint
@@ -53,8 +50,8 @@ class _Held:
 class HeldSetpoint:
     """The held setpoint service (see the module docstring).
 
-    send_own(msgid, payload): to the vehicle as the gateway's own component. report(verdict): counts, logs
-    and announces a re-judged verdict (the runner's reporter). command_timeout(): s. active(): False in
+    send_own(msgid, payload): to the vehicle as the gateway's own component. report(verdict): counts, logs,
+    announces and asks what a re-judged verdict says (the runner's). command_timeout(): s. active(): False in
     monitor-only mode or with the filter disabled. request_hold(now): ask the vehicle for its hold mode.
     """
 
@@ -81,7 +78,7 @@ class HeldSetpoint:
         held = self._held
         return held.frame if held is not None and held.guard is guard else None
 
-    def hold(self, guard: "Guard", verdict: Verdict, now: float) -> None:
+    def hold(self, guard: SetpointGuard, verdict: Verdict, now: float) -> None:
         """The vehicle now executes what `verdict` let through: hold it (or nothing, when it holds nothing)."""
         if verdict.hold is None:
             self._held = None
@@ -99,10 +96,8 @@ class HeldSetpoint:
             self._silence(held, now)
 
     def _silence(self, held: _Held, now: float) -> None:
-        """Hold the guard's `silent(frame, now)` version (a guard without one: the frame itself, re-judged)."""
-        silent = getattr(held.guard, "silent", None)
-        if silent is not None:
-            held.frame = silent(held.frame, now)
+        """Hold the guard's `silent(frame, now)` version."""
+        held.frame = held.guard.silent(held.frame, now)
         held.silenced = True
         self.silenced += 1
 

@@ -6,7 +6,7 @@ vehicle climbs between two samples), so the requests that change stream rates ar
 needed rates, read live from the config (`rates()`; a rate of 0 Hz means the gateway does not need the
 message):
 
-* MAV_CMD_SET_MESSAGE_INTERVAL (511, COMMAND_LONG or COMMAND_INT; handed over by the command guard):
+* MAV_CMD_SET_MESSAGE_INTERVAL (511, COMMAND_LONG or COMMAND_INT; dispatched here by the runner):
   param1 message id (truncated toward zero, as the autopilots' C casts do), param2 interval in us
   (< 0 disables, 0 the vehicle's default, which may be slower). For a needed message, an interval longer
   than the gateway's, a disable or the default is REWRITTEN to the gateway's interval (float32, as sent):
@@ -25,7 +25,7 @@ message):
     EXTRA1: ATTITUDE; EXTENDED_STATUS: SYS_STATUS, GPS_RAW_INT. HOME_POSITION, EXTENDED_SYS_STATE and
     HEARTBEAT are in no group. The request PASSES as sent, so the GCS gets the rate it asked for on every
     message it asked for; when it would leave a needed message slower than needed, the gateway asks the
-    vehicle for that message's rate again right after the request (`request_after`: the vehicle
+    vehicle for that message's rate again right after the request (a `RATES` request of the verdict: the vehicle
     component's MAV_CMD_SET_MESSAGE_INTERVAL, once the frame has gone on), with a notice. A GCS's
     `MAV_DATA_STREAM_ALL` at 4 Hz thus leaves everything at 4 Hz but the gateway's messages, at the
     gateway's rates: no group is raised, so no message the gateway does not need comes faster. A vehicle
@@ -38,22 +38,20 @@ message):
 
 A rewritten SET_MESSAGE_INTERVAL leaves the vehicle streaming at least as fast as the gateway asked, so
 the gateway's own requests (`IntervalRequester`) need not be repeated; a passed REQUEST_DATA_STREAM that
-resets a needed message does need them, and gets them (`request_after`).
+resets a needed message does need them, and gets them (the verdict's `RATES` request).
 """
 
 from __future__ import annotations
 
 import math
-import struct
-from typing import Callable, Mapping
 
 from gateway.config import MESSAGE_IDS
-from gateway.guards.base import Inbound, Verdict
-from gateway.guards.commands import CMD, Command, CommandGuard
+from gateway.guards.base import Guard, Inbound, Request, RequestKind, Verdict
+from gateway.guards.commands import CMD, Command, deny_command
+from gateway.guards.context import GuardContext
 from gateway.guards.events import GuardEvent
-from gateway.guards.readings import put_float
+from gateway.guards.readings import float32, put_float
 from gateway.mavlink import messages
-from gateway.vehicle.profile import VehicleProfile
 
 SET_MESSAGE_INTERVAL = CMD["SET_MESSAGE_INTERVAL"]
 PARAM2_OFFSET = messages.field_offset(messages.COMMAND_LONG, "param2")
@@ -69,32 +67,23 @@ STREAM_GROUPS: dict[int, tuple[str, ...]] = {
 STREAM_ALL = _STREAM.MAV_DATA_STREAM_ALL
 assert all(n in MESSAGE_IDS for names in STREAM_GROUPS.values() for n in names)
 _STREAM_NAMES = {v: e.name.removeprefix("MAV_DATA_STREAM_") for v, e in _STREAM.enums["MAV_DATA_STREAM"].items()}
-_RDS = messages.layout(messages.REQUEST_DATA_STREAM)
-_FLOAT = struct.Struct("<f")
 _NAMES = {msgid: name for name, msgid in MESSAGE_IDS.items()}
 
 
-def _float32(value: float) -> float:
-    return _FLOAT.unpack(_FLOAT.pack(value))[0]
-
-
-class IntervalGuard:
-    """The `intervals` guard (see the module docstring). rates(): the config's `message_rates_hz`
-    (message name -> Hz), read at every decision; commands: the command guard, which hands over
-    SET_MESSAGE_INTERVAL and whose `deny` answers a refused one; request_after(msgid -> Hz): ask the
-    vehicle for these rates once the frame being judged has gone on."""
+class IntervalGuard(Guard):
+    """The `intervals` guard (see the module docstring). `ctx.settings.message_rates_hz`: the rates the
+    gateway needs (message name -> Hz), read at every decision."""
 
     name = "intervals"
     msgids = (messages.REQUEST_DATA_STREAM,)
-    holds_setpoints = False
+    commands = ("SET_MESSAGE_INTERVAL",)
 
-    def __init__(self, rates: Callable[[], Mapping[str, float]], profile: VehicleProfile,
-                 commands: CommandGuard, request_after: Callable[[Mapping[int, float]], None]) -> None:
-        self.rates = rates
-        self.profile = profile
-        self.commands = commands
-        self.request_after = request_after
-        commands.delegates[self.name] = self.judge_command
+    def __init__(self, ctx: GuardContext) -> None:
+        self.ctx = ctx
+        self.model = ctx.model
+
+    def rates(self) -> dict[str, float]:
+        return dict(self.ctx.settings.message_rates_hz)
 
     def _needed_hz(self, msgid: int) -> float:
         """The rate (Hz) the gateway needs of `msgid`; 0 when it does not need it."""
@@ -104,18 +93,16 @@ class IntervalGuard:
     # ------------------------------------------------------------------ SET_MESSAGE_INTERVAL
 
     def judge_command(self, cmd: Command, frame: Inbound) -> Verdict:
-        """The commands the policy gives this guard (COMMAND_LONG / COMMAND_INT)."""
-        if cmd.command != SET_MESSAGE_INTERVAL:
-            return self.commands.deny(cmd, frame.now, "command", math.nan, "no interval judge for this command")
+        """SET_MESSAGE_INTERVAL (`commands`, COMMAND_LONG / COMMAND_INT)."""
         msg_value, interval_us = cmd.params[0], cmd.params[1]
         for field, value in (("param1", msg_value), ("param2", interval_us)):
             if not math.isfinite(value):
-                return self.commands.deny(cmd, frame.now, field, value, f"{field} not finite")
+                return deny_command(cmd, frame.now, field, value, f"{field} not finite", self.ctx.state)
         msgid = int(msg_value)
         hz = self._needed_hz(msgid)
         if hz <= 0.0:
             return Verdict.pass_()
-        needed_us = _float32(1e6 / hz)
+        needed_us = float32(1e6 / hz)
         if 0.0 < interval_us <= needed_us:
             return Verdict.pass_()
         name = _NAMES[msgid]
@@ -128,10 +115,11 @@ class IntervalGuard:
     # ------------------------------------------------------------------ REQUEST_DATA_STREAM
 
     def judge(self, frame: Inbound) -> Verdict:
-        rate, _tsys, _tcomp, stream, start_stop = _RDS.unpack_from(frame.payload)
+        m = messages.unpack(frame.msgid, frame.payload)
+        rate, stream, start_stop = m["req_message_rate"], m["req_stream_id"], m["start_stop"]
         events: list[GuardEvent] = []
         reset: dict[int, float] = {}
-        px4 = self.profile.autopilot == messages.MAV_AUTOPILOT_PX4
+        px4 = self.model.is_px4
         if start_stop in (0, 1) and not px4:                         # ArduPilot's reading (PX4 ignores it)
             interval_ms = ardupilot_stream_interval_ms(rate, start_stop)
             asked = 1000.0 / interval_ms if interval_ms else 0.0
@@ -144,16 +132,15 @@ class IntervalGuard:
                 events.append(GuardEvent(frame.now, "REQUEST_DATA_STREAM", "req_message_rate", "clamp", asked,
                                          min(reset.values()), f"{group} at {asked:g} Hz would slow {kept} Hz",
                                          f"{group} stream {asked:g} Hz; kept {kept} Hz"))
-        if not self.profile.is_ardupilot:                            # older PX4's reading
+        if not self.model.is_ardupilot:                            # older PX4's reading
             hz = self._needed_hz(stream)
             if hz > 0.0 and (start_stop == 0 or (rate > 0 and 1000.0 / rate < hz)):
                 reason = f"would {'stop' if start_stop == 0 else 'slow'} {_NAMES[stream]} (PX4 reading)"
                 events.append(GuardEvent(frame.now, "REQUEST_DATA_STREAM", "req_stream_id", "deny", float(stream),
                                          math.nan, reason, f"data stream request denied: {reason}"))
                 return Verdict.deny(reason, *events)
-        if reset:
-            self.request_after(reset)
-        return Verdict.pass_(*events)
+        verdict = Verdict.pass_(*events)
+        return verdict.with_(requests=(Request(RequestKind.RATES, reset),)) if reset else verdict
 
 
 def ardupilot_stream_interval_ms(rate: int, start_stop: int) -> int:

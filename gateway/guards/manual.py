@@ -53,7 +53,7 @@ Stick units. The throttle is handled as a normalised stick n, 0 (down) .. 0.5 (c
 The limited value is written back into the same field (REWRITE, every other byte kept), rounded toward
 the safe side (down when the ceiling lowered it, up when the floor raised it). Axes other than the throttle
 and RC channels other than the throttle channel pass untouched. The vehicle parameters come from the
-vehicle profile; until read, the autopilot's defaults (`PX4_DEFAULTS`, `ARDUPILOT_DEFAULTS`) are used.
+vehicle model; until read, the autopilot's defaults (`PX4_DEFAULTS`, `ARDUPILOT_DEFAULTS`) are used.
 
 While armed, a frame is denied (dropped, counted, STATUSTEXT) when it cannot be judged: unknown autopilot or
 mode, stale or non-finite state, a throttle value out of range, or a mapping that cannot be established
@@ -82,13 +82,12 @@ import struct
 from dataclasses import dataclass, replace
 from typing import Callable
 
-from gateway.guards.base import Inbound, Verdict
+from gateway.guards.base import Guard, Inbound, Verdict
+from gateway.guards.context import GuardContext
 from gateway.guards.events import GuardEvent
 from gateway.mavlink import messages
-from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
+from gateway.safety.altitude_filter import VerticalState
 from gateway.vehicle.climb_rate import ClimbRateMap
-from gateway.vehicle.profile import VehicleProfile
-from gateway.vehicle.state import VehicleState
 
 THRUST = "thrust"
 CLIMB_RATE = "climb_rate"
@@ -214,18 +213,20 @@ class StickMap:
     level: bool = False
 
 
-class ManualGuard:
-    """The `manual` guard (see the module docstring). filter: the altitude filter (its hover thrust and
-    configuration); profile: the vehicle's parameters."""
+class ManualGuard(Guard):
+    """The `manual` guard (see the module docstring): the altitude filter (its hover thrust and
+    configuration), the vehicle's state and its parameters (`ctx.model`)."""
 
     name = "manual"
     msgids = (messages.MANUAL_CONTROL, messages.RC_CHANNELS_OVERRIDE)
-    holds_setpoints = False
+    vehicle_params = ("MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_THR_CURVE", "MPC_MANTHR_MIN", "MPC_THR_MAX",
+                      "RC_MAP_THROTTLE", "RC3_MIN", "RC3_MAX", "PILOT_SPEED_UP", "PILOT_SPEED_DN", "ACRO_THR_MID",
+                      "RCMAP_THROTTLE")
 
-    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, profile: VehicleProfile) -> None:
-        self.filter = altitude_filter
-        self.state = state
-        self.profile = profile
+    def __init__(self, ctx: GuardContext) -> None:
+        self.filter = ctx.filter
+        self.state = ctx.state
+        self.model = ctx.model
 
     # ------------------------------------------------------------------ judging
 
@@ -291,7 +292,7 @@ class ManualGuard:
 
     def _param(self, name: str, ardupilot: bool) -> float:
         """The vehicle's value of `name`, or the autopilot's default while it is unknown or not finite."""
-        value = self.profile.values.get(name)
+        value = self.model.values.get(name)
         if value is None or not math.isfinite(value):
             return (ARDUPILOT_DEFAULTS if ardupilot else PX4_DEFAULTS)[name]
         return value

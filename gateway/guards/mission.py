@@ -70,18 +70,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable
 
 from gateway.guards import policy
-from gateway.guards.base import Action, Inbound, Reply, Verdict
+from gateway.guards.base import Action, Guard, Inbound, Reply, Verdict
+from gateway.guards.context import GuardContext
 from gateway.guards.events import GuardEvent
 from gateway.guards.readings import (AMSL_FRAMES, FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_LOCAL_NED,
                                      RELATIVE_FRAMES, TERRAIN_FRAMES, Reading, allowed_interval, clamp, home_amsl,
                                      is_ardupilot, position_band, put_float)
 from gateway.mavlink import messages
 from gateway.mavlink.frames import FrameHeader
-from gateway.safety.altitude_filter import AltitudeFilter
-from gateway.vehicle.state import VehicleState
 
 CMD = messages.COMMAND_NUMBERS
 MISSION, FENCE, RALLY = (messages.dialect.MAV_MISSION_TYPE_MISSION, messages.dialect.MAV_MISSION_TYPE_FENCE,
@@ -163,26 +161,25 @@ class Upload:
         return len(self.judged) == self.count
 
 
-class MissionGuard:
-    """The `mission` guard (see the module docstring). mode(): "clamp" | "reject" (config `mission`);
-    monitor_only(): decisions are only reported (a clamp is not applied, so the item is not judged)."""
+class MissionGuard(Guard):
+    """The `mission` guard (see the module docstring). `ctx.settings.mission`: "clamp" | "reject";
+    `ctx.settings.monitor_only`: decisions are only reported (a clamp is not applied, so the item is not
+    judged)."""
 
     name = "mission"
     msgids = (messages.MISSION_COUNT, messages.MISSION_ITEM, messages.MISSION_ITEM_INT, messages.MISSION_SET_CURRENT,
               messages.MISSION_WRITE_PARTIAL_LIST, messages.MISSION_CLEAR_ALL)
     holds_setpoints = False
 
-    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, mode: Callable[[], str],
-                 monitor_only: Callable[[], bool]) -> None:
-        self.filter = altitude_filter
-        self.state = state
-        self.mode = mode
-        self.monitor_only = monitor_only
+    def __init__(self, ctx: GuardContext) -> None:
+        self.ctx = ctx
+        self.filter = ctx.filter
+        self.state = ctx.state
         self.refused: dict[UploadKey, int] = {}    # refused uploads -> the MISSION_ACK type they got
         self.uploads: dict[UploadKey, Upload] = {}
         self.judged: dict[int, bool] = {}          # mission_type -> the vehicle holds a mission judged here
         self.clearing: set[int] = set()            # mission types with a MISSION_CLEAR_ALL awaiting the ack
-        self._appearances = state.appearances
+        self._appearances = ctx.state.appearances
 
     # ------------------------------------------------------------------ judged mission
 
@@ -254,7 +251,7 @@ class MissionGuard:
         verdict = self._judge_item(frame, m, key)
         upload = self.uploads.get(key)
         if upload is not None and not upload.done and m["seq"] < upload.count and (
-                verdict.action is Action.PASS or (verdict.action is Action.REWRITE and not self.monitor_only())):
+                verdict.action is Action.PASS or (verdict.action is Action.REWRITE and not self.ctx.settings.monitor_only)):
             upload.judged.add(m["seq"])
         return verdict
 
@@ -293,7 +290,7 @@ class MissionGuard:
             return Verdict.pass_(GuardEvent(now, source, fname, "pass", value, value))
         r = readings[0]
         height = -(r.offset + r.gain * value)
-        if self.mode() != "clamp":
+        if self.ctx.settings.mission != "clamp":
             return self._refuse(key, tsys, tcomp, messages.MAV_MISSION_INVALID_PARAM7, source, fname, value,
                                 f"item {seq} at {height:.1f} m", now)
         sent = clamp(value, interval)

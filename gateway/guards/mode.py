@@ -14,7 +14,7 @@ DO_SET_MISSION_CURRENT, DO_PAUSE_CONTINUE, DO_LAND_START) and asks what that mod
 * "mission": passes only while the vehicle's mission is one the gateway judged (`mission_judged()`);
 * anything else (a mode the table does not know): refused.
 
-A refused command is answered COMMAND_ACK DENIED (the command guard's `deny`); a refused SET_MODE message
+A refused command is answered COMMAND_ACK DENIED (`gateway.guards.commands.deny_command`); a refused SET_MODE message
 (which has no ack) is dropped with a STATUSTEXT. Mode numbers: PX4 `custom_mode = main << 16 | sub << 24`;
 ArduCopter's custom_mode is its mode number. base_mode bit 0 (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) must be set
 for custom_mode to mean anything; a base_mode-only change (no custom mode) is refused as not judged.
@@ -23,19 +23,17 @@ for custom_mode to mean anything; a base_mode-only change (no custom mode) is re
 from __future__ import annotations
 
 import math
-from typing import Callable
-
-from gateway.guards.base import Inbound, Verdict
-from gateway.guards.commands import CMD, Command, CommandGuard
+from gateway.guards.base import Guard, Inbound, Verdict
+from gateway.guards.commands import CMD, Command, deny_command
+from gateway.guards.context import GuardContext
 from gateway.guards.events import GuardEvent
+from gateway.guards.mission import MissionGuard
 from gateway.guards.readings import height_band
 from gateway.mavlink import messages
-from gateway.vehicle.profile import VehicleProfile
-from gateway.vehicle.state import VehicleState
 
 HOLD = "hold"
 MISSION = "mission"
-MODE_FLAG_CUSTOM = 1
+MODE_FLAG_CUSTOM = messages.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
 #: PX4 (main, sub) -> what the mode flies to (sub 0: every sub mode of that main mode not listed).
 PX4_MODE_TARGETS: dict[tuple[int, int], str] = {
@@ -72,21 +70,21 @@ ARDUPILOT_MODE_TARGETS: dict[int, str] = {
 PX4_AUTO, PX4_MISSION, PX4_RTL = 4, 4, 5
 
 
-class ModeGuard:
-    """The `mode` guard (see the module docstring). commands: the command guard, whose `deny` answers a
-    refused command; mission_judged(): the vehicle flies a mission the gateway judged."""
+class ModeGuard(Guard):
+    """The `mode` guard (see the module docstring). mission: the mission guard, which says whether the
+    vehicle flies a mission the gateway judged."""
 
     name = "mode"
     msgids = (messages.SET_MODE,)
-    holds_setpoints = False
+    commands = ("DO_SET_MODE", "NAV_RETURN_TO_LAUNCH", "MISSION_START", "DO_SET_MISSION_CURRENT",
+                "DO_PAUSE_CONTINUE", "DO_LAND_START", "DO_RETURN_PATH_START")
+    vehicle_params = ("RTL_RETURN_ALT", "RTL_DESCEND_ALT", "RTL_ALT", "RTL_ALT_FINAL")
 
-    def __init__(self, state: VehicleState, profile: VehicleProfile, commands: CommandGuard,
-                 mission_judged: Callable[[], bool]) -> None:
-        self.state = state
-        self.profile = profile
-        self.commands = commands
-        self.mission_judged = mission_judged
-        commands.delegates[self.name] = self.judge_command
+    def __init__(self, ctx: GuardContext, mission: MissionGuard) -> None:
+        self.ctx = ctx
+        self.state = ctx.state
+        self.model = ctx.model
+        self.mission = mission
 
     # ------------------------------------------------------------------ entry points
 
@@ -100,28 +98,28 @@ class ModeGuard:
                                                math.nan, reason, f"mode denied: {reason}"))
 
     def judge_command(self, cmd: Command, frame: Inbound) -> Verdict:
-        """The mode commands of the policy table (COMMAND_LONG / COMMAND_INT)."""
+        """The mode commands (`commands`, COMMAND_LONG / COMMAND_INT)."""
         p = cmd.params
         c = cmd.command
         if c == CMD["DO_SET_MODE"]:
             if not all(math.isfinite(v) for v in p[:3]):
-                return self.commands.deny(cmd, frame.now, "mode", math.nan, "mode not finite")
+                return deny_command(cmd, frame.now, "mode", math.nan, "mode not finite", self.state)
             reason = self._refusal(int(p[0]), self._custom_mode(p))
         elif c == CMD["NAV_RETURN_TO_LAUNCH"]:
-            reason = self._target_refusal("RTL_ALT" if self.profile.is_ardupilot else "RTL_RETURN_ALT", "RTL")
+            reason = self._target_refusal("RTL_ALT" if self.model.is_ardupilot else "RTL_RETURN_ALT", "RTL")
         elif c == CMD["DO_PAUSE_CONTINUE"] and p[0] == 0.0:
             reason = ""                                  # pause: hold where it is
         else:                                            # MISSION_START, DO_SET_MISSION_CURRENT, continue, ...
             reason = self._target_refusal(MISSION, cmd.short)
         if not reason:
             return Verdict.pass_()
-        return self.commands.deny(cmd, frame.now, "mode", math.nan, reason)
+        return deny_command(cmd, frame.now, "mode", math.nan, reason, self.state)
 
     # ------------------------------------------------------------------ judging
 
     def _custom_mode(self, p: tuple[float, ...]) -> int:
         """DO_SET_MODE's custom mode: ArduPilot param2 is the mode number; PX4 param2 main, param3 sub."""
-        if self.profile.is_ardupilot:
+        if self.model.is_ardupilot:
             return int(p[1])
         return (int(p[1]) & 0xFF) << 16 | (int(p[2]) & 0xFF) << 24
 
@@ -131,7 +129,7 @@ class ModeGuard:
             return "base mode only, not judged"
         if self.state.heartbeat is None:
             return "vehicle autopilot unknown"
-        if self.profile.is_ardupilot:
+        if self.model.is_ardupilot:
             target = ARDUPILOT_MODE_TARGETS.get(custom_mode, "")
             label = f"mode {custom_mode}"
         else:
@@ -146,11 +144,11 @@ class ModeGuard:
         if target == HOLD:
             return ""
         if target == MISSION:
-            return "" if self.mission_judged() else f"{label}: mission not judged"
-        height = self.profile.height_m(target)
+            return "" if self.mission.mission_judged() else f"{label}: mission not judged"
+        height = self.model.height_m(target)
         if height is None:
             return f"{label}: {target} unknown"
-        lo, hi = height_band(self.commands.filter.config)
+        lo, hi = height_band(self.ctx.filter.config)
         if target == "RTL_ALT" and height == 0.0:
             return ""                                    # ArduPilot RTL_ALT 0: return at the current height
         if not lo <= height <= hi:

@@ -4,8 +4,10 @@ The gateway fails closed. Every frame a GCS sends toward the vehicle is classifi
 every COMMAND_LONG / COMMAND_INT by its MAV_CMD, into one of four policies:
 
 * `pass`: cannot move the vehicle vertically; forwarded as the bytes that arrived.
-* `guard`: can move the vehicle vertically and is judged by the guard module named in `Rule.guard`
-  (one of `GUARD_NAMES`), which passes, rewrites (clamps) or refuses it.
+* `guard`: can move the vehicle vertically and is judged by the guard named in `Rule.guard` (a guard of
+  `gateway.guards.registry`, which declares the message or command: checked both ways by
+  tests/test_guard_registry.py; `own`: the gateway's own component answers it), which passes, rewrites
+  (clamps) or refuses it.
 * `deny`: can move the vehicle vertically (or lie to it about its height) and no guard judges it:
   dropped, counted, and answered (COMMAND_ACK DENIED for commands, a STATUSTEXT with `Rule.why`).
 * `deny_armed`: drives motors or actuators directly, or is maintenance that must not run in flight:
@@ -26,9 +28,10 @@ The tables are written as groups: one `Rule` (policy, a short why, the guard) an
 covers. A `why` is at most 60 characters: it is shown in the deny STATUSTEXT and in the README table
 (`python tools/policy_table.py --readme README.md` regenerates the README's "What reaches the vehicle").
 
-To judge a message that is denied today: write the guard module (its `name` one of `GUARD_NAMES`, its
-`msgids` the message), move the message's name to a `guard` group here, and add a test for the guard;
-then regenerate the README table (tests/test_policy.py checks that it is current).
+To judge a message (or command) that is denied today: write the guard module (its `msgids` or `commands`
+declare it) and add it to `gateway.guards.registry`, move the name to a `guard` group here naming the
+guard, and add a test for the guard; then regenerate the README table (tests/test_policy.py checks that it
+is current).
 """
 
 from __future__ import annotations
@@ -56,11 +59,10 @@ class Policy(str, Enum):
 class Rule:
     policy: Policy
     why: str                   # one short sentence shown in the README table and in the deny STATUSTEXT
-    guard: str = ""            # for GUARD: the guard's name, one of GUARD_NAMES
+    guard: str = ""            # for GUARD: the name of the guard that declares it (gateway.guards.registry)
 
 
-GUARD_NAMES = ("attitude", "position", "command", "mission", "manual", "mode", "vehicle_param", "intervals", "ftp",
-               "own")
+OWN = "own"                    # Rule.guard of the rows the gateway's own component answers (gateway.app)
 
 #: Policies in the order the README table lists them.
 POLICY_ORDER = (Policy.GUARD, Policy.DENY, Policy.DENY_ARMED, Policy.PASS)
@@ -403,6 +405,10 @@ DIALECT_COMMANDS: dict[str, int] = {entry.name[len("MAV_CMD_"):]: number
 
 _BY_MSGID: dict[int, Rule] = {msgid: MESSAGES.get(name, NOT_LISTED) for name, msgid in DIALECT_MESSAGES.items()}
 _BY_COMMAND: dict[int, Rule] = {number: COMMANDS.get(name, NOT_LISTED) for name, number in DIALECT_COMMANDS.items()}
+
+
+#: The messages that carry a MAV_CMD: the runner decodes them and judges the command by its row in COMMANDS.
+COMMAND_MSGIDS: frozenset[int] = frozenset({DIALECT_MESSAGES["COMMAND_LONG"], DIALECT_MESSAGES["COMMAND_INT"]})
 
 
 def message_rule(msgid: int) -> Rule | None:

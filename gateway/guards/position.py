@@ -64,11 +64,9 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass, field, replace
-from typing import Callable
-
-from gateway.guards.base import Inbound, Verdict
+from gateway.guards.base import Guard, HeldView, Inbound, Verdict
+from gateway.guards.context import GuardContext
 from gateway.guards.events import GuardEvent
-from gateway.guards.held import HeldSetpoint
 from gateway.guards.readings import (AMSL_FRAMES, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_LOCAL_NED,
                                      FRAME_LOCAL_OFFSET_NED, RELATIVE_FRAMES, TERRAIN_FRAMES, Reading,
                                      allowed_interval, clamp, home_amsl, is_ardupilot, position_band, put_float)
@@ -76,7 +74,6 @@ from gateway.mavlink import messages
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
 from gateway.safety.config import SafetyConfig
 from gateway.vehicle import vertical_channel as vc
-from gateway.vehicle.state import VehicleState
 
 MSG_SET_POSITION_TARGET_LOCAL_NED = messages.SET_POSITION_TARGET_LOCAL_NED
 MSG_SET_POSITION_TARGET_GLOBAL_INT = messages.SET_POSITION_TARGET_GLOBAL_INT
@@ -186,24 +183,28 @@ class Judgement:
     afz: float = math.nan
 
 
-class PositionGuard:
+class PositionGuard(Guard):
     """The `position` guard: judges 84/86 setpoints against the vehicle state (see the module docstring).
-    A velocity/acceleration setpoint it lets through is held (`gateway.guards.held`) and re-judged."""
+    A velocity/acceleration setpoint it lets through is held (`gateway.guards.held`) and re-judged: a
+    `SetpointGuard`."""
 
     name = "position"
     msgids = (MSG_SET_POSITION_TARGET_LOCAL_NED, MSG_SET_POSITION_TARGET_GLOBAL_INT)
     holds_setpoints = True
 
-    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState) -> None:
-        self.filter = altitude_filter
-        self.state = state
+    def __init__(self, ctx: GuardContext) -> None:
+        self.filter = ctx.filter
+        self.state = ctx.state
         self._velocity_source: SafetyConfig | None = None
-        self._shrunk_filter = altitude_filter
-        self._latched: Callable[[], Inbound | None] = lambda: None
+        self._shrunk_filter = ctx.filter
+        self._held: HeldView | None = None
 
-    def bind(self, held: HeldSetpoint) -> None:
+    def bind(self, held: HeldView) -> None:
         """Read the position-kind setpoint the vehicle executes from the held-setpoint service."""
-        self._latched = lambda: held.latched(self)
+        self._held = held
+
+    def _latched(self) -> Inbound | None:
+        return self._held.latched(self) if self._held is not None else None
 
     def judge(self, frame: Inbound) -> Verdict:
         """The Guard interface: decide (on the frame as the vehicle must execute it, `as_command`), and

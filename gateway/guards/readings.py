@@ -97,3 +97,8 @@ def put_float(payload: bytes, offset: int, value: float) -> bytes:
     buf = bytearray(payload)
     _FLOAT.pack_into(buf, offset, value)
     return bytes(buf)
+
+
+def float32(value: float) -> float:
+    """`value` as the float32 a payload carries."""
+    return _FLOAT.unpack(_FLOAT.pack(value))[0]

@@ -11,8 +11,14 @@ hooked frame goes down one ladder, the same for every guard (mavlink-router's `a
 2. filter disabled (`safety.enabled: false`, AG_ENABLE 0)? forward.
 3. `deny` / `deny_armed` (while armed, or always with `actuators: deny`) row? deny, unless the frame is
    from a trusted source configured for that message (`gateway.guards.trusted`): forwarded and counted.
-   `guard` row? the guard's `judge(Inbound) -> Verdict`.
-4. report the verdict's events (count, event CSV, STATUSTEXT), and count the verdict.
+   `guard` row? the vehicle's state and model are brought up to date (`before_judging`: the explicit update
+   step, `VehicleState.update`), then the guard that declares the message judges it: `judge(Inbound) ->
+   Verdict`. COMMAND_LONG / COMMAND_INT are decoded once (`gateway.guards.commands.decode_command`) and
+   their MAV_CMD's row decides the same way: `pass`, `deny` (COMMAND_ACK DENIED), or the guard that
+   declares the command (`Guard.commands`): `judge_command(Command, Inbound) -> Verdict`.
+4. report the verdict: its decision record (`on_decision`: the thrust filter's counters, flight log and
+   notices), its events (count, event CSV, STATUSTEXT), its requests (`ask`: the vehicle's hold mode, its
+   telemetry rates again); count the verdict.
 5. monitor-only? forward the frame as it arrived.
 6. apply: PASS forwards, REWRITE repacks the payload (CRC and length: `frames.repack`), REPLACE sends the
    replacement as the gateway's own, DENY sends the verdict's reply (COMMAND_ACK / MISSION_ACK) in the
@@ -33,8 +39,9 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
-from gateway.guards import policy
-from gateway.guards.base import Action, Guard, Inbound, Reply, Verdict
+from gateway.guards import policy, registry
+from gateway.guards.base import HOLD, Action, Guard, Inbound, Reply, Request, SetpointGuard, Verdict
+from gateway.guards.commands import decode_command, deny_command
 from gateway.guards.events import GuardEvent, GuardReporter
 from gateway.guards.held import HeldSetpoint
 from gateway.guards.trusted import TrustedSources
@@ -43,9 +50,6 @@ from gateway.mavlink.frames import MESSAGES, FrameHeader
 from gateway.mavlink.signing import VehicleSigning
 from gateway.mavlink.router import Router
 from gateway.vehicle.state import VehicleState
-
-
-OWN_COMPONENT = "own"
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,8 +81,10 @@ class GuardRunner:
 
     settings(): the live `RunnerSettings`; send_gcs(frame): to every GCS; send_own(msgid, payload): to the
     vehicle as the gateway's component; record_consumed(frame): a GCS frame not forwarded, for the tlog;
-    clock(): monotonic s; request_hold(now): ask the vehicle for its hold mode (the held setpoint does once
-    the client went silent); vehicle_signing: signs rewritten frames, says when they cannot be (None: the
+    clock(): monotonic s; ask(request, now): what a verdict asks of the vehicle (`Request`: its hold mode,
+    also the held setpoint's once the client went silent; telemetry rates); on_decision(decision): a
+    verdict's decision record; before_judging(): the explicit update step of the vehicle's state and model
+    (default `state.update`); vehicle_signing: signs rewritten frames, says when they cannot be (None: the
     vehicle is not known to sign and there is no key); trusted: the trusted local sources (None: none).
     """
 
@@ -86,7 +92,9 @@ class GuardRunner:
                  settings: Callable[[], RunnerSettings], send_gcs: Callable[[bytes], None],
                  send_own: Callable[[int, bytes], None], record_consumed: Callable[[bytes], None],
                  command_timeout: Callable[[], float], clock: Callable[[], float],
-                 request_hold: Callable[[float], None] = lambda now: None,
+                 ask: Callable[[Request, float], None] = lambda request, now: None,
+                 on_decision: Callable[[object], None] = lambda decision: None,
+                 before_judging: Callable[[], object] | None = None,
                  vehicle_signing: VehicleSigning | None = None, trusted: TrustedSources | None = None) -> None:
         self.router = router
         self.state = state
@@ -96,33 +104,52 @@ class GuardRunner:
         self.send_own = send_own
         self.record_consumed = record_consumed
         self.clock = clock
+        self.ask = ask
+        self.on_decision = on_decision
+        self.before_judging: Callable[[], object] = before_judging if before_judging is not None else state.update
         self.vehicle_signing = vehicle_signing if vehicle_signing is not None else VehicleSigning(None)
         self.replies = ReplyIdentity()
         self.trusted = trusted if trusted is not None else TrustedSources(())
-        self.held = HeldSetpoint(state, send_own, self._report, command_timeout, self._holding, request_hold)
+        self.held = HeldSetpoint(state, send_own, self._report, command_timeout, self._holding,
+                                 lambda now: self.ask(HOLD, now))
         self.verdicts: Counter[str] = Counter()       # "<action>" -> count
         self.denied: Counter[str] = Counter()         # message (or command) name -> frames denied
         self.unknown_dropped = 0
-        self._guards: dict[str, Guard] = {}
+        self._by_msgid: dict[int, Guard] = {}
+        self._by_command: dict[int, Guard] = {}
+        self._setpoint_guards: dict[str, SetpointGuard] = {}
 
     # ------------------------------------------------------------------ installation
 
-    def install(self, guards: Iterable[Guard]) -> None:
-        """Hook every message id the policy does not pass. A `guard` row whose guard is not among `guards` is
-        denied; `own` rows are left to the gateway's own component, which answers what is addressed to it.
-        A setpoint guard with a `bind` method is given the held setpoint (what the vehicle executes)."""
+    def install(self, guards: Iterable[Guard], setpoint_guards: Iterable[SetpointGuard] = ()) -> None:
+        """Hook every message id the policy does not pass. Each guard's declarations must agree with the
+        policy table (`gateway.guards.registry.check`; ValueError otherwise); a `guard` row whose guard is not
+        among `guards` is denied (fail closed); `own` rows are left to the gateway's own component, which
+        answers what is addressed to it. `setpoint_guards` are given the held setpoint (what the vehicle
+        executes). The app installs `gateway.guards.registry.build_guards`'s set."""
+        guards = tuple(guards)
+        problems = registry.check(guards)
+        if problems:
+            raise ValueError("guards disagree with the policy table: " + "; ".join(problems))
         for g in guards:
-            self._guards[g.name] = g
-            if g.holds_setpoints and hasattr(g, "bind"):
-                g.bind(self.held)
+            for msgid in g.msgids:
+                self._by_msgid[msgid] = g
+            for name in g.commands:
+                self._by_command[policy.DIALECT_COMMANDS[name]] = g
+        for sg in setpoint_guards:
+            sg.bind(self.held)
+            self._setpoint_guards[sg.name] = sg
         for msgid, info in MESSAGES.items():
             rule = policy.message_rule(msgid)
             if rule is None or rule.policy is policy.Policy.PASS:
                 continue
             if rule.policy is policy.Policy.GUARD:
-                if rule.guard == OWN_COMPONENT:
+                if rule.guard == policy.OWN:
                     continue                              # the own component answers these (gateway.app)
-                guard = self._guards.get(rule.guard)
+                if msgid in policy.COMMAND_MSGIDS:
+                    self.router.add_guard(msgid, self._command_hook())
+                    continue
+                guard = self._by_msgid.get(msgid)
                 if guard is None:                         # fail closed: a guarded message without its guard
                     missing = policy.Rule(policy.Policy.DENY, f"{rule.guard} guard not installed")
                     self.router.add_guard(msgid, self._deny_hook(info.name, missing))
@@ -147,8 +174,35 @@ class GuardRunner:
             if not s.enabled:
                 self.held.clear()
                 return frame
+            self.before_judging()
             inbound = Inbound(header, frames.full_payload(frame, header), self.clock())
             verdict = guard.judge(inbound)
+            return self._apply(guard, verdict, inbound, frame, s)
+        return hook
+
+    def _command_hook(self) -> Callable[[object, FrameHeader, bytes], bytes | None]:
+        """COMMAND_LONG / COMMAND_INT: decoded once, judged by the MAV_CMD's row (see the module docstring)."""
+        def hook(link: object, header: FrameHeader, frame: bytes) -> bytes | None:
+            if not self._addressed_to_vehicle(header, frame):
+                return frame
+            s = self.settings()
+            if not s.enabled:
+                self.held.clear()
+                return frame
+            self.before_judging()
+            inbound = Inbound(header, frames.full_payload(frame, header), self.clock())
+            cmd = decode_command(header.msgid, inbound.payload, (header.sysid, header.compid))
+            rule = policy.command_rule(cmd.command)
+            guard = None
+            if rule.policy is policy.Policy.GUARD:
+                guard = self._by_command.get(cmd.command)
+                verdict = (guard.judge_command(cmd, inbound) if guard is not None else
+                           deny_command(cmd, inbound.now, "command", math.nan, f"{rule.guard} guard not installed",
+                                        self.state))
+            elif rule.policy is not policy.Policy.PASS and self.denies(rule, s):
+                verdict = deny_command(cmd, inbound.now, "command", math.nan, rule.why, self.state)
+            else:
+                verdict = Verdict.pass_()
             return self._apply(guard, verdict, inbound, frame, s)
         return hook
 
@@ -196,13 +250,14 @@ class GuardRunner:
     def _apply(self, guard: Guard | None, verdict: Verdict, inbound: Inbound, frame: bytes,
                s: RunnerSettings) -> bytes | None:
         self._report(verdict)
+        setpoint = self._setpoint_guards.get(guard.name) if guard is not None else None
         if verdict.action is Action.DENY:
             self.denied[self._source(verdict)] += 1
         if s.monitor_only:
             return frame
         if not self.vehicle_signing.can_rewrite() and (
                 verdict.action in (Action.REWRITE, Action.REPLACE)
-                or (verdict.action is Action.PASS and guard is not None and guard.holds_setpoints)):
+                or (verdict.action is Action.PASS and setpoint is not None)):
             return self._refuse_unsignable(frame, inbound)
         if verdict.action is Action.PASS:
             out: bytes | None = frame
@@ -218,8 +273,8 @@ class GuardRunner:
                 self.send_gcs(reply)
                 self.record_consumed(reply)
             out = None
-        if guard is not None and guard.holds_setpoints and verdict.action is not Action.DENY:
-            self.held.hold(guard, verdict, inbound.now)
+        if setpoint is not None and verdict.action is not Action.DENY:
+            self.held.hold(setpoint, verdict, inbound.now)
         return out
 
     def _refuse_unsignable(self, frame: bytes, inbound: Inbound) -> None:
@@ -235,9 +290,14 @@ class GuardRunner:
         return None
 
     def _report(self, verdict: Verdict) -> None:
+        """Count the verdict; report its decision record and events; ask what it asks (at its time)."""
         self.verdicts[verdict.action.value] += 1
+        if verdict.decision is not None:
+            self.on_decision(verdict.decision)
         for e in verdict.events:
             self.reporter.report(e)
+        for request in verdict.requests:
+            self.ask(request, verdict.decision.t if verdict.decision is not None else self.clock())
 
     @staticmethod
     def _source(verdict: Verdict) -> str:
@@ -249,6 +309,8 @@ class GuardRunner:
 
     def tick(self, now: float) -> None:
         """Re-judge the held setpoint (call at `filter_rate_hz`)."""
+        if self.held.kind:
+            self.before_judging()
         self.held.tick(now)
 
     def status(self) -> str:

@@ -1,7 +1,8 @@
 """What the thrust filter's decisions become: counters, the flight log, STATUSTEXTs and the hold request.
 
-The attitude guard hands every `Decision` (gateway.guards.attitude) to `ThrustReport.on_decision`, whether
-it judged a client's frame or the held-setpoint service re-judged one. Notices (STATUSTEXT to the GCSs):
+The attitude guard's verdicts carry their `Decision` (gateway.guards.attitude); the runner hands each to
+`ThrustReport.on_decision`, whether the guard judged a client's frame or the held-setpoint service re-judged
+one, and a verdict's HOLD request (a fallback under `fallback: hold | brake`) to `request_hold`. Notices (STATUSTEXT to the GCSs):
 the filter starting to limit thrust (edge) and stopping (after `release_delay` without intervention, see
 `tick`), every fallback reason and infeasibility (each at most once per `statustext_min_interval`), all
 prefixed "monitor:" in monitor-only mode. With `fallback: hold` or `brake` (once the braking fallback has stopped
@@ -14,13 +15,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Protocol
 
-from gateway.component import MAV_CMD_DO_SET_MODE, Component, hold_mode_params
-from gateway.flightlog import FlightLog
 from gateway.guards.attitude import Decision
 from gateway.mavlink import messages
+from gateway.vehicle.model import hold_mode_params
 from gateway.vehicle.state import VehicleState
+
+MAV_CMD_DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
 
 HOLD_REQUEST_INTERVAL_S = 1.0
 BRAKING_CURRENT_S = 0.2      # a braking decision older than this no longer defers the hold request
@@ -38,20 +40,37 @@ class FilterCounters:
     rejected_invalid: int = 0
 
 
+class Announcer(Protocol):
+    """What the report says and asks through (the gateway's own component, `gateway.component.Component`)."""
+
+    def statustext(self, text: str, severity: int = ..., key: str | None = None, now: float | None = None,
+                   log_it: bool = True) -> bool:
+        ...
+
+    def command_long(self, target_system: int, target_component: int, command: int,
+                     params: tuple[float, ...]) -> None:
+        ...
+
+
+class DecisionLog(Protocol):
+    """Where every decision is recorded (the flight log, `gateway.flightlog.FlightLog`)."""
+
+    def record(self, decision: Decision) -> None:
+        ...
+
+
 class ThrustReport:
     """The sink of the thrust filter's decisions (see the module docstring).
 
-    monitor_only(), fallback() ("hover" | "hold" | "brake") and release_delay() (s) are read live from the config.
+    monitor_only() and release_delay() (s) are read live from the config.
     """
 
-    def __init__(self, component: Component, state: VehicleState, flightlog: FlightLog | None,
-                 monitor_only: Callable[[], bool], fallback: Callable[[], str],
-                 release_delay: Callable[[], float]) -> None:
+    def __init__(self, component: Announcer, state: VehicleState, flightlog: DecisionLog | None,
+                 monitor_only: Callable[[], bool], release_delay: Callable[[], float]) -> None:
         self.component = component
         self.state = state
         self.flightlog = flightlog
         self.monitor_only = monitor_only
-        self.fallback = fallback
         self.release_delay = release_delay
         self.counters = FilterCounters()
         self.sent_thrust: float | None = None        # thrust field the vehicle was last sent (for the estimate)
@@ -86,8 +105,6 @@ class ThrustReport:
             kind = d.reason.split(":")[0]
             self.component.statustext(f"{prefix}fallback ({d.reason})", messages.SEVERITY_WARNING,
                                       f"fallback {kind}", d.t)
-            if self.fallback() in ("hold", "brake") and not self.monitor_only():
-                self.request_hold(d.t)
         if d.infeasible:
             self.component.statustext(f"{prefix}ceiling infeasible, least violation", messages.SEVERITY_CRITICAL,
                                       "infeasible", d.t)

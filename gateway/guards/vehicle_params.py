@@ -24,15 +24,12 @@ from __future__ import annotations
 
 import fnmatch
 import math
-from typing import Callable
-
-from gateway.guards.base import Inbound, Verdict
+from gateway.guards.base import Guard, Inbound, Verdict
+from gateway.guards.context import GuardContext
 from gateway.guards.events import GuardEvent
 from gateway.guards.readings import height_band, put_float
 from gateway.mavlink import messages
-from gateway.safety.altitude_filter import AltitudeFilter
 from gateway.vehicle.profile import HEIGHT_PARAMS
-from gateway.vehicle.state import VehicleState
 
 ZERO_MEANS_CURRENT = frozenset({"RTL_ALT", "RTL_ALT_FINAL"})
 LOCKED_PARAMS: dict[str, str] = {
@@ -85,17 +82,16 @@ def _param_name(raw: bytes) -> str:
     return raw.split(b"\x00", 1)[0].decode("ascii", "replace")
 
 
-class VehicleParamGuard:
-    """The `vehicle_param` guard. mode(): "clamp" | "deny" (config `commands`)."""
+class VehicleParamGuard(Guard):
+    """The `vehicle_param` guard. `ctx.settings.commands`: "clamp" | "deny"."""
 
     name = "vehicle_param"
     msgids = (messages.PARAM_SET, messages.PARAM_EXT_SET)
-    holds_setpoints = False
 
-    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, mode: Callable[[], str]) -> None:
-        self.filter = altitude_filter
-        self.state = state
-        self.mode = mode
+    def __init__(self, ctx: GuardContext) -> None:
+        self.ctx = ctx
+        self.filter = ctx.filter
+        self.state = ctx.state
 
     def judge(self, frame: Inbound) -> Verdict:
         m = messages.unpack(frame.msgid, frame.payload)
@@ -119,7 +115,7 @@ class VehicleParamGuard:
             return self._refuse(frame, m, name, source, value, "not a finite REAL32")
         if lo <= height <= hi or (value == 0.0 and name in ZERO_MEANS_CURRENT):
             return Verdict.pass_(GuardEvent(frame.now, source, "value", "pass", value, value))
-        if self.mode() != "clamp":
+        if self.ctx.settings.commands != "clamp":
             return self._refuse(frame, m, name, source, value,
                                 f"{height:.1f} m > {hi:.1f} m" if height > hi else f"{height:.1f} m < {lo:.1f} m")
         sent = min(max(height, lo), hi) / scale

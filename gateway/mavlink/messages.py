@@ -160,3 +160,51 @@ _TYPE_CODES = {"float": "f", "double": "d", "char": "s", "int8_t": "b", "uint8_t
 def _wire_types(cls: type) -> list[str]:
     order = {name: k for k, name in enumerate(cls.fieldnames)}
     return [_TYPE_CODES[cls.fieldtypes[order[name]]] for name in cls.ordered_fieldnames]
+
+
+def field_format(msgid: int, name: str) -> str:
+    """The `struct` format of field `name` of `msgid` (little-endian, arrays as their element count), e.g.
+    "<f" for a float, "<4f" for float[4], "<16s" for char[16]."""
+    cls = dialect.mavlink_map[msgid]
+    for fname, ftype, length in zip(cls.ordered_fieldnames, _wire_types(cls), _ordered_lengths(cls)):
+        if fname == name:
+            return f"<{length}{ftype}" if length else "<" + ftype
+    raise KeyError(f"{cls.msgname} has no field {name}")
+
+
+def put_field(msgid: int, payload: bytes, name: str, value: Any) -> bytes:
+    """`payload` (zero-extended) of `msgid` with field `name` replaced by `value` (a sequence for arrays);
+    every other byte kept."""
+    buf = bytearray(payload)
+    fmt = field_format(msgid, name)
+    values = tuple(value) if isinstance(value, (tuple, list)) else (value,)
+    struct.pack_into(fmt, buf, field_offset(msgid, name), *values)
+    return bytes(buf)
+
+
+def reader(msgid: int, *names: str) -> "Reader":
+    """A fast decoder of the fields `names` of `msgid` (an array field as a tuple), by the dialect's layout:
+    `reader(LOCAL_POSITION_NED, "z", "vz")(payload) -> (z, vz)`. The payload must be zero-extended."""
+    return Reader(msgid, names)
+
+
+class Reader:
+    """See `reader`."""
+
+    def __init__(self, msgid: int, names: tuple[str, ...]) -> None:
+        cls = dialect.mavlink_map[msgid]
+        self._struct = cls.unpacker
+        spans: dict[str, tuple[int, int]] = {}
+        i = 0
+        for fname, length, ftype in zip(cls.ordered_fieldnames, _ordered_lengths(cls), _wire_types(cls)):
+            n = length if length and ftype != "s" else 1
+            spans[fname] = (i, n if length and ftype != "s" else 0)
+            i += n
+        unknown = [n for n in names if n not in spans]
+        if unknown:
+            raise KeyError(f"{cls.msgname} has no field {unknown[0]}")
+        self._spans = tuple(spans[n] for n in names)
+
+    def __call__(self, payload: bytes) -> tuple[Any, ...]:
+        values = self._struct.unpack_from(payload)
+        return tuple(values[i] if n == 0 else tuple(values[i:i + n]) for i, n in self._spans)

@@ -12,14 +12,9 @@ cannot change its climb rate faster than `accel_mps2` (= min(WPNAV_ACCEL_Z, safe
 the limit gamma * d of `AltitudeFilter.limit_vertical_velocity` alone would ask for a deceleration of
 gamma * v, more than the vehicle gives at speed, and it would overshoot. So at distance d >= 0 from a
 boundary (ceiling - margin; floor + floor margin when the floor is active) the speed toward it is limited
-to the "square-root controller" law
-
-    v_max(d) = sqrt(2 a d + c^2) - c,    c = a / gamma
-
-which is gamma * d near the boundary, tends to sqrt(2 a d) far from it, and needs a deceleration
-`a v / (v + c) < a` to follow: a vehicle whose climb rate follows the limited demand within its
-acceleration limit stops at the boundary. Beyond a boundary (d < 0) the vehicle is sent back at
-v_max(|d|). The limited rate is turned back into the thrust field; an unchanged demand keeps its exact
+to the "square-root controller" law `gateway.safety.speed_limit.speed_limit`, v_max(d) = sqrt(2 a d + c^2) - c
+with c = a / gamma: a vehicle whose climb rate follows the limited demand within its acceleration limit
+stops at the boundary. Beyond a boundary (d < 0) the vehicle is sent back at v_max(|d|). The limited rate is turned back into the thrust field; an unchanged demand keeps its exact
 original value. Assuming a climb speed *higher* than the vehicle's would make the re-encoded demand
 smaller than intended (safe side), but a wrong acceleration would not: the map is updated from the
 vehicle's WPNAV_SPEED_UP/DN and WPNAV_ACCEL_Z once they are read.
@@ -31,6 +26,7 @@ import math
 from dataclasses import dataclass, replace
 
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
+from gateway.safety.speed_limit import speed_limit
 
 #: Vehicle parameters behind the map, ArduPilot names (cm/s, cm/s, cm/s^2).
 SPEED_UP_PARAM = "WPNAV_SPEED_UP"
@@ -53,14 +49,6 @@ class ClimbLimit:
     distance_m: float
     active: bool
     infeasible: bool
-
-
-def speed_limit(d: float, gamma: float, accel: float) -> float:
-    """Largest speed (m/s) toward a boundary at distance `d` (m): sqrt(2 a d + c^2) - c, c = a / gamma; for
-    d < 0 the negative of the limit at |d| (the vehicle must move back)."""
-    c = accel / gamma
-    v = math.sqrt(2.0 * accel * abs(d) + c * c) - c
-    return v if d >= 0.0 else -v
 
 
 @dataclass(frozen=True)

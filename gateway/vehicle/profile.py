@@ -1,19 +1,17 @@
-"""The vehicle's profile: which autopilot it is and the parameters the gateway reads from it.
+"""The vehicle parameters the gateway reads, by autopilot, and what each is for.
 
-One reader for every vehicle parameter the gateway needs: the names (`VEHICLE_PARAMS`, by autopilot) are
-asked for with PARAM_REQUEST_READ when the vehicle (re)appears (`gateway.component.ParamReader`), and every
-PARAM_VALUE from the vehicle's autopilot (sysid and compid of its HEARTBEAT) updates `values`, including
-one that answers a GCS's PARAM_SET. Nothing else updates them: a GCS's PARAM_SET changes the gateway's
-model only once the vehicle has confirmed it. A new appearance of the vehicle (reboot, new vehicle)
-forgets them.
+One reader for every vehicle parameter the gateway needs: the names the guards declare
+(`gateway.guards.base.Guard.vehicle_params`, their union by `gateway.guards.registry`) that the vehicle's
+autopilot has (`PX4_PARAMS`, `ARDUPILOT_PARAMS`) are asked for with PARAM_REQUEST_READ when the vehicle
+(re)appears (`gateway.component.ParamReader`); every PARAM_VALUE from the vehicle's autopilot updates the
+vehicle model (`gateway.vehicle.model.VehicleModel.values`).
 
-Units as the autopilot stores them (PX4 metres, ArduPilot centimetres); the accessors convert to metres
-above home.
+Units as the autopilot stores them (PX4 metres, ArduPilot centimetres).
 """
 
 from __future__ import annotations
 
-import math
+from typing import Iterable
 
 from gateway.mavlink import messages
 
@@ -54,42 +52,16 @@ HEIGHT_PARAMS: dict[str, float] = {"MIS_TAKEOFF_ALT": 1.0, "RTL_RETURN_ALT": 1.0
                                    "PILOT_TKOFF_ALT": 0.01, "RTL_ALT": 0.01, "RTL_ALT_FINAL": 0.01}
 
 
-def vehicle_param_names(autopilot: int | None) -> tuple[str, ...]:
-    """The vehicle parameters the gateway reads, by MAV_AUTOPILOT (None or other: both hover names)."""
+def vehicle_param_names(autopilot: int | None, needed: Iterable[str] | None = None) -> tuple[str, ...]:
+    """The vehicle parameters the gateway reads, by MAV_AUTOPILOT (None or other: both hover names), in the
+    table's order; with `needed` (the guards' declared union: `gateway.guards.registry`) only those."""
     if autopilot == messages.MAV_AUTOPILOT_PX4:
-        return tuple(PX4_PARAMS)
-    if autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return tuple(ARDUPILOT_PARAMS)
-    return ("MPC_THR_HOVER", "MOT_THST_HOVER")
-
-
-class VehicleProfile:
-    """What the gateway knows of the vehicle beyond its state (see the module docstring)."""
-
-    def __init__(self) -> None:
-        self.autopilot: int | None = None
-        self.values: dict[str, float] = {}
-
-    def appeared(self, autopilot: int | None) -> None:
-        """The vehicle (re)appeared: forget its parameters."""
-        self.autopilot = autopilot
-        self.values.clear()
-
-    def on_param_value(self, name: str, value: float) -> None:
-        """A PARAM_VALUE from the vehicle's autopilot (value decoded by its type)."""
-        self.values[name] = value
-
-    @property
-    def is_ardupilot(self) -> bool:
-        return self.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA
-
-    def height_m(self, name: str) -> float | None:
-        """Height parameter `name` in metres above home, None while unknown or not finite."""
-        value = self.values.get(name)
-        if value is None or not math.isfinite(value):
-            return None
-        return value * HEIGHT_PARAMS[name]
-
-    def takeoff_height_m(self) -> float | None:
-        """The height a takeoff without an explicit altitude climbs to (m above home), None while unknown."""
-        return self.height_m("PILOT_TKOFF_ALT" if self.is_ardupilot else "MIS_TAKEOFF_ALT")
+        names: tuple[str, ...] = tuple(PX4_PARAMS)
+    elif autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        names = tuple(ARDUPILOT_PARAMS)
+    else:
+        names = ("MPC_THR_HOVER", "MOT_THST_HOVER")
+    if needed is None:
+        return names
+    wanted = frozenset(needed)
+    return tuple(n for n in names if n in wanted)

@@ -19,13 +19,17 @@ datagram's arrival time (the kernel's receive time where the link has it), else 
 Lazy decoding: LOCAL_POSITION_NED, ATTITUDE and ATTITUDE_QUATERNION arrive at the telemetry rate and are
 read far less often, so the router keeps only the last frame of each and its arrival time
 (`latest`, `gateway.mavlink.router.LatestFrame`, filled for the vehicle's autopilot only); they are decoded
-when a value is read. A reboot seen in their time_boot_ms is noticed then, and counted in `appearances`.
+by the explicit update step, `update()`, which whoever is about to read the state calls (the guard runner
+before judging, the observer at its tick). A reboot seen in their time_boot_ms is noticed there, and
+counted in `appearances`. Reading the state (`position`, `fresh`, `vertical_state`, ...) has no side effect.
+
+Payloads are decoded by the dialect's layouts (`gateway.mavlink.messages.reader`); constants are the
+dialect's (pymavlink's enums).
 """
 
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass
 
 from gateway.mavlink import frames, messages
@@ -45,32 +49,29 @@ MSG_EXTENDED_SYS_STATE = messages.EXTENDED_SYS_STATE
 LATEST_MSGIDS = (MSG_LOCAL_POSITION_NED, MSG_ATTITUDE, MSG_ATTITUDE_QUATERNION)
 OBSERVED_MSGIDS = (MSG_HEARTBEAT, MSG_GLOBAL_POSITION_INT, MSG_HOME_POSITION, MSG_EXTENDED_SYS_STATE)
 
-MAV_AUTOPILOT_ARDUPILOTMEGA = messages.MAV_AUTOPILOT_ARDUPILOTMEGA
-MAV_AUTOPILOT_INVALID = messages.MAV_AUTOPILOT_INVALID
-MAV_AUTOPILOT_PX4 = 12
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = messages.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-MAV_MODE_FLAG_SAFETY_ARMED = messages.MAV_MODE_FLAG_SAFETY_ARMED
-PX4_MAIN_MODE_OFFBOARD = 6
-ARDUPILOT_COPTER_GUIDED = 4
-MAV_LANDED_STATE_ON_GROUND = messages.MAV_LANDED_STATE_ON_GROUND
-MAV_LANDED_STATE_LANDING = messages.MAV_LANDED_STATE_LANDING
-#: HEARTBEAT types that are not vehicles (GCS 6, gimbal 26, ADSB 27, camera 30, onboard controller 18, ...).
-NON_VEHICLE_TYPES = frozenset({6, 18, 26, 27, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42})
+_D = messages.dialect
+PX4_MAIN_MODE_OFFBOARD = 6                 # PX4's px4_custom_mode.h (not a MAVLink enum)
+ARDUPILOT_COPTER_GUIDED = _D.COPTER_MODE_GUIDED
+#: HEARTBEAT types that are not vehicles (GCS, onboard controller, gimbal, ADSB, camera, ... : MAV_TYPE).
+NON_VEHICLE_TYPES = frozenset(getattr(_D, f"MAV_TYPE_{name}") for name in (
+    "GCS", "ONBOARD_CONTROLLER", "GIMBAL", "ADSB", "CAMERA", "CHARGING_STATION", "FLARM", "SERVO", "ODID",
+    "DECAROTOR", "BATTERY", "PARACHUTE", "LOG", "OSD", "IMU", "GPS", "WINCH"))
 
 
 def is_vehicle_autopilot(mav_type: int, autopilot: int) -> bool:
     """A HEARTBEAT's MAV_TYPE and MAV_AUTOPILOT name a vehicle's autopilot (the autopilot is not
     MAV_AUTOPILOT_INVALID and the type is none of NON_VEHICLE_TYPES); also how the vehicle link's one peer is
     chosen (gateway.mavlink.vehicle_peer)."""
-    return autopilot != MAV_AUTOPILOT_INVALID and mav_type not in NON_VEHICLE_TYPES
+    return autopilot != _D.MAV_AUTOPILOT_INVALID and mav_type not in NON_VEHICLE_TYPES
 
-_HEARTBEAT = struct.Struct("<IBBBBB")          # custom_mode, type, autopilot, base_mode, system_status, version
-_ATTITUDE = struct.Struct("<Ifff")             # time_boot_ms, roll, pitch, yaw
-_ATTITUDE_Q = struct.Struct("<Iffff")          # time_boot_ms, q1 (w), q2 (x), q3 (y), q4 (z)
-_LOCAL_POSITION = struct.Struct("<Iffffff")    # time_boot_ms, x, y, z, vx, vy, vz
-_GLOBAL_POSITION = struct.Struct("<Iiiii")     # time_boot_ms, lat, lon, alt (mm AMSL), relative_alt (mm)
-_HOME_POSITION = struct.Struct("<iiifff")      # lat, lon, altitude (mm AMSL), x, y, z (local NED, m)
-_EXTENDED_SYS_STATE = struct.Struct("<BB")     # vtol_state, landed_state
+
+_HEARTBEAT = messages.reader(MSG_HEARTBEAT, "custom_mode", "type", "autopilot", "base_mode", "system_status")
+_ATTITUDE = messages.reader(MSG_ATTITUDE, "time_boot_ms", "roll", "pitch", "yaw")
+_ATTITUDE_Q = messages.reader(MSG_ATTITUDE_QUATERNION, "time_boot_ms", "q1", "q2", "q3", "q4")   # q1 = w
+_LOCAL_POSITION = messages.reader(MSG_LOCAL_POSITION_NED, "time_boot_ms", "x", "y", "z", "vx", "vy", "vz")
+_GLOBAL_POSITION = messages.reader(MSG_GLOBAL_POSITION_INT, "alt", "relative_alt")          # mm
+_HOME_POSITION = messages.reader(MSG_HOME_POSITION, "altitude", "z")                         # mm AMSL, m NED
+_EXTENDED_SYS_STATE = messages.reader(MSG_EXTENDED_SYS_STATE, "landed_state")
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,14 +86,14 @@ class Heartbeat:
 
     @property
     def armed(self) -> bool:
-        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        return bool(self.base_mode & _D.MAV_MODE_FLAG_SAFETY_ARMED)
 
     @property
     def external_control(self) -> bool:
         """True in the mode where external setpoints are obeyed: PX4 OFFBOARD, ArduPilot GUIDED."""
-        if not self.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if not self.base_mode & _D.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return False
-        if self.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+        if self.autopilot == _D.MAV_AUTOPILOT_ARDUPILOTMEGA:
             return self.custom_mode == ARDUPILOT_COPTER_GUIDED
         return (self.custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD
 
@@ -171,17 +172,17 @@ class VehicleState:
             self._refresh()                    # older slot frames must not overwrite this one later
             return self._take(msgid, payload, now)
         if msgid == MSG_HOME_POSITION:
-            _lat, _lon, alt_mm, _x, _y, z = _HOME_POSITION.unpack_from(payload)
+            alt_mm, z = _HOME_POSITION(payload)
             self.home_z = z
             self.home_amsl_m = alt_mm / 1000.0
             self.home_t = now
         elif msgid == MSG_GLOBAL_POSITION_INT:
-            _boot, _lat, _lon, alt_mm, rel_mm = _GLOBAL_POSITION.unpack_from(payload)
+            alt_mm, rel_mm = _GLOBAL_POSITION(payload)
             self.amsl_m = alt_mm / 1000.0
             self.relative_alt_m = rel_mm / 1000.0
             self.global_t = now
         elif msgid == MSG_EXTENDED_SYS_STATE:
-            self.landed_state = _EXTENDED_SYS_STATE.unpack_from(payload)[1]
+            self.landed_state = _EXTENDED_SYS_STATE(payload)[0]
             self.landed_t = now
         return False
 
@@ -189,16 +190,16 @@ class VehicleState:
         """Decode one LOCAL_POSITION_NED / ATTITUDE / ATTITUDE_QUATERNION payload that arrived at `t`;
         True if its time_boot_ms shows a reboot."""
         if msgid == MSG_LOCAL_POSITION_NED:
-            boot_ms, x, y, z, vx, vy, vz = _LOCAL_POSITION.unpack_from(payload)
+            boot_ms, x, y, z, vx, vy, vz = _LOCAL_POSITION(payload)
             self._position = LocalPosition(x, y, z, vx, vy, vz)
             self._position_t = t
             self._position_boot_s = boot_ms / 1000.0
         elif msgid == MSG_ATTITUDE:
-            boot_ms, roll, pitch, yaw = _ATTITUDE.unpack_from(payload)
+            boot_ms, roll, pitch, yaw = _ATTITUDE(payload)
             self._attitude = Attitude(roll, pitch, yaw)
             self._attitude_t = t
         else:
-            boot_ms, w, x, y, z = _ATTITUDE_Q.unpack_from(payload)
+            boot_ms, w, x, y, z = _ATTITUDE_Q(payload)
             self._attitude = Attitude(*quaternion_to_euler(w, x, y, z))
             self._attitude_t = t
         return self._boot_time(boot_ms)
@@ -222,44 +223,41 @@ class VehicleState:
             rebooted = self._take(msgid, frames.frame_payload(frame), t) or rebooted
         return rebooted
 
-    def poll(self) -> bool:
-        """Decode what the router kept since the last read; True if it shows a reboot (the vehicle
-        reappeared: the caller re-requests its rates, as for `observe`)."""
+    def update(self) -> bool:
+        """The explicit update step: decode what the router kept in the slots since the last update; True
+        if it shows a reboot (counted in `appearances`: the vehicle reappeared, the observer re-requests its
+        rates, as for `observe`)."""
         return self._refresh()
 
     @property
     def position(self) -> LocalPosition | None:
-        """The last LOCAL_POSITION_NED of the autopilot (NED m, m/s, local origin); None before one."""
-        self._refresh()
+        """The last LOCAL_POSITION_NED of the autopilot (NED m, m/s, local origin) as of the last `update`;
+        None before one."""
         return self._position
 
     @property
     def position_t(self) -> float:
         """When `position` arrived (monotonic s; -inf before one)."""
-        self._refresh()
         return self._position_t
 
     @property
     def position_boot_s(self) -> float:
         """The vehicle's own time stamp of `position` (time_boot_ms, s; NaN before one): its age on the
         gateway's clock is `gateway.vehicle.telemetry_age.TelemetryAge`'s business."""
-        self._refresh()
         return self._position_boot_s
 
     @property
     def attitude(self) -> Attitude | None:
         """The last attitude of the autopilot (rad), from ATTITUDE or ATTITUDE_QUATERNION; None before one."""
-        self._refresh()
         return self._attitude
 
     @property
     def attitude_t(self) -> float:
         """When `attitude` arrived (monotonic s; -inf before one)."""
-        self._refresh()
         return self._attitude_t
 
     def _heartbeat(self, sysid: int, compid: int, payload: bytes, now: float) -> bool:
-        custom_mode, mav_type, autopilot, base_mode, status, _ver = _HEARTBEAT.unpack_from(payload)
+        custom_mode, mav_type, autopilot, base_mode, status = _HEARTBEAT(payload)
         if not is_vehicle_autopilot(mav_type, autopilot):
             return False
         if self.sysid is not None and (sysid, compid) != (self.sysid, self.compid):
@@ -297,7 +295,6 @@ class VehicleState:
 
     def fresh(self, now: float) -> bool:
         """True while position/velocity and attitude are both younger than `state_timeout`."""
-        self._refresh()
         return now - self._position_t < self.state_timeout and now - self._attitude_t < self.state_timeout
 
     def stale_reason(self, now: float) -> str:
@@ -321,7 +318,6 @@ class VehicleState:
 
     def last_vertical_state(self, now: float) -> VerticalState | None:
         """The filter's input from the last values of any age; None before position and attitude arrived."""
-        self._refresh()
         position, attitude = self._position, self._attitude
         if position is None or attitude is None:
             return None
@@ -331,8 +327,8 @@ class VehicleState:
             vz_mps=position.vz,
             roll_rad=attitude.roll,
             pitch_rad=attitude.pitch,
-            airborne=landed is not None and landed != MAV_LANDED_STATE_ON_GROUND,
-            landing=landed == MAV_LANDED_STATE_LANDING,
+            airborne=landed is not None and landed != _D.MAV_LANDED_STATE_ON_GROUND,
+            landing=landed == _D.MAV_LANDED_STATE_LANDING,
         )
 
     @property

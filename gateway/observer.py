@@ -1,12 +1,15 @@
 """The vehicle side of the gateway: what it learns from the vehicle's frames, and what follows from it.
 
+It sits at the app level (it wires the vehicle layer to the guards' held setpoint and the thrust report);
+it is the one writer of the vehicle model (`gateway.vehicle.model.VehicleModel`) the guards read.
+
 Router observers on the vehicle link (the router forwards these frames untouched):
 
 * telemetry feeds `VehicleState`: HEARTBEAT, HOME_POSITION, GLOBAL_POSITION_INT and EXTENDED_SYS_STATE
   frame by frame (`OBSERVED_MSGIDS`), LOCAL_POSITION_NED and ATTITUDE(_QUATERNION) through the router's
   latest-frame slots (`LATEST_MSGIDS`: stored, decoded when read); on the vehicle's (re)appearance the gateway requests its telemetry rates (MAV_CMD_SET_MESSAGE_INTERVAL) and reads the
-  vehicle parameters of its profile (`gateway.vehicle.profile.vehicle_param_names`);
-* PARAM_VALUE from the vehicle's autopilot feeds the profile, the climb-rate map (WPNAV_SPEED_UP/DN,
+  vehicle parameters the guards need (`gateway.vehicle.profile.vehicle_param_names`);
+* PARAM_VALUE from the vehicle's autopilot feeds the vehicle model (its parameters), the climb-rate map (WPNAV_SPEED_UP/DN,
   WPNAV_ACCEL_Z), the hover thrust (MPC_THR_HOVER / MOT_THST_HOVER) and the thrust semantics;
 * the requested streams' arrivals (frame by frame, or counted in the latest-frame slots at each tick) are
   watched (`gateway.vehicle.streams`): one that slowed is requested again, with a notice; one that never
@@ -14,9 +17,13 @@ Router observers on the vehicle link (the router forwards these frames untouched
   `request_after` asks again for rates a passed GCS REQUEST_DATA_STREAM resets (gateway.guards.intervals);
 * the telemetry's age: the newest position's time stamp against its arrival, and the answers to the
   gateway's TIMESYNC requests (one a second), bracket the vehicle's clock (`gateway.vehicle.telemetry_age`,
-  `gateway.vehicle.timesync`); `state_age(now)` bounds how old the position is (the latency-aware filter);
-* COMMAND_ACK answers the gateway's own interval requests; MISSION_ACK tells the mission guard which
-  upload the vehicle accepted.
+  `gateway.vehicle.timesync`, kept in `VehicleModel.age`: `position_age(state, now)` bounds how old the
+  position is, for the latency-aware filter);
+* COMMAND_ACK answers the gateway's own interval requests.
+
+`update()` is the explicit update step the guard runner calls before judging (and the tick calls): the
+state decodes its latest-frame slots (`VehicleState.update`) and the newest position becomes a clock
+sample, so the first command after the vehicle appears is judged on it.
 
 Thrust semantics: `thrust_semantics` from the config is an assumption the vehicle overrides once it is
 known: a PX4 autopilot reads SET_ATTITUDE_TARGET.thrust as thrust; ArduPilot as a climb rate unless
@@ -39,9 +46,7 @@ from typing import Callable, Mapping
 from gateway.component import (SEVERITY_CRITICAL, SEVERITY_INFO, SEVERITY_NOTICE, Component, IntervalRequester,
                                ParamReader, decode_command_ack, decode_param_value)
 from gateway.config import MESSAGE_IDS, GatewayConfig
-from gateway.guards.attitude import ThrustGuard
 from gateway.guards.held import HeldSetpoint
-from gateway.guards.mission import MissionGuard
 from gateway.guards.thrust_report import ThrustReport
 from gateway.mavlink import frames, messages
 from gateway.mavlink.links import Link
@@ -50,10 +55,10 @@ from gateway.params import decode_set_value
 from gateway.safety.altitude_filter import AltitudeFilter
 from gateway.vehicle.climb_rate import VEHICLE_PARAMS as CLIMB_PARAMS, ClimbRateMap
 from gateway.vehicle.hover import HoverThrust
-from gateway.vehicle.profile import VehicleProfile, vehicle_param_names
-from gateway.vehicle.state import MAV_AUTOPILOT_PX4, OBSERVED_MSGIDS, VehicleState
+from gateway.vehicle.model import VehicleModel
+from gateway.vehicle.profile import vehicle_param_names
+from gateway.vehicle.state import OBSERVED_MSGIDS, VehicleState
 from gateway.vehicle.streams import StreamWatch
-from gateway.vehicle.telemetry_age import TelemetryAge
 from gateway.vehicle.timesync import TimesyncProbe
 
 _MESSAGE_NAMES = {msgid: name for name, msgid in MESSAGE_IDS.items()}
@@ -67,21 +72,22 @@ TIMESYNC_PERIOD_S = 1.0
 class VehicleObserver:
     """Feeds the gateway's model of the vehicle from the vehicle link; see the module docstring.
 
-    config: returns the configuration in force. on_context: called when the hover value, the ceiling or
-    the thrust semantics may have changed (the flight log's context line).
+    config: returns the configuration in force. vehicle_params: the vehicle parameters to read (the guards'
+    union, `GuardSet.vehicle_params`). on_context: called when the hover value, the ceiling or the thrust
+    semantics may have changed (the flight log's context line).
     """
 
     def __init__(self, router: Router, config: Callable[[], GatewayConfig], state: VehicleState,
-                 profile: VehicleProfile, hover: HoverThrust, filter: AltitudeFilter, guard: ThrustGuard,
-                 held: HeldSetpoint, component: Component, thrust_report: ThrustReport, mission: MissionGuard,
+                 model: VehicleModel, hover: HoverThrust, filter: AltitudeFilter, held: HeldSetpoint,
+                 component: Component, thrust_report: ThrustReport, vehicle_params: frozenset[str],
                  clock: Callable[[], float], on_context: Callable[[], None]) -> None:
         self.config = config
         self.state = state
-        self.profile = profile
+        self.model = model
         self.hover = hover
         self.filter = filter
-        self.guard = guard
         self.held = held
+        self.needed_params = vehicle_params
         self.component = component
         self.thrust_report = thrust_report
         self.clock = clock
@@ -94,8 +100,7 @@ class VehicleObserver:
         self._appearances = state.appearances
         self._sampled_t = -math.inf                   # arrival time of the position last fed to the estimator
         self.streams = StreamWatch()                  # the requested streams' arrivals: re-request when slow
-        self.telemetry_age = TelemetryAge()           # the vehicle's clock against the gateway's
-        self.timesync = TimesyncProbe(self.telemetry_age)
+        self.timesync = TimesyncProbe(model.age)      # the vehicle's clock against the gateway's
         self._aged_t = -math.inf                      # arrival time of the position last fed to telemetry_age
         self._timesync_t = -math.inf                  # when the last TIMESYNC request went out
         self._slot_counts = dict.fromkeys(state.latest, 0)
@@ -108,8 +113,7 @@ class VehicleObserver:
         router.add_observer(messages.COMMAND_ACK, self._on_command_ack, from_vehicle=True)
         router.add_observer(messages.TIMESYNC, self._on_timesync, from_vehicle=True)
         router.add_observer(messages.PARAM_VALUE, self._on_param_value, from_vehicle=True)
-        router.add_observer(messages.MISSION_ACK, lambda link, header, frame: mission.observe_vehicle_ack(
-            header, frames.full_payload(frame, header)), from_vehicle=True)
+        self._apply_model(config())
 
     # ------------------------------------------------------------------ configuration
 
@@ -118,7 +122,12 @@ class VehicleObserver:
         self._say_all(self.hover.reconfigure(config.gateway.hover_thrust), SEVERITY_INFO)
         self._apply_hover()
         self._apply_semantics()
-        self.guard.climb_map = self.climb_map(config)
+        self._apply_model(config)
+
+    def _apply_model(self, config: GatewayConfig) -> None:
+        """The model's climb-rate map and filter period from `config`."""
+        self.model.climb_map = self.climb_map(config)
+        self.model.filter_period_s = 1.0 / config.gateway.filter_rate_hz
 
     @property
     def semantics(self) -> str:
@@ -136,9 +145,9 @@ class VehicleObserver:
     def tick(self, now: float) -> None:
         """Housekeeping: notice a reboot in the telemetry kept since the last tick, feed the hover estimator,
         repeat unanswered interval and parameter requests."""
-        self.state.poll()
+        self.update()
         self._check_appeared(now)
-        if self.guard.semantics == "thrust" and self.state.position_t > self._sampled_t:
+        if self.model.semantics == "thrust" and self.state.position_t > self._sampled_t:
             self._sampled_t = self.state.position_t
             self._hover_sample(self._sampled_t)
         self._watch_streams(now)
@@ -146,26 +155,16 @@ class VehicleObserver:
         self.intervals.tick(now)
         self.vehicle_params.tick(now)
 
-    def state_age(self, now: float) -> float | None:
-        """A bound on the age of the vehicle's position at `now` (s, gateway clock; None: no evidence yet):
-        `TelemetryAge.age_bound_s` of its own time stamp, with `state_timeout` as the bound on the link
-        latency while TIMESYNC is unanswered. The newest position is taken as a clock sample first, so
-        the first command after the vehicle appears is judged on it, not a housekeeping tick later."""
+    def update(self) -> None:
+        """The explicit update step (see the module docstring): the state's slots decoded, the newest
+        position taken as a clock sample."""
+        self.state.update()
         self._observe_newest_position()
-        return self.telemetry_age.age_bound_s(self.state.position_boot_s, now, self.state.state_timeout)
-
-    def command_latency(self) -> float:
-        """A measured bound on the command path's latency, s: half the best TIMESYNC round trip (one way)
-        plus one filter period (a command is held that long); 0 until TIMESYNC is answered."""
-        rtt = self.telemetry_age.best_rtt_s
-        if rtt is None:
-            return 0.0
-        return 0.5 * rtt + 1.0 / self.config().gateway.filter_rate_hz
 
     def clock_status(self) -> str:
         """For the status line: how the telemetry's age is known (TIMESYNC answered, with the best round
         trip, or the vehicle's time stamps only)."""
-        age = self.telemetry_age
+        age = self.model.age
         if age.measured and age.best_rtt_s is not None:
             return f"vehicle clock by TIMESYNC, rtt {age.best_rtt_s * 1000:.1f} ms"
         return "vehicle clock by time stamps only"
@@ -182,15 +181,15 @@ class VehicleObserver:
         """The newest position's (own time stamp, arrival) to `telemetry_age`, once."""
         if self.state.position_t > self._aged_t:
             self._aged_t = self.state.position_t
-            self.telemetry_age.observe_sample(self.state.position_boot_s, self._aged_t)
+            self.model.age.observe_sample(self.state.position_boot_s, self._aged_t)
 
     def _on_timesync(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
         if (header.sysid, header.compid) == (self.state.sysid, self.state.compid):
             self.timesync.answer(frames.full_payload(frame, header), self.clock())
 
     def _apply_semantics(self) -> None:
-        if self.guard.semantics != self.semantics:
-            self.guard.semantics = self.semantics
+        if self.model.semantics != self.semantics:
+            self.model.semantics = self.semantics
             self.held.neutralize(self.clock())     # the held value's meaning changed: neutral until the next frame
             self.on_context()
         self._say_semantics()
@@ -217,9 +216,9 @@ class VehicleObserver:
             value, safety = est.estimate, safety.adapted()
         if safety != self.filter.config:
             self.filter.reconfigure(safety)
-        if value != self.guard.hover_thrust or value != self.filter.hover_thrust:
+        if value != self.model.hover_thrust or value != self.filter.hover_thrust:
             self.filter.hover_thrust = value
-            self.guard.hover_thrust = value
+            self.model.hover_thrust = value
         self.on_context()
 
     def _say_all(self, texts: list[str], severity: int) -> None:
@@ -284,11 +283,11 @@ class VehicleObserver:
         self._said_waiting = set()
         hb = self.state.heartbeat
         autopilot = hb.autopilot if hb else None
-        self.profile.appeared(autopilot)
-        self.vehicle_params.start(*target, vehicle_param_names(autopilot))
+        self.model.appeared(autopilot)
+        self.vehicle_params.start(*target, vehicle_param_names(autopilot, self.needed_params))
         self.vehicle_params.tick(now)
         # PX4 reads thrust; ArduPilot per GUID_OPTIONS bit 3, judged under both readings until its PARAM_VALUE
-        self.vehicle_semantics = ("thrust" if autopilot == MAV_AUTOPILOT_PX4
+        self.vehicle_semantics = ("thrust" if autopilot == messages.MAV_AUTOPILOT_PX4
                                   else "both" if autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA else None)
         self._apply_semantics()
         self._say_all(self.hover.start_notice(), SEVERITY_NOTICE)
@@ -315,10 +314,10 @@ class VehicleObserver:
         name, raw, ptype = decode_param_value(frames.full_payload(frame, header))
         value = decode_set_value(raw, ptype)
         self.vehicle_params.on_value(name, value)
-        self.profile.on_param_value(name, value)
+        self.model.on_param_value(name, value)
         if name in CLIMB_PARAMS:
             self._vehicle_speeds[name] = value
-            self.guard.climb_map = self.climb_map(self.config())
+            self.model.climb_map = self.climb_map(self.config())
         elif name == GUID_OPTIONS and math.isfinite(value):
             as_thrust = bool(int(value) & GUID_OPTIONS_THRUST_AS_THRUST)
             self.vehicle_semantics = "thrust" if as_thrust else "climb_rate"
