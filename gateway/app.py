@@ -83,14 +83,6 @@ class Gateway:
         self.filter = AltitudeFilter(config.safety, self.hover.value)
         self.model = VehicleModel(s.thrust_semantics, self.hover.value)
         self.guard_context = GuardContext(self.filter, self.state, self.model, self._guard_settings(config))
-        self.component = Component(router.send_to_gcs, self._send_to_vehicle, s.statustext_min_interval)
-        self.signing = signing.setup(config.signing, router, policy.message_ids(policy.Policy.PASS),
-                                     self._signing_notice, clock)
-        if config.signing != signing.SigningSettings():
-            for text in self.signing.start_notices():
-                log.warning("signing: %s", text)
-        self.params = ParamServer(lambda: self.config, self.apply_config, param_file,
-                                  compid=MAV_COMP_ID_ONBOARD_COMPUTER)
         self.flightlog: FlightLog | None = None
         self.tlog: TlogWriter | None = None
         self.logs: LogControl | None = None
@@ -103,7 +95,15 @@ class Gateway:
             if tlog:
                 self.tlog = TlogWriter(Path(log_dir) / f"gateway-{stamp}.tlog", control=self.logs, wall=wall)
                 router.add_vehicle_sink(self.tlog)
-                self.component.record = self.tlog.record
+        self.component = Component(router.send_to_gcs, self._send_to_vehicle, s.statustext_min_interval,
+                                   record=self.tlog.record if self.tlog is not None else None)
+        self.signing = signing.setup(config.signing, router, policy.message_ids(policy.Policy.PASS),
+                                     self._signing_notice, clock)
+        if config.signing != signing.SigningSettings():
+            for text in self.signing.start_notices():
+                log.warning("signing: %s", text)
+        self.params = ParamServer(lambda: self.config, self.apply_config, param_file,
+                                  compid=MAV_COMP_ID_ONBOARD_COMPUTER)
         self.thrust_report = ThrustReport(self.component, self.state, self.flightlog, lambda: self.monitor_only,
                                           lambda: self.config.gateway.release_delay)
         self.counters = self.thrust_report.counters

@@ -2,15 +2,16 @@
 
 Identity: the vehicle's system id (once its HEARTBEAT was seen; 1 before) and MAV_COMP_ID_ONBOARD_COMPUTER
 (191), MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID: to a GCS it is a companion computer of the
-vehicle. Frames it makes carry its own sequence counter. Payloads are packed here with `struct` in
-MAVLink wire order; frames are built by `gateway.mavlink.frames.build_frame` (MAVLink 2).
+vehicle. Frames it makes carry its own sequence counter. Payloads are packed with the dialect's layouts
+(`gateway.mavlink.messages.layout`, MAVLink wire order); frames are built by
+`gateway.mavlink.frames.build_frame` (MAVLink 2).
 
 Also here: `IntervalRequester`, which asks the vehicle for the telemetry rates the gateway needs with
 MAV_CMD_SET_MESSAGE_INTERVAL (one request in flight at a time, since COMMAND_ACK does not say which
 message it answers); `ParamReader`, which reads named parameters of the vehicle (PARAM_REQUEST_READ,
 answered by PARAM_VALUE); the MAVLink-FTP NAK the component answers FTP requests with (it has no files:
-MAVProxy then falls back to the PARAM protocol at once instead of waiting ~9 s); and the PX4/ArduPilot
-hold-mode request used by the `hold` fallback.
+MAVProxy then falls back to the PARAM protocol at once instead of waiting ~9 s). (The PX4/ArduPilot hold
+mode the `hold` fallback asks for: `gateway.vehicle.model.hold_mode_params`.)
 
 STATUSTEXT severities (what a GCS shows as an alarm must be one): CRITICAL (and above) is for a
 safety-relevant change of state (the filter disabled, the ceiling cannot be held, the thrust field read
@@ -24,7 +25,6 @@ the last RECENT_TEXTS are kept in `Component.recent` for the status file and pag
 from __future__ import annotations
 
 import logging
-import struct
 import time
 from collections import deque
 from typing import Callable, Mapping, NamedTuple
@@ -60,18 +60,18 @@ SEVERITY_NOTICE = messages.SEVERITY_NOTICE
 SEVERITY_INFO = messages.SEVERITY_INFO
 
 STATUSTEXT_PREFIX = "altguard: "
-STATUSTEXT_LEN = 50
+STATUSTEXT_LEN = messages.field_struct(messages.STATUSTEXT, "text").size
 CRITICAL_REPEAT_S = 60.0     # a CRITICAL STATUSTEXT of one kind at most this often; WARNING in between
 RECENT_TEXTS = 20            # STATUSTEXTs kept in Component.recent
 SEVERITY_NAMES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
 log = logging.getLogger(f"{journal.OPERATOR}.statustext")
 
-_HEARTBEAT = struct.Struct("<IBBBBB")
-_STATUSTEXT = struct.Struct("<B50sHB")         # severity, text, id, chunk_seq
-_COMMAND_LONG = struct.Struct("<7fHBBB")       # param1..7, command, target_system, target_component, confirmation
-_COMMAND_ACK = struct.Struct("<HBBiBB")        # command, result, progress, result_param2, target sys/comp
-_PARAM_REQUEST_READ = struct.Struct("<hBB16s")  # param_index, target_system, target_component, param_id
-_PARAM_VALUE = struct.Struct("<fHH16sB")       # param_value, param_count, param_index, param_id, param_type
+_HEARTBEAT = messages.layout(MSG_HEARTBEAT)       # custom_mode, type, autopilot, base_mode, system_status, version
+_STATUSTEXT = messages.layout(MSG_STATUSTEXT)     # severity, text, id, chunk_seq
+_COMMAND_LONG = messages.layout(MSG_COMMAND_LONG)  # param1..7, command, target_system, target_component, confirmation
+_COMMAND_ACK = messages.layout(MSG_COMMAND_ACK)   # command, result, progress, result_param2, target sys/comp
+_PARAM_REQUEST_READ = messages.layout(MSG_PARAM_REQUEST_READ)  # param_index, target sys/comp, param_id
+_PARAM_VALUE = messages.layout(MSG_PARAM_VALUE)   # param_value, param_count, param_index, param_id, param_type
 
 
 class SentText(NamedTuple):
@@ -87,13 +87,15 @@ class Component:
 
     statustext_min_interval: s, at most one STATUSTEXT text per `key` per interval (others are counted as
     suppressed). clock: monotonic seconds, for the CRITICAL repeat limit when a caller gives no `now`.
+    record(frame): the tlog of the own frames to the GCSs (None: none).
     """
 
     def __init__(self, send_gcs: Callable[[bytes], None], send_vehicle: Callable[[bytes], None],
-                 statustext_min_interval: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
+                 statustext_min_interval: float = 1.0, clock: Callable[[], float] = time.monotonic,
+                 record: Callable[[bytes], None] | None = None) -> None:
         self.send_gcs = send_gcs
         self.send_vehicle = send_vehicle
-        self.record: Callable[[bytes], None] | None = None   # tlog of own frames to the GCSs only
+        self.record = record
         self.statustext_min_interval = statustext_min_interval
         self.sysid: int | None = None
         self.compid = MAV_COMP_ID_ONBOARD_COMPUTER
@@ -231,14 +233,6 @@ def decode_command_ack(payload: bytes) -> tuple[int, int, int, int]:
     """(command, result, target_system, target_component) of a zero-extended COMMAND_ACK payload."""
     command, result, _progress, _param2, tsys, tcomp = _COMMAND_ACK.unpack_from(payload)
     return command, result, tsys, tcomp
-
-
-def hold_mode_params(autopilot: int) -> tuple[float, float, float]:
-    """MAV_CMD_DO_SET_MODE params 1-3 for the autopilot's position-hold mode: PX4 AUTO.LOITER (main 4, sub 3),
-    ArduPilot BRAKE (17)."""
-    if autopilot == 3:      # MAV_AUTOPILOT_ARDUPILOTMEGA
-        return (1.0, 17.0, 0.0)
-    return (1.0, 4.0, 3.0)
 
 
 class IntervalRequester:

@@ -8,7 +8,7 @@ Router observers on the vehicle link (the router forwards these frames untouched
 * telemetry feeds `VehicleState`: HEARTBEAT, HOME_POSITION, GLOBAL_POSITION_INT and EXTENDED_SYS_STATE
   frame by frame (`OBSERVED_MSGIDS`), LOCAL_POSITION_NED and ATTITUDE(_QUATERNION) through the router's
   latest-frame slots (`LATEST_MSGIDS`: stored, decoded when read); on the vehicle's (re)appearance the gateway requests its telemetry rates (MAV_CMD_SET_MESSAGE_INTERVAL) and reads the
-  vehicle parameters the guards need (`gateway.vehicle.profile.vehicle_param_names`);
+  vehicle parameters the guards declare (`gateway.vehicle.profile.vehicle_param_names`);
 * PARAM_VALUE from the vehicle's autopilot feeds the vehicle model (its parameters), the climb-rate map (WPNAV_SPEED_UP/DN,
   WPNAV_ACCEL_Z), the hover thrust (MPC_THR_HOVER / MOT_THST_HOVER) and the thrust semantics;
 * the requested streams' arrivals (frame by frame, or counted in the latest-frame slots at each tick) are

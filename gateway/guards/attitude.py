@@ -1,7 +1,8 @@
 """Setpoint recognition and rewriting: SET_ATTITUDE_TARGET (82) thrust through the altitude filter.
 
-Wire layout of the payload (MAVLink 2, fields ordered by size; pymavlink 2.4.50 knows only the first 39
-bytes):
+Wire layout of the payload (MAVLink 2, fields ordered by size; the dialect's layout,
+`gateway.mavlink.messages.layout`, covers the first 39 bytes: pymavlink 2.4.50 does not know the extension,
+whose float[3] is read at the end of the dialect's layout):
 
     time_boot_ms u32 @0 | q float[4] @4 (w, x, y, z) | body_roll_rate @20 | body_pitch_rate @24 |
     body_yaw_rate @28 | thrust float @32 | target_system u8 @36 | target_component u8 @37 |
@@ -39,7 +40,6 @@ limits the command toward the ceiling, else the higher; the neutral value is min
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass, replace
 
 from gateway.guards.base import HOLD as HOLD_REQUEST, Guard, HeldView, Inbound, Verdict
@@ -55,26 +55,26 @@ from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
 MSG_SET_ATTITUDE_TARGET = messages.SET_ATTITUDE_TARGET
 SOLVER_BRAKING = "braking"    # FilterResult.solver of the braking fallback while the worst-case climb is stopped
 SOLVER_BRAKED = "braked"      # ... once it has stopped
-BASE_LEN = 39            # payload bytes pymavlink 2.4.50 knows (and the only ones in MAVLink 1)
-FULL_LEN = 51            # with the thrust_body extension
+_BASE = messages.layout(MSG_SET_ATTITUDE_TARGET)
+_THRUST_BODY = messages.type_struct("float", 3)   # the extension thrust_body[3], newer than the dialect
+_FLOAT = messages.field_struct(MSG_SET_ATTITUDE_TARGET, "thrust")
+_Q = messages.field_struct(MSG_SET_ATTITUDE_TARGET, "q")
+BASE_LEN = _BASE.size    # payload bytes pymavlink 2.4.50 knows (and the only ones in MAVLink 1)
+FULL_LEN = BASE_LEN + _THRUST_BODY.size           # with the thrust_body extension
 
 MASK_BODY_RATES_IGNORED = vc.AT_RATES
 MASK_THRUST_BODY = vc.AT_THRUST_BODY
 MASK_THRUST_IGNORED = vc.AT_THRUST_IGNORED
 MASK_ATTITUDE_IGNORED = vc.AT_ATTITUDE_IGNORED
 
-THRUST_OFFSET = 32
-THRUST_BODY_OFFSET = 39
-THRUST_BODY_Z_OFFSET = 47
-Q_OFFSET = 4
-TYPE_MASK_OFFSET = 38
+THRUST_OFFSET = messages.field_offset(MSG_SET_ATTITUDE_TARGET, "thrust")
+THRUST_BODY_OFFSET = BASE_LEN
+THRUST_BODY_Z_OFFSET = BASE_LEN + 2 * _FLOAT.size
+Q_OFFSET = messages.field_offset(MSG_SET_ATTITUDE_TARGET, "q")
+TYPE_MASK_OFFSET = messages.field_offset(MSG_SET_ATTITUDE_TARGET, "type_mask")
 QUATERNION_TOLERANCE = 1e-2      # | |q| - 1 | above this is a malformed attitude
 THRUST_TOLERANCE = 1e-6          # thrust may exceed 0..1 by float rounding only
 
-_BASE = struct.Struct("<I4f3ffBBB")
-_THRUST_BODY = struct.Struct("<3f")
-_FLOAT = struct.Struct("<f")
-_Q = struct.Struct("<4f")
 
 
 @dataclass(frozen=True, slots=True)

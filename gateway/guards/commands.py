@@ -14,9 +14,9 @@ declares the command (`Guard.commands`: this one, `mode`, `intervals`), which re
 
 * MAV_CMD_NAV_TAKEOFF (22) and NAV_VTOL_TAKEOFF (84), altitude in param7 (COMMAND_INT: z). NaN means the
   vehicle's own takeoff height parameter (PX4 MIS_TAKEOFF_ALT, m; ArduPilot PILOT_TKOFF_ALT, cm), read by
-  the vehicle profile (`gateway.vehicle.profile`). If that height is outside the band, `clamp` writes the
+  the vehicle model (`gateway.vehicle.model`). If that height is outside the band, `clamp` writes the
   clamped height into param7 explicitly.
-* Every other navigation command with an altitude in param7 / z (`ALTITUDE_COMMANDS`: NAV_WAYPOINT,
+* Every other navigation command with an altitude in param7 / z (`ALTITUDE_ROWS`: NAV_WAYPOINT,
   NAV_LOITER_*, NAV_SPLINE_WAYPOINT, NAV_CONTINUE_AND_CHANGE_ALT, DO_ORBIT, DO_REPOSITION): NaN keeps the
   current altitude and passes.
 * MAV_CMD_DO_CHANGE_ALTITUDE (186), param1 with its frame in param2 (NaN: passes).
@@ -49,22 +49,38 @@ from gateway.guards.context import GuardContext
 from gateway.guards.events import GuardEvent
 from gateway.guards.readings import (AMSL_FRAMES, FRAME_GLOBAL_RELATIVE_ALT, FRAME_LOCAL_NED, RELATIVE_FRAMES,
                                      TERRAIN_FRAMES, Reading, allowed_interval, clamp, height_band, home_amsl,
-                                     position_band, put_float)
+                                     position_band)
 from gateway.mavlink import messages
 from gateway.vehicle.state import VehicleState
 
 CMD = messages.COMMAND_NUMBERS
 FORCE_MAGIC = 21196          # MAV_CMD_COMPONENT_ARM_DISARM param2 that overrides the autopilot's checks
-TAKEOFF_COMMANDS = frozenset({CMD["NAV_TAKEOFF"], CMD["NAV_VTOL_TAKEOFF"]})
-#: Navigation commands whose param7 (COMMAND_INT: z) is the altitude flown to; NaN keeps the altitude.
-ALTITUDE_COMMANDS = frozenset(CMD[n] for n in (
-    "NAV_WAYPOINT", "NAV_LOITER_UNLIM", "NAV_LOITER_TURNS", "NAV_LOITER_TIME", "NAV_LOITER_TO_ALT",
-    "NAV_SPLINE_WAYPOINT", "NAV_CONTINUE_AND_CHANGE_ALT", "DO_ORBIT", "DO_REPOSITION"))
-CHANGE_ALTITUDE = CMD["DO_CHANGE_ALTITUDE"]
+
+
+@dataclass(frozen=True, slots=True)
+class AltitudeRow:
+    """How one command carries its altitude. param: the param that holds it (7: COMMAND_INT's z);
+    reading: how the vehicle reads it ("takeoff", "position": param7 / z by the frame, see `_alt_readings`;
+    "change_altitude": param1 in the frame of param2); nan: what NaN means ("default": the vehicle's
+    takeoff height parameter, "keep": the current altitude, passes; "deny": cannot be judged)."""
+
+    param: int
+    reading: str
+    nan: str
+
+
+#: The altitude-carrying commands this guard judges, by MAV_CMD name (see the module docstring).
+ALTITUDE_ROWS: dict[str, AltitudeRow] = {
+    "NAV_TAKEOFF": AltitudeRow(7, "takeoff", "default"),
+    "NAV_VTOL_TAKEOFF": AltitudeRow(7, "takeoff", "default"),
+    **{name: AltitudeRow(7, "position", "keep") for name in (
+        "NAV_WAYPOINT", "NAV_LOITER_UNLIM", "NAV_LOITER_TURNS", "NAV_LOITER_TIME", "NAV_LOITER_TO_ALT",
+        "NAV_SPLINE_WAYPOINT", "NAV_CONTINUE_AND_CHANGE_ALT", "DO_ORBIT", "DO_REPOSITION")},
+    "DO_CHANGE_ALTITUDE": AltitudeRow(1, "change_altitude", "keep"),
+}
+_ROWS_BY_NUMBER = {CMD[name]: row for name, row in ALTITUDE_ROWS.items()}
+TAKEOFF_COMMANDS = frozenset(CMD[n] for n, row in ALTITUDE_ROWS.items() if row.reading == "takeoff")
 ARM_DISARM = CMD["COMPONENT_ARM_DISARM"]
-ALT_OFFSET = messages.field_offset(messages.COMMAND_LONG, "param7")     # COMMAND_INT z is at the same offset
-PARAM1_OFFSET = messages.field_offset(messages.COMMAND_LONG, "param1")
-assert ALT_OFFSET == messages.field_offset(messages.COMMAND_INT, "z")
 
 _COMMAND_NAMES = {number: name for name, number in CMD.items()}
 _ACK = messages.layout(messages.COMMAND_ACK)
@@ -132,9 +148,7 @@ class CommandGuard(Guard):
     """The `command` guard (see the module docstring); `ctx.settings.commands`: "clamp" | "deny"."""
 
     name = "command"
-    commands = ("NAV_TAKEOFF", "NAV_VTOL_TAKEOFF", "NAV_WAYPOINT", "NAV_LOITER_UNLIM", "NAV_LOITER_TURNS",
-                "NAV_LOITER_TIME", "NAV_LOITER_TO_ALT", "NAV_SPLINE_WAYPOINT", "NAV_CONTINUE_AND_CHANGE_ALT",
-                "DO_ORBIT", "DO_REPOSITION", "DO_CHANGE_ALTITUDE", "COMPONENT_ARM_DISARM")
+    commands = (*ALTITUDE_ROWS, "COMPONENT_ARM_DISARM")
     vehicle_params = ("MIS_TAKEOFF_ALT", "PILOT_TKOFF_ALT")
 
     def __init__(self, ctx: GuardContext) -> None:
@@ -158,19 +172,19 @@ class CommandGuard(Guard):
             if p[0] == 1.0 and p[1] == FORCE_MAGIC:
                 return self.deny(cmd, now, "param2", p[1], "forced arming skips the pre-arm checks")
             return Verdict.pass_()
-        if c in TAKEOFF_COMMANDS:
-            offset, value, readings = ALT_OFFSET, p[6], self._alt_readings(cmd, "takeoff")
-        elif c == CHANGE_ALTITUDE:
-            offset, value, readings = PARAM1_OFFSET, p[0], self._change_altitude_readings(cmd)
-        elif c in ALTITUDE_COMMANDS:
-            offset, value, readings = ALT_OFFSET, p[6], self._alt_readings(cmd, "position")
-        else:
+        row = _ROWS_BY_NUMBER.get(c)
+        if row is None:
             return self.deny(cmd, now, "command", math.nan, "no altitude judge for this command")
-        field = "param1" if offset == PARAM1_OFFSET else ("z" if cmd.frame is not None else "param7")
+        value = p[row.param - 1]
+        field = "z" if row.param == 7 and cmd.frame is not None else f"param{row.param}"
+        readings = (self._change_altitude_readings(cmd) if row.reading == "change_altitude"
+                    else self._alt_readings(cmd, row.reading))
         if math.isnan(value):
-            if c not in TAKEOFF_COMMANDS:
+            if row.nan == "keep":
                 return Verdict.pass_()                # NaN: keep the current altitude
-            return self._judge_default_takeoff(cmd, now, readings, field)
+            if row.nan == "default":
+                return self._judge_default_takeoff(cmd, now, readings, field)
+            return self.deny(cmd, now, field, value, f"{field} not finite")
         if not math.isfinite(value):
             return self.deny(cmd, now, field, value, f"{field} not finite")
         if isinstance(readings, str):
@@ -187,7 +201,7 @@ class CommandGuard(Guard):
         sent_height = -(readings[0].offset + readings[0].gain * sent)
         event = GuardEvent(now, cmd.name, field, "clamp", value, sent, "ceiling" if sent_height < height else "floor",
                            f"{cmd.short} {height:.1f} -> {sent_height:.1f} m")
-        return Verdict.rewrite(put_float(cmd.payload, offset, sent), event)
+        return Verdict.rewrite(messages.put_field(cmd.msgid, cmd.payload, field, sent), event)
 
     def _judge_default_takeoff(self, cmd: Command, now: float, readings: list[Reading] | str,
                                field: str) -> Verdict:
@@ -210,7 +224,7 @@ class CommandGuard(Guard):
         sent = clamp(readings[0].value_for(-target), interval)
         event = GuardEvent(now, cmd.name, field, "clamp", math.nan, sent, "takeoff height parameter",
                            f"{cmd.short} {height:.1f} -> {target:.1f} m")
-        return Verdict.rewrite(put_float(cmd.payload, ALT_OFFSET, sent), event)
+        return Verdict.rewrite(messages.put_field(cmd.msgid, cmd.payload, field, sent), event)
 
     def _alt_readings(self, cmd: Command, kind: str) -> list[Reading] | str:
         """How the vehicle reads param7 (as NED z relative to home): COMMAND_INT by its frame; COMMAND_LONG

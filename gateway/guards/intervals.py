@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import math
 
-from gateway.config import MESSAGE_IDS
 from gateway.guards.base import Guard, Inbound, Request, RequestKind, Verdict
 from gateway.guards.commands import CMD, Command, deny_command
 from gateway.guards.context import GuardContext
@@ -58,13 +57,14 @@ PARAM2_OFFSET = messages.field_offset(messages.COMMAND_LONG, "param2")
 assert PARAM2_OFFSET == messages.field_offset(messages.COMMAND_INT, "param2")
 
 _STREAM = messages.dialect
-#: ArduPilot MAV_DATA_STREAM group -> the messages (of `gateway.config.MESSAGE_IDS`) it carries.
+#: ArduPilot MAV_DATA_STREAM group -> the messages (by dialect name) it carries.
 STREAM_GROUPS: dict[int, tuple[str, ...]] = {
     _STREAM.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
     _STREAM.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
     _STREAM.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT"),
 }
 STREAM_ALL = _STREAM.MAV_DATA_STREAM_ALL
+MESSAGE_IDS = messages.MSG_IDS
 assert all(n in MESSAGE_IDS for names in STREAM_GROUPS.values() for n in names)
 _STREAM_NAMES = {v: e.name.removeprefix("MAV_DATA_STREAM_") for v, e in _STREAM.enums["MAV_DATA_STREAM"].items()}
 _NAMES = {msgid: name for name, msgid in MESSAGE_IDS.items()}

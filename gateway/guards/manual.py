@@ -118,8 +118,8 @@ ARDUPILOT_EXPO_MIN, ARDUPILOT_EXPO_MAX = -0.5, 1.0
 _BISECT_STEPS = 40
 
 _Z_OFFSET = messages.field_offset(messages.MANUAL_CONTROL, "z")
-_INT16 = struct.Struct("<h")
-_UINT16 = struct.Struct("<H")
+_INT16 = messages.field_struct(messages.MANUAL_CONTROL, "z")                    # int16
+_UINT16 = messages.field_struct(messages.RC_CHANNELS_OVERRIDE, "chan1_raw")     # uint16, every channel
 
 
 @dataclass(frozen=True, slots=True)

@@ -62,7 +62,6 @@ is now); the position target bounds the motion there, as an absolute height targ
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass, field, replace
 from gateway.guards.base import Guard, HeldView, Inbound, Verdict
 from gateway.guards.context import GuardContext
@@ -77,7 +76,10 @@ from gateway.vehicle import vertical_channel as vc
 
 MSG_SET_POSITION_TARGET_LOCAL_NED = messages.SET_POSITION_TARGET_LOCAL_NED
 MSG_SET_POSITION_TARGET_GLOBAL_INT = messages.SET_POSITION_TARGET_GLOBAL_INT
-PAYLOAD_LEN = 53
+_LOCAL = messages.layout(MSG_SET_POSITION_TARGET_LOCAL_NED)
+_GLOBAL = messages.layout(MSG_SET_POSITION_TARGET_GLOBAL_INT)
+_MASK = messages.field_struct(MSG_SET_POSITION_TARGET_LOCAL_NED, "type_mask")
+PAYLOAD_LEN = _LOCAL.size
 
 MASK_X, MASK_Y, MASK_Z = 1, 2, 4
 MASK_VX, MASK_VY, MASK_VZ = 8, 16, 32
@@ -88,17 +90,19 @@ MASK_POSITION = MASK_X | MASK_Y | MASK_Z
 MASK_VELOCITY = MASK_VX | MASK_VY | MASK_VZ
 MASK_ACCEL = MASK_AX | MASK_AY | MASK_AZ
 
-Z_OFFSET, VX_OFFSET, VY_OFFSET, VZ_OFFSET, AFZ_OFFSET = 12, 16, 20, 24, 36
-MASK_OFFSET = 48
+Z_OFFSET, VX_OFFSET, VY_OFFSET, VZ_OFFSET, AFZ_OFFSET = (messages.field_offset(MSG_SET_POSITION_TARGET_LOCAL_NED, n)
+                                                      for n in ("z", "vx", "vy", "vz", "afz"))
+MASK_OFFSET = messages.field_offset(MSG_SET_POSITION_TARGET_LOCAL_NED, "type_mask")
+assert _GLOBAL.size == PAYLOAD_LEN and MASK_OFFSET == messages.field_offset(MSG_SET_POSITION_TARGET_GLOBAL_INT,
+                                                                            "type_mask")
+assert (Z_OFFSET, VZ_OFFSET, AFZ_OFFSET) == tuple(messages.field_offset(MSG_SET_POSITION_TARGET_GLOBAL_INT, n)
+                                                  for n in ("alt", "vz", "afz"))
 LOCAL_FRAMES = frozenset({FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED})
 GLOBAL_FRAMES = AMSL_FRAMES | RELATIVE_FRAMES
 MIN_TILT_COS = 0.2           # cos(roll) cos(pitch) below this: a body-frame vertical cannot be judged
 BIG_SPEED = 1e6              # m/s, beyond any setpoint: used to read the velocity limits
 BIG_ACCEL = 100.0            # m/s^2, beyond what the vehicle can do: used to read the acceleration limits
 
-_LOCAL = struct.Struct("<IfffffffffffHBBB")
-_GLOBAL = struct.Struct("<IiifffffffffHBBB")
-_MASK = struct.Struct("<H")
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,7 +12,7 @@ ArduPilot), the value sent is safe whichever reading the vehicle uses.
 from __future__ import annotations
 
 import math
-import struct
+from array import array
 from dataclasses import dataclass
 from typing import Iterable
 
@@ -35,7 +35,7 @@ AMSL_FRAMES = frozenset({FRAME_GLOBAL, FRAME_GLOBAL_INT})
 RELATIVE_FRAMES = frozenset({FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT})
 TERRAIN_FRAMES = frozenset({FRAME_GLOBAL_TERRAIN_ALT, FRAME_GLOBAL_TERRAIN_ALT_INT})
 
-_FLOAT = struct.Struct("<f")
+_FLOAT = messages.type_struct("float")          # a MAVLink float field, written in place
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,4 +101,4 @@ def put_float(payload: bytes, offset: int, value: float) -> bytes:
 
 def float32(value: float) -> float:
     """`value` as the float32 a payload carries."""
-    return _FLOAT.unpack(_FLOAT.pack(value))[0]
+    return array("f", [value])[0]

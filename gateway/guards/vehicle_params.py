@@ -17,7 +17,7 @@ A refused set is not forwarded: the PARAM protocol has no refusal, so the gatewa
 parameter (PARAM_REQUEST_READ, the `replacement`) and the client sees the unchanged value come back, plus
 a STATUSTEXT saying why. PARAM_EXT_SET of a known name is refused the same way (its value is a string the
 vehicle parses by type). The gateway's model of the vehicle changes only when the vehicle's PARAM_VALUE
-says so (`gateway.vehicle.profile`), never from the set itself.
+says so (`gateway.vehicle.model`, updated by `gateway.observer`), never from the set itself.
 """
 
 from __future__ import annotations

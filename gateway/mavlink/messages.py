@@ -208,3 +208,15 @@ class Reader:
     def __call__(self, payload: bytes) -> tuple[Any, ...]:
         values = self._struct.unpack_from(payload)
         return tuple(values[i] if n == 0 else tuple(values[i:i + n]) for i, n in self._spans)
+
+
+def field_struct(msgid: int, name: str) -> struct.Struct:
+    """The `struct` of field `name` of `msgid` alone (see `field_format`), to read or write it in place at
+    `field_offset(msgid, name)`."""
+    return struct.Struct(field_format(msgid, name))
+
+
+def type_struct(mavlink_type: str, count: int = 1) -> struct.Struct:
+    """The little-endian `struct` of `count` values of a MAVLink wire type ("float", "uint16_t", ...), for
+    extension fields newer than the dialect (e.g. SET_ATTITUDE_TARGET.thrust_body, float[3])."""
+    return struct.Struct(f"<{count}{_TYPE_CODES[mavlink_type]}")

@@ -8,12 +8,12 @@ answers to other clients' requests (their own ts1) are not. Times: the gateway's
 
 from __future__ import annotations
 
-import struct
 from collections import deque
 
+from gateway.mavlink import messages
 from gateway.vehicle.telemetry_age import TelemetryAge
 
-_TIMESYNC = struct.Struct("<qq")      # tc1, ts1 (ns)
+_ANSWER = messages.reader(messages.TIMESYNC, "tc1", "ts1")      # ns
 REMEMBERED = 10                       # requests whose answers are still taken
 
 
@@ -29,12 +29,12 @@ class TimesyncProbe:
         """The TIMESYNC payload to send the vehicle at `now` (s)."""
         ts1 = int(now * 1e9)
         self._sent.append(ts1)
-        return _TIMESYNC.pack(0, ts1)
+        return messages.pack(messages.TIMESYNC, {"tc1": 0, "ts1": ts1})
 
     def answer(self, payload: bytes, arrival: float) -> None:
         """A TIMESYNC from the vehicle (zero-extended payload) that arrived at `arrival` (s): taken if it
         answers one of the gateway's requests."""
-        tc1, ts1 = _TIMESYNC.unpack_from(payload)
+        tc1, ts1 = _ANSWER(payload)
         if tc1 == 0 or ts1 not in self._sent:
             return
         self.answers += 1
