@@ -166,7 +166,9 @@ class GuardRunner:
         sysid = self.state.sysid
         return target is None or target == 0 or sysid is None or target == sysid
 
-    def _guard_hook(self, guard: Guard) -> Callable[[object, FrameHeader, bytes], bytes | None]:
+    def _judging_hook(self, judge: Callable[[Inbound], tuple[Guard | None, Verdict]]
+                      ) -> Callable[[object, FrameHeader, bytes], bytes | None]:
+        """Steps 1-7 of the ladder for a `guard` row; `judge(inbound)` -> (the guard that judged, its verdict)."""
         def hook(link: object, header: FrameHeader, frame: bytes) -> bytes | None:
             if not self._addressed_to_vehicle(header, frame):
                 return frame
@@ -176,35 +178,30 @@ class GuardRunner:
                 return frame
             self.before_judging()
             inbound = Inbound(header, frames.full_payload(frame, header), self.clock())
-            verdict = guard.judge(inbound)
+            guard, verdict = judge(inbound)
             return self._apply(guard, verdict, inbound, frame, s)
         return hook
 
+    def _guard_hook(self, guard: Guard) -> Callable[[object, FrameHeader, bytes], bytes | None]:
+        return self._judging_hook(lambda inbound: (guard, guard.judge(inbound)))
+
     def _command_hook(self) -> Callable[[object, FrameHeader, bytes], bytes | None]:
         """COMMAND_LONG / COMMAND_INT: decoded once, judged by the MAV_CMD's row (see the module docstring)."""
-        def hook(link: object, header: FrameHeader, frame: bytes) -> bytes | None:
-            if not self._addressed_to_vehicle(header, frame):
-                return frame
-            s = self.settings()
-            if not s.enabled:
-                self.held.clear()
-                return frame
-            self.before_judging()
-            inbound = Inbound(header, frames.full_payload(frame, header), self.clock())
-            cmd = decode_command(header.msgid, inbound.payload, (header.sysid, header.compid))
-            rule = policy.command_rule(cmd.command)
-            guard = None
-            if rule.policy is policy.Policy.GUARD:
-                guard = self._by_command.get(cmd.command)
-                verdict = (guard.judge_command(cmd, inbound) if guard is not None else
-                           deny_command(cmd, inbound.now, "command", math.nan, f"{rule.guard} guard not installed",
-                                        self.state))
-            elif rule.policy is not policy.Policy.PASS and self.denies(rule, s):
-                verdict = deny_command(cmd, inbound.now, "command", math.nan, rule.why, self.state)
-            else:
-                verdict = Verdict.pass_()
-            return self._apply(guard, verdict, inbound, frame, s)
-        return hook
+        return self._judging_hook(self._judge_command)
+
+    def _judge_command(self, inbound: Inbound) -> tuple[Guard | None, Verdict]:
+        header = inbound.header
+        cmd = decode_command(header.msgid, inbound.payload, (header.sysid, header.compid))
+        rule = policy.command_rule(cmd.command)
+        if rule.policy is policy.Policy.GUARD:
+            guard = self._by_command.get(cmd.command)
+            if guard is None:
+                return None, deny_command(cmd, inbound.now, "command", math.nan, f"{rule.guard} guard not installed",
+                                          self.state)
+            return guard, guard.judge_command(cmd, inbound)
+        if rule.policy is not policy.Policy.PASS and self.denies(rule):
+            return None, deny_command(cmd, inbound.now, "command", math.nan, rule.why, self.state)
+        return None, Verdict.pass_()
 
     def _deny_hook(self, name: str, rule: policy.Rule,
                    trustable: bool = False) -> Callable[[object, FrameHeader, bytes], bytes | None]:
