@@ -62,3 +62,10 @@ def test_the_vehicle_parameters_read_are_the_union_the_guards_declare(guards) ->
     assert vehicle_param_names(messages.MAV_AUTOPILOT_PX4, union) == tuple(PX4_PARAMS)
     assert vehicle_param_names(messages.MAV_AUTOPILOT_ARDUPILOTMEGA, {"MOT_THST_HOVER", "RTL_ALT"}) == (
         "MOT_THST_HOVER", "RTL_ALT")
+
+
+def test_the_setpoint_guards_are_the_ones_that_hold_setpoints(guards) -> None:
+    assert {g.name for g in guards.setpoint_guards} == {g.name for g in guards.all if g.holds_setpoints}
+    runner: GuardRunner = make_guards(make_state()).runner
+    with pytest.raises(ValueError, match="setpoint guards"):
+        runner.install([guards.position], [])                  # a setpoint guard not given the held setpoint

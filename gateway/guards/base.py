@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any, ClassVar, Mapping, Protocol
+from typing import TYPE_CHECKING, ClassVar, Mapping, Protocol
 
 from gateway.guards.events import GuardEvent
 from gateway.mavlink.frames import FrameHeader
@@ -78,6 +78,14 @@ class Reply:
     compid: int
 
 
+class DecisionRecord(Protocol):
+    """A guard's decision record (the thrust filter's `gateway.guards.attitude.Decision`): made at `t`."""
+
+    @property
+    def t(self) -> float:
+        ...
+
+
 class RequestKind(enum.Enum):
     HOLD = "hold"              # ask the vehicle for its hold mode (PX4 AUTO.LOITER, ArduPilot BRAKE)
     RATES = "rates"            # ask the vehicle for these telemetry rates again, once the frame went on
@@ -108,10 +116,10 @@ class Verdict:
     replacement: tuple[int, bytes] | None = None
     hold: Inbound | None = None
     vertical: tuple[float, ...] = field(default=())
-    decision: Any = None
+    decision: DecisionRecord | None = None
     requests: tuple[Request, ...] = ()
 
-    def with_(self, decision: Any = None, requests: tuple[Request, ...] = ()) -> "Verdict":
+    def with_(self, decision: DecisionRecord | None = None, requests: tuple[Request, ...] = ()) -> "Verdict":
         """This verdict carrying a decision record and requests as well."""
         return replace(self, decision=decision, requests=self.requests + requests)
 

@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable
 
 from gateway.guards import policy, registry
 from gateway.guards.base import HOLD, Action, Guard, Inbound, Reply, Request, SetpointGuard, Verdict
@@ -93,7 +93,7 @@ class GuardRunner:
                  send_own: Callable[[int, bytes], None], record_consumed: Callable[[bytes], None],
                  command_timeout: Callable[[], float], clock: Callable[[], float],
                  ask: Callable[[Request, float], None] = lambda request, now: None,
-                 on_decision: Callable[[object], None] = lambda decision: None,
+                 on_decision: Callable[[Any], None] = lambda decision: None,
                  before_judging: Callable[[], object] | None = None,
                  vehicle_signing: VehicleSigning | None = None, trusted: TrustedSources | None = None) -> None:
         self.router = router
@@ -127,8 +127,11 @@ class GuardRunner:
         among `guards` is denied (fail closed); `own` rows are left to the gateway's own component, which
         answers what is addressed to it. `setpoint_guards` are given the held setpoint (what the vehicle
         executes). The app installs `gateway.guards.registry.build_guards`'s set."""
-        guards = tuple(guards)
+        guards, setpoint_guards = tuple(guards), tuple(setpoint_guards)
         problems = registry.check(guards)
+        holding = {g.name for g in guards if g.holds_setpoints}
+        if holding != {sg.name for sg in setpoint_guards}:
+            problems.append(f"setpoint guards {sorted(holding)} are not the ones given the held setpoint")
         if problems:
             raise ValueError("guards disagree with the policy table: " + "; ".join(problems))
         for g in guards:
