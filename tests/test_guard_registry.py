@@ -58,7 +58,7 @@ def test_a_guard_listed_twice_is_refused(guards) -> None:
 def test_the_vehicle_parameters_read_are_the_union_the_guards_declare(guards) -> None:
     union = guards.vehicle_params()
     assert union == {n for g in guards.all for n in g.vehicle_params}
-    assert set(PX4_PARAMS) | set(ARDUPILOT_PARAMS) <= union      # every parameter the tables describe is used
+    assert set(PX4_PARAMS) | set(ARDUPILOT_PARAMS) == union      # each described by its autopilot's table, all used
     assert vehicle_param_names(messages.MAV_AUTOPILOT_PX4, union) == tuple(PX4_PARAMS)
     assert vehicle_param_names(messages.MAV_AUTOPILOT_ARDUPILOTMEGA, {"MOT_THST_HOVER", "RTL_ALT"}) == (
         "MOT_THST_HOVER", "RTL_ALT")
