@@ -77,6 +77,7 @@ ALTITUDE_ROWS: dict[str, AltitudeRow] = {
         "NAV_WAYPOINT", "NAV_LOITER_UNLIM", "NAV_LOITER_TURNS", "NAV_LOITER_TIME", "NAV_LOITER_TO_ALT",
         "NAV_SPLINE_WAYPOINT", "NAV_CONTINUE_AND_CHANGE_ALT", "DO_ORBIT", "DO_REPOSITION")},
     "DO_CHANGE_ALTITUDE": AltitudeRow(1, "change_altitude", "keep"),
+    "GUIDED_CHANGE_ALTITUDE": AltitudeRow(7, "position", "deny"),   # ArduPilot 43001: z by frame, param3 a rate
 }
 _ROWS_BY_NUMBER = {CMD[name]: row for name, row in ALTITUDE_ROWS.items()}
 TAKEOFF_COMMANDS = frozenset(CMD[n] for n, row in ALTITUDE_ROWS.items() if row.reading == "takeoff")

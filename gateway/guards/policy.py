@@ -251,7 +251,8 @@ COMMAND_GROUPS: tuple[tuple[Rule, tuple[str, ...]], ...] = (
         "NAV_TAKEOFF", "NAV_VTOL_TAKEOFF")),
     (Rule(G, "target altitude: clamped or refused", "command"), (
         "NAV_WAYPOINT", "NAV_LOITER_UNLIM", "NAV_LOITER_TURNS", "NAV_LOITER_TIME", "NAV_LOITER_TO_ALT",
-        "NAV_SPLINE_WAYPOINT", "NAV_CONTINUE_AND_CHANGE_ALT", "DO_ORBIT", "DO_REPOSITION", "DO_CHANGE_ALTITUDE")),
+        "NAV_SPLINE_WAYPOINT", "NAV_CONTINUE_AND_CHANGE_ALT", "DO_ORBIT", "DO_REPOSITION", "DO_CHANGE_ALTITUDE",
+        "GUIDED_CHANGE_ALTITUDE")),
     (Rule(G, "arming: forced variants refused while armed", "command"), (
         "COMPONENT_ARM_DISARM",)),
     (Rule(G, "mode or mission start: judged by where it will fly", "mode"), (
@@ -262,7 +263,7 @@ COMMAND_GROUPS: tuple[tuple[Rule, tuple[str, ...]], ...] = (
 
     # ---- deny
     (Rule(D, "carries an altitude the command guard does not judge"), (
-        "CONDITION_CHANGE_ALT", "DO_FIGURE_EIGHT", "GUIDED_CHANGE_ALTITUDE", "NAV_ARC_WAYPOINT",
+        "CONDITION_CHANGE_ALT", "DO_FIGURE_EIGHT", "NAV_ARC_WAYPOINT",
         "NAV_PATHPLANNING", "NAV_PAYLOAD_PLACE", "OVERRIDE_GOTO", "PAYLOAD_CONTROL_DEPLOY",
         "PAYLOAD_PREPARE_DEPLOY", "DO_RALLY_LAND")),
     (Rule(D, "speed change: climb speed (types 2, 3) not judged"), (
