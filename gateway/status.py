@@ -11,7 +11,7 @@ from __future__ import annotations
 import copy
 from typing import Callable, Sequence
 
-from gateway.guards.events import GuardReporter
+from gateway.guard_log import GuardReporter
 from gateway.guards.runner import GuardRunner
 from gateway.guards.thrust_report import ThrustReport
 from gateway.mavlink.links import Link

@@ -6,16 +6,17 @@ Payloads (MAVLink wire order):
     COMMAND_INT:  param1..4 float @0..12 | x, y i32 @16, @20 | z float @24 | command u16 @28 | target_system @30 |
                   target_component @31 | frame @32 | current @33 | autocontinue @34
 
-Every command is first looked up in the policy table (`gateway.guards.policy.COMMANDS`): `pass` goes on,
-`deny` (and `deny_armed` while armed) is answered COMMAND_ACK DENIED with the table's reason; `guard` rows
-are judged here (`command`) or by the guard the row names (`mode`, `intervals`), which receive the same
-normalised `Command`. Judged here:
+The runner (`gateway.guards.runner`) decodes every command once (`decode_command`) and looks its MAV_CMD up
+in the policy table (`gateway.guards.policy.COMMANDS`): `pass` goes on, `deny` (and `deny_armed` while armed)
+is answered COMMAND_ACK DENIED with the table's reason (`deny_command`); a `guard` row goes to the guard that
+declares the command (`Guard.commands`: this one, `mode`, `intervals`), which receives the normalised
+`Command`. Judged here (`CommandGuard.commands`):
 
 * MAV_CMD_NAV_TAKEOFF (22) and NAV_VTOL_TAKEOFF (84), altitude in param7 (COMMAND_INT: z). NaN means the
   vehicle's own takeoff height parameter (PX4 MIS_TAKEOFF_ALT, m; ArduPilot PILOT_TKOFF_ALT, cm), read by
-  the vehicle profile (`gateway.vehicle.profile`). If that height is outside the band, `clamp` writes the
+  the vehicle model (`gateway.vehicle.model`). If that height is outside the band, `clamp` writes the
   clamped height into param7 explicitly.
-* Every other navigation command with an altitude in param7 / z (`ALTITUDE_COMMANDS`: NAV_WAYPOINT,
+* Every other navigation command with an altitude in param7 / z (`ALTITUDE_ROWS`: NAV_WAYPOINT,
   NAV_LOITER_*, NAV_SPLINE_WAYPOINT, NAV_CONTINUE_AND_CHANGE_ALT, DO_ORBIT, DO_REPOSITION): NaN keeps the
   current altitude and passes.
 * MAV_CMD_DO_CHANGE_ALTITUDE (186), param1 with its frame in param2 (NaN: passes).
@@ -43,31 +44,44 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
-
-from gateway.guards import policy
-from gateway.guards.base import Inbound, Reply, Verdict
+from gateway.guards.base import Guard, Inbound, Reply, Verdict
+from gateway.guards.context import GuardContext
 from gateway.guards.events import GuardEvent
 from gateway.guards.readings import (AMSL_FRAMES, FRAME_GLOBAL_RELATIVE_ALT, FRAME_LOCAL_NED, RELATIVE_FRAMES,
                                      TERRAIN_FRAMES, Reading, allowed_interval, clamp, height_band, home_amsl,
-                                     position_band, put_float)
+                                     position_band)
 from gateway.mavlink import messages
-from gateway.safety.altitude_filter import AltitudeFilter
-from gateway.vehicle.profile import VehicleProfile
 from gateway.vehicle.state import VehicleState
 
 CMD = messages.COMMAND_NUMBERS
 FORCE_MAGIC = 21196          # MAV_CMD_COMPONENT_ARM_DISARM param2 that overrides the autopilot's checks
-TAKEOFF_COMMANDS = frozenset({CMD["NAV_TAKEOFF"], CMD["NAV_VTOL_TAKEOFF"]})
-#: Navigation commands whose param7 (COMMAND_INT: z) is the altitude flown to; NaN keeps the altitude.
-ALTITUDE_COMMANDS = frozenset(CMD[n] for n in (
-    "NAV_WAYPOINT", "NAV_LOITER_UNLIM", "NAV_LOITER_TURNS", "NAV_LOITER_TIME", "NAV_LOITER_TO_ALT",
-    "NAV_SPLINE_WAYPOINT", "NAV_CONTINUE_AND_CHANGE_ALT", "DO_ORBIT", "DO_REPOSITION"))
-CHANGE_ALTITUDE = CMD["DO_CHANGE_ALTITUDE"]
+
+
+@dataclass(frozen=True, slots=True)
+class AltitudeRow:
+    """How one command carries its altitude. param: the param that holds it (7: COMMAND_INT's z);
+    reading: how the vehicle reads it ("takeoff", "position": param7 / z by the frame, see `_alt_readings`;
+    "change_altitude": param1 in the frame of param2); nan: what NaN means ("default": the vehicle's
+    takeoff height parameter, "keep": the current altitude, passes; "deny": cannot be judged)."""
+
+    param: int
+    reading: str
+    nan: str
+
+
+#: The altitude-carrying commands this guard judges, by MAV_CMD name (see the module docstring).
+ALTITUDE_ROWS: dict[str, AltitudeRow] = {
+    "NAV_TAKEOFF": AltitudeRow(7, "takeoff", "default"),
+    "NAV_VTOL_TAKEOFF": AltitudeRow(7, "takeoff", "default"),
+    **{name: AltitudeRow(7, "position", "keep") for name in (
+        "NAV_WAYPOINT", "NAV_LOITER_UNLIM", "NAV_LOITER_TURNS", "NAV_LOITER_TIME", "NAV_LOITER_TO_ALT",
+        "NAV_SPLINE_WAYPOINT", "NAV_CONTINUE_AND_CHANGE_ALT", "DO_ORBIT", "DO_REPOSITION")},
+    "DO_CHANGE_ALTITUDE": AltitudeRow(1, "change_altitude", "keep"),
+    "GUIDED_CHANGE_ALTITUDE": AltitudeRow(7, "position", "deny"),   # ArduPilot 43001: z by frame, param3 a rate
+}
+_ROWS_BY_NUMBER = {CMD[name]: row for name, row in ALTITUDE_ROWS.items()}
+TAKEOFF_COMMANDS = frozenset(CMD[n] for n, row in ALTITUDE_ROWS.items() if row.reading == "takeoff")
 ARM_DISARM = CMD["COMPONENT_ARM_DISARM"]
-ALT_OFFSET = messages.field_offset(messages.COMMAND_LONG, "param7")     # COMMAND_INT z is at the same offset
-PARAM1_OFFSET = messages.field_offset(messages.COMMAND_LONG, "param1")
-assert ALT_OFFSET == messages.field_offset(messages.COMMAND_INT, "z")
 
 _COMMAND_NAMES = {number: name for name, number in CMD.items()}
 _ACK = messages.layout(messages.COMMAND_ACK)
@@ -121,44 +135,33 @@ def _outside(height: float, lo: float, hi: float) -> str:
     return f"{height:.1f} m > {hi:.1f} m" if height > hi else f"{height:.1f} m < {lo:.1f} m"
 
 
-CommandJudge = Callable[[Command, Inbound], Verdict]
+def deny_command(cmd: Command, now: float, field: str, value: float, reason: str, state: VehicleState) -> Verdict:
+    """Refuse `cmd`: COMMAND_ACK DENIED to the requesting client, in the name of the command's target (the
+    vehicle's autopilot when the command names no component)."""
+    payload = _ACK.pack(cmd.command, messages.MAV_RESULT_DENIED, 0, 0, *cmd.requester)
+    sysid = cmd.target_system or state.sysid or 1
+    compid = cmd.target_component or state.compid or 1
+    event = GuardEvent(now, cmd.name, field, "deny", value, math.nan, reason, f"{cmd.short} denied: {reason}")
+    return Verdict.deny(reason, event, reply=Reply(messages.COMMAND_ACK, payload, sysid, compid))
 
 
-class CommandGuard:
-    """The `command` guard (see the module docstring).
-
-    mode(): "clamp" | "deny" (config `commands`); denies(rule): whether a deny/deny_armed row refuses now
-    (the runner's `denies`); delegates: guard name -> judge of the commands the policy gives that guard.
-    """
+class CommandGuard(Guard):
+    """The `command` guard (see the module docstring); `ctx.settings.commands`: "clamp" | "deny"."""
 
     name = "command"
-    msgids = (messages.COMMAND_LONG, messages.COMMAND_INT)
-    holds_setpoints = False
+    commands = (*ALTITUDE_ROWS, "COMPONENT_ARM_DISARM")
+    vehicle_params = ("MIS_TAKEOFF_ALT", "PILOT_TKOFF_ALT")
 
-    def __init__(self, altitude_filter: AltitudeFilter, state: VehicleState, profile: VehicleProfile,
-                 mode: Callable[[], str], denies: Callable[[policy.Rule], bool],
-                 delegates: dict[str, CommandJudge] | None = None) -> None:
-        self.filter = altitude_filter
-        self.state = state
-        self.profile = profile
-        self.mode = mode
-        self.denies = denies
-        self.delegates: dict[str, CommandJudge] = dict(delegates or {})
+    def __init__(self, ctx: GuardContext) -> None:
+        self.ctx = ctx
+        self.filter = ctx.filter
+        self.state = ctx.state
+        self.model = ctx.model
 
-    def judge(self, frame: Inbound) -> Verdict:
-        cmd = decode_command(frame.msgid, frame.payload, (frame.header.sysid, frame.header.compid))
-        rule = policy.command_rule(cmd.command)
-        if rule.policy is policy.Policy.PASS:
-            return Verdict.pass_()
-        if rule.policy is not policy.Policy.GUARD:
-            if self.denies(rule):
-                return self.deny(cmd, frame.now, "command", math.nan, rule.why)
-            return Verdict.pass_()
-        if rule.guard != self.name:
-            judge = self.delegates.get(rule.guard)
-            if judge is None:
-                return self.deny(cmd, frame.now, "command", math.nan, f"{rule.guard} guard not installed")
-            return judge(cmd, frame)
+    def mode(self) -> str:
+        return self.ctx.settings.commands
+
+    def judge_command(self, cmd: Command, frame: Inbound) -> Verdict:
         return self._judge(cmd, frame.now)
 
     # ------------------------------------------------------------------ judging
@@ -170,19 +173,19 @@ class CommandGuard:
             if p[0] == 1.0 and p[1] == FORCE_MAGIC:
                 return self.deny(cmd, now, "param2", p[1], "forced arming skips the pre-arm checks")
             return Verdict.pass_()
-        if c in TAKEOFF_COMMANDS:
-            offset, value, readings = ALT_OFFSET, p[6], self._alt_readings(cmd, "takeoff")
-        elif c == CHANGE_ALTITUDE:
-            offset, value, readings = PARAM1_OFFSET, p[0], self._change_altitude_readings(cmd)
-        elif c in ALTITUDE_COMMANDS:
-            offset, value, readings = ALT_OFFSET, p[6], self._alt_readings(cmd, "position")
-        else:
+        row = _ROWS_BY_NUMBER.get(c)
+        if row is None:
             return self.deny(cmd, now, "command", math.nan, "no altitude judge for this command")
-        field = "param1" if offset == PARAM1_OFFSET else ("z" if cmd.frame is not None else "param7")
+        value = p[row.param - 1]
+        field = "z" if row.param == 7 and cmd.frame is not None else f"param{row.param}"
+        readings = (self._change_altitude_readings(cmd) if row.reading == "change_altitude"
+                    else self._alt_readings(cmd, row.reading))
         if math.isnan(value):
-            if c not in TAKEOFF_COMMANDS:
+            if row.nan == "keep":
                 return Verdict.pass_()                # NaN: keep the current altitude
-            return self._judge_default_takeoff(cmd, now, readings, field)
+            if row.nan == "default":
+                return self._judge_default_takeoff(cmd, now, readings, field)
+            return self.deny(cmd, now, field, value, f"{field} not finite")
         if not math.isfinite(value):
             return self.deny(cmd, now, field, value, f"{field} not finite")
         if isinstance(readings, str):
@@ -199,12 +202,12 @@ class CommandGuard:
         sent_height = -(readings[0].offset + readings[0].gain * sent)
         event = GuardEvent(now, cmd.name, field, "clamp", value, sent, "ceiling" if sent_height < height else "floor",
                            f"{cmd.short} {height:.1f} -> {sent_height:.1f} m")
-        return Verdict.rewrite(put_float(cmd.payload, offset, sent), event)
+        return Verdict.rewrite(messages.put_field(cmd.msgid, cmd.payload, field, sent), event)
 
     def _judge_default_takeoff(self, cmd: Command, now: float, readings: list[Reading] | str,
                                field: str) -> Verdict:
         """A takeoff with NaN altitude: the vehicle climbs to its takeoff height parameter."""
-        height = self.profile.takeoff_height_m()
+        height = self.model.takeoff_height_m()
         if height is None:
             return self.deny(cmd, now, field, math.nan, "takeoff height unknown")
         lo, hi = height_band(self.filter.config)
@@ -222,7 +225,7 @@ class CommandGuard:
         sent = clamp(readings[0].value_for(-target), interval)
         event = GuardEvent(now, cmd.name, field, "clamp", math.nan, sent, "takeoff height parameter",
                            f"{cmd.short} {height:.1f} -> {target:.1f} m")
-        return Verdict.rewrite(put_float(cmd.payload, ALT_OFFSET, sent), event)
+        return Verdict.rewrite(messages.put_field(cmd.msgid, cmd.payload, field, sent), event)
 
     def _alt_readings(self, cmd: Command, kind: str) -> list[Reading] | str:
         """How the vehicle reads param7 (as NED z relative to home): COMMAND_INT by its frame; COMMAND_LONG
@@ -232,7 +235,7 @@ class CommandGuard:
         amsl = self._amsl_reading()
         if self.state.heartbeat is None:
             return "vehicle autopilot unknown"
-        if not self.profile.is_ardupilot:
+        if not self.model.is_ardupilot:
             return amsl
         if kind == "takeoff":
             return [Reading(0.0, -1.0)]
@@ -244,7 +247,7 @@ class CommandGuard:
             return "param2 (frame) not finite"
         frame = int(frame_value)
         readings = self._frame_reading(FRAME_GLOBAL_RELATIVE_ALT if frame == FRAME_LOCAL_NED else frame)
-        if isinstance(readings, str) or self.profile.is_ardupilot or frame in AMSL_FRAMES:
+        if isinstance(readings, str) or self.model.is_ardupilot or frame in AMSL_FRAMES:
             return readings
         amsl = self._amsl_reading()
         return amsl if isinstance(amsl, str) else readings + amsl
@@ -265,9 +268,4 @@ class CommandGuard:
     # ------------------------------------------------------------------ answers
 
     def deny(self, cmd: Command, now: float, field: str, value: float, reason: str) -> Verdict:
-        """Refuse `cmd`: COMMAND_ACK DENIED to the requesting client, in the name of the command's target."""
-        payload = _ACK.pack(cmd.command, messages.MAV_RESULT_DENIED, 0, 0, *cmd.requester)
-        sysid = cmd.target_system or self.state.sysid or 1
-        compid = cmd.target_component or self.state.compid or 1
-        event = GuardEvent(now, cmd.name, field, "deny", value, math.nan, reason, f"{cmd.short} denied: {reason}")
-        return Verdict.deny(reason, event, reply=Reply(messages.COMMAND_ACK, payload, sysid, compid))
+        return deny_command(cmd, now, field, value, reason, self.state)

@@ -214,3 +214,60 @@ def _wire_fields_of(cls: Any) -> tuple[WireField, ...]:
 
 
 _WIRE_FIELDS: dict[int, tuple[WireField, ...]] = {mid: _wire_fields_of(cls) for mid, cls in dialect.mavlink_map.items()}
+
+
+def field_format(msgid: int, name: str) -> str:
+    """The `struct` format of field `name` of `msgid` (little-endian, arrays as their element count), e.g.
+    "<f" for a float, "<4f" for float[4], "<16s" for char[16]."""
+    f = _field(msgid, name)
+    return f"<{f.length}{f.code}" if f.length else "<" + f.code
+
+
+def put_field(msgid: int, payload: bytes, name: str, value: Any) -> bytes:
+    """`payload` (zero-extended) of `msgid` with field `name` replaced by `value` (a sequence for arrays);
+    every other byte kept."""
+    buf = bytearray(payload)
+    fmt = field_format(msgid, name)
+    values = tuple(value) if isinstance(value, (tuple, list)) else (value,)
+    struct.pack_into(fmt, buf, field_offset(msgid, name), *values)
+    return bytes(buf)
+
+
+def reader(msgid: int, *names: str) -> "Reader":
+    """A fast decoder of the fields `names` of `msgid` (an array field as a tuple), by the dialect's layout:
+    `reader(LOCAL_POSITION_NED, "z", "vz")(payload) -> (z, vz)`. The payload must be zero-extended."""
+    return Reader(msgid, names)
+
+
+class Reader:
+    """See `reader`."""
+
+    def __init__(self, msgid: int, names: tuple[str, ...]) -> None:
+        cls = dialect.mavlink_map[msgid]
+        self._struct = cls.unpacker
+        spans: dict[str, tuple[int, int]] = {}         # name -> (first value's index, array length or 0)
+        i = 0
+        for f in _WIRE_FIELDS[msgid]:
+            n = f.length if f.length and f.code != "s" else 0
+            spans[f.name] = (i, n)
+            i += max(n, 1)
+        unknown = [n for n in names if n not in spans]
+        if unknown:
+            raise KeyError(f"{cls.msgname} has no field {unknown[0]}")
+        self._spans = tuple(spans[n] for n in names)
+
+    def __call__(self, payload: bytes) -> tuple[Any, ...]:
+        values = self._struct.unpack_from(payload)
+        return tuple(values[i] if n == 0 else tuple(values[i:i + n]) for i, n in self._spans)
+
+
+def field_struct(msgid: int, name: str) -> struct.Struct:
+    """The `struct` of field `name` of `msgid` alone (see `field_format`), to read or write it in place at
+    `field_offset(msgid, name)`."""
+    return struct.Struct(field_format(msgid, name))
+
+
+def type_struct(mavlink_type: str, count: int = 1) -> struct.Struct:
+    """The little-endian `struct` of `count` values of a MAVLink wire type ("float", "uint16_t", ...), for
+    extension fields newer than the dialect (e.g. SET_ATTITUDE_TARGET.thrust_body, float[3])."""
+    return struct.Struct(f"<{count}{_TYPE_CODES[mavlink_type]}")
