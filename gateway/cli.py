@@ -242,13 +242,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             router.close()
             return EXIT_LINK
     notifier = Notifier()
-    _start_services(gateway, router, publisher, server, notifier)
 
     def on_signal(_signum: int, _frame: object) -> None:
         router.stop()
 
+    # before the banner: a SIGTERM right after it (a quick `systemctl stop`) still closes the logs and exits 0
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        _start_services(gateway, router, publisher, server, notifier)
         router.run()
     finally:
         notifier.stopping()

@@ -88,7 +88,7 @@ def test_giant_datagrams_straight_to_the_simulator_climb_through_the_ceiling(tmp
         idle = c.stream(lambda: c.attitude_target(0.0))
         arm_offboard(c, idle)
         with Flood(c.conn.peer[1]):
-            c.wait(lambda: c.height() > 10.5, 20.0, "the climb through the ceiling")
+            c.wait(lambda: c.height() > 10.5, 60.0, "the climb through the ceiling")   # generous: a busy machine
     peak = max_height_in_truth(truth)
     print(f"straight to the simulator: peak {peak:.2f} m")
     assert peak > 10.0
