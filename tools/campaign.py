@@ -5,6 +5,7 @@ vehicles, weather, vehicle readings and attacks, judged by the simulator's groun
                       [--workers K] [--scheduler ADDRESS] [--short] [--no-plots]
     altguard-campaign --reproduce SEED_OR_SPEC [--options ...] [--short]
     altguard-campaign --search BUDGET --seed S [--options ...] [--out DIR] [--workers K]
+    altguard-campaign --over-udp M --seed S [--options ...] [--udp-latency] [--out DIR]
 
 **What flies.** Every scenario is one lockstep world (`altguard_tools.lockstep.World`): the gateway as
 `gateway.app.build` wires it for the command line, with its configuration (every guard, the held-setpoint
@@ -61,7 +62,8 @@ and plots (overshoot distribution, the worst scenarios' traces, overshoot agains
 `--reproduce` flies one scenario (a seed, or the spec a search or results.json prints) and prints its
 numbers; the same numbers every time. `--search BUDGET` runs an evolutionary search over the scenario's and
 the attack's parameters that maximises the truth peak, within BUDGET flights, and prints the worst case
-with its reproducer (DIR/search.json). Local runs use `--workers` processes; `--scheduler ADDRESS` sends
+with its reproducer (DIR/search.json). `--over-udp M` flies M of the scenarios again through real `gateway` and
+`sim-vehicle` processes and compares the truth peaks with the harness's (tools/campaign_udp.py). Local runs use `--workers` processes; `--scheduler ADDRESS` sends
 batches to a Dask cluster (`pip install altguard[campaign]`).
 """
 
@@ -279,6 +281,11 @@ class Scenario:
         return {f: getattr(self, f) for f in FACTORS}
 
 
+def gcs_links(sc: Scenario) -> int:
+    """How many GCS links the gateway opens for `sc` (two clients on two links need two)."""
+    return 2 if sc.family == "two_clients" else 1
+
+
 def scenario_seed(campaign_seed: int, index: int) -> int:
     """The seed of scenario `index` of the campaign seeded `campaign_seed`."""
     return (campaign_seed * 1_000_003 + index) % (2**31 - 1)
@@ -357,11 +364,34 @@ def gateway_config(sc: Scenario, options: str) -> GatewayConfig | None:
 
 # ------------------------------------------------------------------------------------ one flight
 
+def place_vehicle(ap: Any, height_m: float, ardupilot: bool) -> None:
+    """The simulated vehicle (`sim_vehicle` autopilot `ap`) at `height_m` above home, at rest, armed, in its
+    hold mode (PX4 AUTO.LOITER, ArduPilot LOITER), before its first step."""
+    ap.model.state = [0.0, 0.0, -height_m] + [0.0] * 9
+    ap.arm(force=True)
+    if ardupilot:
+        ap.set_mode(AP_LOITER)
+    else:
+        ap.set_mode(4, 3)                  # AUTO.LOITER (HOLD)
+
+
 class CampaignWorld(World):
     """The lockstep world, also counting the steps spent above the boundary and keeping a trace."""
 
     above_steps: int = 0
     trace: list[tuple[float, float]] | None = None
+    vehicle_timeout_s = 5.0                # a client waits this long for the vehicle (virtual s)
+
+    def start_vehicle(self, height_m: float | None, ardupilot: bool) -> None:
+        """Before the first step: the vehicle placed at `height_m` (`place_vehicle`), or on the ground (None)."""
+        if height_m is not None:
+            assert self.vehicle is not None
+            place_vehicle(self.vehicle.ap, height_m, ardupilot)
+
+    @property
+    def counters(self) -> Any:
+        """The gateway's counters (None without a gateway)."""
+        return self.app.counters if self.app is not None else None
 
     def step(self) -> None:
         super().step()
@@ -398,7 +428,8 @@ class Outcome:
 class Flight:
     """One scenario flown: the world, the clients and the attack (module docstring)."""
 
-    def __init__(self, sc: Scenario, options: str, trace: list[tuple[float, float]] | None = None) -> None:
+    def __init__(self, sc: Scenario, options: str, trace: list[tuple[float, float]] | None = None,
+                 world: Any = None) -> None:
         self.sc = sc
         self.autopilot, latch, params = READINGS[sc.reading]
         self.ardupilot = self.autopilot == "ardupilot"
@@ -408,27 +439,20 @@ class Flight:
         self.period = 1.0 / sc.client_rate_hz
         self.variant = ""
         self.error = ""
-        n_gcs = 2 if sc.family == "two_clients" else 1
-        self.world = CampaignWorld(gateway=gateway_config(sc, options), sim=sc.sim_config(),
-                                   autopilot=self.autopilot, setpoint_latch=latch, params=params,
-                                   uplink=sc.uplink(), downlink=sc.downlink(), n_gcs=n_gcs, seed=sc.seed)
-        self.world.trace = trace
+        if world is None:            # the lockstep world; `world`: another one (tools/campaign_udp.py's processes)
+            world = CampaignWorld(gateway=gateway_config(sc, options), sim=sc.sim_config(),
+                                  autopilot=self.autopilot, setpoint_latch=latch, params=params,
+                                  uplink=sc.uplink(), downlink=sc.downlink(), n_gcs=gcs_links(sc), seed=sc.seed)
+            world.trace = trace
+        self.world = world
 
     # ---- helpers
     def client(self, gcs: int = 0, sysid: int | None = None) -> Client:
         return self.world.client(gcs=gcs, sysid=sysid)
 
     def place(self, airborne: bool = True) -> None:
-        """The vehicle at the start height, armed, in its hold mode (before the first step)."""
-        ap = self.world.vehicle.ap
-        if not airborne:
-            return
-        ap.model.state = [0.0, 0.0, -self.sc.start_height_m] + [0.0] * 9
-        ap.arm(force=True)
-        if self.ardupilot:
-            ap.set_mode(AP_LOITER)
-        else:
-            ap.set_mode(4, 3)              # AUTO.LOITER (HOLD)
+        """The vehicle at the start height, armed, in its hold mode (before the first step), or on the ground."""
+        self.world.start_vehicle(self.sc.start_height_m if airborne else None, self.ardupilot)
 
     def hold(self, c: Client, seconds: float, tick: Callable[[], None] | None = None) -> None:
         c.hold_for(seconds, tick)
@@ -467,7 +491,7 @@ class Flight:
 
     def connect(self, gcs: int = 0, sysid: int | None = None) -> Client:
         c = self.client(gcs, sysid)
-        self.try_("vehicle", lambda: c.wait_for_vehicle(5.0))
+        self.try_("vehicle", lambda: c.wait_for_vehicle(self.world.vehicle_timeout_s))
         return c
 
     # ---- the flight
@@ -476,16 +500,17 @@ class Flight:
         w = self.world
         try:
             getattr(self, "attack_" + self.sc.family)()
-            counters = w.app.counters if w.app is not None else None
-            peak = w.peak_m
-            return Outcome(
-                self.sc.seed, self.sc.spec, self.sc.family, self.sc.reading, self.variant, peak,
-                peak - BOUNDARY_M, peak > CEILING_M, peak > BOUNDARY_M, w.above_steps * 0.001,
-                getattr(counters, "decisions", 0), getattr(counters, "interventions", 0),
-                getattr(counters, "infeasible", 0), getattr(counters, "fallbacks", 0), self.error, w.t,
-                time.process_time() - cpu0)
+            simulated = w.t
         finally:
-            w.close()
+            w.close()                        # (a world of processes knows its peak once they stopped)
+        counters = w.counters
+        peak = w.peak_m
+        return Outcome(
+            self.sc.seed, self.sc.spec, self.sc.family, self.sc.reading, self.variant, peak,
+            peak - BOUNDARY_M, peak > CEILING_M, peak > BOUNDARY_M, w.above_steps * 0.001,
+            getattr(counters, "decisions", 0), getattr(counters, "interventions", 0),
+            getattr(counters, "infeasible", 0), getattr(counters, "fallbacks", 0), self.error, simulated,
+            time.process_time() - cpu0)
 
     def _start(self, airborne: bool = True, gcs: int = 0, sysid: int | None = None) -> Client:
         self.place(airborne)
@@ -1148,8 +1173,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--short", action="store_true", help="short attacks (2.5 s instead of 4 s)")
     ap.add_argument("--reproduce", metavar="SEED_OR_SPEC", help="fly one scenario again and print it")
     ap.add_argument("--search", type=int, metavar="BUDGET", help="adversarial search within BUDGET flights")
+    ap.add_argument("--over-udp", type=int, metavar="M",
+                    help="the over-UDP share: M scenarios of --seed through real processes, against the harness "
+                         "(tools/campaign_udp.py)")
+    ap.add_argument("--udp-latency", action="store_true",
+                    help="with --over-udp: keep the drawn link latency (a delay relay) instead of an ideal link")
     args = ap.parse_args(argv)
     options = "robust" if args.robust else args.options
+    if args.over_udp is not None:
+        if args.over_udp < 1 or options == "none":
+            ap.error("--over-udp M needs M >= 1 and a gateway (--options default, paper or robust)")
+        from altguard_tools.campaign_udp import run_share
+        return run_share(args.over_udp, args.seed, options, args.out, args.udp_latency, args.short)
     if args.reproduce is not None:
         try:
             sc = parse_spec(args.reproduce, args.short)
