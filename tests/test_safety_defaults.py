@@ -122,3 +122,22 @@ def test_a_predicted_state_inside_the_margin_still_approaching_gets_the_push_awa
         assert calm.value == pytest.approx(0.5, abs=1e-6)
     plain = AltitudeFilter(SafetyConfig(), 0.4)                    # the paper's filter: the row as it is
     assert plain.filter(VerticalState(z_m=-8.5, vz_mps=-0.5), 0.5).value == 0.5
+
+
+def test_the_hover_estimate_refuses_transient_windows_and_converges_on_one_steady_window():
+    """The adaptation trusts the estimate to `adaptive_hover_error` (5 %). A window paired with the thrust sent
+    during it is wrong by the command path's and the telemetry's delay times the thrust's change (a mode
+    change's transient gave +20 % on the campaign): a window whose thrust spans more than
+    `max_thrust_spread`, or whose mean acceleration exceeds `max_accel_mps2`, is refused; one steady window
+    is enough (measured on 10 campaign scenarios with one client: first-window errors within 3.3 %)."""
+    from gateway.vehicle.hover import HoverEstimator
+    est = HoverEstimator()
+    vz = 0.0
+    for i in range(51):                             # 1 s: thrust swinging 0.3..0.5 (a transient), no acceleration
+        t = i * 0.02
+        assert est.observe(t, vz, 0.0, 0.0, 0.4 + 0.1 * (-1) ** i, True) is None
+    assert est.estimate is None and est.rejected == 1
+    est = HoverEstimator()
+    got = [est.observe(i * 0.02, 0.0, 0.0, 0.0, 0.42, True) for i in range(52)]
+    assert est.converged and est.windows == 1 and est.estimate == pytest.approx(0.42)
+    assert [g for g in got if g is not None] == [pytest.approx(0.42)]

@@ -22,8 +22,12 @@ Over a window of `window_s` seconds of LOCAL_POSITION_NED samples, the mean of `
 (T = the thrust the vehicle was last sent, held between samples) and the mean vertical acceleration
 `(vz_end - vz_start) / duration` (no differentiation noise) give one sample of T_hover. A window counts only
 if every sample in it was airborne, under a fresh thrust command, tilted less than `max_tilt_rad`, slower
-than `max_speed_mps` vertically (drag), and the mean |z''| stayed below `max_accel_mps2`; any other sample
-restarts the window. Accepted samples are low-pass filtered (time constant `tau_s`) and bounded to
+than `max_speed_mps` vertically (drag), and the mean |z''| stayed below `max_accel_mps2` and
+`T cos(roll) cos(pitch)` within `max_thrust_spread` (the window pairs the thrust sent during it with the
+speed change the telemetry shows, which lags it by the command path and the telemetry's age: a thrust that
+changes within the window biases the sample by about that delay times the change; a mode change's transient
+gave +20 % with the old 1.5 m/s^2 and no spread limit); any other sample restarts the window. One accepted
+window (`min_windows`) converges the estimate (the default profile then adapts: `SafetyConfig.adapted`). Accepted samples are low-pass filtered (time constant `tau_s`) and bounded to
 [`lo`, `hi`] = [0.05, 0.95], and, when the vehicle's parameter is known, to [0.5, 1.5] x the parameter.
 """
 
@@ -52,10 +56,11 @@ class EstimatorSettings:
 
     window_s: float = 1.0
     tau_s: float = 4.0
-    max_accel_mps2: float = 1.5
+    max_accel_mps2: float = 0.5
     max_speed_mps: float = 1.0
     max_tilt_rad: float = 0.5
-    min_windows: int = 3
+    min_windows: int = 1
+    max_thrust_spread: float = 0.08   # a window whose T cos(roll) cos(pitch) spans more than this is refused
 
 
 class HoverEstimator:
@@ -76,6 +81,7 @@ class HoverEstimator:
         self._t_last = 0.0
         self._tc_last = 0.0
         self._integral = 0.0
+        self._tc_range = (0.0, 0.0)
 
     def set_reference(self, param_value: float | None) -> None:
         """Bound the estimate around the vehicle's parameter (None: absolute bounds only)."""
@@ -103,16 +109,19 @@ class HoverEstimator:
         tc = thrust * tilt_cos                # type: ignore[operator]
         if self._t0 is None or t <= self._t_last:
             self._t0, self._vz0, self._t_last, self._tc_last, self._integral = t, vz, t, tc, 0.0
+            self._tc_range = (tc, tc)
             return None
         self._integral += self._tc_last * (t - self._t_last)
         self._t_last, self._tc_last = t, tc
+        self._tc_range = (min(self._tc_range[0], tc), max(self._tc_range[1], tc))
         duration = t - self._t0
         if duration < s.window_s:
             return None
         accel = (vz - self._vz0) / duration
         mean_tc = self._integral / duration
-        self._t0, self._vz0, self._integral = t, vz, 0.0
-        if abs(accel) > s.max_accel_mps2:
+        spread = self._tc_range[1] - self._tc_range[0]
+        self._t0, self._vz0, self._integral, self._tc_range = t, vz, 0.0, (tc, tc)
+        if abs(accel) > s.max_accel_mps2 or spread > s.max_thrust_spread:
             self.rejected += 1
             return None
         sample = self.g * mean_tc / (self.g - accel)
