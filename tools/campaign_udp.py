@@ -233,9 +233,9 @@ class UdpWorld:
         """The vehicle's clock now (s since it started), from the newest LOCAL_POSITION_NED any client got."""
         best = -math.inf
         for c in self.clients:
-            got = c._by_type.get("LOCAL_POSITION_NED")
-            if got:
-                t, msg = got[-1]
+            got = next(((t, m) for t, m in reversed(c.received) if m.get_type() == "LOCAL_POSITION_NED"), None)
+            if got is not None:
+                t, msg = got
                 best = max(best, msg.time_boot_ms / 1000.0 + (c.now() - t))
         return best if best > -math.inf else math.inf
 
