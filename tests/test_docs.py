@@ -15,7 +15,7 @@ README_MAX_LINES = 200
 LONG_PAGE_LINES = 150          # a page longer than this needs a "## Contents" that links every "## " section
 #: Pages another branch of issue 17 writes: a link to one may point nowhere until it is merged (its anchors
 #: are checked as soon as it exists). Empty this once they are in.
-WRITTEN_ELSEWHERE = {"docs/safety-case.md"}
+WRITTEN_ELSEWHERE: set[str] = set()
 
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 FENCE = re.compile(r"^(```|~~~)")
