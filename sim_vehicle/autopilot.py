@@ -64,6 +64,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from enum import Enum
 from . import manual
+from .integrator import INTEGRALS
 from .lqr import AttitudeController, PositionLQR
 from .manual import Sticks
 from .mission import (CMD_NAV_TAKEOFF, MissionItem, MissionStep, STEP_LAND, STEP_SKIP, STEP_TAKEOFF,
@@ -536,6 +537,9 @@ class Autopilot:
         self._k_vz = float(self.position_controller.K[0, 5])
         p = config.params
         self._kdrag = 0.5 * p.air_density_kgpm3 * p.ref_area_m2 * p.drag_coefficient / p.mass_kg
+        self.vertical_integral = INTEGRALS[self.flavour](p.u_z_max, self._m_over_b, p.gravity_mps2,
+                                                         self.hover_thrust, self._kdrag,
+                                                         -self._k_z / self._m_over_b, -self._k_vz / self._m_over_b)
         self._goto_xy: tuple[float, float] | None = None   # horizontal target the reference flies to
         self._goto_speed = 0.0
         self._rtl_phase = ""                     # climb, return, descend, loiter, land, hold
@@ -1450,7 +1454,8 @@ class Autopilot:
         self._pos_ref[2] = min(hi, max(lo, self._pos_ref[2] + vz_ref * dt))
         accel_up = self.params_model.gravity_mps2 - self._kdrag * abs(vz_ref) * vz_ref - dv / dt
         u = (self._m_over_b * accel_up - self._k_z * (s[2] - self._pos_ref[2]) - self._k_vz * (s[5] - vz_ref))
-        return u / max(math.cos(s[6]) * math.cos(s[7]), MIN_TILT_COS)
+        u /= max(math.cos(s[6]) * math.cos(s[7]), MIN_TILT_COS)
+        return u + self.vertical_integral.correction(u, s, self._pos_ref[2], vz_ref, dt, self.model.on_ground)
 
     def _position_control(self, accel_down_ff: float) -> tuple[float, float, float, float]:
         """The paper's LQR toward the position/velocity references, plus a vertical acceleration
@@ -1459,6 +1464,8 @@ class Autopilot:
             self.model.state_tuple, self._pos_ref, self._yaw_ref, self._vel_ref)
         if accel_down_ff:
             u_z -= self._m_over_b * accel_down_ff
+        u_z += self.vertical_integral.correction(u_z, self.model.state_tuple, self._pos_ref[2], self._vel_ref[2],
+                                                 self.dt, self.model.on_ground)
         return u_z, u_phi, u_theta, u_psi
 
     def _attitude_reference(self, sp: AttitudeSetpoint) -> list[float]:
@@ -1507,5 +1514,9 @@ class Autopilot:
     def step(self) -> None:
         """Advance the mode machine, the controllers and the model by one step of `dt` seconds."""
         self._update_mode_machine()
+        integral = self.vertical_integral
+        integral.active = False
         u = self._control()
+        if not integral.active:
+            integral.reset()               # flown without the vertical position/velocity control
         self.model.step_floats(u[0], u[1], u[2], u[3], self.dt)

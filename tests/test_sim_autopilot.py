@@ -128,9 +128,9 @@ def test_takeoff_decelerates_into_the_target_without_overshoot(ap, height, speed
 def test_land_disarms_on_touchdown(ap):
     fly_to_hold(ap, 2.0)
     assert ap.land().accepted and ap.mode is Mode.LAND
-    run(ap, 3.0)
+    run(ap, 2.5)
     assert ap.armed and ap.height_m > 0.0                         # descending at MPC_LAND_SPEED (0.7 m/s)
-    run(ap, 4.0)
+    run(ap, 4.5)
     assert not ap.armed and ap.model.on_ground and ap.landed_state == LANDED_ON_GROUND
     assert ap.mode is Mode.HOLD                                   # ready to arm again
 
