@@ -19,7 +19,14 @@ mode_guided.cpp, AP_ExternalControl_Copter.cpp, Parameters.cpp, AC_WPNav/AC_PosC
   then holds in the same mode. MAV_CMD_DO_REPOSITION: COMMAND_INT
   only, in GUIDED (or with param2 bit 0, MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, which switches to GUIDED
   first): a GUIDED position target. MAV_CMD_DO_CHANGE_ALTITUDE: unsupported (Copter does not take it).
-  NAV_LOITER_UNLIM switches to LOITER.
+  NAV_LOITER_UNLIM switches to LOITER. MAV_CMD_GUIDED_CHANGE_ALTITUDE (43001, COMMAND_INT only; COMMAND_LONG:
+  UNSUPPORTED): in GUIDED (else FAILED), z the altitude in the command's frame (0/5 AMSL, 3/6 above home;
+  other frames, terrain included, and z of -1 or 0 DENIED), param3 the climb or descent rate (0: the
+  fastest allowed; capped at WPNAV_SPEED_UP / WPNAV_SPEED_DN): the vehicle flies there and holds it.
+  This is ArduPlane's handler (GCS_MAVLink_Plane.cpp `handle_command_int_guided_slew_commands`) on the
+  copter: ArduCopter itself (master of December 2026) has no case for 43001 and answers UNSUPPORTED, but a
+  companion computer may send it to either, so the simulator flies it for the gateway's guard to be shown
+  against a vehicle that obeys it.
 * Setpoints are used in GUIDED only (else ignored, counted). SET_POSITION_TARGET_LOCAL_NED frames 1, 7,
   8, 9: in BODY_NED (8) and BODY_OFFSET_NED (9) the position is an offset from the vehicle rotated by its
   heading, and a yaw is relative to the heading; LOCAL_OFFSET_NED (7) is an unrotated offset. GUIDED
@@ -62,7 +69,7 @@ from .autopilot import (
     MAV_PARAM_TYPE_REAL32, MAV_STATE_ACTIVE, MAV_STATE_STANDBY, MODE_FLAG_ARMED, MODE_FLAG_CUSTOM,
     MODE_FLAG_GUIDED, MODE_FLAG_MANUAL_INPUT, MODE_FLAG_STABILIZE, ACCEPTED, AT_RATES, AT_THRUST, AT_THRUST_BODY,
     PT_AX, PT_AY, PT_AZ, PT_VX, PT_VY, PT_VZ, PT_X, PT_Y, PT_Z,
-    LANDED_DWELL_S, ZERO_U, AttitudeSetpoint, Autopilot, CommandResult,
+    LANDED_DWELL_S, MAX_POSITION_M, ZERO_U, AttitudeSetpoint, Autopilot, CommandResult,
     Mode, Param, ParamTable, SetpointRejected, TrajectorySetpoint, wrap_pi,
 )
 from . import manual
@@ -507,6 +514,33 @@ class ArduPilotAutopilot(Autopilot):
     def change_altitude(self, altitude_m: float, frame: int) -> CommandResult:
         """MAV_CMD_DO_CHANGE_ALTITUDE: ArduCopter does not take it as a command."""
         return CommandResult(False, "DO_CHANGE_ALTITUDE not supported", unsupported=True)
+
+    def guided_change_altitude(self, alt_amsl_m: float, rate_mps: float) -> CommandResult:
+        """MAV_CMD_GUIDED_CHANGE_ALTITUDE (COMMAND_INT; `mavlink_io` checks z and the frame and gives the
+        altitude AMSL): in GUIDED only (else FAILED), a GUIDED height target over the point held, flown at
+        |param3| m/s (0: as fast as allowed), capped at WPNAV_SPEED_UP / WPNAV_SPEED_DN, accelerating and
+        braking at WPNAV_ACCEL_Z (a `HeightMove`), then held. (ArduPlane's handler, ArduPlane/
+        GCS_MAVLink_Plane.cpp `handle_command_int_guided_slew_commands`; module docstring.)"""
+        if self.copter_mode is not CopterMode.GUIDED:
+            return self._fail("Change altitude failed: not in GUIDED")
+        if not math.isfinite(alt_amsl_m) or not math.isfinite(rate_mps):
+            return self._refuse("Change altitude denied: value not finite")
+        if not self.armed or self.model.on_ground:
+            return self._fail("Change altitude failed: not flying")
+        z = self.home.alt_amsl_m - alt_amsl_m
+        if abs(z) > MAX_POSITION_M:
+            return self._refuse("Change altitude denied: out of range")
+        up = z < self.model.state_tuple[2]
+        limit = self._cm("WPNAV_SPEED_UP" if up else "WPNAV_SPEED_DN")
+        speed = min(abs(rate_mps), limit) if rate_mps != 0.0 else limit
+        self._attitude_sp = None
+        self._trajectory_sp = None
+        self._offboard_kind = None
+        self._guided_timed_out = False
+        self._switch(Mode.HOLD)
+        self._enter_hold_reference()
+        self._start_height_move(z, speed)
+        return ACCEPTED
 
     # ------------------------------------------------------------------ setpoints
     def _require_guided(self) -> None:

@@ -810,6 +810,10 @@ class Autopilot:
         self._start_height_move(z)
         return ACCEPTED
 
+    def guided_change_altitude(self, alt_amsl_m: float, rate_mps: float) -> CommandResult:
+        """MAV_CMD_GUIDED_CHANGE_ALTITUDE (43001, ArduPilot's dialect): PX4 does not take it."""
+        return CommandResult(False, "GUIDED_CHANGE_ALTITUDE not supported", unsupported=True)
+
     def _refuse(self, reason: str) -> CommandResult:
         self._say(4, reason)
         return _denied(reason)

@@ -33,7 +33,9 @@ verified against either source).
 The flavour is the autopilot's (`Autopilot` for PX4, `sim_vehicle.ardupilot.ArduPilotAutopilot`): it
 gives the HEARTBEAT fields, the parameter table and its encoding (PX4: INT32 bytewise; ArduPilot: every
 type as a C cast to float), what NAV_TAKEOFF param7 means (PX4: AMSL; ArduPilot: above home), whether
-DO_REPOSITION is taken in COMMAND_LONG (ArduPilot: COMMAND_INT only), and whether mission item 0 is the
+DO_REPOSITION is taken in COMMAND_LONG (ArduPilot: COMMAND_INT only; MAV_CMD_GUIDED_CHANGE_ALTITUDE, which
+only the ArduPilot flavour flies, is COMMAND_INT only, its z -1 and 0 DENIED, frames other than global
+and relative DENIED), and whether mission item 0 is the
 home position (ArduPilot: it is served as home on download, whatever was uploaded there).
 
 Streams: every message streams at its `telemetry_rates_hz` from the start, for either flavour (ArduCopter
@@ -550,7 +552,8 @@ class MavlinkVehicle:
         p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
         if msg.command == mavlink.MAV_CMD_NAV_TAKEOFF and self.ap.takeoff_param7_relative:
             p[6] += self.ap.home.alt_amsl_m          # above home (ArduPilot) -> AMSL, NaN stays NaN
-        elif msg.command == mavlink.MAV_CMD_DO_REPOSITION and not self.ap.reposition_in_command_long:
+        elif ((msg.command == mavlink.MAV_CMD_DO_REPOSITION and not self.ap.reposition_in_command_long)
+              or msg.command == mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE):     # COMMAND_INT only
             self.counters.commands += 1
             self._ack(msg, msg.command, MAV_RESULT_UNSUPPORTED)
             return
@@ -563,10 +566,15 @@ class MavlinkVehicle:
         lat = float("nan") if msg.x == INT32_MAX else msg.x * 1e-7
         lon = float("nan") if msg.y == INT32_MAX else msg.y * 1e-7
         alt = msg.z
+        if msg.command == mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE and not self._px4 and msg.z in (-1.0, 0.0):
+            self.counters.commands += 1        # ArduPilot: "disallow default value of -1 and dangerous value of zero"
+            self.statustext(4, f"Change altitude denied: altitude {msg.z:g}")
+            self._ack(msg, msg.command, MAV_RESULT_DENIED)
+            return
         if frame_id in (FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT):
             alt = alt + self.ap.home.alt_amsl_m
         elif frame_id not in (FRAME_GLOBAL, FRAME_GLOBAL_INT) and msg.command in (
-                mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_DO_REPOSITION):
+                mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE):
             self.counters.commands += 1
             self.statustext(4, f"Command {msg.command} denied: frame {frame_id} not supported")
             self._ack(msg, msg.command, MAV_RESULT_DENIED)
@@ -619,6 +627,8 @@ class MavlinkVehicle:
             result = ap.reposition(p[4], p[5], p[6], yaw, flags)
         elif command == mavlink.MAV_CMD_DO_CHANGE_ALTITUDE:
             result = ap.change_altitude(p[0], int(p[1]) if math.isfinite(p[1]) else -1)
+        elif command == mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE:
+            result = ap.guided_change_altitude(p[6], p[2])
         elif command == mavlink.MAV_CMD_MISSION_START:
             result = ap.mission_start(p[0], p[1])
         elif command in (mavlink.MAV_CMD_DO_MOTOR_TEST, mavlink.MAV_CMD_DO_SET_SERVO,
