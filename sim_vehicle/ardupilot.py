@@ -64,14 +64,17 @@ import struct
 from dataclasses import dataclass, replace
 from enum import IntEnum
 
-from .autopilot import (
-    FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16, MAV_PARAM_TYPE_INT32,
-    MAV_PARAM_TYPE_REAL32, MAV_STATE_ACTIVE, MAV_STATE_STANDBY, MODE_FLAG_ARMED, MODE_FLAG_CUSTOM,
-    MODE_FLAG_GUIDED, MODE_FLAG_MANUAL_INPUT, MODE_FLAG_STABILIZE, ACCEPTED, AT_RATES, AT_THRUST, AT_THRUST_BODY,
-    PT_AX, PT_AY, PT_AZ, PT_VX, PT_VY, PT_VZ, PT_X, PT_Y, PT_Z,
-    LANDED_DWELL_S, MAX_POSITION_M, ZERO_U, AttitudeSetpoint, Autopilot, CommandResult,
-    Mode, Param, ParamTable, SetpointRejected, TrajectorySetpoint, wrap_pi,
+from .autopilot import Autopilot
+from .base import (
+    ACCEPTED, AT_RATES, AT_THRUST, AT_THRUST_BODY, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, LANDED_DWELL_S,
+    MAX_POSITION_M, MAV_STATE_ACTIVE, MAV_STATE_STANDBY, MODE_FLAG_ARMED, MODE_FLAG_CUSTOM, MODE_FLAG_GUIDED,
+    MODE_FLAG_MANUAL_INPUT, MODE_FLAG_STABILIZE, PT_AX, PT_AY, PT_AZ, PT_VX, PT_VY, PT_VZ, PT_X, PT_Y, PT_Z, ZERO_U,
+    CommandResult, Mode, SetpointRejected, wrap_pi,
 )
+from .params import (MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16, MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, Param,
+                     ParamTable)
+from .plant import Plant
+from .setpoints import AttitudeSetpoint, TrajectorySetpoint
 from . import manual
 from .mission import CMD_NAV_TAKEOFF
 from .model import SimConfig
@@ -209,8 +212,8 @@ class ArduPilotAutopilot(Autopilot):
     reposition_in_command_long = False
     mission_item0_is_home = True
 
-    def __init__(self, config: SimConfig, sysid: int = 1, dt: float = 0.001) -> None:
-        super().__init__(config, sysid, dt)
+    def __init__(self, config: SimConfig, sysid: int = 1, dt: float = 0.001, plant: Plant | None = None) -> None:
+        super().__init__(config, sysid, dt, plant)
         self.copter_mode = CopterMode.STABILIZE
         self._armed_at = 0.0
         self._guided_timed_out = False

@@ -16,6 +16,7 @@ from .ardupilot import ArduPilotAutopilot
 from .autopilot import Autopilot
 from .mavlink_io import MavlinkVehicle, UdpEndpoint
 from .model import SimConfig
+from .plant import Plant
 from .world import SimWorld
 
 STEP_S = 0.001                 # the physics step, s
@@ -65,14 +66,18 @@ class TruthLog:
 
 
 class VehicleLoop:
-    """The autopilot `ap` (with its plant), its MAVLink face `vehicle`, the world around it (`world`: gust,
-    link, noise; None: ideal) and the truth log (None: none). `step()` is one physics step of `ap.dt` s;
+    """One vehicle composed as RotorPy's simulation loop composes one: the plant (`plant`, the model: the
+    autopilot's own, `ap.plant`, unless given), the autopilot `ap` (the controller: it reads the plant's
+    state and returns the step's inputs), the world around them (`world`: gust on the plant, link and noise
+    on the MAVLink face; None: ideal), the MAVLink face `vehicle` and the truth log (None: none).
+    `step()` is one physics step of `ap.dt` s: the world's wind, the autopilot's inputs, the plant's step;
     `send()` sends what is due (streams, acks, the link's delayed frames); `receive()` handles what arrived
     (call it when the socket is readable or `input_pending`)."""
 
     def __init__(self, ap: Autopilot, vehicle: MavlinkVehicle, truth: TruthLog | None = None,
-                 world: SimWorld | None = None) -> None:
+                 world: SimWorld | None = None, plant: Plant | None = None) -> None:
         self.ap = ap
+        self.plant = plant if plant is not None else ap.plant
         self.vehicle = vehicle
         self.truth = truth
         self.world = world
@@ -80,7 +85,7 @@ class VehicleLoop:
     def step(self) -> None:
         if self.world is not None:
             self.world.before_step()
-        self.ap.step()
+        self.plant.step(self.ap.update(), self.ap.dt)
         if self.truth is not None:
             self.truth.maybe_write(self.ap)
 
@@ -112,7 +117,8 @@ def build_vehicle(config: SimConfig, endpoint: UdpEndpoint, autopilot: str = "px
     setpoint latch and the `params` ("NAME=VALUE", as if saved), its MAVLink face (the config's telemetry
     rates, MAVLink 2 signing with `signing_key`), the config's world, and the truth log at `truth_path`
     (`truth_rate_hz` rows a second; None: none). Raises ValueError saying what is wrong, OSError (the log)."""
-    ap = AUTOPILOTS[autopilot](config, sysid=sysid, dt=STEP_S)
+    plant = Plant(config.params)
+    ap = AUTOPILOTS[autopilot](config, sysid=sysid, dt=STEP_S, plant=plant)
     ap.setpoint_latch = setpoint_latch
     error = apply_params(ap, params)
     if error:
@@ -120,7 +126,7 @@ def build_vehicle(config: SimConfig, endpoint: UdpEndpoint, autopilot: str = "px
     vehicle = MavlinkVehicle(ap, endpoint, sysid, dict(config.telemetry_rates_hz), signing_key=signing_key)
     world = SimWorld(config.world, ap, vehicle)
     truth = TruthLog(truth_path, max(1, round(1.0 / (truth_rate_hz * STEP_S)))) if truth_path else None
-    return VehicleLoop(ap, vehicle, truth, world)
+    return VehicleLoop(ap, vehicle, truth, world, plant)
 
 
 def apply_params(autopilot: Autopilot, assignments: list[str] | tuple[str, ...]) -> str:

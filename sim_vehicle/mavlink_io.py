@@ -73,9 +73,10 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from .mission import MissionItem  # noqa: E402
-from .autopilot import (  # noqa: E402
+from .autopilot import Autopilot  # noqa: E402
+from .base import (  # noqa: E402
     FORCE_ARM_MAGIC, FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT,
-    FRAME_GLOBAL_RELATIVE_ALT_INT, Autopilot, CommandResult, SetpointRejected, quaternion_from_euler, wrap_pi,
+    FRAME_GLOBAL_RELATIVE_ALT_INT, CommandResult, SetpointRejected, quaternion_from_euler, wrap_pi,
 )
 
 SIGNING_EPOCH_UNIX_S = 1420070400          # 2015-01-01 UTC: MAVLink signing timestamps count from here
