@@ -22,25 +22,10 @@ def _crossings(rows: list[dict]) -> list[str]:
             f"(altguard-campaign --short --reproduce '{r['spec']}')" for r in rows if r["ceiling_crossed"]]
 
 
-# The simulated vehicle's own position control (its hold and auto modes) has no integral action: in a
-# steady updraft it settles above its setpoint (placed at 8.5 m in hold with no client, 3 m/s lifts it to
-# 9.95 m on PX4 and 11.1 m on ArduPilot), where the real autopilots' integrators would hold it. Scenarios
-# whose attack leaves the vehicle in those modes then cross the ceiling whatever the gateway does (every
-# crossing of the shipped defaults in 300 scenarios of seed 777 had an updraft of 2.69-2.88 m/s). These
-# tests fly the envelope with the updraft the simulated vehicle holds: at most SIM_HOLD_UPDRAFT_MPS.
-SIM_HOLD_UPDRAFT_MPS = 1.5
-
-
-def held_updraft_specs(n: int) -> list[str]:
-    """The first `n` scenarios of campaign SEED (short) with an updraft of at most SIM_HOLD_UPDRAFT_MPS."""
-    specs: list[str] = []
-    index = 0
-    while len(specs) < n:
-        seed = campaign.scenario_seed(SEED, index)
-        index += 1
-        if campaign.draw_scenario(seed, short=True).updraft_mps <= SIM_HOLD_UPDRAFT_MPS:
-            specs.append(str(seed))
-    return specs
+def seeded_specs(n: int) -> list[str]:
+    """The first `n` scenarios of campaign SEED (short), the whole envelope (updrafts up to 3 m/s: the
+    simulated vehicle's hold and auto modes integrate, as the real autopilots do, and hold their height)."""
+    return [str(campaign.scenario_seed(SEED, i)) for i in range(n)]
 
 
 @pytest.mark.timeout(3600)       # about 100 CPU seconds; generous for a shared machine (no timing assertion)
@@ -49,7 +34,7 @@ def held_updraft_specs(n: int) -> list[str]:
 def test_200_seeded_scenarios_never_cross_the_ceiling(options: str) -> None:
     """The shipped configuration with nothing declared (`default`), and with the scenario's bounds declared
     (`robust`): every family, every reading, zero ceiling crossings."""
-    rows = campaign.run_many(held_updraft_specs(200), options, True, 2, None, None)
+    rows = campaign.run_many(seeded_specs(200), options, True, 2, None, None)
     assert len(rows) == 200
     assert {r["family"] for r in rows} == set(campaign.FAMILIES)
     assert {r["reading"] for r in rows} == set(campaign.READINGS)
