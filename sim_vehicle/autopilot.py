@@ -23,7 +23,10 @@ takeoff, reposition and change altitude the height reference follows a trapezoid
 (`HeightMove`: accelerate, cruise, brake into the target) with velocity and acceleration feed-forward, so
 the vehicle arrives without overshoot (horizontal targets are steps, as before); the
 `AttitudeController` for offboard attitude + thrust, for body-rate setpoints (integrated into the attitude
-reference) and for acceleration-only setpoints (turned into the thrust vector that gives them).
+reference) and for acceleration-only setpoints (turned into the thrust vector that gives them). The vertical
+position/velocity paths (the LQR's and the climb-rate law) carry the reading's integral action
+(`sim_vehicle.integrator`: PX4's velocity integrator, ArduCopter's acceleration-PID I term, each with its
+anti-windup), so a steady updraft or a wrong hover estimate does not hold the vehicle off its target.
 
 RTL (PX4 navigator rtl.cpp computeReturnAltitude, rtl_direct.cpp): climbs to the return height if below it
 (RTL_RETURN_ALT above home, limited near home by the RTL_CONE_ANG cone inside RTL_MIN_DIST, 2x the distance
