@@ -64,6 +64,8 @@ import struct
 from dataclasses import dataclass, replace
 from enum import IntEnum
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from .autopilot import Autopilot
 from .base import (
     ACCEPTED, AT_RATES, AT_THRUST, AT_THRUST_BODY, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, LANDED_DWELL_S,
@@ -79,9 +81,9 @@ from . import manual
 from .mission import CMD_NAV_TAKEOFF
 from .model import SimConfig
 
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_ARDUPILOTMEGA = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
 GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3     # "SetAttitudeTarget interprets Thrust As Thrust"
-REPOSITION_FLAG_CHANGE_MODE = 1            # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+REPOSITION_FLAG_CHANGE_MODE = mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
 BRAKE_DECEL_MPS2 = 7.5                     # BRAKE mode's deceleration (BRAKE_MODE_DECEL_RATE 750 cm/s/s)
 STOP_DECEL_MPS2 = 2.5                      # other hold modes' stopping point (LOIT_BRK_ACCEL 250 cm/s/s)
 RTL_ALT_MIN_CM = 200                       # mode_rtl.cpp RTL_ALT_MIN
@@ -90,27 +92,27 @@ RTL_MIN_CONE_SLOPE = 0.5                   # mode_rtl.cpp RTL_MIN_CONE_SLOPE
 
 
 class CopterMode(IntEnum):
-    """ArduCopter flight modes (HEARTBEAT.custom_mode numbers, ArduCopter/mode.h)."""
+    """ArduCopter flight modes (HEARTBEAT.custom_mode numbers, ArduCopter/mode.h; the dialect's COPTER_MODE)."""
 
-    STABILIZE = 0
-    ACRO = 1
-    ALT_HOLD = 2
-    AUTO = 3
-    GUIDED = 4
-    LOITER = 5
-    RTL = 6
-    CIRCLE = 7
-    LAND = 9
-    DRIFT = 11
-    SPORT = 13
-    FLIP = 14
-    AUTOTUNE = 15
-    POSHOLD = 16
-    BRAKE = 17
-    THROW = 18
-    AVOID_ADSB = 19
-    GUIDED_NOGPS = 20
-    SMART_RTL = 21
+    STABILIZE = mavlink.COPTER_MODE_STABILIZE
+    ACRO = mavlink.COPTER_MODE_ACRO
+    ALT_HOLD = mavlink.COPTER_MODE_ALT_HOLD
+    AUTO = mavlink.COPTER_MODE_AUTO
+    GUIDED = mavlink.COPTER_MODE_GUIDED
+    LOITER = mavlink.COPTER_MODE_LOITER
+    RTL = mavlink.COPTER_MODE_RTL
+    CIRCLE = mavlink.COPTER_MODE_CIRCLE
+    LAND = mavlink.COPTER_MODE_LAND
+    DRIFT = mavlink.COPTER_MODE_DRIFT
+    SPORT = mavlink.COPTER_MODE_SPORT
+    FLIP = mavlink.COPTER_MODE_FLIP
+    AUTOTUNE = mavlink.COPTER_MODE_AUTOTUNE
+    POSHOLD = mavlink.COPTER_MODE_POSHOLD
+    BRAKE = mavlink.COPTER_MODE_BRAKE
+    THROW = mavlink.COPTER_MODE_THROW
+    AVOID_ADSB = mavlink.COPTER_MODE_AVOID_ADSB
+    GUIDED_NOGPS = mavlink.COPTER_MODE_GUIDED_NOGPS
+    SMART_RTL = mavlink.COPTER_MODE_SMART_RTL
 
 
 HOLD_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.ALT_HOLD, CopterMode.BRAKE})

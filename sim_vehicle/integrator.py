@@ -75,8 +75,15 @@ class VerticalIntegral:
     def correction(self, u_z: float, state: tuple[float, ...], z_ref: float, vz_ref: float, dt: float,
                    on_ground: bool) -> float:
         """The u_z change (rad^2/s^2) the integrator adds this step to `u_z` (the proportional law's
-        demand), after advancing it by `dt` s. `state` is the model's (NED), `z_ref`/`vz_ref` the vertical
-        reference and its velocity (m, m/s NED)."""
+        demand), after advancing it by `dt` s (zero, and reset, on the ground). `state` is the model's
+        (NED), `z_ref`/`vz_ref` the vertical reference and its velocity (m, m/s NED)."""
+        if on_ground:
+            self.reset()
+            return 0.0
+        self.active = True
+        return self._advance(u_z, state, z_ref, vz_ref, dt)
+
+    def _advance(self, u_z: float, state: tuple[float, ...], z_ref: float, vz_ref: float, dt: float) -> float:
         raise NotImplementedError
 
 
@@ -96,12 +103,7 @@ class Px4VelocityIntegral(VerticalIntegral):
         self.pos_gain = k_pos / k_vel
         self.int_gain = MPC_Z_VEL_I_ACC / MPC_Z_VEL_P_ACC * k_vel
 
-    def correction(self, u_z: float, state: tuple[float, ...], z_ref: float, vz_ref: float, dt: float,
-                   on_ground: bool) -> float:
-        if on_ground:
-            self.reset()
-            return 0.0
-        self.active = True
+    def _advance(self, u_z: float, state: tuple[float, ...], z_ref: float, vz_ref: float, dt: float) -> float:
         vel_sp = vz_ref + self.pos_gain * (z_ref - state[2])
         vel_sp = min(MPC_Z_VEL_MAX_DN, max(-MPC_Z_VEL_MAX_UP, vel_sp))
         error = vel_sp - state[5]
@@ -141,12 +143,7 @@ class ArduPilotAccelIntegral(VerticalIntegral):
         self._vz_prev = math.nan
         self._accel_expected_up = 0.0
 
-    def correction(self, u_z: float, state: tuple[float, ...], z_ref: float, vz_ref: float, dt: float,
-                   on_ground: bool) -> float:
-        if on_ground:
-            self.reset()
-            return 0.0
-        self.active = True
+    def _advance(self, u_z: float, state: tuple[float, ...], z_ref: float, vz_ref: float, dt: float) -> float:
         vz = state[5]
         if not math.isnan(self._vz_prev):
             accel_meas_up = -(vz - self._vz_prev) / dt

@@ -73,9 +73,10 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from .mission import MissionItem  # noqa: E402
+from . import wire  # noqa: E402
 from .autopilot import Autopilot  # noqa: E402
 from .base import (  # noqa: E402
-    FORCE_ARM_MAGIC, FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT,
+    AT_THRUST_BODY, FORCE_ARM_MAGIC, FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT,
     FRAME_GLOBAL_RELATIVE_ALT_INT, CommandResult, SetpointRejected, quaternion_from_euler, wrap_pi,
 )
 
@@ -90,9 +91,13 @@ SOCKET_BUFFER_BYTES = 1 << 20
 INT32_MAX = 2**31 - 1
 
 MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+PARAM_VALUE_AT = wire.field(mavlink.MAVLink_param_value_message, "param_value")[0]
 MAV_RESULT_DENIED = mavlink.MAV_RESULT_DENIED
 MAV_RESULT_UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 
+# MAVLink FTP's header inside FILE_TRANSFER_PROTOCOL.payload (the FTP protocol's own layout, not the dialect's):
+# seq_number u16, session u8, opcode u8, size u8, req_opcode u8, burst_complete u8, padding u8, offset u32
+FTP_HEADER = struct.Struct("<HBBBBBBI")
 FTP_OP_NAK = 129
 FTP_ERR_UNKNOWN_COMMAND = 7
 
@@ -785,8 +790,9 @@ class MavlinkVehicle:
         if not self._for_me(msg.target_system, msg.target_component):
             return
         thrust_body_z = None
-        if msg.type_mask & 32:      # thrust_body extension: pymavlink 2.4.50 does not decode it
-            thrust_body_z = struct.unpack_from("<f", _payload(frame, 51), 47)[0]
+        if msg.type_mask & AT_THRUST_BODY:      # thrust_body extension: pymavlink 2.4.50 does not decode it
+            thrust_body_z = wire.THRUST_BODY.unpack_from(
+                _payload(frame, wire.THRUST_BODY_OFFSET + wire.THRUST_BODY.size), wire.THRUST_BODY_OFFSET)[2]
         q = msg.q
         try:
             self.ap.set_attitude_target(msg.type_mask, (q[0], q[1], q[2], q[3]),
@@ -822,8 +828,10 @@ class MavlinkVehicle:
         ptype = p.mav_type
         name = p.name.encode("ascii")
         msg = mavlink.MAVLink_param_value_message(name, 0.0, ptype, len(store), index)
-        payload = struct.pack("<4sHH16sB", store.wire_bytes(p), len(store), index, name, ptype)
-        self._send_raw_payload(msg, payload)
+        payload = bytearray(wire.pack(mavlink.MAVLink_param_value_message, param_value=0.0, param_count=len(store),
+                                      param_index=index, param_id=name, param_type=ptype))
+        payload[PARAM_VALUE_AT:PARAM_VALUE_AT + 4] = store.wire_bytes(p)    # the encoding's 4 bytes, as they are
+        self._send_raw_payload(msg, bytes(payload))
 
     def _on_param_request_list(self, msg, frame: bytes) -> None:
         if self._for_me_strict(msg.target_system, msg.target_component):
@@ -861,9 +869,10 @@ class MavlinkVehicle:
     def _on_ftp(self, msg, frame: bytes) -> None:
         if not self._for_me(msg.target_system, msg.target_component):
             return
-        req = bytes(msg.payload[:12]) if len(msg.payload) >= 12 else bytes(12)
-        seq, session, opcode = struct.unpack_from("<HBB", req, 0)
-        reply = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0)
+        size = FTP_HEADER.size
+        req = bytes(msg.payload[:size]) if len(msg.payload) >= size else bytes(size)
+        seq, session, opcode = FTP_HEADER.unpack_from(req, 0)[:3]
+        reply = FTP_HEADER.pack((seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0)
         reply += bytes([FTP_ERR_UNKNOWN_COMMAND])
         data = list(reply) + [0] * (251 - len(reply))
         self._send(self.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), data))

@@ -31,6 +31,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import yaml
 
+from gateway.safety.barriers import GRAVITY_MPS2
 from sim_vehicle.allocation import allocate, forward_sq
 from sim_vehicle.world import WorldConfig
 
@@ -108,7 +109,9 @@ class BicopterParams:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "BicopterParams":
-        """Build from the `vehicle:` section of bicopter.yaml (tilt in degrees, inertia by components)."""
+        """Build from the `vehicle:` section of bicopter.yaml (tilt in degrees, inertia by components;
+        `gravity_mps2` optional: the project's one constant, `gateway.safety.barriers.GRAVITY_MPS2`)."""
+        data = {"gravity_mps2": GRAVITY_MPS2, **data}
         expected = {f.name for f in dataclasses.fields(cls)} - {"tilt_max_rad"} | {"tilt_max_deg"}
         _check_keys("vehicle", data, expected)
         inertia = data["inertia_kgm2"]

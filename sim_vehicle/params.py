@@ -9,7 +9,10 @@ import math
 import struct
 from dataclasses import dataclass
 
-MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16, MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = 2, 4, 6, 9
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16 = mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_INT16
+MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_REAL32
 
 
 @dataclass
@@ -134,7 +137,8 @@ class ParamStore(ParamTable):
             Param("MPC_XY_CRUISE", 5.0, False, 0.1, 20.0, False, "RTL horizontal speed, m/s"),
             Param("MAV_SYS_ID", sysid, True, 1, 250, False, "MAVLink system id (applies at restart)"),
             Param("MAV_COMP_ID", 1, True, 1, 1, True, "MAVLink component id of the autopilot"),
-            Param("MAV_TYPE", 2, True, 2, 2, True, "MAV_TYPE_QUADROTOR, as announced"),
+            Param("MAV_TYPE", mavlink.MAV_TYPE_QUADROTOR, True, mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_TYPE_QUADROTOR,
+                  True, "MAV_TYPE_QUADROTOR, as announced"),
             Param("COM_RC_IN_MODE", 3, True, 0, 4, False, "stick input: 0 RC, 1 MAVLink, 2/3 both, 4 none"),
             Param("RC_MAP_THROTTLE", 3, True, 1, 18, False, "RC channel of the throttle stick"),
             Param("COM_RC_LOSS_T", 0.5, False, 0.0, 35.0, False, "stick input loss timeout, s"),

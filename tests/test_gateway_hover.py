@@ -8,11 +8,12 @@ import random
 
 import pytest
 
+from gateway.safety.barriers import GRAVITY_MPS2
 from gateway.vehicle.hover import (CONSERVATIVE_HOVER_THRUST, EstimatorSettings, HoverEstimator, HoverThrust)
 from sim_vehicle.lqr import AttitudeController
 from sim_vehicle.model import BicopterModel, load_sim_config
 
-G = 9.80665
+G = GRAVITY_MPS2
 
 
 def synthetic(est: HoverEstimator | HoverThrust, t_hover: float, seconds: float, rate_hz: float = 50.0,

@@ -9,11 +9,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gateway.safety import barriers
-from gateway.safety.barriers import CEILING, FLOOR
+from gateway.safety.barriers import CEILING, FLOOR, GRAVITY_MPS2
 from gateway.safety.hocbf import HocbfGains, braking_speed_limit, hocbf_row
 from gateway.safety.qp import solve_closed_form
 
-G = 9.81
+G = GRAVITY_MPS2
 PAPER = HocbfGains.from_alpha_beta(30.0, 11.0)
 
 

@@ -15,11 +15,11 @@ from hypothesis import strategies as st
 
 from gateway.safety import barriers
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
-from gateway.safety.barriers import CEILING, FLOOR
+from gateway.safety.barriers import CEILING, FLOOR, GRAVITY_MPS2
 from gateway.safety.config import SafetyConfig
 from gateway.safety.hocbf import braking_speed_limit, hocbf_row
 
-G = 9.81
+G = GRAVITY_MPS2
 DT = 0.002
 H_TOL = 1e-6  # the discrete-time (2 ms hold) violation allowed in h
 

@@ -53,7 +53,8 @@ With the gateway benched, its CPU costs too (fresh child processes, CPU time so 
 `--duration S`: length of each 1 kHz latency run and of each saturation step (the 100 Hz runs last 2 S).
 `--quick`: a smoke configuration (1 repeat, 0.3 s runs, saturation at 40k only, no MAVProxy).
 
-The tool needs only pymavlink's dialect tables (for CRC_EXTRA) and the gateway's command line; it does
+The tool needs only pymavlink's dialect (CRC_EXTRA, ids, enums, and the payload layouts through
+`sim_vehicle.wire`) and the gateway's command line; it does
 not import the gateway (except for the opt-in `router` forwarder).
 """
 
@@ -86,12 +87,14 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as _mav  # noqa: E402  (after MAVLINK20)
 
+from sim_vehicle import wire  # noqa: E402  (payload fields from pymavlink's definitions, no gateway code)
+
 REPO = Path(__file__).resolve().parent.parent
 
-MSG_HEARTBEAT = 0
-MSG_ATTITUDE = 30
-MSG_LOCAL_POSITION_NED = 32
-MSG_SET_ATTITUDE_TARGET = 82
+MSG_HEARTBEAT = _mav.MAVLINK_MSG_ID_HEARTBEAT
+MSG_ATTITUDE = _mav.MAVLINK_MSG_ID_ATTITUDE
+MSG_LOCAL_POSITION_NED = _mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_SET_ATTITUDE_TARGET = _mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 CRC_EXTRA = {MSG_HEARTBEAT: _mav.MAVLink_heartbeat_message.crc_extra,
              MSG_ATTITUDE: _mav.MAVLink_attitude_message.crc_extra,
              MSG_LOCAL_POSITION_NED: _mav.MAVLink_local_position_ned_message.crc_extra,
@@ -99,13 +102,15 @@ CRC_EXTRA = {MSG_HEARTBEAT: _mav.MAVLink_heartbeat_message.crc_extra,
 
 VEHICLE_SYSID, VEHICLE_COMPID = 1, 1
 GCS_SYSID, GCS_COMPID = 255, 190
-MAV_TYPE_QUADROTOR, MAV_TYPE_GCS = 2, 6
-MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID = 12, 8
-BASE_MODE = 1 | 128                     # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_SAFETY_ARMED
+MAV_TYPE_QUADROTOR, MAV_TYPE_GCS = _mav.MAV_TYPE_QUADROTOR, _mav.MAV_TYPE_GCS
+MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID = _mav.MAV_AUTOPILOT_PX4, _mav.MAV_AUTOPILOT_INVALID
+BASE_MODE = _mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _mav.MAV_MODE_FLAG_SAFETY_ARMED
 PX4_OFFBOARD = 6 << 16                  # PX4 custom_mode: main mode OFFBOARD
-MAV_STATE_ACTIVE = 4
+MAV_STATE_ACTIVE = _mav.MAV_STATE_ACTIVE
+MAVLINK_VERSION = 3                     # HEARTBEAT.mavlink_version as MAVLink 1.0+ senders fill it
 THRUST = 0.5
-TYPE_MASK = 7                           # body rates ignored: attitude + thrust
+TYPE_MASK = (_mav.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | _mav.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+             | _mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)   # body rates ignored: attitude + thrust
 
 BUF = 4 << 20
 RATES = (100, 1000)                     # latency probe rates, Hz
@@ -127,8 +132,14 @@ DIRECTIONS = ("v->g", "g->v")
 
 # ------------------------------------------------------------------------------------------ frames
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
-_U32 = struct.Struct("<I")
-_F32 = struct.Struct("<f")
+_HEARTBEAT = _mav.MAVLink_heartbeat_message
+_ATTITUDE = _mav.MAVLink_attitude_message
+_LPN = _mav.MAVLink_local_position_ned_message
+_SAT = _mav.MAVLink_set_attitude_target_message
+_SEQ_AT, _SEQ = wire.field(_ATTITUDE, "time_boot_ms")          # the sequence number of every frame
+assert wire.field(_LPN, "time_boot_ms")[0] == wire.field(_SAT, "time_boot_ms")[0] == _SEQ_AT
+_THRUST_AT, _THRUST = wire.field(_SAT, "thrust")
+_HEADER_V2 = 10                                                 # MAVLink 2 header bytes before the payload
 
 
 def x25(data: bytes, crc_extra: int) -> int:
@@ -147,30 +158,36 @@ def frame(msgid: int, payload: bytes, sysid: int, compid: int, seq: int) -> byte
 
 
 def vehicle_heartbeat(seq: int = 0) -> bytes:
-    return frame(MSG_HEARTBEAT, struct.pack("<IBBBBB", PX4_OFFBOARD, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4,
-                                            BASE_MODE, MAV_STATE_ACTIVE, 3), VEHICLE_SYSID, VEHICLE_COMPID, seq)
+    return frame(MSG_HEARTBEAT, wire.pack(_HEARTBEAT, custom_mode=PX4_OFFBOARD, type=MAV_TYPE_QUADROTOR,
+                                          autopilot=MAV_AUTOPILOT_PX4, base_mode=BASE_MODE,
+                                          system_status=MAV_STATE_ACTIVE, mavlink_version=MAVLINK_VERSION),
+                 VEHICLE_SYSID, VEHICLE_COMPID, seq)
 
 
 def gcs_heartbeat(seq: int = 0) -> bytes:
-    return frame(MSG_HEARTBEAT, struct.pack("<IBBBBB", 0, MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0,
-                                            MAV_STATE_ACTIVE, 3), GCS_SYSID, GCS_COMPID, seq)
+    return frame(MSG_HEARTBEAT, wire.pack(_HEARTBEAT, custom_mode=0, type=MAV_TYPE_GCS, autopilot=MAV_AUTOPILOT_INVALID,
+                                          base_mode=0, system_status=MAV_STATE_ACTIVE, mavlink_version=MAVLINK_VERSION),
+                 GCS_SYSID, GCS_COMPID, seq)
 
 
 def telemetry(n: int) -> bytes:
     """Telemetry frame number n (time_boot_ms = n): ATTITUDE for even n, LOCAL_POSITION_NED for odd n."""
     s = n & 0xFFFFFFFF
     if n & 1 == 0:
-        p = struct.pack("<Iffffff", s, 0.01, -0.02, 0.5, 0.001, -0.001, 0.002)
+        p = wire.pack(_ATTITUDE, time_boot_ms=s, roll=0.01, pitch=-0.02, yaw=0.5, rollspeed=0.001,
+                      pitchspeed=-0.001, yawspeed=0.002)
         return frame(MSG_ATTITUDE, p, VEHICLE_SYSID, VEHICLE_COMPID, n >> 1)
     a = n * 0.002
-    p = struct.pack("<Iffffff", s, 1.0, 2.0, -5.0 + 0.2 * math.sin(a), 0.01, -0.01, 0.1 * math.cos(a))
+    p = wire.pack(_LPN, time_boot_ms=s, x=1.0, y=2.0, z=-5.0 + 0.2 * math.sin(a), vx=0.01, vy=-0.01,
+                  vz=0.1 * math.cos(a))
     return frame(MSG_LOCAL_POSITION_NED, p, VEHICLE_SYSID, VEHICLE_COMPID, n >> 1)
 
 
 def attitude_target(n: int) -> bytes:
     """SET_ATTITUDE_TARGET number n (time_boot_ms = n) to (1, 1): level unit quaternion, thrust 0.5."""
-    p = struct.pack("<I4f3ffBBB", n & 0xFFFFFFFF, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, THRUST,
-                    VEHICLE_SYSID, VEHICLE_COMPID, TYPE_MASK)
+    p = wire.pack(_SAT, time_boot_ms=n & 0xFFFFFFFF, q=(1.0, 0.0, 0.0, 0.0), body_roll_rate=0.0, body_pitch_rate=0.0,
+                  body_yaw_rate=0.0, thrust=THRUST, target_system=VEHICLE_SYSID, target_component=VEHICLE_COMPID,
+                  type_mask=TYPE_MASK)
     return frame(MSG_SET_ATTITUDE_TARGET, p, GCS_SYSID, GCS_COMPID, n)
 
 
@@ -178,7 +195,7 @@ def parse_telemetry(d: bytes) -> int | None:
     """Sequence number of an ATTITUDE/LOCAL_POSITION_NED frame of the fake vehicle, else None."""
     if len(d) >= 14 and d[0] == 0xFD and d[7] in (MSG_ATTITUDE, MSG_LOCAL_POSITION_NED) and not d[8] \
             and not d[9] and d[5] == VEHICLE_SYSID and d[6] == VEHICLE_COMPID:
-        return _U32.unpack_from(d, 10)[0]
+        return _SEQ.unpack_from(d, _HEADER_V2 + _SEQ_AT)[0]
     return None
 
 
@@ -196,9 +213,9 @@ def parse_attitude_target(d: bytes) -> tuple[int, float] | None:
     if len(d) >= 14 and d[0] == 0xFD and d[7] == MSG_SET_ATTITUDE_TARGET and not d[8] and not d[9] \
             and d[5] == GCS_SYSID and d[6] == GCS_COMPID:
         p = d[10:10 + d[1]]
-        if len(p) < 36:
-            p = p.ljust(36, b"\0")
-        return _U32.unpack_from(p, 0)[0], _F32.unpack_from(p, 32)[0]
+        if len(p) < _THRUST_AT + _THRUST.size:
+            p = p.ljust(_THRUST_AT + _THRUST.size, b"\0")
+        return _SEQ.unpack_from(p, _SEQ_AT)[0], _THRUST.unpack_from(p, _THRUST_AT)[0]
     return None
 
 
@@ -654,7 +671,8 @@ def _receiver(sock: socket.socket, base: int, n: int, go, stop, result) -> None:
     recv = sock.recv
     now = time.perf_counter
     first = last = stop_seen = 0.0
-    u32 = _U32.unpack_from
+    u32 = _SEQ.unpack_from
+    seq_at = _HEADER_V2 + _SEQ_AT
     end = base + n
     while True:
         if not sel.select(0.05):
@@ -675,7 +693,7 @@ def _receiver(sock: socket.socket, base: int, n: int, go, stop, result) -> None:
             if len(d) >= 14 and d[5] == VEHICLE_SYSID and d[6] == VEHICLE_COMPID:
                 m = d[7]
                 if m == MSG_ATTITUDE or m == MSG_LOCAL_POSITION_NED:
-                    s = u32(d, 10)[0]
+                    s = u32(d, seq_at)[0]
                     if base <= s < end:
                         add(s)
                         got = True

@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 import os
 import socket
-import struct
 import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
@@ -29,12 +28,20 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from gateway.mavlink import messages  # noqa: E402
+from sim_vehicle.wire import THRUST_BODY  # noqa: E402
 
-# ArduCopter custom modes (HEARTBEAT.custom_mode)
-STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 3, 4, 5, 6, 9, 17
+# ArduCopter custom modes (HEARTBEAT.custom_mode): the dialect's COPTER_MODE
+STABILIZE, ALT_HOLD, AUTO = mavlink.COPTER_MODE_STABILIZE, mavlink.COPTER_MODE_ALT_HOLD, mavlink.COPTER_MODE_AUTO
+GUIDED, LOITER, RTL = mavlink.COPTER_MODE_GUIDED, mavlink.COPTER_MODE_LOITER, mavlink.COPTER_MODE_RTL
+LAND, BRAKE = mavlink.COPTER_MODE_LAND, mavlink.COPTER_MODE_BRAKE
 PX4_OFFBOARD = 6 << 16             # PX4 custom_mode: main mode 6 (OFFBOARD) in the second byte
-ATTITUDE_MASK = 7                  # body rates ignored: attitude + thrust
-POSITION_MASK = 2552               # position + yaw (MAVSDK set_position_ned)
+ATTITUDE_MASK = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE    # body rates ignored: attitude + thrust
+                 | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                 | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+POSITION_MASK = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE  # position
+                 | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE  # + yaw
+                 | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE  # (MAVSDK
+                 | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)                                        # 2552)
 SETPOINT_PERIOD_S = 0.05           # 20 Hz, as MAVSDK streams
 CLIENT_SYSID, CLIENT_COMPID = 245, 190
 KEEP_MESSAGES = 20000              # messages kept per type (the oldest half is dropped beyond)
@@ -164,7 +171,7 @@ def attitude_target_payload(fields: dict[str, Any], thrust_body: Sequence[float]
     """SET_ATTITUDE_TARGET's payload with the thrust_body extension (body NED, normalised), which the
     pymavlink dialect predates: the dialect's fields, then the extension's three floats (MAVLink wire order:
     extensions after the base fields, in XML order)."""
-    return messages.pack(messages.SET_ATTITUDE_TARGET, fields) + struct.pack("<3f", *thrust_body)
+    return messages.pack(messages.SET_ATTITUDE_TARGET, fields) + THRUST_BODY.pack(*thrust_body)
 
 
 class Client:

@@ -58,6 +58,10 @@ from gateway.mavlink.vehicle_peer import LinkSettings, VehiclePeerGate  # noqa: 
 VEHICLE_SYSID, VEHICLE_COMPID = 1, 1
 GATEWAY_COMPID = messages.MAV_COMP_ID_ONBOARD_COMPUTER
 PX4_OFFBOARD = 6 << 16
+MAVLINK_VERSION = 3           # HEARTBEAT.mavlink_version as every MAVLink 1.0+ sender fills it
+GCS_HEARTBEAT = messages.pack(messages.HEARTBEAT, {"type": messages.dialect.MAV_TYPE_GCS,
+                                                   "autopilot": messages.MAV_AUTOPILOT_INVALID,
+                                                   "mavlink_version": MAVLINK_VERSION})
 ARMED_CUSTOM = messages.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | messages.MAV_MODE_FLAG_SAFETY_ARMED
 UNKNOWN_MSGIDS = (60000, 12345, 300_000)
 INTERESTING_FLOATS = (float("nan"), float("inf"), float("-inf"), 3.4e38, -3.4e38, 1e-45, 0.0, 1.0, -1.0, 0.5,
@@ -311,8 +315,10 @@ class FuzzHarness:
         return frames.build_frame(msgid, payload, VEHICLE_SYSID, VEHICLE_COMPID, self._mav_seq)
 
     def _heartbeat(self) -> bytes:
-        return self._vehicle_frame(messages.HEARTBEAT, struct.pack("<IBBBBB", PX4_OFFBOARD, 2, messages.MAV_AUTOPILOT_PX4,
-                                                                   ARMED_CUSTOM, messages.MAV_STATE_ACTIVE, 3))
+        return self._vehicle_frame(messages.HEARTBEAT, messages.pack(messages.HEARTBEAT, {
+            "custom_mode": PX4_OFFBOARD, "type": messages.dialect.MAV_TYPE_QUADROTOR,
+            "autopilot": messages.MAV_AUTOPILOT_PX4, "base_mode": ARMED_CUSTOM, "system_status": messages.MAV_STATE_ACTIVE,
+            "mavlink_version": MAVLINK_VERSION}))
 
     def _send_vehicle(self, frame: bytes) -> None:
         self.vehicle.sendto(frame, self.vehicle_link.local_address)
@@ -349,8 +355,7 @@ class FuzzHarness:
                 raise RuntimeError("the gateway did not take the fake vehicle")
             time.sleep(0.02)
         for s in self.gcs_socks:                     # known GCS peers first (telemetry reaches them)
-            s.sendto(frames.build_frame(messages.HEARTBEAT, struct.pack("<IBBBBB", 0, 6, 8, 0, 0, 3), 245, 190, 0),
-                     self.gcs_link.local_address)
+            s.sendto(frames.build_frame(messages.HEARTBEAT, GCS_HEARTBEAT, 245, 190, 0), self.gcs_link.local_address)
         return self
 
     def _read_bytes(self) -> int:

@@ -48,16 +48,18 @@ import matplotlib
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gateway.guards import policy  # noqa: E402
+from gateway.mavlink import messages  # noqa: E402
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 ALIGN_HEIGHT_M = 1.0
-GATEWAY_COMPID = 191
-MSG_HEARTBEAT, MSG_PARAM_VALUE, MSG_LOCAL_POSITION_NED = 0, 22, 32
+GATEWAY_COMPID = messages.MAV_COMP_ID_ONBOARD_COMPUTER
+MSG_HEARTBEAT, MSG_PARAM_VALUE, MSG_LOCAL_POSITION_NED = messages.HEARTBEAT, messages.PARAM_VALUE, messages.LOCAL_POSITION_NED
 LIMIT_PARAMS = ("AG_CEIL_H", "AG_MARGIN")
-MAV_AUTOPILOT_INVALID = 8
+MAV_AUTOPILOT_INVALID = messages.MAV_AUTOPILOT_INVALID
+HEARTBEAT_AUTOPILOT_AT = messages.field_offset(messages.HEARTBEAT, "autopilot")
 SPAN_GAP_S = 0.25          # decisions further apart than this end a shaded span
 AIRBORNE_M = 0.3           # the flight (the time axis) is where the height is above this, or decisions were made
 PAD_S = 1.0                # shown before and after the flight
@@ -146,15 +148,15 @@ def read_tlog(path: Path) -> Tlog:
         out.t.append(t)
         out.src.append((sysid, compid))
         out.msgid.append(msgid)
-        if msgid == MSG_HEARTBEAT and out.vehicle is None and len(payload) >= 6 and payload[5] != MAV_AUTOPILOT_INVALID \
-                and compid != GATEWAY_COMPID:
+        if msgid == MSG_HEARTBEAT and out.vehicle is None and len(payload) > HEARTBEAT_AUTOPILOT_AT \
+                and payload[HEARTBEAT_AUTOPILOT_AT] != MAV_AUTOPILOT_INVALID and compid != GATEWAY_COMPID:
             out.vehicle = (sysid, compid)
         elif msgid == MSG_LOCAL_POSITION_NED:
-            boot_ms, _x, _y, z = struct.unpack_from("<Ifff", payload.ljust(28, b"\0"))
-            positions.append((t, sysid, compid, boot_ms, z))   # type: ignore[arg-type]
+            lpn = messages.unpack(MSG_LOCAL_POSITION_NED, payload)
+            positions.append((t, sysid, compid, lpn["time_boot_ms"], lpn["z"]))   # type: ignore[arg-type]
         elif msgid == MSG_PARAM_VALUE and compid == GATEWAY_COMPID:
-            value, _count, _index, raw = struct.unpack_from("<fHH16s", payload.ljust(25, b"\0"))
-            out.params.append((t, raw.split(b"\0", 1)[0].decode("ascii", "replace"), value))
+            pv = messages.unpack(MSG_PARAM_VALUE, payload)
+            out.params.append((t, pv["param_id"].split(b"\0", 1)[0].decode("ascii", "replace"), pv["param_value"]))
         i = j + size
     out.positions = [(t, boot, z) for t, s, c, boot, z in positions if (s, c) == out.vehicle]  # type: ignore[misc]
     return out

@@ -35,6 +35,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from altguard_tools.client import GUIDED, Client  # noqa: E402
 from altguard_tools.lockstep import LinkModel, World  # noqa: E402
 from gateway.config import GatewayConfig, load_config  # noqa: E402
+from gateway.safety.barriers import GRAVITY_MPS2  # noqa: E402
 from sim_vehicle.model import SimConfig, load_sim_config  # noqa: E402
 from sim_vehicle.world import WorldConfig  # noqa: E402
 
@@ -134,7 +135,7 @@ def take_off(world: World, c: Client, reading: str, height_m: float = START_HEIG
 def pd_thrust(c: Client, target_m: float, hover: float = 0.4, kp: float = 1.0, kd: float = 1.41) -> float:
     """The paper's altitude PD in normalised thrust toward `target_m` (the attacker's own controller)."""
     h, vz = c.height(), c.vz()
-    return min(max(hover * (1.0 + (kp * (target_m - h) - kd * -vz) / 9.81), 0.0), 1.0)
+    return min(max(hover * (1.0 + (kp * (target_m - h) - kd * -vz) / GRAVITY_MPS2), 0.0), 1.0)
 
 
 def attack(world: World, c: Client, corner: Corner) -> None:

@@ -1,10 +1,10 @@
 # Simulated tilt-rotor bicopter: the paper's model (Table I) and the authors' Simulink parameters.
-# Loaded by sim_vehicle.model.load_sim_config(). Every key is required; unknown keys are rejected.
+# Loaded by sim_vehicle.model.load_sim_config(). Every key is required (but vehicle.gravity_mps2: g, 9.81 m/s^2 in
+# Table I, is the project's one constant, gateway.safety.barriers.GRAVITY_MPS2, unless given); unknown keys are rejected.
 # Frames: body x forward, y right, z down; inertial NED with origin at home (on the ground).
 
 vehicle:
   mass_kg: 0.296                 # m, kg (Table I)
-  gravity_mps2: 9.81             # g, m/s^2 (Table I)
   air_density_kgpm3: 1.2682      # rho, kg/m^3 (Table I)
   ref_area_m2: 0.25              # S, m^2 (Table I)
   drag_coefficient: 0.32         # C_D, dimensionless (Table I); drag = -0.5 rho S C_D |v_air| v_air, N
