@@ -19,7 +19,14 @@ mode_guided.cpp, AP_ExternalControl_Copter.cpp, Parameters.cpp, AC_WPNav/AC_PosC
   then holds in the same mode. MAV_CMD_DO_REPOSITION: COMMAND_INT
   only, in GUIDED (or with param2 bit 0, MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, which switches to GUIDED
   first): a GUIDED position target. MAV_CMD_DO_CHANGE_ALTITUDE: unsupported (Copter does not take it).
-  NAV_LOITER_UNLIM switches to LOITER.
+  NAV_LOITER_UNLIM switches to LOITER. MAV_CMD_GUIDED_CHANGE_ALTITUDE (43001, COMMAND_INT only; COMMAND_LONG:
+  UNSUPPORTED): in GUIDED (else FAILED), z the altitude in the command's frame (0/5 AMSL, 3/6 above home;
+  other frames, terrain included, and z of -1 or 0 DENIED), param3 the climb or descent rate (0: the
+  fastest allowed; capped at WPNAV_SPEED_UP / WPNAV_SPEED_DN): the vehicle flies there and holds it.
+  This is ArduPlane's handler (GCS_MAVLink_Plane.cpp `handle_command_int_guided_slew_commands`) on the
+  copter: ArduCopter itself (master of December 2026) has no case for 43001 and answers UNSUPPORTED, but a
+  companion computer may send it to either, so the simulator flies it for the gateway's guard to be shown
+  against a vehicle that obeys it.
 * Setpoints are used in GUIDED only (else ignored, counted). SET_POSITION_TARGET_LOCAL_NED frames 1, 7,
   8, 9: in BODY_NED (8) and BODY_OFFSET_NED (9) the position is an offset from the vehicle rotated by its
   heading, and a yaw is relative to the heading; LOCAL_OFFSET_NED (7) is an unrotated offset. GUIDED
@@ -57,21 +64,26 @@ import struct
 from dataclasses import dataclass, replace
 from enum import IntEnum
 
-from .autopilot import (
-    FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16, MAV_PARAM_TYPE_INT32,
-    MAV_PARAM_TYPE_REAL32, MAV_STATE_ACTIVE, MAV_STATE_STANDBY, MODE_FLAG_ARMED, MODE_FLAG_CUSTOM,
-    MODE_FLAG_GUIDED, MODE_FLAG_MANUAL_INPUT, MODE_FLAG_STABILIZE, ACCEPTED, AT_RATES, AT_THRUST, AT_THRUST_BODY,
-    PT_AX, PT_AY, PT_AZ, PT_VX, PT_VY, PT_VZ, PT_X, PT_Y, PT_Z,
-    LANDED_DWELL_S, ZERO_U, AttitudeSetpoint, Autopilot, CommandResult,
-    Mode, Param, ParamTable, SetpointRejected, TrajectorySetpoint, wrap_pi,
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from .autopilot import Autopilot
+from .base import (
+    ACCEPTED, AT_RATES, AT_THRUST, AT_THRUST_BODY, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, LANDED_DWELL_S,
+    MAX_POSITION_M, MAV_STATE_ACTIVE, MAV_STATE_STANDBY, MODE_FLAG_ARMED, MODE_FLAG_CUSTOM, MODE_FLAG_GUIDED,
+    MODE_FLAG_MANUAL_INPUT, MODE_FLAG_STABILIZE, PT_AX, PT_AY, PT_AZ, PT_VX, PT_VY, PT_VZ, PT_X, PT_Y, PT_Z, ZERO_U,
+    CommandResult, Mode, SetpointRejected, wrap_pi,
 )
+from .params import (MAV_PARAM_TYPE_INT8, MAV_PARAM_TYPE_INT16, MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, Param,
+                     ParamTable)
+from .plant import Plant
+from .setpoints import AttitudeSetpoint, TrajectorySetpoint
 from . import manual
 from .mission import CMD_NAV_TAKEOFF
 from .model import SimConfig
 
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_ARDUPILOTMEGA = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
 GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3     # "SetAttitudeTarget interprets Thrust As Thrust"
-REPOSITION_FLAG_CHANGE_MODE = 1            # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+REPOSITION_FLAG_CHANGE_MODE = mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
 BRAKE_DECEL_MPS2 = 7.5                     # BRAKE mode's deceleration (BRAKE_MODE_DECEL_RATE 750 cm/s/s)
 STOP_DECEL_MPS2 = 2.5                      # other hold modes' stopping point (LOIT_BRK_ACCEL 250 cm/s/s)
 RTL_ALT_MIN_CM = 200                       # mode_rtl.cpp RTL_ALT_MIN
@@ -80,27 +92,27 @@ RTL_MIN_CONE_SLOPE = 0.5                   # mode_rtl.cpp RTL_MIN_CONE_SLOPE
 
 
 class CopterMode(IntEnum):
-    """ArduCopter flight modes (HEARTBEAT.custom_mode numbers, ArduCopter/mode.h)."""
+    """ArduCopter flight modes (HEARTBEAT.custom_mode numbers, ArduCopter/mode.h; the dialect's COPTER_MODE)."""
 
-    STABILIZE = 0
-    ACRO = 1
-    ALT_HOLD = 2
-    AUTO = 3
-    GUIDED = 4
-    LOITER = 5
-    RTL = 6
-    CIRCLE = 7
-    LAND = 9
-    DRIFT = 11
-    SPORT = 13
-    FLIP = 14
-    AUTOTUNE = 15
-    POSHOLD = 16
-    BRAKE = 17
-    THROW = 18
-    AVOID_ADSB = 19
-    GUIDED_NOGPS = 20
-    SMART_RTL = 21
+    STABILIZE = mavlink.COPTER_MODE_STABILIZE
+    ACRO = mavlink.COPTER_MODE_ACRO
+    ALT_HOLD = mavlink.COPTER_MODE_ALT_HOLD
+    AUTO = mavlink.COPTER_MODE_AUTO
+    GUIDED = mavlink.COPTER_MODE_GUIDED
+    LOITER = mavlink.COPTER_MODE_LOITER
+    RTL = mavlink.COPTER_MODE_RTL
+    CIRCLE = mavlink.COPTER_MODE_CIRCLE
+    LAND = mavlink.COPTER_MODE_LAND
+    DRIFT = mavlink.COPTER_MODE_DRIFT
+    SPORT = mavlink.COPTER_MODE_SPORT
+    FLIP = mavlink.COPTER_MODE_FLIP
+    AUTOTUNE = mavlink.COPTER_MODE_AUTOTUNE
+    POSHOLD = mavlink.COPTER_MODE_POSHOLD
+    BRAKE = mavlink.COPTER_MODE_BRAKE
+    THROW = mavlink.COPTER_MODE_THROW
+    AVOID_ADSB = mavlink.COPTER_MODE_AVOID_ADSB
+    GUIDED_NOGPS = mavlink.COPTER_MODE_GUIDED_NOGPS
+    SMART_RTL = mavlink.COPTER_MODE_SMART_RTL
 
 
 HOLD_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.ALT_HOLD, CopterMode.BRAKE})
@@ -202,8 +214,8 @@ class ArduPilotAutopilot(Autopilot):
     reposition_in_command_long = False
     mission_item0_is_home = True
 
-    def __init__(self, config: SimConfig, sysid: int = 1, dt: float = 0.001) -> None:
-        super().__init__(config, sysid, dt)
+    def __init__(self, config: SimConfig, sysid: int = 1, dt: float = 0.001, plant: Plant | None = None) -> None:
+        super().__init__(config, sysid, dt, plant)
         self.copter_mode = CopterMode.STABILIZE
         self._armed_at = 0.0
         self._guided_timed_out = False
@@ -507,6 +519,33 @@ class ArduPilotAutopilot(Autopilot):
     def change_altitude(self, altitude_m: float, frame: int) -> CommandResult:
         """MAV_CMD_DO_CHANGE_ALTITUDE: ArduCopter does not take it as a command."""
         return CommandResult(False, "DO_CHANGE_ALTITUDE not supported", unsupported=True)
+
+    def guided_change_altitude(self, alt_amsl_m: float, rate_mps: float) -> CommandResult:
+        """MAV_CMD_GUIDED_CHANGE_ALTITUDE (COMMAND_INT; `mavlink_io` checks z and the frame and gives the
+        altitude AMSL): in GUIDED only (else FAILED), a GUIDED height target over the point held, flown at
+        |param3| m/s (0: as fast as allowed), capped at WPNAV_SPEED_UP / WPNAV_SPEED_DN, accelerating and
+        braking at WPNAV_ACCEL_Z (a `HeightMove`), then held. (ArduPlane's handler, ArduPlane/
+        GCS_MAVLink_Plane.cpp `handle_command_int_guided_slew_commands`; module docstring.)"""
+        if self.copter_mode is not CopterMode.GUIDED:
+            return self._fail("Change altitude failed: not in GUIDED")
+        if not math.isfinite(alt_amsl_m) or not math.isfinite(rate_mps):
+            return self._refuse("Change altitude denied: value not finite")
+        if not self.armed or self.model.on_ground:
+            return self._fail("Change altitude failed: not flying")
+        z = self.home.alt_amsl_m - alt_amsl_m
+        if abs(z) > MAX_POSITION_M:
+            return self._refuse("Change altitude denied: out of range")
+        up = z < self.model.state_tuple[2]
+        limit = self._cm("WPNAV_SPEED_UP" if up else "WPNAV_SPEED_DN")
+        speed = min(abs(rate_mps), limit) if rate_mps != 0.0 else limit
+        self._attitude_sp = None
+        self._trajectory_sp = None
+        self._offboard_kind = None
+        self._guided_timed_out = False
+        self._switch(Mode.HOLD)
+        self._enter_hold_reference()
+        self._start_height_move(z, speed)
+        return ACCEPTED
 
     # ------------------------------------------------------------------ setpoints
     def _require_guided(self) -> None:

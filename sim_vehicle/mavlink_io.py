@@ -33,7 +33,9 @@ verified against either source).
 The flavour is the autopilot's (`Autopilot` for PX4, `sim_vehicle.ardupilot.ArduPilotAutopilot`): it
 gives the HEARTBEAT fields, the parameter table and its encoding (PX4: INT32 bytewise; ArduPilot: every
 type as a C cast to float), what NAV_TAKEOFF param7 means (PX4: AMSL; ArduPilot: above home), whether
-DO_REPOSITION is taken in COMMAND_LONG (ArduPilot: COMMAND_INT only), and whether mission item 0 is the
+DO_REPOSITION is taken in COMMAND_LONG (ArduPilot: COMMAND_INT only; MAV_CMD_GUIDED_CHANGE_ALTITUDE, which
+only the ArduPilot flavour flies, is COMMAND_INT only, its z -1 and 0 DENIED, frames other than global
+and relative DENIED), and whether mission item 0 is the
 home position (ArduPilot: it is served as home on download, whatever was uploaded there).
 
 Streams: every message streams at its `telemetry_rates_hz` from the start, for either flavour (ArduCopter
@@ -71,9 +73,11 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from .mission import MissionItem  # noqa: E402
-from .autopilot import (  # noqa: E402
-    FORCE_ARM_MAGIC, FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT,
-    FRAME_GLOBAL_RELATIVE_ALT_INT, Autopilot, CommandResult, SetpointRejected, quaternion_from_euler, wrap_pi,
+from . import wire  # noqa: E402
+from .autopilot import Autopilot  # noqa: E402
+from .base import (  # noqa: E402
+    AT_THRUST_BODY, FORCE_ARM_MAGIC, FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT,
+    FRAME_GLOBAL_RELATIVE_ALT_INT, CommandResult, SetpointRejected, quaternion_from_euler, wrap_pi,
 )
 
 SIGNING_EPOCH_UNIX_S = 1420070400          # 2015-01-01 UTC: MAVLink signing timestamps count from here
@@ -87,9 +91,13 @@ SOCKET_BUFFER_BYTES = 1 << 20
 INT32_MAX = 2**31 - 1
 
 MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+PARAM_VALUE_AT = wire.field(mavlink.MAVLink_param_value_message, "param_value")[0]
 MAV_RESULT_DENIED = mavlink.MAV_RESULT_DENIED
 MAV_RESULT_UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 
+# MAVLink FTP's header inside FILE_TRANSFER_PROTOCOL.payload (the FTP protocol's own layout, not the dialect's):
+# seq_number u16, session u8, opcode u8, size u8, req_opcode u8, burst_complete u8, padding u8, offset u32
+FTP_HEADER = struct.Struct("<HBBBBBBI")
 FTP_OP_NAK = 129
 FTP_ERR_UNKNOWN_COMMAND = 7
 
@@ -550,7 +558,8 @@ class MavlinkVehicle:
         p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
         if msg.command == mavlink.MAV_CMD_NAV_TAKEOFF and self.ap.takeoff_param7_relative:
             p[6] += self.ap.home.alt_amsl_m          # above home (ArduPilot) -> AMSL, NaN stays NaN
-        elif msg.command == mavlink.MAV_CMD_DO_REPOSITION and not self.ap.reposition_in_command_long:
+        elif ((msg.command == mavlink.MAV_CMD_DO_REPOSITION and not self.ap.reposition_in_command_long)
+              or msg.command == mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE):     # COMMAND_INT only
             self.counters.commands += 1
             self._ack(msg, msg.command, MAV_RESULT_UNSUPPORTED)
             return
@@ -563,10 +572,15 @@ class MavlinkVehicle:
         lat = float("nan") if msg.x == INT32_MAX else msg.x * 1e-7
         lon = float("nan") if msg.y == INT32_MAX else msg.y * 1e-7
         alt = msg.z
+        if msg.command == mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE and not self._px4 and msg.z in (-1.0, 0.0):
+            self.counters.commands += 1        # ArduPilot: "disallow default value of -1 and dangerous value of zero"
+            self.statustext(4, f"Change altitude denied: altitude {msg.z:g}")
+            self._ack(msg, msg.command, MAV_RESULT_DENIED)
+            return
         if frame_id in (FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT):
             alt = alt + self.ap.home.alt_amsl_m
         elif frame_id not in (FRAME_GLOBAL, FRAME_GLOBAL_INT) and msg.command in (
-                mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_DO_REPOSITION):
+                mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE):
             self.counters.commands += 1
             self.statustext(4, f"Command {msg.command} denied: frame {frame_id} not supported")
             self._ack(msg, msg.command, MAV_RESULT_DENIED)
@@ -619,6 +633,8 @@ class MavlinkVehicle:
             result = ap.reposition(p[4], p[5], p[6], yaw, flags)
         elif command == mavlink.MAV_CMD_DO_CHANGE_ALTITUDE:
             result = ap.change_altitude(p[0], int(p[1]) if math.isfinite(p[1]) else -1)
+        elif command == mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE:
+            result = ap.guided_change_altitude(p[6], p[2])
         elif command == mavlink.MAV_CMD_MISSION_START:
             result = ap.mission_start(p[0], p[1])
         elif command in (mavlink.MAV_CMD_DO_MOTOR_TEST, mavlink.MAV_CMD_DO_SET_SERVO,
@@ -774,8 +790,9 @@ class MavlinkVehicle:
         if not self._for_me(msg.target_system, msg.target_component):
             return
         thrust_body_z = None
-        if msg.type_mask & 32:      # thrust_body extension: pymavlink 2.4.50 does not decode it
-            thrust_body_z = struct.unpack_from("<f", _payload(frame, 51), 47)[0]
+        if msg.type_mask & AT_THRUST_BODY:      # thrust_body extension: pymavlink 2.4.50 does not decode it
+            thrust_body_z = wire.THRUST_BODY.unpack_from(
+                _payload(frame, wire.THRUST_BODY_OFFSET + wire.THRUST_BODY.size), wire.THRUST_BODY_OFFSET)[2]
         q = msg.q
         try:
             self.ap.set_attitude_target(msg.type_mask, (q[0], q[1], q[2], q[3]),
@@ -811,8 +828,10 @@ class MavlinkVehicle:
         ptype = p.mav_type
         name = p.name.encode("ascii")
         msg = mavlink.MAVLink_param_value_message(name, 0.0, ptype, len(store), index)
-        payload = struct.pack("<4sHH16sB", store.wire_bytes(p), len(store), index, name, ptype)
-        self._send_raw_payload(msg, payload)
+        payload = bytearray(wire.pack(mavlink.MAVLink_param_value_message, param_value=0.0, param_count=len(store),
+                                      param_index=index, param_id=name, param_type=ptype))
+        payload[PARAM_VALUE_AT:PARAM_VALUE_AT + 4] = store.wire_bytes(p)    # the encoding's 4 bytes, as they are
+        self._send_raw_payload(msg, bytes(payload))
 
     def _on_param_request_list(self, msg, frame: bytes) -> None:
         if self._for_me_strict(msg.target_system, msg.target_component):
@@ -850,9 +869,10 @@ class MavlinkVehicle:
     def _on_ftp(self, msg, frame: bytes) -> None:
         if not self._for_me(msg.target_system, msg.target_component):
             return
-        req = bytes(msg.payload[:12]) if len(msg.payload) >= 12 else bytes(12)
-        seq, session, opcode = struct.unpack_from("<HBB", req, 0)
-        reply = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0)
+        size = FTP_HEADER.size
+        req = bytes(msg.payload[:size]) if len(msg.payload) >= size else bytes(size)
+        seq, session, opcode = FTP_HEADER.unpack_from(req, 0)[:3]
+        reply = FTP_HEADER.pack((seq + 1) & 0xFFFF, session, FTP_OP_NAK, 1, opcode, 0, 0, 0)
         reply += bytes([FTP_ERR_UNKNOWN_COMMAND])
         data = list(reply) + [0] * (251 - len(reply))
         self._send(self.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), data))
