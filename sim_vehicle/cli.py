@@ -114,8 +114,8 @@ def run(loop: VehicleLoop) -> None:
     reported_reject = ""
     spec = vehicle.endpoint.spec
     port = vehicle.endpoint.sock.getsockname()[1] if spec.mode == "udpin" else spec.port   # port 0: bound
-    print(f"sim-vehicle: {ap.flavour} sysid {vehicle.sysid} on {spec.mode}:{spec.host}:{port}",
-          file=sys.stderr, flush=True)
+    print(f"sim-vehicle: {ap.flavour} sysid {vehicle.sysid} on {spec.mode}:{spec.host}:{port} "
+          f"(physics step: {'compiled' if ap.model.compiled else 'python'})", file=sys.stderr, flush=True)
     while not stop:
         wall = time.monotonic()
         behind = wall - origin - ap.time_s

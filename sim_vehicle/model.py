@@ -17,12 +17,17 @@ Ground: the vehicle rests on z = 0. At touchdown the velocity, roll, pitch and b
 acceleration of the resting vehicle upwards).
 
 The integrator works on plain Python floats (`step_floats`); numpy appears only at the API boundary.
+The same step compiled (sim_vehicle/_cstep.c, built by `pip install` when a C compiler is there) runs
+when it is importable: `STEP_IMPL` says which ("compiled" or "python"; the environment variable
+ALTGUARD_SIM_STEP=python forces the Python one, `BicopterModel(compiled=False)` for one model). The
+Python step is the reference; both give bit-equal states (tests/test_sim_model.py).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -34,7 +39,14 @@ import yaml
 from sim_vehicle.allocation import allocate, forward_sq
 from sim_vehicle.world import WorldConfig
 
+try:
+    from sim_vehicle._cstep import Stepper as _Stepper
+except ImportError:                       # installed without a C compiler: the Python step
+    _Stepper = None
+
 DEFAULT_CONFIG_PATH = Path(str(resources.files("sim_vehicle") / "data" / "bicopter.yaml"))
+#: Which physics step the models run by default: "compiled" (sim_vehicle/_cstep.c) or "python".
+STEP_IMPL = "compiled" if _Stepper is not None and os.environ.get("ALTGUARD_SIM_STEP") != "python" else "python"
 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
 
@@ -172,6 +184,16 @@ def wrench_from_inputs(params: BicopterParams, u_z: float, u_phi: float, u_theta
             a * b * u_phi - d * u_psi, -b * h * u_theta, a * b * u_psi + d * u_phi)
 
 
+def _rates_constants(params: BicopterParams) -> tuple[float, ...]:
+    """The constants of the flight dynamics (`make_rates`, and the compiled step): g, the drag factor over the
+    mass, the inertia tensor's six components (ixx, ixy, ixz, iyy, iyz, izz) and its inverse by rows."""
+    kdrag = 0.5 * params.air_density_kgpm3 * params.ref_area_m2 * params.drag_coefficient / params.mass_kg
+    (ixx, ixy, ixz), (_, iyy, iyz), (_, _, izz) = params.inertia_kgm2
+    inv = np.linalg.inv(np.array(params.inertia_kgm2))
+    return (params.gravity_mps2, kdrag, ixx, ixy, ixz, iyy, iyz, izz,
+            *(float(v) for row in inv for v in row))
+
+
 def make_rates(params: BicopterParams) -> Rates:
     """The state derivative without its first three components (which are the velocity) as a float function
     f(vx, vy, vz, phi, theta, psi, p, q, r, fxm, fzm, mx, my, mz, wn, we, wd) -> 9-tuple (the derivatives
@@ -180,11 +202,7 @@ def make_rates(params: BicopterParams) -> Rates:
     The arguments are state components 3..11, (fxm, fzm, mx, my, mz) from `wrench_from_inputs` and
     (wn, we, wd) the wind in NED (m/s). No saturation and no ground: pure flight dynamics.
     """
-    g = params.gravity_mps2
-    kdrag = 0.5 * params.air_density_kgpm3 * params.ref_area_m2 * params.drag_coefficient / params.mass_kg
-    (ixx, ixy, ixz), (_, iyy, iyz), (_, _, izz) = params.inertia_kgm2
-    inv = np.linalg.inv(np.array(params.inertia_kgm2))
-    (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = (tuple(float(v) for v in row) for row in inv)
+    (g, kdrag, ixx, ixy, ixz, iyy, iyz, izz, j00, j01, j02, j10, j11, j12, j20, j21, j22) = _rates_constants(params)
     sin, cos, sqrt = math.sin, math.cos, math.sqrt
 
     def rates(vx: float, vy: float, vz: float, phi: float, th: float, psi: float, p: float, q: float, r: float,
@@ -257,10 +275,13 @@ class BicopterModel:
     `state` (property) is a read-only numpy copy of the 12-element state (see the module docstring);
     assign a new array to change it. `state_tuple` gives the same as floats without numpy.
     `wind_ned` (m/s, NED; an updraft of w is (0, 0, -w)) is the ambient wind, added to the wind a step
-    is given (`sim_vehicle.world.VerticalGust` sets it every step).
+    is given (`sim_vehicle.world.VerticalGust` sets it every step). `compiled`: step with the compiled
+    step (True; ValueError if it is not built), the Python one (False), or as `STEP_IMPL` says (None);
+    the attribute `compiled` says which this model runs.
     """
 
-    def __init__(self, params: BicopterParams, state: np.ndarray | None = None) -> None:
+    def __init__(self, params: BicopterParams, state: np.ndarray | None = None,
+                 compiled: bool | None = None) -> None:
         self._params = params
         self.time_s = 0.0
         self._rates = make_rates(params)
@@ -277,10 +298,18 @@ class BicopterModel:
         self._lag_dt = -1.0
         self._motor_alpha = 1.0
         self._servo_alpha = 1.0
-        self._s: list[float] = [0.0] * 12
+        self._s: tuple[float, ...] = (0.0,) * 12
         self._on_ground = True
         self.wind_ned = (0.0, 0.0, 0.0)
         self.state = np.zeros(12) if state is None else state
+        if compiled is None:
+            compiled = STEP_IMPL == "compiled"
+        if compiled and _Stepper is None:
+            raise ValueError("the compiled physics step is not built (pip install with a C compiler)")
+        self.compiled = compiled
+        self._stepper = _Stepper(*_rates_constants(params), self._w2_min, self._w2_max, self._tilt_max,
+                                 *self._wrench_coeffs, params.motor_time_constant_s,
+                                 params.servo_time_constant_s, self._omega, self._tilt) if compiled else None
 
     @property
     def params(self) -> BicopterParams:
@@ -304,13 +333,13 @@ class BicopterModel:
             s[2] = 0.0
             if s[5] >= 0.0:
                 self._rest(s)
-        self._s = s
+        self._s = tuple(s)
         self._on_ground = s[2] == 0.0 and s[5] == 0.0
 
     @property
     def state_tuple(self) -> tuple[float, ...]:
         """The state as a tuple of floats (same order as `state`)."""
-        return tuple(self._s)
+        return self._s
 
     @property
     def on_ground(self) -> bool:
@@ -359,6 +388,12 @@ class BicopterModel:
     def step_floats(self, u_z: float, u_phi: float, u_theta: float, u_psi: float, dt: float = 0.001,
                     wn: float = 0.0, we: float = 0.0, wd: float = 0.0) -> None:
         """`step` on plain floats (the hot path): inputs rad^2/s^2, dt s, wind NED m/s (plus `wind_ned`)."""
+        stepper = self._stepper
+        if stepper is not None:
+            self._s, self._on_ground, self._u_applied, self._accel = stepper.step(
+                self._s, self._on_ground, self.wind_ned, u_z, u_phi, u_theta, u_psi, dt, wn, we, wd)
+            self.time_s += dt
+            return
         awn, awe, awd = self.wind_ned
         wn += awn
         we += awe
@@ -407,7 +442,7 @@ class BicopterModel:
                 self._on_ground = True
         inv_dt = 1.0 / dt
         self._accel = ((n[3] - s[3]) * inv_dt, (n[4] - s[4]) * inv_dt, (n[5] - s[5]) * inv_dt)
-        self._s = n
+        self._s = tuple(n)
 
     @staticmethod
     def _rest(s: list[float]) -> None:

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
+import random
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
+from sim_vehicle import model as model_module
 from sim_vehicle.model import (DEFAULT_CONFIG_PATH, STATE_NAMES, BicopterModel, BicopterParams, load_sim_config,
                                state_derivative)
 
@@ -285,3 +287,65 @@ def test_the_float_hot_path_steps_like_the_array_step() -> None:
         ref.step(np.array(u))
     np.testing.assert_allclose(fast.state, ref.state, rtol=1e-9, atol=1e-9)
     assert np.all(np.isfinite(fast.state)) and fast.state[2] < -50.0     # climbed on 1 % above hover
+
+
+# ---- the compiled step ---------------------------------------------------------------------------
+compiled_only = pytest.mark.skipif(model_module._Stepper is None, reason="the compiled step is not built")
+
+
+def _fly_both(params: BicopterParams, steps: int, seed: int) -> tuple[int, int]:
+    """Step a compiled and a Python model with the same random inputs, winds and step lengths (lifting off,
+    flying, landing); assert equal bits after every step. Returns (ground contacts, steps flown airborne)."""
+    rng = random.Random(seed)
+    fast, ref = BicopterModel(params, compiled=True), BicopterModel(params, compiled=False)
+    assert fast.compiled and not ref.compiled
+    contacts = airborne_steps = 0
+    for i in range(steps):
+        if i % 2500 == 0:
+            u = (rng.uniform(-0.2, 2.2) * params.u_hover, rng.gauss(0, 3000), rng.gauss(0, 3000), rng.gauss(0, 3000))
+            wind = (rng.gauss(0, 3), rng.gauss(0, 3), rng.gauss(0, 1))
+            fast.wind_ned = ref.wind_ned = (rng.gauss(0, 1), 0.0, rng.gauss(0, 0.5))
+        args = (u[0] + rng.gauss(0, 20), *u[1:], 0.001 if i % 7 else 0.0025, *wind)
+        was = fast.on_ground
+        fast.step_floats(*args)
+        ref.step_floats(*args)
+        assert fast.state_tuple == ref.state_tuple, f"step {i}"
+        assert (fast.on_ground, fast.time_s, fast.applied_u_virtual.tolist(), fast.accel_ned.tolist(),
+                fast.rotor_speeds_rad_s.tolist(), fast.tilts_rad.tolist()) == \
+            (ref.on_ground, ref.time_s, ref.applied_u_virtual.tolist(), ref.accel_ned.tolist(),
+             ref.rotor_speeds_rad_s.tolist(), ref.tilts_rad.tolist()), f"step {i}"
+        contacts += fast.on_ground and not was
+        airborne_steps += not fast.on_ground
+    return contacts, airborne_steps
+
+
+@compiled_only
+@pytest.mark.parametrize("lags", [(0.0, 0.0), (0.03, 0.02)], ids=["no lag", "motor and servo lag"])
+def test_the_compiled_step_gives_the_python_steps_bits(lags: tuple[float, float]) -> None:
+    """The compiled step (sim_vehicle/_cstep.c) is the Python step (the reference) to the bit: 60000 random
+    steps through lift-offs, flight, saturation, wind and touchdowns."""
+    params = PARAMS.replace(motor_time_constant_s=lags[0], servo_time_constant_s=lags[1])
+    contacts, airborne_steps = _fly_both(params, 60000, seed=7)
+    assert contacts >= 2 and airborne_steps >= 10000
+
+
+@compiled_only
+def test_the_compiled_step_refuses_what_the_python_step_refuses() -> None:
+    for compiled in (True, False):
+        model = BicopterModel(PARAMS, airborne(), compiled=compiled)
+        with pytest.raises(ValueError, match="finite"):
+            model.step_floats(math.nan, 0.0, 0.0, 0.0)
+        with pytest.raises(ValueError, match="finite"):
+            model.step_floats(PARAMS.u_hover, 0.0, 0.0, 0.0, 0.001, 0.0, math.inf, 0.0)
+        with pytest.raises(ValueError, match="dt"):
+            model.step_floats(PARAMS.u_hover, 0.0, 0.0, 0.0, 0.0)
+        assert model.time_s == 0.0 and model.state_tuple == tuple(airborne())
+
+
+def test_which_step_runs_is_visible() -> None:
+    assert model_module.STEP_IMPL in ("compiled", "python")
+    assert BicopterModel(PARAMS).compiled == (model_module.STEP_IMPL == "compiled")
+    assert not BicopterModel(PARAMS, compiled=False).compiled
+    if model_module._Stepper is None:
+        with pytest.raises(ValueError, match="not built"):
+            BicopterModel(PARAMS, compiled=True)

@@ -1,0 +1,384 @@
+/* The bicopter's physics step compiled: `sim_vehicle.model.BicopterModel.step_floats` (allocation with
+ * saturation, motor/servo lag, the wrench, RK4 on the flight dynamics, ground contact) in C.
+ *
+ * The pure-Python step in sim_vehicle/model.py is the reference: this file does the same operations in the
+ * same order on IEEE doubles with the same libm (sin, cos, atan, sqrt, exp), built without fast-math and
+ * without floating-point contraction (no fused multiply-add), so both give bit-equal states
+ * (tests/test_sim_model.py compares them). Change one, change the other.
+ *
+ * Stepper(constants..., omega, tilt): the model's constants (see model.BicopterModel._compiled_stepper) and
+ * its rotor speed and tilt lists (updated in place: the actuators' lag state).
+ * Stepper.step(s, on_ground, wind, u_z, u_phi, u_theta, u_psi, dt, wn, we, wd)
+ *   -> (new state tuple, on_ground, applied u tuple, accel tuple); ValueError on non-finite input or dt <= 0.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+
+#if defined(__FAST_MATH__)
+#error "build without -ffast-math: the compiled step must equal the Python one"
+#endif
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC optimize("fp-contract=off")
+#endif
+#if defined(__clang__)
+#pragma STDC FP_CONTRACT OFF
+#endif
+
+#define N_CONST 28
+
+typedef struct {
+    PyObject_HEAD
+    double g, kdrag, ixx, ixy, ixz, iyy, iyz, izz;
+    double j00, j01, j02, j10, j11, j12, j20, j21, j22;
+    double w2_min, w2_max, tilt_max, bm, ab, d, bh, tm, ts;
+    double lag_dt, motor_alpha, servo_alpha;
+    PyObject *omega;   /* list of 2 floats */
+    PyObject *tilt;    /* list of 2 floats */
+} Stepper;
+
+static void rates(const Stepper *c, const double *v, double fxm, double fzm, double mx, double my,
+                  double mz, double wn, double we, double wd, double *k) {
+    /* v: vx, vy, vz, phi, th, psi, p, q, r; k: their 9 derivatives (model.make_rates). */
+    double vx = v[0], vy = v[1], vz = v[2], phi = v[3], th = v[4], psi = v[5], p = v[6], q = v[7], r = v[8];
+    double cph = cos(phi), sph = sin(phi), cth = cos(th), sth = sin(th), cps = cos(psi), sps = sin(psi);
+    double r00 = cth * cps;
+    double r10 = cth * sps;
+    double r02 = cph * sth * cps + sph * sps;
+    double r12 = cph * sth * sps - sph * cps;
+    double r22 = cph * cth;
+    double ux = vx - wn, uy = vy - we, uz = vz - wd;
+    double kd = c->kdrag * sqrt(ux * ux + uy * uy + uz * uz);
+    double w, hx, hy, hz, tx, ty, tz;
+    k[0] = r00 * fxm + r02 * fzm - kd * ux;
+    k[1] = r10 * fxm + r12 * fzm - kd * uy;
+    k[2] = c->g - sth * fxm + r22 * fzm - kd * uz;
+    w = sph * q + cph * r;
+    k[3] = p + w * sth / cth;
+    k[4] = cph * q - sph * r;
+    k[5] = w / cth;
+    hx = c->ixx * p + c->ixy * q + c->ixz * r;
+    hy = c->ixy * p + c->iyy * q + c->iyz * r;
+    hz = c->ixz * p + c->iyz * q + c->izz * r;
+    tx = mx - (q * hz - r * hy);
+    ty = my - (r * hx - p * hz);
+    tz = mz - (p * hy - q * hx);
+    k[6] = c->j00 * tx + c->j01 * ty + c->j02 * tz;
+    k[7] = c->j10 * tx + c->j11 * ty + c->j12 * tz;
+    k[8] = c->j20 * tx + c->j21 * ty + c->j22 * tz;
+}
+
+static void rotor(const Stepper *c, double vertical, double horizontal, double *w2_out, double *tilt_out) {
+    /* allocation._rotor */
+    double tilt, w2;
+    if (vertical <= 0.0) {
+        *w2_out = c->w2_min;
+        *tilt_out = 0.0;
+        return;
+    }
+    tilt = atan(horizontal / vertical);
+    if (tilt > c->tilt_max)
+        tilt = c->tilt_max;
+    else if (tilt < -c->tilt_max)
+        tilt = -c->tilt_max;
+    w2 = vertical / cos(tilt);
+    if (w2 > c->w2_max)
+        w2 = c->w2_max;
+    else if (w2 < c->w2_min)
+        w2 = c->w2_min;
+    *w2_out = w2;
+    *tilt_out = tilt;
+}
+
+static int get_pair(PyObject *list, double *a, double *b) {
+    if (!PyList_CheckExact(list) || PyList_GET_SIZE(list) != 2) {
+        PyErr_SetString(PyExc_TypeError, "actuator state: a list of 2 floats");
+        return -1;
+    }
+    *a = PyFloat_AsDouble(PyList_GET_ITEM(list, 0));
+    *b = PyFloat_AsDouble(PyList_GET_ITEM(list, 1));
+    return PyErr_Occurred() ? -1 : 0;
+}
+
+static int set_item(PyObject *list, Py_ssize_t i, double v) {
+    PyObject *f = PyFloat_FromDouble(v);
+    if (f == NULL)
+        return -1;
+    PyList_SetItem(list, i, f);   /* steals f, releases the old item */
+    return 0;
+}
+
+static PyObject *tuple_of(const double *v, Py_ssize_t n) {
+    PyObject *t = PyTuple_New(n);
+    Py_ssize_t i;
+    if (t == NULL)
+        return NULL;
+    for (i = 0; i < n; i++) {
+        PyObject *f = PyFloat_FromDouble(v[i]);
+        if (f == NULL) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(t, i, f);
+    }
+    return t;
+}
+
+static PyObject *result(const double *s, int on_ground, const double *u, const double *accel) {
+    PyObject *st = tuple_of(s, 12), *ut = NULL, *at = NULL, *out;
+    if (st == NULL || (ut = tuple_of(u, 4)) == NULL || (at = tuple_of(accel, 3)) == NULL) {
+        Py_XDECREF(st);
+        Py_XDECREF(ut);
+        return NULL;
+    }
+    out = PyTuple_New(4);
+    if (out == NULL) {
+        Py_DECREF(st);
+        Py_DECREF(ut);
+        Py_DECREF(at);
+        return NULL;
+    }
+    PyTuple_SET_ITEM(out, 0, st);
+    PyTuple_SET_ITEM(out, 1, PyBool_FromLong(on_ground));
+    PyTuple_SET_ITEM(out, 2, ut);
+    PyTuple_SET_ITEM(out, 3, at);
+    return out;
+}
+
+static PyObject *Stepper_step(Stepper *c, PyObject *const *args, Py_ssize_t nargs) {
+    double s[12], x[10], in[8], k1[9], k2[9], k3[9], k4[9], n[12], u[4], accel[3];
+    double w1, d1, w2, d2, om0, om1, tl0, tl1, fxm, fzm, mx, my, mz, h2, h6, inv_dt, dt, wn, we, wd;
+    PyObject *seq, *wind;
+    Py_ssize_t i;
+    int on_ground;
+    if (nargs != 11) {
+        PyErr_SetString(PyExc_TypeError,
+                        "step(s, on_ground, wind, u_z, u_phi, u_theta, u_psi, dt, wn, we, wd): 11 arguments");
+        return NULL;
+    }
+    seq = PySequence_Fast(args[0], "state: a sequence of 12 floats");
+    if (seq == NULL)
+        return NULL;
+    if (PySequence_Fast_GET_SIZE(seq) != 12) {
+        Py_DECREF(seq);
+        PyErr_SetString(PyExc_ValueError, "state: 12 floats");
+        return NULL;
+    }
+    for (i = 0; i < 12; i++)
+        s[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+    Py_DECREF(seq);
+    if (PyErr_Occurred())
+        return NULL;
+    on_ground = PyObject_IsTrue(args[1]);
+    if (on_ground < 0)
+        return NULL;
+    wind = PySequence_Fast(args[2], "wind_ned: 3 floats");
+    if (wind == NULL)
+        return NULL;
+    if (PySequence_Fast_GET_SIZE(wind) != 3) {
+        Py_DECREF(wind);
+        PyErr_SetString(PyExc_ValueError, "wind_ned: 3 floats");
+        return NULL;
+    }
+    for (i = 0; i < 3; i++)
+        x[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(wind, i));
+    Py_DECREF(wind);
+    for (i = 0; i < 8; i++)
+        in[i] = PyFloat_AsDouble(args[3 + i]);
+    if (PyErr_Occurred())
+        return NULL;
+    dt = in[4];
+    wn = in[5] + x[0];
+    we = in[6] + x[1];
+    wd = in[7] + x[2];
+    if (!(isfinite(in[0]) && isfinite(in[1]) && isfinite(in[2]) && isfinite(in[3]) && isfinite(wn)
+          && isfinite(we) && isfinite(wd))) {
+        PyErr_SetString(PyExc_ValueError, "step: inputs and wind must be finite");
+        return NULL;
+    }
+    if (!(dt > 0.0)) {
+        PyErr_SetString(PyExc_ValueError, "step: dt must be > 0");
+        return NULL;
+    }
+    /* allocation.allocate */
+    rotor(c, 0.5 * (in[0] + in[1]), 0.5 * (in[2] + in[3]), &w1, &d1);
+    rotor(c, 0.5 * (in[0] - in[1]), 0.5 * (in[2] - in[3]), &w2, &d2);
+    /* BicopterModel._actuate */
+    if (dt != c->lag_dt) {
+        c->lag_dt = dt;
+        c->motor_alpha = c->tm == 0.0 ? 1.0 : 1.0 - exp(-dt / c->tm);
+        c->servo_alpha = c->ts == 0.0 ? 1.0 : 1.0 - exp(-dt / c->ts);
+    }
+    if (get_pair(c->omega, &om0, &om1) < 0 || get_pair(c->tilt, &tl0, &tl1) < 0)
+        return NULL;
+    if (c->motor_alpha < 1.0) {
+        double am = c->motor_alpha;
+        om0 += am * (sqrt(w1) - om0);
+        om1 += am * (sqrt(w2) - om1);
+        w1 = om0 * om0;
+        w2 = om1 * om1;
+    } else {
+        om0 = sqrt(w1);
+        om1 = sqrt(w2);
+    }
+    if (c->servo_alpha < 1.0) {
+        double as = c->servo_alpha;
+        tl0 += as * (d1 - tl0);
+        tl1 += as * (d2 - tl1);
+        d1 = tl0;
+        d2 = tl1;
+    } else {
+        tl0 = d1;
+        tl1 = d2;
+    }
+    if (set_item(c->omega, 0, om0) < 0 || set_item(c->omega, 1, om1) < 0 || set_item(c->tilt, 0, tl0) < 0
+        || set_item(c->tilt, 1, tl1) < 0)
+        return NULL;
+    {   /* allocation.forward_sq */
+        double v1 = w1 * cos(d1), v2 = w2 * cos(d2), hh1 = w1 * sin(d1), hh2 = w2 * sin(d2);
+        u[0] = v1 + v2;
+        u[1] = v1 - v2;
+        u[2] = hh1 + hh2;
+        u[3] = hh1 - hh2;
+    }
+    fxm = c->bm * u[2];
+    fzm = -c->bm * u[0];
+    mx = c->ab * u[1] - c->d * u[3];
+    my = -c->bh * u[2];
+    mz = c->ab * u[3] + c->d * u[1];
+    rates(c, s + 3, fxm, fzm, mx, my, mz, wn, we, wd, k1);
+    if (on_ground) {
+        if (k1[2] >= 0.0) {
+            accel[0] = accel[1] = accel[2] = 0.0;
+            return result(s, 1, u, accel);    /* resting: thrust does not exceed the weight */
+        }
+        on_ground = 0;
+    }
+    h2 = 0.5 * dt;
+    for (i = 0; i < 9; i++)
+        x[i] = s[3 + i] + h2 * k1[i];
+    rates(c, x, fxm, fzm, mx, my, mz, wn, we, wd, k2);
+    for (i = 0; i < 9; i++)
+        x[i] = s[3 + i] + h2 * k2[i];
+    rates(c, x, fxm, fzm, mx, my, mz, wn, we, wd, k3);
+    for (i = 0; i < 9; i++)
+        x[i] = s[3 + i] + dt * k3[i];
+    rates(c, x, fxm, fzm, mx, my, mz, wn, we, wd, k4);
+    h6 = dt / 6.0;
+    for (i = 0; i < 3; i++) {
+        double v = s[3 + i];
+        n[i] = s[i] + h6 * (v + 2.0 * ((v + h2 * k1[i]) + (v + h2 * k2[i])) + (v + dt * k3[i]));
+    }
+    for (i = 0; i < 9; i++)
+        n[3 + i] = s[3 + i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+    if (n[2] >= 0.0) {                        /* touched (or is still on) the ground */
+        n[2] = 0.0;
+        if (n[5] >= 0.0) {                    /* BicopterModel._rest */
+            n[3] = n[4] = n[5] = 0.0;
+            n[6] = n[7] = 0.0;
+            n[9] = n[10] = n[11] = 0.0;
+            on_ground = 1;
+        }
+    }
+    inv_dt = 1.0 / dt;
+    accel[0] = (n[3] - s[3]) * inv_dt;
+    accel[1] = (n[4] - s[4]) * inv_dt;
+    accel[2] = (n[5] - s[5]) * inv_dt;
+    return result(n, on_ground, u, accel);
+}
+
+static int Stepper_init(Stepper *c, PyObject *args, PyObject *kwds) {
+    double *dst[N_CONST - 2] = {&c->g, &c->kdrag, &c->ixx, &c->ixy, &c->ixz, &c->iyy, &c->iyz, &c->izz,
+                                &c->j00, &c->j01, &c->j02, &c->j10, &c->j11, &c->j12, &c->j20, &c->j21, &c->j22,
+                                &c->w2_min, &c->w2_max, &c->tilt_max, &c->bm, &c->ab, &c->d, &c->bh, &c->tm,
+                                &c->ts};
+    Py_ssize_t i;
+    PyObject *omega, *tilt;
+    if (kwds != NULL && PyDict_GET_SIZE(kwds) != 0) {
+        PyErr_SetString(PyExc_TypeError, "Stepper: positional arguments only");
+        return -1;
+    }
+    if (PyTuple_GET_SIZE(args) != N_CONST) {
+        PyErr_Format(PyExc_TypeError, "Stepper: %d arguments (26 constants, omega, tilt)", N_CONST);
+        return -1;
+    }
+    for (i = 0; i < N_CONST - 2; i++) {
+        *dst[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(args, i));
+        if (PyErr_Occurred())
+            return -1;
+    }
+    omega = PyTuple_GET_ITEM(args, N_CONST - 2);
+    tilt = PyTuple_GET_ITEM(args, N_CONST - 1);
+    if (!PyList_CheckExact(omega) || PyList_GET_SIZE(omega) != 2 || !PyList_CheckExact(tilt)
+        || PyList_GET_SIZE(tilt) != 2) {
+        PyErr_SetString(PyExc_TypeError, "Stepper: omega and tilt are lists of 2 floats");
+        return -1;
+    }
+    c->lag_dt = -1.0;
+    c->motor_alpha = c->servo_alpha = 1.0;
+    Py_INCREF(omega);
+    Py_XSETREF(c->omega, omega);
+    Py_INCREF(tilt);
+    Py_XSETREF(c->tilt, tilt);
+    return 0;
+}
+
+static int Stepper_traverse(Stepper *c, visitproc visit, void *arg) {
+    Py_VISIT(c->omega);
+    Py_VISIT(c->tilt);
+    return 0;
+}
+
+static int Stepper_clear(Stepper *c) {
+    Py_CLEAR(c->omega);
+    Py_CLEAR(c->tilt);
+    return 0;
+}
+
+static void Stepper_dealloc(Stepper *c) {
+    PyObject_GC_UnTrack(c);
+    Stepper_clear(c);
+    Py_TYPE(c)->tp_free((PyObject *)c);
+}
+
+static PyMethodDef Stepper_methods[] = {
+    {"step", (PyCFunction)(void (*)(void))Stepper_step, METH_FASTCALL,
+     "step(s, on_ground, wind, u_z, u_phi, u_theta, u_psi, dt, wn, we, wd) -> (state, on_ground, u, accel)"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject StepperType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "sim_vehicle._cstep.Stepper",
+    .tp_doc = "The bicopter's compiled physics step (see sim_vehicle/_cstep.c).",
+    .tp_basicsize = sizeof(Stepper),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Stepper_init,
+    .tp_dealloc = (destructor)Stepper_dealloc,
+    .tp_traverse = (traverseproc)Stepper_traverse,
+    .tp_clear = (inquiry)Stepper_clear,
+    .tp_methods = Stepper_methods,
+};
+
+static struct PyModuleDef cstep_module = {
+    PyModuleDef_HEAD_INIT, "sim_vehicle._cstep",
+    "The bicopter's physics step compiled (the pure-Python step in sim_vehicle.model is the reference).", -1,
+    NULL,
+};
+
+PyMODINIT_FUNC PyInit__cstep(void) {
+    PyObject *m;
+    if (PyType_Ready(&StepperType) < 0)
+        return NULL;
+    m = PyModule_Create(&cstep_module);
+    if (m == NULL)
+        return NULL;
+    Py_INCREF(&StepperType);
+    if (PyModule_AddObject(m, "Stepper", (PyObject *)&StepperType) < 0) {
+        Py_DECREF(&StepperType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}
