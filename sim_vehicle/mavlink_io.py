@@ -58,12 +58,14 @@ send state is one, so accepted timestamps advance the vehicle's own, as the spec
 from __future__ import annotations
 
 import math
+import operator
 import os
 import socket
 import struct
 import sys
 import time
 import traceback
+from binascii import crc_hqx
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -322,6 +324,61 @@ def _mav_result(result: CommandResult) -> int:
     return mavlink.MAV_RESULT_FAILED if result.failed else MAV_RESULT_DENIED
 
 
+# ------------------------------------------------------------------------------------------- packing
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+_ZERO = b"\x00"
+_CRC = struct.Struct("<H")
+
+
+class FramePacker:
+    """MAVLink 2 frames, unsigned, packed as pymavlink's `msg.pack(mav)` packs them (the same bytes:
+    tests/test_sim_mavlink_pack.py) without its per-frame objects: the message class's struct, its fields in
+    wire order, trailing zeros cut (one byte kept), the CRC (CRC-16/MCRF4XX: binascii.crc_hqx on the
+    bit-reflected bytes, reflected back) with the class's CRC_EXTRA."""
+
+    def __init__(self) -> None:
+        self._specs: dict[type, tuple[Callable[[Any], tuple], Any, bytes, bytes]] = {}
+
+    def pack(self, msg: Any, seq: int, sysid: int, compid: int) -> bytes:
+        cls = msg.__class__
+        spec = self._specs.get(cls)
+        if spec is None:
+            spec = self._specs[cls] = self._spec(cls)
+        values, unpacker, msgid, extra = spec
+        payload = unpacker.pack(*values(msg)).rstrip(_ZERO) or _ZERO
+        body = bytes((len(payload), 0, 0, seq, sysid, compid)) + msgid + payload
+        crc = crc_hqx(extra, crc_hqx(body.translate(_REV8), 0xFFFF))
+        return b"\xfd" + body + _CRC.pack((_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8])
+
+    @staticmethod
+    def _spec(cls: type) -> tuple[Callable[[Any], tuple], Any, bytes, bytes]:
+        # numeric arrays go flat into the struct; a char field is one bytes value ("50s"), which pymavlink
+        # keeps as `_NAME_raw` (NAME is its text)
+        kinds = dict(zip(cls.fieldnames, cls.fieldtypes))       # fieldtypes: declaration order
+        arrays = [n for n, length in zip(cls.ordered_fieldnames, cls.array_lengths)
+                  if length and kinds[n] != "char"]
+        names = [f"_{n}_raw" if kinds[n] == "char" else n for n in cls.ordered_fieldnames]
+        get = operator.attrgetter(*names)
+        if arrays:
+            def values(msg: Any) -> tuple:
+                out: list = []
+                for name in names:
+                    v = getattr(msg, name)
+                    if name in arrays:
+                        out.extend(v)
+                    else:
+                        out.append(v)
+                return tuple(out)
+        elif len(names) == 1:
+            def values(msg: Any) -> tuple:
+                return (get(msg),)
+        else:
+            values = get
+        msgid = cls.id
+        return (values, cls.unpacker, bytes((msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16)),
+                _REV8[cls.crc_extra:cls.crc_extra + 1])
+
+
 # --------------------------------------------------------------------------------------------- vehicle
 
 class MavlinkVehicle:
@@ -336,6 +393,7 @@ class MavlinkVehicle:
         self.machine = endpoint.machine
         self.sysid = sysid
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
+        self._packer = FramePacker()
         self.parser = mavlink.MAVLink(None)
         if signing_key is not None:
             signing = self.mav.signing
@@ -400,7 +458,11 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ output
     def _send(self, msg: object) -> None:
-        self.endpoint.send(msg.pack(self.mav))   # type: ignore[attr-defined]
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            self.endpoint.send(msg.pack(mav))   # type: ignore[attr-defined]
+        else:
+            self.endpoint.send(self._packer.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent))
         self._sent()
 
     def _send_raw_payload(self, msg: object, payload: bytes) -> None:
