@@ -58,14 +58,12 @@ send state is one, so accepted timestamps advance the vehicle's own, as the spec
 from __future__ import annotations
 
 import math
-import operator
 import os
 import socket
 import struct
 import sys
 import time
 import traceback
-from binascii import crc_hqx
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -73,6 +71,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from .mission import MissionItem  # noqa: E402
+from .wire import FrameDecoder, FramePacker  # noqa: E402
 from .autopilot import (  # noqa: E402
     FORCE_ARM_MAGIC, FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT,
     FRAME_GLOBAL_RELATIVE_ALT_INT, Autopilot, CommandResult, SetpointRejected, quaternion_from_euler, wrap_pi,
@@ -324,61 +323,6 @@ def _mav_result(result: CommandResult) -> int:
     return mavlink.MAV_RESULT_FAILED if result.failed else MAV_RESULT_DENIED
 
 
-# ------------------------------------------------------------------------------------------- packing
-_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
-_ZERO = b"\x00"
-_CRC = struct.Struct("<H")
-
-
-class FramePacker:
-    """MAVLink 2 frames, unsigned, packed as pymavlink's `msg.pack(mav)` packs them (the same bytes:
-    tests/test_sim_mavlink_pack.py) without its per-frame objects: the message class's struct, its fields in
-    wire order, trailing zeros cut (one byte kept), the CRC (CRC-16/MCRF4XX: binascii.crc_hqx on the
-    bit-reflected bytes, reflected back) with the class's CRC_EXTRA."""
-
-    def __init__(self) -> None:
-        self._specs: dict[type, tuple[Callable[[Any], tuple], Any, bytes, bytes]] = {}
-
-    def pack(self, msg: Any, seq: int, sysid: int, compid: int) -> bytes:
-        cls = msg.__class__
-        spec = self._specs.get(cls)
-        if spec is None:
-            spec = self._specs[cls] = self._spec(cls)
-        values, unpacker, msgid, extra = spec
-        payload = unpacker.pack(*values(msg)).rstrip(_ZERO) or _ZERO
-        body = bytes((len(payload), 0, 0, seq, sysid, compid)) + msgid + payload
-        crc = crc_hqx(extra, crc_hqx(body.translate(_REV8), 0xFFFF))
-        return b"\xfd" + body + _CRC.pack((_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8])
-
-    @staticmethod
-    def _spec(cls: type) -> tuple[Callable[[Any], tuple], Any, bytes, bytes]:
-        # numeric arrays go flat into the struct; a char field is one bytes value ("50s"), which pymavlink
-        # keeps as `_NAME_raw` (NAME is its text)
-        kinds = dict(zip(cls.fieldnames, cls.fieldtypes))       # fieldtypes: declaration order
-        arrays = [n for n, length in zip(cls.ordered_fieldnames, cls.array_lengths)
-                  if length and kinds[n] != "char"]
-        names = [f"_{n}_raw" if kinds[n] == "char" else n for n in cls.ordered_fieldnames]
-        get = operator.attrgetter(*names)
-        if arrays:
-            def values(msg: Any) -> tuple:
-                out: list = []
-                for name in names:
-                    v = getattr(msg, name)
-                    if name in arrays:
-                        out.extend(v)
-                    else:
-                        out.append(v)
-                return tuple(out)
-        elif len(names) == 1:
-            def values(msg: Any) -> tuple:
-                return (get(msg),)
-        else:
-            values = get
-        msgid = cls.id
-        return (values, cls.unpacker, bytes((msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16)),
-                _REV8[cls.crc_extra:cls.crc_extra + 1])
-
-
 # --------------------------------------------------------------------------------------------- vehicle
 
 class MavlinkVehicle:
@@ -394,6 +338,7 @@ class MavlinkVehicle:
         self.sysid = sysid
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
         self._packer = FramePacker()
+        self._decoder = FrameDecoder()
         self.parser = mavlink.MAVLink(None)
         if signing_key is not None:
             signing = self.mav.signing
@@ -536,7 +481,10 @@ class MavlinkVehicle:
             frame = data[i:i + total]
             refused = self.parser.signing.reject_count
             try:
-                msg = self.parser.decode(bytearray(frame))
+                # the common case without pymavlink's parser (same message); anything else through it
+                msg = None if self.parser.signing.secret_key is not None else self._decoder.decode(frame)
+                if msg is None:
+                    msg = self.parser.decode(bytearray(frame))
             except Exception:          # MAVError (CRC, length, header, signature) or struct errors
                 if self.parser.signing.reject_count != refused:
                     c.rx_bad_signature += 1

@@ -29,6 +29,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from gateway.mavlink import messages  # noqa: E402
+from sim_vehicle.wire import FrameDecoder  # noqa: E402
 
 # ArduCopter custom modes (HEARTBEAT.custom_mode)
 STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 3, 4, 5, 6, 9, 17
@@ -179,6 +180,7 @@ class Client:
         self.mav = mavlink.MAVLink(transport, srcSystem=sysid, srcComponent=compid)
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
+        self._decoder = FrameDecoder()      # pymavlink's messages without its per-byte parser (common case)
         self.latest: dict[str, Any] = {}
         self.received: list[tuple[float, Any]] = []        # (time, message), every message kept
         self._by_type: dict[str, list[tuple[float, Any]]] = defaultdict(list)
@@ -231,10 +233,12 @@ class Client:
         received_at = getattr(self.pacer, "received_at", None)
         stamp = received_at() if received_at is not None else now
         for data in self.conn.read():
-            try:
-                msgs = self._parser.parse_buffer(data) or []
-            except Exception:               # a bad signature or a frame pymavlink refuses
-                continue
+            msgs = self._decoder.parse_datagram(self._parser, data)
+            if msgs is None:
+                try:
+                    msgs = self._parser.parse_buffer(data) or []
+                except Exception:               # a bad signature or a frame pymavlink refuses
+                    continue
             for msg in msgs:
                 self._keep(stamp, msg)
 

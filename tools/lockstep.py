@@ -68,6 +68,7 @@ from gateway.params import load_overrides, read_overrides
 from sim_vehicle.loop import STEP_S, VehicleLoop, build_vehicle
 from sim_vehicle.mavlink_io import Machine, UdpEndpoint, parse_connect_url
 from sim_vehicle.model import SimConfig, load_sim_config
+from sim_vehicle.wire import FrameDecoder
 from sim_vehicle.world import DelayLine
 
 CLOCK_START_S = 1000.0          # the virtual monotonic clock at the start (a machine up for a while)
@@ -344,6 +345,7 @@ class RawEndpoint:
         self._decoded: list[tuple[float, bytes, Any]] = []
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
+        self._fast = FrameDecoder()
 
     @property
     def address(self) -> Address:
@@ -389,7 +391,7 @@ class RawEndpoint:
         decoded = self._decoded
         for t, data in frames[len(decoded):]:
             try:
-                msg = self._parser.decode(bytearray(data))
+                msg = self._fast.decode(data) or self._parser.decode(bytearray(data))
             except Exception:
                 msg = None
             decoded.append((t, data, msg))

@@ -1,0 +1,173 @@
+"""MAVLink 2 frames packed and unpacked as pymavlink does it, without its per-byte parser and per-frame
+objects: the simulator's hot path (sim_vehicle.mavlink_io) and the clients' (altguard_tools.client).
+
+`FramePacker.pack(msg, seq, sysid, compid)` gives `msg.pack(mav)`'s bytes for an unsigned MAVLink 2 frame.
+`FrameDecoder.decode(frame)` gives what `MAVLink.decode(bytearray(frame))` gives for an unsigned, valid
+MAVLink 2 frame of a known message (the same class, fields, header, `_msgbuf`, `_payload`, `_crc`), and None
+for anything else (MAVLink 1, signed, bad CRC, unknown id, short): the caller then asks pymavlink, so
+errors, counters and signing stay pymavlink's. `FrameDecoder.parse_datagram(parser, data)` is
+`parser.parse_buffer(data)` for a parser with nothing buffered and no signing, for a datagram of such
+frames, else None. tests/test_sim_wire.py compares them with pymavlink over every message of the dialect.
+
+The CRC (CRC-16/MCRF4XX) is binascii.crc_hqx (CRC-CCITT, in C) on the bit-reflected bytes, reflected back.
+"""
+
+from __future__ import annotations
+
+import operator
+import os
+import struct
+from binascii import crc_hqx
+from typing import Any, Callable
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+_ZERO = b"\x00"
+_CRC = struct.Struct("<H")
+_STX_V2 = 0xFD
+
+
+class FramePacker:
+    """MAVLink 2 frames, unsigned, packed as pymavlink's `msg.pack(mav)` packs them: the message class's
+    struct, its fields in wire order, trailing zeros cut (one byte kept), the CRC with the class's CRC_EXTRA."""
+
+    def __init__(self) -> None:
+        self._specs: dict[type, tuple[Callable[[Any], tuple], Any, bytes, bytes]] = {}
+
+    def pack(self, msg: Any, seq: int, sysid: int, compid: int) -> bytes:
+        cls = msg.__class__
+        spec = self._specs.get(cls)
+        if spec is None:
+            spec = self._specs[cls] = self._spec(cls)
+        values, unpacker, msgid, extra = spec
+        payload = unpacker.pack(*values(msg)).rstrip(_ZERO) or _ZERO
+        body = bytes((len(payload), 0, 0, seq, sysid, compid)) + msgid + payload
+        crc = crc_hqx(extra, crc_hqx(body.translate(_REV8), 0xFFFF))
+        return b"\xfd" + body + _CRC.pack((_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8])
+
+    @staticmethod
+    def _spec(cls: type) -> tuple[Callable[[Any], tuple], Any, bytes, bytes]:
+        # numeric arrays go flat into the struct; a char field is one bytes value ("50s"), which pymavlink
+        # keeps as `_NAME_raw` (NAME is its text)
+        kinds = dict(zip(cls.fieldnames, cls.fieldtypes))       # fieldtypes: declaration order
+        arrays = [n for n, length in zip(cls.ordered_fieldnames, cls.array_lengths)
+                  if length and kinds[n] != "char"]
+        names = [f"_{n}_raw" if kinds[n] == "char" else n for n in cls.ordered_fieldnames]
+        get = operator.attrgetter(*names)
+        if arrays:
+            def values(msg: Any) -> tuple:
+                out: list = []
+                for name in names:
+                    v = getattr(msg, name)
+                    if name in arrays:
+                        out.extend(v)
+                    else:
+                        out.append(v)
+                return tuple(out)
+        elif len(names) == 1:
+            def values(msg: Any) -> tuple:
+                return (get(msg),)
+        else:
+            values = get
+        msgid = cls.id
+        return (values, cls.unpacker, bytes((msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16)),
+                _REV8[cls.crc_extra:cls.crc_extra + 1])
+
+
+class FrameDecoder:
+    """Unsigned MAVLink 2 frames of known messages decoded as pymavlink decodes them (module docstring)."""
+
+    def __init__(self) -> None:
+        self._specs: dict[int, tuple | None] = {}
+
+    def decode(self, frame: bytes | bytearray) -> Any:
+        """The message of one whole frame, or None (ask pymavlink)."""
+        n = len(frame)
+        if n < 12 or frame[0] != _STX_V2 or frame[2] or frame[1] + 12 != n:
+            return None
+        return self._decode(frame, 0, n)
+
+    def parse_datagram(self, parser: Any, data: bytes | bytearray) -> list[Any] | None:
+        """`parser.parse_buffer(data)` (its byte counters kept) when `parser` holds no partial frame and no
+        signing key and `data` is whole valid unsigned MAVLink 2 frames of known messages; else None."""
+        if parser.buf_index != len(parser.buf) or parser.signing.secret_key is not None:
+            return None
+        out = []
+        i, n = 0, len(data)
+        while i < n:
+            if n - i < 12 or data[i] != _STX_V2 or data[i + 2]:
+                return None
+            end = i + 12 + data[i + 1]
+            if end > n:
+                return None
+            msg = self._decode(data, i, end)
+            if msg is None:
+                return None
+            out.append(msg)
+            i = end
+        if not out:
+            return None
+        parser.total_bytes_received += n
+        parser.total_packets_received += len(out)
+        return out
+
+    def _decode(self, buf: bytes | bytearray, i: int, end: int) -> Any:
+        msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+        spec = self._specs.get(msgid, False)
+        if spec is False:
+            spec = self._specs[msgid] = self._spec(msgid)
+        if spec is None:
+            return None
+        cls, unpacker, size, extra, arrange = spec
+        crc = buf[end - 2] | (buf[end - 1] << 8)
+        c = crc_hqx(extra, crc_hqx(bytes(buf[i + 1:end - 2]).translate(_REV8), 0xFFFF))
+        if crc != (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]:
+            return None
+        mlen = end - i - 12
+        payload = bytes(buf[i + 10:end - 2])
+        if mlen < size:
+            payload += bytes(size - mlen)
+        elif mlen > size:
+            payload = payload[:size]
+        try:
+            msg = cls(*arrange(unpacker.unpack(payload)))
+        except Exception:
+            return None
+        msgbuf = bytearray(buf[i:end])
+        msg._signed = False
+        msg._msgbuf = msgbuf
+        msg._payload = msgbuf[6:-2]
+        msg._crc = crc
+        msg._header = mavlink.MAVLink_header(msgid, 0, buf[i + 3], mlen, buf[i + 4], buf[i + 5], buf[i + 6])
+        return msg
+
+    @staticmethod
+    def _spec(msgid: int) -> tuple | None:
+        cls = mavlink.mavlink_map.get(msgid)
+        if cls is None:
+            return None
+        order_map, len_map = list(cls.orders), list(cls.lengths)
+        if sum(len_map) == len(len_map):                 # no arrays: fields by `orders`
+            pick = operator.itemgetter(*order_map) if len(order_map) > 1 else None
+
+            def arrange(t: tuple) -> list:
+                out = list(pick(t)) if pick is not None else [t[order_map[0]]]
+                for k, v in enumerate(out):
+                    if isinstance(v, bytes):
+                        out[k] = v.rstrip(_ZERO)
+                return out
+        else:                                           # arrays: (offset, length) per field
+            slots = [(sum(len_map[:o]), len_map[o]) for o in order_map]
+
+            def arrange(t: tuple) -> list:
+                out: list = []
+                for tip, length in slots:
+                    v = t[tip]
+                    if length == 1 or isinstance(v, bytes):
+                        out.append(v.rstrip(_ZERO) if isinstance(v, bytes) else v)
+                    else:
+                        out.append(list(t[tip:tip + length]))
+                return out
+        return (cls, cls.unpacker, cls.unpacker.size, _REV8[cls.crc_extra:cls.crc_extra + 1], arrange)

@@ -1,0 +1,107 @@
+"""sim_vehicle.wire against pymavlink, over every message of the dialect with random field values (zeros
+too: MAVLink 2 cuts trailing zeros): FramePacker gives pymavlink's bytes, FrameDecoder pymavlink's messages
+(fields, header, buffers), and declines (None: pymavlink decides) whatever is not a valid unsigned MAVLink 2
+frame of a known message."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from sim_vehicle.wire import FrameDecoder, FramePacker, mavlink
+
+INT_RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767), "uint16_t": (0, 65535),
+              "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1), "int64_t": (-2**63, 2**63 - 1),
+              "uint64_t": (0, 2**64 - 1), "uint8_t_mavlink_version": (0, 255)}
+
+
+def _value(rng: random.Random, kind: str, length: int) -> object:
+    if kind == "char":
+        return bytes(rng.randrange(32, 127) for _ in range(rng.randrange(0, length + 1))) if length else b"x"
+    def one() -> object:
+        if rng.random() < 0.3:
+            return 0 if kind in INT_RANGES else 0.0
+        if kind in ("float", "double"):
+            return rng.uniform(-1e4, 1e4)
+        lo, hi = INT_RANGES[kind]
+        return rng.randint(lo, hi)
+    return [one() for _ in range(length)] if length else one()
+
+
+def _messages(seed: int):
+    """(message, its ids) for every message class of the dialect, 4 each (the last all zeros)."""
+    rng = random.Random(seed)
+    for cls in mavlink.mavlink_map.values():
+        lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))      # wire order
+        kinds = {n: (kind, lengths[n]) for n, kind in zip(cls.fieldnames, cls.fieldtypes)}   # declaration order
+        for trial in range(4):
+            args = [_value(rng, *kinds[name]) if trial else
+                    _value(random.Random(0), kinds[name][0], kinds[name][1]) for name in cls.fieldnames]
+            if trial == 3:                                   # all zeros: one payload byte is kept
+                args = [b"" if kinds[n][0] == "char" else [0] * kinds[n][1] if kinds[n][1] else 0
+                        for n in cls.fieldnames]
+            yield cls(*args), (rng.randrange(256), rng.randrange(1, 256), rng.randrange(256))
+
+
+def _same(a: object, b: object) -> bool:
+    return (type(a) is type(b) and vars(a).keys() == vars(b).keys()
+            and all((vars(v) == vars(vars(b)[k])) if k == "_header" else v == vars(b)[k] for k, v in vars(a).items()))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_every_message_packs_to_pymavlinks_bytes(seed: int) -> None:
+    packer = FramePacker()
+    mav = mavlink.MAVLink(None)
+    checked = 0
+    for msg, (mav.seq, mav.srcSystem, mav.srcComponent) in _messages(seed):
+        assert packer.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent) == msg.pack(mav), msg.get_type()
+        checked += 1
+    assert checked >= 4 * 200
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_every_message_decodes_to_pymavlinks_message(seed: int) -> None:
+    decoder = FrameDecoder()
+    mav = mavlink.MAVLink(None)
+    ref = mavlink.MAVLink(None)
+    frames = []
+    for msg, (mav.seq, mav.srcSystem, mav.srcComponent) in _messages(seed):
+        frame = msg.pack(mav)
+        if len(frames) < 40:
+            frames.append(frame)
+        mine, theirs = decoder.decode(frame), ref.decode(bytearray(frame))
+        assert _same(mine, theirs), msg.get_type()
+        # a datagram of several frames, parsed as a pymavlink parser with nothing buffered parses it
+    fast, slow = mavlink.MAVLink(None), mavlink.MAVLink(None)
+    fast.robust_parsing = slow.robust_parsing = True
+    data = b"".join(frames)
+    mine, theirs = decoder.parse_datagram(fast, data), slow.parse_buffer(data)
+    assert len(mine) == len(theirs) == len(frames) and all(_same(a, b) for a, b in zip(mine, theirs))
+    assert (fast.total_bytes_received, fast.total_packets_received) == \
+        (slow.total_bytes_received, slow.total_packets_received)
+
+
+def test_what_is_not_a_valid_unsigned_v2_frame_is_left_to_pymavlink() -> None:
+    decoder = FrameDecoder()
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frame = mav.attitude_encode(1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6).pack(mav)
+    assert decoder.decode(frame) is not None
+    bad_crc = frame[:-1] + bytes([frame[-1] ^ 1])
+    assert decoder.decode(bad_crc) is None and decoder.decode(frame[:-1]) is None
+    assert decoder.decode(mav.attitude_encode(1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6).pack(mav, force_mavlink1=True)) is None
+    unknown = bytearray(frame)
+    unknown[7:10] = bytes((0x37, 0x13, 0x01))                       # no such message id
+    assert decoder.decode(bytes(unknown)) is None
+    signer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    signer.signing.secret_key, signer.signing.sign_outgoing = bytes(32), True
+    assert decoder.decode(signer.attitude_encode(1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6).pack(signer)) is None
+    parser = mavlink.MAVLink(None)
+    assert decoder.parse_datagram(parser, frame + bad_crc) is None       # one bad frame: pymavlink's turn
+    assert decoder.parse_datagram(parser, frame + b"\x00") is None        # trailing garbage
+    assert decoder.parse_datagram(parser, b"") is None
+    parser.parse_buffer(frame[:5])                                        # a partial frame buffered
+    assert decoder.parse_datagram(parser, frame) is None
+    keyed = mavlink.MAVLink(None)
+    keyed.signing.secret_key = bytes(32)
+    assert decoder.parse_datagram(keyed, frame) is None
