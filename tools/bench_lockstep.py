@@ -6,8 +6,11 @@ reading, a client that takes off in OFFBOARD and streams full-thrust SET_ATTITUD
 ceiling (guarded setpoints judged on live state, the vehicle's default telemetry observed), on an ideal
 link and on a slow one (120 ms +- 20 ms telemetry, 10 % loss). The same flight straight to the simulator
 (no gateway) is the baseline measured in the same run; the ratio says what the gateway's side costs.
-CPU is this process's time (`time.process_time`), so other load on the machine does not count.
-Figures are medians over `--repeats` runs. Target: >= 30x real time per core through the gateway.
+CPU is this process's time (`time.process_time`), so other load on the machine does not count (it still
+slows the CPU down through shared caches: compare figures from one run). Figures are medians over
+`--repeats` runs. The first line says which physics step ran (`sim_vehicle.model.STEP_IMPL`: the compiled
+one when it is built; ALTGUARD_SIM_STEP=python for the pure-Python reference). Target: >= 30x real time
+per core through the gateway.
 
     python tools/bench_lockstep.py [--repeats 5] [--seconds 30]
 """
@@ -23,6 +26,7 @@ from collections.abc import Callable
 from altguard_tools.attacks import px4_offboard_at
 from altguard_tools.lockstep import IDEAL, LinkModel, World
 from gateway.config import load_config
+from sim_vehicle.model import STEP_IMPL
 
 SLOW_DOWNLINK = LinkModel(latency_s=0.12, jitter_s=0.02, loss=0.1)
 TARGET_X = 30.0
@@ -52,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
             ("through the gateway, ideal link", True, IDEAL),
             ("through the gateway, slow lossy link", True, SLOW_DOWNLINK)]
     results = {}
-    print(f"{args.seconds:g} s flights, medians of {args.repeats} (x real time per core)")
+    print(f"{args.seconds:g} s flights, medians of {args.repeats} (x real time per core; physics step: {STEP_IMPL})")
     for name, through, link in rows:
         results[name] = median_of(args.repeats, lambda: flight(args.seconds, through, link))
         print(f"  {name:40s} {results[name]:6.1f}x", flush=True)

@@ -562,29 +562,36 @@ class World:
         return self.clock.now - self._start
 
     def step(self) -> None:
-        """One physics step and everything due with it (module docstring)."""
+        """One physics step and everything due with it (module docstring). What has nothing to do is
+        skipped, not called: a delivery with nothing sent, a vehicle read with no input, a router turn
+        with no input, backlog or timer due (a turn then would do nothing either)."""
         v = self.vehicle
+        clock = self.clock
         if v is None:                                    # a fake vehicle: only the clock
             self._steps += 1
-            self.clock.now = self._start + self._steps * STEP_S
+            now = clock.now = self._start + self._steps * STEP_S
         else:
             v.step()
-            self.clock.now = self._start + v.ap.time_s
-            h = v.ap.height_m
-            if h > self.peak.height_m:
-                self.peak.height_m, self.peak.t = h, self.clock.now
+            ap = v.ap
+            now = clock.now = self._start + ap.time_s
+            h = ap.height_m
+            peak = self.peak
+            if h > peak.height_m:
+                peak.height_m, peak.t = h, now
             v.send()
         net = self.network
-        net.deliver()
+        if net._direct or net._lines:
+            net.deliver()
         if v is not None and (self._vehicle_sock.inbox or v.input_pending):
             v.receive()
         router = self.router
         if router is not None:
             ready = [link for link, sock in self._link_socks if sock.inbox]
-            if ready or router.backlogged or self._router_due <= self.clock.now:
+            if ready or router.backlogged or self._router_due <= now:
                 router.turn(ready)
                 self._router_due = router.next_due()     # timers change only in a turn
-        net.deliver()
+        if net._direct or net._lines:
+            net.deliver()
         for fn in self.watchers:
             fn()
 
