@@ -1,6 +1,9 @@
 """The optional compiled physics step (sim_vehicle/_cstep.c): built when a C compiler is there, else skipped
-(the install still works and the simulator steps in pure Python). Everything else is in pyproject.toml."""
+(the install still works and the simulator steps in pure Python). ALTGUARD_PURE=1 leaves it out (a pure
+py3-none-any wheel, e.g. for a companion computer: the gateway never uses it). Everything else is in
+pyproject.toml."""
 
+import os
 import sys
 
 from setuptools import Extension, setup
@@ -9,5 +12,5 @@ from setuptools import Extension, setup
 # same bits as the Python one (sim_vehicle.model).
 FLAGS = [] if sys.platform == "win32" else ["-O2", "-fno-fast-math", "-ffp-contract=off"]
 
-setup(ext_modules=[Extension("sim_vehicle._cstep", ["sim_vehicle/_cstep.c"], extra_compile_args=FLAGS,
-                             optional=True)])
+setup(ext_modules=[] if os.environ.get("ALTGUARD_PURE") == "1" else
+      [Extension("sim_vehicle._cstep", ["sim_vehicle/_cstep.c"], extra_compile_args=FLAGS, optional=True)])

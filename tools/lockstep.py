@@ -587,7 +587,7 @@ class World:
         router = self.router
         if router is not None:
             ready = [link for link, sock in self._link_socks if sock.inbox]
-            if ready or router.backlogged or self._router_due <= now:
+            if ready or self._router_due <= now or router.backlogged:
                 router.turn(ready)
                 self._router_due = router.next_due()     # timers change only in a turn
         if net._direct or net._lines:
