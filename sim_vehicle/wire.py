@@ -149,19 +149,22 @@ class FrameDecoder:
         if cls is None:
             return None
         order_map, len_map = list(cls.orders), list(cls.lengths)
+        # the constructor's arguments are in declaration order; char fields (bytes) lose trailing NULs
+        chars = [k for k, kind in enumerate(cls.fieldtypes) if kind == "char"]
         if sum(len_map) == len(len_map):                 # no arrays: fields by `orders`
             pick = operator.itemgetter(*order_map) if len(order_map) > 1 else None
 
-            def arrange(t: tuple) -> list:
-                out = list(pick(t)) if pick is not None else [t[order_map[0]]]
-                for k, v in enumerate(out):
-                    if isinstance(v, bytes):
-                        out[k] = v.rstrip(_ZERO)
+            def arrange(t: tuple) -> Any:
+                out = pick(t) if pick is not None else (t[order_map[0]],)
+                if chars:
+                    out = list(out)
+                    for k in chars:
+                        out[k] = out[k].rstrip(_ZERO)
                 return out
         else:                                           # arrays: (offset, length) per field
             slots = [(sum(len_map[:o]), len_map[o]) for o in order_map]
 
-            def arrange(t: tuple) -> list:
+            def arrange(t: tuple) -> Any:
                 out: list = []
                 for tip, length in slots:
                     v = t[tip]
