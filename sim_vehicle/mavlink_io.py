@@ -355,6 +355,10 @@ class MavlinkVehicle:
         self.missions: dict[int, list[tuple]] = {}
         self.uploads: dict[tuple[int, int, int], MissionUpload] = {}
         self._last_announced = (None, None)
+        # PX4's custom_mode is its mode's (an enum member's constant): an unchanged (armed, mode) needs no
+        # custom_mode, which is dear to compute every step; other flavours ask custom_mode every time
+        self._mode_keyed = type(autopilot).custom_mode is Autopilot.custom_mode
+        self._last_mode_key: tuple = (None, None)
         # what the vehicle reports of its state (sim_vehicle.world.SensorNoise adds its errors): 12 floats
         self.reported_state: Callable[[], tuple[float, ...]] = lambda: self.ap.state
         self._cpu_mark = (self.machine.cpu(), self.machine.monotonic())
@@ -718,7 +722,13 @@ class MavlinkVehicle:
 
     def service_announce(self) -> None:
         """Send a HEARTBEAT at once if armed state or mode changed (clients wait for it after an ack)."""
-        announced = (self.ap.armed, self.ap.custom_mode)
+        ap = self.ap
+        if self._mode_keyed:
+            key = (ap.armed, ap.mode)
+            if key == self._last_mode_key:
+                return
+            self._last_mode_key = key
+        announced = (ap.armed, ap.custom_mode)
         if announced != self._last_announced:
             self._last_announced = announced
             self._send(self._heartbeat())
