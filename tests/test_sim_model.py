@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import math
+import os
 import random
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -349,3 +352,12 @@ def test_which_step_runs_is_visible() -> None:
     if model_module._Stepper is None:
         with pytest.raises(ValueError, match="not built"):
             BicopterModel(PARAMS, compiled=True)
+
+
+@pytest.mark.io
+def test_the_environment_forces_the_python_step() -> None:
+    env = {**os.environ, "ALTGUARD_SIM_STEP": "python"}
+    out = subprocess.run([sys.executable, "-c", "from sim_vehicle import model; "
+                          "print(model.STEP_IMPL, model.BicopterModel(model.load_sim_config().params).compiled)"],
+                         capture_output=True, text=True, env=env, timeout=60, check=True).stdout.split()
+    assert out == ["python", "False"]
