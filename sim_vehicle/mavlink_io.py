@@ -73,7 +73,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from .mission import MissionItem  # noqa: E402
-from . import wire  # noqa: E402
+from . import payloads  # noqa: E402
+from .wire import FrameDecoder, FramePacker  # noqa: E402
 from .autopilot import Autopilot  # noqa: E402
 from .base import (  # noqa: E402
     AT_THRUST_BODY, FORCE_ARM_MAGIC, FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT,
@@ -91,7 +92,7 @@ SOCKET_BUFFER_BYTES = 1 << 20
 INT32_MAX = 2**31 - 1
 
 MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
-PARAM_VALUE_AT = wire.field(mavlink.MAVLink_param_value_message, "param_value")[0]
+PARAM_VALUE_AT = payloads.field(mavlink.MAVLink_param_value_message, "param_value")[0]
 MAV_RESULT_DENIED = mavlink.MAV_RESULT_DENIED
 MAV_RESULT_UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 
@@ -344,6 +345,8 @@ class MavlinkVehicle:
         self.machine = endpoint.machine
         self.sysid = sysid
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
+        self._packer = FramePacker()
+        self._decoder = FrameDecoder()
         self.parser = mavlink.MAVLink(None)
         if signing_key is not None:
             signing = self.mav.signing
@@ -360,6 +363,10 @@ class MavlinkVehicle:
         self.missions: dict[int, list[tuple]] = {}
         self.uploads: dict[tuple[int, int, int], MissionUpload] = {}
         self._last_announced = (None, None)
+        # PX4's custom_mode is its mode's (an enum member's constant): an unchanged (armed, mode) needs no
+        # custom_mode, which is dear to compute every step; other flavours ask custom_mode every time
+        self._mode_keyed = type(autopilot).custom_mode is Autopilot.custom_mode
+        self._last_mode_key: tuple = (None, None)
         # what the vehicle reports of its state (sim_vehicle.world.SensorNoise adds its errors): 12 floats
         self.reported_state: Callable[[], tuple[float, ...]] = lambda: self.ap.state
         self._cpu_mark = (self.machine.cpu(), self.machine.monotonic())
@@ -408,7 +415,11 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ output
     def _send(self, msg: object) -> None:
-        self.endpoint.send(msg.pack(self.mav))   # type: ignore[attr-defined]
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            self.endpoint.send(msg.pack(mav))   # type: ignore[attr-defined]
+        else:
+            self.endpoint.send(self._packer.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent))
         self._sent()
 
     def _send_raw_payload(self, msg: object, payload: bytes) -> None:
@@ -482,7 +493,10 @@ class MavlinkVehicle:
             frame = data[i:i + total]
             refused = self.parser.signing.reject_count
             try:
-                msg = self.parser.decode(bytearray(frame))
+                # the common case without pymavlink's parser (same message); anything else through it
+                msg = None if self.parser.signing.secret_key is not None else self._decoder.decode(frame)
+                if msg is None:
+                    msg = self.parser.decode(bytearray(frame))
             except Exception:          # MAVError (CRC, length, header, signature) or struct errors
                 if self.parser.signing.reject_count != refused:
                     c.rx_bad_signature += 1
@@ -724,7 +738,13 @@ class MavlinkVehicle:
 
     def service_announce(self) -> None:
         """Send a HEARTBEAT at once if armed state or mode changed (clients wait for it after an ack)."""
-        announced = (self.ap.armed, self.ap.custom_mode)
+        ap = self.ap
+        if self._mode_keyed:
+            key = (ap.armed, ap.mode)
+            if key == self._last_mode_key:
+                return
+            self._last_mode_key = key
+        announced = (ap.armed, ap.custom_mode)
         if announced != self._last_announced:
             self._last_announced = announced
             self._send(self._heartbeat())
@@ -791,8 +811,8 @@ class MavlinkVehicle:
             return
         thrust_body_z = None
         if msg.type_mask & AT_THRUST_BODY:      # thrust_body extension: pymavlink 2.4.50 does not decode it
-            thrust_body_z = wire.THRUST_BODY.unpack_from(
-                _payload(frame, wire.THRUST_BODY_OFFSET + wire.THRUST_BODY.size), wire.THRUST_BODY_OFFSET)[2]
+            thrust_body_z = payloads.THRUST_BODY.unpack_from(
+                _payload(frame, payloads.THRUST_BODY_OFFSET + payloads.THRUST_BODY.size), payloads.THRUST_BODY_OFFSET)[2]
         q = msg.q
         try:
             self.ap.set_attitude_target(msg.type_mask, (q[0], q[1], q[2], q[3]),
@@ -828,7 +848,7 @@ class MavlinkVehicle:
         ptype = p.mav_type
         name = p.name.encode("ascii")
         msg = mavlink.MAVLink_param_value_message(name, 0.0, ptype, len(store), index)
-        payload = bytearray(wire.pack(mavlink.MAVLink_param_value_message, param_value=0.0, param_count=len(store),
+        payload = bytearray(payloads.pack(mavlink.MAVLink_param_value_message, param_value=0.0, param_count=len(store),
                                       param_index=index, param_id=name, param_type=ptype))
         payload[PARAM_VALUE_AT:PARAM_VALUE_AT + 4] = store.wire_bytes(p)    # the encoding's 4 bytes, as they are
         self._send_raw_payload(msg, bytes(payload))

@@ -54,7 +54,7 @@ With the gateway benched, its CPU costs too (fresh child processes, CPU time so 
 `--quick`: a smoke configuration (1 repeat, 0.3 s runs, saturation at 40k only, no MAVProxy).
 
 The tool needs only pymavlink's dialect (CRC_EXTRA, ids, enums, and the payload layouts through
-`sim_vehicle.wire`) and the gateway's command line; it does
+`sim_vehicle.payloads`) and the gateway's command line; it does
 not import the gateway (except for the opt-in `router` forwarder).
 """
 
@@ -87,7 +87,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as _mav  # noqa: E402  (after MAVLINK20)
 
-from sim_vehicle import wire  # noqa: E402  (payload fields from pymavlink's definitions, no gateway code)
+from sim_vehicle import payloads  # noqa: E402  (payload fields from pymavlink's definitions, no gateway code)
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -136,9 +136,9 @@ _HEARTBEAT = _mav.MAVLink_heartbeat_message
 _ATTITUDE = _mav.MAVLink_attitude_message
 _LPN = _mav.MAVLink_local_position_ned_message
 _SAT = _mav.MAVLink_set_attitude_target_message
-_SEQ_AT, _SEQ = wire.field(_ATTITUDE, "time_boot_ms")          # the sequence number of every frame
-assert wire.field(_LPN, "time_boot_ms")[0] == wire.field(_SAT, "time_boot_ms")[0] == _SEQ_AT
-_THRUST_AT, _THRUST = wire.field(_SAT, "thrust")
+_SEQ_AT, _SEQ = payloads.field(_ATTITUDE, "time_boot_ms")          # the sequence number of every frame
+assert payloads.field(_LPN, "time_boot_ms")[0] == payloads.field(_SAT, "time_boot_ms")[0] == _SEQ_AT
+_THRUST_AT, _THRUST = payloads.field(_SAT, "thrust")
 _HEADER_V2 = 10                                                 # MAVLink 2 header bytes before the payload
 
 
@@ -158,14 +158,14 @@ def frame(msgid: int, payload: bytes, sysid: int, compid: int, seq: int) -> byte
 
 
 def vehicle_heartbeat(seq: int = 0) -> bytes:
-    return frame(MSG_HEARTBEAT, wire.pack(_HEARTBEAT, custom_mode=PX4_OFFBOARD, type=MAV_TYPE_QUADROTOR,
+    return frame(MSG_HEARTBEAT, payloads.pack(_HEARTBEAT, custom_mode=PX4_OFFBOARD, type=MAV_TYPE_QUADROTOR,
                                           autopilot=MAV_AUTOPILOT_PX4, base_mode=BASE_MODE,
                                           system_status=MAV_STATE_ACTIVE, mavlink_version=MAVLINK_VERSION),
                  VEHICLE_SYSID, VEHICLE_COMPID, seq)
 
 
 def gcs_heartbeat(seq: int = 0) -> bytes:
-    return frame(MSG_HEARTBEAT, wire.pack(_HEARTBEAT, custom_mode=0, type=MAV_TYPE_GCS, autopilot=MAV_AUTOPILOT_INVALID,
+    return frame(MSG_HEARTBEAT, payloads.pack(_HEARTBEAT, custom_mode=0, type=MAV_TYPE_GCS, autopilot=MAV_AUTOPILOT_INVALID,
                                           base_mode=0, system_status=MAV_STATE_ACTIVE, mavlink_version=MAVLINK_VERSION),
                  GCS_SYSID, GCS_COMPID, seq)
 
@@ -174,18 +174,18 @@ def telemetry(n: int) -> bytes:
     """Telemetry frame number n (time_boot_ms = n): ATTITUDE for even n, LOCAL_POSITION_NED for odd n."""
     s = n & 0xFFFFFFFF
     if n & 1 == 0:
-        p = wire.pack(_ATTITUDE, time_boot_ms=s, roll=0.01, pitch=-0.02, yaw=0.5, rollspeed=0.001,
+        p = payloads.pack(_ATTITUDE, time_boot_ms=s, roll=0.01, pitch=-0.02, yaw=0.5, rollspeed=0.001,
                       pitchspeed=-0.001, yawspeed=0.002)
         return frame(MSG_ATTITUDE, p, VEHICLE_SYSID, VEHICLE_COMPID, n >> 1)
     a = n * 0.002
-    p = wire.pack(_LPN, time_boot_ms=s, x=1.0, y=2.0, z=-5.0 + 0.2 * math.sin(a), vx=0.01, vy=-0.01,
+    p = payloads.pack(_LPN, time_boot_ms=s, x=1.0, y=2.0, z=-5.0 + 0.2 * math.sin(a), vx=0.01, vy=-0.01,
                   vz=0.1 * math.cos(a))
     return frame(MSG_LOCAL_POSITION_NED, p, VEHICLE_SYSID, VEHICLE_COMPID, n >> 1)
 
 
 def attitude_target(n: int) -> bytes:
     """SET_ATTITUDE_TARGET number n (time_boot_ms = n) to (1, 1): level unit quaternion, thrust 0.5."""
-    p = wire.pack(_SAT, time_boot_ms=n & 0xFFFFFFFF, q=(1.0, 0.0, 0.0, 0.0), body_roll_rate=0.0, body_pitch_rate=0.0,
+    p = payloads.pack(_SAT, time_boot_ms=n & 0xFFFFFFFF, q=(1.0, 0.0, 0.0, 0.0), body_roll_rate=0.0, body_pitch_rate=0.0,
                   body_yaw_rate=0.0, thrust=THRUST, target_system=VEHICLE_SYSID, target_component=VEHICLE_COMPID,
                   type_mask=TYPE_MASK)
     return frame(MSG_SET_ATTITUDE_TARGET, p, GCS_SYSID, GCS_COMPID, n)

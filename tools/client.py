@@ -28,7 +28,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from gateway.mavlink import messages  # noqa: E402
-from sim_vehicle.wire import THRUST_BODY  # noqa: E402
+from sim_vehicle.payloads import THRUST_BODY  # noqa: E402
+from sim_vehicle.wire import FrameDecoder  # noqa: E402
 
 # ArduCopter custom modes (HEARTBEAT.custom_mode): the dialect's COPTER_MODE
 STABILIZE, ALT_HOLD, AUTO = mavlink.COPTER_MODE_STABILIZE, mavlink.COPTER_MODE_ALT_HOLD, mavlink.COPTER_MODE_AUTO
@@ -186,6 +187,7 @@ class Client:
         self.mav = mavlink.MAVLink(transport, srcSystem=sysid, srcComponent=compid)
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
+        self._decoder = FrameDecoder()      # pymavlink's messages without its per-byte parser (common case)
         self.latest: dict[str, Any] = {}
         self.received: list[tuple[float, Any]] = []        # (time, message), every message kept
         self._by_type: dict[str, list[tuple[float, Any]]] = defaultdict(list)
@@ -238,10 +240,12 @@ class Client:
         received_at = getattr(self.pacer, "received_at", None)
         stamp = received_at() if received_at is not None else now
         for data in self.conn.read():
-            try:
-                msgs = self._parser.parse_buffer(data) or []
-            except Exception:               # a bad signature or a frame pymavlink refuses
-                continue
+            msgs = self._decoder.parse_datagram(self._parser, data)
+            if msgs is None:
+                try:
+                    msgs = self._parser.parse_buffer(data) or []
+                except Exception:               # a bad signature or a frame pymavlink refuses
+                    continue
             for msg in msgs:
                 self._keep(stamp, msg)
 

@@ -27,7 +27,8 @@ than `max_speed_mps` vertically (drag), and the mean |z''| stayed below `max_acc
 speed change the telemetry shows, which lags it by the command path and the telemetry's age: a thrust that
 changes within the window biases the sample by about that delay times the change; a mode change's transient
 gave +20 % with the old 1.5 m/s^2 and no spread limit); any other sample restarts the window. One accepted
-window (`min_windows`) converges the estimate (the default profile then adapts: `SafetyConfig.adapted`). Accepted samples are low-pass filtered (time constant `tau_s`) and bounded to
+window (`min_windows`) converges the estimate (the default profile then adapts: `SafetyConfig.adapted`).
+Accepted samples are low-pass filtered (time constant `tau_s`) and bounded to
 [`lo`, `hi`] = [0.05, 0.95], and, when the vehicle's parameter is known, to [0.5, 1.5] x the parameter.
 """
 
