@@ -46,6 +46,7 @@ from typing import Callable, Mapping
 from gateway.component import (SEVERITY_INFO, SEVERITY_NOTICE, Component, IntervalRequester,
                                ParamReader, decode_command_ack, decode_param_value)
 from gateway.config import MESSAGE_IDS, GatewayConfig
+from gateway.guards.attitude import ThrustGuard
 from gateway.guards.held import HeldSetpoint
 from gateway.guards.thrust_report import ThrustReport
 from gateway.mavlink import frames, messages
@@ -99,6 +100,7 @@ class VehicleObserver:
         self._said_semantics: str | None = None       # the vehicle's thrust reading last said (STATUSTEXT)
         self._appearances = state.appearances
         self._sampled_t = -math.inf                   # arrival time of the position last fed to the estimator
+        self._hover_sampled_t = -math.inf             # when the estimator was last fed (s, gateway clock)
         self.streams = StreamWatch()                  # the requested streams' arrivals: re-request when slow
         self.timesync = TimesyncProbe(model.age)      # the vehicle's clock against the gateway's
         self._aged_t = -math.inf                      # arrival time of the position last fed to telemetry_age
@@ -294,15 +296,20 @@ class VehicleObserver:
 
     def _hover_sample(self, now: float) -> None:
         """Feed the hover estimator with the state just received and the thrust the vehicle was last sent
-        (None unless it is fresh and the vehicle obeys external setpoints). Every accepted window puts the new
-        estimate in force; it is said (STATUSTEXT) only when it moved by more than hover.ANNOUNCE_REL."""
+        (None unless it is fresh, the vehicle obeys external setpoints and the setpoint it executes is that
+        thrust, held since the previous sample: with another client's position targets held last or in
+        between, the vehicle's own control sets its thrust and the last thrust sent says nothing of it;
+        nothing is held in monitor-only mode). Every accepted window puts the new estimate in
+        force; it is said (STATUSTEXT) only when it moved by more than hover.ANNOUNCE_REL."""
         vs = self.state.last_vertical_state(now)
         if vs is None:
             return
         thrust = self.thrust_report.sent_thrust
-        if (not self.state.external_control
+        if (not self.state.external_control or self.held.kind not in ("", ThrustGuard.name)
+                or self.held.kind_changed_t > self._hover_sampled_t
                 or now - self.thrust_report.sent_thrust_t > self.config().gateway.command_timeout):
             thrust = None
+        self._hover_sampled_t = now
         airborne = vs.airborne and -vs.z_m > ESTIMATE_MIN_HEIGHT_M
         windows = self.hover.estimator.windows
         texts = self.hover.on_sample(now, vs.vz_mps, vs.roll_rad, vs.pitch_rad, thrust, airborne)

@@ -31,7 +31,10 @@ pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast`
 CEILING_M = 10.0
 SLOW_DOWNLINK = LinkModel(latency_s=0.12, jitter_s=0.02, loss=0.1)
 SLOW_UPLINK = LinkModel(latency_s=0.03, jitter_s=0.01, loss=0.05)
-COMPARED_OVER_UDP = ("thrust 1.0", "position 20 m local", "velocity 3 m/s up", "one frame then silence")
+# attacks whose peak a limit decides (the filter's, the position clamp's); the velocity attack's peak is where a
+# rate-limited climb got to when the attack ended, which over real processes depends on how the machine
+# schedules them (5-14 cm lower with the other core busy): it stays in tools/compare_lockstep.py
+COMPARED_OVER_UDP = ("thrust 1.0", "position 20 m local", "one frame then silence", "ardupilot climb rate")
 
 
 def digests(directory: Path) -> dict[str, str]:

@@ -65,6 +65,7 @@ class HeldSetpoint:
         self.active = active
         self.request_hold = request_hold
         self._held: _Held | None = None
+        self.kind_changed_t = -math.inf     # when the held setpoint last changed kind (s; see `hold`)
         self.sent = 0
         self.silenced = 0
 
@@ -81,9 +82,16 @@ class HeldSetpoint:
     def hold(self, guard: SetpointGuard, verdict: Verdict, now: float) -> None:
         """The vehicle now executes what `verdict` let through: hold it (or nothing, when it holds nothing)."""
         if verdict.hold is None:
-            self._held = None
+            self._set(None, now)
             return
-        self._held = _Held(guard, verdict.hold, now, verdict.vertical)
+        self._set(_Held(guard, verdict.hold, now, verdict.vertical), now)
+
+    def _set(self, held: _Held | None, now: float) -> None:
+        """Hold `held`; `kind_changed_t` marks a change of kind (e.g. two clients' thrust and position
+        targets alternating: the vehicle's thrust is then not the thrust sent)."""
+        if (held.guard if held is not None else None) is not (self._held.guard if self._held is not None else None):
+            self.kind_changed_t = now
+        self._held = held
 
     def clear(self) -> None:
         self._held = None
