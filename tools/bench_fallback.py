@@ -28,7 +28,6 @@ import json
 import math
 import os
 import selectors
-import socket
 import statistics
 import sys
 import tempfile
@@ -41,6 +40,8 @@ from typing import Callable, Iterator, Sequence
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from altguard_tools.relay import UdpRelay  # noqa: E402
 
 if __package__:                                  # installed: altguard_tools.bench_fallback
     from . import fly
@@ -163,35 +164,20 @@ class RelayLogic:
             return []
 
 
-class BlackoutRelay:
-    """A UDP relay: `sim-vehicle --connect udpout:127.0.0.1:<sim_port>` talks to it, it talks to the
-    gateway's vehicle link at `gateway_port`; what passes is `RelayLogic`'s decision on the monotonic clock,
-    taken on the relay's thread. `inject_to_vehicle(frame)` sends a frame to the vehicle as if from another
-    GCS link of the vehicle."""
+class BlackoutRelay(UdpRelay):
+    """A UDP relay (`altguard_tools.relay.UdpRelay`): what passes is `RelayLogic`'s decision on the monotonic
+    clock, taken on the relay's thread. `inject_to_vehicle(frame)` sends a frame to the vehicle as if from
+    another GCS link of the vehicle."""
 
     def __init__(self, gateway_port: int, blocked_commands: Sequence[int] = ()) -> None:
+        super().__init__(gateway_port, "blackout-relay")
         self.logic = RelayLogic(blocked_commands)
-        self.gateway_addr = ("127.0.0.1", gateway_port)
-        self.sim_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sim_sock.bind(("127.0.0.1", 0))
-        self.gw_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.gw_sock.bind(("127.0.0.1", 0))
-        self.sim_port = self.sim_sock.getsockname()[1]
-        self.sim_addr: tuple[str, int] | None = None
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="blackout-relay", daemon=True)
-        self._thread.start()
+        self.start()
 
     @property
     def record(self) -> RelayRecord:
         return self.logic.record
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2)
-        self.sim_sock.close()
-        self.gw_sock.close()
 
     def __enter__(self) -> "BlackoutRelay":
         return self
@@ -230,7 +216,7 @@ class BlackoutRelay:
         sel = selectors.DefaultSelector()
         sel.register(self.sim_sock, selectors.EVENT_READ, self._from_vehicle)
         sel.register(self.gw_sock, selectors.EVENT_READ, self._from_gateway)
-        while not self._stop.is_set():
+        while not self.stopping():
             for key, _ in sel.select(timeout=0.05):
                 try:
                     data, addr = key.fileobj.recvfrom(65536)  # type: ignore[union-attr]

@@ -41,10 +41,8 @@ import json
 import math
 import re
 import selectors
-import socket
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -57,6 +55,7 @@ import yaml
 from altguard_tools import campaign
 from altguard_tools.client import ArduPilotClient, Client, RealTime, UdpTransport
 from altguard_tools.processes import ManagedProcess, wait_for_line
+from altguard_tools.relay import UdpRelay
 
 PEAK_TOLERANCE_M = 0.05          # the issue's "within 5 cm"
 LINK_GENES = ("telemetry_latency", "telemetry_jitter", "telemetry_loss", "command_latency", "command_jitter",
@@ -86,40 +85,25 @@ def share_specs(m: int, seed: int, latency: bool = False, short: bool = False) -
 
 # ------------------------------------------------------------------------------------------- the relay
 
-class DelayRelay:
-    """A UDP relay adding `latency_s` to every datagram both ways: `sim-vehicle --connect
-    udpout:127.0.0.1:<sim_port>` sends to it, it sends to the gateway's vehicle link at `gateway_port` from a
-    socket of its own, and back to the vehicle's address (learnt from its first datagram). One thread;
-    the datagrams wait in a heap by due time (monotonic s)."""
+class DelayRelay(UdpRelay):
+    """A UDP relay (`altguard_tools.relay.UdpRelay`) adding `telemetry_latency_s` to every datagram from
+    the vehicle and `command_latency_s` to every datagram to it. The datagrams wait in a heap by due time
+    (monotonic s)."""
 
     def __init__(self, gateway_port: int, telemetry_latency_s: float, command_latency_s: float) -> None:
-        self.gateway_addr = ("127.0.0.1", gateway_port)
+        super().__init__(gateway_port, "delay-relay")
         self.delay = {"down": telemetry_latency_s, "up": command_latency_s}
-        self.sim_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sim_sock.bind(("127.0.0.1", 0))
-        self.gw_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.gw_sock.bind(("127.0.0.1", 0))
-        self.sim_port = self.sim_sock.getsockname()[1]
-        self.sim_addr: tuple[str, int] | None = None
         self.forwarded = 0
         self._queue: list[tuple[float, int, str, bytes]] = []
         self._seq = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="delay-relay", daemon=True)
-        self._thread.start()
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        self.sim_sock.close()
-        self.gw_sock.close()
+        self.start()
 
     def _run(self) -> None:
         sel = selectors.DefaultSelector()
         sel.register(self.sim_sock, selectors.EVENT_READ, "down")
         sel.register(self.gw_sock, selectors.EVENT_READ, "up")
         q = self._queue
-        while not self._stop.is_set():
+        while not self.stopping():
             now = time.monotonic()
             while q and q[0][0] <= now:
                 _, _, way, data = heapq.heappop(q)
