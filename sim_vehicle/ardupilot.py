@@ -576,9 +576,7 @@ class ArduPilotAutopilot(Autopilot):
     def _resolve_attitude(self, type_mask: int, q: tuple[float, float, float, float],
                           body_rates: tuple[float, float, float], thrust: float,
                           thrust_body_z: float | None) -> AttitudeSetpoint:
-        why = self._attitude_not_taken(type_mask)
-        if why:
-            raise SetpointRejected(why)
+        self._reject_not_taken(type_mask)
         previous = self._attitude_sp
         if type_mask & AT_THRUST:                      # keep-last: the last thrust or climb-rate demand kept
             sp = super()._resolve_attitude(type_mask & ~AT_THRUST_BODY, q, body_rates, 0.0, None)

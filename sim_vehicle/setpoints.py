@@ -95,9 +95,7 @@ class OffboardSetpoints(AutopilotCore):
     def _resolve_attitude(self, type_mask: int, q: tuple[float, float, float, float],
                           body_rates: tuple[float, float, float], thrust: float,
                           thrust_body_z: float | None) -> AttitudeSetpoint:
-        why = self._attitude_not_taken(type_mask)
-        if why:
-            raise SetpointRejected(why)
+        self._reject_not_taken(type_mask)
         previous = self._attitude_sp
         keep_last = self.setpoint_latch == "keep-last"
         if type_mask & AT_THRUST_BODY and thrust_body_z is not None and not (keep_last and type_mask & AT_THRUST):
@@ -128,6 +126,12 @@ class OffboardSetpoints(AutopilotCore):
             if any(not type_mask & b for b in bits):
                 rates = (given[0], given[1], given[2])
         return AttitudeSetpoint(roll, pitch, yaw, rates, thrust_value)
+
+    def _reject_not_taken(self, type_mask: int) -> None:
+        """SetpointRejected when the autopilot does not take a SET_ATTITUDE_TARGET with `type_mask`."""
+        why = self._attitude_not_taken(type_mask)
+        if why:
+            raise SetpointRejected(why)
 
     def _attitude_not_taken(self, type_mask: int) -> str:
         """Why the flavour ignores a SET_ATTITUDE_TARGET with `type_mask` ('' if it takes it). PX4 publishes
