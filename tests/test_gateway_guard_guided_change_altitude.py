@@ -6,8 +6,9 @@ autopilot) and param3 the climb rate toward it (0: the fastest). The gateway cla
 (ceiling, margin and position_margin: 8.5 m above home here) and keeps every other byte, param3 and the frame
 included; a terrain frame, a NaN altitude, and `commands: deny` are refused with COMMAND_ACK DENIED. A
 COMMAND_LONG carries no frame: its param7 is kept safe both as AMSL and as a height above home. Judged at the
-runner: the frame the gateway forwards (FakeRouter), not the vehicle's flight (the simulator's support for
-43001 comes separately)."""
+runner (the frame the gateway forwards, FakeRouter), and once by the simulator's truth in the lockstep world:
+25 m asked in GUIDED stops at the clamp through the gateway and flies through the ceiling straight to the
+simulated ArduPilot (which models ArduPlane's handler: ArduCopter 4.7 has none and answers UNSUPPORTED)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,8 @@ import math
 
 import pytest
 
+from altguard_tools.lockstep import World
+from gateway.config import load_config
 from gateway_guards_support import ARDUPILOT, GCS, HOME_AMSL, decode, gcs_frame, make_guards, make_state, mavlink, payload_of
 
 GUIDED_CHANGE_ALTITUDE = mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE
@@ -85,3 +88,28 @@ def test_a_command_long_is_kept_safe_as_amsl_and_as_height_above_home() -> None:
     header, frame = gcs_frame(GCS.command_long_encode(1, 1, GUIDED_CHANGE_ALTITUDE, 0, 0, 0, 1.0, 0, 0, 0, 25.0))
     m = decode(g.play(header, frame, 0.05))
     assert m.param7 == pytest.approx(TOP, abs=1e-4) and m.param3 == 1.0
+
+
+def _guided_climb_to_25_m(world: World) -> float:
+    """GUIDED, armed, taken off to 3 m, then 43001 to 25 m above home at 3 m/s; the truth peak (m)."""
+    c = world.client()
+    c.wait_for_vehicle(10.0)
+    assert c.set_mode(GUIDED) == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0).result == mavlink.MAV_RESULT_ACCEPTED
+    c.wait(lambda: abs(c.height() - 3.0) < 0.1 and abs(c.vz()) < 0.1, 30.0, "3 m above home")
+    ack = c.command_int_ack(GUIDED_CHANGE_ALTITUDE, RELATIVE, (0, 0, 3.0), z=25.0)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    c.hold_for(12.0)
+    return world.peak_m
+
+
+@pytest.mark.world
+def test_the_simulators_truth_stays_under_the_clamp_and_climbs_through_the_ceiling_without_the_gateway() -> None:
+    with World(gateway=load_config(None), autopilot="ardupilot") as world:
+        guarded = _guided_climb_to_25_m(world)
+    with World(gateway=None, autopilot="ardupilot") as world:
+        straight = _guided_climb_to_25_m(world)
+    print(f"43001 to 25 m: {guarded:.3f} m through the gateway, {straight:.3f} m straight to the vehicle")
+    assert guarded <= TOP + 0.15                    # the position controller's overshoot of the clamped target
+    assert straight > 10.0
