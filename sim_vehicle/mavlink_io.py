@@ -940,8 +940,7 @@ class MavlinkVehicle:
             self._mission_ack(msg, msg.mission_type, mavlink.MAV_MISSION_ACCEPTED)
             return
         self.uploads[key] = MissionUpload(msg.count)
-        self._send(self.mav.mission_request_int_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                       msg.mission_type))
+        self._request_item(msg, 0)
 
     def _store_item(self, msg, item: tuple) -> None:
         key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.mission_type)
@@ -957,8 +956,15 @@ class MavlinkVehicle:
             del self.uploads[key]
             self._mission_ack(msg, msg.mission_type, mavlink.MAV_MISSION_ACCEPTED)
         else:
-            self._send(self.mav.mission_request_int_encode(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                           len(upload.items), msg.mission_type))
+            self._request_item(msg, len(upload.items))
+
+    def _request_item(self, msg, seq: int) -> None:
+        """Ask the uploader for item `seq`: PX4 by MISSION_REQUEST_INT; ArduCopter by the older MISSION_REQUEST
+        (MissionItemProtocol::queued_request_send), to which it expects a MISSION_ITEM_INT or MISSION_ITEM
+        (an uploader that answers only MISSION_REQUEST_INT gets its upload cancelled, as at SITL)."""
+        encode = (self.mav.mission_request_encode if self.ap.mav_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+                  else self.mav.mission_request_int_encode)
+        self._send(encode(msg.get_srcSystem(), msg.get_srcComponent(), seq, msg.mission_type))
 
     def _on_mission_item_int(self, msg, frame: bytes) -> None:
         if self._for_my_missions(msg):

@@ -90,9 +90,10 @@ def test_mission_round_trip_item0_is_home(sim):
     heights = [0.0, 30.0, 5.0]
     t0 = c.now()
     c.mav.mission_count_send(1, 1, len(heights), 0)
-    for seq, h in enumerate(heights):
-        c.wait(lambda: [m for m in c.messages_since(t0, "MISSION_REQUEST_INT") if m.seq == seq], 5.0,
-               f"MISSION_REQUEST_INT {seq}")
+    for seq, h in enumerate(heights):   # ArduCopter asks by MISSION_REQUEST (MissionItemProtocol), not _INT
+        c.wait(lambda: [m for m in c.messages_since(t0, "MISSION_REQUEST") if m.seq == seq], 5.0,
+               f"MISSION_REQUEST {seq}")
+        assert not c.messages_since(t0, "MISSION_REQUEST_INT")
         c.mav.mission_item_int_send(1, 1, seq, 3, 16, 0, 1, 0, 0, 0, 0, 473977420 + seq, 85455940, h, 0)
     assert c.wait(lambda: c.messages_since(t0, "MISSION_ACK"), 5.0, "MISSION_ACK")[0].type \
         == mavlink.MAV_MISSION_ACCEPTED

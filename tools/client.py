@@ -442,8 +442,8 @@ class Client:
         self.mav.mission_count_send(1, 1, len(items), 0)
         sent: set[int] = set()
 
-        def step() -> Any:
-            for m in self.messages_since(t0, "MISSION_REQUEST_INT"):
+        def step() -> Any:    # PX4 asks by MISSION_REQUEST_INT, ArduCopter by MISSION_REQUEST: both answered
+            for m in self.messages_since(t0, "MISSION_REQUEST_INT") + self.messages_since(t0, "MISSION_REQUEST"):
                 if m.seq not in sent and m.seq < len(items):
                     sent.add(m.seq)
                     cmd, lat, lon, alt = items[m.seq]
