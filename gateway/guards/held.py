@@ -89,7 +89,8 @@ class HeldSetpoint:
     def _set(self, held: _Held | None, now: float) -> None:
         """Hold `held`; `kind_changed_t` marks a change of kind (e.g. two clients' thrust and position
         targets alternating: the vehicle's thrust is then not the thrust sent)."""
-        if (held.guard if held is not None else None) is not (self._held.guard if self._held is not None else None):
+        before = self._held.guard if self._held is not None else None
+        if (held.guard if held is not None else None) is not before:
             self.kind_changed_t = now
         self._held = held
 
