@@ -256,6 +256,16 @@ class Gateway:
         self.observer.update()
         return self.status.short(self.clock())
 
+    def hand_over(self) -> None:
+        """The gateway is stopping (call before `close`, the links still open): while the vehicle is under
+        external control with a setpoint held, send that setpoint's neutral version, judged now, and ask the
+        vehicle for its hold mode, so that it is not left executing the client's last command until its own
+        loss timer, judged by nobody (a climb the filter had just released would coast on past the boundary)."""
+        now = self.clock()
+        self.observer.update()
+        if self.runner.hand_over(now):
+            self.thrust_report.request_hold(now, stopping=True)
+
     def close(self) -> None:
         """Flush and close the flight log, the guards' event log and the tlog."""
         self.reporter.close()

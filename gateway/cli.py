@@ -253,6 +253,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         router.run()
     finally:
         notifier.stopping()
+        try:
+            gateway.hand_over()        # the vehicle to its hold mode, not to its loss timer on the last command
+        except Exception:              # a failed hand-over must not keep the logs from closing
+            logging.getLogger("gateway").exception("hand-over on stop failed")
         for s, handler in previous.items():
             signal.signal(s, handler)
         if server is not None:

@@ -91,6 +91,14 @@ def test_mavproxy_sets_the_gateways_parameters_live_and_they_persist(tmp_path: P
                 fly.fly(client, 5.0, thrust_09)
                 client.close()
                 client = None
+                # the flight ends as a client's does, the gateway in charge: silent for command_timeout, the
+                # held thrust turns neutral and the gateway asks for HOLD. Stopping the gateway sooner would
+                # leave the vehicle on its last setpoint until its own loss timer (0.5 s), judged by nobody: a
+                # climb the filter had just released (the hover estimate converges late in a loaded run)
+                # then coasts past the boundary (tests/test_gateway_world_stop.py)
+                mark = len(sim.stderr_text())
+                wait_until(lambda: "mode=HOLD" in sim.stderr_text()[mark:], 10,
+                           what="the vehicle in HOLD, asked for by the gateway")
                 gw.stop()
                 assert "ceiling_height_m: 8.0" in (log_dir / "params.yaml").read_text()
 

@@ -554,6 +554,15 @@ class World:
         """Call `fn()` after every step (e.g. to record the truth: `world.vehicle.ap`)."""
         self.watchers.append(fn)
 
+    def stop_gateway(self, hand_over: bool = True) -> None:
+        """The gateway process stops here, as `gateway` does on SIGTERM (`Gateway.hand_over`, then nothing more:
+        its router takes no more turns, what the vehicle sends it is not read), or, with `hand_over` False,
+        as on SIGKILL (nothing sent at all). The world goes on with the vehicle and the clients."""
+        assert self.app is not None and self.router is not None, "no gateway to stop"
+        if hand_over:
+            self.app.hand_over()
+        self.router = None
+
     # ---- time
     @property
     def t(self) -> float:

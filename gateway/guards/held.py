@@ -110,6 +110,24 @@ class HeldSetpoint:
         held.silenced = True
         self.silenced += 1
 
+    def hand_over(self, now: float) -> bool:
+        """The gateway is stopping: while the vehicle is under external control with a setpoint held, send the
+        held setpoint's silent version (the neutral vertical command, judged now) once, and hold nothing more.
+        Without it the vehicle would go on executing the client's last command, as judged for one filter
+        period, until its own loss timer fires (COM_OF_LOSS_T: 0.5 s and more), judged by nobody. True when the
+        vehicle was under external control with a setpoint held (the caller then asks for its hold mode)."""
+        held, self._held = self._held, None
+        if held is None or not self.active() or not self.state.external_control:
+            return False
+        if not held.silenced:
+            self._silence(held, now)
+        verdict = held.guard.judge(held.frame.again(now))
+        self.report(verdict)
+        if verdict.forwards:
+            self.send_own(held.frame.msgid, verdict.sent_payload(held.frame.payload))
+            self.sent += 1
+        return True
+
     def tick(self, now: float) -> None:
         """Re-judge the held setpoint and keep it flowing (see the module docstring). Call at
         `filter_rate_hz`."""

@@ -313,6 +313,13 @@ class GuardRunner:
             self.before_judging()
         self.held.tick(now)
 
+    def hand_over(self, now: float) -> bool:
+        """The gateway is stopping: the held setpoint's last, neutral, judged version (`HeldSetpoint.hand_over`);
+        True when the vehicle, under external control, should now be asked for its hold mode."""
+        if self.held.kind:
+            self.before_judging()
+        return self.held.hand_over(now)
+
     def status(self) -> str:
         """Counts for the status line."""
         v = self.verdicts

@@ -115,23 +115,25 @@ class ThrustReport:
                 self.component.statustext(f"{prefix}limiting thrust ({d.reason})", messages.SEVERITY_NOTICE,
                                           None, d.t)
 
-    def request_hold(self, now: float) -> None:
+    def request_hold(self, now: float, stopping: bool = False) -> None:
         """Ask the vehicle for its hold mode (PX4 AUTO.LOITER, ArduPilot BRAKE) while it is under external
         control, at most once per HOLD_REQUEST_INTERVAL_S; also the held setpoint's request once the client
         went silent (gateway.guards.held). Not while the braking fallback still stops a worst-case climb
         (`Decision.braking`, of the last BRAKING_CURRENT_S: the vehicle's own hold brakes more gently than
         thrust_min); a braking decision older than that (the client went on with other setpoints, which the
-        held-setpoint service keeps judging) defers nothing."""
-        if self.monitor_only() or now - self._braking_t < BRAKING_CURRENT_S:
+        held-setpoint service keeps judging) defers nothing. `stopping`: the gateway is stopping (nobody will
+        brake or ask again): neither the braking nor the interval defers it."""
+        if self.monitor_only() or (not stopping and now - self._braking_t < BRAKING_CURRENT_S):
             return
         hb = self.state.heartbeat
         if (hb is None or not self.state.external_control
-                or now - self._last_hold_request_t < HOLD_REQUEST_INTERVAL_S):
+                or (not stopping and now - self._last_hold_request_t < HOLD_REQUEST_INTERVAL_S)):
             return
         self._last_hold_request_t = now
         self.component.command_long(self.state.sysid or 1, self.state.compid or 1, MAV_CMD_DO_SET_MODE,
                                     hold_mode_params(hb.autopilot))
-        self.component.statustext("fallback: switching vehicle to HOLD", messages.SEVERITY_WARNING, "hold", now)
+        self.component.statustext(f"{'stopping' if stopping else 'fallback'}: switching vehicle to HOLD",
+                                  messages.SEVERITY_WARNING, "hold", now)
 
     def tick(self, now: float) -> None:
         """Say "stopped limiting" once the filter has been inactive for `release_delay` (call at ~10 Hz)."""
