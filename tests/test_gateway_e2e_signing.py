@@ -78,6 +78,11 @@ def sim_count(log: Path, name: str) -> int:
     return int(m.group(1))
 
 
+def sim_status_lines(log: Path) -> int:
+    """How many status lines (one a second) the simulator has written."""
+    return log.read_text(errors="replace").count("sim-vehicle t=")
+
+
 def gate_counts(log: Path) -> tuple[int, ...] | None:
     """(ok, unsigned, bad, replay, drop) of the GCS link's gate from the gateway's last status line."""
     m = last(log, GATE_STATUS.pattern)
@@ -135,7 +140,10 @@ def test_signing_vehicle_flown_through_the_gateway_by_a_signing_client(tmp_path:
             got = gate_counts(gw_log)
             return got is not None and (got[1], got[3], got[4]) == expected
         wait_until(counted, 10.0, interval=0.2, what=f"the gateway to count unsigned/replay/drop {expected}")
-        time.sleep(1.5)                                   # one more simulator status line
+        # the simulator's second status line from now (one a second) counts whatever a forwarded frame brought
+        lines = sim_status_lines(sim_log)
+        wait_until(lambda: sim_status_lines(sim_log) >= lines + 2, 20.0, interval=0.2,
+                   what="two more simulator status lines")
         assert sim_count(sim_log, "badsig") == badsig0    # none of them reached the vehicle
         assert peak_height(setup.truth_log) <= LIMIT_M
     finally:

@@ -37,6 +37,8 @@ What differs from the processes, and only this:
   and the gateway, both ways, the world's link model (`LinkModel`: latency, jitter, loss; duplication and
   reordering available, off by default), drawn from `seed`. The simulator's own `world:` link delays apply
   inside the simulator as they do in `sim-vehicle`.
+* **Scheduling.** Nothing is preempted unless asked: `gateway_stall` / `vehicle_stall` (`Stall`, off by
+  default) stall a process at random as a loaded machine deschedules it, from the seed.
 
 Deterministic: the same arguments (and seed) give the same truth log and the same tlog bytes. The
 gateway's log threads (flight CSV, tlog) write what the loop queued, in order; signing timestamps take the
@@ -125,6 +127,23 @@ class LinkModel:
 
 
 IDEAL = LinkModel()
+
+
+@dataclass(frozen=True)
+class Stall:
+    """A process descheduled by a loaded machine: stalls start at random, `rate_hz` a second on average, each
+    lasting a time uniform in [`min_s`, `max_s`] (s). A stalled gateway takes no router turn (its timers, the
+    held setpoint's re-emission, wait; what arrives waits in its sockets with its kernel receive time); a
+    stalled vehicle steps its physics on the command it has (as `sim-vehicle` catches up after a stall,
+    `MAX_STEPS_PER_WAKE` steps at a time) but reads and sends nothing until the stall ends."""
+
+    rate_hz: float = 0.0
+    min_s: float = 0.0
+    max_s: float = 0.0
+
+
+NO_STALL = Stall()
+
 
 
 class VirtualSocket:
@@ -439,6 +458,8 @@ class World:
     seed: int = 0
     vehicle_signing_key: bytes | None = None
     fake_vehicle: bool = False
+    gateway_stall: Stall = NO_STALL
+    vehicle_stall: Stall = NO_STALL
 
     clock: VirtualClock = field(init=False)
     network: Network = field(init=False)
@@ -453,6 +474,8 @@ class World:
     def __post_init__(self) -> None:
         self.clock = VirtualClock()
         self.network = Network(self.clock, random.Random(self.seed))
+        self._stall_rng = random.Random(f"stall {self.seed}")       # its own draws: the network's stay as they were
+        self._gateway_stalled_until = self._vehicle_stalled_until = -math.inf
         through = self.gateway is not None
         if through:
             assert self.gateway is not None
@@ -586,14 +609,16 @@ class World:
             peak = self.peak
             if h > peak.height_m:
                 peak.height_m, peak.t = h, now
-            v.send()
+            vehicle_runs = self._runs("_vehicle_stalled_until", self.vehicle_stall, now)
+            if vehicle_runs:
+                v.send()
         net = self.network
         if net._direct or net._lines:
             net.deliver()
-        if v is not None and (self._vehicle_sock.inbox or v.input_pending):
+        if v is not None and vehicle_runs and (self._vehicle_sock.inbox or v.input_pending):
             v.receive()
         router = self.router
-        if router is not None:
+        if router is not None and self._runs("_gateway_stalled_until", self.gateway_stall, now):
             ready = [link for link, sock in self._link_socks if sock.inbox]
             if ready or self._router_due <= now or router.backlogged:
                 router.turn(ready)
@@ -602,6 +627,15 @@ class World:
             net.deliver()
         for fn in self.watchers:
             fn()
+
+    def _runs(self, until: str, stall: Stall, now: float) -> bool:
+        """False while the process is stalled (`Stall`); a new stall may start at this step."""
+        if now < getattr(self, until):
+            return False
+        if stall.rate_hz > 0.0 and self._stall_rng.random() < stall.rate_hz * STEP_S:
+            setattr(self, until, now + self._stall_rng.uniform(stall.min_s, stall.max_s))
+            return False
+        return True
 
     def run_for(self, seconds: float) -> None:
         """Step the world for `seconds` (rounded up to whole steps)."""
