@@ -15,6 +15,8 @@ import pytest
 from gateway_e2e import FakeEndpoint, connect, gateway_process
 from support import ManagedProcess, python_module, wait_until
 
+from altguard_tools.client import mavlink
+
 pytestmark = pytest.mark.e2e
 
 VEHICLE, GCS_A = (1, 1), (245, 190)
@@ -50,9 +52,16 @@ def test_port_in_use_exits_3_and_sigterm_exits_0_with_the_log_flushed(tmp_path: 
         wait_until(lambda: any(m.get_type() == "SET_ATTITUDE_TARGET" for _, _, m in veh.messages()), 10,
                    what="the command through")
         assert proc.proc is not None
+        mark = len(veh.frames())
         proc.proc.send_signal(signal.SIGTERM)
         wait_until(lambda: proc.returncode is not None, 10, what="the gateway to stop")
         assert proc.returncode == 0
+        # stopped with the vehicle in OFFBOARD and a setpoint held: handed over to its hold mode (AUTO.LOITER),
+        # not left on the last setpoint until its own loss timer (tests/test_gateway_world_stop.py)
+        modes = [(m.param1, m.param2, m.param3) for _, _, m in veh.messages(mark)
+                 if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_DO_SET_MODE]
+        assert modes and set(modes) == {(1.0, 4.0, 3.0)}, modes
+        assert "stopping: switching vehicle to HOLD" in proc.stderr_text()
     rows = (tmp_path / "gateway-logs").glob("gateway-flight-*.csv")
     text = next(rows).read_text().splitlines()
     assert len(text) >= 2 and text[0].startswith("t,z,vz,h,nominal,filtered")

@@ -133,7 +133,7 @@ class ThrustReport:
         self.component.command_long(self.state.sysid or 1, self.state.compid or 1, MAV_CMD_DO_SET_MODE,
                                     hold_mode_params(hb.autopilot))
         self.component.statustext(f"{'stopping' if stopping else 'fallback'}: switching vehicle to HOLD",
-                                  messages.SEVERITY_WARNING, "hold", now)
+                                  messages.SEVERITY_WARNING, "stop" if stopping else "hold", now)
 
     def tick(self, now: float) -> None:
         """Say "stopped limiting" once the filter has been inactive for `release_delay` (call at ~10 Hz)."""
