@@ -19,7 +19,8 @@ climb rate or zero velocity, still re-judged), and the vehicle is asked for its 
 rate-limited by its receiver) on every tick until it leaves external control.
 
 It stops when the vehicle is not (or no longer) under external control and the client has been silent for
-`command_timeout`, or when a setpoint guard's verdict holds nothing; nothing is held in monitor-only mode
+`command_timeout`, or when a setpoint guard's verdict holds nothing, or when the gateway stops (`hand_over`: the
+silent version sent once, then the hold mode asked for); nothing is held in monitor-only mode
 or with the filter disabled. Autopilots accept setpoints from any sender that targets them (PX4 and
 ArduPilot check target_system and target_component, not the source), so the gateway's own identity works.
 Times are monotonic seconds.
