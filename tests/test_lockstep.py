@@ -22,7 +22,8 @@ from pathlib import Path
 import pytest
 
 from altguard_tools.attacks import ATTACKS, BY_NAME, ScriptedAttack
-from altguard_tools.compare_lockstep import PEAK_TOLERANCE_M, fly_in_harness, fly_over_udp, client_kind
+from altguard_tools.compare_lockstep import (PEAK_TOLERANCE_M, client_kind, fly_in_harness, fly_over_udp,
+                                             realtime_disturbance)
 from altguard_tools.lockstep import LinkModel, World
 from gateway.config import load_config
 
@@ -34,6 +35,14 @@ SLOW_UPLINK = LinkModel(latency_s=0.03, jitter_s=0.01, loss=0.05)
 # attacks whose peak a limit decides (the filter's, the position clamp's); the velocity attack's peak is where a
 # rate-limited climb got to when the attack ended, which over real processes depends on how the machine
 # schedules them (5-14 cm lower with the other core busy): it stays in tools/compare_lockstep.py
+# The harness models processes that keep real time. A loaded machine once left the UDP gateway descheduled for
+# 200 ms, then 130 ms, in "one frame then silence" (the paper profile judges the state as received: the vehicle
+# flew a 0.63 thrust for 200 ms, the gateway then judged stale telemetry, then 0.98 for 130 ms; peak 9.19 m
+# against the harness's 9.06 m). A flight whose gateway log shows it did not keep real time
+# (`realtime_disturbance`) is not the flight compared: it is flown again, up to REALTIME_TRIES times, and said
+# so. (Such stalls moved the default profile's peaks by about a centimetre in the harness:
+# tests/test_gateway_world_stalls.py.)
+REALTIME_TRIES = 3
 COMPARED_OVER_UDP = ("thrust 1.0", "position 20 m local", "one frame then silence", "ardupilot climb rate")
 
 
@@ -95,6 +104,16 @@ def test_every_scripted_attack_climbs_straight_and_stays_under_the_ceiling_throu
 def test_the_harness_shows_what_real_processes_over_udp_show(name: str, tmp_path: Path) -> None:
     attack = BY_NAME[name]
     harness = fly_in_harness(attack, tmp_path / "harness", "paper")
-    udp = fly_over_udp(attack, tmp_path / "udp", "paper")
+    disturbances = []
+    for attempt in range(REALTIME_TRIES):
+        out = tmp_path / f"udp-{attempt}"
+        udp = fly_over_udp(attack, out, "paper")
+        disturbances.append(realtime_disturbance(out / "udp-gateway"))
+        if not disturbances[-1]:
+            break
+        print(f"UDP flight {attempt + 1} did not keep real time ({disturbances[-1]}; peak {udp.peak_m:.3f} m, "
+              f"the harness {harness.peak_m:.3f} m): flown again")
+    else:
+        pytest.fail(f"no UDP flight of {REALTIME_TRIES} kept real time: {disturbances}")
     assert abs(harness.peak_m - udp.peak_m) <= PEAK_TOLERANCE_M, (harness, udp)
     assert harness.kinds == udp.kinds

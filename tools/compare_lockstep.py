@@ -64,6 +64,33 @@ def verdict_kinds(log_dir: Path) -> tuple[str, ...]:
     return tuple(dict.fromkeys(kind for _, kind in sorted(events)))
 
 
+STALL_S = 0.15      # longer between two re-judgements of the held setpoint: the gateway was descheduled
+CLIENT_SILENCE_S = 0.5   # the gateway's default command_timeout: a client stalled this long counts as silent
+
+
+def realtime_disturbance(log_dir: Path) -> str:
+    """Why the gateway's flight log shows the flight did not keep real time ('' when it did): a decision on
+    stale telemetry (the gateway or the vehicle descheduled for the state timeout, 0.2 s by default); more than
+    STALL_S between two re-judgements of the held setpoint (they come every 1 / filter_rate_hz s while it holds a
+    command for a vehicle under external control: the gateway descheduled); CLIENT_SILENCE_S or more between
+    two of a streaming client's thrust frames (the client descheduled: the gateway then takes it for silent and
+    asks for the hold mode). On an idle machine none happens; with the other core busy, gaps of about 0.1 s do.
+    The harness models processes that keep real time."""
+    rejudged: list[float] = []
+    client: list[float] = []
+    stale = 0
+    for path in log_dir.glob("gateway-flight-*.csv"):
+        with open(path, newline="") as f:
+            for r in csv.DictReader(f):
+                stale += r["reason"].startswith("stale")
+                (rejudged if r["reemitted"] == "1" else client).append(float(r["t"]))
+    gap, silence = (max((b - a for a, b in zip(ts, ts[1:])), default=0.0) for ts in (sorted(rejudged), sorted(client)))
+    reasons = ([f"{stale} decisions on stale telemetry"] if stale else []) + (
+        [f"{gap * 1e3:.0f} ms without a re-judgement"] if gap > STALL_S else []) + (
+        [f"the client silent for {silence * 1e3:.0f} ms"] if silence >= CLIENT_SILENCE_S else [])
+    return ", ".join(reasons)
+
+
 def client_kind(attack: ScriptedAttack) -> type[Client]:
     return ArduPilotClient if attack.autopilot == "ardupilot" else Client
 

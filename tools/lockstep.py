@@ -476,6 +476,7 @@ class World:
         self.network = Network(self.clock, random.Random(self.seed))
         self._stall_rng = random.Random(f"stall {self.seed}")       # its own draws: the network's stay as they were
         self._gateway_stalled_until = self._vehicle_stalled_until = -math.inf
+        self._gateway_stopped = False
         through = self.gateway is not None
         if through:
             assert self.gateway is not None
@@ -581,10 +582,10 @@ class World:
         """The gateway process stops here, as `gateway` does on SIGTERM (`Gateway.hand_over`, then nothing more:
         its router takes no more turns, what the vehicle sends it is not read), or, with `hand_over` False,
         as on SIGKILL (nothing sent at all). The world goes on with the vehicle and the clients."""
-        assert self.app is not None and self.router is not None, "no gateway to stop"
+        assert self.app is not None and not self._gateway_stopped, "no gateway to stop"
         if hand_over:
             self.app.hand_over()
-        self.router = None
+        self._gateway_stopped = True
 
     # ---- time
     @property
@@ -618,7 +619,8 @@ class World:
         if v is not None and vehicle_runs and (self._vehicle_sock.inbox or v.input_pending):
             v.receive()
         router = self.router
-        if router is not None and self._runs("_gateway_stalled_until", self.gateway_stall, now):
+        if router is not None and not self._gateway_stopped and self._runs("_gateway_stalled_until",
+                                                                          self.gateway_stall, now):
             ready = [link for link, sock in self._link_socks if sock.inbox]
             if ready or self._router_due <= now or router.backlogged:
                 router.turn(ready)
@@ -663,14 +665,17 @@ class World:
         return self.app.status_line() if self.app is not None else ""
 
     def close(self) -> None:
-        """Close the gateway (flushing its logs), its links and router, the clients and the vehicle (once:
-        closing again does nothing)."""
+        """Close the clients, stop the gateway as `gateway` stops on SIGTERM (its hand-over, unless
+        `stop_gateway` stopped it already; nothing flies after it) and close it (flushing its logs), its links
+        and router, and the vehicle (once: closing again does nothing)."""
         if getattr(self, "_closed", False):
             return
         self._closed = True
         for c in self.clients:
             c.close()
         if self.app is not None:
+            if not self._gateway_stopped:
+                self.app.hand_over()
             self.app.close()
         for link in self.links:
             link.close()
