@@ -16,6 +16,7 @@ prints one line and exits with code 2.
 from __future__ import annotations
 
 import argparse
+import gc
 import select
 import signal
 import sys
@@ -116,6 +117,11 @@ def run(loop: VehicleLoop) -> None:
     port = vehicle.endpoint.sock.getsockname()[1] if spec.mode == "udpin" else spec.port   # port 0: bound
     print(f"sim-vehicle: {ap.flavour} sysid {vehicle.sysid} on {spec.mode}:{spec.host}:{port} "
           f"(physics step: {'compiled' if ap.model.compiled else 'python'})", file=sys.stderr, flush=True)
+    # What is alive now (modules, tables, the model) goes to the permanent generation, as the gateway's router
+    # does: a full collection walking all of it took 80-200 ms on a loaded machine (about one a flight), and a
+    # paused loop steps its physics on a stale command afterwards (a stalled vehicle:
+    # tests/test_gateway_world_stalls.py).
+    gc.freeze()
     while not stop:
         wall = time.monotonic()
         behind = wall - origin - ap.time_s
