@@ -1,7 +1,11 @@
-"""The optional compiled physics step (sim_vehicle/_cstep.c): built when a C compiler is there, else skipped
-(the install still works and the simulator steps in pure Python). ALTGUARD_PURE=1 leaves it out (a pure
-py3-none-any wheel, e.g. for a companion computer: the gateway never uses it). Everything else is in
-pyproject.toml."""
+"""The optional compiled modules, each built when a C compiler is there, else skipped (the install still works
+and the pure-Python reference runs):
+
+* sim_vehicle/_cstep.c: the simulator's physics step (the simulator steps in pure Python without it);
+* gateway/mavlink/_dataplane.c: the router's data plane for a UDP vehicle link (Linux only; without it the
+  pure-Python router runs, see gateway.mavlink.dataplane and ALTGUARD_DATAPLANE).
+
+ALTGUARD_PURE=1 builds neither (a pure py3-none-any wheel). Everything else is in pyproject.toml."""
 
 import os
 import sys
@@ -12,5 +16,8 @@ from setuptools import Extension, setup
 # same bits as the Python one (sim_vehicle.model).
 FLAGS = [] if sys.platform == "win32" else ["-O2", "-fno-fast-math", "-ffp-contract=off"]
 
-setup(ext_modules=[] if os.environ.get("ALTGUARD_PURE") == "1" else
-      [Extension("sim_vehicle._cstep", ["sim_vehicle/_cstep.c"], extra_compile_args=FLAGS, optional=True)])
+setup(ext_modules=[] if os.environ.get("ALTGUARD_PURE") == "1" else [
+    Extension("sim_vehicle._cstep", ["sim_vehicle/_cstep.c"], extra_compile_args=FLAGS, optional=True),
+    Extension("gateway.mavlink._dataplane", ["gateway/mavlink/_dataplane.c"], extra_compile_args=FLAGS,
+              optional=True),
+])

@@ -67,6 +67,7 @@ import time
 from collections import deque
 from typing import Callable, Protocol, Sequence
 
+from gateway.mavlink import dataplane
 from gateway.mavlink.frames import STX_V2, FrameHeader, MESSAGES, parse_header
 from gateway.mavlink.links import Link, Peer, RawBatch, RawFrame
 
@@ -196,6 +197,10 @@ class Router:
         self._backlogged: dict[int, Callable[[], None]] = {}     # id(link) -> its pump, while it has a backlog
         self._soon: deque[Callable[[], None]] = deque()
         self._pumps: dict[int, Callable[[], None]] | None = None    # made by _start()
+        #: The data plane routing the vehicle's frames (gateway.mavlink.dataplane): "compiled", or "python"
+        #: with the reason when the compiled one was selected but cannot serve these links; set by _start().
+        self.data_plane = "python"
+        self.plane: dataplane.CompiledPlane | None = None        # the compiled plane while run() runs
         self._tick_due = -math.inf
         self._stopping = False
         self._wake_r, self._wake_w = os.pipe()
@@ -317,8 +322,25 @@ class Router:
 
     # -------------------------------------------------------------------------------------- loop
     def run(self, stop: threading.Event | None = None) -> None:
-        """Route until stop() is called (also before run) or `stop` is set. The links stay open."""
+        """Route until stop() is called (also before run) or `stop` is set. The links stay open. The compiled
+        data plane waits and serves the vehicle's pass-through frames where it is selected and can
+        (gateway.mavlink.dataplane; raises DataPlaneError for a bad ALTGUARD_DATAPLANE)."""
         pumps = self._start()
+        module = dataplane.compiled_module() if self.data_plane == "compiled" else None
+        if module is not None:
+            self.plane = dataplane.CompiledPlane(self, module, pumps, self._wake_r, self._drain_wake)
+            gc.freeze()
+            try:
+                while not self._stopping and not (stop is not None and stop.is_set()):
+                    timeout = self._next_due() - self._monotonic()
+                    if timeout > MAX_SELECT_TIMEOUT_S:
+                        timeout = MAX_SELECT_TIMEOUT_S
+                    elif timeout < 0 or self._backlogged:
+                        timeout = 0
+                    self._turn(self.plane.run(timeout))
+            finally:
+                self._stopping = False
+            return
         sel = selectors.DefaultSelector()
         for link in self.links:
             sel.register(link.fileno(), selectors.EVENT_READ, pumps[id(link)])
@@ -358,6 +380,10 @@ class Router:
         """The links' pumps, made once (after the hooks were added) with the first tick's deadline."""
         if self._pumps is None:
             self._pumps = {id(link): self._make_pump(link, link is self.vehicle) for link in self.links}
+            self.data_plane = dataplane.selected()
+            why = dataplane.CompiledPlane.unsupported(self) if self.data_plane == "compiled" else None
+            if why is not None:
+                self.data_plane = f"python ({why})"
             self._tick_due = self._monotonic() + TICK_PERIOD_S
         return self._pumps
 

@@ -186,6 +186,7 @@ class Link:
         self.current_peer: Peer | None = None         # the peer whose frames the router is routing now
         self.gate: VehicleGate | None = None          # the vehicle link: its one peer is chosen by the gate
         self.claims: IdentityClaims | None = None     # GCS links: identities their peers may not use
+        self.peers_version = 0                        # bumped when the peers or their system ids change
 
     @property
     def bound_url(self) -> str:
@@ -221,8 +222,10 @@ class Link:
         for p in self._all_peers():
             p.sysids.discard(sysid)
         self.sysids.discard(sysid)
+        self.peers_version += 1
 
     def _rebuild_sysids(self) -> None:
+        self.peers_version += 1
         self.sysids.clear()
         for p in self._peer_list:
             self.sysids.update(p.sysids)
@@ -249,6 +252,7 @@ class Link:
                 if fr[3] is not None:
                     seen.add(sysid)
                     self.sysids.add(sysid)
+                    self.peers_version += 1
             keep.append(fr)
         return keep
 

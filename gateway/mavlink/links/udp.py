@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import socket
 import sys
+from collections import deque
 from typing import Any, Generator
 
 from gateway.mavlink.frames import FrameSplitter
@@ -42,6 +43,9 @@ class UdpLink(Link):
         self._wall_offset = 0.0                       # platform wall - monotonic, s (stamped arrivals)
         self._drained_t = -math.inf                   # monotonic s: start of the last read that emptied the socket
         self._splitter = FrameSplitter(stream=False)
+        # datagrams the compiled data plane read and handed back, read before the socket (gateway.mavlink.dataplane):
+        # (data, source address, kernel receive time (wall s) or None)
+        self._pending: deque[tuple[bytes, Any, float | None]] = deque()
         self._peers: dict[object, Peer] = {}
         self._fixed: Peer | None = None
         if spec.kind == "udpin":
@@ -78,16 +82,20 @@ class UdpLink(Link):
         return True
 
     def _recv_stamped(self, bufsize: int) -> tuple[bytes, object]:
-        """recvfrom that also sets `arrival_t` from the kernel's receive time (CLOCK_REALTIME, mapped to the
-        monotonic clock with the offset `tick` keeps).
+        """recvfrom that also sets `arrival_t` from the kernel's receive time (`_arrive`)."""
+        data, ancillary, _flags, addr = self.sock.recvmsg(bufsize, TIMESTAMP_SPACE)
+        self._arrive(stamp_of(ancillary))
+        return data, addr
+
+    def _arrive(self, wall: float | None) -> None:
+        """Set `arrival_t` from a datagram's kernel receive time `wall` (CLOCK_REALTIME s, None: not stamped),
+        mapped to the monotonic clock with the offset `tick` keeps.
 
         The datagram arrived after the last read that emptied the socket and before now: a mapped time
         outside that window means the wall clock was stepped (NTP at boot, a restored VM), so the offset is
         taken again (counted in `clock_steps`). The arrival is then kept between that read and the start of
         this one (one that came while this read goes on counts from its start: older, never newer, than
         it is). A datagram the kernel did not stamp gets the read time (counted in `unstamped`)."""
-        data, ancillary, _flags, addr = self.sock.recvmsg(bufsize, TIMESTAMP_SPACE)
-        wall = stamp_of(ancillary)
         if wall is not None:
             earliest, latest = self._drained_t, self._read_t
             t = wall - self._wall_offset
@@ -98,10 +106,9 @@ class UdpLink(Link):
                 self._wall_offset = self.platform.wall_offset()
                 t = wall - self._wall_offset
             self.arrival_t = min(max(t, earliest), latest)
-            return data, addr
+            return
         self.counters.unstamped += 1
         self.arrival_t = self._read_t
-        return data, addr
 
     def read_raw(self) -> Generator[RawBatch, None, None]:
         sp = self._splitter
@@ -114,15 +121,21 @@ class UdpLink(Link):
         nbytes = nframes = 0
         now = self.arrival_t = self._read_t = self.platform.monotonic()   # the read time, before any backlog
         recv = self._recv
+        pending = self._pending
         try:
             for _ in range(READ_BATCH):
-                try:
-                    data, addr = recv(65536)
-                except (BlockingIOError, InterruptedError):
-                    self._drained_t = now
-                    break
-                except OSError:  # e.g. ICMP port unreachable reported on the socket: nothing to read
-                    continue
+                if pending:      # read by the compiled data plane already, in order, before the socket's
+                    data, addr, wall = pending.popleft()
+                    if self._stamped:
+                        self._arrive(wall)
+                else:
+                    try:
+                        data, addr = recv(65536)
+                    except (BlockingIOError, InterruptedError):
+                        self._drained_t = now
+                        break
+                    except OSError:  # e.g. ICMP port unreachable reported on the socket: nothing to read
+                        continue
                 nbytes += len(data)
                 raws = sp.feed_raw(data)
                 if not raws:
@@ -167,6 +180,7 @@ class UdpLink(Link):
             self.counters.peers_evicted += 1
         peer = self._peers[addr] = Peer(self, addr, now=now)
         self._peer_list.append(peer)
+        self.peers_version += 1
         log.info("%s: new peer %s", self.name, addr)
         return peer
 
@@ -190,6 +204,7 @@ class UdpLink(Link):
         self._fixed = Peer(self, addr)
         self._peer_list.append(self._fixed)
         self.multi_peer = False
+        self.peers_version += 1
 
     def tick(self, now: float) -> None:
         """Follow the wall clock (stamped arrivals); forget udpin peers idle for more than peer_idle_s (never

@@ -1,0 +1,197 @@
+"""Which data plane routes the vehicle's frames, chosen in this one place, and the glue of the compiled one.
+
+Two data planes, one behaviour:
+
+* ``python``: the router of gateway.mavlink.router with the links of gateway.mavlink.links: the reference,
+  and what runs wherever the compiled module is missing (no C compiler at install, ALTGUARD_PURE=1, not
+  Linux).
+* ``compiled``: gateway/mavlink/_dataplane.c (an optional extension, setup.py) waits on the links' sockets
+  and serves the vehicle link's pass-through datagrams without a Python call: batched receive (recvmmsg),
+  framing, CRC check (CRC_EXTRA from `frames.MESSAGES`, read from the dialect of gateway.mavlink.messages),
+  the latest-frame slots (`Router.add_latest`), forwarding to every GCS peer (sendmmsg) and the counters.
+  Everything else stays in Python, unchanged: a datagram with any frame an observer must see (HEARTBEAT,
+  COMMAND_ACK, PARAM_VALUE, ...: the observers are called for every such frame, as before), a malformed
+  byte, an unknown message id, a non-zero target_system, an unknown source system, another source address,
+  a stepped wall clock; such a datagram and the rest of its batch are handed, in order, to the Python path
+  (`UdpLink` reads them before its socket). GCS links, guards, timers and own frames are Python's.
+  tests/test_dataplane_differential.py (and tools/diff_dataplane.py at scale) compares the two.
+
+The compiled plane serves only where it can give the same results (`CompiledPlane.unsupported`): a UDP
+vehicle link and UDP GCS links on the operating system's sockets, no sink (tlog recording: the recording
+path stays Python's), no admission on the vehicle link (a signing vehicle), no rate limit on it. Elsewhere
+the router runs the Python plane and says why (`Router.data_plane`, the status line). One more difference,
+of scheduling only: the compiled plane serves the vehicle's datagrams as they come, without the Python
+loop's per-turn budget, so `LinkCounters.full_turns` counts only the turns of the Python path.
+
+Selection: ALTGUARD_DATAPLANE = ``auto`` (default: compiled if the module imports) | ``python`` |
+``compiled`` (DataPlaneError if the module is missing).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, Callable, Mapping
+
+from gateway.mavlink.frames import MESSAGES
+from gateway.mavlink.links.base import SYSTEM, Link
+from gateway.mavlink.links.udp import UdpLink
+
+if TYPE_CHECKING:
+    from gateway.mavlink.router import Router
+
+ENV_VAR = "ALTGUARD_DATAPLANE"
+CHOICES = ("auto", "python", "compiled")
+
+# the per-msgid actions of the compiled plane's table (_dataplane.c)
+FORWARD, KEEP, PYTHON = 0, 1, 2
+
+
+class DataPlaneError(Exception):
+    """ALTGUARD_DATAPLANE asks for what cannot run (an unknown value, or compiled without the module)."""
+
+
+def compiled_module() -> ModuleType | None:
+    """The compiled data plane module, or None where it was not built."""
+    try:
+        from gateway.mavlink import _dataplane
+    except ImportError:
+        return None
+    return _dataplane
+
+
+def selected(env: Mapping[str, str] = os.environ) -> str:
+    """The data plane ALTGUARD_DATAPLANE selects: "compiled" or "python". Raises DataPlaneError."""
+    choice = env.get(ENV_VAR, "auto").strip().lower() or "auto"
+    if choice not in CHOICES:
+        raise DataPlaneError(f"{ENV_VAR}={choice!r}: one of {', '.join(CHOICES)}")
+    built = compiled_module() is not None
+    if choice == "compiled" and not built:
+        raise DataPlaneError(f"{ENV_VAR}=compiled but the compiled data plane (gateway/mavlink/_dataplane.c) is not "
+                             "built (no C compiler at install, ALTGUARD_PURE=1, or not Linux)")
+    return "compiled" if choice != "python" and built else "python"
+
+
+def describe(env: Mapping[str, str] = os.environ) -> str:
+    """One phrase for `gateway --version`: the data plane selected, and why the Python one if by default."""
+    try:
+        name = selected(env)
+    except DataPlaneError as e:
+        return f"error: {e}"
+    if name == "python" and compiled_module() is None:
+        return "python (compiled module not built)"
+    return name
+
+
+def _address(family: int, address: Any) -> tuple[int, bytes, int, int, int]:
+    """A UDP address tuple as the compiled plane takes it: (family, packed address, port, flowinfo, scope)."""
+    packed = socket.inet_pton(family, address[0])
+    if family == socket.AF_INET6:
+        return family, packed, address[1], address[2] if len(address) > 2 else 0, address[3] if len(address) > 3 else 0
+    return family, packed, address[1], 0, 0
+
+
+class CompiledPlane:
+    """The compiled data plane of one router: builds its tables from the router's hooks, keeps its copy of
+    the links' peers in step (`Link.peers_version`) and runs the wait of the router's loop (`run`)."""
+
+    def __init__(self, router: "Router", module: ModuleType, pumps: dict[int, Callable[[], None]],
+                 wake_fd: int, drain_wake: Callable[[], None]) -> None:
+        self.router = router
+        vehicle = router.vehicle
+        assert isinstance(vehicle, UdpLink)
+        self.vehicle: UdpLink = vehicle
+        self.plane = module.Plane(vehicle.fileno(), vehicle._stamped, self.table(router))
+        self.plane.set_slots(list(router._latest.values()))
+        self._pump_of_fd = {link.fileno(): pumps[id(link)] for link in router.links}
+        self._pump_of_fd[wake_fd] = drain_wake
+        self._vehicle_pump = pumps[id(vehicle)]
+        self._extra = [g.fileno() for g in router.gcs_links] + [wake_fd]
+        self._versions: tuple[int, ...] | None = None
+        self.served = 0                  # frames the compiled plane served (the rest went the Python way)
+
+    @staticmethod
+    def unsupported(router: "Router") -> str | None:
+        """Why the compiled plane cannot serve this router's vehicle link with the Python path's results,
+        or None when it can."""
+        links = router.links
+        if not all(isinstance(link, UdpLink) for link in links):
+            return "a link is not UDP"
+        if any(link.platform is not SYSTEM for link in links):
+            return "links on a simulated platform"
+        if router._sinks:
+            return "tlog recording"
+        if id(router.vehicle) in router._admissions:
+            return "signed vehicle link"
+        if router.vehicle.rate_hz:
+            return "rate-limited vehicle link"
+        if len(router._latest) > 16 or len(links) > 63:
+            return "too many slots or links"
+        return None
+
+    @staticmethod
+    def table(router: "Router") -> bytes:
+        """65536 records of (known, crc_extra, action, target_system offset + 1 or slot number): _dataplane.c."""
+        table = bytearray(65536 * 4)
+        slots = {msgid: i for i, msgid in enumerate(router._latest)}
+        observed = router._hooks_up
+        for msgid, info in MESSAGES.items():
+            if msgid > 0xFFFF:
+                continue
+            if msgid in observed or (msgid in slots and info.target_system_ofs >= 0):
+                action, extra = PYTHON, 0
+            elif msgid in slots:
+                action, extra = KEEP, slots[msgid]
+            else:
+                action, extra = FORWARD, info.target_system_ofs + 1
+            table[4 * msgid:4 * msgid + 4] = bytes((1, info.crc_extra, action, extra))
+        return bytes(table)
+
+    def _sync(self) -> None:
+        """Hand the plane the links' current peers when they changed."""
+        v = self.vehicle
+        gcs = self.router.gcs_links
+        versions = (v.peers_version, *(g.peers_version for g in gcs))
+        if versions == self._versions:
+            return
+        self._versions = versions
+        family = v.sock.family
+        peers = v.peers
+        sysids = bytearray(32)
+        addr = None
+        if len(peers) == 1:
+            for s in peers[0].sysids:
+                sysids[s >> 3] |= 1 << (s & 7)
+            addr = _address(family, peers[0].address)
+        self.plane.set_vehicle_peer(addr, v._fixed is not None and v.gate is None, bytes(sysids))
+        self.plane.set_dests([(g.fileno(), g.counters, [_address(g.sock.family, p.address) for p in g.peers])  # type: ignore[attr-defined]
+                              for g in gcs])
+
+    def run(self, timeout: float) -> list[Callable[[], None]]:
+        """Wait up to `timeout` s serving the vehicle's pass-through datagrams; return the pumps the router's
+        turn must serve (links ready, the vehicle link when it has datagrams handed over, the wake-up pipe)."""
+        self._sync()
+        v = self.vehicle
+        router = self.router
+        serve = not v._pending and id(v) not in router._backlogged
+        if v._pending:
+            timeout = 0.0                # datagrams handed over and not yet read: the vehicle's pump runs now
+        ready, handed, served, arrival_t, drained_t, last = self.plane.run(
+            timeout, self._extra, serve, v._wall_offset, v._drained_t, v.counters)
+        v._drained_t = drained_t
+        if served:
+            self.served += served
+            v.arrival_t = arrival_t
+            v._splitter.frames += served
+            peer = v._peer_list[0]
+            peer.last_rx = last
+            v.current_peer = peer
+        pumps = self._pump_of_fd
+        out = [pumps[fd] for fd in ready]
+        if handed:
+            v._pending.extend(handed)
+        if v._pending:
+            if self._vehicle_pump not in out:
+                out.append(self._vehicle_pump)
+        return out
