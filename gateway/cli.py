@@ -54,6 +54,7 @@ from gateway import __version__, journal
 from gateway.app import Gateway, build
 from gateway.banner import start_banner
 from gateway.config import DEFAULT_CONFIG_PATH, GatewayConfig, load_config
+from gateway.mavlink import dataplane
 from gateway.mavlink.links import Link, LinkError, open_link, parse_url
 from gateway.notify import Notifier
 from gateway.service import gateway_command, home_warning, unit_text
@@ -76,7 +77,8 @@ STATUS_PERIOD_S = 1.0   # s between status documents (file, HTTP) and systemd ST
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="gateway", description="MAVLink altitude safety gateway (HOCBF filter).")
-    ap.add_argument("--version", action="version", version=f"altguard gateway {__version__}")
+    ap.add_argument("--version", action="version",
+                    version=f"altguard gateway {__version__} (data plane {dataplane.describe()})")
     ap.add_argument("--vehicle", default=None, metavar="URL",
                     help=f"link to the vehicle (default: links.vehicle of the config, else {DEFAULT_VEHICLE})")
     ap.add_argument("--gcs", action="append", metavar="URL",
@@ -195,6 +197,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stdout.write(config_yaml(config))
         return 0
 
+    try:                                      # ALTGUARD_DATAPLANE asks for what can run (gateway.mavlink.dataplane)
+        dataplane.selected()
+    except dataplane.DataPlaneError as e:
+        _error(f"{e}")
+        return EXIT_USAGE
     gcs_urls = args.gcs or list(config.links.gcs) or [DEFAULT_GCS]
     try:                                      # a bad URL is a usage error, found before any link opens
         specs = [parse_url(u) for u in (args.vehicle or config.links.vehicle or DEFAULT_VEHICLE, *gcs_urls)]

@@ -26,7 +26,7 @@ class StatusLine:
         height 8.73 m, ceiling 10.0 m, boundary 9.0 m | state 14 ms old, OFFBOARD, armed |
         filter LIMITING: 1520 decisions, 340 limited, 0 fallbacks, 0 infeasible, 0 invalid, 120 re-sent |
         guards clamp 0 limit 0 deny 1 drop 0 | verdicts ... | vehicle in 102/s out 50/s 4.1/2.2 kB/s,
-        malformed 0, lost 0, sent to no peer 0 | gcs ... | router guard errors 0, guard drops 0, unroutable 0 |
+        malformed 0, lost 0, sent to no peer 0 | gcs ... | router guard errors 0, guard drops 0, unroutable 0, data plane compiled |
         hover 0.400 config | (extra parts) | MONITOR-ONLY | FILTER DISABLED
 
     height: m above home (positive up) of the last position, against the ceiling and the boundary the
@@ -151,7 +151,8 @@ class StatusLine:
                          + (f", clock steps {c.clock_steps}, unstamped {c.unstamped}"
                             if c.clock_steps or c.unstamped else ""))
         r = self.router
-        parts.append(f"router guard errors {r.guard_errors}, guard drops {r.guard_drops}, unroutable {r.unroutable}")
+        parts.append(f"router guard errors {r.guard_errors}, guard drops {r.guard_drops}, unroutable {r.unroutable}, "
+                     f"data plane {r.data_plane}")
         est = self.hover.estimate
         parts.append(f"hover {self.hover.value:.3f} {self.hover.source}" + ("" if est is None else f" est {est:.3f}"))
         parts.extend(part() for part in self.extra)

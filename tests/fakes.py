@@ -92,6 +92,7 @@ class FakeRouter:
         self.to_vehicle: list[bytes] = []
         self.to_gcs: list[bytes] = []
         self.guard_errors = self.guard_drops = self.unroutable = 0
+        self.data_plane = "python"
         self.clock: Callable[[], float] = lambda: 0.0   # arrival time of the frames kept in latest-frame slots
         self._vehicle_mav = mavlink.MAVLink(None, srcSystem=VEHICLE_SYSID, srcComponent=VEHICLE_COMPID)
         self.soon: list[Callable[[], None]] = []

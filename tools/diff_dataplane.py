@@ -76,10 +76,10 @@ def sentinel(n: int) -> bytes:
     return build_frame(messages.MSG_IDS["SYSTEM_TIME"], struct.pack("<QI", n, 0), *VEHICLE, n & 0xFF)
 
 
-def gcs_marker(n: int) -> bytes:
+def gcs_marker(n: int, sysid: int = GCS[0]) -> bytes:
     """A GCS HEARTBEAT with custom_mode = n: the end of one GCS peer's part of a chunk."""
     p = struct.pack("<IBBBBB", n & 0xFFFFFFFF, 6, 8, 0, 4, 3)
-    return build_frame(messages.HEARTBEAT, p, *GCS, n & 0xFF)
+    return build_frame(messages.HEARTBEAT, p, sysid, GCS[1], n & 0xFF)
 
 
 # ------------------------------------------------------------------------------------------------ streams
@@ -233,7 +233,9 @@ class Rig:
         for k, name in enumerate(("gcs1a", "gcs1b", "gcs2")):
             mine = [d for d in chunk if d[0] == name]
             if mine:
-                marker = gcs_marker(3 * number + k + 3)
+                # from a system the fuzz has not made the vehicle's (its frames would be dropped as claims)
+                sysid = next(s for s in range(255, 0, -1) if s not in self.gate.sysids)
+                marker = gcs_marker(3 * number + k + 3, sysid)
                 self._send_and_wait(mine, name, marker, f"{name} marker {number}")
 
     def stop(self) -> None:

@@ -1,0 +1,109 @@
+"""The router's two data planes are one behaviour (gateway.mavlink.dataplane): the same frame streams through the
+pure-Python router and the compiled one give the same bytes to every peer, the same counters and the same
+verdicts (tools/diff_dataplane.py, here bounded; the tool runs it at 1e6 frames). And the selection:
+ALTGUARD_DATAPLANE, the fallback when the module is missing, what `gateway --version` says.
+
+The compiled tests are skipped only where the module cannot be built (no C compiler, ALTGUARD_PURE=1, not
+Linux); with a compiler and no module they fail: the install (`make install`, `pip install -e .`) builds it."""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import subprocess
+import sys
+import sysconfig
+
+import pytest
+
+from altguard_tools import diff_dataplane
+from gateway.mavlink import dataplane, frames
+from gateway.mavlink.frames import MESSAGES
+
+
+def _buildable() -> bool:
+    cc = (sysconfig.get_config_var("CC") or "cc").split()[0]
+    return sys.platform.startswith("linux") and os.environ.get("ALTGUARD_PURE") != "1" and shutil.which(cc) is not None
+
+
+@pytest.fixture
+def compiled():
+    module = dataplane.compiled_module()
+    if module is None:
+        if _buildable():
+            pytest.fail("a C compiler is here but gateway/mavlink/_dataplane.c is not built: run the install again")
+        pytest.skip("the compiled data plane cannot be built here")
+    return module
+
+
+def test_both_planes_route_the_streams_identically(compiled, monkeypatch):
+    monkeypatch.setenv(dataplane.ENV_VAR, "auto")
+    r = diff_dataplane.compare(frames_total=12_000, seed=3)
+    assert r["equal"], "\n".join(r["differences"])
+    assert r["served"] > r["vehicle_frames_in"] / 4      # the compiled plane really served the floods
+    assert r["log_entries"] > 50                          # and the hooks saw what they must
+
+
+def test_crc_and_table_come_from_the_dialect(compiled):
+    rng = random.Random(1)
+    for _ in range(50):
+        data = bytes(rng.randrange(256) for _ in range(rng.randint(0, 300)))
+        extra = rng.randrange(256)
+        assert compiled.crc(data, extra) == frames.x25_crc(data, extra)
+
+    class _R:
+        _latest = {30: None}
+        _hooks_up = {0: ()}
+
+    table = dataplane.CompiledPlane.table(_R())    # type: ignore[arg-type]
+    for msgid, info in MESSAGES.items():
+        if msgid <= 0xFFFF:
+            rec = table[4 * msgid:4 * msgid + 4]
+            assert rec[0] == 1 and rec[1] == info.crc_extra
+    assert table[4 * 0 + 2] == dataplane.PYTHON and table[4 * 30 + 2] == dataplane.KEEP
+    assert table[4 * 30 + 3] == 0                  # slot number 0
+    assert table[4 * 76 + 2] == dataplane.FORWARD and table[4 * 76 + 3] == MESSAGES[76].target_system_ofs + 1
+
+
+def test_selection(monkeypatch):
+    assert dataplane.selected({dataplane.ENV_VAR: "python"}) == "python"
+    with pytest.raises(dataplane.DataPlaneError):
+        dataplane.selected({dataplane.ENV_VAR: "fast"})
+    monkeypatch.setattr(dataplane, "compiled_module", lambda: None)     # an install without a compiler
+    assert dataplane.selected({}) == "python"
+    assert dataplane.describe({}) == "python (compiled module not built)"
+    with pytest.raises(dataplane.DataPlaneError, match="not built"):
+        dataplane.selected({dataplane.ENV_VAR: "compiled"})
+
+
+def test_version_says_which_plane(monkeypatch):
+    env = dict(os.environ, **{dataplane.ENV_VAR: "python"})
+    out = subprocess.run([sys.executable, "-m", "gateway.cli", "--version"], capture_output=True, text=True,
+                         env=env, timeout=60)
+    assert "(data plane python)" in out.stdout
+
+
+def test_a_router_with_a_tlog_stays_python(compiled, monkeypatch):
+    from gateway.mavlink.links import open_link
+    from gateway.mavlink.router import Router
+
+    monkeypatch.setenv(dataplane.ENV_VAR, "compiled")
+    links = [open_link("udpin:127.0.0.1:0", "vehicle"), open_link("udpin:127.0.0.1:0", "gcs")]
+    try:
+        router = Router(links[0], links[1:])
+
+        class Sink:
+            def record_batch(self, raws, t=None):
+                pass
+
+            def record_frame(self, frame, disposition, original=None):
+                pass
+
+        router.add_sink(Sink())
+        router.next_due()                 # made the pumps: the plane is chosen
+        assert router.data_plane == "python (tlog recording)"
+        router.close()
+    finally:
+        for link in links:
+            link.close()
