@@ -30,7 +30,7 @@ def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]
 @pytest.mark.io
 def test_version_names_the_package_version(tmp_path: Path) -> None:
     r = run("--version", cwd=tmp_path)
-    assert r.returncode == 0 and r.stdout.strip() == f"altguard gateway {gateway.__version__}"
+    assert r.returncode == 0 and r.stdout.strip().startswith(f"altguard gateway {gateway.__version__} (data plane ")
     assert re.fullmatch(r"\d+\.\d+\.\d+", gateway.__version__)
 
 

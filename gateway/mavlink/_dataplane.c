@@ -14,6 +14,7 @@
  *   [3] byte offset of target_system in the payload + 1 (0: the message has none), or the slot number for
  *       action 1 (slot messages have no target_system: dataplane.py checks).
  *
+ * Plane.set_table(table): the records again (an observer added while the router runs).
  * Plane.set_vehicle_peer(addr, any_source, sysids): the vehicle link's one peer, as (family, packed address
  *   bytes, port, flowinfo, scope_id) or None (no peer: nothing is served); any_source: datagrams from any
  *   address are that peer's (udpout); sysids: 32 bytes, bit s set when the peer has shown system s.
@@ -249,6 +250,20 @@ static int Plane_init(Plane *p, PyObject *args, PyObject *kw) {
     }
     p->has_peer = 0;
     return 0;
+}
+
+static PyObject *Plane_set_table(Plane *p, PyObject *arg) {
+    Py_buffer table;
+    if (PyObject_GetBuffer(arg, &table, PyBUF_SIMPLE) < 0)
+        return NULL;
+    if (table.len != (Py_ssize_t)sizeof(p->table)) {
+        PyBuffer_Release(&table);
+        PyErr_SetString(PyExc_ValueError, "table: 65536 records of 4 bytes");
+        return NULL;
+    }
+    memcpy(p->table, table.buf, sizeof(p->table));
+    PyBuffer_Release(&table);
+    Py_RETURN_NONE;
 }
 
 static PyObject *Plane_set_vehicle_peer(Plane *p, PyObject *args) {
@@ -740,6 +755,7 @@ static void Plane_dealloc(Plane *p) {
 static PyMethodDef Plane_methods[] = {
     {"set_vehicle_peer", (PyCFunction)Plane_set_vehicle_peer, METH_VARARGS,
      "set_vehicle_peer(addr or None, any_source, sysids: 32 bytes)"},
+    {"set_table", (PyCFunction)Plane_set_table, METH_O, "set_table(table): the per-msgid records again"},
     {"set_dests", (PyCFunction)Plane_set_dests, METH_O, "set_dests([(fd, counters, [addr, ...]), ...])"},
     {"set_slots", (PyCFunction)Plane_set_slots, METH_O, "set_slots([LatestFrame, ...])"},
     {"run", (PyCFunction)Plane_run, METH_VARARGS,

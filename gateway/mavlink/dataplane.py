@@ -102,6 +102,7 @@ class CompiledPlane:
         vehicle = router.vehicle
         assert isinstance(vehicle, UdpLink)
         self.vehicle: UdpLink = vehicle
+        self._hooks_version = router.hooks_version
         self.plane = module.Plane(vehicle.fileno(), vehicle._stamped, self.table(router))
         self.plane.set_slots(list(router._latest.values()))
         self._pump_of_fd = {link.fileno(): pumps[id(link)] for link in router.links}
@@ -149,7 +150,10 @@ class CompiledPlane:
         return bytes(table)
 
     def _sync(self) -> None:
-        """Hand the plane the links' current peers when they changed."""
+        """Hand the plane the links' current peers, and the table, when they changed."""
+        if self.router.hooks_version != self._hooks_version:
+            self._hooks_version = self.router.hooks_version
+            self.plane.set_table(self.table(self.router))
         v = self.vehicle
         gcs = self.router.gcs_links
         versions = (v.peers_version, *(g.peers_version for g in gcs))

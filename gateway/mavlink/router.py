@@ -192,6 +192,7 @@ class Router:
         self._guards: dict[int, list[Guard]] = {}
         self._unknown_guard: Guard | None = None
         self._hooks_up: dict[int, Hooks] = {}
+        self.hooks_version = 0          # bumped when an observer or a guard is added (the compiled plane's table)
         self._hooks_down: dict[int, Hooks] = {}
         self._timers: list[Timer] = []
         self._sinks: list[FrameSink] = []
@@ -259,6 +260,7 @@ class Router:
         self._unknown_guard = fn
 
     def _rebuild_hooks(self) -> None:
+        self.hooks_version += 1
         self._hooks_up = {m: (tuple(fns), ()) for m, fns in self._observers_up.items()}
         down = set(self._observers_down) | set(self._guards)
         self._hooks_down = {m: (tuple(self._observers_down.get(m, ())), tuple(self._guards.get(m, ())))
