@@ -84,7 +84,7 @@ def test_version_says_which_plane(monkeypatch):
     assert "(data plane python)" in out.stdout
 
 
-def test_a_router_with_a_tlog_stays_python(compiled, monkeypatch):
+def test_a_signing_vehicle_link_stays_python(compiled, monkeypatch):
     from gateway.mavlink.links import open_link
     from gateway.mavlink.router import Router
 
@@ -92,17 +92,9 @@ def test_a_router_with_a_tlog_stays_python(compiled, monkeypatch):
     links = [open_link("udpin:127.0.0.1:0", "vehicle"), open_link("udpin:127.0.0.1:0", "gcs")]
     try:
         router = Router(links[0], links[1:])
-
-        class Sink:
-            def record_batch(self, raws, t=None):
-                pass
-
-            def record_frame(self, frame, disposition, original=None):
-                pass
-
-        router.add_sink(Sink())
+        router.set_admission(links[0], lambda frame, msgid: True)
         router.next_due()                 # made the pumps: the plane is chosen
-        assert router.data_plane == "python (tlog recording)"
+        assert router.data_plane == "python (signed vehicle link)"
         router.close()
     finally:
         for link in links:

@@ -9,7 +9,7 @@ One rig per data plane (`Rig`), in this process, on loopback UDP: a Router with 
 udpin GCS links, the vehicle peer gate (gateway.mavlink.vehicle_peer), the gateway's kind of hooks (latest-frame
 slots for ATTITUDE and LOCAL_POSITION_NED of the vehicle (1, 1); observers that log every HEARTBEAT,
 COMMAND_ACK, PARAM_VALUE and TIMESYNC they see; guards on SET_ATTITUDE_TARGET (thrust clamped to 0.6: a
-rewrite), COMMAND_LONG (dropped) and unknown ids (dropped)), routed by `Router.run` in a thread. Sockets of the
+rewrite), COMMAND_LONG (dropped) and unknown ids (dropped); a sink recording like the tlog), routed by `Router.run` in a thread. Sockets of the
 tool: the vehicle, a foreign source on the vehicle port, two GCS peers on GCS link 1 and one on link 2.
 
 The streams (`streams`, seeded), sent in chunks each closed by a sentinel every receiver must see before the
@@ -24,7 +24,8 @@ next chunk goes (so nothing is lost to a full socket buffer and both rigs get th
 Compared (`Rig.results`): the datagrams each tool socket received, in order; every link counter (but
 `full_turns`, a scheduling count: see gateway.mavlink.dataplane), the splitters' counters, the router's
 counters, the slots' frames and counts, the observers' and guards' logs (what each saw, in order), the gate's
-counters. The compiled rig also reports how many frames its compiled plane served (it must be most).
+counters, what the sink (as a tlog) was shown (the frames of every vehicle datagram, every GCS frame's
+disposition; not the times). The compiled rig also reports how many frames its compiled plane served (it must be most).
 Exit code 1 when anything differs (the first differences are printed). tests/test_dataplane_differential.py
 runs a bounded run.
 """
@@ -152,6 +153,8 @@ class Rig:
         self.router.add_guard(messages.SET_ATTITUDE_TARGET, self._clamp_thrust)
         self.router.add_guard(messages.COMMAND_LONG, self._drop)
         self.router.set_unknown_guard(self._drop)
+        self.recorded: list[tuple[Any, ...]] = []       # what the sink (a tlog) was shown, without the times
+        self.router.add_sink(self)
         self.socks = {name: _udp() for name in ("vehicle", "foreign", "gcs1a", "gcs1b", "gcs2")}
         vport = self.vehicle_link.local_address[1]
         self.dest = {"vehicle": vport, "foreign": vport, "gcs1a": self.gcs_links[0].local_address[1],
@@ -176,6 +179,13 @@ class Rig:
         out = frames.repack(frame, header, p[:32] + _THRUST.pack(0.6) + p[36:])
         self.log.append(("rewrite", link.name, frame, out))
         return out
+
+    # -- the sink (Router.add_sink), as a tlog: every vehicle datagram's frames, every GCS frame's disposition
+    def record_batch(self, raws: Any, t: float | None = None) -> None:
+        self.recorded.append(("batch", [r[0] for r in raws], type(t).__name__))
+
+    def record_frame(self, frame: bytes, disposition: Any, original: bytes | None = None) -> None:
+        self.recorded.append(("frame", frame, disposition.value, original))
 
     def _drop(self, link: Any, header: frames.FrameHeader, frame: bytes) -> bytes | None:
         self.log.append(("drop", link.name, header.msgid, frame))
@@ -262,6 +272,7 @@ class Rig:
                                                   "unroutable", "link_errors")},
             "slots": {m: (s.frame, s.count) for m, s in self.slots.items()},
             "log": self.log,
+            "recorded": self.recorded,
             "gate": {"switches": self.gate.switches, "sysids": sorted(self.gate.sysids)},
             "peers": {link.name: sorted((names.get(p.address[1], "?"), sorted(p.sysids)) for p in link.peers)
                       for link in links},

@@ -21,9 +21,11 @@
  * Plane.set_dests(dests): the GCS links, [(fd, counters, [addr, ...])]: every frame served goes to every
  *   address of every link, one datagram per frame, as UdpLink.send does; counters: the link's LinkCounters.
  * Plane.set_slots(slots): [LatestFrame]; their sysid/compid are read at each run().
+ * Plane.set_sinks(record_batches): the sinks' record_batch methods, each called per served datagram with
+ *   ([(frame,), ...], time.time()) as the Python pump calls it (a call that raises is counted, not fatal).
  * Plane.run(timeout_s, extra_fds, serve, wall_offset, drained_t, vcounters)
  *   -> (ready extra fds, handed-over datagrams [(data, addr tuple, kernel wall stamp or None)], served,
- *       arrival_t, drained_t, last read time or None)
+ *       arrival_t, drained_t, last read time or None, sink errors)
  *   Waits up to timeout_s (s) for the vehicle socket or any of extra_fds; serves the vehicle's datagrams
  *   (when `serve`) until an extra fd is ready, the time is up or a datagram needs Python (that one and the
  *   rest of its batch are handed over). Served frames update the slots (frame, t, count), the vehicle
@@ -79,6 +81,9 @@ typedef struct {
     Dest *dests;
     Py_ssize_t nslots;
     PyObject *slots[MAX_SLOTS];
+    Py_ssize_t nsinks;
+    PyObject *sinks[MAX_SLOTS];    /* the sinks' record_batch methods (Router.add_sink: the tlog) */
+    long long sink_errors;         /* record_batch calls that raised (the frames went on regardless) */
     int slot_sys[MAX_SLOTS], slot_comp[MAX_SLOTS];
     /* the newest served frame of each slot in the current batch (pointer into the receive buffers) */
     const unsigned char *slot_ptr[MAX_SLOTS];
@@ -98,6 +103,14 @@ typedef struct {
 
 static PyObject *s_frame, *s_t, *s_count, *s_sysid, *s_compid;
 static PyObject *s_bytes_in, *s_frames_in, *s_unstamped, *s_frames_out, *s_bytes_out, *s_dropped, *s_no_peer;
+
+static double wall_s(void) {
+    struct timespec ts;
+    long long ns;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    ns = (long long)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+    return (double)ns / 1e9;        /* time.time()'s conversion */
+}
 
 static double monotonic_s(void) {
     struct timespec ts;
@@ -356,6 +369,67 @@ static PyObject *Plane_set_slots(Plane *p, PyObject *arg) {
     p->nslots = n;
     Py_DECREF(seq);
     Py_RETURN_NONE;
+}
+
+static PyObject *Plane_set_sinks(Plane *p, PyObject *arg) {
+    PyObject *seq = PySequence_Fast(arg, "sinks: a sequence");
+    Py_ssize_t n, i;
+    if (seq == NULL)
+        return NULL;
+    n = PySequence_Fast_GET_SIZE(seq);
+    if (n > MAX_SLOTS) {
+        Py_DECREF(seq);
+        PyErr_SetString(PyExc_ValueError, "too many sinks");
+        return NULL;
+    }
+    for (i = 0; i < p->nsinks; i++)
+        Py_CLEAR(p->sinks[i]);
+    for (i = 0; i < n; i++) {
+        p->sinks[i] = PySequence_Fast_GET_ITEM(seq, i);
+        Py_INCREF(p->sinks[i]);
+    }
+    p->nsinks = n;
+    Py_DECREF(seq);
+    Py_RETURN_NONE;
+}
+
+/* Show one served datagram's frames to the sinks, as the Python pump does before it handles them:
+ * record_batch([(frame,), ...], time.time()). A sink that raises is counted (sink_errors), not fatal. */
+static int record(Plane *p, const unsigned char *b, int nf) {
+    PyObject *raws, *t;
+    Py_ssize_t s;
+    int f;
+    if (p->nsinks == 0)
+        return 0;
+    raws = PyList_New(nf);
+    if (raws == NULL)
+        return -1;
+    for (f = 0; f < nf; f++) {
+        PyObject *fr = PyBytes_FromStringAndSize((const char *)b + p->fofs[f], p->flen[f]);
+        PyObject *tup = fr ? PyTuple_Pack(1, fr) : NULL;
+        Py_XDECREF(fr);
+        if (tup == NULL) {
+            Py_DECREF(raws);
+            return -1;
+        }
+        PyList_SET_ITEM(raws, f, tup);
+    }
+    t = PyFloat_FromDouble(wall_s());
+    if (t == NULL) {
+        Py_DECREF(raws);
+        return -1;
+    }
+    for (s = 0; s < p->nsinks; s++) {
+        PyObject *r = PyObject_CallFunctionObjArgs(p->sinks[s], raws, t, NULL);
+        if (r == NULL) {
+            PyErr_Clear();
+            p->sink_errors += 1;
+        }
+        Py_XDECREF(r);
+    }
+    Py_DECREF(t);
+    Py_DECREF(raws);
+    return 0;
 }
 
 /* Send what each destination has queued (in order; a failed frame is dropped and counted, the rest go on:
@@ -663,6 +737,8 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
                 }
                 break;
             }
+            if (record(p, b, nf) < 0)
+                goto error;
             if (p->stamped && !stamped)
                 unstamped += 1;
             arrival_t = t;
@@ -716,9 +792,10 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
         Py_INCREF(handed);
     }
     if (have_read)
-        result = Py_BuildValue("(OOLddd)", ready, handed, served, arrival_t, drained_t, last_read);
+        result = Py_BuildValue("(OOLdddL)", ready, handed, served, arrival_t, drained_t, last_read, p->sink_errors);
     else
-        result = Py_BuildValue("(OOLddO)", ready, handed, served, arrival_t, drained_t, Py_None);
+        result = Py_BuildValue("(OOLddOL)", ready, handed, served, arrival_t, drained_t, Py_None, p->sink_errors);
+    p->sink_errors = 0;
 error:
     Py_XDECREF(ready);
     Py_XDECREF(handed);
@@ -731,6 +808,8 @@ static int Plane_traverse(Plane *p, visitproc visit, void *arg) {
         Py_VISIT(p->slots[i]);
     for (i = 0; i < p->ndest; i++)
         Py_VISIT(p->dests[i].counters);
+    for (i = 0; i < p->nsinks; i++)
+        Py_VISIT(p->sinks[i]);
     return 0;
 }
 
@@ -739,6 +818,9 @@ static int Plane_clear(Plane *p) {
     for (i = 0; i < p->nslots; i++)
         Py_CLEAR(p->slots[i]);
     p->nslots = 0;
+    for (i = 0; i < p->nsinks; i++)
+        Py_CLEAR(p->sinks[i]);
+    p->nsinks = 0;
     for (i = 0; i < p->ndest; i++)
         Py_CLEAR(p->dests[i].counters);
     return 0;
@@ -758,9 +840,11 @@ static PyMethodDef Plane_methods[] = {
     {"set_table", (PyCFunction)Plane_set_table, METH_O, "set_table(table): the per-msgid records again"},
     {"set_dests", (PyCFunction)Plane_set_dests, METH_O, "set_dests([(fd, counters, [addr, ...]), ...])"},
     {"set_slots", (PyCFunction)Plane_set_slots, METH_O, "set_slots([LatestFrame, ...])"},
+    {"set_sinks", (PyCFunction)Plane_set_sinks, METH_O, "set_sinks([record_batch, ...])"},
     {"run", (PyCFunction)Plane_run, METH_VARARGS,
      "run(timeout_s, extra_fds, serve, wall_offset, drained_t, vehicle_counters) -> "
-     "(ready fds, handed-over datagrams or None, frames served, arrival_t, drained_t, last read time or None)"},
+     "(ready fds, handed-over datagrams or None, frames served, arrival_t, drained_t, last read time or None, "
+     "sink errors)"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -17,8 +17,11 @@ Two data planes, one behaviour:
   tests/test_dataplane_differential.py (and tools/diff_dataplane.py at scale) compares the two.
 
 The compiled plane serves only where it can give the same results (`CompiledPlane.unsupported`): a UDP
-vehicle link and UDP GCS links on the operating system's sockets, no sink (tlog recording: the recording
-path stays Python's), no admission on the vehicle link (a signing vehicle), no rate limit on it. Elsewhere
+(IPv4) vehicle link and UDP GCS links on the operating system's sockets, no admission on the vehicle link (a
+signing vehicle), no rate limit on it. The sinks (the tlog) are shown every datagram it serves as the Python
+pump shows them (`record_batch`, one call per datagram, with the wall time); one difference there: a sink
+that raises is counted in the router's link_errors and logged, and the frames go on (the Python pump would
+drop the rest of that read). Elsewhere
 the router runs the Python plane and says why (`Router.data_plane`, the status line). One more difference,
 of scheduling only: the compiled plane serves the vehicle's datagrams as they come, without the Python
 loop's per-turn budget, so `LinkCounters.full_turns` counts only the turns of the Python path.
@@ -86,7 +89,7 @@ def describe(env: Mapping[str, str] = os.environ) -> str:
 
 def _address(family: int, address: Any) -> tuple[int, bytes, int, int, int]:
     """A UDP address tuple as the compiled plane takes it: (family, packed address, port, flowinfo, scope)."""
-    packed = socket.inet_pton(family, address[0])
+    packed = socket.inet_pton(family, address[0].split("%")[0])     # the scope is address[3]
     if family == socket.AF_INET6:
         return family, packed, address[1], address[2] if len(address) > 2 else 0, address[3] if len(address) > 3 else 0
     return family, packed, address[1], 0, 0
@@ -105,6 +108,7 @@ class CompiledPlane:
         self._hooks_version = router.hooks_version
         self.plane = module.Plane(vehicle.fileno(), vehicle._stamped, self.table(router))
         self.plane.set_slots(list(router._latest.values()))
+        self.plane.set_sinks([sink.record_batch for sink in router._sinks])
         self._pump_of_fd = {link.fileno(): pumps[id(link)] for link in router.links}
         self._pump_of_fd[wake_fd] = drain_wake
         self._vehicle_pump = pumps[id(vehicle)]
@@ -121,8 +125,8 @@ class CompiledPlane:
             return "a link is not UDP"
         if any(link.platform is not SYSTEM for link in links):
             return "links on a simulated platform"
-        if router._sinks:
-            return "tlog recording"
+        if router.vehicle.sock.family != socket.AF_INET:     # type: ignore[attr-defined]
+            return "IPv6 vehicle link"      # its address tuples (scope ids) are left to the Python path
         if id(router.vehicle) in router._admissions:
             return "signed vehicle link"
         if router.vehicle.rate_hz:
@@ -181,8 +185,11 @@ class CompiledPlane:
         serve = not v._pending and id(v) not in router._backlogged
         if v._pending:
             timeout = 0.0                # datagrams handed over and not yet read: the vehicle's pump runs now
-        ready, handed, served, arrival_t, drained_t, last = self.plane.run(
+        ready, handed, served, arrival_t, drained_t, last, sink_errors = self.plane.run(
             timeout, self._extra, serve, v._wall_offset, v._drained_t, v.counters)
+        if sink_errors:
+            router.link_errors += sink_errors
+            router._err_log("router: a sink raised on frames the compiled plane served (they went on)")
         v._drained_t = drained_t
         if served:
             self.served += served
