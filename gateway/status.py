@@ -26,8 +26,8 @@ class StatusLine:
         height 8.73 m, ceiling 10.0 m, boundary 9.0 m | state 14 ms old, OFFBOARD, armed |
         filter LIMITING: 1520 decisions, 340 limited, 0 fallbacks, 0 infeasible, 0 invalid, 120 re-sent |
         guards clamp 0 limit 0 deny 1 drop 0 | verdicts ... | vehicle in 102/s out 50/s 4.1/2.2 kB/s,
-        malformed 0, lost 0, sent to no peer 0 | gcs ... | router guard errors 0, guard drops 0, unroutable 0, data plane compiled |
-        hover 0.400 config | (extra parts) | MONITOR-ONLY | FILTER DISABLED
+        malformed 0, lost 0, sent to no peer 0 | gcs ... | router guard errors 0, guard drops 0, unroutable 0,
+        data plane compiled | hover 0.400 config | (extra parts) | MONITOR-ONLY | FILTER DISABLED
 
     height: m above home (positive up) of the last position, against the ceiling and the boundary the
     filter keeps the vehicle under (`limits()`: (ceiling, boundary), m above home; read at every line).

@@ -32,13 +32,14 @@ Selection: ALTGUARD_DATAPLANE = ``auto`` (default: compiled if the module import
 
 from __future__ import annotations
 
+import importlib
 import os
 import socket
 from types import ModuleType
 from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 from gateway.mavlink.frames import MESSAGES
-from gateway.mavlink.links.base import SYSTEM, Link
+from gateway.mavlink.links.base import SYSTEM
 from gateway.mavlink.links.udp import UdpLink
 
 if TYPE_CHECKING:
@@ -58,10 +59,9 @@ class DataPlaneError(Exception):
 def compiled_module() -> ModuleType | None:
     """The compiled data plane module, or None where it was not built."""
     try:
-        from gateway.mavlink import _dataplane
+        return importlib.import_module("gateway.mavlink._dataplane")
     except ImportError:
         return None
-    return _dataplane
 
 
 def selected(env: Mapping[str, str] = os.environ) -> str:
