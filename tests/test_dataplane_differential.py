@@ -37,6 +37,7 @@ def compiled():
     return module
 
 
+@pytest.mark.io
 def test_both_planes_route_the_streams_identically(compiled, monkeypatch):
     monkeypatch.setenv(dataplane.ENV_VAR, "auto")
     r = diff_dataplane.compare(frames_total=12_000, seed=3)
@@ -77,6 +78,7 @@ def test_selection(monkeypatch):
         dataplane.selected({dataplane.ENV_VAR: "compiled"})
 
 
+@pytest.mark.io
 def test_version_says_which_plane(monkeypatch):
     env = dict(os.environ, **{dataplane.ENV_VAR: "python"})
     out = subprocess.run([sys.executable, "-m", "gateway.cli", "--version"], capture_output=True, text=True,
@@ -84,6 +86,7 @@ def test_version_says_which_plane(monkeypatch):
     assert "(data plane python)" in out.stdout
 
 
+@pytest.mark.io
 def test_a_signing_vehicle_link_stays_python(compiled, monkeypatch):
     from gateway.mavlink.links import open_link
     from gateway.mavlink.router import Router
