@@ -36,6 +36,7 @@ from gateway.logfiles import LogControl
 from gateway.guards import policy
 from gateway.guards.base import Request, RequestKind
 from gateway.guards.context import GuardContext, GuardSettings
+from gateway.guards.flight_guard import FlightGuard
 from gateway.guard_log import GuardReporter
 from gateway.guards.registry import build_guards
 from gateway.guards.runner import GuardRunner, RunnerSettings
@@ -125,11 +126,17 @@ class Gateway:
         router.add_observer(messages.MISSION_ACK, self._on_mission_ack, from_vehicle=True)
         self.own_requests = OwnRequests(router, self.component, self.params, self.state, self._record_consumed)
         self.runner.install(self.guards.all, self.guards.setpoint_guards)
+        self.flight_guard = FlightGuard(self.filter, self.state, self.model, self.guards.position, self.runner.held,
+                                        self._send_own_to_vehicle, self.component.command_long,
+                                        self.reporter.report, lambda: self.monitor_only,
+                                        lambda: 1.0 / self.config.gateway.filter_rate_hz)
+        self.runner.channel_taken = self.flight_guard.owns_channel
         self.status = StatusLine(links, router, self.state, self.thrust_report, self.reporter, self.runner,
                                  self.hover, lambda: self.monitor_only, lambda: self.config.safety.enabled, clock(),
                                  limits=self._limits)
         self.status.extra.append(self.observer.streams.status)
         self.status.extra.append(self.observer.clock_status)
+        self.status.extra.append(self.flight_guard.status)
         self.status.extra.append(self.signing.status)
         self.status.extra.append(self.params.status)
         self.status.alarm_sources.append(lambda: self.params.relaxed_status)
@@ -163,7 +170,8 @@ class Gateway:
         """What a verdict asks of the vehicle: its hold mode (rate-limited, not in monitor-only mode:
         `ThrustReport.request_hold`), or its telemetry rates again once the frame went on."""
         if request.kind is RequestKind.HOLD:
-            self.thrust_report.request_hold(now)
+            if not self.flight_guard.engaged:             # it has the vertical channel: no mode change
+                self.thrust_report.request_hold(now)
         elif request.kind is RequestKind.RATES:
             self.observer.request_after(request.rates_hz)
 
@@ -202,7 +210,16 @@ class Gateway:
             if self._filter_timer.period == period:
                 return
             self._filter_timer.cancel()
-        self._filter_timer = self.router.call_every(period, lambda: self.runner.tick(self.clock()))
+        self._filter_timer = self.router.call_every(period, self._tick_filter)
+
+    def _tick_filter(self) -> None:
+        """Every filter period: the held setpoint re-judged, then the flight guard's watch."""
+        now = self.clock()
+        self.runner.tick(now)
+        if self.config.safety.flight_guard:
+            if self.state.armed:
+                self.observer.update()
+            self.flight_guard.tick(now)
 
     def _update_log_context(self) -> None:
         if self.flightlog is not None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-ACTIONS = ("pass", "clamp", "limit", "deny", "drop")
+ACTIONS = ("pass", "clamp", "limit", "deny", "drop", "takeover", "release")
 
 
 @dataclass(frozen=True, slots=True)
@@ -19,7 +19,8 @@ class GuardEvent:
     source: what was judged ("SPT_LOCAL f8", "NAV_TAKEOFF", "PARAM_SET MIS_TAKEOFF_ALT", "MISSION_ITEM_INT 3");
     field: the field ("z", "vz", "afz", "param7", "value"); action: one of ACTIONS ("pass": judged and left
     alone; "clamp": a position/altitude moved into the band; "limit": a velocity/acceleration limited;
-    "deny": refused with an answer to the client; "drop": not forwarded, fail-safe);
+    "deny": refused with an answer to the client; "drop": not forwarded, fail-safe; "takeover", "release":
+    the flight guard took or gave back the vertical channel, `gateway.guards.flight_guard`);
     nominal, sent: the field as commanded and as sent (field units; nan when there is none);
     reason: why; notice: the STATUSTEXT text ('' for none).
     """

@@ -23,7 +23,9 @@ hooked frame goes down one ladder, the same for every guard (mavlink-router's `a
 6. apply: PASS forwards, REWRITE repacks the payload (CRC and length: `frames.repack`), REPLACE sends the
    replacement as the gateway's own, DENY sends the verdict's reply (COMMAND_ACK / MISSION_ACK) in the
    name of the component addressed; frames not forwarded still go in the tlog (`record_consumed`).
-7. a setpoint guard's verdict updates the one held setpoint (`gateway.guards.held`).
+7. a setpoint guard's verdict updates the one held setpoint (`gateway.guards.held`). While the flight guard
+   holds the vertical channel (`channel_taken`, gateway.guards.flight_guard) a setpoint guard's frame is
+   dropped instead, with a STATUSTEXT.
 
 A guard that raises drops the frame (the router counts it as a guard error): what cannot be judged is not
 forwarded. Toward a vehicle that signs its frames (`gateway.mavlink.signing.VehicleSigning`), rewritten frames
@@ -118,6 +120,7 @@ class GuardRunner:
         self._by_msgid: dict[int, Guard] = {}
         self._by_command: dict[int, Guard] = {}
         self._setpoint_guards: dict[str, SetpointGuard] = {}
+        self.channel_taken: Callable[[], str] = lambda: ""   # why setpoints are dropped (the flight guard's)
 
     # ------------------------------------------------------------------ installation
 
@@ -249,8 +252,13 @@ class GuardRunner:
 
     def _apply(self, guard: Guard | None, verdict: Verdict, inbound: Inbound, frame: bytes,
                s: RunnerSettings) -> bytes | None:
-        self._report(verdict)
         setpoint = self._setpoint_guards.get(guard.name) if guard is not None else None
+        taken = self.channel_taken() if setpoint is not None and verdict.action is not Action.DENY else ""
+        if taken:                                         # the flight guard holds the vertical channel
+            info = MESSAGES.get(inbound.msgid)
+            verdict = Verdict.deny(taken, GuardEvent(inbound.now, info.name if info else "setpoint", "setpoint",
+                                                     "drop", math.nan, math.nan, taken, f"dropped: {taken}"))
+        self._report(verdict)
         if verdict.action is Action.DENY:
             self.denied[self._source(verdict)] += 1
         if s.monitor_only:

@@ -50,9 +50,10 @@ DEFAULT_PROFILE: dict[str, Any] = {
     "declared_drag_per_mass_per_m": 0.1714,
     "adaptive": True,
     "adaptive_hover_error": 0.05,
+    "flight_guard": True,
 }
 PROFILE_VALUES: dict[str, dict[str, Any]] = {"default": DEFAULT_PROFILE, "paper": {}}
-_BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction", "adaptive")
+_BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction", "adaptive", "flight_guard")
 _DECLARED_FIELDS = ("declared_mass_error", "declared_thrust_factor_error", "declared_updraft_mps",
                     "declared_gust_mps", "declared_horizontal_speed_mps", "declared_drag_per_mass_per_m")
 
@@ -97,6 +98,12 @@ class SafetyConfig:
     # adaptation (`adapted`): once the vehicle's hover thrust is estimated online, judge with the estimate
     adaptive: bool = False
     adaptive_hover_error: float = 0.1  # bound on the converged estimate's relative error (fraction)
+    # the flight guard (gateway.guards.flight_guard): the vehicle flying itself (AUTO, hold modes, GUIDED /
+    # OFFBOARD toward a position target) predicted past the boundary: the gateway takes the vertical channel
+    flight_guard: bool = False
+    flight_guard_decel_mps2: float = 2.0  # the deceleration assumed of the vehicle's own control, m/s^2
+    flight_guard_accel_mps2: float = 2.0  # upward acceleration assumed over the prediction horizon, m/s^2
+    flight_guard_velocity_gain: float = 1.4  # the vehicle's vertical velocity-loop gain assumed, 1/s
 
     def __post_init__(self) -> None:
         self._validate()
@@ -194,12 +201,12 @@ class SafetyConfig:
             _fail("barrier", f"must be one of {', '.join(BARRIER_FORMS)}, not {self.barrier!r}")
 
         for name in ("ceiling_height_m", "margin_m", "floor_margin_m", "alpha", "beta",
-                     "brake_accel_mps2", "velocity_gamma"):
+                     "brake_accel_mps2", "velocity_gamma", "flight_guard_decel_mps2", "flight_guard_velocity_gain"):
             if getattr(self, name) <= 0.0:
                 _fail(name, f"must be > 0, not {getattr(self, name)}")
         if not 0.0 <= self.adaptive_hover_error < 1.0:
             _fail("adaptive_hover_error", f"must be in [0, 1), not {self.adaptive_hover_error}")
-        for name in ("robust_delta_mps2", "position_margin_m", "command_latency_s", "actuator_lag_s", "height_error_m",
+        for name in ("flight_guard_accel_mps2", "robust_delta_mps2", "position_margin_m", "command_latency_s", "actuator_lag_s", "height_error_m",
                      "vertical_speed_error_mps", *_DECLARED_FIELDS):
             if getattr(self, name) < 0.0:
                 _fail(name, f"must be >= 0, not {getattr(self, name)}")

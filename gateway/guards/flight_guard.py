@@ -1,0 +1,231 @@
+"""The flight guard: the vehicle flying itself toward the boundary is stopped by the gateway.
+
+The filter judges what the gateway sends (thrust, climb rates, velocities, accelerations). Where the vehicle
+flies its own position control toward a target the gateway only clamped (a mission in AUTO, a takeoff, a
+reposition or an altitude change in its hold mode, a position target in OFFBOARD/GUIDED, its hold, brake,
+land or return modes), no command of the gateway's acts on the vertical channel: a vehicle whose position
+loop is soft, climbing fast into the clamped target (`position_margin_m` below the boundary) or pushed by an
+updraft its integrator has not learned yet, passes the clamp, and the boundary. The flight guard watches for
+that at the filter rate (`tick`) and, when the telemetry says the vehicle will pass the boundary, takes the
+vertical channel (`safety.flight_guard`, on in the default profile, off in the paper's).
+
+**Self-flown.** Armed and airborne, in any mode but the pilot's stick modes (PX4 MANUAL, ALTCTL, POSCTL,
+ACRO, STABILIZED; ArduPilot STABILIZE, ACRO, ALT_HOLD, SPORT, POSHOLD: the manual guard judges the sticks
+there) and but OFFBOARD/GUIDED while the held-setpoint service holds a setpoint the filter judges (thrust,
+climb rate, velocity, acceleration: `gateway.guards.held`).
+
+**Predicted.** From the vehicle's height h and climb rate v (up), the telemetry's age predicted forward
+over the horizon H = position age (`VehicleModel.position_age`) + the command path (the larger of
+`command_latency_s` and the measured one-way latency + `actuator_lag_s`) + one filter period, assuming an
+upward acceleration of `flight_guard_accel_mps2` meanwhile: h_H = h + v H + a H^2 / 2, v_H = v + a H. The
+vehicle's own control is assumed to stop a climb no faster than `flight_guard_decel_mps2`: it engages when
+h_H + v_H^2 / (2 decel) + `height_error_m` passes the boundary (ceiling - margin).
+
+**Taking the vertical channel.** A velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, LOCAL_NED, velocity
+only, yaw kept) in the gateway's own name, judged by the position guard (`PositionGuard`: its climb limit
+toward the clamp), sent every filter period and held by the held-setpoint service. Its vertical part asks
+for the deceleration that stops the climb before the boundary from the vehicle's velocity loop, modelled as
+a gain `flight_guard_velocity_gain` (1/s) on the velocity error: vz_up = v_H - a_req / gain with a_req =
+v_H^2 / (2 (boundary - h_H)), never a climb, at most MAX_DESCENT_MPS down. Outside OFFBOARD/GUIDED the
+vehicle is asked for that mode (MAV_CMD_DO_SET_MODE: PX4 OFFBOARD, ArduPilot GUIDED) every
+MODE_REQUEST_INTERVAL_S while the stream flows, as real autopilots need it: PX4's mavlink_receiver
+publishes offboard_control_mode for every SET_POSITION_TARGET_LOCAL_NED in any mode (the trajectory
+setpoint only in OFFBOARD), and commander enters OFFBOARD only with that signal alive; ArduCopter's
+ModeGuided::init starts velocity control at zero velocity and its handler flies the velocity target.
+While engaged, client setpoints (thrust, position, velocity targets: the setpoint guards' frames) are
+dropped with a STATUSTEXT, and the fallback's hold request waits: the flight guard owns the channel.
+
+**Released** once the vehicle has been at most RELEASE_ABOVE_CLAMP_M above the clamp and climbing at most
+RELEASE_CLIMB_MPS for RELEASE_S: client setpoints pass again; the guard's setpoint stays held, becomes zero
+velocity when nothing replaces it within `command_timeout` and the vehicle is asked for its hold mode (the
+held-setpoint service), where the flight guard watches again. Leaving OFFBOARD/GUIDED (a GCS's mode change)
+also ends it. Every takeover is a STATUSTEXT, a counted guard event in the event log and on the status
+line. Monitor-only: the takeover is only reported.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+from gateway.guards.base import Inbound
+from gateway.guards.events import GuardEvent
+from gateway.guards.held import HeldSetpoint
+from gateway.guards.position import MASK_ACCEL, MASK_POSITION, MASK_YAW, MASK_YAW_RATE, PositionGuard
+from gateway.mavlink import frames, messages
+from gateway.safety.altitude_filter import AltitudeFilter
+from gateway.vehicle.model import VehicleModel
+from gateway.vehicle.state import VehicleState
+
+MSG_SPT_LOCAL = messages.SET_POSITION_TARGET_LOCAL_NED
+MSG_COMMAND_LONG = messages.COMMAND_LONG
+DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
+VELOCITY_ONLY_MASK = MASK_POSITION | MASK_ACCEL | MASK_YAW | MASK_YAW_RATE
+OWN_COMPID = 191
+MODE_REQUEST_INTERVAL_S = 0.2
+MAX_DESCENT_MPS = 3.0
+RELEASE_S = 1.0
+RELEASE_ABOVE_CLAMP_M = 0.1
+RELEASE_CLIMB_MPS = 0.2
+#: the pilot's stick modes, where the manual guard judges the throttle (PX4 main modes; ArduCopter modes)
+PX4_STICK_MODES = frozenset({1, 2, 3, 5, 7, 8})
+ARDUPILOT_STICK_MODES = frozenset({0, 1, 2, 13, 16})
+PX4_OFFBOARD, ARDUPILOT_GUIDED = 6, 4
+_LOCAL = messages.layout(MSG_SPT_LOCAL)
+
+
+class FlightGuard:
+    """The flight guard (module docstring). send_own(msgid, payload): to the vehicle as the gateway's
+    component; command_long(sysid, compid, command, params): likewise; report(event): the guards' reporter;
+    monitor_only(): read live."""
+
+    def __init__(self, filter_: AltitudeFilter, state: VehicleState, model: VehicleModel, position: PositionGuard,
+                 held: HeldSetpoint, send_own: Callable[[int, bytes], None],
+                 command_long: Callable[[int, int, int, tuple[float, ...]], None],
+                 report: Callable[[GuardEvent], None], monitor_only: Callable[[], bool],
+                 filter_period_s: Callable[[], float]) -> None:
+        self.filter = filter_
+        self.state = state
+        self.model = model
+        self.position = position
+        self.held = held
+        self.send_own = send_own
+        self.command_long = command_long
+        self.report = report
+        self.monitor_only = monitor_only
+        self.filter_period_s = filter_period_s
+        self.engaged = False
+        self.takeovers = 0
+        self.frames_sent = 0
+        self._was_external = False
+        self._mode_request_t = -math.inf
+        self._settled_since = math.inf
+        self._reported_t = -math.inf
+
+    # ------------------------------------------------------------------ what the runner asks
+
+    def owns_channel(self) -> str:
+        """Why client setpoints are dropped now ('' when they are not)."""
+        return "flight guard has the vertical channel" if self.engaged else ""
+
+    def status(self) -> str:
+        return f"flight guard {'ENGAGED ' if self.engaged else ''}takeovers {self.takeovers}"
+
+    # ------------------------------------------------------------------ the tick
+
+    def tick(self, now: float) -> None:
+        """Watch and, when needed, take or keep the vertical channel (call at the filter rate)."""
+        cfg = self.filter.config
+        hb = self.state.heartbeat
+        if not (cfg.enabled and cfg.flight_guard) or hb is None or not hb.armed:
+            self._disengage()
+            return
+        vs = self.state.vertical_state(now)
+        if vs is None or not vs.airborne:
+            if self.engaged:
+                self._send(now, 0.0)              # no fresh state: the position guard lets no climb through
+            return
+        external = self.state.external_control
+        if self.engaged and self._was_external and not external:
+            self._disengage()                     # a GCS changed the mode: watched again from here
+        h, v = -vs.z_m, -vs.vz_mps
+        boundary = -cfg.z_boundary_ned
+        horizon = self._horizon(now)
+        a = cfg.flight_guard_accel_mps2
+        v_h = v + a * horizon
+        h_h = h + v * horizon + 0.5 * a * horizon * horizon
+        stop = h_h + max(v_h, 0.0) ** 2 / (2.0 * cfg.flight_guard_decel_mps2) + cfg.height_error_m
+        if not self.engaged:
+            mode = self._self_flown(hb)
+            if not mode or stop <= boundary:
+                return
+            self._engage(now, mode, h, v, stop, boundary)
+            if self.monitor_only():
+                self.engaged = False
+                return
+        clamp = boundary - cfg.position_margin_m
+        if h <= clamp + RELEASE_ABOVE_CLAMP_M and v <= RELEASE_CLIMB_MPS and stop <= boundary:
+            self._settled_since = min(self._settled_since, now)
+            if now - self._settled_since >= RELEASE_S:
+                self._release(now, h)
+                return
+        else:
+            self._settled_since = math.inf
+        room = max(boundary - h_h - cfg.height_error_m, 0.05)
+        need = max(v_h, 0.0) ** 2 / (2.0 * room)
+        climb = min(0.0, max(-MAX_DESCENT_MPS, v_h - need / cfg.flight_guard_velocity_gain))
+        self._send(now, climb)
+        self._was_external = self._was_external or external
+        if not external and now - self._mode_request_t >= MODE_REQUEST_INTERVAL_S:
+            self._mode_request_t = now
+            self.command_long(self.state.sysid or 1, self.state.compid or 1, DO_SET_MODE, self._mode_params(hb))
+
+    # ------------------------------------------------------------------ pieces
+
+    def _horizon(self, now: float) -> float:
+        cfg = self.filter.config
+        age = self.model.position_age(self.state, now)
+        if age is None:
+            age = self.state.state_timeout
+        latency = max(cfg.command_latency_s, self.model.command_latency_s() + cfg.actuator_lag_s)
+        return age + latency + self.filter_period_s()
+
+    def _self_flown(self, hb: object) -> str:
+        """The mode's name when the vehicle flies itself there ('' when the gateway's filter or the pilot
+        has the vertical channel)."""
+        mode = hb.custom_mode                                                  # type: ignore[attr-defined]
+        if self.model.is_ardupilot:
+            if mode in ARDUPILOT_STICK_MODES:
+                return ""
+            if mode == ARDUPILOT_GUIDED:
+                return "" if self.held.kind else "GUIDED"
+            return f"mode {mode}"
+        main = (mode >> 16) & 0xFF
+        if main in PX4_STICK_MODES:
+            return ""
+        if main == PX4_OFFBOARD:
+            return "" if self.held.kind else "OFFBOARD"
+        return f"mode {main}.{(mode >> 24) & 0xFF}"
+
+    def _mode_params(self, hb: object) -> tuple[float, ...]:
+        if self.model.is_ardupilot:
+            return (1.0, float(ARDUPILOT_GUIDED), 0.0)
+        return (1.0, float(PX4_OFFBOARD), 0.0)
+
+    def _frame(self, now: float, climb_mps: float) -> Inbound:
+        payload = _LOCAL.pack(0, 0.0, 0.0, 0.0, 0.0, 0.0, -climb_mps, 0.0, 0.0, 0.0, 0.0, 0.0,
+                              VELOCITY_ONLY_MASK, self.state.sysid or 1, self.state.compid or 1,
+                              messages.dialect.MAV_FRAME_LOCAL_NED)
+        header = frames.FrameHeader(2, len(payload), 0, 0, self.state.sysid or 1, OWN_COMPID, MSG_SPT_LOCAL, False)
+        return Inbound(header, payload, now)
+
+    def _send(self, now: float, climb_mps: float) -> None:
+        """Judge the velocity setpoint by the position guard, send it, hold it."""
+        frame = self._frame(now, climb_mps)
+        verdict = self.position.judge(frame)
+        if not verdict.forwards:
+            return
+        self.send_own(MSG_SPT_LOCAL, verdict.sent_payload(frame.payload))
+        self.frames_sent += 1
+        self.held.hold(self.position, verdict, now)
+
+    def _engage(self, now: float, mode: str, h: float, v: float, stop: float, boundary: float) -> None:
+        self.engaged = True
+        self.takeovers += 1
+        self._was_external = False
+        self._mode_request_t = -math.inf
+        self._settled_since = math.inf
+        self.report(GuardEvent(now, "flight guard", "vz", "takeover", -v, math.nan, mode,
+                               f"flight guard: {mode} at {h:.1f} m, {v:.1f} m/s up, stops at {stop:.1f} > "
+                               f"{boundary:.1f} m: taking vertical control"))
+
+    def _release(self, now: float, h: float) -> None:
+        self.engaged = False
+        self._settled_since = math.inf
+        self.report(GuardEvent(now, "flight guard", "vz", "release", math.nan, math.nan, "",
+                               f"flight guard: held at {h:.1f} m, vertical control released"))
+
+    def _disengage(self) -> None:
+        self.engaged = False
+        self._settled_since = math.inf
+
