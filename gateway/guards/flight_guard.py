@@ -26,7 +26,9 @@ only, yaw kept) in the gateway's own name, judged by the position guard (`Positi
 toward the clamp), sent every filter period and held by the held-setpoint service. Its vertical part asks
 for the deceleration that stops the climb before the boundary from the vehicle's velocity loop, modelled as
 a gain `flight_guard_velocity_gain` (1/s) on the velocity error: vz_up = v_H - a_req / gain with a_req =
-v_H^2 / (2 (boundary - h_H)), never a climb, at most MAX_DESCENT_MPS down. Outside OFFBOARD/GUIDED the
+v_H^2 / (2 (boundary - h_H)), at most MAX_DESCENT_MPS down; a climb it leaves is the position guard's to
+limit (toward the clamp: the first-order barrier and the braking speed), so the vehicle goes on to the
+clamp under its velocity control instead of stopping where it was caught. Outside OFFBOARD/GUIDED the
 vehicle is asked for that mode (MAV_CMD_DO_SET_MODE: PX4 OFFBOARD, ArduPilot GUIDED) every
 MODE_REQUEST_INTERVAL_S while the stream flows, as real autopilots need it: PX4's mavlink_receiver
 publishes offboard_control_mode for every SET_POSITION_TARGET_LOCAL_NED in any mode (the trajectory
@@ -153,7 +155,7 @@ class FlightGuard:
             self._settled_since = math.inf
         room = max(boundary - h_h - cfg.height_error_m, 0.05)
         need = max(v_h, 0.0) ** 2 / (2.0 * room)
-        climb = min(0.0, max(-MAX_DESCENT_MPS, v_h - need / cfg.flight_guard_velocity_gain))
+        climb = max(-MAX_DESCENT_MPS, v_h - need / cfg.flight_guard_velocity_gain)
         self._send(now, climb)
         self._was_external = self._was_external or external
         if not external and now - self._mode_request_t >= MODE_REQUEST_INTERVAL_S:

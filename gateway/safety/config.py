@@ -101,7 +101,7 @@ class SafetyConfig:
     # the flight guard (gateway.guards.flight_guard): the vehicle flying itself (AUTO, hold modes, GUIDED /
     # OFFBOARD toward a position target) predicted past the boundary: the gateway takes the vertical channel
     flight_guard: bool = False
-    flight_guard_decel_mps2: float = 2.0  # the deceleration assumed of the vehicle's own control, m/s^2
+    flight_guard_decel_mps2: float = 3.0  # the deceleration assumed of the vehicle's own control, m/s^2
     flight_guard_accel_mps2: float = 2.0  # upward acceleration assumed over the prediction horizon, m/s^2
     flight_guard_velocity_gain: float = 1.4  # the vehicle's vertical velocity-loop gain assumed, 1/s
 
@@ -206,7 +206,8 @@ class SafetyConfig:
                 _fail(name, f"must be > 0, not {getattr(self, name)}")
         if not 0.0 <= self.adaptive_hover_error < 1.0:
             _fail("adaptive_hover_error", f"must be in [0, 1), not {self.adaptive_hover_error}")
-        for name in ("flight_guard_accel_mps2", "robust_delta_mps2", "position_margin_m", "command_latency_s", "actuator_lag_s", "height_error_m",
+        for name in ("robust_delta_mps2", "position_margin_m", "command_latency_s", "actuator_lag_s", "height_error_m",
+                     "flight_guard_accel_mps2",
                      "vertical_speed_error_mps", *_DECLARED_FIELDS):
             if getattr(self, name) < 0.0:
                 _fail(name, f"must be >= 0, not {getattr(self, name)}")
