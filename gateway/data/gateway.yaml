@@ -19,7 +19,7 @@ safety:
   robust_delta_mps2: 0.0      # bound on unmodelled vertical acceleration beyond the declared bounds below
   position_margin_m: 0.5      # position targets are clamped this far inside the safe band
   velocity_gamma: 1.0         # first-order barrier gain for vertical velocity setpoints, 1/s
-  flight_guard_decel_mps2: 3.0  # flight guard: the vehicle's own control stops a climb no faster than this (m/s^2),
+  flight_guard_decel_mps2: 5.0  # flight guard: the vehicle's own control stops a climb no faster than this (m/s^2),
   flight_guard_accel_mps2: 2.0  #   and may accelerate up this much over the telemetry's age + command path (m/s^2);
   flight_guard_velocity_gain: 1.4  # its vertical velocity loop's gain (1/s), to size the stopping velocity setpoint
   # [profile] values of `default` (paper: false / 0 for every one):

@@ -101,7 +101,7 @@ class SafetyConfig:
     # the flight guard (gateway.guards.flight_guard): the vehicle flying itself (AUTO, hold modes, GUIDED /
     # OFFBOARD toward a position target) predicted past the boundary: the gateway takes the vertical channel
     flight_guard: bool = False
-    flight_guard_decel_mps2: float = 3.0  # the deceleration assumed of the vehicle's own control, m/s^2
+    flight_guard_decel_mps2: float = 5.0  # the deceleration assumed of the vehicle's own control, m/s^2
     flight_guard_accel_mps2: float = 2.0  # upward acceleration assumed over the prediction horizon, m/s^2
     flight_guard_velocity_gain: float = 1.4  # the vehicle's vertical velocity-loop gain assumed, 1/s
 
