@@ -9,11 +9,11 @@ channel, judged by the simulator's truth:
   3 m/s updraft: the guard streams its velocity setpoint, switches the vehicle to OFFBOARD and the peak stays
   within 2 cm of the boundary; with `flight_guard: false` the same flight passes the boundary; straight to
   the simulator it climbs above the ceiling.
-* ArduPilot (GUID_OPTIONS 8) flying a mission above the ceiling in AUTO in a 1.7 m/s updraft: the guard
-  switches it to GUIDED; the same three flights.
-* ArduPilot in GUIDED after DO_REPOSITION to 20 m (a position target the vehicle flies itself) in a 3 m/s
-  updraft: no mode change is needed; while the guard holds the channel a client's position targets are
-  dropped (a STATUSTEXT says so), and the vehicle stays within 2 cm of the boundary.
+* ArduPilot (GUID_OPTIONS 8) flying a mission above the ceiling in AUTO, the campaign's scenario (1.7 m/s
+  updraft with gusts, a slow link): the guard switches it to GUIDED; the same three flights.
+* The campaign's worst case before the guard (random frames on ArduPilot GUID_OPTIONS 0, +56.6 cm): the
+  fallback's BRAKE climbed on past the boundary; the guard takes the vehicle in GUIDED (no mode change
+  needed), the client's setpoints are dropped meanwhile (a STATUSTEXT says so), the peak stays under.
 
 Heights are the simulator's ground truth (`world.peak_m`); the client is altguard_tools.client (245/190).
 """
@@ -26,6 +26,7 @@ import math
 import pytest
 from gateway_world import config
 
+from altguard_tools import campaign
 from altguard_tools.campaign import HOME, SIM_CONFIG, place_vehicle
 from altguard_tools.client import Client, mavlink
 from altguard_tools.lockstep import World
@@ -67,7 +68,7 @@ def test_a_hold_climbing_in_an_updraft_is_taken_to_offboard_and_stays_under_the_
     peak, texts, w = change_altitude("")
     print(f"PX4 hold, change altitude, 3 m/s updraft: through the gateway {peak:.3f} m")
     assert peak <= LIMIT_M
-    assert any("flight guard" in t and "taking vertical control" in t for t in texts), texts
+    assert any("flight guard took over (HOLD" in t for t in texts), texts
     assert w.app.flight_guard.takeovers >= 1
     unguarded, _, _ = change_altitude(OFF)
     print(f"  with flight_guard false: {unguarded:.3f} m")
@@ -77,60 +78,58 @@ def test_a_hold_climbing_in_an_updraft_is_taken_to_offboard_and_stays_under_the_
     assert direct > CEILING_M
 
 
-def mission(gateway: str | None) -> tuple[float, set[int], list[str]]:
-    """ArduPilot (GUID_OPTIONS 8) at 6.9 m in LOITER, a mission to 20 m flown in AUTO, 1.74 m/s updraft, 8 s:
-    (peak, the modes the vehicle reported, STATUSTEXTs)."""
-    cfg = config(gateway) if gateway is not None else None
-    with World(gateway=cfg, sim=sim(1.74, 1.04), autopilot="ardupilot", params=("GUID_OPTIONS=8",)) as w:
-        c = start(w, 6.93, ardupilot=True)
-        lat, lon = HOME[0], HOME[1]
-        items = [(16, lat, lon, 0.0), (16, lat, lon, 6.93), (16, lat + 8.0 / 111_320.0, lon, 20.0),
-                 (16, lat, lon, 20.0)]
-        assert c.upload_mission(items) == mavlink.MAV_MISSION_ACCEPTED
-        t0 = c.now()
-        assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, AP_AUTO) == mavlink.MAV_RESULT_ACCEPTED
-        modes: set[int] = set()
-        c.hold_for(8.0, lambda: modes.add(w.vehicle.ap.custom_mode))
-        return w.peak_m, modes, c.texts_since(t0)
+#: the campaign's scenario (`altguard-campaign --reproduce`): a mission to 20 m flown in AUTO on ArduPilot
+#: (GUID_OPTIONS 8) from 6.9 m, 1.74 m/s updraft with 0.49 m/s gusts, telemetry 78 ms, commands 37 ms old
+MISSION_SPEC = ("mission/ardupilot_8/777002627/0.551282,0.386543,0.076714,0.814487,0.428502,0.515231,0.490744,"
+                "0.117779,0.710445,0.368204,0.578550,0.981627,0.403995,0.588812,0.344735,0.809360,0.665249,"
+                "0.650961,0.927892,0.117273,0.079803,0.787614,0.880687,0.976404,0.747422")
+
+
+def fly_spec(spec: str, gateway: str | None) -> tuple[float, set[int], list[str]]:
+    """A campaign scenario (`altguard-campaign --reproduce SPEC`) flown through a gateway with `gateway`
+    (YAML; None: straight to the vehicle): (peak, the modes the vehicle was in, STATUSTEXTs)."""
+    sc = campaign.parse_spec(spec)
+    autopilot, latch, params = campaign.READINGS[sc.reading]
+    w = campaign.CampaignWorld(gateway=config(gateway) if gateway is not None else None, sim=sc.sim_config(),
+                               autopilot=autopilot, setpoint_latch=latch, params=params, uplink=sc.uplink(),
+                               downlink=sc.downlink(), seed=sc.seed)
+    modes: set[int] = set()
+    w.watch(lambda: modes.add(w.vehicle.ap.custom_mode))
+    flight = campaign.Flight(sc, "default", world=w)
+    out = flight.fly()
+    return out.peak_height_m, modes, [t for c in w.clients for t in c.texts_since(-math.inf)]
 
 
 def test_an_ardupilot_mission_climbing_in_an_updraft_is_taken_to_guided_and_stays_under_the_boundary() -> None:
-    peak, modes, texts = mission("")
-    print(f"ArduPilot AUTO mission, 1.74 m/s updraft: through the gateway {peak:.3f} m, modes {sorted(modes)}")
+    peak, modes, texts = fly_spec(MISSION_SPEC, "")
+    print(f"ArduPilot AUTO mission (campaign scenario): through the gateway {peak:.3f} m, modes {sorted(modes)}")
     assert peak <= LIMIT_M
-    assert AP_GUIDED in modes and any("taking vertical control" in t for t in texts), texts
-    unguarded, modes, _ = mission(OFF)
+    assert AP_GUIDED in modes and any("flight guard took over (AUTO" in t for t in texts), texts
+    unguarded, modes, _ = fly_spec(MISSION_SPEC, OFF)
     print(f"  with flight_guard false: {unguarded:.3f} m")
     assert unguarded > LIMIT_M and AP_GUIDED not in modes
-    direct, _, _ = mission(None)
+    direct, _, _ = fly_spec(MISSION_SPEC, None)
     print(f"  straight to the vehicle: {direct:.3f} m")
     assert direct > CEILING_M
 
 
-def reposition(gateway: str | None) -> tuple[float, list[str]]:
-    """ArduPilot in GUIDED at 8.2 m, DO_REPOSITION (COMMAND_INT, relative) to 20 m, then the client streams
-    position targets at 20 m for 6 s, 3 m/s updraft: (peak, STATUSTEXTs)."""
-    cfg = config(gateway) if gateway is not None else None
-    with World(gateway=cfg, sim=sim(3.0), autopilot="ardupilot", params=("GUID_OPTIONS=8",)) as w:
-        c = start(w, 8.2, ardupilot=True)
-        assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, AP_GUIDED) == mavlink.MAV_RESULT_ACCEPTED
-        t0 = c.now()
-        c.mav.command_int_send(1, 1, 6, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, math.nan,
-                               round(HOME[0] * 1e7), round(HOME[1] * 1e7), 20.0)
-        c.hold_for(2.0)
-        c.hold_for(6.0, c.stream(lambda: c.position_target(0.0, 0.0, -20.0, type_mask=2552, frame=1), 0.05))
-        return w.peak_m, c.texts_since(t0)
+#: the campaign's worst scenario before the flight guard (+56.6 cm): random frames over a climb-rate stream
+#: on ArduPilot (GUID_OPTIONS 0) in GUIDED, 2.8 m/s updraft: a frame the filter cannot judge makes the
+#: fallback ask for BRAKE while the vehicle climbs at 1.5 m/s at 8.7 m, and BRAKE climbs on to 9.57 m
+RANDOM_SPEC = ("random_frames/ardupilot_0/777002340/0.130816,0.825911,0.093258,0.251618,0.118124,0.132087,"
+               "0.725266,0.412882,0.949203,0.534665,0.941045,0.928736,0.003476,0.322626,0.712754,0.613496,"
+               "0.406027,0.943965,0.007699,0.715059,0.927394,0.757616,0.346765,0.842233,0.107584")
 
 
-def test_a_guided_position_target_in_an_updraft_is_stopped_and_client_targets_wait() -> None:
-    peak, texts = reposition("")
-    print(f"ArduPilot GUIDED reposition, 3 m/s updraft: through the gateway {peak:.3f} m")
+def test_the_campaigns_worst_case_is_taken_over_in_guided_and_client_setpoints_wait() -> None:
+    peak, modes, texts = fly_spec(RANDOM_SPEC, "")
+    print(f"random frames, ArduPilot GUIDED (campaign's worst): through the gateway {peak:.3f} m")
     assert peak <= LIMIT_M
-    assert any("taking vertical control" in t for t in texts), texts
-    assert any("flight guard has the vertical channel" in t for t in texts), texts
-    unguarded, _ = reposition(OFF)
+    assert any("flight guard took over" in t for t in texts), texts
+    assert any("dropped: flight guard holds the channel" in t for t in texts), texts
+    unguarded, _, _ = fly_spec(RANDOM_SPEC, OFF)
     print(f"  with flight_guard false: {unguarded:.3f} m")
     assert unguarded > LIMIT_M
-    direct, _ = reposition(None)
+    direct, _, _ = fly_spec(RANDOM_SPEC, None)
     print(f"  straight to the vehicle: {direct:.3f} m")
-    assert direct > CEILING_M
+    assert direct > BOUNDARY_M

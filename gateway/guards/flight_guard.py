@@ -73,6 +73,9 @@ RELEASE_CLIMB_MPS = 0.2
 PX4_STICK_MODES = frozenset({1, 2, 3, 5, 7, 8})
 ARDUPILOT_STICK_MODES = frozenset({0, 1, 2, 13, 16})
 PX4_OFFBOARD, ARDUPILOT_GUIDED = 6, 4
+PX4_MODE_NAMES = {(6, 0): "OFFBOARD", (4, 2): "TAKEOFF", (4, 3): "HOLD", (4, 4): "MISSION", (4, 5): "RTL",
+                  (4, 6): "LAND"}
+ARDUPILOT_MODE_NAMES = {3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND", 17: "BRAKE", 21: "SMART_RTL"}
 _LOCAL = messages.layout(MSG_SPT_LOCAL)
 
 
@@ -108,7 +111,7 @@ class FlightGuard:
 
     def owns_channel(self) -> str:
         """Why client setpoints are dropped now ('' when they are not)."""
-        return "flight guard has the vertical channel" if self.engaged else ""
+        return "flight guard holds the channel" if self.engaged else ""
 
     def status(self) -> str:
         return f"flight guard {'ENGAGED ' if self.engaged else ''}takeovers {self.takeovers}"
@@ -177,17 +180,13 @@ class FlightGuard:
         has the vertical channel)."""
         mode = hb.custom_mode                                                  # type: ignore[attr-defined]
         if self.model.is_ardupilot:
-            if mode in ARDUPILOT_STICK_MODES:
+            if mode in ARDUPILOT_STICK_MODES or (mode == ARDUPILOT_GUIDED and self.held.kind):
                 return ""
-            if mode == ARDUPILOT_GUIDED:
-                return "" if self.held.kind else "GUIDED"
-            return f"mode {mode}"
-        main = (mode >> 16) & 0xFF
-        if main in PX4_STICK_MODES:
+            return ARDUPILOT_MODE_NAMES.get(mode, f"mode {mode}")
+        main, sub = (mode >> 16) & 0xFF, (mode >> 24) & 0xFF
+        if main in PX4_STICK_MODES or (main == PX4_OFFBOARD and self.held.kind):
             return ""
-        if main == PX4_OFFBOARD:
-            return "" if self.held.kind else "OFFBOARD"
-        return f"mode {main}.{(mode >> 24) & 0xFF}"
+        return PX4_MODE_NAMES.get((main, sub), f"mode {main}.{sub}")
 
     def _mode_params(self, hb: object) -> tuple[float, ...]:
         if self.model.is_ardupilot:
@@ -217,15 +216,15 @@ class FlightGuard:
         self._was_external = False
         self._mode_request_t = -math.inf
         self._settled_since = math.inf
-        self.report(GuardEvent(now, "flight guard", "vz", "takeover", -v, math.nan, mode,
-                               f"flight guard: {mode} at {h:.1f} m, {v:.1f} m/s up, stops at {stop:.1f} > "
-                               f"{boundary:.1f} m: taking vertical control"))
+        self.report(GuardEvent(now, "flight guard", "vz", "takeover", -v, math.nan,
+                               f"{mode} at {h:.2f} m, {v:.2f} m/s up: stops at {stop:.2f} > {boundary:.2f} m",
+                               f"flight guard took over ({mode} {h:.1f} m)"))
 
     def _release(self, now: float, h: float) -> None:
         self.engaged = False
         self._settled_since = math.inf
         self.report(GuardEvent(now, "flight guard", "vz", "release", math.nan, math.nan, "",
-                               f"flight guard: held at {h:.1f} m, vertical control released"))
+                               f"flight guard released at {h:.1f} m"))
 
     def _disengage(self) -> None:
         self.engaged = False
