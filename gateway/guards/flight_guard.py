@@ -144,10 +144,13 @@ class FlightGuard:
             mode = self._self_flown(hb)
             if not mode or stop <= boundary:
                 return
-            self._engage(now, mode, h, v, stop, boundary)
-            if self.monitor_only():
-                self.engaged = False
+            if self.monitor_only():                   # reported (once per RELEASE_S), nothing sent
+                if now - self._reported_t >= RELEASE_S:
+                    self._reported_t = now
+                    self._engage(now, mode, h, v, stop, boundary)
+                    self.engaged = False
                 return
+            self._engage(now, mode, h, v, stop, boundary)
         clamp = boundary - cfg.position_margin_m
         if h <= clamp + RELEASE_ABOVE_CLAMP_M and v <= RELEASE_CLIMB_MPS and stop <= boundary:
             self._settled_since = min(self._settled_since, now)
