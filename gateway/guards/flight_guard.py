@@ -60,7 +60,6 @@ from gateway.vehicle.model import VehicleModel
 from gateway.vehicle.state import VehicleState
 
 MSG_SPT_LOCAL = messages.SET_POSITION_TARGET_LOCAL_NED
-MSG_COMMAND_LONG = messages.COMMAND_LONG
 DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
 VELOCITY_ONLY_MASK = MASK_POSITION | MASK_ACCEL | MASK_YAW | MASK_YAW_RATE
 OWN_COMPID = 191
