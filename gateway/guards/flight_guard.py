@@ -53,7 +53,8 @@ from typing import Callable
 from gateway.guards.base import Inbound
 from gateway.guards.events import GuardEvent
 from gateway.guards.held import HeldSetpoint
-from gateway.guards.position import MASK_ACCEL, MASK_POSITION, MASK_YAW, MASK_YAW_RATE, PositionGuard
+from gateway.guards.position import (MASK_ACCEL, MASK_OFFSET, MASK_POSITION, MASK_VZ, MASK_YAW, MASK_YAW_RATE,
+                                     PositionGuard)
 from gateway.mavlink import frames, messages
 from gateway.safety.altitude_filter import AltitudeFilter
 from gateway.vehicle.model import VehicleModel
@@ -76,6 +77,7 @@ PX4_MODE_NAMES = {(6, 0): "OFFBOARD", (4, 2): "TAKEOFF", (4, 3): "HOLD", (4, 4):
                   (4, 6): "LAND"}
 ARDUPILOT_MODE_NAMES = {3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND", 17: "BRAKE", 21: "SMART_RTL"}
 _LOCAL = messages.layout(MSG_SPT_LOCAL)
+_MASK = messages.field_struct(MSG_SPT_LOCAL, "type_mask")
 
 
 class FlightGuard:
@@ -182,13 +184,23 @@ class FlightGuard:
         has the vertical channel)."""
         mode = hb.custom_mode                                                  # type: ignore[attr-defined]
         if self.model.is_ardupilot:
-            if mode in ARDUPILOT_STICK_MODES or (mode == ARDUPILOT_GUIDED and self.held.kind):
+            if mode in ARDUPILOT_STICK_MODES or (mode == ARDUPILOT_GUIDED and self._judged_held()):
                 return ""
             return ARDUPILOT_MODE_NAMES.get(mode, f"mode {mode}")
         main, sub = (mode >> 16) & 0xFF, (mode >> 24) & 0xFF
-        if main in PX4_STICK_MODES or (main == PX4_OFFBOARD and self.held.kind):
+        if main in PX4_STICK_MODES or (main == PX4_OFFBOARD and self._judged_held()):
             return ""
         return PX4_MODE_NAMES.get((main, sub), f"mode {main}.{sub}")
+
+    def _judged_held(self) -> bool:
+        """The held setpoint is one the filter judges as the vehicle flies it (thrust, climb rate,
+        acceleration); a velocity setpoint is flown by the vehicle's own velocity loop, so the guard watches
+        it as well (the velocity limit assumes a braking the loop may not give)."""
+        frame = self.held.latched(self.position)
+        if frame is None:
+            return bool(self.held.kind)
+        mask = _MASK.unpack_from(frame.payload, MASK_OFFSET)[0]
+        return bool(mask & MASK_VZ)
 
     def _mode_params(self, hb: object) -> tuple[float, ...]:
         if self.model.is_ardupilot:
