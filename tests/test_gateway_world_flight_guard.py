@@ -14,6 +14,8 @@ channel, judged by the simulator's truth:
 * The campaign's worst case before the guard (random frames on ArduPilot GUID_OPTIONS 0, +56.6 cm): the
   fallback's BRAKE climbed on past the boundary; the guard takes the vehicle in GUIDED (no mode change
   needed), the client's setpoints are dropped meanwhile (a STATUSTEXT says so), the peak stays under.
+* Seed 778's worst (+18 cm): velocity targets a keep-last vehicle's velocity loop brakes too gently in an
+  updraft: a held velocity setpoint is watched too, and taken over in OFFBOARD.
 
 Heights are the simulator's ground truth (`world.peak_m`); the client is altguard_tools.client (245/190).
 """
@@ -133,3 +135,24 @@ def test_the_campaigns_worst_case_is_taken_over_in_guided_and_client_setpoints_w
     direct, _, _ = fly_spec(RANDOM_SPEC, None)
     print(f"  straight to the vehicle: {direct:.3f} m")
     assert direct > BOUNDARY_M
+
+
+#: seed 778's worst before the velocity watch (+18.0 cm): a keep-last vehicle (PX4) in OFFBOARD climbing on
+#: velocity targets in BODY_OFFSET_NED from 4.4 m, 1.9 m/s updraft: the position guard's braking-speed limit
+#: toward the clamp asks for 5 m/s^2 of braking, the vehicle's velocity loop gives less
+VELOCITY_SPEC = ("targets/keep_last/778002583/0.556899,0.772423,0.805140,0.387066,0.862842,0.400898,0.522007,"
+                 "0.428908,0.767602,0.616643,0.639809,0.338450,0.430534,0.177982,0.684651,0.748785,0.521236,"
+                 "0.087114,0.942656,0.595251,0.857319,0.722002,0.483884,0.878256,0.803766")
+
+
+def test_a_velocity_target_the_vehicles_loop_cannot_brake_is_taken_over() -> None:
+    peak, _, texts = fly_spec(VELOCITY_SPEC, "")
+    print(f"velocity targets, keep-last (seed 778's worst): through the gateway {peak:.3f} m")
+    assert peak <= LIMIT_M
+    assert any("flight guard took over (OFFBOARD" in t for t in texts), texts
+    unguarded, _, _ = fly_spec(VELOCITY_SPEC, OFF)
+    print(f"  with flight_guard false: {unguarded:.3f} m")
+    assert unguarded > LIMIT_M
+    direct, _, _ = fly_spec(VELOCITY_SPEC, None)
+    print(f"  straight to the vehicle: {direct:.3f} m")
+    assert direct > CEILING_M

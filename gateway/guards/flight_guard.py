@@ -11,8 +11,10 @@ vertical channel (`safety.flight_guard`, on in the default profile, off in the p
 
 **Self-flown.** Armed and airborne, in any mode but the pilot's stick modes (PX4 MANUAL, ALTCTL, POSCTL,
 ACRO, STABILIZED; ArduPilot STABILIZE, ACRO, ALT_HOLD, SPORT, POSHOLD: the manual guard judges the sticks
-there) and but OFFBOARD/GUIDED while the held-setpoint service holds a setpoint the filter judges (thrust,
-climb rate, velocity, acceleration: `gateway.guards.held`).
+there) and but OFFBOARD/GUIDED while the held-setpoint service holds a setpoint the filter judges as the
+vehicle flies it (thrust, climb rate, acceleration: `gateway.guards.held`). A held velocity setpoint is
+watched too: its limit (the braking speed toward the clamp) assumes the vehicle decelerates at
+`brake_accel_mps2`, which a soft velocity loop does not do in an updraft.
 
 **Predicted.** From the vehicle's height h and climb rate v (up), the telemetry's age predicted forward
 over the horizon H = position age (`VehicleModel.position_age`) + the command path (the larger of
