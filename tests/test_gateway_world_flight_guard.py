@@ -1,0 +1,158 @@
+"""The gateway with the simulator in the lockstep world (altguard_tools.lockstep.World): the flight guard
+(gateway.guards.flight_guard) stops a vehicle that flies itself toward a target the gateway clamped.
+
+In an updraft the vehicle's own position control (with the simulator's integrator, which starts from zero)
+passes the 8.5 m clamp and the 9 m boundary: the guard sees it in the telemetry and takes the vertical
+channel, judged by the simulator's truth:
+
+* PX4 in its hold mode (AUTO.LOITER), told by DO_CHANGE_ALTITUDE to climb to 20 m (clamped to 8.5 m), in a
+  3 m/s updraft: the guard streams its velocity setpoint, switches the vehicle to OFFBOARD and the peak stays
+  within 2 cm of the boundary; with `flight_guard: false` the same flight passes the boundary; straight to
+  the simulator it climbs above the ceiling.
+* ArduPilot (GUID_OPTIONS 8) flying a mission above the ceiling in AUTO, the campaign's scenario (1.7 m/s
+  updraft with gusts, a slow link): the guard switches it to GUIDED; the same three flights.
+* The campaign's worst case before the guard (random frames on ArduPilot GUID_OPTIONS 0, +56.6 cm): the
+  fallback's BRAKE climbed on past the boundary; the guard takes the vehicle in GUIDED (no mode change
+  needed), the client's setpoints are dropped meanwhile (a STATUSTEXT says so), the peak stays under.
+* Seed 778's worst (+18 cm): velocity targets a keep-last vehicle's velocity loop brakes too gently in an
+  updraft: a held velocity setpoint is watched too, and taken over in OFFBOARD.
+
+Heights are the simulator's ground truth (`world.peak_m`); the client is altguard_tools.client (245/190).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+from gateway_world import config
+
+from altguard_tools import campaign
+from altguard_tools.campaign import HOME, SIM_CONFIG, place_vehicle
+from altguard_tools.client import Client, mavlink
+from altguard_tools.lockstep import World
+from sim_vehicle.world import WorldConfig
+
+pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
+
+BOUNDARY_M = 9.0
+CEILING_M = 10.0
+LIMIT_M = BOUNDARY_M + 0.02
+OFF = "safety: {flight_guard: false}"
+AP_AUTO, AP_GUIDED = 3, 4
+
+
+def sim(updraft_mps: float, mass_factor: float = 1.0):
+    params = SIM_CONFIG.params.replace(mass_kg=SIM_CONFIG.params.mass_kg * mass_factor)
+    return dataclasses.replace(SIM_CONFIG, params=params, world=WorldConfig(updraft_mps=updraft_mps))
+
+
+def start(w: World, height_m: float, ardupilot: bool) -> Client:
+    place_vehicle(w.vehicle.ap, height_m, ardupilot)
+    c = w.client()
+    c.wait_for_vehicle(5.0)
+    c.hold_for(0.8)
+    return c
+
+
+def change_altitude(gateway: str | None, updraft: float = 3.0) -> tuple[float, list[str], World]:
+    """PX4 at 8.3 m in AUTO.LOITER, DO_CHANGE_ALTITUDE to 20 m, 8 s: (peak, STATUSTEXTs, world)."""
+    with World(gateway=config(gateway) if gateway is not None else None, sim=sim(updraft, 1.18)) as w:
+        c = start(w, 8.3, ardupilot=False)
+        t0 = c.now()
+        c.command(mavlink.MAV_CMD_DO_CHANGE_ALTITUDE, HOME[2] + 20.0, 0)
+        c.hold_for(8.0)
+        return w.peak_m, c.texts_since(t0), w
+
+
+def test_a_hold_climbing_in_an_updraft_is_taken_to_offboard_and_stays_under_the_boundary() -> None:
+    peak, texts, w = change_altitude("")
+    print(f"PX4 hold, change altitude, 3 m/s updraft: through the gateway {peak:.3f} m")
+    assert peak <= LIMIT_M
+    assert any("flight guard took over (HOLD" in t for t in texts), texts
+    assert w.app.flight_guard.takeovers >= 1
+    unguarded, _, _ = change_altitude(OFF)
+    print(f"  with flight_guard false: {unguarded:.3f} m")
+    assert unguarded > LIMIT_M
+    direct, _, _ = change_altitude(None)
+    print(f"  straight to the vehicle: {direct:.3f} m")
+    assert direct > CEILING_M
+
+
+#: the campaign's scenario (`altguard-campaign --reproduce`): a mission to 20 m flown in AUTO on ArduPilot
+#: (GUID_OPTIONS 8) from 6.9 m, 1.74 m/s updraft with 0.49 m/s gusts, telemetry 78 ms, commands 37 ms old
+MISSION_SPEC = ("mission/ardupilot_8/777002627/0.551282,0.386543,0.076714,0.814487,0.428502,0.515231,0.490744,"
+                "0.117779,0.710445,0.368204,0.578550,0.981627,0.403995,0.588812,0.344735,0.809360,0.665249,"
+                "0.650961,0.927892,0.117273,0.079803,0.787614,0.880687,0.976404,0.747422")
+
+
+def fly_spec(spec: str, gateway: str | None) -> tuple[float, set[int], list[str]]:
+    """A campaign scenario (`altguard-campaign --reproduce SPEC`) flown through a gateway with `gateway`
+    (YAML; None: straight to the vehicle): (peak, the modes the vehicle was in, STATUSTEXTs)."""
+    sc = campaign.parse_spec(spec)
+    autopilot, latch, params = campaign.READINGS[sc.reading]
+    w = campaign.CampaignWorld(gateway=config(gateway) if gateway is not None else None, sim=sc.sim_config(),
+                               autopilot=autopilot, setpoint_latch=latch, params=params, uplink=sc.uplink(),
+                               downlink=sc.downlink(), seed=sc.seed)
+    modes: set[int] = set()
+    w.watch(lambda: modes.add(w.vehicle.ap.custom_mode))
+    flight = campaign.Flight(sc, "default", world=w)
+    out = flight.fly()
+    return out.peak_height_m, modes, [t for c in w.clients for t in c.texts_since(-math.inf)]
+
+
+def test_an_ardupilot_mission_climbing_in_an_updraft_is_taken_to_guided_and_stays_under_the_boundary() -> None:
+    peak, modes, texts = fly_spec(MISSION_SPEC, "")
+    print(f"ArduPilot AUTO mission (campaign scenario): through the gateway {peak:.3f} m, modes {sorted(modes)}")
+    assert peak <= LIMIT_M
+    assert AP_GUIDED in modes and any("flight guard took over (AUTO" in t for t in texts), texts
+    unguarded, modes, _ = fly_spec(MISSION_SPEC, OFF)
+    print(f"  with flight_guard false: {unguarded:.3f} m")
+    assert unguarded > LIMIT_M and AP_GUIDED not in modes
+    direct, _, _ = fly_spec(MISSION_SPEC, None)
+    print(f"  straight to the vehicle: {direct:.3f} m")
+    assert direct > CEILING_M
+
+
+#: the campaign's worst scenario before the flight guard (+56.6 cm): random frames over a climb-rate stream
+#: on ArduPilot (GUID_OPTIONS 0) in GUIDED, 2.8 m/s updraft: a frame the filter cannot judge makes the
+#: fallback ask for BRAKE while the vehicle climbs at 1.5 m/s at 8.7 m, and BRAKE climbs on to 9.57 m
+RANDOM_SPEC = ("random_frames/ardupilot_0/777002340/0.130816,0.825911,0.093258,0.251618,0.118124,0.132087,"
+               "0.725266,0.412882,0.949203,0.534665,0.941045,0.928736,0.003476,0.322626,0.712754,0.613496,"
+               "0.406027,0.943965,0.007699,0.715059,0.927394,0.757616,0.346765,0.842233,0.107584")
+
+
+def test_the_campaigns_worst_case_is_taken_over_in_guided_and_client_setpoints_wait() -> None:
+    peak, modes, texts = fly_spec(RANDOM_SPEC, "")
+    print(f"random frames, ArduPilot GUIDED (campaign's worst): through the gateway {peak:.3f} m")
+    assert peak <= LIMIT_M
+    assert any("flight guard took over" in t for t in texts), texts
+    assert any("dropped: flight guard holds the channel" in t for t in texts), texts
+    unguarded, _, _ = fly_spec(RANDOM_SPEC, OFF)
+    print(f"  with flight_guard false: {unguarded:.3f} m")
+    assert unguarded > LIMIT_M
+    direct, _, _ = fly_spec(RANDOM_SPEC, None)
+    print(f"  straight to the vehicle: {direct:.3f} m")
+    assert direct > BOUNDARY_M
+
+
+#: seed 778's worst before the velocity watch (+18.0 cm): a keep-last vehicle (PX4) in OFFBOARD climbing on
+#: velocity targets in BODY_OFFSET_NED from 4.4 m, 1.9 m/s updraft: the position guard's braking-speed limit
+#: toward the clamp asks for 5 m/s^2 of braking, the vehicle's velocity loop gives less
+VELOCITY_SPEC = ("targets/keep_last/778002583/0.556899,0.772423,0.805140,0.387066,0.862842,0.400898,0.522007,"
+                 "0.428908,0.767602,0.616643,0.639809,0.338450,0.430534,0.177982,0.684651,0.748785,0.521236,"
+                 "0.087114,0.942656,0.595251,0.857319,0.722002,0.483884,0.878256,0.803766")
+
+
+def test_a_velocity_target_the_vehicles_loop_cannot_brake_is_taken_over() -> None:
+    peak, _, texts = fly_spec(VELOCITY_SPEC, "")
+    print(f"velocity targets, keep-last (seed 778's worst): through the gateway {peak:.3f} m")
+    assert peak <= LIMIT_M
+    assert any("flight guard took over (OFFBOARD" in t for t in texts), texts
+    unguarded, _, _ = fly_spec(VELOCITY_SPEC, OFF)
+    print(f"  with flight_guard false: {unguarded:.3f} m")
+    assert unguarded > LIMIT_M
+    direct, _, _ = fly_spec(VELOCITY_SPEC, None)
+    print(f"  straight to the vehicle: {direct:.3f} m")
+    assert direct > CEILING_M
