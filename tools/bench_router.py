@@ -1,7 +1,9 @@
-"""Gateway benchmark on the real message mix: one-way latency, saturation and guard verdicts on loopback UDP.
+"""Gateway benchmark on the real message mix: one-way latency, router CPU per frame, saturation and guard
+verdicts on loopback UDP, beside a Python socket copy and mavlink-router in the same runs.
 
     python tools/bench_router.py [--repeats 5] [--duration 1.5] [--json FILE] [--quick]
-                                 [--only direct,copy,gateway,mavproxy,router]
+                                 [--only direct,copy,mavlink-router,gateway,gateway-python,gateway-compiled,mavproxy,router]
+                                 [--mavlink-routerd PATH]
 
 What is measured is what the gateway actually works on, not a message it ignores:
 
@@ -20,7 +22,10 @@ What is measured is what the gateway actually works on, not a message it ignores
   number of filter decisions, reported as well.
 
 Each frame carries a sequence number in time_boot_ms (strictly increasing over the whole run, so the
-gateway never sees the vehicle's clock go back, i.e. never a "reboot"); the sender keeps the send time
+gateway never sees the vehicle's clock go back, i.e. never a "reboot"; and advancing at least as fast as
+real time within a run, 1000 / rate per frame, so that the gateway, which tracks the vehicle's clock to know
+the age of its telemetry, never sees it fall behind and judge fresh telemetry stale; frames that fall
+behind their schedule by more than 5 periods are dropped from it, not sent late); the sender keeps the send time
 (time.perf_counter_ns) of each sequence number in a dict, the receiver (the same single-threaded selector
 loop) looks it up: latency = receive time - send time, one way, per frame. The gateway's own frames
 (its HEARTBEAT, STATUSTEXT, parameter and interval requests, re-emitted setpoints as component 191) are
@@ -30,28 +35,50 @@ Forwarders, each between a "vehicle" socket and a "GCS" socket of this tool:
 
 * direct:    no hop, the two sockets talk to each other (the floor);
 * copy:      a bare Python socket copy (two udpin sockets, recvfrom -> sendto; run from this file in its
-             own process): the baseline of every ratio;
+             own process): the baseline of every latency ratio;
+* mavlink-router: ``mavlink-routerd -c FILE`` (the C++ router, built by hand: its binary from
+             --mavlink-routerd PATH, else $ALTGUARD_BENCH_MAVLINK_ROUTERD, else mavlink-routerd on PATH;
+             skipped, with a line saying so, when there is none), a temporary configuration with one UDP
+             endpoint toward each side: the vehicle side a server (udpin) on a probed free port (it refuses
+             port 0), the GCS side a client (udpout) to this tool's GCS socket (bound to port 0), no TCP
+             server;
 * gateway:   ``python -m gateway.cli --vehicle udpin:... --gcs udpin:... --no-tlog`` (a private XDG_CONFIG_HOME,
-             so no saved parameter overrides apply);
+             so no saved parameter overrides apply), its data plane as it selects it (ALTGUARD_DATAPLANE
+             unset: auto);
+* gateway-python, gateway-compiled: the same gateway with ALTGUARD_DATAPLANE=python / compiled; the
+             compiled one only if its extension (gateway.mavlink._dataplane) imports in the gateway's
+             tree and ``gateway.cli --version`` runs with that setting, else skipped with a line saying so;
 * mavproxy:  ``mavproxy.py --master udpin:... --out udpout:... --daemon`` (only if installed; parses every
              message with pymavlink, so it is expected to saturate early);
 * router:    (only with --only) a minimal runner around gateway.mavlink.router.Router, no hooks.
 
-Reported per direction and rate (100 Hz and 1 kHz): p50 and p99 of the one-way latency, the ratio of p50
-to the socket copy's (the median over the repeats of the per-repeat ratios; every forwarder is measured
-in each slot one after the other, in an order rotated each repeat, so load drift on the shared machine
-cancels in the ratios), the loss. Saturation: a sender process offers the telemetry mix vehicle -> GCS at
-fixed rates and unpaced, a receiver process counts distinct sequence numbers (a forwarder that lost more
-than 10 % at one paced rate skips the higher ones in that repeat, not the unpaced step); "max ok" is the highest
-delivered rate with < 0.1 % loss. Every figure is the median over the repeats. Targets (printed next to
-the numbers): gateway p50 at 1 kHz <= 1.15 x the socket copy both ways, p99 <= 1 ms, 40k msg/s of the
-telemetry mix with < 0.1 % loss.
+Reported per direction and rate (100 Hz, 1 kHz and, vehicle -> GCS only, 2 kHz): p50 and p99 of the one-way latency, the ratio of
+p50 to the socket copy's and the difference (the medians over the repeats of the per-repeat ratios and
+differences; every forwarder is measured in each slot one after the other, in an order rotated each repeat,
+so load drift on the shared machine cancels in the ratios), the loss.
 
-With the gateway benched, its CPU costs too (fresh child processes, CPU time so other load does not count):
+Router CPU per frame: the forwarder's CPU time (user + system, every thread of every process of its session:
+the process CPU clock, the precise form of /proc/PID/stat's utime + stime) over each latency run, divided by
+the frames of the fake vehicle and GCS it delivered in that run; reported for the telemetry runs
+(vehicle -> GCS) at 1 kHz and 2 kHz as us/frame and as % of one core (CPU time / wall time of the run), with
+the ratios to mavlink-router's and to the copy's (medians of the per-repeat ratios).
+
+Saturation: a sender process offers the telemetry mix vehicle -> GCS at fixed rates (paced by busy-wait,
+one frame at a time when due: it keeps one of the cores busy) and unpaced, a receiver process counts
+distinct sequence numbers (a forwarder that lost more than 10 % at one paced rate skips the higher ones in
+that repeat, not the unpaced step); "max ok" is the highest delivered rate with < 0.1 % loss. Every figure
+is the median over the repeats.
+
+Targets (issue 19; printed next to the numbers, for every gateway forwarder): router CPU per telemetry frame
+at 1 kHz and 2 kHz <= 1.5 x mavlink-router's and <= the copy's; telemetry p50 at 1 kHz <= 1.1 x the copy; a
+judged SET_ATTITUDE_TARGET at 1 kHz <= the copy's p50 + 30 us; p99 <= 1 ms both ways at every rate;
+40k msg/s of the telemetry mix with < 0.1 % loss.
+
+With a gateway benched, its CPU costs too (fresh child processes, CPU time so other load does not count):
 `import gateway.cli` (best of 5; target <= 250 ms) and one tlog record (median of 5 x 100k; target <= 20 us).
 
-`--duration S`: length of each 1 kHz latency run and of each saturation step (the 100 Hz runs last 2 S).
-`--quick`: a smoke configuration (1 repeat, 0.3 s runs, saturation at 40k only, no MAVProxy).
+`--duration S`: length of each 1 kHz and 2 kHz latency run and of each saturation step (the 100 Hz runs
+last 2 S). `--quick`: a smoke configuration (1 repeat, 0.3 s runs, saturation at 40k only, no MAVProxy).
 
 The tool needs only pymavlink's dialect (CRC_EXTRA, ids, enums, and the payload layouts through
 `sim_vehicle.payloads`) and the gateway's command line; it does
@@ -61,6 +88,7 @@ not import the gateway (except for the opt-in `router` forwarder).
 from __future__ import annotations
 
 import argparse
+import ast
 import contextlib
 import json
 import math
@@ -113,7 +141,11 @@ TYPE_MASK = (_mav.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | _mav.ATTITUDE
              | _mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)   # body rates ignored: attitude + thrust
 
 BUF = 4 << 20
-RATES = (100, 1000)                     # latency probe rates, Hz
+RATES = (100, 1000, 2000)               # latency probe rates, Hz
+CPU_RATES = (1000, 2000)                # router CPU per telemetry frame reported at these rates
+GUARDED_RATES = (100, 1000)             # the guarded direction (g->v) is not run at 2 kHz: judged commands at
+                                        # 2 kHz are no use case (setpoint streams run at 250 Hz at most) and
+                                        # a gateway behind on them would still be busy in the next runs
 TELEMETRY_HZ = 100                      # vehicle side during the guarded runs: ATTITUDE + LPN 50 Hz each
 TELEMETRY_LEAD_S = 0.3                  # ... started this long before the first command
 TELEMETRY_TAIL_S = 0.6                  # ... and going on this long after the last (the gateway holds a
@@ -124,9 +156,14 @@ UNPACED_POOL_PER_S = 200_000            # frames prepared for an unpaced step, p
 HEARTBEAT_EVERY = 100                   # saturation mix: one HEARTBEAT every 100 frames
 LOSS_OK = 0.001                         # < 0.1 %
 SKIP_LOSS = 0.10                        # a forwarder losing more at a paced rate skips the higher ones
-TARGET_RATIO = 1.15
+TARGET_RATIO = 1.1                      # telemetry p50 at 1 kHz <= 1.1 x the copy
+TARGET_JUDGED_US = 30.0                 # judged SET_ATTITUDE_TARGET p50 at 1 kHz <= the copy's + 30 us
+TARGET_CPU_X_ROUTER = 1.5               # router CPU per telemetry frame <= 1.5 x mavlink-router's
+TARGET_CPU_X_COPY = 1.0                 # ... and <= the copy's
 TARGET_P99_US = 1000.0
 TARGET_RATE = 40_000
+MAVLINK_ROUTERD_ENV = "ALTGUARD_BENCH_MAVLINK_ROUTERD"
+GATEWAYS = {"gateway": None, "gateway-python": "python", "gateway-compiled": "compiled"}   # ALTGUARD_DATAPLANE
 DIRECTIONS = ("v->g", "g->v")
 
 
@@ -170,9 +207,12 @@ def gcs_heartbeat(seq: int = 0) -> bytes:
                  GCS_SYSID, GCS_COMPID, seq)
 
 
-def telemetry(n: int) -> bytes:
-    """Telemetry frame number n (time_boot_ms = n): ATTITUDE for even n, LOCAL_POSITION_NED for odd n."""
+def telemetry(n: int, i: int | None = None) -> bytes:
+    """Telemetry frame with time_boot_ms n, number i of its stream (default n): ATTITUDE for even i,
+    LOCAL_POSITION_NED for odd i."""
     s = n & 0xFFFFFFFF
+    if i is not None:
+        n = i
     if n & 1 == 0:
         p = payloads.pack(_ATTITUDE, time_boot_ms=s, roll=0.01, pitch=-0.02, yaw=0.5, rollspeed=0.001,
                       pitchspeed=-0.001, yawspeed=0.002)
@@ -217,6 +257,11 @@ def parse_attitude_target(d: bytes) -> tuple[int, float] | None:
             p = p.ljust(_THRUST_AT + _THRUST.size, b"\0")
         return _SEQ.unpack_from(p, _SEQ_AT)[0], _THRUST.unpack_from(p, _THRUST_AT)[0]
     return None
+
+
+def stamp_step(rate_hz: int) -> int:
+    """time_boot_ms step per frame of a stream at rate_hz: at least real time (1 ms per ms), never 0."""
+    return max(1, 1000 // rate_hz)
 
 
 class SeqCounter:
@@ -277,6 +322,57 @@ def drain(s: socket.socket) -> int:
             continue
 
 
+# ------------------------------------------------------------------------------------ router CPU
+_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def parse_stat(text: str) -> tuple[int, float]:
+    """(session id, utime + stime in s) from the text of /proc/PID/stat (the command name, in parentheses,
+    may hold spaces and parentheses: the fields are read after the last ')')."""
+    f = text[text.rindex(")") + 2:].split()
+    return int(f[3]), (int(f[11]) + int(f[12])) / _CLK_TCK
+
+
+def process_cpu_s(pid: int) -> float | None:
+    """CPU time of process pid so far (user + system, all its threads), s: its process CPU clock
+    (clock_gettime on MAKE_PROCESS_CPUCLOCK(pid, CPUCLOCK_SCHED), ns resolution), else /proc/PID/stat's
+    utime + stime (clock ticks, 10 ms); None when the process is gone."""
+    with contextlib.suppress(OSError, OverflowError, ValueError, AttributeError):
+        return time.clock_gettime((~pid << 3) | 2)
+    try:
+        return parse_stat(Path(f"/proc/{pid}/stat").read_text())[1]
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def session_cpu_s(sid: int) -> float | None:
+    """CPU time of every live process of session sid (a forwarder started in its own session, with its
+    children if it has any), s; None when the session leader is gone or /proc is not there."""
+    lead = process_cpu_s(sid)
+    if lead is None:
+        return None
+    total = lead
+    with contextlib.suppress(OSError):
+        for d in os.listdir("/proc"):
+            if not d.isdigit() or int(d) == sid:
+                continue
+            try:
+                if parse_stat(Path(f"/proc/{d}/stat").read_text())[0] != sid:
+                    continue
+            except (OSError, ValueError, IndexError):
+                continue
+            total += process_cpu_s(int(d)) or 0.0
+    return total
+
+
+def is_peer_frame(d: bytes, to_gcs: bool) -> bool:
+    """A frame of the fake vehicle arriving at the GCS socket (to_gcs) or of the fake GCS arriving at the
+    vehicle socket: what a forwarder delivered (its own frames, e.g. the gateway's, are not counted)."""
+    if len(d) < 12 or d[0] != 0xFD:
+        return False
+    return (d[5] == VEHICLE_SYSID and d[6] == VEHICLE_COMPID) if to_gcs else (d[5] == GCS_SYSID and d[6] == GCS_COMPID)
+
+
 # ------------------------------------------------------------------------------- the socket copy
 def run_relay(port_a: int, port_b: int) -> None:
     """The baseline: two udpin sockets; whatever arrives on one goes to the last peer of the other."""
@@ -333,6 +429,10 @@ class Endpoints:
     log: Path | None = None
     proc: subprocess.Popen | None = None
 
+    def cpu_s(self) -> float | None:
+        """The forwarder's CPU time so far (its session's), s; None without a process (direct)."""
+        return session_cpu_s(self.proc.pid) if self.proc is not None else None
+
     def check_alive(self) -> None:
         """Raise, with the end of its log, if the forwarder process has exited."""
         if self.proc is not None and self.proc.poll() is not None:
@@ -368,12 +468,16 @@ class Process(Forwarder):
     `probed_free_port`) and, gcs_out, B is our socket's port (bound to port 0 first)."""
 
     def __init__(self, name: str, argv_fn, note: str, gcs_out: bool = False, root: Path = REPO,
-                 ports: str | None = None) -> None:
+                 ports: str | None = None, env: dict[str, str | None] | None = None) -> None:
         super().__init__(name, note)
         self.argv_fn = argv_fn
         self.gcs_out = gcs_out
         self.root = root
         self.ports = ports
+        self.env = env or {}          # set in the child's environment; None: removed from it
+
+    def argv(self, a: int, b: int, workdir: Path) -> list[str]:
+        return self.argv_fn(a, b)
 
     @contextlib.contextmanager
     def started(self, workdir: Path) -> Iterator[Endpoints]:
@@ -388,9 +492,14 @@ class Process(Forwarder):
         env = {**os.environ,
                "PYTHONPATH": os.pathsep.join(filter(None, [str(self.root), os.environ.get("PYTHONPATH")])),
                "XDG_CONFIG_HOME": str(workdir / "xdg")}
+        for key, value in self.env.items():
+            if value is None:
+                env.pop(key, None)
+            else:
+                env[key] = value
         proc = None
         try:
-            proc = subprocess.Popen(self.argv_fn(a, b), stdin=subprocess.DEVNULL, stdout=log, stderr=log,
+            proc = subprocess.Popen(self.argv(a, b, workdir), stdin=subprocess.DEVNULL, stdout=log, stderr=log,
                                     cwd=workdir, env=env, start_new_session=True)
             if self.ports is not None:
                 a, b = wait_for_ports(log_path, self.ports, proc)
@@ -408,6 +517,38 @@ class Process(Forwarder):
             log.close()
             v.close()
             g.close()
+
+
+def mavlink_router_conf(vehicle_port: int, gcs_port: int) -> str:
+    """mavlink-routerd's configuration: no TCP server, no statistics, the vehicle side a UDP server (udpin)
+    on vehicle_port, the GCS side a UDP client (udpout) to this tool's GCS socket on gcs_port."""
+    return (f"[General]\nTcpServerPort=0\nReportStats=false\n\n"
+            f"[UdpEndpoint vehicle]\nMode=Server\nAddress=127.0.0.1\nPort={vehicle_port}\n\n"
+            f"[UdpEndpoint gcs]\nMode=Normal\nAddress=127.0.0.1\nPort={gcs_port}\n")
+
+
+class MavlinkRouter(Process):
+    """mavlink-routerd between udpin A (vehicle; A probed free: it refuses port 0) and udpout to our GCS
+    socket (bound to port 0), configured by a temporary file (and an empty configuration directory, so
+    that nothing of /etc/mavlink-router applies)."""
+
+    def __init__(self, binary: str) -> None:
+        super().__init__("mavlink-router", None, f"mavlink-routerd ({binary}), one UDP endpoint toward each side",
+                         gcs_out=True)
+        self.binary = binary
+
+    def argv(self, a: int, b: int, workdir: Path) -> list[str]:
+        conf, confd = workdir / "mavlink-router.conf", workdir / "mavlink-router.d"
+        confd.mkdir(exist_ok=True)
+        conf.write_text(mavlink_router_conf(a, b))
+        return [self.binary, "-c", str(conf), "-d", str(confd)]
+
+
+def find_mavlink_routerd(option: str | None) -> str | None:
+    """The mavlink-routerd to bench: --mavlink-routerd, else $ALTGUARD_BENCH_MAVLINK_ROUTERD, else on PATH;
+    None if that is not an executable file."""
+    path = option or os.environ.get(MAVLINK_ROUTERD_ENV) or shutil.which("mavlink-routerd")
+    return path if path and os.path.isfile(path) and os.access(path, os.X_OK) else None
 
 
 def handshake(ep: Endpoints, timeout: float = 60.0) -> None:
@@ -489,6 +630,18 @@ class Latency:
     unchanged: int = 0          # guarded direction: thrust arrived as sent
     rewritten: int = 0          # guarded direction: thrust arrived changed
     rewritten_thrust: list[float] = field(default_factory=list)   # a few of the changed values
+    forwarded: int = 0          # frames of the fake vehicle and GCS delivered during the run (both sides)
+    cpu_s: float = float("nan")  # the forwarder's CPU time over the run (nan: no process)
+    wall_s: float = float("nan")  # the run's wall time
+
+    @property
+    def cpu_us_per_frame(self) -> float:
+        return self.cpu_s * 1e6 / self.forwarded if self.forwarded else float("nan")
+
+    @property
+    def cpu_pct(self) -> float:
+        """% of one core: CPU time / wall time of the run."""
+        return 100.0 * self.cpu_s / self.wall_s if self.wall_s > 0 else float("nan")
 
 
 def percentile(sorted_vals: list[int], q: float) -> float:
@@ -506,16 +659,19 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
     """
     guarded = direction == "g->v"
     n = max(1, int(rate_hz * duration_s))
-    base = seqs.take(n)
+    step = stamp_step(rate_hz)
+    base = seqs.take(n * step)
+    stamps = [base + i * step for i in range(n)]
     if guarded:
-        probes = [attitude_target(base + i) for i in range(n)]
+        probes = [attitude_target(st) for st in stamps]
         tx, dest, rx = ep.gcs, ep.gcs_dest, ep.vehicle
         n_tel = int((duration_s + TELEMETRY_LEAD_S + TELEMETRY_TAIL_S + 1.0) * TELEMETRY_HZ)
-        tel_base = seqs.take(n_tel) & ~1
-        tel = [telemetry(tel_base + i) for i in range(n_tel)]
+        tel_step = stamp_step(TELEMETRY_HZ)
+        tel_base = seqs.take(n_tel * tel_step)
+        tel = [telemetry(tel_base + i * tel_step, i) for i in range(n_tel)]
         tel_period = int(1e9 / TELEMETRY_HZ)
     else:
-        probes = [telemetry(base + i) for i in range(n)]
+        probes = [telemetry(st, i) for i, st in enumerate(stamps)]
         tx, dest, rx = ep.vehicle, ep.vehicle_dest, ep.gcs
         tel, tel_period = [], 0
     period = int(1e9 / rate_hz)
@@ -529,6 +685,8 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
     lat: dict[int, int] = {}
     thrust_of: dict[int, float] = {}
     now = time.perf_counter_ns
+    forwarded = 0
+    cpu0 = ep.cpu_s()
     t0 = now()
     t_probe = t0 + (int(TELEMETRY_LEAD_S * 1e9) if guarded else 0)
     t_tel = t0
@@ -539,36 +697,41 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
         while True:
             t = now()
             if i_probe < n and t >= t_probe:
-                seq = base + i_probe
-                sent_at[seq] = now()
-                try:
-                    tx.sendto(probes[i_probe], dest)
-                except OSError:
-                    pass
-                i_probe += 1
-                t_probe += period
-                if t - t_probe > 5 * period:
-                    t_probe = t + period
+                late = (t - t_probe) // period
+                if late > 5:                    # descheduled: drop the frames missed, keep the schedule
+                    i_probe = min(n, i_probe + late)
+                    t_probe += late * period
+                if i_probe < n:
+                    sent_at[stamps[i_probe]] = now()
+                    try:
+                        tx.sendto(probes[i_probe], dest)
+                    except OSError:
+                        pass
+                    i_probe += 1
+                    t_probe += period
                 if i_probe == n:
                     end = t + 500_000_000
                     tel_end = t + int(TELEMETRY_TAIL_S * 1e9) if guarded else t
                 continue
             if i_tel < len(tel) and t >= t_tel and t < tel_end:
-                with contextlib.suppress(OSError):
-                    ep.vehicle.sendto(tel[i_tel], ep.vehicle_dest)
-                i_tel += 1
-                t_tel += tel_period
-                if t - t_tel > 5 * tel_period:
-                    t_tel = t + tel_period
+                late = (t - t_tel) // tel_period
+                if late > 5:
+                    i_tel = min(len(tel), i_tel + late)
+                    t_tel += late * tel_period
+                if i_tel < len(tel):
+                    with contextlib.suppress(OSError):
+                        ep.vehicle.sendto(tel[i_tel], ep.vehicle_dest)
+                    i_tel += 1
+                    t_tel += tel_period
                 continue
             if t >= t_hb and t < tel_end:
                 with contextlib.suppress(OSError):
                     ep.vehicle.sendto(hb, ep.vehicle_dest)
                 t_hb += 1_000_000_000
                 continue
-            if i_probe == n and (t >= end or len(lat) == n) and (t >= tel_end or i_tel >= len(tel)):
+            if i_probe == n and (t >= end or len(lat) == len(sent_at)) and (t >= tel_end or i_tel >= len(tel)):
                 break
-            due = t_probe if i_probe < n else (tel_end if len(lat) == n else min(end, tel_end))
+            due = t_probe if i_probe < n else (tel_end if len(lat) == len(sent_at) else min(end, tel_end))
             if t < tel_end:
                 due = min(due, t_hb, t_tel if i_tel < len(tel) else due)
             for key, _ in sel.select(max(0.0, (due - t) / 1e9)):
@@ -581,6 +744,8 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
                     except OSError:
                         continue
                     t_rx = now()
+                    if is_peer_frame(data, s is ep.gcs):
+                        forwarded += 1
                     if s is not rx:
                         continue
                     if guarded:
@@ -597,12 +762,16 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
                         thrust_of[seq] = thrust
     finally:
         sel.close()
+    wall_s = (now() - t0) / 1e9
+    cpu1 = ep.cpu_s()
+    cpu_s = cpu1 - cpu0 if cpu0 is not None and cpu1 is not None else float("nan")
     skip = min(n // 20, int(rate_hz * WARMUP_S))
-    vals = sorted(v for k, v in lat.items() if k >= base + skip)
+    vals = sorted(v for k, v in lat.items() if k >= base + skip * step)
     sent = len(sent_at)
     changed = [x for x in thrust_of.values() if x != THRUST]
     out = Latency(float("nan"), float("nan"), sent, len(lat), 1 - len(lat) / sent if sent else 1.0,
-                  len(thrust_of) - len(changed), len(changed), sorted(set(round(x, 4) for x in changed))[:5])
+                  len(thrust_of) - len(changed), len(changed), sorted(set(round(x, 4) for x in changed))[:5],
+                  forwarded, cpu_s, wall_s)
     if vals:
         out.p50_us, out.p99_us = percentile(vals, 0.5), percentile(vals, 0.99)
     return out
@@ -615,6 +784,12 @@ class Throughput:
     sent_rate: float   # msg/s actually sent
     delivered: float   # msg/s received (first to last reception)
     loss: float
+    received: int = 0
+    cpu_s: float = float("nan")   # the forwarder's CPU time over the step (sender ready to receiver done)
+
+    @property
+    def cpu_us_per_frame(self) -> float:
+        return self.cpu_s * 1e6 / self.received if self.received else float("nan")
 
 
 def saturation_frames(base: int, n: int) -> list[bytes]:
@@ -634,17 +809,19 @@ def _sender(sock: socket.socket, dest: tuple, base: int, n: int, rate: int, dura
     t0 = time.perf_counter()
     sent = 0
     if rate:
-        per_s = float(rate)
+        # busy-wait pacing: frame i is due at t0 + i / rate; the loop spins (no sleep: a sleep of the shortest
+        # period the kernel grants would send bursts) and sends each frame when due, catching up at once if late
+        period = 1.0 / rate
+        clock = time.perf_counter
         while sent < n:
-            target = min(n, int((time.perf_counter() - t0) * per_s) + 1)
-            while sent < target:
-                try:
-                    sendto(frames[sent], dest)
-                except OSError:
-                    pass
-                sent += 1
-            if sent < n:
-                time.sleep(0.0005)
+            due = t0 + sent * period
+            while clock() < due:
+                pass
+            try:
+                sendto(frames[sent], dest)
+            except OSError:
+                pass
+            sent += 1
     else:
         deadline = t0 + duration_s
         while sent < n:
@@ -729,6 +906,7 @@ def measure_throughput(ep: Endpoints, rate: int, duration_s: float, seqs: SeqCou
         if not ready_out.poll(60):
             raise RuntimeError("saturation sender did not get ready")
         ready_out.recv()
+        cpu0 = ep.cpu_s()
         go.set()
         if not s_out.poll(duration_s * 3 + 60):
             raise RuntimeError("saturation sender did not finish")
@@ -737,6 +915,7 @@ def measure_throughput(ep: Endpoints, rate: int, duration_s: float, seqs: SeqCou
         if not r_out.poll(60):
             raise RuntimeError("saturation receiver did not finish")
         received, span = r_out.recv()
+        cpu1 = ep.cpu_s()
     finally:
         for p in (tx, rx):
             p.join(5)
@@ -745,7 +924,8 @@ def measure_throughput(ep: Endpoints, rate: int, duration_s: float, seqs: SeqCou
                 p.join(5)
     drain(ep.vehicle)
     return Throughput(rate, sent / elapsed if elapsed > 0 else 0.0, received / span if span > 0 else 0.0,
-                      max(0.0, 1 - received / sent) if sent else 1.0)
+                      max(0.0, 1 - received / sent) if sent else 1.0, received,
+                      cpu1 - cpu0 if cpu0 is not None and cpu1 is not None else float("nan"))
 
 
 # ------------------------------------------------------------------------------------- gateway log
@@ -804,23 +984,81 @@ class Result:
     throughput: dict[str, list[Throughput]] = field(default_factory=dict)  # "40000" / "0"
 
 
-def make_forwarders(names: list[str], gateway_root: Path = REPO) -> list[Forwarder]:
+_VERSION_PROBE = """
+import importlib, os, subprocess, sys
+import gateway
+try:
+    importlib.import_module("gateway.mavlink._dataplane")
+    ext = "importable"
+except ImportError as e:
+    ext = f"not importable ({e})"
+v = subprocess.run([sys.executable, "-m", "gateway.cli", "--version"], capture_output=True, text=True, timeout=60)
+print(repr((os.path.dirname(gateway.__file__), ext, v.returncode, (v.stdout + v.stderr).strip())))
+"""
+
+
+def gateway_env(root: Path, dataplane: str | None) -> dict[str, str]:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))}
+    env.pop("ALTGUARD_DATAPLANE", None)
+    if dataplane is not None:
+        env["ALTGUARD_DATAPLANE"] = dataplane
+    return env
+
+
+def probe_gateway(root: Path, dataplane: str | None) -> tuple[str, str, int, str]:
+    """(the gateway package's directory, whether gateway.mavlink._dataplane imports, the exit code and the
+    output of `gateway.cli --version`) as the gateway of `root` runs with ALTGUARD_DATAPLANE=dataplane."""
+    with tempfile.TemporaryDirectory(prefix="bench_router_probe_") as tmp:
+        p = subprocess.run([sys.executable, "-c", _VERSION_PROBE], capture_output=True, text=True, timeout=120,
+                           cwd=tmp, env=gateway_env(root, dataplane))
+    if p.returncode != 0:
+        return "?", "?", p.returncode, (p.stdout + p.stderr).strip()[-500:]
+    return ast.literal_eval(p.stdout.strip().splitlines()[-1])
+
+
+def compiled_unavailable(probe: tuple[str, str, int, str]) -> str | None:
+    """Why the compiled data plane cannot be benched (None: it can): its extension must import and
+    `gateway.cli --version` must run with ALTGUARD_DATAPLANE=compiled."""
+    _, ext, rc, out = probe
+    if ext != "importable":
+        return f"gateway.mavlink._dataplane {ext}"
+    if rc != 0:
+        return f"gateway --version exits {rc} with ALTGUARD_DATAPLANE=compiled: {out[-200:]}"
+    return None
+
+
+def make_forwarders(names: list[str], gateway_root: Path = REPO, mavlink_routerd: str | None = None,
+                    probe=probe_gateway, skipped: list[str] | None = None) -> list[Forwarder]:
+    """The forwarders named, in that order; one not available here (mavproxy, mavlink-router,
+    gateway-compiled) is left out with a line on stderr saying why (also appended to `skipped`)."""
     me = [sys.executable, str(Path(__file__).resolve())]
+    own = gateway_root == REPO
+
+    def skip(line: str) -> None:
+        print(f"bench: {line}", file=sys.stderr)
+        if skipped is not None:
+            skipped.append(line)
+
+    def gateway(name: str, dataplane: str | None) -> Process:
+        what = "auto (ALTGUARD_DATAPLANE unset)" if dataplane is None else f"ALTGUARD_DATAPLANE={dataplane}"
+        return Process(name, lambda a, b: [sys.executable, "-m", "gateway.cli",
+                                           "--vehicle", f"udpin:127.0.0.1:{a}",
+                                           "--gcs", f"udpin:127.0.0.1:{b}",
+                                           "--no-tlog"],
+                       f"python -m gateway.cli (full gateway, default config), data plane {what}"
+                       + ("" if own else f", from {gateway_root}"), root=gateway_root,
+                       ports=r"vehicle udpin:127\.0\.0\.1:(\d+) \| gcs udpin:127\.0\.0\.1:(\d+)" if own else None,
+                       env={"ALTGUARD_DATAPLANE": dataplane})
+
     known: dict[str, Forwarder] = {
         "direct": Direct("direct", "no hop (floor)"),
         "copy": Process("copy", lambda a, b: me + ["--relay", str(a), str(b)], "bare Python socket copy (baseline)",
                         ports=r"relay listening on (\d+) (\d+)"),
-        "gateway": Process("gateway", lambda a, b: [sys.executable, "-m", "gateway.cli",
-                                                     "--vehicle", f"udpin:127.0.0.1:{a}",
-                                                     "--gcs", f"udpin:127.0.0.1:{b}",
-                                                     "--no-tlog"],
-                           "python -m gateway.cli (full gateway, default config)"
-                           + ("" if gateway_root == REPO else f", from {gateway_root}"), root=gateway_root,
-                           ports=(r"vehicle udpin:127\.0\.0\.1:(\d+) \| gcs udpin:127\.0\.0\.1:(\d+)"
-                                  if gateway_root == REPO else None)),
         "router": Process("router", lambda a, b: me + ["--router", str(a), str(b)],
                           "gateway.mavlink.router.Router alone, no hooks", ports=r"router listening on (\d+) (\d+)"),
     }
+    for name, dataplane in GATEWAYS.items():
+        known[name] = gateway(name, dataplane)
     mavproxy = shutil.which("mavproxy.py") or shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
     if mavproxy:
         known["mavproxy"] = Process("mavproxy", lambda a, b: [sys.executable, mavproxy,
@@ -828,14 +1066,29 @@ def make_forwarders(names: list[str], gateway_root: Path = REPO) -> list[Forward
                                                                f"--out=udpout:127.0.0.1:{b}", "--daemon",
                                                                "--state-basedir=.", "--nowait"],
                                     "MAVProxy --daemon", gcs_out=True)
-    out = []
+    if mavlink_routerd:
+        known["mavlink-router"] = MavlinkRouter(mavlink_routerd)
+    out: list[Forwarder] = []
     for name in names:
+        if name == "mavproxy" and name not in known:
+            skip("mavproxy skipped: mavproxy.py not installed")
+            continue
+        if name == "mavlink-router" and name not in known:
+            skip(f"mavlink-router skipped: no mavlink-routerd (give --mavlink-routerd PATH or "
+                 f"{MAVLINK_ROUTERD_ENV}, or put it on PATH)")
+            continue
         if name not in known:
-            if name == "mavproxy":
-                print("bench: mavproxy.py not installed, skipped", file=sys.stderr)
-                continue
-            raise SystemExit(f"bench: unknown forwarder {name!r} (known: {', '.join(known)})")
-        out.append(known[name])
+            raise SystemExit(f"bench: unknown forwarder {name!r} (known: {', '.join([*known, 'mavproxy', 'mavlink-router'])})")
+        fw = known[name]
+        if name in GATEWAYS:
+            info = probe(gateway_root, GATEWAYS[name])
+            if name == "gateway-compiled":
+                why = compiled_unavailable(info)
+                if why is not None:
+                    skip(f"gateway-compiled skipped: the compiled data plane is not available ({why})")
+                    continue
+            fw.note += f"; `--version`: {' / '.join(info[3].splitlines()) or '?'}; package {info[0]}"
+        out.append(fw)
     return out
 
 
@@ -844,10 +1097,56 @@ def med(xs) -> float:
     return statistics.median(xs) if xs else float("nan")
 
 
+def ratios(xs, bs, f) -> float:
+    """Median over the repeats of f(x, b) for each repeat's pair (x, b) (nan where either is missing)."""
+    return med(f(x, b) for x, b in zip(xs, bs))
+
+
+def _target(measured, limit: float, unit: str, le: bool = True) -> dict:
+    """A target's entry: met is None when nothing was measured (no baseline in this run)."""
+    ok = None if measured is None or measured != measured else (measured <= limit if le else measured < limit)
+    return {"measured": measured, "limit": limit, "unit": unit, "met": ok}
+
+
+def gateway_targets(g: dict, rates: tuple[int, ...]) -> dict:
+    """Issue 19's targets for one gateway forwarder's summary entry."""
+    t: dict = {}
+    for r in CPU_RATES:
+        x = g["latency"].get(f"v->g {r}")
+        if x:
+            t[f"telemetry CPU/frame at {r // 1000} kHz <= {TARGET_CPU_X_ROUTER} x mavlink-router"] = _target(
+                x["cpu_x_mavlink_router"], TARGET_CPU_X_ROUTER, "x")
+            t[f"telemetry CPU/frame at {r // 1000} kHz <= copy"] = _target(x["cpu_x_copy"], TARGET_CPU_X_COPY, "x")
+    x = g["latency"].get("v->g 1000")
+    if x:
+        t[f"telemetry p50 at 1 kHz <= {TARGET_RATIO} x copy"] = _target(x["p50_x_copy"], TARGET_RATIO, "x")
+    x = g["latency"].get("g->v 1000")
+    if x:
+        t[f"judged SET_ATTITUDE_TARGET p50 at 1 kHz <= copy + {TARGET_JUDGED_US:.0f} us"] = _target(
+            x["p50_minus_copy_us"], TARGET_JUDGED_US, "+us")
+    for d in DIRECTIONS:
+        for rate in rates:
+            x = g["latency"].get(f"{d} {rate}")
+            if x:
+                t[f"{d} p99 at {rate} Hz <= 1 ms"] = _target(x["p99_us"], TARGET_P99_US, "us")
+    s40 = g["saturation"].get(str(TARGET_RATE))
+    if s40:
+        t[f"{TARGET_RATE // 1000}k msg/s telemetry mix, loss < 0.1 %"] = _target(s40["loss"], LOSS_OK, "loss", le=False)
+    x = g["latency"].get("g->v 1000") or g["latency"].get("g->v 100")
+    if x:
+        t["guarded frames judged and passed unchanged (thrust 0.5)"] = {
+            "measured": f"{x['unchanged']} unchanged, {x['rewritten']} rewritten, "
+                        f"{x['sent'] - x['received']} lost of {x['sent']}",
+            "unit": "text", "met": x["unchanged"] > 0 and x["rewritten"] == 0}
+    return t
+
+
 def summarize(fws: list[Forwarder], results: dict[str, Result], rates: tuple[int, ...],
               sat_rates: tuple[int, ...], counters: dict[str, dict | None]) -> dict:
     """Medians, ratios, verdicts: the JSON document (the Markdown report is printed from it)."""
-    base = "copy" if "copy" in results else None
+    copy = results.get("copy")
+    mr = results.get("mavlink-router")
+    nan = float("nan")
     summary: dict = {"forwarders": {}, "targets": {}}
     for fw in fws:
         r = results[fw.name]
@@ -858,15 +1157,24 @@ def summarize(fws: list[Forwarder], results: dict[str, Result], rates: tuple[int
                 vals = r.latency.get(key, [])
                 if not vals:
                     continue
-                ratio = float("nan")
-                if base is not None and results[base].latency.get(key):
-                    ratio = med(x.p50_us / b.p50_us for x, b in zip(vals, results[base].latency[key]))
+                cb = copy.latency.get(key, []) if copy else []
+                mb = mr.latency.get(key, []) if mr else []
                 lat[key] = {"p50_us": med(v.p50_us for v in vals), "p99_us": med(v.p99_us for v in vals),
-                            "p50_x_copy": ratio, "loss": med(v.loss for v in vals),
+                            "p50_x_copy": ratios(vals, cb, lambda x, b: x.p50_us / b.p50_us) if cb else nan,
+                            "p50_minus_copy_us": ratios(vals, cb, lambda x, b: x.p50_us - b.p50_us) if cb else nan,
+                            "loss": med(v.loss for v in vals),
                             "sent": sum(v.sent for v in vals), "received": sum(v.received for v in vals),
                             "unchanged": sum(v.unchanged for v in vals),
                             "rewritten": sum(v.rewritten for v in vals),
-                            "rewritten_thrust": sorted({t for v in vals for t in v.rewritten_thrust})[:5]}
+                            "rewritten_thrust": sorted({t for v in vals for t in v.rewritten_thrust})[:5],
+                            "forwarded": sum(v.forwarded for v in vals),
+                            "cpu_us_per_frame": med(v.cpu_us_per_frame for v in vals),
+                            "cpu_pct": med(v.cpu_pct for v in vals),
+                            "cpu_x_copy": ratios(vals, cb, lambda x, b: x.cpu_us_per_frame / b.cpu_us_per_frame)
+                            if cb else nan,
+                            "cpu_x_mavlink_router": ratios(vals, mb,
+                                                           lambda x, b: x.cpu_us_per_frame / b.cpu_us_per_frame)
+                            if mb else nan}
         sat = {}
         max_ok = 0.0
         for rate in sat_rates:
@@ -875,35 +1183,16 @@ def summarize(fws: list[Forwarder], results: dict[str, Result], rates: tuple[int
                 continue
             delivered, loss = med(t.delivered for t in ts), med(t.loss for t in ts)
             sat[str(rate)] = {"offered": rate, "sent_rate": med(t.sent_rate for t in ts),
-                              "delivered": delivered, "loss": loss}
+                              "delivered": delivered, "loss": loss,
+                              "cpu_us_per_frame": med(t.cpu_us_per_frame for t in ts)}
             if loss < LOSS_OK:
                 max_ok = max(max_ok, delivered)
         summary["forwarders"][fw.name] = {"note": fw.note, "latency": lat, "saturation": sat,
-                                          "max_ok_msg_s": max_ok if sat else float("nan"),
+                                          "max_ok_msg_s": max_ok if sat else nan,
                                           "gateway_counters": counters.get(fw.name)}
-    g = summary["forwarders"].get("gateway")
-    if g is not None:
-        t = summary["targets"]
-        for d in DIRECTIONS:
-            x = g["latency"].get(f"{d} 1000")
-            if x:
-                t[f"{d} p50 at 1 kHz <= {TARGET_RATIO} x copy"] = {"measured": x["p50_x_copy"],
-                                                                  "met": x["p50_x_copy"] <= TARGET_RATIO}
-            for rate in rates:
-                x = g["latency"].get(f"{d} {rate}")
-                if x:
-                    t[f"{d} p99 at {rate} Hz <= 1 ms"] = {"measured": x["p99_us"],
-                                                         "met": x["p99_us"] <= TARGET_P99_US}
-        s40 = g["saturation"].get(str(TARGET_RATE))
-        if s40:
-            t[f"{TARGET_RATE // 1000}k msg/s telemetry mix, loss < 0.1 %"] = {
-                "measured": s40["loss"], "met": s40["loss"] < LOSS_OK}
-        x = g["latency"].get("g->v 1000") or g["latency"].get("g->v 100")
-        if x:
-            t["guarded frames judged and passed unchanged (thrust 0.5)"] = {
-                "measured": f"{x['unchanged']} unchanged, {x['rewritten']} rewritten, "
-                            f"{x['sent'] - x['received']} lost of {x['sent']}",
-                "met": x["unchanged"] > 0 and x["rewritten"] == 0}
+    for name, f in summary["forwarders"].items():
+        if name in GATEWAYS:
+            summary["targets"][name] = gateway_targets(f, rates)
     return summary
 
 
@@ -911,10 +1200,28 @@ def fmt(x: float, digits: int = 0) -> str:
     return "-" if x is None or x != x else f"{x:,.{digits}f}"
 
 
+def fmt_target(v: dict) -> str:
+    m, unit = v["measured"], v.get("unit")
+    if unit == "text":
+        text = str(m)
+    elif m is None or m != m:
+        text = "-"
+    elif unit == "loss":
+        text = f"{m:.2%}"
+    elif unit == "x":
+        text = f"{m:.2f} x"
+    elif unit == "+us":
+        text = f"{m:+,.0f} us"
+    else:
+        text = f"{m:,.0f} us"
+    met = v["met"]
+    return f"{text} ({'n/a' if met is None else 'yes' if met else '**NO**'})"
+
+
 def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], meta: dict) -> str:
-    lines = [f"### One-way latency, us (median over {meta['repeats']} repeats; x copy = median of the "
-             "per-repeat ratios p50 / socket-copy p50)", ""]
-    head = "| forwarder | direction |" + "".join(f" p50 {r} Hz | p99 {r} Hz | x copy {r} Hz |" for r in rates) \
+    lines = [f"### One-way latency, us (median over {meta['repeats']} repeats; x copy (+us) = median of the "
+             "per-repeat ratios p50 / socket-copy p50 (and differences p50 - copy p50))", ""]
+    head = "| forwarder | direction |" + "".join(f" p50 {r} Hz | p99 {r} Hz | x copy (+us) {r} Hz |" for r in rates) \
         + " loss | guarded: unchanged / rewritten / lost |"
     lines += [head, "|" + "---|" * (head.count("|") - 1)]
     for name, f in summary["forwarders"].items():
@@ -927,7 +1234,9 @@ def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], me
                 if x is None:
                     cells += ["", "", ""]
                     continue
-                cells += [fmt(x["p50_us"]), fmt(x["p99_us"]), fmt(x["p50_x_copy"], 2)]
+                diff = x["p50_minus_copy_us"]
+                cells += [fmt(x["p50_us"]), fmt(x["p99_us"]),
+                          fmt(x["p50_x_copy"], 2) + ("" if diff != diff or diff is None else f" ({diff:+.0f})")]
                 loss = max(loss, x["loss"])
                 if d == "g->v":
                     u, w, lost = x["unchanged"], x["rewritten"], x["sent"] - x["received"]
@@ -938,33 +1247,57 @@ def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], me
                 c = f["gateway_counters"]
                 guard += f"; gateway: {c['decisions']} decisions, {c['interventions']} int, {c['fallbacks']} fb"
             lines.append(f"| {name} | {d} | " + " | ".join(cells) + f" | {loss:.2%} | {guard} |")
-    lines += ["", "### Saturation, vehicle -> GCS telemetry mix: delivered msg/s (loss) per offered rate; "
-              "max ok = highest delivered rate with < 0.1 % loss", ""]
-    head = "| forwarder |" + "".join(f" {'unpaced' if r == 0 else f'{r // 1000}k'} |" for r in sat_rates) \
-        + " max ok | x copy |"
+    cpu_rates = [r for r in CPU_RATES if r in rates]
+    lines += ["", "### Router CPU per telemetry frame (vehicle -> GCS latency runs): the forwarder's user + system "
+              "CPU time / frames it delivered, us; % of one core; medians over the repeats, ratios = medians of "
+              "the per-repeat ratios", ""]
+    head = "| forwarder |" + "".join(f" {r // 1000} kHz us/frame | {r // 1000} kHz % core | x mavlink-router |"
+                                     f" x copy |" for r in cpu_rates) \
+        + (f" {TARGET_RATE // 1000}k saturation us/frame |" if str(TARGET_RATE) in
+           next(iter(summary["forwarders"].values()), {}).get("saturation", {}) else "")
     lines += [head, "|" + "---|" * (head.count("|") - 1)]
-    copy_ok = summary["forwarders"].get("copy", {}).get("max_ok_msg_s", float("nan"))
     for name, f in summary["forwarders"].items():
         cells = []
-        for r in sat_rates:
-            x = f["saturation"].get(str(r))
+        for r in cpu_rates:
+            x = f["latency"].get(f"v->g {r}")
             if x is None:
-                cells.append("")
+                cells += ["", "", "", ""]
                 continue
-            cell = f"{fmt(x['delivered'])} ({x['loss']:.2%})"
-            if r == 0:
-                cell = f"{fmt(x['sent_rate'] / 1000)}k sent -> " + cell
-            cells.append(cell)
-        ok = f["max_ok_msg_s"]
-        ratio = ok / copy_ok if copy_ok and copy_ok == copy_ok else float("nan")
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {fmt(ok)} | {fmt(ratio, 2)} |")
+            cells += [fmt(x["cpu_us_per_frame"], 1), fmt(x["cpu_pct"], 1), fmt(x["cpu_x_mavlink_router"], 2),
+                      fmt(x["cpu_x_copy"], 2)]
+        if head.endswith("saturation us/frame |"):
+            x = f["saturation"].get(str(TARGET_RATE))
+            cells.append(fmt(x["cpu_us_per_frame"], 1) if x else "")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    if sat_rates:
+        lines += ["", "### Saturation, vehicle -> GCS telemetry mix (paced by busy-wait): delivered msg/s (loss) "
+                  "per offered rate; max ok = highest delivered rate with < 0.1 % loss", ""]
+        head = "| forwarder |" + "".join(f" {'unpaced' if r == 0 else f'{r // 1000}k'} |" for r in sat_rates) \
+            + " max ok | x copy |"
+        lines += [head, "|" + "---|" * (head.count("|") - 1)]
+        copy_ok = summary["forwarders"].get("copy", {}).get("max_ok_msg_s", float("nan"))
+        for name, f in summary["forwarders"].items():
+            cells = []
+            for r in sat_rates:
+                x = f["saturation"].get(str(r))
+                if x is None:
+                    cells.append("")
+                    continue
+                cell = f"{fmt(x['delivered'])} ({x['loss']:.2%})"
+                if r == 0:
+                    cell = f"{fmt(x['sent_rate'] / 1000)}k sent -> " + cell
+                cells.append(cell)
+            ok = f["max_ok_msg_s"]
+            ratio = ok / copy_ok if copy_ok and copy_ok == copy_ok else float("nan")
+            lines.append(f"| {name} | " + " | ".join(cells) + f" | {fmt(ok)} | {fmt(ratio, 2)} |")
     if summary["targets"]:
-        lines += ["", "### Gateway targets", "", "| target | measured | met |", "|---|---|---|"]
-        for k, v in summary["targets"].items():
-            m = v["measured"]
-            if isinstance(m, float):
-                m = f"{m:.2%}" if "loss" in k else (f"{m:.2f} x" if "copy" in k else f"{m:,.0f} us")
-            lines.append(f"| {k} | {m} | {'yes' if v['met'] else '**NO**'} |")
+        names = list(summary["targets"])
+        lines += ["", "### Targets (issue 19): measured (met)", "", "| target | " + " | ".join(names) + " |",
+                  "|---|" + "---|" * len(names)]
+        keys = list(dict.fromkeys(k for n in names for k in summary["targets"][n]))
+        for k in keys:
+            lines.append(f"| {k} | " + " | ".join(fmt_target(summary["targets"][n][k]) if k in summary["targets"][n]
+                                                  else "" for n in names) + " |")
     costs = meta.get("gateway_costs")
     if costs:
         lines += ["", f"Gateway CPU costs: `import gateway.cli` {costs['import_cli_cpu_s'] * 1000:.0f} ms "
@@ -975,6 +1308,8 @@ def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], me
               f"{meta['elapsed_s']:.0f} s in all.", ""]
     for name, f in summary["forwarders"].items():
         lines.append(f"- {name}: {f['note']}")
+    for line in meta.get("skipped", []):
+        lines.append(f"- skipped: {line}")
     return "\n".join(lines)
 
 
@@ -995,7 +1330,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="s per 1 kHz latency run and per saturation step; 100 Hz runs last twice as long "
                          "(default 1.5, --quick 0.3)")
     ap.add_argument("--quick", action="store_true", help="smoke configuration: 1 repeat, 0.3 s, saturation at 40k only")
-    ap.add_argument("--only", help="comma-separated forwarders (default direct,copy,gateway,mavproxy; also: router)")
+    ap.add_argument("--only", help="comma-separated forwarders (default direct,copy,mavlink-router,gateway,mavproxy; "
+                                   "also: gateway-python, gateway-compiled, router)")
+    ap.add_argument("--mavlink-routerd", metavar="PATH",
+                    help=f"the mavlink-routerd binary to bench (default ${MAVLINK_ROUTERD_ENV}, else on PATH; "
+                         "without one the mavlink-router column is skipped)")
     ap.add_argument("--no-saturation", action="store_true")
     ap.add_argument("--gateway-root", type=Path, default=REPO, metavar="DIR",
                     help="run the gateway package found in DIR (e.g. an exported commit; default: this repository)")
@@ -1012,17 +1351,22 @@ def main(argv: list[str] | None = None) -> int:
     repeats = args.repeats if args.repeats is not None else (1 if args.quick else 5)
     duration = args.duration if args.duration is not None else (0.3 if args.quick else 1.5)
     names = args.only.split(",") if args.only else (["direct", "copy", "gateway"] if args.quick
-                                                    else ["direct", "copy", "gateway", "mavproxy"])
+                                                    else ["direct", "copy", "mavlink-router", "gateway", "mavproxy"])
     sat_rates: tuple[int, ...] = () if args.no_saturation else ((TARGET_RATE,) if args.quick else SATURATION_RATES)
-    lat_s = {100: 2 * duration, 1000: duration}
-    fws = make_forwarders(names, args.gateway_root.resolve())
+    lat_s = {r: (2 * duration if r < 1000 else duration) for r in RATES}
+    skipped: list[str] = []
+    mavlink_routerd = find_mavlink_routerd(args.mavlink_routerd)
+    if args.mavlink_routerd and mavlink_routerd is None:
+        print(f"bench: --mavlink-routerd {args.mavlink_routerd}: not an executable file", file=sys.stderr)
+    fws = make_forwarders(names, args.gateway_root.resolve(), mavlink_routerd, skipped=skipped)
     results = {fw.name: Result() for fw in fws}
     seqs = SeqCounter()
     meta = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "cpus": os.cpu_count(),
             "load_start": " ".join(f"{x:.2f}" for x in os.getloadavg()), "repeats": repeats,
             "duration_s": duration, "rates_hz": list(RATES), "saturation_rates": list(sat_rates),
             "forwarders": [fw.name for fw in fws], "argv": sys.argv,
-            "gateway_root": str(args.gateway_root.resolve())}
+            "gateway_root": str(args.gateway_root.resolve()), "mavlink_routerd": mavlink_routerd,
+            "skipped": skipped}
     t_start = time.monotonic()
     counters: dict[str, dict | None] = {}
     with tempfile.TemporaryDirectory(prefix="bench_router_") as tmp:
@@ -1032,7 +1376,7 @@ def main(argv: list[str] | None = None) -> int:
                 eps[fw.name] = stack.enter_context(fw.started(Path(tmp)))
             for fw in fws:
                 handshake(eps[fw.name])
-            kept = [eps[name] for name in ("gateway", "router") if name in eps]
+            kept = [eps[name] for name in (*GATEWAYS, "router") if name in eps]
             if kept:
                 stack.enter_context(Keepalive(kept))
             for rep in range(repeats):
@@ -1040,6 +1384,8 @@ def main(argv: list[str] | None = None) -> int:
                 order = fws[rep % len(fws):] + fws[:rep % len(fws)]
                 for r in RATES:                             # every forwarder measured in each slot, one after
                     for d in DIRECTIONS:                    # the other (load drift cancels in the ratios)
+                        if d == "g->v" and r not in GUARDED_RATES:
+                            continue
                         for fw in order:
                             m = measure_latency(eps[fw.name], d, r, lat_s[r], seqs)
                             results[fw.name].latency.setdefault(f"{d} {r}", []).append(m)
@@ -1056,8 +1402,8 @@ def main(argv: list[str] | None = None) -> int:
                       file=sys.stderr, flush=True)
         # the forwarders are stopped: the gateway has written its final status line
         for fw in fws:
-            counters[fw.name] = gateway_counters(eps[fw.name].log) if fw.name == "gateway" else None
-    if "gateway" in names:
+            counters[fw.name] = gateway_counters(eps[fw.name].log) if fw.name in GATEWAYS else None
+    if any(fw.name in GATEWAYS for fw in fws):
         meta["gateway_costs"] = gateway_costs(args.gateway_root.resolve())
     meta["load_end"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
     meta["elapsed_s"] = time.monotonic() - t_start
@@ -1065,8 +1411,11 @@ def main(argv: list[str] | None = None) -> int:
     print(report(summary, RATES, sat_rates, meta))
     if args.json:
         doc = {"meta": meta, "summary": summary,
-               "per_repeat": {name: {"latency": {k: [asdict(x) for x in v] for k, v in r.latency.items()},
-                                     "throughput": {k: [asdict(x) for x in v] for k, v in r.throughput.items()}}
+               "per_repeat": {name: {"latency": {k: [{**asdict(x), "cpu_us_per_frame": x.cpu_us_per_frame,
+                                                      "cpu_pct": x.cpu_pct} for x in v]
+                                                 for k, v in r.latency.items()},
+                                     "throughput": {k: [{**asdict(x), "cpu_us_per_frame": x.cpu_us_per_frame}
+                                                        for x in v] for k, v in r.throughput.items()}}
                               for name, r in results.items()}}
         args.json.write_text(json.dumps(jsonable(doc), indent=2) + "\n")
     return 0
