@@ -4,6 +4,8 @@ SET_ATTITUDE_TARGET frames after judging them (thrust 0.5 arriving unchanged). N
 
 import json
 import math
+import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -34,6 +36,16 @@ def test_bench_router_smoke(tmp_path):
         sat = f["saturation"]["40000"]
         assert sat["delivered"] > 0 and 0.0 <= sat["loss"] <= 1.0
     assert fws["copy"]["latency"]["v->g 1000"]["p50_x_copy"] == 1.0
+    for name, f in fws.items():              # router CPU per telemetry frame, at 1 and 2 kHz
+        for key in ("v->g 1000", "v->g 2000"):
+            x = f["latency"][key]
+            assert x["forwarded"] > 0 and x["cpu_us_per_frame"] > 0 and x["cpu_pct"] > 0, (name, key)
+        assert "g->v 2000" not in f["latency"]
+    assert fws["gateway"]["latency"]["v->g 1000"]["cpu_x_copy"] > 0
+    assert "### Router CPU per telemetry frame" in proc.stdout
+    targets = doc["summary"]["targets"]["gateway"]
+    assert targets["telemetry CPU/frame at 1 kHz <= 1.5 x mavlink-router"]["met"] is None   # not in this run
+    assert isinstance(targets["telemetry CPU/frame at 2 kHz <= copy"]["met"], bool)
     for key in ("g->v 100", "g->v 1000"):
         g = fws["gateway"]["latency"][key]
         # judged and forwarded: the thrust decoded at the vehicle side is the 0.5 that was sent, or limited (the
@@ -48,3 +60,27 @@ def test_bench_router_smoke(tmp_path):
     costs = doc["meta"]["gateway_costs"]                 # reported, not judged
     assert costs["import_cli_cpu_s"] > 0 and costs["tlog_record_cpu_us"] > 0
     assert "Gateway CPU costs: `import gateway.cli`" in proc.stdout
+
+
+MAVLINK_ROUTERD = os.environ.get("ALTGUARD_BENCH_MAVLINK_ROUTERD") or shutil.which("mavlink-routerd")
+
+
+@pytest.mark.io
+@pytest.mark.skipif(not MAVLINK_ROUTERD or not os.access(MAVLINK_ROUTERD, os.X_OK),
+                    reason="no mavlink-routerd (built by hand; ALTGUARD_BENCH_MAVLINK_ROUTERD=PATH)")
+def test_bench_router_with_mavlink_router(tmp_path):
+    """mavlink-routerd (given as the bench is given it) forwards both ways and has its CPU per frame."""
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, str(REPO / "tools" / "bench_router.py"), "--quick", "--no-saturation",
+                           "--only", "copy,mavlink-router", "--duration", "0.2", "--json", str(out),
+                           "--mavlink-routerd", MAVLINK_ROUTERD],
+                          capture_output=True, text=True, timeout=180, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    fws = json.loads(out.read_text())["summary"]["forwarders"]
+    mr = fws["mavlink-router"]["latency"]
+    for key in ("v->g 100", "v->g 1000", "v->g 2000", "g->v 100", "g->v 1000"):
+        assert mr[key]["received"] > 0 and mr[key]["forwarded"] > 0, key
+    assert mr["g->v 1000"]["unchanged"] > 0 and mr["g->v 1000"]["rewritten"] == 0      # passed untouched
+    assert mr["v->g 1000"]["cpu_us_per_frame"] > 0
+    assert fws["copy"]["latency"]["v->g 1000"]["cpu_x_mavlink_router"] > 0
+
