@@ -1286,6 +1286,8 @@ def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], me
                 cell = f"{fmt(x['delivered'])} ({x['loss']:.2%})"
                 if r == 0:
                     cell = f"{fmt(x['sent_rate'] / 1000)}k sent -> " + cell
+                elif x["sent_rate"] < 0.95 * r:          # the sender itself fell short (a loaded machine)
+                    cell += f", {fmt(x['sent_rate'] / 1000, 1)}k sent"
                 cells.append(cell)
             ok = f["max_ok_msg_s"]
             ratio = ok / copy_ok if copy_ok and copy_ok == copy_ok else float("nan")
@@ -1304,7 +1306,10 @@ def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], me
                   f"(target <= {IMPORT_TARGET_S * 1000:.0f} ms), one tlog record "
                   f"{costs['tlog_record_cpu_us']:.2f} us (target <= {TLOG_RECORD_TARGET_US:.0f} us)."]
     lines += ["", f"Run: {meta['started']}, {meta['cpus']} CPUs, load average at start {meta['load_start']}, "
-              f"at end {meta['load_end']}; {meta['repeats']} repeats, {meta['duration_s']} s per run, "
+              f"at end {meta['load_end']}"
+              + (f", after each repeat {' '.join(f'{x:.2f}' for x in meta['load_per_repeat'])}"
+                 if meta.get("load_per_repeat") else "")
+              + f"; {meta['repeats']} repeats, {meta['duration_s']} s per run, "
               f"{meta['elapsed_s']:.0f} s in all.", ""]
     for name, f in summary["forwarders"].items():
         lines.append(f"- {name}: {f['note']}")
@@ -1361,7 +1366,7 @@ def main(argv: list[str] | None = None) -> int:
     fws = make_forwarders(names, args.gateway_root.resolve(), mavlink_routerd, skipped=skipped)
     results = {fw.name: Result() for fw in fws}
     seqs = SeqCounter()
-    meta = {"started": time.strftime("%Y-%m-%d %H:%M:%S"), "cpus": os.cpu_count(),
+    meta = {"started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "cpus": os.cpu_count(),
             "load_start": " ".join(f"{x:.2f}" for x in os.getloadavg()), "repeats": repeats,
             "duration_s": duration, "rates_hz": list(RATES), "saturation_rates": list(sat_rates),
             "forwarders": [fw.name for fw in fws], "argv": sys.argv,
@@ -1398,8 +1403,9 @@ def main(argv: list[str] | None = None) -> int:
                         results[fw.name].throughput.setdefault(str(r), []).append(t)
                         if t.loss > SKIP_LOSS:
                             failed.add(fw.name)
-                print(f"repeat {rep + 1}/{repeats} done in {time.monotonic() - t0:.1f} s",
-                      file=sys.stderr, flush=True)
+                meta.setdefault("load_per_repeat", []).append(os.getloadavg()[0])
+                print(f"repeat {rep + 1}/{repeats} done in {time.monotonic() - t0:.1f} s, "
+                      f"load average {os.getloadavg()[0]:.2f}", file=sys.stderr, flush=True)
         # the forwarders are stopped: the gateway has written its final status line
         for fw in fws:
             counters[fw.name] = gateway_counters(eps[fw.name].log) if fw.name in GATEWAYS else None
