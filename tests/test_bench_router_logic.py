@@ -236,6 +236,9 @@ def test_forwarders_skipped_with_a_line_and_gateways_with_their_data_plane(capsy
 
 
 def test_compiled_data_plane_is_benched_only_when_it_imports_and_the_gateway_starts():
-    assert b.compiled_unavailable(("/g", "importable", 0, "altguard gateway 0.1.0 (data plane: compiled)")) is None
+    assert b.compiled_unavailable(("/g", "importable", 0, "altguard gateway 0.1.0")) is None   # names none
     assert "exits 2" in b.compiled_unavailable(("/g", "importable", 2, "error: ALTGUARD_DATAPLANE"))
     assert "not importable" in b.compiled_unavailable(("/g", "not importable (x)", 0, ""))
+    assert b.compiled_unavailable(("/g", "importable", 0, "altguard gateway 0.1.0 (data plane compiled)")) is None
+    assert "says" in b.compiled_unavailable(("/g", "importable", 0, "altguard gateway 0.1.0 (data plane python)"))
+    assert "says" in b.compiled_unavailable(("/g", "importable", 0, "gateway (data plane error:\nALTGUARD_DATAPLANE)"))

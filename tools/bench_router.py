@@ -1024,6 +1024,9 @@ def compiled_unavailable(probe: tuple[str, str, int, str]) -> str | None:
         return f"gateway.mavlink._dataplane {ext}"
     if rc != 0:
         return f"gateway --version exits {rc} with ALTGUARD_DATAPLANE=compiled: {out[-200:]}"
+    said = " ".join(out.split())
+    if "data plane" in said and "data plane compiled" not in said:     # a gateway that names its data plane
+        return f"gateway --version with ALTGUARD_DATAPLANE=compiled says: {said[-200:]}"
     return None
 
 
