@@ -1253,11 +1253,13 @@ def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], me
     cpu_rates = [r for r in CPU_RATES if r in rates]
     lines += ["", "### Router CPU per telemetry frame (vehicle -> GCS latency runs): the forwarder's user + system "
               "CPU time / frames it delivered, us; % of one core; medians over the repeats, ratios = medians of "
-              "the per-repeat ratios", ""]
+              "the per-repeat ratios (guarded run: SET_ATTITUDE_TARGET at 1 kHz with telemetry at 100 Hz, CPU over "
+              "the run from the telemetry's lead to its tail / every frame delivered both ways)", ""]
+    with_sat = str(TARGET_RATE) in next(iter(summary["forwarders"].values()), {}).get("saturation", {})
     head = "| forwarder |" + "".join(f" {r // 1000} kHz us/frame | {r // 1000} kHz % core | x mavlink-router |"
                                      f" x copy |" for r in cpu_rates) \
-        + (f" {TARGET_RATE // 1000}k saturation us/frame |" if str(TARGET_RATE) in
-           next(iter(summary["forwarders"].values()), {}).get("saturation", {}) else "")
+        + (f" {TARGET_RATE // 1000}k saturation us/frame |" if with_sat else "") \
+        + " guarded run 1 kHz: us/frame, % core |"
     lines += [head, "|" + "---|" * (head.count("|") - 1)]
     for name, f in summary["forwarders"].items():
         cells = []
@@ -1268,9 +1270,11 @@ def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], me
                 continue
             cells += [fmt(x["cpu_us_per_frame"], 1), fmt(x["cpu_pct"], 1), fmt(x["cpu_x_mavlink_router"], 2),
                       fmt(x["cpu_x_copy"], 2)]
-        if head.endswith("saturation us/frame |"):
+        if with_sat:
             x = f["saturation"].get(str(TARGET_RATE))
             cells.append(fmt(x["cpu_us_per_frame"], 1) if x else "")
+        x = f["latency"].get("g->v 1000")
+        cells.append(f"{fmt(x['cpu_us_per_frame'])}, {fmt(x['cpu_pct'], 1)}" if x else "")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     if sat_rates:
         lines += ["", "### Saturation, vehicle -> GCS telemetry mix (paced by busy-wait): delivered msg/s (loss) "
