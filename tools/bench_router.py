@@ -269,13 +269,16 @@ class SeqCounter:
 
     def __init__(self, start: int = 1_000) -> None:
         self.next = start
+        self._lock = threading.Lock()          # the keepalive thread takes numbers too
 
-    def take(self, n: int) -> int:
-        base = self.next
-        self.next += n + 1_000
-        if self.next >= 1 << 32:
-            raise RuntimeError("sequence numbers exhausted")
-        return base
+    def take(self, n: int, gap: int = 1_000) -> int:
+        """The first of n numbers, `gap` more left unused after them."""
+        with self._lock:
+            base = self.next
+            self.next += n + gap
+            if self.next >= 1 << 32:
+                raise RuntimeError("sequence numbers exhausted")
+            return base
 
 
 # ----------------------------------------------------------------------------------------- sockets
@@ -591,24 +594,58 @@ def handshake(ep: Endpoints, timeout: float = 60.0) -> None:
     drain(ep.gcs)
 
 
-class Keepalive:
-    """What a real vehicle and GCS send anyway, every 0.5 s, to the gateway and the bare router while other
-    forwarders are measured: a vehicle HEARTBEAT, so that the gateway never sees its vehicle vanish (3 s of
-    silence) and reappear (a burst of interval and parameter requests), and a GCS HEARTBEAT, so that the
-    GCS peer is not forgotten as idle (`peer_idle_s`) during the vehicle -> GCS runs."""
+KEEPALIVE_TELEMETRY_HZ = 20            # between runs: ATTITUDE and LOCAL_POSITION_NED at 10 Hz each
 
-    def __init__(self, eps: list[Endpoints]) -> None:
+
+class Keepalive:
+    """What a real vehicle and GCS send anyway to the gateway and the bare router while they are not measured
+    (other forwarders are): every 0.5 s a vehicle HEARTBEAT, so that the gateway never sees its vehicle
+    vanish (3 s of silence) and reappear (a burst of interval and parameter requests), and a GCS HEARTBEAT,
+    so that the GCS peer is not forgotten as idle (`peer_idle_s`) during the vehicle -> GCS runs; and the
+    vehicle's telemetry at KEEPALIVE_TELEMETRY_HZ (its stamps from the run's SeqCounter, at real-time pace),
+    so that the gateway's state stays fresh: a vehicle heartbeating OFFBOARD and armed with no telemetry is
+    stale to it, and it would spend the time between runs in its fallback, commanding HOLD (some % of a core,
+    counted in the next run). The telemetry pauses for an endpoint while it is measured (`measuring`): the
+    run's own frames, whose stamps were taken at its start, must be the only stamped ones it sees."""
+
+    def __init__(self, eps: list[Endpoints], seqs: SeqCounter | None = None) -> None:
         self.eps = eps
+        self.seqs = seqs
+        self._busy: set[int] = set()
+        self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="keepalive", daemon=True)
 
+    @contextlib.contextmanager
+    def measuring(self, ep: Endpoints) -> Iterator[None]:
+        with self._lock:
+            self._busy.add(id(ep))
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._busy.discard(id(ep))
+
     def _run(self) -> None:
         hb, gcs_hb = vehicle_heartbeat(), gcs_heartbeat()
-        while not self._stop.wait(0.5):
-            for ep in self.eps:
-                with contextlib.suppress(OSError):
-                    ep.vehicle.sendto(hb, ep.vehicle_dest)
-                    ep.gcs.sendto(gcs_hb, ep.gcs_dest)
+        period = 1.0 / KEEPALIVE_TELEMETRY_HZ
+        step = stamp_step(KEEPALIVE_TELEMETRY_HZ)
+        ticks_per_hb = max(1, round(0.5 / period))
+        tick = 0
+        while not self._stop.wait(period):
+            tick += 1
+            if tick % ticks_per_hb == 0:
+                for ep in self.eps:
+                    with contextlib.suppress(OSError):
+                        ep.vehicle.sendto(hb, ep.vehicle_dest)
+                        ep.gcs.sendto(gcs_hb, ep.gcs_dest)
+            if self.seqs is None:
+                continue
+            with self._lock:
+                for ep in self.eps:
+                    if id(ep) not in self._busy:
+                        with contextlib.suppress(OSError):
+                            ep.vehicle.sendto(telemetry(self.seqs.take(step, gap=0), tick), ep.vehicle_dest)
 
     def __enter__(self) -> "Keepalive":
         self._thread.start()
@@ -1389,8 +1426,7 @@ def main(argv: list[str] | None = None) -> int:
             for fw in fws:
                 handshake(eps[fw.name])
             kept = [eps[name] for name in (*GATEWAYS, "router") if name in eps]
-            if kept:
-                stack.enter_context(Keepalive(kept))
+            keepalive = stack.enter_context(Keepalive(kept, seqs))
             for rep in range(repeats):
                 t0 = time.monotonic()
                 order = fws[rep % len(fws):] + fws[:rep % len(fws)]
@@ -1399,14 +1435,16 @@ def main(argv: list[str] | None = None) -> int:
                         if d == "g->v" and r not in GUARDED_RATES:
                             continue
                         for fw in order:
-                            m = measure_latency(eps[fw.name], d, r, lat_s[r], seqs)
+                            with keepalive.measuring(eps[fw.name]):
+                                m = measure_latency(eps[fw.name], d, r, lat_s[r], seqs)
                             results[fw.name].latency.setdefault(f"{d} {r}", []).append(m)
                 failed: set[str] = set()        # lost > 10 % at a lower paced rate in this repeat
                 for r in sat_rates:
                     for fw in order:
                         if r and fw.name in failed:
                             continue
-                        t = measure_throughput(eps[fw.name], r, duration, seqs)
+                        with keepalive.measuring(eps[fw.name]):
+                            t = measure_throughput(eps[fw.name], r, duration, seqs)
                         results[fw.name].throughput.setdefault(str(r), []).append(t)
                         if t.loss > SKIP_LOSS:
                             failed.add(fw.name)
