@@ -135,7 +135,9 @@ def test_ratios_are_medians_of_the_per_repeat_ratios():
     res = results({"copy": [(80, 40, 80), (100, 40, 100), (200, 40, 200)],
                    "mavlink-router": [(60, 10, 60), (60, 20, 60), (60, 20, 60)],
                    "gateway": [(200, 30, 110), (100, 60, 120), (80, 40, 260)]})
+    res["gateway"].idle_pct = [4.0, 1.0, 2.0]
     s = summary_of(res)
+    assert s["forwarders"]["gateway"]["idle_pct"] == 2.0 and math.isnan(s["forwarders"]["copy"]["idle_pct"])
     g = s["forwarders"]["gateway"]["latency"]["v->g 1000"]
     assert g["p50_us"] == 100 and g["p50_x_copy"] == pytest.approx(1.0)
     assert g["cpu_us_per_frame"] == pytest.approx(40.0)

@@ -61,7 +61,9 @@ Router CPU per frame: the forwarder's CPU time (user + system, every thread of e
 the process CPU clock, the precise form of /proc/PID/stat's utime + stime) over each latency run, divided by
 the frames of the fake vehicle and GCS it delivered in that run; reported for the telemetry runs
 (vehicle -> GCS) at 1 kHz and 2 kHz as us/frame and as % of one core (CPU time / wall time of the run), with
-the ratios to mavlink-router's and to the copy's (medians of the per-repeat ratios).
+the ratios to mavlink-router's and to the copy's (medians of the per-repeat ratios). Beside them, each
+forwarder's idle share of a core (1 s per repeat with no traffic but the keepalive: for the gateway that
+is the vehicle's 20 Hz telemetry and the heartbeats), its fixed cost (timers, its own frames).
 
 Saturation: a sender process offers the telemetry mix vehicle -> GCS at fixed rates (paced by busy-wait,
 one frame at a time when due: it keeps one of the cores busy) and unpaced, a receiver process counts
@@ -1019,6 +1021,18 @@ def gateway_costs(root: Path) -> dict[str, float]:
 class Result:
     latency: dict[str, list[Latency]] = field(default_factory=dict)        # "v->g 1000" -> per repeat
     throughput: dict[str, list[Throughput]] = field(default_factory=dict)  # "40000" / "0"
+    idle_pct: list[float] = field(default_factory=list)                    # per repeat, % of one core
+
+
+IDLE_S = 1.0                            # each repeat: each forwarder's CPU with no traffic (keepalive only)
+
+
+def measure_idle(ep: Endpoints, seconds: float = IDLE_S) -> float:
+    """% of one core the forwarder uses with no traffic but the keepalive (its timers, its own frames)."""
+    c0, t0 = ep.cpu_s(), time.monotonic()
+    time.sleep(seconds)
+    c1, t1 = ep.cpu_s(), time.monotonic()
+    return 100.0 * (c1 - c0) / (t1 - t0) if c0 is not None and c1 is not None else float("nan")
 
 
 _VERSION_PROBE = """
@@ -1228,6 +1242,7 @@ def summarize(fws: list[Forwarder], results: dict[str, Result], rates: tuple[int
             if loss < LOSS_OK:
                 max_ok = max(max_ok, delivered)
         summary["forwarders"][fw.name] = {"note": fw.note, "latency": lat, "saturation": sat,
+                                          "idle_pct": med(r.idle_pct),
                                           "max_ok_msg_s": max_ok if sat else nan,
                                           "gateway_counters": counters.get(fw.name)}
     for name, f in summary["forwarders"].items():
@@ -1291,12 +1306,13 @@ def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], me
     lines += ["", "### Router CPU per telemetry frame (vehicle -> GCS latency runs): the forwarder's user + system "
               "CPU time / frames it delivered, us; % of one core; medians over the repeats, ratios = medians of "
               "the per-repeat ratios (guarded run: SET_ATTITUDE_TARGET at 1 kHz with telemetry at 100 Hz, CPU over "
-              "the run from the telemetry's lead to its tail / every frame delivered both ways)", ""]
+              "the run from the telemetry's lead to its tail / every frame delivered both ways; idle: "
+              f"CPU over {IDLE_S:.0f} s with no traffic but the keepalive, in each repeat)", ""]
     with_sat = str(TARGET_RATE) in next(iter(summary["forwarders"].values()), {}).get("saturation", {})
     head = "| forwarder |" + "".join(f" {r // 1000} kHz us/frame | {r // 1000} kHz % core | x mavlink-router |"
                                      f" x copy |" for r in cpu_rates) \
         + (f" {TARGET_RATE // 1000}k saturation us/frame |" if with_sat else "") \
-        + " guarded run 1 kHz: us/frame, % core |"
+        + " guarded run 1 kHz: us/frame, % core | idle % core |"
     lines += [head, "|" + "---|" * (head.count("|") - 1)]
     for name, f in summary["forwarders"].items():
         cells = []
@@ -1312,6 +1328,7 @@ def report(summary: dict, rates: tuple[int, ...], sat_rates: tuple[int, ...], me
             cells.append(fmt(x["cpu_us_per_frame"], 1) if x else "")
         x = f["latency"].get("g->v 1000")
         cells.append(f"{fmt(x['cpu_us_per_frame'])}, {fmt(x['cpu_pct'], 1)}" if x else "")
+        cells.append(fmt(f.get("idle_pct", float("nan")), 1))
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     if sat_rates:
         lines += ["", "### Saturation, vehicle -> GCS telemetry mix (paced by busy-wait): delivered msg/s (loss) "
@@ -1430,6 +1447,8 @@ def main(argv: list[str] | None = None) -> int:
             for rep in range(repeats):
                 t0 = time.monotonic()
                 order = fws[rep % len(fws):] + fws[:rep % len(fws)]
+                for fw in order:
+                    results[fw.name].idle_pct.append(measure_idle(eps[fw.name]))
                 for r in RATES:                             # every forwarder measured in each slot, one after
                     for d in DIRECTIONS:                    # the other (load drift cancels in the ratios)
                         if d == "g->v" and r not in GUARDED_RATES:
@@ -1466,7 +1485,8 @@ def main(argv: list[str] | None = None) -> int:
                                                       "cpu_pct": x.cpu_pct} for x in v]
                                                  for k, v in r.latency.items()},
                                      "throughput": {k: [{**asdict(x), "cpu_us_per_frame": x.cpu_us_per_frame}
-                                                        for x in v] for k, v in r.throughput.items()}}
+                                                        for x in v] for k, v in r.throughput.items()},
+                                     "idle_pct": r.idle_pct}
                               for name, r in results.items()}}
         args.json.write_text(json.dumps(jsonable(doc), indent=2) + "\n")
     return 0
