@@ -247,3 +247,79 @@ def test_prediction_keeps_a_delayed_loop_below_the_boundary():
     aware = _fly_delayed(SafetyConfig(latency_prediction=True, command_latency_s=0.15 + 0.02), 0.15)
     assert plain > 9.05  # 150 ms each way: the paper's filter crosses its 9 m boundary
     assert aware <= 9.0
+
+
+def _prior_reference(sent: list[tuple[float, float]], now_s: float, state_age_s: float,
+                     latency_s: float) -> PriorCommand | None:
+    """`CommandWindow.prior` as first written (a sliding maximum and minimum on deques): the reference the
+    faster sweep must equal bit for bit."""
+    from collections import deque
+    if not sent:
+        return None
+    start, end = now_s - state_age_s, now_s + latency_s
+    horizon = end - start
+    if horizon <= 0.0:
+        return PriorCommand.steady(sent[-1][1])
+    sends, expiries, values = [], [], []
+    expiry = math.inf
+    for t, value in reversed(sent):
+        sends.append(t)
+        expiries.append(expiry)
+        values.append(value)
+        if t <= start - latency_s:
+            break
+        expiry = t + latency_s
+    sends.reverse()
+    expiries.reverse()
+    values.reverse()
+    n = len(sends)
+    high: deque[int] = deque()
+    low: deque[int] = deque()
+    mean1 = mean2 = dev1 = dev2 = 0.0
+    i = j = 0
+    t = start
+    while t < end:
+        while i < n and (sends[i] <= t or i == 0):
+            while high and values[high[-1]] <= values[i]:
+                high.pop()
+            high.append(i)
+            while low and values[low[-1]] >= values[i]:
+                low.pop()
+            low.append(i)
+            i += 1
+        while j < n and expiries[j] <= t:
+            j += 1
+        while high[0] < j:
+            high.popleft()
+        while low[0] < j:
+            low.popleft()
+        nxt = min(sends[i] if i < n else math.inf, expiries[j] if j < n else math.inf, end)
+        span = nxt - t
+        top, bottom = values[high[0]], values[low[0]]
+        mid, half = 0.5 * (top + bottom), 0.5 * (top - bottom)
+        weight = span * (end - t - 0.5 * span)
+        mean1 += mid * span
+        mean2 += mid * weight
+        if half > 0.0:
+            dev1 += half * span
+            dev2 += half * span * (end - t)
+        t = nxt
+    return PriorCommand(mean1 / horizon, mean2 / (0.5 * horizon * horizon), dev1, dev2)
+
+
+def test_the_command_window_sweep_equals_the_reference_bit_for_bit():
+    """The prior of random windows (irregular send times, repeated values, horizons shorter and longer
+    than the window) equals the reference sweep's exactly (the lockstep digests depend on every bit)."""
+    rng = random.Random(21)
+    for _ in range(3000):
+        w = CommandWindow(keep_s=rng.choice((0.2, 2.0)))
+        t = rng.uniform(0.0, 100.0)
+        for _ in range(rng.randrange(0, 60)):
+            t += rng.choice((0.0, 0.001, 0.01, 0.05, rng.uniform(0.0, 0.2)))
+            w.record(t, rng.choice((0.4, 1.0, rng.uniform(0.0, 1.0))))
+        now = t + rng.choice((0.0, 0.003, rng.uniform(0.0, 0.5)))
+        age, latency = rng.choice((0.0, rng.uniform(0.0, 0.3))), rng.choice((0.0, rng.uniform(0.0, 0.3)))
+        got, want = w.prior(now, age, latency), _prior_reference(list(w._sent), now, age, latency)
+        assert (got is None) == (want is None)
+        if got is not None:
+            assert [float.hex(v) for v in got] == [float.hex(v) for v in want]

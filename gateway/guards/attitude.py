@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from gateway.guards.base import HOLD as HOLD_REQUEST, Guard, HeldView, Inbound, Verdict
+from gateway.guards.base import HOLD as HOLD_REQUEST, Action, Guard, HeldView, Inbound, Verdict
 from gateway.guards.context import GuardContext
 from gateway.mavlink import messages
 from gateway.safety.altitude_filter import FilterResult, VerticalState
@@ -260,6 +260,7 @@ class ThrustGuard(Guard):
         self._brake_thrust = BrakingFallback()                      # one per reading: commands in its units
         self._brake_climb = BrakingFallback()
         self._commands = CommandWindow()                            # thrust sent: what may still act (prediction)
+        self._decoded: tuple[bytes, int, AttitudeTarget] | None = None   # the last payload decoded (judge)
 
     @property
     def hover_thrust(self) -> float:
@@ -287,15 +288,22 @@ class ThrustGuard(Guard):
         """The Guard interface: decide; the verdict carries the decision, the hold request of a fallback
         under `fallback: hold | brake`, and the command the vehicle now executes (the frame, or the frame
         carrying the latched vertical command when it left it unspecified)."""
-        sp = decode_attitude_target(frame.payload, frame.header.version)
+        payload_in, version = frame.payload, frame.header.version
+        last = self._decoded                       # the held setpoint is re-judged with the same payload
+        if last is not None and last[1] == version and (last[0] is payload_in or last[0] == payload_in):
+            sp = last[2]
+        else:
+            sp = decode_attitude_target(payload_in, version)
+            self._decoded = (payload_in, version, sp)
         cmd, payload, decision = self.decide_command(sp, frame.now, frame.reemitted)
         self._remember(decision)
-        hold = frame if cmd is sp else replace(frame, payload=cmd.payload)
+        hold = frame if cmd is sp else Inbound(frame.header, cmd.payload, frame.now, frame.reemitted)
         vertical = (decision.filtered,)
-        verdict = (Verdict.pass_(hold=hold, vertical=vertical) if payload is None
-                   else Verdict.rewrite(payload, hold=hold, vertical=vertical))
         asks = (HOLD_REQUEST,) if decision.fallback and self.fallback_mode() in ("hold", "brake") else ()
-        return verdict.with_(decision=decision, requests=asks)
+        # Verdict.pass_ / Verdict.rewrite, then .with_(decision, asks), in one construction
+        if payload is None:
+            return Verdict(Action.PASS, None, "", None, (), None, hold, vertical, decision, asks)
+        return Verdict(Action.REWRITE, payload, "", None, (), None, hold, vertical, decision, asks)
 
     def silent(self, frame: Inbound, now: float) -> Inbound:
         """What to keep sending once the client went silent: level at the current heading, neutral thrust."""

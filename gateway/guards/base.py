@@ -64,7 +64,7 @@ class Inbound:
 
     def again(self, now: float) -> "Inbound":
         """The same frame judged again at `now` by the held-setpoint service."""
-        return replace(self, now=now, reemitted=True)
+        return Inbound(self.header, self.payload, now, True)
 
 
 @dataclass(frozen=True, slots=True)

@@ -90,11 +90,14 @@ def predict(z_m: float, vz_mps: float, accel_down_mps2: float, horizon_s: float,
     """Carry (z, vz) (NED, m and m/s) forward by `horizon_s` (s, >= 0) at constant NED acceleration
     `accel_down_mps2`, with the error bound of the module docstring. ValueError on non-finite input or a
     negative horizon or error bound."""
-    values = (z_m, vz_mps, accel_down_mps2, horizon_s, accel_error_mps2, z_error_m, vz_error_mps)
-    if not all(math.isfinite(v) for v in values):
-        raise ValueError(f"non-finite prediction input: {values!r}")
+    # the sum of finite values is finite unless huge: only then (or with a non-finite one) look at each
+    if not math.isfinite(z_m + vz_mps + accel_down_mps2 + horizon_s + accel_error_mps2 + z_error_m + vz_error_mps):
+        values = (z_m, vz_mps, accel_down_mps2, horizon_s, accel_error_mps2, z_error_m, vz_error_mps)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"non-finite prediction input: {values!r}")
     if horizon_s < 0.0 or accel_error_mps2 < 0.0 or z_error_m < 0.0 or vz_error_mps < 0.0:
-        raise ValueError(f"horizon and error bounds must be >= 0: {values[3:]!r}")
+        raise ValueError("horizon and error bounds must be >= 0: "
+                         f"{(horizon_s, accel_error_mps2, z_error_m, vz_error_mps)!r}")
     h = horizon_s
     return Prediction(
         z_m=z_m + vz_mps * h + 0.5 * accel_down_mps2 * h * h,
@@ -138,7 +141,7 @@ class CommandWindow:
         filter the same age and `command_latency_s`); None before the first command.
 
         At each instant the candidates are the commands sent at or before it and replaced no earlier than
-        `latency_s` before it: a sweep over the send and expiry times (both increasing) keeps their
+        `latency_s` before it: a sweep over the send and expiry times (both increasing) takes their
         largest and smallest values. Before the first command only the first is assumed.
         """
         sent = self._sent
@@ -148,44 +151,38 @@ class CommandWindow:
         horizon = end - start
         if horizon <= 0.0:
             return PriorCommand.steady(sent[-1][1])
-        sends: list[float] = []  # newest first, then reversed: send times, expiry times, values
-        expiries: list[float] = []
-        values: list[float] = []
-        expiry = math.inf
-        for t, value in reversed(sent):
-            sends.append(t)
-            expiries.append(expiry)
-            values.append(value)
-            if t <= start - latency_s:  # acting before the horizon began: older ones cannot act in it
+        cut = start - latency_s  # a command sent at or before this acts before the horizon began
+        recent: list[tuple[float, float]] = []  # newest first, then reversed
+        for entry in reversed(sent):
+            recent.append(entry)
+            if entry[0] <= cut:  # older ones cannot act in the horizon
                 break
-            expiry = t + latency_s
-        sends.reverse()
-        expiries.reverse()
-        values.reverse()
-        n = len(sends)
-        high: deque[int] = deque()  # candidate indices, values decreasing (sliding maximum)
-        low: deque[int] = deque()  # values increasing (sliding minimum)
+        recent.reverse()
+        n = len(recent)
+        sends = [t for t, _ in recent]
+        values = [v for _, v in recent]
+        expiries = [t + latency_s for t in sends[1:]]  # replaced at the next send, acting up to latency later
+        expiries.append(math.inf)
+        inf = math.inf
         mean1 = mean2 = dev1 = dev2 = 0.0
-        i = j = 0  # next command to enter (by send time) / next expiry to pass
+        i = j = 0  # next command to enter (by send time) / next expiry to pass: the candidates are [j, i)
         t = start
         while t < end:
-            while i < n and (sends[i] <= t or i == 0):
-                while high and values[high[-1]] <= values[i]:
-                    high.pop()
-                high.append(i)
-                while low and values[low[-1]] >= values[i]:
-                    low.pop()
-                low.append(i)
+            while i < n and (i == 0 or sends[i] <= t):
                 i += 1
             while j < n and expiries[j] <= t:
                 j += 1
-            while high[0] < j:
-                high.popleft()
-            while low[0] < j:
-                low.popleft()
-            nxt = min(sends[i] if i < n else math.inf, expiries[j] if j < n else math.inf, end)
+            if i - j == 1:
+                top = bottom = values[j]
+            else:
+                window = values[j:i]
+                top, bottom = max(window), min(window)
+            s_next = sends[i] if i < n else inf
+            e_next = expiries[j] if j < n else inf
+            nxt = s_next if s_next < e_next else e_next
+            if end < nxt:
+                nxt = end
             span = nxt - t
-            top, bottom = values[high[0]], values[low[0]]
             mid, half = 0.5 * (top + bottom), 0.5 * (top - bottom)
             weight = span * (end - t - 0.5 * span)  # int (end - tau) dtau over the piece
             mean1 += mid * span
