@@ -115,6 +115,12 @@ class CopterMode(IntEnum):
     SMART_RTL = mavlink.COPTER_MODE_SMART_RTL
 
 
+# the modes the per-step code compares with, as module globals: `Mode.X` goes through the enum
+# metaclass's attribute lookup (~0.2 us each, on every physics step)
+_HOLD = Mode.HOLD
+_OFFBOARD = Mode.OFFBOARD
+_TAKEOFF = Mode.TAKEOFF
+
 HOLD_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.ALT_HOLD, CopterMode.BRAKE})
 FLOWN_MODES = HOLD_MODES | {CopterMode.STABILIZE, CopterMode.LAND, CopterMode.RTL, CopterMode.AUTO}
 ARMABLE_MODES = frozenset({CopterMode.GUIDED, CopterMode.LOITER, CopterMode.ALT_HOLD})   # (ArduCopter: also STABILIZE)
@@ -658,7 +664,7 @@ class ArduPilotAutopilot(Autopilot):
     def _check_setpoint_timeout(self, t: float) -> None:
         """GUID_TIMEOUT: an attitude target becomes level at zero climb rate; a velocity/acceleration
         target becomes zero velocity (position targets are held for ever)."""
-        if self.mode is not Mode.OFFBOARD or self._guided_timed_out or self.setpoint_latch == "keep-last":
+        if self.mode is not _OFFBOARD or self._guided_timed_out or self.setpoint_latch == "keep-last":
             return
         if t - self._last_setpoint_time <= float(self.params.value("GUID_TIMEOUT")):
             return
@@ -681,10 +687,10 @@ class ArduPilotAutopilot(Autopilot):
             return False
         if self._landing:
             self._do_disarm("Landed: disarmed")
-            self._switch(Mode.HOLD)
+            self._switch(_HOLD)
             self._enter_hold_reference()
             return True
-        if self.mode is Mode.TAKEOFF:
+        if self.mode is _TAKEOFF:
             return False
         delay = float(self.params.value("DISARM_DELAY"))
         if delay > 0 and t - max(self._ground_since, self._armed_at) >= LANDED_DWELL_S + delay:
@@ -710,7 +716,7 @@ class ArduPilotAutopilot(Autopilot):
 
     # ------------------------------------------------------------------ control
     def _control(self) -> tuple[float, float, float, float]:
-        if (self.armed and self.mode is Mode.OFFBOARD and self._offboard_kind == "trajectory"
+        if (self.armed and self.mode is _OFFBOARD and self._offboard_kind == "trajectory"
                 and self.landed):
             return ZERO_U               # GUIDED position/velocity targets do not take off
         return super()._control()

@@ -16,13 +16,19 @@ from .base import (
 )
 from .setpoints import AttitudeSetpoint, TrajectorySetpoint
 
+# the modes the per-step code compares with, as module globals: `Mode.X` goes through the enum
+# metaclass's attribute lookup (~0.2 us each, on every physics step)
+_OFFBOARD = Mode.OFFBOARD
+_TAKEOFF = Mode.TAKEOFF
+
+
 class Control(AutopilotCore):
     """The control laws by mode (module docstring)."""
 
     def _control(self) -> tuple[float, float, float, float]:
         if not self.armed:
             return ZERO_U
-        if self.mode is Mode.OFFBOARD:
+        if self.mode is _OFFBOARD:
             if self._offboard_kind == "attitude" and self._attitude_sp is not None:
                 return self._attitude_control(self._attitude_sp)
             if self._trajectory_sp is not None:
@@ -32,7 +38,7 @@ class Control(AutopilotCore):
         if self.mode in STICK_CLIMB_MODES:
             return self._stick_climb_control()
         climbing = self._move is not None and self._move.sign < 0
-        if self.model.on_ground and self.mode is not Mode.TAKEOFF and not climbing:
+        if self.model.on_ground and self.mode is not _TAKEOFF and not climbing:
             return ZERO_U               # idle on the ground (spun up, no lift)
         return self._position_control(self._acc_ref[2])
 

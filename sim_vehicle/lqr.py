@@ -12,7 +12,6 @@ Both `control` methods compute on floats (they run at the simulator rate) and re
 from __future__ import annotations
 
 import math
-from operator import mul
 from typing import Sequence
 
 import numpy as np
@@ -66,6 +65,22 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.n
     Rs = scale.T @ R @ scale
     P = scipy.linalg.solve_continuous_are(A, Bs, Q, Rs)
     return scale @ np.linalg.solve(Rs, Bs.T @ P)
+
+
+def _dot6(k: Sequence[float], e: Sequence[float]) -> float:
+    """sum(map(mul, k, e)) for 6 floats, the same additions in the same order (from 0, left to right: what
+    CPython 3.11's sum does; 3.12's compensated float sum would differ in the last bits), unrolled."""
+    k0, k1, k2, k3, k4, k5 = k
+    e0, e1, e2, e3, e4, e5 = e
+    return 0.0 + k0 * e0 + k1 * e1 + k2 * e2 + k3 * e3 + k4 * e4 + k5 * e5
+
+
+def _dot12(k: Sequence[float], e: Sequence[float]) -> float:
+    """`_dot6` for 12 floats."""
+    k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, k10, k11 = k
+    e0, e1, e2, e3, e4, e5, e6, e7, e8, e9, e10, e11 = e
+    return (0.0 + k0 * e0 + k1 * e1 + k2 * e2 + k3 * e3 + k4 * e4 + k5 * e5 + k6 * e6 + k7 * e7 + k8 * e8
+            + k9 * e9 + k10 * e10 + k11 * e11)
 
 
 def _wrap_pi(angle: float) -> float:
@@ -124,7 +139,7 @@ class PositionLQR:
              c * evx + s * evy, -s * evx + c * evy, vz - rvz,
              phi - phi_trim, th - th_trim, _wrap_pi(psi - float(yaw_ref)), p, q, r)
         k0, k1, k2, k3 = self._rows
-        return (u_trim - sum(map(mul, k0, e)), -sum(map(mul, k1, e)), -sum(map(mul, k2, e)), -sum(map(mul, k3, e)))
+        return (u_trim - _dot12(k0, e), -_dot12(k1, e), -_dot12(k2, e), -_dot12(k3, e))
 
     def _trim(self, vx: float, vy: float, vz: float) -> tuple[float, float, float]:
         """(u_z, roll, pitch) that hold velocity (vx, vy, vz) (heading frame, m/s) in still air."""
@@ -173,4 +188,4 @@ class AttitudeController:
         phi, th, psi, p, q, r = map(float, state[6:12])
         e = (phi - roll_ref, th - pitch_ref, _wrap_pi(psi - yaw_ref), p, q, r)
         k0, k1, k2 = self._rows
-        return (float(thrust_norm) * self.u_z_max, -sum(map(mul, k0, e)), -sum(map(mul, k1, e)), -sum(map(mul, k2, e)))
+        return (float(thrust_norm) * self.u_z_max, -_dot6(k0, e), -_dot6(k1, e), -_dot6(k2, e))

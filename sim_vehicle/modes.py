@@ -15,6 +15,16 @@ from .base import (
 )
 from .mission import STEP_LAND
 
+# the modes the per-step code compares with, as module globals: `Mode.X` goes through the enum
+# metaclass's attribute lookup (~0.2 us each, on every physics step)
+_HOLD = Mode.HOLD
+_LAND = Mode.LAND
+_MISSION = Mode.MISSION
+_OFFBOARD = Mode.OFFBOARD
+_RTL = Mode.RTL
+_TAKEOFF = Mode.TAKEOFF
+
+
 class ModeMachine(AutopilotCore):
     """Modes, arming and the per-step mode logic (module docstring)."""
 
@@ -151,29 +161,29 @@ class ModeMachine(AutopilotCore):
             return
         self._advance_move()
         self._advance_goto()
-        if self.mode is Mode.TAKEOFF:
+        if self.mode is _TAKEOFF:
             self._advance_takeoff()
-        elif self.mode is Mode.LAND:
+        elif self.mode is _LAND:
             self._land_step()
-        elif self.mode is Mode.RTL:
+        elif self.mode is _RTL:
             self._advance_rtl()
-        elif self.mode is Mode.MISSION:
+        elif self.mode is _MISSION:
             self._advance_mission()
 
     @property
     def _landing(self) -> bool:
         """True in a mode phase that ends on the ground (disarm when landed)."""
-        return (self.mode in (Mode.LAND, Mode.RTL)
-                or (self.mode is Mode.MISSION and self._mission_step is not None
+        return (self.mode in (_LAND, _RTL)
+                or (self.mode is _MISSION and self._mission_step is not None
                     and self._mission_step.kind == STEP_LAND))
 
     def _check_setpoint_timeout(self, t: float) -> None:
         """PX4: offboard setpoints older than COM_OF_LOSS_T switch OFFBOARD to HOLD (never with keep-last)."""
         if self.setpoint_latch == "keep-last":
             return
-        if self.mode is Mode.OFFBOARD and t - self._last_setpoint_time > float(self.params.value("COM_OF_LOSS_T")):
+        if self.mode is _OFFBOARD and t - self._last_setpoint_time > float(self.params.value("COM_OF_LOSS_T")):
             self._say(4, "Offboard setpoints lost: switching to Hold")
-            self._switch(Mode.HOLD)
+            self._switch(_HOLD)
             self._enter_hold_reference()
 
     def _check_landed(self, t: float) -> bool:

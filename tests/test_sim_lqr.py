@@ -178,3 +178,19 @@ def test_thrust_above_hover_climbs_below_descends(thrust: float, climbs: bool) -
     for _ in range(1000):
         model.step_floats(*ATTITUDE.control_floats(model.state_tuple, 0.0, 0.0, 0.0, thrust))
     assert (model.state[2] < -10.5) if climbs else (model.state[2] > -9.5)
+
+
+def test_the_unrolled_dot_products_equal_sum_of_products_bit_for_bit():
+    """The controllers' unrolled dot products (`_dot6`, `_dot12`) give what `sum(map(mul, k, e))` gave
+    on this interpreter, bit for bit, signed zeros included (the lockstep digests depend on every bit)."""
+    import random
+    from operator import mul
+
+    from sim_vehicle.lqr import _dot6, _dot12
+    rng = random.Random(21)
+    pool = (0.0, -0.0, 1.0, -1.0, 1e-300, -1e300, 3.5)
+    for n, dot in ((6, _dot6), (12, _dot12)):
+        for _ in range(20000):
+            k = tuple(rng.choice(pool) if rng.random() < 0.3 else rng.uniform(-50.0, 50.0) for _ in range(n))
+            e = tuple(rng.choice(pool) if rng.random() < 0.3 else rng.gauss(0.0, 3.0) for _ in range(n))
+            assert dot(k, e).hex() == sum(map(mul, k, e)).hex(), (k, e)
