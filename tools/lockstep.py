@@ -174,12 +174,9 @@ class VirtualSocket:
 
     def recvmsg(self, _bufsize: int, _ancbufsize: int = 0) -> tuple[bytes, list, int, Address]:
         data, sender, t = self._pop()
-        ancillary = []
-        if self.stamps:
-            wall = t + WALL_EPOCH_S
-            sec = math.floor(wall)
-            ancillary.append((socket.SOL_SOCKET, _SO_TIMESTAMPNS, _TIMESPEC.pack(sec, round((wall - sec) * 1e9))))
-        return data, ancillary, 0, sender
+        if not self.stamps:
+            return data, [], 0, sender
+        return data, [self._net.timestamp(t)], 0, sender
 
     def close(self) -> None:
         if not self.closed:
@@ -214,6 +211,18 @@ class Network:
         self.machine = Machine(socket=self.socket, monotonic=clock.monotonic, wall=clock.wall, cpu=lambda: 0.0)
         self.delivered = 0
         self.unreachable = 0
+        self._stamp: tuple[float, tuple[int, int, bytes]] = (math.nan, (0, 0, b""))
+
+    def timestamp(self, t: float) -> tuple[int, int, bytes]:
+        """The SO_TIMESTAMPNS control message of a datagram delivered at `t` (monotonic s; the virtual wall
+        clock's time then), made once per step (every datagram of a step has the same)."""
+        last_t, cmsg = self._stamp
+        if t != last_t:
+            wall = t + WALL_EPOCH_S
+            sec = math.floor(wall)
+            cmsg = (socket.SOL_SOCKET, _SO_TIMESTAMPNS, _TIMESPEC.pack(sec, round((wall - sec) * 1e9)))
+            self._stamp = (t, cmsg)
+        return cmsg
 
     def socket(self, _family: int = socket.AF_INET, _type: int = socket.SOCK_DGRAM) -> VirtualSocket:
         return VirtualSocket(self)
@@ -571,9 +580,9 @@ class World:
             now = clock.now = self._start + self._steps * STEP_S
         else:
             v.step()
-            ap = v.ap
-            now = clock.now = self._start + ap.time_s
-            h = ap.height_m
+            model = v.ap.model                           # ap.time_s and ap.height_m, without the properties
+            now = clock.now = self._start + model.time_s
+            h = -model.state_tuple[2]
             peak = self.peak
             if h > peak.height_m:
                 peak.height_m, peak.t = h, now
@@ -585,9 +594,12 @@ class World:
             v.receive()
         router = self.router
         if router is not None:
-            ready = [link for link, sock in self._link_socks if sock.inbox]
-            if ready or self._router_due <= now or router.backlogged:
-                router.turn(ready)
+            ready = None
+            for link, sock in self._link_socks:
+                if sock.inbox:
+                    ready = [link] if ready is None else [*ready, link]
+            if ready is not None or self._router_due <= now or router.backlogged:
+                router.turn(ready or ())
                 self._router_due = router.next_due()     # timers change only in a turn
         if net._direct or net._lines:
             net.deliver()

@@ -261,6 +261,7 @@ class ThrustGuard(Guard):
         self._brake_climb = BrakingFallback()
         self._commands = CommandWindow()                            # thrust sent: what may still act (prediction)
         self._decoded: tuple[bytes, int, AttitudeTarget] | None = None   # the last payload decoded (judge)
+        self._checked: tuple | None = None       # (command, flavours, fields, problem, readings) last judged
 
     @property
     def hover_thrust(self) -> float:
@@ -371,7 +372,7 @@ class ThrustGuard(Guard):
         if semantics != "climb_rate":
             hb = self.state.heartbeat
             if hb is not None and hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
-                vs = replace(vs, roll_rad=0.0, pitch_rad=0.0)
+                vs = VerticalState(vs.z_m, vs.vz_mps, 0.0, 0.0, vs.airborne, vs.landing, vs.accel_extra_mps2)
             return self.filter.filter(vs, nominal, *self._prediction(now))
         c = self.climb_map.limit(self.filter, self._climb_rate_judged(vs, now), nominal)
         return FilterResult(c.value, nominal, c.active, c.infeasible, c.distance_m, None, 0.0, 0.0, "first_order")
@@ -392,7 +393,8 @@ class ThrustGuard(Guard):
         ramp = min(horizon, max(0.0, (m.up_mps - up) / m.accel_mps2))
         v_end = up + m.accel_mps2 * ramp
         travel = up * ramp + 0.5 * m.accel_mps2 * ramp * ramp + v_end * (horizon - ramp)
-        return replace(vs, z_m=vs.z_m - c.height_error_m - travel, vz_mps=-v_end)
+        return VerticalState(vs.z_m - c.height_error_m - travel, -v_end, vs.roll_rad, vs.pitch_rad, vs.airborne,
+                             vs.landing, vs.accel_extra_mps2)
 
     def _latched_nominal(self) -> float:
         """The nominal thrust field of the held attitude setpoint (what the vehicle may keep executing), or
@@ -439,8 +441,14 @@ class ThrustGuard(Guard):
         """
         flavours = self._flavours()
         cmd = self.as_command(sp, flavours)
-        fields = vc.fields_read(flavours, cmd.type_mask)
-        problem = cmd.problem(fields)
+        checked = self._checked                  # the held setpoint re-judged: the same command, same readings
+        if checked is not None and checked[0] is cmd and checked[1] == flavours:
+            fields, problem, cmd_readings = checked[2], checked[3], checked[4]
+        else:
+            fields = vc.fields_read(flavours, cmd.type_mask)
+            problem = cmd.problem(fields)
+            cmd_readings = cmd.readings(fields)
+            self._checked = (cmd, flavours, fields, problem, cmd_readings)
         vs = self.state.vertical_state(now)
         if not problem and not cmd.attitude_ignored:
             self._last_valid_q = cmd.q
@@ -450,7 +458,7 @@ class ThrustGuard(Guard):
             payload = sp.replaced(self._fallback_q(sp), value)
             return cmd, payload, self._decision(now, vs, nominal, value, result, True, f"invalid: {problem}",
                                                 reemitted)
-        readings = cmd.readings(fields) or [self._latched_nominal()]
+        readings = cmd_readings or [self._latched_nominal()]
         nominal = max(readings)
         must_write = cmd is not sp or min(readings) != nominal
         if vs is None:

@@ -79,7 +79,7 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Callable
 
 from gateway.guards.base import Guard, Inbound, Verdict
@@ -355,7 +355,7 @@ class ManualGuard(Guard):
             c = m.climb.limit(self.filter, vs, n)
             return c.value, c.active, c.infeasible
         if m.level:
-            vs = replace(vs, roll_rad=0.0, pitch_rad=0.0)
+            vs = VerticalState(vs.z_m, vs.vz_mps, 0.0, 0.0, vs.airborne, vs.landing, vs.accel_extra_mps2)
         result = self.filter.filter(vs, m.thrust(n))
         if not result.active:
             return n, False, False

@@ -220,7 +220,7 @@ class PositionGuard(Guard):
         if j.drop:
             return Verdict.deny(j.events[0].reason if j.events else "dropped", *events)
         holdable = (cmd.used(MASK_VZ) or cmd.used(MASK_AZ)) and not (cmd.uses_position and cmd.relative_position)
-        hold = (frame if cmd is sp else replace(frame, payload=cmd.payload)) if holdable else None
+        hold = (frame if cmd is sp else Inbound(frame.header, cmd.payload, frame.now, frame.reemitted)) if holdable else None
         vertical = (j.vz, j.afz)
         payload = j.payload if j.payload is not None else (None if cmd is sp else cmd.payload)
         if payload is None:
