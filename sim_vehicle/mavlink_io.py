@@ -451,13 +451,17 @@ class MavlinkVehicle:
             self._send(self._mission_current())
         if now < self._streams_due_s:
             return
+        due = math.inf                                # the next due time, as `_streams_changed` finds it
         for name, stream in self.streams.items():
-            if stream.interval_s > 0.0 and now >= stream.next_due_s:
-                self._send(self._builders[name]())
-                stream.next_due_s += stream.interval_s
-                if stream.next_due_s <= now:          # fell behind (or was just enabled): re-phase
-                    stream.next_due_s = now + stream.interval_s
-        self._streams_changed()
+            if stream.interval_s > 0.0:
+                if now >= stream.next_due_s:
+                    self._send(self._builders[name]())
+                    stream.next_due_s += stream.interval_s
+                    if stream.next_due_s <= now:      # fell behind (or was just enabled): re-phase
+                        stream.next_due_s = now + stream.interval_s
+                if stream.next_due_s < due:
+                    due = stream.next_due_s
+        self._streams_due_s = due
 
     def _streams_changed(self) -> None:
         """Note when the first stream is due (sim clock s; inf: none on): call after changing `streams`."""

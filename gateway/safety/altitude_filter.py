@@ -217,7 +217,8 @@ class AltitudeFilter:
         horizon = state_age_s + c.command_latency_s if self._predict else 0.0
         if prior is None:  # nothing sent yet: any command within the limits may be acting
             prior = PriorCommand.unknown(u_min, u_max, horizon)
-        elif not all(math.isfinite(v) for v in prior) or prior.deviation_s < 0.0 or prior.deviation_s2 < 0.0:
+        elif ((not math.isfinite(prior[0] + prior[1] + prior[2] + prior[3])    # finite sum: all finite
+               and not all(math.isfinite(v) for v in prior)) or prior.deviation_s < 0.0 or prior.deviation_s2 < 0.0):
             raise ValueError(f"prior command must be finite with deviations >= 0, not {prior!r}")
         if not self._predict:
             prior = PriorCommand.steady(0.0)  # horizon 0: only the sensor errors widen the state
@@ -226,10 +227,11 @@ class AltitudeFilter:
         p = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.velocity_level, horizon, delta,
                     c.height_error_m, c.vertical_speed_error_mps)
         z_m = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.position_level, horizon).z_m
-        p = p._replace(z_m=z_m, z_error_m=p.z_error_m + gain * prior.deviation_s2,
-                       vz_error_mps=p.vz_error_mps + gain * prior.deviation_s)
-        z_c, vz_c = p.toward_ceiling
-        z_f, vz_f = p.toward_floor
+        z_error = p.z_error_m + gain * prior.deviation_s2
+        vz_error = p.vz_error_mps + gain * prior.deviation_s
+        vz = p.vz_mps
+        z_c, vz_c = z_m - z_error, vz - vz_error  # Prediction.toward_ceiling, .toward_floor of the widened box
+        z_f, vz_f = z_m + z_error, vz + vz_error
         return (VerticalState(z_c, vz_c, state.roll_rad, state.pitch_rad, state.airborne, state.landing,
                               state.accel_extra_mps2),
                 VerticalState(z_f, vz_f, state.roll_rad, state.pitch_rad, state.airborne, state.landing,
