@@ -19,6 +19,8 @@ from .base import (
     FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, Mode, SetpointRejected, euler_from_quaternion, AutopilotCore,
 )
 
+_OFFBOARD = Mode.OFFBOARD   # a module global: `Mode.OFFBOARD` goes through the enum metaclass (~0.2 us)
+
 
 @dataclass(frozen=True)
 class AttitudeSetpoint:
@@ -88,7 +90,7 @@ class OffboardSetpoints(AutopilotCore):
             self._reject(exc)
             raise
         self._attitude_sp = sp
-        if not self._accept("attitude") and self.mode is Mode.OFFBOARD and sp.rates_rad_s is None:
+        if not self._accept("attitude") and self.mode is _OFFBOARD and sp.rates_rad_s is None:
             self._att_ref = [sp.roll_rad, sp.pitch_rad, sp.yaw_rad]
         return sp
 

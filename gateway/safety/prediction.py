@@ -158,28 +158,29 @@ class CommandWindow:
             if entry[0] <= cut:  # older ones cannot act in the horizon
                 break
         recent.reverse()
-        n = len(recent)
+        inf = math.inf
         sends = [t for t, _ in recent]
         values = [v for _, v in recent]
         expiries = [t + latency_s for t in sends[1:]]  # replaced at the next send, acting up to latency later
-        expiries.append(math.inf)
-        inf = math.inf
+        expiries.append(inf)                           # the newest is never replaced: j stays below len
+        sends.append(inf)                              # a sentinel: no next send
         mean1 = mean2 = dev1 = dev2 = 0.0
-        i = j = 0  # next command to enter (by send time) / next expiry to pass: the candidates are [j, i)
+        # the candidates are [j, i): sent by t (the first one from the start) and not yet expired
+        i, j = 1, 0
         t = start
         while t < end:
-            while i < n and (i == 0 or sends[i] <= t):
+            while sends[i] <= t:
                 i += 1
-            while j < n and expiries[j] <= t:
+            while expiries[j] <= t:
                 j += 1
             if i - j == 1:
                 top = bottom = values[j]
             else:
                 window = values[j:i]
                 top, bottom = max(window), min(window)
-            s_next = sends[i] if i < n else inf
-            e_next = expiries[j] if j < n else inf
-            nxt = s_next if s_next < e_next else e_next
+            nxt = sends[i]
+            if expiries[j] < nxt:
+                nxt = expiries[j]
             if end < nxt:
                 nxt = end
             span = nxt - t
