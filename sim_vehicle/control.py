@@ -20,6 +20,9 @@ from .setpoints import AttitudeSetpoint, TrajectorySetpoint
 # metaclass's attribute lookup (~0.2 us each, on every physics step)
 _OFFBOARD = Mode.OFFBOARD
 _TAKEOFF = Mode.TAKEOFF
+# the same sets as tuples: membership by identity, without Enum.__hash__ (a Python function) on every step
+_STICK_THRUST = tuple(STICK_THRUST_MODES)
+_STICK_CLIMB = tuple(STICK_CLIMB_MODES)
 
 
 class Control(AutopilotCore):
@@ -33,9 +36,9 @@ class Control(AutopilotCore):
                 return self._attitude_control(self._attitude_sp)
             if self._trajectory_sp is not None:
                 return self._trajectory_control(self._trajectory_sp)
-        if self.mode in STICK_THRUST_MODES:
+        if self.mode in _STICK_THRUST:
             return self._stick_thrust_control()
-        if self.mode in STICK_CLIMB_MODES:
+        if self.mode in _STICK_CLIMB:
             return self._stick_climb_control()
         climbing = self._move is not None and self._move.sign < 0
         if self.model.on_ground and self.mode is not _TAKEOFF and not climbing:

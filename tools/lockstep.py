@@ -204,6 +204,7 @@ class Network:
         self._rng = rng
         self._bound: dict[Address, VirtualSocket] = {}
         self._lines: dict[Address, DelayLine] = {}
+        self.lines_due = math.inf            # when the first datagram in a link model's line is due (inf: none)
         self._direct: list[tuple[VirtualSocket, Address, bytes]] = []
         self._taps: dict[Address, Callable[[bytes], bytes | None]] = {}
         self._next_port = itertools.cycle(EPHEMERAL_PORTS)   # reused once free, as the kernel does
@@ -270,6 +271,9 @@ class Network:
             self._direct.append((sock, to, data))
         else:
             line.push(self.clock.now, (sock.address, to, data))
+            due = line.next_due
+            if due < self.lines_due:
+                self.lines_due = due
 
     def deliver(self) -> None:
         """Put every datagram that has arrived by now into its socket."""
@@ -278,10 +282,15 @@ class Network:
             batch, self._direct = self._direct, []
             for sock, to, data in batch:
                 self._arrive(sock.address, to, data, now)   # type: ignore[arg-type]
-        for line in self._lines.values():
-            if line.next_due <= now:
-                for sender, to, data in line.pop_due(now):
-                    self._arrive(sender, to, data, now)
+        if self.lines_due <= now:
+            due = math.inf
+            for line in self._lines.values():
+                if line.next_due <= now:
+                    for sender, to, data in line.pop_due(now):
+                        self._arrive(sender, to, data, now)
+                if line.next_due < due:
+                    due = line.next_due
+            self.lines_due = due
 
     def _arrive(self, sender: Address, to: Address, data: bytes, now: float) -> None:
         dest = self._bound.get(to) or self._bound.get(("0.0.0.0", to[1]))
@@ -588,7 +597,7 @@ class World:
                 peak.height_m, peak.t = h, now
             v.send()
         net = self.network
-        if net._direct or net._lines:
+        if net._direct or net.lines_due <= now:
             net.deliver()
         if v is not None and (self._vehicle_sock.inbox or v.input_pending):
             v.receive()
@@ -601,7 +610,7 @@ class World:
             if ready is not None or self._router_due <= now or router.backlogged:
                 router.turn(ready or ())
                 self._router_due = router.next_due()     # timers change only in a turn
-        if net._direct or net._lines:
+        if net._direct or net.lines_due <= now:
             net.deliver()
         for fn in self.watchers:
             fn()
