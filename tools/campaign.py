@@ -72,6 +72,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -339,12 +340,20 @@ def robust_safety_changes(sc: Scenario, filter_rate_hz: float) -> dict[str, Any]
         declared_horizontal_speed_mps=3.0, declared_drag_per_mass_per_m=DRAG_PER_MASS)
 
 
+@functools.lru_cache(maxsize=None)
+def packaged_config() -> GatewayConfig:
+    """The shipped defaults (`load_config(None)`), read once per process (a frozen configuration: every
+    scenario's gateway may share it)."""
+    return load_config(None)
+
+
+@functools.lru_cache(maxsize=None)
 def paper_config() -> GatewayConfig:
     """The paper's profile (`safety.profile: paper`) if this gateway has it, else the shipped defaults."""
     try:
         return GatewayConfig.from_dict({"safety": {"profile": "paper"}}, source="<paper profile>")
     except (ConfigError, TypeError, ValueError):
-        return load_config(None)
+        return packaged_config()
 
 
 def gateway_config(sc: Scenario, options: str) -> GatewayConfig | None:
@@ -353,7 +362,7 @@ def gateway_config(sc: Scenario, options: str) -> GatewayConfig | None:
         return None
     if options == "paper":
         return paper_config()
-    cfg = load_config(None)
+    cfg = packaged_config()
     if options == "default":
         return cfg
     if options == "robust":
