@@ -249,62 +249,28 @@ def test_prediction_keeps_a_delayed_loop_below_the_boundary():
     assert aware <= 9.0
 
 
-def _prior_reference(sent: list[tuple[float, float]], now_s: float, state_age_s: float,
-                     latency_s: float) -> PriorCommand | None:
-    """`CommandWindow.prior` as first written (a sliding maximum and minimum on deques): the reference the
-    faster sweep must equal bit for bit."""
-    from collections import deque
-    if not sent:
-        return None
-    start, end = now_s - state_age_s, now_s + latency_s
+def _prior_reference(sent: list[tuple[float, float]], start: float, end: float, latency_s: float) -> PriorCommand:
+    """`CommandWindow.prior` by brute force, the reference its sweep must equal bit for bit: the horizon cut
+    at every send and expiry time inside it, and on each piece the commands that may act there (sent by
+    then, the first one from the start; not replaced more than the latency before) found afresh. For a
+    horizon [start, end] (s) of positive length and at least one command."""
     horizon = end - start
-    if horizon <= 0.0:
-        return PriorCommand.steady(sent[-1][1])
-    sends, expiries, values = [], [], []
-    expiry = math.inf
-    for t, value in reversed(sent):
-        sends.append(t)
-        expiries.append(expiry)
-        values.append(value)
-        if t <= start - latency_s:
-            break
-        expiry = t + latency_s
-    sends.reverse()
-    expiries.reverse()
-    values.reverse()
-    n = len(sends)
-    high: deque[int] = deque()
-    low: deque[int] = deque()
-    mean1 = mean2 = dev1 = dev2 = 0.0
-    i = j = 0
-    t = start
-    while t < end:
-        while i < n and (sends[i] <= t or i == 0):
-            while high and values[high[-1]] <= values[i]:
-                high.pop()
-            high.append(i)
-            while low and values[low[-1]] >= values[i]:
-                low.pop()
-            low.append(i)
-            i += 1
-        while j < n and expiries[j] <= t:
-            j += 1
-        while high[0] < j:
-            high.popleft()
-        while low[0] < j:
-            low.popleft()
-        nxt = min(sends[i] if i < n else math.inf, expiries[j] if j < n else math.inf, end)
-        span = nxt - t
-        top, bottom = values[high[0]], values[low[0]]
-        mid, half = 0.5 * (top + bottom), 0.5 * (top - bottom)
-        weight = span * (end - t - 0.5 * span)
-        mean1 += mid * span
-        mean2 += mid * weight
-        if half > 0.0:
-            dev1 += half * span
-            dev2 += half * span * (end - t)
-        t = nxt
-    return PriorCommand(mean1 / horizon, mean2 / (0.5 * horizon * horizon), dev1, dev2)
+    sends = [t for t, _ in sent]
+    expiry = [t + latency_s for t in sends[1:]] + [math.inf]
+    cuts = sorted({x for x in sends[1:] + expiry if start < x < end} | {end})   # the first acts from the start
+    acc = [0.0, 0.0, 0.0, 0.0]                   # int m, int (end - t) m, int r, int (end - t) r
+    lo = start
+    for hi in cuts:
+        acting = [v for k, (t, v) in enumerate(sent) if (t <= lo or k == 0) and expiry[k] > lo]
+        high, low = max(acting), min(acting)
+        piece = hi - lo
+        acc[0] += 0.5 * (high + low) * piece
+        acc[1] += 0.5 * (high + low) * (piece * (end - lo - 0.5 * piece))
+        if 0.5 * (high - low) > 0.0:
+            acc[2] += 0.5 * (high - low) * piece
+            acc[3] += 0.5 * (high - low) * piece * (end - lo)
+        lo = hi
+    return PriorCommand(acc[0] / horizon, acc[1] / (0.5 * horizon * horizon), acc[2], acc[3])
 
 
 def test_the_command_window_sweep_equals_the_reference_bit_for_bit():
@@ -319,7 +285,11 @@ def test_the_command_window_sweep_equals_the_reference_bit_for_bit():
             w.record(t, rng.choice((0.4, 1.0, rng.uniform(0.0, 1.0))))
         now = t + rng.choice((0.0, 0.003, rng.uniform(0.0, 0.5)))
         age, latency = rng.choice((0.0, rng.uniform(0.0, 0.3))), rng.choice((0.0, rng.uniform(0.0, 0.3)))
-        got, want = w.prior(now, age, latency), _prior_reference(list(w._sent), now, age, latency)
-        assert (got is None) == (want is None)
-        if got is not None:
-            assert [float.hex(v) for v in got] == [float.hex(v) for v in want]
+        got, sent = w.prior(now, age, latency), list(w._sent)
+        if not sent:
+            assert got is None
+            continue
+        start, end = now - age, now + latency
+        want = (_prior_reference(sent, start, end, latency) if end - start > 0.0
+                else PriorCommand.steady(sent[-1][1]))
+        assert [float.hex(v) for v in got] == [float.hex(v) for v in want]
