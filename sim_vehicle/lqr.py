@@ -186,6 +186,10 @@ class AttitudeController:
                        thrust_norm: float) -> tuple[float, float, float, float]:
         """`control` on floats, returning a 4-tuple."""
         phi, th, psi, p, q, r = map(float, state[6:12])
-        e = (phi - roll_ref, th - pitch_ref, _wrap_pi(psi - yaw_ref), p, q, r)
-        k0, k1, k2 = self._rows
-        return (float(thrust_norm) * self.u_z_max, -_dot6(k0, e), -_dot6(k1, e), -_dot6(k2, e))
+        e0, e1, e2 = phi - roll_ref, th - pitch_ref, _wrap_pi(psi - yaw_ref)
+        # -_dot6(row, (e0, e1, e2, p, q, r)) for each row, inlined (the hot path: every physics step)
+        (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5), (c0, c1, c2, c3, c4, c5) = self._rows
+        return (float(thrust_norm) * self.u_z_max,
+                -(0.0 + a0 * e0 + a1 * e1 + a2 * e2 + a3 * p + a4 * q + a5 * r),
+                -(0.0 + b0 * e0 + b1 * e1 + b2 * e2 + b3 * p + b4 * q + b5 * r),
+                -(0.0 + c0 * e0 + c1 * e1 + c2 * e2 + c3 * p + c4 * q + c5 * r))

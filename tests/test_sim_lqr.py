@@ -194,3 +194,20 @@ def test_the_unrolled_dot_products_equal_sum_of_products_bit_for_bit():
             k = tuple(rng.choice(pool) if rng.random() < 0.3 else rng.uniform(-50.0, 50.0) for _ in range(n))
             e = tuple(rng.choice(pool) if rng.random() < 0.3 else rng.gauss(0.0, 3.0) for _ in range(n))
             assert dot(k, e).hex() == sum(map(mul, k, e)).hex(), (k, e)
+
+
+def test_the_attitude_controller_inlined_equals_its_dot_products_bit_for_bit():
+    """AttitudeController.control_floats (its dot products inlined) equals the same law written with
+    `_dot6`, which equals sum(map(mul)) (the test above), on random states and references."""
+    import random
+
+    from sim_vehicle.lqr import _dot6, _wrap_pi
+    rng = random.Random(8)
+    for _ in range(20000):
+        s = tuple(rng.choice((0.0, -0.0)) if rng.random() < 0.1 else rng.gauss(0.0, 2.0) for _ in range(12))
+        refs = [rng.choice((0.0, -0.0, rng.gauss(0.0, 1.0))) for _ in range(3)]
+        thrust = rng.uniform(0.0, 1.0)
+        e = (s[6] - refs[0], s[7] - refs[1], _wrap_pi(s[8] - refs[2]), s[9], s[10], s[11])
+        want = (thrust * ATTITUDE.u_z_max, *(-_dot6(row, e) for row in ATTITUDE._rows))
+        got = ATTITUDE.control_floats(s, *refs, thrust)
+        assert [v.hex() for v in got] == [v.hex() for v in want]
