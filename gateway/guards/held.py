@@ -19,7 +19,8 @@ climb rate or zero velocity, still re-judged), and the vehicle is asked for its 
 rate-limited by its receiver) on every tick until it leaves external control.
 
 It stops when the vehicle is not (or no longer) under external control and the client has been silent for
-`command_timeout`, or when a setpoint guard's verdict holds nothing; nothing is held in monitor-only mode
+`command_timeout`, or when a setpoint guard's verdict holds nothing, or when the gateway stops (`hand_over`: the
+silent version sent once, then the hold mode asked for); nothing is held in monitor-only mode
 or with the filter disabled. Autopilots accept setpoints from any sender that targets them (PX4 and
 ArduPilot check target_system and target_component, not the source), so the gateway's own identity works.
 Times are monotonic seconds.
@@ -109,6 +110,24 @@ class HeldSetpoint:
         held.frame = held.guard.silent(held.frame, now)
         held.silenced = True
         self.silenced += 1
+
+    def hand_over(self, now: float) -> bool:
+        """The gateway is stopping: while the vehicle is under external control with a setpoint held, send the
+        held setpoint's silent version (the neutral vertical command, judged now) once, and hold nothing more.
+        Without it the vehicle would go on executing the client's last command, as judged for one filter
+        period, until its own loss timer fires (COM_OF_LOSS_T: 0.5 s and more), judged by nobody. True when the
+        vehicle was under external control with a setpoint held (the caller then asks for its hold mode)."""
+        held, self._held = self._held, None
+        if held is None or not self.active() or not self.state.external_control:
+            return False
+        if not held.silenced:
+            self._silence(held, now)
+        verdict = held.guard.judge(held.frame.again(now))
+        self.report(verdict)
+        if verdict.forwards:
+            self.send_own(held.frame.msgid, verdict.sent_payload(held.frame.payload))
+            self.sent += 1
+        return True
 
     def tick(self, now: float) -> None:
         """Re-judge the held setpoint and keep it flowing (see the module docstring). Call at

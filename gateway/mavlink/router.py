@@ -50,6 +50,11 @@ lockstep harness, which drives the loop by `turn()` on a virtual clock) without 
 gc.freeze() (process-wide) so that full garbage collections do not pause the hot loop over every object
 imported before it.
 
+Data planes (gateway.mavlink.dataplane, ALTGUARD_DATAPLANE): this module with the links is the reference; where
+the compiled module is built and the links allow it, `run()` lets it wait on the sockets and serve the vehicle
+link's pass-through frames (no hook, no target, the slots) in C, with the same results; every other frame
+comes through `_make_pump` as before (`data_plane` says which runs, and why Python if it was not chosen).
+
 send_to_vehicle / send_to_gcs must be called from the router thread (observers, guards, timers) or
 through call_soon, which is thread-safe; stop() is safe from any thread and from a signal handler.
 """
@@ -67,6 +72,7 @@ import time
 from collections import deque
 from typing import Callable, Protocol, Sequence
 
+from gateway.mavlink import dataplane
 from gateway.mavlink.frames import STX_V2, FrameHeader, MESSAGES, parse_header
 from gateway.mavlink.links import Link, Peer, RawBatch, RawFrame
 
@@ -186,6 +192,7 @@ class Router:
         self._guards: dict[int, list[Guard]] = {}
         self._unknown_guard: Guard | None = None
         self._hooks_up: dict[int, Hooks] = {}
+        self.hooks_version = 0          # bumped when an observer or a guard is added (the compiled plane's table)
         self._hooks_down: dict[int, Hooks] = {}
         self._timers: list[Timer] = []
         self._sinks: list[FrameSink] = []
@@ -196,6 +203,10 @@ class Router:
         self._backlogged: dict[int, Callable[[], None]] = {}     # id(link) -> its pump, while it has a backlog
         self._soon: deque[Callable[[], None]] = deque()
         self._pumps: dict[int, Callable[[], None]] | None = None    # made by _start()
+        #: The data plane routing the vehicle's frames (gateway.mavlink.dataplane): "compiled", or "python"
+        #: with the reason when the compiled one was selected but cannot serve these links; set by _start().
+        self.data_plane = "python"
+        self.plane: dataplane.CompiledPlane | None = None        # the compiled plane while run() runs
         self._tick_due = -math.inf
         self._stopping = False
         self._wake_r, self._wake_w = os.pipe()
@@ -249,6 +260,7 @@ class Router:
         self._unknown_guard = fn
 
     def _rebuild_hooks(self) -> None:
+        self.hooks_version += 1
         self._hooks_up = {m: (tuple(fns), ()) for m, fns in self._observers_up.items()}
         down = set(self._observers_down) | set(self._guards)
         self._hooks_down = {m: (tuple(self._observers_down.get(m, ())), tuple(self._guards.get(m, ())))
@@ -317,8 +329,25 @@ class Router:
 
     # -------------------------------------------------------------------------------------- loop
     def run(self, stop: threading.Event | None = None) -> None:
-        """Route until stop() is called (also before run) or `stop` is set. The links stay open."""
+        """Route until stop() is called (also before run) or `stop` is set. The links stay open. The compiled
+        data plane waits and serves the vehicle's pass-through frames where it is selected and can
+        (gateway.mavlink.dataplane; raises DataPlaneError for a bad ALTGUARD_DATAPLANE)."""
         pumps = self._start()
+        module = dataplane.compiled_module() if self.data_plane == "compiled" else None
+        if module is not None:
+            self.plane = dataplane.CompiledPlane(self, module, pumps, self._wake_r, self._drain_wake)
+            gc.freeze()
+            try:
+                while not self._stopping and not (stop is not None and stop.is_set()):
+                    timeout = self._next_due() - self._monotonic()
+                    if timeout > MAX_SELECT_TIMEOUT_S:
+                        timeout = MAX_SELECT_TIMEOUT_S
+                    elif timeout < 0 or self._backlogged:
+                        timeout = 0
+                    self._turn(self.plane.run(timeout))
+            finally:
+                self._stopping = False
+            return
         sel = selectors.DefaultSelector()
         for link in self.links:
             sel.register(link.fileno(), selectors.EVENT_READ, pumps[id(link)])
@@ -358,6 +387,10 @@ class Router:
         """The links' pumps, made once (after the hooks were added) with the first tick's deadline."""
         if self._pumps is None:
             self._pumps = {id(link): self._make_pump(link, link is self.vehicle) for link in self.links}
+            self.data_plane = dataplane.selected()
+            why = dataplane.CompiledPlane.unsupported(self) if self.data_plane == "compiled" else None
+            if why is not None:
+                self.data_plane = f"python ({why})"
             self._tick_due = self._monotonic() + TICK_PERIOD_S
         return self._pumps
 
