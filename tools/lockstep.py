@@ -628,7 +628,8 @@ class World:
             peak = self.peak
             if h > peak.height_m:
                 peak.height_m, peak.t = h, now
-            vehicle_runs = self._runs("_vehicle_stalled_until", self.vehicle_stall, now)
+            vehicle_runs = ((now >= self._vehicle_stalled_until and not self.vehicle_stall.rate_hz > 0.0)
+                            or self._runs("_vehicle_stalled_until", self.vehicle_stall, now))   # no stall: no call
             if vehicle_runs:
                 v.send()
         net = self.network
@@ -637,8 +638,9 @@ class World:
         if v is not None and vehicle_runs and (self._vehicle_sock.inbox or v.input_pending):
             v.receive()
         router = self.router
-        if router is not None and not self._gateway_stopped and self._runs("_gateway_stalled_until",
-                                                                          self.gateway_stall, now):
+        if router is not None and not self._gateway_stopped and (
+                (now >= self._gateway_stalled_until and not self.gateway_stall.rate_hz > 0.0)
+                or self._runs("_gateway_stalled_until", self.gateway_stall, now)):
             ready = None
             for link, sock in self._link_socks:
                 if sock.inbox:
