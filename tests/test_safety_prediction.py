@@ -247,3 +247,49 @@ def test_prediction_keeps_a_delayed_loop_below_the_boundary():
     aware = _fly_delayed(SafetyConfig(latency_prediction=True, command_latency_s=0.15 + 0.02), 0.15)
     assert plain > 9.05  # 150 ms each way: the paper's filter crosses its 9 m boundary
     assert aware <= 9.0
+
+
+def _prior_reference(sent: list[tuple[float, float]], start: float, end: float, latency_s: float) -> PriorCommand:
+    """`CommandWindow.prior` by brute force, the reference its sweep must equal bit for bit: the horizon cut
+    at every send and expiry time inside it, and on each piece the commands that may act there (sent by
+    then, the first one from the start; not replaced more than the latency before) found afresh. For a
+    horizon [start, end] (s) of positive length and at least one command."""
+    horizon = end - start
+    sends = [t for t, _ in sent]
+    expiry = [t + latency_s for t in sends[1:]] + [math.inf]
+    cuts = sorted({x for x in sends[1:] + expiry if start < x < end} | {end})   # the first acts from the start
+    acc = [0.0, 0.0, 0.0, 0.0]                   # int m, int (end - t) m, int r, int (end - t) r
+    lo = start
+    for hi in cuts:
+        acting = [v for k, (t, v) in enumerate(sent) if (t <= lo or k == 0) and expiry[k] > lo]
+        high, low = max(acting), min(acting)
+        piece = hi - lo
+        acc[0] += 0.5 * (high + low) * piece
+        acc[1] += 0.5 * (high + low) * (piece * (end - lo - 0.5 * piece))
+        if 0.5 * (high - low) > 0.0:
+            acc[2] += 0.5 * (high - low) * piece
+            acc[3] += 0.5 * (high - low) * piece * (end - lo)
+        lo = hi
+    return PriorCommand(acc[0] / horizon, acc[1] / (0.5 * horizon * horizon), acc[2], acc[3])
+
+
+def test_the_command_window_sweep_equals_the_reference_bit_for_bit():
+    """The prior of random windows (irregular send times, repeated values, horizons shorter and longer
+    than the window) equals the reference sweep's exactly (the lockstep digests depend on every bit)."""
+    rng = random.Random(21)
+    for _ in range(3000):
+        w = CommandWindow(keep_s=rng.choice((0.2, 2.0)))
+        t = rng.uniform(0.0, 100.0)
+        for _ in range(rng.randrange(0, 60)):
+            t += rng.choice((0.0, 0.001, 0.01, 0.05, rng.uniform(0.0, 0.2)))
+            w.record(t, rng.choice((0.4, 1.0, rng.uniform(0.0, 1.0))))
+        now = t + rng.choice((0.0, 0.003, rng.uniform(0.0, 0.5)))
+        age, latency = rng.choice((0.0, rng.uniform(0.0, 0.3))), rng.choice((0.0, rng.uniform(0.0, 0.3)))
+        got, sent = w.prior(now, age, latency), list(w._sent)
+        if not sent:
+            assert got is None
+            continue
+        start, end = now - age, now + latency
+        want = (_prior_reference(sent, start, end, latency) if end - start > 0.0
+                else PriorCommand.steady(sent[-1][1]))
+        assert [float.hex(v) for v in got] == [float.hex(v) for v in want]

@@ -193,12 +193,9 @@ class VirtualSocket:
 
     def recvmsg(self, _bufsize: int, _ancbufsize: int = 0) -> tuple[bytes, list, int, Address]:
         data, sender, t = self._pop()
-        ancillary = []
-        if self.stamps:
-            wall = t + WALL_EPOCH_S
-            sec = math.floor(wall)
-            ancillary.append((socket.SOL_SOCKET, _SO_TIMESTAMPNS, _TIMESPEC.pack(sec, round((wall - sec) * 1e9))))
-        return data, ancillary, 0, sender
+        if not self.stamps:
+            return data, [], 0, sender
+        return data, [self._net.timestamp(t)], 0, sender
 
     def close(self) -> None:
         if not self.closed:
@@ -226,6 +223,7 @@ class Network:
         self._rng = rng
         self._bound: dict[Address, VirtualSocket] = {}
         self._lines: dict[Address, DelayLine] = {}
+        self.lines_due = math.inf            # when the first datagram in a link model's line is due (inf: none)
         self._direct: list[tuple[VirtualSocket, Address, bytes]] = []
         self._taps: dict[Address, Callable[[bytes], bytes | None]] = {}
         self._next_port = itertools.cycle(EPHEMERAL_PORTS)   # reused once free, as the kernel does
@@ -233,6 +231,18 @@ class Network:
         self.machine = Machine(socket=self.socket, monotonic=clock.monotonic, wall=clock.wall, cpu=lambda: 0.0)
         self.delivered = 0
         self.unreachable = 0
+        self._stamp: tuple[float, tuple[int, int, bytes]] = (math.nan, (0, 0, b""))
+
+    def timestamp(self, t: float) -> tuple[int, int, bytes]:
+        """The SO_TIMESTAMPNS control message of a datagram delivered at `t` (monotonic s; the virtual wall
+        clock's time then), made once per step (every datagram of a step has the same)."""
+        last_t, cmsg = self._stamp
+        if t != last_t:
+            wall = t + WALL_EPOCH_S
+            sec = math.floor(wall)
+            cmsg = (socket.SOL_SOCKET, _SO_TIMESTAMPNS, _TIMESPEC.pack(sec, round((wall - sec) * 1e9)))
+            self._stamp = (t, cmsg)
+        return cmsg
 
     def socket(self, _family: int = socket.AF_INET, _type: int = socket.SOCK_DGRAM) -> VirtualSocket:
         return VirtualSocket(self)
@@ -280,6 +290,9 @@ class Network:
             self._direct.append((sock, to, data))
         else:
             line.push(self.clock.now, (sock.address, to, data))
+            due = line.next_due
+            if due < self.lines_due:
+                self.lines_due = due
 
     def deliver(self) -> None:
         """Put every datagram that has arrived by now into its socket."""
@@ -288,10 +301,15 @@ class Network:
             batch, self._direct = self._direct, []
             for sock, to, data in batch:
                 self._arrive(sock.address, to, data, now)   # type: ignore[arg-type]
-        for line in self._lines.values():
-            if line.next_due <= now:
-                for sender, to, data in line.pop_due(now):
-                    self._arrive(sender, to, data, now)
+        if self.lines_due <= now:
+            due = math.inf
+            for line in self._lines.values():
+                if line.next_due <= now:
+                    for sender, to, data in line.pop_due(now):
+                        self._arrive(sender, to, data, now)
+                if line.next_due < due:
+                    due = line.next_due
+            self.lines_due = due
 
     def _arrive(self, sender: Address, to: Address, data: bytes, now: float) -> None:
         dest = self._bound.get(to) or self._bound.get(("0.0.0.0", to[1]))
@@ -604,28 +622,33 @@ class World:
             now = clock.now = self._start + self._steps * STEP_S
         else:
             v.step()
-            ap = v.ap
-            now = clock.now = self._start + ap.time_s
-            h = ap.height_m
+            model = v.ap.model                           # ap.time_s and ap.height_m, without the properties
+            now = clock.now = self._start + model.time_s
+            h = -model.state_tuple[2]
             peak = self.peak
             if h > peak.height_m:
                 peak.height_m, peak.t = h, now
-            vehicle_runs = self._runs("_vehicle_stalled_until", self.vehicle_stall, now)
+            vehicle_runs = ((now >= self._vehicle_stalled_until and not self.vehicle_stall.rate_hz > 0.0)
+                            or self._runs("_vehicle_stalled_until", self.vehicle_stall, now))   # no stall: no call
             if vehicle_runs:
                 v.send()
         net = self.network
-        if net._direct or net._lines:
+        if net._direct or net.lines_due <= now:
             net.deliver()
         if v is not None and vehicle_runs and (self._vehicle_sock.inbox or v.input_pending):
             v.receive()
         router = self.router
-        if router is not None and not self._gateway_stopped and self._runs("_gateway_stalled_until",
-                                                                          self.gateway_stall, now):
-            ready = [link for link, sock in self._link_socks if sock.inbox]
-            if ready or self._router_due <= now or router.backlogged:
-                router.turn(ready)
+        if router is not None and not self._gateway_stopped and (
+                (now >= self._gateway_stalled_until and not self.gateway_stall.rate_hz > 0.0)
+                or self._runs("_gateway_stalled_until", self.gateway_stall, now)):
+            ready = None
+            for link, sock in self._link_socks:
+                if sock.inbox:
+                    ready = [link] if ready is None else [*ready, link]
+            if ready is not None or self._router_due <= now or router.backlogged:
+                router.turn(ready or ())
                 self._router_due = router.next_due()     # timers change only in a turn
-        if net._direct or net._lines:
+        if net._direct or net.lines_due <= now:
             net.deliver()
         for fn in self.watchers:
             fn()
