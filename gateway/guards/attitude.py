@@ -48,6 +48,7 @@ from gateway.mavlink import messages
 from gateway.safety.altitude_filter import FilterResult, VerticalState
 from gateway.safety import robust_margin
 from gateway.safety.braking import DEFAULT_LATENCY_S, BrakingFallback, ClimbRateBraking, ThrustBraking
+from gateway.safety.disturbance import AccelerationWindow, ObservedAcceleration, observe_window
 from gateway.safety.prediction import CommandWindow, PriorCommand
 from gateway.vehicle import vertical_channel as vc
 from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
@@ -260,6 +261,8 @@ class ThrustGuard(Guard):
         self._brake_thrust = BrakingFallback()                      # one per reading: commands in its units
         self._brake_climb = BrakingFallback()
         self._commands = CommandWindow()                            # thrust sent: what may still act (prediction)
+        self._accel_window = AccelerationWindow()                   # telemetry under it (observed_acceleration)
+        self._accel_stamp = -math.inf                               # the newest position sample taken into it
 
     @property
     def hover_thrust(self) -> float:
@@ -362,11 +365,67 @@ class ThrustGuard(Guard):
         """
         if semantics != "climb_rate":
             hb = self.state.heartbeat
-            if hb is not None and hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            level = hb is not None and hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA
+            if level:
                 vs = replace(vs, roll_rad=0.0, pitch_rad=0.0)
-            return self.filter.filter(vs, nominal, *self._prediction(now))
+            age, prior = self._prediction(now)
+            return self.filter.filter(vs, nominal, age, prior, self._observed(now, level))
         c = self.climb_map.limit(self.filter, self._climb_rate_judged(vs, now), nominal)
         return FilterResult(c.value, nominal, c.active, c.infeasible, c.distance_m, None, 0.0, 0.0, "first_order")
+
+    def _observed(self, now: float, level: bool) -> ObservedAcceleration | None:
+        """With `observed_acceleration`: what the telemetry of the last `AccelerationWindow.span_s` says of the
+        vehicle's acceleration under the thrust it was sent (gateway.safety.disturbance), or None.
+
+        The window holds the newest position samples (their own time stamps, NED vz, the tilt: level on
+        ArduPilot, whose angle boost keeps the vertical thrust) while the vehicle flies this guard's thrust:
+        in external control, airborne, this guard's setpoint held since the window's first sample. The mean
+        thrust that acted in it is bounded below by the smallest command that may act at each instant
+        (`CommandWindow.mean_low`, through the command path's latency bound) from the first sample's earliest
+        gateway time to the last sample's latest (the vehicle clock's offset is bracketed by
+        `VehicleModel.age`; without TIMESYNC the lower end is the upper less the state timeout)."""
+        c = self.filter.config
+        if not c.observed_acceleration:
+            return None
+        state, window = self.state, self._accel_window
+        held_t = getattr(self._held, "kind_changed_t", math.inf) if self._held is not None else math.inf
+        last = state.last_vertical_state(now)
+        if (last is None or not last.airborne or not state.external_control or self._latched() is None
+                or not math.isfinite(state.position_boot_s)):
+            window.clear()
+            return None
+        stamp = state.position_boot_s
+        if stamp != self._accel_stamp:
+            self._accel_stamp = stamp
+            try:
+                tilt = 1.0 if level else math.cos(last.roll_rad) * math.cos(last.pitch_rad)
+                window.add(stamp, last.vz_mps, tilt)
+            except ValueError:                       # non-finite telemetry: nothing to observe
+                window.clear()
+                return None
+        span = window.window()
+        if span is None:
+            return None
+        first, end, vz0, vz1, speed_mean, speed, tilt_low = span
+        lo, hi = self.model.age.offset_bounds()
+        if hi is None:
+            return None
+        if lo is None:
+            lo = hi - state.state_timeout
+        latency = max(c.command_latency_s, self.model.command_latency_s() + c.actuator_lag_s)
+        if first + lo < held_t + latency:            # the first sample may predate this setpoint's kind
+            return None
+        mean = self._commands.mean_low(first + lo, end + hi, latency)
+        if mean is None or tilt_low <= 0.0:
+            return None
+        # the mean over the true window (within the widened one, (hi - lo) shorter): at least the widened
+        # one's integral less (hi - lo) at the largest thrust, over the true length
+        thrust = (mean * (end + hi - first - lo) - (hi - lo) * c.thrust_max) / (end - first)
+        try:
+            return observe_window(end - first, vz0, vz1, max(0.0, thrust * tilt_low), speed_mean, speed,
+                                  self.hover_thrust, c.declared_bounds, c.vertical_speed_error_mps)
+        except ValueError:
+            return None
 
     def _climb_rate_judged(self, vs: VerticalState, now: float) -> VerticalState:
         """The state the climb-rate limit judges (NED, m, m/s): with `latency_prediction`, the highest the
