@@ -75,6 +75,8 @@ Q_OFFSET = messages.field_offset(MSG_SET_ATTITUDE_TARGET, "q")
 TYPE_MASK_OFFSET = messages.field_offset(MSG_SET_ATTITUDE_TARGET, "type_mask")
 QUATERNION_TOLERANCE = 1e-2      # | |q| - 1 | above this is a malformed attitude
 THRUST_TOLERANCE = 1e-6          # thrust may exceed 0..1 by float rounding only
+OFFSET_STEPS = 5                 # clock offsets tried for the observed window's thrust (`_mean_thrust_low`)
+LAG_MEMORY = 5.0                 # motor lags of command history `_mean_thrust_low` looks back
 
 
 
@@ -406,7 +408,7 @@ class ThrustGuard(Guard):
         span = window.window()
         if span is None:
             return None
-        first, end, vz0, vz1, speed_mean, speed, tilt_low = span
+        first, end, vz0, vz1, climb, speed, tilt_low = span
         lo, hi = self.model.age.offset_bounds()
         if hi is None:
             return None
@@ -415,17 +417,47 @@ class ThrustGuard(Guard):
         latency = max(c.command_latency_s, self.model.command_latency_s() + c.actuator_lag_s)
         if first + lo < held_t + latency:            # the first sample may predate this setpoint's kind
             return None
-        mean = self._commands.mean_low(first + lo, end + hi, latency)
-        if mean is None or tilt_low <= 0.0:
+        thrust = self._mean_thrust_low(first, end, lo, hi)
+        if thrust is None or tilt_low <= 0.0:
             return None
-        # the mean over the true window (within the widened one, (hi - lo) shorter): at least the widened
-        # one's integral less (hi - lo) at the largest thrust, over the true length
-        thrust = (mean * (end + hi - first - lo) - (hi - lo) * c.thrust_max) / (end - first)
         try:
-            return observe_window(end - first, vz0, vz1, max(0.0, thrust * tilt_low), speed_mean, speed,
+            return observe_window(end - first, vz0, vz1, max(0.0, thrust * tilt_low), climb, speed,
                                   self.hover_thrust, c.declared_bounds, c.vertical_speed_error_mps)
         except ValueError:
             return None
+
+    def _mean_thrust_low(self, first: float, end: float, lo: float, hi: float) -> float | None:
+        """A lower bound on the mean thrust the motors produced over the samples stamped `first`..`end` (the
+        vehicle's clock, s), the clock offset (gateway - vehicle) being one constant in [lo, hi] (s).
+
+        Three parts: the offset, one unknown constant, by the smallest mean over OFFSET_STEPS offsets, less
+        the most the mean can change between two of them (the thrust range times half a step over the
+        window's length); each packet's own delay, 0 .. the link's latency bound (the configured command
+        latency or the measured one, whichever is larger), by the smallest candidate at each instant
+        (`CommandWindow.mean_low`); the motors, a first-order lag of at most `actuator_lag_s`, whose output
+        averages to the input's mean less the lag times its output's change over the window (at most the
+        range of the commands from LAG_MEMORY lags before the window, plus exp(-LAG_MEMORY) of the whole
+        thrust range for the older ones), over the window's length. The same range bounds the offset step's
+        change."""
+        c = self.filter.config
+        duration = end - first
+        link = max(c.command_latency_s, self.model.command_latency_s())
+        # the commands whose effect the motors' lag carries into the window: from LAG_MEMORY lags before it
+        # (what came earlier weighs at most exp(-LAG_MEMORY) of the thrust range, added)
+        extremes = self._commands.extremes(first + lo - link - LAG_MEMORY * c.actuator_lag_s, end + hi)
+        if extremes is None or duration <= 0.0:
+            return None
+        spread = extremes[1] - extremes[0] + math.exp(-LAG_MEMORY) * (c.thrust_max - c.thrust_min)
+        steps = OFFSET_STEPS if hi > lo else 1
+        best = math.inf
+        for i in range(steps):
+            offset = lo + (hi - lo) * i / max(1, steps - 1)
+            mean = self._commands.mean_low(first + offset, end + offset, link)
+            if mean is None:
+                return None
+            best = min(best, mean)
+        step = (hi - lo) / max(1, steps - 1)
+        return best - spread * (0.5 * step + c.actuator_lag_s) / duration
 
     def _climb_rate_judged(self, vs: VerticalState, now: float) -> VerticalState:
         """The state the climb-rate limit judges (NED, m, m/s): with `latency_prediction`, the highest the

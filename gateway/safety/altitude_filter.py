@@ -234,7 +234,7 @@ class AltitudeFilter:
         ceilings = []
         for model in observed.models(tilt, state.accel_extra_mps2):
             p0 = self._predicted(state, state_age_s, prior, model, limits, 0.0)
-            residual = observed.residual_for(abs(p0.vz_mps) + p0.vz_error_mps, horizon, c.declared_bounds)
+            residual = observed.residual_for(p0.vz_mps, p0.vz_error_mps, horizon, c.declared_bounds)
             if not math.isfinite(residual):
                 return self.filter(state, nominal_thrust, state_age_s, prior)
             z_c, vz_c = self._predicted(state, state_age_s, prior, model, limits, residual).toward_ceiling

@@ -51,7 +51,7 @@ DEFAULT_PROFILE: dict[str, Any] = {
     "declared_drag_per_mass_per_m": 0.1714,
     "adaptive": True,
     "adaptive_hover_error": 0.05,
-    "observed_acceleration": True,
+    "observed_acceleration": False,
 }
 PROFILE_VALUES: dict[str, dict[str, Any]] = {"default": DEFAULT_PROFILE, "paper": {}}
 _BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction", "adaptive", "observed_acceleration")

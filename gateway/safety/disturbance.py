@@ -34,13 +34,11 @@ for y <= y_lo, the line through (0, A0) and (y_lo, A1) and, for y >= y_lo, the l
 slope `s_max` (a small linear program; `_slope_below` clips the first line's slope to [0, s_max]). The envelope is concave, so it is the minimum of the two lines everywhere: the filter
 imposes its barrier row under each line (two thrust models), the exact robust condition for one input.
 
-What may change after the window (`residual_mps2`, the filter's robust margin while it uses the
-observation): the air. A gust on top of the wind changes the drag by at most the declared gust's
-`k (2 w + g) g / (1 - e_m)` (w the steady updraft, g the gust on top of it), and the vehicle's own vertical
-speed changes the relative wind: from the window's speeds (at most `speed_mps` in magnitude) to any speed
-the judged state's error box holds, by at most `dv`, so the drag by `k (2 W dv + dv^2) / (1 - e_m)` (W =
-updraft + gust, the largest relative wind at rest). A window whose speeds exceed `MAX_SPEED_MPS` is not
-used (the drag term grows with it).
+What may change after the window (the filter's robust margin while it uses the observation,
+`ObservedAcceleration.residual_for`): the air. A gust on top of the wind changes the drag by at most the
+declared gust's `k (2 w + g) g / (1 - e_m)` (w the steady updraft, g the gust on top of it), and the
+vehicle's own vertical speed changes the relative wind: a vehicle climbing slower than in the window feels
+more of the updraft (`residual_for`). A window whose speeds exceed `MAX_SPEED_MPS` is not used.
 
 Non-finite input raises `ValueError`; so does a duration <= 0 or a negative bound.
 """
@@ -56,6 +54,7 @@ from gateway.safety.robust_margin import DeclaredBounds, air_delta, thrust_effec
 MIN_WINDOW_S = 0.4        # windows shorter than this are not used (the speed error over the duration grows)
 MAX_WINDOW_S = 1.0        # the observer keeps at most this much telemetry (older samples are dropped)
 MAX_SPEED_MPS = 1.0       # a window whose |vz| exceeded this is not used (the drag change grows with speed)
+SPEED_ALLOWANCE_MPS = 0.5  # what the margin may add to the judged box's speed in `residual_for`'s drag bound
 
 
 class ObservedAcceleration(NamedTuple):
@@ -65,8 +64,9 @@ class ObservedAcceleration(NamedTuple):
     accel_mps2: A1, the most upward acceleration the window allows at `thrust_low`.
     intercept_mps2: A0, the most upward acceleration at zero thrust (g - the declared air's push).
     slope_max: s_max, the steepest decrease of the acceleration per unit vertical thrust, m/s^2.
-    residual_mps2: the bound on what may change after the window (the filter's robust margin).
-    speed_mps: the largest |vz| in the window (m/s), for the drag change (`residual_at`).
+    residual_mps2: the gust's share of what may change after the window (`residual_for` adds the drag's).
+    climb_max_mps: the fastest climb (upward speed, m/s; negative: it descended throughout) in the window.
+    speed_max_mps: the largest |vz| in the window (m/s).
     """
 
     thrust_low: float
@@ -74,7 +74,8 @@ class ObservedAcceleration(NamedTuple):
     intercept_mps2: float
     slope_max: float
     residual_mps2: float
-    speed_mps: float = 0.0
+    climb_max_mps: float = 0.0
+    speed_max_mps: float = 0.0
 
     def models(self, tilt_cos: float, extra_mps2: float = 0.0) -> tuple[VerticalModel, VerticalModel]:
         """The two thrust models z'' = f + g_u T (T the normalised thrust command, `tilt_cos` = cos(roll)
@@ -87,29 +88,37 @@ class ObservedAcceleration(NamedTuple):
         below = VerticalModel(f=a1 + s_below * y0 + extra_mps2, g_u=-s_below * tilt_cos)
         return above, below
 
-    def residual_for(self, speed_mps: float, horizon_s: float, bounds: DeclaredBounds) -> float:
-        """The robust margin r (m/s^2) for a judged state whose vertical speed, predicted without it, is within
-        `speed_mps` of rest (|vz| plus its error bound, m/s) over `horizon_s` (s): the smallest r with
-        r >= gust change + speed_drag_change(window speed + speed_mps + r horizon) (the margin widens the
-        predicted speed by r horizon, and a wider speed box changes the drag more). The root of a quadratic;
-        inf when there is none (the drag would grow faster than the margin: the observation is not usable)."""
-        _finite(speed_mps=speed_mps, horizon_s=horizon_s)
-        if speed_mps < 0.0 or horizon_s < 0.0:
-            raise ValueError(f"speed and horizon must be >= 0, not {speed_mps!r}, {horizon_s!r}")
-        w = bounds.updraft_mps + bounds.gust_mps
-        k = bounds.drag_per_mass_per_m / (1.0 - bounds.mass_error)
-        v = self.speed_mps + speed_mps
-        # r >= R0 + k (2 w (v + r H) + (v + r H)^2)  <=>  qa r^2 + qb r + qc <= 0
-        h = horizon_s
-        qa = k * h * h
-        qb = k * (2.0 * w * h + 2.0 * v * h) - 1.0
-        qc = self.residual_mps2 + k * (2.0 * w * v + v * v)
-        if qa == 0.0:
-            return qc / -qb if qb < 0.0 else math.inf
-        disc = qb * qb - 4.0 * qa * qc
-        if disc < 0.0 or qb >= 0.0:
+    def residual_for(self, vz_mps: float, vz_error_mps: float, horizon_s: float, bounds: DeclaredBounds) -> float:
+        """The robust margin r (m/s^2) for a judged state predicted (without r) at NED vertical speed `vz_mps`
+        within `vz_error_mps` (m/s) over `horizon_s` (s): the gust's change plus the drag's.
+
+        The air pushes up with k (w - v)|w - v| (v the climb rate, w the vertical wind, k the drag per mass):
+        a vehicle climbing slower than in the window feels more of it, one climbing faster less. The slowest
+        climb the judged box holds is c = -vz - error - r H (the margin widens the box by r H); the push grows
+        by at most 2 k (W + S) max(0, climb_max - c), W = updraft + gust and S a bound on |speed| between the
+        two (the window's largest, or the box's, plus SPEED_ALLOWANCE_MPS for r H; checked). So
+        r = R0 + q max(0, d0 + r H) with q = 2 k (W + S), d0 = climb_max + vz + error: r = R0 when
+        d0 + R0 H <= 0, else (R0 + q d0) / (1 - q H). inf when that has no solution or the speed bound does
+        not hold, or with a declared horizontal airspeed (not modelled here): the observation is not used."""
+        _finite(vz_mps=vz_mps, vz_error_mps=vz_error_mps, horizon_s=horizon_s)
+        if vz_error_mps < 0.0 or horizon_s < 0.0:
+            raise ValueError(f"error and horizon must be >= 0, not {vz_error_mps!r}, {horizon_s!r}")
+        if bounds.horizontal_speed_mps > 0.0:
             return math.inf
-        return (-qb - math.sqrt(disc)) / (2.0 * qa)
+        r0 = self.residual_mps2
+        d0 = self.climb_max_mps + vz_mps + vz_error_mps
+        if d0 + r0 * horizon_s <= 0.0:
+            return r0
+        k = bounds.drag_per_mass_per_m / (1.0 - bounds.mass_error)
+        box = abs(vz_mps) + vz_error_mps
+        speed = max(self.speed_max_mps, box) + SPEED_ALLOWANCE_MPS
+        q = 2.0 * k * (bounds.updraft_mps + bounds.gust_mps + speed)
+        if q * horizon_s >= 1.0:
+            return math.inf
+        r = (r0 + q * d0) / (1.0 - q * horizon_s)
+        if box + r * horizon_s > speed:
+            return math.inf                       # the speed bound q assumed does not hold
+        return r
 
 
 def _slope_below(a0: float, a1: float, y0: float, s_max: float) -> float:
@@ -140,37 +149,34 @@ def speed_drag_change(dv_mps: float, bounds: DeclaredBounds) -> float:
 
 
 def observe_window(duration_s: float, vz_start_mps: float, vz_end_mps: float, thrust_low: float,
-                   speed_mean_mps: float, speed_max_mps: float, hover_thrust: float, bounds: DeclaredBounds,
+                   climb_max_mps: float, speed_max_mps: float, hover_thrust: float, bounds: DeclaredBounds,
                    vz_error_mps: float, gravity_mps2: float = GRAVITY_MPS2) -> ObservedAcceleration:
     """The observation of one window (module docstring): `duration_s` (s, > 0) of the vehicle's clock,
     its NED vertical speed at both ends (m/s), a lower bound on the mean vertical thrust that acted in it
-    (`thrust_low`, normalised, >= 0), the mean and largest |vz| in it (m/s), the modelled hover thrust
-    (normalised, in (0, 1]), the declared bounds and the vertical-speed error bound (m/s, >= 0).
+    (`thrust_low`, normalised, >= 0), its fastest climb (upward m/s) and largest |vz| (m/s), the modelled
+    hover thrust (normalised, in (0, 1]), the declared bounds and the vertical-speed error bound (m/s,
+    >= 0).
 
     With the mean thrust: the acceleration is linear in the thrust, so its mean over the window is the
     acceleration at the mean thrust (the air's variation aside), and `a(thrust_low) >= a(mean thrust) >= A1`.
-    The drag change is bounded with the mean speed m (`ObservedAcceleration.speed_mps`); the mean of the
-    squared speed change exceeds the square of the mean by at most k (M m - m^2) (M the largest), added to
-    the residual."""
+    The window's climb rates are bounded by the reported ones plus `vz_error_mps`."""
     _finite(duration_s=duration_s, vz_start_mps=vz_start_mps, vz_end_mps=vz_end_mps, thrust_low=thrust_low,
-            speed_mean_mps=speed_mean_mps, speed_max_mps=speed_max_mps, hover_thrust=hover_thrust,
+            climb_max_mps=climb_max_mps, speed_max_mps=speed_max_mps, hover_thrust=hover_thrust,
             vz_error_mps=vz_error_mps, gravity_mps2=gravity_mps2)
     if duration_s <= 0.0:
         raise ValueError(f"window duration must be > 0, not {duration_s!r}")
-    if (thrust_low < 0.0 or speed_mean_mps < 0.0 or speed_max_mps < speed_mean_mps or vz_error_mps < 0.0
-            or not 0.0 < hover_thrust <= 1.0):
-        raise ValueError(f"thrust_low, speeds (mean <= max) and error must be >= 0 and hover in (0, 1]: "
-                         f"{thrust_low!r}, {speed_mean_mps!r}, {speed_max_mps!r}, {vz_error_mps!r}, "
+    if (thrust_low < 0.0 or speed_max_mps < abs(climb_max_mps) - 1e-12 and climb_max_mps > 0.0
+            or speed_max_mps < 0.0 or vz_error_mps < 0.0 or not 0.0 < hover_thrust <= 1.0):
+        raise ValueError(f"thrust_low, speed (>= the climb) and error must be >= 0 and hover in (0, 1]: "
+                         f"{thrust_low!r}, {climb_max_mps!r}, {speed_max_mps!r}, {vz_error_mps!r}, "
                          f"{hover_thrust!r}")
     mean = (vz_end_mps - vz_start_mps) / duration_s
     a1 = mean - 2.0 * vz_error_mps / duration_s
     k_max = thrust_effectiveness_ratio(bounds.mass_error, bounds.thrust_factor_error)
-    k = bounds.drag_per_mass_per_m / (1.0 - bounds.mass_error)
-    spread = k * (speed_max_mps * speed_mean_mps - speed_mean_mps * speed_mean_mps)
     return ObservedAcceleration(
         thrust_low=thrust_low, accel_mps2=a1, intercept_mps2=gravity_mps2 - air_delta(bounds),
-        slope_max=k_max * gravity_mps2 / hover_thrust, residual_mps2=gust_drag_change(bounds) + spread,
-        speed_mps=speed_mean_mps)
+        slope_max=k_max * gravity_mps2 / hover_thrust, residual_mps2=gust_drag_change(bounds),
+        climb_max_mps=climb_max_mps + vz_error_mps, speed_max_mps=speed_max_mps + vz_error_mps)
 
 
 def _finite(**values: float) -> None:
@@ -211,16 +217,13 @@ class AccelerationWindow:
             samples.pop(0)
 
     def window(self) -> tuple[float, float, float, float, float, float, float] | None:
-        """(first stamp s, last stamp s, vz first, vz last (m/s NED), mean and largest |vz| (m/s, the mean
-        weighted by the time to the next sample), smallest tilt cosine), or None while the span is short or a
-        speed was too large."""
+        """(first stamp s, last stamp s, vz first, vz last (m/s NED), fastest climb (m/s upward), largest
+        |vz| (m/s), smallest tilt cosine), or None while the span is short or a speed was too large."""
         samples = self._samples
         if len(samples) < 2 or samples[-1][0] - samples[0][0] < self.min_span_s:
             return None
         speed = max(abs(v) for _, v, _ in samples)
         if speed > self.max_speed_mps:
             return None
-        span = samples[-1][0] - samples[0][0]
-        mean = sum(max(abs(a[1]), abs(b[1])) * (b[0] - a[0]) for a, b in zip(samples, samples[1:])) / span
-        return (samples[0][0], samples[-1][0], samples[0][1], samples[-1][1], min(mean, speed), speed,
-                min(c for _, _, c in samples))
+        return (samples[0][0], samples[-1][0], samples[0][1], samples[-1][1], -min(v for _, v, _ in samples),
+                speed, min(c for _, _, c in samples))
