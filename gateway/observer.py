@@ -312,10 +312,26 @@ class VehicleObserver:
         self._hover_sampled_t = now
         airborne = vs.airborne and -vs.z_m > ESTIMATE_MIN_HEIGHT_M
         windows = self.hover.estimator.windows
-        texts = self.hover.on_sample(now, vs.vz_mps, vs.roll_rad, vs.pitch_rad, thrust, airborne)
+        texts = self.hover.on_sample(now, vs.vz_mps, vs.roll_rad, vs.pitch_rad, thrust, airborne,
+                                     self._path_delay(now), self.thrust_report.sent_thrust_t)
         self._say_all(texts, SEVERITY_INFO)
         if texts or self.hover.estimator.windows != windows:   # every accepted window, said or not
             self._apply_hover()
+
+    def _path_delay(self, arrival: float) -> tuple[float, float] | None:
+        """Bounds (s) on the time from a thrust's sending to its effect on the position that arrived at
+        `arrival`: the position's age (its own time stamp against the vehicle clock's offset bracket,
+        `VehicleModel.age`) plus 0 .. the command path's latency bound (the configured `command_latency_s`
+        or the measured one plus `actuator_lag_s`, whichever is larger, as the thrust guard's prediction
+        takes it); None while the offset is not bracketed from both sides (no TIMESYNC answer yet) or without
+        `safety.latency_prediction` (the paper's profile: the estimator pairs as it always did)."""
+        c = self.config().safety
+        lo, hi = self.model.age.offset_bounds()
+        stamp = self.state.position_boot_s
+        if not c.latency_prediction or lo is None or hi is None or not math.isfinite(stamp):
+            return None
+        latency = max(c.command_latency_s, self.model.command_latency_s() + c.actuator_lag_s)
+        return max(0.0, arrival - stamp - hi), max(0.0, arrival - stamp - lo) + latency
 
     def _on_param_value(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
         if (header.sysid, header.compid) != (self.state.sysid, self.state.compid):

@@ -62,6 +62,11 @@ class EstimatorSettings:
     max_tilt_rad: float = 0.5
     min_windows: int = 1
     max_thrust_spread: float = 0.08   # a window whose T cos(roll) cos(pitch) spans more than this is refused
+    # with the path delay known (`observe(..., delay_s=...)`): the thrust paired with the window is the one
+    # sent one path delay earlier, and a window is refused when the pairing's bound exceeds this (relative)
+    max_pairing_bias: float = 0.02
+    max_aligned_spread: float = 0.3   # ... and, aligned, when T cos(roll) cos(pitch) spans more than this
+    delay_steps: int = 5              # path delays tried between the delay's bounds
 
 
 class HoverEstimator:
@@ -77,6 +82,7 @@ class HoverEstimator:
         self._reset()
 
     def _reset(self) -> None:
+        self._history: list[tuple[float, float]] = []     # (send time s, T cos(roll) cos(pitch)) held from then
         self._t0: float | None = None
         self._vz0 = 0.0
         self._t_last = 0.0
@@ -95,10 +101,18 @@ class HoverEstimator:
             self.estimate = min(max(self.estimate, lo), hi)
 
     def observe(self, t: float, vz: float, roll: float, pitch: float, thrust: float | None,
-                airborne: bool) -> float | None:
+                airborne: bool, delay_s: tuple[float, float] | None = None,
+                thrust_t: float | None = None) -> float | None:
         """One LOCAL_POSITION_NED sample: time `t` (s), NED `vz` (m/s), attitude (rad), the thrust the
         vehicle was last sent (None: no fresh thrust command) and whether it is airborne. Return the new
-        estimate when a window was accepted, else None."""
+        estimate when a window was accepted, else None.
+
+        `delay_s` (lo, hi), s: bounds on the time from a thrust's sending to its effect on a sample arriving
+        at `t` (the sample's age plus the command path; `thrust_t` the thrust's send time, default `t`). With
+        them the window is paired with the thrust history shifted by the middle delay, and refused when a
+        shift anywhere between the bounds could move the paired mean thrust by more than `max_pairing_bias`
+        (relative), or when the aligned thrust spans more than `max_aligned_spread` (`_aligned`); without
+        them, as before (the thrust at the sample, the window refused beyond `max_thrust_spread`)."""
         s = self.settings
         tilt_cos = math.cos(roll) * math.cos(pitch)
         ok = (thrust is not None and airborne and math.isfinite(vz) and abs(vz) < s.max_speed_mps
@@ -108,6 +122,9 @@ class HoverEstimator:
             self._reset()
             return None
         tc = thrust * tilt_cos                # type: ignore[operator]
+        if delay_s is not None:
+            return self._observe_aligned(t, vz, thrust, tilt_cos, delay_s,  # type: ignore[arg-type]
+                                         t if thrust_t is None else thrust_t)
         if self._t0 is None or t <= self._t_last:
             self._t0, self._vz0, self._t_last, self._tc_last, self._integral = t, vz, t, tc, 0.0
             self._tc_range = (tc, tc)
@@ -125,7 +142,85 @@ class HoverEstimator:
         if abs(accel) > s.max_accel_mps2 or spread > s.max_thrust_spread:
             self.rejected += 1
             return None
-        sample = self.g * mean_tc / (self.g - accel)
+        return self._accept(self.g * mean_tc / (self.g - accel), duration)
+
+    def _observe_aligned(self, t: float, vz: float, thrust: float, tilt_cos: float, delay_s: tuple[float, float],
+                         thrust_t: float) -> float | None:
+        """`observe` with the path delay's bounds (its docstring). The thrust history is kept by send time;
+        the tilt is the vehicle's at the samples (its mean over the window multiplies the paired thrust)."""
+        s = self.settings
+        lo, hi = delay_s
+        if not (math.isfinite(lo) and math.isfinite(hi) and math.isfinite(thrust_t)) or not 0.0 <= lo <= hi:
+            self._reset()
+            return None
+        history = self._history
+        if not history or thrust_t > history[-1][0]:
+            history.append((thrust_t, thrust))
+        elif thrust != history[-1][1]:            # (a send time going back: the clock's, not the thrust's)
+            self._reset()
+            return None
+        while len(history) > 2 and history[1][0] < t - s.window_s - hi - 1.0:
+            history.pop(0)
+        if self._t0 is None or t <= self._t_last:
+            self._t0, self._vz0, self._t_last, self._integral = t, vz, t, 0.0
+            self._tc_last = tilt_cos
+            return None
+        self._integral += self._tc_last * (t - self._t_last)      # here: the tilt's integral
+        self._t_last, self._tc_last = t, tilt_cos
+        duration = t - self._t0
+        if duration < s.window_s:
+            return None
+        t0 = self._t0
+        accel = (vz - self._vz0) / duration
+        tilt = self._integral / duration
+        self._t0, self._vz0, self._integral = t, vz, 0.0
+        paired = self._aligned(t0, t, lo, hi)
+        if paired is None or abs(accel) > s.max_accel_mps2:
+            self.rejected += 1
+            return None
+        return self._accept(self.g * paired * tilt / (self.g - accel), duration)
+
+    def _aligned(self, t0: float, t1: float, lo: float, hi: float) -> float | None:
+        """The mean thrust history over [t0 - d, t1 - d] at the middle delay d, or None when the history
+        does not reach back that far, when the mean at `delay_steps` delays between lo and hi (plus what the
+        mean can change between two of them: the thrust range times half a step over the window) strays
+        from it by more than `max_pairing_bias`, or when the thrust in the widened window spans more than
+        `max_aligned_spread`."""
+        s = self.settings
+        history = self._history
+        if not history or history[0][0] > t0 - hi:
+            return None
+        values = [v for tt, v in history if tt <= t1 - lo]
+        inside = [v for tt, v in history if t0 - hi <= tt <= t1 - lo]
+        before = [v for tt, v in history if tt < t0 - hi]
+        span = inside + before[-1:]
+        if not values or not span:
+            return None
+        spread = max(span) - min(span)
+        if spread > s.max_aligned_spread:
+            return None
+        mid = self._mean(t0 - 0.5 * (lo + hi), t1 - 0.5 * (lo + hi))
+        steps = max(2, s.delay_steps)
+        worst = max(abs(self._mean(t0 - d, t1 - d) - mid)
+                    for d in (lo + (hi - lo) * i / (steps - 1) for i in range(steps)))
+        bias = worst + spread * 0.5 * (hi - lo) / (steps - 1) / (t1 - t0)
+        if mid <= 0.0 or bias > s.max_pairing_bias * mid:
+            return None
+        return mid
+
+    def _mean(self, a: float, b: float) -> float:
+        """Mean over [a, b] of the thrust history (each value held from its time to the next)."""
+        history = self._history
+        total = 0.0
+        for i, (tt, v) in enumerate(history):
+            end = history[i + 1][0] if i + 1 < len(history) else math.inf
+            lo_, hi_ = max(a, tt), min(b, end)
+            if hi_ > lo_:
+                total += v * (hi_ - lo_)
+        return total / (b - a)
+
+    def _accept(self, sample: float, duration: float) -> float:
+        s = self.settings
         k = 1.0 if self.estimate is None else min(1.0, duration / s.tau_s)
         value = sample if self.estimate is None else self.estimate + k * (sample - self.estimate)
         lo, hi = self.bounds
@@ -214,10 +309,11 @@ class HoverThrust:
         return []
 
     def on_sample(self, t: float, vz: float, roll: float, pitch: float, thrust: float | None,
-                  airborne: bool) -> list[str]:
+                  airborne: bool, delay_s: tuple[float, float] | None = None,
+                  thrust_t: float | None = None) -> list[str]:
         """Feed the estimator (see HoverEstimator.observe); a notice when the estimate moved by more than
         ANNOUNCE_REL since the last one (or converged for the first time)."""
-        est = self.estimator.observe(t, vz, roll, pitch, thrust, airborne)
+        est = self.estimator.observe(t, vz, roll, pitch, thrust, airborne, delay_s, thrust_t)
         if est is None or not self.estimator.converged:
             return []
         last = self._announced_estimate
