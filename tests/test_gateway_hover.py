@@ -127,3 +127,62 @@ def test_estimate_on_the_simulated_bicopter_with_a_mass_mismatch(mass_factor: fl
     print(f"mass x{mass_factor}, motor lag {motor_lag_s} s: true hover {truth:.4f}, estimate {est.estimate:.4f} after {est.windows} windows"
           f" ({est.rejected} rejected), error {100 * (est.estimate - truth) / truth:+.2f} %")
     assert est.converged and est.estimate == pytest.approx(truth, rel=0.02)
+
+
+def delayed(est: HoverEstimator, t_hover: float, seconds: float, delay_s: float, bounds: tuple[float, float] | None,
+            noise_thrust: float = 0.0, step_at: float | None = None, rate_hz: float = 50.0,
+            seed: int = 2) -> list:
+    """Exact vertical dynamics driven by the thrust sent `delay_s` earlier (s): a thrust about hover that varies
+    with the filter's noise (uniform +-`noise_thrust`, a new value per sample, no trend), or steps by 0.1 at
+    `step_at` (s). Fed with the delay's `bounds` (lo, hi) s, and the send time of each thrust."""
+    rng = random.Random(seed)
+    dt = 1.0 / rate_hz
+    sent: list[tuple[float, float]] = []
+    vz, out = 0.0, []
+    for i in range(int(seconds * rate_hz)):
+        t = i * dt
+        thrust = t_hover * (1.0 + rng.uniform(-noise_thrust, noise_thrust))
+        if step_at is not None and t >= step_at:
+            thrust += 0.1
+        sent.append((t, thrust))
+        out.append(est.observe(t, vz, 0.0, 0.0, thrust, True, bounds, t))
+        acting = [v for ts, v in sent if ts <= t - delay_s]
+        vz += (G - G * (acting[-1] if acting else t_hover) / t_hover) * dt
+    return out
+
+
+def test_aligned_pairing_converges_on_a_noisy_filter_limited_thrust_the_spread_limit_refused() -> None:
+    """The filter's output varies with the sensor noise (here +-15 %, no trend): windows span more than the
+    0.08 the unaligned estimator allows, so it never converged; paired one path delay (0.15 s) earlier with
+    the delay bracketed to 0.1-0.2 s, the first window converges within 2 % of the truth."""
+    plain = HoverEstimator()
+    delayed(plain, 0.4, 6.0, 0.15, None, noise_thrust=0.15)
+    assert not plain.converged and plain.rejected >= 1
+    aligned = HoverEstimator()
+    delayed(aligned, 0.4, 6.0, 0.15, (0.1, 0.2), noise_thrust=0.15)
+    assert aligned.converged and aligned.estimate == pytest.approx(0.4, rel=0.02)
+
+
+def test_aligned_pairing_refuses_a_step_the_delay_bracket_cannot_place() -> None:
+    """A thrust step inside the window, with the delay known only to 0-0.5 s: shifting the pairing across the
+    bracket moves the mean by more than 2 %, so the window is refused (not paired wrongly)."""
+    est = HoverEstimator()
+    for _ in delayed(est, 0.4, 2.05, 0.25, (0.0, 0.5), step_at=1.5):
+        pass
+    assert est.windows == 0 and est.rejected >= 1
+
+
+def test_aligned_pairing_with_a_wrong_delay_bracket_input_resets() -> None:
+    est = HoverEstimator()
+    for bounds in ((math.nan, 0.1), (0.2, 0.1), (-0.1, 0.1)):
+        assert est.observe(0.0, 0.0, 0.0, 0.0, 0.4, True, bounds, 0.0) is None
+    assert est.estimate is None and est.windows == 0
+
+
+def test_alignment_off_is_the_unaligned_estimator() -> None:
+    """`align=False`: the delay's bounds are ignored, every answer is the unaligned estimator's."""
+    off = HoverEstimator(EstimatorSettings(align=False))
+    plain = HoverEstimator()
+    assert delayed(off, 0.4, 4.0, 0.15, (0.1, 0.2), noise_thrust=0.02) == delayed(plain, 0.4, 4.0, 0.15, None,
+                                                                                 noise_thrust=0.02)
+    assert off.windows == plain.windows and off.estimate == plain.estimate

@@ -28,6 +28,17 @@ speed change the telemetry shows, which lags it by the command path and the tele
 changes within the window biases the sample by about that delay times the change; a mode change's transient
 gave +20 % with the old 1.5 m/s^2 and no spread limit); any other sample restarts the window. One accepted
 window (`min_windows`) converges the estimate (the default profile then adapts: `SafetyConfig.adapted`).
+
+Aligned pairing (the default profile: the gateway passes the path delay's bounds, `observe(delay_s=...)`).
+The thrust that moved the vehicle in a window is not the one sent during it but the one sent one path delay
+earlier (the telemetry's age plus the command path). With the delay bracketed, [lo, hi] s, the window is
+paired with the history of the thrust sent shifted by the middle delay, and the pairing's error is bounded:
+the largest change of the paired mean over `delay_steps` shifts between lo and hi (plus what can change
+between two of them). A window counts when that bound is within `max_pairing_bias` (2 %) of the mean and the
+thrust spans at most `max_aligned_spread`: a filter-limited thrust that varies with the sensor noise
+without a trend pairs well (the 0.08 spread limit refused it), a step near the window's edge does not.
+The bound takes the delay as one constant over the window: packets delayed differently (jitter) move the
+pairing by their spread times the thrust's change, which the margins beside the estimate's 5 % cover.
 Accepted samples are low-pass filtered (time constant `tau_s`) and bounded to
 [`lo`, `hi`] = [0.05, 0.95], and, when the vehicle's parameter is known, to [0.5, 1.5] x the parameter.
 """
@@ -65,6 +76,7 @@ class EstimatorSettings:
     # with the path delay known (`observe(..., delay_s=...)`): the thrust paired with the window is the one
     # sent one path delay earlier, and a window is refused when the pairing's bound exceeds this (relative)
     max_pairing_bias: float = 0.02
+    align: bool = True                # False: ignore the delay (pair with the thrust at the sample, as before)
     max_aligned_spread: float = 0.3   # ... and, aligned, when T cos(roll) cos(pitch) spans more than this
     delay_steps: int = 5              # path delays tried between the delay's bounds
 
@@ -122,7 +134,7 @@ class HoverEstimator:
             self._reset()
             return None
         tc = thrust * tilt_cos                # type: ignore[operator]
-        if delay_s is not None:
+        if delay_s is not None and s.align:
             return self._observe_aligned(t, vz, thrust, tilt_cos, delay_s,  # type: ignore[arg-type]
                                          t if thrust_t is None else thrust_t)
         if self._t0 is None or t <= self._t_last:
