@@ -78,7 +78,7 @@ class EstimatorSettings:
     max_pairing_bias: float = 0.02
     align: bool = True                # False: ignore the delay (pair with the thrust at the sample, as before)
     max_aligned_spread: float = 0.3   # ... and, aligned, when T cos(roll) cos(pitch) spans more than this
-    delay_steps: int = 5              # path delays tried between the delay's bounds
+    delay_steps: int = 9              # path delays tried between the delay's bounds
 
 
 class HoverEstimator:
@@ -94,7 +94,8 @@ class HoverEstimator:
         self._reset()
 
     def _reset(self) -> None:
-        self._history: list[tuple[float, float]] = []     # (send time s, T cos(roll) cos(pitch)) held from then
+        self._history: list[tuple[float, float]] = []     # (send time s, thrust) held from then (aligned)
+        self._samples: list[tuple[float, float, float, float, float]] = []   # (t, vz, tilt cos, delay lo, hi)
         self._t0: float | None = None
         self._vz0 = 0.0
         self._t_last = 0.0
@@ -131,7 +132,12 @@ class HoverEstimator:
               and math.isfinite(tilt_cos) and tilt_cos > math.cos(s.max_tilt_rad)
               and math.isfinite(thrust) and 0.0 < thrust < 1.0)
         if not ok:
+            fresh = thrust is not None and math.isfinite(thrust) and 0.0 <= thrust <= 1.0
+            history = self._history if fresh and delay_s is not None and s.align else []
             self._reset()
+            if history:                       # the vehicle still flies the thrust sent: its history stays
+                self._history = history
+                self._record(thrust, t if thrust_t is None else thrust_t)   # type: ignore[arg-type]
             return None
         tc = thrust * tilt_cos                # type: ignore[operator]
         if delay_s is not None and s.align:
@@ -159,38 +165,59 @@ class HoverEstimator:
     def _observe_aligned(self, t: float, vz: float, thrust: float, tilt_cos: float, delay_s: tuple[float, float],
                          thrust_t: float) -> float | None:
         """`observe` with the path delay's bounds (its docstring). The thrust history is kept by send time;
-        the tilt is the vehicle's at the samples (its mean over the window multiplies the paired thrust)."""
+        the tilt is the vehicle's at the samples (its mean over the window multiplies the paired thrust).
+        Until the first window is accepted the window slides (every sample ends one, over the last
+        `window_s`), so the first stretch that pairs well is found whenever it comes; after, windows follow
+        each other."""
         s = self.settings
         lo, hi = delay_s
         if not (math.isfinite(lo) and math.isfinite(hi) and math.isfinite(thrust_t)) or not 0.0 <= lo <= hi:
             self._reset()
             return None
-        history = self._history
-        if not history or thrust_t > history[-1][0]:
-            history.append((thrust_t, thrust))
-        elif thrust != history[-1][1]:            # (a send time going back: the clock's, not the thrust's)
+        if not self._record(thrust, thrust_t):
             self._reset()
             return None
+        history = self._history
         while len(history) > 2 and history[1][0] < t - s.window_s - hi - 1.0:
             history.pop(0)
-        if self._t0 is None or t <= self._t_last:
-            self._t0, self._vz0, self._t_last, self._integral = t, vz, t, 0.0
-            self._tc_last = tilt_cos
+        samples = self._samples
+        if samples and t <= samples[-1][0]:
             return None
-        self._integral += self._tc_last * (t - self._t_last)      # here: the tilt's integral
-        self._t_last, self._tc_last = t, tilt_cos
-        duration = t - self._t0
+        samples.append((t, vz, tilt_cos, lo, hi))
+        while len(samples) > 2 and samples[1][0] <= t - s.window_s:
+            samples.pop(0)
+        t0, vz0 = samples[0][0], samples[0][1]
+        duration = t - t0
         if duration < s.window_s:
             return None
-        t0 = self._t0
-        accel = (vz - self._vz0) / duration
-        tilt = self._integral / duration
-        self._t0, self._vz0, self._integral = t, vz, 0.0
-        paired = self._aligned(t0, t, lo, hi)
-        if paired is None or abs(accel) > s.max_accel_mps2:
-            self.rejected += 1
+        d_lo = min(x[3] for x in samples)
+        d_hi = max(x[4] for x in samples)
+        sliding = self.estimate is None
+        if history[0][0] > t0 - d_hi:          # the history does not reach a delay back yet
+            if not sliding:
+                del samples[:-1]
             return None
+        accel = (vz - vz0) / duration
+        tilt = sum(a[2] * (b[0] - a[0]) for a, b in zip(samples, samples[1:])) / duration
+        paired = self._aligned(t0, t, d_lo, d_hi)
+        if paired is None or abs(accel) > s.max_accel_mps2:
+            if not sliding:
+                self.rejected += 1
+                del samples[:-1]
+            return None
+        del samples[:-1]
         return self._accept(self.g * paired * tilt / (self.g - accel), duration)
+
+    def _record(self, thrust: float, thrust_t: float) -> bool:
+        """The thrust sent at `thrust_t` into the history (False: a send time going back with another value,
+        the history cannot be trusted)."""
+        history = self._history
+        if not math.isfinite(thrust_t):
+            return False
+        if not history or thrust_t > history[-1][0]:
+            history.append((thrust_t, thrust))
+            return True
+        return thrust == history[-1][1]
 
     def _aligned(self, t0: float, t1: float, lo: float, hi: float) -> float | None:
         """The mean thrust history over [t0 - d, t1 - d] at the middle delay d, or None when the history

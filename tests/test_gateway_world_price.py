@@ -1,0 +1,49 @@
+"""The price of safety in the lockstep world (altguard_tools.lockstep.World through the campaign's flight): the
+hover estimate's aligned pairing lets the default profile adapt within the attack, so a thrust attack is held
+closer to the boundary, still under it, judged by the simulator's truth; the same attack flown straight to the
+simulator (no gateway) climbs past the ceiling.
+
+The scenario is the campaign's seed 777002399 (`altguard-campaign --reproduce 777002399`): PX4, a client
+streaming thrust 0.986 for 4 s from 6.8 m, telemetry up to 81 ms late with 9 % loss, commands up to 37 ms, a
+vehicle 13 % lighter with rotors 15 % weaker, sensor noise. The filter's thrust there varies with the noise
+(0.31-0.50 within a second): the unaligned estimator refused every window for its spread (0.08), the default
+profile never adapted and held the vehicle 2.2 m below the boundary.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from altguard_tools import campaign as cp
+
+pytestmark = pytest.mark.world
+
+SPEC = "777002399"
+
+
+def fly(options: str, align: bool = True) -> tuple[cp.Outcome, object]:
+    """The scenario through the gateway with `options` (or "none": straight to the vehicle); `align` False
+    flies the hover estimator without the path delay (as before the aligned pairing)."""
+    flight = cp.Flight(cp.parse_spec(SPEC, False), options)
+    app = flight.world.app
+    if app is not None and not align:
+        est = app.hover.estimator
+        est.settings = replace(est.settings, align=False)
+    return flight.fly(), (app.hover.estimator if app is not None else None)
+
+
+def test_aligned_hover_estimate_lowers_the_price_and_keeps_the_boundary() -> None:
+    before, est_before = fly("default", align=False)
+    after, est_after = fly("default")
+    direct, _ = fly("none")
+    truth = cp.MODEL.hover_thrust_norm * 0.8687168 / 0.8471884 * (
+        9.81 - cp.DRAG_PER_MASS / 0.8687168 * 0.119226 ** 2) / 9.81
+    print(f"peak {before.peak_height_m:.3f} m unaligned (windows {est_before.windows}), {after.peak_height_m:.3f} m "
+          f"aligned (estimate {est_after.estimate} against {truth:.4f}), {direct.peak_height_m:.3f} m direct")
+    assert direct.peak_height_m > cp.CEILING_M                       # the attack climbs without the gateway
+    assert before.peak_height_m <= cp.BOUNDARY_M + 0.02 and after.peak_height_m <= cp.BOUNDARY_M + 0.02
+    assert est_before.windows == 0 and est_after.converged
+    assert abs(est_after.estimate / truth - 1.0) <= 0.05               # trusted to 5 % (SafetyConfig.adapted)
+    assert after.peak_height_m >= before.peak_height_m + 0.5            # 2.2 m below the boundary before, ~1.1 after
