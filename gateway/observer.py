@@ -101,6 +101,7 @@ class VehicleObserver:
         self._appearances = state.appearances
         self._sampled_t = -math.inf                   # arrival time of the position last fed to the estimator
         self._hover_sampled_t = -math.inf             # when the estimator was last fed (s, gateway clock)
+        self._hover_fed_t = -math.inf                 # send time of the last thrust handed to the estimator
         self.streams = StreamWatch()                  # the requested streams' arrivals: re-request when slow
         self.timesync = TimesyncProbe(model.age)      # the vehicle's clock against the gateway's
         self._aged_t = -math.inf                      # arrival time of the position last fed to telemetry_age
@@ -310,6 +311,11 @@ class VehicleObserver:
                 or now - self.thrust_report.sent_thrust_t > self.config().gateway.command_timeout):
             thrust = None
         self._hover_sampled_t = now
+        if thrust is not None:                     # every thrust sent since the last sample (aligned pairing)
+            for t_sent, value in self.thrust_report.sent_history:
+                if t_sent > self._hover_fed_t:
+                    self.hover.estimator.sent(t_sent, value)
+            self._hover_fed_t = self.thrust_report.sent_thrust_t
         airborne = vs.airborne and -vs.z_m > ESTIMATE_MIN_HEIGHT_M
         windows = self.hover.estimator.windows
         texts = self.hover.on_sample(now, vs.vz_mps, vs.roll_rad, vs.pitch_rad, thrust, airborne,

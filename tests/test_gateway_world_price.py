@@ -46,4 +46,4 @@ def test_aligned_hover_estimate_lowers_the_price_and_keeps_the_boundary() -> Non
     assert before.peak_height_m <= cp.BOUNDARY_M + 0.02 and after.peak_height_m <= cp.BOUNDARY_M + 0.02
     assert est_before.windows == 0 and est_after.converged
     assert abs(est_after.estimate / truth - 1.0) <= 0.05               # trusted to 5 % (SafetyConfig.adapted)
-    assert after.peak_height_m >= before.peak_height_m + 0.5            # 2.2 m below the boundary before, ~1.1 after
+    assert after.peak_height_m >= before.peak_height_m + 0.5            # 2.2 m below the boundary before, 0.7 after

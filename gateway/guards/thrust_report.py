@@ -14,6 +14,7 @@ Times are monotonic seconds; thrust is normalised 0..1.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
@@ -26,6 +27,7 @@ MAV_CMD_DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
 
 HOLD_REQUEST_INTERVAL_S = 1.0
 BRAKING_CURRENT_S = 0.2      # a braking decision older than this no longer defers the hold request
+SENT_HISTORY = 1000          # thrust decisions kept for the hover estimate's aligned pairing (~4 s at 250 Hz)
 
 
 @dataclass
@@ -75,6 +77,7 @@ class ThrustReport:
         self.counters = FilterCounters()
         self.sent_thrust: float | None = None        # thrust field the vehicle was last sent (for the estimate)
         self.sent_thrust_t = -math.inf
+        self.sent_history: deque[tuple[float, float]] = deque(maxlen=SENT_HISTORY)   # (t, thrust) every one sent
         self._intervening = False
         self._last_active_t = -math.inf
         self._last_hold_request_t = -math.inf
@@ -100,6 +103,7 @@ class ThrustReport:
         sent = d.nominal if self.monitor_only() else d.filtered
         if sent == sent:                              # not NaN
             self.sent_thrust, self.sent_thrust_t = sent, d.t
+            self.sent_history.append((d.t, sent))
         prefix = self._prefix()
         if d.fallback:
             kind = d.reason.split(":")[0]

@@ -11,9 +11,10 @@ Profiles (`safety.profile`). A key the file leaves out takes its profile's value
   up to 20 % lighter with rotors up to 20 % stronger than configured, 3 m/s updraft plus 1 m/s gusts):
   latency-aware prediction over the telemetry's measured age, a braking-aware barrier, a robust margin
   sized for those bounds and the sensor error bounds, adapted once the online hover-thrust estimate has
-  converged (`adaptive`, `adapted`), and judged on the acceleration the telemetry shows under the thrust sent
-  as well (`observed_acceleration`, gateway.safety.disturbance). A user who knows a tighter envelope (a known vehicle, a fast link)
-  declares it and gets a less conservative filter.
+  converged (`adaptive`, `adapted`). `observed_acceleration` (off in both profiles: measured, it did not pay)
+  also judges thrust on the acceleration the telemetry shows under the thrust sent (gateway.safety.disturbance).
+  A user who knows a tighter envelope (a known vehicle, a fast link) declares it and gets a less conservative
+  filter.
 * `paper`: the paper's filter exactly (every option off: the dataclass's own defaults), as
   `altguard-paper` and the paper's tests use it.
 

@@ -31,8 +31,15 @@ and after the window is the residual's, below).
 The lower envelope (`ObservedAcceleration.models`). With `a(0) >= A0 = g - air_max`, `a(y_lo) >= A1`
 (y_lo = thrust_low) and the slope at most `s_max`, the most upward acceleration any such line allows is,
 for y <= y_lo, the line through (0, A0) and (y_lo, A1) and, for y >= y_lo, the line through (y_lo, A1) with
-slope `s_max` (a small linear program; `_slope_below` clips the first line's slope to [0, s_max]). The envelope is concave, so it is the minimum of the two lines everywhere: the filter
-imposes its barrier row under each line (two thrust models), the exact robust condition for one input.
+slope `s_max` (a small linear program; `_slope_below` clips the first line's slope to [0, s_max]). The
+envelope is concave, so it is the minimum of the two lines everywhere: the filter imposes its barrier row
+under each line (two thrust models), the exact robust condition for one input.
+
+Measured (docs/safety-case.md 3.6): the observation pays little. Its anchor is the mean of the smallest
+command that may act at each instant through the unknown per-packet delay, and the filter's thrust varies
+with the sensor noise, so the anchor sits 0.05-0.1 below the thrust that really acted; above the anchor the
+declared effectiveness (1.5 times the model's) makes that worth 2-4 m/s^2, most of what it saves. The
+default profile leaves it off (`SafetyConfig.observed_acceleration`).
 
 What may change after the window (the filter's robust margin while it uses the observation,
 `ObservedAcceleration.residual_for`): the air. A gust on top of the wind changes the drag by at most the

@@ -208,6 +208,15 @@ class HoverEstimator:
         del samples[:-1]
         return self._accept(self.g * paired * tilt / (self.g - accel), duration)
 
+    def sent(self, t: float, thrust: float) -> None:
+        """A thrust sent at `t` (s, the clock of `observe`), for the aligned pairing's history: every one, so
+        that a thrust changing between two telemetry samples is paired as it was sent (the samples alone
+        alias it). Non-finite values and times not after the last are ignored."""
+        if self.settings.align and math.isfinite(t) and math.isfinite(thrust) and 0.0 <= thrust <= 1.0:
+            history = self._history
+            if not history or t > history[-1][0]:
+                history.append((t, thrust))
+
     def _record(self, thrust: float, thrust_t: float) -> bool:
         """The thrust sent at `thrust_t` into the history (False: a send time going back with another value,
         the history cannot be trusted)."""
