@@ -28,23 +28,27 @@ speed change the telemetry shows, which lags it by the command path and the tele
 changes within the window biases the sample by about that delay times the change; a mode change's transient
 gave +20 % with the old 1.5 m/s^2 and no spread limit); any other sample restarts the window. One accepted
 window (`min_windows`) converges the estimate (the default profile then adapts: `SafetyConfig.adapted`).
+Accepted samples are low-pass filtered (time constant `tau_s`) and bounded to
+[`lo`, `hi`] = [0.05, 0.95], and, when the vehicle's parameter is known, to [0.5, 1.5] x the parameter.
 
 Aligned pairing (the default profile: the gateway passes the path delay's bounds, `observe(delay_s=...)`).
 The thrust that moved the vehicle in a window is not the one sent during it but the one sent one path delay
 earlier (the telemetry's age plus the command path). With the delay bracketed, [lo, hi] s, the window is
 paired with the history of the thrust sent shifted by the middle delay, and the pairing's error is bounded:
-the largest change of the paired mean over `delay_steps` shifts between lo and hi (plus what can change
-between two of them). A window counts when that bound is within `max_pairing_bias` (2 %) of the mean and the
-thrust spans at most `max_aligned_spread`: a filter-limited thrust that varies with the sensor noise
-without a trend pairs well (the 0.08 spread limit refused it), a step near the window's edge does not.
-The bound takes the delay as one constant over the window: packets delayed differently (jitter) move the
-pairing by their spread times the thrust's change, which the margins beside the estimate's 5 % cover.
-Accepted samples are low-pass filtered (time constant `tau_s`) and bounded to
-[`lo`, `hi`] = [0.05, 0.95], and, when the vehicle's parameter is known, to [0.5, 1.5] x the parameter.
+the largest change of the paired mean over the shifts between lo and hi (exact: the mean is piecewise linear
+in the shift, its extremes at the bracket's ends or where a window end crosses a send time). A window
+counts when that bound is within `max_pairing_bias` (2 %) of the mean and the thrust spans at most
+`max_aligned_spread`: a filter-limited thrust that varies with the sensor noise without a trend pairs well
+(the 0.08 spread limit refused it), a step near the window's edge does not. Every thrust sent goes into the
+history (`sent`; the samples alone alias a thrust that alternates between them). Until the first window is
+accepted the window slides (every sample ends one). The bound takes the delay as one constant over the
+window: packets delayed differently (jitter) move the pairing by their spread times the thrust's change,
+which it does not bound (docs/safety-case.md, section 4).
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -78,7 +82,6 @@ class EstimatorSettings:
     max_pairing_bias: float = 0.02
     align: bool = True                # False: ignore the delay (pair with the thrust at the sample, as before)
     max_aligned_spread: float = 0.3   # ... and, aligned, when T cos(roll) cos(pitch) spans more than this
-    delay_steps: int = 9              # path delays tried between the delay's bounds
 
 
 class HoverEstimator:
@@ -230,42 +233,41 @@ class HoverEstimator:
 
     def _aligned(self, t0: float, t1: float, lo: float, hi: float) -> float | None:
         """The mean thrust history over [t0 - d, t1 - d] at the middle delay d, or None when the history
-        does not reach back that far, when the mean at `delay_steps` delays between lo and hi (plus what the
-        mean can change between two of them: the thrust range times half a step over the window) strays
-        from it by more than `max_pairing_bias`, or when the thrust in the widened window spans more than
-        `max_aligned_spread`."""
+        does not reach back that far, when the mean at some delay between lo and hi strays from it by more
+        than `max_pairing_bias` (exactly: the mean is piecewise linear in d, so its extremes are at the
+        bracket's ends or where a window end crosses a send time), or when the thrust in the widened window
+        spans more than `max_aligned_spread`."""
         s = self.settings
         history = self._history
         if not history or history[0][0] > t0 - hi:
             return None
-        values = [v for tt, v in history if tt <= t1 - lo]
-        inside = [v for tt, v in history if t0 - hi <= tt <= t1 - lo]
-        before = [v for tt, v in history if tt < t0 - hi]
-        span = inside + before[-1:]
-        if not values or not span:
+        times = [tt for tt, _ in history]
+        start = bisect.bisect_right(times, t0 - hi) - 1
+        stop = bisect.bisect_right(times, t1 - lo)
+        span = [v for _, v in history[start:stop]]
+        if not span or max(span) - min(span) > s.max_aligned_spread:
             return None
-        spread = max(span) - min(span)
-        if spread > s.max_aligned_spread:
-            return None
-        mid = self._mean(t0 - 0.5 * (lo + hi), t1 - 0.5 * (lo + hi))
-        steps = max(2, s.delay_steps)
-        worst = max(abs(self._mean(t0 - d, t1 - d) - mid)
-                    for d in (lo + (hi - lo) * i / (steps - 1) for i in range(steps)))
-        bias = worst + spread * 0.5 * (hi - lo) / (steps - 1) / (t1 - t0)
-        if mid <= 0.0 or bias > s.max_pairing_bias * mid:
+        cumulative = [0.0]                          # the integral of the history up to each send time
+        for k in range(1, len(history)):
+            cumulative.append(cumulative[-1] + history[k - 1][1] * (times[k] - times[k - 1]))
+
+        def integral(x: float) -> float:
+            k = bisect.bisect_right(times, x) - 1
+            return cumulative[k] + history[k][1] * (x - times[k])
+
+        def mean(d: float) -> float:
+            return (integral(t1 - d) - integral(t0 - d)) / (t1 - t0)
+
+        mid = mean(0.5 * (lo + hi))
+        delays = [lo, hi]
+        for edge in (t0, t1):                       # d where edge - d is a send time
+            for tt in times:
+                if edge - hi < tt < edge - lo:
+                    delays.append(edge - tt)
+        worst = max(abs(mean(d) - mid) for d in delays)
+        if mid <= 0.0 or worst > s.max_pairing_bias * mid:
             return None
         return mid
-
-    def _mean(self, a: float, b: float) -> float:
-        """Mean over [a, b] of the thrust history (each value held from its time to the next)."""
-        history = self._history
-        total = 0.0
-        for i, (tt, v) in enumerate(history):
-            end = history[i + 1][0] if i + 1 < len(history) else math.inf
-            lo_, hi_ = max(a, tt), min(b, end)
-            if hi_ > lo_:
-                total += v * (hi_ - lo_)
-        return total / (b - a)
 
     def _accept(self, sample: float, duration: float) -> float:
         s = self.settings
