@@ -186,3 +186,12 @@ def test_alignment_off_is_the_unaligned_estimator() -> None:
     assert delayed(off, 0.4, 4.0, 0.15, (0.1, 0.2), noise_thrust=0.02) == delayed(plain, 0.4, 4.0, 0.15, None,
                                                                                  noise_thrust=0.02)
     assert off.windows == plain.windows and off.estimate == plain.estimate
+
+
+def test_thrust_history_stays_bounded_without_samples() -> None:
+    """The gateway hands every thrust it sends to the estimator (`sent`) whatever the profile; without aligned
+    samples (the paper's profile) the history must not grow with the flight."""
+    est = HoverEstimator()
+    for i in range(20000):                 # 200 s at 100 Hz
+        est.sent(i * 0.01, 0.4)
+    assert len(est._history) <= 400

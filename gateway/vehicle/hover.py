@@ -58,6 +58,7 @@ ABS_BOUNDS = (0.05, 0.95)
 PARAM_BOUNDS_REL = (0.5, 1.5)
 ANNOUNCE_REL = 0.05        # a STATUSTEXT when the estimate moved this much (relative) since the last one
 DISAGREE_REL = 0.05        # configured value vs vehicle parameter
+HISTORY_EXTRA_S = 2.0      # thrust history kept beyond a window for the aligned pairing's delay (s)
 
 #: Vehicle parameters that carry the hover thrust, by autopilot (MAV_AUTOPILOT_*).
 HOVER_PARAM_PX4 = "MPC_THR_HOVER"
@@ -181,7 +182,7 @@ class HoverEstimator:
             self._reset()
             return None
         history = self._history
-        while len(history) > 2 and history[1][0] < t - s.window_s - hi - 1.0:
+        while len(history) > 2 and history[1][0] < t - s.window_s - max(hi, HISTORY_EXTRA_S):
             history.pop(0)
         samples = self._samples
         if samples and t <= samples[-1][0]:
@@ -219,6 +220,8 @@ class HoverEstimator:
             history = self._history
             if not history or t > history[-1][0]:
                 history.append((t, thrust))
+            while len(history) > 2 and history[1][0] < t - self.settings.window_s - HISTORY_EXTRA_S:
+                history.pop(0)                # (what no delay bracket reaches any more)
 
     def _record(self, thrust: float, thrust_t: float) -> bool:
         """The thrust sent at `thrust_t` into the history (False: a send time going back with another value,
