@@ -38,9 +38,6 @@ safety:
   #                               #   judge with the estimate: mass/thrust errors become adaptive_hover_error,
   #                               #   the declared wind only its variation about the steady updraft
   # adaptive_hover_error: 0.05    # bound on the converged estimate's relative error
-  # observed_acceleration: false  # also judge thrust on the acceleration the telemetry shows under the thrust
-  #                               #   sent (gateway.safety.disturbance), sending the less restrictive decision;
-  #                               #   off: measured, it paid little (docs/safety-case.md 3.6)
 
 gateway:
   state_timeout: 0.2          # s: the vehicle state is fresh only while z, vz, roll, pitch are younger than this

@@ -48,7 +48,6 @@ from gateway.mavlink import messages
 from gateway.safety.altitude_filter import FilterResult, VerticalState
 from gateway.safety import robust_margin
 from gateway.safety.braking import DEFAULT_LATENCY_S, BrakingFallback, ClimbRateBraking, ThrustBraking
-from gateway.safety.disturbance import AccelerationWindow, ObservedAcceleration, observe_window
 from gateway.safety.prediction import CommandWindow, PriorCommand
 from gateway.vehicle import vertical_channel as vc
 from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
@@ -75,8 +74,6 @@ Q_OFFSET = messages.field_offset(MSG_SET_ATTITUDE_TARGET, "q")
 TYPE_MASK_OFFSET = messages.field_offset(MSG_SET_ATTITUDE_TARGET, "type_mask")
 QUATERNION_TOLERANCE = 1e-2      # | |q| - 1 | above this is a malformed attitude
 THRUST_TOLERANCE = 1e-6          # thrust may exceed 0..1 by float rounding only
-OFFSET_STEPS = 5                 # clock offsets tried for the observed window's thrust (`_mean_thrust_low`)
-LAG_MEMORY = 5.0                 # motor lags of command history `_mean_thrust_low` looks back
 
 
 
@@ -263,8 +260,6 @@ class ThrustGuard(Guard):
         self._brake_thrust = BrakingFallback()                      # one per reading: commands in its units
         self._brake_climb = BrakingFallback()
         self._commands = CommandWindow()                            # thrust sent: what may still act (prediction)
-        self._accel_window = AccelerationWindow()                   # telemetry under it (observed_acceleration)
-        self._accel_stamp = -math.inf                               # the newest position sample taken into it
 
     @property
     def hover_thrust(self) -> float:
@@ -367,97 +362,11 @@ class ThrustGuard(Guard):
         """
         if semantics != "climb_rate":
             hb = self.state.heartbeat
-            level = hb is not None and hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA
-            if level:
+            if hb is not None and hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
                 vs = replace(vs, roll_rad=0.0, pitch_rad=0.0)
-            age, prior = self._prediction(now)
-            return self.filter.filter(vs, nominal, age, prior, self._observed(now, level))
+            return self.filter.filter(vs, nominal, *self._prediction(now))
         c = self.climb_map.limit(self.filter, self._climb_rate_judged(vs, now), nominal)
         return FilterResult(c.value, nominal, c.active, c.infeasible, c.distance_m, None, 0.0, 0.0, "first_order")
-
-    def _observed(self, now: float, level: bool) -> ObservedAcceleration | None:
-        """With `observed_acceleration`: what the telemetry of the last `AccelerationWindow.span_s` says of the
-        vehicle's acceleration under the thrust it was sent (gateway.safety.disturbance), or None.
-
-        The window holds the newest position samples (their own time stamps, NED vz, the tilt: level on
-        ArduPilot, whose angle boost keeps the vertical thrust) while the vehicle flies this guard's thrust:
-        in external control, airborne, this guard's setpoint held since the window's first sample. The mean
-        thrust that acted in it is bounded below by the smallest command that may act at each instant
-        (`CommandWindow.mean_low`, through the command path's latency bound) from the first sample's earliest
-        gateway time to the last sample's latest (the vehicle clock's offset is bracketed by
-        `VehicleModel.age`; without TIMESYNC the lower end is the upper less the state timeout)."""
-        c = self.filter.config
-        if not c.observed_acceleration:
-            return None
-        state, window = self.state, self._accel_window
-        held_t = getattr(self._held, "kind_changed_t", math.inf) if self._held is not None else math.inf
-        last = state.last_vertical_state(now)
-        if (last is None or not last.airborne or not state.external_control or self._latched() is None
-                or not math.isfinite(state.position_boot_s)):
-            window.clear()
-            return None
-        stamp = state.position_boot_s
-        if stamp != self._accel_stamp:
-            self._accel_stamp = stamp
-            try:
-                tilt = 1.0 if level else math.cos(last.roll_rad) * math.cos(last.pitch_rad)
-                window.add(stamp, last.vz_mps, tilt)
-            except ValueError:                       # non-finite telemetry: nothing to observe
-                window.clear()
-                return None
-        span = window.window()
-        if span is None:
-            return None
-        first, end, vz0, vz1, climb, speed, tilt_low = span
-        lo, hi = self.model.age.offset_bounds()
-        if hi is None:
-            return None
-        if lo is None:
-            lo = hi - state.state_timeout
-        latency = max(c.command_latency_s, self.model.command_latency_s() + c.actuator_lag_s)
-        if first + lo < held_t + latency:            # the first sample may predate this setpoint's kind
-            return None
-        thrust = self._mean_thrust_low(first, end, lo, hi)
-        if thrust is None or tilt_low <= 0.0:
-            return None
-        try:
-            return observe_window(end - first, vz0, vz1, max(0.0, thrust * tilt_low), climb, speed,
-                                  self.hover_thrust, c.declared_bounds, c.vertical_speed_error_mps)
-        except ValueError:
-            return None
-
-    def _mean_thrust_low(self, first: float, end: float, lo: float, hi: float) -> float | None:
-        """A lower bound on the mean thrust the motors produced over the samples stamped `first`..`end` (the
-        vehicle's clock, s), the clock offset (gateway - vehicle) being one constant in [lo, hi] (s).
-
-        Three parts: the offset, one unknown constant, by the smallest mean over OFFSET_STEPS offsets, less
-        the most the mean can change between two of them (the thrust range times half a step over the
-        window's length); each packet's own delay, 0 .. the link's latency bound (the configured command
-        latency or the measured one, whichever is larger), by the smallest candidate at each instant
-        (`CommandWindow.mean_low`); the motors, a first-order lag of at most `actuator_lag_s`, whose output
-        averages to the input's mean less the lag times its output's change over the window (at most the
-        range of the commands from LAG_MEMORY lags before the window, plus exp(-LAG_MEMORY) of the whole
-        thrust range for the older ones), over the window's length. The same range bounds the offset step's
-        change."""
-        c = self.filter.config
-        duration = end - first
-        link = max(c.command_latency_s, self.model.command_latency_s())
-        # the commands whose effect the motors' lag carries into the window: from LAG_MEMORY lags before it
-        # (what came earlier weighs at most exp(-LAG_MEMORY) of the thrust range, added)
-        extremes = self._commands.extremes(first + lo - link - LAG_MEMORY * c.actuator_lag_s, end + hi)
-        if extremes is None or duration <= 0.0:
-            return None
-        spread = extremes[1] - extremes[0] + math.exp(-LAG_MEMORY) * (c.thrust_max - c.thrust_min)
-        steps = OFFSET_STEPS if hi > lo else 1
-        best = math.inf
-        for i in range(steps):
-            offset = lo + (hi - lo) * i / max(1, steps - 1)
-            mean = self._commands.mean_low(first + offset, end + offset, link)
-            if mean is None:
-                return None
-            best = min(best, mean)
-        step = (hi - lo) / max(1, steps - 1)
-        return best - spread * (0.5 * step + c.actuator_lag_s) / duration
 
     def _climb_rate_judged(self, vs: VerticalState, now: float) -> VerticalState:
         """The state the climb-rate limit judges (NED, m, m/s): with `latency_prediction`, the highest the

@@ -33,15 +33,13 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from collections.abc import Sequence
 from typing import NamedTuple
 
 from gateway.safety import barriers
 from gateway.safety.barriers import CEILING, FLOOR, GRAVITY_MPS2, VerticalModel
 from gateway.safety.config import SafetyConfig
 from gateway.safety.hocbf import HocbfGains, braking_speed_limit, hocbf_row
-from gateway.safety.disturbance import ObservedAcceleration
-from gateway.safety.prediction import Prediction, PriorCommand, predict
+from gateway.safety.prediction import PriorCommand, predict
 from gateway.safety.qp import OsqpBoundsQP, solve_closed_form
 
 SOLVERS = ("auto", "closed_form", "osqp")
@@ -166,20 +164,12 @@ class AltitudeFilter:
 
     # ----- the HOCBF filter -----
     def filter(self, state: VerticalState, nominal_thrust: float, state_age_s: float = 0.0,
-               prior: PriorCommand | None = None, observed: ObservedAcceleration | None = None) -> FilterResult:
+               prior: PriorCommand | None = None) -> FilterResult:
         """Safe normalised thrust for `nominal_thrust` at `state` (ValueError on non-finite input).
 
         `state_age_s` (s, >= 0: how old the telemetry is) and `prior` (normalised thrust) are used only
-        with `config.latency_prediction` (see the module docstring). `observed`: what the telemetry says of
-        the vehicle's acceleration (`gateway.safety.disturbance`); the answer is then the less restrictive of
-        the envelope's decision and the observation's (`filter_observed`), each safe on its own.
+        with `config.latency_prediction` (see the module docstring).
         """
-        if observed is not None:
-            envelope = self.filter(state, nominal_thrust, state_age_s, prior)
-            if not envelope.active:
-                return envelope
-            seen = self.filter_observed(state, nominal_thrust, observed, state_age_s, prior)
-            return seen if seen.value > envelope.value else envelope
         floor_state = None
         if self._widen:
             _check_finite(state, nominal_thrust)
@@ -215,44 +205,11 @@ class AltitudeFilter:
                                                      self._accel_qp.limits)
         return self._decide(state, nominal_accel_down_mps2, model, self._accel_qp, floor_state)
 
-    def filter_observed(self, state: VerticalState, nominal_thrust: float, observed: ObservedAcceleration,
-                        state_age_s: float = 0.0, prior: PriorCommand | None = None) -> FilterResult:
-        """Safe normalised thrust judged on the observation instead of the envelope's robust margin
-        (`gateway.safety.disturbance`): the ceiling row under each of the observation's two thrust models
-        (its lower envelope), each predicted over the horizon like `filter` with the observation's residual as
-        the robust margin (`ObservedAcceleration.residual_for`, at the speed predicted without it); the floor
-        row (when active) as `filter` judges it. Through the general rows and the configured solver (the
-        closed form, or OSQP with `solver="osqp"` or a floor under "auto"). When the residual has no finite
-        bound the envelope's decision (`filter`) is returned. ValueError on non-finite input."""
-        _check_finite(state, nominal_thrust)
-        if not (math.isfinite(state_age_s) and state_age_s >= 0.0):
-            raise ValueError(f"state age must be finite and >= 0, not {state_age_s!r}")
-        c = self._config
-        limits = self._thrust_limits
-        horizon = state_age_s + c.command_latency_s if self._predict else 0.0
-        tilt = math.cos(state.roll_rad) * math.cos(state.pitch_rad)
-        ceilings = []
-        for model in observed.models(tilt, state.accel_extra_mps2):
-            p0 = self._predicted(state, state_age_s, prior, model, limits, 0.0)
-            residual = observed.residual_for(p0.vz_mps, p0.vz_error_mps, horizon, c.declared_bounds)
-            if not math.isfinite(residual):
-                return self.filter(state, nominal_thrust, state_age_s, prior)
-            z_c, vz_c = self._predicted(state, state_age_s, prior, model, limits, residual).toward_ceiling
-            gains = HocbfGains(self._gains.p1, self._gains.p2, self._gains.brake_accel_mps2, residual)
-            ceilings.append((VerticalState(z_c, vz_c, state.roll_rad, state.pitch_rad, state.airborne, state.landing,
-                                           state.accel_extra_mps2), model, gains))
-        nominal_model = barriers.thrust_model(state.roll_rad, state.pitch_rad, self._hover,
-                                              state.accel_extra_mps2, self._g)
-        floor_state = None
-        if self._widen:
-            _, floor_state = self._judged_states(state, nominal_thrust, state_age_s, prior, nominal_model, limits)
-        return self._decide(state, nominal_thrust, nominal_model, self._thrust_qp, floor_state, ceilings)
-
-    def _predicted(self, state: VerticalState, state_age_s: float, prior: PriorCommand | None,
-                   model: VerticalModel, limits: tuple[float, float], delta: float) -> Prediction:
-        """The prediction (centre and error box, NED) of `state` over the horizon (the state's age plus the
-        command latency, 0 without `latency_prediction`) under the prior command, with robust margin `delta`
-        (m/s^2) and the declared sensor errors (module docstring)."""
+    def _judged_states(self, state: VerticalState, nominal: float, state_age_s: float,
+                       prior: PriorCommand | None, model: VerticalModel,
+                       limits: tuple[float, float]) -> tuple[VerticalState, VerticalState]:
+        """(state judged by the ceiling row, by the floor row): predicted by the state's age plus the
+        command latency under the prior command, at the corners of the error box (module docstring)."""
         if not (math.isfinite(state_age_s) and state_age_s >= 0.0):
             raise ValueError(f"state age must be finite and >= 0, not {state_age_s!r}")
         c = self._config
@@ -265,18 +222,12 @@ class AltitudeFilter:
         if not self._predict:
             prior = PriorCommand.steady(0.0)  # horizon 0: only the sensor errors widen the state
         gain = abs(model.g_u)
+        delta = self._gains.robust_delta_mps2
         p = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.velocity_level, horizon, delta,
                     c.height_error_m, c.vertical_speed_error_mps)
         z_m = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.position_level, horizon).z_m
-        return p._replace(z_m=z_m, z_error_m=p.z_error_m + gain * prior.deviation_s2,
-                          vz_error_mps=p.vz_error_mps + gain * prior.deviation_s)
-
-    def _judged_states(self, state: VerticalState, nominal: float, state_age_s: float,
-                       prior: PriorCommand | None, model: VerticalModel,
-                       limits: tuple[float, float]) -> tuple[VerticalState, VerticalState]:
-        """(state judged by the ceiling row, by the floor row): predicted by the state's age plus the
-        command latency under the prior command, at the corners of the error box (module docstring)."""
-        p = self._predicted(state, state_age_s, prior, model, limits, self._gains.robust_delta_mps2)
+        p = p._replace(z_m=z_m, z_error_m=p.z_error_m + gain * prior.deviation_s2,
+                       vz_error_mps=p.vz_error_mps + gain * prior.deviation_s)
         z_c, vz_c = p.toward_ceiling
         z_f, vz_f = p.toward_floor
         return (VerticalState(z_c, vz_c, state.roll_rad, state.pitch_rad, state.airborne, state.landing,
@@ -285,26 +236,13 @@ class AltitudeFilter:
                               state.accel_extra_mps2))
 
     def _decide(self, state: VerticalState, nominal: float, model: VerticalModel,
-                qp: OsqpBoundsQP, floor_state: VerticalState | None = None,
-                ceilings: Sequence[tuple[VerticalState, VerticalModel, HocbfGains]] = ()) -> FilterResult:
-        """The rows and the QP. `ceilings`: when given, the ceiling rows (judged state, model, gains), all
-        imposed, instead of the one of `state` and `model` (`filter_observed`); the floor row is `model`'s."""
+                qp: OsqpBoundsQP, floor_state: VerticalState | None = None) -> FilterResult:
         start = time.perf_counter()
         c = self._config
         u_min, u_max = qp.limits
-        if not ceilings:
-            ceilings = ((state, model, self._gains),)
-        lower = raw_lower = -_INF
-        upper = raw_upper = _INF
-        forced = False
-        h_ceiling = _INF
-        for c_state, c_model, c_gains in ceilings:
-            ceiling = barriers.evaluate(self._form, CEILING, self._z_ceiling, c.margin_m,
-                                        c_state.z_m, c_state.vz_mps, c_model)
-            lo1, up1, forced1, raw_lo1, raw_up1 = _row_bounds(ceiling, c_gains, u_min, u_max, self._widen)
-            lower, upper, forced = max(lower, lo1), min(upper, up1), forced or forced1
-            raw_lower, raw_upper = max(raw_lower, raw_lo1), min(raw_upper, raw_up1)
-            h_ceiling = min(h_ceiling, ceiling.h)
+        ceiling = barriers.evaluate(self._form, CEILING, self._z_ceiling, c.margin_m,
+                                    state.z_m, state.vz_mps, model)
+        lower, upper, forced, raw_lower, raw_upper = _row_bounds(ceiling, self._gains, u_min, u_max, self._widen)
         h_floor = None
         use_osqp = self._solver_choice == "osqp"
         if self._z_floor is not None and state.airborne and not state.landing:
@@ -332,7 +270,7 @@ class AltitudeFilter:
         value = solution.value
         slack = value - raw_upper if value > raw_upper else (raw_lower - value if value < raw_lower else 0.0)
         return FilterResult(value, nominal, abs(value - nominal) > _ACTIVE_EPS,
-                            solution.infeasible or forced, h_ceiling, h_floor, slack,
+                            solution.infeasible or forced, ceiling.h, h_floor, slack,
                             time.perf_counter() - start, solver)
 
     def _filter_ceiling(self, state: VerticalState, nominal: float) -> FilterResult:

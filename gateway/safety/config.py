@@ -11,10 +11,8 @@ Profiles (`safety.profile`). A key the file leaves out takes its profile's value
   up to 20 % lighter with rotors up to 20 % stronger than configured, 3 m/s updraft plus 1 m/s gusts):
   latency-aware prediction over the telemetry's measured age, a braking-aware barrier, a robust margin
   sized for those bounds and the sensor error bounds, adapted once the online hover-thrust estimate has
-  converged (`adaptive`, `adapted`). `observed_acceleration` (off in both profiles: measured, it did not pay)
-  also judges thrust on the acceleration the telemetry shows under the thrust sent (gateway.safety.disturbance).
-  A user who knows a tighter envelope (a known vehicle, a fast link) declares it and gets a less conservative
-  filter.
+  converged (`adaptive`, `adapted`). A user who knows a tighter envelope (a known vehicle, a fast link)
+  declares it and gets a less conservative filter.
 * `paper`: the paper's filter exactly (every option off: the dataclass's own defaults), as
   `altguard-paper` and the paper's tests use it.
 
@@ -52,10 +50,9 @@ DEFAULT_PROFILE: dict[str, Any] = {
     "declared_drag_per_mass_per_m": 0.1714,
     "adaptive": True,
     "adaptive_hover_error": 0.05,
-    "observed_acceleration": False,
 }
 PROFILE_VALUES: dict[str, dict[str, Any]] = {"default": DEFAULT_PROFILE, "paper": {}}
-_BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction", "adaptive", "observed_acceleration")
+_BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction", "adaptive")
 _DECLARED_FIELDS = ("declared_mass_error", "declared_thrust_factor_error", "declared_updraft_mps",
                     "declared_gust_mps", "declared_horizontal_speed_mps", "declared_drag_per_mass_per_m")
 
@@ -100,9 +97,6 @@ class SafetyConfig:
     # adaptation (`adapted`): once the vehicle's hover thrust is estimated online, judge with the estimate
     adaptive: bool = False
     adaptive_hover_error: float = 0.1  # bound on the converged estimate's relative error (fraction)
-    # observation (gateway.safety.disturbance): the thrust guard also judges a thrust command on the vehicle's
-    # measured acceleration under the thrust it was sent, and sends the less restrictive of the two decisions
-    observed_acceleration: bool = False
 
     def __post_init__(self) -> None:
         self._validate()

@@ -132,33 +132,6 @@ class CommandWindow:
         """Forget every command (e.g. when the vehicle leaves external control)."""
         self._sent.clear()
 
-    def mean_low(self, t_from_s: float, t_to_s: float, latency_s: float) -> float | None:
-        """A lower bound on the mean over [t_from_s, t_to_s] (s) of the command acting, when a command takes
-        0..`latency_s` to act: the mean of the smallest candidate at each instant (`prior`'s levels less its
-        deviation); None when no command was sent `latency_s` before `t_from_s` (what acted first is not
-        known) or the interval is empty. ValueError on non-finite input or a negative latency."""
-        if not (math.isfinite(t_from_s) and math.isfinite(t_to_s) and math.isfinite(latency_s)) or latency_s < 0.0:
-            raise ValueError(f"need finite times and a latency >= 0: {t_from_s!r}, {t_to_s!r}, {latency_s!r}")
-        if t_to_s <= t_from_s or not self._sent or self._sent[0][0] > t_from_s - latency_s:
-            return None
-        now = t_to_s - latency_s
-        p = self.prior(now, now - t_from_s, latency_s)
-        if p is None:
-            return None
-        return p.velocity_level - p.deviation_s / (t_to_s - t_from_s)
-
-    def extremes(self, t_from_s: float, t_to_s: float) -> tuple[float, float] | None:
-        """(smallest, largest) command in force at some instant of [t_from_s, t_to_s] by send time (s): the
-        last one sent at or before `t_from_s` and those sent after it up to `t_to_s`; None when none was sent
-        that early (what was in force is not known)."""
-        low = high = None
-        for t, value in self._sent:
-            if t <= t_from_s:
-                low = high = value
-            elif t <= t_to_s and low is not None and high is not None:
-                low, high = min(low, value), max(high, value)
-        return None if low is None or high is None else (low, high)
-
     def prior(self, now_s: float, state_age_s: float, latency_s: float) -> PriorCommand | None:
         """The `PriorCommand` over the horizon from the state's time `now_s - state_age_s` to the new
         command's effect at `now_s + latency_s` (s), a command taking 0..`latency_s` to act (pass the
