@@ -30,10 +30,25 @@ gave +20 % with the old 1.5 m/s^2 and no spread limit); any other sample restart
 window (`min_windows`) converges the estimate (the default profile then adapts: `SafetyConfig.adapted`).
 Accepted samples are low-pass filtered (time constant `tau_s`) and bounded to
 [`lo`, `hi`] = [0.05, 0.95], and, when the vehicle's parameter is known, to [0.5, 1.5] x the parameter.
+
+Aligned pairing (the default profile: the gateway passes the path delay's bounds, `observe(delay_s=...)`).
+The thrust that moved the vehicle in a window is not the one sent during it but the one sent one path delay
+earlier (the telemetry's age plus the command path). With the delay bracketed, [lo, hi] s, the window is
+paired with the history of the thrust sent shifted by the middle delay, and the pairing's error is bounded:
+the largest change of the paired mean over the shifts between lo and hi (exact: the mean is piecewise linear
+in the shift, its extremes at the bracket's ends or where a window end crosses a send time). A window
+counts when that bound is within `max_pairing_bias` (2 %) of the mean and the thrust spans at most
+`max_aligned_spread`: a filter-limited thrust that varies with the sensor noise without a trend pairs well
+(the 0.08 spread limit refused it), a step near the window's edge does not. Every thrust sent goes into the
+history (`sent`; the samples alone alias a thrust that alternates between them). Until the first window is
+accepted the window slides (every sample ends one). The bound takes the delay as one constant over the
+window: packets delayed differently (jitter) move the pairing by their spread times the thrust's change,
+which it does not bound (docs/safety-case.md, section 4).
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -43,6 +58,7 @@ ABS_BOUNDS = (0.05, 0.95)
 PARAM_BOUNDS_REL = (0.5, 1.5)
 ANNOUNCE_REL = 0.05        # a STATUSTEXT when the estimate moved this much (relative) since the last one
 DISAGREE_REL = 0.05        # configured value vs vehicle parameter
+HISTORY_EXTRA_S = 2.0      # thrust history kept beyond a window for the aligned pairing's delay (s)
 
 #: Vehicle parameters that carry the hover thrust, by autopilot (MAV_AUTOPILOT_*).
 HOVER_PARAM_PX4 = "MPC_THR_HOVER"
@@ -62,6 +78,11 @@ class EstimatorSettings:
     max_tilt_rad: float = 0.5
     min_windows: int = 1
     max_thrust_spread: float = 0.08   # a window whose T cos(roll) cos(pitch) spans more than this is refused
+    # with the path delay known (`observe(..., delay_s=...)`): the thrust paired with the window is the one
+    # sent one path delay earlier, and a window is refused when the pairing's bound exceeds this (relative)
+    max_pairing_bias: float = 0.02
+    align: bool = True                # False: ignore the delay (pair with the thrust at the sample, as before)
+    max_aligned_spread: float = 0.3   # ... and, aligned, when T cos(roll) cos(pitch) spans more than this
 
 
 class HoverEstimator:
@@ -77,6 +98,8 @@ class HoverEstimator:
         self._reset()
 
     def _reset(self) -> None:
+        self._history: list[tuple[float, float]] = []     # (send time s, thrust) held from then (aligned)
+        self._samples: list[tuple[float, float, float, float, float]] = []   # (t, vz, tilt cos, delay lo, hi)
         self._t0: float | None = None
         self._vz0 = 0.0
         self._t_last = 0.0
@@ -95,19 +118,35 @@ class HoverEstimator:
             self.estimate = min(max(self.estimate, lo), hi)
 
     def observe(self, t: float, vz: float, roll: float, pitch: float, thrust: float | None,
-                airborne: bool) -> float | None:
+                airborne: bool, delay_s: tuple[float, float] | None = None,
+                thrust_t: float | None = None) -> float | None:
         """One LOCAL_POSITION_NED sample: time `t` (s), NED `vz` (m/s), attitude (rad), the thrust the
         vehicle was last sent (None: no fresh thrust command) and whether it is airborne. Return the new
-        estimate when a window was accepted, else None."""
+        estimate when a window was accepted, else None.
+
+        `delay_s` (lo, hi), s: bounds on the time from a thrust's sending to its effect on a sample arriving
+        at `t` (the sample's age plus the command path; `thrust_t` the thrust's send time, default `t`). With
+        them the window is paired with the thrust history shifted by the middle delay, and refused when a
+        shift anywhere between the bounds could move the paired mean thrust by more than `max_pairing_bias`
+        (relative), or when the aligned thrust spans more than `max_aligned_spread` (`_aligned`); without
+        them, as before (the thrust at the sample, the window refused beyond `max_thrust_spread`)."""
         s = self.settings
         tilt_cos = math.cos(roll) * math.cos(pitch)
         ok = (thrust is not None and airborne and math.isfinite(vz) and abs(vz) < s.max_speed_mps
               and math.isfinite(tilt_cos) and tilt_cos > math.cos(s.max_tilt_rad)
               and math.isfinite(thrust) and 0.0 < thrust < 1.0)
         if not ok:
+            fresh = thrust is not None and math.isfinite(thrust) and 0.0 <= thrust <= 1.0
+            history = self._history if fresh and delay_s is not None and s.align else []
             self._reset()
+            if history:                       # the vehicle still flies the thrust sent: its history stays
+                self._history = history
+                self._record(thrust, t if thrust_t is None else thrust_t)   # type: ignore[arg-type]
             return None
         tc = thrust * tilt_cos                # type: ignore[operator]
+        if delay_s is not None and s.align:
+            return self._observe_aligned(t, vz, thrust, tilt_cos, delay_s,  # type: ignore[arg-type]
+                                         t if thrust_t is None else thrust_t)
         if self._t0 is None or t <= self._t_last:
             self._t0, self._vz0, self._t_last, self._tc_last, self._integral = t, vz, t, tc, 0.0
             self._tc_range = (tc, tc)
@@ -125,7 +164,116 @@ class HoverEstimator:
         if abs(accel) > s.max_accel_mps2 or spread > s.max_thrust_spread:
             self.rejected += 1
             return None
-        sample = self.g * mean_tc / (self.g - accel)
+        return self._accept(self.g * mean_tc / (self.g - accel), duration)
+
+    def _observe_aligned(self, t: float, vz: float, thrust: float, tilt_cos: float, delay_s: tuple[float, float],
+                         thrust_t: float) -> float | None:
+        """`observe` with the path delay's bounds (its docstring). The thrust history is kept by send time;
+        the tilt is the vehicle's at the samples (its mean over the window multiplies the paired thrust).
+        Until the first window is accepted the window slides (every sample ends one, over the last
+        `window_s`), so the first stretch that pairs well is found whenever it comes; after, windows follow
+        each other."""
+        s = self.settings
+        lo, hi = delay_s
+        if not (math.isfinite(lo) and math.isfinite(hi) and math.isfinite(thrust_t)) or not 0.0 <= lo <= hi:
+            self._reset()
+            return None
+        if not self._record(thrust, thrust_t):
+            self._reset()
+            return None
+        history = self._history
+        while len(history) > 2 and history[1][0] < t - s.window_s - max(hi, HISTORY_EXTRA_S):
+            history.pop(0)
+        samples = self._samples
+        if samples and t <= samples[-1][0]:
+            return None
+        samples.append((t, vz, tilt_cos, lo, hi))
+        while len(samples) > 2 and samples[1][0] <= t - s.window_s:
+            samples.pop(0)
+        t0, vz0 = samples[0][0], samples[0][1]
+        duration = t - t0
+        if duration < s.window_s:
+            return None
+        d_lo = min(x[3] for x in samples)
+        d_hi = max(x[4] for x in samples)
+        sliding = self.estimate is None
+        if history[0][0] > t0 - d_hi:          # the history does not reach a delay back yet
+            if not sliding:
+                del samples[:-1]
+            return None
+        accel = (vz - vz0) / duration
+        tilt = sum(a[2] * (b[0] - a[0]) for a, b in zip(samples, samples[1:])) / duration
+        paired = self._aligned(t0, t, d_lo, d_hi)
+        if paired is None or abs(accel) > s.max_accel_mps2:
+            if not sliding:
+                self.rejected += 1
+                del samples[:-1]
+            return None
+        del samples[:-1]
+        return self._accept(self.g * paired * tilt / (self.g - accel), duration)
+
+    def sent(self, t: float, thrust: float) -> None:
+        """A thrust sent at `t` (s, the clock of `observe`), for the aligned pairing's history: every one, so
+        that a thrust changing between two telemetry samples is paired as it was sent (the samples alone
+        alias it). Non-finite values and times not after the last are ignored."""
+        if self.settings.align and math.isfinite(t) and math.isfinite(thrust) and 0.0 <= thrust <= 1.0:
+            history = self._history
+            if not history or t > history[-1][0]:
+                history.append((t, thrust))
+            while len(history) > 2 and history[1][0] < t - self.settings.window_s - HISTORY_EXTRA_S:
+                history.pop(0)                # (what no delay bracket reaches any more)
+
+    def _record(self, thrust: float, thrust_t: float) -> bool:
+        """The thrust sent at `thrust_t` into the history (False: a send time going back with another value,
+        the history cannot be trusted)."""
+        history = self._history
+        if not math.isfinite(thrust_t):
+            return False
+        if not history or thrust_t > history[-1][0]:
+            history.append((thrust_t, thrust))
+            return True
+        return thrust == history[-1][1]
+
+    def _aligned(self, t0: float, t1: float, lo: float, hi: float) -> float | None:
+        """The mean thrust history over [t0 - d, t1 - d] at the middle delay d, or None when the history
+        does not reach back that far, when the mean at some delay between lo and hi strays from it by more
+        than `max_pairing_bias` (exactly: the mean is piecewise linear in d, so its extremes are at the
+        bracket's ends or where a window end crosses a send time), or when the thrust in the widened window
+        spans more than `max_aligned_spread`."""
+        s = self.settings
+        history = self._history
+        if not history or history[0][0] > t0 - hi:
+            return None
+        times = [tt for tt, _ in history]
+        start = bisect.bisect_right(times, t0 - hi) - 1
+        stop = bisect.bisect_right(times, t1 - lo)
+        span = [v for _, v in history[start:stop]]
+        if not span or max(span) - min(span) > s.max_aligned_spread:
+            return None
+        cumulative = [0.0]                          # the integral of the history up to each send time
+        for k in range(1, len(history)):
+            cumulative.append(cumulative[-1] + history[k - 1][1] * (times[k] - times[k - 1]))
+
+        def integral(x: float) -> float:
+            k = bisect.bisect_right(times, x) - 1
+            return cumulative[k] + history[k][1] * (x - times[k])
+
+        def mean(d: float) -> float:
+            return (integral(t1 - d) - integral(t0 - d)) / (t1 - t0)
+
+        mid = mean(0.5 * (lo + hi))
+        delays = [lo, hi]
+        for edge in (t0, t1):                       # d where edge - d is a send time
+            for tt in times:
+                if edge - hi < tt < edge - lo:
+                    delays.append(edge - tt)
+        worst = max(abs(mean(d) - mid) for d in delays)
+        if mid <= 0.0 or worst > s.max_pairing_bias * mid:
+            return None
+        return mid
+
+    def _accept(self, sample: float, duration: float) -> float:
+        s = self.settings
         k = 1.0 if self.estimate is None else min(1.0, duration / s.tau_s)
         value = sample if self.estimate is None else self.estimate + k * (sample - self.estimate)
         lo, hi = self.bounds
@@ -214,10 +362,11 @@ class HoverThrust:
         return []
 
     def on_sample(self, t: float, vz: float, roll: float, pitch: float, thrust: float | None,
-                  airborne: bool) -> list[str]:
+                  airborne: bool, delay_s: tuple[float, float] | None = None,
+                  thrust_t: float | None = None) -> list[str]:
         """Feed the estimator (see HoverEstimator.observe); a notice when the estimate moved by more than
         ANNOUNCE_REL since the last one (or converged for the first time)."""
-        est = self.estimator.observe(t, vz, roll, pitch, thrust, airborne)
+        est = self.estimator.observe(t, vz, roll, pitch, thrust, airborne, delay_s, thrust_t)
         if est is None or not self.estimator.converged:
             return []
         last = self._announced_estimate
