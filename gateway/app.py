@@ -9,7 +9,8 @@ only the flight log and the tlog write from threads of their own. Times are `tim
 * GCS -> vehicle: every frame is classified by the policy table and judged by the guard runner
   (`gateway.guards.runner`, `gateway.guards.policy`) with the guards of `gateway.guards.registry`; the
   runner reports the verdicts (the thrust decisions to `gateway.guards.thrust_report`) and hands what they
-  ask of the vehicle to `_ask`; the held setpoint is re-judged at `filter_rate_hz`.
+  ask of the vehicle to `_ask`; the held setpoint is re-judged at `filter_rate_hz` (a timer parked while
+  nothing is held: it would wake the loop for nothing).
 * own component (`gateway.component`, `gateway.own_requests`, `gateway.params`): HEARTBEAT at 1 Hz as
   (vehicle sysid, 191), the PARAM protocol for the gateway's settings (applied live by `apply_config`,
   persisted to `param_file`), MAVLink-FTP NAKed.
@@ -140,6 +141,7 @@ class Gateway:
             self.status.extra.append(self.runner.trusted.status)
         self._filter_timer: Timer | None = None
         self._schedule_filter(s.filter_rate_hz)
+        self.runner.held.on_holding = self._on_holding
         self._update_log_context()
         router.call_every(1.0, self.component.heartbeat)
         router.call_every(HOUSEKEEPING_PERIOD_S, self._tick_housekeeping)
@@ -196,13 +198,24 @@ class Gateway:
         self._update_log_context()
 
     def _schedule_filter(self, rate_hz: float) -> None:
-        """Re-judge the held setpoint every 1 / rate_hz s (one timer: a new rate replaces the old one)."""
+        """Re-judge the held setpoint every 1 / rate_hz s (one timer: a new rate replaces the old one), parked
+        while nothing is held (`_on_holding`)."""
         period = 1.0 / rate_hz
         if self._filter_timer is not None:
             if self._filter_timer.period == period:
                 return
             self._filter_timer.cancel()
-        self._filter_timer = self.router.call_every(period, lambda: self.runner.tick(self.clock()))
+        self._filter_timer = self.router.call_every(period, lambda: self.runner.tick(self.clock()),
+                                                    parked=not self.runner.held.kind)
+
+    def _on_holding(self, holding: bool) -> None:
+        """The held setpoint's re-judgement timer runs while a setpoint is held: without one `runner.tick`
+        does nothing, and the timer would only wake the router's loop (at `filter_rate_hz`) for nothing."""
+        if self._filter_timer is not None:
+            if holding:
+                self._filter_timer.resume()
+            else:
+                self._filter_timer.park()
 
     def _update_log_context(self) -> None:
         if self.flightlog is not None:

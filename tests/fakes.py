@@ -58,10 +58,17 @@ class FakeLink:
 
 
 class FakeTimer:
-    """What `FakeRouter.call_every` returns: `cancel` removes the timer."""
+    """What `FakeRouter.call_every` returns: `cancel` removes the timer; `park` / `resume` set `parked` (a
+    parked timer still runs in `FakeRouter.tick`, as a timer with nothing to do: the tests see its calls)."""
 
-    def __init__(self, router: "FakeRouter", period: float, fn: Callable[[], None]) -> None:
-        self.router, self.period, self.fn = router, period, fn
+    def __init__(self, router: "FakeRouter", period: float, fn: Callable[[], None], parked: bool = False) -> None:
+        self.router, self.period, self.fn, self.parked = router, period, fn, parked
+
+    def park(self) -> None:
+        self.parked = True
+
+    def resume(self) -> None:
+        self.parked = False
 
     def cancel(self) -> None:
         self.router.timers.remove((self.period, self.fn))
@@ -125,9 +132,9 @@ class FakeRouter:
         """Run after the GCS frame being played has gone on (`gcs`), as the router's next turn."""
         self.soon.append(fn)
 
-    def call_every(self, period: float, fn: Callable[[], None]) -> FakeTimer:
+    def call_every(self, period: float, fn: Callable[[], None], parked: bool = False) -> FakeTimer:
         self.timers.append((period, fn))
-        return FakeTimer(self, period, fn)
+        return FakeTimer(self, period, fn, parked)
 
     def _record(self, frame: bytes, disposition: Disposition, original: bytes | None = None) -> None:
         for sink in self.sinks:

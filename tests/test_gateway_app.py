@@ -439,6 +439,28 @@ def test_climb_rate_semantics_through_the_app() -> None:
     assert decode(router.gcs_frame(sat(0.5))).thrust == 0.5
 
 
+def test_the_rejudge_timer_runs_only_while_a_setpoint_is_held() -> None:
+    """Nothing held: the re-judgement timer is parked (it would wake the router for nothing at 100 Hz)."""
+    gw, router, clock = make()
+    assert gw._filter_timer is not None and gw._filter_timer.parked
+    telemetry(router, z=-2.0)
+    router.gcs_frame(sat(0.9))                            # held
+    assert gw.runner.held.kind and not gw._filter_timer.parked
+    gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(filter_rate_hz=50)))
+    assert not gw._filter_timer.parked                    # the new rate's timer, still holding
+    gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(monitor_only=True)))
+    assert not gw.runner.held.kind and gw._filter_timer.parked
+    gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(monitor_only=False)))
+    router.gcs_frame(sat(0.9))
+    assert not gw._filter_timer.parked
+    telemetry(router, z=-2.0, offboard=False)             # the vehicle left external control ...
+    clock.t += 1.0                                        # ... and the client is silent
+    router.tick(0.02)
+    assert not gw.runner.held.kind and gw._filter_timer.parked
+    gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(filter_rate_hz=40)))
+    assert gw._filter_timer.parked                        # made parked: nothing held
+
+
 def test_filter_rate_is_live() -> None:
     gw, router, clock = make()
     telemetry(router, z=-2.0)

@@ -363,6 +363,70 @@ def test_timer_deadlines_stay_on_their_grid() -> None:
     assert due == pytest.approx(10.0)
 
 
+def test_a_parked_timer_keeps_its_phase_and_runs_again_at_its_next_deadline() -> None:
+    """As the lockstep harness turns (`turn`, at `next_due`): a parked timer's deadlines pass in the turns
+    as a running timer's would, without its call; resumed in a turn at or after a deadline, it runs then."""
+    v, g = open_link("udpin:127.0.0.1:0"), open_link("udpin:127.0.0.1:0")
+    r = Router(v, [g])
+    clock = [100.0]
+    r._monotonic = lambda: clock[0]
+    calls: list[float] = []
+    t = r.call_every(0.01, lambda: calls.append(clock[0]), parked=True)
+    try:
+        assert r.next_due() == pytest.approx(100.01)        # the harness still turns at its deadlines
+        for now in (100.0105, 100.0205, 100.0305):
+            clock[0] = now
+            r.turn([])
+        assert calls == [] and t.due == pytest.approx(100.04)
+        clock[0] = 100.0402
+        r.call_soon(t.resume)                              # e.g. a guard that holds a setpoint, in this turn
+        r.turn([])
+        assert calls == [100.0402]                         # its deadline 100.04 came before this turn
+        clock[0] = 100.045
+        r.call_soon(t.park)
+        r.turn([])
+        clock[0] = 100.0551
+        r.turn([])                                         # 100.05 passes, not called
+        clock[0] = 100.059
+        r.call_soon(t.resume)
+        r.turn([])                                         # the next deadline, 100.06, is still to come
+        assert calls == [100.0402] and t.due == pytest.approx(100.06)
+    finally:
+        r.close()
+        v.close()
+        g.close()
+
+
+@pytest.mark.io
+@pytest.mark.parametrize("plane", ["python", "compiled"])
+def test_a_parked_timer_does_not_wake_the_loop(plane: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    from gateway.mavlink import dataplane
+    if plane == "compiled" and dataplane.compiled_module() is None:
+        pytest.skip("the compiled data plane is not built")
+    monkeypatch.setenv(dataplane.ENV_VAR, plane)
+    h = Harness(n_gcs=1)
+    turns, fast, slow = [0], [], []
+    turn = h.router._turn
+
+    def counted(served: list) -> None:
+        turns[0] += 1
+        turn(served)
+    h.router._turn = counted                               # type: ignore[method-assign]
+    t = h.router.call_every(0.001, lambda: fast.append(time.monotonic()), parked=True)
+    h.router.call_every(0.05, lambda: slow.append(turns[0]))
+    h.start()
+    try:
+        wait_until(lambda: len(slow) >= 6, 10, what="six runs of the 50 ms timer")
+        assert h.router.data_plane == plane
+        assert fast == []
+        assert slow[-1] - slow[0] < 60          # ~5 x (1 timer + 2 link ticks and waits of 0.1 s); 1 ms: ~250
+        h.router.call_soon(t.resume)
+        wait_until(lambda: len(fast) >= 20, 10, what="the resumed 1 ms timer")
+        assert all(b > a for a, b in zip(fast, fast[1:]))
+    finally:
+        h.close()
+
+
 @pytest.mark.io
 def test_stop_from_another_thread_event_and_call_soon() -> None:
     v = open_link("udpin:127.0.0.1:0")

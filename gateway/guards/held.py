@@ -21,7 +21,8 @@ rate-limited by its receiver) on every tick until it leaves external control.
 It stops when the vehicle is not (or no longer) under external control and the client has been silent for
 `command_timeout`, or when a setpoint guard's verdict holds nothing, or when the gateway stops (`hand_over`: the
 silent version sent once, then the hold mode asked for); nothing is held in monitor-only mode
-or with the filter disabled. Autopilots accept setpoints from any sender that targets them (PX4 and
+or with the filter disabled. While nothing is held `tick` has nothing to do: the caller parks its timer
+(`on_holding`). Autopilots accept setpoints from any sender that targets them (PX4 and
 ArduPilot check target_system and target_component, not the source), so the gateway's own identity works.
 Times are monotonic seconds.
 """
@@ -54,6 +55,8 @@ class HeldSetpoint:
     send_own(msgid, payload): to the vehicle as the gateway's own component. report(verdict): counts, logs,
     announces and asks what a re-judged verdict says (the runner's). command_timeout(): s. active(): False in
     monitor-only mode or with the filter disabled. request_hold(now): ask the vehicle for its hold mode.
+    `on_holding(holding)`: called when a setpoint starts (True) or stops (False) being held, so that the
+    caller's `tick` timer runs only while one is (gateway.app parks it otherwise: `tick` has nothing to do).
     """
 
     def __init__(self, state: VehicleState, send_own: Callable[[int, bytes], None],
@@ -66,6 +69,7 @@ class HeldSetpoint:
         self.active = active
         self.request_hold = request_hold
         self._held: _Held | None = None
+        self.on_holding: Callable[[bool], None] = lambda holding: None
         self.kind_changed_t = -math.inf     # when the held setpoint last changed kind (s; see `hold`)
         self.sent = 0
         self.silenced = 0
@@ -93,10 +97,17 @@ class HeldSetpoint:
         before = self._held.guard if self._held is not None else None
         if (held.guard if held is not None else None) is not before:
             self.kind_changed_t = now
+        self._put(held)
+
+    def _put(self, held: _Held | None) -> None:
+        """The one place the held setpoint changes: `on_holding` hears when holding starts or stops."""
+        was = self._held is not None
         self._held = held
+        if (held is not None) is not was:
+            self.on_holding(not was)
 
     def clear(self) -> None:
-        self._held = None
+        self._put(None)
 
     def neutralize(self, now: float) -> None:
         """The held setpoint's vertical value lost its meaning (e.g. the vehicle now reads the thrust field
@@ -117,7 +128,8 @@ class HeldSetpoint:
         Without it the vehicle would go on executing the client's last command, as judged for one filter
         period, until its own loss timer fires (COM_OF_LOSS_T: 0.5 s and more), judged by nobody. True when the
         vehicle was under external control with a setpoint held (the caller then asks for its hold mode)."""
-        held, self._held = self._held, None
+        held = self._held
+        self._put(None)
         if held is None or not self.active() or not self.state.external_control:
             return False
         if not held.silenced:
@@ -136,12 +148,12 @@ class HeldSetpoint:
         if held is None:
             return
         if not self.active():
-            self._held = None
+            self._put(None)
             return
         silent = now - held.received_t > self.command_timeout()
         if not self.state.external_control:
             if silent:
-                self._held = None
+                self._put(None)
             return
         if silent and not held.silenced:
             self._silence(held, now)

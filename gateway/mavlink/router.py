@@ -46,7 +46,8 @@ and the timers had theirs.
 An exception in an observer is counted and logged (at most once per second); in a guard it also DROPS
 the frame: a command that cannot be judged is not forwarded (fail safe). Timers (call_every) run in
 the same thread, scheduled on the links' monotonic clock (`Link.platform`: time.monotonic() but in the
-lockstep harness, which drives the loop by `turn()` on a virtual clock) without drift. run() calls
+lockstep harness, which drives the loop by `turn()` on a virtual clock) without drift; a parked timer
+(`Timer.park`: nothing to do) keeps its phase but neither runs nor wakes run()'s wait. run() calls
 gc.freeze() (process-wide) so that full garbage collections do not pause the hot loop over every object
 imported before it.
 
@@ -132,20 +133,40 @@ FRAMES_PER_TURN = 32
 
 
 class Timer:
-    """A periodic call of the router's (`Router.call_every`); `cancel()` removes it."""
+    """A periodic call of the router's (`Router.call_every`); `cancel()` removes it.
 
-    __slots__ = ("period", "fn", "due", "_timers")
+    `park()` keeps it from being called and from waking the loop (it has nothing to do: the held-setpoint
+    re-judgement while nothing is held); its deadlines go on along its period as if it ran, so that
+    `resume()` brings it back in its old phase: it is next called at the first deadline a running timer
+    would not have passed yet (see `Router.call_every`). Both from the router thread only, either any number
+    of times.
+    """
 
-    def __init__(self, period: float, fn: Callable[[], None], due: float, timers: list["Timer"]) -> None:
+    __slots__ = ("period", "fn", "due", "parked", "_router")
+
+    def __init__(self, period: float, fn: Callable[[], None], due: float, router: "Router",
+                 parked: bool = False) -> None:
         self.period = period
         self.fn = fn
         self.due = due
-        self._timers = timers
+        self.parked = parked
+        self._router = router
 
     def cancel(self) -> None:
         """Stop calling fn (router thread only). Cancelling twice is harmless."""
-        if self in self._timers:
-            self._timers.remove(self)
+        timers = self._router._timers
+        if self in timers:
+            timers.remove(self)
+
+    def park(self) -> None:
+        """Do not call fn, nor wake the loop for it, until `resume()`."""
+        self.parked = True
+
+    def resume(self) -> None:
+        """Call fn again at the timer's deadlines, the next one first (which may be due in this very turn)."""
+        if self.parked:
+            self.parked = False
+            self._router._resumed(self)
 
 
 class _RateLimitedLog:
@@ -208,6 +229,7 @@ class Router:
         self.data_plane = "python"
         self.plane: dataplane.CompiledPlane | None = None        # the compiled plane while run() runs
         self._tick_due = -math.inf
+        self._woken_t: float | None = None      # when run()'s wait returned, for the turn it serves (None: turn())
         self._stopping = False
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
@@ -298,18 +320,30 @@ class Router:
             sink.record_frame(frame, disposition, original_or_none)
 
     # ------------------------------------------------------------------------------------ timing
-    def call_every(self, period_s: float, fn: Callable[[], None]) -> Timer:
+    def call_every(self, period_s: float, fn: Callable[[], None], parked: bool = False) -> Timer:
         """Run fn() every `period_s` seconds in the router thread, first after one period; return the timer
-        (its `cancel()` stops it).
+        (its `cancel()` stops it; `park()` and `resume()`: `Timer`). `parked`: made parked.
 
         Deadlines advance by exactly one period (no drift); periods missed while the thread was busy
-        are skipped, not run in a burst.
+        are skipped, not run in a burst. A parked timer's deadlines advance as a running timer's do, in every
+        loop turn at or after them, without the call. The lockstep harness takes its turns at them (they
+        do nothing else, and virtual turns are free: `next_due`); `run()` does not wake for them, and a
+        parked timer resumed there counts the deadlines it slept through, but the current turn's, as
+        passed: a running timer would have woken the loop for them, and done nothing (a wake-up for
+        nothing is what parking saves). So a resumed timer is called at the deadlines a running one would
+        be, either way.
         """
         if period_s <= 0:
             raise ValueError("period_s must be > 0")
-        timer = Timer(period_s, fn, self._monotonic() + period_s, self._timers)
+        timer = Timer(period_s, fn, self._monotonic() + period_s, self, parked)
         self._timers.append(timer)
         return timer
+
+    def _resumed(self, timer: Timer) -> None:
+        """`timer` was resumed in a turn: in run(), the deadlines it slept through without a wake-up are
+        passed (`call_every`); in the harness's turns they were not (it turned at them)."""
+        if self._woken_t is not None and timer.due < self._woken_t:
+            timer.due = self._advance(timer.due, timer.period, self._woken_t)
 
     def call_soon(self, fn: Callable[[], None]) -> None:
         """Run fn() in the router thread as soon as possible. Safe from any thread."""
@@ -339,14 +373,17 @@ class Router:
             gc.freeze()
             try:
                 while not self._stopping and not (stop is not None and stop.is_set()):
-                    timeout = self._next_due() - self._monotonic()
+                    timeout = self._next_due(waking=True) - self._monotonic()
                     if timeout > MAX_SELECT_TIMEOUT_S:
                         timeout = MAX_SELECT_TIMEOUT_S
                     elif timeout < 0 or self._backlogged:
                         timeout = 0
-                    self._turn(self.plane.run(timeout))
+                    served = self.plane.run(timeout)
+                    self._woken_t = self._monotonic()
+                    self._turn(served)
             finally:
                 self._stopping = False
+                self._woken_t = None
             return
         sel = selectors.DefaultSelector()
         for link in self.links:
@@ -357,15 +394,18 @@ class Router:
         gc.freeze()
         try:
             while not self._stopping and not (stop is not None and stop.is_set()):
-                timeout = self._next_due() - self._monotonic()
+                timeout = self._next_due(waking=True) - self._monotonic()
                 if timeout > MAX_SELECT_TIMEOUT_S:
                     timeout = MAX_SELECT_TIMEOUT_S
                 elif timeout < 0 or self._backlogged:
                     timeout = 0
-                self._turn([key.data for key, _mask in sel.select(timeout)])
+                ready = sel.select(timeout)
+                self._woken_t = self._monotonic()
+                self._turn([key.data for key, _mask in ready])
         finally:
             sel.close()
-            self._stopping = False     # a stop() that came before run() still stops it; run() again works
+            self._stopping = False
+            self._woken_t = None     # a stop() that came before run() still stops it; run() again works
 
     def turn(self, ready: Sequence[Link]) -> None:
         """One loop turn without waiting, for a caller that knows which links have input (the lockstep
@@ -379,7 +419,8 @@ class Router:
         return bool(self._backlogged)
 
     def next_due(self) -> float:
-        """When the next timer or link tick is due (the platform's monotonic s; the lockstep harness)."""
+        """When the next timer or link tick is due (the platform's monotonic s; the lockstep harness), parked
+        timers' deadlines included (`call_every`)."""
         self._start()
         return self._next_due()
 
@@ -394,10 +435,11 @@ class Router:
             self._tick_due = self._monotonic() + TICK_PERIOD_S
         return self._pumps
 
-    def _next_due(self) -> float:
+    def _next_due(self, waking: bool = False) -> float:
+        """The next deadline: of a timer or the link ticks (`waking`: run()'s wait, parked timers left out)."""
         due = self._tick_due
         for t in self._timers:
-            if t.due < due:
+            if t.due < due and not (waking and t.parked):
                 due = t.due
         return due
 
@@ -419,6 +461,8 @@ class Router:
         for t in tuple(self._timers):
             if now >= t.due:
                 t.due = self._advance(t.due, t.period, now)
+                if t.parked:
+                    continue
                 try:
                     t.fn()
                 except Exception:
