@@ -397,6 +397,29 @@ def test_a_parked_timer_keeps_its_phase_and_runs_again_at_its_next_deadline() ->
         g.close()
 
 
+def test_the_link_ticks_share_the_phase_of_a_timer_of_their_period() -> None:
+    """One wake-up for both: the links' 0.1 s housekeeping ticks in the phase of the gateway's 0.1 s timer."""
+    from gateway.mavlink.router import TICK_PERIOD_S
+    v, g = open_link("udpin:127.0.0.1:0"), open_link("udpin:127.0.0.1:0")
+    r = Router(v, [g])
+    clock = [100.0]
+    r._monotonic = lambda: clock[0]
+    ticks: list[float] = []
+    v.tick = lambda now: ticks.append(now)               # type: ignore[method-assign]
+    r.call_every(TICK_PERIOD_S, lambda: None)
+    clock[0] = 100.037                                   # run() starts later than the gateway was built
+    try:
+        assert r.next_due() == pytest.approx(100.1)
+        for now in (100.1, 100.2, 100.35):
+            clock[0] = now
+            r.turn([])
+        assert ticks == [100.1, 100.2, 100.35] and r.next_due() == pytest.approx(100.4)
+    finally:
+        r.close()
+        v.close()
+        g.close()
+
+
 @pytest.mark.io
 @pytest.mark.parametrize("plane", ["python", "compiled"])
 def test_a_parked_timer_does_not_wake_the_loop(plane: str, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -124,7 +124,7 @@ class FrameSink(Protocol):
         """One frame and what the router did with it; `original`: what arrived, for REWRITTEN."""
 
 
-TICK_PERIOD_S = 0.1          # link housekeeping (reconnects)
+TICK_PERIOD_S = 0.1          # link housekeeping (reconnects), in the phase of the first timer of this period
 MAX_SELECT_TIMEOUT_S = 0.1   # also bounds how late a stop Event set without stop() is noticed
 #: Frames one link may have handled per loop turn; the rest of a big datagram waits for the next turn (and
 #: further datagrams in the socket), so a flood or a giant datagram on one link delays the others' frames
@@ -433,6 +433,10 @@ class Router:
             if why is not None:
                 self.data_plane = f"python ({why})"
             self._tick_due = self._monotonic() + TICK_PERIOD_S
+            for t in self._timers:       # in the phase of a timer of their period (the gateway's housekeeping):
+                if t.period == TICK_PERIOD_S:         # one wake-up of run() serves both
+                    self._tick_due = t.due
+                    break
         return self._pumps
 
     def _next_due(self, waking: bool = False) -> float:
