@@ -363,6 +363,7 @@ def test_timer_deadlines_stay_on_their_grid() -> None:
     assert due == pytest.approx(10.0)
 
 
+@pytest.mark.io
 def test_a_parked_timer_keeps_its_phase_and_runs_again_at_its_next_deadline() -> None:
     """As the lockstep harness turns (`turn`, at `next_due`): a parked timer's deadlines pass in the turns
     as a running timer's would, without its call; resumed in a turn at or after a deadline, it runs then."""
@@ -397,6 +398,7 @@ def test_a_parked_timer_keeps_its_phase_and_runs_again_at_its_next_deadline() ->
         g.close()
 
 
+@pytest.mark.io
 def test_the_link_ticks_share_the_phase_of_a_timer_of_their_period() -> None:
     """One wake-up for both: the links' 0.1 s housekeeping ticks in the phase of the gateway's 0.1 s timer."""
     from gateway.mavlink.router import TICK_PERIOD_S
