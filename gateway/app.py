@@ -9,7 +9,8 @@ only the flight log and the tlog write from threads of their own. Times are `tim
 * GCS -> vehicle: every frame is classified by the policy table and judged by the guard runner
   (`gateway.guards.runner`, `gateway.guards.policy`) with the guards of `gateway.guards.registry`; the
   runner reports the verdicts (the thrust decisions to `gateway.guards.thrust_report`) and hands what they
-  ask of the vehicle to `_ask`; the held setpoint is re-judged at `filter_rate_hz`.
+  ask of the vehicle to `_ask`; the held setpoint is re-judged at `filter_rate_hz` (a timer parked while
+  nothing is held: it would wake the loop for nothing).
 * own component (`gateway.component`, `gateway.own_requests`, `gateway.params`): HEARTBEAT at 1 Hz as
   (vehicle sysid, 191), the PARAM protocol for the gateway's settings (applied live by `apply_config`,
   persisted to `param_file`), MAVLink-FTP NAKed.
@@ -147,6 +148,7 @@ class Gateway:
             self.status.extra.append(self.runner.trusted.status)
         self._filter_timer: Timer | None = None
         self._schedule_filter(s.filter_rate_hz)
+        self.runner.held.on_holding = self._on_holding
         self._update_log_context()
         router.call_every(1.0, self.component.heartbeat)
         router.call_every(HOUSEKEEPING_PERIOD_S, self._tick_housekeeping)
@@ -204,13 +206,15 @@ class Gateway:
         self._update_log_context()
 
     def _schedule_filter(self, rate_hz: float) -> None:
-        """Re-judge the held setpoint every 1 / rate_hz s (one timer: a new rate replaces the old one)."""
+        """Re-judge the held setpoint (and run the flight guard's watch) every 1 / rate_hz s (one timer: a new
+        rate replaces the old one), parked while it has no work (`_filter_work`)."""
         period = 1.0 / rate_hz
         if self._filter_timer is not None:
             if self._filter_timer.period == period:
+                self._on_holding(bool(self.runner.held.kind))
                 return
             self._filter_timer.cancel()
-        self._filter_timer = self.router.call_every(period, self._tick_filter)
+        self._filter_timer = self.router.call_every(period, self._tick_filter, parked=not self._filter_work())
 
     def _tick_filter(self) -> None:
         """Every filter period: the held setpoint re-judged, then the flight guard's watch."""
@@ -220,6 +224,19 @@ class Gateway:
             if self.state.armed:
                 self.observer.update()
             self.flight_guard.tick(now)
+
+    def _filter_work(self) -> bool:
+        """Whether the filter timer has work: a setpoint held (re-judged every period), or the flight guard's
+        watch (every period, whatever is held). Without either it would only wake the router's loop."""
+        return bool(self.runner.held.kind) or self.config.safety.flight_guard
+
+    def _on_holding(self, holding: bool) -> None:
+        """The held setpoint started (`holding`) or stopped being held: the filter timer runs while it has work."""
+        if self._filter_timer is not None:
+            if holding or self._filter_work():
+                self._filter_timer.resume()
+            else:
+                self._filter_timer.park()
 
     def _update_log_context(self) -> None:
         if self.flightlog is not None:
