@@ -461,6 +461,18 @@ def test_the_rejudge_timer_runs_only_while_a_setpoint_is_held() -> None:
     assert gw._filter_timer.parked                        # made parked: nothing held
 
 
+def test_the_filter_timer_keeps_running_for_the_flight_guard_with_nothing_held() -> None:
+    """The flight guard watches the vehicle flying itself every filter period, whatever is held: with it on
+    (the default profile's value) the timer is never parked; turned off live, it parks while nothing is held."""
+    gw, router, clock = make()
+    gw.apply_config(GatewayConfig(gw.config.safety.replace(flight_guard=True), gw.config.gateway))
+    assert not gw.runner.held.kind and not gw._filter_timer.parked
+    gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(filter_rate_hz=40)))
+    assert not gw._filter_timer.parked                    # the new rate's timer, made running
+    gw.apply_config(GatewayConfig(gw.config.safety.replace(flight_guard=False), gw.config.gateway))
+    assert gw._filter_timer.parked
+
+
 def test_filter_rate_is_live() -> None:
     gw, router, clock = make()
     telemetry(router, z=-2.0)
