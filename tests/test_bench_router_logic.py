@@ -244,3 +244,43 @@ def test_compiled_data_plane_is_benched_only_when_it_imports_and_the_gateway_sta
     assert b.compiled_unavailable(("/g", "importable", 0, "altguard gateway 0.1.0 (data plane compiled)")) is None
     assert "says" in b.compiled_unavailable(("/g", "importable", 0, "altguard gateway 0.1.0 (data plane python)"))
     assert "says" in b.compiled_unavailable(("/g", "importable", 0, "gateway (data plane error:\nALTGUARD_DATAPLANE)"))
+
+
+def _mode_change(kind: str, main: float = 4.0, sub: float = 3.0, target=(1, 1)) -> bytes:
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=191)
+    m.robust_parsing = True
+    if kind == "long":
+        msg = mav.MAVLink_command_long_message(target[0], target[1], mav.MAV_CMD_DO_SET_MODE, 0, 1.0, main, sub,
+                                               0, 0, 0, 0)
+    elif kind == "int":
+        msg = mav.MAVLink_command_int_message(target[0], target[1], 0, mav.MAV_CMD_DO_SET_MODE, 0, 0, 1.0, main,
+                                              sub, 0, 0, 0, 0)
+    else:
+        msg = mav.MAVLink_set_mode_message(target[0], 1, (int(main) << 16) | (int(sub) << 24))
+    return msg.pack(m)
+
+
+@pytest.mark.parametrize("kind", ["long", "int", "set_mode"])
+def test_fake_vehicle_follows_hold_requests_as_px4_does(kind):
+    mode = b.FakeVehicleMode()
+    assert decode(mode.heartbeat()).custom_mode == b.PX4_OFFBOARD
+    # not a hold: another mode, another system, another component, other messages: ignored
+    for other in (_mode_change(kind, 6.0, 0.0), _mode_change(kind, target=(2, 1)), b.attitude_target(5),
+                  b.telemetry(7), b"\x00garbage"):
+        assert mode.handle(other) is None
+    if kind != "set_mode":
+        assert mode.handle(_mode_change(kind, target=(1, 2))) is None
+    assert mode.custom_mode == b.PX4_OFFBOARD
+    ack = mode.handle(_mode_change(kind))
+    assert mode.custom_mode == b.PX4_AUTO_LOITER == (4 << 16) | (3 << 24)
+    if kind == "set_mode":
+        assert ack is None                       # SET_MODE has no ack
+    else:
+        a = decode(ack)
+        assert a.get_type() == "COMMAND_ACK" and a.command == mav.MAV_CMD_DO_SET_MODE
+        assert a.result == mav.MAV_RESULT_ACCEPTED and (a.target_system, a.target_component) == (1, 191)
+        assert (a.get_srcSystem(), a.get_srcComponent()) == (1, 1)
+    hb = decode(mode.heartbeat())
+    assert hb.custom_mode == b.PX4_AUTO_LOITER and hb.base_mode == b.BASE_MODE and hb.autopilot == mav.MAV_AUTOPILOT_PX4
+    mode.offboard()                              # the next guarded run's client re-enters OFFBOARD
+    assert decode(mode.heartbeat()).custom_mode == b.PX4_OFFBOARD

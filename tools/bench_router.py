@@ -12,7 +12,11 @@ What is measured is what the gateway actually works on, not a message it ignores
   gateway for its vehicle state. The fake vehicle is a PX4 autopilot (sysid 1, compid 1, MAV_AUTOPILOT_PX4,
   base_mode custom-mode-enabled | armed, custom_mode OFFBOARD = 6 << 16) hovering at 5 m (LOCAL_POSITION_NED
   z = -5 m +- 0.2 m, vz +- 0.1 m/s), below the 9 m boundary: the filter evaluates every command and
-  (normally) lets it pass.
+  (normally) lets it pass. It follows mode changes as PX4 does (`FakeVehicleMode`): asked for its hold
+  (AUTO.LOITER, custom_mode (4 << 16) | (3 << 24): what the gateway asks for once a guarded run's client
+  went silent) it acks ACCEPTED and heartbeats AUTO.LOITER, until the next guarded run's first setpoint
+  (then OFFBOARD again, as a client re-enters it after streaming setpoints); so the gateway stops holding
+  and re-judging the setpoint between runs, as it would with a real vehicle.
 * GCS -> vehicle, the guarded command: SET_ATTITUDE_TARGET from sysid 255 to (1, 1), type_mask 7 (body
   rates ignored), unit quaternion, thrust 0.5, while the vehicle side keeps sending its telemetry (ATTITUDE
   and LOCAL_POSITION_NED at 50 Hz each, HEARTBEAT at 1 Hz, from 0.3 s before the first command to 0.6 s
@@ -111,7 +115,7 @@ import time
 from binascii import crc_hqx
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -125,10 +129,15 @@ MSG_HEARTBEAT = _mav.MAVLINK_MSG_ID_HEARTBEAT
 MSG_ATTITUDE = _mav.MAVLINK_MSG_ID_ATTITUDE
 MSG_LOCAL_POSITION_NED = _mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 MSG_SET_ATTITUDE_TARGET = _mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+MSG_COMMAND_LONG = _mav.MAVLINK_MSG_ID_COMMAND_LONG
+MSG_COMMAND_INT = _mav.MAVLINK_MSG_ID_COMMAND_INT
+MSG_COMMAND_ACK = _mav.MAVLINK_MSG_ID_COMMAND_ACK
+MSG_SET_MODE = _mav.MAVLINK_MSG_ID_SET_MODE
 CRC_EXTRA = {MSG_HEARTBEAT: _mav.MAVLink_heartbeat_message.crc_extra,
              MSG_ATTITUDE: _mav.MAVLink_attitude_message.crc_extra,
              MSG_LOCAL_POSITION_NED: _mav.MAVLink_local_position_ned_message.crc_extra,
-             MSG_SET_ATTITUDE_TARGET: _mav.MAVLink_set_attitude_target_message.crc_extra}
+             MSG_SET_ATTITUDE_TARGET: _mav.MAVLink_set_attitude_target_message.crc_extra,
+             MSG_COMMAND_ACK: _mav.MAVLink_command_ack_message.crc_extra}
 
 VEHICLE_SYSID, VEHICLE_COMPID = 1, 1
 GCS_SYSID, GCS_COMPID = 255, 190
@@ -136,6 +145,9 @@ MAV_TYPE_QUADROTOR, MAV_TYPE_GCS = _mav.MAV_TYPE_QUADROTOR, _mav.MAV_TYPE_GCS
 MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID = _mav.MAV_AUTOPILOT_PX4, _mav.MAV_AUTOPILOT_INVALID
 BASE_MODE = _mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _mav.MAV_MODE_FLAG_SAFETY_ARMED
 PX4_OFFBOARD = 6 << 16                  # PX4 custom_mode: main mode OFFBOARD
+PX4_AUTO_LOITER = (4 << 16) | (3 << 24)  # PX4 custom_mode: main mode AUTO, sub mode LOITER (its hold)
+MAV_CMD_DO_SET_MODE = _mav.MAV_CMD_DO_SET_MODE
+MAV_RESULT_ACCEPTED = _mav.MAV_RESULT_ACCEPTED
 MAV_STATE_ACTIVE = _mav.MAV_STATE_ACTIVE
 MAVLINK_VERSION = 3                     # HEARTBEAT.mavlink_version as MAVLink 1.0+ senders fill it
 THRUST = 0.5
@@ -196,8 +208,8 @@ def frame(msgid: int, payload: bytes, sysid: int, compid: int, seq: int) -> byte
     return b"\xfd" + body + struct.pack("<H", x25(body, CRC_EXTRA[msgid]))
 
 
-def vehicle_heartbeat(seq: int = 0) -> bytes:
-    return frame(MSG_HEARTBEAT, payloads.pack(_HEARTBEAT, custom_mode=PX4_OFFBOARD, type=MAV_TYPE_QUADROTOR,
+def vehicle_heartbeat(seq: int = 0, custom_mode: int = PX4_OFFBOARD) -> bytes:
+    return frame(MSG_HEARTBEAT, payloads.pack(_HEARTBEAT, custom_mode=custom_mode, type=MAV_TYPE_QUADROTOR,
                                           autopilot=MAV_AUTOPILOT_PX4, base_mode=BASE_MODE,
                                           system_status=MAV_STATE_ACTIVE, mavlink_version=MAVLINK_VERSION),
                  VEHICLE_SYSID, VEHICLE_COMPID, seq)
@@ -207,6 +219,68 @@ def gcs_heartbeat(seq: int = 0) -> bytes:
     return frame(MSG_HEARTBEAT, payloads.pack(_HEARTBEAT, custom_mode=0, type=MAV_TYPE_GCS, autopilot=MAV_AUTOPILOT_INVALID,
                                           base_mode=0, system_status=MAV_STATE_ACTIVE, mavlink_version=MAVLINK_VERSION),
                  GCS_SYSID, GCS_COMPID, seq)
+
+
+_COMMAND_LONG = _mav.MAVLink_command_long_message
+_COMMAND_INT = _mav.MAVLink_command_int_message
+_SET_MODE = _mav.MAVLink_set_mode_message
+_COMMAND_ACK = _mav.MAVLink_command_ack_message
+_PAYLOAD_LEN = {MSG_COMMAND_LONG: 33, MSG_COMMAND_INT: 35, MSG_SET_MODE: 6}   # MAVLink 1 lengths (extensions unused)
+
+
+def _fields(msg_class, payload: bytes, *names: str) -> tuple:
+    out = []
+    for name in names:
+        at, st = payloads.field(msg_class, name)
+        out.append(st.unpack_from(payload, at)[0])
+    return tuple(out)
+
+
+class FakeVehicleMode:
+    """The fake vehicle's flight mode, followed as PX4 follows mode changes (one per Endpoints).
+
+    It starts in OFFBOARD (armed). A mode change to PX4's hold, AUTO.LOITER, addressed to the vehicle
+    (1, 1) or to its system's component 0 (COMMAND_LONG / COMMAND_INT MAV_CMD_DO_SET_MODE with param2 4, param3
+    3, or SET_MODE with custom_mode PX4_AUTO_LOITER; what the gateway's held setpoint and fallback send,
+    gateway.guards.thrust_report.request_hold) is answered COMMAND_ACK ACCEPTED (the commands; SET_MODE has no
+    ack) and the vehicle heartbeats AUTO.LOITER from then on. Any other frame is ignored, as before.
+    `offboard()` switches it back: a guarded run calls it once its first setpoint is sent (a PX4 client
+    streams setpoints before it asks for OFFBOARD), so that every guarded run starts under external control
+    and, once the run's client went silent and the gateway asked for HOLD, the gateway stops holding and
+    re-judging the setpoint (which otherwise would go on at filter_rate_hz and be counted in the next runs
+    and in the idle figure)."""
+
+    def __init__(self) -> None:
+        self.custom_mode = PX4_OFFBOARD
+        self.acks = 0
+
+    def offboard(self) -> None:
+        self.custom_mode = PX4_OFFBOARD
+
+    def heartbeat(self, seq: int = 0) -> bytes:
+        return vehicle_heartbeat(seq, self.custom_mode)
+
+    def handle(self, d: bytes) -> bytes | None:
+        """Follow frame `d` (received on the vehicle socket); the COMMAND_ACK to send back, else None."""
+        if len(d) < 12 or d[0] != 0xFD or d[8] or d[9] or d[7] not in _PAYLOAD_LEN:
+            return None
+        msgid = d[7]
+        p = d[10:10 + d[1]].ljust(_PAYLOAD_LEN[msgid], b"\0")
+        if msgid == MSG_SET_MODE:
+            custom_mode, tsys = _fields(_SET_MODE, p, "custom_mode", "target_system")
+            if tsys == VEHICLE_SYSID and custom_mode == PX4_AUTO_LOITER:
+                self.custom_mode = PX4_AUTO_LOITER
+            return None
+        cls = _COMMAND_LONG if msgid == MSG_COMMAND_LONG else _COMMAND_INT
+        cmd, tsys, tcomp, p2, p3 = _fields(cls, p, "command", "target_system", "target_component", "param2", "param3")
+        if cmd != MAV_CMD_DO_SET_MODE or tsys != VEHICLE_SYSID or tcomp not in (0, VEHICLE_COMPID) \
+                or (p2, p3) != (4.0, 3.0):
+            return None
+        self.custom_mode = PX4_AUTO_LOITER
+        self.acks += 1
+        ack = payloads.pack(_COMMAND_ACK, command=cmd, result=MAV_RESULT_ACCEPTED, progress=0, result_param2=0,
+                            target_system=d[5], target_component=d[6])
+        return frame(MSG_COMMAND_ACK, ack, VEHICLE_SYSID, VEHICLE_COMPID, self.acks)
 
 
 def telemetry(n: int, i: int | None = None) -> bytes:
@@ -315,12 +389,15 @@ def wait_for_ports(path: Path, pattern: str, proc: subprocess.Popen, timeout: fl
         time.sleep(0.02)
 
 
-def drain(s: socket.socket) -> int:
+def drain(s: socket.socket, on_frame: Callable[[bytes], None] | None = None) -> int:
+    """Read what is queued on `s` (each datagram to `on_frame`, if given); the number read."""
     n = 0
     while True:
         try:
-            s.recv(65536)
+            d = s.recv(65536)
             n += 1
+            if on_frame is not None:
+                on_frame(d)
         except BlockingIOError:
             return n
         except OSError:
@@ -433,6 +510,17 @@ class Endpoints:
     gcs_dest: tuple | None
     log: Path | None = None
     proc: subprocess.Popen | None = None
+    mode: FakeVehicleMode = field(default_factory=FakeVehicleMode)
+
+    def serve_vehicle(self, d: bytes) -> None:
+        """The fake vehicle's answer to frame `d` received on its socket (`FakeVehicleMode`)."""
+        ack = self.mode.handle(d)
+        if ack is not None:
+            with contextlib.suppress(OSError):
+                self.vehicle.sendto(ack, self.vehicle_dest)
+
+    def drain_vehicle(self) -> int:
+        return drain(self.vehicle, self.serve_vehicle)
 
     def cpu_s(self) -> float | None:
         """The forwarder's CPU time so far (its session's), s; None without a process (direct)."""
@@ -564,7 +652,7 @@ def handshake(ep: Endpoints, timeout: float = 60.0) -> None:
     sel = selectors.DefaultSelector()
     sel.register(ep.vehicle, selectors.EVENT_READ)
     sel.register(ep.gcs, selectors.EVENT_READ)
-    hv, hg = vehicle_heartbeat(), gcs_heartbeat()
+    hv, hg = ep.mode.heartbeat(), gcs_heartbeat()
     try:
         while not (got_v and got_g):
             ep.check_alive()
@@ -592,7 +680,7 @@ def handshake(ep: Endpoints, timeout: float = 60.0) -> None:
                         got_v = True
     finally:
         sel.close()
-    drain(ep.vehicle)
+    ep.drain_vehicle()
     drain(ep.gcs)
 
 
@@ -608,7 +696,9 @@ class Keepalive:
     so that the gateway's state stays fresh: a vehicle heartbeating OFFBOARD and armed with no telemetry is
     stale to it, and it would spend the time between runs in its fallback, commanding HOLD (some % of a core,
     counted in the next run). The telemetry pauses for an endpoint while it is measured (`measuring`): the
-    run's own frames, whose stamps were taken at its start, must be the only stamped ones it sees."""
+    run's own frames, whose stamps were taken at its start, must be the only stamped ones it sees. While an
+    endpoint is not measured its vehicle socket is read here too (every tick): the fake vehicle answers the
+    gateway's mode requests (`FakeVehicleMode`), and its heartbeat says its mode."""
 
     def __init__(self, eps: list[Endpoints], seqs: SeqCounter | None = None) -> None:
         self.eps = eps
@@ -629,17 +719,21 @@ class Keepalive:
                 self._busy.discard(id(ep))
 
     def _run(self) -> None:
-        hb, gcs_hb = vehicle_heartbeat(), gcs_heartbeat()
+        gcs_hb = gcs_heartbeat()
         period = 1.0 / KEEPALIVE_TELEMETRY_HZ
         step = stamp_step(KEEPALIVE_TELEMETRY_HZ)
         ticks_per_hb = max(1, round(0.5 / period))
         tick = 0
         while not self._stop.wait(period):
             tick += 1
+            with self._lock:                # the vehicle follows the gateway's mode requests (FakeVehicleMode)
+                for ep in self.eps:
+                    if id(ep) not in self._busy:
+                        ep.drain_vehicle()
             if tick % ticks_per_hb == 0:
                 for ep in self.eps:
                     with contextlib.suppress(OSError):
-                        ep.vehicle.sendto(hb, ep.vehicle_dest)
+                        ep.vehicle.sendto(ep.mode.heartbeat(), ep.vehicle_dest)
                         ep.gcs.sendto(gcs_hb, ep.gcs_dest)
             if self.seqs is None:
                 continue
@@ -714,8 +808,7 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
         tx, dest, rx = ep.vehicle, ep.vehicle_dest, ep.gcs
         tel, tel_period = [], 0
     period = int(1e9 / rate_hz)
-    hb = vehicle_heartbeat()
-    drain(ep.vehicle)
+    ep.drain_vehicle()
     drain(ep.gcs)
     sel = selectors.DefaultSelector()
     sel.register(ep.vehicle, selectors.EVENT_READ)
@@ -748,6 +841,9 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
                         pass
                     i_probe += 1
                     t_probe += period
+                    if guarded and ep.mode.custom_mode != PX4_OFFBOARD:   # setpoints streaming: the client
+                        ep.mode.offboard()                                  # enters OFFBOARD
+                        t_hb = t                    # ... and the vehicle says so now
                 if i_probe == n:
                     end = t + 500_000_000
                     tel_end = t + int(TELEMETRY_TAIL_S * 1e9) if guarded else t
@@ -765,7 +861,7 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
                 continue
             if t >= t_hb and t < tel_end:
                 with contextlib.suppress(OSError):
-                    ep.vehicle.sendto(hb, ep.vehicle_dest)
+                    ep.vehicle.sendto(ep.mode.heartbeat(), ep.vehicle_dest)
                 t_hb += 1_000_000_000
                 continue
             if i_probe == n and (t >= end or len(lat) == len(sent_at)) and (t >= tel_end or i_tel >= len(tel)):
@@ -785,6 +881,8 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
                     t_rx = now()
                     if is_peer_frame(data, s is ep.gcs):
                         forwarded += 1
+                    if s is ep.vehicle:
+                        ep.serve_vehicle(data)
                     if s is not rx:
                         continue
                     if guarded:
@@ -961,7 +1059,7 @@ def measure_throughput(ep: Endpoints, rate: int, duration_s: float, seqs: SeqCou
             if p.is_alive():
                 p.kill()
                 p.join(5)
-    drain(ep.vehicle)
+    ep.drain_vehicle()
     return Throughput(rate, sent / elapsed if elapsed > 0 else 0.0, received / span if span > 0 else 0.0,
                       max(0.0, 1 - received / sent) if sent else 1.0, received,
                       cpu1 - cpu0 if cpu0 is not None and cpu1 is not None else float("nan"))
