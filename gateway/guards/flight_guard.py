@@ -60,12 +60,12 @@ from gateway.guards.position import (MASK_ACCEL, MASK_OFFSET, MASK_POSITION, MAS
 from gateway.mavlink import frames, messages
 from gateway.safety.altitude_filter import AltitudeFilter
 from gateway.vehicle.model import VehicleModel
-from gateway.vehicle.state import VehicleState
+from gateway.vehicle.state import ARDUPILOT_COPTER_GUIDED, PX4_MAIN_MODE_OFFBOARD, VehicleState
 
 MSG_SPT_LOCAL = messages.SET_POSITION_TARGET_LOCAL_NED
 DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
 VELOCITY_ONLY_MASK = MASK_POSITION | MASK_ACCEL | MASK_YAW | MASK_YAW_RATE
-OWN_COMPID = 191
+OWN_COMPID = messages.MAV_COMP_ID_ONBOARD_COMPUTER
 MODE_REQUEST_INTERVAL_S = 0.2
 MAX_DESCENT_MPS = 3.0
 RELEASE_S = 1.0
@@ -74,7 +74,7 @@ RELEASE_CLIMB_MPS = 0.2
 #: the pilot's stick modes, where the manual guard judges the throttle (PX4 main modes; ArduCopter modes)
 PX4_STICK_MODES = frozenset({1, 2, 3, 5, 7, 8})
 ARDUPILOT_STICK_MODES = frozenset({0, 1, 2, 13, 16})
-PX4_OFFBOARD, ARDUPILOT_GUIDED = 6, 4
+PX4_OFFBOARD, ARDUPILOT_GUIDED = PX4_MAIN_MODE_OFFBOARD, ARDUPILOT_COPTER_GUIDED
 PX4_MODE_NAMES = {(6, 0): "OFFBOARD", (4, 2): "TAKEOFF", (4, 3): "HOLD", (4, 4): "MISSION", (4, 5): "RTL",
                   (4, 6): "LAND"}
 ARDUPILOT_MODE_NAMES = {3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND", 17: "BRAKE", 21: "SMART_RTL"}
