@@ -349,48 +349,35 @@ fail:
     return NULL;
 }
 
-static PyObject *Plane_set_slots(Plane *p, PyObject *arg) {
-    PyObject *seq = PySequence_Fast(arg, "slots: a sequence");
+/* Replaces the objects in `items` (holding *count of them, at most MAX_SLOTS) by those of the sequence arg. */
+static PyObject *set_objects(PyObject **items, Py_ssize_t *count, PyObject *arg, const char *what) {
+    PyObject *seq = PySequence_Fast(arg, what);
     Py_ssize_t n, i;
     if (seq == NULL)
         return NULL;
     n = PySequence_Fast_GET_SIZE(seq);
     if (n > MAX_SLOTS) {
         Py_DECREF(seq);
-        PyErr_SetString(PyExc_ValueError, "too many slots");
+        PyErr_Format(PyExc_ValueError, "too many items (%s)", what);
         return NULL;
     }
-    for (i = 0; i < p->nslots; i++)
-        Py_CLEAR(p->slots[i]);
+    for (i = 0; i < *count; i++)
+        Py_CLEAR(items[i]);
     for (i = 0; i < n; i++) {
-        p->slots[i] = PySequence_Fast_GET_ITEM(seq, i);
-        Py_INCREF(p->slots[i]);
+        items[i] = PySequence_Fast_GET_ITEM(seq, i);
+        Py_INCREF(items[i]);
     }
-    p->nslots = n;
+    *count = n;
     Py_DECREF(seq);
     Py_RETURN_NONE;
 }
 
+static PyObject *Plane_set_slots(Plane *p, PyObject *arg) {
+    return set_objects(p->slots, &p->nslots, arg, "slots: a sequence");
+}
+
 static PyObject *Plane_set_sinks(Plane *p, PyObject *arg) {
-    PyObject *seq = PySequence_Fast(arg, "sinks: a sequence");
-    Py_ssize_t n, i;
-    if (seq == NULL)
-        return NULL;
-    n = PySequence_Fast_GET_SIZE(seq);
-    if (n > MAX_SLOTS) {
-        Py_DECREF(seq);
-        PyErr_SetString(PyExc_ValueError, "too many sinks");
-        return NULL;
-    }
-    for (i = 0; i < p->nsinks; i++)
-        Py_CLEAR(p->sinks[i]);
-    for (i = 0; i < n; i++) {
-        p->sinks[i] = PySequence_Fast_GET_ITEM(seq, i);
-        Py_INCREF(p->sinks[i]);
-    }
-    p->nsinks = n;
-    Py_DECREF(seq);
-    Py_RETURN_NONE;
+    return set_objects(p->sinks, &p->nsinks, arg, "sinks: a sequence");
 }
 
 /* Show one served datagram's frames to the sinks, as the Python pump does before it handles them:

@@ -373,12 +373,7 @@ class Router:
             gc.freeze()
             try:
                 while not self._stopping and not (stop is not None and stop.is_set()):
-                    timeout = self._next_due(waking=True) - self._monotonic()
-                    if timeout > MAX_SELECT_TIMEOUT_S:
-                        timeout = MAX_SELECT_TIMEOUT_S
-                    elif timeout < 0 or self._backlogged:
-                        timeout = 0
-                    served = self.plane.run(timeout)
+                    served = self.plane.run(self._wait_s())
                     self._woken_t = self._monotonic()
                     self._turn(served)
             finally:
@@ -394,12 +389,7 @@ class Router:
         gc.freeze()
         try:
             while not self._stopping and not (stop is not None and stop.is_set()):
-                timeout = self._next_due(waking=True) - self._monotonic()
-                if timeout > MAX_SELECT_TIMEOUT_S:
-                    timeout = MAX_SELECT_TIMEOUT_S
-                elif timeout < 0 or self._backlogged:
-                    timeout = 0
-                ready = sel.select(timeout)
+                ready = sel.select(self._wait_s())
                 self._woken_t = self._monotonic()
                 self._turn([key.data for key, _mask in ready])
         finally:
@@ -423,6 +413,16 @@ class Router:
         timers' deadlines included (`call_every`)."""
         self._start()
         return self._next_due()
+
+    def _wait_s(self) -> float:
+        """How long the loop may wait for a datagram, s: until the next timer that wakes it, at most
+        MAX_SELECT_TIMEOUT_S; 0 when one is overdue or a link is backlogged."""
+        timeout = self._next_due(waking=True) - self._monotonic()
+        if timeout > MAX_SELECT_TIMEOUT_S:
+            return MAX_SELECT_TIMEOUT_S
+        if timeout < 0 or self._backlogged:
+            return 0.0
+        return timeout
 
     def _start(self) -> dict[int, Callable[[], None]]:
         """The links' pumps, made once (after the hooks were added) with the first tick's deadline."""
