@@ -18,6 +18,7 @@ from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
 from gateway.safety.barriers import CEILING, FLOOR, GRAVITY_MPS2
 from gateway.safety.config import SafetyConfig
 from gateway.safety.hocbf import braking_speed_limit, hocbf_row
+from gateway.safety.qp import SLACK_TOLERANCE
 
 G = GRAVITY_MPS2
 DT = 0.002
@@ -195,15 +196,19 @@ def test_reconfigure():
 # property tests on the vertical model
 # ----------------------------------------------------------------------------------------------------
 def _rows_hold(f: AltitudeFilter, state: VerticalState, thrust: float) -> bool:
-    """The HOCBF rows of every active barrier hold at `thrust` (what "not flagged" promises)."""
+    """The HOCBF rows of every active barrier hold at `thrust` (what "not flagged" promises): within the
+    solver's tolerance, which is in units of thrust (`qp.SLACK_TOLERANCE` per unit of the thrust range), so
+    a row a T <= b may be exceeded by |a| times it (a steep row, |a| ~ 300, turns the OSQP path's ~4e-10 of
+    thrust into ~1e-7 of b)."""
     c = f.config
     model = barriers.thrust_model(0.0, 0.0, f.hover_thrust)
     rows = [barriers.evaluate(c.barrier, CEILING, c.z_ceiling_ned, c.margin_m, state.z_m, state.vz_mps, model)]
     if c.floor_height_m is not None:
         rows.append(barriers.evaluate(c.barrier, FLOOR, c.z_floor_ned, c.floor_margin_m, state.z_m,
                                       state.vz_mps, model))
-    return all(hocbf_row(t, f._gains).a * thrust <= hocbf_row(t, f._gains).b + 1e-7 * max(1.0, abs(
-        hocbf_row(t, f._gains).b)) for t in rows)
+    tolerance = SLACK_TOLERANCE * (c.thrust_max - c.thrust_min)
+    return all(row.a * thrust <= row.b + abs(row.a) * tolerance + 1e-12 * max(1.0, abs(row.b))
+               for row in (hocbf_row(t, f._gains) for t in rows))
 
 
 def _fly(f, z, vz, commands, disturbance=0.0, check_rows=True):
@@ -358,3 +363,22 @@ def test_robust_margin_sized_to_the_disturbance_keeps_min_h_non_negative():
     robust = AltitudeFilter(SafetyConfig(robust_delta_mps2=2.0), 0.4)
     h_min, final = _hold_12m(robust, -2.0)
     assert h_min >= 0.0 and final < 9.0
+
+
+def test_a_steep_row_is_judged_in_units_of_thrust() -> None:
+    """Found by the property test above (a loaded run of the suite): from 2.5 m, full thrust on a vehicle that
+    hovers at 0.3125 with alpha 52.25, beta 15.75 and the floor on, the OSQP path limits the thrust to
+    within 4e-10 of the ceiling row's bound, where that row's slope is ~288: held within the solver's
+    tolerance in thrust, and never flagged."""
+    c = SafetyConfig(barrier="quadratic", alpha=52.25, beta=15.75, thrust_max=1.0, floor_height_m=2.0,
+                     floor_margin_m=0.5)
+    f = AltitudeFilter(c, 0.3125)
+    z, vz = -2.5, 0.0
+    for _ in range(265):                                   # the flight up to the step, as `_fly` flies it
+        r = f.filter(VerticalState(z, vz), 1.0)
+        accel = G * (1.0 - r.value / f.hover_thrust)
+        z, vz = z + vz * DT + 0.5 * accel * DT * DT, vz + accel * DT
+    state = VerticalState(z, vz)
+    r = f.filter(state, 1.0)
+    assert state.vz_mps == pytest.approx(-8.9768, abs=1e-4) and r.solver == "osqp"
+    assert not r.infeasible and r.value < 0.0020 and _rows_hold(f, state, r.value)
