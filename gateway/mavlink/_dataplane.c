@@ -104,21 +104,18 @@ typedef struct {
 static PyObject *s_frame, *s_t, *s_count, *s_sysid, *s_compid;
 static PyObject *s_bytes_in, *s_frames_in, *s_unstamped, *s_frames_out, *s_bytes_out, *s_dropped, *s_no_peer;
 
-static double wall_s(void) {
+/* The clock `id` in seconds, converted as time.time() / time.monotonic() convert it (ns, then one division). */
+static double clock_s(clockid_t id) {
     struct timespec ts;
     long long ns;
-    clock_gettime(CLOCK_REALTIME, &ts);
+    clock_gettime(id, &ts);
     ns = (long long)ts.tv_sec * 1000000000LL + ts.tv_nsec;
-    return (double)ns / 1e9;        /* time.time()'s conversion */
+    return (double)ns / 1e9;
 }
 
-static double monotonic_s(void) {
-    struct timespec ts;
-    long long ns;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    ns = (long long)ts.tv_sec * 1000000000LL + ts.tv_nsec;
-    return (double)ns / 1e9;        /* time.monotonic()'s conversion */
-}
+static double wall_s(void) { return clock_s(CLOCK_REALTIME); }
+
+static double monotonic_s(void) { return clock_s(CLOCK_MONOTONIC); }
 
 /* CRC-16/MCRF4XX (MAVLink's X.25 checksum), then the CRC_EXTRA byte: frames.x25_crc. */
 static unsigned crc_accumulate(unsigned char b, unsigned crc) {
