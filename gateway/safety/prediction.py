@@ -33,8 +33,19 @@ gives the `PriorCommand` for a horizon. A command sent at s_i and replaced at s_
 from __future__ import annotations
 
 import math
+import os
 from collections import deque
 from typing import NamedTuple
+
+try:
+    from gateway.safety._ckernel import prior as _c_prior
+except ImportError:                       # installed without a C compiler: the Python sweep
+    _c_prior = None
+
+#: Which sweep `CommandWindow.prior` runs by default: "compiled" (gateway/safety/_ckernel.c) or "python"
+#: (ALTGUARD_SAFETY_KERNEL=python forces it; `CommandWindow(compiled=False)` for one window).
+PRIOR_IMPL = "compiled" if _c_prior is not None and os.environ.get("ALTGUARD_SAFETY_KERNEL") != "python" else "python"
+_new_tuple = tuple.__new__
 
 
 class PriorCommand(NamedTuple):
@@ -116,10 +127,13 @@ class CommandWindow:
     or None before the first command. Entries older than `keep_s` (s) are forgotten, except the newest.
     """
 
-    def __init__(self, keep_s: float = 2.0) -> None:
+    def __init__(self, keep_s: float = 2.0, compiled: bool | None = None) -> None:
         if not (math.isfinite(keep_s) and keep_s > 0.0):
             raise ValueError(f"keep_s must be finite and > 0, not {keep_s!r}")
+        if compiled and _c_prior is None:
+            raise ValueError("the compiled sweep (gateway/safety/_ckernel.c) is not built")
         self.keep_s = keep_s
+        self.compiled = PRIOR_IMPL == "compiled" if compiled is None else compiled
         self._sent: deque[tuple[float, float]] = deque()
 
     def record(self, t_s: float, value: float) -> None:
@@ -143,7 +157,19 @@ class CommandWindow:
         At each instant the candidates are the commands sent at or before it and replaced no earlier than
         `latency_s` before it: a sweep over the send and expiry times (both increasing) takes their
         largest and smallest values. Before the first command only the first is assumed.
+
+        The sweep runs compiled (gateway/safety/_ckernel.c, `PRIOR_IMPL`) where it was built, with the same
+        bits as `prior_python`, the reference.
         """
+        if self.compiled:
+            r = _c_prior(self._sent, now_s, state_age_s, latency_s)
+            if r is not NotImplemented:
+                return r if r is None else _new_tuple(PriorCommand, r)
+        return self.prior_python(now_s, state_age_s, latency_s)
+
+    def prior_python(self, now_s: float, state_age_s: float, latency_s: float) -> PriorCommand | None:
+        """`prior` in Python: the reference of the compiled sweep. The largest and smallest candidate are
+        kept in two monotonic queues of indices (each command enters and leaves each once), not searched."""
         sent = self._sent
         if not sent:
             return None
@@ -165,19 +191,30 @@ class CommandWindow:
         expiries.append(inf)                           # the newest is never replaced: j stays below len
         sends.append(inf)                              # a sentinel: no next send
         mean1 = mean2 = dev1 = dev2 = 0.0
-        # the candidates are [j, i): sent by t (the first one from the start) and not yet expired
+        # the candidates are [j, i): sent by t (the first one from the start) and not yet expired;
+        # tops / bottoms: their indices with decreasing / increasing values, the front the extreme
+        tops, bottoms = deque((0,)), deque((0,))
         i, j = 1, 0
         t = start
         while t < end:
             while sends[i] <= t:
+                v = values[i]
+                while tops and values[tops[-1]] <= v:
+                    tops.pop()
+                tops.append(i)
+                while bottoms and values[bottoms[-1]] >= v:
+                    bottoms.pop()
+                bottoms.append(i)
                 i += 1
             while expiries[j] <= t:
                 j += 1
-            if i - j == 1:
-                top = bottom = values[j]
-            else:
-                window = values[j:i]
-                top, bottom = max(window), min(window)
+            if i <= j:                                 # no candidate: only with a negative latency
+                raise ValueError("max() iterable argument is empty")
+            while tops[0] < j:
+                tops.popleft()
+            while bottoms[0] < j:
+                bottoms.popleft()
+            top, bottom = values[tops[0]], values[bottoms[0]]
             nxt = sends[i]
             if expiries[j] < nxt:
                 nxt = expiries[j]
