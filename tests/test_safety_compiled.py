@@ -1,0 +1,182 @@
+"""The safety filter's compiled kernels (gateway/safety/_ckernel.c) are their Python references to the bit:
+`CommandWindow.prior` compiled against `CommandWindow.prior_python` on random windows, horizons and latencies,
+NaN, inf, signed zeros and extremes included (the same value, bit for bit, or the same exception), and what
+runs where the module is missing (no C compiler at install, ALTGUARD_PURE=1): the Python sweep, said by
+`prediction.PRIOR_IMPL`.
+
+The compiled tests are skipped only where the module cannot be built; with a compiler and no module they
+fail: the install (`make install`, `pip install -e .`) builds it."""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import shutil
+import subprocess
+import sys
+import sysconfig
+from collections import deque
+
+import pytest
+
+from gateway.safety import prediction
+from gateway.safety.prediction import CommandWindow, PriorCommand
+
+SPECIAL = (math.nan, math.inf, -math.inf, 0.0, -0.0, 5e-324, 1e-300, 1e300, -1e300)
+
+
+def _buildable() -> bool:
+    cc = (sysconfig.get_config_var("CC") or "cc").split()[0]
+    return os.environ.get("ALTGUARD_PURE") != "1" and shutil.which(cc) is not None
+
+
+@pytest.fixture
+def kernel():
+    if prediction._c_prior is None:
+        if _buildable():
+            pytest.fail("a C compiler is here but gateway/safety/_ckernel.c is not built: run the install again")
+        pytest.skip("the compiled safety kernels cannot be built here")
+    return prediction._c_prior
+
+
+def _outcome(fn) -> tuple:
+    """('value', the result's bits) or ('raises', the exception's type)."""
+    try:
+        r = fn()
+    except Exception as e:                       # noqa: BLE001 - the type is what is compared
+        return ("raises", type(e))
+    if r is None:
+        return ("value", None)
+    assert type(r) is PriorCommand
+    return ("value", tuple(float.hex(v) for v in r))
+
+
+def _random_window(rng: random.Random) -> CommandWindow:
+    w = CommandWindow(keep_s=rng.choice((0.2, 2.0, 1e6)))
+    t = rng.choice((0.0, rng.uniform(0.0, 1e4), 1e9))
+    for _ in range(rng.choice((0, 1, 2, 3, 8, 40, 40, 300, 300, 1500))):
+        t += rng.choice((0.0, 0.001, 0.01, rng.expovariate(500.0), rng.uniform(0.0, 0.2), 5e-324))
+        w.record(t, rng.choice((0.5, 0.5, 0.0, -0.0, 1.0, rng.random(), rng.uniform(-30.0, 30.0), 1e300, -1e300)))
+    return w
+
+
+def _random_times(rng: random.Random, last: float) -> tuple[float, float, float]:
+    now = last + rng.choice((0.0, 0.001, rng.uniform(-0.1, 0.5)))
+    age = rng.choice((0.0, 0.02, rng.uniform(0.0, 0.3), rng.uniform(-0.3, 0.0)))
+    latency = rng.choice((0.05, 0.0605, 0.0, rng.uniform(0.0, 0.3), rng.uniform(-0.1, 0.0)))
+    r = rng.random()
+    if r < 0.04:
+        now = rng.choice(SPECIAL)
+    elif r < 0.08:
+        age = rng.choice(SPECIAL)
+    elif r < 0.12:
+        latency = rng.choice(SPECIAL)
+    return now, age, latency
+
+
+def test_the_compiled_sweep_gives_the_python_sweeps_bits(kernel):
+    """6000 random windows (a flood's thousand commands inside the horizon included) and times: the same
+    PriorCommand to the bit, or the same exception."""
+    rng = random.Random(19)
+    compared = raised = 0
+    for _ in range(6000):
+        w = _random_window(rng)
+        assert w.compiled
+        last = w._sent[-1][0] if w._sent else 0.0
+        now, age, latency = _random_times(rng, last)
+        got = _outcome(lambda: w.prior(now, age, latency))
+        want = _outcome(lambda: w.prior_python(now, age, latency))
+        assert got == want, (list(w._sent)[-5:], now, age, latency)
+        compared += 1
+        raised += got[0] == "raises"
+    assert compared == 6000 and 0 < raised < compared // 10
+
+
+def test_the_python_sweep_is_the_brute_force_search():
+    """`prior_python` (two monotonic queues of the extreme candidates) gives the bits of the search it replaced:
+    the largest and smallest candidate found afresh on every piece of the horizon."""
+    rng = random.Random(23)
+    for _ in range(3000):
+        w = _random_window(rng)
+        if len(w._sent) > 300:
+            continue
+        now, age, latency = _random_times(rng, w._sent[-1][0] if w._sent else 0.0)
+        got = _outcome(lambda: w.prior_python(now, age, latency))
+        want = _outcome(lambda: _prior_by_search(w._sent, now, age, latency))
+        assert got == want
+
+
+def _prior_by_search(sent: deque, now_s: float, state_age_s: float, latency_s: float) -> PriorCommand | None:
+    """The sweep as it was before the queues: max() and min() over the candidates of every piece."""
+    if not sent:
+        return None
+    start, end = now_s - state_age_s, now_s + latency_s
+    horizon = end - start
+    if horizon <= 0.0:
+        return PriorCommand.steady(sent[-1][1])
+    cut = start - latency_s
+    recent = []
+    for entry in reversed(sent):
+        recent.append(entry)
+        if entry[0] <= cut:
+            break
+    recent.reverse()
+    sends = [t for t, _ in recent] + [math.inf]
+    values = [v for _, v in recent]
+    expiries = [t + latency_s for t in sends[1:-1]] + [math.inf]
+    mean1 = mean2 = dev1 = dev2 = 0.0
+    i, j, t = 1, 0, start
+    while t < end:
+        while sends[i] <= t:
+            i += 1
+        while expiries[j] <= t:
+            j += 1
+        window = values[j:i]
+        top, bottom = max(window), min(window)
+        nxt = sends[i]
+        if expiries[j] < nxt:
+            nxt = expiries[j]
+        if end < nxt:
+            nxt = end
+        span = nxt - t
+        mid, half = 0.5 * (top + bottom), 0.5 * (top - bottom)
+        mean1 += mid * span
+        mean2 += mid * (span * (end - t - 0.5 * span))
+        if half > 0.0:
+            dev1 += half * span
+            dev2 += half * span * (end - t)
+        t = nxt
+    return PriorCommand(mean1 / horizon, mean2 / (0.5 * horizon * horizon), dev1, dev2)
+
+
+def test_what_the_compiled_sweep_does_not_take_goes_to_python(kernel):
+    """Times or values that are not floats (ints, a float subclass) are handed back to the Python sweep."""
+    class F(float):
+        pass
+
+    for entries, times in ((((1, 0.5), (2.0, 0.4)), (2.0, 0.1, 0.05)), (((1.0, 0.5), (2.0, 0.4)), (2, 0.1, 0.05)),
+                           (((1.0, F(0.5)), (2.0, 0.4)), (2.0, 0.1, 0.05))):
+        w = CommandWindow()
+        w._sent.extend(entries)
+        assert kernel(w._sent, *times) is NotImplemented
+        assert w.prior(*times) == w.prior_python(*times)
+
+
+def test_without_the_module_the_python_sweep_runs(monkeypatch):
+    monkeypatch.setattr(prediction, "_c_prior", None)
+    w = CommandWindow(compiled=False)
+    w.record(1.0, 0.5)
+    w.record(1.01, 0.6)
+    assert not w.compiled and w.prior(1.02, 0.02, 0.05) == w.prior_python(1.02, 0.02, 0.05)
+    with pytest.raises(ValueError, match="not built"):
+        CommandWindow(compiled=True)
+
+
+@pytest.mark.io
+def test_the_environment_forces_the_python_sweep():
+    env = {**os.environ, "ALTGUARD_SAFETY_KERNEL": "python"}
+    out = subprocess.run([sys.executable, "-c", "from gateway.safety import prediction as p; "
+                          "print(p.PRIOR_IMPL, p.CommandWindow().compiled)"],
+                         capture_output=True, text=True, env=env, timeout=60, check=True).stdout.split()
+    assert out == ["python", "False"]
