@@ -284,3 +284,18 @@ def test_fake_vehicle_follows_hold_requests_as_px4_does(kind):
     assert hb.custom_mode == b.PX4_AUTO_LOITER and hb.base_mode == b.BASE_MODE and hb.autopilot == mav.MAV_AUTOPILOT_PX4
     mode.offboard()                              # the next guarded run's client re-enters OFFBOARD
     assert decode(mode.heartbeat()).custom_mode == b.PX4_OFFBOARD
+
+
+def test_fake_vehicle_answers_timesync_as_px4_does():
+    """tc1 = its boot clock (the newest telemetry stamp it sent, plus the time since) in ns, ts1 echoed; only
+    requests (tc1 0), and only once it has a clock (sent a stamped frame)."""
+    mode = b.FakeVehicleMode()
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=191)
+    request = mav.MAVLink_timesync_message(0, 123_456_789).pack(m)
+    assert mode.handle(request) is None                  # no telemetry sent yet: no clock
+    mode.sent(50_000)
+    answer = decode(mode.handle(request))
+    assert answer.get_type() == "TIMESYNC" and answer.ts1 == 123_456_789
+    assert 50_000 * 1_000_000 <= answer.tc1 < 50_060 * 1_000_000
+    assert (answer.get_srcSystem(), answer.get_srcComponent()) == (1, 1)
+    assert mode.handle(mav.MAVLink_timesync_message(7, 123_456_789).pack(m)) is None   # an answer, not a request

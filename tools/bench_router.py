@@ -133,11 +133,13 @@ MSG_COMMAND_LONG = _mav.MAVLINK_MSG_ID_COMMAND_LONG
 MSG_COMMAND_INT = _mav.MAVLINK_MSG_ID_COMMAND_INT
 MSG_COMMAND_ACK = _mav.MAVLINK_MSG_ID_COMMAND_ACK
 MSG_SET_MODE = _mav.MAVLINK_MSG_ID_SET_MODE
+MSG_TIMESYNC = _mav.MAVLINK_MSG_ID_TIMESYNC
 CRC_EXTRA = {MSG_HEARTBEAT: _mav.MAVLink_heartbeat_message.crc_extra,
              MSG_ATTITUDE: _mav.MAVLink_attitude_message.crc_extra,
              MSG_LOCAL_POSITION_NED: _mav.MAVLink_local_position_ned_message.crc_extra,
              MSG_SET_ATTITUDE_TARGET: _mav.MAVLink_set_attitude_target_message.crc_extra,
-             MSG_COMMAND_ACK: _mav.MAVLink_command_ack_message.crc_extra}
+             MSG_COMMAND_ACK: _mav.MAVLink_command_ack_message.crc_extra,
+             MSG_TIMESYNC: _mav.MAVLink_timesync_message.crc_extra}
 
 VEHICLE_SYSID, VEHICLE_COMPID = 1, 1
 GCS_SYSID, GCS_COMPID = 255, 190
@@ -225,7 +227,9 @@ _COMMAND_LONG = _mav.MAVLink_command_long_message
 _COMMAND_INT = _mav.MAVLink_command_int_message
 _SET_MODE = _mav.MAVLink_set_mode_message
 _COMMAND_ACK = _mav.MAVLink_command_ack_message
-_PAYLOAD_LEN = {MSG_COMMAND_LONG: 33, MSG_COMMAND_INT: 35, MSG_SET_MODE: 6}   # MAVLink 1 lengths (extensions unused)
+_TIMESYNC = _mav.MAVLink_timesync_message
+_PAYLOAD_LEN = {MSG_COMMAND_LONG: 33, MSG_COMMAND_INT: 35, MSG_SET_MODE: 6,   # MAVLink 1 lengths (extensions unused)
+                MSG_TIMESYNC: 16}
 
 
 def _fields(msg_class, payload: bytes, *names: str) -> tuple:
@@ -248,11 +252,24 @@ class FakeVehicleMode:
     streams setpoints before it asks for OFFBOARD), so that every guarded run starts under external control
     and, once the run's client went silent and the gateway asked for HOLD, the gateway stops holding and
     re-judging the setpoint (which otherwise would go on at filter_rate_hz and be counted in the next runs
-    and in the idle figure)."""
+    and in the idle figure).
+
+    It answers the gateway's TIMESYNC requests (tc1 0) as PX4 does: tc1 its boot clock in ns, ts1 echoed. Its
+    boot clock is the stamp of the newest telemetry frame it sent (`sent`) plus the time since. Without the
+    answers the gateway bounds the telemetry's age by state_timeout (0.2 s) more than it measures, and judged
+    the first setpoint of every guarded run (an empty command window: the vehicle had just re-entered
+    OFFBOARD) with any thrust possibly acting over that horizon: infeasible, thrust 0.0, and the next 0.26 s
+    of setpoints limited."""
 
     def __init__(self) -> None:
         self.custom_mode = PX4_OFFBOARD
         self.acks = 0
+        self._clock: tuple[int, float] | None = None     # (newest stamp sent, ms; time.perf_counter() then)
+        self.timesyncs = 0
+
+    def sent(self, stamp_ms: int) -> None:
+        """The vehicle sent a telemetry frame stamped `stamp_ms` now (its boot clock reads that now)."""
+        self._clock = (stamp_ms, time.perf_counter())
 
     def offboard(self) -> None:
         self.custom_mode = PX4_OFFBOARD
@@ -261,11 +278,20 @@ class FakeVehicleMode:
         return vehicle_heartbeat(seq, self.custom_mode)
 
     def handle(self, d: bytes) -> bytes | None:
-        """Follow frame `d` (received on the vehicle socket); the COMMAND_ACK to send back, else None."""
+        """Follow frame `d` (received on the vehicle socket); the answer to send back (COMMAND_ACK,
+        TIMESYNC), else None."""
         if len(d) < 12 or d[0] != 0xFD or d[8] or d[9] or d[7] not in _PAYLOAD_LEN:
             return None
         msgid = d[7]
         p = d[10:10 + d[1]].ljust(_PAYLOAD_LEN[msgid], b"\0")
+        if msgid == MSG_TIMESYNC:
+            tc1, ts1 = _fields(_TIMESYNC, p, "tc1", "ts1")
+            if tc1 != 0 or self._clock is None:
+                return None
+            stamp_ms, at = self._clock
+            self.timesyncs += 1
+            return frame(MSG_TIMESYNC, payloads.pack(_TIMESYNC, tc1=int((stamp_ms + (time.perf_counter() - at) * 1e3) * 1e6),
+                                                     ts1=ts1), VEHICLE_SYSID, VEHICLE_COMPID, self.timesyncs)
         if msgid == MSG_SET_MODE:
             custom_mode, tsys = _fields(_SET_MODE, p, "custom_mode", "target_system")
             if tsys == VEHICLE_SYSID and custom_mode == PX4_AUTO_LOITER:
@@ -740,8 +766,10 @@ class Keepalive:
             with self._lock:
                 for ep in self.eps:
                     if id(ep) not in self._busy:
+                        stamp = self.seqs.take(step, gap=0)
                         with contextlib.suppress(OSError):
-                            ep.vehicle.sendto(telemetry(self.seqs.take(step, gap=0), tick), ep.vehicle_dest)
+                            ep.vehicle.sendto(telemetry(stamp, tick), ep.vehicle_dest)
+                        ep.mode.sent(stamp)
 
     def __enter__(self) -> "Keepalive":
         self._thread.start()
@@ -856,6 +884,7 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
                 if i_tel < len(tel):
                     with contextlib.suppress(OSError):
                         ep.vehicle.sendto(tel[i_tel], ep.vehicle_dest)
+                    ep.mode.sent(tel_base + i_tel * tel_step)
                     i_tel += 1
                     t_tel += tel_period
                 continue
