@@ -11,13 +11,22 @@ Cases
   over a 1 s stale episode of a 2 m/s climb, commands at 100, 1000 and 2000 Hz (a client's rate or a
   flood), with the default 50 ms link allowance and a 200 ms one (its work grows with the commands
   inside the allowance).
+* the command window (`CommandWindow.prior`, the latency-aware prediction's prior commands) with commands
+  at 1 kHz, compiled (gateway/safety/_ckernel.c) and in Python, over the horizons the gateway judges with:
+  80 ms (TIMESYNC answered) and 280 ms (a vehicle that answers none: state_timeout added to the age).
+* one judgement of SET_ATTITUDE_TARGET in the shipped gateway (`judge` rows; `--judge N` commands, 0: none):
+  the lockstep world's gateway (`altguard_tools.lockstep.World`, default configuration) with a fake PX4
+  vehicle hovering at 5 m in OFFBOARD (ATTITUDE + LOCAL_POSITION_NED at 100 Hz, answering TIMESYNC or
+  not), commands at 1 kHz of virtual time; timed from the frame's bytes into the router's hooks to the bytes
+  out (`Router._run_hooks`: decode, the guard ladder, the filter, the report, the repack): p50 and p99 of
+  the wall time, and the median of the CPU time per judgement (`cpu_us`, time.process_time).
 
 States come in two sequences: "flight" (consecutive 2 ms steps of a vertical flight that climbs into
 the ceiling and the floor in turn: what warm starts see in service) and "random" (independent random
 states, the worst case for warm starts). Each case runs `--repeats` times; the table shows the median
 over repeats of p50, p99 and decisions/s (timed without per-call timers).
 
-Usage: python tools/bench_filter.py [--n 20000] [--repeats 5] [--json FILE]
+Usage: python tools/bench_filter.py [--n 20000] [--repeats 5] [--judge 3000] [--json FILE]
 """
 
 from __future__ import annotations
@@ -38,6 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from gateway.safety import barriers  # noqa: E402
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState, _row_bounds  # noqa: E402
 from gateway.safety.braking import BrakingFallback, ThrustBraking  # noqa: E402
+from gateway.safety.prediction import PRIOR_IMPL, CommandWindow  # noqa: E402
 from gateway.safety.config import SafetyConfig  # noqa: E402
 from gateway.safety.qp import OsqpBoundsQP, solve_closed_form  # noqa: E402
 
@@ -142,6 +152,78 @@ def run(n: int, repeats: int) -> list[dict]:
         rows.append({"case": "kernel: OSQP via the public update()/solve()", "states": seq_name,
                      **_measure(public.solve, kernel, repeats)})
     rows.extend(braking_rows(repeats))
+    rows.extend(window_rows(repeats))
+    return rows
+
+
+def window_rows(repeats: int) -> list[dict]:
+    """`CommandWindow.prior` with 2 s of commands at 1 kHz (thrust 0.5 with noise), judged 1 ms apart."""
+    rows = []
+    rng = np.random.default_rng(3)
+    sent = [(1000.0 + k * 0.001, float(np.clip(0.5 + rng.normal(0.0, 0.05), 0.0, 1.0))) for k in range(2000)]
+    for age in (0.02, 0.22):
+        for compiled in ((True, False) if PRIOR_IMPL == "compiled" else (False,)):
+            w = CommandWindow(compiled=compiled)
+            for t, v in sent:
+                w.record(t, v)
+            items = [(1002.0 - k * 0.001, age, 0.06) for k in range(500)]
+            rows.append({"case": f"window: prior, {'compiled' if compiled else 'Python'}, horizon "
+                                 f"{(age + 0.06) * 1e3:.0f} ms", "states": "1 kHz",
+                         **_measure(w.prior, items, repeats)})
+    return rows
+
+
+def judge_rows(n: int) -> list[dict]:
+    """One judgement of SET_ATTITUDE_TARGET in the shipped gateway (module docstring), TIMESYNC answered and not."""
+    from altguard_tools import bench_router as br
+    from altguard_tools.lockstep import World
+    from gateway.config import load_config
+
+    rows = []
+    for timesync in (True, False):
+        with World(gateway=load_config(None), fake_vehicle=True, tlog=False) as w:
+            vehicle, gcs = w.endpoint(w.vehicle_address(), 1, 1), w.endpoint(w.gcs_address(), 255, 190)
+            mode = br.FakeVehicleMode()
+            clock = [10_000, 0]                              # the vehicle's boot clock (ms), telemetry sent
+
+            def step(k: int) -> None:
+                if k % 10 == 0:                              # 100 Hz telemetry, 1 Hz heartbeats
+                    if k % 1000 == 0:
+                        vehicle.send_raw(mode.heartbeat())
+                        gcs.send_raw(br.gcs_heartbeat())
+                    vehicle.send_raw(br.telemetry(clock[0], clock[1]))
+                    mode.sent(clock[0])
+                    clock[0] += 10
+                    clock[1] += 1
+                w.step()
+                frames = vehicle.frames()
+                for _, d in frames[step.seen:]:
+                    if timesync and len(d) > 9 and d[7] == br.MSG_TIMESYNC:
+                        answer = mode.handle(d)
+                        if answer is not None:
+                            vehicle.send_raw(answer)
+                step.seen = len(frames)
+            step.seen = 0
+            for k in range(3000):                            # 3 s: linked, state fresh, clock tracked
+                step(k)
+            router, link = w.router, w.links[1]
+            hooks = router._hooks_down[br.MSG_SET_ATTITUDE_TARGET]
+            wall, cpu, changed = [], [], 0
+            perf, proc = time.perf_counter, time.process_time
+            for k in range(n):
+                frame = br.attitude_target(100_000 + k)
+                c0, t0 = proc(), perf()
+                out = router._run_hooks(link, frame, hooks)
+                t1, c1 = perf(), proc()
+                wall.append(t1 - t0)
+                cpu.append(c1 - c0)
+                changed += out is None or br.parse_attitude_target(out)[1] != br.THRUST
+                step(3000 + k)
+            wall.sort()
+            rows.append({"case": f"judge: SET_ATTITUDE_TARGET, TIMESYNC {'answered' if timesync else 'unanswered'}"
+                                 f"{'' if not changed else f' ({changed} changed)'}", "states": "1 kHz",
+                         "p50_us": wall[n // 2] * 1e6, "p99_us": wall[min(n - 1, int(n * 0.99))] * 1e6,
+                         "decisions_per_s": n / sum(wall), "cpu_us": statistics.median(cpu) * 1e6})
     return rows
 
 
@@ -163,15 +245,19 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="benchmark the HOCBF altitude filter")
     ap.add_argument("--n", type=int, default=20000, help="states per sequence")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--judge", type=int, default=3000, help="judgements in the gateway (0: none)")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = ap.parse_args(argv)
     rows = run(args.n, args.repeats)
-    print(f"{'case':46s} {'states':7s} {'p50 (us)':>9s} {'p99 (us)':>9s} {'decisions/s':>12s}")
-    print("-" * 87)
+    if args.judge > 0:
+        rows.extend(judge_rows(args.judge))
+    print(f"{'case':58s} {'states':7s} {'p50 (us)':>9s} {'p99 (us)':>9s} {'decisions/s':>12s} {'cpu (us)':>9s}")
+    print("-" * 109)
     for r in rows:
-        print(f"{r['case']:46s} {r['states']:7s} {r['p50_us']:9.2f} {r['p99_us']:9.2f} {r['decisions_per_s']:12,.0f}")
-    print(f"\n{args.n} states per sequence, median over {args.repeats} repeats; Python "
-          f"{sys.version.split()[0]}")
+        cpu = f"{r['cpu_us']:9.1f}" if "cpu_us" in r else ""
+        print(f"{r['case']:58s} {r['states']:7s} {r['p50_us']:9.2f} {r['p99_us']:9.2f} {r['decisions_per_s']:12,.0f} {cpu}")
+    print(f"\n{args.n} states per sequence, median over {args.repeats} repeats; command window {PRIOR_IMPL}; "
+          f"Python {sys.version.split()[0]}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2) + "\n")
     return 0
