@@ -32,20 +32,22 @@ gives the `PriorCommand` for a horizon. A command sent at s_i and replaced at s_
 
 from __future__ import annotations
 
+import importlib
 import math
 import os
 from collections import deque
-from typing import NamedTuple
+from typing import Any, Callable, NamedTuple, cast
 
+_c_prior: Callable[..., Any] | None
 try:
-    from gateway.safety._ckernel import prior as _c_prior
+    _c_prior = importlib.import_module("gateway.safety._ckernel").prior
 except ImportError:                       # installed without a C compiler: the Python sweep
     _c_prior = None
 
+_new_tuple: Callable[..., Any] = tuple.__new__   # PriorCommand from the kernel's tuple, without its __new__
 #: Which sweep `CommandWindow.prior` runs by default: "compiled" (gateway/safety/_ckernel.c) or "python"
 #: (ALTGUARD_SAFETY_KERNEL=python forces it; `CommandWindow(compiled=False)` for one window).
 PRIOR_IMPL = "compiled" if _c_prior is not None and os.environ.get("ALTGUARD_SAFETY_KERNEL") != "python" else "python"
-_new_tuple = tuple.__new__
 
 
 class PriorCommand(NamedTuple):
@@ -162,9 +164,9 @@ class CommandWindow:
         bits as `prior_python`, the reference.
         """
         if self.compiled:
-            r = _c_prior(self._sent, now_s, state_age_s, latency_s)
+            r = _c_prior(self._sent, now_s, state_age_s, latency_s)  # type: ignore[misc]
             if r is not NotImplemented:
-                return r if r is None else _new_tuple(PriorCommand, r)
+                return None if r is None else cast(PriorCommand, _new_tuple(PriorCommand, r))
         return self.prior_python(now_s, state_age_s, latency_s)
 
     def prior_python(self, now_s: float, state_age_s: float, latency_s: float) -> PriorCommand | None:
