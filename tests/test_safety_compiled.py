@@ -180,3 +180,58 @@ def test_the_environment_forces_the_python_sweep():
                           "print(p.PRIOR_IMPL, p.CommandWindow().compiled)"],
                          capture_output=True, text=True, env=env, timeout=60, check=True).stdout.split()
     assert out == ["python", "False"]
+
+
+def _judged_by_predict(f, state, nominal, age, prior, model, limits):
+    """`AltitudeFilter._judged_states` through `predict` twice (what it inlines)."""
+    from gateway.safety.altitude_filter import VerticalState
+    from gateway.safety.prediction import predict
+    c = f.config
+    horizon = age + c.command_latency_s if c.latency_prediction else 0.0
+    if not (math.isfinite(age) and age >= 0.0):
+        raise ValueError("age")
+    if prior is None:
+        prior = PriorCommand.unknown(*limits, horizon)
+    elif not all(math.isfinite(v) for v in prior) or prior.deviation_s < 0.0 or prior.deviation_s2 < 0.0:
+        raise ValueError("prior")
+    if not c.latency_prediction:
+        prior = PriorCommand.steady(0.0)
+    gain, delta = abs(model.g_u), f._gains.robust_delta_mps2
+    p = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.velocity_level, horizon, delta,
+                c.height_error_m, c.vertical_speed_error_mps)
+    z_m = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.position_level, horizon).z_m
+    ze, ve = p.z_error_m + gain * prior.deviation_s2, p.vz_error_mps + gain * prior.deviation_s
+    rest = (state.roll_rad, state.pitch_rad, state.airborne, state.landing, state.accel_extra_mps2)
+    return (VerticalState(z_m - ze, p.vz_mps - ve, *rest), VerticalState(z_m + ze, p.vz_mps + ve, *rest))
+
+
+def test_the_judged_states_inline_the_predictions_to_the_bit():
+    """The filter's judged states (two predictions inlined) equal the two `predict` calls' on random states,
+    ages, priors and configurations, NaN, inf and extremes included: the same bits, or the same exception."""
+    from gateway.safety import barriers
+    from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
+    from gateway.safety.config import SafetyConfig
+    rng = random.Random(29)
+    configs = [SafetyConfig(), SafetyConfig(latency_prediction=True, command_latency_s=0.06),
+               SafetyConfig(latency_prediction=True, command_latency_s=0.2, height_error_m=0.3,
+                            vertical_speed_error_mps=0.2)]
+    pick = lambda: rng.choice((rng.uniform(-20, 20), rng.uniform(-1, 1), 0.0) + (SPECIAL if rng.random() < 0.1 else ()))  # noqa: E731
+    for _ in range(6000):
+        f = AltitudeFilter(rng.choice(configs), rng.choice((0.4, 0.7)))
+        state = VerticalState(pick(), pick(), rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5))
+        model = barriers.thrust_model(state.roll_rad, state.pitch_rad, f.hover_thrust)
+        age = rng.choice((0.0, 0.02, rng.uniform(0.0, 0.5)))
+        prior = rng.choice((None, PriorCommand(pick(), pick(), abs(pick()), abs(pick())),
+                            PriorCommand.steady(rng.random())))
+        limits = (f.config.thrust_min, f.config.thrust_max)
+        got = _states_outcome(lambda: f._judged_states(state, 0.5, age, prior, model, limits))
+        want = _states_outcome(lambda: _judged_by_predict(f, state, 0.5, age, prior, model, limits))
+        assert got == want, (state, age, prior)
+
+
+def _states_outcome(fn) -> tuple:
+    try:
+        states = fn()
+    except Exception as e:                       # noqa: BLE001
+        return ("raises", type(e))
+    return ("value", tuple(float.hex(v) for s in states for v in (s.z_m, s.vz_mps)))

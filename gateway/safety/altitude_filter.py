@@ -224,12 +224,23 @@ class AltitudeFilter:
             prior = PriorCommand.steady(0.0)  # horizon 0: only the sensor errors widen the state
         gain = abs(model.g_u)
         delta = self._gains.robust_delta_mps2
-        p = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.velocity_level, horizon, delta,
-                    c.height_error_m, c.vertical_speed_error_mps)
-        z_m = predict(state.z_m, state.vz_mps, model.f + model.g_u * prior.position_level, horizon).z_m
-        z_error = p.z_error_m + gain * prior.deviation_s2
-        vz_error = p.vz_error_mps + gain * prior.deviation_s
-        vz = p.vz_mps
+        z, vz0, h = state.z_m, state.vz_mps, horizon
+        z_err0, vz_err0 = c.height_error_m, c.vertical_speed_error_mps
+        a1 = model.f + model.g_u * prior.velocity_level
+        a2 = model.f + model.g_u * prior.position_level
+        if (_isfinite(z + vz0 + a1 + h + delta + z_err0 + vz_err0) and _isfinite(a2)
+                and h >= 0.0 and delta >= 0.0 and z_err0 >= 0.0 and vz_err0 >= 0.0):
+            # `predict` twice, inline: the same operations in the same order, on inputs it takes without raising
+            z_m = z + vz0 * h + 0.5 * a2 * h * h
+            vz = vz0 + a1 * h
+            z_error = (z_err0 + vz_err0 * h + 0.5 * delta * h * h) + gain * prior.deviation_s2
+            vz_error = (vz_err0 + delta * h) + gain * prior.deviation_s
+        else:                          # `predict` says what is wrong (ValueError), or computes the same
+            p = predict(z, vz0, a1, h, delta, z_err0, vz_err0)
+            z_m = predict(z, vz0, a2, h).z_m
+            z_error = p.z_error_m + gain * prior.deviation_s2
+            vz_error = p.vz_error_mps + gain * prior.deviation_s
+            vz = p.vz_mps
         z_c, vz_c = z_m - z_error, vz - vz_error  # Prediction.toward_ceiling, .toward_floor of the widened box
         z_f, vz_f = z_m + z_error, vz + vz_error
         return (VerticalState(z_c, vz_c, state.roll_rad, state.pitch_rad, state.airborne, state.landing,
