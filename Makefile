@@ -16,7 +16,7 @@ WORKERS ?= 2
 
 install: $(VENV)/.installed
 
-$(VENV)/.installed: pyproject.toml setup.py sim_vehicle/_cstep.c gateway/mavlink/_dataplane.c
+$(VENV)/.installed: pyproject.toml setup.py sim_vehicle/_cstep.c gateway/mavlink/_dataplane.c gateway/safety/_ckernel.c
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[all]'
