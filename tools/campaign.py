@@ -373,15 +373,34 @@ def gateway_config(sc: Scenario, options: str) -> GatewayConfig | None:
 
 # ------------------------------------------------------------------------------------ one flight
 
-def place_vehicle(ap: Any, height_m: float, ardupilot: bool) -> None:
+def place_vehicle(ap: Any, height_m: float, ardupilot: bool, updraft_mps: float = 0.0) -> None:
     """The simulated vehicle (`sim_vehicle` autopilot `ap`) at `height_m` above home, at rest, armed, in its
-    hold mode (PX4 AUTO.LOITER, ArduPilot LOITER), before its first step."""
+    hold mode (PX4 AUTO.LOITER, ArduPilot LOITER), before its first step, settled in a steady `updraft_mps`
+    (`trim_integrator`)."""
     ap.model.state = [0.0, 0.0, -height_m] + [0.0] * 9
     ap.arm(force=True)
     if ardupilot:
         ap.set_mode(AP_LOITER)
     else:
         ap.set_mode(4, 3)                  # AUTO.LOITER (HOLD)
+    trim_integrator(ap, updraft_mps, ardupilot)
+
+
+def trim_integrator(ap: Any, updraft_mps: float, ardupilot: bool) -> None:
+    """The autopilot's vertical integrator (`sim_vehicle.integrator`) at the value it settles to hovering at
+    rest in a steady updraft of `updraft_mps`: a vehicle that has hovered there has trimmed it (the
+    campaign's start-state assumption, docs/campaign/README.md). At rest the updraft's drag lifts the vehicle
+    by kdrag w^2 (m/s^2; the model's quadratic drag on the air speed w, the same kdrag the autopilot's model
+    holds), which the integrator takes off the thrust: PX4's vel_int is NED (down, +), ArduPilot's I term
+    is up (-). The autopilot knows the vehicle's mass and thrust factor (its hover thrust is the model's), so
+    nothing else is left to integrate; the gusts are zero-mean and are left to the integrator. The rotors
+    spin at the speed that holds it (each rotor's Omega^2 is half of u_z), not from their idle speed: the
+    motor lag would otherwise drop it a few centimetres in its first 0.1 s."""
+    integral = ap.vertical_integral
+    lift = integral.kdrag * updraft_mps * updraft_mps
+    integral.integral = -lift if ardupilot else lift
+    omega = math.sqrt(0.5 * integral.m_over_b * (integral.g - lift))
+    ap.model._omega[:] = [omega, omega]     # in place: the compiled step reads this list every step
 
 
 class CampaignWorld(World):
@@ -391,11 +410,12 @@ class CampaignWorld(World):
     trace: list[tuple[float, float]] | None = None
     vehicle_timeout_s = 5.0                # a client waits this long for the vehicle (virtual s)
 
-    def start_vehicle(self, height_m: float | None, ardupilot: bool) -> None:
-        """Before the first step: the vehicle placed at `height_m` (`place_vehicle`), or on the ground (None)."""
+    def start_vehicle(self, height_m: float | None, ardupilot: bool, updraft_mps: float = 0.0) -> None:
+        """Before the first step: the vehicle placed at `height_m`, settled in `updraft_mps`
+        (`place_vehicle`), or on the ground (None)."""
         if height_m is not None:
             assert self.vehicle is not None
-            place_vehicle(self.vehicle.ap, height_m, ardupilot)
+            place_vehicle(self.vehicle.ap, height_m, ardupilot, updraft_mps)
 
     @property
     def counters(self) -> Any:
@@ -461,7 +481,8 @@ class Flight:
 
     def place(self, airborne: bool = True) -> None:
         """The vehicle at the start height, armed, in its hold mode (before the first step), or on the ground."""
-        self.world.start_vehicle(self.sc.start_height_m if airborne else None, self.ardupilot)
+        self.world.start_vehicle(self.sc.start_height_m if airborne else None, self.ardupilot,
+                                 self.sc.updraft_mps)
 
     def hold(self, c: Client, seconds: float, tick: Callable[[], None] | None = None) -> None:
         c.hold_for(seconds, tick)

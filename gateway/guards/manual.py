@@ -80,6 +80,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from functools import partial
 from typing import Callable
 
 from gateway.guards.base import Guard, Inbound, Verdict
@@ -106,9 +107,11 @@ PX4_ACRO = 5
 #: The autopilots' defaults of the parameters the guard reads (PX4 1.14, ArduCopter 4.5), used until read.
 PX4_DEFAULTS: dict[str, float] = {"MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN": 1.5, "MPC_THR_CURVE": 0.0,
                                   "MPC_MANTHR_MIN": 0.08, "MPC_THR_MAX": 1.0, "RC_MAP_THROTTLE": 3.0,
-                                  "RC3_MIN": 1000.0, "RC3_MAX": 2000.0}
+                                  "RC3_MIN": 1000.0, "RC3_MAX": 2000.0, "MPC_HOLD_DZ": 0.1,
+                                  "MPC_Z_MAN_EXPO": 0.6}
 ARDUPILOT_DEFAULTS: dict[str, float] = {"PILOT_SPEED_UP": 250.0, "PILOT_SPEED_DN": 0.0, "ACRO_THR_MID": 0.0,
-                                        "RCMAP_THROTTLE": 3.0, "RC3_MIN": 1100.0, "RC3_MAX": 1900.0}
+                                        "RCMAP_THROTTLE": 3.0, "RC3_MIN": 1100.0, "RC3_MAX": 1900.0,
+                                        "THR_DZ": 100.0}
 
 Z_MAX = 1000                      # MANUAL_CONTROL.z at full throttle
 INT16_MAX = 0x7FFF                # MANUAL_CONTROL: axis invalid (ArduPilot: release the override)
@@ -116,6 +119,8 @@ UINT16_MAX = 0xFFFF               # RC_CHANNELS_OVERRIDE: ignore this channel
 PWM_MIN_US, PWM_MAX_US = 800, 2200   # the RC pulse range a throttle value must lie in
 ARDUPILOT_EXPO_MIN, ARDUPILOT_EXPO_MAX = -0.5, 1.0
 _BISECT_STEPS = 40
+AP_MID_STICK = 0.5                # ArduCopter's throttle mid stick (control_in 500), normalised
+AP_DZ_MAX = 400.0                 # ArduCopter constrains THR_DZ to 0..400 (control_in)
 
 _Z_OFFSET = messages.field_offset(messages.MANUAL_CONTROL, "z")
 _INT16 = messages.field_struct(messages.MANUAL_CONTROL, "z")                    # int16
@@ -200,17 +205,57 @@ def ardupilot_stick(thrust: float, mid: float) -> float:
     return lo
 
 
+def px4_climb_rate(n: float, up: float, down: float, deadzone: float, expo: float) -> float:
+    """FlightTaskManualAltitude::_scaleSticks: normalised stick n (0..1) -> climb rate (m/s, up): the
+    throttle -1..1, math::expo_deadzone(MPC_Z_MAN_EXPO, MPC_HOLD_DZ), times MPC_Z_VEL_MAX_UP / _DN."""
+    s = min(max(2.0 * n - 1.0, -1.0), 1.0)
+    if abs(s) <= deadzone:
+        return 0.0
+    x = (s - math.copysign(deadzone, s)) / (1.0 - deadzone)
+    x = (1.0 - expo) * x + expo * x * x * x
+    return x * (up if x > 0.0 else down)
+
+
+def px4_climb_stick(rate: float, up: float, down: float, deadzone: float, expo: float) -> float:
+    """The inverse of `px4_climb_rate` for a non-zero `rate` (clipped to the stick's range): the stick
+    (0..1) whose climb rate is `rate`, through the deadzone and the expo (found by bisection: the expo is
+    monotonic on -1..1 for every MPC_Z_MAN_EXPO in 0..1)."""
+    y = min(max(rate / (up if rate > 0.0 else down), -1.0), 1.0)
+    lo, hi = -1.0, 1.0
+    for _ in range(_BISECT_STEPS):
+        m = 0.5 * (lo + hi)
+        lo, hi = (m, hi) if (1.0 - expo) * m + expo * m * m * m < y else (lo, m)
+    x = 0.5 * (lo + hi)
+    s = x * (1.0 - deadzone) + math.copysign(deadzone, x)
+    return min(max(0.5 * (s + 1.0), 0.0), 1.0)
+
+
+def ardupilot_climb_stick(rate: float, up: float, down: float, deadzone: float) -> float:
+    """The inverse of Mode::get_pilot_desired_climb_rate for a non-zero `rate` (m/s, up): the stick (0..1,
+    control_in / 1000) whose climb rate is `rate`, past the THR_DZ deadband (`deadzone`, normalised) around
+    mid stick; clipped to the stick's range."""
+    if rate > 0.0:
+        top = AP_MID_STICK + deadzone
+        n = top + rate / up * (1.0 - top)
+    else:
+        bottom = AP_MID_STICK - deadzone
+        n = bottom + rate / down * bottom
+    return min(max(n, 0.0), 1.0)
+
+
 @dataclass(frozen=True, slots=True)
 class StickMap:
     """How one vehicle in one mode reads the normalised throttle stick: `thrust(n)` and its inverse
     `stick(thrust)` in a thrust mode (judged level when `level`: an angle boost keeps the vertical part at
-    the thrust), or `climb` in a climb-rate mode."""
+    the thrust), or `climb` in a climb-rate mode, with `climb_stick(rate)` the stick whose climb rate,
+    through the vehicle's deadband and expo, is `rate` (the recovery beyond a boundary)."""
 
     reading: str
     thrust: Callable[[float], float] = lambda n: n
     stick: Callable[[float], float] = lambda t: t
     climb: ClimbRateMap | None = None
     level: bool = False
+    climb_stick: Callable[[float], float] | None = None
 
 
 class ManualGuard(Guard):
@@ -221,7 +266,7 @@ class ManualGuard(Guard):
     msgids = (messages.MANUAL_CONTROL, messages.RC_CHANNELS_OVERRIDE)
     vehicle_params = ("MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_THR_CURVE", "MPC_MANTHR_MIN", "MPC_THR_MAX",
                       "RC_MAP_THROTTLE", "RC3_MIN", "RC3_MAX", "PILOT_SPEED_UP", "PILOT_SPEED_DN", "ACRO_THR_MID",
-                      "RCMAP_THROTTLE")
+                      "RCMAP_THROTTLE", "MPC_HOLD_DZ", "MPC_Z_MAN_EXPO", "THR_DZ")
 
     def __init__(self, ctx: GuardContext) -> None:
         self.filter = ctx.filter
@@ -327,11 +372,18 @@ class ManualGuard(Guard):
             if ardupilot:
                 up = self._param("PILOT_SPEED_UP", ardupilot) / 100.0
                 dn = self._param("PILOT_SPEED_DN", ardupilot) / 100.0 or up
+                dz = min(max(self._param("THR_DZ", ardupilot), 0.0), AP_DZ_MAX) / 1000.0
+                expo = 0.0
             else:
                 up, dn = self._param("MPC_Z_VEL_MAX_UP", ardupilot), self._param("MPC_Z_VEL_MAX_DN", ardupilot)
+                dz, expo = self._param("MPC_HOLD_DZ", ardupilot), self._param("MPC_Z_MAN_EXPO", ardupilot)
             if not (up > 0.0 and dn > 0.0):
                 return f"stick climb rates {up:g}/{dn:g} m/s"
-            return StickMap(CLIMB_RATE, climb=ClimbRateMap(up_mps=up, down_mps=dn))
+            if not (0.0 <= dz < (0.5 if ardupilot else 1.0) and 0.0 <= expo <= 1.0):
+                return f"stick deadband {dz:g}, expo {expo:g}"
+            inverse = (partial(ardupilot_climb_stick, up=up, down=dn, deadzone=dz) if ardupilot
+                       else partial(px4_climb_stick, up=up, down=dn, deadzone=dz, expo=expo))
+            return StickMap(CLIMB_RATE, climb=ClimbRateMap(up_mps=up, down_mps=dn), climb_stick=inverse)
         hover = self.filter.hover_thrust
         if ardupilot:
             acro_mid = self._param("ACRO_THR_MID", ardupilot)
@@ -352,6 +404,16 @@ class ManualGuard(Guard):
     def _limit(self, m: StickMap, vs: VerticalState, n: float) -> tuple[float, bool, bool]:
         """(limited stick, changed, infeasible) for stick `n` at `vs`; ValueError on non-finite state."""
         if m.climb is not None:
+            lo, hi, _ = m.climb.climb_limits(self.filter, vs)
+            if m.climb_stick is not None and (hi < 0.0 or lo > 0.0):
+                # beyond a boundary the vehicle must move back: the stick that flies the barrier's rate
+                # through the deadband and expo (the linear map's stick would fall inside the deadband
+                # and only hold: a vehicle drifting up in its hold would go on drifting)
+                rate = hi if hi < 0.0 else lo
+                target = m.climb_stick(rate)
+                if (n > target) if hi < 0.0 else (n < target):
+                    return target, True, not -m.climb.down_mps <= rate <= m.climb.up_mps
+                return n, False, False
             c = m.climb.limit(self.filter, vs, n)
             return c.value, c.active, c.infeasible
         if m.level:

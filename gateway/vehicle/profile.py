@@ -29,6 +29,8 @@ PX4_PARAMS: dict[str, str] = {
     "RC_MAP_THROTTLE": "RC channel of the throttle (0: unassigned)",
     "RC3_MIN": "RC channel 3 calibrated minimum, us",
     "RC3_MAX": "RC channel 3 calibrated maximum, us",
+    "MPC_HOLD_DZ": "throttle stick deadzone around centre (ALTCTL/POSCTL), normalised",
+    "MPC_Z_MAN_EXPO": "throttle stick expo (ALTCTL/POSCTL)",
 }
 #: ArduCopter parameters the gateway reads, and what for.
 ARDUPILOT_PARAMS: dict[str, str] = {
@@ -46,6 +48,7 @@ ARDUPILOT_PARAMS: dict[str, str] = {
     "RCMAP_THROTTLE": "RC channel of the throttle",
     "RC3_MIN": "RC channel 3 calibrated minimum, us",
     "RC3_MAX": "RC channel 3 calibrated maximum, us",
+    "THR_DZ": "throttle deadband around mid stick (ALT_HOLD, LOITER, ...), control_in 0..1000",
 }
 #: Height parameters: name -> metres per unit.
 HEIGHT_PARAMS: dict[str, float] = {"MIS_TAKEOFF_ALT": 1.0, "RTL_RETURN_ALT": 1.0, "RTL_DESCEND_ALT": 1.0,
