@@ -9,7 +9,8 @@ import math
 import pytest
 
 from gateway.guards import manual
-from gateway.guards.manual import ardupilot_stick, ardupilot_thrust, px4_stick, px4_thrust
+from gateway.guards.manual import (ardupilot_climb_stick, ardupilot_stick, ardupilot_thrust, px4_climb_rate,
+                                   px4_climb_stick, px4_stick, px4_thrust)
 from gateway.safety.altitude_filter import VerticalState
 from gateway.vehicle.climb_rate import ClimbRateMap
 from gateway_guards_support import (ARDUPILOT, GCS, PX4, VEH, decode, gcs_frame, make_guards, make_state,
@@ -17,6 +18,7 @@ from gateway_guards_support import (ARDUPILOT, GCS, PX4, VEH, decode, gcs_frame,
 
 NEAR = dict(z=-8.5, vz=-1.0)          # 0.5 m below the boundary, climbing at 1 m/s
 FAR = dict(z=-1.0, vz=0.0)            # 8 m below it, level
+FOLLOWING = dict(z=-8.5, vz=-0.3)     # 0.5 m below, climbing slower than the barrier allows (0.41 m/s)
 
 PX4_THRUST_MODES = {"MANUAL": 1 << 16, "STABILIZED": 7 << 16}
 PX4_ACRO = 5 << 16
@@ -94,19 +96,19 @@ def test_px4_linear_throttle_curve_is_read_from_the_profile():
 
 @pytest.mark.parametrize("mode", PX4_CLIMB_MODES.values(), ids=PX4_CLIMB_MODES.keys())
 def test_px4_climb_rate_modes_limit_the_stick_by_the_first_order_barrier(mode):
-    g = guards(PX4, mode, **NEAR)
+    g = guards(PX4, mode, **FOLLOWING)
     m = decode(g.play(*sticks(1000)))
-    limit = ClimbRateMap(up_mps=3.0, down_mps=1.5).limit(g.filter, vs(**NEAR), 1.0)
+    limit = ClimbRateMap(up_mps=3.0, down_mps=1.5).limit(g.filter, vs(**FOLLOWING), 1.0)
     assert limit.active
     assert m.z == math.floor(limit.value * 1000 + 1e-9)
     assert (m.x, m.y, m.r, m.buttons) == (111, -222, 333, 0x5A5A)
 
 
 def test_px4_climb_rate_uses_the_vehicles_mpc_z_vel_max_up():
-    g = guards(PX4, PX4_CLIMB_MODES["ALTCTL"], **NEAR)
+    g = guards(PX4, PX4_CLIMB_MODES["ALTCTL"], **FOLLOWING)
     g.model.on_param_value("MPC_Z_VEL_MAX_UP", 8.0)
     m = decode(g.play(*sticks(1000)))
-    limit = ClimbRateMap(up_mps=8.0, down_mps=1.5).limit(g.filter, vs(**NEAR), 1.0)
+    limit = ClimbRateMap(up_mps=8.0, down_mps=1.5).limit(g.filter, vs(**FOLLOWING), 1.0)
     assert m.z == math.floor(limit.value * 1000 + 1e-9)
     assert (m.z / 1000 - 0.5) * 2 * 8.0 <= limit.climb_limited_mps + 1e-9
 
@@ -121,6 +123,29 @@ def test_px4_above_the_boundary_the_climb_rate_stick_is_sent_down():
     g = guards(PX4, PX4_CLIMB_MODES["ALTCTL"], z=-9.5, vz=0.0)
     m = decode(g.play(*sticks(500)))
     assert m.z < 500                                                   # a descent demand
+    # past the deadzone and through the expo (PX4's defaults MPC_HOLD_DZ 0.1, MPC_Z_MAN_EXPO 0.6): the
+    # vehicle flies the barrier's recovery rate, not a hold
+    lo, hi, _ = ClimbRateMap(up_mps=3.0, down_mps=1.5).climb_limits(g.filter, vs(-9.5, 0.0))
+    assert hi < 0.0
+    assert px4_climb_rate(m.z / 1000, 3.0, 1.5, 0.1, 0.6) <= hi
+    assert px4_climb_rate((m.z + 1) / 1000, 3.0, 1.5, 0.1, 0.6) > hi
+
+
+def test_px4_a_vehicle_climbing_past_the_allowed_rate_is_sent_down_through_the_deadzone():
+    """0.5 m below the boundary climbing at 1 m/s (the barrier allows 0.41): the allowed rate less the
+    excess, -0.17 m/s, is flown past the deadzone (a hold would leave a drifting vehicle drifting)."""
+    g = guards(PX4, PX4_CLIMB_MODES["ALTCTL"], **NEAR)
+    g.model.on_param_value("MPC_HOLD_DZ", 0.2)
+    g.model.on_param_value("MPC_Z_MAN_EXPO", 0.3)
+    m = decode(g.play(*sticks(1000)))
+    _, hi, _ = ClimbRateMap(up_mps=3.0, down_mps=1.5).climb_limits(g.filter, vs(**NEAR))
+    rate = hi - (1.0 - hi)
+    assert rate < 0.0
+    assert math.isclose(px4_climb_rate(m.z / 1000, 3.0, 1.5, 0.2, 0.3), rate, abs_tol=0.01)
+    assert px4_climb_rate(m.z / 1000, 3.0, 1.5, 0.2, 0.3) <= rate
+    assert (m.x, m.y, m.r, m.buttons) == (111, -222, 333, 0x5A5A)
+    header, frame = sticks(0)                                          # already further down: untouched
+    assert g.play(header, frame) == frame
 
 
 # ------------------------------------------------------------------------------- ArduPilot thrust modes
@@ -151,17 +176,25 @@ def test_ardupilot_acro_mid_stick_throttle_comes_from_acro_thr_mid_when_set():
 
 @pytest.mark.parametrize("mode", AP_CLIMB_MODES.values(), ids=AP_CLIMB_MODES.keys())
 def test_ardupilot_climb_rate_modes_limit_the_stick(mode):
-    g = guards(ARDUPILOT, mode, **NEAR)
+    g = guards(ARDUPILOT, mode, **FOLLOWING)
     m = decode(g.play(*sticks(1000)))
-    limit = ClimbRateMap(up_mps=2.5, down_mps=2.5).limit(g.filter, vs(**NEAR), 1.0)   # PILOT_SPEED_DN 0
+    limit = ClimbRateMap(up_mps=2.5, down_mps=2.5).limit(g.filter, vs(**FOLLOWING), 1.0)   # PILOT_SPEED_DN 0
     assert m.z == math.floor(limit.value * 1000 + 1e-9)
 
 
+def test_ardupilot_above_the_boundary_the_stick_is_sent_down_past_thr_dz():
+    g = guards(ARDUPILOT, AP_CLIMB_MODES["ALT_HOLD"], z=-9.3, vz=0.0)
+    m = decode(g.play(*sticks(500)))
+    _, hi, _ = ClimbRateMap(up_mps=2.5, down_mps=2.5).climb_limits(g.filter, vs(-9.3, 0.0))
+    # get_pilot_desired_climb_rate below the THR_DZ 100 deadband: 2.5 m/s * (z - 400) / 400
+    assert 2.5 * (m.z - 400) / 400 <= hi < 2.5 * (m.z + 1 - 400) / 400
+
+
 def test_ardupilot_rc_override_throttle_2000_in_alt_hold_is_limited_on_channel_3_only():
-    g = guards(ARDUPILOT, AP_CLIMB_MODES["ALT_HOLD"], **NEAR)
+    g = guards(ARDUPILOT, AP_CLIMB_MODES["ALT_HOLD"], **FOLLOWING)
     g.model.on_param_value("PILOT_SPEED_UP", 500.0)
     m = decode(g.play(*override(2000, high=1700)))
-    limit = ClimbRateMap(up_mps=5.0, down_mps=5.0).limit(g.filter, vs(**NEAR), 1.0)    # 2000 clipped to RC3_MAX
+    limit = ClimbRateMap(up_mps=5.0, down_mps=5.0).limit(g.filter, vs(**FOLLOWING), 1.0)    # 2000 clipped to RC3_MAX
     assert m.chan3_raw == math.floor(1100 + limit.value * 800 + 1e-9)
     assert [m.chan1_raw, m.chan2_raw, m.chan4_raw, m.chan5_raw, m.chan6_raw, m.chan7_raw, m.chan8_raw] == \
         [1500, 1501, 1503, 1504, 1505, 1506, 1507]
@@ -169,11 +202,11 @@ def test_ardupilot_rc_override_throttle_2000_in_alt_hold_is_limited_on_channel_3
 
 
 def test_ardupilot_rc_range_comes_from_the_profile():
-    g = guards(ARDUPILOT, AP_CLIMB_MODES["LOITER"], **NEAR)
+    g = guards(ARDUPILOT, AP_CLIMB_MODES["LOITER"], **FOLLOWING)
     g.model.on_param_value("RC3_MIN", 1000.0)
     g.model.on_param_value("RC3_MAX", 2000.0)
     m = decode(g.play(*override(2000)))
-    limit = ClimbRateMap(up_mps=2.5, down_mps=2.5).limit(g.filter, vs(**NEAR), 1.0)
+    limit = ClimbRateMap(up_mps=2.5, down_mps=2.5).limit(g.filter, vs(**FOLLOWING), 1.0)
     assert m.chan3_raw == math.floor(1000 + limit.value * 1000 + 1e-9)
 
 
@@ -302,3 +335,19 @@ def test_ardupilot_pilot_throttle_puts_the_hover_at_mid_stick_and_inverts(mid):
         previous = t
         assert math.isclose(ardupilot_stick(t, mid), n, abs_tol=1e-6)
         assert ardupilot_thrust(ardupilot_stick(t, mid), mid) <= t + 1e-12
+
+
+@pytest.mark.parametrize("dz,expo", [(0.0, 0.0), (0.1, 0.6), (0.2, 1.0), (0.05, 0.3)])
+def test_px4_climb_stick_inverts_the_deadzone_and_expo(dz, expo):
+    for rate in (-1.5, -0.7, -0.05, -0.001, 0.002, 0.3, 2.9):
+        n = px4_climb_stick(rate, 3.0, 1.5, dz, expo)
+        assert math.isclose(px4_climb_rate(n, 3.0, 1.5, dz, expo), rate, abs_tol=1e-6)
+
+
+@pytest.mark.parametrize("dz", [0.0, 0.1, 0.3])
+def test_ardupilot_climb_stick_inverts_the_deadband(dz):
+    for rate in (-1.5, -0.4, -0.01, 0.01, 1.0, 2.5):
+        n = ardupilot_climb_stick(rate, 2.5, 1.5 if rate < 0 else 2.5, dz)
+        c, top, bottom = n * 1000, 500 + dz * 1000, 500 - dz * 1000
+        got = 2.5 * (c - top) / (1000 - top) if c > top else (1.5 if rate < 0 else 2.5) * (c - bottom) / bottom
+        assert math.isclose(got, rate, abs_tol=1e-9)

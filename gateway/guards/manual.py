@@ -405,13 +405,18 @@ class ManualGuard(Guard):
         """(limited stick, changed, infeasible) for stick `n` at `vs`; ValueError on non-finite state."""
         if m.climb is not None:
             lo, hi, _ = m.climb.climb_limits(self.filter, vs)
-            if m.climb_stick is not None and (hi < 0.0 or lo > 0.0):
-                # beyond a boundary the vehicle must move back: the stick that flies the barrier's rate
-                # through the deadband and expo (the linear map's stick would fall inside the deadband
-                # and only hold: a vehicle drifting up in its hold would go on drifting)
-                rate = hi if hi < 0.0 else lo
+            climb = -vs.vz_mps
+            # the allowed rate less what the vehicle climbs beyond it, or beyond a hold past the boundary
+            # (its own tracking error: a hold that drifts up in an updraft its integrator has not learnt);
+            # when that asks the vehicle to move back, the stick that flies it through the deadband and
+            # expo (the linear map's stick would fall inside the deadband and only hold, and the vehicle
+            # would go on drifting)
+            down = hi - max(0.0, climb - max(hi, 0.0))
+            up = lo + max(0.0, min(lo, 0.0) - climb)
+            if m.climb_stick is not None and (down < 0.0 or up > 0.0):
+                rate = down if down < 0.0 else up
                 target = m.climb_stick(rate)
-                if (n > target) if hi < 0.0 else (n < target):
+                if (n > target) if down < 0.0 else (n < target):
                     return target, True, not -m.climb.down_mps <= rate <= m.climb.up_mps
                 return n, False, False
             c = m.climb.limit(self.filter, vs, n)
