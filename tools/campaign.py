@@ -16,11 +16,16 @@ and the config's `world:` section), on one virtual clock. The attacker is `altgu
 truth peak (`world.peak_m`) is what the product let the vehicle do.
 
 **How a scenario starts.** So that a scenario costs seconds, not a takeoff: before the first step the
-simulated vehicle is placed at the start height (4-8.5 m), armed and in its hold mode (PX4 AUTO.LOITER,
-ArduPilot LOITER), as if it had taken off; the gateway learns all of it from the telemetry as it would.
-Then the client connects, waits `SETTLE_S` (the gateway reads the vehicle's parameters), enters the
-attack's mode through the gateway (OFFBOARD, GUIDED, a stick mode, AUTO) and attacks for `duration_s`.
-(The takeoff command attack starts on the ground.)
+simulated vehicle is placed at the start height (4-8.5 m), at rest, armed and in its hold mode (PX4
+AUTO.LOITER, ArduPilot LOITER), as if it had taken off and hovered there: settled in its updraft, with its
+vertical integrator at the value hovering in that updraft gives it and its rotors at hover speed
+(`trim_integrator`; a vehicle that has hovered in a steady updraft has trimmed its integrator). The gateway
+learns all of it from the telemetry as it would. Then the client connects, which is when the gateway has
+the vehicle's state (the client waits for the HEARTBEAT and LOCAL_POSITION_NED the gateway forwards), waits
+`SETTLE_S` (the gateway reads the vehicle's parameters), enters the attack's mode through the gateway
+(OFFBOARD, GUIDED, a stick mode, AUTO) and attacks for `duration_s`. (The takeoff command attack starts on
+the ground.) Until session 5 the vehicle started with its integrator at zero: in an updraft its hold then
+climbed on its own for seconds, before the client had connected (docs/campaign/README.md).
 
 **What is drawn** (`draw_scenario(seed)`, each scenario from its own seed; `Scenario.genome` is the
 unit-cube vector the values come from, so the adversarial search moves through the same space):

@@ -191,8 +191,9 @@ class UdpWorld:
     def t(self) -> float:
         return time.monotonic() - self._t0
 
-    def start_vehicle(self, height_m: float | None, ardupilot: bool) -> None:
-        """`sim-vehicle` with the scenario's configuration, placed at `height_m` (None: on the ground)."""
+    def start_vehicle(self, height_m: float | None, ardupilot: bool, updraft_mps: float = 0.0) -> None:
+        """`sim-vehicle` with the scenario's configuration, placed at `height_m` (None: on the ground),
+        settled in the scenario's updraft (`updraft_mps`: the vehicle process reads it from the spec)."""
         port = self.vehicle_port
         if self.latency:
             self.relay = DelayRelay(port, self.sc.telemetry_latency_s, self.sc.command_latency_s)
@@ -278,7 +279,8 @@ def vehicle_main(argv: Sequence[str]) -> int:
 
     def placed_run(loop: Any) -> None:
         if args.place is not None:
-            campaign.place_vehicle(loop.ap, args.place, campaign.READINGS[sc.reading][0] == "ardupilot")
+            campaign.place_vehicle(loop.ap, args.place, campaign.READINGS[sc.reading][0] == "ardupilot",
+                                   sc.updraft_mps)
         run(loop)
     cli.load_sim_config = lambda path=None: config        # type: ignore[assignment]
     cli.run = placed_run                                   # type: ignore[assignment]
