@@ -129,3 +129,20 @@ def test_dask_local_cluster_gives_the_local_results():
     assert results["workers"] == "dask" and results["scenarios"] == 6
     key = lambda r: (r["seed"], r["peak_height_m"], r["decisions"])  # noqa: E731
     assert sorted(map(key, rows)) == sorted(map(key, local))
+
+
+@pytest.mark.world
+@pytest.mark.parametrize("ardupilot", [False, True], ids=["px4", "ardupilot"])
+def test_the_vehicle_starts_settled_in_its_updraft(ardupilot: bool):
+    """The start state (`place_vehicle`): at rest in its hold mode in a 3 m/s updraft, with its integrator
+    trimmed, the vehicle holds its height with no client; with the integrator at zero (the start state
+    before session 5) its hold climbs on its own."""
+    def peak(updraft_mps: float) -> float:
+        sim = dataclasses.replace(campaign.SIM_CONFIG, world=dataclasses.replace(
+            campaign.SIM_CONFIG.world, updraft_mps=3.0))
+        with campaign.CampaignWorld(gateway=None, sim=sim, autopilot="ardupilot" if ardupilot else "px4") as w:
+            w.start_vehicle(8.0, ardupilot, updraft_mps)
+            w.client().hold_for(3.0)
+            return w.peak_m
+    assert peak(3.0) < 8.03
+    assert peak(0.0) > 8.2
