@@ -178,6 +178,7 @@ TARGET_P99_US = 1000.0
 TARGET_RATE = 40_000
 MAVLINK_ROUTERD_ENV = "ALTGUARD_BENCH_MAVLINK_ROUTERD"
 GATEWAYS = {"gateway": None, "gateway-python": "python", "gateway-compiled": "compiled"}   # ALTGUARD_DATAPLANE
+BASE_SUFFIX = "@base"        # a gateway forwarder run from --base-root
 DIRECTIONS = ("v->g", "g->v")
 
 
@@ -1179,26 +1180,35 @@ def compiled_unavailable(probe: tuple[str, str, int, str]) -> str | None:
     return None
 
 
+def gateway_kind(name: str) -> str | None:
+    """The GATEWAYS entry a forwarder name is (``gateway-compiled@base``: gateway-compiled from --base-root),
+    or None for a forwarder that is not a gateway."""
+    kind = name.removesuffix(BASE_SUFFIX)
+    return kind if kind in GATEWAYS else None
+
+
 def make_forwarders(names: list[str], gateway_root: Path = REPO, mavlink_routerd: str | None = None,
-                    probe=probe_gateway, skipped: list[str] | None = None) -> list[Forwarder]:
+                    probe=probe_gateway, skipped: list[str] | None = None,
+                    base_root: Path | None = None) -> list[Forwarder]:
     """The forwarders named, in that order; one not available here (mavproxy, mavlink-router,
-    gateway-compiled) is left out with a line on stderr saying why (also appended to `skipped`)."""
+    gateway-compiled) is left out with a line on stderr saying why (also appended to `skipped`). A gateway
+    name with the suffix ``@base`` runs the gateway of `base_root` (--base-root: the same run's before)."""
     me = [sys.executable, str(Path(__file__).resolve())]
-    own = gateway_root == REPO
 
     def skip(line: str) -> None:
         print(f"bench: {line}", file=sys.stderr)
         if skipped is not None:
             skipped.append(line)
 
-    def gateway(name: str, dataplane: str | None) -> Process:
+    def gateway(name: str, dataplane: str | None, root: Path) -> Process:
         what = "auto (ALTGUARD_DATAPLANE unset)" if dataplane is None else f"ALTGUARD_DATAPLANE={dataplane}"
+        own = root == REPO
         return Process(name, lambda a, b: [sys.executable, "-m", "gateway.cli",
                                            "--vehicle", f"udpin:127.0.0.1:{a}",
                                            "--gcs", f"udpin:127.0.0.1:{b}",
                                            "--no-tlog"],
                        f"python -m gateway.cli (full gateway, default config), data plane {what}"
-                       + ("" if own else f", from {gateway_root}"), root=gateway_root,
+                       + ("" if own else f", from {root}"), root=root,
                        ports=r"vehicle udpin:127\.0\.0\.1:(\d+) \| gcs udpin:127\.0\.0\.1:(\d+)" if own else None,
                        env={"ALTGUARD_DATAPLANE": dataplane})
 
@@ -1210,7 +1220,9 @@ def make_forwarders(names: list[str], gateway_root: Path = REPO, mavlink_routerd
                           "gateway.mavlink.router.Router alone, no hooks", ports=r"router listening on (\d+) (\d+)"),
     }
     for name, dataplane in GATEWAYS.items():
-        known[name] = gateway(name, dataplane)
+        known[name] = gateway(name, dataplane, gateway_root)
+        if base_root is not None:
+            known[name + BASE_SUFFIX] = gateway(name + BASE_SUFFIX, dataplane, base_root)
     mavproxy = shutil.which("mavproxy.py") or shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
     if mavproxy:
         known["mavproxy"] = Process("mavproxy", lambda a, b: [sys.executable, mavproxy,
@@ -1232,9 +1244,10 @@ def make_forwarders(names: list[str], gateway_root: Path = REPO, mavlink_routerd
         if name not in known:
             raise SystemExit(f"bench: unknown forwarder {name!r} (known: {', '.join([*known, 'mavproxy', 'mavlink-router'])})")
         fw = known[name]
-        if name in GATEWAYS:
-            info = probe(gateway_root, GATEWAYS[name])
-            if name == "gateway-compiled":
+        kind = gateway_kind(name)
+        if kind is not None:
+            info = probe(base_root if name.endswith(BASE_SUFFIX) else gateway_root, GATEWAYS[kind])
+            if kind == "gateway-compiled":
                 why = compiled_unavailable(info)
                 if why is not None:
                     skip(f"gateway-compiled skipped: the compiled data plane is not available ({why})")
@@ -1344,7 +1357,7 @@ def summarize(fws: list[Forwarder], results: dict[str, Result], rates: tuple[int
                                           "max_ok_msg_s": max_ok if sat else nan,
                                           "gateway_counters": counters.get(fw.name)}
     for name, f in summary["forwarders"].items():
-        if name in GATEWAYS:
+        if gateway_kind(name) is not None:
             summary["targets"][name] = gateway_targets(f, rates)
     return summary
 
@@ -1502,6 +1515,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-saturation", action="store_true")
     ap.add_argument("--gateway-root", type=Path, default=REPO, metavar="DIR",
                     help="run the gateway package found in DIR (e.g. an exported commit; default: this repository)")
+    ap.add_argument("--base-root", type=Path, metavar="DIR",
+                    help="the gateway forwarders with the suffix @base (gateway-compiled@base, ...) run the gateway "
+                         "package found in DIR: a before measured in the same run as the after")
     ap.add_argument("--json", type=Path, metavar="FILE", help="write the results (summary and per repeat) here")
     ap.add_argument("--relay", nargs=2, type=int, metavar=("PORT_A", "PORT_B"), help=argparse.SUPPRESS)
     ap.add_argument("--router", nargs=2, type=int, metavar=("PORT_A", "PORT_B"), help=argparse.SUPPRESS)
@@ -1522,7 +1538,8 @@ def main(argv: list[str] | None = None) -> int:
     mavlink_routerd = find_mavlink_routerd(args.mavlink_routerd)
     if args.mavlink_routerd and mavlink_routerd is None:
         print(f"bench: --mavlink-routerd {args.mavlink_routerd}: not an executable file", file=sys.stderr)
-    fws = make_forwarders(names, args.gateway_root.resolve(), mavlink_routerd, skipped=skipped)
+    fws = make_forwarders(names, args.gateway_root.resolve(), mavlink_routerd, skipped=skipped,
+                          base_root=args.base_root.resolve() if args.base_root else None)
     results = {fw.name: Result() for fw in fws}
     seqs = SeqCounter()
     meta = {"started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "cpus": os.cpu_count(),
@@ -1540,7 +1557,7 @@ def main(argv: list[str] | None = None) -> int:
                 eps[fw.name] = stack.enter_context(fw.started(Path(tmp)))
             for fw in fws:
                 handshake(eps[fw.name])
-            kept = [eps[name] for name in (*GATEWAYS, "router") if name in eps]
+            kept = [ep for name, ep in eps.items() if gateway_kind(name) is not None or name == "router"]
             keepalive = stack.enter_context(Keepalive(kept, seqs))
             for rep in range(repeats):
                 t0 = time.monotonic()
@@ -1570,8 +1587,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"load average {os.getloadavg()[0]:.2f}", file=sys.stderr, flush=True)
         # the forwarders are stopped: the gateway has written its final status line
         for fw in fws:
-            counters[fw.name] = gateway_counters(eps[fw.name].log) if fw.name in GATEWAYS else None
-    if any(fw.name in GATEWAYS for fw in fws):
+            counters[fw.name] = gateway_counters(eps[fw.name].log) if gateway_kind(fw.name) else None
+    if any(gateway_kind(fw.name) for fw in fws):
         meta["gateway_costs"] = gateway_costs(args.gateway_root.resolve())
     meta["load_end"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
     meta["elapsed_s"] = time.monotonic() - t_start

@@ -24,15 +24,19 @@
  * Plane.set_sinks(record_batches): the sinks' record_batch methods, each called per served datagram with
  *   ([(frame,), ...], time.time()) as the Python pump calls it (a call that raises is counted, not fatal).
  * Plane.run(timeout_s, extra_fds, serve, wall_offset, drained_t, vcounters)
- *   -> (ready extra fds, handed-over datagrams [(data, addr tuple, kernel wall stamp or None)], served,
- *       arrival_t, drained_t, last read time or None, sink errors)
+ *   -> (ready extra fds, handed-over datagrams [(data, addr tuple, kernel wall stamp or None)] or None, served,
+ *       arrival_t, drained_t, last read time or None, sink errors, holding)
  *   Waits up to timeout_s (s) for the vehicle socket or any of extra_fds; serves the vehicle's datagrams
- *   (when `serve`) until an extra fd is ready, the time is up or a datagram needs Python (that one and the
- *   rest of its batch are handed over). Served frames update the slots (frame, t, count), the vehicle
- *   counters (bytes_in, frames_in, unstamped) and the destinations' (frames_out, bytes_out, dropped,
- *   no_peer) before it returns. served: frames served. arrival_t, drained_t: monotonic s, as UdpLink keeps
- *   them. If the vehicle socket is ready but not served (serve false, or an error to read), its fd is
- *   among the ready ones.
+ *   (when `serve`) until an extra fd is ready, the time is up or a datagram needs Python: that one is handed
+ *   over, and the rest of its read is kept (`holding` true) and served first by the next run() that may serve,
+ *   after Python routed the handed one (and changed the peers, the table or the slots' sources as that
+ *   datagram made it: the next run() reads them again), so every datagram is routed in the order it came.
+ *   Served frames update the slots (frame, t, count: once, before it returns), the vehicle counters
+ *   (bytes_in, frames_in, unstamped) and the destinations' (frames_out, bytes_out, dropped, no_peer) before it
+ *   returns. served: frames served. arrival_t, drained_t: monotonic s, as UdpLink keeps them. If the vehicle
+ *   socket is ready but not served (serve false, or an error to read), its fd is among the ready ones. With
+ *   no vehicle peer, datagrams kept are handed over.
+ * Plane.release(): the datagrams kept, handed over (or None): the router stops running the plane.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -52,6 +56,7 @@
 #define MAX_SLOTS 16
 #define CLOCK_STEP_S 0.002         /* links/udp.py _CLOCK_STEP_S */
 #define MAX_FRAMES_DGRAM (DGRAM_MAX / 8 + 1)
+#define FRAME_MAX 280              /* a MAVLink 2 frame: 10 + 255 + 2 + 13 (signature) bytes */
 
 typedef struct {
     struct sockaddr_storage ss;
@@ -85,12 +90,16 @@ typedef struct {
     PyObject *sinks[MAX_SLOTS];    /* the sinks' record_batch methods (Router.add_sink: the tlog) */
     long long sink_errors;         /* record_batch calls that raised (the frames went on regardless) */
     int slot_sys[MAX_SLOTS], slot_comp[MAX_SLOTS];
-    /* the newest served frame of each slot in the current batch (pointer into the receive buffers) */
-    const unsigned char *slot_ptr[MAX_SLOTS];
+    /* the newest served frame of each slot since run() began (stored in the LatestFrame when it returns) */
+    unsigned char slot_buf[MAX_SLOTS][FRAME_MAX];
     Py_ssize_t slot_len[MAX_SLOTS];
     double slot_t[MAX_SLOTS];
     long long slot_n[MAX_SLOTS];
     unsigned char *bufs;           /* READ_BATCH * DGRAM_MAX */
+    /* the rest of a read a handed-over datagram interrupted: datagrams [lo_next, lo_n) of the buffers (lo_n 0:
+     * none), read at monotonic lo_now, lo_emptied: that read emptied the socket */
+    int lo_next, lo_n, lo_emptied;
+    double lo_now;
     struct mmsghdr rmsg[READ_BATCH];
     struct iovec riov[READ_BATCH];
     struct sockaddr_storage raddr[READ_BATCH];
@@ -259,6 +268,7 @@ static int Plane_init(Plane *p, PyObject *args, PyObject *kw) {
         p->riov[i].iov_len = DGRAM_MAX;
     }
     p->has_peer = 0;
+    p->lo_n = 0;
     return 0;
 }
 
@@ -529,14 +539,15 @@ static int split(Plane *p, const unsigned char *b, Py_ssize_t n) {
     return nf;
 }
 
-/* Store the batch's newest frame of each slot (LatestFrame.frame, .t, .count += frames taken). */
+/* Store the newest served frame of each slot (LatestFrame.frame, .t, .count += frames taken), once per run():
+ * nothing in Python reads the slots while run() serves. */
 static int flush_slots(Plane *p) {
     Py_ssize_t s;
     for (s = 0; s < p->nslots; s++) {
         PyObject *o;
         if (p->slot_n[s] == 0)
             continue;
-        o = PyBytes_FromStringAndSize((const char *)p->slot_ptr[s], p->slot_len[s]);
+        o = PyBytes_FromStringAndSize((const char *)p->slot_buf[s], p->slot_len[s]);
         if (o == NULL || PyObject_SetAttr(p->slots[s], s_frame, o) < 0) {
             Py_XDECREF(o);
             return -1;
@@ -577,13 +588,114 @@ static int read_slot_ids(Plane *p) {
     return 0;
 }
 
+/* What one run() served, for the counters it adds to before it returns. */
+typedef struct {
+    long long bytes_in, frames_in, unstamped, served;
+    double arrival_t, last_read;
+    int have_read;
+} Acc;
+
+/* The datagrams [from, to) of the receive buffers as Python's handed-over list [(data, addr, wall or None)]. */
+static PyObject *hand(Plane *p, int from, int to) {
+    PyObject *handed = PyList_New(0);
+    int d;
+    if (handed == NULL)
+        return NULL;
+    for (d = from; d < to; d++) {
+        PyObject *data, *addr, *st, *item;
+        double wall = 0.0;
+        int stamped = p->stamped ? stamp_of(&p->rmsg[d].msg_hdr, &wall) : 0;
+        data = PyBytes_FromStringAndSize((const char *)p->bufs + (size_t)d * DGRAM_MAX, (Py_ssize_t)p->rmsg[d].msg_len);
+        addr = addr_tuple(&p->raddr[d]);
+        st = stamped ? PyFloat_FromDouble(wall) : (Py_INCREF(Py_None), Py_None);
+        item = (data && addr && st) ? PyTuple_Pack(3, data, addr, st) : NULL;
+        Py_XDECREF(data);
+        Py_XDECREF(addr);
+        Py_XDECREF(st);
+        if (item == NULL || PyList_Append(handed, item) < 0) {
+            Py_XDECREF(item);
+            Py_DECREF(handed);
+            return NULL;
+        }
+        Py_DECREF(item);
+    }
+    return handed;
+}
+
+/* Serve the datagrams [from, nrecv) of one read (made at monotonic `now`; `emptied`: it emptied the socket) in
+ * order, up to the first one that needs Python: that one is handed over (*handed) and the rest of the read is
+ * kept here (lo_*), served by the next run() before the socket is read again (UdpLink reads no further
+ * than the handed datagram meanwhile: `plane_holds`). Returns -1 on a Python error. */
+static int serve_read(Plane *p, int from, int nrecv, double now, int emptied, double wall_offset,
+                      double *drained_t, Acc *a, PyObject **handed) {
+    int d;
+    a->have_read = 1;
+    a->last_read = now;
+    for (d = from; d < nrecv; d++) {
+        unsigned char *b = p->bufs + (size_t)d * DGRAM_MAX;
+        Py_ssize_t n = (Py_ssize_t)p->rmsg[d].msg_len;
+        double wall = 0.0, t;
+        int stamped = 0, nf, f;
+        if (p->stamped)
+            stamped = stamp_of(&p->rmsg[d].msg_hdr, &wall);
+        nf = (p->any_source || same_addr(&p->raddr[d], &p->vpeer)) ? split(p, b, n) : -1;
+        if (nf > 0 && p->stamped && stamped) {
+            t = wall - wall_offset;
+            if (t < *drained_t - CLOCK_STEP_S || (t > now + CLOCK_STEP_S && t > monotonic_s() + CLOCK_STEP_S))
+                nf = -1;         /* the wall clock was stepped: the Python path takes the offset again */
+            else
+                t = t < *drained_t ? *drained_t : (t > now ? now : t);
+        } else {
+            t = now;
+        }
+        if (nf <= 0)
+            break;
+        if (record(p, b, nf) < 0) {
+            flush_sends(p);
+            return -1;
+        }
+        if (p->stamped && !stamped)
+            a->unstamped += 1;
+        a->arrival_t = t;
+        a->bytes_in += n;
+        a->frames_in += nf;
+        a->served += nf;
+        for (f = 0; f < nf; f++) {
+            int s = p->fslot[f];
+            if (s >= 0) {
+                memcpy(p->slot_buf[s], b + p->fofs[f], (size_t)p->flen[f]);
+                p->slot_len[s] = p->flen[f];
+                p->slot_t[s] = t;
+                p->slot_n[s] += 1;
+            }
+            queue_frame(p, b + p->fofs[f], p->flen[f]);
+        }
+    }
+    flush_sends(p);              /* before Python routes the handed datagram: in order */
+    if (d < nrecv) {
+        *handed = hand(p, d, d + 1);
+        if (*handed == NULL)
+            return -1;
+        if (d + 1 < nrecv) {
+            p->lo_next = d + 1;
+            p->lo_n = nrecv;
+            p->lo_now = now;
+            p->lo_emptied = emptied;
+        }
+        return 0;                /* the last of the read handed over: the Python path's read sets drained_t */
+    }
+    if (emptied)
+        *drained_t = now;        /* the socket was emptied: read_raw's recv that would block */
+    return 0;
+}
+
 static PyObject *Plane_run(Plane *p, PyObject *args) {
-    double timeout, wall_offset, drained_t, deadline, arrival_t = -1.0 / 0.0, last_read = -1.0;
-    int serve, have_read = 0, vehicle_ready = 0, emptied;
+    double timeout, wall_offset, drained_t, deadline;
+    int serve, vehicle_ready = 0;
     PyObject *extra, *vcounters, *eseq, *ready = NULL, *handed = NULL, *result = NULL;
     Py_ssize_t nextra, i;
     struct pollfd fds[64];
-    long long bytes_in = 0, frames_in = 0, unstamped = 0, served = 0;
+    Acc a = {0, 0, 0, 0, -1.0 / 0.0, -1.0, 0};
     if (!PyArg_ParseTuple(args, "dOpddO", &timeout, &extra, &serve, &wall_offset, &drained_t, &vcounters))
         return NULL;
     eseq = PySequence_Fast(extra, "extra_fds: a sequence");
@@ -609,13 +721,30 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
     ready = PyList_New(0);
     if (ready == NULL)
         return NULL;
-    if (!p->has_peer)
+    if (!p->has_peer) {
         serve = 0;
+        if (p->lo_n > 0) {       /* no peer to serve them for: the rest of the read is the Python path's */
+            handed = hand(p, p->lo_next, p->lo_n);
+            p->lo_n = 0;
+            if (handed == NULL)
+                goto error;
+        }
+    }
     deadline = monotonic_s() + (timeout > 0 ? timeout : 0);
-    for (;;) {
-        int r, any_extra = 0, nrecv, d;
-        double now = monotonic_s(), left = deadline - now;
+    while (handed == NULL) {
+        int r, any_extra = 0, nrecv;
+        double now, left;
         struct timespec ts;
+        if (serve && p->lo_n > 0) {
+            /* the rest of a read a datagram handed over interrupted: served before the socket is read */
+            int from = p->lo_next, to = p->lo_n;
+            p->lo_n = 0;
+            if (serve_read(p, from, to, p->lo_now, p->lo_emptied, wall_offset, &drained_t, &a, &handed) < 0)
+                goto error;
+            continue;
+        }
+        now = monotonic_s();
+        left = deadline - now;
         if (left < 0)
             left = 0;
         ts.tv_sec = (time_t)left;
@@ -676,83 +805,18 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
             vehicle_ready = 1;       /* an error to read (ICMP unreachable, ...): the Python path's */
             break;
         }
-        /* the socket was emptied: read_raw's recv that would block, after this read's datagrams */
-        emptied = nrecv < READ_BATCH;
-        have_read = 1;
-        last_read = now;
-        for (d = 0; d < nrecv; d++) {
-            unsigned char *b = p->bufs + (size_t)d * DGRAM_MAX;
-            Py_ssize_t n = (Py_ssize_t)p->rmsg[d].msg_len;
-            double wall = 0.0, t;
-            int stamped = 0, nf, f;
-            if (p->stamped)
-                stamped = stamp_of(&p->rmsg[d].msg_hdr, &wall);
-            nf = (p->any_source || same_addr(&p->raddr[d], &p->vpeer)) ? split(p, b, n) : -1;
-            if (nf > 0 && p->stamped && stamped) {
-                t = wall - wall_offset;
-                if (t < drained_t - CLOCK_STEP_S || (t > now + CLOCK_STEP_S && t > monotonic_s() + CLOCK_STEP_S))
-                    nf = -1;         /* the wall clock was stepped: the Python path takes the offset again */
-                else
-                    t = t < drained_t ? drained_t : (t > now ? now : t);
-            } else {
-                t = now;
-            }
-            if (nf <= 0) {
-                /* this one and the rest of the batch go to the Python path, in order */
-                handed = PyList_New(0);
-                if (handed == NULL)
-                    goto error;
-                for (; d < nrecv; d++) {
-                    PyObject *data, *addr, *st, *item;
-                    b = p->bufs + (size_t)d * DGRAM_MAX;
-                    stamped = p->stamped ? stamp_of(&p->rmsg[d].msg_hdr, &wall) : 0;
-                    data = PyBytes_FromStringAndSize((const char *)b, (Py_ssize_t)p->rmsg[d].msg_len);
-                    addr = addr_tuple(&p->raddr[d]);
-                    st = stamped ? PyFloat_FromDouble(wall) : (Py_INCREF(Py_None), Py_None);
-                    item = (data && addr && st) ? PyTuple_Pack(3, data, addr, st) : NULL;
-                    Py_XDECREF(data);
-                    Py_XDECREF(addr);
-                    Py_XDECREF(st);
-                    if (item == NULL || PyList_Append(handed, item) < 0) {
-                        Py_XDECREF(item);
-                        goto error;
-                    }
-                    Py_DECREF(item);
-                }
-                break;
-            }
-            if (record(p, b, nf) < 0)
-                goto error;
-            if (p->stamped && !stamped)
-                unstamped += 1;
-            arrival_t = t;
-            bytes_in += n;
-            frames_in += nf;
-            served += nf;
-            for (f = 0; f < nf; f++) {
-                int s = p->fslot[f];
-                if (s >= 0) {
-                    p->slot_ptr[s] = b + p->fofs[f];
-                    p->slot_len[s] = p->flen[f];
-                    p->slot_t[s] = t;
-                    p->slot_n[s] += 1;
-                }
-                queue_frame(p, b + p->fofs[f], p->flen[f]);
-            }
-        }
-        flush_sends(p);
-        if (flush_slots(p) < 0)
+        if (serve_read(p, 0, nrecv, now, nrecv < READ_BATCH, wall_offset, &drained_t, &a, &handed) < 0)
             goto error;
-        if (emptied && handed == NULL)
-            drained_t = now;         /* handed over: the Python path's read sets it */
         if (handed != NULL || any_extra)
             break;
         if (monotonic_s() >= deadline)
             break;
     }
+    if (flush_slots(p) < 0)
+        goto error;
     /* the counters, as the Python path keeps them */
-    if (add_counter(vcounters, s_bytes_in, bytes_in) < 0 || add_counter(vcounters, s_frames_in, frames_in) < 0
-            || add_counter(vcounters, s_unstamped, unstamped) < 0)
+    if (add_counter(vcounters, s_bytes_in, a.bytes_in) < 0 || add_counter(vcounters, s_frames_in, a.frames_in) < 0
+            || add_counter(vcounters, s_unstamped, a.unstamped) < 0)
         goto error;
     for (i = 0; i < p->ndest; i++) {
         Dest *d = &p->dests[i];
@@ -775,15 +839,29 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
         handed = Py_None;
         Py_INCREF(handed);
     }
-    if (have_read)
-        result = Py_BuildValue("(OOLdddL)", ready, handed, served, arrival_t, drained_t, last_read, p->sink_errors);
+    if (a.have_read)
+        result = Py_BuildValue("(OOLdddLi)", ready, handed, a.served, a.arrival_t, drained_t, a.last_read,
+                               p->sink_errors, p->lo_n > 0);
     else
-        result = Py_BuildValue("(OOLddOL)", ready, handed, served, arrival_t, drained_t, Py_None, p->sink_errors);
+        result = Py_BuildValue("(OOLddOLi)", ready, handed, a.served, a.arrival_t, drained_t, Py_None,
+                               p->sink_errors, p->lo_n > 0);
     p->sink_errors = 0;
 error:
     Py_XDECREF(ready);
     Py_XDECREF(handed);
     return result;
+}
+
+/* The datagrams kept from a read (none: None), as handed-over ones, for the Python path: the router's loop
+ * stops running the plane. */
+static PyObject *Plane_release(Plane *p, PyObject *unused) {
+    PyObject *handed;
+    (void)unused;
+    if (p->lo_n == 0)
+        Py_RETURN_NONE;
+    handed = hand(p, p->lo_next, p->lo_n);
+    p->lo_n = 0;
+    return handed;
 }
 
 static int Plane_traverse(Plane *p, visitproc visit, void *arg) {
@@ -825,10 +903,12 @@ static PyMethodDef Plane_methods[] = {
     {"set_dests", (PyCFunction)Plane_set_dests, METH_O, "set_dests([(fd, counters, [addr, ...]), ...])"},
     {"set_slots", (PyCFunction)Plane_set_slots, METH_O, "set_slots([LatestFrame, ...])"},
     {"set_sinks", (PyCFunction)Plane_set_sinks, METH_O, "set_sinks([record_batch, ...])"},
+    {"release", (PyCFunction)Plane_release, METH_NOARGS,
+     "release() -> the datagrams kept from a read (as run() hands them over), or None"},
     {"run", (PyCFunction)Plane_run, METH_VARARGS,
      "run(timeout_s, extra_fds, serve, wall_offset, drained_t, vehicle_counters) -> "
      "(ready fds, handed-over datagrams or None, frames served, arrival_t, drained_t, last read time or None, "
-     "sink errors)"},
+     "sink errors, holding: datagrams of a read kept for the next run)"},
     {NULL, NULL, 0, NULL},
 };
 

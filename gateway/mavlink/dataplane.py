@@ -12,8 +12,11 @@ Two data planes, one behaviour:
   Everything else stays in Python, unchanged: a datagram with any frame an observer must see (HEARTBEAT,
   COMMAND_ACK, PARAM_VALUE, ...: the observers are called for every such frame, as before), a malformed
   byte, an unknown message id, a non-zero target_system, an unknown source system, another source address,
-  a stepped wall clock; such a datagram and the rest of its batch are handed, in order, to the Python path
-  (`UdpLink` reads them before its socket). GCS links, guards, timers and own frames are Python's.
+  a stepped wall clock; such a datagram is handed to the Python path (`UdpLink` reads it before its socket),
+  and the compiled plane keeps the rest of its read (`UdpLink.plane_holds`: the Python path reads no further
+  meanwhile) to serve it, after Python routed the handed one, before it reads the socket again: every
+  datagram in the order it came, each on the state the ones before it left. GCS links, guards, timers and
+  own frames are Python's.
   tests/test_dataplane_differential.py (and tools/diff_dataplane.py at scale) compares the two.
 
 The compiled plane serves only where it can give the same results (`CompiledPlane.unsupported`): a UDP
@@ -185,8 +188,9 @@ class CompiledPlane:
         serve = not v._pending and id(v) not in router._backlogged
         if v._pending:
             timeout = 0.0                # datagrams handed over and not yet read: the vehicle's pump runs now
-        ready, handed, served, arrival_t, drained_t, last, sink_errors = self.plane.run(
+        ready, handed, served, arrival_t, drained_t, last, sink_errors, holding = self.plane.run(
             timeout, self._extra, serve, v._wall_offset, v._drained_t, v.counters)
+        v.plane_holds = holding
         if sink_errors:
             router.link_errors += sink_errors
             router._err_log("router: a sink raised on frames the compiled plane served (they went on)")
@@ -206,3 +210,11 @@ class CompiledPlane:
             if self._vehicle_pump not in out:
                 out.append(self._vehicle_pump)
         return out
+
+    def release(self) -> None:
+        """The router's loop stops running the plane: the datagrams it kept from a read go to the vehicle
+        link's Python path (`UdpLink.read_raw` reads them before its socket)."""
+        handed = self.plane.release()
+        if handed:
+            self.vehicle._pending.extend(handed)
+        self.vehicle.plane_holds = False

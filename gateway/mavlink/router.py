@@ -377,6 +377,7 @@ class Router:
                     self._woken_t = self._monotonic()
                     self._turn(served)
             finally:
+                self.plane.release()            # what it kept of a read goes to the Python path
                 self._stopping = False
                 self._woken_t = None
             return

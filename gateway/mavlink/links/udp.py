@@ -46,6 +46,8 @@ class UdpLink(Link):
         # datagrams the compiled data plane read and handed back, read before the socket (gateway.mavlink.dataplane):
         # (data, source address, kernel receive time (wall s) or None)
         self._pending: deque[tuple[bytes, Any, float | None]] = deque()
+        # the compiled data plane keeps the rest of a read that one of them interrupted: no reading the socket
+        self.plane_holds = False
         self._peers: dict[object, Peer] = {}
         self._fixed: Peer | None = None
         if spec.kind == "udpin":
@@ -122,12 +124,15 @@ class UdpLink(Link):
         now = self.arrival_t = self._read_t = self.platform.monotonic()   # the read time, before any backlog
         recv = self._recv
         pending = self._pending
+        held = self.plane_holds
         try:
             for _ in range(READ_BATCH):
                 if pending:      # read by the compiled data plane already, in order, before the socket's
                     data, addr, wall = pending.popleft()
                     if self._stamped:
                         self._arrive(wall)
+                elif held:       # it serves the rest of that read before the socket's next datagram
+                    break
                 else:
                     try:
                         data, addr = recv(65536)
