@@ -149,6 +149,8 @@ class Gateway:
         self._filter_timer: Timer | None = None
         self._schedule_filter(s.filter_rate_hz)
         self.runner.held.on_holding = self._on_holding
+        # after the observer's: an arming (or disarming) HEARTBEAT resumes (parks) the filter timer
+        router.add_observer(messages.HEARTBEAT, self._on_vehicle_heartbeat, from_vehicle=True)
         self._update_log_context()
         router.call_every(1.0, self.component.heartbeat)
         router.call_every(HOUSEKEEPING_PERIOD_S, self._tick_housekeeping)
@@ -224,11 +226,20 @@ class Gateway:
             if self.state.armed:
                 self.observer.update()
             self.flight_guard.tick(now)
+            if not self._filter_work():         # it let go of the channel of a disarmed vehicle
+                self._on_holding(False)
 
     def _filter_work(self) -> bool:
         """Whether the filter timer has work: a setpoint held (re-judged every period), or the flight guard's
-        watch (every period, whatever is held). Without either it would only wake the router's loop."""
-        return bool(self.runner.held.kind) or self.config.safety.flight_guard
+        watch (every period while the vehicle is armed or the guard has the channel: its tick does nothing
+        else, the timer then is parked until a HEARTBEAT says armed). Without either it would only wake the
+        router's loop."""
+        return bool(self.runner.held.kind) or (self.config.safety.flight_guard
+                                               and (self.state.armed or self.flight_guard.engaged))
+
+    def _on_vehicle_heartbeat(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
+        """A vehicle HEARTBEAT (after the observer took it): armed or not, the filter timer runs while it has work."""
+        self._on_holding(bool(self.runner.held.kind))
 
     def _on_holding(self, holding: bool) -> None:
         """The held setpoint started (`holding`) or stopped being held: the filter timer runs while it has work."""

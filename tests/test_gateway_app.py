@@ -463,12 +463,20 @@ def test_the_rejudge_timer_runs_only_while_a_setpoint_is_held() -> None:
 
 def test_the_filter_timer_keeps_running_for_the_flight_guard_with_nothing_held() -> None:
     """The flight guard watches the vehicle flying itself every filter period, whatever is held: with it on
-    (the default profile's value) the timer is never parked; turned off live, it parks while nothing is held."""
+    (the default profile's value) the timer runs while the vehicle is armed (disarmed, the guard's tick does
+    nothing: parked until a HEARTBEAT says armed); turned off live, it parks while nothing is held."""
     gw, router, clock = make()
     gw.apply_config(GatewayConfig(gw.config.safety.replace(flight_guard=True), gw.config.gateway))
+    assert not gw.runner.held.kind and gw._filter_timer.parked           # no vehicle yet
+    telemetry(router, offboard=False)                                    # armed (base_mode 129)
     assert not gw.runner.held.kind and not gw._filter_timer.parked
     gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(filter_rate_hz=40)))
     assert not gw._filter_timer.parked                    # the new rate's timer, made running
+    router.vehicle_frame(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1,
+                                              (4 << 16) | (3 << 24), 3))     # disarmed
+    assert gw._filter_timer.parked
+    telemetry(router, offboard=False)
+    assert not gw._filter_timer.parked
     gw.apply_config(GatewayConfig(gw.config.safety.replace(flight_guard=False), gw.config.gateway))
     assert gw._filter_timer.parked
 
