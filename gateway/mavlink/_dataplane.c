@@ -23,7 +23,9 @@
  * Plane.set_slots(slots): [LatestFrame]; their sysid/compid are read at each run().
  * Plane.set_sinks(record_batches): the sinks' record_batch methods, each called per served datagram with
  *   ([(frame,), ...], time.time()) as the Python pump calls it (a call that raises is counted, not fatal).
- * Plane.run(timeout_s, extra_fds, serve, wall_offset, drained_t, vcounters)
+ * Plane.run(timeout_s, extra_fds, serve, wall_offset, drained_t, vcounters): one epoll set (the vehicle socket
+ *   and extra_fds, registered again only when the list changes), a wait rounded up to the ms as the Python
+ *   loop's select.epoll rounds it;
  *   -> (ready extra fds, handed-over datagrams [(data, addr tuple, kernel wall stamp or None)] or None, served,
  *       arrival_t, drained_t, last read time or None, sink errors, holding)
  *   Waits up to timeout_s (s) for the vehicle socket or any of extra_fds; serves the vehicle's datagrams
@@ -43,7 +45,9 @@
 
 #if defined(__linux__)
 #include <errno.h>
-#include <poll.h>
+#include <math.h>
+#include <unistd.h>
+#include <sys/epoll.h>
 #include <string.h>
 #include <time.h>
 #include <arpa/inet.h>
@@ -54,6 +58,7 @@
 #define DGRAM_MAX 65536            /* bytes per datagram read: UdpLink reads recv(65536) */
 #define SEND_BATCH 256             /* frames queued per destination before a sendmmsg */
 #define MAX_SLOTS 16
+#define MAX_EXTRA 63               /* extra fds per run() */
 #define CLOCK_STEP_S 0.002         /* links/udp.py _CLOCK_STEP_S */
 #define MAX_FRAMES_DGRAM (DGRAM_MAX / 8 + 1)
 #define FRAME_MAX 280              /* a MAVLink 2 frame: 10 + 255 + 2 + 13 (signature) bytes */
@@ -77,6 +82,9 @@ typedef struct {
 typedef struct {
     PyObject_HEAD
     int vfd;
+    int epfd;                      /* epoll: the vehicle socket and the extra fds of the last run() */
+    int nreg;
+    int regfds[MAX_EXTRA];
     int stamped;
     unsigned char table[65536 * 4];
     int has_peer, any_source;
@@ -249,6 +257,26 @@ static int Plane_init(Plane *p, PyObject *args, PyObject *kw) {
     int i;
     if (!PyArg_ParseTuple(args, "iiy*", &p->vfd, &p->stamped, &table))
         return -1;
+    if (p->epfd > 0)
+        close(p->epfd);
+    p->nreg = 0;
+    p->epfd = epoll_create1(EPOLL_CLOEXEC);
+    if (p->epfd < 0) {
+        PyBuffer_Release(&table);
+        PyErr_SetFromErrno(PyExc_OSError);
+        return -1;
+    }
+    {
+        struct epoll_event ev;
+        memset(&ev, 0, sizeof(ev));
+        ev.events = EPOLLIN;
+        ev.data.fd = p->vfd;
+        if (epoll_ctl(p->epfd, EPOLL_CTL_ADD, p->vfd, &ev) < 0) {
+            PyBuffer_Release(&table);
+            PyErr_SetFromErrno(PyExc_OSError);
+            return -1;
+        }
+    }
     if (table.len != (Py_ssize_t)sizeof(p->table)) {
         PyBuffer_Release(&table);
         PyErr_SetString(PyExc_ValueError, "table: 65536 records of 4 bytes");
@@ -689,12 +717,36 @@ static int serve_read(Plane *p, int from, int nrecv, double now, int emptied, do
     return 0;
 }
 
+/* Keep the epoll set to the vehicle socket and `fds` (re-registered only when they changed: the router's GCS
+ * links and wake-up pipe, the same for the plane's life; an fd closed is dropped from the set by the kernel). */
+static int register_extra(Plane *p, const int *fds, int n) {
+    int i;
+    struct epoll_event ev;
+    if (n == p->nreg && !memcmp(fds, p->regfds, (size_t)n * sizeof(int)))
+        return 0;
+    for (i = 0; i < p->nreg; i++)
+        epoll_ctl(p->epfd, EPOLL_CTL_DEL, p->regfds[i], NULL);     /* (EBADF: closed, gone already) */
+    p->nreg = 0;
+    for (i = 0; i < n; i++) {
+        memset(&ev, 0, sizeof(ev));
+        ev.events = EPOLLIN;
+        ev.data.fd = fds[i];
+        if (epoll_ctl(p->epfd, EPOLL_CTL_ADD, fds[i], &ev) < 0 && errno != EEXIST) {
+            PyErr_SetFromErrno(PyExc_OSError);
+            return -1;
+        }
+        p->regfds[p->nreg++] = fds[i];
+    }
+    return 0;
+}
+
 static PyObject *Plane_run(Plane *p, PyObject *args) {
     double timeout, wall_offset, drained_t, deadline;
     int serve, vehicle_ready = 0;
     PyObject *extra, *vcounters, *eseq, *ready = NULL, *handed = NULL, *result = NULL;
     Py_ssize_t nextra, i;
-    struct pollfd fds[64];
+    int efds[MAX_EXTRA];
+    struct epoll_event evs[MAX_EXTRA + 1];
     Acc a = {0, 0, 0, 0, -1.0 / 0.0, -1.0, 0};
     if (!PyArg_ParseTuple(args, "dOpddO", &timeout, &extra, &serve, &wall_offset, &drained_t, &vcounters))
         return NULL;
@@ -702,19 +754,17 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
     if (eseq == NULL)
         return NULL;
     nextra = PySequence_Fast_GET_SIZE(eseq);
-    if (nextra > 63) {
+    if (nextra > MAX_EXTRA) {
         Py_DECREF(eseq);
         PyErr_SetString(PyExc_ValueError, "too many fds");
         return NULL;
     }
-    fds[0].fd = p->vfd;
-    fds[0].events = POLLIN;
-    for (i = 0; i < nextra; i++) {
-        fds[i + 1].fd = (int)PyLong_AsLong(PySequence_Fast_GET_ITEM(eseq, i));
-        fds[i + 1].events = POLLIN;
-    }
+    for (i = 0; i < nextra; i++)
+        efds[i] = (int)PyLong_AsLong(PySequence_Fast_GET_ITEM(eseq, i));
     Py_DECREF(eseq);
     if (PyErr_Occurred())
+        return NULL;
+    if (register_extra(p, efds, (int)nextra) < 0)
         return NULL;
     if (read_slot_ids(p) < 0)
         return NULL;
@@ -732,9 +782,8 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
     }
     deadline = monotonic_s() + (timeout > 0 ? timeout : 0);
     while (handed == NULL) {
-        int r, any_extra = 0, nrecv;
+        int r, any_extra = 0, vehicle_in = 0, nrecv, ms;
         double now, left;
-        struct timespec ts;
         if (serve && p->lo_n > 0) {
             /* the rest of a read a datagram handed over interrupted: served before the socket is read */
             int from = p->lo_next, to = p->lo_n;
@@ -747,10 +796,9 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
         left = deadline - now;
         if (left < 0)
             left = 0;
-        ts.tv_sec = (time_t)left;
-        ts.tv_nsec = (long)((left - (double)ts.tv_sec) * 1e9);
+        ms = (int)ceil(left * 1e3);          /* rounded up, as select.epoll.poll rounds (the Python path) */
         Py_BEGIN_ALLOW_THREADS
-        r = ppoll(fds, (nfds_t)(nextra + 1), &ts, NULL);
+        r = epoll_wait(p->epfd, evs, MAX_EXTRA + 1, ms);
         Py_END_ALLOW_THREADS
         if (r < 0) {
             if (errno == EINTR) {
@@ -763,18 +811,21 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
         }
         if (r == 0)
             break;
-        for (i = 1; i <= nextra; i++) {
-            if (fds[i].revents) {
-                PyObject *fd = PyLong_FromLong(fds[i].fd);
-                if (fd == NULL || PyList_Append(ready, fd) < 0) {
-                    Py_XDECREF(fd);
-                    goto error;
-                }
-                Py_DECREF(fd);
-                any_extra = 1;
+        for (i = 0; i < r; i++) {
+            PyObject *fd;
+            if (evs[i].data.fd == p->vfd) {
+                vehicle_in = 1;
+                continue;
             }
+            fd = PyLong_FromLong(evs[i].data.fd);
+            if (fd == NULL || PyList_Append(ready, fd) < 0) {
+                Py_XDECREF(fd);
+                goto error;
+            }
+            Py_DECREF(fd);
+            any_extra = 1;
         }
-        if (!fds[0].revents) {
+        if (!vehicle_in) {
             if (any_extra)
                 break;
             continue;
@@ -893,6 +944,8 @@ static void Plane_dealloc(Plane *p) {
     Plane_clear(p);
     free_dests(p);
     PyMem_Free(p->bufs);
+    if (p->epfd > 0)
+        close(p->epfd);
     Py_TYPE(p)->tp_free((PyObject *)p);
 }
 
