@@ -42,7 +42,9 @@ def test_both_planes_route_the_streams_identically(compiled, monkeypatch):
     monkeypatch.setenv(dataplane.ENV_VAR, "auto")
     r = diff_dataplane.compare(frames_total=12_000, seed=3)
     assert r["equal"], "\n".join(r["differences"])
-    assert r["served"] > r["vehicle_frames_in"] / 4      # the compiled plane really served the floods
+    # the compiled plane really served the floods: a datagram it hands to Python (a HEARTBEAT) leaves the rest
+    # of its read to it, not to the Python path (which took about half of the frames before)
+    assert r["served"] > r["vehicle_frames_in"] * 3 / 4
     assert r["log_entries"] > 50                          # and the hooks saw what they must
 
 
