@@ -237,6 +237,24 @@ def test_forwarders_skipped_with_a_line_and_gateways_with_their_data_plane(capsy
         b.make_forwarders(["nonesuch"], probe=probe)
 
 
+def test_a_base_gateway_runs_from_the_base_root_in_the_same_run(tmp_path):
+    probes = []
+
+    def probe(root: Path, dataplane):
+        probes.append((root, dataplane))
+        return (str(root / "gateway"), "importable", 0, "altguard gateway 0.1.0 (data plane compiled)")
+
+    base = tmp_path / "base"
+    fws = b.make_forwarders(["gateway-compiled@base", "gateway-compiled"], probe=probe, base_root=base)
+    assert [f.name for f in fws] == ["gateway-compiled@base", "gateway-compiled"]
+    assert probes == [(base, "compiled"), (b.REPO, "compiled")]
+    assert fws[0].root == base and fws[1].root == b.REPO and fws[0].env == {"ALTGUARD_DATAPLANE": "compiled"}
+    assert fws[0].ports is None and fws[1].ports is not None        # another tree: its ports are probed
+    assert b.gateway_kind("gateway-compiled@base") == "gateway-compiled" and b.gateway_kind("copy") is None
+    with pytest.raises(SystemExit, match="unknown forwarder"):
+        b.make_forwarders(["gateway@base"], probe=probe)            # no --base-root
+
+
 def test_compiled_data_plane_is_benched_only_when_it_imports_and_the_gateway_starts():
     assert b.compiled_unavailable(("/g", "importable", 0, "altguard gateway 0.1.0")) is None   # names none
     assert "exits 2" in b.compiled_unavailable(("/g", "importable", 2, "error: ALTGUARD_DATAPLANE"))
