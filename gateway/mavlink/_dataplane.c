@@ -33,11 +33,11 @@
  *   over, and the rest of its read is kept (`holding` true) and served first by the next run() that may serve,
  *   after Python routed the handed one (and changed the peers, the table or the slots' sources as that
  *   datagram made it: the next run() reads them again), so every datagram is routed in the order it came.
- *   Served frames update the slots (frame, t, count: once, before it returns), the vehicle counters
- *   (bytes_in, frames_in, unstamped) and the destinations' (frames_out, bytes_out, dropped, no_peer) before it
- *   returns. served: frames served. arrival_t, drained_t: monotonic s, as UdpLink keeps them. If the vehicle
- *   socket is ready but not served (serve false, or an error to read), its fd is among the ready ones. With
- *   no vehicle peer, datagrams kept are handed over.
+ *   Served frames update the slots (frame, t, count: after each read, before its frames are sent), and the
+ *   vehicle counters (bytes_in, frames_in, unstamped) and the destinations' (frames_out, bytes_out, dropped,
+ *   no_peer) before it returns. served: frames served. arrival_t, drained_t: monotonic s, as UdpLink keeps
+ *   them. If the vehicle socket is ready but not served (serve false, or an error to read), its fd is among
+ *   the ready ones. With no vehicle peer, datagrams kept are handed over.
  * Plane.release(): the datagrams kept, handed over (or None): the router stops running the plane.
  */
 #define PY_SSIZE_T_CLEAN
@@ -98,15 +98,16 @@ typedef struct {
     PyObject *sinks[MAX_SLOTS];    /* the sinks' record_batch methods (Router.add_sink: the tlog) */
     long long sink_errors;         /* record_batch calls that raised (the frames went on regardless) */
     int slot_sys[MAX_SLOTS], slot_comp[MAX_SLOTS];
-    /* the newest served frame of each slot since run() began (stored in the LatestFrame when it returns) */
+    /* the newest served frame of each slot in the current read (stored in the LatestFrame after the read) */
     unsigned char slot_buf[MAX_SLOTS][FRAME_MAX];
     Py_ssize_t slot_len[MAX_SLOTS];
     double slot_t[MAX_SLOTS];
     long long slot_n[MAX_SLOTS];
     unsigned char *bufs;           /* READ_BATCH * DGRAM_MAX */
-    /* the rest of a read a handed-over datagram interrupted: datagrams [lo_next, lo_n) of the buffers (lo_n 0:
-     * none), read at monotonic lo_now, lo_emptied: that read emptied the socket */
-    int lo_next, lo_n, lo_emptied;
+    /* lo_held: the rest of a read a handed-over datagram interrupted is kept, datagrams [lo_next, lo_n) of the
+     * buffers (maybe none: the socket is not read until the handed one was routed either way), read at
+     * monotonic lo_now, lo_emptied: that read emptied the socket */
+    int lo_held, lo_next, lo_n, lo_emptied;
     double lo_now;
     struct mmsghdr rmsg[READ_BATCH];
     struct iovec riov[READ_BATCH];
@@ -296,7 +297,7 @@ static int Plane_init(Plane *p, PyObject *args, PyObject *kw) {
         p->riov[i].iov_len = DGRAM_MAX;
     }
     p->has_peer = 0;
-    p->lo_n = 0;
+    p->lo_held = 0;
     return 0;
 }
 
@@ -567,8 +568,9 @@ static int split(Plane *p, const unsigned char *b, Py_ssize_t n) {
     return nf;
 }
 
-/* Store the newest served frame of each slot (LatestFrame.frame, .t, .count += frames taken), once per run():
- * nothing in Python reads the slots while run() serves. */
+/* Store the newest frame of each slot the read served (LatestFrame.frame, .t, .count += frames taken), before
+ * its frames are sent, as the Python pump keeps a slot before it forwards the frame (a reader in another thread
+ * that saw the frame forwarded finds it kept). */
 static int flush_slots(Plane *p) {
     Py_ssize_t s;
     for (s = 0; s < p->nslots; s++) {
@@ -699,18 +701,23 @@ static int serve_read(Plane *p, int from, int nrecv, double now, int emptied, do
             queue_frame(p, b + p->fofs[f], p->flen[f]);
         }
     }
+    if (flush_slots(p) < 0) {
+        flush_sends(p);
+        return -1;
+    }
     flush_sends(p);              /* before Python routes the handed datagram: in order */
     if (d < nrecv) {
         *handed = hand(p, d, d + 1);
         if (*handed == NULL)
             return -1;
-        if (d + 1 < nrecv) {
-            p->lo_next = d + 1;
-            p->lo_n = nrecv;
-            p->lo_now = now;
-            p->lo_emptied = emptied;
-        }
-        return 0;                /* the last of the read handed over: the Python path's read sets drained_t */
+        /* kept even when the handed one was the read's last: the Python path then reads the socket no further
+         * than it (it would read on, ahead of this plane), and drained_t is this read's once it was routed */
+        p->lo_held = 1;
+        p->lo_next = d + 1;
+        p->lo_n = nrecv;
+        p->lo_now = now;
+        p->lo_emptied = emptied;
+        return 0;
     }
     if (emptied)
         *drained_t = now;        /* the socket was emptied: read_raw's recv that would block */
@@ -773,10 +780,9 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
         return NULL;
     if (!p->has_peer) {
         serve = 0;
-        if (p->lo_n > 0) {       /* no peer to serve them for: the rest of the read is the Python path's */
-            handed = hand(p, p->lo_next, p->lo_n);
-            p->lo_n = 0;
-            if (handed == NULL)
+        if (p->lo_held) {        /* no peer to serve them for: the rest of the read is the Python path's */
+            p->lo_held = 0;
+            if (p->lo_next < p->lo_n && (handed = hand(p, p->lo_next, p->lo_n)) == NULL)
                 goto error;
         }
     }
@@ -784,10 +790,10 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
     while (handed == NULL) {
         int r, any_extra = 0, vehicle_in = 0, nrecv, ms;
         double now, left;
-        if (serve && p->lo_n > 0) {
+        if (serve && p->lo_held) {
             /* the rest of a read a datagram handed over interrupted: served before the socket is read */
             int from = p->lo_next, to = p->lo_n;
-            p->lo_n = 0;
+            p->lo_held = 0;
             if (serve_read(p, from, to, p->lo_now, p->lo_emptied, wall_offset, &drained_t, &a, &handed) < 0)
                 goto error;
             continue;
@@ -863,8 +869,6 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
         if (monotonic_s() >= deadline)
             break;
     }
-    if (flush_slots(p) < 0)
-        goto error;
     /* the counters, as the Python path keeps them */
     if (add_counter(vcounters, s_bytes_in, a.bytes_in) < 0 || add_counter(vcounters, s_frames_in, a.frames_in) < 0
             || add_counter(vcounters, s_unstamped, a.unstamped) < 0)
@@ -892,10 +896,10 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
     }
     if (a.have_read)
         result = Py_BuildValue("(OOLdddLi)", ready, handed, a.served, a.arrival_t, drained_t, a.last_read,
-                               p->sink_errors, p->lo_n > 0);
+                               p->sink_errors, p->lo_held);
     else
         result = Py_BuildValue("(OOLddOLi)", ready, handed, a.served, a.arrival_t, drained_t, Py_None,
-                               p->sink_errors, p->lo_n > 0);
+                               p->sink_errors, p->lo_held);
     p->sink_errors = 0;
 error:
     Py_XDECREF(ready);
@@ -908,10 +912,12 @@ error:
 static PyObject *Plane_release(Plane *p, PyObject *unused) {
     PyObject *handed;
     (void)unused;
-    if (p->lo_n == 0)
+    if (!p->lo_held || p->lo_next >= p->lo_n) {
+        p->lo_held = 0;
         Py_RETURN_NONE;
+    }
+    p->lo_held = 0;
     handed = hand(p, p->lo_next, p->lo_n);
-    p->lo_n = 0;
     return handed;
 }
 
