@@ -23,23 +23,31 @@
  * Plane.set_slots(slots): [LatestFrame]; their sysid/compid are read at each run().
  * Plane.set_sinks(record_batches): the sinks' record_batch methods, each called per served datagram with
  *   ([(frame,), ...], time.time()) as the Python pump calls it (a call that raises is counted, not fatal).
- * Plane.run(timeout_s, extra_fds, serve, wall_offset, drained_t, vcounters)
- *   -> (ready extra fds, handed-over datagrams [(data, addr tuple, kernel wall stamp or None)], served,
- *       arrival_t, drained_t, last read time or None, sink errors)
+ * Plane.run(timeout_s, extra_fds, serve, wall_offset, drained_t, vcounters): one epoll set (the vehicle socket
+ *   and extra_fds, registered again only when the list changes), a wait rounded up to the ms as the Python
+ *   loop's select.epoll rounds it;
+ *   -> (ready extra fds, handed-over datagrams [(data, addr tuple, kernel wall stamp or None)] or None, served,
+ *       arrival_t, drained_t, last read time or None, sink errors, holding)
  *   Waits up to timeout_s (s) for the vehicle socket or any of extra_fds; serves the vehicle's datagrams
- *   (when `serve`) until an extra fd is ready, the time is up or a datagram needs Python (that one and the
- *   rest of its batch are handed over). Served frames update the slots (frame, t, count), the vehicle
- *   counters (bytes_in, frames_in, unstamped) and the destinations' (frames_out, bytes_out, dropped,
+ *   (when `serve`) until an extra fd is ready, the time is up or a datagram needs Python: that one is handed
+ *   over, and the rest of its read is kept (`holding` true) and served first by the next run() that may serve,
+ *   after Python routed the handed one (and changed the peers, the table or the slots' sources as that
+ *   datagram made it: the next run() reads them again), so every datagram is routed in the order it came.
+ *   Served frames update the slots (frame, t, count: after each read, before its frames are sent), and the
+ *   vehicle counters (bytes_in, frames_in, unstamped) and the destinations' (frames_out, bytes_out, dropped,
  *   no_peer) before it returns. served: frames served. arrival_t, drained_t: monotonic s, as UdpLink keeps
- *   them. If the vehicle socket is ready but not served (serve false, or an error to read), its fd is
- *   among the ready ones.
+ *   them. If the vehicle socket is ready but not served (serve false, or an error to read), its fd is among
+ *   the ready ones. With no vehicle peer, datagrams kept are handed over.
+ * Plane.release(): the datagrams kept, handed over (or None): the router stops running the plane.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
 #if defined(__linux__)
 #include <errno.h>
-#include <poll.h>
+#include <math.h>
+#include <unistd.h>
+#include <sys/epoll.h>
 #include <string.h>
 #include <time.h>
 #include <arpa/inet.h>
@@ -50,8 +58,10 @@
 #define DGRAM_MAX 65536            /* bytes per datagram read: UdpLink reads recv(65536) */
 #define SEND_BATCH 256             /* frames queued per destination before a sendmmsg */
 #define MAX_SLOTS 16
+#define MAX_EXTRA 63               /* extra fds per run() */
 #define CLOCK_STEP_S 0.002         /* links/udp.py _CLOCK_STEP_S */
 #define MAX_FRAMES_DGRAM (DGRAM_MAX / 8 + 1)
+#define FRAME_MAX 280              /* a MAVLink 2 frame: 10 + 255 + 2 + 13 (signature) bytes */
 
 typedef struct {
     struct sockaddr_storage ss;
@@ -72,6 +82,9 @@ typedef struct {
 typedef struct {
     PyObject_HEAD
     int vfd;
+    int epfd;                      /* epoll: the vehicle socket and the extra fds of the last run() */
+    int nreg;
+    int regfds[MAX_EXTRA];
     int stamped;
     unsigned char table[65536 * 4];
     int has_peer, any_source;
@@ -85,12 +98,17 @@ typedef struct {
     PyObject *sinks[MAX_SLOTS];    /* the sinks' record_batch methods (Router.add_sink: the tlog) */
     long long sink_errors;         /* record_batch calls that raised (the frames went on regardless) */
     int slot_sys[MAX_SLOTS], slot_comp[MAX_SLOTS];
-    /* the newest served frame of each slot in the current batch (pointer into the receive buffers) */
-    const unsigned char *slot_ptr[MAX_SLOTS];
+    /* the newest served frame of each slot in the current read (stored in the LatestFrame after the read) */
+    unsigned char slot_buf[MAX_SLOTS][FRAME_MAX];
     Py_ssize_t slot_len[MAX_SLOTS];
     double slot_t[MAX_SLOTS];
     long long slot_n[MAX_SLOTS];
     unsigned char *bufs;           /* READ_BATCH * DGRAM_MAX */
+    /* lo_held: the rest of a read a handed-over datagram interrupted is kept, datagrams [lo_next, lo_n) of the
+     * buffers (maybe none: the socket is not read until the handed one was routed either way), read at
+     * monotonic lo_now, lo_emptied: that read emptied the socket */
+    int lo_held, lo_next, lo_n, lo_emptied;
+    double lo_now;
     struct mmsghdr rmsg[READ_BATCH];
     struct iovec riov[READ_BATCH];
     struct sockaddr_storage raddr[READ_BATCH];
@@ -240,6 +258,26 @@ static int Plane_init(Plane *p, PyObject *args, PyObject *kw) {
     int i;
     if (!PyArg_ParseTuple(args, "iiy*", &p->vfd, &p->stamped, &table))
         return -1;
+    if (p->epfd > 0)
+        close(p->epfd);
+    p->nreg = 0;
+    p->epfd = epoll_create1(EPOLL_CLOEXEC);
+    if (p->epfd < 0) {
+        PyBuffer_Release(&table);
+        PyErr_SetFromErrno(PyExc_OSError);
+        return -1;
+    }
+    {
+        struct epoll_event ev;
+        memset(&ev, 0, sizeof(ev));
+        ev.events = EPOLLIN;
+        ev.data.fd = p->vfd;
+        if (epoll_ctl(p->epfd, EPOLL_CTL_ADD, p->vfd, &ev) < 0) {
+            PyBuffer_Release(&table);
+            PyErr_SetFromErrno(PyExc_OSError);
+            return -1;
+        }
+    }
     if (table.len != (Py_ssize_t)sizeof(p->table)) {
         PyBuffer_Release(&table);
         PyErr_SetString(PyExc_ValueError, "table: 65536 records of 4 bytes");
@@ -259,6 +297,7 @@ static int Plane_init(Plane *p, PyObject *args, PyObject *kw) {
         p->riov[i].iov_len = DGRAM_MAX;
     }
     p->has_peer = 0;
+    p->lo_held = 0;
     return 0;
 }
 
@@ -529,14 +568,16 @@ static int split(Plane *p, const unsigned char *b, Py_ssize_t n) {
     return nf;
 }
 
-/* Store the batch's newest frame of each slot (LatestFrame.frame, .t, .count += frames taken). */
+/* Store the newest frame of each slot the read served (LatestFrame.frame, .t, .count += frames taken), before
+ * its frames are sent, as the Python pump keeps a slot before it forwards the frame (a reader in another thread
+ * that saw the frame forwarded finds it kept). */
 static int flush_slots(Plane *p) {
     Py_ssize_t s;
     for (s = 0; s < p->nslots; s++) {
         PyObject *o;
         if (p->slot_n[s] == 0)
             continue;
-        o = PyBytes_FromStringAndSize((const char *)p->slot_ptr[s], p->slot_len[s]);
+        o = PyBytes_FromStringAndSize((const char *)p->slot_buf[s], p->slot_len[s]);
         if (o == NULL || PyObject_SetAttr(p->slots[s], s_frame, o) < 0) {
             Py_XDECREF(o);
             return -1;
@@ -577,51 +618,193 @@ static int read_slot_ids(Plane *p) {
     return 0;
 }
 
+/* What one run() served, for the counters it adds to before it returns. */
+typedef struct {
+    long long bytes_in, frames_in, unstamped, served;
+    double arrival_t, last_read;
+    int have_read;
+} Acc;
+
+/* The datagrams [from, to) of the receive buffers as Python's handed-over list [(data, addr, wall or None)]. */
+static PyObject *hand(Plane *p, int from, int to) {
+    PyObject *handed = PyList_New(0);
+    int d;
+    if (handed == NULL)
+        return NULL;
+    for (d = from; d < to; d++) {
+        PyObject *data, *addr, *st, *item;
+        double wall = 0.0;
+        int stamped = p->stamped ? stamp_of(&p->rmsg[d].msg_hdr, &wall) : 0;
+        data = PyBytes_FromStringAndSize((const char *)p->bufs + (size_t)d * DGRAM_MAX, (Py_ssize_t)p->rmsg[d].msg_len);
+        addr = addr_tuple(&p->raddr[d]);
+        st = stamped ? PyFloat_FromDouble(wall) : (Py_INCREF(Py_None), Py_None);
+        item = (data && addr && st) ? PyTuple_Pack(3, data, addr, st) : NULL;
+        Py_XDECREF(data);
+        Py_XDECREF(addr);
+        Py_XDECREF(st);
+        if (item == NULL || PyList_Append(handed, item) < 0) {
+            Py_XDECREF(item);
+            Py_DECREF(handed);
+            return NULL;
+        }
+        Py_DECREF(item);
+    }
+    return handed;
+}
+
+/* Serve the datagrams [from, nrecv) of one read (made at monotonic `now`; `emptied`: it emptied the socket) in
+ * order, up to the first one that needs Python: that one is handed over (*handed) and the rest of the read is
+ * kept here (lo_*), served by the next run() before the socket is read again (UdpLink reads no further
+ * than the handed datagram meanwhile: `plane_holds`). Returns -1 on a Python error. */
+static int serve_read(Plane *p, int from, int nrecv, double now, int emptied, double wall_offset,
+                      double *drained_t, Acc *a, PyObject **handed) {
+    int d;
+    a->have_read = 1;
+    a->last_read = now;
+    for (d = from; d < nrecv; d++) {
+        unsigned char *b = p->bufs + (size_t)d * DGRAM_MAX;
+        Py_ssize_t n = (Py_ssize_t)p->rmsg[d].msg_len;
+        double wall = 0.0, t;
+        int stamped = 0, nf, f;
+        if (p->stamped)
+            stamped = stamp_of(&p->rmsg[d].msg_hdr, &wall);
+        nf = (p->any_source || same_addr(&p->raddr[d], &p->vpeer)) ? split(p, b, n) : -1;
+        if (nf > 0 && p->stamped && stamped) {
+            t = wall - wall_offset;
+            if (t < *drained_t - CLOCK_STEP_S || (t > now + CLOCK_STEP_S && t > monotonic_s() + CLOCK_STEP_S))
+                nf = -1;         /* the wall clock was stepped: the Python path takes the offset again */
+            else
+                t = t < *drained_t ? *drained_t : (t > now ? now : t);
+        } else {
+            t = now;
+        }
+        if (nf <= 0)
+            break;
+        if (record(p, b, nf) < 0) {
+            flush_sends(p);
+            return -1;
+        }
+        if (p->stamped && !stamped)
+            a->unstamped += 1;
+        a->arrival_t = t;
+        a->bytes_in += n;
+        a->frames_in += nf;
+        a->served += nf;
+        for (f = 0; f < nf; f++) {
+            int s = p->fslot[f];
+            if (s >= 0) {
+                memcpy(p->slot_buf[s], b + p->fofs[f], (size_t)p->flen[f]);
+                p->slot_len[s] = p->flen[f];
+                p->slot_t[s] = t;
+                p->slot_n[s] += 1;
+            }
+            queue_frame(p, b + p->fofs[f], p->flen[f]);
+        }
+    }
+    if (flush_slots(p) < 0) {
+        flush_sends(p);
+        return -1;
+    }
+    flush_sends(p);              /* before Python routes the handed datagram: in order */
+    if (d < nrecv) {
+        *handed = hand(p, d, d + 1);
+        if (*handed == NULL)
+            return -1;
+        /* kept even when the handed one was the read's last: the Python path then reads the socket no further
+         * than it (it would read on, ahead of this plane), and drained_t is this read's once it was routed */
+        p->lo_held = 1;
+        p->lo_next = d + 1;
+        p->lo_n = nrecv;
+        p->lo_now = now;
+        p->lo_emptied = emptied;
+        return 0;
+    }
+    if (emptied)
+        *drained_t = now;        /* the socket was emptied: read_raw's recv that would block */
+    return 0;
+}
+
+/* Keep the epoll set to the vehicle socket and `fds` (re-registered only when they changed: the router's GCS
+ * links and wake-up pipe, the same for the plane's life; an fd closed is dropped from the set by the kernel). */
+static int register_extra(Plane *p, const int *fds, int n) {
+    int i;
+    struct epoll_event ev;
+    if (n == p->nreg && !memcmp(fds, p->regfds, (size_t)n * sizeof(int)))
+        return 0;
+    for (i = 0; i < p->nreg; i++)
+        epoll_ctl(p->epfd, EPOLL_CTL_DEL, p->regfds[i], NULL);     /* (EBADF: closed, gone already) */
+    p->nreg = 0;
+    for (i = 0; i < n; i++) {
+        memset(&ev, 0, sizeof(ev));
+        ev.events = EPOLLIN;
+        ev.data.fd = fds[i];
+        if (epoll_ctl(p->epfd, EPOLL_CTL_ADD, fds[i], &ev) < 0 && errno != EEXIST) {
+            PyErr_SetFromErrno(PyExc_OSError);
+            return -1;
+        }
+        p->regfds[p->nreg++] = fds[i];
+    }
+    return 0;
+}
+
 static PyObject *Plane_run(Plane *p, PyObject *args) {
-    double timeout, wall_offset, drained_t, deadline, arrival_t = -1.0 / 0.0, last_read = -1.0;
-    int serve, have_read = 0, vehicle_ready = 0, emptied;
+    double timeout, wall_offset, drained_t, deadline;
+    int serve, vehicle_ready = 0;
     PyObject *extra, *vcounters, *eseq, *ready = NULL, *handed = NULL, *result = NULL;
     Py_ssize_t nextra, i;
-    struct pollfd fds[64];
-    long long bytes_in = 0, frames_in = 0, unstamped = 0, served = 0;
+    int efds[MAX_EXTRA];
+    struct epoll_event evs[MAX_EXTRA + 1];
+    Acc a = {0, 0, 0, 0, -1.0 / 0.0, -1.0, 0};
     if (!PyArg_ParseTuple(args, "dOpddO", &timeout, &extra, &serve, &wall_offset, &drained_t, &vcounters))
         return NULL;
     eseq = PySequence_Fast(extra, "extra_fds: a sequence");
     if (eseq == NULL)
         return NULL;
     nextra = PySequence_Fast_GET_SIZE(eseq);
-    if (nextra > 63) {
+    if (nextra > MAX_EXTRA) {
         Py_DECREF(eseq);
         PyErr_SetString(PyExc_ValueError, "too many fds");
         return NULL;
     }
-    fds[0].fd = p->vfd;
-    fds[0].events = POLLIN;
-    for (i = 0; i < nextra; i++) {
-        fds[i + 1].fd = (int)PyLong_AsLong(PySequence_Fast_GET_ITEM(eseq, i));
-        fds[i + 1].events = POLLIN;
-    }
+    for (i = 0; i < nextra; i++)
+        efds[i] = (int)PyLong_AsLong(PySequence_Fast_GET_ITEM(eseq, i));
     Py_DECREF(eseq);
     if (PyErr_Occurred())
+        return NULL;
+    if (register_extra(p, efds, (int)nextra) < 0)
         return NULL;
     if (read_slot_ids(p) < 0)
         return NULL;
     ready = PyList_New(0);
     if (ready == NULL)
         return NULL;
-    if (!p->has_peer)
+    if (!p->has_peer) {
         serve = 0;
+        if (p->lo_held) {        /* no peer to serve them for: the rest of the read is the Python path's */
+            p->lo_held = 0;
+            if (p->lo_next < p->lo_n && (handed = hand(p, p->lo_next, p->lo_n)) == NULL)
+                goto error;
+        }
+    }
     deadline = monotonic_s() + (timeout > 0 ? timeout : 0);
-    for (;;) {
-        int r, any_extra = 0, nrecv, d;
-        double now = monotonic_s(), left = deadline - now;
-        struct timespec ts;
+    while (handed == NULL) {
+        int r, any_extra = 0, vehicle_in = 0, nrecv, ms;
+        double now, left;
+        if (serve && p->lo_held) {
+            /* the rest of a read a datagram handed over interrupted: served before the socket is read */
+            int from = p->lo_next, to = p->lo_n;
+            p->lo_held = 0;
+            if (serve_read(p, from, to, p->lo_now, p->lo_emptied, wall_offset, &drained_t, &a, &handed) < 0)
+                goto error;
+            continue;
+        }
+        now = monotonic_s();
+        left = deadline - now;
         if (left < 0)
             left = 0;
-        ts.tv_sec = (time_t)left;
-        ts.tv_nsec = (long)((left - (double)ts.tv_sec) * 1e9);
+        ms = (int)ceil(left * 1e3);          /* rounded up, as select.epoll.poll rounds (the Python path) */
         Py_BEGIN_ALLOW_THREADS
-        r = ppoll(fds, (nfds_t)(nextra + 1), &ts, NULL);
+        r = epoll_wait(p->epfd, evs, MAX_EXTRA + 1, ms);
         Py_END_ALLOW_THREADS
         if (r < 0) {
             if (errno == EINTR) {
@@ -634,18 +817,21 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
         }
         if (r == 0)
             break;
-        for (i = 1; i <= nextra; i++) {
-            if (fds[i].revents) {
-                PyObject *fd = PyLong_FromLong(fds[i].fd);
-                if (fd == NULL || PyList_Append(ready, fd) < 0) {
-                    Py_XDECREF(fd);
-                    goto error;
-                }
-                Py_DECREF(fd);
-                any_extra = 1;
+        for (i = 0; i < r; i++) {
+            PyObject *fd;
+            if (evs[i].data.fd == p->vfd) {
+                vehicle_in = 1;
+                continue;
             }
+            fd = PyLong_FromLong(evs[i].data.fd);
+            if (fd == NULL || PyList_Append(ready, fd) < 0) {
+                Py_XDECREF(fd);
+                goto error;
+            }
+            Py_DECREF(fd);
+            any_extra = 1;
         }
-        if (!fds[0].revents) {
+        if (!vehicle_in) {
             if (any_extra)
                 break;
             continue;
@@ -676,83 +862,16 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
             vehicle_ready = 1;       /* an error to read (ICMP unreachable, ...): the Python path's */
             break;
         }
-        /* the socket was emptied: read_raw's recv that would block, after this read's datagrams */
-        emptied = nrecv < READ_BATCH;
-        have_read = 1;
-        last_read = now;
-        for (d = 0; d < nrecv; d++) {
-            unsigned char *b = p->bufs + (size_t)d * DGRAM_MAX;
-            Py_ssize_t n = (Py_ssize_t)p->rmsg[d].msg_len;
-            double wall = 0.0, t;
-            int stamped = 0, nf, f;
-            if (p->stamped)
-                stamped = stamp_of(&p->rmsg[d].msg_hdr, &wall);
-            nf = (p->any_source || same_addr(&p->raddr[d], &p->vpeer)) ? split(p, b, n) : -1;
-            if (nf > 0 && p->stamped && stamped) {
-                t = wall - wall_offset;
-                if (t < drained_t - CLOCK_STEP_S || (t > now + CLOCK_STEP_S && t > monotonic_s() + CLOCK_STEP_S))
-                    nf = -1;         /* the wall clock was stepped: the Python path takes the offset again */
-                else
-                    t = t < drained_t ? drained_t : (t > now ? now : t);
-            } else {
-                t = now;
-            }
-            if (nf <= 0) {
-                /* this one and the rest of the batch go to the Python path, in order */
-                handed = PyList_New(0);
-                if (handed == NULL)
-                    goto error;
-                for (; d < nrecv; d++) {
-                    PyObject *data, *addr, *st, *item;
-                    b = p->bufs + (size_t)d * DGRAM_MAX;
-                    stamped = p->stamped ? stamp_of(&p->rmsg[d].msg_hdr, &wall) : 0;
-                    data = PyBytes_FromStringAndSize((const char *)b, (Py_ssize_t)p->rmsg[d].msg_len);
-                    addr = addr_tuple(&p->raddr[d]);
-                    st = stamped ? PyFloat_FromDouble(wall) : (Py_INCREF(Py_None), Py_None);
-                    item = (data && addr && st) ? PyTuple_Pack(3, data, addr, st) : NULL;
-                    Py_XDECREF(data);
-                    Py_XDECREF(addr);
-                    Py_XDECREF(st);
-                    if (item == NULL || PyList_Append(handed, item) < 0) {
-                        Py_XDECREF(item);
-                        goto error;
-                    }
-                    Py_DECREF(item);
-                }
-                break;
-            }
-            if (record(p, b, nf) < 0)
-                goto error;
-            if (p->stamped && !stamped)
-                unstamped += 1;
-            arrival_t = t;
-            bytes_in += n;
-            frames_in += nf;
-            served += nf;
-            for (f = 0; f < nf; f++) {
-                int s = p->fslot[f];
-                if (s >= 0) {
-                    p->slot_ptr[s] = b + p->fofs[f];
-                    p->slot_len[s] = p->flen[f];
-                    p->slot_t[s] = t;
-                    p->slot_n[s] += 1;
-                }
-                queue_frame(p, b + p->fofs[f], p->flen[f]);
-            }
-        }
-        flush_sends(p);
-        if (flush_slots(p) < 0)
+        if (serve_read(p, 0, nrecv, now, nrecv < READ_BATCH, wall_offset, &drained_t, &a, &handed) < 0)
             goto error;
-        if (emptied && handed == NULL)
-            drained_t = now;         /* handed over: the Python path's read sets it */
         if (handed != NULL || any_extra)
             break;
         if (monotonic_s() >= deadline)
             break;
     }
     /* the counters, as the Python path keeps them */
-    if (add_counter(vcounters, s_bytes_in, bytes_in) < 0 || add_counter(vcounters, s_frames_in, frames_in) < 0
-            || add_counter(vcounters, s_unstamped, unstamped) < 0)
+    if (add_counter(vcounters, s_bytes_in, a.bytes_in) < 0 || add_counter(vcounters, s_frames_in, a.frames_in) < 0
+            || add_counter(vcounters, s_unstamped, a.unstamped) < 0)
         goto error;
     for (i = 0; i < p->ndest; i++) {
         Dest *d = &p->dests[i];
@@ -775,15 +894,31 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
         handed = Py_None;
         Py_INCREF(handed);
     }
-    if (have_read)
-        result = Py_BuildValue("(OOLdddL)", ready, handed, served, arrival_t, drained_t, last_read, p->sink_errors);
+    if (a.have_read)
+        result = Py_BuildValue("(OOLdddLi)", ready, handed, a.served, a.arrival_t, drained_t, a.last_read,
+                               p->sink_errors, p->lo_held);
     else
-        result = Py_BuildValue("(OOLddOL)", ready, handed, served, arrival_t, drained_t, Py_None, p->sink_errors);
+        result = Py_BuildValue("(OOLddOLi)", ready, handed, a.served, a.arrival_t, drained_t, Py_None,
+                               p->sink_errors, p->lo_held);
     p->sink_errors = 0;
 error:
     Py_XDECREF(ready);
     Py_XDECREF(handed);
     return result;
+}
+
+/* The datagrams kept from a read (none: None), as handed-over ones, for the Python path: the router's loop
+ * stops running the plane. */
+static PyObject *Plane_release(Plane *p, PyObject *unused) {
+    PyObject *handed;
+    (void)unused;
+    if (!p->lo_held || p->lo_next >= p->lo_n) {
+        p->lo_held = 0;
+        Py_RETURN_NONE;
+    }
+    p->lo_held = 0;
+    handed = hand(p, p->lo_next, p->lo_n);
+    return handed;
 }
 
 static int Plane_traverse(Plane *p, visitproc visit, void *arg) {
@@ -815,6 +950,8 @@ static void Plane_dealloc(Plane *p) {
     Plane_clear(p);
     free_dests(p);
     PyMem_Free(p->bufs);
+    if (p->epfd > 0)
+        close(p->epfd);
     Py_TYPE(p)->tp_free((PyObject *)p);
 }
 
@@ -825,10 +962,12 @@ static PyMethodDef Plane_methods[] = {
     {"set_dests", (PyCFunction)Plane_set_dests, METH_O, "set_dests([(fd, counters, [addr, ...]), ...])"},
     {"set_slots", (PyCFunction)Plane_set_slots, METH_O, "set_slots([LatestFrame, ...])"},
     {"set_sinks", (PyCFunction)Plane_set_sinks, METH_O, "set_sinks([record_batch, ...])"},
+    {"release", (PyCFunction)Plane_release, METH_NOARGS,
+     "release() -> the datagrams kept from a read (as run() hands them over), or None"},
     {"run", (PyCFunction)Plane_run, METH_VARARGS,
      "run(timeout_s, extra_fds, serve, wall_offset, drained_t, vehicle_counters) -> "
      "(ready fds, handed-over datagrams or None, frames served, arrival_t, drained_t, last read time or None, "
-     "sink errors)"},
+     "sink errors, holding: datagrams of a read kept for the next run)"},
     {NULL, NULL, 0, NULL},
 };
 
