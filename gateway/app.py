@@ -58,8 +58,6 @@ from gateway.vehicle.model import VehicleModel
 from gateway.vehicle.state import VehicleState
 
 HOUSEKEEPING_PERIOD_S = 0.1
-LANDED_ON_GROUND = messages.dialect.MAV_LANDED_STATE_ON_GROUND
-
 log = logging.getLogger("gateway.app")
 
 
@@ -151,9 +149,8 @@ class Gateway:
         self._filter_timer: Timer | None = None
         self._schedule_filter(s.filter_rate_hz)
         self.runner.held.on_holding = self._on_holding
-        # after the observer's: arming and taking off resume the filter timer, disarming and landing park it
-        router.add_observer(messages.HEARTBEAT, self._on_vehicle_state, from_vehicle=True)
-        router.add_observer(messages.EXTENDED_SYS_STATE, self._on_vehicle_state, from_vehicle=True)
+        # after the observer's: an arming (or disarming) HEARTBEAT resumes (parks) the filter timer
+        router.add_observer(messages.HEARTBEAT, self._on_vehicle_heartbeat, from_vehicle=True)
         self._update_log_context()
         router.call_every(1.0, self.component.heartbeat)
         router.call_every(HOUSEKEEPING_PERIOD_S, self._tick_housekeeping)
@@ -229,23 +226,19 @@ class Gateway:
             if self.state.armed:
                 self.observer.update()
             self.flight_guard.tick(now)
-            if not self._filter_work():         # it let go of the channel, or the landed state went stale
+            if not self._filter_work():         # it let go of the channel of a disarmed vehicle
                 self._on_holding(False)
 
     def _filter_work(self) -> bool:
         """Whether the filter timer has work: a setpoint held (re-judged every period), or the flight guard's
-        watch (every period while the guard has the channel, or the vehicle is armed and its landed state says
-        airborne: else the guard's tick does nothing, and the timer is parked until a HEARTBEAT says armed or
-        an EXTENDED_SYS_STATE says airborne). Without either it would only wake the router's loop."""
-        st = self.state
-        airborne = (st.landed_state is not None and st.landed_state != LANDED_ON_GROUND
-                    and self.clock() - st.landed_t < st.landed_timeout)      # as VehicleState.last_vertical_state
+        watch (every period while the vehicle is armed or the guard has the channel: its tick does nothing
+        else, the timer then is parked until a HEARTBEAT says armed). Without either it would only wake the
+        router's loop."""
         return bool(self.runner.held.kind) or (self.config.safety.flight_guard
-                                               and ((st.armed and airborne) or self.flight_guard.engaged))
+                                               and (self.state.armed or self.flight_guard.engaged))
 
-    def _on_vehicle_state(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
-        """A vehicle HEARTBEAT or EXTENDED_SYS_STATE (after the observer took it): armed and airborne or not,
-        the filter timer runs while it has work."""
+    def _on_vehicle_heartbeat(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
+        """A vehicle HEARTBEAT (after the observer took it): armed or not, the filter timer runs while it has work."""
         self._on_holding(bool(self.runner.held.kind))
 
     def _on_holding(self, holding: bool) -> None:

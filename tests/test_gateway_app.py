@@ -463,16 +463,12 @@ def test_the_rejudge_timer_runs_only_while_a_setpoint_is_held() -> None:
 
 def test_the_filter_timer_keeps_running_for_the_flight_guard_with_nothing_held() -> None:
     """The flight guard watches the vehicle flying itself every filter period, whatever is held: with it on
-    (the default profile's value) the timer runs while the vehicle is armed and airborne by its landed state
-    (else the guard's tick does nothing: parked until a HEARTBEAT or an EXTENDED_SYS_STATE changes that);
-    turned off live, it parks while nothing is held."""
+    (the default profile's value) the timer runs while the vehicle is armed (disarmed, the guard's tick does
+    nothing: parked until a HEARTBEAT says armed); turned off live, it parks while nothing is held."""
     gw, router, clock = make()
-    in_air = VEH.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_IN_AIR)
     gw.apply_config(GatewayConfig(gw.config.safety.replace(flight_guard=True), gw.config.gateway))
     assert not gw.runner.held.kind and gw._filter_timer.parked           # no vehicle yet
-    telemetry(router, offboard=False)                                    # armed (base_mode 129) ...
-    assert gw._filter_timer.parked                                       # ... its landed state unknown
-    router.vehicle_frame(in_air)
+    telemetry(router, offboard=False)                                    # armed (base_mode 129)
     assert not gw.runner.held.kind and not gw._filter_timer.parked
     gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(filter_rate_hz=40)))
     assert not gw._filter_timer.parked                    # the new rate's timer, made running
@@ -481,14 +477,6 @@ def test_the_filter_timer_keeps_running_for_the_flight_guard_with_nothing_held()
     assert gw._filter_timer.parked
     telemetry(router, offboard=False)
     assert not gw._filter_timer.parked
-    router.vehicle_frame(VEH.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_ON_GROUND))
-    assert gw._filter_timer.parked
-    router.vehicle_frame(in_air)
-    assert not gw._filter_timer.parked
-    clock.t += 3.0                                        # the landed state goes stale: the next tick parks
-    gw._tick_filter()
-    assert gw._filter_timer.parked
-    router.vehicle_frame(in_air)
     gw.apply_config(GatewayConfig(gw.config.safety.replace(flight_guard=False), gw.config.gateway))
     assert gw._filter_timer.parked
 
