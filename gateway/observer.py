@@ -40,6 +40,7 @@ Hover thrust: the online estimate is fed, at every housekeeping tick, with the n
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Callable, Mapping
 
@@ -312,9 +313,17 @@ class VehicleObserver:
             thrust = None
         self._hover_sampled_t = now
         if thrust is not None:                     # every thrust sent since the last sample (aligned pairing)
-            for t_sent, value in self.thrust_report.sent_history:
-                if t_sent > self._hover_fed_t:
-                    self.hover.estimator.sent(t_sent, value)
+            history = self.thrust_report.sent_history     # in time order: walk back to the last one fed only
+            fed_t = self._hover_fed_t
+            n = 0
+            for t_sent, _value in reversed(history):
+                if t_sent <= fed_t:
+                    break
+                n += 1
+            if n:
+                sent = self.hover.estimator.sent
+                for t_sent, value in itertools.islice(history, len(history) - n, None):
+                    sent(t_sent, value)
             self._hover_fed_t = self.thrust_report.sent_thrust_t
         airborne = vs.airborne and -vs.z_m > ESTIMATE_MIN_HEIGHT_M
         windows = self.hover.estimator.windows

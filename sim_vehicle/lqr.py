@@ -11,6 +11,7 @@ Both `control` methods compute on floats (they run at the simulator rate) and re
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Sequence
 
@@ -36,7 +37,14 @@ def linearise(params: BicopterParams, eps: float = 1e-6) -> tuple[np.ndarray, np
 
     Central differences: state perturbation `eps` (SI units), input perturbation `eps * u_hover`
     (rad^2/s^2; the dynamics are affine in u, so the input columns are exact up to rounding).
+    Computed once per (params, eps) in a process (every vehicle built with them gets copies).
     """
+    A, B = _linearise(params, eps)
+    return A.copy(), B.copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _linearise(params: BicopterParams, eps: float) -> tuple[np.ndarray, np.ndarray]:
     x0 = np.zeros(12)
     u0 = hover_input(params)
     A = np.zeros((12, 12))
@@ -58,7 +66,21 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.n
 
     The inputs are rescaled to unit weight (u = R^-1/2 v) before solving the Riccati equation, which
     keeps it well conditioned when the input magnitudes differ by orders (here 1e6 rad^2/s^2).
+    Solved once per (A, B, Q, R) in a process (a copy each time: every vehicle built alike has the same).
     """
+    key = tuple((m.shape, m.dtype.str, m.tobytes()) for m in map(np.asarray, (A, B, Q, R)))
+    K = _GAINS.get(key)
+    if K is None:
+        if len(_GAINS) >= 64:
+            _GAINS.clear()
+        K = _GAINS[key] = _lqr_gain(A, B, Q, R)
+    return K.copy()
+
+
+_GAINS: dict[tuple, np.ndarray] = {}
+
+
+def _lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
     scale = np.diag(1.0 / np.sqrt(np.diag(R))) if np.allclose(R, np.diag(np.diag(R))) else \
         np.linalg.inv(np.linalg.cholesky(R)).T
     Bs = B @ scale

@@ -25,6 +25,7 @@ Python step is the reference; both give bit-equal states (tests/test_sim_model.p
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
@@ -158,10 +159,24 @@ def _check_keys(section: str, data: Any, expected: set[str]) -> None:
         raise ValueError(f"{section}: unknown keys {sorted(unknown)}")
 
 
+_YAML_CACHE: dict[Path, tuple[tuple[int, int, int], Any]] = {}
+
+
+def _read_yaml(path: Path) -> Any:
+    """`yaml.safe_load` of the file at `path`, parsed once while the file stays the same (its inode, size and
+    modification time: every world of a campaign reads the packaged file); a fresh copy each time."""
+    with open(path, encoding="utf-8") as fh:
+        st = os.fstat(fh.fileno())
+        stamp = (st.st_ino, st.st_size, st.st_mtime_ns)
+        cached = _YAML_CACHE.get(path)
+        if cached is None or cached[0] != stamp:
+            cached = _YAML_CACHE[path] = (stamp, yaml.safe_load(fh))
+    return copy.deepcopy(cached[1])
+
+
 def load_sim_config(path: str | Path | None = None) -> SimConfig:
     """Load and validate bicopter.yaml (default: the packaged sim_vehicle/data/bicopter.yaml)."""
-    with open(DEFAULT_CONFIG_PATH if path is None else path, encoding="utf-8") as fh:
-        data = yaml.safe_load(fh)
+    data = _read_yaml(Path(DEFAULT_CONFIG_PATH if path is None else path))
     _check_keys("bicopter.yaml", data, {"vehicle", "home", "telemetry_rates_hz"} | ({"world"} & set(data or {})))
     home = data["home"]
     _check_keys("home", home, {"lat_deg", "lon_deg", "alt_amsl_m"})

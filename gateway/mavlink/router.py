@@ -251,7 +251,10 @@ class Router:
         """Call fn(link, header, frame) for every frame of `msgid` from the vehicle (or from a GCS)."""
         table = self._observers_up if from_vehicle else self._observers_down
         table.setdefault(msgid, []).append(fn)
-        self._rebuild_hooks()
+        if from_vehicle:
+            self._rebuild_hooks()
+        else:
+            self._rebuild_down(msgid)
 
     def add_latest(self, msgid: int, slot: LatestFrame) -> None:
         """Keep the last vehicle frame of `msgid` from (slot.sysid, slot.compid) in `slot` (add before run())."""
@@ -275,11 +278,19 @@ class Router:
     def add_guard(self, msgid: int, fn: Guard) -> None:
         """Judge every GCS frame of `msgid` before it goes on: return the bytes to forward, or None."""
         self._guards.setdefault(msgid, []).append(fn)
-        self._rebuild_hooks()
+        self._rebuild_down(msgid)
 
     def set_unknown_guard(self, fn: Guard) -> None:
         """Judge every GCS frame whose msgid the dialect does not know (return the bytes to forward, or None)."""
         self._unknown_guard = fn
+
+    def _rebuild_down(self, msgid: int) -> None:
+        """`_rebuild_hooks` for a change to the GCS side's hooks of `msgid` alone (the guards are added one
+        by one, hundreds of them: a full rebuild each time would be quadratic); a new table, as a rebuild."""
+        self.hooks_version += 1
+        down = dict(self._hooks_down)
+        down[msgid] = (tuple(self._observers_down.get(msgid, ())), tuple(self._guards.get(msgid, ())))
+        self._hooks_down = down
 
     def _rebuild_hooks(self) -> None:
         self.hooks_version += 1
