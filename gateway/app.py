@@ -80,6 +80,7 @@ class Gateway:
         self.router = router
         self.clock = clock
         self.monitor_only = s.monitor_only
+        self._runner_settings_cache: tuple[GatewayConfig, bool, RunnerSettings] | None = None
         self.state = VehicleState(state_timeout=s.state_timeout)
         self.hover = HoverThrust(s.hover_thrust)
         self.filter = AltitudeFilter(config.safety, self.hover.value)
@@ -182,8 +183,16 @@ class Gateway:
         self.guards.mission.observe_vehicle_ack(header, frames.full_payload(frame, header))
 
     def _runner_settings(self) -> RunnerSettings:
-        g = self.config.gateway
-        return RunnerSettings(self.config.safety.enabled, self.monitor_only, g.unknown_messages, g.actuators)
+        """The runner's settings of the configuration now (made again only when the configuration or
+        monitor-only changed: the runner reads them on every frame and filter tick)."""
+        config, monitor_only = self.config, self.monitor_only
+        cached = self._runner_settings_cache
+        if cached is not None and cached[0] is config and cached[1] == monitor_only:
+            return cached[2]
+        g = config.gateway
+        settings = RunnerSettings(config.safety.enabled, monitor_only, g.unknown_messages, g.actuators)
+        self._runner_settings_cache = (config, monitor_only, settings)
+        return settings
 
     def apply_config(self, config: GatewayConfig) -> None:
         """Apply a new configuration live (e.g. after a parameter set from a GCS); everything, including

@@ -146,7 +146,8 @@ class PositionLQR:
     def control_floats(self, state: Sequence[float], pos_ref_ned: Sequence[float], yaw_ref: float = 0.0,
                        vel_ref_ned: Sequence[float] = (0.0, 0.0, 0.0)) -> tuple[float, float, float, float]:
         """`control` on floats, returning a 4-tuple."""
-        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = map(float, state)
+        # the model's state tuple is floats already (the hot path: every physics step); anything else converted
+        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = state if type(state) is tuple else map(float, state)
         rvx, rvy, rvz = float(vel_ref_ned[0]), float(vel_ref_ned[1]), float(vel_ref_ned[2])
         ex = x - float(pos_ref_ned[0])
         ey = y - float(pos_ref_ned[1])
@@ -207,7 +208,10 @@ class AttitudeController:
     def control_floats(self, state: Sequence[float], roll_ref: float, pitch_ref: float, yaw_ref: float,
                        thrust_norm: float) -> tuple[float, float, float, float]:
         """`control` on floats, returning a 4-tuple."""
-        phi, th, psi, p, q, r = map(float, state[6:12])
+        if type(state) is tuple:                  # the model's state tuple: floats already (every physics step)
+            _x, _y, _z, _vx, _vy, _vz, phi, th, psi, p, q, r = state
+        else:
+            phi, th, psi, p, q, r = map(float, state[6:12])
         e0, e1, e2 = phi - roll_ref, th - pitch_ref, _wrap_pi(psi - yaw_ref)
         # -_dot6(row, (e0, e1, e2, p, q, r)) for each row, inlined (the hot path: every physics step)
         (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5), (c0, c1, c2, c3, c4, c5) = self._rows

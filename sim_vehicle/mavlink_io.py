@@ -438,16 +438,21 @@ class MavlinkVehicle:
 
     def service(self) -> None:
         """Send everything due now: queued STATUSTEXTs, a HEARTBEAT on arm/mode change, the streams."""
-        now = self.ap.time_s
-        if self.mav.signing.sign_outgoing:   # pymavlink adds 1 per frame: keep up with the wall clock
-            self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp(self.machine.wall))
+        ap = self.ap
+        now = ap.time_s
+        signing = self.mav.signing
+        if signing.sign_outgoing:   # pymavlink adds 1 per frame: keep up with the wall clock
+            signing.timestamp = max(signing.timestamp, signing_timestamp(self.machine.wall))
         if not self.endpoint.peers:       # nobody to talk to yet (udpin before the first datagram)
-            self.ap.statustexts.clear()
+            ap.statustexts.clear()
             return
-        self.service_statustexts()
-        self.service_announce()
-        while self.ap.mission_reached:
-            self._send(self.mav.mission_item_reached_encode(self.ap.mission_reached.pop(0)))
+        if ap.statustexts:
+            self.service_statustexts()
+        # service_announce() has nothing to do while the (armed, mode) key stays (every step: compared here)
+        if not self._mode_keyed or (ap.armed, ap.mode) != self._last_mode_key:
+            self.service_announce()
+        while ap.mission_reached:
+            self._send(self.mav.mission_item_reached_encode(ap.mission_reached.pop(0)))
             self._send(self._mission_current())
         if now < self._streams_due_s:
             return

@@ -144,9 +144,9 @@ class ModeMachine(AutopilotCore):
         self._say(6, text)
 
     def _update_mode_machine(self) -> None:
-        t = self.time_s
-        on_ground = self.model.on_ground
-        if on_ground:
+        model = self.model                         # time_s and on_ground without the properties (every step)
+        t = model.time_s
+        if model._on_ground:
             if self._ground_since is None:
                 self._ground_since = t
         else:
@@ -154,13 +154,16 @@ class ModeMachine(AutopilotCore):
             if self.armed:
                 self._airborne_since_arm = True
         self._check_setpoint_timeout(t)
-        self._check_stick_loss(t)
+        if self.sticks.throttle is not None:       # `_check_stick_loss` has nothing to do without a stick
+            self._check_stick_loss(t)
         if not self.armed:
             return
-        if self._check_landed(t):
+        if self._ground_since is not None and self._check_landed(t):   # (it returns False in the air)
             return
-        self._advance_move()
-        self._advance_goto()
+        if self._move is not None:
+            self._advance_move()
+        if self._goto_xy is not None:
+            self._advance_goto()
         if self.mode is _TAKEOFF:
             self._advance_takeoff()
         elif self.mode is _LAND:

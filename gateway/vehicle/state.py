@@ -144,6 +144,7 @@ class VehicleState:
         self._position_boot_s = math.nan               # the vehicle's time_boot_ms of `position`, s
         self._attitude: Attitude | None = None
         self._attitude_t = -math.inf
+        self._last_vs: tuple = (None, None, None, None, None)   # (position, attitude, home_z, landed, state made)
         self.home_z: float | None = None          # home in the local frame, NED z (m)
         self.home_amsl_m: float | None = None
         self.home_t = -math.inf
@@ -322,14 +323,22 @@ class VehicleState:
         if position is None or attitude is None:
             return None
         landed = self.landed_state if now - self.landed_t < self.landed_timeout else None
-        return VerticalState(
-            z_m=position.z - (self.home_z or 0.0),
+        home_z = self.home_z
+        # the same inputs give the same (immutable) state: made once, not on every call (several a filter tick)
+        last_position, last_attitude, last_home_z, last_landed, last = self._last_vs
+        if (position is last_position and attitude is last_attitude and home_z == last_home_z
+                and landed == last_landed and (home_z is None) == (last_home_z is None)):
+            return last
+        vs = VerticalState(
+            z_m=position.z - (home_z or 0.0),
             vz_mps=position.vz,
             roll_rad=attitude.roll,
             pitch_rad=attitude.pitch,
             airborne=landed is not None and landed != _D.MAV_LANDED_STATE_ON_GROUND,
             landing=landed == _D.MAV_LANDED_STATE_LANDING,
         )
+        self._last_vs = (position, attitude, home_z, landed, vs)
+        return vs
 
     @property
     def armed(self) -> bool:
