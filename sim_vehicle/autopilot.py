@@ -177,7 +177,7 @@ class Autopilot(ModeMachine, OffboardSetpoints, Navigator, StickInput, Control):
         integral = self.vertical_integral
         integral.active = False
         u = self._control()
-        if not integral.active:
+        if not integral.active and integral.moved:
             integral.reset()               # flown without the vertical position/velocity control
         return u
 

@@ -66,11 +66,13 @@ class VerticalIntegral:
         self.hover_thrust = hover_thrust
         self.integral = 0.0           # m/s^2 (PX4: NED down; ArduPilot: up), see the subclasses
         self.active = False           # it ran in the last step
+        self.moved = False            # it ran since the last reset (False: `reset()` would change nothing)
 
     def reset(self) -> None:
         """Back to zero (the next step starts it over)."""
         self.integral = 0.0
         self.active = False
+        self.moved = False
 
     def correction(self, u_z: float, state: tuple[float, ...], z_ref: float, vz_ref: float, dt: float,
                    on_ground: bool) -> float:
@@ -81,6 +83,7 @@ class VerticalIntegral:
             self.reset()
             return 0.0
         self.active = True
+        self.moved = True
         return self._advance(u_z, state, z_ref, vz_ref, dt)
 
     def _advance(self, u_z: float, state: tuple[float, ...], z_ref: float, vz_ref: float, dt: float) -> float:

@@ -316,8 +316,10 @@ class BicopterModel:
         self._lag_dt = -1.0
         self._motor_alpha = 1.0
         self._servo_alpha = 1.0
-        self._s: tuple[float, ...] = (0.0,) * 12
-        self._on_ground = True
+        # the state as a tuple of floats (same order as `state`): read it, never assign it (assign `state`);
+        # a plain attribute, not a property: the controllers read it several times on every physics step
+        self.state_tuple: tuple[float, ...] = (0.0,) * 12
+        self.on_ground = True                 # True while resting on z = 0 (read it; a plain attribute)
         self.wind_ned = (0.0, 0.0, 0.0)
         self.state = np.zeros(12) if state is None else state
         if compiled is None:
@@ -338,7 +340,7 @@ class BicopterModel:
     @property
     def state(self) -> np.ndarray:
         """Copy of the state, shape (12,), read-only (assign to `state` to change it)."""
-        arr = np.array(self._s)
+        arr = np.array(self.state_tuple)
         arr.flags.writeable = False
         return arr
 
@@ -351,18 +353,8 @@ class BicopterModel:
             s[2] = 0.0
             if s[5] >= 0.0:
                 self._rest(s)
-        self._s = tuple(s)
-        self._on_ground = s[2] == 0.0 and s[5] == 0.0
-
-    @property
-    def state_tuple(self) -> tuple[float, ...]:
-        """The state as a tuple of floats (same order as `state`)."""
-        return self._s
-
-    @property
-    def on_ground(self) -> bool:
-        """True while resting on z = 0."""
-        return self._on_ground
+        self.state_tuple = tuple(s)
+        self.on_ground = s[2] == 0.0 and s[5] == 0.0
 
     # ---- actuators and outputs ---------------------------------------------------------------------
     @property
@@ -408,8 +400,8 @@ class BicopterModel:
         """`step` on plain floats (the hot path): inputs rad^2/s^2, dt s, wind NED m/s (plus `wind_ned`)."""
         stepper = self._stepper
         if stepper is not None:
-            self._s, self._on_ground, self._u_applied, self._accel = stepper.step(
-                self._s, self._on_ground, self.wind_ned, u_z, u_phi, u_theta, u_psi, dt, wn, we, wd)
+            self.state_tuple, self.on_ground, self._u_applied, self._accel = stepper.step(
+                self.state_tuple, self.on_ground, self.wind_ned, u_z, u_phi, u_theta, u_psi, dt, wn, we, wd)
             self.time_s += dt
             return
         awn, awe, awd = self.wind_ned
@@ -430,15 +422,15 @@ class BicopterModel:
         mx = ab * uphi - d * upsi
         my = -bh * uth
         mz = ab * upsi + d * uphi
-        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = s = self._s
+        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = s = self.state_tuple
         rates = self._rates
         k1 = rates(vx, vy, vz, phi, th, psi, p, q, r, fxm, fzm, mx, my, mz, wn, we, wd)
         self.time_s += dt
-        if self._on_ground:
+        if self.on_ground:
             if k1[2] >= 0.0:
                 self._accel = (0.0, 0.0, 0.0)
                 return                        # resting: thrust does not exceed the weight
-            self._on_ground = False
+            self.on_ground = False
 
         h2 = 0.5 * dt                         # RK4's stages: the rates at the state advanced by h * k
         k2 = rates(vx + h2 * k1[0], vy + h2 * k1[1], vz + h2 * k1[2], phi + h2 * k1[3], th + h2 * k1[4],
@@ -457,10 +449,10 @@ class BicopterModel:
             n[2] = 0.0
             if n[5] >= 0.0:
                 self._rest(n)
-                self._on_ground = True
+                self.on_ground = True
         inv_dt = 1.0 / dt
         self._accel = ((n[3] - s[3]) * inv_dt, (n[4] - s[4]) * inv_dt, (n[5] - s[5]) * inv_dt)
-        self._s = tuple(n)
+        self.state_tuple = tuple(n)
 
     @staticmethod
     def _rest(s: list[float]) -> None:

@@ -146,7 +146,7 @@ class ModeMachine(AutopilotCore):
     def _update_mode_machine(self) -> None:
         model = self.model                         # time_s and on_ground without the properties (every step)
         t = model.time_s
-        if model._on_ground:
+        if model.on_ground:
             if self._ground_since is None:
                 self._ground_since = t
         else:

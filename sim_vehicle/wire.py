@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import operator
 import os
+import re
 import struct
 from binascii import crc_hqx
 from typing import Any, Callable
@@ -27,6 +28,38 @@ _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
 _ZERO = b"\x00"
 _CRC = struct.Struct("<H")
 _STX_V2 = 0xFD
+
+
+_FORMAT_ITEM = re.compile(r"(\d*)([a-zA-Z?])")
+
+
+def _compiled_arrange(fmt: str, slots: list[tuple[int, int]]) -> Callable[[tuple], list] | None:
+    """The array branch of `FrameDecoder._spec`'s `arrange` written out for one message (no loop, no type
+    tests per frame): which unpacked items are bytes is known from the struct format `fmt` ("50s": one
+    bytes item; "4f": four numbers). None when the format is not understood (the loop is used)."""
+    if fmt[:1] in "<>!=@":
+        fmt = fmt[1:]
+    is_bytes: list[bool] = []
+    pos = 0
+    for m in _FORMAT_ITEM.finditer(fmt):
+        if m.start() != pos:
+            return None
+        pos = m.end()
+        count = int(m.group(1) or 1)
+        is_bytes.extend([True] if m.group(2) == "s" else [m.group(2) == "c"] * count)
+    if pos != len(fmt):
+        return None
+    parts = []
+    for tip, length in slots:
+        if tip >= len(is_bytes) or tip + length > len(is_bytes):
+            return None
+        if is_bytes[tip]:
+            parts.append(f"t[{tip}].rstrip(_ZERO)")
+        elif length == 1:
+            parts.append(f"t[{tip}]")
+        else:
+            parts.append("[" + ", ".join(f"t[{k}]" for k in range(tip, tip + length)) + "]")
+    return eval("lambda t: [" + ", ".join(parts) + "]", {"_ZERO": _ZERO})   # noqa: S307 (our own text)
 
 
 class FramePacker:
@@ -163,6 +196,8 @@ class FrameDecoder:
                 return out
         else:                                           # arrays: (offset, length) per field
             slots = [(sum(len_map[:o]), len_map[o]) for o in order_map]
+            arrange = _compiled_arrange(cls.unpacker.format, slots)
+        if arrange is None:
 
             def arrange(t: tuple) -> Any:
                 out: list = []
