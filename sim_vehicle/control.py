@@ -119,7 +119,12 @@ class Control(AutopilotCore):
         return ref
 
     def _attitude_control(self, sp: AttitudeSetpoint) -> tuple[float, float, float, float]:
-        ref = self._attitude_reference(sp)
+        ref = self._att_ref                        # `_attitude_reference(sp)`, inline (every physics step)
+        rates = sp.rates_rad_s
+        if rates is not None:
+            dt = self.dt
+            for i in range(3):
+                ref[i] += rates[i] * dt
         return self.attitude_controller.control_floats(self.model.state_tuple, ref[0], ref[1], ref[2], sp.thrust)
 
     def _trajectory_control(self, sp: TrajectorySetpoint) -> tuple[float, float, float, float]:

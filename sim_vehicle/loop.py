@@ -83,21 +83,30 @@ class VehicleLoop:
         self.world = world
 
     def step(self) -> None:
-        if self.world is not None:
-            self.world.before_step()
-        self.plant.step(self.ap.update(), self.ap.dt)
+        world = self.world
+        if world is not None and world.windy:          # (`before_step` does nothing in still air)
+            world.before_step()
+        ap = self.ap
+        u = ap.update()
+        plant = self.plant
+        if type(plant) is Plant:                       # Plant.step, without the call (every physics step)
+            plant.model.step_floats(u[0], u[1], u[2], u[3], ap.dt)
+        else:
+            plant.step(u, ap.dt)
         if self.truth is not None:
             self.truth.maybe_write(self.ap)
 
     def send(self) -> None:
         self.vehicle.service()
-        if self.world is not None:
-            self.world.service()
+        world = self.world
+        if world is not None and world.link is not None:   # (`world.service` does nothing without a link)
+            world.service()
 
     @property
     def input_pending(self) -> bool:
         """True while datagrams received are still in the world's link (poll again, socket quiet or not)."""
-        return self.world is not None and self.world.input_pending
+        world = self.world
+        return world is not None and world.link is not None and world.input_pending
 
     def receive(self) -> None:
         self.vehicle.poll_input()

@@ -125,6 +125,9 @@ SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR
            | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
 
 # Telemetry streams: name -> default rate (Hz). config/bicopter.yaml telemetry_rates_hz overrides.
+_ATTITUDE = mavlink.MAVLink_attitude_message
+_ATTITUDE_Q = mavlink.MAVLink_attitude_quaternion_message
+_LOCAL_POSITION = mavlink.MAVLink_local_position_ned_message
 DEFAULT_RATES_HZ: dict[str, float] = {
     "HEARTBEAT": 1.0, "ATTITUDE": 50.0, "ATTITUDE_QUATERNION": 50.0, "LOCAL_POSITION_NED": 50.0,
     "GLOBAL_POSITION_INT": 10.0, "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 1.0,
@@ -415,7 +418,16 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ output
     def _send(self, msg: object) -> None:
+        """Send `msg`: a pymavlink message, or (class, constructor arguments) (the streams' builders: packed
+        without making the message object, the same bytes; made when signing)."""
         mav = self.mav
+        if type(msg) is tuple:
+            cls, args = msg
+            if not mav.signing.sign_outgoing:
+                self.endpoint.send(self._packer.pack_args(cls, args, mav.seq, mav.srcSystem, mav.srcComponent))
+                self._sent()
+                return
+            msg = cls(*args)
         if mav.signing.sign_outgoing:
             self.endpoint.send(msg.pack(mav))   # type: ignore[attr-defined]
         else:
@@ -1023,21 +1035,22 @@ class MavlinkVehicle:
         return self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, ap.mav_autopilot, ap.base_mode,
                                          ap.custom_mode, ap.system_status, 3)
 
+    # the 50 Hz streams' builders give (class, constructor arguments), packed as the message would be (`_send`)
     def _attitude(self):
         s = self.reported_state()
-        return self.mav.attitude_encode(self._time_boot_ms(), float(s[6]), float(s[7]), wrap_pi(float(s[8])),
-                                        float(s[9]), float(s[10]), float(s[11]))
+        return _ATTITUDE, (self._time_boot_ms(), float(s[6]), float(s[7]), wrap_pi(float(s[8])),
+                           float(s[9]), float(s[10]), float(s[11]))
 
     def _attitude_q(self):
         s = self.reported_state()
         w, x, y, z = quaternion_from_euler(float(s[6]), float(s[7]), float(s[8]))
-        return self.mav.attitude_quaternion_encode(self._time_boot_ms(), w, x, y, z, float(s[9]), float(s[10]),
-                                                   float(s[11]), [0.0, 0.0, 0.0, 0.0])
+        return _ATTITUDE_Q, (self._time_boot_ms(), w, x, y, z, float(s[9]), float(s[10]), float(s[11]),
+                             [0.0, 0.0, 0.0, 0.0])
 
     def _local_position(self):
         s = self.reported_state()
-        return self.mav.local_position_ned_encode(self._time_boot_ms(), float(s[0]), float(s[1]), float(s[2]),
-                                                  float(s[3]), float(s[4]), float(s[5]))
+        return _LOCAL_POSITION, (self._time_boot_ms(), float(s[0]), float(s[1]), float(s[2]),
+                                 float(s[3]), float(s[4]), float(s[5]))
 
     def _global_position(self):
         s = self.reported_state()

@@ -68,6 +68,7 @@ class FramePacker:
 
     def __init__(self) -> None:
         self._specs: dict[type, tuple[Callable[[Any], tuple], Any, bytes, bytes]] = {}
+        self._arg_specs: dict[type, tuple[Callable[[tuple], tuple], Any, bytes, bytes]] = {}
 
     def pack(self, msg: Any, seq: int, sysid: int, compid: int) -> bytes:
         cls = msg.__class__
@@ -79,6 +80,38 @@ class FramePacker:
         body = bytes((len(payload), 0, 0, seq, sysid, compid)) + msgid + payload
         crc = crc_hqx(extra, crc_hqx(body.translate(_REV8), 0xFFFF))
         return b"\xfd" + body + _CRC.pack((_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8])
+
+    def pack_args(self, cls: type, args: tuple, seq: int, sysid: int, compid: int) -> bytes:
+        """`pack(cls(*args), ...)` without making the message: `args` are the class's constructor arguments
+        (numeric fields only, arrays as sequences; `pack_args_supported(cls)`)."""
+        spec = self._arg_specs.get(cls)
+        if spec is None:
+            spec = self._arg_specs[cls] = self._arg_spec(cls)
+        values, unpacker, msgid, extra = spec
+        payload = unpacker.pack(*values(args)).rstrip(_ZERO) or _ZERO
+        body = bytes((len(payload), 0, 0, seq, sysid, compid)) + msgid + payload
+        crc = crc_hqx(extra, crc_hqx(body.translate(_REV8), 0xFFFF))
+        return b"\xfd" + body + _CRC.pack((_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8])
+
+    @staticmethod
+    def pack_args_supported(cls: type) -> bool:
+        """Whether `pack_args` takes `cls`: no char fields (pymavlink keeps those as `_NAME_raw`)."""
+        return "char" not in cls.fieldtypes
+
+    @staticmethod
+    def _arg_spec(cls: type) -> tuple[Callable[[tuple], tuple], Any, bytes, bytes]:
+        # the constructor's arguments are in declaration order (`fieldnames`), the wire in `ordered_fieldnames`
+        assert FramePacker.pack_args_supported(cls), f"{cls.__name__}: char fields"
+        index = {n: k for k, n in enumerate(cls.fieldnames)}
+        lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+        parts = []
+        for n in cls.ordered_fieldnames:
+            k = index[n]
+            parts.append(f"*a[{k}]" if lengths[n] else f"a[{k}]")
+        values = eval("lambda a: (" + ", ".join(parts) + ",)")       # noqa: S307 (our own text)
+        msgid = cls.id
+        return (values, cls.unpacker, bytes((msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16)),
+                _REV8[cls.crc_extra:cls.crc_extra + 1])
 
     @staticmethod
     def _spec(cls: type) -> tuple[Callable[[Any], tuple], Any, bytes, bytes]:

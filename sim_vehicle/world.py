@@ -305,6 +305,7 @@ class SimWorld:
             noise = SensorNoise(config, rng)
             vehicle.reported_state = lambda: noise.reported(autopilot.state, autopilot.time_s)
         self._gust = VerticalGust(config, rng) if config.windy else None
+        self.windy = self._gust is not None      # False: `before_step` has nothing to do
         self._model = autopilot.model
         self._dt = autopilot.dt
 

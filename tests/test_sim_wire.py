@@ -61,6 +61,24 @@ def test_every_message_packs_to_pymavlinks_bytes(seed: int) -> None:
 
 
 @pytest.mark.parametrize("seed", range(3))
+def test_every_message_packs_from_its_constructor_arguments_to_pymavlinks_bytes(seed: int) -> None:
+    """FramePacker.pack_args (the simulator's streams: no message object) for every message without char
+    fields, from the arguments the message was made with."""
+    packer = FramePacker()
+    mav = mavlink.MAVLink(None)
+    checked = 0
+    for msg, (mav.seq, mav.srcSystem, mav.srcComponent) in _messages(seed):
+        cls = type(msg)
+        if not packer.pack_args_supported(cls):
+            continue
+        args = tuple(getattr(msg, name) for name in cls.fieldnames)
+        assert packer.pack_args(cls, args, mav.seq, mav.srcSystem, mav.srcComponent) == msg.pack(mav), \
+            msg.get_type()
+        checked += 1
+    assert checked >= 4 * 150
+
+
+@pytest.mark.parametrize("seed", range(3))
 def test_every_message_decodes_to_pymavlinks_message(seed: int) -> None:
     decoder = FrameDecoder()
     mav = mavlink.MAVLink(None)

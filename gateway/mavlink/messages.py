@@ -255,10 +255,15 @@ class Reader:
         if unknown:
             raise KeyError(f"{cls.msgname} has no field {unknown[0]}")
         self._spans = tuple(spans[n] for n in names)
+        # the picking written out once (no generator per call: a reader runs on every frame it decodes)
+        picks = ", ".join(f"v[{i}]" if n == 0 else "(" + "".join(f"v[{k}], " for k in range(i, i + n)) + ")"
+                          for i, n in self._spans)
+        namespace = {"unpack_from": self._struct.unpack_from}
+        exec(f"def read(payload):\n    v = unpack_from(payload)\n    return ({picks},)\n", namespace)   # noqa: S102
+        self._read = namespace["read"]
 
     def __call__(self, payload: bytes) -> tuple[Any, ...]:
-        values = self._struct.unpack_from(payload)
-        return tuple(values[i] if n == 0 else tuple(values[i:i + n]) for i, n in self._spans)
+        return self._read(payload)
 
 
 def field_struct(msgid: int, name: str) -> struct.Struct:

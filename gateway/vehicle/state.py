@@ -52,6 +52,12 @@ OBSERVED_MSGIDS = (MSG_HEARTBEAT, MSG_GLOBAL_POSITION_INT, MSG_HOME_POSITION, MS
 _D = messages.dialect
 PX4_MAIN_MODE_OFFBOARD = 6                 # PX4's px4_custom_mode.h (not a MAVLink enum)
 ARDUPILOT_COPTER_GUIDED = _D.COPTER_MODE_GUIDED
+# the dialect's constants read on every frame and filter tick, as module globals (not module attributes)
+_ARMED_FLAG = _D.MAV_MODE_FLAG_SAFETY_ARMED
+_CUSTOM_FLAG = _D.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+_ARDUPILOT = _D.MAV_AUTOPILOT_ARDUPILOTMEGA
+_ON_GROUND = _D.MAV_LANDED_STATE_ON_GROUND
+_LANDING = _D.MAV_LANDED_STATE_LANDING
 #: HEARTBEAT types that are not vehicles (GCS, onboard controller, gimbal, ADSB, camera, ... : MAV_TYPE).
 NON_VEHICLE_TYPES = frozenset(getattr(_D, f"MAV_TYPE_{name}") for name in (
     "GCS", "ONBOARD_CONTROLLER", "GIMBAL", "ADSB", "CAMERA", "CHARGING_STATION", "FLARM", "SERVO", "ODID",
@@ -86,14 +92,14 @@ class Heartbeat:
 
     @property
     def armed(self) -> bool:
-        return bool(self.base_mode & _D.MAV_MODE_FLAG_SAFETY_ARMED)
+        return bool(self.base_mode & _ARMED_FLAG)
 
     @property
     def external_control(self) -> bool:
         """True in the mode where external setpoints are obeyed: PX4 OFFBOARD, ArduPilot GUIDED."""
-        if not self.base_mode & _D.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if not self.base_mode & _CUSTOM_FLAG:
             return False
-        if self.autopilot == _D.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        if self.autopilot == _ARDUPILOT:
             return self.custom_mode == ARDUPILOT_COPTER_GUIDED
         return (self.custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD
 
@@ -334,8 +340,8 @@ class VehicleState:
             vz_mps=position.vz,
             roll_rad=attitude.roll,
             pitch_rad=attitude.pitch,
-            airborne=landed is not None and landed != _D.MAV_LANDED_STATE_ON_GROUND,
-            landing=landed == _D.MAV_LANDED_STATE_LANDING,
+            airborne=landed is not None and landed != _ON_GROUND,
+            landing=landed == _LANDING,
         )
         self._last_vs = (position, attitude, home_z, landed, vs)
         return vs
