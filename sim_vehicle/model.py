@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import os
 from dataclasses import dataclass, field
@@ -284,7 +285,11 @@ def state_derivative(params: BicopterParams, state: np.ndarray, u_virtual: np.nd
     """Flight dynamics x' = f(x, u) for applied virtual inputs u (rad^2/s^2): no saturation, no ground."""
     wind = (0.0, 0.0, 0.0) if wind_ned is None else tuple(float(v) for v in wind_ned)
     wrench = wrench_from_inputs(params, *(float(v) for v in u_virtual))
-    return np.array(make_derivative(params)([float(v) for v in state], *wrench, *wind))
+    return np.array(_derivative_of(params)([float(v) for v in state], *wrench, *wind))
+
+
+# make_derivative once per parameters (the linearisation asks for the derivative 32 times per design)
+_derivative_of = functools.lru_cache(maxsize=16)(make_derivative)
 
 
 class BicopterModel:

@@ -404,7 +404,7 @@ class CampaignWorld(World):
 
     def step(self) -> None:
         super().step()
-        h = self.vehicle.ap.height_m
+        h = -self.vehicle.ap.model.state_tuple[2]        # ap.height_m, without the property (every step)
         if h > BOUNDARY_M:
             self.above_steps += 1
         if self.trace is not None and round(self.t * 1000.0) % 10 == 0:

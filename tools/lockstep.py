@@ -645,7 +645,7 @@ class World:
             for link, sock in self._link_socks:
                 if sock.inbox:
                     ready = [link] if ready is None else [*ready, link]
-            if ready is not None or self._router_due <= now or router.backlogged:
+            if ready is not None or self._router_due <= now or router._backlogged:   # (`backlogged`)
                 router.turn(ready or ())
                 self._router_due = router.next_due()     # timers change only in a turn
         if net._direct or net.lines_due <= now:
