@@ -105,6 +105,10 @@ def _dot12(k: Sequence[float], e: Sequence[float]) -> float:
             + k9 * e9 + k10 * e10 + k11 * e11)
 
 
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
 def _wrap_pi(angle: float) -> float:
     """Angle wrapped into [-pi, pi), rad."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
@@ -158,11 +162,22 @@ class PositionLQR:
         u_trim, phi_trim, th_trim = self.u_hover, 0.0, 0.0
         if self.drag_feedforward and (rvx != 0.0 or rvy != 0.0 or rvz != 0.0):
             u_trim, phi_trim, th_trim = self._trim(c * rvx + s * rvy, -s * rvx + c * rvy, rvz)
-        e = (c * ex + s * ey, -s * ex + c * ey, z - float(pos_ref_ned[2]),
-             c * evx + s * evy, -s * evx + c * evy, vz - rvz,
-             phi - phi_trim, th - th_trim, _wrap_pi(psi - float(yaw_ref)), p, q, r)
-        k0, k1, k2, k3 = self._rows
-        return (u_trim - _dot12(k0, e), -_dot12(k1, e), -_dot12(k2, e), -_dot12(k3, e))
+        # e = the error vector; -K e by rows, as `_dot12(row, e)` computes each (the same additions in the same
+        # order), written out: every physics step in the position modes
+        e0, e1, e2 = c * ex + s * ey, -s * ex + c * ey, z - float(pos_ref_ned[2])
+        e3, e4, e5 = c * evx + s * evy, -s * evx + c * evy, vz - rvz
+        e6, e7, e8 = phi - phi_trim, th - th_trim, (psi - float(yaw_ref) + _PI) % _TWO_PI - _PI   # _wrap_pi
+        (a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11), (b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11), \
+            (c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11), \
+            (d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11) = self._rows
+        return (u_trim - (0.0 + a0 * e0 + a1 * e1 + a2 * e2 + a3 * e3 + a4 * e4 + a5 * e5 + a6 * e6 + a7 * e7
+                          + a8 * e8 + a9 * p + a10 * q + a11 * r),
+                -(0.0 + b0 * e0 + b1 * e1 + b2 * e2 + b3 * e3 + b4 * e4 + b5 * e5 + b6 * e6 + b7 * e7 + b8 * e8
+                  + b9 * p + b10 * q + b11 * r),
+                -(0.0 + c0 * e0 + c1 * e1 + c2 * e2 + c3 * e3 + c4 * e4 + c5 * e5 + c6 * e6 + c7 * e7 + c8 * e8
+                  + c9 * p + c10 * q + c11 * r),
+                -(0.0 + d0 * e0 + d1 * e1 + d2 * e2 + d3 * e3 + d4 * e4 + d5 * e5 + d6 * e6 + d7 * e7 + d8 * e8
+                  + d9 * p + d10 * q + d11 * r))
 
     def _trim(self, vx: float, vy: float, vz: float) -> tuple[float, float, float]:
         """(u_z, roll, pitch) that hold velocity (vx, vy, vz) (heading frame, m/s) in still air."""
@@ -212,7 +227,7 @@ class AttitudeController:
             _x, _y, _z, _vx, _vy, _vz, phi, th, psi, p, q, r = state
         else:
             phi, th, psi, p, q, r = map(float, state[6:12])
-        e0, e1, e2 = phi - roll_ref, th - pitch_ref, _wrap_pi(psi - yaw_ref)
+        e0, e1, e2 = phi - roll_ref, th - pitch_ref, (psi - yaw_ref + _PI) % _TWO_PI - _PI    # _wrap_pi
         # -_dot6(row, (e0, e1, e2, p, q, r)) for each row, inlined (the hot path: every physics step)
         (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5), (c0, c1, c2, c3, c4, c5) = self._rows
         return (float(thrust_norm) * self.u_z_max,

@@ -211,3 +211,36 @@ def test_the_attitude_controller_inlined_equals_its_dot_products_bit_for_bit():
         want = (thrust * ATTITUDE.u_z_max, *(-_dot6(row, e) for row in ATTITUDE._rows))
         got = ATTITUDE.control_floats(s, *refs, thrust)
         assert [v.hex() for v in got] == [v.hex() for v in want]
+
+
+def test_the_position_lqr_inlined_equals_its_dot_products_bit_for_bit():
+    """PositionLQR.control_floats (its dot products and the yaw wrap inlined) equals the law written with
+    `_dot12` and `_wrap_pi`, on random states and references, still and moving (the drag trim)."""
+    import math
+    import random
+
+    from sim_vehicle.lqr import _dot12, _wrap_pi
+    lqr = POSITION
+    rng = random.Random(9)
+
+    def reference(state, pos_ref, yaw_ref, vel_ref):
+        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = state
+        rvx, rvy, rvz = vel_ref
+        ex, ey, evx, evy = x - pos_ref[0], y - pos_ref[1], vx - rvx, vy - rvy
+        c, s = math.cos(psi), math.sin(psi)
+        u_trim, phi_trim, th_trim = lqr.u_hover, 0.0, 0.0
+        if rvx != 0.0 or rvy != 0.0 or rvz != 0.0:
+            u_trim, phi_trim, th_trim = lqr._trim(c * rvx + s * rvy, -s * rvx + c * rvy, rvz)
+        e = (c * ex + s * ey, -s * ex + c * ey, z - pos_ref[2], c * evx + s * evy, -s * evx + c * evy, vz - rvz,
+             phi - phi_trim, th - th_trim, _wrap_pi(psi - yaw_ref), p, q, r)
+        k0, k1, k2, k3 = lqr._rows
+        return (u_trim - _dot12(k0, e), -_dot12(k1, e), -_dot12(k2, e), -_dot12(k3, e))
+
+    for _ in range(20000):
+        s = tuple(rng.choice((0.0, -0.0)) if rng.random() < 0.1 else rng.gauss(0.0, 2.0) for _ in range(12))
+        pos = [rng.choice((0.0, -0.0, rng.gauss(0.0, 3.0))) for _ in range(3)]
+        vel = [0.0, 0.0, 0.0] if rng.random() < 0.5 else [rng.choice((0.0, rng.gauss(0.0, 1.0))) for _ in range(3)]
+        yaw = rng.choice((0.0, -0.0, rng.gauss(0.0, 2.0)))
+        got = lqr.control_floats(s, pos, yaw, vel)
+        want = reference(s, pos, yaw, vel)
+        assert [v.hex() for v in got] == [v.hex() for v in want]
