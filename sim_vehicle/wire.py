@@ -62,6 +62,45 @@ def _compiled_arrange(fmt: str, slots: list[tuple[int, int]]) -> Callable[[tuple
     return eval("lambda t: [" + ", ".join(parts) + "]", {"_ZERO": _ZERO})   # noqa: S307 (our own text)
 
 
+def _maker(cls: type) -> Callable[..., Any] | None:
+    """A function making the message `cls(*args)` that `FrameDecoder._decode` then fills in (header,
+    payload, buffer, CRC, unsigned), without pymavlink's constructors: the object's attribute dictionary
+    written at once, in the constructor's order. Only for a class whose constructor is seen to do exactly
+    that (no char fields; checked here on a made message); None: the constructor is used."""
+    if "char" in cls.fieldtypes:
+        return None
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    names = tuple(cls.fieldnames)
+    try:
+        sample = cls(*[[0] * lengths[n] if lengths[n] else 0 for n in names])
+    except Exception:
+        return None
+    keys = list(vars(sample))
+    head = ["_header", "_payload", "_msgbuf", "_crc", "_fieldnames", "_type", "_signed", "_link_id",
+            "_instances", "_instance_field", "_instance_offset"]
+    if keys != head + list(names):
+        return None
+    fixed = {"_fieldnames": sample._fieldnames, "_type": sample._type, "_link_id": sample._link_id,
+             "_instances": sample._instances, "_instance_field": sample._instance_field,
+             "_instance_offset": sample._instance_offset}
+    if any(getattr(sample, k) is not v for k, v in fixed.items()) or not all(
+            isinstance(v, (str, int, list)) or v is None for v in fixed.values()):
+        return None
+    new = object.__new__
+    fieldnames, type_, link_id, instances, instance_field, instance_offset = fixed.values()
+    fields = ", ".join(f"{n!r}: a[{k}]" for k, n in enumerate(names))
+    namespace = {"new": new, "cls": cls, "fieldnames": fieldnames, "type_": type_, "link_id": link_id,
+                 "instances": instances, "instance_field": instance_field, "instance_offset": instance_offset}
+    exec("def make(header, payload, msgbuf, crc, a):\n"          # noqa: S102 (our own text)
+         "    msg = new(cls)\n"
+         "    msg.__dict__ = {'_header': header, '_payload': payload, '_msgbuf': msgbuf, '_crc': crc,\n"
+         "                    '_fieldnames': fieldnames, '_type': type_, '_signed': False, '_link_id': link_id,\n"
+         "                    '_instances': instances, '_instance_field': instance_field,\n"
+         f"                    '_instance_offset': instance_offset, {fields}}}\n"
+         "    return msg\n", namespace)
+    return namespace["make"]
+
+
 class FramePacker:
     """MAVLink 2 frames, unsigned, packed as pymavlink's `msg.pack(mav)` packs them: the message class's
     struct, its fields in wire order, trailing zeros cut (one byte kept), the CRC with the class's CRC_EXTRA."""
@@ -186,7 +225,7 @@ class FrameDecoder:
             spec = self._specs[msgid] = self._spec(msgid)
         if spec is None:
             return None
-        cls, unpacker, size, extra, arrange = spec
+        cls, unpacker, size, extra, arrange, make = spec
         crc = buf[end - 2] | (buf[end - 1] << 8)
         c = crc_hqx(extra, crc_hqx(bytes(buf[i + 1:end - 2]).translate(_REV8), 0xFFFF))
         if crc != (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]:
@@ -197,16 +236,20 @@ class FrameDecoder:
             payload += bytes(size - mlen)
         elif mlen > size:
             payload = payload[:size]
+        msgbuf = bytearray(buf[i:end])
+        header = mavlink.MAVLink_header(msgid, 0, buf[i + 3], mlen, buf[i + 4], buf[i + 5], buf[i + 6])
         try:
-            msg = cls(*arrange(unpacker.unpack(payload)))
+            args = arrange(unpacker.unpack(payload))
+            if make is not None:
+                return make(header, msgbuf[6:-2], msgbuf, crc, args)
+            msg = cls(*args)
         except Exception:
             return None
-        msgbuf = bytearray(buf[i:end])
         msg._signed = False
         msg._msgbuf = msgbuf
         msg._payload = msgbuf[6:-2]
         msg._crc = crc
-        msg._header = mavlink.MAVLink_header(msgid, 0, buf[i + 3], mlen, buf[i + 4], buf[i + 5], buf[i + 6])
+        msg._header = header
         return msg
 
     @staticmethod
@@ -241,4 +284,5 @@ class FrameDecoder:
                     else:
                         out.append(list(t[tip:tip + length]))
                 return out
-        return (cls, cls.unpacker, cls.unpacker.size, _REV8[cls.crc_extra:cls.crc_extra + 1], arrange)
+        return (cls, cls.unpacker, cls.unpacker.size, _REV8[cls.crc_extra:cls.crc_extra + 1], arrange,
+                _maker(cls))
