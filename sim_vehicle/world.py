@@ -250,7 +250,9 @@ class _GaussMarkov:
             self._dt = dt
             self._keep = math.exp(-dt / self.tau_s)
             self._kick = self.sigma * math.sqrt(max(0.0, 1.0 - self._keep * self._keep))
-        self.value = self._clip(self._keep * self.value + self._kick * self._rng.gauss(0.0, 1.0))
+        x = self._keep * self.value + self._kick * self._rng.gauss(0.0, 1.0)
+        limit = CLIP_SIGMA * self.sigma                   # `_clip(x)`, inline (the gust: every physics step)
+        self.value = limit if x > limit else (-limit if x < -limit else x)
         return self.value
 
 
@@ -272,8 +274,10 @@ class SensorNoise:
         s = list(state)
         s[2] += self._z.advance(dt)
         s[5] += self._vz.advance(dt)
-        for i, process in enumerate(self._att):
-            s[6 + i] += process.advance(dt)
+        roll, pitch, yaw = self._att
+        s[6] += roll.advance(dt)
+        s[7] += pitch.advance(dt)
+        s[8] += yaw.advance(dt)
         return tuple(s)
 
 

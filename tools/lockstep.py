@@ -184,7 +184,9 @@ class VirtualSocket:
     def sendto(self, data: bytes, address: tuple) -> int:
         if self.address is None:
             self.bind(("0.0.0.0", 0))
-        self._net.send(self, bytes(data), (address[0], int(address[1])))
+        if type(address) is not tuple or type(address[1]) is not int or len(address) != 2:
+            address = (address[0], int(address[1]))
+        self._net.send(self, data if type(data) is bytes else bytes(data), address)
         return len(data)
 
     def recvfrom(self, _bufsize: int) -> tuple[bytes, Address]:
