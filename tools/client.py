@@ -257,10 +257,15 @@ class Client:
         self.latest[mtype] = msg
         if mtype == "HEARTBEAT" and msg.get_srcComponent() == 1:
             self._autopilot_heartbeat = msg
-        for store in (self.received, self._by_type[mtype]):
-            store.append((now, msg))
-            if len(store) > KEEP_MESSAGES:
-                del store[:KEEP_MESSAGES // 2]
+        item = (now, msg)
+        received = self.received                   # the two stores, unrolled (every message received)
+        received.append(item)
+        if len(received) > KEEP_MESSAGES:
+            del received[:KEEP_MESSAGES // 2]
+        store = self._by_type[mtype]
+        store.append(item)
+        if len(store) > KEEP_MESSAGES:
+            del store[:KEEP_MESSAGES // 2]
 
     def wait(self, predicate: Callable[[], Any], timeout: float, what: str,
              tick: Callable[[], None] | None = None) -> Any:

@@ -666,9 +666,11 @@ class World:
 
     def run_for(self, seconds: float) -> None:
         """Step the world for `seconds` (rounded up to whole steps)."""
-        end = self.clock.now + seconds - STEP_S / 2
-        while self.clock.now < end:
-            self.step()
+        clock = self.clock
+        end = clock.now + seconds - STEP_S / 2
+        step = self.step
+        while clock.now < end:
+            step()
 
     def run_until(self, predicate: Callable[[], Any], timeout: float, what: str = "condition") -> Any:
         """Step until `predicate()` is truthy (returned); AssertionError after `timeout` virtual seconds."""

@@ -411,7 +411,7 @@ class Router:
     def turn(self, ready: Sequence[Link]) -> None:
         """One loop turn without waiting, for a caller that knows which links have input (the lockstep
         harness, on a virtual platform): the same turn run() takes after its select() returned `ready`."""
-        pumps = self._start()
+        pumps = self._pumps if self._pumps is not None else self._start()
         self._turn([pumps[id(link)] for link in ready])
 
     @property
@@ -422,7 +422,8 @@ class Router:
     def next_due(self) -> float:
         """When the next timer or link tick is due (the platform's monotonic s; the lockstep harness), parked
         timers' deadlines included (`call_every`)."""
-        self._start()
+        if self._pumps is None:
+            self._start()
         return self._next_due()
 
     def _wait_s(self) -> float:
