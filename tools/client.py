@@ -239,15 +239,16 @@ class Client:
             self.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         received_at = getattr(self.pacer, "received_at", None)
         stamp = received_at() if received_at is not None else now
+        parse_datagram, parser, keep = self._decoder.parse_datagram, self._parser, self._keep
         for data in self.conn.read():
-            msgs = self._decoder.parse_datagram(self._parser, data)
+            msgs = parse_datagram(parser, data)
             if msgs is None:
                 try:
-                    msgs = self._parser.parse_buffer(data) or []
+                    msgs = parser.parse_buffer(data) or []
                 except Exception:               # a bad signature or a frame pymavlink refuses
                     continue
             for msg in msgs:
-                self._keep(stamp, msg)
+                keep(stamp, msg)
 
     def _keep(self, now: float, msg: Any) -> None:
         mtype = msg.get_type()

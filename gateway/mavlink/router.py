@@ -540,6 +540,8 @@ class Router:
 
         backlog: deque[RawBatch] = deque()      # frames read but not yet handled (fair reading)
         counters = link.counters
+        backlogged = self._backlogged           # (the router's, one dict for its life)
+        key = id(link)
 
         def pump() -> None:
             budget = FRAMES_PER_TURN
@@ -568,9 +570,9 @@ class Router:
             if budget <= 0:
                 counters.full_turns += 1
             if backlog:
-                router._backlogged[id(link)] = pump
-            else:
-                router._backlogged.pop(id(link), None)
+                backlogged[key] = pump
+            elif backlogged:
+                backlogged.pop(key, None)
 
         def handle(peer: Peer, raws: list[RawFrame]) -> None:
             hooks = router._hooks_up if from_vehicle else router._hooks_down
@@ -582,8 +584,8 @@ class Router:
                 if latest:
                     slot = latest.get(msgid)
                     if slot is not None and (
-                            (frame[5], frame[6]) if frame[0] == STX_V2 else (frame[3], frame[4])) == (
-                            slot.sysid, slot.compid):
+                            (frame[5] == slot.sysid and frame[6] == slot.compid) if frame[0] == STX_V2
+                            else (frame[3] == slot.sysid and frame[4] == slot.compid)):
                         slot.frame = frame
                         slot.t = link.arrival_t
                         slot.count += 1
