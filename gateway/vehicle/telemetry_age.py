@@ -111,10 +111,15 @@ class TelemetryAge:
         """`age_s`, plus `unmeasured_latency_s` (s: a bound on the one-way link latency, jitter included)
         while TIMESYNC has not bounded the offset (`measured` False): a bound on the true age either way
         (without TIMESYNC `age_s` is the true age less the smallest latency seen)."""
-        age = self.age_s(stamp_s, now_s)
-        if age is None or self.measured:
-            return age
-        return age + unmeasured_latency_s
+        if not (math.isfinite(stamp_s) and math.isfinite(now_s)):       # `age_s`, each bound read once
+            return None
+        lower = self._lower.value()
+        if lower is not None:                                            # measured
+            return max(0.0, now_s - stamp_s - lower)
+        upper = self._upper.value()
+        if upper is None:
+            return None
+        return max(0.0, now_s - stamp_s - upper) + unmeasured_latency_s
 
     def _check_order(self, stamp_s: float) -> None:
         if stamp_s < self._last_stamp - 1.0:  # went back by more than a second: a new boot clock
