@@ -74,11 +74,13 @@ class Control(AutopilotCore):
 
     def _climb_u_z(self, climb_mps: float, accel_mps2: float) -> float:
         """u_z flying climb rate `climb_mps` (up); (re)starting from the vehicle's height and speed."""
-        s = self.model.state_tuple
-        if self.time_s - self._climb_until > 1.5 * self.dt:
+        model = self.model
+        s = model.state_tuple
+        t = model.time_s                          # (`time_s`, without the property)
+        if t - self._climb_until > 1.5 * self.dt:
             self._pos_ref[2] = s[2]
             self._vz_shaped = s[5]
-        self._climb_until = self.time_s
+        self._climb_until = t
         return self._climb_rate_u_z(-climb_mps, accel_mps2)
 
     def _climb_rate_u_z(self, vz_target: float, accel_mps2: float) -> float:

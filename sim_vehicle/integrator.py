@@ -47,6 +47,7 @@ PSC_ACCZ_I = 1.0              # acceleration PID I gain, per mille of throttle p
 PSC_ACCZ_IMAX = 800.0         # integrator limit, per mille of throttle
 PSC_ACCZ_FLTE_HZ = 20.0       # error filter, Hz
 THR_LIMIT_EPS = 1e-9          # a thrust this close to a limit is at it
+_FLTE_TAU_S = 1.0 / (2.0 * math.pi * PSC_ACCZ_FLTE_HZ)   # the error filter's time constant, s (per step: once)
 
 
 class VerticalIntegral:
@@ -152,7 +153,7 @@ class ArduPilotAccelIntegral(VerticalIntegral):
             accel_meas_up = -(vz - self._vz_prev) / dt
             accel_target_up = self._accel_expected_up
             raw = accel_target_up - accel_meas_up
-            alpha = dt / (dt + 1.0 / (2.0 * math.pi * PSC_ACCZ_FLTE_HZ))
+            alpha = dt / (dt + _FLTE_TAU_S)
             self._error += alpha * (raw - self._error)
             thrust = (u_z + self.m_over_b * self.integral) / self.u_z_max
             limited = thrust >= 1.0 - THR_LIMIT_EPS or thrust <= THR_LIMIT_EPS
