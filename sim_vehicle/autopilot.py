@@ -177,7 +177,10 @@ class Autopilot(ModeMachine, OffboardSetpoints, Navigator, StickInput, Control):
         integral = self.vertical_integral
         integral.active = False
         u = self._control()
-        if not integral.active and integral.moved:
+        # reset() changes nothing unless the integrator ran since the last one (`moved`) or its value was set
+        # from outside (e.g. trimmed before the first step): 0.0 exactly, not -0.0, is the reset value
+        if not integral.active and (integral.moved or integral.integral != 0.0
+                                    or math.copysign(1.0, integral.integral) < 0.0):
             integral.reset()               # flown without the vertical position/velocity control
         return u
 

@@ -67,7 +67,7 @@ class VerticalIntegral:
         self.hover_thrust = hover_thrust
         self.integral = 0.0           # m/s^2 (PX4: NED down; ArduPilot: up), see the subclasses
         self.active = False           # it ran in the last step
-        self.moved = False            # it ran since the last reset (False: `reset()` would change nothing)
+        self.moved = False            # it ran since the last reset (with `integral` 0.0: `reset()` changes nothing)
 
     def reset(self) -> None:
         """Back to zero (the next step starts it over)."""
