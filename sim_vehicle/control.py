@@ -74,11 +74,13 @@ class Control(AutopilotCore):
 
     def _climb_u_z(self, climb_mps: float, accel_mps2: float) -> float:
         """u_z flying climb rate `climb_mps` (up); (re)starting from the vehicle's height and speed."""
-        s = self.model.state_tuple
-        if self.time_s - self._climb_until > 1.5 * self.dt:
+        model = self.model
+        s = model.state_tuple
+        t = model.time_s                          # (`time_s`, without the property)
+        if t - self._climb_until > 1.5 * self.dt:
             self._pos_ref[2] = s[2]
             self._vz_shaped = s[5]
-        self._climb_until = self.time_s
+        self._climb_until = t
         return self._climb_rate_u_z(-climb_mps, accel_mps2)
 
     def _climb_rate_u_z(self, vz_target: float, accel_mps2: float) -> float:
@@ -119,7 +121,12 @@ class Control(AutopilotCore):
         return ref
 
     def _attitude_control(self, sp: AttitudeSetpoint) -> tuple[float, float, float, float]:
-        ref = self._attitude_reference(sp)
+        ref = self._att_ref                        # `_attitude_reference(sp)`, inline (every physics step)
+        rates = sp.rates_rad_s
+        if rates is not None:
+            dt = self.dt
+            for i in range(3):
+                ref[i] += rates[i] * dt
         return self.attitude_controller.control_floats(self.model.state_tuple, ref[0], ref[1], ref[2], sp.thrust)
 
     def _trajectory_control(self, sp: TrajectorySetpoint) -> tuple[float, float, float, float]:

@@ -11,6 +11,7 @@ Both `control` methods compute on floats (they run at the simulator rate) and re
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Sequence
 
@@ -36,7 +37,14 @@ def linearise(params: BicopterParams, eps: float = 1e-6) -> tuple[np.ndarray, np
 
     Central differences: state perturbation `eps` (SI units), input perturbation `eps * u_hover`
     (rad^2/s^2; the dynamics are affine in u, so the input columns are exact up to rounding).
+    Computed once per (params, eps) in a process (every vehicle built with them gets copies).
     """
+    A, B = _linearise(params, eps)
+    return A.copy(), B.copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _linearise(params: BicopterParams, eps: float) -> tuple[np.ndarray, np.ndarray]:
     x0 = np.zeros(12)
     u0 = hover_input(params)
     A = np.zeros((12, 12))
@@ -58,7 +66,21 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.n
 
     The inputs are rescaled to unit weight (u = R^-1/2 v) before solving the Riccati equation, which
     keeps it well conditioned when the input magnitudes differ by orders (here 1e6 rad^2/s^2).
+    Solved once per (A, B, Q, R) in a process (a copy each time: every vehicle built alike has the same).
     """
+    key = tuple((m.shape, m.dtype.str, m.tobytes()) for m in map(np.asarray, (A, B, Q, R)))
+    K = _GAINS.get(key)
+    if K is None:
+        if len(_GAINS) >= 64:
+            _GAINS.clear()
+        K = _GAINS[key] = _lqr_gain(A, B, Q, R)
+    return K.copy()
+
+
+_GAINS: dict[tuple, np.ndarray] = {}
+
+
+def _lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
     scale = np.diag(1.0 / np.sqrt(np.diag(R))) if np.allclose(R, np.diag(np.diag(R))) else \
         np.linalg.inv(np.linalg.cholesky(R)).T
     Bs = B @ scale
@@ -81,6 +103,10 @@ def _dot12(k: Sequence[float], e: Sequence[float]) -> float:
     e0, e1, e2, e3, e4, e5, e6, e7, e8, e9, e10, e11 = e
     return (0.0 + k0 * e0 + k1 * e1 + k2 * e2 + k3 * e3 + k4 * e4 + k5 * e5 + k6 * e6 + k7 * e7 + k8 * e8
             + k9 * e9 + k10 * e10 + k11 * e11)
+
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
 
 
 def _wrap_pi(angle: float) -> float:
@@ -124,7 +150,8 @@ class PositionLQR:
     def control_floats(self, state: Sequence[float], pos_ref_ned: Sequence[float], yaw_ref: float = 0.0,
                        vel_ref_ned: Sequence[float] = (0.0, 0.0, 0.0)) -> tuple[float, float, float, float]:
         """`control` on floats, returning a 4-tuple."""
-        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = map(float, state)
+        # the model's state tuple is floats already (the hot path: every physics step); anything else converted
+        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = state if type(state) is tuple else map(float, state)
         rvx, rvy, rvz = float(vel_ref_ned[0]), float(vel_ref_ned[1]), float(vel_ref_ned[2])
         ex = x - float(pos_ref_ned[0])
         ey = y - float(pos_ref_ned[1])
@@ -135,11 +162,22 @@ class PositionLQR:
         u_trim, phi_trim, th_trim = self.u_hover, 0.0, 0.0
         if self.drag_feedforward and (rvx != 0.0 or rvy != 0.0 or rvz != 0.0):
             u_trim, phi_trim, th_trim = self._trim(c * rvx + s * rvy, -s * rvx + c * rvy, rvz)
-        e = (c * ex + s * ey, -s * ex + c * ey, z - float(pos_ref_ned[2]),
-             c * evx + s * evy, -s * evx + c * evy, vz - rvz,
-             phi - phi_trim, th - th_trim, _wrap_pi(psi - float(yaw_ref)), p, q, r)
-        k0, k1, k2, k3 = self._rows
-        return (u_trim - _dot12(k0, e), -_dot12(k1, e), -_dot12(k2, e), -_dot12(k3, e))
+        # e = the error vector; -K e by rows, as `_dot12(row, e)` computes each (the same additions in the same
+        # order), written out: every physics step in the position modes
+        e0, e1, e2 = c * ex + s * ey, -s * ex + c * ey, z - float(pos_ref_ned[2])
+        e3, e4, e5 = c * evx + s * evy, -s * evx + c * evy, vz - rvz
+        e6, e7, e8 = phi - phi_trim, th - th_trim, (psi - float(yaw_ref) + _PI) % _TWO_PI - _PI   # _wrap_pi
+        (a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11), (b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11), \
+            (c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11), \
+            (d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11) = self._rows
+        return (u_trim - (0.0 + a0 * e0 + a1 * e1 + a2 * e2 + a3 * e3 + a4 * e4 + a5 * e5 + a6 * e6 + a7 * e7
+                          + a8 * e8 + a9 * p + a10 * q + a11 * r),
+                -(0.0 + b0 * e0 + b1 * e1 + b2 * e2 + b3 * e3 + b4 * e4 + b5 * e5 + b6 * e6 + b7 * e7 + b8 * e8
+                  + b9 * p + b10 * q + b11 * r),
+                -(0.0 + c0 * e0 + c1 * e1 + c2 * e2 + c3 * e3 + c4 * e4 + c5 * e5 + c6 * e6 + c7 * e7 + c8 * e8
+                  + c9 * p + c10 * q + c11 * r),
+                -(0.0 + d0 * e0 + d1 * e1 + d2 * e2 + d3 * e3 + d4 * e4 + d5 * e5 + d6 * e6 + d7 * e7 + d8 * e8
+                  + d9 * p + d10 * q + d11 * r))
 
     def _trim(self, vx: float, vy: float, vz: float) -> tuple[float, float, float]:
         """(u_z, roll, pitch) that hold velocity (vx, vy, vz) (heading frame, m/s) in still air."""
@@ -185,8 +223,11 @@ class AttitudeController:
     def control_floats(self, state: Sequence[float], roll_ref: float, pitch_ref: float, yaw_ref: float,
                        thrust_norm: float) -> tuple[float, float, float, float]:
         """`control` on floats, returning a 4-tuple."""
-        phi, th, psi, p, q, r = map(float, state[6:12])
-        e0, e1, e2 = phi - roll_ref, th - pitch_ref, _wrap_pi(psi - yaw_ref)
+        if type(state) is tuple:                  # the model's state tuple: floats already (every physics step)
+            _x, _y, _z, _vx, _vy, _vz, phi, th, psi, p, q, r = state
+        else:
+            phi, th, psi, p, q, r = map(float, state[6:12])
+        e0, e1, e2 = phi - roll_ref, th - pitch_ref, (psi - yaw_ref + _PI) % _TWO_PI - _PI    # _wrap_pi
         # -_dot6(row, (e0, e1, e2, p, q, r)) for each row, inlined (the hot path: every physics step)
         (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5), (c0, c1, c2, c3, c4, c5) = self._rows
         return (float(thrust_norm) * self.u_z_max,

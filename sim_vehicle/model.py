@@ -25,7 +25,9 @@ Python step is the reference; both give bit-equal states (tests/test_sim_model.p
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 import math
 import os
 from dataclasses import dataclass, field
@@ -158,10 +160,24 @@ def _check_keys(section: str, data: Any, expected: set[str]) -> None:
         raise ValueError(f"{section}: unknown keys {sorted(unknown)}")
 
 
+_YAML_CACHE: dict[Path, tuple[tuple[int, int, int], Any]] = {}
+
+
+def _read_yaml(path: Path) -> Any:
+    """`yaml.safe_load` of the file at `path`, parsed once while the file stays the same (its inode, size and
+    modification time: every world of a campaign reads the packaged file); a fresh copy each time."""
+    with open(path, encoding="utf-8") as fh:
+        st = os.fstat(fh.fileno())
+        stamp = (st.st_ino, st.st_size, st.st_mtime_ns)
+        cached = _YAML_CACHE.get(path)
+        if cached is None or cached[0] != stamp:
+            cached = _YAML_CACHE[path] = (stamp, yaml.safe_load(fh))
+    return copy.deepcopy(cached[1])
+
+
 def load_sim_config(path: str | Path | None = None) -> SimConfig:
     """Load and validate bicopter.yaml (default: the packaged sim_vehicle/data/bicopter.yaml)."""
-    with open(DEFAULT_CONFIG_PATH if path is None else path, encoding="utf-8") as fh:
-        data = yaml.safe_load(fh)
+    data = _read_yaml(Path(DEFAULT_CONFIG_PATH if path is None else path))
     _check_keys("bicopter.yaml", data, {"vehicle", "home", "telemetry_rates_hz"} | ({"world"} & set(data or {})))
     home = data["home"]
     _check_keys("home", home, {"lat_deg", "lon_deg", "alt_amsl_m"})
@@ -269,7 +285,11 @@ def state_derivative(params: BicopterParams, state: np.ndarray, u_virtual: np.nd
     """Flight dynamics x' = f(x, u) for applied virtual inputs u (rad^2/s^2): no saturation, no ground."""
     wind = (0.0, 0.0, 0.0) if wind_ned is None else tuple(float(v) for v in wind_ned)
     wrench = wrench_from_inputs(params, *(float(v) for v in u_virtual))
-    return np.array(make_derivative(params)([float(v) for v in state], *wrench, *wind))
+    return np.array(_derivative_of(params)([float(v) for v in state], *wrench, *wind))
+
+
+# make_derivative once per parameters (the linearisation asks for the derivative 32 times per design)
+_derivative_of = functools.lru_cache(maxsize=16)(make_derivative)
 
 
 class BicopterModel:
@@ -301,8 +321,10 @@ class BicopterModel:
         self._lag_dt = -1.0
         self._motor_alpha = 1.0
         self._servo_alpha = 1.0
-        self._s: tuple[float, ...] = (0.0,) * 12
-        self._on_ground = True
+        # the state as a tuple of floats (same order as `state`): read it, never assign it (assign `state`);
+        # a plain attribute, not a property: the controllers read it several times on every physics step
+        self.state_tuple: tuple[float, ...] = (0.0,) * 12
+        self.on_ground = True                 # True while resting on z = 0 (read it; a plain attribute)
         self.wind_ned = (0.0, 0.0, 0.0)
         self.state = np.zeros(12) if state is None else state
         if compiled is None:
@@ -323,7 +345,7 @@ class BicopterModel:
     @property
     def state(self) -> np.ndarray:
         """Copy of the state, shape (12,), read-only (assign to `state` to change it)."""
-        arr = np.array(self._s)
+        arr = np.array(self.state_tuple)
         arr.flags.writeable = False
         return arr
 
@@ -336,18 +358,8 @@ class BicopterModel:
             s[2] = 0.0
             if s[5] >= 0.0:
                 self._rest(s)
-        self._s = tuple(s)
-        self._on_ground = s[2] == 0.0 and s[5] == 0.0
-
-    @property
-    def state_tuple(self) -> tuple[float, ...]:
-        """The state as a tuple of floats (same order as `state`)."""
-        return self._s
-
-    @property
-    def on_ground(self) -> bool:
-        """True while resting on z = 0."""
-        return self._on_ground
+        self.state_tuple = tuple(s)
+        self.on_ground = s[2] == 0.0 and s[5] == 0.0
 
     # ---- actuators and outputs ---------------------------------------------------------------------
     @property
@@ -393,8 +405,8 @@ class BicopterModel:
         """`step` on plain floats (the hot path): inputs rad^2/s^2, dt s, wind NED m/s (plus `wind_ned`)."""
         stepper = self._stepper
         if stepper is not None:
-            self._s, self._on_ground, self._u_applied, self._accel = stepper.step(
-                self._s, self._on_ground, self.wind_ned, u_z, u_phi, u_theta, u_psi, dt, wn, we, wd)
+            self.state_tuple, self.on_ground, self._u_applied, self._accel = stepper.step(
+                self.state_tuple, self.on_ground, self.wind_ned, u_z, u_phi, u_theta, u_psi, dt, wn, we, wd)
             self.time_s += dt
             return
         awn, awe, awd = self.wind_ned
@@ -415,15 +427,15 @@ class BicopterModel:
         mx = ab * uphi - d * upsi
         my = -bh * uth
         mz = ab * upsi + d * uphi
-        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = s = self._s
+        x, y, z, vx, vy, vz, phi, th, psi, p, q, r = s = self.state_tuple
         rates = self._rates
         k1 = rates(vx, vy, vz, phi, th, psi, p, q, r, fxm, fzm, mx, my, mz, wn, we, wd)
         self.time_s += dt
-        if self._on_ground:
+        if self.on_ground:
             if k1[2] >= 0.0:
                 self._accel = (0.0, 0.0, 0.0)
                 return                        # resting: thrust does not exceed the weight
-            self._on_ground = False
+            self.on_ground = False
 
         h2 = 0.5 * dt                         # RK4's stages: the rates at the state advanced by h * k
         k2 = rates(vx + h2 * k1[0], vy + h2 * k1[1], vz + h2 * k1[2], phi + h2 * k1[3], th + h2 * k1[4],
@@ -442,10 +454,10 @@ class BicopterModel:
             n[2] = 0.0
             if n[5] >= 0.0:
                 self._rest(n)
-                self._on_ground = True
+                self.on_ground = True
         inv_dt = 1.0 / dt
         self._accel = ((n[3] - s[3]) * inv_dt, (n[4] - s[4]) * inv_dt, (n[5] - s[5]) * inv_dt)
-        self._s = tuple(n)
+        self.state_tuple = tuple(n)
 
     @staticmethod
     def _rest(s: list[float]) -> None:

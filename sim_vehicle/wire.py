@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import operator
 import os
+import re
 import struct
 from binascii import crc_hqx
 from typing import Any, Callable
@@ -29,12 +30,84 @@ _CRC = struct.Struct("<H")
 _STX_V2 = 0xFD
 
 
+_FORMAT_ITEM = re.compile(r"(\d*)([a-zA-Z?])")
+
+
+def _compiled_arrange(fmt: str, slots: list[tuple[int, int]]) -> Callable[[tuple], list] | None:
+    """The array branch of `FrameDecoder._spec`'s `arrange` written out for one message (no loop, no type
+    tests per frame): which unpacked items are bytes is known from the struct format `fmt` ("50s": one
+    bytes item; "4f": four numbers). None when the format is not understood (the loop is used)."""
+    if fmt[:1] in "<>!=@":
+        fmt = fmt[1:]
+    is_bytes: list[bool] = []
+    pos = 0
+    for m in _FORMAT_ITEM.finditer(fmt):
+        if m.start() != pos:
+            return None
+        pos = m.end()
+        count = int(m.group(1) or 1)
+        is_bytes.extend([True] if m.group(2) == "s" else [m.group(2) == "c"] * count)
+    if pos != len(fmt):
+        return None
+    parts = []
+    for tip, length in slots:
+        if tip >= len(is_bytes) or tip + length > len(is_bytes):
+            return None
+        if is_bytes[tip]:
+            parts.append(f"t[{tip}].rstrip(_ZERO)")
+        elif length == 1:
+            parts.append(f"t[{tip}]")
+        else:
+            parts.append("[" + ", ".join(f"t[{k}]" for k in range(tip, tip + length)) + "]")
+    return eval("lambda t: [" + ", ".join(parts) + "]", {"_ZERO": _ZERO})   # noqa: S307 (our own text)
+
+
+def _maker(cls: type) -> Callable[..., Any] | None:
+    """A function making the message `cls(*args)` that `FrameDecoder._decode` then fills in (header,
+    payload, buffer, CRC, unsigned), without pymavlink's constructors: the object's attribute dictionary
+    written at once, in the constructor's order. Only for a class whose constructor is seen to do exactly
+    that (no char fields; checked here on a made message); None: the constructor is used."""
+    if "char" in cls.fieldtypes:
+        return None
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    names = tuple(cls.fieldnames)
+    try:
+        sample = cls(*[[0] * lengths[n] if lengths[n] else 0 for n in names])
+    except Exception:
+        return None
+    keys = list(vars(sample))
+    head = ["_header", "_payload", "_msgbuf", "_crc", "_fieldnames", "_type", "_signed", "_link_id",
+            "_instances", "_instance_field", "_instance_offset"]
+    if keys != head + list(names):
+        return None
+    fixed = {"_fieldnames": sample._fieldnames, "_type": sample._type, "_link_id": sample._link_id,
+             "_instances": sample._instances, "_instance_field": sample._instance_field,
+             "_instance_offset": sample._instance_offset}
+    if any(getattr(sample, k) is not v for k, v in fixed.items()) or not all(
+            isinstance(v, (str, int, list)) or v is None for v in fixed.values()):
+        return None
+    new = object.__new__
+    fieldnames, type_, link_id, instances, instance_field, instance_offset = fixed.values()
+    fields = ", ".join(f"{n!r}: a[{k}]" for k, n in enumerate(names))
+    namespace = {"new": new, "cls": cls, "fieldnames": fieldnames, "type_": type_, "link_id": link_id,
+                 "instances": instances, "instance_field": instance_field, "instance_offset": instance_offset}
+    exec("def make(header, payload, msgbuf, crc, a):\n"          # noqa: S102 (our own text)
+         "    msg = new(cls)\n"
+         "    msg.__dict__ = {'_header': header, '_payload': payload, '_msgbuf': msgbuf, '_crc': crc,\n"
+         "                    '_fieldnames': fieldnames, '_type': type_, '_signed': False, '_link_id': link_id,\n"
+         "                    '_instances': instances, '_instance_field': instance_field,\n"
+         f"                    '_instance_offset': instance_offset, {fields}}}\n"
+         "    return msg\n", namespace)
+    return namespace["make"]
+
+
 class FramePacker:
     """MAVLink 2 frames, unsigned, packed as pymavlink's `msg.pack(mav)` packs them: the message class's
     struct, its fields in wire order, trailing zeros cut (one byte kept), the CRC with the class's CRC_EXTRA."""
 
     def __init__(self) -> None:
         self._specs: dict[type, tuple[Callable[[Any], tuple], Any, bytes, bytes]] = {}
+        self._arg_specs: dict[type, tuple[Callable[[tuple], tuple], Any, bytes, bytes]] = {}
 
     def pack(self, msg: Any, seq: int, sysid: int, compid: int) -> bytes:
         cls = msg.__class__
@@ -46,6 +119,38 @@ class FramePacker:
         body = bytes((len(payload), 0, 0, seq, sysid, compid)) + msgid + payload
         crc = crc_hqx(extra, crc_hqx(body.translate(_REV8), 0xFFFF))
         return b"\xfd" + body + _CRC.pack((_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8])
+
+    def pack_args(self, cls: type, args: tuple, seq: int, sysid: int, compid: int) -> bytes:
+        """`pack(cls(*args), ...)` without making the message: `args` are the class's constructor arguments
+        (numeric fields only, arrays as sequences; `pack_args_supported(cls)`)."""
+        spec = self._arg_specs.get(cls)
+        if spec is None:
+            spec = self._arg_specs[cls] = self._arg_spec(cls)
+        values, unpacker, msgid, extra = spec
+        payload = unpacker.pack(*values(args)).rstrip(_ZERO) or _ZERO
+        body = bytes((len(payload), 0, 0, seq, sysid, compid)) + msgid + payload
+        crc = crc_hqx(extra, crc_hqx(body.translate(_REV8), 0xFFFF))
+        return b"\xfd" + body + _CRC.pack((_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8])
+
+    @staticmethod
+    def pack_args_supported(cls: type) -> bool:
+        """Whether `pack_args` takes `cls`: no char fields (pymavlink keeps those as `_NAME_raw`)."""
+        return "char" not in cls.fieldtypes
+
+    @staticmethod
+    def _arg_spec(cls: type) -> tuple[Callable[[tuple], tuple], Any, bytes, bytes]:
+        # the constructor's arguments are in declaration order (`fieldnames`), the wire in `ordered_fieldnames`
+        assert FramePacker.pack_args_supported(cls), f"{cls.__name__}: char fields"
+        index = {n: k for k, n in enumerate(cls.fieldnames)}
+        lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+        parts = []
+        for n in cls.ordered_fieldnames:
+            k = index[n]
+            parts.append(f"*a[{k}]" if lengths[n] else f"a[{k}]")
+        values = eval("lambda a: (" + ", ".join(parts) + ",)")       # noqa: S307 (our own text)
+        msgid = cls.id
+        return (values, cls.unpacker, bytes((msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16)),
+                _REV8[cls.crc_extra:cls.crc_extra + 1])
 
     @staticmethod
     def _spec(cls: type) -> tuple[Callable[[Any], tuple], Any, bytes, bytes]:
@@ -120,7 +225,7 @@ class FrameDecoder:
             spec = self._specs[msgid] = self._spec(msgid)
         if spec is None:
             return None
-        cls, unpacker, size, extra, arrange = spec
+        cls, unpacker, size, extra, arrange, make = spec
         crc = buf[end - 2] | (buf[end - 1] << 8)
         c = crc_hqx(extra, crc_hqx(bytes(buf[i + 1:end - 2]).translate(_REV8), 0xFFFF))
         if crc != (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]:
@@ -131,16 +236,20 @@ class FrameDecoder:
             payload += bytes(size - mlen)
         elif mlen > size:
             payload = payload[:size]
+        msgbuf = bytearray(buf[i:end])
+        header = mavlink.MAVLink_header(msgid, 0, buf[i + 3], mlen, buf[i + 4], buf[i + 5], buf[i + 6])
         try:
-            msg = cls(*arrange(unpacker.unpack(payload)))
+            args = arrange(unpacker.unpack(payload))
+            if make is not None:
+                return make(header, msgbuf[6:-2], msgbuf, crc, args)
+            msg = cls(*args)
         except Exception:
             return None
-        msgbuf = bytearray(buf[i:end])
         msg._signed = False
         msg._msgbuf = msgbuf
         msg._payload = msgbuf[6:-2]
         msg._crc = crc
-        msg._header = mavlink.MAVLink_header(msgid, 0, buf[i + 3], mlen, buf[i + 4], buf[i + 5], buf[i + 6])
+        msg._header = header
         return msg
 
     @staticmethod
@@ -163,6 +272,8 @@ class FrameDecoder:
                 return out
         else:                                           # arrays: (offset, length) per field
             slots = [(sum(len_map[:o]), len_map[o]) for o in order_map]
+            arrange = _compiled_arrange(cls.unpacker.format, slots)
+        if arrange is None:
 
             def arrange(t: tuple) -> Any:
                 out: list = []
@@ -173,4 +284,5 @@ class FrameDecoder:
                     else:
                         out.append(list(t[tip:tip + length]))
                 return out
-        return (cls, cls.unpacker, cls.unpacker.size, _REV8[cls.crc_extra:cls.crc_extra + 1], arrange)
+        return (cls, cls.unpacker, cls.unpacker.size, _REV8[cls.crc_extra:cls.crc_extra + 1], arrange,
+                _maker(cls))

@@ -184,7 +184,9 @@ class VirtualSocket:
     def sendto(self, data: bytes, address: tuple) -> int:
         if self.address is None:
             self.bind(("0.0.0.0", 0))
-        self._net.send(self, bytes(data), (address[0], int(address[1])))
+        if type(address) is not tuple or type(address[1]) is not int or len(address) != 2:
+            address = (address[0], int(address[1]))
+        self._net.send(self, data if type(data) is bytes else bytes(data), address)
         return len(data)
 
     def recvfrom(self, _bufsize: int) -> tuple[bytes, Address]:
@@ -645,7 +647,7 @@ class World:
             for link, sock in self._link_socks:
                 if sock.inbox:
                     ready = [link] if ready is None else [*ready, link]
-            if ready is not None or self._router_due <= now or router.backlogged:
+            if ready is not None or self._router_due <= now or router._backlogged:   # (`backlogged`)
                 router.turn(ready or ())
                 self._router_due = router.next_due()     # timers change only in a turn
         if net._direct or net.lines_due <= now:
@@ -664,9 +666,11 @@ class World:
 
     def run_for(self, seconds: float) -> None:
         """Step the world for `seconds` (rounded up to whole steps)."""
-        end = self.clock.now + seconds - STEP_S / 2
-        while self.clock.now < end:
-            self.step()
+        clock = self.clock
+        end = clock.now + seconds - STEP_S / 2
+        step = self.step
+        while clock.now < end:
+            step()
 
     def run_until(self, predicate: Callable[[], Any], timeout: float, what: str = "condition") -> Any:
         """Step until `predicate()` is truthy (returned); AssertionError after `timeout` virtual seconds."""

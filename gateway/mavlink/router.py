@@ -251,7 +251,10 @@ class Router:
         """Call fn(link, header, frame) for every frame of `msgid` from the vehicle (or from a GCS)."""
         table = self._observers_up if from_vehicle else self._observers_down
         table.setdefault(msgid, []).append(fn)
-        self._rebuild_hooks()
+        if from_vehicle:
+            self._rebuild_hooks()
+        else:
+            self._rebuild_down(msgid)
 
     def add_latest(self, msgid: int, slot: LatestFrame) -> None:
         """Keep the last vehicle frame of `msgid` from (slot.sysid, slot.compid) in `slot` (add before run())."""
@@ -275,11 +278,19 @@ class Router:
     def add_guard(self, msgid: int, fn: Guard) -> None:
         """Judge every GCS frame of `msgid` before it goes on: return the bytes to forward, or None."""
         self._guards.setdefault(msgid, []).append(fn)
-        self._rebuild_hooks()
+        self._rebuild_down(msgid)
 
     def set_unknown_guard(self, fn: Guard) -> None:
         """Judge every GCS frame whose msgid the dialect does not know (return the bytes to forward, or None)."""
         self._unknown_guard = fn
+
+    def _rebuild_down(self, msgid: int) -> None:
+        """`_rebuild_hooks` for a change to the GCS side's hooks of `msgid` alone (the guards are added one
+        by one, hundreds of them: a full rebuild each time would be quadratic); a new table, as a rebuild."""
+        self.hooks_version += 1
+        down = dict(self._hooks_down)
+        down[msgid] = (tuple(self._observers_down.get(msgid, ())), tuple(self._guards.get(msgid, ())))
+        self._hooks_down = down
 
     def _rebuild_hooks(self) -> None:
         self.hooks_version += 1
@@ -401,7 +412,7 @@ class Router:
     def turn(self, ready: Sequence[Link]) -> None:
         """One loop turn without waiting, for a caller that knows which links have input (the lockstep
         harness, on a virtual platform): the same turn run() takes after its select() returned `ready`."""
-        pumps = self._start()
+        pumps = self._pumps if self._pumps is not None else self._start()
         self._turn([pumps[id(link)] for link in ready])
 
     @property
@@ -412,7 +423,8 @@ class Router:
     def next_due(self) -> float:
         """When the next timer or link tick is due (the platform's monotonic s; the lockstep harness), parked
         timers' deadlines included (`call_every`)."""
-        self._start()
+        if self._pumps is None:
+            self._start()
         return self._next_due()
 
     def _wait_s(self) -> float:
@@ -529,6 +541,8 @@ class Router:
 
         backlog: deque[RawBatch] = deque()      # frames read but not yet handled (fair reading)
         counters = link.counters
+        backlogged = self._backlogged           # (the router's, one dict for its life)
+        key = id(link)
 
         def pump() -> None:
             budget = FRAMES_PER_TURN
@@ -557,9 +571,9 @@ class Router:
             if budget <= 0:
                 counters.full_turns += 1
             if backlog:
-                router._backlogged[id(link)] = pump
-            else:
-                router._backlogged.pop(id(link), None)
+                backlogged[key] = pump
+            elif backlogged:
+                backlogged.pop(key, None)
 
         def handle(peer: Peer, raws: list[RawFrame]) -> None:
             hooks = router._hooks_up if from_vehicle else router._hooks_down
@@ -571,8 +585,8 @@ class Router:
                 if latest:
                     slot = latest.get(msgid)
                     if slot is not None and (
-                            (frame[5], frame[6]) if frame[0] == STX_V2 else (frame[3], frame[4])) == (
-                            slot.sysid, slot.compid):
+                            (frame[5] == slot.sysid and frame[6] == slot.compid) if frame[0] == STX_V2
+                            else (frame[3] == slot.sysid and frame[4] == slot.compid)):
                         slot.frame = frame
                         slot.t = link.arrival_t
                         slot.count += 1

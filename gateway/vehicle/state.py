@@ -52,6 +52,12 @@ OBSERVED_MSGIDS = (MSG_HEARTBEAT, MSG_GLOBAL_POSITION_INT, MSG_HOME_POSITION, MS
 _D = messages.dialect
 PX4_MAIN_MODE_OFFBOARD = 6                 # PX4's px4_custom_mode.h (not a MAVLink enum)
 ARDUPILOT_COPTER_GUIDED = _D.COPTER_MODE_GUIDED
+# the dialect's constants read on every frame and filter tick, as module globals (not module attributes)
+_ARMED_FLAG = _D.MAV_MODE_FLAG_SAFETY_ARMED
+_CUSTOM_FLAG = _D.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+_ARDUPILOT = _D.MAV_AUTOPILOT_ARDUPILOTMEGA
+_ON_GROUND = _D.MAV_LANDED_STATE_ON_GROUND
+_LANDING = _D.MAV_LANDED_STATE_LANDING
 #: HEARTBEAT types that are not vehicles (GCS, onboard controller, gimbal, ADSB, camera, ... : MAV_TYPE).
 NON_VEHICLE_TYPES = frozenset(getattr(_D, f"MAV_TYPE_{name}") for name in (
     "GCS", "ONBOARD_CONTROLLER", "GIMBAL", "ADSB", "CAMERA", "CHARGING_STATION", "FLARM", "SERVO", "ODID",
@@ -86,14 +92,14 @@ class Heartbeat:
 
     @property
     def armed(self) -> bool:
-        return bool(self.base_mode & _D.MAV_MODE_FLAG_SAFETY_ARMED)
+        return bool(self.base_mode & _ARMED_FLAG)
 
     @property
     def external_control(self) -> bool:
         """True in the mode where external setpoints are obeyed: PX4 OFFBOARD, ArduPilot GUIDED."""
-        if not self.base_mode & _D.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if not self.base_mode & _CUSTOM_FLAG:
             return False
-        if self.autopilot == _D.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        if self.autopilot == _ARDUPILOT:
             return self.custom_mode == ARDUPILOT_COPTER_GUIDED
         return (self.custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD
 
@@ -144,6 +150,7 @@ class VehicleState:
         self._position_boot_s = math.nan               # the vehicle's time_boot_ms of `position`, s
         self._attitude: Attitude | None = None
         self._attitude_t = -math.inf
+        self._last_vs: tuple = (None, None, None, None, None)   # (position, attitude, home_z, landed, state made)
         self.home_z: float | None = None          # home in the local frame, NED z (m)
         self.home_amsl_m: float | None = None
         self.home_t = -math.inf
@@ -322,14 +329,22 @@ class VehicleState:
         if position is None or attitude is None:
             return None
         landed = self.landed_state if now - self.landed_t < self.landed_timeout else None
-        return VerticalState(
-            z_m=position.z - (self.home_z or 0.0),
+        home_z = self.home_z
+        # the same inputs give the same (immutable) state: made once, not on every call (several a filter tick)
+        last_position, last_attitude, last_home_z, last_landed, last = self._last_vs
+        if (position is last_position and attitude is last_attitude and home_z == last_home_z
+                and landed == last_landed and (home_z is None) == (last_home_z is None)):
+            return last
+        vs = VerticalState(
+            z_m=position.z - (home_z or 0.0),
             vz_mps=position.vz,
             roll_rad=attitude.roll,
             pitch_rad=attitude.pitch,
-            airborne=landed is not None and landed != _D.MAV_LANDED_STATE_ON_GROUND,
-            landing=landed == _D.MAV_LANDED_STATE_LANDING,
+            airborne=landed is not None and landed != _ON_GROUND,
+            landing=landed == _LANDING,
         )
+        self._last_vs = (position, attitude, home_z, landed, vs)
+        return vs
 
     @property
     def armed(self) -> bool:
