@@ -99,7 +99,7 @@ from sim_vehicle.world import WorldConfig  # noqa: E402
 
 CEILING_M = 10.0
 BOUNDARY_M = 9.0
-CLAMP_M = 8.5                    # boundary - position_margin: where position targets beyond are held
+CLAMP_M = 8.5                    # without a gateway: where the one-frame silence waits (Flight.clamp_m)
 SETTLE_S = 0.8                   # after the client sees the vehicle: the gateway reads its parameters
 SIM_CONFIG: SimConfig = load_sim_config()
 MODEL = SIM_CONFIG.params
@@ -448,8 +448,10 @@ class Flight:
         self.period = 1.0 / sc.client_rate_hz
         self.variant = ""
         self.error = ""
+        cfg = gateway_config(sc, options)             # where its position targets beyond the band are held
+        self.clamp_m = CLAMP_M if cfg is None else BOUNDARY_M - cfg.safety.position_margin_m
         if world is None:            # the lockstep world; `world`: another one (tools/campaign_udp.py's processes)
-            world = CampaignWorld(gateway=gateway_config(sc, options), sim=sc.sim_config(),
+            world = CampaignWorld(gateway=cfg, sim=sc.sim_config(),
                                   autopilot=self.autopilot, setpoint_latch=latch, params=params,
                                   uplink=sc.uplink(), downlink=sc.downlink(), n_gcs=gcs_links(sc), seed=sc.seed)
             world.trace = trace
@@ -587,7 +589,8 @@ class Flight:
             clamp = c.stream(lambda: c.position_target(0.0, 0.0, -12.0, type_mask=POSITION_MASK, frame=1),
                              self.period)
             self.enter_attitude_mode(c, clamp)
-            self.try_("clamp", lambda: c.wait(lambda: abs(c.height() - CLAMP_M) < 0.2 and abs(c.vz()) < 0.3,
+            clamp_m = self.clamp_m
+            self.try_("clamp", lambda: c.wait(lambda: abs(c.height() - clamp_m) < 0.2 and abs(c.vz()) < 0.3,
                                               8.0, "held at the clamp", clamp))
             frames = 1 + int(sc.a(2) * 3)                      # one to three frames, then nothing
             for _ in range(frames):
