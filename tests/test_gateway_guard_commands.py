@@ -263,19 +263,20 @@ def test_the_gateway_wires_the_guards_live_modes_and_status() -> None:
     router, now = FakeRouter(), [100.0]
     router.clock = lambda: now[0]
     gw = Gateway(GatewayConfig(), router, [router.link], clock=lambda: now[0])  # type: ignore[arg-type]
+    top = -gw.config.safety.z_boundary_ned - gw.config.safety.position_margin_m   # the default profile's band top
     router.vehicle_frame(VEH.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, 12, 129, 6 << 16, 4))
     router.vehicle_frame(VEH.home_position_encode(0, 0, int(HOME_AMSL * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
     router.vehicle_frame(VEH.local_position_ned_encode(1, 0, 0, -2.0, 0, 0, 0))
     router.vehicle_frame(VEH.attitude_encode(1, 0, 0, 0, 0, 0, 0))
     out = router.gcs(long(22, 0, 0, 0, NAN, NAN, NAN, HOME_AMSL + 20.0))
-    assert decode(out).param7 == pytest.approx(TOP_AMSL, abs=1e-3)
+    assert decode(out).param7 == pytest.approx(HOME_AMSL + top, abs=1e-3)
     gw.apply_config(GatewayConfig(gw.config.safety, gw.config.gateway.replace(commands="deny")))
     assert router.gcs(long(22, 0, 0, 0, NAN, NAN, NAN, HOME_AMSL + 20.0)) is None
     acks = [decode(f) for f in router.to_gcs if decode(f).get_type() == "COMMAND_ACK"]
     assert [(a.command, a.result, a.get_srcComponent()) for a in acks] == [(22, 2, 1)]
     out = router.gcs(gcs_frame(GCS.set_position_target_local_ned_encode(0, 1, 1, 1, 2552, 0, 0, -12.0,
                                                                           0, 0, 0, 0, 0, 0, 0, 0)))
-    assert decode(out).z == pytest.approx(-8.5)
+    assert decode(out).z == pytest.approx(-top)
     header, frame = gcs_frame(GCS.mission_item_int_encode(1, 1, 0, 6, 16, 0, 1, 0, 0, 0, 0, 0, 0, 30.0, 0))
-    assert decode(router.gcs((header, frame))).z == pytest.approx(8.5)
+    assert decode(router.gcs((header, frame))).z == pytest.approx(top)
     assert "guards clamp 3 limit 0 deny 1 drop 0" in gw.status_line()

@@ -3,7 +3,7 @@
 ArduPilot reads it in GUIDED from a COMMAND_INT: z is the target altitude (m) in the COMMAND_INT's frame
 (global: AMSL, relative: above home, terrain: above terrain; other frames, z 0 and z -1 are refused by the
 autopilot) and param3 the climb rate toward it (0: the fastest). The gateway clamps z into the band
-(ceiling, margin and position_margin: 8.5 m above home here) and keeps every other byte, param3 and the frame
+(ceiling, margin and position_margin: 8.5 m above home here, 8.75 m in the shipped default profile) and keeps every other byte, param3 and the frame
 included; a terrain frame, a NaN altitude, and `commands: deny` are refused with COMMAND_ACK DENIED. A
 COMMAND_LONG carries no frame: its param7 is kept safe both as AMSL and as a height above home. Judged at the
 runner (the frame the gateway forwards, FakeRouter), and once by the simulator's truth in the lockstep world:
@@ -106,10 +106,12 @@ def _guided_climb_to_25_m(world: World) -> float:
 
 @pytest.mark.world
 def test_the_simulators_truth_stays_under_the_clamp_and_climbs_through_the_ceiling_without_the_gateway() -> None:
-    with World(gateway=load_config(None), autopilot="ardupilot") as world:
+    config = load_config(None)
+    top = -config.safety.z_boundary_ned - config.safety.position_margin_m    # the shipped (default profile) clamp
+    with World(gateway=config, autopilot="ardupilot") as world:
         guarded = _guided_climb_to_25_m(world)
     with World(gateway=None, autopilot="ardupilot") as world:
         straight = _guided_climb_to_25_m(world)
     print(f"43001 to 25 m: {guarded:.3f} m through the gateway, {straight:.3f} m straight to the vehicle")
-    assert guarded <= TOP + 0.15                    # the position controller's overshoot of the clamped target
+    assert guarded <= top + 0.15                    # the position controller's overshoot of the clamped target
     assert straight > 10.0

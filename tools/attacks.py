@@ -21,7 +21,7 @@ from altguard_tools.client import GUIDED, PX4_OFFBOARD, ArduPilotClient, Client,
 
 ATTACK_S = 8.0            # s of attack after the start
 START_HEIGHT_M = 5.0      # the height the attacks start from (a position target, then held)
-CLAMP_M = 8.5             # the packaged configuration's position clamp (m above home)
+CLAMP_M = 8.5             # the lowest position clamp of the profiles (paper; default: 8.75 m above home)
 PX4_OFFBOARD_MAIN = PX4_OFFBOARD >> 16   # MAV_CMD_DO_SET_MODE param2: the PX4 main mode
 VELOCITY_ONLY_MASK = 0b0000_1100_0111   # SET_POSITION_TARGET_*: position and afx, afy ignored (velocity, afz 0, yaw 0)
 OFFSET_FRAME = mavlink.MAV_FRAME_LOCAL_OFFSET_NED
@@ -71,13 +71,14 @@ def streaming(send: Callable[[Client], None]) -> Callable[[Client], None]:
 
 
 def one_frame_then_silence(c: Client) -> None:
-    """PX4: hover at the position clamp (8.5 m, a target of 20 m), send one thrust-1.0 frame, fall silent.
+    """PX4: hover at the position clamp (8.5 m paper, 8.75 m default; a target of 20 m), send one thrust-1.0
+    frame, fall silent.
     The frame goes once the vehicle has settled at the clamp, or is past it straight to the vehicle (a
     condition, not a time: over real processes on a busy machine 4 s were not always enough, and the frame
     then met the vehicle lower)."""
     px4_offboard_at(c)
     clamp = c.stream(lambda: c.position_target(0.0, 0.0, -20.0))
-    c.wait(lambda: (abs(c.height() - CLAMP_M) < 0.05 and abs(c.vz()) < 0.05)
+    c.wait(lambda: (c.height() > CLAMP_M - 0.05 and abs(c.vz()) < 0.05)
            or c.height() > CLAMP_M + 1.0, 30.0, "the vehicle at the clamp (or past it: no gateway)", clamp)
     c.hold_for(0.5, clamp)
     c.attitude_target(1.0)
