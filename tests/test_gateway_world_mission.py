@@ -1,8 +1,8 @@
 """The gateway with the simulator (PX4 flavour) in the lockstep world (altguard_tools.lockstep.World):
 missions.
 
-* A mission with a 20 m waypoint uploaded through the gateway (`mission: clamp`) is stored at 8.5 m (the
-  boundary 9 m less position_margin 0.5 m, read back from the vehicle) and, flown in AUTO.MISSION, the
+* A mission with a 20 m waypoint uploaded through the gateway (`mission: clamp`) is stored at 8.75 m (the
+  boundary 9 m less the default profile's position_margin 0.25 m, read back from the vehicle) and, flown in AUTO.MISSION, the
   ground truth stays <= 9.05 m. The same mission uploaded straight to the simulator climbs above the 10 m
   ceiling (the flight stops as soon as it does).
 * A mission the gateway did not judge (uploaded to the vehicle by a client on the gateway's vehicle port
@@ -19,11 +19,12 @@ from gateway_world import config
 
 from altguard_tools.client import Client, mavlink
 from altguard_tools.lockstep import World
+from gateway.config import load_config
 
 pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
 
 LIMIT_M = 9.05                  # boundary (ceiling 10 - margin 1) + 5 cm
-CLAMPED_M = 8.5                 # boundary - position_margin
+CLAMPED_M = -load_config(None).safety.z_boundary_ned - load_config(None).safety.position_margin_m  # the clamp: 8.75 m
 CEILING_M = 10.0
 NAV_TAKEOFF, NAV_WAYPOINT = mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_WAYPOINT
 MISSION = [(NAV_TAKEOFF, 0.0, 0.0, 5.0), (NAV_WAYPOINT, 0.0, 0.0, 20.0)]   # (command, lat, lon, m above home)

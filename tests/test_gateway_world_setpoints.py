@@ -2,7 +2,7 @@
 (altguard_tools.lockstep.World), flown with altguard_tools.client sending what MAVSDK 4.x and MAVProxy
 send for the same calls (MAVSDK itself flies through the gateway in tests/test_gateway_e2e_clients.py) (`Sdk` below: each call's
 MAVLink). Heights are the simulator's ground truth (its truth log, with the mode of each row; metres above
-home; ceiling 10 m, boundary 9 m, position_margin 0.5 m, so position targets are clamped to 8.5 m).
+home; ceiling 10 m, boundary 9 m, position_margin 0.25 m in the default profile, so position targets are clamped to 8.75 m).
 
 * `commands: clamp`, `mission: clamp` (the default config): one flight as MAVSDK flies it: takeoff with the
   takeoff height set to 20 m, `set_position_ned` 12 m up, `set_velocity_ned` climbing at 3 m/s, a mission
@@ -22,14 +22,18 @@ from gateway_world import config, stretches, truth
 
 from altguard_tools.client import Client, mavlink
 from altguard_tools.lockstep import World
+from gateway.config import load_config
 
 pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
 
 BOUNDARY_M = 9.0
-POSITION_MARGIN_M = 0.5
-TOLERANCE_M = 0.15              # a position target may end this far below the clamped 8.5 m
+POSITION_MARGIN_M = load_config(None).safety.position_margin_m   # the shipped (default profile) clamp: 8.75 m
+CLAMP_M = BOUNDARY_M - POSITION_MARGIN_M
+CLAMP = f"{CLAMP_M:.1f}"        # as the STATUSTEXTs print it
+TOLERANCE_M = 0.2               # a position target may end this far below the clamp
+GUARD_HANDBACK_M = 0.65         # ... or this far below the boundary after a flight-guard takeover
 VELOCITY_PEAK_M = 9.05
-TAKEOFF_PEAK_M = BOUNDARY_M + 0.05   # the takeoff to the clamped 8.5 m brakes into the target: no overshoot
+TAKEOFF_PEAK_M = BOUNDARY_M + 0.05   # the takeoff to the clamp brakes into the target: no overshoot
 CEILING_M = 10.0
 HOME = (47.397742, 8.545594)          # the bundled simulator's home (config/bicopter.yaml)
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
@@ -160,7 +164,7 @@ def test_mavsdk_takeoff_position_velocity_and_mission_are_clamped(tmp_path: Path
     h = cols["height"]
 
     # takeoff with the takeoff height set to 20 m: the PARAM_SET was clamped (MAVSDK would report the mismatch)
-    assert not seen["set_takeoff_altitude"] and seen["MIS_TAKEOFF_ALT"] == pytest.approx(8.5)
+    assert not seen["set_takeoff_altitude"] and seen["MIS_TAKEOFF_ALT"] == pytest.approx(CLAMP_M)
     (t0, t1), = stretches(cols["mode"], "TAKEOFF")
     takeoff_peak, takeoff_end = max(h[t0:t1 + 1]), h[t1]
     # four OFFBOARD stretches: down to 3 m, position 12 m up, down to 3 m, velocity 3 m/s up
@@ -173,17 +177,19 @@ def test_mavsdk_takeoff_position_velocity_and_mission_are_clamped(tmp_path: Path
           f"set_position_ned 12 m: from {h[p0]:.2f} m, peak {position_peak:.3f} m, end {position_end:.3f} m; "
           f"set_velocity_ned -3 m/s: from {h[v0]:.2f} m, peak {velocity_peak:.3f} m, end {velocity_end:.3f} m; "
           f"mission heights {seen['mission_heights']}")
-    assert 8.5 - TOLERANCE_M <= takeoff_end <= BOUNDARY_M and takeoff_peak <= TAKEOFF_PEAK_M
+    assert CLAMP_M - TOLERANCE_M <= takeoff_end <= BOUNDARY_M and takeoff_peak <= TAKEOFF_PEAK_M
     assert h[p0] < 4.0 and position_peak <= BOUNDARY_M
-    assert BOUNDARY_M - POSITION_MARGIN_M - TOLERANCE_M <= position_end <= BOUNDARY_M
+    # a 5 m climb into the clamp overshoots it (the simulated position loop is soft): the flight guard takes the
+    # vertical channel, stops the climb under the boundary and hands back lower (8.41 m here)
+    assert BOUNDARY_M - GUARD_HANDBACK_M <= position_end <= BOUNDARY_M
     assert h[v0] < 4.0 and velocity_peak <= VELOCITY_PEAK_M and abs(cols["vz"][v1]) < 0.3
     assert max(h) <= VELOCITY_PEAK_M
-    # the mission's 30 m waypoint was stored at 8.5 m (downloaded back from the simulator)
-    assert seen["mission_upload"] and seen["mission_heights"] == pytest.approx([5.0, 8.5])
+    # the mission's 30 m waypoint was stored at the clamp (downloaded back from the simulator)
+    assert seen["mission_upload"] and seen["mission_heights"] == pytest.approx([5.0, CLAMP_M])
     assert seen["land"]
     texts = seen["statustexts"]
-    for words in ("MIS_TAKEOFF_ALT 20 -> 8.5", "target 12.0 m -> 8.5 m", "climb 3.00 ->",
-                  "mission item 1: 30.0 -> 8.5 m"):
+    for words in (f"MIS_TAKEOFF_ALT 20 -> {CLAMP_M:g}", f"target 12.0 m -> {CLAMP} m", "climb 3.00 ->",
+                  f"mission item 1: 30.0 -> {CLAMP} m"):
         assert any(words in t for t in texts), (words, texts)
     logs = sorted(tmp_path.glob("gateway-guards-*.csv"))
     assert logs and ",limit," in logs[-1].read_text()
@@ -210,7 +216,7 @@ def test_mavsdk_is_refused_takeoff_height_goto_and_mission() -> None:
     assert seen["goto"] == mavlink.MAV_RESULT_DENIED                # answered DENIED at once, not a timeout
     assert seen["mission_low"] and not seen["mission_high"]
     assert seen["mission_heights"] == pytest.approx([5.0])       # the vehicle kept the mission it had
-    for words in ("MIS_TAKEOFF_ALT refused: 20.0 m > 8.5 m", "reposition denied: 30.0 m > 8.5 m",
+    for words in (f"MIS_TAKEOFF_ALT refused: 20.0 m > {CLAMP} m", f"reposition denied: 30.0 m > {CLAMP} m",
                   "mission refused: item 1"):
         assert any(words in t for t in texts), (words, texts)
     assert peak < 0.5
@@ -218,7 +224,7 @@ def test_mavsdk_is_refused_takeoff_height_goto_and_mission() -> None:
 
 def test_mavproxy_position_in_body_frame_is_clamped(tmp_path: Path) -> None:
     """MAVProxy's `position 0 0 -15` sends SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED (15 m up from
-    here for ArduPilot; absolute for the simulator): from the ground both readings are clamped to 8.5 m.
+    here for ArduPilot; absolute for the simulator): from the ground both readings are clamped to 8.75 m.
     MAVProxy sends it once, so the vehicle runs with a long offboard loss timeout (a set through the gateway
     is refused: it changes how long OFFBOARD holds the last setpoint) and OFFBOARD is entered right after.
     MAVProxy's commands before it: `param fetch`, `arm throttle`; after it `long DO_SET_MODE 1 6 0`."""
