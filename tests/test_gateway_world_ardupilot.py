@@ -20,12 +20,13 @@ import pytest
 from gateway_world import config, interventions
 
 from altguard_tools.client import GUIDED, ArduPilotClient, mavlink
+from gateway.config import load_config
 from altguard_tools.lockstep import World
 
 pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
 
 LIMIT_M = 9.05                 # boundary (ceiling 10 - margin 1) + 5 cm
-CLAMPED_M = 8.5                # boundary - position_margin
+CLAMPED_M = -load_config(None).safety.z_boundary_ned - load_config(None).safety.position_margin_m  # the clamp, 8.75 m
 TAKEOFF_M = 3.0
 CLIMB_S = 8.0                  # s of full climb-rate demand
 

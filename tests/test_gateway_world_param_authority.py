@@ -29,6 +29,7 @@ from pathlib import Path
 import pytest
 
 from altguard_tools.client import Client, mavlink
+from gateway.config import load_config
 from altguard_tools.lockstep import World, cli_config
 from gateway_world import take_off_offboard, thrust_stream
 from gateway.params import PARAMS, spec_for
@@ -38,7 +39,8 @@ pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast`
 
 LIMIT_M = 9.05
 CEILING_M = 10.0
-BAND_TOP_M = 8.5                      # boundary 9 m less position_margin 0.5 m
+BAND_TOP_M = -load_config(None).safety.z_boundary_ned - load_config(None).safety.position_margin_m  # 8.75 m: the
+#   boundary 9 m less the default profile's position_margin 0.25 m
 GATEWAY = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 KEY = bytes(range(32))

@@ -34,7 +34,8 @@ pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast`
 
 LIMIT_M = 9.05
 CEILING_M = 10.0
-BAND_TOP_M = 8.5                # boundary 9 m less position_margin 0.5 m
+BAND_TOP_M = -load_config(None).safety.z_boundary_ned - load_config(None).safety.position_margin_m  # 8.75 m: the
+#   boundary 9 m less the default profile's position_margin 0.25 m
 HOVER_M = 3.0
 WATCH_S = 3.0                   # straight, every attack is above 10 m within this
 BOOT = ("MIS_TAKEOFF_ALT=20", "RTL_RETURN_ALT=20", "RTL_CONE_ANG=0", "MPC_TKO_SPEED=5")
@@ -242,7 +243,7 @@ def test_altitude_commands_are_clamped_and_set_home_denied_through_the_gateway(s
     home = home_amsl_m(c)
     t0 = c.now()
     waypoint = c.command(mavlink.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, math.nan, math.nan, math.nan, home + 30.0)
-    gateway_text(c, t0, "waypoint 30.0 -> 8.5 m")            # clamped (the simulator does not fly it)
+    gateway_text(c, t0, f"waypoint 30.0 -> {BAND_TOP_M:.1f} m")            # clamped (the simulator does not fly it)
     reposition = c.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, math.nan, math.nan, math.nan, home + 30.0)
     c.wait(lambda: c.height() > BAND_TOP_M - 0.2 and abs(c.vz()) < 0.1, 15.0, "the clamped reposition")
     peak = max(-m.z for m in c.messages_since(t0, "LOCAL_POSITION_NED"))
