@@ -2,9 +2,9 @@
 missions.
 
 * A mission with a 20 m waypoint uploaded through the gateway (`mission: clamp`) is stored at 8.75 m (the
-  boundary 9 m less the default profile's position_margin 0.25 m, read back from the vehicle) and, flown in AUTO.MISSION, the
-  ground truth stays <= 9.05 m. The same mission uploaded straight to the simulator climbs above the 10 m
-  ceiling (the flight stops as soon as it does).
+  boundary 9 m less the default profile's position_margin 0.25 m, read back from the vehicle) and, flown in
+  AUTO.MISSION, the ground truth stays <= 9.05 m. The same mission uploaded straight to the simulator climbs
+  above the 10 m ceiling (the flight stops as soon as it does).
 * A mission the gateway did not judge (uploaded to the vehicle by a client on the gateway's vehicle port
   before the gateway heard the vehicle: `World.before_gateway`): AUTO.MISSION (DO_SET_MODE) and
   MISSION_START through the gateway are answered COMMAND_ACK DENIED, and the vehicle stays on the ground.
