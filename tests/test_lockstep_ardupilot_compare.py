@@ -14,7 +14,8 @@ from gateway.config import load_config
 
 pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast` leaves it out
 
-CEILING_M = 8.5                  # the default config's ceiling above home
+CEILING_M = -load_config(None).safety.z_boundary_ned - load_config(None).safety.position_margin_m
+#   the default config's position clamp above home (8.75 m), the guarded flights' bound
 
 
 @pytest.fixture
