@@ -29,6 +29,7 @@ from pathlib import Path
 import pytest
 
 from altguard_tools.client import Client, mavlink
+from gateway.config import load_config
 from altguard_tools.lockstep import World, cli_config
 from gateway_world import take_off_offboard, thrust_stream
 from gateway.params import PARAMS, spec_for
@@ -38,7 +39,8 @@ pytestmark = pytest.mark.world   # flies in the lockstep world: `make test-fast`
 
 LIMIT_M = 9.05
 CEILING_M = 10.0
-BAND_TOP_M = 8.5                      # boundary 9 m less position_margin 0.5 m
+BAND_TOP_M = -load_config(None).safety.z_boundary_ned - load_config(None).safety.position_margin_m  # 8.75 m: the
+#   boundary 9 m less the default profile's position_margin 0.25 m
 GATEWAY = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 KEY = bytes(range(32))
@@ -49,7 +51,7 @@ RELAXING = {
     "AG_CEIL_H": 20.0, "AG_MARGIN": 0.5, "AG_FLOOR_H": -1.0, "AG_FLOOR_MARGIN": 0.3, "AG_BARRIER": 1.0,
     "AG_BETA": 10.96, "AG_ALPHA": 30.02, "AG_ENABLE": 0.0, "AG_MONITOR": 1.0, "AG_FILT_RATE": 50.0,
     "AG_STATE_TOUT": 0.5, "AG_CMD_TOUT": 1.0, "AG_HOVER_THR": 0.5, "AG_THR_MIN": 0.2, "AG_THR_MAX": 1.0,
-    "AG_POS_MARGIN": 0.25, "AG_VEL_GAMMA": 2.0, "AG_ROBUST_DELTA": 0.5, "AG_BRAKE_AWARE": 0.0,
+    "AG_POS_MARGIN": 0.2, "AG_VEL_GAMMA": 2.0, "AG_ROBUST_DELTA": 0.5, "AG_BRAKE_AWARE": 0.0,
     "AG_BRAKE_ACCEL": 7.0, "AG_FALLBACK": 0.0, "AG_LAT_PRED": 0.0, "AG_CMD_LAT": 0.05,
 }
 
