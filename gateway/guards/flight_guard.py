@@ -186,7 +186,8 @@ class FlightGuard:
         has the vertical channel)."""
         mode = hb.custom_mode                                                  # type: ignore[attr-defined]
         if self.model.is_ardupilot:
-            if mode in ARDUPILOT_STICK_MODES or (mode == ARDUPILOT_GUIDED and self._judged_held()):
+            if mode in ARDUPILOT_STICK_MODES or (mode == ARDUPILOT_GUIDED and self._judged_held()
+                                                 and not self._climb_rate_held()):
                 return ""
             return ARDUPILOT_MODE_NAMES.get(mode, f"mode {mode}")
         main, sub = (mode >> 16) & 0xFF, (mode >> 24) & 0xFF
@@ -203,6 +204,13 @@ class FlightGuard:
             return bool(self.held.kind)
         mask = _MASK.unpack_from(frame.payload, MASK_OFFSET)[0]
         return bool(mask & MASK_VZ)
+
+    def _climb_rate_held(self) -> bool:
+        """A thrust field held in GUIDED that the vehicle reads as a climb-rate demand (issue 16): watched as
+        well, since its limit (`ClimbRateMap`) assumes the vehicle follows the demand within WPNAV_ACCEL_Z,
+        which one whose vertical integrator was thrown off does not (it climbed at 0.98 m/s while its demand
+        fell to -0.29 m/s); one that follows it is not predicted past the boundary."""
+        return self.model.semantics == "climb_rate" and self.held.kind == "attitude"
 
     def _mode_params(self, hb: object) -> tuple[float, ...]:
         if self.model.is_ardupilot:
