@@ -156,3 +156,26 @@ def test_a_velocity_target_the_vehicles_loop_cannot_brake_is_taken_over() -> Non
     direct, _, _ = fly_spec(VELOCITY_SPEC, None)
     print(f"  straight to the vehicle: {direct:.3f} m")
     assert direct > CEILING_M
+
+
+#: the campaign's worst case after the default-profile changes (+26.7 cm, issue 16): random frames on ArduPilot
+#: (GUID_OPTIONS 0) in GUIDED, 1.16 m/s updraft; after a position target (-38 m/s horizontal) flown for a
+#: quarter second, the climb-rate thrust stream resumes with the simulated vertical integrator thrown to about
+#: +3.5 m/s^2: the vehicle climbs at up to 0.98 m/s while its demand falls to -0.29 m/s
+NOT_FOLLOWED_SPEC = ("random_frames/ardupilot_0/777002707/0.067094,0.491464,0.094838,0.607757,0.496240,"
+                     "0.816296,0.415504,0.210887,0.525820,0.781101,0.387158,0.976080,0.715924,0.693925,"
+                     "0.113659,0.228683,0.989918,0.975986,0.742962,0.072950,0.475926,0.369651,0.132293,"
+                     "0.047049,0.590620")
+
+
+def test_a_climb_rate_demand_the_vehicle_does_not_follow_is_taken_over() -> None:
+    peak, modes, texts = fly_spec(NOT_FOLLOWED_SPEC, "")
+    print(f"climb-rate stream not followed, ArduPilot GUIDED: through the gateway {peak:.3f} m")
+    assert peak <= BOUNDARY_M
+    assert any("flight guard took over (GUIDED" in t for t in texts), texts
+    unguarded, _, _ = fly_spec(NOT_FOLLOWED_SPEC, OFF)
+    print(f"  with flight_guard false: {unguarded:.3f} m")
+    assert unguarded > LIMIT_M
+    direct, _, _ = fly_spec(NOT_FOLLOWED_SPEC, None)
+    print(f"  straight to the vehicle: {direct:.3f} m")
+    assert direct > BOUNDARY_M
