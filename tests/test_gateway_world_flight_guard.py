@@ -16,6 +16,8 @@ channel, judged by the simulator's truth:
   needed), the client's setpoints are dropped meanwhile (a STATUSTEXT says so), the peak stays under.
 * Seed 778's worst (+18 cm): velocity targets a keep-last vehicle's velocity loop brakes too gently in an
   updraft: a held velocity setpoint is watched too, and taken over in OFFBOARD.
+* Scenario 777002707 (+26.7 cm, issue 16): a climb-rate thrust stream on ArduPilot GUIDED the vehicle does
+  not follow (its simulated integrator thrown off): a held climb-rate demand is watched too.
 
 Heights are the simulator's ground truth (`world.peak_m`); the client is altguard_tools.client (245/190).
 """

@@ -14,7 +14,8 @@ ACRO, STABILIZED; ArduPilot STABILIZE, ACRO, ALT_HOLD, SPORT, POSHOLD: the manua
 there) and but OFFBOARD/GUIDED while the held-setpoint service holds a setpoint the filter judges as the
 vehicle flies it (thrust, climb rate, acceleration: `gateway.guards.held`). A held velocity setpoint is
 watched too: its limit (the braking speed toward the clamp) assumes the vehicle decelerates at
-`brake_accel_mps2`, which a soft velocity loop does not do in an updraft.
+`brake_accel_mps2`, which a soft velocity loop does not do in an updraft. So is a thrust field ArduPilot
+reads as a climb-rate demand (`_climb_rate_held`): its barrier assumes the vehicle follows the demand.
 
 **Predicted.** From the vehicle's height h and climb rate v (up), the telemetry's age predicted forward
 over the horizon H = position age (`VehicleModel.position_age`) + the command path (the larger of
