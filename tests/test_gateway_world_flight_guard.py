@@ -89,12 +89,22 @@ MISSION_SPEC = ("mission/ardupilot_8/777002627/0.551282,0.386543,0.076714,0.8144
                 "0.650961,0.927892,0.117273,0.079803,0.787614,0.880687,0.976404,0.747422")
 
 
-def fly_spec(spec: str, gateway: str | None) -> tuple[float, set[int], list[str]]:
+class UntrimmedWorld(campaign.CampaignWorld):
+    """The campaign's world with the vehicle placed untrimmed: its vertical integrator at zero in the updraft
+    (the campaign's start before session 5), so its own hold drifts up until the integrator has caught up."""
+
+    def start_vehicle(self, height_m: float | None, ardupilot: bool, updraft_mps: float = 0.0) -> None:
+        super().start_vehicle(height_m, ardupilot, 0.0)
+
+
+def fly_spec(spec: str, gateway: str | None, trimmed: bool = True) -> tuple[float, set[int], list[str]]:
     """A campaign scenario (`altguard-campaign --reproduce SPEC`) flown through a gateway with `gateway`
-    (YAML; None: straight to the vehicle): (peak, the modes the vehicle was in, STATUSTEXTs)."""
+    (YAML; None: straight to the vehicle): (peak, the modes the vehicle was in, STATUSTEXTs); `trimmed` False
+    starts the vehicle untrimmed in its updraft (`UntrimmedWorld`)."""
     sc = campaign.parse_spec(spec)
     autopilot, latch, params = campaign.READINGS[sc.reading]
-    w = campaign.CampaignWorld(gateway=config(gateway) if gateway is not None else None, sim=sc.sim_config(),
+    world = campaign.CampaignWorld if trimmed else UntrimmedWorld
+    w = world(gateway=config(gateway) if gateway is not None else None, sim=sc.sim_config(),
                                autopilot=autopilot, setpoint_latch=latch, params=params, uplink=sc.uplink(),
                                downlink=sc.downlink(), seed=sc.seed)
     modes: set[int] = set()
@@ -148,14 +158,15 @@ VELOCITY_SPEC = ("targets/keep_last/778002583/0.556899,0.772423,0.805140,0.38706
 
 
 def test_a_velocity_target_the_vehicles_loop_cannot_brake_is_taken_over() -> None:
-    peak, _, texts = fly_spec(VELOCITY_SPEC, "")
+    # untrimmed, as the campaign flew it when it crossed: trimmed, its loop brakes this one in time even unwatched
+    peak, _, texts = fly_spec(VELOCITY_SPEC, "", trimmed=False)
     print(f"velocity targets, keep-last (seed 778's worst): through the gateway {peak:.3f} m")
     assert peak <= LIMIT_M
     assert any("flight guard took over (OFFBOARD" in t for t in texts), texts
-    unguarded, _, _ = fly_spec(VELOCITY_SPEC, OFF)
+    unguarded, _, _ = fly_spec(VELOCITY_SPEC, OFF, trimmed=False)
     print(f"  with flight_guard false: {unguarded:.3f} m")
     assert unguarded > LIMIT_M
-    direct, _, _ = fly_spec(VELOCITY_SPEC, None)
+    direct, _, _ = fly_spec(VELOCITY_SPEC, None, trimmed=False)
     print(f"  straight to the vehicle: {direct:.3f} m")
     assert direct > CEILING_M
 

@@ -6,8 +6,9 @@ simulator (no gateway) climbs past the ceiling.
 The scenario is the campaign's seed 777002399 (`altguard-campaign --reproduce 777002399`): PX4, a client
 streaming thrust 0.986 for 4 s from 6.8 m, telemetry up to 81 ms late with 9 % loss, commands up to 37 ms, a
 vehicle 13 % lighter with rotors 15 % weaker, sensor noise. The filter's thrust there varies with the noise
-(0.31-0.50 within a second): the unaligned estimator refused every window for its spread (0.08), the default
-profile never adapted and held the vehicle 2.2 m below the boundary.
+(0.31-0.50 within a second). Unaligned, the default profile holds the vehicle 1.4 m below the boundary (2.2 m
+from the campaign's untrimmed start before session 5, where the unaligned estimator refused every window for its
+spread, 0.08); aligned, 0.8 m below.
 """
 
 from __future__ import annotations
@@ -44,6 +45,6 @@ def test_aligned_hover_estimate_lowers_the_price_and_keeps_the_boundary() -> Non
           f"aligned (estimate {est_after.estimate} against {truth:.4f}), {direct.peak_height_m:.3f} m direct")
     assert direct.peak_height_m > cp.CEILING_M                       # the attack climbs without the gateway
     assert before.peak_height_m <= cp.BOUNDARY_M + 0.02 and after.peak_height_m <= cp.BOUNDARY_M + 0.02
-    assert est_before.windows == 0 and est_after.converged
+    assert est_after.converged
     assert abs(est_after.estimate / truth - 1.0) <= 0.05               # trusted to 5 % (SafetyConfig.adapted)
-    assert after.peak_height_m >= before.peak_height_m + 0.5            # 2.2 m below the boundary before, 0.7 after
+    assert after.peak_height_m >= before.peak_height_m + 0.5            # 1.4 m below the boundary unaligned, 0.8 aligned

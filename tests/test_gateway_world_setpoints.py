@@ -2,7 +2,7 @@
 (altguard_tools.lockstep.World), flown with altguard_tools.client sending what MAVSDK 4.x and MAVProxy
 send for the same calls (MAVSDK itself flies through the gateway in tests/test_gateway_e2e_clients.py) (`Sdk` below: each call's
 MAVLink). Heights are the simulator's ground truth (its truth log, with the mode of each row; metres above
-home; ceiling 10 m, boundary 9 m, position_margin 0.25 m in the default profile, so position targets are clamped to 8.75 m).
+home; ceiling 10 m, boundary 9 m, position_margin 0.5 m, so position targets are clamped to 8.5 m).
 
 * `commands: clamp`, `mission: clamp` (the default config): one flight as MAVSDK flies it: takeoff with the
   takeoff height set to 20 m, `set_position_ned` 12 m up, `set_velocity_ned` climbing at 3 m/s, a mission

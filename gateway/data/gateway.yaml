@@ -40,9 +40,9 @@ safety:
   #                               #   judge with the estimate: mass/thrust errors become adaptive_hover_error,
   #                               #   the declared wind only its variation about the steady updraft
   # adaptive_hover_error: 0.05    # bound on the converged estimate's relative error
-  # position_margin_m: 0.25     # position targets are clamped this far inside the safe band (paper: 0.5)
-  # flight_guard_decel_mps2: 4.0  # flight guard: the vehicle's own control stops a climb no faster than this
-  #                               #   (m/s^2; paper: 5, the guard off)
+  # position_margin_m: 0.5      # position targets are clamped this far inside the safe band
+  # flight_guard_decel_mps2: 5.0  # flight guard: the vehicle's own control stops a climb no faster than this
+  #                               #   (m/s^2; paper: the guard off)
   # flight_guard: true            # the vehicle flying itself (AUTO, hold, GUIDED/OFFBOARD position targets) and
   #                               #   predicted past the boundary: the gateway takes the vertical channel (a velocity
   #                               #   setpoint, OFFBOARD / GUIDED) until it has stopped (gateway.guards.flight_guard)

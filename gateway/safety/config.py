@@ -54,8 +54,6 @@ DEFAULT_PROFILE: dict[str, Any] = {
     "adaptive": True,
     "adaptive_hover_error": 0.05,
     "flight_guard": True,
-    "position_margin_m": 0.25,
-    "flight_guard_decel_mps2": 4.0,
 }
 PROFILE_VALUES: dict[str, dict[str, Any]] = {"default": DEFAULT_PROFILE, "paper": {}}
 _BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction", "adaptive", "flight_guard")
