@@ -60,6 +60,7 @@ from gateway.notify import Notifier
 from gateway.service import gateway_command, home_warning, unit_text
 from gateway.status_json import StatusPublisher, status_file_path, status_publisher
 from gateway.params import load_overrides, read_overrides, split_overrides
+from gateway.safety import prediction
 from gateway.safety.config import ConfigError
 
 if TYPE_CHECKING:
@@ -78,7 +79,8 @@ STATUS_PERIOD_S = 1.0   # s between status documents (file, HTTP) and systemd ST
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="gateway", description="MAVLink altitude safety gateway (HOCBF filter).")
     ap.add_argument("--version", action="version",
-                    version=f"altguard gateway {__version__} (data plane {dataplane.describe()})")
+                    version=f"altguard gateway {__version__} (data plane {dataplane.describe()}, "
+                            f"safety kernel {prediction.PRIOR_IMPL})")
     ap.add_argument("--vehicle", default=None, metavar="URL",
                     help=f"link to the vehicle (default: links.vehicle of the config, else {DEFAULT_VEHICLE})")
     ap.add_argument("--gcs", action="append", metavar="URL",

@@ -16,6 +16,7 @@ from gateway.guards.runner import GuardRunner
 from gateway.guards.thrust_report import ThrustReport
 from gateway.mavlink.links import Link
 from gateway.mavlink.router import Router
+from gateway.safety import prediction
 from gateway.vehicle.hover import HoverThrust
 from gateway.vehicle.state import VehicleState
 
@@ -27,7 +28,8 @@ class StatusLine:
         filter LIMITING: 1520 decisions, 340 limited, 0 fallbacks, 0 infeasible, 0 invalid, 120 re-sent |
         guards clamp 0 limit 0 deny 1 drop 0 | verdicts ... | vehicle in 102/s out 50/s 4.1/2.2 kB/s,
         malformed 0, lost 0, sent to no peer 0 | gcs ... | router guard errors 0, guard drops 0, unroutable 0,
-        data plane compiled | hover 0.400 config | (extra parts) | MONITOR-ONLY | FILTER DISABLED
+        data plane compiled, safety kernel compiled | hover 0.400 config | (extra parts) | MONITOR-ONLY |
+        FILTER DISABLED
 
     height: m above home (positive up) of the last position, against the ceiling and the boundary the
     filter keeps the vehicle under (`limits()`: (ceiling, boundary), m above home; read at every line).
@@ -152,7 +154,7 @@ class StatusLine:
                             if c.clock_steps or c.unstamped else ""))
         r = self.router
         parts.append(f"router guard errors {r.guard_errors}, guard drops {r.guard_drops}, unroutable {r.unroutable}, "
-                     f"data plane {r.data_plane}")
+                     f"data plane {r.data_plane}, safety kernel {prediction.PRIOR_IMPL}")
         est = self.hover.estimate
         parts.append(f"hover {self.hover.value:.3f} {self.hover.source}" + ("" if est is None else f" est {est:.3f}"))
         parts.extend(part() for part in self.extra)

@@ -180,6 +180,9 @@ def test_the_environment_forces_the_python_sweep():
                           "print(p.PRIOR_IMPL, p.CommandWindow().compiled)"],
                          capture_output=True, text=True, env=env, timeout=60, check=True).stdout.split()
     assert out == ["python", "False"]
+    version = subprocess.run([sys.executable, "-m", "gateway.cli", "--version"], capture_output=True, text=True,
+                             env=env, timeout=60, check=True).stdout
+    assert "safety kernel python)" in version                        # the gateway says which sweep runs
 
 
 def _judged_by_predict(f, state, nominal, age, prior, model, limits):
