@@ -47,4 +47,4 @@ def test_aligned_hover_estimate_lowers_the_price_and_keeps_the_boundary() -> Non
     assert before.peak_height_m <= cp.BOUNDARY_M + 0.02 and after.peak_height_m <= cp.BOUNDARY_M + 0.02
     assert est_after.converged
     assert abs(est_after.estimate / truth - 1.0) <= 0.05               # trusted to 5 % (SafetyConfig.adapted)
-    assert after.peak_height_m >= before.peak_height_m + 0.5            # 1.4 m below the boundary unaligned, 0.8 aligned
+    assert after.peak_height_m >= before.peak_height_m + 0.5   # 1.4 m below the boundary unaligned, 0.8 aligned

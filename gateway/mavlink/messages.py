@@ -17,7 +17,7 @@ import os
 import struct
 from collections.abc import Mapping
 from types import MappingProxyType
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -260,7 +260,7 @@ class Reader:
                           for i, n in self._spans)
         namespace = {"unpack_from": self._struct.unpack_from}
         exec(f"def read(payload):\n    v = unpack_from(payload)\n    return ({picks},)\n", namespace)   # noqa: S102
-        self._read = namespace["read"]
+        self._read: Callable[[bytes], tuple[Any, ...]] = namespace["read"]
 
     def __call__(self, payload: bytes) -> tuple[Any, ...]:
         return self._read(payload)
