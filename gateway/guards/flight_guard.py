@@ -137,6 +137,11 @@ class FlightGuard:
         external = self.state.external_control
         if self.engaged and self._was_external and not external:
             self._disengage()                     # a GCS changed the mode: watched again from here
+        mode = ""
+        if not self.engaged:
+            mode = self._self_flown(hb)
+            if not mode:                          # the filter or the pilot has the channel (the usual tick):
+                return                            # nothing to watch, so no prediction made
         h, v = -vs.z_m, -vs.vz_mps
         boundary = -cfg.z_boundary_ned
         horizon = self._horizon(now)
@@ -145,8 +150,7 @@ class FlightGuard:
         h_h = h + v * horizon + 0.5 * a * horizon * horizon
         stop = h_h + max(v_h, 0.0) ** 2 / (2.0 * cfg.flight_guard_decel_mps2) + cfg.height_error_m
         if not self.engaged:
-            mode = self._self_flown(hb)
-            if not mode or stop <= boundary:
+            if stop <= boundary:
                 return
             if self.monitor_only():                   # reported (once per RELEASE_S), nothing sent
                 if now - self._reported_t >= RELEASE_S:

@@ -53,6 +53,8 @@ from gateway.mavlink.signing import VehicleSigning
 from gateway.mavlink.router import Router
 from gateway.vehicle.state import VehicleState
 
+_ACTION_KEYS = {action: action.value for action in Action}    # `verdicts` keys (Enum.value is a slow property)
+
 
 @dataclass(frozen=True, slots=True)
 class RunnerSettings:
@@ -299,13 +301,16 @@ class GuardRunner:
 
     def _report(self, verdict: Verdict) -> None:
         """Count the verdict; report its decision record and events; ask what it asks (at its time)."""
-        self.verdicts[verdict.action.value] += 1
-        if verdict.decision is not None:
-            self.on_decision(verdict.decision)
-        for e in verdict.events:
-            self.reporter.report(e)
-        for request in verdict.requests:
-            self.ask(request, verdict.decision.t if verdict.decision is not None else self.clock())
+        self.verdicts[_ACTION_KEYS[verdict.action]] += 1
+        decision = verdict.decision
+        if decision is not None:
+            self.on_decision(decision)
+        if verdict.events:
+            for e in verdict.events:
+                self.reporter.report(e)
+        if verdict.requests:
+            for request in verdict.requests:
+                self.ask(request, decision.t if decision is not None else self.clock())
 
     @staticmethod
     def _source(verdict: Verdict) -> str:

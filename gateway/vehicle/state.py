@@ -142,8 +142,10 @@ class VehicleState:
         self.sysid: int | None = None
         self.compid: int | None = None
         self.heartbeat: Heartbeat | None = None
+        self._armed = self._external_control = False    # of `heartbeat`, kept with it (read at every tick)
         self.heartbeat_t = -math.inf
         self.latest = {msgid: LatestFrame() for msgid in LATEST_MSGIDS}
+        self._slots = tuple(self.latest.items())   # (msgid, slot): what `_refresh` walks at every update
         self._decoded: dict[int, bytes | None] = dict.fromkeys(LATEST_MSGIDS)   # the slot frame last decoded
         self._position: LocalPosition | None = None
         self._position_t = -math.inf
@@ -216,16 +218,21 @@ class VehicleState:
         ATTITUDE_QUATERNION: whichever arrived last wins); True if one shows a reboot."""
         decoded = self._decoded
         fresh = None
-        for msgid, slot in self.latest.items():
+        for msgid, slot in self._slots:
             frame = slot.frame
             if frame is not None and frame is not decoded[msgid]:
                 fresh = fresh or []
                 fresh.append((slot.t, msgid, frame))
-        if fresh is None:
+        if fresh is None:                      # nothing arrived since the last update (most calls)
             return False
+        if len(fresh) == 1:                    # one slot refreshed (the usual case): nothing to order
+            t, msgid, frame = fresh[0]
+            decoded[msgid] = frame
+            self.last_telemetry_t = max(self.last_telemetry_t, t)
+            return self._take(msgid, frames.frame_payload(frame), t)
         rebooted = False
         for t, msgid, frame in sorted(fresh):
-            self._decoded[msgid] = frame
+            decoded[msgid] = frame
             self.last_telemetry_t = max(self.last_telemetry_t, t)
             rebooted = self._take(msgid, frames.frame_payload(frame), t) or rebooted
         return rebooted
@@ -276,7 +283,8 @@ class VehicleState:
         self.sysid, self.compid = sysid, compid
         for slot in self.latest.values():
             slot.sysid, slot.compid = sysid, compid
-        self.heartbeat = Heartbeat(custom_mode, mav_type, autopilot, base_mode, status)
+        self.heartbeat = hb = Heartbeat(custom_mode, mav_type, autopilot, base_mode, status)
+        self._armed, self._external_control = hb.armed, hb.external_control
         self.heartbeat_t = now
         if appeared:
             self.appearances += 1
@@ -348,12 +356,13 @@ class VehicleState:
 
     @property
     def armed(self) -> bool:
-        return self.heartbeat is not None and self.heartbeat.armed
+        """The vehicle's last HEARTBEAT says armed (False before one)."""
+        return self._armed
 
     @property
     def external_control(self) -> bool:
-        """The vehicle's last HEARTBEAT says OFFBOARD (PX4) or GUIDED (ArduPilot)."""
-        return self.heartbeat is not None and self.heartbeat.external_control
+        """The vehicle's last HEARTBEAT says OFFBOARD (PX4) or GUIDED (ArduPilot) (False before one)."""
+        return self._external_control
 
 
 def quaternion_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:

@@ -94,14 +94,20 @@ class Effect(enum.Enum):
     DROPPED = "dropped"
 
 
+_PX4_FLAVOURS = (Flavour.PX4, Flavour.PX4_LEGACY, Flavour.KEEP_LAST)
+_ARDUPILOT_FLAVOURS = (Flavour.ARDUPILOT, Flavour.KEEP_LAST)
+_ANY_FLAVOURS = tuple(Flavour)
+
+
 def flavours_for(autopilot: int | None) -> tuple[Flavour, ...]:
     """The readings a vehicle with HEARTBEAT.autopilot `autopilot` may use (None: not known yet): PX4 of
-    any version, ArduPilot, and always keep-last (other firmware, and the worst case of each)."""
+    any version, ArduPilot, and always keep-last (other firmware, and the worst case of each). The same
+    tuple objects every call (asked for every setpoint judged: no tuple made each time)."""
     if autopilot == messages.MAV_AUTOPILOT_PX4:
-        return (Flavour.PX4, Flavour.PX4_LEGACY, Flavour.KEEP_LAST)
+        return _PX4_FLAVOURS
     if autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return (Flavour.ARDUPILOT, Flavour.KEEP_LAST)
-    return tuple(Flavour)
+        return _ARDUPILOT_FLAVOURS
+    return _ANY_FLAVOURS
 
 
 def attitude_effect(flavour: Flavour, type_mask: int) -> Effect:
