@@ -354,8 +354,9 @@ class ThrustGuard(Guard):
     def _limit(self, vs: VerticalState, nominal: float, now: float) -> FilterResult:
         """The barrier applied to `nominal` at `vs` at `now` (ValueError on non-finite input); under `both`
         semantics the more restrictive of the two readings (see the module docstring)."""
-        if self.semantics != "both":
-            return self._limit_as(self.semantics, vs, nominal, now)
+        semantics = self.model.semantics
+        if semantics != "both":
+            return self._limit_as(semantics, vs, nominal, now)
         a = self._limit_as("thrust", vs, nominal, now)
         b = self._limit_as("climb_rate", vs, nominal, now)
         low, high = (a, b) if a.value <= b.value else (b, a)

@@ -237,11 +237,10 @@ class VehicleState:
             rebooted = self._take(msgid, frames.frame_payload(frame), t) or rebooted
         return rebooted
 
-    def update(self) -> bool:
-        """The explicit update step: decode what the router kept in the slots since the last update; True
-        if it shows a reboot (counted in `appearances`: the vehicle reappeared, the observer re-requests its
-        rates, as for `observe`)."""
-        return self._refresh()
+    # The explicit update step: decode what the router kept in the slots since the last update; True if it
+    # shows a reboot (counted in `appearances`: the vehicle reappeared, the observer re-requests its rates,
+    # as for `observe`). `_refresh` itself (no call in between: the update runs at every filter tick).
+    update = _refresh
 
     @property
     def position(self) -> LocalPosition | None:
@@ -329,7 +328,10 @@ class VehicleState:
 
     def vertical_state(self, now: float) -> VerticalState | None:
         """The filter's input if the state is fresh, else None."""
-        return self.last_vertical_state(now) if self.fresh(now) else None
+        # `fresh(now)` written out: read several times per filter tick
+        if now - self._position_t < self.state_timeout and now - self._attitude_t < self.state_timeout:
+            return self.last_vertical_state(now)
+        return None
 
     def last_vertical_state(self, now: float) -> VerticalState | None:
         """The filter's input from the last values of any age; None before position and attitude arrived."""
