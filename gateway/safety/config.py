@@ -34,10 +34,8 @@ from gateway.safety.robust_margin import DeclaredBounds, robust_delta
 BARRIER_FORMS = ("quadratic", "linear")
 PROFILES = ("default", "paper")
 #: The `default` profile's values for the keys a file leaves out (module docstring); chosen with
-#: `altguard-sweep-defaults` (tools/sweep_defaults.py) over the envelope's worst corners, the position clamp
-#: (0.25 m inside the band) and the flight guard's assumed deceleration (4 m/s^2) with `altguard-campaign`
-#: (300 scenarios of seeds 777 and 778, and the worst cases of a 3,000-scenario run: at 5 m/s^2 the 0.25 m
-#: clamp let a mission peak 14 cm past the boundary).
+#: `altguard-sweep-defaults` (tools/sweep_defaults.py) over the envelope's worst corners. (A 0.25 m position
+#: clamp with a 4 m/s^2 flight-guard deceleration was tried and not kept: docs/campaign/README.md, session 5.)
 DEFAULT_PROFILE: dict[str, Any] = {
     "braking_aware": True,
     "brake_accel_mps2": 5.0,
