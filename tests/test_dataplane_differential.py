@@ -85,7 +85,7 @@ def test_version_says_which_plane(monkeypatch):
     env = dict(os.environ, **{dataplane.ENV_VAR: "python"})
     out = subprocess.run([sys.executable, "-m", "gateway.cli", "--version"], capture_output=True, text=True,
                          env=env, timeout=60)
-    assert "(data plane python)" in out.stdout
+    assert "(data plane python, safety kernel " in out.stdout
 
 
 @pytest.mark.io
