@@ -48,7 +48,7 @@ from gateway.mavlink import messages
 from gateway.safety.altitude_filter import FilterResult, VerticalState
 from gateway.safety import robust_margin
 from gateway.safety.braking import DEFAULT_LATENCY_S, BrakingFallback, ClimbRateBraking, ThrustBraking
-from gateway.safety.prediction import CommandWindow, PriorCommand
+from gateway.guards.prediction import AgeUnknown, LatencyPrediction
 from gateway.vehicle import vertical_channel as vc
 from gateway.vehicle.climb_rate import HOLD, ClimbRateMap
 
@@ -187,10 +187,6 @@ def level_quaternion(yaw: float) -> tuple[float, float, float, float]:
     return (math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0))
 
 
-class AgeUnknown(ValueError):
-    """The latency-aware filter needs the telemetry's age and it is not known yet (no evidence)."""
-
-
 @dataclass(frozen=True, slots=True)
 class Decision:
     """One judgement of a thrust command. Heights/z in metres (z NED relative to home), thrust 0..1.
@@ -259,7 +255,7 @@ class ThrustGuard(Guard):
         self._held: HeldView | None = None
         self._brake_thrust = BrakingFallback()                      # one per reading: commands in its units
         self._brake_climb = BrakingFallback()
-        self._commands = CommandWindow()                            # thrust sent: what may still act (prediction)
+        self.prediction = LatencyPrediction(ctx)                    # state age, latency, thrust sent (shared)
         self._decoded: tuple[bytes, int, AttitudeTarget] | None = None   # the last payload decoded (judge)
         self._checked: tuple | None = None       # (command, flavours, fields, problem, readings) last judged
 
@@ -329,27 +325,7 @@ class ThrustGuard(Guard):
     def _remember(self, decision: "Decision") -> None:
         """The thrust the vehicle was sent, for the latency-aware prediction (forgotten outside external
         control, where the vehicle acts on none of it)."""
-        if not self.state.external_control:
-            self._commands.clear()
-        elif math.isfinite(decision.filtered):
-            self._commands.record(decision.t, decision.filtered)
-
-    def _prediction(self, now: float) -> tuple[float, PriorCommand | None]:
-        """(state age s, the thrust commands that may act over the horizon) for the filter: (0, None) unless
-        `latency_prediction`; ValueError while the telemetry's age is not known yet (the fallback then).
-
-        The command path's latency bound is the configured `command_latency_s` or, when larger, the measured
-        one (`VehicleModel.command_latency_s`: half the best TIMESYNC round trip and one filter period) plus
-        `actuator_lag_s` (the motors', which no round trip measures); the filter
-        predicts over `state_age + command_latency_s`, so the excess is handed to it as age."""
-        c = self.filter.config
-        if not c.latency_prediction:
-            return 0.0, None
-        age = self.model.position_age(self.state, now)
-        if age is None or not math.isfinite(age):
-            raise AgeUnknown("telemetry age unknown")
-        latency = max(c.command_latency_s, self.model.command_latency_s() + c.actuator_lag_s)
-        return age + latency - c.command_latency_s, self._commands.prior(now, age, latency)
+        self.prediction.record(decision.t, decision.filtered, self.state.external_control)
 
     def _limit(self, vs: VerticalState, nominal: float, now: float) -> FilterResult:
         """The barrier applied to `nominal` at `vs` at `now` (ValueError on non-finite input); under `both`
@@ -364,7 +340,7 @@ class ThrustGuard(Guard):
 
     def _limit_as(self, semantics: str, vs: VerticalState, nominal: float, now: float) -> FilterResult:
         """The barrier under one reading of the field (the thrust reading latency-aware with
-        `latency_prediction`: `_prediction`).
+        `latency_prediction`: gateway.guards.prediction).
 
         ArduPilot boosts a thrust demand by 1 / (cos(roll) cos(pitch)) (its angle boost), so its vertical
         part stays T whatever the tilt: the filter then judges it as a level vehicle's. Judging it with the
@@ -374,28 +350,9 @@ class ThrustGuard(Guard):
             hb = self.state.heartbeat
             if hb is not None and hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
                 vs = VerticalState(vs.z_m, vs.vz_mps, 0.0, 0.0, vs.airborne, vs.landing, vs.accel_extra_mps2)
-            return self.filter.filter(vs, nominal, *self._prediction(now))
-        c = self.climb_map.limit(self.filter, self._climb_rate_judged(vs, now), nominal)
+            return self.filter.filter(vs, nominal, *self.prediction.horizon(now))
+        c = self.climb_map.limit(self.filter, self.prediction.climb_rate_judged(vs, now, self.climb_map), nominal)
         return FilterResult(c.value, nominal, c.active, c.infeasible, c.distance_m, None, 0.0, 0.0, "first_order")
-
-    def _climb_rate_judged(self, vs: VerticalState, now: float) -> VerticalState:
-        """The state the climb-rate limit judges (NED, m, m/s): with `latency_prediction`, the highest the
-        vehicle can be when the demand acts, over the horizon state age + command latency (`_prediction`):
-        its reported climb rate plus `vertical_speed_error_mps` rising toward its fastest climb `up_mps` at
-        its acceleration limit, from the reported height plus `height_error_m`. As it is otherwise. ValueError
-        while the telemetry's age is unknown."""
-        c = self.filter.config
-        if not c.latency_prediction:
-            return vs
-        excess, _ = self._prediction(now)
-        horizon = excess + c.command_latency_s
-        m = self.climb_map
-        up = -vs.vz_mps + c.vertical_speed_error_mps
-        ramp = min(horizon, max(0.0, (m.up_mps - up) / m.accel_mps2))
-        v_end = up + m.accel_mps2 * ramp
-        travel = up * ramp + 0.5 * m.accel_mps2 * ramp * ramp + v_end * (horizon - ramp)
-        return VerticalState(vs.z_m - c.height_error_m - travel, -v_end, vs.roll_rad, vs.pitch_rad, vs.airborne,
-                             vs.landing, vs.accel_extra_mps2)
 
     def _latched_nominal(self) -> float:
         """The nominal thrust field of the held attitude setpoint (what the vehicle may keep executing), or

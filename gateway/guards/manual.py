@@ -79,13 +79,14 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import Callable
 
 from gateway.guards.base import Guard, Inbound, Verdict
 from gateway.guards.context import GuardContext
 from gateway.guards.events import GuardEvent
+from gateway.guards.prediction import AgeUnknown, LatencyPrediction
 from gateway.mavlink import messages
 from gateway.safety.altitude_filter import VerticalState
 from gateway.vehicle.climb_rate import ClimbRateMap
@@ -121,6 +122,11 @@ ARDUPILOT_EXPO_MIN, ARDUPILOT_EXPO_MAX = -0.5, 1.0
 _BISECT_STEPS = 40
 AP_MID_STICK = 0.5                # ArduCopter's throttle mid stick (control_in 500), normalised
 AP_DZ_MAX = 400.0                 # ArduCopter constrains THR_DZ to 0..400 (control_in)
+#: The stick climb's acceleration the latency-aware prediction assumes (m/s^2): PX4 MPC_ACC_UP_MAX's and
+#: ArduCopter PILOT_ACCEL_Z's defaults (4 m/s^2, 250 cm/s^2); not read from the vehicle (see `_climb_map_ahead`).
+PX4_STICK_ACCEL_MPS2 = 4.0
+ARDUPILOT_STICK_ACCEL_MPS2 = 2.5
+RELEASED = "released"             # `ManualGuard.latched`: the vehicle's throttle comes from where the gateway cannot see
 
 _Z_OFFSET = messages.field_offset(messages.MANUAL_CONTROL, "z")
 _INT16 = messages.field_struct(messages.MANUAL_CONTROL, "z")                    # int16
@@ -260,7 +266,28 @@ class StickMap:
 
 class ManualGuard(Guard):
     """The `manual` guard (see the module docstring): the altitude filter (its hover thrust and
-    configuration), the vehicle's state and its parameters (`ctx.model`)."""
+    configuration), the vehicle's state and its parameters (`ctx.model`).
+
+    With `latency_prediction` (gateway.guards.prediction, shared with the attitude guard) a stick is judged
+    against where the vehicle can be when it acts: the thrust path hands the filter the telemetry's age and
+    the sticks in flight (`prediction`'s window, in thrust units: every stick forwarded in a mode that reads
+    it as thrust; forgotten in any other mode, where the vehicle flies its own vertical controller), the
+    climb-rate path judges the highest state the vehicle can reach over the horizon
+    (`LatencyPrediction.climb_rate_judged`).
+
+    The window's seed, before the first stick of a thrust mode: `latched`, the stick the vehicle latched
+    last. Both autopilots fly the last stick they received in whatever mode they are switched to (PX4's
+    manual_control_setpoint, ArduPilot's RC override, until their stick-loss timeout), so a vehicle switched
+    into STABILIZED / ACRO (ArduCopter STABILIZE / ACRO) executes the thrust the new mode makes of that stick
+    until the next stick acts: the seed is `thrust(latched)` under the new mode's map. The gateway knows
+    that stick when it forwarded it, in any mode (a climb-rate mode's centre stick while the vehicle held its
+    altitude, for example). Where it cannot know, it seeds nothing and the filter assumes any thrust within
+    the limits may be acting (`PriorCommand.unknown`, the conservative case): no stick forwarded since start
+    or since the vehicle was disarmed (a vehicle that flies a thrust mode before its first stick through the
+    gateway flies on a radio the gateway does not see: both autopilots refuse STABILIZE/STABILIZED without
+    stick input), and after an ArduPilot override release (the radio's throttle takes over). A radio that
+    flies the vehicle beside the gateway's sticks (PX4 COM_RC_IN_MODE) bypasses the gateway altogether.
+    """
 
     name = "manual"
     msgids = (messages.MANUAL_CONTROL, messages.RC_CHANNELS_OVERRIDE)
@@ -272,12 +299,16 @@ class ManualGuard(Guard):
         self.filter = ctx.filter
         self.state = ctx.state
         self.model = ctx.model
+        self.prediction = LatencyPrediction(ctx)
+        self.latched: float | str | None = None     # the stick (0..1) last forwarded while armed, RELEASED, or None
 
     # ------------------------------------------------------------------ judging
 
     def judge(self, frame: Inbound) -> Verdict:
         hb = self.state.heartbeat
         if hb is not None and not hb.armed:
+            self.latched = None                      # nothing flown: no seed after arming (module docstring)
+            self.prediction.clear()
             return Verdict.pass_()
         label = "MANUAL_CONTROL" if frame.msgid == messages.MANUAL_CONTROL else "RC_OVERRIDE"
         if hb is None:
@@ -288,12 +319,18 @@ class ManualGuard(Guard):
         reading = self._reading(hb.autopilot, hb.base_mode, hb.custom_mode)
         if reading is None:
             return self._deny(frame, label, "throttle", math.nan, f"mode {hb.custom_mode} unknown")
-        if reading == NOT_READ:
-            return Verdict.pass_()
         throttle = self._throttle(frame, ardupilot)
+        if reading == NOT_READ:
+            if not isinstance(throttle, str) and not throttle.harmless and throttle.in_range():
+                self._flown(frame.now, None, throttle.stick)          # latched, not flown in this mode
+            elif not isinstance(throttle, str) and throttle.harmless:
+                self._flown(frame.now, None, RELEASED if ardupilot else 0.0)
+            return Verdict.pass_()
         if isinstance(throttle, str):
             return self._deny(frame, label, "throttle", math.nan, throttle)
-        if throttle.harmless:
+        if throttle.harmless:                    # ArduPilot: released to the radio; PX4: throttle down
+            stick_map = self._stick_map(reading, ardupilot, hb.custom_mode)
+            self._flown(frame.now, None if isinstance(stick_map, str) else stick_map, RELEASED if ardupilot else 0.0)
             return Verdict.pass_()
         if not throttle.in_range():
             return self._deny(frame, throttle.source, throttle.field, float(throttle.raw),
@@ -307,20 +344,40 @@ class ManualGuard(Guard):
                               self.state.stale_reason(frame.now) or "stale state")
         nominal = throttle.stick
         try:
-            limited, active, infeasible = self._limit(stick_map, vs, nominal)
-        except ValueError:
-            return self._deny(frame, throttle.source, throttle.field, float(throttle.raw), "state not finite")
+            limited, active, infeasible = self._limit(stick_map, vs, nominal, frame.now)
+        except ValueError as e:                  # non-finite state, or the telemetry's age unknown
+            reason = str(e) if isinstance(e, AgeUnknown) else "state not finite"
+            return self._deny(frame, throttle.source, throttle.field, float(throttle.raw), reason)
         if not active:
+            self._flown(frame.now, stick_map, nominal)
             return Verdict.pass_()
         value = throttle.encode(limited, nominal)
         if value == throttle.raw:
+            self._flown(frame.now, stick_map, nominal)
             return Verdict.pass_()
+        self._flown(frame.now, stick_map, replace(throttle, raw=value).stick)
         reason = "infeasible" if infeasible else ("ceiling" if limited < nominal else "floor")
         event = GuardEvent(frame.now, throttle.source, throttle.field, "limit", float(throttle.raw),
                            float(value), f"{stick_map.reading} {reason}",
                            f"{throttle.source} throttle limited {throttle.raw}->{value} ({reason})",
                            frame.reemitted)
         return Verdict.rewrite(throttle.written(frame.payload, value), event)
+
+    def _flown(self, now: float, m: StickMap | None, stick: float | str) -> None:
+        """The stick `stick` (0..1, or RELEASED) forwarded at `now`: latched, and remembered in the
+        prediction's window as thrust while the mode reads it as thrust (`m`); the window is forgotten in
+        any other mode and on a release (module docstring, class docstring)."""
+        self.latched = stick
+        if m is None or m.reading != THRUST or isinstance(stick, str):
+            self.prediction.clear()
+        else:
+            self.prediction.record(now, m.thrust(stick), True)
+
+    def _seed(self, m: StickMap, now: float) -> None:
+        """Before the first stick of a thrust mode: the thrust the vehicle flies on its latched stick, when
+        the gateway knows it (the class docstring)."""
+        if self.prediction.empty and isinstance(self.latched, float):
+            self.prediction.seed(now, m.thrust(self.latched))
 
     def _deny(self, frame: Inbound, source: str, field: str, nominal: float, reason: str) -> Verdict:
         return Verdict.deny(reason, GuardEvent(frame.now, source, field, "drop", nominal, math.nan, reason,
@@ -401,11 +458,22 @@ class ManualGuard(Guard):
         return StickMap(THRUST, lambda n: px4_thrust(n, hover, low, high, curve),
                         lambda t: px4_stick(t, hover, low, high, curve))
 
-    def _limit(self, m: StickMap, vs: VerticalState, n: float) -> tuple[float, bool, bool]:
-        """(limited stick, changed, infeasible) for stick `n` at `vs`; ValueError on non-finite state."""
+    def _climb_map_ahead(self, m: ClimbRateMap) -> ClimbRateMap:
+        """The climb-rate map the latency-aware prediction carries a stick climb forward with: the vehicle's
+        stick climb rates and its default stick acceleration limit (PX4_STICK_ACCEL_MPS2,
+        ARDUPILOT_STICK_ACCEL_MPS2; a vehicle configured to accelerate harder is not covered)."""
+        hb = self.state.heartbeat
+        ardupilot = hb is not None and hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA
+        return replace(m, accel_mps2=ARDUPILOT_STICK_ACCEL_MPS2 if ardupilot else PX4_STICK_ACCEL_MPS2)
+
+    def _limit(self, m: StickMap, vs: VerticalState, n: float, now: float) -> tuple[float, bool, bool]:
+        """(limited stick, changed, infeasible) for stick `n` at `vs` at `now`, latency-aware with
+        `latency_prediction` (the class docstring); ValueError on non-finite state, AgeUnknown while the
+        telemetry's age is not known."""
         if m.climb is not None:
+            climb = -vs.vz_mps                     # as reported: the vehicle's own tracking error below
+            vs = self.prediction.climb_rate_judged(vs, now, self._climb_map_ahead(m.climb))
             lo, hi, _ = m.climb.climb_limits(self.filter, vs)
-            climb = -vs.vz_mps
             # the allowed rate less what the vehicle climbs beyond it, or beyond a hold past the boundary
             # (its own tracking error: a hold that drifts up in an updraft its integrator has not learnt);
             # when that asks the vehicle to move back, the stick that flies it through the deadband and
@@ -423,7 +491,8 @@ class ManualGuard(Guard):
             return c.value, c.active, c.infeasible
         if m.level:
             vs = VerticalState(vs.z_m, vs.vz_mps, 0.0, 0.0, vs.airborne, vs.landing, vs.accel_extra_mps2)
-        result = self.filter.filter(vs, m.thrust(n))
+        self._seed(m, now)
+        result = self.filter.filter(vs, m.thrust(n), *self.prediction.horizon(now))
         if not result.active:
             return n, False, False
         return m.stick(result.value), True, result.infeasible
