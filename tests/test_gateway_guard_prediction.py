@@ -1,0 +1,59 @@
+"""The latency-aware prediction the attitude and manual guards share (gateway/guards/prediction.py): what its
+command window remembers, and how the manual guard fills and seeds it (gateway/guards/manual.py)."""
+
+from __future__ import annotations
+
+import math
+
+from gateway.guards.attitude import ThrustGuard
+from gateway.guards.manual import CLIMB_RATE, RELEASED, THRUST, ManualGuard, StickMap, px4_thrust
+from gateway.guards.prediction import LatencyPrediction
+from gateway.safety.prediction import PriorCommand
+from gateway_guards_support import PX4, guard_context, make_state
+
+STABILIZED = 7 << 16
+
+
+def curve(n: float) -> float:
+    return px4_thrust(n, 0.4, 0.08, 1.0, 0)
+
+
+STICKS = StickMap(THRUST, curve)
+CLIMB = StickMap(CLIMB_RATE)
+
+
+def test_both_guards_hold_the_shared_prediction() -> None:
+    ctx = guard_context(make_state(autopilot=PX4, custom_mode=STABILIZED))
+    assert isinstance(ThrustGuard(ctx).prediction, LatencyPrediction)
+    assert isinstance(ManualGuard(ctx).prediction, LatencyPrediction)
+
+
+def test_the_window_remembers_only_what_the_vehicle_acts_on() -> None:
+    p = LatencyPrediction(guard_context(make_state(autopilot=PX4, custom_mode=STABILIZED)))
+    assert p.empty and p.horizon(1.0) == (0.0, None)          # prediction off (the default SafetyConfig)
+    p.record(1.0, 0.7, True)
+    p.record(1.1, math.nan, True)                              # not remembered
+    assert p.window.prior(1.2, 0.1, 0.05) == PriorCommand.steady(0.7)
+    p.seed(1.2, 0.2)                                           # only into an empty window
+    assert p.window.prior(1.2, 0.1, 0.05) == PriorCommand.steady(0.7)
+    p.record(1.3, 0.5, False)                                  # the vehicle stopped acting on them
+    assert p.empty
+    p.seed(1.4, 0.3)
+    assert p.window.prior(1.4, 0.1, 0.05) == PriorCommand.steady(0.3)
+
+
+def test_the_manual_window_holds_thrust_of_sticks_in_a_thrust_mode_and_is_seeded_by_the_latched_stick() -> None:
+    g = ManualGuard(guard_context(make_state(autopilot=PX4, custom_mode=STABILIZED)))
+    g._seed(STICKS, 1.0)
+    assert g.prediction.empty                                  # no stick forwarded: nothing known, no seed
+    g._flown(1.0, CLIMB, 0.5)                                  # a climb-rate mode: latched, not flown as thrust
+    assert g.latched == 0.5 and g.prediction.empty
+    g._seed(STICKS, 1.1)                                       # switched to STABILIZED: flies curve(0.5)
+    assert g.prediction.window.prior(1.1, 0.1, 0.05) == PriorCommand.steady(curve(0.5))
+    g._flown(1.1, STICKS, 0.9)
+    prior = g.prediction.window.prior(1.15, 0.1, 0.05)
+    assert prior.deviation_s > 0.0 and curve(0.5) < prior.velocity_level < curve(0.9)
+    g._flown(1.2, STICKS, RELEASED)                            # ArduPilot release: the radio's throttle
+    assert g.prediction.empty and g.latched == RELEASED
+    g._seed(STICKS, 1.3)
+    assert g.prediction.empty                                  # not known: the filter's unknown prior
