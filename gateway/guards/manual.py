@@ -73,6 +73,13 @@ Limitations (the gateway does not own this vertical channel yet):
   ALTCTL 8.5 m, ArduCopter ALT_HOLD 8.4 m under a 9 m boundary).
 * A throttle remapped to a channel other than 3 is denied (only RC3_MIN/RC3_MAX are read); RC<n>_TRIM
   is taken as mid range for PX4.
+* With `latency_prediction` a thrust-mode stick is judged at the client's stick rate (the vehicle holds it
+  until the next one; nothing re-judges it in between) and against the filter's hover thrust, which the
+  online estimate learns only from setpoints under external control, never from sticks: a vehicle lighter
+  than configured is then held well below the boundary (the default campaign's crossing case, 12 s of
+  full stick in PX4 STABILIZED: 6.17 m under a 9 m boundary, where the attitude guard in the same world,
+  its hover learnt, reaches 8.37 m). The stick curve's mid point is that hover thrust too, while PX4
+  centres its curve on its own hover thrust (MPC_THR_HOVER or its estimator's).
 """
 
 from __future__ import annotations
