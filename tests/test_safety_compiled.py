@@ -1,8 +1,9 @@
 """The safety filter's compiled kernels (gateway/safety/_ckernel.c) are their Python references to the bit:
 `CommandWindow.prior` compiled against `CommandWindow.prior_python` on random windows, horizons and latencies,
-NaN, inf, signed zeros and extremes included (the same value, bit for bit, or the same exception), and what
-runs where the module is missing (no C compiler at install, ALTGUARD_PURE=1): the Python sweep, said by
-`prediction.PRIOR_IMPL`.
+and `AltitudeFilter.filter` compiled (`ThrustKernel`) against `AltitudeFilter.filter_python` on random
+configurations, states, nominals, ages and priors, NaN, inf, signed zeros and extremes included (the same
+value, bit for bit, or the same exception), and what runs where the module is missing (no C compiler at
+install, ALTGUARD_PURE=1): the Python code, said by `prediction.PRIOR_IMPL` (`altitude_filter.FILTER_IMPL`).
 
 The compiled tests are skipped only where the module cannot be built; with a compiler and no module they
 fail: the install (`make install`, `pip install -e .`) builds it."""
@@ -177,9 +178,11 @@ def test_without_the_module_the_python_sweep_runs(monkeypatch):
 def test_the_environment_forces_the_python_sweep():
     env = {**os.environ, "ALTGUARD_SAFETY_KERNEL": "python"}
     out = subprocess.run([sys.executable, "-c", "from gateway.safety import prediction as p; "
-                          "print(p.PRIOR_IMPL, p.CommandWindow().compiled)"],
+                          "from gateway.safety import altitude_filter as a; from gateway.safety.config import "
+                          "SafetyConfig; f = a.AltitudeFilter(SafetyConfig(), 0.4); "
+                          "print(p.PRIOR_IMPL, p.CommandWindow().compiled, a.FILTER_IMPL, f.compiled, f._kernel)"],
                          capture_output=True, text=True, env=env, timeout=60, check=True).stdout.split()
-    assert out == ["python", "False"]
+    assert out == ["python", "False", "python", "False", "None"]
     version = subprocess.run([sys.executable, "-m", "gateway.cli", "--version"], capture_output=True, text=True,
                              env=env, timeout=60, check=True).stdout
     assert "safety kernel python)" in version                        # the gateway says which sweep runs
@@ -238,3 +241,171 @@ def _states_outcome(fn) -> tuple:
     except Exception as e:                       # noqa: BLE001
         return ("raises", type(e))
     return ("value", tuple(float.hex(v) for s in states for v in (s.z_m, s.vz_mps)))
+
+
+# ----- AltitudeFilter.filter compiled (ThrustKernel) against filter_python -----
+
+@pytest.fixture
+def thrust_kernel():
+    from gateway.safety import altitude_filter
+    if altitude_filter._c_thrust_kernel is None:
+        if _buildable():
+            pytest.fail("a C compiler is here but gateway/safety/_ckernel.c is not built (or is older than the "
+                        "filter's kernel): run the install again")
+        pytest.skip("the compiled safety kernels cannot be built here")
+    return altitude_filter._c_thrust_kernel
+
+
+def _filter_outcome(fn) -> tuple:
+    """('value', every field of the FilterResult but solve_time_s, floats as their bits) or ('raises', the
+    exception's type and message); solve_time_s must be a finite float >= 0."""
+    from gateway.safety.altitude_filter import FilterResult
+    try:
+        r = fn()
+    except Exception as e:                       # noqa: BLE001 - the type and message are what is compared
+        return ("raises", type(e), str(e))
+    assert type(r) is FilterResult and len(r) == 9
+    assert type(r.solve_time_s) is float and math.isfinite(r.solve_time_s) and r.solve_time_s >= 0.0
+    return ("value",) + tuple((type(v), float.hex(v) if type(v) is float else v)
+                              for name, v in zip(FilterResult._fields, r) if name != "solve_time_s")
+
+
+def _random_config(rng: random.Random):
+    from gateway.config import load_config
+    from gateway.safety.config import SafetyConfig
+    if rng.random() < 0.25:
+        shipped = load_config(None).safety            # the default profile, as the gateway runs it
+        return shipped.adapted() if rng.random() < 0.5 else shipped
+    ceiling = rng.choice((10.0, rng.uniform(3.0, 120.0)))
+    alpha = rng.choice((30.0, rng.uniform(0.5, 60.0)))
+    beta = rng.choice((11.0, math.sqrt(4.0 * alpha) * rng.uniform(1.0, 2.5))) if alpha == 30.0 else \
+        math.sqrt(4.0 * alpha) * rng.uniform(1.0, 2.5)
+    t_min, t_max = rng.choice(((0.0, 1.0), (0.05, 0.95), (rng.uniform(0.0, 0.3), rng.uniform(0.6, 1.0))))
+    margin = rng.choice((1.0, rng.uniform(0.05, 0.9 * ceiling)))
+    return SafetyConfig(
+        barrier=rng.choice(("quadratic", "linear")), ceiling_height_m=ceiling, margin_m=margin,
+        alpha=alpha, beta=beta, thrust_min=t_min, thrust_max=t_max,
+        braking_aware=rng.random() < 0.6, brake_accel_mps2=rng.choice((5.0, rng.uniform(0.3, 12.0))),
+        robust_delta_mps2=rng.choice((0.0, rng.uniform(0.0, 4.0))),
+        latency_prediction=rng.random() < 0.6, command_latency_s=rng.choice((0.0, 0.05, rng.uniform(0.0, 0.4))),
+        height_error_m=rng.choice((0.0, 0.0, rng.uniform(0.0, 0.5))),
+        vertical_speed_error_mps=rng.choice((0.0, 0.0, rng.uniform(0.0, 0.5))),
+        floor_height_m=rng.choice((None, None, None, 0.5)) if ceiling - margin > 3.0 else None)
+
+
+def _random_filter(rng: random.Random):
+    from gateway.safety.altitude_filter import AltitudeFilter
+    config = _random_config(rng)
+    solver = "closed_form" if config.floor_height_m is not None else rng.choice(("auto", "auto", "closed_form"))
+    f = AltitudeFilter(config, rng.choice((0.4, 0.5, rng.uniform(0.05, 1.0), 1.0)), solver=solver,
+                       gravity_mps2=rng.choice((9.81, 9.81, rng.uniform(1.0, 30.0))))
+    assert f.compiled and f._kernel is not None
+    return f
+
+
+def _pick(rng: random.Random, usual: float, special: float = 0.015) -> float:
+    return rng.choice(SPECIAL + (1e154, -1e154, 1e200)) if rng.random() < special else usual
+
+
+def _random_call(rng: random.Random, f) -> tuple:
+    """(state, nominal, age, prior) around the filter's ceiling, special values, other types now and then."""
+    from gateway.safety.altitude_filter import VerticalState
+    c = f.config
+    height = rng.choice((rng.uniform(-2.0, c.ceiling_height_m + 4.0), c.ceiling_height_m - c.margin_m,
+                         c.ceiling_height_m, rng.uniform(c.ceiling_height_m - 1.5, c.ceiling_height_m + 0.5),
+                         c.ceiling_height_m - c.margin_m + 1e-12))
+    angle = lambda: rng.choice((rng.uniform(-0.5, 0.5), 0.0, rng.uniform(-math.pi, math.pi),  # noqa: E731
+                                math.pi / 2, -math.pi / 2, math.pi))
+    state = VerticalState(_pick(rng, -height), _pick(rng, rng.choice((rng.uniform(-12.0, 12.0), 0.0))),
+                          _pick(rng, angle(), 0.01), _pick(rng, angle(), 0.01),
+                          rng.random() < 0.8, rng.random() < 0.1,
+                          _pick(rng, rng.choice((0.0, 0.0, rng.uniform(-4.0, 4.0))), 0.01))
+    nominal = _pick(rng, rng.choice((rng.uniform(-0.5, 1.5), rng.random(), 0.0, 1.0, c.thrust_min, c.thrust_max)))
+    age = _pick(rng, rng.choice((0.0, 0.02, 0.03, rng.uniform(0.0, 0.5))) if rng.random() < 0.97
+                else rng.uniform(-0.1, 0.0), 0.03)
+    r = rng.random()
+    if r < 0.3:
+        prior = None
+    elif r < 0.5:
+        prior = PriorCommand.steady(_pick(rng, rng.random(), 0.03))
+    else:
+        prior = PriorCommand(_pick(rng, rng.uniform(-0.2, 1.2), 0.03), _pick(rng, rng.uniform(-0.2, 1.2), 0.03),
+                             _pick(rng, rng.choice((0.0, rng.uniform(0.0, 0.1))) if rng.random() < 0.95
+                                   else rng.uniform(-0.01, 0.0), 0.03),
+                             _pick(rng, rng.choice((0.0, rng.uniform(0.0, 0.01))), 0.03))
+    r = rng.random()                               # inputs the kernel hands back: other types
+    if r < 0.01:
+        state = VerticalState(int(height), 0, 0, 0)
+    elif r < 0.02:
+        nominal = int(nominal) if math.isfinite(nominal) else 0
+    elif r < 0.03:
+        age = 0
+    elif r < 0.04 and prior is not None:
+        prior = tuple(prior)
+    elif r < 0.05:
+        state = VerticalState(state.z_m, state.vz_mps, state.roll_rad, state.pitch_rad, 1, 0, state.accel_extra_mps2)
+    return state, nominal, age, prior
+
+
+def test_the_compiled_filter_gives_the_python_filters_bits(thrust_kernel):
+    """20,000 random calls on 400 random filters (every barrier option, the shipped profile, floors, limits,
+    hover and gravity; states across the ceiling, NaN, inf, signed zeros, extremes, bad ages and priors,
+    other types): the kernel's FilterResult has the bits of `filter_python`'s in every field but
+    solve_time_s, and it hands back (NotImplemented) only where Python raises, the floor row counts or an
+    input is not of the exact type it takes; `filter` then gives what `filter_python` gives, exception and
+    message included."""
+    rng = random.Random(31)
+    handled = handed_back = raised = 0
+    for _ in range(400):
+        f = _random_filter(rng)
+        for _ in range(50):
+            state, nominal, age, prior = call = _random_call(rng, f)
+            want = _filter_outcome(lambda: f.filter_python(*call))
+            direct = f._kernel(*call)
+            if direct is NotImplemented:
+                handed_back += 1
+                exact = (all(type(v) is float for v in (state.z_m, state.vz_mps, state.roll_rad, state.pitch_rad,
+                                                        state.accel_extra_mps2, nominal, age))
+                         and type(state.airborne) is bool and type(state.landing) is bool
+                         and (prior is None or type(prior) is PriorCommand and all(type(v) is float for v in prior)))
+                floor_row = f.config.floor_height_m is not None and state.airborne and not state.landing
+                assert want[0] == "raises" or floor_row or not exact, (f.config, call, want)
+            else:
+                handled += 1
+                assert _filter_outcome(lambda: direct) == want, (f.config, f.hover_thrust, call)
+            assert _filter_outcome(lambda: f.filter(*call)) == want, (f.config, call)
+            raised += want[0] == "raises"
+    assert handled > 13_000 and handed_back > 2_000 and 1_000 < raised < 5_000, (handled, handed_back, raised)
+
+
+def test_the_compiled_filter_follows_the_hover_thrust(thrust_kernel):
+    """A new hover thrust (the online estimate) rebuilds the kernel on the new constant."""
+    from gateway.config import load_config
+    from gateway.safety.altitude_filter import AltitudeFilter
+    rng = random.Random(37)
+    f = AltitudeFilter(load_config(None).safety, 0.4)
+    for hover in (0.4, 0.55, 0.3, 1.0):
+        f.hover_thrust = hover
+        for _ in range(300):
+            call = _random_call(rng, f)
+            assert _filter_outcome(lambda: f._kernel(*call) if f._kernel(*call) is not NotImplemented
+                                   else f.filter_python(*call)) == _filter_outcome(lambda: f.filter_python(*call))
+
+
+def test_the_filter_stays_in_python_where_the_kernel_does_not_apply(thrust_kernel, monkeypatch):
+    """OSQP forced, a constant that is not a float (an int gravity), `compiled=False`: no kernel, the same
+    answers; without the module `compiled=True` is refused."""
+    from gateway.safety import altitude_filter
+    from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
+    from gateway.safety.config import SafetyConfig
+    config = SafetyConfig(latency_prediction=True, command_latency_s=0.05)
+    for f in (AltitudeFilter(config, 0.4, gravity_mps2=10), AltitudeFilter(config, 0.4, compiled=False)):
+        assert f._kernel is None
+        state = VerticalState(-8.5, -1.0)
+        assert (_filter_outcome(lambda: f.filter(state, 0.9, 0.02, None))
+                == _filter_outcome(lambda: f.filter_python(state, 0.9, 0.02, None)))
+    assert AltitudeFilter(config, 0.4, compiled=True)._kernel is not None
+    monkeypatch.setattr(altitude_filter, "_c_thrust_kernel", None)
+    with pytest.raises(ValueError, match="not built"):
+        AltitudeFilter(config, 0.4, compiled=True)
+    assert AltitudeFilter(config, 0.4, compiled=False)._kernel is None

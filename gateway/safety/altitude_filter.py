@@ -26,6 +26,12 @@ spread of the prior commands, the robust margin and the declared sensor errors (
 `PriorCommand` (from `prediction.CommandWindow`) gives the average command levels over the horizon and
 their error bounds; for a steady command that is the last commanded acceleration. The robust margin is
 `config.effective_robust_delta_mps2` (robust_delta_mps2 plus the declared physical bounds).
+
+Compiled kernel: `filter` on the ceiling-only closed form (the default configuration's path) runs in
+gateway/safety/_ckernel.c (`ThrustKernel`) where it was built, with the same bits as `filter_python`, the
+reference, which runs wherever the kernel hands an input back (anything that raises or takes the general path)
+and without the module (`FILTER_IMPL`, the same as `prediction.PRIOR_IMPL`; ALTGUARD_SAFETY_KERNEL=python, or
+`AltitudeFilter(compiled=False)` for one filter).
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from gateway.safety import barriers
 from gateway.safety.barriers import CEILING, FLOOR, GRAVITY_MPS2, VerticalModel
 from gateway.safety.config import SafetyConfig
 from gateway.safety.hocbf import HocbfGains, braking_speed_limit, hocbf_row
+from gateway.safety import prediction
 from gateway.safety.prediction import PriorCommand, predict
 from gateway.safety.qp import OsqpBoundsQP, solve_closed_form
 
@@ -50,6 +57,9 @@ _perf = time.perf_counter
 _isfinite = math.isfinite
 _cos = math.cos
 _new_tuple = tuple.__new__
+_c_thrust_kernel = None if prediction._ckernel is None else prediction._ckernel.ThrustKernel
+#: Which `filter` runs by default: "compiled" (gateway/safety/_ckernel.c) or "python" (module docstring).
+FILTER_IMPL = prediction.PRIOR_IMPL
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,10 +110,17 @@ class AltitudeFilter:
     hold the two to 1e-6 of each other.)
 
     `config.enabled` is the caller's switch: the filter itself always filters.
+
+    `compiled`: whether `filter` runs the compiled kernel where it applies (None: `FILTER_IMPL`; True without
+    the module: ValueError); `filter_python` is the reference either way.
     """
 
     def __init__(self, config: SafetyConfig, hover_thrust: float, solver: str = "auto",
-                 gravity_mps2: float = GRAVITY_MPS2) -> None:
+                 gravity_mps2: float = GRAVITY_MPS2, compiled: bool | None = None) -> None:
+        if compiled and _c_thrust_kernel is None:
+            raise ValueError("the compiled filter (gateway/safety/_ckernel.c) is not built")
+        self.compiled = FILTER_IMPL == "compiled" if compiled is None else bool(compiled)
+        self._kernel = None
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, not {solver!r}")
         if not (math.isfinite(gravity_mps2) and gravity_mps2 > 0.0):
@@ -128,6 +145,7 @@ class AltitudeFilter:
     def hover_thrust(self, value: float) -> None:
         self._hover = _check_hover(value)
         self._accel_qp.set_limits(*self._accel_limits())
+        self._kernel = self._compiled_kernel()
 
     def reconfigure(self, config: SafetyConfig) -> None:
         """Switch to a new configuration (the QPs are rebuilt)."""
@@ -156,6 +174,30 @@ class AltitudeFilter:
         # latency awareness: judge a widened (and, with prediction, predicted) state
         self._predict = config.latency_prediction
         self._widen = config.latency_prediction or config.height_error_m > 0.0 or config.vertical_speed_error_mps > 0.0
+        self._kernel = self._compiled_kernel()
+
+    def _compiled_kernel(self):  # noqa: ANN202 - the kernel's bound `filter`, or None
+        """The compiled `filter` on this filter's constants (None where it does not apply: Python runs)."""
+        args = self._kernel_args()
+        return None if args is None else _c_thrust_kernel(*args).filter  # type: ignore[misc]
+
+    def _kernel_args(self) -> tuple | None:
+        """`ThrustKernel`'s arguments (gateway/safety/_ckernel.c), or None when `filter` stays in Python: not
+        compiled, OSQP forced, or a constant that is not a float (the kernel takes floats only)."""
+        if not self.compiled or not self._fused:
+            return None
+        c, gains = self._config, self._gains
+        u_min, u_max = self._thrust_limits
+        floats = (self._g, self._hover, self._z_ceiling, self._margin, self._margin_sq, gains.p1, gains.p2,
+                  gains.robust_delta_mps2, u_min, u_max, c.command_latency_s, c.height_error_m,
+                  c.vertical_speed_error_mps)
+        if not all(type(v) is float for v in floats) or not (self._brake_k is None or type(self._brake_k) is float):
+            return None
+        return (VerticalState, PriorCommand, FilterResult, "closed_form", _perf, self._g, self._hover,
+                self._z_ceiling, self._margin, self._margin_sq, self._brake_k, gains.p1, gains.p2,
+                gains.robust_delta_mps2, u_min, u_max, c.command_latency_s, c.height_error_m,
+                c.vertical_speed_error_mps, self._quadratic, bool(self._widen), bool(self._predict),
+                self._z_floor is not None)
 
     def _accel_limits(self) -> tuple[float, float]:
         """NED vertical acceleration a level vehicle reaches within the thrust limits (m/s^2)."""
@@ -168,18 +210,36 @@ class AltitudeFilter:
         """Safe normalised thrust for `nominal_thrust` at `state` (ValueError on non-finite input).
 
         `state_age_s` (s, >= 0: how old the telemetry is) and `prior` (normalised thrust) are used only
-        with `config.latency_prediction` (see the module docstring).
+        with `config.latency_prediction` (see the module docstring). Compiled where it applies (module
+        docstring): the same result as `filter_python`'s, bit for bit (but `solve_time_s`).
         """
-        floor_state = None
-        if self._widen:
-            _check_finite(state, nominal_thrust)
-            model = barriers.thrust_model(state.roll_rad, state.pitch_rad, self._hover,
-                                          state.accel_extra_mps2, self._g)
-            state, floor_state = self._judged_states(state, nominal_thrust, state_age_s, prior, model,
-                                                     self._thrust_limits)
-        if self._fused and (self._z_floor is None or not state.airborne or state.landing):
-            return self._filter_ceiling(state, nominal_thrust)
-        return self._filter_general(state, nominal_thrust, floor_state)
+        kernel = self._kernel
+        if kernel is not None:
+            result = kernel(state, nominal_thrust, state_age_s, prior)
+            if result is not NotImplemented:
+                return result  # type: ignore[no-any-return]
+        return self.filter_python(state, nominal_thrust, state_age_s, prior)
+
+    def filter_python(self, state: VerticalState, nominal_thrust: float, state_age_s: float = 0.0,
+                      prior: PriorCommand | None = None) -> FilterResult:
+        """`filter` in Python: the reference of the compiled kernel."""
+        fused = self._fused and (self._z_floor is None or not state.airborne or state.landing)
+        if not self._widen:
+            if fused:
+                return self._filter_ceiling(state, nominal_thrust)
+            return self._filter_general(state, nominal_thrust)
+        roll, pitch, extra = state.roll_rad, state.pitch_rad, state.accel_extra_mps2
+        if not _isfinite(state.z_m + state.vz_mps + roll + pitch + extra + nominal_thrust):
+            _check_finite(state, nominal_thrust)  # raises, naming the field
+        g = self._g
+        # barriers.thrust_model, inline
+        z_c, vz_c, z_f, vz_f = self._judged(state, state_age_s, prior, g + extra,
+                                            -g * _cos(roll) * _cos(pitch) / self._hover, self._thrust_limits)
+        if fused:
+            return self._ceiling(z_c, vz_c, roll, pitch, extra, nominal_thrust)
+        return self._filter_general(
+            VerticalState(z_c, vz_c, roll, pitch, state.airborne, state.landing, extra), nominal_thrust,
+            VerticalState(z_f, vz_f, roll, pitch, state.airborne, state.landing, extra))
 
     def _filter_general(self, state: VerticalState, nominal_thrust: float,
                         floor_state: VerticalState | None = None) -> FilterResult:
@@ -210,6 +270,16 @@ class AltitudeFilter:
                        limits: tuple[float, float]) -> tuple[VerticalState, VerticalState]:
         """(state judged by the ceiling row, by the floor row): predicted by the state's age plus the
         command latency under the prior command, at the corners of the error box (module docstring)."""
+        z_c, vz_c, z_f, vz_f = self._judged(state, state_age_s, prior, model.f, model.g_u, limits)
+        return (VerticalState(z_c, vz_c, state.roll_rad, state.pitch_rad, state.airborne, state.landing,
+                              state.accel_extra_mps2),
+                VerticalState(z_f, vz_f, state.roll_rad, state.pitch_rad, state.airborne, state.landing,
+                              state.accel_extra_mps2))
+
+    def _judged(self, state: VerticalState, state_age_s: float, prior: PriorCommand | None, model_f: float,
+                model_g_u: float, limits: tuple[float, float]) -> tuple[float, float, float, float]:
+        """`_judged_states` on floats: (z, vz) judged by the ceiling row, then by the floor row, under the
+        vertical model z'' = model_f + model_g_u u."""
         if not (math.isfinite(state_age_s) and state_age_s >= 0.0):
             raise ValueError(f"state age must be finite and >= 0, not {state_age_s!r}")
         c = self._config
@@ -222,12 +292,12 @@ class AltitudeFilter:
             raise ValueError(f"prior command must be finite with deviations >= 0, not {prior!r}")
         if not self._predict:
             prior = PriorCommand.steady(0.0)  # horizon 0: only the sensor errors widen the state
-        gain = abs(model.g_u)
+        gain = abs(model_g_u)
         delta = self._gains.robust_delta_mps2
         z, vz0, h = state.z_m, state.vz_mps, horizon
         z_err0, vz_err0 = c.height_error_m, c.vertical_speed_error_mps
-        a1 = model.f + model.g_u * prior.velocity_level
-        a2 = model.f + model.g_u * prior.position_level
+        a1 = model_f + model_g_u * prior.velocity_level
+        a2 = model_f + model_g_u * prior.position_level
         if (_isfinite(z + vz0 + a1 + h + delta + z_err0 + vz_err0) and _isfinite(a2)
                 and h >= 0.0 and delta >= 0.0 and z_err0 >= 0.0 and vz_err0 >= 0.0):
             # `predict` twice, inline: the same operations in the same order, on inputs it takes without raising
@@ -241,12 +311,8 @@ class AltitudeFilter:
             z_error = p.z_error_m + gain * prior.deviation_s2
             vz_error = p.vz_error_mps + gain * prior.deviation_s
             vz = p.vz_mps
-        z_c, vz_c = z_m - z_error, vz - vz_error  # Prediction.toward_ceiling, .toward_floor of the widened box
-        z_f, vz_f = z_m + z_error, vz + vz_error
-        return (VerticalState(z_c, vz_c, state.roll_rad, state.pitch_rad, state.airborne, state.landing,
-                              state.accel_extra_mps2),
-                VerticalState(z_f, vz_f, state.roll_rad, state.pitch_rad, state.airborne, state.landing,
-                              state.accel_extra_mps2))
+        # Prediction.toward_ceiling, .toward_floor of the widened box
+        return z_m - z_error, vz - vz_error, z_m + z_error, vz + vz_error
 
     def _decide(self, state: VerticalState, nominal: float, model: VerticalModel,
                 qp: OsqpBoundsQP, floor_state: VerticalState | None = None) -> FilterResult:
@@ -295,11 +361,14 @@ class AltitudeFilter:
         (tests/test_safety_fastpath.py compares the two on random states for every option). About 3x
         faster: the closed-form target is <= 5 us per decision.
         """
+        return self._ceiling(state.z_m, state.vz_mps, state.roll_rad, state.pitch_rad, state.accel_extra_mps2,
+                             nominal)
+
+    def _ceiling(self, z: float, vz: float, roll: float, pitch: float, extra: float, nominal: float) -> FilterResult:
+        """`_filter_ceiling` on the state's floats (the compiled kernel's `_filter_ceiling` part)."""
         start = _perf()
-        z, vz, roll, pitch, extra = (state.z_m, state.vz_mps, state.roll_rad, state.pitch_rad,
-                                     state.accel_extra_mps2)
         if not _isfinite(z + vz + roll + pitch + extra + nominal):
-            _check_finite(state, nominal)  # raises, naming the field
+            _check_finite(VerticalState(z, vz, roll, pitch, True, False, extra), nominal)  # raises, naming the field
         drift = self._g + extra  # model.f
         gain = -self._g * _cos(roll) * _cos(pitch) / self._hover  # model.g_u
         e = z - self._z_ceiling  # distance (side +1: e' = vz, e'' = drift + gain u)

@@ -38,15 +38,19 @@ import os
 from collections import deque
 from typing import Any, Callable, NamedTuple, cast
 
-_c_prior: Callable[..., Any] | None
+_ckernel: Any
 try:
-    _c_prior = importlib.import_module("gateway.safety._ckernel").prior
-except ImportError:                       # installed without a C compiler: the Python sweep
-    _c_prior = None
+    _ckernel = importlib.import_module("gateway.safety._ckernel")
+    _ckernel.ThrustKernel                 # a module built before the filter's kernel: the Python code until rebuilt
+except (ImportError, AttributeError):     # installed without a C compiler: the Python code
+    _ckernel = None
+_c_prior: Callable[..., Any] | None = None if _ckernel is None else _ckernel.prior
 
 _new_tuple: Callable[..., Any] = tuple.__new__   # PriorCommand from the kernel's tuple, without its __new__
-#: Which sweep `CommandWindow.prior` runs by default: "compiled" (gateway/safety/_ckernel.c) or "python"
-#: (ALTGUARD_SAFETY_KERNEL=python forces it; `CommandWindow(compiled=False)` for one window).
+#: Which safety kernels run by default, `CommandWindow.prior`'s sweep and `AltitudeFilter.filter`'s closed form
+#: (`altitude_filter.FILTER_IMPL`, the same): "compiled" (gateway/safety/_ckernel.c) or "python"
+#: (ALTGUARD_SAFETY_KERNEL=python forces it; `CommandWindow(compiled=False)`, `AltitudeFilter(compiled=False)`
+#: for one object). `gateway --version` and the status line say it ("safety kernel compiled|python").
 PRIOR_IMPL = "compiled" if _c_prior is not None and os.environ.get("ALTGUARD_SAFETY_KERNEL") != "python" else "python"
 
 
