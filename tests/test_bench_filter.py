@@ -26,7 +26,9 @@ def test_bench_filter_smoke(tmp_path: Path) -> None:
     assert ("fallback: braking, 2000 Hz, allowance 200 ms", "stale") in cases
     assert len(cases) == len(rows)
     filter_rows = [r for r in rows if not r["case"].startswith(("window:", "judge:"))]
-    assert len(filter_rows) == 2 * 6 + 6
+    assert len(filter_rows) == 2 * (7 + (2 if PRIOR_IMPL == "compiled" else 0)) + 6   # + the Python filter rows
+    assert ("filter(): shipped profile, with prior" + (", compiled" if PRIOR_IMPL == "compiled" else ""),
+            "flight") in cases
     windows = {r["case"] for r in rows if r["case"].startswith("window:")}
     python_windows = {f"window: prior, Python, horizon {ms} ms" for ms in (80, 280)}
     compiled_windows = {f"window: prior, compiled, horizon {ms} ms" for ms in (80, 280)}

@@ -5,6 +5,9 @@ Cases
   the filter picks the exact closed form, on its fused float path), and the same decision through the
   general path (barrier, row and QP objects) for comparison.
 * osqp: the same with a floor as well, so the filter solves the QP (ceiling + floor + limits) in OSQP.
+* the shipped profile (latency prediction with a prior command, braking-aware, robust margin), as the attitude
+  guard calls `filter` for every judged thrust; the `compiled` rows run gateway/safety/_ckernel.c's
+  `ThrustKernel`, the `Python` rows `filter_python` (the reference).
 * the QP kernels alone (`solve_closed_form`, `OsqpBoundsQP.solve`), and OSQP through the public
   Python wrapper (`OSQP.update` / `OSQP.solve`) for comparison.
 * the braking fallback (`BrakingFallback.command`): what replaces each command while the state is stale,
@@ -45,7 +48,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gateway.safety import barriers  # noqa: E402
-from gateway.safety.altitude_filter import AltitudeFilter, VerticalState, _row_bounds  # noqa: E402
+from gateway.config import load_config  # noqa: E402
+from gateway.safety.altitude_filter import FILTER_IMPL, AltitudeFilter, VerticalState, _row_bounds  # noqa: E402
 from gateway.safety.braking import BrakingFallback, ThrustBraking  # noqa: E402
 from gateway.safety.prediction import PRIOR_IMPL, CommandWindow  # noqa: E402
 from gateway.safety.config import SafetyConfig  # noqa: E402
@@ -54,6 +58,8 @@ from gateway.safety.qp import OsqpBoundsQP, solve_closed_form  # noqa: E402
 HOVER = 0.4
 from gateway.safety.barriers import GRAVITY_MPS2 as G  # noqa: E402
 CEILING_ONLY = SafetyConfig(thrust_min=0.05, thrust_max=0.95)
+SHIPPED = load_config(None).safety      # the default profile: latency prediction, braking, robust margin
+_KERNEL_TAG = ", compiled" if FILTER_IMPL == "compiled" else ""
 WITH_FLOOR = CEILING_ONLY.replace(floor_height_m=2.0)
 
 
@@ -82,6 +88,20 @@ def random_states(n: int, seed: int = 2) -> list[tuple[VerticalState, float]]:
     return [(VerticalState(float(-h), float(v), float(r), float(p)), float(t))
             for h, v, r, p, t in zip(rng.uniform(-1, 13, n), rng.uniform(-8, 8, n), rng.uniform(-0.5, 0.5, n),
                                      rng.uniform(-0.5, 0.5, n), rng.uniform(0, 1, n))]
+
+
+def _with_priors(items: list[tuple[VerticalState, float]]) -> list[tuple]:
+    """(state, nominal, state age, prior) as the attitude guard judges them: telemetry 20-40 ms old, the
+    prior of thrust commands sent every 10 ms around the nominal."""
+    rng = np.random.default_rng(4)
+    out = []
+    for state, nominal in items:
+        w = CommandWindow(compiled=False)
+        for k in range(12):
+            w.record(k * 0.01, float(np.clip(nominal + rng.normal(0.0, 0.05), 0.0, 1.0)))
+        age = float(rng.uniform(0.02, 0.04))
+        out.append((state, nominal, age, w.prior(0.11, age, 0.06)))
+    return out
 
 
 def _measure(call: Callable[..., object], items: list[tuple], repeats: int) -> dict[str, float]:
@@ -133,8 +153,18 @@ def run(n: int, repeats: int) -> list[dict]:
         osqp_filter = AltitudeFilter(WITH_FLOOR, HOVER)
         assert closed.filter(*items[0]).solver == "closed_form"
         assert osqp_filter.filter(*items[0]).solver == "osqp"
-        rows.append({"case": "filter(): closed form (ceiling + limits)", "states": seq_name,
+        rows.append({"case": f"filter(): closed form (ceiling + limits){_KERNEL_TAG}", "states": seq_name,
                      **_measure(closed.filter, items, repeats)})
+        if closed._kernel is not None:
+            rows.append({"case": "filter(): closed form, Python (filter_python)", "states": seq_name,
+                         **_measure(closed.filter_python, items, repeats)})
+        shipped = AltitudeFilter(SHIPPED, HOVER)
+        judged = _with_priors(items)
+        rows.append({"case": f"filter(): shipped profile, with prior{_KERNEL_TAG}", "states": seq_name,
+                     **_measure(shipped.filter, judged, repeats)})
+        if shipped._kernel is not None:
+            rows.append({"case": "filter(): shipped profile, with prior, Python", "states": seq_name,
+                         **_measure(shipped.filter_python, judged, repeats)})
         rows.append({"case": "filter(): closed form, general path", "states": seq_name,
                      **_measure(closed._filter_general, items, repeats)})
         rows.append({"case": "filter(): OSQP (ceiling + floor + limits)", "states": seq_name,
@@ -256,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         cpu = f"{r['cpu_us']:9.1f}" if "cpu_us" in r else ""
         print(f"{r['case']:58s} {r['states']:7s} {r['p50_us']:9.2f} {r['p99_us']:9.2f} {r['decisions_per_s']:12,.0f} {cpu}")
-    print(f"\n{args.n} states per sequence, median over {args.repeats} repeats; command window {PRIOR_IMPL}; "
+    print(f"\n{args.n} states per sequence, median over {args.repeats} repeats; safety kernel {PRIOR_IMPL}; "
           f"Python {sys.version.split()[0]}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2) + "\n")
