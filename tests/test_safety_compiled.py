@@ -347,35 +347,56 @@ def _random_call(rng: random.Random, f) -> tuple:
     return state, nominal, age, prior
 
 
+def _accel_call(rng: random.Random, f, call: tuple) -> tuple:
+    """`call` for `filter_acceleration`: the nominal and the prior in NED acceleration (m/s^2)."""
+    state, nominal, age, prior = call
+    low, high = f._accel_qp.limits
+    scale = lambda v: v if not isinstance(v, float) or not math.isfinite(v) else high - v * (high - low)  # noqa: E731
+    if prior is not None and type(prior) is PriorCommand and rng.random() < 0.9:
+        prior = PriorCommand(scale(prior[0]), scale(prior[1]), prior[2] * (high - low), prior[3] * (high - low))
+    return state, scale(nominal), age, prior
+
+
+def _compare(f, kernel, python, call: tuple, counts: dict) -> None:
+    """One call through the kernel and through Python (the differential test's step)."""
+    state, nominal, age, prior = call
+    want = _filter_outcome(lambda: python(*call))
+    direct = kernel(*call)
+    if direct is NotImplemented:
+        counts["handed back"] += 1
+        exact = (all(type(v) is float for v in (state.z_m, state.vz_mps, state.roll_rad, state.pitch_rad,
+                                                state.accel_extra_mps2, nominal, age))
+                 and type(state.airborne) is bool and type(state.landing) is bool
+                 and (prior is None or type(prior) is PriorCommand and all(type(v) is float for v in prior)))
+        floor_row = f.config.floor_height_m is not None and state.airborne and not state.landing
+        assert want[0] == "raises" or floor_row or not exact, (f.config, call, want)
+    else:
+        counts["handled"] += 1
+        assert _filter_outcome(lambda: direct) == want, (f.config, f.hover_thrust, call)
+    counts["raised"] += want[0] == "raises"
+
+
 def test_the_compiled_filter_gives_the_python_filters_bits(thrust_kernel):
-    """20,000 random calls on 400 random filters (every barrier option, the shipped profile, floors, limits,
-    hover and gravity; states across the ceiling, NaN, inf, signed zeros, extremes, bad ages and priors,
-    other types): the kernel's FilterResult has the bits of `filter_python`'s in every field but
-    solve_time_s, and it hands back (NotImplemented) only where Python raises, the floor row counts or an
-    input is not of the exact type it takes; `filter` then gives what `filter_python` gives, exception and
-    message included."""
+    """20,000 random calls of `filter` and as many of `filter_acceleration` on 400 random filters (every barrier
+    option, the shipped profile, floors, limits, hover and gravity; states across the ceiling, NaN, inf, signed
+    zeros, extremes, bad ages and priors, other types): the kernel's FilterResult has the bits of the Python
+    reference's in every field but solve_time_s, and it hands back (NotImplemented) only where Python raises,
+    the floor row counts or an input is not of the exact type it takes; the public call then gives what Python
+    gives, exception and message included."""
     rng = random.Random(31)
-    handled = handed_back = raised = 0
+    counts = {kind: {"handled": 0, "handed back": 0, "raised": 0} for kind in ("thrust", "accel")}
     for _ in range(400):
         f = _random_filter(rng)
         for _ in range(50):
-            state, nominal, age, prior = call = _random_call(rng, f)
-            want = _filter_outcome(lambda: f.filter_python(*call))
-            direct = f._kernel(*call)
-            if direct is NotImplemented:
-                handed_back += 1
-                exact = (all(type(v) is float for v in (state.z_m, state.vz_mps, state.roll_rad, state.pitch_rad,
-                                                        state.accel_extra_mps2, nominal, age))
-                         and type(state.airborne) is bool and type(state.landing) is bool
-                         and (prior is None or type(prior) is PriorCommand and all(type(v) is float for v in prior)))
-                floor_row = f.config.floor_height_m is not None and state.airborne and not state.landing
-                assert want[0] == "raises" or floor_row or not exact, (f.config, call, want)
-            else:
-                handled += 1
-                assert _filter_outcome(lambda: direct) == want, (f.config, f.hover_thrust, call)
-            assert _filter_outcome(lambda: f.filter(*call)) == want, (f.config, call)
-            raised += want[0] == "raises"
-    assert handled > 13_000 and handed_back > 2_000 and 1_000 < raised < 5_000, (handled, handed_back, raised)
+            call = _random_call(rng, f)
+            _compare(f, f._kernel, f.filter_python, call, counts["thrust"])
+            assert _filter_outcome(lambda: f.filter(*call)) == _filter_outcome(lambda: f.filter_python(*call))
+            call = _accel_call(rng, f, call)
+            _compare(f, f._accel_kernel, f.filter_acceleration_python, call, counts["accel"])
+            assert (_filter_outcome(lambda: f.filter_acceleration(*call))
+                    == _filter_outcome(lambda: f.filter_acceleration_python(*call)))
+    for c in counts.values():
+        assert c["handled"] > 13_000 and c["handed back"] > 2_000 and 1_000 < c["raised"] < 5_000, counts
 
 
 def test_the_compiled_filter_follows_the_hover_thrust(thrust_kernel):
@@ -388,8 +409,9 @@ def test_the_compiled_filter_follows_the_hover_thrust(thrust_kernel):
         f.hover_thrust = hover
         for _ in range(300):
             call = _random_call(rng, f)
-            assert _filter_outcome(lambda: f._kernel(*call) if f._kernel(*call) is not NotImplemented
-                                   else f.filter_python(*call)) == _filter_outcome(lambda: f.filter_python(*call))
+            counts = {"handled": 0, "handed back": 0, "raised": 0}
+            _compare(f, f._kernel, f.filter_python, call, counts)
+            _compare(f, f._accel_kernel, f.filter_acceleration_python, _accel_call(rng, f, call), counts)
 
 
 def test_the_filter_stays_in_python_where_the_kernel_does_not_apply(thrust_kernel, monkeypatch):
@@ -399,11 +421,16 @@ def test_the_filter_stays_in_python_where_the_kernel_does_not_apply(thrust_kerne
     from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
     from gateway.safety.config import SafetyConfig
     config = SafetyConfig(latency_prediction=True, command_latency_s=0.05)
-    for f in (AltitudeFilter(config, 0.4, gravity_mps2=10), AltitudeFilter(config, 0.4, compiled=False)):
-        assert f._kernel is None
+    for make in (lambda: AltitudeFilter(config, 0.4, gravity_mps2=10),
+                 lambda: AltitudeFilter(config, 0.4, compiled=False),
+                 lambda: AltitudeFilter(config.replace(floor_height_m=2.0), 0.4, solver="osqp")):
+        f, g = make(), make()                       # two: OSQP warm-starts from its last solve
+        assert f._kernel is None and f._accel_kernel is None
         state = VerticalState(-8.5, -1.0)
         assert (_filter_outcome(lambda: f.filter(state, 0.9, 0.02, None))
-                == _filter_outcome(lambda: f.filter_python(state, 0.9, 0.02, None)))
+                == _filter_outcome(lambda: g.filter_python(state, 0.9, 0.02, None)))
+        assert (_filter_outcome(lambda: f.filter_acceleration(state, -3.0, 0.02, None))
+                == _filter_outcome(lambda: g.filter_acceleration_python(state, -3.0, 0.02, None)))
     assert AltitudeFilter(config, 0.4, compiled=True)._kernel is not None
     monkeypatch.setattr(altitude_filter, "_c_thrust_kernel", None)
     with pytest.raises(ValueError, match="not built"):

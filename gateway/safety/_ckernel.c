@@ -216,7 +216,7 @@ typedef struct {
     Py_ssize_t offsets[N_STATE_FIELDS];     /* where VerticalState's slots are */
     double g, hover, z_ceiling, margin, margin_sq, brake_k, p1, p2, delta, u_min, u_max;
     double command_latency, height_error, vz_error;
-    int quadratic, braking, widen, predict, floor;
+    int quadratic, braking, widen, predict, floor, accel;
 } ThrustKernel;
 
 static void tk_dealloc(ThrustKernel *k) {
@@ -239,14 +239,17 @@ static int as_double(PyObject *o, double *out) {
 
 /* ThrustKernel(state_type, prior_type, result_type, solver, clock, g, hover, z_ceiling, margin, margin_sq,
  *              brake_k or None, p1, p2, delta, u_min, u_max, command_latency, height_error, vz_error,
- *              quadratic, widen, predict, floor) */
+ *              quadratic, widen, predict, floor, accel)
+ * accel False: `filter` (normalised thrust, limits the thrust limits); True: `filter_acceleration` (a commanded
+ * NED acceleration, g_u = 1, limits the acceleration limits; `_decide` on the ceiling row alone, which gives
+ * `_filter_ceiling`'s bits: tests/test_safety_compiled.py holds both to the Python code). */
 static PyObject *tk_new(PyTypeObject *type, PyObject *args, PyObject *kw) {
     if (kw != NULL && PyDict_GET_SIZE(kw) != 0) {
         PyErr_SetString(PyExc_TypeError, "ThrustKernel takes no keyword arguments");
         return NULL;
     }
-    if (!PyTuple_Check(args) || PyTuple_GET_SIZE(args) != 23) {
-        PyErr_SetString(PyExc_TypeError, "ThrustKernel takes 23 arguments (see AltitudeFilter._kernel_args)");
+    if (!PyTuple_Check(args) || PyTuple_GET_SIZE(args) != 24) {
+        PyErr_SetString(PyExc_TypeError, "ThrustKernel takes 24 arguments (see AltitudeFilter._kernel_args)");
         return NULL;
     }
     PyObject *st = PyTuple_GET_ITEM(args, 0), *pt = PyTuple_GET_ITEM(args, 1), *rt = PyTuple_GET_ITEM(args, 2);
@@ -306,8 +309,8 @@ static PyObject *tk_new(PyTypeObject *type, PyObject *args, PyObject *kw) {
             Py_DECREF(k);
             return NULL;
         }
-    int *flags[] = {&k->quadratic, &k->widen, &k->predict, &k->floor};
-    for (int i = 0; i < 4; i++) {
+    int *flags[] = {&k->quadratic, &k->widen, &k->predict, &k->floor, &k->accel};
+    for (int i = 0; i < 5; i++) {
         PyObject *b = PyTuple_GET_ITEM(args, 19 + i);
         if (!PyBool_Check(b)) {
             PyErr_SetString(PyExc_TypeError, "ThrustKernel: flags must be bools");
@@ -378,13 +381,18 @@ static PyObject *tk_filter(PyObject *self, PyObject *const *args, Py_ssize_t nar
     FLOAT_SLOT(extra, F_EXTRA);
     double nom = PyFloat_AS_DOUBLE(nominal);
     double g = k->g;
+    /* `_check_finite` (filter with `_widen`, filter_acceleration), or `_filter_ceiling`'s check: the same sum */
+    if (!isfinite(z + vz + roll + pitch + extra + nom))
+        Py_RETURN_NOTIMPLEMENTED;
+    double mf, mg;
+    if (k->accel) {                                /* barriers.acceleration_model */
+        mf = extra;
+        mg = 1.0;
+    } else {                                       /* barriers.thrust_model */
+        mf = g + extra;
+        mg = -g * cos(roll) * cos(pitch) / k->hover;
+    }
     if (k->widen) {
-        /* _check_finite */
-        if (!isfinite(z + vz + roll + pitch + extra + nom))
-            Py_RETURN_NOTIMPLEMENTED;
-        /* barriers.thrust_model */
-        double mf = g + extra;
-        double mg = -g * cos(roll) * cos(pitch) / k->hover;
         /* _judged_states */
         if (!PyFloat_CheckExact(age_o))
             Py_RETURN_NOTIMPLEMENTED;
@@ -434,14 +442,14 @@ static PyObject *tk_filter(PyObject *self, PyObject *const *args, Py_ssize_t nar
         z = z_m - z_error;                         /* toward the ceiling */
         vz = vz_p - vz_error;
     }
-    /* _filter_ceiling */
+    /* _filter_ceiling (thrust), _decide on the ceiling row (acceleration) */
     double start;
     if (perf_s(k, &start) < 0)
         return NULL;
-    if (!isfinite(z + vz + roll + pitch + extra + nom))
-        Py_RETURN_NOTIMPLEMENTED;
-    double drift = g + extra;
-    double gain = -g * cos(roll) * cos(pitch) / k->hover;
+    if (k->accel ? !(isfinite(z) && isfinite(vz)) : !isfinite(z + vz + roll + pitch + extra + nom))
+        Py_RETURN_NOTIMPLEMENTED;             /* _filter_ceiling raises; _decide: Python says what it does */
+    double drift = mf;                         /* the model again: the same values as _filter_ceiling's */
+    double gain = mg;
     double e = z - k->z_ceiling;
     double dg, hh, lf_h, lf2_h, lglf_h;
     if (k->quadratic) {

@@ -27,11 +27,12 @@ spread of the prior commands, the robust margin and the declared sensor errors (
 their error bounds; for a steady command that is the last commanded acceleration. The robust margin is
 `config.effective_robust_delta_mps2` (robust_delta_mps2 plus the declared physical bounds).
 
-Compiled kernel: `filter` on the ceiling-only closed form (the default configuration's path) runs in
-gateway/safety/_ckernel.c (`ThrustKernel`) where it was built, with the same bits as `filter_python`, the
-reference, which runs wherever the kernel hands an input back (anything that raises or takes the general path)
-and without the module (`FILTER_IMPL`, the same as `prediction.PRIOR_IMPL`; ALTGUARD_SAFETY_KERNEL=python, or
-`AltitudeFilter(compiled=False)` for one filter).
+Compiled kernel: `filter` and `filter_acceleration` on the ceiling-only closed form (the default
+configuration's path) run in gateway/safety/_ckernel.c (`ThrustKernel`) where it was built, with the same
+bits as `filter_python` and `filter_acceleration_python`, the references, which run wherever the kernel
+hands an input back (anything that raises or takes the general path) and without the module (`FILTER_IMPL`,
+the same as `prediction.PRIOR_IMPL`; ALTGUARD_SAFETY_KERNEL=python, or `AltitudeFilter(compiled=False)` for
+one filter).
 """
 
 from __future__ import annotations
@@ -120,7 +121,7 @@ class AltitudeFilter:
         if compiled and _c_thrust_kernel is None:
             raise ValueError("the compiled filter (gateway/safety/_ckernel.c) is not built")
         self.compiled = FILTER_IMPL == "compiled" if compiled is None else bool(compiled)
-        self._kernel = None
+        self._kernel = self._accel_kernel = None
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, not {solver!r}")
         if not (math.isfinite(gravity_mps2) and gravity_mps2 > 0.0):
@@ -145,7 +146,7 @@ class AltitudeFilter:
     def hover_thrust(self, value: float) -> None:
         self._hover = _check_hover(value)
         self._accel_qp.set_limits(*self._accel_limits())
-        self._kernel = self._compiled_kernel()
+        self._kernel, self._accel_kernel = self._compiled_kernel(False), self._compiled_kernel(True)
 
     def reconfigure(self, config: SafetyConfig) -> None:
         """Switch to a new configuration (the QPs are rebuilt)."""
@@ -174,20 +175,21 @@ class AltitudeFilter:
         # latency awareness: judge a widened (and, with prediction, predicted) state
         self._predict = config.latency_prediction
         self._widen = config.latency_prediction or config.height_error_m > 0.0 or config.vertical_speed_error_mps > 0.0
-        self._kernel = self._compiled_kernel()
+        self._kernel, self._accel_kernel = self._compiled_kernel(False), self._compiled_kernel(True)
 
-    def _compiled_kernel(self):  # noqa: ANN202 - the kernel's bound `filter`, or None
-        """The compiled `filter` on this filter's constants (None where it does not apply: Python runs)."""
-        args = self._kernel_args()
+    def _compiled_kernel(self, accel: bool):  # noqa: ANN202 - the kernel's bound `filter`, or None
+        """The compiled `filter` (`filter_acceleration` with `accel`) on this filter's constants (None where it
+        does not apply: Python runs)."""
+        args = self._kernel_args(accel)
         return None if args is None else _c_thrust_kernel(*args).filter  # type: ignore[misc]
 
-    def _kernel_args(self) -> tuple | None:
-        """`ThrustKernel`'s arguments (gateway/safety/_ckernel.c), or None when `filter` stays in Python: not
+    def _kernel_args(self, accel: bool = False) -> tuple | None:
+        """`ThrustKernel`'s arguments (gateway/safety/_ckernel.c), or None when the call stays in Python: not
         compiled, OSQP forced, or a constant that is not a float (the kernel takes floats only)."""
         if not self.compiled or not self._fused:
             return None
         c, gains = self._config, self._gains
-        u_min, u_max = self._thrust_limits
+        u_min, u_max = self._accel_qp.limits if accel else self._thrust_limits
         floats = (self._g, self._hover, self._z_ceiling, self._margin, self._margin_sq, gains.p1, gains.p2,
                   gains.robust_delta_mps2, u_min, u_max, c.command_latency_s, c.height_error_m,
                   c.vertical_speed_error_mps)
@@ -197,7 +199,7 @@ class AltitudeFilter:
                 self._z_ceiling, self._margin, self._margin_sq, self._brake_k, gains.p1, gains.p2,
                 gains.robust_delta_mps2, u_min, u_max, c.command_latency_s, c.height_error_m,
                 c.vertical_speed_error_mps, self._quadratic, bool(self._widen), bool(self._predict),
-                self._z_floor is not None)
+                self._z_floor is not None, accel)
 
     def _accel_limits(self) -> tuple[float, float]:
         """NED vertical acceleration a level vehicle reaches within the thrust limits (m/s^2)."""
@@ -255,8 +257,18 @@ class AltitudeFilter:
 
         The result lies within what a level vehicle reaches inside the thrust limits,
         [g (1 - thrust_max / T_hover), g (1 - thrust_min / T_hover)]. `state_age_s` and `prior` (NED
-        acceleration, m/s^2) as in `filter`.
+        acceleration, m/s^2) as in `filter`. Compiled where it applies, as `filter`.
         """
+        kernel = self._accel_kernel
+        if kernel is not None:
+            result = kernel(state, nominal_accel_down_mps2, state_age_s, prior)
+            if result is not NotImplemented:
+                return result  # type: ignore[no-any-return]
+        return self.filter_acceleration_python(state, nominal_accel_down_mps2, state_age_s, prior)
+
+    def filter_acceleration_python(self, state: VerticalState, nominal_accel_down_mps2: float,
+                                   state_age_s: float = 0.0, prior: PriorCommand | None = None) -> FilterResult:
+        """`filter_acceleration` in Python: the reference of the compiled kernel."""
         _check_finite(state, nominal_accel_down_mps2)
         model = barriers.acceleration_model(state.accel_extra_mps2)
         floor_state = None
