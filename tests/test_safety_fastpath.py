@@ -99,7 +99,7 @@ def test_filter_takes_the_fused_path_only_where_it_applies(monkeypatch):
     assert calls == []
     AltitudeFilter(SafetyConfig(), 0.4, solver="osqp").filter(up, 0.9)  # forced OSQP
     AltitudeFilter(SafetyConfig(floor_height_m=2.0), 0.4, solver="closed_form").filter(up, 0.9)  # two rows
-    AltitudeFilter(SafetyConfig(), 0.4).filter_acceleration(up, -3.0)  # acceleration input
+    AltitudeFilter(SafetyConfig(), 0.4).filter_acceleration_python(up, -3.0)  # acceleration input (Python)
     assert len(calls) == 3
 
 
