@@ -40,7 +40,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, Callable, NamedTuple
 
 from gateway.safety import barriers
 from gateway.safety.barriers import CEILING, FLOOR, GRAVITY_MPS2, VerticalModel
@@ -121,7 +121,8 @@ class AltitudeFilter:
         if compiled and _c_thrust_kernel is None:
             raise ValueError("the compiled filter (gateway/safety/_ckernel.c) is not built")
         self.compiled = FILTER_IMPL == "compiled" if compiled is None else bool(compiled)
-        self._kernel = self._accel_kernel = None
+        self._kernel: Callable[..., Any] | None = None
+        self._accel_kernel: Callable[..., Any] | None = None
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, not {solver!r}")
         if not (math.isfinite(gravity_mps2) and gravity_mps2 > 0.0):
@@ -177,13 +178,13 @@ class AltitudeFilter:
         self._widen = config.latency_prediction or config.height_error_m > 0.0 or config.vertical_speed_error_mps > 0.0
         self._kernel, self._accel_kernel = self._compiled_kernel(False), self._compiled_kernel(True)
 
-    def _compiled_kernel(self, accel: bool):  # noqa: ANN202 - the kernel's bound `filter`, or None
+    def _compiled_kernel(self, accel: bool) -> Callable[..., Any] | None:
         """The compiled `filter` (`filter_acceleration` with `accel`) on this filter's constants (None where it
         does not apply: Python runs)."""
         args = self._kernel_args(accel)
         return None if args is None else _c_thrust_kernel(*args).filter  # type: ignore[misc]
 
-    def _kernel_args(self, accel: bool = False) -> tuple | None:
+    def _kernel_args(self, accel: bool = False) -> tuple[Any, ...] | None:
         """`ThrustKernel`'s arguments (gateway/safety/_ckernel.c), or None when the call stays in Python: not
         compiled, OSQP forced, or a constant that is not a float (the kernel takes floats only)."""
         if not self.compiled or not self._fused:

@@ -36,14 +36,15 @@ import importlib
 import math
 import os
 from collections import deque
-from typing import Any, Callable, NamedTuple, cast
+from typing import Any, Callable, NamedTuple
 
 _ckernel: Any
 try:
     _ckernel = importlib.import_module("gateway.safety._ckernel")
-    _ckernel.ThrustKernel                 # a module built before the filter's kernel: the Python code until rebuilt
-except (ImportError, AttributeError):     # installed without a C compiler: the Python code
+except ImportError:                       # installed without a C compiler: the Python code
     _ckernel = None
+if _ckernel is not None and not hasattr(_ckernel, "ThrustKernel"):   # built before the filter's kernel: the
+    _ckernel = None                                                  # Python code until the install runs again
 _c_prior: Callable[..., Any] | None = None if _ckernel is None else _ckernel.prior
 
 _new_tuple: Callable[..., Any] = tuple.__new__   # PriorCommand from the kernel's tuple, without its __new__
@@ -170,7 +171,7 @@ class CommandWindow:
         if self.compiled:
             r = _c_prior(self._sent, now_s, state_age_s, latency_s)  # type: ignore[misc]
             if r is not NotImplemented:
-                return None if r is None else cast(PriorCommand, _new_tuple(PriorCommand, r))
+                return None if r is None else _new_tuple(PriorCommand, r)
         return self.prior_python(now_s, state_age_s, latency_s)
 
     def prior_python(self, now_s: float, state_age_s: float, latency_s: float) -> PriorCommand | None:
