@@ -4,8 +4,8 @@ and the pure-Python reference runs):
 * sim_vehicle/_cstep.c: the simulator's physics step (the simulator steps in pure Python without it);
 * gateway/mavlink/_dataplane.c: the router's data plane for a UDP vehicle link (Linux only; without it the
   pure-Python router runs, see gateway.mavlink.dataplane and ALTGUARD_DATAPLANE);
-* gateway/safety/_ckernel.c: the safety filter's hot kernels (the command window's sweep; without it the
-  pure-Python reference runs, see gateway.safety.prediction.PRIOR_IMPL).
+* gateway/safety/_ckernel.c: the safety filter's hot kernels (the command window's sweep and the filter's
+  ceiling-only closed form; without it the pure-Python reference runs, see gateway.safety.prediction.PRIOR_IMPL).
 
 ALTGUARD_PURE=1 builds none (a pure py3-none-any wheel). Everything else is in pyproject.toml."""
 
