@@ -75,7 +75,7 @@ from typing import Callable, Protocol, Sequence
 
 from gateway.mavlink import dataplane
 from gateway.mavlink.frames import STX_V2, FrameHeader, MESSAGES, parse_header
-from gateway.mavlink.links import Link, Peer, RawBatch, RawFrame
+from gateway.mavlink.links import SOCKET_BUFFER_BYTES, Link, Peer, RawBatch, RawFrame
 
 log = logging.getLogger("gateway.mavlink.router")
 
@@ -206,6 +206,14 @@ class Router:
         if not vehicle.stamp_arrivals() and vehicle.spec.kind != "serial":
             log.warning("%s: no kernel receive times; telemetry ages from when it is read (a backlog in the "
                         "socket looks fresher than it is)", vehicle.name)
+        rcvbuf = getattr(vehicle, "rcvbuf_bytes", 0)
+        if rcvbuf:       # what the kernel gave the vehicle link's socket (links.base.set_buffers)
+            if rcvbuf < SOCKET_BUFFER_BYTES:
+                log.warning("%s: socket receive buffer %d KiB (asked for %d KiB; capped by net.core.rmem_max): a "
+                            "telemetry burst may be lost; raise it (docs/operator-guide.md, 'The socket receive "
+                            "buffer')", vehicle.name, rcvbuf // 1024, SOCKET_BUFFER_BYTES // 1024)
+            else:
+                log.info("%s: socket receive buffer %d KiB", vehicle.name, rcvbuf // 1024)
         self.gcs_links = list(gcs_links)
         self.links = [vehicle, *self.gcs_links]
         self._observers_up: dict[int, list[Observer]] = {}     # from the vehicle

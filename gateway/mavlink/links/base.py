@@ -158,12 +158,33 @@ def resolve(host: str, port: int, socktype: int, spec: LinkSpec) -> tuple[int, A
     return family, addr
 
 
-def set_buffers(sock: socket.socket) -> None:
-    for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)     # Linux: beyond rmem_max, with CAP_NET_ADMIN
+
+
+def set_buffers(sock: socket.socket) -> int:
+    """Ask for SOCKET_BUFFER_BYTES of receive and send buffer; return the receive buffer the kernel gave
+    (getsockopt SO_RCVBUF, bytes; 0 where it cannot say).
+
+    The kernel caps SO_RCVBUF at net.core.rmem_max (Linux's stock 212,992 bytes: a few ms of a 40k msg/s
+    flood; docs/operator-guide.md says how to raise it), so on Linux SO_RCVBUFFORCE is tried first: it
+    is not capped, and works where the process has CAP_NET_ADMIN (a service run as root); elsewhere it fails
+    and SO_RCVBUF gets what rmem_max allows. Linux reports twice the size granted (its bookkeeping
+    overhead), as it accounts it."""
+    for opt in ((_SO_RCVBUFFORCE, socket.SO_RCVBUF) if hasattr(socket, "SO_RCVBUFFORCE") else (socket.SO_RCVBUF,)):
         try:
             sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER_BYTES)
+            break
         except OSError:
-            pass     # the kernel caps it at net.core.{r,w}mem_max; whatever we got will do
+            pass     # no CAP_NET_ADMIN for the forced size; SO_RCVBUF is capped at rmem_max: what we got will do
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER_BYTES)
+    except OSError:
+        pass         # capped at net.core.wmem_max
+    try:
+        got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    except (OSError, AttributeError):
+        return 0
+    return got if isinstance(got, int) else 0
 
 
 class Link:

@@ -25,7 +25,8 @@ class UdpLink(Link):
         family, addr = resolve(spec.host, spec.port, socket.SOCK_DGRAM, spec)
         sock = platform.socket(family, socket.SOCK_DGRAM)
         try:
-            set_buffers(sock)
+            #: the receive buffer the kernel gave (bytes, as getsockopt reports it; 0: unknown): `set_buffers`
+            self.rcvbuf_bytes = set_buffers(sock)
             if spec.kind == "udpin":
                 sock.bind(addr)
             else:
