@@ -100,6 +100,43 @@ def _telemetry(rng: random.Random, n: int) -> bytes:
     return b"".join(out)
 
 
+def _with_target(msgid: int, payload: bytearray, target: int) -> bytes:
+    ofs = MESSAGES[msgid].target_system_ofs
+    if ofs >= 0:
+        payload[ofs] = target
+    return bytes(payload)
+
+
+def _gcs_traffic(rng: random.Random, n: int) -> bytes:
+    """One GCS datagram of what a GCS sends (the compiled plane's GCS side serves most): a guarded setpoint
+    alone (SET_ATTITUDE_TARGET, passed or rewritten by the rig's guard; COMMAND_LONG, dropped), or one to four
+    frames without hooks (PARAM_REQUEST_READ, PARAM_REQUEST_LIST, MISSION_REQUEST_LIST, MANUAL_CONTROL, TIMESYNC),
+    targeted to the vehicle, to a GCS system, to a system seen nowhere or broadcast; now and then a guarded
+    frame with others in one datagram (the Python path's), MAVLink 1 or 2, from the GCS system (255, 190)."""
+    version = 1 if rng.random() < 0.1 else 2
+    target = rng.choice((1, 1, 1, 0, GCS[0], 77))
+    r = rng.random()
+    if r < 0.45 or r > 0.97:
+        msgid = messages.SET_ATTITUDE_TARGET if rng.random() < 0.8 else messages.COMMAND_LONG
+        payload = bytearray(rng.randrange(256) for _ in range(MESSAGES[msgid].max_len))
+        if msgid == messages.SET_ATTITUDE_TARGET:
+            payload[32:36] = _THRUST.pack(rng.random())
+        first = build_frame(msgid, _with_target(msgid, payload, target), *GCS, n & 0xFF, version=version)
+        if r <= 0.97:
+            return first
+        out = [first]
+    else:
+        out = []
+    for k in range(rng.randint(1, 4)):
+        msgid = rng.choice((messages.MSG_IDS["PARAM_REQUEST_READ"], messages.MSG_IDS["PARAM_REQUEST_LIST"],
+                            messages.MSG_IDS["MISSION_REQUEST_LIST"], messages.MSG_IDS["MANUAL_CONTROL"],
+                            messages.TIMESYNC))
+        payload = bytearray(rng.randrange(256) for _ in range(MESSAGES[msgid].max_len))
+        out.append(build_frame(msgid, _with_target(msgid, payload, rng.choice((1, 0, GCS[0], 77))), *GCS,
+                               (n + k) & 0xFF, version=version))
+    return b"".join(out)
+
+
 def streams(frames_total: int, seed: int) -> Iterator[Datagram]:
     """Seeded datagrams of the mix of the module docstring, about `frames_total` frames in all."""
     rng = random.Random(seed)
@@ -129,6 +166,11 @@ def streams(frames_total: int, seed: int) -> Iterator[Datagram]:
             data, k = fuzz.datagram()
             n += max(1, k)
             yield rng.choice(sources), data
+        # and what the GCSs send (the compiled plane's GCS side)
+        for _ in range(rng.randint(10, 80)):
+            data = _gcs_traffic(rng, n)
+            n += max(1, len(data) // 40)
+            yield rng.choice(("gcs1a", "gcs1b", "gcs2")), data
 
 
 # -------------------------------------------------------------------------------------------------- the rig
@@ -287,8 +329,9 @@ class Rig:
         self._sel.close()
 
 
-def run_plane(plane: str, frames_total: int, seed: int) -> tuple[dict[str, Any], float, int]:
-    """Route the streams on one data plane: (results, seconds, frames the compiled plane served)."""
+def run_plane(plane: str, frames_total: int, seed: int) -> tuple[dict[str, Any], float, tuple[int, int]]:
+    """Route the streams on one data plane: (results, seconds, (vehicle frames, GCS frames) the compiled plane
+    served)."""
     rig = Rig(plane)
     t0 = time.monotonic()
     try:
@@ -303,7 +346,8 @@ def run_plane(plane: str, frames_total: int, seed: int) -> tuple[dict[str, Any],
                 chunk = []
         rig.feed(chunk, number)
         rig.stop()
-        served = rig.router.plane.served if rig.router.plane is not None else 0
+        plane = rig.router.plane
+        served = (plane.served, plane.gcs_served) if plane is not None else (0, 0)
         return rig.results(), time.monotonic() - t0, served
     finally:
         rig.close()
@@ -339,7 +383,7 @@ def compare(frames_total: int, seed: int) -> dict[str, Any]:
     saved = os.environ.get(ENV_VAR)
     try:
         py, py_s, _ = run_plane("python", frames_total, seed)
-        cc, cc_s, served = run_plane("compiled", frames_total, seed)
+        cc, cc_s, (served, gcs_served) = run_plane("compiled", frames_total, seed)
     finally:
         if saved is None:
             os.environ.pop(ENV_VAR, None)
@@ -348,7 +392,8 @@ def compare(frames_total: int, seed: int) -> dict[str, Any]:
     diffs = differences(py, cc)
     read = py["counters"]["vehicle"]["frames_in"]
     return {"equal": not diffs, "differences": diffs, "python_s": py_s, "compiled_s": cc_s, "served": served,
-            "vehicle_frames_in": read, "datagrams_received": sum(len(v) for v in py["received"].values()),
+            "vehicle_frames_in": read, "gcs_served": gcs_served,
+            "gcs_frames_in": sum(py["counters"][name]["frames_in"] for name in ("gcs1", "gcs2")), "datagrams_received": sum(len(v) for v in py["received"].values()),
             "log_entries": len(py["log"]), "frames": frames_total, "seed": seed}
 
 
@@ -360,7 +405,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     r = compare(args.frames, args.seed)
     print(f"diff_dataplane: {args.frames} frames (seed {args.seed}): vehicle frames read {r['vehicle_frames_in']}, "
-          f"of them served by the compiled plane {r['served']}; datagrams received by the tool "
+          f"of them served by the compiled plane {r['served']}; GCS frames read {r['gcs_frames_in']}, served "
+          f"{r['gcs_served']}; datagrams received by the tool "
           f"{r['datagrams_received']}, hook log entries {r['log_entries']}; python {r['python_s']:.1f} s, "
           f"compiled {r['compiled_s']:.1f} s: " + ("IDENTICAL" if r["equal"] else "DIFFERENT"))
     for d in r["differences"]:

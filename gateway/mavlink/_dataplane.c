@@ -77,7 +77,33 @@ typedef struct {
     unsigned nq;                                         /* frames queued */
     struct mmsghdr q[SEND_BATCH];
     struct iovec qiov[SEND_BATCH];
+    /* for the GCS side (set_dests with the optional fields, set_vehicle_dest): the peers' system ids (32-byte
+     * bitsets, one per peer), the link's (link.sysids), and the Peer objects (GCS links: current_peer, last_rx) */
+    unsigned char (*psys)[32];
+    unsigned char lsys[32];
+    PyObject **pobjs;
+    Py_ssize_t npobjs;
 } Dest;
+
+#define MAX_GCS 8                  /* GCS links whose datagrams the plane serves */
+#define GCS_BATCH 16               /* datagrams per recvmmsg of a GCS link */
+#define MAX_WATCH (MAX_GCS + 2)
+
+/* A GCS link the plane serves (set_gcs): its reads, the rest of a read kept, and its counters' deltas. */
+typedef struct {
+    int enabled;                   /* no admission, no rate limit: served in C (else its fd goes to Python) */
+    PyObject *link, *counters, *splitter;
+    int multi;                     /* link.multi_peer when the pump was made: frames also go to its other peers */
+    int any_source;                /* a fixed peer (set_fixed_peer): every datagram is that peer's */
+    unsigned char *bufs;           /* GCS_BATCH * DGRAM_MAX */
+    struct mmsghdr rmsg[GCS_BATCH];
+    struct iovec riov[GCS_BATCH];
+    struct sockaddr_storage raddr[GCS_BATCH];
+    int lo_held, lo_next, lo_n, was_held;
+    double lo_now;
+    long long bytes_in, frames_in;
+    PyObject *handed;              /* datagrams handed over in this run (a list) or NULL */
+} Gcs;
 
 typedef struct {
     PyObject_HEAD
@@ -92,6 +118,22 @@ typedef struct {
     unsigned char sysids[32];
     Py_ssize_t ndest;
     Dest *dests;
+    /* the GCS side (set_gcs, set_down, set_vehicle_dest) */
+    Dest vdest;                    /* the vehicle link as a destination of GCS frames */
+    int has_vdest;
+    Py_ssize_t ngcs;
+    Gcs gcs[MAX_GCS];
+    unsigned char dtable[65536 * 4];    /* GCS frames: known, crc_extra, action (0 forward, 1 hooks, 2 Python),
+                                         * target_system offset + 1 */
+    PyObject *hooks_down;          /* Router._hooks_down (msgid -> hooks) */
+    PyObject *run_hooks, *route_down, *record_down;    /* Router._run_hooks, _route_down, _record_down or NULL */
+    PyObject *router;
+    Py_ssize_t nwatch;             /* (object, attribute, value): a Python call that changed one stops the run */
+    PyObject *watch_obj[MAX_WATCH], *watch_name[MAX_WATCH];
+    long long watch_val[MAX_WATCH];
+    long long unroutable;          /* GCS frames targeted to a system seen nowhere (Router.unroutable) */
+    int stop;                      /* a Python call changed what the plane routes by: return to Python */
+    long long gcs_served;          /* GCS frames served, in all */
     Py_ssize_t nslots;
     PyObject *slots[MAX_SLOTS];
     Py_ssize_t nsinks;
@@ -119,7 +161,8 @@ typedef struct {
     int fslot[MAX_FRAMES_DGRAM];
 } Plane;
 
-static PyObject *s_frame, *s_t, *s_count, *s_sysid, *s_compid;
+static PyObject *s_frame, *s_t, *s_count, *s_sysid, *s_compid, *s_current_peer, *s_last_rx, *s_arrival_t;
+static PyObject *s_unroutable, *s_frames;
 static PyObject *s_bytes_in, *s_frames_in, *s_unstamped, *s_frames_out, *s_bytes_out, *s_dropped, *s_no_peer;
 
 /* The clock `id` in seconds, converted as time.time() / time.monotonic() convert it (ns, then one division). */
@@ -242,12 +285,25 @@ static int add_counter(PyObject *obj, PyObject *name, long long delta) {
     return r;
 }
 
+static void free_dest(Dest *d) {
+    Py_ssize_t j;
+    Py_CLEAR(d->counters);
+    PyMem_Free(d->peers);
+    d->peers = NULL;
+    PyMem_Free(d->psys);
+    d->psys = NULL;
+    for (j = 0; j < d->npobjs; j++)
+        Py_CLEAR(d->pobjs[j]);
+    PyMem_Free(d->pobjs);
+    d->pobjs = NULL;
+    d->npobjs = 0;
+    d->npeers = 0;
+}
+
 static void free_dests(Plane *p) {
     Py_ssize_t i;
-    for (i = 0; i < p->ndest; i++) {
-        Py_CLEAR(p->dests[i].counters);
-        PyMem_Free(p->dests[i].peers);
-    }
+    for (i = 0; i < p->ndest; i++)
+        free_dest(&p->dests[i]);
     PyMem_Free(p->dests);
     p->dests = NULL;
     p->ndest = 0;
@@ -339,9 +395,83 @@ static PyObject *Plane_set_vehicle_peer(Plane *p, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* One destination from (fd, counters, [addr, ...][, [sysids (32 bytes), ...], link sysids (32 bytes),
+ * [Peer, ...]]): the optional part for the GCS side (targeted frames, the source peer). */
+static int parse_dest(Dest *d, PyObject *t) {
+    PyObject *counters, *addrs, *aseq, *psys = NULL, *pobjs = NULL;
+    Py_buffer lsys = {0};
+    Py_ssize_t j;
+    int have_lsys = 0;
+    if (!PyArg_ParseTuple(t, "iOO|Oy*O", &d->fd, &counters, &addrs, &psys, &lsys, &pobjs))
+        return -1;
+    have_lsys = lsys.obj != NULL;
+    Py_INCREF(counters);
+    d->counters = counters;
+    memset(d->lsys, 0, 32);
+    if (have_lsys) {
+        if (lsys.len == 32)
+            memcpy(d->lsys, lsys.buf, 32);
+        PyBuffer_Release(&lsys);
+    }
+    aseq = PySequence_Fast(addrs, "addresses: a sequence");
+    if (aseq == NULL)
+        return -1;
+    d->npeers = PySequence_Fast_GET_SIZE(aseq);
+    d->peers = PyMem_Calloc(d->npeers ? (size_t)d->npeers : 1, sizeof(Addr));
+    d->psys = PyMem_Calloc(d->npeers ? (size_t)d->npeers : 1, 32);
+    if (d->peers == NULL || d->psys == NULL) {
+        Py_DECREF(aseq);
+        PyErr_NoMemory();
+        return -1;
+    }
+    for (j = 0; j < d->npeers; j++) {
+        if (parse_addr(PySequence_Fast_GET_ITEM(aseq, j), &d->peers[j]) < 0) {
+            Py_DECREF(aseq);
+            return -1;
+        }
+    }
+    Py_DECREF(aseq);
+    if (psys != NULL && psys != Py_None) {
+        PyObject *sseq = PySequence_Fast(psys, "sysids: a sequence");
+        if (sseq == NULL)
+            return -1;
+        for (j = 0; j < d->npeers && j < PySequence_Fast_GET_SIZE(sseq); j++) {
+            Py_buffer b;
+            if (PyObject_GetBuffer(PySequence_Fast_GET_ITEM(sseq, j), &b, PyBUF_SIMPLE) < 0) {
+                Py_DECREF(sseq);
+                return -1;
+            }
+            if (b.len == 32)
+                memcpy(d->psys[j], b.buf, 32);
+            PyBuffer_Release(&b);
+        }
+        Py_DECREF(sseq);
+    }
+    if (pobjs != NULL && pobjs != Py_None) {
+        PyObject *oseq = PySequence_Fast(pobjs, "peers: a sequence");
+        Py_ssize_t n;
+        if (oseq == NULL)
+            return -1;
+        n = PySequence_Fast_GET_SIZE(oseq);
+        d->pobjs = PyMem_Calloc(n ? (size_t)n : 1, sizeof(PyObject *));
+        if (d->pobjs == NULL) {
+            Py_DECREF(oseq);
+            PyErr_NoMemory();
+            return -1;
+        }
+        for (j = 0; j < n; j++) {
+            d->pobjs[j] = PySequence_Fast_GET_ITEM(oseq, j);
+            Py_INCREF(d->pobjs[j]);
+        }
+        d->npobjs = n;
+        Py_DECREF(oseq);
+    }
+    return 0;
+}
+
 static PyObject *Plane_set_dests(Plane *p, PyObject *arg) {
     PyObject *seq = PySequence_Fast(arg, "dests: a sequence");
-    Py_ssize_t n, i, j;
+    Py_ssize_t n, i;
     if (seq == NULL)
         return NULL;
     free_dests(p);
@@ -352,30 +482,9 @@ static PyObject *Plane_set_dests(Plane *p, PyObject *arg) {
         return PyErr_NoMemory();
     }
     for (i = 0; i < n; i++) {
-        Dest *d = &p->dests[i];
-        PyObject *counters, *addrs, *aseq;
-        if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, i), "iOO", &d->fd, &counters, &addrs))
-            goto fail;
-        Py_INCREF(counters);
-        d->counters = counters;
         p->ndest = i + 1;
-        aseq = PySequence_Fast(addrs, "addresses: a sequence");
-        if (aseq == NULL)
+        if (parse_dest(&p->dests[i], PySequence_Fast_GET_ITEM(seq, i)) < 0)
             goto fail;
-        d->npeers = PySequence_Fast_GET_SIZE(aseq);
-        d->peers = PyMem_Calloc(d->npeers ? (size_t)d->npeers : 1, sizeof(Addr));
-        if (d->peers == NULL) {
-            Py_DECREF(aseq);
-            PyErr_NoMemory();
-            goto fail;
-        }
-        for (j = 0; j < d->npeers; j++) {
-            if (parse_addr(PySequence_Fast_GET_ITEM(aseq, j), &d->peers[j]) < 0) {
-                Py_DECREF(aseq);
-                goto fail;
-            }
-        }
-        Py_DECREF(aseq);
     }
     Py_DECREF(seq);
     Py_RETURN_NONE;
@@ -383,6 +492,160 @@ fail:
     Py_DECREF(seq);
     free_dests(p);
     return NULL;
+}
+
+/* set_vehicle_dest((fd, counters, [addr, ...], [sysids, ...], link sysids)) or None: the vehicle link as the
+ * destination of the GCS frames the plane serves. */
+static PyObject *Plane_set_vehicle_dest(Plane *p, PyObject *arg) {
+    if (p->has_vdest)
+        free_dest(&p->vdest);
+    p->has_vdest = 0;
+    if (arg == Py_None)
+        Py_RETURN_NONE;
+    if (parse_dest(&p->vdest, arg) < 0) {
+        free_dest(&p->vdest);
+        return NULL;
+    }
+    p->has_vdest = 1;
+    Py_RETURN_NONE;
+}
+
+/* set_gcs([(link, splitter, multi, any_source, enabled), ...]): the GCS links (in the order of set_dests) whose
+ * datagrams the plane serves when enabled; their reads kept are handed back first (release). */
+static PyObject *Plane_set_gcs(Plane *p, PyObject *arg) {
+    PyObject *seq = PySequence_Fast(arg, "gcs: a sequence");
+    Py_ssize_t n, i;
+    if (seq == NULL)
+        return NULL;
+    n = PySequence_Fast_GET_SIZE(seq);
+    if (n > MAX_GCS) {
+        Py_DECREF(seq);
+        PyErr_SetString(PyExc_ValueError, "too many GCS links");
+        return NULL;
+    }
+    for (i = 0; i < n; i++) {
+        Gcs *g = &p->gcs[i];
+        PyObject *link, *splitter;
+        int multi, any, enabled, j;
+        if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, i), "OOppp", &link, &splitter, &multi, &any, &enabled)) {
+            Py_DECREF(seq);
+            return NULL;
+        }
+        Py_INCREF(link);
+        Py_XSETREF(g->link, link);
+        Py_INCREF(splitter);
+        Py_XSETREF(g->splitter, splitter);
+        Py_XSETREF(g->counters, PyObject_GetAttrString(link, "counters"));
+        if (g->counters == NULL) {
+            Py_DECREF(seq);
+            return NULL;
+        }
+        g->multi = multi;
+        g->any_source = any;
+        g->enabled = enabled;
+        if (g->bufs == NULL) {
+            g->bufs = PyMem_Malloc((size_t)GCS_BATCH * DGRAM_MAX);
+            if (g->bufs == NULL) {
+                Py_DECREF(seq);
+                return PyErr_NoMemory();
+            }
+            for (j = 0; j < GCS_BATCH; j++) {
+                g->riov[j].iov_base = g->bufs + (size_t)j * DGRAM_MAX;
+                g->riov[j].iov_len = DGRAM_MAX;
+            }
+        }
+    }
+    p->ngcs = n;
+    Py_DECREF(seq);
+    Py_RETURN_NONE;
+}
+
+/* set_down(table, hooks_down, run_hooks, route_down, record_down or None, router): the GCS frames' records (as
+ * the vehicle's table: known, crc_extra, action 0 forward / 1 hooks / 2 Python, target_system offset + 1), the
+ * router's hooks by msgid and its methods the plane calls: _run_hooks(link, frame, hooks), _route_down(link,
+ * peer, frame, original) (a frame a hook changed, or after a call that changed the peers) and _record_down
+ * (the sinks). */
+static PyObject *Plane_set_down(Plane *p, PyObject *args) {
+    Py_buffer table;
+    PyObject *hooks, *run_hooks, *route_down, *record_down, *router;
+    if (!PyArg_ParseTuple(args, "y*OOOOO", &table, &hooks, &run_hooks, &route_down, &record_down, &router))
+        return NULL;
+    if (table.len != (Py_ssize_t)sizeof(p->dtable)) {
+        PyBuffer_Release(&table);
+        PyErr_SetString(PyExc_ValueError, "table: 65536 records of 4 bytes");
+        return NULL;
+    }
+    memcpy(p->dtable, table.buf, sizeof(p->dtable));
+    PyBuffer_Release(&table);
+    Py_INCREF(hooks);
+    Py_XSETREF(p->hooks_down, hooks);
+    Py_INCREF(run_hooks);
+    Py_XSETREF(p->run_hooks, run_hooks);
+    Py_INCREF(route_down);
+    Py_XSETREF(p->route_down, route_down);
+    if (record_down == Py_None) {
+        Py_CLEAR(p->record_down);
+    } else {
+        Py_INCREF(record_down);
+        Py_XSETREF(p->record_down, record_down);
+    }
+    Py_INCREF(router);
+    Py_XSETREF(p->router, router);
+    Py_RETURN_NONE;
+}
+
+/* set_watch([(object, attribute name, value), ...]): what the plane's tables were made from (the links'
+ * peers_version, the router's hooks_version); a Python call (a hook) that changes one ends the run. */
+static PyObject *Plane_set_watch(Plane *p, PyObject *arg) {
+    PyObject *seq = PySequence_Fast(arg, "watch: a sequence");
+    Py_ssize_t n, i;
+    if (seq == NULL)
+        return NULL;
+    n = PySequence_Fast_GET_SIZE(seq);
+    if (n > MAX_WATCH) {
+        Py_DECREF(seq);
+        PyErr_SetString(PyExc_ValueError, "too many watched values");
+        return NULL;
+    }
+    for (i = 0; i < p->nwatch; i++) {
+        Py_CLEAR(p->watch_obj[i]);
+        Py_CLEAR(p->watch_name[i]);
+    }
+    p->nwatch = 0;
+    for (i = 0; i < n; i++) {
+        PyObject *obj, *name;
+        long long v;
+        if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, i), "OUL", &obj, &name, &v)) {
+            Py_DECREF(seq);
+            return NULL;
+        }
+        Py_INCREF(obj);
+        Py_INCREF(name);
+        p->watch_obj[i] = obj;
+        p->watch_name[i] = name;
+        p->watch_val[i] = v;
+        p->nwatch = i + 1;
+    }
+    Py_DECREF(seq);
+    Py_RETURN_NONE;
+}
+
+/* Whether a watched value changed (a Python call changed the peers or the hooks). -1: a Python error. */
+static int watched_changed(Plane *p) {
+    Py_ssize_t i;
+    for (i = 0; i < p->nwatch; i++) {
+        PyObject *v = PyObject_GetAttr(p->watch_obj[i], p->watch_name[i]);
+        long long x;
+        if (v == NULL)
+            return -1;
+        x = PyLong_AsLongLong(v);
+        Py_DECREF(v);
+        if (x == -1 && PyErr_Occurred())
+            return -1;
+        if (x != p->watch_val[i])
+            return 1;
+    }
+    return 0;
 }
 
 /* Replaces the objects in `items` (holding *count of them, at most MAX_SLOTS) by those of the sequence arg. */
@@ -457,10 +720,8 @@ static int record(Plane *p, const unsigned char *b, int nf) {
 
 /* Send what each destination has queued (in order; a failed frame is dropped and counted, the rest go on:
  * UdpLink.send's `except OSError`). */
-static void flush_sends(Plane *p) {
-    Py_ssize_t k;
-    for (k = 0; k < p->ndest; k++) {
-        Dest *d = &p->dests[k];
+static void flush_dest(Dest *d) {
+    {
         unsigned i = 0;
         while (i < d->nq) {
             int r = sendmmsg(d->fd, d->q + i, d->nq - i, MSG_DONTWAIT);
@@ -481,6 +742,55 @@ static void flush_sends(Plane *p) {
     }
 }
 
+static void flush_sends(Plane *p) {
+    Py_ssize_t k;
+    for (k = 0; k < p->ndest; k++)
+        flush_dest(&p->dests[k]);
+    if (p->has_vdest)
+        flush_dest(&p->vdest);
+}
+
+/* Queue one frame to peer j of destination d (a datagram; sent by flush_sends, in order). */
+static void queue_peer(Plane *p, Dest *d, Py_ssize_t j, unsigned char *f, Py_ssize_t len) {
+    struct mmsghdr *m;
+    if (d->nq == SEND_BATCH)
+        flush_sends(p);
+    m = &d->q[d->nq];
+    d->qiov[d->nq].iov_base = f;
+    d->qiov[d->nq].iov_len = (size_t)len;
+    memset(m, 0, sizeof(*m));
+    m->msg_hdr.msg_name = &d->peers[j].ss;
+    m->msg_hdr.msg_namelen = d->peers[j].len;
+    m->msg_hdr.msg_iov = &d->qiov[d->nq];
+    m->msg_hdr.msg_iovlen = 1;
+    d->nq++;
+}
+
+/* UdpLink.send: every peer (none: dropped, no_peer). */
+static void queue_all(Plane *p, Dest *d, unsigned char *f, Py_ssize_t len) {
+    Py_ssize_t j;
+    if (d->npeers == 0) {
+        d->dropped += 1;
+        d->no_peer += 1;
+        return;
+    }
+    for (j = 0; j < d->npeers; j++)
+        queue_peer(p, d, j, f, len);
+}
+
+/* Link.send_to_system: the peers that have shown `sysid` but peer `exclude` (-1: none); whether there was one. */
+static int queue_system(Plane *p, Dest *d, unsigned sysid, Py_ssize_t exclude, unsigned char *f, Py_ssize_t len) {
+    Py_ssize_t j;
+    int sent = 0;
+    for (j = 0; j < d->npeers; j++) {
+        if (j != exclude && (d->psys[j][sysid >> 3] & (1u << (sysid & 7)))) {
+            queue_peer(p, d, j, f, len);
+            sent = 1;
+        }
+    }
+    return sent;
+}
+
 /* Queue one frame to every peer of every destination (UdpLink.send; no peer: dropped, no_peer). */
 static void queue_frame(Plane *p, unsigned char *f, Py_ssize_t len) {
     Py_ssize_t k, j;
@@ -491,20 +801,8 @@ static void queue_frame(Plane *p, unsigned char *f, Py_ssize_t len) {
             d->no_peer += 1;
             continue;
         }
-        for (j = 0; j < d->npeers; j++) {
-            struct mmsghdr *m;
-            if (d->nq == SEND_BATCH)
-                flush_sends(p);
-            m = &d->q[d->nq];
-            d->qiov[d->nq].iov_base = f;
-            d->qiov[d->nq].iov_len = (size_t)len;
-            memset(m, 0, sizeof(*m));
-            m->msg_hdr.msg_name = &d->peers[j].ss;
-            m->msg_hdr.msg_namelen = d->peers[j].len;
-            m->msg_hdr.msg_iov = &d->qiov[d->nq];
-            m->msg_hdr.msg_iovlen = 1;
-            d->nq++;
-        }
+        for (j = 0; j < d->npeers; j++)
+            queue_peer(p, d, j, f, len);
     }
 }
 
@@ -626,7 +924,8 @@ typedef struct {
 } Acc;
 
 /* The datagrams [from, to) of the receive buffers as Python's handed-over list [(data, addr, wall or None)]. */
-static PyObject *hand(Plane *p, int from, int to) {
+static PyObject *hand_from(const unsigned char *bufs, struct mmsghdr *rmsg, const struct sockaddr_storage *raddr,
+                           int is_stamped, int from, int to) {
     PyObject *handed = PyList_New(0);
     int d;
     if (handed == NULL)
@@ -634,9 +933,9 @@ static PyObject *hand(Plane *p, int from, int to) {
     for (d = from; d < to; d++) {
         PyObject *data, *addr, *st, *item;
         double wall = 0.0;
-        int stamped = p->stamped ? stamp_of(&p->rmsg[d].msg_hdr, &wall) : 0;
-        data = PyBytes_FromStringAndSize((const char *)p->bufs + (size_t)d * DGRAM_MAX, (Py_ssize_t)p->rmsg[d].msg_len);
-        addr = addr_tuple(&p->raddr[d]);
+        int stamped = is_stamped ? stamp_of(&rmsg[d].msg_hdr, &wall) : 0;
+        data = PyBytes_FromStringAndSize((const char *)bufs + (size_t)d * DGRAM_MAX, (Py_ssize_t)rmsg[d].msg_len);
+        addr = addr_tuple(&raddr[d]);
         st = stamped ? PyFloat_FromDouble(wall) : (Py_INCREF(Py_None), Py_None);
         item = (data && addr && st) ? PyTuple_Pack(3, data, addr, st) : NULL;
         Py_XDECREF(data);
@@ -650,6 +949,293 @@ static PyObject *hand(Plane *p, int from, int to) {
         Py_DECREF(item);
     }
     return handed;
+}
+
+static PyObject *hand(Plane *p, int from, int to) {
+    return hand_from(p->bufs, p->rmsg, p->raddr, p->stamped, from, to);
+}
+
+/* ------------------------------------------------------------------------------------------ the GCS side */
+
+/* Cut one GCS datagram into frames as FrameSplitter(stream=False) would, and decide whether it can be served
+ * here: every byte in a frame of a known id with a good CRC, no incompat flag but signing, every source system
+ * one the peer (`peer_sys`) has shown (else Link._screen: claims), no frame the Python path must route (action
+ * 2), and a frame with hooks (action 1) only alone in its datagram (*hooked set). Returns the number of frames,
+ * or -1 (hand it to Python). */
+static int split_down(Plane *p, const unsigned char *peer_sys, const unsigned char *b, Py_ssize_t n, int *hooked) {
+    Py_ssize_t i = 0;
+    int nf = 0;
+    *hooked = 0;
+    while (i < n) {
+        Py_ssize_t hl, plen, flen, k, q;
+        unsigned msgid, sysid, crc;
+        const unsigned char *rec;
+        if (b[i] == 0xFD)
+            hl = 10;
+        else if (b[i] == 0xFE)
+            hl = 6;
+        else
+            return -1;
+        if (n - i < hl)
+            return -1;
+        plen = b[i + 1];
+        if (hl == 10) {
+            unsigned flags = b[i + 2];
+            if (flags & ~1u)
+                return -1;
+            flen = 12 + plen + ((flags & 1u) ? 13 : 0);
+            msgid = b[i + 7] | (b[i + 8] << 8) | ((unsigned)b[i + 9] << 16);
+            sysid = b[i + 5];
+        } else {
+            flen = 8 + plen;
+            msgid = b[i + 5];
+            sysid = b[i + 3];
+        }
+        if (i + flen > n || msgid > 0xFFFF)
+            return -1;
+        rec = p->dtable + 4 * msgid;
+        if (!rec[0] || rec[2] == 2)
+            return -1;
+        k = i + hl + plen;
+        crc = 0xFFFF;
+        for (q = i + 1; q < k; q++)
+            crc = crc_accumulate(b[q], crc);
+        crc = crc_accumulate(rec[1], crc);
+        if (crc != (unsigned)(b[k] | (b[k + 1] << 8)))
+            return -1;
+        if (!(peer_sys[sysid >> 3] & (1u << (sysid & 7))))
+            return -1;
+        if (rec[2] == 1)
+            *hooked = 1;
+        p->fofs[nf] = i;
+        p->flen[nf] = flen;
+        nf++;
+        i += flen;
+    }
+    if (*hooked && nf > 1)
+        return -1;
+    return nf;
+}
+
+/* A Python call from the plane raised: counted in the router's link_errors (as Router._serve counts what a
+ * pump raised), and logged by the glue. */
+static void python_failed(Plane *p) {
+    PyErr_Clear();
+    p->sink_errors += 1;
+}
+
+/* Router._record_down(frame, original) for the sinks; frame NULL: consumed (frame None), else forwarded. */
+static void record_down(Plane *p, PyObject *frame, PyObject *original) {
+    PyObject *r = PyObject_CallFunctionObjArgs(p->record_down, frame ? frame : Py_None, original, NULL);
+    if (r == NULL)
+        python_failed(p);
+    Py_XDECREF(r);
+}
+
+/* Route one GCS frame of link k from its peer pi as Router._make_pump's handle does after the hooks: targeted
+ * (_route_targeted) or to the vehicle, the other GCS links and the link's other peers; the sinks see it
+ * (`original`: the frame as a bytes object, or NULL: made here when a sink needs it). */
+static void route_frame_down(Plane *p, Py_ssize_t k, Py_ssize_t pi, unsigned char *f, Py_ssize_t len,
+                             const unsigned char *rec, PyObject *original) {
+    Dest *src = &p->dests[k];
+    Gcs *g = &p->gcs[k];
+    unsigned target = 0;
+    Py_ssize_t j;
+    PyObject *made = NULL;
+    if (p->record_down != NULL && original == NULL) {
+        made = PyBytes_FromStringAndSize((const char *)f, len);
+        if (made == NULL) {
+            python_failed(p);
+            return;
+        }
+        original = made;
+    }
+    if (rec[3]) {
+        Py_ssize_t hl = f[0] == 0xFD ? 10 : 6, ofs = rec[3] - 1;
+        target = ofs < f[1] ? f[hl + ofs] : 0;
+    }
+    if (target) {
+        int sent = 0;
+        if ((p->vdest.lsys[target >> 3] & (1u << (target & 7))) && queue_system(p, &p->vdest, target, -1, f, len)) {
+            sent = 1;
+            if (p->record_down != NULL)
+                record_down(p, original, original);
+        }
+        for (j = 0; j < p->ndest; j++)
+            if (j != k && (p->dests[j].lsys[target >> 3] & (1u << (target & 7)))
+                    && queue_system(p, &p->dests[j], target, -1, f, len))
+                sent = 1;
+        if (g->multi && (src->lsys[target >> 3] & (1u << (target & 7))) && queue_system(p, src, target, pi, f, len))
+            sent = 1;
+        if (!sent)
+            p->unroutable += 1;
+    } else {
+        if (p->record_down != NULL)
+            record_down(p, original, original);
+        queue_all(p, &p->vdest, f, len);
+        for (j = 0; j < p->ndest; j++)
+            if (j != k)
+                queue_all(p, &p->dests[j], f, len);
+        if (g->multi && src->npeers > 1)
+            for (j = 0; j < src->npeers; j++)
+                if (j != pi)
+                    queue_peer(p, src, j, f, len);
+    }
+    Py_XDECREF(made);
+}
+
+/* One GCS frame with hooks, alone in its datagram: Router._run_hooks(link, frame, hooks) (the one Python call
+ * of a guarded frame), then routed here, or by Router._route_down when a hook changed it (or changed what the
+ * plane routes by: then the run ends, p->stop). Returns -1 on a Python error the run cannot go on from. */
+static int serve_hooked(Plane *p, Py_ssize_t k, Py_ssize_t pi, unsigned char *f, Py_ssize_t len) {
+    Gcs *g = &p->gcs[k];
+    Dest *src = &p->dests[k];
+    unsigned msgid = f[0] == 0xFD ? (f[7] | (f[8] << 8) | ((unsigned)f[9] << 16)) : f[5];
+    const unsigned char *rec = p->dtable + 4 * msgid;
+    PyObject *frame, *key, *hooks, *res;
+    int changed;
+    frame = PyBytes_FromStringAndSize((const char *)f, len);
+    if (frame == NULL)
+        return -1;
+    key = PyLong_FromUnsignedLong(msgid);
+    if (key == NULL) {
+        Py_DECREF(frame);
+        return -1;
+    }
+    hooks = PyDict_GetItemWithError(p->hooks_down, key);       /* borrowed */
+    Py_DECREF(key);
+    if (hooks == NULL) {
+        Py_DECREF(frame);
+        if (PyErr_Occurred())
+            return -1;
+        p->stop = 1;             /* the table is older than the hooks: cannot happen (hooks_version is watched) */
+        return 0;
+    }
+    Py_INCREF(hooks);
+    flush_sends(p);              /* what went before goes out before anything a hook sends */
+    res = PyObject_CallFunctionObjArgs(p->run_hooks, g->link, frame, hooks, NULL);
+    Py_DECREF(hooks);
+    changed = watched_changed(p);
+    if (changed < 0 || read_slot_ids(p) < 0) {
+        Py_XDECREF(res);
+        Py_DECREF(frame);
+        return -1;
+    }
+    if (res == NULL) {
+        python_failed(p);        /* (_run_hooks catches what the hooks raise: a bug) */
+    } else if (res == Py_None) {
+        if (p->record_down != NULL)
+            record_down(p, NULL, frame);
+    } else if (res == frame && !changed) {
+        route_frame_down(p, k, pi, f, len, rec, frame);
+    } else {
+        PyObject *r = PyObject_CallFunctionObjArgs(p->route_down, g->link, src->pobjs[pi], res, frame, NULL);
+        if (r == NULL)
+            python_failed(p);
+        Py_XDECREF(r);
+        if (watched_changed(p) != 0)
+            changed = 1;
+        PyErr_Clear();
+    }
+    if (changed)
+        p->stop = 1;
+    Py_XDECREF(res);
+    Py_DECREF(frame);
+    return 0;
+}
+
+/* Serve the datagrams [from, nrecv) of one read of GCS link k (made at monotonic `now`) in order, up to the
+ * first one that needs Python (handed over, g->handed; the rest kept: g->lo_*) or a hook call that changed the
+ * peers or the hooks (p->stop; the rest kept). Returns -1 on a Python error. */
+static int serve_gcs_read(Plane *p, Py_ssize_t k, int from, int nrecv, double now) {
+    Gcs *g = &p->gcs[k];
+    Dest *src = &p->dests[k];
+    PyObject *tnow = NULL;
+    int d, handed = 0;
+    for (d = from; d < nrecv && !p->stop; d++) {
+        unsigned char *b = g->bufs + (size_t)d * DGRAM_MAX;
+        Py_ssize_t n = (Py_ssize_t)g->rmsg[d].msg_len, pi = -1, j;
+        int nf, f, hooked = 0;
+        if (g->any_source) {
+            pi = src->npeers == 1 ? 0 : -1;
+        } else {
+            for (j = 0; j < src->npeers; j++)
+                if (same_addr(&g->raddr[d], &src->peers[j])) {
+                    pi = j;
+                    break;
+                }
+        }
+        nf = (pi >= 0 && pi < src->npobjs) ? split_down(p, src->psys[pi], b, n, &hooked) : -1;
+        if (nf <= 0) {
+            handed = 1;
+            break;
+        }
+        g->bytes_in += n;
+        g->frames_in += nf;
+        p->gcs_served += nf;
+        if (tnow == NULL && (tnow = PyFloat_FromDouble(now)) == NULL)
+            goto error;
+        /* UdpLink.read_raw: peer.last_rx and the link's arrival_t (its read time); handle: current_peer */
+        if (PyObject_SetAttr(src->pobjs[pi], s_last_rx, tnow) < 0 || PyObject_SetAttr(g->link, s_arrival_t, tnow) < 0
+                || PyObject_SetAttr(g->link, s_current_peer, src->pobjs[pi]) < 0)
+            goto error;
+        if (hooked) {
+            if (serve_hooked(p, k, pi, b + p->fofs[0], p->flen[0]) < 0)
+                goto error;
+        } else {
+            for (f = 0; f < nf; f++) {
+                unsigned char *fr = b + p->fofs[f];
+                unsigned msgid = fr[0] == 0xFD ? (fr[7] | (fr[8] << 8) | ((unsigned)fr[9] << 16)) : fr[5];
+                route_frame_down(p, k, pi, fr, p->flen[f], p->dtable + 4 * msgid, NULL);
+            }
+        }
+    }
+    Py_XDECREF(tnow);
+    flush_sends(p);
+    if (handed) {
+        PyObject *h = hand_from(g->bufs, g->rmsg, g->raddr, 0, d, d + 1);
+        if (h == NULL)
+            return -1;
+        if (g->handed == NULL) {
+            g->handed = h;
+        } else {
+            int r = PyList_SetSlice(g->handed, PY_SSIZE_T_MAX, PY_SSIZE_T_MAX, h);
+            Py_DECREF(h);
+            if (r < 0)
+                return -1;
+        }
+        d += 1;
+    }
+    if (d < nrecv) {             /* the rest of the read: served by the next run() that may */
+        g->lo_held = 1;
+        g->lo_next = d;
+        g->lo_n = nrecv;
+        g->lo_now = now;
+    }
+    return 0;
+error:
+    Py_XDECREF(tnow);
+    flush_sends(p);
+    return -1;
+}
+
+/* One read of GCS link k (GCS_BATCH datagrams at most) served. Returns -1 on a Python error, 1 when the socket
+ * gave an error to read (the Python path's: its fd goes to the ready ones), else 0. */
+static int read_gcs(Plane *p, Py_ssize_t k) {
+    Gcs *g = &p->gcs[k];
+    int i, nrecv;
+    double now = monotonic_s();
+    for (i = 0; i < GCS_BATCH; i++) {
+        memset(&g->rmsg[i].msg_hdr, 0, sizeof(struct msghdr));
+        g->rmsg[i].msg_hdr.msg_name = &g->raddr[i];
+        g->rmsg[i].msg_hdr.msg_namelen = sizeof(g->raddr[i]);
+        g->rmsg[i].msg_hdr.msg_iov = &g->riov[i];
+        g->rmsg[i].msg_hdr.msg_iovlen = 1;
+    }
+    nrecv = recvmmsg(p->dests[k].fd, g->rmsg, GCS_BATCH, MSG_DONTWAIT, NULL);
+    if (nrecv < 0)
+        return (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR) ? 0 : 1;
+    return serve_gcs_read(p, k, 0, nrecv, now) < 0 ? -1 : 0;
 }
 
 /* Serve the datagrams [from, nrecv) of one read (made at monotonic `now`; `emptied`: it emptied the socket) in
@@ -749,14 +1335,22 @@ static int register_extra(Plane *p, const int *fds, int n) {
 
 static PyObject *Plane_run(Plane *p, PyObject *args) {
     double timeout, wall_offset, drained_t, deadline;
-    int serve, vehicle_ready = 0;
-    PyObject *extra, *vcounters, *eseq, *ready = NULL, *handed = NULL, *result = NULL;
+    int serve, vehicle_ready = 0, gserve = 0;
+    PyObject *extra, *vcounters, *eseq, *ready = NULL, *handed = NULL, *result = NULL, *gout = NULL;
     Py_ssize_t nextra, i;
     int efds[MAX_EXTRA];
     struct epoll_event evs[MAX_EXTRA + 1];
     Acc a = {0, 0, 0, 0, -1.0 / 0.0, -1.0, 0};
-    if (!PyArg_ParseTuple(args, "dOpddO", &timeout, &extra, &serve, &wall_offset, &drained_t, &vcounters))
+    if (!PyArg_ParseTuple(args, "dOpddO|i", &timeout, &extra, &serve, &wall_offset, &drained_t, &vcounters, &gserve))
         return NULL;
+    if (!p->has_vdest)
+        gserve = 0;
+    p->stop = 0;
+    for (i = 0; i < p->ngcs; i++) {
+        p->gcs[i].was_held = p->gcs[i].lo_held;
+        if (!p->gcs[i].enabled)
+            gserve &= ~(1 << i);
+    }
     eseq = PySequence_Fast(extra, "extra_fds: a sequence");
     if (eseq == NULL)
         return NULL;
@@ -787,9 +1381,23 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
         }
     }
     deadline = monotonic_s() + (timeout > 0 ? timeout : 0);
-    while (handed == NULL) {
-        int r, any_extra = 0, vehicle_in = 0, nrecv, ms;
+    while (handed == NULL && !p->stop) {
+        int r, any_extra = 0, vehicle_in = 0, nrecv, ms, gcs_in = 0, gcs_break = 0;
         double now, left;
+        if (gserve) {            /* the rest of GCS reads kept: served before their sockets are read */
+            for (i = 0; i < p->ngcs && !p->stop; i++) {
+                Gcs *g = &p->gcs[i];
+                if ((gserve >> i & 1) && g->lo_held && g->handed == NULL) {
+                    g->lo_held = 0;
+                    if (serve_gcs_read(p, i, g->lo_next, g->lo_n, g->lo_now) < 0)
+                        goto error;
+                    if (g->handed != NULL)
+                        gcs_break = 1;
+                }
+            }
+            if (gcs_break || p->stop)
+                break;
+        }
         if (serve && p->lo_held) {
             /* the rest of a read a datagram handed over interrupted: served before the socket is read */
             int from = p->lo_next, to = p->lo_n;
@@ -819,8 +1427,16 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
             break;
         for (i = 0; i < r; i++) {
             PyObject *fd;
+            Py_ssize_t k;
             if (evs[i].data.fd == p->vfd) {
                 vehicle_in = 1;
+                continue;
+            }
+            for (k = 0; k < p->ngcs; k++)
+                if (p->dests[k].fd == evs[i].data.fd)
+                    break;
+            if (k < p->ngcs && (gserve >> k & 1) && !p->gcs[k].lo_held && p->gcs[k].handed == NULL) {
+                gcs_in |= 1 << k;
                 continue;
             }
             fd = PyLong_FromLong(evs[i].data.fd);
@@ -830,6 +1446,41 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
             }
             Py_DECREF(fd);
             any_extra = 1;
+        }
+        if (gcs_in) {            /* the GCS links' datagrams, each link's one read */
+            Py_ssize_t k;
+            for (k = 0; k < p->ngcs; k++) {
+                int rr;
+                if (!(gcs_in >> k & 1))
+                    continue;
+                if (p->stop) {
+                    any_extra = 1;       /* not read: its fd stays ready for the next run */
+                    break;
+                }
+                rr = read_gcs(p, k);
+                if (rr < 0)
+                    goto error;
+                if (rr > 0) {            /* an error to read: the Python path's */
+                    PyObject *fd = PyLong_FromLong(p->dests[k].fd);
+                    if (fd == NULL || PyList_Append(ready, fd) < 0) {
+                        Py_XDECREF(fd);
+                        goto error;
+                    }
+                    Py_DECREF(fd);
+                    any_extra = 1;
+                }
+                if (p->gcs[k].handed != NULL)
+                    gcs_break = 1;
+            }
+            if (gcs_break || p->stop)
+                break;           /* (a vehicle datagram ready stays in its socket for the next run) */
+            if (!vehicle_in) {
+                if (any_extra)
+                    break;
+                if (monotonic_s() >= deadline)
+                    break;
+                continue;
+            }
         }
         if (!vehicle_in) {
             if (any_extra)
@@ -882,6 +1533,40 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
             goto error;
         d->frames_out = d->bytes_out = d->dropped = d->no_peer = 0;
     }
+    if (p->has_vdest) {
+        Dest *d = &p->vdest;
+        if (add_counter(d->counters, s_frames_out, d->frames_out) < 0
+                || add_counter(d->counters, s_bytes_out, d->bytes_out) < 0
+                || add_counter(d->counters, s_dropped, d->dropped) < 0
+                || add_counter(d->counters, s_no_peer, d->no_peer) < 0)
+            goto error;
+        d->frames_out = d->bytes_out = d->dropped = d->no_peer = 0;
+    }
+    for (i = 0; i < p->ngcs; i++) {
+        Gcs *g = &p->gcs[i];
+        if (add_counter(g->counters, s_bytes_in, g->bytes_in) < 0 || add_counter(g->counters, s_frames_in, g->frames_in) < 0
+                || add_counter(g->splitter, s_frames, g->frames_in) < 0)
+            goto error;
+        g->bytes_in = g->frames_in = 0;
+        if (g->handed != NULL || g->lo_held != g->was_held) {
+            PyObject *item = Py_BuildValue("(nOi)", i, g->handed ? g->handed : Py_None, g->lo_held);
+            if (item == NULL)
+                goto error;
+            if (gout == NULL && (gout = PyList_New(0)) == NULL) {
+                Py_DECREF(item);
+                goto error;
+            }
+            if (PyList_Append(gout, item) < 0) {
+                Py_DECREF(item);
+                goto error;
+            }
+            Py_DECREF(item);
+            Py_CLEAR(g->handed);
+        }
+    }
+    if (p->router != NULL && add_counter(p->router, s_unroutable, p->unroutable) < 0)
+        goto error;
+    p->unroutable = 0;
     if (vehicle_ready) {
         PyObject *fd = PyLong_FromLong(p->vfd);
         if (fd == NULL || PyList_Append(ready, fd) < 0) {
@@ -895,13 +1580,19 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
         Py_INCREF(handed);
     }
     if (a.have_read)
-        result = Py_BuildValue("(OOLdddLi)", ready, handed, a.served, a.arrival_t, drained_t, a.last_read,
-                               p->sink_errors, p->lo_held);
+        result = Py_BuildValue("(OOLdddLiO)", ready, handed, a.served, a.arrival_t, drained_t, a.last_read,
+                               p->sink_errors, p->lo_held, gout ? gout : Py_None);
     else
-        result = Py_BuildValue("(OOLddOLi)", ready, handed, a.served, a.arrival_t, drained_t, Py_None,
-                               p->sink_errors, p->lo_held);
+        result = Py_BuildValue("(OOLddOLiO)", ready, handed, a.served, a.arrival_t, drained_t, Py_None,
+                               p->sink_errors, p->lo_held, gout ? gout : Py_None);
     p->sink_errors = 0;
 error:
+    if (result == NULL) {
+        /* an error: what was handed over in this run must not be lost (it would be in the counters' deltas too) */
+        for (i = 0; i < p->ngcs; i++)
+            Py_CLEAR(p->gcs[i].handed);
+    }
+    Py_XDECREF(gout);
     Py_XDECREF(ready);
     Py_XDECREF(handed);
     return result;
@@ -921,6 +1612,40 @@ static PyObject *Plane_release(Plane *p, PyObject *unused) {
     return handed;
 }
 
+/* The rest of the GCS reads kept, handed over: [(GCS link number, [datagram, ...]), ...] (the router stops running
+ * the plane). */
+static PyObject *Plane_release_gcs(Plane *p, PyObject *unused) {
+    PyObject *out = PyList_New(0);
+    Py_ssize_t k;
+    (void)unused;
+    if (out == NULL)
+        return NULL;
+    for (k = 0; k < p->ngcs; k++) {
+        Gcs *g = &p->gcs[k];
+        PyObject *h, *item;
+        if (!g->lo_held)
+            continue;
+        g->lo_held = 0;
+        if (g->lo_next >= g->lo_n)
+            continue;
+        h = hand_from(g->bufs, g->rmsg, g->raddr, 0, g->lo_next, g->lo_n);
+        item = h ? Py_BuildValue("(nO)", k, h) : NULL;
+        Py_XDECREF(h);
+        if (item == NULL || PyList_Append(out, item) < 0) {
+            Py_XDECREF(item);
+            Py_DECREF(out);
+            return NULL;
+        }
+        Py_DECREF(item);
+    }
+    return out;
+}
+
+static PyObject *Plane_gcs_served(Plane *p, PyObject *unused) {
+    (void)unused;
+    return PyLong_FromLongLong(p->gcs_served);
+}
+
 static int Plane_traverse(Plane *p, visitproc visit, void *arg) {
     Py_ssize_t i;
     for (i = 0; i < p->nslots; i++)
@@ -929,6 +1654,21 @@ static int Plane_traverse(Plane *p, visitproc visit, void *arg) {
         Py_VISIT(p->dests[i].counters);
     for (i = 0; i < p->nsinks; i++)
         Py_VISIT(p->sinks[i]);
+    for (i = 0; i < p->ngcs; i++) {
+        Py_VISIT(p->gcs[i].link);
+        Py_VISIT(p->gcs[i].counters);
+        Py_VISIT(p->gcs[i].splitter);
+        Py_VISIT(p->gcs[i].handed);
+    }
+    for (i = 0; i < p->nwatch; i++)
+        Py_VISIT(p->watch_obj[i]);
+    Py_VISIT(p->hooks_down);
+    Py_VISIT(p->run_hooks);
+    Py_VISIT(p->route_down);
+    Py_VISIT(p->record_down);
+    Py_VISIT(p->router);
+    if (p->has_vdest)
+        Py_VISIT(p->vdest.counters);
     return 0;
 }
 
@@ -942,6 +1682,22 @@ static int Plane_clear(Plane *p) {
     p->nsinks = 0;
     for (i = 0; i < p->ndest; i++)
         Py_CLEAR(p->dests[i].counters);
+    for (i = 0; i < p->ngcs; i++) {
+        Py_CLEAR(p->gcs[i].link);
+        Py_CLEAR(p->gcs[i].counters);
+        Py_CLEAR(p->gcs[i].splitter);
+        Py_CLEAR(p->gcs[i].handed);
+    }
+    for (i = 0; i < p->nwatch; i++) {
+        Py_CLEAR(p->watch_obj[i]);
+        Py_CLEAR(p->watch_name[i]);
+    }
+    p->nwatch = 0;
+    Py_CLEAR(p->hooks_down);
+    Py_CLEAR(p->run_hooks);
+    Py_CLEAR(p->route_down);
+    Py_CLEAR(p->record_down);
+    Py_CLEAR(p->router);
     return 0;
 }
 
@@ -949,6 +1705,13 @@ static void Plane_dealloc(Plane *p) {
     PyObject_GC_UnTrack(p);
     Plane_clear(p);
     free_dests(p);
+    if (p->has_vdest)
+        free_dest(&p->vdest);
+    {
+        Py_ssize_t i;
+        for (i = 0; i < MAX_GCS; i++)
+            PyMem_Free(p->gcs[i].bufs);
+    }
     PyMem_Free(p->bufs);
     if (p->epfd > 0)
         close(p->epfd);
@@ -962,6 +1725,15 @@ static PyMethodDef Plane_methods[] = {
     {"set_dests", (PyCFunction)Plane_set_dests, METH_O, "set_dests([(fd, counters, [addr, ...]), ...])"},
     {"set_slots", (PyCFunction)Plane_set_slots, METH_O, "set_slots([LatestFrame, ...])"},
     {"set_sinks", (PyCFunction)Plane_set_sinks, METH_O, "set_sinks([record_batch, ...])"},
+    {"set_vehicle_dest", (PyCFunction)Plane_set_vehicle_dest, METH_O,
+     "set_vehicle_dest((fd, counters, [addr, ...], [sysids, ...], link sysids) or None)"},
+    {"set_gcs", (PyCFunction)Plane_set_gcs, METH_O, "set_gcs([(link, splitter, multi, any_source, enabled), ...])"},
+    {"set_down", (PyCFunction)Plane_set_down, METH_VARARGS,
+     "set_down(table, hooks_down, run_hooks, route_down, record_down or None, router)"},
+    {"set_watch", (PyCFunction)Plane_set_watch, METH_O, "set_watch([(object, attribute, value), ...])"},
+    {"gcs_served", (PyCFunction)Plane_gcs_served, METH_NOARGS, "gcs_served() -> GCS frames served in all"},
+    {"release_gcs", (PyCFunction)Plane_release_gcs, METH_NOARGS,
+     "release_gcs() -> [(GCS link number, [datagram, ...]), ...]: the rest of the GCS reads kept"},
     {"release", (PyCFunction)Plane_release, METH_NOARGS,
      "release() -> the datagrams kept from a read (as run() hands them over), or None"},
     {"run", (PyCFunction)Plane_run, METH_VARARGS,
@@ -1020,6 +1792,11 @@ PyMODINIT_FUNC PyInit__dataplane(void) {
     INTERN(s_count, "count");
     INTERN(s_sysid, "sysid");
     INTERN(s_compid, "compid");
+    INTERN(s_current_peer, "current_peer");
+    INTERN(s_last_rx, "last_rx");
+    INTERN(s_arrival_t, "arrival_t");
+    INTERN(s_unroutable, "unroutable");
+    INTERN(s_frames, "frames");
     INTERN(s_bytes_in, "bytes_in");
     INTERN(s_frames_in, "frames_in");
     INTERN(s_unstamped, "unstamped");

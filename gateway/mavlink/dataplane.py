@@ -53,6 +53,18 @@ CHOICES = ("auto", "python", "compiled")
 
 # the per-msgid actions of the compiled plane's table (_dataplane.c)
 FORWARD, KEEP, PYTHON = 0, 1, 2
+# and of its table for GCS frames
+HOOKS = 1
+MAX_GCS = 8          # GCS links the compiled plane serves (_dataplane.c MAX_GCS)
+
+
+def _sysid_bits(sysids: Any) -> bytes:
+    """A set of system ids as the compiled plane takes it: 32 bytes, bit s set for system s."""
+    bits = bytearray(32)
+    for s in sysids:
+        if 0 <= s < 256:
+            bits[s >> 3] |= 1 << (s & 7)
+    return bytes(bits)
 
 
 class DataPlaneError(Exception):
@@ -118,6 +130,52 @@ class CompiledPlane:
         self._extra = [g.fileno() for g in router.gcs_links] + [wake_fd]
         self._versions: tuple[int, ...] | None = None
         self.served = 0                  # frames the compiled plane served (the rest went the Python way)
+        # the GCS side: the links whose datagrams it serves (the others go the Python way, every frame)
+        gcs = router.gcs_links
+        self.gcs_enabled = [self.gcs_servable(router, g) is None for g in gcs] if len(gcs) <= MAX_GCS else \
+            [False] * len(gcs)
+        self._gcs_mask = sum(1 << k for k, on in enumerate(self.gcs_enabled) if on)
+        self._gcs_pumps = [pumps[id(g)] for g in gcs]
+        if len(gcs) <= MAX_GCS:
+            self.plane.set_gcs([(g, g._splitter, g.multi_peer, g._fixed is not None, on)     # type: ignore[attr-defined]
+                                for g, on in zip(gcs, self.gcs_enabled)])
+        self._set_down()
+
+    @property
+    def gcs_served(self) -> int:
+        """GCS frames the compiled plane served."""
+        return int(self.plane.gcs_served())
+
+    @staticmethod
+    def gcs_servable(router: "Router", link: Any) -> str | None:
+        """Why the compiled plane cannot serve GCS link `link`'s datagrams with the Python path's results (they
+        go the Python way, every frame), or None when it can."""
+        if not isinstance(link, UdpLink) or link.platform is not SYSTEM:
+            return "not a UDP link on the system's sockets"
+        if link.sock.family != socket.AF_INET:
+            return "IPv6 link"
+        if id(link) in router._admissions:
+            return "signed GCS link"
+        if link.rate_hz:
+            return "rate-limited GCS link"
+        return None
+
+    @staticmethod
+    def down_table(router: "Router") -> bytes:
+        """65536 records of (known, crc_extra, action, target_system offset + 1) for GCS frames: _dataplane.c."""
+        table = bytearray(65536 * 4)
+        hooked = router._hooks_down
+        for msgid, info in MESSAGES.items():
+            if msgid > 0xFFFF:
+                continue
+            action = HOOKS if msgid in hooked else FORWARD
+            table[4 * msgid:4 * msgid + 4] = bytes((1, info.crc_extra, action, info.target_system_ofs + 1))
+        return bytes(table)
+
+    def _set_down(self) -> None:
+        r = self.router
+        self.plane.set_down(self.down_table(r), r._hooks_down, r._run_hooks, r._route_down,
+                            r._record_down if r._sinks else None, r)
 
     @staticmethod
     def unsupported(router: "Router") -> str | None:
@@ -158,11 +216,14 @@ class CompiledPlane:
 
     def _sync(self) -> None:
         """Hand the plane the links' current peers, and the table, when they changed."""
-        if self.router.hooks_version != self._hooks_version:
-            self._hooks_version = self.router.hooks_version
-            self.plane.set_table(self.table(self.router))
+        router = self.router
+        if router.hooks_version != self._hooks_version:
+            self._hooks_version = router.hooks_version
+            self.plane.set_table(self.table(router))
+            self._set_down()
+            self._versions = None
         v = self.vehicle
-        gcs = self.router.gcs_links
+        gcs = router.gcs_links
         versions = (v.peers_version, *(g.peers_version for g in gcs))
         if versions == self._versions:
             return
@@ -176,8 +237,15 @@ class CompiledPlane:
                 sysids[s >> 3] |= 1 << (s & 7)
             addr = _address(family, peers[0].address)
         self.plane.set_vehicle_peer(addr, v._fixed is not None and v.gate is None, bytes(sysids))
-        self.plane.set_dests([(g.fileno(), g.counters, [_address(g.sock.family, p.address) for p in g.peers])  # type: ignore[attr-defined]
+        self.plane.set_dests([(g.fileno(), g.counters, [_address(g.sock.family, p.address) for p in g.peers],  # type: ignore[attr-defined]
+                               [_sysid_bits(p.sysids) for p in g.peers], _sysid_bits(g.sysids), g.peers)
                               for g in gcs])
+        if self._gcs_mask:
+            self.plane.set_vehicle_dest((v.fileno(), v.counters, [_address(family, p.address) for p in peers],
+                                         [_sysid_bits(p.sysids) for p in peers], _sysid_bits(v.sysids)))
+            self.plane.set_watch([(router, "hooks_version", router.hooks_version),
+                                  (v, "peers_version", v.peers_version),
+                                  *((g, "peers_version", g.peers_version) for g in gcs)])
 
     def run(self, timeout: float) -> list[Callable[[], None]]:
         """Wait up to `timeout` s serving the vehicle's pass-through datagrams; return the pumps the router's
@@ -185,15 +253,22 @@ class CompiledPlane:
         self._sync()
         v = self.vehicle
         router = self.router
-        serve = not v._pending and id(v) not in router._backlogged
+        backlogged = router._backlogged
+        serve = not v._pending and id(v) not in backlogged
         if v._pending:
             timeout = 0.0                # datagrams handed over and not yet read: the vehicle's pump runs now
-        ready, handed, served, arrival_t, drained_t, last, sink_errors, holding = self.plane.run(
-            timeout, self._extra, serve, v._wall_offset, v._drained_t, v.counters)
+        gserve = self._gcs_mask
+        if gserve:
+            for k, g in enumerate(router.gcs_links):
+                if g._pending or id(g) in backlogged:        # type: ignore[attr-defined]
+                    gserve &= ~(1 << k)
+                    timeout = 0.0
+        ready, handed, served, arrival_t, drained_t, last, sink_errors, holding, gout = self.plane.run(
+            timeout, self._extra, serve, v._wall_offset, v._drained_t, v.counters, gserve)
         v.plane_holds = holding
         if sink_errors:
             router.link_errors += sink_errors
-            router._err_log("router: a sink raised on frames the compiled plane served (they went on)")
+            router._err_log("router: a sink or a hook raised on frames the compiled plane served")
         v._drained_t = drained_t
         if served:
             self.served += served
@@ -209,6 +284,17 @@ class CompiledPlane:
         if v._pending:
             if self._vehicle_pump not in out:
                 out.append(self._vehicle_pump)
+        if gout is not None:
+            gcs = router.gcs_links
+            for k, g_handed, g_holding in gout:
+                g = gcs[k]
+                g.plane_holds = bool(g_holding)       # type: ignore[attr-defined]
+                if g_handed:
+                    g._pending.extend(g_handed)       # type: ignore[attr-defined]
+        if gserve:
+            for k, g in enumerate(router.gcs_links):
+                if g._pending and self._gcs_pumps[k] not in out:     # type: ignore[attr-defined]
+                    out.append(self._gcs_pumps[k])
         return out
 
     def release(self) -> None:
@@ -218,3 +304,9 @@ class CompiledPlane:
         if handed:
             self.vehicle._pending.extend(handed)
         self.vehicle.plane_holds = False
+        gcs = self.router.gcs_links
+        for k, g_handed in self.plane.release_gcs():
+            gcs[k]._pending.extend(g_handed)          # type: ignore[attr-defined]
+        for g in gcs:
+            if isinstance(g, UdpLink):
+                g.plane_holds = False

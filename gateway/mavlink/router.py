@@ -651,6 +651,40 @@ class Router:
         if not sent:
             self.unroutable += 1
 
+    def _route_down(self, link: Link, peer: Peer, frame: bytes, original: bytes) -> None:
+        """The rest of `_make_pump`'s handle for a GCS frame after its hooks, for the compiled data plane (a frame
+        a hook changed, or a hook call that changed the peers or the hooks): the same steps, in that order."""
+        if frame[0] == STX_V2:
+            msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+        else:
+            msgid = frame[5]
+        info = MESSAGES.get(msgid)
+        record_down = bool(self._sinks)
+        if info is None and self._unknown_guard is not None:
+            out = self._run_hooks(link, frame, ((), (self._unknown_guard,)))
+            if out is None:
+                if record_down:
+                    self._record_down(None, original)
+                return
+            frame = out
+        dests = self._dests[id(link)]
+        if info is not None:
+            ofs = info.target_system_ofs
+            if ofs >= 0:
+                if frame[0] == STX_V2:
+                    target = frame[10 + ofs] if ofs < frame[1] else 0
+                else:
+                    target = frame[6 + ofs] if ofs < frame[1] else 0
+                if target:
+                    self._route_targeted(link, peer, dests, frame, target, original)
+                    return
+        if record_down:
+            self._record_down(frame, original)
+        for d in dests:
+            d.send(frame)
+        if link.multi_peer and link.peer_count > 1:
+            link.send_except(frame, peer)
+
     def _run_hooks(self, link: Link, frame: bytes, hooks: Hooks) -> bytes | None:
         observers, guards = hooks
         header = parse_header(frame)
