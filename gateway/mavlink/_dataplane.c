@@ -131,7 +131,6 @@ typedef struct {
     Py_ssize_t nwatch;             /* (object, attribute, value): a Python call that changed one stops the run */
     PyObject *watch_obj[MAX_WATCH], *watch_name[MAX_WATCH];
     long long watch_val[MAX_WATCH];
-    long long unroutable;          /* GCS frames targeted to a system seen nowhere (Router.unroutable) */
     int stop;                      /* a Python call changed what the plane routes by: return to Python */
     long long gcs_served;          /* GCS frames served, in all */
     Py_ssize_t nslots;
@@ -1067,8 +1066,8 @@ static void route_frame_down(Plane *p, Py_ssize_t k, Py_ssize_t pi, unsigned cha
                 sent = 1;
         if (g->multi && (src->lsys[target >> 3] & (1u << (target & 7))) && queue_system(p, src, target, pi, f, len))
             sent = 1;
-        if (!sent)
-            p->unroutable += 1;
+        if (!sent && (p->router == NULL || add_counter(p->router, s_unroutable, 1) < 0))
+            python_failed(p);    /* (counted at once: rare, and read while the router runs) */
     } else {
         if (p->record_down != NULL)
             record_down(p, original, original);
@@ -1564,9 +1563,6 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
             Py_CLEAR(g->handed);
         }
     }
-    if (p->router != NULL && add_counter(p->router, s_unroutable, p->unroutable) < 0)
-        goto error;
-    p->unroutable = 0;
     if (vehicle_ready) {
         PyObject *fd = PyLong_FromLong(p->vfd);
         if (fd == NULL || PyList_Append(ready, fd) < 0) {
