@@ -1,4 +1,5 @@
-/* The router's compiled data plane: the vehicle link's pass-through telemetry served without a Python call.
+/* The router's compiled data plane: the vehicle link's pass-through telemetry served without a Python call, and
+ * the GCS links' frames with one Python call (Router._run_hooks) for a frame a guard or an observer must see.
  *
  * The pure-Python router (gateway/mavlink/router.py with links/udp.py and frames.py) is the reference and
  * the fallback: this file does, for the datagrams it serves, exactly what that path does, and hands every
@@ -39,6 +40,18 @@
  *   them. If the vehicle socket is ready but not served (serve false, or an error to read), its fd is among
  *   the ready ones. With no vehicle peer, datagrams kept are handed over.
  * Plane.release(): the datagrams kept, handed over (or None): the router stops running the plane.
+ *
+ * The GCS side (dataplane.py says what is served and what goes to Python):
+ * Plane.set_dests(dests) with, per GCS link, also [peer sysids (32 bytes), ...], the link's sysids and [Peer, ...].
+ * Plane.set_vehicle_dest((fd, counters, [addr, ...], [sysids, ...], link sysids)): the vehicle as a destination.
+ * Plane.set_gcs([(link, splitter, multi, any_source, enabled), ...]): the GCS links the plane may serve.
+ * Plane.set_down(table, hooks_down, run_hooks, route_down, record_down or None, router): the GCS frames' records
+ *   (known, crc_extra, action 0 forward / 1 hooks / 2 Python, target_system offset + 1) and what the plane calls.
+ * Plane.set_watch([(object, attribute, value), ...]): the versions its tables were made from; a hook call that
+ *   changes one ends the run (the rest of that read kept for the next).
+ * Plane.run(..., gserve): also serves the GCS links of bitmask gserve; its result has a ninth element: None or
+ *   [(GCS link number, handed-over datagrams or None, holding)] for the links whose state changed.
+ * Plane.release_gcs() -> [(GCS link number, [datagram, ...])]; Plane.gcs_served() -> GCS frames served.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>

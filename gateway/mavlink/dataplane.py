@@ -6,25 +6,39 @@ Two data planes, one behaviour:
   and what runs wherever the compiled module is missing (no C compiler at install, ALTGUARD_PURE=1, not
   Linux).
 * ``compiled``: gateway/mavlink/_dataplane.c (an optional extension, setup.py) waits on the links' sockets
-  and serves the vehicle link's pass-through datagrams without a Python call: batched receive (recvmmsg),
-  framing, CRC check (CRC_EXTRA from `frames.MESSAGES`, read from the dialect of gateway.mavlink.messages),
-  the latest-frame slots (`Router.add_latest`), forwarding to every GCS peer (sendmmsg) and the counters.
-  Everything else stays in Python, unchanged: a datagram with any frame an observer must see (HEARTBEAT,
-  COMMAND_ACK, PARAM_VALUE, ...: the observers are called for every such frame, as before), a malformed
-  byte, an unknown message id, a non-zero target_system, an unknown source system, another source address,
-  a stepped wall clock; such a datagram is handed to the Python path (`UdpLink` reads it before its socket),
-  and the compiled plane keeps the rest of its read (`UdpLink.plane_holds`: the Python path reads no further
-  meanwhile) to serve it, after Python routed the handed one, before it reads the socket again: every
-  datagram in the order it came, each on the state the ones before it left. GCS links, guards, timers and
-  own frames are Python's.
+  and serves their datagrams without a Python call per frame.
+  - The vehicle link's pass-through datagrams: batched receive (recvmmsg), framing, CRC check (CRC_EXTRA from
+    `frames.MESSAGES`, read from the dialect of gateway.mavlink.messages), the latest-frame slots
+    (`Router.add_latest`), forwarding to every GCS peer (sendmmsg) and the counters.
+  - The GCS links' datagrams: the same framing and CRC check, the source peer and its system ids, then each
+    frame as `Router._make_pump`'s handle routes it: to the vehicle, the other GCS links and the link's other
+    peers, or, targeted (a non-zero target_system), only where that system was seen (`Router.unroutable`
+    otherwise); the sinks see each one (`Router._record_down`). A frame with hooks (a guard: every guarded
+    setpoint and command) is served when it is alone in its datagram: the plane calls `Router._run_hooks`
+    (the one Python call of a guarded frame: the guards and observers, with their error counting) and routes
+    what it returned in C when that is the frame itself; a frame a guard changed goes through
+    `Router._route_down` (the rest of handle, in Python), a dropped one to the sinks as consumed. A hook
+    call that changed the links' peers or the hooks (their `peers_version`, `hooks_version`) ends the run:
+    the rest of that read is kept and served by the next run, on the tables made again.
+  Everything else stays in Python, unchanged. Vehicle side: a datagram with any frame an observer must see
+  (HEARTBEAT, COMMAND_ACK, PARAM_VALUE, ...: the observers are called for every such frame, as before), a
+  malformed byte, an unknown message id, a non-zero target_system, an unknown source system, another source
+  address, a stepped wall clock. GCS side: a malformed byte, an unknown message id (the unknown-message
+  guard), a source address that is not a peer yet, a system id the peer has not shown (identity claims), a
+  frame with hooks among others in one datagram. Such a datagram is handed to the Python path (`UdpLink`
+  reads it before its socket), and the compiled plane keeps the rest of its read (`UdpLink.plane_holds`:
+  the Python path reads no further meanwhile) to serve it, after Python routed the handed one, before it
+  reads the socket again: every datagram in the order it came, each on the state the ones before it left.
+  Timers and own frames are Python's.
   tests/test_dataplane_differential.py (and tools/diff_dataplane.py at scale) compares the two.
 
 The compiled plane serves only where it can give the same results (`CompiledPlane.unsupported`): a UDP
 (IPv4) vehicle link and UDP GCS links on the operating system's sockets, no admission on the vehicle link (a
-signing vehicle), no rate limit on it. The sinks (the tlog) are shown every datagram it serves as the Python
+signing vehicle), no rate limit on it; a GCS link's datagrams only with no admission on it (a signing GCS
+link), no rate limit and IPv4 (`CompiledPlane.gcs_servable`; else that link's frames all go the Python way). The sinks (the tlog) are shown every datagram it serves as the Python
 pump shows them (`record_batch`, one call per datagram, with the wall time); one difference there: a sink
 that raises is counted in the router's link_errors and logged, and the frames go on (the Python pump would
-drop the rest of that read). Elsewhere
+drop the rest of that read); the same for a sink or `Router._run_hooks` that raises on a GCS frame. Elsewhere
 the router runs the Python plane and says why (`Router.data_plane`, the status line). One more difference,
 of scheduling only: the compiled plane serves the vehicle's datagrams as they come, without the Python
 loop's per-turn budget, so `LinkCounters.full_turns` counts only the turns of the Python path.
