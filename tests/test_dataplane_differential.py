@@ -107,3 +107,23 @@ def test_a_signing_vehicle_link_stays_python(compiled, monkeypatch):
     finally:
         for link in links:
             link.close()
+
+
+@pytest.mark.io
+def test_a_signing_or_rate_limited_gcs_link_stays_python(compiled):
+    from gateway.mavlink.links import open_link
+    from gateway.mavlink.router import Router
+
+    links = [open_link("udpin:127.0.0.1:0", "vehicle"), open_link("udpin:127.0.0.1:0", "gcs1"),
+             open_link("udpin:127.0.0.1:0", "gcs2"), open_link("udpin:127.0.0.1:0", "gcs3")]
+    try:
+        router = Router(links[0], links[1:])
+        router.set_admission(links[1], lambda frame, msgid: True)
+        links[2].set_peer_limits(rate_hz=50.0, burst=10.0)
+        assert dataplane.CompiledPlane.gcs_servable(router, links[1]) == "signed GCS link"
+        assert dataplane.CompiledPlane.gcs_servable(router, links[2]) == "rate-limited GCS link"
+        assert dataplane.CompiledPlane.gcs_servable(router, links[3]) is None
+        router.close()
+    finally:
+        for link in links:
+            link.close()

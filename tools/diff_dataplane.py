@@ -9,7 +9,8 @@ One rig per data plane (`Rig`), in this process, on loopback UDP: a Router with 
 udpin GCS links, the vehicle peer gate (gateway.mavlink.vehicle_peer), the gateway's kind of hooks (latest-frame
 slots for ATTITUDE and LOCAL_POSITION_NED of the vehicle (1, 1); observers that log every HEARTBEAT,
 COMMAND_ACK, PARAM_VALUE and TIMESYNC they see; guards on SET_ATTITUDE_TARGET (thrust clamped to 0.6: a
-rewrite), COMMAND_LONG (dropped) and unknown ids (dropped); a sink recording like the tlog), routed by `Router.run` in a thread. Sockets of the
+rewrite), COMMAND_LONG (dropped), MISSION_REQUEST_LIST (passed, raising or returning what is not a frame) and
+unknown ids (dropped); a sink recording like the tlog), routed by `Router.run` in a thread. Sockets of the
 tool: the vehicle, a foreign source on the vehicle port, two GCS peers on GCS link 1 and one on link 2.
 
 The streams (`streams`, seeded), sent in chunks each closed by a sentinel every receiver must see before the
@@ -194,6 +195,7 @@ class Rig:
         self.router.add_observer(messages.HEARTBEAT, self._observe, from_vehicle=False)
         self.router.add_guard(messages.SET_ATTITUDE_TARGET, self._clamp_thrust)
         self.router.add_guard(messages.COMMAND_LONG, self._drop)
+        self.router.add_guard(messages.MSG_IDS["MISSION_REQUEST_LIST"], self._unreliable)
         self.router.set_unknown_guard(self._drop)
         self.recorded: list[tuple[Any, ...]] = []       # what the sink (a tlog) was shown, without the times
         self.router.add_sink(self)
@@ -228,6 +230,15 @@ class Rig:
 
     def record_frame(self, frame: bytes, disposition: Any, original: bytes | None = None) -> None:
         self.recorded.append(("frame", frame, disposition.value, original))
+
+    def _unreliable(self, link: Any, header: frames.FrameHeader, frame: bytes) -> bytes | None:
+        """A guard that fails: by target_component % 3, passes the frame, raises (a guard error: dropped) or
+        returns what is not a frame (a guard error too)."""
+        how = frames.full_payload(frame, header)[1] % 3
+        self.log.append(("unreliable", link.name, how, header, frame))
+        if how == 1:
+            raise ValueError("a guard that fails")
+        return frame if how == 0 else b"\x00junk"
 
     def _drop(self, link: Any, header: frames.FrameHeader, frame: bytes) -> bytes | None:
         self.log.append(("drop", link.name, header.msgid, frame))

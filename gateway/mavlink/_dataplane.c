@@ -140,6 +140,9 @@ typedef struct {
                                          * target_system offset + 1 */
     PyObject *hooks_down;          /* Router._hooks_down (msgid -> hooks) */
     PyObject *run_hooks, *route_down, *record_down;    /* Router._run_hooks, _route_down, _record_down or NULL */
+    PyObject *guard_failed, *guard_rewrote;             /* Router._guard_failed, _guard_rewrote */
+    PyTypeObject *header_type;     /* frames.FrameHeader, made here for a lone guard (set_header) */
+    PyObject *header_fields[8];    /* its slots' descriptors, in the order of parse_header's arguments */
     PyObject *router;
     Py_ssize_t nwatch;             /* (object, attribute, value): a Python call that changed one stops the run */
     PyObject *watch_obj[MAX_WATCH], *watch_name[MAX_WATCH];
@@ -174,7 +177,7 @@ typedef struct {
 } Plane;
 
 static PyObject *s_frame, *s_t, *s_count, *s_sysid, *s_compid, *s_current_peer, *s_last_rx, *s_arrival_t;
-static PyObject *s_unroutable, *s_frames;
+static PyObject *s_unroutable, *s_frames, *s_guard_drops;
 static PyObject *s_bytes_in, *s_frames_in, *s_unstamped, *s_frames_out, *s_bytes_out, *s_dropped, *s_no_peer;
 
 /* The clock `id` in seconds, converted as time.time() / time.monotonic() convert it (ns, then one division). */
@@ -604,6 +607,71 @@ static PyObject *Plane_set_down(Plane *p, PyObject *args) {
     Py_INCREF(router);
     Py_XSETREF(p->router, router);
     Py_RETURN_NONE;
+}
+
+/* set_header(FrameHeader, guard_failed, guard_rewrote): a frame whose only hook is one guard is judged by a call
+ * of that guard with a FrameHeader made here (its slots set as parse_header sets them); what it raised goes to
+ * Router._guard_failed(guard, msgid, exception), what it changed to Router._guard_rewrote(link, peer, guard,
+ * header, out, original): Router._run_hooks's steps for that case. */
+static PyObject *Plane_set_header(Plane *p, PyObject *args) {
+    static const char *names[8] = {"version", "payload_len", "incompat_flags", "seq", "sysid", "compid", "msgid",
+                                   "signed"};
+    PyObject *type, *failed, *rewrote;
+    int i;
+    if (!PyArg_ParseTuple(args, "O!OO", &PyType_Type, &type, &failed, &rewrote))
+        return NULL;
+    for (i = 0; i < 8; i++) {
+        PyObject *d = PyObject_GetAttrString(type, names[i]);
+        if (d == NULL)
+            return NULL;
+        if (Py_TYPE(d)->tp_descr_set == NULL) {
+            Py_DECREF(d);
+            PyErr_Format(PyExc_TypeError, "FrameHeader.%s: not a slot", names[i]);
+            return NULL;
+        }
+        Py_XSETREF(p->header_fields[i], d);
+    }
+    Py_INCREF(type);
+    Py_XSETREF(p->header_type, (PyTypeObject *)type);
+    Py_INCREF(failed);
+    Py_XSETREF(p->guard_failed, failed);
+    Py_INCREF(rewrote);
+    Py_XSETREF(p->guard_rewrote, rewrote);
+    Py_RETURN_NONE;
+}
+
+/* frames.parse_header(frame) of a frame split_down took (a new FrameHeader, or NULL: an error). */
+static PyObject *make_header(Plane *p, const unsigned char *f) {
+    PyTypeObject *t = p->header_type;
+    long v[8];
+    PyObject *h;
+    int i;
+    if (f[0] == 0xFD) {
+        long msgid = f[7] | (f[8] << 8) | ((long)f[9] << 16);
+        long fields[8] = {2, f[1], f[2], f[4], f[5], f[6], msgid, (f[2] & 1) != 0};
+        memcpy(v, fields, sizeof(v));
+    } else {
+        long fields[8] = {1, f[1], 0, f[2], f[3], f[4], f[5], 0};
+        memcpy(v, fields, sizeof(v));
+    }
+    h = t->tp_alloc(t, 0);
+    if (h == NULL)
+        return NULL;
+    for (i = 0; i < 8; i++) {
+        PyObject *x = i == 7 ? PyBool_FromLong(v[i]) : PyLong_FromLong(v[i]);
+        int r;
+        if (x == NULL) {
+            Py_DECREF(h);
+            return NULL;
+        }
+        r = Py_TYPE(p->header_fields[i])->tp_descr_set(p->header_fields[i], h, x);
+        Py_DECREF(x);
+        if (r < 0) {
+            Py_DECREF(h);
+            return NULL;
+        }
+    }
+    return h;
 }
 
 /* set_watch([(object, attribute name, value), ...]): what the plane's tables were made from (the links'
@@ -1125,7 +1193,65 @@ static int serve_hooked(Plane *p, Py_ssize_t k, Py_ssize_t pi, unsigned char *f,
     }
     Py_INCREF(hooks);
     flush_sends(p);              /* what went before goes out before anything a hook sends */
-    res = PyObject_CallFunctionObjArgs(p->run_hooks, g->link, frame, hooks, NULL);
+    if (p->header_type != NULL && PyTuple_CheckExact(hooks) && PyTuple_GET_SIZE(hooks) == 2
+            && PyTuple_Check(PyTuple_GET_ITEM(hooks, 0)) && PyTuple_GET_SIZE(PyTuple_GET_ITEM(hooks, 0)) == 0
+            && PyTuple_Check(PyTuple_GET_ITEM(hooks, 1)) && PyTuple_GET_SIZE(PyTuple_GET_ITEM(hooks, 1)) == 1) {
+        /* one guard, no observer (every guarded message of the gateway): the guard is the one Python call */
+        PyObject *guard = PyTuple_GET_ITEM(PyTuple_GET_ITEM(hooks, 1), 0), *header = make_header(p, f);
+        if (header == NULL) {
+            Py_DECREF(hooks);
+            Py_DECREF(frame);
+            return -1;
+        }
+        res = PyObject_CallFunctionObjArgs(guard, g->link, header, frame, NULL);
+        if (res == NULL) {
+            PyObject *t, *v, *tb, *r;
+            if (!PyErr_ExceptionMatches(PyExc_Exception)) {      /* (KeyboardInterrupt, ...: not caught) */
+                Py_DECREF(header);
+                Py_DECREF(hooks);
+                Py_DECREF(frame);
+                return -1;
+            }
+            PyErr_Fetch(&t, &v, &tb);
+            PyErr_NormalizeException(&t, &v, &tb);
+            if (tb != NULL)
+                PyException_SetTraceback(v, tb);
+            r = PyObject_CallFunction(p->guard_failed, "OIO", guard, msgid, v);
+            Py_XDECREF(t);
+            Py_XDECREF(v);
+            Py_XDECREF(tb);
+            if (r == NULL)
+                python_failed(p);
+            Py_XDECREF(r);
+            res = Py_None;       /* dropped */
+            Py_INCREF(res);
+        } else if (res == Py_None) {
+            if (add_counter(p->router, s_guard_drops, 1) < 0)
+                python_failed(p);
+        } else if (res != frame) {
+            PyObject *r = PyObject_CallFunctionObjArgs(p->guard_rewrote, g->link, src->pobjs[pi], guard, header, res,
+                                                       frame, NULL);
+            if (r == NULL)
+                python_failed(p);
+            Py_XDECREF(r);
+            Py_DECREF(res);
+            res = NULL;          /* routed (or dropped) by _guard_rewrote */
+            Py_DECREF(header);
+            Py_DECREF(hooks);
+            changed = watched_changed(p);
+            if (changed < 0 || read_slot_ids(p) < 0) {
+                Py_DECREF(frame);
+                return -1;
+            }
+            if (changed)
+                p->stop = 1;
+            Py_DECREF(frame);
+            return 0;
+        }
+        Py_DECREF(header);
+    } else {
+        res = PyObject_CallFunctionObjArgs(p->run_hooks, g->link, frame, hooks, NULL);
+    }
     Py_DECREF(hooks);
     changed = watched_changed(p);
     if (changed < 0 || read_slot_ids(p) < 0) {
@@ -1676,6 +1802,11 @@ static int Plane_traverse(Plane *p, visitproc visit, void *arg) {
     Py_VISIT(p->route_down);
     Py_VISIT(p->record_down);
     Py_VISIT(p->router);
+    Py_VISIT(p->guard_failed);
+    Py_VISIT(p->guard_rewrote);
+    Py_VISIT(p->header_type);
+    for (i = 0; i < 8; i++)
+        Py_VISIT(p->header_fields[i]);
     if (p->has_vdest)
         Py_VISIT(p->vdest.counters);
     return 0;
@@ -1707,6 +1838,11 @@ static int Plane_clear(Plane *p) {
     Py_CLEAR(p->route_down);
     Py_CLEAR(p->record_down);
     Py_CLEAR(p->router);
+    Py_CLEAR(p->guard_failed);
+    Py_CLEAR(p->guard_rewrote);
+    Py_CLEAR(p->header_type);
+    for (i = 0; i < 8; i++)
+        Py_CLEAR(p->header_fields[i]);
     return 0;
 }
 
@@ -1739,6 +1875,7 @@ static PyMethodDef Plane_methods[] = {
     {"set_gcs", (PyCFunction)Plane_set_gcs, METH_O, "set_gcs([(link, splitter, multi, any_source, enabled), ...])"},
     {"set_down", (PyCFunction)Plane_set_down, METH_VARARGS,
      "set_down(table, hooks_down, run_hooks, route_down, record_down or None, router)"},
+    {"set_header", (PyCFunction)Plane_set_header, METH_VARARGS, "set_header(FrameHeader, guard_failed, guard_rewrote)"},
     {"set_watch", (PyCFunction)Plane_set_watch, METH_O, "set_watch([(object, attribute, value), ...])"},
     {"gcs_served", (PyCFunction)Plane_gcs_served, METH_NOARGS, "gcs_served() -> GCS frames served in all"},
     {"release_gcs", (PyCFunction)Plane_release_gcs, METH_NOARGS,
@@ -1806,6 +1943,7 @@ PyMODINIT_FUNC PyInit__dataplane(void) {
     INTERN(s_arrival_t, "arrival_t");
     INTERN(s_unroutable, "unroutable");
     INTERN(s_frames, "frames");
+    INTERN(s_guard_drops, "guard_drops");
     INTERN(s_bytes_in, "bytes_in");
     INTERN(s_frames_in, "frames_in");
     INTERN(s_unstamped, "unstamped");

@@ -55,7 +55,7 @@ import socket
 from types import ModuleType
 from typing import TYPE_CHECKING, Any, Callable, Mapping
 
-from gateway.mavlink.frames import MESSAGES
+from gateway.mavlink.frames import MESSAGES, FrameHeader
 from gateway.mavlink.links.base import SYSTEM
 from gateway.mavlink.links.udp import UdpLink
 
@@ -188,6 +188,7 @@ class CompiledPlane:
 
     def _set_down(self) -> None:
         r = self.router
+        self.plane.set_header(FrameHeader, r._guard_failed, r._guard_rewrote)
         self.plane.set_down(self.down_table(r), r._hooks_down, r._run_hooks, r._route_down,
                             r._record_down if r._sinks else None, r)
 

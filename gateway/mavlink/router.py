@@ -686,6 +686,32 @@ class Router:
         if link.multi_peer and link.peer_count > 1:
             link.send_except(frame, peer)
 
+    def _guard_failed(self, guard: Guard, msgid: int, exc: Exception) -> None:
+        """`_run_hooks`'s steps for a lone guard that raised `exc` (the compiled plane called it): counted, logged,
+        the frame dropped."""
+        try:
+            raise exc
+        except Exception:
+            self.guard_errors += 1
+            self.guard_drops += 1
+            self._err_log("router: guard %r failed on msgid %d; frame dropped", guard, msgid)
+
+    def _guard_rewrote(self, link: Link, peer: Peer, guard: Guard, header: FrameHeader, out: object,
+                       original: bytes) -> None:
+        """`_run_hooks`'s and handle's steps for a lone guard that returned `out`, not the frame it was given (the
+        compiled plane called it): a frame, routed (`_route_down`), or a guard error (the frame dropped)."""
+        try:
+            frame = bytes(out)               # type: ignore[call-overload]
+            parse_header(frame)              # a guard returning a non-frame is a guard error
+        except Exception:
+            self.guard_errors += 1
+            self.guard_drops += 1
+            self._err_log("router: guard %r failed on msgid %d; frame dropped", guard, header.msgid)
+            if self._sinks:
+                self._record_down(None, original)
+            return
+        self._route_down(link, peer, frame, original)
+
     def _run_hooks(self, link: Link, frame: bytes, hooks: Hooks) -> bytes | None:
         observers, guards = hooks
         header = parse_header(frame)
