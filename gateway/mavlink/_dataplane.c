@@ -100,7 +100,7 @@ typedef struct {
 
 #define MAX_GCS 8                  /* GCS links whose datagrams the plane serves */
 #define GCS_BATCH 16               /* datagrams per recvmmsg of a GCS link */
-#define MAX_WATCH (MAX_GCS + 2)
+#define MAX_WATCH (MAX_GCS + 4)
 
 /* A GCS link the plane serves (set_gcs): its reads, the rest of a read kept, and its counters' deltas. */
 typedef struct {

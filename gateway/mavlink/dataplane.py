@@ -18,8 +18,9 @@ Two data planes, one behaviour:
     (the one Python call of a guarded frame: the guards and observers, with their error counting) and routes
     what it returned in C when that is the frame itself; a frame a guard changed goes through
     `Router._route_down` (the rest of handle, in Python), a dropped one to the sinks as consumed. A hook
-    call that changed the links' peers or the hooks (their `peers_version`, `hooks_version`) ends the run:
-    the rest of that read is kept and served by the next run, on the tables made again.
+    call that changed the links' peers, the hooks or the timers (their `peers_version`, `hooks_version`,
+    `timers_version`: a timer a hook resumed is due before the run's deadline) ends the run: the rest of that
+    read is kept and served by the next run, on the tables made again and to the new deadline.
   Everything else stays in Python, unchanged. Vehicle side: a datagram with any frame an observer must see
   (HEARTBEAT, COMMAND_ACK, PARAM_VALUE, ...: the observers are called for every such frame, as before), a
   malformed byte, an unknown message id, a non-zero target_system, an unknown source system, another source
@@ -239,7 +240,7 @@ class CompiledPlane:
             self._versions = None
         v = self.vehicle
         gcs = router.gcs_links
-        versions = (v.peers_version, *(g.peers_version for g in gcs))
+        versions = (v.peers_version, router.timers_version, *(g.peers_version for g in gcs))
         if versions == self._versions:
             return
         self._versions = versions
@@ -259,6 +260,7 @@ class CompiledPlane:
             self.plane.set_vehicle_dest((v.fileno(), v.counters, [_address(family, p.address) for p in peers],
                                          [_sysid_bits(p.sysids) for p in peers], _sysid_bits(v.sysids)))
             self.plane.set_watch([(router, "hooks_version", router.hooks_version),
+                                  (router, "timers_version", router.timers_version),
                                   (v, "peers_version", v.peers_version),
                                   *((g, "peers_version", g.peers_version) for g in gcs)])
 

@@ -223,6 +223,8 @@ class Router:
         self._unknown_guard: Guard | None = None
         self._hooks_up: dict[int, Hooks] = {}
         self.hooks_version = 0          # bumped when an observer or a guard is added (the compiled plane's table)
+        #: bumped when a timer is added or resumed: the compiled plane's wait (made for the old deadlines) ends
+        self.timers_version = 0
         self._hooks_down: dict[int, Hooks] = {}
         self._timers: list[Timer] = []
         self._sinks: list[FrameSink] = []
@@ -357,11 +359,13 @@ class Router:
             raise ValueError("period_s must be > 0")
         timer = Timer(period_s, fn, self._monotonic() + period_s, self, parked)
         self._timers.append(timer)
+        self.timers_version += 1
         return timer
 
     def _resumed(self, timer: Timer) -> None:
         """`timer` was resumed in a turn: in run(), the deadlines it slept through without a wake-up are
         passed (`call_every`); in the harness's turns they were not (it turned at them)."""
+        self.timers_version += 1
         if self._woken_t is not None and timer.due < self._woken_t:
             timer.due = self._advance(timer.due, timer.period, self._woken_t)
 
