@@ -45,9 +45,9 @@ def test_both_planes_route_the_streams_identically(compiled, monkeypatch):
     # the compiled plane really served the floods: a datagram it hands to Python (a HEARTBEAT) leaves the rest
     # of its read to it, not to the Python path (which took about half of the frames before)
     assert r["served"] > r["vehicle_frames_in"] * 3 / 4
-    # and the GCS side: the setpoints and the frames without hooks (not the fuzz's, nor a hooked frame with
-    # others in one datagram: those are the Python path's)
-    assert r["gcs_served"] > r["gcs_frames_in"] / 2
+    # and the GCS side: the setpoints and the frames without hooks (about half of the GCS frames; not the fuzz's,
+    # nor a hooked frame with others in one datagram: those are the Python path's)
+    assert r["gcs_served"] > r["gcs_frames_in"] / 3
     assert r["log_entries"] > 50                          # and the hooks saw what they must
 
 

@@ -85,8 +85,12 @@ def gcs_marker(n: int, sysid: int = GCS[0]) -> bytes:
 
 
 # ------------------------------------------------------------------------------------------------ streams
-Datagram = tuple[str, bytes]
-"""(source socket name: "vehicle", "foreign", "gcs1a", "gcs1b", "gcs2"; the datagram)."""
+FrameSpec = tuple[int, bytes, int, int, int]
+"""(msgid, payload, compid, seq, version): a GCS frame made by the rig when it sends it, from the GCS system it
+uses then (`Rig.feed`: one the fuzz has not made the vehicle's, whose frames would be claims)."""
+Datagram = tuple[str, "bytes | tuple[FrameSpec, ...]"]
+"""(source socket name: "vehicle", "foreign", "gcs1a", "gcs1b", "gcs2"; the datagram, or the frames of a GCS
+datagram as FrameSpecs)."""
 
 
 def _telemetry(rng: random.Random, n: int) -> bytes:
@@ -108,12 +112,13 @@ def _with_target(msgid: int, payload: bytearray, target: int) -> bytes:
     return bytes(payload)
 
 
-def _gcs_traffic(rng: random.Random, n: int) -> bytes:
+def _gcs_traffic(rng: random.Random, n: int) -> tuple[FrameSpec, ...]:
     """One GCS datagram of what a GCS sends (the compiled plane's GCS side serves most): a guarded setpoint
     alone (SET_ATTITUDE_TARGET, passed or rewritten by the rig's guard; COMMAND_LONG, dropped), or one to four
-    frames without hooks (PARAM_REQUEST_READ, PARAM_REQUEST_LIST, MISSION_REQUEST_LIST, MANUAL_CONTROL, TIMESYNC),
-    targeted to the vehicle, to a GCS system, to a system seen nowhere or broadcast; now and then a guarded
-    frame with others in one datagram (the Python path's), MAVLink 1 or 2, from the GCS system (255, 190)."""
+    frames without hooks (PARAM_REQUEST_READ, PARAM_REQUEST_LIST, MANUAL_CONTROL, TIMESYNC) or with a guard that
+    fails now and then (MISSION_REQUEST_LIST), targeted to the vehicle, to a GCS system, to a system seen nowhere
+    or broadcast; now and then a guarded frame with others in one datagram (the Python path's), MAVLink 1 or 2,
+    component 190 of the GCS system the rig uses when it sends them."""
     version = 1 if rng.random() < 0.1 else 2
     target = rng.choice((1, 1, 1, 0, GCS[0], 77))
     r = rng.random()
@@ -122,9 +127,9 @@ def _gcs_traffic(rng: random.Random, n: int) -> bytes:
         payload = bytearray(rng.randrange(256) for _ in range(MESSAGES[msgid].max_len))
         if msgid == messages.SET_ATTITUDE_TARGET:
             payload[32:36] = _THRUST.pack(rng.random())
-        first = build_frame(msgid, _with_target(msgid, payload, target), *GCS, n & 0xFF, version=version)
+        first = (msgid, _with_target(msgid, payload, target), GCS[1], n & 0xFF, version)
         if r <= 0.97:
-            return first
+            return (first,)
         out = [first]
     else:
         out = []
@@ -133,9 +138,9 @@ def _gcs_traffic(rng: random.Random, n: int) -> bytes:
                             messages.MSG_IDS["MISSION_REQUEST_LIST"], messages.MSG_IDS["MANUAL_CONTROL"],
                             messages.TIMESYNC))
         payload = bytearray(rng.randrange(256) for _ in range(MESSAGES[msgid].max_len))
-        out.append(build_frame(msgid, _with_target(msgid, payload, rng.choice((1, 0, GCS[0], 77))), *GCS,
-                               (n + k) & 0xFF, version=version))
-    return b"".join(out)
+        out.append((msgid, _with_target(msgid, payload, rng.choice((1, 0, GCS[0], 77))), GCS[1], (n + k) & 0xFF,
+                    version))
+    return tuple(out)
 
 
 def streams(frames_total: int, seed: int) -> Iterator[Datagram]:
@@ -169,9 +174,9 @@ def streams(frames_total: int, seed: int) -> Iterator[Datagram]:
             yield rng.choice(sources), data
         # and what the GCSs send (the compiled plane's GCS side)
         for _ in range(rng.randint(10, 80)):
-            data = _gcs_traffic(rng, n)
-            n += max(1, len(data) // 40)
-            yield rng.choice(("gcs1a", "gcs1b", "gcs2")), data
+            specs = _gcs_traffic(rng, n)
+            n += len(specs)
+            yield rng.choice(("gcs1a", "gcs1b", "gcs2")), specs
 
 
 # -------------------------------------------------------------------------------------------------- the rig
@@ -298,6 +303,9 @@ class Rig:
             if mine:
                 # from a system the fuzz has not made the vehicle's (its frames would be dropped as claims)
                 sysid = next(s for s in range(255, 0, -1) if s not in self.gate.sysids)
+                mine = [(src, data if isinstance(data, bytes) else
+                         b"".join(build_frame(m, p, sysid, c, q, version=v) for m, p, c, q, v in data))
+                        for src, data in mine]
                 marker = gcs_marker(3 * number + k + 3, sysid)
                 self._send_and_wait(mine, name, marker, f"{name} marker {number}")
 
