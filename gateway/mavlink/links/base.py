@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 import math
 import socket
+import sys
 import time
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any, Callable, Generator, Protocol
@@ -158,7 +159,9 @@ def resolve(host: str, port: int, socktype: int, spec: LinkSpec) -> tuple[int, A
     return family, addr
 
 
-_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)     # Linux: beyond rmem_max, with CAP_NET_ADMIN
+# Linux's SO_RCVBUFFORCE (asm-generic/socket.h; the socket module does not name it): beyond rmem_max, with
+# CAP_NET_ADMIN. None elsewhere.
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33) if sys.platform.startswith("linux") else None
 
 
 def set_buffers(sock: socket.socket) -> int:
@@ -170,7 +173,7 @@ def set_buffers(sock: socket.socket) -> int:
     is not capped, and works where the process has CAP_NET_ADMIN (a service run as root); elsewhere it fails
     and SO_RCVBUF gets what rmem_max allows. Linux reports twice the size granted (its bookkeeping
     overhead), as it accounts it."""
-    for opt in ((_SO_RCVBUFFORCE, socket.SO_RCVBUF) if hasattr(socket, "SO_RCVBUFFORCE") else (socket.SO_RCVBUF,)):
+    for opt in ((socket.SO_RCVBUF,) if _SO_RCVBUFFORCE is None else (_SO_RCVBUFFORCE, socket.SO_RCVBUF)):
         try:
             sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER_BYTES)
             break
