@@ -886,13 +886,19 @@ static void queue_frame(Plane *p, unsigned char *f, Py_ssize_t len) {
     }
 }
 
-/* Cut one datagram into frames as FrameSplitter(stream=False) would, and decide whether it can be served
- * here: every byte in a frame of a known id with a good CRC, no incompat flag but signing, every source
- * system one the peer has shown, no frame an observer must see, no non-zero target_system. Returns the
- * number of frames, or -1 (hand it to Python). */
-static int split(Plane *p, const unsigned char *b, Py_ssize_t n) {
+/* Cut one datagram into frames as FrameSplitter(stream=False) would, and decide whether it can be served here:
+ * every byte in a frame of a known id with a good CRC, no incompat flag but signing, every source system one
+ * the peer has shown (`sys`, 32-byte bitset; on a GCS link, else Link._screen: claims), no frame the Python
+ * path must route (action 2). The vehicle's (`hooked` NULL, `table` = p->table): no frame an observer must see,
+ * no non-zero target_system; the slots of its frames in p->fslot. A GCS link's (`table` = p->dtable): a frame
+ * with hooks (action 1, *hooked set) only alone in its datagram. Returns the number of frames, or -1 (hand it to
+ * Python). */
+static int split(Plane *p, const unsigned char *table, const unsigned char *sys, const unsigned char *b,
+                 Py_ssize_t n, int *hooked) {
     Py_ssize_t i = 0;
     int nf = 0;
+    if (hooked != NULL)
+        *hooked = 0;
     while (i < n) {
         Py_ssize_t hl, plen, flen, k, q;
         unsigned msgid, sysid, compid, crc;
@@ -922,7 +928,7 @@ static int split(Plane *p, const unsigned char *b, Py_ssize_t n) {
         }
         if (i + flen > n || msgid > 0xFFFF)
             return -1;
-        rec = p->table + 4 * msgid;
+        rec = table + 4 * msgid;
         if (!rec[0] || rec[2] == 2)
             return -1;
         k = i + hl + plen;
@@ -932,17 +938,24 @@ static int split(Plane *p, const unsigned char *b, Py_ssize_t n) {
         crc = crc_accumulate(rec[1], crc);
         if (crc != (unsigned)(b[k] | (b[k + 1] << 8)))
             return -1;
-        if (!(p->sysids[sysid >> 3] & (1u << (sysid & 7))))
+        if (!(sys[sysid >> 3] & (1u << (sysid & 7))))
             return -1;
-        if (rec[2] == 0 && rec[3] && (Py_ssize_t)(rec[3] - 1) < plen && b[i + hl + rec[3] - 1])
-            return -1;     /* targeted: the Python path routes it (_route_targeted) */
         p->fofs[nf] = i;
         p->flen[nf] = flen;
-        p->fslot[nf] = (rec[2] == 1 && (int)sysid == p->slot_sys[rec[3]] && (int)compid == p->slot_comp[rec[3]])
-                       ? rec[3] : -1;
+        if (hooked != NULL) {
+            if (rec[2] == 1)
+                *hooked = 1;
+        } else {
+            if (rec[2] == 0 && rec[3] && (Py_ssize_t)(rec[3] - 1) < plen && b[i + hl + rec[3] - 1])
+                return -1;     /* targeted: the Python path routes it (_route_targeted) */
+            p->fslot[nf] = (rec[2] == 1 && (int)sysid == p->slot_sys[rec[3]] && (int)compid == p->slot_comp[rec[3]])
+                           ? rec[3] : -1;
+        }
         nf++;
         i += flen;
     }
+    if (hooked != NULL && *hooked && nf > 1)
+        return -1;
     return nf;
 }
 
@@ -1036,66 +1049,6 @@ static PyObject *hand(Plane *p, int from, int to) {
 }
 
 /* ------------------------------------------------------------------------------------------ the GCS side */
-
-/* Cut one GCS datagram into frames as FrameSplitter(stream=False) would, and decide whether it can be served
- * here: every byte in a frame of a known id with a good CRC, no incompat flag but signing, every source system
- * one the peer (`peer_sys`) has shown (else Link._screen: claims), no frame the Python path must route (action
- * 2), and a frame with hooks (action 1) only alone in its datagram (*hooked set). Returns the number of frames,
- * or -1 (hand it to Python). */
-static int split_down(Plane *p, const unsigned char *peer_sys, const unsigned char *b, Py_ssize_t n, int *hooked) {
-    Py_ssize_t i = 0;
-    int nf = 0;
-    *hooked = 0;
-    while (i < n) {
-        Py_ssize_t hl, plen, flen, k, q;
-        unsigned msgid, sysid, crc;
-        const unsigned char *rec;
-        if (b[i] == 0xFD)
-            hl = 10;
-        else if (b[i] == 0xFE)
-            hl = 6;
-        else
-            return -1;
-        if (n - i < hl)
-            return -1;
-        plen = b[i + 1];
-        if (hl == 10) {
-            unsigned flags = b[i + 2];
-            if (flags & ~1u)
-                return -1;
-            flen = 12 + plen + ((flags & 1u) ? 13 : 0);
-            msgid = b[i + 7] | (b[i + 8] << 8) | ((unsigned)b[i + 9] << 16);
-            sysid = b[i + 5];
-        } else {
-            flen = 8 + plen;
-            msgid = b[i + 5];
-            sysid = b[i + 3];
-        }
-        if (i + flen > n || msgid > 0xFFFF)
-            return -1;
-        rec = p->dtable + 4 * msgid;
-        if (!rec[0] || rec[2] == 2)
-            return -1;
-        k = i + hl + plen;
-        crc = 0xFFFF;
-        for (q = i + 1; q < k; q++)
-            crc = crc_accumulate(b[q], crc);
-        crc = crc_accumulate(rec[1], crc);
-        if (crc != (unsigned)(b[k] | (b[k + 1] << 8)))
-            return -1;
-        if (!(peer_sys[sysid >> 3] & (1u << (sysid & 7))))
-            return -1;
-        if (rec[2] == 1)
-            *hooked = 1;
-        p->fofs[nf] = i;
-        p->flen[nf] = flen;
-        nf++;
-        i += flen;
-    }
-    if (*hooked && nf > 1)
-        return -1;
-    return nf;
-}
 
 /* A Python call from the plane raised: counted in the router's link_errors (as Router._serve counts what a
  * pump raised), and logged by the glue. */
@@ -1303,7 +1256,7 @@ static int serve_gcs_read(Plane *p, Py_ssize_t k, int from, int nrecv, double no
                     break;
                 }
         }
-        nf = (pi >= 0 && pi < src->npobjs) ? split_down(p, src->psys[pi], b, n, &hooked) : -1;
+        nf = (pi >= 0 && pi < src->npobjs) ? split(p, p->dtable, src->psys[pi], b, n, &hooked) : -1;
         if (nf <= 0) {
             handed = 1;
             break;
@@ -1392,7 +1345,7 @@ static int serve_read(Plane *p, int from, int nrecv, double now, int emptied, do
         int stamped = 0, nf, f;
         if (p->stamped)
             stamped = stamp_of(&p->rmsg[d].msg_hdr, &wall);
-        nf = (p->any_source || same_addr(&p->raddr[d], &p->vpeer)) ? split(p, b, n) : -1;
+        nf = (p->any_source || same_addr(&p->raddr[d], &p->vpeer)) ? split(p, p->table, p->sysids, b, n, NULL) : -1;
         if (nf > 0 && p->stamped && stamped) {
             t = wall - wall_offset;
             if (t < *drained_t - CLOCK_STEP_S || (t > now + CLOCK_STEP_S && t > monotonic_s() + CLOCK_STEP_S))

@@ -75,7 +75,7 @@ from collections import deque
 from typing import Callable, Protocol, Sequence
 
 from gateway.mavlink import dataplane
-from gateway.mavlink.frames import STX_V2, FrameHeader, MESSAGES, parse_header
+from gateway.mavlink.frames import STX_V2, FrameHeader, MESSAGES, MsgInfo, parse_header
 from gateway.mavlink.links import SOCKET_BUFFER_BYTES, Link, Peer, RawBatch, RawFrame
 
 log = logging.getLogger("gateway.mavlink.router")
@@ -235,6 +235,7 @@ class Router:
         self._backlogged: dict[int, Callable[[], None]] = {}     # id(link) -> its pump, while it has a backlog
         self._soon: deque[Callable[[], None]] = deque()
         self._pumps: dict[int, Callable[[], None]] | None = None    # made by _start()
+        self._routes: dict[int, Callable[[Peer, bytes, "MsgInfo | None", bytes], None]] = {}   # id(link) -> its route
         #: The data plane routing the vehicle's frames (gateway.mavlink.dataplane): "compiled", or "python"
         #: with the reason when the compiled one was selected but cannot serve these links; set by _start().
         self.data_plane = "python"
@@ -617,30 +618,36 @@ class Router:
                         else:
                             msgid = frame[5]
                         info = MESSAGES.get(msgid)
-                if info is None and not from_vehicle and router._unknown_guard is not None:
-                    out = router._run_hooks(link, frame, ((), (router._unknown_guard,)))
-                    if out is None:
-                        if record_down:
-                            router._record_down(None, original)
-                        continue
-                    frame = out
-                if info is not None:
-                    ofs = info.target_system_ofs
-                    if ofs >= 0:
-                        if frame[0] == STX_V2:
-                            target = frame[10 + ofs] if ofs < frame[1] else 0
-                        else:
-                            target = frame[6 + ofs] if ofs < frame[1] else 0
-                        if target:
-                            router._route_targeted(link, peer, dests, frame, target, original)
-                            continue
-                if record_down:
-                    router._record_down(frame, original)
-                for send in dest_sends:
-                    send(frame)
-                if multi and link.peer_count > 1:
-                    send_except(frame, peer)
+                route(peer, frame, info, original)
 
+        def route(peer: Peer, frame: bytes, info: "MsgInfo | None", original: bytes) -> None:
+            """A frame after its hooks: the unknown-message guard, targeted routing, the sinks, the sends (also
+            `_route_down`'s, for the compiled data plane)."""
+            if info is None and not from_vehicle and router._unknown_guard is not None:
+                out = router._run_hooks(link, frame, ((), (router._unknown_guard,)))
+                if out is None:
+                    if record_down:
+                        router._record_down(None, original)
+                    return
+                frame = out
+            if info is not None:
+                ofs = info.target_system_ofs
+                if ofs >= 0:
+                    if frame[0] == STX_V2:
+                        target = frame[10 + ofs] if ofs < frame[1] else 0
+                    else:
+                        target = frame[6 + ofs] if ofs < frame[1] else 0
+                    if target:
+                        router._route_targeted(link, peer, dests, frame, target, original)
+                        return
+            if record_down:
+                router._record_down(frame, original)
+            for send in dest_sends:
+                send(frame)
+            if multi and link.peer_count > 1:
+                send_except(frame, peer)
+
+        self._routes[key] = route
         return pump
 
     def _route_targeted(self, link: Link, peer: Peer, dests: tuple[Link, ...], frame: bytes,
@@ -657,38 +664,10 @@ class Router:
             self.unroutable += 1
 
     def _route_down(self, link: Link, peer: Peer, frame: bytes, original: bytes) -> None:
-        """The rest of `_make_pump`'s handle for a GCS frame after its hooks, for the compiled data plane (a frame
-        a hook changed, or a hook call that changed the peers or the hooks): the same steps, in that order."""
-        if frame[0] == STX_V2:
-            msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
-        else:
-            msgid = frame[5]
-        info = MESSAGES.get(msgid)
-        record_down = bool(self._sinks)
-        if info is None and self._unknown_guard is not None:
-            out = self._run_hooks(link, frame, ((), (self._unknown_guard,)))
-            if out is None:
-                if record_down:
-                    self._record_down(None, original)
-                return
-            frame = out
-        dests = self._dests[id(link)]
-        if info is not None:
-            ofs = info.target_system_ofs
-            if ofs >= 0:
-                if frame[0] == STX_V2:
-                    target = frame[10 + ofs] if ofs < frame[1] else 0
-                else:
-                    target = frame[6 + ofs] if ofs < frame[1] else 0
-                if target:
-                    self._route_targeted(link, peer, dests, frame, target, original)
-                    return
-        if record_down:
-            self._record_down(frame, original)
-        for d in dests:
-            d.send(frame)
-        if link.multi_peer and link.peer_count > 1:
-            link.send_except(frame, peer)
+        """The rest of `_make_pump`'s handle for a GCS frame after its hooks (its `route`), for the compiled data
+        plane: a frame a hook changed, or a hook call that changed the peers or the hooks."""
+        msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16) if frame[0] == STX_V2 else frame[5]
+        self._routes[id(link)](peer, frame, MESSAGES.get(msgid), original)
 
     def _guard_failed(self, guard: Guard, msgid: int, exc: Exception) -> None:
         """`_run_hooks`'s steps for a lone guard that raised `exc` (the compiled plane called it): counted, logged,
