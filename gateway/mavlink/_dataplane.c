@@ -525,19 +525,27 @@ static PyObject *Plane_set_vehicle_dest(Plane *p, PyObject *arg) {
     Py_RETURN_NONE;
 }
 
+/* PySequence_Fast(arg) of at most `max` items (*n of them), or NULL with an exception. */
+static PyObject *bounded_seq(PyObject *arg, const char *what, Py_ssize_t max, Py_ssize_t *n) {
+    PyObject *seq = PySequence_Fast(arg, what);
+    if (seq == NULL)
+        return NULL;
+    *n = PySequence_Fast_GET_SIZE(seq);
+    if (*n > max) {
+        Py_DECREF(seq);
+        PyErr_Format(PyExc_ValueError, "too many items (%s)", what);
+        return NULL;
+    }
+    return seq;
+}
+
 /* set_gcs([(link, splitter, multi, any_source, enabled), ...]): the GCS links (in the order of set_dests) whose
  * datagrams the plane serves when enabled; their reads kept are handed back first (release). */
 static PyObject *Plane_set_gcs(Plane *p, PyObject *arg) {
-    PyObject *seq = PySequence_Fast(arg, "gcs: a sequence");
     Py_ssize_t n, i;
+    PyObject *seq = bounded_seq(arg, "gcs: a sequence", MAX_GCS, &n);
     if (seq == NULL)
         return NULL;
-    n = PySequence_Fast_GET_SIZE(seq);
-    if (n > MAX_GCS) {
-        Py_DECREF(seq);
-        PyErr_SetString(PyExc_ValueError, "too many GCS links");
-        return NULL;
-    }
     for (i = 0; i < n; i++) {
         Gcs *g = &p->gcs[i];
         PyObject *link, *splitter;
@@ -677,16 +685,10 @@ static PyObject *make_header(Plane *p, const unsigned char *f) {
 /* set_watch([(object, attribute name, value), ...]): what the plane's tables were made from (the links'
  * peers_version, the router's hooks_version); a Python call (a hook) that changes one ends the run. */
 static PyObject *Plane_set_watch(Plane *p, PyObject *arg) {
-    PyObject *seq = PySequence_Fast(arg, "watch: a sequence");
     Py_ssize_t n, i;
+    PyObject *seq = bounded_seq(arg, "watch: a sequence", MAX_WATCH, &n);
     if (seq == NULL)
         return NULL;
-    n = PySequence_Fast_GET_SIZE(seq);
-    if (n > MAX_WATCH) {
-        Py_DECREF(seq);
-        PyErr_SetString(PyExc_ValueError, "too many watched values");
-        return NULL;
-    }
     for (i = 0; i < p->nwatch; i++) {
         Py_CLEAR(p->watch_obj[i]);
         Py_CLEAR(p->watch_name[i]);
