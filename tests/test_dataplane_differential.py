@@ -110,20 +110,78 @@ def test_a_signing_vehicle_link_stays_python(compiled, monkeypatch):
 
 
 @pytest.mark.io
-def test_a_signing_or_rate_limited_gcs_link_stays_python(compiled):
+def test_a_signing_gcs_link_stays_python(compiled):
     from gateway.mavlink.links import open_link
     from gateway.mavlink.router import Router
 
     links = [open_link("udpin:127.0.0.1:0", "vehicle"), open_link("udpin:127.0.0.1:0", "gcs1"),
-             open_link("udpin:127.0.0.1:0", "gcs2"), open_link("udpin:127.0.0.1:0", "gcs3")]
+             open_link("udpin:127.0.0.1:0", "gcs2")]
     try:
         router = Router(links[0], links[1:])
         router.set_admission(links[1], lambda frame, msgid: True)
-        links[2].set_peer_limits(rate_hz=50.0, burst=10.0)
+        links[2].set_peer_limits(rate_hz=500.0, burst=10.0)      # a rate limit the compiled plane keeps itself
         assert dataplane.CompiledPlane.gcs_servable(router, links[1]) == "signed GCS link"
-        assert dataplane.CompiledPlane.gcs_servable(router, links[2]) == "rate-limited GCS link"
-        assert dataplane.CompiledPlane.gcs_servable(router, links[3]) is None
+        assert dataplane.CompiledPlane.gcs_servable(router, links[2]) is None
         router.close()
     finally:
+        for link in links:
+            link.close()
+
+
+@pytest.mark.io
+def test_the_compiled_plane_keeps_a_gcs_peers_rate_limit(compiled, monkeypatch):
+    """A burst beyond a GCS peer's token bucket is dropped and counted (rate_limited) by the compiled plane as by
+    the Python path (Link._over_rate): here 200 frames at once against a burst of 20 at 300 frames/s."""
+    import socket
+    import threading
+    import time
+
+    from gateway.mavlink import messages
+    from gateway.mavlink.frames import build_frame
+    from gateway.mavlink.links import open_link
+    from gateway.mavlink.router import Router
+
+    monkeypatch.setenv(dataplane.ENV_VAR, "compiled")
+    links = [open_link("udpin:127.0.0.1:0", "vehicle"), open_link("udpin:127.0.0.1:0", "gcs")]
+    gcs, vehicle = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    router = Router(links[0], links[1:])
+    thread = threading.Thread(target=router.run, daemon=True)
+    try:
+        links[1].set_peer_limits(rate_hz=300.0, burst=20.0)
+        for s in (gcs, vehicle):
+            s.bind(("127.0.0.1", 0))
+        vehicle.settimeout(5.0)
+        thread.start()
+        hb = diff_dataplane.heartbeat(1, 1, 12)
+        vehicle.sendto(hb, links[0].local_address)
+        gcs.sendto(diff_dataplane.gcs_marker(0), links[1].local_address)   # the GCS peer, then its burst
+        deadline = time.monotonic() + 10
+        while links[1].peer_count < 1 or links[0].peer_count < 1:
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        frame = build_frame(messages.MSG_IDS["MANUAL_CONTROL"], bytes(30), *diff_dataplane.GCS, 1)
+        for _ in range(200):
+            gcs.sendto(frame, links[1].local_address)
+        got = 0
+        while links[1].counters.frames_in < 201 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        router.stop()
+        thread.join(10)
+        vehicle.settimeout(0.2)
+        try:
+            while True:
+                if vehicle.recv(65536) == frame:
+                    got += 1
+        except (TimeoutError, socket.timeout):
+            pass
+        c = links[1].counters
+        assert router.plane is not None and router.plane.gcs_served >= got      # served by the compiled plane
+        assert 20 <= got < 120 and c.rate_limited == 200 - got, (got, c.rate_limited)
+    finally:
+        router.stop()
+        thread.join(10)
+        router.close()
+        for s in (gcs, vehicle):
+            s.close()
         for link in links:
             link.close()

@@ -189,7 +189,9 @@ class Rig:
         self.vehicle_link = open_link("udpin:127.0.0.1:0", "vehicle")
         self.gcs_links = [open_link("udpin:127.0.0.1:0", "gcs1"), open_link("udpin:127.0.0.1:0", "gcs2")]
         self.router = Router(self.vehicle_link, self.gcs_links)
-        self.gate = VehiclePeerGate(self.router, LinkSettings(rate_limit_hz=0.0))
+        # the GCS peers' rate limit with a bucket no stream here empties (its outcome would depend on timing):
+        # both planes keep the buckets, and let every frame through
+        self.gate = VehiclePeerGate(self.router, LinkSettings(rate_limit_hz=1e6, rate_burst=1_000_000))
         self.log: list[tuple[Any, ...]] = []            # what the observers and guards saw, in order
         self.slots = {m: LatestFrame() for m in (messages.ATTITUDE, messages.LOCAL_POSITION_NED)}
         for msgid, slot in self.slots.items():

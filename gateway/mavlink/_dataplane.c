@@ -108,13 +108,14 @@ typedef struct {
     PyObject *link, *counters, *splitter;
     int multi;                     /* link.multi_peer when the pump was made: frames also go to its other peers */
     int any_source;                /* a fixed peer (set_fixed_peer): every datagram is that peer's */
+    double rate_hz, rate_burst;    /* the peers' token bucket (Link.set_peer_limits; rate 0: none) */
     unsigned char *bufs;           /* GCS_BATCH * DGRAM_MAX */
     struct mmsghdr rmsg[GCS_BATCH];
     struct iovec riov[GCS_BATCH];
     struct sockaddr_storage raddr[GCS_BATCH];
     int lo_held, lo_next, lo_n, was_held;
     double lo_now;
-    long long bytes_in, frames_in;
+    long long bytes_in, frames_in, rate_limited;
     PyObject *handed;              /* datagrams handed over in this run (a list) or NULL */
 } Gcs;
 
@@ -177,7 +178,7 @@ typedef struct {
 } Plane;
 
 static PyObject *s_frame, *s_t, *s_count, *s_sysid, *s_compid, *s_current_peer, *s_last_rx, *s_arrival_t;
-static PyObject *s_unroutable, *s_frames, *s_guard_drops;
+static PyObject *s_unroutable, *s_frames, *s_guard_drops, *s_tokens, *s_token_t, *s_rate_limited;
 static PyObject *s_bytes_in, *s_frames_in, *s_unstamped, *s_frames_out, *s_bytes_out, *s_dropped, *s_no_peer;
 
 /* The clock `id` in seconds, converted as time.time() / time.monotonic() convert it (ns, then one division). */
@@ -539,8 +540,8 @@ static PyObject *bounded_seq(PyObject *arg, const char *what, Py_ssize_t max, Py
     return seq;
 }
 
-/* set_gcs([(link, splitter, multi, any_source, enabled), ...]): the GCS links (in the order of set_dests) whose
- * datagrams the plane serves when enabled; their reads kept are handed back first (release). */
+/* set_gcs([(link, splitter, multi, any_source, enabled, rate_hz, rate_burst), ...]): the GCS links (in the order
+ * of set_dests) whose datagrams the plane serves when enabled, and their peers' rate limit (Link._over_rate). */
 static PyObject *Plane_set_gcs(Plane *p, PyObject *arg) {
     Py_ssize_t n, i;
     PyObject *seq = bounded_seq(arg, "gcs: a sequence", MAX_GCS, &n);
@@ -550,7 +551,9 @@ static PyObject *Plane_set_gcs(Plane *p, PyObject *arg) {
         Gcs *g = &p->gcs[i];
         PyObject *link, *splitter;
         int multi, any, enabled, j;
-        if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, i), "OOppp", &link, &splitter, &multi, &any, &enabled)) {
+        double rate = 0.0, burst = 0.0;
+        if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, i), "OOppp|dd", &link, &splitter, &multi, &any, &enabled,
+                              &rate, &burst)) {
             Py_DECREF(seq);
             return NULL;
         }
@@ -566,6 +569,8 @@ static PyObject *Plane_set_gcs(Plane *p, PyObject *arg) {
         g->multi = multi;
         g->any_source = any;
         g->enabled = enabled;
+        g->rate_hz = rate;
+        g->rate_burst = burst;
         if (g->bufs == NULL) {
             g->bufs = PyMem_Malloc((size_t)GCS_BATCH * DGRAM_MAX);
             if (g->bufs == NULL) {
@@ -1237,6 +1242,48 @@ static int serve_hooked(Plane *p, Py_ssize_t k, Py_ssize_t pi, unsigned char *f,
     return 0;
 }
 
+/* Link._over_rate(peer, n, now): take n frames from the peer's token bucket (peer.tokens, peer.token_t, the same
+ * operations on doubles); 1 when it has not got them (the datagram is dropped, counted in rate_limited), 0 when
+ * it has, -1 on a Python error. */
+static int over_rate(Gcs *g, PyObject *peer, int n, double now) {
+    PyObject *o;
+    double tokens, token_t, t;
+    int over;
+    if ((o = PyObject_GetAttr(peer, s_tokens)) == NULL)
+        return -1;
+    tokens = PyFloat_AsDouble(o);
+    Py_DECREF(o);
+    if ((o = PyObject_GetAttr(peer, s_token_t)) == NULL)
+        return -1;
+    token_t = PyFloat_AsDouble(o);
+    Py_DECREF(o);
+    if (PyErr_Occurred())
+        return -1;
+    t = tokens + (now - token_t) * g->rate_hz;
+    if (t > g->rate_burst)
+        t = g->rate_burst;
+    over = t < (double)n;
+    if (!over)
+        t = t - (double)n;
+    if ((o = PyFloat_FromDouble(now)) == NULL)
+        return -1;
+    if (PyObject_SetAttr(peer, s_token_t, o) < 0) {
+        Py_DECREF(o);
+        return -1;
+    }
+    Py_DECREF(o);
+    if ((o = PyFloat_FromDouble(t)) == NULL)
+        return -1;
+    if (PyObject_SetAttr(peer, s_tokens, o) < 0) {
+        Py_DECREF(o);
+        return -1;
+    }
+    Py_DECREF(o);
+    if (over)
+        g->rate_limited += n;
+    return over;
+}
+
 /* Serve the datagrams [from, nrecv) of one read of GCS link k (made at monotonic `now`) in order, up to the
  * first one that needs Python (handed over, g->handed; the rest kept: g->lo_*) or a hook call that changed the
  * peers or the hooks (p->stop; the rest kept). Returns -1 on a Python error. */
@@ -1268,9 +1315,18 @@ static int serve_gcs_read(Plane *p, Py_ssize_t k, int from, int nrecv, double no
         p->gcs_served += nf;
         if (tnow == NULL && (tnow = PyFloat_FromDouble(now)) == NULL)
             goto error;
-        /* UdpLink.read_raw: peer.last_rx and the link's arrival_t (its read time); handle: current_peer */
-        if (PyObject_SetAttr(src->pobjs[pi], s_last_rx, tnow) < 0 || PyObject_SetAttr(g->link, s_arrival_t, tnow) < 0
-                || PyObject_SetAttr(g->link, s_current_peer, src->pobjs[pi]) < 0)
+        /* UdpLink.read_raw: peer.last_rx and the link's arrival_t (its read time), the rate limit; handle:
+         * current_peer */
+        if (PyObject_SetAttr(src->pobjs[pi], s_last_rx, tnow) < 0 || PyObject_SetAttr(g->link, s_arrival_t, tnow) < 0)
+            goto error;
+        if (g->rate_hz > 0) {
+            int over = over_rate(g, src->pobjs[pi], nf, now);
+            if (over < 0)
+                goto error;
+            if (over)
+                continue;
+        }
+        if (PyObject_SetAttr(g->link, s_current_peer, src->pobjs[pi]) < 0)
             goto error;
         if (hooked) {
             if (serve_hooked(p, k, pi, b + p->fofs[0], p->flen[0]) < 0)
@@ -1638,9 +1694,10 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
     for (i = 0; i < p->ngcs; i++) {
         Gcs *g = &p->gcs[i];
         if (add_counter(g->counters, s_bytes_in, g->bytes_in) < 0 || add_counter(g->counters, s_frames_in, g->frames_in) < 0
+                || add_counter(g->counters, s_rate_limited, g->rate_limited) < 0
                 || add_counter(g->splitter, s_frames, g->frames_in) < 0)
             goto error;
-        g->bytes_in = g->frames_in = 0;
+        g->bytes_in = g->frames_in = g->rate_limited = 0;
         if (g->handed != NULL || g->lo_held != g->was_held) {
             PyObject *item = Py_BuildValue("(nOi)", i, g->handed ? g->handed : Py_None, g->lo_held);
             if (item == NULL)
@@ -1827,7 +1884,8 @@ static PyMethodDef Plane_methods[] = {
     {"set_sinks", (PyCFunction)Plane_set_sinks, METH_O, "set_sinks([record_batch, ...])"},
     {"set_vehicle_dest", (PyCFunction)Plane_set_vehicle_dest, METH_O,
      "set_vehicle_dest((fd, counters, [addr, ...], [sysids, ...], link sysids) or None)"},
-    {"set_gcs", (PyCFunction)Plane_set_gcs, METH_O, "set_gcs([(link, splitter, multi, any_source, enabled), ...])"},
+    {"set_gcs", (PyCFunction)Plane_set_gcs, METH_O,
+     "set_gcs([(link, splitter, multi, any_source, enabled, rate_hz, rate_burst), ...])"},
     {"set_down", (PyCFunction)Plane_set_down, METH_VARARGS,
      "set_down(table, hooks_down, run_hooks, route_down, record_down or None, router)"},
     {"set_header", (PyCFunction)Plane_set_header, METH_VARARGS, "set_header(FrameHeader, guard_failed, guard_rewrote)"},
@@ -1899,6 +1957,9 @@ PyMODINIT_FUNC PyInit__dataplane(void) {
     INTERN(s_unroutable, "unroutable");
     INTERN(s_frames, "frames");
     INTERN(s_guard_drops, "guard_drops");
+    INTERN(s_tokens, "tokens");
+    INTERN(s_token_t, "token_t");
+    INTERN(s_rate_limited, "rate_limited");
     INTERN(s_bytes_in, "bytes_in");
     INTERN(s_frames_in, "frames_in");
     INTERN(s_unstamped, "unstamped");

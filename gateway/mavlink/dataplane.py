@@ -36,7 +36,8 @@ Two data planes, one behaviour:
 The compiled plane serves only where it can give the same results (`CompiledPlane.unsupported`): a UDP
 (IPv4) vehicle link and UDP GCS links on the operating system's sockets, no admission on the vehicle link (a
 signing vehicle), no rate limit on it; a GCS link's datagrams only with no admission on it (a signing GCS
-link), no rate limit and IPv4 (`CompiledPlane.gcs_servable`; else that link's frames all go the Python way). The sinks (the tlog) are shown every datagram it serves as the Python
+link) and IPv4 (`CompiledPlane.gcs_servable`; else that link's frames all go the Python way); its peers' rate
+limit (token buckets, `Link._over_rate`) is kept by the plane for the datagrams it serves. The sinks (the tlog) are shown every datagram it serves as the Python
 pump shows them (`record_batch`, one call per datagram, with the wall time); one difference there: a sink
 that raises is counted in the router's link_errors and logged, and the frames go on (the Python pump would
 drop the rest of that read); the same for a sink or `Router._run_hooks` that raises on a GCS frame. Elsewhere
@@ -151,10 +152,15 @@ class CompiledPlane:
             [False] * len(gcs)
         self._gcs_mask = sum(1 << k for k, on in enumerate(self.gcs_enabled) if on)
         self._gcs_pumps = [pumps[id(g)] for g in gcs]
-        if len(gcs) <= MAX_GCS:
-            self.plane.set_gcs([(g, g._splitter, g.multi_peer, g._fixed is not None, on)     # type: ignore[attr-defined]
-                                for g, on in zip(gcs, self.gcs_enabled)])
+        self._set_gcs()
         self._set_down()
+
+    def _set_gcs(self) -> None:
+        """The GCS links as the plane serves them (made again when a link's rate limit changed: `_sync`)."""
+        gcs = self.router.gcs_links
+        if len(gcs) <= MAX_GCS:
+            self.plane.set_gcs([(g, g._splitter, g.multi_peer, g._fixed is not None, on,   # type: ignore[attr-defined]
+                                 g.rate_hz, g.rate_burst) for g, on in zip(gcs, self.gcs_enabled)])
 
     @property
     def gcs_served(self) -> int:
@@ -171,8 +177,6 @@ class CompiledPlane:
             return "IPv6 link"
         if id(link) in router._admissions:
             return "signed GCS link"
-        if link.rate_hz:
-            return "rate-limited GCS link"
         return None
 
     @staticmethod
@@ -243,6 +247,8 @@ class CompiledPlane:
         versions = (v.peers_version, router.timers_version, *(g.peers_version for g in gcs))
         if versions == self._versions:
             return
+        if self._versions is not None and self._gcs_mask:
+            self._set_gcs()              # (Link.set_peer_limits bumps peers_version: the rate may have changed)
         self._versions = versions
         family = v.sock.family
         peers = v.peers

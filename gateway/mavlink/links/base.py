@@ -236,6 +236,7 @@ class Link:
         self.rate_burst = float(burst) if rate_hz > 0 else 0.0
         for p in self._all_peers():
             p.tokens = self.rate_burst
+        self.peers_version += 1          # (the compiled data plane keeps the limits too)
 
     def _all_peers(self) -> list[Peer]:
         """Every peer the link holds, also those it does not send to (a vehicle link's other connections)."""
