@@ -14,10 +14,11 @@ Two data planes, one behaviour:
     frame as `Router._make_pump`'s handle routes it: to the vehicle, the other GCS links and the link's other
     peers, or, targeted (a non-zero target_system), only where that system was seen (`Router.unroutable`
     otherwise); the sinks see each one (`Router._record_down`). A frame with hooks (a guard: every guarded
-    setpoint and command) is served when it is alone in its datagram: the plane calls `Router._run_hooks`
-    (the one Python call of a guarded frame: the guards and observers, with their error counting) and routes
-    what it returned in C when that is the frame itself; a frame a guard changed goes through
-    `Router._route_down` (the rest of handle, in Python), a dropped one to the sinks as consumed. A hook
+    setpoint and command) is served when it is alone in its datagram: a lone guard is called directly, with a
+    FrameHeader made in C (the one Python call of a judged setpoint; what it raised goes to
+    `Router._guard_failed`, what it changed to `Router._guard_rewrote`), other hooks through
+    `Router._run_hooks`; what they returned is routed in C when it is the frame itself, a frame a guard changed
+    through `Router._route_down` (handle's route, in Python), a dropped one goes to the sinks as consumed. A hook
     call that changed the links' peers, the hooks or the timers (their `peers_version`, `hooks_version`,
     `timers_version`: a timer a hook resumed is due before the run's deadline) ends the run: the rest of that
     read is kept and served by the next run, on the tables made again and to the new deadline.
@@ -37,10 +38,11 @@ The compiled plane serves only where it can give the same results (`CompiledPlan
 (IPv4) vehicle link and UDP GCS links on the operating system's sockets, no admission on the vehicle link (a
 signing vehicle), no rate limit on it; a GCS link's datagrams only with no admission on it (a signing GCS
 link) and IPv4 (`CompiledPlane.gcs_servable`; else that link's frames all go the Python way); its peers' rate
-limit (token buckets, `Link._over_rate`) is kept by the plane for the datagrams it serves. The sinks (the tlog) are shown every datagram it serves as the Python
-pump shows them (`record_batch`, one call per datagram, with the wall time); one difference there: a sink
-that raises is counted in the router's link_errors and logged, and the frames go on (the Python pump would
-drop the rest of that read); the same for a sink or `Router._run_hooks` that raises on a GCS frame. Elsewhere
+limit (token buckets, `Link._over_rate`) is kept by the plane for the datagrams it serves. The sinks (the
+tlog) are shown every datagram it serves as the Python pump shows them (`record_batch`, one call per
+datagram, with the wall time); one difference there: a sink that raises is counted in the router's
+link_errors and logged, and the frames go on (the Python pump would drop the rest of that read); the same for
+a sink or `Router._run_hooks` that raises on a GCS frame. Elsewhere
 the router runs the Python plane and says why (`Router.data_plane`, the status line). One more difference,
 of scheduling only: the compiled plane serves the vehicle's datagrams as they come, without the Python
 loop's per-turn budget, so `LinkCounters.full_turns` counts only the turns of the Python path.
@@ -311,9 +313,9 @@ class CompiledPlane:
             gcs = router.gcs_links
             for k, g_handed, g_holding in gout:
                 g = gcs[k]
-                g.plane_holds = bool(g_holding)       # type: ignore[attr-defined]
+                g.plane_holds = bool(g_holding)
                 if g_handed:
-                    g._pending.extend(g_handed)       # type: ignore[attr-defined]
+                    g._pending.extend(g_handed)
         if gserve:
             for k, g in enumerate(router.gcs_links):
                 if g._pending and self._gcs_pumps[k] not in out:     # type: ignore[attr-defined]
@@ -329,7 +331,7 @@ class CompiledPlane:
         self.vehicle.plane_holds = False
         gcs = self.router.gcs_links
         for k, g_handed in self.plane.release_gcs():
-            gcs[k]._pending.extend(g_handed)          # type: ignore[attr-defined]
+            gcs[k]._pending.extend(g_handed)
         for g in gcs:
             if isinstance(g, UdpLink):
                 g.plane_holds = False

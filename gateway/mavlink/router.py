@@ -53,9 +53,10 @@ imported before it.
 
 Data planes (gateway.mavlink.dataplane, ALTGUARD_DATAPLANE): this module with the links is the reference; where
 the compiled module is built and the links allow it, `run()` lets it wait on the sockets and serve the vehicle
-link's pass-through frames (no hook, no target, the slots) and the GCS links' frames (routed in C, a frame with
-hooks through one call of `_run_hooks`, a frame a guard changed through `_route_down`) with the same results;
-every other frame comes through `_make_pump` as before (`data_plane` says which runs, and why Python if it was not chosen).
+link's pass-through frames (no hook, no target, the slots) and the GCS links' frames (routed in C; a lone guard
+called directly, other hooks through `_run_hooks`; a frame a guard changed through `_route_down`) with the same
+results; every other frame comes through `_make_pump` as before (`data_plane` says which runs, and why Python if
+it was not chosen).
 
 send_to_vehicle / send_to_gcs must be called from the router thread (observers, guards, timers) or
 through call_soon, which is thread-safe; stop() is safe from any thread and from a signal handler.
