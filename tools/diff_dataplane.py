@@ -9,7 +9,8 @@ One rig per data plane (`Rig`), in this process, on loopback UDP: a Router with 
 udpin GCS links, the vehicle peer gate (gateway.mavlink.vehicle_peer), the gateway's kind of hooks (latest-frame
 slots for ATTITUDE and LOCAL_POSITION_NED of the vehicle (1, 1); observers that log every HEARTBEAT,
 COMMAND_ACK, PARAM_VALUE and TIMESYNC they see; guards on SET_ATTITUDE_TARGET (thrust clamped to 0.6: a
-rewrite), COMMAND_LONG (dropped) and unknown ids (dropped); a sink recording like the tlog), routed by `Router.run` in a thread. Sockets of the
+rewrite), COMMAND_LONG (dropped), MISSION_REQUEST_LIST (passed, raising or returning what is not a frame) and
+unknown ids (dropped); a sink recording like the tlog), routed by `Router.run` in a thread. Sockets of the
 tool: the vehicle, a foreign source on the vehicle port, two GCS peers on GCS link 1 and one on link 2.
 
 The streams (`streams`, seeded), sent in chunks each closed by a sentinel every receiver must see before the
@@ -84,8 +85,12 @@ def gcs_marker(n: int, sysid: int = GCS[0]) -> bytes:
 
 
 # ------------------------------------------------------------------------------------------------ streams
-Datagram = tuple[str, bytes]
-"""(source socket name: "vehicle", "foreign", "gcs1a", "gcs1b", "gcs2"; the datagram)."""
+FrameSpec = tuple[int, bytes, int, int, int]
+"""(msgid, payload, compid, seq, version): a GCS frame made by the rig when it sends it, from the GCS system it
+uses then (`Rig.feed`: one the fuzz has not made the vehicle's, whose frames would be claims)."""
+Datagram = tuple[str, "bytes | tuple[FrameSpec, ...]"]
+"""(source socket name: "vehicle", "foreign", "gcs1a", "gcs1b", "gcs2"; the datagram, or the frames of a GCS
+datagram as FrameSpecs)."""
 
 
 def _telemetry(rng: random.Random, n: int) -> bytes:
@@ -98,6 +103,44 @@ def _telemetry(rng: random.Random, n: int) -> bytes:
         version = 1 if rng.random() < 0.1 else 2
         out.append(build_frame(msgid, payload, VEHICLE[0], compid, n + k, version=version))
     return b"".join(out)
+
+
+def _with_target(msgid: int, payload: bytearray, target: int) -> bytes:
+    ofs = MESSAGES[msgid].target_system_ofs
+    if ofs >= 0:
+        payload[ofs] = target
+    return bytes(payload)
+
+
+def _gcs_traffic(rng: random.Random, n: int) -> tuple[FrameSpec, ...]:
+    """One GCS datagram of what a GCS sends (the compiled plane's GCS side serves most): a guarded setpoint
+    alone (SET_ATTITUDE_TARGET, passed or rewritten by the rig's guard; COMMAND_LONG, dropped), or one to four
+    frames without hooks (PARAM_REQUEST_READ, PARAM_REQUEST_LIST, MANUAL_CONTROL, TIMESYNC) or with a guard that
+    fails now and then (MISSION_REQUEST_LIST), targeted to the vehicle, to a GCS system, to a system seen nowhere
+    or broadcast; now and then a guarded frame with others in one datagram (the Python path's), MAVLink 1 or 2,
+    component 190 of the GCS system the rig uses when it sends them."""
+    version = 1 if rng.random() < 0.1 else 2
+    target = rng.choice((1, 1, 1, 0, GCS[0], 77))
+    r = rng.random()
+    if r < 0.45 or r > 0.97:
+        msgid = messages.SET_ATTITUDE_TARGET if rng.random() < 0.8 else messages.COMMAND_LONG
+        payload = bytearray(rng.randrange(256) for _ in range(MESSAGES[msgid].max_len))
+        if msgid == messages.SET_ATTITUDE_TARGET:
+            payload[32:36] = _THRUST.pack(rng.random())
+        first = (msgid, _with_target(msgid, payload, target), GCS[1], n & 0xFF, version)
+        if r <= 0.97:
+            return (first,)
+        out = [first]
+    else:
+        out = []
+    for k in range(rng.randint(1, 4)):
+        msgid = rng.choice((messages.MSG_IDS["PARAM_REQUEST_READ"], messages.MSG_IDS["PARAM_REQUEST_LIST"],
+                            messages.MSG_IDS["MISSION_REQUEST_LIST"], messages.MSG_IDS["MANUAL_CONTROL"],
+                            messages.TIMESYNC))
+        payload = bytearray(rng.randrange(256) for _ in range(MESSAGES[msgid].max_len))
+        out.append((msgid, _with_target(msgid, payload, rng.choice((1, 0, GCS[0], 77))), GCS[1], (n + k) & 0xFF,
+                    version))
+    return tuple(out)
 
 
 def streams(frames_total: int, seed: int) -> Iterator[Datagram]:
@@ -129,6 +172,11 @@ def streams(frames_total: int, seed: int) -> Iterator[Datagram]:
             data, k = fuzz.datagram()
             n += max(1, k)
             yield rng.choice(sources), data
+        # and what the GCSs send (the compiled plane's GCS side)
+        for _ in range(rng.randint(10, 80)):
+            specs = _gcs_traffic(rng, n)
+            n += len(specs)
+            yield rng.choice(("gcs1a", "gcs1b", "gcs2")), specs
 
 
 # -------------------------------------------------------------------------------------------------- the rig
@@ -141,7 +189,9 @@ class Rig:
         self.vehicle_link = open_link("udpin:127.0.0.1:0", "vehicle")
         self.gcs_links = [open_link("udpin:127.0.0.1:0", "gcs1"), open_link("udpin:127.0.0.1:0", "gcs2")]
         self.router = Router(self.vehicle_link, self.gcs_links)
-        self.gate = VehiclePeerGate(self.router, LinkSettings(rate_limit_hz=0.0))
+        # the GCS peers' rate limit with a bucket no stream here empties (its outcome would depend on timing):
+        # both planes keep the buckets, and let every frame through
+        self.gate = VehiclePeerGate(self.router, LinkSettings(rate_limit_hz=1e6, rate_burst=1_000_000))
         self.log: list[tuple[Any, ...]] = []            # what the observers and guards saw, in order
         self.slots = {m: LatestFrame() for m in (messages.ATTITUDE, messages.LOCAL_POSITION_NED)}
         for msgid, slot in self.slots.items():
@@ -152,6 +202,7 @@ class Rig:
         self.router.add_observer(messages.HEARTBEAT, self._observe, from_vehicle=False)
         self.router.add_guard(messages.SET_ATTITUDE_TARGET, self._clamp_thrust)
         self.router.add_guard(messages.COMMAND_LONG, self._drop)
+        self.router.add_guard(messages.MSG_IDS["MISSION_REQUEST_LIST"], self._unreliable)
         self.router.set_unknown_guard(self._drop)
         self.recorded: list[tuple[Any, ...]] = []       # what the sink (a tlog) was shown, without the times
         self.router.add_sink(self)
@@ -186,6 +237,15 @@ class Rig:
 
     def record_frame(self, frame: bytes, disposition: Any, original: bytes | None = None) -> None:
         self.recorded.append(("frame", frame, disposition.value, original))
+
+    def _unreliable(self, link: Any, header: frames.FrameHeader, frame: bytes) -> bytes | None:
+        """A guard that fails: by target_component % 3, passes the frame, raises (a guard error: dropped) or
+        returns what is not a frame (a guard error too)."""
+        how = frames.full_payload(frame, header)[1] % 3
+        self.log.append(("unreliable", link.name, how, header, frame))
+        if how == 1:
+            raise ValueError("a guard that fails")
+        return frame if how == 0 else b"\x00junk"
 
     def _drop(self, link: Any, header: frames.FrameHeader, frame: bytes) -> bytes | None:
         self.log.append(("drop", link.name, header.msgid, frame))
@@ -245,6 +305,9 @@ class Rig:
             if mine:
                 # from a system the fuzz has not made the vehicle's (its frames would be dropped as claims)
                 sysid = next(s for s in range(255, 0, -1) if s not in self.gate.sysids)
+                mine = [(src, data if isinstance(data, bytes) else
+                         b"".join(build_frame(m, p, sysid, c, q, version=v) for m, p, c, q, v in data))
+                        for src, data in mine]
                 marker = gcs_marker(3 * number + k + 3, sysid)
                 self._send_and_wait(mine, name, marker, f"{name} marker {number}")
 
@@ -287,8 +350,9 @@ class Rig:
         self._sel.close()
 
 
-def run_plane(plane: str, frames_total: int, seed: int) -> tuple[dict[str, Any], float, int]:
-    """Route the streams on one data plane: (results, seconds, frames the compiled plane served)."""
+def run_plane(plane: str, frames_total: int, seed: int) -> tuple[dict[str, Any], float, tuple[int, int]]:
+    """Route the streams on one data plane: (results, seconds, (vehicle frames, GCS frames) the compiled plane
+    served)."""
     rig = Rig(plane)
     t0 = time.monotonic()
     try:
@@ -303,7 +367,8 @@ def run_plane(plane: str, frames_total: int, seed: int) -> tuple[dict[str, Any],
                 chunk = []
         rig.feed(chunk, number)
         rig.stop()
-        served = rig.router.plane.served if rig.router.plane is not None else 0
+        plane = rig.router.plane
+        served = (plane.served, plane.gcs_served) if plane is not None else (0, 0)
         return rig.results(), time.monotonic() - t0, served
     finally:
         rig.close()
@@ -339,7 +404,7 @@ def compare(frames_total: int, seed: int) -> dict[str, Any]:
     saved = os.environ.get(ENV_VAR)
     try:
         py, py_s, _ = run_plane("python", frames_total, seed)
-        cc, cc_s, served = run_plane("compiled", frames_total, seed)
+        cc, cc_s, (served, gcs_served) = run_plane("compiled", frames_total, seed)
     finally:
         if saved is None:
             os.environ.pop(ENV_VAR, None)
@@ -348,7 +413,8 @@ def compare(frames_total: int, seed: int) -> dict[str, Any]:
     diffs = differences(py, cc)
     read = py["counters"]["vehicle"]["frames_in"]
     return {"equal": not diffs, "differences": diffs, "python_s": py_s, "compiled_s": cc_s, "served": served,
-            "vehicle_frames_in": read, "datagrams_received": sum(len(v) for v in py["received"].values()),
+            "vehicle_frames_in": read, "gcs_served": gcs_served,
+            "gcs_frames_in": sum(py["counters"][name]["frames_in"] for name in ("gcs1", "gcs2")), "datagrams_received": sum(len(v) for v in py["received"].values()),
             "log_entries": len(py["log"]), "frames": frames_total, "seed": seed}
 
 
@@ -360,7 +426,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     r = compare(args.frames, args.seed)
     print(f"diff_dataplane: {args.frames} frames (seed {args.seed}): vehicle frames read {r['vehicle_frames_in']}, "
-          f"of them served by the compiled plane {r['served']}; datagrams received by the tool "
+          f"of them served by the compiled plane {r['served']}; GCS frames read {r['gcs_frames_in']}, served "
+          f"{r['gcs_served']}; datagrams received by the tool "
           f"{r['datagrams_received']}, hook log entries {r['log_entries']}; python {r['python_s']:.1f} s, "
           f"compiled {r['compiled_s']:.1f} s: " + ("IDENTICAL" if r["equal"] else "DIFFERENT"))
     for d in r["differences"]:

@@ -53,8 +53,10 @@ imported before it.
 
 Data planes (gateway.mavlink.dataplane, ALTGUARD_DATAPLANE): this module with the links is the reference; where
 the compiled module is built and the links allow it, `run()` lets it wait on the sockets and serve the vehicle
-link's pass-through frames (no hook, no target, the slots) in C, with the same results; every other frame
-comes through `_make_pump` as before (`data_plane` says which runs, and why Python if it was not chosen).
+link's pass-through frames (no hook, no target, the slots) and the GCS links' frames (routed in C; a lone guard
+called directly, other hooks through `_run_hooks`; a frame a guard changed through `_route_down`) with the same
+results; every other frame comes through `_make_pump` as before (`data_plane` says which runs, and why Python if
+it was not chosen).
 
 send_to_vehicle / send_to_gcs must be called from the router thread (observers, guards, timers) or
 through call_soon, which is thread-safe; stop() is safe from any thread and from a signal handler.
@@ -74,8 +76,8 @@ from collections import deque
 from typing import Callable, Protocol, Sequence
 
 from gateway.mavlink import dataplane
-from gateway.mavlink.frames import STX_V2, FrameHeader, MESSAGES, parse_header
-from gateway.mavlink.links import Link, Peer, RawBatch, RawFrame
+from gateway.mavlink.frames import STX_V2, FrameHeader, MESSAGES, MsgInfo, parse_header
+from gateway.mavlink.links import SOCKET_BUFFER_BYTES, Link, Peer, RawBatch, RawFrame
 
 log = logging.getLogger("gateway.mavlink.router")
 
@@ -206,6 +208,14 @@ class Router:
         if not vehicle.stamp_arrivals() and vehicle.spec.kind != "serial":
             log.warning("%s: no kernel receive times; telemetry ages from when it is read (a backlog in the "
                         "socket looks fresher than it is)", vehicle.name)
+        rcvbuf = getattr(vehicle, "rcvbuf_bytes", 0)
+        if rcvbuf:       # what the kernel gave the vehicle link's socket (links.base.set_buffers)
+            if rcvbuf < SOCKET_BUFFER_BYTES:
+                log.warning("%s: socket receive buffer %d KiB (asked for %d KiB; capped by net.core.rmem_max): a "
+                            "telemetry burst may be lost; raise it (docs/operator-guide.md, 'The socket receive "
+                            "buffer')", vehicle.name, rcvbuf // 1024, SOCKET_BUFFER_BYTES // 1024)
+            else:
+                log.info("%s: socket receive buffer %d KiB", vehicle.name, rcvbuf // 1024)
         self.gcs_links = list(gcs_links)
         self.links = [vehicle, *self.gcs_links]
         self._observers_up: dict[int, list[Observer]] = {}     # from the vehicle
@@ -214,6 +224,8 @@ class Router:
         self._unknown_guard: Guard | None = None
         self._hooks_up: dict[int, Hooks] = {}
         self.hooks_version = 0          # bumped when an observer or a guard is added (the compiled plane's table)
+        #: bumped when a timer is added or resumed: the compiled plane's wait (made for the old deadlines) ends
+        self.timers_version = 0
         self._hooks_down: dict[int, Hooks] = {}
         self._timers: list[Timer] = []
         self._sinks: list[FrameSink] = []
@@ -224,6 +236,7 @@ class Router:
         self._backlogged: dict[int, Callable[[], None]] = {}     # id(link) -> its pump, while it has a backlog
         self._soon: deque[Callable[[], None]] = deque()
         self._pumps: dict[int, Callable[[], None]] | None = None    # made by _start()
+        self._routes: dict[int, Callable[[Peer, bytes, "MsgInfo | None", bytes], None]] = {}   # id(link) -> its route
         #: The data plane routing the vehicle's frames (gateway.mavlink.dataplane): "compiled", or "python"
         #: with the reason when the compiled one was selected but cannot serve these links; set by _start().
         self.data_plane = "python"
@@ -348,11 +361,13 @@ class Router:
             raise ValueError("period_s must be > 0")
         timer = Timer(period_s, fn, self._monotonic() + period_s, self, parked)
         self._timers.append(timer)
+        self.timers_version += 1
         return timer
 
     def _resumed(self, timer: Timer) -> None:
         """`timer` was resumed in a turn: in run(), the deadlines it slept through without a wake-up are
         passed (`call_every`); in the harness's turns they were not (it turned at them)."""
+        self.timers_version += 1
         if self._woken_t is not None and timer.due < self._woken_t:
             timer.due = self._advance(timer.due, timer.period, self._woken_t)
 
@@ -604,30 +619,36 @@ class Router:
                         else:
                             msgid = frame[5]
                         info = MESSAGES.get(msgid)
-                if info is None and not from_vehicle and router._unknown_guard is not None:
-                    out = router._run_hooks(link, frame, ((), (router._unknown_guard,)))
-                    if out is None:
-                        if record_down:
-                            router._record_down(None, original)
-                        continue
-                    frame = out
-                if info is not None:
-                    ofs = info.target_system_ofs
-                    if ofs >= 0:
-                        if frame[0] == STX_V2:
-                            target = frame[10 + ofs] if ofs < frame[1] else 0
-                        else:
-                            target = frame[6 + ofs] if ofs < frame[1] else 0
-                        if target:
-                            router._route_targeted(link, peer, dests, frame, target, original)
-                            continue
-                if record_down:
-                    router._record_down(frame, original)
-                for send in dest_sends:
-                    send(frame)
-                if multi and link.peer_count > 1:
-                    send_except(frame, peer)
+                route(peer, frame, info, original)
 
+        def route(peer: Peer, frame: bytes, info: "MsgInfo | None", original: bytes) -> None:
+            """A frame after its hooks: the unknown-message guard, targeted routing, the sinks, the sends (also
+            `_route_down`'s, for the compiled data plane)."""
+            if info is None and not from_vehicle and router._unknown_guard is not None:
+                out = router._run_hooks(link, frame, ((), (router._unknown_guard,)))
+                if out is None:
+                    if record_down:
+                        router._record_down(None, original)
+                    return
+                frame = out
+            if info is not None:
+                ofs = info.target_system_ofs
+                if ofs >= 0:
+                    if frame[0] == STX_V2:
+                        target = frame[10 + ofs] if ofs < frame[1] else 0
+                    else:
+                        target = frame[6 + ofs] if ofs < frame[1] else 0
+                    if target:
+                        router._route_targeted(link, peer, dests, frame, target, original)
+                        return
+            if record_down:
+                router._record_down(frame, original)
+            for send in dest_sends:
+                send(frame)
+            if multi and link.peer_count > 1:
+                send_except(frame, peer)
+
+        self._routes[key] = route
         return pump
 
     def _route_targeted(self, link: Link, peer: Peer, dests: tuple[Link, ...], frame: bytes,
@@ -642,6 +663,38 @@ class Router:
             sent = True
         if not sent:
             self.unroutable += 1
+
+    def _route_down(self, link: Link, peer: Peer, frame: bytes, original: bytes) -> None:
+        """The rest of `_make_pump`'s handle for a GCS frame after its hooks (its `route`), for the compiled data
+        plane: a frame a hook changed, or a hook call that changed the peers or the hooks."""
+        msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16) if frame[0] == STX_V2 else frame[5]
+        self._routes[id(link)](peer, frame, MESSAGES.get(msgid), original)
+
+    def _guard_failed(self, guard: Guard, msgid: int, exc: Exception) -> None:
+        """`_run_hooks`'s steps for a lone guard that raised `exc` (the compiled plane called it): counted, logged,
+        the frame dropped."""
+        try:
+            raise exc
+        except Exception:
+            self.guard_errors += 1
+            self.guard_drops += 1
+            self._err_log("router: guard %r failed on msgid %d; frame dropped", guard, msgid)
+
+    def _guard_rewrote(self, link: Link, peer: Peer, guard: Guard, header: FrameHeader, out: object,
+                       original: bytes) -> None:
+        """`_run_hooks`'s and handle's steps for a lone guard that returned `out`, not the frame it was given (the
+        compiled plane called it): a frame, routed (`_route_down`), or a guard error (the frame dropped)."""
+        try:
+            frame = bytes(out)               # type: ignore[call-overload]
+            parse_header(frame)              # a guard returning a non-frame is a guard error
+        except Exception:
+            self.guard_errors += 1
+            self.guard_drops += 1
+            self._err_log("router: guard %r failed on msgid %d; frame dropped", guard, header.msgid)
+            if self._sinks:
+                self._record_down(None, original)
+            return
+        self._route_down(link, peer, frame, original)
 
     def _run_hooks(self, link: Link, frame: bytes, hooks: Hooks) -> bytes | None:
         observers, guards = hooks
