@@ -389,6 +389,11 @@ class MavlinkVehicle:
             "RC_CHANNELS_OVERRIDE": self._on_rc_channels_override, "MISSION_SET_CURRENT": self._on_mission_set_current,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
         }
+        # handlers of a message's payload values (poll_input's common case), by message id
+        self._fast_handlers: dict[int, Callable[[tuple, bytes], None]] = {
+            mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self._set_attitude_target_values,
+        }
+        self._fast_names = {h: mavlink.mavlink_map[i].msgname for i, h in self._fast_handlers.items()}
         self._group_interval_s: dict[int, float] = {}     # ArduPilot: the groups set by REQUEST_DATA_STREAM
         self._builders: dict[str, Callable[[], object]] = {
             "HEARTBEAT": self._heartbeat, "ATTITUDE": self._attitude, "ATTITUDE_QUATERNION": self._attitude_q,
@@ -488,9 +493,31 @@ class MavlinkVehicle:
     # ------------------------------------------------------------------ input
     def poll_input(self) -> None:
         """Read every waiting datagram and handle its frames. Never raises because of peer input."""
+        fast = self._fast_handlers if self.parser.signing.secret_key is None else None
+        fields = self._decoder.fields
         for data, _addr in self.endpoint.receive():
+            # the common case (a setpoint stream): one whole unsigned frame of a message with a handler of its
+            # values (`_fast_handlers`), handled without the message object: the same values, counters and
+            # errors as `_frames` and `_dispatch` give it; anything else (or a bad CRC) goes their way
+            if fast is not None and len(data) >= 12 and data[0] == 0xFD:
+                handler = fast.get(data[7] | (data[8] << 8) | (data[9] << 16))
+                if handler is not None:
+                    values = fields(data)
+                    if values is not None:
+                        self.counters.rx_frames += 1
+                        try:
+                            handler(values, data)
+                        except Exception:
+                            self._handler_failed(handler)
+                        continue
             for msg, frame in self._frames(data):
                 self._dispatch(msg, frame)
+
+    def _handler_failed(self, handler: Callable) -> None:
+        self.counters.handler_errors += 1
+        if self.counters.handler_errors <= 5:
+            self.log("sim-vehicle: error handling %s (ignored):\n%s"
+                     % (self._fast_names[handler], traceback.format_exc()))
 
     def _frames(self, data: bytes):
         """Yield (decoded message, frame bytes) for each valid frame in one datagram; count the rest."""
@@ -827,6 +854,23 @@ class MavlinkVehicle:
         return MAV_RESULT_ACCEPTED
 
     # ------------------------------------------------------------------ setpoints
+    def _set_attitude_target_values(self, values: tuple, frame: bytes) -> None:
+        """SET_ATTITUDE_TARGET from its payload's values (`FrameDecoder.fields`: wire order): as
+        `_on_set_attitude_target`."""
+        _t, q0, q1, q2, q3, roll_rate, pitch_rate, yaw_rate, thrust, target_system, target_component, type_mask \
+            = values
+        if not self._for_me(target_system, target_component):
+            return
+        thrust_body_z = None
+        if type_mask & AT_THRUST_BODY:
+            thrust_body_z = payloads.THRUST_BODY.unpack_from(
+                _payload(frame, payloads.THRUST_BODY_OFFSET + payloads.THRUST_BODY.size), payloads.THRUST_BODY_OFFSET)[2]
+        try:
+            self.ap.set_attitude_target(type_mask, (q0, q1, q2, q3), (roll_rate, pitch_rate, yaw_rate), thrust,
+                                        thrust_body_z)
+        except SetpointRejected:
+            pass
+
     def _on_set_attitude_target(self, msg, frame: bytes) -> None:
         if not self._for_me(msg.target_system, msg.target_component):
             return

@@ -115,7 +115,12 @@ class OffboardSetpoints(AutopilotCore):
             roll, pitch, yaw = ((previous.roll_rad, previous.pitch_rad, previous.yaw_rad) if previous
                                 else (s[6], s[7], s[8]))
         else:
-            w, x, y, z = (_check(c, 1.0 + QUAT_NORM_TOLERANCE, "quaternion") for c in q)
+            lim = 1.0 + QUAT_NORM_TOLERANCE           # `_check` on each, in order (unrolled: every setpoint)
+            w, x, y, z = q
+            w = w if type(w) is float and -lim <= w <= lim else _check(w, lim, "quaternion")
+            x = x if type(x) is float and -lim <= x <= lim else _check(x, lim, "quaternion")
+            y = y if type(y) is float and -lim <= y <= lim else _check(y, lim, "quaternion")
+            z = z if type(z) is float and -lim <= z <= lim else _check(z, lim, "quaternion")
             norm = math.sqrt(w * w + x * x + y * y + z * z)
             if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
                 raise SetpointRejected(f"quaternion norm {norm:.3f} is not 1")

@@ -218,6 +218,35 @@ class FrameDecoder:
         parser.total_packets_received += len(out)
         return out
 
+    def fields(self, frame: bytes) -> tuple | None:
+        """The payload's values of one whole unsigned MAVLink 2 frame of a known message whose CRC checks, as
+        its unpacker gives them (wire order, arrays flat; the payload zero-extended or cut to the dialect's
+        length as `decode` does), without the message object; None otherwise (ask `decode`)."""
+        n = len(frame)
+        if n < 12 or frame[0] != _STX_V2 or frame[2] or frame[1] + 12 != n:
+            return None
+        msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+        spec = self._specs.get(msgid, False)
+        if spec is False:
+            spec = self._specs[msgid] = self._spec(msgid)
+        if spec is None:
+            return None
+        unpacker, size, extra = spec[1], spec[2], spec[3]
+        crc = frame[n - 2] | (frame[n - 1] << 8)
+        c = crc_hqx(extra, crc_hqx(frame[1:n - 2].translate(_REV8), 0xFFFF))
+        if crc != (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]:
+            return None
+        mlen = n - 12
+        payload = frame[10:n - 2]
+        if mlen < size:
+            payload += bytes(size - mlen)
+        elif mlen > size:
+            payload = payload[:size]
+        try:
+            return unpacker.unpack(payload)
+        except Exception:
+            return None
+
     def _decode(self, buf: bytes | bytearray, i: int, end: int) -> Any:
         msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
         spec = self._specs.get(msgid, False)
