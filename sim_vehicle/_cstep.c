@@ -361,10 +361,75 @@ static PyTypeObject StepperType = {
     .tp_methods = Stepper_methods,
 };
 
+/* attitude_u(rows, u_z_max, s, roll_ref, pitch_ref, yaw_ref, thrust_norm) -> (u_z, u_phi, u_theta, u_psi):
+ * `sim_vehicle.lqr.AttitudeController.control_floats` compiled (the reference, every physics step of the
+ * attitude modes): rows is its gain matrix's 3 rows of 6 as 18 floats, s the model's 12-float state tuple.
+ * The same operations in the same order: the yaw error wrapped with Python's float modulo (float_rem), each
+ * row's dot product summed from 0.0 left to right, then negated (tests/test_sim_lqr.py compares them). */
+static double py_rem(double vx, double wx) {
+    double mod = fmod(vx, wx);            /* CPython's float_rem, for the finite wx != 0 given here */
+    if (mod) {
+        if ((wx < 0) != (mod < 0))
+            mod += wx;
+    } else {
+        mod = copysign(0.0, wx);
+    }
+    return mod;
+}
+
+static PyObject *attitude_u(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    double k[18], e0, e1, e2, p, q, r, u[4], u_z_max, thrust, roll_ref, pitch_ref, yaw_ref, phi, th, psi;
+    PyObject *rows, *st;
+    Py_ssize_t i;
+    const double pi = 3.141592653589793, two_pi = 2.0 * 3.141592653589793;
+    (void)self;
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "attitude_u takes 7 arguments");
+        return NULL;
+    }
+    rows = args[0];
+    st = args[2];
+    if (!PyTuple_Check(rows) || PyTuple_GET_SIZE(rows) != 18 || !PyTuple_Check(st) || PyTuple_GET_SIZE(st) != 12) {
+        PyErr_SetString(PyExc_TypeError, "attitude_u: rows must be 18 floats and the state a 12-tuple");
+        return NULL;
+    }
+    for (i = 0; i < 18; i++) {
+        k[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(rows, i));
+    }
+    u_z_max = PyFloat_AsDouble(args[1]);
+    phi = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 6));
+    th = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 7));
+    psi = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 8));
+    p = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 9));
+    q = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 10));
+    r = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 11));
+    roll_ref = PyFloat_AsDouble(args[3]);
+    pitch_ref = PyFloat_AsDouble(args[4]);
+    yaw_ref = PyFloat_AsDouble(args[5]);
+    thrust = PyFloat_AsDouble(args[6]);
+    if (PyErr_Occurred())
+        return NULL;
+    e0 = phi - roll_ref;
+    e1 = th - pitch_ref;
+    e2 = py_rem(psi - yaw_ref + pi, two_pi) - pi;
+    u[0] = thrust * u_z_max;
+    for (i = 0; i < 3; i++) {
+        const double *a = k + 6 * i;
+        u[i + 1] = -(0.0 + a[0] * e0 + a[1] * e1 + a[2] * e2 + a[3] * p + a[4] * q + a[5] * r);
+    }
+    return tuple_of(u, 4);
+}
+
+static PyMethodDef cstep_functions[] = {
+    {"attitude_u", (PyCFunction)(void (*)(void))attitude_u, METH_FASTCALL,
+     "attitude_u(rows, u_z_max, s, roll_ref, pitch_ref, yaw_ref, thrust_norm) -> (u_z, u_phi, u_theta, u_psi)"},
+    {NULL, NULL, 0, NULL},
+};
+
 static struct PyModuleDef cstep_module = {
     PyModuleDef_HEAD_INIT, "sim_vehicle._cstep",
     "The bicopter's physics step compiled (the pure-Python step in sim_vehicle.model is the reference).", -1,
-    NULL,
+    cstep_functions,
 };
 
 PyMODINIT_FUNC PyInit__cstep(void) {

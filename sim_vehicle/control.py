@@ -127,7 +127,10 @@ class Control(AutopilotCore):
             dt = self.dt
             for i in range(3):
                 ref[i] += rates[i] * dt
-        return self.attitude_controller.control_floats(self.model.state_tuple, ref[0], ref[1], ref[2], sp.thrust)
+        controller = self.attitude_controller
+        if controller.compiled is not None:       # `control_floats`, without its call (every physics step)
+            return controller.compiled(self.model.state_tuple, ref[0], ref[1], ref[2], sp.thrust)
+        return controller.control_floats(self.model.state_tuple, ref[0], ref[1], ref[2], sp.thrust)
 
     def _trajectory_control(self, sp: TrajectorySetpoint) -> tuple[float, float, float, float]:
         s = self.model.state_tuple

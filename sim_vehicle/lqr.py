@@ -18,7 +18,7 @@ from typing import Sequence
 import numpy as np
 import scipy.linalg
 
-from sim_vehicle.model import BicopterParams, state_derivative
+from sim_vehicle.model import STEP_IMPL, BicopterParams, state_derivative
 
 PAPER_Q = np.diag([100.0, 100.0, 10000.0, 100.0, 100.0, 100.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
 PAPER_R = np.diag([1e-6, 1e-3, 1e-4, 1e-4])
@@ -107,6 +107,15 @@ def _dot12(k: Sequence[float], e: Sequence[float]) -> float:
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+
+try:                               # the attitude law compiled (sim_vehicle/_cstep.c), bit-equal to the Python one
+    from sim_vehicle._cstep import attitude_u as _attitude_u
+except ImportError:                # not built (or built before it had it): the Python law
+    _attitude_u = None
+
+#: Which attitude law `AttitudeController.control_floats` runs: "compiled" with the compiled physics step
+#: (`sim_vehicle.model.STEP_IMPL`; ALTGUARD_SIM_STEP=python runs both in Python), else "python".
+ATTITUDE_IMPL = "compiled" if _attitude_u is not None and STEP_IMPL == "compiled" else "python"
 
 
 def _wrap_pi(angle: float) -> float:
@@ -214,6 +223,10 @@ class AttitudeController:
         self.K = lqr_gain(self.A, self.B, self.Q, self.R)
         self.u_z_max = params.u_z_max
         self._rows = tuple(tuple(float(v) for v in row) for row in self.K)
+        # compiled(state_tuple, roll_ref, pitch_ref, yaw_ref, thrust_norm): `control_floats` on the model's
+        # state tuple, compiled (None: not built, or the Python step asked for)
+        self.compiled = (functools.partial(_attitude_u, tuple(v for row in self._rows for v in row), self.u_z_max)
+                         if ATTITUDE_IMPL == "compiled" else None)
 
     def control(self, state: np.ndarray | Sequence[float], roll_ref: float, pitch_ref: float, yaw_ref: float,
                 thrust_norm: float) -> np.ndarray:
@@ -223,6 +236,13 @@ class AttitudeController:
     def control_floats(self, state: Sequence[float], roll_ref: float, pitch_ref: float, yaw_ref: float,
                        thrust_norm: float) -> tuple[float, float, float, float]:
         """`control` on floats, returning a 4-tuple."""
+        if type(state) is tuple and self.compiled is not None:
+            return self.compiled(state, roll_ref, pitch_ref, yaw_ref, thrust_norm)
+        return self.python_floats(state, roll_ref, pitch_ref, yaw_ref, thrust_norm)
+
+    def python_floats(self, state: Sequence[float], roll_ref: float, pitch_ref: float, yaw_ref: float,
+                      thrust_norm: float) -> tuple[float, float, float, float]:
+        """`control_floats` in Python (the reference of the compiled law)."""
         if type(state) is tuple:                  # the model's state tuple: floats already (every physics step)
             _x, _y, _z, _vx, _vy, _vz, phi, th, psi, p, q, r = state
         else:

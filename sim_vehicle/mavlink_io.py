@@ -456,7 +456,7 @@ class MavlinkVehicle:
     def service(self) -> None:
         """Send everything due now: queued STATUSTEXTs, a HEARTBEAT on arm/mode change, the streams."""
         ap = self.ap
-        now = ap.time_s
+        now = ap.model.time_s                 # (`ap.time_s`, without the property: every physics step)
         signing = self.mav.signing
         if signing.sign_outgoing:   # pymavlink adds 1 per frame: keep up with the wall clock
             signing.timestamp = max(signing.timestamp, signing_timestamp(self.machine.wall))
@@ -465,8 +465,10 @@ class MavlinkVehicle:
             return
         if ap.statustexts:
             self.service_statustexts()
-        # service_announce() has nothing to do while the (armed, mode) key stays (every step: compared here)
-        if not self._mode_keyed or (ap.armed, ap.mode) != self._last_mode_key:
+        # service_announce() has nothing to do while the (armed, mode) key stays (every step: compared here,
+        # element by element as the tuples would be, without making one)
+        key = self._last_mode_key
+        if not self._mode_keyed or ap.armed != key[0] or ap.mode != key[1]:
             self.service_announce()
         while ap.mission_reached:
             self._send(self.mav.mission_item_reached_encode(ap.mission_reached.pop(0)))

@@ -244,3 +244,31 @@ def test_the_position_lqr_inlined_equals_its_dot_products_bit_for_bit():
         got = lqr.control_floats(s, pos, yaw, vel)
         want = reference(s, pos, yaw, vel)
         assert [v.hex() for v in got] == [v.hex() for v in want]
+
+
+def test_the_compiled_attitude_law_equals_the_python_one_bit_for_bit():
+    """AttitudeController.compiled (sim_vehicle/_cstep.c) equals `python_floats`, the reference, bit for bit on
+    random states and references, signed zeros, huge, infinite and NaN values included (the yaw wrap is
+    Python's float modulo)."""
+    import math
+    import random
+
+    import pytest
+
+    from sim_vehicle.lqr import ATTITUDE_IMPL
+    if ATTITUDE_IMPL != "compiled":
+        pytest.skip("the compiled attitude law is not built (or ALTGUARD_SIM_STEP=python)")
+    rng = random.Random(11)
+    pool = (0.0, -0.0, 1e-300, -1e300, 1e300, math.pi, -math.pi, 2 * math.pi, math.inf, -math.inf, math.nan)
+
+    def draw(scale: float) -> float:
+        return rng.choice(pool) if rng.random() < 0.05 else rng.gauss(0.0, scale)
+
+    for _ in range(30000):
+        s = tuple(draw(rng.choice((0.5, 3.0, 50.0))) for _ in range(12))
+        refs = [draw(rng.choice((0.5, 4.0))) for _ in range(3)]
+        thrust = rng.choice((0.0, -0.0, 1.0, rng.uniform(0.0, 1.0), math.nan))
+        got = ATTITUDE.compiled(s, *refs, thrust)
+        want = ATTITUDE.python_floats(s, *refs, thrust)
+        assert type(got) is tuple and [v.hex() for v in got] == [v.hex() for v in want], (s, refs, thrust)
+    assert ATTITUDE.control_floats((0.0,) * 12, 0, 0, 0, 1) == ATTITUDE.python_floats((0.0,) * 12, 0, 0, 0, 1)

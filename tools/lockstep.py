@@ -69,6 +69,7 @@ from gateway.params import load_overrides, read_overrides
 from sim_vehicle.loop import STEP_S, VehicleLoop, build_vehicle
 from sim_vehicle.mavlink_io import Machine, UdpEndpoint, parse_connect_url
 from sim_vehicle.model import SimConfig, load_sim_config
+from sim_vehicle.plant import Plant
 from sim_vehicle.wire import FrameDecoder
 from sim_vehicle.world import DelayLine
 
@@ -301,8 +302,14 @@ class Network:
         now = self.clock.now
         if self._direct:
             batch, self._direct = self._direct, []
-            for sock, to, data in batch:
-                self._arrive(sock.address, to, data, now)   # type: ignore[arg-type]
+            bound = self._bound
+            for sock, to, data in batch:                    # `_arrive`, written out (every datagram)
+                dest = bound.get(to) or bound.get(("0.0.0.0", to[1]))
+                if dest is None:
+                    self.unreachable += 1
+                    continue
+                dest.inbox.append((data, sock.address, now))
+                self.delivered += 1
         if self.lines_due <= now:
             due = math.inf
             for line in self._lines.values():
@@ -521,6 +528,12 @@ class World:
         self.vehicle = build_vehicle(self.sim or load_sim_config(None), endpoint, self.autopilot, 1,
                                      self.setpoint_latch, tuple(self.params), self.vehicle_signing_key,
                                      self.truth_path, self.truth_rate_hz)
+        v = self.vehicle
+        # still air, no link inside the simulator, the plain plant, no truth log: `VehicleLoop.step` is the
+        # autopilot's update and the model's step, `send` the MAVLink face's service, `input_pending` False
+        # (so `step` calls those itself: every physics step)
+        self._plain = ((v.world is None or (not v.world.windy and v.world.link is None))
+                       and type(v.plant) is Plant and v.plant.model is v.ap.model and v.truth is None)
 
     # ---- clients
     def client(self, kind: type[Client] | None = None, gcs: int = 0, sysid: int | None = None,
@@ -623,8 +636,14 @@ class World:
             self._steps += 1
             now = clock.now = self._start + self._steps * STEP_S
         else:
-            v.step()
-            model = v.ap.model                           # ap.time_s and ap.height_m, without the properties
+            plain = self._plain
+            ap = v.ap
+            model = ap.model                             # ap.time_s and ap.height_m, without the properties
+            if plain:                                    # `v.step()`, written out
+                u = ap.update()
+                model.step_floats(u[0], u[1], u[2], u[3], ap.dt)
+            else:
+                v.step()
             now = clock.now = self._start + model.time_s
             h = -model.state_tuple[2]
             peak = self.peak
@@ -633,11 +652,14 @@ class World:
             vehicle_runs = ((now >= self._vehicle_stalled_until and not self.vehicle_stall.rate_hz > 0.0)
                             or self._runs("_vehicle_stalled_until", self.vehicle_stall, now))   # no stall: no call
             if vehicle_runs:
-                v.send()
+                if plain:
+                    v.vehicle.service()                  # `v.send()`
+                else:
+                    v.send()
         net = self.network
         if net._direct or net.lines_due <= now:
             net.deliver()
-        if v is not None and vehicle_runs and (self._vehicle_sock.inbox or v.input_pending):
+        if v is not None and vehicle_runs and (self._vehicle_sock.inbox or (not plain and v.input_pending)):
             v.receive()
         router = self.router
         if router is not None and not self._gateway_stopped and (
