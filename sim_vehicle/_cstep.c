@@ -420,7 +420,95 @@ static PyObject *attitude_u(PyObject *self, PyObject *const *args, Py_ssize_t na
     return tuple_of(u, 4);
 }
 
+static int item_double(PyObject *seq, Py_ssize_t i, double *out) {
+    PyObject *v = PySequence_GetItem(seq, i);
+    if (v == NULL)
+        return -1;
+    *out = PyFloat_AsDouble(v);
+    Py_DECREF(v);
+    return (*out == -1.0 && PyErr_Occurred()) ? -1 : 0;
+}
+
+/* position_u(rows, u_hover, drag_feedforward, s, pos_ref, yaw_ref, vel_ref) -> (u_z, u_phi, u_theta, u_psi),
+ * or None with a velocity reference and the drag feed-forward on (its trim: the Python law then):
+ * `sim_vehicle.lqr.PositionLQR.control_floats` compiled, as `attitude_u` is (rows: the 4 rows of 12 gains as
+ * 48 floats; s: the 12-float state tuple; pos_ref and vel_ref: sequences of 3 numbers). math.cos of an
+ * infinite yaw raises ValueError as math.cos does. */
+static PyObject *position_u(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    double k[48], st[12], pr[3], vr[3], u_hover, yaw_ref, ex, ey, evx, evy, c, sn, e[12], u[4];
+    PyObject *rows, *state;
+    Py_ssize_t i;
+    int feedforward;
+    const double pi = 3.141592653589793, two_pi = 2.0 * 3.141592653589793;
+    (void)self;
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "position_u takes 7 arguments");
+        return NULL;
+    }
+    rows = args[0];
+    state = args[3];
+    if (!PyTuple_Check(rows) || PyTuple_GET_SIZE(rows) != 48 || !PyTuple_Check(state)
+            || PyTuple_GET_SIZE(state) != 12) {
+        PyErr_SetString(PyExc_TypeError, "position_u: rows must be 48 floats and the state a 12-tuple");
+        return NULL;
+    }
+    for (i = 0; i < 48; i++)
+        k[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(rows, i));
+    for (i = 0; i < 12; i++)
+        st[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(state, i));
+    u_hover = PyFloat_AsDouble(args[1]);
+    feedforward = PyObject_IsTrue(args[2]);
+    if (feedforward < 0 || PyErr_Occurred())
+        return NULL;
+    for (i = 0; i < 3; i++) {              /* the Python law's order: vel_ref, then pos_ref x, y; z later */
+        if (item_double(args[6], i, &vr[i]) < 0)
+            return NULL;
+    }
+    if (item_double(args[4], 0, &pr[0]) < 0 || item_double(args[4], 1, &pr[1]) < 0)
+        return NULL;
+    ex = st[0] - pr[0];
+    ey = st[1] - pr[1];
+    evx = st[3] - vr[0];
+    evy = st[4] - vr[1];
+    if (isinf(st[8])) {
+        PyErr_SetString(PyExc_ValueError, "math domain error");
+        return NULL;
+    }
+    c = cos(st[8]);
+    sn = sin(st[8]);
+    if (feedforward && (vr[0] != 0.0 || vr[1] != 0.0 || vr[2] != 0.0))
+        Py_RETURN_NONE;                    /* the drag trim: the Python law */
+    if (item_double(args[4], 2, &pr[2]) < 0)
+        return NULL;
+    yaw_ref = PyFloat_AsDouble(args[5]);
+    if (yaw_ref == -1.0 && PyErr_Occurred())
+        return NULL;
+    e[0] = c * ex + sn * ey;
+    e[1] = -sn * ex + c * ey;
+    e[2] = st[2] - pr[2];
+    e[3] = c * evx + sn * evy;
+    e[4] = -sn * evx + c * evy;
+    e[5] = st[5] - vr[2];
+    e[6] = st[6] - 0.0;
+    e[7] = st[7] - 0.0;
+    e[8] = py_rem(st[8] - yaw_ref + pi, two_pi) - pi;
+    e[9] = st[9];
+    e[10] = st[10];
+    e[11] = st[11];
+    for (i = 0; i < 4; i++) {
+        const double *a = k + 12 * i;
+        double acc = 0.0 + a[0] * e[0];
+        Py_ssize_t j;
+        for (j = 1; j < 12; j++)
+            acc = acc + a[j] * e[j];
+        u[i] = i == 0 ? u_hover - acc : -acc;
+    }
+    return tuple_of(u, 4);
+}
+
 static PyMethodDef cstep_functions[] = {
+    {"position_u", (PyCFunction)(void (*)(void))position_u, METH_FASTCALL,
+     "position_u(rows, u_hover, drag_feedforward, s, pos_ref, yaw_ref, vel_ref) -> (u_z, u_phi, u_theta, u_psi) or None"},
     {"attitude_u", (PyCFunction)(void (*)(void))attitude_u, METH_FASTCALL,
      "attitude_u(rows, u_z_max, s, roll_ref, pitch_ref, yaw_ref, thrust_norm) -> (u_z, u_phi, u_theta, u_psi)"},
     {NULL, NULL, 0, NULL},

@@ -108,13 +108,14 @@ def _dot12(k: Sequence[float], e: Sequence[float]) -> float:
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 
-try:                               # the attitude law compiled (sim_vehicle/_cstep.c), bit-equal to the Python one
-    from sim_vehicle._cstep import attitude_u as _attitude_u
-except ImportError:                # not built (or built before it had it): the Python law
-    _attitude_u = None
+try:                               # the control laws compiled (sim_vehicle/_cstep.c), bit-equal to the Python ones
+    from sim_vehicle._cstep import attitude_u as _attitude_u, position_u as _position_u
+except ImportError:                # not built (or built before it had them): the Python laws
+    _attitude_u = _position_u = None
 
-#: Which attitude law `AttitudeController.control_floats` runs: "compiled" with the compiled physics step
-#: (`sim_vehicle.model.STEP_IMPL`; ALTGUARD_SIM_STEP=python runs both in Python), else "python".
+#: Which laws `AttitudeController.control_floats` and `PositionLQR.control_floats` run: "compiled" with the
+#: compiled physics step (`sim_vehicle.model.STEP_IMPL`; ALTGUARD_SIM_STEP=python runs all in Python), else
+#: "python" (`python_floats`, the reference).
 ATTITUDE_IMPL = "compiled" if _attitude_u is not None and STEP_IMPL == "compiled" else "python"
 
 
@@ -144,6 +145,8 @@ class PositionLQR:
         self.u_hover = params.u_hover
         self.drag_feedforward = drag_feedforward
         self._rows = tuple(tuple(float(v) for v in row) for row in self.K)
+        self._flat_rows = tuple(v for row in self._rows for v in row)
+        self.compiled = _position_u if ATTITUDE_IMPL == "compiled" else None   # (see `control_floats`)
         self._g = params.gravity_mps2
         self._kdrag = 0.5 * params.air_density_kgpm3 * params.ref_area_m2 * params.drag_coefficient / params.mass_kg
         self._m_over_b = params.mass_kg / params.thrust_factor
@@ -159,6 +162,16 @@ class PositionLQR:
     def control_floats(self, state: Sequence[float], pos_ref_ned: Sequence[float], yaw_ref: float = 0.0,
                        vel_ref_ned: Sequence[float] = (0.0, 0.0, 0.0)) -> tuple[float, float, float, float]:
         """`control` on floats, returning a 4-tuple."""
+        if self.compiled is not None and type(state) is tuple:   # compiled, but for the drag trim (None)
+            u = self.compiled(self._flat_rows, self.u_hover, self.drag_feedforward, state, pos_ref_ned,
+                              yaw_ref, vel_ref_ned)
+            if u is not None:
+                return u
+        return self.python_floats(state, pos_ref_ned, yaw_ref, vel_ref_ned)
+
+    def python_floats(self, state: Sequence[float], pos_ref_ned: Sequence[float], yaw_ref: float = 0.0,
+                      vel_ref_ned: Sequence[float] = (0.0, 0.0, 0.0)) -> tuple[float, float, float, float]:
+        """`control_floats` in Python (the reference of the compiled law)."""
         # the model's state tuple is floats already (the hot path: every physics step); anything else converted
         x, y, z, vx, vy, vz, phi, th, psi, p, q, r = state if type(state) is tuple else map(float, state)
         rvx, rvy, rvz = float(vel_ref_ned[0]), float(vel_ref_ned[1]), float(vel_ref_ned[2])

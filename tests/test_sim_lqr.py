@@ -272,3 +272,40 @@ def test_the_compiled_attitude_law_equals_the_python_one_bit_for_bit():
         want = ATTITUDE.python_floats(s, *refs, thrust)
         assert type(got) is tuple and [v.hex() for v in got] == [v.hex() for v in want], (s, refs, thrust)
     assert ATTITUDE.control_floats((0.0,) * 12, 0, 0, 0, 1) == ATTITUDE.python_floats((0.0,) * 12, 0, 0, 0, 1)
+
+
+def test_the_compiled_position_law_equals_the_python_one_bit_for_bit():
+    """PositionLQR.control_floats compiled (sim_vehicle/_cstep.c `position_u`) equals `python_floats`, the
+    reference, bit for bit on random states and references (lists and tuples; moving references go the
+    Python way for the drag trim, with and without it), special values included; an infinite yaw raises
+    ValueError both ways, as math.cos does."""
+    import math
+    import random
+
+    import pytest
+
+    from sim_vehicle.lqr import ATTITUDE_IMPL
+    if ATTITUDE_IMPL != "compiled":
+        pytest.skip("the compiled control laws are not built (or ALTGUARD_SIM_STEP=python)")
+    rng = random.Random(12)
+    pool = (0.0, -0.0, 1e-300, -1e300, 1e300, math.pi, -math.pi, math.inf, -math.inf, math.nan)
+
+    def draw(scale: float) -> float:
+        return rng.choice(pool) if rng.random() < 0.04 else rng.gauss(0.0, scale)
+
+    for lqr in (POSITION, PositionLQR(PARAMS, drag_feedforward=False)):
+        for _ in range(15000):
+            s = tuple(draw(rng.choice((0.5, 3.0, 50.0))) for _ in range(12))
+            pos = [draw(5.0) for _ in range(3)]
+            vel = [rng.choice((0.0, -0.0, draw(1.0))) for _ in range(3)]
+            yaw = draw(2.0)
+            if rng.random() < 0.5:
+                pos, vel = tuple(pos), tuple(vel)
+            try:
+                want = lqr.python_floats(s, pos, yaw, vel)
+            except ValueError:
+                with pytest.raises(ValueError):
+                    lqr.control_floats(s, pos, yaw, vel)
+                continue
+            got = lqr.control_floats(s, pos, yaw, vel)
+            assert type(got) is tuple and [v.hex() for v in got] == [v.hex() for v in want], (s, pos, yaw, vel)
