@@ -377,32 +377,48 @@ static double py_rem(double vx, double wx) {
     return mod;
 }
 
-static PyObject *attitude_u(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    double k[18], e0, e1, e2, p, q, r, u[4], u_z_max, thrust, roll_ref, pitch_ref, yaw_ref, phi, th, psi;
-    PyObject *rows, *st;
+static const double PI = 3.141592653589793, TWO_PI = 2.0 * 3.141592653589793;   /* math.pi, 2.0 * math.pi */
+
+static double wrap_pi(double a) {         /* (a + _PI) % _TWO_PI - _PI, as sim_vehicle.lqr writes it */
+    return py_rem(a + PI, TWO_PI) - PI;
+}
+
+/* The arguments both laws share: 7 of them, `n_gains` floats in the tuple args[0] into k, the 12-float state
+ * tuple args[state_at] into st; -1 with an exception otherwise. */
+static int gains_and_state(const char *name, PyObject *const *args, Py_ssize_t nargs, Py_ssize_t n_gains,
+                           Py_ssize_t state_at, double *k, double *st) {
+    PyObject *rows = args[0], *state;
     Py_ssize_t i;
-    const double pi = 3.141592653589793, two_pi = 2.0 * 3.141592653589793;
-    (void)self;
     if (nargs != 7) {
-        PyErr_SetString(PyExc_TypeError, "attitude_u takes 7 arguments");
-        return NULL;
+        PyErr_Format(PyExc_TypeError, "%s takes 7 arguments", name);
+        return -1;
     }
-    rows = args[0];
-    st = args[2];
-    if (!PyTuple_Check(rows) || PyTuple_GET_SIZE(rows) != 18 || !PyTuple_Check(st) || PyTuple_GET_SIZE(st) != 12) {
-        PyErr_SetString(PyExc_TypeError, "attitude_u: rows must be 18 floats and the state a 12-tuple");
-        return NULL;
+    state = args[state_at];
+    if (!PyTuple_Check(rows) || PyTuple_GET_SIZE(rows) != n_gains || !PyTuple_Check(state)
+            || PyTuple_GET_SIZE(state) != 12) {
+        PyErr_Format(PyExc_TypeError, "%s: rows must be %zd floats and the state a 12-tuple", name, n_gains);
+        return -1;
     }
-    for (i = 0; i < 18; i++) {
+    for (i = 0; i < n_gains; i++)
         k[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(rows, i));
-    }
+    for (i = 0; i < 12; i++)
+        st[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(state, i));
+    return PyErr_Occurred() ? -1 : 0;
+}
+
+static PyObject *attitude_u(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    double k[18], st[12], e0, e1, e2, p, q, r, u[4], u_z_max, thrust, roll_ref, pitch_ref, yaw_ref, phi, th, psi;
+    Py_ssize_t i;
+    (void)self;
+    if (gains_and_state("attitude_u", args, nargs, 18, 2, k, st) < 0)
+        return NULL;
     u_z_max = PyFloat_AsDouble(args[1]);
-    phi = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 6));
-    th = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 7));
-    psi = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 8));
-    p = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 9));
-    q = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 10));
-    r = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 11));
+    phi = st[6];
+    th = st[7];
+    psi = st[8];
+    p = st[9];
+    q = st[10];
+    r = st[11];
     roll_ref = PyFloat_AsDouble(args[3]);
     pitch_ref = PyFloat_AsDouble(args[4]);
     yaw_ref = PyFloat_AsDouble(args[5]);
@@ -411,7 +427,7 @@ static PyObject *attitude_u(PyObject *self, PyObject *const *args, Py_ssize_t na
         return NULL;
     e0 = phi - roll_ref;
     e1 = th - pitch_ref;
-    e2 = py_rem(psi - yaw_ref + pi, two_pi) - pi;
+    e2 = wrap_pi(psi - yaw_ref);
     u[0] = thrust * u_z_max;
     for (i = 0; i < 3; i++) {
         const double *a = k + 6 * i;
@@ -436,26 +452,11 @@ static int item_double(PyObject *seq, Py_ssize_t i, double *out) {
  * infinite yaw raises ValueError as math.cos does. */
 static PyObject *position_u(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     double k[48], st[12], pr[3], vr[3], u_hover, yaw_ref, ex, ey, evx, evy, c, sn, e[12], u[4];
-    PyObject *rows, *state;
     Py_ssize_t i;
     int feedforward;
-    const double pi = 3.141592653589793, two_pi = 2.0 * 3.141592653589793;
     (void)self;
-    if (nargs != 7) {
-        PyErr_SetString(PyExc_TypeError, "position_u takes 7 arguments");
+    if (gains_and_state("position_u", args, nargs, 48, 3, k, st) < 0)
         return NULL;
-    }
-    rows = args[0];
-    state = args[3];
-    if (!PyTuple_Check(rows) || PyTuple_GET_SIZE(rows) != 48 || !PyTuple_Check(state)
-            || PyTuple_GET_SIZE(state) != 12) {
-        PyErr_SetString(PyExc_TypeError, "position_u: rows must be 48 floats and the state a 12-tuple");
-        return NULL;
-    }
-    for (i = 0; i < 48; i++)
-        k[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(rows, i));
-    for (i = 0; i < 12; i++)
-        st[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(state, i));
     u_hover = PyFloat_AsDouble(args[1]);
     feedforward = PyObject_IsTrue(args[2]);
     if (feedforward < 0 || PyErr_Occurred())
@@ -491,7 +492,7 @@ static PyObject *position_u(PyObject *self, PyObject *const *args, Py_ssize_t na
     e[5] = st[5] - vr[2];
     e[6] = st[6] - 0.0;
     e[7] = st[7] - 0.0;
-    e[8] = py_rem(st[8] - yaw_ref + pi, two_pi) - pi;
+    e[8] = wrap_pi(st[8] - yaw_ref);
     e[9] = st[9];
     e[10] = st[10];
     e[11] = st[11];

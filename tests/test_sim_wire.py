@@ -123,3 +123,105 @@ def test_what_is_not_a_valid_unsigned_v2_frame_is_left_to_pymavlink() -> None:
     keyed = mavlink.MAVLink(None)
     keyed.signing.secret_key = bytes(32)
     assert decoder.parse_datagram(keyed, frame) is None
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_fields_are_the_unpacked_payload_of_what_decode_decodes(seed: int) -> None:
+    """FrameDecoder.fields (the vehicle's setpoint path: no message object) gives, for every message, the
+    payload's values as the message's unpacker gives them from the zero-extended payload, exactly where
+    `decode` gives a message, and None where it declines."""
+    decoder = FrameDecoder()
+    mav = mavlink.MAVLink(None)
+    for msg, (mav.seq, mav.srcSystem, mav.srcComponent) in _messages(seed):
+        frame = bytes(msg.pack(mav))
+        values = decoder.fields(frame)
+        assert values is not None and decoder.decode(frame) is not None, msg.get_type()
+        size = type(msg).unpacker.size
+        assert values == type(msg).unpacker.unpack(frame[10:-2].ljust(size, b"\x00")[:size]), msg.get_type()
+        bad = frame[:-1] + bytes([frame[-1] ^ 1])
+        assert decoder.fields(bad) is None and decoder.decode(bad) is None
+    assert decoder.fields(b"") is None and decoder.fields(b"\xfd" * 11) is None
+
+
+def test_the_vehicles_setpoint_path_equals_the_message_path() -> None:
+    """MavlinkVehicle.poll_input takes a SET_ATTITUDE_TARGET from its payload's values (`fields`): the same
+    calls of the autopilot, the same counters as through the decoded message (`_frames` / `_dispatch`), for
+    masks, truncated payloads, the thrust_body extension, other targets, bad CRCs and a raising handler."""
+    import struct
+
+    from sim_vehicle.loop import build_vehicle
+    from sim_vehicle.mavlink_io import Machine, UdpEndpoint, parse_connect_url
+    from sim_vehicle.model import load_sim_config
+
+    class Sock:
+        def __init__(self) -> None:
+            self.inbox: list[bytes] = []
+
+        def setsockopt(self, *a: object) -> None:
+            pass
+
+        def bind(self, a: object) -> None:
+            pass
+
+        def setblocking(self, f: bool) -> None:
+            pass
+
+        def recvfrom(self, n: int) -> tuple[bytes, tuple[str, int]]:
+            if not self.inbox:
+                raise BlockingIOError
+            return self.inbox.pop(0), ("127.0.0.1", 14540)
+
+        def sendto(self, data: bytes, addr: object) -> int:
+            return len(data)
+
+    def vehicle():
+        sock = Sock()
+        machine = Machine(socket=lambda *a: sock, monotonic=lambda: 0.0, wall=lambda: 0.0, cpu=lambda: 0.0)
+        loop = build_vehicle(load_sim_config(None), UdpEndpoint(parse_connect_url("udpout:127.0.0.1:14540"),
+                                                                machine))
+        calls = []
+        ap = loop.ap
+        real = ap.set_attitude_target
+
+        def record(*args):
+            calls.append(args)
+            if args[3] == 0.25:
+                raise RuntimeError("a handler error")
+            return real(*args)
+        ap.set_attitude_target = record
+        return loop.vehicle, sock, calls
+
+    rng = random.Random(5)
+    gcs = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    data = []
+    for _ in range(300):
+        q = [rng.choice((1.0, 0.0, 0.5, float("nan"))) for _ in range(4)]
+        msg = gcs.set_attitude_target_encode(0, rng.choice((0, 1, 2)), rng.choice((0, 1, 5)),
+                                             rng.choice((0, 7, 32, 39, 64, 128, 0xFF)), q,
+                                             rng.choice((0.0, 0.1)), 0.0, rng.choice((0.0, -0.2)),
+                                             rng.choice((0.0, 0.25, 0.6, 1.0, 2.0)))
+        frame = bytes(msg.pack(gcs))
+        gcs.seq = (gcs.seq + 1) % 256
+        if rng.random() < 0.3:                       # the thrust_body extension, re-framed with its CRC
+            payload = frame[10:-2].ljust(39, b"\x00") + struct.pack("<3f", 0.0, 0.0, rng.choice((-0.7, -0.0)))
+            payload = payload.rstrip(b"\x00") or b"\x00"
+            body = bytes((len(payload),)) + frame[2:10] + payload
+            crc = mavlink.x25crc(body)
+            crc.accumulate(bytes((mavlink.MAVLink_set_attitude_target_message.crc_extra,)))
+            frame = b"\xfd" + body + struct.pack("<H", crc.crc)
+        if rng.random() < 0.05:
+            frame = frame[:-1] + bytes([frame[-1] ^ 1])
+        data.append(frame)
+    fast, fast_sock, fast_calls = vehicle()
+    slow, slow_sock, slow_calls = vehicle()
+    slow._fast_handlers = {}                          # everything through the decoded message
+    for frame in data:
+        fast_sock.inbox.append(frame)
+        slow_sock.inbox.append(frame)
+        fast.poll_input()
+        slow.poll_input()
+    assert len(fast_calls) > 100 and repr(fast_calls) == repr(slow_calls)      # (repr: NaN equals NaN)
+    assert vars(fast.counters) == vars(slow.counters)
+    assert fast.counters.handler_errors > 0 and fast.counters.rx_bad_crc > 0
+    assert (fast.ap.setpoints_accepted, fast.ap.setpoints_rejected) == (slow.ap.setpoints_accepted,
+                                                                        slow.ap.setpoints_rejected)
