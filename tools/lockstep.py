@@ -308,7 +308,7 @@ class Network:
                 if dest is None:
                     self.unreachable += 1
                     continue
-                dest.inbox.append((data, sock.address, now))
+                dest.inbox.append((data, sock.address, now))   # type: ignore[arg-type]
                 self.delivered += 1
         if self.lines_due <= now:
             due = math.inf
