@@ -361,10 +361,164 @@ static PyTypeObject StepperType = {
     .tp_methods = Stepper_methods,
 };
 
+/* attitude_u(rows, u_z_max, s, roll_ref, pitch_ref, yaw_ref, thrust_norm) -> (u_z, u_phi, u_theta, u_psi):
+ * `sim_vehicle.lqr.AttitudeController.control_floats` compiled (the reference, every physics step of the
+ * attitude modes): rows is its gain matrix's 3 rows of 6 as 18 floats, s the model's 12-float state tuple.
+ * The same operations in the same order: the yaw error wrapped with Python's float modulo (float_rem), each
+ * row's dot product summed from 0.0 left to right, then negated (tests/test_sim_lqr.py compares them). */
+static double py_rem(double vx, double wx) {
+    double mod = fmod(vx, wx);            /* CPython's float_rem, for the finite wx != 0 given here */
+    if (mod) {
+        if ((wx < 0) != (mod < 0))
+            mod += wx;
+    } else {
+        mod = copysign(0.0, wx);
+    }
+    return mod;
+}
+
+static const double PI = 3.141592653589793, TWO_PI = 2.0 * 3.141592653589793;   /* math.pi, 2.0 * math.pi */
+
+static double wrap_pi(double a) {         /* (a + _PI) % _TWO_PI - _PI, as sim_vehicle.lqr writes it */
+    return py_rem(a + PI, TWO_PI) - PI;
+}
+
+/* The arguments both laws share: 7 of them, `n_gains` floats in the tuple args[0] into k, the 12-float state
+ * tuple args[state_at] into st; -1 with an exception otherwise. */
+static int gains_and_state(const char *name, PyObject *const *args, Py_ssize_t nargs, Py_ssize_t n_gains,
+                           Py_ssize_t state_at, double *k, double *st) {
+    PyObject *rows = args[0], *state;
+    Py_ssize_t i;
+    if (nargs != 7) {
+        PyErr_Format(PyExc_TypeError, "%s takes 7 arguments", name);
+        return -1;
+    }
+    state = args[state_at];
+    if (!PyTuple_Check(rows) || PyTuple_GET_SIZE(rows) != n_gains || !PyTuple_Check(state)
+            || PyTuple_GET_SIZE(state) != 12) {
+        PyErr_Format(PyExc_TypeError, "%s: rows must be %zd floats and the state a 12-tuple", name, n_gains);
+        return -1;
+    }
+    for (i = 0; i < n_gains; i++)
+        k[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(rows, i));
+    for (i = 0; i < 12; i++)
+        st[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(state, i));
+    return PyErr_Occurred() ? -1 : 0;
+}
+
+static PyObject *attitude_u(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    double k[18], st[12], e0, e1, e2, p, q, r, u[4], u_z_max, thrust, roll_ref, pitch_ref, yaw_ref, phi, th, psi;
+    Py_ssize_t i;
+    (void)self;
+    if (gains_and_state("attitude_u", args, nargs, 18, 2, k, st) < 0)
+        return NULL;
+    u_z_max = PyFloat_AsDouble(args[1]);
+    phi = st[6];
+    th = st[7];
+    psi = st[8];
+    p = st[9];
+    q = st[10];
+    r = st[11];
+    roll_ref = PyFloat_AsDouble(args[3]);
+    pitch_ref = PyFloat_AsDouble(args[4]);
+    yaw_ref = PyFloat_AsDouble(args[5]);
+    thrust = PyFloat_AsDouble(args[6]);
+    if (PyErr_Occurred())
+        return NULL;
+    e0 = phi - roll_ref;
+    e1 = th - pitch_ref;
+    e2 = wrap_pi(psi - yaw_ref);
+    u[0] = thrust * u_z_max;
+    for (i = 0; i < 3; i++) {
+        const double *a = k + 6 * i;
+        u[i + 1] = -(0.0 + a[0] * e0 + a[1] * e1 + a[2] * e2 + a[3] * p + a[4] * q + a[5] * r);
+    }
+    return tuple_of(u, 4);
+}
+
+static int item_double(PyObject *seq, Py_ssize_t i, double *out) {
+    PyObject *v = PySequence_GetItem(seq, i);
+    if (v == NULL)
+        return -1;
+    *out = PyFloat_AsDouble(v);
+    Py_DECREF(v);
+    return (*out == -1.0 && PyErr_Occurred()) ? -1 : 0;
+}
+
+/* position_u(rows, u_hover, drag_feedforward, s, pos_ref, yaw_ref, vel_ref) -> (u_z, u_phi, u_theta, u_psi),
+ * or None with a velocity reference and the drag feed-forward on (its trim: the Python law then):
+ * `sim_vehicle.lqr.PositionLQR.control_floats` compiled, as `attitude_u` is (rows: the 4 rows of 12 gains as
+ * 48 floats; s: the 12-float state tuple; pos_ref and vel_ref: sequences of 3 numbers). math.cos of an
+ * infinite yaw raises ValueError as math.cos does. */
+static PyObject *position_u(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    double k[48], st[12], pr[3], vr[3], u_hover, yaw_ref, ex, ey, evx, evy, c, sn, e[12], u[4];
+    Py_ssize_t i;
+    int feedforward;
+    (void)self;
+    if (gains_and_state("position_u", args, nargs, 48, 3, k, st) < 0)
+        return NULL;
+    u_hover = PyFloat_AsDouble(args[1]);
+    feedforward = PyObject_IsTrue(args[2]);
+    if (feedforward < 0 || PyErr_Occurred())
+        return NULL;
+    for (i = 0; i < 3; i++) {              /* the Python law's order: vel_ref, then pos_ref x, y; z later */
+        if (item_double(args[6], i, &vr[i]) < 0)
+            return NULL;
+    }
+    if (item_double(args[4], 0, &pr[0]) < 0 || item_double(args[4], 1, &pr[1]) < 0)
+        return NULL;
+    ex = st[0] - pr[0];
+    ey = st[1] - pr[1];
+    evx = st[3] - vr[0];
+    evy = st[4] - vr[1];
+    if (isinf(st[8])) {
+        PyErr_SetString(PyExc_ValueError, "math domain error");
+        return NULL;
+    }
+    c = cos(st[8]);
+    sn = sin(st[8]);
+    if (feedforward && (vr[0] != 0.0 || vr[1] != 0.0 || vr[2] != 0.0))
+        Py_RETURN_NONE;                    /* the drag trim: the Python law */
+    if (item_double(args[4], 2, &pr[2]) < 0)
+        return NULL;
+    yaw_ref = PyFloat_AsDouble(args[5]);
+    if (yaw_ref == -1.0 && PyErr_Occurred())
+        return NULL;
+    e[0] = c * ex + sn * ey;
+    e[1] = -sn * ex + c * ey;
+    e[2] = st[2] - pr[2];
+    e[3] = c * evx + sn * evy;
+    e[4] = -sn * evx + c * evy;
+    e[5] = st[5] - vr[2];
+    e[6] = st[6] - 0.0;
+    e[7] = st[7] - 0.0;
+    e[8] = wrap_pi(st[8] - yaw_ref);
+    e[9] = st[9];
+    e[10] = st[10];
+    e[11] = st[11];
+    for (i = 0; i < 4; i++) {
+        const double *a = k + 12 * i;
+        double acc = 0.0 + a[0] * e[0];
+        Py_ssize_t j;
+        for (j = 1; j < 12; j++)
+            acc = acc + a[j] * e[j];
+        u[i] = i == 0 ? u_hover - acc : -acc;
+    }
+    return tuple_of(u, 4);
+}
+
+static PyMethodDef cstep_functions[] = {
+    {"position_u", (PyCFunction)(void (*)(void))position_u, METH_FASTCALL,
+     "position_u(rows, u_hover, drag_feedforward, s, pos_ref, yaw_ref, vel_ref) -> (u_z, u_phi, u_theta, u_psi) or None"},
+    {"attitude_u", (PyCFunction)(void (*)(void))attitude_u, METH_FASTCALL,
+     "attitude_u(rows, u_z_max, s, roll_ref, pitch_ref, yaw_ref, thrust_norm) -> (u_z, u_phi, u_theta, u_psi)"},
+    {NULL, NULL, 0, NULL},
+};
+
 static struct PyModuleDef cstep_module = {
     PyModuleDef_HEAD_INIT, "sim_vehicle._cstep",
     "The bicopter's physics step compiled (the pure-Python step in sim_vehicle.model is the reference).", -1,
-    NULL,
+    cstep_functions,
 };
 
 PyMODINIT_FUNC PyInit__cstep(void) {
