@@ -7,9 +7,11 @@ when it arrived.
   fly it through the ceiling.
 * The gateway stopped (SIGSTOP) for 1.5 s while the vehicle goes on sending telemetry, then sent a burst of
   BURST setpoints (three reading turns' worth): once it resumes, the telemetry that waited in its socket is
-  aged by the kernel's receive time, so every setpoint of the burst is judged against stale state (a
-  fallback), none against 1.5 s old data taken as fresh because it was read just now (with the read time,
-  34 of 96 were).
+  aged by the kernel's receive time, so the setpoints judged while that backlog is read are judged against
+  stale state (a fallback), none against 1.5 s old data taken as fresh because it was read just now (with
+  the read time, 34 of 96 were); once the backlog is read through (on the compiled plane, which serves the
+  vehicle's datagrams as they come, after 60-80 of the 96) the rest are judged against the fresh telemetry
+  that ended it, and no stale one follows a fresh one.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from sim_client import max_height_in_truth, simulator
 
 from altguard_tools import fly  # noqa: E402
 from altguard_tools.client import PX4_OFFBOARD, Client, mavlink  # noqa: E402
+from gateway.mavlink.router import FRAMES_PER_TURN
 
 pytestmark = pytest.mark.e2e
 
@@ -157,7 +160,14 @@ def test_telemetry_that_waited_in_the_socket_is_judged_by_its_true_age(tmp_path:
     with open(flight_log, newline="") as f:
         rows = [r for r in csv.DictReader(f) if float(r["t"]) >= resumed_t - 0.05]
     burst = [r for r in rows if r["reemitted"] == "0"][:BURST]
-    stale = [r for r in burst if r["fallback"] == "1" and "stale" in r["reason"]]
-    print(f"{len(stale)} of the {len(burst)} setpoints that waited were judged stale fallbacks")
-    assert len(burst) == BURST and len(stale) == BURST
+    stale = [r["fallback"] == "1" and "stale" in r["reason"] for r in burst]
+    first_fresh = stale.index(False) if False in stale else len(stale)
+    print(f"{sum(stale)} of the {len(burst)} setpoints that waited were judged stale fallbacks, "
+          f"the first {first_fresh} in a row")
+    assert len(burst) == BURST
+    # judged while the backlog is read: stale; once the vehicle's backlog is read through (the compiled plane
+    # serves the vehicle's datagrams as they come), against the fresh telemetry that ended it: never a stale
+    # one after a fresh one, and at least one reading turn's worth stale first (aged by the read time, the
+    # first would have been judged fresh)
+    assert first_fresh >= FRAMES_PER_TURN and not any(stale[first_fresh:])
     assert rows[-1]["fallback"] == "0"                                # and fresh again once caught up
