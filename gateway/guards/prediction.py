@@ -48,7 +48,7 @@ class LatencyPrediction:
     @property
     def empty(self) -> bool:
         """No command remembered (none sent yet, or forgotten when the vehicle stopped acting on them)."""
-        return not self.window._sent
+        return self.window.empty
 
     def record(self, t: float, value: float, acting: bool) -> None:
         """The command `value` sent at `t`: remembered while `acting`, else the window is forgotten.

@@ -156,6 +156,11 @@ class CommandWindow:
         """Forget every command (e.g. when the vehicle leaves external control)."""
         self._sent.clear()
 
+    @property
+    def empty(self) -> bool:
+        """No command remembered (none recorded yet, or cleared)."""
+        return not self._sent
+
     def prior(self, now_s: float, state_age_s: float, latency_s: float) -> PriorCommand | None:
         """The `PriorCommand` over the horizon from the state's time `now_s - state_age_s` to the new
         command's effect at `now_s + latency_s` (s), a command taking 0..`latency_s` to act (pass the
