@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 from gateway.guards.attitude import ThrustGuard
+from gateway.guards import manual
 from gateway.guards.manual import CLIMB_RATE, RELEASED, THRUST, ManualGuard, StickMap, px4_thrust
 from gateway.guards.prediction import LatencyPrediction
 from gateway.safety.prediction import PriorCommand
@@ -57,3 +58,19 @@ def test_the_manual_window_holds_thrust_of_sticks_in_a_thrust_mode_and_is_seeded
     assert g.prediction.empty and g.latched == RELEASED
     g._seed(STICKS, 1.3)
     assert g.prediction.empty                                  # not known: the filter's unknown prior
+
+
+def test_a_stick_passed_unread_and_out_of_range_leaves_the_latched_stick_unknown() -> None:
+    g = ManualGuard(guard_context(make_state(autopilot=PX4, custom_mode=STABILIZED)))
+    g._flown(1.0, CLIMB, 0.5)                                  # latched 0.5 in a climb-rate mode
+    z = manual._INT16                                          # MANUAL_CONTROL z: 0..1000
+    beyond = manual.Throttle("MANUAL_CONTROL z", "z", 1500, 0, z, False, 0.0, 1000.0)
+    g._passed_unread(1.1, beyond, ardupilot=False)             # passed in a mode that does not read it
+    assert g.latched is None                                   # the vehicle latched something the gateway cannot read
+    g._seed(STICKS, 1.2)
+    assert g.prediction.empty                                  # no seed: the filter's unknown prior
+    within = manual.Throttle("MANUAL_CONTROL z", "z", 300, 0, z, False, 0.0, 1000.0)
+    g._passed_unread(1.3, within, ardupilot=False)
+    assert g.latched == 0.3
+    g._passed_unread(1.4, "not decodable", ardupilot=False)
+    assert g.latched is None

@@ -328,10 +328,7 @@ class ManualGuard(Guard):
             return self._deny(frame, label, "throttle", math.nan, f"mode {hb.custom_mode} unknown")
         throttle = self._throttle(frame, ardupilot)
         if reading == NOT_READ:
-            if not isinstance(throttle, str) and not throttle.harmless and throttle.in_range():
-                self._flown(frame.now, None, throttle.stick)          # latched, not flown in this mode
-            elif not isinstance(throttle, str) and throttle.harmless:
-                self._flown(frame.now, None, RELEASED if ardupilot else 0.0)
+            self._passed_unread(frame.now, throttle, ardupilot)
             return Verdict.pass_()
         if isinstance(throttle, str):
             return self._deny(frame, label, "throttle", math.nan, throttle)
@@ -379,6 +376,18 @@ class ManualGuard(Guard):
             self.prediction.clear()
         else:
             self.prediction.record(now, m.thrust(stick), True)
+
+    def _passed_unread(self, now: float, throttle: Throttle | str, ardupilot: bool) -> None:
+        """A stick passed in a mode that does not read the throttle: the vehicle latches it all the same. A
+        stick the gateway cannot read (out of range, or not decodable: `throttle` is the reason) leaves what
+        the vehicle latched unknown, so nothing is seeded from it."""
+        if isinstance(throttle, str) or not (throttle.harmless or throttle.in_range()):
+            self.latched = None
+            self.prediction.clear()
+        elif throttle.harmless:
+            self._flown(now, None, RELEASED if ardupilot else 0.0)
+        else:
+            self._flown(now, None, throttle.stick)                     # latched, not flown in this mode
 
     def _seed(self, m: StickMap, now: float) -> None:
         """Before the first stick of a thrust mode: the thrust the vehicle flies on its latched stick, when
