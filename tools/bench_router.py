@@ -2,7 +2,8 @@
 verdicts on loopback UDP, beside a Python socket copy and mavlink-router in the same runs.
 
     python tools/bench_router.py [--repeats 5] [--duration 1.5] [--json FILE] [--quick]
-                                 [--only direct,copy,mavlink-router,gateway,gateway-python,gateway-compiled,mavproxy,router]
+                                 [--only direct,copy,mavlink-router,gateway,gateway-python,gateway-compiled,mavproxy,router,
+                                         gateway-compiled-nolook,gateway-compiled@base (with --base-root DIR)]
                                  [--mavlink-routerd PATH]
 
 What is measured is what the gateway actually works on, not a message it ignores:
@@ -52,6 +53,11 @@ Forwarders, each between a "vehicle" socket and a "GCS" socket of this tool:
 * gateway-python, gateway-compiled: the same gateway with ALTGUARD_DATAPLANE=python / compiled; the
              compiled one only if its extension (gateway.mavlink._dataplane) imports in the gateway's
              tree and ``gateway.cli --version`` runs with that setting, else skipped with a line saying so;
+* gateway-compiled-nolook (and -nolook of the other gateway forwarders; only with --only): the same gateway
+             with `safety.flight_guard: false` (`VARIANTS`): not a configuration to ship, a measurement of
+             what the flight guard's look at `filter_rate_hz` costs while the vehicle flies itself (the fake
+             vehicle is in OFFBOARD with no setpoint held, so the gateway watches it), beside the gateway as
+             shipped;
 * mavproxy:  ``mavproxy.py --master udpin:... --out udpout:... --daemon`` (only if installed; parses every
              message with pymavlink, so it is expected to saturate early);
 * router:    (only with --only) a minimal runner around gateway.mavlink.router.Router, no hooks.
@@ -181,6 +187,9 @@ TARGET_RATE = 40_000
 MAVLINK_ROUTERD_ENV = "ALTGUARD_BENCH_MAVLINK_ROUTERD"
 GATEWAYS = {"gateway": None, "gateway-python": "python", "gateway-compiled": "compiled"}   # ALTGUARD_DATAPLANE
 BASE_SUFFIX = "@base"        # a gateway forwarder run from --base-root
+#: Gateway variants for attributing its cost (opt-in with --only, e.g. gateway-compiled-nolook): the suffix and
+#: the configuration file given to it (the packaged defaults but these keys). Not a configuration to ship.
+VARIANTS = {"-nolook": "safety:\n  flight_guard: false\n"}
 DIRECTIONS = ("v->g", "g->v")
 
 
@@ -637,6 +646,22 @@ class Process(Forwarder):
             log.close()
             v.close()
             g.close()
+
+
+class GatewayProcess(Process):
+    """A gateway forwarder; `config` (YAML text, None: the packaged defaults) is written beside its log and
+    given as --config (a VARIANTS entry)."""
+
+    def __init__(self, *args, config: str | None = None, **kw) -> None:
+        super().__init__(*args, **kw)
+        self.config = config
+
+    def argv(self, a: int, b: int, workdir: Path) -> list[str]:
+        if self.config is None:
+            return self.argv_fn(a, b)
+        path = workdir / f"{self.name}.yaml"
+        path.write_text(self.config)
+        return [*self.argv_fn(a, b), "--config", str(path)]
 
 
 def mavlink_router_conf(vehicle_port: int, gcs_port: int) -> str:
@@ -1213,7 +1238,15 @@ def gateway_kind(name: str) -> str | None:
     """The GATEWAYS entry a forwarder name is (``gateway-compiled@base``: gateway-compiled from --base-root),
     or None for a forwarder that is not a gateway."""
     kind = name.removesuffix(BASE_SUFFIX)
+    for suffix in VARIANTS:
+        kind = kind.removesuffix(suffix)
     return kind if kind in GATEWAYS else None
+
+
+def gateway_variant(name: str) -> str | None:
+    """The VARIANTS suffix of a gateway forwarder's name (None: the gateway as shipped)."""
+    kind = name.removesuffix(BASE_SUFFIX)
+    return next((suffix for suffix in VARIANTS if kind.endswith(suffix)), None)
 
 
 def make_forwarders(names: list[str], gateway_root: Path = REPO, mavlink_routerd: str | None = None,
@@ -1232,14 +1265,17 @@ def make_forwarders(names: list[str], gateway_root: Path = REPO, mavlink_routerd
     def gateway(name: str, dataplane: str | None, root: Path) -> Process:
         what = "auto (ALTGUARD_DATAPLANE unset)" if dataplane is None else f"ALTGUARD_DATAPLANE={dataplane}"
         own = root == REPO
-        return Process(name, lambda a, b: [sys.executable, "-m", "gateway.cli",
-                                           "--vehicle", f"udpin:127.0.0.1:{a}",
-                                           "--gcs", f"udpin:127.0.0.1:{b}",
-                                           "--no-tlog"],
-                       f"python -m gateway.cli (full gateway, default config), data plane {what}"
-                       + ("" if own else f", from {root}"), root=root,
+        variant = gateway_variant(name)
+        return GatewayProcess(name, lambda a, b: [sys.executable, "-m", "gateway.cli",
+                                                  "--vehicle", f"udpin:127.0.0.1:{a}",
+                                                  "--gcs", f"udpin:127.0.0.1:{b}",
+                                                  "--no-tlog"],
+                       f"python -m gateway.cli (full gateway, "
+                       + ("default config" if variant is None else f"config {VARIANTS[variant]!r}")
+                       + f"), data plane {what}" + ("" if own else f", from {root}"), root=root,
                        ports=r"vehicle udpin:127\.0\.0\.1:(\d+) \| gcs udpin:127\.0\.0\.1:(\d+)" if own else None,
-                       env={"ALTGUARD_DATAPLANE": dataplane})
+                       env={"ALTGUARD_DATAPLANE": dataplane},
+                       config=None if variant is None else VARIANTS[variant])
 
     known: dict[str, Forwarder] = {
         "direct": Direct("direct", "no hop (floor)"),
@@ -1249,9 +1285,10 @@ def make_forwarders(names: list[str], gateway_root: Path = REPO, mavlink_routerd
                           "gateway.mavlink.router.Router alone, no hooks", ports=r"router listening on (\d+) (\d+)"),
     }
     for name, dataplane in GATEWAYS.items():
-        known[name] = gateway(name, dataplane, gateway_root)
-        if base_root is not None:
-            known[name + BASE_SUFFIX] = gateway(name + BASE_SUFFIX, dataplane, base_root)
+        for variant in ("", *VARIANTS):
+            known[name + variant] = gateway(name + variant, dataplane, gateway_root)
+            if base_root is not None:
+                known[name + variant + BASE_SUFFIX] = gateway(name + variant + BASE_SUFFIX, dataplane, base_root)
     mavproxy = shutil.which("mavproxy.py") or shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
     if mavproxy:
         known["mavproxy"] = Process("mavproxy", lambda a, b: [sys.executable, mavproxy,
