@@ -453,6 +453,60 @@ def test_a_parked_timer_does_not_wake_the_loop(plane: str, monkeypatch: pytest.M
 
 
 @pytest.mark.io
+def test_the_compiled_plane_calls_the_timers_within_its_run_with_what_it_served_counted(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled plane's on_due: a timer due while the plane serves the vehicle's telemetry (a slot's) runs
+    without the plane's run ending (one run for many timer calls), and sees every frame the plane served counted
+    in the link (frames_in, peer.last_rx, arrival_t) as a turn after the run's end would; a stop from a timer
+    ends the loop."""
+    from gateway.mavlink import dataplane
+    from gateway.mavlink.router import LatestFrame
+    if dataplane.compiled_module() is None:
+        pytest.skip("the compiled data plane is not built")
+    monkeypatch.setenv(dataplane.ENV_VAR, "compiled")
+    h = Harness(n_gcs=1)
+    slot = LatestFrame()
+    slot.sysid, slot.compid = VEHICLE, 1
+    h.router.add_latest(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, slot)
+    runs = [0]
+    run = dataplane.CompiledPlane.run
+
+    def counted(self: dataplane.CompiledPlane, timeout: float, on_due=None) -> list:
+        runs[0] += 1
+        return run(self, timeout, on_due)
+    monkeypatch.setattr(dataplane.CompiledPlane, "run", counted)
+    seen: list[tuple[int, int, float, float, float]] = []
+    link = h.vehicle_link
+
+    def tick() -> None:
+        last_rx = link.peers[0].last_rx if link.peers else -1.0
+        seen.append((slot.count, link.counters.frames_in, slot.t, link.arrival_t, last_rx))
+    h.router.call_every(0.002, tick)
+    h.start()
+    try:
+        v = h.client(link, VEHICLE)
+        a = h.client(h.gcs_links[0], GCS_A)
+        wait_until(lambda: len(seen) >= 5, 10, what="the timer")
+        runs0, calls0 = runs[0], len(seen)
+        for n in range(1, 201):
+            v.send(system_time(VEHICLE, n))
+            if n % 20 == 0:
+                a.recv_until(system_time(VEHICLE, n))              # served (forwarded) by then
+                wait_until(lambda: len(seen) > calls0 + n // 4, 10, what="timer calls among the telemetry")
+        wait_until(lambda: seen[-1][0] == 200, 10, what="every frame in the slot, seen by the timer")
+        assert h.router.data_plane == "compiled" and h.router.plane is not None and h.router.plane.served >= 200
+        taken = [x for x in seen if x[0]]
+        assert all(frames_in >= count for count, frames_in, *_ in taken)          # counted before the timer ran
+        assert all(arrival >= t and last_rx >= t for _, _, t, arrival, last_rx in taken)
+        assert len(seen) - calls0 > 4 * (runs[0] - runs0 + 1)              # the timers ran within the runs
+        h.router.call_soon(lambda: h.router.call_every(0.002, h.router.stop))
+        h.thread.join(5)
+        assert not h.thread.is_alive()                                    # stopped from a timer in the run
+    finally:
+        h.close()
+
+
+@pytest.mark.io
 def test_stop_from_another_thread_event_and_call_soon() -> None:
     v = open_link("udpin:127.0.0.1:0")
     g = open_link("udpin:127.0.0.1:0")

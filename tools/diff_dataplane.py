@@ -10,7 +10,9 @@ udpin GCS links, the vehicle peer gate (gateway.mavlink.vehicle_peer), the gatew
 slots for ATTITUDE and LOCAL_POSITION_NED of the vehicle (1, 1); observers that log every HEARTBEAT,
 COMMAND_ACK, PARAM_VALUE and TIMESYNC they see; guards on SET_ATTITUDE_TARGET (thrust clamped to 0.6: a
 rewrite), COMMAND_LONG (dropped), MISSION_REQUEST_LIST (passed, raising or returning what is not a frame) and
-unknown ids (dropped); a sink recording like the tlog), routed by `Router.run` in a thread. Sockets of the
+unknown ids (dropped); a sink recording like the tlog; a timer every TIMER_S, as the gateway's filter tick
+reads the vehicle link: the compiled plane calls the timers within its run, `Plane.run`'s on_due), routed by
+`Router.run` in a thread. Sockets of the
 tool: the vehicle, a foreign source on the vehicle port, two GCS peers on GCS link 1 and one on link 2.
 
 The streams (`streams`, seeded), sent in chunks each closed by a sentinel every receiver must see before the
@@ -26,7 +28,8 @@ Compared (`Rig.results`): the datagrams each tool socket received, in order; eve
 `full_turns`, a scheduling count: see gateway.mavlink.dataplane), the splitters' counters, the router's
 counters, the slots' frames and counts, the observers' and guards' logs (what each saw, in order), the gate's
 counters, what the sink (as a tlog) was shown (the frames of every vehicle datagram, every GCS frame's
-disposition; not the times). The compiled rig also reports how many frames its compiled plane served (it must be most).
+disposition; not the times), how many timer calls saw the vehicle link's counters behind its slots (none may;
+the timer calls themselves are a scheduling count, reported, not compared). The compiled rig also reports how many frames its compiled plane served (it must be most).
 Exit code 1 when anything differs (the first differences are printed). tests/test_dataplane_differential.py
 runs a bounded run.
 """
@@ -56,6 +59,7 @@ from altguard_tools.fuzz import Fuzzer
 VEHICLE = (1, 1)
 GCS = (255, 190)
 CHUNK = 400                    # datagrams per chunk (then the sentinel): well inside every socket buffer
+TIMER_S = 0.002                # the rig's timer (the gateway's filter tick is 0.01 s)
 TIMEOUT_S = 20.0               # a sentinel not seen in this long: the rig is stuck (an error, not a wait)
 _THRUST = struct.Struct("<f")
 
@@ -206,6 +210,9 @@ class Rig:
         self.router.set_unknown_guard(self._drop)
         self.recorded: list[tuple[Any, ...]] = []       # what the sink (a tlog) was shown, without the times
         self.router.add_sink(self)
+        self.ticks = 0                   # timer calls (a scheduling count: not compared)
+        self.lagging = 0                 # timer calls that saw the vehicle link's counters behind its slots
+        self.router.call_every(TIMER_S, self._tick)
         self.socks = {name: _udp() for name in ("vehicle", "foreign", "gcs1a", "gcs1b", "gcs2")}
         vport = self.vehicle_link.local_address[1]
         self.dest = {"vehicle": vport, "foreign": vport, "gcs1a": self.gcs_links[0].local_address[1],
@@ -230,6 +237,14 @@ class Rig:
         out = frames.repack(frame, header, p[:32] + _THRUST.pack(0.6) + p[36:])
         self.log.append(("rewrite", link.name, frame, out))
         return out
+
+    def _tick(self) -> None:
+        """A timer as the gateway's filter tick reads the vehicle link: every frame a slot took is counted in
+        the link's frames_in by then (the compiled plane calls the timers in its run: it adds its counters
+        first)."""
+        self.ticks += 1
+        if self.vehicle_link.counters.frames_in < sum(s.count for s in self.slots.values()):
+            self.lagging += 1
 
     # -- the sink (Router.add_sink), as a tlog: every vehicle datagram's frames, every GCS frame's disposition
     def record_batch(self, raws: Any, t: float | None = None) -> None:
@@ -331,6 +346,7 @@ class Rig:
         return {
             "received": self.received,
             "counters": counters,
+            "timer lagging the counters": self.lagging,
             "router": {k: getattr(r, k) for k in ("observer_errors", "guard_errors", "timer_errors", "guard_drops",
                                                   "unroutable", "link_errors")},
             "slots": {m: (s.frame, s.count) for m, s in self.slots.items()},
@@ -350,9 +366,9 @@ class Rig:
         self._sel.close()
 
 
-def run_plane(plane: str, frames_total: int, seed: int) -> tuple[dict[str, Any], float, tuple[int, int]]:
+def run_plane(plane: str, frames_total: int, seed: int) -> tuple[dict[str, Any], float, tuple[int, int], int]:
     """Route the streams on one data plane: (results, seconds, (vehicle frames, GCS frames) the compiled plane
-    served)."""
+    served, the rig's timer calls)."""
     rig = Rig(plane)
     t0 = time.monotonic()
     try:
@@ -369,7 +385,7 @@ def run_plane(plane: str, frames_total: int, seed: int) -> tuple[dict[str, Any],
         rig.stop()
         plane = rig.router.plane
         served = (plane.served, plane.gcs_served) if plane is not None else (0, 0)
-        return rig.results(), time.monotonic() - t0, served
+        return rig.results(), time.monotonic() - t0, served, rig.ticks
     finally:
         rig.close()
 
@@ -403,8 +419,8 @@ def compare(frames_total: int, seed: int) -> dict[str, Any]:
         raise RuntimeError("the compiled data plane is not built (gateway/mavlink/_dataplane.c)")
     saved = os.environ.get(ENV_VAR)
     try:
-        py, py_s, _ = run_plane("python", frames_total, seed)
-        cc, cc_s, (served, gcs_served) = run_plane("compiled", frames_total, seed)
+        py, py_s, _, py_ticks = run_plane("python", frames_total, seed)
+        cc, cc_s, (served, gcs_served), cc_ticks = run_plane("compiled", frames_total, seed)
     finally:
         if saved is None:
             os.environ.pop(ENV_VAR, None)
@@ -415,7 +431,8 @@ def compare(frames_total: int, seed: int) -> dict[str, Any]:
     return {"equal": not diffs, "differences": diffs, "python_s": py_s, "compiled_s": cc_s, "served": served,
             "vehicle_frames_in": read, "gcs_served": gcs_served,
             "gcs_frames_in": sum(py["counters"][name]["frames_in"] for name in ("gcs1", "gcs2")), "datagrams_received": sum(len(v) for v in py["received"].values()),
-            "log_entries": len(py["log"]), "frames": frames_total, "seed": seed}
+            "log_entries": len(py["log"]), "frames": frames_total, "seed": seed,
+            "timer_calls": {"python": py_ticks, "compiled": cc_ticks}}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -428,7 +445,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"diff_dataplane: {args.frames} frames (seed {args.seed}): vehicle frames read {r['vehicle_frames_in']}, "
           f"of them served by the compiled plane {r['served']}; GCS frames read {r['gcs_frames_in']}, served "
           f"{r['gcs_served']}; datagrams received by the tool "
-          f"{r['datagrams_received']}, hook log entries {r['log_entries']}; python {r['python_s']:.1f} s, "
+          f"{r['datagrams_received']}, hook log entries {r['log_entries']}; timer calls "
+          f"{r['timer_calls'].get('python', 0)} / {r['timer_calls'].get('compiled', 0)}; python {r['python_s']:.1f} s, "
           f"compiled {r['compiled_s']:.1f} s: " + ("IDENTICAL" if r["equal"] else "DIFFERENT"))
     for d in r["differences"]:
         print("  " + d)

@@ -52,6 +52,13 @@
  * Plane.run(..., gserve): also serves the GCS links of bitmask gserve; its result has a ninth element: None or
  *   [(GCS link number, handed-over datagrams or None, holding)] for the links whose state changed.
  * Plane.release_gcs() -> [(GCS link number, [datagram, ...])]; Plane.gcs_served() -> GCS frames served.
+ * Plane.run(..., gserve, on_due): with on_due (callable or None), the time being up with nothing for Python (no fd
+ *   ready, nothing handed over or kept, no GCS link's state changed) does not end the run: the counters are
+ *   added as at the end of a run, then on_due((served, arrival_t, drained_t, last read time or None, sink
+ *   errors, holding)) is called with what the run served so far (the run's result then counts from zero),
+ *   and returns None (the run ends, as it would have) or (timeout_s, wall_offset): the run goes on waiting
+ *   that long, with that wall offset and the slots' sources read again. The router's timers run there
+ *   (Router.run's `_on_due`) without the run's return and the next run's setup.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -1482,16 +1489,101 @@ static int register_extra(Plane *p, const int *fds, int n) {
     return 0;
 }
 
+/* The counters a run keeps (the vehicle's in `a`, the destinations', the GCS links'), added to the Python
+ * objects and zeroed: at the end of a run, and before it calls on_due. */
+static int flush_counters(Plane *p, PyObject *vcounters, Acc *a) {
+    Py_ssize_t i;
+    if (add_counter(vcounters, s_bytes_in, a->bytes_in) < 0 || add_counter(vcounters, s_frames_in, a->frames_in) < 0
+            || add_counter(vcounters, s_unstamped, a->unstamped) < 0)
+        return -1;
+    a->bytes_in = a->frames_in = a->unstamped = 0;
+    for (i = 0; i < p->ndest; i++) {
+        Dest *d = &p->dests[i];
+        if (add_counter(d->counters, s_frames_out, d->frames_out) < 0
+                || add_counter(d->counters, s_bytes_out, d->bytes_out) < 0
+                || add_counter(d->counters, s_dropped, d->dropped) < 0
+                || add_counter(d->counters, s_no_peer, d->no_peer) < 0)
+            return -1;
+        d->frames_out = d->bytes_out = d->dropped = d->no_peer = 0;
+    }
+    if (p->has_vdest) {
+        Dest *d = &p->vdest;
+        if (add_counter(d->counters, s_frames_out, d->frames_out) < 0
+                || add_counter(d->counters, s_bytes_out, d->bytes_out) < 0
+                || add_counter(d->counters, s_dropped, d->dropped) < 0
+                || add_counter(d->counters, s_no_peer, d->no_peer) < 0)
+            return -1;
+        d->frames_out = d->bytes_out = d->dropped = d->no_peer = 0;
+    }
+    for (i = 0; i < p->ngcs; i++) {
+        Gcs *g = &p->gcs[i];
+        if (add_counter(g->counters, s_bytes_in, g->bytes_in) < 0 || add_counter(g->counters, s_frames_in, g->frames_in) < 0
+                || add_counter(g->counters, s_rate_limited, g->rate_limited) < 0
+                || add_counter(g->splitter, s_frames, g->frames_in) < 0)
+            return -1;
+        g->bytes_in = g->frames_in = g->rate_limited = 0;
+    }
+    return 0;
+}
+
+/* The time is up (see on_due in the header): 1 when the run goes on (deadline, wall offset and slot sources
+ * renewed), 0 when it ends, -1 on an error. */
+static int call_due(Plane *p, PyObject *on_due, PyObject *vcounters, Acc *a, double drained_t, double *deadline,
+                    double *wall_offset) {
+    PyObject *res, *out;
+    Py_ssize_t i;
+    double timeout, offset;
+    for (i = 0; i < p->ngcs; i++)
+        if (p->gcs[i].handed != NULL || p->gcs[i].lo_held != p->gcs[i].was_held)
+            return 0;
+    if (p->lo_held)                  /* the rest of a read kept: the Python path's turn comes first */
+        return 0;
+    if (flush_counters(p, vcounters, a) < 0)
+        return -1;
+    if (a->have_read)
+        res = Py_BuildValue("(LdddLi)", a->served, a->arrival_t, drained_t, a->last_read, p->sink_errors, p->lo_held);
+    else
+        res = Py_BuildValue("(LddOLi)", a->served, a->arrival_t, drained_t, Py_None, p->sink_errors, p->lo_held);
+    if (res == NULL)
+        return -1;
+    p->sink_errors = 0;
+    a->served = 0;
+    a->arrival_t = -1.0 / 0.0;
+    a->last_read = -1.0;
+    a->have_read = 0;
+    out = PyObject_CallOneArg(on_due, res);
+    Py_DECREF(res);
+    if (out == NULL)
+        return -1;
+    if (out == Py_None) {
+        Py_DECREF(out);
+        return 0;
+    }
+    if (!PyArg_ParseTuple(out, "dd", &timeout, &offset)) {
+        Py_DECREF(out);
+        return -1;
+    }
+    Py_DECREF(out);
+    if (read_slot_ids(p) < 0)
+        return -1;
+    *wall_offset = offset;
+    *deadline = monotonic_s() + (timeout > 0 ? timeout : 0);
+    return 1;
+}
+
 static PyObject *Plane_run(Plane *p, PyObject *args) {
     double timeout, wall_offset, drained_t, deadline;
     int serve, vehicle_ready = 0, gserve = 0;
-    PyObject *extra, *vcounters, *eseq, *ready = NULL, *handed = NULL, *result = NULL, *gout = NULL;
+    PyObject *extra, *vcounters, *eseq, *ready = NULL, *handed = NULL, *result = NULL, *gout = NULL, *on_due = NULL;
     Py_ssize_t nextra, i;
     int efds[MAX_EXTRA];
     struct epoll_event evs[MAX_EXTRA + 1];
     Acc a = {0, 0, 0, 0, -1.0 / 0.0, -1.0, 0};
-    if (!PyArg_ParseTuple(args, "dOpddO|i", &timeout, &extra, &serve, &wall_offset, &drained_t, &vcounters, &gserve))
+    if (!PyArg_ParseTuple(args, "dOpddO|iO", &timeout, &extra, &serve, &wall_offset, &drained_t, &vcounters, &gserve,
+                          &on_due))
         return NULL;
+    if (on_due == Py_None)
+        on_due = NULL;
     if (!p->has_vdest)
         gserve = 0;
     p->stop = 0;
@@ -1573,7 +1665,7 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
             goto error;
         }
         if (r == 0)
-            break;
+            goto due;
         for (i = 0; i < r; i++) {
             PyObject *fd;
             Py_ssize_t k;
@@ -1627,7 +1719,7 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
                 if (any_extra)
                     break;
                 if (monotonic_s() >= deadline)
-                    break;
+                    goto due;
                 continue;
             }
         }
@@ -1667,37 +1759,24 @@ static PyObject *Plane_run(Plane *p, PyObject *args) {
         if (handed != NULL || any_extra)
             break;
         if (monotonic_s() >= deadline)
+            goto due;
+        continue;
+    due:                         /* the time is up, nothing for Python: on_due, or the run ends */
+        if (on_due == NULL || handed != NULL || p->stop || vehicle_ready || PyList_GET_SIZE(ready) > 0)
             break;
+        {
+            int go = call_due(p, on_due, vcounters, &a, drained_t, &deadline, &wall_offset);
+            if (go < 0)
+                goto error;
+            if (go == 0)
+                break;
+        }
     }
     /* the counters, as the Python path keeps them */
-    if (add_counter(vcounters, s_bytes_in, a.bytes_in) < 0 || add_counter(vcounters, s_frames_in, a.frames_in) < 0
-            || add_counter(vcounters, s_unstamped, a.unstamped) < 0)
+    if (flush_counters(p, vcounters, &a) < 0)
         goto error;
-    for (i = 0; i < p->ndest; i++) {
-        Dest *d = &p->dests[i];
-        if (add_counter(d->counters, s_frames_out, d->frames_out) < 0
-                || add_counter(d->counters, s_bytes_out, d->bytes_out) < 0
-                || add_counter(d->counters, s_dropped, d->dropped) < 0
-                || add_counter(d->counters, s_no_peer, d->no_peer) < 0)
-            goto error;
-        d->frames_out = d->bytes_out = d->dropped = d->no_peer = 0;
-    }
-    if (p->has_vdest) {
-        Dest *d = &p->vdest;
-        if (add_counter(d->counters, s_frames_out, d->frames_out) < 0
-                || add_counter(d->counters, s_bytes_out, d->bytes_out) < 0
-                || add_counter(d->counters, s_dropped, d->dropped) < 0
-                || add_counter(d->counters, s_no_peer, d->no_peer) < 0)
-            goto error;
-        d->frames_out = d->bytes_out = d->dropped = d->no_peer = 0;
-    }
     for (i = 0; i < p->ngcs; i++) {
         Gcs *g = &p->gcs[i];
-        if (add_counter(g->counters, s_bytes_in, g->bytes_in) < 0 || add_counter(g->counters, s_frames_in, g->frames_in) < 0
-                || add_counter(g->counters, s_rate_limited, g->rate_limited) < 0
-                || add_counter(g->splitter, s_frames, g->frames_in) < 0)
-            goto error;
-        g->bytes_in = g->frames_in = g->rate_limited = 0;
         if (g->handed != NULL || g->lo_held != g->was_held) {
             PyObject *item = Py_BuildValue("(nOi)", i, g->handed ? g->handed : Py_None, g->lo_held);
             if (item == NULL)

@@ -147,6 +147,8 @@ class CompiledPlane:
         self._vehicle_pump = pumps[id(vehicle)]
         self._extra = [g.fileno() for g in router.gcs_links] + [wake_fd]
         self._versions: tuple[int, ...] | None = None
+        self._due_of: Callable[[], float | None] | None = None      # run()'s on_due, and the plane's for it
+        self._due: Callable[[tuple[Any, ...]], Any] | None = None
         self.served = 0                  # frames the compiled plane served (the rest went the Python way)
         # the GCS side: the links whose datagrams it serves (the others go the Python way, every frame)
         gcs = router.gcs_links
@@ -272,9 +274,13 @@ class CompiledPlane:
                                   (v, "peers_version", v.peers_version),
                                   *((g, "peers_version", g.peers_version) for g in gcs)])
 
-    def run(self, timeout: float) -> list[Callable[[], None]]:
+    def run(self, timeout: float, on_due: Callable[[], float | None] | None = None) -> list[Callable[[], None]]:
         """Wait up to `timeout` s serving the vehicle's pass-through datagrams; return the pumps the router's
-        turn must serve (links ready, the vehicle link when it has datagrams handed over, the wake-up pipe)."""
+        turn must serve (links ready, the vehicle link when it has datagrams handed over, the wake-up pipe).
+
+        on_due(): called where the time is up with nothing for the router's turn but its timers (no link ready,
+        nothing handed over or kept), after what the run served so far is in the links' state as at its end:
+        the wait to go on with (s; `Router._wait_s`), or None to end the run there (`Router.run`'s `_on_due`)."""
         self._sync()
         v = self.vehicle
         router = self.router
@@ -288,20 +294,10 @@ class CompiledPlane:
                 if g._pending or id(g) in backlogged:        # type: ignore[attr-defined]
                     gserve &= ~(1 << k)
                     timeout = 0.0
+        due = self._due if on_due is self._due_of else self._make_due(on_due)
         ready, handed, served, arrival_t, drained_t, last, sink_errors, holding, gout = self.plane.run(
-            timeout, self._extra, serve, v._wall_offset, v._drained_t, v.counters, gserve)
-        v.plane_holds = holding
-        if sink_errors:
-            router.link_errors += sink_errors
-            router._err_log("router: a sink or a hook raised on frames the compiled plane served")
-        v._drained_t = drained_t
-        if served:
-            self.served += served
-            v.arrival_t = arrival_t
-            v._splitter.frames += served
-            peer = v._peer_list[0]
-            peer.last_rx = last
-            v.current_peer = peer
+            timeout, self._extra, serve, v._wall_offset, v._drained_t, v.counters, gserve, due)
+        self._absorb(served, arrival_t, drained_t, last, sink_errors, holding)
         pumps = self._pump_of_fd
         out = [pumps[fd] for fd in ready]
         if handed:
@@ -321,6 +317,52 @@ class CompiledPlane:
                 if g._pending and self._gcs_pumps[k] not in out:     # type: ignore[attr-defined]
                     out.append(self._gcs_pumps[k])
         return out
+
+    def _make_due(self, on_due: Callable[[], float | None] | None) -> Callable[[tuple[Any, ...]], Any] | None:
+        """The plane's on_due for `run`'s (made once for the router's loop): what the run served so far absorbed,
+        then on_due(); its wait with the vehicle link's wall offset now (a link tick follows the wall clock)."""
+        due = None
+        if on_due is not None:
+            v = self.vehicle
+            absorb = self._absorb
+
+            def due(result: tuple[Any, ...]) -> tuple[float, float] | None:
+                absorb(*result)
+                timeout = on_due()
+                return None if timeout is None else (timeout, v._wall_offset)
+        self._due_of, self._due = on_due, due
+        return due
+
+    def _absorb(self, served: int, arrival_t: float, drained_t: float, last: float | None, sink_errors: int,
+                holding: bool) -> None:
+        """What the plane served (since the run began, or since its last on_due), into the vehicle link's state
+        and the router's counters, as the Python path keeps them."""
+        v = self.vehicle
+        v.plane_holds = holding
+        if sink_errors:
+            router = self.router
+            router.link_errors += sink_errors
+            router._err_log("router: a sink or a hook raised on frames the compiled plane served")
+        v._drained_t = drained_t
+        if served:
+            self.served += served
+            v.arrival_t = arrival_t
+            v._splitter.frames += served
+            peer = v._peer_list[0]
+            peer.last_rx = last
+            v.current_peer = peer
+
+    def quiet(self) -> bool:
+        """Whether the next run would wait as this one did: no link with datagrams handed over or a backlog, the
+        tables and peers it was given unchanged (`_sync` would do nothing)."""
+        router = self.router
+        v = self.vehicle
+        if v._pending or router._backlogged or router.hooks_version != self._hooks_version:
+            return False
+        versions = (v.peers_version, router.timers_version, *(g.peers_version for g in router.gcs_links))
+        if versions != self._versions:
+            return False
+        return not any(getattr(g, "_pending", None) for g in router.gcs_links)
 
     def release(self) -> None:
         """The router's loop stops running the plane: the datagrams it kept from a read go to the vehicle

@@ -395,11 +395,33 @@ class Router:
         pumps = self._start()
         module = dataplane.compiled_module() if self.data_plane == "compiled" else None
         if module is not None:
-            self.plane = dataplane.CompiledPlane(self, module, pumps, self._wake_r, self._drain_wake)
+            self.plane = plane = dataplane.CompiledPlane(self, module, pumps, self._wake_r, self._drain_wake)
             gc.freeze()
+
+            turned = False           # on_due took the turn, then ended the run (the loop's next is a new run)
+
+            def on_due() -> float | None:
+                """The time is up and the plane has nothing for the turn but the timers: the turn the loop would
+                take (`_turn([])`) is taken here, without the run's return and the next run's setup; then the
+                wait to the next deadline, as the loop would take it. None ends the run instead: before the
+                turn (the loop then takes it), or after it when the loop's next run must be set up anew (the
+                plane's tables or peers changed, a link has datagrams handed over, a stop, a call_soon)."""
+                nonlocal turned
+                if self._stopping or (stop is not None and stop.is_set()) or self._soon or not plane.quiet():
+                    return None
+                self._woken_t = self._monotonic()
+                self._turn([])
+                if self._stopping or (stop is not None and stop.is_set()) or self._soon or not plane.quiet():
+                    turned = True
+                    return None
+                return self._wait_s()
             try:
                 while not self._stopping and not (stop is not None and stop.is_set()):
-                    served = self.plane.run(self._wait_s())
+                    served = plane.run(self._wait_s(), on_due)
+                    if turned:
+                        turned = False
+                        if not served:
+                            continue
                     self._woken_t = self._monotonic()
                     self._turn(served)
             finally:
