@@ -31,7 +31,9 @@ Two data planes, one behaviour:
   reads it before its socket), and the compiled plane keeps the rest of its read (`UdpLink.plane_holds`:
   the Python path reads no further meanwhile) to serve it, after Python routed the handed one, before it
   reads the socket again: every datagram in the order it came, each on the state the ones before it left.
-  Timers and own frames are Python's.
+  Timers and own frames are Python's; where a deadline comes with nothing else for Python, the plane calls the
+  router's turn from within its run (`run`'s on_due: what it served so far counted first), and waits on,
+  instead of returning (the next run would only be set up again the same way).
   tests/test_dataplane_differential.py (and tools/diff_dataplane.py at scale) compares the two.
 
 The compiled plane serves only where it can give the same results (`CompiledPlane.unsupported`): a UDP

@@ -47,7 +47,9 @@ An exception in an observer is counted and logged (at most once per second); in 
 the frame: a command that cannot be judged is not forwarded (fail safe). Timers (call_every) run in
 the same thread, scheduled on the links' monotonic clock (`Link.platform`: time.monotonic() but in the
 lockstep harness, which drives the loop by `turn()` on a virtual clock) without drift; a parked timer
-(`Timer.park`: nothing to do) keeps its phase but neither runs nor wakes run()'s wait. run() calls
+(`Timer.park`: nothing to do) keeps its phase but neither runs nor wakes run()'s wait. With the compiled data
+plane, a turn that has only the timers (and link ticks) to serve is taken from within the plane's wait
+(`CompiledPlane.run`'s on_due), the same turn without the wait's return and set-up. run() calls
 gc.freeze() (process-wide) so that full garbage collections do not pause the hot loop over every object
 imported before it.
 
