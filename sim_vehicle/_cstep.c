@@ -445,8 +445,10 @@ static int item_double(PyObject *seq, Py_ssize_t i, double *out) {
     return (*out == -1.0 && PyErr_Occurred()) ? -1 : 0;
 }
 
-/* position_u(rows, u_hover, drag_feedforward, s, pos_ref, yaw_ref, vel_ref) -> (u_z, u_phi, u_theta, u_psi),
- * or None with a velocity reference and the drag feed-forward on (its trim: the Python law then):
+/* position_u(rows, u_hover, drag_feedforward, s, pos_ref, yaw_ref, vel_ref[, trim]) -> (u_z, u_phi, u_theta,
+ * u_psi), or None with a velocity reference and the drag feed-forward on when `trim` (kdrag, gravity, m_over_b:
+ * `PositionLQR._trim`'s constants) is not given, or when the trim meets a value it would not take as it is
+ * (not finite, a zero thrust, |sin roll| > 1): the Python law then, which raises what it raises:
  * `sim_vehicle.lqr.PositionLQR.control_floats` compiled, as `attitude_u` is (rows: the 4 rows of 12 gains as
  * 48 floats; s: the 12-float state tuple; pos_ref and vel_ref: sequences of 3 numbers). math.cos of an
  * infinite yaw raises ValueError as math.cos does. */
@@ -455,6 +457,16 @@ static PyObject *position_u(PyObject *self, PyObject *const *args, Py_ssize_t na
     Py_ssize_t i;
     int feedforward;
     (void)self;
+    double u_trim, phi_trim = 0.0, th_trim = 0.0;
+    PyObject *trim = NULL;
+    if (nargs == 8) {                      /* the trim's constants: the 8th argument */
+        trim = args[7];
+        if (!PyTuple_Check(trim) || PyTuple_GET_SIZE(trim) != 3) {
+            PyErr_SetString(PyExc_TypeError, "position_u: trim must be (kdrag, gravity, m_over_b)");
+            return NULL;
+        }
+        nargs = 7;
+    }
     if (gains_and_state("position_u", args, nargs, 48, 3, k, st) < 0)
         return NULL;
     u_hover = PyFloat_AsDouble(args[1]);
@@ -477,8 +489,34 @@ static PyObject *position_u(PyObject *self, PyObject *const *args, Py_ssize_t na
     }
     c = cos(st[8]);
     sn = sin(st[8]);
-    if (feedforward && (vr[0] != 0.0 || vr[1] != 0.0 || vr[2] != 0.0))
-        Py_RETURN_NONE;                    /* the drag trim: the Python law */
+    u_trim = u_hover;
+    if (feedforward && (vr[0] != 0.0 || vr[1] != 0.0 || vr[2] != 0.0)) {
+        /* `PositionLQR._trim(c * rvx + s * rvy, -s * rvx + c * rvy, rvz)`, its operations in its order */
+        double kdrag, g, m_over_b, hx, hy, hz, kv, ax, ay, az, norm, sin_roll;
+        if (trim == NULL)
+            Py_RETURN_NONE;                /* the drag trim: the Python law */
+        kdrag = PyFloat_AsDouble(PyTuple_GET_ITEM(trim, 0));
+        g = PyFloat_AsDouble(PyTuple_GET_ITEM(trim, 1));
+        m_over_b = PyFloat_AsDouble(PyTuple_GET_ITEM(trim, 2));
+        if (PyErr_Occurred())
+            return NULL;
+        hx = c * vr[0] + sn * vr[1];
+        hy = -sn * vr[0] + c * vr[1];
+        hz = vr[2];
+        kv = kdrag * sqrt(hx * hx + hy * hy + hz * hz);
+        ax = kv * hx;
+        ay = kv * hy;
+        az = kv * hz - g;
+        norm = sqrt(ax * ax + ay * ay + az * az);
+        if (!isfinite(norm) || norm == 0.0 || !isfinite(ax) || !isfinite(ay) || !isfinite(az))
+            Py_RETURN_NONE;                /* nan, inf or a division by zero: the Python law */
+        sin_roll = ay / norm;
+        if (!(fabs(sin_roll) <= 1.0) || (ax == 0.0 && az == 0.0))
+            Py_RETURN_NONE;                /* asin's domain; atan2's signed zeros: the Python law */
+        u_trim = norm * m_over_b;
+        phi_trim = asin(sin_roll);
+        th_trim = atan2(-ax, -az);
+    }
     if (item_double(args[4], 2, &pr[2]) < 0)
         return NULL;
     yaw_ref = PyFloat_AsDouble(args[5]);
@@ -490,8 +528,8 @@ static PyObject *position_u(PyObject *self, PyObject *const *args, Py_ssize_t na
     e[3] = c * evx + sn * evy;
     e[4] = -sn * evx + c * evy;
     e[5] = st[5] - vr[2];
-    e[6] = st[6] - 0.0;
-    e[7] = st[7] - 0.0;
+    e[6] = st[6] - phi_trim;
+    e[7] = st[7] - th_trim;
     e[8] = wrap_pi(st[8] - yaw_ref);
     e[9] = st[9];
     e[10] = st[10];
@@ -502,14 +540,14 @@ static PyObject *position_u(PyObject *self, PyObject *const *args, Py_ssize_t na
         Py_ssize_t j;
         for (j = 1; j < 12; j++)
             acc = acc + a[j] * e[j];
-        u[i] = i == 0 ? u_hover - acc : -acc;
+        u[i] = i == 0 ? u_trim - acc : -acc;
     }
     return tuple_of(u, 4);
 }
 
 static PyMethodDef cstep_functions[] = {
     {"position_u", (PyCFunction)(void (*)(void))position_u, METH_FASTCALL,
-     "position_u(rows, u_hover, drag_feedforward, s, pos_ref, yaw_ref, vel_ref) -> (u_z, u_phi, u_theta, u_psi) or None"},
+     "position_u(rows, u_hover, drag_feedforward, s, pos_ref, yaw_ref, vel_ref[, trim]) -> (u_z, u_phi, u_theta, u_psi) or None"},
     {"attitude_u", (PyCFunction)(void (*)(void))attitude_u, METH_FASTCALL,
      "attitude_u(rows, u_z_max, s, roll_ref, pitch_ref, yaw_ref, thrust_norm) -> (u_z, u_phi, u_theta, u_psi)"},
     {NULL, NULL, 0, NULL},

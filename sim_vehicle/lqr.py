@@ -150,6 +150,7 @@ class PositionLQR:
         self._g = params.gravity_mps2
         self._kdrag = 0.5 * params.air_density_kgpm3 * params.ref_area_m2 * params.drag_coefficient / params.mass_kg
         self._m_over_b = params.mass_kg / params.thrust_factor
+        self._trim_constants = (self._kdrag, self._g, self._m_over_b)   # `_trim`'s, for the compiled law
 
     def control(self, state: np.ndarray | Sequence[float], pos_ref_ned: Sequence[float], yaw_ref: float = 0.0,
                 vel_ref_ned: Sequence[float] = (0.0, 0.0, 0.0)) -> np.ndarray:
@@ -162,9 +163,9 @@ class PositionLQR:
     def control_floats(self, state: Sequence[float], pos_ref_ned: Sequence[float], yaw_ref: float = 0.0,
                        vel_ref_ned: Sequence[float] = (0.0, 0.0, 0.0)) -> tuple[float, float, float, float]:
         """`control` on floats, returning a 4-tuple."""
-        if self.compiled is not None and type(state) is tuple:   # compiled, but for the drag trim (None)
+        if self.compiled is not None and type(state) is tuple:   # compiled, but for a trim it leaves (None)
             u = self.compiled(self._flat_rows, self.u_hover, self.drag_feedforward, state, pos_ref_ned,
-                              yaw_ref, vel_ref_ned)
+                              yaw_ref, vel_ref_ned, self._trim_constants)
             if u is not None:
                 return u
         return self.python_floats(state, pos_ref_ned, yaw_ref, vel_ref_ned)

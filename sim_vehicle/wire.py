@@ -101,13 +101,20 @@ def _maker(cls: type) -> Callable[..., Any] | None:
     return namespace["make"]
 
 
+_PACK_SPECS: dict[type, tuple[Callable[[Any], tuple], Any, bytes, bytes]] = {}
+_PACK_ARG_SPECS: dict[type, tuple[Callable[[tuple], tuple], Any, bytes, bytes]] = {}
+_DECODE_SPECS: dict[int, tuple | None] = {}
+
+
 class FramePacker:
     """MAVLink 2 frames, unsigned, packed as pymavlink's `msg.pack(mav)` packs them: the message class's
     struct, its fields in wire order, trailing zeros cut (one byte kept), the CRC with the class's CRC_EXTRA."""
 
     def __init__(self) -> None:
-        self._specs: dict[type, tuple[Callable[[Any], tuple], Any, bytes, bytes]] = {}
-        self._arg_specs: dict[type, tuple[Callable[[tuple], tuple], Any, bytes, bytes]] = {}
+        # one table per process, shared by every packer: a spec is a function of the class alone (a world
+        # per scenario would otherwise make them all again)
+        self._specs = _PACK_SPECS
+        self._arg_specs = _PACK_ARG_SPECS
 
     def pack(self, msg: Any, seq: int, sysid: int, compid: int) -> bytes:
         cls = msg.__class__
@@ -185,7 +192,7 @@ class FrameDecoder:
     """Unsigned MAVLink 2 frames of known messages decoded as pymavlink decodes them (module docstring)."""
 
     def __init__(self) -> None:
-        self._specs: dict[int, tuple | None] = {}
+        self._specs = _DECODE_SPECS          # shared by every decoder (a function of the message id alone)
 
     def decode(self, frame: bytes | bytearray) -> Any:
         """The message of one whole frame, or None (ask pymavlink)."""

@@ -222,6 +222,30 @@ class ImpairedEndpoint:
         self.endpoint.close()
 
 
+_TWOPI = random.TWOPI
+_sqrt, _log, _cos, _sin = math.sqrt, math.log, math.cos, math.sin
+
+
+def _gauss_written_out(rng: random.Random) -> float:
+    """`rng.gauss(0.0, 1.0)` as `_GaussMarkov.advance` writes it out (CPython's algorithm)."""
+    z = rng.gauss_next
+    rng.gauss_next = None
+    if z is None:
+        x2pi = rng.random() * _TWOPI
+        g2rad = _sqrt(-2.0 * _log(1.0 - rng.random()))
+        z = _cos(x2pi) * g2rad
+        rng.gauss_next = _sin(x2pi) * g2rad
+    return 0.0 + z * 1.0
+
+
+def _same_gauss() -> bool:
+    a, b = random.Random(20261224), random.Random(20261224)
+    return all(a.gauss(0.0, 1.0) == _gauss_written_out(b) for _ in range(9)) and a.random() == b.random()
+
+
+_GAUSS_INLINE = _same_gauss()                  # this Python's gauss is the one written out
+
+
 class _GaussMarkov:
     """x' = -x / tau + white noise, stationary standard deviation sigma, exact steps, clipped at 3 sigma;
     tau = 0: independent draws."""
@@ -234,6 +258,8 @@ class _GaussMarkov:
         self._dt = -1.0
         self._keep = 0.0
         self._kick = sigma
+        # a plain Random (not a subclass that draws otherwise) whose gauss is CPython's (inlined in `advance`)
+        self._plain_rng = _GAUSS_INLINE and type(rng) is random.Random
 
     def _clip(self, x: float) -> float:
         limit = CLIP_SIGMA * self.sigma
@@ -250,7 +276,19 @@ class _GaussMarkov:
             self._dt = dt
             self._keep = math.exp(-dt / self.tau_s)
             self._kick = self.sigma * math.sqrt(max(0.0, 1.0 - self._keep * self._keep))
-        x = self._keep * self.value + self._kick * self._rng.gauss(0.0, 1.0)
+        rng = self._rng
+        if self._plain_rng:          # `rng.gauss(0.0, 1.0)`, inline (CPython's, the same draws and arithmetic)
+            z = rng.gauss_next
+            rng.gauss_next = None
+            if z is None:
+                random_ = rng.random
+                x2pi = random_() * _TWOPI
+                g2rad = _sqrt(-2.0 * _log(1.0 - random_()))
+                z = _cos(x2pi) * g2rad
+                rng.gauss_next = _sin(x2pi) * g2rad
+            x = self._keep * self.value + self._kick * (0.0 + z * 1.0)
+        else:
+            x = self._keep * self.value + self._kick * rng.gauss(0.0, 1.0)
         limit = CLIP_SIGMA * self.sigma                   # `_clip(x)`, inline (the gust: every physics step)
         self.value = limit if x > limit else (-limit if x < -limit else x)
         return self.value

@@ -75,9 +75,11 @@ batches to a Dask cluster (`pip install altguard[campaign]`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import dataclasses
 import functools
+import gc
 import json
 import logging
 import math
@@ -87,7 +89,7 @@ import statistics
 import struct
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -409,11 +411,21 @@ def trim_integrator(ap: Any, updraft_mps: float, ardupilot: bool) -> None:
 
 
 class CampaignWorld(World):
-    """The lockstep world, also counting the steps spent above the boundary and keeping a trace."""
+    """The lockstep world, also counting the steps spent above the boundary (`World.above_steps`) and
+    keeping a trace (`record_trace`)."""
 
-    above_steps: int = 0
-    trace: list[tuple[float, float]] | None = None
     vehicle_timeout_s = 5.0                # a client waits this long for the vehicle (virtual s)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.above_m = BOUNDARY_M
+
+    def record_trace(self, trace: list[tuple[float, float]]) -> None:
+        """Append (t, truth height) to `trace` every 10 ms (after the step)."""
+        def record() -> None:
+            if round(self.t * 1000.0) % 10 == 0:
+                trace.append((self.t, -self.vehicle.ap.model.state_tuple[2]))
+        self.watch(record)
 
     def start_vehicle(self, height_m: float | None, ardupilot: bool, updraft_mps: float = 0.0) -> None:
         """Before the first step: the vehicle placed at `height_m`, settled in `updraft_mps`
@@ -426,14 +438,6 @@ class CampaignWorld(World):
     def counters(self) -> Any:
         """The gateway's counters (None without a gateway)."""
         return self.app.counters if self.app is not None else None
-
-    def step(self) -> None:
-        super().step()
-        h = -self.vehicle.ap.model.state_tuple[2]        # ap.height_m, without the property (every step)
-        if h > BOUNDARY_M:
-            self.above_steps += 1
-        if self.trace is not None and round(self.t * 1000.0) % 10 == 0:
-            self.trace.append((self.t, h))
 
 
 @dataclass
@@ -479,7 +483,8 @@ class Flight:
             world = CampaignWorld(gateway=cfg, sim=sc.sim_config(),
                                   autopilot=self.autopilot, setpoint_latch=latch, params=params,
                                   uplink=sc.uplink(), downlink=sc.downlink(), n_gcs=gcs_links(sc), seed=sc.seed)
-            world.trace = trace
+            if trace is not None:
+                world.record_trace(trace)
         self.world = world
 
     # ---- helpers
@@ -865,18 +870,41 @@ def row_of(sc: Scenario, out: Outcome) -> dict[str, Any]:
     return {**sc.factors(), **dataclasses.asdict(out)}
 
 
+#: the youngest generation's threshold while flying (CPython's default: 700 allocations)
+GC_YOUNG_THRESHOLD = 20_000
+
+
+@contextlib.contextmanager
+def flying_gc() -> Iterator[None]:
+    """The cyclic garbage collector set for flying many scenarios, meanwhile (its timing only: nothing a
+    flight computes depends on when cycles are collected): what exists before (the imports, the shipped
+    configuration, the dialect) frozen out of its scans (`gc.freeze`), and its youngest generation
+    collected every GC_YOUNG_THRESHOLD allocations instead of 700 (a flight frees nearly all it makes by
+    reference counting; the collector's passes over the live world were a few per cent of the CPU).
+    Both undone on exit."""
+    threshold = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(GC_YOUNG_THRESHOLD, *threshold[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*threshold)
+        gc.unfreeze()
+
+
 def run_specs(specs: Sequence[str], options: str, short: bool = False) -> list[dict[str, Any]]:
     """Fly the scenarios of `specs` (seeds or specs); one row each (the unit of work of the pool, Dask and
     the search). The gateway's log is silenced meanwhile: not "vehicle is ..." nor its STATUSTEXTs
-    (gateway.operator) for every scenario, the counters say it."""
+    (gateway.operator) for every scenario, the counters say it; the collector is set for it (`flying_gc`)."""
     rows = []
     log = logging.getLogger("gateway")
     level = log.level
     log.setLevel(logging.CRITICAL + 1)
     try:
-        for spec in specs:
-            sc = parse_spec(str(spec), short)
-            rows.append(row_of(sc, fly(sc, options)))
+        with flying_gc():
+            for spec in specs:
+                sc = parse_spec(str(spec), short)
+                rows.append(row_of(sc, fly(sc, options)))
     finally:
         log.setLevel(level)
     return rows

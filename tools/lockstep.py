@@ -497,6 +497,8 @@ class World:
     peak: TruthPeak = field(init=False, default_factory=TruthPeak)
     clients: list[Client] = field(init=False, default_factory=list)
     watchers: list[Callable[[], None]] = field(init=False, default_factory=list)
+    above_m: float = field(init=False, default=math.inf)   # `above_steps` counts the steps ended above this
+    above_steps: int = field(init=False, default=0)        # height (m above home; truth)
 
     def __post_init__(self) -> None:
         self.clock = VirtualClock()
@@ -649,6 +651,8 @@ class World:
             peak = self.peak
             if h > peak.height_m:
                 peak.height_m, peak.t = h, now
+            if h > self.above_m:
+                self.above_steps += 1
             vehicle_runs = ((now >= self._vehicle_stalled_until and not self.vehicle_stall.rate_hz > 0.0)
                             or self._runs("_vehicle_stalled_until", self.vehicle_stall, now))   # no stall: no call
             if vehicle_runs:
