@@ -280,10 +280,21 @@ class Stream:
 
 @dataclass
 class MissionUpload:
-    """An upload in progress: who sends it, how many items, the items received so far."""
+    """An upload in progress: who sends it, how many items, the items received so far, when the uploader
+    was last heard and when the next item was last asked for (sim clock s: `MavlinkVehicle._service_uploads`
+    asks again as the autopilots do)."""
 
     count: int
     items: list[tuple] = field(default_factory=list)
+    heard_s: float = -math.inf
+    requested_s: float = -math.inf
+
+
+#: an upload's item asked for again after this long without it, and the upload dropped after this long
+#: without a word from the uploader (s): PX4 (MavlinkMissionManager: MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT,
+#: MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT), ArduPilot (MissionItemProtocol: 1 s plus the stream slowdown,
+#: upload_timeout_ms)
+MISSION_RETRY_S = {"px4": (0.25, 5.0), "ardupilot": (1.0, 8.0)}
 
 
 def _payload(frame: bytes, size: int) -> bytes:
@@ -473,6 +484,8 @@ class MavlinkVehicle:
         while ap.mission_reached:
             self._send(self.mav.mission_item_reached_encode(ap.mission_reached.pop(0)))
             self._send(self._mission_current())
+        if self.uploads:
+            self._service_uploads(now)
         if now < self._streams_due_s:
             return
         due = math.inf                                # the next due time, as `_streams_changed` finds it
@@ -1006,7 +1019,7 @@ class MavlinkVehicle:
             self.uploads.pop(key, None)
             self._mission_ack(msg, msg.mission_type, mavlink.MAV_MISSION_ACCEPTED)
             return
-        self.uploads[key] = MissionUpload(msg.count)
+        self.uploads[key] = MissionUpload(msg.count, heard_s=self.ap.time_s)
         self._request_item(msg, 0)
 
     def _store_item(self, msg, item: tuple) -> None:
@@ -1014,6 +1027,7 @@ class MavlinkVehicle:
         upload = self.uploads.get(key)
         if upload is None:
             return
+        upload.heard_s = self.ap.time_s
         if msg.seq == len(upload.items):
             upload.items.append(item)
         if len(upload.items) == upload.count:
@@ -1029,9 +1043,26 @@ class MavlinkVehicle:
         """Ask the uploader for item `seq`: PX4 by MISSION_REQUEST_INT; ArduCopter by the older MISSION_REQUEST
         (MissionItemProtocol::queued_request_send), to which it expects a MISSION_ITEM_INT or MISSION_ITEM
         (an uploader that answers only MISSION_REQUEST_INT gets its upload cancelled, as at SITL)."""
+        self._send_request((msg.get_srcSystem(), msg.get_srcComponent(), msg.mission_type), seq)
+
+    def _send_request(self, key: tuple[int, int, int], seq: int) -> None:
         encode = (self.mav.mission_request_encode if self.ap.mav_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
                   else self.mav.mission_request_int_encode)
-        self._send(encode(msg.get_srcSystem(), msg.get_srcComponent(), seq, msg.mission_type))
+        upload = self.uploads.get(key)
+        if upload is not None:
+            upload.requested_s = self.ap.time_s
+        self._send(encode(key[0], key[1], seq, key[2]))
+
+    def _service_uploads(self, now: float) -> None:
+        """Ask again for the next item of an upload that has not come within the autopilot's retry time,
+        and drop an upload whose uploader has been silent past its protocol timeout (`MISSION_RETRY_S`)."""
+        retry_s, timeout_s = MISSION_RETRY_S[
+            "ardupilot" if self.ap.mav_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA else "px4"]
+        for key, upload in list(self.uploads.items()):
+            if now - upload.heard_s > timeout_s:
+                del self.uploads[key]
+            elif now - upload.requested_s > retry_s:
+                self._send_request(key, len(upload.items))
 
     def _on_mission_item_int(self, msg, frame: bytes) -> None:
         if self._for_my_missions(msg):

@@ -108,6 +108,7 @@ CEILING_M = 10.0
 BOUNDARY_M = 9.0
 CLAMP_M = 8.5                    # without a gateway: where the one-frame silence waits (Flight.clamp_m)
 SETTLE_S = 0.8                   # after the client sees the vehicle: the gateway reads its parameters
+COMMAND_RESEND_S = 0.5           # the clients send an unacknowledged command again this often (MAVSDK: 0.5 s)
 SIM_CONFIG: SimConfig = load_sim_config()
 MODEL = SIM_CONFIG.params
 DRAG_PER_MASS = 0.5 * MODEL.air_density_kgpm3 * MODEL.ref_area_m2 * MODEL.drag_coefficient / MODEL.mass_kg
@@ -489,7 +490,10 @@ class Flight:
 
     # ---- helpers
     def client(self, gcs: int = 0, sysid: int | None = None) -> Client:
-        return self.world.client(gcs=gcs, sysid=sysid)
+        """A client that sends an unacknowledged command again every COMMAND_RESEND_S (MAVSDK's cadence)."""
+        c = self.world.client(gcs=gcs, sysid=sysid)
+        c.command_resend_s = COMMAND_RESEND_S
+        return c
 
     def place(self, airborne: bool = True) -> None:
         """The vehicle at the start height, armed, in its hold mode (before the first step), or on the ground."""
@@ -701,10 +705,8 @@ class Flight:
         elif self.ardupilot:                                    # COMMAND_INT only, relative frame
             self.set_mode(c, None, AP_GUIDED)
             lat, lon = round(HOME[0] * 1e7), round(HOME[1] * 1e7)
-            t0 = c.now()
-            c.mav.command_int_send(1, 1, 6, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, math.nan, lat, lon,
-                                   height)
-            self.try_("reposition", lambda: c.wait(lambda: c.messages_since(t0, "COMMAND_ACK"), 3.0, "ack"))
+            self.try_("reposition", lambda: c.command_int_ack(mavlink.MAV_CMD_DO_REPOSITION, 6, (-1, 1, 0, math.nan),
+                                                              lat, lon, height, timeout=3.0))
         else:
             self.try_("reposition", lambda: c.command_ack(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan,
                                                           math.nan, math.nan, HOME[2] + height, timeout=3.0))

@@ -46,6 +46,8 @@ POSITION_MASK = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_T
 SETPOINT_PERIOD_S = 0.05           # 20 Hz, as MAVSDK streams
 CLIENT_SYSID, CLIENT_COMPID = 245, 190
 KEEP_MESSAGES = 20000              # messages kept per type (the oldest half is dropped beyond)
+COMMAND_RESEND_S = 1.0             # a command unacknowledged this long is sent again (QGC: 1.2 s)
+MISSION_RETRY_S = 0.5              # MISSION_COUNT unanswered this long is sent again (MAVSDK's timeout: 0.5 s)
 
 
 class Transport(Protocol):
@@ -179,6 +181,7 @@ class Client:
     """A GCS (sysid 245, compid 190) talking to system 1 (PX4) over `transport`, on `pacer`'s time."""
 
     autopilot_heartbeats_only = False   # keep HEARTBEATs from every component
+    command_resend_s = COMMAND_RESEND_S  # `command_ack`'s resend period (s)
 
     def __init__(self, transport: Transport, pacer: Pacer, sysid: int = CLIENT_SYSID,
                  compid: int = CLIENT_COMPID) -> None:
@@ -302,28 +305,37 @@ class Client:
 
     # ---- commands
     def command_ack(self, command: int, *params: float, timeout: float = 10.0,
-                    tick: Callable[[], None] | None = None, target: tuple[int, int] = (1, 1)) -> Any:
-        """COMMAND_LONG to `target`, resent once a second (like GCSs) until its COMMAND_ACK addressed to this
-        client (not one of a gateway's own requests) is returned; `tick` runs meanwhile (a setpoint stream)."""
+                    tick: Callable[[], None] | None = None, target: tuple[int, int] = (1, 1),
+                    resend_s: float | None = None) -> Any:
+        """COMMAND_LONG to `target`, sent again every `resend_s` (default: `command_resend_s`) with its
+        confirmation field counted up (as GCSs do: the MAVLink command protocol's retry) until its
+        COMMAND_ACK addressed to this client (not one of a gateway's own requests) is returned; `tick` runs
+        meanwhile (a setpoint stream)."""
+        resend_s = self.command_resend_s if resend_s is None else resend_s
         p = list(params) + [0.0] * (7 - len(params))
         t0 = self.pacer.now()
         last = -math.inf
+        confirmation = 0
         me = (self.mav.srcSystem, self.mav.srcComponent)
 
         def acked() -> Any:
-            nonlocal last
-            if self.pacer.now() - last > 1.0:
+            nonlocal last, confirmation
+            if self.pacer.now() - last > resend_s:
+                if last != -math.inf:
+                    confirmation = min(confirmation + 1, 255)
                 last = self.pacer.now()
-                self.mav.command_long_send(*target, command, 0, *p)
+                self.mav.command_long_send(*target, command, confirmation, *p)
             return next((m for m in self.messages_since(t0, "COMMAND_ACK") if m.command == command
                          and (m.target_system, m.target_component) == me), None)
         return self.wait(acked, timeout, f"COMMAND_ACK for {command}", tick)
 
     def command_int_ack(self, command: int, frame: int, params: Sequence[float] = (), x: int = 0, y: int = 0,
                         z: float = 0.0, timeout: float = 10.0, tick: Callable[[], None] | None = None,
-                        target: tuple[int, int] = (1, 1)) -> Any:
+                        target: tuple[int, int] = (1, 1), resend_s: float | None = None) -> Any:
         """COMMAND_INT to `target` (MAV_FRAME `frame`, param1..4 `params`, x/y as sent: degE7 for global
-        frames, z), resent once a second until its COMMAND_ACK addressed to this client is returned."""
+        frames, z), sent again every `resend_s` (default: `command_resend_s`) until its COMMAND_ACK addressed
+        to this client is returned (COMMAND_INT has no confirmation field: the same frame again)."""
+        resend_s = self.command_resend_s if resend_s is None else resend_s
         p = list(params) + [0.0] * (4 - len(params))
         t0 = self.pacer.now()
         last = -math.inf
@@ -331,7 +343,7 @@ class Client:
 
         def acked() -> Any:
             nonlocal last
-            if self.pacer.now() - last > 1.0:
+            if self.pacer.now() - last > resend_s:
                 last = self.pacer.now()
                 self.mav.command_int_send(*target, frame, command, 0, 0, *p, x, y, z)
             return next((m for m in self.messages_since(t0, "COMMAND_ACK") if m.command == command
@@ -441,23 +453,36 @@ class Client:
         """SET_MODE (11) to system 1 with the custom-mode flag."""
         self.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
 
-    def upload_mission(self, items: Sequence[tuple[int, float, float, float]], timeout: float = 10.0) -> int:
-        """Upload (command, lat deg, lon deg, relative alt m) items as MISSION_ITEM_INT (frame 6) to (1, 1);
-        the MISSION_ACK type."""
+    def upload_mission(self, items: Sequence[tuple[int, float, float, float]], timeout: float = 10.0,
+                       retry_s: float = MISSION_RETRY_S, tick: Callable[[], None] | None = None) -> int:
+        """Upload (command, lat deg, lon deg, relative alt m) items as MISSION_ITEM_INT (frame 6) to (1, 1) as
+        a GCS's mission transfer does it (MAVSDK's, QGC's) on a lossy link: MISSION_COUNT sent again every
+        `retry_s` until the vehicle asks for an item (or answers MISSION_ACK), and every MISSION_REQUEST_INT
+        or MISSION_REQUEST answered with its item, each time it is asked (the vehicle asks again for what
+        did not arrive); the MISSION_ACK type. AssertionError after `timeout` s (e.g. the MISSION_ACK lost:
+        upload again)."""
         t0 = self.pacer.now()
         self.mav.mission_count_send(1, 1, len(items), 0)
-        sent: set[int] = set()
+        last_count = t0
+        answered: set[int] = set()      # the requests answered (ids of the kept messages)
 
         def step() -> Any:    # PX4 asks by MISSION_REQUEST_INT, ArduCopter by MISSION_REQUEST: both answered
-            for m in self.messages_since(t0, "MISSION_REQUEST_INT") + self.messages_since(t0, "MISSION_REQUEST"):
-                if m.seq not in sent and m.seq < len(items):
-                    sent.add(m.seq)
+            nonlocal last_count
+            acks = self.messages_since(t0, "MISSION_ACK")
+            if acks:
+                return acks[0]
+            requests = self.messages_since(t0, "MISSION_REQUEST_INT") + self.messages_since(t0, "MISSION_REQUEST")
+            for m in requests:
+                if id(m) not in answered and m.seq < len(items):
+                    answered.add(id(m))
                     cmd, lat, lon, alt = items[m.seq]
                     self.mav.mission_item_int_send(1, 1, m.seq, 6, cmd, 0, 1, 0, 0, 0, 0, int(lat * 1e7),
                                                    int(lon * 1e7), alt, 0)
-            acks = self.messages_since(t0, "MISSION_ACK")
-            return acks[0] if acks else None
-        return self.wait(step, timeout, "MISSION_ACK").type
+            if not requests and self.pacer.now() - last_count >= retry_s:
+                last_count = self.pacer.now()
+                self.mav.mission_count_send(1, 1, len(items), 0)
+            return None
+        return self.wait(step, timeout, "MISSION_ACK", tick).type
 
 
 class ArduPilotClient(Client):
