@@ -545,7 +545,76 @@ static PyObject *position_u(PyObject *self, PyObject *const *args, Py_ssize_t na
     return tuple_of(u, 4);
 }
 
+/* gauss_markov(rng, value, keep, kick, limit) -> keep * value + kick * rng.gauss(0.0, 1.0), clipped to
+ * +-limit: `sim_vehicle.world._GaussMarkov.advance`'s step compiled, CPython's random.Random.gauss written
+ * out (its cached second draw `gauss_next` read and written on `rng`; rng.random() called as it calls it;
+ * the same libm log, sqrt, cos, sin), so the draws, their order and the value are bit-equal
+ * (tests/test_sim_world.py compares them). */
+static PyObject *gauss_markov(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    static PyObject *s_gauss_next = NULL, *s_random = NULL;
+    PyObject *rng, *zo, *r;
+    double value, keep, kick, limit, z, x, x2pi, g2rad, u;
+    (void)self;
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "gauss_markov takes 5 arguments");
+        return NULL;
+    }
+    if (s_gauss_next == NULL && (s_gauss_next = PyUnicode_InternFromString("gauss_next")) == NULL)
+        return NULL;
+    if (s_random == NULL && (s_random = PyUnicode_InternFromString("random")) == NULL)
+        return NULL;
+    rng = args[0];
+    value = PyFloat_AsDouble(args[1]);
+    keep = PyFloat_AsDouble(args[2]);
+    kick = PyFloat_AsDouble(args[3]);
+    limit = PyFloat_AsDouble(args[4]);
+    if (PyErr_Occurred())
+        return NULL;
+    zo = PyObject_GetAttr(rng, s_gauss_next);             /* z = self.gauss_next */
+    if (zo == NULL)
+        return NULL;
+    if (PyObject_SetAttr(rng, s_gauss_next, Py_None) < 0) {   /* self.gauss_next = None */
+        Py_DECREF(zo);
+        return NULL;
+    }
+    if (zo == Py_None) {
+        Py_DECREF(zo);
+        r = PyObject_CallMethodNoArgs(rng, s_random);     /* x2pi = random() * TWOPI */
+        if (r == NULL)
+            return NULL;
+        u = PyFloat_AsDouble(r);
+        Py_DECREF(r);
+        if (u == -1.0 && PyErr_Occurred())
+            return NULL;
+        x2pi = u * (2.0 * 3.141592653589793);
+        r = PyObject_CallMethodNoArgs(rng, s_random);     /* g2rad = sqrt(-2.0 * log(1.0 - random())) */
+        if (r == NULL)
+            return NULL;
+        u = PyFloat_AsDouble(r);
+        Py_DECREF(r);
+        if (u == -1.0 && PyErr_Occurred())
+            return NULL;
+        g2rad = sqrt(-2.0 * log(1.0 - u));
+        z = cos(x2pi) * g2rad;
+        r = PyFloat_FromDouble(sin(x2pi) * g2rad);        /* self.gauss_next = sin(x2pi) * g2rad */
+        if (r == NULL || PyObject_SetAttr(rng, s_gauss_next, r) < 0) {
+            Py_XDECREF(r);
+            return NULL;
+        }
+        Py_DECREF(r);
+    } else {
+        z = PyFloat_AsDouble(zo);
+        Py_DECREF(zo);
+        if (z == -1.0 && PyErr_Occurred())
+            return NULL;
+    }
+    x = keep * value + kick * (0.0 + z * 1.0);             /* mu + z * sigma, mu 0.0, sigma 1.0 */
+    return PyFloat_FromDouble(x > limit ? limit : (x < -limit ? -limit : x));
+}
+
 static PyMethodDef cstep_functions[] = {
+    {"gauss_markov", (PyCFunction)(void (*)(void))gauss_markov, METH_FASTCALL,
+     "gauss_markov(rng, value, keep, kick, limit) -> the Gauss-Markov step's clipped value"},
     {"position_u", (PyCFunction)(void (*)(void))position_u, METH_FASTCALL,
      "position_u(rows, u_hover, drag_feedforward, s, pos_ref, yaw_ref, vel_ref[, trim]) -> (u_z, u_phi, u_theta, u_psi) or None"},
     {"attitude_u", (PyCFunction)(void (*)(void))attitude_u, METH_FASTCALL,

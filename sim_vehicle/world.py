@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import random
 import time
 from collections import deque
@@ -245,6 +246,15 @@ def _same_gauss() -> bool:
 
 _GAUSS_INLINE = _same_gauss()                  # this Python's gauss is the one written out
 
+try:                                           # the step compiled (sim_vehicle/_cstep.c), bit-equal
+    from sim_vehicle._cstep import gauss_markov as _gauss_markov
+except ImportError:                            # not built (or an older build without it)
+    _gauss_markov = None
+#: which Gauss-Markov step `_GaussMarkov.advance` runs on a plain Random: "compiled" or "python" (as the
+#: physics step: ALTGUARD_SIM_STEP=python runs all in Python)
+GAUSS_MARKOV_IMPL = ("compiled" if _gauss_markov is not None and _GAUSS_INLINE
+                     and os.environ.get("ALTGUARD_SIM_STEP") != "python" else "python")
+
 
 class _GaussMarkov:
     """x' = -x / tau + white noise, stationary standard deviation sigma, exact steps, clipped at 3 sigma;
@@ -260,6 +270,7 @@ class _GaussMarkov:
         self._kick = sigma
         # a plain Random (not a subclass that draws otherwise) whose gauss is CPython's (inlined in `advance`)
         self._plain_rng = _GAUSS_INLINE and type(rng) is random.Random
+        self._compiled = self._plain_rng and GAUSS_MARKOV_IMPL == "compiled"
 
     def _clip(self, x: float) -> float:
         limit = CLIP_SIGMA * self.sigma
@@ -277,6 +288,9 @@ class _GaussMarkov:
             self._keep = math.exp(-dt / self.tau_s)
             self._kick = self.sigma * math.sqrt(max(0.0, 1.0 - self._keep * self._keep))
         rng = self._rng
+        if self._compiled:           # the step compiled (sim_vehicle/_cstep.c: the same draws and arithmetic)
+            self.value = _gauss_markov(rng, self.value, self._keep, self._kick, CLIP_SIGMA * self.sigma)
+            return self.value
         if self._plain_rng:          # `rng.gauss(0.0, 1.0)`, inline (CPython's, the same draws and arithmetic)
             z = rng.gauss_next
             rng.gauss_next = None

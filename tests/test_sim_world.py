@@ -169,3 +169,30 @@ def test_running_simulator_delays_and_noises_its_telemetry():
         heights = [-m.z for m in client.messages_since(t0, "LOCAL_POSITION_NED")]
         assert 0.01 < statistics.pstdev(heights) < 0.04 and max(abs(h) for h in heights) <= 0.06 + 1e-6
         assert abs(world.peak_m) < 1e-3                     # the truth: resting on the ground
+
+
+@pytest.mark.parametrize("impl", ["compiled", "inline"])
+def test_the_gauss_markov_steps_written_out_equal_random_gauss_bit_for_bit(impl: str):
+    """`_GaussMarkov.advance` compiled (sim_vehicle/_cstep.c `gauss_markov`) and with CPython's gauss written
+    out give the values, and leave the generator in the state, that `rng.gauss(0.0, 1.0)` gives: the same
+    draws in the same order, other draws of the shared generator between them (its cached second draw
+    included), correlated and white, clipped or not."""
+    from sim_vehicle import world as w
+    if impl == "compiled" and w.GAUSS_MARKOV_IMPL != "compiled":
+        pytest.skip("the compiled Gauss-Markov step is not built (or ALTGUARD_SIM_STEP=python)")
+    if not w._GAUSS_INLINE:
+        pytest.skip("this Python's random.gauss is not the one written out")
+    for sigma, tau in ((0.3, 0.5), (1.0, 0.0), (2.0, 1e-4), (0.05, 30.0)):
+        fast_rng, ref_rng = random.Random(41), random.Random(41)
+        fast, ref = w._GaussMarkov(sigma, tau, fast_rng), w._GaussMarkov(sigma, tau, ref_rng)
+        fast._compiled = impl == "compiled"
+        fast._plain_rng = True
+        ref._compiled = ref._plain_rng = False               # `rng.gauss`, the reference
+        for k in range(6000):
+            dt = (0.001, 0.02, 0.0, 0.25)[k % 4]
+            assert fast.advance(dt).hex() == ref.advance(dt).hex(), (sigma, tau, k)
+            if k % 7 == 0:                                   # the generator is shared (the link, the noise)
+                assert fast_rng.random() == ref_rng.random()
+            if k % 11 == 0:
+                assert fast_rng.gauss(0.0, 1.0) == ref_rng.gauss(0.0, 1.0)
+        assert fast_rng.getstate() == ref_rng.getstate() and fast_rng.gauss_next == ref_rng.gauss_next
