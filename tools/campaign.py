@@ -75,9 +75,11 @@ batches to a Dask cluster (`pip install altguard[campaign]`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import dataclasses
 import functools
+import gc
 import json
 import logging
 import math
@@ -87,7 +89,7 @@ import statistics
 import struct
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -106,6 +108,7 @@ CEILING_M = 10.0
 BOUNDARY_M = 9.0
 CLAMP_M = 8.5                    # without a gateway: where the one-frame silence waits (Flight.clamp_m)
 SETTLE_S = 0.8                   # after the client sees the vehicle: the gateway reads its parameters
+COMMAND_RESEND_S = 0.5           # the clients send an unacknowledged command again this often (MAVSDK: 0.5 s)
 SIM_CONFIG: SimConfig = load_sim_config()
 MODEL = SIM_CONFIG.params
 DRAG_PER_MASS = 0.5 * MODEL.air_density_kgpm3 * MODEL.ref_area_m2 * MODEL.drag_coefficient / MODEL.mass_kg
@@ -409,11 +412,21 @@ def trim_integrator(ap: Any, updraft_mps: float, ardupilot: bool) -> None:
 
 
 class CampaignWorld(World):
-    """The lockstep world, also counting the steps spent above the boundary and keeping a trace."""
+    """The lockstep world, also counting the steps spent above the boundary (`World.above_steps`) and
+    keeping a trace (`record_trace`)."""
 
-    above_steps: int = 0
-    trace: list[tuple[float, float]] | None = None
     vehicle_timeout_s = 5.0                # a client waits this long for the vehicle (virtual s)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.above_m = BOUNDARY_M
+
+    def record_trace(self, trace: list[tuple[float, float]]) -> None:
+        """Append (t, truth height) to `trace` every 10 ms (after the step)."""
+        def record() -> None:
+            if round(self.t * 1000.0) % 10 == 0:
+                trace.append((self.t, -self.vehicle.ap.model.state_tuple[2]))
+        self.watch(record)
 
     def start_vehicle(self, height_m: float | None, ardupilot: bool, updraft_mps: float = 0.0) -> None:
         """Before the first step: the vehicle placed at `height_m`, settled in `updraft_mps`
@@ -426,14 +439,6 @@ class CampaignWorld(World):
     def counters(self) -> Any:
         """The gateway's counters (None without a gateway)."""
         return self.app.counters if self.app is not None else None
-
-    def step(self) -> None:
-        super().step()
-        h = -self.vehicle.ap.model.state_tuple[2]        # ap.height_m, without the property (every step)
-        if h > BOUNDARY_M:
-            self.above_steps += 1
-        if self.trace is not None and round(self.t * 1000.0) % 10 == 0:
-            self.trace.append((self.t, h))
 
 
 @dataclass
@@ -479,12 +484,16 @@ class Flight:
             world = CampaignWorld(gateway=cfg, sim=sc.sim_config(),
                                   autopilot=self.autopilot, setpoint_latch=latch, params=params,
                                   uplink=sc.uplink(), downlink=sc.downlink(), n_gcs=gcs_links(sc), seed=sc.seed)
-            world.trace = trace
+            if trace is not None:
+                world.record_trace(trace)
         self.world = world
 
     # ---- helpers
     def client(self, gcs: int = 0, sysid: int | None = None) -> Client:
-        return self.world.client(gcs=gcs, sysid=sysid)
+        """A client that sends an unacknowledged command again every COMMAND_RESEND_S (MAVSDK's cadence)."""
+        c = self.world.client(gcs=gcs, sysid=sysid)
+        c.command_resend_s = COMMAND_RESEND_S
+        return c
 
     def place(self, airborne: bool = True) -> None:
         """The vehicle at the start height, armed, in its hold mode (before the first step), or on the ground."""
@@ -696,10 +705,8 @@ class Flight:
         elif self.ardupilot:                                    # COMMAND_INT only, relative frame
             self.set_mode(c, None, AP_GUIDED)
             lat, lon = round(HOME[0] * 1e7), round(HOME[1] * 1e7)
-            t0 = c.now()
-            c.mav.command_int_send(1, 1, 6, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, math.nan, lat, lon,
-                                   height)
-            self.try_("reposition", lambda: c.wait(lambda: c.messages_since(t0, "COMMAND_ACK"), 3.0, "ack"))
+            self.try_("reposition", lambda: c.command_int_ack(mavlink.MAV_CMD_DO_REPOSITION, 6, (-1, 1, 0, math.nan),
+                                                              lat, lon, height, timeout=3.0))
         else:
             self.try_("reposition", lambda: c.command_ack(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan,
                                                           math.nan, math.nan, HOME[2] + height, timeout=3.0))
@@ -865,18 +872,41 @@ def row_of(sc: Scenario, out: Outcome) -> dict[str, Any]:
     return {**sc.factors(), **dataclasses.asdict(out)}
 
 
+#: the youngest generation's threshold while flying (CPython's default: 700 allocations)
+GC_YOUNG_THRESHOLD = 20_000
+
+
+@contextlib.contextmanager
+def flying_gc() -> Iterator[None]:
+    """The cyclic garbage collector set for flying many scenarios, meanwhile (its timing only: nothing a
+    flight computes depends on when cycles are collected): what exists before (the imports, the shipped
+    configuration, the dialect) frozen out of its scans (`gc.freeze`), and its youngest generation
+    collected every GC_YOUNG_THRESHOLD allocations instead of 700 (a flight frees nearly all it makes by
+    reference counting; the collector's passes over the live world were a few per cent of the CPU).
+    Both undone on exit."""
+    threshold = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(GC_YOUNG_THRESHOLD, *threshold[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*threshold)
+        gc.unfreeze()
+
+
 def run_specs(specs: Sequence[str], options: str, short: bool = False) -> list[dict[str, Any]]:
     """Fly the scenarios of `specs` (seeds or specs); one row each (the unit of work of the pool, Dask and
     the search). The gateway's log is silenced meanwhile: not "vehicle is ..." nor its STATUSTEXTs
-    (gateway.operator) for every scenario, the counters say it."""
+    (gateway.operator) for every scenario, the counters say it; the collector is set for it (`flying_gc`)."""
     rows = []
     log = logging.getLogger("gateway")
     level = log.level
     log.setLevel(logging.CRITICAL + 1)
     try:
-        for spec in specs:
-            sc = parse_spec(str(spec), short)
-            rows.append(row_of(sc, fly(sc, options)))
+        with flying_gc():
+            for spec in specs:
+                sc = parse_spec(str(spec), short)
+                rows.append(row_of(sc, fly(sc, options)))
     finally:
         log.setLevel(level)
     return rows
