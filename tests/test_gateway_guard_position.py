@@ -58,9 +58,12 @@ def test_decode_matches_pymavlink_and_zero_truncation() -> None:
     (1, ARDUPILOT, -2.0, -2.0, -12.0, TOP),    # ArduPilot: z is relative to home
     (7, 12, 0.0, -5.0, -10.0, -3.5),           # LOCAL_OFFSET_NED: 5 m + 10 m -> offset 3.5 m
     (9, 12, 0.0, -5.0, -10.0, -3.5),           # BODY_OFFSET_NED: same vertically
-    (8, 12, 0.0, 0.0, -15.0, TOP),             # BODY_NED on the ground: both readings give 8.5 m
-    (8, 12, 0.0, -2.0, -15.0, -6.5),           # BODY_NED at 2 m: offset reading binds (2 + 6.5 = 8.5)
-    (8, 12, 0.0, -2.0, -3.0, -3.0),            # safe both ways: unchanged
+    (8, 12, 0.0, -2.0, -15.0, TOP),            # BODY_NED on PX4: absolute (PX4 ignores it or reads it so)
+    (8, 12, -2.0, -2.0, -15.0, TOP - 2.0),     # ... in the local frame, as frame 1
+    (8, 0, 0.0, 0.0, -15.0, TOP),              # BODY_NED, other autopilot, on the ground: both give 8.5 m
+    (8, 0, 0.0, -2.0, -15.0, -6.5),            # ... at 2 m: offset reading binds (2 + 6.5 = 8.5)
+    (8, ARDUPILOT, 0.0, -2.0, -15.0, -6.5),    # ArduPilot reads an offset: the same
+    (8, 0, 0.0, -2.0, -3.0, -3.0),             # safe both ways: unchanged
 ])
 def test_local_frames_resolved_and_clamped(frame_id, autopilot, home_z, z_vehicle, z_in, z_out) -> None:
     g = make_guards(make_state(z=z_vehicle, home_z=home_z, autopilot=autopilot))
@@ -156,7 +159,9 @@ def test_stale_state_no_climb_and_relative_frames_dropped() -> None:
     out = g.play(*local(-12.0, 1, MAVSDK_POS), late)
     assert decode(out).z == TOP                                                      # absolute: still clamped
     assert g.play(*local(-1.0, 7, MAVSDK_POS), late) is None         # relative: dropped
-    assert g.play(*local(-1.0, 8, MAVSDK_POS), late) is None
+    assert decode(g.play(*local(-12.0, 8, MAVSDK_POS), late)).z == TOP              # BODY_NED on PX4: absolute
+    g = make_guards(make_state(z=-3.0, now=0.0, autopilot=ARDUPILOT))
+    assert g.play(*local(-1.0, 8, MAVSDK_POS), late) is None                         # ArduPilot: an offset
 
 
 def test_acceleration_through_the_hocbf() -> None:

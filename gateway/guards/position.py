@@ -24,11 +24,14 @@ and the bundled simulator's `autopilot.py`), and the reading(s) the gateway enfo
   relative to home). Clamped without fresh state (home does not move).
 * 84 frame 7 LOCAL_OFFSET_NED, 9 BODY_OFFSET_NED: z is an offset from the vehicle's current z (ArduPilot,
   simulator; yaw rotation leaves z alone; PX4 refuses both frames). Needs fresh state.
-* 84 frame 8 BODY_NED: PX4 ignores positions in this frame; ArduPilot reads them as an offset from the
-  vehicle (MAVProxy's `position` command relies on that); the simulator reads them as absolute local
-  NED. The gateway clamps z so that both the absolute and the offset reading are in the band (fresh state
-  needed); from the ground both give the band top, higher up the offset reading binds (at 2 m, 15 m up
-  becomes 6.5 m up: 8.5 m for ArduPilot, 6.5 m for an absolute reader). Velocity and acceleration: ArduPilot and the simulator rotate by yaw only (vertical part
+* 84 frame 8 BODY_NED: PX4 1.12+ ignores positions in this frame (earlier PX4 took them as local NED);
+  ArduPilot reads them as an offset from the vehicle (MAVProxy's `position` command relies on that); the
+  simulator reads them as absolute local NED with a PX4 heartbeat and as an offset with an ArduPilot one.
+  A PX4 vehicle (HEARTBEAT autopilot PX4) gets z clamped as absolute (as frame 1: no offset reader has
+  that heartbeat); any other vehicle so that both the absolute and the offset reading are in the band
+  (fresh state needed): from the ground both give the band top, higher up the offset reading binds (at
+  2 m, 15 m up becomes 6.5 m up: 8.5 m for ArduPilot, 6.5 m for an absolute reader). Above home the
+  offset reading alone implies the absolute one, so for ArduPilot the pair costs nothing. Velocity and acceleration: ArduPilot and the simulator rotate by yaw only (vertical part
   unchanged); PX4 rotates by the full attitude (only when all three components are used), so there the
   vertical NED part is `-sin(pitch) vx + sin(roll) cos(pitch) vy + cos(roll) cos(pitch) vz`: both
   readings are kept within the limits.
@@ -73,6 +76,7 @@ from gateway.mavlink import messages
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
 from gateway.safety.config import SafetyConfig
 from gateway.vehicle import vertical_channel as vc
+from gateway.vehicle.state import VehicleState
 
 MSG_SET_POSITION_TARGET_LOCAL_NED = messages.SET_POSITION_TARGET_LOCAL_NED
 MSG_SET_POSITION_TARGET_GLOBAL_INT = messages.SET_POSITION_TARGET_GLOBAL_INT
@@ -335,7 +339,7 @@ class PositionGuard(Guard):
                 return [Reading(home, -1.0)]
             return [Reading(0.0, -1.0)]
         absolute = Reading(0.0 if is_ardupilot(self.state) else -(self.state.home_z or 0.0), 1.0)
-        if sp.frame == FRAME_LOCAL_NED:
+        if sp.frame == FRAME_LOCAL_NED or (sp.frame == FRAME_BODY_NED and _is_px4(self.state)):
             return [absolute]
         if vs is None:
             return f"no fresh state for frame {sp.frame} ({self.state.stale_reason(now) or 'stale'})"
@@ -388,6 +392,10 @@ class PositionGuard(Guard):
         j.events = [GuardEvent(now, sp.source, "setpoint", "drop", sp.z, math.nan, reason,
                                f"dropped: {reason.split(' (')[0]}", reemitted)]
         return j
+
+
+def _is_px4(state: VehicleState) -> bool:
+    return state.heartbeat is not None and state.heartbeat.autopilot == messages.MAV_AUTOPILOT_PX4
 
 
 def _with_mask(payload: bytes, mask: int) -> bytes:
