@@ -17,7 +17,6 @@ safety:
   thrust_min: 0.0             # normalised thrust limits of the vehicle
   thrust_max: 1.0
   robust_delta_mps2: 0.0      # bound on unmodelled vertical acceleration beyond the declared bounds below
-  position_margin_m: 0.5      # position targets are clamped this far inside the safe band
   velocity_gamma: 1.0         # first-order barrier gain for vertical velocity setpoints, 1/s
   flight_guard_decel_mps2: 5.0  # flight guard: the vehicle's own control stops a climb no faster than this (m/s^2),
   flight_guard_accel_mps2: 2.0  #   and may accelerate up this much over the telemetry's age + command path (m/s^2);
@@ -41,6 +40,7 @@ safety:
   #                               #   judge with the estimate: mass/thrust errors become adaptive_hover_error,
   #                               #   the declared wind only its variation about the steady updraft
   # adaptive_hover_error: 0.05    # bound on the converged estimate's relative error
+  # position_margin_m: 0.25     # position targets are clamped this far inside the safe band (paper: 0.5)
   # flight_guard: true            # the vehicle flying itself (AUTO, hold, GUIDED/OFFBOARD position targets) and
   #                               #   predicted past the boundary: the gateway takes the vertical channel (a velocity
   #                               #   setpoint, OFFBOARD / GUIDED) until it has stopped (gateway.guards.flight_guard)

@@ -29,9 +29,14 @@ only, yaw kept) in the gateway's own name, judged by the position guard (`Positi
 toward the clamp), sent every filter period and held by the held-setpoint service. Its vertical part asks
 for the deceleration that stops the climb before the boundary from the vehicle's velocity loop, modelled as
 a gain `flight_guard_velocity_gain` (1/s) on the velocity error: vz_up = v_H - a_req / gain with a_req =
-v_H^2 / (2 (boundary - h_H)), at most MAX_DESCENT_MPS down; a climb it leaves is the position guard's to
-limit (toward the clamp: the first-order barrier and the braking speed), so the vehicle goes on to the
-clamp under its velocity control instead of stopping where it was caught. Outside OFFBOARD/GUIDED the
+v_H^2 / (2 (boundary - h_H)), at most MAX_DESCENT_MPS down, and at most the first-order barrier
+`velocity_gamma` (settle - h) toward the settling height: SETTLE_BELOW_BOUNDARY_M below the boundary, or the
+clamp if that is deeper (above it: a descent); a climb it leaves is the position guard's to limit as well
+(toward the clamp: the first-order barrier and the braking speed), so the vehicle goes on to the settling
+height under its velocity control instead of stopping where it was caught. The settling height is below a
+clamp nearer the boundary (the default profile's 0.25 m) on purpose: a client that climbs again at once
+after the release (a vehicle that does not follow its climb-rate demand, campaign scenario 777002707) is
+caught again with room to stop. Outside OFFBOARD/GUIDED the
 vehicle is asked for that mode (MAV_CMD_DO_SET_MODE: PX4 OFFBOARD, ArduPilot GUIDED) every
 MODE_REQUEST_INTERVAL_S while the stream flows, as real autopilots need it: PX4's mavlink_receiver
 publishes offboard_control_mode for every SET_POSITION_TARGET_LOCAL_NED in any mode (the trajectory
@@ -40,8 +45,8 @@ ModeGuided::init starts velocity control at zero velocity and its handler flies 
 While engaged, client setpoints (thrust, position, velocity targets: the setpoint guards' frames) are
 dropped with a STATUSTEXT, and the fallback's hold request waits: the flight guard owns the channel.
 
-**Released** once the vehicle has been at most RELEASE_ABOVE_CLAMP_M above the clamp and climbing at most
-RELEASE_CLIMB_MPS for RELEASE_S: client setpoints pass again; the guard's setpoint stays held, becomes zero
+**Released** once the vehicle has been at most RELEASE_ABOVE_SETTLE_M above the settling height and climbing
+at most RELEASE_CLIMB_MPS for RELEASE_S: client setpoints pass again; the guard's setpoint stays held, becomes zero
 velocity when nothing replaces it within `command_timeout` and the vehicle is asked for its hold mode (the
 held-setpoint service), where the flight guard watches again. Leaving OFFBOARD/GUIDED (a GCS's mode change)
 also ends it. Every takeover is a STATUSTEXT, a counted guard event in the event log and on the status
@@ -70,7 +75,10 @@ OWN_COMPID = messages.MAV_COMP_ID_ONBOARD_COMPUTER
 MODE_REQUEST_INTERVAL_S = 0.2
 MAX_DESCENT_MPS = 3.0
 RELEASE_S = 1.0
-RELEASE_ABOVE_CLAMP_M = 0.1
+RELEASE_ABOVE_SETTLE_M = 0.1
+#: the guard flies the vehicle to at least this far below the boundary (or the clamp, if deeper) before it
+#: gives the channel back: room to catch a client that climbs again at once
+SETTLE_BELOW_BOUNDARY_M = 0.5
 RELEASE_CLIMB_MPS = 0.2
 #: the pilot's stick modes, where the manual guard judges the throttle (PX4 main modes; ArduCopter modes)
 PX4_STICK_MODES = frozenset({1, 2, 3, 5, 7, 8})
@@ -159,8 +167,8 @@ class FlightGuard:
                     self.engaged = False
                 return
             self._engage(now, mode, h, v, stop, boundary)
-        clamp = boundary - cfg.position_margin_m
-        if h <= clamp + RELEASE_ABOVE_CLAMP_M and v <= RELEASE_CLIMB_MPS and stop <= boundary:
+        settle = boundary - max(cfg.position_margin_m, SETTLE_BELOW_BOUNDARY_M)
+        if h <= settle + RELEASE_ABOVE_SETTLE_M and v <= RELEASE_CLIMB_MPS and stop <= boundary:
             self._settled_since = min(self._settled_since, now)
             if now - self._settled_since >= RELEASE_S:
                 self._release(now, h)
@@ -169,7 +177,8 @@ class FlightGuard:
             self._settled_since = math.inf
         room = max(boundary - h_h - cfg.height_error_m, 0.05)
         need = max(v_h, 0.0) ** 2 / (2.0 * room)
-        climb = max(-MAX_DESCENT_MPS, v_h - need / cfg.flight_guard_velocity_gain)
+        climb = max(-MAX_DESCENT_MPS, min(v_h - need / cfg.flight_guard_velocity_gain,
+                                          cfg.velocity_gamma * (settle - h)))
         self._send(now, climb)
         self._was_external = self._was_external or external
         if not external and now - self._mode_request_t >= MODE_REQUEST_INTERVAL_S:

@@ -34,8 +34,10 @@ from gateway.safety.robust_margin import DeclaredBounds, robust_delta
 BARRIER_FORMS = ("quadratic", "linear")
 PROFILES = ("default", "paper")
 #: The `default` profile's values for the keys a file leaves out (module docstring); chosen with
-#: `altguard-sweep-defaults` (tools/sweep_defaults.py) over the envelope's worst corners. (A 0.25 m position
-#: clamp with a 4 m/s^2 flight-guard deceleration was tried and not kept: docs/campaign/README.md, session 5.)
+#: `altguard-sweep-defaults` (tools/sweep_defaults.py) over the envelope's worst corners. The 0.25 m position
+#: clamp (paper: 0.5) holds since the flight guard flies a vehicle it caught to at least 0.5 m below the
+#: boundary before it gives the channel back (session 7; session 5's 0.25 m clamp, without that, let scenario
+#: 777002707 peak 9.039 m: docs/campaign/README.md).
 DEFAULT_PROFILE: dict[str, Any] = {
     "braking_aware": True,
     "brake_accel_mps2": 5.0,
@@ -52,6 +54,7 @@ DEFAULT_PROFILE: dict[str, Any] = {
     "adaptive": True,
     "adaptive_hover_error": 0.05,
     "flight_guard": True,
+    "position_margin_m": 0.25,
 }
 PROFILE_VALUES: dict[str, dict[str, Any]] = {"default": DEFAULT_PROFILE, "paper": {}}
 _BOOLEAN_FIELDS = ("enabled", "braking_aware", "latency_prediction", "adaptive", "flight_guard")
