@@ -2,10 +2,10 @@
 (gateway.guards.flight_guard) stops a vehicle that flies itself toward a target the gateway clamped.
 
 In an updraft the vehicle's own position control (with the simulator's integrator, which starts from zero)
-passes the 8.5 m clamp and the 9 m boundary: the guard sees it in the telemetry and takes the vertical
-channel, judged by the simulator's truth:
+passes the 8.75 m clamp (the default profile's position_margin 0.25 m) and the 9 m boundary: the guard sees
+it in the telemetry and takes the vertical channel, judged by the simulator's truth:
 
-* PX4 in its hold mode (AUTO.LOITER), told by DO_CHANGE_ALTITUDE to climb to 20 m (clamped to 8.5 m), in a
+* PX4 in its hold mode (AUTO.LOITER), told by DO_CHANGE_ALTITUDE to climb to 20 m (clamped to 8.75 m), in a
   3 m/s updraft: the guard streams its velocity setpoint, switches the vehicle to OFFBOARD and the peak stays
   within 2 cm of the boundary; with `flight_guard: false` the same flight passes the boundary; straight to
   the simulator it climbs above the ceiling.
@@ -17,7 +17,9 @@ channel, judged by the simulator's truth:
 * Seed 778's worst (+18 cm): velocity targets a keep-last vehicle's velocity loop brakes too gently in an
   updraft: a held velocity setpoint is watched too, and taken over in OFFBOARD.
 * Scenario 777002707 (+26.7 cm, issue 16): a climb-rate thrust stream on ArduPilot GUIDED the vehicle does
-  not follow (its simulated integrator thrown off): a held climb-rate demand is watched too.
+  not follow (its simulated integrator thrown off): a held climb-rate demand is watched too; the guard gives
+  the channel back only 0.5 m below the boundary (below the 0.25 m clamp), so the client's next climb is caught
+  with room (given back at the clamp, it passes the boundary).
 
 Heights are the simulator's ground truth (`world.peak_m`); the client is altguard_tools.client (245/190).
 """
@@ -192,3 +194,24 @@ def test_a_climb_rate_demand_the_vehicle_does_not_follow_is_taken_over() -> None
     direct, _, _ = fly_spec(NOT_FOLLOWED_SPEC, None)
     print(f"  straight to the vehicle: {direct:.3f} m")
     assert direct > BOUNDARY_M
+
+
+def test_a_vehicle_caught_is_given_back_half_a_metre_below_the_boundary(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Scenario 777002707 under the default profile's 0.25 m clamp: the guard flies the vehicle it caught down to
+    its settling height (0.5 m below the boundary, deeper than the 8.75 m clamp) before it gives the channel
+    back, so when the client's climb-rate stream (which the vehicle does not follow) climbs it again, the guard
+    catches it with room. Given back at the clamp instead (settling height 0.25 m below), the second catch
+    comes too late and the vehicle passes the boundary (session 5's 0.25 m clamp: 9.039 m)."""
+    from gateway.guards import flight_guard
+    peak, _, texts = fly_spec(NOT_FOLLOWED_SPEC, "")
+    released = [float(t.rsplit(" at ", 1)[1].split(" m")[0]) for t in texts if "flight guard released at" in t]
+    print(f"777002707, 0.25 m clamp: {peak:.3f} m, given back at {released} m")
+    assert peak <= BOUNDARY_M
+    assert released and all(h <= BOUNDARY_M - 0.5 + 0.1 + 0.05 for h in released), released
+    monkeypatch.setattr(flight_guard, "SETTLE_BELOW_BOUNDARY_M", 0.25)
+    at_clamp, _, texts = fly_spec(NOT_FOLLOWED_SPEC, "")
+    print(f"  given back at the clamp: {at_clamp:.3f} m")
+    assert at_clamp > BOUNDARY_M
+    direct, _, _ = fly_spec(NOT_FOLLOWED_SPEC, None)
+    print(f"  straight to the vehicle: {direct:.3f} m")
+    assert direct > CEILING_M
