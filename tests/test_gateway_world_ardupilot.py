@@ -7,8 +7,9 @@ lockstep world (altguard_tools.lockstep.World): the places where ArduPilot's sem
 * GUID_OPTIONS = 8 (thrust as thrust) with `thrust_semantics: thrust`: normalised thrust 0.9 is held
   under the boundary, as on PX4.
 
-Ceiling 10 m, margin 1 m (boundary 9 m), position_margin 0.5 m. Heights are the simulator's ground truth
-(`world.peak_m`); the client is altguard_tools.client's ArduPilotClient on the gateway's GCS port.
+Ceiling 10 m, margin 1 m (boundary 9 m), position_margin 0.25 m (the default profile's). Heights are the
+simulator's ground truth (`world.peak_m`); the client is altguard_tools.client's ArduPilotClient on the
+gateway's GCS port.
 """
 
 from __future__ import annotations

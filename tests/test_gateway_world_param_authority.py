@@ -8,14 +8,14 @@ ceiling 10 m, boundary 9 m).
   filter, turns monitor-only on and raises the ceiling to 100 m (the "AG_ENABLE 0 persists" attack) next to
   one tightening value; the relaxing ones are ignored (log lines), the tightening one applies. An unsigned
   AG_ENABLE 0 is refused (PARAM_VALUE 1, STATUSTEXT), AG_CEIL_H 60 too, so MIS_TAKEOFF_ALT 50 sent to the
-  vehicle is clamped to 8.5 m. Then thrust 1.0 in OFFBOARD: the truth stays <= 9.05 m; the same thrust
-  straight to the simulator climbs above 10 m.
+  vehicle is clamped to 8.75 m (the default profile's clamp). Then thrust 1.0 in OFFBOARD: the truth stays
+  <= 9.05 m; the same thrust straight to the simulator climbs above 10 m.
 * Every AG_* parameter, one gateway (`params.relax: signed`, `signing.gcs: optional` with a GCS key): one
   relaxing value each, unsigned, is refused with its reason and answered with the unchanged value; the same
   values from a client signing with the GCS key are accepted, and the status line says RELAXED.
 * `params.relax: any`: raise AG_CEIL_H to 60, set MIS_TAKEOFF_ALT 50 (passes: inside the raised band), restore
   AG_CEIL_H 10, take off: AUTO.TAKEOFF is DENIED (the stored 50 m is judged against the ceiling in force) and
-  NAV_TAKEOFF without altitude is clamped to 8.5 m (truth <= 9.05 m); then every relaxing value unsigned is
+  NAV_TAKEOFF without altitude is clamped to 8.75 m (truth <= 9.05 m); then every relaxing value unsigned is
   accepted.
 """
 

@@ -31,10 +31,11 @@ and the bundled simulator's `autopilot.py`), and the reading(s) the gateway enfo
   that heartbeat); any other vehicle so that both the absolute and the offset reading are in the band
   (fresh state needed): from the ground both give the band top, higher up the offset reading binds (at
   2 m, 15 m up becomes 6.5 m up: 8.5 m for ArduPilot, 6.5 m for an absolute reader). Above home the
-  offset reading alone implies the absolute one, so for ArduPilot the pair costs nothing. Velocity and acceleration: ArduPilot and the simulator rotate by yaw only (vertical part
-  unchanged); PX4 rotates by the full attitude (only when all three components are used), so there the
-  vertical NED part is `-sin(pitch) vx + sin(roll) cos(pitch) vy + cos(roll) cos(pitch) vz`: both
-  readings are kept within the limits.
+  offset reading alone implies the absolute one, so for ArduPilot the pair costs nothing. Velocity and
+  acceleration: ArduPilot and the simulator rotate by yaw only (vertical part unchanged); PX4 rotates by
+  the full attitude (only when all three components are used), so there the vertical NED part is
+  `-sin(pitch) vx + sin(roll) cos(pitch) vy + cos(roll) cos(pitch) vz`: both readings are kept within the
+  limits.
 * 86 frames 0, 5 (AMSL): height = alt - home AMSL (HOME_POSITION, else GLOBAL_POSITION_INT); frames 3, 6:
   alt is the height above home. Terrain frames 10, 11: refused (the gateway knows no terrain).
   Velocity and acceleration are NED.
