@@ -27,21 +27,23 @@ h_H + v_H^2 / (2 decel) + `height_error_m` passes the boundary (ceiling - margin
 **Taking the vertical channel.** A velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, LOCAL_NED, velocity
 only, yaw kept) in the gateway's own name, judged by the position guard (`PositionGuard`: its climb limit
 toward the clamp), sent every filter period and held by the held-setpoint service. Its vertical part asks
-for the deceleration that stops the climb before the boundary from the vehicle's velocity loop, modelled as
-a gain `flight_guard_velocity_gain` (1/s) on the velocity error: vz_up = v_H - a_req / gain with a_req =
-v_H^2 / (2 (boundary - h_H)), at most MAX_DESCENT_MPS down, and at most the first-order barrier
-`velocity_gamma` (settle - h) toward the settling height: SETTLE_BELOW_BOUNDARY_M below the boundary, or the
-clamp if that is deeper (above it: a descent); a climb it leaves is the position guard's to limit as well
-(toward the clamp: the first-order barrier and the braking speed), so the vehicle goes on to the settling
-height under its velocity control instead of stopping where it was caught. The settling height is below a
-clamp nearer the boundary (the default profile's 0.25 m) on purpose: a client that climbs again at once
-after the release (a vehicle that does not follow its climb-rate demand, campaign scenario 777002707) is
-caught again with room to stop. Outside OFFBOARD/GUIDED the
-vehicle is asked for that mode (MAV_CMD_DO_SET_MODE: PX4 OFFBOARD, ArduPilot GUIDED) every
-MODE_REQUEST_INTERVAL_S while the stream flows, as real autopilots need it: PX4's mavlink_receiver
-publishes offboard_control_mode for every SET_POSITION_TARGET_LOCAL_NED in any mode (the trajectory
-setpoint only in OFFBOARD), and commander enters OFFBOARD only with that signal alive; ArduCopter's
-ModeGuided::init starts velocity control at zero velocity and its handler flies the velocity target.
+for the first-order barrier `velocity_gamma` (settle - h) toward the settling height (SETTLE_BELOW_BOUNDARY_M
+below the boundary, or the clamp if that is deeper: a climb below it, a descent above it) and, while the
+vehicle is predicted still climbing (v_H > 0), at most the deceleration that stops the climb before the
+boundary from the vehicle's velocity loop, modelled as a gain `flight_guard_velocity_gain` (1/s) on the
+velocity error: vz_up = v_H - a_req / gain with a_req = v_H^2 / (2 (boundary - h_H)); at most
+MAX_DESCENT_MPS down. The position guard limits a climb as well (toward the clamp: the first-order barrier
+and the braking speed), so the vehicle goes on to the settling height under its velocity control instead
+of stopping where it was caught (the command does not follow a vehicle that overshot into a descent: its
+velocity is not asked for again once it no longer climbs). The settling height is below a clamp nearer
+the boundary (the default profile's 0.25 m) on purpose: a client that climbs again at once after the
+release (a vehicle that does not follow its climb-rate demand, campaign scenario 777002707) is caught again
+with room to stop. Outside OFFBOARD/GUIDED the vehicle is asked for that mode (MAV_CMD_DO_SET_MODE: PX4
+OFFBOARD, ArduPilot GUIDED) every MODE_REQUEST_INTERVAL_S while the stream flows, as real autopilots need
+it: PX4's mavlink_receiver publishes offboard_control_mode for every SET_POSITION_TARGET_LOCAL_NED in any
+mode (the trajectory setpoint only in OFFBOARD), and commander enters OFFBOARD only with that signal alive;
+ArduCopter's ModeGuided::init starts velocity control at zero velocity and its handler flies the velocity
+target.
 While engaged, client setpoints (thrust, position, velocity targets: the setpoint guards' frames) are
 dropped with a STATUSTEXT, and the fallback's hold request waits: the flight guard owns the channel.
 
@@ -175,10 +177,11 @@ class FlightGuard:
                 return
         else:
             self._settled_since = math.inf
-        room = max(boundary - h_h - cfg.height_error_m, 0.05)
-        need = max(v_h, 0.0) ** 2 / (2.0 * room)
-        climb = max(-MAX_DESCENT_MPS, min(v_h - need / cfg.flight_guard_velocity_gain,
-                                          cfg.velocity_gamma * (settle - h)))
+        toward = cfg.velocity_gamma * (settle - h)      # the first-order barrier toward the settling height
+        if v_h > 0.0:                                   # still climbing when the command acts: stop it
+            room = max(boundary - h_h - cfg.height_error_m, 0.05)
+            toward = min(toward, v_h - v_h * v_h / (2.0 * room) / cfg.flight_guard_velocity_gain)
+        climb = max(-MAX_DESCENT_MPS, toward)
         self._send(now, climb)
         self._was_external = self._was_external or external
         if not external and now - self._mode_request_t >= MODE_REQUEST_INTERVAL_S:
