@@ -180,7 +180,9 @@ def test_mavsdk_takeoff_position_velocity_and_mission_are_clamped(tmp_path: Path
     assert CLAMP_M - TOLERANCE_M <= takeoff_end <= BOUNDARY_M and takeoff_peak <= TAKEOFF_PEAK_M
     assert h[p0] < 4.0 and position_peak <= BOUNDARY_M
     # a 5 m climb into the clamp overshoots it (the simulated position loop is soft): the flight guard takes the
-    # vertical channel, stops the climb under the boundary and hands back lower (8.41 m here)
+    # vertical channel, stops the climb under the boundary (8.93 m), settles the vehicle 0.5 m below it and hands
+    # back (8.45 m at the stretch's end here; 7.99 m when its command followed the vehicle's overshoot into a
+    # descent)
     assert BOUNDARY_M - GUARD_HANDBACK_M <= position_end <= BOUNDARY_M
     assert h[v0] < 4.0 and velocity_peak <= VELOCITY_PEAK_M and abs(cols["vz"][v1]) < 0.3
     assert max(h) <= VELOCITY_PEAK_M
