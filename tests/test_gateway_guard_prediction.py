@@ -8,7 +8,12 @@ import math
 from gateway.guards.attitude import ThrustGuard
 from gateway.guards import manual
 from gateway.guards.manual import CLIMB_RATE, RELEASED, THRUST, ManualGuard, StickMap, px4_thrust
-from gateway.guards.prediction import LatencyPrediction
+import pytest
+
+from gateway.guards.prediction import LatencyPrediction, span
+from gateway.safety.altitude_filter import AltitudeFilter
+from gateway.safety.barriers import GRAVITY_MPS2
+from gateway.safety.config import SafetyConfig
 from gateway.safety.prediction import PriorCommand
 from gateway_guards_support import PX4, guard_context, make_state
 
@@ -29,7 +34,7 @@ def test_both_guards_hold_the_shared_prediction() -> None:
     assert isinstance(ManualGuard(ctx).prediction, LatencyPrediction)
 
 
-def test_the_window_remembers_only_what_the_vehicle_acts_on() -> None:
+def test_the_window_remembers_what_the_vehicle_acts_on_and_what_it_latched() -> None:
     p = LatencyPrediction(guard_context(make_state(autopilot=PX4, custom_mode=STABILIZED)))
     assert p.empty and p.horizon(1.0) == (0.0, None)          # prediction off (the default SafetyConfig)
     p.record(1.0, 0.7, True)
@@ -37,11 +42,36 @@ def test_the_window_remembers_only_what_the_vehicle_acts_on() -> None:
     assert p.window.prior(1.2, 0.1, 0.05) == PriorCommand.steady(0.7)
     p.seed(1.2, 0.2)                                           # only into an empty window
     assert p.window.prior(1.2, 0.1, 0.05) == PriorCommand.steady(0.7)
-    p.record(1.3, 0.5, False)                                  # the vehicle stopped acting on them
+    low, high = p.own_control()                                # hover 0.4 accelerated up by 2 m/s^2, level
+    assert low == 0.0 and high == pytest.approx(0.4 * (1.0 + 2.0 / GRAVITY_MPS2))
+    p.record(1.3, 0.3, False)                                  # not acted on yet: latched, or its own control
+    assert p.window.prior(1.5, 0.1, 0.05) == PriorCommand.steady(high)
+    assert p.low.prior(1.5, 0.1, 0.05) == PriorCommand.steady(low)
+    p.record(1.6, 0.9, False)                                  # above its own control: the command itself
+    assert p.window.prior(1.8, 0.1, 0.05) == pytest.approx(PriorCommand.steady(0.9))
+    p.clear()
     assert p.empty
     p.seed(1.4, 0.3)
     assert p.window.prior(1.4, 0.1, 0.05) == PriorCommand.steady(0.3)
 
+
+def test_the_prior_spans_the_highest_and_the_lowest_command() -> None:
+    h = 0.2
+    assert span(PriorCommand.steady(0.6), PriorCommand.steady(0.2), h) == pytest.approx(
+        PriorCommand.unknown(0.2, 0.6, h))
+    same = PriorCommand(0.5, 0.45, 0.01, 0.001)
+    assert span(same, same, h) is same and span(same, None, h) is same
+
+
+def test_before_any_command_the_vehicle_flying_itself_is_judged_by_its_own_control() -> None:
+    state = make_state(z=-8.5, autopilot=PX4, custom_mode=STABILIZED)
+    flt = AltitudeFilter(SafetyConfig.from_dict({}), 0.4)
+    p = LatencyPrediction(guard_context(state, flt))
+    p.model.position_age = lambda state, now: 0.05             # type: ignore[method-assign]
+    age, prior = p.horizon(1.0, acting=False)
+    low, high = p.own_control()
+    assert prior == span(PriorCommand.steady(high), PriorCommand.steady(low), age + 0.05)
+    assert p.horizon(1.0, acting=True)[1] is None              # acting and nothing known: any command
 
 def test_the_manual_window_holds_thrust_of_sticks_in_a_thrust_mode_and_is_seeded_by_the_latched_stick() -> None:
     g = ManualGuard(guard_context(make_state(autopilot=PX4, custom_mode=STABILIZED)))

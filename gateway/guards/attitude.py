@@ -323,8 +323,9 @@ class ThrustGuard(Guard):
         return vc.flavours_for(hb.autopilot if hb is not None else None)
 
     def _remember(self, decision: "Decision") -> None:
-        """The thrust the vehicle was sent, for the latency-aware prediction (forgotten outside external
-        control, where the vehicle acts on none of it)."""
+        """The thrust the vehicle was sent, for the latency-aware prediction: outside external control (as the
+        last HEARTBEAT says) it is what the vehicle latches, flown once it enters OFFBOARD / GUIDED, and until
+        then the vehicle's own control acts (gateway.guards.prediction)."""
         self.prediction.record(decision.t, decision.filtered, self.state.external_control)
 
     def _limit(self, vs: VerticalState, nominal: float, now: float) -> FilterResult:
@@ -350,7 +351,7 @@ class ThrustGuard(Guard):
             hb = self.state.heartbeat
             if hb is not None and hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
                 vs = VerticalState(vs.z_m, vs.vz_mps, 0.0, 0.0, vs.airborne, vs.landing, vs.accel_extra_mps2)
-            return self.filter.filter(vs, nominal, *self.prediction.horizon(now))
+            return self.filter.filter(vs, nominal, *self.prediction.horizon(now, self.state.external_control))
         c = self.climb_map.limit(self.filter, self.prediction.climb_rate_judged(vs, now, self.climb_map), nominal)
         return FilterResult(c.value, nominal, c.active, c.infeasible, c.distance_m, None, 0.0, 0.0, "first_order")
 
