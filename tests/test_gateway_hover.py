@@ -172,6 +172,24 @@ def test_aligned_pairing_refuses_a_step_the_delay_bracket_cannot_place() -> None
     assert est.windows == 0
 
 
+def test_aligned_pairing_takes_a_braking_window_the_unaligned_estimator_refuses() -> None:
+    """A climb braked at about 1 m/s^2 (thrust 0.36 on a vehicle hovering at 0.4, from 0.95 m/s up: below the
+    speed limit throughout): the unaligned estimator refuses the window (`max_accel_mps2` 0.5); aligned, the
+    pairing's bound covers the lag, so the window counts (`max_aligned_accel_mps2` 1.5) and the estimate is
+    the truth (exact dynamics), one window in: the default profile adapts a second sooner after a braked
+    climb, the attack families' usual start."""
+    for bounds, converged in ((None, False), ((0.1, 0.2), True)):
+        est = HoverEstimator()
+        vz, dt = -0.95, 0.02
+        for i in range(90):
+            t = i * dt
+            est.observe(t, vz, 0.0, 0.0, 0.36, True, bounds, t)
+            vz += (G - G * 0.36 / 0.4) * dt
+        assert est.converged is converged
+        if converged:
+            assert est.estimate == pytest.approx(0.4, rel=0.01)
+
+
 def test_aligned_pairing_with_a_wrong_delay_bracket_input_resets() -> None:
     est = HoverEstimator()
     for bounds in ((math.nan, 0.1), (0.2, 0.1), (-0.1, 0.1)):

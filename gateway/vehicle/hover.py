@@ -38,7 +38,9 @@ paired with the history of the thrust sent shifted by the middle delay, and the 
 the largest change of the paired mean over the shifts between lo and hi (exact: the mean is piecewise linear
 in the shift, its extremes at the bracket's ends or where a window end crosses a send time). A window
 counts when that bound is within `max_pairing_bias` (2 %) of the mean and the thrust spans at most
-`max_aligned_spread`: a filter-limited thrust that varies with the sensor noise without a trend pairs well
+`max_aligned_spread`, and its mean |z''| stays below `max_aligned_accel_mps2` (1.5 m/s^2: the pairing's bound
+covers the lag that made accelerating windows wrong, so a braked climb, the first steady stretch after an
+attack's climb, counts; 0.5 m/s^2 refused it for about a second): a filter-limited thrust that varies with the sensor noise without a trend pairs well
 (the 0.08 spread limit refused it), a step near the window's edge does not. Every thrust sent goes into the
 history (`sent`; the samples alone alias a thrust that alternates between them). Until the first window is
 accepted the window slides (every sample ends one). The bound takes the delay as one constant over the
@@ -83,6 +85,7 @@ class EstimatorSettings:
     max_pairing_bias: float = 0.02
     align: bool = True                # False: ignore the delay (pair with the thrust at the sample, as before)
     max_aligned_spread: float = 0.3   # ... and, aligned, when T cos(roll) cos(pitch) spans more than this
+    max_aligned_accel_mps2: float = 1.5   # aligned, the mean |z''| limit (the pairing's bound covers the lag)
 
 
 class HoverEstimator:
@@ -204,7 +207,7 @@ class HoverEstimator:
         accel = (vz - vz0) / duration
         tilt = sum(a[2] * (b[0] - a[0]) for a, b in zip(samples, samples[1:])) / duration
         paired = self._aligned(t0, t, d_lo, d_hi)
-        if paired is None or abs(accel) > s.max_accel_mps2:
+        if paired is None or abs(accel) > s.max_aligned_accel_mps2:
             if not sliding:
                 self.rejected += 1
                 del samples[:-1]
