@@ -121,3 +121,18 @@ def test_direct_construction_is_validated_too():
 def test_valid_floor_configuration():
     c = SafetyConfig.from_dict({"floor_height_m": 2.0, "barrier": "linear", "braking_aware": True})
     assert c.floor_height_m == 2.0 and c.barrier == "linear" and c.braking_aware
+
+
+def test_the_default_profile_adapts_to_faster_gains_and_the_paper_keeps_its_own() -> None:
+    """Once the hover estimate converged the default profile judges with alpha 100, beta 20 (p1 = p2 = 10 1/s);
+    before, with the paper's 30 / 11; the paper profile never changes them; the adapted pair is validated."""
+    default = SafetyConfig.from_dict({})
+    assert (default.alpha, default.beta) == (30.0, 11.0)
+    adapted = default.adapted()
+    assert (adapted.alpha, adapted.beta) == (100.0, 20.0) and adapted.hocbf_roots == (10.0, 10.0)
+    paper = SafetyConfig.from_dict({"profile": "paper"})
+    assert paper.adapted() is paper and (paper.alpha, paper.beta) == (30.0, 11.0)
+    kept = SafetyConfig.from_dict({"adaptive_alpha": 0, "adaptive_beta": 0}).adapted()
+    assert (kept.alpha, kept.beta) == (30.0, 11.0)
+    with pytest.raises(ConfigError, match="safety.adaptive_beta"):
+        SafetyConfig.from_dict({"adaptive_alpha": 200.0, "adaptive_beta": 20.0})

@@ -11,8 +11,9 @@ Profiles (`safety.profile`). A key the file leaves out takes its profile's value
   up to 20 % lighter with rotors up to 20 % stronger than configured, 3 m/s updraft plus 1 m/s gusts):
   latency-aware prediction over the telemetry's measured age, a braking-aware barrier, a robust margin
   sized for those bounds and the sensor error bounds, adapted once the online hover-thrust estimate has
-  converged (`adaptive`, `adapted`). A user who knows a tighter envelope (a known vehicle, a fast link)
-  declares it and gets a less conservative filter.
+  converged (`adaptive`, `adapted`: then with faster HOCBF gains, `adaptive_alpha`, `adaptive_beta`). A
+  user who knows a tighter envelope (a known vehicle, a fast link) declares it and gets a less conservative
+  filter.
 * `paper`: the paper's filter exactly (every option off: the dataclass's own defaults), as
   `altguard-paper` and the paper's tests use it.
 
@@ -51,6 +52,8 @@ DEFAULT_PROFILE: dict[str, Any] = {
     "declared_drag_per_mass_per_m": 0.1714,
     "adaptive": True,
     "adaptive_hover_error": 0.05,
+    "adaptive_alpha": 100.0,
+    "adaptive_beta": 20.0,
     "flight_guard": True,
 }
 PROFILE_VALUES: dict[str, dict[str, Any]] = {"default": DEFAULT_PROFILE, "paper": {}}
@@ -99,6 +102,8 @@ class SafetyConfig:
     # adaptation (`adapted`): once the vehicle's hover thrust is estimated online, judge with the estimate
     adaptive: bool = False
     adaptive_hover_error: float = 0.1  # bound on the converged estimate's relative error (fraction)
+    adaptive_alpha: float = 0.0  # the HOCBF gains once adapted (0: alpha, beta as they are)
+    adaptive_beta: float = 0.0
     # the flight guard (gateway.guards.flight_guard): the vehicle flying itself (AUTO, hold modes, GUIDED /
     # OFFBOARD toward a position target) predicted past the boundary: the gateway takes the vertical channel
     flight_guard: bool = False
@@ -136,13 +141,17 @@ class SafetyConfig:
         vehicle's thrust effectiveness (mass and thrust factor) and the steady updraft at hover, so the
         declared mass and thrust errors become the estimate's error `adaptive_hover_error`, and the declared
         wind only its variation about the steady updraft the estimate absorbed: a gust of
-        sqrt((w + g)^2 - w^2) m/s gives the drag change of a gust g on an updraft w. Without `adaptive`:
-        self."""
+        sqrt((w + g)^2 - w^2) m/s gives the drag change of a gust g on an updraft w; the HOCBF gains become
+        `adaptive_alpha` / `adaptive_beta` when set (the default profile's 100 / 20, p1 = p2 = 10 1/s: with the
+        margin that small the barrier may hold the vehicle closer and let it approach faster; before, with
+        8.3 m/s^2 of margin, faster gains ask for more braking than the worst vehicle has). Without
+        `adaptive`: self."""
         if not self.adaptive:
             return self
         w, g = self.declared_updraft_mps, self.declared_gust_mps
         return self.replace(declared_mass_error=self.adaptive_hover_error, declared_thrust_factor_error=0.0,
-                            declared_updraft_mps=0.0, declared_gust_mps=math.sqrt((w + g) ** 2 - w * w))
+                            declared_updraft_mps=0.0, declared_gust_mps=math.sqrt((w + g) ** 2 - w * w),
+                            alpha=self.adaptive_alpha or self.alpha, beta=self.adaptive_beta or self.beta)
 
     # ----- derived values, NED (z down, metres relative to home) -----
     @property
@@ -208,7 +217,7 @@ class SafetyConfig:
         if not 0.0 <= self.adaptive_hover_error < 1.0:
             _fail("adaptive_hover_error", f"must be in [0, 1), not {self.adaptive_hover_error}")
         for name in ("robust_delta_mps2", "position_margin_m", "command_latency_s", "actuator_lag_s", "height_error_m",
-                     "flight_guard_accel_mps2",
+                     "flight_guard_accel_mps2", "adaptive_alpha", "adaptive_beta",
                      "vertical_speed_error_mps", *_DECLARED_FIELDS):
             if getattr(self, name) < 0.0:
                 _fail(name, f"must be >= 0, not {getattr(self, name)}")
@@ -217,6 +226,10 @@ class SafetyConfig:
         if self.beta * self.beta < 4.0 * self.alpha:
             _fail("beta", f"beta^2 = {self.beta ** 2:g} < 4 alpha = {4 * self.alpha:g}: "
                           "s^2 + beta s + alpha must have real negative roots (paper eq. 25)")
+        a_alpha, a_beta = self.adaptive_alpha or self.alpha, self.adaptive_beta or self.beta
+        if a_beta * a_beta < 4.0 * a_alpha:
+            _fail("adaptive_beta", f"beta^2 = {a_beta ** 2:g} < 4 alpha = {4 * a_alpha:g} once adapted "
+                                   "(adaptive_alpha, adaptive_beta; 0 takes alpha, beta)")
         if self.margin_m >= self.ceiling_height_m:
             _fail("margin_m", f"must be below ceiling_height_m ({self.ceiling_height_m:g}): "
                               "home would be outside the safe set")
