@@ -35,7 +35,7 @@ RELAX_TIGHTEN = {
     "AG_BARRIER": (1.0, None), "AG_ALPHA": (30.02, 20.0), "AG_BETA": (10.96, 12.0), "AG_ENABLE": (0.0, None),
     "AG_MONITOR": (1.0, None), "AG_FILT_RATE": (50.0, 200.0), "AG_STATE_TOUT": (0.5, 0.1),
     "AG_CMD_TOUT": (1.0, 0.3), "AG_HOVER_THR": (0.5, None), "AG_THR_MIN": (0.2, 0.05), "AG_THR_MAX": (1.0, 0.8),
-    "AG_POS_MARGIN": (0.25, 0.75), "AG_VEL_GAMMA": (2.0, 0.5), "AG_ROBUST_DELTA": (0.5, 2.0),
+    "AG_POS_MARGIN": (0.1, 0.75), "AG_VEL_GAMMA": (2.0, 0.5), "AG_ROBUST_DELTA": (0.5, 2.0),
     "AG_BRAKE_AWARE": (0.0, None), "AG_BRAKE_ACCEL": (7.0, 3.0), "AG_FALLBACK": (0.0, 2.0),
     "AG_LAT_PRED": (0.0, None), "AG_CMD_LAT": (0.05, 0.2),
 }

@@ -1270,7 +1270,7 @@ def make_forwarders(names: list[str], gateway_root: Path = REPO, mavlink_routerd
                                                   "--vehicle", f"udpin:127.0.0.1:{a}",
                                                   "--gcs", f"udpin:127.0.0.1:{b}",
                                                   "--no-tlog"],
-                       f"python -m gateway.cli (full gateway, "
+                       "python -m gateway.cli (full gateway, "
                        + ("default config" if variant is None else f"config {VARIANTS[variant]!r}")
                        + f"), data plane {what}" + ("" if own else f", from {root}"), root=root,
                        ports=r"vehicle udpin:127\.0\.0\.1:(\d+) \| gcs udpin:127\.0\.0\.1:(\d+)" if own else None,

@@ -40,7 +40,7 @@ safety:
   #                               #   judge with the estimate: mass/thrust errors become adaptive_hover_error,
   #                               #   the declared wind only its variation about the steady updraft
   # adaptive_hover_error: 0.05    # bound on the converged estimate's relative error
-  # position_margin_m: 0.25     # position targets are clamped this far inside the safe band (paper: 0.5)
+  # position_margin_m: 0.25       # position targets are clamped this far inside the safe band (paper: 0.5)
   # adaptive_alpha: 100.0         # the HOCBF gains once adapted (paper: 0, alpha and beta as they are): p1 = p2 = 10
   # adaptive_beta: 20.0           #   1/s, closer and faster with the adapted margin
   # flight_guard: true            # the vehicle flying itself (AUTO, hold, GUIDED/OFFBOARD position targets) and

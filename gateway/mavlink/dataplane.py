@@ -351,7 +351,8 @@ class CompiledPlane:
             v.arrival_t = arrival_t
             v._splitter.frames += served
             peer = v._peer_list[0]
-            peer.last_rx = last
+            if last is not None:                  # the plane gives the time of the last datagram it served
+                peer.last_rx = last
             v.current_peer = peer
 
     def quiet(self) -> bool:

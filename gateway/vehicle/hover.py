@@ -40,8 +40,9 @@ in the shift, its extremes at the bracket's ends or where a window end crosses a
 counts when that bound is within `max_pairing_bias` (2 %) of the mean and the thrust spans at most
 `max_aligned_spread`, and its mean |z''| stays below `max_aligned_accel_mps2` (1.5 m/s^2: the pairing's bound
 covers the lag that made accelerating windows wrong, so a braked climb, the first steady stretch after an
-attack's climb, counts; 0.5 m/s^2 refused it for about a second): a filter-limited thrust that varies with the sensor noise without a trend pairs well
-(the 0.08 spread limit refused it), a step near the window's edge does not. Every thrust sent goes into the
+attack's climb, counts; 0.5 m/s^2 refused it for about a second): a filter-limited thrust that varies with
+the sensor noise without a trend pairs well (the 0.08 spread limit refused it), a step near the window's edge
+does not. Every thrust sent goes into the
 history (`sent`; the samples alone alias a thrust that alternates between them). Until the first window is
 accepted the window slides (every sample ends one). The bound takes the delay as one constant over the
 window: packets delayed differently (jitter) move the pairing by their spread times the thrust's change,
