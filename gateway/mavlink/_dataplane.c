@@ -1489,6 +1489,17 @@ static int register_extra(Plane *p, const int *fds, int n) {
     return 0;
 }
 
+/* One destination's counters, added to its Python counters and zeroed (`flush_counters`). */
+static int add_dest_counters(Dest *d) {
+    if (add_counter(d->counters, s_frames_out, d->frames_out) < 0
+            || add_counter(d->counters, s_bytes_out, d->bytes_out) < 0
+            || add_counter(d->counters, s_dropped, d->dropped) < 0
+            || add_counter(d->counters, s_no_peer, d->no_peer) < 0)
+        return -1;
+    d->frames_out = d->bytes_out = d->dropped = d->no_peer = 0;
+    return 0;
+}
+
 /* The counters a run keeps (the vehicle's in `a`, the destinations', the GCS links'), added to the Python
  * objects and zeroed: at the end of a run, and before it calls on_due. */
 static int flush_counters(Plane *p, PyObject *vcounters, Acc *a) {
@@ -1497,24 +1508,11 @@ static int flush_counters(Plane *p, PyObject *vcounters, Acc *a) {
             || add_counter(vcounters, s_unstamped, a->unstamped) < 0)
         return -1;
     a->bytes_in = a->frames_in = a->unstamped = 0;
-    for (i = 0; i < p->ndest; i++) {
-        Dest *d = &p->dests[i];
-        if (add_counter(d->counters, s_frames_out, d->frames_out) < 0
-                || add_counter(d->counters, s_bytes_out, d->bytes_out) < 0
-                || add_counter(d->counters, s_dropped, d->dropped) < 0
-                || add_counter(d->counters, s_no_peer, d->no_peer) < 0)
+    for (i = 0; i < p->ndest; i++)
+        if (add_dest_counters(&p->dests[i]) < 0)
             return -1;
-        d->frames_out = d->bytes_out = d->dropped = d->no_peer = 0;
-    }
-    if (p->has_vdest) {
-        Dest *d = &p->vdest;
-        if (add_counter(d->counters, s_frames_out, d->frames_out) < 0
-                || add_counter(d->counters, s_bytes_out, d->bytes_out) < 0
-                || add_counter(d->counters, s_dropped, d->dropped) < 0
-                || add_counter(d->counters, s_no_peer, d->no_peer) < 0)
-            return -1;
-        d->frames_out = d->bytes_out = d->dropped = d->no_peer = 0;
-    }
+    if (p->has_vdest && add_dest_counters(&p->vdest) < 0)
+        return -1;
     for (i = 0; i < p->ngcs; i++) {
         Gcs *g = &p->gcs[i];
         if (add_counter(g->counters, s_bytes_in, g->bytes_in) < 0 || add_counter(g->counters, s_frames_in, g->frames_in) < 0
