@@ -18,6 +18,7 @@ from gateway.safety.prediction import PriorCommand
 from gateway_guards_support import PX4, guard_context, make_state
 
 STABILIZED = 7 << 16
+AUTO_LOITER = 4 << 16 | 3 << 24
 
 
 def curve(n: float) -> float:
@@ -35,7 +36,7 @@ def test_both_guards_hold_the_shared_prediction() -> None:
 
 
 def test_the_window_remembers_what_the_vehicle_acts_on_and_what_it_latched() -> None:
-    p = LatencyPrediction(guard_context(make_state(autopilot=PX4, custom_mode=STABILIZED)))
+    p = LatencyPrediction(guard_context(make_state(autopilot=PX4, custom_mode=AUTO_LOITER)))
     assert p.empty and p.horizon(1.0) == (0.0, None)          # prediction off (the default SafetyConfig)
     p.record(1.0, 0.7, True)
     p.record(1.1, math.nan, True)                              # not remembered
@@ -64,7 +65,7 @@ def test_the_prior_spans_the_highest_and_the_lowest_command() -> None:
 
 
 def test_before_any_command_the_vehicle_flying_itself_is_judged_by_its_own_control() -> None:
-    state = make_state(z=-8.5, autopilot=PX4, custom_mode=STABILIZED)
+    state = make_state(z=-8.5, autopilot=PX4, custom_mode=AUTO_LOITER)
     flt = AltitudeFilter(SafetyConfig.from_dict({}), 0.4)
     p = LatencyPrediction(guard_context(state, flt))
     p.model.position_age = lambda state, now: 0.05             # type: ignore[method-assign]
@@ -72,6 +73,19 @@ def test_before_any_command_the_vehicle_flying_itself_is_judged_by_its_own_contr
     low, high = p.own_control()
     assert prior == span(PriorCommand.steady(high), PriorCommand.steady(low), age + 0.05)
     assert p.horizon(1.0, acting=True)[1] is None              # acting and nothing known: any command
+
+@pytest.mark.parametrize("autopilot, custom_mode", [(PX4, STABILIZED), (PX4, 2 << 16), (PX4, 1 << 16),
+                                                     (3, 0), (3, 2), (3, 16), (0, AUTO_LOITER)])
+def test_in_a_stick_mode_or_an_unknown_one_the_vehicles_own_control_is_any_thrust(autopilot: int,
+                                                                                   custom_mode: int) -> None:
+    # the pilot's throttle (a GCS's sticks, a radio's) flies a stick mode: a setpoint sent there and latched is
+    # judged as if any thrust within the limits acts until the vehicle is known to fly it
+    p = LatencyPrediction(guard_context(make_state(autopilot=autopilot, custom_mode=custom_mode)))
+    assert p.own_control() == (0.0, 1.0)
+    p.record(1.0, 0.3, False)
+    assert p.window.prior(1.2, 0.1, 0.05) == PriorCommand.steady(1.0)
+    assert p.low.prior(1.2, 0.1, 0.05) == PriorCommand.steady(0.0)
+
 
 def test_the_manual_window_holds_thrust_of_sticks_in_a_thrust_mode_and_is_seeded_by_the_latched_stick() -> None:
     g = ManualGuard(guard_context(make_state(autopilot=PX4, custom_mode=STABILIZED)))

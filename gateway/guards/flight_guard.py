@@ -63,6 +63,7 @@ from typing import Callable
 from gateway.guards.base import Inbound
 from gateway.guards.events import GuardEvent
 from gateway.guards.held import HeldSetpoint
+from gateway.guards.readings import ARDUPILOT_STICK_MODES, PX4_STICK_MODES
 from gateway.guards.position import (MASK_ACCEL, MASK_OFFSET, MASK_POSITION, MASK_VZ, MASK_YAW, MASK_YAW_RATE,
                                      PositionGuard)
 from gateway.mavlink import frames, messages
@@ -82,9 +83,6 @@ RELEASE_ABOVE_SETTLE_M = 0.1
 #: gives the channel back: room to catch a client that climbs again at once
 SETTLE_BELOW_BOUNDARY_M = 0.5
 RELEASE_CLIMB_MPS = 0.2
-#: the pilot's stick modes, where the manual guard judges the throttle (PX4 main modes; ArduCopter modes)
-PX4_STICK_MODES = frozenset({1, 2, 3, 5, 7, 8})
-ARDUPILOT_STICK_MODES = frozenset({0, 1, 2, 13, 16})
 PX4_OFFBOARD, ARDUPILOT_GUIDED = PX4_MAIN_MODE_OFFBOARD, ARDUPILOT_COPTER_GUIDED
 PX4_MODE_NAMES = {(6, 0): "OFFBOARD", (4, 2): "TAKEOFF", (4, 3): "HOLD", (4, 4): "MISSION", (4, 5): "RTL",
                   (4, 6): "LAND"}

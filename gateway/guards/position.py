@@ -72,12 +72,11 @@ from gateway.guards.context import GuardContext
 from gateway.guards.events import GuardEvent
 from gateway.guards.readings import (AMSL_FRAMES, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_LOCAL_NED,
                                      FRAME_LOCAL_OFFSET_NED, RELATIVE_FRAMES, TERRAIN_FRAMES, Reading,
-                                     allowed_interval, clamp, home_amsl, is_ardupilot, position_band, put_float)
+                                     allowed_interval, clamp, home_amsl, is_ardupilot, is_px4, position_band, put_float)
 from gateway.mavlink import messages
 from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
 from gateway.safety.config import SafetyConfig
 from gateway.vehicle import vertical_channel as vc
-from gateway.vehicle.state import VehicleState
 
 MSG_SET_POSITION_TARGET_LOCAL_NED = messages.SET_POSITION_TARGET_LOCAL_NED
 MSG_SET_POSITION_TARGET_GLOBAL_INT = messages.SET_POSITION_TARGET_GLOBAL_INT
@@ -340,7 +339,7 @@ class PositionGuard(Guard):
                 return [Reading(home, -1.0)]
             return [Reading(0.0, -1.0)]
         absolute = Reading(0.0 if is_ardupilot(self.state) else -(self.state.home_z or 0.0), 1.0)
-        if sp.frame == FRAME_LOCAL_NED or (sp.frame == FRAME_BODY_NED and _is_px4(self.state)):
+        if sp.frame == FRAME_LOCAL_NED or (sp.frame == FRAME_BODY_NED and is_px4(self.state)):
             return [absolute]
         if vs is None:
             return f"no fresh state for frame {sp.frame} ({self.state.stale_reason(now) or 'stale'})"
@@ -393,10 +392,6 @@ class PositionGuard(Guard):
         j.events = [GuardEvent(now, sp.source, "setpoint", "drop", sp.z, math.nan, reason,
                                f"dropped: {reason.split(' (')[0]}", reemitted)]
         return j
-
-
-def _is_px4(state: VehicleState) -> bool:
-    return state.heartbeat is not None and state.heartbeat.autopilot == messages.MAV_AUTOPILOT_PX4
 
 
 def _with_mask(payload: bytes, mask: int) -> bytes:

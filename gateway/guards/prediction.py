@@ -16,10 +16,12 @@ command acts, not where old telemetry says it was: over the horizon `state age +
   control (`own_control`), and the window keeps both: two windows, the highest (`window`) and the lowest
   (`low`) thrust that may act, the filter's prior the range between them (`horizon`).
 * `own_control()`: the thrust range of the vehicle's own control over the horizon, in the filter's units:
-  at most the thrust that accelerates a level vehicle up by `flight_guard_accel_mps2` (the same bound the
-  flight guard assumes of a vehicle flying itself over the same horizon; tilted, that thrust divided by
-  cos(roll) cos(pitch)), at least `thrust_min` (a descent of the vehicle's own is not bounded here: the
-  floor side stays as conservative as without a window).
+  in a mode where it flies itself (hold, AUTO, GUIDED, OFFBOARD: `readings.flies_autonomously`), at most the
+  thrust that accelerates a level vehicle up by `flight_guard_accel_mps2` (the same bound the flight guard
+  assumes of a vehicle flying itself over the same horizon; tilted, that thrust divided by cos(roll)
+  cos(pitch)), at least `thrust_min` (a descent of the vehicle's own is not bounded here: the floor side
+  stays as conservative as without a window); in a stick mode, or not known, any thrust within the limits
+  (the pilot's throttle, a radio's as well, is bounded by nothing the gateway knows).
 * `seed(t, value)`: what the vehicle executes before the first command the window holds (the guard says
   what that is, and why; without a seed or a command the filter assumes any command within the limits may
   be acting, unless the vehicle flies its own control (`horizon(now, acting=False)`: then its range)).
@@ -35,6 +37,7 @@ from __future__ import annotations
 import math
 
 from gateway.guards.context import GuardContext
+from gateway.guards.readings import flies_autonomously
 from gateway.safety.altitude_filter import VerticalState
 from gateway.safety.barriers import GRAVITY_MPS2
 from gateway.safety.prediction import CommandWindow, PriorCommand
@@ -64,8 +67,12 @@ class LatencyPrediction:
         return self.window.empty
 
     def own_control(self) -> tuple[float, float]:
-        """(lowest, highest) thrust the vehicle's own control may fly over the horizon (module docstring)."""
+        """(lowest, highest) thrust the vehicle's own control may fly over the horizon (module docstring): any
+        thrust within the limits in a stick mode (the pilot's throttle, a radio's too, bounded by nothing the
+        gateway knows), without a heartbeat or with another autopilot's."""
         c = self.filter.config
+        if not flies_autonomously(self.state):
+            return c.thrust_min, c.thrust_max
         att = self.state.attitude
         tilt = 1.0 if att is None else math.cos(att.roll) * math.cos(att.pitch)
         if not (math.isfinite(tilt) and tilt > 0.1):

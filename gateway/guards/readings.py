@@ -92,6 +92,31 @@ def is_ardupilot(state: VehicleState) -> bool:
     return state.heartbeat is not None and state.heartbeat.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA
 
 
+def is_px4(state: VehicleState) -> bool:
+    return state.heartbeat is not None and state.heartbeat.autopilot == messages.MAV_AUTOPILOT_PX4
+
+
+#: the pilot's stick modes, where the sticks (a GCS's through the manual guard, or a radio's) have the vertical
+#: channel: PX4 main modes (custom_mode >> 16 & 0xFF) MANUAL, ALTCTL, POSCTL, ACRO, STABILIZED, RATTITUDE;
+#: ArduCopter STABILIZE, ACRO, ALT_HOLD, SPORT, POSHOLD
+PX4_STICK_MODES = frozenset({1, 2, 3, 5, 7, 8})
+ARDUPILOT_STICK_MODES = frozenset({0, 1, 2, 13, 16})
+
+
+def flies_autonomously(state: VehicleState) -> bool:
+    """The vehicle's last HEARTBEAT names a PX4 or ArduPilot mode that is not a stick mode: its own control
+    (hold, AUTO, GUIDED, OFFBOARD) flies it, not a pilot's throttle. False without a heartbeat or for another
+    autopilot (not known)."""
+    hb = state.heartbeat
+    if hb is None:
+        return False
+    if hb.autopilot == messages.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return hb.custom_mode not in ARDUPILOT_STICK_MODES
+    if hb.autopilot == messages.MAV_AUTOPILOT_PX4:
+        return ((hb.custom_mode >> 16) & 0xFF) not in PX4_STICK_MODES
+    return False
+
+
 def put_float(payload: bytes, offset: int, value: float) -> bytes:
     """`payload` with the float at `offset` replaced."""
     buf = bytearray(payload)
