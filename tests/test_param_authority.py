@@ -163,6 +163,22 @@ def test_the_faster_hocbf_root_must_not_exceed_the_filter_rate(tmp_path: Path) -
     assert s.set("AG_FILT_RATE", 30.0, signed=True) == 30.0
 
 
+def test_the_adapted_hocbf_root_must_not_exceed_the_filter_rate(tmp_path: Path) -> None:
+    """Once the hover estimate converged the default profile judges with adaptive_alpha / adaptive_beta:
+    900 / 60 gives p1 = p2 = 30 1/s, too fast for 25 Hz though the unadapted 30 / 11 (5, 6 1/s) is not; the
+    paper profile does not adapt, so its gains alone are checked."""
+    p = tmp_path / "gw.yaml"
+    p.write_text("safety:\n  adaptive_alpha: 900\n  adaptive_beta: 60\ngateway:\n  filter_rate_hz: 25\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    assert e.value.key == "safety.adaptive_beta" and "p2 = 30 1/s once adapted" in e.value.reason
+    p.write_text("safety:\n  adaptive_alpha: 900\n  adaptive_beta: 60\ngateway:\n  filter_rate_hz: 30\n")
+    assert load_config(p).gateway.filter_rate_hz == 30.0
+    p.write_text("safety:\n  profile: paper\n  adaptive_alpha: 900\n  adaptive_beta: 60\n"
+                 "gateway:\n  filter_rate_hz: 25\n")
+    assert load_config(p).gateway.filter_rate_hz == 25.0
+
+
 # ------------------------------------------------------------------------------------------ encodings
 
 NAN_BYTES = struct.pack("<f", math.nan)

@@ -270,11 +270,15 @@ def check_config(config: GatewayConfig) -> None:
     bounds = {MAX_CEILING_KEY: config.params.max_ceiling_m}
     check_ranges("safety", config.safety, bounds)
     check_ranges("gateway", config.gateway, bounds)
-    p2 = config.safety.hocbf_roots[1]
     rate = config.gateway.filter_rate_hz
-    if p2 > rate:
-        raise ConfigError("safety.beta", f"the faster HOCBF root p2 = {p2:g} 1/s must not exceed "
-                                         f"gateway.filter_rate_hz = {rate:g} Hz (p2 / rate <= 1 between re-judgements)")
+    gains = [("safety.beta", config.safety, "")]
+    if config.safety.adaptive:
+        gains.append(("safety.adaptive_beta", config.safety.adapted(), " once adapted"))
+    for key, safety, when in gains:
+        p2 = safety.hocbf_roots[1]
+        if p2 > rate:
+            raise ConfigError(key, f"the faster HOCBF root p2 = {p2:g} 1/s{when} must not exceed "
+                                   f"gateway.filter_rate_hz = {rate:g} Hz (p2 / rate <= 1 between re-judgements)")
 
 
 # ------------------------------------------------------------------------------------ relaxing
