@@ -148,10 +148,17 @@ class Gateway:
         if self.runner.trusted.sources:
             self.status.extra.append(self.runner.trusted.status)
         self._filter_timer: Timer | None = None
+        self._position_slot = self.state.latest[messages.LOCAL_POSITION_NED]
+        self._position_slot.on_trip = self._on_position_trip
+        self._quiet_plan: tuple[object, int, object] | None = None   # what the armed box was planned on
         self._schedule_filter(s.filter_rate_hz)
         self.runner.held.on_holding = self._on_holding
-        # after the observer's: an arming (or disarming) HEARTBEAT resumes (parks) the filter timer
+        # after the observer's: an arming (or disarming) HEARTBEAT resumes (parks) the filter timer; what the
+        # quiet box was planned on changes with a TIMESYNC answer, a home position, a vehicle parameter
         router.add_observer(messages.HEARTBEAT, self._on_vehicle_heartbeat, from_vehicle=True)
+        for msgid in (messages.TIMESYNC, messages.HOME_POSITION):
+            router.add_observer(msgid, self._end_quiet, from_vehicle=True)
+        router.add_observer(messages.PARAM_VALUE, self._check_quiet, from_vehicle=True)
         self._update_log_context()
         router.call_every(1.0, self.component.heartbeat)
         router.call_every(HOUSEKEEPING_PERIOD_S, self._tick_housekeeping)
@@ -218,8 +225,10 @@ class Gateway:
 
     def _schedule_filter(self, rate_hz: float) -> None:
         """Re-judge the held setpoint (and run the flight guard's watch) every 1 / rate_hz s (one timer: a new
-        rate replaces the old one), parked while it has no work (`_filter_work`)."""
+        rate replaces the old one), parked while it has no work (`_filter_work`) or the watch is quiet
+        (`_plan_filter`); a new configuration ends the quiet box (planned again at the next tick)."""
         period = 1.0 / rate_hz
+        self._disarm_quiet()
         if self._filter_timer is not None:
             if self._filter_timer.period == period:
                 self._on_holding(bool(self.runner.held.kind))
@@ -235,8 +244,56 @@ class Gateway:
             if self.state.armed:
                 self.observer.update()
             self.flight_guard.tick(now)
-            if not self._filter_work():         # it let go of the channel of a disarmed vehicle
-                self._on_holding(False)
+            self._plan_filter()                 # parked: nothing to do, or quiet until a position leaves the box
+
+    def _plan_filter(self) -> None:
+        """After a tick of the flight guard's watch (the state just updated): park the filter timer while it
+        has no work; while nothing is held and the guard is not engaged, also while no position can make the
+        look fire: the flight guard's quiet box (`FlightGuard.quiet_box`) is set on the LOCAL_POSITION_NED
+        slot (`LatestFrame.trip`) and the timer parked, in its phase, until a position outside it arrives
+        (`_on_position_trip`), or what the box was planned on changes (`_end_quiet`, `_check_quiet`): a
+        position inside it could not make the look fire at any tick, so those ticks would have done nothing
+        (the look's state update aside: the state is decoded, and the newest position taken as a clock
+        sample, by whoever reads it next; a position that is new clock evidence leaves the box). The timer
+        then resumes at the next tick a running one would have, where the look runs as at every tick."""
+        timer = self._filter_timer
+        if timer is None:
+            return
+        if not self._filter_work():             # it let go of the channel of a disarmed vehicle
+            self._disarm_quiet()
+            timer.park()
+            return
+        box = None if self.runner.held.kind or not self.state.armed else self.flight_guard.quiet_box()
+        if box is None:
+            self._disarm_quiet()
+            timer.resume()
+            return
+        self._position_slot.trip = box
+        self._quiet_plan = (self.filter.config, self.state.appearances, self.config)
+        timer.park()
+
+    def _disarm_quiet(self) -> None:
+        self._position_slot.trip = None
+        self._quiet_plan = None
+
+    def _end_quiet(self, *_frame: object) -> None:
+        """What the quiet box was planned on changed (a TIMESYNC answer: the clock evidence, the latency; a
+        home position; a position outside it): the timer resumes, the next tick plans again."""
+        if self._quiet_plan is not None or self._position_slot.trip is not None:
+            self._disarm_quiet()
+            if self._filter_timer is not None and self._filter_work():
+                self._filter_timer.resume()
+
+    def _on_position_trip(self) -> None:
+        self._end_quiet()
+
+    def _check_quiet(self, *_frame: object) -> None:
+        """The quiet box ends when the filter's configuration (the adapted one: `VehicleObserver._apply_hover`),
+        the gateway's or the vehicle (a reappearance) is not the one it was planned on."""
+        plan = self._quiet_plan
+        if plan is not None and (plan[0] is not self.filter.config or plan[1] != self.state.appearances
+                                 or plan[2] is not self.config):
+            self._end_quiet()
 
     def _filter_work(self) -> bool:
         """Whether the filter timer has work: a setpoint held (re-judged every period), or the flight guard's
@@ -247,12 +304,18 @@ class Gateway:
                                                and (self.state.armed or self.flight_guard.engaged))
 
     def _on_vehicle_heartbeat(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
-        """A vehicle HEARTBEAT (after the observer took it): armed or not, the filter timer runs while it has work."""
+        """A vehicle HEARTBEAT (after the observer took it): armed or not, the filter timer runs while it has
+        work (and the watch is not quiet: the quiet box holds in any mode)."""
+        self._check_quiet()
+        if self._quiet_plan is not None and self._filter_work() and not self.runner.held.kind:
+            return
         self._on_holding(bool(self.runner.held.kind))
 
     def _on_holding(self, holding: bool) -> None:
-        """The held setpoint started (`holding`) or stopped being held: the filter timer runs while it has work."""
+        """The held setpoint started (`holding`) or stopped being held: the filter timer runs while it has work
+        (the quiet box ends: the next tick plans again)."""
         if self._filter_timer is not None:
+            self._disarm_quiet()
             if holding or self._filter_work():
                 self._filter_timer.resume()
             else:
@@ -294,6 +357,7 @@ class Gateway:
     def _tick_housekeeping(self) -> None:
         now = self.clock()
         self.observer.tick(now)
+        self._check_quiet()                     # the hover estimate may have adapted the filter's configuration
         self.thrust_report.tick(now)
         self.reporter.flush()
         notice = self.logs.tick(self.state.armed) if self.logs is not None else None

@@ -91,6 +91,26 @@ _LOCAL = messages.layout(MSG_SPT_LOCAL)
 _MASK = messages.field_struct(MSG_SPT_LOCAL, "type_mask")
 
 
+#: the quiet box's margins around the newest position (`FlightGuard.quiet_box`), at the first of the scales
+#: whose box is quiet (a wide box is left less often; a narrow one still spares the look while far below)
+BOX_HEIGHT_M, BOX_CLIMB_MPS, BOX_LAG_S = 2.0, 2.0, 0.2
+BOX_SCALES = (1.0, 0.5, 0.25, 0.1, 0.03)
+BOX_ROUNDING_M = 1e-6        # below the boundary by this much at least: the box's bound is not rounded past it
+
+
+def prediction(cfg: object, h: float, v: float, horizon: float) -> tuple[float, float, float]:
+    """The look's prediction (module docstring, "Predicted"): from height `h` (m above home) and climb rate
+    `v` (m/s, up) over `horizon` s, (h_H, v_H, stop height). The one formula of the look and of its quiet
+    box (`FlightGuard.quiet_box`), which relies on the stop height being nondecreasing in h, in v, and, for
+    v >= 0, in the horizon (for flight_guard_accel_mps2 >= 0 and flight_guard_decel_mps2 > 0;
+    tests/test_flight_guard_watch.py checks it)."""
+    a = cfg.flight_guard_accel_mps2                                     # type: ignore[attr-defined]
+    v_h = v + a * horizon
+    h_h = h + v * horizon + 0.5 * a * horizon * horizon
+    stop = h_h + max(v_h, 0.0) ** 2 / (2.0 * cfg.flight_guard_decel_mps2) + cfg.height_error_m  # type: ignore[attr-defined]
+    return h_h, v_h, stop
+
+
 class FlightGuard:
     """The flight guard (module docstring). send_own(msgid, payload): to the vehicle as the gateway's
     component; command_long(sysid, compid, command, params): likewise; report(event): the guards' reporter;
@@ -152,11 +172,7 @@ class FlightGuard:
                 return                            # nothing to watch, so no prediction made
         h, v = -vs.z_m, -vs.vz_mps
         boundary = -cfg.z_boundary_ned
-        horizon = self._horizon(now)
-        a = cfg.flight_guard_accel_mps2
-        v_h = v + a * horizon
-        h_h = h + v * horizon + 0.5 * a * horizon * horizon
-        stop = h_h + max(v_h, 0.0) ** 2 / (2.0 * cfg.flight_guard_decel_mps2) + cfg.height_error_m
+        h_h, v_h, stop = prediction(cfg, h, v, self._horizon(now))
         if not self.engaged:
             if stop <= boundary:
                 return
@@ -189,12 +205,53 @@ class FlightGuard:
     # ------------------------------------------------------------------ pieces
 
     def _horizon(self, now: float) -> float:
+        return self._horizon_of(self.model.position_age(self.state, now))
+
+    def _horizon_of(self, age: float | None) -> float:
+        """The horizon (s) of a position `age` s old (None: not known, taken as `state_timeout`)."""
         cfg = self.filter.config
-        age = self.model.position_age(self.state, now)
         if age is None:
             age = self.state.state_timeout
         latency = max(cfg.command_latency_s, self.model.command_latency_s() + cfg.actuator_lag_s)
         return age + latency + self.filter_period_s()
+
+    # ------------------------------------------------------------------ the quiet box (gateway.app's watch)
+
+    def quiet_box(self) -> tuple[float, float, float, float] | None:
+        """While the guard is not engaged: a box of LOCAL_POSITION_NED values (`LatestFrame.trip`: z_min,
+        vz_min, lag_min, lag_max, with lag its arrival less its time_boot_ms, s) that holds the newest
+        position (as of the last `VehicleState.update`), such that no position in it can make the look fire,
+        at any time while it is fresh, whatever the mode, the held setpoint or the time: the look's stop
+        height (`prediction`) at the box's highest, fastest-climbing, oldest corner and the longest horizon
+        a fresh position in it can have is below the boundary. It holds for the configuration, the clock
+        evidence (`VehicleModel.age`) and the home position as they are now; the caller plans again when
+        one of them changes. lag_min is the smallest lag seen (`TelemetryAge` upper offset bound): a faster
+        frame is new clock evidence. None: no such box (engaged, no position, no clock evidence yet, near
+        the boundary): the look is needed at every filter period."""
+        cfg = self.filter.config
+        state = self.state
+        pos = state.position
+        stamp, arrival = state.position_boot_s, state.position_t
+        if self.engaged or pos is None or not (math.isfinite(stamp) and math.isfinite(arrival)):
+            return None
+        if not (cfg.flight_guard_accel_mps2 >= 0.0 and cfg.flight_guard_decel_mps2 > 0.0):
+            return None                             # outside what `prediction` is monotone for
+        upper = self.model.age.offset_bounds()[1]
+        lag0 = arrival - stamp
+        if upper is None or not (math.isfinite(lag0) and math.isfinite(pos.z) and math.isfinite(pos.vz)):
+            return None
+        home = state.home_z or 0.0
+        h0, v0 = -(pos.z - home), max(-pos.vz, 0.0)
+        boundary = -cfg.z_boundary_ned - BOX_ROUNDING_M
+        st = state.state_timeout
+        lag_min = min(upper, lag0)
+        for scale in BOX_SCALES:
+            h_max, v_max, lag_max = h0 + BOX_HEIGHT_M * scale, v0 + BOX_CLIMB_MPS * scale, lag0 + BOX_LAG_S * scale
+            # a fresh position of lag <= lag_max is at most lag_max + state_timeout s old on the vehicle's clock
+            horizon = self._horizon_of(self.model.age.age_bound_s(0.0, lag_max + st, st))
+            if prediction(cfg, h_max, v_max, horizon)[2] <= boundary:
+                return (home - h_max, -v_max, lag_min, lag_max)
+        return None
 
     def _self_flown(self, hb: object) -> str:
         """The mode's name when the vehicle flies itself there ('' when the gateway's filter or the pilot

@@ -68,6 +68,7 @@
 #include <math.h>
 #include <unistd.h>
 #include <sys/epoll.h>
+#include <stdint.h>
 #include <string.h>
 #include <time.h>
 #include <arpa/inet.h>
@@ -168,6 +169,10 @@ typedef struct {
     Py_ssize_t slot_len[MAX_SLOTS];
     double slot_t[MAX_SLOTS];
     long long slot_n[MAX_SLOTS];
+    /* LatestFrame.trip of each slot (read with the sources): a LOCAL_POSITION_NED frame outside the box is
+     * handed to the Python path, which keeps it and calls the slot's on_trip (router.trip_out) */
+    int trip_on[MAX_SLOTS];
+    double trip_zmin[MAX_SLOTS], trip_vzmin[MAX_SLOTS], trip_lagmin[MAX_SLOTS], trip_lagmax[MAX_SLOTS];
     unsigned char *bufs;           /* READ_BATCH * DGRAM_MAX */
     /* lo_held: the rest of a read a handed-over datagram interrupted is kept, datagrams [lo_next, lo_n) of the
      * buffers (maybe none: the socket is not read until the handed one was routed either way), read at
@@ -184,7 +189,7 @@ typedef struct {
     int fslot[MAX_FRAMES_DGRAM];
 } Plane;
 
-static PyObject *s_frame, *s_t, *s_count, *s_sysid, *s_compid, *s_current_peer, *s_last_rx, *s_arrival_t;
+static PyObject *s_frame, *s_t, *s_count, *s_sysid, *s_compid, *s_trip, *s_current_peer, *s_last_rx, *s_arrival_t;
 static PyObject *s_unroutable, *s_frames, *s_guard_drops, *s_tokens, *s_token_t, *s_rate_limited;
 static PyObject *s_bytes_in, *s_frames_in, *s_unstamped, *s_frames_out, *s_bytes_out, *s_dropped, *s_no_peer;
 
@@ -1019,8 +1024,56 @@ static int read_slot_ids(Plane *p) {
         if (PyErr_Occurred())
             return -1;
         p->slot_n[s] = 0;
+        a = PyObject_GetAttr(p->slots[s], s_trip);
+        if (a == NULL)
+            return -1;
+        p->trip_on[s] = 0;
+        if (a != Py_None) {
+            double v[4];
+            int i;
+            if (!PyTuple_Check(a) || PyTuple_GET_SIZE(a) != 4) {
+                Py_DECREF(a);
+                PyErr_SetString(PyExc_TypeError, "LatestFrame.trip: None or a 4-tuple of floats");
+                return -1;
+            }
+            for (i = 0; i < 4; i++)
+                v[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(a, i));
+            if (PyErr_Occurred()) {
+                Py_DECREF(a);
+                return -1;
+            }
+            p->trip_on[s] = 1;
+            p->trip_zmin[s] = v[0];
+            p->trip_vzmin[s] = v[1];
+            p->trip_lagmin[s] = v[2];
+            p->trip_lagmax[s] = v[3];
+        }
+        Py_DECREF(a);
     }
     return 0;
+}
+
+static float le_float(const unsigned char *q) {
+    uint32_t u = (uint32_t)q[0] | ((uint32_t)q[1] << 8) | ((uint32_t)q[2] << 16) | ((uint32_t)q[3] << 24);
+    float f;
+    memcpy(&f, &u, sizeof f);
+    return f;
+}
+
+/* router.trip_out: whether the LOCAL_POSITION_NED frame `fr` (its payload zero-extended) that arrived at `t`
+ * is outside slot s's box. */
+static int trip_out(Plane *p, int s, const unsigned char *fr, double t) {
+    unsigned char pl[28];
+    Py_ssize_t hl = fr[0] == 0xFD ? 10 : 6, plen = fr[1];
+    double z, vz, lag;
+    uint32_t boot_ms;
+    memset(pl, 0, sizeof pl);
+    memcpy(pl, fr + hl, (size_t)(plen < 28 ? plen : 28));
+    boot_ms = (uint32_t)pl[0] | ((uint32_t)pl[1] << 8) | ((uint32_t)pl[2] << 16) | ((uint32_t)pl[3] << 24);
+    z = (double)le_float(pl + 12);
+    vz = (double)le_float(pl + 24);
+    lag = t - boot_ms / 1000.0;
+    return !(z >= p->trip_zmin[s] && vz >= p->trip_vzmin[s] && p->trip_lagmin[s] <= lag && lag <= p->trip_lagmax[s]);
 }
 
 /* What one run() served, for the counters it adds to before it returns. */
@@ -1420,6 +1473,11 @@ static int serve_read(Plane *p, int from, int nrecv, double now, int emptied, do
         } else {
             t = now;
         }
+        for (f = 0; f < nf; f++)
+            if (p->fslot[f] >= 0 && p->trip_on[p->fslot[f]] && trip_out(p, p->fslot[f], b + p->fofs[f], t)) {
+                nf = -1;         /* outside its slot's box: the Python path keeps it and calls on_trip */
+                break;
+            }
         if (nf <= 0)
             break;
         if (record(p, b, nf) < 0) {
@@ -2028,6 +2086,7 @@ PyMODINIT_FUNC PyInit__dataplane(void) {
     INTERN(s_count, "count");
     INTERN(s_sysid, "sysid");
     INTERN(s_compid, "compid");
+    INTERN(s_trip, "trip");
     INTERN(s_current_peer, "current_peer");
     INTERN(s_last_rx, "last_rx");
     INTERN(s_arrival_t, "arrival_t");

@@ -72,13 +72,14 @@ import logging
 import math
 import os
 import selectors
+import struct
 import threading
 import time
 from collections import deque
 from typing import Callable, Protocol, Sequence
 
 from gateway.mavlink import dataplane
-from gateway.mavlink.frames import STX_V2, FrameHeader, MESSAGES, MsgInfo, parse_header
+from gateway.mavlink.frames import STX_V2, FrameHeader, MESSAGES, MsgInfo, frame_payload, parse_header
 from gateway.mavlink.links import SOCKET_BUFFER_BYTES, Link, Peer, RawBatch, RawFrame
 
 log = logging.getLogger("gateway.mavlink.router")
@@ -97,9 +98,16 @@ class LatestFrame:
     `arrival_t`, the kernel's receive time where the link has it). sysid, compid: the only source taken
     (-1: none, so nothing is taken until the reader names its vehicle). count: frames taken so far (the
     stream's rate, for gateway.vehicle.streams).
+
+    trip: None, or (z_min, vz_min, lag_min, lag_max) for a LOCAL_POSITION_NED slot: a frame taken whose z
+    (NED, m) or vz (m/s) is below its minimum (or not a number), or whose lag, its arrival time less its
+    time_boot_ms (s), is outside [lag_min, lag_max], calls `on_trip()` after it is kept (`trip_out`; the
+    compiled plane hands such a datagram to the Python path, which keeps it and calls). Frames inside the box
+    are kept with no call: the reader that set it (the flight guard's watch, gateway.app) knows they need
+    nothing of it. The reader clears or sets it again itself.
     """
 
-    __slots__ = ("frame", "t", "sysid", "compid", "count")
+    __slots__ = ("frame", "t", "sysid", "compid", "count", "trip", "on_trip")
 
     def __init__(self) -> None:
         self.frame: bytes | None = None
@@ -107,6 +115,27 @@ class LatestFrame:
         self.sysid = -1
         self.compid = -1
         self.count = 0
+        self.trip: tuple[float, float, float, float] | None = None
+        self.on_trip: Callable[[], None] = _no_trip
+
+
+def _no_trip() -> None:
+    """A slot's `on_trip` until its reader sets one."""
+
+
+_TRIP_FIELDS = struct.Struct("<I8xf8xf")      # LOCAL_POSITION_NED: time_boot_ms, (x, y), z, (vx, vy), vz
+
+
+def trip_out(trip: tuple[float, float, float, float], frame: bytes, t: float) -> bool:
+    """Whether a LOCAL_POSITION_NED `frame` that arrived at `t` is outside `trip` (`LatestFrame.trip`); the
+    compiled plane's check is the same (_dataplane.c `trip_out`)."""
+    payload = frame_payload(frame)           # zero-extended
+    if len(payload) < _TRIP_FIELDS.size:
+        payload = payload + bytes(_TRIP_FIELDS.size - len(payload))
+    boot_ms, z, vz = _TRIP_FIELDS.unpack_from(payload)
+    z_min, vz_min, lag_min, lag_max = trip
+    lag = t - boot_ms / 1000.0
+    return not (z >= z_min and vz >= vz_min and lag_min <= lag <= lag_max)
 
 
 class Disposition(enum.Enum):
@@ -629,6 +658,8 @@ class Router:
                         slot.frame = frame
                         slot.t = link.arrival_t
                         slot.count += 1
+                        if slot.trip is not None and trip_out(slot.trip, frame, slot.t):
+                            slot.on_trip()
                 if hooks:
                     h = hooks.get(msgid)
                     if h is not None:
