@@ -225,9 +225,10 @@ class FlightGuard:
         height (`prediction`) at the box's highest, fastest-climbing, oldest corner and the longest horizon
         a fresh position in it can have is below the boundary. It holds for the configuration, the clock
         evidence (`VehicleModel.age`) and the home position as they are now; the caller plans again when
-        one of them changes. lag_min is the smallest lag seen (`TelemetryAge` upper offset bound): a faster
-        frame is new clock evidence. None: no such box (engaged, no position, no clock evidence yet, near
-        the boundary): the look is needed at every filter period."""
+        one of them changes. lag_min is the smallest lag seen (`TelemetryAge`'s upper offset bound): a faster
+        frame is new clock evidence, which would make the age of later ones larger. None: no such box
+        (engaged, no position, the newest not taken as clock evidence yet, near the boundary): the look is
+        needed at every filter period."""
         cfg = self.filter.config
         state = self.state
         pos = state.position
@@ -238,19 +239,19 @@ class FlightGuard:
             return None                             # outside what `prediction` is monotone for
         upper = self.model.age.offset_bounds()[1]
         lag0 = arrival - stamp
-        if upper is None or not (math.isfinite(lag0) and math.isfinite(pos.z) and math.isfinite(pos.vz)):
+        if (upper is None or not lag0 >= upper           # the newest position is not clock evidence yet
+                or not (math.isfinite(pos.z) and math.isfinite(pos.vz))):
             return None
         home = state.home_z or 0.0
         h0, v0 = -(pos.z - home), max(-pos.vz, 0.0)
         boundary = -cfg.z_boundary_ned - BOX_ROUNDING_M
         st = state.state_timeout
-        lag_min = min(upper, lag0)
         for scale in BOX_SCALES:
             h_max, v_max, lag_max = h0 + BOX_HEIGHT_M * scale, v0 + BOX_CLIMB_MPS * scale, lag0 + BOX_LAG_S * scale
             # a fresh position of lag <= lag_max is at most lag_max + state_timeout s old on the vehicle's clock
             horizon = self._horizon_of(self.model.age.age_bound_s(0.0, lag_max + st, st))
             if prediction(cfg, h_max, v_max, horizon)[2] <= boundary:
-                return (home - h_max, -v_max, lag_min, lag_max)
+                return (home - h_max, -v_max, upper, lag_max)
         return None
 
     def _self_flown(self, hb: object) -> str:
