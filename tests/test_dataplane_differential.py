@@ -50,6 +50,7 @@ def test_both_planes_route_the_streams_identically(compiled, monkeypatch):
     # (about a third: how many share a datagram with a hooked frame follows the sender's timing; 1085 of 3268 seen)
     assert r["gcs_served"] > r["gcs_frames_in"] / 4
     assert r["log_entries"] > 50                          # and the hooks saw what they must
+    assert r["trips"] > 20                                # and positions left the slot's quiet box
 
 
 def test_crc_and_table_come_from_the_dialect(compiled):
@@ -185,5 +186,76 @@ def test_the_compiled_plane_keeps_a_gcs_peers_rate_limit(compiled, monkeypatch):
         router.close()
         for s in (gcs, vehicle):
             s.close()
+        for link in links:
+            link.close()
+
+
+@pytest.mark.io
+@pytest.mark.parametrize("plane", ["python", "compiled"])
+def test_a_position_outside_the_slots_quiet_box_calls_on_trip(plane, monkeypatch, request):
+    """`LatestFrame.trip` on both planes (the compiled one hands such a datagram to the Python path): z, vz
+    below their minimum, not a number, or a lag (arrival less time_boot_ms) outside its bounds call
+    `on_trip` after the slot took the frame; frames inside the box do not."""
+    import socket
+    import threading
+    import time
+
+    from gateway.mavlink import messages
+    from gateway.mavlink.frames import build_frame
+    from gateway.mavlink.links import open_link
+    from gateway.mavlink.router import LatestFrame, Router
+
+    if plane == "compiled":
+        request.getfixturevalue("compiled")
+    monkeypatch.setenv(dataplane.ENV_VAR, plane)
+    if not 200.0 < time.monotonic() < 4e6:
+        pytest.skip("time_boot_ms cannot stand for the monotonic clock here")
+    links = [open_link("udpin:127.0.0.1:0", "vehicle"), open_link("udpin:127.0.0.1:0", "gcs")]
+    slot = LatestFrame()
+    slot.sysid, slot.compid = 1, 1
+    slot.trip = (-5.0, -1.0, -10.0, 10.0)
+    tripped: list[bytes | None] = []
+    slot.on_trip = lambda: tripped.append(slot.frame)
+    seen = threading.Event()
+    router = Router(links[0], links[1:])
+    router.add_latest(messages.LOCAL_POSITION_NED, slot)
+    router.add_observer(messages.HEARTBEAT, lambda link, header, frame: seen.set(), from_vehicle=True)
+    thread = threading.Thread(target=router.run, daemon=True)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        thread.start()
+        dest = ("127.0.0.1", links[0].local_address[1])
+        sock.sendto(build_frame(messages.HEARTBEAT, bytes([0, 0, 0, 0, 2, 12, 0x81, 3, 4]), 1, 1, 0), dest)
+        assert seen.wait(10.0)
+        info = MESSAGES[messages.LOCAL_POSITION_NED]
+
+        def position(seq: int, boot_s: float, z: float, vz: float) -> bytes:
+            import struct
+            payload = struct.pack("<Iffffff", int(boot_s * 1000.0) & 0xFFFFFFFF, 0.0, 0.0, z, 0.0, 0.0, vz)
+            assert len(payload) == info.max_len
+            return build_frame(messages.LOCAL_POSITION_NED, payload, 1, 1, seq)
+
+        now = time.monotonic()
+        cases = [(now, -4.0, 0.5, False), (now, -6.0, 0.5, True), (now, -4.0, -2.0, True),
+                 (now, float("nan"), 0.5, True), (now - 100.0, -4.0, 0.5, True), (now + 100.0, -4.0, 0.5, True),
+                 (now, -5.0, -1.0, False), (now - 3.0, 3.0, 20.0, False)]
+        sent = [position(i + 1, *case[:3]) for i, case in enumerate(cases)]
+        for data in sent:
+            sock.sendto(data, dest)
+        deadline = time.monotonic() + 10.0
+        while slot.count < len(sent) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert slot.count == len(sent)
+        assert tripped == [data for data, case in zip(sent, cases) if case[3]]
+        router.stop()
+        thread.join(10)
+        if plane == "compiled":                          # it served those inside the box, handed the others
+            assert router.data_plane == "compiled"
+            assert router.plane.served == sum(1 for case in cases if not case[3])
+    finally:
+        router.stop()
+        thread.join(10)
+        router.close()
+        sock.close()
         for link in links:
             link.close()

@@ -10,7 +10,8 @@ udpin GCS links, the vehicle peer gate (gateway.mavlink.vehicle_peer), the gatew
 slots for ATTITUDE and LOCAL_POSITION_NED of the vehicle (1, 1); observers that log every HEARTBEAT,
 COMMAND_ACK, PARAM_VALUE and TIMESYNC they see; guards on SET_ATTITUDE_TARGET (thrust clamped to 0.6: a
 rewrite), COMMAND_LONG (dropped), MISSION_REQUEST_LIST (passed, raising or returning what is not a frame) and
-unknown ids (dropped); a sink recording like the tlog; a timer every TIMER_S, as the gateway's filter tick
+unknown ids (dropped); a quiet box on the LOCAL_POSITION_NED slot (`LatestFrame.trip`, its calls logged); a sink
+recording like the tlog; a timer every TIMER_S, as the gateway's filter tick
 reads the vehicle link: the compiled plane calls the timers within its run, `Plane.run`'s on_due), routed by
 `Router.run` in a thread. Sockets of the
 tool: the vehicle, a foreign source on the vehicle port, two GCS peers on GCS link 1 and one on link 2.
@@ -38,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import random
 import selectors
@@ -201,6 +203,12 @@ class Rig:
         for msgid, slot in self.slots.items():
             slot.sysid, slot.compid = VEHICLE
             self.router.add_latest(msgid, slot)
+        # the flight guard's quiet box (LatestFrame.trip) on the positions: the random payloads' z or vz below
+        # -1e30, or not a number, leave it (a few in a hundred: both planes call on_trip for the same frames;
+        # the lag bounds are open, as the arrival times are each rig's own)
+        positions = self.slots[messages.LOCAL_POSITION_NED]
+        positions.trip = (-1e30, -1e30, -math.inf, math.inf)
+        positions.on_trip = lambda: self.log.append(("trip", positions.frame))
         for msgid in (messages.HEARTBEAT, messages.COMMAND_ACK, messages.PARAM_VALUE, messages.TIMESYNC):
             self.router.add_observer(msgid, self._observe, from_vehicle=True)
         self.router.add_observer(messages.HEARTBEAT, self._observe, from_vehicle=False)
@@ -431,7 +439,8 @@ def compare(frames_total: int, seed: int) -> dict[str, Any]:
     return {"equal": not diffs, "differences": diffs, "python_s": py_s, "compiled_s": cc_s, "served": served,
             "vehicle_frames_in": read, "gcs_served": gcs_served,
             "gcs_frames_in": sum(py["counters"][name]["frames_in"] for name in ("gcs1", "gcs2")), "datagrams_received": sum(len(v) for v in py["received"].values()),
-            "log_entries": len(py["log"]), "frames": frames_total, "seed": seed,
+            "log_entries": len(py["log"]), "trips": sum(1 for e in py["log"] if e[0] == "trip"),
+            "frames": frames_total, "seed": seed,
             "timer_calls": {"python": py_ticks, "compiled": cc_ticks}}
 
 
