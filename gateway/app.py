@@ -10,7 +10,9 @@ only the flight log and the tlog write from threads of their own. Times are `tim
   (`gateway.guards.runner`, `gateway.guards.policy`) with the guards of `gateway.guards.registry`; the
   runner reports the verdicts (the thrust decisions to `gateway.guards.thrust_report`) and hands what they
   ask of the vehicle to `_ask`; the held setpoint is re-judged at `filter_rate_hz` (a timer parked while
-  nothing is held: it would wake the loop for nothing).
+  nothing is held: it would wake the loop for nothing), and the flight guard watches at that rate, but not
+  while no position in its quiet box can make it fire (`_plan_filter`: the timer parked until a position
+  leaves the box).
 * own component (`gateway.component`, `gateway.own_requests`, `gateway.params`): HEARTBEAT at 1 Hz as
   (vehicle sysid, 191), the PARAM protocol for the gateway's settings (applied live by `apply_config`,
   persisted to `param_file`), MAVLink-FTP NAKed.
@@ -58,6 +60,9 @@ from gateway.vehicle.model import VehicleModel
 from gateway.vehicle.state import VehicleState
 
 HOUSEKEEPING_PERIOD_S = 0.1
+#: the attitude slots' quiet bound: a lag this much above the position box's (a time stamp gone back by the
+#: state's reboot criterion, 1 s, less the box's and the link's spread)
+REBOOT_LAG_S = 0.5
 log = logging.getLogger("gateway.app")
 
 
@@ -149,7 +154,9 @@ class Gateway:
             self.status.extra.append(self.runner.trusted.status)
         self._filter_timer: Timer | None = None
         self._position_slot = self.state.latest[messages.LOCAL_POSITION_NED]
-        self._position_slot.on_trip = self._on_position_trip
+        self._other_slots = tuple(slot for slot in self.state.latest.values() if slot is not self._position_slot)
+        for slot in self.state.latest.values():
+            slot.on_trip = self._on_position_trip
         self._quiet_plan: tuple[object, int, object] | None = None   # what the armed box was planned on
         self._schedule_filter(s.filter_rate_hz)
         self.runner.held.on_holding = self._on_holding
@@ -269,11 +276,18 @@ class Gateway:
             timer.resume()
             return
         self._position_slot.trip = box
+        # the attitude's slots: a time stamp gone back by a second (a reboot, noticed by the look's state
+        # update) leaves theirs; their other fields are not looked at (only a NaN there leaves it)
+        other = (-math.inf, -math.inf, -math.inf, box[3] + REBOOT_LAG_S)
+        for slot in self._other_slots:
+            slot.trip = other
         self._quiet_plan = (self.filter.config, self.state.appearances, self.config)
         timer.park()
 
     def _disarm_quiet(self) -> None:
         self._position_slot.trip = None
+        for slot in self._other_slots:
+            slot.trip = None
         self._quiet_plan = None
 
     def _end_quiet(self, *_frame: object) -> None:
@@ -285,6 +299,7 @@ class Gateway:
                 self._filter_timer.resume()
 
     def _on_position_trip(self) -> None:
+        """A slot's frame left its quiet box (`LatestFrame.on_trip`)."""
         self._end_quiet()
 
     def _check_quiet(self, *_frame: object) -> None:

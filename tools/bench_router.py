@@ -26,11 +26,14 @@ What is measured is what the gateway actually works on, not a message it ignores
   instance the stale-state fallback), missing = dropped. The gateway's status line (its stderr) gives the
   number of filter decisions, reported as well.
 
-Each frame carries a sequence number in time_boot_ms (strictly increasing over the whole run, so the
+Each frame carries a sequence number in time_boot_ms (one counter per forwarder, strictly increasing over the
+whole run, so the
 gateway never sees the vehicle's clock go back, i.e. never a "reboot"; and advancing at least as fast as
 real time within a run, 1000 / rate per frame, so that the gateway, which tracks the vehicle's clock to know
 the age of its telemetry, never sees it fall behind and judge fresh telemetry stale; frames that fall
-behind their schedule by more than 5 periods are dropped from it, not sent late); the sender keeps the send time
+behind their schedule by more than 5 periods are dropped from it, not sent late; at 2 kHz, 1 ms per frame of
+0.5 ms, the stamps run ahead of real time: every position is then the fastest-arriving yet, new clock
+evidence to the gateway, which leaves the flight guard's quiet box); the sender keeps the send time
 (time.perf_counter_ns) of each sequence number in a dict, the receiver (the same single-threaded selector
 loop) looks it up: latency = receive time - send time, one way, per frame. The gateway's own frames
 (its HEARTBEAT, STATUSTEXT, parameter and interval requests, re-emitted setpoints as component 191) are
@@ -744,7 +747,7 @@ class Keepalive:
     (other forwarders are): every 0.5 s a vehicle HEARTBEAT, so that the gateway never sees its vehicle
     vanish (3 s of silence) and reappear (a burst of interval and parameter requests), and a GCS HEARTBEAT,
     so that the GCS peer is not forgotten as idle (`peer_idle_s`) during the vehicle -> GCS runs; and the
-    vehicle's telemetry at KEEPALIVE_TELEMETRY_HZ (its stamps from the run's SeqCounter, at real-time pace),
+    vehicle's telemetry at KEEPALIVE_TELEMETRY_HZ (its stamps from the endpoint's SeqCounter, at real-time pace),
     so that the gateway's state stays fresh: a vehicle heartbeating OFFBOARD and armed with no telemetry is
     stale to it, and it would spend the time between runs in its fallback, commanding HOLD (some % of a core,
     counted in the next run). The telemetry pauses for an endpoint while it is measured (`measuring`): the
@@ -752,9 +755,9 @@ class Keepalive:
     endpoint is not measured its vehicle socket is read here too (every tick): the fake vehicle answers the
     gateway's mode requests (`FakeVehicleMode`), and its heartbeat says its mode."""
 
-    def __init__(self, eps: list[Endpoints], seqs: SeqCounter | None = None) -> None:
+    def __init__(self, eps: list[Endpoints], seqs: Callable[[Endpoints], SeqCounter] | None = None) -> None:
         self.eps = eps
-        self.seqs = seqs
+        self.seqs = seqs                        # each endpoint's own counter: its stamps at real-time pace
         self._busy: set[int] = set()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -792,7 +795,7 @@ class Keepalive:
             with self._lock:
                 for ep in self.eps:
                     if id(ep) not in self._busy:
-                        stamp = self.seqs.take(step, gap=0)
+                        stamp = self.seqs(ep).take(step, gap=0)
                         with contextlib.suppress(OSError):
                             ep.vehicle.sendto(telemetry(stamp, tick), ep.vehicle_dest)
                         ep.mode.sent(stamp)
@@ -1607,7 +1610,11 @@ def main(argv: list[str] | None = None) -> int:
     fws = make_forwarders(names, args.gateway_root.resolve(), mavlink_routerd, skipped=skipped,
                           base_root=args.base_root.resolve() if args.base_root else None)
     results = {fw.name: Result() for fw in fws}
-    seqs = SeqCounter()
+    counters_by_ep: dict[int, SeqCounter] = {}         # one per endpoint: shared, the keepalive would advance
+                                                        # each one's stamps once per endpoint, faster than real time
+
+    def seqs_of(ep: Endpoints) -> SeqCounter:
+        return counters_by_ep.setdefault(id(ep), SeqCounter())
     meta = {"started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "cpus": os.cpu_count(),
             "load_start": " ".join(f"{x:.2f}" for x in os.getloadavg()), "repeats": repeats,
             "duration_s": duration, "rates_hz": list(RATES), "saturation_rates": list(sat_rates),
@@ -1624,7 +1631,7 @@ def main(argv: list[str] | None = None) -> int:
             for fw in fws:
                 handshake(eps[fw.name])
             kept = [ep for name, ep in eps.items() if gateway_kind(name) is not None or name == "router"]
-            keepalive = stack.enter_context(Keepalive(kept, seqs))
+            keepalive = stack.enter_context(Keepalive(kept, seqs_of))
             for rep in range(repeats):
                 t0 = time.monotonic()
                 order = fws[rep % len(fws):] + fws[:rep % len(fws)]
@@ -1636,7 +1643,7 @@ def main(argv: list[str] | None = None) -> int:
                             continue
                         for fw in order:
                             with keepalive.measuring(eps[fw.name]):
-                                m = measure_latency(eps[fw.name], d, r, lat_s[r], seqs)
+                                m = measure_latency(eps[fw.name], d, r, lat_s[r], seqs_of(eps[fw.name]))
                             results[fw.name].latency.setdefault(f"{d} {r}", []).append(m)
                 failed: set[str] = set()        # lost > 10 % at a lower paced rate in this repeat
                 for r in sat_rates:
@@ -1644,7 +1651,7 @@ def main(argv: list[str] | None = None) -> int:
                         if r and fw.name in failed:
                             continue
                         with keepalive.measuring(eps[fw.name]):
-                            t = measure_throughput(eps[fw.name], r, duration, seqs)
+                            t = measure_throughput(eps[fw.name], r, duration, seqs_of(eps[fw.name]))
                         results[fw.name].throughput.setdefault(str(r), []).append(t)
                         if t.loss > SKIP_LOSS:
                             failed.add(fw.name)

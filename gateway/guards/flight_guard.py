@@ -24,6 +24,14 @@ upward acceleration of `flight_guard_accel_mps2` meanwhile: h_H = h + v H + a H^
 vehicle's own control is assumed to stop a climb no faster than `flight_guard_decel_mps2`: it engages when
 h_H + v_H^2 / (2 decel) + `height_error_m` passes the boundary (ceiling - margin).
 
+**Quiet while nothing can fire.** The prediction is one function (`prediction`), nondecreasing in h, v and
+(climbing) the horizon; while the guard is not engaged and nothing is held, `quiet_box` gives a box of
+positions (height, climb rate, lag of the arrival behind the vehicle's time stamp) around the newest one none
+of which can pass the boundary while it is fresh, and gateway.app parks the filter timer until a position
+outside it arrives (the router's latest-frame slot trips: `LatestFrame.trip`) or what the box was computed
+from changes (configuration, TIMESYNC answers, home, the vehicle): the ticks skipped are ones where the look
+would not have fired, so the decisions are those of the look at every tick.
+
 **Taking the vertical channel.** A velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, LOCAL_NED, velocity
 only, yaw kept) in the gateway's own name, judged by the position guard (`PositionGuard`: its climb limit
 toward the clamp), sent every filter period and held by the held-setpoint service. Its vertical part asks

@@ -99,9 +99,10 @@ class LatestFrame:
     (-1: none, so nothing is taken until the reader names its vehicle). count: frames taken so far (the
     stream's rate, for gateway.vehicle.streams).
 
-    trip: None, or (z_min, vz_min, lag_min, lag_max) for a LOCAL_POSITION_NED slot: a frame taken whose z
-    (NED, m) or vz (m/s) is below its minimum (or not a number), or whose lag, its arrival time less its
-    time_boot_ms (s), is outside [lag_min, lag_max], calls `on_trip()` after it is kept (`trip_out`; the
+    trip: None, or (z_min, vz_min, lag_min, lag_max) for a LOCAL_POSITION_NED slot (for another message whose
+    payload begins with time_boot_ms, the same bytes are read: give it open z and vz bounds): a frame taken
+    whose z (NED, m) or vz (m/s) is below its minimum (or not a number), or whose lag, its arrival time less
+    its time_boot_ms (s), is outside [lag_min, lag_max], calls `on_trip()` after it is kept (`trip_out`; the
     compiled plane hands such a datagram to the Python path, which keeps it and calls). Frames inside the box
     are kept with no call: the reader that set it (the flight guard's watch, gateway.app) knows they need
     nothing of it. The reader clears or sets it again itself.
