@@ -21,7 +21,9 @@
  *   address are that peer's (udpout); sysids: 32 bytes, bit s set when the peer has shown system s.
  * Plane.set_dests(dests): the GCS links, [(fd, counters, [addr, ...])]: every frame served goes to every
  *   address of every link, one datagram per frame, as UdpLink.send does; counters: the link's LinkCounters.
- * Plane.set_slots(slots): [LatestFrame]; their sysid/compid are read at each run().
+ * Plane.set_slots(slots): [LatestFrame]; their sysid/compid and trip (the quiet box: None or (z_min, vz_min,
+ *   lag_min, lag_max), router.trip_out) are read at each run() and after each Python call; a datagram with a
+ *   slot frame outside its slot's box is handed to the Python path (which keeps it and calls on_trip).
  * Plane.set_sinks(record_batches): the sinks' record_batch methods, each called per served datagram with
  *   ([(frame,), ...], time.time()) as the Python pump calls it (a call that raises is counted, not fatal).
  * Plane.run(timeout_s, extra_fds, serve, wall_offset, drained_t, vcounters): one epoll set (the vehicle socket

@@ -24,6 +24,7 @@ Two data planes, one behaviour:
     read is kept and served by the next run, on the tables made again and to the new deadline.
   Everything else stays in Python, unchanged. Vehicle side: a datagram with any frame an observer must see
   (HEARTBEAT, COMMAND_ACK, PARAM_VALUE, ...: the observers are called for every such frame, as before), a
+  slot frame outside its slot's quiet box (`LatestFrame.trip`: the Python path keeps it and calls on_trip), a
   malformed byte, an unknown message id, a non-zero target_system, an unknown source system, another source
   address, a stepped wall clock. GCS side: a malformed byte, an unknown message id (the unknown-message
   guard), a source address that is not a peer yet, a system id the peer has not shown (identity claims), a
