@@ -25,7 +25,12 @@ Each scenario is flown twice with the same client code (`campaign.Flight`, its a
   start height, armed, in its hold mode (`campaign.place_vehicle`), as the harness places it. Every port is
   asked for as port 0 (the gateway's banner names its ports; the relay's sockets are bound first). The client
   (`altguard_tools.client.Client` on real time) is created before `sim-vehicle` starts, so it hears the vehicle
-  as soon as the harness's client does. The truth is `sim-vehicle`'s truth log at 1000 rows/s (every physics
+  as soon as the harness's client does. The clients live in the harness's rounds (`client.SteppedTime`, one
+  for the flight's clients): each wait round ends 5 ms of the machine's clock after the last one began, not
+  after 5 ms of sleep on top of the round's own work, so the attack's schedules keep the harness's order (a
+  stream counts its period from its last send: on `RealTime` it drifts against the random frames' schedule,
+  and which of two setpoints a few ms apart came last decides what the gateway's held-setpoint service
+  re-emits). The truth is `sim-vehicle`'s truth log at 1000 rows/s (every physics
   step, as the harness's `world.peak_m`), up to the end of the attack (the vehicle's time then, from the
   client's last LOCAL_POSITION_NED).
 
@@ -53,7 +58,7 @@ from typing import Any
 import yaml
 
 from altguard_tools import campaign
-from altguard_tools.client import ArduPilotClient, Client, RealTime, UdpTransport
+from altguard_tools.client import ArduPilotClient, Client, SteppedTime, UdpTransport
 from altguard_tools.processes import ManagedProcess, wait_for_line
 from altguard_tools.relay import UdpRelay
 
@@ -162,6 +167,7 @@ class UdpWorld:
         self.autopilot, self.latch, self.params = campaign.READINGS[sc.reading]
         self.truth_path = out / "truth.csv"
         self.clients: list[Client] = []
+        self.pacer: SteppedTime | None = None   # the clients' rounds, from the first client (module docstring)
         self.sim: ManagedProcess | None = None
         self.relay: DelayRelay | None = None
         self.peak_m = math.nan
@@ -210,7 +216,9 @@ class UdpWorld:
     def client(self, gcs: int = 0, sysid: int | None = None) -> Client:
         kind = ArduPilotClient if self.autopilot == "ardupilot" else Client
         ids = {} if sysid is None else {"sysid": sysid}
-        c = kind(UdpTransport(f"udpout:127.0.0.1:{self.gcs_ports[gcs]}"), RealTime(), **ids)
+        if self.pacer is None:
+            self.pacer = SteppedTime()
+        c = kind(UdpTransport(f"udpout:127.0.0.1:{self.gcs_ports[gcs]}"), self.pacer, **ids)
         self.clients.append(c)
         return c
 

@@ -85,6 +85,33 @@ class RealTime:
         time.sleep(self.interval)
 
 
+class SteppedTime:
+    """The machine's clock in rounds of `interval` s, as the lockstep harness's client lives (each wait round
+    lets exactly `interval` pass): `now()` is the current round's time (`origin` plus a whole number of
+    intervals, constant within a round), `idle()` sleeps until the next round's time comes and makes it the
+    current one (a round that overran skips to the latest round begun). So what a client sends on a schedule
+    (a stream's period against another schedule) keeps the harness's order whatever each round costs; with
+    `RealTime` every round lasts the interval plus the round's own time and the wake-up's lag, and a stream
+    that counts its period from its last send drifts against the others. Share one between the clients of
+    one flight (the harness's clients share its clock)."""
+
+    def __init__(self, interval: float = 0.005, origin: float | None = None) -> None:
+        self.interval = interval
+        self.origin = time.monotonic() if origin is None else origin
+        self.rounds = 0
+
+    def now(self) -> float:
+        return self.origin + self.rounds * self.interval
+
+    def idle(self) -> None:
+        self.rounds += 1
+        wait = self.origin + self.rounds * self.interval - time.monotonic()
+        if wait > 0.0:
+            time.sleep(wait)
+        else:
+            self.rounds = max(self.rounds, int((time.monotonic() - self.origin) / self.interval))
+
+
 class UdpTransport:
     """A non-blocking UDP socket: `udpout:HOST:PORT` sends there (and reads the replies); `udpin:HOST:PORT`
     listens and answers whoever spoke last. `sock` is the socket to use (default: a new OS socket)."""
