@@ -111,6 +111,9 @@ SETTLE_S = 0.8                   # after the client sees the vehicle: the gatewa
 COMMAND_RESEND_S = 0.5           # the clients send an unacknowledged command again this often (MAVSDK: 0.5 s)
 SIM_CONFIG: SimConfig = load_sim_config()
 MODEL = SIM_CONFIG.params
+#: what the campaign's clients never read (`Client.unread_msgids`: not decoded; half of what they hear)
+UNREAD_MESSAGES = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
+    "ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "EXTENDED_SYS_STATE"))
 DRAG_PER_MASS = 0.5 * MODEL.air_density_kgpm3 * MODEL.ref_area_m2 * MODEL.drag_coefficient / MODEL.mass_kg
 HOME = (SIM_CONFIG.home_lat_deg, SIM_CONFIG.home_lon_deg, SIM_CONFIG.home_alt_amsl_m)
 OPTIONS = ("default", "paper", "robust", "none")   # none: no gateway, the client straight to the vehicle
@@ -490,9 +493,11 @@ class Flight:
 
     # ---- helpers
     def client(self, gcs: int = 0, sysid: int | None = None) -> Client:
-        """A client that sends an unacknowledged command again every COMMAND_RESEND_S (MAVSDK's cadence)."""
+        """A client that sends an unacknowledged command again every COMMAND_RESEND_S (MAVSDK's cadence) and leaves
+        UNREAD_MESSAGES undecoded."""
         c = self.world.client(gcs=gcs, sysid=sysid)
         c.command_resend_s = COMMAND_RESEND_S
+        c.unread_msgids = UNREAD_MESSAGES
         return c
 
     def place(self, airborne: bool = True) -> None:
@@ -758,6 +763,7 @@ class Flight:
         w = self.world
         transport = VirtualTransport(w.raw_socket(), w._vehicle_sock.address)
         c = Client(transport, WorldPacer(w), sysid=sysid)
+        c.unread_msgids = UNREAD_MESSAGES
         w.clients.append(c)
         return c
 

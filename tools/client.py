@@ -208,6 +208,9 @@ class Client:
     """A GCS (sysid 245, compid 190) talking to system 1 (PX4) over `transport`, on `pacer`'s time."""
 
     autopilot_heartbeats_only = False   # keep HEARTBEATs from every component
+    #: message ids neither decoded nor kept (a datagram of one whole MAVLink 2 frame of one of them is skipped
+    #: unread): for a user that never asks for them (the campaign: `campaign.UNREAD_MESSAGES`)
+    unread_msgids: frozenset[int] = frozenset()
     command_resend_s = COMMAND_RESEND_S  # `command_ack`'s resend period (s)
 
     def __init__(self, transport: Transport, pacer: Pacer, sysid: int = CLIENT_SYSID,
@@ -270,7 +273,12 @@ class Client:
         received_at = getattr(self.pacer, "received_at", None)
         stamp = received_at() if received_at is not None else now
         parse_datagram, parser, keep = self._decoder.parse_datagram, self._parser, self._keep
+        unread = self.unread_msgids
         for data in self.conn.read():
+            if (unread and len(data) >= 12 and data[0] == 0xFD
+                    and (data[7] | (data[8] << 8) | (data[9] << 16)) in unread
+                    and len(data) == 12 + data[1] + (13 if data[2] & 0x01 else 0)):
+                continue
             msgs = parse_datagram(parser, data)
             if msgs is None:
                 try:

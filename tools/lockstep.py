@@ -531,11 +531,12 @@ class World:
                                      self.setpoint_latch, tuple(self.params), self.vehicle_signing_key,
                                      self.truth_path, self.truth_rate_hz)
         v = self.vehicle
-        # still air, no link inside the simulator, the plain plant, no truth log: `VehicleLoop.step` is the
-        # autopilot's update and the model's step, `send` the MAVLink face's service, `input_pending` False
-        # (so `step` calls those itself: every physics step)
-        self._plain = ((v.world is None or (not v.world.windy and v.world.link is None))
+        # no link inside the simulator, the plain plant, no truth log: `VehicleLoop.step` is the world's
+        # `before_step` (in wind: `_blow`), the autopilot's update and the model's step, `send` the MAVLink
+        # face's service, `input_pending` False (so `step` calls those itself: every physics step)
+        self._plain = ((v.world is None or v.world.link is None)
                        and type(v.plant) is Plant and v.plant.model is v.ap.model and v.truth is None)
+        self._blow = v.world.before_step if v.world is not None and v.world.windy else None
 
     # ---- clients
     def client(self, kind: type[Client] | None = None, gcs: int = 0, sysid: int | None = None,
@@ -642,6 +643,8 @@ class World:
             ap = v.ap
             model = ap.model                             # ap.time_s and ap.height_m, without the properties
             if plain:                                    # `v.step()`, written out
+                if self._blow is not None:
+                    self._blow()
                 u = ap.update()
                 model.step_floats(u[0], u[1], u[2], u[3], ap.dt)
             else:
@@ -663,8 +666,12 @@ class World:
         net = self.network
         if net._direct or net.lines_due <= now:
             net.deliver()
-        if v is not None and vehicle_runs and (self._vehicle_sock.inbox or (not plain and v.input_pending)):
-            v.receive()
+        if v is not None and vehicle_runs:
+            if plain:
+                if self._vehicle_sock.inbox:
+                    v.vehicle.poll_input()               # `v.receive()`
+            elif self._vehicle_sock.inbox or v.input_pending:
+                v.receive()
         router = self.router
         if router is not None and not self._gateway_stopped and (
                 (now >= self._gateway_stalled_until and not self.gateway_stall.rate_hz > 0.0)
