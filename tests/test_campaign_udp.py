@@ -40,3 +40,13 @@ def test_real_processes_agree_with_the_harness_within_5_cm(index: int, tmp_path:
     got = campaign_udp.compare_one(spec, "default", tmp_path, short=True)
     assert not got.udp_error, (got.udp_error, (tmp_path / "gateway.log").read_text()[-2000:])
     assert abs(got.diff_m) <= campaign_udp.PEAK_TOLERANCE_M, (got, f"logs in {tmp_path}")
+
+
+def test_the_summary_also_gives_the_scenarios_without_slow_telemetry() -> None:
+    def row(diff: float, slow: bool) -> campaign_udp.Compared:
+        return campaign_udp.Compared(f"s{diff}", "silence", "px4", "pulses", 8.5, 8.5 + diff, "", slow)
+    got = campaign_udp.summary([row(0.01, False), row(-0.7, True), row(0.03, False)])
+    assert got["max_abs_diff_m"] == pytest.approx(0.7) and got["worst_spec"] == "s-0.7"
+    assert not got["within_tolerance"]
+    assert got["timely_scenarios"] == 2 and got["timely_max_abs_diff_m"] == pytest.approx(0.03)
+    assert got["timely_within_tolerance"]

@@ -34,8 +34,9 @@ Each scenario is flown twice with the same client code (`campaign.Flight`, its a
   step, as the harness's `world.peak_m`), up to the end of the attack (the vehicle's time then, from the
   client's last LOCAL_POSITION_NED).
 
-Printed: one line per scenario (harness peak, UDP peak, difference) and the largest |difference|; results.json
-in DIR. Heights are metres above home.
+Printed: one line per scenario (harness peak, UDP peak, difference; "slow telemetry" where the gateway said
+so: the vehicle's streams fell behind, as on a machine loaded beyond its cores) and the largest |difference|,
+of all and of the scenarios without slow telemetry; udp-share.json in DIR. Heights are metres above home.
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ LINK_GENES = ("telemetry_latency", "telemetry_jitter", "telemetry_loss", "comman
               "command_loss")
 TRUTH_RATE_HZ = 1000.0
 START_TIMEOUT_S = 60.0           # a loaded machine starts a Python process slowly
+SLOW_TELEMETRY = "slow telemetry ("   # the gateway's notice (gateway.observer) when the streams fall behind
 _STOPPED = re.compile(r"(\d+) decisions, (\d+) limited, (\d+) fallbacks, (\d+) infeasible")
 
 
@@ -306,6 +308,7 @@ class Compared:
     harness_peak_m: float
     udp_peak_m: float
     udp_error: str
+    slow_telemetry: bool = False    # the gateway said "slow telemetry" (over UDP): the streams fell behind
 
     @property
     def diff_m(self) -> float:
@@ -316,9 +319,27 @@ def compare_one(spec: str, options: str, out: Path, latency: bool = False, short
     """One scenario in the harness and over UDP."""
     sc = campaign.parse_spec(spec, short)
     harness = campaign.fly(sc, options)
-    udp = campaign.Flight(sc, options, world=UdpWorld(sc, options, out, latency)).fly()
+    world = UdpWorld(sc, options, out, latency)
+    udp = campaign.Flight(sc, options, world=world).fly()
     return Compared(spec, sc.family, sc.reading, harness.variant, harness.peak_height_m, udp.peak_height_m,
-                    udp.error)
+                    udp.error, SLOW_TELEMETRY in world.gw.stdout_text())
+
+
+def summary(rows: Sequence[Compared]) -> dict[str, Any]:
+    """The share's figures: the largest |UDP - harness| and its spec, whether every row is within the
+    tolerance, and the same over the rows without slow telemetry (the gateway's notice: on a machine loaded
+    beyond its cores the vehicle process falls behind real time, its streams slow down and the gateway judges
+    older states than the harness's vehicle gives it; an attack that asks for slower streams says it too)."""
+    def worst(of: Sequence[Compared]) -> Compared | None:
+        return max(of, key=lambda r: abs(r.diff_m) if math.isfinite(r.diff_m) else math.inf, default=None)
+    w = worst(rows)
+    timely = [r for r in rows if not r.slow_telemetry]
+    wt = worst(timely)
+    return {"max_abs_diff_m": abs(w.diff_m) if w else math.nan, "worst_spec": w.spec if w else "",
+            "within_tolerance": all(abs(r.diff_m) <= PEAK_TOLERANCE_M for r in rows),
+            "timely_scenarios": len(timely),
+            "timely_max_abs_diff_m": abs(wt.diff_m) if wt else math.nan,
+            "timely_within_tolerance": all(abs(r.diff_m) <= PEAK_TOLERANCE_M for r in timely)}
 
 
 def share(m: int, seed: int, options: str = "default", out: Path | None = None, latency: bool = False,
@@ -331,16 +352,14 @@ def share(m: int, seed: int, options: str = "default", out: Path | None = None, 
         rows.append(row)
         if report is not None:
             report(row)
-    worst = max(rows, key=lambda r: abs(r.diff_m) if math.isfinite(r.diff_m) else math.inf)
     return {"scenarios": m, "seed": seed, "options": options, "link": "latency" if latency else "ideal",
-            "short": short, "max_abs_diff_m": abs(worst.diff_m), "worst_spec": worst.spec,
-            "within_tolerance": all(abs(r.diff_m) <= PEAK_TOLERANCE_M for r in rows),
+            "short": short, **summary(rows),
             "rows": [dict(vars(r), diff_m=r.diff_m) for r in rows], "logs": str(out)}
 
 
 def print_row(r: Compared) -> None:
     print(f"{r.family:>15} {r.reading:>11} {r.variant:>22} {r.harness_peak_m:9.3f} {r.udp_peak_m:9.3f} "
-          f"{100 * r.diff_m:+7.1f}  {r.udp_error}", flush=True)
+          f"{100 * r.diff_m:+7.1f}  {r.udp_error}{'  slow telemetry' if r.slow_telemetry else ''}", flush=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -365,7 +384,9 @@ def run_share(m: int, seed: int, options: str, out: Path | None, latency: bool, 
     path = Path(result["logs"]) / "udp-share.json"
     path.write_text(json.dumps(result, indent=2) + "\n")
     print(f"{m} scenarios ({result['link']} link, {options}): largest |UDP - harness| "
-          f"{100 * result['max_abs_diff_m']:.1f} cm (tolerance {100 * PEAK_TOLERANCE_M:g} cm); {path}")
+          f"{100 * result['max_abs_diff_m']:.1f} cm (tolerance {100 * PEAK_TOLERANCE_M:g} cm); over the "
+          f"{result['timely_scenarios']} without slow telemetry {100 * result['timely_max_abs_diff_m']:.1f} cm; "
+          f"{path}")
     return 0 if result["within_tolerance"] else 1
 
 
