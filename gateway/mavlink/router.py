@@ -72,7 +72,6 @@ import logging
 import math
 import os
 import selectors
-import sys
 import threading
 import time
 from collections import deque
@@ -87,7 +86,6 @@ log = logging.getLogger("gateway.mavlink.router")
 Observer = Callable[[Link, FrameHeader, bytes], None]
 Guard = Callable[[Link, FrameHeader, bytes], "bytes | None"]
 Hooks = tuple[tuple[Observer, ...], tuple[Guard, ...]]
-_UNSHARED_REFS = 2          # sys.getrefcount of an object one attribute holds (that and the call's argument)
 """The observers and the guards of one message id, in the order added."""
 
 
@@ -303,16 +301,10 @@ class Router:
 
     def _rebuild_down(self, msgid: int) -> None:
         """`_rebuild_hooks` for a change to the GCS side's hooks of `msgid` alone (the guards are added one
-        by one, hundreds of them: a full rebuild each time would be quadratic); a new table, as a rebuild,
-        once anything else holds the table (the compiled plane's `set_down`); while the router alone holds
-        it (building the gateway: nobody has read it) the entry is changed in place, as nobody can tell."""
+        by one, hundreds of them: a full rebuild each time would be quadratic); a new table, as a rebuild."""
         self.hooks_version += 1
-        hooks = (tuple(self._observers_down.get(msgid, ())), tuple(self._guards.get(msgid, ())))
-        if sys.getrefcount(self._hooks_down) <= _UNSHARED_REFS:
-            self._hooks_down[msgid] = hooks
-            return
         down = dict(self._hooks_down)
-        down[msgid] = hooks
+        down[msgid] = (tuple(self._observers_down.get(msgid, ())), tuple(self._guards.get(msgid, ())))
         self._hooks_down = down
 
     def _rebuild_hooks(self) -> None:
