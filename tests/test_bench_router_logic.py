@@ -25,12 +25,40 @@ def decode(data: bytes):
 @pytest.mark.parametrize("stamp, i, kind", [(12_340, 2, "ATTITUDE"), (12_345, 3, "LOCAL_POSITION_NED"),
                                             (7_000, None, "ATTITUDE"), (7_001, None, "LOCAL_POSITION_NED")])
 def test_telemetry_frames_decode_in_pymavlink_and_carry_their_stamp(stamp, i, kind):
-    f = b.telemetry(stamp, i)
+    f = b.telemetry(stamp, i, 1_234)
     m = decode(f)                                   # CRC and CRC_EXTRA as pymavlink checks them
-    assert m.get_type() == kind and m.time_boot_ms == stamp
+    assert m.get_type() == kind and m.time_boot_ms == stamp and m.get_seq() == 1_234 & 0xFF
     assert (m.get_srcSystem(), m.get_srcComponent()) == (b.VEHICLE_SYSID, b.VEHICLE_COMPID)
-    assert b.parse_telemetry(f) == stamp
+    assert b.parse_telemetry(f) == b.frame_key(stamp, 1_234)
     assert b.is_peer_frame(f, to_gcs=True) and not b.is_peer_frame(f, to_gcs=False)
+
+
+@pytest.mark.parametrize("rate", [1000, 2000])
+def test_frames_sharing_a_ms_are_told_apart_by_their_frame_number(rate):
+    """The stamps follow real time (several frames a ms at 1 and 2 kHz); (stamp, seq byte) still names
+    each frame of a run, and a frame 256 numbers later in the same ms would be the first clash."""
+    seqs = b.SeqCounter()
+    num, start = seqs.take(3_000), 50_000
+    period = int(1e9 / rate)
+    stamps = [start + i * period // 1_000_000 for i in range(3_000)]
+    assert stamps[-1] - stamps[0] == (3_000 - 1) * 1000 // rate          # real time: 1 ms per ms of schedule
+    assert len(set(stamps)) == 3_000 * 1000 // rate                       # frames share a ms at 2 kHz
+    keys = [b.parse_telemetry(b.telemetry(st, i, num + i)) for i, st in enumerate(stamps)]
+    assert keys == [b.frame_key(st, num + i) for i, st in enumerate(stamps)] and len(set(keys)) == 3_000
+    assert b.frame_key(7, 3) != b.frame_key(7, 4) != b.frame_key(8, 3)
+    assert b.frame_key(7, 3) == b.frame_key(7, 3 + 256)
+
+
+def test_boot_clock_is_ms_since_the_vehicle_started_and_runs_start_on_a_whole_ms():
+    seqs = b.SeqCounter(start=1_000)
+    assert 1_000 <= seqs.boot_ms() < 1_000 + 60_000
+    start = seqs.start_ms(100)
+    assert start > seqs.boot_ms()                                         # ahead: the frames are prepared first
+    t0 = seqs.wait_for(start)
+    assert seqs.boot_ms(t0) == start and seqs.boot_ms() >= start
+    late = seqs.boot_ms() - 5                                             # preparing overran: start at once
+    t1 = seqs.wait_for(late)
+    assert seqs.boot_ms(t1) >= late + 5
 
 
 def test_attitude_target_round_trip_and_other_frames_are_not_probes():
@@ -49,14 +77,17 @@ def test_attitude_target_round_trip_and_other_frames_are_not_probes():
 
 
 def test_saturation_mix_has_a_heartbeat_every_hundred_frames():
-    frames = b.saturation_frames(1_000, 300)
+    frames = b.saturation_frames(5_000, 1_000, 300, 40_000)
     kinds = [decode(f).get_type() for f in frames]
     assert [i for i, k in enumerate(kinds) if k == "HEARTBEAT"] == [99, 199, 299]
-    assert {b.parse_telemetry(f) for f in frames} - {None} == {1_000 + i for i in range(300) if i % 100 != 99}
+    assert {b.parse_telemetry(f) for f in frames} - {None} == \
+        {b.frame_key(5_000 + i // 40, 1_000 + i) for i in range(300) if i % 100 != 99}
+    assert [decode(f).time_boot_ms for f in frames if decode(f).get_type() != "HEARTBEAT"][-1] == 5_000 + 298 // 40
+    assert b.saturation_stamp(5_000, 1_000, 0) == 5_000 + 1_000 * 1000 // b.UNPACED_POOL_PER_S
 
 
 @pytest.mark.parametrize("rate", [50, 100, 1000, 2000, 40_000])
-def test_stamps_advance_at_least_at_real_time(rate):
+def test_probe_numbers_advance_at_least_at_real_time(rate):
     step = b.stamp_step(rate)
     assert step >= 1 and step * rate >= 1000                             # ms of stamp per s of schedule
     assert b.stamp_step(100) == 10 and b.stamp_step(1000) == 1 and b.stamp_step(2000) == 1

@@ -26,15 +26,28 @@ What is measured is what the gateway actually works on, not a message it ignores
   instance the stale-state fallback), missing = dropped. The gateway's status line (its stderr) gives the
   number of filter decisions, reported as well.
 
-Each frame carries a sequence number in time_boot_ms (one counter per forwarder, strictly increasing over the
-whole run, so the
-gateway never sees the vehicle's clock go back, i.e. never a "reboot"; and advancing at least as fast as
-real time within a run, 1000 / rate per frame, so that the gateway, which tracks the vehicle's clock to know
-the age of its telemetry, never sees it fall behind and judge fresh telemetry stale; frames that fall
-behind their schedule by more than 5 periods are dropped from it, not sent late; at 2 kHz, 1 ms per frame of
-0.5 ms, the stamps run ahead of real time: every position is then the fastest-arriving yet, new clock
-evidence to the gateway, which leaves the flight guard's quiet box); the sender keeps the send time
-(time.perf_counter_ns) of each sequence number in a dict, the receiver (the same single-threaded selector
+The telemetry's time_boot_ms is the fake vehicle's boot clock, as a real vehicle stamps it: ms since the
+bench vehicle started (one clock per forwarder, `SeqCounter.boot_ms`), so several frames share a ms at
+1 kHz and 2 kHz. A run's frames are prepared before it starts, so each is stamped with the clock's reading
+at its scheduled send time: the run is scheduled to start at a whole ms far enough ahead to prepare its
+frames (`SeqCounter.start_ms`) and waits for it. The stamps thus never run ahead of real time (a stamp
+ahead of it would make every position the fastest-arriving yet, new clock evidence to the gateway, which
+then leaves the flight guard's quiet box: no real vehicle does that), never go back (no "reboot"), and
+fall behind only by a late send (a frame more than 5 periods behind its schedule is dropped from it, not
+sent late) or when preparing overran the start (the run then starts at once, its stamps older by the
+overrun, as a vehicle's telemetry delayed on board). The unpaced saturation step is stamped for
+UNPACED_POOL_PER_S frames a second, its nominal rate.
+
+The frame's identity for the latency matching and the loss count is (time_boot_ms, the MAVLink header's
+seq byte), `frame_key`: the seq byte is the low byte of the vehicle's frame counter (`SeqCounter.take`,
+one number per frame, as a real component numbers the frames it sends), and fewer than 256 frames share a
+ms (at most 200 at the unpaced step's nominal rate), so no two frames of a run share a key, whatever is
+lost, reordered or late. Neither field is judged for it: no guard or observer reads the seq byte (the
+gateway and mavlink-router forward it untouched, the gateway re-encodes a frame keeping it), and the stamp
+is the true boot clock. (A payload float would not do: the gateway reads every field of
+LOCAL_POSITION_NED and ATTITUDE's roll, pitch and yaw.) The SET_ATTITUDE_TARGET probes carry their
+number in their own time_boot_ms (the GCS's stamp, not the vehicle's clock), as before. The sender keeps the
+send time (time.perf_counter_ns) of each key in a dict, the receiver (the same single-threaded selector
 loop) looks it up: latency = receive time - send time, one way, per frame. The gateway's own frames
 (its HEARTBEAT, STATUSTEXT, parameter and interval requests, re-emitted setpoints as component 191) are
 filtered out at the receiver by msgid and source ids.
@@ -202,7 +215,7 @@ _HEARTBEAT = _mav.MAVLink_heartbeat_message
 _ATTITUDE = _mav.MAVLink_attitude_message
 _LPN = _mav.MAVLink_local_position_ned_message
 _SAT = _mav.MAVLink_set_attitude_target_message
-_SEQ_AT, _SEQ = payloads.field(_ATTITUDE, "time_boot_ms")          # the sequence number of every frame
+_SEQ_AT, _SEQ = payloads.field(_ATTITUDE, "time_boot_ms")          # the stamp of every frame (probe number of a SAT)
 assert payloads.field(_LPN, "time_boot_ms")[0] == payloads.field(_SAT, "time_boot_ms")[0] == _SEQ_AT
 _THRUST_AT, _THRUST = payloads.field(_SAT, "thrust")
 _HEADER_V2 = 10                                                 # MAVLink 2 header bytes before the payload
@@ -322,20 +335,27 @@ class FakeVehicleMode:
         return frame(MSG_COMMAND_ACK, ack, VEHICLE_SYSID, VEHICLE_COMPID, self.acks)
 
 
-def telemetry(n: int, i: int | None = None) -> bytes:
+def telemetry(n: int, i: int | None = None, num: int | None = None) -> bytes:
     """Telemetry frame with time_boot_ms n, number i of its stream (default n): ATTITUDE for even i,
-    LOCAL_POSITION_NED for odd i."""
+    LOCAL_POSITION_NED for odd i; `num` the vehicle's frame number (default i), its low byte the header's
+    seq (`frame_key`)."""
     s = n & 0xFFFFFFFF
     if i is not None:
         n = i
+    seq = n if num is None else num
     if n & 1 == 0:
         p = payloads.pack(_ATTITUDE, time_boot_ms=s, roll=0.01, pitch=-0.02, yaw=0.5, rollspeed=0.001,
                       pitchspeed=-0.001, yawspeed=0.002)
-        return frame(MSG_ATTITUDE, p, VEHICLE_SYSID, VEHICLE_COMPID, n >> 1)
+        return frame(MSG_ATTITUDE, p, VEHICLE_SYSID, VEHICLE_COMPID, seq)
     a = n * 0.002
     p = payloads.pack(_LPN, time_boot_ms=s, x=1.0, y=2.0, z=-5.0 + 0.2 * math.sin(a), vx=0.01, vy=-0.01,
                   vz=0.1 * math.cos(a))
-    return frame(MSG_LOCAL_POSITION_NED, p, VEHICLE_SYSID, VEHICLE_COMPID, n >> 1)
+    return frame(MSG_LOCAL_POSITION_NED, p, VEHICLE_SYSID, VEHICLE_COMPID, seq)
+
+
+def frame_key(stamp_ms: int, num: int) -> int:
+    """The identity of a telemetry frame: its time_boot_ms and the low byte of its frame number (header seq)."""
+    return ((stamp_ms & 0xFFFFFFFF) << 8) | (num & 0xFF)
 
 
 def attitude_target(n: int) -> bytes:
@@ -347,10 +367,10 @@ def attitude_target(n: int) -> bytes:
 
 
 def parse_telemetry(d: bytes) -> int | None:
-    """Sequence number of an ATTITUDE/LOCAL_POSITION_NED frame of the fake vehicle, else None."""
+    """`frame_key` of an ATTITUDE/LOCAL_POSITION_NED frame of the fake vehicle, else None."""
     if len(d) >= 14 and d[0] == 0xFD and d[7] in (MSG_ATTITUDE, MSG_LOCAL_POSITION_NED) and not d[8] \
             and not d[9] and d[5] == VEHICLE_SYSID and d[6] == VEHICLE_COMPID:
-        return _SEQ.unpack_from(d, _HEADER_V2 + _SEQ_AT)[0]
+        return (_SEQ.unpack_from(d, _HEADER_V2 + _SEQ_AT)[0] << 8) | d[4]
     return None
 
 
@@ -375,16 +395,41 @@ def parse_attitude_target(d: bytes) -> tuple[int, float] | None:
 
 
 def stamp_step(rate_hz: int) -> int:
-    """time_boot_ms step per frame of a stream at rate_hz: at least real time (1 ms per ms), never 0."""
+    """Number step per SET_ATTITUDE_TARGET probe at rate_hz (its time_boot_ms): 1000 / rate, never 0."""
     return max(1, 1000 // rate_hz)
 
 
+PREPARE_MS = 30             # a run starts this much + PREPARE_US_PER_FRAME per frame after it was scheduled
+PREPARE_US_PER_FRAME = 10   # (a telemetry frame takes ~7 us to prepare on this machine)
+
+
 class SeqCounter:
-    """Sequence numbers, strictly increasing over the whole run (the vehicle's time_boot_ms)."""
+    """The fake vehicle's numbers (one per forwarder): frame numbers, strictly increasing over the whole run
+    (the header seq byte of its telemetry, the SET_ATTITUDE_TARGET probes' number), and its boot clock
+    (`boot_ms`: ms since it started, `start` ms at its creation; the telemetry's time_boot_ms)."""
 
     def __init__(self, start: int = 1_000) -> None:
         self.next = start
         self._lock = threading.Lock()          # the keepalive thread takes numbers too
+        self.t0_ns = time.perf_counter_ns() - start * 1_000_000    # CLOCK_MONOTONIC: the same in forked children
+
+    def boot_ms(self, t_ns: int | None = None) -> int:
+        """The boot clock at perf_counter_ns `t_ns` (default now)."""
+        return ((time.perf_counter_ns() if t_ns is None else t_ns) - self.t0_ns) // 1_000_000
+
+    def start_ms(self, n: int) -> int:
+        """The boot ms (a whole ms ahead) at which a run of n frames, to be prepared first, is to start."""
+        return self.boot_ms() + 1 + PREPARE_MS + n * PREPARE_US_PER_FRAME // 1000
+
+    def wait_for(self, ms: int) -> int:
+        """Sleep until the boot clock reads `ms`; the perf_counter_ns the run starts at (now if past)."""
+        at = self.t0_ns + ms * 1_000_000
+        t = time.perf_counter_ns()
+        if t >= at:                 # preparing overran: start now, the stamps older by the overrun
+            return t
+        while (left := at - time.perf_counter_ns()) > 0:
+            time.sleep(left / 1e9)
+        return at
 
     def take(self, n: int, gap: int = 1_000) -> int:
         """The first of n numbers, `gap` more left unused after them."""
@@ -747,11 +792,11 @@ class Keepalive:
     (other forwarders are): every 0.5 s a vehicle HEARTBEAT, so that the gateway never sees its vehicle
     vanish (3 s of silence) and reappear (a burst of interval and parameter requests), and a GCS HEARTBEAT,
     so that the GCS peer is not forgotten as idle (`peer_idle_s`) during the vehicle -> GCS runs; and the
-    vehicle's telemetry at KEEPALIVE_TELEMETRY_HZ (its stamps from the endpoint's SeqCounter, at real-time pace),
+    vehicle's telemetry at KEEPALIVE_TELEMETRY_HZ (stamped with the endpoint's boot clock as it is sent),
     so that the gateway's state stays fresh: a vehicle heartbeating OFFBOARD and armed with no telemetry is
     stale to it, and it would spend the time between runs in its fallback, commanding HOLD (some % of a core,
     counted in the next run). The telemetry pauses for an endpoint while it is measured (`measuring`): the
-    run's own frames, whose stamps were taken at its start, must be the only stamped ones it sees. While an
+    run's own frames, stamped on its schedule, must be the only stamped ones it sees. While an
     endpoint is not measured its vehicle socket is read here too (every tick): the fake vehicle answers the
     gateway's mode requests (`FakeVehicleMode`), and its heartbeat says its mode."""
 
@@ -776,7 +821,6 @@ class Keepalive:
     def _run(self) -> None:
         gcs_hb = gcs_heartbeat()
         period = 1.0 / KEEPALIVE_TELEMETRY_HZ
-        step = stamp_step(KEEPALIVE_TELEMETRY_HZ)
         ticks_per_hb = max(1, round(0.5 / period))
         tick = 0
         while not self._stop.wait(period):
@@ -795,9 +839,11 @@ class Keepalive:
             with self._lock:
                 for ep in self.eps:
                     if id(ep) not in self._busy:
-                        stamp = self.seqs(ep).take(step, gap=0)
+                        seqs = self.seqs(ep)
+                        num = seqs.take(1, gap=0)
+                        stamp = seqs.boot_ms()
                         with contextlib.suppress(OSError):
-                            ep.vehicle.sendto(telemetry(stamp, tick), ep.vehicle_dest)
+                            ep.vehicle.sendto(telemetry(stamp, tick, num), ep.vehicle_dest)
                         ep.mode.sent(stamp)
 
     def __enter__(self) -> "Keepalive":
@@ -849,22 +895,26 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
     """
     guarded = direction == "g->v"
     n = max(1, int(rate_hz * duration_s))
-    step = stamp_step(rate_hz)
-    base = seqs.take(n * step)
-    stamps = [base + i * step for i in range(n)]
-    if guarded:
-        probes = [attitude_target(st) for st in stamps]
-        tx, dest, rx = ep.gcs, ep.gcs_dest, ep.vehicle
-        n_tel = int((duration_s + TELEMETRY_LEAD_S + TELEMETRY_TAIL_S + 1.0) * TELEMETRY_HZ)
-        tel_step = stamp_step(TELEMETRY_HZ)
-        tel_base = seqs.take(n_tel * tel_step)
-        tel = [telemetry(tel_base + i * tel_step, i) for i in range(n_tel)]
-        tel_period = int(1e9 / TELEMETRY_HZ)
-    else:
-        probes = [telemetry(st, i) for i, st in enumerate(stamps)]
-        tx, dest, rx = ep.vehicle, ep.vehicle_dest, ep.gcs
-        tel, tel_period = [], 0
     period = int(1e9 / rate_hz)
+    tel_period = int(1e9 / TELEMETRY_HZ)
+    n_tel = int((duration_s + TELEMETRY_LEAD_S + TELEMETRY_TAIL_S + 1.0) * TELEMETRY_HZ) if guarded else 0
+    start = seqs.start_ms(n + n_tel)          # the boot ms of t0: the stamps follow the schedule from there
+    if guarded:
+        step = stamp_step(rate_hz)
+        base = seqs.take(n * step)
+        keys = [base + i * step for i in range(n)]      # the probes' numbers (their time_boot_ms)
+        probes = [attitude_target(k) for k in keys]
+        tx, dest, rx = ep.gcs, ep.gcs_dest, ep.vehicle
+        tel_num = seqs.take(n_tel)
+        tel_stamps = [start + i * tel_period // 1_000_000 for i in range(n_tel)]
+        tel = [telemetry(st, i, tel_num + i) for i, st in enumerate(tel_stamps)]
+    else:
+        num = seqs.take(n)
+        stamps = [start + i * period // 1_000_000 for i in range(n)]
+        keys = [frame_key(st, num + i) for i, st in enumerate(stamps)]
+        probes = [telemetry(st, i, num + i) for i, st in enumerate(stamps)]
+        tx, dest, rx = ep.vehicle, ep.vehicle_dest, ep.gcs
+        tel, tel_stamps = [], []
     ep.drain_vehicle()
     drain(ep.gcs)
     sel = selectors.DefaultSelector()
@@ -875,8 +925,8 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
     thrust_of: dict[int, float] = {}
     now = time.perf_counter_ns
     forwarded = 0
+    t0 = seqs.wait_for(start)
     cpu0 = ep.cpu_s()
-    t0 = now()
     t_probe = t0 + (int(TELEMETRY_LEAD_S * 1e9) if guarded else 0)
     t_tel = t0
     t_hb = t0
@@ -891,7 +941,7 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
                     i_probe = min(n, i_probe + late)
                     t_probe += late * period
                 if i_probe < n:
-                    sent_at[stamps[i_probe]] = now()
+                    sent_at[keys[i_probe]] = now()
                     try:
                         tx.sendto(probes[i_probe], dest)
                     except OSError:
@@ -913,7 +963,7 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
                 if i_tel < len(tel):
                     with contextlib.suppress(OSError):
                         ep.vehicle.sendto(tel[i_tel], ep.vehicle_dest)
-                    ep.mode.sent(tel_base + i_tel * tel_step)
+                    ep.mode.sent(tel_stamps[i_tel])
                     i_tel += 1
                     t_tel += tel_period
                 continue
@@ -961,7 +1011,8 @@ def measure_latency(ep: Endpoints, direction: str, rate_hz: int, duration_s: flo
     cpu1 = ep.cpu_s()
     cpu_s = cpu1 - cpu0 if cpu0 is not None and cpu1 is not None else float("nan")
     skip = min(n // 20, int(rate_hz * WARMUP_S))
-    vals = sorted(v for k, v in lat.items() if k >= base + skip * step)
+    warm = set(keys[skip:])
+    vals = sorted(v for k, v in lat.items() if k in warm)
     sent = len(sent_at)
     changed = [x for x in thrust_of.values() if x != THRUST]
     out = Latency(float("nan"), float("nan"), sent, len(lat), 1 - len(lat) / sent if sent else 1.0,
@@ -987,21 +1038,30 @@ class Throughput:
         return self.cpu_s * 1e6 / self.received if self.received else float("nan")
 
 
-def saturation_frames(base: int, n: int) -> list[bytes]:
-    """The telemetry mix: ATTITUDE / LOCAL_POSITION_NED alternating, a HEARTBEAT every HEARTBEAT_EVERY."""
+def saturation_stamp(start_ms: int, i: int, rate: int) -> int:
+    """time_boot_ms of frame i of a saturation step starting at boot ms start_ms, on the schedule of `rate`
+    msg/s (0, unpaced: UNPACED_POOL_PER_S, its nominal rate)."""
+    return start_ms + i * 1000 // (rate or UNPACED_POOL_PER_S)
+
+
+def saturation_frames(start_ms: int, num: int, n: int, rate: int = 0) -> list[bytes]:
+    """The telemetry mix: ATTITUDE / LOCAL_POSITION_NED alternating, a HEARTBEAT every HEARTBEAT_EVERY;
+    telemetry frame i numbered num + i, stamped on the step's schedule (`saturation_stamp`)."""
+    assert (rate or UNPACED_POOL_PER_S) < 256_000            # < 256 frames a ms: `frame_key` unique
     hbs = [vehicle_heartbeat(1 + k) for k in range(255)]      # header seq 1..255 (the keepalive's is 0)
-    return [hbs[(i // HEARTBEAT_EVERY) % 255] if i % HEARTBEAT_EVERY == HEARTBEAT_EVERY - 1 else telemetry(base + i)
-            for i in range(n)]
+    return [hbs[(i // HEARTBEAT_EVERY) % 255] if i % HEARTBEAT_EVERY == HEARTBEAT_EVERY - 1
+            else telemetry(saturation_stamp(start_ms, i, rate), i, num + i) for i in range(n)]
 
 
-def _sender(sock: socket.socket, dest: tuple, base: int, n: int, rate: int, duration_s: float,
-            ready, go, result) -> None:
-    """Send the n prepared frames at `rate` msg/s (0: as fast as possible, at most duration_s)."""
-    frames = saturation_frames(base, n)
+def _sender(sock: socket.socket, dest: tuple, seqs: SeqCounter, start_ms: int, num: int, n: int, rate: int,
+            duration_s: float, ready, go, result) -> None:
+    """Send the n prepared frames at `rate` msg/s (0: as fast as possible, at most duration_s), from boot
+    ms start_ms (or at once if preparing them took longer)."""
+    frames = saturation_frames(start_ms, num, n, rate)
     sendto = sock.sendto
     ready.send(True)
     go.wait()
-    t0 = time.perf_counter()
+    t0 = seqs.wait_for(start_ms) / 1e9
     sent = 0
     if rate:
         # busy-wait pacing: frame i is due at t0 + i / rate; the loop spins (no sleep: a sleep of the shortest
@@ -1031,9 +1091,9 @@ def _sender(sock: socket.socket, dest: tuple, base: int, n: int, rate: int, dura
     result.send((sent, time.perf_counter() - t0))
 
 
-def _receiver(sock: socket.socket, base: int, n: int, go, stop, result) -> None:
-    """Count the fake vehicle's frames of this step: distinct telemetry sequence numbers in
-    [base, base + n) and the step's heartbeats (header seq != 0; the keepalive's have seq 0)."""
+def _receiver(sock: socket.socket, start_ms: int, end_ms: int, go, stop, result) -> None:
+    """Count the fake vehicle's frames of this step: distinct telemetry `frame_key`s stamped in
+    [start_ms, end_ms] and the step's heartbeats (header seq != 0; the keepalive's have seq 0)."""
     seen: set[int] = set()
     add = seen.add
     heartbeats = 0
@@ -1045,7 +1105,6 @@ def _receiver(sock: socket.socket, base: int, n: int, go, stop, result) -> None:
     first = last = stop_seen = 0.0
     u32 = _SEQ.unpack_from
     seq_at = _HEADER_V2 + _SEQ_AT
-    end = base + n
     while True:
         if not sel.select(0.05):
             if stop.is_set():
@@ -1066,8 +1125,8 @@ def _receiver(sock: socket.socket, base: int, n: int, go, stop, result) -> None:
                 m = d[7]
                 if m == MSG_ATTITUDE or m == MSG_LOCAL_POSITION_NED:
                     s = u32(d, seq_at)[0]
-                    if base <= s < end:
-                        add(s)
+                    if start_ms <= s <= end_ms:
+                        add((s << 8) | d[4])
                         got = True
                 elif m == MSG_HEARTBEAT and d[4]:
                     heartbeats += 1
@@ -1085,15 +1144,17 @@ def measure_throughput(ep: Endpoints, rate: int, duration_s: float, seqs: SeqCou
     delivered = frames received / time from first to last reception; loss = 1 - received / sent.
     """
     n = int(rate * duration_s) if rate else int(UNPACED_POOL_PER_S * duration_s)
-    base = seqs.take(n)
+    num = seqs.take(n)
+    start_ms = seqs.start_ms(n)
     ctx = mp.get_context("fork")
     go, stop = ctx.Event(), ctx.Event()
     ready_out, ready_in = ctx.Pipe(False)
     s_out, s_in = ctx.Pipe(False)
     r_out, r_in = ctx.Pipe(False)
     drain(ep.gcs)
-    rx = ctx.Process(target=_receiver, args=(ep.gcs, base, n, go, stop, r_in), daemon=True)
-    tx = ctx.Process(target=_sender, args=(ep.vehicle, ep.vehicle_dest, base, n, rate, duration_s,
+    rx = ctx.Process(target=_receiver, args=(ep.gcs, start_ms, saturation_stamp(start_ms, n - 1, rate), go, stop,
+                                             r_in), daemon=True)
+    tx = ctx.Process(target=_sender, args=(ep.vehicle, ep.vehicle_dest, seqs, start_ms, num, n, rate, duration_s,
                                            ready_in, go, s_in), daemon=True)
     rx.start()
     tx.start()
@@ -1610,8 +1671,7 @@ def main(argv: list[str] | None = None) -> int:
     fws = make_forwarders(names, args.gateway_root.resolve(), mavlink_routerd, skipped=skipped,
                           base_root=args.base_root.resolve() if args.base_root else None)
     results = {fw.name: Result() for fw in fws}
-    counters_by_ep: dict[int, SeqCounter] = {}         # one per endpoint: shared, the keepalive would advance
-                                                        # each one's stamps once per endpoint, faster than real time
+    counters_by_ep: dict[int, SeqCounter] = {}         # one per endpoint: its vehicle's frame numbers and clock
 
     def seqs_of(ep: Endpoints) -> SeqCounter:
         return counters_by_ep.setdefault(id(ep), SeqCounter())
