@@ -56,6 +56,7 @@ DEFAULT_MESSAGE_RATES_HZ: Mapping[str, float] = MappingProxyType({
     "EXTENDED_SYS_STATE": 5.0,
     "GLOBAL_POSITION_INT": 10.0,
     "HEARTBEAT": 1.0,            # mode and arming: kept by the intervals guard, watched like the others
+    "ATTITUDE_TARGET": 20.0,     # the thrust the vehicle commands: the hover estimate (gateway.observer)
 })
 
 #: Message ids of the names accepted in `gateway.message_rates_hz` (gateway.mavlink.messages.TELEMETRY_IDS).

@@ -35,13 +35,35 @@ vehicle, and says so once (INFO) when the vehicle's reading is not the config's 
 repeat it (an ArduPilot configured as shipped reads climb rates: that is no fault).
 
 Hover thrust: the online estimate is fed, at every housekeeping tick, with the newest LOCAL_POSITION_NED
-(if one arrived since the last tick) and the thrust the vehicle was last sent (under `thrust_semantics: thrust` only: a climb-rate demand says nothing of it). Times are the gateway's monotonic clock (s).
+(if one arrived since the last tick) and the thrust that acts, from one of two sources:
+
+* **reported** (with `safety.latency_prediction`, the default profile): the thrust the vehicle reports it
+  commands, ATTITUDE_TARGET.thrust (PX4 ATTITUDE_TARGET.hpp: |vehicle_attitude_setpoint.thrust_body|, stamped
+  with the setpoint; ArduCopter send_attitude_target: the attitude controller's throttle_in, stamped when
+  sent; requested with the other rates, `message_rates_hz`). Both stamps and the position's are the
+  vehicle's clock, so the pairing delay is only the motors' (0 .. `actuator_lag_s` + one report period,
+  `REPORT_HOLD_S`), in any mode and whoever flies the vehicle: its own hold, AUTO, position control, the
+  sticks, a client's thrust. A report is used only while it cannot lie: finite and within 0..1 (else
+  ignored, counted in `reports_refused`, and the window restarts), its stamp advancing and no older than
+  `REPORT_STALE_S` against the position's (PX4 in a rate mode re-sends the last attitude setpoint with its
+  old stamp), and within `REPORT_USABLE` (saturated: near full thrust the mixer may give less than the
+  setpoint, which would bias the estimate high, the unsafe side; near idle the motors' minimum may give
+  more). VFR_HUD.throttle is not used: an integer percent (ArduCopter truncates get_throttle() * 100:
+  1 % of thrust is 2.5 % of a 0.4 hover), filtered, unstamped. ArduCopter's throttle_in is before the angle
+  boost, so a tilted vehicle reports less than acts: the estimate comes out low, the conservative side.
+* **sent**, while no fresh report comes (a vehicle that does not send ATTITUDE_TARGET, or the paper's
+  profile): the thrust the vehicle was last sent (under `thrust_semantics: thrust` only: a climb-rate
+  demand says nothing of it), paired over the path delay as before.
+
+A change of source restarts the estimator's window (its times are the vehicle's clock for reports, the
+gateway's monotonic clock (s) for the thrust sent); the estimate itself and its bounds stay.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+import struct
 from typing import Callable, Mapping
 
 from gateway.component import (SEVERITY_INFO, SEVERITY_NOTICE, Component, IntervalRequester,
@@ -68,6 +90,12 @@ _MESSAGE_NAMES = {msgid: name for name, msgid in MESSAGE_IDS.items()}
 GUID_OPTIONS = "GUID_OPTIONS"
 GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3
 ESTIMATE_MIN_HEIGHT_M = 0.5        # no hover estimate closer to home height than this (ground contact/effect)
+REPORT_STALE_S = 0.2               # a reported thrust older than this against the position (vehicle clock): none
+REPORT_HOLD_S = 0.05               # a report's value is held until the next (20 Hz): added to the pairing delay
+REPORT_USABLE = (0.05, 0.9)        # reported thrusts outside: saturated or idle, the window restarts
+_AT_STAMP = struct.Struct("<I")    # ATTITUDE_TARGET.time_boot_ms (offset 0)
+_AT_THRUST = struct.Struct("<f")   # ATTITUDE_TARGET.thrust (offset 32: after q[4] and the three rates)
+_AT_THRUST_OFFSET = 32
 TIMESYNC_PERIOD_S = 1.0
 
 
@@ -103,6 +131,11 @@ class VehicleObserver:
         self._sampled_t = -math.inf                   # arrival time of the position last fed to the estimator
         self._hover_sampled_t = -math.inf             # when the estimator was last fed (s, gateway clock)
         self._hover_fed_t = -math.inf                 # send time of the last thrust handed to the estimator
+        self._hover_source = ""                       # "reported" | "sent": whose thrust the estimator pairs
+        self._reports: list[tuple[float, float]] = [] # (vehicle stamp s, thrust) reported since the last sample
+        self._report_last: tuple[float, float] | None = None   # the newest report taken
+        self._report_broken = False                   # a report refused or unusable since the last sample
+        self.reports_refused = 0                      # reported thrusts ignored: non-finite, out of 0..1, stamp back
         self.streams = StreamWatch()                  # the requested streams' arrivals: re-request when slow
         self.timesync = TimesyncProbe(model.age)      # the vehicle's clock against the gateway's
         self._aged_t = -math.inf                      # arrival time of the position last fed to telemetry_age
@@ -117,6 +150,7 @@ class VehicleObserver:
         router.add_observer(messages.COMMAND_ACK, self._on_command_ack, from_vehicle=True)
         router.add_observer(messages.TIMESYNC, self._on_timesync, from_vehicle=True)
         router.add_observer(messages.PARAM_VALUE, self._on_param_value, from_vehicle=True)
+        router.add_observer(messages.MSG_IDS["ATTITUDE_TARGET"], self._on_attitude_target, from_vehicle=True)
         self._apply_model(config())
 
     # ------------------------------------------------------------------ configuration
@@ -151,7 +185,7 @@ class VehicleObserver:
         repeat unanswered interval and parameter requests."""
         self.update()
         self._check_appeared(now)
-        if self.model.semantics == "thrust" and self.state.position_t > self._sampled_t:
+        if self.state.position_t > self._sampled_t:
             self._sampled_t = self.state.position_t
             self._hover_sample(self._sampled_t)
         self._watch_streams(now)
@@ -296,13 +330,93 @@ class VehicleObserver:
         self._apply_semantics()
         self._say_all(self.hover.start_notice(), SEVERITY_NOTICE)
 
+    def _on_attitude_target(self, link: Link, header: frames.FrameHeader, frame: bytes) -> None:
+        """The vehicle's ATTITUDE_TARGET: its thrust, by its own time stamp, for the hover estimate (module
+        docstring). A value not finite or outside 0..1, or a stamp going back, is refused (counted) and breaks
+        the history; a repeated stamp adds nothing (its freshness is judged at the sample)."""
+        if (header.sysid, header.compid) != (self.state.sysid, self.state.compid):
+            return
+        payload = frames.full_payload(frame, header)
+        stamp = _AT_STAMP.unpack_from(payload, 0)[0] / 1000.0
+        thrust = _AT_THRUST.unpack_from(payload, _AT_THRUST_OFFSET)[0]
+        last = self._report_last
+        if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0) or (last is not None and stamp < last[0]):
+            self.reports_refused += 1
+            self._report_broken = True
+            self._reports.clear()
+            self._report_last = None
+            return
+        if last is not None and stamp == last[0]:
+            return
+        self._report_last = (stamp, thrust)
+        self._reports.append((stamp, thrust))
+        if len(self._reports) > 256:               # nobody samples (no position): keep the newest only
+            del self._reports[:-64]
+
     def _hover_sample(self, now: float) -> None:
+        """Feed the hover estimator with the state just received: the vehicle's reported thrust when it is
+        fresh (`_reported_sample`), else the thrust it was last sent (`_sent_sample`)."""
+        if self.config().safety.latency_prediction and self._reported_sample(now):
+            return
+        self._reports.clear()
+        if self.model.semantics == "thrust":
+            self._source("sent")
+            self._sent_sample(now)
+
+    def _source(self, source: str) -> None:
+        """Pair with `source`'s thrust from now on: a change restarts the estimator's window (another clock)."""
+        if source != self._hover_source:
+            self._hover_source = source
+            self.hover.estimator.restart()
+            self._hover_fed_t = -math.inf
+
+    def _reported_sample(self, now: float) -> bool:
+        """The newest position paired with the thrust the vehicle reports (module docstring), by the vehicle's
+        clock; False (nothing fed) while no report is fresh against the position's stamp."""
+        last = self._report_last
+        stamp = self.state.position_boot_s
+        if last is None or not math.isfinite(stamp) or not stamp - REPORT_STALE_S <= last[0] <= stamp + REPORT_STALE_S:
+            return False
+        vs = self.state.last_vertical_state(now)
+        if vs is None:
+            return True
+        self._source("reported")
+        estimator = self.hover.estimator
+        if self._report_broken:
+            self._report_broken = False
+            estimator.restart()
+        lo, hi = REPORT_USABLE
+        thrust: float | None = last[1]
+        for t_rep, value in self._reports:
+            if not lo <= value <= hi:
+                thrust = None                      # saturated or idle in this stretch: the window restarts
+            estimator.sent(t_rep, value)
+        self._reports.clear()
+        if thrust is not None and not lo <= thrust <= hi:
+            thrust = None
+        if thrust is None:
+            estimator.restart()
+        airborne = vs.airborne and -vs.z_m > ESTIMATE_MIN_HEIGHT_M
+        delay = (0.0, self.config().safety.actuator_lag_s + REPORT_HOLD_S)
+        self._estimate(stamp, vs.vz_mps, vs.roll_rad, vs.pitch_rad, thrust, airborne, delay, last[0])
+        return True
+
+    def _estimate(self, t: float, vz: float, roll: float, pitch: float, thrust: float | None, airborne: bool,
+                  delay: tuple[float, float] | None, thrust_t: float) -> None:
+        """One sample to the estimator; every accepted window puts the new estimate in force; it is said
+        (STATUSTEXT) only when it moved by more than hover.ANNOUNCE_REL."""
+        windows = self.hover.estimator.windows
+        texts = self.hover.on_sample(t, vz, roll, pitch, thrust, airborne, delay, thrust_t)
+        self._say_all(texts, SEVERITY_INFO)
+        if texts or self.hover.estimator.windows != windows:   # every accepted window, said or not
+            self._apply_hover()
+
+    def _sent_sample(self, now: float) -> None:
         """Feed the hover estimator with the state just received and the thrust the vehicle was last sent
         (None unless it is fresh, the vehicle obeys external setpoints and the setpoint it executes is that
         thrust, held since the previous sample: with another client's position targets held last or in
         between, the vehicle's own control sets its thrust and the last thrust sent says nothing of it;
-        nothing is held in monitor-only mode). Every accepted window puts the new estimate in
-        force; it is said (STATUSTEXT) only when it moved by more than hover.ANNOUNCE_REL."""
+        nothing is held in monitor-only mode)."""
         vs = self.state.last_vertical_state(now)
         if vs is None:
             return
@@ -326,12 +440,8 @@ class VehicleObserver:
                     sent(t_sent, value)
             self._hover_fed_t = self.thrust_report.sent_thrust_t
         airborne = vs.airborne and -vs.z_m > ESTIMATE_MIN_HEIGHT_M
-        windows = self.hover.estimator.windows
-        texts = self.hover.on_sample(now, vs.vz_mps, vs.roll_rad, vs.pitch_rad, thrust, airborne,
-                                     self._path_delay(now), self.thrust_report.sent_thrust_t)
-        self._say_all(texts, SEVERITY_INFO)
-        if texts or self.hover.estimator.windows != windows:   # every accepted window, said or not
-            self._apply_hover()
+        self._estimate(now, vs.vz_mps, vs.roll_rad, vs.pitch_rad, thrust, airborne, self._path_delay(now),
+                       self.thrust_report.sent_thrust_t)
 
     def _path_delay(self, arrival: float) -> tuple[float, float] | None:
         """Bounds (s) on the time from a thrust's sending to its effect on the position that arrived at

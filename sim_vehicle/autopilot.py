@@ -147,6 +147,7 @@ class Autopilot(ModeMachine, OffboardSetpoints, Navigator, StickInput, Control):
         self._takeoff_target_z = 0.0
         self._move: HeightMove | None = None
         self.sticks = Sticks()
+        self._u_z = 0.0                          # the collective u_z the last update() commanded
         self._vz_shaped = 0.0                    # climb-rate control: shaped NED vertical velocity, m/s
         self._climb_until = -math.inf            # climb-rate control ran up to this time (s)
         self._k_z = float(self.position_controller.K[0, 2])
@@ -177,12 +178,19 @@ class Autopilot(ModeMachine, OffboardSetpoints, Navigator, StickInput, Control):
         integral = self.vertical_integral
         integral.active = False
         u = self._control()
+        self._u_z = u[0]                   # for `thrust_setpoint` (what the vehicle reports of its thrust)
         # reset() changes nothing unless the integrator ran since the last one (`moved`) or its value was set
         # from outside (e.g. trimmed before the first step): 0.0 exactly, not -0.0, is the reset value
         if not integral.active and (integral.moved or integral.integral != 0.0
                                     or math.copysign(1.0, integral.integral) < 0.0):
             integral.reset()               # flown without the vertical position/velocity control
         return u
+
+    @property
+    def thrust_setpoint(self) -> float:
+        """The collective thrust (0..1) the last `update()` commanded, before the motors' lag and the plant's
+        thrust factor: what the vehicle reports as its thrust (ATTITUDE_TARGET, VFR_HUD)."""
+        return min(max(self._u_z / self.params_model.u_z_max, 0.0), 1.0)
 
     def step(self) -> None:
         """`update()`, then the plant's step with its inputs (the autopilot flown on its own)."""

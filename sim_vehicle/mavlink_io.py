@@ -128,15 +128,21 @@ SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR
 _ATTITUDE = mavlink.MAVLink_attitude_message
 _ATTITUDE_Q = mavlink.MAVLink_attitude_quaternion_message
 _LOCAL_POSITION = mavlink.MAVLink_local_position_ned_message
+_ATTITUDE_TARGET = mavlink.MAVLink_attitude_target_message
+_VFR_HUD = mavlink.MAVLink_vfr_hud_message
 DEFAULT_RATES_HZ: dict[str, float] = {
     "HEARTBEAT": 1.0, "ATTITUDE": 50.0, "ATTITUDE_QUATERNION": 50.0, "LOCAL_POSITION_NED": 50.0,
     "GLOBAL_POSITION_INT": 10.0, "HOME_POSITION": 0.5, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 1.0,
     "GPS_RAW_INT": 5.0, "MISSION_CURRENT": 1.0,
+    # what the vehicle reports of its own thrust, at PX4's companion-link (MAVLINK_MODE_ONBOARD) defaults
+    # (mavlink_main.cpp configure_streams_to_default): `_attitude_target`, `_vfr_hud`
+    "ATTITUDE_TARGET": 10.0, "VFR_HUD": 10.0,
 }
 STREAM_IDS: dict[str, int] = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
 # ArduPilot's stream groups (SRn_ parameters; GCS_MAVLink_Parameters.cpp STREAM_*_msgs), as far as the simulator
 # sends their messages: MAV_DATA_STREAM id -> messages. MISSION_CURRENT is MSG_CURRENT_WAYPOINT. HEARTBEAT,
-# HOME_POSITION, EXTENDED_SYS_STATE and ATTITUDE_QUATERNION are in no group (SET_MESSAGE_INTERVAL only).
+# HOME_POSITION, EXTENDED_SYS_STATE, ATTITUDE_QUATERNION and ATTITUDE_TARGET are in no group (SET_MESSAGE_INTERVAL
+# only); VFR_HUD is EXTRA2's.
 ARDUPILOT_STREAM_GROUPS: dict[int, tuple[str, ...]] = {
     mavlink.MAV_DATA_STREAM_RAW_SENSORS: (),
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "MISSION_CURRENT", "GPS_RAW_INT"),
@@ -144,7 +150,7 @@ ARDUPILOT_STREAM_GROUPS: dict[int, tuple[str, ...]] = {
     mavlink.MAV_DATA_STREAM_RAW_CONTROLLER: (),
     mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
     mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
-    mavlink.MAV_DATA_STREAM_EXTRA2: (),
+    mavlink.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
     mavlink.MAV_DATA_STREAM_EXTRA3: (),
 }
 ONE_SHOT_IDS: dict[int, str] = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION"}
@@ -411,7 +417,8 @@ class MavlinkVehicle:
             "LOCAL_POSITION_NED": self._local_position, "GLOBAL_POSITION_INT": self._global_position,
             "HOME_POSITION": self._home_position, "EXTENDED_SYS_STATE": self._extended_sys_state,
             "SYS_STATUS": self._sys_status, "GPS_RAW_INT": self._gps_raw_int,
-            "MISSION_CURRENT": self._mission_current,
+            "MISSION_CURRENT": self._mission_current, "ATTITUDE_TARGET": self._attitude_target,
+            "VFR_HUD": self._vfr_hud,
             "AUTOPILOT_VERSION": self._autopilot_version,
         }
         self._id_to_name = {**{v: k for k, v in STREAM_IDS.items()}, **ONE_SHOT_IDS}
@@ -1128,6 +1135,24 @@ class MavlinkVehicle:
         s = self.reported_state()
         return _LOCAL_POSITION, (self._time_boot_ms(), float(s[0]), float(s[1]), float(s[2]),
                                  float(s[3]), float(s[4]), float(s[5]))
+
+    def _attitude_target(self):
+        """ATTITUDE_TARGET: the collective thrust the autopilot commands (`Autopilot.thrust_setpoint`, before
+        the motors' lag; PX4 ATTITUDE_TARGET.hpp: |vehicle_attitude_setpoint.thrust_body|, time stamped with
+        the setpoint; ArduCopter send_attitude_target: attitude_control->get_throttle_in(), stamped with the
+        send time), the attitude as the target (the simulated attitude loop tracks it), rates 0, type_mask 0."""
+        s = self.reported_state()
+        w, x, y, z = quaternion_from_euler(float(s[6]), float(s[7]), float(s[8]))
+        return _ATTITUDE_TARGET, (self._time_boot_ms(), 0, [w, x, y, z], 0.0, 0.0, 0.0, self.ap.thrust_setpoint)
+
+    def _vfr_hud(self):
+        """VFR_HUD: ground speed as air speed, AMSL altitude, climb rate, heading, and the throttle in integer
+        percent, truncated as ArduCopter's vfr_hud_throttle ((int16_t)(motors->get_throttle() * 100))."""
+        s = self.reported_state()
+        _lat, _lon, alt = self.ap.home.to_global(float(s[0]), float(s[1]), float(s[2]))
+        speed = math.hypot(float(s[3]), float(s[4]))
+        hdg = int(math.degrees(float(s[8]))) % 360
+        return _VFR_HUD, (speed, speed, hdg, int(self.ap.thrust_setpoint * 100.0), alt, -float(s[5]))
 
     def _global_position(self):
         s = self.reported_state()

@@ -40,10 +40,12 @@ class StickInput(AutopilotCore):
         return float(self.params.value("COM_RC_LOSS_T"))
 
     def _stick_thrust(self) -> float:
-        """Collective thrust 0..1 of the latched stick in a thrust mode (PX4 throttle_curve)."""
+        """Collective thrust 0..1 of the latched stick in a thrust mode (PX4 throttle_curve, centred on the
+        parameter MPC_THR_HOVER as it is now: MPC_THR_CURVE 2, and 0 in PX4 before the curve followed its
+        hover thrust estimator; the simulator runs no such estimator)."""
         stick = self.sticks.throttle if self.sticks.throttle is not None else -1.0
         p = self.params
-        return manual.px4_stabilized_thrust(stick, self.hover_thrust, float(p.value("MPC_MANTHR_MIN")),
+        return manual.px4_stabilized_thrust(stick, float(p.value("MPC_THR_HOVER")), float(p.value("MPC_MANTHR_MIN")),
                                             float(p.value("MPC_THR_MAX")), int(p.value("MPC_THR_CURVE")),
                                             self.landed)
 

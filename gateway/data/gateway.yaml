@@ -79,6 +79,7 @@ gateway:
     EXTENDED_SYS_STATE: 5
     GLOBAL_POSITION_INT: 10
     HEARTBEAT: 1                # mode and arming (no GCS may slow or stop it through the gateway)
+    ATTITUDE_TARGET: 20         # the thrust the vehicle commands: its hover thrust is learnt from it
   trusted_sources: []         # denied readings let through from one source each (config only, no AG_* param):
                               #   - {message: VISION_POSITION_ESTIMATE, link: gcs1, address: 127.0.0.1}
                               # message: an external estimate or sensor reading the policy table denies;

@@ -111,6 +111,11 @@ class HoverEstimator:
         self._integral = 0.0
         self._tc_range = (0.0, 0.0)
 
+    def restart(self) -> None:
+        """Forget the window and the thrust history (another source, another clock, or a gap in it); the
+        estimate, its windows and bounds stay."""
+        self._reset()
+
     def set_reference(self, param_value: float | None) -> None:
         """Bound the estimate around the vehicle's parameter (None: absolute bounds only)."""
         lo, hi = ABS_BOUNDS
