@@ -68,6 +68,26 @@ def test_px4_thrust_modes_full_throttle_near_the_ceiling_is_lowered_to_the_filte
     assert any("limited" in t for t, _ in g.rec.texts)
 
 
+@pytest.mark.parametrize("curve, param, centre", [(0, 0.6, 0.6), (2, 0.6, 0.6), (0, 0.3, None), (2, 0.3, 0.3)],
+                         ids=["curve0-param-above", "curve2-param-above", "curve0-param-below", "curve2-param-below"])
+def test_px4_stick_curve_is_centred_on_the_vehicles_hover_thrust(curve, param, centre):
+    """The vehicle maps the stick through its curve centred on its MPC_THR_HOVER (MPC_THR_CURVE 2; 0 before
+    PX4 1.15), or on its hover estimator's (0 after): the guard centres on the parameter, or on the larger of
+    it and its own hover thrust where the vehicle may centre on its estimate (None: the filter's). The
+    thrust is judged against the filter's hover thrust, and the stick written back flies at most the
+    filter's thrust through the vehicle's curve."""
+    g = guards(PX4, PX4_THRUST_MODES["STABILIZED"], **NEAR)
+    g.model.on_param_value("MPC_THR_CURVE", float(curve))
+    g.model.on_param_value("MPC_THR_HOVER", param)
+    centre = g.filter.hover_thrust if centre is None else centre
+    assert g.filter.hover_thrust == pytest.approx(0.4)
+    m = decode(g.play(*sticks(1000)))
+    expected = g.filter.filter(vs(**NEAR), 1.0).value
+    assert m.z < 1000
+    assert px4_thrust(m.z / 1000, centre, 0.08, 1.0, 0) <= expected + 1e-9
+    assert px4_thrust((m.z + 1) / 1000, centre, 0.08, 1.0, 0) > expected
+
+
 def test_px4_acro_thrust_is_the_stick_itself():
     g = guards(PX4, PX4_ACRO, **NEAR)
     m = decode(g.play(*sticks(1000)))
@@ -170,6 +190,19 @@ def test_ardupilot_acro_mid_stick_throttle_comes_from_acro_thr_mid_when_set():
     expected = g.filter.filter(vs(**NEAR), 1.0).value
     assert ardupilot_thrust(m.z / 1000, 0.6) <= expected + 1e-9
     assert ardupilot_thrust((m.z + 1) / 1000, 0.6) > expected
+
+
+@pytest.mark.parametrize("param", [0.55, 0.3])
+def test_ardupilot_stabilize_mid_stick_is_the_larger_of_mot_thst_hover_and_the_filters_hover(param):
+    """ArduCopter centres the stick on its MOT_THST_HOVER, learnt in flight: the parameter as read, or the
+    gateway's hover thrust where that is larger (more thrust for every stick: the conservative side)."""
+    g = guards(ARDUPILOT, 0, **NEAR)                                  # STABILIZE
+    g.model.on_param_value("MOT_THST_HOVER", param)
+    mid = max(param, g.filter.hover_thrust)
+    m = decode(g.play(*sticks(1000)))
+    expected = g.filter.filter(vs(**NEAR), 1.0).value
+    assert ardupilot_thrust(m.z / 1000, mid) <= expected + 1e-9
+    assert ardupilot_thrust((m.z + 1) / 1000, mid) > expected
 
 
 # ------------------------------------------------------------------------------- ArduPilot climb-rate modes

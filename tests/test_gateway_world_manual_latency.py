@@ -71,6 +71,8 @@ def test_the_first_stick_is_judged_against_the_latched_stick_not_any_thrust(
     monkeypatch.setattr(campaign.Scenario, "duration_s", property(lambda self: 1.0))
     campaign.Flight(campaign.parse_spec(SPEC), "default").fly()
     first, hover = priors[0]
+    # the curve is the vehicle's: centred on its MPC_THR_HOVER or the filter's hover, the larger (manual.py)
+    centre = max(hover, campaign.parse_spec(SPEC).sim_config().params.hover_thrust_norm)
     assert first is not None and first.deviation_s == 0.0 and first.deviation_s2 == 0.0
-    assert first.velocity_level == pytest.approx(px4_thrust(0.4, hover, 0.08, 1.0, 0), abs=2e-3)
+    assert first.velocity_level == pytest.approx(px4_thrust(0.4, centre, 0.08, 1.0, 0), abs=2e-3)
     assert any(p is not None and p.deviation_s > 0.0 for p, _ in priors[1:])   # the pushed sticks in flight

@@ -47,8 +47,10 @@ Stick units. The throttle is handled as a normalised stick n, 0 (down) .. 0.5 (c
 * Where it reads thrust: PX4 throttle_curve in MANUAL/STABILIZED (mc_att_control; MPC_THR_CURVE 0: stick
   -1, 0, 1 -> MPC_MANTHR_MIN, hover, MPC_THR_MAX piecewise linear; 1: linear MPC_MANTHR_MIN..MPC_THR_MAX),
   n itself in ACRO; ArduCopter throttle_in = n, then the expo that puts the hover throttle at mid stick.
-  The hover thrust is the gateway's (the filter's, from the vehicle's MPC_THR_HOVER / MOT_THST_HOVER or
-  the online estimate), the one the HOCBF models.
+  The curve's centre is the vehicle's (`ManualGuard._curve_hover`: its MPC_THR_HOVER / MOT_THST_HOVER, or
+  the larger of that and the gateway's estimate where the vehicle may centre on its own learnt value); the
+  thrust is judged against the filter's hover thrust (the online estimate once converged, which the
+  vehicle's reported thrust teaches in the stick modes too: gateway.observer), the one the HOCBF models.
 
 The limited value is written back into the same field (REWRITE, every other byte kept), rounded toward
 the safe side (down when the ceiling lowered it, up when the floor raised it). Axes other than the throttle
@@ -74,12 +76,12 @@ Limitations (the gateway does not own this vertical channel yet):
 * A throttle remapped to a channel other than 3 is denied (only RC3_MIN/RC3_MAX are read); RC<n>_TRIM
   is taken as mid range for PX4.
 * With `latency_prediction` a thrust-mode stick is judged at the client's stick rate (the vehicle holds it
-  until the next one; nothing re-judges it in between) and against the filter's hover thrust, which the
-  online estimate learns only from setpoints under external control, never from sticks: a vehicle lighter
-  than configured is then held well below the boundary (the default campaign's crossing case, 12 s of
-  full stick in PX4 STABILIZED: 6.17 m under a 9 m boundary, where the attitude guard in the same world,
-  its hover learnt, reaches 8.37 m). The stick curve's mid point is that hover thrust too, while PX4
-  centres its curve on its own hover thrust (MPC_THR_HOVER or its estimator's).
+  until the next one; nothing re-judges it in between). The hover thrust it is judged against is learnt
+  from the thrust the vehicle reports (ATTITUDE_TARGET); a vehicle that reports none (or PX4 in ACRO, whose
+  attitude setpoint is not refreshed) teaches nothing from sticks, and a vehicle lighter than configured
+  is then held well below the boundary (12 s of full stick in PX4 STABILIZED: 6.17 m under a 9 m
+  boundary). ArduCopter's learnt MOT_THST_HOVER is read at connect only; the curve takes the larger of it
+  and the estimate, which can hold a vehicle heavier than its parameter lower than needed.
 """
 
 from __future__ import annotations
@@ -97,6 +99,7 @@ from gateway.guards.prediction import AgeUnknown, LatencyPrediction
 from gateway.mavlink import messages
 from gateway.safety.altitude_filter import VerticalState
 from gateway.vehicle.climb_rate import ClimbRateMap
+from gateway.vehicle.hover import HOVER_PARAM_ARDUPILOT, HOVER_PARAM_PX4
 
 THRUST = "thrust"
 CLIMB_RATE = "climb_rate"
@@ -300,7 +303,8 @@ class ManualGuard(Guard):
     msgids = (messages.MANUAL_CONTROL, messages.RC_CHANNELS_OVERRIDE)
     vehicle_params = ("MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_THR_CURVE", "MPC_MANTHR_MIN", "MPC_THR_MAX",
                       "RC_MAP_THROTTLE", "RC3_MIN", "RC3_MAX", "PILOT_SPEED_UP", "PILOT_SPEED_DN", "ACRO_THR_MID",
-                      "RCMAP_THROTTLE", "MPC_HOLD_DZ", "MPC_Z_MAN_EXPO", "THR_DZ")
+                      "RCMAP_THROTTLE", "MPC_HOLD_DZ", "MPC_Z_MAN_EXPO", "THR_DZ", HOVER_PARAM_PX4,
+                      HOVER_PARAM_ARDUPILOT)
 
     def __init__(self, ctx: GuardContext) -> None:
         self.filter = ctx.filter
@@ -457,7 +461,7 @@ class ManualGuard(Guard):
             inverse = (partial(ardupilot_climb_stick, up=up, down=dn, deadzone=dz) if ardupilot
                        else partial(px4_climb_stick, up=up, down=dn, deadzone=dz, expo=expo))
             return StickMap(CLIMB_RATE, climb=ClimbRateMap(up_mps=up, down_mps=dn), climb_stick=inverse)
-        hover = self.filter.hover_thrust
+        hover = self._curve_hover(ardupilot)
         if ardupilot:
             acro_mid = self._param("ACRO_THR_MID", ardupilot)
             mid = acro_mid if custom_mode == ARDUPILOT_ACRO and acro_mid > 0.0 else hover
@@ -473,6 +477,23 @@ class ManualGuard(Guard):
             return f"throttle curve {low:g}/{hover:g}/{high:g}"
         return StickMap(THRUST, lambda n: px4_thrust(n, hover, low, high, curve),
                         lambda t: px4_stick(t, hover, low, high, curve))
+
+    def _curve_hover(self, ardupilot: bool) -> float:
+        """The hover thrust the vehicle's stick curve is centred on (module docstring, "Where it reads
+        thrust"): PX4 MPC_THR_CURVE 2 centres on MPC_THR_HOVER; 0 on MPC_THR_HOVER before PX4 1.15 and on its
+        hover thrust estimator's value after (StickToAttitudeSetpoint::throttleCurve), which the gateway's
+        estimate stands for; ArduCopter on its MOT_THST_HOVER, which it learns in flight (MOT_HOVER_LEARN),
+        as read at connect or as the gateway estimates it. Where two are possible, the larger: the curves
+        give more thrust for a stick the higher their centre (PX4 piecewise linear; ArduCopter's expo falls
+        as its mid rises), so the thrust judged is not below the one flown, and the stick written back not
+        above the one the limit allows. Until the parameter is read, the filter's hover thrust alone."""
+        estimated = self.filter.hover_thrust
+        param = self.model.values.get(HOVER_PARAM_ARDUPILOT if ardupilot else HOVER_PARAM_PX4)
+        if param is None or not (math.isfinite(param) and 0.0 < param < 1.0):
+            return estimated
+        if not ardupilot and int(self._param("MPC_THR_CURVE", ardupilot)) == 2:
+            return param
+        return max(param, estimated)
 
     def _climb_map_ahead(self, m: ClimbRateMap) -> ClimbRateMap:
         """The climb-rate map the latency-aware prediction carries a stick climb forward with: the vehicle's
