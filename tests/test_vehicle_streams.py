@@ -149,7 +149,7 @@ def test_the_gateway_requests_a_stream_that_stopped_again_with_a_notice() -> Non
 
     fly(3.0)
     initial = interval_requests()
-    assert {int(m.param1) for m in initial} == {0, 30, 32, 33, 242, 245}
+    assert {int(m.param1) for m in initial} == {0, 30, 32, 33, 83, 242, 245}
     assert LPN not in gw.observer.streams.slow(clock.t)
     mark = len(router.to_vehicle)
     fly(0.4, position=False)
