@@ -192,6 +192,16 @@ class Autopilot(ModeMachine, OffboardSetpoints, Navigator, StickInput, Control):
         thrust factor: what the vehicle reports as its thrust (ATTITUDE_TARGET, VFR_HUD)."""
         return min(max(self._u_z / self.params_model.u_z_max, 0.0), 1.0)
 
+    @property
+    def flies_rates(self) -> bool:
+        """The attitude loop follows body rates, not an attitude: ACRO, or OFFBOARD body rates without an
+        attitude (PX4 then publishes no vehicle_attitude_setpoint, only vehicle_rates_setpoint)."""
+        if self.mode is Mode.ACRO:
+            return True
+        sp = self._attitude_sp
+        return (self.mode is Mode.OFFBOARD and self._offboard_kind == "attitude" and sp is not None
+                and sp.rates_rad_s is not None)
+
     def step(self) -> None:
         """`update()`, then the plant's step with its inputs (the autopilot flown on its own)."""
         self.plant.step(self.update(), self.dt)

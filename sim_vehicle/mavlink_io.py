@@ -422,6 +422,7 @@ class MavlinkVehicle:
             "AUTOPILOT_VERSION": self._autopilot_version,
         }
         self._id_to_name = {**{v: k for k, v in STREAM_IDS.items()}, **ONE_SHOT_IDS}
+        self._attitude_sp_sent = (0, 0.0)               # ATTITUDE_TARGET's last attitude setpoint (stamp ms, thrust)
 
     @staticmethod
     def _make_streams(rates_hz: dict[str, float]) -> dict[str, Stream]:
@@ -1140,10 +1141,17 @@ class MavlinkVehicle:
         """ATTITUDE_TARGET: the collective thrust the autopilot commands (`Autopilot.thrust_setpoint`, before
         the motors' lag; PX4 ATTITUDE_TARGET.hpp: |vehicle_attitude_setpoint.thrust_body|, time stamped with
         the setpoint; ArduCopter send_attitude_target: attitude_control->get_throttle_in(), stamped with the
-        send time), the attitude as the target (the simulated attitude loop tracks it), rates 0, type_mask 0."""
+        send time), the attitude as the target (the simulated attitude loop tracks it), rates 0, type_mask 0.
+        PX4 flying body rates (ACRO, OFFBOARD rates: `Autopilot.flies_rates`) publishes no attitude setpoint:
+        its stream re-sends the last one, its old stamp and thrust (none yet: stamp 0, thrust 0)."""
         s = self.reported_state()
         w, x, y, z = quaternion_from_euler(float(s[6]), float(s[7]), float(s[8]))
-        return _ATTITUDE_TARGET, (self._time_boot_ms(), 0, [w, x, y, z], 0.0, 0.0, 0.0, self.ap.thrust_setpoint)
+        if self._px4 and self.ap.flies_rates:
+            stamp, thrust = self._attitude_sp_sent
+        else:
+            stamp, thrust = self._time_boot_ms(), self.ap.thrust_setpoint
+            self._attitude_sp_sent = (stamp, thrust)
+        return _ATTITUDE_TARGET, (stamp, 0, [w, x, y, z], 0.0, 0.0, 0.0, thrust)
 
     def _vfr_hud(self):
         """VFR_HUD: ground speed as air speed, AMSL altitude, climb rate, heading, and the throttle in integer

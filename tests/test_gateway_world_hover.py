@@ -132,3 +132,30 @@ def test_reported_thrust_not_finite_is_ignored_and_counted() -> None:
     assert refused == 10
     assert last is not None and last[1] == pytest.approx(0.4)
     assert estimator.estimate is None
+
+
+@pytest.mark.parametrize("stale", [False, True], ids=["advancing", "stale"])
+def test_a_reported_thrust_whose_stamp_stops_is_not_paired(stale: bool) -> None:
+    """PX4 flying body rates (ACRO, OFFBOARD rates) publishes no attitude setpoint: ATTITUDE_TARGET re-sends
+    the last one with its old stamp and thrust, which says nothing of the thrust flown. A fake PX4 hovering
+    at 5 m that reports thrust 0.4 with a stamp that stops: no report is paired (the estimator falls back
+    to the thrust sent, none here); with an advancing stamp the same reports converge the estimate to 0.4."""
+    with World(gateway=config(), fake_vehicle=True) as w:
+        assert w.app is not None
+        observer, estimator = w.app.observer, w.app.hover.estimator
+        v = w.endpoint(w.vehicle_address(), 1, 1)
+        for k in range(200):                               # 4 s at 50 Hz
+            ms = 1000 + 20 * k
+            if k % 50 == 0:
+                v.heartbeat(autopilot=True, custom_mode=5 << 16 if stale else 4 << 16 | 3 << 24)
+            v.send(v.mav.extended_sys_state_encode(0, mavlink.MAV_LANDED_STATE_IN_AIR))
+            v.send(v.mav.local_position_ned_encode(ms, 0.0, 0.0, -5.0, 0.0, 0.0, 0.0))
+            v.send(v.mav.attitude_encode(ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            if k % 2 == 0:
+                v.send(v.mav.attitude_target_encode(1000 if stale else ms, 0, [1, 0, 0, 0], 0, 0, 0, 0.4))
+            w.run_for(0.02)
+        source, estimate = observer._hover_source, estimator.estimate
+    if stale:
+        assert source != "reported" and estimate is None
+    else:
+        assert source == "reported" and estimate == pytest.approx(0.4, rel=1e-3)
