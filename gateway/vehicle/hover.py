@@ -19,7 +19,9 @@ Online estimate (`HoverEstimator`). Vertical dynamics (NED, drag neglected):
     z'' = g - g (T / T_hover) cos(roll) cos(pitch)   =>   T_hover = g T cos(roll) cos(pitch) / (g - z'')
 
 Over a window of `window_s` seconds of LOCAL_POSITION_NED samples, the mean of `T cos(roll) cos(pitch)`
-(T = the thrust the vehicle was last sent, held between samples) and the mean vertical acceleration
+(T = the thrust that acts, held between samples: the one the vehicle reports it commands, ATTITUDE_TARGET, or
+else the one it was last sent; `gateway.observer` chooses and restarts the window, `restart`, when the
+source changes) and the mean vertical acceleration
 `(vz_end - vz_start) / duration` (no differentiation noise) give one sample of T_hover. A window counts only
 if every sample in it was airborne, under a fresh thrust command, tilted less than `max_tilt_rad`, slower
 than `max_speed_mps` vertically (drag), and the mean |z''| stayed below `max_accel_mps2` and
