@@ -246,14 +246,17 @@ class VehicleObserver:
 
     def _apply_hover(self) -> None:
         """The hover thrust in force; with `safety.adaptive` and a converged online estimate, the estimate and
-        the adapted safety configuration (`SafetyConfig.adapted`), else the configuration as it is."""
+        the adapted safety configuration (`SafetyConfig.adapted`) for the thrust the filter models, while
+        acceleration setpoints stay judged with the configuration as it is (`AltitudeFilter.reconfigure`:
+        the vehicle flies them on its own hover thrust, its updraft not absorbed), else the configuration
+        as it is."""
         safety = self.config().safety
         value = self.hover.value
         est = self.hover.estimator
         if safety.adaptive and est.converged and est.estimate is not None:
             value, safety = est.estimate, safety.adapted()
         if safety != self.filter.config:
-            self.filter.reconfigure(safety)
+            self.filter.reconfigure(safety, accel_config=self.config().safety)   # accelerations: as declared
         if value != self.model.hover_thrust or value != self.filter.hover_thrust:
             self.filter.hover_thrust = value
             self.model.hover_thrust = value

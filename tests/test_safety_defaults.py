@@ -105,6 +105,28 @@ def test_adapted_configuration_keeps_only_what_the_hover_estimate_cannot_measure
         SafetyConfig(adaptive_hover_error=1.0)
 
 
+def test_acceleration_setpoints_are_judged_with_the_declared_configuration_once_adapted():
+    """The adapted configuration is the thrust model's (the estimate absorbs mass, thrust and the steady
+    updraft); an acceleration setpoint is flown by the vehicle's own acceleration control, which an updraft
+    pushes on top of it (campaign spec targets/keep_last/779009624, accel/frame1: 6 cm past the boundary once
+    the vehicle's reported thrust converged the estimate). So the filter, reconfigured with the adapted
+    configuration and the declared one for accelerations, judges accelerations as the declared one does and
+    thrust as the adapted one."""
+    from gateway.safety.altitude_filter import AltitudeFilter, VerticalState
+    s = load_config(None).safety
+    a = s.adapted()
+    f = AltitudeFilter(s, 0.4)
+    f.reconfigure(a, accel_config=s)
+    f.hover_thrust = 0.45
+    declared, adapted = AltitudeFilter(s, 0.45), AltitudeFilter(a, 0.45)
+    near = VerticalState(z_m=-8.3, vz_mps=-0.8)
+    assert f.filter_acceleration(near, -5.0).value == declared.filter_acceleration(near, -5.0).value
+    assert f.filter_acceleration(near, -5.0).value != adapted.filter_acceleration(near, -5.0).value
+    assert f.filter(near, 0.9).value == adapted.filter(near, 0.9).value
+    f.reconfigure(a)                                                     # no accel_config: all adapted
+    assert f.filter_acceleration(near, -5.0).value == adapted.filter_acceleration(near, -5.0).value
+
+
 def test_a_predicted_state_inside_the_margin_still_approaching_gets_the_push_away():
     """The quadratic barrier inside its margin (0 < e < D, h < 0) has vanishing authority near the obstacle
     (LgLf h = 2 |e| g_u) and a 2 e'^2 term that a fast approach makes large: judged there (the worst-case

@@ -146,11 +146,20 @@ class AltitudeFilter:
     @hover_thrust.setter
     def hover_thrust(self, value: float) -> None:
         self._hover = _check_hover(value)
+        if self._accel_filter is not None:
+            self._accel_filter.hover_thrust = value
         self._accel_qp.set_limits(*self._accel_limits())
         self._kernel, self._accel_kernel = self._compiled_kernel(False), self._compiled_kernel(True)
 
-    def reconfigure(self, config: SafetyConfig) -> None:
-        """Switch to a new configuration (the QPs are rebuilt)."""
+    def reconfigure(self, config: SafetyConfig, accel_config: SafetyConfig | None = None) -> None:
+        """Switch to a new configuration (the QPs are rebuilt). `accel_config`: the configuration
+        `filter_acceleration` judges with instead, where it differs (the gateway's adapted configuration,
+        `SafetyConfig.adapted`, is for the thrust it models: an acceleration setpoint is flown by the
+        vehicle's own acceleration control, on its own hover thrust and without the steady updraft the
+        estimate absorbed, so it is judged with the configuration as declared)."""
+        self._accel_filter = (None if accel_config is None or accel_config == config
+                              else AltitudeFilter(accel_config, self._hover, self._solver_choice, self._g,
+                                                  self.compiled))
         self._config = config
         self._gains = HocbfGains.from_alpha_beta(
             config.alpha, config.beta,
@@ -258,8 +267,11 @@ class AltitudeFilter:
 
         The result lies within what a level vehicle reaches inside the thrust limits,
         [g (1 - thrust_max / T_hover), g (1 - thrust_min / T_hover)]. `state_age_s` and `prior` (NED
-        acceleration, m/s^2) as in `filter`. Compiled where it applies, as `filter`.
+        acceleration, m/s^2) as in `filter`. Compiled where it applies, as `filter`. With an `accel_config`
+        (`reconfigure`), judged by that configuration.
         """
+        if self._accel_filter is not None:
+            return self._accel_filter.filter_acceleration(state, nominal_accel_down_mps2, state_age_s, prior)
         kernel = self._accel_kernel
         if kernel is not None:
             result = kernel(state, nominal_accel_down_mps2, state_age_s, prior)

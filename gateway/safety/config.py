@@ -147,8 +147,10 @@ class SafetyConfig:
         sqrt((w + g)^2 - w^2) m/s gives the drag change of a gust g on an updraft w; the HOCBF gains become
         `adaptive_alpha` / `adaptive_beta` when set (the default profile's 100 / 20, p1 = p2 = 10 1/s: with the
         margin that small the barrier may hold the vehicle closer and let it approach faster; before, with
-        8.3 m/s^2 of margin, faster gains ask for more braking than the worst vehicle has). Without
-        `adaptive`: self."""
+        8.3 m/s^2 of margin, faster gains ask for more braking than the worst vehicle has). It is for the
+        thrust the gateway models: the gateway judges acceleration setpoints with the configuration as
+        declared (the vehicle flies them on its own hover thrust, and an updraft acts on top of them;
+        `AltitudeFilter.reconfigure`'s accel_config). Without `adaptive`: self."""
         if not self.adaptive:
             return self
         w, g = self.declared_updraft_mps, self.declared_gust_mps
