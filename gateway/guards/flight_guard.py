@@ -64,6 +64,7 @@ from gateway.guards.base import Inbound
 from gateway.guards.events import GuardEvent
 from gateway.guards.held import HeldSetpoint
 from gateway.guards.readings import ARDUPILOT_STICK_MODES, PX4_STICK_MODES
+from gateway.guards.vehicle_params import own_accel_up_mps2
 from gateway.guards.position import (MASK_ACCEL, MASK_OFFSET, MASK_POSITION, MASK_VZ, MASK_YAW, MASK_YAW_RATE,
                                      PositionGuard)
 from gateway.mavlink import frames, messages
@@ -75,7 +76,7 @@ MSG_SPT_LOCAL = messages.SET_POSITION_TARGET_LOCAL_NED
 DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
 VELOCITY_ONLY_MASK = MASK_POSITION | MASK_ACCEL | MASK_YAW | MASK_YAW_RATE
 OWN_COMPID = messages.MAV_COMP_ID_ONBOARD_COMPUTER
-MODE_REQUEST_INTERVAL_S = 0.2
+MODE_REQUEST_INTERVAL_S = 0.05
 MAX_DESCENT_MPS = 3.0
 RELEASE_S = 1.0
 RELEASE_ABOVE_SETTLE_M = 0.1
@@ -152,11 +153,7 @@ class FlightGuard:
                 return                            # nothing to watch, so no prediction made
         h, v = -vs.z_m, -vs.vz_mps
         boundary = -cfg.z_boundary_ned
-        horizon = self._horizon(now)
-        a = cfg.flight_guard_accel_mps2
-        v_h = v + a * horizon
-        h_h = h + v * horizon + 0.5 * a * horizon * horizon
-        stop = h_h + max(v_h, 0.0) ** 2 / (2.0 * cfg.flight_guard_decel_mps2) + cfg.height_error_m
+        h_h, v_h, stop = self.predict(now, h, v, external)
         if not self.engaged:
             if stop <= boundary:
                 return
@@ -185,6 +182,45 @@ class FlightGuard:
         if not external and now - self._mode_request_t >= MODE_REQUEST_INTERVAL_S:
             self._mode_request_t = now
             self.command_long(self.state.sysid or 1, self.state.compid or 1, DO_SET_MODE, self._mode_params(hb))
+
+    # ------------------------------------------------------------------ the prediction
+
+    def predict(self, now: float, h: float, v: float, external: bool) -> tuple[float, float, float]:
+        """(h_H, v_H, stop): the height and climb rate (m, m/s up) predicted when a command sent now acts,
+        and the height the vehicle stops at once it does (module docstring, **Predicted**), from height h
+        and climb rate v (m, m/s up). `external`: the vehicle is in OFFBOARD/GUIDED, so the guard's setpoint
+        acts as it arrives; elsewhere it acts only after the mode change it asks for, and the horizon also
+        holds one lost request (`mode_change_allowance_s`).
+
+        Over the horizon the vehicle may accelerate up by `flight_guard_accel_mps2` (a vehicle off its plan:
+        a soft loop, an updraft); and by its own planning bound where that is larger
+        (`vehicle_params.own_accel_up_mps2`: PX4's MPC_ACC_UP_MAX, default 4 m/s^2), but that plan flies to a
+        target at most at the position clamp (the gateway clamped every target) and brakes into it at the
+        same bound, so the planned part takes the vehicle no higher than the clamp and no faster than
+        sqrt(2 a (clamp - h_H)) there."""
+        cfg = self.filter.config
+        horizon = self._horizon(now)
+        if not external:
+            horizon += self.mode_change_allowance_s()
+        a = cfg.flight_guard_accel_mps2
+        v_h = v + a * horizon
+        h_h = h + v * horizon + 0.5 * a * horizon * horizon
+        hb = self.state.heartbeat
+        a_own = own_accel_up_mps2(cfg, self.model, None if hb is None else hb.custom_mode)
+        if a_own > a:
+            clamp = -cfg.z_boundary_ned - cfg.position_margin_m
+            h_own = min(h + v * horizon + 0.5 * a_own * horizon * horizon, max(clamp, h))
+            v_own = min(v + a_own * horizon, math.sqrt(2.0 * a_own * max(clamp - h_own, 0.0)))
+            h_h, v_h = max(h_h, h_own), max(v_h, v_own)
+        stop = h_h + max(v_h, 0.0) ** 2 / (2.0 * cfg.flight_guard_decel_mps2) + cfg.height_error_m
+        return h_h, v_h, stop
+
+    def mode_change_allowance_s(self) -> float:
+        """How much later than the command path the guard's setpoint may act outside OFFBOARD/GUIDED: the
+        mode request is one COMMAND_LONG, and a link that loses it (campaign scenario 779011106: one lost
+        request let a keep-last vehicle's mission pass the boundary by 0.8 cm) leaves the vehicle flying itself
+        until the next one, MODE_REQUEST_INTERVAL_S later."""
+        return MODE_REQUEST_INTERVAL_S
 
     # ------------------------------------------------------------------ pieces
 

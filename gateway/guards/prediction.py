@@ -38,6 +38,7 @@ import math
 
 from gateway.guards.context import GuardContext
 from gateway.guards.readings import flies_autonomously
+from gateway.guards.vehicle_params import own_accel_up_mps2
 from gateway.safety.altitude_filter import VerticalState
 from gateway.safety.barriers import GRAVITY_MPS2
 from gateway.safety.prediction import CommandWindow, PriorCommand
@@ -77,7 +78,9 @@ class LatencyPrediction:
         tilt = 1.0 if att is None else math.cos(att.roll) * math.cos(att.pitch)
         if not (math.isfinite(tilt) and tilt > 0.1):
             return c.thrust_min, c.thrust_max
-        high = self.filter.hover_thrust * (1.0 + c.flight_guard_accel_mps2 / GRAVITY_MPS2) / tilt
+        hb = self.state.heartbeat
+        accel = own_accel_up_mps2(c, self.model, None if hb is None else hb.custom_mode)
+        high = self.filter.hover_thrust * (1.0 + accel / GRAVITY_MPS2) / tilt
         return c.thrust_min, min(c.thrust_max, max(c.thrust_min, high))
 
     def record(self, t: float, value: float, acting: bool) -> None:

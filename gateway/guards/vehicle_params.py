@@ -13,6 +13,17 @@ vehicle the gateway does not know are none of its business and pass.
 * `LOCKED_PARAMS` (glob patterns): refused whatever the value: they change what a command means to the
   vehicle, how long it holds one, or what the gateway's model assumes.
 
+The guard also declares the parameters that bound the vertical acceleration of the vehicle's own control
+(`OWN_ACCEL_PARAMS`), read at connect like the hover thrust; `own_accel_up_mps2` is the bound the flight
+guard and the latched-setpoint prior assume: the larger of `flight_guard_accel_mps2` and the vehicle's.
+PX4 (FlightTaskAuto::_updateTrajConstraints) plans its AUTO climbs, hold and takeoff at up to
+MPC_ACC_UP_MAX (default 4 m/s^2; near the ground in a takeoff at most MPC_TKO_SPEED / MPC_TKO_RAMP_T);
+ArduCopter (AC_PosControl::set_max_speed_accel_z) its AUTO/GUIDED moves at WPNAV_ACCEL_Z (default
+100 cm/s^2) and the pilot's climb rate in LOITER at PILOT_ACCEL_Z (default 250 cm/s^2). Both add the
+velocity loop's correction on top (PositionControl, `_pid_vel_z`), bounded by thrust only, and PX4's OFFBOARD
+velocity/position setpoints are not shaped at all: the parameters bound what the vehicle plans, which is
+what a vehicle that follows its plan does; `flight_guard_accel_mps2` stays the floor for the rest.
+
 A refused set is not forwarded: the PARAM protocol has no refusal, so the gateway asks the vehicle for the
 parameter (PARAM_REQUEST_READ, the `replacement`) and the client sees the unchanged value come back, plus
 a STATUSTEXT saying why. PARAM_EXT_SET of a known name is refused the same way (its value is a string the
@@ -29,6 +40,8 @@ from gateway.guards.context import GuardContext
 from gateway.guards.events import GuardEvent
 from gateway.guards.readings import height_band, put_float
 from gateway.mavlink import messages
+from gateway.safety.config import SafetyConfig
+from gateway.vehicle.model import VehicleModel
 from gateway.vehicle.profile import HEIGHT_PARAMS
 
 ZERO_MEANS_CURRENT = frozenset({"RTL_ALT", "RTL_ALT_FINAL"})
@@ -54,6 +67,7 @@ LOCKED_PARAMS: dict[str, str] = {
     "PILOT_SPEED_UP": "the stick climb rate assumed",
     "PILOT_SPEED_DN": "the stick descent rate assumed",
     "PILOT_ACCEL_Z": "the stick vertical acceleration assumed",
+    "MPC_ACC_UP_MAX": "the vertical acceleration assumed",
     "MPC_Z_VEL_MAX_UP": "the stick climb rate assumed",
     "MPC_Z_VEL_MAX_DN": "the stick descent rate assumed",
     "MPC_Z_V_AUTO_UP": "the auto climb rate assumed",
@@ -68,6 +82,30 @@ LOCKED_PARAMS: dict[str, str] = {
     "EK2_ALT_SOURCE": "the height estimate's source",
     "RTL_CLIMB_MIN": "extra RTL climb",
 }
+
+
+#: the vehicle parameters bounding its own control's planned upward acceleration: name -> m/s^2 per unit
+OWN_ACCEL_PARAMS: dict[str, float] = {"MPC_ACC_UP_MAX": 1.0, "WPNAV_ACCEL_Z": 0.01, "PILOT_ACCEL_Z": 0.01}
+#: ArduCopter LOITER: the pilot's climb rate, shaped at PILOT_ACCEL_Z (every other mode the flight guard
+#: watches moves at WPNAV_ACCEL_Z)
+ARDUPILOT_LOITER = 5
+
+
+def own_accel_up_mps2(config: SafetyConfig, model: VehicleModel, custom_mode: int | None = None) -> float:
+    """The upward acceleration the vehicle's own control may give (m/s^2): the larger of the configured
+    `flight_guard_accel_mps2` and the vehicle's parameter (module docstring) once read: PX4 MPC_ACC_UP_MAX,
+    ArduPilot WPNAV_ACCEL_Z (PILOT_ACCEL_Z in LOITER, `custom_mode` the HEARTBEAT's). A non-finite or
+    non-positive value is ignored."""
+    if model.is_px4:
+        name = "MPC_ACC_UP_MAX"
+    elif model.is_ardupilot:
+        name = "PILOT_ACCEL_Z" if custom_mode == ARDUPILOT_LOITER else "WPNAV_ACCEL_Z"
+    else:
+        return config.flight_guard_accel_mps2
+    value = model.values.get(name)
+    if value is None or not (math.isfinite(value) and value > 0.0):
+        return config.flight_guard_accel_mps2
+    return max(config.flight_guard_accel_mps2, value * OWN_ACCEL_PARAMS[name])
 
 
 def locked_reason(name: str) -> str:
@@ -87,6 +125,7 @@ class VehicleParamGuard(Guard):
 
     name = "vehicle_param"
     msgids = (messages.PARAM_SET, messages.PARAM_EXT_SET)
+    vehicle_params = tuple(OWN_ACCEL_PARAMS)
 
     def __init__(self, ctx: GuardContext) -> None:
         self.ctx = ctx
