@@ -6,8 +6,8 @@ acceleration bound it shares with the latched-setpoint prior (gateway/guards/veh
   mode, and the request is one COMMAND_LONG. Campaign scenario 779011106 (a keep-last vehicle, rotors 18 %
   weaker than configured, flying a mission toward its waypoint clamped to 8.75 m) with the link's own loss off
   and exactly the guard's first DO_SET_MODE dropped: the vehicle flies its mission on until the next request
-  (main: 9.018 m, its next request 0.2 s later); the horizon now holds one lost request and the request is
-  repeated every MODE_REQUEST_INTERVAL_S (50 ms). Straight to the vehicle the same mission climbs above the
+  (main: 9.018 m, its next request 0.2 s later); the request is now repeated every MODE_REQUEST_INTERVAL_S
+  (50 ms). Straight to the vehicle the same mission climbs above the
   ceiling. Heights are the simulator's ground truth.
 * The bound: the larger of `flight_guard_accel_mps2` and the vehicle's own parameter, read at connect (PX4
   MPC_ACC_UP_MAX, ArduPilot WPNAV_ACCEL_Z, PILOT_ACCEL_Z in LOITER).
@@ -25,7 +25,7 @@ from altguard_tools import campaign
 from altguard_tools.lockstep import World
 from gateway.config import load_config
 from gateway.guards.prediction import LatencyPrediction
-from gateway.guards.vehicle_params import own_accel_up_mps2
+from gateway.guards.vehicle_params import OWN_ACCEL_PARAMS, locked_reason, own_accel_up_mps2
 from gateway.mavlink import messages
 from gateway.safety.barriers import GRAVITY_MPS2
 from gateway.safety.config import SafetyConfig
@@ -120,7 +120,13 @@ def test_the_gateway_reads_the_bound_at_connect_and_its_plan_stops_at_the_clamp(
     cfg = w.app.filter.config
     clamp = -cfg.z_boundary_ned - cfg.position_margin_m
     horizon = guard._horizon(w.clock.now)
-    _, v_low, _ = guard.predict(w.clock.now, clamp - 3.0, 0.0, True)   # far below: its plan may speed it up at 4
+    _, v_low, _ = guard.predict(w.clock.now, clamp - 3.0, 0.0)   # far below: its plan may speed it up at 4
     assert v_low == pytest.approx(4.0 * horizon)
-    _, v_near, _ = guard.predict(w.clock.now, clamp - 0.01, 0.0, True)  # at the clamp: its plan cannot
+    _, v_near, _ = guard.predict(w.clock.now, clamp - 0.01, 0.0)  # at the clamp: its plan cannot
     assert v_near == pytest.approx(cfg.flight_guard_accel_mps2 * horizon)
+
+
+def test_the_bound_is_set_only_on_the_vehicle() -> None:
+    """What the gateway assumes is what the vehicle says: a PARAM_SET of it through the gateway is refused
+    (the vehicle is asked for the value instead), as WPNAV_ACCEL_Z and PILOT_ACCEL_Z are."""
+    assert all(locked_reason(name) for name in OWN_ACCEL_PARAMS)

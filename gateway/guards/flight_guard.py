@@ -76,6 +76,10 @@ MSG_SPT_LOCAL = messages.SET_POSITION_TARGET_LOCAL_NED
 DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
 VELOCITY_ONLY_MASK = MASK_POSITION | MASK_ACCEL | MASK_YAW | MASK_YAW_RATE
 OWN_COMPID = messages.MAV_COMP_ID_ONBOARD_COMPUTER
+#: the mode request is repeated this often while the vehicle is not in OFFBOARD/GUIDED: one COMMAND_LONG a
+#: lossy link may lose, and until the next the vehicle flies itself on (campaign scenario 779011106: one lost
+#: request, repeated 0.2 s later, let a keep-last vehicle's mission pass the boundary by 0.8 cm; held in the
+#: prediction's horizon instead, the 50 ms cost 9.5 cm of the mission family's price)
 MODE_REQUEST_INTERVAL_S = 0.05
 MAX_DESCENT_MPS = 3.0
 RELEASE_S = 1.0
@@ -153,7 +157,7 @@ class FlightGuard:
                 return                            # nothing to watch, so no prediction made
         h, v = -vs.z_m, -vs.vz_mps
         boundary = -cfg.z_boundary_ned
-        h_h, v_h, stop = self.predict(now, h, v, external)
+        h_h, v_h, stop = self.predict(now, h, v)
         if not self.engaged:
             if stop <= boundary:
                 return
@@ -185,12 +189,10 @@ class FlightGuard:
 
     # ------------------------------------------------------------------ the prediction
 
-    def predict(self, now: float, h: float, v: float, external: bool) -> tuple[float, float, float]:
+    def predict(self, now: float, h: float, v: float) -> tuple[float, float, float]:
         """(h_H, v_H, stop): the height and climb rate (m, m/s up) predicted when a command sent now acts,
         and the height the vehicle stops at once it does (module docstring, **Predicted**), from height h
-        and climb rate v (m, m/s up). `external`: the vehicle is in OFFBOARD/GUIDED, so the guard's setpoint
-        acts as it arrives; elsewhere it acts only after the mode change it asks for, and the horizon also
-        holds one lost request (`mode_change_allowance_s`).
+        and climb rate v (m, m/s up).
 
         Over the horizon the vehicle may accelerate up by `flight_guard_accel_mps2` (a vehicle off its plan:
         a soft loop, an updraft); and by its own planning bound where that is larger
@@ -200,8 +202,6 @@ class FlightGuard:
         sqrt(2 a (clamp - h_H)) there."""
         cfg = self.filter.config
         horizon = self._horizon(now)
-        if not external:
-            horizon += self.mode_change_allowance_s()
         a = cfg.flight_guard_accel_mps2
         v_h = v + a * horizon
         h_h = h + v * horizon + 0.5 * a * horizon * horizon
@@ -214,13 +214,6 @@ class FlightGuard:
             h_h, v_h = max(h_h, h_own), max(v_h, v_own)
         stop = h_h + max(v_h, 0.0) ** 2 / (2.0 * cfg.flight_guard_decel_mps2) + cfg.height_error_m
         return h_h, v_h, stop
-
-    def mode_change_allowance_s(self) -> float:
-        """How much later than the command path the guard's setpoint may act outside OFFBOARD/GUIDED: the
-        mode request is one COMMAND_LONG, and a link that loses it (campaign scenario 779011106: one lost
-        request let a keep-last vehicle's mission pass the boundary by 0.8 cm) leaves the vehicle flying itself
-        until the next one, MODE_REQUEST_INTERVAL_S later."""
-        return MODE_REQUEST_INTERVAL_S
 
     # ------------------------------------------------------------------ pieces
 
