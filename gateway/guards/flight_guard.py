@@ -20,9 +20,13 @@ reads as a climb-rate demand (`_climb_rate_held`): its barrier assumes the vehic
 **Predicted.** From the vehicle's height h and climb rate v (up), the telemetry's age predicted forward
 over the horizon H = position age (`VehicleModel.position_age`) + the command path (the larger of
 `command_latency_s` and the measured one-way latency + `actuator_lag_s`) + one filter period, assuming an
-upward acceleration of `flight_guard_accel_mps2` meanwhile: h_H = h + v H + a H^2 / 2, v_H = v + a H. The
-vehicle's own control is assumed to stop a climb no faster than `flight_guard_decel_mps2`: it engages when
-h_H + v_H^2 / (2 decel) + `height_error_m` passes the boundary (ceiling - margin).
+upward acceleration of `flight_guard_accel_mps2` meanwhile: h_H = h + v H + a H^2 / 2, v_H = v + a H; where
+the vehicle's own planning bound is larger (`vehicle_params.own_accel_up_mps2`: PX4 MPC_ACC_UP_MAX, ArduPilot
+WPNAV_ACCEL_Z, PILOT_ACCEL_Z in LOITER, read at connect), its plan may speed it up at that bound too, but
+no higher than the position clamp and no faster than its braking curve into it (every target it flies to
+was clamped there). The vehicle's own control is assumed to stop a climb no faster than
+`flight_guard_decel_mps2`: it engages when h_H + v_H^2 / (2 decel) + `height_error_m` passes the boundary
+(ceiling - margin). One function (`predict`) holds it.
 
 **Taking the vertical channel.** A velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, LOCAL_NED, velocity
 only, yaw kept) in the gateway's own name, judged by the position guard (`PositionGuard`: its climb limit
@@ -39,7 +43,8 @@ velocity is not asked for again once it no longer climbs). The settling height i
 the boundary (the default profile's 0.25 m) on purpose: a client that climbs again at once after the
 release (a vehicle that does not follow its climb-rate demand, campaign scenario 777002707) is caught again
 with room to stop. Outside OFFBOARD/GUIDED the vehicle is asked for that mode (MAV_CMD_DO_SET_MODE: PX4
-OFFBOARD, ArduPilot GUIDED) every MODE_REQUEST_INTERVAL_S while the stream flows, as real autopilots need
+OFFBOARD, ArduPilot GUIDED) every MODE_REQUEST_INTERVAL_S (50 ms: a lost request leaves the vehicle
+flying itself until the next) while the stream flows, as real autopilots need
 it: PX4's mavlink_receiver publishes offboard_control_mode for every SET_POSITION_TARGET_LOCAL_NED in any
 mode (the trajectory setpoint only in OFFBOARD), and commander enters OFFBOARD only with that signal alive;
 ArduCopter's ModeGuided::init starts velocity control at zero velocity and its handler flies the velocity

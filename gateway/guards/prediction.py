@@ -17,8 +17,9 @@ command acts, not where old telemetry says it was: over the horizon `state age +
   (`low`) thrust that may act, the filter's prior the range between them (`horizon`).
 * `own_control()`: the thrust range of the vehicle's own control over the horizon, in the filter's units:
   in a mode where it flies itself (hold, AUTO, GUIDED, OFFBOARD: `readings.flies_autonomously`), at most the
-  thrust that accelerates a level vehicle up by `flight_guard_accel_mps2` (the same bound the flight guard
-  assumes of a vehicle flying itself over the same horizon; tilted, that thrust divided by cos(roll)
+  thrust that accelerates a level vehicle up by the own-control bound (`vehicle_params.own_accel_up_mps2`:
+  the larger of `flight_guard_accel_mps2` and the vehicle's MPC_ACC_UP_MAX / WPNAV_ACCEL_Z / PILOT_ACCEL_Z,
+  the bound the flight guard assumes of a vehicle flying itself; tilted, that thrust divided by cos(roll)
   cos(pitch)), at least `thrust_min` (a descent of the vehicle's own is not bounded here: the floor side
   stays as conservative as without a window); in a stick mode, or not known, any thrust within the limits
   (the pilot's throttle, a radio's as well, is bounded by nothing the gateway knows).
