@@ -10,7 +10,7 @@ acceleration bound it shares with the latched-setpoint prior (gateway/guards/veh
   (50 ms). Straight to the vehicle the same mission climbs above the
   ceiling. Heights are the simulator's ground truth.
 * The bound: the larger of `flight_guard_accel_mps2` and the vehicle's own parameter, read at connect (PX4
-  MPC_ACC_UP_MAX, ArduPilot WPNAV_ACCEL_Z, PILOT_ACCEL_Z in LOITER).
+  MPC_ACC_UP_MAX, ArduPilot WPNAV_ACCEL_Z; PILOT_ACCEL_Z shapes only the sticks, which the manual guard judges).
 """
 
 from __future__ import annotations
@@ -92,7 +92,7 @@ def model(autopilot: int, **values: float) -> VehicleModel:
     (messages.MAV_AUTOPILOT_PX4, {"MPC_ACC_UP_MAX": math.nan}, None, 2.0),
     (messages.MAV_AUTOPILOT_ARDUPILOTMEGA, {"WPNAV_ACCEL_Z": 100.0, "PILOT_ACCEL_Z": 250.0}, 3, 2.0),   # AUTO
     (messages.MAV_AUTOPILOT_ARDUPILOTMEGA, {"WPNAV_ACCEL_Z": 350.0}, 4, 3.5),        # GUIDED, cm/s^2
-    (messages.MAV_AUTOPILOT_ARDUPILOTMEGA, {"WPNAV_ACCEL_Z": 100.0, "PILOT_ACCEL_Z": 250.0}, 5, 2.5),   # LOITER
+    (messages.MAV_AUTOPILOT_ARDUPILOTMEGA, {"WPNAV_ACCEL_Z": 100.0, "PILOT_ACCEL_Z": 250.0}, 5, 2.0),   # LOITER
     (messages.dialect.MAV_AUTOPILOT_GENERIC, {"MPC_ACC_UP_MAX": 9.0}, None, 2.0),            # another autopilot
 ])
 def test_the_own_control_bound_is_the_larger_of_the_config_and_the_vehicles(autopilot: int, values: dict,
@@ -128,5 +128,5 @@ def test_the_gateway_reads_the_bound_at_connect_and_its_plan_stops_at_the_clamp(
 
 def test_the_bound_is_set_only_on_the_vehicle() -> None:
     """What the gateway assumes is what the vehicle says: a PARAM_SET of it through the gateway is refused
-    (the vehicle is asked for the value instead), as WPNAV_ACCEL_Z and PILOT_ACCEL_Z are."""
+    (the vehicle is asked for the value instead), as WPNAV_ACCEL_Z is."""
     assert all(locked_reason(name) for name in OWN_ACCEL_PARAMS)

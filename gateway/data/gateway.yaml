@@ -20,7 +20,7 @@ safety:
   velocity_gamma: 1.0         # first-order barrier gain for vertical velocity setpoints, 1/s
   flight_guard_decel_mps2: 5.0  # flight guard: the vehicle's own control stops a climb no faster than this (m/s^2),
   flight_guard_accel_mps2: 2.0  #   and may accelerate up this much over the telemetry's age + command path (m/s^2;
-                                #   or the vehicle's MPC_ACC_UP_MAX / WPNAV_ACCEL_Z / PILOT_ACCEL_Z if larger);
+                                #   or the vehicle's MPC_ACC_UP_MAX / WPNAV_ACCEL_Z if larger);
   flight_guard_velocity_gain: 1.4  # its vertical velocity loop's gain (1/s), to size the stopping velocity setpoint
   # [profile] values of `default` (paper: false / 0 for every one):
   # braking_aware: true           # subtract the stopping distance under brake_accel_mps2 from the barrier

@@ -22,7 +22,7 @@ over the horizon H = position age (`VehicleModel.position_age`) + the command pa
 `command_latency_s` and the measured one-way latency + `actuator_lag_s`) + one filter period, assuming an
 upward acceleration of `flight_guard_accel_mps2` meanwhile: h_H = h + v H + a H^2 / 2, v_H = v + a H; where
 the vehicle's own planning bound is larger (`vehicle_params.own_accel_up_mps2`: PX4 MPC_ACC_UP_MAX, ArduPilot
-WPNAV_ACCEL_Z, PILOT_ACCEL_Z in LOITER, read at connect), its plan may speed it up at that bound too, but
+WPNAV_ACCEL_Z, read at connect), its plan may speed it up at that bound too, but
 no higher than the position clamp and no faster than its braking curve into it (every target it flies to
 was clamped there). The vehicle's own control is assumed to stop a climb no faster than
 `flight_guard_decel_mps2`: it engages when h_H + v_H^2 / (2 decel) + `height_error_m` passes the boundary

@@ -18,7 +18,7 @@ command acts, not where old telemetry says it was: over the horizon `state age +
 * `own_control()`: the thrust range of the vehicle's own control over the horizon, in the filter's units:
   in a mode where it flies itself (hold, AUTO, GUIDED, OFFBOARD: `readings.flies_autonomously`), at most the
   thrust that accelerates a level vehicle up by the own-control bound (`vehicle_params.own_accel_up_mps2`:
-  the larger of `flight_guard_accel_mps2` and the vehicle's MPC_ACC_UP_MAX / WPNAV_ACCEL_Z / PILOT_ACCEL_Z,
+  the larger of `flight_guard_accel_mps2` and the vehicle's MPC_ACC_UP_MAX / WPNAV_ACCEL_Z,
   the bound the flight guard assumes of a vehicle flying itself; tilted, that thrust divided by cos(roll)
   cos(pitch)), at least `thrust_min` (a descent of the vehicle's own is not bounded here: the floor side
   stays as conservative as without a window); in a stick mode, or not known, any thrust within the limits

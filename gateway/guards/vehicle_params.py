@@ -18,8 +18,9 @@ The guard also declares the parameters that bound the vertical acceleration of t
 guard and the latched-setpoint prior assume: the larger of `flight_guard_accel_mps2` and the vehicle's.
 PX4 (FlightTaskAuto::_updateTrajConstraints) plans its AUTO climbs, hold and takeoff at up to
 MPC_ACC_UP_MAX (default 4 m/s^2; near the ground in a takeoff at most MPC_TKO_SPEED / MPC_TKO_RAMP_T);
-ArduCopter (AC_PosControl::set_max_speed_accel_z) its AUTO/GUIDED moves at WPNAV_ACCEL_Z (default
-100 cm/s^2) and the pilot's climb rate in LOITER at PILOT_ACCEL_Z (default 250 cm/s^2). Both add the
+ArduCopter (AC_PosControl::set_max_speed_accel_z) its AUTO/GUIDED/BRAKE/RTL moves at WPNAV_ACCEL_Z
+(default 100 cm/s^2); PILOT_ACCEL_Z (250 cm/s^2) shapes only the pilot's stick climb rate in LOITER, which
+the manual guard judges (without sticks LOITER holds its height: nothing planned up). Both add the
 velocity loop's correction on top (PositionControl, `_pid_vel_z`), bounded by thrust only, and PX4's OFFBOARD
 velocity/position setpoints are not shaped at all: the parameters bound what the vehicle plans, which is
 what a vehicle that follows its plan does; `flight_guard_accel_mps2` stays the floor for the rest.
@@ -85,21 +86,18 @@ LOCKED_PARAMS: dict[str, str] = {
 
 
 #: the vehicle parameters bounding its own control's planned upward acceleration: name -> m/s^2 per unit
-OWN_ACCEL_PARAMS: dict[str, float] = {"MPC_ACC_UP_MAX": 1.0, "WPNAV_ACCEL_Z": 0.01, "PILOT_ACCEL_Z": 0.01}
-#: ArduCopter LOITER: the pilot's climb rate, shaped at PILOT_ACCEL_Z (every other mode the flight guard
-#: watches moves at WPNAV_ACCEL_Z)
-ARDUPILOT_LOITER = 5
+OWN_ACCEL_PARAMS: dict[str, float] = {"MPC_ACC_UP_MAX": 1.0, "WPNAV_ACCEL_Z": 0.01}
 
 
 def own_accel_up_mps2(config: SafetyConfig, model: VehicleModel, custom_mode: int | None = None) -> float:
     """The upward acceleration the vehicle's own control may give (m/s^2): the larger of the configured
     `flight_guard_accel_mps2` and the vehicle's parameter (module docstring) once read: PX4 MPC_ACC_UP_MAX,
-    ArduPilot WPNAV_ACCEL_Z (PILOT_ACCEL_Z in LOITER, `custom_mode` the HEARTBEAT's). A non-finite or
-    non-positive value is ignored."""
+    ArduPilot WPNAV_ACCEL_Z (`custom_mode`, the HEARTBEAT's, is for a mode-dependent bound: none yet). A
+    non-finite or non-positive value is ignored."""
     if model.is_px4:
         name = "MPC_ACC_UP_MAX"
     elif model.is_ardupilot:
-        name = "PILOT_ACCEL_Z" if custom_mode == ARDUPILOT_LOITER else "WPNAV_ACCEL_Z"
+        name = "WPNAV_ACCEL_Z"
     else:
         return config.flight_guard_accel_mps2
     value = model.values.get(name)

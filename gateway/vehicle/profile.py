@@ -50,7 +50,6 @@ ARDUPILOT_PARAMS: dict[str, str] = {
     "RC3_MIN": "RC channel 3 calibrated minimum, us",
     "RC3_MAX": "RC channel 3 calibrated maximum, us",
     "THR_DZ": "throttle deadband around mid stick (ALT_HOLD, LOITER, ...), control_in 0..1000",
-    "PILOT_ACCEL_Z": "vertical acceleration of the pilot's climb rate (LOITER, ALT_HOLD), cm/s^2",
 }
 #: Height parameters: name -> metres per unit.
 HEIGHT_PARAMS: dict[str, float] = {"MIS_TAKEOFF_ALT": 1.0, "RTL_RETURN_ALT": 1.0, "RTL_DESCEND_ALT": 1.0,
