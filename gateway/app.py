@@ -157,7 +157,7 @@ class Gateway:
         self._other_slots = tuple(slot for slot in self.state.latest.values() if slot is not self._position_slot)
         for slot in self.state.latest.values():
             slot.on_trip = self._on_position_trip
-        self._quiet_plan: tuple[object, int, object] | None = None   # what the armed box was planned on
+        self._quiet_plan: tuple[object, int, object, float] | None = None   # what the armed box was planned on
         self._schedule_filter(s.filter_rate_hz)
         self.runner.held.on_holding = self._on_holding
         # after the observer's: an arming (or disarming) HEARTBEAT resumes (parks) the filter timer; what the
@@ -281,7 +281,7 @@ class Gateway:
         other = (-math.inf, -math.inf, -math.inf, box[3] + REBOOT_LAG_S)
         for slot in self._other_slots:
             slot.trip = other
-        self._quiet_plan = (self.filter.config, self.state.appearances, self.config)
+        self._quiet_plan = (self.filter.config, self.state.appearances, self.config, self.flight_guard.own_accel_mps2())
         timer.park()
 
     def _disarm_quiet(self) -> None:
@@ -304,10 +304,11 @@ class Gateway:
 
     def _check_quiet(self, *_frame: object) -> None:
         """The quiet box ends when the filter's configuration (the adapted one: `VehicleObserver._apply_hover`),
-        the gateway's or the vehicle (a reappearance) is not the one it was planned on."""
+        the gateway's, the vehicle (a reappearance) or the vehicle's own planning bound (its parameters, its
+        mode: `FlightGuard.own_accel_mps2`) is not the one it was planned on."""
         plan = self._quiet_plan
         if plan is not None and (plan[0] is not self.filter.config or plan[1] != self.state.appearances
-                                 or plan[2] is not self.config):
+                                 or plan[2] is not self.config or plan[3] != self.flight_guard.own_accel_mps2()):
             self._end_quiet()
 
     def _filter_work(self) -> bool:

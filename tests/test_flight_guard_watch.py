@@ -57,15 +57,22 @@ def position(boot_s: float, z: float, vz: float) -> mavlink.MAVLink_message:
 
 
 def test_the_stop_height_is_monotone_where_the_quiet_box_needs_it() -> None:
+    """Without the vehicle's own planning bound, and with it unbraked (the box's form: it bounds the braked
+    one, which is not monotone in h where the plan's braking curve binds)."""
     rng = random.Random(19)
     for _ in range(20000):
         h, v, horizon = rng.uniform(-5, 15), rng.uniform(-6, 6), rng.uniform(0.0, 2.0)
-        stop = prediction(CFG, h, v, horizon)[2]
-        dh, dv, dt = rng.uniform(0, 3), rng.uniform(0, 3), rng.uniform(0, 1)
-        assert prediction(CFG, h + dh, v, horizon)[2] >= stop
-        assert prediction(CFG, h, v + dv, horizon)[2] >= stop
+        own = rng.choice((0.0, rng.uniform(0.0, 10.0)))
+        stop = prediction(CFG, h, v, horizon, own, braked=False)[2]
+        assert stop >= prediction(CFG, h, v, horizon, own)[2]
+        if own <= CFG.flight_guard_accel_mps2:
+            assert stop == prediction(CFG, h, v, horizon)[2]
+        dh, dv, dt, da = rng.uniform(0, 3), rng.uniform(0, 3), rng.uniform(0, 1), rng.uniform(0, 3)
+        assert prediction(CFG, h + dh, v, horizon, own, braked=False)[2] >= stop
+        assert prediction(CFG, h, v + dv, horizon, own, braked=False)[2] >= stop
+        assert prediction(CFG, h, v, horizon, own + da, braked=False)[2] >= stop
         if v >= 0.0:
-            assert prediction(CFG, h, v, horizon + dt)[2] >= stop
+            assert prediction(CFG, h, v, horizon + dt, own, braked=False)[2] >= stop
 
 
 def make_guard(rng: random.Random) -> tuple[FlightGuard, VehicleState, VehicleModel, float]:
@@ -76,6 +83,10 @@ def make_guard(rng: random.Random) -> tuple[FlightGuard, VehicleState, VehicleMo
                         lambda *a: None, lambda e: None, lambda: False, lambda: 0.01)
     t = 100.0
     observe(state, mavlink.MAVLink_heartbeat_message(2, 12, 0x81 | 0x08, PX4_LOITER, 4, 3), t)
+    model.appeared(messages.MAV_AUTOPILOT_PX4)
+    accel_up = rng.choice((None, 1.0, 4.0, 8.0))          # MPC_ACC_UP_MAX: the vehicle's own planning bound
+    if accel_up is not None:
+        model.on_param_value("MPC_ACC_UP_MAX", accel_up)
     if rng.random() < 0.7:
         observe(state, mavlink.MAVLink_home_position_message(0, 0, 0, 0.0, 0.0, rng.uniform(-3, 3), [1, 0, 0, 0],
                                                              0.0, 0.0, 0.0), t)
@@ -125,7 +136,7 @@ def test_no_position_inside_a_quiet_box_makes_the_look_fire_while_it_is_fresh() 
             model.age.observe_sample(state.position_boot_s, a1)
             for tick in (a1, a1 + rng.uniform(0.0, st), math.nextafter(a1 + st, a1)):
                 h, v = -(state.position.z - home), -state.position.vz
-                stop = prediction(CFG, h, v, guard._horizon(tick))[2]
+                stop = guard.predict(tick, h, v)[2]
                 assert stop <= boundary, (trial, box, h, v, tick - a1)
         # outside the box: it trips (higher, climbing faster, older or faster than any frame seen)
         for out in (position(s0, z_min - 0.01, vz_min), position(s0, z_min, vz_min - 0.01),

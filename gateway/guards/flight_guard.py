@@ -20,9 +20,13 @@ reads as a climb-rate demand (`_climb_rate_held`): its barrier assumes the vehic
 **Predicted.** From the vehicle's height h and climb rate v (up), the telemetry's age predicted forward
 over the horizon H = position age (`VehicleModel.position_age`) + the command path (the larger of
 `command_latency_s` and the measured one-way latency + `actuator_lag_s`) + one filter period, assuming an
-upward acceleration of `flight_guard_accel_mps2` meanwhile: h_H = h + v H + a H^2 / 2, v_H = v + a H. The
-vehicle's own control is assumed to stop a climb no faster than `flight_guard_decel_mps2`: it engages when
-h_H + v_H^2 / (2 decel) + `height_error_m` passes the boundary (ceiling - margin).
+upward acceleration of `flight_guard_accel_mps2` meanwhile: h_H = h + v H + a H^2 / 2, v_H = v + a H; where
+the vehicle's own planning bound is larger (`vehicle_params.own_accel_up_mps2`: PX4 MPC_ACC_UP_MAX, ArduPilot
+WPNAV_ACCEL_Z, read at connect), its plan may speed it up at that bound too, but
+no higher than the position clamp and no faster than its braking curve into it (every target it flies to
+was clamped there). The vehicle's own control is assumed to stop a climb no faster than
+`flight_guard_decel_mps2`: it engages when h_H + v_H^2 / (2 decel) + `height_error_m` passes the boundary
+(ceiling - margin). One function (`predict`) holds it.
 
 **Quiet while nothing can fire.** The prediction is one function (`prediction`), nondecreasing in h, v and
 (climbing) the horizon; while the guard is not engaged and nothing is held, `quiet_box` gives a box of
@@ -47,7 +51,8 @@ velocity is not asked for again once it no longer climbs). The settling height i
 the boundary (the default profile's 0.25 m) on purpose: a client that climbs again at once after the
 release (a vehicle that does not follow its climb-rate demand, campaign scenario 777002707) is caught again
 with room to stop. Outside OFFBOARD/GUIDED the vehicle is asked for that mode (MAV_CMD_DO_SET_MODE: PX4
-OFFBOARD, ArduPilot GUIDED) every MODE_REQUEST_INTERVAL_S while the stream flows, as real autopilots need
+OFFBOARD, ArduPilot GUIDED) every MODE_REQUEST_INTERVAL_S (50 ms: a lost request leaves the vehicle
+flying itself until the next) while the stream flows, as real autopilots need
 it: PX4's mavlink_receiver publishes offboard_control_mode for every SET_POSITION_TARGET_LOCAL_NED in any
 mode (the trajectory setpoint only in OFFBOARD), and commander enters OFFBOARD only with that signal alive;
 ArduCopter's ModeGuided::init starts velocity control at zero velocity and its handler flies the velocity
@@ -72,6 +77,7 @@ from gateway.guards.base import Inbound
 from gateway.guards.events import GuardEvent
 from gateway.guards.held import HeldSetpoint
 from gateway.guards.readings import ARDUPILOT_STICK_MODES, PX4_STICK_MODES
+from gateway.guards.vehicle_params import own_accel_up_mps2
 from gateway.guards.position import (MASK_ACCEL, MASK_OFFSET, MASK_POSITION, MASK_VZ, MASK_YAW, MASK_YAW_RATE,
                                      PositionGuard)
 from gateway.mavlink import frames, messages
@@ -83,7 +89,11 @@ MSG_SPT_LOCAL = messages.SET_POSITION_TARGET_LOCAL_NED
 DO_SET_MODE = messages.COMMAND_NUMBERS["DO_SET_MODE"]
 VELOCITY_ONLY_MASK = MASK_POSITION | MASK_ACCEL | MASK_YAW | MASK_YAW_RATE
 OWN_COMPID = messages.MAV_COMP_ID_ONBOARD_COMPUTER
-MODE_REQUEST_INTERVAL_S = 0.2
+#: the mode request is repeated this often while the vehicle is not in OFFBOARD/GUIDED: one COMMAND_LONG a
+#: lossy link may lose, and until the next the vehicle flies itself on (campaign scenario 779011106: one lost
+#: request, repeated 0.2 s later, let a keep-last vehicle's mission pass the boundary by 0.8 cm; held in the
+#: prediction's horizon instead, the 50 ms cost 9.5 cm of the mission family's price)
+MODE_REQUEST_INTERVAL_S = 0.05
 MAX_DESCENT_MPS = 3.0
 RELEASE_S = 1.0
 RELEASE_ABOVE_SETTLE_M = 0.1
@@ -106,15 +116,27 @@ BOX_SCALES = (1.0, 0.5, 0.25, 0.1, 0.03)
 BOX_ROUNDING_M = 1e-6        # below the boundary by this much at least: the box's bound is not rounded past it
 
 
-def prediction(cfg: object, h: float, v: float, horizon: float) -> tuple[float, float, float]:
+def prediction(cfg: object, h: float, v: float, horizon: float, own_accel_mps2: float = 0.0,
+               braked: bool = True) -> tuple[float, float, float]:
     """The look's prediction (module docstring, "Predicted"): from height `h` (m above home) and climb rate
-    `v` (m/s, up) over `horizon` s, (h_H, v_H, stop height). The one formula of the look and of its quiet
-    box (`FlightGuard.quiet_box`), which relies on the stop height being nondecreasing in h, in v, and, for
-    v >= 0, in the horizon (for flight_guard_accel_mps2 >= 0 and flight_guard_decel_mps2 > 0;
-    tests/test_flight_guard_watch.py checks it)."""
+    `v` (m/s, up) over `horizon` s, (h_H, v_H, stop height), with the vehicle's own planning bound
+    `own_accel_mps2` (m/s^2; none where it is not above flight_guard_accel_mps2): its plan takes it no higher
+    than the position clamp and, `braked`, no faster than its braking curve into it. The one formula of the
+    look (`FlightGuard.predict`) and of its quiet box (`FlightGuard.quiet_box`), which calls it with
+    `braked` False: without the braking cap the stop height is an upper bound of the look's that is
+    nondecreasing in h, in v, in own_accel_mps2 and, for v >= 0, in the horizon (for flight_guard_accel_mps2
+    >= 0 and flight_guard_decel_mps2 > 0; with the cap it is not: a lower height leaves more room to speed
+    up; tests/test_flight_guard_watch.py checks both)."""
     a = cfg.flight_guard_accel_mps2                                     # type: ignore[attr-defined]
     v_h = v + a * horizon
     h_h = h + v * horizon + 0.5 * a * horizon * horizon
+    if own_accel_mps2 > a:
+        clamp = -cfg.z_boundary_ned - cfg.position_margin_m               # type: ignore[attr-defined]
+        h_own = min(h + v * horizon + 0.5 * own_accel_mps2 * horizon * horizon, max(clamp, h))
+        v_own = v + own_accel_mps2 * horizon
+        if braked:
+            v_own = min(v_own, math.sqrt(2.0 * own_accel_mps2 * max(clamp - h_own, 0.0)))
+        h_h, v_h = max(h_h, h_own), max(v_h, v_own)
     stop = h_h + max(v_h, 0.0) ** 2 / (2.0 * cfg.flight_guard_decel_mps2) + cfg.height_error_m  # type: ignore[attr-defined]
     return h_h, v_h, stop
 
@@ -180,7 +202,7 @@ class FlightGuard:
                 return                            # nothing to watch, so no prediction made
         h, v = -vs.z_m, -vs.vz_mps
         boundary = -cfg.z_boundary_ned
-        h_h, v_h, stop = prediction(cfg, h, v, self._horizon(now))
+        h_h, v_h, stop = self.predict(now, h, v)
         if not self.engaged:
             if stop <= boundary:
                 return
@@ -210,6 +232,25 @@ class FlightGuard:
             self._mode_request_t = now
             self.command_long(self.state.sysid or 1, self.state.compid or 1, DO_SET_MODE, self._mode_params(hb))
 
+    # ------------------------------------------------------------------ the prediction
+
+    def predict(self, now: float, h: float, v: float) -> tuple[float, float, float]:
+        """(h_H, v_H, stop): the height and climb rate (m, m/s up) predicted when a command sent now acts,
+        and the height the vehicle stops at once it does (module docstring, **Predicted**; `prediction`),
+        from height h and climb rate v (m, m/s up).
+
+        Over the horizon the vehicle may accelerate up by `flight_guard_accel_mps2` (a vehicle off its plan:
+        a soft loop, an updraft); and by its own planning bound where that is larger (`own_accel_mps2`:
+        PX4's MPC_ACC_UP_MAX, default 4 m/s^2), but that plan flies to a target at most at the position
+        clamp (the gateway clamped every target) and brakes into it at the same bound, so the planned part
+        takes the vehicle no higher than the clamp and no faster than sqrt(2 a (clamp - h_H)) there."""
+        return prediction(self.filter.config, h, v, self._horizon(now), self.own_accel_mps2())
+
+    def own_accel_mps2(self) -> float:
+        """The vehicle's own planning bound in force (`vehicle_params.own_accel_up_mps2`, m/s^2)."""
+        hb = self.state.heartbeat
+        return own_accel_up_mps2(self.filter.config, self.model, None if hb is None else hb.custom_mode)
+
     # ------------------------------------------------------------------ pieces
 
     def _horizon(self, now: float) -> float:
@@ -229,11 +270,12 @@ class FlightGuard:
         """While the guard is not engaged: a box of LOCAL_POSITION_NED values (`LatestFrame.trip`: z_min,
         vz_min, lag_min, lag_max, with lag its arrival less its time_boot_ms, s) that holds the newest
         position (as of the last `VehicleState.update`), such that no position in it can make the look fire,
-        at any time while it is fresh, whatever the mode, the held setpoint or the time: the look's stop
-        height (`prediction`) at the box's highest, fastest-climbing, oldest corner and the longest horizon
-        a fresh position in it can have is below the boundary. It holds for the configuration, the clock
-        evidence (`VehicleModel.age`) and the home position as they are now; the caller plans again when
-        one of them changes. lag_min is the smallest lag seen (`TelemetryAge`'s upper offset bound): a faster
+        at any time while it is fresh, whatever the held setpoint or the time: the look's stop height's upper
+        bound (`prediction`, not braked) at the box's highest, fastest-climbing, oldest corner and the longest
+        horizon a fresh position in it can have is below the boundary. It holds for the configuration, the
+        clock evidence (`VehicleModel.age`), the home position and the vehicle's own planning bound
+        (`own_accel_mps2`: its parameters, its mode) as they are now; the caller plans again when one of
+        them changes. lag_min is the smallest lag seen (`TelemetryAge`'s upper offset bound): a faster
         frame is new clock evidence, which would make the age of later ones larger. None: no such box
         (engaged, no position, the newest not taken as clock evidence yet, near the boundary): the look is
         needed at every filter period."""
@@ -254,11 +296,12 @@ class FlightGuard:
         h0, v0 = -(pos.z - home), max(-pos.vz, 0.0)
         boundary = -cfg.z_boundary_ned - BOX_ROUNDING_M
         st = state.state_timeout
+        own = self.own_accel_mps2()
         for scale in BOX_SCALES:
             h_max, v_max, lag_max = h0 + BOX_HEIGHT_M * scale, v0 + BOX_CLIMB_MPS * scale, lag0 + BOX_LAG_S * scale
             # a fresh position of lag <= lag_max is at most lag_max + state_timeout s old on the vehicle's clock
             horizon = self._horizon_of(self.model.age.age_bound_s(0.0, lag_max + st, st))
-            if prediction(cfg, h_max, v_max, horizon)[2] <= boundary:
+            if prediction(cfg, h_max, v_max, horizon, own, braked=False)[2] <= boundary:
                 return (home - h_max, -v_max, upper, lag_max)
         return None
 

@@ -17,8 +17,9 @@ command acts, not where old telemetry says it was: over the horizon `state age +
   (`low`) thrust that may act, the filter's prior the range between them (`horizon`).
 * `own_control()`: the thrust range of the vehicle's own control over the horizon, in the filter's units:
   in a mode where it flies itself (hold, AUTO, GUIDED, OFFBOARD: `readings.flies_autonomously`), at most the
-  thrust that accelerates a level vehicle up by `flight_guard_accel_mps2` (the same bound the flight guard
-  assumes of a vehicle flying itself over the same horizon; tilted, that thrust divided by cos(roll)
+  thrust that accelerates a level vehicle up by the own-control bound (`vehicle_params.own_accel_up_mps2`:
+  the larger of `flight_guard_accel_mps2` and the vehicle's MPC_ACC_UP_MAX / WPNAV_ACCEL_Z,
+  the bound the flight guard assumes of a vehicle flying itself; tilted, that thrust divided by cos(roll)
   cos(pitch)), at least `thrust_min` (a descent of the vehicle's own is not bounded here: the floor side
   stays as conservative as without a window); in a stick mode, or not known, any thrust within the limits
   (the pilot's throttle, a radio's as well, is bounded by nothing the gateway knows).
@@ -38,6 +39,7 @@ import math
 
 from gateway.guards.context import GuardContext
 from gateway.guards.readings import flies_autonomously
+from gateway.guards.vehicle_params import own_accel_up_mps2
 from gateway.safety.altitude_filter import VerticalState
 from gateway.safety.barriers import GRAVITY_MPS2
 from gateway.safety.prediction import CommandWindow, PriorCommand
@@ -77,7 +79,9 @@ class LatencyPrediction:
         tilt = 1.0 if att is None else math.cos(att.roll) * math.cos(att.pitch)
         if not (math.isfinite(tilt) and tilt > 0.1):
             return c.thrust_min, c.thrust_max
-        high = self.filter.hover_thrust * (1.0 + c.flight_guard_accel_mps2 / GRAVITY_MPS2) / tilt
+        hb = self.state.heartbeat
+        accel = own_accel_up_mps2(c, self.model, None if hb is None else hb.custom_mode)
+        high = self.filter.hover_thrust * (1.0 + accel / GRAVITY_MPS2) / tilt
         return c.thrust_min, min(c.thrust_max, max(c.thrust_min, high))
 
     def record(self, t: float, value: float, acting: bool) -> None:

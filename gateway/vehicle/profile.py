@@ -31,6 +31,7 @@ PX4_PARAMS: dict[str, str] = {
     "RC3_MAX": "RC channel 3 calibrated maximum, us",
     "MPC_HOLD_DZ": "throttle stick deadzone around centre (ALTCTL/POSCTL), normalised",
     "MPC_Z_MAN_EXPO": "throttle stick expo (ALTCTL/POSCTL)",
+    "MPC_ACC_UP_MAX": "upward acceleration of AUTO climbs, hold and takeoff, m/s^2",
 }
 #: ArduCopter parameters the gateway reads, and what for.
 ARDUPILOT_PARAMS: dict[str, str] = {
