@@ -29,7 +29,6 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from gateway.config import load_config  # noqa: E402
-from gateway.guards import flight_guard as fg_module  # noqa: E402
 from gateway.guards.flight_guard import FlightGuard, prediction  # noqa: E402
 from gateway.mavlink import frames, messages  # noqa: E402
 from gateway.mavlink.router import trip_out  # noqa: E402
