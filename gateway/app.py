@@ -304,8 +304,8 @@ class Gateway:
 
     def _check_quiet(self, *_frame: object) -> None:
         """The quiet box ends when the filter's configuration (the adapted one: `VehicleObserver._apply_hover`),
-        the gateway's, the vehicle (a reappearance) or the vehicle's own planning bound (its parameters, its
-        mode: `FlightGuard.own_accel_mps2`) is not the one it was planned on."""
+        the gateway's, the vehicle (a reappearance) or the vehicle's own planning bound (its parameters:
+        `FlightGuard.own_accel_mps2`) is not the one it was planned on."""
         plan = self._quiet_plan
         if plan is not None and (plan[0] is not self.filter.config or plan[1] != self.state.appearances
                                  or plan[2] is not self.config or plan[3] != self.flight_guard.own_accel_mps2()):

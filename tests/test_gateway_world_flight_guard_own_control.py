@@ -85,20 +85,19 @@ def model(autopilot: int, **values: float) -> VehicleModel:
     return m
 
 
-@pytest.mark.parametrize("autopilot, values, mode, expected", [
-    (messages.MAV_AUTOPILOT_PX4, {}, None, 2.0),                                     # not read yet
-    (messages.MAV_AUTOPILOT_PX4, {"MPC_ACC_UP_MAX": 4.0}, None, 4.0),                # PX4's default
-    (messages.MAV_AUTOPILOT_PX4, {"MPC_ACC_UP_MAX": 1.0}, None, 2.0),                # the config's floor
-    (messages.MAV_AUTOPILOT_PX4, {"MPC_ACC_UP_MAX": math.nan}, None, 2.0),
-    (messages.MAV_AUTOPILOT_ARDUPILOTMEGA, {"WPNAV_ACCEL_Z": 100.0, "PILOT_ACCEL_Z": 250.0}, 3, 2.0),   # AUTO
-    (messages.MAV_AUTOPILOT_ARDUPILOTMEGA, {"WPNAV_ACCEL_Z": 350.0}, 4, 3.5),        # GUIDED, cm/s^2
-    (messages.MAV_AUTOPILOT_ARDUPILOTMEGA, {"WPNAV_ACCEL_Z": 100.0, "PILOT_ACCEL_Z": 250.0}, 5, 2.0),   # LOITER
-    (messages.dialect.MAV_AUTOPILOT_GENERIC, {"MPC_ACC_UP_MAX": 9.0}, None, 2.0),            # another autopilot
+@pytest.mark.parametrize("autopilot, values, expected", [
+    (messages.MAV_AUTOPILOT_PX4, {}, 2.0),                                     # not read yet
+    (messages.MAV_AUTOPILOT_PX4, {"MPC_ACC_UP_MAX": 4.0}, 4.0),                # PX4's default
+    (messages.MAV_AUTOPILOT_PX4, {"MPC_ACC_UP_MAX": 1.0}, 2.0),                # the config's floor
+    (messages.MAV_AUTOPILOT_PX4, {"MPC_ACC_UP_MAX": math.nan}, 2.0),
+    (messages.MAV_AUTOPILOT_ARDUPILOTMEGA, {"WPNAV_ACCEL_Z": 100.0, "PILOT_ACCEL_Z": 250.0}, 2.0),      # AUTO
+    (messages.MAV_AUTOPILOT_ARDUPILOTMEGA, {"WPNAV_ACCEL_Z": 350.0}, 3.5),           # GUIDED, cm/s^2
+    (messages.MAV_AUTOPILOT_ARDUPILOTMEGA, {"WPNAV_ACCEL_Z": 100.0, "PILOT_ACCEL_Z": 250.0}, 2.0),      # LOITER too
+    (messages.dialect.MAV_AUTOPILOT_GENERIC, {"MPC_ACC_UP_MAX": 9.0}, 2.0),            # another autopilot
 ])
 def test_the_own_control_bound_is_the_larger_of_the_config_and_the_vehicles(autopilot: int, values: dict,
-                                                                            mode: int | None,
                                                                             expected: float) -> None:
-    assert own_accel_up_mps2(SafetyConfig(), model(autopilot, **values), mode) == pytest.approx(expected)
+    assert own_accel_up_mps2(SafetyConfig(), model(autopilot, **values)) == pytest.approx(expected)
 
 
 def test_the_latched_setpoint_prior_takes_the_vehicles_bound() -> None:

@@ -248,8 +248,7 @@ class FlightGuard:
 
     def own_accel_mps2(self) -> float:
         """The vehicle's own planning bound in force (`vehicle_params.own_accel_up_mps2`, m/s^2)."""
-        hb = self.state.heartbeat
-        return own_accel_up_mps2(self.filter.config, self.model, None if hb is None else hb.custom_mode)
+        return own_accel_up_mps2(self.filter.config, self.model)
 
     # ------------------------------------------------------------------ pieces
 
@@ -274,7 +273,7 @@ class FlightGuard:
         bound (`prediction`, not braked) at the box's highest, fastest-climbing, oldest corner and the longest
         horizon a fresh position in it can have is below the boundary. It holds for the configuration, the
         clock evidence (`VehicleModel.age`), the home position and the vehicle's own planning bound
-        (`own_accel_mps2`: its parameters, its mode) as they are now; the caller plans again when one of
+        (`own_accel_mps2`: its parameters) as they are now; the caller plans again when one of
         them changes. lag_min is the smallest lag seen (`TelemetryAge`'s upper offset bound): a faster
         frame is new clock evidence, which would make the age of later ones larger. None: no such box
         (engaged, no position, the newest not taken as clock evidence yet, near the boundary): the look is

@@ -79,8 +79,7 @@ class LatencyPrediction:
         tilt = 1.0 if att is None else math.cos(att.roll) * math.cos(att.pitch)
         if not (math.isfinite(tilt) and tilt > 0.1):
             return c.thrust_min, c.thrust_max
-        hb = self.state.heartbeat
-        accel = own_accel_up_mps2(c, self.model, None if hb is None else hb.custom_mode)
+        accel = own_accel_up_mps2(c, self.model)
         high = self.filter.hover_thrust * (1.0 + accel / GRAVITY_MPS2) / tilt
         return c.thrust_min, min(c.thrust_max, max(c.thrust_min, high))
 

@@ -89,11 +89,11 @@ LOCKED_PARAMS: dict[str, str] = {
 OWN_ACCEL_PARAMS: dict[str, float] = {"MPC_ACC_UP_MAX": 1.0, "WPNAV_ACCEL_Z": 0.01}
 
 
-def own_accel_up_mps2(config: SafetyConfig, model: VehicleModel, custom_mode: int | None = None) -> float:
+def own_accel_up_mps2(config: SafetyConfig, model: VehicleModel) -> float:
     """The upward acceleration the vehicle's own control may give (m/s^2): the larger of the configured
     `flight_guard_accel_mps2` and the vehicle's parameter (module docstring) once read: PX4 MPC_ACC_UP_MAX,
-    ArduPilot WPNAV_ACCEL_Z (`custom_mode`, the HEARTBEAT's, is for a mode-dependent bound: none yet). A
-    non-finite or non-positive value is ignored."""
+    ArduPilot WPNAV_ACCEL_Z, the same in every mode the flight guard watches. A non-finite or non-positive
+    value is ignored."""
     if model.is_px4:
         name = "MPC_ACC_UP_MAX"
     elif model.is_ardupilot:
