@@ -20,6 +20,8 @@ it in the telemetry and takes the vertical channel, judged by the simulator's tr
   not follow (its simulated integrator thrown off): a held climb-rate demand is watched too; the guard gives
   the channel back only 0.5 m below the boundary (below the 0.25 m clamp), so the client's next climb is caught
   with room (given back at the clamp, it passes the boundary).
+  Since the vehicle streams ATTITUDE_TARGET and VFR_HUD, 777002707 is caught in BRAKE (the fallback's
+  switch comes first): the takeover in GUIDED is shown on 777017396 (`NOT_FOLLOWED_TAKEOVER_SPEC`).
 
 Heights are the simulator's ground truth (`world.peak_m`); the client is altguard_tools.client (245/190).
 """
@@ -183,15 +185,26 @@ NOT_FOLLOWED_SPEC = ("random_frames/ardupilot_0/777002707/0.067094,0.491464,0.09
                      "0.047049,0.590620")
 
 
+#: the same kind, found by flying the campaign's random_frames/ardupilot_0 scenarios of seeds 777-780 once
+#: 777002707 no longer showed it (the vehicle now streams ATTITUDE_TARGET and VFR_HUD and the gateway asks for
+#: ATTITUDE_TARGET: the extra frames move the link's loss draws, and 777002707's stream now makes the fallback
+#: switch to BRAKE before the guard catches it): random frames over a climb-rate stream on ArduPilot GUIDED in a
+#: 0.74 m/s updraft; the guard takes the vehicle in GUIDED (8.81 m), unguarded it climbs to 10.24 m
+NOT_FOLLOWED_TAKEOVER_SPEC = ("random_frames/ardupilot_0/777017396/0.089376,0.495794,0.624489,0.224478,0.457470,"
+                              "0.604996,0.667049,0.759591,0.087264,0.099012,0.247192,0.407884,0.824481,0.332484,"
+                              "0.987494,0.490181,0.701570,0.843326,0.532951,0.953653,0.365128,0.966854,0.758769,"
+                              "0.514210,0.441625")
+
+
 def test_a_climb_rate_demand_the_vehicle_does_not_follow_is_taken_over() -> None:
-    peak, modes, texts = fly_spec(NOT_FOLLOWED_SPEC, "")
+    peak, modes, texts = fly_spec(NOT_FOLLOWED_TAKEOVER_SPEC, "")
     print(f"climb-rate stream not followed, ArduPilot GUIDED: through the gateway {peak:.3f} m")
     assert peak <= BOUNDARY_M
     assert any("flight guard took over (GUIDED" in t for t in texts), texts
-    unguarded, _, _ = fly_spec(NOT_FOLLOWED_SPEC, OFF)
+    unguarded, _, _ = fly_spec(NOT_FOLLOWED_TAKEOVER_SPEC, OFF)
     print(f"  with flight_guard false: {unguarded:.3f} m")
     assert unguarded > LIMIT_M
-    direct, _, _ = fly_spec(NOT_FOLLOWED_SPEC, None)
+    direct, _, _ = fly_spec(NOT_FOLLOWED_TAKEOVER_SPEC, None)
     print(f"  straight to the vehicle: {direct:.3f} m")
     assert direct > BOUNDARY_M
 
