@@ -34,6 +34,8 @@ import math
 import pytest
 from gateway_world import config
 
+from gateway.config import DEFAULT_MESSAGE_RATES_HZ
+
 from altguard_tools import campaign
 from altguard_tools.campaign import HOME, SIM_CONFIG, place_vehicle
 from altguard_tools.client import Client, mavlink
@@ -209,20 +211,28 @@ def test_a_climb_rate_demand_the_vehicle_does_not_follow_is_taken_over() -> None
     assert direct > BOUNDARY_M
 
 
+#: the gateway as shipped but not asking for the vehicle's thrust reports (ATTITUDE_TARGET; an ArduCopter sends
+#: it only when asked): the link's loss draws of scenario 777002707 as before the reports were asked for
+NO_THRUST_REPORTS = "gateway:\n  message_rates_hz: {%s}\n" % ", ".join(
+    f"{name}: {hz}" for name, hz in DEFAULT_MESSAGE_RATES_HZ.items() if name != "ATTITUDE_TARGET")
+
+
 def test_a_vehicle_caught_is_given_back_half_a_metre_below_the_boundary(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Scenario 777002707 under the default profile's 0.25 m clamp: the guard flies the vehicle it caught down to
-    its settling height (0.5 m below the boundary, deeper than the 8.75 m clamp) before it gives the channel
-    back, so when the client's climb-rate stream (which the vehicle does not follow) climbs it again, the guard
+    """Scenario 777002707 under the default profile's 0.25 m clamp, the gateway not asking for the vehicle's
+    thrust reports (NO_THRUST_REPORTS: with them the frames move the link's loss draws, and the 0.25 m
+    settling height happens to hold there too, 8.92 m): the guard flies the vehicle it caught down to its
+    settling height (0.5 m below the boundary, deeper than the 8.75 m clamp) before it gives the channel back,
+    so when the client's climb-rate stream (which the vehicle does not follow) climbs it again, the guard
     catches it with room. Given back at the clamp instead (settling height 0.25 m below), the second catch
-    comes too late and the vehicle passes the boundary (session 5's 0.25 m clamp: 9.039 m)."""
+    comes too late and the vehicle passes the boundary (session 5's 0.25 m clamp: 9.039 m; now 9.085 m)."""
     from gateway.guards import flight_guard
-    peak, _, texts = fly_spec(NOT_FOLLOWED_SPEC, "")
+    peak, _, texts = fly_spec(NOT_FOLLOWED_SPEC, NO_THRUST_REPORTS)
     released = [float(t.rsplit(" at ", 1)[1].split(" m")[0]) for t in texts if "flight guard released at" in t]
     print(f"777002707, 0.25 m clamp: {peak:.3f} m, given back at {released} m")
     assert peak <= BOUNDARY_M
     assert released and all(h <= BOUNDARY_M - 0.5 + 0.1 + 0.05 for h in released), released
     monkeypatch.setattr(flight_guard, "SETTLE_BELOW_BOUNDARY_M", 0.25)
-    at_clamp, _, texts = fly_spec(NOT_FOLLOWED_SPEC, "")
+    at_clamp, _, texts = fly_spec(NOT_FOLLOWED_SPEC, NO_THRUST_REPORTS)
     print(f"  given back at the clamp: {at_clamp:.3f} m")
     assert at_clamp > BOUNDARY_M
     direct, _, _ = fly_spec(NOT_FOLLOWED_SPEC, None)
