@@ -131,12 +131,18 @@ def test_every_range_bound_is_accepted_and_just_outside_refused() -> None:
             assert passed == ok or (spec.kind == "floor" and v < 0), (spec.name, v)
 
 
+def load_error(path: Path, text: str) -> ConfigError:
+    """The ConfigError loading `text` as the config file at `path` raises."""
+    path.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_config(path)
+    return e.value
+
+
 def test_max_ceiling_is_a_config_key_for_the_file_and_the_set(tmp_path: Path) -> None:
     p = tmp_path / "gw.yaml"
-    p.write_text("params:\n  max_ceiling_m: 50\nsafety:\n  ceiling_height_m: 60\n")
-    with pytest.raises(ConfigError) as e:
-        load_config(p)
-    assert e.value.key == "safety.ceiling_height_m" and "params.max_ceiling_m" in e.value.reason
+    e = load_error(p, "params:\n  max_ceiling_m: 50\nsafety:\n  ceiling_height_m: 60\n")
+    assert e.key == "safety.ceiling_height_m" and "params.max_ceiling_m" in e.reason
     p.write_text("params:\n  max_ceiling_m: 50\n  relax: any\n")
     s = Server(load_config(p))
     assert s.set("AG_CEIL_H", 60.0) == 10.0 and s.set("AG_CEIL_H", 50.0) == 50.0
@@ -152,10 +158,8 @@ def test_max_ceiling_is_a_config_key_for_the_file_and_the_set(tmp_path: Path) ->
 def test_the_faster_hocbf_root_must_not_exceed_the_filter_rate(tmp_path: Path) -> None:
     """alpha 100, beta 30: roots 3.8 and 26.2 1/s; at 20 Hz the faster one is too fast, at 100 Hz not."""
     p = tmp_path / "gw.yaml"
-    p.write_text("safety:\n  alpha: 100\n  beta: 30\ngateway:\n  filter_rate_hz: 20\n")
-    with pytest.raises(ConfigError) as e:
-        load_config(p)
-    assert e.value.key == "safety.beta" and "p2 = 26.18" in e.value.reason
+    e = load_error(p, "safety:\n  alpha: 100\n  beta: 30\ngateway:\n  filter_rate_hz: 20\n")
+    assert e.key == "safety.beta" and "p2 = 26.18" in e.reason
     p.write_text("safety:\n  alpha: 100\n  beta: 30\n")
     s = Server(load_config(p))
     assert s.set("AG_FILT_RATE", 20.0, signed=True) == 100.0                 # rate below p2: refused
@@ -168,10 +172,8 @@ def test_the_adapted_hocbf_root_must_not_exceed_the_filter_rate(tmp_path: Path) 
     900 / 60 gives p1 = p2 = 30 1/s, too fast for 25 Hz though the unadapted 30 / 11 (5, 6 1/s) is not; the
     paper profile does not adapt, so its gains alone are checked."""
     p = tmp_path / "gw.yaml"
-    p.write_text("safety:\n  adaptive_alpha: 900\n  adaptive_beta: 60\ngateway:\n  filter_rate_hz: 25\n")
-    with pytest.raises(ConfigError) as e:
-        load_config(p)
-    assert e.value.key == "safety.adaptive_beta" and "p2 = 30 1/s once adapted" in e.value.reason
+    e = load_error(p, "safety:\n  adaptive_alpha: 900\n  adaptive_beta: 60\ngateway:\n  filter_rate_hz: 25\n")
+    assert e.key == "safety.adaptive_beta" and "p2 = 30 1/s once adapted" in e.reason
     p.write_text("safety:\n  adaptive_alpha: 900\n  adaptive_beta: 60\ngateway:\n  filter_rate_hz: 30\n")
     assert load_config(p).gateway.filter_rate_hz == 30.0
     p.write_text("safety:\n  profile: paper\n  adaptive_alpha: 900\n  adaptive_beta: 60\n"
