@@ -20,9 +20,10 @@ MISSION = [(mavlink.MAV_CMD_NAV_WAYPOINT, 47.397742, 8.545594, 5.0)] * 2 + \
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_a_mission_upload_completes_on_a_lossy_link(autopilot: str):
-    """Six items through the gateway with 35 % lost each way: within three uploads (a lost final MISSION_ACK
-    fails one, as at a GCS: the vehicle has the mission and says no more) every seed's mission is
-    accepted, and the vehicle asked again for some item on the way."""
+    """Six items through the gateway with 35 % lost each way: within six uploads every seed's mission is
+    accepted (a lost final MISSION_ACK fails one, as at a GCS: the vehicle has the mission and says no more;
+    all six lost: 0.35^6 = 0.2 % a seed; three uploads, 4 % a seed, failed 2 of 10 once the vehicle's thrust
+    reports moved the link's draws), and the vehicle asked again for some item on the way."""
     retried = 0
     for seed in range(5):
         with World(gateway=load_config(None), autopilot=autopilot, uplink=LOSSY, downlink=LOSSY,
@@ -30,7 +31,7 @@ def test_a_mission_upload_completes_on_a_lossy_link(autopilot: str):
             c = w.client()
             c.wait_for_vehicle(30.0)
             t0 = c.now()
-            for _attempt in range(3):
+            for _attempt in range(6):
                 try:
                     result = c.upload_mission(MISSION, timeout=10.0)
                     break
