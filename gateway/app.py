@@ -143,6 +143,7 @@ class Gateway:
                                  limits=self._limits)
         self.status.extra.append(self.observer.streams.status)
         self.status.extra.append(self.observer.clock_status)
+        self.status.extra.append(self.observer.hover_status)
         self.status.extra.append(self.flight_guard.status)
         self.status.extra.append(self.signing.status)
         self.status.extra.append(self.params.status)

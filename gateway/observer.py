@@ -62,6 +62,7 @@ gateway's monotonic clock (s) for the thrust sent); the estimate itself and its 
 from __future__ import annotations
 
 import itertools
+import logging
 import math
 import struct
 from typing import Callable, Mapping
@@ -97,6 +98,7 @@ _AT_STAMP = struct.Struct("<I")    # ATTITUDE_TARGET.time_boot_ms (offset 0)
 _AT_THRUST = struct.Struct("<f")   # ATTITUDE_TARGET.thrust (offset 32: after q[4] and the three rates)
 _AT_THRUST_OFFSET = 32
 TIMESYNC_PERIOD_S = 1.0
+log = logging.getLogger("gateway.observer")
 
 
 class VehicleObserver:
@@ -206,6 +208,12 @@ class VehicleObserver:
         if age.measured and age.best_rtt_s is not None:
             return f"vehicle clock by TIMESYNC, rtt {age.best_rtt_s * 1000:.1f} ms"
         return "vehicle clock by time stamps only"
+
+    def hover_status(self) -> str:
+        """For the status line: whose thrust the hover estimate pairs ("reported": the vehicle's
+        ATTITUDE_TARGET; "sent": the gateway's; none yet), and the thrust reports refused so far."""
+        text = f"hover from {self._hover_source or 'nothing yet'}"
+        return text + (f", {self.reports_refused} thrust reports refused" if self.reports_refused else "")
 
     def _track_clock(self, now: float) -> None:
         """Feed the newest position's (stamp, arrival) to `telemetry_age`; a TIMESYNC request every
@@ -345,6 +353,9 @@ class VehicleObserver:
         last = self._report_last
         if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0) or (last is not None and stamp < last[0]):
             self.reports_refused += 1
+            if self.reports_refused == 1:          # then counted on the status line (`hover_status`)
+                log.warning("vehicle ATTITUDE_TARGET refused for the hover estimate: thrust %r, stamp %.3f s",
+                            thrust, stamp)
             self._report_broken = True
             self._reports.clear()
             self._report_last = None

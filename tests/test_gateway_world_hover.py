@@ -129,7 +129,8 @@ def test_reported_thrust_not_finite_is_ignored_and_counted() -> None:
             w.run_for(0.05)
         refused = observer.reports_refused
         last = observer._report_last
-    assert refused == 10
+        status = w.app.status_line()
+    assert refused == 10 and "10 thrust reports refused" in status
     assert last is not None and last[1] == pytest.approx(0.4)
     assert estimator.estimate is None
 
